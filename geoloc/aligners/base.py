@@ -43,6 +43,9 @@ class Correspondences:
       coordinates (NaN where undefined);
     - ``matchability`` (Hq, Wq) float32 in [0, 1], optional, on the same grid as ``warp``;
     - ``affine_prior`` (2, 3) float64, optional: query pixel → reference pixel affine;
+    - ``pair_confidence``: optional, in [0, 1]: the aligner's own evidence that the two images show the same
+      place. Dense aligners set it: their correspondences are mutually consistent even when wrong, so inlier
+      counts and ratios are no evidence for them; None for sparse aligners;
     - ``timing``: seconds per stage (``total`` at least, when produced by :meth:`Aligner.align`);
     - ``query_size`` / ``ref_size``: (width, height) of the images the points live in.
 
@@ -58,6 +61,7 @@ class Correspondences:
     matchability: np.ndarray | None = None
     affine_prior: np.ndarray | None = None
     timing: dict = dataclasses.field(default_factory=dict)
+    pair_confidence: float | None = None
 
     def __post_init__(self):
         q = _points(self.kpts_query, "kpts_query")

@@ -19,14 +19,16 @@ from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
-DEFAULT_WEIGHTS = {"loretta-s": DATA_DIR / "loretta-s.pt", "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
+# the shipped loretta-s runs on XFeat features; a loretta-l checkpoint (DINOv3) is looked for beside it
+DEFAULT_WEIGHTS = {"xfeat": DATA_DIR / "loretta-s.pt", "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
 SAMPLINGS = ("matchability", "uniform")
 
 
 @dataclasses.dataclass(frozen=True)
 class LorettaAlignerConfig(FrozenConfig):
     """``weights``: checkpoint path (default: geoloc/data/loretta-s.pt, or loretta-l.pt for the DINOv3 backbone);
-    ``backbone``: the backbone the checkpoint must use (None: whatever it holds); ``backbone_weights``: DINOv3
+    ``backbone``: the backbone the checkpoint must use (None: whatever it holds; ``compact`` has no default
+    checkpoint, so it needs ``weights``); ``backbone_weights``: DINOv3
     weights file for loretta-l checkpoints; ``input_size``: (width, height) or one side, multiples of 16;
     ``num_samples``: correspondences drawn; ``sampling``: ``matchability`` (probability ∝ matchability above
     ``min_matchability``) or ``uniform`` (ablation: uniform over valid pixels); ``seed``: sampling seed;
@@ -54,15 +56,18 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
             raise ConfigError(f"num_samples must be positive, got {self.num_samples}")
-        if self.backbone is not None and self.backbone not in DEFAULT_WEIGHTS:
-            raise ConfigError(f"unknown LoRetta backbone {self.backbone!r}",
-                              hint=f"one of: {', '.join(DEFAULT_WEIGHTS)}")
+        from geoloc.models.loretta.config import BACKBONES
+
+        if self.backbone is not None and self.backbone not in BACKBONES:
+            raise ConfigError(f"unknown LoRetta backbone {self.backbone!r}", hint=f"one of: {', '.join(BACKBONES)}")
+        if self.backbone is not None and self.backbone not in DEFAULT_WEIGHTS and not self.weights:
+            raise ConfigError(f"no default checkpoint for the {self.backbone} backbone", hint="pass weights=PATH")
 
     @property
     def weights_path(self) -> Path:
         if self.weights:
             return Path(self.weights).expanduser()
-        return DEFAULT_WEIGHTS[self.backbone or "loretta-s"]
+        return DEFAULT_WEIGHTS[self.backbone or "xfeat"]
 
 
 def _to_tensor(img: np.ndarray, size: tuple[int, int]):
@@ -112,6 +117,17 @@ class LorettaAligner(Aligner):
         path = cfg.weights_path
         if not path.is_file():
             return Availability(False, f"weights not found at {path}; train with `geoloc train` or pass weights=PATH")
+        from geoloc.aligners.learned import EXTRA_HINT, weights_path
+        from geoloc.errors import GeolocError
+        from geoloc.models.loretta.checkpoint import read_checkpoint
+
+        try:
+            backbone = read_checkpoint(path)["config"].get("backbone")
+        except GeolocError as exc:
+            return Availability(False, exc.message)
+        xfeat = weights_path("xfeat")
+        if backbone == "xfeat" and (xfeat is None or not xfeat.is_file()):
+            return Availability(False, f"this checkpoint runs on XFeat features: {EXTRA_HINT}")
         return Availability(True)
 
     def __init__(self, config=None, device: str = "cpu"):
@@ -139,7 +155,7 @@ class LorettaAligner(Aligner):
             torch.set_num_threads(self.config.threads)
         try:
             with torch.inference_mode():
-                out = self.model(q, r)
+                out = self.model.predict(q, r)
         finally:
             torch.set_num_threads(previous)
         warp_n = out["warp"][0].float().cpu().numpy()            # (h, w, 2) normalized reference coords
@@ -151,8 +167,13 @@ class LorettaAligner(Aligner):
         t3 = time.perf_counter()
         timing = {"prepare": t1 - t0, "model": t2 - t1, "sample": t3 - t2,
                   "affine_status": int(out["affine_status"][0])}
+        if "quarter_turns" in out:
+            timing["quarter_turns"] = int(out["quarter_turns"][0])
+        # evidence that the pair matches: the affine consensus where the model has one, else mean matchability
+        score = out["consensus"][0] if "consensus" in out else out["matchability"][0].mean()
         return Correspondences(kq, kr, conf, (wq, hq), (wr, hr), warp=dense_warp, matchability=dense_match,
-                               affine_prior=affine_to_pixels(A, (wq, hq), (wr, hr)), timing=timing)
+                               affine_prior=affine_to_pixels(A, (wq, hq), (wr, hr)), timing=timing,
+                               pair_confidence=float(score))
 
     def _sample(self, warp_n, match, qsize, rsize, qmask, rmask):
         """Draw up to ``num_samples`` model-grid pixels without replacement → points in each image's frame.

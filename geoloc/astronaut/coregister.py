@@ -189,6 +189,7 @@ class CoregResult:
     converged: bool = False
     aligner_s: float = 0.0
     note: str = ""
+    pair_confidence: float | None = None       # the aligner's own evidence at the last iteration (dense aligners)
     inlier_query: np.ndarray | None = None     # (N, 2) query pixels of the last iteration's inliers
     inlier_surround: np.ndarray | None = None  # (N, 2) the same in surround pixels
 
@@ -226,6 +227,7 @@ class _Matcher:
         self.reuse = reuse and isinstance(aligner, DetectorAligner)
         self.seconds = 0.0
         self._crop = None  # (crop array, its features): one extraction per crop, whatever the rotations tried
+        self.pair_confidence = None  # of the latest call
 
     def __call__(self, k: int, crop: np.ndarray, crop_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Matches (query pixels in the *unrotated* query, crop pixels), each (N, 2)."""
@@ -239,6 +241,7 @@ class _Matcher:
             q, qm = self.query.rotated(k)
             corr = self.aligner.align(q, crop, query_mask=qm, reference_mask=crop_mask)
         self.seconds += time.perf_counter() - t0
+        self.pair_confidence = corr.pair_confidence
         pq = corr.kpts_query.astype(np.float64)
         if k % 4 and len(pq):
             pq = project_points(np.linalg.inv(rotation_matrix(k, self.query.size)), pq)
@@ -268,8 +271,8 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
             pq, pc = matcher(k, crop, crop_mask)
             model = estimate_homography(pq, pc, method=cfg.method, threshold=cfg.threshold_px * side / n)
             if best is None or model.n_inliers > best[1].n_inliers:
-                best = (k, model, pq, pc)
-        k, model, pq, pc = best
+                best = (k, model, pq, pc, matcher.pair_confidence)
+        k, model, pq, pc, pair_conf = best
         if not model.ok or model.n_inliers < cfg.min_inliers:
             why = model.reason if not model.ok else f"too few inliers ({model.n_inliers} < {cfg.min_inliers})"
             result.inliers, result.matches = model.n_inliers, model.n_matches
@@ -285,7 +288,7 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         inl = model.inliers
         result = dataclasses.replace(
             result, status="matched", reason="", H=H, inliers=model.n_inliers, matches=model.n_matches,
-            inlier_ratio=model.inlier_ratio, rotation_k=k if it == 0 else result.rotation_k,
+            inlier_ratio=model.inlier_ratio, rotation_k=k if it == 0 else result.rotation_k, pair_confidence=pair_conf,
             iterations=result.iterations + [IterationRecord(model.n_inliers, model.n_matches, move)],
             inlier_query=pq[inl], inlier_surround=project_points(W, pc[inl]))
         if it == 0 and cfg.early_reject_below and model.n_inliers < cfg.early_reject_below:

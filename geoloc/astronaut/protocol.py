@@ -14,10 +14,12 @@ from geoloc.presets import load_preset
 @dataclasses.dataclass(frozen=True)
 class AcceptConfig(FrozenConfig):
     """``[acceptance]``: a candidate is accepted when its final inliers ≥ ``threshold_inliers``
-    (unless calibrated) and its inlier ratio ≥ ``min_inlier_ratio``."""
+    (unless calibrated), its inlier ratio ≥ ``min_inlier_ratio`` and, for aligners that report one (dense
+    aligners), its pair confidence ≥ ``min_pair_confidence``."""
 
     threshold_inliers: float = 30.0
     min_inlier_ratio: float = 0.0
+    min_pair_confidence: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,8 +39,16 @@ class QueryOutcome:
     best: BestMatch | None = None
 
 
-def _accepts(rec: dict, threshold: float, min_ratio: float) -> bool:
-    return rec["status"] == "matched" and rec["inliers"] >= threshold and rec["inlier_ratio"] >= min_ratio
+def _rejection(rec: dict, threshold: float, acceptance) -> str:
+    """Why a matched candidate is not accepted ("" when it is)."""
+    if rec["inliers"] < threshold:
+        return f"{rec['inliers']} inliers < threshold {threshold:g}"
+    if rec["inlier_ratio"] < acceptance.min_inlier_ratio:
+        return f"inlier ratio {rec['inlier_ratio']:.3f} < {acceptance.min_inlier_ratio:g}"
+    conf = rec.get("pair_confidence")
+    if conf is not None and conf < acceptance.min_pair_confidence:
+        return f"pair confidence {conf:.3f} < {acceptance.min_pair_confidence:g}"
+    return ""
 
 
 def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold: float) -> QueryOutcome:
@@ -89,6 +97,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold: float)
                    iterations=res.iterations_used, converged=res.converged, rotation_k=res.rotation_k,
                    inliers_per_iteration=[i.inliers for i in res.iterations], note=res.note,
                    aligner_s=round(res.aligner_s, 4),
+                   pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
                    nominal_contains_center=footprint_contains(nom, spec.center) if spec.center else None)
         fp = None
         if res.status == "matched":
@@ -100,17 +109,17 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold: float)
             rec.update(center=list(fp.center), area_km2=round(fp.area_km2, 3))
             if spec.center:
                 rec["correct"] = fp.contains(*spec.center, scale=scale)
-            if _accepts(rec, threshold, protocol.acceptance.min_inlier_ratio):
-                rec["status"] = "accepted"
+            why = _rejection(rec, threshold, protocol.acceptance)
+            if why:
+                rec.update(status="below_threshold", reason=why)
             else:
-                rec.update(status="below_threshold",
-                           reason=f"{rec['inliers']} inliers < threshold {threshold:g}"
-                           if rec["inliers"] < threshold else
-                           f"inlier ratio {rec['inlier_ratio']:.3f} < {protocol.acceptance.min_inlier_ratio:g}")
+                rec["status"] = "accepted"
         rec["seconds"] = round(time.perf_counter() - c0, 4)
         outcome.candidates.append(rec)
-        # Best = accepted first, then most inliers, then lower rank.
-        key = (rec["status"] == "accepted", res.inliers, -cand.rank)
+        # Best = accepted first, then the aligner's pair confidence (dense aligners; their inlier counts are
+        # all alike), then most inliers, then lower rank.
+        conf = res.pair_confidence if res.pair_confidence is not None else 0.0
+        key = (rec["status"] == "accepted", conf, res.inliers, -cand.rank)
         if best_key is None or key > best_key:
             best_key, best = key, BestMatch(cand.rank, surround, res, fp)
     outcome.best = best

@@ -24,6 +24,9 @@ class TrainConfig(FrozenConfig):
     for ``warmup_steps`` and then follows a cosine down to ``min_lr_ratio`` × peak.
     ``val_every`` steps (and at each stage's end) the model's own dense warp is scored on ``val_pairs`` pairs of
     the val split (AUC, as in the benchmark metrics); the best one by val AUC is kept as ``best.pt``.
+    ``lambda_cls``: weight of the coarse classification loss (the paper's 1e-4 by default). ``capture_px``
+    (stage 2): supervise registration only where the frozen affine lands within this many sensed pixels of the
+    truth (the refiners' capture range); elsewhere the matchability target is 0 (None: everywhere).
     """
 
     model_preset: str = "loretta-s"
@@ -37,6 +40,8 @@ class TrainConfig(FrozenConfig):
     lr_1: float = 1e-3
     lr_2: float = 1e-3
     weight_decay: float = 0.1
+    lambda_cls: float = 1e-4
+    capture_px: float | None = None
     betas: tuple = (0.9, 0.999)
     warmup_steps: int = 50
     min_lr_ratio: float = 0.05
@@ -58,8 +63,10 @@ class TrainConfig(FrozenConfig):
         for name in ("batch_1", "batch_2", "checkpoint_every", "val_every", "val_pairs", "log_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be ≥ 1, got {getattr(self, name)}")
-        if self.lr_1 <= 0 or self.lr_2 <= 0 or self.weight_decay < 0:
-            raise ConfigError("learning rates must be > 0 and weight_decay ≥ 0")
+        if self.capture_px is not None and self.capture_px <= 0:
+            raise ConfigError(f"capture_px must be > 0, got {self.capture_px}")
+        if self.lr_1 <= 0 or self.lr_2 <= 0 or self.weight_decay < 0 or self.lambda_cls < 0:
+            raise ConfigError("learning rates must be > 0, weight_decay and lambda_cls ≥ 0")
         if not 0 <= self.min_lr_ratio <= 1:
             raise ConfigError(f"min_lr_ratio must be in [0, 1], got {self.min_lr_ratio}")
 
@@ -74,10 +81,15 @@ class TrainConfig(FrozenConfig):
 
 
 PRESETS: dict[str, dict] = {
-    # 2 shared CPU cores, ~45-60 min for both stages (the run behind the shipped checkpoint; MODEL_CARD.md).
-    "loretta-s-cpu": {"model_preset": "loretta-s", "crop": 256, "steps_1": 1500, "steps_2": 100, "batch_1": 4,
-                      "batch_2": 2, "lr_1": 1e-3, "lr_2": 1e-3, "warmup_steps": 50, "checkpoint_every": 50,
-                      "val_every": 200, "val_pairs": 16, "threads": 2},
+    # 2 shared CPU cores, ~50 min for both stages (the run behind the shipped checkpoint; MODEL_CARD.md). Whole
+    # 512² pairs: in crops cut around corresponding points the same-position shortcut of the positional encoding
+    # pays, and P got worse on whole pairs. The classification weight is raised from the paper's 1e-4 (the
+    # summed CE was ~5 % of the stage-1 loss and P did not move). Stage 2 learns only within the refiners'
+    # capture range of the frozen affine (the 1/16 refiner sees ±5 tokens = ±80 px).
+    "loretta-s-cpu": {"model_preset": "loretta-s", "crop": None, "steps_1": 1200, "steps_2": 800, "batch_1": 2,
+                      "batch_2": 2, "lr_1": 3e-4, "lr_2": 5e-4, "lambda_cls": 3e-3, "capture_px": 48.0,
+                      "warmup_steps": 50,
+                      "checkpoint_every": 100, "val_every": 300, "val_pairs": 24, "threads": 2},
     # One 80 GB GPU, full 512² pairs, frozen DINOv3 ViT-L/16 (pass backbone_weights=PATH). Not run here.
     "loretta-l-gpu": {"model_preset": "loretta-l", "crop": None, "steps_1": 100_000, "steps_2": 100_000,
                       "batch_1": 8, "batch_2": 8, "lr_1": 1e-4, "lr_2": 2e-4, "warmup_steps": 1000,

@@ -31,6 +31,7 @@ from geoloc.evaluation.metrics import AUC_THRESHOLDS, PCK_THRESHOLDS, endpoint_e
 from geoloc.evaluation.metrics import auc as auc_of
 from geoloc.models.loretta import LorettaModel, preset
 from geoloc.models.loretta.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint
+from geoloc.models.loretta.quarter_turns import cancel_turns
 from geoloc.training.config import STAGE_NAMES, TrainConfig
 
 STATE_FORMAT = "geoloc.loretta.train-state"
@@ -97,6 +98,19 @@ def random_crop(sample: dict, size: int, rng: np.random.Generator, min_matchable
     return out
 
 
+@torch.no_grad()
+def within_capture(A: torch.Tensor, batch: dict, capture_px: float) -> torch.Tensor:
+    """(B, H, W) float: 1 where the affine A (B, 2, 3) puts the reference pixel within ``capture_px`` sensed
+    pixels of its true position W̄ (the residual a refiner can still undo), else 0."""
+    from geoloc.models.loretta.warp import apply_affine, pixel_centers
+
+    b, H, W, _ = batch["warp"].shape
+    Hs, Ws = batch["sensed"].shape[-2:]
+    pA = apply_affine(A.to(batch["warp"].dtype), pixel_centers(H, W, A.device, batch["warp"].dtype).expand(b, H, W, 2))
+    err = ((pA - torch.nan_to_num(batch["warp"], nan=1e6)) * pA.new_tensor([Ws / 2, Hs / 2])).norm(dim=-1)
+    return (err <= capture_px).to(batch["matchability"].dtype)
+
+
 def collate(samples: Sequence[dict]) -> dict:
     """Stack the tensor fields of a list of samples into a batch."""
     keys = ("ref", "sensed", "warp", "matchability", "affine")
@@ -106,14 +120,15 @@ def collate(samples: Sequence[dict]) -> dict:
 # ---------------------------------------------------------------------------------------------- validation
 @torch.no_grad()
 def evaluate_dense(model: LorettaModel, samples: Sequence[dict], device: str = "cpu") -> dict:
-    """Score the model's dense warp W_f on whole pairs: mean over pairs of AUC and PCK@1/2/3/5/10 (fractions),
-    EPE on M̄ = 1 in sensed pixels (as the benchmark's metrics, but without the RANSAC → TPS back-end)."""
+    """Score the model's dense warp W_f (:meth:`LorettaModel.predict`, so with the quarter-turn search where the
+    model has one) on whole pairs: mean over pairs of AUC and PCK@1/2/3/5/10 (fractions), EPE on M̄ = 1 in sensed
+    pixels (as the benchmark's metrics, but without the RANSAC → TPS back-end)."""
     was_training = model.training
     model.eval()
     aucs, pcks = [], []
     try:
         for s in samples:
-            out = model(s["ref"][None].to(device), s["sensed"][None].to(device))
+            out = model.predict(s["ref"][None].to(device), s["sensed"][None].to(device))
             hs, ws = s["sensed"].shape[-2:]
             pred = normalized_to_pixels(out["warp"][0].double().cpu().numpy(), ws, hs)
             gt = normalized_to_pixels(s["warp"].double().numpy(), ws, hs)
@@ -192,13 +207,18 @@ class Trainer:
         rng = np.random.default_rng([self.cfg.seed, stage, step])
         idx = rng.integers(len(self.train_set), size=self.cfg.batch(stage))
         samples = [self.train_set[int(i)] for i in idx]
+        if self.model.config.quarter_turns:  # the model learns the residual rotation; inference searches the turns
+            samples = [cancel_turns(s) for s in samples]
         if self.cfg.crop:
             samples = [random_crop(s, self.cfg.crop, rng, self.cfg.min_crop_matchable) for s in samples]
         return collate(samples)
 
     def batch_loss(self, batch: dict):
         out = self.model(batch["ref"], batch["sensed"], localization_only=self.stage == 1)
-        return self.model.loss(out, batch, self.stage_name)
+        if self.stage == 2 and self.cfg.capture_px:
+            batch = dict(batch, matchability=batch["matchability"] * within_capture(out["affine"], batch,
+                                                                                    self.cfg.capture_px))
+        return self.model.loss(out, batch, self.stage_name, self.cfg.lambda_cls)
 
     def train_step(self, batch: dict) -> dict:
         """One optimizer step on ``batch``; returns the loss parts (before the step) and the learning rate."""

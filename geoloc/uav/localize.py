@@ -28,6 +28,7 @@ class LocalizeConfig(FrozenConfig):
     min_inliers: int = 10  # fewer robust inliers than this: a fit among random matches, not a localization
     min_correspondences: int = 1000
     min_inlier_ratio: float = 0.8
+    min_pair_confidence: float = 0.0  # for aligners that report one (dense): their inlier counts prove nothing
     max_area_ratio: float = 9.0
     #: Rotate each frame north-up by its yaw before matching (for aligners that are not rotation
     #: invariant); needs yaw = heading of the image top, clockwise from north.
@@ -40,6 +41,8 @@ class LocalizeConfig(FrozenConfig):
             raise ValueError(f"crop_size must be ≥ 16, got {self.crop_size}")
         if not 0.0 <= self.min_inlier_ratio <= 1.0:
             raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
+        if not 0.0 <= self.min_pair_confidence <= 1.0:
+            raise ValueError(f"min_pair_confidence must be in [0, 1], got {self.min_pair_confidence}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +62,7 @@ class Localization:
     inliers: int = 0
     inlier_ratio: float = 0.0
     H_crop: np.ndarray | None = None
+    pair_confidence: float | None = None
     centre_px: tuple[float, float] | None = None
     footprint_px: np.ndarray | None = None
     centre_lonlat: tuple[float, float] | None = None
@@ -171,7 +175,8 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     bad = None if model.n_inliers >= cfg.min_inliers else f"only {model.n_inliers} inliers (< {cfg.min_inliers})"
     bad = bad or check_homography(model.matrix, qw, qh, reference_area=float(window[2] * window[3]),
                            max_area_ratio=cfg.max_area_ratio)
-    stats = dict(inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, H_crop=model.matrix)
+    stats = dict(inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, H_crop=model.matrix,
+                 pair_confidence=corr.pair_confidence)
     if bad:
         return Localization("failed", bad, timing={**timing, "verify": time.perf_counter() - t2}, **base, **stats)
     offset = np.array([window[0], window[1]], float)
@@ -181,10 +186,16 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     ring = [list(c) for c in fp.geometry.exterior.coords] if hasattr(fp.geometry, "exterior") else None
     x, y = pixel_to_crs(tile.raster.transform, centre[0], centre[1])
     clon, clat = to_wgs84(tile.raster.crs, x, y)
-    ok = model.n_matches >= cfg.min_correspondences and model.inlier_ratio >= cfg.min_inlier_ratio
-    reason = "" if ok else (f"{model.n_matches} correspondences (< {cfg.min_correspondences})"
-                            if model.n_matches < cfg.min_correspondences
-                            else f"inlier ratio {model.inlier_ratio:.2f} (< {cfg.min_inlier_ratio:g})")
+    conf = corr.pair_confidence
+    if model.n_matches < cfg.min_correspondences:
+        reason = f"{model.n_matches} correspondences (< {cfg.min_correspondences})"
+    elif model.inlier_ratio < cfg.min_inlier_ratio:
+        reason = f"inlier ratio {model.inlier_ratio:.2f} (< {cfg.min_inlier_ratio:g})"
+    elif conf is not None and conf < cfg.min_pair_confidence:
+        reason = f"pair confidence {conf:.3f} (< {cfg.min_pair_confidence:g})"
+    else:
+        reason = ""
+    ok = not reason
     return Localization("valid" if ok else "weak", reason, centre_px=(float(centre[0]), float(centre[1])),
                         footprint_px=corners, centre_lonlat=(float(clon), float(clat)), footprint_lonlat=ring,
                         timing={**timing, "verify": time.perf_counter() - t2}, **base, **stats)

@@ -114,7 +114,8 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
     except Exception as exc:  # an aligner crash on one frame must not end the run
         return done("error", f"{type(exc).__name__}: {exc}")
     rec.update(gps_px=list(loc.gps_px), crop=list(loc.crop), correspondences=loc.correspondences,
-               inliers=loc.inliers, inlier_ratio=loc.inlier_ratio, valid=loc.valid, timing=loc.timing)
+               inliers=loc.inliers, inlier_ratio=loc.inlier_ratio, pair_confidence=loc.pair_confidence,
+               valid=loc.valid, timing=loc.timing)
     if loc.H_crop is not None:
         rec["H_crop"] = [float(x) for x in loc.H_crop.ravel()]
     if loc.localized:

@@ -59,7 +59,7 @@ def test_align_contract_and_frames(weights):
     from geoloc.aligners.loretta import _to_tensor
 
     with torch.inference_mode():
-        out = al.model(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)))
+        out = al.model.predict(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)))
     wn = out["warp"][0].numpy()
     gx = np.rint((res.kpts_query[:, 0] + 0.5) * 64 / 120 - 0.5).astype(int)
     gy = np.rint((res.kpts_query[:, 1] + 0.5) * 64 / 90 - 0.5).astype(int)
@@ -98,7 +98,7 @@ def test_affine_to_pixels_identity_between_equal_frames():
 
 
 def test_backbone_mismatch_is_rejected(weights):
-    with pytest.raises(ConfigError, match="holds a loretta-s"):
+    with pytest.raises(ConfigError, match="holds a xfeat"):
         create_aligner("loretta", {"weights": weights, "backbone": "dinov3-vitl16"})
 
 
@@ -118,3 +118,41 @@ def test_sampling_follows_matchability(weights, sampling, threshold, expected_le
     assert np.allclose(kq, kr, atol=1e-4)                                  # identity warp, same frame sizes
     left = np.mean(kq[:, 0] < w / 2)
     assert abs(left - expected_left) < 0.04
+
+
+def test_availability_needs_the_xfeat_weights_for_an_xfeat_checkpoint(weights, monkeypatch):
+    from geoloc.aligners import learned
+
+    assert available("loretta", {"weights": weights})
+    monkeypatch.setattr(learned, "weights_path", lambda key: None)
+    status = available("loretta", {"weights": weights})
+    assert not status and "XFeat" in status.reason and "geoloc[learned]" in status.reason
+
+
+def test_shipped_checkpoint_recovers_a_real_pair(s2_pair, s2_path):
+    """The shipped loretta-s (trained by `geoloc train`) on a real Sentinel-2 pair it never saw: the query is the
+    700² reference crop turned 10° and scaled 0.8. The dense correspondences give the homography to a few
+    reference pixels (the model runs at 512², and its registration branch is untrained, so the warp is its affine
+    prior: 4.1 px measured at the worst corner), and an unrelated reference gets a much lower pair confidence."""
+    import cv2
+
+    from geoloc.aligners.loretta import DEFAULT_WEIGHTS
+    from geoloc.geometry.verify import estimate_homography, image_corners, project_points
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+    from geoloc.models.loretta.checkpoint import read_checkpoint
+
+    meta = read_checkpoint(DEFAULT_WEIGHTS["xfeat"])["meta"]
+    assert meta["stage"] in (1, 2) and meta["step"] > 0 and "val" in meta     # written by the trainer
+    al = create_aligner("loretta")
+    assert al.model.config.backbone == "xfeat" and al.model.config.quarter_turns
+    query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
+    ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
+    res = al.align(query, ref)
+    model = estimate_homography(res.kpts_query, res.kpts_ref, threshold=3.0)
+    assert model.ok
+    corners = image_corners(400, 400)
+    err = np.linalg.norm(project_points(model.matrix, corners) - project_points(s2_pair["H"], corners), axis=1)
+    assert err.max() < 6.0
+    elsewhere = prepare_image(GeoRaster.open(s2_path).crop(1200, 1200, 700, 700)).image
+    assert al.align(query, elsewhere).pair_confidence < 0.5 * res.pair_confidence

@@ -149,3 +149,35 @@ def test_projected_area_blow_up_is_rejected_as_degenerate(s2_rgb):
     ok = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s,
                     cfg.replace(max_area_ratio=16.0))
     assert ok.status == "matched"
+
+
+def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
+    import dataclasses
+
+    from geoloc.aligners.base import Aligner
+    from geoloc.astronaut.protocol import AcceptConfig
+    from geoloc.astronaut.verify import _rejection
+
+    class DenseLike(Aligner):
+        name, kind = "dense-like", "dense"
+
+        def __init__(self):
+            super().__init__(None)
+            self.sift, self.calls = SiftAligner({"max_keypoints": 1024}), 0
+
+        def _align(self, query, reference, query_mask, reference_mask):
+            self.calls += 1
+            return dataclasses.replace(self.sift.align(query, reference, query_mask=query_mask,
+                                                       reference_mask=reference_mask),
+                                       pair_confidence=0.1 * self.calls)
+
+    s = _surround(s2_rgb)
+    q_img, _ = _make_query(s, 10.0)
+    res = coregister(DenseLike(), prepare_query(q_img, None, 512), s, CoregConfig(image_size=512, iterations=2,
+                                                                                     early_stop=False))
+    assert res.status == "matched" and res.pair_confidence == pytest.approx(0.2)   # the last iteration's
+    rec = {"inliers": 100, "inlier_ratio": 0.9, "pair_confidence": 0.2}
+    assert _rejection(rec, 30, AcceptConfig(min_pair_confidence=0.1)) == ""
+    assert _rejection(rec, 30, AcceptConfig(min_pair_confidence=0.3)) == "pair confidence 0.200 < 0.3"
+    assert _rejection(dict(rec, pair_confidence=None), 30, AcceptConfig(min_pair_confidence=0.3)) == ""
+    assert _rejection(dict(rec, inliers=10), 30, AcceptConfig()) == "10 inliers < threshold 30"

@@ -52,7 +52,7 @@ def test_train_cli_runs_both_stages_and_resumes(tiny_data, tmp_path):
     summary = json.loads(res.stdout)
     assert set(summary["stages"]) == {"1", "2"} and summary["stages"]["1"]["steps"] == 2
     model = load_checkpoint(out / "best.pt")
-    assert model.config.backbone == "loretta-s"
+    assert model.config.backbone == "xfeat" and model.config.quarter_turns   # the loretta-s preset
     cfg = json.loads((out / "train_config.json").read_text())
     assert cfg["steps_1"] == cfg["steps_2"] == 2 and cfg["crop"] == 64 and cfg["weight_decay"] == 0.1
     # resuming a finished run trains nothing more and keeps the result

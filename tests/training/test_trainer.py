@@ -146,3 +146,43 @@ def test_resume_without_state_is_a_clear_error(tmp_path):
     data = [_pair(128, 0)]
     with pytest.raises(InputError, match="nothing to resume"):
         Trainer(_cfg(), data, data, tmp_path).run((1,), resume=True)
+
+
+def test_batches_cancel_quarter_turns_for_models_trained_that_way(tmp_path):
+    """loretta-s learns the residual rotation only: its batches come with the sensed image turned so that
+    |rotation| ≤ 45°, targets re-expressed; a scratch model sees the pairs as they are."""
+    from geoloc.models.loretta.quarter_turns import cancelling_turns, turn_image
+
+    data = [_pair(128, 0, angle=2.2), _pair(128, 1, angle=-1.7)]            # 126° and −97°
+    turned = Trainer(_cfg(batch_1=2), data, data, tmp_path / "s").batch_for(1, 0)
+    plain = Trainer(_cfg(batch_1=2, model_preset="loretta-s-scratch"), data, data, tmp_path / "c").batch_for(1, 0)
+    for i in range(2):
+        assert cancelling_turns(turned["affine"][i]) == 0
+        k = cancelling_turns(plain["affine"][i])
+        assert k in (1, 3)
+        assert torch.equal(turned["sensed"][i], turn_image(plain["sensed"][i], k))
+        back = F.grid_sample(turned["sensed"][i][None], turned["warp"][i][None], align_corners=False)[0]
+        inner = turned["matchability"][i] > 0.5
+        assert (back - turned["ref"][i]).abs()[:, inner].mean() < 0.02
+
+
+def test_stage_2_supervises_only_within_the_capture_range(tmp_path):
+    """With capture_px, pixels the frozen affine misses by more than the refiners can undo are not regressed and
+    become unmatchable targets."""
+    from geoloc.training.trainer import collate, within_capture
+
+    data = [_pair(128, 0)]
+    batch = collate(data)
+    A_true = batch["affine"]
+    shifted = A_true.clone()
+    shifted[:, 0, 2] += 20 / 64                                    # 20 sensed pixels off (128 px image)
+    assert within_capture(A_true, batch, 1.0)[batch["matchability"] > 0].all()
+    assert not within_capture(shifted, batch, 15.0).any() and within_capture(shifted, batch, 25.0).all()
+    tr = Trainer(_cfg(capture_px=0.5), data, data, tmp_path)
+    tr.stage = 2
+    tr.optimizer = tr._make_optimizer()
+    seen = {}
+    original = tr.model.loss
+    tr.model.loss = lambda out, b, *a: seen.setdefault("m", b["matchability"]) is not None and original(out, b, *a)
+    tr.batch_loss(batch)
+    assert seen["m"].sum() < batch["matchability"].sum()           # an untrained affine is far off: fewer targets

@@ -157,3 +157,38 @@ def _aligner(settings):
     from geoloc.aligners import create_aligner
 
     return create_aligner(settings.aligner, settings.aligner_config, device="cpu")
+
+
+class _DenseLike:
+    """The real aligner's correspondences with a dense aligner's own pair confidence attached."""
+
+    kind = "dense"
+
+    def __init__(self, inner, confidence):
+        self.inner, self.confidence, self.name = inner, confidence, inner.name
+
+    def align(self, *a, **k):
+        import dataclasses
+
+        return dataclasses.replace(self.inner.align(*a, **k), pair_confidence=self.confidence)
+
+
+def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
+    """Inlier counts prove nothing for dense aligners: their own pair confidence gates a valid result."""
+    from geoloc.uav.localize import localize_frame, read_frame
+    from geoloc.uav.region import load_region
+
+    root, cfg = flight
+    region = load_region(root, cfg.region)
+    f = region.frames[0]
+    tile = region.tiles.select(f.id, f.lon, f.lat)
+    image = read_frame(f.path)
+    lenient = fast.localize.replace(min_correspondences=10, min_inlier_ratio=0.0, min_pair_confidence=0.2)
+    inner = _aligner(fast)
+    sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), lenient)
+    assert sure.status == "valid" and sure.pair_confidence == 0.5
+    unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), lenient)
+    assert unsure.status == "weak" and unsure.reason == "pair confidence 0.050 (< 0.2)"
+    assert unsure.centre_lonlat == sure.centre_lonlat                   # the same homography, only the verdict differs
+    sparse = localize_frame(image, tile, f.lon, f.lat, inner, lenient)  # no pair confidence: the rule does not apply
+    assert sparse.status == "valid" and sparse.pair_confidence is None

@@ -1,4 +1,5 @@
-"""Affine locator: matchability-weighted least squares A* = argmin Σ_{m_i > τ} m_i ‖q_i − A p̃_i‖² in closed form."""
+"""Affine locator: matchability-weighted least squares A* = argmin Σ_{m_i > τ} m_i ‖q_i − A p̃_i‖² in closed form,
+optionally made robust to wrong coarse matches by a consensus step (:func:`locate_affine_robust`)."""
 
 from __future__ import annotations
 
@@ -46,3 +47,46 @@ def locate_affine(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, tau: float 
         A = torch.where(good[:, None, None], A_t, A)
         status = torch.where(good, torch.full_like(status, code), status)
     return A, status
+
+
+@torch.no_grad()
+def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, hypotheses: int = 128,
+                      iterations: int = 3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outlier-robust weights for the affine locator (no gradient): (w (B, N) in [0, 1], score (B,)).
+
+    ``hypotheses`` affines from random minimal triples of tokens (drawn ∝ m with a generator seeded by ``seed``,
+    so the result is deterministic and leaves the global RNG alone) are scored by the matchability mass
+    within ``inlier`` (normalized units) of their prediction; the best one is polished by ``iterations`` rounds
+    of weighted least squares over its inliers. w_i = Cauchy weight 1 / (1 + (r_i / inlier)²) of the final
+    residual; score = Σ m_i·[r_i < inlier] / N, the matchability-weighted inlier fraction (how much of the
+    reference agrees with one affine: high for the right pair orientation, low for a wrong one).
+    """
+    b, n, _ = p.shape
+    X = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)                     # (B, N, 3)
+    probs = m.clamp_min(1e-6)
+    generator = torch.Generator(device=p.device).manual_seed(seed)
+    idx = torch.multinomial(probs.repeat_interleave(hypotheses, 0), 3, generator=generator).view(b, hypotheses, 3)
+    Xs = torch.gather(X[:, None].expand(b, hypotheses, n, 3), 2, idx[..., None].expand(-1, -1, -1, 3))
+    qs = torch.gather(q[:, None].expand(b, hypotheses, n, 2), 2, idx[..., None].expand(-1, -1, -1, 2))
+    det = torch.linalg.det(Xs)
+    ok = det.abs() > 1e-6
+    eye = torch.eye(3, device=p.device, dtype=p.dtype)
+    sol = torch.linalg.solve(torch.where(ok[..., None, None], Xs, eye), torch.where(ok[..., None, None], qs, 0 * qs))
+    res = (X[:, None] @ sol - q[:, None]).norm(dim=-1)                           # (B, K, N)
+    score = ((res < inlier) * m[:, None]).sum(-1) * ok
+    best = score.argmax(dim=1)
+    r = res[torch.arange(b), best]
+    for _ in range(iterations):
+        A, good = weighted_affine_lsq(p, q, m * (r < inlier))
+        r_new = (X @ A.transpose(1, 2) - q).norm(dim=-1)
+        r = torch.where(good[:, None], r_new, r)
+    return 1.0 / (1.0 + (r / inlier) ** 2), ((r < inlier) * m).sum(-1) / n
+
+
+def locate_affine_robust(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, tau: float = 0.3,
+                         tau_fallback: float = 0.05, min_points: int = 8):
+    """:func:`locate_affine` with the matchability multiplied by :func:`consensus_weights` (so wrong coarse
+    matches no longer pull the fit). Returns (A (B, 2, 3), status (B,), consensus score (B,))."""
+    w, score = consensus_weights(p.detach(), q.detach(), m.detach(), inlier)
+    A, status = locate_affine(p, q, m * w, tau, tau_fallback, min_points)
+    return A, status, score

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -13,9 +14,13 @@ class GlobalCorrelation(nn.Module):
 
     logit_ij = s·⟨a_i, b_j⟩/√d_corr with learned projections a, b and learned scale s; the no-match logit is
     s·⟨a_i, z⟩/√d_corr + β with a learnable vector z and bias β. Softmax over each row gives P.
+
+    With ``descriptor_prior`` the match logits also get s_p·cos(f_i, g_j) of the backbone descriptors (learned
+    s_p, initially 20) and the sensed projection starts at zero, so training starts from the pretrained
+    descriptors' own similarity instead of a random one and learns the transformer's correction on top.
     """
 
-    def __init__(self, d_model: int, d_corr: int):
+    def __init__(self, d_model: int, d_corr: int, descriptor_prior: bool = False):
         super().__init__()
         self.proj_ref = nn.Linear(d_model, d_corr)
         self.proj_sen = nn.Linear(d_model, d_corr)
@@ -23,11 +28,20 @@ class GlobalCorrelation(nn.Module):
         self.no_match_bias = nn.Parameter(torch.zeros(()))
         self.log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
         self.d_corr = d_corr
+        self.descriptor_prior = descriptor_prior
+        if descriptor_prior:
+            nn.init.zeros_(self.proj_sen.weight)
+            nn.init.zeros_(self.proj_sen.bias)
+            self.log_prior_scale = nn.Parameter(torch.tensor(math.log(20.0)))
 
-    def forward(self, t_ref: torch.Tensor, t_sen: torch.Tensor) -> torch.Tensor:
+    def forward(self, t_ref: torch.Tensor, t_sen: torch.Tensor, f_ref: torch.Tensor | None = None,
+                f_sen: torch.Tensor | None = None) -> torch.Tensor:
+        """``f_ref``/``f_sen`` (B, N, C): the backbone descriptors, required with ``descriptor_prior``."""
         a = self.proj_ref(t_ref)
         b = self.proj_sen(t_sen)
         scale = self.log_scale.exp() / math.sqrt(self.d_corr)
-        sim = a @ b.transpose(1, 2)
-        nm = (a @ self.no_match)[..., None] + self.no_match_bias / scale
-        return torch.cat([sim, nm], dim=-1) * scale
+        sim = a @ b.transpose(1, 2) * scale
+        if self.descriptor_prior:
+            sim = sim + self.log_prior_scale.exp() * (F.normalize(f_ref, dim=-1) @ F.normalize(f_sen, dim=-1).transpose(1, 2))
+        nm = (a @ self.no_match)[..., None] * scale + self.no_match_bias
+        return torch.cat([sim, nm], dim=-1)

@@ -36,11 +36,15 @@ def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
 
 
 class WarpHead(nn.Module):
-    """E (B, N, d_pos) → W_c (B, N, 2) normalized sensed coordinates."""
+    """E (B, N, d_pos) → W_c (B, N, 2) normalized sensed coordinates (``residual``: an offset, zero at start,
+    to be added to :func:`local_softargmax`)."""
 
-    def __init__(self, d_pos: int, hidden: int):
+    def __init__(self, d_pos: int, hidden: int, residual: bool = False):
         super().__init__()
         self.mlp = _mlp(d_pos, hidden, 2)
+        if residual:
+            nn.init.zeros_(self.mlp[-1].weight)
+            nn.init.zeros_(self.mlp[-1].bias)
 
     def forward(self, E: torch.Tensor) -> torch.Tensor:
         return self.mlp(E)
@@ -55,3 +59,17 @@ class MatchabilityHead(nn.Module):
 
     def forward(self, E: torch.Tensor) -> torch.Tensor:
         return self.mlp(E)[..., 0]
+
+
+def local_softargmax(P: torch.Tensor, sensed_hw: tuple[int, int], radius: int = 1) -> torch.Tensor:
+    """P (B, N_r, N_s + 1) → (B, N_r, 2) normalized sensed positions: the P-weighted mean of the sensed token
+    centres within ``radius`` tokens (Chebyshev) of each row's most probable sensed token (no-match excluded).
+    Unlike the full expectation it is not pulled to the image centre by a multi-modal P."""
+    hs, ws = sensed_hw
+    Pm = P[..., :-1]
+    top = Pm.argmax(dim=-1, keepdim=True)                                        # (B, N_r, 1)
+    j = torch.arange(hs * ws, device=P.device)
+    near = ((j // ws - top // ws).abs() <= radius) & ((j % ws - top % ws).abs() <= radius)
+    w = Pm * near
+    centres = pixel_centers(hs, ws, P.device, P.dtype).reshape(hs * ws, 2)
+    return (w @ centres) / w.sum(-1, keepdim=True).clamp_min(1e-12)

@@ -55,8 +55,10 @@ def affine_loss(A: torch.Tensor, A_gt: torch.Tensor):
     return ((A - A_gt) ** 2).sum(dim=(1, 2)).mean() / 6
 
 
-def loretta_loss(out: dict, targets: dict, stage: str = "joint") -> tuple[torch.Tensor, dict]:
-    """Total loss for a training stage and every part (detached floats).
+def loretta_loss(out: dict, targets: dict, stage: str = "joint", lambda_cls: float = LAMBDA_CLS
+                 ) -> tuple[torch.Tensor, dict]:
+    """Total loss for a training stage and every part (detached floats); ``lambda_cls`` overrides the paper's
+    classification weight.
 
     joint: Σ_ℓ α_ℓ (reg_ℓ + λ_mat mat_ℓ) + λ_cls cls + λ_aff aff;
     localization: α_16 (reg_c + λ_mat mat_c) + λ_cls cls + λ_aff aff (the coarse heads W_c, M_c at 1/16);
@@ -83,7 +85,7 @@ def loretta_loss(out: dict, targets: dict, stage: str = "joint") -> tuple[torch.
             ws_, soft, omega = t[s]
             parts[f"reg_{s}"] = cauchy_regression(out["scales"][s]["warp"], ws_, omega)
             parts[f"mat_{s}"] = balanced_bce(out["scales"][s]["match"], soft, POOL_K[s])
-    loc = LAMBDA_CLS * parts["cls"] + LAMBDA_AFF * parts["aff"]
+    loc = lambda_cls * parts["cls"] + LAMBDA_AFF * parts["aff"]
     if stage == "localization":
         total = ALPHA[16] * (parts["reg_c"] + LAMBDA_MAT * parts["mat_c"]) + loc
     else:

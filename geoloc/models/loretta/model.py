@@ -7,12 +7,13 @@ import torch
 from torch import nn
 
 from geoloc.errors import InputError
-from geoloc.models.loretta.affine import locate_affine
+from geoloc.models.loretta.affine import locate_affine, locate_affine_robust
 from geoloc.models.loretta.backbones import build_backbone
 from geoloc.models.loretta.config import LorettaConfig
 from geoloc.models.loretta.correlation import GlobalCorrelation
-from geoloc.models.loretta.heads import MatchabilityHead, MatchEmbedding, WarpHead
-from geoloc.models.loretta.losses import STAGES, loretta_loss
+from geoloc.models.loretta.heads import MatchabilityHead, MatchEmbedding, WarpHead, local_softargmax
+from geoloc.models.loretta.losses import LAMBDA_CLS, STAGES, loretta_loss
+from geoloc.models.loretta.quarter_turns import confidence, turn_affine, turn_image, turn_points
 from geoloc.models.loretta.refiner import Refiner
 from geoloc.models.loretta.transformer import MultiViewTransformer
 from geoloc.models.loretta.vgg import VGG19Pyramid
@@ -41,9 +42,9 @@ class LorettaModel(nn.Module):
         self.transformer = MultiViewTransformer(self.backbone.out_channels, cfg.d_model, cfg.n_heads,
                                                 cfg.n_context_layers, cfg.n_global_layers, cfg.mlp_ratio,
                                                 cfg.pos_frequencies)
-        self.correlation = GlobalCorrelation(cfg.d_model, cfg.d_corr)
+        self.correlation = GlobalCorrelation(cfg.d_model, cfg.d_corr, cfg.descriptor_prior)
         self.match_embedding = MatchEmbedding(cfg.d_pos, cfg.pos_frequencies)
-        self.warp_head = WarpHead(cfg.d_pos, cfg.head_hidden)
+        self.warp_head = WarpHead(cfg.d_pos, cfg.head_hidden, residual=cfg.coarse_softargmax)
         self.match_head = MatchabilityHead(cfg.d_pos, cfg.head_hidden)
         self.vgg = VGG19Pyramid(cfg.vgg_width, REFINE_SCALES, cfg.normalization)
         self.refiners = nn.ModuleList(
@@ -113,19 +114,67 @@ class LorettaModel(nn.Module):
         hr, wr = f_r.shape[-2:]
         hs, ws = f_s.shape[-2:]
         t_r, t_s = self.transformer(f_r, f_s)
-        logits = self.correlation(t_r, t_s)
+        if cfg.descriptor_prior:
+            logits = self.correlation(t_r, t_s, f_r.flatten(2).transpose(1, 2), f_s.flatten(2).transpose(1, 2))
+        else:
+            logits = self.correlation(t_r, t_s)
         P = logits.softmax(dim=-1)
         E = self.match_embedding(P, (hs, ws))
-        warp_c = self.warp_head(E).view(b, hr, wr, 2)
+        warp_c = self.warp_head(E)
+        if cfg.coarse_softargmax:
+            warp_c = warp_c + local_softargmax(P, (hs, ws))
+        warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
         p = pixel_centers(hr, wr, ref.device, ref.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
-        A, status = locate_affine(p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1), cfg.tau_affine,
-                                  cfg.tau_affine_fallback, cfg.min_affine_points)
-        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c, "affine": A,
-               "affine_status": status, "sensed_tokens_hw": (hs, ws)}
+        args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
+        limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
+        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c,
+               "sensed_tokens_hw": (hs, ws)}
+        if cfg.robust_affine:  # inliers within 1.5 reference-token widths: the same bar at every search scale
+            out["affine"], out["affine_status"], out["consensus"] = locate_affine_robust(
+                *args, 3.0 / max(hr, wr), *limits)
+        else:
+            out["affine"], out["affine_status"] = locate_affine(*args, *limits)
         if localization_only:
             return out
-        out.update(self._register(ref, sensed, A, match_c))
+        out.update(self._register(ref, sensed, out["affine"], match_c))
+        return out
+
+    @torch.no_grad()
+    def predict(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False) -> dict:
+        """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
+        ``quarter_turns``.
+
+        The localization branch runs on the four quarter turns of ``sensed``, each at every ``search_scales``
+        factor (normalized coordinates do not depend on the resolution, so a downsampled sensed image yields an
+        affine for the original one); per pair the hypothesis with the highest
+        :func:`~geoloc.models.loretta.quarter_turns.confidence` is kept and registered against the full-resolution
+        turned image, and ``warp``, ``warp_coarse``, every scale's ``warp`` and ``affine`` are mapped back to the
+        unturned sensed frame. Extra outputs: ``quarter_turns`` (B,) long, ``search_scale`` (B,),
+        ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order. ``logits``/``P`` stay on the kept
+        hypothesis' token grid.
+        """
+        if not self.config.quarter_turns:
+            return self.forward(ref, sensed, localization_only)
+        scales = self.config.search_scales
+        runs = [self.forward(ref, _rescale(turn_image(sensed, k), f), localization_only=True)
+                for f in scales for k in range(4)]
+        conf = torch.stack([confidence(r) for r in runs], dim=1)
+        best = conf.argmax(dim=1)
+        items = []
+        for i, h in enumerate(best.tolist()):
+            k = h % 4
+            o = {key: (v[i:i + 1] if torch.is_tensor(v) else v) for key, v in runs[h].items()}
+            if not localization_only:
+                o.update(self._register(ref[i:i + 1], turn_image(sensed[i:i + 1], k), o["affine"], o["match_coarse"]))
+            items.append(_unturn(o, k))
+        out = {key: (torch.cat([it[key] for it in items]) if torch.is_tensor(items[0][key]) else items[0][key])
+               for key in items[0] if key != "scales"}
+        if not localization_only:
+            out["scales"] = {s: {key: torch.cat([it["scales"][s][key] for it in items]) for key in items[0]["scales"][s]}
+                             for s in items[0]["scales"]}
+        out.update(quarter_turns=best % 4, search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
+                   turn_confidence=conf)
         return out
 
     def _register(self, ref, sensed, A, match_c) -> dict:
@@ -163,6 +212,26 @@ class LorettaModel(nn.Module):
         return {"warp": pA + d, "match": mm, "delta": delta.permute(0, 2, 3, 1), "match_aligned": m[:, 0]}
 
     # ---------------------------------------------------------------- loss
-    def loss(self, outputs: dict, targets: dict, stage: str | None = None) -> tuple[torch.Tensor, dict]:
+    def loss(self, outputs: dict, targets: dict, stage: str | None = None, lambda_cls: float = LAMBDA_CLS
+             ) -> tuple[torch.Tensor, dict]:
         """(total, parts) for ``stage`` (default: the current :meth:`set_stage`)."""
-        return loretta_loss(outputs, targets, stage or self.stage)
+        return loretta_loss(outputs, targets, stage or self.stage, lambda_cls)
+
+
+def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:
+    """``img`` resized by ``factor`` (antialiased), sides rounded to multiples of 16 (at least 32)."""
+    if factor == 1:
+        return img
+    h, w = (max(32, round(n * factor / 16) * 16) for n in img.shape[-2:])
+    return torch.nn.functional.interpolate(img, (h, w), mode="bilinear", antialias=True, align_corners=False)
+
+
+def _unturn(out: dict, k: int) -> dict:
+    """Outputs computed against the sensed image turned by k quarter turns → the unturned sensed frame."""
+    if k % 4 == 0:
+        return out
+    out = dict(out, warp_coarse=turn_points(out["warp_coarse"], -k), affine=turn_affine(out["affine"], -k))
+    if "scales" in out:
+        out["scales"] = {s: dict(v, warp=turn_points(v["warp"], -k)) for s, v in out["scales"].items()}
+        out["warp"] = out["scales"][1]["warp"]
+    return out

@@ -82,3 +82,43 @@ def test_selection_threshold_excludes_points(tau):
     m[0, :10] = (tau + 0.3) / 2 if tau > 0.3 else 0.29               # just under the threshold
     est, status = locate_affine(p, q, m, tau=tau)
     assert status.item() == AFFINE_OK and torch.allclose(est, A, atol=1e-9)
+
+
+def test_robust_locator_ignores_wrong_matches_that_fool_the_weighted_fit():
+    """60 % gross outliers with the same matchability as the inliers: plain weighting fails, consensus does not."""
+    from geoloc.models.loretta.affine import consensus_weights, locate_affine_robust
+
+    g = torch.Generator().manual_seed(1)
+    A = torch.tensor([[[0.2, -0.9, 0.1], [0.95, 0.1, -0.05]]], dtype=torch.float64)
+    p = _grid_points()
+    q = apply_affine(A, p) + 0.003 * torch.randn(p.shape, generator=g, dtype=torch.float64)
+    outliers = torch.rand(p.shape[1], generator=g) < 0.6
+    q[0, outliers] = torch.rand((int(outliers.sum()), 2), generator=g, dtype=torch.float64) * 2 - 1
+    m = torch.full(p.shape[:2], 0.8, dtype=torch.float64)
+    plain, _ = locate_affine(p, q, m)
+    est, status, score = locate_affine_robust(p, q, m, inlier=0.05)
+    assert status.item() == AFFINE_OK and torch.allclose(est, A, atol=3e-3)
+    assert (plain - A).abs().max() > 0.1
+    w, s2 = consensus_weights(p, q, m, 0.05)
+    assert w[0, ~outliers].min() > 0.5 and w[0, outliers].median() < 0.05
+    assert abs(score.item() - 0.8 * (~outliers).double().mean().item()) < 0.05 and torch.equal(s2, score)
+    # deterministic: the hypotheses come from a seeded generator, not the global RNG
+    torch.manual_seed(123)
+    again = locate_affine_robust(p, q, m, inlier=0.05)
+    assert torch.equal(again[0], est)
+
+
+def test_local_softargmax_keeps_the_strongest_mode():
+    from geoloc.models.loretta.heads import local_softargmax
+
+    hs, ws = 4, 6
+    P = torch.zeros(1, 2, hs * ws + 1)
+    P[0, 0, 1 * ws + 2] = 1.0                                  # one sharp match
+    P[0, 1, 0] = 0.35                                          # two modes: corner token (0, 0) ...
+    P[0, 1, 3 * ws + 5] = 0.25                                 # ... and the opposite corner
+    P[0, 1, 1] = 0.15                                          # a neighbour of the strongest mode
+    P[0, 1, -1] = 0.25                                         # no-match mass is ignored
+    centres = pixel_centers(hs, ws).reshape(-1, 2)
+    out = local_softargmax(P, (hs, ws))
+    assert torch.allclose(out[0, 0], centres[1 * ws + 2])
+    assert torch.allclose(out[0, 1], (0.35 * centres[0] + 0.15 * centres[1]) / 0.5)

@@ -42,7 +42,7 @@ def _grads(module):
 
 def test_frozen_backbone_gets_no_gradient_the_rest_does():
     torch.manual_seed(0)
-    model = LorettaModel(preset("loretta-s", backbone="dinov3-tiny")).train()
+    model = LorettaModel(preset("loretta-s-scratch", backbone="dinov3-tiny")).train()
     assert model.config.backbone_frozen
     for refiner in model.refiners:  # zero-initialised output layers block the gradient until the first update
         torch.nn.init.normal_(refiner.out.weight, std=0.01)
@@ -64,7 +64,7 @@ def test_frozen_backbone_gets_no_gradient_the_rest_does():
 
 def test_stages_freeze_the_other_branch():
     torch.manual_seed(0)
-    model = LorettaModel(preset("loretta-s"))
+    model = LorettaModel(preset("loretta-s-scratch"))
     assert not model.config.backbone_frozen                 # the compact backbone trains
     model.set_stage("localization").train()
     loc_ids = {id(p) for m in model.localization_modules() for p in m.parameters()}

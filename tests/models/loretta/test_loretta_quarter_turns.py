@@ -1,0 +1,79 @@
+"""Quarter turns: coordinate maps against torch.rot90, training-sample cancellation, and the inference search."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from geoloc.models.loretta.quarter_turns import (cancel_turns, cancelling_turns, turn_affine, turn_image,
+                                                 turn_points)
+from geoloc.models.loretta.warp import pixel_centers, sample
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3, -1, 5])
+def test_turn_points_follows_rot90_on_a_non_square_image(k):
+    img = torch.zeros(1, 1, 6, 10)
+    img[0, 0, 2, 7] = 1.0
+    turned = turn_image(img, k)
+    (row, col), = torch.nonzero(turned[0, 0]).tolist()
+    h, w = turned.shape[-2:]
+    expected = [(2 * col + 1) / w - 1, (2 * row + 1) / h - 1]
+    got = turn_points(torch.tensor([(2 * 7 + 1) / 10 - 1, (2 * 2 + 1) / 6 - 1], dtype=torch.float64), k)
+    assert torch.allclose(got, torch.tensor(expected, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("deg, k", [(10, 0), (-30, 0), (80, 1), (100, 1), (179, 2), (-179, 2), (-95, 3)])
+def test_cancelling_turns_leaves_at_most_45_degrees(deg, k):
+    th = math.radians(deg)
+    shear = torch.tensor([[1.0, math.tan(0.3)], [0.0, 1.0]], dtype=torch.float64)
+    R = torch.tensor([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]], dtype=torch.float64)
+    A = torch.cat([0.7 * R @ shear, torch.tensor([[0.1], [-0.2]], dtype=torch.float64)], dim=1)
+    assert cancelling_turns(A) == k
+    L = turn_affine(A, k)[:, :2]
+    residual = math.degrees(math.atan2(float(L[1, 0] - L[0, 1]), float(L[0, 0] + L[1, 1])))
+    assert abs(residual) <= 45 + 1e-9
+
+
+def test_cancel_turns_keeps_the_targets_consistent():
+    """Sampling the turned sensed image at the turned warp gives what the original gave (and the affine too)."""
+    g = torch.Generator().manual_seed(0)
+    sen = torch.rand(1, 3, 40, 56, generator=g)
+    th = math.radians(120)
+    A = torch.tensor([[0.8 * math.cos(th), -0.8 * math.sin(th), 0.05], [0.8 * math.sin(th), 0.8 * math.cos(th), -0.1]])
+    grid = pixel_centers(24, 24).reshape(1, -1, 2)
+    warp = (grid @ A[:, :2].T + A[:, 2]).reshape(24, 24, 2)
+    s = {"sensed": sen[0], "warp": warp, "affine": A, "matchability": torch.ones(24, 24)}
+    c = cancel_turns(s)
+    k = cancelling_turns(A)
+    assert k == 1 and c["sensed"].shape == (3, 56, 40)
+    before = sample(sen, warp[None])
+    after = sample(c["sensed"][None], c["warp"][None])
+    assert torch.allclose(before, after, atol=1e-5)
+    assert torch.allclose((grid @ c["affine"][:, :2].T + c["affine"][:, 2]).reshape(24, 24, 2), c["warp"], atol=1e-6)
+    assert c["matchability"] is s["matchability"]
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_predict_finds_the_turn_and_maps_the_warp_back(s2_path, k):
+    """An untrained loretta-s (XFeat features, descriptor prior, robust affine) on a real S2 crop and its turned
+    copy: the search keeps the turn that undoes k and the returned warp is in the unturned sensed frame."""
+    pytest.importorskip("kornia")
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+    from geoloc.models.loretta import LorettaModel, preset
+
+    img = prepare_image(GeoRaster.open(s2_path).crop(700, 600, 256, 256)).image
+    ref = torch.from_numpy(np.repeat(img[None], 3, 0)).float()[None] / 255
+    sensed = turn_image(ref, k)
+    torch.manual_seed(0)
+    model = LorettaModel(preset("loretta-s")).eval()
+    out = model.predict(ref, sensed)
+    assert int(out["quarter_turns"][0]) == (-k) % 4
+    assert out["turn_confidence"].shape == (1, 4)
+    assert out["turn_confidence"][0].argmax() == (-k) % 4
+    truth = turn_points(pixel_centers(256, 256, dtype=torch.float64), k)      # ref pixel → sensed (normalized)
+    err_px = (out["warp"][0].double() - truth).norm(dim=-1) * 128
+    assert err_px.median() < 2.0
+    A_px_err = (turn_affine(out["affine"][0].double(), (-k) % 4) - torch.eye(2, 3, dtype=torch.float64)).abs().max()
+    assert A_px_err < 0.02
