@@ -70,10 +70,29 @@ def test_predict_finds_the_turn_and_maps_the_warp_back(s2_path, k):
     model = LorettaModel(preset("loretta-s")).eval()
     out = model.predict(ref, sensed)
     assert int(out["quarter_turns"][0]) == (-k) % 4
-    assert out["turn_confidence"].shape == (1, 4)
-    assert out["turn_confidence"][0].argmax() == (-k) % 4
+    assert out["turn_confidence"].shape == (1, 8)                         # 2 search scales × 4 turns
+    assert out["turn_confidence"][0].argmax() == (-k) % 4 and float(out["search_scale"][0]) == 1.0
     truth = turn_points(pixel_centers(256, 256, dtype=torch.float64), k)      # ref pixel → sensed (normalized)
     err_px = (out["warp"][0].double() - truth).norm(dim=-1) * 128
     assert err_px.median() < 2.0
     A_px_err = (turn_affine(out["affine"][0].double(), (-k) % 4) - torch.eye(2, 3, dtype=torch.float64)).abs().max()
     assert A_px_err < 0.02
+
+
+def test_predict_searches_scale_for_a_magnified_sensed_image(s2_path):
+    """The sensed image shows the central half of the reference magnified 2×: the half-resolution hypothesis wins
+    and the affine is the magnification (normalized ref → sensed: x ↦ 2x)."""
+    pytest.importorskip("kornia")
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+    from geoloc.models.loretta import LorettaModel, preset
+
+    img = prepare_image(GeoRaster.open(s2_path).crop(700, 600, 512, 512)).image
+    ref = torch.from_numpy(np.repeat(img[None], 3, 0)).float()[None] / 255
+    sensed = torch.nn.functional.interpolate(ref[..., 128:384, 128:384], (512, 512), mode="bilinear",
+                                             align_corners=False)
+    torch.manual_seed(0)
+    out = LorettaModel(preset("loretta-s")).eval().predict(ref, sensed, localization_only=True)
+    assert float(out["search_scale"][0]) == 0.5 and int(out["quarter_turns"][0]) == 0
+    truth = torch.tensor([[2.0, 0.0, 0.0], [0.0, 2.0, 0.0]], dtype=torch.float64)
+    assert (out["affine"][0].double() - truth).abs().max() < 0.05

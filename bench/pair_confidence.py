@@ -1,0 +1,53 @@
+"""Calibration of the dense aligners' acceptance rule: loretta's pair confidence on true LEVIR-GM pairs and on
+mismatched ones (reference i against sensed i + offset of the same split).
+
+Usage: python bench/pair_confidence.py --data DIR [--split val] [--offset 7] [--weights PATH]
+→ one JSON line: sorted scores of both kinds and their quantiles (the presets' ``min_pair_confidence`` is the
+95th percentile of the mismatched ones on the val split).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--offset", type=int, default=7)
+    ap.add_argument("--weights", default=None, help="LoRetta checkpoint (default: the shipped loretta-s)")
+    args = ap.parse_args()
+
+    import torch
+
+    from geoloc.aligners.loretta import DEFAULT_WEIGHTS
+    from geoloc.levirgm.dataset import torch_dataset
+    from geoloc.models.loretta.checkpoint import load_checkpoint
+
+    model = load_checkpoint(args.weights or DEFAULT_WEIGHTS["xfeat"]).eval()
+    ds = torch_dataset(args.data, args.split)
+    n = len(ds)
+
+    def score(a, b) -> float:
+        with torch.no_grad():
+            out = model.predict(a["ref"][None], b["sensed"][None], localization_only=True)
+        return float(out["consensus"][0])
+
+    true, wrong = [], []
+    for i in range(n):
+        a = ds[i]
+        true.append(score(a, a))
+        wrong.append(score(a, ds[(i + args.offset) % n]))
+    q = lambda v, p: round(float(np.quantile(v, p)), 4)  # noqa: E731
+    print(json.dumps({"split": args.split, "pairs": n, "offset": args.offset,
+                      "true": {"median": q(true, 0.5), "p05": q(true, 0.05), "sorted": sorted(np.round(true, 3).tolist())},
+                      "mismatched": {"median": q(wrong, 0.5), "p95": q(wrong, 0.95), "max": q(wrong, 1.0),
+                                     "sorted": sorted(np.round(wrong, 3).tolist())}}))
+
+
+if __name__ == "__main__":
+    main()
