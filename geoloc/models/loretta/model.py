@@ -102,15 +102,26 @@ class LorettaModel(nn.Module):
                 return self.backbone(torch.cat([ref, sensed])).chunk(2)
             return self.backbone(ref), self.backbone(sensed)
 
-    def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False) -> dict:
+    @staticmethod
+    def _check_inputs(ref: torch.Tensor, sensed: torch.Tensor) -> None:
         for name, img in (("ref", ref), ("sensed", sensed)):
             if img.ndim != 4 or img.shape[1] != 3 or img.shape[2] % 16 or img.shape[3] % 16:
                 raise InputError(f"{name} must be (B, 3, H, W) with H, W multiples of 16, got {tuple(img.shape)}")
         if ref.shape[0] != sensed.shape[0]:
             raise InputError(f"batch sizes differ: {ref.shape[0]} vs {sensed.shape[0]}")
+
+    def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False) -> dict:
+        self._check_inputs(ref, sensed)
+        out = self._localize(*self._descriptors(ref, sensed))
+        if localization_only:
+            return out
+        out.update(self._register(ref, sensed, out["affine"], out["match_coarse"]))
+        return out
+
+    def _localize(self, f_r: torch.Tensor, f_s: torch.Tensor) -> dict:
+        """The localization branch from backbone descriptors (B, C, hr, wr) and (B, C, hs, ws)."""
         cfg = self.config
-        b = ref.shape[0]
-        f_r, f_s = self._descriptors(ref, sensed)
+        b = f_r.shape[0]
         hr, wr = f_r.shape[-2:]
         hs, ws = f_s.shape[-2:]
         t_r, t_s = self.transformer(f_r, f_s)
@@ -125,7 +136,7 @@ class LorettaModel(nn.Module):
             warp_c = warp_c + local_softargmax(P, (hs, ws))
         warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
-        p = pixel_centers(hr, wr, ref.device, ref.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
+        p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
         args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
         limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
         out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c,
@@ -135,9 +146,6 @@ class LorettaModel(nn.Module):
                 *args, 3.0 / max(hr, wr), *limits)
         else:
             out["affine"], out["affine_status"] = locate_affine(*args, *limits)
-        if localization_only:
-            return out
-        out.update(self._register(ref, sensed, out["affine"], match_c))
         return out
 
     @torch.no_grad()
@@ -156,8 +164,10 @@ class LorettaModel(nn.Module):
         """
         if not self.config.quarter_turns:
             return self.forward(ref, sensed, localization_only)
+        self._check_inputs(ref, sensed)
         scales = self.config.search_scales
-        runs = [self.forward(ref, _rescale(turn_image(sensed, k), f), localization_only=True)
+        f_r = self.backbone(ref)  # once for all hypotheses
+        runs = [self._localize(f_r, self.backbone(_rescale(turn_image(sensed, k), f)))
                 for f in scales for k in range(4)]
         conf = torch.stack([confidence(r) for r in runs], dim=1)
         best = conf.argmax(dim=1)
