@@ -36,7 +36,8 @@ def test_unavailable_without_weights(tmp_path):
     assert "geoloc train" in status.reason
     with pytest.raises(AlignerUnavailableError):
         create_aligner("loretta", {"weights": str(tmp_path / "none.pt")})
-    for bad in ({"input_size": 500}, {"threads": 0}, {"sampling": "kde"}, {"num_samples": 0}):
+    for bad in ({"input_size": 500}, {"threads": 0}, {"sampling": "kde"}, {"num_samples": 0},
+                {"backbone": "compact"}, {"backbone": "resnet"}):    # compact: no shipped checkpoint
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
 

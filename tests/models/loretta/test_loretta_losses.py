@@ -79,6 +79,8 @@ def test_stage_totals_combine_the_parts():
     expected_l = losses.ALPHA[16] * (parts_l["reg_c"] + losses.LAMBDA_MAT * parts_l["mat_c"]) \
         + losses.LAMBDA_CLS * parts_l["cls"] + losses.LAMBDA_AFF * parts_l["aff"]
     assert total_l.item() == pytest.approx(expected_l, rel=1e-6)
+    raised, _ = losses.loretta_loss(_fake_outputs(registration=False), targets, "localization", lambda_cls=3e-3)
+    assert raised.item() == pytest.approx(expected_l + (3e-3 - losses.LAMBDA_CLS) * parts_l["cls"], rel=1e-6)
     with pytest.raises(InputError):
         losses.loretta_loss(_fake_outputs(registration=False), targets, "registration")
     with pytest.raises(InputError):
