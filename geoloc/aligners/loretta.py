@@ -169,11 +169,11 @@ class LorettaAligner(Aligner):
                   "affine_status": int(out["affine_status"][0])}
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
-        # evidence that the pair matches: the affine consensus where the model has one, else mean matchability
-        score = out["consensus"][0] if "consensus" in out else out["matchability"][0].mean()
+        from geoloc.models.loretta.quarter_turns import confidence
+
         return Correspondences(kq, kr, conf, (wq, hq), (wr, hr), warp=dense_warp, matchability=dense_match,
                                affine_prior=affine_to_pixels(A, (wq, hq), (wr, hr)), timing=timing,
-                               pair_confidence=float(score))
+                               pair_confidence=float(confidence(out)[0]))
 
     def _sample(self, warp_n, match, qsize, rsize, qmask, rmask):
         """Draw up to ``num_samples`` model-grid pixels without replacement → points in each image's frame.

@@ -32,6 +32,7 @@ from geoloc.evaluation.metrics import auc as auc_of
 from geoloc.models.loretta import LorettaModel, preset
 from geoloc.models.loretta.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint
 from geoloc.models.loretta.quarter_turns import cancel_turns
+from geoloc.models.loretta.warp import apply_affine, pixel_centers
 from geoloc.training.config import STAGE_NAMES, TrainConfig
 
 STATE_FORMAT = "geoloc.loretta.train-state"
@@ -102,8 +103,6 @@ def random_crop(sample: dict, size: int, rng: np.random.Generator, min_matchable
 def within_capture(A: torch.Tensor, batch: dict, capture_px: float) -> torch.Tensor:
     """(B, H, W) float: 1 where the affine A (B, 2, 3) puts the reference pixel within ``capture_px`` sensed
     pixels of its true position W̄ (the residual a refiner can still undo), else 0."""
-    from geoloc.models.loretta.warp import apply_affine, pixel_centers
-
     b, H, W, _ = batch["warp"].shape
     Hs, Ws = batch["sensed"].shape[-2:]
     pA = apply_affine(A.to(batch["warp"].dtype), pixel_centers(H, W, A.device, batch["warp"].dtype).expand(b, H, W, 2))
