@@ -18,30 +18,10 @@ import numpy as np
 
 from geoloc.aligners.base import Aligner, Correspondences, DetectorAligner, Features
 from geoloc.errors import InputError
+from geoloc.geometry.rotation import rot90_matrix, rotate90
 from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
 
 ALL_ROTATIONS = (0, 1, 2, 3)
-
-
-def rotate90(image: np.ndarray, k: int) -> np.ndarray:
-    """``image`` (H, W) or (H, W, C) rotated by ``k`` quarter-turns counter-clockwise (contiguous copy)."""
-    return np.ascontiguousarray(np.rot90(np.asarray(image), k % 4, axes=(0, 1)))
-
-
-def rot90_matrix(k: int, size) -> np.ndarray:
-    """3×3 map from pixel-centre coordinates of a ``size`` = (width, height) image to those of ``rotate90(image, k)``.
-
-    One quarter-turn sends (x, y) to (y, W − 1 − x).
-    """
-    w, h = int(size[0]), int(size[1])
-    k %= 4
-    if k == 0:
-        return np.eye(3)
-    if k == 1:
-        return np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, w - 1.0], [0.0, 0.0, 1.0]])
-    if k == 2:
-        return np.array([[-1.0, 0.0, w - 1.0], [0.0, -1.0, h - 1.0], [0.0, 0.0, 1.0]])
-    return np.array([[0.0, -1.0, h - 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotate_points(pts, k: int, size) -> np.ndarray:

@@ -26,6 +26,8 @@ import numpy as np
 from geoloc.aligners.base import Aligner, DetectorAligner
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, InputError
+from geoloc.geometry.polygon import polygon_area
+from geoloc.geometry.rotation import rot90_matrix
 from geoloc.geometry.verify import check_homography, estimate_homography, image_corners, project_points
 from geoloc.imaging.stretch import prepare_image
 
@@ -60,19 +62,6 @@ class CoregConfig(FrozenConfig):
 
 
 # ------------------------------------------------------------------------------------------ rotations
-def rotation_matrix(k: int, size: tuple[int, int]) -> np.ndarray:
-    """3×3 map from pixel-centre coordinates of a ``size=(w, h)`` image to those of ``np.rot90(image, k)``."""
-    w, h = size
-    k %= 4
-    if k == 0:
-        return np.eye(3)
-    if k == 1:  # counter-clockwise: (x, y) → (y, w-1-x)
-        return np.array([[0.0, 1, 0], [-1, 0, w - 1], [0, 0, 1]])
-    if k == 2:
-        return np.array([[-1.0, 0, w - 1], [0, -1, h - 1], [0, 0, 1]])
-    return np.array([[0.0, -1, h - 1], [1, 0, 0], [0, 0, 1]])
-
-
 def hint_to_k(rotation_deg: int, sign: int) -> int:
     return (sign * int(round(rotation_deg / 90.0))) % 4
 
@@ -129,7 +118,7 @@ class Surround:
 
     @property
     def footprint_area_px(self) -> float:
-        return _quad_area(self.footprint_quad)
+        return polygon_area(self.footprint_quad)
 
 
 def load_surround(raster, footprint_bounds, image_size: int, max_factor: float = 2.0) -> Surround:
@@ -198,11 +187,6 @@ class CoregResult:
         return len(self.iterations)
 
 
-def _quad_area(quad: np.ndarray) -> float:
-    x, y = quad[:, 0], quad[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
 def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Warp the surround so that ``quad`` (4, 2) becomes a ``size²`` square.
 
@@ -244,7 +228,7 @@ class _Matcher:
         self.pair_confidence = corr.pair_confidence
         pq = corr.kpts_query.astype(np.float64)
         if k % 4 and len(pq):
-            pq = project_points(np.linalg.inv(rotation_matrix(k, self.query.size)), pq)
+            pq = project_points(np.linalg.inv(rot90_matrix(k, self.query.size)), pq)
         return pq, corr.kpts_ref.astype(np.float64)
 
 

@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 
 from geoloc.errors import InputError
+from geoloc.geometry.polygon import is_convex, signed_area
 
 MIN_MATCHES_H = 5  # EarthMatch: fewer than 5 matches give no homography
 MIN_MATCHES_A = 3
@@ -127,17 +128,6 @@ def estimate_affine(src, dst, method: str = "magsac", threshold: float = 3.0, co
     return GeometricModel(M, "affine", mask.ravel().astype(bool), errors)
 
 
-def _is_convex(quad: np.ndarray) -> bool:
-    d = np.roll(quad, -1, axis=0) - quad
-    cross = d[:, 0] * np.roll(d, -1, axis=0)[:, 1] - d[:, 1] * np.roll(d, -1, axis=0)[:, 0]
-    return bool((cross > 0).all() or (cross < 0).all())
-
-
-def _signed_area(quad: np.ndarray) -> float:
-    x, y = quad[:, 0], quad[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
-
 def check_homography(H: np.ndarray | None, width: float, height: float, *, reference_area: float | None = None,
                      max_area_ratio: float = 9.0, min_area_ratio: float = 1e-4,
                      max_condition: float = 1e10, allow_reflection: bool = False) -> str | None:
@@ -162,9 +152,9 @@ def check_homography(H: np.ndarray | None, width: float, height: float, *, refer
     w = np.hstack([image_corners(width, height), np.ones((4, 1))]) @ H[2]
     if not ((w > 0).all() or (w < 0).all()):
         return "projected quadrilateral folds through the horizon"
-    if not _is_convex(quad):
+    if not is_convex(quad):
         return "projected quadrilateral is not convex"
-    signed = _signed_area(quad)
+    signed = signed_area(quad)
     if signed < 0 and not allow_reflection:  # the corners run clockwise → orientation reversed
         return "homography mirrors the image"
     area = abs(signed)

@@ -14,6 +14,7 @@ import numpy as np
 
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError, RasterReadError
+from geoloc.imaging.warp import rotate_image
 from geoloc.geometry.verify import check_homography, estimate_homography, image_corners, project_points
 from geoloc.uav.tiles import Tile
 
@@ -97,19 +98,7 @@ def north_up(frame: np.ndarray, yaw_deg: float) -> tuple[np.ndarray, np.ndarray,
 
     Returns (image, valid mask (H', W') bool, R 3×3: frame keypoint pixels → rotated keypoint pixels).
     """
-    import cv2
-
-    h, w = frame.shape[:2]
-    M = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -float(yaw_deg), 1.0)
-    R = np.vstack([M, [0.0, 0.0, 1.0]])
-    quad = project_points(R, image_corners(w, h))
-    lo, hi = quad.min(0), quad.max(0)
-    size = np.ceil(hi - lo).astype(int)
-    R = np.array([[1.0, 0.0, -0.5 - lo[0]], [0.0, 1.0, -0.5 - lo[1]], [0.0, 0.0, 1.0]]) @ R
-    out = cv2.warpAffine(frame, R[:2], (int(size[0]), int(size[1])), flags=cv2.INTER_LINEAR, borderValue=0)
-    mask = cv2.warpAffine(np.ones((h, w), np.uint8), R[:2], (int(size[0]), int(size[1])),
-                          flags=cv2.INTER_NEAREST, borderValue=0) > 0
-    return out, mask, R
+    return rotate_image(frame, -float(yaw_deg))
 
 
 def _match(frame: np.ndarray, ref, aligner, cfg: "LocalizeConfig", yaw: float | None):

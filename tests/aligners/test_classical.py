@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from geoloc.aligners import available, create_aligner
-from geoloc.aligners.rotation import rotate90
+from geoloc.geometry.rotation import rotate90
 from geoloc.geometry import estimate_homography
 from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 

@@ -14,13 +14,12 @@ from geoloc.aligners.rotation import (
     align_best_rotation,
     extract_rotations,
     parse_rotations,
-    rot90_matrix,
-    rotate90,
     rotate_points,
     unrotate_points,
 )
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError
+from geoloc.geometry.rotation import rot90_matrix, rotate90
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
 

@@ -6,8 +6,7 @@ import pytest
 from affine import Affine
 
 from geoloc.aligners.classical import SiftAligner
-from geoloc.astronaut.coregister import (CoregConfig, coregister, load_surround, prepare_query, rotation_matrix,
-                                         warp_crop)
+from geoloc.astronaut.coregister import (CoregConfig, coregister, load_surround, prepare_query, warp_crop)
 from geoloc.georef.raster import GeoRaster
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.sampledata import sentinel2_band
@@ -51,17 +50,6 @@ def _make_query(surround, angle_deg, size=384, seed=0):
     q = cv2.warpPerspective(surround.image, H, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     q = np.clip(q.astype(np.float32) * [1.1, 0.95, 0.9] + 12, 0, 255).astype(np.uint8)  # colour shift + haze
     return q, quad
-
-
-def test_rotation_matrix_matches_numpy_rot90():
-    img = np.arange(5 * 7).reshape(5, 7)
-    for k in range(4):
-        R = rotation_matrix(k, (7, 5))
-        rot = np.rot90(img, k)
-        for y in range(5):
-            for x in range(7):
-                u, v = project_points(R, [[x, y]])[0]
-                assert rot[int(round(v)), int(round(u))] == img[y, x]
 
 
 def test_warp_crop_maps_quad_to_square(s2_rgb):
