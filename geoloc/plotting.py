@@ -86,7 +86,7 @@ def write_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 RGB image as PNG, atomically."""
     import cv2
 
-    from geoloc.georef.geojson import atomic_write_bytes
+    from geoloc.atomicio import atomic_write_bytes
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:

@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Iterator
 
-from geoloc.georef.geojson import _jsonable
+from geoloc.atomicio import jsonable
 
 
 class RunLog:
@@ -51,7 +51,7 @@ class RunLog:
         return {str(r[self.key]) for r in self.records() if self.key in r}
 
     def append(self, record: dict) -> None:
-        self._fh.write(json.dumps(_jsonable(record), ensure_ascii=False) + "\n")
+        self._fh.write(json.dumps(jsonable(record), ensure_ascii=False) + "\n")
         self._fh.flush()
         os.fsync(self._fh.fileno())
 

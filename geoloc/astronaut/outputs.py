@@ -16,7 +16,8 @@ import shapely
 from shapely.geometry import shape
 
 from geoloc.astronaut.evaluate import subset_table
-from geoloc.georef.geojson import _jsonable, atomic_write_text, feature, write_geojson
+from geoloc.atomicio import atomic_write_text, jsonable
+from geoloc.georef.geojson import feature, write_geojson
 
 FOOTPRINT_PROPS = ("query_id", "mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success",
                    "localizable", "tags", "center", "area_km2", "iou", "center_error_km")
@@ -47,7 +48,7 @@ def summarize(records: list[dict], candidates: list[dict], run: dict) -> dict:
     reasons = Counter(r["reason"] for r in records if r["status"] == "error")
     cand_reasons = Counter(c["reason"].split(":")[0] if c["status"] in ("error", "rejected") else c["status"]
                            for c in candidates)
-    return _jsonable({
+    return jsonable({
         **run,
         "queries": n,
         "query_status": dict(Counter(r["status"] for r in records)),

@@ -36,7 +36,7 @@ def bench_command(
     from geoloc.errors import UnknownNameError
     from geoloc.evaluation import report
     from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
-    from geoloc.georef.geojson import atomic_write_text
+    from geoloc.atomicio import atomic_write_text
     from geoloc.levirgm.dataset import LevirGMDataset
     from geoloc.levirgm.make import default_cache_dir, make_dataset
 

@@ -96,9 +96,9 @@ def handle_errors(fn: Callable) -> Callable:
 
 def print_json(obj) -> None:
     """Machine-readable output on stdout (numpy values and NaN made JSON-safe)."""
-    from geoloc.georef.geojson import _jsonable
+    from geoloc.atomicio import jsonable
 
-    sys.stdout.write(json.dumps(_jsonable(obj), indent=2, ensure_ascii=False) + "\n")
+    sys.stdout.write(json.dumps(jsonable(obj), indent=2, ensure_ascii=False) + "\n")
     sys.stdout.flush()
 
 

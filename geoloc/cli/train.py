@@ -50,7 +50,7 @@ def train_command(
 
     from geoloc.aligners.registry import resolve_device
     from geoloc.errors import InputError
-    from geoloc.georef.geojson import atomic_write_text
+    from geoloc.atomicio import atomic_write_text
     from geoloc.levirgm.dataset import torch_dataset
     from geoloc.training.config import train_preset
     from geoloc.training.trainer import Trainer

@@ -1,18 +1,17 @@
-"""GeoJSON (RFC 7946) writing: WGS84 [lon, lat], CCW exterior rings, bbox, fixed precision, atomic files."""
+"""GeoJSON (RFC 7946) writing: WGS84 [lon, lat], CCW exterior rings, bbox, fixed precision, written atomically."""
 
 from __future__ import annotations
 
 import json
-import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Iterable
 
-import numpy as np
 import shapely
 from shapely.geometry import mapping
 from shapely.geometry.polygon import orient
+
+from geoloc.atomicio import atomic_write_text, jsonable
 
 PRECISION = 7  # decimals: ~1 cm at the equator
 
@@ -33,21 +32,6 @@ def _oriented(geom):
     return geom
 
 
-def _jsonable(value: Any) -> Any:
-    """Properties: numpy scalars → Python, non-finite floats → None (JSON has no NaN)."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    elif hasattr(value, "item") and not isinstance(value, (list, dict, str)):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
-
-
 def feature(geometry, properties: dict | None = None, precision: int = PRECISION) -> dict:
     """One Feature from a shapely geometry in WGS84 (lon, lat)."""
     geom = _oriented(geometry)
@@ -56,7 +40,7 @@ def feature(geometry, properties: dict | None = None, precision: int = PRECISION
     parts = list(getattr(geom, "geoms", [geom]))
     boxes = [p.bounds for p in parts if not p.is_empty] or [geom.bounds]
     return {"type": "Feature", "bbox": _round(_union_bbox(boxes), precision), "geometry": g,
-            "properties": _jsonable(dict(properties or {}))}
+            "properties": jsonable(dict(properties or {}))}
 
 
 def footprint_feature(footprint, properties: dict | None = None, precision: int = PRECISION) -> dict:
@@ -97,37 +81,6 @@ def feature_collection(features: Iterable[dict], precision: int = PRECISION) -> 
     if boxes:
         fc["bbox"] = _round(_union_bbox(boxes), precision)
     return fc
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to a temporary file beside ``path``, fsync, then rename over it.
-
-    An OSError names ``path`` (not the temporary file), so the CLI's one-line message is useful.
-    """
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from exc
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        raise OSError(exc.errno, exc.strerror, str(path)) from exc
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` (UTF-8) atomically, as :func:`atomic_write_bytes`."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def write_geojson(path: str | os.PathLike, features: Iterable[dict], precision: int = PRECISION) -> Path:

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from fuzzing import FUZZ, clean_call, snapshot, written
 from geoloc.errors import GeolocError
-from geoloc.georef.geojson import _jsonable
+from geoloc.atomicio import jsonable
 from geoloc.uav import exif
 from geoloc.uav.localize import LocalizeConfig, read_frame
 from geoloc.uav.pipeline import process_frame
@@ -105,7 +105,7 @@ def _check_records(region, aligner) -> list[dict]:
         gps = rec.get("gps")
         if gps is not None and not (all(math.isfinite(v) for v in gps) and abs(gps[1]) <= 90 and abs(gps[0]) <= 180):
             assert rec["status"] not in ("valid", "weak", "failed"), rec  # a bad GPS value never reaches the aligner
-        json.dumps(_jsonable(rec), allow_nan=False)  # the record is valid JSON as the run log writes it
+        json.dumps(jsonable(rec), allow_nan=False)  # the record is valid JSON as the run log writes it
         recs.append(rec)
     return recs
 

@@ -135,9 +135,3 @@ def test_schema_rejects_malformed_collections(bad):
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.Draft202012Validator(SCHEMA).validate(bad)
 
-
-def test_atomic_write_replaces_existing(tmp_path):
-    p = tmp_path / "x.txt"
-    p.write_text("old")
-    gj.atomic_write_text(p, "new")
-    assert p.read_text() == "new"

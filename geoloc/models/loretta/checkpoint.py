@@ -35,7 +35,7 @@ def save_checkpoint(model: LorettaModel, path: str | os.PathLike, meta: dict | N
 
 def atomic_torch_save(obj, path) -> None:
     """``torch.save`` through a temporary file and an atomic rename: a crash never leaves a torn checkpoint."""
-    from geoloc.georef.geojson import atomic_write_bytes
+    from geoloc.atomicio import atomic_write_bytes
 
     buf = io.BytesIO()
     torch.save(obj, buf)
