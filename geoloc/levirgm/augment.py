@@ -14,6 +14,13 @@ Geometry (all pixel-centre coordinates; the pair is ``size``×``size``, c = (siz
 Validity: both sampling maps must stay inside the region block and the sources' valid mask (so no
 artificial black border exists); otherwise the draw is rejected and redrawn.
 
+Oblique view (``p_tilt``): the sensed image is then a pinhole camera tilted by τ ≤ ``max_tilt`` about its centre,
+q_s(p) = c_s + k·L·(G(p) − c) with G the homography oblique pixel → nadir pixel (normalized to G(c) = c and unit
+area scale at c); W̄(p) = G⁻¹(L⁻¹·(q_r(p) − c_s)/k + c), and Ā is the least-squares affine of W̄ over M̄ = 1.
+
+Appearance (``appearance``, :mod:`geoloc.levirgm.appearance`): season, sensor colour, haze, clouds, blur,
+resolution loss and JPEG on the rendered sensed image; geometry is untouched, M̄ = 0 where W̄ lands under a cloud.
+
 Scale range by ground sampling distance: 1.0–4.0 for ≤ 4 m sources, 0.8–1.5 for ≥ 128 m sources,
 log-linearly interpolated in between. Non-rigid levels (centres, max amplitude in px at a
 1024-px crop) (8, 32), (16, 24), (24, 16), (32, 8): ≤ 1 m sources get all four, ≤ 4 m the finest
@@ -31,6 +38,7 @@ import numpy as np
 
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError
+from geoloc.levirgm.appearance import AppearanceConfig, photo_appearance
 from geoloc.levirgm.dataset import LevirPair
 from geoloc.levirgm.matchability import PseudoMatchability
 from geoloc.levirgm.sources import AlignedSource, Block
@@ -52,6 +60,8 @@ class AugmentConfig(FrozenConfig):
     perturb: bool = True
     min_positive: float = 0.02   # minimum fraction of M̄ = 1 pixels
     max_tries: int = 100
+    p_tilt: float = 0.0          # probability of an oblique sensed view
+    max_tilt: float = math.radians(60)
 
 
 def scale_range(gsd_m: float, cfg: AugmentConfig) -> tuple[float, float]:
@@ -103,6 +113,34 @@ def displacement_field(size: int, levels, rng: np.random.Generator, step: int = 
     pix = np.arange(size, dtype=np.float32) / step
     mx, my = np.meshgrid(pix, pix)
     return cv2.remap(total.astype(np.float32), mx, my, cv2.INTER_LINEAR)
+
+
+def tilt_homography(size: int, tilt: float, azimuth: float, half_fov: float) -> np.ndarray:
+    """G (3, 3): pixel of a ``size``² view tilted by ``tilt`` toward ``azimuth`` → pixel of the nadir view, for a
+    pinhole camera rotating about its centre (G = K·R·K⁻¹, focal length from the half-diagonal field of view),
+    then a similarity so that G(c) = c with unit area scale at c (c the image centre)."""
+    c = (size - 1) / 2.0
+    f = c * math.sqrt(2) / math.tan(half_fov)
+    K = np.array([[f, 0, c], [0, f, c], [0, 0, 1.0]])
+    ca, sa = math.cos(azimuth), math.sin(azimuth)
+    Rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1.0]])
+    ct, st = math.cos(tilt), math.sin(tilt)
+    Rx = np.array([[1, 0, 0], [0, ct, -st], [0, st, ct]])
+    G = K @ Rz @ Rx @ Rz.T @ np.linalg.inv(K)
+    centre = _project(G, np.array([c, c]))
+    eps = 0.5
+    jac = np.stack([(_project(G, np.array([c + eps, c])) - _project(G, np.array([c - eps, c]))) / (2 * eps),
+                    (_project(G, np.array([c, c + eps])) - _project(G, np.array([c, c - eps]))) / (2 * eps)], 1)
+    s = 1.0 / math.sqrt(abs(np.linalg.det(jac)))
+    S = np.array([[s, 0, c - s * centre[0]], [0, s, c - s * centre[1]], [0, 0, 1.0]])
+    G = S @ G
+    return G / (G[2] @ np.array([c, c, 1.0]))
+
+
+def _project(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(…, 2) points through the homography H (no check of the sign of w)."""
+    h = pts @ H[:, :2].T + H[:, 2]
+    return h[..., :2] / h[..., 2:]
 
 
 def _inside(q: np.ndarray, block: Block, margin: float = 1.0) -> bool:
@@ -170,10 +208,20 @@ def crop_size(block: Block, cfg: AugmentConfig) -> int:
     return int(np.clip(min(block.width, block.height) / cfg.crop_fit, cfg.min_crop, cfg.max_crop)) // 2 * 2
 
 
+def _fit_affine(grid: np.ndarray, warp_px: np.ndarray, use: np.ndarray, n: int) -> np.ndarray:
+    """Least-squares affine (2, 3) on normalized coordinates of the pixel warp over the pixels ``use``."""
+    src = (grid[use] + 0.5) * (2.0 / n) - 1.0
+    dst = (warp_px[use] + 0.5) * (2.0 / n) - 1.0
+    X = np.hstack([src, np.ones((len(src), 1))])
+    return np.linalg.lstsq(X, dst, rcond=None)[0].T.astype(np.float32)
+
+
 def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, rng: np.random.Generator,
-                  cfg: AugmentConfig = AugmentConfig()) -> LevirPair | None:
+                  cfg: AugmentConfig = AugmentConfig(), appearance: AppearanceConfig | None = None
+                  ) -> LevirPair | None:
     """One random pair inside ``block`` of ``source`` (``pm``: its pseudo-matchability), or None when
-    ``cfg.max_tries`` draws all fail the validity checks."""
+    ``cfg.max_tries`` draws all fail the validity checks. ``appearance``: the photo appearance gap on the
+    sensed image (None: none)."""
     n = cfg.size
     c = (n - 1) / 2.0
     crop = crop_size(block, cfg)
@@ -204,19 +252,26 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
         shear = float(rng.uniform(-cfg.shear, cfg.shear))
         scale = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
         L = linear_part(theta, shear, scale)
+        G, tilt = None, None
+        if cfg.p_tilt > 0 and rng.random() < cfg.p_tilt:
+            tilt = float(rng.uniform(0, cfg.max_tilt))
+            half_fov = float(rng.uniform(math.radians(10), max(math.radians(12), min(math.radians(30),
+                                                                                   math.radians(75) - tilt))))
+            G = tilt_homography(n, tilt, float(rng.uniform(0, 2 * math.pi)), half_fov)
+        nadir = grid if G is None else _project(G, grid)
         # Sensed footprint half extents in source pixels.
-        ext = k * (np.abs(L) @ np.array([c + 0.5, c + 0.5]))
+        ext = k * np.abs((nadir - c) @ L.T).reshape(-1, 2).max(0)
         room_x = (block.width - 4) / 2 - ext[0]; room_y = (block.height - 4) / 2 - ext[1]
         if room_x < 0 or room_y < 0:
             continue
         cx_b = (block.x0 + block.x1 - 1) / 2; cy_b = (block.y0 + block.y1 - 1) / 2
         c_s = np.array([cx_b + rng.uniform(-room_x, room_x), cy_b + rng.uniform(-room_y, room_y)])
-        q_s = c_s + k * (grid - c) @ L.T
+        q_s = c_s + k * (nadir - c) @ L.T
         if not (_inside(q_s, block) and _all_valid(q_s[edge], valid)):  # cheap rejection first
             continue
         # Cheap matchability estimate on a sparse grid (no perturbation) before the full maps.
         c_r0 = c_s + rng.uniform(-cfg.translation, cfg.translation, 2) * crop
-        if _coarse_positive(pm, c_r0, c_s, k, L, n) < 0.5 * cfg.min_positive:
+        if G is None and _coarse_positive(pm, c_r0, c_s, k, L, n) < 0.5 * cfg.min_positive:
             continue
         disp = displacement_field(n, levels, rng) if levels else np.zeros((n, n, 2), np.float32)
         half_r = k * (c + 0.5 + float(np.abs(disp).max()))
@@ -230,17 +285,32 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
             continue
         Linv = np.linalg.inv(L)
         warp_px = ((q_r - c_s) / k) @ Linv.T + c
-        inside = ((warp_px > -0.5) & (warp_px < n - 0.5)).all(-1)
+        front = np.ones((n, n), bool)
+        if G is not None:
+            h = warp_px @ np.linalg.inv(G)[:, :2].T + np.linalg.inv(G)[:, 2]
+            front = h[..., 2] > 1e-9  # nadir points behind the tilted camera have no image
+            warp_px = np.where(front[..., None], h[..., :2] / np.where(front, h[..., 2], 1.0)[..., None], -n)
+        inside = ((warp_px > -0.5) & (warp_px < n - 0.5)).all(-1) & front
         m = (pm.lookup(q_r[..., 0], q_r[..., 1]) & inside).astype(np.uint8)
         positive = float(m.mean())
         if positive < cfg.min_positive:
             continue
         ref = _render(source.ref, q_r, k)
         sen = _render(source.sen, q_s, k * float(np.sqrt(abs(np.linalg.det(L)))))
-        radiometry = {}
+        radiometry, applied = {}, {}
         if source.radiometric:
             sen, radiometry = radiometric_change(sen, rng)
-        affine = np.hstack([Linv, (Linv @ (c_r - c_s) / (k * n / 2))[:, None]]).astype(np.float32)
+        if appearance is not None:
+            sen, hidden, applied = photo_appearance(sen, rng, appearance)
+            if hidden.any():
+                xi = np.clip(np.rint(warp_px[..., 0]), 0, n - 1).astype(np.int64)
+                yi = np.clip(np.rint(warp_px[..., 1]), 0, n - 1).astype(np.int64)
+                m[hidden[yi, xi]] = 0
+                positive = float(m.mean())
+        if G is None:
+            affine = np.hstack([Linv, (Linv @ (c_r - c_s) / (k * n / 2))[:, None]]).astype(np.float32)
+        else:
+            affine = _fit_affine(grid, warp_px, m.astype(bool) if m.any() else inside, n)
         meta = {
             "source": source.name, "scene": source.scene, "block": block.index, "gsd_m": source.gsd_m,
             "crop": crop, "rotation": theta, "rotation_deg": math.degrees(theta), "shear": shear,
@@ -249,6 +319,10 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
             "positive_ratio": positive, "attempts": attempt + 1,
             "ref_center_src": c_r.tolist(), "sen_center_src": c_s.tolist(),
         }
+        if tilt is not None:
+            meta["tilt_deg"] = math.degrees(tilt)
+        if applied:
+            meta["appearance"] = applied
         if radiometry:
             meta["radiometry"] = radiometry
         warp_n = ((warp_px + 0.5) * (2.0 / n) - 1.0).astype(np.float32)

@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from geoloc.errors import InputError
+from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig, generate_pair, radiometric_change
 from geoloc.levirgm.dataset import LevirPair
 from geoloc.levirgm.matchability import MatchabilityConfig, PseudoMatchability, pseudo_matchability
@@ -90,10 +91,11 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
 
 def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, seed: int = 0,
                  sources: Sequence[AlignedSource] | None = None, augment: AugmentConfig = AugmentConfig(),
-                 matchability: MatchabilityConfig = MatchabilityConfig(), cache_dir: Path | None = None,
+                 appearance: AppearanceConfig | None = None, matchability: MatchabilityConfig = MatchabilityConfig(), cache_dir: Path | None = None,
                  progress: Callable[..., None] | None = None, on_source: Callable[[str], None] | None = None) -> dict:
     """Generate the splits into ``out``/{train,val,test}; returns a summary dict (also ``out``/dataset.json).
 
+    ``appearance``: the photo appearance gap on every sensed image (None: none).
     Pair ``i`` of split ``k`` draws from ``np.random.default_rng([seed, k, i])``: the same seed gives
     the same dataset whatever the other split sizes.
     """
@@ -119,7 +121,8 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
                                     "blocks": {str(b.index): sp for sp, lst in cands.items()
                                                for i, b in lst if sources[i] is s}}
                            for s, pm in zip(sources, pms)},
-               "skipped_sources": skipped, "augment": augment.to_dict(), "matchability": matchability.to_dict()}
+               "skipped_sources": skipped, "augment": augment.to_dict(),
+               "appearance": None if appearance is None else appearance.to_dict(), "matchability": matchability.to_dict()}
     t1, c1 = time.perf_counter(), time.process_time()
     for k, split in enumerate(SPLITS):
         n = counts[split]
@@ -141,7 +144,7 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
                 si = keys[int(rng.integers(len(keys)))]
                 blocks = by_source[si]
                 block = blocks[int(rng.integers(len(blocks)))]
-                pair = generate_pair(sources[si], pms[si], block, rng, augment)
+                pair = generate_pair(sources[si], pms[si], block, rng, augment, appearance)
                 if pair is not None:
                     break
             if pair is None:

@@ -119,7 +119,7 @@ def assign_splits(scene: str, n_blocks: int, seed: int, fractions=(0.6, 0.2, 0.2
 
 # --------------------------------------------------------------------------- resampling
 def _remap_onto(pixels: np.ndarray, src_T, dst_T, dst_shape, src_crs=None, dst_crs=None) -> np.ndarray:
-    """Resample a (H, W) float array given by ``src_T`` onto the grid ``dst_T``/``dst_shape`` (bilinear)."""
+    """Resample a (H, W) or (H, W, C) float array given by ``src_T`` onto the grid ``dst_T``/``dst_shape`` (bilinear)."""
     import cv2
 
     from geoloc.georef import transform as tf
@@ -136,18 +136,33 @@ def _remap_onto(pixels: np.ndarray, src_T, dst_T, dst_shape, src_crs=None, dst_c
         x, y = transform_xy(dst_crs, src_crs, x, y)
     su, sv = tf.crs_to_pixel(src_T, x, y)
     su = np.asarray(su, np.float32); sv = np.asarray(sv, np.float32)
-    if step > 1:
-        su = cv2.resize(su, (w, h), interpolation=cv2.INTER_LINEAR)
-        sv = cv2.resize(sv, (w, h), interpolation=cv2.INTER_LINEAR)
+    # Source pixels per destination pixel along a row (the CRSs may differ: degrees against metres).
+    scale = float(np.median(np.hypot(np.diff(su, axis=1), np.diff(sv, axis=1)) / np.diff(us))) if len(us) > 1 else 1.0
+    if step > 1:  # every pixel's fractional index in the (non-uniform at the last step) coarse grid
+        fx, fy = np.meshgrid(np.interp(np.arange(w), us, np.arange(len(us))).astype(np.float32),
+                             np.interp(np.arange(h), vs, np.arange(len(vs))).astype(np.float32))
+        su = cv2.remap(su, fx, fy, cv2.INTER_LINEAR)
+        sv = cv2.remap(sv, fx, fy, cv2.INTER_LINEAR)
     src = pixels.astype(np.float32)
-    scale = abs(dst_T.a) / abs(src_T.a)
     if scale > 1.5:  # downsampling: low-pass first
         src = cv2.GaussianBlur(src, (0, 0), 0.5 * np.sqrt(scale ** 2 - 1))
     return cv2.remap(src, su, sv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
 
 
+def ground_sampling_m(raster) -> float:
+    """Ground size of one pixel of a GeoRaster in metres (degrees converted at the raster's centre latitude for a
+    geographic CRS, the Mercator scale removed for EPSG:3857); the transform's pixel size without a CRS."""
+    from geoloc.georef.transform import ground_resolution_m
+
+    if raster.crs is None:
+        return abs(raster.transform.a)
+    _, lat = raster.pixel_to_lonlat((raster.width - 1) / 2, (raster.height - 1) / 2)
+    return ground_resolution_m(raster.transform, raster.crs, float(lat))
+
+
 def _band(path, onto=None) -> tuple[np.ndarray, np.ndarray, float]:
-    """A band stretched to uint8 (optionally resampled onto the GeoRaster ``onto``) → (image, valid, gsd)."""
+    """A raster stretched to uint8, one band or RGB from its first three (optionally resampled onto the GeoRaster
+    ``onto``) → (image (H, W) or (H, W, 3), valid (H, W), ground sampling in m)."""
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
 
@@ -155,10 +170,10 @@ def _band(path, onto=None) -> tuple[np.ndarray, np.ndarray, float]:
     prep = prepare_image(r)
     img = prep.image.astype(np.float32)
     img[~prep.mask] = np.nan
-    gsd = abs(r.transform.a)
-    if onto is not None and (onto.transform != r.transform or (onto.height, onto.width) != img.shape):
+    gsd = ground_sampling_m(r)
+    if onto is not None and (onto.transform != r.transform or (onto.height, onto.width) != img.shape[:2]):
         img = _remap_onto(img, r.transform, onto.transform, (onto.height, onto.width), r.crs, onto.crs)
-    valid = np.isfinite(img)
+    valid = np.isfinite(img) if img.ndim == 2 else np.isfinite(img).all(-1)
     return np.nan_to_num(img, nan=0).round().clip(0, 255).astype(np.uint8), valid, gsd
 
 
