@@ -120,6 +120,11 @@ class Aligner(abc.ABC):
     name: ClassVar[str] = ""
     kind: ClassVar[str] = "sparse"
     Config: ClassVar[type[FrozenConfig]] = FrozenConfig
+    #: In-plane rotations the aligner copes with by itself: 0 = any angle (rotation-invariant descriptors),
+    #: 90 = any quarter turn (its own quarter-turn search), 360 = none. Pipelines search the rest of the
+    #: circle at ``rotation_step_deg`` (geoloc.localization.views), measured by ``bench/rotation_tolerance.py``.
+    rotation_period_deg: ClassVar[float] = 360.0
+    rotation_step_deg: ClassVar[float] = 45.0
 
     def __init__(self, config: FrozenConfig | dict | None = None, device: str = "cpu"):
         if config is None or isinstance(config, dict):

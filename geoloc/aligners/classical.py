@@ -76,11 +76,14 @@ class SiftConfig(_MatchConfig):
 
 @dataclasses.dataclass(frozen=True)
 class SiftNNConfig(SiftConfig):
-    """Plain SIFT, plain nearest neighbour (EarthMatch's SIFT-NN baseline): no ratio, no mutual check."""
+    """EarthMatch's SIFT-NN as its matcher library runs it: 2048 SIFT keypoints on the min-max normalized gray
+    image, nearest neighbour with Lowe's ratio test at 0.75, no mutual check, plain (not Root) SIFT."""
 
-    ratio: float = 1.0
+    max_keypoints: int = 2048
+    ratio: float = 0.75
     mutual: bool = False
     root_sift: bool = False
+    minmax_gray: bool = True  # stretch the gray image to its full 0–255 range before detection
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,6 +177,10 @@ class _OpenCVAligner(DetectorAligner):
     def _detector(self, masked: bool):
         """The OpenCV Feature2D; ``masked`` says whether keypoints will be dropped after detection."""
 
+    def _gray(self, gray: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Hook on the uint8 gray image before detection."""
+        return gray
+
     def _adjust(self, keypoints: list) -> list:
         """Hook between masking and the budget (upright SIFT resets orientations here)."""
         return keypoints
@@ -194,7 +201,7 @@ class _OpenCVAligner(DetectorAligner):
         import cv2
 
         size = (image.shape[1], image.shape[0])
-        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        gray = self._gray(image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), mask)
         if min(gray.shape) < _MIN_SIDE or not mask.any():
             return self._empty_features(size)
         full = bool(mask.all())
@@ -268,6 +275,10 @@ class SiftAligner(_OpenCVAligner):
     name = "sift"
     Config = SiftConfig
 
+    @property
+    def rotation_period_deg(self) -> float:
+        return 360.0 if self.config.upright else 0.0
+
     def _detector(self, masked: bool):
         import cv2
 
@@ -303,10 +314,24 @@ class SiftAligner(_OpenCVAligner):
 
 
 class SiftNNAligner(SiftAligner):
-    """Plain SIFT descriptors, plain nearest neighbour: every query keypoint gets its closest reference one."""
+    """Plain SIFT descriptors, nearest neighbour + Lowe ratio 0.75 (EarthMatch's SIFT-NN).
+
+    Left different from EarthMatch's matcher library: keypoints without OpenCV's +0.25 px upscale bias
+    (``enable_precise_upscale``), descriptors L2-normalized before the (scale-free) ratio test, and the
+    valid mask (EarthMatch has none) applied as for every aligner here.
+    """
 
     name = "sift-nn"
     Config = SiftNNConfig
+
+    def _gray(self, gray: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        if not self.config.minmax_gray or not mask.any():
+            return gray
+        lo, hi = int(gray[mask].min()), int(gray[mask].max())
+        if hi <= lo:
+            return gray
+        out = (gray.astype(np.float32) - lo) * (255.0 / (hi - lo))
+        return np.clip(out, 0, 255).astype(np.uint8)
 
 
 class OrbAligner(_OpenCVAligner):
@@ -314,6 +339,7 @@ class OrbAligner(_OpenCVAligner):
 
     name = "orb"
     Config = OrbConfig
+    rotation_period_deg = 0.0
     _binary = True
     _descriptor_dim = 32
 
@@ -346,6 +372,7 @@ class AkazeAligner(_OpenCVAligner):
 
     name = "akaze"
     Config = AkazeConfig
+    rotation_period_deg = 0.0
     _binary = True
     _descriptor_dim = 61
 

@@ -132,12 +132,15 @@ def test_akaze_reports_why_it_is_unavailable():
         assert "AKAZE" in status.reason
 
 
-def test_sift_nn_keeps_one_match_per_query_keypoint_and_sift_filters():
+def test_sift_nn_is_ratio_075_without_mutual_check_and_sift_is_mutual_080():
     c_nn, _, _, n_query = _solve("sift-nn", "rot90")
-    assert len(c_nn) == n_query  # no ratio test, no mutual check
+    pair = _pair("rot90")
+    plain = create_aligner("sift-nn", {"ratio": 1.0})  # no ratio test: one match per query keypoint
+    c_all = plain.match(plain.extract(pair.query, pair.query_mask), plain.extract(pair.reference))
+    assert len(c_all) == n_query and len(c_nn) < n_query
+    assert (c_nn.confidence > 1 - 0.75 - 1e-6).all()  # confidence = 1 - d1/d2 with d1/d2 < 0.75
     c_sift, _, _, _ = _solve("sift", "rot90")
-    assert len(c_sift) < len(c_nn)
-    assert (c_sift.confidence > 1 - 0.8 - 1e-6).all()  # confidence = 1 - d1/d2 with d1/d2 < 0.8
+    assert (c_sift.confidence > 1 - 0.8 - 1e-6).all()
 
 
 @pytest.mark.parametrize("name", ["sift", "orb", "akaze"])

@@ -113,7 +113,8 @@ def test_config_is_frozen_and_replace_leaves_the_default_alone(name):
 def test_sift_nn_defaults_differ_from_sift():
     sift, nn = get_aligner_class("sift").Config(), get_aligner_class("sift-nn").Config()
     assert sift.root_sift and sift.mutual and sift.ratio == 0.8
-    assert not nn.root_sift and not nn.mutual and nn.ratio == 1.0
+    # EarthMatch's matcher library: SIFT_create(2048), knnMatch k=2, ratio 0.75, no mutual check.
+    assert not nn.root_sift and not nn.mutual and nn.ratio == 0.75 and nn.max_keypoints == 2048
 
 
 def test_unavailable_aligner_raises_with_reason(monkeypatch):

@@ -1,0 +1,170 @@
+"""Acceptance: does a fitted, geometrically sane homography localize the query?
+
+Two rules, both judging an evidence dict (:mod:`geoloc.localization.evidence`) and returning
+``(accepted, reason, score)``:
+
+- :class:`FixedRule`, the fallback: sparse aligners need ``min_inliers`` inliers; dense aligners (the ones that
+  report a pair confidence: their sampled correspondences agree with one homography even when the pair is
+  wrong) need ``min_pair_confidence`` instead; both need ``min_matches`` and ``min_inlier_ratio``. The score is
+  the margin over the deciding threshold (≥ 1 when accepted).
+- :class:`CalibratedRule`: a logistic classifier over all the evidence, fitted on a labelled calibration split
+  (never the evaluated one) by :func:`fit_rule`; the score is its probability. Its operating point is the
+  lowest probability ≥ ``min_probability`` that accepts no wrong candidate of the calibration split, and the
+  true/false acceptances there are kept in ``operating_point``.
+
+An :class:`AcceptancePolicy` holds one rule per aligner (the fixed rule for those without calibration).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from geoloc.config import FrozenConfig
+from geoloc.errors import InputError
+
+#: Evidence the calibrated classifier uses, with the transform that makes each roughly linear in the log-odds.
+CLASSIFIER_FEATURES = ("log_inliers", "inlier_ratio", "spread", "pair_confidence", "log_stability",
+                       "abs_area_log_ratio", "abs_anisotropy_excess")
+
+
+@dataclasses.dataclass(frozen=True)
+class FixedRule(FrozenConfig):
+    min_inliers: float = 30.0
+    min_matches: float = 0.0
+    min_inlier_ratio: float = 0.0
+    min_pair_confidence: float = 0.0
+
+    def judge(self, ev: dict) -> tuple[bool, str, float]:
+        conf = ev.get("pair_confidence")
+        if ev["matches"] < self.min_matches:
+            return False, f"{ev['matches']:.0f} correspondences < {self.min_matches:g}", ev["matches"] / self.min_matches
+        if ev["inlier_ratio"] < self.min_inlier_ratio:
+            return False, f"inlier ratio {ev['inlier_ratio']:.3f} < {self.min_inlier_ratio:g}", \
+                ev["inlier_ratio"] / self.min_inlier_ratio
+        if conf is not None:
+            score = conf / self.min_pair_confidence if self.min_pair_confidence > 0 else 1.0 + conf
+            if conf < self.min_pair_confidence:
+                return False, f"pair confidence {conf:.3f} < {self.min_pair_confidence:g}", score
+            return True, "", score
+        score = ev["inliers"] / self.min_inliers if self.min_inliers > 0 else 1.0 + ev["inliers"]
+        if ev["inliers"] < self.min_inliers:
+            return False, f"{ev['inliers']:.0f} inliers < threshold {self.min_inliers:g}", score
+        return True, "", score
+
+    def to_dict(self) -> dict:
+        return {"kind": "fixed", **dataclasses.asdict(self)}
+
+
+def classifier_inputs(ev: dict) -> list[float | None]:
+    """The evidence dict → the classifier's raw inputs (None where not measured)."""
+    def f(k):
+        return ev.get(k)
+
+    stab = f("stability")
+    area, aniso = f("area_log_ratio"), f("anisotropy_excess")
+    return [math.log1p(f("inliers") or 0.0), f("inlier_ratio"), f("spread"), f("pair_confidence"),
+            None if stab is None else math.log(max(stab, 1e-4)), None if area is None else abs(area),
+            None if aniso is None else abs(aniso)]
+
+
+@dataclasses.dataclass(frozen=True)
+class CalibratedRule:
+    """σ(w · (x − mean) / std + b) ≥ ``threshold`` accepts; features that did not vary on the calibration split
+    (std 0) or were never measured get weight 0."""
+
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+    weights: tuple[float, ...]
+    bias: float
+    threshold: float
+    operating_point: dict
+    features: tuple[str, ...] = CLASSIFIER_FEATURES
+
+    def probability(self, ev: dict) -> float:
+        x = classifier_inputs(ev)
+        z = sum(w * ((v - m) / s) for v, m, s, w in zip(x, self.mean, self.std, self.weights)
+                if v is not None and s > 0 and w != 0)
+        return float(1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z + self.bias)))))
+
+    def judge(self, ev: dict) -> tuple[bool, str, float]:
+        p = self.probability(ev)
+        if p < self.threshold:
+            return False, f"calibrated probability {p:.3f} < {self.threshold:.3f}", p
+        return True, "", p
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["kind"] = "calibrated"
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CalibratedRule":
+        return cls(tuple(d["mean"]), tuple(d["std"]), tuple(d["weights"]), float(d["bias"]), float(d["threshold"]),
+                   dict(d["operating_point"]), tuple(d.get("features", CLASSIFIER_FEATURES)))
+
+
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 100) -> tuple[np.ndarray, float]:
+    """Logistic regression p(y=1|x) = σ(w·x + b) by Newton's method with an L2 penalty on ``w`` (scikit-learn's
+    default C = 1), so that separable data still give a finite fit. ``X`` (N, D), ``y`` (N,) in {0, 1}."""
+    X = np.asarray(X, float).reshape(len(y), -1)
+    y = np.asarray(y, float)
+    d = X.shape[1]
+    A = np.hstack([X, np.ones((len(X), 1))])
+    theta = np.zeros(d + 1)
+    reg = np.diag([l2] * d + [1e-9])
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-np.clip(A @ theta, -50, 50)))
+        g = A.T @ (p - y) + reg @ theta
+        Hm = (A * (p * (1 - p))[:, None]).T @ A + reg
+        step = np.linalg.solve(Hm, g)
+        theta -= step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return theta[:d], float(theta[d])
+
+
+def fit_rule(evidence: list[dict], correct: list[bool], min_probability: float = 0.5) -> CalibratedRule:
+    """Fit the calibrated rule on a calibration split's candidates (their evidence and whether each is correct)."""
+    y = np.asarray(correct, bool)
+    if len(evidence) != len(y) or len(y) == 0:
+        raise InputError("calibration needs evidence and labels of equal, non-zero length")
+    if y.all() or not y.any():
+        raise InputError(f"calibration needs both correct and wrong candidates (got {int(y.sum())} correct "
+                         f"of {len(y)})", hint="use a larger calibration split")
+    raw = np.array([[np.nan if v is None else v for v in classifier_inputs(ev)] for ev in evidence], float)
+    measured = ~np.isnan(raw)
+    mean = np.array([raw[measured[:, j], j].mean() if measured[:, j].any() else 0.0 for j in range(raw.shape[1])])
+    std = np.array([raw[measured[:, j], j].std() if measured[:, j].any() else 0.0 for j in range(raw.shape[1])])
+    use = std > 1e-9
+    Z = np.where(measured, (raw - mean) / np.where(use, std, 1.0), 0.0)[:, use]
+    w_used, b = fit_logistic(Z, y.astype(float))
+    weights = np.zeros(raw.shape[1])
+    weights[use] = w_used
+    probe = CalibratedRule(tuple(mean), tuple(np.where(use, std, 0.0)), tuple(weights), b, 0.0, {})
+    p = np.array([probe.probability(ev) for ev in evidence])
+    worst_wrong = float(p[~y].max())
+    threshold = max(min_probability, math.nextafter(worst_wrong, 1.0))
+    acc = p >= threshold
+    op = {"threshold": threshold, "true_accepted": int((acc & y).sum()), "true_rejected": int((~acc & y).sum()),
+          "false_accepted": int((acc & ~y).sum()), "false_rejected": int((~acc & ~y).sum()),
+          "n_true": int(y.sum()), "n_false": int((~y).sum())}
+    return dataclasses.replace(probe, threshold=threshold, operating_point=op)
+
+
+@dataclasses.dataclass
+class AcceptancePolicy:
+    """One acceptance rule per aligner name; ``default`` for every aligner without its own."""
+
+    default: FixedRule
+    rules: dict = dataclasses.field(default_factory=dict)
+    source: str = "fixed"
+
+    def rule(self, aligner: str):
+        return self.rules.get(aligner, self.default)
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "default": self.default.to_dict(),
+                "aligners": {k: v.to_dict() for k, v in self.rules.items()}}

@@ -1,0 +1,144 @@
+"""Aligner cascades: ``sift+loretta`` tries the aligners in order.
+
+Mode ``first`` stops at the first aligner whose own acceptance rule accepts (so the cheap one goes first and
+the others run only when it fails); mode ``best`` runs them all and keeps the result with the highest score
+(calibrated probability, or the fixed rule's margin). An aligner that is unavailable here, or that fails on
+an input, is one logged reason in the attempts, and the cascade goes on to the next.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Iterable
+
+from geoloc.aligners.base import Aligner
+from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
+
+MODES = ("first", "best")
+
+
+def parse_aligner_spec(spec) -> list[str]:
+    """``"sift+loretta"``, ``["sift", "loretta"]`` or ``"sift"`` → names in order (no duplicates)."""
+    parts = spec.split("+") if isinstance(spec, str) else [str(s) for s in spec]
+    names = list(dict.fromkeys(p.strip() for p in parts if p.strip()))
+    if not names:
+        raise ConfigError(f"no aligner named in {spec!r}", hint="e.g. --aligner sift or --aligner sift+loretta")
+    return names
+
+
+@dataclasses.dataclass
+class ChainEntry:
+    name: str
+    aligner: Aligner | None
+    unavailable: str = ""
+
+
+@dataclasses.dataclass
+class AlignerChain:
+    """Aligners in the order they are tried; ``name`` is the ``+``-joined spec (what records and run files show)."""
+
+    entries: list[ChainEntry]
+    mode: str = "first"
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ConfigError(f"cascade mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+
+    @property
+    def name(self) -> str:
+        return "+".join(e.name for e in self.entries)
+
+    @property
+    def aligners(self) -> list[Aligner]:
+        return [e.aligner for e in self.entries if e.aligner is not None]
+
+    @classmethod
+    def of(cls, aligner, mode: str = "first") -> "AlignerChain":
+        """``aligner`` as a chain: a chain is returned as is, one aligner becomes a chain of one."""
+        if isinstance(aligner, AlignerChain):
+            return aligner
+        return cls([ChainEntry(aligner.name, aligner)], mode)
+
+
+def build_chain(spec, config_for: Callable[[str], dict | None], device: str = "cpu", mode: str = "first"
+                ) -> AlignerChain:
+    """Create the aligners of ``spec``; ``config_for(name)`` gives each one's settings.
+
+    A single aligner that is unavailable raises (nothing could run); inside a cascade it becomes an entry with
+    its reason. Unknown names always raise.
+    """
+    from geoloc.aligners.registry import create_aligner, get_aligner_class
+
+    names = parse_aligner_spec(spec)
+    entries = []
+    for name in names:
+        get_aligner_class(name)  # UnknownNameError for a typo, in any position
+        try:
+            entries.append(ChainEntry(name, create_aligner(name, config_for(name), device)))
+        except (AlignerUnavailableError, ImportError) as exc:
+            if len(names) == 1:
+                raise
+            entries.append(ChainEntry(name, None, str(getattr(exc, "message", exc))))
+    if not any(e.aligner for e in entries):
+        raise AlignerUnavailableError(f"no aligner of {'+'.join(names)} is available: "
+                                      + "; ".join(f"{e.name}: {e.unavailable}" for e in entries))
+    return AlignerChain(entries, mode)
+
+
+@dataclasses.dataclass
+class Attempt:
+    """One aligner's try inside a cascade: ``status`` accepted | rejected | failed | unavailable."""
+
+    aligner: str
+    status: str
+    reason: str = ""
+    score: float | None = None
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"aligner": self.aligner, "status": self.status, "reason": self.reason,
+                "score": None if self.score is None else round(float(self.score), 4),
+                "seconds": round(self.seconds, 4)}
+
+
+def run_chain(chain: AlignerChain, attempt: Callable[[Aligner], object],
+              outcome: Callable[[object], tuple[str, str, float | None]]) -> tuple[object | None, str, list[Attempt]]:
+    """Run ``attempt(aligner)`` along the chain; ``outcome(result)`` → (status, reason, score) with status
+    accepted | rejected | failed.
+
+    Returns (deciding result or None, deciding aligner name or "", attempts). The deciding result is the first
+    accepted (mode first) or the accepted one with the highest score (mode best; ties keep the earlier); when
+    none is accepted, the rejected one with the highest score, else None. A :class:`GeolocError` raised by
+    ``attempt`` is that aligner's failure reason.
+    """
+    attempts: list[Attempt] = []
+    best = None  # (accepted, score, -index, result, name)
+    for i, entry in enumerate(chain.entries):
+        if entry.aligner is None:
+            attempts.append(Attempt(entry.name, "unavailable", entry.unavailable))
+            continue
+        t0 = time.perf_counter()
+        try:
+            result = attempt(entry.aligner)
+        except GeolocError as exc:
+            attempts.append(Attempt(entry.name, "failed", f"{entry.name}: {exc.one_line()}",
+                                    seconds=time.perf_counter() - t0))
+            continue
+        status, reason, score = outcome(result)
+        attempts.append(Attempt(entry.name, status, reason, score, time.perf_counter() - t0))
+        if status == "failed":
+            continue
+        key = (status == "accepted", -1e300 if score is None else float(score), -i)
+        if best is None or key > best[0]:
+            best = (key, result, entry.name)
+        if status == "accepted" and chain.mode == "first":
+            break
+    if best is None:
+        return None, "", attempts
+    return best[1], best[2], attempts
+
+
+def summarize_attempts(attempts: Iterable[Attempt]) -> str:
+    """One line: ``sift: rejected (12 inliers < threshold 30); loretta: accepted``."""
+    return "; ".join(f"{a.aligner}: {a.status}" + (f" ({a.reason})" if a.reason else "") for a in attempts)

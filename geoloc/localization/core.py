@@ -1,0 +1,166 @@
+"""The localization core: match → geometric verification → acceptance → footprint, for one query and one
+reference, through an aligner or a cascade. ``geoloc align`` and the UAV frames call :func:`localize`; the
+astronaut coregistration runs the same steps iteratively (``geoloc.astronaut.coregister``) with the same
+views, evidence, rules and cascade.
+
+Frames: ``H`` maps *original* query pixels (pixel centres) to reference pixels, whatever rotation, scale or
+photometric normalization the matching used; the reference's affine maps its pixel corners to ``crs``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from geoloc.config import FrozenConfig
+from geoloc.errors import ConfigError, GeolocError
+from geoloc.geometry.verify import check_homography
+from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
+from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
+from geoloc.localization.evidence import measure
+from geoloc.localization.views import QueryViews, Reference, best_view, footprint_scale, search_angles
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchSettings(FrozenConfig):
+    """How a query is matched and verified against a reference."""
+
+    method: str = "magsac"            # robust estimator: magsac | ransac
+    threshold: float = 3.0            # inlier threshold, reference pixels
+    min_inliers: int = 10             # fewer: no usable homography (a fit among random matches)
+    max_area_ratio: float = 9.0       # projected query area ≤ this × reference area
+    rotation_search: str = "hint"     # hint | auto (angles the aligner needs) | quarter (the four 90° turns)
+    rotation_step_deg: float = 0.0    # 0: the aligner's declared step
+    coarse_size: int = 256            # rotation search at this reference side, full resolution for the best angle
+    photometric: str = "none"         # none | clahe | standardize | gradient, on both images
+
+    def __post_init__(self):
+        if self.rotation_search not in ("hint", "auto", "quarter"):
+            raise ConfigError(f"rotation_search must be hint, auto or quarter, not {self.rotation_search!r}")
+        if self.photometric not in PHOTOMETRIC_MODES:
+            raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
+        if self.min_inliers < 4 or self.threshold <= 0 or self.coarse_size < 0 or self.rotation_step_deg < 0:
+            raise ConfigError("need min_inliers ≥ 4, threshold > 0, coarse_size ≥ 0, rotation_step_deg ≥ 0")
+
+
+@dataclasses.dataclass
+class Localization:
+    """Outcome of :func:`localize`.
+
+    ``status``: ``accepted`` (the deciding aligner's rule accepts), ``rejected`` (a usable homography the rule
+    does not accept; ``reason`` says why) or ``failed`` (no usable homography). ``aligner`` names the deciding
+    aligner ("" when every one failed); ``attempts`` has one entry per aligner tried. ``H`` (3×3) maps original
+    query pixels → reference pixels; ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier
+    correspondences in those frames; ``reference_transform`` / ``reference_crs`` georeference the reference
+    (None when it has none) and ``footprint`` is then the query footprint.
+    """
+
+    status: str
+    reason: str
+    aligner: str = ""
+    H: np.ndarray | None = None
+    query_size: tuple[int, int] = (0, 0)
+    reference_size: tuple[int, int] = (0, 0)
+    n_matches: int = 0
+    n_inliers: int = 0
+    inlier_ratio: float = 0.0
+    inliers_query: np.ndarray | None = None
+    inliers_ref: np.ndarray | None = None
+    pair_confidence: float | None = None
+    evidence: dict = dataclasses.field(default_factory=dict)
+    score: float | None = None
+    rotation_deg: float = 0.0
+    scale: float = 1.0
+    inliers_by_rotation: dict = dataclasses.field(default_factory=dict)
+    reference_transform: object = None
+    reference_crs: object = None
+    footprint: object = None
+    attempts: list[Attempt] = dataclasses.field(default_factory=list)
+    timing: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == "accepted"
+
+    @property
+    def usable(self) -> bool:
+        return self.H is not None and self.status != "failed"
+
+
+def _one(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, policy: AcceptancePolicy,
+         hint_deg: float, scale: float, expected_area: float | None, tilt_deg: float | None) -> Localization:
+    t0 = time.perf_counter()
+    angles = search_angles(aligner, hint_deg, settings.rotation_step_deg, settings.rotation_search)
+    m, tried = best_view(aligner, views, ref, angles, scale, coarse_size=settings.coarse_size,
+                         method=settings.method, threshold=settings.threshold)
+    model = m.model
+    base = dict(aligner=aligner.name, query_size=views.size, reference_size=ref.size, n_matches=model.n_matches,
+                n_inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, pair_confidence=m.pair_confidence,
+                rotation_deg=m.angle_deg, scale=m.scale, inliers_by_rotation={f"{a:g}": n for a, n in tried.items()},
+                timing={"align": m.seconds, "total": time.perf_counter() - t0})
+    if not model.ok:
+        return Localization("failed", model.reason, **base)
+    base.update(H=model.matrix, inliers_query=m.kpts_query[model.inliers], inliers_ref=m.kpts_ref[model.inliers])
+    if model.n_inliers < settings.min_inliers:
+        return Localization("failed", f"only {model.n_inliers} inliers (< {settings.min_inliers})", **base)
+    (wq, hq), (wr, hr) = views.size, ref.size
+    bad = check_homography(model.matrix, wq, hq, reference_area=float(wr * hr), max_area_ratio=settings.max_area_ratio)
+    if bad:
+        return Localization("failed", bad, **base)
+    ev = measure(model, m.kpts_query, views.size, pair_confidence=m.pair_confidence, expected_area=expected_area,
+                 tilt_deg=tilt_deg)
+    ok, why, score = policy.rule(aligner.name).judge(ev)
+    return Localization("accepted" if ok else "rejected", why, evidence=ev, score=score, **base)
+
+
+def localize(aligner, query, reference, *, settings: MatchSettings | None = None,
+             policy: AcceptancePolicy | None = None, hint_deg: float = 0.0, footprint_side_px: float | None = None,
+             expected_area_px: float | None = None, tilt_deg: float | None = None, reference_transform=None,
+             reference_crs=None, query_mask=None, reference_mask=None) -> Localization:
+    """Localize ``query`` in ``reference`` with ``aligner`` (an :class:`Aligner` or an :class:`AlignerChain`).
+
+    Images: anything :func:`geoloc.imaging.prepare_image` takes. ``hint_deg`` orders the rotation search;
+    ``footprint_side_px`` (the expected side of the query's footprint in reference pixels) resamples the query
+    to the reference's scale; ``expected_area_px`` / ``tilt_deg`` feed the evidence. Never raises for a bad
+    pair: an aligner that raises a GeolocError is a failed attempt with its reason.
+    """
+    from geoloc.georef.footprint import footprint_from_homography
+    from geoloc.imaging import prepare_image
+
+    settings = settings or MatchSettings()
+    policy = policy or AcceptancePolicy(FixedRule(min_inliers=settings.min_inliers))
+    chain = AlignerChain.of(aligner)
+    t0 = time.perf_counter()
+    q, r = prepare_image(query), prepare_image(reference)
+    qmask = q.mask if query_mask is None else q.mask & np.asarray(query_mask, bool)
+    rmask = r.mask if reference_mask is None else r.mask & np.asarray(reference_mask, bool)
+    views = QueryViews(q.image, qmask, settings.photometric)
+    ref = Reference(r.image, rmask, settings.photometric)
+    scale = footprint_scale(q.size, footprint_side_px)
+
+    tried: list[Localization] = []
+
+    def attempt(al):
+        tried.append(_one(al, views, ref, settings, policy, hint_deg, scale, expected_area_px, tilt_deg))
+        return tried[-1]
+
+    result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))
+    if result is None:  # every aligner failed or was unavailable: report the last failure
+        result = tried[-1] if tried else Localization("failed", "", query_size=q.size, reference_size=r.size)
+        if len(attempts) > 1 or not tried:
+            result.reason = summarize_attempts(attempts)
+    elif len(attempts) > 1 and result.status != "accepted":
+        result.reason = summarize_attempts(attempts)
+    result.attempts = attempts
+    result.reference_transform, result.reference_crs = reference_transform, reference_crs
+    if result.usable and reference_transform is not None and reference_crs is not None:
+        try:
+            result.footprint = footprint_from_homography(result.H, q.size, reference_transform, reference_crs)
+        except GeolocError as exc:
+            result.status, result.reason = "failed", f"footprint: {exc.message}"
+    result.timing = {**result.timing, "total": time.perf_counter() - t0}
+    return result
+

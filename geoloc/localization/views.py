@@ -1,0 +1,200 @@
+"""Query views: the query photometrically normalized, rescaled and turned in plane, matched, and its keypoints
+mapped back to the original query pixels.
+
+A view is ``(angle_deg, scale)``: the query is first resampled by ``scale`` (both axes; ``cv2.resize``'s
+pixel-centre map), then turned counter-clockwise by ``angle_deg`` on a canvas that holds all of it. ``M``
+(3×3) maps original query pixel centres to view pixel centres, so every homography fitted on the mapped-back
+keypoints speaks of the original query: the normalization is undone exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from geoloc.aligners.base import Aligner, DetectorAligner
+from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
+from geoloc.imaging.photometric import normalize
+from geoloc.imaging.warp import resize_image, rotate_image
+
+#: Scale factors outside this range are clamped: below, too few pixels are left; above, upsampling adds nothing.
+SCALE_RANGE = (1 / 16, 2.0)
+
+
+def search_angles(aligner: Aligner, hint_deg: float = 0.0, step_deg: float = 0.0, search: str = "auto"
+                  ) -> list[float]:
+    """In-plane angles to try, nearest the hint first.
+
+    ``search``: ``"auto"`` covers the rotations ``aligner`` does not handle itself (its ``rotation_period_deg``)
+    at ``step_deg`` (0: the aligner's ``rotation_step_deg``); ``"quarter"`` the four quarter turns; ``"hint"``
+    only the hint. The hint orders the search, it is not taken as the truth.
+    """
+    hint = float(hint_deg) % 360.0
+    if search == "hint":
+        return [hint]
+    if search == "quarter":
+        period, step = 360.0, 90.0
+    elif search == "auto":
+        period = float(aligner.rotation_period_deg)
+        if period <= 0:
+            return [hint]
+        step = float(step_deg or aligner.rotation_step_deg)
+    else:
+        raise ValueError(f"rotation search must be auto, quarter or hint, not {search!r}")
+    n = max(1, int(math.ceil(period / step - 1e-9)))
+    offsets = sorted(((i * step + period / 2) % period - period / 2 for i in range(n)), key=lambda a: (abs(a), -a))
+    return [(hint + a) % 360.0 for a in offsets]
+
+
+def footprint_scale(query_size, footprint_side_px: float | None) -> float:
+    """Resampling factor that gives the query the pixel size of the reference, from the expected side of its
+    footprint in reference pixels (None: 1)."""
+    if not footprint_side_px or footprint_side_px <= 0:
+        return 1.0
+    s = float(footprint_side_px) / math.sqrt(float(query_size[0]) * float(query_size[1]))
+    return float(np.clip(s, *SCALE_RANGE))
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    image: np.ndarray
+    mask: np.ndarray
+    M: np.ndarray  # original query pixels → view pixels
+
+
+class QueryViews:
+    """One query's views and, for detector aligners, each view's features (computed once, reused for every
+    reference). ``image`` (H, W[, 3]) uint8, ``mask`` (H, W) bool."""
+
+    def __init__(self, image: np.ndarray, mask: np.ndarray | None = None, photometric: str = "none"):
+        mask = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+        self.image = normalize(image, mask, photometric)
+        self.mask = mask
+        self.photometric = photometric
+        self._views: dict[tuple[float, float], View] = {}
+        self._features: dict[tuple[int, float, float], object] = {}
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.image.shape[1], self.image.shape[0]
+
+    def view(self, angle_deg: float = 0.0, scale: float = 1.0) -> View:
+        key = (round(float(angle_deg) % 360.0, 6), round(float(scale), 6))
+        if key not in self._views:
+            img, mask, M = self.image, self.mask, np.eye(3)
+            if key[1] != 1.0:
+                w, h = self.size
+                img, mask, M = resize_image(img, (max(8, round(w * key[1])), max(8, round(h * key[1]))), mask)
+            if key[0]:
+                img, mask, R = rotate_image(img, key[0], mask)
+                M = R @ M
+            self._views[key] = View(img, mask, M)
+        return self._views[key]
+
+    def features(self, aligner: DetectorAligner, angle_deg: float = 0.0, scale: float = 1.0):
+        key = (id(aligner), round(float(angle_deg) % 360.0, 6), round(float(scale), 6))
+        if key not in self._features:
+            v = self.view(angle_deg, scale)
+            self._features[key] = aligner.extract(v.image, v.mask)
+        return self._features[key]
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewMatch:
+    """Matches of one view: ``kpts_query`` (N, 2) in *original* query pixels, ``kpts_ref`` (N, 2) reference
+    pixels, the homography ``model`` fitted on them, the aligner's ``pair_confidence`` and ``seconds``."""
+
+    angle_deg: float
+    scale: float
+    kpts_query: np.ndarray
+    kpts_ref: np.ndarray
+    model: GeometricModel
+    pair_confidence: float | None
+    seconds: float
+
+
+class Reference:
+    """A reference image (photometrically normalized like the query) with its features per aligner, cached."""
+
+    def __init__(self, image: np.ndarray, mask: np.ndarray | None = None, photometric: str = "none"):
+        mask = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+        self.image = normalize(image, mask, photometric)
+        self.mask = mask
+        self._features: dict[int, object] = {}
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.image.shape[1], self.image.shape[0]
+
+    def features(self, aligner: DetectorAligner):
+        if id(aligner) not in self._features:
+            self._features[id(aligner)] = aligner.extract(self.image, self.mask)
+        return self._features[id(aligner)]
+
+    def downsampled(self, longest: int) -> tuple["Reference", np.ndarray]:
+        """This reference with its longest side ≤ ``longest`` (itself when already small) and the 3×3 map from its
+        pixels to the downsampled ones."""
+        w, h = self.size
+        f = min(1.0, longest / max(w, h))
+        if f == 1.0:
+            return self, np.eye(3)
+        img, mask, S = resize_image(self.image, (max(8, round(w * f)), max(8, round(h * f))), self.mask)
+        ref = Reference.__new__(Reference)
+        ref.image, ref.mask, ref._features = img, mask, {}
+        return ref, S
+
+
+def match_view(aligner: Aligner, query: QueryViews, reference: Reference, angle_deg: float = 0.0,
+               scale: float = 1.0, *, method: str = "magsac", threshold: float = 3.0, reuse: bool = True) -> ViewMatch:
+    """Match one view of ``query`` against ``reference`` and fit the homography original query → reference."""
+    t0 = time.perf_counter()
+    v = query.view(angle_deg, scale)
+    if reuse and isinstance(aligner, DetectorAligner):
+        corr = aligner.match(query.features(aligner, angle_deg, scale), reference.features(aligner))
+    else:
+        corr = aligner.align(v.image, reference.image, query_mask=v.mask, reference_mask=reference.mask)
+    kq = corr.kpts_query.astype(np.float64)
+    if len(kq) and not np.array_equal(v.M, np.eye(3)):
+        kq = project_points(np.linalg.inv(v.M), kq)
+    kr = corr.kpts_ref.astype(np.float64)
+    model = estimate_homography(kq, kr, method=method, threshold=threshold)
+    return ViewMatch(float(angle_deg), float(scale), kq, kr, model, corr.pair_confidence, time.perf_counter() - t0)
+
+
+def _view_key(m: ViewMatch) -> tuple:
+    conf = m.pair_confidence if m.pair_confidence is not None else 0.0
+    return conf, m.model.n_inliers
+
+
+def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles, scale: float = 1.0, *,
+              coarse_size: int = 0, method: str = "magsac", threshold: float = 3.0, reuse: bool = True
+              ) -> tuple[ViewMatch, dict[float, int]]:
+    """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
+    and the inliers of every angle tried.
+
+    With ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled so that
+    the reference's longest side is ``coarse_size`` (the threshold scaled alike), and only the best angle is
+    matched at full resolution. Best: highest pair confidence (dense aligners), then most inliers.
+    """
+    angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
+    if len(angles) == 1:
+        m = match_view(aligner, query, reference, angles[0], scale, method=method, threshold=threshold, reuse=reuse)
+        return m, {angles[0]: m.model.n_inliers}
+    coarse, S = reference.downsampled(coarse_size) if coarse_size > 0 else (reference, np.eye(3))
+    f = float(S[0, 0])
+    tried: dict[float, int] = {}
+    best, seconds = None, 0.0
+    for a in angles:
+        m = match_view(aligner, query, coarse, a, scale * f, method=method, threshold=threshold * f, reuse=reuse)
+        tried[a] = m.model.n_inliers
+        seconds += m.seconds
+        if best is None or _view_key(m) > _view_key(best):
+            best = m
+    if coarse is reference:
+        return dataclasses.replace(best, seconds=seconds), tried
+    full = match_view(aligner, query, reference, best.angle_deg, scale, method=method, threshold=threshold,
+                      reuse=reuse)
+    return dataclasses.replace(full, seconds=full.seconds + seconds), tried

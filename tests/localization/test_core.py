@@ -1,0 +1,124 @@
+"""The localization core on generated pairs of real Sentinel-2 crops with known answers: cascades, rotation
+search, scale normalization, and the homography speaking of the original query pixels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from geoloc.aligners import create_aligner
+from geoloc.aligners.base import Aligner
+from geoloc.aligners.registry import available
+from geoloc.errors import InputError
+from geoloc.geometry.verify import project_points
+from geoloc.localization import AlignerChain, MatchSettings, build_chain, localize
+from geoloc.localization.cascade import ChainEntry
+from geoloc.localization.views import search_angles
+from geoloc.synthetic import PairCase, corner_error, make_pair
+
+AUTO = MatchSettings(rotation_search="auto", coarse_size=192)
+
+
+def _pair(rotation_deg=0.0, scale=1.0, size=384):
+    return make_pair(PairCase(f"r{rotation_deg:g}-s{scale:g}", rotation_deg=rotation_deg, scale=scale), size)
+
+
+class Counting(Aligner):
+    """ORB behind a counter (not a DetectorAligner, so every use goes through ``align``)."""
+
+    name = "counting-orb"
+    rotation_period_deg = 0.0
+
+    def __init__(self):
+        super().__init__()
+        self.inner = create_aligner("orb")
+        self.calls = 0
+
+    def _align(self, query, reference, query_mask, reference_mask):
+        self.calls += 1
+        return self.inner.align(query, reference, query_mask=query_mask, reference_mask=reference_mask)
+
+
+class Broken(Aligner):
+    name = "broken"
+
+    def _align(self, query, reference, query_mask, reference_mask):
+        raise InputError("these pixels are not for me")
+
+
+def test_cascade_accepts_with_the_second_when_the_first_cannot_match():
+    pair = _pair(135.0)
+    chain = build_chain("sift+orb", lambda n: {"upright": True} if n == "sift" else None)  # upright: no rotation
+    loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
+    assert loc.status == "accepted" and loc.aligner == "orb"
+    assert [a.aligner for a in loc.attempts] == ["sift", "orb"]
+    assert loc.attempts[0].status != "accepted" and loc.attempts[1].status == "accepted"
+    assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
+
+
+def test_cascade_stops_at_the_first_aligner_that_accepts():
+    pair = _pair(20.0)
+    second = Counting()
+    chain = AlignerChain([ChainEntry("sift", create_aligner("sift")), ChainEntry(second.name, second)])
+    loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
+    assert loc.status == "accepted" and loc.aligner == "sift"
+    assert second.calls == 0 and len(loc.attempts) == 1
+    best = localize(AlignerChain(chain.entries, mode="best"), pair.query, pair.reference, query_mask=pair.query_mask)
+    assert second.calls == 1 and len(best.attempts) == 2 and best.status == "accepted"
+    assert best.score == max(a.score for a in best.attempts)
+
+
+def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on():
+    pair = _pair(20.0)
+    chain = AlignerChain([ChainEntry("missing", None, "weights not found"), ChainEntry("broken", Broken()),
+                          ChainEntry("sift", create_aligner("sift"))])
+    loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
+    assert loc.status == "accepted" and loc.aligner == "sift"
+    assert [(a.aligner, a.status) for a in loc.attempts] == [("missing", "unavailable"), ("broken", "failed"),
+                                                             ("sift", "accepted")]
+    assert "not for me" in loc.attempts[1].reason and loc.attempts[0].reason == "weights not found"
+
+
+def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotation_invariant():
+    pair = _pair(135.0)
+    upright = create_aligner("sift", {"upright": True})
+    assert upright.rotation_period_deg == 360.0
+    hint_only = localize(upright, pair.query, pair.reference, query_mask=pair.query_mask)
+    assert hint_only.status != "accepted"  # without the search the upright descriptors cannot match
+    loc = localize(upright, pair.query, pair.reference, settings=AUTO, query_mask=pair.query_mask)
+    assert loc.status == "accepted", loc.reason
+    assert loc.rotation_deg == pytest.approx(225.0)  # turning the query back by 135°
+    assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
+    assert len(loc.inliers_by_rotation) == 8  # the whole circle at 45°
+
+
+def test_search_angles_follow_the_hint_and_the_aligners_period():
+    upright = create_aligner("sift", {"upright": True})
+    assert search_angles(upright, 90.0, 45.0)[:3] == [90.0, 135.0, 45.0]
+    assert len(search_angles(upright, 0.0, 30.0)) == 12
+    assert search_angles(create_aligner("sift"), 270.0) == [270.0]  # rotation invariant: the hint only
+    assert search_angles(create_aligner("sift"), 0.0, search="quarter") == [0.0, 90.0, 270.0, 180.0]
+
+
+def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
+    if not available("xfeat"):
+        pytest.skip(f"xfeat unavailable: {available('xfeat').reason}")
+    pair = _pair(10.0, scale=3.0, size=480)  # the query shows a third of the reference's width at 3× resolution
+    xfeat = create_aligner("xfeat")
+    loc = localize(xfeat, pair.query, pair.reference, footprint_side_px=480 / 3, query_mask=pair.query_mask)
+    assert loc.scale == pytest.approx(1 / 3)
+    assert loc.status == "accepted", loc.reason
+    assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
+
+
+def test_the_homography_after_normalization_maps_the_original_query_pixels():
+    pair = _pair(-100.0, scale=2.0)
+    loc = localize(create_aligner("sift", {"upright": True}), pair.query, pair.reference, settings=AUTO,
+                   footprint_side_px=384 / 2, query_mask=pair.query_mask)
+    assert loc.status == "accepted" and loc.scale == pytest.approx(0.5) and loc.rotation_deg != 0.0
+    ys, xs = np.nonzero(pair.query_mask)
+    pts = np.column_stack([xs, ys])[:: max(1, len(xs) // 500)].astype(float)
+    err = np.linalg.norm(project_points(loc.H, pts) - project_points(pair.H, pts), axis=1)
+    assert err.max() < 2.0
+    # The inliers are original-query / reference pairs of that homography.
+    np.testing.assert_allclose(project_points(loc.H, loc.inliers_query), loc.inliers_ref, atol=3.5)
