@@ -43,6 +43,9 @@ def train_command(
     sets: Optional[List[str]] = typer.Option(None, "--set", help="Override a TrainConfig field, KEY=VALUE "
                                              "(repeatable), e.g. --set lr_1=5e-4."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, mps or auto."),
+    feature_cache: bool = typer.Option(True, "--feature-cache/--no-feature-cache", help="Compute a frozen "
+                                       "backbone's features of the training pairs once (<data>/train/features) "
+                                       "instead of at every step (whole-pair presets only)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC."""
@@ -52,6 +55,7 @@ def train_command(
     from geoloc.errors import InputError
     from geoloc.atomicio import atomic_write_text
     from geoloc.levirgm.dataset import torch_dataset
+    from geoloc.models.loretta import preset
     from geoloc.training.config import train_preset
     from geoloc.training.trainer import Trainer
 
@@ -91,8 +95,14 @@ def train_command(
                               f"PCK@1 {100 * rec['pck@1']:.2f} PCK@5 {100 * rec['pck@5']:.2f}"
                               + (" (best)" if rec["best"] else ""), highlight=False)
 
+        def on_cache(done, n):
+            if done == 1 or done % 500 == 0 or done == n:
+                err_console.print(f"feature cache: {done}/{n} pairs", highlight=False)
+
+        use_cache = feature_cache and cfg.crop is None and preset(cfg.model_preset).backbone_frozen
         trainer = Trainer(cfg, train_set, val_set, out, device=dev, init=str(init) if init else None,
-                          on_step=on_step, on_event=on_event)
+                          on_step=on_step, on_event=on_event,
+                          feature_cache=data / "train" / "features" if use_cache else None, on_cache=on_cache)
         summary = trainer.run(stages, resume=resume)
     print_json(summary)
 

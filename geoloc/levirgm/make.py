@@ -124,7 +124,10 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
                "skipped_sources": skipped, "augment": augment.to_dict(),
                "appearance": None if appearance is None else appearance.to_dict(), "matchability": matchability.to_dict()}
     t1, c1 = time.perf_counter(), time.process_time()
-    for k, split in enumerate(SPLITS):
+    # Small splits first, and every index line appended as its pair is written: a long run stopped early leaves
+    # complete val/test splits and a usable prefix of train.
+    for split in sorted(SPLITS, key=lambda sp: sp == "train"):
+        k = SPLITS.index(split)
         n = counts[split]
         folder = out / split
         folder.mkdir(parents=True, exist_ok=True)
@@ -136,7 +139,8 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
             raise InputError(f"no region block of any source is assigned to split {split!r}",
                              hint="use more or larger sources")
         keys = sorted(by_source)
-        records, failed = [], 0
+        written, failed = 0, 0
+        index = open(folder / "pairs.jsonl", "w")
         for i in range(n):
             rng = np.random.default_rng([seed, k, i])
             pair = None
@@ -151,13 +155,13 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
                 failed += 1
             else:
                 pair.meta.update(split=split, seed=[seed, k, i])
-                records.append(write_pair(folder, f"{split}_{i:05d}", pair))
+                index.write(json.dumps(write_pair(folder, f"{split}_{i:05d}", pair)) + "\n")
+                index.flush()
+                written += 1
             if progress:
                 progress(1, split)
-        tmp = folder / "pairs.jsonl.tmp"
-        tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
-        os.replace(tmp, folder / "pairs.jsonl")
-        summary["splits"][split] = len(records)
+        index.close()
+        summary["splits"][split] = written
         summary["failed"][split] = failed
     summary["seconds"] = {"matchability": t_pm, "pairs": time.perf_counter() - t1}
     summary["cpu_seconds"] = {"matchability": c_pm, "pairs": time.process_time() - c1}

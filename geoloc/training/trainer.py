@@ -34,6 +34,7 @@ from geoloc.models.loretta.checkpoint import atomic_torch_save, load_checkpoint,
 from geoloc.models.loretta.quarter_turns import cancel_turns
 from geoloc.models.loretta.warp import apply_affine, pixel_centers
 from geoloc.training.config import STAGE_NAMES, TrainConfig
+from geoloc.training.feature_cache import CachedFeatures
 
 STATE_FORMAT = "geoloc.loretta.train-state"
 
@@ -111,8 +112,11 @@ def within_capture(A: torch.Tensor, batch: dict, capture_px: float) -> torch.Ten
 
 
 def collate(samples: Sequence[dict]) -> dict:
-    """Stack the tensor fields of a list of samples into a batch."""
+    """Stack the tensor fields of a list of samples into a batch (with the cached ``f_ref``/``f_sen`` when the
+    samples carry them)."""
     keys = ("ref", "sensed", "warp", "matchability", "affine")
+    if all("f_ref" in s for s in samples):
+        keys += ("f_ref", "f_sen")
     return {k: torch.stack([s[k] for s in samples]) for k in keys}
 
 
@@ -161,12 +165,15 @@ class Trainer:
     ``train_set``/``val_set``: indexable sequences of sample dicts (``torch_dataset``); ``init``: a LoRetta
     checkpoint to start from (e.g. a stage-1 result for ``stages=(2,)``). ``on_step(stage, step, total, parts)``
     is called after every optimizer step (the CLI's progress bar); ``on_event(record)`` for validation and
-    checkpoint records. Files in ``out_dir``: ``last.pt`` (training state), ``best_stage1.pt``/``best.pt``
+    checkpoint records. ``feature_cache``: a folder for the frozen backbone's features of the training pairs
+    (:mod:`geoloc.training.feature_cache`; built on first use, ``on_cache(done, total)``), which every step then
+    reads instead of running the backbone. Files in ``out_dir``: ``last.pt`` (training state), ``best_stage1.pt``/``best.pt``
     (LoRetta checkpoints, best val AUC), ``log.jsonl`` (loss parts every ``log_every`` steps, validations).
     """
 
     def __init__(self, cfg: TrainConfig, train_set, val_set, out_dir, device: str = "cpu", init: str | None = None,
-                 on_step: Callable | None = None, on_event: Callable | None = None):
+                 on_step: Callable | None = None, on_event: Callable | None = None,
+                 feature_cache: str | Path | None = None, on_cache: Callable[[int, int], None] | None = None):
         if len(train_set) == 0:
             raise InputError("the training set is empty")
         self.cfg = cfg
@@ -188,6 +195,10 @@ class Trainer:
         self.stage, self.step, self.best_auc = 1, 0, -1.0
         self.optimizer = None
         self._val_samples = None
+        if feature_cache is not None:  # the frozen backbone runs once per training pair, not once per step
+            if cfg.crop:
+                raise InputError("the feature cache holds whole pairs: train with crop=None (--set crop=null)")
+            self.train_set = CachedFeatures(self.model, train_set, feature_cache, on_cache)
 
     # -- pieces
     @property
@@ -213,7 +224,8 @@ class Trainer:
         return collate(samples)
 
     def batch_loss(self, batch: dict):
-        out = self.model(batch["ref"], batch["sensed"], localization_only=self.stage == 1)
+        desc = (batch["f_ref"], batch["f_sen"]) if "f_ref" in batch else None
+        out = self.model(batch["ref"], batch["sensed"], localization_only=self.stage == 1, descriptors=desc)
         if self.stage == 2 and self.cfg.capture_px:
             batch = dict(batch, matchability=batch["matchability"] * within_capture(out["affine"], batch,
                                                                                     self.cfg.capture_px))

@@ -95,7 +95,8 @@ class LorettaModel(nn.Module):
         return [p for p in self.parameters() if p.requires_grad]
 
     # ---------------------------------------------------------------- forward
-    def _descriptors(self, ref: torch.Tensor, sensed: torch.Tensor):
+    def descriptors(self, ref: torch.Tensor, sensed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Backbone descriptors (B, C, H/16, W/16) of both images (one batch when their shapes agree)."""
         frozen = self.config.backbone_frozen
         with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
             if ref.shape == sensed.shape:
@@ -110,9 +111,11 @@ class LorettaModel(nn.Module):
         if ref.shape[0] != sensed.shape[0]:
             raise InputError(f"batch sizes differ: {ref.shape[0]} vs {sensed.shape[0]}")
 
-    def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False) -> dict:
+    def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
+                descriptors: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict:
+        """``descriptors``: the frozen backbone's output for (ref, sensed), precomputed (a feature cache)."""
         self._check_inputs(ref, sensed)
-        out = self._localize(*self._descriptors(ref, sensed))
+        out = self._localize(*(descriptors if descriptors is not None else self.descriptors(ref, sensed)))
         if localization_only:
             return out
         out.update(self._register(ref, sensed, out["affine"], out["match_coarse"]))
