@@ -26,7 +26,7 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
 
-    from geoloc.astronaut.demo import ensure_demo
+    from geoloc.demo.astronaut import ensure_demo
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
 

@@ -57,7 +57,7 @@ def _case(run, n_workers: int) -> dict:
 
 def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
     from geoloc.presets import load_preset
-    from geoloc.uav.demo import ensure_demo
+    from geoloc.demo.uav import ensure_demo
     from geoloc.uav.pipeline import RunSettings, run_uav
 
     data = ensure_demo()
@@ -72,8 +72,8 @@ def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
 
 
 def bench_astronaut(workers: list[int], queries: int, out: Path) -> dict:
-    from geoloc.astronaut.demo import ensure_demo
     from geoloc.astronaut.pipeline import run_astronaut
+    from geoloc.demo.astronaut import ensure_demo
 
     data = ensure_demo(out / "astronaut-demo")
     cases = []

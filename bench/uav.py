@@ -124,7 +124,7 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
 def fps(aligners: list[str], frames: int) -> dict:
     from geoloc.aligners.registry import available
     from geoloc.presets import load_preset
-    from geoloc.uav.demo import ensure_demo
+    from geoloc.demo.uav import ensure_demo
     from geoloc.uav.pipeline import RunSettings, run_uav
 
     data = ensure_demo()

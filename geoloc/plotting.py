@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import InputError
 
 INLIER = (0, 200, 0)
@@ -85,8 +86,6 @@ def draw_matches(query: np.ndarray, reference: np.ndarray, kpts_query, kpts_ref,
 def write_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 RGB image as PNG, atomically."""
     import cv2
-
-    from geoloc.atomicio import atomic_write_bytes
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:

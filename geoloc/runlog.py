@@ -1,8 +1,9 @@
 """Crash-safe per-item result logs (JSON Lines) shared by the pipelines.
 
 Every record is one line, appended, flushed and fsynced as soon as its item finishes, so a killed
-run loses at most the item in flight. On reopen a torn last line (a crash mid-write) is cut off,
-and :meth:`RunLog.done` tells which items are finished so ``--resume`` can skip them.
+run loses at most the item in flight. On reopen a torn last line (a crash mid-write) is cut off.
+Records are addressed by the byte offset of their line, so a run can read them back in any order
+without holding them.
 """
 
 from __future__ import annotations
@@ -10,13 +11,13 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Iterator
+from typing import BinaryIO, Iterator
 
-from geoloc.atomicio import jsonable
+from geoloc.atomicio import TMP_SUFFIX, jsonable
 
 
 class RunLog:
-    """Append-only JSONL file keyed by ``key`` (e.g. ``"query_id"``)."""
+    """Append-only JSONL file whose records carry a key field (e.g. ``"query_id"``)."""
 
     def __init__(self, path: str | os.PathLike, key: str, resume: bool = False):
         self.path = Path(path)
@@ -25,35 +26,71 @@ class RunLog:
         if resume and self.path.exists():
             self._drop_torn_tail()
         else:
-            self.path.write_text("", encoding="utf-8")
-        self._fh = open(self.path, "a", encoding="utf-8")
+            self.path.write_bytes(b"")
+        self._fh = open(self.path, "ab")
 
     def _drop_torn_tail(self) -> None:
-        data = self.path.read_bytes()
-        if data and not data.endswith(b"\n"):
-            cut = data.rfind(b"\n") + 1
-            with open(self.path, "r+b") as fh:
-                fh.truncate(cut)
+        size = self.path.stat().st_size
+        if not size:
+            return
+        with open(self.path, "r+b") as fh:
+            fh.seek(size - 1)
+            if fh.read(1) == b"\n":
+                return
+            # Search backwards for the last complete line (reading the file from the end, in blocks).
+            pos = size
+            while pos > 0:
+                step = min(pos, 1 << 16)
+                fh.seek(pos - step)
+                cut = fh.read(step).rfind(b"\n")
+                if cut >= 0:
+                    fh.truncate(pos - step + cut + 1)
+                    return
+                pos -= step
+            fh.truncate(0)
 
-    def records(self) -> Iterator[dict]:
-        """Every complete record written so far (including earlier runs when resuming)."""
+    def scan(self) -> Iterator[tuple[int, dict]]:
+        """(byte offset, record) of every complete record, in file order (unparseable lines are skipped)."""
         self._fh.flush()
-        with open(self.path, encoding="utf-8") as fh:
-            for line in fh:
-                line = line.strip()
-                if line:
-                    try:
-                        yield json.loads(line)
-                    except json.JSONDecodeError:
-                        continue
+        with open(self.path, "rb") as fh:
+            yield from _scan(fh)
 
-    def done(self) -> set[str]:
-        return {str(r[self.key]) for r in self.records() if self.key in r}
-
-    def append(self, record: dict) -> None:
-        self._fh.write(json.dumps(jsonable(record), ensure_ascii=False) + "\n")
+    def append(self, record: dict) -> int:
+        """Write one record durably; returns its byte offset."""
+        offset = self._fh.tell()
+        self._fh.write((json.dumps(jsonable(record), ensure_ascii=False) + "\n").encode("utf-8"))
         self._fh.flush()
         os.fsync(self._fh.fileno())
+        return offset
+
+    def append_many(self, records) -> tuple[int, int]:
+        """Write records durably, one after the other; returns their byte range [start, end)."""
+        start = self._fh.tell()
+        for r in records:
+            self.append(r)
+        return start, self._fh.tell()
+
+    def keep_only(self, keys) -> dict[str, tuple[int, int]]:
+        """Rewrite the log with only the records whose key is in ``keys`` (atomically);
+        returns key → (start, end) byte range of each key's records, which must be contiguous."""
+        ranges: dict[str, tuple[int, int]] = {}
+        tmp = self.path.with_name(f".{self.path.name}.keep{TMP_SUFFIX}")
+        self._fh.close()
+        with open(self.path, "rb") as src, open(tmp, "wb") as dst:
+            for line in src:
+                try:
+                    k = str(json.loads(line)[self.key])
+                except (ValueError, KeyError, TypeError):
+                    continue
+                if k in keys:
+                    start = dst.tell()
+                    dst.write(line)
+                    ranges[k] = (ranges.get(k, (start, 0))[0], dst.tell())
+            dst.flush()
+            os.fsync(dst.fileno())
+        os.replace(tmp, self.path)
+        self._fh = open(self.path, "ab")
+        return ranges
 
     def close(self) -> None:
         if not self._fh.closed:
@@ -64,3 +101,26 @@ class RunLog:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _scan(fh: BinaryIO) -> Iterator[tuple[int, dict]]:
+    offset = fh.tell()
+    for line in fh:
+        if line.strip():
+            try:
+                yield offset, json.loads(line)
+            except ValueError:
+                pass
+        offset += len(line)
+
+
+def read_line(fh: BinaryIO, offset: int) -> dict:
+    """The record at ``offset`` of an open log."""
+    fh.seek(offset)
+    return json.loads(fh.readline())
+
+
+def read_range(fh: BinaryIO, start: int, end: int) -> list[dict]:
+    """The records in the byte range [start, end) of an open log."""
+    fh.seek(start)
+    return [json.loads(line) for line in fh.read(end - start).splitlines() if line.strip()]

@@ -85,7 +85,7 @@ def _outputs_parse(folder: Path, names) -> None:
 # ------------------------------------------------------------------------------------------------- UAV
 @pytest.fixture(scope="module")
 def uav_flight(tmp_path_factory):
-    from geoloc.uav.demo import demo_config, demo_source, ensure_demo, load_map
+    from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 
     source = demo_source()
     cfg = demo_config(source, region="KillFlight").replace(n_frames=10, frame_size=240, seed=5)
@@ -135,7 +135,7 @@ def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_ref
 @pytest.fixture(scope="module")
 def astro(tmp_path_factory):
     """6 generated queries × 3 candidates at 256 px, a protocol file at that size, and an uninterrupted run."""
-    from geoloc.astronaut.demo import generate_demo
+    from geoloc.demo.astronaut import generate_demo
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
 

@@ -38,7 +38,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     """A 4-frame demo flight over real imagery, small frames (240 px) for speed."""
-    from geoloc.uav.demo import demo_config, demo_source, ensure_demo, load_map
+    from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 
     source = demo_source()
     cfg = demo_config(source, region="ParFlight").replace(n_frames=4, frame_size=240, seed=3)
@@ -149,7 +149,7 @@ def astro_demo(tmp_path_factory):
     """3 generated astronaut queries × 3 candidates at 256 px, and the protocol at that size."""
     import dataclasses
 
-    from geoloc.astronaut.demo import generate_demo
+    from geoloc.demo.astronaut import generate_demo
     from geoloc.astronaut.protocol import load_protocol
 
     data = generate_demo(tmp_path_factory.mktemp("astro") / "data", seed=4, n_queries=3, query_size=256,
@@ -169,7 +169,7 @@ def test_astronaut_on_two_workers_matches_serial(cluster, astro_demo, tmp_path):
     serial, dask = runs["serial"], runs["dask"]
     assert [r["status"] for r in serial.records].count("localized") >= 2
     strip = lambda rs: [{k: v for k, v in r.items() if k not in ("seconds", "aligner_s")} for r in rs]  # noqa: E731
-    assert strip(dask.records) == strip(serial.records) and strip(dask.candidates) == strip(serial.candidates)
+    assert strip(dask.records) == strip(serial.records) and strip(dask.related()) == strip(serial.related())
     for name in ("footprints.geojson",):
         assert (tmp_path / "dask" / name).read_text() == (tmp_path / "serial" / name).read_text()
     sa, sb = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("serial", "dask"))

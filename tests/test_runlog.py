@@ -1,9 +1,9 @@
 import json
 
-from geoloc.runlog import RunLog
+from geoloc.runlog import RunLog, read_line, read_range
 
 
-def test_append_is_durable_and_resume_skips_done(tmp_path):
+def test_append_is_durable_and_resume_cuts_a_torn_line(tmp_path):
     path = tmp_path / "log.jsonl"
     with RunLog(path, key="id") as log:
         log.append({"id": "a", "value": float("nan")})
@@ -12,11 +12,19 @@ def test_append_is_durable_and_resume_skips_done(tmp_path):
     with open(path, "a") as fh:
         fh.write('{"id": "c", "val')
     with RunLog(path, key="id", resume=True) as log:
-        assert log.done() == {"a", "b"}
+        assert [r["id"] for _, r in log.scan()] == ["a", "b"]
         log.append({"id": "c", "value": 3})
     lines = path.read_text().splitlines()
     assert [json.loads(line)["id"] for line in lines] == ["a", "b", "c"]
     assert json.loads(lines[0])["value"] is None  # NaN is not JSON
+
+
+def test_a_log_that_is_one_torn_line_resumes_empty(tmp_path):
+    path = tmp_path / "log.jsonl"
+    path.write_text('{"id": "a", "x": ' + "1" * 100_000)  # longer than one backwards read block
+    with RunLog(path, key="id", resume=True) as log:
+        assert list(log.scan()) == []
+    assert path.read_bytes() == b""
 
 
 def test_without_resume_the_log_starts_empty(tmp_path):
@@ -24,4 +32,35 @@ def test_without_resume_the_log_starts_empty(tmp_path):
     with RunLog(path, key="id") as log:
         log.append({"id": "a"})
     with RunLog(path, key="id") as log:
-        assert log.done() == set()
+        assert list(log.scan()) == []
+
+
+def test_offsets_address_records_and_ranges(tmp_path):
+    path = tmp_path / "log.jsonl"
+    with RunLog(path, key="id") as log:
+        a = log.append({"id": "a", "n": 1})
+        span = log.append_many([{"id": "b", "n": 2}, {"id": "b", "n": 3}])
+        c = log.append({"id": "c", "n": 4})
+        offsets = [off for off, _ in log.scan()]
+        assert offsets[0] == a and offsets[1] == span[0] and offsets[-1] == c == span[1]
+    with open(path, "rb") as fh:
+        assert read_line(fh, c) == {"id": "c", "n": 4}
+        assert read_line(fh, a) == {"id": "a", "n": 1}
+        assert [r["n"] for r in read_range(fh, *span)] == [2, 3]
+
+
+def test_keep_only_drops_other_keys_and_returns_contiguous_ranges(tmp_path):
+    path = tmp_path / "log.jsonl"
+    with RunLog(path, key="id") as log:
+        log.append_many([{"id": "a", "n": 1}, {"id": "a", "n": 2}])
+        log.append({"id": "x", "n": 9})
+        log.append({"id": "b", "n": 3})
+    with RunLog(path, key="id", resume=True) as log:
+        spans = log.keep_only({"a", "b"})
+        assert set(spans) == {"a", "b"}
+        log.append({"id": "c", "n": 4})
+    with open(path, "rb") as fh:
+        assert [r["n"] for r in read_range(fh, *spans["a"])] == [1, 2]
+        assert [r["n"] for r in read_range(fh, *spans["b"])] == [3]
+    assert [json.loads(line)["id"] for line in path.read_text().splitlines()] == ["a", "a", "b", "c"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.jsonl"]

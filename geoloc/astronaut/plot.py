@@ -5,21 +5,25 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from geoloc.geometry.verify import image_corners, project_points
+from geoloc.plotting import write_png
 
 PANEL = 512
 MAX_LINES = 150
 
 
 def _rgb(img: np.ndarray) -> np.ndarray:
+    import cv2
+
     return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy()
 
 
 def plot_query(path: Path, outcome) -> Path:
     """Write ``path`` (PNG) for a :class:`~geoloc.astronaut.verify.QueryOutcome`."""
+    import cv2
+
     rec = outcome.record
     if outcome.query is None:
         left = np.zeros((PANEL, PANEL, 3), np.uint8)
@@ -58,13 +62,7 @@ def plot_query(path: Path, outcome) -> Path:
         label += f" | best cand {best.rank} ({best.result.inliers} inliers)"
     cv2.rectangle(canvas, (0, 0), (canvas.shape[1] - 1, 27), (0, 0, 0), -1)
     cv2.putText(canvas, label[:110], (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise OSError(f"cannot encode {path}")
-    path.write_bytes(buf.tobytes())
-    return path
+    return write_png(path, canvas)
 
 
 def _pts(p: np.ndarray) -> np.ndarray:

@@ -9,54 +9,54 @@ a --resume that does not match the earlier run); 2 on command-line syntax errors
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import typer
+from rich.console import Console
+from rich.table import Table
 
-from geoloc.cli.common import OutputFormat, err_console, handle_errors, print_json, progress_bar
+from geoloc.astronaut.dataset import load_dataset
+from geoloc.astronaut.evaluate import format_cell
+from geoloc.astronaut.pipeline import run_astronaut
+from geoloc.cli.common import (AlignerOpt, DeviceOpt, FormatOpt, LimitOpt, OutOpt, OutputFormat, PlotOpt, ProtocolOpt,
+                               ResumeOpt, SchedulerOpt, WorkersOpt, check_device, err_console, handle_errors,
+                               print_json, run_progress)
+from geoloc.demo.astronaut import ensure_demo
+from geoloc.parallel import open_executor
 
 
 @handle_errors
 def astronaut_command(
-    queries: Optional[Path] = typer.Option(None, "--queries", help="EarthMatch folder (one folder per query), a "
-                                           "queries.csv manifest, or a folder holding one. Default: the demo set."),
-    aligner: Optional[str] = typer.Option(None, "--aligner", help="Aligner name (default: the protocol's)."),
-    protocol: str = typer.Option("earthmatch-aims", "--protocol", help="Protocol preset name or .toml path."),
-    out: Path = typer.Option(Path("out/astronaut"), "--out", help="Output folder."),
-    resume: bool = typer.Option(False, "--resume", help="Skip queries already finished in --out."),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="Write one PNG per query here."),
-    fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table (rich) or json (summary)."),
-    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
-    calibrate_on: Optional[Path] = typer.Option(None, "--calibrate-on", help="Calibration split (never the "
-                                                "evaluated one): fit the acceptance threshold on it."),
-    limit: Optional[int] = typer.Option(None, "--limit", min=0, help="Process only the first N queries."),
-    workers: Optional[int] = typer.Option(None, "--workers", min=1,
-                                          help="Run queries on a local Dask cluster of N worker processes."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                            help="Run queries on the Dask cluster at ADDRESS (tcp://host:8786)."),
+    queries: Annotated[Optional[Path], typer.Option(
+        "--queries", help="EarthMatch folder (one folder per query), a queries.csv manifest, or a folder holding "
+                          "one. Default: the demo set.")] = None,
+    aligner: AlignerOpt = None,
+    protocol: ProtocolOpt = "earthmatch-aims",
+    out: OutOpt = Path("out/astronaut"),
+    resume: ResumeOpt = False,
+    plot: PlotOpt = False,
+    fmt: FormatOpt = OutputFormat.table,
+    device: DeviceOpt = "auto",
+    calibrate_on: Annotated[Optional[Path], typer.Option(
+        "--calibrate-on", help="Calibration split (never the evaluated one): fit the acceptance threshold on it.")
+    ] = None,
+    limit: LimitOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
 ):
     """Verify retrieved candidates, localize each photo's footprint, report AIMS-subset success rates."""
-    from geoloc.astronaut.dataset import load_dataset
-    from geoloc.astronaut.pipeline import run_astronaut
-    from geoloc.parallel import open_executor
-
-    if device not in ("auto", "cpu", "cuda"):
-        from geoloc.errors import InputError
-
-        raise InputError(f"--device must be auto, cpu or cuda, not {device!r}")
+    check_device(device)
     if queries is None:
-        from geoloc.astronaut.demo import ensure_demo
-
         demo_dir = out / "demo-data"
         err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
         queries = ensure_demo(demo_dir)
     dataset = load_dataset(queries)
     n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
     with open_executor(workers, scheduler) as executor, \
-            progress_bar("astronaut", n, enabled=fmt is OutputFormat.table) as advance:
+            run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
         result = run_astronaut(dataset, out_dir=out, protocol=protocol, aligner_name=aligner, device=device,
-                               resume=resume, plot_dir=plot, calibrate_on=calibrate_on, limit=limit,
-                               on_query=lambda r: advance(1, f"{r['query_id']}: {r['status']}"), executor=executor)
+                               resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
+                               limit=limit, progress=progress, executor=executor)
     if fmt is OutputFormat.json:
         print_json(result.summary)
         return
@@ -64,11 +64,6 @@ def astronaut_command(
 
 
 def _print_table(summary: dict, out: Path) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    from geoloc.astronaut.evaluate import format_cell
-
     console = Console()
     table = Table(title=f"Success rate — {summary['aligner']}, protocol {summary['protocol']['name']}, "
                         f"threshold {summary['threshold']:.4g} inliers ({summary['threshold_source']})")

@@ -1,4 +1,5 @@
-"""Shared CLI plumbing: stderr console, one-line errors with exit codes, progress bars, output formats.
+"""Shared CLI plumbing: stderr console, one-line errors with exit codes, progress bars, output formats, and
+the options every pipeline command shares, declared once (``Annotated`` types; a command gives the default).
 
 Conventions: data goes to stdout, logs and progress to stderr; ``--format json`` output is always
 parseable; a GeolocError prints one line (``error: <file>: <cause>`` + ``hint: …``) and exits 1;
@@ -13,12 +14,16 @@ import functools
 import json
 import os
 import sys
-from typing import Callable, Iterator
+from pathlib import Path
+from typing import Annotated, Callable, Iterator, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from geoloc.errors import GeolocError
+from geoloc.atomicio import jsonable
+from geoloc.errors import ConfigError, GeolocError
 
 err_console = Console(stderr=True)
 
@@ -43,8 +48,6 @@ def fail(message: str, hint: str | None = None, code: int = 1, json_error: dict 
     ``json_error``: also write ``{"ok": false, "error": json_error}`` on stdout, for ``--format json``
     callers whose stdout must always parse.
     """
-    from rich.markup import escape
-
     if json_error is not None:
         print_json({"ok": False, "error": json_error})
     err_console.print(f"[red]error:[/red] {escape(message)}", highlight=False, markup=True, soft_wrap=True)
@@ -96,8 +99,6 @@ def handle_errors(fn: Callable) -> Callable:
 
 def print_json(obj) -> None:
     """Machine-readable output on stdout (numpy values and NaN made JSON-safe)."""
-    from geoloc.atomicio import jsonable
-
     sys.stdout.write(json.dumps(jsonable(obj), indent=2, ensure_ascii=False) + "\n")
     sys.stdout.flush()
 
@@ -105,8 +106,6 @@ def print_json(obj) -> None:
 @contextlib.contextmanager
 def progress_bar(description: str, total: int | None, enabled: bool = True) -> Iterator[Callable[..., None]]:
     """A rich progress bar on stderr; yields ``advance(n=1, status="")``."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     if not enabled:
         yield lambda n=1, status="": None
         return
@@ -119,3 +118,38 @@ def progress_bar(description: str, total: int | None, enabled: bool = True) -> I
             prog.update(task, advance=n, status=status)
 
         yield advance
+
+
+@contextlib.contextmanager
+def run_progress(description: str, total: int | None, enabled: bool = True) -> Iterator[Callable[[str, str], None]]:
+    """A progress bar for a pipeline run; yields the run loop's ``progress(key, status)`` callback."""
+    with progress_bar(description, total, enabled) as advance:
+        yield lambda key, status: advance(1, f"{key}: {status}")
+
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def check_device(device: str) -> str:
+    """``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""
+    base, _, index = device.partition(":")
+    if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
+        raise ConfigError(f"--device must be auto, cpu, cuda or cuda:N, not {device!r}")
+    return device
+
+
+# ------------------------------------------------------------------- options shared by the pipeline commands
+AlignerOpt = Annotated[Optional[str], typer.Option("--aligner", "-a", help="Aligner name (default: the protocol's).")]
+ProtocolOpt = Annotated[str, typer.Option("--protocol", help="Protocol preset name or .toml path.")]
+OutOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
+ResumeOpt = Annotated[bool, typer.Option(
+    "--resume", help="Skip items already finished in --out (refused when the earlier run used other settings).")]
+PlotOpt = Annotated[bool, typer.Option("--plot", help="Write PNG plots into OUT/plots.")]
+FormatOpt = Annotated[OutputFormat, typer.Option("--format", help="Summary as a table (rich) or JSON (stdout).")]
+DeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")]
+LimitOpt = Annotated[Optional[int], typer.Option(
+    "--limit", min=0, help="Only the first N items of the input (items finished earlier included).")]
+WorkersOpt = Annotated[Optional[int], typer.Option(
+    "--workers", min=1, help="Run items on a local Dask cluster of N worker processes.")]
+SchedulerOpt = Annotated[Optional[str], typer.Option(
+    "--scheduler", help="Run items on the Dask cluster at ADDRESS (tcp://host:8786).")]

@@ -7,13 +7,22 @@ imagery (cached) and run. Outputs: ``--out``/frames.jsonl, uav.geojson, summary.
 
 from __future__ import annotations
 
-import contextlib
 from pathlib import Path
-from typing import List, Optional
+from typing import Annotated, List, Optional
 
 import typer
+from rich.console import Console
+from rich.table import Table
 
-from geoloc.cli.common import OutputFormat, err_console, handle_errors, print_json, progress_bar
+from geoloc.cli.common import (AlignerOpt, DeviceOpt, FormatOpt, LimitOpt, OutOpt, OutputFormat, PlotOpt, ProtocolOpt,
+                               ResumeOpt, SchedulerOpt, WorkersOpt, check_device, err_console, handle_errors,
+                               print_json, run_progress)
+from geoloc.demo.uav import demo_config, ensure_demo
+from geoloc.errors import InputError
+from geoloc.parallel import open_executor
+from geoloc.presets import load_preset
+from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
+from geoloc.uav.tiles import shipped_table
 
 
 def _fmt(v, spec: str = ".1f", unit: str = "") -> str:
@@ -22,9 +31,6 @@ def _fmt(v, spec: str = ".1f", unit: str = "") -> str:
 
 def _table(summary: dict, thresholds) -> None:
     """Metrics as rows, regions as columns (fits a terminal whatever the number of thresholds)."""
-    from rich.console import Console
-    from rich.table import Table
-
     t = Table(title="UAV localization (UAVLoc-M3 protocol)", title_justify="left")
     t.add_column("metric")
     for name in summary:
@@ -47,57 +53,62 @@ def _table(summary: dict, thresholds) -> None:
     Console().print(t)
 
 
+def _demo_region(regions: list[str]) -> str | None:
+    """The demo region's name; a real UAVLoc-M3 region asked for without --data is an error."""
+    if len(regions) > 1:
+        raise typer.BadParameter("the demo has one region: give at most one --region")
+    demo = demo_config().region
+    real = {name.lower(): name for name in shipped_table()}
+    if regions and regions[0].lower() in real:
+        raise InputError(f"{real[regions[0].lower()]} is a UAVLoc-M3 region and needs its data",
+                         hint=f"pass --data <the folder holding {real[regions[0].lower()]}>; without --data "
+                              f"the demo region {demo} runs (omit --region)")
+    return regions[0] if regions else None
+
+
 @handle_errors
 def uav_command(
-    region: Optional[List[str]] = typer.Option(None, "--region", "-r",
-                                               help="Region name(s) under --data (default: all); names the demo "
-                                                    "region without --data."),
-    data: Optional[Path] = typer.Option(None, "--data", help="Dataset root (or one region folder). Default: demo."),
-    aligner: Optional[str] = typer.Option(None, "--aligner", "-a", help="Aligner name (default: the protocol's)."),
-    protocol: str = typer.Option("uavloc-m3", "--protocol", help="Protocol preset name or .toml path."),
-    out: Path = typer.Option(Path("out/uav"), "--out", help="Output folder."),
-    resume: bool = typer.Option(False, "--resume", help="Skip frames already in OUT/frames.jsonl."),
-    plot: bool = typer.Option(False, "--plot", help="Write an overview PNG per region."),
-    fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="Summary as a table or JSON (stdout)."),
-    device: str = typer.Option("auto", "--device", help="auto, cpu, cuda, cuda:1 ..."),
-    crop_size: Optional[int] = typer.Option(None, "--crop-size", help="Crop side in tile pixels (default 1024)."),
-    yaw_prior: Optional[bool] = typer.Option(None, "--yaw-prior/--no-yaw-prior",
-                                             help="Rotate frames north-up by their yaw before matching."),
-    rotations: Optional[str] = typer.Option(None, "--rotations",
-                                            help="Quarter-turn search: none, all, or degrees like 0,180."),
-    limit: Optional[int] = typer.Option(None, "--limit", min=1, help="At most N frames per region."),
-    tile_table: Optional[Path] = typer.Option(None, "--tile-table",
-                                              help="Extra tile corner table (JSON, data_specs/uav.md)."),
-    workers: Optional[int] = typer.Option(None, "--workers", min=1,
-                                          help="Run frames on a local Dask cluster of N worker processes."),
-    scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                            help="Run frames on the Dask cluster at ADDRESS (tcp://host:8786)."),
+    region: Annotated[Optional[List[str]], typer.Option(
+        "--region", "-r", help="Region name(s) under --data (default: all); names the demo region without --data.")
+    ] = None,
+    data: Annotated[Optional[Path], typer.Option(
+        "--data", help="Dataset root (or one region folder). Default: the demo region.")] = None,
+    aligner: AlignerOpt = None,
+    protocol: ProtocolOpt = "uavloc-m3",
+    out: OutOpt = Path("out/uav"),
+    resume: ResumeOpt = False,
+    plot: PlotOpt = False,
+    fmt: FormatOpt = OutputFormat.table,
+    device: DeviceOpt = "auto",
+    crop_size: Annotated[Optional[int], typer.Option(
+        "--crop-size", help="Crop side in tile pixels (default: the protocol's).")] = None,
+    yaw_prior: Annotated[Optional[bool], typer.Option(
+        "--yaw-prior/--no-yaw-prior", help="Rotate frames north-up by their yaw before matching (frames without "
+                                           "yaw get a rotation search).")] = None,
+    rotations: Annotated[Optional[str], typer.Option(
+        "--rotations", help="Quarter-turn search: none, all, or degrees like 0,180.")] = None,
+    limit: LimitOpt = None,
+    tile_table: Annotated[Optional[Path], typer.Option(
+        "--tile-table", help="Extra tile corner table (JSON, data_specs/uav.md).")] = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
-    from geoloc.parallel import open_executor
-    from geoloc.presets import load_preset
-    from geoloc.uav.pipeline import RunSettings, run_uav
-
+    check_device(device)
     settings = RunSettings.from_preset(load_preset(protocol), aligner=aligner, crop_size=crop_size,
                                        yaw_prior=yaw_prior, rotations=rotations)
     regions = list(region or [])
     if data is None:
-        from geoloc.uav.demo import demo_config, ensure_demo
-
-        if len(regions) > 1:
-            raise typer.BadParameter("the demo has one region: give at most one --region")
-        cfg = demo_config(region=regions[0] if regions else None)
+        cfg = demo_config(region=_demo_region(regions))
         err_console.print(f"[dim]no --data: using the demo region {cfg.region!r} (generated once, cached)[/dim]")
         data = ensure_demo(cfg)
         regions = [cfg.region]
-
-    with contextlib.ExitStack() as stack:
-        def start(total: int):  # the bar opens once the run knows how many frames it has
-            return stack.enter_context(progress_bar("frames", total))
-
-        executor = stack.enter_context(open_executor(workers, scheduler))
-        result = run_uav(data, out, settings, regions=regions, device=device, resume=resume, limit=limit,
-                         plot=plot, tile_table=tile_table, progress=start, executor=executor)
+    opened = open_regions(data, regions, tile_table)
+    total = opened.frames if limit is None else min(opened.frames, limit)
+    with open_executor(workers, scheduler) as executor, \
+            run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress:
+        result = run_uav(opened, out, settings, device=device, resume=resume, limit=limit,
+                         plot_dir=out / "plots" if plot else None, progress=progress, executor=executor)
     for w in result.warnings:
         err_console.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
     if fmt == OutputFormat.json:

@@ -1,11 +1,10 @@
 """The UAV run: regions → frames → tile → crop → aligner → homography → records, metrics, GeoJSON, plots.
 
-Outputs in ``out_dir``: ``frames.jsonl`` (one record per frame, written as each finishes),
-``uav.geojson`` and ``summary.json`` (rewritten after every region), ``<region>_overview.png``
-with ``plot``. With ``resume`` the frames already in ``frames.jsonl`` are skipped.
-Frames run through a :mod:`geoloc.parallel` executor (serial, or Dask workers): records are logged
-in the order they finish, and the GeoJSON / summary are built from the log in frame order, so they
-are the same whatever the executor.
+Outputs in ``out_dir``: ``frames.jsonl`` (one record per frame, written as each finishes), ``uav.geojson``
+and ``summary.json`` (rebuilt from the log in frame order), ``<region>_overview.png`` with ``plot``. The run
+goes through :func:`geoloc.runloop.run_job`: with ``resume`` the frames already in ``frames.jsonl`` are
+skipped, and a folder whose earlier run used another aligner, aligner config, localization settings,
+dataset or tile table is refused.
 """
 
 from __future__ import annotations
@@ -16,16 +15,27 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from geoloc.errors import GeolocError, InputError, RasterReadError
-from geoloc.uav.localize import LocalizeConfig, localize_frame, read_frame
+from geoloc.aligners.registry import resolve_device
+from geoloc.atomicio import atomic_write_text, jsonable
+from geoloc.errors import GeolocError, RasterReadError
+from geoloc.georef.footprint import distance_km
+from geoloc.imagefile import truncation
+from geoloc.parallel import AlignerSpec, SerialExecutor
+from geoloc.runloop import Job, Output, Records, RunResult, run_job
+from geoloc.uav.frames import Frame, Region
+from geoloc.uav.localize import LocalizeConfig, gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M, summarize
-from geoloc.uav.region import Frame, Region, load_region, resolve_region_names
+from geoloc.uav.outputs import write_run_geojson
+from geoloc.uav.plot import plot_region
+from geoloc.uav.region import load_region, resolve_region_names
 
 LOG_NAME = "frames.jsonl"
 GEOJSON_NAME = "uav.geojson"
 SUMMARY_NAME = "summary.json"
-#: Statuses of frames that never reached alignment.
-INPUT_STATUSES = ("no-gps", "outside-tiles", "corrupt-frame", "error")
+#: run.json keys that must match for ``--resume``.
+RESUME_KEYS = ("aligner", "aligner_config", "localize", "data", "tile_table")
+#: The quarter-turn search a frame without yaw gets when the yaw prior is on.
+NO_YAW_ROTATIONS = "all"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,30 +59,23 @@ class RunSettings:
         return cls(name, aligner_cfg, loc, thresholds)
 
 
-@dataclasses.dataclass
-class RunResult:
-    summary: dict
-    records: list[dict]
-    out_dir: Path
-    warnings: list[str]
-    plots: list[Path] = dataclasses.field(default_factory=list)
-
-
 def _distance_m(a, b) -> float | None:
     if a is None or b is None:
         return None
-    from geoloc.georef.footprint import distance_km
-
     return float(distance_km(a[0], a[1], b[0], b[1])) * 1000.0
+
+
+def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
+    return {"key": frame.key, "region": region.name, "id": frame.id, "flight": frame.flight,
+            "image": str(frame.path), "aligner": aligner_name, "gps_source": frame.gps_source,
+            "gps": [frame.lon, frame.lat] if frame.has_gps else None, "alt": frame.alt, "roll": frame.roll,
+            "pitch": frame.pitch, "yaw": frame.yaw, "valid": False, "correspondences": 0}
 
 
 def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg: LocalizeConfig) -> dict:
     """One frame → its record (never raises for bad input: the status says what happened)."""
     t0 = time.perf_counter()
-    rec: dict = {"key": frame.key, "region": region.name, "id": frame.id, "flight": frame.flight,
-                 "image": str(frame.path), "aligner": aligner_name, "gps_source": frame.gps_source,
-                 "gps": [frame.lon, frame.lat] if frame.has_gps else None, "alt": frame.alt, "roll": frame.roll,
-                 "pitch": frame.pitch, "yaw": frame.yaw, "valid": False, "correspondences": 0}
+    rec = _base_record(region, frame, aligner_name)
 
     def done(status: str, reason: str = "") -> dict:
         rec.update(status=status, reason=reason, seconds=time.perf_counter() - t0)
@@ -84,7 +87,8 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         return done("error", frame.problem)
     try:
         tile = region.tiles.select(frame.id, frame.lon, frame.lat)
-    except InputError as exc:
+        gps_pixel(tile, frame.lon, frame.lat)
+    except GeolocError as exc:
         return done("outside-tiles", exc.message)
     rec["tile"] = tile.name
     truth = None
@@ -100,15 +104,19 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         u, v = tile.raster.lonlat_to_pixel(truth[0], truth[1])
         rec["truth_px"] = [float(u), float(v)]
     rec["gps_error_m"] = _distance_m(rec["gps"], rec.get("truth"))
+    truncated = truncation(frame.path)
+    if truncated:
+        return done("corrupt-frame", f"{frame.path}: {truncated}")
     try:
         image = read_frame(frame.path)
     except RasterReadError as exc:
         return done("corrupt-frame", exc.one_line())
     rec["frame_size"] = [image.shape[1], image.shape[0]]
+    if cfg.yaw_prior and frame.yaw is None:  # no attitude for this frame: search the rotation instead
+        cfg = cfg.replace(yaw_prior=False, rotations=NO_YAW_ROTATIONS)
+        rec["rotation_search"] = NO_YAW_ROTATIONS
     try:
         loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, yaw=frame.yaw)
-    except InputError as exc:
-        return done("outside-tiles", exc.message)
     except GeolocError as exc:
         return done("error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
@@ -125,88 +133,89 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
     return done(loc.status, loc.reason)
 
 
-def _frame_task(aligner, frame: Frame, region: Region, aligner_name: str, cfg: LocalizeConfig) -> dict:
-    """:func:`process_frame` as a :mod:`geoloc.parallel` task (runs on a worker)."""
-    return process_frame(region, frame, aligner, aligner_name, cfg)
+def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], aligner_name: str,
+                cfg: LocalizeConfig) -> Output:
+    """:func:`process_frame` as a run-loop task (runs on a worker)."""
+    return Output(process_frame(regions[item[0]], item[1], aligner, aligner_name, cfg))
 
 
 def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) -> dict:
     """The record of a frame whose task crashed (an aligner bug, a dead worker)."""
-    return {"key": frame.key, "region": region.name, "id": frame.id, "flight": frame.flight,
-            "image": str(frame.path), "aligner": aligner_name, "gps_source": frame.gps_source,
-            "gps": [frame.lon, frame.lat] if frame.has_gps else None, "valid": False, "correspondences": 0,
-            "status": "error", "reason": f"task failed: {error}"}
+    return {**_base_record(region, frame, aligner_name), "status": "error", "reason": error}
 
 
-def run_uav(data_root: str | Path, out_dir: str | Path, settings: RunSettings, regions: list[str] | None = None,
-            device: str = "auto", resume: bool = False, limit: int | None = None, plot: bool = False,
-            tile_table: str | Path | None = None,
-            progress: Callable[[int], Callable[..., None]] | None = None, executor=None) -> RunResult:
-    """Run every frame of the chosen regions (``limit`` frames per region at most).
+@dataclasses.dataclass(frozen=True)
+class Regions:
+    """The regions of one run, read: ``root`` (the dataset folder), ``tile_table``, what could not be read."""
 
-    ``executor``: a :func:`geoloc.parallel.open_executor` result (default: serial, in this process).
-    """
-    from geoloc.aligners.registry import resolve_device
-    from geoloc.georef.geojson import atomic_write_text
-    from geoloc.parallel import AlignerSpec, SerialExecutor
-    from geoloc.runlog import RunLog
-    from geoloc.uav.outputs import write_run_geojson
+    root: Path
+    regions: tuple[Region, ...]
+    warnings: tuple[str, ...]
+    tile_table: Path | None = None
 
-    out_dir = Path(out_dir)
-    names = resolve_region_names(data_root, regions)
+    @property
+    def frames(self) -> int:
+        return sum(len(r.frames) for r in self.regions)
+
+
+def open_regions(data_root: str | Path, names: list[str] | None = None,
+                 tile_table: str | Path | None = None) -> Regions:
+    """Read the named regions under ``data_root`` (all without names); an unreadable region becomes a warning."""
     loaded, warnings = [], []
-    for n in names:
+    for n in resolve_region_names(data_root, names):
         try:
             loaded.append(load_region(data_root, n, tile_table=tile_table))
         except (GeolocError, OSError) as exc:  # one unreadable region must not stop the others
             warnings.append(f"{n}: region skipped: {exc}")
+    warnings += [f"{r.name}: {w}" for r in loaded for w in r.warnings]
+    return Regions(Path(data_root), tuple(loaded), tuple(warnings), Path(tile_table) if tile_table else None)
+
+
+def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettings, regions: list[str] | None = None,
+            device: str = "auto", resume: bool = False, limit: int | None = None, plot_dir: str | Path | None = None,
+            tile_table: str | Path | None = None, progress: Callable[[str, str], None] | None = None,
+            executor=None) -> RunResult:
+    """Run every frame of the chosen regions (the first ``limit`` frames of the run at most); ``data`` is a dataset
+    folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
+
+    ``progress(key, status)`` is called as each frame finishes; ``executor``: a
+    :func:`geoloc.parallel.open_executor` result (default: serial, in this process); ``plot_dir``: one overview
+    PNG per region there.
+    """
+    out_dir = Path(out_dir)
+    opened = data if isinstance(data, Regions) else open_regions(data, regions, tile_table)
+    loaded, warnings = list(opened.regions), list(opened.warnings)
     executor = executor or SerialExecutor()
     aligner = AlignerSpec.of(settings.aligner, settings.aligner_config, device)
     if not executor.distributed:  # built here, so an unavailable aligner fails before any frame
         aligner = executor.aligner(AlignerSpec.of(settings.aligner, settings.aligner_config, resolve_device(device)))
-    warnings += [f"{r.name}: {w}" for r in loaded for w in r.warnings]
-    log = RunLog(out_dir / LOG_NAME, key="key", resume=resume)
-    done_keys = log.done() if resume else set()
-    todo = [(r, [f for f in r.frames[: limit if limit else None] if f.key not in done_keys]) for r in loaded]
-    total = sum(len(fs) for _, fs in todo)
-    advance = progress(total) if progress else (lambda n=1, status="": None)
+    by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
 
-    order = {f.key: i for r in loaded for i, f in enumerate(r.frames)}
-    region_order = {r.name: i for i, r in enumerate(loaded)}
-
-    def flush() -> tuple[list[dict], dict]:
-        records = sorted(log.records(), key=lambda r: (region_order.get(r.get("region"), len(region_order)),
-                                                        order.get(r.get("key"), len(order)), str(r.get("key"))))
-        summary = summarize(records, settings.thresholds_m)
-        write_run_geojson(out_dir / GEOJSON_NAME, records)
-        atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(
+    def finish(records: Records) -> dict:
+        rows = list(records.records())
+        summary = summarize(rows, settings.thresholds_m)
+        write_run_geojson(out_dir / GEOJSON_NAME, rows)
+        atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(jsonable(
             {"aligner": settings.aligner, "localize": settings.localize.to_dict(), "regions": summary,
-             "warnings": warnings}, indent=2, default=_json_default))
-        return records, summary
+             "warnings": warnings}), indent=2))
+        return summary
 
-    try:
-        for region, frames in todo:
-            for done in executor.map(_frame_task, frames, aligner, region, settings.aligner, settings.localize):
-                rec = done.value if done.error is None else \
-                    _failed_record(region, frames[done.index], settings.aligner, done.error)
-                log.append(rec)
-                advance(1, status=f"{rec['key']}: {rec['status']}")
-            records, summary = flush()
-        records, summary = flush()
-    finally:
-        log.close()
+    job = Job(items=((r.name, f) for r in loaded for f in r.frames), key=lambda item: item[1].key,
+              task=_frame_task, failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1],
+                                                                               settings.aligner, err)),
+              finish=finish, shared=(by_name, settings.aligner, settings.localize))
+    run_info = {"aligner": settings.aligner, "aligner_config": settings.aligner_config,
+                "localize": settings.localize.to_dict(), "thresholds_m": list(settings.thresholds_m),
+                "data": str(opened.root.resolve()), "regions": [r.name for r in loaded],
+                "tile_table": str(opened.tile_table.resolve()) if opened.tile_table else None}
+    summary, records = run_job(job, out_dir=out_dir, logs=(LOG_NAME,), key_field="key", settings=run_info,
+                               resume=resume, compare=RESUME_KEYS, aligner=aligner, executor=executor,
+                               limit=limit, progress=progress)
     plots = []
-    if plot:
-        from geoloc.uav.plot import plot_region
-
+    if plot_dir is not None:
+        rows = list(records.records())
         for region in loaded:
-            rs = [r for r in records if r.get("region") == region.name]
+            rs = [r for r in rows if r.get("region") == region.name]
             if rs:
-                plots += (plot_region(region, rs, out_dir / f"{region.name}_overview.png"))
-    return RunResult(summary, records, out_dir, warnings, plots)
-
-
-def _json_default(o):
-    if hasattr(o, "item"):
-        return o.item()
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+                plots += plot_region(region, rs, Path(plot_dir) / f"{region.name}_overview.png")
+    return RunResult(summary, out_dir, records, warnings, plots)

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.uav.region import Region
+from geoloc.imaging import prepare_image
+from geoloc.plotting import write_png
+from geoloc.uav.frames import Region
 
 MAX_SIDE = 1600
 _BLUE, _GREEN, _ORANGE, _RED, _YELLOW, _WHITE = ((60, 120, 255), (40, 220, 60), (255, 150, 0), (255, 40, 40),
@@ -40,8 +42,6 @@ def _extent(records: list[dict], width: int, height: int, margin: float = 0.15) 
 def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.ndarray:
     """(H, W, 3) RGB uint8 overview of ``records`` on tile ``tile_name`` (thumbnail read decimated)."""
     import cv2
-
-    from geoloc.imaging import prepare_image
 
     tile = region.tiles.by_name(tile_name)
     c0, r0, w, h = _extent(records, tile.raster.width, tile.raster.height)
@@ -90,8 +90,6 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
 
 def plot_region(region: Region, records: list[dict], path: str | Path) -> list[Path]:
     """Write one overview PNG per tile used (``path`` itself for a single tile, else ``<stem>_<tile>.png``)."""
-    import cv2
-
     path = Path(path)
     by_tile: dict[str, list[dict]] = {}
     for r in records:
@@ -101,7 +99,5 @@ def plot_region(region: Region, records: list[dict], path: str | Path) -> list[P
     for name, rs in sorted(by_tile.items()):
         target = path if len(by_tile) == 1 else path.with_name(f"{path.stem}_{Path(name).stem}.png")
         img = render_overview(region, name, rs)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(target), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        written.append(target)
+        written.append(write_png(target, img))
     return written

@@ -8,50 +8,11 @@ Layouts read (detected per folder):
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from geoloc.errors import InputError, UnknownNameError
-from geoloc.uav.tiles import TileSet
-
-
-@dataclasses.dataclass(frozen=True)
-class Frame:
-    """One UAV frame. ``lon``/``lat`` are None when no GPS was found, ``problem`` then says why.
-
-    ``truth_px`` is the annotated view centre in release pixels of the serving tile (``pxGT``);
-    ``truth_lonlat`` an annotated centre given directly in WGS84 (``location_with_dem``, demo).
-    Angles in degrees, ``yaw`` clockwise from north; ``alt`` metres.
-    """
-
-    key: str
-    id: int | None
-    path: Path
-    flight: str = ""
-    lon: float | None = None
-    lat: float | None = None
-    alt: float | None = None
-    roll: float | None = None
-    pitch: float | None = None
-    yaw: float | None = None
-    gps_source: str | None = None
-    truth_px: tuple[float, float] | None = None
-    truth_lonlat: tuple[float, float] | None = None
-    problem: str | None = None
-
-    @property
-    def has_gps(self) -> bool:
-        return self.lon is not None and self.lat is not None
-
-
-@dataclasses.dataclass
-class Region:
-    name: str
-    root: Path
-    layout: str
-    frames: list[Frame]
-    tiles: TileSet
-    warnings: list[str] = dataclasses.field(default_factory=list)
+from geoloc.uav import release, visloc
+from geoloc.uav.frames import Region
 
 
 def _is_release_region(folder: Path) -> bool:
@@ -60,8 +21,6 @@ def _is_release_region(folder: Path) -> bool:
 
 def find_regions(root: str | Path) -> dict[str, tuple[Path, str]]:
     """Region name → (folder, layout) under ``root`` (``root`` itself when it is one region)."""
-    from geoloc.uav import visloc
-
     root = Path(root)
     if not root.is_dir():
         raise InputError("data folder not found", path=root, hint="give the folder that holds the region folders")
@@ -92,8 +51,6 @@ def resolve_region_names(root: str | Path, names: list[str] | None) -> list[str]
 
 def load_region(root: str | Path, name: str, tile_table: str | Path | None = None) -> Region:
     """Read one region found under ``root``; ``tile_table`` is an extra user table (overrides the shipped one)."""
-    from geoloc.uav import release, visloc
-
     (name,) = resolve_region_names(root, [name])
     folder, layout = find_regions(root)[name]
     if layout == "visloc":

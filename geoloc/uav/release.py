@@ -19,7 +19,7 @@ from pathlib import Path
 
 from geoloc.errors import InputError, RasterReadError
 from geoloc.uav import exif
-from geoloc.uav.region import Frame, Region
+from geoloc.uav.frames import Frame, Region
 from geoloc.uav.tiles import LOCAL_TABLE_NAME, TileSet, load_table, shipped_table
 
 POSE_COLUMNS = ("id", "lon", "lat", "GPS_Alt", "roll", "pitch", "yaw")

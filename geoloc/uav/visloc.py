@@ -20,7 +20,7 @@ from pathlib import Path
 from geoloc.errors import InputError, PathEscapeError
 from geoloc.safepath import resolve_inside
 from geoloc.tables import read_csv
-from geoloc.uav.region import Frame, Region
+from geoloc.uav.frames import Frame, Region
 from geoloc.uav.tiles import TILE_SUFFIXES, TileSet, TileSpec
 
 COORDINATE_CSV_NAMES = ("satellite_coordinates_range.csv", "satellite_ coordinates_range.csv")

@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from geoloc.astronaut.demo import generate_demo
+from geoloc.demo.astronaut import generate_demo
 from geoloc.astronaut.protocol import load_protocol
 
 SMALL = dict(n_queries=3, query_size=256, surround_size=384, n_candidates=3)

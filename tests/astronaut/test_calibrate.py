@@ -48,6 +48,6 @@ def test_calibration_never_sees_the_evaluated_split(small_demo, small_calibratio
     assert {c["query_id"] for c in cal_log} == cal_ids and not cal_ids & ev.ids()
     scored = [c for c in cal_log if c["status"] != "error"]
     again = calibrate([c["inliers"] for c in scored], [bool(c.get("correct")) for c in scored])
-    assert res.calibration.threshold == pytest.approx(again.threshold)
+    assert res.extra["calibration"].threshold == pytest.approx(again.threshold)
     assert res.summary["threshold"] == pytest.approx(again.threshold)
     assert res.summary["threshold_source"].startswith("calibrated on")

@@ -56,7 +56,7 @@ def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, small_prot
     res = run_astronaut(root, out_dir=tmp_path / "out", protocol=small_protocol, aligner=sift)
     q1 = next(r for r in res.records if r["query_id"] == "q1")
     assert q1["status"] == "localized" and q1["success"] and q1["iou"] > 0.9
-    bad = next(c for c in res.candidates if c["query_id"] == "q1" and c["rank"] == 9)
+    bad = next(c for c in res.related() if c["query_id"] == "q1" and c["rank"] == 9)
     assert bad["status"] == "error" and "escapes" in bad["reason"]
     assert next(r for r in res.records if r["query_id"] == "q2")["status"] == "error"
 

@@ -9,7 +9,7 @@ from shapely.geometry import shape
 from typer.testing import CliRunner
 
 from geoloc.astronaut import layout
-from geoloc.astronaut.demo import ensure_demo
+from geoloc.demo.astronaut import ensure_demo
 from geoloc.astronaut.pipeline import run_astronaut
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"

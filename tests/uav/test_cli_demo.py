@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from geoloc.cli.main import app
-from geoloc.uav.demo import DemoConfig, MapImage, camera_rotation, ensure_demo, view_centre
+from geoloc.demo.uav import DemoConfig, MapImage, camera_rotation, ensure_demo, view_centre
 from geoloc.uav.region import load_region
 from uav_builders import build_release
 

@@ -9,7 +9,7 @@ import pytest
 import shapely
 
 from geoloc.presets import load_preset
-from geoloc.uav.demo import demo_config, demo_source, ensure_demo, load_map
+from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, run_uav
 from geoloc.uav.release import write_xlsx
 
@@ -36,7 +36,7 @@ def fast():
 
 def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     root, cfg = flight
-    res = run_uav(root, tmp_path / "out", settings, device="cpu", plot=True)
+    res = run_uav(root, tmp_path / "out", settings, device="cpu", plot_dir=tmp_path / "out" / "plots")
     recs = res.records
     assert [r["status"] for r in recs if r["status"] not in ("valid", "weak")] == []
     for r in recs:
@@ -93,7 +93,7 @@ def test_bad_input_is_counted_and_resume_skips_finished_frames(flight, fast, tmp
     out = tmp_path / "out"
     res = run_uav(data, out, settings, device="cpu")
     by_id = {r["id"]: r for r in res.records}
-    assert by_id[9001]["status"] == "corrupt-frame" and "corrupt" in by_id[9001]["reason"]
+    assert by_id[9001]["status"] == "corrupt-frame" and "truncated JPEG file" in by_id[9001]["reason"]
     assert by_id[9002]["status"] == "no-gps" and "no row for id 9002" in by_id[9002]["reason"]
     assert by_id[9003]["status"] == "outside-tiles" and "outside every tile" in by_id[9003]["reason"]
     good = [r for r in res.records if r["id"] < 9000]

@@ -31,10 +31,21 @@ import math
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
+import rasterio
+from scipy.ndimage import map_coordinates
+from shapely.geometry import Polygon
 
 from geoloc.astronaut.layout import FOOTPRINT_TILES, SURROUND_TILES, CandidateName, QueryName
+from geoloc.errors import InputError
+from geoloc.geometry.polygon import polygon_area
+from geoloc.geometry.rotation import rot_x, rot_z
+from geoloc.geometry.verify import image_corners, project_points
+from geoloc.georef.crs import from_wgs84, to_wgs84, transform_xy
+from geoloc.georef.footprint import densify_ring
+from geoloc.georef.geojson import feature, feature_collection
+from geoloc.georef.transform import pixel_to_crs, xyz_tile_affine
+from geoloc.sampledata import landsat8_band, sentinel2_band
 
 GENERATOR_VERSION = 2
 BASE_ALTITUDE_M = 25_000.0
@@ -55,8 +66,6 @@ class _Scene:
     """A real scene: (bands, rows, cols) float32 in [0, 1] after a fixed percentile stretch, affine, CRS."""
 
     def __init__(self, paths: list[Path]):
-        import rasterio
-
         arrs = []
         for p in paths:
             with rasterio.open(p) as ds:
@@ -82,28 +91,14 @@ class _Scene:
 
 
 def _sources():
-    from geoloc.sampledata import landsat8_band, sentinel2_band
-
     s2 = _Scene([sentinel2_band(b) for b in ("B04", "B03", "B02", "B08")])
     l8 = _Scene([landsat8_band(b) for b in ("B4", "B3", "B2")])
-    import rasterio
-
     with rasterio.open(landsat8_band("BQA")) as ds:
         bqa = ds.read(1)
     return s2, l8, bqa
 
 
 # ---------------------------------------------------------------------------------------------- camera
-def _rot_x(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _rot_z(a):
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 def virtual_altitude_m(focal_mm: float) -> float:
     return BASE_ALTITUDE_M * math.sqrt(focal_mm / BASE_FOCAL_MM)
 
@@ -118,7 +113,7 @@ def camera_homography(focal_mm: float, tilt_deg: float, azimuth_deg: float, roll
     fpx = size * focal_mm / SENSOR_WIDTH_MM
     K = np.array([[fpx, 0, (size - 1) / 2], [0, fpx, (size - 1) / 2], [0, 0, 1]])
     nadir = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])  # camera x east, y south, z down
-    R = _rot_z(math.radians(roll_deg)) @ _rot_x(math.radians(tilt_deg)) @ nadir @ _rot_z(math.radians(azimuth_deg)).T
+    R = rot_z(math.radians(roll_deg)) @ rot_x(math.radians(tilt_deg)) @ nadir @ rot_z(math.radians(azimuth_deg)).T
     forward = R.T @ np.array([0.0, 0, 1])  # optical axis in world coordinates
     C = -forward * (altitude_m / -forward[2])
     t = -R @ C
@@ -126,14 +121,14 @@ def camera_homography(focal_mm: float, tilt_deg: float, azimuth_deg: float, roll
 
 
 def _ground_points(Hg: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    from geoloc.geometry.verify import project_points
-
     return project_points(np.linalg.inv(Hg), pts)
 
 
 # ---------------------------------------------------------------------------------------------- effects
 def _cloud_layer(l8, bqa: np.ndarray, cloud_pct: float, size: int, rng) -> np.ndarray:
     """(size, size) opacity in [0, 1] from a window of the real Landsat-8 cloud field."""
+    import cv2
+
     blue = l8.bands[2]
     h, w = blue.shape
     win = int(min(h, w) * 0.45)
@@ -188,8 +183,7 @@ def _render_surround(scene, z: int, row: int, col: int, size: int, basemap_gamma
     Source coordinates are computed exactly (pyproj) on a coarse grid and interpolated in between
     (the EPSG:3857 → UTM map is smooth at this scale), then sampled bilinearly with cv2.remap.
     """
-    from geoloc.georef.crs import transform_xy
-    from geoloc.georef.transform import pixel_to_crs, xyz_tile_affine
+    import cv2
 
     T = xyz_tile_affine(z, row - FOOTPRINT_TILES, col - FOOTPRINT_TILES, SURROUND_TILES, SURROUND_TILES, size, size)
     g = np.linspace(0, size - 1, 33)
@@ -199,8 +193,6 @@ def _render_surround(scene, z: int, row: int, col: int, size: int, basemap_gamma
     S = scene.transform
     su = ((e - S.c) / S.a - 0.5).astype(np.float32)
     sv = ((n - S.f) / S.e - 0.5).astype(np.float32)
-    from scipy.ndimage import map_coordinates
-
     fine = np.mgrid[0:size, 0:size].astype(np.float32) * (32.0 / (size - 1))  # (2, size, size) grid index
     mu = map_coordinates(su, fine, order=1).astype(np.float32)
     mv = map_coordinates(sv, fine, order=1).astype(np.float32)
@@ -213,8 +205,6 @@ def _render_surround(scene, z: int, row: int, col: int, size: int, basemap_gamma
 
 
 def _scene_lonlat_box(scene) -> tuple[float, float, float, float]:
-    from geoloc.georef.crs import to_wgs84
-
     l, b, r, t = scene.bounds()
     lon, lat = to_wgs84(scene.crs, [l, r, l, r], [b, b, t, t])
     return float(max(lon[0], lon[2])), float(max(lat[0], lat[1])), float(min(lon[1], lon[3])), float(min(lat[2], lat[3]))
@@ -224,8 +214,6 @@ def _random_block(scene, z: int, rng, avoid: list[tuple[float, float]], min_dist
                   cloud: np.ndarray | None = None):
     """A 4×4 block (row, col) whose footprint centre lies inside ``scene``, away from ``avoid`` tile
     points; with ``cloud`` (a bool map on the scene grid) the least cloudy of 12 such blocks."""
-    from geoloc.georef.crs import from_wgs84
-
     lon0, lat0, lon1, lat1 = _scene_lonlat_box(scene)
     found = []
     for _ in range(200):
@@ -251,6 +239,8 @@ def _random_block(scene, z: int, rng, avoid: list[tuple[float, float]], min_dist
 
 # ---------------------------------------------------------------------------------------------- writer
 def _write_jpeg(path: Path, rgb: np.ndarray, quality: int = 90) -> None:
+    import cv2
+
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise OSError(f"cannot encode {path}")
@@ -259,8 +249,7 @@ def _write_jpeg(path: Path, rgb: np.ndarray, quality: int = 90) -> None:
 
 def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: int, folder: Path,
                 n_candidates: int, prefix: str) -> dict:
-    from geoloc.georef.crs import to_wgs84
-    from geoloc.geometry.verify import image_corners
+    import cv2
 
     focal, tilt, cloud = spec
     n = query_size
@@ -286,8 +275,6 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
                        for b in s2.bands], axis=-1)
     photo = _photo_effects(warped[..., :3], warped[..., 3], _cloud_layer(l8, bqa, cloud, n, rng), rng)
 
-    from geoloc.georef.footprint import densify_ring
-
     ring = _ground_points(Hg, densify_ring(image_corners(n, n), 16)) + [e0, n0]
     lon, lat = to_wgs84(s2.crs, ring[:, 0], ring[:, 1])
     clon, clat = (float(v) for v in to_wgs84(s2.crs, e0, n0))
@@ -302,15 +289,11 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
     qdir = folder / f"{prefix}-{i:02d}"
     qdir.mkdir(parents=True)
     _write_jpeg(qdir / qname.filename(decimals=5), photo)
-    from shapely.geometry import Polygon
-
-    from geoloc.georef.geojson import feature, feature_collection
-
     poly = Polygon(np.column_stack([lon, lat]))
     (qdir / "footprint.geojson").write_text(json.dumps(feature_collection([feature(poly, {"mrf": mrf})])))
 
     # candidates
-    extent_m = math.sqrt(poly_area_m2 := _ring_area(ring))
+    extent_m = math.sqrt(poly_area_m2 := polygon_area(ring))
     z = max(zz for zz in range(10, 19) if _footprint_width_m(zz, clat) >= 0.75 * extent_m)
     x, y = _tile_xy(clon, clat, z)
     fx, fy = rng.uniform(0.3, 0.7, 2) * FOOTPRINT_TILES
@@ -351,11 +334,6 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
             "localizable": i not in NOT_LOCALIZABLE, "candidates": cands}
 
 
-def _ring_area(ring: np.ndarray) -> float:
-    x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
 def demo_params(n_queries: int, query_size: int, surround_size: int, seed: int, n_candidates: int,
                 prefix: str) -> dict:
     return {"version": GENERATOR_VERSION, "n_queries": n_queries, "query_size": query_size,
@@ -370,8 +348,6 @@ def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_si
     Query folders are ``<prefix>-NN`` (give calibration splits another prefix); ``n_candidates``
     ≥ 2 (the correct block and an adjacent one, then distractors).
     """
-    from geoloc.errors import InputError
-
     if not 1 <= n_queries <= len(DEMO_SPECS):
         raise InputError(f"the demo has 1–{len(DEMO_SPECS)} queries, not {n_queries}")
     if not 2 <= n_candidates <= N_CANDIDATES:

@@ -1,0 +1,38 @@
+"""Whole-file checks on JPEG and PNG images that decoders do not make.
+
+OpenCV and GDAL decode a JPEG or PNG cut short (a copy interrupted, a download that stopped) as a partial
+image, grey or black below the cut, and matching then fails with "too few matches". :func:`truncation`
+reads the file's first and last bytes and says when the end-of-image marker is missing.
+"""
+
+from __future__ import annotations
+
+import os
+
+JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"
+PNG_START = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"IEND\xaeB`\x82"  # the IEND chunk type and its CRC: the last 8 bytes of every complete PNG
+TAIL_BYTES = 4096
+
+
+def truncation(path: str | os.PathLike) -> str | None:
+    """``"truncated JPEG file (…)"`` / ``"truncated PNG file (…)"`` when ``path`` is a JPEG or PNG whose end
+    is missing; None for a complete one, another format, or a file that cannot be opened (the reader
+    reports that)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(PNG_START))
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - TAIL_BYTES))
+            tail = fh.read()
+    except OSError:
+        return None
+    if head.startswith(JPEG_START):
+        # Some writers pad after the end-of-image marker with zero bytes.
+        if not tail.rstrip(b"\x00").endswith(JPEG_END):
+            return f"truncated JPEG file (no end-of-image marker; {size} bytes)"
+    elif head == PNG_START:
+        if PNG_END not in tail[-64:]:
+            return f"truncated PNG file (no IEND chunk; {size} bytes)"
+    return None

@@ -1,0 +1,205 @@
+"""One run loop for every per-item pipeline: reader → task → record → summary.
+
+A pipeline describes its run as a :class:`Job` — the items (any iterable, consumed once, lazily), each
+item's key, the task that turns an item into its :class:`Output`, the output of an item whose task crashed,
+and ``finish``, which writes the outputs (GeoJSON, summary) from the records in item order and returns the
+summary. :func:`run_job` owns the rest, identically for every pipeline:
+
+- ``run.json`` holds the run's settings; ``resume`` refuses a folder whose earlier run used other settings;
+- every record is appended, flushed and fsynced to its log as its item finishes; related rows (the
+  astronaut candidates) go to further logs, contiguously per item;
+- ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops related rows
+  of items that did not finish and removes the hidden temporaries a killed writer left;
+- items run through a :mod:`geoloc.parallel` executor (serial, or Dask); a crashed task still gives its item
+  a record; ``limit`` keeps the first N items of the input, finished ones included;
+- the outputs are built in item order whatever the executor, from an index of byte offsets into the logs,
+  so the run holds no records: memory stays flat in the number of items;
+- ``finish`` runs at the end and, on long runs, in between once 10× its last duration has passed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import time
+from array import array
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator
+
+import numpy as np
+
+from geoloc.atomicio import atomic_write_text, remove_stale_tmp
+from geoloc.errors import InputError
+from geoloc.parallel import SerialExecutor
+from geoloc.runlog import RunLog, read_line, read_range
+
+RUN_FILE = "run.json"
+#: Resumed items are registered after every item of the input (in log order): ``index`` offset for them.
+_LEFTOVER = 1 << 62
+
+
+@dataclasses.dataclass(frozen=True)
+class Output:
+    """What a task gives for one item: its record (main log) and one list of rows per related log."""
+
+    record: dict
+    related: tuple[list[dict], ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """A pipeline's run. ``task(aligner, item, *shared)`` must be a module-level function (Dask pickles it)."""
+
+    items: Iterable
+    key: Callable[[Any], str]
+    task: Callable[..., Output]
+    failed: Callable[[Any, str], Output]
+    finish: Callable[["Records"], dict]
+    shared: tuple = ()
+
+
+class Records:
+    """The run's outputs in item order, read back from the logs; iterable any number of times."""
+
+    def __init__(self, logs: list[Path], index: "_Index"):
+        self._logs = logs
+        self._order = index.ordered()
+
+    def __len__(self) -> int:
+        return len(self._order[0])
+
+    def __iter__(self) -> Iterator[Output]:
+        main, spans = self._order
+        with ExitStack() as stack:
+            fhs = [stack.enter_context(open(p, "rb")) for p in self._logs]
+            for i, offset in enumerate(main):
+                related = tuple(read_range(fhs[j + 1], int(s[i, 0]), int(s[i, 1])) for j, s in enumerate(spans))
+                yield Output(read_line(fhs[0], int(offset)), related)
+
+    def records(self) -> Iterator[dict]:
+        return (o.record for o in self)
+
+
+class _Index:
+    """Per finished item: its position in the input, the offset of its record, the byte span of its related rows."""
+
+    def __init__(self, n_related: int):
+        self.position, self.offset = array("q"), array("q")
+        self.spans = [array("q") for _ in range(2 * n_related)]
+
+    def add(self, position: int, offset: int, spans) -> None:
+        self.position.append(position)
+        self.offset.append(offset)
+        for arr, v in zip(self.spans, itertools.chain.from_iterable(spans)):
+            arr.append(v)
+
+    def ordered(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        order = np.argsort(np.array(self.position, np.int64), kind="stable")
+        spans = [np.stack([np.array(self.spans[2 * j], np.int64)[order],
+                           np.array(self.spans[2 * j + 1], np.int64)[order]], axis=1).reshape(-1, 2)
+                 for j in range(len(self.spans) // 2)]
+        return np.array(self.offset, np.int64)[order], spans
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What every pipeline run returns. ``rows``: the outputs in item order (read from the logs on demand)."""
+
+    summary: dict
+    out_dir: Path
+    rows: Records
+    warnings: list[str] = dataclasses.field(default_factory=list)
+    plots: list[Path] = dataclasses.field(default_factory=list)
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def records(self) -> list[dict]:
+        return list(self.rows.records())
+
+    def related(self, which: int = 0) -> list[dict]:
+        """The rows of related log ``which`` (astronaut: the candidates), in item order."""
+        return [row for o in self.rows for row in o.related[which]]
+
+
+def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterable[str] | None = None) -> None:
+    """Write ``run.json``; with ``resume``, first refuse when the earlier run's settings differ (``compare``:
+    the keys that must match, default all)."""
+    path = out_dir / RUN_FILE
+    if resume and path.exists():
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError as exc:
+            raise InputError(f"cannot resume: unreadable {RUN_FILE} ({exc})", path=path,
+                             hint="use a new --out folder or drop --resume") from None
+        keys = list(compare) if compare is not None else sorted(set(old) | set(settings))
+        new = json.loads(json.dumps(settings, default=str))  # compare as the file would store it
+        diff = [k for k in keys if old.get(k) != new.get(k)]
+        if diff:
+            raise InputError(f"cannot resume: the run in this folder used a different {', '.join(diff)}",
+                             path=out_dir, hint="use a new --out folder or drop --resume")
+    atomic_write_text(path, json.dumps(settings, indent=2, ensure_ascii=False, default=str))
+
+
+def run_job(job: Job, *, out_dir: str | Path, logs: tuple[str, ...], key_field: str, settings: dict,
+            resume: bool = False, compare: Iterable[str] | None = None, aligner=None, executor=None,
+            limit: int | None = None, progress: Callable[[str, str], None] | None = None) -> tuple[dict, Records]:
+    """Run ``job``; returns (summary, records in item order). See the module docstring.
+
+    ``logs``: file names under ``out_dir``, the main log first, then one per related list of :class:`Output`.
+    ``aligner``: an aligner or a :class:`geoloc.parallel.AlignerSpec`, passed to every task.
+    ``progress(key, status)`` is called once per item of the input, finished-earlier ones included.
+    """
+    if limit is not None and limit < 0:
+        raise InputError(f"limit must be ≥ 0, got {limit}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    check_settings(out_dir, settings, resume, compare)
+    if resume:
+        remove_stale_tmp(out_dir)
+    paths = [out_dir / name for name in logs]
+    index = _Index(len(logs) - 1)
+    with ExitStack() as stack:
+        main = stack.enter_context(RunLog(paths[0], key_field, resume=resume))
+        related = [stack.enter_context(RunLog(p, key_field, resume=resume)) for p in paths[1:]]
+        done = {str(r[key_field]): off for off, r in main.scan() if key_field in r} if resume else {}
+        spans = [log.keep_only(done) for log in related] if resume else []
+        empty = (0, 0)
+
+        def pending() -> Iterator[tuple[int, Any]]:
+            items = job.items if limit is None else itertools.islice(job.items, limit)
+            for position, item in enumerate(items):
+                k = job.key(item)
+                if k in done:
+                    index.add(position, done.pop(k), [s.get(k, empty) for s in spans])
+                    if progress is not None:
+                        progress(k, "finished earlier")
+                else:
+                    yield position, item
+
+        in_flight: dict[int, tuple[int, Any]] = {}
+
+        def submitted() -> Iterator[Any]:
+            for n, (position, item) in enumerate(pending()):
+                in_flight[n] = (position, item)
+                yield item
+
+        executor = executor or SerialExecutor()
+        next_write = 0.0
+        for result in executor.map(job.task, submitted(), aligner, *job.shared):
+            position, item = in_flight.pop(result.index)
+            out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
+            item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
+            index.add(position, main.append(out.record), item_spans)
+            if progress is not None:
+                progress(job.key(item), str(out.record.get("status", "")))
+            if time.monotonic() >= next_write:
+                t0 = time.monotonic()
+                job.finish(Records(paths, index))
+                next_write = time.monotonic() + 10 * (time.monotonic() - t0)
+        # Records of an earlier run whose items are not in this input (another --limit) stay in the outputs, last.
+        for n, (k, off) in enumerate(sorted(done.items(), key=lambda kv: kv[1])):
+            index.add(_LEFTOVER + n, off, [s.get(k, empty) for s in spans])
+    records = Records(paths, index)
+    return job.finish(records), records

@@ -1,0 +1,47 @@
+"""The UAV data types every reader produces: a :class:`Frame` and the :class:`Region` that holds frames and tiles."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from geoloc.uav.tiles import TileSet
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """One UAV frame. ``lon``/``lat`` are None when no GPS was found, ``problem`` then says why.
+
+    ``truth_px`` is the annotated view centre in release pixels of the serving tile (``pxGT``);
+    ``truth_lonlat`` an annotated centre given directly in WGS84 (``location_with_dem``, demo).
+    Angles in degrees, ``yaw`` clockwise from north; ``alt`` metres.
+    """
+
+    key: str
+    id: int | None
+    path: Path
+    flight: str = ""
+    lon: float | None = None
+    lat: float | None = None
+    alt: float | None = None
+    roll: float | None = None
+    pitch: float | None = None
+    yaw: float | None = None
+    gps_source: str | None = None
+    truth_px: tuple[float, float] | None = None
+    truth_lonlat: tuple[float, float] | None = None
+    problem: str | None = None
+
+    @property
+    def has_gps(self) -> bool:
+        return self.lon is not None and self.lat is not None
+
+
+@dataclasses.dataclass
+class Region:
+    name: str
+    root: Path
+    layout: str
+    frames: list[Frame]
+    tiles: TileSet
+    warnings: list[str] = dataclasses.field(default_factory=list)
