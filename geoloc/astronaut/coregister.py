@@ -23,13 +23,14 @@ import time
 import cv2
 import numpy as np
 
-from geoloc.aligners.base import Aligner, DetectorAligner
+from geoloc.aligners.base import Aligner
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
-from geoloc.geometry.rotation import rot90_matrix
-from geoloc.geometry.verify import check_homography, estimate_homography, image_corners, project_points
+from geoloc.geometry.rotation import quarter_turns
+from geoloc.geometry.verify import check_homography, image_corners, project_points
 from geoloc.imaging.stretch import prepare_image
+from geoloc.localization.views import QueryViews, Reference, ViewMatch, match_view, search_angles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,8 +41,9 @@ class CoregConfig(FrozenConfig):
     iterations: int = 4              # EarthMatch: 4
     early_stop: bool = True          # stop when the footprint no longer moves
     converge_frac: float = 0.004     # … by less than this fraction of its width
-    rotation_search: str = "hint"    # "none" | "hint" | "all" (try the four 90° turns at iteration 0)
+    rotation_search: str = "hint"    # "none" | "hint" | "all" (the four 90° turns) | "auto" (the angles the aligner needs)
     rotation_hint_sign: int = 1      # +1: turn the query counter-clockwise by the hint; -1: clockwise
+    rotation_step_deg: float = 0.0   # "auto": search step (0: the aligner's declared step)
     reuse_query_features: bool = True
     min_inliers: int = 1             # fewer inliers at any iteration rejects the candidate (EarthMatch: 0 → drop)
     early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never)
@@ -53,8 +55,8 @@ class CoregConfig(FrozenConfig):
     first_crop_size: int = 0         # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
 
     def __post_init__(self):
-        if self.rotation_search not in ("none", "hint", "all"):
-            raise ConfigError(f"rotation_search must be none, hint or all, not {self.rotation_search!r}")
+        if self.rotation_search not in ("none", "hint", "all", "auto"):
+            raise ConfigError(f"rotation_search must be none, hint, all or auto, not {self.rotation_search!r}")
         if self.rotation_hint_sign not in (1, -1):
             raise ConfigError("rotation_hint_sign must be 1 or -1")
         if self.iterations < 1 or self.image_size < 32:
@@ -62,47 +64,38 @@ class CoregConfig(FrozenConfig):
 
 
 # ------------------------------------------------------------------------------------------ rotations
-def hint_to_k(rotation_deg: int, sign: int) -> int:
-    return (sign * int(round(rotation_deg / 90.0))) % 4
+def first_angles(aligner: Aligner, rotation_deg: float, cfg: CoregConfig) -> list[float]:
+    """Query angles tried at iteration 0, in order: the hint first (``rotation_hint_sign`` applied)."""
+    hint_k = (cfg.rotation_hint_sign * int(round(rotation_deg / 90.0))) % 4
+    if cfg.rotation_search == "none":
+        return [0.0]
+    if cfg.rotation_search == "hint":
+        return [90.0 * hint_k]
+    if cfg.rotation_search == "all":
+        return [90.0 * k for k in [hint_k] + [k for k in range(4) if k != hint_k]]
+    return search_angles(aligner, cfg.rotation_hint_sign * rotation_deg, cfg.rotation_step_deg, "auto")
 
 
 # ------------------------------------------------------------------------------------------ inputs
-class PreparedQuery:
-    """The query photo resized to ``image_size²`` and its per-rotation aligner features (cached)."""
-
-    def __init__(self, image: np.ndarray, mask: np.ndarray):
-        self.image = image
-        self.mask = mask
-        self._features: dict[tuple[int, int], object] = {}  # (id(aligner), k) → Features
-
-    @property
-    def size(self) -> tuple[int, int]:
-        return self.image.shape[1], self.image.shape[0]
-
-    def rotated(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        return np.ascontiguousarray(np.rot90(self.image, k)), np.ascontiguousarray(np.rot90(self.mask, k))
-
-    def features(self, aligner: DetectorAligner, k: int):
-        key = (id(aligner), k)
-        if key not in self._features:
-            self._features[key] = aligner.extract(*self.rotated(k))
-        return self._features[key]
+#: The query photo squashed to ``image_size²``, with its views' features cached for every candidate.
+PreparedQuery = QueryViews
 
 
-def load_query(path, image_size: int) -> PreparedQuery:
+def load_query(path, image_size: int, photometric: str = "none") -> PreparedQuery:
     """Read a photo (any format GDAL reads), 8-bit it and squash it to ``image_size²``."""
     from geoloc.georef.raster import GeoRaster
 
     prep = prepare_image(GeoRaster.open(path))
-    return prepare_query(prep.image, prep.mask, image_size)
+    return prepare_query(prep.image, prep.mask, image_size, photometric)
 
 
-def prepare_query(image: np.ndarray, mask: np.ndarray | None, image_size: int) -> PreparedQuery:
+def prepare_query(image: np.ndarray, mask: np.ndarray | None, image_size: int, photometric: str = "none"
+                  ) -> PreparedQuery:
     n = image_size
     img = cv2.resize(image, (n, n), interpolation=cv2.INTER_AREA)
     m = np.ones(img.shape[:2], bool) if mask is None else \
         cv2.resize(mask.astype(np.uint8), (n, n), interpolation=cv2.INTER_NEAREST) > 0
-    return PreparedQuery(img, m)
+    return PreparedQuery(img, m, photometric)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +166,7 @@ class CoregResult:
     inliers: int = 0
     matches: int = 0
     inlier_ratio: float = 0.0
-    rotation_k: int = 0
+    rotation_deg: float = 0.0  # the query's in-plane turn (counter-clockwise) that matched
     iterations: list[IterationRecord] = dataclasses.field(default_factory=list)
     converged: bool = False
     aligner_s: float = 0.0
@@ -185,6 +178,16 @@ class CoregResult:
     @property
     def iterations_used(self) -> int:
         return len(self.iterations)
+
+    @property
+    def rotation_k(self) -> int | None:
+        """``rotation_deg`` in quarter turns (None when it is not a multiple of 90°)."""
+        return quarter_turns(self.rotation_deg)
+
+    @property
+    def stability(self) -> float | None:
+        """The footprint's movement at the last iteration, as a fraction of its width (None after one)."""
+        return self.iterations[-1].move_frac if self.iterations else None
 
 
 def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -203,33 +206,26 @@ def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarr
 
 
 class _Matcher:
-    """Runs the aligner, reusing the query's features for detector aligners when allowed."""
+    """Runs the aligner on query views against crops, reusing features where allowed (detector aligners:
+    the query's once per view, each crop's once whatever the views tried)."""
 
-    def __init__(self, aligner: Aligner, query: PreparedQuery, reuse: bool):
+    def __init__(self, aligner: Aligner, query: PreparedQuery, cfg: CoregConfig):
         self.aligner = aligner
         self.query = query
-        self.reuse = reuse and isinstance(aligner, DetectorAligner)
+        self.reuse = cfg.reuse_query_features
+        self.method = cfg.method
         self.seconds = 0.0
-        self._crop = None  # (crop array, its features): one extraction per crop, whatever the rotations tried
-        self.pair_confidence = None  # of the latest call
+        self._crop = None  # (crop array, its Reference)
 
-    def __call__(self, k: int, crop: np.ndarray, crop_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Matches (query pixels in the *unrotated* query, crop pixels), each (N, 2)."""
-        t0 = time.perf_counter()
-        if self.reuse:
-            fq = self.query.features(self.aligner, k)
-            if self._crop is None or self._crop[0] is not crop:
-                self._crop = (crop, self.aligner.extract(crop, crop_mask))
-            corr = self.aligner.match(fq, self._crop[1])
-        else:
-            q, qm = self.query.rotated(k)
-            corr = self.aligner.align(q, crop, query_mask=qm, reference_mask=crop_mask)
-        self.seconds += time.perf_counter() - t0
-        self.pair_confidence = corr.pair_confidence
-        pq = corr.kpts_query.astype(np.float64)
-        if k % 4 and len(pq):
-            pq = project_points(np.linalg.inv(rot90_matrix(k, self.query.size)), pq)
-        return pq, corr.kpts_ref.astype(np.float64)
+    def __call__(self, angle: float, crop: np.ndarray, crop_mask: np.ndarray, threshold: float,
+                 scale: float = 1.0) -> ViewMatch:
+        """Matches of the query turned by ``angle`` (query pixels of the *unturned* query, crop pixels)."""
+        if self._crop is None or self._crop[0] is not crop:
+            self._crop = (crop, Reference(crop, crop_mask, self.query.photometric))
+        m = match_view(self.aligner, self.query, self._crop[1], angle, scale, method=self.method,
+                       threshold=threshold, reuse=self.reuse)
+        self.seconds += m.seconds
+        return m
 
 
 def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: CoregConfig,
@@ -240,9 +236,8 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
     q_corners = image_corners(qw, qh)
     ref_area = surround.footprint_area_px
     width = math.sqrt(ref_area)
-    matcher = _Matcher(aligner, query, cfg.reuse_query_features)
-    hint_k = hint_to_k(rotation_deg, cfg.rotation_hint_sign)
-    first_ks = {"none": [0], "hint": [hint_k], "all": [hint_k] + [k for k in range(4) if k != hint_k]}
+    matcher = _Matcher(aligner, query, cfg)
+    angles = first_angles(aligner, rotation_deg, cfg)
     result = CoregResult("rejected")
     quad = surround.footprint_quad.astype(np.float64)
     for it in range(cfg.iterations):
@@ -251,12 +246,13 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         if crop_mask.mean() < 0.05:
             return _fail(result, matcher, it, "the crop has almost no valid candidate pixels", cfg)
         best = None
-        for k in (first_ks[cfg.rotation_search] if it == 0 else [0]):
-            pq, pc = matcher(k, crop, crop_mask)
-            model = estimate_homography(pq, pc, method=cfg.method, threshold=cfg.threshold_px * side / n)
-            if best is None or model.n_inliers > best[1].n_inliers:
-                best = (k, model, pq, pc, matcher.pair_confidence)
-        k, model, pq, pc, pair_conf = best
+        # "auto" searches on a query downsampled to the crop's side; later iterations match the best angle in full.
+        scale = side / n if it == 0 and cfg.rotation_search == "auto" and len(angles) > 1 else 1.0
+        for angle in (angles if it == 0 else [result.rotation_deg]):
+            m = matcher(angle, crop, crop_mask, cfg.threshold_px * side / n, scale)
+            if best is None or m.model.n_inliers > best.model.n_inliers:
+                best = m
+        model, pq, pc, pair_conf = best.model, best.kpts_query, best.kpts_ref, best.pair_confidence
         if not model.ok or model.n_inliers < cfg.min_inliers:
             why = model.reason if not model.ok else f"too few inliers ({model.n_inliers} < {cfg.min_inliers})"
             result.inliers, result.matches = model.n_inliers, model.n_matches
@@ -272,7 +268,7 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         inl = model.inliers
         result = dataclasses.replace(
             result, status="matched", reason="", H=H, inliers=model.n_inliers, matches=model.n_matches,
-            inlier_ratio=model.inlier_ratio, rotation_k=k if it == 0 else result.rotation_k, pair_confidence=pair_conf,
+            inlier_ratio=model.inlier_ratio, rotation_deg=best.angle_deg, pair_confidence=pair_conf,
             iterations=result.iterations + [IterationRecord(model.n_inliers, model.n_matches, move)],
             inlier_query=pq[inl], inlier_surround=project_points(W, pc[inl]))
         if it == 0 and cfg.early_reject_below and model.n_inliers < cfg.early_reject_below:

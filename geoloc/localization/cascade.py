@@ -110,7 +110,7 @@ def run_chain(chain: AlignerChain, attempt: Callable[[Aligner], object],
     Returns (deciding result or None, deciding aligner name or "", attempts). The deciding result is the first
     accepted (mode first) or the accepted one with the highest score (mode best; ties keep the earlier); when
     none is accepted, the rejected one with the highest score, else None. A :class:`GeolocError` raised by
-    ``attempt`` is that aligner's failure reason.
+    ``attempt`` (in a cascade: any exception) is that aligner's failure reason.
     """
     attempts: list[Attempt] = []
     best = None  # (accepted, score, -index, result, name)
@@ -123,6 +123,12 @@ def run_chain(chain: AlignerChain, attempt: Callable[[Aligner], object],
             result = attempt(entry.aligner)
         except GeolocError as exc:
             attempts.append(Attempt(entry.name, "failed", f"{entry.name}: {exc.one_line()}",
+                                    seconds=time.perf_counter() - t0))
+            continue
+        except Exception as exc:  # inside a cascade an aligner's crash is its failure, the next one still runs
+            if len(chain.entries) == 1:
+                raise
+            attempts.append(Attempt(entry.name, "failed", f"{entry.name}: {type(exc).__name__}: {exc}",
                                     seconds=time.perf_counter() - t0))
             continue
         status, reason, score = outcome(result)

@@ -143,8 +143,7 @@ def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
     import dataclasses
 
     from geoloc.aligners.base import Aligner
-    from geoloc.astronaut.protocol import AcceptConfig
-    from geoloc.astronaut.verify import _rejection
+    from geoloc.localization.acceptance import FixedRule
 
     class DenseLike(Aligner):
         name, kind = "dense-like", "dense"
@@ -164,8 +163,12 @@ def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
     res = coregister(DenseLike(), prepare_query(q_img, None, 512), s, CoregConfig(image_size=512, iterations=2,
                                                                                      early_stop=False))
     assert res.status == "matched" and res.pair_confidence == pytest.approx(0.2)   # the last iteration's
-    rec = {"inliers": 100, "inlier_ratio": 0.9, "pair_confidence": 0.2}
-    assert _rejection(rec, 30, AcceptConfig(min_pair_confidence=0.1)) == ""
-    assert _rejection(rec, 30, AcceptConfig(min_pair_confidence=0.3)) == "pair confidence 0.200 < 0.3"
-    assert _rejection(dict(rec, pair_confidence=None), 30, AcceptConfig(min_pair_confidence=0.3)) == ""
-    assert _rejection(dict(rec, inliers=10), 30, AcceptConfig()) == "10 inliers < threshold 30"
+    ev = {"inliers": 100.0, "matches": 120.0, "inlier_ratio": 0.9, "pair_confidence": 0.2}
+    assert FixedRule(min_inliers=30, min_pair_confidence=0.1).judge(ev)[:2] == (True, "")
+    assert FixedRule(min_inliers=30, min_pair_confidence=0.3).judge(ev)[:2] == (False, "pair confidence 0.200 < 0.3")
+    # Dense aligners are judged by their pair confidence, not their (always high) inlier counts ...
+    assert FixedRule(min_inliers=300, min_pair_confidence=0.1).judge(ev)[0]
+    # ... sparse ones (no pair confidence) by their inliers.
+    sparse = dict(ev, pair_confidence=None)
+    assert FixedRule(min_inliers=30, min_pair_confidence=0.3).judge(sparse)[:2] == (True, "")
+    assert FixedRule(min_inliers=30).judge(dict(sparse, inliers=10.0))[:2] == (False, "10 inliers < threshold 30")
