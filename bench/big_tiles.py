@@ -29,10 +29,9 @@ from pathlib import Path
 
 PIPELINE_CHILD = r"""
 import json, sys, time
-from geoloc.presets import load_preset
 from geoloc.uav.pipeline import RunSettings, run_uav
 import cv2, rasterio  # the run's imports, counted in the baseline of both sizes alike
-settings = RunSettings.from_preset(load_preset("uavloc-m3"))
+settings = RunSettings.from_protocol("uavloc-m3")
 before = status_kb("VmRSS")
 reset_peak_rss()
 t0 = time.perf_counter()

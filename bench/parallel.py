@@ -56,12 +56,11 @@ def _case(run, n_workers: int) -> dict:
 
 
 def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
-    from geoloc.presets import load_preset
     from geoloc.demo.uav import ensure_demo
     from geoloc.uav.pipeline import RunSettings, run_uav
 
     data = ensure_demo()
-    settings = RunSettings.from_preset(load_preset("uavloc-m3"))
+    settings = RunSettings.from_protocol("uavloc-m3")
     cases = []
     for n in workers:
         folder = out / f"uav-{n}"

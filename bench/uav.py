@@ -123,7 +123,6 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
 
 def fps(aligners: list[str], frames: int) -> dict:
     from geoloc.aligners.registry import available
-    from geoloc.presets import load_preset
     from geoloc.demo.uav import ensure_demo
     from geoloc.uav.pipeline import RunSettings, run_uav
 
@@ -134,7 +133,7 @@ def fps(aligners: list[str], frames: int) -> dict:
         if not ok:
             out[name] = {"available": False, "reason": ok.reason}
             continue
-        settings = RunSettings.from_preset(load_preset("uavloc-m3"), aligner=name)
+        settings = RunSettings.from_protocol("uavloc-m3", aligner=name)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             res = run_uav(data, tmp, settings, device="cpu", limit=frames)

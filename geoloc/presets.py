@@ -1,13 +1,30 @@
-"""Protocol presets: one TOML file per protocol in ``pipelines/``, selectable by name or path."""
+"""Protocol presets: one TOML file per protocol in ``pipelines/``, selectable by name or path, read strictly.
+
+One schema for every protocol: a pipeline declares its preset as a frozen dataclass whose fields are the
+preset's keys. A field typed with a :class:`~geoloc.config.FrozenConfig` is a ``[section]`` validated against
+that class's fields; a ``dict`` field is a table of tables (``[aligners.<name>]``); any other field is a
+top-level value. An unknown key anywhere is an error naming the key and the file, so a typo never passes
+silently. A new setting is a new field (of the preset or of a section's config).
+
+The vocabulary shared by every protocol: ``name``, ``description``, ``aligner`` (the default aligner),
+``[aligners.<name>]`` (that aligner's config), ``[acceptance]`` (when a result counts), ``[evaluation]``
+(how results are scored).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import os
 import tomllib
+import typing
 from pathlib import Path
+from typing import Any, TypeVar
 
+from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, UnknownNameError
+
+P = TypeVar("P")
 
 
 def _preset_dir():
@@ -19,20 +36,71 @@ def list_presets() -> list[str]:
     return sorted(p.name[:-5] for p in _preset_dir().iterdir() if p.name.endswith(".toml"))
 
 
-def load_preset(name_or_path: str | os.PathLike) -> dict:
-    """A preset as a dict: a shipped name (``earthmatch-aims``) or a path to a user TOML file."""
+def read_preset(name_or_path: str | os.PathLike) -> tuple[dict, str]:
+    """(TOML as a dict, the file it came from) of a shipped name (``earthmatch-aims``) or a user TOML path;
+    not validated (:func:`parse_preset` does that)."""
     path = Path(name_or_path)
     if path.suffix == ".toml" and path.is_file():
-        text = path.read_text(encoding="utf-8")
-        where = str(path)
+        text, where = path.read_text(encoding="utf-8"), str(path)
     else:
         res = _preset_dir() / f"{name_or_path}.toml"
         if not res.is_file():
             raise UnknownNameError(f"unknown protocol {str(name_or_path)!r}",
                                    hint=f"shipped protocols: {', '.join(list_presets())}, or give a .toml path")
-        text = res.read_text(encoding="utf-8")
-        where = str(name_or_path)
+        text, where = res.read_text(encoding="utf-8"), f"pipelines/{name_or_path}.toml"
     try:
-        return tomllib.loads(text)
+        return tomllib.loads(text), where
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML: {exc}", path=where) from exc
+
+
+def load_preset(name_or_path: str | os.PathLike) -> dict:
+    """A preset's TOML as a dict (not validated)."""
+    return read_preset(name_or_path)[0]
+
+
+def parse_preset(schema: type[P], values: dict, where: str) -> P:
+    """``schema`` (a frozen dataclass) from a preset dict; ``where`` (the file) is named in every error."""
+    hints = typing.get_type_hints(schema)
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ConfigError(f"unknown key(s) {', '.join(unknown)}", path=where,
+                          hint=f"known keys: {', '.join(sorted(fields))}")
+    kwargs: dict[str, Any] = {}
+    for name, value in values.items():
+        kind = hints[name]
+        if isinstance(kind, type) and issubclass(kind, FrozenConfig):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{name} must be a [{name}] table", path=where)
+            kwargs[name] = _section(kind, name, value, where)
+        elif typing.get_origin(kind) is dict or kind is dict:
+            if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
+                raise ConfigError(f"[{name}.<name>] tables must hold settings", path=where)
+            kwargs[name] = {k: dict(v) for k, v in value.items()}
+        else:
+            kwargs[name] = _scalar(kind, name, value, where)
+    try:
+        return schema(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"invalid preset: {exc}", path=where) from exc
+
+
+def _section(kind: type[FrozenConfig], name: str, value: dict, where: str) -> FrozenConfig:
+    try:
+        return kind.from_dict(value)
+    except ConfigError as exc:
+        raise ConfigError(f"[{name}] {exc.message}", path=where, hint=exc.hint) from None
+
+
+def _scalar(kind, name: str, value, where: str):
+    base = typing.get_origin(kind) or kind
+    if base is tuple:
+        if not isinstance(value, list):
+            raise ConfigError(f"{name} must be a list", path=where)
+        return tuple(value)
+    if base in (str, bool) and not isinstance(value, base):
+        raise ConfigError(f"{name} must be a {base.__name__}, got {value!r}", path=where)
+    if base in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        raise ConfigError(f"{name} must be a number, got {value!r}", path=where)
+    return value

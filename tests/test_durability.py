@@ -94,11 +94,10 @@ def uav_flight(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def uav_reference(uav_flight, tmp_path_factory):
-    from geoloc.presets import load_preset
     from geoloc.uav.pipeline import RunSettings, run_uav
 
     out = tmp_path_factory.mktemp("uav-ref")
-    run_uav(uav_flight, out, RunSettings.from_preset(load_preset("uavloc-m3"), crop_size=320), device="cpu")
+    run_uav(uav_flight, out, RunSettings.from_protocol("uavloc-m3", crop_size=320), device="cpu")
     return out
 
 

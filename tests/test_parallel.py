@@ -47,10 +47,9 @@ def flight(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def settings():
-    from geoloc.presets import load_preset
     from geoloc.uav.pipeline import RunSettings
 
-    return RunSettings.from_preset(load_preset("uavloc-m3"), crop_size=320)
+    return RunSettings.from_protocol("uavloc-m3", crop_size=320)
 
 
 def _whoami(aligner, item, tag):

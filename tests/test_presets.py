@@ -1,25 +1,122 @@
-"""Protocol presets: shipped names, user TOML paths, clear errors."""
+"""Protocol presets: one strict schema (unknown keys name the key and the file), one vocabulary."""
 
 from __future__ import annotations
 
+import dataclasses
+import tomllib
+
 import pytest
 
+from geoloc.astronaut.protocol import Protocol, load_protocol
 from geoloc.errors import ConfigError, UnknownNameError
 from geoloc.presets import list_presets, load_preset
+from geoloc.uav.pipeline import RunSettings
+from geoloc.uav.protocol import UavProtocol, load_uav_protocol
+
+LOADERS = {"astronaut": load_protocol, "uav": load_uav_protocol}
 
 
-def test_shipped_presets_are_listed_and_load():
+def _accepted_by(name) -> list[str]:
+    ok = []
+    for pipeline, load in LOADERS.items():
+        try:
+            load(name)
+        except ConfigError:
+            continue
+        ok.append(pipeline)
+    return ok
+
+
+def test_each_shipped_preset_is_valid_for_exactly_one_pipeline():
     names = list_presets()
-    assert "earthmatch-aims" in names
+    assert {"earthmatch-aims", "earthmatch-exact", "uavloc-m3"} <= set(names)
     for name in names:
-        assert isinstance(load_preset(name), dict)
+        assert len(_accepted_by(name)) == 1, name
 
 
-def test_user_toml_path(tmp_path):
-    p = tmp_path / "mine.toml"
-    p.write_text('name = "mine"\n[matching]\nthreshold = 4.5\nsizes = [512, 1024]\n')
-    assert load_preset(p) == {"name": "mine", "matching": {"threshold": 4.5, "sizes": [512, 1024]}}
-    assert load_preset(str(p))["matching"]["threshold"] == 4.5
+def test_shipped_values_reach_the_settings():
+    exact = load_protocol("earthmatch-exact")
+    raw = load_preset("earthmatch-exact")
+    assert exact.coregistration.to_dict() == {**exact.coregistration.to_dict(), **raw["coregistration"]}
+    assert exact.coregistration.method == "ransac" and exact.coregistration.early_stop is False
+    uav = RunSettings.from_protocol("uavloc-m3", crop_size=320)
+    raw = load_preset("uavloc-m3")
+    assert uav.aligner == raw["aligner"] and uav.aligner_config == raw["aligners"]["sift"]
+    assert uav.localize.min_correspondences == raw["acceptance"]["min_correspondences"] == 1000
+    assert uav.localize.crop_size == 320 and uav.localize.method == raw["localize"]["method"]
+    assert uav.thresholds_m == tuple(float(t) for t in raw["evaluation"]["thresholds_m"])
+
+
+def test_one_vocabulary_across_protocols():
+    common = {"name", "description", "aligner", "aligners", "acceptance", "evaluation"}
+    for schema in (Protocol, UavProtocol):
+        assert common <= {f.name for f in dataclasses.fields(schema)}
+
+
+def _variant(tmp_path, name: str, edit) -> str:
+    doc = load_preset(name)
+    edit(doc)
+    path = tmp_path / "variant.toml"
+    path.write_text(_toml(doc))
+    return str(path)
+
+
+def _toml(doc: dict) -> str:
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    lines, tables = [], []
+    for k, v in doc.items():
+        (tables if isinstance(v, dict) else lines).append((k, v))
+    out = [f"{k} = {value(v)}" for k, v in lines]
+    for k, v in tables:
+        flat = {kk: vv for kk, vv in v.items() if not isinstance(vv, dict)}
+        out.append(f"[{k}]")
+        out += [f"{kk} = {value(vv)}" for kk, vv in flat.items()]
+        for kk, vv in v.items():
+            if isinstance(vv, dict):
+                out.append(f'[{k}."{kk}"]')
+                out += [f"{a} = {value(b)}" for a, b in vv.items()]
+    return "\n".join(out) + "\n"
+
+
+@pytest.mark.parametrize("name, load, edit, key", [
+    ("uavloc-m3", load_uav_protocol, lambda d: d.__setitem__("localise", d.pop("localize")), "localise"),
+    ("uavloc-m3", load_uav_protocol, lambda d: d["localize"].__setitem__("crop_sise", 512), "crop_sise"),
+    ("uavloc-m3", load_uav_protocol, lambda d: d["localize"].__setitem__("min_inlier_ratio", 0.5),
+     "min_inlier_ratio"),
+    ("earthmatch-aims", load_protocol, lambda d: d.__setitem__("aligner_name", "orb"), "aligner_name"),
+    ("earthmatch-aims", load_protocol, lambda d: d["coregistration"].__setitem__("iteration", 2), "iteration"),
+    ("earthmatch-aims", load_protocol, lambda d: d["acceptance"].__setitem__("threshold", 3), "threshold"),
+])
+def test_unknown_or_misplaced_keys_name_the_key_and_the_file(tmp_path, name, load, edit, key):
+    path = _variant(tmp_path, name, edit)
+    with pytest.raises(ConfigError) as info:
+        load(path)
+    assert key in info.value.message and info.value.path == path
+
+
+def test_round_trip_of_the_test_writer_is_exact(tmp_path):
+    for name in list_presets():
+        assert tomllib.loads(_toml(load_preset(name))) == load_preset(name)
+
+
+@pytest.mark.parametrize("edit, what", [
+    (lambda d: d.__setitem__("aligner", 3), "aligner"),
+    (lambda d: d.__setitem__("localize", 3), "localize"),
+    (lambda d: d["localize"].__setitem__("crop_size", 4), "crop_size"),
+])
+def test_bad_values_are_config_errors_naming_the_file(tmp_path, edit, what):
+    path = _variant(tmp_path, "uavloc-m3", edit)
+    with pytest.raises(ConfigError) as info:
+        load_uav_protocol(path)
+    assert what in info.value.message and info.value.path == path
 
 
 def test_unknown_preset_names_the_shipped_ones():

@@ -7,8 +7,7 @@ import os
 
 from geoloc.astronaut.coregister import CoregConfig
 from geoloc.config import FrozenConfig
-from geoloc.errors import ConfigError
-from geoloc.presets import load_preset
+from geoloc.presets import parse_preset, read_preset
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,37 +30,25 @@ class EvalConfig(FrozenConfig):
 
 @dataclasses.dataclass(frozen=True)
 class Protocol:
-    name: str
-    description: str
-    aligner: str
-    aligner_configs: dict
-    coregistration: CoregConfig
-    acceptance: AcceptConfig
-    evaluation: EvalConfig
+    """An astronaut protocol preset (``pipelines/earthmatch-*.toml``); read by :func:`geoloc.presets.parse_preset`."""
+
+    name: str = ""
+    description: str = ""
+    aligner: str = "sift"
+    aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
+    coregistration: CoregConfig = CoregConfig()
+    acceptance: AcceptConfig = AcceptConfig()
+    evaluation: EvalConfig = EvalConfig()
 
     def aligner_config(self, name: str) -> dict:
-        return dict(self.aligner_configs.get(name, {}))
+        return dict(self.aligners.get(name, {}))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "description": self.description, "aligner": self.aligner,
-                "aligners": self.aligner_configs, "coregistration": self.coregistration.to_dict(),
+                "aligners": self.aligners, "coregistration": self.coregistration.to_dict(),
                 "acceptance": self.acceptance.to_dict(), "evaluation": self.evaluation.to_dict()}
 
 
-_KEYS = {"name", "description", "aligner", "aligners", "coregistration", "acceptance", "evaluation"}
-
-
 def load_protocol(name_or_path: str | os.PathLike) -> Protocol:
-    d = load_preset(name_or_path)
-    unknown = sorted(set(d) - _KEYS)
-    if unknown:
-        raise ConfigError(f"unknown protocol key(s): {', '.join(unknown)}", path=str(name_or_path),
-                          hint=f"known: {', '.join(sorted(_KEYS))}")
-    aligners = d.get("aligners", {})
-    if not isinstance(aligners, dict) or not all(isinstance(v, dict) for v in aligners.values()):
-        raise ConfigError("[aligners.<name>] tables must hold aligner settings", path=str(name_or_path))
-    return Protocol(name=str(d.get("name", name_or_path)), description=str(d.get("description", "")),
-                    aligner=str(d.get("aligner", "sift")), aligner_configs=aligners,
-                    coregistration=CoregConfig.from_dict(d.get("coregistration")),
-                    acceptance=AcceptConfig.from_dict(d.get("acceptance")),
-                    evaluation=EvalConfig.from_dict(d.get("evaluation")))
+    protocol = parse_preset(Protocol, *read_preset(name_or_path))
+    return protocol if protocol.name else dataclasses.replace(protocol, name=str(name_or_path))

@@ -20,7 +20,6 @@ from geoloc.cli.common import (AlignerOpt, DeviceOpt, FormatOpt, LimitOpt, OutOp
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
-from geoloc.presets import load_preset
 from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
 from geoloc.uav.tiles import shipped_table
 
@@ -95,7 +94,7 @@ def uav_command(
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
-    settings = RunSettings.from_preset(load_preset(protocol), aligner=aligner, crop_size=crop_size,
+    settings = RunSettings.from_protocol(protocol, aligner=aligner, crop_size=crop_size,
                                        yaw_prior=yaw_prior, rotations=rotations)
     regions = list(region or [])
     if data is None:

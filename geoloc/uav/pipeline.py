@@ -27,6 +27,7 @@ from geoloc.uav.localize import LocalizeConfig, gps_pixel, localize_frame, read_
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M, summarize
 from geoloc.uav.outputs import write_run_geojson
 from geoloc.uav.plot import plot_region
+from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 from geoloc.uav.region import load_region, resolve_region_names
 
 LOG_NAME = "frames.jsonl"
@@ -48,15 +49,15 @@ class RunSettings:
     thresholds_m: tuple[float, ...] = DEFAULT_THRESHOLDS_M
 
     @classmethod
-    def from_preset(cls, preset: dict, aligner: str | None = None, crop_size: int | None = None,
-                    **localize) -> "RunSettings":
-        """Settings from a preset dict; ``crop_size`` and ``localize`` keys (None = keep) override it."""
+    def from_protocol(cls, protocol: str | UavProtocol = "uavloc-m3", aligner: str | None = None,
+                      crop_size: int | None = None, **localize) -> "RunSettings":
+        """Settings from a protocol (a preset name, path or :class:`UavProtocol`); ``aligner``, ``crop_size`` and
+        ``localize`` keys (None = keep) override it."""
+        protocol = protocol if isinstance(protocol, UavProtocol) else load_uav_protocol(protocol)
         overrides = {k: v for k, v in {"crop_size": crop_size, **localize}.items() if v is not None}
-        loc = LocalizeConfig.from_dict({**preset.get("localize", {}), **overrides})
-        name = aligner or preset.get("aligner", {}).get("name", "sift")
-        aligner_cfg = dict(preset.get("aligners", {}).get(name, {}))
-        thresholds = tuple(float(t) for t in preset.get("metrics", {}).get("thresholds_m", DEFAULT_THRESHOLDS_M))
-        return cls(name, aligner_cfg, loc, thresholds)
+        name = aligner or protocol.aligner
+        return cls(name, protocol.aligners.get(name, {}), protocol.localize_config().replace(**overrides),
+                   tuple(float(t) for t in protocol.evaluation.thresholds_m))
 
 
 def _distance_m(a, b) -> float | None:

@@ -3,7 +3,7 @@
 ::
 
     <root>/satellite_coordinates_range.csv   mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map[,region]
-    <root>/NN/NN.csv                         num,filename,date,lat,lon,height,Omega,Kappa,Phi1,Phi2
+    <root>/NN/NN.csv                         num,filename,lat,lon[,date,height,Omega,Kappa,Phi1,Phi2]
     <root>/NN/drone/*.JPG
     <root>/NN/satelliteNN.tif                (or any tile named in the coordinates CSV)
 
@@ -18,14 +18,17 @@ import math
 from pathlib import Path
 
 from geoloc.errors import InputError, PathEscapeError
+from geoloc.georef.raster import GeoRaster
 from geoloc.safepath import resolve_inside
 from geoloc.tables import read_csv
 from geoloc.uav.frames import Frame, Region
-from geoloc.uav.tiles import TILE_SUFFIXES, TileSet, TileSpec
+from geoloc.uav.tiles import TILE_SUFFIXES, Tile, TileSet, TileSpec
 
 COORDINATE_CSV_NAMES = ("satellite_coordinates_range.csv", "satellite_ coordinates_range.csv")
 MAP_COLUMNS = ("mapname", "LT_lat_map", "LT_lon_map", "RB_lat_map", "RB_lon_map")
-FLIGHT_COLUMNS = ("num", "filename", "date", "lat", "lon", "height", "Omega", "Kappa", "Phi1", "Phi2")
+#: Required; ``height``, ``Omega``, ``Kappa``, ``Phi1`` are read when present (a user's own flight log rarely has
+#: attitude: a frame without yaw gets rotation search).
+FLIGHT_COLUMNS = ("num", "filename", "lat", "lon")
 CORNER_MODE = "linear"
 
 
@@ -67,9 +70,6 @@ def _num(v) -> float | None:
 
 def read_flight(root: Path, name: str, folder: Path) -> Region:
     """One UAV-VisLoc flight as a Region (no annotated centres: the release has none)."""
-    from geoloc.georef.raster import GeoRaster
-    from geoloc.uav.tiles import Tile
-
     specs = map_specs(root)
     warnings: list[str] = []
     tiles, problems = [], {}
@@ -98,12 +98,12 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
             path = next((c for c in options if c.is_file()), options[0])
         except PathEscapeError as exc:
             path, problem = folder, exc.message
-        phi = _num(row["Phi1"])
+        phi = _num(row.get("Phi1"))
         num = _num(row["num"])
         frames.append(Frame(
             key=f"{name}/{Path(fname).stem}", id=int(num) if num is not None and num.is_integer() else None,
             path=path, flight=name,
-            lon=lon, lat=lat, alt=_num(row["height"]), roll=_num(row["Kappa"]), pitch=_num(row["Omega"]),
+            lon=lon, lat=lat, alt=_num(row.get("height")), roll=_num(row.get("Kappa")), pitch=_num(row.get("Omega")),
             yaw=None if phi is None else (90.0 - phi) % 360.0, gps_source="table" if lon is not None else None,
             problem=problem))
     return Region(name, folder, "visloc", frames, TileSet(tiles, problems), warnings)

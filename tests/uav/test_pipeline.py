@@ -1,5 +1,6 @@
 """End to end on a generated flight with known ground truth (real imagery, the real sift aligner)."""
 
+import dataclasses
 import json
 import math
 import shutil
@@ -8,8 +9,8 @@ import numpy as np
 import pytest
 import shapely
 
-from geoloc.presets import load_preset
 from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
+from geoloc.errors import InputError
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, run_uav
 from geoloc.uav.release import write_xlsx
 
@@ -25,13 +26,13 @@ def flight(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def settings():
-    return RunSettings.from_preset(load_preset("uavloc-m3"))
+    return RunSettings.from_protocol("uavloc-m3")
 
 
 @pytest.fixture(scope="module")
 def fast():
     """The protocol with a 640 px crop (the demo frame covers ~480 tile px): 2.5× less SIFT work."""
-    return RunSettings.from_preset(load_preset("uavloc-m3"), crop_size=640)
+    return RunSettings.from_protocol("uavloc-m3", crop_size=640)
 
 
 def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
@@ -188,7 +189,22 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), lenient)
     assert sure.status == "valid" and sure.pair_confidence == 0.5
     unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), lenient)
-    assert unsure.status == "weak" and unsure.reason == "pair confidence 0.050 (< 0.2)"
+    assert unsure.status == "weak" and unsure.reason == "pair confidence 0.050 < 0.2"
     assert unsure.centre_lonlat == sure.centre_lonlat                   # the same homography, only the verdict differs
     sparse = localize_frame(image, tile, f.lon, f.lat, inner, lenient)  # no pair confidence: the rule does not apply
     assert sparse.status == "valid" and sparse.pair_confidence is None
+
+
+def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
+    root, _ = flight
+    out = tmp_path / "out"
+    run_uav(root, out, fast, device="cpu", limit=0)
+    orb = RunSettings.from_protocol("uavloc-m3", aligner="orb", crop_size=640)
+    with pytest.raises(InputError) as info:
+        run_uav(root, out, orb, device="cpu", resume=True, limit=0)
+    assert "aligner" in info.value.message
+    with pytest.raises(InputError) as info:
+        run_uav(root, out, dataclasses.replace(fast, localize=fast.localize.replace(crop_size=512)), device="cpu",
+                resume=True, limit=0)
+    assert "localize" in info.value.message
+    run_uav(root, out, fast, device="cpu", resume=True, limit=0)  # same settings: accepted

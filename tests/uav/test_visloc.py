@@ -2,7 +2,6 @@ import pytest
 
 from geoloc.errors import InputError
 from geoloc.uav.region import find_regions, load_region
-from geoloc.tables import read_csv
 from uav_builders import save_jpg
 
 
@@ -36,8 +35,21 @@ def test_visloc_reader(tmp_path, s2_rgb):
     assert float(u) == pytest.approx(149.5) and float(v) == pytest.approx(149.5)
 
 
-def test_visloc_missing_columns(tmp_path):
-    p = tmp_path / "01.csv"
-    p.write_text("num,filename,lat\n1,a.jpg,3\n")
-    with pytest.raises(InputError, match="missing column"):
-        read_csv(p, ("num", "filename", "lat", "lon"))
+def test_flight_csv_without_attitude_is_read_and_frames_have_no_yaw(tmp_path, s2_rgb):
+    _visloc(tmp_path, s2_rgb)
+    (tmp_path / "01" / "01.csv").write_text(  # the README's "filename latitude longitude height"
+        "num,filename,date,lat,lon,height\n"
+        "1,01_0001.JPG,2022-01-01,30.005,120.004,400\n"
+        "2,01_0002.JPG,2022-01-01,30.005,120.005,\n")
+    f1, f2 = load_region(tmp_path, "01").frames
+    assert (f1.lon, f1.lat, f1.alt, f1.yaw, f1.pitch, f1.roll) == (120.004, 30.005, 400.0, None, None, None)
+    assert f2.has_gps and f2.alt is None and f2.problem is None
+
+
+def test_flight_csv_without_gps_columns_is_refused_naming_them(tmp_path, s2_rgb):
+    _visloc(tmp_path, s2_rgb)
+    csv = tmp_path / "01" / "01.csv"
+    csv.write_text("num,filename,lat\n1,01_0001.JPG,30.005\n")
+    with pytest.raises(InputError) as info:
+        load_region(tmp_path, "01")
+    assert "missing column(s) lon" in info.value.message and info.value.path == str(csv)

@@ -1,0 +1,58 @@
+"""The UAV protocol preset (``pipelines/uavloc-m3.toml``), in the vocabulary every protocol shares
+(:mod:`geoloc.presets`): ``aligner``, ``[aligners.<name>]``, ``[localize]`` (crop and homography),
+``[acceptance]`` (when a frame is a valid alignment), ``[evaluation]`` (accuracy thresholds)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from geoloc.config import FrozenConfig
+from geoloc.errors import ConfigError
+from geoloc.presets import parse_preset, read_preset
+from geoloc.uav.localize import LocalizeConfig
+from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M
+
+
+@dataclasses.dataclass(frozen=True)
+class UavAcceptance(FrozenConfig):
+    """``[acceptance]``: a localized frame is a valid alignment with ≥ ``min_correspondences`` correspondences,
+    inlier ratio ≥ ``min_inlier_ratio`` and, for aligners that report one, pair confidence ≥
+    ``min_pair_confidence`` (UAVLoc-M3: 1000 and 0.8)."""
+
+    min_correspondences: int = 1000
+    min_inlier_ratio: float = 0.8
+    min_pair_confidence: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class UavEvaluation(FrozenConfig):
+    """``[evaluation]``: centre accuracy is reported within each of ``thresholds_m`` metres."""
+
+    thresholds_m: tuple[float, ...] = DEFAULT_THRESHOLDS_M
+
+
+@dataclasses.dataclass(frozen=True)
+class UavProtocol:
+    name: str = ""
+    description: str = ""
+    aligner: str = "sift"
+    aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
+    localize: LocalizeConfig = LocalizeConfig()
+    acceptance: UavAcceptance = UavAcceptance()
+    evaluation: UavEvaluation = UavEvaluation()
+
+    def localize_config(self) -> LocalizeConfig:
+        """``[localize]`` with the ``[acceptance]`` thresholds: what :func:`geoloc.uav.localize.localize_frame` takes."""
+        return self.localize.replace(**self.acceptance.to_dict())
+
+
+def load_uav_protocol(name_or_path: str | os.PathLike) -> UavProtocol:
+    values, where = read_preset(name_or_path)
+    section = values.get("localize")
+    moved = sorted(set(section) & {f.name for f in dataclasses.fields(UavAcceptance)}) if isinstance(section, dict) \
+        else []
+    if moved:
+        raise ConfigError(f"[localize] {', '.join(moved)}: acceptance thresholds belong in [acceptance]", path=where)
+    protocol = parse_preset(UavProtocol, values, where)
+    return protocol if protocol.name else dataclasses.replace(protocol, name=str(name_or_path))

@@ -1,0 +1,130 @@
+"""The run loop on a tiny job with known answers: order, resume, refusal, failures, limit, related rows."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from geoloc.errors import InputError
+from geoloc.parallel import SerialExecutor
+from geoloc.runloop import RUN_FILE, Job, Output, run_job
+
+LOGS = ("items.jsonl", "parts.jsonl")
+
+
+def _task(aligner, item: int, calls: list) -> Output:
+    calls.append(item)
+    if item == 3:
+        raise RuntimeError("boom")
+    return Output({"key": f"k{item}", "value": item * item, "status": "ok"},
+                  ([{"key": f"k{item}", "part": j} for j in range(item % 3)],))
+
+
+def _job(items, calls, seen=None):
+    def finish(records):
+        rows = list(records)
+        if seen is not None:
+            seen.append([o.record["key"] for o in rows])
+        return {"n": len(rows), "keys": [o.record["key"] for o in rows],
+                "parts": [(p["key"], p["part"]) for o in rows for p in o.related[0]]}
+
+    return Job(items=items, key=lambda i: f"k{i}", task=_task,
+               failed=lambda i, err: Output({"key": f"k{i}", "status": "error", "reason": err}, ([],)),
+               finish=finish, shared=(calls,))
+
+
+def _run(tmp_path, items, calls, **kw):
+    kw.setdefault("settings", {"aligner": "none", "threshold": 1})
+    return run_job(_job(items, calls), out_dir=tmp_path, logs=LOGS, key_field="key", **kw)
+
+
+class Reversed(SerialExecutor):
+    """Finishes items in reverse order (as a cluster may)."""
+
+    def map(self, fn, items, aligner, *shared):
+        done = list(super().map(fn, items, aligner, *shared))
+        return iter(done[::-1])
+
+
+def test_outputs_are_in_item_order_whatever_the_completion_order(tmp_path):
+    calls = []
+    serial, _ = _run(tmp_path / "a", range(6), calls)
+    reversed_, records = _run(tmp_path / "b", range(6), calls, executor=Reversed())
+    assert serial == reversed_
+    assert serial["keys"] == [f"k{i}" for i in range(6)]
+    assert serial["parts"] == [(f"k{i}", j) for i in range(6) if i != 3 for j in range(i % 3)]
+    logged = [json.loads(line)["key"] for line in (tmp_path / "b" / LOGS[0]).read_text().splitlines()]
+    assert logged == [f"k{i}" for i in reversed(range(6))]  # the log is in completion order
+    assert [o.record["key"] for o in records] == serial["keys"]
+
+
+def test_a_crashed_task_gets_a_failed_record_and_the_run_goes_on(tmp_path):
+    summary, records = _run(tmp_path, range(5), [])
+    by_key = {o.record["key"]: o.record for o in records}
+    assert by_key["k3"]["status"] == "error" and "RuntimeError: boom" in by_key["k3"]["reason"]
+    assert by_key["k4"]["value"] == 16 and summary["n"] == 5
+
+
+def test_resume_runs_only_what_is_missing_and_gives_the_uninterrupted_result(tmp_path):
+    full, _ = _run(tmp_path / "full", range(7), [])
+    calls = []
+    _run(tmp_path / "cut", range(7), calls, limit=3)
+    assert calls == [0, 1, 2]
+    # a kill left a torn line, related rows of an unfinished item and a half-written temporary
+    with open(tmp_path / "cut" / LOGS[0], "a") as fh:
+        fh.write('{"key": "k3", "val')
+    with open(tmp_path / "cut" / LOGS[1], "a") as fh:
+        fh.write(json.dumps({"key": "k5", "part": 0}) + "\n")
+    (tmp_path / "cut" / ".summary.json.x1y2.tmp").write_text("{")
+    calls.clear()
+    resumed, _ = _run(tmp_path / "cut", range(7), calls, resume=True)
+    assert calls == [3, 4, 5, 6]
+    assert resumed == full
+    assert not list((tmp_path / "cut").glob(".*.tmp"))
+
+
+def test_resume_with_other_settings_is_refused(tmp_path):
+    _run(tmp_path, range(2), [], settings={"aligner": "sift", "threshold": 1, "note": "a"})
+    with pytest.raises(InputError) as info:
+        _run(tmp_path, range(2), [], resume=True, settings={"aligner": "orb", "threshold": 1, "note": "b"},
+             compare=("aligner", "threshold"))
+    assert "aligner" in info.value.message and "note" not in info.value.message
+    calls = []
+    _run(tmp_path, range(3), calls, resume=True, settings={"aligner": "sift", "threshold": 1, "note": "b"},
+         compare=("aligner", "threshold"))
+    assert calls == [2]
+    assert json.loads((tmp_path / RUN_FILE).read_text())["note"] == "b"
+
+
+def test_limit_keeps_the_first_items_of_the_input_finished_ones_included(tmp_path):
+    calls = []
+    _run(tmp_path, range(4), calls)
+    calls.clear()
+    summary, _ = _run(tmp_path, range(10), calls, resume=True, limit=6)
+    assert calls == [4, 5]
+    assert summary["keys"] == [f"k{i}" for i in range(6)]
+    summary, _ = _run(tmp_path, range(10), calls, resume=True, limit=2)  # earlier records stay, after the input's
+    assert summary["keys"] == [f"k{i}" for i in range(6)]
+    with pytest.raises(InputError):
+        _run(tmp_path / "neg", range(3), [], limit=-1)
+
+
+def test_items_are_consumed_lazily(tmp_path):
+    pulled = []
+
+    def items():
+        for i in range(4):
+            pulled.append(i)
+            yield i
+
+    calls = []
+
+    class Watching(SerialExecutor):
+        def map(self, fn, items_, aligner, *shared):
+            for done in super().map(fn, items_, aligner, *shared):
+                assert len(pulled) == done.index + 1  # no item read ahead of the one that runs
+                yield done
+
+    _run(tmp_path, items(), calls, executor=Watching())
+    assert calls == [0, 1, 2, 3]
