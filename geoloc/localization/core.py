@@ -91,9 +91,10 @@ class Localization:
 
 
 def _one(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, policy: AcceptancePolicy,
-         hint_deg: float, scale: float, expected_area: float | None, tilt_deg: float | None) -> Localization:
+         hint_deg: float, angles, scale: float, expected_area: float | None, tilt_deg: float | None) -> Localization:
     t0 = time.perf_counter()
-    angles = search_angles(aligner, hint_deg, settings.rotation_step_deg, settings.rotation_search)
+    if angles is None:
+        angles = search_angles(aligner, hint_deg, settings.rotation_step_deg, settings.rotation_search)
     m, tried = best_view(aligner, views, ref, angles, scale, coarse_size=settings.coarse_size,
                          method=settings.method, threshold=settings.threshold)
     model = m.model
@@ -117,12 +118,14 @@ def _one(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, po
 
 
 def localize(aligner, query, reference, *, settings: MatchSettings | None = None,
-             policy: AcceptancePolicy | None = None, hint_deg: float = 0.0, footprint_side_px: float | None = None,
-             expected_area_px: float | None = None, tilt_deg: float | None = None, reference_transform=None,
-             reference_crs=None, query_mask=None, reference_mask=None) -> Localization:
+             policy: AcceptancePolicy | None = None, hint_deg: float = 0.0, angles=None,
+             footprint_side_px: float | None = None, expected_area_px: float | None = None,
+             tilt_deg: float | None = None, reference_transform=None, reference_crs=None, query_mask=None,
+             reference_mask=None, points_per_edge: int = 16) -> Localization:
     """Localize ``query`` in ``reference`` with ``aligner`` (an :class:`Aligner` or an :class:`AlignerChain`).
 
-    Images: anything :func:`geoloc.imaging.prepare_image` takes. ``hint_deg`` orders the rotation search;
+    Images: anything :func:`geoloc.imaging.prepare_image` takes. ``hint_deg`` orders the rotation search
+    (``angles``, a list of in-plane angles, replaces the search);
     ``footprint_side_px`` (the expected side of the query's footprint in reference pixels) resamples the query
     to the reference's scale; ``expected_area_px`` / ``tilt_deg`` feed the evidence. Never raises for a bad
     pair: an aligner that raises a GeolocError is a failed attempt with its reason.
@@ -144,7 +147,7 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
     tried: list[Localization] = []
 
     def attempt(al):
-        tried.append(_one(al, views, ref, settings, policy, hint_deg, scale, expected_area_px, tilt_deg))
+        tried.append(_one(al, views, ref, settings, policy, hint_deg, angles, scale, expected_area_px, tilt_deg))
         return tried[-1]
 
     result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))
@@ -158,7 +161,8 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
     result.reference_transform, result.reference_crs = reference_transform, reference_crs
     if result.usable and reference_transform is not None and reference_crs is not None:
         try:
-            result.footprint = footprint_from_homography(result.H, q.size, reference_transform, reference_crs)
+            result.footprint = footprint_from_homography(result.H, q.size, reference_transform, reference_crs,
+                                                         points_per_edge=points_per_edge)
         except GeolocError as exc:
             result.status, result.reason = "failed", f"footprint: {exc.message}"
     result.timing = {**result.timing, "total": time.perf_counter() - t0}

@@ -7,15 +7,18 @@ crop pixels and the crop offset maps crop pixels to tile pixels.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
+from geoloc.aligners.rotation import parse_rotations
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError, RasterReadError
+from geoloc.geometry.verify import image_corners, project_points
 from geoloc.imaging.warp import rotate_image
-from geoloc.geometry.verify import check_homography, estimate_homography, image_corners, project_points
+from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
 from geoloc.uav.tiles import Tile
 
 
@@ -34,8 +37,13 @@ class LocalizeConfig(FrozenConfig):
     #: Rotate each frame north-up by its yaw before matching (for aligners that are not rotation
     #: invariant); needs yaw = heading of the image top, clockwise from north.
     yaw_prior: bool = False
-    #: Quarter-turn search (geoloc.aligners.rotation): "none", "all" or degrees such as "0,180".
+    #: Rotation search: "none", "auto" (the angles the aligner needs, at its step, coarse first), or quarter
+    #: turns: "all" or degrees such as "0,180".
     rotations: str = "none"
+    #: Horizontal field of view of the camera (0: unknown). With the frame's altitude it gives the frame's
+    #: footprint, and the frame is resampled to the tile's pixel size before matching.
+    fov_deg: float = 0.0
+    photometric: str = "none"  # none | clahe | standardize | gradient (geoloc.imaging.photometric)
 
     def __post_init__(self):
         if self.crop_size < 16:
@@ -44,6 +52,21 @@ class LocalizeConfig(FrozenConfig):
             raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
         if not 0.0 <= self.min_pair_confidence <= 1.0:
             raise ValueError(f"min_pair_confidence must be in [0, 1], got {self.min_pair_confidence}")
+        if not 0.0 <= self.fov_deg < 180.0:
+            raise ValueError(f"fov_deg must be in [0, 180), got {self.fov_deg}")
+        if self.rotations.strip().lower() != "auto":
+            parse_rotations(self.rotations)
+
+    def settings(self) -> MatchSettings:
+        search = "auto" if self.rotations.strip().lower() == "auto" else "hint"
+        return MatchSettings(method=self.method, threshold=self.threshold, min_inliers=self.min_inliers,
+                             max_area_ratio=self.max_area_ratio, rotation_search=search, photometric=self.photometric,
+                             coarse_size=256 if search == "auto" else 0)
+
+    def policy(self) -> AcceptancePolicy:
+        return AcceptancePolicy(FixedRule(min_inliers=self.min_inliers, min_matches=self.min_correspondences,
+                                          min_inlier_ratio=self.min_inlier_ratio,
+                                          min_pair_confidence=self.min_pair_confidence))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,8 +80,12 @@ class Localization:
     status: str
     reason: str
     tile: str
-    gps_px: tuple[float, float]
-    crop: tuple[int, int, int, int]
+    aligner: str = ""  # the aligner that decided (cascades)
+    attempts: list = dataclasses.field(default_factory=list)  # one dict per aligner tried (cascades)
+    rotation_deg: float = 0.0  # the frame's in-plane turn that matched (counter-clockwise)
+    scale: float = 1.0  # the frame was resampled by this factor before matching
+    gps_px: tuple[float, float] = (0.0, 0.0)
+    crop: tuple[int, int, int, int] = (0, 0, 0, 0)
     correspondences: int = 0
     inliers: int = 0
     inlier_ratio: float = 0.0
@@ -101,27 +128,6 @@ def north_up(frame: np.ndarray, yaw_deg: float) -> tuple[np.ndarray, np.ndarray,
     return rotate_image(frame, -float(yaw_deg))
 
 
-def _match(frame: np.ndarray, ref, aligner, cfg: "LocalizeConfig", yaw: float | None):
-    """Correspondences in the frame's own pixels (yaw prior and rotation search undone)."""
-    from geoloc.aligners.rotation import align_best_rotation, parse_rotations
-
-    query, qmask, R = frame, None, None
-    if cfg.yaw_prior:
-        if yaw is None:
-            raise InputError("yaw_prior is on but the frame has no yaw")
-        query, qmask, R = north_up(frame, yaw)
-    ks = parse_rotations(cfg.rotations)
-    if ks == (0,):
-        corr = aligner.align(query, ref, query_mask=qmask)
-    else:
-        corr = align_best_rotation(aligner, query, ref, rotations=ks, query_mask=qmask, method=cfg.method,
-                                   threshold=cfg.threshold).correspondences
-    if R is not None and len(corr):
-        corr = dataclasses.replace(corr, kpts_query=project_points(np.linalg.inv(R), corr.kpts_query)
-                                   .astype(np.float32), warp=None, matchability=None, affine_prior=None)
-    return corr
-
-
 def crop_window(width: int, height: int, u: float, v: float, size: int) -> tuple[int, int, int, int]:
     """(col_off, row_off, w, h) of a ``size`` crop centred on keypoint (u, v), shifted to lie inside the tile."""
     w, h = min(size, width), min(size, height)
@@ -139,11 +145,27 @@ def gps_pixel(tile: Tile, lon: float, lat: float) -> tuple[float, float]:
     return u, v
 
 
+def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float, frame_size) -> float | None:
+    """The frame's footprint side in tile pixels from its altitude (metres above ground) and horizontal field of
+    view (flat ground, nadir view); None when either is unknown."""
+    if not alt or alt <= 0 or not fov_deg:
+        return None
+    side_m = 2.0 * alt * math.tan(math.radians(fov_deg) / 2.0)
+    T = tile.raster.transform
+    gsd = math.sqrt(abs(T.a * T.e - T.b * T.d))  # CRS units per pixel
+    if tile.raster.crs is not None and tile.raster.crs.is_geographic:
+        gsd *= 111_320.0 * math.sqrt(abs(math.cos(math.radians(lat))))
+    elif tile.raster.crs is not None and "merc" in (tile.raster.crs.to_proj4() or ""):
+        gsd *= math.cos(math.radians(lat))  # Web Mercator metres are 1/cos(lat) ground metres
+    w, h = frame_size
+    return side_m / gsd * math.sqrt(h / w)  # the side of the footprint's area-equivalent square
+
+
 def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligner, cfg: LocalizeConfig,
-                   yaw: float | None = None) -> Localization:
-    """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat); ``yaw`` for the yaw prior."""
+                   yaw: float | None = None, alt: float | None = None) -> Localization:
+    """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
+    or a cascade); ``yaw`` for the yaw prior, ``alt`` (with ``cfg.fov_deg``) for scale normalization."""
     from geoloc.georef.crs import to_wgs84
-    from geoloc.georef.footprint import footprint_from_homography
     from geoloc.georef.transform import pixel_to_crs
     from geoloc.imaging import prepare_image
 
@@ -153,38 +175,34 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     crop = tile.reader().crop(*window, clamp=False)  # windowed read: only these pixels leave the file
     ref = prepare_image(crop)
     t1 = time.perf_counter()
-    corr = _match(frame, ref, aligner, cfg, yaw)
-    t2 = time.perf_counter()
-    base = dict(tile=tile.name, gps_px=(u, v), crop=window, correspondences=len(corr))
-    timing = {"crop": t1 - t0, "align": t2 - t1}
-    model = estimate_homography(corr.kpts_query, corr.kpts_ref, method=cfg.method, threshold=cfg.threshold)
-    if not model.ok:
-        return Localization("failed", model.reason, timing={**timing, "verify": time.perf_counter() - t2}, **base)
+    if cfg.yaw_prior and yaw is None:
+        raise InputError("yaw_prior is on but the frame has no yaw", hint="use rotations = \"auto\" for such frames")
+    hint = -float(yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
+    spec = cfg.rotations.strip().lower()
+    angles = None if spec == "auto" else [hint + 90.0 * k for k in parse_rotations(cfg.rotations)]
     qh, qw = frame.shape[:2]
-    bad = None if model.n_inliers >= cfg.min_inliers else f"only {model.n_inliers} inliers (< {cfg.min_inliers})"
-    bad = bad or check_homography(model.matrix, qw, qh, reference_area=float(window[2] * window[3]),
-                           max_area_ratio=cfg.max_area_ratio)
-    stats = dict(inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, H_crop=model.matrix,
-                 pair_confidence=corr.pair_confidence)
-    if bad:
-        return Localization("failed", bad, timing={**timing, "verify": time.perf_counter() - t2}, **base, **stats)
+    loc = localize(aligner, frame, ref, settings=cfg.settings(), policy=cfg.policy(), hint_deg=hint, angles=angles,
+                   footprint_side_px=footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh)),
+                   reference_transform=crop.transform, reference_crs=crop.crs, points_per_edge=1)
+    t2 = time.perf_counter()
+    base = dict(tile=tile.name, gps_px=(u, v), crop=window, correspondences=loc.n_matches, aligner=loc.aligner,
+                attempts=[a.to_dict() for a in loc.attempts] if len(loc.attempts) > 1 else [],
+                rotation_deg=loc.rotation_deg, scale=loc.scale)
+    timing = {"crop": t1 - t0, "align": loc.timing.get("align", t2 - t1),
+              "verify": max(0.0, (t2 - t1) - loc.timing.get("align", 0.0))}
+    if loc.H is None:
+        return Localization("failed", loc.reason, timing=timing, **base)
+    stats = dict(inliers=loc.n_inliers, inlier_ratio=loc.inlier_ratio, H_crop=loc.H,
+                 pair_confidence=loc.pair_confidence)
+    if not loc.usable:
+        return Localization("failed", loc.reason, timing=timing, **base, **stats)
     offset = np.array([window[0], window[1]], float)
-    centre = project_points(model.matrix, [[(qw - 1) / 2.0, (qh - 1) / 2.0]])[0] + offset
-    corners = project_points(model.matrix, image_corners(qw, qh)) + offset
-    fp = footprint_from_homography(model.matrix, (qw, qh), crop.transform, crop.crs, points_per_edge=1)
-    ring = [list(c) for c in fp.geometry.exterior.coords] if hasattr(fp.geometry, "exterior") else None
+    centre = project_points(loc.H, [[(qw - 1) / 2.0, (qh - 1) / 2.0]])[0] + offset
+    corners = project_points(loc.H, image_corners(qw, qh)) + offset
+    geom = loc.footprint.geometry
+    ring = [list(c) for c in geom.exterior.coords] if hasattr(geom, "exterior") else None
     x, y = pixel_to_crs(tile.raster.transform, centre[0], centre[1])
     clon, clat = to_wgs84(tile.raster.crs, x, y)
-    conf = corr.pair_confidence
-    if model.n_matches < cfg.min_correspondences:
-        reason = f"{model.n_matches} correspondences (< {cfg.min_correspondences})"
-    elif model.inlier_ratio < cfg.min_inlier_ratio:
-        reason = f"inlier ratio {model.inlier_ratio:.2f} (< {cfg.min_inlier_ratio:g})"
-    elif conf is not None and conf < cfg.min_pair_confidence:
-        reason = f"pair confidence {conf:.3f} (< {cfg.min_pair_confidence:g})"
-    else:
-        reason = ""
-    ok = not reason
-    return Localization("valid" if ok else "weak", reason, centre_px=(float(centre[0]), float(centre[1])),
+    return Localization("valid" if loc.accepted else "weak", loc.reason, centre_px=(float(centre[0]), float(centre[1])),
                         footprint_px=corners, centre_lonlat=(float(clon), float(clat)), footprint_lonlat=ring,
-                        timing={**timing, "verify": time.perf_counter() - t2}, **base, **stats)
+                        timing=timing, **base, **stats)
