@@ -1,0 +1,277 @@
+"""Fine stage: correlation refinement of a coarse dense warp to sub-pixel accuracy.
+
+As multi-sensor co-registration tools refine a global shift by local matching: the sensed image is resampled
+through the current warp into the reference frame; patches on a regular grid are matched by normalized
+cross-correlation (OpenCV ``TM_CCOEFF_NORMED``) within a small search radius, on gradient-magnitude images (which
+keep edges where a band change or a contrast inversion changes intensities); each peak is fitted to sub-pixel
+precision by parabolas; a robust homography through the patch shifts plus a smooth field of its inliers'
+residuals (normalized convolution on the patch grid) becomes the dense correction, and the corrected warp feeds
+the next level (coarse to fine, :data:`LEVELS`). Matchability: the peak correlation of the patches that agree with
+the correction, spread over the grid the same way.
+
+Coordinates are pixel centres (x, y), (0, 0) the centre of the top-left pixel. A warp (h, w, 2) gives for every
+reference pixel its position in the sensed image.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from geoloc.geometry import estimate_homography, project_points
+
+# (resolution factor, search radius in level pixels): ±16 px first, then twice at full resolution
+LEVELS = ((0.5, 8), (1.0, 4), (1.0, 2))
+PATCH, STRIDE = 32, 16        # level pixels
+MIN_PATCHES = 12              # consistent patches a level needs to move the warp
+MIN_PEAK = 0.3                # lowest normalized correlation a patch match counts with
+HOMOGRAPHY_PX = 3.0           # inlier threshold of the global homography through the patch shifts, level pixels
+FIELD_SIGMA = 1.5             # residual-field smoothing, in grid cells
+CAUCHY_PX = (1.0, 0.5)        # scales of the residual field's robust reweighting rounds, level pixels
+SHRINK = 0.05                 # prior weight of a zero residual in the field (where patches are sparse)
+
+
+@dataclasses.dataclass(frozen=True)
+class FineResult:
+    """``warp`` (h, w, 2) float32 sensed pixel coordinates; ``matchability`` (h, w) float32 in [0, 1]; ``ok``:
+    every level found ``MIN_PATCHES`` consistent patches (otherwise the levels that did not left the warp as it
+    was); ``patches``: consistent patches at the last level; ``residual_px``: their median shift there (how far
+    the last level still moved, in pixels)."""
+
+    warp: np.ndarray
+    matchability: np.ndarray
+    ok: bool
+    patches: int
+    residual_px: float
+
+
+def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask: np.ndarray | None = None,
+                sensed_mask: np.ndarray | None = None, levels=LEVELS) -> FineResult:
+    """Refine ``warp`` (h, w, 2), reference → sensed pixel coordinates, of images ``ref`` (h, w) and ``sensed``
+    (hs, ws) (gray or RGB, any dtype) with optional valid masks (True = valid). See the module docstring."""
+    ref, sensed = _gray(ref), _gray(sensed)
+    h, w = ref.shape
+    ref_mask = np.ones((h, w), bool) if ref_mask is None else np.asarray(ref_mask, bool)
+    sensed_mask = np.ones(sensed.shape, bool) if sensed_mask is None else np.asarray(sensed_mask, bool)
+    warp = _AffinePlusResidual(np.asarray(warp, np.float32))
+    ok, result = True, None
+    for factor, radius in levels:
+        result = _level(ref, sensed, warp.dense(), ref_mask, sensed_mask, factor, radius)
+        if result is None:
+            ok = False
+            continue
+        warp.compose(result[0])
+    dense = warp.dense()
+    if result is None:
+        return FineResult(dense, np.zeros((h, w), np.float32), False, 0, float("nan"))
+    _, match, patches, residual = result
+    inside = _inside(dense, sensed_mask) & ref_mask
+    return FineResult(dense, np.where(inside, match, 0).astype(np.float32), ok, patches, residual)
+
+
+def _gray(img: np.ndarray) -> np.ndarray:
+    img = np.asarray(img, np.float32)
+    return img.mean(axis=2) if img.ndim == 3 else img
+
+
+def _structure(img: np.ndarray) -> np.ndarray:
+    """Gradient magnitude after a light blur: what NCC compares."""
+    import cv2
+
+    g = cv2.GaussianBlur(img, (0, 0), 1.0)
+    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
+
+
+def _inside(warp: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(h, w) bool: the warp lands on a valid pixel of ``mask`` (nearest pixel)."""
+    hs, ws = mask.shape
+    if mask.all():
+        return (warp[..., 0] > -0.5) & (warp[..., 0] < ws - 0.5) & (warp[..., 1] > -0.5) & (warp[..., 1] < hs - 0.5)
+    c = np.rint(np.nan_to_num(warp, nan=-1.0)).astype(np.int64)
+    ok = (c[..., 0] >= 0) & (c[..., 0] < ws) & (c[..., 1] >= 0) & (c[..., 1] < hs)
+    out = np.zeros(warp.shape[:2], bool)
+    out[ok] = mask[c[ok][:, 1], c[ok][:, 0]]
+    return out
+
+
+def _scale(warp: np.ndarray) -> float:
+    """Median linear magnification of the warp (sensed pixels per reference pixel)."""
+    dx = np.diff(warp, axis=1)[:-1]
+    dy = np.diff(warp, axis=0)[:, :-1]
+    det = np.abs(dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0])
+    det = det[np.isfinite(det)]
+    return float(np.sqrt(np.median(det))) if det.size else 1.0
+
+
+def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
+    """One refinement at ``factor`` × the reference resolution → (displacement D (h, w, 2) such that the refined
+    warp is W(p + D(p)), matchability (h, w), patches, residual) or None when too few patches agree."""
+    import cv2
+
+    h, w = ref.shape
+    size = (max(PATCH + 2 * radius + 1, round(w * factor)), max(PATCH + 2 * radius + 1, round(h * factor)))
+    fx, fy = size[0] / w, size[1] / h
+    ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_AREA) if size != (w, h) else ref
+    valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
+    warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
+    # equalize the resolution of the two images before comparing them
+    spacing = _scale(warp_l)
+    src = sensed
+    if spacing > 1:
+        src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing ** 2 - 1))
+    elif spacing < 1:
+        ref_l = cv2.GaussianBlur(ref_l, (0, 0), 0.5 * np.sqrt(1 / spacing ** 2 - 1))
+    mx, my = np.ascontiguousarray(warp_l[..., 0]), np.ascontiguousarray(warp_l[..., 1])
+    warped = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    hs, ws = sensed.shape
+    covered = (mx >= 0) & (mx <= ws - 1) & (my >= 0) & (my <= hs - 1)
+    if not sensed_mask.all():
+        covered &= cv2.remap(sensed_mask.astype(np.float32), mx, my, cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
+    centres, shift, peak = _match_grid(_structure(ref_l), _structure(warped), valid_l, covered, radius)
+    good = np.isfinite(shift).all(axis=-1) & (peak >= MIN_PEAK)
+    if good.sum() < MIN_PATCHES:
+        return None
+    p = centres[good]
+    model = estimate_homography(p, p + shift[good], method="magsac", threshold=HOMOGRAPHY_PX)
+    if not model.ok or model.n_inliers < MIN_PATCHES:
+        return None
+    H = model.matrix
+    # residual field: robust local means of the residuals, reweighted (Cauchy) with a shrinking scale so that
+    # non-rigid parts that the one homography missed come in while isolated wrong matches drop out
+    grid_res = np.zeros(centres.shape, np.float64)
+    grid_res[good] = p + shift[good] - project_points(H, p)
+    support = np.where(good, peak, 0.0)
+    field = _smooth_field(grid_res, support)
+    for scale in CAUCHY_PX:
+        weight = support / (1 + (np.linalg.norm(grid_res - field, axis=-1) / scale) ** 2)
+        field = _smooth_field(grid_res, weight)
+    # matchability: patches whose shift the correction reproduces within a pixel, by their peak correlation
+    predicted = project_points(H, centres.reshape(-1, 2)).reshape(centres.shape) + field
+    agree = good & (np.linalg.norm(centres + np.where(good[..., None], shift, 0) - predicted, axis=-1) < 1.0)
+    match_grid = cv2.GaussianBlur(np.where(agree, peak, 0).astype(np.float32), (0, 0), 1.0,
+                                  borderType=cv2.BORDER_REPLICATE)
+    # dense correction on the level grid, then at full resolution: level pixel u is full-resolution pixel
+    # (u + ½)/f − ½ (cv2.resize's convention), displacements scale by 1/f
+    ys, xs = np.mgrid[0:size[1], 0:size[0]].astype(np.float32)
+    den = H[2, 0] * xs + H[2, 1] * ys + H[2, 2]
+    to_grid = np.array([[1 / STRIDE, 0, -centres[0, 0, 0] / STRIDE], [0, 1 / STRIDE, -centres[0, 0, 1] / STRIDE]])
+    spread = cv2.warpAffine(np.dstack([field, match_grid]).astype(np.float32), to_grid, size,
+                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    disp = np.stack([(H[i, 0] * xs + H[i, 1] * ys + H[i, 2]) / den - (xs, ys)[i] for i in range(2)], axis=-1)
+    disp += spread[..., :2]
+    match = spread[..., 2]
+    if size != (w, h):
+        disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR) / np.array([fx, fy], np.float32)
+        match = cv2.resize(match, (w, h), interpolation=cv2.INTER_LINEAR)
+    residual = float(np.median(np.linalg.norm(shift[agree], axis=-1) / factor)) if agree.any() else float("nan")
+    return disp.astype(np.float32), np.clip(match, 0, 1), int(agree.sum()), residual
+
+
+def _match_grid(ref_s, warped_s, ref_valid, covered, radius):
+    """NCC of PATCH² reference patches on a STRIDE grid against the warped image within ±``radius`` →
+    centres (gy, gx, 2), sub-pixel shifts (gy, gx, 2) (NaN: no usable peak), peak correlation (gy, gx).
+
+    The correlation is OpenCV's ``TM_CCOEFF_NORMED``, computed for all patches at once: numerators by one grouped
+    convolution, window energies from integral images."""
+    import cv2
+    import torch
+    import torch.nn.functional as F
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    h, w = ref_s.shape
+    half, n = PATCH // 2, 2 * radius + 1
+    side = PATCH + 2 * radius
+    ys = np.arange(half + radius, h - half - radius + 1, STRIDE)
+    xs = np.arange(half + radius, w - half - radius + 1, STRIDE)
+    gy, gx = np.meshgrid(ys, xs, indexing="ij")
+    tmpl = sliding_window_view(ref_s, (PATCH, PATCH))[gy - half, gx - half].reshape(-1, PATCH, PATCH)
+    win = sliding_window_view(warped_s, (side, side))[gy - half - radius, gx - half - radius].reshape(-1, side, side)
+    usable = ~sliding_window_view(~ref_valid, (PATCH, PATCH))[gy - half, gx - half].any(axis=(-1, -2))
+    usable &= sliding_window_view(covered, (side, side))[gy - half - radius, gx - half - radius].all(axis=(-1, -2))
+    t = torch.from_numpy(tmpl.astype(np.float32))
+    t = t - t.mean(dim=(-1, -2), keepdim=True)
+    s = torch.from_numpy(win.astype(np.float32))
+    s = s - s.mean(dim=(-1, -2), keepdim=True)       # NCC ignores offsets; this keeps the energies accurate
+    t_norm = t.square().sum(dim=(-1, -2))
+    num = F.conv2d(s[None], t[:, None], groups=len(t))[0]
+    # window energies Σs² − (Σs)²/P² at every shift, from the warped image's integral images (float64)
+    total, total_sq = cv2.integral2(warped_s.astype(np.float64))
+    oy = (gy - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, :, None]
+    ox = (gx - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, None, :]
+
+    def box(ii):
+        return ii[oy + PATCH, ox + PATCH] - ii[oy, ox + PATCH] - ii[oy + PATCH, ox] + ii[oy, ox]
+
+    energy = torch.from_numpy((box(total_sq) - box(total) ** 2 / PATCH ** 2).astype(np.float32))
+    ncc = (num / (t_norm.sqrt()[:, None, None] * energy.clamp_min(1e-6).sqrt())).numpy().reshape(*gy.shape, n, n)
+    usable &= t_norm.numpy().reshape(gy.shape) > 1e-6 * PATCH ** 2   # flat template: no meaningful correlation
+    flat = np.where(usable[..., None, None] & np.isfinite(ncc), ncc, -2.0).reshape(*gy.shape, -1)
+    centres = np.stack([gx - 0.5, gy - 0.5], axis=-1).astype(np.float64)
+    best = flat.argmax(axis=-1)
+    peak = np.take_along_axis(flat, best[..., None], axis=-1)[..., 0]
+    by, bx = np.divmod(best, n)
+    interior = (bx > 0) & (bx < n - 1) & (by > 0) & (by < n - 1) & (peak > -2)
+    by_c, bx_c = np.clip(by, 1, n - 2), np.clip(bx, 1, n - 2)
+
+    def at(dy, dx):
+        return np.take_along_axis(flat, ((by_c + dy) * n + bx_c + dx)[..., None], axis=-1)[..., 0]
+
+    c0 = at(0, 0)
+    shift = np.stack([bx_c - radius + _parabola(at(0, -1), c0, at(0, 1)),
+                      by_c - radius + _parabola(at(-1, 0), c0, at(1, 0))], axis=-1)
+    shift[~interior] = np.nan
+    return centres, shift, np.where(interior, peak, np.nan)
+
+
+def _parabola(left, centre, right):
+    """Sub-pixel offset in (−½, ½) of the vertex of the parabola through three samples around a maximum."""
+    curv = left - 2 * centre + right
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(curv < 0, 0.5 * (left - right) / curv, 0.0)
+    return np.clip(off, -0.5, 0.5)
+
+
+def _smooth_field(res: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Normalized convolution of residuals (gy, gx, 2) with weights (gy, gx): the local weighted mean, shrunk
+    towards 0 (the homography) where few patches support it."""
+    import cv2
+
+    k = dict(ksize=(0, 0), sigmaX=FIELD_SIGMA, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.GaussianBlur(weight.astype(np.float32), **k)
+    num = [cv2.GaussianBlur((res[..., i] * weight).astype(np.float32), **k) for i in range(2)]
+    full = cv2.GaussianBlur(np.ones_like(den), **k)   # the kernel mass each cell sees
+    return np.stack([n / (den + SHRINK * full) for n in num], axis=-1).astype(np.float64)
+
+
+class _AffinePlusResidual:
+    """A warp W(p) = A p̃ + R(p): its least-squares affine part A is evaluated exactly, so composing with a
+    displacement that pushes points past the image border extrapolates correctly; only the residual R (zero for
+    an affine warp) is sampled, with border replication."""
+
+    def __init__(self, warp: np.ndarray):
+        h, w = warp.shape[:2]
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        self.grid = np.stack([xs, ys], axis=-1)
+        sub = self.grid[::8, ::8].reshape(-1, 2).astype(np.float64)
+        target = warp[::8, ::8].reshape(-1, 2).astype(np.float64)
+        fin = np.isfinite(target).all(axis=1)
+        X = np.concatenate([sub, np.ones((len(sub), 1))], axis=1)[fin]
+        self.A = np.linalg.lstsq(X, target[fin], rcond=None)[0].T.astype(np.float32)        # (2, 3)
+        self.rest = warp - self._affine(self.grid)
+
+    def _affine(self, pts: np.ndarray) -> np.ndarray:
+        x, y = pts[..., 0], pts[..., 1]
+        return np.stack([self.A[i, 0] * x + self.A[i, 1] * y + self.A[i, 2] for i in range(2)], axis=-1)
+
+    def dense(self) -> np.ndarray:
+        return self._affine(self.grid) + self.rest
+
+    def compose(self, disp: np.ndarray) -> None:
+        """W ← W(p + D(p)) for a displacement field D (h, w, 2)."""
+        import cv2
+
+        moved = cv2.remap(self.rest, self.grid + disp, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        dx, dy = disp[..., 0], disp[..., 1]
+        self.rest = np.stack([self.A[i, 0] * dx + self.A[i, 1] * dy for i in range(2)], axis=-1) + moved

@@ -1,0 +1,64 @@
+"""The LoRetta fine stage (correlation refinement of a coarse warp) on real Sentinel-2 pairs with known warps."""
+
+import numpy as np
+import pytest
+
+from geoloc.geometry import project_points
+from geoloc.models.loretta.fine import refine_warp
+from geoloc.synthetic import PairCase, load_real_crop, make_pair
+
+
+def _true_warp(pair):
+    h, w = pair.query.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    return project_points(pair.H, np.stack([xs.ravel(), ys.ravel()], axis=1)).reshape(h, w, 2)
+
+
+def _off_by_several_pixels(warp):
+    """The true warp, then 0.5° of rotation, 1 % of scale about the image centre and a (6, −4) px shift."""
+    th = np.deg2rad(0.5)
+    L = 1.01 * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    c = np.array([255.5, 255.5])
+    return ((warp - c) @ L.T + c + np.array([6.0, -4.0])).astype(np.float32)
+
+
+@pytest.mark.parametrize("query_band", ["s2-b04", "s2-b03"])   # same band; green query against the red reference
+def test_fine_stage_takes_a_several_pixel_coarse_error_below_a_pixel(query_band):
+    pair = make_pair(PairCase("fine", rotation_deg=25, scale=0.9, perspective=(0.08, -0.04), query=query_band))
+    truth = _true_warp(pair)
+    coarse = _off_by_several_pixels(truth)
+    valid = pair.query_mask & (truth >= 0).all(-1) & (truth <= 511).all(-1)   # query pixels the reference shows
+    before = np.linalg.norm(coarse - truth, axis=-1)[valid]
+    assert np.median(before) > 5 and np.percentile(before, 5) > 3 and before.max() < 14
+    res = refine_warp(pair.query, pair.reference, coarse, pair.query_mask)
+    after = np.linalg.norm(res.warp - truth, axis=-1)[valid]
+    assert res.ok and res.patches > 300
+    assert np.percentile(after, 90) < 1.0 and np.median(after) < 0.3
+    assert res.warp.shape == coarse.shape and res.warp.dtype == np.float32
+    m = res.matchability
+    assert m.shape == pair.query.shape and m.min() >= 0 and m.max() <= 1
+    assert (m[valid] > 0.1).mean() > 0.6 and (m[~pair.query_mask] == 0).all()
+
+
+def test_non_rigid_residuals_are_followed_where_matchability_is_high():
+    """A smooth 3-px wave on top of a constant offset: no homography explains it; the residual field does where
+    the patches support it, and matchability says where that is."""
+    pair = make_pair(PairCase("wave", rotation_deg=20, scale=0.9, query="s2-b03"))
+    truth = _true_warp(pair)
+    ys, xs = np.mgrid[0:512, 0:512]
+    wave = np.stack([3 * np.sin(2 * np.pi * ys / 256), 3 * np.cos(2 * np.pi * xs / 300)], axis=-1)
+    coarse = (truth + wave + [2.0, 1.0]).astype(np.float32)
+    res = refine_warp(pair.query, pair.reference, coarse, pair.query_mask)
+    err = np.linalg.norm(res.warp - truth, axis=-1)
+    confident = pair.query_mask & (res.matchability > 0.5)
+    assert confident.mean() > 0.4
+    assert np.percentile(err[confident], 90) < 1.0
+    assert np.median(err[pair.query_mask]) < 0.6 * np.median(np.linalg.norm(coarse - truth, axis=-1)[pair.query_mask])
+
+
+def test_an_unrelated_reference_finds_no_consistent_patches():
+    pair = make_pair(PairCase("fine", rotation_deg=25, scale=0.9))
+    coarse = _off_by_several_pixels(_true_warp(pair))
+    elsewhere = load_real_crop("s2-b04", 512, rank=3)
+    res = refine_warp(pair.query, elsewhere, coarse, pair.query_mask)
+    assert not res.ok and res.matchability.max() == 0
