@@ -1,6 +1,6 @@
 """Astronaut datasets: queries with their retrieved candidates, from the EarthMatch layout or a manifest.
 
-Both readers produce the same :class:`QuerySpec` / :class:`CandidateSpec` records. A problem with
+Both readers produce the same :class:`~geoloc.astronaut.specs.QuerySpec` / ``CandidateSpec`` records. A problem with
 one item (malformed name, missing photo, path outside the dataset) is stored on that item as
 ``error`` instead of raising, so a run reports it and goes on.
 """
@@ -8,56 +8,22 @@ one item (malformed name, missing photo, path outside the dataset) is stored on 
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
-from shapely.geometry import Polygon
+from shapely.geometry import Polygon, shape
 
 from geoloc.astronaut import layout
+from geoloc.astronaut.manifest import read_manifest
+from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
 from geoloc.errors import GeolocError, GeoreferenceError, InputError
+from geoloc.georef.crs import from_wgs84
 from geoloc.georef.footprint import Footprint, footprint_from_bounds
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import affine_from_bounds
 
 TRUTH_FILE = "footprint.geojson"  # optional ground-truth footprint in a query folder (our extension)
-
-
-@dataclasses.dataclass(frozen=True)
-class CandidateSpec:
-    """One retrieved candidate. ``footprint`` is its nominal footprint polygon (WGS84) when known up front."""
-
-    rank: int
-    path: Path | None
-    rotation_deg: int = 0
-    name: layout.CandidateName | None = None
-    footprint: Polygon | None = None
-    error: str | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class QuerySpec:
-    """One astronaut photo. ``center`` = ground-truth (lon, lat); ``footprint`` = ground-truth polygon (WGS84)."""
-
-    query_id: str
-    image: Path | None
-    candidates: tuple[CandidateSpec, ...] = ()
-    center: tuple[float, float] | None = None
-    footprint: Polygon | None = None
-    focal_mm: float | None = None
-    tilt_deg: float | None = None
-    cloud_pct: float | None = None
-    mrf: str | None = None
-    error: str | None = None
-
-
-@dataclasses.dataclass(frozen=True)
-class Dataset:
-    root: Path
-    kind: str  # "earthmatch" or "manifest"
-    queries: tuple[QuerySpec, ...]
-
-    def ids(self) -> set[str]:
-        return {q.query_id for q in self.queries}
 
 
 def load_dataset(path: str | Path) -> Dataset:
@@ -69,12 +35,8 @@ def load_dataset(path: str | Path) -> Dataset:
     if path.is_file():
         if path.suffix.lower() != ".csv":
             raise InputError("expected a folder or a queries.csv manifest", path=path)
-        from geoloc.astronaut.manifest import read_manifest
-
         return read_manifest(path)
     if (path / "queries.csv").is_file():
-        from geoloc.astronaut.manifest import read_manifest
-
         return read_manifest(path / "queries.csv")
     return read_earthmatch(path)
 
@@ -120,10 +82,6 @@ def _truth_footprint(path: Path) -> Polygon | None:
     """Optional ground-truth footprint beside the photo: a GeoJSON Polygon (Feature/FeatureCollection)."""
     if not path.is_file():
         return None
-    import json
-
-    from shapely.geometry import shape
-
     try:
         obj = json.loads(path.read_text(encoding="utf-8"))
         if obj.get("type") == "FeatureCollection":
@@ -178,8 +136,6 @@ def open_candidate(spec: CandidateSpec) -> OpenedCandidate:
     raster = GeoRaster.open(spec.path).require_georeference()
     if spec.footprint is None:
         return OpenedCandidate(raster, raster.bounds)
-    from geoloc.georef.crs import from_wgs84
-
     lon, lat = np.asarray(spec.footprint.exterior.coords).T
     x, y = from_wgs84(raster.crs, lon, lat)
     if not (np.isfinite(x).all() and np.isfinite(y).all()):

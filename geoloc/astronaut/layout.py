@@ -20,7 +20,10 @@ import dataclasses
 import re
 from pathlib import Path
 
+from shapely.geometry import box
+
 from geoloc.errors import GeoreferenceError, InputError
+from geoloc.georef.footprint import area_km2
 from geoloc.georef.transform import tile_corner_latlon, xyz_tile_bounds
 
 FOOTPRINT_TILES = 4  # the footprint is 4×4 tiles
@@ -103,9 +106,6 @@ class CandidateName:
     @classmethod
     def from_tile(cls, rank: int, rotation_deg: int, z: int, row: int, col: int, year: int = 2018) -> "CandidateName":
         """A candidate name whose corner, centre and area fields are computed from the tile id."""
-        from geoloc.georef.footprint import area_km2
-        from shapely.geometry import box
-
         (tl_lat, tl_lon), (br_lat, br_lon) = _footprint_corner_latlon(z, row, col)
         corners = ((br_lat, tl_lon), (tl_lat, tl_lon), (tl_lat, br_lon), (br_lat, br_lon))
         c_lat, c_lon = (tl_lat + br_lat) / 2, (tl_lon + br_lon) / 2

@@ -15,7 +15,7 @@ from pathlib import Path
 import shapely
 from shapely.geometry import Polygon
 
-from geoloc.astronaut.dataset import CandidateSpec, Dataset, QuerySpec
+from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
 from geoloc.errors import InputError, PathEscapeError
 from geoloc.safepath import resolve_inside
 from geoloc.tables import read_csv

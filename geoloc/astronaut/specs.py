@@ -1,0 +1,50 @@
+"""The astronaut data types every dataset reader produces: a :class:`Dataset` of :class:`QuerySpec`, each with its
+retrieved :class:`CandidateSpec`. A problem with one item is stored on it as ``error``, so a run reports it and
+goes on."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from shapely.geometry import Polygon
+
+from geoloc.astronaut.layout import CandidateName
+
+
+@dataclasses.dataclass(frozen=True)
+class CandidateSpec:
+    """One retrieved candidate. ``footprint`` is its nominal footprint polygon (WGS84) when known up front."""
+
+    rank: int
+    path: Path | None
+    rotation_deg: int = 0
+    name: CandidateName | None = None
+    footprint: Polygon | None = None
+    error: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class QuerySpec:
+    """One astronaut photo. ``center`` = ground-truth (lon, lat); ``footprint`` = ground-truth polygon (WGS84)."""
+
+    query_id: str
+    image: Path | None
+    candidates: tuple[CandidateSpec, ...] = ()
+    center: tuple[float, float] | None = None
+    footprint: Polygon | None = None
+    focal_mm: float | None = None
+    tilt_deg: float | None = None
+    cloud_pct: float | None = None
+    mrf: str | None = None
+    error: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    root: Path
+    kind: str  # "earthmatch" or "manifest"
+    queries: tuple[QuerySpec, ...]
+
+    def ids(self) -> set[str]:
+        return {q.query_id for q in self.queries}
