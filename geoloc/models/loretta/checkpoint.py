@@ -20,7 +20,7 @@ VERSION = 1
 
 
 def _stores_backbone(cfg: LorettaConfig) -> bool:
-    return cfg.backbone not in ("dinov3-vitl16", "xfeat")
+    return cfg.backbone in ("compact", "dinov3-tiny")  # the others load their own pretrained weights
 
 
 def save_checkpoint(model: LorettaModel, path: str | os.PathLike, meta: dict | None = None) -> None:
