@@ -11,6 +11,7 @@ import enum
 import time
 from pathlib import Path
 
+import numpy as np
 import typer
 
 from geoloc.cli.common import OutputFormat, handle_errors, print_json
@@ -25,22 +26,41 @@ class Method(str, enum.Enum):
     ransac = "ransac"
 
 
+class RotationSearch(str, enum.Enum):
+    hint = "hint"
+    auto = "auto"
+
+
+class Cascade(str, enum.Enum):
+    first = "first"
+    best = "best"
+
+
+class Photometric(str, enum.Enum):
+    none = "none"
+    clahe = "clahe"
+    standardize = "standardize"
+    gradient = "gradient"
+
+
 def align_files(query_path, reference_path, *, aligner: str = "sift", method: str = "magsac",
                 threshold: float = 3.0, rotations: bool = False, device: str = "auto",
                 min_inliers: int = DEFAULT_MIN_INLIERS, need_footprint: bool = False,
-                plot: str | Path | None = None) -> dict:
-    """Align ``query_path`` to ``reference_path``; returns the result dict the command prints.
+                plot: str | Path | None = None, cascade: str = "first", rotation_search: str = "hint",
+                footprint_px: float | None = None, photometric: str = "none") -> dict:
+    """Align ``query_path`` to ``reference_path`` through the localization core; returns the result dict the
+    command prints. ``aligner`` may be a cascade (``sift+loretta``, tried in order; ``cascade`` = first | best).
 
     Raises :class:`~geoloc.errors.GeoreferenceError` when ``need_footprint`` and the reference has no
     georeferencing (checked before any matching), and :class:`~geoloc.errors.DegenerateGeometryError`
     when no usable homography is found (after writing ``plot``, so failures can be inspected).
     """
-    from geoloc.aligners.registry import create_aligner
     from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
-    from geoloc.geometry.verify import check_homography, estimate_homography, image_corners, project_points
-    from geoloc.georef.footprint import densify_ring, footprint_from_homography
+    from geoloc.geometry.verify import image_corners, project_points
+    from geoloc.georef.footprint import densify_ring
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
+    from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, build_chain, localize
 
     t_start = time.perf_counter()
     query, reference = GeoRaster.open(query_path), GeoRaster.open(reference_path)
@@ -48,7 +68,7 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         reference.require_georeference()
     t_setup = time.perf_counter()
     try:  # the device is resolved by aligners that use one: "auto" must not import torch for SIFT
-        matcher = create_aligner(aligner, device=device)
+        chain = build_chain(aligner, lambda name: None, device, cascade)
     except ImportError as exc:
         raise AlignerUnavailableError(f"aligner {aligner!r} cannot be imported: {exc}",
                                       hint="run `geoloc aligners` to see what is available") from exc
@@ -59,70 +79,63 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     q, r = prepare_image(query), prepare_image(reference)
     t_read = time.perf_counter()
 
-    rotation = inliers_by_rotation = None
-    if rotations:  # the homography is fitted per rotation there; its keypoints are in the unrotated query frame
-        from geoloc.aligners.rotation import align_best_rotation
-
-        best = align_best_rotation(matcher, q, r, method=method, threshold=threshold)
-        corr, model, rotation = best.correspondences, best.model, 90.0 * best.k
-        inliers_by_rotation = {str(90 * k): n for k, n in best.inliers_by_k.items()}
-        t_align = t_fit = time.perf_counter()
-    else:
-        corr = matcher.align(q, r)
-        t_align = time.perf_counter()
-        model = estimate_homography(corr.kpts_query, corr.kpts_ref, method=method, threshold=threshold)
-        t_fit = time.perf_counter()
+    search = "quarter" if rotations else rotation_search
+    settings = MatchSettings(method=method, threshold=threshold, min_inliers=min_inliers, rotation_search=search,
+                             photometric=photometric)
+    loc = localize(chain, q, r, settings=settings, policy=AcceptancePolicy(FixedRule(min_inliers=min_inliers)),
+                   footprint_side_px=footprint_px, reference_transform=reference.transform if reference.georeferenced
+                   else None, reference_crs=reference.crs if reference.georeferenced else None)
+    t_done = time.perf_counter()
     (wq, hq), (wr, hr) = q.size, r.size
-    problem = model.reason if not model.ok else None
-    if problem is None and model.n_inliers < min_inliers:
-        problem = f"only {model.n_inliers} inliers (< {min_inliers})"
-    degenerate = check_homography(model.matrix, wq, hq, reference_area=wr * hr) if problem is None else None
-
-    outline = None
-    footprint = None
-    if problem is None and degenerate is None:
-        outline = project_points(model.matrix, densify_ring(image_corners(wq, hq)))
-        if reference.georeferenced:
-            footprint = footprint_from_homography(model.matrix, (wq, hq), reference.transform, reference.crs)
+    outline = project_points(loc.H, densify_ring(image_corners(wq, hq))) if loc.usable else None
     if plot is not None:
         from geoloc.plotting import draw_matches, write_png
 
-        write_png(plot, draw_matches(q.image, r.image, corr.kpts_query, corr.kpts_ref, model.inliers, outline))
-    if problem is not None:
+        kq = loc.inliers_query if loc.inliers_query is not None else np.zeros((0, 2))
+        kr = loc.inliers_ref if loc.inliers_ref is not None else np.zeros((0, 2))
+        write_png(plot, draw_matches(q.image, r.image, kq, kr, np.ones(len(kq), bool), outline))
+    if not loc.usable:
+        degenerate = loc.H is not None and loc.n_inliers >= min_inliers
+        if degenerate:
+            raise DegenerateGeometryError(
+                f"degenerate homography: {loc.reason} ({loc.n_inliers} inliers of {loc.n_matches})", path=query_path,
+                hint="the match is probably wrong; try --rotations, another --aligner or a cascade such as sift+xfeat")
         raise DegenerateGeometryError(
-            f"no homography: {problem} from {len(corr)} correspondences", path=query_path,
+            f"no homography: {loc.reason} from {loc.n_matches} correspondences", path=query_path,
             hint="the images may not overlap; try --rotations, another --aligner or a larger --threshold")
-    if degenerate is not None:
-        raise DegenerateGeometryError(
-            f"degenerate homography: {degenerate} ({model.n_inliers} inliers of {len(corr)})", path=query_path,
-            hint="the match is probably wrong; try --rotations or another --aligner")
 
+    decided = next(e.aligner for e in chain.entries if e.name == loc.aligner)
     result = {
         "ok": True,
         "query": str(query_path),
         "reference": str(reference_path),
-        "aligner": aligner,
-        "device": matcher.device,
+        "aligner": loc.aligner,
+        "cascade": chain.name if len(chain.entries) > 1 else None,
+        "attempts": [a.to_dict() for a in loc.attempts] if len(chain.entries) > 1 else None,
+        "device": decided.device,
         "query_size": [wq, hq],
         "reference_size": [wr, hr],
-        "rotation_deg": rotation,
-        "inliers_by_rotation": inliers_by_rotation,
+        "rotation_deg": None if search == "hint" and loc.rotation_deg == 0.0 else loc.rotation_deg,
+        "inliers_by_rotation": loc.inliers_by_rotation if len(loc.inliers_by_rotation) > 1 else None,
+        "scale": loc.scale,
         "method": method,
         "threshold": threshold,
-        "n_correspondences": len(corr),
-        "n_inliers": model.n_inliers,
-        "inlier_ratio": model.inlier_ratio,
-        "homography": model.matrix.tolist(),
-        "timing": {"setup": t_setup, "read": t_read - t_start - t_setup, "align": t_align - t_read,
-                   "homography": t_fit - t_align, "aligner": dict(corr.timing), "total": time.perf_counter() - t_start},
+        "n_correspondences": loc.n_matches,
+        "n_inliers": loc.n_inliers,
+        "inlier_ratio": loc.inlier_ratio,
+        "homography": loc.H.tolist(),
+        "evidence": loc.evidence,
+        "timing": {"setup": t_setup, "read": t_read - t_start - t_setup, "align": loc.timing.get("align", 0.0),
+                   "homography": max(0.0, t_done - t_read - loc.timing.get("align", 0.0)),
+                   "aligner": {a.aligner: a.seconds for a in loc.attempts}, "total": time.perf_counter() - t_start},
         "footprint": None,
     }
-    if footprint is not None:
+    if loc.footprint is not None:
         from geoloc.georef.geojson import footprint_feature
 
-        props = {k: result[k] for k in ("query", "reference", "aligner", "rotation_deg", "method", "threshold",
-                                        "n_correspondences", "n_inliers", "inlier_ratio", "homography")}
-        result["footprint"] = footprint_feature(footprint, props)
+        props = {k: result[k] for k in ("query", "reference", "aligner", "cascade", "rotation_deg", "scale", "method",
+                                        "threshold", "n_correspondences", "n_inliers", "inlier_ratio", "homography")}
+        result["footprint"] = footprint_feature(loc.footprint, props)
     return result
 
 
@@ -163,13 +176,24 @@ def _print_table(result: dict) -> None:
 def align_command(
     query: Path = typer.Argument(..., help="Query image (any GDAL raster: PNG, JPG, GeoTIFF, JP2...)."),
     reference: Path = typer.Argument(..., help="Reference image; georeferenced → the query footprint is computed."),
-    aligner: str = typer.Option("sift", "--aligner", "-a", help="Aligner name (see `geoloc aligners`)."),
+    aligner: str = typer.Option("sift", "--aligner", "-a",
+                                help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat."),
     output_format: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table (default) or json."),
     plot: Path | None = typer.Option(None, "--plot", help="Write a PNG of the matches and projected outline."),
     geojson: Path | None = typer.Option(None, "--geojson",
                                         help="Write the query footprint as a GeoJSON FeatureCollection."),
     rotations: bool = typer.Option(False, "--rotations",
                                    help="Try the query at 0/90/180/270° (counter-clockwise), keep the most inliers."),
+    rotation_search: RotationSearch = typer.Option(
+        RotationSearch.hint, "--rotation-search",
+        help="auto: search the in-plane angles the aligner does not handle itself (coarse first)."),
+    cascade: Cascade = typer.Option(Cascade.first, "--cascade",
+                                    help="With --aligner a+b: first accepted (cheap first) or best score."),
+    footprint_px: float | None = typer.Option(
+        None, "--footprint-px", min=1.0,
+        help="Expected side of the query's footprint in reference pixels: resample the query to that scale."),
+    photometric: Photometric = typer.Option(Photometric.none, "--photometric",
+                                            help="Photometric normalization of both images."),
     method: Method = typer.Option(Method.magsac, "--method", help="Robust homography estimator."),
     threshold: float = typer.Option(3.0, "--threshold", min=0.01, help="Inlier threshold in reference pixels."),
     min_inliers: int = typer.Option(DEFAULT_MIN_INLIERS, "--min-inliers", min=4,
@@ -179,7 +203,9 @@ def align_command(
     """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint."""
     result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
                          rotations=rotations, device=device, min_inliers=min_inliers,
-                         need_footprint=geojson is not None, plot=plot)
+                         need_footprint=geojson is not None, plot=plot, cascade=cascade.value,
+                         rotation_search=rotation_search.value, footprint_px=footprint_px,
+                         photometric=photometric.value)
     if geojson is not None:
         from geoloc.georef.geojson import write_geojson
 

@@ -160,6 +160,18 @@ def test_rotations_report_the_homography_in_the_given_query_frame(run_cli, s2_pa
     r = json.loads(res.stdout)
     assert r["rotation_deg"] in (0.0, 90.0, 180.0, 270.0)
     assert set(r["inliers_by_rotation"]) == {"0", "90", "180", "270"}
-    assert r["n_inliers"] == max(r["inliers_by_rotation"].values())
+    # The search runs coarse (reference at 256 px); the turn with most inliers there is matched at full size.
+    by_rot = r["inliers_by_rotation"]
+    assert by_rot[f"{r['rotation_deg']:g}"] == max(by_rot.values()) and r["n_inliers"] > max(by_rot.values())
     assert _corner_error_px(np.array(r["homography"]), s2_pair["H"] @ back) < 1.0
     assert r["footprint"]["properties"]["rotation_deg"] == r["rotation_deg"]
+
+
+def test_cascade_names_the_deciding_aligner_and_its_attempts(run_cli, s2_pair):
+    res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--aligner", "sift+orb", "--format", "json"])
+    assert res.exit_code == 0, res.stderr
+    r = json.loads(res.stdout)
+    assert r["cascade"] == "sift+orb" and r["aligner"] == "sift"
+    assert [a["aligner"] for a in r["attempts"]] == ["sift"]  # sift accepted: orb never ran
+    assert r["footprint"]["properties"]["aligner"] == "sift"
+    assert _corner_error_px(np.array(r["homography"]), s2_pair["H"]) < 1.0

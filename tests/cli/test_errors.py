@@ -163,7 +163,8 @@ def test_degenerate_homography(run_cli, ref_path, l8_path, tmp_path):
     # Same pair with a permissive inlier minimum: a homography is found but it is geometrically meaningless.
     other = tmp_path / "l8.png"
     cv2.imwrite(str(other), prepare_image(GeoRaster.open(l8_path).crop(300, 300, 400, 400)).image)
-    res = run_cli(["align", other, ref_path, "--aligner", "sift-nn", "--min-inliers", "4", "--format", "json"])
+    # (ORB: mutual Hamming matches, hundreds of random ones; sift-nn's ratio test leaves too few for a fit.)
+    res = run_cli(["align", other, ref_path, "--aligner", "orb", "--min-inliers", "4", "--format", "json"])
     doc = assert_json_failure(res, "DegenerateGeometryError", str(other))
     assert doc["error"]["message"].startswith("degenerate homography")
 
