@@ -4,9 +4,8 @@ A pretrained backbone is frozen in both stages, so its output depends on nothing
 holds, per pair, exactly what :meth:`LorettaModel.forward` would compute: the backbone on the reference image and
 on the sensed image after :func:`~geoloc.models.loretta.quarter_turns.cancel_turns` (for models trained with
 quarter turns; the turn is a pure function of the pair's affine target), on whole pairs. One float32 ``.npy``
-array (N, 2, C, h, w) is memory-mapped from ``<folder>/features_<key>.npy``; the key hashes the backbone
-configuration and the dataset index, so another backbone or another dataset never reads a stale cache. Entries
-are computed in a fixed order and the file is renamed into place only when complete.
+file per pair, under a folder named by a hash of the backbone configuration and a file name carrying a hash of
+the pair's index record, so another backbone or a regenerated pair never reads a stale entry.
 """
 
 from __future__ import annotations
@@ -24,17 +23,14 @@ from geoloc.errors import InputError
 from geoloc.models.loretta.quarter_turns import cancel_turns
 
 
-def cache_key(model, records) -> str:
-    """Hash of what the cached features depend on: backbone config (and weights file) and the pair index."""
+def backbone_key(model) -> str:
+    """Hash of what a pair's cached features depend on besides the pair: backbone config (and weights file)."""
     cfg = model.config
     weights = cfg.backbone_weights
     stat = os.stat(weights) if weights and os.path.isfile(weights) else None
-    h = hashlib.sha1(json.dumps({"backbone": cfg.backbone, "normalization": cfg.normalization,
-                                 "weights": [weights, stat.st_size if stat else None],
-                                 "turns": cfg.quarter_turns}, sort_keys=True).encode())
-    for r in records:
-        h.update(json.dumps(r, sort_keys=True).encode())
-    return h.hexdigest()[:16]
+    return hashlib.sha1(json.dumps({"backbone": cfg.backbone, "normalization": cfg.normalization,
+                                    "weights": [weights, stat.st_size if stat else None],
+                                    "turns": cfg.quarter_turns}, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _prepare(model, sample: dict) -> dict:
@@ -49,55 +45,47 @@ def pair_features(model, sample: dict) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class CachedFeatures:
-    """``train_set`` with ``f_ref``/``f_sen`` (C, h, w) float32 added to every sample (read from the cache).
+    """``dataset`` with ``f_ref``/``f_sen`` (C, h, w) float32 added to every sample (read from the cache).
 
-    ``CachedFeatures(model, dataset, folder)`` builds the cache when it is missing (``progress(done, total)``
-    after each pair) and then memory-maps it; ``dataset`` items are trainer samples (``torch_dataset``).
+    ``CachedFeatures(model, dataset, folder)`` computes the pairs missing from the cache (``progress(done,
+    total)`` after each pair), so a dataset that grew only costs its new pairs. ``dataset`` items are trainer
+    samples (``torch_dataset``); its ``records`` (the pairs.jsonl index) name the files, one
+    ``<folder>/<backbone key>/<pair id>_<record hash>.npy`` (2, C, h, w) per pair, written atomically.
     """
 
     def __init__(self, model, dataset, folder, progress: Callable[[int, int], None] | None = None):
         if not model.config.backbone_frozen:
             raise InputError("a feature cache needs a frozen backbone (this one is trained)")
         self.dataset = dataset
-        self.folder = Path(folder)
-        records = getattr(dataset, "records", None)
-        if records is None:
-            records = [{"index": i} for i in range(len(dataset))]
-        self.path = self.folder / f"features_{cache_key(model, records)}.npy"
-        if not self.path.is_file():
-            self._build(model, progress)
-        self.features = np.load(self.path, mmap_mode="r")
-        if len(self.features) != len(dataset):
-            raise InputError(f"feature cache holds {len(self.features)} pairs, the dataset {len(dataset)}",
-                             path=self.path, hint="delete the cache file to rebuild it")
+        self.folder = Path(folder) / backbone_key(model)
+        records = getattr(dataset, "records", None) or [{"id": f"pair{i}", "index": i} for i in range(len(dataset))]
+        self.paths = [self.folder / f"{r.get('id', i)}_{_record_hash(r)}.npy" for i, r in enumerate(records)]
+        missing = [i for i, p in enumerate(self.paths) if not p.is_file()]
+        if missing:
+            self._build(model, missing, progress)
 
-    def _build(self, model, progress) -> None:
+    def _build(self, model, missing: list[int], progress) -> None:
         was_training = model.training
         model.eval()
-        n = len(self.dataset)
         self.folder.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(f".tmp{os.getpid()}.npy")
-        out = None
         try:
-            for i in range(n):
+            for done, i in enumerate(missing, 1):
                 f_r, f_s = pair_features(model, self.dataset[i])
-                if out is None:
-                    out = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n, 2, *f_r.shape))
-                out[i, 0], out[i, 1] = f_r.numpy(), f_s.numpy()
+                tmp = self.paths[i].with_suffix(f".tmp{os.getpid()}.npy")
+                np.save(tmp, torch.stack([f_r, f_s]).numpy())
+                os.replace(tmp, self.paths[i])
                 if progress:
-                    progress(i + 1, n)
-            out.flush()
-            del out
-            os.replace(tmp, self.path)
+                    progress(done, len(missing))
         finally:
             model.train(was_training)
-            if tmp.exists():
-                tmp.unlink()
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def __getitem__(self, i: int) -> dict:
-        s = self.dataset[i]
-        return dict(s, f_ref=torch.from_numpy(np.array(self.features[i, 0])),
-                    f_sen=torch.from_numpy(np.array(self.features[i, 1])))
+        f = torch.from_numpy(np.load(self.paths[i]))
+        return dict(self.dataset[i], f_ref=f[0], f_sen=f[1])
+
+
+def _record_hash(record: dict) -> str:
+    return hashlib.sha1(json.dumps(record, sort_keys=True).encode()).hexdigest()[:10]

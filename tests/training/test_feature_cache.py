@@ -22,8 +22,8 @@ def test_cached_features_equal_the_backbone_on_the_fly(tmp_path, data):
     assert cancelling_turns(data[1]["affine"]) != 0
     tr = Trainer(_cfg(), data, data[:1], tmp_path / "run", feature_cache=tmp_path / "cache")
     assert isinstance(tr.train_set, CachedFeatures)
-    files = list((tmp_path / "cache").glob("features_*.npy"))
-    assert len(files) == 1
+    files = list((tmp_path / "cache").glob("*/*.npy"))
+    assert len(files) == len(data)
     for i, s in enumerate(data):
         t = cancel_turns(s)
         with torch.no_grad():
@@ -38,10 +38,20 @@ def test_cached_features_equal_the_backbone_on_the_fly(tmp_path, data):
         a, _ = tr.batch_loss(cached)
         b, _ = tr.batch_loss(plain)
     assert float(a) == pytest.approx(float(b), rel=1e-5)
-    # a second trainer reuses the file; another dataset gets its own
-    Trainer(_cfg(), data, data[:1], tmp_path / "run2", feature_cache=tmp_path / "cache")
-    Trainer(_cfg(), data[:2], data[:1], tmp_path / "run3", feature_cache=tmp_path / "cache")
-    assert len(list((tmp_path / "cache").glob("features_*.npy"))) == 2
+    # a second trainer computes nothing; a changed pair gets its own entry
+    built = []
+    Trainer(_cfg(), data, data[:1], tmp_path / "run2", feature_cache=tmp_path / "cache",
+            on_cache=lambda done, n: built.append(done))
+    assert built == []
+
+    class Indexed(list):
+        records = [{"id": f"p{i}", "v": 1} for i in range(3)]
+
+    Trainer(_cfg(), Indexed(data), data[:1], tmp_path / "run3", feature_cache=tmp_path / "cache")
+    Indexed.records = [{"id": "p0", "v": 2}] + Indexed.records[1:]
+    Trainer(_cfg(), Indexed(data), data[:1], tmp_path / "run4", feature_cache=tmp_path / "cache",
+            on_cache=lambda done, n: built.append(n))
+    assert built == [1] and len(list((tmp_path / "cache").glob("*/*.npy"))) == 7
 
 
 @pytest.mark.parametrize("stage", [1, 2])
