@@ -271,6 +271,7 @@ class AlikedLightGlueAligner(_LearnedAligner):
 
     name = "aliked-lg"
     Config = AlikedLGConfig
+    rotation_step_deg = 45.0  # solves real crops up to 45° off upright (bench/rotation_tolerance.py)
 
     @classmethod
     def _weights_for(cls, config) -> tuple[str, ...]:
@@ -303,6 +304,7 @@ class DiskLightGlueAligner(_LearnedAligner):
 
     name = "disk-lg"
     Config = DiskLGConfig
+    rotation_step_deg = 45.0  # solves real crops up to 45° off upright (bench/rotation_tolerance.py)
     weight_keys = ("disk-depth", "disk-lightglue")
 
     def _load_models(self):
@@ -326,6 +328,8 @@ class DiskLightGlueAligner(_LearnedAligner):
 
 
 class _XFeatBase(_LearnedAligner):
+    rotation_step_deg = 30.0  # XFeat solves real crops up to 30° off upright (bench/rotation_tolerance.py)
+
     def _xfeat(self):
         from kornia.feature import XFeat
 
