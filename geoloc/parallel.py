@@ -24,6 +24,8 @@ import sys
 import threading
 from typing import Any, Callable, Iterable, Iterator
 
+from geoloc.aligners import create_aligner
+from geoloc.aligners.registry import get_aligner_class, resolve_device
 from geoloc.errors import ConfigError
 
 #: Items in flight per worker thread: enough to keep workers busy while results travel back.
@@ -49,9 +51,6 @@ class AlignerSpec:
 
     def create(self):
         """The aligner, on this machine's device (``"auto"`` resolves where it runs)."""
-        from geoloc.aligners import create_aligner
-        from geoloc.aligners.registry import resolve_device
-
         return create_aligner(self.name, json.loads(self.config_json), device=resolve_device(self.device))
 
 
@@ -175,8 +174,6 @@ class DaskExecutor:
 
     def warm(self, spec: AlignerSpec) -> None:
         """Build the aligner on every worker now, so an unavailable aligner fails the run at once."""
-        from geoloc.aligners.registry import get_aligner_class
-
         get_aligner_class(spec.name).Config.from_dict(json.loads(spec.config_json))  # name, config: checked here
         addresses = list(self.client.scheduler_info()["workers"])
         futures = [self.client.submit(_warm, spec, workers=[a], allow_other_workers=False, pure=False)

@@ -22,9 +22,7 @@ BUILTINS = [
 def test_each_error_is_its_builtin_and_a_geoloc_error(cls, builtin):
     exc = cls("went wrong", path="data/x.tif", hint="do this")
     assert isinstance(exc, builtin) and isinstance(exc, E.GeolocError)
-    with pytest.raises(builtin):
-        raise exc
-    assert str(exc) == "data/x.tif: went wrong"
+    assert str(exc) == exc.one_line() == "data/x.tif: went wrong"
     assert (exc.message, exc.path, exc.hint) == ("went wrong", "data/x.tif", "do this")
 
 

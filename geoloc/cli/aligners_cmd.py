@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import typer
+from rich.console import Console
+from rich.table import Table
 
+from geoloc.aligners.registry import available, get_aligner_class, list_aligners
 from geoloc.cli.common import OutputFormat, handle_errors, print_json
 
 
@@ -13,8 +16,6 @@ def aligner_rows() -> list[dict]:
     An aligner whose module cannot be imported (missing optional dependency) is listed as unavailable
     with the import error as reason, never skipped.
     """
-    from geoloc.aligners.registry import available, get_aligner_class, list_aligners
-
     rows = []
     for name in list_aligners():
         try:
@@ -41,9 +42,6 @@ def aligners_command(
     if output_format is OutputFormat.json:
         print_json(rows)
         return
-    from rich.console import Console
-    from rich.table import Table
-
     table = Table(title="aligners")
     for col in ("name", "kind", "available", "reason"):
         table.add_column(col)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 from fractions import Fraction
 
+import piexif
+
 from geoloc.errors import InputError
 
 
@@ -24,8 +26,6 @@ def _from_dms(dms) -> float:
 
 def gps_ifd(lon: float, lat: float, alt: float | None = None) -> dict:
     """A piexif GPS IFD for WGS84 (lon, lat) and altitude (m above sea level)."""
-    import piexif
-
     if not (-90 <= lat <= 90 and -180 <= lon <= 180):
         raise InputError(f"GPS out of range: lon={lon}, lat={lat}")
     ifd = {
@@ -45,15 +45,11 @@ def gps_ifd(lon: float, lat: float, alt: float | None = None) -> dict:
 
 def exif_bytes(lon: float, lat: float, alt: float | None = None) -> bytes:
     """EXIF block to pass to ``PIL.Image.save(..., exif=...)``."""
-    import piexif
-
     return piexif.dump({"0th": {}, "Exif": {}, "GPS": gps_ifd(lon, lat, alt), "1st": {}, "thumbnail": None})
 
 
 def read_gps(path: str | os.PathLike) -> tuple[float, float, float | None] | None:
     """(lon, lat, altitude or None) from a JPEG's EXIF, or None when it has no (complete) GPS."""
-    import piexif
-
     try:
         exif = piexif.load(os.fspath(path))
     except Exception:  # piexif raises ValueError/struct.error/InvalidImageDataError on non-EXIF data

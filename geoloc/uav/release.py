@@ -17,6 +17,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import openpyxl
+
 from geoloc.errors import InputError, RasterReadError
 from geoloc.uav import exif
 from geoloc.uav.frames import Frame, Region
@@ -41,8 +43,6 @@ def frame_id(value) -> int | None:
 
 def read_xlsx(path: str | Path, required: tuple[str, ...]) -> list[dict]:
     """Rows of the first sheet as dicts keyed by the header row; raises InputError naming missing columns."""
-    import openpyxl
-
     path = Path(path)
     if not path.is_file():
         raise RasterReadError("file not found", path=path)
@@ -174,8 +174,6 @@ def read_region(folder: str | Path, tile_table: str | Path | None = None) -> Reg
 
 def write_xlsx(path: Path, header: list[str], rows: list[list]) -> Path:
     """Write one sheet (header row + rows) as the release's tables are laid out (demo data, tests)."""
-    import openpyxl
-
     wb = openpyxl.Workbook()
     ws = wb.active
     ws.append(header)

@@ -18,7 +18,12 @@ import json
 import os
 import re
 import tempfile
+import warnings
 from pathlib import Path
+
+import rasterio
+from rasterio.errors import NotGeoreferencedWarning
+from rasterio.windows import Window
 
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
 from geoloc.georef.raster import GeoRaster
@@ -124,11 +129,6 @@ def cache_root() -> Path:
 
 
 def _untiled(raster: GeoRaster) -> bool:
-    import warnings
-
-    import rasterio
-    from rasterio.errors import NotGeoreferencedWarning
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NotGeoreferencedWarning)
         with rasterio.open(raster.path) as ds:
@@ -143,12 +143,6 @@ def tiled_copy(raster: GeoRaster, cache_dir: Path | None = None) -> GeoRaster:
     stays at one strip, never the whole tile). The copy carries ``raster``'s transform and CRS; the
     cache key is the source's absolute path, size and modification time.
     """
-    import warnings
-
-    import rasterio
-    from rasterio.errors import NotGeoreferencedWarning
-    from rasterio.windows import Window
-
     src = Path(raster.path).resolve()
     st = src.stat()
     key = hashlib.sha1(f"{src}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:16]

@@ -18,9 +18,9 @@ def test_help_lists_commands(run_cli):
         assert cmd in res.stdout
 
 
-def test_no_arguments_shows_help(run_cli):
+def test_no_arguments_shows_help_as_a_usage_error(run_cli):
     res = run_cli([])
-    assert res.exit_code in (0, 2) and "Usage" in res.output
+    assert res.exit_code == 2 and "Usage" in res.output and "astronaut" in res.output
 
 
 def test_version(run_cli):

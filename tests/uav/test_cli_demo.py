@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from geoloc.cli.main import app
-from geoloc.demo.uav import DemoConfig, MapImage, camera_rotation, ensure_demo, view_centre
+from geoloc.demo.uav import DemoConfig, MapImage, camera_rotation, demo_config, ensure_demo, view_centre
 from geoloc.uav.region import load_region
 from uav_builders import build_release
 
@@ -75,3 +75,12 @@ def test_cli_json_and_unknown_region(tmp_path, s2_rgb):
     assert rec["crop"][2:] == [256, 256] and rec["status"] in ("valid", "weak", "failed")
     res = runner.invoke(app, ["uav", "--data", str(tmp_path / "data"), "--region", "CuiJiaQiao"])
     assert res.exit_code == 1 and "unknown region 'CuiJiaQiao'" in res.output and "Broken, MiniRegion" in res.output
+
+
+@pytest.mark.parametrize("name", ["CuiJiaQiao", "anyangriver"])
+def test_a_real_region_without_data_is_an_error_naming_data_and_the_demo(run_cli, name, tmp_path):
+    res = run_cli(["uav", "--region", name, "--out", tmp_path / "out"])
+    assert res.exit_code == 1
+    demo = demo_config().region
+    assert "UAVLoc-M3 region" in res.stderr and "--data" in res.stderr and demo in res.stderr
+    assert not (tmp_path / "out").exists()
