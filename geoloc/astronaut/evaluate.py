@@ -12,8 +12,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Iterable
 
-SUCCESS_SCALE = 3.0
-
 #: (row label, tag) in table order; a query's tags come from :func:`subset_tags`.
 SUBSETS: tuple[tuple[str, str], ...] = (
     ("All", "all"),

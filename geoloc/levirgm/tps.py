@@ -108,7 +108,3 @@ class ThinPlateSpline:
         mx, my = np.meshgrid(fx, fy)
         return cv2.remap(coarse, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
-
-def fit_tps(src, dst, **kwargs) -> ThinPlateSpline:
-    """Shortcut for :class:`ThinPlateSpline` (see its arguments)."""
-    return ThinPlateSpline(src, dst, **kwargs)
