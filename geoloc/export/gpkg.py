@@ -21,6 +21,9 @@ from shapely.geometry import shape
 
 from geoloc.errors import InputError
 
+#: GeoPackage 1.2, not the newest 1.4 that pyogrio's GDAL writes by default: GDAL before 3.7 (QGIS builds
+#: among them) warns on 1.4 files.
+GPKG_VERSION = "1.2"
 LAYER_NAMES = {"footprint": "footprints", "centre": "centres", "annotated": "annotated_centres",
                "trajectory": "trajectories", "uncertainty": "uncertainty",
                "ground_truth_center": "ground_truth_centres"}
@@ -78,7 +81,8 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
             write(tmp, np.array(shapely.to_wkb(geoms), dtype=object), [c for c, _ in columns], keys,
                   field_mask=[m for _, m in columns], layer=name, driver="GPKG",
                   geometry_type=gtype, crs="EPSG:4326", append=i > 0,
-                  dataset_metadata=meta if i == 0 and meta else None)
+                  dataset_metadata=meta if i == 0 and meta else None,
+                  dataset_options={"VERSION": GPKG_VERSION} if i == 0 else None)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)

@@ -25,8 +25,10 @@ from geoloc.geometry.verify import check_homography, image_corners, project_poin
 #: Largest ratio of the projective depth between two photo corners: beyond it the horizon is so close that
 #: one end of the photo spans hundreds of times the ground of the other, and no raster is meaningful.
 MAX_DEPTH_RATIO = 10.0
-#: Largest output raster, in multiples of the photo's pixel count.
+#: Largest output raster at the photo's own resolution, in multiples of its pixel count (a larger one means a
+#: footprint so skewed that its bounding box is mostly empty), and at any resolution asked for.
 MAX_PIXEL_RATIO = 16.0
+MAX_PIXELS = 2e9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +71,8 @@ class Placement:
         x, y = _outline(H, (w, h), ref_transform, ref_crs, crs)
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
             raise DegenerateGeometryError(f"no raster: the footprint falls outside the valid area of {crs.name}")
-        if resolution is None:
+        auto = resolution is None
+        if auto:
             area = shapely.Polygon(np.column_stack([x, y])).area
             resolution = math.sqrt(area / (w * h))
         if not (math.isfinite(resolution) and resolution > 0):
@@ -77,9 +80,9 @@ class Placement:
         left, top = float(x.min()), float(y.max())
         width = max(1, math.ceil((float(x.max()) - left) / resolution))
         height = max(1, math.ceil((top - float(y.min())) / resolution))
-        if width * height > MAX_PIXEL_RATIO * w * h:
-            raise DegenerateGeometryError(f"no raster: the output would be {width}×{height} px, over "
-                                          f"{MAX_PIXEL_RATIO:g}× the photo's pixels")
+        if width * height > (MAX_PIXEL_RATIO * w * h if auto else MAX_PIXELS):
+            limit = f"{MAX_PIXEL_RATIO:g}× the photo's pixels" if auto else f"{MAX_PIXELS:.0e} px"
+            raise DegenerateGeometryError(f"no raster: the output would be {width}×{height} px, over {limit}")
         T = Affine(resolution, 0.0, left, 0.0, -resolution, top)
         return cls(H / H[2, 2], (w, h), ref_transform, ref_crs, crs, T, width, height, fp)
 

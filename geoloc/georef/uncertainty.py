@@ -35,7 +35,7 @@ _WGS84_E2 = 6.69437999014e-3
 class Uncertainty:
     """95 % error radii in metres: ``centre_m`` (the photo centre), ``corners_m`` (TL, TR, BR, BL outer
     corners); ``ellipse`` the centre's 95 % ellipse (semi-major m, semi-minor m, azimuth of the major
-    axis in degrees clockwise from north, in [0, 180)); ``sigma_px`` the inlier residual RMS in
+    axis in degrees clockwise from north, in [0, 180)); ``sigma_px`` the per-axis inlier residual deviation in
     reference px; ``n_inliers`` / ``n_effective`` the observations used and their grid-cell count."""
 
     centre_m: float
