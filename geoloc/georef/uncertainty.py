@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 from pyproj import Geod
 
-from geoloc.errors import DegenerateGeometryError, InputError
+from geoloc.errors import DegenerateGeometryError, GeolocError, InputError
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.geometry.verify import image_corners, project_points
@@ -156,6 +156,15 @@ def homography_uncertainty(H, kpts_query, kpts_ref, query_size: tuple[int, int],
     ellipse = (math.sqrt(k * max(lam[1], 0.0)), math.sqrt(k * max(lam[0], 0.0)), azimuth)
     return Uncertainty(_radius(covs[0], k), tuple(_radius(c, k) for c in covs[1:]), ellipse,
                        math.sqrt(sigma2), n, n_eff, confidence)
+
+
+def uncertainty_fields(H, kpts_query, kpts_ref, query_size: tuple[int, int], transform, crs) -> dict:
+    """The record / GeoJSON fields of :meth:`Uncertainty.properties`; when no estimate can be made, ``uncertainty_m``
+    is None and ``uncertainty_reason`` says why."""
+    try:
+        return homography_uncertainty(H, kpts_query, kpts_ref, query_size, transform, crs).properties()
+    except GeolocError as exc:
+        return {"uncertainty_m": None, "uncertainty_reason": exc.message}
 
 
 def ellipse_polygon(centre_lonlat: tuple[float, float], ellipse: tuple[float, float, float],

@@ -1,0 +1,70 @@
+"""Per-item exports: names, files, resume skipping, bad placements as one reason."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import rasterio
+
+from geoloc.errors import ConfigError
+from geoloc.export.item import ExportSettings, Exporter, export_name, parse_formats
+from geoloc.geometry.verify import project_points
+from tests.export.conftest import PHOTO_SIZE, REF_CRS, REF_TRANSFORM
+
+
+def _inliers(H, n=200):
+    rng = np.random.default_rng(0)
+    q = rng.uniform([0, 0], [PHOTO_SIZE[0] - 1, PHOTO_SIZE[1] - 1], (n, 2))
+    return q, project_points(H, q)
+
+
+def test_settings_and_names():
+    assert parse_formats("GeoTIFF, geotiff") == ("geotiff",) and parse_formats("none") == ()
+    with pytest.raises(ConfigError, match="unknown export format"):
+        ExportSettings(formats=("png",))
+    with pytest.raises(ConfigError, match="not a CRS"):
+        ExportSettings(formats=("geotiff",), crs="EPSG:999999")
+    assert export_name("q_0042") == "q_0042"
+    a, b = export_name("Region/01/frame 7.jpg"), export_name("Region_01_frame_7.jpg")
+    assert a.startswith("Region_01_frame_7.jpg-") and a != b and "/" not in a
+    assert Exporter.for_run("out", ExportSettings()) is None
+
+
+def test_export_writes_the_three_files_and_resume_keeps_them(tmp_path, dots):
+    photo, _, H = dots
+    photo_path = tmp_path / "photo.png"
+    cv2.imwrite(str(photo_path), photo[..., ::-1])
+    settings = ExportSettings(formats=("geotiff",), crs="EPSG:3857")
+    exporter = Exporter.for_run(tmp_path / "run", settings)
+    exporter.prepare()
+    rec = exporter.export("q/1", photo_path, H, REF_TRANSFORM, REF_CRS, *_inliers(H))
+    assert set(rec) == {"geotiff", "vrt", "points"}
+    for rel in rec.values():
+        assert (tmp_path / "run" / rel).is_file()
+    with rasterio.open(tmp_path / "run" / rec["geotiff"]) as ds:
+        assert ds.crs.to_epsg() == 3857 and ds.tags()["item"] == "q/1"
+    tif = tmp_path / "run" / rec["geotiff"]
+    mtime = tif.stat().st_mtime_ns
+    (exporter.folder / f".{tif.name}.abc.tmp").write_bytes(b"half")  # what a killed writer leaves
+    resumed = Exporter.for_run(tmp_path / "run", settings, resume=True)
+    resumed.prepare()
+    assert resumed.export("q/1", photo_path, H, REF_TRANSFORM, REF_CRS, *_inliers(H))["skipped"] is True
+    assert tif.stat().st_mtime_ns == mtime and not list(exporter.folder.glob(".*.tmp"))
+    again = exporter.export("q/1", photo_path, H, REF_TRANSFORM, REF_CRS, *_inliers(H))  # no resume: rewritten
+    assert "skipped" not in again and tif.stat().st_mtime_ns != mtime
+
+
+def test_array_photo_gives_only_the_geotiff(tmp_path, dots):
+    photo, _, H = dots
+    exporter = Exporter.for_run(tmp_path, ExportSettings(formats=("geotiff",)))
+    assert set(exporter.export("f1", photo, H, REF_TRANSFORM, REF_CRS, *_inliers(H))) == {"geotiff"}
+
+
+def test_bad_placement_is_one_reason_and_no_file(tmp_path, dots):
+    photo, _, _ = dots
+    H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.006, 0.0, 1.0]])  # the horizon crosses the photo
+    exporter = Exporter.for_run(tmp_path, ExportSettings(formats=("geotiff",)))
+    rec = exporter.export("bad", photo, H, REF_TRANSFORM, REF_CRS, *_inliers(np.eye(3)))
+    assert set(rec) == {"error"} and "horizon" in rec["error"]
+    assert not (tmp_path / "exports").exists() or not list((tmp_path / "exports").iterdir())
