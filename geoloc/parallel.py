@@ -24,8 +24,8 @@ import sys
 import threading
 from typing import Any, Callable, Iterable, Iterator
 
-from geoloc.aligners import create_aligner
 from geoloc.aligners.registry import get_aligner_class, resolve_device
+from geoloc.localization.cascade import create_aligners, parse_aligner_spec
 from geoloc.errors import ConfigError
 
 #: Items in flight per worker thread: enough to keep workers busy while results travel back.
@@ -51,7 +51,7 @@ class AlignerSpec:
 
     def create(self):
         """The aligner, on this machine's device (``"auto"`` resolves where it runs)."""
-        return create_aligner(self.name, json.loads(self.config_json), device=resolve_device(self.device))
+        return create_aligners(self.name, json.loads(self.config_json), device=resolve_device(self.device))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +174,9 @@ class DaskExecutor:
 
     def warm(self, spec: AlignerSpec) -> None:
         """Build the aligner on every worker now, so an unavailable aligner fails the run at once."""
-        get_aligner_class(spec.name).Config.from_dict(json.loads(spec.config_json))  # name, config: checked here
+        cfg = json.loads(spec.config_json)
+        for name in parse_aligner_spec(spec.name):  # names, configs: checked here (a cascade's each)
+            get_aligner_class(name).Config.from_dict(cfg["aligners"].get(name) if "+" in spec.name else cfg)
         addresses = list(self.client.scheduler_info()["workers"])
         futures = [self.client.submit(_warm, spec, workers=[a], allow_other_workers=False, pure=False)
                    for a in addresses]

@@ -246,9 +246,10 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         if crop_mask.mean() < 0.05:
             return _fail(result, matcher, it, "the crop has almost no valid candidate pixels", cfg)
         best = None
-        # "auto" searches on a query downsampled to the crop's side; later iterations match the best angle in full.
+        # Iteration 0 tries the angles ("auto": on a query downsampled to the crop's side); later crops are warped
+        # into the unturned query's frame, so they match the query as it is, in full.
         scale = side / n if it == 0 and cfg.rotation_search == "auto" and len(angles) > 1 else 1.0
-        for angle in (angles if it == 0 else [result.rotation_deg]):
+        for angle in (angles if it == 0 else [0.0]):
             m = matcher(angle, crop, crop_mask, cfg.threshold_px * side / n, scale)
             if best is None or m.model.n_inliers > best.model.n_inliers:
                 best = m
@@ -268,7 +269,8 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         inl = model.inliers
         result = dataclasses.replace(
             result, status="matched", reason="", H=H, inliers=model.n_inliers, matches=model.n_matches,
-            inlier_ratio=model.inlier_ratio, rotation_deg=best.angle_deg, pair_confidence=pair_conf,
+            inlier_ratio=model.inlier_ratio, rotation_deg=best.angle_deg if it == 0 else result.rotation_deg,
+            pair_confidence=pair_conf,
             iterations=result.iterations + [IterationRecord(model.n_inliers, model.n_matches, move)],
             inlier_query=pq[inl], inlier_surround=project_points(W, pc[inl]))
         if it == 0 and cfg.early_reject_below and model.n_inliers < cfg.early_reject_below:

@@ -23,8 +23,8 @@ from geoloc.astronaut.plot import plot_query
 from geoloc.astronaut.protocol import Protocol, load_protocol
 from geoloc.astronaut.verify import QueryOutcome, verify_query
 from geoloc.atomicio import atomic_write_text
-from geoloc.aligners import create_aligner
 from geoloc.aligners.registry import resolve_device
+from geoloc.localization.cascade import create_aligners
 from geoloc.parallel import AlignerSpec
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 
@@ -34,7 +34,8 @@ RESUME_KEYS = ("protocol", "aligner", "threshold", "dataset")
 
 
 def make_aligner(name: str, protocol: Protocol, device: str = "auto"):
-    return create_aligner(name, protocol.aligner_config(name), resolve_device(device))
+    """Aligner ``name``, or for ``a+b`` the cascade (geoloc.localization.cascade), with the protocol's settings."""
+    return create_aligners(name, protocol.aligner_config(name), resolve_device(device))
 
 
 def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, plot_dir: Path | None) -> Output:

@@ -7,6 +7,7 @@ import os
 
 from geoloc.astronaut.coregister import CoregConfig
 from geoloc.config import FrozenConfig
+from geoloc.localization.cascade import cascade_config
 from geoloc.presets import parse_preset, read_preset
 
 
@@ -34,17 +35,19 @@ class Protocol:
 
     name: str = ""
     description: str = ""
-    aligner: str = "sift"
+    aligner: str = "sift"  # one name, or a cascade: "sift+loretta"
+    cascade: str = "first"  # a cascade's mode: first accepted, or best score
     aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
     coregistration: CoregConfig = CoregConfig()
     acceptance: AcceptConfig = AcceptConfig()
     evaluation: EvalConfig = EvalConfig()
 
     def aligner_config(self, name: str) -> dict:
-        return dict(self.aligners.get(name, {}))
+        """Settings of aligner ``name``; for a cascade (``a+b``) the cascade's (geoloc.localization.cascade)."""
+        return cascade_config(name, self.aligners, self.cascade)
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "description": self.description, "aligner": self.aligner,
+        return {"name": self.name, "description": self.description, "aligner": self.aligner, "cascade": self.cascade,
                 "aligners": self.aligners, "coregistration": self.coregistration.to_dict(),
                 "acceptance": self.acceptance.to_dict(), "evaluation": self.evaluation.to_dict()}
 

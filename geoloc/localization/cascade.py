@@ -53,6 +53,16 @@ class AlignerChain:
     def aligners(self) -> list[Aligner]:
         return [e.aligner for e in self.entries if e.aligner is not None]
 
+    @property
+    def device(self) -> str:
+        return next((a.device for a in self.aligners), "cpu")
+
+    @property
+    def config(self) -> dict:
+        """The :func:`cascade_config` this chain is rebuilt from (a Dask worker builds its own)."""
+        return {"cascade": self.mode, "aligners": {e.name: e.aligner.config.to_dict() for e in self.entries
+                                                   if e.aligner is not None}}
+
     @classmethod
     def of(cls, aligner, mode: str = "first") -> "AlignerChain":
         """``aligner`` as a chain: a chain is returned as is, one aligner becomes a chain of one."""
@@ -84,6 +94,27 @@ def build_chain(spec, config_for: Callable[[str], dict | None], device: str = "c
         raise AlignerUnavailableError(f"no aligner of {'+'.join(names)} is available: "
                                       + "; ".join(f"{e.name}: {e.unavailable}" for e in entries))
     return AlignerChain(entries, mode)
+
+
+def cascade_config(spec: str, configs: dict, mode: str = "first") -> dict:
+    """The config an aligner spec is built from: one aligner's settings from ``configs`` (name → settings), or
+    for a cascade ``{"cascade": mode, "aligners": {name: settings, ...}}`` (what :func:`create_aligners` and
+    a Dask worker take)."""
+    names = parse_aligner_spec(spec)
+    if len(names) == 1:
+        return dict(configs.get(names[0], {}))
+    return {"cascade": mode, "aligners": {n: dict(configs.get(n, {})) for n in names}}
+
+
+def create_aligners(spec: str, config: dict | None = None, device: str = "cpu"):
+    """An aligner, or for ``a+b`` an :class:`AlignerChain`, from :func:`cascade_config`'s config."""
+    from geoloc.aligners.registry import create_aligner
+
+    names = parse_aligner_spec(spec)
+    if len(names) == 1:
+        return create_aligner(names[0], config, device)
+    config = config or {}
+    return build_chain(names, lambda n: config.get("aligners", {}).get(n), device, config.get("cascade", "first"))
 
 
 @dataclasses.dataclass

@@ -20,6 +20,7 @@ from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.georef.footprint import distance_km
 from geoloc.imagefile import truncation
+from geoloc.localization.cascade import cascade_config
 from geoloc.parallel import AlignerSpec, SerialExecutor
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
@@ -56,7 +57,8 @@ class RunSettings:
         protocol = protocol if isinstance(protocol, UavProtocol) else load_uav_protocol(protocol)
         overrides = {k: v for k, v in {"crop_size": crop_size, **localize}.items() if v is not None}
         name = aligner or protocol.aligner
-        return cls(name, protocol.aligners.get(name, {}), protocol.localize_config().replace(**overrides),
+        return cls(name, cascade_config(name, protocol.aligners, protocol.cascade),
+                   protocol.localize_config().replace(**overrides),
                    tuple(float(t) for t in protocol.evaluation.thresholds_m))
 
 

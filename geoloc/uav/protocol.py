@@ -36,7 +36,8 @@ class UavEvaluation(FrozenConfig):
 class UavProtocol:
     name: str = ""
     description: str = ""
-    aligner: str = "sift"
+    aligner: str = "sift"  # one name, or a cascade: "sift+loretta"
+    cascade: str = "first"  # a cascade's mode: first accepted, or best score
     aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
     localize: LocalizeConfig = LocalizeConfig()
     acceptance: UavAcceptance = UavAcceptance()

@@ -72,6 +72,22 @@ def test_iterative_coregistration_recovers_known_footprint(s2_rgb):
     assert res.iterations_used >= 2
 
 
+def test_rotation_search_auto_recovers_an_arbitrary_angle_with_an_upright_aligner(s2_rgb):
+    # Upright SIFT (not rotation invariant) with the retrieval's 90°-step hint, the truth 133° away from it.
+    s = _surround(s2_rgb)
+    q_img, quad = _make_query(s, 223.0)
+    query = prepare_query(q_img, None, 512)
+    upright = SiftAligner({"max_keypoints": 2048, "upright": True})
+    cfg = CoregConfig(image_size=512, first_crop_size=384)
+    assert coregister(upright, query, s, cfg, rotation_deg=90).status == "rejected"  # the hint alone fails
+    res = coregister(upright, query, s, cfg.replace(rotation_search="auto"), rotation_deg=90)
+    assert res.status == "matched", res.reason
+    assert res.rotation_deg not in (0.0, 90.0, 180.0, 270.0) and res.rotation_k is None
+    est = project_points(res.H, image_corners(*query.size))
+    assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)
+    assert res.iterations_used >= 2
+
+
 class CountingSift(SiftAligner):
     name = "sift"
 
