@@ -94,9 +94,8 @@ def _warp_block(image: np.ndarray, alpha: np.ndarray, placement: Placement, wind
         mx, my = _photo_maps(placement, col0, row0, bw, bh)
         pix = cv2.remap(image, mx, my, cv2.INTER_LINEAR, **border)
         a = cv2.remap(alpha, mx, my, cv2.INTER_NEAREST, **border)
-    pix = pix[None] if pix.ndim == 2 else np.moveaxis(pix, 2, 0)
-    pix = np.where(a[None] > 0, pix, 0)
-    return np.concatenate([pix, a[None]], axis=0)
+    # Outside the photo the bilinear samples are already 0 (constant border; invalid photo pixels are 0 too).
+    return np.moveaxis(np.dstack([pix, a]), 2, 0)
 
 
 def _windows(placement: Placement, block: int):
