@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -26,6 +26,8 @@ def bench_command(
     threshold: float = typer.Option(5.0, "--threshold", help="Inlier threshold (px)."),
     min_inliers: int = typer.Option(8, "--min-inliers", help="Fewer inliers: the pair is failed."),
     device: str = typer.Option("auto", "--device", help="Device for learned aligners."),
+    options: Optional[List[str]] = typer.Option(None, "--aligner-option", help="NAME:KEY=VALUE, an aligner "
+                                                "config field (repeatable), e.g. loretta:weights=best.pt."),
     n_default: int = typer.Option(24, "--n-default", help="Size of the generated default test split."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
@@ -33,13 +35,23 @@ def bench_command(
     import json
 
     from geoloc.aligners.registry import resolve_device
-    from geoloc.errors import UnknownNameError
+    from geoloc.errors import InputError, UnknownNameError
     from geoloc.evaluation import report
     from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
     from geoloc.atomicio import atomic_write_text
     from geoloc.levirgm.dataset import LevirGMDataset
     from geoloc.levirgm.make import default_cache_dir, make_dataset
 
+    aligner_configs: dict = {}
+    for spec in options or []:
+        name, sep1, rest = spec.partition(":")
+        key, sep2, value = rest.partition("=")
+        if not (sep1 and sep2 and name and key):
+            raise InputError(f"--aligner-option expects NAME:KEY=VALUE, got {spec!r}")
+        try:
+            aligner_configs.setdefault(name.strip(), {})[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            aligner_configs.setdefault(name.strip(), {})[key.strip()] = value
     names = [a.strip() for a in aligners.split(",") if a.strip()]
     if not names:
         raise UnknownNameError("no aligner given", hint="e.g. --aligners sift,orb")
@@ -55,9 +67,11 @@ def bench_command(
     ds = LevirGMDataset(data, split)
     pairs = [ds[i] for i in range(len(ds) if limit is None else min(limit, len(ds)))]
     with progress_bar("bench", len(pairs) * len(names), enabled=not quiet) as advance:
-        results = run_benchmark(pairs, names, cfg, device=resolve_device(device), progress=advance)
+        results = run_benchmark(pairs, names, cfg, device=resolve_device(device), aligner_configs=aligner_configs,
+                                progress=advance)
     summary = summarize(results)
-    summary.update(data=str(data), split=split, n_pairs=len(pairs), config=cfg.to_dict())
+    summary.update(data=str(data), split=split, n_pairs=len(pairs), config=cfg.to_dict(),
+                   aligner_options=aligner_configs)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "results.json", json.dumps(summary, indent=2, default=float))

@@ -1,6 +1,7 @@
 """Training configurations (frozen) and the named presets.
 
-- ``loretta-s-cpu``: what trained the shipped ``geoloc/data/loretta-s.pt`` on a 2-core shared CPU (see MODEL_CARD.md);
+- ``loretta-s-cpu``: the first CPU run (800 pairs, see MODEL_CARD.md);
+- ``loretta-s-cpu-long``: the long, resumable CPU run on the feature cache (see MODEL_CARD.md);
 - ``loretta-l-gpu``: documented settings for the full model (DINOv3 ViT-L/16 backbone) on one GPU — not run here.
 """
 
@@ -90,6 +91,13 @@ PRESETS: dict[str, dict] = {
                       "batch_2": 2, "lr_1": 3e-4, "lr_2": 5e-4, "lambda_cls": 3e-3, "capture_px": 48.0,
                       "warmup_steps": 50,
                       "checkpoint_every": 100, "val_every": 300, "val_pairs": 24, "threads": 2},
+    # The long CPU run on the feature cache (geoloc train --feature-cache, the default): stage 1 only reads cached
+    # XFeat features, so a step costs the transformer, correlation and heads. Checkpoints every ~3 minutes; a later
+    # session continues it with --resume (same data, same schedule).
+    "loretta-s-cpu-long": {"model_preset": "loretta-s", "crop": None, "steps_1": 20_000, "steps_2": 2000,
+                           "batch_1": 4, "batch_2": 2, "lr_1": 3e-4, "lr_2": 5e-4, "lambda_cls": 3e-3,
+                           "capture_px": 48.0, "warmup_steps": 100, "checkpoint_every": 200, "val_every": 500,
+                           "val_pairs": 24, "threads": 1},
     # One 80 GB GPU, full 512² pairs, frozen DINOv3 ViT-L/16 (pass backbone_weights=PATH). Not run here.
     "loretta-l-gpu": {"model_preset": "loretta-l", "crop": None, "steps_1": 100_000, "steps_2": 100_000,
                       "batch_1": 8, "batch_2": 8, "lr_1": 1e-4, "lr_2": 2e-4, "warmup_steps": 1000,

@@ -77,3 +77,23 @@ def test_sift_benchmark_summary_and_cli(dataset, tmp_path):
 
     bad = CliRunner().invoke(app, ["bench", "--data", str(tmp_path / "missing"), "--aligners", "orb", "--quiet"])
     assert bad.exit_code == 1
+
+
+def test_bench_cli_passes_aligner_options(dataset, tmp_path):
+    from typer.testing import CliRunner
+
+    from geoloc.cli.main import app
+
+    root, _ = dataset
+    runs = {}
+    for n in (60, 3000):
+        res = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--limit", "1",
+                                       "--aligner-option", f"orb:max_keypoints={n}", "--format", "json",
+                                       "--out", str(tmp_path / str(n)), "--quiet"])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.stdout)["aligner_options"] == {"orb": {"max_keypoints": n}}
+        runs[n] = json.loads((tmp_path / str(n) / "pairs.jsonl").read_text().splitlines()[0])["n_inliers"]
+    assert runs[60] < runs[3000]
+    bad = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--aligner-option",
+                                   "orb-max", "--quiet"])
+    assert bad.exit_code == 1 and "NAME:KEY=VALUE" in bad.output
