@@ -1,70 +1,47 @@
-"""Acceptance-threshold calibration (as EarthMatch): logistic regression of "candidate is correct"
-on its inlier count, threshold T = (logit(p) − b) / w with p = 0.999.
+"""Acceptance calibration on a labelled split (``--calibrate-on``): one calibrated classifier per aligner over
+the candidates' evidence (:func:`geoloc.localization.acceptance.fit_rule`), the protocol's fixed rule as the
+fallback for an aligner the split cannot calibrate (it has no correct, or no wrong, matched candidate).
 
-EarthMatch fits on the evaluation data itself; here the calibration split must be a different
+EarthMatch fits its threshold on the evaluation data itself; here the calibration split must be a different
 set of queries (:func:`check_disjoint` refuses overlapping query ids or the same folder).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from pathlib import Path
-from typing import Iterable
-
-import numpy as np
 
 from geoloc.errors import InputError
-
-TARGET_PROBABILITY = 0.999
-
-
-@dataclasses.dataclass(frozen=True)
-class Calibration:
-    threshold: float
-    weight: float
-    bias: float
-    n_true: int
-    n_false: int
-    probability: float = TARGET_PROBABILITY
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_rule
 
 
-def fit_logistic(x: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 100) -> tuple[float, float]:
-    """1-D logistic regression p(y=1|x) = σ(w·x + b) by Newton's method, with an L2 penalty on ``w``
-    (as scikit-learn's default C = 1) so that separable data still give a finite fit."""
-    x = np.asarray(x, float)
-    y = np.asarray(y, float)
-    w = b = 0.0
-    for _ in range(iterations):
-        p = 1.0 / (1.0 + np.exp(-(w * x + b)))
-        s = p * (1 - p)
-        g = np.array([np.dot(p - y, x) + l2 * w, np.sum(p - y)])
-        Hm = np.array([[np.dot(s, x * x) + l2, np.dot(s, x)], [np.dot(s, x), np.sum(s) + 1e-9]])
-        step = np.linalg.solve(Hm, g)
-        w, b = w - step[0], b - step[1]
-        if np.max(np.abs(step)) < 1e-10:
-            break
-    return float(w), float(b)
+def calibrate_candidates(candidates: list[dict], fallback: FixedRule, source: str = "calibrated") -> AcceptancePolicy:
+    """Fit each aligner's rule on the calibration split's candidate records.
 
-
-def calibrate(inliers: Iterable[float], correct: Iterable[bool], probability: float = TARGET_PROBABILITY
-              ) -> Calibration:
-    """Threshold on inlier counts from (inliers, is-correct) pairs of the calibration split's candidates."""
-    x = np.asarray(list(inliers), float)
-    y = np.asarray(list(correct), bool)
-    if len(x) != len(y) or len(x) == 0:
-        raise InputError("calibration needs inlier counts and labels of equal, non-zero length")
-    if y.all() or not y.any():
-        raise InputError(f"calibration needs both correct and wrong candidates (got {int(y.sum())} correct "
-                         f"of {len(y)})", hint="use a larger calibration split")
-    w, b = fit_logistic(x, y)
-    if w <= 0:
-        raise InputError("calibration failed: more inliers do not mean more likely correct on this split")
-    threshold = (math.log(probability / (1 - probability)) - b) / w
-    return Calibration(float(threshold), w, b, int(y.sum()), int((~y).sum()), probability)
+    A candidate with a footprint counts with its ``evidence`` and label (``correct``); one of a labelled query
+    that geometry rejected counts as wrong, with its inlier statistics as its only evidence (as EarthMatch's
+    inlier-count calibration counts it). Raises :class:`InputError` when no aligner can be calibrated.
+    """
+    by_aligner: dict[str, tuple[list, list]] = {}
+    for c in candidates:
+        if c.get("evidence") is not None and c.get("correct") is not None:
+            sample = (c["evidence"], bool(c["correct"]))
+        elif c.get("status") == "rejected" and c.get("nominal_contains_center") is not None:
+            sample = ({"inliers": c["inliers"], "matches": c["matches"], "inlier_ratio": c["inlier_ratio"]}, False)
+        else:
+            continue
+        ev, y = by_aligner.setdefault(c.get("aligner", ""), ([], []))
+        ev.append(sample[0])
+        y.append(sample[1])
+    rules, skipped = {}, []
+    for name, (ev, y) in sorted(by_aligner.items()):
+        if all(y) or not any(y):
+            skipped.append(f"{name}: {sum(y)} correct of {len(y)}")
+            continue
+        rules[name] = fit_rule(ev, y)
+    if not rules:
+        raise InputError("calibration needs both correct and wrong matched candidates for some aligner ("
+                         + ("; ".join(skipped) or "no matched candidate") + ")", hint="use a larger calibration split")
+    return AcceptancePolicy(fallback, rules, source)
 
 
 def check_disjoint(calibration_root: Path, calibration_ids: set[str], evaluated_root: Path,

@@ -57,6 +57,7 @@ def summarize(records: list[dict], candidates: list[dict], run: dict) -> dict:
         "candidate_status": dict(Counter(c["status"] for c in candidates)),
         "candidate_reasons": dict(cand_reasons),
         "localized": sum(r["status"] == "localized" for r in records),
+        "localized_by_aligner": dict(Counter(r["aligner"] for r in records if r["status"] == "localized")),
         "localizable": sum(bool(r.get("localizable")) for r in records),
         "evaluated": sum(r.get("success") is not None for r in records),
         "success": sum(bool(r.get("success")) for r in records),

@@ -16,21 +16,22 @@ import re
 from pathlib import Path
 from typing import Callable
 
-from geoloc.astronaut.calibrate import Calibration, calibrate, check_disjoint
+from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import Dataset, QuerySpec, load_dataset
 from geoloc.astronaut.outputs import write_outputs
 from geoloc.astronaut.plot import plot_query
 from geoloc.astronaut.protocol import Protocol, load_protocol
-from geoloc.astronaut.verify import QueryOutcome, verify_query
+from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
 from geoloc.atomicio import atomic_write_text
 from geoloc.aligners.registry import resolve_device
+from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import create_aligners
 from geoloc.parallel import AlignerSpec
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 
 LOGS = ("queries.jsonl", "candidates.jsonl")
 #: run.json keys that must match for ``--resume``.
-RESUME_KEYS = ("protocol", "aligner", "threshold", "dataset")
+RESUME_KEYS = ("protocol", "aligner", "threshold", "dataset", "acceptance")
 
 
 def make_aligner(name: str, protocol: Protocol, device: str = "auto"):
@@ -83,17 +84,18 @@ def plot_name(query_id: str) -> str:
 
 
 def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path, resume: bool = False,
-                    progress: Callable[[str, str], None] | None = None, executor=None) -> Calibration:
-    """Run the verification on a calibration split and fit the acceptance threshold on its candidates."""
+                    progress: Callable[[str, str], None] | None = None, executor=None) -> AcceptancePolicy:
+    """Run the verification on a calibration split (every aligner of a cascade on every candidate: nothing is
+    accepted there) and fit each aligner's acceptance rule on its candidates (``calibration.json``)."""
     info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": None,
             "dataset": str(dataset.root.resolve()), "split": "calibration"}
     _, records = _run_queries(dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None,
                               progress, executor)
-    scored = [c for o in records for c in o.related[0]
-              if c["status"] != "error" and c.get("nominal_contains_center") is not None]
-    cal = calibrate([c["inliers"] for c in scored], [bool(c.get("correct")) for c in scored])
-    atomic_write_text(out_dir / "calibration.json", json.dumps(cal.to_dict(), indent=2))
-    return cal
+    fallback = acceptance_policy(float(protocol.acceptance.threshold_inliers), protocol).default
+    policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback,
+                                  f"calibrated on {dataset.root}")
+    atomic_write_text(out_dir / "calibration.json", json.dumps(policy.to_dict(), indent=2))
+    return policy
 
 
 def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protocol: str | Protocol = "earthmatch-aims",
@@ -106,7 +108,8 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
 
     ``executor``: a :func:`geoloc.parallel.open_executor` result (default: serial, in this process); on Dask
     the workers build the aligner (an ``aligner`` given here is rebuilt there from its name, config, device).
-    The result's ``extra["calibration"]`` is the fitted :class:`Calibration` with ``calibrate_on``.
+    With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy`; the run's
+    ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
     """
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
@@ -118,15 +121,16 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     out_dir = Path(out_dir)
     extra = {}
     threshold = float(protocol.acceptance.threshold_inliers)
-    source = "protocol"
+    acceptance, source = threshold, "protocol"
     if calibrate_on is not None:
         cal_ds = calibrate_on if isinstance(calibrate_on, Dataset) else load_dataset(calibrate_on)
         check_disjoint(cal_ds.root, cal_ds.ids(), dataset.root, dataset.ids())
-        cal = extra["calibration"] = run_calibration(cal_ds, aligner, protocol, out_dir / "calibration", resume,
-                                                     executor=executor)
-        threshold, source = cal.threshold, f"calibrated on {cal_ds.root}"
+        acceptance = extra["calibration"] = run_calibration(cal_ds, aligner, protocol, out_dir / "calibration",
+                                                            resume, executor=executor)
+        source = acceptance.source
     run_info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
-                "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation"}
-    summary, records = _run_queries(dataset, aligner, protocol, threshold, out_dir, resume, limit, run_info,
+                "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
+                "acceptance": acceptance_policy(acceptance, protocol).to_dict()}
+    summary, records = _run_queries(dataset, aligner, protocol, acceptance, out_dir, resume, limit, run_info,
                                     Path(plot_dir) if plot_dir else None, progress, executor)
     return RunResult(summary, out_dir, records, extra=extra)

@@ -65,8 +65,9 @@ def astronaut_command(
 
 def _print_table(summary: dict, out: Path) -> None:
     console = Console()
-    table = Table(title=f"Success rate — {summary['aligner']}, protocol {summary['protocol']['name']}, "
-                        f"threshold {summary['threshold']:.4g} inliers ({summary['threshold_source']})")
+    rule = (f"threshold {summary['threshold']:.4g} inliers" if summary["threshold_source"] == "protocol"
+            else "calibrated acceptance") + f" ({summary['threshold_source']})"
+    table = Table(title=f"Success rate — {summary['aligner']}, protocol {summary['protocol']['name']}, {rule}")
     table.add_column("subset")
     table.add_column("over localizable", justify="right")
     table.add_column("over all", justify="right")

@@ -57,6 +57,8 @@ def region_summary(records: list[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict
         "valid_rate": 100.0 * status["valid"] / attempted if attempted else None,
         "valid_rate_all": 100.0 * status["valid"] / len(records) if records else None,
         "localized": status["valid"] + status["weak"],
+        "valid_by_aligner": dict(Counter(r.get("decided_by") or r.get("aligner") for r in records
+                                         if r.get("status") == "valid")),
         "with_truth": len(with_truth),
         "centre_error": _stats([e for e in centre_all if e is not None]),
         "centre_error_valid": _stats(centre_valid),
