@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from geoloc.cli.common import OutputFormat, handle_errors, print_json
+from geoloc.cli.common import ExportCrsOpt, ExportOpt, OutputFormat, handle_errors, print_json
 
 #: Fewer RANSAC/MAGSAC inliers than this is reported as "no homography": a handful of inliers is what a
 #: robust fit finds among random matches of unrelated images.
@@ -47,13 +47,16 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
                 threshold: float = 3.0, rotations: bool = False, device: str = "auto",
                 min_inliers: int = DEFAULT_MIN_INLIERS, need_footprint: bool = False,
                 plot: str | Path | None = None, cascade: str = "first", rotation_search: str = "hint",
-                footprint_px: float | None = None, photometric: str = "none") -> dict:
+                footprint_px: float | None = None, photometric: str = "none", export=None,
+                out: str | Path = "out/align") -> dict:
     """Align ``query_path`` to ``reference_path`` through the localization core; returns the result dict the
     command prints. ``aligner`` may be a cascade (``sift+loretta``, tried in order; ``cascade`` = first | best).
 
     Raises :class:`~geoloc.errors.GeoreferenceError` when ``need_footprint`` and the reference has no
     georeferencing (checked before any matching), and :class:`~geoloc.errors.DegenerateGeometryError`
-    when no usable homography is found (after writing ``plot``, so failures can be inspected).
+    when no usable homography is found (after writing ``plot``, so failures can be inspected). ``export``
+    (:class:`~geoloc.export.item.ExportSettings`): the query's GIS files in ``out``/exports when the reference is
+    georeferenced.
     """
     from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
     from geoloc.geometry.verify import image_corners, project_points
@@ -131,11 +134,21 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         "footprint": None,
     }
     if loc.footprint is not None:
+        from geoloc.export.item import Exporter
         from geoloc.georef.geojson import footprint_feature
+        from geoloc.georef.uncertainty import uncertainty_fields
 
+        result.update(uncertainty_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
+                                         reference.crs))
         props = {k: result[k] for k in ("query", "reference", "aligner", "cascade", "rotation_deg", "scale", "method",
-                                        "threshold", "n_correspondences", "n_inliers", "inlier_ratio", "homography")}
+                                        "threshold", "n_correspondences", "n_inliers", "inlier_ratio", "homography",
+                                        "uncertainty_m", "uncertainty_corners_m") if k in result}
         result["footprint"] = footprint_feature(loc.footprint, props)
+        exporter = Exporter.for_run(out, export)
+        if exporter is not None:
+            exporter.prepare()
+            result["export"] = exporter.export(Path(query_path).stem, q, loc.H, reference.transform, reference.crs,
+                                               loc.inliers_query, loc.inliers_ref, photo_path=query_path)
     return result
 
 
@@ -164,6 +177,11 @@ def _print_table(result: dict) -> None:
         p = feat["properties"]
         rows += [("footprint centre", f"lon {p['center_lon']:.6f}, lat {p['center_lat']:.6f}"),
                  ("footprint area", f"{p['area_km2']:.4g} km²")]
+        if result.get("uncertainty_m") is not None:
+            rows.append(("centre uncertainty", f"{result['uncertainty_m']:.3g} m (95 %)"))
+    if result.get("export"):
+        rows.append(("export", result["export"].get("error") or ", ".join(
+            v for k, v in result["export"].items() if k != "skipped")))
     for k, v in rows:
         table.add_row(k, v)
     console = Console(soft_wrap=True)
@@ -199,13 +217,19 @@ def align_command(
     min_inliers: int = typer.Option(DEFAULT_MIN_INLIERS, "--min-inliers", min=4,
                                     help="Fewer inliers than this means no homography."),
     device: str = typer.Option("auto", "--device", help="auto, cpu, cuda, cuda:1..."),
+    export: ExportOpt = None,
+    export_crs: ExportCrsOpt = None,
+    out: Path = typer.Option(Path("out/align"), "--out", help="Folder of --export's exports/."),
 ):
     """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint."""
+    from geoloc.export.item import ExportSettings
+
+    exports = ExportSettings(formats=export or (), crs=export_crs)
     result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
                          rotations=rotations, device=device, min_inliers=min_inliers,
-                         need_footprint=geojson is not None, plot=plot, cascade=cascade.value,
+                         need_footprint=geojson is not None or exports.enabled, plot=plot, cascade=cascade.value,
                          rotation_search=rotation_search.value, footprint_px=footprint_px,
-                         photometric=photometric.value)
+                         photometric=photometric.value, export=exports, out=out)
     if geojson is not None:
         from geoloc.georef.geojson import write_geojson
 

@@ -153,3 +153,8 @@ WorkersOpt = Annotated[Optional[int], typer.Option(
     "--workers", min=1, help="Run items on a local Dask cluster of N worker processes.")]
 SchedulerOpt = Annotated[Optional[str], typer.Option(
     "--scheduler", help="Run items on the Dask cluster at ADDRESS (tcp://host:8786).")]
+ExportOpt = Annotated[Optional[str], typer.Option(
+    "--export", help="GIS files per localized item in OUT/exports: geotiff (COG + GCP VRT + QGIS .points), "
+                     "or none (default: the preset's [export]).")]
+ExportCrsOpt = Annotated[Optional[str], typer.Option(
+    "--export-crs", help="CRS of the exported GeoTIFFs, e.g. EPSG:32633 or EPSG:3857 (default: the reference's).")]

@@ -14,9 +14,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from geoloc.cli.common import (AlignerOpt, DeviceOpt, FormatOpt, LimitOpt, OutOpt, OutputFormat, PlotOpt, ProtocolOpt,
-                               ResumeOpt, SchedulerOpt, WorkersOpt, check_device, err_console, handle_errors,
-                               print_json, run_progress)
+from geoloc.cli.common import (AlignerOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
+                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
+                               err_console, handle_errors, print_json, run_progress)
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
@@ -91,11 +91,13 @@ def uav_command(
         "--tile-table", help="Extra tile corner table (JSON, data_specs/uav.md).")] = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
+    export: ExportOpt = None,
+    export_crs: ExportCrsOpt = None,
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
-    settings = RunSettings.from_protocol(protocol, aligner=aligner, crop_size=crop_size,
-                                       yaw_prior=yaw_prior, rotations=rotations)
+    settings = RunSettings.from_protocol(protocol, aligner=aligner, crop_size=crop_size, export=export,
+                                       export_crs=export_crs, yaw_prior=yaw_prior, rotations=rotations)
     regions = list(region or [])
     if data is None:
         cfg = demo_config(region=_demo_region(regions))
@@ -115,7 +117,8 @@ def uav_command(
                     "regions": result.summary, "warnings": result.warnings, "plots": [str(p) for p in result.plots]})
     else:
         _table(result.summary, settings.thresholds_m)
-        err_console.print(f"[dim]results: {result.out_dir}/frames.jsonl, uav.geojson, summary.json"
+        err_console.print(f"[dim]results: {result.out_dir}/frames.jsonl, uav.geojson, uav.gpkg, summary.json"
+                          + (", exports/" if settings.export.enabled else "")
                           + (f"; plots: {', '.join(p.name for p in result.plots)}" if result.plots else "")
                           + "[/dim]", highlight=False)
 

@@ -90,6 +90,8 @@ class Localization:
     inliers: int = 0
     inlier_ratio: float = 0.0
     H_crop: np.ndarray | None = None
+    inliers_query: np.ndarray | None = None  # (N, 2) frame px of the inliers of H_crop
+    inliers_ref: np.ndarray | None = None  # (N, 2) the same in crop px
     pair_confidence: float | None = None
     centre_px: tuple[float, float] | None = None
     footprint_px: np.ndarray | None = None
@@ -193,7 +195,7 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     if loc.H is None:
         return Localization("failed", loc.reason, timing=timing, **base)
     stats = dict(inliers=loc.n_inliers, inlier_ratio=loc.inlier_ratio, H_crop=loc.H,
-                 pair_confidence=loc.pair_confidence)
+                 inliers_query=loc.inliers_query, inliers_ref=loc.inliers_ref, pair_confidence=loc.pair_confidence)
     if not loc.usable:
         return Localization("failed", loc.reason, timing=timing, **base, **stats)
     offset = np.array([window[0], window[1]], float)

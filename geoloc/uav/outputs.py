@@ -1,8 +1,8 @@
 """GeoJSON of a UAV run, built from the per-frame records.
 
-Per frame: a footprint Polygon and a predicted-centre Point; per frame with an annotated centre:
-a Point; per flight: one trajectory LineString through the GPS positions (in id order).
-Every feature carries ``kind`` (footprint, centre, annotated, trajectory) and ``region``.
+Per frame: a footprint Polygon, a predicted-centre Point and the centre's 95 % uncertainty ellipse; per
+frame with an annotated centre: a Point; per flight: one trajectory LineString through the GPS positions (in
+id order). Every feature carries ``kind`` (footprint, centre, uncertainty, annotated, trajectory) and ``region``.
 """
 
 from __future__ import annotations
@@ -12,9 +12,11 @@ from pathlib import Path
 import shapely
 
 from geoloc.georef.geojson import feature, write_geojson
+from geoloc.georef.uncertainty import ellipse_polygon
 
 FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "status", "reason", "correspondences",
-                    "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m")
+                    "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m", "uncertainty_m",
+                    "uncertainty_corners_m")
 
 
 def frame_properties(r: dict) -> dict:
@@ -30,6 +32,10 @@ def features(records: list[dict]) -> list[dict]:
             out.append(feature(shapely.Polygon(r["footprint"]), {"kind": "footprint", **props}))
         if r.get("centre"):
             out.append(feature(shapely.Point(r["centre"]), {"kind": "centre", **props}))
+        if r.get("centre") and r.get("uncertainty_m"):
+            e = r["uncertainty_ellipse"]
+            out.append(feature(ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+                               {"kind": "uncertainty", **props, **e}))
         if r.get("truth"):
             out.append(feature(shapely.Point(r["truth"]),
                                {"kind": "annotated", "key": r.get("key"), "id": r.get("id"),

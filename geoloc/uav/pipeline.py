@@ -15,10 +15,15 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from affine import Affine
+
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
+from geoloc.export.gpkg import write_geopackage
+from geoloc.export.item import Exporter, ExportSettings
 from geoloc.georef.footprint import distance_km
+from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.imagefile import truncation
 from geoloc.localization.cascade import cascade_config
 from geoloc.parallel import AlignerSpec, SerialExecutor
@@ -26,13 +31,14 @@ from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import LocalizeConfig, gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M, summarize
-from geoloc.uav.outputs import write_run_geojson
+from geoloc.uav.outputs import features, write_run_geojson
 from geoloc.uav.plot import plot_region
 from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 from geoloc.uav.region import load_region, resolve_region_names
 
 LOG_NAME = "frames.jsonl"
 GEOJSON_NAME = "uav.geojson"
+GPKG_NAME = "uav.gpkg"
 SUMMARY_NAME = "summary.json"
 #: run.json keys that must match for ``--resume``.
 RESUME_KEYS = ("aligner", "aligner_config", "localize", "data", "tile_table")
@@ -48,18 +54,22 @@ class RunSettings:
     aligner_config: dict
     localize: LocalizeConfig
     thresholds_m: tuple[float, ...] = DEFAULT_THRESHOLDS_M
+    export: ExportSettings = ExportSettings()
 
     @classmethod
     def from_protocol(cls, protocol: str | UavProtocol = "uavloc-m3", aligner: str | None = None,
-                      crop_size: int | None = None, **localize) -> "RunSettings":
-        """Settings from a protocol (a preset name, path or :class:`UavProtocol`); ``aligner``, ``crop_size`` and
-        ``localize`` keys (None = keep) override it."""
+                      crop_size: int | None = None, export: str | None = None, export_crs: str | None = None,
+                      **localize) -> "RunSettings":
+        """Settings from a protocol (a preset name, path or :class:`UavProtocol`); ``aligner``, ``crop_size``,
+        ``export`` / ``export_crs`` (the ``[export]`` formats and crs) and ``localize`` keys (None = keep)
+        override it."""
         protocol = protocol if isinstance(protocol, UavProtocol) else load_uav_protocol(protocol)
+        exports = {k: v for k, v in {"formats": export, "crs": export_crs}.items() if v is not None}
         overrides = {k: v for k, v in {"crop_size": crop_size, **localize}.items() if v is not None}
         name = aligner or protocol.aligner
         return cls(name, cascade_config(name, protocol.aligners, protocol.cascade),
                    protocol.localize_config().replace(**overrides),
-                   tuple(float(t) for t in protocol.evaluation.thresholds_m))
+                   tuple(float(t) for t in protocol.evaluation.thresholds_m), protocol.export.replace(**exports))
 
 
 def _distance_m(a, b) -> float | None:
@@ -75,8 +85,10 @@ def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
             "pitch": frame.pitch, "yaw": frame.yaw, "valid": False, "correspondences": 0}
 
 
-def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg: LocalizeConfig) -> dict:
-    """One frame → its record (never raises for bad input: the status says what happened)."""
+def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg: LocalizeConfig,
+                  exporter: Exporter | None = None) -> dict:
+    """One frame → its record (never raises for bad input: the status says what happened); ``exporter``
+    writes the localized frame's GIS files."""
     t0 = time.perf_counter()
     rec = _base_record(region, frame, aligner_name)
 
@@ -133,13 +145,20 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         rec.update(centre=list(loc.centre_lonlat), centre_px=list(loc.centre_px),
                    footprint=loc.footprint_lonlat, footprint_px=loc.footprint_px.tolist())
         rec["centre_error_m"] = _distance_m(rec["centre"], rec.get("truth"))
+        crop_transform = tile.raster.transform @ Affine.translation(loc.crop[0], loc.crop[1])
+        rec.update(uncertainty_fields(loc.H_crop, loc.inliers_query, loc.inliers_ref, rec["frame_size"],
+                                      crop_transform, tile.raster.crs))
+        if exporter is not None:
+            rec["export"] = exporter.export(frame.key, image, loc.H_crop, crop_transform, tile.raster.crs,
+                                            loc.inliers_query, loc.inliers_ref, photo_path=frame.path,
+                                            tags={"region": region.name})
     return done(loc.status, loc.reason)
 
 
 def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], aligner_name: str,
-                cfg: LocalizeConfig) -> Output:
+                cfg: LocalizeConfig, exporter: Exporter | None = None) -> Output:
     """:func:`process_frame` as a run-loop task (runs on a worker)."""
-    return Output(process_frame(regions[item[0]], item[1], aligner, aligner_name, cfg))
+    return Output(process_frame(regions[item[0]], item[1], aligner, aligner_name, cfg, exporter))
 
 
 def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) -> dict:
@@ -193,11 +212,17 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
     if not executor.distributed:  # built here, so an unavailable aligner fails before any frame
         aligner = executor.aligner(AlignerSpec.of(settings.aligner, settings.aligner_config, resolve_device(device)))
     by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
+    exporter = Exporter.for_run(out_dir, settings.export, resume)
+    if exporter is not None:
+        exporter.prepare()
 
     def finish(records: Records) -> dict:
         rows = list(records.records())
         summary = summarize(rows, settings.thresholds_m)
         write_run_geojson(out_dir / GEOJSON_NAME, rows)
+        feats = features(rows)
+        if feats:
+            write_geopackage(out_dir / GPKG_NAME, feats, metadata=run_info)
         atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(jsonable(
             {"aligner": settings.aligner, "localize": settings.localize.to_dict(), "regions": summary,
              "warnings": warnings}), indent=2))
@@ -206,9 +231,10 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
     job = Job(items=((r.name, f) for r in loaded for f in r.frames), key=lambda item: item[1].key,
               task=_frame_task, failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1],
                                                                                settings.aligner, err)),
-              finish=finish, shared=(by_name, settings.aligner, settings.localize))
+              finish=finish, shared=(by_name, settings.aligner, settings.localize, exporter))
     run_info = {"aligner": settings.aligner, "aligner_config": settings.aligner_config,
                 "localize": settings.localize.to_dict(), "thresholds_m": list(settings.thresholds_m),
+                "export": settings.export.to_dict(),
                 "data": str(opened.root.resolve()), "regions": [r.name for r in loaded],
                 "tile_table": str(opened.tile_table.resolve()) if opened.tile_table else None}
     summary, records = run_job(job, out_dir=out_dir, logs=(LOG_NAME,), key_field="key", settings=run_info,

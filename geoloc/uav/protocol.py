@@ -9,6 +9,7 @@ import os
 
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError
+from geoloc.export.item import ExportSettings
 from geoloc.presets import parse_preset, read_preset
 from geoloc.uav.localize import LocalizeConfig
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M
@@ -42,6 +43,7 @@ class UavProtocol:
     localize: LocalizeConfig = LocalizeConfig()
     acceptance: UavAcceptance = UavAcceptance()
     evaluation: UavEvaluation = UavEvaluation()
+    export: ExportSettings = ExportSettings()
 
     def localize_config(self) -> LocalizeConfig:
         """``[localize]`` with the ``[acceptance]`` thresholds: what :func:`geoloc.uav.localize.localize_frame` takes."""

@@ -53,7 +53,7 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     assert summary["frames"] == 3 and summary["accuracy_pct"]["100"] == 100.0
     fc = json.loads((tmp_path / "out" / GEOJSON_NAME).read_text())
     kinds = sorted(f["properties"]["kind"] for f in fc["features"])
-    assert kinds == ["annotated"] * 3 + ["centre"] * 3 + ["footprint"] * 3 + ["trajectory"]
+    assert kinds == ["annotated"] * 3 + ["centre"] * 3 + ["footprint"] * 3 + ["trajectory"] + ["uncertainty"] * 3
     (png,) = res.plots
     import cv2
 

@@ -1,0 +1,100 @@
+"""--export and the GIS layers through the commands: ``geoloc align`` and the UAV pipeline on generated data."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pyogrio
+import pytest
+import rasterio
+
+from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
+from geoloc.export.item import ExportSettings
+from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, RunSettings, run_uav
+
+
+def test_align_exports_the_query_and_reports_its_uncertainty(s2_pair, tmp_path):
+    from typer.testing import CliRunner
+
+    from geoloc.cli.main import app
+
+    res = CliRunner().invoke(app, ["align", str(s2_pair["query"]), str(s2_pair["reference"]), "--format", "json",
+                                   "--export", "geotiff", "--export-crs", "EPSG:3857", "--out", str(tmp_path)],
+                             env={"GEOLOC_DEBUG": None})
+    assert res.exit_code == 0, res.stderr
+    r = json.loads(res.stdout)
+    stem = s2_pair["query"].stem
+    assert r["export"] == {"geotiff": f"exports/{stem}.tif", "vrt": f"exports/{stem}.vrt",
+                           "points": f"exports/{stem}.points"}
+    with rasterio.open(tmp_path / r["export"]["geotiff"]) as ds:
+        assert ds.crs.to_epsg() == 3857 and ds.count == 2  # gray + alpha
+    with rasterio.open(tmp_path / r["export"]["vrt"]) as ds:
+        assert ds.gcps[1].to_epsg() == 4326 and len(ds.gcps[0]) == min(300, r["n_inliers"])
+    # The true centre (the known homography) lies within the reported radius.
+    from geoloc.geometry.verify import project_points
+
+    centre = [[199.5, 199.5]]
+    err_px = np.linalg.norm(project_points(np.array(r["homography"]), centre) - project_points(s2_pair["H"], centre))
+    assert 0 < r["uncertainty_m"] and err_px * 10.0 <= r["uncertainty_m"]
+    assert r["footprint"]["properties"]["uncertainty_m"] == r["uncertainty_m"]
+
+
+def test_align_export_needs_a_georeferenced_reference(s2_pair, tmp_path):
+    from typer.testing import CliRunner
+
+    from geoloc.cli.main import app
+
+    res = CliRunner().invoke(app, ["align", str(s2_pair["query"]), str(s2_pair["query"]), "--export", "geotiff",
+                                   "--out", str(tmp_path)], env={"GEOLOC_DEBUG": None})
+    assert res.exit_code == 1 and "georeferenc" in res.stderr
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    source = demo_source()
+    cfg = demo_config(source, region="ExportFlight").replace(n_frames=2, seed=3)
+    return ensure_demo(cfg, root=tmp_path_factory.mktemp("demo"), mp=load_map(source))
+
+
+def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
+    settings = RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff")
+    assert settings.export == ExportSettings(formats=("geotiff",))
+    out = tmp_path / "out"
+    run_uav(flight, out, settings, device="cpu")
+    records = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
+    localized = [r for r in records if r.get("centre")]
+    assert localized
+    for r in localized:
+        assert r["uncertainty_m"] > 0 and len(r["uncertainty_corners_m"]) == 4
+        assert set(r["export"]) == {"geotiff", "vrt", "points"}
+        with rasterio.open(out / r["export"]["geotiff"]) as ds:
+            assert ds.tags(ns="IMAGE_STRUCTURE")["LAYOUT"] == "COG" and ds.tags()["item"] == r["key"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        layers = dict(map(tuple, pyogrio.list_layers(out / GPKG_NAME)))
+        info = pyogrio.read_info(out / GPKG_NAME, layer="uncertainty")
+    assert {"footprints", "centres", "uncertainty", "annotated_centres"} <= set(layers)
+    assert info["features"] == len(localized) and "semi_major_m" in info["fields"]
+    assert json.loads(info["dataset_metadata"]["export"])["formats"] == ["geotiff"]
+    geo = json.loads((out / "uav.geojson").read_text())
+    assert any(f["properties"]["kind"] == "uncertainty" for f in geo["features"])
+    # A killed run's second frame: its record and files gone, a stale temporary left; resume redoes only it.
+    lines = (out / LOG_NAME).read_text().splitlines(keepends=True)
+    (out / LOG_NAME).write_text(lines[0])
+    last = records[-1]
+    if last.get("export"):
+        for rel in last["export"].values():
+            (out / rel).unlink()
+    (out / "exports" / ".stale.tif.x.tmp").write_bytes(b"half")
+    first_tif = out / records[0]["export"]["geotiff"] if records[0].get("export") else None
+    mtime = first_tif.stat().st_mtime_ns if first_tif else None
+    run_uav(flight, out, settings, device="cpu", resume=True)
+    again = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
+    assert [r["key"] for r in again] == [r["key"] for r in records]
+    assert not list((out / "exports").glob(".*.tmp"))
+    if first_tif:
+        assert first_tif.stat().st_mtime_ns == mtime
+    if last.get("export"):
+        assert all((out / rel).is_file() for rel in again[-1]["export"].values())
