@@ -29,6 +29,7 @@ from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
 from geoloc.geometry.verify import check_homography, image_corners, project_points
+from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.imaging.stretch import prepare_image
 from geoloc.localization.views import QueryViews, Reference, ViewMatch, match_view, search_angles
 
@@ -53,12 +54,15 @@ class CoregConfig(FrozenConfig):
     max_area_ratio: float = 9.0      # projected query area ≤ this × footprint area
     max_surround_factor: float = 2.0  # surrounds are downsampled so the footprint is ≤ this × image_size
     first_crop_size: int = 0         # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
+    photometric: str = "none"        # none | clahe | standardize | gradient, on query and crops (bench/photometric.py)
 
     def __post_init__(self):
         if self.rotation_search not in ("none", "hint", "all", "auto"):
             raise ConfigError(f"rotation_search must be none, hint, all or auto, not {self.rotation_search!r}")
         if self.rotation_hint_sign not in (1, -1):
             raise ConfigError("rotation_hint_sign must be 1 or -1")
+        if self.photometric not in PHOTOMETRIC_MODES:
+            raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
         if self.iterations < 1 or self.image_size < 32:
             raise ConfigError("iterations must be ≥ 1 and image_size ≥ 32")
 

@@ -180,7 +180,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         record["reason"] = spec.error
     else:
         try:
-            outcome.query = load_query(spec.image, cfg.image_size)
+            outcome.query = load_query(spec.image, cfg.image_size, cfg.photometric)
         except GeolocError as exc:
             record["reason"] = f"query photo: {exc.one_line()}"
     if outcome.query is None:

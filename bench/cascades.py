@@ -1,0 +1,161 @@
+"""The defaults table: success, wrong acceptances and seconds per item for aligners and cascades on
+
+- ``aims-real``: the shared real astronaut photos (``../shared/data/aims-real``; protocol earthmatch-aims),
+- ``astronaut-demo``: generated astronaut queries (correct, adjacent and distractor candidates),
+- ``uav-demo``: the generated UAV demo region (protocol uavloc-m3; wrong = a valid frame > 100 m off),
+- ``pairs``: LEVIR-GM-style pairs of real Sentinel-2 crops with known warps (geoloc.synthetic cases, rotation
+  search on), plus as many unrelated pairs (any acceptance there is wrong).
+
+Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (of
+``positives``), ``wrong`` acceptances, ``s_per_item``, and for cascades ``decided_by`` and
+``first_share_cost``: the cascade's seconds on the items its first aligner decided over that aligner's own
+seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
+printed as one JSON document at the end.
+
+    python bench/cascades.py --sets aims-real,pairs --aligners sift,xfeat,sift+xfeat --out runs/cascades.jsonl
+    python bench/cascades.py --sets aims-real --aligners sift,xfeat --photometric none,clahe,standardize,gradient
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SETS = ("aims-real", "astronaut-demo", "uav-demo", "pairs")
+
+
+def _astronaut(root: Path, spec: str, photometric: str) -> dict:
+    from geoloc.astronaut.pipeline import run_astronaut
+    from geoloc.astronaut.protocol import load_protocol
+
+    p = load_protocol("earthmatch-aims")
+    p = dataclasses.replace(p, coregistration=p.coregistration.replace(photometric=photometric))
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_astronaut(root, out_dir=tmp, protocol=p, aligner_name=spec, device="cpu")
+        recs = res.records
+    positives = [r for r in recs if r.get("localizable") or r.get("success")]
+    return {"items": len(recs), "positives": len(positives),
+            "success": sum(bool(r.get("success")) for r in recs),
+            "wrong": sum(r["status"] == "localized" and not r.get("success") for r in recs),
+            "s_per_item": float(np.mean([r["seconds"] for r in recs])),
+            "per_item": {r["query_id"]: (r["seconds"], r["aligner"], r["status"]) for r in recs}}
+
+
+def _uav(spec: str, photometric: str, frames: int) -> dict:
+    from geoloc.demo.uav import ensure_demo
+    from geoloc.uav.pipeline import RunSettings, run_uav
+
+    settings = RunSettings.from_protocol("uavloc-m3", aligner=spec, photometric=photometric)
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_uav(ensure_demo(), tmp, settings, device="cpu", limit=frames)
+        recs = res.records
+    valid = [r for r in recs if r.get("status") == "valid"]
+    return {"items": len(recs), "positives": len(recs), "success": sum((r.get("centre_error_m") or 1e9) <= 100
+                                                                        for r in valid),
+            "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),
+            "s_per_item": float(np.mean([r.get("seconds", 0.0) for r in recs])),
+            "per_item": {r["key"]: (r.get("seconds", 0.0), r.get("decided_by") or r.get("aligner"), r["status"])
+                         for r in recs}}
+
+
+def _pairs(spec: str, photometric: str, size: int) -> dict:
+    from geoloc.localization import MatchSettings, localize
+    from geoloc.localization.cascade import create_aligners
+    from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, make_pair
+
+    aligner = create_aligners(spec, None if "+" not in spec else {"cascade": "first", "aligners": {}}, "cpu")
+    settings = MatchSettings(rotation_search="auto", photometric=photometric)
+    cases = MODERATE_CASES + HARD_CASES
+    per, ok, wrong = {}, 0, 0
+    for case in cases:
+        pair = make_pair(case, size)
+        t0 = time.perf_counter()
+        loc = localize(aligner, pair.query, pair.reference, settings=settings, query_mask=pair.query_mask)
+        dt = time.perf_counter() - t0
+        err = corner_error(loc.H, pair.H, pair.query_size).max() if loc.accepted else np.inf
+        ok += int(err < 3.0)
+        wrong += int(loc.accepted and err > 10.0)
+        per[case.name] = (dt, loc.aligner, loc.status)
+        # The same query against another real window: nothing to find.
+        other = make_pair(case, size, rank=1)
+        t0 = time.perf_counter()
+        neg = localize(aligner, pair.query, other.reference, settings=settings, query_mask=pair.query_mask)
+        per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
+        wrong += int(neg.accepted)
+    return {"items": 2 * len(cases), "positives": len(cases), "success": ok, "wrong": wrong,
+            "s_per_item": float(np.mean([v[0] for v in per.values()])), "per_item": per}
+
+
+def _first_share_cost(row: dict, rows: list[dict]) -> float | None:
+    first = row["aligner"].split("+")[0]
+    base = next((r for r in rows if r["set"] == row["set"] and r["aligner"] == first
+                 and r["photometric"] == row["photometric"]), None)
+    if base is None:
+        return None
+    keys = [k for k, v in row["per_item"].items() if v[1] == first and k in base["per_item"]]
+    if not keys:
+        return None
+    return sum(row["per_item"][k][0] for k in keys) / max(1e-9, sum(base["per_item"][k][0] for k in keys))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sets", default=",".join(SETS))
+    ap.add_argument("--aligners", default="sift,sift-nn,orb,xfeat,aliked-lg,loretta,sift+xfeat,sift+loretta")
+    ap.add_argument("--photometric", default="none")
+    ap.add_argument("--aims", default=None, help="aims-real folder (default: the shared data's)")
+    ap.add_argument("--demo-queries", type=int, default=6)
+    ap.add_argument("--uav-frames", type=int, default=12)
+    ap.add_argument("--pair-size", type=int, default=384)
+    ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
+    args = ap.parse_args()
+
+    from geoloc.sampledata import shared_data_dir
+
+    rows: list[dict] = []
+    sets = args.sets.split(",")
+    demo_dir = None
+    if "astronaut-demo" in sets:
+        from geoloc.demo.astronaut import ensure_demo
+
+        demo_dir = ensure_demo(Path(tempfile.gettempdir()) / "geoloc-bench-astronaut-demo",
+                               n_queries=args.demo_queries, query_size=384, surround_size=576, n_candidates=3)
+    aims = Path(args.aims) if args.aims else (shared_data_dir() or Path("/nonexistent")) / "aims-real"
+    for s in sets:
+        for spec in args.aligners.split(","):
+            for photometric in args.photometric.split(","):
+                row = {"set": s, "aligner": spec, "photometric": photometric}
+                try:
+                    if s == "aims-real":
+                        row.update(_astronaut(aims, spec, photometric))
+                    elif s == "astronaut-demo":
+                        row.update(_astronaut(demo_dir, spec, photometric))
+                    elif s == "uav-demo":
+                        row.update(_uav(spec, photometric, args.uav_frames))
+                    elif s == "pairs":
+                        row.update(_pairs(spec, photometric, args.pair_size))
+                    else:
+                        raise SystemExit(f"unknown set {s!r}: choose from {', '.join(SETS)}")
+                except Exception as exc:  # an unavailable aligner is a row with its reason
+                    row["error"] = f"{type(exc).__name__}: {exc}"
+                if "+" in spec and "per_item" in row:
+                    row["decided_by"] = {}
+                    for v in row["per_item"].values():
+                        row["decided_by"][v[1] or "-"] = row["decided_by"].get(v[1] or "-", 0) + 1
+                    row["first_share_cost"] = _first_share_cost(row, rows)
+                rows.append(row)
+                if args.out:
+                    with open(args.out, "a", encoding="utf-8") as fh:
+                        fh.write(json.dumps(row) + "\n")
+    table = [{k: v for k, v in r.items() if k != "per_item"} for r in rows]
+    print(json.dumps({"rows": table}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
