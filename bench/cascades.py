@@ -6,8 +6,9 @@
 - ``pairs``: LEVIR-GM-style pairs of real Sentinel-2 crops with known warps (geoloc.synthetic cases, rotation
   search on), plus as many unrelated pairs (any acceptance there is wrong).
 
-Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (of
-``positives``), ``wrong`` acceptances, ``s_per_item``, and for cascades ``decided_by`` and
+Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (astronaut:
+EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
+corner error < 3 px), ``wrong`` acceptances, ``s_per_item``, and for cascades ``decided_by`` and
 ``first_share_cost``: the cascade's seconds on the items its first aligner decided over that aligner's own
 seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
 printed as one JSON document at the end.
@@ -30,17 +31,18 @@ import numpy as np
 SETS = ("aims-real", "astronaut-demo", "uav-demo", "pairs")
 
 
-def _astronaut(root: Path, spec: str, photometric: str) -> dict:
+def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | None) -> dict:
     from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import load_protocol
 
     p = load_protocol("earthmatch-aims")
-    p = dataclasses.replace(p, coregistration=p.coregistration.replace(photometric=photometric))
+    coreg = p.coregistration.replace(photometric=photometric)
+    p = dataclasses.replace(p, coregistration=coreg.replace(rotation_search=rotation_search) if rotation_search
+                            else coreg)
     with tempfile.TemporaryDirectory() as tmp:
         res = run_astronaut(root, out_dir=tmp, protocol=p, aligner_name=spec, device="cpu")
         recs = res.records
-    positives = [r for r in recs if r.get("localizable") or r.get("success")]
-    return {"items": len(recs), "positives": len(positives),
+    return {"items": len(recs), "localizable": sum(bool(r.get("localizable")) for r in recs),
             "success": sum(bool(r.get("success")) for r in recs),
             "wrong": sum(r["status"] == "localized" and not r.get("success") for r in recs),
             "s_per_item": float(np.mean([r["seconds"] for r in recs])),
@@ -56,7 +58,7 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
         res = run_uav(ensure_demo(), tmp, settings, device="cpu", limit=frames)
         recs = res.records
     valid = [r for r in recs if r.get("status") == "valid"]
-    return {"items": len(recs), "positives": len(recs), "success": sum((r.get("centre_error_m") or 1e9) <= 100
+    return {"items": len(recs), "frames": len(recs), "success": sum((r.get("centre_error_m") or 1e9) <= 100
                                                                         for r in valid),
             "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),
             "s_per_item": float(np.mean([r.get("seconds", 0.0) for r in recs])),
@@ -88,7 +90,7 @@ def _pairs(spec: str, photometric: str, size: int) -> dict:
         neg = localize(aligner, pair.query, other.reference, settings=settings, query_mask=pair.query_mask)
         per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
         wrong += int(neg.accepted)
-    return {"items": 2 * len(cases), "positives": len(cases), "success": ok, "wrong": wrong,
+    return {"items": 2 * len(cases), "matching_pairs": len(cases), "success": ok, "wrong": wrong,
             "s_per_item": float(np.mean([v[0] for v in per.values()])), "per_item": per}
 
 
@@ -109,6 +111,7 @@ def main() -> None:
     ap.add_argument("--sets", default=",".join(SETS))
     ap.add_argument("--aligners", default="sift,sift-nn,orb,xfeat,aliked-lg,loretta,sift+xfeat,sift+loretta")
     ap.add_argument("--photometric", default="none")
+    ap.add_argument("--rotation-search", default=None, help="astronaut sets: override the preset's rotation_search")
     ap.add_argument("--aims", default=None, help="aims-real folder (default: the shared data's)")
     ap.add_argument("--demo-queries", type=int, default=6)
     ap.add_argument("--uav-frames", type=int, default=12)
@@ -133,9 +136,9 @@ def main() -> None:
                 row = {"set": s, "aligner": spec, "photometric": photometric}
                 try:
                     if s == "aims-real":
-                        row.update(_astronaut(aims, spec, photometric))
+                        row.update(_astronaut(aims, spec, photometric, args.rotation_search))
                     elif s == "astronaut-demo":
-                        row.update(_astronaut(demo_dir, spec, photometric))
+                        row.update(_astronaut(demo_dir, spec, photometric, args.rotation_search))
                     elif s == "uav-demo":
                         row.update(_uav(spec, photometric, args.uav_frames))
                     elif s == "pairs":

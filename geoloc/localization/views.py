@@ -16,12 +16,44 @@ import time
 import numpy as np
 
 from geoloc.aligners.base import Aligner, DetectorAligner
+from geoloc.errors import InputError
 from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
 from geoloc.imaging.photometric import normalize
 from geoloc.imaging.warp import resize_image, rotate_image
 
 #: Scale factors outside this range are clamped: below, too few pixels are left; above, upsampling adds nothing.
 SCALE_RANGE = (1 / 16, 2.0)
+
+
+def parse_rotations(spec) -> tuple[int, ...]:
+    """Rotation option → quarter-turn counts.
+
+    Accepts ``None``/``"none"``/``"0"`` (no search), ``"all"`` (0, 90, 180, 270), a comma-separated
+    string of degrees (``"0,180"``) or an iterable of degrees; degrees must be multiples of 90.
+    """
+    if spec is None:
+        return (0,)
+    if isinstance(spec, str):
+        s = spec.strip().lower()
+        if s in ("", "none"):
+            return (0,)
+        if s == "all":
+            return (0, 1, 2, 3)
+        parts = [p for p in s.replace(" ", "").split(",") if p]
+    else:
+        parts = list(spec)
+    ks = []
+    for p in parts:
+        try:
+            deg = float(p)
+        except (TypeError, ValueError):
+            raise InputError(f"bad rotation {p!r}", hint="use degrees in multiples of 90, 'all' or 'none'") from None
+        if deg % 90:
+            raise InputError(f"rotation {p!r} is not a multiple of 90°", hint="use 0, 90, 180, 270, 'all' or 'none'")
+        k = int(deg // 90) % 4
+        if k not in ks:
+            ks.append(k)
+    return tuple(ks) or (0,)
 
 
 def search_angles(aligner: Aligner, hint_deg: float = 0.0, step_deg: float = 0.0, search: str = "auto"

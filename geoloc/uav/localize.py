@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.aligners.rotation import parse_rotations
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.imaging.warp import rotate_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
+from geoloc.localization.views import parse_rotations
 from geoloc.uav.tiles import Tile
 
 

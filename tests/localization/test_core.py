@@ -13,7 +13,7 @@ from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
 from geoloc.localization import AlignerChain, MatchSettings, build_chain, localize
 from geoloc.localization.cascade import ChainEntry
-from geoloc.localization.views import search_angles
+from geoloc.localization.views import parse_rotations, search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
 AUTO = MatchSettings(rotation_search="auto", coarse_size=192)
@@ -122,3 +122,14 @@ def test_the_homography_after_normalization_maps_the_original_query_pixels():
     assert err.max() < 2.0
     # The inliers are original-query / reference pairs of that homography.
     np.testing.assert_allclose(project_points(loc.H, loc.inliers_query), loc.inliers_ref, atol=3.5)
+
+
+def test_parse_rotations():
+    assert parse_rotations(None) == (0,)
+    assert parse_rotations("none") == (0,)
+    assert parse_rotations("all") == (0, 1, 2, 3)
+    assert parse_rotations("0, 180") == (0, 2)
+    assert parse_rotations([270, -90, 90]) == (3, 1)
+    for bad in ("45", "north", [30]):
+        with pytest.raises(InputError):
+            parse_rotations(bad)
