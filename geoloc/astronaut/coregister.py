@@ -42,7 +42,7 @@ class CoregConfig(FrozenConfig):
     iterations: int = 4              # EarthMatch: 4
     early_stop: bool = True          # stop when the footprint no longer moves
     converge_frac: float = 0.004     # … by less than this fraction of its width
-    rotation_search: str = "hint"    # "none" | "hint" | "all" (the four 90° turns) | "auto" (the angles the aligner needs)
+    rotation_search: str = "hint"    # none | hint | all (the four 90° turns) | auto (the angles the aligner needs)
     rotation_hint_sign: int = 1      # +1: turn the query counter-clockwise by the hint; -1: clockwise
     rotation_step_deg: float = 0.0   # "auto": search step (0: the aligner's declared step)
     reuse_query_features: bool = True

@@ -69,8 +69,8 @@ def rotation_homography(size, angle_deg: float) -> tuple[np.ndarray, tuple[int, 
 def scale_homography(sx: float, sy: float | None = None) -> np.ndarray:
     """3×3 map from pixel centres of an image to those of the image resampled by ``sx`` × ``sy`` (default sx).
 
-    Outer corners stay corners: (−0.5, −0.5) ↦ (−0.5, −0.5), so x ↦ sx·(x + 0.5) − 0.5 (``cv2.resize``'s map
-    with sx = new width / old width).
+    Outer corners stay corners: (−0.5, −0.5) ↦ (−0.5, −0.5), so x ↦ sx·(x + 0.5) − 0.5 (``cv2.resize``'s
+    map with sx = new width / old width).
     """
     sx = float(sx)
     sy = sx if sy is None else float(sy)

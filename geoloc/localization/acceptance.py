@@ -40,7 +40,8 @@ class FixedRule(FrozenConfig):
     def judge(self, ev: dict) -> tuple[bool, str, float]:
         conf = ev.get("pair_confidence")
         if ev["matches"] < self.min_matches:
-            return False, f"{ev['matches']:.0f} correspondences < {self.min_matches:g}", ev["matches"] / self.min_matches
+            score = ev["matches"] / self.min_matches
+            return False, f"{ev['matches']:.0f} correspondences < {self.min_matches:g}", score
         if ev["inlier_ratio"] < self.min_inlier_ratio:
             return False, f"inlier ratio {ev['inlier_ratio']:.3f} < {self.min_inlier_ratio:g}", \
                 ev["inlier_ratio"] / self.min_inlier_ratio

@@ -14,9 +14,9 @@ import shapely
 from geoloc.georef.geojson import feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
 
-FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "status", "reason", "correspondences",
-                    "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m", "uncertainty_m",
-                    "uncertainty_corners_m")
+FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "decided_by", "status", "reason",
+                    "correspondences", "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m",
+                    "uncertainty_m", "uncertainty_corners_m")
 
 
 def frame_properties(r: dict) -> dict:

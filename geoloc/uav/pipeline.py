@@ -42,8 +42,8 @@ GPKG_NAME = "uav.gpkg"
 SUMMARY_NAME = "summary.json"
 #: run.json keys that must match for ``--resume``.
 RESUME_KEYS = ("aligner", "aligner_config", "localize", "data", "tile_table")
-#: The quarter-turn search a frame without yaw gets when the yaw prior is on.
-NO_YAW_ROTATIONS = "all"
+#: The rotation search a frame without yaw gets when the yaw prior is on: the angles the aligner needs.
+NO_YAW_ROTATIONS = "auto"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,14 +131,17 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         cfg = cfg.replace(yaw_prior=False, rotations=NO_YAW_ROTATIONS)
         rec["rotation_search"] = NO_YAW_ROTATIONS
     try:
-        loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, yaw=frame.yaw)
+        loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, yaw=frame.yaw, alt=frame.alt)
     except GeolocError as exc:
         return done("error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
         return done("error", f"{type(exc).__name__}: {exc}")
     rec.update(gps_px=list(loc.gps_px), crop=list(loc.crop), correspondences=loc.correspondences,
                inliers=loc.inliers, inlier_ratio=loc.inlier_ratio, pair_confidence=loc.pair_confidence,
-               valid=loc.valid, timing=loc.timing)
+               valid=loc.valid, timing=loc.timing, decided_by=loc.aligner, rotation_deg=loc.rotation_deg,
+               scale=loc.scale)
+    if loc.attempts:
+        rec["attempts"] = loc.attempts
     if loc.H_crop is not None:
         rec["H_crop"] = [float(x) for x in loc.H_crop.ravel()]
     if loc.localized:
