@@ -141,6 +141,10 @@ class LorettaAligner(Aligner):
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
 
+    @property
+    def rotation_period_deg(self) -> float:
+        return 90.0 if self.model.config.quarter_turns else 360.0  # it searches quarter turns itself
+
     def _align(self, query, reference, query_mask, reference_mask) -> Correspondences:
         import torch
 
