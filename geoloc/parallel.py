@@ -8,10 +8,13 @@
 
 A task is ``fn(aligner, item, *shared)``. Each worker process builds the aligner once, from an
 :class:`AlignerSpec` (name, config, device), and runs with one torch / OpenCV thread. Results are
-yielded as they finish (``as_completed``) with at most ``window`` items in flight, so the caller can
-log each one as it arrives and a million-item run never sits in the scheduler at once. Completion
-order is not item order: callers that need outputs identical to a serial run sort by item index.
-A task that raises (or whose worker dies) yields its one-line error instead of a value.
+yielded as they finish (``as_completed``) with at most ``window`` Dask tasks in flight, so the caller can
+log each one as it arrives and a million-item run never sits in the scheduler at once. Items that take
+less than ``BATCH_SECONDS`` travel in batches (one Dask task runs several), sized from the measured time
+per item, so the scheduler's few milliseconds per task do not dominate cheap items; items of a second
+or more travel one by one. Completion order is not item order: callers that need outputs identical to a
+serial run sort by item index. A task that raises (or whose worker dies) yields its one-line error instead
+of a value.
 """
 
 from __future__ import annotations
@@ -22,14 +25,18 @@ import json
 import logging
 import sys
 import threading
+import time
 from typing import Any, Callable, Iterable, Iterator
 
 from geoloc.aligners.registry import get_aligner_class, resolve_device
 from geoloc.localization.cascade import create_aligners, parse_aligner_spec
 from geoloc.errors import ConfigError
 
-#: Items in flight per worker thread: enough to keep workers busy while results travel back.
+#: Dask tasks in flight per worker thread: enough to keep workers busy while results travel back.
 IN_FLIGHT_PER_THREAD = 2
+#: Target duration of one Dask task: cheaper items are batched up to this (and at most ``MAX_BATCH`` items).
+BATCH_SECONDS = 0.25
+MAX_BATCH = 1000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,9 +103,18 @@ def _warm(spec: AlignerSpec) -> str:
         return worker_aligner(spec).name
 
 
-def _task(fn: Callable, spec: AlignerSpec, item, shared: tuple):
+def _batch(fn: Callable, spec: AlignerSpec, items: list, shared: tuple) -> tuple[list[tuple[bool, Any]], float]:
+    """``fn`` over a batch of items on a worker: ([(ok, value or one-line error)], seconds)."""
     with _CACHE_LOCK:
-        return fn(worker_aligner(spec), item, *shared)
+        aligner = worker_aligner(spec)
+        t0 = time.perf_counter()
+        out = []
+        for item in items:
+            try:
+                out.append((True, fn(aligner, item, *shared)))
+            except Exception as exc:  # one item's crash must not take its batch with it
+                out.append((False, _one_line(exc)))
+        return out, time.perf_counter() - t0
 
 
 # ------------------------------------------------------------------------------------------- executors
@@ -198,28 +214,31 @@ class DaskExecutor:
         self.warm(spec)
         (shared_f,) = self.client.scatter([tuple(shared)], broadcast=True, hash=False)
         window = self._window or IN_FLIGHT_PER_THREAD * self._threads()
-        index: dict[str, int] = {}
+        index: dict[str, list[int]] = {}
         pending = as_completed()
+        size = 1  # items per Dask task, from the time per item measured so far
 
         def submit_next() -> None:
-            nxt = next(todo, None)
-            if nxt is not None:
-                f = self.client.submit(_task, fn, spec, nxt[1], shared_f, pure=False)
-                index[f.key] = nxt[0]
+            batch = list(itertools.islice(todo, size))
+            if batch:
+                f = self.client.submit(_batch, fn, spec, [item for _, item in batch], shared_f, pure=False)
+                index[f.key] = [i for i, _ in batch]
                 pending.add(f)
 
         try:
             for _ in range(window):
                 submit_next()
             for fut in pending:
-                i = index.pop(fut.key)
+                positions = index.pop(fut.key)
                 try:
-                    done = Done(i, fut.result())
-                except Exception as exc:  # the task raised, or its worker died (KilledWorker)
-                    done = Done(i, error=_one_line(exc))
+                    results, seconds = fut.result()
+                    size = max(1, min(MAX_BATCH, int(BATCH_SECONDS * len(positions) / max(seconds, 1e-6))))
+                except Exception as exc:  # the worker died (KilledWorker) or the batch could not run
+                    results = [(False, _one_line(exc))] * len(positions)
                 fut.release()
                 submit_next()
-                yield done
+                for i, (ok, value) in zip(positions, results):
+                    yield Done(i, value) if ok else Done(i, error=value)
         finally:
             left = list(pending.futures)
             if left:

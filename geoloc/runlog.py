@@ -1,7 +1,9 @@
 """Crash-safe per-item result logs (JSON Lines) shared by the pipelines.
 
-Every record is one line, appended, flushed and fsynced as soon as its item finishes, so a killed
-run loses at most the item in flight. On reopen a torn last line (a crash mid-write) is cut off.
+Every record is one line, appended and flushed as soon as its item finishes, so a killed process loses
+at most the item in flight; it is fsynced too, at most every ``FSYNC_INTERVAL_S`` (and on close), so a
+power cut loses at most that much more while thousands of tiny items a second do not each wait for the
+disk. On reopen a torn last line (a crash mid-write) is cut off.
 Records are addressed by the byte offset of their line, so a run can read them back in any order
 without holding them.
 """
@@ -10,10 +12,13 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
 from geoloc.atomicio import TMP_SUFFIX, jsonable
+
+FSYNC_INTERVAL_S = 0.1
 
 
 class RunLog:
@@ -28,6 +33,7 @@ class RunLog:
         else:
             self.path.write_bytes(b"")
         self._fh = open(self.path, "ab")
+        self._synced = time.monotonic()
 
     def _drop_torn_tail(self) -> None:
         size = self.path.stat().st_size
@@ -60,8 +66,13 @@ class RunLog:
         offset = self._fh.tell()
         self._fh.write((json.dumps(jsonable(record), ensure_ascii=False) + "\n").encode("utf-8"))
         self._fh.flush()
-        os.fsync(self._fh.fileno())
+        if time.monotonic() - self._synced >= FSYNC_INTERVAL_S:
+            self.sync()
         return offset
+
+    def sync(self) -> None:
+        os.fsync(self._fh.fileno())
+        self._synced = time.monotonic()
 
     def append_many(self, records) -> tuple[int, int]:
         """Write records durably, one after the other; returns their byte range [start, end)."""
@@ -94,6 +105,7 @@ class RunLog:
 
     def close(self) -> None:
         if not self._fh.closed:
+            self.sync()
             self._fh.close()
 
     def __enter__(self) -> "RunLog":

@@ -103,6 +103,14 @@ def test_a_failing_item_yields_its_error_and_the_others_go_on(cluster):
         assert [d.error for d in done][1] == "InputError: item 1 is odd"
 
 
+def test_cheap_items_travel_in_batches_each_with_its_own_result(cluster):
+    """2,000 items of microseconds: batched into few Dask tasks, every item yields once, errors stay per item."""
+    done = sorted(cluster.map(_fails_on_odd, range(2000), AlignerSpec.of("orb", {}, "cpu")), key=lambda d: d.index)
+    assert [d.index for d in done] == list(range(2000))
+    assert all(d.value == 10 * d.index and d.error is None for d in done[::2])
+    assert all(d.value is None and d.error == f"InputError: item {d.index} is odd" for d in done[1::2])
+
+
 def test_joining_an_existing_cluster_by_address(cluster):
     address = cluster.cluster.scheduler_address
     with open_executor(scheduler=address) as ex:
