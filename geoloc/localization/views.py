@@ -207,15 +207,19 @@ def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles,
     """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
     and the inliers of every angle tried.
 
-    With ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled so that
-    the reference's longest side is ``coarse_size`` (the threshold scaled alike), and only the best angle is
-    matched at full resolution. Best: highest pair confidence (dense aligners), then most inliers.
+    With ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled alike, so
+    that the smaller of the two (the query as resampled by ``scale``, the reference) has ``coarse_size`` as its
+    longest side (the threshold scaled alike), and only the best angle is matched at full resolution. Best:
+    highest pair confidence (dense aligners), then most inliers.
     """
     angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
     if len(angles) == 1:
         m = match_view(aligner, query, reference, angles[0], scale, method=method, threshold=threshold, reuse=reuse)
         return m, {angles[0]: m.model.n_inliers}
-    coarse, S = reference.downsampled(coarse_size) if coarse_size > 0 else (reference, np.eye(3))
+    smaller = min(max(query.size) * scale, max(reference.size))
+    f_wanted = min(1.0, coarse_size / smaller) if coarse_size > 0 else 1.0
+    coarse, S = reference.downsampled(round(max(reference.size) * f_wanted)) if f_wanted < 1.0 \
+        else (reference, np.eye(3))
     f = float(S[0, 0])
     tried: dict[float, int] = {}
     best, seconds = None, 0.0
