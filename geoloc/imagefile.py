@@ -36,3 +36,9 @@ def truncation(path: str | os.PathLike) -> str | None:
         if PNG_END not in tail[-64:]:
             return f"truncated PNG file (no IEND chunk; {size} bytes)"
     return None
+
+
+def truncated(path: str | os.PathLike, what: str) -> str | None:
+    """``"<what>: <path>: truncated … file (…)"`` when :func:`truncation` finds the end missing, else None."""
+    why = truncation(path)
+    return f"{what}: {path}: {why}" if why else None

@@ -17,11 +17,12 @@ from shapely.geometry import Polygon, shape
 from geoloc.astronaut import layout
 from geoloc.astronaut.manifest import read_manifest
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
-from geoloc.errors import GeolocError, GeoreferenceError, InputError
+from geoloc.errors import GeolocError, GeoreferenceError, InputError, RasterReadError
 from geoloc.georef.crs import from_wgs84
 from geoloc.georef.footprint import Footprint, footprint_from_bounds
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import affine_from_bounds
+from geoloc.imagefile import truncated, truncation
 
 TRUTH_FILE = "footprint.geojson"  # optional ground-truth footprint in a query folder (our extension)
 
@@ -68,7 +69,7 @@ def read_query_folder(folder: Path) -> QuerySpec:
         meta = layout.parse_query_name(photos[0].name)
     except InputError as exc:
         return QuerySpec(qid, photos[0], candidates, error=exc.message)
-    error = None if candidates else "no candidates (pred_*.jpg) in the folder"
+    error = truncated(photos[0], "query photo") or (None if candidates else "no candidates (pred_*.jpg) in the folder")
     try:
         truth = _truth_footprint(folder / TRUTH_FILE)
     except InputError as exc:
@@ -129,6 +130,8 @@ def open_candidate(spec: CandidateSpec) -> OpenedCandidate:
     """Georeference a candidate. Raises GeolocError subclasses (unreadable, not georeferenced)."""
     if spec.error:
         raise InputError(spec.error, path=spec.path)
+    if why := truncation(spec.path):
+        raise RasterReadError(why, path=spec.path)
     if spec.name is not None:  # EarthMatch surround: exact EPSG:3857 from the tile id
         z, row, col = spec.name.surround_tile
         raster = GeoRaster.from_xyz_tiles(spec.path, z, row, col, layout.SURROUND_TILES, layout.SURROUND_TILES)

@@ -17,6 +17,7 @@ from shapely.geometry import Polygon
 
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
 from geoloc.errors import InputError, PathEscapeError
+from geoloc.imagefile import truncated
 from geoloc.safepath import resolve_inside
 from geoloc.tables import read_csv
 
@@ -92,7 +93,7 @@ def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...]) -> QuerySpec
             raise InputError(f"centre out of range: lat={lat}, lon={lon}")
         fp = _polygon(row.get("footprint", ""), "footprint")
         center = (lon, lat) if lat is not None else ((fp.centroid.x, fp.centroid.y) if fp is not None else None)
-        error = None if cands else "no candidates in candidates.csv"
+        error = truncated(image, "query photo") or (None if cands else "no candidates in candidates.csv")
         return QuerySpec(qid, image, cands, center, fp, _float(row.get("focal_mm", ""), "focal_mm"),
                          _float(row.get("tilt_deg", ""), "tilt_deg"), _float(row.get("cloud_pct", ""), "cloud_pct"),
                          mrf=qid, error=error)

@@ -96,6 +96,7 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     shutil.copy(c0, good / c0.name.replace("pred_0_", "pred_7_").replace(f"{n.z}_{n.row:04d}_", f"{n.z}_{n.row + 9:04d}_"))
     # … an unreadable one, a featureless one and a malformed name
     (good / c0.name.replace("pred_0_", "pred_8_")).write_bytes(b"not a jpeg")
+    (good / c0.name.replace("pred_0_", "pred_6_")).write_bytes(c0.read_bytes()[: c0.stat().st_size // 2])
     import cv2
 
     cv2.imwrite(str(good / c0.name.replace("pred_0_", "pred_9_")), np.full((384, 384, 3), 90, np.uint8))
@@ -115,9 +116,11 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     assert "no candidates" in by_id["no-candidates"]["reason"]
     assert by_id["bad-name"]["status"] == "error" and "malformed query file name" in by_id["bad-name"]["reason"]
     assert by_id["unreadable"]["status"] == "error" and by_id["unreadable"]["reason"].startswith("query photo")
+    assert "truncated JPEG file" in by_id["unreadable"]["reason"]
     cands = {(c["query_id"], c["rank"]): c for c in _lines(tmp_path / "out" / "candidates.jsonl")}
     assert cands[("good", 7)]["status"] == "error" and "disagree with tile" in cands[("good", 7)]["reason"]
     assert cands[("good", 8)]["status"] == "error" and "not a readable raster" in cands[("good", 8)]["reason"]
+    assert cands[("good", 6)]["status"] == "error" and "truncated JPEG file" in cands[("good", 6)]["reason"]
     assert cands[("good", 9)]["status"] == "rejected" and cands[("good", 9)]["reason"].startswith("iteration 0")
     assert cands[("good", 5)]["status"] == "error" and "malformed candidate" in cands[("good", 5)]["reason"]
     assert cands[("unreadable", 0)]["status"] == "error"
