@@ -22,6 +22,7 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 # the shipped loretta-s runs on XFeat features; a loretta-l checkpoint (DINOv3) is looked for beside it
 DEFAULT_WEIGHTS = {"xfeat": DATA_DIR / "loretta-s.pt", "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
 SAMPLINGS = ("matchability", "uniform")
+REGISTRATIONS = ("fine", "learned", "learned+fine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +34,11 @@ class LorettaAlignerConfig(FrozenConfig):
     ``num_samples``: correspondences drawn; ``sampling``: ``matchability`` (probability ∝ matchability above
     ``min_matchability``) or ``uniform`` (ablation: uniform over valid pixels); ``seed``: sampling seed;
     ``threads``: torch CPU threads during a call (restored after; None leaves torch's setting — on a busy machine
-    1 is much faster than fighting other processes)."""
+    1 is much faster than fighting other processes); ``registration``: what turns the localization affine into
+    the dense warp: ``fine`` (the correlation fine stage, geoloc.models.loretta.fine; the model's refiners do not
+    run), ``learned`` (the model's refiners) or ``learned+fine``; where the fine stage finds too few consistent
+    patches the unrefined warp and the model's matchability are kept; ``search_factor``: resolution factor of the
+    quarter-turn and scale search (only the winner runs at ``input_size``; 1 searches at full resolution)."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -44,6 +49,8 @@ class LorettaAlignerConfig(FrozenConfig):
     min_matchability: float = 0.1
     seed: int = 0
     threads: int | None = None
+    registration: str = "fine"
+    search_factor: float = 0.5
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -52,6 +59,10 @@ class LorettaAlignerConfig(FrozenConfig):
         object.__setattr__(self, "input_size", (int(size[0]), int(size[1])))
         if self.sampling not in SAMPLINGS:
             raise ConfigError(f"unknown sampling {self.sampling!r}", hint=f"one of: {', '.join(SAMPLINGS)}")
+        if self.registration not in REGISTRATIONS:
+            raise ConfigError(f"unknown registration {self.registration!r}", hint=f"one of: {', '.join(REGISTRATIONS)}")
+        if not 0 < self.search_factor <= 1:
+            raise ConfigError(f"search_factor must be in (0, 1], got {self.search_factor}")
         if self.threads is not None and self.threads < 1:
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
@@ -92,6 +103,46 @@ def affine_to_pixels(A: np.ndarray, query_size: tuple[int, int], ref_size: tuple
     to_norm = np.array([[2 / wq, 0, 1 / wq - 1], [0, 2 / hq, 1 / hq - 1], [0, 0, 1]])
     to_px = np.array([[wr / 2, 0, wr / 2 - 0.5], [0, hr / 2, hr / 2 - 0.5], [0, 0, 1]])
     return (to_px @ np.vstack([A, [0, 0, 1]]) @ to_norm)[:2]
+
+
+def _affine_warp(A: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(h, w, 2) normalized reference coordinates of the model-grid pixel centres under the normalized affine A."""
+    w, h = size
+    xs = (2 * np.arange(w) + 1) / w - 1
+    ys = (2 * np.arange(h) + 1) / h - 1
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([A[i, 0] * gx + A[i, 1] * gy + A[i, 2] for i in range(2)], axis=-1).astype(np.float32)
+
+
+def _coarse_matchability(out: dict, A: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The localization branch's matchability (1/16 grid) on the model grid, 0 where A leaves the reference."""
+    import cv2
+
+    mc = out["match_coarse"][0].sigmoid().float().cpu().numpy()
+    match = cv2.resize(mc, size, interpolation=cv2.INTER_LINEAR)
+    inside = (np.abs(_affine_warp(A, size)) <= 1).all(axis=-1)
+    return np.where(inside, match, 0).astype(np.float32)
+
+
+def _refine(q, r, warp_n, match, qmask, rmask):
+    """The fine stage on the model-grid images (tensors (1, 3, h, w) in [0, 1]) from the normalized warp →
+    (warp_n, matchability, ok); where it fails the inputs come back unchanged."""
+    import cv2
+
+    from geoloc.models.loretta.fine import refine_warp
+    from geoloc.models.loretta.warp import normalized_to_pixels, pixels_to_normalized
+
+    (h, w), (hs, ws) = q.shape[-2:], r.shape[-2:]
+
+    def grid(mask, w_, h_):
+        m = mask.astype(np.float32)
+        return m.astype(bool) if m.shape == (h_, w_) else cv2.resize(m, (w_, h_), interpolation=cv2.INTER_AREA) > 0.999
+
+    gray = [(t[0].float().mean(0) * 255).cpu().numpy() for t in (q, r)]
+    res = refine_warp(gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs))
+    if not res.ok:
+        return warp_n, match, False
+    return pixels_to_normalized(res.warp, ws, hs).astype(np.float32), res.matchability, True
 
 
 def _lookup(mask: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -157,20 +208,31 @@ class LorettaAligner(Aligner):
         previous = torch.get_num_threads()
         if self.config.threads:
             torch.set_num_threads(self.config.threads)
+        registration = self.config.registration
         try:
             with torch.inference_mode():
-                out = self.model.predict(q, r)
+                out = self.model.predict(q, r, localization_only=registration == "fine",
+                                         search_factor=self.config.search_factor)
+            A = out["affine"][0].double().cpu().numpy()
+            if registration == "fine":
+                warp_n, match = _affine_warp(A, size), _coarse_matchability(out, A, size)
+            else:
+                warp_n = out["warp"][0].float().cpu().numpy()            # (h, w, 2) normalized reference coords
+                match = out["matchability"][0].float().cpu().numpy()     # (h, w)
+            t2 = time.perf_counter()
+            fine_ok = None
+            if registration != "learned":
+                warp_n, match, fine_ok = _refine(q, r, warp_n, match, query_mask, reference_mask)
         finally:
             torch.set_num_threads(previous)
-        warp_n = out["warp"][0].float().cpu().numpy()            # (h, w, 2) normalized reference coords
-        match = out["matchability"][0].float().cpu().numpy()     # (h, w)
-        A = out["affine"][0].double().cpu().numpy()
-        t2 = time.perf_counter()
+        t3 = time.perf_counter()
         kq, kr, conf = self._sample(warp_n, match, (wq, hq), (wr, hr), query_mask, reference_mask)
         dense_warp, dense_match = self._dense(warp_n, match, (wq, hq), (wr, hr), query_mask)
-        t3 = time.perf_counter()
-        timing = {"prepare": t1 - t0, "model": t2 - t1, "sample": t3 - t2,
+        t4 = time.perf_counter()
+        timing = {"prepare": t1 - t0, "model": t2 - t1, "fine": t3 - t2, "sample": t4 - t3,
                   "affine_status": int(out["affine_status"][0])}
+        if fine_ok is not None:
+            timing["fine_ok"] = fine_ok
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
         from geoloc.models.loretta.quarter_turns import confidence

@@ -37,13 +37,16 @@ def test_unavailable_without_weights(tmp_path):
     with pytest.raises(AlignerUnavailableError):
         create_aligner("loretta", {"weights": str(tmp_path / "none.pt")})
     for bad in ({"input_size": 500}, {"threads": 0}, {"sampling": "kde"}, {"num_samples": 0},
-                {"backbone": "compact"}, {"backbone": "resnet"}):    # compact: no shipped checkpoint
+                {"backbone": "compact"}, {"backbone": "resnet"},    # compact: no shipped checkpoint
+                {"registration": "tps"}, {"search_factor": 0}, {"search_factor": 1.5}):
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
 
 
 def test_align_contract_and_frames(weights):
-    al = create_aligner("loretta", {"weights": weights, "input_size": 64, "num_samples": 300}, device="cpu")
+    # the model's own dense warp (its refiners, full-resolution search): the fine stage is tested below
+    al = create_aligner("loretta", {"weights": weights, "input_size": 64, "num_samples": 300,
+                                    "registration": "learned", "search_factor": 1.0}, device="cpu")
     assert al.kind == "dense" and available("loretta", {"weights": weights})
     q, r = _images()
     res = al.align(q, r)
@@ -132,9 +135,10 @@ def test_availability_needs_the_xfeat_weights_for_an_xfeat_checkpoint(weights, m
 
 def test_shipped_checkpoint_recovers_a_real_pair(s2_pair, s2_path):
     """The shipped loretta-s (trained by `geoloc train`) on a real Sentinel-2 pair it never saw: the query is the
-    700² reference crop turned 10° and scaled 0.8. The dense correspondences give the homography to a few
-    reference pixels (the model runs at 512², and its registration branch is untrained, so the warp is its affine
-    prior: 4.1 px measured at the worst corner), and an unrelated reference gets a much lower pair confidence."""
+    700² reference crop turned 10° and scaled 0.8. The fine stage refines the localization affine (4.1 px off
+    at the worst corner without it) and the 5,000 dense correspondences, spread over the whole query, give the
+    homography within a pixel (0.12 px measured); an unrelated reference gets a much lower pair confidence, and
+    the fine stage finds nothing consistent there."""
     import cv2
 
     from geoloc.aligners.loretta import DEFAULT_WEIGHTS
@@ -150,10 +154,36 @@ def test_shipped_checkpoint_recovers_a_real_pair(s2_pair, s2_path):
     query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
     ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
     res = al.align(query, ref)
+    assert res.timing["fine_ok"] and len(res) == 5000
+    quadrants = np.bincount(2 * (res.kpts_query[:, 1] > 200) + (res.kpts_query[:, 0] > 200), minlength=4)
+    assert quadrants.min() > 500                                                # spread over the query
     model = estimate_homography(res.kpts_query, res.kpts_ref, threshold=3.0)
     assert model.ok
     corners = image_corners(400, 400)
     err = np.linalg.norm(project_points(model.matrix, corners) - project_points(s2_pair["H"], corners), axis=1)
-    assert err.max() < 6.0
+    assert err.max() < 1.0
     elsewhere = prepare_image(GeoRaster.open(s2_path).crop(1200, 1200, 700, 700)).image
-    assert al.align(query, elsewhere).pair_confidence < 0.5 * res.pair_confidence
+    wrong = al.align(query, elsewhere)
+    assert wrong.pair_confidence < 0.5 * res.pair_confidence and not wrong.timing["fine_ok"]
+
+
+@pytest.mark.parametrize("rotation, turn", [(100, 1), (-170, 2)])
+def test_low_resolution_search_keeps_the_full_resolution_outputs(rotation, turn):
+    """The aligner's search at half resolution picks the hypothesis the full search picks on a real S2 pair; the
+    kept hypothesis' outputs (affine, pair confidence) are then exactly the full-resolution ones, so the
+    pipelines' pair-confidence gate keeps its calibration."""
+    from geoloc.aligners.loretta import _to_tensor
+    from geoloc.models.loretta.quarter_turns import confidence
+    from geoloc.synthetic import PairCase, make_pair
+
+    al = create_aligner("loretta")
+    pair = make_pair(PairCase("turned", rotation_deg=rotation, scale=0.8))
+    q, r = _to_tensor(pair.query, (512, 512)), _to_tensor(pair.reference, (512, 512))
+    with torch.inference_mode():
+        full = al.model.predict(q, r, localization_only=True)
+        fast = al.model.predict(q, r, localization_only=True, search_factor=0.5)
+    assert int(fast["quarter_turns"][0]) == int(full["quarter_turns"][0]) == turn
+    assert float(fast["search_scale"][0]) == float(full["search_scale"][0])
+    assert torch.equal(fast["affine"], full["affine"])
+    assert float(confidence(fast)[0]) == float(full["turn_confidence"][0].max())
+    assert fast["turn_confidence"].shape == full["turn_confidence"].shape == (1, 8)

@@ -21,12 +21,13 @@ import numpy as np
 
 from geoloc.geometry import estimate_homography, project_points
 
-# (resolution factor, search radius in level pixels): ±16 px first, then twice at full resolution
-LEVELS = ((0.5, 8), (1.0, 4), (1.0, 2))
+# (resolution factor, search radius in level pixels): ±16 px at half resolution, then ±3 px at full resolution
+LEVELS = ((0.5, 8), (1.0, 3))
 PATCH, STRIDE = 32, 16        # level pixels
 MIN_PATCHES = 12              # consistent patches a level needs to move the warp
 MIN_PEAK = 0.3                # lowest normalized correlation a patch match counts with
-HOMOGRAPHY_PX = 3.0           # inlier threshold of the global homography through the patch shifts, level pixels
+MIN_AGREEMENT = 0.25          # share of the matched patches that must agree with the correction
+HOMOGRAPHY_PX = 3.0           # inlier threshold of the global homography (at most radius/2), level pixels
 FIELD_SIGMA = 1.5             # residual-field smoothing, in grid cells
 CAUCHY_PX = (1.0, 0.5)        # scales of the residual field's robust reweighting rounds, level pixels
 SHRINK = 0.05                 # prior weight of a zero residual in the field (where patches are sparse)
@@ -35,9 +36,10 @@ SHRINK = 0.05                 # prior weight of a zero residual in the field (wh
 @dataclasses.dataclass(frozen=True)
 class FineResult:
     """``warp`` (h, w, 2) float32 sensed pixel coordinates; ``matchability`` (h, w) float32 in [0, 1]; ``ok``:
-    every level found ``MIN_PATCHES`` consistent patches (otherwise the levels that did not left the warp as it
-    was); ``patches``: consistent patches at the last level; ``residual_px``: their median shift there (how far
-    the last level still moved, in pixels)."""
+    every level found enough consistent patches (``MIN_PATCHES`` and ``MIN_AGREEMENT`` of the matched ones;
+    otherwise refinement stopped at the first level that did not, and matchability is 0); ``patches``:
+    consistent patches at the last level; ``residual_px``: their median shift there (how far the last level
+    still moved, in pixels)."""
 
     warp: np.ndarray
     matchability: np.ndarray
@@ -55,19 +57,15 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
     ref_mask = np.ones((h, w), bool) if ref_mask is None else np.asarray(ref_mask, bool)
     sensed_mask = np.ones(sensed.shape, bool) if sensed_mask is None else np.asarray(sensed_mask, bool)
     warp = _AffinePlusResidual(np.asarray(warp, np.float32))
-    ok, result = True, None
     for factor, radius in levels:
         result = _level(ref, sensed, warp.dense(), ref_mask, sensed_mask, factor, radius)
-        if result is None:
-            ok = False
-            continue
+        if result is None:  # later levels search less far: they cannot recover
+            return FineResult(warp.dense(), np.zeros((h, w), np.float32), False, 0, float("nan"))
         warp.compose(result[0])
     dense = warp.dense()
-    if result is None:
-        return FineResult(dense, np.zeros((h, w), np.float32), False, 0, float("nan"))
     _, match, patches, residual = result
     inside = _inside(dense, sensed_mask) & ref_mask
-    return FineResult(dense, np.where(inside, match, 0).astype(np.float32), ok, patches, residual)
+    return FineResult(dense, np.where(inside, match, 0).astype(np.float32), True, patches, residual)
 
 
 def _gray(img: np.ndarray) -> np.ndarray:
@@ -134,7 +132,7 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     if good.sum() < MIN_PATCHES:
         return None
     p = centres[good]
-    model = estimate_homography(p, p + shift[good], method="magsac", threshold=HOMOGRAPHY_PX)
+    model = estimate_homography(p, p + shift[good], method="magsac", threshold=min(HOMOGRAPHY_PX, radius / 2))
     if not model.ok or model.n_inliers < MIN_PATCHES:
         return None
     H = model.matrix
@@ -150,6 +148,8 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     # matchability: patches whose shift the correction reproduces within a pixel, by their peak correlation
     predicted = project_points(H, centres.reshape(-1, 2)).reshape(centres.shape) + field
     agree = good & (np.linalg.norm(centres + np.where(good[..., None], shift, 0) - predicted, axis=-1) < 1.0)
+    if agree.sum() < max(MIN_PATCHES, MIN_AGREEMENT * good.sum()):
+        return None
     match_grid = cv2.GaussianBlur(np.where(agree, peak, 0).astype(np.float32), (0, 0), 1.0,
                                   borderType=cv2.BORDER_REPLICATE)
     # dense correction on the level grid, then at full resolution: level pixel u is full-resolution pixel
@@ -201,8 +201,9 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius):
     oy = (gy - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, :, None]
     ox = (gx - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, None, :]
 
-    def box(ii):
-        return ii[oy + PATCH, ox + PATCH] - ii[oy, ox + PATCH] - ii[oy + PATCH, ox] + ii[oy, ox]
+    def box(ii):  # PATCH² window sums at every top-left corner, then at the shifts of every patch
+        sums = ii[PATCH:, PATCH:] - ii[:-PATCH, PATCH:] - ii[PATCH:, :-PATCH] + ii[:-PATCH, :-PATCH]
+        return sums[oy, ox]
 
     energy = torch.from_numpy((box(total_sq) - box(total) ** 2 / PATCH ** 2).astype(np.float32))
     ncc = (num / (t_norm.sqrt()[:, None, None] * energy.clamp_min(1e-6).sqrt())).numpy().reshape(*gy.shape, n, n)

@@ -152,7 +152,8 @@ class LorettaModel(nn.Module):
         return out
 
     @torch.no_grad()
-    def predict(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False) -> dict:
+    def predict(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
+                search_factor: float = 1.0) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
 
@@ -164,16 +165,28 @@ class LorettaModel(nn.Module):
         unturned sensed frame. Extra outputs: ``quarter_turns`` (B,) long, ``search_scale`` (B,),
         ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order. ``logits``/``P`` stay on the kept
         hypothesis' token grid.
+
+        ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor, and only the
+        kept hypothesis runs again at full resolution; every output but ``turn_confidence`` (the search's) is
+        that full-resolution run's, so its confidence is on the same scale as with ``search_factor`` 1.
         """
         if not self.config.quarter_turns:
             return self.forward(ref, sensed, localization_only)
+        if not 0 < search_factor <= 1:
+            raise InputError(f"search_factor must be in (0, 1], got {search_factor}")
         self._check_inputs(ref, sensed)
         scales = self.config.search_scales
         f_r = self.backbone(ref)  # once for all hypotheses
-        runs = [self._localize(f_r, self.backbone(_rescale(turn_image(sensed, k), f)))
-                for f in scales for k in range(4)]
+        if search_factor == 1:
+            runs = [self._localize(f_r, self.backbone(_rescale(turn_image(sensed, k), f)))
+                    for f in scales for k in range(4)]
+        else:
+            runs = self._search(self.backbone(_rescale(ref, search_factor)), sensed, search_factor)
         conf = torch.stack([confidence(r) for r in runs], dim=1)
         best = conf.argmax(dim=1)
+        if search_factor != 1:
+            runs = {h: self._localize(f_r, self.backbone(_rescale(turn_image(sensed, h % 4), scales[h // 4])))
+                    for h in set(best.tolist())}
         items = []
         for i, h in enumerate(best.tolist()):
             k = h % 4
@@ -189,6 +202,23 @@ class LorettaModel(nn.Module):
         out.update(quarter_turns=best % 4, search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
                    turn_confidence=conf)
         return out
+
+    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float) -> list[dict]:
+        """The localization outputs of every (search scale, quarter turn) hypothesis, in that order, against the
+        reference descriptors ``f_ref`` of the reference downsampled by ``factor``: each scale's sensed image is
+        resized once, then turned; turns of one shape share a batch."""
+        b = sensed.shape[0]
+        runs = []
+        for f in self.config.search_scales:
+            small = _rescale(sensed, f * factor)
+            turned = [turn_image(small, k) for k in range(4)]
+            found = {}
+            for ks in ((0, 1, 2, 3),) if turned[0].shape == turned[1].shape else ((0, 2), (1, 3)):
+                out = self._localize(f_ref.repeat(len(ks), 1, 1, 1), self.backbone(torch.cat([turned[k] for k in ks])))
+                for j, k in enumerate(ks):
+                    found[k] = {key: (v[j * b:(j + 1) * b] if torch.is_tensor(v) else v) for key, v in out.items()}
+            runs += [found[k] for k in range(4)]
+        return runs
 
     def _register(self, ref, sensed, A, match_c) -> dict:
         H, W = sensed.shape[-2:]
