@@ -1,6 +1,7 @@
 """Run outputs, rebuilt from the per-query log after every query (atomic writes):
 
-- ``footprints.geojson``: one Polygon feature per localized query + one Point per ground-truth centre;
+- ``footprints.geojson``: one Polygon feature per localized query, its centre's 95 % uncertainty ellipse, and
+  one Point per ground-truth centre; ``footprints.gpkg``: the same, one layer per kind, run settings as metadata;
 - ``summary.json``: counts, reasons, subset table, IoU / centre errors, timings;
 - ``queries.jsonl`` / ``candidates.jsonl`` (written by the pipeline as items finish).
 """
@@ -17,10 +18,13 @@ from shapely.geometry import shape
 
 from geoloc.astronaut.evaluate import subset_table
 from geoloc.atomicio import atomic_write_text, jsonable
+from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import feature, write_geojson
+from geoloc.georef.uncertainty import ellipse_polygon
 
 FOOTPRINT_PROPS = ("query_id", "mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success",
-                   "localizable", "tags", "center", "area_km2", "iou", "center_error_km")
+                   "localizable", "tags", "center", "area_km2", "iou", "center_error_km", "uncertainty_m",
+                   "uncertainty_corners_m")
 
 
 def footprint_features(records: list[dict]) -> list[dict]:
@@ -29,6 +33,11 @@ def footprint_features(records: list[dict]) -> list[dict]:
         if r.get("footprint"):
             props = {"kind": "footprint", **{k: r.get(k) for k in FOOTPRINT_PROPS}}
             feats.append(feature(shape(r["footprint"]), props))
+        if r.get("center") and r.get("uncertainty_m"):
+            e = r["uncertainty_ellipse"]
+            feats.append(feature(ellipse_polygon(r["center"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+                                 {"kind": "uncertainty", "query_id": r["query_id"], "uncertainty_m": r["uncertainty_m"],
+                                  **e}))
     for r in records:
         if r.get("gt_center"):
             feats.append(feature(shapely.Point(*r["gt_center"]),
@@ -72,7 +81,10 @@ def summarize(records: list[dict], candidates: list[dict], run: dict) -> dict:
 
 
 def write_outputs(out_dir: Path, records: list[dict], candidates: list[dict], run: dict) -> dict:
-    write_geojson(out_dir / "footprints.geojson", footprint_features(records))
+    feats = footprint_features(records)
+    write_geojson(out_dir / "footprints.geojson", feats)
+    if feats:
+        write_geopackage(out_dir / "footprints.gpkg", feats, metadata=run)
     summary = summarize(records, candidates, run)
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, ensure_ascii=False))
     return summary

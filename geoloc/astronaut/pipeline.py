@@ -16,6 +16,8 @@ import re
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import Dataset, QuerySpec, load_dataset
 from geoloc.astronaut.outputs import write_outputs
@@ -24,6 +26,12 @@ from geoloc.astronaut.protocol import Protocol, load_protocol
 from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
 from geoloc.atomicio import atomic_write_text
 from geoloc.aligners.registry import resolve_device
+from geoloc.errors import GeolocError
+from geoloc.export.item import Exporter, ExportSettings
+from geoloc.georef.raster import GeoRaster
+from geoloc.georef.uncertainty import uncertainty_fields
+from geoloc.geometry.rotation import scale_homography
+from geoloc.geometry.verify import project_points
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import create_aligners
 from geoloc.parallel import AlignerSpec
@@ -39,9 +47,35 @@ def make_aligner(name: str, protocol: Protocol, device: str = "auto"):
     return create_aligners(name, protocol.aligner_config(name), resolve_device(device))
 
 
-def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, plot_dir: Path | None) -> Output:
-    """:func:`verify_query` (and its plot) as a run-loop task."""
+def placed_photo(spec: QuerySpec, outcome: QueryOutcome, exporter: Exporter | None) -> dict:
+    """Record fields of a localized query in its original photo's pixels (the match ran on the photo squashed
+    to ``image_size²``): the footprint's uncertainty and, with ``exporter``, its GIS files."""
+    best = outcome.best
+    res = best.result if best is not None else None
+    if res is None or res.H is None or res.inlier_query is None or outcome.query is None:
+        return {}
+    try:
+        photo = GeoRaster.open(spec.image)
+    except GeolocError as exc:
+        return {"uncertainty_m": None, "uncertainty_reason": exc.message}
+    size = (photo.width, photo.height)
+    squash = scale_homography(outcome.query.size[0] / size[0], outcome.query.size[1] / size[1])
+    H = res.H @ squash
+    inliers = project_points(np.linalg.inv(squash), res.inlier_query)
+    sur = best.surround
+    fields = uncertainty_fields(H, inliers, res.inlier_surround, size, sur.transform, sur.crs)
+    if exporter is not None:
+        fields["export"] = exporter.export(spec.query_id, spec.image, H, sur.transform, sur.crs, inliers,
+                                           res.inlier_surround, tags={"candidate_rank": best.rank})
+    return fields
+
+
+def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, plot_dir: Path | None,
+                exporter: Exporter | None = None) -> Output:
+    """:func:`verify_query` (its uncertainty, exports and plot) as a run-loop task."""
     outcome = verify_query(spec, aligner, protocol, threshold)
+    if outcome.record.get("status") == "localized":
+        outcome.record.update(placed_photo(spec, outcome, exporter))
     if plot_dir is not None:
         plot_query(plot_dir / plot_name(outcome.record["query_id"]), outcome)
     return Output(outcome.record, (outcome.candidates,))
@@ -62,14 +96,15 @@ class _Named:
 
 def _run_queries(dataset: Dataset, aligner, protocol: Protocol, threshold: float, out_dir: Path, resume: bool,
                  limit: int | None, run_info: dict, plot_dir: Path | None,
-                 progress: Callable[[str, str], None] | None, executor=None) -> tuple[dict, Records]:
+                 progress: Callable[[str, str], None] | None, executor=None,
+                 exporter: Exporter | None = None) -> tuple[dict, Records]:
     def finish(records: Records) -> dict:
         rows = list(records)
         return write_outputs(out_dir, [o.record for o in rows], [c for o in rows for c in o.related[0]], run_info)
 
     job = Job(items=dataset.queries, key=lambda q: q.query_id, task=_query_task,
               failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold), finish=finish,
-              shared=(protocol, threshold, plot_dir))
+              shared=(protocol, threshold, plot_dir, exporter))
     return run_job(job, out_dir=out_dir, logs=LOGS, key_field="query_id", settings=run_info, resume=resume,
                    compare=RESUME_KEYS, aligner=aligner, executor=executor, limit=limit, progress=progress)
 
@@ -102,7 +137,7 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
                   aligner_name: str | None = None, aligner=None, device: str = "auto", resume: bool = False,
                   plot_dir: str | Path | None = None, calibrate_on: str | Path | Dataset | None = None,
                   limit: int | None = None, progress: Callable[[str, str], None] | None = None,
-                  executor=None) -> RunResult:
+                  executor=None, export: ExportSettings | None = None) -> RunResult:
     """Localize every query of a dataset (the first ``limit`` at most); see the module docstring for the files
     written to ``out_dir``. ``progress(query_id, status)`` is called as each query finishes.
 
@@ -110,6 +145,7 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     the workers build the aligner (an ``aligner`` given here is rebuilt there from its name, config, device).
     With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy`; the run's
     ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
+    ``export`` (default: the protocol's ``[export]``): GIS files per localized photo in ``out_dir``/exports.
     """
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
@@ -131,6 +167,11 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     run_info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
                 "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
                 "acceptance": acceptance_policy(acceptance, protocol).to_dict()}
+    export = protocol.export if export is None else export
+    run_info["export"] = export.to_dict()
+    exporter = Exporter.for_run(out_dir, export, resume)
+    if exporter is not None:
+        exporter.prepare()
     summary, records = _run_queries(dataset, aligner, protocol, acceptance, out_dir, resume, limit, run_info,
-                                    Path(plot_dir) if plot_dir else None, progress, executor)
+                                    Path(plot_dir) if plot_dir else None, progress, executor, exporter)
     return RunResult(summary, out_dir, records, extra=extra)

@@ -1,5 +1,6 @@
-"""One PNG per query: the photo beside its best candidate's surround, inlier matches as lines, the
-predicted footprint (green when accepted, orange otherwise) and the candidate footprint (white)."""
+"""One PNG per query: the photo beside its best candidate's surround with the photo drawn where its homography
+puts it, inlier matches as lines, the predicted footprint (green when accepted, orange otherwise) and the
+candidate footprint (white)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.export.overlay import draw_photo
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.plotting import write_png
 
@@ -42,6 +44,7 @@ def plot_query(path: Path, outcome) -> Path:
                       cv2.LINE_AA)
         res = best.result
         if res.H is not None and outcome.query is not None:
+            draw_photo(right, outcome.query.image, to_right @ res.H, opacity=0.6)
             qw, qh = outcome.query.size
             quad = project_points(to_right @ res.H, image_corners(qw, qh))
             colour = (0, 220, 0) if rec["status"] == "localized" else (255, 150, 0)

@@ -7,6 +7,7 @@ import os
 
 from geoloc.astronaut.coregister import CoregConfig
 from geoloc.config import FrozenConfig
+from geoloc.export.item import ExportSettings
 from geoloc.localization.cascade import cascade_config
 from geoloc.presets import parse_preset, read_preset
 
@@ -41,6 +42,7 @@ class Protocol:
     coregistration: CoregConfig = CoregConfig()
     acceptance: AcceptConfig = AcceptConfig()
     evaluation: EvalConfig = EvalConfig()
+    export: ExportSettings = ExportSettings()  # what --export writes (not a resume key: see run.json "export")
 
     def aligner_config(self, name: str) -> dict:
         """Settings of aligner ``name``; for a cascade (``a+b``) the cascade's (geoloc.localization.cascade)."""

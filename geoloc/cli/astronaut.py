@@ -18,9 +18,10 @@ from rich.table import Table
 from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.astronaut.pipeline import run_astronaut
-from geoloc.cli.common import (AlignerOpt, DeviceOpt, FormatOpt, LimitOpt, OutOpt, OutputFormat, PlotOpt, ProtocolOpt,
-                               ResumeOpt, SchedulerOpt, WorkersOpt, check_device, err_console, handle_errors,
-                               print_json, run_progress)
+from geoloc.astronaut.protocol import load_protocol
+from geoloc.cli.common import (AlignerOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
+                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
+                               err_console, handle_errors, print_json, run_progress)
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
 
@@ -43,6 +44,8 @@ def astronaut_command(
     limit: LimitOpt = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
+    export: ExportOpt = None,
+    export_crs: ExportCrsOpt = None,
 ):
     """Verify retrieved candidates, localize each photo's footprint, report AIMS-subset success rates."""
     check_device(device)
@@ -50,13 +53,16 @@ def astronaut_command(
         demo_dir = out / "demo-data"
         err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
         queries = ensure_demo(demo_dir)
+    preset = load_protocol(protocol)
+    exports = preset.export.replace(**{k: v for k, v in {"formats": export, "crs": export_crs}.items()
+                                       if v is not None})
     dataset = load_dataset(queries)
     n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
     with open_executor(workers, scheduler) as executor, \
             run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
-        result = run_astronaut(dataset, out_dir=out, protocol=protocol, aligner_name=aligner, device=device,
+        result = run_astronaut(dataset, out_dir=out, protocol=preset, aligner_name=aligner, device=device,
                                resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
-                               limit=limit, progress=progress, executor=executor)
+                               limit=limit, progress=progress, executor=executor, export=exports)
     if fmt is OutputFormat.json:
         print_json(result.summary)
         return
@@ -85,7 +91,9 @@ def _print_table(summary: dict, out: Path) -> None:
                       f"aligner-s/query")
     for reason, k in sorted(summary["query_errors"].items()):
         console.print(f"[yellow]{k} × error:[/yellow] {reason}", highlight=False)
-    console.print(f"[dim]results in {out}: footprints.geojson, queries.jsonl, candidates.jsonl, summary.json[/dim]")
+    exports = ", exports/" if summary.get("export", {}).get("formats") else ""
+    console.print(f"[dim]results in {out}: footprints.geojson, footprints.gpkg, queries.jsonl, candidates.jsonl, "
+                  f"summary.json{exports}[/dim]")
 
 
 def register(app: typer.Typer) -> None:

@@ -1,5 +1,6 @@
-"""Overview PNG of a region's run (as LoRetta's UAVLoc-M3 figure): tile thumbnail, GPS track, footprints,
-predicted centres and annotated → predicted vectors. Drawn with OpenCV (no plotting dependency).
+"""Overview PNG of a region's run (as LoRetta's UAVLoc-M3 figure): tile thumbnail, the localized frames drawn
+where their homographies put them (at most ``MAX_PHOTOS``, evenly spread), GPS track, footprints, predicted
+centres and annotated → predicted vectors. Drawn with OpenCV (no plotting dependency).
 
 Colours: GPS track and positions blue, footprints green (valid) / orange (weak), predicted centres
 red, annotated centres yellow, annotated → predicted vectors white.
@@ -11,11 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.errors import GeolocError
+from geoloc.export.overlay import draw_photo
 from geoloc.imaging import prepare_image
 from geoloc.plotting import write_png
 from geoloc.uav.frames import Region
 
 MAX_SIDE = 1600
+MAX_PHOTOS = 64
 _BLUE, _GREEN, _ORANGE, _RED, _YELLOW, _WHITE = ((60, 120, 255), (40, 220, 60), (255, 150, 0), (255, 40, 40),
                                                  (255, 230, 0), (255, 255, 255))
 
@@ -56,6 +60,8 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
     def px(p):
         return int(round((p[0] + 0.5 - c0) * sx)), int(round((p[1] + 0.5 - r0) * sy))
 
+    to_thumb = np.array([[sx, 0.0, (0.5 - c0) * sx - 0.5], [0.0, sy, (0.5 - r0) * sy - 0.5], [0.0, 0.0, 1.0]])
+    _draw_frames(img, records, to_thumb)
     thick = max(1, int(round(max(out_shape) / 800)))
     track = [px(r["gps_px"]) for r in sorted(records, key=lambda r: r.get("id") or 0) if r.get("gps_px")]
     if len(track) >= 2:
@@ -86,6 +92,20 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
         cv2.circle(img, (int(16 * thick), y - 4 * thick), 4 * thick, colour, -1)
         cv2.putText(img, label, (int(28 * thick), y), cv2.FONT_HERSHEY_SIMPLEX, scale, _WHITE, 1, cv2.LINE_AA)
     return img
+
+
+def _draw_frames(img: np.ndarray, records: list[dict], to_thumb: np.ndarray) -> None:
+    """The localized frames warped onto the thumbnail (``to_thumb``: tile pixel centres → thumbnail's)."""
+    from geoloc.uav.localize import read_frame
+
+    placed = [r for r in records if r.get("H_crop") and r.get("crop") and r.get("centre_px")]
+    for r in placed[::max(1, -(-len(placed) // MAX_PHOTOS))]:
+        try:
+            frame = read_frame(r["image"])
+        except GeolocError:  # moved or deleted since the run: the outline alone is drawn
+            continue
+        offset = np.array([[1.0, 0.0, r["crop"][0]], [0.0, 1.0, r["crop"][1]], [0.0, 0.0, 1.0]])
+        draw_photo(img, frame, to_thumb @ offset @ np.asarray(r["H_crop"], float).reshape(3, 3), opacity=0.8)
 
 
 def plot_region(region: Region, records: list[dict], path: str | Path) -> list[Path]:

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import warnings
+from pathlib import Path
+
+import jsonschema
 
 import numpy as np
 import pyogrio
@@ -13,6 +16,12 @@ import rasterio
 from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.export.item import ExportSettings
 from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, RunSettings, run_uav
+
+SPECS = Path(__file__).resolve().parents[2] / "data_specs"
+
+
+def _schema(name: str) -> dict:
+    return json.loads((SPECS / f"{name}.schema.json").read_text())
 
 
 def test_align_exports_the_query_and_reports_its_uncertainty(s2_pair, tmp_path):
@@ -66,6 +75,8 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
     records = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
     localized = [r for r in records if r.get("centre")]
     assert localized
+    for r in records:
+        jsonschema.validate(r, _schema("uav-frame"))
     for r in localized:
         assert r["uncertainty_m"] > 0 and len(r["uncertainty_corners_m"]) == 4
         assert set(r["export"]) == {"geotiff", "vrt", "points"}
@@ -98,3 +109,50 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
         assert first_tif.stat().st_mtime_ns == mtime
     if last.get("export"):
         assert all((out / rel).is_file() for rel in again[-1]["export"].values())
+
+
+@pytest.fixture(scope="module")
+def astro_run(tmp_path_factory):
+    """Two generated astronaut queries (3 candidates each, 256 px), localized by SIFT with --export geotiff."""
+    import dataclasses
+
+    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.protocol import load_protocol
+    from geoloc.demo.astronaut import generate_demo
+
+    demo = generate_demo(tmp_path_factory.mktemp("demo") / "eval", seed=0, n_queries=2, query_size=256,
+                         surround_size=384, n_candidates=3)
+    p = load_protocol("earthmatch-aims")
+    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+    out = tmp_path_factory.mktemp("astro")
+    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"),
+                  export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))
+    return demo, out
+
+
+def test_astronaut_exports_photos_in_their_own_pixels(astro_run):
+    from geoloc.georef.raster import GeoRaster
+
+    _, out = astro_run
+    records = [json.loads(line) for line in (out / "queries.jsonl").read_text().splitlines()]
+    assert records and all(r["status"] == "localized" for r in records)
+    for r in records:
+        jsonschema.validate(r, _schema("astronaut-query-record"))
+        assert r["center_error_km"] * 1000 <= r["uncertainty_m"] < 200  # the truth within the 95 % radius
+        tif = out / r["export"]["geotiff"]
+        assert tif.name == f"{r['query_id']}.tif"
+        with rasterio.open(tif) as ds:
+            assert ds.crs.to_epsg() == 4326
+            west, south, east, north = ds.bounds
+            fp = r["footprint"]["coordinates"][0]
+            lon, lat = np.array(fp)[:, 0], np.array(fp)[:, 1]
+            res = abs(ds.transform.a)
+            assert abs(west - lon.min()) < res and abs(north - lat.max()) < res
+            assert abs(east - lon.max()) < 2 * res and abs(south - lat.min()) < 2 * res
+        with rasterio.open(out / r["export"]["vrt"]) as ds:  # GCPs over the photo as it is on disk
+            photo = GeoRaster.open(ds.files[-1])
+            assert ds.files[-1] != str(out / r["export"]["vrt"]) and (ds.width, ds.height) == (photo.width, photo.height)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        layers = dict(map(tuple, pyogrio.list_layers(out / "footprints.gpkg")))
+    assert {"footprints", "uncertainty", "ground_truth_centres"} <= set(layers)
