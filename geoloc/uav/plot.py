@@ -17,6 +17,7 @@ from geoloc.export.overlay import draw_photo
 from geoloc.imaging import prepare_image
 from geoloc.plotting import write_png
 from geoloc.uav.frames import Region
+from geoloc.uav.localize import read_frame
 
 MAX_SIDE = 1600
 MAX_PHOTOS = 64
@@ -96,8 +97,6 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
 
 def _draw_frames(img: np.ndarray, records: list[dict], to_thumb: np.ndarray) -> None:
     """The localized frames warped onto the thumbnail (``to_thumb``: tile pixel centres → thumbnail's)."""
-    from geoloc.uav.localize import read_frame
-
     placed = [r for r in records if r.get("H_crop") and r.get("crop") and r.get("centre_px")]
     for r in placed[::max(1, -(-len(placed) // MAX_PHOTOS))]:
         try:
