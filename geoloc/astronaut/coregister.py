@@ -51,6 +51,8 @@ class CoregConfig(FrozenConfig):
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
     method: str = "magsac"           # "ransac" (EarthMatch's pinned default) or "magsac"
     threshold_px: float = 3.0        # inlier threshold in crop pixels (of an image_size crop)
+    max_iters: int = 10000           # robust estimator iterations (EarthMatch's pinned RANSAC: 2000)
+    confidence: float = 0.999        # … and confidence (EarthMatch's: 0.995)
     max_area_ratio: float = 9.0      # projected query area ≤ this × footprint area
     max_surround_factor: float = 2.0  # surrounds are downsampled so the footprint is ≤ this × image_size
     first_crop_size: int = 0         # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
@@ -217,7 +219,7 @@ class _Matcher:
         self.aligner = aligner
         self.query = query
         self.reuse = cfg.reuse_query_features
-        self.method = cfg.method
+        self.estimator = dict(method=cfg.method, max_iters=cfg.max_iters, confidence=cfg.confidence)
         self.seconds = 0.0
         self._crop = None  # (crop array, its Reference)
 
@@ -226,8 +228,8 @@ class _Matcher:
         """Matches of the query turned by ``angle`` (query pixels of the *unturned* query, crop pixels)."""
         if self._crop is None or self._crop[0] is not crop:
             self._crop = (crop, Reference(crop, crop_mask, self.query.photometric))
-        m = match_view(self.aligner, self.query, self._crop[1], angle, scale, method=self.method,
-                       threshold=threshold, reuse=self.reuse)
+        m = match_view(self.aligner, self.query, self._crop[1], angle, scale, threshold=threshold, reuse=self.reuse,
+                       **self.estimator)
         self.seconds += m.seconds
         return m
 

@@ -180,8 +180,11 @@ class Reference:
 
 
 def match_view(aligner: Aligner, query: QueryViews, reference: Reference, angle_deg: float = 0.0,
-               scale: float = 1.0, *, method: str = "magsac", threshold: float = 3.0, reuse: bool = True) -> ViewMatch:
-    """Match one view of ``query`` against ``reference`` and fit the homography original query → reference."""
+               scale: float = 1.0, *, method: str = "magsac", threshold: float = 3.0, reuse: bool = True,
+               max_iters: int = 10000, confidence: float = 0.999) -> ViewMatch:
+    """Match one view of ``query`` against ``reference`` and fit the homography original query → reference
+    (:func:`~geoloc.geometry.verify.estimate_homography` with ``method``, ``threshold``, ``max_iters``,
+    ``confidence``)."""
     t0 = time.perf_counter()
     v = query.view(angle_deg, scale)
     if reuse and isinstance(aligner, DetectorAligner):
@@ -192,7 +195,7 @@ def match_view(aligner: Aligner, query: QueryViews, reference: Reference, angle_
     if len(kq) and not np.array_equal(v.M, np.eye(3)):
         kq = project_points(np.linalg.inv(v.M), kq)
     kr = corr.kpts_ref.astype(np.float64)
-    model = estimate_homography(kq, kr, method=method, threshold=threshold)
+    model = estimate_homography(kq, kr, method=method, threshold=threshold, max_iters=max_iters, confidence=confidence)
     return ViewMatch(float(angle_deg), float(scale), kq, kr, model, corr.pair_confidence, time.perf_counter() - t0)
 
 
