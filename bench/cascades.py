@@ -4,7 +4,7 @@
 - ``astronaut-demo``: generated astronaut queries (correct, adjacent and distractor candidates),
 - ``uav-demo``: the generated UAV demo region (protocol uavloc-m3; wrong = a valid frame > 100 m off),
 - ``pairs``: LEVIR-GM-style pairs of real Sentinel-2 crops with known warps (geoloc.synthetic cases, rotation
-  search on), plus as many unrelated pairs (any acceptance there is wrong).
+  search on), plus each query against a Landsat-8 crop of another place (any acceptance there is wrong).
 
 Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (astronaut:
 EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
@@ -69,7 +69,7 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
 def _pairs(spec: str, photometric: str, size: int) -> dict:
     from geoloc.localization import MatchSettings, localize
     from geoloc.localization.cascade import create_aligners
-    from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, make_pair
+    from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 
     aligner = create_aligners(spec, None if "+" not in spec else {"cascade": "first", "aligners": {}}, "cpu")
     settings = MatchSettings(rotation_search="auto", photometric=photometric)
@@ -84,10 +84,10 @@ def _pairs(spec: str, photometric: str, size: int) -> dict:
         ok += int(err < 3.0)
         wrong += int(loc.accepted and err > 10.0)
         per[case.name] = (dt, loc.aligner, loc.status)
-        # The same query against another real window: nothing to find.
-        other = make_pair(case, size, rank=1)
+        # The same query against real imagery of another place and sensor: nothing to find.
+        other = load_real_crop("l8-b4" if case.reference.startswith("s2") else "s2-b04", size)
         t0 = time.perf_counter()
-        neg = localize(aligner, pair.query, other.reference, settings=settings, query_mask=pair.query_mask)
+        neg = localize(aligner, pair.query, other, settings=settings, query_mask=pair.query_mask)
         per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
         wrong += int(neg.accepted)
     return {"items": 2 * len(cases), "matching_pairs": len(cases), "success": ok, "wrong": wrong,
