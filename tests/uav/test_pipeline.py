@@ -208,3 +208,22 @@ def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
                 resume=True, limit=0)
     assert "localize" in info.value.message
     run_uav(root, out, fast, device="cpu", resume=True, limit=0)  # same settings: accepted
+
+
+def test_frames_without_yaw_get_a_rotation_search_under_the_yaw_prior(flight, fast, tmp_path):
+    import openpyxl
+
+    root, cfg = flight
+    data = tmp_path / "data"
+    shutil.copytree(root, data)
+    table = data / cfg.region / f"{cfg.region}.xlsx"
+    rows = [list(r) for r in openpyxl.load_workbook(table).active.iter_rows(values_only=True)]
+    col = [str(h).lower() for h in rows[0]].index("yaw")
+    for r in rows[1:2]:
+        r[col] = None  # the first frame has no attitude
+    write_xlsx(table, list(rows[0]), rows[1:])
+    settings = dataclasses.replace(fast, localize=fast.localize.replace(yaw_prior=True))
+    res = run_uav(data, tmp_path / "out", settings, device="cpu", limit=2)
+    first, second = res.records
+    assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("valid", "weak")
+    assert second["yaw"] is not None and "rotation_search" not in second and second["status"] in ("valid", "weak")
