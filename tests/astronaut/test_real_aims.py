@@ -27,3 +27,29 @@ def test_real_aims_examples_with_sift(tmp_path):
     meta = {e["mrf"]: e for e in json.loads((root / "aims-real" / "index.json").read_text())}
     assert {m for m, r in by_id.items() if r["localizable"]} == {m for m, e in meta.items() if e["pred0_contains_center"]}
     assert res.summary["subsets"][0]["all"]["success"] == 3
+
+
+def test_real_aims_cascade_names_the_deciding_aligner(tmp_path):
+    root = shared_data_dir()
+    if root is None or not (root / "aims-real").is_dir():
+        pytest.skip("shared data (../shared/data/aims-real) not available")
+    # ORB first: it decides where it accepts, SIFT runs only on the photos ORB leaves.
+    res = run_astronaut(root / "aims-real", out_dir=tmp_path, protocol="earthmatch-aims", aligner_name="orb+sift",
+                        device="cpu")
+    by_id = {r["mrf"]: r for r in res.records}
+    for mrf in WRONG:
+        assert by_id[mrf]["status"] == "not_localized"
+        assert [a["aligner"] for a in by_id[mrf]["attempts"]] == ["orb", "sift"]  # both tried, both rejected
+    for mrf in RIGHT:
+        r = by_id[mrf]
+        assert r["status"] == "localized" and r["success"] and r["cascade"] == "orb+sift"
+        assert r["aligner"] == r["attempts"][-1]["aligner"] and r["attempts"][-1]["status"] == "accepted"
+        assert all(a["status"] != "accepted" for a in r["attempts"][:-1])
+    decided = [r["aligner"] for r in res.records if r["status"] == "localized"]
+    assert res.summary["localized_by_aligner"] == {a: decided.count(a) for a in set(decided)}
+    feats = json.loads((tmp_path / "footprints.geojson").read_text())["features"]
+    assert sorted(f["properties"]["aligner"] for f in feats if f["properties"]["kind"] == "footprint") == sorted(decided)
+    cands = res.related()
+    assert {c["aligner"] for c in cands} == {"orb", "sift"}
+    decider = {r["query_id"]: r["aligner"] for r in res.records}
+    assert all(c["aligner"] == "orb" for c in cands if decider[c["query_id"]] == "orb")  # there sift never ran
