@@ -4,8 +4,9 @@ Output pixel centre (i, j) samples the photo (bilinear) at the photo point whose
 centre's: the inverse of photo px → ``H`` → reference affine → target CRS. With the reference's CRS the whole
 chain is one 3×3 matrix (``cv2.warpPerspective``, exact); across CRSs the reference px are computed exactly by
 pyproj on a 16-px lattice, interpolated bilinearly in between (projections are smooth at that scale), and
-``H⁻¹`` is applied per pixel (``cv2.remap``). The alpha band is 255 where the nearest photo pixel is inside the
-photo and valid, 0 elsewhere, so it outlines the footprint exactly.
+``H⁻¹`` is applied per pixel (``cv2.remap``). The photo's valid mask travels as a fourth channel through the same
+bilinear sampling, so the alpha band is 255 inside the photo, 0 outside and on its nodata, and ramps over the
+half pixel along the outline (an antialiased edge; the footprint's corners are the alpha's corners).
 
 Memory stays bounded: blocks of ``block`` px are warped and written one at a time into a tiled temporary
 GeoTIFF (blocks outside the footprint are skipped), its overviews are built (alpha-weighted average), and
@@ -79,23 +80,20 @@ def _photo_maps(placement: Placement, col0: int, row0: int, bw: int, bh: int) ->
     return mx.astype(np.float32), my.astype(np.float32)
 
 
-def _warp_block(image: np.ndarray, alpha: np.ndarray, placement: Placement, window) -> np.ndarray:
-    """(bands + 1, bh, bw) uint8: the photo's bands and alpha over one output window (col0, row0, bw, bh)."""
+def _warp_block(image: np.ndarray, placement: Placement, window) -> np.ndarray:
+    """(channels, bh, bw) uint8 of a (rows, cols, channels) photo (alpha last) over one output window
+    (col0, row0, bw, bh)."""
     import cv2
 
     col0, row0, bw, bh = window
     border = {"borderMode": cv2.BORDER_CONSTANT, "borderValue": 0}
     if placement.same_crs:
         M = placement.output_to_photo_matrix() @ np.array([[1.0, 0, col0], [0, 1.0, row0], [0, 0, 1.0]])
-        inv = cv2.WARP_INVERSE_MAP
-        pix = cv2.warpPerspective(image, M, (bw, bh), flags=cv2.INTER_LINEAR | inv, **border)
-        a = cv2.warpPerspective(alpha, M, (bw, bh), flags=cv2.INTER_NEAREST | inv, **border)
+        out = cv2.warpPerspective(image, M, (bw, bh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, **border)
     else:
         mx, my = _photo_maps(placement, col0, row0, bw, bh)
-        pix = cv2.remap(image, mx, my, cv2.INTER_LINEAR, **border)
-        a = cv2.remap(alpha, mx, my, cv2.INTER_NEAREST, **border)
-    # Outside the photo the bilinear samples are already 0 (constant border; invalid photo pixels are 0 too).
-    return np.moveaxis(np.dstack([pix, a]), 2, 0)
+        out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, **border)
+    return np.moveaxis(out.reshape(bh, bw, -1), 2, 0)
 
 
 def _windows(placement: Placement, block: int):
@@ -125,10 +123,11 @@ def overview_factors(width: int, height: int, smallest: int = 512) -> list[int]:
 
 
 def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block: int = BLOCK,
-                  compress: str = "ZSTD", level: int = 3, tags: dict | None = None) -> Path:
+                  compress: str = "ZSTD", level: int = 1, tags: dict | None = None) -> Path:
     """Warp ``photo`` onto ``placement``'s grid and write a COG (uint8 RGB or gray + alpha) at ``path``.
 
-    ``compress`` / ``level``: the COG driver's (ZSTD 3 compresses as DEFLATE 6 does here, about 5× faster).
+    ``compress`` / ``level``: the COG driver's (ZSTD 1 with the horizontal predictor compresses as well as DEFLATE 6
+    here, several times faster).
     ``tags`` (str → JSON-able) are written as GDAL metadata beside the homography (``GEOLOC_H``).
     """
     import rasterio
@@ -139,9 +138,8 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
     if prep.size != placement.photo_size:
         raise InputError(f"photo is {prep.size[0]}×{prep.size[1]} px but was placed as "
                          f"{placement.photo_size[0]}×{placement.photo_size[1]}")
-    image = np.ascontiguousarray(prep.image)
-    alpha = np.where(prep.mask, 255, 0).astype(np.uint8)
-    bands = 1 if image.ndim == 2 else 3
+    bands = 1 if prep.image.ndim == 2 else 3
+    image = np.dstack([prep.image, np.where(prep.mask, 255, 0).astype(np.uint8)])  # photo + alpha
     interp = [ColorInterp.gray] if bands == 1 else [ColorInterp.red, ColorInterp.green, ColorInterp.blue]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -158,7 +156,7 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
                 ds.colorinterp = [*interp, ColorInterp.alpha]
                 ds.update_tags(**meta)
                 for col0, row0, bw, bh in _windows(placement, block):
-                    ds.write(_warp_block(image, alpha, placement, (col0, row0, bw, bh)),
+                    ds.write(_warp_block(image, placement, (col0, row0, bw, bh)),
                              window=rasterio.windows.Window(col0, row0, bw, bh))
                 # Built here (alpha-weighted) rather than by the COG driver, which is several times slower.
                 ds.build_overviews(overview_factors(placement.width, placement.height), Resampling.average)
