@@ -1,7 +1,7 @@
 """LoRetta training speed with and without the frozen-backbone feature cache, on a LEVIR-GM dataset.
 
     .venv/bin/python bench/loretta_train.py --data DIR [--preset loretta-s-cpu] [--stage 1] [--steps 20]
-                                            [--pairs 64] [--threads 1]
+                                            [--pairs 64] [--split train] [--threads 1]
 
 Both runs train the same preset from the same seed for ``--steps`` optimizer steps on the first ``--pairs`` train
 pairs (batches loaded as in training, the next one prefetched is not: each step is timed with its batch); the
@@ -37,6 +37,7 @@ def main():
     ap.add_argument("--stage", type=int, default=1, choices=(1, 2))
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--pairs", type=int, default=64)
+    ap.add_argument("--split", default="train", help="split whose pairs are trained on")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
 
@@ -47,7 +48,7 @@ def main():
     from geoloc.training.trainer import Trainer
 
     cfg = train_preset(args.preset, threads=args.threads)
-    full = torch_dataset(args.data, "train")
+    full = torch_dataset(args.data, args.split)
     n = min(args.pairs, len(full))
 
     class Subset:
@@ -61,7 +62,7 @@ def main():
 
     train = Subset()
     val = torch_dataset(args.data, "val")
-    result = {"data": os.path.abspath(args.data), "preset": args.preset, "stage": args.stage, "pairs": n,
+    result = {"data": os.path.abspath(args.data), "split": args.split, "preset": args.preset, "stage": args.stage, "pairs": n,
               "steps": args.steps, "batch": cfg.batch(args.stage), "threads": torch.get_num_threads(),
               "load_avg_1m_start": round(os.getloadavg()[0], 2)}
     with tempfile.TemporaryDirectory() as tmp:

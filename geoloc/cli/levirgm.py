@@ -21,6 +21,8 @@ def make_command(
     n_val: int = typer.Option(100, "--n-val", min=0, help="Validation pairs."),
     n_test: int = typer.Option(100, "--n-test", min=0, help="Test pairs."),
     seed: int = typer.Option(0, "--seed", help="Seed of the split assignment and of every pair."),
+    train_start: int = typer.Option(0, "--train-start", min=0, help="Index of the first train pair (a shard of a "
+                                    "larger dataset made in parallel: same seed, disjoint index ranges)."),
     pair: Optional[List[str]] = typer.Option(None, "--pair", help="Extra aligned GeoTIFF pair REF:SENSED "
                                              "(repeatable)."),
     aerial: bool = typer.Option(True, "--aerial/--no-aerial", help="Use the shared aerial tiles when present."),
@@ -61,7 +63,7 @@ def make_command(
     with progress_bar("pairs", total, enabled=not quiet) as advance:
         summary = make_dataset(out, n_train, n_val, n_test, seed, srcs,
                                AugmentConfig(p_tilt=PHOTO_TILT_PROB if photo_gap else 0.0),
-                               AppearanceConfig() if photo_gap else None, cache_dir=cache, progress=advance,
+                               AppearanceConfig() if photo_gap else None, cache_dir=cache, progress=advance, train_start=train_start,
                                on_source=None if quiet else
                                (lambda name: err_console.print(f"pseudo-matchability: {name}", highlight=False)))
     if fmt == OutputFormat.json:

@@ -76,7 +76,7 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
 
     def png(name, img):
         arr = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-        if not cv2.imwrite(str(folder / name), arr, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
+        if not cv2.imwrite(str(folder / name), arr, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
             raise OSError(f"cannot write {folder / name}")
 
     png(f"{pair_id}_ref.png", pair.ref)
@@ -92,10 +92,12 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
 def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, seed: int = 0,
                  sources: Sequence[AlignedSource] | None = None, augment: AugmentConfig = AugmentConfig(),
                  appearance: AppearanceConfig | None = None, matchability: MatchabilityConfig = MatchabilityConfig(), cache_dir: Path | None = None,
-                 progress: Callable[..., None] | None = None, on_source: Callable[[str], None] | None = None) -> dict:
+                 progress: Callable[..., None] | None = None, on_source: Callable[[str], None] | None = None,
+                 train_start: int = 0) -> dict:
     """Generate the splits into ``out``/{train,val,test}; returns a summary dict (also ``out``/dataset.json).
 
-    ``appearance``: the photo appearance gap on every sensed image (None: none).
+    ``appearance``: the photo appearance gap on every sensed image (None: none). ``train_start``: the train split
+    holds pairs ``train_start`` … ``train_start + n_train − 1`` (shards of one dataset made in parallel).
     Pair ``i`` of split ``k`` draws from ``np.random.default_rng([seed, k, i])``: the same seed gives
     the same dataset whatever the other split sizes.
     """
@@ -141,7 +143,8 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
         keys = sorted(by_source)
         written, failed = 0, 0
         index = open(folder / "pairs.jsonl", "w")
-        for i in range(n):
+        first = train_start if split == "train" else 0
+        for i in range(first, first + n):
             rng = np.random.default_rng([seed, k, i])
             pair = None
             for _ in range(5):
