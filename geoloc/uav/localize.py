@@ -157,7 +157,7 @@ def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float,
     gsd = math.sqrt(abs(T.a * T.e - T.b * T.d))  # CRS units per pixel
     if tile.raster.crs is not None and tile.raster.crs.is_geographic:
         gsd *= 111_320.0 * math.sqrt(abs(math.cos(math.radians(lat))))
-    elif tile.raster.crs is not None and "merc" in (tile.raster.crs.to_proj4() or ""):
+    elif tile.raster.crs is not None and "mercator" in tile.raster.crs.to_wkt().lower():
         gsd *= math.cos(math.radians(lat))  # Web Mercator metres are 1/cos(lat) ground metres
     w, h = frame_size
     return side_m / gsd * math.sqrt(h / w)  # the side of the footprint's area-equivalent square
