@@ -48,12 +48,12 @@ def load_photo(photo) -> PreparedImage:
 
 def _bilinear_weights(nodes: np.ndarray, n: int) -> np.ndarray:
     """(n, len(nodes)) matrix interpolating values at integer ``nodes`` (increasing, 0 … n − 1) to 0 … n − 1."""
-    t = np.arange(n)
-    k = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(nodes) - 2) if len(nodes) > 1 else np.zeros(n, int)
     W = np.zeros((n, len(nodes)))
     if len(nodes) == 1:
         W[:, 0] = 1.0
         return W
+    t = np.arange(n)
+    k = np.clip(np.searchsorted(nodes, t, side="right") - 1, 0, len(nodes) - 2)
     f = (t - nodes[k]) / (nodes[k + 1] - nodes[k])
     W[t, k] = 1.0 - f
     W[t, k + 1] = f
