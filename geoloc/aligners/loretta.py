@@ -168,7 +168,7 @@ class LorettaAligner(Aligner):
         path = cfg.weights_path
         if not path.is_file():
             return Availability(False, f"weights not found at {path}; train with `geoloc train` or pass weights=PATH")
-        from geoloc.aligners.learned import EXTRA_HINT, weights_path
+        from geoloc.weights import EXTRA_HINT, weights_path
         from geoloc.errors import GeolocError
         from geoloc.models.loretta.checkpoint import read_checkpoint
 

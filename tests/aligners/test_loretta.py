@@ -125,10 +125,10 @@ def test_sampling_follows_matchability(weights, sampling, threshold, expected_le
 
 
 def test_availability_needs_the_xfeat_weights_for_an_xfeat_checkpoint(weights, monkeypatch):
-    from geoloc.aligners import learned
+    import geoloc.weights
 
     assert available("loretta", {"weights": weights})
-    monkeypatch.setattr(learned, "weights_path", lambda key: None)
+    monkeypatch.setattr(geoloc.weights, "weights_path", lambda key: None)
     status = available("loretta", {"weights": weights})
     assert not status and "XFeat" in status.reason and "geoloc[learned]" in status.reason
 
