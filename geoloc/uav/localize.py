@@ -147,6 +147,10 @@ def gps_pixel(tile: Tile, lon: float, lat: float) -> tuple[float, float]:
     return u, v
 
 
+def _mercator(wkt: str) -> bool:
+    return "mercator" in wkt and "transverse" not in wkt
+
+
 def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float, frame_size) -> float | None:
     """The frame's footprint side in tile pixels from its altitude (metres above ground) and horizontal field of
     view (flat ground, nadir view); None when either is unknown."""
@@ -157,7 +161,7 @@ def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float,
     gsd = math.sqrt(abs(T.a * T.e - T.b * T.d))  # CRS units per pixel
     if tile.raster.crs is not None and tile.raster.crs.is_geographic:
         gsd *= 111_320.0 * math.sqrt(abs(math.cos(math.radians(lat))))
-    elif tile.raster.crs is not None and "mercator" in tile.raster.crs.to_wkt().lower():
+    elif tile.raster.crs is not None and _mercator(tile.raster.crs.to_wkt().lower()):
         gsd *= math.cos(math.radians(lat))  # Web Mercator metres are 1/cos(lat) ground metres
     w, h = frame_size
     return side_m / gsd * math.sqrt(h / w)  # the side of the footprint's area-equivalent square
