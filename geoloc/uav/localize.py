@@ -187,8 +187,9 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     spec = cfg.rotations.strip().lower()
     angles = None if spec == "auto" else [hint + 90.0 * k for k in parse_rotations(cfg.rotations)]
     qh, qw = frame.shape[:2]
+    side = footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh))
     loc = localize(aligner, frame, ref, settings=cfg.settings(), policy=cfg.policy(), hint_deg=hint, angles=angles,
-                   footprint_side_px=footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh)),
+                   footprint_side_px=side, expected_area_px=side * side if side else None,
                    reference_transform=crop.transform, reference_crs=crop.crs, points_per_edge=1)
     t2 = time.perf_counter()
     base = dict(tile=tile.name, gps_px=(u, v), crop=window, correspondences=loc.n_matches, aligner=loc.aligner,
