@@ -24,6 +24,7 @@ from geoloc.levirgm.matchability import MatchabilityConfig, PseudoMatchability, 
 from geoloc.levirgm.sources import SPLITS, AlignedSource, assign_splits, default_sources
 
 FORMAT_VERSION = 1
+MIN_BLOCK_VALID = 0.5  # a source's region block is drawn from only when this share of it is valid imagery
 
 
 def default_cache_dir() -> Path:
@@ -135,7 +136,8 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
         folder.mkdir(parents=True, exist_ok=True)
         by_source: dict[int, list] = {}
         for i, b in cands[split]:
-            if sources[i].name not in skipped:
+            # a block mostly outside a source's footprint would cost hundreds of rejected draws per pair
+            if sources[i].name not in skipped and sources[i].valid[b.y0:b.y1, b.x0:b.x1].mean() >= MIN_BLOCK_VALID:
                 by_source.setdefault(i, []).append(b)
         if n and not by_source:
             raise InputError(f"no region block of any source is assigned to split {split!r}",

@@ -30,3 +30,20 @@ def test_a_train_shard_reproduces_the_full_run_and_the_index_is_written_as_it_go
     # every line of an index is a complete record (lines are appended as pairs are written)
     for line in (tmp_path / "full" / "train" / "pairs.jsonl").read_text().splitlines():
         json.loads(line)
+
+
+def test_blocks_mostly_outside_the_footprint_are_not_drawn_from(tmp_path):
+    from geoloc.levirgm.make import split_candidates
+
+    a = textured(1000, 1000, seed=11, sigma=2.5)
+    valid = np.ones(a.shape, bool)
+    src = AlignedSource("t", "t", a, a, valid, 10.0, (2, 2))
+    train_blocks = [b for _, b in split_candidates([src], 5)["train"]]
+    assert len(train_blocks) == 2
+    empty = train_blocks[0]
+    valid[empty.y0:empty.y1, empty.x0:empty.x1] = False
+    valid[empty.y0:empty.y0 + 40, empty.x0:empty.x0 + 40] = True  # a sliver of imagery: 0.6 % of the block
+    src = AlignedSource("t", "t", a, a, valid, 10.0, (2, 2))
+    make_dataset(tmp_path / "d", 6, 0, 0, seed=5, sources=[src], cache_dir=tmp_path / "c")
+    blocks = {r["block"] for r in LevirGMDataset(tmp_path / "d", "train").records}
+    assert blocks == {train_blocks[1].index}
