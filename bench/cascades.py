@@ -8,7 +8,7 @@
 
 Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (astronaut:
 EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
-corner error < 3 px), ``wrong`` acceptances, ``s_per_item``, and for cascades ``decided_by`` and
+corner error < 3 px; UAV also ``localized_within_100m``, valid or weak), ``wrong`` acceptances, ``s_per_item``, and for cascades ``decided_by`` and
 ``first_share_cost``: the cascade's seconds on the items its first aligner decided over that aligner's own
 seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
 printed as one JSON document at the end.
@@ -61,6 +61,7 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
     return {"items": len(recs), "frames": len(recs), "success": sum((r.get("centre_error_m") or 1e9) <= 100
                                                                         for r in valid),
             "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),
+            "localized_within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs),
             "s_per_item": float(np.mean([r.get("seconds", 0.0) for r in recs])),
             "per_item": {r["key"]: (r.get("seconds", 0.0), r.get("decided_by") or r.get("aligner"), r["status"])
                          for r in recs}}
