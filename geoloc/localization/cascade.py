@@ -13,6 +13,7 @@ import time
 from typing import Callable, Iterable
 
 from geoloc.aligners.base import Aligner
+from geoloc.aligners.registry import create_aligner, get_aligner_class
 from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
 
 MODES = ("first", "best")
@@ -78,8 +79,6 @@ def build_chain(spec, config_for: Callable[[str], dict | None], device: str = "c
     A single aligner that is unavailable raises (nothing could run); inside a cascade it becomes an entry with
     its reason. Unknown names always raise.
     """
-    from geoloc.aligners.registry import create_aligner, get_aligner_class
-
     names = parse_aligner_spec(spec)
     entries = []
     for name in names:
@@ -108,8 +107,6 @@ def cascade_config(spec: str, configs: dict, mode: str = "first") -> dict:
 
 def create_aligners(spec: str, config: dict | None = None, device: str = "cpu"):
     """An aligner, or for ``a+b`` an :class:`AlignerChain`, from :func:`cascade_config`'s config."""
-    from geoloc.aligners.registry import create_aligner
-
     names = parse_aligner_spec(spec)
     if len(names) == 1:
         return create_aligner(names[0], config, device)

@@ -17,6 +17,8 @@ import numpy as np
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.geometry.verify import check_homography
+from geoloc.georef.footprint import footprint_from_homography
+from geoloc.imaging import prepare_image
 from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
@@ -130,9 +132,6 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
     to the reference's scale; ``expected_area_px`` / ``tilt_deg`` feed the evidence. Never raises for a bad
     pair: an aligner that raises a GeolocError is a failed attempt with its reason.
     """
-    from geoloc.georef.footprint import footprint_from_homography
-    from geoloc.imaging import prepare_image
-
     settings = settings or MatchSettings()
     policy = policy or AcceptancePolicy(FixedRule(min_inliers=settings.min_inliers))
     chain = AlignerChain.of(aligner)

@@ -16,6 +16,9 @@ import numpy as np
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
+from geoloc.georef.crs import to_wgs84
+from geoloc.georef.transform import pixel_to_crs
+from geoloc.imaging import prepare_image
 from geoloc.imaging.warp import rotate_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
 from geoloc.localization.views import parse_rotations
@@ -171,10 +174,6 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
                    yaw: float | None = None, alt: float | None = None) -> Localization:
     """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
     or a cascade); ``yaw`` for the yaw prior, ``alt`` (with ``cfg.fov_deg``) for scale normalization."""
-    from geoloc.georef.crs import to_wgs84
-    from geoloc.georef.transform import pixel_to_crs
-    from geoloc.imaging import prepare_image
-
     t0 = time.perf_counter()
     u, v = gps_pixel(tile, lon, lat)
     window = crop_window(tile.raster.width, tile.raster.height, u, v, cfg.crop_size)
