@@ -58,11 +58,11 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
     sensed_mask = np.ones(sensed.shape, bool) if sensed_mask is None else np.asarray(sensed_mask, bool)
     warp = _AffinePlusResidual(np.asarray(warp, np.float32))
     for factor, radius in levels:
-        result = _level(ref, sensed, warp.dense(), ref_mask, sensed_mask, factor, radius)
+        result = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, factor, radius)
         if result is None:  # later levels search less far: they cannot recover
-            return FineResult(warp.dense(), np.zeros((h, w), np.float32), False, 0, float("nan"))
+            return FineResult(warp.warp, np.zeros((h, w), np.float32), False, 0, float("nan"))
         warp.compose(result[0])
-    dense = warp.dense()
+    dense = warp.warp
     _, match, patches, residual = result
     inside = _inside(dense, sensed_mask) & ref_mask
     return FineResult(dense, np.where(inside, match, 0).astype(np.float32), True, patches, residual)
@@ -93,13 +93,14 @@ def _inside(warp: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _scale(warp: np.ndarray) -> float:
-    """Median linear magnification of the warp (sensed pixels per reference pixel)."""
-    dx = np.diff(warp, axis=1)[:-1]
-    dy = np.diff(warp, axis=0)[:, :-1]
+def _scale(warp: np.ndarray, step: int = 8) -> float:
+    """Median linear magnification of the warp (sensed pixels per reference pixel), on a ``step``-pixel grid."""
+    sub = warp[::step, ::step]
+    dx = np.diff(sub, axis=1)[:-1]
+    dy = np.diff(sub, axis=0)[:, :-1]
     det = np.abs(dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0])
     det = det[np.isfinite(det)]
-    return float(np.sqrt(np.median(det))) if det.size else 1.0
+    return float(np.sqrt(np.median(det))) / step if det.size else 1.0
 
 
 def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
@@ -111,7 +112,8 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     size = (max(PATCH + 2 * radius + 1, round(w * factor)), max(PATCH + 2 * radius + 1, round(h * factor)))
     fx, fy = size[0] / w, size[1] / h
     ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_AREA) if size != (w, h) else ref
-    valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
+    valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999 \
+        if size != (w, h) else ref_mask
     warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
     # equalize the resolution of the two images before comparing them
     spacing = _scale(warp_l)
@@ -260,19 +262,21 @@ class _AffinePlusResidual:
         fin = np.isfinite(target).all(axis=1)
         X = np.concatenate([sub, np.ones((len(sub), 1))], axis=1)[fin]
         self.A = np.linalg.lstsq(X, target[fin], rcond=None)[0].T.astype(np.float32)        # (2, 3)
-        self.rest = warp - self._affine(self.grid)
+        self.base = self._affine(self.grid)
+        self.warp = warp
+        rest = warp - self.base
+        self.rest = None if np.abs(rest).max() < 1e-3 else rest   # None: the warp is affine
 
     def _affine(self, pts: np.ndarray) -> np.ndarray:
         x, y = pts[..., 0], pts[..., 1]
         return np.stack([self.A[i, 0] * x + self.A[i, 1] * y + self.A[i, 2] for i in range(2)], axis=-1)
 
-    def dense(self) -> np.ndarray:
-        return self._affine(self.grid) + self.rest
-
     def compose(self, disp: np.ndarray) -> None:
         """W ← W(p + D(p)) for a displacement field D (h, w, 2)."""
         import cv2
 
-        moved = cv2.remap(self.rest, self.grid + disp, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        dx, dy = disp[..., 0], disp[..., 1]
-        self.rest = np.stack([self.A[i, 0] * dx + self.A[i, 1] * dy for i in range(2)], axis=-1) + moved
+        q = self.grid + disp
+        self.warp = self._affine(q)
+        if self.rest is not None:
+            self.warp += cv2.remap(self.rest, q, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        self.rest = self.warp - self.base
