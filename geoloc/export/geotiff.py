@@ -8,10 +8,12 @@ pyproj on a 16-px lattice, interpolated bilinearly in between (projections are s
 bilinear sampling, so the alpha band is 255 inside the photo, 0 outside and on its nodata, and ramps over the
 half pixel along the outline (an antialiased edge; the footprint's corners are the alpha's corners).
 
-Memory stays bounded: blocks of ``block`` px are warped and written one at a time into a tiled temporary
-GeoTIFF (blocks outside the footprint are skipped), its overviews are built (alpha-weighted average), and
-GDAL's COG driver copies it, compressed; GDAL's block cache is capped meanwhile. The result replaces ``path``
-only when complete, so a killed run leaves a hidden ``.*.tmp`` (see :func:`geoloc.atomicio.remove_stale_tmp`), never
+Colour is sampled premultiplied by alpha and written straight (divided by alpha where it is partial), so the
+overviews are alpha-weighted averages: each warped block is halved (``cv2.INTER_AREA``) once per overview level
+and written to that level's temporary GeoTIFF as it is made (GDAL's own alpha-aware averaging over the whole
+image costs several times more). A VRT declares the levels as the full-resolution temporary's overviews and
+GDAL's COG driver copies it, compressed, overviews included. Memory stays bounded: one block at a time, blocks
+outside the footprint skipped, GDAL's block cache capped. The result replaces ``path`` only when complete, so a killed run leaves a hidden ``.*.tmp`` (see :func:`geoloc.atomicio.remove_stale_tmp`), never
 a half-written GeoTIFF.
 """
 
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import shapely
+from affine import Affine
 
 from geoloc.atomicio import TMP_SUFFIX
 from geoloc.errors import InputError
@@ -81,8 +84,8 @@ def _photo_maps(placement: Placement, col0: int, row0: int, bw: int, bh: int) ->
 
 
 def _warp_block(image: np.ndarray, placement: Placement, window) -> np.ndarray:
-    """(channels, bh, bw) uint8 of a (rows, cols, channels) photo (alpha last) over one output window
-    (col0, row0, bw, bh)."""
+    """(bh, bw, channels) uint8 of a (rows, cols, channels) photo (colour premultiplied by its last channel, alpha)
+    over one output window (col0, row0, bw, bh)."""
     import cv2
 
     col0, row0, bw, bh = window
@@ -93,7 +96,30 @@ def _warp_block(image: np.ndarray, placement: Placement, window) -> np.ndarray:
     else:
         mx, my = _photo_maps(placement, col0, row0, bw, bh)
         out = cv2.remap(image, mx, my, cv2.INTER_LINEAR, **border)
-    return np.moveaxis(out.reshape(bh, bw, -1), 2, 0)
+    return out.reshape(bh, bw, -1)
+
+
+def _straight(block: np.ndarray) -> np.ndarray:
+    """(channels, h, w) of an (h, w, channels) block with premultiplied colour: colour divided by partial alphas."""
+    a = block[..., -1]
+    edge = (a > 0) & (a < 255)
+    if edge.any():
+        block = block.copy()
+        colour = block[edge, :-1].astype(np.uint32)
+        block[edge, :-1] = np.minimum(255, (colour * 255 + a[edge, None] // 2) // a[edge, None]).astype(np.uint8)
+    return np.moveaxis(block, 2, 0)
+
+
+def _halve(block: np.ndarray) -> np.ndarray:
+    """An (h, w, channels) premultiplied block → its 2×2 means, (⌈h/2⌉, ⌈w/2⌉): the next overview level's pixels
+    (an odd last row or column is paired with a transparent one beyond the edge)."""
+    import cv2
+
+    h, w = block.shape[:2]
+    if h % 2 or w % 2:
+        block = np.pad(block, ((0, h % 2), (0, w % 2), (0, 0)))
+    return cv2.resize(block, (block.shape[1] // 2, block.shape[0] // 2),
+                      interpolation=cv2.INTER_AREA).reshape(block.shape[0] // 2, block.shape[1] // 2, -1)
 
 
 def _windows(placement: Placement, block: int):
@@ -113,6 +139,24 @@ def _tmp_beside(path: Path) -> Path:
     return Path(tmp)
 
 
+def _vrt(raw: Path, levels: list[Path], placement: Placement, interp: list[str], tags: dict) -> str:
+    """A VRT over ``raw`` whose bands declare ``levels`` (one file per overview factor, in order) as overviews."""
+    from xml.sax.saxutils import escape, quoteattr
+
+    T = placement.transform
+    meta = "".join(f"<MDI key={quoteattr(k)}>{escape(v)}</MDI>" for k, v in tags.items())
+    bands = []
+    for b, name in enumerate(interp, start=1):
+        overviews = "".join(f"<Overview><SourceFilename>{escape(str(p))}</SourceFilename><SourceBand>{b}</SourceBand>"
+                            f"</Overview>" for p in levels)
+        bands.append(f'<VRTRasterBand dataType="Byte" band="{b}"><ColorInterp>{name}</ColorInterp><SimpleSource>'
+                     f"<SourceFilename>{escape(str(raw))}</SourceFilename><SourceBand>{b}</SourceBand></SimpleSource>"
+                     f"{overviews}</VRTRasterBand>")
+    return (f'<VRTDataset rasterXSize="{placement.width}" rasterYSize="{placement.height}">'
+            f"<SRS>{escape(placement.crs.to_wkt())}</SRS><GeoTransform>{T.c!r},{T.a!r},{T.b!r},{T.f!r},{T.d!r},{T.e!r}"
+            f"</GeoTransform><Metadata>{meta}</Metadata>{''.join(bands)}</VRTDataset>")
+
+
 def overview_factors(width: int, height: int, smallest: int = 512) -> list[int]:
     """Powers of two down to the first level whose larger side fits ``smallest`` px (as the COG driver does)."""
     factors, f = [], 2
@@ -130,9 +174,11 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
     here, several times faster).
     ``tags`` (str → JSON-able) are written as GDAL metadata beside the homography (``GEOLOC_H``).
     """
+    import contextlib
+
     import rasterio
     import rasterio.shutil
-    from rasterio.enums import ColorInterp, Resampling
+    from rasterio.windows import Window
 
     prep = load_photo(photo)
     if prep.size != placement.photo_size:
@@ -140,32 +186,40 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
                          f"{placement.photo_size[0]}×{placement.photo_size[1]}")
     bands = 1 if prep.image.ndim == 2 else 3
     image = np.dstack([prep.image, np.where(prep.mask, 255, 0).astype(np.uint8)])  # photo + alpha
-    interp = [ColorInterp.gray] if bands == 1 else [ColorInterp.red, ColorInterp.green, ColorInterp.blue]
+    interp = (["Gray"] if bands == 1 else ["Red", "Green", "Blue"]) + ["Alpha"]
+    factors = overview_factors(placement.width, placement.height)
+    if factors and factors[-1] > block:
+        raise InputError(f"a {placement.width}×{placement.height} px output needs blocks of {factors[-1]} px or more")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    raw, cog = _tmp_beside(path), _tmp_beside(path)
+    raw, vrt, cog = _tmp_beside(path), _tmp_beside(path), _tmp_beside(path)
+    levels = [_tmp_beside(path) for _ in factors]
     meta = {"GEOLOC_H": json.dumps(np.asarray(placement.H).round(12).tolist()),
             **{k: v if isinstance(v, str) else json.dumps(v) for k, v in (tags or {}).items()}}
+    crs = placement.crs.to_wkt()
+    profile = dict(driver="GTiff", count=bands + 1, dtype="uint8", tiled=True, blockxsize=COG_BLOCK,
+                   blockysize=COG_BLOCK, sparse_ok=True, bigtiff="IF_SAFER")
     try:
         with rasterio.Env(GDAL_CACHEMAX=GDAL_CACHE_MB):
-            with rasterio.open(raw, "w", driver="GTiff", width=placement.width, height=placement.height,
-                               count=bands + 1, dtype="uint8", crs=placement.crs.to_wkt(),
-                               transform=placement.transform, tiled=True, blockxsize=COG_BLOCK, blockysize=COG_BLOCK,
-                               sparse_ok=True, bigtiff="IF_SAFER",
-                               photometric="MINISBLACK" if bands == 1 else "RGB") as ds:
-                ds.colorinterp = [*interp, ColorInterp.alpha]
-                ds.update_tags(**meta)
+            with contextlib.ExitStack() as stack:
+                outs = [stack.enter_context(rasterio.open(p, "w", width=-(-placement.width // f),
+                                                          height=-(-placement.height // f), crs=crs,
+                                                          transform=placement.transform @ Affine.scale(f), **profile))
+                        for p, f in zip([raw, *levels], [1, *factors])]
                 for col0, row0, bw, bh in _windows(placement, block):
-                    ds.write(_warp_block(image, placement, (col0, row0, bw, bh)),
-                             window=rasterio.windows.Window(col0, row0, bw, bh))
-                # Built here (alpha-weighted) rather than by the COG driver, which is several times slower.
-                ds.build_overviews(overview_factors(placement.width, placement.height), Resampling.average)
-            rasterio.shutil.copy(raw, cog, driver="COG", compress=compress, predictor="YES", level=level,
+                    pixels = _warp_block(image, placement, (col0, row0, bw, bh))
+                    for ds, f in zip(outs, [1, *factors]):
+                        if f > 1:
+                            pixels = _halve(pixels)
+                        ds.write(_straight(pixels), window=Window(col0 // f, row0 // f, pixels.shape[1],
+                                                                  pixels.shape[0]))
+            vrt.write_text(_vrt(raw, levels, placement, interp, meta), encoding="utf-8")
+            rasterio.shutil.copy(vrt, cog, driver="COG", compress=compress, predictor="YES", level=level,
                                  blocksize=COG_BLOCK, num_threads="ALL_CPUS", bigtiff="IF_SAFER")
         with open(cog, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(cog, path)
     finally:
-        raw.unlink(missing_ok=True)
-        cog.unlink(missing_ok=True)
+        for p in (raw, vrt, cog, *levels):
+            p.unlink(missing_ok=True)
     return path

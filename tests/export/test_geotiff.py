@@ -84,6 +84,17 @@ def test_cog_layout_alpha_compression_overviews(tmp_path, dots):
         assert ds.tags()["item"] == "q1"
         assert np.allclose(np.array(json.loads(ds.tags()["GEOLOC_H"])), H / H[2, 2])
         assert ds.read(4)[0, 0] == 0  # outside the photo: transparent
+        full = ds.read().astype(float)
+    with rasterio.open(path, overview_level=0) as ov:  # the first overview: the alpha-weighted 2×2 mean
+        level = ov.read().astype(float)
+    h, w = (full.shape[1] // 2) * 2, (full.shape[2] // 2) * 2
+    blocks = full[:, :h, :w].reshape(4, h // 2, 2, w // 2, 2)
+    alpha = blocks[3].sum(axis=(1, 3))
+    colour = (blocks[:3] * blocks[3][None]).sum(axis=(2, 4)) / np.maximum(alpha, 1)
+    opaque = level[3, :h // 2, :w // 2] == 255
+    assert opaque.mean() > 0.1
+    assert np.abs(level[:3, :h // 2, :w // 2][:, opaque] - colour[:, opaque]).max() <= 1.0
+    assert np.abs(level[3, :h // 2, :w // 2] - alpha / 4).max() <= 1.0
 
 
 def test_resolution_is_the_photos_own_ground_sampling():
