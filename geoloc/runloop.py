@@ -6,8 +6,8 @@ and ``finish``, which writes the outputs (GeoJSON, summary) from the records in 
 summary. :func:`run_job` owns the rest, identically for every pipeline:
 
 - ``run.json`` holds the run's settings; ``resume`` refuses a folder whose earlier run used other settings;
-- every record is appended, flushed and fsynced to its log as its item finishes; related rows (the
-  astronaut candidates) go to further logs, contiguously per item;
+- every record is appended and flushed to its log as its item finishes (fsynced within 0.1 s, see
+  :mod:`geoloc.runlog`); related rows (the astronaut candidates) go to further logs, contiguously per item;
 - ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops related rows
   of items that did not finish and removes the hidden temporaries a killed writer left;
 - items run through a :mod:`geoloc.parallel` executor (serial, or Dask); a crashed task still gives its item
