@@ -164,6 +164,7 @@ class _DenseLike:
     """The real aligner's correspondences with a dense aligner's own pair confidence attached."""
 
     kind = "dense"
+    rotation_period_deg = 0.0  # the inner SIFT's
 
     def __init__(self, inner, confidence):
         self.inner, self.confidence, self.name = inner, confidence, inner.name
