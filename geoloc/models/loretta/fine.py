@@ -118,16 +118,17 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     # equalize the resolution of the two images before comparing them
     spacing = _scale(warp_l)
     src = sensed
-    if spacing > 1:
+    if spacing > 1.05:
         src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing ** 2 - 1))
-    elif spacing < 1:
+    elif spacing < 1 / 1.05:
         ref_l = cv2.GaussianBlur(ref_l, (0, 0), 0.5 * np.sqrt(1 / spacing ** 2 - 1))
-    mx, my = np.ascontiguousarray(warp_l[..., 0]), np.ascontiguousarray(warp_l[..., 1])
-    warped = cv2.remap(src, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    warp_l = np.ascontiguousarray(warp_l, np.float32)
+    warped = cv2.remap(src, warp_l, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     hs, ws = sensed.shape
+    mx, my = warp_l[..., 0], warp_l[..., 1]
     covered = (mx >= 0) & (mx <= ws - 1) & (my >= 0) & (my <= hs - 1)
     if not sensed_mask.all():
-        covered &= cv2.remap(sensed_mask.astype(np.float32), mx, my, cv2.INTER_LINEAR,
+        covered &= cv2.remap(sensed_mask.astype(np.float32), warp_l, None, cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
     centres, shift, peak = _match_grid(_structure(ref_l), _structure(warped), valid_l, covered, radius)
     good = np.isfinite(shift).all(axis=-1) & (peak >= MIN_PEAK)
@@ -157,6 +158,7 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     # dense correction on the level grid, then at full resolution: level pixel u is full-resolution pixel
     # (u + ½)/f − ½ (cv2.resize's convention), displacements scale by 1/f
     ys, xs = np.mgrid[0:size[1], 0:size[0]].astype(np.float32)
+    H = H.astype(np.float32)
     den = H[2, 0] * xs + H[2, 1] * ys + H[2, 2]
     to_grid = np.array([[1 / STRIDE, 0, -centres[0, 0, 0] / STRIDE], [0, 1 / STRIDE, -centres[0, 0, 1] / STRIDE]])
     spread = cv2.warpAffine(np.dstack([field, match_grid]).astype(np.float32), to_grid, size,
