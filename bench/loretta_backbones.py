@@ -75,11 +75,15 @@ def main():
         times = []
         with torch.no_grad():
             for s in samples:
-                for key, t in (("turned", cancel_turns(s)), ("raw", s)):
-                    t0 = time.perf_counter()
-                    f_r = model.backbone(t["ref"][None])[0]
+                t0 = time.perf_counter()
+                f_r = model.backbone(s["ref"][None])[0]  # the reference is never turned
+                times.append(time.perf_counter() - t0)
+                turned = cancel_turns(s)
+                for key, t in (("turned", turned), ("raw", s)):
+                    if key == "raw" and turned is s:
+                        rows["raw"].append(rows["turned"][-1])
+                        continue
                     f_s = model.backbone(t["sensed"][None])[0]
-                    times.append((time.perf_counter() - t0) / 2)
                     rows[key].append(token_accuracy(f_r, f_s, t["warp"], t["matchability"]))
         res = {"channels": model.backbone.out_channels, "ms_per_image": round(1000 * float(np.median(times)), 1)}
         for key, suffix in (("turned", ""), ("raw", "_raw")):
