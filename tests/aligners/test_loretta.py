@@ -187,3 +187,15 @@ def test_low_resolution_search_keeps_the_full_resolution_outputs(rotation, turn)
     assert torch.equal(fast["affine"], full["affine"])
     assert float(confidence(fast)[0]) == float(full["turn_confidence"][0].max())
     assert fast["turn_confidence"].shape == full["turn_confidence"].shape == (1, 8)
+
+
+def test_fine_stage_falls_back_to_the_unrefined_warp_where_it_finds_nothing(weights):
+    """Random images: no patch agrees with any correction, so ``learned+fine`` returns exactly ``learned``'s
+    correspondences and says the fine stage failed."""
+    q, r = _images()
+    base = {"weights": weights, "input_size": 64, "num_samples": 300, "search_factor": 1.0}
+    learned = create_aligner("loretta", {**base, "registration": "learned"}).align(q, r)
+    both = create_aligner("loretta", {**base, "registration": "learned+fine"}).align(q, r)
+    assert both.timing["fine_ok"] is False and "fine_ok" not in learned.timing
+    assert np.array_equal(both.kpts_query, learned.kpts_query) and np.array_equal(both.kpts_ref, learned.kpts_ref)
+    assert np.array_equal(both.warp, learned.warp, equal_nan=True)
