@@ -133,8 +133,8 @@ def demos() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for cmd, log, key in (("astronaut", "queries.jsonl", "query_id"), ("uav", "frames.jsonl", "key")):
             out = Path(tmp) / cmd
-            subprocess.run([sys.executable, "-m", "geoloc.cli.main", cmd, "--out", str(out), "--export", "geotiff"],
-                           capture_output=True, text=True, check=True)
+            subprocess.run([sys.executable, "-c", "from geoloc.cli.main import main; main()", cmd, "--out", str(out),
+                            "--export", "geotiff", "--format", "json"], capture_output=True, text=True, check=True)
             checks = []
             for line in (out / log).read_text().splitlines():
                 rec = json.loads(line)
