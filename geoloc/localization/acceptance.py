@@ -55,9 +55,6 @@ class FixedRule(FrozenConfig):
             return False, f"{ev['inliers']:.0f} inliers < threshold {self.min_inliers:g}", score
         return True, "", score
 
-    def to_dict(self) -> dict:
-        return {"kind": "fixed", **dataclasses.asdict(self)}
-
 
 def classifier_inputs(ev: dict) -> list[float | None]:
     """The evidence dict → the classifier's raw inputs (None where not measured)."""
@@ -167,5 +164,5 @@ class AcceptancePolicy:
         return self.rules.get(aligner, self.default)
 
     def to_dict(self) -> dict:
-        return {"source": self.source, "default": self.default.to_dict(),
+        return {"source": self.source, "default": {"kind": "fixed", **self.default.to_dict()},
                 "aligners": {k: v.to_dict() for k, v in self.rules.items()}}
