@@ -6,7 +6,9 @@ Per aligner (each measured in its own subprocess so memory numbers do not mix):
 
 - ``ms_per_pair``: median wall time of ``align(query, reference)`` (both extractions + matching)
   over ``--pairs`` real pairs (Sentinel-2 windows of decreasing texture, each warped by a
-  moderate case) × ``--repeats`` runs, after one warm-up;
+  moderate case) × ``--repeats`` runs, after one warm-up; ``cpu_ms_per_pair``: the median CPU time
+  of the same calls (all threads of the process: less sensitive to other load on the machine than
+  wall time, and it counts OpenCV's worker threads, which ignore ``OMP_NUM_THREADS``);
 - ``peak_python_mb``: tracemalloc peak over one extra run of every pair (allocations made through
   Python's allocators, NumPy arrays included; not OpenCV's or torch's native buffers);
 - ``maxrss_delta_mb``: growth of the process's peak resident set (``resource.ru_maxrss``) from
@@ -47,17 +49,19 @@ def _worker(name: str, repeats: int, n_pairs: int, device: str, size: int) -> di
     moderate_pairs = [make_pair(c, size=size) for c in MODERATE_CASES]
     aligner = create_aligner(name, device=resolve_device(device))
     rss0 = _maxrss_mb()
+    load = round(os.getloadavg()[0], 2)  # each aligner runs at its own time: the load it met
 
     def run(p):
         return aligner.align(p.query, p.reference, query_mask=p.query_mask)
 
     run(timing_pairs[0])  # warm-up: lazy imports, weights, kernels
-    totals, extract, match, matches = [], [], [], []
+    totals, cpu, extract, match, matches = [], [], [], [], []
     for _ in range(repeats):
         for p in timing_pairs:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             c = run(p)
             totals.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
             extract.append(c.timing.get("extract", float("nan")))
             match.append(c.timing.get("match", float("nan")))
             matches.append(len(c))
@@ -83,10 +87,12 @@ def _worker(name: str, repeats: int, n_pairs: int, device: str, size: int) -> di
         "device": aligner.device,
         "ms_per_pair": ms(totals),
         "ms_per_pair_min": round(1000 * min(totals), 1),
+        "cpu_ms_per_pair": ms(cpu),
         "extract_ms": ms(extract),
         "match_ms": ms(match),
         "matches_median": int(statistics.median(matches)),
         "runs": len(totals),
+        "load_average_1min_at_start": load,
         "peak_python_mb": round(peak / 2 ** 20, 1),
         "maxrss_delta_mb": round(_maxrss_mb() - rss0, 1),
         "moderate_passed": f"{passed}/{len(moderate)}",
