@@ -68,3 +68,14 @@ def test_bad_placement_is_one_reason_and_no_file(tmp_path, dots):
     rec = exporter.export("bad", photo, H, REF_TRANSFORM, REF_CRS, *_inliers(np.eye(3)))
     assert set(rec) == {"error"} and "horizon" in rec["error"]
     assert not (tmp_path / "exports").exists() or not list((tmp_path / "exports").iterdir())
+
+
+def test_preset_export_section(tmp_path):
+    from geoloc.uav.protocol import load_uav_protocol
+
+    preset = tmp_path / "mine.toml"
+    preset.write_text('name = "mine"\n[export]\nformats = ["geotiff"]\ncrs = "EPSG:3857"\n')
+    assert load_uav_protocol(preset).export == ExportSettings(formats=("geotiff",), crs="EPSG:3857")
+    preset.write_text('[export]\nformat = "geotiff"\n')
+    with pytest.raises(ConfigError, match="format"):
+        load_uav_protocol(preset)
