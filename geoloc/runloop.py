@@ -79,7 +79,10 @@ class Records:
                 yield Output(read_line(fhs[0], int(offset)), related)
 
     def records(self) -> Iterator[dict]:
-        return (o.record for o in self)
+        """The main log's records alone (the related rows are not read)."""
+        with open(self._logs[0], "rb") as fh:
+            for offset in self._order[0]:
+                yield read_line(fh, int(offset))
 
 
 class _Index:

@@ -67,20 +67,38 @@ class SubsetRow:
                 "all": {"success": self.success_all, "n": self.n_all, "pct": self.pct_all}}
 
 
-def subset_table(records: Iterable[dict]) -> list[SubsetRow]:
-    """Rows of the subset table from per-query records with ``tags``, ``success``, ``localizable``.
+class SubsetCounts:
+    """The subset table's counts, one query record at a time (``tags``, ``success``, ``localizable``).
 
     Queries without a ground-truth centre (``success`` is None) are left out; a query that failed
     (error, nothing accepted) counts as not successful.
     """
-    recs = [r for r in records if r.get("success") is not None]
-    rows = []
-    for label, tag in SUBSETS:
-        inside = [r for r in recs if tag in r.get("tags", [])]
-        loc = [r for r in inside if r.get("localizable")]
-        rows.append(SubsetRow(label, tag, sum(bool(r["success"]) for r in loc), len(loc),
-                              sum(bool(r["success"]) for r in inside), len(inside)))
-    return rows
+
+    def __init__(self):
+        # per tag: [success among localizable, localizable, success, all]
+        self._counts = {tag: [0, 0, 0, 0] for _, tag in SUBSETS}
+
+    def add(self, record: dict) -> None:
+        if record.get("success") is None:
+            return
+        success, localizable, tags = bool(record["success"]), bool(record.get("localizable")), record.get("tags", [])
+        for tag, c in self._counts.items():
+            if tag in tags:
+                c[0] += success and localizable
+                c[1] += localizable
+                c[2] += success
+                c[3] += 1
+
+    def rows(self) -> list[SubsetRow]:
+        return [SubsetRow(label, tag, *self._counts[tag]) for label, tag in SUBSETS]
+
+
+def subset_table(records: Iterable[dict]) -> list[SubsetRow]:
+    """Rows of the subset table from per-query records (see :class:`SubsetCounts`)."""
+    counts = SubsetCounts()
+    for r in records:
+        counts.add(r)
+    return counts.rows()
 
 
 def format_cell(k: int, n: int) -> str:

@@ -9,82 +9,146 @@
 from __future__ import annotations
 
 import json
+from array import array
 from collections import Counter
 from pathlib import Path
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 import shapely
 from shapely.geometry import shape
 
-from geoloc.astronaut.evaluate import subset_table
+from geoloc.astronaut.evaluate import SubsetCounts
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
+from geoloc.runloop import Records
 
 FOOTPRINT_PROPS = ("query_id", "mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success",
                    "localizable", "tags", "center", "area_km2", "iou", "center_error_km", "uncertainty_m",
                    "uncertainty_corners_m")
 
 
+class FootprintFeatures:
+    """The run's features, rebuilt on every iteration from ``records()`` (a fresh iterator of query records
+    each call, e.g. :meth:`geoloc.runloop.Records.records`): per query its footprint and uncertainty
+    ellipse, then every ground-truth centre (two passes over the records, none held)."""
+
+    def __init__(self, records: Callable[[], Iterable[dict]]):
+        self._records = records
+
+    def __iter__(self) -> Iterator[dict]:
+        for r in self._records():
+            if r.get("footprint"):
+                props = {"kind": "footprint", **{k: r.get(k) for k in FOOTPRINT_PROPS}}
+                yield feature(shape(r["footprint"]), props)
+            if r.get("center") and r.get("uncertainty_m"):
+                e = r["uncertainty_ellipse"]
+                yield feature(ellipse_polygon(r["center"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+                              {"kind": "uncertainty", "query_id": r["query_id"], "uncertainty_m": r["uncertainty_m"],
+                               **e})
+        for r in self._records():
+            if r.get("gt_center"):
+                yield feature(shapely.Point(*r["gt_center"]),
+                              {"kind": "ground_truth_center", "query_id": r["query_id"], "mrf": r.get("mrf")})
+
+
 def footprint_features(records: list[dict]) -> list[dict]:
-    feats = []
-    for r in records:
-        if r.get("footprint"):
-            props = {"kind": "footprint", **{k: r.get(k) for k in FOOTPRINT_PROPS}}
-            feats.append(feature(shape(r["footprint"]), props))
-        if r.get("center") and r.get("uncertainty_m"):
-            e = r["uncertainty_ellipse"]
-            feats.append(feature(ellipse_polygon(r["center"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
-                                 {"kind": "uncertainty", "query_id": r["query_id"], "uncertainty_m": r["uncertainty_m"],
-                                  **e}))
-    for r in records:
-        if r.get("gt_center"):
-            feats.append(feature(shapely.Point(*r["gt_center"]),
-                                 {"kind": "ground_truth_center", "query_id": r["query_id"], "mrf": r.get("mrf")}))
-    return feats
+    return list(FootprintFeatures(lambda: records))
 
 
-def _stats(values: list[float]) -> dict | None:
-    v = np.asarray([x for x in values if x is not None], float)
+def _stats(values) -> dict | None:
+    v = np.asarray(values, float)
     if not v.size:
         return None
     return {"n": int(v.size), "mean": float(v.mean()), "median": float(np.median(v)), "max": float(v.max())}
 
 
-def summarize(records: list[dict], candidates: list[dict], run: dict) -> dict:
-    n = len(records)
-    reasons = Counter(r["reason"] for r in records if r["status"] == "error")
-    cand_reasons = Counter(c["reason"].split(":")[0] if c["status"] in ("error", "rejected") else c["status"]
-                           for c in candidates)
-    return jsonable({
-        **run,
-        "queries": n,
-        "query_status": dict(Counter(r["status"] for r in records)),
-        "query_errors": dict(reasons),
-        "candidates": len(candidates),
-        "candidate_status": dict(Counter(c["status"] for c in candidates)),
-        "candidate_reasons": dict(cand_reasons),
-        "localized": sum(r["status"] == "localized" for r in records),
-        "localized_by_aligner": dict(Counter(r["aligner"] for r in records if r["status"] == "localized")),
-        "localizable": sum(bool(r.get("localizable")) for r in records),
-        "evaluated": sum(r.get("success") is not None for r in records),
-        "success": sum(bool(r.get("success")) for r in records),
-        "subsets": [row.to_dict() for row in subset_table(records)],
-        "iou": _stats([r.get("iou") for r in records]),
-        "center_error_km": _stats([r.get("center_error_km") for r in records]),
-        "seconds_per_query": float(np.mean([r["seconds"] for r in records])) if n else None,
-        "aligner_seconds_per_query": float(np.mean([r["aligner_s"] for r in records])) if n else None,
-        "iterations_per_matched_candidate": _stats([c["iterations"] for c in candidates
-                                                    if c["status"] in ("accepted", "below_threshold")]),
-    })
+class Summary:
+    """``summary.json`` built one query (and its candidates) at a time. Besides counters it keeps the numeric
+    columns whose medians and means it reports, as float64 arrays: at most 4 numbers (32 bytes) per query and
+    one (8 bytes) per matched candidate."""
+
+    def __init__(self):
+        self.queries = self.candidates = self.localized = self.localizable = self.evaluated = self.success = 0
+        self.query_status, self.query_errors = Counter(), Counter()
+        self.candidate_status, self.candidate_reasons = Counter(), Counter()
+        self.localized_by_aligner = Counter()
+        self.subsets = SubsetCounts()
+        self.iou, self.center_error_km, self.seconds, self.aligner_s, self.iterations = (array("d") for _ in range(5))
+
+    def add(self, r: dict, candidates: Iterable[dict] = ()) -> None:
+        self.queries += 1
+        self.query_status[r["status"]] += 1
+        if r["status"] == "error":
+            self.query_errors[r["reason"]] += 1
+        if r["status"] == "localized":
+            self.localized += 1
+            self.localized_by_aligner[r["aligner"]] += 1
+        self.localizable += bool(r.get("localizable"))
+        self.evaluated += r.get("success") is not None
+        self.success += bool(r.get("success"))
+        self.subsets.add(r)
+        for column, key in ((self.iou, "iou"), (self.center_error_km, "center_error_km")):
+            if r.get(key) is not None:
+                column.append(r[key])
+        self.seconds.append(r["seconds"])
+        self.aligner_s.append(r["aligner_s"])
+        for c in candidates:
+            self.add_candidate(c)
+
+    def add_candidate(self, c: dict) -> None:
+        self.candidates += 1
+        self.candidate_status[c["status"]] += 1
+        self.candidate_reasons[c["reason"].split(":")[0] if c["status"] in ("error", "rejected") else c["status"]] += 1
+        if c["status"] in ("accepted", "below_threshold") and c["iterations"] is not None:
+            self.iterations.append(c["iterations"])
+
+    def result(self, run: dict) -> dict:
+        n = self.queries
+        return jsonable({
+            **run,
+            "queries": n,
+            "query_status": dict(self.query_status),
+            "query_errors": dict(self.query_errors),
+            "candidates": self.candidates,
+            "candidate_status": dict(self.candidate_status),
+            "candidate_reasons": dict(self.candidate_reasons),
+            "localized": self.localized,
+            "localized_by_aligner": dict(self.localized_by_aligner),
+            "localizable": self.localizable,
+            "evaluated": self.evaluated,
+            "success": self.success,
+            "subsets": [row.to_dict() for row in self.subsets.rows()],
+            "iou": _stats(self.iou),
+            "center_error_km": _stats(self.center_error_km),
+            "seconds_per_query": float(np.mean(self.seconds)) if n else None,
+            "aligner_seconds_per_query": float(np.mean(self.aligner_s)) if n else None,
+            "iterations_per_matched_candidate": _stats(self.iterations),
+        })
 
 
-def write_outputs(out_dir: Path, records: list[dict], candidates: list[dict], run: dict) -> dict:
-    feats = footprint_features(records)
+def summarize(records: Iterable[dict], candidates: Iterable[dict], run: dict) -> dict:
+    """The summary of query records and their candidates, in any grouping (see :class:`Summary`)."""
+    summary = Summary()
+    for r in records:
+        summary.add(r)
+    for c in candidates:
+        summary.add_candidate(c)
+    return summary.result(run)
+
+
+def write_outputs(out_dir: Path, records: Records, run: dict) -> dict:
+    """Rewrite ``footprints.geojson``, ``footprints.gpkg`` and ``summary.json`` from the run's records, streamed
+    (a fixed number of passes over the logs, memory flat in the number of queries)."""
+    feats = FootprintFeatures(records.records)
     write_geojson(out_dir / "footprints.geojson", feats)
-    if feats:
+    if next(iter(feats), None) is not None:
         write_geopackage(out_dir / "footprints.gpkg", feats, metadata=run)
-    summary = summarize(records, candidates, run)
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, ensure_ascii=False))
-    return summary
+    summary = Summary()
+    for o in records:
+        summary.add(o.record, o.related[0])
+    result = summary.result(run)
+    atomic_write_text(out_dir / "summary.json", json.dumps(result, indent=2, ensure_ascii=False))
+    return result

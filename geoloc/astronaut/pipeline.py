@@ -99,8 +99,7 @@ def _run_queries(dataset: Dataset, aligner, protocol: Protocol, threshold: float
                  progress: Callable[[str, str], None] | None, executor=None,
                  exporter: Exporter | None = None) -> tuple[dict, Records]:
     def finish(records: Records) -> dict:
-        rows = list(records)
-        return write_outputs(out_dir, [o.record for o in rows], [c for o in rows for c in o.related[0]], run_info)
+        return write_outputs(out_dir, records, run_info)
 
     job = Job(items=dataset.queries, key=lambda q: q.query_id, task=_query_task,
               failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold), finish=finish,

@@ -31,37 +31,87 @@ _GEOMETRY_TYPES = {"Polygon": "MultiPolygon", "MultiPolygon": "MultiPolygon", "P
                    "LineString": "LineString", "MultiLineString": "MultiLineString", "MultiPoint": "MultiPoint"}
 
 
-def _column(values: list) -> tuple[np.ndarray, np.ndarray | None]:
-    """One typed field (values, null mask or None)."""
-    present = [v for v in values if v is not None]
-    missing = np.array([v is None for v in values])
-    mask = missing if missing.any() else None
-    if present and all(isinstance(v, bool) for v in present):
-        return np.array([bool(v) if v is not None else False for v in values]), mask
-    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
-        return np.array([v if v is not None else 0 for v in values], dtype=np.int64), mask
-    if present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
-        return np.array([float(v) if v is not None else np.nan for v in values], dtype=np.float64), mask
-    text = [v if isinstance(v, str) or v is None else json.dumps(v, separators=(",", ":"), ensure_ascii=False)
-            for v in values]
-    return np.array(text, dtype=object), mask
+#: Features per write of one layer: what the writer holds at a time, whatever the run's size.
+CHUNK = 1000
 
 
-def _layers(features: list[dict]) -> dict[str, list[dict]]:
-    layers: dict[str, list[dict]] = {}
-    for f in features:
-        kind = (f.get("properties") or {}).get("kind") or f["geometry"]["type"].lower()
-        layers.setdefault(LAYER_NAMES.get(kind, kind), []).append(f)
-    return layers
+class _FieldType:
+    """A field's type from its values, seen one at a time (None: missing)."""
+
+    def __init__(self):
+        self.present = False
+        self.bool = self.int = self.number = True
+
+    def add(self, v) -> None:
+        if v is None:
+            return
+        self.present = True
+        self.bool = self.bool and isinstance(v, bool)
+        self.int = self.int and isinstance(v, int) and not isinstance(v, bool)
+        self.number = self.number and isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    def column(self, values: list) -> tuple[np.ndarray, np.ndarray | None]:
+        """``values`` as this field (values, null mask or None)."""
+        missing = np.array([v is None for v in values], dtype=bool)
+        mask = missing if missing.any() else None
+        if self.present and self.bool:
+            return np.array([bool(v) if v is not None else False for v in values], dtype=bool), mask
+        if self.present and self.int:
+            return np.array([v if v is not None else 0 for v in values], dtype=np.int64), mask
+        if self.present and self.number:
+            return np.array([float(v) if v is not None else np.nan for v in values], dtype=np.float64), mask
+        text = [v if isinstance(v, str) or v is None else json.dumps(v, separators=(",", ":"), ensure_ascii=False)
+                for v in values]
+        return np.array(text, dtype=object), mask
+
+
+class _Layer:
+    """One layer's schema (fields in order of first appearance, their types, the geometry type), from a first
+    pass over its features."""
+
+    def __init__(self):
+        self.fields: dict[str, _FieldType] = {}
+        self.gtypes: set[str] = set()
+
+    def add(self, f: dict) -> None:
+        self.gtypes.add(_GEOMETRY_TYPES.get(f["geometry"]["type"], f["geometry"]["type"]))
+        for k, v in (f.get("properties") or {}).items():
+            if k != "kind":
+                self.fields.setdefault(k, _FieldType()).add(v)
+
+    @property
+    def gtype(self) -> str:
+        return next(iter(self.gtypes)) if len(self.gtypes) == 1 else "Unknown"
+
+    def arrays(self, feats: list[dict]) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray | None]]:
+        """WKB geometries, field values and null masks of ``feats``."""
+        geoms = [shape(f["geometry"]) for f in feats]
+        if self.gtype == "MultiPolygon":
+            geoms = [shapely.MultiPolygon([g]) if isinstance(g, shapely.Polygon) else g for g in geoms]
+        columns = [t.column([(f.get("properties") or {}).get(k) for f in feats]) for k, t in self.fields.items()]
+        return np.array(shapely.to_wkb(geoms), dtype=object), [c for c, _ in columns], [m for _, m in columns]
+
+
+def _layer_name(f: dict) -> str:
+    kind = (f.get("properties") or {}).get("kind") or f["geometry"]["type"].lower()
+    return LAYER_NAMES.get(kind, kind)
 
 
 def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = None) -> Path:
-    """Write ``features`` (GeoJSON dicts, WGS84) to a GeoPackage at ``path``; ``metadata`` → dataset metadata."""
+    """Write ``features`` (GeoJSON dicts, WGS84) to a GeoPackage at ``path``; ``metadata`` → dataset metadata.
+
+    ``features`` is read twice (the layers' schemas, then the rows, :data:`CHUNK` features per write), so a
+    re-iterable that rebuilds them streams a run of any size; a one-shot iterator is first turned into a list.
+    """
     from pyogrio.raw import write
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    layers = _layers(list(features))
+    if iter(features) is features:
+        features = list(features)
+    layers: dict[str, _Layer] = {}
+    for f in features:
+        layers.setdefault(_layer_name(f), _Layer()).add(f)
     if not layers:
         raise InputError("no features to write to a GeoPackage", path=path)
     meta = {str(k): v if isinstance(v, str) else json.dumps(v, ensure_ascii=False)
@@ -69,20 +119,29 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".gpkg", dir=path.parent)
     os.close(fd)
     os.unlink(tmp)  # GDAL creates the file itself
+
+    def put(name: str, feats: list[dict], create: bool = False) -> None:
+        new_file = create and name == names[0]
+        geoms, values, masks = layers[name].arrays(feats)
+        write(tmp, geoms, values, list(layers[name].fields), field_mask=masks, layer=name, driver="GPKG",
+              geometry_type=layers[name].gtype, crs="EPSG:4326", append=not new_file,
+              dataset_metadata=meta if new_file and meta else None,
+              dataset_options={"VERSION": GPKG_VERSION} if new_file else None)
+
     try:
-        for i, (name, feats) in enumerate(sorted(layers.items())):
-            geoms = [shape(f["geometry"]) for f in feats]
-            gtypes = {_GEOMETRY_TYPES.get(g.geom_type, g.geom_type) for g in geoms}
-            gtype = gtypes.pop() if len(gtypes) == 1 else "Unknown"
-            if gtype == "MultiPolygon":
-                geoms = [shapely.MultiPolygon([g]) if isinstance(g, shapely.Polygon) else g for g in geoms]
-            keys = list(dict.fromkeys(k for f in feats for k in (f.get("properties") or {}) if k != "kind"))
-            columns = [_column([(f.get("properties") or {}).get(k) for f in feats]) for k in keys]
-            write(tmp, np.array(shapely.to_wkb(geoms), dtype=object), [c for c, _ in columns], keys,
-                  field_mask=[m for _, m in columns], layer=name, driver="GPKG",
-                  geometry_type=gtype, crs="EPSG:4326", append=i > 0,
-                  dataset_metadata=meta if i == 0 and meta else None,
-                  dataset_options={"VERSION": GPKG_VERSION} if i == 0 else None)
+        names = sorted(layers)
+        for name in names:  # every layer created (empty) in name order, then filled chunk by chunk
+            put(name, [], create=True)
+        pending: dict[str, list[dict]] = {name: [] for name in names}
+        for f in features:
+            rows = pending[_layer_name(f)]
+            rows.append(f)
+            if len(rows) >= CHUNK:
+                put(_layer_name(f), rows)
+                rows.clear()
+        for name, rows in pending.items():
+            if rows:
+                put(name, rows)
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, Iterable
@@ -11,7 +12,7 @@ import shapely
 from shapely.geometry import mapping
 from shapely.geometry.polygon import orient
 
-from geoloc.atomicio import atomic_write_text, jsonable
+from geoloc.atomicio import atomic_writer, jsonable
 
 PRECISION = 7  # decimals: ~1 cm at the equator
 
@@ -51,27 +52,62 @@ def footprint_feature(footprint, properties: dict | None = None, precision: int 
     return feature(footprint.geometry, props, precision)
 
 
-def _union_bbox(boxes) -> list[float]:
-    """Smallest [west, south, east, north] covering (west, south, east, north) boxes on the longitude circle.
+class BBoxUnion:
+    """Running union of [west, south, east, north] boxes on the longitude circle, holding only the merged
+    longitude intervals (plus a bounded batch of new ones): the same box as over the whole list at once.
 
     RFC 7946 §5.2: a box crossing the antimeridian has west > east, so footprints split at ±180°
     get a box around the split, not one spanning the whole world.
     """
-    intervals = []
-    for w, _, e, _ in boxes:
-        intervals += [(w, 180.0), (-180.0, e)] if w > e else [(w, e)]
-    intervals.sort()
-    merged = [list(intervals[0])]
-    for w, e in intervals[1:]:
-        if w <= merged[-1][1]:
-            merged[-1][1] = max(merged[-1][1], e)
-        else:
-            merged.append([w, e])
-    # The largest gap between covered longitudes (the wrap-around one included) is left outside the box.
-    gaps = [(merged[0][0] + 360.0 - merged[-1][1], merged[0][0], merged[-1][1])]
-    gaps += [(b[0] - a[1], b[0], a[1]) for a, b in zip(merged, merged[1:])]
-    _, west, east = max(gaps)
-    return [west, min(b[1] for b in boxes), east, max(b[3] for b in boxes)]
+
+    _BATCH = 4096
+
+    def __init__(self):
+        self._merged: list[list[float]] = []
+        self._pending: list[tuple[float, float]] = []
+        self._south, self._north = math.inf, -math.inf
+
+    def add(self, box) -> None:
+        w, s, e, n = box
+        self._pending += [(w, 180.0), (-180.0, e)] if w > e else [(w, e)]
+        if s < self._south:
+            self._south = s
+        if n > self._north:
+            self._north = n
+        if len(self._pending) >= self._BATCH:
+            self._merge()
+
+    def _merge(self) -> None:
+        intervals = sorted([tuple(m) for m in self._merged] + self._pending)
+        self._pending = []
+        merged = [list(intervals[0])]
+        for w, e in intervals[1:]:
+            if w <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], e)
+            else:
+                merged.append([w, e])
+        self._merged = merged
+
+    def result(self) -> list[float] | None:
+        """The union box, or None when no box was added."""
+        if self._pending:
+            self._merge()
+        merged = self._merged
+        if not merged:
+            return None
+        # The largest gap between covered longitudes (the wrap-around one included) is left outside the box.
+        gaps = [(merged[0][0] + 360.0 - merged[-1][1], merged[0][0], merged[-1][1])]
+        gaps += [(b[0] - a[1], b[0], a[1]) for a, b in zip(merged, merged[1:])]
+        _, west, east = max(gaps)
+        return [west, self._south, east, self._north]
+
+
+def _union_bbox(boxes) -> list[float]:
+    """Smallest [west, south, east, north] covering (west, south, east, north) boxes (see :class:`BBoxUnion`)."""
+    union = BBoxUnion()
+    for b in boxes:
+        union.add(b)
+    return union.result()
 
 
 def feature_collection(features: Iterable[dict], precision: int = PRECISION) -> dict:
@@ -84,5 +120,18 @@ def feature_collection(features: Iterable[dict], precision: int = PRECISION) -> 
 
 
 def write_geojson(path: str | os.PathLike, features: Iterable[dict], precision: int = PRECISION) -> Path:
-    """Write a FeatureCollection atomically (``.geojson``, UTF-8)."""
-    return atomic_write_text(path, json.dumps(feature_collection(features, precision), ensure_ascii=False))
+    """Write a FeatureCollection atomically (``.geojson``, UTF-8), feature by feature as ``features`` yields
+    them (any iterable, consumed once): the bytes of ``json.dumps(feature_collection(features))``."""
+    union = BBoxUnion()
+    with atomic_writer(path) as fh:
+        fh.write(b'{"type": "FeatureCollection", "features": [')
+        for i, f in enumerate(features):
+            fh.write((", " if i else "").encode() + json.dumps(f, ensure_ascii=False).encode())
+            if f.get("bbox"):
+                union.add(f["bbox"])
+        fh.write(b"]")
+        box = union.result()
+        if box is not None:
+            fh.write(b', "bbox": ' + json.dumps(_round(box, precision)).encode())
+        fh.write(b"}")
+    return Path(path)
