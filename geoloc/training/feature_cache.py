@@ -70,6 +70,8 @@ class CachedFeatures:
         self.folder.mkdir(parents=True, exist_ok=True)
         try:
             for done, i in enumerate(missing, 1):
+                if self.paths[i].is_file():  # another process building the same cache got here first
+                    continue
                 f_r, f_s = pair_features(model, self.dataset[i])
                 tmp = self.paths[i].with_suffix(f".tmp{os.getpid()}.npy")
                 np.save(tmp, torch.stack([f_r, f_s]).numpy())
