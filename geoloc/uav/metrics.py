@@ -12,7 +12,9 @@
 from __future__ import annotations
 
 import math
+from array import array
 from collections import Counter
+from typing import Iterable
 
 import numpy as np
 
@@ -20,63 +22,135 @@ DEFAULT_THRESHOLDS_M = (100.0, 200.0, 300.0)
 ATTEMPTED = ("valid", "weak", "failed")
 
 
-def _stats(errors: list[float]) -> dict:
-    if not errors:
-        return {"n": 0, "median_m": None, "mean_m": None, "rmse_m": None}
+def _stats(errors) -> dict:
     e = np.asarray(errors, float)
+    if not e.size:
+        return {"n": 0, "median_m": None, "mean_m": None, "rmse_m": None}
     return {"n": int(e.size), "median_m": float(np.median(e)), "mean_m": float(e.mean()),
             "rmse_m": float(math.sqrt(float((e ** 2).mean())))}
 
 
-def _accuracy(errors: list[float | None], thresholds) -> dict:
-    n = len(errors)
-    out = {}
-    for t in thresholds:
-        hits = sum(1 for e in errors if e is not None and e <= t)
-        out[f"{t:g}"] = 100.0 * hits / n if n else None
-    return out
+class _Column:
+    """Numbers in record order, each with its region's code (float64 + int32: 12 bytes a value)."""
+
+    def __init__(self):
+        self.values, self.codes = array("d"), array("i")
+
+    def add(self, code: int, value) -> None:
+        self.values.append(value)
+        self.codes.append(code)
+
+    def get(self, code: int | None) -> np.ndarray:
+        values = np.array(self.values, dtype=np.float64)
+        return values if code is None else values[np.array(self.codes, dtype=np.int32) == code]
 
 
-def region_summary(records: list[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict:
-    """Summary of one region's records (each with ``status``, ``centre_error_m``, ``gps_error_m``...)."""
-    status = Counter(r.get("status", "error") for r in records)
-    attempted = sum(status[s] for s in ATTEMPTED)
-    with_truth = [r for r in records if r.get("truth") is not None]
-    centre_all = [r.get("centre_error_m") for r in with_truth]
-    centre_valid = [r["centre_error_m"] for r in with_truth if r.get("status") == "valid"
-                    and r.get("centre_error_m") is not None]
-    gps = [r.get("gps_error_m") for r in with_truth]
-    seconds = [r["seconds"] for r in records if r.get("status") in ATTEMPTED and r.get("seconds")]
-    corr = [r.get("correspondences", 0) for r in records if r.get("status") in ATTEMPTED]
-    ratios = [r.get("inlier_ratio", 0.0) for r in records if r.get("status") in ATTEMPTED]
-    return {
-        "frames": len(records),
-        "status": dict(sorted(status.items())),
-        "attempted": attempted,
-        "valid": status["valid"],
-        "valid_rate": 100.0 * status["valid"] / attempted if attempted else None,
-        "valid_rate_all": 100.0 * status["valid"] / len(records) if records else None,
-        "localized": status["valid"] + status["weak"],
-        "valid_by_aligner": dict(Counter(r.get("decided_by") or r.get("aligner") for r in records
-                                         if r.get("status") == "valid")),
-        "with_truth": len(with_truth),
-        "centre_error": _stats([e for e in centre_all if e is not None]),
-        "centre_error_valid": _stats(centre_valid),
-        "accuracy_pct": _accuracy(centre_all, thresholds),
-        "gps_error": _stats([e for e in gps if e is not None]),
-        "gps_accuracy_pct": _accuracy(gps, thresholds),
-        "median_correspondences": float(np.median(corr)) if corr else None,
-        "median_inlier_ratio": float(np.median(ratios)) if ratios else None,
-        "fps": len(seconds) / sum(seconds) if seconds and sum(seconds) > 0 else None,
-    }
+class _Tally:
+    """One group's counters."""
+
+    def __init__(self, thresholds):
+        self.thresholds = thresholds
+        self.frames = self.with_truth = self.seconds_n = 0
+        self.seconds_sum = 0
+        self.status, self.valid_by_aligner = Counter(), Counter()
+        self.hits, self.gps_hits = [0] * len(thresholds), [0] * len(thresholds)
+
+    def add(self, r: dict) -> None:
+        self.frames += 1
+        self.status[r.get("status", "error")] += 1
+        if r.get("status") == "valid":
+            self.valid_by_aligner[r.get("decided_by") or r.get("aligner")] += 1
+        if r.get("truth") is not None:
+            self.with_truth += 1
+            for hits, e in ((self.hits, r.get("centre_error_m")), (self.gps_hits, r.get("gps_error_m"))):
+                for i, t in enumerate(self.thresholds):
+                    hits[i] += e is not None and e <= t
+        if r.get("status") in ATTEMPTED and r.get("seconds"):
+            self.seconds_sum += r["seconds"]
+            self.seconds_n += 1
+
+    def accuracy(self, hits: list[int]) -> dict:
+        return {f"{t:g}": 100.0 * k / self.with_truth if self.with_truth else None
+                for t, k in zip(self.thresholds, hits)}
 
 
-def summarize(records: list[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict:
-    """Region name → summary, plus ``"all"`` over every record."""
-    by_region: dict[str, list[dict]] = {}
+class Summary:
+    """Per-region summaries built one frame record at a time. Besides counters it keeps the columns whose
+    medians and means it reports (centre errors, GPS errors, correspondences, inlier ratios), each value as
+    float64 with an int32 region code: at most 5 × 12 = 60 bytes per frame."""
+
+    _COLUMNS = ("centre", "centre_valid", "gps", "correspondences", "inlier_ratio")
+
+    def __init__(self, thresholds=DEFAULT_THRESHOLDS_M):
+        self.thresholds = tuple(thresholds)
+        self._codes: dict[str, int] = {}
+        self._tallies: list[_Tally] = []
+        self._all = _Tally(self.thresholds)
+        self._columns = {name: _Column() for name in self._COLUMNS}
+
+    def add(self, r: dict) -> None:
+        code = self._codes.setdefault(r.get("region", "?"), len(self._codes))
+        if code == len(self._tallies):
+            self._tallies.append(_Tally(self.thresholds))
+        self._tallies[code].add(r)
+        self._all.add(r)
+        col = self._columns
+        if r.get("truth") is not None:
+            if r.get("centre_error_m") is not None:
+                col["centre"].add(code, r["centre_error_m"])
+                if r.get("status") == "valid":
+                    col["centre_valid"].add(code, r["centre_error_m"])
+            if r.get("gps_error_m") is not None:
+                col["gps"].add(code, r["gps_error_m"])
+        if r.get("status") in ATTEMPTED:
+            col["correspondences"].add(code, r.get("correspondences", 0))
+            col["inlier_ratio"].add(code, r.get("inlier_ratio", 0.0))
+
+    def group(self, region: str | None = None) -> dict:
+        """The summary of one region, or of every record (``None``)."""
+        code = None if region is None else self._codes[region]
+        t = self._all if code is None else self._tallies[code]
+        corr, ratios = (self._columns[c].get(code) for c in ("correspondences", "inlier_ratio"))
+        attempted = sum(t.status[s] for s in ATTEMPTED)
+        return {
+            "frames": t.frames,
+            "status": dict(sorted(t.status.items())),
+            "attempted": attempted,
+            "valid": t.status["valid"],
+            "valid_rate": 100.0 * t.status["valid"] / attempted if attempted else None,
+            "valid_rate_all": 100.0 * t.status["valid"] / t.frames if t.frames else None,
+            "localized": t.status["valid"] + t.status["weak"],
+            "valid_by_aligner": dict(t.valid_by_aligner),
+            "with_truth": t.with_truth,
+            "centre_error": _stats(self._columns["centre"].get(code)),
+            "centre_error_valid": _stats(self._columns["centre_valid"].get(code)),
+            "accuracy_pct": t.accuracy(t.hits),
+            "gps_error": _stats(self._columns["gps"].get(code)),
+            "gps_accuracy_pct": t.accuracy(t.gps_hits),
+            "median_correspondences": float(np.median(corr)) if corr.size else None,
+            "median_inlier_ratio": float(np.median(ratios)) if ratios.size else None,
+            "fps": t.seconds_n / t.seconds_sum if t.seconds_n and t.seconds_sum > 0 else None,
+        }
+
+    def result(self) -> dict:
+        """Region name → summary, plus ``"all"`` over every record when there are several regions."""
+        out = {name: self.group(name) for name in sorted(self._codes)}
+        if len(self._codes) > 1:
+            out["all"] = self.group(None)
+        return out
+
+
+def region_summary(records: Iterable[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict:
+    """Summary of records taken as one group (each with ``status``, ``centre_error_m``, ``gps_error_m``...)."""
+    summary = Summary(thresholds)
     for r in records:
-        by_region.setdefault(r.get("region", "?"), []).append(r)
-    out = {name: region_summary(rs, thresholds) for name, rs in sorted(by_region.items())}
-    if len(by_region) > 1:
-        out["all"] = region_summary(records, thresholds)
-    return out
+        summary.add(r)
+    return summary.group(None)
+
+
+def summarize(records: Iterable[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict:
+    """Region name → summary, plus ``"all"`` over every record (one pass, see :class:`Summary`)."""
+    summary = Summary(thresholds)
+    for r in records:
+        summary.add(r)
+    return summary.result()

@@ -7,12 +7,17 @@ id order). Every feature carries ``kind`` (footprint, centre, uncertainty, annot
 
 from __future__ import annotations
 
+from array import array
 from pathlib import Path
+from typing import Callable, Iterable, Iterator
 
+import numpy as np
 import shapely
 
+from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
+from geoloc.runloop import Records
 
 FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "decided_by", "status", "reason",
                     "correspondences", "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m",
@@ -23,32 +28,86 @@ def frame_properties(r: dict) -> dict:
     return {k: r.get(k) for k in FRAME_PROPERTIES}
 
 
-def features(records: list[dict]) -> list[dict]:
-    out = []
-    flights: dict[tuple[str, str], list[dict]] = {}
-    for r in records:
-        props = frame_properties(r)
-        if r.get("footprint"):
-            out.append(feature(shapely.Polygon(r["footprint"]), {"kind": "footprint", **props}))
-        if r.get("centre"):
-            out.append(feature(shapely.Point(r["centre"]), {"kind": "centre", **props}))
-        if r.get("centre") and r.get("uncertainty_m"):
-            e = r["uncertainty_ellipse"]
-            out.append(feature(ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
-                               {"kind": "uncertainty", **props, **e}))
-        if r.get("truth"):
-            out.append(feature(shapely.Point(r["truth"]),
-                               {"kind": "annotated", "key": r.get("key"), "id": r.get("id"),
-                                "region": r.get("region")}))
-        if r.get("gps"):
-            flights.setdefault((r.get("region", ""), r.get("flight", "")), []).append(r)
-    for (region, flight), rs in sorted(flights.items()):
-        rs = sorted(rs, key=lambda r: (r.get("id") is None, r.get("id") or 0, r.get("key", "")))
-        if len(rs) >= 2:
-            out.append(feature(shapely.LineString([r["gps"] for r in rs]),
-                               {"kind": "trajectory", "region": region, "flight": flight, "frames": len(rs)}))
-    return out
+def _frame_features(r: dict) -> Iterator[dict]:
+    props = frame_properties(r)
+    if r.get("footprint"):
+        yield feature(shapely.Polygon(r["footprint"]), {"kind": "footprint", **props})
+    if r.get("centre"):
+        yield feature(shapely.Point(r["centre"]), {"kind": "centre", **props})
+    if r.get("centre") and r.get("uncertainty_m"):
+        e = r["uncertainty_ellipse"]
+        yield feature(ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+                      {"kind": "uncertainty", **props, **e})
+    if r.get("truth"):
+        yield feature(shapely.Point(r["truth"]),
+                      {"kind": "annotated", "key": r.get("key"), "id": r.get("id"), "region": r.get("region")})
 
 
-def write_run_geojson(path: str | Path, records: list[dict]) -> Path:
-    return write_geojson(path, features(records))
+class _Track:
+    """A flight's GPS positions: per frame its position in the run, its id and lon/lat (32 bytes)."""
+
+    def __init__(self):
+        self.position, self.id, self.no_id, self.xy = array("q"), array("d"), array("b"), array("d")
+
+    def add(self, position: int, r: dict) -> None:
+        self.position.append(position)
+        self.no_id.append(r.get("id") is None)
+        self.id.append(r.get("id") or 0)
+        self.xy.extend(r["gps"][:2])
+
+    def order(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Frame indices by (no id, id, run position), and the slices of it that share an id (longer than 1)."""
+        ids, no_id = np.array(self.id), np.array(self.no_id, dtype=bool)
+        order = np.lexsort((np.array(self.position), ids, no_id))
+        same = (ids[order][1:] == ids[order][:-1]) & (no_id[order][1:] == no_id[order][:-1])
+        runs = np.split(np.arange(order.size), np.flatnonzero(~same) + 1)
+        return order, [r for r in runs if r.size > 1]
+
+
+class RunFeatures:
+    """The run's features, rebuilt on every iteration from ``records()`` (a fresh iterator of frame records each
+    call, e.g. :meth:`geoloc.runloop.Records.records`): each frame's features as its record comes, then one
+    trajectory per flight through its GPS positions in id order (ties by key, read in one more pass over the
+    records when a flight repeats an id). Of each frame only its :class:`_Track` entry is held."""
+
+    def __init__(self, records: Callable[[], Iterable[dict]]):
+        self._records = records
+
+    def __iter__(self) -> Iterator[dict]:
+        tracks: dict[tuple[str, str], _Track] = {}
+        for n, r in enumerate(self._records()):
+            yield from _frame_features(r)
+            if r.get("gps"):
+                tracks.setdefault((r.get("region", ""), r.get("flight", "")), _Track()).add(n, r)
+        orders = {name: t.order() for name, t in tracks.items()}
+        tied = {tracks[name].position[i] for name, (order, runs) in orders.items() for run in runs
+                for i in order[run]}
+        keys = {n: r.get("key", "") for n, r in enumerate(self._records()) if n in tied} if tied else {}
+        for name, track in sorted(tracks.items()):
+            order, runs = orders[name]
+            for run in runs:
+                order[run] = sorted(order[run], key=lambda i: keys[track.position[i]])
+            if order.size >= 2:
+                xy = np.array(track.xy).reshape(-1, 2)[order]
+                yield feature(shapely.LineString(xy), {"kind": "trajectory", "region": name[0], "flight": name[1],
+                                                       "frames": int(order.size)})
+
+
+def features(records: Iterable[dict]) -> list[dict]:
+    """Every feature of ``records`` (see :class:`RunFeatures`)."""
+    records = list(records)
+    return list(RunFeatures(lambda: records))
+
+
+def write_run_geojson(path: str | Path, records: Iterable[dict]) -> Path:
+    records = list(records)
+    return write_geojson(path, RunFeatures(lambda: records))
+
+
+def write_outputs(geojson: Path, gpkg: Path, records: Records, metadata: dict) -> None:
+    """The run's GeoJSON and, when it has features, GeoPackage (``metadata``: the run's settings), streamed
+    from ``records`` (a fixed number of passes over the log, memory flat in the number of frames)."""
+    feats = RunFeatures(records.records)
+    write_geojson(geojson, feats)
+    if next(iter(feats), None) is not None:
+        write_geopackage(gpkg, feats, metadata=metadata)

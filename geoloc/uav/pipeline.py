@@ -20,7 +20,6 @@ from affine import Affine
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
-from geoloc.export.gpkg import write_geopackage
 from geoloc.export.item import Exporter, ExportSettings
 from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
@@ -31,7 +30,7 @@ from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import LocalizeConfig, gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M, summarize
-from geoloc.uav.outputs import features, write_run_geojson
+from geoloc.uav.outputs import write_outputs
 from geoloc.uav.plot import plot_region
 from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 from geoloc.uav.region import load_region, resolve_region_names
@@ -220,12 +219,8 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
         exporter.prepare()
 
     def finish(records: Records) -> dict:
-        rows = list(records.records())
-        summary = summarize(rows, settings.thresholds_m)
-        write_run_geojson(out_dir / GEOJSON_NAME, rows)
-        feats = features(rows)
-        if feats:
-            write_geopackage(out_dir / GPKG_NAME, feats, metadata=run_info)
+        summary = summarize(records.records(), settings.thresholds_m)
+        write_outputs(out_dir / GEOJSON_NAME, out_dir / GPKG_NAME, records, run_info)
         atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(jsonable(
             {"aligner": settings.aligner, "localize": settings.localize.to_dict(), "regions": summary,
              "warnings": warnings}), indent=2))
