@@ -4,7 +4,8 @@
 - ``astronaut-demo``: generated astronaut queries (correct, adjacent and distractor candidates),
 - ``uav-demo``: the generated UAV demo region (protocol uavloc-m3; wrong = a valid frame > 100 m off),
 - ``pairs``: LEVIR-GM-style pairs of real Sentinel-2 crops with known warps (geoloc.synthetic cases, rotation
-  search on), plus each query against a Landsat-8 crop of another place (any acceptance there is wrong).
+  search on), plus each query against a Landsat-8 crop of another place (any acceptance there is wrong);
+  accepted with ``--pair-min-inliers`` inliers (30, the astronaut preset's fixed rule).
 
 Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (astronaut:
 EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
@@ -67,19 +68,21 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
                          for r in recs}}
 
 
-def _pairs(spec: str, photometric: str, size: int) -> dict:
-    from geoloc.localization import MatchSettings, localize
+def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
+    from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
     from geoloc.localization.cascade import create_aligners
     from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 
     aligner = create_aligners(spec, None if "+" not in spec else {"cascade": "first", "aligners": {}}, "cpu")
     settings = MatchSettings(rotation_search="auto", photometric=photometric)
+    policy = AcceptancePolicy(FixedRule(min_inliers=min_inliers))
     cases = MODERATE_CASES + HARD_CASES
     per, ok, wrong = {}, 0, 0
     for case in cases:
         pair = make_pair(case, size)
         t0 = time.perf_counter()
-        loc = localize(aligner, pair.query, pair.reference, settings=settings, query_mask=pair.query_mask)
+        loc = localize(aligner, pair.query, pair.reference, settings=settings, policy=policy,
+                       query_mask=pair.query_mask)
         dt = time.perf_counter() - t0
         err = corner_error(loc.H, pair.H, pair.query_size).max() if loc.accepted else np.inf
         ok += int(err < 3.0)
@@ -88,7 +91,7 @@ def _pairs(spec: str, photometric: str, size: int) -> dict:
         # The same query against real imagery of another place and sensor: nothing to find.
         other = load_real_crop("l8-b4" if case.reference.startswith("s2") else "s2-b04", size)
         t0 = time.perf_counter()
-        neg = localize(aligner, pair.query, other, settings=settings, query_mask=pair.query_mask)
+        neg = localize(aligner, pair.query, other, settings=settings, policy=policy, query_mask=pair.query_mask)
         per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
         wrong += int(neg.accepted)
     return {"items": 2 * len(cases), "matching_pairs": len(cases), "success": ok, "wrong": wrong,
@@ -117,6 +120,8 @@ def main() -> None:
     ap.add_argument("--demo-queries", type=int, default=6)
     ap.add_argument("--uav-frames", type=int, default=12)
     ap.add_argument("--pair-size", type=int, default=384)
+    ap.add_argument("--pair-min-inliers", type=int, default=30,
+                    help="pairs: the fixed acceptance threshold (the astronaut preset's; geoloc align uses 10)")
     ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
     args = ap.parse_args()
 
@@ -143,7 +148,7 @@ def main() -> None:
                     elif s == "uav-demo":
                         row.update(_uav(spec, photometric, args.uav_frames))
                     elif s == "pairs":
-                        row.update(_pairs(spec, photometric, args.pair_size))
+                        row.update(_pairs(spec, photometric, args.pair_size, args.pair_min_inliers))
                     else:
                         raise SystemExit(f"unknown set {s!r}: choose from {', '.join(SETS)}")
                 except Exception as exc:  # an unavailable aligner is a row with its reason
