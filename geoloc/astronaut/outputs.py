@@ -21,7 +21,7 @@ from shapely.geometry import shape
 from geoloc.astronaut.evaluate import SubsetCounts
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.export.gpkg import write_geopackage
-from geoloc.georef.geojson import feature, write_geojson
+from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
 from geoloc.runloop import Records
 
@@ -142,10 +142,10 @@ def summarize(records: Iterable[dict], candidates: Iterable[dict], run: dict) ->
 def write_outputs(out_dir: Path, records: Records, run: dict) -> dict:
     """Rewrite ``footprints.geojson``, ``footprints.gpkg`` and ``summary.json`` from the run's records, streamed
     (a fixed number of passes over the logs, memory flat in the number of queries)."""
-    feats = FootprintFeatures(records.records)
-    write_geojson(out_dir / "footprints.geojson", feats)
-    if next(iter(feats), None) is not None:
-        write_geopackage(out_dir / "footprints.gpkg", feats, metadata=run)
+    with FeatureSpool(out_dir) as spool:
+        write_geojson(out_dir / "footprints.geojson", spool.tee(FootprintFeatures(records.records)))
+        if spool.count:
+            write_geopackage(out_dir / "footprints.gpkg", spool, metadata=run)
     summary = Summary()
     for o in records:
         summary.add(o.record, o.related[0])

@@ -5,14 +5,15 @@ from __future__ import annotations
 import json
 import math
 import os
+import tempfile
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import shapely
 from shapely.geometry import mapping
 from shapely.geometry.polygon import orient
 
-from geoloc.atomicio import atomic_writer, jsonable
+from geoloc.atomicio import TMP_SUFFIX, atomic_writer, jsonable
 
 PRECISION = 7  # decimals: ~1 cm at the equator
 
@@ -117,6 +118,36 @@ def feature_collection(features: Iterable[dict], precision: int = PRECISION) -> 
     if boxes:
         fc["bbox"] = _round(_union_bbox(boxes), precision)
     return fc
+
+
+class FeatureSpool:
+    """Features kept on disk as JSON lines (a hidden temporary in ``folder``, removed on exit), read back as often
+    as needed: a run's features are built once for its GeoJSON and then re-read for its GeoPackage's passes,
+    without holding them. Use as a context manager; :meth:`tee` records features as they go by."""
+
+    def __init__(self, folder: str | os.PathLike):
+        fd, self.path = tempfile.mkstemp(prefix=".features.", suffix=TMP_SUFFIX, dir=folder)
+        self._fh = os.fdopen(fd, "w+b")
+        self.count = 0
+
+    def tee(self, features: Iterable[dict]) -> Iterator[dict]:
+        for f in features:
+            self._fh.write(json.dumps(f, ensure_ascii=False).encode() + b"\n")
+            self.count += 1
+            yield f
+
+    def __iter__(self) -> Iterator[dict]:
+        self._fh.flush()
+        with open(self.path, "rb") as fh:
+            for line in fh:
+                yield json.loads(line)
+
+    def __enter__(self) -> "FeatureSpool":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._fh.close()
+        Path(self.path).unlink(missing_ok=True)
 
 
 def write_geojson(path: str | os.PathLike, features: Iterable[dict], precision: int = PRECISION) -> Path:

@@ -15,7 +15,7 @@ import numpy as np
 import shapely
 
 from geoloc.export.gpkg import write_geopackage
-from geoloc.georef.geojson import feature, write_geojson
+from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
 from geoloc.runloop import Records
 
@@ -107,7 +107,7 @@ def write_run_geojson(path: str | Path, records: Iterable[dict]) -> Path:
 def write_outputs(geojson: Path, gpkg: Path, records: Records, metadata: dict) -> None:
     """The run's GeoJSON and, when it has features, GeoPackage (``metadata``: the run's settings), streamed
     from ``records`` (a fixed number of passes over the log, memory flat in the number of frames)."""
-    feats = RunFeatures(records.records)
-    write_geojson(geojson, feats)
-    if next(iter(feats), None) is not None:
-        write_geopackage(gpkg, feats, metadata=metadata)
+    with FeatureSpool(geojson.parent) as spool:
+        write_geojson(geojson, spool.tee(RunFeatures(records.records)))
+        if spool.count:
+            write_geopackage(gpkg, spool, metadata=metadata)
