@@ -22,6 +22,9 @@ from geoloc.models.loretta.warp import affine_backward_warp, apply_affine, insid
 REFINE_SCALES = (16, 8, 4)
 UPSAMPLED_SCALES = (2, 1)
 NO_MATCH_LOGIT = -10.0  # matchability logit outside the sensed image
+# a half-resolution search stops at this confidence: above what mismatched pairs reached there (≤ 0.21) and
+# what the best first-scale hypothesis had where a later scale won (≤ 0.18), on LEVIR-GM val and S2 pairs
+SEARCH_STOP_CONFIDENCE = 0.3
 
 
 class LorettaModel(nn.Module):
@@ -166,9 +169,10 @@ class LorettaModel(nn.Module):
         ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order. ``logits``/``P`` stay on the kept
         hypothesis' token grid.
 
-        ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor, and only the
-        kept hypothesis runs again at full resolution; every output but ``turn_confidence`` (the search's) is
-        that full-resolution run's, so its confidence is on the same scale as with ``search_factor`` 1.
+        ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor (see
+        :meth:`_search`: it may stop before the last search scale), and only the kept hypothesis runs again at
+        full resolution; every output but ``turn_confidence`` (the search's) is that full-resolution run's, so
+        its confidence is on the same scale as with ``search_factor`` 1.
         """
         if not self.config.quarter_turns:
             return self.forward(ref, sensed, localization_only)
@@ -180,9 +184,9 @@ class LorettaModel(nn.Module):
         if search_factor == 1:
             runs = [self._localize(f_r, self.backbone(_rescale(turn_image(sensed, k), f)))
                     for f in scales for k in range(4)]
+            conf = torch.stack([confidence(r) for r in runs], dim=1)
         else:
-            runs = self._search(self.backbone(_rescale(ref, search_factor)), sensed, search_factor)
-        conf = torch.stack([confidence(r) for r in runs], dim=1)
+            conf = self._search(self.backbone(_rescale(ref, search_factor)), sensed, search_factor)
         best = conf.argmax(dim=1)
         if search_factor != 1:
             runs = {h: self._localize(f_r, self.backbone(_rescale(turn_image(sensed, h % 4), scales[h // 4])))
@@ -203,22 +207,23 @@ class LorettaModel(nn.Module):
                    turn_confidence=conf)
         return out
 
-    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float) -> list[dict]:
-        """The localization outputs of every (search scale, quarter turn) hypothesis, in that order, against the
+    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float) -> torch.Tensor:
+        """Confidences (B, 4·len(search_scales)) of every (search scale, quarter turn) hypothesis against the
         reference descriptors ``f_ref`` of the reference downsampled by ``factor``: each scale's sensed image is
-        resized once, then turned; turns of one shape share a batch."""
+        resized once, then turned; turns of one shape share a batch. Once every pair has a hypothesis at
+        :data:`SEARCH_STOP_CONFIDENCE`, the remaining scales are not tried (confidence 0)."""
         b = sensed.shape[0]
-        runs = []
-        for f in self.config.search_scales:
+        conf = torch.zeros(b, 4 * len(self.config.search_scales), dtype=f_ref.dtype, device=f_ref.device)
+        for i, f in enumerate(self.config.search_scales):
             small = _rescale(sensed, f * factor)
             turned = [turn_image(small, k) for k in range(4)]
-            found = {}
             for ks in ((0, 1, 2, 3),) if turned[0].shape == turned[1].shape else ((0, 2), (1, 3)):
                 out = self._localize(f_ref.repeat(len(ks), 1, 1, 1), self.backbone(torch.cat([turned[k] for k in ks])))
                 for j, k in enumerate(ks):
-                    found[k] = {key: (v[j * b:(j + 1) * b] if torch.is_tensor(v) else v) for key, v in out.items()}
-            runs += [found[k] for k in range(4)]
-        return runs
+                    conf[:, 4 * i + k] = confidence(out)[j * b:(j + 1) * b]
+            if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):
+                break
+        return conf
 
     def _register(self, ref, sensed, A, match_c) -> dict:
         H, W = sensed.shape[-2:]
