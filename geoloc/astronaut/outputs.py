@@ -1,4 +1,5 @@
-"""Run outputs, rebuilt from the per-query log after every query (atomic writes):
+"""Run outputs, rebuilt from the run logs whenever the run loop calls ``finish`` (atomic writes), streamed: a
+fixed number of passes over the logs, no record held:
 
 - ``footprints.geojson``: one Polygon feature per localized query, its centre's 95 % uncertainty ellipse, and
   one Point per ground-truth centre; ``footprints.gpkg``: the same, one layer per kind, run settings as metadata;

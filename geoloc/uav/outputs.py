@@ -1,4 +1,4 @@
-"""GeoJSON of a UAV run, built from the per-frame records.
+"""GeoJSON and GeoPackage of a UAV run, streamed from the per-frame records (no record held).
 
 Per frame: a footprint Polygon, a predicted-centre Point and the centre's 95 % uncertainty ellipse; per
 frame with an annotated centre: a Point; per flight: one trajectory LineString through the GPS positions (in
