@@ -4,7 +4,8 @@ Stage 1 (``localization``) trains the backbone (loretta-s), transformer, correla
 coarse, classification and affine losses; stage 2 (``registration``) freezes that branch and trains VGG19 +
 refiners with the multi-scale regression/matchability losses (weights: ``geoloc.models.loretta.losses``).
 AdamW (weight decay 0.1), linear warm-up + cosine LR, gradient clipping. Every ``checkpoint_every`` steps the
-full training state (model, optimizer, stage, step, RNG states, best score) goes to ``<out>/last.pt``; resuming
+full training state (model without a pretrained backbone, optimizer, stage, step, RNG states, best score) goes
+to ``<out>/last.pt``; resuming
 continues from it bit for bit. Validation scores the model's own dense warp (EPE → PCK/AUC with
 ``geoloc.evaluation.metrics``) on whole val pairs; the best by val AUC is kept as a LoRetta checkpoint
 (``best_stage1.pt``, ``best.pt``). Stage 2 starts from the best stage-1 weights.
@@ -30,7 +31,7 @@ from geoloc.errors import InputError
 from geoloc.evaluation.metrics import AUC_THRESHOLDS, PCK_THRESHOLDS, endpoint_errors, normalized_to_pixels, pck
 from geoloc.evaluation.metrics import auc as auc_of
 from geoloc.models.loretta import LorettaModel, preset
-from geoloc.models.loretta.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint
+from geoloc.models.loretta.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint, trained_state
 from geoloc.models.loretta.quarter_turns import cancel_turns
 from geoloc.models.loretta.warp import apply_affine, pixel_centers
 from geoloc.training.config import STAGE_NAMES, TrainConfig
@@ -268,7 +269,7 @@ class Trainer:
 
     def save_state(self) -> None:
         state = {"format": STATE_FORMAT, "train_config": self.cfg.to_dict(), "stage": self.stage, "step": self.step,
-                 "best_auc": self.best_auc, "model": self.model.state_dict(),
+                 "best_auc": self.best_auc, "model": trained_state(self.model),
                  "model_config": self.model.config.to_dict(),
                  "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
                  "rng": {"torch": torch.get_rng_state(), "python": random.getstate()}}
@@ -284,7 +285,10 @@ class Trainer:
             raise InputError("not a geoloc training state", path=path)
         if state["model_config"] != self.model.config.to_dict():
             raise InputError("the saved training state holds another model configuration", path=path)
-        self.model.load_state_dict(state["model"])
+        wanted = trained_state(self.model)
+        if set(state["model"]) != set(wanted):
+            raise InputError("the saved training state does not match the model's parameters", path=path)
+        self.model.load_state_dict(state["model"], strict=False)  # a pretrained backbone loads its own weights
         self.stage, self.step, self.best_auc = state["stage"], state["step"], state["best_auc"]
         self.optimizer = self._make_optimizer()
         if state["optimizer"] is not None:

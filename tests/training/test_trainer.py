@@ -186,3 +186,15 @@ def test_stage_2_supervises_only_within_the_capture_range(tmp_path):
     tr.model.loss = lambda out, b, *a: seen.setdefault("m", b["matchability"]) is not None and original(out, b, *a)
     tr.batch_loss(batch)
     assert seen["m"].sum() < batch["matchability"].sum()           # an untrained affine is far off: fewer targets
+
+
+def test_training_state_leaves_out_the_pretrained_backbone(tmp_path):
+    data = [_pair(64, i) for i in range(2)]
+    tr = Trainer(_cfg(steps_1=1, checkpoint_every=1), data, data[:1], tmp_path)
+    tr.run((1,))
+    state = torch.load(tmp_path / "last.pt", map_location="cpu", weights_only=False)
+    assert state["model"] and not any(k.startswith("backbone.") for k in state["model"])
+    again = Trainer(_cfg(steps_1=1, checkpoint_every=1), data, data[:1], tmp_path)
+    again.load_state()
+    for (name, p), q in zip(tr.model.state_dict().items(), again.model.state_dict().values()):
+        assert torch.equal(p, q), name

@@ -23,11 +23,16 @@ def _stores_backbone(cfg: LorettaConfig) -> bool:
     return cfg.backbone in ("compact", "dinov3-tiny")  # the others load their own pretrained weights
 
 
+def trained_state(model: LorettaModel) -> dict:
+    """The model's state dict without a pretrained backbone's weights (those load from their own files)."""
+    keep = _stores_backbone(model.config)
+    return {k: v.detach().cpu() for k, v in model.state_dict().items() if keep or not k.startswith("backbone.")}
+
+
 def save_checkpoint(model: LorettaModel, path: str | os.PathLike, meta: dict | None = None) -> None:
     """Write ``model`` atomically to ``path`` (meta: plain JSON-like values, e.g. training step, data)."""
     cfg = model.config
-    state = {k: v.detach().cpu() for k, v in model.state_dict().items()
-             if _stores_backbone(cfg) or not k.startswith("backbone.")}
+    state = trained_state(model)
     payload = {"format": FORMAT, "version": VERSION, "config": cfg.to_dict(), "state_dict": state,
                "meta": dict(meta or {})}
     atomic_torch_save(payload, path)
