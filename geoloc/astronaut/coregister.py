@@ -20,7 +20,6 @@ import dataclasses
 import math
 import time
 
-import cv2
 import numpy as np
 
 from geoloc.aligners.base import Aligner
@@ -97,6 +96,8 @@ def load_query(path, image_size: int, photometric: str = "none") -> PreparedQuer
 
 def prepare_query(image: np.ndarray, mask: np.ndarray | None, image_size: int, photometric: str = "none"
                   ) -> PreparedQuery:
+    import cv2
+
     n = image_size
     img = cv2.resize(image, (n, n), interpolation=cv2.INTER_AREA)
     m = np.ones(img.shape[:2], bool) if mask is None else \
@@ -201,6 +202,8 @@ def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarr
 
     Returns (crop, crop_mask, W) with ``W`` the 3×3 map crop pixels → surround pixels.
     """
+    import cv2
+
     W = cv2.getPerspectiveTransform(image_corners(size, size).astype(np.float32), quad.astype(np.float32))
     W = W.astype(np.float64)
     flags = cv2.WARP_INVERSE_MAP

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from geoloc.cli.common import ExportCrsOpt, ExportOpt, OutputFormat, handle_errors, print_json
+from geoloc.cli.common import CascadeOpt, ExportCrsOpt, ExportOpt, OutputFormat, handle_errors, print_json
 
 #: Fewer RANSAC/MAGSAC inliers than this is reported as "no homography": a handful of inliers is what a
 #: robust fit finds among random matches of unrelated images.
@@ -29,11 +29,6 @@ class Method(str, enum.Enum):
 class RotationSearch(str, enum.Enum):
     hint = "hint"
     auto = "auto"
-
-
-class Cascade(str, enum.Enum):
-    first = "first"
-    best = "best"
 
 
 class Photometric(str, enum.Enum):
@@ -205,8 +200,7 @@ def align_command(
     rotation_search: RotationSearch = typer.Option(
         RotationSearch.hint, "--rotation-search",
         help="auto: search the in-plane angles the aligner does not handle itself (coarse first)."),
-    cascade: Cascade = typer.Option(Cascade.first, "--cascade",
-                                    help="With --aligner a+b: first accepted (cheap first) or best score."),
+    cascade: CascadeOpt = None,
     footprint_px: float | None = typer.Option(
         None, "--footprint-px", min=1.0,
         help="Expected side of the query's footprint in reference pixels: resample the query to that scale."),
@@ -227,7 +221,8 @@ def align_command(
     exports = ExportSettings(formats=export or (), crs=export_crs)
     result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
                          rotations=rotations, device=device, min_inliers=min_inliers,
-                         need_footprint=geojson is not None or exports.enabled, plot=plot, cascade=cascade.value,
+                         need_footprint=geojson is not None or exports.enabled, plot=plot,
+                         cascade=cascade.value if cascade else "first",
                          rotation_search=rotation_search.value, footprint_px=footprint_px,
                          photometric=photometric.value, export=exports, out=out)
     if geojson is not None:

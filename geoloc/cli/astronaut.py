@@ -19,7 +19,7 @@ from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import load_protocol
-from geoloc.cli.common import (AlignerOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
+from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
                                err_console, handle_errors, print_json, run_progress)
 from geoloc.demo.astronaut import ensure_demo
@@ -32,6 +32,7 @@ def astronaut_command(
         "--queries", help="EarthMatch folder (one folder per query), a queries.csv manifest, or a folder holding "
                           "one. Default: the demo set.")] = None,
     aligner: AlignerOpt = None,
+    cascade: CascadeOpt = None,
     protocol: ProtocolOpt = "earthmatch-aims",
     out: OutOpt = Path("out/astronaut"),
     resume: ResumeOpt = False,
@@ -54,6 +55,8 @@ def astronaut_command(
         err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
         queries = ensure_demo(demo_dir)
     preset = load_protocol(protocol)
+    if cascade is not None:
+        preset = preset.replace(cascade=cascade.value)
     exports = preset.export.replace(**{k: v for k, v in {"formats": export, "crs": export_crs}.items()
                                        if v is not None})
     dataset = load_dataset(queries)

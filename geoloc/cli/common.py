@@ -127,6 +127,11 @@ def run_progress(description: str, total: int | None, enabled: bool = True) -> I
         yield lambda key, status: advance(1, f"{key}: {status}")
 
 
+class Cascade(str, enum.Enum):
+    first = "first"
+    best = "best"
+
+
 DEVICES = ("auto", "cpu", "cuda")
 
 
@@ -153,6 +158,8 @@ WorkersOpt = Annotated[Optional[int], typer.Option(
     "--workers", min=1, help="Run items on a local Dask cluster of N worker processes.")]
 SchedulerOpt = Annotated[Optional[str], typer.Option(
     "--scheduler", help="Run items on the Dask cluster at ADDRESS (tcp://host:8786).")]
+CascadeOpt = Annotated[Optional[Cascade], typer.Option(
+    "--cascade", help="With --aligner a+b: first accepted (cheap first) or best score (default: the preset's).")]
 ExportOpt = Annotated[Optional[str], typer.Option(
     "--export", help="GIS files per localized item in OUT/exports: geotiff (COG + GCP VRT + QGIS .points), "
                      "or none (default: the preset's [export]).")]

@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from geoloc.cli.common import (AlignerOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
+from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
                                err_console, handle_errors, print_json, run_progress)
 from geoloc.demo.uav import demo_config, ensure_demo
@@ -73,6 +73,7 @@ def uav_command(
     data: Annotated[Optional[Path], typer.Option(
         "--data", help="Dataset root (or one region folder). Default: the demo region.")] = None,
     aligner: AlignerOpt = None,
+    cascade: CascadeOpt = None,
     protocol: ProtocolOpt = "uavloc-m3",
     out: OutOpt = Path("out/uav"),
     resume: ResumeOpt = False,
@@ -96,7 +97,8 @@ def uav_command(
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
-    settings = RunSettings.from_protocol(protocol, aligner=aligner, crop_size=crop_size, export=export,
+    settings = RunSettings.from_protocol(protocol, aligner=aligner, cascade=cascade.value if cascade else None,
+                                       crop_size=crop_size, export=export,
                                        export_crs=export_crs, yaw_prior=yaw_prior, rotations=rotations)
     regions = list(region or [])
     if data is None:

@@ -57,16 +57,16 @@ class RunSettings:
 
     @classmethod
     def from_protocol(cls, protocol: str | UavProtocol = "uavloc-m3", aligner: str | None = None,
-                      crop_size: int | None = None, export: str | None = None, export_crs: str | None = None,
-                      **localize) -> "RunSettings":
-        """Settings from a protocol (a preset name, path or :class:`UavProtocol`); ``aligner``, ``crop_size``,
-        ``export`` / ``export_crs`` (the ``[export]`` formats and crs) and ``localize`` keys (None = keep)
-        override it."""
+                      cascade: str | None = None, crop_size: int | None = None, export: str | None = None,
+                      export_crs: str | None = None, **localize) -> "RunSettings":
+        """Settings from a protocol (a preset name, path or :class:`UavProtocol`); ``aligner``, ``cascade``,
+        ``crop_size``, ``export`` / ``export_crs`` (the ``[export]`` formats and crs) and ``localize`` keys
+        (None = keep) override it."""
         protocol = protocol if isinstance(protocol, UavProtocol) else load_uav_protocol(protocol)
         exports = {k: v for k, v in {"formats": export, "crs": export_crs}.items() if v is not None}
         overrides = {k: v for k, v in {"crop_size": crop_size, **localize}.items() if v is not None}
         name = aligner or protocol.aligner
-        return cls(name, cascade_config(name, protocol.aligners, protocol.cascade),
+        return cls(name, cascade_config(name, protocol.aligners, cascade or protocol.cascade),
                    protocol.localize_config().replace(**overrides),
                    tuple(float(t) for t in protocol.evaluation.thresholds_m), protocol.export.replace(**exports))
 

@@ -41,3 +41,21 @@ def test_console_script_runs():
         pytest.skip("the geoloc console script is not installed beside this interpreter")
     out = subprocess.run([str(script), "--version"], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == f"geoloc {__version__}"
+
+
+def test_cascade_option_overrides_the_preset_mode():
+    from geoloc.uav.pipeline import RunSettings
+
+    default = RunSettings.from_protocol("uavloc-m3", aligner="sift+orb")
+    best = RunSettings.from_protocol("uavloc-m3", aligner="sift+orb", cascade="best")
+    assert default.aligner_config["cascade"] == "first"
+    assert best.aligner_config["cascade"] == "best"
+    assert set(best.aligner_config["aligners"]) == {"sift", "orb"}
+
+
+@pytest.mark.parametrize("command", ["astronaut", "uav", "align"])
+def test_cascade_option_rejects_an_unknown_mode(run_cli, command):
+    args = [command, "--cascade", "worst"] + (["a.png", "b.png"] if command == "align" else [])
+    result = run_cli(args)
+    assert result.exit_code == 2
+    assert "worst" in result.stderr
