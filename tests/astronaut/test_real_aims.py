@@ -11,10 +11,16 @@ WRONG = {"ISS062-E-140118", "ISS064-E-46242"}  # retrieval put the candidate in 
 RIGHT = {"ISS062-E-75554", "ISS051-E-43872", "ISS056-E-181034"}
 
 
-def test_real_aims_examples_with_sift(tmp_path):
+@pytest.fixture
+def root():
+    """The shared data folder holding aims-real (the test skips without it)."""
     root = shared_data_dir()
     if root is None or not (root / "aims-real").is_dir():
         pytest.skip("shared data (../shared/data/aims-real) not available")
+    return root
+
+
+def test_real_aims_examples_with_sift(root, tmp_path):
     res = run_astronaut(root / "aims-real", out_dir=tmp_path, protocol="earthmatch-aims", aligner_name="sift",
                         device="cpu")
     by_id = {r["mrf"]: r for r in res.records}
@@ -29,10 +35,7 @@ def test_real_aims_examples_with_sift(tmp_path):
     assert res.summary["subsets"][0]["all"]["success"] == 3
 
 
-def test_real_aims_cascade_names_the_deciding_aligner(tmp_path):
-    root = shared_data_dir()
-    if root is None or not (root / "aims-real").is_dir():
-        pytest.skip("shared data (../shared/data/aims-real) not available")
+def test_real_aims_cascade_names_the_deciding_aligner(root, tmp_path):
     # ORB first: it decides where it accepts, SIFT runs only on the photos ORB leaves.
     res = run_astronaut(root / "aims-real", out_dir=tmp_path, protocol="earthmatch-aims", aligner_name="orb+sift",
                         device="cpu")
