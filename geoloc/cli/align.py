@@ -15,6 +15,16 @@ import numpy as np
 import typer
 
 from geoloc.cli.common import CascadeOpt, ExportCrsOpt, ExportOpt, OutputFormat, handle_errors, print_json
+from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
+from geoloc.export.item import ExportSettings, Exporter
+from geoloc.geometry.verify import image_corners, project_points
+from geoloc.georef.footprint import densify_ring
+from geoloc.georef.geojson import footprint_feature, write_geojson
+from geoloc.georef.raster import GeoRaster
+from geoloc.georef.uncertainty import uncertainty_fields
+from geoloc.imaging import prepare_image
+from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, build_chain, localize
+from geoloc.plotting import draw_matches, write_png
 
 #: Fewer RANSAC/MAGSAC inliers than this is reported as "no homography": a handful of inliers is what a
 #: robust fit finds among random matches of unrelated images.
@@ -53,13 +63,6 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     (:class:`~geoloc.export.item.ExportSettings`): the query's GIS files in ``out``/exports when the reference is
     georeferenced.
     """
-    from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
-    from geoloc.geometry.verify import image_corners, project_points
-    from geoloc.georef.footprint import densify_ring
-    from geoloc.georef.raster import GeoRaster
-    from geoloc.imaging import prepare_image
-    from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, build_chain, localize
-
     t_start = time.perf_counter()
     query, reference = GeoRaster.open(query_path), GeoRaster.open(reference_path)
     if need_footprint:
@@ -87,8 +90,6 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     (wq, hq), (wr, hr) = q.size, r.size
     outline = project_points(loc.H, densify_ring(image_corners(wq, hq))) if loc.usable else None
     if plot is not None:
-        from geoloc.plotting import draw_matches, write_png
-
         kq = loc.inliers_query if loc.inliers_query is not None else np.zeros((0, 2))
         kr = loc.inliers_ref if loc.inliers_ref is not None else np.zeros((0, 2))
         write_png(plot, draw_matches(q.image, r.image, kq, kr, np.ones(len(kq), bool), outline))
@@ -129,10 +130,6 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         "footprint": None,
     }
     if loc.footprint is not None:
-        from geoloc.export.item import Exporter
-        from geoloc.georef.geojson import footprint_feature
-        from geoloc.georef.uncertainty import uncertainty_fields
-
         result.update(uncertainty_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
                                          reference.crs))
         props = {k: result[k] for k in ("query", "reference", "aligner", "cascade", "rotation_deg", "scale", "method",
@@ -216,7 +213,6 @@ def align_command(
     out: Path = typer.Option(Path("out/align"), "--out", help="Folder of --export's exports/."),
 ):
     """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint."""
-    from geoloc.export.item import ExportSettings
 
     exports = ExportSettings(formats=export or (), crs=export_crs)
     result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
@@ -226,8 +222,6 @@ def align_command(
                          rotation_search=rotation_search.value, footprint_px=footprint_px,
                          photometric=photometric.value, export=exports, out=out)
     if geojson is not None:
-        from geoloc.georef.geojson import write_geojson
-
         write_geojson(geojson, [result["footprint"]])
     if output_format is OutputFormat.json:
         print_json(result)

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
+from geoloc.aligners.registry import resolve_device
+from geoloc.atomicio import atomic_write_text
 from geoloc.cli.common import OutputFormat, err_console, handle_errors, print_json, progress_bar
+from geoloc.errors import InputError, UnknownNameError
+from geoloc.evaluation import report
+from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
+from geoloc.levirgm.dataset import LevirGMDataset
+from geoloc.levirgm.make import default_cache_dir, make_dataset
 
 
 @handle_errors
@@ -32,16 +40,6 @@ def bench_command(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """PCK@1/2/3/5/10, AUC and matcher time per aligner, with a robustness breakdown."""
-    import json
-
-    from geoloc.aligners.registry import resolve_device
-    from geoloc.errors import InputError, UnknownNameError
-    from geoloc.evaluation import report
-    from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
-    from geoloc.atomicio import atomic_write_text
-    from geoloc.levirgm.dataset import LevirGMDataset
-    from geoloc.levirgm.make import default_cache_dir, make_dataset
-
     aligner_configs: dict = {}
     for spec in options or []:
         name, sep1, rest = spec.partition(":")
