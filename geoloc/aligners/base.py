@@ -15,6 +15,7 @@ import numpy as np
 
 from geoloc.config import FrozenConfig
 from geoloc.errors import AlignerUnavailableError, ConfigError, InputError
+from geoloc.imaging import prepare_image
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,8 +149,6 @@ class Aligner(abc.ABC):
         Images: (H, W) or (H, W, 3) uint8 arrays or :class:`~geoloc.imaging.PreparedImage`; masks
         (H, W) bool, True where pixels are valid (matches outside are dropped).
         """
-        from geoloc.imaging import prepare_image
-
         q = prepare_image(query)
         r = prepare_image(reference)
         qm = q.mask if query_mask is None else (q.mask & np.asarray(query_mask, bool))
@@ -173,8 +172,6 @@ class DetectorAligner(Aligner):
     """
 
     def extract(self, image, mask=None) -> Features:
-        from geoloc.imaging import prepare_image
-
         prep = prepare_image(image)
         m = prep.mask if mask is None else (prep.mask & np.asarray(mask, bool))
         return self._extract(prep.image, m)

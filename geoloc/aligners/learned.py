@@ -28,6 +28,7 @@ from geoloc.aligners.base import Availability, Correspondences, DetectorAligner,
 from geoloc.config import FrozenConfig
 from geoloc.weights import (EXTRA_HINT, LIGHTGLUE_WEIGHTS_HINT, PIP_NAMES, WEIGHTS, find_package, load_into, load_state,
                             weights_path)
+from geoloc.aligners.registry import resolve_device
 
 MIN_KORNIA = (0, 9)
 
@@ -226,8 +227,6 @@ class _LearnedAligner(DetectorAligner):
     weight_keys: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, config=None, device: str = "cpu"):
-        from geoloc.aligners.registry import resolve_device
-
         super().__init__(config, device=resolve_device(device))
         self._cache = None
 

@@ -15,8 +15,11 @@ from pathlib import Path
 import numpy as np
 
 from geoloc.aligners.base import Aligner, Availability, Correspondences
+from geoloc.aligners.registry import resolve_device
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError
+from geoloc.errors import GeolocError
+from geoloc.weights import EXTRA_HINT, weights_path
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 # the shipped loretta-s runs on XFeat features; a loretta-l checkpoint (DINOv3) is looked for beside it
@@ -168,8 +171,6 @@ class LorettaAligner(Aligner):
         path = cfg.weights_path
         if not path.is_file():
             return Availability(False, f"weights not found at {path}; train with `geoloc train` or pass weights=PATH")
-        from geoloc.weights import EXTRA_HINT, weights_path
-        from geoloc.errors import GeolocError
         from geoloc.models.loretta.checkpoint import read_checkpoint
 
         try:
@@ -183,7 +184,6 @@ class LorettaAligner(Aligner):
 
     def __init__(self, config=None, device: str = "cpu"):
         super().__init__(config, device)
-        from geoloc.aligners.registry import resolve_device
         from geoloc.models.loretta.checkpoint import load_checkpoint
 
         self.device = resolve_device(device)

@@ -28,6 +28,8 @@ from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
 from geoloc.geometry.verify import check_homography, image_corners, project_points
+from geoloc.georef.raster import GeoRaster
+from geoloc.georef.transform import crs_to_pixel
 from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.imaging.stretch import prepare_image
 from geoloc.localization.views import QueryViews, Reference, ViewMatch, match_view, search_angles
@@ -88,8 +90,6 @@ PreparedQuery = QueryViews
 
 def load_query(path, image_size: int, photometric: str = "none") -> PreparedQuery:
     """Read a photo (any format GDAL reads), 8-bit it and squash it to ``image_size²``."""
-    from geoloc.georef.raster import GeoRaster
-
     prep = prepare_image(GeoRaster.open(path))
     return prepare_query(prep.image, prep.mask, image_size, photometric)
 
@@ -127,8 +127,6 @@ def load_surround(raster, footprint_bounds, image_size: int, max_factor: float =
     The read is downsampled when the footprint is wider than ``max_factor × image_size`` pixels.
     """
     from affine import Affine
-
-    from geoloc.georef.transform import crs_to_pixel
 
     left, bottom, right, top = footprint_bounds
     u, v = crs_to_pixel(raster.transform, [left, right], [top, bottom], offset="corner")

@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
+from geoloc.aligners.registry import resolve_device
+from geoloc.atomicio import atomic_write_text
 from geoloc.cli.common import err_console, handle_errors, print_json, progress_bar
+from geoloc.errors import InputError
+from geoloc.levirgm.dataset import torch_dataset
+from geoloc.training.config import train_preset
 
 
 def _parse_sets(items: list[str]) -> dict:
-    import json
-
-    from geoloc.errors import InputError
-
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -49,14 +51,7 @@ def train_command(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC."""
-    import json
-
-    from geoloc.aligners.registry import resolve_device
-    from geoloc.errors import InputError
-    from geoloc.atomicio import atomic_write_text
-    from geoloc.levirgm.dataset import torch_dataset
     from geoloc.models.loretta import preset
-    from geoloc.training.config import train_preset
     from geoloc.training.trainer import Trainer
 
     stages = {"1": (1,), "2": (2,), "both": (1, 2)}.get(stage)

@@ -15,9 +15,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from geoloc.aligners.registry import create_aligner
 from geoloc.config import FrozenConfig
 from geoloc.errors import GeolocError
 from geoloc.evaluation import metrics as M
+from geoloc.geometry.verify import estimate_affine, estimate_homography
+from geoloc.levirgm.tps import ThinPlateSpline
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,9 +60,6 @@ class PairResult:
 
 def dense_warp(kpts_ref, kpts_sen, size: tuple[int, int], cfg: BenchConfig = BenchConfig()):
     """Matches R → S ((N, 2) each, pixels) → (warp (H, W, 2) sensed pixels or None, n_inliers, reason)."""
-    from geoloc.geometry.verify import estimate_affine, estimate_homography
-    from geoloc.levirgm.tps import ThinPlateSpline
-
     w, h = size
     fit = estimate_homography if cfg.model == "homography" else estimate_affine
     gm = fit(kpts_ref, kpts_sen, method=cfg.method, threshold=cfg.threshold)
@@ -105,8 +105,6 @@ def run_benchmark(dataset, methods: Sequence[str], cfg: BenchConfig = BenchConfi
                   aligner_configs: dict | None = None,
                   progress: Callable[..., None] | None = None) -> list[PairResult]:
     """Every method on every pair of ``dataset`` (a LevirGMDataset or a list of LevirPair)."""
-    from geoloc.aligners.registry import create_aligner
-
     pairs = list(dataset)
     results = []
     for name in methods:

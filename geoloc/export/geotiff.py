@@ -31,6 +31,7 @@ from affine import Affine
 from geoloc.atomicio import TMP_SUFFIX
 from geoloc.errors import InputError
 from geoloc.export.placement import Placement
+from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel, pixel_to_crs
 from geoloc.imaging import PreparedImage, prepare_image
 
@@ -43,8 +44,6 @@ GDAL_CACHE_MB = 128
 def load_photo(photo) -> PreparedImage:
     """A photo as uint8 pixels + valid mask: a path GDAL reads, an (H, W[, 3]) array, or a PreparedImage."""
     if isinstance(photo, (str, os.PathLike)):
-        from geoloc.georef.raster import GeoRaster
-
         return prepare_image(GeoRaster.open(photo))
     return prepare_image(photo)
 

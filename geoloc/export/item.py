@@ -21,6 +21,7 @@ from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.export.gcps import MAX_GCPS, gcps_from_inliers, write_qgis_points, write_vrt
 from geoloc.export.geotiff import write_geotiff
+from geoloc.export.geotiff import load_photo
 from geoloc.export.placement import Placement
 from geoloc.georef.crs import as_crs
 
@@ -113,8 +114,6 @@ class Exporter:
         keypoints; ``inliers_*`` (N, 2): the fit's inlier correspondences; ``photo_path``: the photo's file, for
         the VRT (default ``photo`` when it is a path).
         """
-        from geoloc.export.geotiff import load_photo
-
         paths = self.paths(key)
         if photo_path is None and isinstance(photo, (str, os.PathLike)):
             photo_path = photo

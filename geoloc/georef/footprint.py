@@ -14,8 +14,9 @@ from shapely.geometry import MultiPolygon, Polygon, box
 from shapely.geometry.polygon import orient
 
 from geoloc.errors import DegenerateGeometryError
-from geoloc.georef.crs import EQUAL_AREA, WGS84, to_wgs84, transform_xy
 from geoloc.geometry.verify import image_corners, project_points
+from geoloc.georef.crs import EQUAL_AREA, WGS84, to_wgs84, transform_xy
+from geoloc.georef.transform import pixel_to_crs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +84,6 @@ def footprint_from_homography(H: np.ndarray, query_size: tuple[int, int], transf
     ``H`` maps query keypoints to raster keypoints (pixel-centre convention); ``transform``/``crs``
     georeference the raster (for a crop: the crop's own transform).
     """
-    from geoloc.georef.transform import pixel_to_crs
-
     w, h = query_size
     ring = densify_ring(image_corners(w, h), points_per_edge)
     px = project_points(H, ring)

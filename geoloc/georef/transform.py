@@ -14,6 +14,7 @@ from affine import Affine
 
 from geoloc.errors import GeoreferenceError, InputError
 from geoloc.georef.crs import WEB_MERCATOR, from_wgs84
+from geoloc.georef.crs import as_crs
 
 #: Half the Web-Mercator world width in metres (EPSG:3857 spans ±this in x and y).
 MERCATOR_HALF_WORLD = 20037508.342789244
@@ -119,8 +120,6 @@ def ground_resolution_m(T: Affine, crs, lat: float | None = None) -> float:
     For EPSG:3857 the Mercator scale factor at ``lat`` is removed; for geographic CRSs degrees
     are converted at ``lat``.
     """
-    from geoloc.georef.crs import as_crs
-
     crs = as_crs(crs)
     px = math.sqrt(abs(T.determinant))
     if crs.is_geographic:

@@ -14,6 +14,7 @@ import dataclasses
 import numpy as np
 
 from geoloc.errors import InputError
+from geoloc.georef.raster import GeoRaster
 
 PERCENTILES = (2.0, 98.0)
 
@@ -60,8 +61,6 @@ def prepare_image(pixels, nodata: float | None = None, bands: tuple[int, ...] | 
 
     Raises :class:`InputError` when no pixel is valid (all nodata / NaN).
     """
-    from geoloc.georef.raster import GeoRaster
-
     if isinstance(pixels, PreparedImage):
         return pixels
     if isinstance(pixels, GeoRaster):

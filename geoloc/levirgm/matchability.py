@@ -33,6 +33,8 @@ import numpy as np
 
 from geoloc.config import FrozenConfig
 from geoloc.errors import InputError
+from geoloc.errors import GeolocError
+from geoloc.levirgm.tps import ThinPlateSpline
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,9 +244,6 @@ def pseudo_matchability(ref: np.ndarray, sen: np.ndarray,
                         cfg: MatchabilityConfig = MatchabilityConfig()) -> PseudoMatchability:
     """Three-stage (``cfg.stages``) coarse-to-fine pseudo-matchability of two co-registered gray images."""
     import cv2
-
-    from geoloc.errors import GeolocError
-    from geoloc.levirgm.tps import ThinPlateSpline
 
     ref = np.asarray(ref, np.float32); sen = np.asarray(sen, np.float32)
     if ref.shape != sen.shape or ref.ndim != 2:

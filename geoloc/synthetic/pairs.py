@@ -33,7 +33,10 @@ import functools
 
 import numpy as np
 
+from geoloc import sampledata
 from geoloc.errors import InputError
+from geoloc.geometry import image_corners, project_points
+from geoloc.imaging import stretch_to_uint8
 
 # name -> (sensor, band)
 REAL_CROPS: dict[str, tuple[str, str]] = {
@@ -135,8 +138,6 @@ def corner_error(H_est: np.ndarray | None, H_true: np.ndarray, size) -> np.ndarr
 
     ``size`` is the query (width, height); a missing estimate gives inf.
     """
-    from geoloc.geometry import image_corners, project_points
-
     corners = image_corners(*size)
     if H_est is None:
         return np.full(4, np.inf)
@@ -149,8 +150,6 @@ def corner_error(H_est: np.ndarray | None, H_true: np.ndarray, size) -> np.ndarr
 def _grid_band(sensor: str):
     """(pixels uint16 (rows, cols) read-only, transform, crs) of the sensor's grid band."""
     import rasterio
-
-    from geoloc import sampledata
 
     path = sampledata.sentinel2_band(_GRID_BAND[sensor]) if sensor == "sentinel2" \
         else sampledata.landsat8_band(_GRID_BAND[sensor])
@@ -166,8 +165,6 @@ def _band_on_grid(sensor: str, band: str) -> np.ndarray:
     """A band resampled (bilinear, through the georeferencing) onto the sensor's grid band, float32."""
     import rasterio
     from rasterio.warp import Resampling, reproject
-
-    from geoloc import sampledata
 
     grid, transform, crs = _grid_band(sensor)
     if band == _GRID_BAND[sensor]:
@@ -196,8 +193,6 @@ def _windows(sensor: str, size: int) -> tuple[tuple[int, int], ...]:
     Windows leave room for the sensor's maximum margin on every side.
     """
     import cv2
-
-    from geoloc.imaging import stretch_to_uint8
 
     grid = _grid_band(sensor)[0]
     rows, cols = grid.shape
@@ -228,8 +223,6 @@ def load_real_crop(name: str, size: int = 512, *, rank: int = 0, margin: int = 0
     (size, rank) gives the same ground in every band of a sensor. ``margin`` (≤ size/2, less when
     the sample is small) widens the window on every side around the same centre.
     """
-    from geoloc.imaging import stretch_to_uint8
-
     if name not in REAL_CROPS:
         raise InputError(f"unknown sample crop {name!r}", hint=f"choose one of {', '.join(REAL_CROPS)}")
     sensor, band = REAL_CROPS[name]

@@ -11,6 +11,7 @@ import io
 
 import torch
 
+from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import AlignerUnavailableError, ConfigError, InputError
 from geoloc.models.loretta.config import LorettaConfig
 from geoloc.models.loretta.model import LorettaModel
@@ -40,8 +41,6 @@ def save_checkpoint(model: LorettaModel, path: str | os.PathLike, meta: dict | N
 
 def atomic_torch_save(obj, path) -> None:
     """``torch.save`` through a temporary file and an atomic rename: a crash never leaves a torn checkpoint."""
-    from geoloc.atomicio import atomic_write_bytes
-
     buf = io.BytesIO()
     torch.save(obj, buf)
     atomic_write_bytes(path, buf.getvalue())
