@@ -17,8 +17,7 @@ import numpy as np
 from geoloc.aligners.base import Aligner, Availability, Correspondences
 from geoloc.aligners.registry import resolve_device
 from geoloc.config import FrozenConfig
-from geoloc.errors import ConfigError
-from geoloc.errors import GeolocError
+from geoloc.errors import ConfigError, GeolocError
 from geoloc.weights import EXTRA_HINT, weights_path
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"

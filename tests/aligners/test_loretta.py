@@ -125,10 +125,10 @@ def test_sampling_follows_matchability(weights, sampling, threshold, expected_le
 
 
 def test_availability_needs_the_xfeat_weights_for_an_xfeat_checkpoint(weights, monkeypatch):
-    import geoloc.weights
+    import geoloc.aligners.loretta
 
     assert available("loretta", {"weights": weights})
-    monkeypatch.setattr(geoloc.weights, "weights_path", lambda key: None)
+    monkeypatch.setattr(geoloc.aligners.loretta, "weights_path", lambda key: None)
     status = available("loretta", {"weights": weights})
     assert not status and "XFeat" in status.reason and "geoloc[learned]" in status.reason
 
