@@ -8,8 +8,8 @@ import os
 from geoloc.astronaut.coregister import CoregConfig
 from geoloc.config import FrozenConfig
 from geoloc.export.item import ExportSettings
-from geoloc.localization.cascade import cascade_config
-from geoloc.presets import parse_preset, read_preset
+from geoloc.presets import read_preset
+from geoloc.protocol import PipelineProtocol, parse_protocol
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,22 +31,13 @@ class EvalConfig(FrozenConfig):
 
 
 @dataclasses.dataclass(frozen=True)
-class Protocol:
+class Protocol(PipelineProtocol):
     """An astronaut protocol preset (``pipelines/earthmatch-*.toml``); read by :func:`geoloc.presets.parse_preset`."""
 
-    name: str = ""
-    description: str = ""
-    aligner: str = "sift"  # one name, or a cascade: "sift+loretta"
-    cascade: str = "first"  # a cascade's mode: first accepted, or best score
-    aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
     coregistration: CoregConfig = CoregConfig()
     acceptance: AcceptConfig = AcceptConfig()
     evaluation: EvalConfig = EvalConfig()
     export: ExportSettings = ExportSettings()  # what --export writes (not a resume key: see run.json "export")
-
-    def aligner_config(self, name: str) -> dict:
-        """Settings of aligner ``name``; for a cascade (``a+b``) the cascade's (geoloc.localization.cascade)."""
-        return cascade_config(name, self.aligners, self.cascade)
 
     def to_dict(self) -> dict:
         return {"name": self.name, "description": self.description, "aligner": self.aligner, "cascade": self.cascade,
@@ -55,5 +46,4 @@ class Protocol:
 
 
 def load_protocol(name_or_path: str | os.PathLike) -> Protocol:
-    protocol = parse_preset(Protocol, *read_preset(name_or_path))
-    return protocol if protocol.name else dataclasses.replace(protocol, name=str(name_or_path))
+    return parse_protocol(Protocol, *read_preset(name_or_path), name_or_path)

@@ -24,7 +24,6 @@ from geoloc.export.item import Exporter, ExportSettings
 from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.imagefile import truncation
-from geoloc.localization.cascade import cascade_config
 from geoloc.parallel import AlignerSpec, SerialExecutor
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
@@ -66,7 +65,7 @@ class RunSettings:
         exports = {k: v for k, v in {"formats": export, "crs": export_crs}.items() if v is not None}
         overrides = {k: v for k, v in {"crop_size": crop_size, **localize}.items() if v is not None}
         name = aligner or protocol.aligner
-        return cls(name, cascade_config(name, protocol.aligners, cascade or protocol.cascade),
+        return cls(name, protocol.aligner_config(name, cascade),
                    protocol.localize_config().replace(**overrides),
                    tuple(float(t) for t in protocol.evaluation.thresholds_m), protocol.export.replace(**exports))
 

@@ -10,7 +10,8 @@ import os
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError
 from geoloc.export.item import ExportSettings
-from geoloc.presets import parse_preset, read_preset
+from geoloc.presets import read_preset
+from geoloc.protocol import PipelineProtocol, parse_protocol
 from geoloc.uav.localize import LocalizeConfig
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M
 
@@ -34,12 +35,7 @@ class UavEvaluation(FrozenConfig):
 
 
 @dataclasses.dataclass(frozen=True)
-class UavProtocol:
-    name: str = ""
-    description: str = ""
-    aligner: str = "sift"  # one name, or a cascade: "sift+loretta"
-    cascade: str = "first"  # a cascade's mode: first accepted, or best score
-    aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
+class UavProtocol(PipelineProtocol):
     localize: LocalizeConfig = LocalizeConfig()
     acceptance: UavAcceptance = UavAcceptance()
     evaluation: UavEvaluation = UavEvaluation()
@@ -57,5 +53,4 @@ def load_uav_protocol(name_or_path: str | os.PathLike) -> UavProtocol:
         else []
     if moved:
         raise ConfigError(f"[localize] {', '.join(moved)}: acceptance thresholds belong in [acceptance]", path=where)
-    protocol = parse_preset(UavProtocol, values, where)
-    return protocol if protocol.name else dataclasses.replace(protocol, name=str(name_or_path))
+    return parse_protocol(UavProtocol, values, where, name_or_path)
