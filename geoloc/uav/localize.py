@@ -19,7 +19,6 @@ from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.imaging import prepare_image
-from geoloc.imaging.warp import rotate_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
 from geoloc.localization.views import parse_rotations
 from geoloc.uav.tiles import Tile
@@ -123,14 +122,6 @@ def read_frame(path: str | Path) -> np.ndarray:
     if img is None or img.shape[0] < 8 or img.shape[1] < 8:
         raise RasterReadError("corrupt or unreadable frame image", path=path)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def north_up(frame: np.ndarray, yaw_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The frame rotated clockwise by ``yaw_deg`` on a canvas that holds all of it.
-
-    Returns (image, valid mask (H', W') bool, R 3×3: frame keypoint pixels → rotated keypoint pixels).
-    """
-    return rotate_image(frame, -float(yaw_deg))
 
 
 def crop_window(width: int, height: int, u: float, v: float, size: int) -> tuple[int, int, int, int]:

@@ -128,7 +128,8 @@ def test_resume_after_an_interrupted_run(flight, fast, tmp_path):
 def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     """With the yaw prior the aligner sees a north-up frame: the homography from the rotated frame to the
     crop has (almost) no rotation left, and the localization is as good as without it."""
-    from geoloc.uav.localize import localize_frame, north_up, read_frame
+    from geoloc.imaging.warp import rotate_image
+    from geoloc.uav.localize import localize_frame, read_frame
     from geoloc.uav.region import load_region
 
     root, cfg = flight
@@ -136,7 +137,7 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     f = region.frames[1]
     tile = region.tiles.select(f.id, f.lon, f.lat)
     image = read_frame(f.path)
-    rotated, mask, R = north_up(image, f.yaw)
+    rotated, mask, R = rotate_image(image, -f.yaw)  # north-up: clockwise by the yaw
     assert mask.mean() > 0.45 and not mask.all()
     centre = R @ np.array([(image.shape[1] - 1) / 2, (image.shape[0] - 1) / 2, 1.0])  # stays the canvas centre
     assert centre[0] == pytest.approx((rotated.shape[1] - 1) / 2, abs=0.51)
