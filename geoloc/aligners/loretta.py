@@ -40,7 +40,8 @@ class LorettaAlignerConfig(FrozenConfig):
     the dense warp: ``fine`` (the correlation fine stage, geoloc.models.loretta.fine; the model's refiners do not
     run), ``learned`` (the model's refiners) or ``learned+fine``; where the fine stage finds too few consistent
     patches the unrefined warp and the model's matchability are kept; ``search_factor``: resolution factor of the
-    quarter-turn and scale search (only the winner runs at ``input_size``; 1 searches at full resolution)."""
+    quarter-turn and scale search (only the winner runs again at ``input_size``; 1, the default, searches at full
+    resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost)."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -52,7 +53,7 @@ class LorettaAlignerConfig(FrozenConfig):
     seed: int = 0
     threads: int | None = None
     registration: str = "fine"
-    search_factor: float = 0.5
+    search_factor: float = 1.0
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)

@@ -62,3 +62,23 @@ def test_an_unrelated_reference_finds_no_consistent_patches():
     elsewhere = load_real_crop("s2-b04", 512, rank=3)
     res = refine_warp(pair.query, elsewhere, coarse, pair.query_mask)
     assert not res.ok and res.matchability.max() == 0
+
+
+def test_a_finer_reference_is_registered_at_its_own_resolution(monkeypatch):
+    """The query covers twice the ground (2 reference pixels per query pixel): sub-pixel precision on the query
+    grid is twice as coarse in reference pixels; the extra level on the upsampled query grid recovers it."""
+    import geoloc.models.loretta.fine as fine
+
+    pair = make_pair(PairCase("finer-ref", rotation_deg=20, scale=0.5, query="s2-b03"))
+    truth = _true_warp(pair)
+    coarse = (truth + [5.0, -3.0]).astype(np.float32)
+    valid = pair.query_mask & (truth >= 0).all(-1) & (truth <= 511).all(-1)
+    assert fine._scale(truth) > 1.9
+    with_level = refine_warp(pair.query, pair.reference, coarse, pair.query_mask)
+    monkeypatch.setattr(fine, "SENSED_LEVEL_MIN", np.inf)
+    without = refine_warp(pair.query, pair.reference, coarse, pair.query_mask)
+    err_with = np.linalg.norm(with_level.warp - truth, axis=-1)[valid]
+    err_without = np.linalg.norm(without.warp - truth, axis=-1)[valid]
+    assert with_level.ok and without.ok
+    assert np.median(err_with) < 0.7 * np.median(err_without)
+    assert np.percentile(err_with, 90) < 1.0

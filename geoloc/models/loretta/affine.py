@@ -49,44 +49,84 @@ def locate_affine(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, tau: float 
     return A, status
 
 
+# an affine between two views of the ground keeps orientation (no mirror image), stretches one axis at most this
+# much more than the other (shear ±30° with a 60° tilt stays below it) and changes areas at most this much
+MAX_ANISOTROPY = 4.0
+MAX_AREA_RATIO = 100.0
+
+
+def plausible(L: torch.Tensor) -> torch.Tensor:
+    """(…,) bool: linear parts L (…, 2, 2) of a reference → sensed affine that two views of the ground can have:
+    determinant > 0, singular-value ratio ≤ :data:`MAX_ANISOTROPY`, area ratio within 1/:data:`MAX_AREA_RATIO` …
+    :data:`MAX_AREA_RATIO`."""
+    det = L[..., 0, 0] * L[..., 1, 1] - L[..., 0, 1] * L[..., 1, 0]
+    fro2 = (L ** 2).sum(dim=(-2, -1))
+    # σ1/σ2 = r with r + 1/r = ‖L‖²_F / det: compare without square roots
+    bound = MAX_ANISOTROPY + 1.0 / MAX_ANISOTROPY
+    return (det > 0) & (fro2 <= bound * det) & (det <= MAX_AREA_RATIO) & (det >= 1.0 / MAX_AREA_RATIO)
+
+
+def footprint_score(mass: torch.Tensor, pred: torch.Tensor, n: int) -> torch.Tensor:
+    """Inlier matchability ``mass`` (…,) over the reference tokens that the affine maps inside the sensed image
+    (``pred`` (…, N, 2) normalized), plus a prior of N/8 tokens.
+
+    Dividing by the footprint rather than by N keeps the score of a right hypothesis comparable between a sensed
+    image that covers the whole reference and one that covers a sixteenth of it (scale 4); the N/8 pseudo-count
+    keeps a few chance agreements inside a tiny footprint from scoring high."""
+    inside = (pred.abs() <= 1).all(dim=-1).sum(dim=-1).to(mass.dtype)
+    return mass / (inside + n / 8.0)
+
+
 @torch.no_grad()
-def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, hypotheses: int = 128,
-                      iterations: int = 3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, hypotheses: int = 2048,
+                      iterations: int = 3, seed: int = 0, sample_weight: torch.Tensor | None = None
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
     """Outlier-robust weights for the affine locator (no gradient): (w (B, N) in [0, 1], score (B,)).
 
-    ``hypotheses`` affines from random minimal triples of tokens (drawn ∝ m with a generator seeded by ``seed``,
-    so the result is deterministic and leaves the global RNG alone) are scored by the matchability mass
-    within ``inlier`` (normalized units) of their prediction; the best one is polished by ``iterations`` rounds
-    of weighted least squares over its inliers. w_i = Cauchy weight 1 / (1 + (r_i / inlier)²) of the final
-    residual; score = Σ m_i·[r_i < inlier] / N, the matchability-weighted inlier fraction (how much of the
-    reference agrees with one affine: high for the right pair orientation, low for a wrong one).
+    ``hypotheses`` affines from random minimal triples of tokens (drawn ∝ m·``sample_weight`` with a generator
+    seeded by ``seed``, so the result is deterministic and leaves the global RNG alone; ``sample_weight`` (B, N),
+    e.g. 1 for mutual nearest neighbours and less for the rest, concentrates the draws on likely inliers) are
+    scored by :func:`footprint_score` of the matchability mass within ``inlier`` (normalized units) of their
+    prediction; implausible ones (:func:`plausible`) score 0. The best is polished by ``iterations`` rounds of
+    weighted least squares over its inliers. w_i = Cauchy weight 1 / (1 + (r_i / inlier)²) of the final residual;
+    score = the final affine's :func:`footprint_score` (0 if implausible): how much of the reference that the
+    sensed image covers agrees with one affine — high for the right pair orientation, low for a wrong one.
     """
     b, n, _ = p.shape
     X = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)                     # (B, N, 3)
-    probs = m.clamp_min(1e-6)
+    probs = m if sample_weight is None else m * sample_weight
     generator = torch.Generator(device=p.device).manual_seed(seed)
-    idx = torch.multinomial(probs.repeat_interleave(hypotheses, 0), 3, generator=generator).view(b, hypotheses, 3)
+    # with replacement (one draw of 3K indices per pair, much cheaper than K draws without): a triple that repeats
+    # a token is degenerate and discarded below
+    idx = torch.multinomial(probs.clamp_min(1e-6), 3 * hypotheses, replacement=True,
+                            generator=generator).view(b, hypotheses, 3)
     Xs = torch.gather(X[:, None].expand(b, hypotheses, n, 3), 2, idx[..., None].expand(-1, -1, -1, 3))
     qs = torch.gather(q[:, None].expand(b, hypotheses, n, 2), 2, idx[..., None].expand(-1, -1, -1, 2))
-    det = torch.linalg.det(Xs)
-    ok = det.abs() > 1e-6
+    ok = torch.linalg.det(Xs).abs() > 1e-6
     eye = torch.eye(3, device=p.device, dtype=p.dtype)
     sol = torch.linalg.solve(torch.where(ok[..., None, None], Xs, eye), torch.where(ok[..., None, None], qs, 0 * qs))
-    res = (X[:, None] @ sol - q[:, None]).norm(dim=-1)                           # (B, K, N)
-    score = ((res < inlier) * m[:, None]).sum(-1) * ok
+    ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))                    # sol = Aᵀ (3, 2)
+    pred = X[:, None] @ sol                                                      # (B, K, N, 2)
+    within = ((pred - q[:, None]) ** 2).sum(-1) < inlier ** 2
+    score = footprint_score((within * m[:, None]).sum(-1), pred, n) * ok
     best = score.argmax(dim=1)
-    r = res[torch.arange(b), best]
+    r = (pred[torch.arange(b), best] - q).norm(dim=-1)
+    A = sol[torch.arange(b), best].transpose(1, 2)
     for _ in range(iterations):
-        A, good = weighted_affine_lsq(p, q, m * (r < inlier))
-        r_new = (X @ A.transpose(1, 2) - q).norm(dim=-1)
-        r = torch.where(good[:, None], r_new, r)
-    return 1.0 / (1.0 + (r / inlier) ** 2), ((r < inlier) * m).sum(-1) / n
+        A_new, good = weighted_affine_lsq(p, q, m * (r < inlier))
+        good = good & plausible(A_new[:, :, :2])
+        A = torch.where(good[:, None, None], A_new, A)
+        r = torch.where(good[:, None], (X @ A.transpose(1, 2) - q).norm(dim=-1), r)
+    final = footprint_score(((r < inlier) * m).sum(-1), X @ A.transpose(1, 2), n)
+    return 1.0 / (1.0 + (r / inlier) ** 2), final * plausible(A[:, :, :2]) * ok[torch.arange(b), best]
 
 
 def locate_affine_robust(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, tau: float = 0.3,
-                         tau_fallback: float = 0.05, min_points: int = 8):
+                         tau_fallback: float = 0.05, min_points: int = 8, hypotheses: int = 2048,
+                         sample_weight: torch.Tensor | None = None):
     """:func:`locate_affine` with the matchability multiplied by :func:`consensus_weights` (so wrong coarse
     matches no longer pull the fit). Returns (A (B, 2, 3), status (B,), consensus score (B,))."""
-    w, score = consensus_weights(p.detach(), q.detach(), m.detach(), inlier)
+    w, score = consensus_weights(p.detach(), q.detach(), m.detach(), inlier, hypotheses,
+                                 sample_weight=None if sample_weight is None else sample_weight.detach())
     A, status = locate_affine(p, q, m * w, tau, tau_fallback, min_points)
     return A, status, score

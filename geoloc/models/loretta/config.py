@@ -31,7 +31,9 @@ class LorettaConfig(FrozenConfig):
     descriptors that are not scale invariant). ``descriptor_prior``: the global correlation starts from the cosine
     similarity of the backbone descriptors (see ``correlation.py``). ``coarse_softargmax``: the warp head predicts
     an offset to the local soft-argmax of P (``heads.py``). ``robust_affine``: the affine locator discounts coarse
-    matches that disagree with the best consensus affine (``affine.py``). ``vgg_width`` scales the VGG19 channel widths (1.0 = 64/128/256/512/512).
+    matches that disagree with the best consensus affine (``affine.py``), from ``consensus_hypotheses`` minimal
+    samples drawn ∝ matchability × (1 for mutual nearest neighbours of the correlation, ``non_mutual_weight`` for
+    the rest). ``vgg_width`` scales the VGG19 channel widths (1.0 = 64/128/256/512/512).
     """
 
     backbone: str = "compact"
@@ -58,6 +60,8 @@ class LorettaConfig(FrozenConfig):
     pos_frequencies: int = 8
     head_hidden: int = 128
     # affine locator
+    consensus_hypotheses: int = 2048
+    non_mutual_weight: float = 0.1
     tau_affine: float = 0.3
     tau_affine_fallback: float = 0.05
     min_affine_points: int = 8
@@ -80,6 +84,9 @@ class LorettaConfig(FrozenConfig):
         for name in ("refiner_hidden", "refiner_blocks", "corr_radii", "compact_channels", "compact_depths"):
             if len(getattr(self, name)) != 3:
                 raise ConfigError(f"{name} needs 3 values (one per level), got {getattr(self, name)!r}")
+        if self.consensus_hypotheses < 1 or not 0 < self.non_mutual_weight <= 1:
+            raise ConfigError("consensus_hypotheses must be ≥ 1 and non_mutual_weight in (0, 1], got "
+                              f"{self.consensus_hypotheses} and {self.non_mutual_weight}")
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model {self.d_model} is not a multiple of n_heads {self.n_heads}")
 

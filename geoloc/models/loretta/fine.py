@@ -23,6 +23,10 @@ from geoloc.geometry import estimate_homography, project_points
 
 # (resolution factor, search radius in level pixels): ±16 px at half resolution, then ±3 px at full resolution
 LEVELS = ((0.5, 8), (1.0, 3))
+# then, where the sensed image is finer than the reference (magnification above SENSED_LEVEL_MIN), one more level
+# on the reference grid upsampled to the sensed image's resolution (at most SENSED_LEVEL_MAX×), ±2 level pixels:
+# sub-pixel precision in reference pixels is a magnification times coarser in sensed pixels
+SENSED_LEVEL_MIN, SENSED_LEVEL_MAX, SENSED_LEVEL_RADIUS = 1.25, 3.0, 2
 PATCH, STRIDE = 32, 16        # level pixels
 MIN_PATCHES = 12              # consistent patches a level needs to move the warp
 MIN_PEAK = 0.3                # lowest normalized correlation a patch match counts with
@@ -57,11 +61,20 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
     ref_mask = np.ones((h, w), bool) if ref_mask is None else np.asarray(ref_mask, bool)
     sensed_mask = np.ones(sensed.shape, bool) if sensed_mask is None else np.asarray(sensed_mask, bool)
     warp = _AffinePlusResidual(np.asarray(warp, np.float32))
+    result = None
     for factor, radius in levels:
         result = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, factor, radius)
         if result is None:  # later levels search less far: they cannot recover
             return FineResult(warp.warp, np.zeros((h, w), np.float32), False, 0, float("nan"))
         warp.compose(result[0])
+    magnification = _scale(warp.warp)
+    if result is not None and magnification > SENSED_LEVEL_MIN:
+        # optional: where the upsampled reference finds too few consistent patches the warp stays as it is
+        finer = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, min(magnification, SENSED_LEVEL_MAX),
+                       SENSED_LEVEL_RADIUS)
+        if finer is not None:
+            warp.compose(finer[0])
+            result = finer
     dense = warp.warp
     _, match, patches, residual = result
     inside = _inside(dense, sensed_mask) & ref_mask
@@ -111,12 +124,14 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     h, w = ref.shape
     size = (max(PATCH + 2 * radius + 1, round(w * factor)), max(PATCH + 2 * radius + 1, round(h * factor)))
     fx, fy = size[0] / w, size[1] / h
-    ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_AREA) if size != (w, h) else ref
+    up = size[0] > w
+    ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_CUBIC if up else cv2.INTER_AREA) if size != (w, h) else ref
     valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999 \
         if size != (w, h) else ref_mask
     warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
-    # equalize the resolution of the two images before comparing them
-    spacing = _scale(warp_l)
+    # equalize the resolution of the two images before comparing them; an upsampled reference has no more
+    # detail than the reference itself
+    spacing = max(_scale(warp_l), _scale(warp)) if up else _scale(warp_l)
     src = sensed
     if spacing > 1.05:
         src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing ** 2 - 1))

@@ -149,7 +149,8 @@ class LorettaModel(nn.Module):
                "sensed_tokens_hw": (hs, ws)}
         if cfg.robust_affine:  # inliers within 1.5 reference-token widths: the same bar at every search scale
             out["affine"], out["affine_status"], out["consensus"] = locate_affine_robust(
-                *args, 3.0 / max(hr, wr), *limits)
+                *args, 3.0 / max(hr, wr), *limits, hypotheses=cfg.consensus_hypotheses,
+                sample_weight=mutual_weight(logits, cfg.non_mutual_weight))
         else:
             out["affine"], out["affine_status"] = locate_affine(*args, *limits)
         return out
@@ -264,6 +265,19 @@ class LorettaModel(nn.Module):
              ) -> tuple[torch.Tensor, dict]:
         """(total, parts) for ``stage`` (default: the current :meth:`set_stage`)."""
         return loretta_loss(outputs, targets, stage or self.stage, lambda_cls)
+
+
+def mutual_weight(logits: torch.Tensor, non_mutual: float) -> torch.Tensor:
+    """(B, N_r) 1 where reference token i and its best sensed token j are each other's best match in the
+    correlation ``logits`` (B, N_r, N_s + 1) (no-match column left out), ``non_mutual`` elsewhere.
+
+    A sensed image that covers a small part of the reference (large scale change) leaves most reference tokens
+    without a true match; their row-wise best matches are noise, and the mutual check removes most of them."""
+    sim = logits[..., :-1]
+    best_s = sim.argmax(dim=-1)                                                  # (B, N_r)
+    best_r = sim.argmax(dim=1)                                                   # (B, N_s)
+    mutual = torch.gather(best_r, 1, best_s) == torch.arange(sim.shape[1], device=sim.device)
+    return torch.where(mutual, 1.0, non_mutual).to(logits.dtype)
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:

@@ -101,7 +101,9 @@ def test_robust_locator_ignores_wrong_matches_that_fool_the_weighted_fit():
     assert (plain - A).abs().max() > 0.1
     w, s2 = consensus_weights(p, q, m, 0.05)
     assert w[0, ~outliers].min() > 0.5 and w[0, outliers].median() < 0.05
-    assert abs(score.item() - 0.8 * (~outliers).double().mean().item()) < 0.05 and torch.equal(s2, score)
+    # every reference token maps inside the sensed image: score = inlier mass / (N + N/8)
+    n = p.shape[1]
+    assert abs(score.item() - 0.8 * (~outliers).sum().item() / (n + n / 8)) < 0.02 and torch.equal(s2, score)
     # deterministic: the hypotheses come from a seeded generator, not the global RNG
     torch.manual_seed(123)
     again = locate_affine_robust(p, q, m, inlier=0.05)
@@ -122,3 +124,59 @@ def test_local_softargmax_keeps_the_strongest_mode():
     out = local_softargmax(P, (hs, ws))
     assert torch.allclose(out[0, 0], centres[1 * ws + 2])
     assert torch.allclose(out[0, 1], (0.35 * centres[0] + 0.15 * centres[1]) / 0.5)
+
+
+def _zoomed_in_sensed(seed=0, scale=3.0, inlier_share=0.3):
+    """Tokens of a reference of which a sensed image zoomed in ``scale``× shows a corner region: the tokens there
+    match (``inlier_share`` of them correctly), every other token's coarse match is noise."""
+    g = torch.Generator().manual_seed(seed)
+    A = torch.tensor([[[scale * 0.94, -scale * 0.34, 1.2], [scale * 0.34, scale * 0.94, 1.6]]], dtype=torch.float64)
+    p = _grid_points()
+    q = apply_affine(A, p)
+    inside = (q.abs() <= 1).all(-1)[0]
+    right = inside & (torch.rand(p.shape[1], generator=g) < inlier_share)
+    q[0, ~right] = torch.rand((int((~right).sum()), 2), generator=g, dtype=torch.float64) * 2 - 1
+    m = torch.full(p.shape[:2], 0.5, dtype=torch.float64)
+    return A, p, q, m, inside, right
+
+
+def test_consensus_finds_a_sensed_image_that_covers_a_small_part_of_the_reference():
+    """Scale 3: a ninth of the reference is matchable, and 30 % of that matches (3 % of all tokens). 128 plain
+    draws rarely hit three inliers; 2048 draws, weighted towards the inliers as the mutual check does, do, and
+    the footprint score stays well above what the same tokens score scattered at random."""
+    from geoloc.models.loretta.affine import consensus_weights, locate_affine_robust
+
+    A, p, q, m, inside, right = _zoomed_in_sensed()
+    assert 0.08 < inside.double().mean() < 0.15 and right.double().mean() < 0.05
+    mutual_like = torch.where(right, 1.0, 0.1).to(torch.float64)[None]   # a filter with one false pass in 3
+    est, status, score = locate_affine_robust(p, q, m, inlier=3.0 / 32, sample_weight=mutual_like)
+    assert status.item() == AFFINE_OK and torch.allclose(est, A, atol=1e-6)
+    _, few = consensus_weights(p, q, m, 3.0 / 32, hypotheses=128)
+    assert few.item() < 0.5 * score.item()
+    shuffled = q[:, torch.randperm(q.shape[1], generator=torch.Generator().manual_seed(5))]
+    _, chance = consensus_weights(p, shuffled, m, 3.0 / 32, sample_weight=mutual_like)
+    assert score.item() > 3 * chance.item()
+
+
+def test_a_mirror_image_or_a_collapsed_affine_is_no_hypothesis():
+    from geoloc.models.loretta.affine import consensus_weights, plausible
+
+    mirror = torch.tensor([[1.0, 0.0], [0.0, -1.0]], dtype=torch.float64)
+    needle = torch.tensor([[5.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+    tilted = torch.tensor([[1.0, 0.58], [0.0, 0.5]], dtype=torch.float64)     # shear 30°, then a 60° tilt
+    tiny = torch.eye(2, dtype=torch.float64) * 0.05
+    assert plausible(torch.stack([mirror, needle, tilted, tiny])).tolist() == [False, False, True, False]
+    p = _grid_points()
+    q = p * torch.tensor([1.0, -1.0], dtype=torch.float64)                    # every token agrees on a mirror
+    m = torch.full(p.shape[:2], 0.9, dtype=torch.float64)
+    _, score = consensus_weights(p, q, m, 0.05)
+    assert score.item() == 0.0
+
+
+def test_mutual_weight_keeps_pairs_that_choose_each_other():
+    from geoloc.models.loretta.model import mutual_weight
+
+    logits = torch.tensor([[[5.0, 1.0, 0.0, 9.0],     # ref 0 → sensed 0, and sensed 0's best is ref 0
+                            [4.0, 0.0, 2.0, 9.0],     # ref 1 → sensed 0, but sensed 0 prefers ref 0
+                            [0.0, 1.0, 3.0, -9.0]]])  # ref 2 → sensed 2 (the no-match column is ignored)
+    assert torch.allclose(mutual_weight(logits, 0.1), torch.tensor([[1.0, 0.1, 1.0]]))
