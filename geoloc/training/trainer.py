@@ -283,7 +283,8 @@ class Trainer:
         state = torch.load(path, map_location="cpu", weights_only=False)
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise InputError("not a geoloc training state", path=path)
-        if state["model_config"] != self.model.config.to_dict():
+        # a state saved before a config field existed holds that field's default
+        if type(self.model.config).from_dict(state["model_config"]) != self.model.config:
             raise InputError("the saved training state holds another model configuration", path=path)
         wanted = trained_state(self.model)
         if set(state["model"]) != set(wanted):

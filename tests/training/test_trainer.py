@@ -142,6 +142,23 @@ def test_resume_continues_from_the_saved_step_bit_for_bit(tmp_path):
         assert torch.equal(v, w), k
 
 
+def test_a_state_saved_before_a_config_field_existed_resumes_but_another_model_does_not(tmp_path):
+    data = [_pair(128, i) for i in range(2)]
+    t = Trainer(_cfg(), data, data[:1], tmp_path)
+    t.train_step(t.batch_for(1, 0))
+    t.save_state()
+    state = torch.load(tmp_path / "last.pt", weights_only=False)
+    del state["model_config"]["non_mutual_weight"]                     # as written before the field existed
+    torch.save(state, tmp_path / "last.pt")
+    again = Trainer(_cfg(), data, data[:1], tmp_path)
+    again.load_state()
+    assert again.step == 1
+    state["model_config"]["d_model"] = 2 * state["model_config"]["d_model"]
+    torch.save(state, tmp_path / "last.pt")
+    with pytest.raises(InputError, match="another model configuration"):
+        Trainer(_cfg(), data, data[:1], tmp_path).load_state()
+
+
 def test_resume_without_state_is_a_clear_error(tmp_path):
     data = [_pair(128, 0)]
     with pytest.raises(InputError, match="nothing to resume"):
