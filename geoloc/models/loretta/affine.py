@@ -73,8 +73,27 @@ def footprint_score(mass: torch.Tensor, pred: torch.Tensor, n: int) -> torch.Ten
     Dividing by the footprint rather than by N keeps the score of a right hypothesis comparable between a sensed
     image that covers the whole reference and one that covers a sixteenth of it (scale 4); the N/8 pseudo-count
     keeps a few chance agreements inside a tiny footprint from scoring high."""
-    inside = (pred.abs() <= 1).all(dim=-1).sum(dim=-1).to(mass.dtype)
-    return mass / (inside + n / 8.0)
+    return within_footprint_score(mass, (pred.abs() <= 1).all(dim=-1).sum(dim=-1), n)
+
+
+def within_footprint_score(mass: torch.Tensor, inside: torch.Tensor, n: int) -> torch.Tensor:
+    """:func:`footprint_score` from the count of reference tokens ``inside`` the sensed image."""
+    return mass / (inside.to(mass.dtype) + n / 8.0)
+
+
+SCORE_CHUNK = 256  # hypotheses scored at once: (B, chunk, N) temporaries stay in the CPU cache
+
+
+def _hypothesis_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float):
+    """:func:`footprint_score` (B, K) of the affines ``sol`` (B, K, 3, 2) = Aᵀ on tokens X (B, N, 3) → q (B, N, 2).
+    Predictions per coordinate as (B, K, N) products, in place: much faster than a (B, K, N, 2) layout."""
+    px = sol[..., 0] @ X.transpose(1, 2)
+    py = sol[..., 1] @ X.transpose(1, 2)
+    inside = ((px.abs() <= 1) & (py.abs() <= 1)).sum(-1)
+    px.sub_(q[:, None, :, 0]).square_()
+    py.sub_(q[:, None, :, 1]).square_()
+    within = px.add_(py).lt_(inlier ** 2).to(m.dtype)                            # (B, K, N) 0/1
+    return within_footprint_score((within @ m[..., None])[..., 0], inside, X.shape[1])
 
 
 @torch.no_grad()
@@ -106,11 +125,10 @@ def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier:
     eye = torch.eye(3, device=p.device, dtype=p.dtype)
     sol = torch.linalg.solve(torch.where(ok[..., None, None], Xs, eye), torch.where(ok[..., None, None], qs, 0 * qs))
     ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))                    # sol = Aᵀ (3, 2)
-    pred = X[:, None] @ sol                                                      # (B, K, N, 2)
-    within = ((pred - q[:, None]) ** 2).sum(-1) < inlier ** 2
-    score = footprint_score((within * m[:, None]).sum(-1), pred, n) * ok
+    score = torch.cat([_hypothesis_scores(sol[:, k:k + SCORE_CHUNK], X, q, m, inlier)
+                       for k in range(0, hypotheses, SCORE_CHUNK)], dim=1) * ok
     best = score.argmax(dim=1)
-    r = (pred[torch.arange(b), best] - q).norm(dim=-1)
+    r = (X @ sol[torch.arange(b), best] - q).norm(dim=-1)
     A = sol[torch.arange(b), best].transpose(1, 2)
     for _ in range(iterations):
         A_new, good = weighted_affine_lsq(p, q, m * (r < inlier))
