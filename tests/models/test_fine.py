@@ -80,5 +80,5 @@ def test_a_finer_reference_is_registered_at_its_own_resolution(monkeypatch):
     err_with = np.linalg.norm(with_level.warp - truth, axis=-1)[valid]
     err_without = np.linalg.norm(without.warp - truth, axis=-1)[valid]
     assert with_level.ok and without.ok
-    assert np.median(err_with) < 0.7 * np.median(err_without)
-    assert np.percentile(err_with, 90) < 1.0
+    assert np.median(err_with) < 0.85 * np.median(err_without)
+    assert np.percentile(err_with, 90) < 0.8 * np.percentile(err_without, 90) and np.percentile(err_with, 90) < 0.5

@@ -27,12 +27,14 @@ LEVELS = ((0.5, 8), (1.0, 3))
 # on the reference grid upsampled to the sensed image's resolution (at most SENSED_LEVEL_MAX×), ±2 level pixels:
 # sub-pixel precision in reference pixels is a magnification times coarser in sensed pixels
 SENSED_LEVEL_MIN, SENSED_LEVEL_MAX, SENSED_LEVEL_RADIUS = 1.25, 3.0, 2
-PATCH, STRIDE = 32, 16        # level pixels
+# level pixels; the residual field lives on the STRIDE grid, so it follows non-rigid detail down to ~2 strides
+# (on the LEVIR-GM val pairs the localization finds, PCK@1 of the refined warp: 32/16 px 16 %, 24/8 px 34 %)
+PATCH, STRIDE = 24, 8
 MIN_PATCHES = 12              # consistent patches a level needs to move the warp
 MIN_PEAK = 0.3                # lowest normalized correlation a patch match counts with
 MIN_AGREEMENT = 0.25          # share of the matched patches that must agree with the correction
 HOMOGRAPHY_PX = 3.0           # inlier threshold of the global homography (at most radius/2), level pixels
-FIELD_SIGMA = 1.5             # residual-field smoothing, in grid cells
+FIELD_SIGMA = 1.0             # residual-field smoothing, in grid cells
 CAUCHY_PX = (1.0, 0.5)        # scales of the residual field's robust reweighting rounds, level pixels
 SHRINK = 0.05                 # prior weight of a zero residual in the field (where patches are sparse)
 
@@ -70,8 +72,10 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
     magnification = _scale(warp.warp)
     if result is not None and magnification > SENSED_LEVEL_MIN:
         # optional: where the upsampled reference finds too few consistent patches the warp stays as it is
-        finer = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, min(magnification, SENSED_LEVEL_MAX),
-                       SENSED_LEVEL_RADIUS)
+        # patches and grid scaled with the level: each patch covers the ground of a full-resolution one
+        f = min(magnification, SENSED_LEVEL_MAX)
+        finer = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, f, SENSED_LEVEL_RADIUS,
+                       2 * round(PATCH * f / 2), round(STRIDE * f))
         if finer is not None:
             warp.compose(finer[0])
             result = finer
@@ -116,13 +120,15 @@ def _scale(warp: np.ndarray, step: int = 8) -> float:
     return float(np.sqrt(np.median(det))) / step if det.size else 1.0
 
 
-def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
-    """One refinement at ``factor`` × the reference resolution → (displacement D (h, w, 2) such that the refined
+def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=None, stride=None):
+    """One refinement at ``factor`` × the reference resolution with ``patch``² patches every ``stride`` level
+    pixels (default :data:`PATCH`, :data:`STRIDE`) → (displacement D (h, w, 2) such that the refined
     warp is W(p + D(p)), matchability (h, w), patches, residual) or None when too few patches agree."""
     import cv2
 
     h, w = ref.shape
-    size = (max(PATCH + 2 * radius + 1, round(w * factor)), max(PATCH + 2 * radius + 1, round(h * factor)))
+    patch, stride = patch or PATCH, stride or STRIDE
+    size = (max(patch + 2 * radius + 1, round(w * factor)), max(patch + 2 * radius + 1, round(h * factor)))
     fx, fy = size[0] / w, size[1] / h
     up = size[0] > w
     ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_CUBIC if up else cv2.INTER_AREA) if size != (w, h) else ref
@@ -145,7 +151,7 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     if not sensed_mask.all():
         covered &= cv2.remap(sensed_mask.astype(np.float32), warp_l, None, cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
-    centres, shift, peak = _match_grid(_structure(ref_l), _structure(warped), valid_l, covered, radius)
+    centres, shift, peak = _match_grid(_structure(ref_l), _structure(warped), valid_l, covered, radius, patch, stride)
     good = np.isfinite(shift).all(axis=-1) & (peak >= MIN_PEAK)
     if good.sum() < MIN_PATCHES:
         return None
@@ -175,7 +181,7 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     ys, xs = np.mgrid[0:size[1], 0:size[0]].astype(np.float32)
     H = H.astype(np.float32)
     den = H[2, 0] * xs + H[2, 1] * ys + H[2, 2]
-    to_grid = np.array([[1 / STRIDE, 0, -centres[0, 0, 0] / STRIDE], [0, 1 / STRIDE, -centres[0, 0, 1] / STRIDE]])
+    to_grid = np.array([[1 / stride, 0, -centres[0, 0, 0] / stride], [0, 1 / stride, -centres[0, 0, 1] / stride]])
     spread = cv2.warpAffine(np.dstack([field, match_grid]).astype(np.float32), to_grid, size,
                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
     disp = np.stack([(H[i, 0] * xs + H[i, 1] * ys + H[i, 2]) / den - (xs, ys)[i] for i in range(2)], axis=-1)
@@ -188,8 +194,8 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius):
     return disp.astype(np.float32), np.clip(match, 0, 1), int(agree.sum()), residual
 
 
-def _match_grid(ref_s, warped_s, ref_valid, covered, radius):
-    """NCC of PATCH² reference patches on a STRIDE grid against the warped image within ±``radius`` →
+def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride=STRIDE):
+    """NCC of ``patch``² reference patches on a ``stride`` grid against the warped image within ±``radius`` →
     centres (gy, gx, 2), sub-pixel shifts (gy, gx, 2) (NaN: no usable peak), peak correlation (gy, gx).
 
     The correlation is OpenCV's ``TM_CCOEFF_NORMED``, computed for all patches at once: numerators by one grouped
@@ -200,14 +206,14 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius):
     from numpy.lib.stride_tricks import sliding_window_view
 
     h, w = ref_s.shape
-    half, n = PATCH // 2, 2 * radius + 1
-    side = PATCH + 2 * radius
-    ys = np.arange(half + radius, h - half - radius + 1, STRIDE)
-    xs = np.arange(half + radius, w - half - radius + 1, STRIDE)
+    half, n = patch // 2, 2 * radius + 1
+    side = patch + 2 * radius
+    ys = np.arange(half + radius, h - half - radius + 1, stride)
+    xs = np.arange(half + radius, w - half - radius + 1, stride)
     gy, gx = np.meshgrid(ys, xs, indexing="ij")
-    tmpl = sliding_window_view(ref_s, (PATCH, PATCH))[gy - half, gx - half].reshape(-1, PATCH, PATCH)
+    tmpl = sliding_window_view(ref_s, (patch, patch))[gy - half, gx - half].reshape(-1, patch, patch)
     win = sliding_window_view(warped_s, (side, side))[gy - half - radius, gx - half - radius].reshape(-1, side, side)
-    usable = ~sliding_window_view(~ref_valid, (PATCH, PATCH))[gy - half, gx - half].any(axis=(-1, -2))
+    usable = ~sliding_window_view(~ref_valid, (patch, patch))[gy - half, gx - half].any(axis=(-1, -2))
     usable &= sliding_window_view(covered, (side, side))[gy - half - radius, gx - half - radius].all(axis=(-1, -2))
     t = torch.from_numpy(tmpl.astype(np.float32))
     t = t - t.mean(dim=(-1, -2), keepdim=True)
@@ -220,13 +226,13 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius):
     oy = (gy - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, :, None]
     ox = (gx - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, None, :]
 
-    def box(ii):  # PATCH² window sums at every top-left corner, then at the shifts of every patch
-        sums = ii[PATCH:, PATCH:] - ii[:-PATCH, PATCH:] - ii[PATCH:, :-PATCH] + ii[:-PATCH, :-PATCH]
+    def box(ii):  # patch² window sums at every top-left corner, then at the shifts of every patch
+        sums = ii[patch:, patch:] - ii[:-patch, patch:] - ii[patch:, :-patch] + ii[:-patch, :-patch]
         return sums[oy, ox]
 
-    energy = torch.from_numpy((box(total_sq) - box(total) ** 2 / PATCH ** 2).astype(np.float32))
+    energy = torch.from_numpy((box(total_sq) - box(total) ** 2 / patch ** 2).astype(np.float32))
     ncc = (num / (t_norm.sqrt()[:, None, None] * energy.clamp_min(1e-6).sqrt())).numpy().reshape(*gy.shape, n, n)
-    usable &= t_norm.numpy().reshape(gy.shape) > 1e-6 * PATCH ** 2   # flat template: no meaningful correlation
+    usable &= t_norm.numpy().reshape(gy.shape) > 1e-6 * patch ** 2   # flat template: no meaningful correlation
     flat = np.where(usable[..., None, None] & np.isfinite(ncc), ncc, -2.0).reshape(*gy.shape, -1)
     centres = np.stack([gx - 0.5, gy - 0.5], axis=-1).astype(np.float64)
     best = flat.argmax(axis=-1)
