@@ -41,7 +41,9 @@ class LorettaAlignerConfig(FrozenConfig):
     run), ``learned`` (the model's refiners) or ``learned+fine``; where the fine stage finds too few consistent
     patches the unrefined warp and the model's matchability are kept; ``search_factor``: resolution factor of the
     quarter-turn and scale search (only the winner runs again at ``input_size``; 1, the default, searches at full
-    resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost)."""
+    resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost); ``search_turns``:
+    quarter turns per search scale that run the localization, those whose descriptors have the most mutual
+    nearest neighbours with the reference's (4: all; see ``LorettaModel.predict``)."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -54,6 +56,7 @@ class LorettaAlignerConfig(FrozenConfig):
     threads: int | None = None
     registration: str = "fine"
     search_factor: float = 1.0
+    search_turns: int = 2
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -66,6 +69,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"unknown registration {self.registration!r}", hint=f"one of: {', '.join(REGISTRATIONS)}")
         if not 0 < self.search_factor <= 1:
             raise ConfigError(f"search_factor must be in (0, 1], got {self.search_factor}")
+        if self.search_turns not in (1, 2, 3, 4):
+            raise ConfigError(f"search_turns must be 1 to 4, got {self.search_turns}")
         if self.threads is not None and self.threads < 1:
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
@@ -212,7 +217,8 @@ class LorettaAligner(Aligner):
         try:
             with torch.inference_mode():
                 out = self.model.predict(q, r, localization_only=registration == "fine",
-                                         search_factor=self.config.search_factor)
+                                         search_factor=self.config.search_factor,
+                                         search_turns=self.config.search_turns)
             A = out["affine"][0].double().cpu().numpy()
             if registration == "fine":
                 warp_n, match = _affine_warp(A, size), _coarse_matchability(out, A, size)

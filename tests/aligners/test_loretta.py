@@ -38,7 +38,8 @@ def test_unavailable_without_weights(tmp_path):
         create_aligner("loretta", {"weights": str(tmp_path / "none.pt")})
     for bad in ({"input_size": 500}, {"threads": 0}, {"sampling": "kde"}, {"num_samples": 0},
                 {"backbone": "compact"}, {"backbone": "resnet"},    # compact: no shipped checkpoint
-                {"registration": "tps"}, {"search_factor": 0}, {"search_factor": 1.5}):
+                {"registration": "tps"}, {"search_factor": 0}, {"search_factor": 1.5},
+                {"search_turns": 0}, {"search_turns": 5}):
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
 
@@ -63,7 +64,7 @@ def test_align_contract_and_frames(weights):
     from geoloc.aligners.loretta import _to_tensor
 
     with torch.inference_mode():
-        out = al.model.predict(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)))
+        out = al.model.predict(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)), search_turns=al.config.search_turns)
     wn = out["warp"][0].numpy()
     gx = np.rint((res.kpts_query[:, 0] + 0.5) * 64 / 120 - 0.5).astype(int)
     gy = np.rint((res.kpts_query[:, 1] + 0.5) * 64 / 90 - 0.5).astype(int)

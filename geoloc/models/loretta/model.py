@@ -22,8 +22,9 @@ from geoloc.models.loretta.warp import affine_backward_warp, apply_affine, insid
 REFINE_SCALES = (16, 8, 4)
 UPSAMPLED_SCALES = (2, 1)
 NO_MATCH_LOGIT = -10.0  # matchability logit outside the sensed image
-# a half-resolution search stops at this confidence: above what mismatched pairs reached there (≤ 0.21) and
-# what the best first-scale hypothesis had where a later scale won (≤ 0.18), on LEVIR-GM val and S2 pairs
+# the search stops after a scale at which every pair has a hypothesis this confident: on the 48 LEVIR-GM val
+# pairs 4 reach it at scale 1 and the full search kept scale 1 for each (no pair that a later scale won had a
+# scale-1 hypothesis above 0.15)
 SEARCH_STOP_CONFIDENCE = 0.3
 
 
@@ -157,39 +158,44 @@ class LorettaModel(nn.Module):
 
     @torch.no_grad()
     def predict(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
-                search_factor: float = 1.0) -> dict:
+                search_factor: float = 1.0, search_turns: int = 4) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
 
-        The localization branch runs on the four quarter turns of ``sensed``, each at every ``search_scales``
-        factor (normalized coordinates do not depend on the resolution, so a downsampled sensed image yields an
-        affine for the original one); per pair the hypothesis with the highest
+        The localization branch runs on the quarter turns of ``sensed``, at every ``search_scales`` factor
+        (normalized coordinates do not depend on the resolution, so a downsampled sensed image yields an affine
+        for the original one); per pair the hypothesis with the highest
         :func:`~geoloc.models.loretta.quarter_turns.confidence` is kept and registered against the full-resolution
         turned image, and ``warp``, ``warp_coarse``, every scale's ``warp`` and ``affine`` are mapped back to the
         unturned sensed frame. Extra outputs: ``quarter_turns`` (B,) long, ``search_scale`` (B,),
-        ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order. ``logits``/``P`` stay on the kept
-        hypothesis' token grid.
+        ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run.
+        ``logits``/``P`` stay on the kept hypothesis' token grid. Once every pair has a hypothesis at
+        :data:`SEARCH_STOP_CONFIDENCE`, the remaining search scales are not tried.
+
+        ``search_turns`` < 4 (faster): at each search scale only the turns whose backbone descriptors have the
+        most mutual nearest neighbours with the reference's (:func:`mutual_rate`, a few ms per turn) run the
+        localization branch; the backbone still sees every turn.
 
         ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor (see
-        :meth:`_search`: it may stop before the last search scale), and only the kept hypothesis runs again at
-        full resolution; every output but ``turn_confidence`` (the search's) is that full-resolution run's, so
-        its confidence is on the same scale as with ``search_factor`` 1.
+        :meth:`_search`), and only the kept hypothesis runs again at full resolution; every output but
+        ``turn_confidence`` (the search's) is that full-resolution run's, so its confidence is on the same scale
+        as with ``search_factor`` 1.
         """
         if not self.config.quarter_turns:
             return self.forward(ref, sensed, localization_only)
         if not 0 < search_factor <= 1:
             raise InputError(f"search_factor must be in (0, 1], got {search_factor}")
+        if search_turns not in (1, 2, 3, 4):
+            raise InputError(f"search_turns must be 1 to 4, got {search_turns}")
         self._check_inputs(ref, sensed)
         scales = self.config.search_scales
         f_r = self.backbone(ref)  # once for all hypotheses
         if search_factor == 1:
-            runs = [self._localize(f_r, self.backbone(_rescale(turn_image(sensed, k), f)))
-                    for f in scales for k in range(4)]
-            conf = torch.stack([confidence(r) for r in runs], dim=1)
+            conf, runs, ran = self._search_full(f_r, sensed, search_turns)
+            best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
             conf = self._search(self.backbone(_rescale(ref, search_factor)), sensed, search_factor)
-        best = conf.argmax(dim=1)
-        if search_factor != 1:
+            best = conf.argmax(dim=1)
             runs = {h: self._localize(f_r, self.backbone(_rescale(turn_image(sensed, h % 4), scales[h // 4])))
                     for h in set(best.tolist())}
         items = []
@@ -207,6 +213,36 @@ class LorettaModel(nn.Module):
         out.update(quarter_turns=best % 4, search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
                    turn_confidence=conf)
         return out
+
+    def _search_full(self, f_r: torch.Tensor, sensed: torch.Tensor, turns: int) -> tuple[torch.Tensor, dict, torch.Tensor]:
+        """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
+        hypotheses ran for each pair (B, 4·S) bool). Per scale, each pair's ``turns`` turns with the highest
+        :func:`mutual_rate` run (all four when ``turns`` is 4); a turn that any pair of the batch picked runs for
+        the whole batch, but counts only for the pairs that picked it."""
+        b = sensed.shape[0]
+        n = 4 * len(self.config.search_scales)
+        conf = torch.zeros(b, n, dtype=f_r.dtype, device=f_r.device)
+        ran = torch.zeros(b, n, dtype=torch.bool, device=f_r.device)
+        runs = {}
+        for i, f in enumerate(self.config.search_scales):
+            small = _rescale(sensed, f)
+            feats = [self.backbone(turn_image(small, k)) for k in range(4)]
+            if turns < 4:
+                rate = torch.stack([mutual_rate(f_r, g) for g in feats], dim=1)              # (B, 4)
+                picked = torch.zeros(b, 4, dtype=torch.bool, device=f_r.device).scatter_(
+                    1, rate.topk(turns, dim=1).indices, True)
+            else:
+                picked = torch.ones(b, 4, dtype=torch.bool, device=f_r.device)
+            for k in range(4):
+                if not bool(picked[:, k].any()):
+                    continue
+                h = 4 * i + k
+                runs[h] = self._localize(f_r, feats[k])
+                conf[:, h] = torch.where(picked[:, k], confidence(runs[h]).to(conf.dtype), 0.0)
+                ran[:, h] = picked[:, k]
+            if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):
+                break
+        return conf, runs, ran
 
     def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float) -> torch.Tensor:
         """Confidences (B, 4·len(search_scales)) of every (search scale, quarter turn) hypothesis against the
@@ -273,11 +309,25 @@ def mutual_weight(logits: torch.Tensor, non_mutual: float) -> torch.Tensor:
 
     A sensed image that covers a small part of the reference (large scale change) leaves most reference tokens
     without a true match; their row-wise best matches are noise, and the mutual check removes most of them."""
-    sim = logits[..., :-1]
-    best_s = sim.argmax(dim=-1)                                                  # (B, N_r)
-    best_r = sim.argmax(dim=1)                                                   # (B, N_s)
-    mutual = torch.gather(best_r, 1, best_s) == torch.arange(sim.shape[1], device=sim.device)
-    return torch.where(mutual, 1.0, non_mutual).to(logits.dtype)
+    return torch.where(_mutual(logits[..., :-1]), 1.0, non_mutual).to(logits.dtype)
+
+
+def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
+    """(B,) share of the reference tokens whose best match by cosine of the backbone descriptors (B, C, h, w) is
+    mutual. A sensed image turned the wrong way has far fewer of them: on the 48 LEVIR-GM val pairs, the two
+    turns with the highest rate at each search scale held the full search's winner in 44, and in all 37 that the
+    full search oriented correctly."""
+    a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1).transpose(1, 2)
+    b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)
+    return _mutual(a @ b).float().mean(dim=1)
+
+
+def _mutual(sim: torch.Tensor) -> torch.Tensor:
+    """(B, N_r) bool: row i's best column j has i as its best row, in similarities (B, N_r, N_s)."""
+    # max over the last, contiguous dimension: on the CPU 2× faster than argmax, which is slower still across rows
+    best_s = sim.max(dim=-1).indices                                             # (B, N_r)
+    best_r = sim.transpose(1, 2).contiguous().max(dim=-1).indices                # (B, N_s)
+    return torch.gather(best_r, 1, best_s) == torch.arange(sim.shape[1], device=sim.device)
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:

@@ -96,3 +96,37 @@ def test_predict_searches_scale_for_a_magnified_sensed_image(s2_path):
     assert float(out["search_scale"][0]) == 0.5 and int(out["quarter_turns"][0]) == 0
     truth = torch.tensor([[2.0, 0.0, 0.0], [0.0, 2.0, 0.0]], dtype=torch.float64)
     assert (out["affine"][0].double() - truth).abs().max() < 0.05
+
+
+def test_pruned_search_runs_two_turns_and_keeps_the_full_search_answer(s2_path):
+    """A real S2 crop against a copy rotated 110° counter-clockwise (cancelled by 3 counter-clockwise quarter turns,
+    leaving 20°): the raw XFeat descriptors of the right turn
+    have the most mutual nearest neighbours with the reference's, so ``search_turns=2`` runs half of the
+    localizations and keeps the hypothesis (and affine) of the exhaustive search."""
+    pytest.importorskip("kornia")
+    import cv2
+
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+    from geoloc.models.loretta import LorettaModel, preset
+    from geoloc.models.loretta.model import mutual_rate
+
+    img = prepare_image(GeoRaster.open(s2_path).crop(600, 500, 384, 384)).image
+    turned = cv2.warpAffine(img, cv2.getRotationMatrix2D((191.5, 191.5), 110, 1.0), (384, 384))[64:320, 64:320]
+    ref = torch.from_numpy(np.repeat(img[None, 64:320, 64:320], 3, 0)).float()[None] / 255
+    sensed = torch.from_numpy(np.repeat(turned[None], 3, 0)).float()[None] / 255
+    torch.manual_seed(0)
+    model = LorettaModel(preset("loretta-s")).eval()
+    with torch.inference_mode():
+        f_r = model.backbone(ref)
+        rates = [float(mutual_rate(f_r, model.backbone(turn_image(sensed, k)))[0]) for k in range(4)]
+        full = model.predict(ref, sensed, localization_only=True)
+        pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
+    right = int(full["quarter_turns"][0])
+    assert right == 3 and int(np.argmax(rates)) == right
+    assert int(pruned["quarter_turns"][0]) == right
+    assert torch.equal(pruned["affine"], full["affine"])
+    ran = pruned["turn_confidence"][0] > 0
+    assert int(ran[:4].sum()) <= 2 and int(ran.sum()) < int((full["turn_confidence"][0] > 0).sum())
+    with pytest.raises(Exception, match="search_turns"):
+        model.predict(ref, sensed, search_turns=0)
