@@ -198,8 +198,10 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     """NCC of ``patch``² reference patches on a ``stride`` grid against the warped image within ±``radius`` →
     centres (gy, gx, 2), sub-pixel shifts (gy, gx, 2) (NaN: no usable peak), peak correlation (gy, gx).
 
-    The correlation is OpenCV's ``TM_CCOEFF_NORMED``, computed for all patches at once: numerators by one grouped
-    convolution, window energies from integral images."""
+    The correlation is OpenCV's ``TM_CCOEFF_NORMED``, computed for all patches at once: raw numerators by one
+    grouped convolution, then every mean and energy from integral images (Σ(t − t̄)s = Σts − t̄Σs), so no
+    per-window array is centred; both images are centred by their global mean first, which keeps the float32
+    convolution accurate."""
     import cv2
     import torch
     import torch.nn.functional as F
@@ -211,28 +213,32 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     ys = np.arange(half + radius, h - half - radius + 1, stride)
     xs = np.arange(half + radius, w - half - radius + 1, stride)
     gy, gx = np.meshgrid(ys, xs, indexing="ij")
-    tmpl = sliding_window_view(ref_s, (patch, patch))[gy - half, gx - half].reshape(-1, patch, patch)
-    win = sliding_window_view(warped_s, (side, side))[gy - half - radius, gx - half - radius].reshape(-1, side, side)
+    ref_c = np.asarray(ref_s - ref_s.mean(), np.float32)
+    warped_c = np.asarray(warped_s - warped_s.mean(), np.float32)
+    tmpl = sliding_window_view(ref_c, (patch, patch))[gy - half, gx - half].reshape(-1, patch, patch)
+    win = sliding_window_view(warped_c, (side, side))[gy - half - radius, gx - half - radius].reshape(-1, side, side)
     usable = ~sliding_window_view(~ref_valid, (patch, patch))[gy - half, gx - half].any(axis=(-1, -2))
     usable &= sliding_window_view(covered, (side, side))[gy - half - radius, gx - half - radius].all(axis=(-1, -2))
-    t = torch.from_numpy(tmpl.astype(np.float32))
-    t = t - t.mean(dim=(-1, -2), keepdim=True)
-    s = torch.from_numpy(win.astype(np.float32))
-    s = s - s.mean(dim=(-1, -2), keepdim=True)       # NCC ignores offsets; this keeps the energies accurate
-    t_norm = t.square().sum(dim=(-1, -2))
-    num = F.conv2d(s[None], t[:, None], groups=len(t))[0]
-    # window energies Σs² − (Σs)²/P² at every shift, from the warped image's integral images (float64)
-    total, total_sq = cv2.integral2(warped_s.astype(np.float64))
-    oy = (gy - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, :, None]
-    ox = (gx - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, None, :]
+    t = torch.from_numpy(tmpl)
+    num = F.conv2d(torch.from_numpy(win)[None], t[:, None], groups=len(t))[0].numpy().astype(np.float64)
 
-    def box(ii):  # patch² window sums at every top-left corner, then at the shifts of every patch
+    def box(ii, oy, ox):  # patch² window sums at every top-left corner, then at the given corners
         sums = ii[patch:, patch:] - ii[:-patch, patch:] - ii[patch:, :-patch] + ii[:-patch, :-patch]
         return sums[oy, ox]
 
-    energy = torch.from_numpy((box(total_sq) - box(total) ** 2 / patch ** 2).astype(np.float32))
-    ncc = (num / (t_norm.sqrt()[:, None, None] * energy.clamp_min(1e-6).sqrt())).numpy().reshape(*gy.shape, n, n)
-    usable &= t_norm.numpy().reshape(gy.shape) > 1e-6 * patch ** 2   # flat template: no meaningful correlation
+    # template sums and energies Σt² − (Σt)²/P², window sums and energies at every shift (float64)
+    r_total, r_sq = cv2.integral2(ref_c.astype(np.float64))
+    t_sum = box(r_total, gy - half, gx - half).reshape(-1, 1, 1)
+    t_norm = box(r_sq, gy - half, gx - half).reshape(-1) - t_sum.reshape(-1) ** 2 / patch ** 2
+    total, total_sq = cv2.integral2(warped_c.astype(np.float64))
+    oy = (gy - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, :, None]
+    ox = (gx - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, None, :]
+    s_sum = box(total, oy, ox)
+    num -= t_sum / patch ** 2 * s_sum
+    energy = np.maximum(box(total_sq, oy, ox) - s_sum ** 2 / patch ** 2, 1e-6)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ncc = (num / (np.sqrt(np.maximum(t_norm, 0))[:, None, None] * np.sqrt(energy))).reshape(*gy.shape, n, n)
+    usable &= t_norm.reshape(gy.shape) > 1e-6 * patch ** 2   # flat template: no meaningful correlation
     flat = np.where(usable[..., None, None] & np.isfinite(ncc), ncc, -2.0).reshape(*gy.shape, -1)
     centres = np.stack([gx - 0.5, gy - 0.5], axis=-1).astype(np.float64)
     best = flat.argmax(axis=-1)

@@ -22,9 +22,9 @@ from geoloc.models.loretta.warp import affine_backward_warp, apply_affine, insid
 REFINE_SCALES = (16, 8, 4)
 UPSAMPLED_SCALES = (2, 1)
 NO_MATCH_LOGIT = -10.0  # matchability logit outside the sensed image
-# the search stops after a scale at which every pair has a hypothesis this confident: on the 48 LEVIR-GM val
-# pairs 4 reach it at scale 1 and the full search kept scale 1 for each (no pair that a later scale won had a
-# scale-1 hypothesis above 0.15)
+# the search stops once every pair has a hypothesis this confident: on the 48 LEVIR-GM val pairs the exhaustive
+# search's winner was the first hypothesis to reach it in each of the 4 pairs that did (no pair that a later scale
+# won had a scale-1 hypothesis above 0.15)
 SEARCH_STOP_CONFIDENCE = 0.3
 
 
@@ -169,12 +169,13 @@ class LorettaModel(nn.Module):
         turned image, and ``warp``, ``warp_coarse``, every scale's ``warp`` and ``affine`` are mapped back to the
         unturned sensed frame. Extra outputs: ``quarter_turns`` (B,) long, ``search_scale`` (B,),
         ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run.
-        ``logits``/``P`` stay on the kept hypothesis' token grid. Once every pair has a hypothesis at
-        :data:`SEARCH_STOP_CONFIDENCE`, the remaining search scales are not tried.
+        ``logits``/``P`` stay on the kept hypothesis' token grid.
 
-        ``search_turns`` < 4 (faster): at each search scale only the turns whose backbone descriptors have the
-        most mutual nearest neighbours with the reference's (:func:`mutual_rate`, a few ms per turn) run the
-        localization branch; the backbone still sees every turn.
+        At each search scale the turns run in the order of how many mutual nearest neighbours their backbone
+        descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn), and once every pair has a
+        hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried. ``search_turns`` < 4
+        (faster): only the first ``search_turns`` turns of that order run the localization branch at each scale
+        (the backbone still sees every turn).
 
         ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor (see
         :meth:`_search`), and only the kept hypothesis runs again at full resolution; every output but
@@ -217,8 +218,9 @@ class LorettaModel(nn.Module):
     def _search_full(self, f_r: torch.Tensor, sensed: torch.Tensor, turns: int) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool). Per scale, each pair's ``turns`` turns with the highest
-        :func:`mutual_rate` run (all four when ``turns`` is 4); a turn that any pair of the batch picked runs for
-        the whole batch, but counts only for the pairs that picked it."""
+        :func:`mutual_rate` run in that order; the search stops as soon as every pair has a hypothesis at
+        :data:`SEARCH_STOP_CONFIDENCE`. A turn that any pair of the batch needs runs for the whole batch, but
+        counts only for the pairs that needed it."""
         b = sensed.shape[0]
         n = 4 * len(self.config.search_scales)
         conf = torch.zeros(b, n, dtype=f_r.dtype, device=f_r.device)
@@ -227,21 +229,18 @@ class LorettaModel(nn.Module):
         for i, f in enumerate(self.config.search_scales):
             small = _rescale(sensed, f)
             feats = [self.backbone(turn_image(small, k)) for k in range(4)]
-            if turns < 4:
-                rate = torch.stack([mutual_rate(f_r, g) for g in feats], dim=1)              # (B, 4)
-                picked = torch.zeros(b, 4, dtype=torch.bool, device=f_r.device).scatter_(
-                    1, rate.topk(turns, dim=1).indices, True)
-            else:
-                picked = torch.ones(b, 4, dtype=torch.bool, device=f_r.device)
-            for k in range(4):
-                if not bool(picked[:, k].any()):
-                    continue
-                h = 4 * i + k
-                runs[h] = self._localize(f_r, feats[k])
-                conf[:, h] = torch.where(picked[:, k], confidence(runs[h]).to(conf.dtype), 0.0)
-                ran[:, h] = picked[:, k]
-            if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):
-                break
+            rate = torch.stack([mutual_rate(f_r, g) for g in feats], dim=1)                  # (B, 4)
+            order = torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :turns]
+            for rank in range(turns):
+                for k in sorted(set(order[:, rank].tolist())):
+                    h = 4 * i + k
+                    if h not in runs:
+                        runs[h] = self._localize(f_r, feats[k])
+                    use = order[:, rank] == k
+                    conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
+                    ran[:, h] |= use
+                if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):
+                    return conf, runs, ran
         return conf, runs, ran
 
     def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float) -> torch.Tensor:

@@ -98,17 +98,17 @@ def test_predict_searches_scale_for_a_magnified_sensed_image(s2_path):
     assert (out["affine"][0].double() - truth).abs().max() < 0.05
 
 
-def test_pruned_search_runs_two_turns_and_keeps_the_full_search_answer(s2_path):
+def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monkeypatch):
     """A real S2 crop against a copy rotated 110° counter-clockwise (cancelled by 3 counter-clockwise quarter turns,
-    leaving 20°): the raw XFeat descriptors of the right turn
-    have the most mutual nearest neighbours with the reference's, so ``search_turns=2`` runs half of the
-    localizations and keeps the hypothesis (and affine) of the exhaustive search."""
+    leaving 20°): the raw XFeat descriptors of the right turn have the most mutual nearest neighbours with the
+    reference's, so it runs first and, confident, ends the search; with the stop out of reach, ``search_turns=2``
+    runs two turns per scale where the exhaustive search runs four, and both keep the same hypothesis and affine."""
     pytest.importorskip("kornia")
     import cv2
 
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
-    from geoloc.models.loretta import LorettaModel, preset
+    from geoloc.models.loretta import LorettaModel, model as model_module, preset
     from geoloc.models.loretta.model import mutual_rate
 
     img = prepare_image(GeoRaster.open(s2_path).crop(600, 500, 384, 384)).image
@@ -120,13 +120,15 @@ def test_pruned_search_runs_two_turns_and_keeps_the_full_search_answer(s2_path):
     with torch.inference_mode():
         f_r = model.backbone(ref)
         rates = [float(mutual_rate(f_r, model.backbone(turn_image(sensed, k)))[0]) for k in range(4)]
+        stopped = model.predict(ref, sensed, localization_only=True)
+        monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)    # no confidence reaches it
         full = model.predict(ref, sensed, localization_only=True)
         pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
-    right = int(full["quarter_turns"][0])
-    assert right == 3 and int(np.argmax(rates)) == right
-    assert int(pruned["quarter_turns"][0]) == right
-    assert torch.equal(pruned["affine"], full["affine"])
-    ran = pruned["turn_confidence"][0] > 0
-    assert int(ran[:4].sum()) <= 2 and int(ran.sum()) < int((full["turn_confidence"][0] > 0).sum())
+    assert int(np.argmax(rates)) == 3
+    conf = stopped["turn_confidence"][0]
+    assert int(stopped["quarter_turns"][0]) == 3 and int((conf > 0).sum()) == 1 and float(conf[3]) >= 0.3
+    assert int((full["turn_confidence"][0] > 0).sum()) == 8 and int((pruned["turn_confidence"][0] > 0).sum()) == 4
+    assert int(full["quarter_turns"][0]) == int(pruned["quarter_turns"][0]) == 3
+    assert torch.equal(pruned["affine"], full["affine"]) and torch.equal(stopped["affine"], full["affine"])
     with pytest.raises(Exception, match="search_turns"):
         model.predict(ref, sensed, search_turns=0)
