@@ -1,5 +1,5 @@
 """Calibration of the dense aligners' acceptance rule: loretta's pair confidence on true LEVIR-GM pairs and on
-mismatched ones (reference i against sensed i + offset of the same split).
+mismatched ones (reference i against sensed i + offset of the same split), with the aligner's default search.
 
 Usage: python bench/pair_confidence.py --data DIR [--split val] [--offset 7] [--weights PATH]
 → one JSON line: sorted scores of both kinds and their quantiles (the presets' ``min_pair_confidence`` is the
@@ -24,17 +24,18 @@ def main() -> None:
 
     import torch
 
-    from geoloc.aligners.loretta import DEFAULT_WEIGHTS
+    from geoloc.aligners.loretta import DEFAULT_WEIGHTS, LorettaAlignerConfig
     from geoloc.levirgm.dataset import torch_dataset
     from geoloc.models.loretta.checkpoint import load_checkpoint
 
     model = load_checkpoint(args.weights or DEFAULT_WEIGHTS["xfeat"]).eval()
     ds = torch_dataset(args.data, args.split)
     n = len(ds)
+    turns = LorettaAlignerConfig().search_turns   # the search the pipelines run
 
     def score(a, b) -> float:
         with torch.no_grad():
-            out = model.predict(a["ref"][None], b["sensed"][None], localization_only=True)
+            out = model.predict(a["ref"][None], b["sensed"][None], localization_only=True, search_turns=turns)
         return float(out["consensus"][0])
 
     true, wrong = [], []
