@@ -122,13 +122,14 @@ def _affine_warp(A: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.stack([A[i, 0] * gx + A[i, 1] * gy + A[i, 2] for i in range(2)], axis=-1).astype(np.float32)
 
 
-def _coarse_matchability(out: dict, A: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """The localization branch's matchability (1/16 grid) on the model grid, 0 where A leaves the reference."""
+def _coarse_matchability(out: dict, warp_n: np.ndarray) -> np.ndarray:
+    """The localization branch's matchability (1/16 grid) on the model grid of ``warp_n`` (h, w, 2), 0 where that
+    warp leaves the reference."""
     import cv2
 
     mc = out["match_coarse"][0].sigmoid().float().cpu().numpy()
-    match = cv2.resize(mc, size, interpolation=cv2.INTER_LINEAR)
-    inside = (np.abs(_affine_warp(A, size)) <= 1).all(axis=-1)
+    match = cv2.resize(mc, warp_n.shape[1::-1], interpolation=cv2.INTER_LINEAR)
+    inside = (np.abs(warp_n) <= 1).all(axis=-1)
     return np.where(inside, match, 0).astype(np.float32)
 
 
@@ -221,7 +222,8 @@ class LorettaAligner(Aligner):
                                          search_turns=self.config.search_turns)
             A = out["affine"][0].double().cpu().numpy()
             if registration == "fine":
-                warp_n, match = _affine_warp(A, size), _coarse_matchability(out, A, size)
+                warp_n = _affine_warp(A, size)
+                match = _coarse_matchability(out, warp_n)
             else:
                 warp_n = out["warp"][0].float().cpu().numpy()            # (h, w, 2) normalized reference coords
                 match = out["matchability"][0].float().cpu().numpy()     # (h, w)

@@ -125,8 +125,14 @@ def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier:
     eye = torch.eye(3, device=p.device, dtype=p.dtype)
     sol = torch.linalg.solve(torch.where(ok[..., None, None], Xs, eye), torch.where(ok[..., None, None], qs, 0 * qs))
     ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))                    # sol = Aᵀ (3, 2)
-    score = torch.cat([_hypothesis_scores(sol[:, k:k + SCORE_CHUNK], X, q, m, inlier)
-                       for k in range(0, hypotheses, SCORE_CHUNK)], dim=1) * ok
+    # only the plausible hypotheses are scored (about a third of them on LEVIR-GM val pairs); the others score 0
+    score = torch.zeros(b, hypotheses, dtype=p.dtype, device=p.device)
+    for i in range(b):
+        keep = ok[i].nonzero()[:, 0]
+        if keep.numel():
+            score[i, keep] = torch.cat([_hypothesis_scores(sol[i:i + 1, keep[k:k + SCORE_CHUNK]], X[i:i + 1], q[i:i + 1],
+                                                           m[i:i + 1], inlier)
+                                        for k in range(0, keep.numel(), SCORE_CHUNK)], dim=1)[0]
     best = score.argmax(dim=1)
     r = (X @ sol[torch.arange(b), best] - q).norm(dim=-1)
     A = sol[torch.arange(b), best].transpose(1, 2)

@@ -308,7 +308,8 @@ def mutual_weight(logits: torch.Tensor, non_mutual: float) -> torch.Tensor:
 
     A sensed image that covers a small part of the reference (large scale change) leaves most reference tokens
     without a true match; their row-wise best matches are noise, and the mutual check removes most of them."""
-    return torch.where(_mutual(logits[..., :-1]), 1.0, non_mutual).to(logits.dtype)
+    sim = logits[..., :-1]
+    return torch.where(_mutual(sim.max(dim=-1).indices, sim.max(dim=1).indices), 1.0, non_mutual).to(logits.dtype)
 
 
 def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
@@ -316,17 +317,19 @@ def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
     mutual. A sensed image turned the wrong way has far fewer of them: on the 48 LEVIR-GM val pairs, the two
     turns with the highest rate at each search scale held the full search's winner in 44, and in all 37 that the
     full search oriented correctly."""
-    a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1).transpose(1, 2)
-    b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)
-    return _mutual(a @ b).float().mean(dim=1)
+    a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)                  # (B, C, N_r)
+    b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)                  # (B, C, N_s)
+    # both directions as row maxima of their own products: a column maximum of a (1024, 1024) matrix, or its
+    # transpose, costs several times more on the CPU (power-of-two strides)
+    best_s = (a.transpose(1, 2) @ b).max(dim=-1).indices
+    best_r = (b.transpose(1, 2) @ a).max(dim=-1).indices
+    return _mutual(best_s, best_r).float().mean(dim=1)
 
 
-def _mutual(sim: torch.Tensor) -> torch.Tensor:
-    """(B, N_r) bool: row i's best column j has i as its best row, in similarities (B, N_r, N_s)."""
-    # max over the last, contiguous dimension: on the CPU 2× faster than argmax, which is slower still across rows
-    best_s = sim.max(dim=-1).indices                                             # (B, N_r)
-    best_r = sim.transpose(1, 2).contiguous().max(dim=-1).indices                # (B, N_s)
-    return torch.gather(best_r, 1, best_s) == torch.arange(sim.shape[1], device=sim.device)
+def _mutual(best_s: torch.Tensor, best_r: torch.Tensor) -> torch.Tensor:
+    """(B, N_r) bool: reference token i's best sensed token ``best_s`` (B, N_r) has i as its best reference token
+    (``best_r`` (B, N_s))."""
+    return torch.gather(best_r, 1, best_s) == torch.arange(best_s.shape[1], device=best_s.device)
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:
