@@ -42,8 +42,9 @@ class LorettaAlignerConfig(FrozenConfig):
     patches the unrefined warp and the model's matchability are kept; ``search_factor``: resolution factor of the
     quarter-turn and scale search (only the winner runs again at ``input_size``; 1, the default, searches at full
     resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost); ``search_turns``:
-    quarter turns per search scale that run the localization, those whose descriptors have the most mutual
-    nearest neighbours with the reference's (4: all; see ``LorettaModel.predict``)."""
+    quarter turns per search scale that run the localization in the full-resolution search, those whose
+    descriptors have the most mutual nearest neighbours with the reference's (4: all; see
+    ``LorettaModel.predict``)."""
 
     weights: str | None = None
     backbone: str | None = None

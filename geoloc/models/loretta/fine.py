@@ -63,14 +63,13 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
     ref_mask = np.ones((h, w), bool) if ref_mask is None else np.asarray(ref_mask, bool)
     sensed_mask = np.ones(sensed.shape, bool) if sensed_mask is None else np.asarray(sensed_mask, bool)
     warp = _AffinePlusResidual(np.asarray(warp, np.float32))
-    result = None
     for factor, radius in levels:
         result = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, factor, radius)
         if result is None:  # later levels search less far: they cannot recover
             return FineResult(warp.warp, np.zeros((h, w), np.float32), False, 0, float("nan"))
         warp.compose(result[0])
     magnification = _scale(warp.warp)
-    if result is not None and magnification > SENSED_LEVEL_MIN:
+    if magnification > SENSED_LEVEL_MIN:
         # optional: where the upsampled reference finds too few consistent patches the warp stays as it is
         # patches and grid scaled with the level: each patch covers the ground of a full-resolution one
         f = min(magnification, SENSED_LEVEL_MAX)
@@ -120,14 +119,13 @@ def _scale(warp: np.ndarray, step: int = 8) -> float:
     return float(np.sqrt(np.median(det))) / step if det.size else 1.0
 
 
-def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=None, stride=None):
+def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH, stride=STRIDE):
     """One refinement at ``factor`` × the reference resolution with ``patch``² patches every ``stride`` level
-    pixels (default :data:`PATCH`, :data:`STRIDE`) → (displacement D (h, w, 2) such that the refined
+    pixels → (displacement D (h, w, 2) such that the refined
     warp is W(p + D(p)), matchability (h, w), patches, residual) or None when too few patches agree."""
     import cv2
 
     h, w = ref.shape
-    patch, stride = patch or PATCH, stride or STRIDE
     size = (max(patch + 2 * radius + 1, round(w * factor)), max(patch + 2 * radius + 1, round(h * factor)))
     fx, fy = size[0] / w, size[1] / h
     up = size[0] > w

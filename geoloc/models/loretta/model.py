@@ -171,14 +171,14 @@ class LorettaModel(nn.Module):
         ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run.
         ``logits``/``P`` stay on the kept hypothesis' token grid.
 
-        At each search scale the turns run in the order of how many mutual nearest neighbours their backbone
-        descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn), and once every pair has a
-        hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried. ``search_turns`` < 4
-        (faster): only the first ``search_turns`` turns of that order run the localization branch at each scale
-        (the backbone still sees every turn).
+        With ``search_factor`` 1, at each search scale the turns run in the order of how many mutual nearest
+        neighbours their backbone descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn),
+        and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried.
+        ``search_turns`` < 4 (faster): only the first ``search_turns`` turns of that order run the localization
+        branch at each scale (the backbone still sees every turn).
 
-        ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor (see
-        :meth:`_search`), and only the kept hypothesis runs again at full resolution; every output but
+        ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor, all four turns
+        of each scale in one batch (see :meth:`_search`; ``search_turns`` does not apply), and only the kept hypothesis runs again at full resolution; every output but
         ``turn_confidence`` (the search's) is that full-resolution run's, so its confidence is on the same scale
         as with ``search_factor`` 1.
         """
