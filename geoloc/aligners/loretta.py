@@ -25,6 +25,7 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 DEFAULT_WEIGHTS = {"xfeat": DATA_DIR / "loretta-s.pt", "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
 SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
+PRECISIONS = ("auto", "float32", "bfloat16")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +45,9 @@ class LorettaAlignerConfig(FrozenConfig):
     resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost); ``search_turns``:
     quarter turns per search scale that run the localization in the full-resolution search, those whose
     descriptors have the most mutual nearest neighbours with the reference's (4: all; see
-    ``LorettaModel.predict``)."""
+    ``LorettaModel.predict``); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
+    autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
+    a CPU with AMX tiles, where it is faster, and float32 anywhere else."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -58,6 +61,7 @@ class LorettaAlignerConfig(FrozenConfig):
     registration: str = "fine"
     search_factor: float = 1.0
     search_turns: int = 2
+    precision: str = "auto"
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -70,6 +74,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"unknown registration {self.registration!r}", hint=f"one of: {', '.join(REGISTRATIONS)}")
         if not 0 < self.search_factor <= 1:
             raise ConfigError(f"search_factor must be in (0, 1], got {self.search_factor}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"unknown precision {self.precision!r}", hint=f"one of: {', '.join(PRECISIONS)}")
         if self.search_turns not in (1, 2, 3, 4):
             raise ConfigError(f"search_turns must be 1 to 4, got {self.search_turns}")
         if self.threads is not None and self.threads < 1:
@@ -155,6 +161,15 @@ def _refine(q, r, warp_n, match, qmask, rmask):
     return pixels_to_normalized(res.warp, ws, hs).astype(np.float32), res.matchability, True
 
 
+def _amx_cpu(device: str) -> bool:
+    """``device`` is the CPU and it has AMX tiles (bfloat16 matrix units that oneDNN uses for convolutions and
+    matrix products)."""
+    import torch
+
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)   # private in torch 2.x: absent means unknown
+    return device == "cpu" and probe is not None and bool(probe())
+
+
 def _lookup(mask: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """mask (H, W) bool at points (N, 2); False outside the image."""
     h, w = mask.shape
@@ -198,6 +213,8 @@ class LorettaAligner(Aligner):
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
+        precision = self.config.precision
+        self.bfloat16 = precision == "bfloat16" or (precision == "auto" and _amx_cpu(self.device))
 
     @property
     def rotation_period_deg(self) -> float:
@@ -220,7 +237,7 @@ class LorettaAligner(Aligner):
             with torch.inference_mode():
                 out = self.model.predict(q, r, localization_only=registration == "fine",
                                          search_factor=self.config.search_factor,
-                                         search_turns=self.config.search_turns)
+                                         search_turns=self.config.search_turns, bfloat16=self.bfloat16)
             A = out["affine"][0].double().cpu().numpy()
             if registration == "fine":
                 warp_n = _affine_warp(A, size)

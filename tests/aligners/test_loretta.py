@@ -39,9 +39,19 @@ def test_unavailable_without_weights(tmp_path):
     for bad in ({"input_size": 500}, {"threads": 0}, {"sampling": "kde"}, {"num_samples": 0},
                 {"backbone": "compact"}, {"backbone": "resnet"},    # compact: no shipped checkpoint
                 {"registration": "tps"}, {"search_factor": 0}, {"search_factor": 1.5},
-                {"search_turns": 0}, {"search_turns": 5}):
+                {"search_turns": 0}, {"search_turns": 5}, {"precision": "float16"}):
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
+
+
+def test_precision_picks_bfloat16_only_where_asked_or_on_an_amx_cpu(weights, monkeypatch):
+    from geoloc.aligners import loretta as module
+
+    assert not create_aligner("loretta", {"weights": weights, "precision": "float32"}).bfloat16
+    assert create_aligner("loretta", {"weights": weights, "precision": "bfloat16"}).bfloat16
+    for amx in (True, False):
+        monkeypatch.setattr(module, "_amx_cpu", lambda device, amx=amx: amx)
+        assert create_aligner("loretta", {"weights": weights}).bfloat16 is amx
 
 
 def test_align_contract_and_frames(weights):
@@ -64,7 +74,8 @@ def test_align_contract_and_frames(weights):
     from geoloc.aligners.loretta import _to_tensor
 
     with torch.inference_mode():
-        out = al.model.predict(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)), search_turns=al.config.search_turns)
+        out = al.model.predict(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)), search_turns=al.config.search_turns,
+                               bfloat16=al.bfloat16)
     wn = out["warp"][0].numpy()
     gx = np.rint((res.kpts_query[:, 0] + 0.5) * 64 / 120 - 0.5).astype(int)
     gy = np.rint((res.kpts_query[:, 1] + 0.5) * 64 / 90 - 0.5).astype(int)

@@ -26,6 +26,10 @@ NO_MATCH_LOGIT = -10.0  # matchability logit outside the sensed image
 # search's winner was the first hypothesis to reach it in each of the 4 pairs that did (no pair that a later scale
 # won had a scale-1 hypothesis above 0.15)
 SEARCH_STOP_CONFIDENCE = 0.3
+# resolution factor of the full-resolution search's orientation guess (see LorettaModel._search_full): on the 48
+# LEVIR-GM val pairs the guess at 0.5 was the finally kept turn as often as the first of the full-resolution
+# ranking (32 pairs, all 4 that reached the stop among them); at 0.25 in 28
+GUESS_FACTOR = 0.5
 
 
 class LorettaModel(nn.Module):
@@ -116,22 +120,43 @@ class LorettaModel(nn.Module):
             raise InputError(f"batch sizes differ: {ref.shape[0]} vs {sensed.shape[0]}")
 
     def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
-                descriptors: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict:
-        """``descriptors``: the frozen backbone's output for (ref, sensed), precomputed (a feature cache)."""
+                descriptors: tuple[torch.Tensor, torch.Tensor] | None = None, bfloat16: bool = False) -> dict:
+        """``descriptors``: the frozen backbone's output for (ref, sensed), precomputed (a feature cache);
+        ``bfloat16``: the Transformer runs under bfloat16 autocast (see :meth:`predict`)."""
         self._check_inputs(ref, sensed)
-        out = self._localize(*(descriptors if descriptors is not None else self.descriptors(ref, sensed)))
+        out = self._localize(*(descriptors if descriptors is not None else self.descriptors(ref, sensed)), bfloat16)
         if localization_only:
             return out
         out.update(self._register(ref, sensed, out["affine"], out["match_coarse"]))
         return out
 
-    def _localize(self, f_r: torch.Tensor, f_s: torch.Tensor) -> dict:
-        """The localization branch from backbone descriptors (B, C, hr, wr) and (B, C, hs, ws)."""
+    def _features(self, img: torch.Tensor, bfloat16: bool = False) -> torch.Tensor:
+        """Backbone descriptors (B, C, H/16, W/16) float32 of ``img``; ``bfloat16``: computed under bfloat16
+        autocast."""
+        with torch.autocast(img.device.type, dtype=torch.bfloat16, enabled=bfloat16):
+            return self.backbone(img).float()
+
+    def _features_batched(self, images: list[torch.Tensor], bfloat16: bool = False) -> list[torch.Tensor]:
+        """:meth:`_features` of each image, images of one shape in one batch (for small images: per-layer
+        overhead dominates there, and a batch of five 256² images costs about three single passes)."""
+        out: list[torch.Tensor | None] = [None] * len(images)
+        for shape in dict.fromkeys(img.shape for img in images):
+            idx = [i for i, img in enumerate(images) if img.shape == shape]
+            for i, f in zip(idx, self._features(torch.cat([images[i] for i in idx]), bfloat16).split(shape[0])):
+                out[i] = f
+        return out
+
+    def _localize(self, f_r: torch.Tensor, f_s: torch.Tensor, bfloat16: bool = False) -> dict:
+        """The localization branch from backbone descriptors (B, C, hr, wr) and (B, C, hs, ws); ``bfloat16``:
+        the Transformer under bfloat16 autocast (its tokens come back float32: correlation, heads and the affine
+        locator always run in float32)."""
         cfg = self.config
         b = f_r.shape[0]
         hr, wr = f_r.shape[-2:]
         hs, ws = f_s.shape[-2:]
-        t_r, t_s = self.transformer(f_r, f_s)
+        with torch.autocast(f_r.device.type, dtype=torch.bfloat16, enabled=bfloat16):
+            t_r, t_s = self.transformer(f_r, f_s)
+        t_r, t_s = t_r.float(), t_s.float()
         if cfg.descriptor_prior:
             logits = self.correlation(t_r, t_s, f_r.flatten(2).transpose(1, 2), f_s.flatten(2).transpose(1, 2))
         else:
@@ -158,7 +183,7 @@ class LorettaModel(nn.Module):
 
     @torch.no_grad()
     def predict(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
-                search_factor: float = 1.0, search_turns: int = 4) -> dict:
+                search_factor: float = 1.0, search_turns: int = 4, bfloat16: bool = False) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
 
@@ -171,7 +196,8 @@ class LorettaModel(nn.Module):
         ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run.
         ``logits``/``P`` stay on the kept hypothesis' token grid.
 
-        With ``search_factor`` 1, at each search scale the turns run in the order of how many mutual nearest
+        With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
+        :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
         neighbours their backbone descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn),
         and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried.
         ``search_turns`` < 4 (faster): only the first ``search_turns`` turns of that order run the localization
@@ -181,23 +207,30 @@ class LorettaModel(nn.Module):
         of each scale in one batch (see :meth:`_search`; ``search_turns`` does not apply), and only the kept hypothesis runs again at full resolution; every output but
         ``turn_confidence`` (the search's) is that full-resolution run's, so its confidence is on the same scale
         as with ``search_factor`` 1.
+
+        ``bfloat16``: the backbone and the Transformer run under bfloat16 autocast, everything after them in
+        float32 (on CPUs with AMX about 1.6× faster there; the backbone's descriptors keep a cosine above 0.999
+        with float32's).
         """
         if not self.config.quarter_turns:
-            return self.forward(ref, sensed, localization_only)
+            descriptors = (self._features(ref, bfloat16), self._features(sensed, bfloat16))
+            return self.forward(ref, sensed, localization_only, descriptors, bfloat16)
         if not 0 < search_factor <= 1:
             raise InputError(f"search_factor must be in (0, 1], got {search_factor}")
         if search_turns not in (1, 2, 3, 4):
             raise InputError(f"search_turns must be 1 to 4, got {search_turns}")
         self._check_inputs(ref, sensed)
         scales = self.config.search_scales
-        f_r = self.backbone(ref)  # once for all hypotheses
+        f_r = self._features(ref, bfloat16)  # once for all hypotheses
         if search_factor == 1:
-            conf, runs, ran = self._search_full(f_r, sensed, search_turns)
+            conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16)
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
-            conf = self._search(self.backbone(_rescale(ref, search_factor)), sensed, search_factor)
+            conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor,
+                                bfloat16)
             best = conf.argmax(dim=1)
-            runs = {h: self._localize(f_r, self.backbone(_rescale(turn_image(sensed, h % 4), scales[h // 4])))
+            runs = {h: self._localize(f_r, self._features(_rescale(turn_image(sensed, h % 4), scales[h // 4]),
+                                                          bfloat16), bfloat16)
                     for h in set(best.tolist())}
         items = []
         for i, h in enumerate(best.tolist()):
@@ -215,35 +248,64 @@ class LorettaModel(nn.Module):
                    turn_confidence=conf)
         return out
 
-    def _search_full(self, f_r: torch.Tensor, sensed: torch.Tensor, turns: int) -> tuple[torch.Tensor, dict, torch.Tensor]:
+    def _search_full(self, ref: torch.Tensor, f_r: torch.Tensor, sensed: torch.Tensor, turns: int,
+                     bfloat16: bool = False) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
-        hypotheses ran for each pair (B, 4·S) bool). Per scale, each pair's ``turns`` turns with the highest
-        :func:`mutual_rate` run in that order; the search stops as soon as every pair has a hypothesis at
-        :data:`SEARCH_STOP_CONFIDENCE`. A turn that any pair of the batch needs runs for the whole batch, but
-        counts only for the pairs that needed it."""
+        hypotheses ran for each pair (B, 4·S) bool).
+
+        First each pair's orientation guess runs alone: the turn whose descriptors at :data:`GUESS_FACTOR` of the
+        first search scale have the highest :func:`mutual_rate` with the reference's at that factor (the five
+        half-resolution images in one batch cost about one full-resolution pass). If it does not reach
+        :data:`SEARCH_STOP_CONFIDENCE` for every pair, per scale each pair's ``turns`` turns with the highest
+        full-resolution :func:`mutual_rate` run in that order (hypotheses that already ran are reused), and the
+        search stops as soon as every pair has a hypothesis at the stop. A turn that any pair of the batch needs
+        runs for the whole batch, but counts only for the pairs that needed it. Backbone passes are computed when
+        first needed, once."""
         b = sensed.shape[0]
-        n = 4 * len(self.config.search_scales)
-        conf = torch.zeros(b, n, dtype=f_r.dtype, device=f_r.device)
-        ran = torch.zeros(b, n, dtype=torch.bool, device=f_r.device)
-        runs = {}
-        for i, f in enumerate(self.config.search_scales):
-            small = _rescale(sensed, f)
-            feats = [self.backbone(turn_image(small, k)) for k in range(4)]
-            rate = torch.stack([mutual_rate(f_r, g) for g in feats], dim=1)                  # (B, 4)
+        scales = self.config.search_scales
+        conf = torch.zeros(b, 4 * len(scales), dtype=f_r.dtype, device=f_r.device)
+        ran = torch.zeros(b, 4 * len(scales), dtype=torch.bool, device=f_r.device)
+        runs, images, feats = {}, {}, {}
+
+        def feat(factor: float, k: int) -> torch.Tensor:
+            if (factor, k) not in feats:
+                if factor not in images:
+                    images[factor] = _rescale(sensed, factor)
+                feats[factor, k] = self._features(turn_image(images[factor], k), bfloat16)
+            return feats[factor, k]
+
+        def run(i: int, k: int, use: torch.Tensor) -> None:
+            h = 4 * i + k
+            if h not in runs:
+                runs[h] = self._localize(f_r, feat(scales[i], k), bfloat16)
+            conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
+            ran[:, h] |= use
+
+        def stopped() -> bool:
+            return bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all())
+
+        small = scales[0] * GUESS_FACTOR
+        images[small] = _rescale(sensed, small)
+        g_r, *turned = self._features_batched([_rescale(ref, GUESS_FACTOR)]
+                                              + [turn_image(images[small], k) for k in range(4)], bfloat16)
+        feats.update(((small, k), g) for k, g in enumerate(turned))
+        guess = torch.stack([mutual_rate(g_r, g) for g in turned], dim=1).argmax(1)
+        for k in sorted(set(guess.tolist())):
+            run(0, k, guess == k)
+        if stopped():
+            return conf, runs, ran
+        for i, f in enumerate(scales):
+            rate = torch.stack([mutual_rate(f_r, feat(f, k)) for k in range(4)], dim=1)      # (B, 4)
             order = torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :turns]
             for rank in range(turns):
                 for k in sorted(set(order[:, rank].tolist())):
-                    h = 4 * i + k
-                    if h not in runs:
-                        runs[h] = self._localize(f_r, feats[k])
-                    use = order[:, rank] == k
-                    conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
-                    ran[:, h] |= use
-                if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):
+                    run(i, k, order[:, rank] == k)
+                if stopped():
                     return conf, runs, ran
         return conf, runs, ran
 
-    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float) -> torch.Tensor:
+    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False
+                ) -> torch.Tensor:
         """Confidences (B, 4·len(search_scales)) of every (search scale, quarter turn) hypothesis against the
         reference descriptors ``f_ref`` of the reference downsampled by ``factor``: each scale's sensed image is
         resized once, then turned; turns of one shape share a batch. Once every pair has a hypothesis at
@@ -254,7 +316,8 @@ class LorettaModel(nn.Module):
             small = _rescale(sensed, f * factor)
             turned = [turn_image(small, k) for k in range(4)]
             for ks in ((0, 1, 2, 3),) if turned[0].shape == turned[1].shape else ((0, 2), (1, 3)):
-                out = self._localize(f_ref.repeat(len(ks), 1, 1, 1), self.backbone(torch.cat([turned[k] for k in ks])))
+                out = self._localize(f_ref.repeat(len(ks), 1, 1, 1),
+                                     self._features(torch.cat([turned[k] for k in ks]), bfloat16), bfloat16)
                 for j, k in enumerate(ks):
                     conf[:, 4 * i + k] = confidence(out)[j * b:(j + 1) * b]
             if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):

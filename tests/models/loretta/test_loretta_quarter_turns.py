@@ -101,8 +101,10 @@ def test_predict_searches_scale_for_a_magnified_sensed_image(s2_path):
 def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monkeypatch):
     """A real S2 crop against a copy rotated 110° counter-clockwise (cancelled by 3 counter-clockwise quarter turns,
     leaving 20°): the raw XFeat descriptors of the right turn have the most mutual nearest neighbours with the
-    reference's, so it runs first and, confident, ends the search; with the stop out of reach, ``search_turns=2``
-    runs two turns per scale where the exhaustive search runs four, and both keep the same hypothesis and affine."""
+    reference's, at half resolution too, so it is the orientation guess and, confident, ends the search after
+    two full-resolution backbone passes (reference and that turn) and one batch of the five half-resolution
+    images; with the stop out of reach, ``search_turns=2`` runs two turns per scale where the exhaustive search
+    runs four, and both keep the same hypothesis and affine."""
     pytest.importorskip("kornia")
     import cv2
 
@@ -117,18 +119,65 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
     sensed = torch.from_numpy(np.repeat(turned[None], 3, 0)).float()[None] / 255
     torch.manual_seed(0)
     model = LorettaModel(preset("loretta-s")).eval()
+    passes = []
+    forward = model.backbone.forward
     with torch.inference_mode():
         f_r = model.backbone(ref)
         rates = [float(mutual_rate(f_r, model.backbone(turn_image(sensed, k)))[0]) for k in range(4)]
+        monkeypatch.setattr(model.backbone, "forward", lambda x: passes.append(tuple(x.shape)) or forward(x))
         stopped = model.predict(ref, sensed, localization_only=True)
+        monkeypatch.undo()
         monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)    # no confidence reaches it
         full = model.predict(ref, sensed, localization_only=True)
         pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
     assert int(np.argmax(rates)) == 3
     conf = stopped["turn_confidence"][0]
     assert int(stopped["quarter_turns"][0]) == 3 and int((conf > 0).sum()) == 1 and float(conf[3]) >= 0.3
+    assert sorted(passes) == [(1, 3, 256, 256), (1, 3, 256, 256), (5, 3, 128, 128)]
     assert int((full["turn_confidence"][0] > 0).sum()) == 8 and int((pruned["turn_confidence"][0] > 0).sum()) == 4
     assert int(full["quarter_turns"][0]) == int(pruned["quarter_turns"][0]) == 3
     assert torch.equal(pruned["affine"], full["affine"]) and torch.equal(stopped["affine"], full["affine"])
     with pytest.raises(Exception, match="search_turns"):
         model.predict(ref, sensed, search_turns=0)
+
+
+def test_bfloat16_search_keeps_the_float32_answer(s2_path):
+    """Backbone and Transformer under bfloat16 autocast: the same turn and scale on the real rotated S2 pair, the
+    affine within 0.002 normalized units (a quarter pixel of this 256² crop), the confidence within 0.01, every
+    output float32."""
+    pytest.importorskip("kornia")
+    import cv2
+
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+    from geoloc.models.loretta import LorettaModel, preset
+
+    img = prepare_image(GeoRaster.open(s2_path).crop(600, 500, 384, 384)).image
+    turned = cv2.warpAffine(img, cv2.getRotationMatrix2D((191.5, 191.5), 110, 1.0), (384, 384))[64:320, 64:320]
+    ref = torch.from_numpy(np.repeat(img[None, 64:320, 64:320], 3, 0)).float()[None] / 255
+    sensed = torch.from_numpy(np.repeat(turned[None], 3, 0)).float()[None] / 255
+    torch.manual_seed(0)
+    model = LorettaModel(preset("loretta-s")).eval()
+    with torch.inference_mode():
+        full = model.predict(ref, sensed, localization_only=True)
+        low = model.predict(ref, sensed, localization_only=True, bfloat16=True)
+    assert int(low["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
+    assert float(low["search_scale"][0]) == float(full["search_scale"][0])
+    assert (low["affine"] - full["affine"]).abs().max() < 0.002
+    assert abs(float(low["consensus"][0]) - float(full["consensus"][0])) < 0.01
+    assert all(v.dtype == torch.float32 for v in low.values() if torch.is_tensor(v) and v.is_floating_point())
+
+
+def test_batched_features_equal_single_passes_in_order():
+    """Images of two shapes, interleaved: each comes back with its own descriptors, as from its own pass."""
+    pytest.importorskip("kornia")
+    from geoloc.models.loretta import LorettaModel, preset
+
+    g = torch.Generator().manual_seed(0)
+    images = [torch.rand(1, 3, h, w, generator=g) for h, w in ((64, 96), (96, 64), (64, 96), (64, 96))]
+    model = LorettaModel(preset("loretta-s")).eval()
+    with torch.inference_mode():
+        batched = model._features_batched(images)
+        single = [model._features(img) for img in images]
+    assert [tuple(f.shape) for f in batched] == [(1, 64, 4, 6), (1, 64, 6, 4), (1, 64, 4, 6), (1, 64, 4, 6)]
+    assert all((a - b).abs().max() < 1e-5 for a, b in zip(batched, single))
