@@ -71,10 +71,12 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
     magnification = _scale(warp.warp)
     if magnification > SENSED_LEVEL_MIN:
         # optional: where the upsampled reference finds too few consistent patches the warp stays as it is
-        # patches and grid scaled with the level: each patch covers the ground of a full-resolution one
+        # patches and grid scaled with the level: each patch covers the ground of a full-resolution one (an even
+        # stride, so that the patch, PATCH / STRIDE strides, is even too)
         f = min(magnification, SENSED_LEVEL_MAX)
+        stride = 2 * round(STRIDE * f / 2)
         finer = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, f, SENSED_LEVEL_RADIUS,
-                       2 * round(PATCH * f / 2), round(STRIDE * f))
+                       PATCH // STRIDE * stride, stride)
         if finer is not None:
             warp.compose(finer[0])
             result = finer
@@ -176,64 +178,79 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
                                   borderType=cv2.BORDER_REPLICATE)
     # dense correction on the level grid, then at full resolution: level pixel u is full-resolution pixel
     # (u + ½)/f − ½ (cv2.resize's convention), displacements scale by 1/f
-    ys, xs = np.mgrid[0:size[1], 0:size[0]].astype(np.float32)
+    xs, ys = np.arange(size[0], dtype=np.float32), np.arange(size[1], dtype=np.float32)[:, None]
     H = H.astype(np.float32)
-    den = H[2, 0] * xs + H[2, 1] * ys + H[2, 2]
+    den = H[2, 0] * xs + (H[2, 1] * ys + H[2, 2])
     to_grid = np.array([[1 / stride, 0, -centres[0, 0, 0] / stride], [0, 1 / stride, -centres[0, 0, 1] / stride]])
     spread = cv2.warpAffine(np.dstack([field, match_grid]).astype(np.float32), to_grid, size,
                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-    disp = np.stack([(H[i, 0] * xs + H[i, 1] * ys + H[i, 2]) / den - (xs, ys)[i] for i in range(2)], axis=-1)
-    disp += spread[..., :2]
+    disp = np.empty((size[1], size[0], 2), np.float32)
+    for i in range(2):   # broadcast (1, w) and (h, 1) coordinates: no coordinate grids
+        disp[..., i] = (H[i, 0] * xs + (H[i, 1] * ys + H[i, 2])) / den - (xs, ys)[i] + spread[..., i]
     match = spread[..., 2]
     if size != (w, h):
         disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR) / np.array([fx, fy], np.float32)
         match = cv2.resize(match, (w, h), interpolation=cv2.INTER_LINEAR)
     residual = float(np.median(np.linalg.norm(shift[agree], axis=-1) / factor)) if agree.any() else float("nan")
-    return disp.astype(np.float32), np.clip(match, 0, 1), int(agree.sum()), residual
+    return disp, np.clip(match, 0, 1), int(agree.sum()), residual
 
 
 def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride=STRIDE):
     """NCC of ``patch``² reference patches on a ``stride`` grid against the warped image within ±``radius`` →
     centres (gy, gx, 2), sub-pixel shifts (gy, gx, 2) (NaN: no usable peak), peak correlation (gy, gx).
 
-    The correlation is OpenCV's ``TM_CCOEFF_NORMED``, computed for all patches at once: raw numerators by one
-    grouped convolution, then every mean and energy from integral images (Σ(t − t̄)s = Σts − t̄Σs), so no
-    per-window array is centred; both images are centred by their global mean first, which keeps the float32
-    convolution accurate."""
+    The correlation is OpenCV's ``TM_CCOEFF_NORMED``, computed for all patches at once. A patch is a block of
+    (``patch``/``stride``)² cells of ``stride``² pixels, so the raw numerators Σts are per-cell correlations (one
+    grouped convolution that sees every pixel once, not (``patch``/``stride``)² times) summed over each patch's
+    cells; every mean and energy comes from integral images (Σ(t − t̄)s = Σts − t̄Σs), so no per-window array is
+    centred; both images are centred by their global mean first, which keeps the float32 convolution
+    accurate."""
     import cv2
     import torch
     import torch.nn.functional as F
     from numpy.lib.stride_tricks import sliding_window_view
 
+    if patch % stride or patch % 2:
+        raise ValueError(f"patch {patch} must be even and a multiple of stride {stride}")
     h, w = ref_s.shape
-    half, n = patch // 2, 2 * radius + 1
+    half, n, m = patch // 2, 2 * radius + 1, patch // stride
     side = patch + 2 * radius
     ys = np.arange(half + radius, h - half - radius + 1, stride)
     xs = np.arange(half + radius, w - half - radius + 1, stride)
     gy, gx = np.meshgrid(ys, xs, indexing="ij")
     ref_c = np.asarray(ref_s - ref_s.mean(), np.float32)
     warped_c = np.asarray(warped_s - warped_s.mean(), np.float32)
-    tmpl = sliding_window_view(ref_c, (patch, patch))[gy - half, gx - half].reshape(-1, patch, patch)
-    win = sliding_window_view(warped_c, (side, side))[gy - half - radius, gx - half - radius].reshape(-1, side, side)
-    usable = ~sliding_window_view(~ref_valid, (patch, patch))[gy - half, gx - half].any(axis=(-1, -2))
-    usable &= sliding_window_view(covered, (side, side))[gy - half - radius, gx - half - radius].all(axis=(-1, -2))
-    t = torch.from_numpy(tmpl)
-    num = F.conv2d(torch.from_numpy(win)[None], t[:, None], groups=len(t))[0].numpy().astype(np.float64)
+    # cell (i, j) has its top-left corner at radius + stride·(i, j), and its window of shifts starts stride·(i, j)
+    cy, cx = len(ys) - 1 + m, len(xs) - 1 + m
+    cells = ref_c[radius:radius + cy * stride, radius:radius + cx * stride]
+    cells = cells.reshape(cy, stride, cx, stride).transpose(0, 2, 1, 3).reshape(-1, stride, stride)
+    cell_side = stride + 2 * radius
+    win = sliding_window_view(warped_c, (cell_side, cell_side))[::stride, ::stride][:cy, :cx]
+    win = torch.from_numpy(np.ascontiguousarray(win).reshape(1, -1, cell_side, cell_side))
+    corr = F.conv2d(win, torch.from_numpy(np.ascontiguousarray(cells))[:, None], groups=len(cells))[0]
+    corr = corr.numpy().reshape(cy, cx, n, n).astype(np.float64)
+    rows = sum(corr[i:i + len(ys)] for i in range(m))                  # each patch's m × m cells, separably
+    num = sum(rows[:, j:j + len(xs)] for j in range(m)).reshape(-1, n, n)
 
-    def box(ii, oy, ox):  # patch² window sums at every top-left corner, then at the given corners
+    def box(ii, oy, ox, size=patch):  # size² window sums at top-left corners (oy, ox), from an integral image
+        return ii[oy + size, ox + size] - ii[oy, ox + size] - ii[oy + size, ox] + ii[oy, ox]
+
+    def shifted(ii):  # patch² window sums (patches, n, n) at every shift: all sums, then one outer gather
         sums = ii[patch:, patch:] - ii[:-patch, patch:] - ii[patch:, :-patch] + ii[:-patch, :-patch]
-        return sums[oy, ox]
+        r, c = (np.add.outer(v - half - radius, np.arange(n)).ravel() for v in (ys, xs))
+        return sums[np.ix_(r, c)].reshape(len(ys), n, len(xs), n).transpose(0, 2, 1, 3).reshape(-1, n, n)
 
+    ty, tx, wy, wx = gy - half, gx - half, gy - half - radius, gx - half - radius
+    usable = box(cv2.integral((~ref_valid).astype(np.uint8)), ty, tx) == 0
+    usable &= box(cv2.integral(covered.astype(np.uint8)), wy, wx, side) == side * side
     # template sums and energies Σt² − (Σt)²/P², window sums and energies at every shift (float64)
     r_total, r_sq = cv2.integral2(ref_c.astype(np.float64))
-    t_sum = box(r_total, gy - half, gx - half).reshape(-1, 1, 1)
-    t_norm = box(r_sq, gy - half, gx - half).reshape(-1) - t_sum.reshape(-1) ** 2 / patch ** 2
+    t_sum = box(r_total, ty, tx).reshape(-1, 1, 1)
+    t_norm = box(r_sq, ty, tx).reshape(-1) - t_sum.reshape(-1) ** 2 / patch ** 2
     total, total_sq = cv2.integral2(warped_c.astype(np.float64))
-    oy = (gy - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, :, None]
-    ox = (gx - half - radius).reshape(-1, 1, 1) + np.arange(n)[None, None, :]
-    s_sum = box(total, oy, ox)
+    s_sum = shifted(total)
     num -= t_sum / patch ** 2 * s_sum
-    energy = np.maximum(box(total_sq, oy, ox) - s_sum ** 2 / patch ** 2, 1e-6)
+    energy = np.maximum(shifted(total_sq) - s_sum ** 2 / patch ** 2, 1e-6)
     with np.errstate(invalid="ignore", divide="ignore"):
         ncc = (num / (np.sqrt(np.maximum(t_norm, 0))[:, None, None] * np.sqrt(energy))).reshape(*gy.shape, n, n)
     usable &= t_norm.reshape(gy.shape) > 1e-6 * patch ** 2   # flat template: no meaningful correlation
@@ -282,8 +299,8 @@ class _AffinePlusResidual:
 
     def __init__(self, warp: np.ndarray):
         h, w = warp.shape[:2]
-        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-        self.grid = np.stack([xs, ys], axis=-1)
+        self.grid = np.empty((h, w, 2), np.float32)
+        self.grid[..., 0], self.grid[..., 1] = np.arange(w), np.arange(h)[:, None]
         sub = self.grid[::8, ::8].reshape(-1, 2).astype(np.float64)
         target = warp[::8, ::8].reshape(-1, 2).astype(np.float64)
         fin = np.isfinite(target).all(axis=1)
