@@ -122,11 +122,12 @@ def affine_to_pixels(A: np.ndarray, query_size: tuple[int, int], ref_size: tuple
 
 def _affine_warp(A: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """(h, w, 2) normalized reference coordinates of the model-grid pixel centres under the normalized affine A."""
+    import cv2
+
     w, h = size
-    xs = (2 * np.arange(w) + 1) / w - 1
-    ys = (2 * np.arange(h) + 1) / h - 1
-    gx, gy = np.meshgrid(xs, ys)
-    return np.stack([A[i, 0] * gx + A[i, 1] * gy + A[i, 2] for i in range(2)], axis=-1).astype(np.float32)
+    grid = np.empty((h, w, 2), np.float32)
+    grid[..., 0], grid[..., 1] = (2 * np.arange(w) + 1) / w - 1, ((2 * np.arange(h) + 1) / h - 1)[:, None]
+    return cv2.transform(grid, A)
 
 
 def _coarse_matchability(out: dict, warp_n: np.ndarray) -> np.ndarray:

@@ -312,8 +312,10 @@ class _AffinePlusResidual:
         self.rest = None if np.abs(rest).max() < 1e-3 else rest   # None: the warp is affine
 
     def _affine(self, pts: np.ndarray) -> np.ndarray:
-        x, y = pts[..., 0], pts[..., 1]
-        return np.stack([self.A[i, 0] * x + self.A[i, 1] * y + self.A[i, 2] for i in range(2)], axis=-1)
+        """A p̃ for points (h, w, 2) float32."""
+        import cv2
+
+        return cv2.transform(pts, self.A)
 
     def compose(self, disp: np.ndarray) -> None:
         """W ← W(p + D(p)) for a displacement field D (h, w, 2)."""
