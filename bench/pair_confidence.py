@@ -24,18 +24,17 @@ def main() -> None:
 
     import torch
 
-    from geoloc.aligners.loretta import DEFAULT_WEIGHTS, LorettaAlignerConfig
+    from geoloc.aligners import create_aligner
     from geoloc.levirgm.dataset import torch_dataset
-    from geoloc.models.loretta.checkpoint import load_checkpoint
 
-    model = load_checkpoint(args.weights or DEFAULT_WEIGHTS["xfeat"]).eval()
+    aligner = create_aligner("loretta", {"weights": args.weights} if args.weights else None)
     ds = torch_dataset(args.data, args.split)
     n = len(ds)
-    turns = LorettaAlignerConfig().search_turns   # the search the pipelines run
 
-    def score(a, b) -> float:
+    def score(a, b) -> float:   # the search the pipelines run: the aligner's turns and precision
         with torch.no_grad():
-            out = model.predict(a["ref"][None], b["sensed"][None], localization_only=True, search_turns=turns)
+            out = aligner.model.predict(a["ref"][None], b["sensed"][None], localization_only=True,
+                                        search_turns=aligner.config.search_turns, bfloat16=aligner.bfloat16)
         return float(out["consensus"][0])
 
     true, wrong = [], []
