@@ -209,8 +209,8 @@ class LorettaModel(nn.Module):
         as with ``search_factor`` 1.
 
         ``bfloat16``: the backbone and the Transformer run under bfloat16 autocast, everything after them in
-        float32 (on CPUs with AMX about 1.6× faster there; the backbone's descriptors keep a cosine above 0.999
-        with float32's).
+        float32 (on a CPU with AMX, XFeat 1.3× and the Transformer 1.7× faster; the backbone's descriptors keep a
+        cosine above 0.999 with float32's).
         """
         if not self.config.quarter_turns:
             descriptors = (self._features(ref, bfloat16), self._features(sensed, bfloat16))

@@ -98,20 +98,15 @@ def test_predict_searches_scale_for_a_magnified_sensed_image(s2_path):
     assert (out["affine"][0].double() - truth).abs().max() < 0.05
 
 
-def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monkeypatch):
-    """A real S2 crop against a copy rotated 110° counter-clockwise (cancelled by 3 counter-clockwise quarter turns,
-    leaving 20°): the raw XFeat descriptors of the right turn have the most mutual nearest neighbours with the
-    reference's, at half resolution too, so it is the orientation guess and, confident, ends the search after
-    two full-resolution backbone passes (reference and that turn) and one batch of the five half-resolution
-    images; with the stop out of reach, ``search_turns=2`` runs two turns per scale where the exhaustive search
-    runs four, and both keep the same hypothesis and affine."""
+def _turned_s2_pair(s2_path):
+    """A real 256² S2 crop (ref), the same ground rotated 110° counter-clockwise (sensed), both (1, 3, 256, 256)
+    in [0, 1], and an untrained loretta-s on XFeat features (seeded)."""
     pytest.importorskip("kornia")
     import cv2
 
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
-    from geoloc.models.loretta import LorettaModel, model as model_module, preset
-    from geoloc.models.loretta.model import mutual_rate
+    from geoloc.models.loretta import LorettaModel, preset
 
     img = prepare_image(GeoRaster.open(s2_path).crop(600, 500, 384, 384)).image
     turned = cv2.warpAffine(img, cv2.getRotationMatrix2D((191.5, 191.5), 110, 1.0), (384, 384))[64:320, 64:320]
@@ -119,6 +114,20 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
     sensed = torch.from_numpy(np.repeat(turned[None], 3, 0)).float()[None] / 255
     torch.manual_seed(0)
     model = LorettaModel(preset("loretta-s")).eval()
+    return ref, sensed, model
+
+
+def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monkeypatch):
+    """A real S2 crop against a copy rotated 110° counter-clockwise (cancelled by 3 counter-clockwise quarter turns,
+    leaving 20°): the raw XFeat descriptors of the right turn have the most mutual nearest neighbours with the
+    reference's, at half resolution too, so it is the orientation guess and, confident, ends the search after
+    two full-resolution backbone passes (reference and that turn) and one batch of the five half-resolution
+    images; with the stop out of reach, ``search_turns=2`` runs two turns per scale where the exhaustive search
+    runs four, and both keep the same hypothesis and affine."""
+    from geoloc.models.loretta import model as model_module
+    from geoloc.models.loretta.model import mutual_rate
+
+    ref, sensed, model = _turned_s2_pair(s2_path)
     passes = []
     forward = model.backbone.forward
     with torch.inference_mode():
@@ -145,19 +154,7 @@ def test_bfloat16_search_keeps_the_float32_answer(s2_path):
     """Backbone and Transformer under bfloat16 autocast: the same turn and scale on the real rotated S2 pair, the
     affine within 0.002 normalized units (a quarter pixel of this 256² crop), the confidence within 0.01, every
     output float32."""
-    pytest.importorskip("kornia")
-    import cv2
-
-    from geoloc.georef.raster import GeoRaster
-    from geoloc.imaging import prepare_image
-    from geoloc.models.loretta import LorettaModel, preset
-
-    img = prepare_image(GeoRaster.open(s2_path).crop(600, 500, 384, 384)).image
-    turned = cv2.warpAffine(img, cv2.getRotationMatrix2D((191.5, 191.5), 110, 1.0), (384, 384))[64:320, 64:320]
-    ref = torch.from_numpy(np.repeat(img[None, 64:320, 64:320], 3, 0)).float()[None] / 255
-    sensed = torch.from_numpy(np.repeat(turned[None], 3, 0)).float()[None] / 255
-    torch.manual_seed(0)
-    model = LorettaModel(preset("loretta-s")).eval()
+    ref, sensed, model = _turned_s2_pair(s2_path)
     with torch.inference_mode():
         full = model.predict(ref, sensed, localization_only=True)
         low = model.predict(ref, sensed, localization_only=True, bfloat16=True)
