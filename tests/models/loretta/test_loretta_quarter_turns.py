@@ -135,13 +135,14 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
         rates = [float(mutual_rate(f_r, model.backbone(turn_image(sensed, k)))[0]) for k in range(4)]
         monkeypatch.setattr(model.backbone, "forward", lambda x: passes.append(tuple(x.shape)) or forward(x))
         stopped = model.predict(ref, sensed, localization_only=True)
+        stop = model_module.SEARCH_STOP_CONFIDENCE
         monkeypatch.undo()
         monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)    # no confidence reaches it
         full = model.predict(ref, sensed, localization_only=True)
         pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
     assert int(np.argmax(rates)) == 3
     conf = stopped["turn_confidence"][0]
-    assert int(stopped["quarter_turns"][0]) == 3 and int((conf > 0).sum()) == 1 and float(conf[3]) >= 0.3
+    assert int(stopped["quarter_turns"][0]) == 3 and int((conf > 0).sum()) == 1 and float(conf[3]) >= stop
     assert sorted(passes) == [(1, 3, 256, 256), (1, 3, 256, 256), (5, 3, 128, 128)]
     assert int((full["turn_confidence"][0] > 0).sum()) == 8 and int((pruned["turn_confidence"][0] > 0).sum()) == 4
     assert int(full["quarter_turns"][0]) == int(pruned["quarter_turns"][0]) == 3
