@@ -82,3 +82,50 @@ def test_a_finer_reference_is_registered_at_its_own_resolution(monkeypatch):
     assert with_level.ok and without.ok
     assert np.median(err_with) < 0.85 * np.median(err_without)
     assert np.percentile(err_with, 90) < 0.8 * np.percentile(err_without, 90) and np.percentile(err_with, 90) < 0.5
+
+
+@pytest.mark.parametrize("radius, patch, stride", [(3, 24, 8), (8, 24, 8), (2, 36, 12)])
+def test_patch_correlation_is_opencvs_normalized_cross_correlation(radius, patch, stride):
+    """Per-cell numerators summed over each patch give OpenCV's TM_CCOEFF_NORMED: on gradient images of a real S2
+    crop and a shifted, noisy copy, every usable patch's peak is matchTemplate's maximum over its window, at the
+    same integer shift; patches touching invalid reference pixels or uncovered warped pixels are not used."""
+    import cv2
+
+    from geoloc.models.loretta.fine import _match_grid, _structure
+
+    img = load_real_crop("s2-b04", 160).astype(np.float32)
+    rng = np.random.default_rng(0)
+    warped = np.roll(img, (1, -1), axis=(0, 1)) + rng.normal(0, 2, img.shape).astype(np.float32)
+    ref_s, warped_s = _structure(img), _structure(warped)
+    valid = np.ones(img.shape, bool)
+    valid[:30, :20] = False
+    covered = np.ones(img.shape, bool)
+    covered[-25:, -40:] = False
+    centres, shift, peak = _match_grid(ref_s, warped_s, valid, covered, radius, patch, stride)
+    half, side = patch // 2, patch + 2 * radius
+    checked = 0
+    for iy, ix in np.ndindex(peak.shape):
+        x, y = (centres[iy, ix] + 0.5).astype(int)                    # patch top-left = (x, y) - half
+        tpl = ref_s[y - half:y + half, x - half:x + half]
+        win = warped_s[y - half - radius:y - half - radius + side, x - half - radius:x - half - radius + side]
+        usable = valid[y - half:y + half, x - half:x + half].all() and \
+            covered[y - half - radius:y - half - radius + side, x - half - radius:x - half - radius + side].all()
+        ncc = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
+        by, bx = np.unravel_index(ncc.argmax(), ncc.shape)
+        interior = 0 < by < 2 * radius and 0 < bx < 2 * radius
+        if not (usable and interior):
+            assert np.isnan(peak[iy, ix]) or usable
+            continue
+        assert abs(peak[iy, ix] - ncc.max()) < 1e-4
+        assert np.abs(shift[iy, ix] - (bx - radius, by - radius)).max() <= 0.5
+        checked += 1
+    assert checked > 0.5 * peak.size
+    assert np.isnan(peak[0, 0])                                       # its template overlaps the invalid corner
+
+
+def test_patch_grid_needs_whole_cells():
+    from geoloc.models.loretta.fine import _match_grid
+
+    img = np.zeros((64, 64), np.float32)
+    with pytest.raises(ValueError, match="multiple of stride"):
+        _match_grid(img, img, np.ones_like(img, bool), np.ones_like(img, bool), 2, 20, 8)
