@@ -103,13 +103,14 @@ class LorettaModel(nn.Module):
         return [p for p in self.parameters() if p.requires_grad]
 
     # ---------------------------------------------------------------- forward
-    def descriptors(self, ref: torch.Tensor, sensed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Backbone descriptors (B, C, H/16, W/16) of both images (one batch when their shapes agree)."""
+    def descriptors(self, ref: torch.Tensor, sensed: torch.Tensor, bfloat16: bool = False
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Backbone descriptors (B, C, H/16, W/16) of both images (one batch when their shapes agree; see
+        :meth:`_features_batched`)."""
         frozen = self.config.backbone_frozen
         with torch.set_grad_enabled(torch.is_grad_enabled() and not frozen):
-            if ref.shape == sensed.shape:
-                return self.backbone(torch.cat([ref, sensed])).chunk(2)
-            return self.backbone(ref), self.backbone(sensed)
+            f_r, f_s = self._features_batched([ref, sensed], bfloat16)
+        return f_r, f_s
 
     @staticmethod
     def _check_inputs(ref: torch.Tensor, sensed: torch.Tensor) -> None:
@@ -122,9 +123,12 @@ class LorettaModel(nn.Module):
     def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
                 descriptors: tuple[torch.Tensor, torch.Tensor] | None = None, bfloat16: bool = False) -> dict:
         """``descriptors``: the frozen backbone's output for (ref, sensed), precomputed (a feature cache);
-        ``bfloat16``: the Transformer runs under bfloat16 autocast (see :meth:`predict`)."""
+        ``bfloat16``: the backbone (unless ``descriptors`` are given) and the Transformer run under bfloat16
+        autocast (see :meth:`predict`)."""
         self._check_inputs(ref, sensed)
-        out = self._localize(*(descriptors if descriptors is not None else self.descriptors(ref, sensed)), bfloat16)
+        if descriptors is None:
+            descriptors = self.descriptors(ref, sensed, bfloat16)
+        out = self._localize(*descriptors, bfloat16)
         if localization_only:
             return out
         out.update(self._register(ref, sensed, out["affine"], out["match_coarse"]))
@@ -213,8 +217,7 @@ class LorettaModel(nn.Module):
         cosine above 0.999 with float32's).
         """
         if not self.config.quarter_turns:
-            descriptors = (self._features(ref, bfloat16), self._features(sensed, bfloat16))
-            return self.forward(ref, sensed, localization_only, descriptors, bfloat16)
+            return self.forward(ref, sensed, localization_only, bfloat16=bfloat16)
         if not 0 < search_factor <= 1:
             raise InputError(f"search_factor must be in (0, 1], got {search_factor}")
         if search_turns not in (1, 2, 3, 4):
