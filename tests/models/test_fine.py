@@ -106,15 +106,14 @@ def test_patch_correlation_is_opencvs_normalized_cross_correlation(radius, patch
     checked = 0
     for iy, ix in np.ndindex(peak.shape):
         x, y = (centres[iy, ix] + 0.5).astype(int)                    # patch top-left = (x, y) - half
-        tpl = ref_s[y - half:y + half, x - half:x + half]
-        win = warped_s[y - half - radius:y - half - radius + side, x - half - radius:x - half - radius + side]
-        usable = valid[y - half:y + half, x - half:x + half].all() and \
-            covered[y - half - radius:y - half - radius + side, x - half - radius:x - half - radius + side].all()
-        ncc = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
+        t, o = np.s_[y - half:y + half, x - half:x + half], np.s_[y - half - radius:y - half - radius + side,
+                                                                     x - half - radius:x - half - radius + side]
+        ncc = cv2.matchTemplate(warped_s[o], ref_s[t], cv2.TM_CCOEFF_NORMED)
         by, bx = np.unravel_index(ncc.argmax(), ncc.shape)
-        interior = 0 < by < 2 * radius and 0 < bx < 2 * radius
-        if not (usable and interior):
-            assert np.isnan(peak[iy, ix]) or usable
+        if not (valid[t].all() and covered[o].all()):
+            assert np.isnan(peak[iy, ix])                             # unusable patches give no match
+            continue
+        if not (0 < by < 2 * radius and 0 < bx < 2 * radius):         # peak on the window's rim: no sub-pixel fit
             continue
         assert abs(peak[iy, ix] - ncc.max()) < 1e-4
         assert np.abs(shift[iy, ix] - (bx - radius, by - radius)).max() <= 0.5
