@@ -76,7 +76,8 @@ def read_query_folder(folder: Path) -> QuerySpec:
         truth, error = None, exc.one_line()
     return QuerySpec(qid, photos[0], candidates, center=(meta.lon, meta.lat), footprint=truth,
                      focal_mm=meta.focal_mm,
-                     tilt_deg=meta.tilt_deg, cloud_pct=meta.cloud_pct, mrf=meta.mrf, error=error)
+                     tilt_deg=meta.tilt_deg, cloud_pct=meta.cloud_pct, mrf=meta.mrf, error=error,
+                     nadir=(meta.nadir_lon, meta.nadir_lat))
 
 
 def _truth_footprint(path: Path) -> Polygon | None:

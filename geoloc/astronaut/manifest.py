@@ -1,7 +1,8 @@
 """Generic manifest for users' own data: ``queries.csv`` + ``candidates.csv`` beside it.
 
 queries.csv: ``query_id, image`` and optionally ``center_lat, center_lon, footprint`` (WKT polygon
-in lon/lat), ``focal_mm, tilt_deg, cloud_pct``.
+in lon/lat), ``focal_mm, tilt_deg, cloud_pct``, ``nadir_lat, nadir_lon`` (the station's sub-satellite point)
+and ``date`` (ISO 8601 exposure date).
 candidates.csv: ``query_id, rank, raster`` and optionally ``footprint`` (WKT, lon/lat) and
 ``rotation_deg`` (a 90°-step hint). Paths are relative to the manifest's folder; a path that
 resolves outside that folder is refused (the item gets an error, the run goes on).
@@ -9,6 +10,7 @@ resolves outside that folder is refused (the item gets an error, the run goes on
 
 from __future__ import annotations
 
+import datetime
 import math
 from pathlib import Path
 
@@ -23,7 +25,8 @@ from geoloc.tables import read_csv
 
 QUERY_COLUMNS = ("query_id", "image")
 CANDIDATE_COLUMNS = ("query_id", "rank", "raster")
-OPTIONAL_QUERY_COLUMNS = ("center_lat", "center_lon", "footprint", "focal_mm", "tilt_deg", "cloud_pct")
+OPTIONAL_QUERY_COLUMNS = ("center_lat", "center_lon", "footprint", "focal_mm", "tilt_deg", "cloud_pct", "nadir_lat",
+                          "nadir_lon", "date")
 OPTIONAL_CANDIDATE_COLUMNS = ("footprint", "rotation_deg")
 
 
@@ -37,6 +40,26 @@ def _float(value: str, what: str) -> float | None:
     if not math.isfinite(out):
         raise InputError(f"{what} is not finite: {value!r}")
     return out
+
+
+def _lonlat(row: dict, prefix: str) -> tuple[float, float] | None:
+    """``<prefix>_lon, <prefix>_lat`` of a row as (lon, lat), range-checked; None when both are empty."""
+    lat = _float(row.get(f"{prefix}_lat", ""), f"{prefix}_lat")
+    lon = _float(row.get(f"{prefix}_lon", ""), f"{prefix}_lon")
+    if (lat is None) != (lon is None):
+        raise InputError(f"give both {prefix}_lat and {prefix}_lon, or neither")
+    if lat is not None and (abs(lat) > 90 or abs(lon) > 180):
+        raise InputError(f"{prefix} out of range: lat={lat}, lon={lon}")
+    return None if lat is None else (lon, lat)
+
+
+def _date(value: str) -> datetime.date | None:
+    if value == "":
+        return None
+    try:
+        return datetime.date.fromisoformat(value[:10])
+    except ValueError:
+        raise InputError(f"date is not an ISO 8601 date: {value!r}", hint="e.g. 2020-10-21") from None
 
 
 def _polygon(value: str, what: str) -> Polygon | None:
@@ -85,18 +108,13 @@ def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...]) -> QuerySpec
         image = resolve_inside(root, row["image"]) if row["image"] else None
         if image is None:
             raise InputError("empty image path")
-        lat = _float(row.get("center_lat", ""), "center_lat")
-        lon = _float(row.get("center_lon", ""), "center_lon")
-        if (lat is None) != (lon is None):
-            raise InputError("give both center_lat and center_lon, or neither")
-        if lat is not None and (abs(lat) > 90 or abs(lon) > 180):
-            raise InputError(f"centre out of range: lat={lat}, lon={lon}")
+        given = _lonlat(row, "center")
         fp = _polygon(row.get("footprint", ""), "footprint")
-        center = (lon, lat) if lat is not None else ((fp.centroid.x, fp.centroid.y) if fp is not None else None)
+        center = given if given is not None else ((fp.centroid.x, fp.centroid.y) if fp is not None else None)
         error = truncated(image, "query photo") or (None if cands else "no candidates in candidates.csv")
         return QuerySpec(qid, image, cands, center, fp, _float(row.get("focal_mm", ""), "focal_mm"),
                          _float(row.get("tilt_deg", ""), "tilt_deg"), _float(row.get("cloud_pct", ""), "cloud_pct"),
-                         mrf=qid, error=error)
+                         mrf=qid, error=error, nadir=_lonlat(row, "nadir"), date=_date(row.get("date", "")))
     except (InputError, PathEscapeError) as exc:
         return QuerySpec(qid, None, cands, error=exc.message)
 

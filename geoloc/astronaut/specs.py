@@ -5,6 +5,7 @@ goes on."""
 from __future__ import annotations
 
 import dataclasses
+import datetime
 from pathlib import Path
 
 from shapely.geometry import Polygon
@@ -26,7 +27,9 @@ class CandidateSpec:
 
 @dataclasses.dataclass(frozen=True)
 class QuerySpec:
-    """One astronaut photo. ``center`` = ground-truth (lon, lat); ``footprint`` = ground-truth polygon (WGS84)."""
+    """One astronaut photo. ``center`` = ground-truth (lon, lat); ``footprint`` = ground-truth polygon (WGS84);
+    ``nadir`` = the station's sub-satellite point (lon, lat) at exposure and ``date`` the exposure date, when
+    known (they feed the physical priors, :mod:`geoloc.astronaut.camera`)."""
 
     query_id: str
     image: Path | None
@@ -38,6 +41,8 @@ class QuerySpec:
     cloud_pct: float | None = None
     mrf: str | None = None
     error: str | None = None
+    nadir: tuple[float, float] | None = None
+    date: datetime.date | None = None
 
 
 @dataclasses.dataclass(frozen=True)
