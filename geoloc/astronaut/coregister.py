@@ -26,12 +26,13 @@ from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
-from geoloc.geometry.verify import check_homography, image_corners, project_points
+from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel
 from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.imaging.stretch import prepare_image
-from geoloc.localization.views import QueryViews, Reference, ViewMatch, match_view, search_angles
+from geoloc.localization.core import MatchSettings, register, screen
+from geoloc.localization.views import Guide, QueryViews, Reference, search_angles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +48,9 @@ class CoregConfig(FrozenConfig):
     rotation_step_deg: float = 0.0   # "auto": search step (0: the aligner's declared step)
     reuse_query_features: bool = True
     min_inliers: int = 1             # fewer inliers at any iteration rejects the candidate (EarthMatch: 0 → drop)
-    early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never)
+    early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never; sparse aligners)
+    early_reject_pair_confidence: float = 0.0  # … below this pair confidence (aligners that report one)
+    guided_radius_px: float = 24.0   # guided matching after a placement: window radius in crop pixels
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
     method: str = "magsac"           # "ransac" (EarthMatch's pinned default) or "magsac"
     threshold_px: float = 3.0        # inlier threshold in crop pixels (of an image_size crop)
@@ -67,6 +70,10 @@ class CoregConfig(FrozenConfig):
             raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
         if self.iterations < 1 or self.image_size < 32:
             raise ConfigError("iterations must be ≥ 1 and image_size ≥ 32")
+
+
+#: The first crop grows to at most this many footprint widths (the surround holds three).
+MAX_FIRST_SCALE = 3.0
 
 
 # ------------------------------------------------------------------------------------------ rotations
@@ -178,6 +185,8 @@ class CoregResult:
     pair_confidence: float | None = None       # the aligner's own evidence at the last iteration (dense aligners)
     inlier_query: np.ndarray | None = None     # (N, 2) query pixels of the last iteration's inliers
     inlier_surround: np.ndarray | None = None  # (N, 2) the same in surround pixels
+    evidence: dict = dataclasses.field(default_factory=dict)  # the core's evidence at the last iteration
+    guided: bool = False                       # started from another aligner's placement (guided matching)
 
     @property
     def iterations_used(self) -> int:
@@ -211,89 +220,86 @@ def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarr
     return crop, mask, W
 
 
-class _Matcher:
-    """Runs the aligner on query views against crops, reusing features where allowed (detector aligners:
-    the query's once per view, each crop's once whatever the views tried)."""
+def settings_of(cfg: CoregConfig) -> MatchSettings:
+    """The localization core's match settings that one coregistration iteration runs with."""
+    return MatchSettings(method=cfg.method, threshold=cfg.threshold_px, min_inliers=max(1, cfg.min_inliers),
+                         max_area_ratio=cfg.max_area_ratio, coarse_size=0, photometric=cfg.photometric,
+                         max_iters=cfg.max_iters, confidence=cfg.confidence)
 
-    def __init__(self, aligner: Aligner, query: PreparedQuery, cfg: CoregConfig):
-        self.aligner = aligner
-        self.query = query
-        self.reuse = cfg.reuse_query_features
-        self.estimator = dict(method=cfg.method, max_iters=cfg.max_iters, confidence=cfg.confidence)
-        self.seconds = 0.0
-        self._crop = None  # (crop array, its Reference)
 
-    def __call__(self, angle: float, crop: np.ndarray, crop_mask: np.ndarray, threshold: float,
-                 scale: float = 1.0) -> ViewMatch:
-        """Matches of the query turned by ``angle`` (query pixels of the *unturned* query, crop pixels)."""
-        if self._crop is None or self._crop[0] is not crop:
-            self._crop = (crop, Reference(crop, crop_mask, self.query.photometric))
-        m = match_view(self.aligner, self.query, self._crop[1], angle, scale, threshold=threshold, reuse=self.reuse,
-                       **self.estimator)
-        self.seconds += m.seconds
-        return m
+def initial_quad(surround: Surround, scale: float = 1.0) -> np.ndarray:
+    """The first crop: the candidate footprint, scaled by ``scale`` about its centre (the photo's predicted
+    footprint side over the candidate's, from the physical priors)."""
+    q = surround.footprint_quad.astype(np.float64)
+    c = q.mean(axis=0)
+    return c + (q - c) * float(scale)
 
 
 def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: CoregConfig,
-               rotation_deg: int = 0) -> CoregResult:
-    """Iteratively register ``query`` onto ``surround``; never raises for a bad candidate (status + reason)."""
+               rotation_deg: int = 0, *, first_scale: float = 1.0, expected_area_px: float | None = None,
+               tilt_deg: float | None = None, placement: np.ndarray | None = None) -> CoregResult:
+    """Iteratively register ``query`` onto ``surround``; never raises for a bad candidate (status + reason).
+
+    Each iteration is one call of the localization core (:func:`geoloc.localization.core.register`) on the
+    crop, its result mapped into surround pixels. ``first_scale`` enlarges the first crop about the
+    footprint's centre (scale normalization); ``expected_area_px`` (surround pixels²) and ``tilt_deg`` feed
+    the evidence. ``placement`` (3×3, query → surround pixels, from another aligner) skips the search: the
+    first crop is the placed photo and ``aligner`` matches inside windows of ``cfg.guided_radius_px`` around
+    the placement (localize, then register).
+    """
     n = cfg.image_size
     qw, qh = query.size
     q_corners = image_corners(qw, qh)
     ref_area = surround.footprint_area_px
     width = math.sqrt(ref_area)
-    matcher = _Matcher(aligner, query, cfg)
-    angles = first_angles(aligner, rotation_deg, cfg)
-    result = CoregResult("rejected")
-    quad = surround.footprint_quad.astype(np.float64)
+    settings = settings_of(cfg)
+    guided = placement is not None
+    angles = [0.0] if guided else first_angles(aligner, rotation_deg, cfg)
+    result = CoregResult("rejected", guided=guided)
+    quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
+    H_prev = placement
+    crop_ref = None
     for it in range(cfg.iterations):
-        side = min(n, cfg.first_crop_size) if it == 0 and cfg.first_crop_size > 0 else n
+        side = min(n, cfg.first_crop_size) if it == 0 and cfg.first_crop_size > 0 and not guided else n
         crop, crop_mask, W = warp_crop(surround, quad, side)
         if crop_mask.mean() < 0.05:
-            return _fail(result, matcher, it, "the crop has almost no valid candidate pixels", cfg)
-        best = None
-        # Iteration 0 tries the angles ("auto": on a query downsampled to the crop's side); later crops are warped
-        # into the unturned query's frame, so they match the query as it is, in full.
-        scale = side / n if it == 0 and cfg.rotation_search == "auto" and len(angles) > 1 else 1.0
-        for angle in (angles if it == 0 else [0.0]):
-            m = matcher(angle, crop, crop_mask, cfg.threshold_px * side / n, scale)
-            if best is None or m.model.n_inliers > best.model.n_inliers:
-                best = m
-        model, pq, pc, pair_conf = best.model, best.kpts_query, best.kpts_ref, best.pair_confidence
-        if not model.ok or model.n_inliers < cfg.min_inliers:
-            why = model.reason if not model.ok else f"too few inliers ({model.n_inliers} < {cfg.min_inliers})"
-            result.inliers, result.matches = model.n_inliers, model.n_matches
-            return _fail(result, matcher, it, why, cfg)
-        H = W @ model.matrix
-        H = H / H[2, 2]
-        bad = check_homography(H, qw, qh, reference_area=ref_area, max_area_ratio=cfg.max_area_ratio)
-        if bad:
-            result.inliers, result.matches = model.n_inliers, model.n_matches
-            return _fail(result, matcher, it, bad, cfg)
-        new_quad = project_points(H, q_corners)
+            return _fail(result, it, "the crop has almost no valid candidate pixels", cfg)
+        crop_ref = Reference(crop, crop_mask, query.photometric)
+        # Iteration 0 searches the angles ("auto": on a query downsampled to the crop's side); later crops are
+        # warped into the unturned query's frame, so they match the query as it is, in full.
+        search = it == 0 and not guided
+        scale = side / n if search and cfg.rotation_search == "auto" and len(angles) > 1 else 1.0
+        guide = Guide(np.linalg.inv(W) @ H_prev, cfg.guided_radius_px * side / n) if guided else None
+        loc = register(aligner, query, crop_ref, settings.replace(threshold=cfg.threshold_px * side / n),
+                       angles=angles if search else [0.0], scale=scale, frame=W, frame_area=ref_area,
+                       expected_area=expected_area_px, tilt_deg=tilt_deg, reuse=cfg.reuse_query_features,
+                       guide=guide)
+        result.aligner_s += loc.timing.get("align", 0.0)
+        if loc.status == "failed":
+            result.inliers, result.matches = loc.n_inliers, loc.n_matches
+            return _fail(result, it, loc.reason, cfg)
+        new_quad = project_points(loc.H, q_corners)
         move = None if it == 0 else float(np.max(np.linalg.norm(new_quad - quad, axis=1)) / width)
-        inl = model.inliers
         result = dataclasses.replace(
-            result, status="matched", reason="", H=H, inliers=model.n_inliers, matches=model.n_matches,
-            inlier_ratio=model.inlier_ratio, rotation_deg=best.angle_deg if it == 0 else result.rotation_deg,
-            pair_confidence=pair_conf,
-            iterations=result.iterations + [IterationRecord(model.n_inliers, model.n_matches, move)],
-            inlier_query=pq[inl], inlier_surround=project_points(W, pc[inl]))
-        if it == 0 and cfg.early_reject_below and model.n_inliers < cfg.early_reject_below:
-            result.status = "rejected"
-            result.reason = f"iteration 0: {model.n_inliers} inliers < {cfg.early_reject_below} (early rejection)"
-            break
-        quad = new_quad
+            result, status="matched", reason="", H=loc.H, inliers=loc.n_inliers, matches=loc.n_matches,
+            inlier_ratio=loc.inlier_ratio, rotation_deg=loc.rotation_deg if search else result.rotation_deg,
+            pair_confidence=loc.pair_confidence, evidence=loc.evidence,
+            iterations=result.iterations + [IterationRecord(loc.n_inliers, loc.n_matches, move)],
+            inlier_query=loc.inliers_query, inlier_surround=loc.inliers_ref)
+        if search:
+            why = screen(loc, cfg.early_reject_below, cfg.early_reject_pair_confidence)
+            if why:
+                result.status, result.reason = "rejected", f"iteration 0: {why} (early rejection)"
+                break
+        quad, H_prev = new_quad, loc.H
         if cfg.early_stop and move is not None and move < cfg.converge_frac:
             result.converged = True
             break
-    result.aligner_s = matcher.seconds
     return result
 
 
-def _fail(result: CoregResult, matcher: _Matcher, it: int, why: str, cfg: CoregConfig) -> CoregResult:
+def _fail(result: CoregResult, it: int, why: str, cfg: CoregConfig) -> CoregResult:
     """Iteration ``it`` failed: reject, or keep the previous iteration when allowed."""
-    result.aligner_s = matcher.seconds
     if it > 0 and cfg.keep_previous_on_failure and result.status == "matched":
         result.note = f"iteration {it} failed ({why}); kept iteration {it - 1}"
         return result

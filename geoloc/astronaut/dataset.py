@@ -25,6 +25,9 @@ from geoloc.georef.transform import affine_from_bounds
 from geoloc.imagefile import truncated, truncation
 
 TRUTH_FILE = "footprint.geojson"  # optional ground-truth footprint in a query folder (our extension)
+#: Optional, at a dataset's root (our extension): ``{"physical_priors": false}`` when its photos were not taken
+#: from the station (generated sets), so the physical priors must not judge them.
+CAMERA_FILE = "camera.json"
 
 
 def load_dataset(path: str | Path) -> Dataset:
@@ -36,9 +39,9 @@ def load_dataset(path: str | Path) -> Dataset:
     if path.is_file():
         if path.suffix.lower() != ".csv":
             raise InputError("expected a folder or a queries.csv manifest", path=path)
-        return read_manifest(path)
+        return _with_camera(read_manifest(path))
     if (path / "queries.csv").is_file():
-        return read_manifest(path / "queries.csv")
+        return _with_camera(read_manifest(path / "queries.csv"))
     return read_earthmatch(path)
 
 
@@ -52,7 +55,27 @@ def read_earthmatch(root: str | Path) -> Dataset:
     if not folders:
         raise InputError("no query folders found", path=root,
                          hint="expected one folder per query holding @…@.jpg and pred_*.jpg files")
-    return Dataset(root, "earthmatch", tuple(read_query_folder(f) for f in folders))
+    return _with_camera(Dataset(root, "earthmatch", tuple(read_query_folder(f) for f in folders)))
+
+
+def _with_camera(ds: Dataset) -> Dataset:
+    """The dataset as its root's :data:`CAMERA_FILE` describes it."""
+    if _physical_priors(ds.root / CAMERA_FILE):
+        return ds
+    return dataclasses.replace(ds, queries=tuple(dataclasses.replace(q, physical_priors=False) for q in ds.queries))
+
+
+def _physical_priors(path: Path) -> bool:
+    if not path.is_file():
+        return True
+    try:
+        value = json.loads(path.read_text()).get("physical_priors", True)
+    except (json.JSONDecodeError, AttributeError, OSError) as exc:
+        raise InputError(f"unreadable camera file ({exc})", path=path,
+                         hint='expected {"physical_priors": true|false}') from None
+    if not isinstance(value, bool):
+        raise InputError("physical_priors must be true or false", path=path)
+    return value
 
 
 def read_query_folder(folder: Path) -> QuerySpec:

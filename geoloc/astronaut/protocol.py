@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
+from geoloc.astronaut.camera import PriorSettings
 from geoloc.astronaut.coregister import CoregConfig
 from geoloc.config import FrozenConfig
 from geoloc.export.item import ExportSettings
@@ -16,11 +17,13 @@ from geoloc.protocol import PipelineProtocol, parse_protocol
 class AcceptConfig(FrozenConfig):
     """``[acceptance]``: a candidate is accepted when its final inliers ≥ ``threshold_inliers``
     (unless calibrated), its inlier ratio ≥ ``min_inlier_ratio`` and, for aligners that report one (dense
-    aligners), its pair confidence ≥ ``min_pair_confidence``."""
+    aligners), its pair confidence ≥ ``min_pair_confidence``. ``rules`` adds calibrated rules for the aligners
+    it names (the fixed rule stays the fallback of the others)."""
 
     threshold_inliers: float = 30.0
     min_inlier_ratio: float = 0.0
     min_pair_confidence: float = 0.0
+    rules: str = ""  # calibrated per-aligner rules (a calibration.json, or one shipped in geoloc/data); "": none
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,12 +40,14 @@ class Protocol(PipelineProtocol):
     coregistration: CoregConfig = CoregConfig()
     acceptance: AcceptConfig = AcceptConfig()
     evaluation: EvalConfig = EvalConfig()
+    priors: PriorSettings = PriorSettings()
     export: ExportSettings = ExportSettings()  # what --export writes (not a resume key: see run.json "export")
 
     def to_dict(self) -> dict:
         return {"name": self.name, "description": self.description, "aligner": self.aligner, "cascade": self.cascade,
                 "aligners": self.aligners, "coregistration": self.coregistration.to_dict(),
-                "acceptance": self.acceptance.to_dict(), "evaluation": self.evaluation.to_dict()}
+                "acceptance": self.acceptance.to_dict(), "evaluation": self.evaluation.to_dict(),
+                "priors": self.priors.to_dict()}
 
 
 def load_protocol(name_or_path: str | os.PathLike) -> Protocol:

@@ -43,6 +43,7 @@ class QuerySpec:
     error: str | None = None
     nadir: tuple[float, float] | None = None
     date: datetime.date | None = None
+    physical_priors: bool = True  # False: not taken from the station (generated), the priors do not apply
 
 
 @dataclasses.dataclass(frozen=True)

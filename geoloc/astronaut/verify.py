@@ -16,20 +16,15 @@ import time
 import numpy as np
 from shapely.geometry import mapping
 
-from geoloc.astronaut.coregister import CoregResult, PreparedQuery, Surround, coregister, load_query, load_surround
+from geoloc.astronaut.coregister import MAX_FIRST_SCALE, CoregResult, PreparedQuery, Surround, coregister, load_query, load_surround
 from geoloc.astronaut.dataset import QuerySpec, footprint_contains, nominal_footprint, open_candidate
 from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
-from geoloc.georef.footprint import Footprint, distance_km, footprint_from_homography, iou
-from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
+from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, load_policy
 from geoloc.localization.cascade import AlignerChain, run_chain
-from geoloc.localization.evidence import inlier_spread, local_anisotropy
-
-#: ISS orbit height and the full-frame sensor of the station's cameras: what a photo's footprint should cover.
-ISS_ALTITUDE_KM = 410.0
-SENSOR_MM = (36.0, 24.0)
-
+from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior
 
 @dataclasses.dataclass
 class BestMatch:
@@ -51,53 +46,64 @@ class QueryOutcome:
 
 @dataclasses.dataclass
 class _Run:
-    """One aligner over all candidates: their records, and the best one's sort key and match."""
+    """One aligner over all candidates: their records, the best one's sort key and match, and every physically
+    possible placement (rank → H query → surround) a guided aligner can start from."""
 
     candidates: list[dict]
+    label: str = ""
     key: tuple | None = None
     best: BestMatch | None = None
-
-
-def expected_area_km2(focal_mm: float | None, tilt_deg: float | None) -> float | None:
-    """Ground area a photo covers from the ISS at ``focal_mm`` and ``tilt_deg`` off nadir (flat ground: the
-    nadir footprint grows as 1/cos³ of the tilt); None without a focal length."""
-    if not focal_mm or focal_mm <= 0:
-        return None
-    w, h = (ISS_ALTITUDE_KM * s / focal_mm for s in SENSOR_MM)
-    c = math.cos(math.radians(min(abs(tilt_deg or 0.0), 80.0)))
-    return w * h / c ** 3
+    placements: dict = dataclasses.field(default_factory=dict)
 
 
 def acceptance_policy(threshold, protocol: Protocol) -> AcceptancePolicy:
-    """``threshold``: an :class:`AcceptancePolicy` (calibrated rules) as is, or the fixed inlier threshold."""
+    """``threshold``: an :class:`AcceptancePolicy` (calibrated rules) as is, or the fixed inlier threshold, with
+    the protocol's shipped calibrated rules (``[acceptance] rules``) for the aligners they name."""
     if isinstance(threshold, AcceptancePolicy):
         return threshold
     a = protocol.acceptance
-    return AcceptancePolicy(FixedRule(min_inliers=float(threshold), min_inlier_ratio=a.min_inlier_ratio,
-                                      min_pair_confidence=a.min_pair_confidence))
+    fixed = AcceptancePolicy(FixedRule(min_inliers=float(threshold), min_inlier_ratio=a.min_inlier_ratio,
+                                       min_pair_confidence=a.min_pair_confidence))
+    return fixed.with_rules(load_policy(a.rules)) if a.rules else fixed
 
 
-def candidate_evidence(res: CoregResult, query_size, area_km2: float, spec: QuerySpec) -> dict:
-    """The acceptance evidence of a matched candidate (see :mod:`geoloc.localization.evidence`)."""
-    want = expected_area_km2(spec.focal_mm, spec.tilt_deg)
-    aniso = local_anisotropy(res.H, query_size)
-    tilt = -math.log(max(math.cos(math.radians(spec.tilt_deg)), 0.05)) if spec.tilt_deg is not None else 0.0
-    ev = {"inliers": res.inliers, "matches": res.matches, "inlier_ratio": res.inlier_ratio,
-          "spread": inlier_spread(res.inlier_query, query_size) if res.inlier_query is not None else None,
-          "pair_confidence": res.pair_confidence, "stability": res.stability,
-          "area_log_ratio": math.log(area_km2 / want) if want and area_km2 > 0 else None,
-          "anisotropy_excess": aniso - tilt if math.isfinite(aniso) else None}
+def _round(ev: dict) -> dict:
     return {k: (None if v is None else round(float(v), 4)) for k, v in ev.items()}
 
 
+def reach_check(prior: PhotoPrior | None, nominal) -> str:
+    """Why a candidate cannot hold the photo whatever its pixels show ("" when it can): its nominal footprint
+    lies farther from the nadir point than the camera can see (the surround reaches one footprint width
+    beyond the footprint)."""
+    if prior is None or prior.nadir is None or nominal is None:
+        return ""
+    c = nominal.centroid
+    minx, miny, maxx, maxy = nominal.bounds
+    reach = 1.5 * float(distance_km(minx, miny, maxx, maxy))  # centre to the surround's far corner
+    d = float(distance_km(c.x, c.y, *prior.nadir))
+    if d - reach > prior.distance_max_km:
+        return f"out of the camera's reach: {d:,.0f} km from the nadir point > {prior.distance_max_km:,.0f} km"
+    return ""
+
+
 def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict, nominal: list,
-                 protocol: Protocol, policy: AcceptancePolicy) -> _Run:
-    """Every candidate of ``spec`` with one aligner."""
+                 protocol: Protocol, policy: AcceptancePolicy, prior: PhotoPrior | None,
+                 placements: dict | None = None, label: str | None = None) -> _Run:
+    """Every candidate of ``spec`` with one aligner; with ``placements`` (rank → H query → surround, another
+    aligner's), only the placed candidates, registered from their placement with guided matching. ``label``
+    (default the aligner's name; ``loretta>sift`` when guided) names the records and picks the rule."""
     cfg = protocol.coregistration
-    rule = policy.rule(aligner.name)
-    run = _Run([])
+    label = label or aligner.name
+    rule = policy.rule(label)
+    run = _Run([], label)
     for cand, nom in zip(spec.candidates, nominal):
+        if placements is not None and cand.rank not in placements:
+            continue
         c0 = time.perf_counter()
+        far = reach_check(prior, nom)
+        if far:
+            run.candidates.append(_candidate_record(spec, cand.rank, "rejected", far, label))
+            continue
         if cand.rank not in surrounds:
             try:
                 opened = open_candidate(cand)
@@ -107,15 +113,18 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
                 surrounds[cand.rank] = exc.one_line()
         surround = surrounds[cand.rank]
         if isinstance(surround, str):
-            run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, aligner.name))
+            run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label))
             continue
+        expected_px, first_scale = _expected(prior, nom, surround, protocol.priors)
         try:
-            res = coregister(aligner, query, surround, cfg, cand.rotation_deg)
+            res = coregister(aligner, query, surround, cfg, cand.rotation_deg, first_scale=first_scale,
+                             expected_area_px=expected_px, tilt_deg=spec.tilt_deg,
+                             placement=None if placements is None else placements[cand.rank])
         except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
             run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}",
-                                                    aligner.name))
+                                                    label))
             continue
-        rec = _candidate_record(spec, cand.rank, res.status, res.reason, aligner.name)
+        rec = _candidate_record(spec, cand.rank, res.status, res.reason, label)
         rec.update(inliers=res.inliers, matches=res.matches, inlier_ratio=round(res.inlier_ratio, 4),
                    iterations=res.iterations_used, converged=res.converged, rotation_k=res.rotation_k,
                    rotation_deg=round(res.rotation_deg, 3), inliers_per_iteration=[i.inliers for i in res.iterations],
@@ -132,18 +141,38 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
             rec.update(center=list(fp.center), area_km2=round(fp.area_km2, 3))
             if spec.center:
                 rec["correct"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
-            rec["evidence"] = candidate_evidence(res, query.size, fp.area_km2, spec)
+            rec["evidence"] = _round({**res.evidence, "stability": res.stability})
+            impossible = prior.check(fp.area_km2, fp.center) if prior is not None else ""
             ok, why, score = rule.judge(rec["evidence"])
             rec["score"] = round(float(score), 4)
+            if impossible:
+                ok, why = False, f"physically impossible: {impossible}"
             rec.update(status="accepted", reason="") if ok else rec.update(status="below_threshold", reason=why)
         rec["seconds"] = round(time.perf_counter() - c0, 4)
         run.candidates.append(rec)
         # Best = accepted first, then the rule's score (calibrated probability, or the margin over the fixed
         # threshold: pair confidence for dense aligners, inliers for sparse ones), then most inliers, lower rank.
+        # A physically impossible placement never places a later aligner.
         key = (rec["status"] == "accepted", -1.0 if score is None else score, res.inliers, -cand.rank)
+        if fp is not None and not impossible:
+            run.placements[cand.rank] = res.H
         if run.key is None or key > run.key:
             run.key, run.best = key, BestMatch(cand.rank, surround, res, fp)
     return run
+
+
+def _expected(prior: PhotoPrior | None, nominal, surround: Surround, settings: PriorSettings
+              ) -> tuple[float | None, float]:
+    """The photo's predicted footprint area in surround pixels², and the first crop's scale (≥ 1: the crop
+    grows to the predicted footprint, never shrinks below the candidate's)."""
+    if prior is None or nominal is None:
+        return None, 1.0
+    nominal_km2 = area_km2(nominal)
+    if nominal_km2 <= 0:
+        return None, 1.0
+    ratio = prior.expected_area_km2 / nominal_km2
+    first = float(np.clip(math.sqrt(ratio), 1.0, MAX_FIRST_SCALE)) if settings.normalize_scale else 1.0
+    return ratio * surround.footprint_area_px, first
 
 
 def _judged(run: _Run) -> tuple[str, str, float | None]:
@@ -191,8 +220,20 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     surrounds: dict = {}  # rank → Surround, or why it could not be read (read once for every aligner)
     runs: list[_Run] = []
 
-    def attempt(al) -> _Run:
-        runs.append(_verify_with(al, spec, outcome.query, surrounds, nominal, protocol, policy))
+    prior = photo_prior(spec.focal_mm, spec.tilt_deg, spec.nadir, protocol.priors, spec.mrf, spec.date) \
+        if spec.physical_priors else None
+    if prior is not None:
+        record["prior"] = prior.to_dict()
+
+    def attempt(entry) -> _Run:
+        placements, label = None, entry.name
+        if entry.guided:
+            placements = runs[-1].placements if runs else {}
+            if not placements:
+                raise GeolocError("no placement to start from")
+            label = f"{runs[-1].label}>{entry.name}"
+        runs.append(_verify_with(entry.aligner, spec, outcome.query, surrounds, nominal, protocol, policy, prior,
+                                 placements, label))
         return runs[-1]
 
     decided, name, attempts = run_chain(chain, attempt, _judged)
@@ -203,7 +244,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     outcome.best = decided.best if decided is not None else None
     if decided is not None and decided.key[0]:
         best, fp = decided.best, decided.best.footprint
-        record.update(status="localized", aligner=name, rank=best.rank, inliers=best.result.inliers,
+        record.update(status="localized", aligner=decided.label, rank=best.rank, inliers=best.result.inliers,
                       inlier_ratio=round(best.result.inlier_ratio, 4), iterations=best.result.iterations_used,
                       center=list(fp.center), area_km2=round(fp.area_km2, 3), footprint=mapping(fp.geometry))
         if spec.center:

@@ -36,6 +36,7 @@ import rasterio
 from scipy.ndimage import map_coordinates
 from shapely.geometry import Polygon
 
+from geoloc.astronaut.dataset import CAMERA_FILE
 from geoloc.astronaut.layout import FOOTPRINT_TILES, SURROUND_TILES, CandidateName, QueryName
 from geoloc.errors import InputError
 from geoloc.geometry.polygon import polygon_area
@@ -47,7 +48,7 @@ from geoloc.georef.geojson import feature, feature_collection
 from geoloc.georef.transform import pixel_to_crs, xyz_tile_affine
 from geoloc.sampledata import landsat8_band, sentinel2_band
 
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 BASE_ALTITUDE_M = 25_000.0
 BASE_FOCAL_MM = 150.0
 SENSOR_WIDTH_MM = 36.0
@@ -364,6 +365,9 @@ def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_si
                                  prefix))
     meta = {**demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix), "queries": truth}
     (tmp / "demo.json").write_text(json.dumps(meta, indent=1))
+    # The camera flies at a virtual altitude (see virtual_altitude_m): the station's physics do not apply.
+    (tmp / CAMERA_FILE).write_text(json.dumps({"physical_priors": False,
+                                               "reason": "generated photos from a camera at a virtual altitude"}))
     shutil.rmtree(folder, ignore_errors=True)
     tmp.rename(folder)
     return folder

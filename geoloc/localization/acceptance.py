@@ -18,7 +18,12 @@ An :class:`AcceptancePolicy` holds one rule per aligner (the fixed rule for thos
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib.resources
+import json
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 
@@ -166,3 +171,26 @@ class AcceptancePolicy:
     def to_dict(self) -> dict:
         return {"source": self.source, "default": {"kind": "fixed", **self.default.to_dict()},
                 "aligners": {k: v.to_dict() for k, v in self.rules.items()}}
+
+    def with_rules(self, other: "AcceptancePolicy") -> "AcceptancePolicy":
+        """This policy's default with ``other``'s per-aligner rules added (``other`` wins for an aligner in both)."""
+        return AcceptancePolicy(self.default, {**self.rules, **other.rules}, other.source)
+
+
+@functools.lru_cache(maxsize=16)
+def load_policy(path: str | os.PathLike) -> AcceptancePolicy:
+    """A policy written by :meth:`AcceptancePolicy.to_dict` (a ``calibration.json``); ``path`` may name a file
+    shipped in the package's data folder."""
+    p = Path(path)
+    if not p.is_file() and not p.is_absolute():
+        p = Path(str(importlib.resources.files("geoloc") / "data" / str(path)))
+    try:
+        d = json.loads(p.read_text())
+        rules = {k: CalibratedRule.from_dict(v) for k, v in d.get("aligners", {}).items()}
+        default = FixedRule.from_dict({k: v for k, v in d["default"].items() if k != "kind"})
+    except FileNotFoundError:
+        raise InputError("acceptance rules not found", path=path,
+                         hint="give a calibration.json written by --calibrate-on or bench/calibrate_acceptance.py") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"unreadable acceptance rules ({type(exc).__name__}: {exc})", path=p) from None
+    return AcceptancePolicy(default, rules, d.get("source", str(path)))

@@ -1,4 +1,7 @@
-"""Aligner cascades: ``sift+loretta`` tries the aligners in order.
+"""Aligner cascades: ``sift+loretta`` tries the aligners in order; ``loretta>sift`` localizes, then registers:
+the aligner after ``>`` starts from the placements of the one before it and matches only where they predict
+(guided matching, :mod:`geoloc.localization.guided`), so what decides is what the second, independent aligner
+confirms.
 
 Mode ``first`` stops at the first aligner whose own acceptance rule accepts (so the cheap one goes first and
 the others run only when it fails); mode ``best`` runs them all and keeps the result with the highest score
@@ -9,6 +12,7 @@ an input, is one logged reason in the attempts, and the cascade goes on to the n
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from typing import Callable, Iterable
 
@@ -19,13 +23,33 @@ from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
 MODES = ("first", "best")
 
 
+def parse_chain(spec) -> list[tuple[str, bool]]:
+    """``"sift+loretta"``, ``"loretta>sift"``, ``["sift", "loretta"]`` or ``"sift"`` → (name, guided) in order,
+    guided meaning "starts from the previous aligner's placements" (no repeated entries)."""
+    if isinstance(spec, str):
+        entries, guided = [], False
+        for token in re.split(r"([+>])", spec):
+            if token in ("+", ">"):
+                guided = token == ">"
+            elif token.strip():
+                entries.append((token.strip(), guided and bool(entries)))
+    else:
+        entries = [(str(s).strip(), False) for s in spec if str(s).strip()]
+    entries = list(dict.fromkeys(entries))
+    if not entries:
+        raise ConfigError(f"no aligner named in {spec!r}",
+                          hint="e.g. --aligner sift, --aligner sift+loretta or --aligner loretta>sift")
+    return entries
+
+
 def parse_aligner_spec(spec) -> list[str]:
-    """``"sift+loretta"``, ``["sift", "loretta"]`` or ``"sift"`` → names in order (no duplicates)."""
-    parts = spec.split("+") if isinstance(spec, str) else [str(s) for s in spec]
-    names = list(dict.fromkeys(p.strip() for p in parts if p.strip()))
-    if not names:
-        raise ConfigError(f"no aligner named in {spec!r}", hint="e.g. --aligner sift or --aligner sift+loretta")
-    return names
+    """The aligner names of a spec (:func:`parse_chain`), in order, each once."""
+    return list(dict.fromkeys(name for name, _ in parse_chain(spec)))
+
+
+def chain_name(entries) -> str:
+    """(name, guided) pairs → the spec they spell: ``sift+loretta>sift``."""
+    return "".join(("" if i == 0 else ">" if guided else "+") + name for i, (name, guided) in enumerate(entries))
 
 
 @dataclasses.dataclass
@@ -33,6 +57,7 @@ class ChainEntry:
     name: str
     aligner: Aligner | None
     unavailable: str = ""
+    guided: bool = False  # starts from the previous entry's placements (localize, then register)
 
 
 @dataclasses.dataclass
@@ -48,7 +73,7 @@ class AlignerChain:
 
     @property
     def name(self) -> str:
-        return "+".join(e.name for e in self.entries)
+        return chain_name((e.name, e.guided) for e in self.entries)
 
     @property
     def aligners(self) -> list[Aligner]:
@@ -79,19 +104,21 @@ def build_chain(spec, config_for: Callable[[str], dict | None], device: str = "c
     A single aligner that is unavailable raises (nothing could run); inside a cascade it becomes an entry with
     its reason. Unknown names always raise.
     """
+    parsed = parse_chain(spec)
     names = parse_aligner_spec(spec)
-    entries = []
+    made: dict[str, ChainEntry] = {}
     for name in names:
         get_aligner_class(name)  # UnknownNameError for a typo, in any position
         try:
-            entries.append(ChainEntry(name, create_aligner(name, config_for(name), device)))
+            made[name] = ChainEntry(name, create_aligner(name, config_for(name), device))
         except (AlignerUnavailableError, ImportError) as exc:
-            if len(names) == 1:
+            if len(parsed) == 1:
                 raise
-            entries.append(ChainEntry(name, None, str(getattr(exc, "message", exc))))
-    if not any(e.aligner for e in entries):
-        raise AlignerUnavailableError(f"no aligner of {'+'.join(names)} is available: "
-                                      + "; ".join(f"{e.name}: {e.unavailable}" for e in entries))
+            made[name] = ChainEntry(name, None, str(getattr(exc, "message", exc)))
+    if not any(e.aligner for e in made.values()):
+        raise AlignerUnavailableError(f"no aligner of {chain_name(parsed)} is available: "
+                                      + "; ".join(f"{e.name}: {e.unavailable}" for e in made.values()))
+    entries = [dataclasses.replace(made[name], guided=guided) for name, guided in parsed]
     return AlignerChain(entries, mode)
 
 
@@ -100,18 +127,18 @@ def cascade_config(spec: str, configs: dict, mode: str = "first") -> dict:
     for a cascade ``{"cascade": mode, "aligners": {name: settings, ...}}`` (what :func:`create_aligners` and
     a Dask worker take)."""
     names = parse_aligner_spec(spec)
-    if len(names) == 1:
+    if len(parse_chain(spec)) == 1:
         return dict(configs.get(names[0], {}))
     return {"cascade": mode, "aligners": {n: dict(configs.get(n, {})) for n in names}}
 
 
 def create_aligners(spec: str, config: dict | None = None, device: str = "cpu"):
     """An aligner, or for ``a+b`` an :class:`AlignerChain`, from :func:`cascade_config`'s config."""
-    names = parse_aligner_spec(spec)
-    if len(names) == 1:
-        return create_aligner(names[0], config, device)
+    parsed = parse_chain(spec)
+    if len(parsed) == 1:
+        return create_aligner(parsed[0][0], config, device)
     config = config or {}
-    return build_chain(names, lambda n: config.get("aligners", {}).get(n), device, config.get("cascade", "first"))
+    return build_chain(spec, lambda n: config.get("aligners", {}).get(n), device, config.get("cascade", "first"))
 
 
 @dataclasses.dataclass
@@ -130,9 +157,9 @@ class Attempt:
                 "seconds": round(self.seconds, 4)}
 
 
-def run_chain(chain: AlignerChain, attempt: Callable[[Aligner], object],
+def run_chain(chain: AlignerChain, attempt: Callable[[ChainEntry], object],
               outcome: Callable[[object], tuple[str, str, float | None]]) -> tuple[object | None, str, list[Attempt]]:
-    """Run ``attempt(aligner)`` along the chain; ``outcome(result)`` → (status, reason, score) with status
+    """Run ``attempt(entry)`` along the chain (a guided entry's attempt starts from the previous results); ``outcome(result)`` → (status, reason, score) with status
     accepted | rejected | failed.
 
     Returns (deciding result or None, deciding aligner name or "", attempts). The deciding result is the first
@@ -148,7 +175,7 @@ def run_chain(chain: AlignerChain, attempt: Callable[[Aligner], object],
             continue
         t0 = time.perf_counter()
         try:
-            result = attempt(entry.aligner)
+            result = attempt(entry)
         except GeolocError as exc:
             attempts.append(Attempt(entry.name, "failed", f"{entry.name}: {exc.one_line()}",
                                     seconds=time.perf_counter() - t0))

@@ -16,14 +16,14 @@ import numpy as np
 
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
-from geoloc.geometry.verify import check_homography
+from geoloc.geometry.verify import check_homography, project_points
 from geoloc.georef.footprint import footprint_from_homography
 from geoloc.imaging import prepare_image
 from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
-from geoloc.localization.views import QueryViews, Reference, best_view, footprint_scale, search_angles
+from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale, search_angles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +37,9 @@ class MatchSettings(FrozenConfig):
     rotation_search: str = "hint"     # hint | auto (angles the aligner needs) | quarter (the four 90° turns)
     rotation_step_deg: float = 0.0    # 0: the aligner's declared step
     coarse_size: int = 256            # rotation search at this reference side, full resolution for the best angle
+    max_iters: int = 10000            # robust estimator iterations
+    guided_radius: float = 24.0       # after ``a>b``: b matches within this many reference pixels of a's placement
+    confidence: float = 0.999         # … and confidence
     photometric: str = "none"         # none | clahe | standardize | gradient, on both images
 
     def __post_init__(self):
@@ -44,8 +47,8 @@ class MatchSettings(FrozenConfig):
             raise ConfigError(f"rotation_search must be hint, auto or quarter, not {self.rotation_search!r}")
         if self.photometric not in PHOTOMETRIC_MODES:
             raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
-        if self.min_inliers < 4 or self.threshold <= 0 or self.coarse_size < 0 or self.rotation_step_deg < 0:
-            raise ConfigError("need min_inliers ≥ 4, threshold > 0, coarse_size ≥ 0, rotation_step_deg ≥ 0")
+        if self.min_inliers < 1 or self.threshold <= 0 or self.coarse_size < 0 or self.rotation_step_deg < 0:
+            raise ConfigError("need min_inliers ≥ 1, threshold > 0, coarse_size ≥ 0, rotation_step_deg ≥ 0")
 
 
 @dataclasses.dataclass
@@ -53,7 +56,8 @@ class Localization:
     """Outcome of :func:`localize`.
 
     ``status``: ``accepted`` (the deciding aligner's rule accepts), ``rejected`` (a usable homography the rule
-    does not accept; ``reason`` says why) or ``failed`` (no usable homography). ``aligner`` names the deciding
+    does not accept; ``reason`` says why), ``failed`` (no usable homography) or ``matched`` (a usable
+    homography not judged: :func:`register` without a policy). ``aligner`` names the deciding
     aligner ("" when every one failed); ``attempts`` has one entry per aligner tried. ``H`` (3×3) maps original
     query pixels → reference pixels; ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier
     correspondences in those frames; ``reference_transform`` / ``reference_crs`` georeference the reference
@@ -92,13 +96,23 @@ class Localization:
         return self.H is not None and self.status != "failed"
 
 
-def _one(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, policy: AcceptancePolicy,
-         hint_deg: float, angles, scale: float, expected_area: float | None, tilt_deg: float | None) -> Localization:
+def register(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, *, angles,
+             scale: float = 1.0, policy: AcceptancePolicy | None = None, frame: np.ndarray | None = None,
+             frame_area: float | None = None, expected_area: float | None = None, tilt_deg: float | None = None,
+             reuse: bool = True, guide: Guide | None = None) -> Localization:
+    """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
+    aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
+    geometric gates, the evidence and, with a ``policy``, the acceptance.
+
+    ``frame`` (3×3, default identity) maps reference pixels into the frame the result speaks of (the
+    coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
+    ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame. Without a
+    policy a usable fit has status ``matched`` (not judged yet).
+    """
     t0 = time.perf_counter()
-    if angles is None:
-        angles = search_angles(aligner, hint_deg, settings.rotation_step_deg, settings.rotation_search)
     m, tried = best_view(aligner, views, ref, angles, scale, coarse_size=settings.coarse_size,
-                         method=settings.method, threshold=settings.threshold)
+                         method=settings.method, threshold=settings.threshold, reuse=reuse,
+                         max_iters=settings.max_iters, confidence=settings.confidence, guide=guide)
     model = m.model
     base = dict(aligner=aligner.name, query_size=views.size, reference_size=ref.size, n_matches=model.n_matches,
                 n_inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, pair_confidence=m.pair_confidence,
@@ -106,17 +120,37 @@ def _one(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, po
                 timing={"align": m.seconds, "total": time.perf_counter() - t0})
     if not model.ok:
         return Localization("failed", model.reason, **base)
-    base.update(H=model.matrix, inliers_query=m.kpts_query[model.inliers], inliers_ref=m.kpts_ref[model.inliers])
+    F = np.eye(3) if frame is None else np.asarray(frame, float)
+    H = F @ model.matrix
+    H = H / H[2, 2]
+    base.update(H=H, inliers_query=m.kpts_query[model.inliers],
+                inliers_ref=project_points(F, m.kpts_ref[model.inliers]))
     if model.n_inliers < settings.min_inliers:
         return Localization("failed", f"only {model.n_inliers} inliers (< {settings.min_inliers})", **base)
     (wq, hq), (wr, hr) = views.size, ref.size
-    bad = check_homography(model.matrix, wq, hq, reference_area=float(wr * hr), max_area_ratio=settings.max_area_ratio)
+    area = float(wr * hr) if frame_area is None else float(frame_area)
+    bad = check_homography(H, wq, hq, reference_area=area, max_area_ratio=settings.max_area_ratio)
     if bad:
         return Localization("failed", bad, **base)
     ev = measure(model, m.kpts_query, views.size, pair_confidence=m.pair_confidence, expected_area=expected_area,
-                 tilt_deg=tilt_deg)
+                 tilt_deg=tilt_deg, H=H)
+    if policy is None:
+        return Localization("matched", "", evidence=ev, **base)
     ok, why, score = policy.rule(aligner.name).judge(ev)
     return Localization("accepted" if ok else "rejected", why, evidence=ev, score=score, **base)
+
+
+def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: float = 0.0) -> str:
+    """Why a first, cheap registration already rules the pair out ("" when it does not), on the aligner's own
+    evidence: pair confidence below ``min_pair_confidence`` for an aligner that reports one (a dense aligner
+    always has thousands of consistent matches), else fewer inliers than ``min_inliers``."""
+    if loc.pair_confidence is not None:
+        if loc.pair_confidence < min_pair_confidence:
+            return f"pair confidence {loc.pair_confidence:.3f} < {min_pair_confidence:g}"
+        return ""
+    if loc.n_inliers < min_inliers:
+        return f"{loc.n_inliers} inliers < {min_inliers:g}"
+    return ""
 
 
 def localize(aligner, query, reference, *, settings: MatchSettings | None = None,
@@ -145,8 +179,18 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
 
     tried: list[Localization] = []
 
-    def attempt(al):
-        tried.append(_one(al, views, ref, settings, policy, hint_deg, angles, scale, expected_area_px, tilt_deg))
+    def attempt(entry):
+        al = entry.aligner
+        guide = None
+        if entry.guided:
+            placed = next((t for t in reversed(tried) if t.usable), None)
+            if placed is None:
+                raise GeolocError("no placement to start from")
+            guide = Guide(placed.H, settings.guided_radius)
+        al_angles = [0.0] if guide is not None else angles if angles is not None else \
+            search_angles(al, hint_deg, settings.rotation_step_deg, settings.rotation_search)
+        tried.append(register(al, views, ref, settings, angles=al_angles, scale=scale, policy=policy,
+                              expected_area=expected_area_px, tilt_deg=tilt_deg, guide=guide))
         return tried[-1]
 
     result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))

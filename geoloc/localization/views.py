@@ -179,15 +179,32 @@ class Reference:
         return ref, S
 
 
+@dataclasses.dataclass(frozen=True)
+class Guide:
+    """A first placement that restricts where a detector aligner matches: ``H`` (3×3) maps original query
+    pixels → reference pixels, and matches are searched within ``radius`` reference pixels of it
+    (:func:`geoloc.localization.guided.guided_match`)."""
+
+    H: np.ndarray
+    radius: float
+
+
 def match_view(aligner: Aligner, query: QueryViews, reference: Reference, angle_deg: float = 0.0,
                scale: float = 1.0, *, method: str = "magsac", threshold: float = 3.0, reuse: bool = True,
-               max_iters: int = 10000, confidence: float = 0.999) -> ViewMatch:
+               max_iters: int = 10000, confidence: float = 0.999, guide: Guide | None = None) -> ViewMatch:
     """Match one view of ``query`` against ``reference`` and fit the homography original query → reference
     (:func:`~geoloc.geometry.verify.estimate_homography` with ``method``, ``threshold``, ``max_iters``,
-    ``confidence``)."""
+    ``confidence``). With a ``guide``, a detector aligner matches inside its windows only (other aligners
+    ignore it: the reference they get is already warped by the placement)."""
     t0 = time.perf_counter()
     v = query.view(angle_deg, scale)
-    if reuse and isinstance(aligner, DetectorAligner):
+    if guide is not None and isinstance(aligner, DetectorAligner):
+        from geoloc.localization.guided import DEFAULT_RATIO, guided_match
+
+        corr = guided_match(query.features(aligner, angle_deg, scale), reference.features(aligner),
+                            guide.H @ np.linalg.inv(v.M), guide.radius,
+                            getattr(aligner.config, "ratio", DEFAULT_RATIO))
+    elif reuse and isinstance(aligner, DetectorAligner):
         corr = aligner.match(query.features(aligner, angle_deg, scale), reference.features(aligner))
     else:
         corr = aligner.align(v.image, reference.image, query_mask=v.mask, reference_mask=reference.mask)
@@ -205,7 +222,8 @@ def _view_key(m: ViewMatch) -> tuple:
 
 
 def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles, scale: float = 1.0, *,
-              coarse_size: int = 0, method: str = "magsac", threshold: float = 3.0, reuse: bool = True
+              coarse_size: int = 0, method: str = "magsac", threshold: float = 3.0, reuse: bool = True,
+              max_iters: int = 10000, confidence: float = 0.999, guide: Guide | None = None
               ) -> tuple[ViewMatch, dict[float, int]]:
     """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
     and the inliers of every angle tried.
@@ -213,11 +231,13 @@ def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles,
     With ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled alike, so
     that the smaller of the two (the query as resampled by ``scale``, the reference) has ``coarse_size`` as its
     longest side (the threshold scaled alike), and only the best angle is matched at full resolution. Best:
-    highest pair confidence (dense aligners), then most inliers.
+    highest pair confidence (dense aligners), then most inliers. A ``guide`` fixes the angle: only the first is
+    matched.
     """
     angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
-    if len(angles) == 1:
-        m = match_view(aligner, query, reference, angles[0], scale, method=method, threshold=threshold, reuse=reuse)
+    est = dict(method=method, reuse=reuse, max_iters=max_iters, confidence=confidence)
+    if len(angles) == 1 or guide is not None:
+        m = match_view(aligner, query, reference, angles[0], scale, threshold=threshold, guide=guide, **est)
         return m, {angles[0]: m.model.n_inliers}
     smaller = min(max(query.size) * scale, max(reference.size))
     f_wanted = min(1.0, coarse_size / smaller) if coarse_size > 0 else 1.0
@@ -227,13 +247,12 @@ def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles,
     tried: dict[float, int] = {}
     best, seconds = None, 0.0
     for a in angles:
-        m = match_view(aligner, query, coarse, a, scale * f, method=method, threshold=threshold * f, reuse=reuse)
+        m = match_view(aligner, query, coarse, a, scale * f, threshold=threshold * f, **est)
         tried[a] = m.model.n_inliers
         seconds += m.seconds
         if best is None or _view_key(m) > _view_key(best):
             best = m
     if coarse is reference:
         return dataclasses.replace(best, seconds=seconds), tried
-    full = match_view(aligner, query, reference, best.angle_deg, scale, method=method, threshold=threshold,
-                      reuse=reuse)
+    full = match_view(aligner, query, reference, best.angle_deg, scale, threshold=threshold, **est)
     return dataclasses.replace(full, seconds=full.seconds + seconds), tried

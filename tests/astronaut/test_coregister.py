@@ -6,7 +6,8 @@ import pytest
 from affine import Affine
 
 from geoloc.aligners.classical import SiftAligner
-from geoloc.astronaut.coregister import (CoregConfig, coregister, load_surround, prepare_query, warp_crop)
+from geoloc.astronaut.coregister import (CoregConfig, coregister, initial_quad, load_surround, prepare_query,
+                                         warp_crop)
 from geoloc.georef.raster import GeoRaster
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.sampledata import sentinel2_band
@@ -188,3 +189,73 @@ def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
     sparse = dict(ev, pair_confidence=None)
     assert FixedRule(min_inliers=30, min_pair_confidence=0.3).judge(sparse)[:2] == (True, "")
     assert FixedRule(min_inliers=30).judge(dict(sparse, inliers=10.0))[:2] == (False, "10 inliers < threshold 30")
+
+
+def test_dense_aligners_are_rejected_at_iteration_0_on_pair_confidence(s2_rgb):
+    """A dense aligner always has thousands of consistent matches: the screening judges its pair confidence,
+    and a low one stops the candidate after one call instead of every iteration."""
+    import dataclasses
+
+    from geoloc.aligners.base import Aligner
+
+    class LowConfidence(Aligner):
+        name, kind = "low-confidence", "dense"
+
+        def __init__(self, confidence):
+            super().__init__(None)
+            self.sift, self.calls, self.confidence = SiftAligner({"max_keypoints": 1024}), 0, confidence
+
+        def _align(self, query, reference, query_mask, reference_mask):
+            self.calls += 1
+            return dataclasses.replace(self.sift.align(query, reference, query_mask=query_mask,
+                                                       reference_mask=reference_mask),
+                                       pair_confidence=self.confidence)
+
+    s = _surround(s2_rgb)
+    q_img, _ = _make_query(s, 10.0)
+    query = prepare_query(q_img, None, 512)
+    cfg = CoregConfig(image_size=512, iterations=4, early_stop=False, early_reject_below=10_000,
+                      early_reject_pair_confidence=0.05)
+    low = LowConfidence(0.02)
+    res = coregister(low, query, s, cfg)
+    assert res.status == "rejected" and "pair confidence 0.020 < 0.05" in res.reason and low.calls == 1
+    # Its inliers do not matter (10,000 would reject any sparse aligner), its pair confidence does.
+    high = LowConfidence(0.2)
+    res = coregister(high, query, s, cfg)
+    assert res.status == "matched" and high.calls == 4
+
+
+def test_first_crop_scaled_to_the_predicted_footprint(s2_rgb):
+    s = _surround(s2_rgb)
+    q = initial_quad(s, 2.0)
+    c = s.footprint_quad.mean(axis=0)
+    np.testing.assert_allclose(q.mean(axis=0), c)
+    np.testing.assert_allclose(q - c, 2.0 * (s.footprint_quad - c))
+    # A photo covering twice the candidate's width: the scaled first crop holds all of it.
+    img = s.image
+    big_quad = q
+    H = cv2.getPerspectiveTransform(image_corners(384, 384).astype(np.float32), big_quad.astype(np.float32))
+    photo = cv2.warpPerspective(img, H, (384, 384), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    query = prepare_query(photo, None, 512)
+    sift = SiftAligner({"max_keypoints": 2048})
+    res = coregister(sift, query, s, CoregConfig(image_size=512), first_scale=2.0)
+    assert res.status == "matched", res.reason
+    est = project_points(res.H, image_corners(*query.size))
+    assert np.max(np.linalg.norm(est - big_quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)
+
+
+def test_guided_coregistration_from_another_aligners_placement(s2_rgb):
+    """Localize, then register: from a placement 20 px off, SIFT matching inside 24-px windows converges on the
+    true footprint, with no rotation search of its own."""
+    s = _surround(s2_rgb)
+    q_img, quad = _make_query(s, 140.0)
+    query = prepare_query(q_img, None, 512)
+    true_H = cv2.getPerspectiveTransform(image_corners(*query.size).astype(np.float32), quad.astype(np.float32))
+    off = np.array([[1.0, 0, 14.0], [0, 1.0, -14.0], [0, 0, 1.0]]) @ true_H
+    upright = SiftAligner({"max_keypoints": 2048, "upright": True})  # cannot match a 140° turn by itself
+    cfg = CoregConfig(image_size=512)
+    assert coregister(upright, query, s, cfg.replace(rotation_search="none")).status == "rejected"
+    res = coregister(upright, query, s, cfg, placement=off)
+    assert res.status == "matched" and res.guided, res.reason
+    est = project_points(res.H, image_corners(*query.size))
+    assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)

@@ -4,7 +4,7 @@ import shutil
 import pytest
 import rasterio
 
-from geoloc.astronaut.dataset import load_dataset, open_candidate
+from geoloc.astronaut.dataset import CAMERA_FILE, load_dataset, open_candidate
 from geoloc.astronaut.manifest import read_manifest, resolve_inside
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.errors import InputError, PathEscapeError
@@ -43,6 +43,7 @@ def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, small_prot
                       "footprint": c.footprint.wkt, "rotation_deg": c.rotation_deg})
     crows.append({"query_id": "q1", "rank": 9, "raster": "../outside.tif", "footprint": "", "rotation_deg": ""})
     lon, lat = src.center
+    shutil.copy(small_demo / CAMERA_FILE, root / CAMERA_FILE)  # the demo's camera is not the station's
     _write_csv(root / "queries.csv", [{"query_id": "q1", "image": "photo.jpg", "center_lat": lat, "center_lon": lon,
                                        "footprint": src.footprint.wkt, "focal_mm": src.focal_mm,
                                        "tilt_deg": src.tilt_deg, "cloud_pct": src.cloud_pct},

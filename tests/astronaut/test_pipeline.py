@@ -8,6 +8,7 @@ import pytest
 from shapely.geometry import shape
 from typer.testing import CliRunner
 
+from geoloc.astronaut.dataset import CAMERA_FILE
 from geoloc.astronaut import layout
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.astronaut.pipeline import run_astronaut
@@ -89,6 +90,7 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     root = tmp_path / "bad"
     good = root / "good"
     shutil.copytree(small_demo / "demo-00", good)
+    shutil.copy(small_demo / CAMERA_FILE, root / CAMERA_FILE)
     photo = next(p for p in good.iterdir() if p.name.startswith("@"))
     # a candidate that cannot be georeferenced (name corners disagree with its tile id) …
     c0 = next(p for p in good.iterdir() if p.name.startswith("pred_0_"))

@@ -1,0 +1,95 @@
+"""The station camera's physics: distances from the nadir point, footprint areas, and the priors they give."""
+
+import datetime
+import json
+import math
+
+import pytest
+
+from geoloc.astronaut.camera import (DEFAULT_ALTITUDE_KM, EARTH_RADIUS_KM, LOW_ORBIT_ALTITUDE_KM, PriorSettings,
+                                     altitude_for, footprint_area_km2, ground_distance_km, horizon_look_deg,
+                                     look_angle_deg, photo_prior)
+from geoloc.errors import ConfigError
+from geoloc.georef.footprint import distance_km
+from geoloc.sampledata import shared_data_dir
+
+
+def test_ground_distance_is_zero_at_nadir_and_inverts():
+    assert ground_distance_km(0.0) == 0.0
+    for t in (5.0, 20.0, 43.0, 60.0):
+        assert look_angle_deg(ground_distance_km(t)) == pytest.approx(t, abs=1e-9)
+    # Small angles: the flat-Earth H·tan t.
+    assert ground_distance_km(2.0) == pytest.approx(DEFAULT_ALTITUDE_KM * math.tan(math.radians(2.0)), rel=2e-3)
+
+
+def test_horizon():
+    h = horizon_look_deg(420.0)
+    assert h == pytest.approx(math.degrees(math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + 420.0))))
+    assert 69.0 < h < 71.0
+    assert math.isinf(ground_distance_km(h + 0.5))
+    assert math.isfinite(ground_distance_km(h - 0.5))
+    assert math.isinf(footprint_area_km2(h - 1.0, 50.0))  # a wide lens that far off nadir sees the horizon
+
+
+def test_nadir_footprint_is_the_pinhole_rectangle():
+    # A long lens at nadir: the footprint is (H·36/f) × (H·24/f) within the sphere's tiny curvature.
+    f, H = 1150.0, 420.0
+    assert footprint_area_km2(0.0, f, H) == pytest.approx((H * 36 / f) * (H * 24 / f), rel=1e-3)
+    assert footprint_area_km2(0.0, f, H, long_side_across=False) == pytest.approx(footprint_area_km2(0.0, f, H))
+
+
+def test_oblique_footprints_grow_as_one_over_cos_cubed_on_flat_ground_for_small_tilts():
+    f, H = 800.0, 420.0
+    nadir = footprint_area_km2(0.0, f, H)
+    for t in (5.0, 10.0, 15.0):
+        flat = nadir / math.cos(math.radians(t)) ** 3
+        assert footprint_area_km2(t, f, H) == pytest.approx(flat, rel=0.02)
+    # The sphere curves away: at 50° the area exceeds the flat-Earth figure.
+    assert footprint_area_km2(50.0, f, H) > nadir / math.cos(math.radians(50.0)) ** 3
+
+
+def test_altitude_from_date_or_expedition():
+    assert altitude_for(date=datetime.date(2009, 3, 1)) == LOW_ORBIT_ALTITUDE_KM
+    assert altitude_for(date=datetime.date(2020, 3, 1)) == DEFAULT_ALTITUDE_KM
+    assert altitude_for("ISS020-E-1234") == LOW_ORBIT_ALTITUDE_KM
+    assert altitude_for("ISS064-E-358") == DEFAULT_ALTITUDE_KM
+    assert altitude_for("demo-03") == DEFAULT_ALTITUDE_KM
+    # The date wins over the expedition.
+    assert altitude_for("ISS020-E-1234", datetime.date(2020, 1, 1)) == DEFAULT_ALTITUDE_KM
+
+
+def test_prior_bounds_and_checks():
+    p = photo_prior(50.0, 0.0, (10.0, 20.0))
+    nadir_area = footprint_area_km2(0.0, 50.0, p.altitude_km)
+    assert p.area_min_km2 < nadir_area < p.area_max_km2
+    # A footprint of almost half a million km² is not what a 50 mm lens sees near nadir.
+    assert "the lens can see" in p.check(473_780.0, None)
+    assert p.check(nadir_area, (10.0, 20.0)) == ""
+    far = (10.0, 35.0)  # 1,650 km north of the nadir point
+    assert "reachable" in p.check(nadir_area, far)
+    # A tilted photo cannot be centred on its own nadir point.
+    tilted = photo_prior(400.0, 50.0, (10.0, 20.0))
+    assert "for its tilt" in tilted.check(None, (10.0, 20.0))
+    assert photo_prior(None, 10.0, (10.0, 20.0)) is None
+    assert photo_prior(50.0, 0.0, None, PriorSettings(enabled=False)) is None
+    with pytest.raises(ConfigError):
+        PriorSettings(max_tilt_deg=95.0)
+    with pytest.raises(ConfigError):
+        PriorSettings(area_factor=0.5)
+
+
+def test_priors_hold_for_the_shared_real_photos():
+    """NASA's centre point of every shared real photo lies within the reach its nadir point, lens and tilt allow,
+    and every correct candidate footprint has an area the lens can see."""
+    root = shared_data_dir()
+    if root is None or not (root / "aims-real").is_dir():
+        pytest.skip("shared data (../shared/data/aims-real*) not available")
+    metas = [json.loads(m.read_text()) for m in sorted(root.glob("aims-real*/*/meta.json"))]
+    assert len(metas) >= 5
+    for m in metas:
+        p = photo_prior(m["focal_mm"], m["tilt_deg"], (m["nadir_lon"], m["nadir_lat"]), mrf=m["mrf"])
+        d = float(distance_km(m["center_lon"], m["center_lat"], m["nadir_lon"], m["nadir_lat"]))
+        assert p.distance_min_km <= d <= p.distance_max_km, (m["mrf"], d, p)
+        if m["pred0_contains_center"]:
+            area = float(m["surround_image"].split("@")[-3])  # the candidate footprint's km² in its name
+            assert p.area_min_km2 <= area <= p.area_max_km2, (m["mrf"], area, p)
