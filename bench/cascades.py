@@ -1,6 +1,7 @@
 """The defaults table: success, wrong acceptances and seconds per item for aligners and cascades on
 
-- ``aims-real``: the shared real astronaut photos (``../shared/data/aims-real``; protocol earthmatch-aims),
+- ``aims-real`` / ``aims-real-hard``: the shared real astronaut photos (``../shared/data/aims-real*``; protocol
+  earthmatch-aims; 7 correct candidates, 2 wrong),
 - ``astronaut-demo``: generated astronaut queries (correct, adjacent and distractor candidates),
 - ``uav-demo``: the generated UAV demo region (protocol uavloc-m3; wrong = a valid frame > 100 m off),
 - ``pairs``: LEVIR-GM-style pairs of real Sentinel-2 crops with known warps (geoloc.synthetic cases, rotation
@@ -23,13 +24,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import re
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-SETS = ("aims-real", "astronaut-demo", "uav-demo", "pairs")
+SETS = ("aims-real", "aims-real-hard", "astronaut-demo", "uav-demo", "pairs")
 
 
 def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | None) -> dict:
@@ -99,7 +101,7 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
 
 
 def _first_share_cost(row: dict, rows: list[dict]) -> float | None:
-    first = row["aligner"].split("+")[0]
+    first = re.split(r"[+>]", row["aligner"])[0]
     base = next((r for r in rows if r["set"] == row["set"] and r["aligner"] == first
                  and r["photometric"] == row["photometric"]), None)
     if base is None:
@@ -116,7 +118,8 @@ def main() -> None:
     ap.add_argument("--aligners", default="sift,sift-nn,orb,xfeat,aliked-lg,loretta,sift+xfeat,sift+loretta")
     ap.add_argument("--photometric", default="none")
     ap.add_argument("--rotation-search", default=None, help="astronaut sets: override the preset's rotation_search")
-    ap.add_argument("--aims", default=None, help="aims-real folder (default: the shared data's)")
+    ap.add_argument("--aims", default=None, help="an aims-real folder: its parent holds aims-real* (default: the "
+                                                 "shared data's)")
     ap.add_argument("--demo-queries", type=int, default=6)
     ap.add_argument("--uav-frames", type=int, default=12)
     ap.add_argument("--pair-size", type=int, default=384)
@@ -135,14 +138,14 @@ def main() -> None:
 
         demo_dir = ensure_demo(Path(tempfile.gettempdir()) / "geoloc-bench-astronaut-demo",
                                n_queries=args.demo_queries, query_size=384, surround_size=576, n_candidates=3)
-    aims = Path(args.aims) if args.aims else (shared_data_dir() or Path("/nonexistent")) / "aims-real"
+    shared = Path(args.aims).parent if args.aims else (shared_data_dir() or Path("/nonexistent"))
     for s in sets:
         for spec in args.aligners.split(","):
             for photometric in args.photometric.split(","):
                 row = {"set": s, "aligner": spec, "photometric": photometric}
                 try:
-                    if s == "aims-real":
-                        row.update(_astronaut(aims, spec, photometric, args.rotation_search))
+                    if s in ("aims-real", "aims-real-hard"):
+                        row.update(_astronaut(shared / s, spec, photometric, args.rotation_search))
                     elif s == "astronaut-demo":
                         row.update(_astronaut(demo_dir, spec, photometric, args.rotation_search))
                     elif s == "uav-demo":
@@ -153,7 +156,7 @@ def main() -> None:
                         raise SystemExit(f"unknown set {s!r}: choose from {', '.join(SETS)}")
                 except Exception as exc:  # an unavailable aligner is a row with its reason
                     row["error"] = f"{type(exc).__name__}: {exc}"
-                if "+" in spec and "per_item" in row:
+                if ("+" in spec or ">" in spec) and "per_item" in row:
                     row["decided_by"] = {}
                     for v in row["per_item"].values():
                         row["decided_by"][v[1] or "-"] = row["decided_by"].get(v[1] or "-", 0) + 1

@@ -46,6 +46,7 @@ class CoregConfig(FrozenConfig):
     rotation_search: str = "hint"    # none | hint | all (the four 90° turns) | auto (the angles the aligner needs)
     rotation_hint_sign: int = 1      # +1: turn the query counter-clockwise by the hint; -1: clockwise
     rotation_step_deg: float = 0.0   # "auto": search step (0: the aligner's declared step)
+    rotation_stop_inliers: int = 0   # end the angle search at a sparse fit with this many inliers (0: try all)
     reuse_query_features: bool = True
     min_inliers: int = 1             # fewer inliers at any iteration rejects the candidate (EarthMatch: 0 → drop)
     early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never; sparse aligners)
@@ -273,7 +274,7 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         loc = register(aligner, query, crop_ref, settings.replace(threshold=cfg.threshold_px * side / n),
                        angles=angles if search else [0.0], scale=scale, frame=W, frame_area=ref_area,
                        expected_area=expected_area_px, tilt_deg=tilt_deg, reuse=cfg.reuse_query_features,
-                       guide=guide)
+                       guide=guide, stop_inliers=cfg.rotation_stop_inliers)
         result.aligner_s += loc.timing.get("align", 0.0)
         if loc.status == "failed":
             result.inliers, result.matches = loc.n_inliers, loc.n_matches

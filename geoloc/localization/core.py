@@ -99,7 +99,7 @@ class Localization:
 def register(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, *, angles,
              scale: float = 1.0, policy: AcceptancePolicy | None = None, frame: np.ndarray | None = None,
              frame_area: float | None = None, expected_area: float | None = None, tilt_deg: float | None = None,
-             reuse: bool = True, guide: Guide | None = None) -> Localization:
+             reuse: bool = True, guide: Guide | None = None, stop_inliers: int = 0) -> Localization:
     """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
     aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
     geometric gates, the evidence and, with a ``policy``, the acceptance.
@@ -107,12 +107,14 @@ def register(aligner, views: QueryViews, ref: Reference, settings: MatchSettings
     ``frame`` (3×3, default identity) maps reference pixels into the frame the result speaks of (the
     coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
     ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame. Without a
-    policy a usable fit has status ``matched`` (not judged yet).
+    policy a usable fit has status ``matched`` (not judged yet). ``stop_inliers``: see
+    :func:`~geoloc.localization.views.best_view`.
     """
     t0 = time.perf_counter()
     m, tried = best_view(aligner, views, ref, angles, scale, coarse_size=settings.coarse_size,
                          method=settings.method, threshold=settings.threshold, reuse=reuse,
-                         max_iters=settings.max_iters, confidence=settings.confidence, guide=guide)
+                         max_iters=settings.max_iters, confidence=settings.confidence, guide=guide,
+                         stop_inliers=stop_inliers)
     model = m.model
     base = dict(aligner=aligner.name, query_size=views.size, reference_size=ref.size, n_matches=model.n_matches,
                 n_inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, pair_confidence=m.pair_confidence,

@@ -223,8 +223,8 @@ def _view_key(m: ViewMatch) -> tuple:
 
 def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles, scale: float = 1.0, *,
               coarse_size: int = 0, method: str = "magsac", threshold: float = 3.0, reuse: bool = True,
-              max_iters: int = 10000, confidence: float = 0.999, guide: Guide | None = None
-              ) -> tuple[ViewMatch, dict[float, int]]:
+              max_iters: int = 10000, confidence: float = 0.999, guide: Guide | None = None,
+              stop_inliers: int = 0) -> tuple[ViewMatch, dict[float, int]]:
     """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
     and the inliers of every angle tried.
 
@@ -232,7 +232,8 @@ def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles,
     that the smaller of the two (the query as resampled by ``scale``, the reference) has ``coarse_size`` as its
     longest side (the threshold scaled alike), and only the best angle is matched at full resolution. Best:
     highest pair confidence (dense aligners), then most inliers. A ``guide`` fixes the angle: only the first is
-    matched.
+    matched. ``stop_inliers`` > 0 ends the search at the first angle of a sparse aligner (no pair confidence)
+    with that many inliers: the angles come nearest the hint first, and such a fit leaves no doubt.
     """
     angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
     est = dict(method=method, reuse=reuse, max_iters=max_iters, confidence=confidence)
@@ -252,6 +253,8 @@ def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles,
         seconds += m.seconds
         if best is None or _view_key(m) > _view_key(best):
             best = m
+        if stop_inliers and m.pair_confidence is None and m.model.n_inliers >= stop_inliers:
+            break
     if coarse is reference:
         return dataclasses.replace(best, seconds=seconds), tried
     full = match_view(aligner, query, reference, best.angle_deg, scale, threshold=threshold, **est)

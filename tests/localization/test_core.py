@@ -133,3 +133,19 @@ def test_parse_rotations():
     for bad in ("45", "north", [30]):
         with pytest.raises(InputError):
             parse_rotations(bad)
+
+
+def test_rotation_search_stops_at_a_strong_sparse_fit():
+    """Angles come nearest the hint first: a fit with ``stop_inliers`` inliers ends the search there."""
+    from geoloc.localization.views import QueryViews, Reference, best_view
+
+    pair = _pair(0.0)
+    upright = create_aligner("sift", {"upright": True})
+    views, ref = QueryViews(pair.query, pair.query_mask), Reference(pair.reference)
+    angles = [0.0, 45.0, 90.0, 135.0]
+    full, tried_all = best_view(upright, views, ref, angles)
+    stopped, tried = best_view(upright, views, ref, angles, stop_inliers=30)
+    assert list(tried_all) == angles and list(tried) == [0.0]
+    assert stopped.angle_deg == full.angle_deg == 0.0 and stopped.model.n_inliers >= 30
+    # A bar no fit reaches searches every angle.
+    assert list(best_view(upright, views, ref, angles, stop_inliers=10**6)[1]) == angles
