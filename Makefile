@@ -34,8 +34,8 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	mkdir -p out
-	$(GEOLOC) astronaut
-	$(GEOLOC) uav
+	$(GEOLOC) astronaut --export geotiff
+	$(GEOLOC) uav --export geotiff
 
 bench: $(STAMP)
 	@set -e; for f in bench/*.py; do [ -e "$$f" ] || continue; echo "== $$f" >&2; $(PY) "$$f"; done

@@ -126,6 +126,13 @@ def _scan(fh: BinaryIO) -> Iterator[tuple[int, dict]]:
         offset += len(line)
 
 
+def iter_records(path: str | os.PathLike) -> Iterator[dict]:
+    """Every complete record of a log file, in file order (a torn or unparseable line is skipped)."""
+    with open(path, "rb") as fh:
+        for _, record in _scan(fh):
+            yield record
+
+
 def read_line(fh: BinaryIO, offset: int) -> dict:
     """The record at ``offset`` of an open log."""
     fh.seek(offset)

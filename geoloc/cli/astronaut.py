@@ -22,6 +22,7 @@ from geoloc.astronaut.protocol import load_protocol
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
                                err_console, handle_errors, print_json, run_progress)
+from geoloc.cli.report import NoReportOpt, finish_run
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
 
@@ -47,6 +48,7 @@ def astronaut_command(
     scheduler: SchedulerOpt = None,
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
+    no_report: NoReportOpt = False,
 ):
     """Verify retrieved candidates, localize each photo's footprint, report AIMS-subset success rates."""
     check_device(device)
@@ -66,6 +68,7 @@ def astronaut_command(
         result = run_astronaut(dataset, out_dir=out, protocol=preset, aligner_name=aligner, device=device,
                                resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
                                limit=limit, progress=progress, executor=executor, export=exports)
+    finish_run(out, no_report, stac=exports.enabled)
     if fmt is OutputFormat.json:
         print_json(result.summary)
         return

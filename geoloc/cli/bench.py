@@ -11,6 +11,7 @@ import typer
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text
 from geoloc.cli.common import OutputFormat, err_console, handle_errors, print_json, progress_bar
+from geoloc.cli.report import NoReportOpt, finish_run
 from geoloc.errors import InputError, UnknownNameError
 from geoloc.evaluation import report
 from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
@@ -28,7 +29,7 @@ def bench_command(
     fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table or json (stdout)."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Write the PCK-curve PNG here."),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for results.json, pairs.jsonl, table.md, "
-                                       "pck.png."),
+                                       "pck.png, report.html."),
     model: str = typer.Option("homography", "--model", help="Robust model before the TPS: homography|affine."),
     method: str = typer.Option("ransac", "--method", help="ransac | magsac | lmeds."),
     threshold: float = typer.Option(5.0, "--threshold", help="Inlier threshold (px)."),
@@ -38,6 +39,7 @@ def bench_command(
                                                 "config field (repeatable), e.g. loretta:weights=best.pt."),
     n_default: int = typer.Option(24, "--n-default", help="Size of the generated default test split."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    no_report: NoReportOpt = False,
 ):
     """PCK@1/2/3/5/10, AUC and matcher time per aligner, with a robustness breakdown."""
     aligner_configs: dict = {}
@@ -77,6 +79,7 @@ def bench_command(
                                                        for r in results))
         atomic_write_text(out / "table.md", report.markdown_table(summary))
         report.plot_pck(summary, out / "pck.png")
+        finish_run(out, no_report, stac=False)
     if plot is not None:
         report.plot_pck(summary, plot)
     if fmt == OutputFormat.json:

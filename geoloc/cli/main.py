@@ -21,7 +21,7 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     """Geolocalize astronaut photos and UAV frames against georeferenced imagery."""
 
 
-_COMMANDS: list[str] = ["aligners_cmd", "align", "uav", "levirgm", "bench", "astronaut", "train"]  # command modules under geoloc.cli, each with register(app)
+_COMMANDS: list[str] = ["aligners_cmd", "align", "uav", "levirgm", "bench", "astronaut", "train", "report"]  # command modules under geoloc.cli, each with register(app)
 
 for _name in _COMMANDS:
     __import__(f"geoloc.cli.{_name}", fromlist=["register"]).register(app)

@@ -17,6 +17,7 @@ from rich.table import Table
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
                                err_console, handle_errors, print_json, run_progress)
+from geoloc.cli.report import NoReportOpt, finish_run
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
@@ -94,6 +95,7 @@ def uav_command(
     scheduler: SchedulerOpt = None,
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
+    no_report: NoReportOpt = False,
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
@@ -112,6 +114,8 @@ def uav_command(
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress:
         result = run_uav(opened, out, settings, device=device, resume=resume, limit=limit,
                          plot_dir=out / "plots" if plot else None, progress=progress, executor=executor)
+    finish_run(out, no_report, stac=settings.export.enabled,
+               references=[t.raster for r in opened.regions for t in r.tiles.tiles])
     for w in result.warnings:
         err_console.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
     if fmt == OutputFormat.json:

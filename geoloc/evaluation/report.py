@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # RGB
+#: Method colours (RGB), shared with the HTML report's chart.
+COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+          (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # RGB
 
 
 def _f(v: float, digits: int = 1) -> str:
@@ -95,7 +96,7 @@ def plot_pck(summary: dict, path, width: int = 900, height: int = 560) -> Path:
     for i, (name, m) in enumerate(summary["methods"].items()):
         if not m["curve"]:
             continue
-        r, g, b = _COLORS[i % len(_COLORS)]
+        r, g, b = COLORS[i % len(COLORS)]
         pts = np.array([px(x, y) for x, y in zip(xs, m["curve"])], np.int32)
         cv2.polylines(img, [pts], False, (b, g, r), 2, cv2.LINE_AA)
         ly = top + 20 + 24 * i

@@ -1,0 +1,58 @@
+"""``geoloc report OUT``: the interactive map report of a finished run (``OUT/report.html``), also written at
+the end of ``astronaut``, ``uav`` and ``bench`` runs unless ``--no-report``; those runs also write the STAC
+metadata of their exports (``OUT/stac/``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Iterable, Optional
+
+import typer
+
+from geoloc.cli.common import FormatOpt, OutputFormat, err_console, handle_errors, print_json
+from geoloc.errors import GeolocError
+from geoloc.export.stac import write_stac_for_run
+from geoloc.georef.raster import GeoRaster
+from geoloc.report.page import write_report
+
+NoReportOpt = Annotated[bool, typer.Option(
+    "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run.")]
+BasemapOpt = Annotated[Optional[str], typer.Option(
+    "--basemap", help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
+                      "then loads tiles from it; without it the page fetches nothing).")]
+
+
+def finish_run(out: Path, no_report: bool, stac: bool = True, references: Iterable[GeoRaster] | None = None
+               ) -> None:
+    """After a run: its STAC metadata (when ``stac`` and it exported photos) and, unless ``no_report``, its
+    report. Neither failing fails the finished run: a warning says why."""
+    steps = ([("STAC metadata", lambda: write_stac_for_run(out))] if stac else []) \
+        + ([] if no_report else [("report", lambda: write_report(out, references))])
+    for what, step in steps:
+        try:
+            path = step()
+        except (GeolocError, OSError, ValueError) as exc:
+            err_console.print(f"[yellow]warning:[/yellow] {what} not written: {exc}", highlight=False)
+            continue
+        if path is not None:
+            err_console.print(f"[dim]{what}: {path}[/dim]", highlight=False)
+
+
+@handle_errors
+def report_command(
+    out: Annotated[Path, typer.Argument(help="The --out folder of a geoloc astronaut, uav or bench run.",
+                                        exists=True, file_okay=False)],
+    basemap: BasemapOpt = None,
+    fmt: FormatOpt = OutputFormat.table,
+):
+    """Write OUT/report.html: footprints, centres, tracks, candidates and placed photos on a map, with the run's
+    tables; one offline HTML file."""
+    path = write_report(out, basemap=basemap)
+    if fmt is OutputFormat.json:
+        print_json({"report": str(path), "bytes": path.stat().st_size})
+    else:
+        typer.echo(str(path))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("report")(report_command)

@@ -1,0 +1,323 @@
+"""A run folder read into the report's content: items, map features, image overlays, tables and settings.
+
+The pipeline is told by the files the run wrote: ``queries.jsonl`` (astronaut), ``frames.jsonl`` (uav) or
+``results.json`` (bench). Map features are the run's own GeoJSON features, one each (so the page draws as
+many as the file holds), plus what the GeoJSON does not carry: the astronaut view centres and candidates and
+the UAV localized tracks. Large runs are thinned to stay small and fast; every thinning is listed in
+``notes`` and shown on the page.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import shapely
+from shapely.geometry import mapping, shape
+
+from geoloc.astronaut.dataset import load_dataset, open_candidate
+from geoloc.astronaut.evaluate import format_cell
+from geoloc.errors import GeolocError, InputError
+from geoloc.georef.raster import GeoRaster
+from geoloc.report.quicklook import cog_quicklook, raster_quicklook
+from geoloc.runlog import iter_records
+from geoloc.runloop import RUN_FILE
+from geoloc.uav.pipeline import open_regions
+
+#: Per pipeline: record log, record key field, GeoJSON file, the GeoJSON property holding the key.
+LOGS = {"astronaut": ("queries.jsonl", "query_id", "footprints.geojson", "query_id"),
+        "uav": ("frames.jsonl", "key", "uav.geojson", "key")}
+COORD_DECIMALS = 6  # ~0.1 m
+#: Above this many items geometries are simplified (tolerance: this fraction of each one's size).
+SIMPLIFY_ABOVE, SIMPLIFY_FRACTION = 1000, 0.01
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """How much of a run the page carries: photo quicklooks (count, side in px, smaller side past
+    ``small_photos_above``), reference quicklooks (count, side)."""
+
+    max_photos: int = 150
+    photo_px: int = 256
+    small_photos_above: int = 40
+    small_photo_px: int = 128
+    max_references: int = 60
+    reference_px: int = 384
+
+
+def detect_pipeline(out_dir: Path) -> str:
+    for pipeline, (log, *_rest) in LOGS.items():
+        if (out_dir / log).is_file():
+            return pipeline
+    if (out_dir / "results.json").is_file():
+        return "bench"
+    raise InputError("not a geoloc run folder (no queries.jsonl, frames.jsonl or results.json)", path=out_dir,
+                     hint="give the --out folder of a geoloc astronaut, uav or bench run")
+
+
+def _round(obj):
+    if isinstance(obj, float):
+        return round(obj, COORD_DECIMALS)
+    if isinstance(obj, (list, tuple)):
+        return [_round(o) for o in obj]
+    return obj
+
+
+def _geometry(geom, simplify: bool) -> dict:
+    if simplify and not isinstance(geom, (shapely.Point, shapely.MultiPoint)):
+        w, s, e, n = geom.bounds
+        geom = geom.simplify(SIMPLIFY_FRACTION * max(e - w, n - s), preserve_topology=True)
+    g = mapping(geom)
+    return {"type": g["type"], "coordinates": _round(g["coordinates"])}
+
+
+def _sample(n: int, k: int) -> list[int]:
+    """``k`` indices spread evenly over ``range(n)`` (all when n ≤ k)."""
+    return list(range(n)) if n <= k else sorted(set(np.linspace(0, n - 1, k).round().astype(int).tolist()))
+
+
+def _item(pipeline: str, r: dict) -> dict:
+    if pipeline == "astronaut":
+        error = r.get("center_error_km")
+        return {"id": r["query_id"], "status": r["status"], "reason": r.get("reason") or "",
+                "aligner": r.get("aligner"), "inliers": r.get("inliers"), "pair_confidence": None,
+                "uncertainty_m": r.get("uncertainty_m"), "error_m": None if error is None else 1000.0 * error,
+                "center": r.get("center")}
+    return {"id": r["key"], "status": r["status"], "reason": r.get("reason") or "",
+            "aligner": r.get("decided_by") or r.get("aligner"), "inliers": r.get("inliers"),
+            "pair_confidence": r.get("pair_confidence"), "uncertainty_m": r.get("uncertainty_m"),
+            "error_m": r.get("centre_error_m"), "center": r.get("centre")}
+
+
+def _load_json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _flatten(d, prefix: str = "") -> list[list[str]]:
+    rows = []
+    for k, v in (d or {}).items():
+        if isinstance(v, dict) and v:
+            rows += _flatten(v, f"{prefix}{k}.")
+        else:
+            rows.append([f"{prefix}{k}", json.dumps(v, ensure_ascii=False) if not isinstance(v, str) else v])
+    return rows
+
+
+def _fmt(v, spec: str = ".1f") -> str:
+    return "–" if v is None else format(v, spec)
+
+
+class _Content:
+    def __init__(self, out_dir: Path, pipeline: str, limits: Limits):
+        self.out_dir, self.pipeline, self.limits = out_dir, pipeline, limits
+        self.items: list[dict] = []
+        self.features: list[dict] = []
+        self.photos: list[dict] = []
+        self.references: list[dict] = []
+        self.tables: list[dict] = []
+        self.notes: list[str] = []
+        self.geojson_features = 0
+
+    def feature(self, kind: str, item: int, geom, simplify: bool, extra: bool = False, **props) -> None:
+        f = {"k": kind, "i": item, "g": _geometry(geom, simplify)}
+        if extra:
+            f["x"] = 1
+        if props:
+            f["p"] = props
+        self.features.append(f)
+
+    def result(self, settings: dict, title: str) -> dict:
+        return {"pipeline": self.pipeline, "title": title, "items": self.items, "features": self.features,
+                "geojson_features": self.geojson_features, "photos": self.photos, "references": self.references,
+                "tables": self.tables, "settings": _flatten(settings), "notes": self.notes}
+
+
+def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
+    log, key_field, geojson, geojson_key = LOGS[c.pipeline]
+    records = list(iter_records(c.out_dir / log))
+    index = {str(r[key_field]): i for i, r in enumerate(records)}
+    c.items = [_item(c.pipeline, r) for r in records]
+    simplify = len(records) > SIMPLIFY_ABOVE
+    if simplify:
+        c.notes.append(f"{len(records)} items: polygons simplified to 1 % of their size; coordinates rounded "
+                       f"to 1e-{COORD_DECIMALS}°")
+    path = c.out_dir / geojson
+    features = json.loads(path.read_text())["features"] if path.is_file() else []
+    c.geojson_features = len(features)
+    for f in features:
+        props = f["properties"]
+        item = index.get(str(props.get(geojson_key)), -1)
+        extra = {k: props[k] for k in ("region", "flight", "frames") if k in props and props["kind"] == "trajectory"}
+        c.feature(props["kind"], item, shape(f["geometry"]), simplify, **extra)
+    if c.pipeline == "astronaut":
+        _astronaut_extras(c, records, references, simplify)
+    else:
+        _uav_tracks(c, records)
+    _photos(c, records)
+
+
+def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bool) -> None:
+    index = {r["query_id"]: i for i, r in enumerate(records)}
+    for i, r in enumerate(records):
+        if r.get("center"):
+            c.feature("centre", i, shapely.Point(r["center"]), False, extra=True)
+    candidates = {(x["query_id"], x["rank"]): x for x in iter_records(c.out_dir / "candidates.jsonl")} \
+        if (c.out_dir / "candidates.jsonl").is_file() else {}
+    settings = _load_json(c.out_dir / RUN_FILE)
+    specs = []
+    try:
+        specs = [(q.query_id, s) for q in load_dataset(settings["dataset"]).queries if q.query_id in index
+                 for s in q.candidates]
+    except (KeyError, GeolocError, OSError) as exc:
+        c.notes.append(f"candidate extents and reference quicklooks left out: the dataset cannot be read ({exc})")
+    drawn = set()
+    for qid, spec in specs:
+        rec = candidates.get((qid, spec.rank))
+        if rec is None or spec.footprint is None:
+            continue
+        kind = "candidate_accepted" if rec["status"] == "accepted" else "candidate_rejected"
+        c.feature(kind, index[qid], spec.footprint, simplify, extra=True, rank=spec.rank, status=rec["status"],
+                  reason=rec.get("reason") or "", inliers=rec.get("inliers"),
+                  pair_confidence=rec.get("pair_confidence"))
+        drawn.add((qid, spec.rank))
+    for (qid, rank), rec in candidates.items():  # no extent known: the candidate's projected centre
+        if (qid, rank) not in drawn and rec.get("center") and qid in index:
+            kind = "candidate_accepted" if rec["status"] == "accepted" else "candidate_rejected"
+            c.feature(kind, index[qid], shapely.Point(rec["center"]), False, extra=True, rank=rank,
+                      status=rec["status"], reason=rec.get("reason") or "", inliers=rec.get("inliers"),
+                      pair_confidence=rec.get("pair_confidence"))
+    if references is None:
+        references = _candidate_rasters(c, [s for _, s in specs])
+    _references(c, references)
+
+
+def _candidate_rasters(c: _Content, specs) -> Iterable[GeoRaster]:
+    seen = set()
+    for spec in specs:
+        if spec.path is None or spec.path in seen:
+            continue
+        seen.add(spec.path)
+        try:
+            yield open_candidate(spec).raster
+        except GeolocError:
+            continue
+
+
+def _uav_tracks(c: _Content, records: list[dict]) -> None:
+    """Per flight, the localized centres in the GPS track's order (id, then key)."""
+    flights = defaultdict(list)
+    for i, r in enumerate(records):
+        if r.get("centre"):
+            flights[(r.get("region", ""), r.get("flight", ""))].append(i)
+    for (region, flight), members in sorted(flights.items()):
+        members.sort(key=lambda i: (records[i].get("id") is None, records[i].get("id") or 0, records[i]["key"]))
+        if len(members) >= 2:
+            c.feature("localized_track", -1, shapely.LineString([records[i]["centre"] for i in members]), False,
+                      extra=True, region=region, flight=flight, frames=len(members))
+
+
+def _photos(c: _Content, records: list[dict]) -> None:
+    exported = [i for i, r in enumerate(records) if (r.get("export") or {}).get("geotiff")]
+    lim = c.limits
+    px = lim.photo_px if len(exported) <= lim.small_photos_above else lim.small_photo_px
+    chosen = [exported[j] for j in _sample(len(exported), lim.max_photos)]
+    for i in chosen:
+        q = cog_quicklook(c.out_dir / records[i]["export"]["geotiff"], px)
+        if q is not None:
+            c.photos.append({"i": i, "url": q["url"], "bounds": q["bounds"]})
+    if len(chosen) < len(exported):
+        c.notes.append(f"photo quicklooks: {len(chosen)} of {len(exported)} exported photos, evenly sampled")
+    if exported and px < lim.photo_px:
+        c.notes.append(f"photo quicklooks at {px} px")
+
+
+def _references(c: _Content, rasters: Iterable[GeoRaster]) -> None:
+    rasters = list(rasters)
+    chosen = _sample(len(rasters), c.limits.max_references)
+    for j in chosen:
+        try:
+            q = raster_quicklook(rasters[j], c.limits.reference_px)
+        except (GeolocError, OSError) as exc:
+            c.notes.append(f"reference {rasters[j].name}: no quicklook ({exc})")
+            continue
+        if q is not None:
+            c.references.append({"name": Path(rasters[j].name).name, "url": q["url"], "bounds": q["bounds"]})
+    if len(chosen) < len(rasters):
+        c.notes.append(f"reference quicklooks: {len(chosen)} of {len(rasters)} tiles, evenly sampled")
+
+
+def _uav_rasters(settings: dict) -> list[GeoRaster]:
+    opened = open_regions(settings["data"], settings.get("regions"), settings.get("tile_table"))
+    return [t.raster for region in opened.regions for t in region.tiles.tiles]
+
+
+def _astronaut_tables(c: _Content, summary: dict) -> None:
+    if summary.get("subsets"):
+        c.tables.append({"title": "Success rate by AIMS subset", "columns": ["subset", "over localizable", "over all"],
+                         "rows": [[row["subset"], format_cell(row["localizable"]["success"], row["localizable"]["n"]),
+                                   format_cell(row["all"]["success"], row["all"]["n"])] for row in summary["subsets"]]})
+    if summary.get("query_status"):
+        c.tables.append({"title": "Queries by status", "columns": ["status", "queries"],
+                         "rows": [[k, str(v)] for k, v in sorted(summary["query_status"].items())]})
+
+
+def _uav_tables(c: _Content, summary: dict) -> None:
+    regions = summary.get("regions") or {}
+    if not regions:
+        return
+    rows = [("frames", lambda s: str(s["frames"])),
+            ("valid alignments", lambda s: f"{s['valid']} ({_fmt(s['valid_rate'])} % of attempted)"),
+            ("median centre error (m)", lambda s: _fmt(s["centre_error"]["median_m"], ".2f")),
+            ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
+            ("median correspondences", lambda s: _fmt(s["median_correspondences"], ".0f")),
+            ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items()))]
+    thresholds = sorted({k for s in regions.values() for k in s.get("accuracy_pct", {})}, key=float)
+    rows[3:3] = [(f"centre within {t} m (%)", lambda s, t=t: _fmt(s["accuracy_pct"].get(t))) for t in thresholds]
+    c.tables.append({"title": "Valid-alignment rate and centre error", "columns": ["metric", *regions],
+                     "rows": [[label, *[fn(s) for s in regions.values()]] for label, fn in rows]})
+
+
+def _bench_tables(c: _Content, summary: dict) -> None:
+    th = summary.get("thresholds", [])
+    c.tables.append({"title": "Dense registration (PCK %, AUC, matcher ms)",
+                     "columns": ["method", *[f"PCK@{t:g}" for t in th], "AUC", "ms", "failed"],
+                     "rows": [[name, *[_fmt(v) for v in m["pck"].values()], _fmt(m["auc"]), _fmt(m["ms"]),
+                               f"{m['failed']}/{m['pairs']}"] for name, m in summary["methods"].items()]})
+
+
+def collect(out_dir: str | Path, references: Iterable[GeoRaster] | None = None, limits: Limits = Limits()) -> dict:
+    """The report's content for the run in ``out_dir``. ``references``: the reference rasters to show as the
+    basemap (default: found through the run's settings; none when they cannot be read)."""
+    out_dir = Path(out_dir)
+    pipeline = detect_pipeline(out_dir)
+    c = _Content(out_dir, pipeline, limits)
+    if pipeline == "bench":
+        summary = _load_json(out_dir / "results.json")
+        _bench_tables(c, summary)
+        settings = {k: summary.get(k) for k in ("data", "split", "n_pairs", "config", "aligner_options")}
+        result = c.result(settings, f"geoloc bench — {summary.get('split', '')} split, {summary.get('n_pairs')} pairs")
+        result["pck"] = {"thresholds": summary.get("curve_thresholds", []),
+                         "methods": {k: {"curve": m["curve"], "auc": m["auc"]} for k, m in summary["methods"].items()}}
+        return result
+    settings = _load_json(out_dir / RUN_FILE)
+    summary = _load_json(out_dir / "summary.json")
+    if pipeline == "uav" and references is None:
+        try:
+            references = _uav_rasters(settings) if settings.get("data") else []
+        except (GeolocError, OSError) as exc:
+            c.notes.append(f"reference quicklooks left out: the tiles cannot be read ({exc})")
+            references = []
+        if not settings.get("data"):
+            c.notes.append("reference quicklooks left out: the run's settings name no dataset")
+    _map_run(c, references)
+    if pipeline == "uav":
+        _references(c, references)
+        _uav_tables(c, summary)
+    else:
+        _astronaut_tables(c, summary)
+    aligner = settings.get("aligner", "")
+    return c.result(settings, f"geoloc {pipeline} — {out_dir.name} ({len(c.items)} items, {aligner})")
