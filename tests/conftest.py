@@ -85,3 +85,40 @@ def run_cli():
         return CliRunner().invoke(app, [str(a) for a in args], env={"GEOLOC_DEBUG": None, **(env or {})})
 
     return run
+
+
+@pytest.fixture(scope="session")
+def uav_export_run(tmp_path_factory):
+    """A generated 4-frame UAV flight over real imagery, localized by SIFT with --export geotiff:
+    (run folder, the flight's regions as opened)."""
+    from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
+    from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
+
+    source = demo_source()
+    cfg = demo_config(source, region="ReportFlight").replace(n_frames=4, seed=5)
+    data = ensure_demo(cfg, root=tmp_path_factory.mktemp("flight"), mp=load_map(source))
+    out = tmp_path_factory.mktemp("uav-run")
+    opened = open_regions(data)
+    run_uav(opened, out, RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff"), device="cpu")
+    return out, opened
+
+
+@pytest.fixture(scope="session")
+def astronaut_export_run(tmp_path_factory):
+    """Three generated astronaut queries (3 candidates each, 256 px), localized by SIFT with --export geotiff
+    in the candidates' own CRS (EPSG:3857): the run folder."""
+    import dataclasses
+
+    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.protocol import load_protocol
+    from geoloc.demo.astronaut import generate_demo
+    from geoloc.export.item import ExportSettings
+
+    demo = generate_demo(tmp_path_factory.mktemp("astro-data") / "eval", seed=0, n_queries=3, query_size=256,
+                         surround_size=384, n_candidates=3)
+    p = load_protocol("earthmatch-aims")
+    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+    out = tmp_path_factory.mktemp("astro-run")
+    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"),
+                  export=ExportSettings(formats=("geotiff",)))
+    return out

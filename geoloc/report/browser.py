@@ -3,7 +3,7 @@ no extra package. Used to check reports (tests, the bench script) and to take th
 
 The browser reads commands on its file descriptor 3 and writes replies and events on 4, each message one JSON
 object ended by a NUL byte. One page target is attached in flat mode; console errors and uncaught exceptions
-are collected while it runs.
+are collected while it runs, and the URLs it requests.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ class Browser:
             raise BrowserError("no Chromium found", hint="apt-get install chromium, or set GEOLOC_CHROMIUM")
         self.timeout_s = timeout_s
         self.console_errors: list[str] = []
+        self.requests: list[str] = []  # every URL the page asked for
         self._profile = tempfile.mkdtemp(prefix="geoloc-chromium-")
         to_browser, self._send_fd = os.pipe()
         self._recv_fd, from_browser = os.pipe()
@@ -64,7 +65,7 @@ class Browser:
         try:
             page = next(t for t in self._call("Target.getTargets")["targetInfos"] if t["type"] == "page")
             self._session = self._call("Target.attachToTarget", targetId=page["targetId"], flatten=True)["sessionId"]
-            for domain in ("Page", "Runtime", "Log"):
+            for domain in ("Page", "Runtime", "Log", "Network"):
                 self.call(f"{domain}.enable")
             self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
                       mobile=False)
@@ -91,6 +92,8 @@ class Browser:
             self.console_errors.append(d.get("exception", {}).get("description") or d.get("text", "exception"))
         elif method == "Runtime.consoleAPICalled" and params.get("type") in ("error", "assert"):
             self.console_errors.append(" ".join(str(a.get("value", a.get("description", ""))) for a in params["args"]))
+        elif method == "Network.requestWillBeSent":
+            self.requests.append(params["request"]["url"])
         elif method == "Log.entryAdded" and params["entry"].get("level") == "error":
             self.console_errors.append(params["entry"].get("text", ""))
         self._events.append(message)

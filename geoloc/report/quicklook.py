@@ -64,7 +64,7 @@ def cog_quicklook(path, max_px: int = 256) -> dict | None:
         scale = min(1.0, max_px / max(src.width, src.height))
         shape = (max(1, round(src.height * scale)), max(1, round(src.width * scale)))
         data = src.read(out_shape=(src.count, *shape), resampling=Resampling.average)
-        transform = src.transform * src.transform.scale(src.width / shape[1], src.height / shape[0])
+        transform = src.transform @ src.transform.scale(src.width / shape[1], src.height / shape[0])
         crs = src.crs
     color, alpha = data[:-1], data[-1]
     bands = np.repeat(color, 3, axis=0) if color.shape[0] == 1 else color[:3]
@@ -77,5 +77,5 @@ def raster_quicklook(raster: GeoRaster, max_px: int = 512) -> dict | None:
     shape = (max(1, round(raster.height * scale)), max(1, round(raster.width * scale)))
     prep = prepare_image(raster.read(out_shape=shape), nodata=raster.nodata, name=raster.path)
     image = prep.image if prep.image.ndim == 3 else np.repeat(prep.image[..., None], 3, axis=2)
-    transform = raster.transform * raster.transform.scale(raster.width / shape[1], raster.height / shape[0])
+    transform = raster.transform @ raster.transform.scale(raster.width / shape[1], raster.height / shape[0])
     return _to_mercator(np.moveaxis(image, -1, 0), prep.mask.astype(np.uint8) * 255, transform, raster.crs, max_px)

@@ -1,0 +1,91 @@
+"""The report's content and page without a browser: what it carries from the run, that it is self-contained,
+the bench chart, the command."""
+
+from __future__ import annotations
+
+import json
+import re
+from collections import Counter
+
+import pytest
+
+from geoloc.report.chart import HEIGHT, LEFT, TOP, pck_svg
+from geoloc.report.collect import Limits, collect
+from geoloc.report.page import REPORT_FILE, leaflet_version, render, write_report
+from geoloc.runlog import iter_records
+
+
+def _embedded(html: str) -> dict:
+    return json.loads(re.search(r'<script type="application/json" id="geoloc-data">(.*?)</script>', html,
+                                re.S).group(1))
+
+
+def test_uav_content_carries_every_geojson_feature_and_exported_photo(uav_export_run):
+    out, opened = uav_export_run
+    content = collect(out, references=[t.raster for r in opened.regions for t in r.tiles.tiles])
+    geo = json.loads((out / "uav.geojson").read_text())["features"]
+    records = list(iter_records(out / "frames.jsonl"))
+    assert content["geojson_features"] == len(geo)
+    drawn = Counter(f["k"] for f in content["features"] if not f.get("x"))
+    assert drawn == Counter(f["properties"]["kind"] for f in geo)
+    assert [it["id"] for it in content["items"]] == [r["key"] for r in records]
+    tracks = [f for f in content["features"] if f["k"] == "localized_track"]
+    assert len(tracks) == 1 and len(tracks[0]["g"]["coordinates"]) == sum(bool(r.get("centre")) for r in records)
+    assert len(content["photos"]) == sum(bool((r.get("export") or {}).get("geotiff")) for r in records)
+    assert len(content["references"]) == 1 and content["references"][0]["url"].startswith("data:image/")
+    assert content["tables"][0]["columns"] == ["metric", "ReportFlight"]
+    assert ["aligner", "sift"] in content["settings"]
+
+
+def test_astronaut_content_has_candidates_centres_and_the_subset_table(astronaut_export_run):
+    out = astronaut_export_run
+    content = collect(out)
+    summary = json.loads((out / "summary.json").read_text())
+    candidates = list(iter_records(out / "candidates.jsonl"))
+    kinds = Counter(f["k"] for f in content["features"])
+    assert kinds["candidate_accepted"] == sum(c["status"] == "accepted" for c in candidates)
+    assert kinds["candidate_accepted"] + kinds["candidate_rejected"] == len(candidates)
+    assert kinds["centre"] == summary["localized"]
+    subsets = content["tables"][0]
+    assert subsets["title"] == "Success rate by AIMS subset" and len(subsets["rows"]) == len(summary["subsets"])
+    assert len(content["references"]) == len(candidates)  # every candidate surround as a basemap quicklook
+
+
+def test_large_runs_are_thinned_and_say_so(uav_export_run):
+    out, _ = uav_export_run
+    content = collect(out, references=[], limits=Limits(max_photos=2, small_photos_above=1))
+    assert len(content["photos"]) == 2
+    assert any("2 of 4 exported photos" in n for n in content["notes"])
+    assert any("at 128 px" in n for n in content["notes"])
+
+
+def test_the_page_is_self_contained(uav_export_run):
+    out, _ = uav_export_run
+    html = write_report(out, references=[]).read_text()
+    assert f"Leaflet {leaflet_version()}" in html and leaflet_version() == "1.9.4"
+    # Nothing that loads: no remote src, no remote CSS url(), no <link>, no @import (links to click are fine).
+    assert not re.search(r"""src\s*=\s*["']?https?:|url\(\s*["']?https?:|<link\b|@import""", html, re.I)
+    assert _embedded(html)["basemap"] is None
+    with_basemap = render(collect(out, references=[]), basemap="https://tiles.example/{z}/{x}/{y}.png")
+    assert _embedded(with_basemap)["basemap"] == "https://tiles.example/{z}/{x}/{y}.png"
+
+
+def test_pck_chart_draws_each_curve_at_its_values():
+    pck = {"thresholds": [0, 5, 10], "methods": {"sift": {"curve": [0.0, 50.0, 100.0], "auc": 48.2},
+                                                "orb": {"curve": [0.0, 20.0, 40.0], "auc": None}}}
+    svg = pck_svg(pck)
+    curves = dict(re.findall(r'data-method="(\w+)" points="([^"]+)"', svg))
+    pts = [tuple(map(float, p.split(","))) for p in curves["sift"].split()]
+    assert pts[0] == (LEFT, HEIGHT - 48) and pts[2][1] == TOP  # PCK 0 on the axis, 100 at the top
+    assert pts[1][1] == pytest.approx((TOP + HEIGHT - 48) / 2)
+    assert "sift (48.2)" in svg and "orb (–)" in svg
+
+
+def test_report_command(uav_export_run, run_cli, tmp_path):
+    out, _ = uav_export_run
+    res = run_cli(["report", out, "--format", "json"])
+    assert res.exit_code == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert doc["report"] == str(out / REPORT_FILE) and doc["bytes"] == (out / REPORT_FILE).stat().st_size
+    res = run_cli(["report", tmp_path])
+    assert res.exit_code == 1 and "not a geoloc run folder" in res.stderr and "hint:" in res.stderr
