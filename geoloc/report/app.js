@@ -203,6 +203,17 @@
       if (names.indexOf(g) >= 0) R.groups[g].addTo(map); else map.removeLayer(R.groups[g]);
     });
   };
+  // For checks: only the entries of one kind for one item, the view fitted to them.
+  R.isolate = function (kind, item) {
+    var b = L.latLngBounds([]);
+    Object.keys(R.groups).forEach(function (g) { R.groups[g].clearLayers(); R.groups[g].addTo(map); });
+    R.entries.forEach(function (e) {
+      if (e.kind !== kind || e.item !== D.items[item]) return;
+      R.groups[e.group].addLayer(e.layer);
+      b.extend(e.layer.getBounds ? e.layer.getBounds() : e.layer.getLatLng());
+    });
+    map.fitBounds(b, {padding: [80, 80], animate: false});
+  };
   R.view = function () {
     var c = map.getCenter(), s = map.getSize(), r = document.getElementById("map").getBoundingClientRect();
     return {lat: c.lat, lon: c.lng, zoom: map.getZoom(), width: s.x, height: s.y, left: r.left, top: r.top};
