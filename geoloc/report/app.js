@@ -182,7 +182,7 @@
     var g = R.groups[l[0]];
     if (!R.entries.some(function (e) { return e.group === l[0]; })) return;
     overlays[l[1]] = g;
-    g.addTo(map);
+    if (D.hidden.indexOf(l[0]) < 0) g.addTo(map);
   });
   L.control.layers(null, overlays, {collapsed: false}).addTo(map);
   L.control.scale({imperial: false}).addTo(map);

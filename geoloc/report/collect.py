@@ -34,6 +34,8 @@ LOGS = {"astronaut": ("queries.jsonl", "query_id", "footprints.geojson", "query_
 COORD_DECIMALS = 6  # ~0.1 m
 #: Above this many items geometries are simplified (tolerance: this fraction of each one's size).
 SIMPLIFY_ABOVE, SIMPLIFY_FRACTION = 1000, 0.01
+#: Above this many items these layers start switched off (the layer switcher turns them on), to open fast.
+HIDE_ABOVE, HIDDEN_LAYERS = 2000, {"uncertainty": "uncertainty ellipses", "truth": "ground-truth centres"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,6 +123,7 @@ class _Content:
         self.tables: list[dict] = []
         self.notes: list[str] = []
         self.geojson_features = 0
+        self.hidden: list[str] = []
 
     def feature(self, kind: str, item: int, geom, simplify: bool, extra: bool = False, **props) -> None:
         f = {"k": kind, "i": item, "g": _geometry(geom, simplify)}
@@ -133,7 +136,8 @@ class _Content:
     def result(self, settings: dict, title: str) -> dict:
         return {"pipeline": self.pipeline, "title": title, "items": self.items, "features": self.features,
                 "geojson_features": self.geojson_features, "photos": self.photos, "references": self.references,
-                "tables": self.tables, "settings": _flatten(settings), "notes": self.notes}
+                "tables": self.tables, "settings": _flatten(settings), "notes": self.notes,
+                "hidden": self.hidden}
 
 
 def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
@@ -145,6 +149,10 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
     if simplify:
         c.notes.append(f"{len(records)} items: polygons simplified to 1 % of their size; coordinates rounded "
                        f"to 1e-{COORD_DECIMALS}°")
+    if len(records) > HIDE_ABOVE:
+        c.hidden = list(HIDDEN_LAYERS)
+        c.notes.append(f"{len(records)} items: {' and '.join(HIDDEN_LAYERS.values())} start switched off (turn "
+                       f"them on in the layer switcher)")
     path = c.out_dir / geojson
     features = json.loads(path.read_text())["features"] if path.is_file() else []
     c.geojson_features = len(features)

@@ -154,7 +154,10 @@ def test_a_photo_quicklook_is_drawn_where_the_cog_lies(opened):
 
 
 @pytest.fixture(scope="module")
-def bench_report(tmp_path_factory, run_cli):
+def bench_report(tmp_path_factory):
+    from typer.testing import CliRunner
+
+    from geoloc.cli.main import app
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
     from geoloc.levirgm.make import make_dataset
@@ -166,7 +169,8 @@ def bench_report(tmp_path_factory, run_cli):
     root = tmp_path_factory.mktemp("bench-data")
     make_dataset(root, 0, 0, 2, seed=1, sources=[src], cache_dir=root / "cache")
     out = tmp_path_factory.mktemp("bench-run")
-    res = run_cli(["bench", "--data", root, "--aligners", "orb,sift", "--out", out, "-q"])
+    res = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb,sift", "--out", str(out), "-q"],
+                             env={"GEOLOC_DEBUG": None})
     assert res.exit_code == 0, res.stderr
     return out
 
