@@ -1,8 +1,11 @@
 """Crash-safe file writes shared by the whole package, and JSON-safe values.
 
-A file is written to a hidden temporary beside its target (``.<name>.<random>.tmp``), fsynced and renamed
-over it, so a reader sees the old or the new content, never half of one. A kill between the two leaves only
-the hidden temporary, which :func:`remove_stale_tmp` clears when a run resumes.
+A file is written to a hidden temporary beside its target (``.<name>.<random>.tmp``, or
+``.<name>.<random>.tmp.<ext>`` for writers such as GDAL that want the format's extension), fsynced and
+renamed over it, so a reader sees the old or the new content, never half of one. A kill between the two
+leaves only the hidden temporary (and what its writer put beside it, e.g. SQLite's ``-journal``), which
+:func:`remove_stale_tmp` clears when a run resumes. Every writer names its temporaries with
+:func:`temporary_beside`.
 """
 
 from __future__ import annotations
@@ -19,6 +22,20 @@ import numpy as np
 TMP_SUFFIX = ".tmp"
 
 
+def temporary_beside(path: str | os.PathLike, ext: str = "") -> Path:
+    """A new empty hidden temporary file beside ``path``: ``.<name>.<random>.tmp`` + ``ext`` (e.g. ``".gpkg"``).
+
+    An OSError names ``path``."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX + ext, dir=path.parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+    os.close(fd)
+    return Path(tmp)
+
+
 @contextmanager
 def atomic_writer(path: str | os.PathLike) -> Iterator[BinaryIO]:
     """A binary file to write ``path``'s new content into, piece by piece: a temporary beside ``path``,
@@ -27,13 +44,9 @@ def atomic_writer(path: str | os.PathLike) -> Iterator[BinaryIO]:
     An OSError names ``path`` (not the temporary file), so the CLI's one-line message is useful.
     """
     path = Path(path)
+    tmp = temporary_beside(path)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from exc
-    try:
-        with os.fdopen(fd, "wb") as fh:
+        with open(tmp, "wb") as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())
@@ -58,12 +71,14 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def remove_stale_tmp(folder: str | os.PathLike) -> list[Path]:
-    """Delete the hidden temporaries (``.*.tmp``) a killed writer left in ``folder``; returns what was removed."""
+def remove_stale_tmp(folder: str | os.PathLike, recursive: bool = False) -> list[Path]:
+    """Delete the hidden temporaries (``.*.tmp``, ``.*.tmp.*``) a killed writer left in ``folder`` (and its
+    subfolders with ``recursive``); returns what was removed."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    stale = sorted(p for p in folder.glob(f".*{TMP_SUFFIX}") if p.is_file())
+    find = folder.rglob if recursive else folder.glob
+    stale = sorted({p for pattern in (f".*{TMP_SUFFIX}", f".*{TMP_SUFFIX}.*") for p in find(pattern) if p.is_file()})
     for p in stale:
         p.unlink(missing_ok=True)
     return stale

@@ -56,5 +56,9 @@ class UnknownNameError(GeolocError, KeyError):
         return self.one_line()
 
 
+class FolderInUseError(GeolocError, BlockingIOError):
+    """An output folder that another run is writing (its lock file is held)."""
+
+
 class PathEscapeError(GeolocError, PermissionError):
     """A path in a manifest that points outside its dataset folder."""

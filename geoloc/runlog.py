@@ -3,7 +3,8 @@
 Every record is one line, appended and flushed as soon as its item finishes, so a killed process loses
 at most the item in flight; it is fsynced too, at most every ``FSYNC_INTERVAL_S`` (and on close), so a
 power cut loses at most that much more while thousands of tiny items a second do not each wait for the
-disk. On reopen a torn last line (a crash mid-write) is cut off.
+disk. On reopen a torn last line (a crash mid-write) is cut off; a resuming run also drops any other line that
+is not a record (:meth:`RunLog.keep_only`) and says how many.
 Records are addressed by the byte offset of their line, so a run can read them back in any order
 without holding them.
 """
@@ -22,17 +23,25 @@ FSYNC_INTERVAL_S = 0.1
 
 
 class RunLog:
-    """Append-only JSONL file whose records carry a key field (e.g. ``"query_id"``)."""
+    """Append-only JSONL file whose records carry a key field (e.g. ``"query_id"``).
+
+    Every line is a JSON object holding the key; any other line (a torn write, garbage, a bare ``42``) is
+    unreadable: :meth:`scan` skips it and :meth:`drop_unreadable` removes it. A write that fails (a full disk)
+    is cut back, so the log stays whole up to its last record, and raises an OSError naming the log.
+    """
 
     def __init__(self, path: str | os.PathLike, key: str, resume: bool = False):
         self.path = Path(path)
         self.key = key
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if resume and self.path.exists():
-            self._drop_torn_tail()
-        else:
-            self.path.write_bytes(b"")
-        self._fh = open(self.path, "ab")
+        try:
+            if resume and self.path.exists():
+                self._drop_torn_tail()
+            else:
+                self.path.write_bytes(b"")
+            self._fh = open(self.path, "ab", buffering=0)  # unbuffered: a record is on its way once written
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from exc
         self._synced = time.monotonic()
 
     def _drop_torn_tail(self) -> None:
@@ -56,18 +65,30 @@ class RunLog:
             fh.truncate(0)
 
     def scan(self) -> Iterator[tuple[int, dict]]:
-        """(byte offset, record) of every complete record, in file order (unparseable lines are skipped)."""
-        self._fh.flush()
+        """(byte offset, record) of every readable record, in file order (unreadable lines are skipped)."""
         with open(self.path, "rb") as fh:
-            yield from _scan(fh)
+            offset = 0
+            for line in fh:
+                rec = parse_record(line, self.key)
+                if rec is not None:
+                    yield offset, rec
+                offset += len(line)
 
     def append(self, record: dict) -> int:
         """Write one record durably; returns its byte offset."""
         offset = self._fh.tell()
-        self._fh.write((json.dumps(jsonable(record), ensure_ascii=False) + "\n").encode("utf-8"))
-        self._fh.flush()
-        if time.monotonic() - self._synced >= FSYNC_INTERVAL_S:
-            self.sync()
+        data = memoryview((json.dumps(jsonable(record), ensure_ascii=False) + "\n").encode("utf-8"))
+        try:
+            while data:
+                data = data[self._fh.write(data):]
+            if time.monotonic() - self._synced >= FSYNC_INTERVAL_S:
+                self.sync()
+        except OSError as exc:
+            try:  # a partial line (ENOSPC mid-write) is cut back off
+                os.ftruncate(self._fh.fileno(), offset)
+            except OSError:
+                pass  # resume cuts a torn last line anyway
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from exc
         return offset
 
     def sync(self) -> None:
@@ -81,26 +102,34 @@ class RunLog:
             self.append(r)
         return start, self._fh.tell()
 
-    def keep_only(self, keys) -> dict[str, tuple[int, int]]:
-        """Rewrite the log with only the records whose key is in ``keys`` (atomically);
+    def unreadable(self) -> int:
+        """How many non-blank lines are not records (see the class docstring)."""
+        with open(self.path, "rb") as fh:
+            return sum(1 for line in fh if line.strip() and parse_record(line, self.key) is None)
+
+    def keep_only(self, keys=None) -> dict[str, tuple[int, int]]:
+        """Rewrite the log (atomically) with only its readable records, of the keys in ``keys`` (None: all);
         returns key → (start, end) byte range of each key's records, which must be contiguous."""
         ranges: dict[str, tuple[int, int]] = {}
         tmp = self.path.with_name(f".{self.path.name}.keep{TMP_SUFFIX}")
         self._fh.close()
-        with open(self.path, "rb") as src, open(tmp, "wb") as dst:
-            for line in src:
-                try:
-                    k = str(json.loads(line)[self.key])
-                except (ValueError, KeyError, TypeError):
-                    continue
-                if k in keys:
-                    start = dst.tell()
-                    dst.write(line)
-                    ranges[k] = (ranges.get(k, (start, 0))[0], dst.tell())
-            dst.flush()
-            os.fsync(dst.fileno())
-        os.replace(tmp, self.path)
-        self._fh = open(self.path, "ab")
+        try:
+            with open(self.path, "rb") as src, open(tmp, "wb") as dst:
+                for line in src:
+                    rec = parse_record(line, self.key)
+                    k = None if rec is None else str(rec[self.key])
+                    if k is not None and (keys is None or k in keys):
+                        start = dst.tell()
+                        dst.write(line)
+                        ranges[k] = (ranges.get(k, (start, 0))[0], dst.tell())
+                dst.flush()
+                os.fsync(dst.fileno())
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            Path(tmp).unlink(missing_ok=True)
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from exc
+        finally:
+            self._fh = open(self.path, "ab", buffering=0)
         return ranges
 
     def close(self) -> None:
@@ -115,15 +144,13 @@ class RunLog:
         self.close()
 
 
-def _scan(fh: BinaryIO) -> Iterator[tuple[int, dict]]:
-    offset = fh.tell()
-    for line in fh:
-        if line.strip():
-            try:
-                yield offset, json.loads(line)
-            except ValueError:
-                pass
-        offset += len(line)
+def parse_record(line: bytes, key: str) -> dict | None:
+    """The record on ``line``: a JSON object holding ``key``; None for anything else."""
+    try:
+        rec = json.loads(line)
+    except ValueError:
+        return None
+    return rec if isinstance(rec, dict) and key in rec else None
 
 
 def read_line(fh: BinaryIO, offset: int) -> dict:

@@ -5,11 +5,15 @@ item's key, the task that turns an item into its :class:`Output`, the output of 
 and ``finish``, which writes the outputs (GeoJSON, summary) from the records in item order and returns the
 summary. :func:`run_job` owns the rest, identically for every pipeline:
 
+- the output folder is held for the run (:mod:`geoloc.runlock`): a second run into it is refused, and a
+  killed run's lock is taken over;
 - ``run.json`` holds the run's settings; ``resume`` refuses a folder whose earlier run used other settings;
 - every record is appended and flushed to its log as its item finishes (fsynced within 0.1 s, see
   :mod:`geoloc.runlog`); related rows (the astronaut candidates) go to further logs, contiguously per item;
-- ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops related rows
-  of items that did not finish and removes the hidden temporaries a killed writer left;
+- ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops the lines that
+  are not records (and says how many), drops related rows of items that did not finish and removes the hidden
+  temporaries a killed writer left anywhere under the folder;
+- keys are unique: an item whose key an earlier item of the input had is skipped, with one warning line;
 - items run through a :mod:`geoloc.parallel` executor (serial, or Dask); a crashed task still gives its item
   a record; ``limit`` keeps the first N items of the input, finished ones included;
 - the outputs are built in item order whatever the executor, from an index of byte offsets into the logs,
@@ -33,9 +37,12 @@ import numpy as np
 from geoloc.atomicio import atomic_write_text, remove_stale_tmp
 from geoloc.errors import InputError
 from geoloc.parallel import SerialExecutor
+from geoloc.runlock import hold_folder
 from geoloc.runlog import RunLog, read_line, read_range
 
 RUN_FILE = "run.json"
+#: Duplicate keys named in the warning (the count covers all).
+_NAMED_DUPLICATES = 5
 #: Resumed items are registered after every item of the input (in log order): ``index`` offset for them.
 _LEFTOVER = 1 << 62
 
@@ -147,39 +154,68 @@ def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterabl
 
 def run_job(job: Job, *, out_dir: str | Path, logs: tuple[str, ...], key_field: str, settings: dict,
             resume: bool = False, compare: Iterable[str] | None = None, aligner=None, executor=None,
-            limit: int | None = None, progress: Callable[[str, str], None] | None = None) -> tuple[dict, Records]:
+            limit: int | None = None, progress: Callable[[str, str], None] | None = None,
+            warn: Callable[[str], None] | None = None) -> tuple[dict, Records]:
     """Run ``job``; returns (summary, records in item order). See the module docstring.
 
     ``logs``: file names under ``out_dir``, the main log first, then one per related list of :class:`Output`.
     ``aligner``: an aligner or a :class:`geoloc.parallel.AlignerSpec`, passed to every task.
     ``progress(key, status)`` is called once per item of the input, finished-earlier ones included.
+    ``warn(line)`` gets what the run reports about its input and folder (duplicate keys, unreadable log lines,
+    a killed run's lock taken over), by the time ``finish`` runs.
     """
     if limit is not None and limit < 0:
         raise InputError(f"limit must be ≥ 0, got {limit}")
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    warn = warn or (lambda line: None)
+    with hold_folder(out_dir, warn):
+        return _run_held(job, out_dir, logs, key_field, settings, resume, compare, aligner, executor, limit,
+                         progress, warn)
+
+
+def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, settings: dict, resume: bool,
+              compare, aligner, executor, limit, progress, warn: Callable[[str], None]) -> tuple[dict, Records]:
     check_settings(out_dir, settings, resume, compare)
     if resume:
-        remove_stale_tmp(out_dir)
+        remove_stale_tmp(out_dir, recursive=True)
     paths = [out_dir / name for name in logs]
     index = _Index(len(logs) - 1)
     with ExitStack() as stack:
         main = stack.enter_context(RunLog(paths[0], key_field, resume=resume))
         related = [stack.enter_context(RunLog(p, key_field, resume=resume)) for p in paths[1:]]
-        done = {str(r[key_field]): off for off, r in main.scan() if key_field in r} if resume else {}
-        spans = [log.keep_only(done) for log in related] if resume else []
+        done: dict[str, int] = {}
+        spans: list[dict[str, tuple[int, int]]] = []
+        if resume:
+            torn = {log.path.name: n for log in (main, *related) if (n := log.unreadable())}
+            if torn.get(main.path.name):
+                main.keep_only()
+            done = {str(r[key_field]): off for off, r in main.scan()}
+            spans = [log.keep_only(done) for log in related]
+            if torn:
+                warn(f"{sum(torn.values())} unreadable line(s) skipped in "
+                     f"{', '.join(f'{k} ({v})' for k, v in torn.items())}: treated as torn, their items run again")
         empty = (0, 0)
+        seen: set[str] = set()
+        duplicates: list[str] = []
 
         def pending() -> Iterator[tuple[int, Any]]:
             items = job.items if limit is None else itertools.islice(job.items, limit)
             for position, item in enumerate(items):
                 k = job.key(item)
+                if k in seen:
+                    duplicates.append(k)
+                    continue
+                seen.add(k)
                 if k in done:
                     index.add(position, done.pop(k), [s.get(k, empty) for s in spans])
                     if progress is not None:
                         progress(k, "finished earlier")
                 else:
                     yield position, item
+            if duplicates:
+                named = ", ".join(dict.fromkeys(duplicates[:_NAMED_DUPLICATES]))
+                warn(f"{len(duplicates)} item(s) skipped whose key an earlier item has (the first is kept): {named}"
+                     + (", …" if len(duplicates) > _NAMED_DUPLICATES else ""))
 
         in_flight: dict[int, tuple[int, Any]] = {}
 

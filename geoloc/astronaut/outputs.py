@@ -147,6 +147,8 @@ def write_outputs(out_dir: Path, records: Records, run: dict) -> dict:
         write_geojson(out_dir / "footprints.geojson", spool.tee(FootprintFeatures(records.records)))
         if spool.count:
             write_geopackage(out_dir / "footprints.gpkg", spool, metadata=run)
+        else:  # an earlier run's file would describe other results
+            (out_dir / "footprints.gpkg").unlink(missing_ok=True)
     summary = Summary()
     for o in records:
         summary.add(o.record, o.related[0])

@@ -97,7 +97,7 @@ class _Named:
 def _run_queries(dataset: Dataset, aligner, protocol: Protocol, threshold: float, out_dir: Path, resume: bool,
                  limit: int | None, run_info: dict, plot_dir: Path | None,
                  progress: Callable[[str, str], None] | None, executor=None,
-                 exporter: Exporter | None = None) -> tuple[dict, Records]:
+                 exporter: Exporter | None = None, warn: Callable[[str], None] | None = None) -> tuple[dict, Records]:
     def finish(records: Records) -> dict:
         return write_outputs(out_dir, records, run_info)
 
@@ -105,7 +105,8 @@ def _run_queries(dataset: Dataset, aligner, protocol: Protocol, threshold: float
               failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold), finish=finish,
               shared=(protocol, threshold, plot_dir, exporter))
     return run_job(job, out_dir=out_dir, logs=LOGS, key_field="query_id", settings=run_info, resume=resume,
-                   compare=RESUME_KEYS, aligner=aligner, executor=executor, limit=limit, progress=progress)
+                   compare=RESUME_KEYS, aligner=aligner, executor=executor, limit=limit, progress=progress,
+                   warn=warn)
 
 
 def plot_name(query_id: str) -> str:
@@ -118,13 +119,14 @@ def plot_name(query_id: str) -> str:
 
 
 def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path, resume: bool = False,
-                    progress: Callable[[str, str], None] | None = None, executor=None) -> AcceptancePolicy:
+                    progress: Callable[[str, str], None] | None = None, executor=None,
+                    warn: Callable[[str], None] | None = None) -> AcceptancePolicy:
     """Run the verification on a calibration split (every aligner of a cascade on every candidate: nothing is
     accepted there) and fit each aligner's acceptance rule on its candidates (``calibration.json``)."""
     info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": None,
             "dataset": str(dataset.root.resolve()), "split": "calibration"}
     _, records = _run_queries(dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None,
-                              progress, executor)
+                              progress, executor, warn=warn)
     fallback = acceptance_policy(float(protocol.acceptance.threshold_inliers), protocol).default
     policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback,
                                   f"calibrated on {dataset.root}")
@@ -154,14 +156,14 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     elif aligner is None:
         aligner = make_aligner(aligner_name or protocol.aligner, protocol, device)
     out_dir = Path(out_dir)
-    extra = {}
+    extra, warnings = {}, []
     threshold = float(protocol.acceptance.threshold_inliers)
     acceptance, source = threshold, "protocol"
     if calibrate_on is not None:
         cal_ds = calibrate_on if isinstance(calibrate_on, Dataset) else load_dataset(calibrate_on)
         check_disjoint(cal_ds.root, cal_ds.ids(), dataset.root, dataset.ids())
         acceptance = extra["calibration"] = run_calibration(cal_ds, aligner, protocol, out_dir / "calibration",
-                                                            resume, executor=executor)
+                                                            resume, executor=executor, warn=warnings.append)
         source = acceptance.source
     run_info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
                 "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
@@ -172,5 +174,6 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     if exporter is not None:
         exporter.prepare()
     summary, records = _run_queries(dataset, aligner, protocol, acceptance, out_dir, resume, limit, run_info,
-                                    Path(plot_dir) if plot_dir else None, progress, executor, exporter)
-    return RunResult(summary, out_dir, records, extra=extra)
+                                    Path(plot_dir) if plot_dir else None, progress, executor, exporter,
+                                    warnings.append)
+    return RunResult(summary, out_dir, records, warnings, extra=extra)

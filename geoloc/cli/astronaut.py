@@ -21,7 +21,7 @@ from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import load_protocol
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
-                               err_console, handle_errors, print_json, run_progress)
+                               err_console, handle_errors, print_json, print_warning, run_progress)
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
 
@@ -66,6 +66,8 @@ def astronaut_command(
         result = run_astronaut(dataset, out_dir=out, protocol=preset, aligner_name=aligner, device=device,
                                resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
                                limit=limit, progress=progress, executor=executor, export=exports)
+    for w in result.warnings:
+        print_warning(w)
     if fmt is OutputFormat.json:
         print_json(result.summary)
         return
@@ -95,8 +97,8 @@ def _print_table(summary: dict, out: Path) -> None:
     for reason, k in sorted(summary["query_errors"].items()):
         console.print(f"[yellow]{k} × error:[/yellow] {reason}", highlight=False)
     exports = ", exports/" if summary.get("export", {}).get("formats") else ""
-    console.print(f"[dim]results in {out}: footprints.geojson, footprints.gpkg, queries.jsonl, candidates.jsonl, "
-                  f"summary.json{exports}[/dim]")
+    names = ("footprints.geojson", "footprints.gpkg", "queries.jsonl", "candidates.jsonl", "summary.json")
+    console.print(f"[dim]results in {out}: {', '.join(n for n in names if (out / n).exists())}{exports}[/dim]")
 
 
 def register(app: typer.Typer) -> None:

@@ -56,6 +56,11 @@ def fail(message: str, hint: str | None = None, code: int = 1, json_error: dict 
     raise typer.Exit(code)
 
 
+def print_warning(line: str) -> None:
+    """``warning: line`` on stderr (printed verbatim: file names may look like markup)."""
+    err_console.print(f"[yellow]warning:[/yellow] {escape(line)}", highlight=False, soft_wrap=True)
+
+
 def _wants_json(args, kwargs) -> bool:
     return any(v is OutputFormat.json for v in (*args, *kwargs.values()))
 

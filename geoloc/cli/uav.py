@@ -16,11 +16,11 @@ from rich.table import Table
 
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
-                               err_console, handle_errors, print_json, run_progress)
+                               err_console, handle_errors, print_json, print_warning, run_progress)
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
-from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
+from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, open_regions, run_uav
 from geoloc.uav.tiles import shipped_table
 
 
@@ -113,13 +113,14 @@ def uav_command(
         result = run_uav(opened, out, settings, device=device, resume=resume, limit=limit,
                          plot_dir=out / "plots" if plot else None, progress=progress, executor=executor)
     for w in result.warnings:
-        err_console.print(f"[yellow]warning:[/yellow] {w}", highlight=False)
+        print_warning(w)
     if fmt == OutputFormat.json:
         print_json({"aligner": settings.aligner, "data": str(data), "out": str(result.out_dir),
                     "regions": result.summary, "warnings": result.warnings, "plots": [str(p) for p in result.plots]})
     else:
         _table(result.summary, settings.thresholds_m)
-        err_console.print(f"[dim]results: {result.out_dir}/frames.jsonl, uav.geojson, uav.gpkg, summary.json"
+        written = [n for n in (LOG_NAME, GEOJSON_NAME, GPKG_NAME, SUMMARY_NAME) if (result.out_dir / n).exists()]
+        err_console.print(f"[dim]results: {result.out_dir}/{', '.join(written)}"
                           + (", exports/" if settings.export.enabled else "")
                           + (f"; plots: {', '.join(p.name for p in result.plots)}" if result.plots else "")
                           + "[/dim]", highlight=False)

@@ -16,13 +16,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from geoloc.atomicio import TMP_SUFFIX, atomic_write_text
+from geoloc.atomicio import atomic_write_text, temporary_beside
 from geoloc.errors import InputError
 from geoloc.georef.crs import WGS84, to_wgs84
 from geoloc.georef.transform import pixel_to_crs
@@ -94,8 +93,7 @@ def write_vrt(photo_path: str | os.PathLike, gcps: GCPs, path: str | os.PathLike
     path.parent.mkdir(parents=True, exist_ok=True)
     points = [GroundControlPoint(row=float(v) + 0.5, col=float(u) + 0.5, x=float(lon), y=float(lat), id=str(i))
               for i, ((u, v), (lon, lat)) in enumerate(zip(gcps.photo_px, gcps.lonlat))]
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    os.close(fd)
+    tmp = temporary_beside(path)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NotGeoreferencedWarning)

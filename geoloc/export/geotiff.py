@@ -21,14 +21,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import shapely
 from affine import Affine
 
-from geoloc.atomicio import TMP_SUFFIX
+from geoloc.atomicio import temporary_beside
 from geoloc.errors import InputError
 from geoloc.export.placement import Placement
 from geoloc.georef.raster import GeoRaster
@@ -132,12 +131,6 @@ def _windows(placement: Placement, block: int):
                 yield col0, row0, bw, bh
 
 
-def _tmp_beside(path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
-
-
 def _vrt(raw: Path, levels: list[Path], placement: Placement, interp: list[str], tags: dict) -> str:
     """A VRT over ``raw`` whose bands declare ``levels`` (one file per overview factor, in order) as overviews."""
     from xml.sax.saxutils import escape, quoteattr
@@ -191,8 +184,8 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
         raise InputError(f"a {placement.width}×{placement.height} px output needs blocks of {factors[-1]} px or more")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    raw, vrt, cog = _tmp_beside(path), _tmp_beside(path), _tmp_beside(path)
-    levels = [_tmp_beside(path) for _ in factors]
+    raw, vrt, cog = temporary_beside(path), temporary_beside(path), temporary_beside(path)
+    levels = [temporary_beside(path) for _ in factors]
     meta = {"GEOLOC_H": json.dumps(np.asarray(placement.H).round(12).tolist()),
             **{k: v if isinstance(v, str) else json.dumps(v) for k, v in (tags or {}).items()}}
     crs = placement.crs.to_wkt()

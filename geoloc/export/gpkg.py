@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import shapely
 from shapely.geometry import shape
 
+from geoloc.atomicio import temporary_beside
 from geoloc.errors import InputError
 
 #: GeoPackage 1.2, not the newest 1.4 that pyogrio's GDAL writes by default: GDAL before 3.7 (QGIS builds
@@ -116,9 +116,8 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
         raise InputError("no features to write to a GeoPackage", path=path)
     meta = {str(k): v if isinstance(v, str) else json.dumps(v, ensure_ascii=False)
             for k, v in (metadata or {}).items()}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".gpkg", dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp)  # GDAL creates the file itself
+    tmp = temporary_beside(path, ".gpkg")
+    tmp.unlink()  # GDAL creates the file itself
 
     def put(name: str, feats: list[dict], create: bool = False) -> None:
         new_file = create and name == names[0]

@@ -3,7 +3,7 @@
 ``--export geotiff`` writes, per localized photo or frame, ``<key>.tif`` (the COG), and where the photo is a
 file, ``<key>.vrt`` (the original photo with its GCPs) and ``<key>.points`` (QGIS). Each file is complete or
 absent (atomic renames): with ``resume`` an item whose files all exist is not exported again, and a run
-killed mid-export leaves only hidden temporaries, which :meth:`Exporter.prepare` clears. A placement that
+killed mid-export leaves only hidden temporaries, which the resumed run clears (:mod:`geoloc.runloop`). A placement that
 cannot give a raster (degenerate homography, horizon, antimeridian) yields no files and one reason; it never
 stops the run.
 """
@@ -16,7 +16,6 @@ import os
 import re
 from pathlib import Path
 
-from geoloc.atomicio import remove_stale_tmp
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.export.gcps import MAX_GCPS, gcps_from_inliers, write_qgis_points, write_vrt
@@ -94,10 +93,8 @@ class Exporter:
         return cls(Path(out_dir) / FOLDER, settings, resume)
 
     def prepare(self) -> None:
-        """Create the folder; on resume drop the temporaries a killed run left."""
+        """Create the folder."""
         self.folder.mkdir(parents=True, exist_ok=True)
-        if self.resume:
-            remove_stale_tmp(self.folder)
 
     def paths(self, key: str) -> dict[str, Path]:
         stem = export_name(key)

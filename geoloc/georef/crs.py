@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from pyproj import CRS, Transformer
@@ -20,6 +21,15 @@ def as_crs(crs) -> CRS:
     if hasattr(crs, "to_wkt"):  # rasterio.crs.CRS
         return CRS.from_wkt(crs.to_wkt())
     return CRS.from_user_input(crs)
+
+
+def position_problem(lon, lat) -> str | None:
+    """Why (``lon``, ``lat``) is not a WGS84 position (not a finite number, or outside [-180, 180] × [-90, 90]);
+    None when it is one."""
+    for name, v, bound in (("longitude", lon, 180.0), ("latitude", lat, 90.0)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or abs(v) > bound:
+            return f"{name} {v!r} is not in [-{bound:g}, {bound:g}]"
+    return None
 
 
 @functools.lru_cache(maxsize=64)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from geoloc.georef.crs import position_problem
 from geoloc.uav.tiles import TileSet
 
 
@@ -15,6 +16,9 @@ class Frame:
     ``truth_px`` is the annotated view centre in release pixels of the serving tile (``pxGT``);
     ``truth_lonlat`` an annotated centre given directly in WGS84 (``location_with_dem``, demo).
     Angles in degrees, ``yaw`` clockwise from north; ``alt`` metres.
+
+    Every reader's positions are checked here: a GPS position outside the WGS84 ranges is no GPS (``lon``/``lat``
+    None, ``problem`` says why), an annotated centre outside them is dropped (``truth_problem`` says why).
     """
 
     key: str
@@ -31,6 +35,17 @@ class Frame:
     truth_px: tuple[float, float] | None = None
     truth_lonlat: tuple[float, float] | None = None
     problem: str | None = None
+    truth_problem: str | None = None
+
+    def __post_init__(self):
+        if self.has_gps and (why := position_problem(self.lon, self.lat)) is not None:
+            source = self.gps_source or "reader"
+            for name, value in (("lon", None), ("lat", None), ("gps_source", None),
+                                ("problem", self.problem or f"no GPS: {why} (from the {source})")):
+                object.__setattr__(self, name, value)
+        if self.truth_lonlat is not None and (why := position_problem(*self.truth_lonlat)) is not None:
+            object.__setattr__(self, "truth_lonlat", None)
+            object.__setattr__(self, "truth_problem", f"annotated centre dropped: {why}")
 
     @property
     def has_gps(self) -> bool:

@@ -111,3 +111,5 @@ def write_outputs(geojson: Path, gpkg: Path, records: Records, metadata: dict) -
         write_geojson(geojson, spool.tee(RunFeatures(records.records)))
         if spool.count:
             write_geopackage(gpkg, spool, metadata=metadata)
+        else:  # an earlier run's file would describe other results
+            gpkg.unlink(missing_ok=True)

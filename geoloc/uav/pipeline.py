@@ -25,6 +25,7 @@ from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.imagefile import truncation
 from geoloc.parallel import AlignerSpec, SerialExecutor
+from geoloc.runlock import hold_folder
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import LocalizeConfig, gps_pixel, localize_frame, read_frame
@@ -105,6 +106,8 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         return done("outside-tiles", exc.message)
     rec["tile"] = tile.name
     truth = None
+    if frame.truth_problem:
+        rec["truth_problem"] = frame.truth_problem
     try:
         if frame.truth_px is not None:
             truth = tile.release_pixel_to_lonlat(*frame.truth_px)
@@ -214,8 +217,6 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
         aligner = executor.aligner(AlignerSpec.of(settings.aligner, settings.aligner_config, resolve_device(device)))
     by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
     exporter = Exporter.for_run(out_dir, settings.export, resume)
-    if exporter is not None:
-        exporter.prepare()
 
     def finish(records: Records) -> dict:
         summary = summarize(records.records(), settings.thresholds_m)
@@ -234,14 +235,17 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
                 "export": settings.export.to_dict(),
                 "data": str(opened.root.resolve()), "regions": [r.name for r in loaded],
                 "tile_table": str(opened.tile_table.resolve()) if opened.tile_table else None}
-    summary, records = run_job(job, out_dir=out_dir, logs=(LOG_NAME,), key_field="key", settings=run_info,
-                               resume=resume, compare=RESUME_KEYS, aligner=aligner, executor=executor,
-                               limit=limit, progress=progress)
-    plots = []
-    if plot_dir is not None:
-        rows = list(records.records())
-        for region in loaded:
-            rs = [r for r in rows if r.get("region") == region.name]
-            if rs:
-                plots += plot_region(region, rs, Path(plot_dir) / f"{region.name}_overview.png")
+    with hold_folder(out_dir, warnings.append):  # the plots too: nothing else writes the folder until the end
+        if exporter is not None:
+            exporter.prepare()
+        summary, records = run_job(job, out_dir=out_dir, logs=(LOG_NAME,), key_field="key", settings=run_info,
+                                   resume=resume, compare=RESUME_KEYS, aligner=aligner, executor=executor,
+                                   limit=limit, progress=progress, warn=warnings.append)
+        plots = []
+        if plot_dir is not None:
+            rows = list(records.records())
+            for region in loaded:
+                rs = [r for r in rows if r.get("region") == region.name]
+                if rs:
+                    plots += plot_region(region, rs, Path(plot_dir) / f"{region.name}_overview.png")
     return RunResult(summary, out_dir, records, warnings, plots)

@@ -26,6 +26,7 @@ from rasterio.errors import NotGeoreferencedWarning
 from rasterio.windows import Window
 
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
+from geoloc.georef.crs import position_problem
 from geoloc.georef.raster import GeoRaster
 
 TABLE_FORMAT = "geoloc-uav-tiles/1"
@@ -65,6 +66,11 @@ class TileSpec:
     width: int
     height: int
     mode: str = "mercator"
+
+    def __post_init__(self):
+        for lon, lat in ((self.tl_lon, self.tl_lat), (self.br_lon, self.br_lat)):
+            if (why := position_problem(lon, lat)) is not None:
+                raise InputError(f"tile {self.key!r}: corner {why}")
 
     def matches(self, path: Path) -> bool:
         if self.match == "stem":

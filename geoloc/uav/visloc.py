@@ -106,4 +106,6 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
             lon=lon, lat=lat, alt=_num(row.get("height")), roll=_num(row.get("Kappa")), pitch=_num(row.get("Omega")),
             yaw=None if phi is None else (90.0 - phi) % 360.0, gps_source="table" if lon is not None else None,
             problem=problem))
+    if not frames:
+        warnings.append(f"no frames: {name}.csv has no rows")
     return Region(name, folder, "visloc", frames, TileSet(tiles, problems), warnings)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import rasterio
 
+from geoloc.atomicio import remove_stale_tmp
 from geoloc.errors import ConfigError
 from geoloc.export.item import ExportSettings, Exporter, export_name, parse_formats
 from geoloc.geometry.verify import project_points
@@ -49,6 +50,7 @@ def test_export_writes_the_three_files_and_resume_keeps_them(tmp_path, dots):
     (exporter.folder / f".{tif.name}.abc.tmp").write_bytes(b"half")  # what a killed writer leaves
     resumed = Exporter.for_run(tmp_path / "run", settings, resume=True)
     resumed.prepare()
+    assert remove_stale_tmp(tmp_path / "run", recursive=True) == [exporter.folder / f".{tif.name}.abc.tmp"]  # resume
     assert resumed.export("q/1", photo_path, H, REF_TRANSFORM, REF_CRS, *_inliers(H))["skipped"] is True
     assert tif.stat().st_mtime_ns == mtime and not list(exporter.folder.glob(".*.tmp"))
     again = exporter.export("q/1", photo_path, H, REF_TRANSFORM, REF_CRS, *_inliers(H))  # no resume: rewritten
