@@ -21,7 +21,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, check_value
 from geoloc.errors import ConfigError, UnknownNameError
 
 P = TypeVar("P")
@@ -38,20 +38,29 @@ def list_presets() -> list[str]:
 
 def read_preset(name_or_path: str | os.PathLike) -> tuple[dict, str]:
     """(TOML as a dict, the file it came from) of a shipped name (``earthmatch-aims``) or a user TOML path;
-    not validated (:func:`parse_preset` does that)."""
+    not validated (:func:`parse_preset` does that). A preset without any setting is refused."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" and path.is_file():
-        text, where = path.read_text(encoding="utf-8"), str(path)
+    if path.suffix == ".toml" or len(path.parts) > 1:
+        if not path.is_file():
+            raise ConfigError("preset file not found" if not path.exists() else "preset is not a file", path=path,
+                              hint=f"give a .toml file, or a shipped protocol: {', '.join(list_presets())}")
+        data, where = path.read_bytes(), str(path)
     else:
         res = _preset_dir() / f"{name_or_path}.toml"
         if not res.is_file():
             raise UnknownNameError(f"unknown protocol {str(name_or_path)!r}",
                                    hint=f"shipped protocols: {', '.join(list_presets())}, or give a .toml path")
-        text, where = res.read_text(encoding="utf-8"), f"pipelines/{name_or_path}.toml"
+        data, where = res.read_bytes(), f"pipelines/{name_or_path}.toml"
     try:
-        return tomllib.loads(text), where
+        values = tomllib.loads(data.decode("utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"invalid TOML: {exc}", path=where) from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text: {exc}", path=where) from exc
+    if not values:
+        raise ConfigError("empty preset: it sets nothing", path=where,
+                          hint="start from a shipped protocol (pipelines/*.toml) and change what differs")
+    return values, where
 
 
 def load_preset(name_or_path: str | os.PathLike) -> dict:
@@ -94,13 +103,7 @@ def _section(kind: type[FrozenConfig], name: str, value: dict, where: str) -> Fr
 
 
 def _scalar(kind, name: str, value, where: str):
-    base = typing.get_origin(kind) or kind
-    if base is tuple:
-        if not isinstance(value, list):
-            raise ConfigError(f"{name} must be a list", path=where)
-        return tuple(value)
-    if base in (str, bool) and not isinstance(value, base):
-        raise ConfigError(f"{name} must be a {base.__name__}, got {value!r}", path=where)
-    if base in (int, float) and (isinstance(value, bool) or not isinstance(value, (int, float))):
-        raise ConfigError(f"{name} must be a number, got {value!r}", path=where)
-    return value
+    try:
+        return check_value(name, kind, value)
+    except ConfigError as exc:
+        raise ConfigError(exc.message, path=where) from None

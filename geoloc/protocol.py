@@ -7,6 +7,8 @@ import dataclasses
 import os
 from typing import TypeVar
 
+from geoloc.aligners.registry import get_aligner_class, list_aligners
+from geoloc.errors import ConfigError
 from geoloc.localization.cascade import cascade_config
 from geoloc.presets import parse_preset
 
@@ -28,6 +30,13 @@ class PipelineProtocol:
 
 
 def parse_protocol(schema: type[P], values: dict, where: str, name_or_path: str | os.PathLike) -> P:
-    """The preset ``values`` read from ``where`` as ``schema``, named after ``name_or_path`` when it has no name."""
+    """The preset ``values`` read from ``where`` as ``schema``, named after ``name_or_path`` when it has no name;
+    each ``[aligners.<name>]`` table of a registered aligner is checked against that aligner's Config."""
     protocol = parse_preset(schema, values, where)
+    for name, table in protocol.aligners.items():
+        if name in list_aligners():
+            try:
+                get_aligner_class(name).Config.from_dict(table)
+            except ConfigError as exc:
+                raise ConfigError(f"[aligners.{name}] {exc.message}", path=where, hint=exc.hint) from None
     return protocol if protocol.name else dataclasses.replace(protocol, name=str(name_or_path))

@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from geoloc.aligners.base import Aligner
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
@@ -50,7 +50,7 @@ class CoregConfig(FrozenConfig):
     early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never)
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
     method: str = "magsac"           # "ransac" (EarthMatch's pinned default) or "magsac"
-    threshold_px: float = 3.0        # inlier threshold in crop pixels (of an image_size crop)
+    threshold_px: float = setting(3.0, gt=0)  # inlier threshold in crop pixels (of an image_size crop)
     max_iters: int = 10000           # robust estimator iterations (EarthMatch's pinned RANSAC: 2000)
     confidence: float = 0.999        # … and confidence (EarthMatch's: 0.995)
     max_area_ratio: float = 9.0      # projected query area ≤ this × footprint area

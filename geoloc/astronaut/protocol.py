@@ -6,7 +6,7 @@ import dataclasses
 import os
 
 from geoloc.astronaut.coregister import CoregConfig
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.export.item import ExportSettings
 from geoloc.presets import read_preset
 from geoloc.protocol import PipelineProtocol, parse_protocol
@@ -18,16 +18,16 @@ class AcceptConfig(FrozenConfig):
     (unless calibrated), its inlier ratio ≥ ``min_inlier_ratio`` and, for aligners that report one (dense
     aligners), its pair confidence ≥ ``min_pair_confidence``."""
 
-    threshold_inliers: float = 30.0
-    min_inlier_ratio: float = 0.0
-    min_pair_confidence: float = 0.0
+    threshold_inliers: float = setting(30.0, ge=0)
+    min_inlier_ratio: float = setting(0.0, ge=0, le=1)
+    min_pair_confidence: float = setting(0.0, ge=0, le=1)
 
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig(FrozenConfig):
     """``[evaluation]``: EarthMatch's success test scales the footprint by ``success_scale``."""
 
-    success_scale: float = 3.0
+    success_scale: float = setting(3.0, gt=0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -46,7 +46,7 @@ class ExportSettings(FrozenConfig):
     reference's); ``resolution``: output pixel size in the target CRS's units (default the photo's own ground
     sampling); ``max_gcps``: GCPs kept per photo."""
 
-    formats: tuple[str, ...] = ()
+    formats: tuple[str, ...] | str = ()  # a comma list is split (see parse_formats)
     crs: str | None = None
     resolution: float | None = None
     max_gcps: int = MAX_GCPS

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
@@ -28,14 +28,14 @@ from geoloc.uav.tiles import Tile
 class LocalizeConfig(FrozenConfig):
     """Crop and verification settings (UAVLoc-M3 thresholds: ≥ 1000 correspondences, inlier ratio ≥ 0.8)."""
 
-    crop_size: int = 1024
+    crop_size: int = setting(1024, ge=16)  # px
     method: str = "magsac"
-    threshold: float = 3.0
-    min_inliers: int = 10  # fewer robust inliers than this: a fit among random matches, not a localization
-    min_correspondences: int = 1000
-    min_inlier_ratio: float = 0.8
-    min_pair_confidence: float = 0.0  # for aligners that report one (dense): their inlier counts prove nothing
-    max_area_ratio: float = 9.0
+    threshold: float = setting(3.0, gt=0)  # inlier reprojection threshold, crop px
+    min_inliers: int = setting(10, ge=0)  # fewer robust inliers than this: a fit among random matches, not a localization
+    min_correspondences: int = setting(1000, ge=0)
+    min_inlier_ratio: float = setting(0.8, ge=0, le=1)
+    min_pair_confidence: float = setting(0.0, ge=0, le=1)  # for aligners that report one (dense): their inlier counts prove nothing
+    max_area_ratio: float = setting(9.0, gt=0)
     #: Rotate each frame north-up by its yaw before matching (for aligners that are not rotation
     #: invariant); needs yaw = heading of the image top, clockwise from north.
     yaw_prior: bool = False
@@ -44,18 +44,10 @@ class LocalizeConfig(FrozenConfig):
     rotations: str = "none"
     #: Horizontal field of view of the camera (0: unknown). With the frame's altitude it gives the frame's
     #: footprint, and the frame is resampled to the tile's pixel size before matching.
-    fov_deg: float = 0.0
+    fov_deg: float = setting(0.0, ge=0, lt=180)
     photometric: str = "none"  # none | clahe | standardize | gradient (geoloc.imaging.photometric)
 
     def __post_init__(self):
-        if self.crop_size < 16:
-            raise ValueError(f"crop_size must be ≥ 16, got {self.crop_size}")
-        if not 0.0 <= self.min_inlier_ratio <= 1.0:
-            raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
-        if not 0.0 <= self.min_pair_confidence <= 1.0:
-            raise ValueError(f"min_pair_confidence must be in [0, 1], got {self.min_pair_confidence}")
-        if not 0.0 <= self.fov_deg < 180.0:
-            raise ValueError(f"fov_deg must be in [0, 180), got {self.fov_deg}")
         if self.rotations.strip().lower() != "auto":
             parse_rotations(self.rotations)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import ConfigError
 from geoloc.export.item import ExportSettings
 from geoloc.presets import read_preset
@@ -22,16 +22,16 @@ class UavAcceptance(FrozenConfig):
     inlier ratio ≥ ``min_inlier_ratio`` and, for aligners that report one, pair confidence ≥
     ``min_pair_confidence`` (UAVLoc-M3: 1000 and 0.8)."""
 
-    min_correspondences: int = 1000
-    min_inlier_ratio: float = 0.8
-    min_pair_confidence: float = 0.0
+    min_correspondences: int = setting(1000, ge=0)
+    min_inlier_ratio: float = setting(0.8, ge=0, le=1)
+    min_pair_confidence: float = setting(0.0, ge=0, le=1)
 
 
 @dataclasses.dataclass(frozen=True)
 class UavEvaluation(FrozenConfig):
     """``[evaluation]``: centre accuracy is reported within each of ``thresholds_m`` metres."""
 
-    thresholds_m: tuple[float, ...] = DEFAULT_THRESHOLDS_M
+    thresholds_m: tuple[float, ...] = setting(DEFAULT_THRESHOLDS_M, gt=0)
 
 
 @dataclasses.dataclass(frozen=True)
