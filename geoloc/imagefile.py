@@ -2,12 +2,15 @@
 
 OpenCV and GDAL decode a JPEG or PNG cut short (a copy interrupted, a download that stopped) as a partial
 image, grey or black below the cut, and matching then fails with "too few matches". :func:`truncation`
-reads the file's first and last bytes and says when the end-of-image marker is missing.
+reads the file's first and last bytes and says when the end-of-image marker is missing; every image reader
+(:meth:`geoloc.georef.raster.GeoRaster.open`, the UAV frame reader) calls :func:`require_complete` first.
 """
 
 from __future__ import annotations
 
 import os
+
+from geoloc.errors import RasterReadError
 
 JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"
 PNG_START = b"\x89PNG\r\n\x1a\n"
@@ -42,3 +45,10 @@ def truncated(path: str | os.PathLike, what: str) -> str | None:
     """``"<what>: <path>: truncated … file (…)"`` when :func:`truncation` finds the end missing, else None."""
     why = truncation(path)
     return f"{what}: {path}: {why}" if why else None
+
+
+def require_complete(path: str | os.PathLike) -> None:
+    """:class:`RasterReadError` naming ``path`` when :func:`truncation` finds its end missing."""
+    why = truncation(path)
+    if why:
+        raise RasterReadError(why, path=path, hint="the copy or download was cut short: fetch the file again")

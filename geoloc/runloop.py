@@ -192,8 +192,9 @@ def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, se
             done = {str(r[key_field]): off for off, r in main.scan()}
             spans = [log.keep_only(done) for log in related]
             if torn:
-                warn(f"{sum(torn.values())} unreadable line(s) skipped in "
-                     f"{', '.join(f'{k} ({v})' for k, v in torn.items())}: treated as torn, their items run again")
+                where = ", ".join(f"{v} in {k}" for k, v in torn.items())
+                warn(f"resume: {sum(torn.values())} unreadable log line(s) skipped ({where}): treated as torn, "
+                     f"items without a record run again")
         empty = (0, 0)
         seen: set[str] = set()
         duplicates: list[str] = []
@@ -214,8 +215,9 @@ def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, se
                     yield position, item
             if duplicates:
                 named = ", ".join(dict.fromkeys(duplicates[:_NAMED_DUPLICATES]))
-                warn(f"{len(duplicates)} item(s) skipped whose key an earlier item has (the first is kept): {named}"
-                     + (", …" if len(duplicates) > _NAMED_DUPLICATES else ""))
+                more = ", …" if len(duplicates) > _NAMED_DUPLICATES else ""
+                warn(f"{len(duplicates)} duplicate key(s) in the input, those items skipped (the first is kept): "
+                     f"{named}{more}")
 
         in_flight: dict[int, tuple[int, Any]] = {}
 

@@ -3,13 +3,15 @@ the options every pipeline command shares, declared once (``Annotated`` types; a
 
 Conventions: data goes to stdout, logs and progress to stderr; ``--format json`` output is always
 parseable; a GeolocError prints one line (``error: <file>: <cause>`` + ``hint: …``) and exits 1;
-usage errors exit 2 (typer); tracebacks only with ``GEOLOC_DEBUG=1``.
+usage errors exit 2 (typer), with the JSON error on stdout too under ``--format json``; tracebacks only with
+``GEOLOC_DEBUG=1``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import enum
+import errno
 import functools
 import json
 import os
@@ -21,6 +23,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from typer.core import TyperGroup
 
 from geoloc.atomicio import jsonable
 from geoloc.errors import ConfigError, GeolocError
@@ -38,8 +41,17 @@ def debug_enabled() -> bool:
 
 
 # Usage errors raised inside a command (typer.BadParameter...) must keep click's exit code 2. Typer ≥ 0.26
-# bundles its own click, so the base class is found through typer rather than imported.
+# bundles its own click, so the base classes are found through typer rather than imported.
 _CLICK_EXCEPTION = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+_USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+
+
+_FULL = "free space on that disk, then rerun with --resume: the finished items are kept"
+_NOT_WRITABLE = "give an --out folder you can write to"
+#: What to do about the OS errors an output write meets.
+_OS_HINTS = {errno.ENOSPC: _FULL, errno.EDQUOT: _FULL, errno.EROFS: f"the file system is read-only: {_NOT_WRITABLE}",
+             errno.EACCES: f"no permission to write there: {_NOT_WRITABLE}",
+             errno.EPERM: f"no permission to write there: {_NOT_WRITABLE}"}
 
 
 def fail(message: str, hint: str | None = None, code: int = 1, json_error: dict | None = None):
@@ -92,7 +104,8 @@ def handle_errors(fn: Callable) -> Callable:
         except OSError as exc:
             if debug_enabled():
                 raise
-            report(exc, str(exc.strerror or exc), getattr(exc, "filename", None), "check the path and permissions")
+            report(exc, str(exc.strerror or exc), getattr(exc, "filename", None),
+                   _OS_HINTS.get(exc.errno, "check the path and permissions"))
         except Exception as exc:  # last resort: still one line, traceback on demand
             if debug_enabled():
                 raise
@@ -100,6 +113,39 @@ def handle_errors(fn: Callable) -> Callable:
                    "rerun with GEOLOC_DEBUG=1 for the traceback")
 
     return wrapper
+
+
+def _json_requested(args) -> bool:
+    args = list(args or ())
+    return "--format=json" in args or any(a == "--format" and b == "json" for a, b in zip(args, args[1:]))
+
+
+class JsonUsageErrors(TyperGroup):
+    """The app's group: a usage error (exit 2) of a command called with ``--format json`` also writes
+    ``{"ok": false, "error": {...}}`` on stdout, so that stdout always parses; click prints the usage on stderr."""
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        try:
+            ctx = super().make_context(info_name, list(args), parent=parent, **extra)
+        except _USAGE_ERROR as exc:
+            self._report(exc, args)
+            raise
+        ctx.meta["geoloc.args"] = list(args)
+        return ctx
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except _USAGE_ERROR as exc:
+            self._report(exc, ctx.meta.get("geoloc.args"))
+            raise
+
+    @staticmethod
+    def _report(exc, args) -> None:
+        if _json_requested(args):
+            sub = exc.ctx.command_path.split()[1:] if exc.ctx is not None else []
+            print_json({"ok": False, "error": {"type": type(exc).__name__, "message": exc.format_message(),
+                                               "path": None, "hint": f"see {' '.join(['geoloc', *sub])} --help"}})
 
 
 def print_json(obj) -> None:

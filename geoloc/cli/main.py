@@ -5,8 +5,10 @@ from __future__ import annotations
 import typer
 
 from geoloc import __version__
+from geoloc.cli.common import JsonUsageErrors
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="Geolocalize astronaut photos and UAV frames.")
+app = typer.Typer(add_completion=False, no_args_is_help=True, cls=JsonUsageErrors,
+                  help="Geolocalize astronaut photos and UAV frames.")
 
 
 def _version(value: bool):

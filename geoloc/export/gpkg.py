@@ -10,6 +10,7 @@ The file is written beside its target and renamed over it, so readers never see 
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 from pathlib import Path
@@ -103,6 +104,7 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
     ``features`` is read twice (the layers' schemas, then the rows, :data:`CHUNK` features per write), so a
     re-iterable that rebuilds them streams a run of any size; a one-shot iterator is first turned into a list.
     """
+    from pyogrio.errors import DataLayerError, DataSourceError
     from pyogrio.raw import write
 
     path = Path(path)
@@ -144,6 +146,32 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except (DataSourceError, DataLayerError) as exc:
+        raise _cause(path, tmp, exc) from exc
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
     finally:
         Path(tmp).unlink(missing_ok=True)
     return path
+
+
+def _cause(path: Path, tmp: Path, exc: Exception) -> OSError:
+    """The OSError behind a failed GeoPackage write, naming ``path``. GDAL reports it in its own words only
+    ("Failed to commit transaction"), and SQLite has rolled back by then: the cause is found by writing a probe as
+    large as the file had grown (1 MiB at least) beside it — a full disk (ENOSPC) or quota shows there."""
+    size = max(1 << 20, tmp.stat().st_size if tmp.exists() else 0)
+    probe = None
+    try:
+        probe = temporary_beside(path)
+        with open(probe, "wb") as fh:
+            block = bytes(1 << 20)
+            for _ in range(0, size, len(block)):
+                fh.write(block)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as probe_exc:
+        return OSError(probe_exc.errno, probe_exc.strerror, str(path))
+    finally:
+        if probe is not None:
+            probe.unlink(missing_ok=True)
+    return OSError(errno.EIO, f"GeoPackage not written: {exc}", str(path))

@@ -132,12 +132,18 @@ class FeatureSpool:
 
     def tee(self, features: Iterable[dict]) -> Iterator[dict]:
         for f in features:
-            self._fh.write(json.dumps(f, ensure_ascii=False).encode() + b"\n")
+            try:
+                self._fh.write(json.dumps(f, ensure_ascii=False).encode() + b"\n")
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, self.path) from exc
             self.count += 1
             yield f
 
     def __iter__(self) -> Iterator[dict]:
-        self._fh.flush()
+        try:
+            self._fh.flush()
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, self.path) from exc
         with open(self.path, "rb") as fh:
             for line in fh:
                 yield json.loads(line)
@@ -146,7 +152,10 @@ class FeatureSpool:
         return self
 
     def __exit__(self, *exc) -> None:
-        self._fh.close()
+        try:
+            self._fh.close()
+        except OSError:  # a full disk: the spool is thrown away anyway
+            pass
         Path(self.path).unlink(missing_ok=True)
 
 

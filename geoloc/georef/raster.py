@@ -20,6 +20,7 @@ from pyproj import CRS
 from geoloc.errors import GeoreferenceError, InputError, RasterReadError
 from geoloc.georef import transform as tf
 from geoloc.georef.crs import as_crs, from_wgs84, to_wgs84
+from geoloc.imagefile import require_complete
 
 
 def _sidecar_crs(path: Path) -> CRS | None:
@@ -59,7 +60,8 @@ class GeoRaster:
     # ------------------------------------------------------------------ constructors
     @classmethod
     def open(cls, path: str | os.PathLike, crs=None) -> "GeoRaster":
-        """Open any raster GDAL reads (GeoTIFF, JP2, JPG/PNG with world file + .prj/.aux.xml).
+        """Open any raster GDAL reads (GeoTIFF, JP2, JPG/PNG with world file + .prj/.aux.xml); a JPEG or PNG cut
+        short is a :class:`RasterReadError` (GDAL would read it as a partial image).
 
         ``crs`` overrides or supplies the CRS (e.g. for a world file without ``.prj``).
         """
@@ -68,6 +70,7 @@ class GeoRaster:
 
         path = Path(path)
         _check_readable(path)
+        require_complete(path)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", NotGeoreferencedWarning)

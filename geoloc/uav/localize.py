@@ -18,6 +18,7 @@ from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
+from geoloc.imagefile import require_complete
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
 from geoloc.localization.views import parse_rotations
@@ -103,12 +104,13 @@ class Localization:
 
 
 def read_frame(path: str | Path) -> np.ndarray:
-    """A frame image as (H, W, 3) RGB uint8; RasterReadError for a missing, empty or corrupt file."""
+    """A frame image as (H, W, 3) RGB uint8; RasterReadError for a missing, empty, truncated or corrupt file."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise RasterReadError("frame file not found", path=path)
+    require_complete(path)
     data = np.fromfile(path, dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if img is None or img.shape[0] < 8 or img.shape[1] < 8:

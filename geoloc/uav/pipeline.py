@@ -23,7 +23,6 @@ from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter, ExportSettings
 from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
-from geoloc.imagefile import truncation
 from geoloc.parallel import AlignerSpec, SerialExecutor
 from geoloc.runlock import hold_folder
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
@@ -120,9 +119,6 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         u, v = tile.raster.lonlat_to_pixel(truth[0], truth[1])
         rec["truth_px"] = [float(u), float(v)]
     rec["gps_error_m"] = _distance_m(rec["gps"], rec.get("truth"))
-    truncated = truncation(frame.path)
-    if truncated:
-        return done("corrupt-frame", f"{frame.path}: {truncated}")
     try:
         image = read_frame(frame.path)
     except RasterReadError as exc:
