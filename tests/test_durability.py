@@ -37,8 +37,9 @@ def _group_alive(pgid: int) -> bool:
     return True
 
 
-def _kill_after(args: list, log: Path, k: int, timeout_s: float = 240.0) -> int:
-    """Start ``geoloc args`` in its own process group, SIGKILL it once ``log`` holds ≥ k lines.
+def _kill_after(args: list, log: Path, k: int, timeout_s: float = 240.0, before_kill=None) -> int:
+    """Start ``geoloc args`` in its own process group, SIGKILL it once ``log`` holds ≥ k lines (after calling
+    ``before_kill(pid)``, when given, while it runs).
 
     Returns the number of lines at the kill. Waits (bounded) for the whole group — cluster workers
     included — to be gone, killing what is left of the group at the end.
@@ -53,7 +54,12 @@ def _kill_after(args: list, log: Path, k: int, timeout_s: float = 240.0) -> int:
                 break
             time.sleep(0.01)
         assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read().decode()[-2000:]}"
+        if before_kill is not None:
+            os.killpg(proc.pid, signal.SIGSTOP)  # paused (workers too), so it is surely alive meanwhile
+            before_kill(proc.pid)
         proc.send_signal(signal.SIGKILL)
+        if before_kill is not None:
+            os.killpg(proc.pid, signal.SIGCONT)  # the workers go on, and see that their run is gone
         proc.wait(30)
         at_kill = log.read_bytes().count(b"\n")
         end = time.monotonic() + 30
@@ -68,10 +74,11 @@ def _kill_after(args: list, log: Path, k: int, timeout_s: float = 240.0) -> int:
     return at_kill
 
 
-def _finish(args: list) -> None:
+def _finish(args: list) -> subprocess.CompletedProcess:
     res = subprocess.run([*GEOLOC, *map(str, args), "--resume"], capture_output=True, text=True, timeout=600,
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 0, res.stderr[-3000:]
+    return res
 
 
 def _outputs_parse(folder: Path, names) -> None:
@@ -101,19 +108,43 @@ def uav_reference(uav_flight, tmp_path_factory):
     return out
 
 
+def _refused(args: list, holder: int) -> None:
+    """A second run into the folder of the live run ``holder``: one line naming it, exit 1, JSON on stdout."""
+    res = subprocess.run([*GEOLOC, *map(str, args)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 1, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 2 and lines[0].startswith("error: ") and lines[1].startswith("hint: "), res.stderr
+    assert "another geoloc run is writing this folder" in lines[0] and f"pid {holder} on " in lines[0]
+    assert json.loads(res.stdout)["error"]["type"] == "FolderInUseError"
+
+
+@pytest.mark.parametrize("second", [False, True], ids=["alone", "second-run-refused"])
 @pytest.mark.parametrize("workers", [None, 2], ids=["serial", "dask-2-workers"])
-def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_reference, tmp_path, workers):
+def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_reference, tmp_path, workers, second):
     from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME
 
     out = tmp_path / "out"
     args = ["uav", "--data", uav_flight, "--out", out, "--crop-size", "320", "--device", "cpu", "--format", "json"]
     if workers:
         args += ["--workers", workers]
-    at_kill = _kill_after(args, out / LOG_NAME, k=2)
+    log_at_refusal = []
+
+    def second_run(pid: int) -> None:  # into the same folder, without and with --resume: both refused
+        before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+        _refused(args, pid)
+        _refused([*args, "--resume"], pid)
+        log_at_refusal.append(before == {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()})
+
+    at_kill = _kill_after(args, out / LOG_NAME, k=2, before_kill=second_run if second else None)
+    if second:
+        assert log_at_refusal == [True]  # the refused runs changed nothing in the folder
     done_before = _lines(out / LOG_NAME)  # what survived the kill: complete records only
     assert 2 <= len(done_before) == at_kill < 10
     _outputs_parse(out, [GEOJSON_NAME, SUMMARY_NAME])
-    _finish(args)
+    resumed = _finish(args)
+    assert "taking over the lock of a run that did not end" in resumed.stderr
+    assert not (out / ".geoloc.lock").exists()
 
     records = _lines(out / LOG_NAME)
     ref = _lines(uav_reference / LOG_NAME)

@@ -1,4 +1,8 @@
+import errno
 import json
+import os
+
+import pytest
 
 from geoloc.runlog import RunLog, read_line, read_range
 
@@ -64,3 +68,35 @@ def test_keep_only_drops_other_keys_and_returns_contiguous_ranges(tmp_path):
         assert [r["n"] for r in read_range(fh, *spans["b"])] == [3]
     assert [json.loads(line)["id"] for line in path.read_text().splitlines()] == ["a", "a", "b", "c"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.jsonl"]
+
+
+class _FullDisk:
+    """A log file on a disk that fills up after ``room`` more bytes: writes what fits, then ENOSPC."""
+
+    def __init__(self, fh, room: int):
+        self._fh, self.room = fh, room
+
+    def write(self, data) -> int:
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = self._fh.write(bytes(data[: self.room]))
+        self.room -= n
+        return n
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+
+def test_a_write_on_a_full_disk_names_the_log_and_leaves_it_whole_up_to_the_last_record(tmp_path):
+    path = tmp_path / "log.jsonl"
+    with RunLog(path, key="id") as log:
+        log.append({"id": "a", "n": 1})
+        log._fh = _FullDisk(log._fh, room=10)  # the next record does not fit
+        with pytest.raises(OSError) as info:
+            log.append({"id": "b", "n": 2, "pad": "x" * 100})
+        assert info.value.errno == errno.ENOSPC and info.value.filename == str(path)
+    assert path.read_text() == '{"id": "a", "n": 1}\n'  # the partial line was cut back
+    with RunLog(path, key="id", resume=True) as log:
+        assert [r["id"] for _, r in log.scan()] == ["a"]
+        log.append({"id": "b", "n": 2})
+    assert [json.loads(line)["id"] for line in path.read_text().splitlines()] == ["a", "b"]

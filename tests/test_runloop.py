@@ -128,3 +128,47 @@ def test_items_are_consumed_lazily(tmp_path):
 
     _run(tmp_path, items(), calls, executor=Watching())
     assert calls == [0, 1, 2, 3]
+
+
+# ---------------------------------------------------------------------- unique keys, strict resume, temporaries
+def test_duplicate_keys_give_one_record_one_warning_and_resume_never_adds_one(tmp_path):
+    items = [0, 1, 1, 2, 1]
+    for resume in (False, True, True):
+        calls, warnings = [], []
+        summary, _ = _run(tmp_path, items, calls, resume=resume, warn=warnings.append)
+        assert summary["keys"] == ["k0", "k1", "k2"]
+        assert calls == ([] if resume else [0, 1, 2])
+        assert len(warnings) == 1 and "2 duplicate key(s)" in warnings[0] and "k1" in warnings[0]
+        logged = [json.loads(line)["key"] for line in (tmp_path / LOGS[0]).read_text().splitlines()]
+        assert logged == ["k0", "k1", "k2"]
+
+
+@pytest.mark.parametrize("bad", ["42", "[1, 2]", '"text"', "garbage{", '{"no_key": 1}'])
+def test_resume_treats_a_line_that_is_not_a_record_as_torn_and_says_so(tmp_path, bad):
+    full, _ = _run(tmp_path / "full", range(5), [])
+    log = tmp_path / "cut" / LOGS[0]
+    _run(tmp_path / "cut", range(5), [])
+    lines = log.read_text().splitlines(keepends=True)
+    log.write_text("".join(lines[:2] + [bad + "\n"] + lines[3:]))  # record k2 replaced by a bad line mid-log
+    calls, warnings = [], []
+    resumed, _ = _run(tmp_path / "cut", range(5), calls, resume=True, warn=warnings.append)
+    assert resumed == full and calls == [2]
+    assert warnings == ["resume: 1 unreadable log line(s) skipped (1 in items.jsonl): treated as torn, items "
+                        "without a record run again"]
+    assert all(isinstance(json.loads(line), dict) for line in log.read_text().splitlines())
+
+
+def test_resume_removes_every_writers_temporaries_anywhere_in_the_folder(tmp_path):
+    from geoloc.atomicio import temporary_beside
+
+    _run(tmp_path, range(2), [])
+    gpkg = temporary_beside(tmp_path / "uav.gpkg", ".gpkg")  # what GDAL writes into, named by the GeoPackage writer
+    journal = gpkg.with_name(gpkg.name + "-journal")  # and SQLite beside it
+    journal.write_bytes(b"j")
+    export = temporary_beside(tmp_path / "exports" / "k0.tif")
+    keep = [tmp_path / "notes.tmp.txt", tmp_path / "exports" / "k0.tif", tmp_path / ".hidden"]
+    for p in keep:
+        p.write_bytes(b"x")
+    _run(tmp_path, range(2), [], resume=True)
+    assert not gpkg.exists() and not journal.exists() and not export.exists()
+    assert all(p.exists() for p in keep)

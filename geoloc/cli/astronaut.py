@@ -24,6 +24,7 @@ from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, 
                                err_console, handle_errors, print_json, print_warning, run_progress)
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
+from geoloc.runlock import hold_folder
 
 
 @handle_errors
@@ -50,28 +51,29 @@ def astronaut_command(
 ):
     """Verify retrieved candidates, localize each photo's footprint, report AIMS-subset success rates."""
     check_device(device)
-    if queries is None:
-        demo_dir = out / "demo-data"
-        err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
-        queries = ensure_demo(demo_dir)
-    preset = load_protocol(protocol)
-    if cascade is not None:
-        preset = preset.replace(cascade=cascade.value)
-    exports = preset.export.replace(**{k: v for k, v in {"formats": export, "crs": export_crs}.items()
-                                       if v is not None})
-    dataset = load_dataset(queries)
-    n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
-    with open_executor(workers, scheduler) as executor, \
-            run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
-        result = run_astronaut(dataset, out_dir=out, protocol=preset, aligner_name=aligner, device=device,
-                               resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
-                               limit=limit, progress=progress, executor=executor, export=exports)
-    for w in result.warnings:
-        print_warning(w)
-    if fmt is OutputFormat.json:
-        print_json(result.summary)
-        return
-    _print_table(result.summary, out)
+    with hold_folder(out, print_warning):  # before the demo set, the cluster and the run: one run per folder
+        if queries is None:
+            demo_dir = out / "demo-data"
+            err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
+            queries = ensure_demo(demo_dir)
+        preset = load_protocol(protocol)
+        if cascade is not None:
+            preset = preset.replace(cascade=cascade.value)
+        exports = preset.export.replace(**{k: v for k, v in {"formats": export, "crs": export_crs}.items()
+                                           if v is not None})
+        dataset = load_dataset(queries)
+        n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
+        with open_executor(workers, scheduler) as executor, \
+                run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
+            result = run_astronaut(dataset, out_dir=out, protocol=preset, aligner_name=aligner, device=device,
+                                   resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
+                                   limit=limit, progress=progress, executor=executor, export=exports)
+        for w in result.warnings:
+            print_warning(w)
+        if fmt is OutputFormat.json:
+            print_json(result.summary)
+            return
+        _print_table(result.summary, out)
 
 
 def _print_table(summary: dict, out: Path) -> None:

@@ -20,6 +20,7 @@ from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, 
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
+from geoloc.runlock import hold_folder
 from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, open_regions, run_uav
 from geoloc.uav.tiles import shipped_table
 
@@ -108,7 +109,7 @@ def uav_command(
         regions = [cfg.region]
     opened = open_regions(data, regions, tile_table)
     total = opened.frames if limit is None else min(opened.frames, limit)
-    with open_executor(workers, scheduler) as executor, \
+    with hold_folder(out, print_warning), open_executor(workers, scheduler) as executor, \
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress:
         result = run_uav(opened, out, settings, device=device, resume=resume, limit=limit,
                          plot_dir=out / "plots" if plot else None, progress=progress, executor=executor)
