@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from geoloc.aligners.base import Aligner
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
@@ -54,7 +54,7 @@ class CoregConfig(FrozenConfig):
     guided_radius_px: float = 24.0   # guided matching after a placement: window radius in crop pixels
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
     method: str = "magsac"           # "ransac" (EarthMatch's pinned default) or "magsac"
-    threshold_px: float = 3.0        # inlier threshold in crop pixels (of an image_size crop)
+    threshold_px: float = setting(3.0, gt=0)  # inlier threshold in crop pixels (of an image_size crop)
     max_iters: int = 10000           # robust estimator iterations (EarthMatch's pinned RANSAC: 2000)
     confidence: float = 0.999        # … and confidence (EarthMatch's: 0.995)
     max_area_ratio: float = 9.0      # projected query area ≤ this × footprint area

@@ -7,7 +7,7 @@ import os
 
 from geoloc.astronaut.camera import PriorSettings
 from geoloc.astronaut.coregister import CoregConfig
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.export.item import ExportSettings
 from geoloc.presets import read_preset
 from geoloc.protocol import PipelineProtocol, parse_protocol
@@ -20,9 +20,9 @@ class AcceptConfig(FrozenConfig):
     aligners), its pair confidence ≥ ``min_pair_confidence``. ``rules`` adds calibrated rules for the aligners
     it names (the fixed rule stays the fallback of the others)."""
 
-    threshold_inliers: float = 30.0
-    min_inlier_ratio: float = 0.0
-    min_pair_confidence: float = 0.0
+    threshold_inliers: float = setting(30.0, ge=0)
+    min_inlier_ratio: float = setting(0.0, ge=0, le=1)
+    min_pair_confidence: float = setting(0.0, ge=0, le=1)
     rules: str = ""  # calibrated per-aligner rules (a calibration.json, or one shipped in geoloc/data); "": none
 
 
@@ -30,7 +30,7 @@ class AcceptConfig(FrozenConfig):
 class EvalConfig(FrozenConfig):
     """``[evaluation]``: EarthMatch's success test scales the footprint by ``success_scale``."""
 
-    success_scale: float = 3.0
+    success_scale: float = setting(3.0, gt=0)
 
 
 @dataclasses.dataclass(frozen=True)
