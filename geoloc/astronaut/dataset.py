@@ -27,22 +27,23 @@ from geoloc.imagefile import truncated, truncation
 TRUTH_FILE = "footprint.geojson"  # optional ground-truth footprint in a query folder (our extension)
 
 
-def load_dataset(path: str | Path) -> Dataset:
+def load_dataset(path: str | Path, need_candidates: bool = True) -> Dataset:
     """A dataset from an EarthMatch folder (one folder per query, or a single query folder),
-    a ``queries.csv`` manifest, or a folder holding ``queries.csv``."""
+    a ``queries.csv`` manifest, or a folder holding ``queries.csv``. Without ``need_candidates`` (search mode)
+    a query without candidates is no error and a manifest needs no ``candidates.csv``."""
     path = Path(path)
     if not path.exists():
         raise InputError("dataset path not found", path=path, hint="give an EarthMatch folder or a queries.csv")
     if path.is_file():
         if path.suffix.lower() != ".csv":
             raise InputError("expected a folder or a queries.csv manifest", path=path)
-        return read_manifest(path)
+        return read_manifest(path, need_candidates)
     if (path / "queries.csv").is_file():
-        return read_manifest(path / "queries.csv")
-    return read_earthmatch(path)
+        return read_manifest(path / "queries.csv", need_candidates)
+    return read_earthmatch(path, need_candidates)
 
 
-def read_earthmatch(root: str | Path) -> Dataset:
+def read_earthmatch(root: str | Path, need_candidates: bool = True) -> Dataset:
     """The EarthMatch/AIMS layout: ``root/<query folder>/{@…@.jpg, pred_*.jpg}`` (or ``root`` is one query folder)."""
     root = Path(root)
     if any(layout.is_query_name(p.name) for p in root.iterdir() if p.is_file()):
@@ -52,12 +53,13 @@ def read_earthmatch(root: str | Path) -> Dataset:
     if not folders:
         raise InputError("no query folders found", path=root,
                          hint="expected one folder per query holding @…@.jpg and pred_*.jpg files")
-    return Dataset(root, "earthmatch", tuple(read_query_folder(f) for f in folders))
+    return Dataset(root, "earthmatch", tuple(read_query_folder(f, need_candidates) for f in folders))
 
 
-def read_query_folder(folder: Path) -> QuerySpec:
+def read_query_folder(folder: Path, need_candidates: bool = True, photo: Path | None = None) -> QuerySpec:
+    """One query folder; ``photo``: this one of the folder's photos (a folder of photos without candidates)."""
     files = sorted(p for p in folder.iterdir() if p.is_file())
-    photos = [p for p in files if layout.is_query_name(p.name)]
+    photos = [photo] if photo is not None else [p for p in files if layout.is_query_name(p.name)]
     candidates = tuple(_read_candidate(p) for p in files if layout.is_candidate_name(p.name))
     candidates = tuple(sorted(candidates, key=lambda c: c.rank))
     qid = folder.name
@@ -69,7 +71,8 @@ def read_query_folder(folder: Path) -> QuerySpec:
         meta = layout.parse_query_name(photos[0].name)
     except InputError as exc:
         return QuerySpec(qid, photos[0], candidates, error=exc.message)
-    error = truncated(photos[0], "query photo") or (None if candidates else "no candidates (pred_*.jpg) in the folder")
+    error = truncated(photos[0], "query photo") or (
+        None if candidates or not need_candidates else "no candidates (pred_*.jpg) in the folder")
     try:
         truth = _truth_footprint(folder / TRUTH_FILE)
     except InputError as exc:
@@ -101,7 +104,7 @@ def _read_candidate(path: Path) -> CandidateSpec:
     try:
         name = layout.parse_candidate_name(path.name)
         name.check_corners(path)
-        return CandidateSpec(name.rank, path, name.rotation_deg, name, footprint=_bounds_polygon(
+        return CandidateSpec(name.rank, path, name.rotation_deg, name, footprint=bounds_polygon(
             name.footprint_bounds_3857(), "EPSG:3857"))
     except GeolocError as exc:
         return CandidateSpec(rank, path, error=exc.message)
@@ -112,7 +115,7 @@ def _rank_from_name(name: str) -> int:
     return int(digits) if digits.isdigit() else 10**6
 
 
-def _bounds_polygon(bounds, crs, points_per_edge: int = 16) -> Polygon:
+def bounds_polygon(bounds, crs, points_per_edge: int = 16) -> Polygon:
     """WGS84 polygon (densified edges) of CRS bounds (left, bottom, right, top)."""
     T = affine_from_bounds(*bounds, 1, 1)
     return footprint_from_bounds(T, crs, 1, 1, points_per_edge).geometry
@@ -161,7 +164,7 @@ def nominal_footprint(spec: CandidateSpec) -> Polygon | None:
         raster = GeoRaster.open(spec.path).require_georeference()
     except GeolocError:
         return None
-    return _bounds_polygon(raster.bounds, raster.crs)
+    return bounds_polygon(raster.bounds, raster.crs)
 
 
 def footprint_contains(polygon: Polygon | None, center: tuple[float, float] | None, scale: float = 1.0) -> bool:

@@ -77,11 +77,13 @@ def _polygon(value: str, what: str) -> Polygon | None:
     return geom
 
 
-def read_manifest(queries_csv: str | Path) -> Dataset:
+def read_manifest(queries_csv: str | Path, need_candidates: bool = True) -> Dataset:
+    """Without ``need_candidates`` (search mode) ``candidates.csv`` may be absent and a query may have none."""
     queries_csv = Path(queries_csv)
     root = queries_csv.parent
     qrows = read_csv(queries_csv, QUERY_COLUMNS, OPTIONAL_QUERY_COLUMNS)
-    crows = read_csv(root / "candidates.csv", CANDIDATE_COLUMNS, OPTIONAL_CANDIDATE_COLUMNS)
+    crows = [] if not need_candidates and not (root / "candidates.csv").exists() else \
+        read_csv(root / "candidates.csv", CANDIDATE_COLUMNS, OPTIONAL_CANDIDATE_COLUMNS)
     by_query: dict[str, list[CandidateSpec]] = {}
     for i, row in enumerate(crows, start=2):
         by_query.setdefault(row["query_id"], []).append(_candidate(root, row, i))
@@ -95,14 +97,14 @@ def read_manifest(queries_csv: str | Path) -> Dataset:
             raise InputError(f"line {i}: duplicate query_id {qid!r}", path=queries_csv)
         seen.add(qid)
         cands = tuple(sorted(by_query.get(qid, []), key=lambda c: c.rank))
-        queries.append(_query(root, row, cands))
+        queries.append(_query(root, row, cands, need_candidates))
     orphans = sorted(set(by_query) - seen)
     if orphans:
         raise InputError(f"candidates for unknown query_id(s): {', '.join(orphans[:5])}", path=root / "candidates.csv")
     return Dataset(root, "manifest", tuple(queries))
 
 
-def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...]) -> QuerySpec:
+def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...], need_candidates: bool = True) -> QuerySpec:
     qid = row["query_id"]
     try:
         image = resolve_inside(root, row["image"]) if row["image"] else None
@@ -111,7 +113,8 @@ def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...]) -> QuerySpec
         given = _lonlat(row, "center")
         fp = _polygon(row.get("footprint", ""), "footprint")
         center = given if given is not None else ((fp.centroid.x, fp.centroid.y) if fp is not None else None)
-        error = truncated(image, "query photo") or (None if cands else "no candidates in candidates.csv")
+        error = truncated(image, "query photo") or (
+            None if cands or not need_candidates else "no candidates in candidates.csv")
         return QuerySpec(qid, image, cands, center, fp, _float(row.get("focal_mm", ""), "focal_mm"),
                          _float(row.get("tilt_deg", ""), "tilt_deg"), _float(row.get("cloud_pct", ""), "cloud_pct"),
                          mrf=qid, error=error, nadir=_lonlat(row, "nadir"), date=_date(row.get("date", "")))

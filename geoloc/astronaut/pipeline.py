@@ -132,11 +132,23 @@ def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path
     return policy
 
 
+def job_aligner(protocol: Protocol, aligner_name: str | None = None, aligner=None, device: str = "auto",
+                executor=None):
+    """``aligner`` as given, else the protocol's (or ``aligner_name``): built here, or on a distributed
+    ``executor`` only described (:class:`AlignerSpec`), its workers build it."""
+    if aligner is not None:
+        return aligner
+    name = aligner_name or protocol.aligner
+    if executor is not None and executor.distributed:
+        return AlignerSpec.of(name, protocol.aligner_config(name), device)
+    return make_aligner(name, protocol, device)
+
+
 def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protocol: str | Protocol = "earthmatch-aims",
                   aligner_name: str | None = None, aligner=None, device: str = "auto", resume: bool = False,
                   plot_dir: str | Path | None = None, calibrate_on: str | Path | Dataset | None = None,
                   limit: int | None = None, progress: Callable[[str, str], None] | None = None,
-                  executor=None, export: ExportSettings | None = None) -> RunResult:
+                  executor=None, export: ExportSettings | None = None, run_extra: dict | None = None) -> RunResult:
     """Localize every query of a dataset (the first ``limit`` at most); see the module docstring for the files
     written to ``out_dir``. ``progress(query_id, status)`` is called as each query finishes.
 
@@ -145,14 +157,11 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy`; the run's
     ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
     ``export`` (default: the protocol's ``[export]``): GIS files per localized photo in ``out_dir``/exports.
+    ``run_extra``: further run facts for run.json and the summary (the search mode's ``search``).
     """
     protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
-    if aligner is None and executor is not None and executor.distributed:  # built on the workers only
-        name = aligner_name or protocol.aligner
-        aligner = AlignerSpec.of(name, protocol.aligner_config(name), device)
-    elif aligner is None:
-        aligner = make_aligner(aligner_name or protocol.aligner, protocol, device)
+    aligner = job_aligner(protocol, aligner_name, aligner, device, executor)
     out_dir = Path(out_dir)
     extra = {}
     threshold = float(protocol.acceptance.threshold_inliers)
@@ -165,7 +174,7 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
         source = acceptance.source
     run_info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
                 "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
-                "acceptance": acceptance_policy(acceptance, protocol).to_dict()}
+                "acceptance": acceptance_policy(acceptance, protocol).to_dict(), **(run_extra or {})}
     export = protocol.export if export is None else export
     run_info["export"] = export.to_dict()
     exporter = Exporter.for_run(out_dir, export, resume)

@@ -26,6 +26,7 @@ Each query folder also holds ``footprint.geojson``: the true footprint (the read
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -247,12 +248,28 @@ def _write_jpeg(path: Path, rgb: np.ndarray, quality: int = 90) -> None:
     path.write_bytes(buf.tobytes())
 
 
-def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: int, folder: Path,
-                n_candidates: int, prefix: str) -> dict:
+@dataclasses.dataclass(frozen=True)
+class SimulatedPhoto:
+    """A simulated photo of the Sentinel-2 scene: ``image`` (n, n, 3) uint8; its true footprint ``ring`` in scene
+    metres (k, 2) and ``ring_lonlat`` (k, 2); aim point ``center`` (lon, lat) and (``e0``, ``n0``) in the scene
+    CRS; ``angle_deg`` where the photo's x axis points on the map; ``azimuth_deg`` the direction from the aim
+    point toward the camera's nadir (counter-clockwise from east)."""
+
+    image: np.ndarray
+    ring: np.ndarray
+    ring_lonlat: np.ndarray
+    center: tuple[float, float]
+    e0: float
+    n0: float
+    angle_deg: float
+    azimuth_deg: float
+
+
+def simulate_photo(spec, s2, l8, bqa, rng, n: int) -> SimulatedPhoto:
+    """A photo of ``spec`` = (focal mm, tilt °, cloud %) at a random aim point over land, whole in the scene."""
     import cv2
 
     focal, tilt, cloud = spec
-    n = query_size
     land = s2.raw[3] > 800  # NIR: water is dark
     T = s2.transform
     for _ in range(500):  # aim point with the whole photo over the scene and mostly over land
@@ -281,7 +298,19 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
     # True in-plane angle: where the photo's x axis points on the map (counter-clockwise from east).
     g = _ground_points(Hg, [[(n - 1) / 2, (n - 1) / 2], [(n - 1) / 2 + 10, (n - 1) / 2]])
     angle = math.degrees(math.atan2(g[1, 1] - g[0, 1], g[1, 0] - g[0, 0])) % 360
-    nadir_dir = math.radians(az)
+    return SimulatedPhoto(photo, ring, np.column_stack([lon, lat]), (clon, clat), float(e0), float(n0), angle,
+                          float(az))
+
+
+def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: int, folder: Path,
+                n_candidates: int, prefix: str) -> dict:
+    focal, tilt, cloud = spec
+    n = query_size
+    sim = simulate_photo(spec, s2, l8, bqa, rng, n)
+    photo, ring, angle, e0, n0 = sim.image, sim.ring, sim.angle_deg, sim.e0, sim.n0
+    lon, lat = sim.ring_lonlat.T
+    clon, clat = sim.center
+    nadir_dir = math.radians(sim.azimuth_deg)
     off = virtual_altitude_m(focal) * math.tan(math.radians(tilt))
     nlon, nlat = (float(v) for v in to_wgs84(s2.crs, e0 + off * math.cos(nadir_dir), n0 + off * math.sin(nadir_dir)))
     mrf = f"{prefix.upper()}-{i:02d}"

@@ -173,11 +173,14 @@ class GeoRaster:
 
     # ------------------------------------------------------------------ pixels
     def read(self, window: tuple[int, int, int, int] | None = None, bands: list[int] | None = None,
-             out_shape: tuple[int, int] | None = None) -> np.ndarray:
+             out_shape: tuple[int, int] | None = None, resampling: str = "bilinear") -> np.ndarray:
         """Pixels (bands, rows, cols) of ``window = (col_off, row_off, width, height)`` (whole raster if None).
 
-        ``bands`` are 1-based as in rasterio. ``out_shape = (rows, cols)`` resamples (bilinear) while reading.
+        ``bands`` are 1-based as in rasterio. ``out_shape = (rows, cols)`` resamples while reading: ``"bilinear"``
+        or ``"average"`` (the mean of the covered pixels, for strong downsampling).
         """
+        if resampling not in ("bilinear", "average"):
+            raise InputError(f"resampling must be bilinear or average, not {resampling!r}")
         col_off, row_off, w, h = window if window is not None else (0, 0, self.width, self.height)
         if w <= 0 or h <= 0 or col_off < 0 or row_off < 0 or col_off + w > self.width or row_off + h > self.height:
             raise InputError(f"window {window} outside raster of {self.width}×{self.height}", path=self.path)
@@ -189,12 +192,12 @@ class GeoRaster:
             if out_shape is not None and tuple(out_shape) != (h, w):
                 import cv2
 
-                arr = np.stack([cv2.resize(b, (out_shape[1], out_shape[0]), interpolation=cv2.INTER_LINEAR)
-                                for b in arr])
+                inter = cv2.INTER_LINEAR if resampling == "bilinear" else cv2.INTER_AREA
+                arr = np.stack([cv2.resize(b, (out_shape[1], out_shape[0]), interpolation=inter) for b in arr])
             return arr
-        return self._read_file(idx, (col_off, row_off, w, h), out_shape)
+        return self._read_file(idx, (col_off, row_off, w, h), out_shape, resampling)
 
-    def _read_file(self, idx, window, out_shape) -> np.ndarray:
+    def _read_file(self, idx, window, out_shape, resampling: str = "bilinear") -> np.ndarray:
         import rasterio
         from rasterio.enums import Resampling
         from rasterio.errors import NotGeoreferencedWarning, RasterioError
@@ -202,7 +205,7 @@ class GeoRaster:
 
         kwargs = {}
         if out_shape is not None:
-            kwargs = {"out_shape": (len(idx), *out_shape), "resampling": Resampling.bilinear}
+            kwargs = {"out_shape": (len(idx), *out_shape), "resampling": Resampling[resampling]}
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", NotGeoreferencedWarning)

@@ -1,0 +1,168 @@
+"""Basemaps read by windows: any raster GDAL opens (GeoTIFF, COG, VRT mosaic; any CRS), or a folder of XYZ tiles.
+
+An XYZ folder holds ``<z>/<x>/<y>.jpg|jpeg|png`` (Web Mercator, ``y`` counted from the north, the layout of
+EarthMatch's Sentinel-2 cloudless tiles). Each zoom level becomes one GDAL VRT mosaic (written where the caller
+says; the tiles are read in place, only those a window touches). A missing tile reads as 0, which is nodata.
+
+Reads go through :meth:`Basemap.read_region`: one window of the basemap, resampled to the pixel grid asked for
+(GDAL uses the raster's overviews when it has them), with GDAL's block cache held to ``CACHE_MB``, so the memory
+a read needs follows the window's output size, never the basemap's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+import numpy as np
+from pyproj import Geod
+
+from geoloc.atomicio import atomic_write_text
+from geoloc.errors import InputError, RasterReadError
+from geoloc.georef.crs import WEB_MERCATOR, to_wgs84
+from geoloc.georef.raster import GeoRaster
+from geoloc.georef.transform import crs_to_pixel, xyz_tile_bounds
+
+TILE_SUFFIXES = (".jpg", ".jpeg", ".png")
+CACHE_MB = 64
+_INT = re.compile(r"^\d+$")
+
+
+@dataclasses.dataclass(frozen=True)
+class Basemap:
+    """A basemap: ``levels`` are its rasters, finest first (one for a GDAL raster, one per zoom for XYZ tiles)."""
+
+    source: str
+    levels: tuple[GeoRaster, ...]
+
+    @property
+    def crs(self):
+        return self.levels[0].crs
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """The union of the levels' bounds (left, bottom, right, top) in :attr:`crs`."""
+        b = np.array([r.bounds for r in self.levels])
+        return float(b[:, 0].min()), float(b[:, 1].min()), float(b[:, 2].max()), float(b[:, 3].max())
+
+    def pixel_m(self, level: GeoRaster, x: float, y: float) -> float:
+        """Ground size (m) of one pixel of ``level`` at CRS point (x, y)."""
+        kx, ky = metres_per_unit(level.crs, x, y)
+        return math.sqrt(abs(level.transform.a * kx * level.transform.e * ky))
+
+    def level_for(self, pixel_m: float, x: float, y: float) -> GeoRaster:
+        """The coarsest level whose pixels are no larger than ``pixel_m`` metres at (x, y) (else the finest)."""
+        fine_enough = [r for r in self.levels if self.pixel_m(r, x, y) <= pixel_m * 1.0001]
+        return fine_enough[-1] if fine_enough else self.levels[0]
+
+    def read_region(self, level: GeoRaster, bounds, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Gray float32 pixels (rows, cols) = ``shape`` of CRS ``bounds`` (left, bottom, right, top) and their
+        valid mask; the part of ``bounds`` outside ``level`` is invalid. Averages when downsampling."""
+        import rasterio
+
+        rows, cols = shape
+        left, bottom, right, top = bounds
+        gray = np.zeros(shape, np.float32)
+        valid = np.zeros(shape, bool)
+        # The window of level pixels inside bounds, and where it lands in the output grid.
+        u, v = crs_to_pixel(level.transform, [left, right], [top, bottom], offset="corner")
+        u0, u1 = sorted(float(a) for a in u)
+        v0, v1 = sorted(float(a) for a in v)
+        su, sv = (u1 - u0) / cols, (v1 - v0) / rows  # level pixels per output pixel
+        c0, c1 = max(0, math.ceil((0 - u0) / su - 1e-9)), min(cols, math.floor((level.width - u0) / su + 1e-9))
+        r0, r1 = max(0, math.ceil((0 - v0) / sv - 1e-9)), min(rows, math.floor((level.height - v0) / sv + 1e-9))
+        if c1 - c0 < 1 or r1 - r0 < 1:
+            return gray, valid
+        win = (int(round(u0 + c0 * su)), int(round(v0 + r0 * sv)))
+        win_w = min(level.width - win[0], max(1, int(round((c1 - c0) * su))))
+        win_h = min(level.height - win[1], max(1, int(round((r1 - r0) * sv))))
+        bands = [1, 2, 3] if level.count >= 3 else [1]
+        with rasterio.Env(GDAL_CACHEMAX=CACHE_MB):
+            px = level.read((win[0], win[1], win_w, win_h), bands=bands, out_shape=(r1 - r0, c1 - c0),
+                            resampling="average").astype(np.float32)
+        ok = level.valid_mask(px)
+        g = px.mean(axis=0) if len(bands) == 1 else 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2]
+        gray[r0:r1, c0:c1] = np.where(ok, g, 0)
+        valid[r0:r1, c0:c1] = ok
+        return gray, valid
+
+
+_GEOD = Geod(ellps="WGS84")
+
+
+def metres_per_unit(crs, x: float, y: float) -> tuple[float, float]:
+    """Ground metres per CRS unit along x and along y at (x, y) (1, 1 for UTM; 1/cos φ for Web Mercator)."""
+    lon, lat = to_wgs84(crs, [x, x + 1.0, x], [y, y, y + 1.0])
+    _, _, dx = _GEOD.inv(lon[0], lat[0], lon[1], lat[1])
+    _, _, dy = _GEOD.inv(lon[0], lat[0], lon[2], lat[2])
+    if not (dx > 0 and dy > 0):
+        raise InputError(f"CRS point ({x:g}, {y:g}) has no ground scale (outside the CRS's area?)")
+    return float(dx), float(dy)
+
+
+def open_basemap(path: str | Path, vrt_dir: str | Path | None = None) -> Basemap:
+    """A GDAL raster (georeferenced) or an XYZ tile folder; the latter's VRTs go to ``vrt_dir``
+    (default: the folder itself)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("basemap not found", path=path, hint="give a GeoTIFF/VRT or an XYZ tile folder <z>/<x>/<y>.jpg")
+    if not path.is_dir():
+        return Basemap(str(path), (GeoRaster.open(path).require_georeference(),))
+    zooms = sorted((int(p.name) for p in path.iterdir() if p.is_dir() and _INT.match(p.name)), reverse=True)
+    out = Path(vrt_dir) if vrt_dir is not None else path
+    out.mkdir(parents=True, exist_ok=True)
+    levels = [lv for z in zooms if (lv := _xyz_level(path / str(z), z, out / f"basemap-z{z}.vrt")) is not None]
+    if not levels:
+        raise InputError("no XYZ tiles in the folder", path=path,
+                         hint="expected <z>/<x>/<y>.jpg|png, e.g. 14/4823/6160.jpg")
+    return Basemap(str(path), tuple(levels))
+
+
+def _xyz_level(zoom_dir: Path, z: int, vrt: Path) -> GeoRaster | None:
+    tiles = {}
+    for xdir in zoom_dir.iterdir():
+        if not (xdir.is_dir() and _INT.match(xdir.name)):
+            continue
+        for f in xdir.iterdir():
+            if f.suffix.lower() in TILE_SUFFIXES and _INT.match(f.stem) and f.stat().st_size > 0:
+                tiles[(int(xdir.name), int(f.stem))] = f.resolve()
+    if not tiles:
+        return None
+    first = GeoRaster.open(next(iter(tiles.values())))
+    size = first.width
+    if first.height != size:
+        raise RasterReadError(f"XYZ tiles must be square, this one is {first.width}×{first.height}", path=first.path)
+    atomic_write_text(vrt, xyz_vrt(tiles, z, size, first.count))
+    return GeoRaster.open(vrt)
+
+
+def xyz_vrt(tiles: dict[tuple[int, int], Path], z: int, size: int, bands: int) -> str:
+    """VRT XML of a mosaic of XYZ tiles ``{(x, y): path}`` of ``size`` px at zoom ``z`` (3 bands, or 1 from gray
+    tiles; pixel value 0, where a tile is missing, is nodata)."""
+    xs = [x for x, _ in tiles]
+    ys = [y for _, y in tiles]
+    x0, y0 = min(xs), min(ys)
+    nx, ny = max(xs) - x0 + 1, max(ys) - y0 + 1
+    left, bottom, right, top = xyz_tile_bounds(z, y0, x0, ny, nx)
+    res = (right - left) / (nx * size)
+    out_bands = 3 if bands >= 3 else 1
+    parts = [f'<VRTDataset rasterXSize="{nx * size}" rasterYSize="{ny * size}">',
+             f"<SRS>{escape(WEB_MERCATOR.to_wkt())}</SRS>",
+             f"<GeoTransform>{left!r}, {res!r}, 0, {top!r}, 0, {-res!r}</GeoTransform>"]
+    for b in range(1, out_bands + 1):
+        parts.append(f'<VRTRasterBand dataType="Byte" band="{b}"><NoDataValue>0</NoDataValue>')
+        for (x, y), p in sorted(tiles.items()):
+            parts.append(
+                f'<SimpleSource><SourceFilename relativeToVRT="0">{escape(str(p))}</SourceFilename>'
+                f"<SourceBand>{b if bands >= 3 else 1}</SourceBand>"
+                f'<SourceProperties RasterXSize="{size}" RasterYSize="{size}" DataType="Byte" '
+                f'BlockXSize="{size}" BlockYSize="1"/>'
+                f'<SrcRect xOff="0" yOff="0" xSize="{size}" ySize="{size}"/>'
+                f'<DstRect xOff="{(x - x0) * size}" yOff="{(y - y0) * size}" xSize="{size}" ySize="{size}"/>'
+                "</SimpleSource>")
+        parts.append("</VRTRasterBand>")
+    parts.append("</VRTDataset>")
+    return "\n".join(parts) + "\n"
