@@ -48,7 +48,7 @@ from geoloc.export.item import ExportSettings
 from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap
 from geoloc.georef.crs import from_wgs84, to_wgs84
 from geoloc.georef.raster import GeoRaster
-from geoloc.imaging.stretch import prepare_image
+from geoloc.imaging.stretch import PreparedImage, prepare_image
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 
 SEARCH_DIR = "search"
@@ -148,7 +148,7 @@ def _scale_grid(region, side_m: float, settings: SearchSettings, k: tuple[float,
     return px, py, rows, cols, n
 
 
-def screen_windows(basemap: Basemap, gray: np.ndarray, prior, settings: SearchSettings, tilt_deg: float = 0.0
+def screen_windows(basemap: Basemap, photo: PreparedImage, prior, settings: SearchSettings, tilt_deg: float = 0.0
                    ) -> tuple[_Windows, dict, tuple[float, float]]:
     """Every window of the photo's reachable region, screened and sorted best first (see the module docstring);
     the counts; the ground metres per CRS unit (x, y) at the region's centre."""
@@ -170,13 +170,19 @@ def screen_windows(basemap: Basemap, gray: np.ndarray, prior, settings: SearchSe
                          hint="clip the basemap to the photo's region, or raise the window bound")
     clon, clat = to_wgs84(basemap.crs, cx, cy)
     look = 90.0 - float(_GEOD.inv(float(clon), float(clat), prior.nadir[0], prior.nadir[1])[0])
-    templates = photo_templates(gray, settings.template_px, settings.angle_step_deg, tilt_deg, look)
+    templates = photo_templates(photo.image, photo.mask, settings.template_px, settings.angle_step_deg,
+                                tilt_deg, look)
     t, parts = settings.template_px, []
+    # One read at the finest scale; the coarser scales are averaged down from it.
+    fine = int(np.argmin(settings.scales))
+    px, py, rows, cols, _ = grids[fine]
+    level = basemap.level_for(settings.scales[fine] * side0 / t, cx, cy)
+    image0, valid0 = basemap.read_region(level, (cx - cols * px / 2, cy - rows * py / 2, cx + cols * px / 2,
+                                                 cy + rows * py / 2), (rows, cols))
     for scale, (px, py, rows, cols, _) in zip(settings.scales, grids):
         side = scale * side0
         left, top = cx - cols * px / 2, cy + rows * py / 2
-        level = basemap.level_for(side / t, cx, cy)
-        image, valid = basemap.read_region(level, (left, top - rows * py, left + cols * px, top), (rows, cols))
+        image, valid = _resized(image0, valid0, (rows, cols))
         score, arg = ncc_map(image, valid, templates, settings.min_valid)
         r, c, v = block_peaks(score, settings.step_px)
         keep = np.isfinite(v)
@@ -191,6 +197,19 @@ def screen_windows(basemap: Basemap, gray: np.ndarray, prior, settings: SearchSe
     order = np.argsort(-w.score, kind="stable")
     info["n_windows"] = int(len(order))
     return _Windows(*(a[order] for a in dataclasses.astuple(w))), info, k
+
+
+def _resized(image: np.ndarray, valid: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``image`` averaged to ``shape`` over its valid pixels (a pixel is valid when half its area is)."""
+    import cv2
+
+    if image.shape == shape:
+        return image, valid
+    ok = valid.astype(np.float32)
+    size = (shape[1], shape[0])
+    g = cv2.resize(image * ok, size, interpolation=cv2.INTER_AREA)
+    o = cv2.resize(ok, size, interpolation=cv2.INTER_AREA)
+    return np.where(o > 0.5, g / np.maximum(o, 1e-6), 0.0).astype(np.float32), o > 0.5
 
 
 def rank_windows(w: _Windows, k: tuple[float, float], top_k: int, nms_frac: float,
@@ -234,8 +253,8 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
         if prior is None:
             raise InputError("no focal length: the search needs the lens to size its windows")
         rec["prior"] = prior.to_dict()
-        gray = prepare_image(GeoRaster.open(spec.image)).gray
-        windows, info, k = screen_windows(basemap, gray, prior, settings, spec.tilt_deg or 0.0)
+        photo = prepare_image(GeoRaster.open(spec.image))
+        windows, info, k = screen_windows(basemap, photo, prior, settings, spec.tilt_deg or 0.0)
     except GeolocError as exc:
         rec["reason"] = exc.one_line()
         rec["seconds"] = round(time.perf_counter() - t0, 4)

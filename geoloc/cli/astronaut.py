@@ -1,4 +1,5 @@
-"""``geoloc astronaut``: localize astronaut photos against retrieved satellite candidates.
+"""``geoloc astronaut``: localize astronaut photos against retrieved satellite candidates, or (``--basemap``)
+against the windows of a basemap that the photo's nadir point and lens allow (:mod:`geoloc.astronaut.search`).
 
 Exit codes: 0 when every query was processed (even when some were not localized or had bad
 input, which the logs and summary report); 1 on fatal errors (unknown aligner or protocol,
@@ -19,6 +20,7 @@ from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import load_protocol
+from geoloc.astronaut.search import SearchSettings, load_photos, run_search
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
                                OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
                                err_console, handle_errors, print_json, run_progress)
@@ -47,9 +49,19 @@ def astronaut_command(
     scheduler: SchedulerOpt = None,
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
+    basemap: Annotated[Optional[Path], typer.Option(
+        "--basemap", help="Search mode: find each photo's candidates on this basemap (a GDAL raster: GeoTIFF, COG, "
+                          "VRT; or an XYZ tile folder z/x/y.jpg) from its nadir point and lens, no retrieval.")
+    ] = None,
+    top_k: Annotated[int, typer.Option("--top-k", min=1, help="Search mode: windows verified per photo.")] = 10,
+    max_tilt: Annotated[float, typer.Option(
+        "--max-tilt", min=1.0, max=89.0, help="Search mode: largest look angle from nadir (degrees).")] = 50.0,
 ):
-    """Verify retrieved candidates, localize each photo's footprint, report AIMS-subset success rates."""
+    """Verify retrieved candidates (or, with --basemap, search them), localize each photo's footprint, report
+    AIMS-subset success rates."""
     check_device(device)
+    if basemap is not None and queries is None:
+        raise typer.BadParameter("the search mode (--basemap) needs the photos", param_hint="--queries")
     if queries is None:
         demo_dir = out / "demo-data"
         err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
@@ -59,13 +71,17 @@ def astronaut_command(
         preset = preset.replace(cascade=cascade.value)
     exports = preset.export.replace(**{k: v for k, v in {"formats": export, "crs": export_crs}.items()
                                        if v is not None})
-    dataset = load_dataset(queries)
+    dataset = load_dataset(queries) if basemap is None else load_photos(queries)
     n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
+    common = dict(out_dir=out, protocol=preset, aligner_name=aligner, device=device, resume=resume,
+                  plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on, limit=limit, export=exports)
     with open_executor(workers, scheduler) as executor, \
             run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
-        result = run_astronaut(dataset, out_dir=out, protocol=preset, aligner_name=aligner, device=device,
-                               resume=resume, plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on,
-                               limit=limit, progress=progress, executor=executor, export=exports)
+        if basemap is None:
+            result = run_astronaut(dataset, progress=progress, executor=executor, **common)
+        else:
+            settings = SearchSettings(top_k=top_k, max_tilt_deg=max_tilt)
+            result = run_search(dataset, basemap, settings=settings, progress=progress, executor=executor, **common)
     if fmt is OutputFormat.json:
         print_json(result.summary)
         return
@@ -92,11 +108,18 @@ def _print_table(summary: dict, out: Path) -> None:
     if summary["queries"]:
         console.print(f"{summary['seconds_per_query']:.2f} s/query, {summary['aligner_seconds_per_query']:.2f} "
                       f"aligner-s/query")
+    if summary.get("search"):
+        s = summary["search"]
+        recall = ", ".join(f"@{k} {v:.0%}" for k, v in s["recall_at"].items() if v is not None)
+        console.print(f"search: {s['photos']} photos, median {s['windows']['median']:g} windows each, "
+                      f"{s['seconds_per_photo']:.2f} s/photo" + (f"; recall {recall} (n={s['with_truth']})"
+                                                                  if recall else ""))
     for reason, k in sorted(summary["query_errors"].items()):
         console.print(f"[yellow]{k} × error:[/yellow] {reason}", highlight=False)
     exports = ", exports/" if summary.get("export", {}).get("formats") else ""
+    searched = ", search/" if summary.get("search") else ""
     console.print(f"[dim]results in {out}: footprints.geojson, footprints.gpkg, queries.jsonl, candidates.jsonl, "
-                  f"summary.json{exports}[/dim]")
+                  f"summary.json{exports}{searched}[/dim]")
 
 
 def register(app: typer.Typer) -> None:

@@ -4,9 +4,9 @@ An XYZ folder holds ``<z>/<x>/<y>.jpg|jpeg|png`` (Web Mercator, ``y`` counted fr
 EarthMatch's Sentinel-2 cloudless tiles). Each zoom level becomes one GDAL VRT mosaic (written where the caller
 says; the tiles are read in place, only those a window touches). A missing tile reads as 0, which is nodata.
 
-Reads go through :meth:`Basemap.read_region`: one window of the basemap, resampled to the pixel grid asked for
-(GDAL uses the raster's overviews when it has them), with GDAL's block cache held to ``CACHE_MB``, so the memory
-a read needs follows the window's output size, never the basemap's.
+Reads go through :meth:`Basemap.read_region`: one window of the basemap, averaged down to the pixel grid asked
+for, from the raster's overviews when it has them (build them, ``gdaladdo``, for large basemaps), in chunks, with
+GDAL's block cache held to ``CACHE_MB``: the memory a read needs follows the output size, never the basemap's.
 """
 
 from __future__ import annotations
@@ -60,34 +60,100 @@ class Basemap:
 
     def read_region(self, level: GeoRaster, bounds, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         """Gray float32 pixels (rows, cols) = ``shape`` of CRS ``bounds`` (left, bottom, right, top) and their
-        valid mask; the part of ``bounds`` outside ``level`` is invalid. Averages when downsampling."""
-        import rasterio
-
+        valid mask; the part of ``bounds`` outside ``level`` is invalid. Pixels are averaged when downsampling,
+        from the raster's coarsest adequate overview, in chunks of at most ``CHUNK_PX``² source pixels."""
         rows, cols = shape
         left, bottom, right, top = bounds
         gray = np.zeros(shape, np.float32)
         valid = np.zeros(shape, bool)
-        # The window of level pixels inside bounds, and where it lands in the output grid.
         u, v = crs_to_pixel(level.transform, [left, right], [top, bottom], offset="corner")
         u0, u1 = sorted(float(a) for a in u)
         v0, v1 = sorted(float(a) for a in v)
         su, sv = (u1 - u0) / cols, (v1 - v0) / rows  # level pixels per output pixel
-        c0, c1 = max(0, math.ceil((0 - u0) / su - 1e-9)), min(cols, math.floor((level.width - u0) / su + 1e-9))
-        r0, r1 = max(0, math.ceil((0 - v0) / sv - 1e-9)), min(rows, math.floor((level.height - v0) / sv + 1e-9))
+        # Output pixels whose source lies inside the level.
+        c0, c1 = max(0, math.ceil(-u0 / su - 1e-9)), min(cols, math.floor((level.width - u0) / su + 1e-9))
+        r0, r1 = max(0, math.ceil(-v0 / sv - 1e-9)), min(rows, math.floor((level.height - v0) / sv + 1e-9))
         if c1 - c0 < 1 or r1 - r0 < 1:
             return gray, valid
-        win = (int(round(u0 + c0 * su)), int(round(v0 + r0 * sv)))
-        win_w = min(level.width - win[0], max(1, int(round((c1 - c0) * su))))
-        win_h = min(level.height - win[1], max(1, int(round((r1 - r0) * sv))))
-        bands = [1, 2, 3] if level.count >= 3 else [1]
-        with rasterio.Env(GDAL_CACHEMAX=CACHE_MB):
-            px = level.read((win[0], win[1], win_w, win_h), bands=bands, out_shape=(r1 - r0, c1 - c0),
-                            resampling="average").astype(np.float32)
-        ok = level.valid_mask(px)
-        g = px.mean(axis=0) if len(bands) == 1 else 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2]
-        gray[r0:r1, c0:c1] = np.where(ok, g, 0)
-        valid[r0:r1, c0:c1] = ok
+        with _Reader(level, min(su, sv)) as reader:
+            f = reader.factor
+            step = max(1, int(CHUNK_PX // max(su / f, sv / f)))  # output pixels per chunk side
+            for rr in range(r0, r1, step):
+                for cc in range(c0, c1, step):
+                    re, ce = min(r1, rr + step), min(c1, cc + step)
+                    win = [(u0 + cc * su) / f, (v0 + rr * sv) / f, (u0 + ce * su) / f, (v0 + re * sv) / f]
+                    g, ok = reader.read(win, (re - rr, ce - cc))
+                    gray[rr:re, cc:ce], valid[rr:re, cc:ce] = g, ok
         return gray, valid
+
+
+#: Largest chunk side (source pixels) :meth:`Basemap.read_region` reads at once: 2048² × 3 bands = 12 MB.
+CHUNK_PX = 2048
+
+
+class _Reader:
+    """One open raster (at the overview whose decimation ``factor`` is the largest not above the wanted one)."""
+
+    def __init__(self, level: GeoRaster, wanted_factor: float):
+        self.level, self.factor, self._ds, self._env = level, 1.0, None, None
+        self.bands = [1, 2, 3] if level.count >= 3 else [1]
+        if level.array is not None:
+            return
+        import rasterio
+        from rasterio.errors import RasterioIOError
+
+        self._env = rasterio.Env(GDAL_CACHEMAX=CACHE_MB)
+        self._env.__enter__()
+        try:
+            with rasterio.open(level.path) as ds:
+                factors = [f for f in ds.overviews(1) if f <= wanted_factor]
+            overview = {"overview_level": len(factors) - 1} if factors else {}
+            self._ds = rasterio.open(level.path, **overview)
+        except RasterioIOError as exc:
+            self.close()
+            raise RasterReadError(f"basemap not readable ({exc})", path=level.path) from exc
+        self.factor = level.width / self._ds.width
+
+    def read(self, win, shape) -> tuple[np.ndarray, np.ndarray]:
+        """Gray and valid (``shape``) of source window ``win`` = [u0, v0, u1, v1] (pixels of this overview)."""
+        import cv2
+
+        w, h = (self.level.width, self.level.height) if self._ds is None else (self._ds.width, self._ds.height)
+        eps = 1e-6  # a window edge that is a whole pixel up to rounding stays that pixel
+        a0, b0 = max(0, math.floor(win[0] + eps)), max(0, math.floor(win[1] + eps))
+        a1, b1 = min(w, max(a0 + 1, math.ceil(win[2] - eps))), min(h, max(b0 + 1, math.ceil(win[3] - eps)))
+        if self._ds is None:
+            px = self.level.read((a0, b0, a1 - a0, b1 - b0), bands=self.bands)
+        else:
+            from rasterio.errors import RasterioError
+            from rasterio.windows import Window
+
+            try:
+                px = self._ds.read(self.bands, window=Window(a0, b0, a1 - a0, b1 - b0))
+            except RasterioError as exc:
+                raise RasterReadError(f"basemap pixels not readable ({exc})", path=self.level.path) from exc
+        ok = self.level.valid_mask(px).astype(np.float32)
+        px = px.astype(np.float32)
+        g = px[0] if len(self.bands) == 1 else 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2]
+        inter = cv2.INTER_AREA if (b1 - b0) >= shape[0] else cv2.INTER_LINEAR
+        size = (shape[1], shape[0])
+        gs = cv2.resize(g * ok, size, interpolation=inter)
+        oks = cv2.resize(ok, size, interpolation=inter)
+        return np.where(oks > 0.5, gs / np.maximum(oks, 1e-6), 0.0), oks > 0.5
+
+    def close(self) -> None:
+        if self._ds is not None:
+            self._ds.close()
+            self._ds = None
+        if self._env is not None:
+            self._env.__exit__(None, None, None)
+            self._env = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 _GEOD = Geod(ellps="WGS84")

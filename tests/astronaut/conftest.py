@@ -30,3 +30,11 @@ def sift(small_protocol):
     from geoloc.astronaut.pipeline import make_aligner
 
     return make_aligner("sift", small_protocol, "cpu")
+
+
+@pytest.fixture(scope="session")
+def search_demo(tmp_path_factory):
+    """The search mode's generated set: the Sentinel-2 basemap and 4 photos of it with their truth."""
+    from geoloc.demo.astronaut_search import generate_search_demo
+
+    return generate_search_demo(tmp_path_factory.mktemp("search") / "gen", n_photos=4)
