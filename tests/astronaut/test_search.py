@@ -3,7 +3,9 @@
 import dataclasses
 import json
 import math
+from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -124,6 +126,10 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
     assert sorted({c["rank"] for c in cands}) == [0, 1, 2]
     search_log = [json.loads(line) for line in (tmp_path / "search" / "search.jsonl").read_text().splitlines()]
     assert [r["query_id"] for r in search_log] == [q.query_id for q in two.queries]
+    schema = json.loads((Path(__file__).resolve().parents[2] / "data_specs" /
+                         "astronaut-search-record.schema.json").read_text())
+    for r in search_log:
+        jsonschema.validate(r, schema)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["search"]["recall_at"]["3"] == 1.0 and summary["search"]["photos"] == 2
     assert json.loads((tmp_path / "search" / "summary.json").read_text())["with_truth"] == 2
@@ -182,3 +188,24 @@ def test_cli_search_mode(search_demo, tmp_path):
     assert summary["search"]["photos"] == 1 and (out / "search" / "search.jsonl").is_file()
     res = runner.invoke(app, ["astronaut", "--basemap", str(search_demo / "basemap.tif"), "--out", str(out)])
     assert res.exit_code == 2 and "--queries" in res.output
+
+
+def test_search_run_on_dask_gives_the_serial_run(search_demo, tmp_path, small_protocol):
+    from geoloc.parallel import open_executor
+
+    photos = load_photos(search_demo / "photos")
+    two = dataclasses.replace(photos, queries=photos.queries[:2])
+    kw = dict(settings=SearchSettings(top_k=2), protocol=small_protocol, aligner_name="orb", device="cpu")
+    serial = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "serial", **kw)
+    with open_executor(workers=2, timeout_s=120) as ex:
+        dask = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "dask", executor=ex, **kw)
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in ("seconds", "aligner_s")} for r in rows]
+
+    def log(d):
+        rows = [json.loads(line) for line in (d / "search" / "search.jsonl").read_text().splitlines()]
+        return strip(sorted(rows, key=lambda r: r["query_id"]))  # the log is in completion order
+
+    assert log(tmp_path / "dask") == log(tmp_path / "serial")
+    assert strip(dask.records) == strip(serial.records)
