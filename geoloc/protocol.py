@@ -21,6 +21,9 @@ class PipelineProtocol:
     cascade: str = "first"  # a cascade's mode: first accepted, or best score
     aligners: dict[str, dict] = dataclasses.field(default_factory=dict)
 
+    def replace(self: P, **changes) -> P:
+        return dataclasses.replace(self, **changes)
+
     def aligner_config(self, name: str, cascade: str | None = None) -> dict:
         """Settings of aligner ``name``; for a cascade (``a+b``) the cascade's, in mode ``cascade`` (default: the
         preset's) — see :func:`geoloc.localization.cascade.cascade_config`."""

@@ -36,6 +36,7 @@ import rasterio
 from scipy.ndimage import map_coordinates
 from shapely.geometry import Polygon
 
+from geoloc.astronaut.camera import DEFAULT_ALTITUDE_KM, FULL_FRAME_MM, ground_distance_km
 from geoloc.astronaut.dataset import CAMERA_FILE
 from geoloc.astronaut.layout import FOOTPRINT_TILES, SURROUND_TILES, CandidateName, QueryName
 from geoloc.errors import InputError
@@ -60,6 +61,12 @@ DEMO_SPECS: tuple[tuple[float, float, float], ...] = (
     (700, 42, 75), (1000, 15, 10), (1200, 48, 50), (250, 30, 75), (900, 35, 25),
 )
 NOT_LOCALIZABLE = {9}
+#: Photo-like queries from the station's altitude: lenses of 1,100 mm and more, the only ones whose footprint
+#: (up to about 16 km) fits the 19 km scene at up to 40° of tilt.
+STATION_SPECS: tuple[tuple[float, float, float], ...] = (
+    (1150, 0, 10), (1200, 10, 25), (1300, 20, 50), (1400, 30, 25), (1600, 35, 75),
+    (1600, 40, 10), (1500, 25, 25), (1250, 5, 50), (1600, 15, 25), (1400, 28, 10),
+)
 
 
 # ---------------------------------------------------------------------------------------------- sources
@@ -105,14 +112,16 @@ def virtual_altitude_m(focal_mm: float) -> float:
 
 
 def camera_homography(focal_mm: float, tilt_deg: float, azimuth_deg: float, roll_deg: float, size: int,
-                      altitude_m: float) -> np.ndarray:
+                      altitude_m: float, sensor_height_mm: float = SENSOR_WIDTH_MM) -> np.ndarray:
     """3×3 map from ground metres (east, north) relative to the aim point → photo pixels (pixel centres).
 
     The optical axis hits the aim point; the camera is ``altitude_m`` above ground, ``tilt_deg``
-    off nadir, displaced toward ``azimuth_deg``; ``roll_deg`` turns the photo in its plane.
+    off nadir, displaced toward ``azimuth_deg``; ``roll_deg`` turns the photo in its plane. The sensor is
+    ``SENSOR_WIDTH_MM`` × ``sensor_height_mm``, squashed to a ``size``² photo (as AIMS photos are).
     """
-    fpx = size * focal_mm / SENSOR_WIDTH_MM
-    K = np.array([[fpx, 0, (size - 1) / 2], [0, fpx, (size - 1) / 2], [0, 0, 1]])
+    fx = size * focal_mm / SENSOR_WIDTH_MM
+    fy = size * focal_mm / sensor_height_mm
+    K = np.array([[fx, 0, (size - 1) / 2], [0, fy, (size - 1) / 2], [0, 0, 1]])
     nadir = np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])  # camera x east, y south, z down
     R = rot_z(math.radians(roll_deg)) @ rot_x(math.radians(tilt_deg)) @ nadir @ rot_z(math.radians(azimuth_deg)).T
     forward = R.T @ np.array([0.0, 0, 1])  # optical axis in world coordinates
@@ -249,16 +258,19 @@ def _write_jpeg(path: Path, rgb: np.ndarray, quality: int = 90) -> None:
 
 
 def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: int, folder: Path,
-                n_candidates: int, prefix: str) -> dict:
+                n_candidates: int, prefix: str, station: bool = False) -> dict:
     import cv2
 
     focal, tilt, cloud = spec
+    # The station's camera: its altitude, a 36 × 24 mm sensor, the nadir point where the sphere puts it.
+    altitude_m = DEFAULT_ALTITUDE_KM * 1000.0 if station else virtual_altitude_m(focal)
+    sensor_h = FULL_FRAME_MM[1] if station else SENSOR_WIDTH_MM
     n = query_size
     land = s2.raw[3] > 800  # NIR: water is dark
     T = s2.transform
     for _ in range(500):  # aim point with the whole photo over the scene and mostly over land
         az, roll = rng.uniform(0, 360), rng.uniform(0, 360)
-        Hg = camera_homography(focal, tilt, az, roll, n, virtual_altitude_m(focal))
+        Hg = camera_homography(focal, tilt, az, roll, n, altitude_m, sensor_h)
         r, c = rng.integers(0, s2.shape[0]), rng.integers(0, s2.shape[1])
         e0, n0 = T.c + (c + 0.5) * T.a, T.f + (r + 0.5) * T.e
         ground = _ground_points(Hg, image_corners(n, n)) + [e0, n0]
@@ -283,7 +295,7 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
     g = _ground_points(Hg, [[(n - 1) / 2, (n - 1) / 2], [(n - 1) / 2 + 10, (n - 1) / 2]])
     angle = math.degrees(math.atan2(g[1, 1] - g[0, 1], g[1, 0] - g[0, 0])) % 360
     nadir_dir = math.radians(az)
-    off = virtual_altitude_m(focal) * math.tan(math.radians(tilt))
+    off = ground_distance_km(tilt) * 1000.0 if station else altitude_m * math.tan(math.radians(tilt))
     nlon, nlat = (float(v) for v in to_wgs84(s2.crs, e0 + off * math.cos(nadir_dir), n0 + off * math.sin(nadir_dir)))
     mrf = f"{prefix.upper()}-{i:02d}"
     qname = QueryName(clat, clon, nlat, nlon, tilt, focal, cloud, mrf)
@@ -296,6 +308,8 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
     # candidates
     extent_m = math.sqrt(poly_area_m2 := polygon_area(ring))
     z = max(zz for zz in range(10, 19) if _footprint_width_m(zz, clat) >= 0.75 * extent_m)
+    if station:  # retrieval returns footprints at another scale than the photo's, as in AIMS
+        z += int(rng.integers(-1, 2))
     x, y = _tile_xy(clon, clat, z)
     fx, fy = rng.uniform(0.3, 0.7, 2) * FOOTPRINT_TILES
     row, col = int(math.floor(y - fy)), int(math.floor(x - fx))
@@ -336,21 +350,26 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
 
 
 def demo_params(n_queries: int, query_size: int, surround_size: int, seed: int, n_candidates: int,
-                prefix: str) -> dict:
+                prefix: str, station: bool = False) -> dict:
     return {"version": GENERATOR_VERSION, "n_queries": n_queries, "query_size": query_size,
-            "surround_size": surround_size, "seed": seed, "n_candidates": n_candidates, "prefix": prefix}
+            "surround_size": surround_size, "seed": seed, "n_candidates": n_candidates, "prefix": prefix,
+            "station": station}
 
 
 def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_size: int = 512,
                   surround_size: int = 768, seed: int = 0, n_candidates: int = N_CANDIDATES,
-                  prefix: str = "demo") -> Path:
+                  prefix: str = "demo", station: bool = False) -> Path:
     """Write the demo set to ``folder`` (replaced atomically). Deterministic for given arguments.
 
     Query folders are ``<prefix>-NN`` (give calibration splits another prefix); ``n_candidates``
-    ≥ 2 (the correct block and an adjacent one, then distractors).
+    ≥ 2 (the correct block and an adjacent one, then distractors). ``station``: photo-like queries from
+    the station's altitude (``STATION_SPECS``: long lenses, whose footprints fit the scene; candidates at
+    another zoom than the photo's, ±1 level), which the physical priors can judge; otherwise the demo's
+    virtual-altitude camera (``DEMO_SPECS``).
     """
-    if not 1 <= n_queries <= len(DEMO_SPECS):
-        raise InputError(f"the demo has 1–{len(DEMO_SPECS)} queries, not {n_queries}")
+    specs = STATION_SPECS if station else DEMO_SPECS
+    if not 1 <= n_queries <= len(specs):
+        raise InputError(f"the demo has 1–{len(specs)} queries, not {n_queries}")
     if not 2 <= n_candidates <= N_CANDIDATES:
         raise InputError(f"the demo has 2–{N_CANDIDATES} candidates per query, not {n_candidates}")
     folder = Path(folder)
@@ -361,13 +380,14 @@ def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_si
     truth = []
     for i in range(n_queries):
         rng = np.random.default_rng([seed, i])
-        truth.append(_make_query(i, DEMO_SPECS[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates,
-                                 prefix))
-    meta = {**demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix), "queries": truth}
+        truth.append(_make_query(i, specs[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates,
+                                 prefix, station))
+    meta = {**demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station),
+            "queries": truth}
     (tmp / "demo.json").write_text(json.dumps(meta, indent=1))
-    # The camera flies at a virtual altitude (see virtual_altitude_m): the station's physics do not apply.
-    (tmp / CAMERA_FILE).write_text(json.dumps({"physical_priors": False,
-                                               "reason": "generated photos from a camera at a virtual altitude"}))
+    if not station:  # a camera at a virtual altitude (see virtual_altitude_m): the station's physics do not apply
+        (tmp / CAMERA_FILE).write_text(json.dumps({"physical_priors": False,
+                                                   "reason": "generated photos from a camera at a virtual altitude"}))
     shutil.rmtree(folder, ignore_errors=True)
     tmp.rename(folder)
     return folder
@@ -375,7 +395,7 @@ def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_si
 
 def ensure_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_size: int = 512,
                 surround_size: int = 768, seed: int = 0, n_candidates: int = N_CANDIDATES,
-                prefix: str = "demo") -> Path:
+                prefix: str = "demo", station: bool = False) -> Path:
     """The demo set in ``folder``, generated only when missing or made with other parameters."""
     folder = Path(folder)
     meta = folder / "demo.json"
@@ -384,7 +404,7 @@ def ensure_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_size
             old = json.loads(meta.read_text())
         except json.JSONDecodeError:
             old = {}
-        want = demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix)
+        want = demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station)
         if all(old.get(k) == v for k, v in want.items()):
             return folder
-    return generate_demo(folder, n_queries, query_size, surround_size, seed, n_candidates, prefix)
+    return generate_demo(folder, n_queries, query_size, surround_size, seed, n_candidates, prefix, station)
