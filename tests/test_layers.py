@@ -16,7 +16,7 @@ LAYERS: dict[str, int] = {
     "cli": 6,
     # pipelines and what runs them
     "astronaut": 5, "uav": 5, "demo": 5, "evaluation": 5, "training": 5, "levirgm": 5, "synthetic": 5,
-    "runloop": 5, "parallel": 5, "runlog": 5, "protocol": 5,
+    "runloop": 5, "parallel": 5, "runlog": 5, "protocol": 5, "report": 5,
     # aligners, models, and the localization core and exports built on them
     "aligners": 4, "models": 4, "localization": 4, "export": 4,
     # geometry and georeferencing

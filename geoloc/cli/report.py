@@ -11,15 +11,25 @@ import typer
 
 from geoloc.cli.common import FormatOpt, OutputFormat, err_console, handle_errors, print_json
 from geoloc.errors import GeolocError
-from geoloc.export.stac import write_stac_for_run
+from geoloc.export.stac import PIPELINES, write_run_stac
 from geoloc.georef.raster import GeoRaster
 from geoloc.report.page import write_report
+from geoloc.runlog import iter_records
 
 NoReportOpt = Annotated[bool, typer.Option(
     "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run.")]
 BasemapOpt = Annotated[Optional[str], typer.Option(
     "--basemap", help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
                       "then loads tiles from it; without it the page fetches nothing).")]
+
+
+def write_stac_for_run(out: Path) -> Path | None:
+    """The STAC metadata of a finished run folder (``OUT/stac/``), its pipeline told by the record log it holds;
+    the Collection's path, or None when it exported nothing."""
+    for pipeline, (log, _) in PIPELINES.items():
+        if (out / log).is_file():
+            return write_run_stac(out, iter_records(out / log), pipeline)
+    return None
 
 
 def finish_run(out: Path, no_report: bool, stac: bool = True, references: Iterable[GeoRaster] | None = None

@@ -24,7 +24,6 @@ from pystac.extensions.projection import ProjectionExtension
 from shapely.geometry import mapping, shape
 
 from geoloc.georef.geojson import BBoxUnion
-from geoloc.runlog import iter_records
 
 FOLDER = "stac"
 #: Lower bound of a capture time nothing tells: astronaut photos were taken aboard the ISS (first module
@@ -167,12 +166,3 @@ def write_run_stac(out_dir: str | os.PathLike, records: Iterable[dict], pipeline
     shutil.rmtree(final, ignore_errors=True)
     staging.rename(final)
     return final / "collection.json"
-
-
-def write_stac_for_run(out_dir: str | os.PathLike) -> Path | None:
-    """:func:`write_run_stac` for a finished run folder, its pipeline told by which record log it holds."""
-    out_dir = Path(out_dir)
-    for pipeline, (log, _) in PIPELINES.items():
-        if (out_dir / log).is_file():
-            return write_run_stac(out_dir, iter_records(out_dir / log), pipeline)
-    return None

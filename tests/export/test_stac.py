@@ -15,7 +15,8 @@ import rasterio
 from PIL import Image
 from shapely.geometry import shape
 
-from geoloc.export.stac import EARLIEST, capture_time, exif_datetime, name_datetime, write_run_stac, write_stac_for_run
+from geoloc.cli.report import write_stac_for_run
+from geoloc.export.stac import EARLIEST, capture_time, exif_datetime, name_datetime, write_run_stac
 from geoloc.runlog import iter_records
 
 
