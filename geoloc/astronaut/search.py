@@ -45,7 +45,7 @@ from geoloc.atomicio import atomic_write_text
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.export.item import ExportSettings
-from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap
+from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap, resize_valid
 from geoloc.georef.crs import from_wgs84, to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import PreparedImage, prepare_image
@@ -182,7 +182,7 @@ def screen_windows(basemap: Basemap, photo: PreparedImage, prior, settings: Sear
     for scale, (px, py, rows, cols, _) in zip(settings.scales, grids):
         side = scale * side0
         left, top = cx - cols * px / 2, cy + rows * py / 2
-        image, valid = _resized(image0, valid0, (rows, cols))
+        image, valid = resize_valid(image0, valid0, (rows, cols))
         score, arg = ncc_map(image, valid, templates, settings.min_valid)
         r, c, v = block_peaks(score, settings.step_px)
         keep = np.isfinite(v)
@@ -197,19 +197,6 @@ def screen_windows(basemap: Basemap, photo: PreparedImage, prior, settings: Sear
     order = np.argsort(-w.score, kind="stable")
     info["n_windows"] = int(len(order))
     return _Windows(*(a[order] for a in dataclasses.astuple(w))), info, k
-
-
-def _resized(image: np.ndarray, valid: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``image`` averaged to ``shape`` over its valid pixels (a pixel is valid when half its area is)."""
-    import cv2
-
-    if image.shape == shape:
-        return image, valid
-    ok = valid.astype(np.float32)
-    size = (shape[1], shape[0])
-    g = cv2.resize(image * ok, size, interpolation=cv2.INTER_AREA)
-    o = cv2.resize(ok, size, interpolation=cv2.INTER_AREA)
-    return np.where(o > 0.5, g / np.maximum(o, 1e-6), 0.0).astype(np.float32), o > 0.5
 
 
 def rank_windows(w: _Windows, k: tuple[float, float], top_k: int, nms_frac: float,

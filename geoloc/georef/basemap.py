@@ -116,8 +116,6 @@ class _Reader:
 
     def read(self, win, shape) -> tuple[np.ndarray, np.ndarray]:
         """Gray and valid (``shape``) of source window ``win`` = [u0, v0, u1, v1] (pixels of this overview)."""
-        import cv2
-
         w, h = (self.level.width, self.level.height) if self._ds is None else (self._ds.width, self._ds.height)
         eps = 1e-6  # a window edge that is a whole pixel up to rounding stays that pixel
         a0, b0 = max(0, math.floor(win[0] + eps)), max(0, math.floor(win[1] + eps))
@@ -132,14 +130,10 @@ class _Reader:
                 px = self._ds.read(self.bands, window=Window(a0, b0, a1 - a0, b1 - b0))
             except RasterioError as exc:
                 raise RasterReadError(f"basemap pixels not readable ({exc})", path=self.level.path) from exc
-        ok = self.level.valid_mask(px).astype(np.float32)
+        ok = self.level.valid_mask(px)
         px = px.astype(np.float32)
         g = px[0] if len(self.bands) == 1 else 0.299 * px[0] + 0.587 * px[1] + 0.114 * px[2]
-        inter = cv2.INTER_AREA if (b1 - b0) >= shape[0] else cv2.INTER_LINEAR
-        size = (shape[1], shape[0])
-        gs = cv2.resize(g * ok, size, interpolation=inter)
-        oks = cv2.resize(ok, size, interpolation=inter)
-        return np.where(oks > 0.5, gs / np.maximum(oks, 1e-6), 0.0), oks > 0.5
+        return resize_valid(g, ok, shape)
 
     def close(self) -> None:
         if self._ds is not None:
@@ -154,6 +148,21 @@ class _Reader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def resize_valid(image: np.ndarray, valid: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``image`` (float32) resized to ``shape`` (averaged when shrinking) over its ``valid`` pixels only; an output
+    pixel is valid when at least half of what it covers is."""
+    import cv2
+
+    if image.shape == tuple(shape):
+        return np.where(valid, image, 0.0).astype(np.float32), valid
+    ok = valid.astype(np.float32)
+    size = (shape[1], shape[0])
+    inter = cv2.INTER_AREA if image.shape[0] >= shape[0] else cv2.INTER_LINEAR
+    g = cv2.resize(image * ok, size, interpolation=inter)
+    o = cv2.resize(ok, size, interpolation=inter)
+    return np.where(o > 0.5, g / np.maximum(o, 1e-6), 0.0).astype(np.float32), o > 0.5
 
 
 _GEOD = Geod(ellps="WGS84")
