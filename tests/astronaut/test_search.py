@@ -209,3 +209,24 @@ def test_search_run_on_dask_gives_the_serial_run(search_demo, tmp_path, small_pr
 
     assert log(tmp_path / "dask") == log(tmp_path / "serial")
     assert strip(dask.records) == strip(serial.records)
+
+
+def test_photos_from_a_manifest_without_candidates(search_demo, tmp_path):
+    import shutil
+
+    spec = load_photos(search_demo / "photos").queries[0]
+    shutil.copy(spec.image, tmp_path / "p.jpg")
+    (tmp_path / "queries.csv").write_text(
+        "query_id,image,center_lat,center_lon,focal_mm,tilt_deg,nadir_lat,nadir_lon,date\n"
+        f"q1,p.jpg,{spec.center[1]},{spec.center[0]},{spec.focal_mm},{spec.tilt_deg},{spec.nadir[1]},{spec.nadir[0]},"
+        "2020-10-21\n")
+    photos = load_photos(tmp_path)
+    (q,) = photos.queries
+    assert q.error is None and q.candidates == () and q.nadir == pytest.approx(spec.nadir) and q.date.year == 2020
+    rec = search_photo(q, open_basemap(search_demo / "basemap.tif"), SearchSettings(), 512)
+    assert rec["status"] == "searched" and rec["truth_rank"] is not None and rec["truth_rank"] < 10
+    # Without --basemap the same manifest still needs candidates.
+    from geoloc.astronaut.dataset import load_dataset
+
+    with pytest.raises(Exception, match="candidates.csv"):
+        load_dataset(tmp_path)
