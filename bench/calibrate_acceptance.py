@@ -54,6 +54,7 @@ def main() -> None:
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.astronaut.specs import Dataset
     from geoloc.demo.astronaut import STATION_SPECS, ensure_demo
+    from geoloc.errors import InputError
     from geoloc.localization.acceptance import FixedRule
     from geoloc.localization.cascade import parse_chain
     from geoloc.sampledata import shared_data_dir
@@ -89,8 +90,10 @@ def main() -> None:
             labels.append(prev)
         orders.append(labels)
         for root in real_sets:  # the real photos' evidence, for the judging below (never fitted on together)
-            ds = load_dataset(root)
-            run_calibration(ds, aligner, protocol, out / f"real-{root.name}-{tag}", resume=True)
+            try:
+                run_calibration(load_dataset(root), aligner, protocol, out / f"real-{root.name}-{tag}", resume=True)
+            except InputError:  # a set alone may not hold both correct and wrong placements: only its logs count
+                pass
             real_records += _records(out / f"real-{root.name}-{tag}")
     order = list(dict.fromkeys(label for labels in orders for label in labels))
     fallback = FixedRule(min_inliers=protocol.acceptance.threshold_inliers,

@@ -156,8 +156,15 @@ def parse_record(line: bytes, key: str) -> dict | None:
 def iter_records(path: str | os.PathLike) -> Iterator[dict]:
     """Every complete record of a log file, in file order (a torn or unparseable line is skipped)."""
     with open(path, "rb") as fh:
-        for _, record in _scan(fh):
-            yield record
+        for line in fh:
+            if not line.endswith(b"\n"):
+                break  # torn last line
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(record, dict):
+                yield record
 
 
 def read_line(fh: BinaryIO, offset: int) -> dict:

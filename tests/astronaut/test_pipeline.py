@@ -9,6 +9,7 @@ from shapely.geometry import shape
 from typer.testing import CliRunner
 
 from geoloc.astronaut.dataset import CAMERA_FILE
+from geoloc.astronaut.protocol import load_protocol
 from geoloc.astronaut import layout
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.astronaut.pipeline import run_astronaut
@@ -141,7 +142,7 @@ def test_cli_exit_codes_and_json(small_demo, tmp_path):
                              "--protocol", str(proto), "--format", "json", "--limit", "1", "--device", "cpu"])
     assert ok.exit_code == 0, ok.output
     summary = json.loads(ok.stdout[ok.stdout.index("{"):])
-    assert summary["queries"] == 1 and summary["aligner"] == "sift"
+    assert summary["queries"] == 1 and summary["aligner"] == load_protocol(proto).aligner == "sift+xfeat"
     missing = runner.invoke(app, ["astronaut", "--queries", str(tmp_path / "nowhere"), "--out", str(tmp_path / "m")])
     assert missing.exit_code == 1
     unknown = runner.invoke(app, ["astronaut", "--queries", str(small_demo), "--aligner", "no-such-aligner",
