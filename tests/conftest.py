@@ -85,3 +85,23 @@ def run_cli():
         return CliRunner().invoke(app, [str(a) for a in args], env={"GEOLOC_DEBUG": None, **(env or {})})
 
     return run
+
+
+@pytest.fixture(scope="session")
+def uav_flight(tmp_path_factory):
+    """A generated UAV region on real imagery: 10 frames of 240 px (``geoloc.demo.uav``)."""
+    from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
+
+    source = demo_source()
+    cfg = demo_config(source, region="KillFlight").replace(n_frames=10, frame_size=240, seed=5)
+    return ensure_demo(cfg, root=tmp_path_factory.mktemp("uav"), mp=load_map(source))
+
+
+@pytest.fixture(scope="session")
+def uav_reference(uav_flight, tmp_path_factory):
+    """The uninterrupted run of :func:`uav_flight` (crop 320, cpu): what every interrupted run must end with."""
+    from geoloc.uav.pipeline import RunSettings, run_uav
+
+    out = tmp_path_factory.mktemp("uav-ref")
+    run_uav(uav_flight, out, RunSettings.from_protocol("uavloc-m3", crop_size=320), device="cpu")
+    return out

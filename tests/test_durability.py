@@ -15,18 +15,9 @@ from pathlib import Path
 
 import pytest
 
-TIMING = {"seconds", "timing", "aligner_s"}
+from run_checks import assert_same_uav_run, lines, strip
+
 GEOLOC = [sys.executable, "-c", "from geoloc.cli.main import main; main()"]
-
-
-def _strip(r: dict) -> dict:
-    return {k: v for k, v in r.items() if k not in TIMING}
-
-
-def _lines(path: Path) -> list[dict]:
-    text = path.read_text(encoding="utf-8")
-    assert text == "" or text.endswith("\n"), "torn last line"
-    return [json.loads(line) for line in text.splitlines()]  # every line must parse
 
 
 def _group_alive(pgid: int) -> bool:
@@ -90,32 +81,14 @@ def _outputs_parse(folder: Path, names) -> None:
 
 
 # ------------------------------------------------------------------------------------------------- UAV
-@pytest.fixture(scope="module")
-def uav_flight(tmp_path_factory):
-    from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
-
-    source = demo_source()
-    cfg = demo_config(source, region="KillFlight").replace(n_frames=10, frame_size=240, seed=5)
-    return ensure_demo(cfg, root=tmp_path_factory.mktemp("uav"), mp=load_map(source))
-
-
-@pytest.fixture(scope="module")
-def uav_reference(uav_flight, tmp_path_factory):
-    from geoloc.uav.pipeline import RunSettings, run_uav
-
-    out = tmp_path_factory.mktemp("uav-ref")
-    run_uav(uav_flight, out, RunSettings.from_protocol("uavloc-m3", crop_size=320), device="cpu")
-    return out
-
-
 def _refused(args: list, holder: int) -> None:
     """A second run into the folder of the live run ``holder``: one line naming it, exit 1, JSON on stdout."""
     res = subprocess.run([*GEOLOC, *map(str, args)], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert res.returncode == 1, res.stderr[-2000:]
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 2 and lines[0].startswith("error: ") and lines[1].startswith("hint: "), res.stderr
-    assert "another geoloc run is writing this folder" in lines[0] and f"pid {holder} on " in lines[0]
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 2 and err[0].startswith("error: ") and err[1].startswith("hint: "), res.stderr
+    assert "another geoloc run is writing this folder" in err[0] and f"pid {holder} on " in err[0]
     assert json.loads(res.stdout)["error"]["type"] == "FolderInUseError"
 
 
@@ -139,26 +112,16 @@ def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_ref
     at_kill = _kill_after(args, out / LOG_NAME, k=2, before_kill=second_run if second else None)
     if second:
         assert log_at_refusal == [True]  # the refused runs changed nothing in the folder
-    done_before = _lines(out / LOG_NAME)  # what survived the kill: complete records only
+    done_before = lines(out / LOG_NAME)  # what survived the kill: complete records only
     assert 2 <= len(done_before) == at_kill < 10
     _outputs_parse(out, [GEOJSON_NAME, SUMMARY_NAME])
     resumed = _finish(args)
     assert "taking over the lock of a run that did not end" in resumed.stderr
     assert not (out / ".geoloc.lock").exists()
 
-    records = _lines(out / LOG_NAME)
-    ref = _lines(uav_reference / LOG_NAME)
-    keys = [r["key"] for r in records]
-    assert len(keys) == len(set(keys)) == 10  # no duplicate, none lost
-    assert [_strip(r) for r in records[: len(done_before)]] == [_strip(r) for r in done_before]  # kept as written
-    by_key = {r["key"]: _strip(r) for r in ref}
-    assert {r["key"]: _strip(r) for r in records} == by_key
-    assert json.loads((out / GEOJSON_NAME).read_text()) == json.loads((uav_reference / GEOJSON_NAME).read_text())
-    s, s_ref = (json.loads((d / SUMMARY_NAME).read_text())["regions"] for d in (out, uav_reference))
-    for summary in (s, s_ref):
-        for region in summary.values():
-            region.pop("fps")
-    assert s == s_ref
+    records = lines(out / LOG_NAME)
+    assert [strip(r) for r in records[: len(done_before)]] == [strip(r) for r in done_before]  # kept as written
+    assert_same_uav_run(out, uav_reference, 10)
 
 
 # ------------------------------------------------------------------------------------------- astronaut
@@ -195,10 +158,10 @@ def test_astronaut_sigkill_then_resume_equals_an_uninterrupted_run(astro, tmp_pa
     _finish(args)
 
     for name, key in (("queries.jsonl", ("query_id",)), ("candidates.jsonl", ("query_id", "rank"))):
-        records, expected = _lines(out / name), _lines(ref / name)
+        records, expected = lines(out / name), lines(ref / name)
         keys = [tuple(r[k] for k in key) for r in records]
         assert len(keys) == len(set(keys)) == len(expected), name
-        as_dict = lambda rs: {tuple(r[k] for k in key): _strip(r) for r in rs}  # noqa: E731
+        as_dict = lambda rs: {tuple(r[k] for k in key): strip(r) for r in rs}  # noqa: E731
         assert as_dict(records) == as_dict(expected), name
     fc, fc_ref = (json.loads((d / "footprints.geojson").read_text()) for d in (out, ref))
     assert fc == fc_ref

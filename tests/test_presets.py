@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
+from pathlib import Path
 
 import pytest
 
@@ -131,3 +133,69 @@ def test_invalid_toml_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_preset(p)
     assert info.value.path == str(p)
+
+
+# ------------------------------------------------------------------- values checked from the schema's annotations
+UAV_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "uavloc-m3.toml").read_text()
+ASTRO_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "earthmatch-aims.toml").read_text()
+
+
+@pytest.mark.parametrize("old, new, words", [
+    ("crop_size = 1024 ", 'crop_size = "1024" ', ["[localize] crop_size must be an integer, got '1024' (str)"]),
+    ("crop_size = 1024 ", "crop_size = 1024.7 ", ["[localize] crop_size must be an integer, got 1024.7"]),
+    ("min_inliers = 10 ", 'min_inliers = "ten" ', ["[localize] min_inliers must be an integer, got 'ten'"]),
+    ("threshold = 3.0 ", "threshold = -30.0 ", ["[localize] threshold must be > 0, got -30.0"]),
+    ("threshold = 3.0 ", "threshold = nan ", ["[localize] threshold must be a number (finite), got nan"]),
+    ("yaw_prior = false", "yaw_prior = 0", ["[localize] yaw_prior must be true or false, got 0"]),
+    ("min_inlier_ratio = 0.8", "min_inlier_ratio = 8", ["[acceptance] min_inlier_ratio must be ≤ 1, got 8.0"]),
+    ("thresholds_m = [100, 200, 300]", 'thresholds_m = [100, "x"]', ["thresholds_m must be a list of numbers"]),
+    ("thresholds_m = [100, 200, 300]", "thresholds_m = [100, -1]", ["thresholds_m must be > 0, got -1.0"]),
+    ('aligner = "sift"', "aligner = 3", ["aligner must be a string, got 3"]),
+    ("max_keypoints = 8192", 'max_keypoints = "8192"', ["[aligners.sift] max_keypoints must be an integer"]),
+])
+def test_a_wrong_type_or_range_names_the_key_the_expected_type_and_the_file(tmp_path, old, new, words):
+    assert old in UAV_PRESET
+    path = tmp_path / "mine.toml"
+    path.write_text(UAV_PRESET.replace(old, new, 1))
+    with pytest.raises(ConfigError) as info:
+        load_uav_protocol(path)
+    assert info.value.path == str(path)
+    for w in words:
+        assert w in info.value.message, info.value.message
+
+
+def test_an_astronaut_threshold_below_zero_or_nan_is_refused(tmp_path):
+    for value, words in (("-30", "must be ≥ 0, got -30.0"), ("nan", "must be a number (finite)")):
+        path = tmp_path / "mine.toml"
+        path.write_text(re.sub(r"threshold_inliers = [0-9.]+", f"threshold_inliers = {value}", ASTRO_PRESET))
+        with pytest.raises(ConfigError) as info:
+            load_protocol(path)
+        assert "[acceptance] threshold_inliers" in info.value.message and words in info.value.message
+        assert info.value.path == str(path)
+
+
+def test_numbers_are_coerced_to_the_annotated_type(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text(UAV_PRESET.replace("threshold = 3.0 ", "threshold = 3 "))
+    threshold = load_uav_protocol(path).localize.threshold
+    assert threshold == 3.0 and isinstance(threshold, float)
+
+
+@pytest.mark.parametrize("load", [load_uav_protocol, load_protocol], ids=["uav", "astronaut"])
+def test_an_empty_preset_is_refused(tmp_path, load):
+    for text in ("", "# nothing but a comment\n"):
+        path = tmp_path / "empty.toml"
+        path.write_text(text)
+        with pytest.raises(ConfigError) as info:
+            load(path)
+        assert info.value.path == str(path) and "empty preset" in info.value.message
+
+
+def test_a_missing_toml_path_is_not_found_not_an_unknown_protocol(tmp_path):
+    for missing in (tmp_path / "nope.toml", tmp_path / "sub" / "nope"):
+        with pytest.raises(ConfigError) as info:
+            load_uav_protocol(missing)
+        assert not isinstance(info.value, UnknownNameError)
+        assert info.value.message == "preset file not found" and info.value.path == str(missing)
+    with pytest.raises(UnknownNameError):
+        load_uav_protocol("no-such-protocol")

@@ -99,7 +99,15 @@ def test_truncated_jpeg(run_cli, query_path, ref_path, tmp_path):
     cv2.imwrite(str(jpg), cv2.imread(str(query_path)))
     cut = _truncate(jpg, tmp_path / "cut.jpg", 0.6)
     assert_json_failure(run_cli(["align", cut, ref_path, "--format", "json"]), "RasterReadError",
-                        str(cut), "Premature end of JPEG")
+                        str(cut), "truncated JPEG file")
+
+
+@pytest.mark.parametrize("role", ["query", "reference"])
+def test_a_truncated_png_is_named_truncated_as_query_and_as_reference(run_cli, query_path, tmp_path, role):
+    cut = _truncate(query_path, tmp_path / "cut.png", 0.5)
+    args = [cut, query_path] if role == "query" else [query_path, cut]
+    assert_json_failure(run_cli(["align", *args, "--format", "json"]), "RasterReadError",
+                        str(cut), "truncated PNG file")
 
 
 def test_folder_instead_of_file(run_cli, ref_path, tmp_path):
@@ -212,6 +220,24 @@ def test_usage_errors_exit_2(run_cli, args):
     res = run_cli(args)
     assert res.exit_code == 2, res.output
     assert res.stdout == "" and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("args", [
+    ["align", "--format", "json"],
+    ["align", "only-one.png", "--format", "json"],
+    ["align", "a.png", "b.png", "--method", "lmeds-typo", "--format", "json"],
+    ["align", "a.png", "b.png", "--format=json", "--threshold", "abc"],
+    ["align", "a.png", "b.png", "--format", "json", "--no-such-option"],
+    ["uav", "--format", "json", "--region", "a", "--region", "b"],  # a usage error raised inside the command
+    ["no-such-command", "--format", "json"],
+])
+def test_usage_errors_under_format_json_print_the_json_error_too(run_cli, args):
+    res = run_cli(args)
+    assert res.exit_code == 2, res.output
+    doc = json.loads(res.stdout)  # exactly one JSON document
+    assert doc["ok"] is False and set(doc["error"]) == {"type", "message", "path", "hint"}
+    assert doc["error"]["message"] and doc["error"]["hint"].startswith("see geoloc")
+    assert "Traceback" not in res.output and res.stderr  # click's usage message stays on stderr
 
 
 def test_debug_shows_the_exception(run_cli, ref_path, tmp_path):

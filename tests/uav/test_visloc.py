@@ -53,3 +53,63 @@ def test_flight_csv_without_gps_columns_is_refused_naming_them(tmp_path, s2_rgb)
     with pytest.raises(InputError) as info:
         load_region(tmp_path, "01")
     assert "missing column(s) lon" in info.value.message and info.value.path == str(csv)
+
+
+def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s2_rgb):
+    import json
+
+    from geoloc.uav.pipeline import RunSettings, run_uav
+
+    _visloc(tmp_path, s2_rgb)
+    save_jpg(tmp_path / "01" / "drone" / "01_0003.JPG", s2_rgb[20:340, :320])
+    (tmp_path / "01" / "01.csv").write_text(
+        "num,filename,lat,lon\n"
+        "1,01_0001.JPG,30.005,120.004\n"
+        "2,01_0002.JPG,200,120.004\n"
+        "3,01_0003.JPG,30.005,400\n")
+    f1, f2, f3 = load_region(tmp_path, "01").frames
+    assert f1.has_gps and not f2.has_gps and not f3.has_gps
+    assert "latitude 200.0 is not in [-90, 90]" in f2.problem and "longitude 400.0 is not in [-180, 180]" in f3.problem
+    result = run_uav(tmp_path, tmp_path / "out", RunSettings.from_protocol("uavloc-m3", crop_size=256), device="cpu")
+    by_key = {r["key"]: r for r in result.records}
+    assert [by_key[k]["status"] for k in ("01/01_0002", "01/01_0003")] == ["no-gps", "no-gps"]
+    assert "latitude 200.0" in by_key["01/01_0002"]["reason"] and by_key["01/01_0002"]["gps"] is None
+
+    def coords(obj):
+        if isinstance(obj, (list, tuple)) and len(obj) == 2 and all(isinstance(v, (int, float)) for v in obj):
+            yield obj
+        elif isinstance(obj, (list, tuple)):
+            for o in obj:
+                yield from coords(o)
+
+    fc = json.loads((tmp_path / "out" / "uav.geojson").read_text())
+    points = [c for f in fc["features"] for c in coords(f["geometry"]["coordinates"])]
+    assert points and all(-180 <= lon <= 180 and -90 <= lat <= 90 for lon, lat in points)
+
+
+def test_a_flight_csv_without_rows_warns_no_frames(tmp_path, s2_rgb):
+    _visloc(tmp_path, s2_rgb)
+    (tmp_path / "01" / "01.csv").write_text("num,filename,lat,lon\n")
+    region = load_region(tmp_path, "01")
+    assert region.frames == [] and region.warnings == ["no frames: 01.csv has no rows"]
+
+
+def test_tile_corners_outside_wgs84_are_refused_naming_the_table(tmp_path, s2_rgb):
+    _visloc(tmp_path, s2_rgb)
+    table = tmp_path / "satellite_ coordinates_range.csv"
+    table.write_text("mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map\nsatellite01.tif,95.0,120.00,30.00,120.01\n")
+    with pytest.raises(InputError) as info:
+        load_region(tmp_path, "01")
+    assert info.value.path == str(table) and "latitude 95.0 is not in [-90, 90]" in info.value.message
+
+
+def test_the_cli_warns_no_frames_and_lists_only_the_files_it_wrote(tmp_path, s2_rgb, run_cli):
+    _visloc(tmp_path, s2_rgb)
+    (tmp_path / "01" / "01.csv").write_text("num,filename,lat,lon\n")
+    out = tmp_path / "out"
+    res = run_cli(["uav", "--data", tmp_path, "--out", out, "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    stderr = "".join(res.stderr.splitlines())  # rich wraps long lines at the terminal's width
+    assert "warning: 01: no frames: 01.csv has no rows" in stderr
+    results = stderr[stderr.index("results:"):]
+    assert "uav.geojson" in results and "uav.gpkg" not in results and not (out / "uav.gpkg").exists()
