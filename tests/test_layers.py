@@ -23,7 +23,7 @@ LAYERS: dict[str, int] = {
     "geometry": 3, "georef": 3, "imaging": 3, "plotting": 3,
     # base utilities
     "": 2, "config": 2, "presets": 2, "atomicio": 2, "tables": 2, "safepath": 2, "sampledata": 2, "weights": 2,
-    "imagefile": 2,
+    "imagefile": 2, "runlock": 2,
     "errors": 1,
 }
 
