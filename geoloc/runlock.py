@@ -44,7 +44,7 @@ def _read(fd: int) -> dict:
     return holder if isinstance(holder, dict) else {}
 
 
-def _acquire(path: Path) -> tuple[int, dict]:
+def _acquire(path: Path, warn: Callable[[str], None]) -> tuple[int, dict]:
     """Lock ``path`` (created when missing); returns (fd, what the file held before: a killed run's holder or {})."""
     while True:
         try:
@@ -58,6 +58,9 @@ def _acquire(path: Path) -> tuple[int, dict]:
             os.close(fd)
             raise FolderInUseError(f"another geoloc run is writing this folder ({describe(holder)})",
                                    path=path.parent, hint="wait for it to end, or give another --out folder") from None
+        except OSError as exc:  # a file system without locks (some FUSE mounts): run, unprotected, and say so
+            warn(f"{path.parent}: cannot lock the folder ({exc.strerror}): a second run into it would not be refused")
+            return fd, {}
         # The holder we waited on may have removed the file before we locked it: lock the file now at the path.
         try:
             same = os.stat(path).st_ino == os.fstat(fd).st_ino
@@ -83,9 +86,10 @@ def hold_folder(folder: str | os.PathLike, warn: Callable[[str], None] | None = 
             _HELD[key] -= 1
         return
     path = folder / LOCK_NAME
-    fd, before = _acquire(path)
+    warn = warn or (lambda line: None)
+    fd, before = _acquire(path, warn)
     try:
-        if before and warn is not None:
+        if before:
             warn(f"{folder}: taking over the lock of a run that did not end ({describe(before)})")
         me = {"pid": os.getpid(), "host": socket.gethostname(),
               "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

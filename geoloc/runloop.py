@@ -41,7 +41,7 @@ from geoloc.runlock import hold_folder
 from geoloc.runlog import RunLog, read_line, read_range
 
 RUN_FILE = "run.json"
-#: Duplicate keys named in the warning (the count covers all).
+#: Duplicate keys named in the warning (its count covers all).
 _NAMED_DUPLICATES = 5
 #: Resumed items are registered after every item of the input (in log order): ``index`` offset for them.
 _LEFTOVER = 1 << 62
@@ -197,14 +197,20 @@ def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, se
                      f"items without a record run again")
         empty = (0, 0)
         seen: set[str] = set()
-        duplicates: list[str] = []
+        duplicates, named, unnamed = 0, {}, False
 
         def pending() -> Iterator[tuple[int, Any]]:
+            nonlocal duplicates, unnamed
             items = job.items if limit is None else itertools.islice(job.items, limit)
             for position, item in enumerate(items):
                 k = job.key(item)
                 if k in seen:
-                    duplicates.append(k)
+                    duplicates += 1
+                    if len(named) < _NAMED_DUPLICATES:
+                        named[k] = None
+                    unnamed = unnamed or k not in named
+                    if progress is not None:
+                        progress(k, "duplicate key: skipped")
                     continue
                 seen.add(k)
                 if k in done:
@@ -214,10 +220,9 @@ def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, se
                 else:
                     yield position, item
             if duplicates:
-                named = ", ".join(dict.fromkeys(duplicates[:_NAMED_DUPLICATES]))
-                more = ", …" if len(duplicates) > _NAMED_DUPLICATES else ""
-                warn(f"{len(duplicates)} duplicate key(s) in the input, those items skipped (the first is kept): "
-                     f"{named}{more}")
+                more = ", …" if unnamed else ""
+                warn(f"{duplicates} duplicate key(s) in the input, those items skipped (the first is kept): "
+                     f"{', '.join(named)}{more}")
 
         in_flight: dict[int, tuple[int, Any]] = {}
 

@@ -15,6 +15,7 @@ BUILTINS = [
     (E.AlignerUnavailableError, RuntimeError),
     (E.UnknownNameError, KeyError),
     (E.PathEscapeError, PermissionError),
+    (E.FolderInUseError, BlockingIOError),
 ]
 
 

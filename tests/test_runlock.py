@@ -91,3 +91,17 @@ while time.monotonic() < end:
         assert p.wait(60) == 0
     seq = marks.read_bytes()
     assert len(seq) > 20 and seq == b"+-" * (len(seq) // 2)  # strictly alternating: one holder at a time
+
+
+def test_a_file_system_without_locks_runs_unprotected_and_says_so(tmp_path, monkeypatch):
+    import errno
+    import fcntl
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, os.strerror(errno.ENOLCK))
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    warnings = []
+    with hold_folder(tmp_path, warnings.append):
+        pass
+    assert len(warnings) == 1 and "cannot lock the folder" in warnings[0] and "would not be refused" in warnings[0]

@@ -138,7 +138,7 @@ def test_duplicate_keys_give_one_record_one_warning_and_resume_never_adds_one(tm
         summary, _ = _run(tmp_path, items, calls, resume=resume, warn=warnings.append)
         assert summary["keys"] == ["k0", "k1", "k2"]
         assert calls == ([] if resume else [0, 1, 2])
-        assert len(warnings) == 1 and "2 duplicate key(s)" in warnings[0] and "k1" in warnings[0]
+        assert warnings == ["2 duplicate key(s) in the input, those items skipped (the first is kept): k1"]
         logged = [json.loads(line)["key"] for line in (tmp_path / LOGS[0]).read_text().splitlines()]
         assert logged == ["k0", "k1", "k2"]
 
