@@ -148,8 +148,8 @@ def astro(tmp_path_factory):
 def test_astronaut_sigkill_then_resume_equals_an_uninterrupted_run(astro, tmp_path, workers):
     data, proto_file, ref = astro
     out = tmp_path / "out"
-    args = ["astronaut", "--queries", data, "--protocol", proto_file, "--out", out, "--device", "cpu",
-            "--format", "json"]
+    args = ["astronaut", "--queries", data, "--protocol", proto_file, "--aligner", "sift", "--out", out,
+            "--device", "cpu", "--format", "json"]
     if workers:
         args += ["--workers", workers]
     at_kill = _kill_after(args, out / "queries.jsonl", k=1)

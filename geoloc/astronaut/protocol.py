@@ -23,7 +23,7 @@ class AcceptConfig(FrozenConfig):
     threshold_inliers: float = setting(30.0, ge=0)
     min_inlier_ratio: float = setting(0.0, ge=0, le=1)
     min_pair_confidence: float = setting(0.0, ge=0, le=1)
-    rules: str = ""  # calibrated per-aligner rules (a calibration.json, or one shipped in geoloc/data); "": none
+    rules: str = ""  # calibrated per-aligner rules: a calibration.json (--calibrate-on, bench/calibrate_acceptance.py)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib.resources
 import json
 import math
 import os
@@ -179,11 +178,8 @@ class AcceptancePolicy:
 
 @functools.lru_cache(maxsize=16)
 def load_policy(path: str | os.PathLike) -> AcceptancePolicy:
-    """A policy written by :meth:`AcceptancePolicy.to_dict` (a ``calibration.json``); ``path`` may name a file
-    shipped in the package's data folder."""
+    """A policy written by :meth:`AcceptancePolicy.to_dict` (a ``calibration.json``)."""
     p = Path(path)
-    if not p.is_file() and not p.is_absolute():
-        p = Path(str(importlib.resources.files("geoloc") / "data" / str(path)))
     try:
         d = json.loads(p.read_text())
         rules = {k: CalibratedRule.from_dict(v) for k, v in d.get("aligners", {}).items()}

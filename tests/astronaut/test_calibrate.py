@@ -85,3 +85,26 @@ def test_calibration_never_sees_the_evaluated_split(small_demo, small_calibratio
     judged = [c for c in cands if c["status"] in ("accepted", "below_threshold")]
     assert judged and all(0.0 <= c["score"] <= 1.0 for c in judged)  # calibrated probabilities
     assert all((c["status"] == "accepted") == (c["score"] >= policy.rules["sift"].threshold) for c in judged)
+
+
+def test_acceptance_rules_from_a_calibration_file(small_demo, small_calibration_demo, small_protocol, sift, tmp_path):
+    """``[acceptance] rules`` names a calibration.json: its rules judge the aligners it names, the fixed rule
+    the others; a missing file is one clear error."""
+    import json
+
+    from geoloc.astronaut.pipeline import run_calibration
+    from geoloc.astronaut.verify import acceptance_policy
+    from geoloc.localization.acceptance import load_policy
+
+    fitted = run_calibration(load_dataset(small_calibration_demo), sift, small_protocol, tmp_path / "cal")
+    path = tmp_path / "cal" / "calibration.json"
+    assert json.loads(path.read_text())["aligners"]["sift"]["threshold"] == fitted.rules["sift"].threshold
+    protocol = small_protocol.replace(acceptance=small_protocol.acceptance.replace(rules=str(path)))
+    policy = acceptance_policy(30.0, protocol)
+    assert policy.rule("sift") == fitted.rules["sift"]
+    assert policy.rule("orb") == FixedRule(min_inliers=30.0, min_pair_confidence=protocol.acceptance.min_pair_confidence)
+    res = run_astronaut(small_demo, out_dir=tmp_path / "run", protocol=protocol, aligner=sift)
+    judged = [c for c in res.related() if c["status"] in ("accepted", "below_threshold")]
+    assert judged and all(0.0 <= c["score"] <= 1.0 for c in judged)  # calibrated probabilities
+    with pytest.raises(InputError, match="acceptance rules not found"):
+        load_policy(str(tmp_path / "nowhere.json"))

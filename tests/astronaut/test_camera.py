@@ -93,3 +93,25 @@ def test_priors_hold_for_the_shared_real_photos():
         if m["pred0_contains_center"]:
             area = float(m["surround_image"].split("@")[-3])  # the candidate footprint's km² in its name
             assert p.area_min_km2 <= area <= p.area_max_km2, (m["mrf"], area, p)
+
+
+def test_photo_like_generator_obeys_the_station_physics(tmp_path):
+    """``generate_demo(station=True)``: every photo's true footprint has the area and the distance from its named
+    nadir point that the priors predict for its lens and tilt, and the set is judged by the priors (no camera file)."""
+    from shapely.geometry import shape
+
+    from geoloc.astronaut.dataset import CAMERA_FILE, load_dataset
+    from geoloc.demo.astronaut import generate_demo
+    from geoloc.georef.footprint import area_km2
+
+    root = generate_demo(tmp_path / "photo-like", n_queries=4, query_size=128, surround_size=192, n_candidates=2,
+                         seed=3, prefix="pl", station=True)
+    assert not (root / CAMERA_FILE).exists()
+    for q in load_dataset(root).queries:
+        assert q.physical_priors and q.nadir is not None
+        truth = shape(json.loads((q.image.parent / "footprint.geojson").read_text())["features"][0]["geometry"])
+        p = photo_prior(q.focal_mm, q.tilt_deg, q.nadir, mrf=q.mrf)
+        assert p.check(area_km2(truth), q.center) == ""
+        assert area_km2(truth) == pytest.approx(p.expected_area_km2, rel=0.25)
+        d = float(distance_km(*q.center, *q.nadir))
+        assert d == pytest.approx(ground_distance_km(q.tilt_deg, p.altitude_km), abs=2.0)
