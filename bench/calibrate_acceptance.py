@@ -12,7 +12,7 @@
 
 Stages skip finished work (``--out`` holds each run's logs and is resumed).
 
-    python bench/calibrate_acceptance.py --out /tmp/geoloc-calibration --write geoloc/data/acceptance-astronaut.json
+    python bench/calibrate_acceptance.py --out runs/calibration --write runs/calibration/rules.json
 """
 
 from __future__ import annotations
