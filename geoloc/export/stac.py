@@ -77,12 +77,15 @@ def name_datetime(name: str) -> dt.datetime | None:
     return None
 
 
-def capture_time(photo: str | os.PathLike | None, earliest: dt.datetime) -> dict:
-    """The Item's time fields: ``datetime`` from the photo's EXIF or file name, else null with the range it
-    must lie in: ``earliest`` to the photo file's modification time (the photo existed then)."""
-    when = None
-    if photo is not None:
-        when = exif_datetime(photo) or name_datetime(Path(photo).name)
+def capture_time(photo: str | os.PathLike | None, earliest: dt.datetime, logged: str | None = None) -> dict:
+    """The Item's time fields: ``datetime`` from the photo's EXIF, the flight log (``logged``, ISO 8601: the
+    record's ``time``) or the file name, else null with the range it must lie in: ``earliest`` to the photo
+    file's modification time (the photo existed then)."""
+    when = exif_datetime(photo) if photo is not None else None
+    if when is None and logged:
+        when = dt.datetime.fromisoformat(logged)
+    if when is None and photo is not None:
+        when = name_datetime(Path(photo).name)
     if when is not None:
         return {"datetime": when, "start_datetime": None, "end_datetime": None}
     end = dt.datetime.now(dt.timezone.utc)
@@ -114,7 +117,7 @@ def stac_item(record: dict, out_dir: Path, item_dir: Path, key_field: str, earli
     files = {k: out_dir / v for k, v in record["export"].items() if k in ASSETS}
     photo = vrt_source(files["vrt"]) if "vrt" in files else None
     geometry = _footprint(record)
-    times = capture_time(photo, earliest)
+    times = capture_time(photo, earliest, record.get("time"))
     properties = {f"geoloc:{k}": record[k] for k in PROPERTIES if record.get(k) is not None}
     properties["geoloc:item"] = str(record[key_field])
     item = pystac.Item(id=files["geotiff"].stem, geometry=mapping(geometry), bbox=list(geometry.bounds),

@@ -36,6 +36,7 @@ class Frame:
     truth_lonlat: tuple[float, float] | None = None
     problem: str | None = None
     truth_problem: str | None = None
+    time: str | None = None  # capture time from the flight log, ISO 8601 (UTC when the log gives no zone)
 
     def __post_init__(self):
         if self.has_gps and (why := position_problem(self.lon, self.lat)) is not None:

@@ -80,7 +80,8 @@ def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
     return {"key": frame.key, "region": region.name, "id": frame.id, "flight": frame.flight,
             "image": str(frame.path), "aligner": aligner_name, "gps_source": frame.gps_source,
             "gps": [frame.lon, frame.lat] if frame.has_gps else None, "alt": frame.alt, "roll": frame.roll,
-            "pitch": frame.pitch, "yaw": frame.yaw, "valid": False, "correspondences": 0}
+            "pitch": frame.pitch, "yaw": frame.yaw, "valid": False, "correspondences": 0,
+            **({"time": frame.time} if frame.time else {})}
 
 
 def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg: LocalizeConfig,

@@ -14,6 +14,7 @@ converted to a heading clockwise from north (``90 - Phi1``). A tile that is geor
 
 from __future__ import annotations
 
+import datetime as dt
 import math
 from pathlib import Path
 
@@ -68,6 +69,30 @@ def _num(v) -> float | None:
     return out if math.isfinite(out) else None
 
 
+#: Date-time layouts seen in flight logs (ISO 8601 is read by ``fromisoformat`` first).
+TIME_FORMATS = ("%Y:%m:%d %H:%M:%S", "%Y/%m/%d %H:%M:%S", "%Y-%m-%d %H:%M:%S", "%Y/%m/%d", "%Y:%m:%d")
+
+
+def logged_time(value) -> str | None:
+    """A flight log's date cell as ISO 8601 (UTC when it names no zone), or None when empty or unreadable."""
+    text = str(value or "").strip()
+    if not text:
+        return None
+    try:
+        when = dt.datetime.fromisoformat(text)
+    except ValueError:
+        when = None
+        for fmt in TIME_FORMATS:
+            try:
+                when = dt.datetime.strptime(text, fmt)
+                break
+            except ValueError:
+                continue
+    if when is None:
+        return None
+    return (when if when.tzinfo else when.replace(tzinfo=dt.timezone.utc)).isoformat()
+
+
 def read_flight(root: Path, name: str, folder: Path) -> Region:
     """One UAV-VisLoc flight as a Region (no annotated centres: the release has none)."""
     specs = map_specs(root)
@@ -105,7 +130,7 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
             path=path, flight=name,
             lon=lon, lat=lat, alt=_num(row.get("height")), roll=_num(row.get("Kappa")), pitch=_num(row.get("Omega")),
             yaw=None if phi is None else (90.0 - phi) % 360.0, gps_source="table" if lon is not None else None,
-            problem=problem))
+            problem=problem, time=logged_time(row.get("date", ""))))
     if not frames:
         warnings.append(f"no frames: {name}.csv has no rows")
     return Region(name, folder, "visloc", frames, TileSet(tiles, problems), warnings)

@@ -105,6 +105,19 @@ def test_exif_time_with_and_without_offset(tmp_path):
     assert exif_datetime(tmp_path / "plain.png") is None
 
 
+def test_flight_log_time_comes_after_exif_and_before_the_file_name(tmp_path):
+    utc = dt.timezone.utc
+    plain = tmp_path / "IMG_20230514_101502.png"
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(plain)
+    logged = "2021-10-20T10:11:09+00:00"
+    assert capture_time(plain, EARLIEST["uav"], logged)["datetime"] == dt.datetime(2021, 10, 20, 10, 11, 9, tzinfo=utc)
+    assert capture_time(plain, EARLIEST["uav"])["datetime"] == dt.datetime(2023, 5, 14, 10, 15, 2, tzinfo=utc)
+    exif = tmp_path / "photo.jpg"
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(exif)
+    piexif.insert(piexif.dump({"0th": {piexif.ImageIFD.DateTime: b"2020:01:02 03:04:05"}}), str(exif))
+    assert capture_time(exif, EARLIEST["uav"], logged)["datetime"] == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=utc)
+
+
 def test_dates_in_file_names():
     utc = dt.timezone.utc
     assert name_datetime("IMG_20230514_101502.jpg") == dt.datetime(2023, 5, 14, 10, 15, 2, tzinfo=utc)

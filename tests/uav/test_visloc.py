@@ -113,3 +113,20 @@ def test_the_cli_warns_no_frames_and_lists_only_the_files_it_wrote(tmp_path, s2_
     assert "warning: 01: no frames: 01.csv has no rows" in stderr
     results = stderr[stderr.index("results:"):]
     assert "uav.geojson" in results and "uav.gpkg" not in results and not (out / "uav.gpkg").exists()
+
+
+def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
+    from geoloc.uav.visloc import logged_time
+
+    _visloc(tmp_path, s2_rgb)
+    f1, _ = load_region(tmp_path, "01").frames
+    assert f1.time == "2022-01-01T00:00:00+00:00"
+    assert logged_time("2021:10:20 10:11:09") == "2021-10-20T10:11:09+00:00"
+    assert logged_time("2021/10/20 10:11:09") == "2021-10-20T10:11:09+00:00"
+    assert logged_time("2021-10-20T10:11:09+02:00") == "2021-10-20T10:11:09+02:00"
+    assert logged_time("") is None and logged_time("yesterday") is None
+    from geoloc.uav.pipeline import RunSettings, run_uav
+
+    result = run_uav(tmp_path, tmp_path / "out", RunSettings.from_protocol("uavloc-m3", crop_size=256), device="cpu")
+    assert {r["key"]: r.get("time") for r in result.records} == {"01/01_0001": "2022-01-01T00:00:00+00:00",
+                                                                 "01/01_0002": "2022-01-01T00:00:00+00:00"}
