@@ -93,7 +93,7 @@ PRESETS: dict[str, dict] = {
                       "checkpoint_every": 100, "val_every": 300, "val_pairs": 24, "threads": 2},
     # The long CPU run on the feature cache (geoloc train --feature-cache, the default): stage 1 only reads cached
     # XFeat features, so a step costs the transformer, correlation and heads. Checkpoints every ~3 minutes; a later
-    # session continues it with --resume (same data, same schedule).
+    # run continues it with --resume (same data, same schedule).
     "loretta-s-cpu-long": {"model_preset": "loretta-s", "crop": None, "steps_1": 20_000, "steps_2": 2000,
                            "batch_1": 4, "batch_2": 2, "lr_1": 3e-4, "lr_2": 5e-4, "lambda_cls": 3e-3,
                            "capture_px": 48.0, "warmup_steps": 100, "checkpoint_every": 200, "val_every": 500,

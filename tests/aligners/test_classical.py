@@ -3,7 +3,7 @@
 Pass bar: the four query corners projected by the estimated homography (MAGSAC++, 3 px) land
 within 2 reference pixels of the truth.
 
-Known results with the defaults (see .notes/classical.md for the numbers):
+Known results with the defaults:
 
 - SIFT (RootSIFT, mutual NN, ratio 0.8) passes every MODERATE case, and the hard cases
   scale3.5 and strong-perspective; scale0.3 is recovered to 2.3–3 px depending on the OpenCV

@@ -20,7 +20,7 @@ from geoloc.synthetic import MODERATE_CASES, corner_error, make_pair
 NAMES = ("aliked-lg", "disk-lg", "xfeat", "xfeat-lg")
 # Test configuration per aligner: (config, pair size in px). XFeat's own matcher works on 1/8-resolution
 # descriptors and needs a larger image (at 256 px it misses perspective); it is also the cheapest.
-# Sizes and budgets were chosen so that no case sits within ~0.5 px of the tolerance (see .notes/learned.md).
+# Sizes and budgets were chosen so that no case sits within ~0.5 px of the tolerance.
 SETUP = {
     "aliked-lg": ({"max_keypoints": 1024}, 256),
     "disk-lg": ({"max_keypoints": 512}, 256),

@@ -33,8 +33,8 @@ GUESS_FACTOR = 0.5
 
 
 class LorettaModel(nn.Module):
-    """forward(ref, sensed): images (B, 3, H, W) float in [0, 1], sides multiples of 16 → dict (see
-    ``.notes/loretta.md``): ``logits``/``P`` (B, N_r, N_s + 1), ``warp_coarse`` (B, h, w, 2), ``match_coarse``
+    """forward(ref, sensed): images (B, 3, H, W) float in [0, 1], sides multiples of 16 → dict:
+    ``logits``/``P`` (B, N_r, N_s + 1), ``warp_coarse`` (B, h, w, 2), ``match_coarse``
     (B, h, w) logits, ``affine`` (B, 2, 3), ``affine_status`` (B,), and unless ``localization_only``:
     ``scales[s]`` for s in 16, 8, 4, 2, 1 with ``warp``/``match`` on the reference grid and ``delta``/
     ``match_aligned`` on the aligned grid, ``warp`` (B, H, W, 2), ``matchability`` (B, H, W) in [0, 1].
