@@ -18,7 +18,6 @@ Stages skip finished work (``--out`` holds each run's logs and is resumed).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -122,8 +121,7 @@ def main() -> None:
                 "wrong_accepted": sum(s == "localized" and not c for s, c in loc),
                 "not_localized": sum(s != "localized" for s, _ in loc)}
 
-    ops = {k: dataclasses.asdict(r)["operating_point"] if hasattr(r, "operating_point") else None
-           for k, r in policy.rules.items()}
+    ops = {k: r.operating_point for k, r in policy.rules.items()}
     print(json.dumps({"cascades": args.cascades.split(","), "order": order,
                       "generated": {"queries": len(queries), "candidates": len(gen_records)},
                       "operating_points": ops, "real_photos": rows,

@@ -30,10 +30,7 @@ def _shift_gps(region_dir: Path, shift_m: float) -> None:
     """Move every frame's GPS ``shift_m`` metres east in the region's pose table."""
     from geoloc.uav.release import read_xlsx, write_xlsx
 
-    pose = next(region_dir.glob("*.xlsx"))
-    for p in region_dir.glob("*.xlsx"):
-        if p.name not in ("location_with_dem.xlsx", "pxGT_dem.xlsx"):
-            pose = p
+    pose = next(p for p in region_dir.glob("*.xlsx") if p.name not in ("location_with_dem.xlsx", "pxGT_dem.xlsx"))
     rows = read_xlsx(pose, ("id", "lon", "lat"))
     header = list(rows[0].keys())
     out = []

@@ -259,7 +259,6 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
     result = CoregResult("rejected", guided=guided)
     quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
     H_prev = placement
-    crop_ref = None
     for it in range(cfg.iterations):
         side = min(n, cfg.first_crop_size) if it == 0 and cfg.first_crop_size > 0 and not guided else n
         crop, crop_mask, W = warp_crop(surround, quad, side)
