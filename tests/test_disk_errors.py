@@ -92,7 +92,14 @@ def test_a_full_disk_is_one_line_and_resume_after_freeing_space_completes_the_ru
     line = _one_line_failure(keep, "full", "No space left on device")
     assert "free space on that disk, then rerun with --resume" in (keep / "full.err").read_text()
     records = lines(keep / "at-failure" / "frames.jsonl")  # whole up to its last record
-    assert len(records) < 10 and len({r["key"] for r in records}) == len(records)
+    assert records and len({r["key"] for r in records}) == len(records)
+    # The outputs are first written after the first frame: with little room that write fails, so the run stops
+    # there; with more, a later write fails (between frames or at the end, as timing decides) and the
+    # GeoPackage of the earlier write stays.
+    if free_kb < 160:
+        assert len(records) == 1 and not (keep / "at-failure" / "uav.gpkg").exists()
+    else:
+        assert (keep / "at-failure" / "uav.gpkg").stat().st_size > 0
     assert not [p.name for p in (keep / "at-failure").iterdir() if p.name.startswith(".")], line  # no temporaries
     assert (keep / "resumed.rc").read_text().strip() == "0", (keep / "resumed.err").read_text()
     assert_same_uav_run(keep / "final", uav_reference, 10)
