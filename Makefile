@@ -15,7 +15,7 @@ GEOLOC := $(VENV)/bin/geoloc
 INSTALL_KEY := $(shell { cat pyproject.toml constraints.txt; echo '$(EXTRAS) $(NODEPS)'; } | sha256sum | cut -c1-16)
 STAMP := $(VENV)/.geoloc-install-$(INSTALL_KEY)
 
-.PHONY: install test demo bench
+.PHONY: install test lint demo bench
 
 install: $(STAMP)
 
@@ -31,6 +31,11 @@ $(STAMP): | $(PY)
 # pytest exits 5 when it collects nothing: not a failure of the code under test.
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS); rc=$$?; if [ $$rc -eq 5 ]; then rc=0; fi; exit $$rc
+
+# ruff's rules and format live in pyproject.toml ([tool.ruff]); the same checks run in .pre-commit-config.yaml.
+lint: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 
 demo: $(STAMP)
 	mkdir -p out

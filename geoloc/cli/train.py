@@ -37,6 +37,9 @@ def train_command(
                                     "loretta-l-gpu."),
     stage: str = typer.Option("both", "--stage", help="1 (localization), 2 (registration) or both."),
     resume: bool = typer.Option(False, "--resume", help="Continue from <out>/last.pt."),
+    resume_from: Optional[Path] = typer.Option(None, "--resume-from", help="Continue from this training state "
+                                               "(an earlier run's last.pt; its best models come along), "
+                                               "writing into --out."),
     steps: Optional[int] = typer.Option(None, "--steps", min=0, help="Override the steps of each selected stage."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from this LoRetta checkpoint (default for "
                                         "--stage 2: <out>/best_stage1.pt)."),
@@ -63,7 +66,7 @@ def train_command(
     if steps is not None:
         overrides.update({f"steps_{s}": steps for s in stages})
     cfg = train_preset(preset_name, **overrides)
-    if init is None and stages == (2,) and not resume:
+    if init is None and stages == (2,) and not resume and resume_from is None:
         init = out / "best_stage1.pt"
         if not init.is_file():
             raise InputError("--stage 2 needs a trained localization branch", path=init,
@@ -98,7 +101,7 @@ def train_command(
         trainer = Trainer(cfg, train_set, val_set, out, device=dev, init=str(init) if init else None,
                           on_step=on_step, on_event=on_event,
                           feature_cache=data / "train" / "features" if use_cache else None, on_cache=on_cache)
-        summary = trainer.run(stages, resume=resume)
+        summary = trainer.run(stages, resume=resume_from if resume_from is not None else resume)
     print_json(summary)
 
 

@@ -5,8 +5,8 @@ coarse, classification and affine losses; stage 2 (``registration``) freezes tha
 refiners with the multi-scale regression/matchability losses (weights: ``geoloc.models.loretta.losses``).
 AdamW (weight decay 0.1), linear warm-up + cosine LR, gradient clipping. Every ``checkpoint_every`` steps the
 full training state (model without a pretrained backbone, optimizer, stage, step, RNG states, best score) goes
-to ``<out>/last.pt``; resuming
-continues from it bit for bit. Validation scores the model's own dense warp (EPE → PCK/AUC with
+to ``<out>/last.pt``; resuming from it, or from a state file the user gives (training then goes on in another
+output folder), continues bit for bit. Validation scores the model's own dense warp (EPE → PCK/AUC with
 ``geoloc.evaluation.metrics``) on whole val pairs; the best by val AUC is kept as a LoRetta checkpoint
 (``best_stage1.pt``, ``best.pt``). Stage 2 starts from the best stage-1 weights.
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import random
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -168,8 +169,9 @@ class Trainer:
     is called after every optimizer step (the CLI's progress bar); ``on_event(record)`` for validation and
     checkpoint records. ``feature_cache``: a folder for the frozen backbone's features of the training pairs
     (:mod:`geoloc.training.feature_cache`; built on first use, ``on_cache(done, total)``), which every step then
-    reads instead of running the backbone. Files in ``out_dir``: ``last.pt`` (training state), ``best_stage1.pt``/``best.pt``
-    (LoRetta checkpoints, best val AUC), ``log.jsonl`` (loss parts every ``log_every`` steps, validations).
+    reads instead of running the backbone. Files in ``out_dir``: ``last.pt`` (training state),
+    ``best_stage1.pt``/``best.pt`` (LoRetta checkpoints, best val AUC), ``log.jsonl`` (loss parts every
+    ``log_every`` steps, validations).
     """
 
     def __init__(self, cfg: TrainConfig, train_set, val_set, out_dir, device: str = "cpu", init: str | None = None,
@@ -275,11 +277,18 @@ class Trainer:
                  "rng": {"torch": torch.get_rng_state(), "python": random.getstate()}}
         atomic_torch_save(state, self.out / "last.pt")
 
-    def load_state(self) -> None:
-        path = self.out / "last.pt"
+    def load_state(self, path: str | Path | None = None) -> None:
+        """Continue from the training state ``path`` (default ``<out>/last.pt``). A state from another folder
+        brings that folder's best models along (when this one has none), so selection and stage 2 go on from them."""
+        if path is None:
+            path = self.out / "last.pt"
+            if not path.is_file():
+                raise InputError("nothing to resume: no last.pt in the output folder", path=self.out,
+                                 hint="start without --resume, or give a state with --resume-from")
+        path = Path(path)
         if not path.is_file():
-            raise InputError("nothing to resume: no last.pt in the output folder", path=self.out,
-                             hint="start without --resume")
+            raise InputError("nothing to resume: no such training state", path=path,
+                             hint="give the last.pt of an earlier run's output folder")
         state = torch.load(path, map_location="cpu", weights_only=False)
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise InputError("not a geoloc training state", path=path)
@@ -296,6 +305,10 @@ class Trainer:
             self.optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["rng"]["torch"])
         random.setstate(state["rng"]["python"])
+        if path.resolve().parent != self.out.resolve():
+            for name in ("best_stage1.pt", "best.pt"):
+                if (path.parent / name).is_file() and not (self.out / name).exists():
+                    shutil.copy2(path.parent / name, self.out / name)
 
     def _save_best(self, name: str, metrics: dict) -> None:
         meta = {"stage": self.stage, "step": self.step, "val": metrics, "train_config": self.cfg.to_dict()}
@@ -315,13 +328,14 @@ class Trainer:
         return metrics
 
     # -- main loop
-    def run(self, stages: Sequence[int] = (1, 2), resume: bool = False) -> dict:
-        """Train the given stages in order; with ``resume`` continue from ``<out>/last.pt``. Returns a summary."""
+    def run(self, stages: Sequence[int] = (1, 2), resume: bool | str | Path = False) -> dict:
+        """Train the given stages in order; with ``resume`` continue from ``<out>/last.pt`` (``True``) or from the
+        training state at that path. Returns a summary."""
         stages = tuple(sorted(set(stages)))
         if not stages or any(s not in STAGE_NAMES for s in stages):
             raise InputError(f"stages must be 1 and/or 2, got {stages}")
-        if resume:
-            self.load_state()
+        if resume is not False:
+            self.load_state(None if resume is True else resume)
             if self.stage not in stages:
                 raise InputError(f"the saved state is in stage {self.stage}, not in the requested stages {stages}")
         else:

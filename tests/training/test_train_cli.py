@@ -59,6 +59,11 @@ def test_train_cli_runs_both_stages_and_resumes(tiny_data, tmp_path):
     again = CliRunner().invoke(app, _args(tiny_data, out, "--resume"))
     assert again.exit_code == 0, again.output
     assert json.loads(again.stdout)["best_val_auc"] == pytest.approx(summary["best_val_auc"])
+    # a state given by path continues into another folder
+    moved = CliRunner().invoke(app, _args(tiny_data, tmp_path / "moved", "--resume-from", str(out / "last.pt")))
+    assert moved.exit_code == 0, moved.output
+    assert json.loads(moved.stdout)["best_val_auc"] == pytest.approx(summary["best_val_auc"])
+    assert (tmp_path / "moved" / "best.pt").is_file()
 
 
 def test_train_cli_errors_are_one_line(tiny_data, tmp_path):
@@ -68,5 +73,7 @@ def test_train_cli_errors_are_one_line(tiny_data, tmp_path):
     assert res.exit_code == 1 and "needs a trained localization branch" in res.output
     res = CliRunner().invoke(app, _args(tiny_data, tmp_path / "c", "--set", "bogus=1"))
     assert res.exit_code == 1 and "bogus" in res.output
+    res = CliRunner().invoke(app, _args(tiny_data, tmp_path / "e", "--resume-from", str(tmp_path / "none.pt")))
+    assert res.exit_code == 1 and "no such training state" in res.output
     res = CliRunner().invoke(app, _args(tmp_path / "nodata", tmp_path / "d"))
     assert res.exit_code == 1 and "pairs.jsonl" in res.output

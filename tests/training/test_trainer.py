@@ -142,6 +142,36 @@ def test_resume_continues_from_the_saved_step_bit_for_bit(tmp_path):
         assert torch.equal(v, w), k
 
 
+def test_resume_from_a_state_elsewhere_continues_into_a_new_folder_with_its_best_model(tmp_path):
+    data = [_pair(128, i) for i in range(4)]
+    full = Trainer(_cfg(), data, data[:1], tmp_path / "full")
+    full.run((1,))
+
+    class Killed(Exception):
+        pass
+
+    def kill_at_2(stage, step, total, parts):
+        if step == 2:
+            raise Killed
+
+    with pytest.raises(Killed):
+        Trainer(_cfg(), data, data[:1], tmp_path / "cut", on_step=kill_at_2).run((1,))
+    state = tmp_path / "kept" / "last.pt"
+    state.parent.mkdir()
+    (tmp_path / "cut" / "last.pt").rename(state)
+    (tmp_path / "cut" / "best_stage1.pt").rename(state.parent / "best_stage1.pt")
+    resumed = Trainer(_cfg(), data, data[:1], tmp_path / "new")
+    resumed.run((1,), resume=state)
+    assert resumed.step == 4 and (tmp_path / "new" / "last.pt").is_file()
+    for (k, v), w in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(v, w), k
+    # the best model so far came along and stayed the selection's reference
+    assert (tmp_path / "new" / "best.pt").is_file()
+    assert resumed.best_auc == pytest.approx(full.best_auc)
+    with pytest.raises(InputError, match="no such training state"):
+        Trainer(_cfg(), data, data[:1], tmp_path / "other").run((1,), resume=tmp_path / "missing.pt")
+
+
 def test_a_state_saved_before_a_config_field_existed_resumes_but_another_model_does_not(tmp_path):
     data = [_pair(128, i) for i in range(2)]
     t = Trainer(_cfg(), data, data[:1], tmp_path)
