@@ -29,9 +29,11 @@ from pathlib import Path
 
 PIPELINE_CHILD = r"""
 import json, sys, time
-from geoloc.uav.pipeline import RunSettings, run_uav
+from geoloc.protocol import resolve_protocol
+from geoloc.uav.pipeline import run_uav
+from geoloc.uav.protocol import UavProtocol
 import cv2, rasterio  # the run's imports, counted in the baseline of both sizes alike
-settings = RunSettings.from_protocol("uavloc-m3")
+settings = resolve_protocol(UavProtocol, "uavloc-m3")
 before = status_kb("VmRSS")
 reset_peak_rss()
 t0 = time.perf_counter()

@@ -54,7 +54,6 @@ def main() -> None:
     from geoloc.astronaut.specs import Dataset
     from geoloc.demo.astronaut import STATION_SPECS, ensure_demo
     from geoloc.errors import InputError
-    from geoloc.localization.acceptance import FixedRule
     from geoloc.localization.cascade import parse_chain
     from geoloc.sampledata import shared_data_dir
 
@@ -95,8 +94,7 @@ def main() -> None:
                 pass
             real_records += _records(out / f"real-{root.name}-{tag}")
     order = list(dict.fromkeys(label for labels in orders for label in labels))
-    fallback = FixedRule(min_inliers=protocol.acceptance.threshold_inliers,
-                         min_pair_confidence=protocol.acceptance.min_pair_confidence)
+    fallback = protocol.acceptance.fixed_rule()
     policy = calibrate_candidates(gen_records, fallback, "calibrated on photo-like generated pairs "
                                                          "(bench/calibrate_acceptance.py)")
     if args.write:

@@ -42,10 +42,13 @@ def _shift_gps(region_dir: Path, shift_m: float) -> None:
 
 
 def _records(data: Path, aligner: str) -> list[dict]:
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
-    settings = RunSettings.from_protocol("uavloc-m3", aligner=aligner, min_pair_confidence=0.0,
-                                         min_correspondences=0, min_inlier_ratio=0.0)
+    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": aligner, "acceptance.min_pair_confidence": 0.0,
+                                                           "acceptance.min_matches": 0,
+                                                           "acceptance.min_inlier_ratio": 0.0})
     with tempfile.TemporaryDirectory() as tmp:
         return run_uav(data, tmp, settings, device="cpu").records
 
@@ -86,10 +89,12 @@ def main() -> None:
               "min_pair_confidence": round(threshold + 5e-5, 4),
               "correct_kept": sum(c >= threshold for c in correct)}
     if args.evaluate:
-        from geoloc.uav.pipeline import RunSettings, run_uav
+        from geoloc.protocol import resolve_protocol
+        from geoloc.uav.pipeline import run_uav
+        from geoloc.uav.protocol import UavProtocol
 
-        settings = RunSettings.from_protocol("uavloc-m3", aligner=args.aligner,
-                                             min_pair_confidence=report["min_pair_confidence"])
+        settings = resolve_protocol(UavProtocol, "uavloc-m3", {
+            "aligner": args.aligner, "acceptance.min_pair_confidence": report["min_pair_confidence"]})
         with tempfile.TemporaryDirectory() as tmp:
             recs = run_uav(ensure_demo(), tmp, settings, device="cpu").records
         valid = [r for r in recs if r.get("valid")]

@@ -22,7 +22,6 @@ printed as one JSON document at the end.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 import tempfile
@@ -36,14 +35,13 @@ SETS = ("aims-real", "aims-real-hard", "astronaut-demo", "uav-demo", "pairs")
 
 def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | None) -> dict:
     from geoloc.astronaut.pipeline import run_astronaut
-    from geoloc.astronaut.protocol import load_protocol
+    from geoloc.astronaut.protocol import Protocol
+    from geoloc.protocol import resolve_protocol
 
-    p = load_protocol("earthmatch-aims")
-    coreg = p.coregistration.replace(photometric=photometric)
-    p = dataclasses.replace(p, coregistration=coreg.replace(rotation_search=rotation_search) if rotation_search
-                            else coreg)
+    p = resolve_protocol(Protocol, "earthmatch-aims", {"aligner": spec, "match.photometric": photometric,
+                                                       "match.rotation_search": rotation_search})
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_astronaut(root, out_dir=tmp, protocol=p, aligner_name=spec, device="cpu")
+        res = run_astronaut(root, p, out_dir=tmp, device="cpu")
         recs = res.records
     return {"items": len(recs), "localizable": sum(bool(r.get("localizable")) for r in recs),
             "success": sum(bool(r.get("success")) for r in recs),
@@ -54,9 +52,11 @@ def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | N
 
 def _uav(spec: str, photometric: str, frames: int) -> dict:
     from geoloc.demo.uav import ensure_demo
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
-    settings = RunSettings.from_protocol("uavloc-m3", aligner=spec, photometric=photometric)
+    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": spec, "match.photometric": photometric})
     with tempfile.TemporaryDirectory() as tmp:
         res = run_uav(ensure_demo(), tmp, settings, device="cpu", limit=frames)
         recs = res.records

@@ -57,10 +57,12 @@ def _case(run, n_workers: int) -> dict:
 
 def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
     from geoloc.demo.uav import ensure_demo
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
     data = ensure_demo()
-    settings = RunSettings.from_protocol("uavloc-m3")
+    settings = resolve_protocol(UavProtocol, "uavloc-m3")
     cases = []
     for n in workers:
         folder = out / f"uav-{n}"
@@ -72,14 +74,16 @@ def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
 
 def bench_astronaut(workers: list[int], queries: int, out: Path) -> dict:
     from geoloc.astronaut.pipeline import run_astronaut
+    from geoloc.astronaut.protocol import load_protocol
     from geoloc.demo.astronaut import ensure_demo
 
     data = ensure_demo(out / "astronaut-demo")
+    protocol = load_protocol("earthmatch-aims")
     cases = []
     for n in workers:
         folder = out / f"astronaut-{n}"
         shutil.rmtree(folder, ignore_errors=True)
-        cases.append(_case(lambda ex: len(run_astronaut(data, out_dir=folder, device="cpu", limit=queries,
+        cases.append(_case(lambda ex: len(run_astronaut(data, protocol, out_dir=folder, device="cpu", limit=queries,
                                                         executor=ex).records), n))
     return {"data": str(data), "cases": cases}
 

@@ -32,11 +32,12 @@ from geoloc.astronaut.search import SearchSettings, run_search
 from geoloc.astronaut.pipeline import make_aligner
 from geoloc.astronaut.protocol import load_protocol
 import cv2, rasterio
-aligner = make_aligner("sift", load_protocol("earthmatch-aims"), "cpu")
+protocol = load_protocol("earthmatch-aims")
+aligner = make_aligner("sift", protocol, "cpu")
 before = status_kb("VmRSS")
 reset_peak_rss()
 t0 = time.perf_counter()
-res = run_search(sys.argv[1], sys.argv[2], out_dir=sys.argv[3], aligner=aligner)
+res = run_search(sys.argv[1], sys.argv[2], protocol, out_dir=sys.argv[3], aligner=aligner)
 wall = time.perf_counter() - t0
 peak = status_kb("VmHWM")
 search = json.loads(open(sys.argv[3] + "/search/search.jsonl").readline())

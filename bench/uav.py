@@ -124,7 +124,9 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
 def fps(aligners: list[str], frames: int) -> dict:
     from geoloc.aligners.registry import available
     from geoloc.demo.uav import ensure_demo
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
     data = ensure_demo()
     out = {}
@@ -133,7 +135,7 @@ def fps(aligners: list[str], frames: int) -> dict:
         if not ok:
             out[name] = {"available": False, "reason": ok.reason}
             continue
-        settings = RunSettings.from_protocol("uavloc-m3", aligner=name)
+        settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": name})
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             res = run_uav(data, tmp, settings, device="cpu", limit=frames)

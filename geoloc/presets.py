@@ -3,12 +3,13 @@
 One schema for every protocol: a pipeline declares its preset as a frozen dataclass whose fields are the
 preset's keys. A field typed with a :class:`~geoloc.config.FrozenConfig` is a ``[section]`` validated against
 that class's fields; a ``dict`` field is a table of tables (``[aligners.<name>]``); any other field is a
-top-level value. An unknown key anywhere is an error naming the key and the file, so a typo never passes
+top-level value; a section's missing keys keep the schema's default for that section. An unknown key anywhere
+is an error naming the key and the file, so a typo never passes
 silently. A new setting is a new field (of the preset or of a section's config).
 
 The vocabulary shared by every protocol: ``name``, ``description``, ``aligner`` (the default aligner),
-``[aligners.<name>]`` (that aligner's config), ``[acceptance]`` (when a result counts), ``[evaluation]``
-(how results are scored).
+``[aligners.<name>]`` (that aligner's config), ``[match]`` (how a query is matched and verified),
+``[acceptance]`` (when a result counts), ``[evaluation]`` (how results are scored).
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ def parse_preset(schema: type[P], values: dict, where: str) -> P:
         if isinstance(kind, type) and issubclass(kind, FrozenConfig):
             if not isinstance(value, dict):
                 raise ConfigError(f"{name} must be a [{name}] table", path=where)
-            kwargs[name] = _section(kind, name, value, where)
+            kwargs[name] = _section(kind, name, {**fields[name].default.to_dict(), **value}, where)
         elif typing.get_origin(kind) is dict or kind is dict:
             if not isinstance(value, dict) or not all(isinstance(v, dict) for v in value.values()):
                 raise ConfigError(f"[{name}.<name>] tables must hold settings", path=where)
@@ -107,3 +108,18 @@ def _scalar(kind, name: str, value, where: str):
         return check_value(name, kind, value)
     except ConfigError as exc:
         raise ConfigError(exc.message, path=where) from None
+
+
+C = TypeVar("C", bound=FrozenConfig)
+
+
+def named_preset(schema: type[C], table: dict[str, dict], name: str, what: str, **overrides) -> C:
+    """``schema`` from the preset ``name`` of a Python table of presets (the model's, the trainer's), read as
+    strictly as a TOML preset: an unknown name lists the known ones, and an unknown key or a bad value of the
+    preset or of ``overrides`` is an error naming the key and the preset (``what``: the kind of preset)."""
+    if name not in table:
+        raise UnknownNameError(f"unknown {what} preset {name!r}", hint=f"known presets: {', '.join(table)}")
+    try:
+        return schema.from_dict({**table[name], **overrides})
+    except ConfigError as exc:
+        raise ConfigError(exc.message, path=f"{what} preset {name}", hint=exc.hint) from None

@@ -92,14 +92,17 @@ def uav_export_run(tmp_path_factory):
     """A generated 4-frame UAV flight over real imagery, localized by SIFT with --export geotiff:
     (run folder, the flight's regions as opened)."""
     from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
-    from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import open_regions, run_uav
+    from geoloc.uav.protocol import UavProtocol
 
     source = demo_source()
     cfg = demo_config(source, region="ReportFlight").replace(n_frames=4, seed=5)
     data = ensure_demo(cfg, root=tmp_path_factory.mktemp("flight"), mp=load_map(source))
     out = tmp_path_factory.mktemp("uav-run")
     opened = open_regions(data)
-    run_uav(opened, out, RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff"), device="cpu")
+    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640, "export.formats": "geotiff"})
+    run_uav(opened, out, protocol, device="cpu")
     return out, opened
 
 
@@ -137,8 +140,10 @@ def uav_flight(tmp_path_factory):
 @pytest.fixture(scope="session")
 def uav_reference(uav_flight, tmp_path_factory):
     """The uninterrupted run of :func:`uav_flight` (crop 320, cpu): what every interrupted run must end with."""
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
     out = tmp_path_factory.mktemp("uav-ref")
-    run_uav(uav_flight, out, RunSettings.from_protocol("uavloc-m3", crop_size=320), device="cpu")
+    run_uav(uav_flight, out, resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 320}), device="cpu")
     return out

@@ -47,9 +47,10 @@ def flight(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def settings():
-    from geoloc.uav.pipeline import RunSettings
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.protocol import UavProtocol
 
-    return RunSettings.from_protocol("uavloc-m3", crop_size=320)
+    return resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 320})
 
 
 def _whoami(aligner, item, tag):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import re
 import tomllib
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import pytest
 from geoloc.astronaut.protocol import Protocol, load_protocol
 from geoloc.errors import ConfigError, UnknownNameError
 from geoloc.presets import list_presets, load_preset
-from geoloc.uav.pipeline import RunSettings
+from geoloc.protocol import resolve_protocol
 from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 
 LOADERS = {"astronaut": load_protocol, "uav": load_uav_protocol}
@@ -39,14 +38,15 @@ def test_each_shipped_preset_is_valid_for_exactly_one_pipeline():
 def test_shipped_values_reach_the_settings():
     exact = load_protocol("earthmatch-exact")
     raw = load_preset("earthmatch-exact")
-    assert exact.coregistration.to_dict() == {**exact.coregistration.to_dict(), **raw["coregistration"]}
-    assert exact.coregistration.method == "ransac" and exact.coregistration.early_stop is False
-    uav = RunSettings.from_protocol("uavloc-m3", crop_size=320)
+    for section in ("match", "coregistration", "acceptance"):
+        assert getattr(exact, section).to_dict() == {**getattr(exact, section).to_dict(), **raw[section]}
+    assert exact.match.method == "ransac" and exact.coregistration.early_stop is False
+    uav = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 320})
     raw = load_preset("uavloc-m3")
-    assert uav.aligner == raw["aligner"] and uav.aligner_config == raw["aligners"]["sift"]
-    assert uav.localize.min_correspondences == raw["acceptance"]["min_correspondences"] == 1000
-    assert uav.localize.crop_size == 320 and uav.localize.method == raw["localize"]["method"]
-    assert uav.thresholds_m == tuple(float(t) for t in raw["evaluation"]["thresholds_m"])
+    assert uav.aligner == raw["aligner"] and uav.aligner_config() == raw["aligners"]["sift"]
+    assert uav.acceptance.min_matches == raw["acceptance"]["min_matches"] == 1000
+    assert uav.localize.crop_size == 320 and uav.match.method == raw["match"]["method"]
+    assert uav.evaluation.thresholds_m == tuple(float(t) for t in raw["evaluation"]["thresholds_m"])
 
 
 def test_one_vocabulary_across_protocols():
@@ -143,9 +143,11 @@ ASTRO_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "earthmatch-
 @pytest.mark.parametrize("old, new, words", [
     ("crop_size = 1024 ", 'crop_size = "1024" ', ["[localize] crop_size must be an integer, got '1024' (str)"]),
     ("crop_size = 1024 ", "crop_size = 1024.7 ", ["[localize] crop_size must be an integer, got 1024.7"]),
-    ("min_inliers = 10 ", 'min_inliers = "ten" ', ["[localize] min_inliers must be an integer, got 'ten'"]),
-    ("threshold = 3.0 ", "threshold = -30.0 ", ["[localize] threshold must be > 0, got -30.0"]),
-    ("threshold = 3.0 ", "threshold = nan ", ["[localize] threshold must be a number (finite), got nan"]),
+    ("min_inliers = 10 ", 'min_inliers = "ten" ', ["[match] min_inliers must be an integer, got 'ten'"]),
+    ("threshold = 3.0 ", "threshold = -30.0 ", ["[match] threshold must be > 0, got -30.0"]),
+    ("threshold = 3.0 ", "threshold = nan ", ["[match] threshold must be a number (finite), got nan"]),
+    ('rotation_search = "auto"', 'rotation_search = "north"', ["rotation_search must be none, hint, quarter, auto"]),
+    ('rotation_search = "auto"', 'rotation_search = "0,45"', ["45 is not a multiple of 90°"]),
     ("yaw_prior = false", "yaw_prior = 0", ["[localize] yaw_prior must be true or false, got 0"]),
     ("min_inlier_ratio = 0.8", "min_inlier_ratio = 8", ["[acceptance] min_inlier_ratio must be ≤ 1, got 8.0"]),
     ("thresholds_m = [100, 200, 300]", 'thresholds_m = [100, "x"]', ["thresholds_m must be a list of numbers"]),
@@ -167,17 +169,18 @@ def test_a_wrong_type_or_range_names_the_key_the_expected_type_and_the_file(tmp_
 def test_an_astronaut_threshold_below_zero_or_nan_is_refused(tmp_path):
     for value, words in (("-30", "must be ≥ 0, got -30.0"), ("nan", "must be a number (finite)")):
         path = tmp_path / "mine.toml"
-        path.write_text(re.sub(r"threshold_inliers = [0-9.]+", f"threshold_inliers = {value}", ASTRO_PRESET))
+        assert "min_inliers = 30 " in ASTRO_PRESET
+        path.write_text(ASTRO_PRESET.replace("min_inliers = 30 ", f"min_inliers = {value} "))
         with pytest.raises(ConfigError) as info:
             load_protocol(path)
-        assert "[acceptance] threshold_inliers" in info.value.message and words in info.value.message
+        assert "[acceptance] min_inliers" in info.value.message and words in info.value.message
         assert info.value.path == str(path)
 
 
 def test_numbers_are_coerced_to_the_annotated_type(tmp_path):
     path = tmp_path / "mine.toml"
     path.write_text(UAV_PRESET.replace("threshold = 3.0 ", "threshold = 3 "))
-    threshold = load_uav_protocol(path).localize.threshold
+    threshold = load_uav_protocol(path).match.threshold
     assert threshold == 3.0 and isinstance(threshold, float)
 
 

@@ -22,72 +22,46 @@ import math
 import numpy as np
 
 from geoloc.aligners.base import Aligner
-from geoloc.config import FrozenConfig, setting
+from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel
-from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.imaging.stretch import prepare_image
 from geoloc.localization.core import MatchSettings, register, screen
-from geoloc.localization.views import Guide, QueryViews, Reference, search_angles
+from geoloc.localization.rotation import search_angles
+from geoloc.localization.views import Guide, QueryViews, Reference
 
 
 @dataclasses.dataclass(frozen=True)
 class CoregConfig(FrozenConfig):
-    """Protocol constants of the candidate verification (``[coregistration]`` in the presets)."""
+    """``[coregistration]`` of the astronaut presets: the iterations around the ``[match]`` step
+    (:class:`~geoloc.localization.core.MatchSettings`, whose pixels are those of an ``image_size`` crop)."""
 
     image_size: int = 512            # query and crop side in pixels (EarthMatch default 1024)
     iterations: int = 4              # EarthMatch: 4
     early_stop: bool = True          # stop when the footprint no longer moves
     converge_frac: float = 0.004     # … by less than this fraction of its width
-    rotation_search: str = "hint"    # none | hint | all (the four 90° turns) | auto (the angles the aligner needs)
-    rotation_hint_sign: int = 1      # +1: turn the query counter-clockwise by the hint; -1: clockwise
-    rotation_step_deg: float = 0.0   # "auto": search step (0: the aligner's declared step)
+    rotation_hint_sign: int = 1      # +1: the hint turns the query counter-clockwise; -1: clockwise
     rotation_stop_inliers: int = 0   # end the angle search at a sparse fit with this many inliers (0: try all)
     reuse_query_features: bool = True
-    min_inliers: int = 1             # fewer inliers at any iteration rejects the candidate (EarthMatch: 0 → drop)
     early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never; sparse aligners)
     early_reject_pair_confidence: float = 0.0  # … below this pair confidence (aligners that report one)
-    guided_radius_px: float = 24.0   # guided matching after a placement: window radius in crop pixels
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
-    method: str = "magsac"           # "ransac" (EarthMatch's pinned default) or "magsac"
-    threshold_px: float = setting(3.0, gt=0)  # inlier threshold in crop pixels (of an image_size crop)
-    max_iters: int = 10000           # robust estimator iterations (EarthMatch's pinned RANSAC: 2000)
-    confidence: float = 0.999        # … and confidence (EarthMatch's: 0.995)
-    max_area_ratio: float = 9.0      # projected query area ≤ this × footprint area
     max_surround_factor: float = 2.0  # surrounds are downsampled so the footprint is ≤ this × image_size
     first_crop_size: int = 0         # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
-    photometric: str = "none"        # none | clahe | standardize | gradient, on query and crops (bench/photometric.py)
 
     def __post_init__(self):
-        if self.rotation_search not in ("none", "hint", "all", "auto"):
-            raise ConfigError(f"rotation_search must be none, hint, all or auto, not {self.rotation_search!r}")
         if self.rotation_hint_sign not in (1, -1):
             raise ConfigError("rotation_hint_sign must be 1 or -1")
-        if self.photometric not in PHOTOMETRIC_MODES:
-            raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
         if self.iterations < 1 or self.image_size < 32:
             raise ConfigError("iterations must be ≥ 1 and image_size ≥ 32")
 
 
 #: The first crop grows to at most this many footprint widths (the surround holds three).
 MAX_FIRST_SCALE = 3.0
-
-
-# ------------------------------------------------------------------------------------------ rotations
-def first_angles(aligner: Aligner, rotation_deg: float, cfg: CoregConfig) -> list[float]:
-    """Query angles tried at iteration 0, in order: the hint first (``rotation_hint_sign`` applied)."""
-    hint_k = (cfg.rotation_hint_sign * int(round(rotation_deg / 90.0))) % 4
-    if cfg.rotation_search == "none":
-        return [0.0]
-    if cfg.rotation_search == "hint":
-        return [90.0 * hint_k]
-    if cfg.rotation_search == "all":
-        return [90.0 * k for k in [hint_k] + [k for k in range(4) if k != hint_k]]
-    return search_angles(aligner, cfg.rotation_hint_sign * rotation_deg, cfg.rotation_step_deg, "auto")
 
 
 # ------------------------------------------------------------------------------------------ inputs
@@ -221,13 +195,6 @@ def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarr
     return crop, mask, W
 
 
-def settings_of(cfg: CoregConfig) -> MatchSettings:
-    """The localization core's match settings that one coregistration iteration runs with."""
-    return MatchSettings(method=cfg.method, threshold=cfg.threshold_px, min_inliers=max(1, cfg.min_inliers),
-                         max_area_ratio=cfg.max_area_ratio, coarse_size=0, photometric=cfg.photometric,
-                         max_iters=cfg.max_iters, confidence=cfg.confidence)
-
-
 def initial_quad(surround: Surround, scale: float = 1.0) -> np.ndarray:
     """The first crop: the candidate footprint, scaled by ``scale`` about its centre (the photo's predicted
     footprint side over the candidate's, from the physical priors)."""
@@ -236,16 +203,17 @@ def initial_quad(surround: Surround, scale: float = 1.0) -> np.ndarray:
     return c + (q - c) * float(scale)
 
 
-def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: CoregConfig,
-               rotation_deg: int = 0, *, first_scale: float = 1.0, expected_area_px: float | None = None,
-               tilt_deg: float | None = None, placement: np.ndarray | None = None) -> CoregResult:
+def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, match: MatchSettings,
+               cfg: CoregConfig, rotation_deg: int = 0, *, first_scale: float = 1.0,
+               expected_area_px: float | None = None, tilt_deg: float | None = None, placement: np.ndarray | None = None) -> CoregResult:
     """Iteratively register ``query`` onto ``surround``; never raises for a bad candidate (status + reason).
 
-    Each iteration is one call of the localization core (:func:`geoloc.localization.core.register`) on the
-    crop, its result mapped into surround pixels. ``first_scale`` enlarges the first crop about the
+    Each iteration is one call of the localization core (:func:`geoloc.localization.core.register`) with the
+    ``match`` settings on the crop, its result mapped into surround pixels; ``rotation_deg`` (times
+    ``cfg.rotation_hint_sign``) is the rotation search's hint. ``first_scale`` enlarges the first crop about the
     footprint's centre (scale normalization); ``expected_area_px`` (surround pixels²) and ``tilt_deg`` feed
     the evidence. ``placement`` (3×3, query → surround pixels, from another aligner) skips the search: the
-    first crop is the placed photo and ``aligner`` matches inside windows of ``cfg.guided_radius_px`` around
+    first crop is the placed photo and ``aligner`` matches inside windows of ``match.guided_radius`` around
     the placement (localize, then register).
     """
     n = cfg.image_size
@@ -253,9 +221,11 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
     q_corners = image_corners(qw, qh)
     ref_area = surround.footprint_area_px
     width = math.sqrt(ref_area)
-    settings = settings_of(cfg)
+    # The coarse level of the angle search is the first crop (first_crop_size), not a downsampled reference.
+    settings = match.replace(coarse_size=0)
     guided = placement is not None
-    angles = [0.0] if guided else first_angles(aligner, rotation_deg, cfg)
+    angles = [0.0] if guided else search_angles(aligner, match.rotation_search, cfg.rotation_hint_sign * rotation_deg,
+                                                match.rotation_step_deg)
     result = CoregResult("rejected", guided=guided)
     quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
     H_prev = placement
@@ -268,9 +238,9 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, cfg: 
         # Iteration 0 searches the angles ("auto": on a query downsampled to the crop's side); later crops are
         # warped into the unturned query's frame, so they match the query as it is, in full.
         search = it == 0 and not guided
-        scale = side / n if search and cfg.rotation_search == "auto" and len(angles) > 1 else 1.0
-        guide = Guide(np.linalg.inv(W) @ H_prev, cfg.guided_radius_px * side / n) if guided else None
-        loc = register(aligner, query, crop_ref, settings.replace(threshold=cfg.threshold_px * side / n),
+        scale = side / n if search and match.rotation_search == "auto" and len(angles) > 1 else 1.0
+        guide = Guide(np.linalg.inv(W) @ H_prev, match.guided_radius * side / n) if guided else None
+        loc = register(aligner, query, crop_ref, settings.replace(threshold=match.threshold * side / n),
                        angles=angles if search else [0.0], scale=scale, frame=W, frame_area=ref_area,
                        expected_area=expected_area_px, tilt_deg=tilt_deg, reuse=cfg.reuse_query_features,
                        guide=guide, stop_inliers=cfg.rotation_stop_inliers)

@@ -22,12 +22,12 @@ from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import Dataset, QuerySpec, load_dataset
 from geoloc.astronaut.outputs import write_outputs
 from geoloc.astronaut.plot import plot_query
-from geoloc.astronaut.protocol import Protocol, load_protocol
+from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
 from geoloc.atomicio import atomic_write_text
 from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError
-from geoloc.export.item import Exporter, ExportSettings
+from geoloc.export.item import Exporter
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.geometry.rotation import scale_homography
@@ -127,46 +127,46 @@ def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path
             "dataset": str(dataset.root.resolve()), "split": "calibration"}
     _, records = _run_queries(dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None,
                               progress, executor, warn=warn)
-    fallback = acceptance_policy(float(protocol.acceptance.threshold_inliers), protocol).default
+    fallback = protocol.acceptance.fixed_rule()
     policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback,
                                   f"calibrated on {dataset.root}")
     atomic_write_text(out_dir / "calibration.json", json.dumps(policy.to_dict(), indent=2))
     return policy
 
 
-def job_aligner(protocol: Protocol, aligner_name: str | None = None, aligner=None, device: str = "auto",
-                executor=None):
-    """``aligner`` as given, else the protocol's (or ``aligner_name``): built here, or on a distributed
-    ``executor`` only described (:class:`AlignerSpec`), its workers build it."""
+def job_aligner(protocol: Protocol, aligner=None, device: str = "auto", executor=None):
+    """``aligner`` as given, else the protocol's: built here, or on a distributed ``executor`` only described
+    (:class:`AlignerSpec`), its workers build it."""
     if aligner is not None:
         return aligner
-    name = aligner_name or protocol.aligner
+    name = protocol.aligner
     if executor is not None and executor.distributed:
         return AlignerSpec.of(name, protocol.aligner_config(name), device)
     return make_aligner(name, protocol, device)
 
 
-def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protocol: str | Protocol = "earthmatch-aims",
-                  aligner_name: str | None = None, aligner=None, device: str = "auto", resume: bool = False,
-                  plot_dir: str | Path | None = None, calibrate_on: str | Path | Dataset | None = None,
-                  limit: int | None = None, progress: Callable[[str, str], None] | None = None,
-                  executor=None, export: ExportSettings | None = None, run_extra: dict | None = None) -> RunResult:
-    """Localize every query of a dataset (the first ``limit`` at most); see the module docstring for the files
-    written to ``out_dir``. ``progress(query_id, status)`` is called as each query finishes.
+def run_astronaut(queries: str | Path | Dataset, protocol: Protocol, *, out_dir: str | Path, aligner=None,
+                  device: str = "auto", resume: bool = False, plot_dir: str | Path | None = None,
+                  calibrate_on: str | Path | Dataset | None = None, limit: int | None = None,
+                  progress: Callable[[str, str], None] | None = None, executor=None,
+                  run_extra: dict | None = None) -> RunResult:
+    """Localize every query of a dataset (the first ``limit`` at most) with ``protocol`` (its aligner and every
+    setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line); see the module
+    docstring for the files written to ``out_dir``. ``progress(query_id, status)`` is called as each query
+    finishes. ``aligner``: an aligner already built (default: the protocol's, built here).
 
     ``executor``: a :func:`geoloc.parallel.open_executor` result (default: serial, in this process); on Dask
     the workers build the aligner (an ``aligner`` given here is rebuilt there from its name, config, device).
     With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy`; the run's
     ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
-    ``export`` (default: the protocol's ``[export]``): GIS files per localized photo in ``out_dir``/exports.
+    The protocol's ``[export]``: GIS files per localized photo in ``out_dir``/exports.
     ``run_extra``: further run facts for run.json and the summary (the search mode's ``search``).
     """
-    protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
-    aligner = job_aligner(protocol, aligner_name, aligner, device, executor)
+    aligner = job_aligner(protocol, aligner, device, executor)
     out_dir = Path(out_dir)
     extra, warnings = {}, []
-    threshold = float(protocol.acceptance.threshold_inliers)
+    threshold = float(protocol.acceptance.min_inliers)
     acceptance, source = threshold, "protocol"
     if calibrate_on is not None:
         cal_ds = calibrate_on if isinstance(calibrate_on, Dataset) else load_dataset(calibrate_on)
@@ -177,9 +177,8 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
     run_info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
                 "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
                 "acceptance": acceptance_policy(acceptance, protocol).to_dict(), **(run_extra or {})}
-    export = protocol.export if export is None else export
-    run_info["export"] = export.to_dict()
-    exporter = Exporter.for_run(out_dir, export, resume)
+    run_info["export"] = protocol.export.to_dict()
+    exporter = Exporter.for_run(out_dir, protocol.export, resume)
     if exporter is not None:
         exporter.prepare()
     summary, records = _run_queries(dataset, aligner, protocol, acceptance, out_dir, resume, limit, run_info,

@@ -38,13 +38,12 @@ from geoloc.astronaut import layout
 from geoloc.astronaut.camera import PriorSettings, photo_prior
 from geoloc.astronaut.dataset import bounds_polygon, load_dataset, read_query_folder
 from geoloc.astronaut.pipeline import job_aligner, run_astronaut
-from geoloc.astronaut.protocol import Protocol, load_protocol
+from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.screening import block_peaks, ncc_map, photo_templates
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
 from geoloc.atomicio import atomic_write_text
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError, InputError
-from geoloc.export.item import ExportSettings
 from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap, resize_valid
 from geoloc.georef.crs import from_wgs84, to_wgs84
 from geoloc.georef.raster import GeoRaster
@@ -318,21 +317,19 @@ def with_candidates(spec: QuerySpec, record: dict, crs) -> QuerySpec:
 
 
 # ---------------------------------------------------------------------------------------------- run
-def run_search(queries: str | Path | Dataset, basemap: str | Path | Basemap, *, out_dir: str | Path,
-               settings: SearchSettings = SearchSettings(), protocol: str | Protocol = "earthmatch-aims",
-               aligner_name: str | None = None, aligner=None, device: str = "auto", resume: bool = False,
-               plot_dir: str | Path | None = None, calibrate_on: str | Path | Dataset | None = None,
-               limit: int | None = None, progress: Callable[[str, str], None] | None = None, executor=None,
-               export: ExportSettings | None = None) -> RunResult:
+def run_search(queries: str | Path | Dataset, basemap: str | Path | Basemap, protocol: Protocol, *,
+               out_dir: str | Path, settings: SearchSettings = SearchSettings(), aligner=None, device: str = "auto",
+               resume: bool = False, plot_dir: str | Path | None = None,
+               calibrate_on: str | Path | Dataset | None = None, limit: int | None = None,
+               progress: Callable[[str, str], None] | None = None, executor=None) -> RunResult:
     """Search every photo's windows on ``basemap`` (``out_dir/search``), then verify its top ``settings.top_k``
     with :func:`run_astronaut` into ``out_dir``. The result's ``summary["search"]`` (and ``extra["search"]``)
     is the search summary. ``progress`` follows the verification."""
-    protocol = protocol if isinstance(protocol, Protocol) else load_protocol(protocol)
     photos = queries if isinstance(queries, Dataset) else load_photos(queries)
     out_dir = Path(out_dir)
     search_dir = out_dir / SEARCH_DIR
     bm = basemap if isinstance(basemap, Basemap) else open_basemap(basemap, search_dir / "basemap")
-    aligner = job_aligner(protocol, aligner_name, aligner, device, executor)
+    aligner = job_aligner(protocol, aligner, device, executor)
     image_size = protocol.coregistration.image_size
     info = {"basemap": bm.source, "levels": [lv.path for lv in bm.levels], "search": settings.to_dict(),
             "dataset": str(photos.root.resolve()), "image_size": image_size}
@@ -345,8 +342,8 @@ def run_search(queries: str | Path | Dataset, basemap: str | Path | Basemap, *, 
     dataset = Dataset(photos.root, "search", tuple(with_candidates(q, by_id[q.query_id], bm.crs) for q in chosen))
     search_info = {k: summary[k] for k in ("basemap", "search", "photos", "status", "with_truth", "recall_at",
                                            "windows", "seconds_per_photo")}
-    result = run_astronaut(dataset, out_dir=out_dir, protocol=protocol, aligner=aligner, device=device,
-                           resume=resume, plot_dir=plot_dir, calibrate_on=calibrate_on, progress=progress,
-                           executor=executor, export=export, run_extra={"search": search_info})
+    result = run_astronaut(dataset, protocol, out_dir=out_dir, aligner=aligner, device=device, resume=resume,
+                           plot_dir=plot_dir, calibrate_on=calibrate_on, progress=progress, executor=executor,
+                           run_extra={"search": search_info})
     result.extra["search"] = search_info
     return result

@@ -22,7 +22,7 @@ from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
 from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
-from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, load_policy
+from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain, run_chain
 from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior
 
@@ -61,10 +61,7 @@ def acceptance_policy(threshold, protocol: Protocol) -> AcceptancePolicy:
     the protocol's shipped calibrated rules (``[acceptance] rules``) for the aligners they name."""
     if isinstance(threshold, AcceptancePolicy):
         return threshold
-    a = protocol.acceptance
-    fixed = AcceptancePolicy(FixedRule(min_inliers=float(threshold), min_inlier_ratio=a.min_inlier_ratio,
-                                       min_pair_confidence=a.min_pair_confidence))
-    return fixed.with_rules(load_policy(a.rules)) if a.rules else fixed
+    return protocol.acceptance.policy(min_inliers=float(threshold))
 
 
 def _round(ev: dict) -> dict:
@@ -117,8 +114,8 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
             continue
         expected_px, first_scale = _expected(prior, nom, surround, protocol.priors)
         try:
-            res = coregister(aligner, query, surround, cfg, cand.rotation_deg, first_scale=first_scale,
-                             expected_area_px=expected_px, tilt_deg=spec.tilt_deg,
+            res = coregister(aligner, query, surround, protocol.match, cfg, cand.rotation_deg,
+                             first_scale=first_scale, expected_area_px=expected_px, tilt_deg=spec.tilt_deg,
                              placement=None if placements is None else placements[cand.rank])
         except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
             run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}",
@@ -209,7 +206,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         record["reason"] = spec.error
     else:
         try:
-            outcome.query = load_query(spec.image, cfg.image_size, cfg.photometric)
+            outcome.query = load_query(spec.image, cfg.image_size, protocol.match.photometric)
         except GeolocError as exc:
             record["reason"] = f"query photo: {exc.one_line()}"
     if outcome.query is None:

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from geoloc.cli.common import CascadeOpt, ExportCrsOpt, ExportOpt, OutputFormat, handle_errors, print_json
+from geoloc.cli.common import (CascadeOpt, ExportCrsOpt, ExportOpt, OutputFormat, RotationSearchOpt, handle_errors,
+                               print_json)
 from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
 from geoloc.export.item import ExportSettings, Exporter
 from geoloc.geometry.verify import image_corners, project_points
@@ -36,11 +37,6 @@ class Method(str, enum.Enum):
     ransac = "ransac"
 
 
-class RotationSearch(str, enum.Enum):
-    hint = "hint"
-    auto = "auto"
-
-
 class Photometric(str, enum.Enum):
     none = "none"
     clahe = "clahe"
@@ -49,13 +45,14 @@ class Photometric(str, enum.Enum):
 
 
 def align_files(query_path, reference_path, *, aligner: str = "sift", method: str = "magsac",
-                threshold: float = 3.0, rotations: bool = False, device: str = "auto",
+                threshold: float = 3.0, rotation_search: str = "hint", device: str = "auto",
                 min_inliers: int = DEFAULT_MIN_INLIERS, need_footprint: bool = False,
-                plot: str | Path | None = None, cascade: str = "first", rotation_search: str = "hint",
+                plot: str | Path | None = None, cascade: str = "first",
                 footprint_px: float | None = None, photometric: str = "none", export=None,
                 out: str | Path = "out/align") -> dict:
     """Align ``query_path`` to ``reference_path`` through the localization core; returns the result dict the
-    command prints. ``aligner`` may be a cascade (``sift+loretta``, tried in order; ``cascade`` = first | best).
+    command prints. ``aligner`` may be a cascade (``sift+loretta``, tried in order; ``cascade`` = first | best);
+    ``rotation_search``: a mode of :mod:`geoloc.localization.rotation` (the hint is 0°).
 
     Raises :class:`~geoloc.errors.GeoreferenceError` when ``need_footprint`` and the reference has no
     georeferencing (checked before any matching), and :class:`~geoloc.errors.DegenerateGeometryError`
@@ -80,9 +77,8 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     q, r = prepare_image(query), prepare_image(reference)
     t_read = time.perf_counter()
 
-    search = "quarter" if rotations else rotation_search
-    settings = MatchSettings(method=method, threshold=threshold, min_inliers=min_inliers, rotation_search=search,
-                             photometric=photometric)
+    settings = MatchSettings(method=method, threshold=threshold, min_inliers=min_inliers,
+                             rotation_search=rotation_search, photometric=photometric)
     loc = localize(chain, q, r, settings=settings, policy=AcceptancePolicy(FixedRule(min_inliers=min_inliers)),
                    footprint_side_px=footprint_px, reference_transform=reference.transform if reference.georeferenced
                    else None, reference_crs=reference.crs if reference.georeferenced else None)
@@ -98,10 +94,12 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         if degenerate:
             raise DegenerateGeometryError(
                 f"degenerate homography: {loc.reason} ({loc.n_inliers} inliers of {loc.n_matches})", path=query_path,
-                hint="the match is probably wrong; try --rotations, another --aligner or a cascade such as sift+xfeat")
+                hint="the match is probably wrong; try --rotation-search quarter, another --aligner or a cascade "
+                     "such as sift+xfeat")
         raise DegenerateGeometryError(
             f"no homography: {loc.reason} from {loc.n_matches} correspondences", path=query_path,
-            hint="the images may not overlap; try --rotations, another --aligner or a larger --threshold")
+            hint="the images may not overlap; try --rotation-search quarter, another --aligner or a larger "
+                 "--threshold")
 
     decided = next(e.aligner for e in chain.entries if e.name == loc.aligner)
     result = {
@@ -114,7 +112,7 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         "device": decided.device,
         "query_size": [wq, hq],
         "reference_size": [wr, hr],
-        "rotation_deg": None if search == "hint" and loc.rotation_deg == 0.0 else loc.rotation_deg,
+        "rotation_deg": None if rotation_search == "hint" and loc.rotation_deg == 0.0 else loc.rotation_deg,
         "inliers_by_rotation": loc.inliers_by_rotation if len(loc.inliers_by_rotation) > 1 else None,
         "scale": loc.scale,
         "method": method,
@@ -192,11 +190,7 @@ def align_command(
     plot: Path | None = typer.Option(None, "--plot", help="Write a PNG of the matches and projected outline."),
     geojson: Path | None = typer.Option(None, "--geojson",
                                         help="Write the query footprint as a GeoJSON FeatureCollection."),
-    rotations: bool = typer.Option(False, "--rotations",
-                                   help="Try the query at 0/90/180/270° (counter-clockwise), keep the most inliers."),
-    rotation_search: RotationSearch = typer.Option(
-        RotationSearch.hint, "--rotation-search",
-        help="auto: search the in-plane angles the aligner does not handle itself (coarse first)."),
+    rotation_search: RotationSearchOpt = "hint",
     cascade: CascadeOpt = None,
     footprint_px: float | None = typer.Option(
         None, "--footprint-px", min=1.0,
@@ -216,10 +210,10 @@ def align_command(
 
     exports = ExportSettings(formats=export or (), crs=export_crs)
     result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
-                         rotations=rotations, device=device, min_inliers=min_inliers,
+                         rotation_search=rotation_search, device=device, min_inliers=min_inliers,
                          need_footprint=geojson is not None or exports.enabled, plot=plot,
                          cascade=cascade.value if cascade else "first",
-                         rotation_search=rotation_search.value, footprint_px=footprint_px,
+                         footprint_px=footprint_px,
                          photometric=photometric.value, export=exports, out=out)
     if geojson is not None:
         write_geojson(geojson, [result["footprint"]])

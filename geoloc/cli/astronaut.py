@@ -19,14 +19,16 @@ from rich.table import Table
 from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.astronaut.pipeline import run_astronaut
-from geoloc.astronaut.protocol import load_protocol
+from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
+                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, RotationSearchOpt, SchedulerOpt,
+                               WorkersOpt, check_device,
                                err_console, handle_errors, print_json, print_warning, run_progress)
 from geoloc.cli.report import NoReportOpt, finish_run
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
+from geoloc.protocol import resolve_protocol
 from geoloc.runlock import hold_folder
 
 
@@ -37,6 +39,7 @@ def astronaut_command(
                           "one. Default: the demo set.")] = None,
     aligner: AlignerOpt = None,
     cascade: CascadeOpt = None,
+    rotation_search: RotationSearchOpt = None,
     protocol: ProtocolOpt = "earthmatch-aims",
     out: OutOpt = Path("out/astronaut"),
     resume: ResumeOpt = False,
@@ -70,27 +73,24 @@ def astronaut_command(
             demo_dir = out / "demo-data"
             err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
             queries = ensure_demo(demo_dir)
-        preset = load_protocol(protocol)
-        if cascade is not None:
-            preset = preset.replace(cascade=cascade.value)
-        exports = preset.export.replace(**{k: v for k, v in {"formats": export, "crs": export_crs}.items()
-                                           if v is not None})
+        preset = resolve_protocol(Protocol, protocol, {
+            "aligner": aligner, "cascade": cascade.value if cascade else None,
+            "match.rotation_search": rotation_search, "export.formats": export, "export.crs": export_crs})
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
-        common = dict(out_dir=out, protocol=preset, aligner_name=aligner, device=device, resume=resume,
-                      plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on, limit=limit,
-                      export=exports)
+        common = dict(out_dir=out, device=device, resume=resume, plot_dir=out / "plots" if plot else None,
+                      calibrate_on=calibrate_on, limit=limit)
         with open_executor(workers, scheduler) as executor, \
                 run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
             if basemap is None:
-                result = run_astronaut(dataset, progress=progress, executor=executor, **common)
+                result = run_astronaut(dataset, preset, progress=progress, executor=executor, **common)
             else:
                 settings = SearchSettings(top_k=top_k, max_tilt_deg=max_tilt)
-                result = run_search(dataset, basemap, settings=settings, progress=progress, executor=executor,
-                                    **common)
+                result = run_search(dataset, basemap, preset, settings=settings, progress=progress,
+                                    executor=executor, **common)
         for w in result.warnings:
             print_warning(w)
-        finish_run(out, no_report, stac=exports.enabled)
+        finish_run(out, no_report, stac=preset.export.enabled)
         if fmt is OutputFormat.json:
             print_json(result.summary)
             return

@@ -27,6 +27,7 @@ from typer.core import TyperGroup
 
 from geoloc.atomicio import jsonable
 from geoloc.errors import ConfigError, GeolocError
+from geoloc.localization.rotation import parse_rotation_search
 
 err_console = Console(stderr=True)
 
@@ -192,6 +193,23 @@ def check_device(device: str) -> str:
     if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
         raise ConfigError(f"--device must be auto, cpu, cuda or cuda:N, not {device!r}")
     return device
+
+
+def _rotation_search(value: str | None) -> str | None:
+    if value is not None:
+        try:
+            parse_rotation_search(value)
+        except ConfigError as exc:
+            raise typer.BadParameter(exc.message) from None
+    return value
+
+
+#: The rotation search (geoloc.localization.rotation), for every command that matches.
+RotationSearchOpt = Annotated[Optional[str], typer.Option(
+    "--rotation-search", callback=_rotation_search,
+    help="In-plane turns of the query tried: none, hint, quarter (four 90° turns from the hint), auto (the "
+         "angles the aligner needs), or quarter turns from the hint like 0,180. Default: the protocol's "
+         "(align: hint).")]
 
 
 # ------------------------------------------------------------------- options shared by the pipeline commands

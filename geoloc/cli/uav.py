@@ -15,14 +15,17 @@ from rich.console import Console
 from rich.table import Table
 
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
+                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, RotationSearchOpt, SchedulerOpt,
+                               WorkersOpt, check_device,
                                err_console, handle_errors, print_json, print_warning, run_progress)
 from geoloc.cli.report import NoReportOpt, finish_run
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
 from geoloc.runlock import hold_folder
-from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, open_regions, run_uav
+from geoloc.protocol import resolve_protocol
+from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, open_regions, run_uav
+from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.tiles import shipped_table
 
 
@@ -87,8 +90,7 @@ def uav_command(
     yaw_prior: Annotated[Optional[bool], typer.Option(
         "--yaw-prior/--no-yaw-prior", help="Rotate frames north-up by their yaw before matching (frames without "
                                            "yaw get a rotation search).")] = None,
-    rotations: Annotated[Optional[str], typer.Option(
-        "--rotations", help="Quarter-turn search: none, all, or degrees like 0,180.")] = None,
+    rotation_search: RotationSearchOpt = None,
     limit: LimitOpt = None,
     tile_table: Annotated[Optional[Path], typer.Option(
         "--tile-table", help="Extra tile corner table (JSON, data_specs/uav.md).")] = None,
@@ -100,9 +102,10 @@ def uav_command(
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
-    settings = RunSettings.from_protocol(protocol, aligner=aligner, cascade=cascade.value if cascade else None,
-                                       crop_size=crop_size, export=export,
-                                       export_crs=export_crs, yaw_prior=yaw_prior, rotations=rotations)
+    settings = resolve_protocol(UavProtocol, protocol, {
+        "aligner": aligner, "cascade": cascade.value if cascade else None, "localize.crop_size": crop_size,
+        "localize.yaw_prior": yaw_prior, "match.rotation_search": rotation_search, "export.formats": export,
+        "export.crs": export_crs})
     regions = list(region or [])
     if data is None:
         cfg = demo_config(region=_demo_region(regions))
@@ -123,7 +126,7 @@ def uav_command(
         print_json({"aligner": settings.aligner, "data": str(data), "out": str(result.out_dir),
                     "regions": result.summary, "warnings": result.warnings, "plots": [str(p) for p in result.plots]})
     else:
-        _table(result.summary, settings.thresholds_m)
+        _table(result.summary, settings.evaluation.thresholds_m)
         written = [n for n in (LOG_NAME, GEOJSON_NAME, GPKG_NAME, SUMMARY_NAME) if (result.out_dir / n).exists()]
         err_console.print(f"[dim]results: {result.out_dir}/{', '.join(written)}"
                           + (", exports/" if settings.export.enabled else "")

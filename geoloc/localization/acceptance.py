@@ -12,7 +12,8 @@ Two rules, both judging an evidence dict (:mod:`geoloc.localization.evidence`) a
   lowest probability ≥ ``min_probability`` that accepts no wrong candidate of the calibration split, and the
   true/false acceptances there are kept in ``operating_point``.
 
-An :class:`AcceptancePolicy` holds one rule per aligner (the fixed rule for those without calibration).
+An :class:`AcceptancePolicy` holds one rule per aligner (the fixed rule for those without calibration);
+:class:`AcceptanceSettings`, a preset's ``[acceptance]``, is the fixed rule and the calibrated rules to add.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import InputError
 
 #: Evidence the calibrated classifier uses, with the transform that makes each roughly linear in the log-odds.
@@ -36,10 +37,10 @@ CLASSIFIER_FEATURES = ("log_inliers", "inlier_ratio", "spread", "pair_confidence
 
 @dataclasses.dataclass(frozen=True)
 class FixedRule(FrozenConfig):
-    min_inliers: float = 30.0
-    min_matches: float = 0.0
-    min_inlier_ratio: float = 0.0
-    min_pair_confidence: float = 0.0
+    min_inliers: float = setting(30.0, ge=0)
+    min_matches: float = setting(0.0, ge=0)
+    min_inlier_ratio: float = setting(0.0, ge=0, le=1)
+    min_pair_confidence: float = setting(0.0, ge=0, le=1)
 
     def judge(self, ev: dict) -> tuple[bool, str, float]:
         conf = ev.get("pair_confidence")
@@ -174,6 +175,25 @@ class AcceptancePolicy:
     def with_rules(self, other: "AcceptancePolicy") -> "AcceptancePolicy":
         """This policy's default with ``other``'s per-aligner rules added (``other`` wins for an aligner in both)."""
         return AcceptancePolicy(self.default, {**self.rules, **other.rules}, other.source)
+
+
+@dataclasses.dataclass(frozen=True)
+class AcceptanceSettings(FixedRule):
+    """``[acceptance]`` of every protocol: the fixed rule (its thresholds are this section's keys) and ``rules``,
+    a calibration.json (``--calibrate-on``, bench/calibrate_acceptance.py) whose calibrated rules replace the
+    fixed one for the aligners it names."""
+
+    rules: str = ""
+
+    def fixed_rule(self, **changes) -> FixedRule:
+        """The fixed rule of this section, with ``changes`` (e.g. ``min_inliers=math.inf``: nothing accepted)."""
+        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(FixedRule)}
+        return FixedRule(**{**values, **changes})
+
+    def policy(self, **changes) -> AcceptancePolicy:
+        """The acceptance policy: the fixed rule (with ``changes``) and the calibrated ``rules``, when given."""
+        fixed = AcceptancePolicy(self.fixed_rule(**changes))
+        return fixed.with_rules(load_policy(self.rules)) if self.rules else fixed
 
 
 @functools.lru_cache(maxsize=16)

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.geometry.verify import check_homography, project_points
 from geoloc.georef.footprint import footprint_from_homography
@@ -23,28 +23,31 @@ from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
-from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale, search_angles
+from geoloc.localization.rotation import parse_rotation_search, search_angles
+from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
 
 
 @dataclasses.dataclass(frozen=True)
 class MatchSettings(FrozenConfig):
-    """How a query is matched and verified against a reference."""
+    """``[match]`` of every protocol, and ``geoloc align``'s options: how a query is matched and verified against
+    a reference. Pixels are reference pixels (the astronaut coregistration: pixels of an ``image_size`` crop)."""
 
     method: str = "magsac"            # robust estimator: magsac | ransac
-    threshold: float = 3.0            # inlier threshold, reference pixels
-    min_inliers: int = 10             # fewer: no usable homography (a fit among random matches)
-    max_area_ratio: float = 9.0       # projected query area ≤ this × reference area
-    rotation_search: str = "hint"     # hint | auto (angles the aligner needs) | quarter (the four 90° turns)
-    rotation_step_deg: float = 0.0    # 0: the aligner's declared step
-    coarse_size: int = 256            # rotation search at this reference side, full resolution for the best angle
-    max_iters: int = 10000            # robust estimator iterations
-    guided_radius: float = 24.0       # after ``a>b``: b matches within this many reference pixels of a's placement
-    confidence: float = 0.999         # … and confidence
+    threshold: float = setting(3.0, gt=0)  # inlier threshold, pixels
+    min_inliers: int = setting(10, ge=1)   # fewer: no usable homography (a fit among random matches)
+    max_area_ratio: float = setting(9.0, gt=0)  # projected query area ≤ this × reference area
+    rotation_search: str = "hint"     # none | hint | quarter | auto | degrees "0,180" (geoloc.localization.rotation)
+    rotation_step_deg: float = setting(0.0, ge=0)  # "auto": search step (0: the aligner's declared step)
+    coarse_size: int = setting(256, ge=0)  # several angles: searched at this side, the best one at full size (0: off)
+    max_iters: int = setting(10000, ge=1)  # robust estimator iterations
+    confidence: float = setting(0.999, gt=0, lt=1)  # … and confidence
+    guided_radius: float = setting(24.0, gt=0)  # after ``a>b``: b matches within this radius of a's placement
     photometric: str = "none"         # none | clahe | standardize | gradient, on both images
 
     def __post_init__(self):
-        if self.rotation_search not in ("hint", "auto", "quarter"):
-            raise ConfigError(f"rotation_search must be hint, auto or quarter, not {self.rotation_search!r}")
+        parse_rotation_search(self.rotation_search)
+        if self.method not in ("magsac", "ransac"):
+            raise ConfigError(f"method must be magsac or ransac, not {self.method!r}")
         if self.photometric not in PHOTOMETRIC_MODES:
             raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
         if self.min_inliers < 1 or self.threshold <= 0 or self.coarse_size < 0 or self.rotation_step_deg < 0:
@@ -190,7 +193,7 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
                 raise GeolocError("no placement to start from")
             guide = Guide(placed.H, settings.guided_radius)
         al_angles = [0.0] if guide is not None else angles if angles is not None else \
-            search_angles(al, hint_deg, settings.rotation_step_deg, settings.rotation_search)
+            search_angles(al, settings.rotation_search, hint_deg, settings.rotation_step_deg)
         tried.append(register(al, views, ref, settings, angles=al_angles, scale=scale, policy=policy,
                               expected_area=expected_area_px, tilt_deg=tilt_deg, guide=guide))
         return tried[-1]

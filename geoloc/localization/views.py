@@ -16,69 +16,12 @@ import time
 import numpy as np
 
 from geoloc.aligners.base import Aligner, DetectorAligner
-from geoloc.errors import InputError
 from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
 from geoloc.imaging.photometric import normalize
 from geoloc.imaging.warp import resize_image, rotate_image
 
 #: Scale factors outside this range are clamped: below, too few pixels are left; above, upsampling adds nothing.
 SCALE_RANGE = (1 / 16, 2.0)
-
-
-def parse_rotations(spec) -> tuple[int, ...]:
-    """Rotation option → quarter-turn counts.
-
-    Accepts ``None``/``"none"``/``"0"`` (no search), ``"all"`` (0, 90, 180, 270), a comma-separated
-    string of degrees (``"0,180"``) or an iterable of degrees; degrees must be multiples of 90.
-    """
-    if spec is None:
-        return (0,)
-    if isinstance(spec, str):
-        s = spec.strip().lower()
-        if s in ("", "none"):
-            return (0,)
-        if s == "all":
-            return (0, 1, 2, 3)
-        parts = [p for p in s.replace(" ", "").split(",") if p]
-    else:
-        parts = list(spec)
-    ks = []
-    for p in parts:
-        try:
-            deg = float(p)
-        except (TypeError, ValueError):
-            raise InputError(f"bad rotation {p!r}", hint="use degrees in multiples of 90, 'all' or 'none'") from None
-        if deg % 90:
-            raise InputError(f"rotation {p!r} is not a multiple of 90°", hint="use 0, 90, 180, 270, 'all' or 'none'")
-        k = int(deg // 90) % 4
-        if k not in ks:
-            ks.append(k)
-    return tuple(ks) or (0,)
-
-
-def search_angles(aligner: Aligner, hint_deg: float = 0.0, step_deg: float = 0.0, search: str = "auto"
-                  ) -> list[float]:
-    """In-plane angles to try, nearest the hint first.
-
-    ``search``: ``"auto"`` covers the rotations ``aligner`` does not handle itself (its ``rotation_period_deg``)
-    at ``step_deg`` (0: the aligner's ``rotation_step_deg``); ``"quarter"`` the four quarter turns; ``"hint"``
-    only the hint. The hint orders the search, it is not taken as the truth.
-    """
-    hint = float(hint_deg) % 360.0
-    if search == "hint":
-        return [hint]
-    if search == "quarter":
-        period, step = 360.0, 90.0
-    elif search == "auto":
-        period = float(aligner.rotation_period_deg)
-        if period <= 0:
-            return [hint]
-        step = float(step_deg or aligner.rotation_step_deg)
-    else:
-        raise ValueError(f"rotation search must be auto, quarter or hint, not {search!r}")
-    n = max(1, int(math.ceil(period / step - 1e-9)))
-    offsets = sorted(((i * step + period / 2) % period - period / 2 for i in range(n)), key=lambda a: (abs(a), -a))
-    return [(hint + a) % 360.0 for a in offsets]
 
 
 def footprint_scale(query_size, footprint_side_px: float | None) -> float:

@@ -10,7 +10,8 @@ from __future__ import annotations
 import dataclasses
 
 from geoloc.config import FrozenConfig
-from geoloc.errors import ConfigError, UnknownNameError
+from geoloc.errors import ConfigError
+from geoloc.presets import named_preset
 
 STAGE_NAMES = {1: "localization", 2: "registration"}
 
@@ -108,6 +109,4 @@ PRESETS: dict[str, dict] = {
 
 def train_preset(name: str, **overrides) -> TrainConfig:
     """The named training preset with optional field overrides."""
-    if name not in PRESETS:
-        raise UnknownNameError(f"unknown training preset {name!r}", hint=f"known presets: {', '.join(PRESETS)}")
-    return TrainConfig.from_dict({**PRESETS[name], **overrides})
+    return named_preset(TrainConfig, PRESETS, name, "training", **overrides)

@@ -20,79 +20,50 @@ from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.imagefile import require_complete
 from geoloc.imaging import prepare_image
-from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
-from geoloc.localization.views import parse_rotations
+from geoloc.localization import AcceptancePolicy, Localization, MatchSettings, localize
 from geoloc.uav.tiles import Tile
 
 
 @dataclasses.dataclass(frozen=True)
 class LocalizeConfig(FrozenConfig):
-    """Crop and verification settings (UAVLoc-M3 thresholds: ≥ 1000 correspondences, inlier ratio ≥ 0.8)."""
+    """``[localize]``: the crop around the GPS position and what the frame's metadata adds to the match."""
 
     crop_size: int = setting(1024, ge=16)  # px
-    method: str = "magsac"
-    threshold: float = setting(3.0, gt=0)  # inlier reprojection threshold, crop px
-    min_inliers: int = setting(10, ge=0)  # fewer robust inliers than this: a fit among random matches, not a localization
-    min_correspondences: int = setting(1000, ge=0)
-    min_inlier_ratio: float = setting(0.8, ge=0, le=1)
-    min_pair_confidence: float = setting(0.0, ge=0, le=1)  # for aligners that report one (dense): their inlier counts prove nothing
-    max_area_ratio: float = setting(9.0, gt=0)
     #: Rotate each frame north-up by its yaw before matching (for aligners that are not rotation
-    #: invariant); needs yaw = heading of the image top, clockwise from north.
+    #: invariant): the yaw is the rotation search's hint; needs yaw = heading of the image top, clockwise
+    #: from north.
     yaw_prior: bool = False
-    #: Rotation search: "none", "auto" (the angles the aligner needs, at its step, coarse first), or quarter
-    #: turns: "all" or degrees such as "0,180".
-    rotations: str = "none"
     #: Horizontal field of view of the camera (0: unknown). With the frame's altitude it gives the frame's
     #: footprint, and the frame is resampled to the tile's pixel size before matching.
     fov_deg: float = setting(0.0, ge=0, lt=180)
-    photometric: str = "none"  # none | clahe | standardize | gradient (geoloc.imaging.photometric)
-
-    def __post_init__(self):
-        if self.rotations.strip().lower() != "auto":
-            parse_rotations(self.rotations)
-
-    def settings(self) -> MatchSettings:
-        search = "auto" if self.rotations.strip().lower() == "auto" else "hint"
-        return MatchSettings(method=self.method, threshold=self.threshold, min_inliers=self.min_inliers,
-                             max_area_ratio=self.max_area_ratio, rotation_search=search, photometric=self.photometric,
-                             coarse_size=256 if search == "auto" else 0)
-
-    def policy(self) -> AcceptancePolicy:
-        return AcceptancePolicy(FixedRule(min_inliers=self.min_inliers, min_matches=self.min_correspondences,
-                                          min_inlier_ratio=self.min_inlier_ratio,
-                                          min_pair_confidence=self.min_pair_confidence))
 
 
 @dataclasses.dataclass(frozen=True)
-class Localization:
-    """Result of :func:`localize_frame`.
+class FrameLocalization:
+    """Result of :func:`localize_frame`: the core's :class:`~geoloc.localization.core.Localization` of the frame
+    in its crop (``H`` maps frame pixels → crop pixels) and where it lies on the tile.
 
-    ``status``: ``valid`` (thresholds met), ``weak`` (a usable homography, thresholds not met) or
-    ``failed`` (no usable homography; ``reason`` says why). Points are tile pixels unless named ``*_lonlat``.
+    ``status``: ``valid`` (the acceptance rule accepts), ``weak`` (a usable homography the rule does not accept)
+    or ``failed`` (no usable homography; ``reason`` says why). Points are tile pixels unless named ``*_lonlat``.
     """
 
-    status: str
-    reason: str
+    loc: Localization
     tile: str
-    aligner: str = ""  # the aligner that decided (cascades)
-    attempts: list = dataclasses.field(default_factory=list)  # one dict per aligner tried (cascades)
-    rotation_deg: float = 0.0  # the frame's in-plane turn that matched (counter-clockwise)
-    scale: float = 1.0  # the frame was resampled by this factor before matching
     gps_px: tuple[float, float] = (0.0, 0.0)
     crop: tuple[int, int, int, int] = (0, 0, 0, 0)
-    correspondences: int = 0
-    inliers: int = 0
-    inlier_ratio: float = 0.0
-    H_crop: np.ndarray | None = None
-    inliers_query: np.ndarray | None = None  # (N, 2) frame px of the inliers of H_crop
-    inliers_ref: np.ndarray | None = None  # (N, 2) the same in crop px
-    pair_confidence: float | None = None
     centre_px: tuple[float, float] | None = None
     footprint_px: np.ndarray | None = None
     centre_lonlat: tuple[float, float] | None = None
     footprint_lonlat: list | None = None
     timing: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def status(self) -> str:
+        return "valid" if self.loc.accepted else "weak" if self.loc.usable else "failed"
+
+    @property
+    def reason(self) -> str:
+        return self.loc.reason
 
     @property
     def localized(self) -> bool:
@@ -101,6 +72,52 @@ class Localization:
     @property
     def valid(self) -> bool:
         return self.status == "valid"
+
+    # The match's numbers, those of the homography's fit (none without a homography).
+    @property
+    def H_crop(self) -> np.ndarray | None:
+        return self.loc.H
+
+    @property
+    def correspondences(self) -> int:
+        return self.loc.n_matches
+
+    @property
+    def inliers(self) -> int:
+        return self.loc.n_inliers if self.loc.H is not None else 0
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.loc.inlier_ratio if self.loc.H is not None else 0.0
+
+    @property
+    def pair_confidence(self) -> float | None:
+        return self.loc.pair_confidence if self.loc.H is not None else None
+
+    @property
+    def inliers_query(self) -> np.ndarray | None:
+        return self.loc.inliers_query
+
+    @property
+    def inliers_ref(self) -> np.ndarray | None:
+        return self.loc.inliers_ref
+
+    @property
+    def aligner(self) -> str:
+        return self.loc.aligner
+
+    @property
+    def attempts(self) -> list[dict]:
+        """One dict per aligner tried, for cascades (empty for one aligner)."""
+        return [a.to_dict() for a in self.loc.attempts] if len(self.loc.attempts) > 1 else []
+
+    @property
+    def rotation_deg(self) -> float:
+        return self.loc.rotation_deg
+
+    @property
+    def scale(self) -> float:
+        return self.loc.scale
 
 
 def read_frame(path: str | Path) -> np.ndarray:
@@ -156,9 +173,11 @@ def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float,
 
 
 def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligner, cfg: LocalizeConfig,
-                   yaw: float | None = None, alt: float | None = None) -> Localization:
+                   match: MatchSettings, policy: AcceptancePolicy, yaw: float | None = None,
+                   alt: float | None = None) -> FrameLocalization:
     """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
-    or a cascade); ``yaw`` for the yaw prior, ``alt`` (with ``cfg.fov_deg``) for scale normalization."""
+    or a cascade), ``match`` settings and acceptance ``policy``; ``yaw`` for the yaw prior, ``alt`` (with
+    ``cfg.fov_deg``) for scale normalization."""
     t0 = time.perf_counter()
     u, v = gps_pixel(tile, lon, lat)
     window = crop_window(tile.raster.width, tile.raster.height, u, v, cfg.crop_size)
@@ -166,27 +185,20 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     ref = prepare_image(crop)
     t1 = time.perf_counter()
     if cfg.yaw_prior and yaw is None:
-        raise InputError("yaw_prior is on but the frame has no yaw", hint="use rotations = \"auto\" for such frames")
+        raise InputError("yaw_prior is on but the frame has no yaw",
+                         hint="use rotation_search = \"auto\" for such frames")
     hint = -float(yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
-    spec = cfg.rotations.strip().lower()
-    angles = None if spec == "auto" else [hint + 90.0 * k for k in parse_rotations(cfg.rotations)]
     qh, qw = frame.shape[:2]
     side = footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh))
-    loc = localize(aligner, frame, ref, settings=cfg.settings(), policy=cfg.policy(), hint_deg=hint, angles=angles,
-                   footprint_side_px=side, expected_area_px=side * side if side else None,
-                   reference_transform=crop.transform, reference_crs=crop.crs, points_per_edge=1)
+    loc = localize(aligner, frame, ref, settings=match, policy=policy, hint_deg=hint, footprint_side_px=side,
+                   expected_area_px=side * side if side else None, reference_transform=crop.transform,
+                   reference_crs=crop.crs, points_per_edge=1)
     t2 = time.perf_counter()
-    base = dict(tile=tile.name, gps_px=(u, v), crop=window, correspondences=loc.n_matches, aligner=loc.aligner,
-                attempts=[a.to_dict() for a in loc.attempts] if len(loc.attempts) > 1 else [],
-                rotation_deg=loc.rotation_deg, scale=loc.scale)
     timing = {"crop": t1 - t0, "align": loc.timing.get("align", t2 - t1),
               "verify": max(0.0, (t2 - t1) - loc.timing.get("align", 0.0))}
-    if loc.H is None:
-        return Localization("failed", loc.reason, timing=timing, **base)
-    stats = dict(inliers=loc.n_inliers, inlier_ratio=loc.inlier_ratio, H_crop=loc.H,
-                 inliers_query=loc.inliers_query, inliers_ref=loc.inliers_ref, pair_confidence=loc.pair_confidence)
+    base = dict(tile=tile.name, gps_px=(u, v), crop=window, timing=timing)
     if not loc.usable:
-        return Localization("failed", loc.reason, timing=timing, **base, **stats)
+        return FrameLocalization(loc, **base)
     offset = np.array([window[0], window[1]], float)
     centre = project_points(loc.H, [[(qw - 1) / 2.0, (qh - 1) / 2.0]])[0] + offset
     corners = project_points(loc.H, image_corners(qw, qh)) + offset
@@ -194,6 +206,5 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     ring = [list(c) for c in geom.exterior.coords] if hasattr(geom, "exterior") else None
     x, y = pixel_to_crs(tile.raster.transform, centre[0], centre[1])
     clon, clat = to_wgs84(tile.raster.crs, x, y)
-    return Localization("valid" if loc.accepted else "weak", loc.reason, centre_px=(float(centre[0]), float(centre[1])),
-                        footprint_px=corners, centre_lonlat=(float(clon), float(clat)), footprint_lonlat=ring,
-                        timing=timing, **base, **stats)
+    return FrameLocalization(loc, centre_px=(float(centre[0]), float(centre[1])), footprint_px=corners,
+                             centre_lonlat=(float(clon), float(clat)), footprint_lonlat=ring, **base)

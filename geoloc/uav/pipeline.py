@@ -20,18 +20,18 @@ from affine import Affine
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
-from geoloc.export.item import Exporter, ExportSettings
+from geoloc.export.item import Exporter
 from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.parallel import AlignerSpec, SerialExecutor
 from geoloc.runlock import hold_folder
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
-from geoloc.uav.localize import LocalizeConfig, gps_pixel, localize_frame, read_frame
-from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M, summarize
+from geoloc.uav.localize import gps_pixel, localize_frame, read_frame
+from geoloc.uav.metrics import summarize
 from geoloc.uav.outputs import write_outputs
 from geoloc.uav.plot import plot_region
-from geoloc.uav.protocol import UavProtocol, load_uav_protocol
+from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.region import load_region, resolve_region_names
 
 LOG_NAME = "frames.jsonl"
@@ -39,35 +39,9 @@ GEOJSON_NAME = "uav.geojson"
 GPKG_NAME = "uav.gpkg"
 SUMMARY_NAME = "summary.json"
 #: run.json keys that must match for ``--resume``.
-RESUME_KEYS = ("aligner", "aligner_config", "localize", "data", "tile_table")
+RESUME_KEYS = ("aligner", "aligner_config", "match", "localize", "acceptance", "data", "tile_table")
 #: The rotation search a frame without yaw gets when the yaw prior is on: the angles the aligner needs.
 NO_YAW_ROTATIONS = "auto"
-
-
-@dataclasses.dataclass(frozen=True)
-class RunSettings:
-    """What the protocol preset fixes: aligner name and config, localization thresholds, metric thresholds."""
-
-    aligner: str
-    aligner_config: dict
-    localize: LocalizeConfig
-    thresholds_m: tuple[float, ...] = DEFAULT_THRESHOLDS_M
-    export: ExportSettings = ExportSettings()
-
-    @classmethod
-    def from_protocol(cls, protocol: str | UavProtocol = "uavloc-m3", aligner: str | None = None,
-                      cascade: str | None = None, crop_size: int | None = None, export: str | None = None,
-                      export_crs: str | None = None, **localize) -> "RunSettings":
-        """Settings from a protocol (a preset name, path or :class:`UavProtocol`); ``aligner``, ``cascade``,
-        ``crop_size``, ``export`` / ``export_crs`` (the ``[export]`` formats and crs) and ``localize`` keys
-        (None = keep) override it."""
-        protocol = protocol if isinstance(protocol, UavProtocol) else load_uav_protocol(protocol)
-        exports = {k: v for k, v in {"formats": export, "crs": export_crs}.items() if v is not None}
-        overrides = {k: v for k, v in {"crop_size": crop_size, **localize}.items() if v is not None}
-        name = aligner or protocol.aligner
-        return cls(name, protocol.aligner_config(name, cascade),
-                   protocol.localize_config().replace(**overrides),
-                   tuple(float(t) for t in protocol.evaluation.thresholds_m), protocol.export.replace(**exports))
 
 
 def _distance_m(a, b) -> float | None:
@@ -84,12 +58,13 @@ def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
             **({"time": frame.time} if frame.time else {})}
 
 
-def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg: LocalizeConfig,
+def process_frame(region: Region, frame: Frame, aligner, protocol: UavProtocol,
                   exporter: Exporter | None = None) -> dict:
-    """One frame → its record (never raises for bad input: the status says what happened); ``exporter``
-    writes the localized frame's GIS files."""
+    """One frame → its record (never raises for bad input: the status says what happened) with ``aligner`` and
+    the ``protocol``'s settings; ``exporter`` writes the localized frame's GIS files."""
     t0 = time.perf_counter()
-    rec = _base_record(region, frame, aligner_name)
+    rec = _base_record(region, frame, protocol.aligner)
+    cfg, match = protocol.localize, protocol.match
 
     def done(status: str, reason: str = "") -> dict:
         rec.update(status=status, reason=reason, seconds=time.perf_counter() - t0)
@@ -126,10 +101,11 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         return done("corrupt-frame", exc.one_line())
     rec["frame_size"] = [image.shape[1], image.shape[0]]
     if cfg.yaw_prior and frame.yaw is None:  # no attitude for this frame: search the rotation instead
-        cfg = cfg.replace(yaw_prior=False, rotations=NO_YAW_ROTATIONS)
+        cfg, match = cfg.replace(yaw_prior=False), match.replace(rotation_search=NO_YAW_ROTATIONS)
         rec["rotation_search"] = NO_YAW_ROTATIONS
     try:
-        loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, yaw=frame.yaw, alt=frame.alt)
+        loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, match, protocol.acceptance.policy(),
+                             yaw=frame.yaw, alt=frame.alt)
     except GeolocError as exc:
         return done("error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
@@ -156,10 +132,10 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
     return done(loc.status, loc.reason)
 
 
-def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], aligner_name: str,
-                cfg: LocalizeConfig, exporter: Exporter | None = None) -> Output:
+def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], protocol: UavProtocol,
+                exporter: Exporter | None = None) -> Output:
     """:func:`process_frame` as a run-loop task (runs on a worker)."""
-    return Output(process_frame(regions[item[0]], item[1], aligner, aligner_name, cfg, exporter))
+    return Output(process_frame(regions[item[0]], item[1], aligner, protocol, exporter))
 
 
 def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) -> dict:
@@ -194,12 +170,13 @@ def open_regions(data_root: str | Path, names: list[str] | None = None,
     return Regions(Path(data_root), tuple(loaded), tuple(warnings), Path(tile_table) if tile_table else None)
 
 
-def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettings, regions: list[str] | None = None,
+def run_uav(data: str | Path | Regions, out_dir: str | Path, protocol: UavProtocol, regions: list[str] | None = None,
             device: str = "auto", resume: bool = False, limit: int | None = None, plot_dir: str | Path | None = None,
             tile_table: str | Path | None = None, progress: Callable[[str, str], None] | None = None,
             executor=None) -> RunResult:
-    """Run every frame of the chosen regions (the first ``limit`` frames of the run at most); ``data`` is a dataset
-    folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
+    """Run every frame of the chosen regions (the first ``limit`` frames of the run at most) with ``protocol`` (its
+    aligner and every setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line);
+    ``data`` is a dataset folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
 
     ``progress(key, status)`` is called as each frame finishes; ``executor``: a
     :func:`geoloc.parallel.open_executor` result (default: serial, in this process); ``plot_dir``: one overview
@@ -209,27 +186,29 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
     opened = data if isinstance(data, Regions) else open_regions(data, regions, tile_table)
     loaded, warnings = list(opened.regions), list(opened.warnings)
     executor = executor or SerialExecutor()
-    aligner = AlignerSpec.of(settings.aligner, settings.aligner_config, device)
+    aligner_config = protocol.aligner_config()
+    thresholds_m = tuple(float(t) for t in protocol.evaluation.thresholds_m)
+    aligner = AlignerSpec.of(protocol.aligner, aligner_config, device)
     if not executor.distributed:  # built here, so an unavailable aligner fails before any frame
-        aligner = executor.aligner(AlignerSpec.of(settings.aligner, settings.aligner_config, resolve_device(device)))
+        aligner = executor.aligner(AlignerSpec.of(protocol.aligner, aligner_config, resolve_device(device)))
     by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
-    exporter = Exporter.for_run(out_dir, settings.export, resume)
+    exporter = Exporter.for_run(out_dir, protocol.export, resume)
+    settings = {"match": protocol.match.to_dict(), "localize": protocol.localize.to_dict(),
+                "acceptance": protocol.acceptance.to_dict()}
 
     def finish(records: Records) -> dict:
-        summary = summarize(records.records(), settings.thresholds_m)
+        summary = summarize(records.records(), thresholds_m)
         write_outputs(out_dir / GEOJSON_NAME, out_dir / GPKG_NAME, records, run_info)
         atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(jsonable(
-            {"aligner": settings.aligner, "localize": settings.localize.to_dict(), "regions": summary,
-             "warnings": warnings}), indent=2))
+            {"aligner": protocol.aligner, **settings, "regions": summary, "warnings": warnings}), indent=2))
         return summary
 
     job = Job(items=((r.name, f) for r in loaded for f in r.frames), key=lambda item: item[1].key,
               task=_frame_task, failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1],
-                                                                               settings.aligner, err)),
-              finish=finish, shared=(by_name, settings.aligner, settings.localize, exporter))
-    run_info = {"aligner": settings.aligner, "aligner_config": settings.aligner_config,
-                "localize": settings.localize.to_dict(), "thresholds_m": list(settings.thresholds_m),
-                "export": settings.export.to_dict(),
+                                                                               protocol.aligner, err)),
+              finish=finish, shared=(by_name, protocol, exporter))
+    run_info = {"aligner": protocol.aligner, "aligner_config": aligner_config, **settings,
+                "thresholds_m": list(thresholds_m), "export": protocol.export.to_dict(),
                 "data": str(opened.root.resolve()), "regions": [r.name for r in loaded],
                 "tile_table": str(opened.tile_table.resolve()) if opened.tile_table else None}
     with hold_folder(out_dir, warnings.append):  # the plots too: nothing else writes the folder until the end

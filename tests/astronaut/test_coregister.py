@@ -8,9 +8,13 @@ from affine import Affine
 from geoloc.aligners.classical import SiftAligner
 from geoloc.astronaut.coregister import (CoregConfig, coregister, initial_quad, load_surround, prepare_query,
                                          warp_crop)
+from geoloc.astronaut.protocol import Protocol
 from geoloc.georef.raster import GeoRaster
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.sampledata import sentinel2_band
+
+#: The astronaut protocol's [match] defaults.
+MATCH = Protocol().match
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +69,7 @@ def test_iterative_coregistration_recovers_known_footprint(s2_rgb):
     q_img, quad = _make_query(s, 217.0)  # arbitrary in-plane angle + perspective
     query = prepare_query(q_img, None, 512)
     cfg = CoregConfig(image_size=512)
-    res = coregister(SiftAligner({"max_keypoints": 2048}), query, s, cfg, rotation_deg=180)
+    res = coregister(SiftAligner({"max_keypoints": 2048}), query, s, MATCH, cfg, rotation_deg=180)
     assert res.status == "matched", res.reason
     est = project_points(res.H, image_corners(*query.size))
     width = math.sqrt(s.footprint_area_px)
@@ -80,8 +84,8 @@ def test_rotation_search_auto_recovers_an_arbitrary_angle_with_an_upright_aligne
     query = prepare_query(q_img, None, 512)
     upright = SiftAligner({"max_keypoints": 2048, "upright": True})
     cfg = CoregConfig(image_size=512, first_crop_size=384)
-    assert coregister(upright, query, s, cfg, rotation_deg=90).status == "rejected"  # the hint alone fails
-    res = coregister(upright, query, s, cfg.replace(rotation_search="auto"), rotation_deg=90)
+    assert coregister(upright, query, s, MATCH, cfg, rotation_deg=90).status == "rejected"  # the hint alone fails
+    res = coregister(upright, query, s, MATCH.replace(rotation_search="auto"), cfg, rotation_deg=90)
     assert res.status == "matched", res.reason
     assert res.rotation_deg not in (0.0, 90.0, 180.0, 270.0) and res.rotation_k is None
     est = project_points(res.H, image_corners(*query.size))
@@ -112,16 +116,17 @@ def test_query_features_are_computed_once_and_reused(s2_rgb):
     query = prepare_query(q_img, None, 512)
     al = CountingSift({"max_keypoints": 1024})
     cfg = CoregConfig(image_size=512, early_stop=False)
-    r1 = coregister(al, query, s, cfg)
-    r2 = coregister(al, query, s, cfg)
+    r1 = coregister(al, query, s, MATCH, cfg)
+    r2 = coregister(al, query, s, MATCH, cfg)
     matches = r1.iterations_used + r2.iterations_used
     assert r1.iterations_used == 4 and al.aligns == 0
     assert al.extracts == matches + 1  # one crop extraction per match + the query once
     exact = CountingSift({"max_keypoints": 1024})
-    coregister(exact, query, s, cfg.replace(reuse_query_features=False))
+    coregister(exact, query, s, MATCH, cfg.replace(reuse_query_features=False))
     assert exact.aligns == 4  # features recomputed at every iteration
     search = CountingSift({"max_keypoints": 1024})
-    r = coregister(search, query, s, cfg.replace(rotation_search="all", iterations=1), rotation_deg=90)
+    r = coregister(search, query, s, MATCH.replace(rotation_search="quarter"), cfg.replace(iterations=1),
+                   rotation_deg=90)
     assert search.extracts == 4 + 1  # the query in four 90° turns, all matched against one crop extraction
     assert r.status == "matched" and r.rotation_k in range(4)
 
@@ -131,7 +136,7 @@ def test_unrelated_candidate_is_rejected_with_a_reason(s2_rgb):
     rng = np.random.default_rng(3)
     noise = cv2.GaussianBlur(rng.integers(0, 255, (384, 384, 3)).astype(np.uint8), (0, 0), 1.5)
     res = coregister(SiftAligner({"max_keypoints": 1024}), prepare_query(noise, None, 512), s,
-                     CoregConfig(image_size=512, min_inliers=5, early_reject_below=15))
+                     MATCH.replace(min_inliers=5), CoregConfig(image_size=512, early_reject_below=15))
     assert res.status == "rejected" and res.reason.startswith("iteration 0:")
     assert res.H is None
 
@@ -149,10 +154,10 @@ def test_projected_area_blow_up_is_rejected_as_degenerate(s2_rgb):
     H = cv2.getPerspectiveTransform(image_corners(512, 512).astype(np.float32), quad.astype(np.float32))
     q = cv2.warpPerspective(s.image, H, (512, 512), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     cfg = CoregConfig(image_size=512)
-    res = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s, cfg)
+    res = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s, MATCH, cfg)
     assert res.status == "rejected" and "exceeds 9×" in res.reason, res.reason
     ok = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s,
-                    cfg.replace(max_area_ratio=16.0))
+                    MATCH.replace(max_area_ratio=16.0), cfg)
     assert ok.status == "matched"
 
 
@@ -177,8 +182,8 @@ def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
 
     s = _surround(s2_rgb)
     q_img, _ = _make_query(s, 10.0)
-    res = coregister(DenseLike(), prepare_query(q_img, None, 512), s, CoregConfig(image_size=512, iterations=2,
-                                                                                     early_stop=False))
+    res = coregister(DenseLike(), prepare_query(q_img, None, 512), s, MATCH,
+                     CoregConfig(image_size=512, iterations=2, early_stop=False))
     assert res.status == "matched" and res.pair_confidence == pytest.approx(0.2)   # the last iteration's
     ev = {"inliers": 100.0, "matches": 120.0, "inlier_ratio": 0.9, "pair_confidence": 0.2}
     assert FixedRule(min_inliers=30, min_pair_confidence=0.1).judge(ev)[:2] == (True, "")
@@ -217,11 +222,11 @@ def test_dense_aligners_are_rejected_at_iteration_0_on_pair_confidence(s2_rgb):
     cfg = CoregConfig(image_size=512, iterations=4, early_stop=False, early_reject_below=10_000,
                       early_reject_pair_confidence=0.05)
     low = LowConfidence(0.02)
-    res = coregister(low, query, s, cfg)
+    res = coregister(low, query, s, MATCH, cfg)
     assert res.status == "rejected" and "pair confidence 0.020 < 0.05" in res.reason and low.calls == 1
     # Its inliers do not matter (10,000 would reject any sparse aligner), its pair confidence does.
     high = LowConfidence(0.2)
-    res = coregister(high, query, s, cfg)
+    res = coregister(high, query, s, MATCH, cfg)
     assert res.status == "matched" and high.calls == 4
 
 
@@ -238,7 +243,7 @@ def test_first_crop_scaled_to_the_predicted_footprint(s2_rgb):
     photo = cv2.warpPerspective(img, H, (384, 384), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     query = prepare_query(photo, None, 512)
     sift = SiftAligner({"max_keypoints": 2048})
-    res = coregister(sift, query, s, CoregConfig(image_size=512), first_scale=2.0)
+    res = coregister(sift, query, s, MATCH, CoregConfig(image_size=512), first_scale=2.0)
     assert res.status == "matched", res.reason
     est = project_points(res.H, image_corners(*query.size))
     assert np.max(np.linalg.norm(est - big_quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)
@@ -254,8 +259,8 @@ def test_guided_coregistration_from_another_aligners_placement(s2_rgb):
     off = np.array([[1.0, 0, 14.0], [0, 1.0, -14.0], [0, 0, 1.0]]) @ true_H
     upright = SiftAligner({"max_keypoints": 2048, "upright": True})  # cannot match a 140° turn by itself
     cfg = CoregConfig(image_size=512)
-    assert coregister(upright, query, s, cfg.replace(rotation_search="none")).status == "rejected"
-    res = coregister(upright, query, s, cfg, placement=off)
+    assert coregister(upright, query, s, MATCH.replace(rotation_search="none"), cfg).status == "rejected"
+    res = coregister(upright, query, s, MATCH, cfg, placement=off)
     assert res.status == "matched" and res.guided, res.reason
     est = project_points(res.H, image_corners(*query.size))
     assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)

@@ -117,8 +117,8 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
     photos = load_photos(search_demo / "photos")
     two = dataclasses.replace(photos, queries=photos.queries[:2])
     settings = SearchSettings(top_k=3)
-    res = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=settings, protocol=small_protocol,
-                     aligner_name="sift", device="cpu")
+    res = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=settings,
+                     protocol=small_protocol.replace(aligner="sift"), device="cpu")
     for rec in res.records:
         assert rec["status"] == "localized" and rec["success"] is True, rec
         assert rec["n_candidates"] == 3 and rec["localizable"] is True
@@ -135,13 +135,13 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
     assert json.loads((tmp_path / "search" / "summary.json").read_text())["with_truth"] == 2
     seen = []
     again = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=settings,
-                       protocol=small_protocol, aligner_name="sift", device="cpu", resume=True,
+                       protocol=small_protocol.replace(aligner="sift"), device="cpu", resume=True,
                        progress=lambda k, s: seen.append(s))
     assert seen == ["finished earlier"] * 2 and again.records == res.records
     assert len((tmp_path / "search" / "search.jsonl").read_text().splitlines()) == 2
     with pytest.raises(Exception, match="cannot resume"):
         run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=SearchSettings(top_k=4),
-                   protocol=small_protocol, aligner_name="sift", device="cpu", resume=True)
+                   protocol=small_protocol.replace(aligner="sift"), device="cpu", resume=True)
 
 
 def test_search_on_an_xyz_tile_folder(search_demo, tmp_path):
@@ -195,7 +195,7 @@ def test_search_run_on_dask_gives_the_serial_run(search_demo, tmp_path, small_pr
 
     photos = load_photos(search_demo / "photos")
     two = dataclasses.replace(photos, queries=photos.queries[:2])
-    kw = dict(settings=SearchSettings(top_k=2), protocol=small_protocol, aligner_name="orb", device="cpu")
+    kw = dict(settings=SearchSettings(top_k=2), protocol=small_protocol.replace(aligner="orb"), device="cpu")
     serial = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "serial", **kw)
     with open_executor(workers=2, timeout_s=120) as ex:
         dask = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "dask", executor=ex, **kw)

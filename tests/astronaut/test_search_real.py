@@ -10,9 +10,11 @@ import pytest
 import rasterio
 
 from geoloc.astronaut.pipeline import run_astronaut
+from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search, search_photo
 from geoloc.georef.basemap import open_basemap
 from geoloc.georef.transform import affine_from_bounds
+from geoloc.protocol import resolve_protocol
 from geoloc.sampledata import shared_data_dir
 
 
@@ -62,14 +64,14 @@ def test_the_search_reaches_only_where_the_photo_can_be_and_ranks_its_centre(sur
 @pytest.mark.slow
 def test_real_photos_on_their_surrounds_are_localized_as_often_as_with_the_given_candidate(surrounds, tmp_path):
     given = {}
+    sift = resolve_protocol(Protocol, "earthmatch-aims", {"aligner": "sift"})
     for name in sorted({f.parent.name for f, _, _ in surrounds}):
-        res = run_astronaut(shared_data_dir() / name, out_dir=tmp_path / "given" / name,
-                            aligner_name="sift", device="cpu")
+        res = run_astronaut(shared_data_dir() / name, sift, out_dir=tmp_path / "given" / name, device="cpu")
         given.update({r["mrf"]: r for r in res.records})
     searched = {}
     for folder, d, meta in surrounds:
-        res = run_search(d / "photos", d / "basemap.tif", out_dir=tmp_path / "search" / folder.name,
-                         aligner_name="sift", device="cpu")
+        res = run_search(d / "photos", d / "basemap.tif", sift, out_dir=tmp_path / "search" / folder.name,
+                         device="cpu")
         searched[folder.name] = res.records[0]
     ok_given = {m for m, r in given.items() if r["status"] == "localized" and r["success"]}
     ok_search = {m for m, r in searched.items() if r["status"] == "localized" and r["success"]}

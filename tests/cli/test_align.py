@@ -155,7 +155,7 @@ def test_rotations_report_the_homography_in_the_given_query_frame(run_cli, s2_pa
     turned = tmp_path / "turned.png"
     cv2.imwrite(str(turned), np.rot90(query, 1))  # counter-clockwise: original (x, y) is now at (y, 399 - x)
     back = np.array([[0.0, -1.0, 399.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # turned pixel → original pixel
-    res = run_cli(["align", turned, s2_pair["reference"], "--rotations", "--format", "json"])
+    res = run_cli(["align", turned, s2_pair["reference"], "--rotation-search", "quarter", "--format", "json"])
     assert res.exit_code == 0, res.stderr
     r = json.loads(res.stdout)
     assert r["rotation_deg"] in (0.0, 90.0, 180.0, 270.0)
@@ -165,6 +165,14 @@ def test_rotations_report_the_homography_in_the_given_query_frame(run_cli, s2_pa
     assert by_rot[f"{r['rotation_deg']:g}"] == max(by_rot.values()) and r["n_inliers"] > max(by_rot.values())
     assert _corner_error_px(np.array(r["homography"]), s2_pair["H"] @ back) < 1.0
     assert r["footprint"]["properties"]["rotation_deg"] == r["rotation_deg"]
+
+
+def test_a_rotation_search_outside_the_vocabulary_is_a_usage_error(run_cli, s2_pair):
+    for bad, words in (("all", "is now 'quarter'"), ("45", "not a multiple of 90")):
+        res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--rotation-search", bad])
+        assert res.exit_code == 2 and words in " ".join(res.stderr.replace("│", " ").split()), res.stderr
+    res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--rotations"])
+    assert res.exit_code == 2 and "--rotations" in res.stderr
 
 
 def test_cascade_names_the_deciding_aligner_and_its_attempts(run_cli, s2_pair):

@@ -44,10 +44,11 @@ def test_console_script_runs():
 
 
 def test_cascade_option_overrides_the_preset_mode():
-    from geoloc.uav.pipeline import RunSettings
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.protocol import UavProtocol
 
-    default = RunSettings.from_protocol("uavloc-m3", aligner="sift+orb")
-    best = RunSettings.from_protocol("uavloc-m3", aligner="sift+orb", cascade="best")
+    default = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift+orb"})
+    best = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift+orb", "cascade": "best"})
     assert default.aligner_config["cascade"] == "first"
     assert best.aligner_config["cascade"] == "best"
     assert set(best.aligner_config["aligners"]) == {"sift", "orb"}

@@ -15,7 +15,9 @@ import rasterio
 
 from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.export.item import ExportSettings
-from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, RunSettings, run_uav
+from geoloc.protocol import resolve_protocol
+from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, run_uav
+from geoloc.uav.protocol import UavProtocol
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
@@ -68,7 +70,7 @@ def flight(tmp_path_factory):
 
 
 def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
-    settings = RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff")
+    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640, "export.formats": "geotiff"})
     assert settings.export == ExportSettings(formats=("geotiff",))
     out = tmp_path / "out"
     run_uav(flight, out, settings, device="cpu")

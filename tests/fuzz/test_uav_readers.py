@@ -18,6 +18,7 @@ from geoloc.atomicio import jsonable
 from geoloc.uav import exif
 from geoloc.uav.localize import LocalizeConfig, read_frame
 from geoloc.uav.pipeline import process_frame
+from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.release import POSE_COLUMNS, read_region, read_xlsx
 from geoloc.uav.tiles import TABLE_FORMAT
 
@@ -26,7 +27,8 @@ STATUSES = {"valid", "weak", "failed", "no-gps", "outside-tiles", "corrupt-frame
 TL_LAT, TL_LON, BR_LAT, BR_LON = 36.15, 113.80, 36.14, 113.81
 INSIDE = (113.805, 36.145)
 IDS = (7012, 7013, 7014)
-CFG = LocalizeConfig(crop_size=96, min_correspondences=50)
+PROTOCOL = UavProtocol(aligner="sift", localize=LocalizeConfig(crop_size=96),
+                       acceptance=UavProtocol().acceptance.replace(min_matches=50))
 
 GPS_VALUE = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(
     [INSIDE[0], INSIDE[1], 113.8, 36.15, 91.0, -181.0, 1e308, -0.0, 0]), st.none(), st.booleans(),
@@ -99,7 +101,7 @@ def _check_records(region, aligner) -> list[dict]:
     recs = []
     for f in region.frames:
         assert all(v is None or isinstance(v, float) for v in (f.lon, f.lat, f.alt, f.yaw)), f
-        rec = clean_call(process_frame, region, f, aligner, "sift", CFG)
+        rec = clean_call(process_frame, region, f, aligner, PROTOCOL)
         assert isinstance(rec, dict), rec  # a frame's problem is its record's status, never an exception
         assert rec["status"] in STATUSES and (rec["status"] == "valid" or rec["reason"]), rec
         gps = rec.get("gps")
@@ -274,5 +276,5 @@ def test_rejects_visloc_filename_escapes_the_flight(tmp_path, base, sift, name):
     region = clean_call(load_region, root, "01")
     assert not isinstance(region, GeolocError)
     (f,) = region.frames
-    rec = process_frame(region, f, sift, "sift", CFG)
+    rec = process_frame(region, f, sift, PROTOCOL)
     assert f.path.resolve().is_relative_to(flight.resolve()) or rec["status"] in ("error", "corrupt-frame")

@@ -9,11 +9,11 @@ import pytest
 from geoloc.aligners import create_aligner
 from geoloc.aligners.base import Aligner
 from geoloc.aligners.registry import available
-from geoloc.errors import InputError
+from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.verify import project_points
 from geoloc.localization import AlignerChain, MatchSettings, build_chain, localize
 from geoloc.localization.cascade import ChainEntry
-from geoloc.localization.views import parse_rotations, search_angles
+from geoloc.localization.rotation import parse_rotation_search, search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
 AUTO = MatchSettings(rotation_search="auto", coarse_size=192)
@@ -94,10 +94,18 @@ def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotati
 
 def test_search_angles_follow_the_hint_and_the_aligners_period():
     upright = create_aligner("sift", {"upright": True})
-    assert search_angles(upright, 90.0, 45.0)[:3] == [90.0, 135.0, 45.0]
-    assert len(search_angles(upright, 0.0, 30.0)) == 12
-    assert search_angles(create_aligner("sift"), 270.0) == [270.0]  # rotation invariant: the hint only
-    assert search_angles(create_aligner("sift"), 0.0, search="quarter") == [0.0, 90.0, 270.0, 180.0]
+    assert search_angles(upright, "auto", 90.0, 45.0)[:3] == [90.0, 135.0, 45.0]
+    assert len(search_angles(upright, "auto", 0.0, 30.0)) == 12
+    assert search_angles(create_aligner("sift"), "auto", 270.0) == [270.0]  # rotation invariant: the hint only
+
+
+def test_each_rotation_mode_turns_the_query_as_documented():
+    sift = create_aligner("sift")
+    assert search_angles(sift, "none", 90.0) == [0.0]
+    assert search_angles(sift, "hint", 90.0) == [90.0]
+    assert search_angles(sift, "quarter", 90.0) == [90.0, 180.0, 270.0, 0.0]  # the hint first, then on from it
+    assert search_angles(sift, "0,180", 90.0) == [90.0, 270.0]  # turns from the hint
+    assert search_angles(sift, " 180, 0 ", -90.0) == [90.0, 270.0]
 
 
 def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
@@ -124,15 +132,16 @@ def test_the_homography_after_normalization_maps_the_original_query_pixels():
     np.testing.assert_allclose(project_points(loc.H, loc.inliers_query), loc.inliers_ref, atol=3.5)
 
 
-def test_parse_rotations():
-    assert parse_rotations(None) == (0,)
-    assert parse_rotations("none") == (0,)
-    assert parse_rotations("all") == (0, 1, 2, 3)
-    assert parse_rotations("0, 180") == (0, 2)
-    assert parse_rotations([270, -90, 90]) == (3, 1)
-    for bad in ("45", "north", [30]):
-        with pytest.raises(InputError):
-            parse_rotations(bad)
+def test_parse_rotation_search():
+    for mode in ("none", "hint", "quarter", "auto"):
+        assert parse_rotation_search(mode.upper()) == mode
+    assert parse_rotation_search("0, 180") == (0.0, 180.0)
+    assert parse_rotation_search("270,-90,90") == (270.0, 90.0)
+    for bad, words in (("45", "not a multiple of 90"), ("north", "must be none, hint, quarter, auto"),
+                       ("", "must be none"), ("all", "is now 'quarter'")):
+        with pytest.raises(ConfigError) as info:
+            parse_rotation_search(bad)
+        assert words in info.value.message
 
 
 def test_rotation_search_stops_at_a_strong_sparse_fit():

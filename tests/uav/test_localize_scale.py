@@ -11,6 +11,7 @@ from geoloc.aligners import create_aligner
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import pixel_to_crs
+from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings
 from geoloc.synthetic import PairCase, corner_error, make_pair
 from geoloc.uav.localize import LocalizeConfig, footprint_side_px, localize_frame
 from geoloc.uav.tiles import Tile
@@ -36,9 +37,11 @@ def test_a_frame_at_three_times_the_tile_resolution_localizes_once_resampled():
     pair = make_pair(PairCase("zoom3", rotation_deg=5.0, scale=3.0), 480)  # the frame covers a third of the crop
     tile = _tile(pair.reference)
     lon, lat = to_wgs84(tile.raster.crs, *pixel_to_crs(tile.raster.transform, 239.5, 239.5))  # the crop centre
-    cfg = LocalizeConfig(crop_size=480, min_correspondences=50, min_inlier_ratio=0.3, fov_deg=90.0)
+    cfg = LocalizeConfig(crop_size=480, fov_deg=90.0)
+    policy = AcceptancePolicy(FixedRule(min_inliers=10, min_matches=50, min_inlier_ratio=0.3))
     # 80 m up with a 90° field of view: 160 m of ground, a third of the 480 m crop.
-    loc = localize_frame(np.ascontiguousarray(pair.query), tile, lon, lat, create_aligner("sift"), cfg, alt=80.0)
+    loc = localize_frame(np.ascontiguousarray(pair.query), tile, lon, lat, create_aligner("sift"), cfg,
+                         MatchSettings(), policy, alt=80.0)
     assert loc.scale == pytest.approx(1 / 3, rel=1e-6)
     assert loc.status == "valid", loc.reason
     assert corner_error(loc.H_crop, pair.H, pair.query_size).max() < 3.0

@@ -1,6 +1,5 @@
 """End to end on a generated flight with known ground truth (real imagery, the real sift aligner)."""
 
-import dataclasses
 import json
 import math
 import shutil
@@ -11,7 +10,9 @@ import shapely
 
 from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.errors import InputError
-from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, run_uav
+from geoloc.protocol import resolve_protocol
+from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, run_uav
+from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.release import write_xlsx
 
 
@@ -26,13 +27,13 @@ def flight(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def settings():
-    return RunSettings.from_protocol("uavloc-m3")
+    return resolve_protocol(UavProtocol, "uavloc-m3")
 
 
 @pytest.fixture(scope="module")
 def fast():
     """The protocol with a 640 px crop (the demo frame covers ~480 tile px): 2.5× less SIFT work."""
-    return RunSettings.from_protocol("uavloc-m3", crop_size=640)
+    return resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640})
 
 
 def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
@@ -47,7 +48,7 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
         assert r["centre_error_m"] < 0.02 * width_m, r
         assert r["centre_error_m"] < r["gps_error_m"]  # matching refines GPS
         assert shapely.Polygon(r["footprint"]).covers(shapely.Point(r["truth"]))
-        assert r["inlier_ratio"] >= 0.8 and r["correspondences"] >= settings.localize.min_inliers
+        assert r["inlier_ratio"] >= 0.8 and r["correspondences"] >= settings.acceptance.min_matches
         assert r["valid"] == (r["correspondences"] >= 1000)
     summary = json.loads((tmp_path / "out" / SUMMARY_NAME).read_text())["regions"]["TestFlight"]
     assert summary["frames"] == 3 and summary["accuracy_pct"]["100"] == 100.0
@@ -143,11 +144,13 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     assert centre[0] == pytest.approx((rotated.shape[1] - 1) / 2, abs=0.51)
     assert centre[1] == pytest.approx((rotated.shape[0] - 1) / 2, abs=0.51)
     aligner = _aligner(fast)
-    loc = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), yaw=f.yaw)
+    policy = fast.acceptance.policy()
+    loc = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy,
+                         yaw=f.yaw)
     assert loc.localized
     H_north = loc.H_crop @ np.linalg.inv(R)
     assert abs(math.degrees(math.atan2(H_north[1, 0], H_north[0, 0]))) < 8.0
-    plain = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize)
+    plain = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize, fast.match, policy)
     assert abs(math.degrees(math.atan2(plain.H_crop[1, 0], plain.H_crop[0, 0]))) > 20.0  # the flight turns
     from geoloc.georef.footprint import distance_km
 
@@ -158,7 +161,7 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
 def _aligner(settings):
     from geoloc.aligners import create_aligner
 
-    return create_aligner(settings.aligner, settings.aligner_config, device="cpu")
+    return create_aligner(settings.aligner, settings.aligner_config(), device="cpu")
 
 
 class _DenseLike:
@@ -186,14 +189,15 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     f = region.frames[0]
     tile = region.tiles.select(f.id, f.lon, f.lat)
     image = read_frame(f.path)
-    lenient = fast.localize.replace(min_correspondences=10, min_inlier_ratio=0.0, min_pair_confidence=0.2)
+    lenient = fast.acceptance.policy(min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2)
     inner = _aligner(fast)
-    sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), lenient)
+    args = (fast.localize, fast.match, lenient)
+    sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), *args)
     assert sure.status == "valid" and sure.pair_confidence == 0.5
-    unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), lenient)
+    unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), *args)
     assert unsure.status == "weak" and unsure.reason == "pair confidence 0.050 < 0.2"
     assert unsure.centre_lonlat == sure.centre_lonlat                   # the same homography, only the verdict differs
-    sparse = localize_frame(image, tile, f.lon, f.lat, inner, lenient)  # no pair confidence: the rule does not apply
+    sparse = localize_frame(image, tile, f.lon, f.lat, inner, *args)  # no pair confidence: the rule does not apply
     assert sparse.status == "valid" and sparse.pair_confidence is None
 
 
@@ -201,14 +205,18 @@ def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
     root, _ = flight
     out = tmp_path / "out"
     run_uav(root, out, fast, device="cpu", limit=0)
-    orb = RunSettings.from_protocol("uavloc-m3", aligner="orb", crop_size=640)
+    orb = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "orb", "localize.crop_size": 640})
     with pytest.raises(InputError) as info:
         run_uav(root, out, orb, device="cpu", resume=True, limit=0)
     assert "aligner" in info.value.message
     with pytest.raises(InputError) as info:
-        run_uav(root, out, dataclasses.replace(fast, localize=fast.localize.replace(crop_size=512)), device="cpu",
+        run_uav(root, out, resolve_protocol(UavProtocol, fast, {"localize.crop_size": 512}), device="cpu",
                 resume=True, limit=0)
     assert "localize" in info.value.message
+    with pytest.raises(InputError) as info:
+        run_uav(root, out, resolve_protocol(UavProtocol, fast, {"match.threshold": 2.0}), device="cpu",
+                resume=True, limit=0)
+    assert "match" in info.value.message
     run_uav(root, out, fast, device="cpu", resume=True, limit=0)  # same settings: accepted
 
 
@@ -224,7 +232,7 @@ def test_frames_without_yaw_get_a_rotation_search_under_the_yaw_prior(flight, fa
     for r in rows[1:2]:
         r[col] = None  # the first frame has no attitude
     write_xlsx(table, list(rows[0]), rows[1:])
-    settings = dataclasses.replace(fast, localize=fast.localize.replace(yaw_prior=True))
+    settings = resolve_protocol(UavProtocol, fast, {"localize.yaw_prior": True})
     res = run_uav(data, tmp_path / "out", settings, device="cpu", limit=2)
     first, second = res.records
     assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("valid", "weak")

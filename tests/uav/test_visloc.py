@@ -58,7 +58,9 @@ def test_flight_csv_without_gps_columns_is_refused_naming_them(tmp_path, s2_rgb)
 def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s2_rgb):
     import json
 
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
     _visloc(tmp_path, s2_rgb)
     save_jpg(tmp_path / "01" / "drone" / "01_0003.JPG", s2_rgb[20:340, :320])
@@ -70,7 +72,8 @@ def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s
     f1, f2, f3 = load_region(tmp_path, "01").frames
     assert f1.has_gps and not f2.has_gps and not f3.has_gps
     assert "latitude 200.0 is not in [-90, 90]" in f2.problem and "longitude 400.0 is not in [-180, 180]" in f3.problem
-    result = run_uav(tmp_path, tmp_path / "out", RunSettings.from_protocol("uavloc-m3", crop_size=256), device="cpu")
+    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 256})
+    result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
     by_key = {r["key"]: r for r in result.records}
     assert [by_key[k]["status"] for k in ("01/01_0002", "01/01_0003")] == ["no-gps", "no-gps"]
     assert "latitude 200.0" in by_key["01/01_0002"]["reason"] and by_key["01/01_0002"]["gps"] is None
@@ -125,8 +128,11 @@ def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
     assert logged_time("2021/10/20 10:11:09") == "2021-10-20T10:11:09+00:00"
     assert logged_time("2021-10-20T10:11:09+02:00") == "2021-10-20T10:11:09+02:00"
     assert logged_time("") is None and logged_time("yesterday") is None
-    from geoloc.uav.pipeline import RunSettings, run_uav
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
 
-    result = run_uav(tmp_path, tmp_path / "out", RunSettings.from_protocol("uavloc-m3", crop_size=256), device="cpu")
+    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 256})
+    result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
     assert {r["key"]: r.get("time") for r in result.records} == {"01/01_0001": "2022-01-01T00:00:00+00:00",
                                                                  "01/01_0002": "2022-01-01T00:00:00+00:00"}

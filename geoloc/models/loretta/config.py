@@ -6,7 +6,8 @@ from __future__ import annotations
 import dataclasses
 
 from geoloc.config import FrozenConfig
-from geoloc.errors import ConfigError, UnknownNameError
+from geoloc.errors import ConfigError
+from geoloc.presets import named_preset
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -110,6 +111,4 @@ PRESETS: dict[str, dict] = {
 
 def preset(name: str, **overrides) -> LorettaConfig:
     """The named configuration, with optional field overrides (``preset("loretta-l", backbone_weights=p)``)."""
-    if name not in PRESETS:
-        raise UnknownNameError(f"unknown LoRetta preset {name!r}", hint=f"known presets: {', '.join(PRESETS)}")
-    return LorettaConfig.from_dict({**PRESETS[name], **overrides})
+    return named_preset(LorettaConfig, PRESETS, name, "LoRetta", **overrides)
