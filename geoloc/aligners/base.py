@@ -123,7 +123,7 @@ class Aligner(abc.ABC):
     Config: ClassVar[type[FrozenConfig]] = FrozenConfig
     #: In-plane rotations the aligner copes with by itself: 0 = any angle (rotation-invariant descriptors),
     #: 90 = any quarter turn (its own quarter-turn search), 360 = none. Pipelines search the rest of the
-    #: circle at ``rotation_step_deg`` (geoloc.localization.views), measured by ``bench/rotation_tolerance.py``.
+    #: circle at ``rotation_step_deg`` (geoloc.localization.rotation), measured by ``bench/rotation_tolerance.py``.
     rotation_period_deg: ClassVar[float] = 360.0
     rotation_step_deg: ClassVar[float] = 45.0
 
