@@ -49,9 +49,9 @@ def test_cascade_option_overrides_the_preset_mode():
 
     default = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift+orb"})
     best = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift+orb", "cascade": "best"})
-    assert default.aligner_config["cascade"] == "first"
-    assert best.aligner_config["cascade"] == "best"
-    assert set(best.aligner_config["aligners"]) == {"sift", "orb"}
+    assert default.aligner_config()["cascade"] == "first"
+    assert best.aligner_config()["cascade"] == "best"
+    assert set(best.aligner_config()["aligners"]) == {"sift", "orb"}
 
 
 @pytest.mark.parametrize("command", ["astronaut", "uav", "align"])
