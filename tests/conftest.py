@@ -120,10 +120,10 @@ def astronaut_export_run(tmp_path_factory):
     demo = generate_demo(tmp_path_factory.mktemp("astro-data") / "eval", seed=0, n_queries=3, query_size=256,
                          surround_size=384, n_candidates=3)
     p = load_protocol("earthmatch-aims")
-    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256),
+                                   export=ExportSettings(formats=("geotiff",)))
     out = tmp_path_factory.mktemp("astro-run")
-    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"),
-                  export=ExportSettings(formats=("geotiff",)))
+    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"))
     return out
 
 

@@ -138,7 +138,7 @@ def astro(tmp_path_factory):
     assert "image_size = 512" in preset
     proto_file = root / "small.toml"
     proto_file.write_text(preset.replace("image_size = 512", "image_size = 256"))
-    proto = load_protocol(proto_file)
+    proto = load_protocol(proto_file).replace(aligner="sift")  # as `--aligner sift` resolves it
     ref = root / "ref"
     run_astronaut(data, out_dir=ref, protocol=proto, aligner=make_aligner("sift", proto, "cpu"))
     return data, proto_file, ref
