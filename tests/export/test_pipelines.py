@@ -15,7 +15,9 @@ import rasterio
 
 from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.export.item import ExportSettings
-from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, RunSettings, run_uav
+from geoloc.protocol import resolve_protocol
+from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, run_uav
+from geoloc.uav.protocol import UavProtocol
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
@@ -68,7 +70,7 @@ def flight(tmp_path_factory):
 
 
 def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
-    settings = RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff")
+    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640, "export.formats": "geotiff"})
     assert settings.export == ExportSettings(formats=("geotiff",))
     out = tmp_path / "out"
     run_uav(flight, out, settings, device="cpu")
@@ -123,10 +125,10 @@ def astro_run(tmp_path_factory):
     demo = generate_demo(tmp_path_factory.mktemp("demo") / "eval", seed=0, n_queries=2, query_size=256,
                          surround_size=384, n_candidates=3)
     p = load_protocol("earthmatch-aims")
-    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256),
+                                   export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))
     out = tmp_path_factory.mktemp("astro")
-    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"),
-                  export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))
+    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"))
     return demo, out
 
 
