@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
-from geoloc.atomicio import TMP_SUFFIX, jsonable
+from geoloc.atomicio import atomic_writer, jsonable
 
 FSYNC_INTERVAL_S = 0.1
 
@@ -111,10 +111,9 @@ class RunLog:
         """Rewrite the log (atomically) with only its readable records, of the keys in ``keys`` (None: all);
         returns key → (start, end) byte range of each key's records, which must be contiguous."""
         ranges: dict[str, tuple[int, int]] = {}
-        tmp = self.path.with_name(f".{self.path.name}.keep{TMP_SUFFIX}")
         self._fh.close()
         try:
-            with open(self.path, "rb") as src, open(tmp, "wb") as dst:
+            with open(self.path, "rb") as src, atomic_writer(self.path) as dst:
                 for line in src:
                     rec = parse_record(line, self.key)
                     k = None if rec is None else str(rec[self.key])
@@ -122,11 +121,7 @@ class RunLog:
                         start = dst.tell()
                         dst.write(line)
                         ranges[k] = (ranges.get(k, (start, 0))[0], dst.tell())
-                dst.flush()
-                os.fsync(dst.fileno())
-            os.replace(tmp, self.path)
         except OSError as exc:
-            Path(tmp).unlink(missing_ok=True)
             raise OSError(exc.errno, exc.strerror, str(self.path)) from exc
         finally:
             self._fh = open(self.path, "ab", buffering=0)

@@ -1,7 +1,10 @@
-"""Paths named inside datasets (manifests, CSV indexes) resolved without leaving the dataset folder."""
+"""Paths named inside datasets (manifests, CSV indexes) resolved without leaving the dataset folder, and file
+names made from item keys."""
 
 from __future__ import annotations
 
+import hashlib
+import re
 from pathlib import Path
 
 from geoloc.errors import PathEscapeError
@@ -20,3 +23,14 @@ def resolve_inside(root: Path, relative: str) -> Path:
         raise PathEscapeError(f"path {relative!r} escapes the dataset folder", path=root,
                               hint="keep images and rasters inside the dataset's folder")
     return target
+
+
+def safe_stem(key: str, fallback: str = "item") -> str:
+    """A file-name stem for an item key: the key itself when it is a plain name (``[A-Za-z0-9._-]``, no leading or
+    trailing dot or ``_``); otherwise the unsafe characters → ``_`` plus a short hash of the key, so a file never
+    lands outside its folder and two keys never share one."""
+    key = str(key)
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", key).strip("._") or fallback
+    if safe != key:
+        safe = f"{safe[:100]}-{hashlib.sha1(key.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
+    return safe

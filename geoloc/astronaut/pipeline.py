@@ -10,9 +10,7 @@ calibration split (``--calibrate-on``) is a run of its own in ``out/calibration`
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
-import re
 from pathlib import Path
 from typing import Callable
 
@@ -35,6 +33,7 @@ from geoloc.geometry.verify import project_points
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import create_aligners
 from geoloc.parallel import AlignerSpec
+from geoloc.safepath import safe_stem
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 
 LOGS = ("queries.jsonl", "candidates.jsonl")
@@ -77,7 +76,7 @@ def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, 
     if outcome.record.get("status") == "localized":
         outcome.record.update(placed_photo(spec, outcome, exporter))
     if plot_dir is not None:
-        plot_query(plot_dir / plot_name(outcome.record["query_id"]), outcome)
+        plot_query(plot_dir / f"{safe_stem(outcome.record['query_id'], 'query')}.png", outcome)
     return Output(outcome.record, (outcome.candidates,))
 
 
@@ -107,15 +106,6 @@ def _run_queries(dataset: Dataset, aligner, protocol: Protocol, threshold: float
     return run_job(job, out_dir=out_dir, logs=LOGS, key_field="query_id", settings=run_info, resume=resume,
                    compare=RESUME_KEYS, aligner=aligner, executor=executor, limit=limit, progress=progress,
                    warn=warn)
-
-
-def plot_name(query_id: str) -> str:
-    """``<query_id>.png``; an id that is not a plain file name (``../x``, ``/abs``, ``a b``) gets a sanitized
-    name + a hash of the id, so a plot never lands outside the plot folder and two ids never share a file."""
-    safe = re.sub(r"[^A-Za-z0-9._-]", "_", query_id).strip(".")
-    if safe and safe == query_id:
-        return f"{safe}.png"
-    return f"{safe or 'query'}-{hashlib.sha1(query_id.encode('utf-8', 'surrogatepass')).hexdigest()[:10]}.png"
 
 
 def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path, resume: bool = False,

@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +39,7 @@ from shapely.geometry import Polygon
 from geoloc.astronaut.camera import DEFAULT_ALTITUDE_KM, FULL_FRAME_MM, ground_distance_km
 from geoloc.astronaut.dataset import CAMERA_FILE
 from geoloc.astronaut.layout import FOOTPRINT_TILES, SURROUND_TILES, CandidateName, QueryName
+from geoloc.atomicio import atomic_folder
 from geoloc.errors import InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import rot_x, rot_z
@@ -403,23 +403,19 @@ def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_si
     if not 2 <= n_candidates <= N_CANDIDATES:
         raise InputError(f"the demo has 2–{N_CANDIDATES} candidates per query, not {n_candidates}")
     folder = Path(folder)
-    tmp = folder.with_name(folder.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
     s2, l8, bqa = _sources()
     truth = []
-    for i in range(n_queries):
-        rng = np.random.default_rng([seed, i])
-        truth.append(_make_query(i, specs[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates,
-                                 prefix, station))
-    meta = {**demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station),
-            "queries": truth}
-    (tmp / "demo.json").write_text(json.dumps(meta, indent=1))
-    if not station:  # a camera at a virtual altitude (see virtual_altitude_m): the station's physics do not apply
-        (tmp / CAMERA_FILE).write_text(json.dumps({"physical_priors": False,
-                                                   "reason": "generated photos from a camera at a virtual altitude"}))
-    shutil.rmtree(folder, ignore_errors=True)
-    tmp.rename(folder)
+    with atomic_folder(folder) as tmp:
+        for i in range(n_queries):
+            rng = np.random.default_rng([seed, i])
+            truth.append(_make_query(i, specs[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates,
+                                     prefix, station))
+        meta = {**demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station),
+                "queries": truth}
+        (tmp / "demo.json").write_text(json.dumps(meta, indent=1))
+        if not station:  # a camera at a virtual altitude (see virtual_altitude_m): the station's physics do not apply
+            (tmp / CAMERA_FILE).write_text(json.dumps(
+                {"physical_priors": False, "reason": "generated photos from a camera at a virtual altitude"}))
     return folder
 
 

@@ -18,9 +18,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +26,7 @@ from PIL import Image
 from rasterio.warp import Resampling, calculate_default_transform, reproject
 
 from geoloc.config import FrozenConfig
+from geoloc.atomicio import atomic_folder
 from geoloc.errors import RasterReadError
 from geoloc.geometry.rotation import rot_x, rot_y, rot_z
 from geoloc.georef.crs import WEB_MERCATOR, from_wgs84, to_wgs84
@@ -307,15 +305,6 @@ def ensure_demo(cfg: DemoConfig | None = None, root: Path | None = None, mp: Map
     final = root / f"{cfg.region}-{key}"
     if (final / cfg.region / "pxGT_dem.xlsx").is_file():
         return final
-    root.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{cfg.region}-", dir=root))
-    try:
+    with atomic_folder(final, replace=False) as tmp:  # kept when another process finished first
         write_region(tmp / cfg.region, mp if mp is not None else load_map(source), cfg)
-        if final.exists():  # another process finished first
-            shutil.rmtree(tmp)
-        else:
-            os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return final

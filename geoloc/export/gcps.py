@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.atomicio import atomic_write_text, temporary_beside
+from geoloc.atomicio import atomic_path, atomic_write_text
 from geoloc.errors import InputError
 from geoloc.georef.crs import WGS84, to_wgs84
 from geoloc.georef.transform import pixel_to_crs
@@ -93,16 +93,11 @@ def write_vrt(photo_path: str | os.PathLike, gcps: GCPs, path: str | os.PathLike
     path.parent.mkdir(parents=True, exist_ok=True)
     points = [GroundControlPoint(row=float(v) + 0.5, col=float(u) + 0.5, x=float(lon), y=float(lat), id=str(i))
               for i, ((u, v), (lon, lat)) in enumerate(zip(gcps.photo_px, gcps.lonlat))]
-    tmp = temporary_beside(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            rasterio.shutil.copy(os.path.abspath(photo_path), tmp, driver="VRT")
-            with rasterio.open(tmp, "r+") as ds:
-                ds.gcps = (points, CRS.from_epsg(4326))
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    with atomic_path(path) as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        rasterio.shutil.copy(os.path.abspath(photo_path), tmp, driver="VRT")
+        with rasterio.open(tmp, "r+") as ds:
+            ds.gcps = (points, CRS.from_epsg(4326))
     return path
 
 

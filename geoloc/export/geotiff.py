@@ -27,7 +27,7 @@ import numpy as np
 import shapely
 from affine import Affine
 
-from geoloc.atomicio import temporary_beside
+from geoloc.atomicio import atomic_path, temporary_beside
 from geoloc.errors import InputError
 from geoloc.export.placement import Placement
 from geoloc.georef.raster import GeoRaster
@@ -184,7 +184,7 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
         raise InputError(f"a {placement.width}×{placement.height} px output needs blocks of {factors[-1]} px or more")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    raw, vrt, cog = temporary_beside(path), temporary_beside(path), temporary_beside(path)
+    raw, vrt = temporary_beside(path), temporary_beside(path)
     levels = [temporary_beside(path) for _ in factors]
     meta = {"GEOLOC_H": json.dumps(np.asarray(placement.H).round(12).tolist()),
             **{k: v if isinstance(v, str) else json.dumps(v) for k, v in (tags or {}).items()}}
@@ -206,12 +206,10 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
                         ds.write(_straight(pixels), window=Window(col0 // f, row0 // f, pixels.shape[1],
                                                                   pixels.shape[0]))
             vrt.write_text(_vrt(raw, levels, placement, interp, meta), encoding="utf-8")
-            rasterio.shutil.copy(vrt, cog, driver="COG", compress=compress, predictor="YES", level=level,
-                                 blocksize=COG_BLOCK, num_threads="ALL_CPUS", bigtiff="IF_SAFER")
-        with open(cog, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(cog, path)
+            with atomic_path(path) as cog:
+                rasterio.shutil.copy(vrt, cog, driver="COG", compress=compress, predictor="YES", level=level,
+                                     blocksize=COG_BLOCK, num_threads="ALL_CPUS", bigtiff="IF_SAFER")
     finally:
-        for p in (raw, vrt, cog, *levels):
+        for p in (raw, vrt, *levels):
             p.unlink(missing_ok=True)
     return path

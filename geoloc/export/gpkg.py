@@ -19,7 +19,7 @@ import numpy as np
 import shapely
 from shapely.geometry import shape
 
-from geoloc.atomicio import temporary_beside
+from geoloc.atomicio import atomic_path, temporary_beside
 from geoloc.errors import InputError
 
 #: GeoPackage 1.2, not the newest 1.4 that pyogrio's GDAL writes by default: GDAL before 3.7 (QGIS builds
@@ -118,9 +118,6 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
         raise InputError("no features to write to a GeoPackage", path=path)
     meta = {str(k): v if isinstance(v, str) else json.dumps(v, ensure_ascii=False)
             for k, v in (metadata or {}).items()}
-    tmp = temporary_beside(path, ".gpkg")
-    tmp.unlink()  # GDAL creates the file itself
-
     def put(name: str, feats: list[dict], create: bool = False) -> None:
         new_file = create and name == names[0]
         geoms, values, masks = layers[name].arrays(feats)
@@ -129,29 +126,24 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
               dataset_metadata=meta if new_file and meta else None,
               dataset_options={"VERSION": GPKG_VERSION} if new_file else None)
 
-    try:
-        names = sorted(layers)
-        for name in names:  # every layer created (empty) in name order, then filled chunk by chunk
-            put(name, [], create=True)
-        pending: dict[str, list[dict]] = {name: [] for name in names}
-        for f in features:
-            rows = pending[_layer_name(f)]
-            rows.append(f)
-            if len(rows) >= CHUNK:
-                put(_layer_name(f), rows)
-                rows.clear()
-        for name, rows in pending.items():
-            if rows:
-                put(name, rows)
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except (DataSourceError, DataLayerError) as exc:
-        raise _cause(path, tmp, exc) from exc
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from exc
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    names = sorted(layers)
+    with atomic_path(path, ".gpkg") as tmp:
+        tmp.unlink()  # GDAL creates the file itself
+        try:
+            for name in names:  # every layer created (empty) in name order, then filled chunk by chunk
+                put(name, [], create=True)
+            pending: dict[str, list[dict]] = {name: [] for name in names}
+            for f in features:
+                rows = pending[_layer_name(f)]
+                rows.append(f)
+                if len(rows) >= CHUNK:
+                    put(_layer_name(f), rows)
+                    rows.clear()
+            for name, rows in pending.items():
+                if rows:
+                    put(name, rows)
+        except (DataSourceError, DataLayerError) as exc:
+            raise _cause(path, tmp, exc) from exc
     return path
 
 

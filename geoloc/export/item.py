@@ -11,9 +11,7 @@ stops the run.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import os
-import re
 from pathlib import Path
 
 from geoloc.config import FrozenConfig
@@ -23,6 +21,7 @@ from geoloc.export.geotiff import write_geotiff
 from geoloc.export.geotiff import load_photo
 from geoloc.export.placement import Placement
 from geoloc.georef.crs import as_crs
+from geoloc.safepath import safe_stem
 
 FORMATS = ("geotiff",)
 FOLDER = "exports"
@@ -69,14 +68,6 @@ class ExportSettings(FrozenConfig):
         return bool(self.formats)
 
 
-def export_name(key: str) -> str:
-    """A file-name stem for an item key: unsafe characters → ``_``, plus a short hash when anything changed."""
-    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", str(key)).strip("._") or "item"
-    if safe != str(key):
-        safe = f"{safe[:100]}-{hashlib.sha1(str(key).encode()).hexdigest()[:8]}"
-    return safe
-
-
 @dataclasses.dataclass(frozen=True)
 class Exporter:
     """Writes items' exports under ``folder`` (a run's ``exports/``); picklable, so Dask workers use it too."""
@@ -97,7 +88,7 @@ class Exporter:
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def paths(self, key: str) -> dict[str, Path]:
-        stem = export_name(key)
+        stem = safe_stem(key)
         return {"geotiff": self.folder / f"{stem}.tif", "vrt": self.folder / f"{stem}.vrt",
                 "points": self.folder / f"{stem}.points"}
 

@@ -23,6 +23,7 @@ import rasterio
 from pystac.extensions.projection import ProjectionExtension
 from shapely.geometry import mapping, shape
 
+from geoloc.atomicio import atomic_folder
 from geoloc.georef.geojson import BBoxUnion
 
 FOLDER = "stac"
@@ -145,13 +146,19 @@ def write_run_stac(out_dir: str | os.PathLike, records: Iterable[dict], pipeline
     returns the Collection's path, or None (and no folder) when nothing was exported."""
     out_dir = Path(out_dir)
     _, key_field = PIPELINES[pipeline]
-    final, staging = out_dir / FOLDER, out_dir / f".{FOLDER}.tmp"
-    shutil.rmtree(staging, ignore_errors=True)
-    items = [stac_item(r, out_dir, staging / "items", key_field, EARLIEST[pipeline]) for r in records
-             if (r.get("export") or {}).get("geotiff") and r.get("footprint")]
-    if not items:
+    final = out_dir / FOLDER
+    records = [r for r in records if (r.get("export") or {}).get("geotiff") and r.get("footprint")]
+    if not records:
         shutil.rmtree(final, ignore_errors=True)
         return None
+    with atomic_folder(final) as staging:
+        _write_collection(staging, records, out_dir, pipeline, key_field, title)
+    return final / "collection.json"
+
+
+def _write_collection(staging: Path, records: list[dict], out_dir: Path, pipeline: str, key_field: str,
+                      title: str | None) -> None:
+    items = [stac_item(r, out_dir, staging / "items", key_field, EARLIEST[pipeline]) for r in records]
     box = BBoxUnion()
     for item in items:
         box.add(item.bbox)
@@ -166,6 +173,3 @@ def write_run_stac(out_dir: str | os.PathLike, records: Iterable[dict], pipeline
         collection.add_item(item)
     collection.set_self_href(str(staging / "collection.json"))
     collection.save(pystac.CatalogType.SELF_CONTAINED)
-    shutil.rmtree(final, ignore_errors=True)
-    staging.rename(final)
-    return final / "collection.json"

@@ -47,3 +47,21 @@ def resize_image(image: np.ndarray, size, mask=None) -> tuple[np.ndarray, np.nda
     out = cv2.resize(np.ascontiguousarray(image), (w, h), interpolation=interp)
     m = cv2.resize(mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
     return out, m, scale_homography(w / w0, h / h0)
+
+
+def coarse_grid(width: int, height: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pixel columns and rows every ``step`` px, the last column and row included (float64): where a smooth
+    map is evaluated before :func:`densify` fills in the pixels between."""
+    xs = np.unique(np.append(np.arange(0, width, step), width - 1)).astype(np.float64)
+    ys = np.unique(np.append(np.arange(0, height, step), height - 1)).astype(np.float64)
+    return xs, ys
+
+
+def densify(values: np.ndarray, xs: np.ndarray, ys: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``values`` (len(ys), len(xs)[, C], float32) given on :func:`coarse_grid`'s ``xs``/``ys`` → every pixel of a
+    ``width`` × ``height`` image, bilinear (the grid's last step may be shorter than the others)."""
+    import cv2
+
+    fx, fy = np.meshgrid(np.interp(np.arange(width), xs, np.arange(len(xs))).astype(np.float32),
+                         np.interp(np.arange(height), ys, np.arange(len(ys))).astype(np.float32))
+    return cv2.remap(values, fx, fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

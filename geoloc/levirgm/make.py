@@ -16,6 +16,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from geoloc.atomicio import atomic_path, atomic_write_text
 from geoloc.errors import InputError
 from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig, generate_pair, radiometric_change
@@ -50,10 +51,8 @@ def source_matchability(source: AlignedSource, cfg: MatchabilityConfig = Matchab
         sen, _ = radiometric_change(sen, np.random.default_rng(0))
     pm = pseudo_matchability(ref, sen, cfg)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, **pm.to_npz_dict())
-        os.replace(tmp, path)
+        with atomic_path(path, ".npz") as tmp:
+            np.savez_compressed(tmp, **pm.to_npz_dict())
     return pm
 
 
@@ -170,5 +169,5 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
         summary["failed"][split] = failed
     summary["seconds"] = {"matchability": t_pm, "pairs": time.perf_counter() - t1}
     summary["cpu_seconds"] = {"matchability": c_pm, "pairs": time.process_time() - c1}
-    (out / "dataset.json").write_text(json.dumps(summary, indent=2))
+    atomic_write_text(out / "dataset.json", json.dumps(summary, indent=2))
     return summary

@@ -31,6 +31,7 @@ from geoloc.georef.crs import transform_xy
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import ground_resolution_m
 from geoloc.imaging import prepare_image
+from geoloc.imaging.warp import coarse_grid, densify
 from geoloc.sampledata import landsat8_band as l8
 from geoloc.sampledata import sentinel2_band as s2
 from geoloc.sampledata import shared_data_dir
@@ -133,8 +134,7 @@ def _remap_onto(pixels: np.ndarray, src_T, dst_T, dst_shape, src_crs=None, dst_c
 
     h, w = dst_shape
     step = 16 if (src_crs is not None and dst_crs is not None and src_crs != dst_crs) else 1
-    us = np.unique(np.append(np.arange(0, w, step), w - 1)).astype(np.float64)
-    vs = np.unique(np.append(np.arange(0, h, step), h - 1)).astype(np.float64)
+    us, vs = coarse_grid(w, h, step)
     gu, gv = np.meshgrid(us, vs)
     x, y = tf.pixel_to_crs(dst_T, gu, gv)
     if step > 1:
@@ -143,11 +143,8 @@ def _remap_onto(pixels: np.ndarray, src_T, dst_T, dst_shape, src_crs=None, dst_c
     su = np.asarray(su, np.float32); sv = np.asarray(sv, np.float32)
     # Source pixels per destination pixel along a row (the CRSs may differ: degrees against metres).
     scale = float(np.median(np.hypot(np.diff(su, axis=1), np.diff(sv, axis=1)) / np.diff(us))) if len(us) > 1 else 1.0
-    if step > 1:  # every pixel's fractional index in the (non-uniform at the last step) coarse grid
-        fx, fy = np.meshgrid(np.interp(np.arange(w), us, np.arange(len(us))).astype(np.float32),
-                             np.interp(np.arange(h), vs, np.arange(len(vs))).astype(np.float32))
-        su = cv2.remap(su, fx, fy, cv2.INTER_LINEAR)
-        sv = cv2.remap(sv, fx, fy, cv2.INTER_LINEAR)
+    if step > 1:
+        su, sv = densify(su, us, vs, w, h), densify(sv, us, vs, w, h)
     src = pixels.astype(np.float32)
     if scale > 1.5:  # downsampling: low-pass first
         src = cv2.GaussianBlur(src, (0, 0), 0.5 * np.sqrt(scale ** 2 - 1))

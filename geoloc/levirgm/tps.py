@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from geoloc.errors import DegenerateGeometryError, InputError
+from geoloc.imaging.warp import coarse_grid, densify
 
 MIN_POINTS = 3
 
@@ -94,17 +95,8 @@ class ThinPlateSpline:
     def dense(self, width: int, height: int, step: int = 4) -> np.ndarray:
         """(height, width, 2) float32 map at every pixel centre, evaluated every ``step`` px and
         bilinearly interpolated between (the spline is smooth; ``step=1`` evaluates everywhere)."""
-        import cv2
-
-        xs = np.unique(np.append(np.arange(0, width, step), width - 1)).astype(np.float64)
-        ys = np.unique(np.append(np.arange(0, height, step), height - 1)).astype(np.float64)
+        xs, ys = coarse_grid(width, height, step)
         gx, gy = np.meshgrid(xs, ys)
         coarse = self(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(len(ys), len(xs), 2).astype(np.float32)
-        if step == 1:
-            return coarse
-        # Fractional index of every pixel centre in the coarse grid.
-        fx = np.interp(np.arange(width), xs, np.arange(len(xs))).astype(np.float32)
-        fy = np.interp(np.arange(height), ys, np.arange(len(ys))).astype(np.float32)
-        mx, my = np.meshgrid(fx, fy)
-        return cv2.remap(coarse, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return coarse if step == 1 else densify(coarse, xs, ys, width, height)
 

@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from geoloc.atomicio import atomic_path
 from geoloc.errors import InputError
 from geoloc.models.loretta.quarter_turns import cancel_turns
 
@@ -73,9 +74,8 @@ class CachedFeatures:
                 if self.paths[i].is_file():  # another process building the same cache got here first
                     continue
                 f_r, f_s = pair_features(model, self.dataset[i])
-                tmp = self.paths[i].with_suffix(f".tmp{os.getpid()}.npy")
-                np.save(tmp, torch.stack([f_r, f_s]).numpy())
-                os.replace(tmp, self.paths[i])
+                with atomic_path(self.paths[i], ".npy") as tmp:
+                    np.save(tmp, torch.stack([f_r, f_s]).numpy())
                 if progress:
                     progress(done, len(missing))
         finally:

@@ -17,7 +17,6 @@ import importlib.resources
 import json
 import os
 import re
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import rasterio
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.windows import Window
 
+from geoloc.atomicio import atomic_path
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
 from geoloc.georef.crs import position_problem
 from geoloc.georef.raster import GeoRaster
@@ -155,9 +155,6 @@ def tiled_copy(raster: GeoRaster, cache_dir: Path | None = None) -> GeoRaster:
     folder = Path(cache_dir) if cache_dir is not None else cache_root() / "uav-tiles"
     target = folder / f"{src.stem}-{key}.tif"
     if not target.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{src.stem}-", suffix=".tif", dir=folder)
-        os.close(fd)
         rgb = raster.count == 3 and raster.dtype == "uint8"
         profile = dict(driver="GTiff", width=raster.width, height=raster.height, count=raster.count,
                        dtype=raster.dtype, tiled=True, blockxsize=512, blockysize=512, BIGTIFF="IF_SAFER",
@@ -165,18 +162,13 @@ def tiled_copy(raster: GeoRaster, cache_dir: Path | None = None) -> GeoRaster:
                                                                  if rgb else {}))
         if raster.crs is not None:
             profile.update(crs=raster.crs.to_wkt(), transform=raster.transform)
-        try:
-            # A small block cache: GDAL would otherwise keep every decoded row (the whole tile) cached.
-            with warnings.catch_warnings(), rasterio.Env(GDAL_CACHEMAX=_CACHE_MB):
-                warnings.simplefilter("ignore", NotGeoreferencedWarning)
-                with rasterio.open(src) as ds, rasterio.open(tmp, "w", **profile) as out:
-                    for row in range(0, raster.height, _STRIP_ROWS):
-                        win = Window(0, row, raster.width, min(_STRIP_ROWS, raster.height - row))
-                        out.write(ds.read(window=win), window=win)
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        # A small block cache: GDAL would otherwise keep every decoded row (the whole tile) cached.
+        with atomic_path(target, ".tif") as tmp, warnings.catch_warnings(), rasterio.Env(GDAL_CACHEMAX=_CACHE_MB):
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with rasterio.open(src) as ds, rasterio.open(tmp, "w", **profile) as out:
+                for row in range(0, raster.height, _STRIP_ROWS):
+                    win = Window(0, row, raster.width, min(_STRIP_ROWS, raster.height - row))
+                    out.write(ds.read(window=win), window=win)
     copy = GeoRaster.open(target)
     return dataclasses.replace(copy, transform=raster.transform, crs=raster.crs)
 

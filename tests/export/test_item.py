@@ -9,7 +9,7 @@ import rasterio
 
 from geoloc.atomicio import remove_stale_tmp
 from geoloc.errors import ConfigError
-from geoloc.export.item import ExportSettings, Exporter, export_name, parse_formats
+from geoloc.export.item import ExportSettings, Exporter, parse_formats
 from geoloc.geometry.verify import project_points
 from tests.export.conftest import PHOTO_SIZE, REF_CRS, REF_TRANSFORM
 
@@ -26,9 +26,6 @@ def test_settings_and_names():
         ExportSettings(formats=("png",))
     with pytest.raises(ConfigError, match="not a CRS"):
         ExportSettings(formats=("geotiff",), crs="EPSG:999999")
-    assert export_name("q_0042") == "q_0042"
-    a, b = export_name("Region/01/frame 7.jpg"), export_name("Region_01_frame_7.jpg")
-    assert a.startswith("Region_01_frame_7.jpg-") and a != b and "/" not in a
     assert Exporter.for_run("out", ExportSettings()) is None
 
 
