@@ -75,7 +75,7 @@ def main() -> None:
             shutil.copytree(data, moved)
             _shift_gps(moved / cfg.region, args.shift_m)
             for r in _records(moved, args.aligner):
-                if r.get("pair_confidence") is not None and r.get("status") != "no-gps":
+                if r.get("pair_confidence") is not None and r.get("reason_code") != "no_gps":
                     wrong.append(r["pair_confidence"])
     if not correct or not wrong:
         raise SystemExit(f"calibration needs correct and wrong pairs (got {len(correct)} and {len(wrong)})")

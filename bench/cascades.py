@@ -60,7 +60,7 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         res = run_uav(ensure_demo(), tmp, settings, device="cpu", limit=frames)
         recs = res.records
-    valid = [r for r in recs if r.get("status") == "valid"]
+    valid = [r for r in recs if r.get("status") == "localized"]
     return {"items": len(recs), "frames": len(recs), "success": sum((r.get("centre_error_m") or 1e9) <= 100
                                                                         for r in valid),
             "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),

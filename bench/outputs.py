@@ -51,14 +51,15 @@ def _query(aligner, i: int):
     lon, lat = -170.0 + (i * 0.37) % 340, -60.0 + (i * 0.11) % 120
     localized = i % 5 != 0
     r = {"query_id": _query_key(i), "mrf": f"ISS0{i:07d}", "image": f"@{lat}@{lon}@{i}.jpg", "aligner": "sift",
-         "status": "localized" if localized else "not_localized", "reason": "", "rank": i % 10, "inliers": 20 + i % 400,
+         "status": "localized" if localized else "not_localized",
+         "reason_code": None if localized else "no_candidate_accepted", "reason": "", "rank": i % 10, "inliers": 20 + i % 400,
          "inlier_ratio": 0.9, "iterations": 2, "success": localized and i % 7 != 0, "localizable": i % 11 != 0,
          "tags": ["all", ("focal<=200", "focal200-400", "focal400-800", "focal>800")[i % 4], "tilt<40", "cloud<40"],
-         "focal_mm": 150.0, "tilt_deg": 10.0, "cloud_pct": 10.0, "gt_center": [lon + 1e-3, lat + 1e-3],
+         "focal_mm": 150.0, "tilt_deg": 10.0, "cloud_pct": 10.0, "truth": [lon + 1e-3, lat + 1e-3],
          "seconds": 5.0 + (i % 13) / 10, "aligner_s": 4.0 + (i % 17) / 10}
     if localized:
-        r.update(center=[lon, lat], area_km2=37.7, footprint={"type": "Polygon", "coordinates": [_ring(lon, lat, .03, 12)]},
-                 iou=0.9 + (i % 10) / 100, center_error_km=(i % 100) / 50, uncertainty_m=40.0 + i % 30,
+        r.update(centre=[lon, lat], area_km2=37.7, footprint={"type": "Polygon", "coordinates": [_ring(lon, lat, .03, 12)]},
+                 iou=0.9 + (i % 10) / 100, centre_error_m=(i % 100) * 20.0, uncertainty_m=40.0 + i % 30,
                  uncertainty_corners_m=[50.0, 51.0, 52.0, 53.0],
                  uncertainty_ellipse={"semi_major_m": 40.0 + i % 30, "semi_minor_m": 20.0, "azimuth_deg": float(i % 180)})
     cands = [{"query_id": r["query_id"], "rank": k, "status": "accepted" if k == r["rank"] and localized else "rejected",
@@ -72,14 +73,15 @@ def _frame(aligner, i: int):
 
     region, flight = ("R1", "R2")[i % 2], ("f1", "f2")[(i // 2) % 2]
     lon, lat = 22.0 + (i % 5000) * 1e-4, 60.0 + (i // 5000) * 1e-3
-    status = ("valid", "valid", "weak", "failed")[i % 4]
+    status, code = (("localized", None), ("localized", None), ("weak", "below_threshold"),
+                    ("not_localized", "no_homography"))[i % 4]
     r = {"key": _frame_key(i), "region": region, "id": i, "flight": flight,
          "image": f"/data/{region}/drone/DSC{i:07d}.jpg", "aligner": "sift", "gps_source": "table",
          "gps": [lon + 1e-4, lat + 1e-4], "alt": 144.5, "roll": 1.9, "pitch": -0.4, "yaw": 0.6,
-         "valid": status == "valid", "correspondences": 500 + i % 700, "tile": f"{region}.jpg", "truth": [lon, lat],
+         "valid": status == "localized", "correspondences": 500 + i % 700, "tile": f"{region}.jpg", "truth": [lon, lat],
          "gps_error_m": 7.4 + i % 9, "inliers": 450 + i % 300, "inlier_ratio": 0.9 + (i % 10) / 100,
-         "decided_by": "sift", "status": status, "reason": "", "seconds": 5.0 + (i % 13) / 10}
-    if status != "failed":
+         "decided_by": "sift", "status": status, "reason_code": code, "reason": "", "seconds": 5.0 + (i % 13) / 10}
+    if status != "not_localized":
         r.update(centre=[lon, lat], centre_error_m=float(i % 250), uncertainty_m=12.0, uncertainty_corners_m=[13.0] * 4,
                  uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0, "azimuth_deg": float(i % 180)},
                  footprint=_ring(lon, lat, 1e-3, 1))

@@ -42,17 +42,19 @@ def make_run(out: Path, n: int, seed: int = 0) -> None:
     rng = np.random.default_rng(seed)
     (out / "exports").mkdir(parents=True)
     side = math.ceil(math.sqrt(n))
-    statuses, aligners = ["valid", "weak", "failed"], ["sift", "loretta", "orb"]
+    statuses, aligners = ["localized", "weak", "not_localized"], ["sift", "loretta", "orb"]
     records = []
     for i in range(n):
         row, col = divmod(i, side)
         col = col if row % 2 == 0 else side - 1 - col
         lon, lat = LON0 + SIDE_DEG * col / side, LAT0 + SIDE_DEG / 2 * row / side
         status = statuses[int(rng.integers(0, 3))]
-        r = {"key": f"R/DSC{i:05d}", "region": "Bench", "flight": "", "id": i, "status": status, "reason": "",
+        r = {"key": f"R/DSC{i:05d}", "region": "Bench", "flight": "", "id": i, "status": status,
+             "reason_code": {"localized": None, "weak": "below_threshold", "not_localized": "no_homography"}[status],
+             "reason": "",
              "aligner": "sift", "decided_by": aligners[i % 3], "gps": [lon + 1e-4, lat + 1e-4], "inliers": 500,
              "correspondences": 700, "inlier_ratio": 0.7, "pair_confidence": None, "seconds": 1.0}
-        if status != "failed":
+        if status != "not_localized":
             a = rng.uniform(0, math.pi)
             dx, dy = 0.0009, 0.00045
             corners = [[lon + dx * math.cos(a + t) , lat + dy * math.sin(a + t)]

@@ -143,6 +143,10 @@ def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterabl
         except ValueError as exc:
             raise InputError(f"cannot resume: unreadable {RUN_FILE} ({exc})", path=path,
                              hint="use a new --out folder or drop --resume") from None
+        if "schema_version" in settings and old.get("schema_version", 1) != settings["schema_version"]:
+            raise InputError(f"cannot resume: the records in this folder are of schema version "
+                             f"{old.get('schema_version', 1)}, this version writes {settings['schema_version']}",
+                             path=out_dir, hint="use a new --out folder or drop --resume")
         keys = list(compare) if compare is not None else sorted(set(old) | set(settings))
         new = json.loads(json.dumps(settings, default=str))  # compare as the file would store it
         diff = [k for k in keys if old.get(k) != new.get(k)]

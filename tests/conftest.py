@@ -142,3 +142,23 @@ def uav_reference(uav_flight, tmp_path_factory):
     out = tmp_path_factory.mktemp("uav-ref")
     run_uav(uav_flight, out, RunSettings.from_protocol("uavloc-m3", crop_size=320), device="cpu")
     return out
+
+
+@pytest.fixture(scope="session")
+def validate_spec():
+    """``validate_spec(doc, name)``: check ``doc`` against ``data_specs/<name>.schema.json``, the schemas it
+    references (``record-common``) resolved from data_specs."""
+    import json
+    from pathlib import Path
+
+    import jsonschema
+    from referencing import Registry, Resource
+
+    specs = Path(__file__).resolve().parents[1] / "data_specs"
+    schemas = {p.name.removesuffix(".schema.json"): json.loads(p.read_text()) for p in specs.glob("*.schema.json")}
+    registry = Registry().with_resources((s["$id"], Resource.from_contents(s)) for s in schemas.values())
+
+    def validate(doc, name: str) -> None:
+        jsonschema.Draft202012Validator(schemas[name], registry=registry).validate(doc)
+
+    return validate

@@ -67,7 +67,7 @@ def test_uav_on_two_workers_matches_serial(cluster, flight, settings, tmp_path):
 
     serial = run_uav(flight, tmp_path / "serial", settings, device="cpu")
     dask = run_uav(flight, tmp_path / "dask", settings, device="cpu", executor=cluster)
-    assert len(serial.records) == 4 and {r["status"] for r in serial.records} <= {"valid", "weak"}
+    assert len(serial.records) == 4 and {r["status"] for r in serial.records} <= {"localized", "weak"}
     assert _strip(dask.records) == _strip(serial.records)
     a, b = (json.loads((tmp_path / d / GEOJSON_NAME).read_text()) for d in ("serial", "dask"))
     assert a == b and len(a["features"]) > 4

@@ -172,3 +172,14 @@ def test_resume_removes_every_writers_temporaries_anywhere_in_the_folder(tmp_pat
     _run(tmp_path, range(2), [], resume=True)
     assert not gpkg.exists() and not journal.exists() and not export.exists()
     assert all(p.exists() for p in keep)
+
+
+def test_resume_refuses_records_of_another_schema_version(tmp_path):
+    from geoloc.runloop import check_settings
+
+    (tmp_path / "run.json").write_text(json.dumps({"aligner": "sift"}))  # written before schema versions
+    with pytest.raises(InputError, match="schema version 1, this version writes 2") as exc:
+        check_settings(tmp_path, {"schema_version": 2, "aligner": "sift"}, resume=True, compare=("aligner",))
+    assert "\n" not in exc.value.message
+    check_settings(tmp_path, {"schema_version": 2, "aligner": "sift"}, resume=False)  # a new run may start
+    check_settings(tmp_path, {"schema_version": 2, "aligner": "sift"}, resume=True, compare=("aligner",))

@@ -104,9 +104,9 @@ def _query(i: int) -> Output:
          "tags": ["all", "focal<=200" if i % 2 else "focal>800", "tilt<40"], "seconds": 1.0 + i / 7,
          "aligner_s": 0.5 + i / 11}
     if i % 9:
-        r["gt_center"] = [lon + 0.01, lat + 0.01]
+        r["truth"] = [lon + 0.01, lat + 0.01]
     if status == "localized":
-        r.update(center=[lon, lat], area_km2=4.0, iou=(i % 10) / 10, center_error_km=i / 3, uncertainty_m=30.0 + i,
+        r.update(centre=[lon, lat], area_km2=4.0, iou=(i % 10) / 10, centre_error_m=i * 333.0, uncertainty_m=30.0 + i,
                  uncertainty_ellipse={"semi_major_m": 40.0 + i, "semi_minor_m": 20.0, "azimuth_deg": float(i % 180)},
                  footprint={"type": "Polygon", "coordinates": [[[lon - .05, lat - .05], [lon + .05, lat - .05],
                                                                  [lon + .05, lat + .05], [lon - .05, lat + .05],
@@ -151,26 +151,26 @@ def test_astronaut_outputs_streamed_from_the_logs(tmp_path):
     assert row["all"]["n"] == len(focal) and row["all"]["success"] == sum(r["success"] for r in focal)
     assert row["localizable"]["n"] == sum(r["localizable"] for r in focal)
     layers = {name for name, _ in pyogrio.list_layers(tmp_path / "footprints.gpkg")}
-    assert layers == {"footprints", "uncertainty", "ground_truth_centres"}
+    assert layers == {"footprints", "uncertainty", "truth_centres"}
     assert pyogrio.read_info(tmp_path / "footprints.gpkg", layer="footprints")["features"] == len(iou)
 
 
 def _frame(i: int) -> dict:
     """A generated frame record: two regions, two flights, repeated and missing ids (trajectory ties)."""
     region, flight = ("A", "B")[i % 2], ("f1", "f2")[(i // 2) % 2]
-    status = ("valid", "weak", "failed", "no-gps")[(i // 3) % 4]
+    status = ("localized", "weak", "not_localized", "skipped")[(i // 3) % 4]
     fid = None if i % 11 == 0 else (i * 7) % 5  # few distinct ids: many ties, broken by key
     r = {"key": f"{region}/{flight}/k{(i * 13) % 29:02d}-{i}", "region": region, "flight": flight, "id": fid,
          "aligner": "sift", "decided_by": "orb" if i % 3 else None, "status": status, "correspondences": 100 + i,
          "inlier_ratio": (i % 10) / 10, "seconds": 0.25 + i / 100}
-    if status != "no-gps":
+    if status != "skipped":
         r["gps"] = [24.0 + i * 1e-3, 60.0 + i * 5e-4]
         r["gps_error_m"] = float(i % 17)
     if i % 5:
         r["truth"] = [24.0 + i * 1e-3, 60.0]
-        if status in ("valid", "weak"):
+        if status in ("localized", "weak"):
             r["centre_error_m"] = float((i * 37) % 400)
-    if status in ("valid", "weak"):
+    if status in ("localized", "weak"):
         c = [24.0 + i * 1e-3, 60.0 + i * 5e-4]
         r.update(centre=c, uncertainty_m=12.0, uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0,
                                                                     "azimuth_deg": 30.0},
@@ -216,8 +216,8 @@ def test_uav_outputs_streamed_from_the_logs(tmp_path):
         truth = [r for r in rs if "truth" in r]
         assert s["accuracy_pct"]["100"] == pytest.approx(100 * sum(r.get("centre_error_m", 1e9) <= 100
                                                                    for r in truth) / len(truth))
-        attempted = [r for r in rs if r["status"] != "no-gps"]
+        attempted = [r for r in rs if r["status"] != "skipped"]
         assert s["median_correspondences"] == np.median([r["correspondences"] for r in attempted])
         assert s["fps"] == len(attempted) / sum(r["seconds"] for r in attempted)
         assert s["valid_by_aligner"] == dict(Counter(r["decided_by"] or r["aligner"] for r in rs
-                                                     if r["status"] == "valid"))
+                                                     if r["status"] == "localized"))

@@ -25,7 +25,7 @@ def calibrate_candidates(candidates: list[dict], fallback: FixedRule, source: st
     for c in candidates:
         if c.get("evidence") is not None and c.get("correct") is not None:
             sample = (c["evidence"], bool(c["correct"]))
-        elif c.get("status") == "rejected" and c.get("nominal_contains_center") is not None:
+        elif c.get("status") == "rejected" and c.get("nominal_contains_centre") is not None:
             sample = ({"inliers": c["inliers"], "matches": c["matches"], "inlier_ratio": c["inlier_ratio"]}, False)
         else:
             continue

@@ -27,7 +27,7 @@ from geoloc.georef.uncertainty import ellipse_polygon
 from geoloc.runloop import Records
 
 FOOTPRINT_PROPS = ("query_id", "mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success",
-                   "localizable", "tags", "center", "area_km2", "iou", "center_error_km", "uncertainty_m",
+                   "localizable", "tags", "centre", "area_km2", "iou", "centre_error_m", "uncertainty_m",
                    "uncertainty_corners_m")
 
 
@@ -44,15 +44,15 @@ class FootprintFeatures:
             if r.get("footprint"):
                 props = {"kind": "footprint", **{k: r.get(k) for k in FOOTPRINT_PROPS}}
                 yield feature(shape(r["footprint"]), props)
-            if r.get("center") and r.get("uncertainty_m"):
+            if r.get("centre") and r.get("uncertainty_m"):
                 e = r["uncertainty_ellipse"]
-                yield feature(ellipse_polygon(r["center"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+                yield feature(ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
                               {"kind": "uncertainty", "query_id": r["query_id"], "uncertainty_m": r["uncertainty_m"],
                                **e})
         for r in self._records():
-            if r.get("gt_center"):
-                yield feature(shapely.Point(*r["gt_center"]),
-                              {"kind": "ground_truth_center", "query_id": r["query_id"], "mrf": r.get("mrf")})
+            if r.get("truth"):
+                yield feature(shapely.Point(*r["truth"]),
+                              {"kind": "truth", "query_id": r["query_id"], "mrf": r.get("mrf")})
 
 
 def footprint_features(records: list[dict]) -> list[dict]:
@@ -77,7 +77,7 @@ class Summary:
         self.candidate_status, self.candidate_reasons = Counter(), Counter()
         self.localized_by_aligner = Counter()
         self.subsets = SubsetCounts()
-        self.iou, self.center_error_km, self.seconds, self.aligner_s, self.iterations = (array("d") for _ in range(5))
+        self.iou, self.centre_error_m, self.seconds, self.aligner_s, self.iterations = (array("d") for _ in range(5))
 
     def add(self, r: dict, candidates: Iterable[dict] = ()) -> None:
         self.queries += 1
@@ -91,7 +91,7 @@ class Summary:
         self.evaluated += r.get("success") is not None
         self.success += bool(r.get("success"))
         self.subsets.add(r)
-        for column, key in ((self.iou, "iou"), (self.center_error_km, "center_error_km")):
+        for column, key in ((self.iou, "iou"), (self.centre_error_m, "centre_error_m")):
             if r.get(key) is not None:
                 column.append(r[key])
         self.seconds.append(r["seconds"])
@@ -123,7 +123,7 @@ class Summary:
             "success": self.success,
             "subsets": [row.to_dict() for row in self.subsets.rows()],
             "iou": _stats(self.iou),
-            "center_error_km": _stats(self.center_error_km),
+            "centre_error_m": _stats(self.centre_error_m),
             "seconds_per_query": float(np.mean(self.seconds)) if n else None,
             "aligner_seconds_per_query": float(np.mean(self.aligner_s)) if n else None,
             "iterations_per_matched_candidate": _stats(self.iterations),

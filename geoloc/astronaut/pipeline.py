@@ -27,11 +27,11 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError
 from geoloc.export.item import Exporter, ExportSettings
 from geoloc.georef.raster import GeoRaster
-from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import create_aligners
+from geoloc.localization.record import SCHEMA_VERSION, placed_fields
 from geoloc.parallel import AlignerSpec
 from geoloc.safepath import safe_stem
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
@@ -62,11 +62,9 @@ def placed_photo(spec: QuerySpec, outcome: QueryOutcome, exporter: Exporter | No
     H = res.H @ squash
     inliers = project_points(np.linalg.inv(squash), res.inlier_query)
     sur = best.surround
-    fields = uncertainty_fields(H, inliers, res.inlier_surround, size, sur.transform, sur.crs)
-    if exporter is not None:
-        fields["export"] = exporter.export(spec.query_id, spec.image, H, sur.transform, sur.crs, inliers,
-                                           res.inlier_surround, tags={"candidate_rank": best.rank})
-    return fields
+    return placed_fields(H, inliers, res.inlier_surround, size, sur.transform, sur.crs,
+                         centre=outcome.record["centre"], truth=spec.center, exporter=exporter, key=spec.query_id,
+                         photo=spec.image, tags={"candidate_rank": best.rank})
 
 
 def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, plot_dir: Path | None,
@@ -83,6 +81,7 @@ def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, 
 def _failed(spec: QuerySpec, error: str, aligner_name: str, protocol: Protocol, threshold: float) -> Output:
     """The query whose task crashed (an aligner bug, a dead worker) gets an error record."""
     failed = verify_query(dataclasses.replace(spec, error=error), _Named(aligner_name), protocol, threshold)
+    failed.record["reason_code"] = "task_failed"
     return Output(failed.record, (failed.candidates,))
 
 
@@ -113,7 +112,7 @@ def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path
                     warn: Callable[[str], None] | None = None) -> AcceptancePolicy:
     """Run the verification on a calibration split (every aligner of a cascade on every candidate: nothing is
     accepted there) and fit each aligner's acceptance rule on its candidates (``calibration.json``)."""
-    info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": None,
+    info = {"schema_version": SCHEMA_VERSION, "protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": None,
             "dataset": str(dataset.root.resolve()), "split": "calibration"}
     _, records = _run_queries(dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None,
                               progress, executor, warn=warn)
@@ -164,7 +163,7 @@ def run_astronaut(queries: str | Path | Dataset, *, out_dir: str | Path, protoco
         acceptance = extra["calibration"] = run_calibration(cal_ds, aligner, protocol, out_dir / "calibration",
                                                             resume, executor=executor, warn=warnings.append)
         source = acceptance.source
-    run_info = {"protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
+    run_info = {"schema_version": SCHEMA_VERSION, "protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
                 "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
                 "acceptance": acceptance_policy(acceptance, protocol).to_dict(), **(run_extra or {})}
     export = protocol.export if export is None else export

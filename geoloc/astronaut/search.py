@@ -230,7 +230,7 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
     t0 = time.perf_counter()
     rec = {"query_id": spec.query_id, "mrf": spec.mrf, "status": "error", "reason": "", "n_windows": 0,
            "windows_per_scale": [], "side_km": [], "region": None, "prior": None,
-           "gt_center": list(spec.center) if spec.center else None, "truth_rank": None, "candidates": []}
+           "truth": list(spec.center) if spec.center else None, "truth_rank": None, "candidates": []}
     try:
         if spec.error:
             raise InputError(spec.error)
@@ -261,10 +261,10 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
         angle = float(windows.angle_deg[i])
         rec["candidates"].append({
             "rank": rank, "score": round(float(windows.score[i]), 4), "scale": float(windows.scale[i]),
-            "side_km": round(2 * half / 1000.0, 3), "center": [round(float(lon), 6), round(float(lat), 6)],
+            "side_km": round(2 * half / 1000.0, 3), "centre": [round(float(lon), 6), round(float(lat), 6)],
             "bounds": [round(v, 3) for v in bounds], "raster": level.path, "angle_deg": angle,
             "rotation_deg": int(round(angle / 90.0)) % 4 * 90,
-            "contains_center": None if truth is None else bool(
+            "contains_centre": None if truth is None else bool(
                 abs(x - truth[0]) * k[0] <= half and abs(y - truth[1]) * k[1] <= half)})
     rec.update(status="searched" if kept else "no_windows",
                reason="" if kept else "no basemap window within the photo's reach")
@@ -279,7 +279,7 @@ def _search_task(aligner, spec: QuerySpec, basemap: Basemap, settings: SearchSet
 
 def _search_failed(spec: QuerySpec, error: str) -> Output:
     return Output({"query_id": spec.query_id, "mrf": spec.mrf, "status": "error", "reason": error, "n_windows": 0,
-                   "gt_center": list(spec.center) if spec.center else None, "truth_rank": None, "candidates": []})
+                   "truth": list(spec.center) if spec.center else None, "truth_rank": None, "candidates": []})
 
 
 def search_summary(records, run: dict) -> dict:
@@ -290,7 +290,7 @@ def search_summary(records, run: dict) -> dict:
         status[r["status"]] = status.get(r["status"], 0) + 1
         windows.append(r.get("n_windows", 0))
         seconds.append(r.get("seconds", 0.0))
-        if r.get("gt_center") is not None:
+        if r.get("truth") is not None:
             with_truth += 1
             ranks.append(r["truth_rank"])
     top_k = run["search"]["top_k"]

@@ -24,6 +24,7 @@ from geoloc.errors import GeolocError
 from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, load_policy
 from geoloc.localization.cascade import AlignerChain, run_chain
+from geoloc.localization.record import distance_m, status_fields
 from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior
 
 @dataclasses.dataclass
@@ -130,7 +131,7 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
                    rotation_deg=round(res.rotation_deg, 3), inliers_per_iteration=[i.inliers for i in res.iterations],
                    note=res.note, aligner_s=round(res.aligner_s, 4),
                    pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
-                   nominal_contains_center=footprint_contains(nom, spec.center) if spec.center else None)
+                   nominal_contains_centre=footprint_contains(nom, spec.center) if spec.center else None)
         fp, score = None, None
         if res.status == "matched":
             try:
@@ -138,7 +139,7 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
             except GeolocError as exc:
                 rec.update(status="rejected", reason=f"footprint: {exc.message}")
         if fp is not None:
-            rec.update(center=list(fp.center), area_km2=round(fp.area_km2, 3))
+            rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3))
             if spec.center:
                 rec["correct"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
             rec["evidence"] = _round({**res.evidence, "stability": res.stability})
@@ -195,12 +196,12 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     nominal = [nominal_footprint(c) for c in spec.candidates]
     localizable = any(footprint_contains(p, spec.center) for p in nominal) if spec.center else None
     record = {"query_id": spec.query_id, "mrf": spec.mrf, "image": spec.image.name if spec.image else None,
-              "aligner": chain.name, "status": "error", "reason": "", "rank": None, "inliers": 0,
+              "aligner": chain.name, **status_fields("error", "bad_input"), "rank": None, "inliers": 0,
               "inlier_ratio": 0.0, "iterations": 0, "success": False if spec.center else None,
               "localizable": localizable, "tags": subset_tags(spec.focal_mm, spec.tilt_deg, spec.cloud_pct),
               "focal_mm": spec.focal_mm, "tilt_deg": spec.tilt_deg, "cloud_pct": spec.cloud_pct,
-              "gt_center": list(spec.center) if spec.center else None, "center": None, "area_km2": None,
-              "footprint": None, "iou": None, "center_error_km": None, "n_candidates": len(spec.candidates),
+              "truth": list(spec.center) if spec.center else None, "centre": None, "area_km2": None,
+              "footprint": None, "iou": None, "centre_error_m": None, "n_candidates": len(spec.candidates),
               "threshold": threshold if not isinstance(threshold, AcceptancePolicy) else policy.source}
     if cascade:
         record.update(cascade=chain.name, cascade_mode=chain.mode)
@@ -244,16 +245,16 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     outcome.best = decided.best if decided is not None else None
     if decided is not None and decided.key[0]:
         best, fp = decided.best, decided.best.footprint
-        record.update(status="localized", aligner=decided.label, rank=best.rank, inliers=best.result.inliers,
+        record.update(status_fields("localized"), aligner=decided.label, rank=best.rank, inliers=best.result.inliers,
                       inlier_ratio=round(best.result.inlier_ratio, 4), iterations=best.result.iterations_used,
-                      center=list(fp.center), area_km2=round(fp.area_km2, 3), footprint=mapping(fp.geometry))
+                      centre=list(fp.center), area_km2=round(fp.area_km2, 3), footprint=mapping(fp.geometry))
         if spec.center:
             record["success"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
-            record["center_error_km"] = round(float(distance_km(*fp.center, *spec.center)), 4)
+            record["centre_error_m"] = distance_m(fp.center, spec.center)
         if spec.footprint is not None:
             record["iou"] = round(iou(fp.geometry, spec.footprint), 4)
     else:
-        record["status"] = "not_localized"
+        record.update(status_fields("not_localized", "no_candidate_accepted"))
         counts: dict[str, int] = {}
         for c in outcome.candidates:
             counts[c["status"]] = counts.get(c["status"], 0) + 1

@@ -21,9 +21,9 @@ from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.footprint import densify_ring
 from geoloc.georef.geojson import footprint_feature, write_geojson
 from geoloc.georef.raster import GeoRaster
-from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, build_chain, localize
+from geoloc.localization.record import SCHEMA_VERSION, placed_fields, status_fields
 from geoloc.plotting import draw_matches, write_png
 
 #: Fewer RANSAC/MAGSAC inliers than this is reported as "no homography": a handful of inliers is what a
@@ -106,6 +106,8 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     decided = next(e.aligner for e in chain.entries if e.name == loc.aligner)
     result = {
         "ok": True,
+        "schema_version": SCHEMA_VERSION,
+        **status_fields("localized"),
         "query": str(query_path),
         "reference": str(reference_path),
         "aligner": loc.aligner,
@@ -130,17 +132,16 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         "footprint": None,
     }
     if loc.footprint is not None:
-        result.update(uncertainty_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
-                                         reference.crs))
+        exporter = Exporter.for_run(out, export)
+        if exporter is not None:
+            exporter.prepare()
+        result.update(placed_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
+                                    reference.crs, centre=loc.footprint.center, exporter=exporter,
+                                    key=Path(query_path).stem, photo=q, photo_path=query_path))
         props = {k: result[k] for k in ("query", "reference", "aligner", "cascade", "rotation_deg", "scale", "method",
                                         "threshold", "n_correspondences", "n_inliers", "inlier_ratio", "homography",
                                         "uncertainty_m", "uncertainty_corners_m") if k in result}
         result["footprint"] = footprint_feature(loc.footprint, props)
-        exporter = Exporter.for_run(out, export)
-        if exporter is not None:
-            exporter.prepare()
-            result["export"] = exporter.export(Path(query_path).stem, q, loc.H, reference.transform, reference.crs,
-                                               loc.inliers_query, loc.inliers_ref, photo_path=query_path)
     return result
 
 
@@ -167,7 +168,7 @@ def _print_table(result: dict) -> None:
     feat = result["footprint"]
     if feat is not None:
         p = feat["properties"]
-        rows += [("footprint centre", f"lon {p['center_lon']:.6f}, lat {p['center_lat']:.6f}"),
+        rows += [("footprint centre", f"lon {p['centre_lon']:.6f}, lat {p['centre_lat']:.6f}"),
                  ("footprint area", f"{p['area_km2']:.4g} km²")]
         if result.get("uncertainty_m") is not None:
             rows.append(("centre uncertainty", f"{result['uncertainty_m']:.3g} m (95 %)"))

@@ -113,7 +113,7 @@ def _print_table(summary: dict, out: Path) -> None:
     console.print(f"{summary['queries']} queries: {status}; {summary['localizable']} localizable")
     if summary.get("iou"):
         console.print(f"IoU mean {summary['iou']['mean']:.3f} (n={summary['iou']['n']}); centre error median "
-                      f"{summary['center_error_km']['median']:.3f} km")
+                      f"{summary['centre_error_m']['median']:.0f} m")
     if summary["queries"]:
         console.print(f"{summary['seconds_per_query']:.2f} s/query, {summary['aligner_seconds_per_query']:.2f} "
                       f"aligner-s/query")

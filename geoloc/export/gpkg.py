@@ -25,9 +25,8 @@ from geoloc.errors import InputError
 #: GeoPackage 1.2, not the newest 1.4 that pyogrio's GDAL writes by default: GDAL before 3.7 (QGIS builds
 #: among them) warns on 1.4 files.
 GPKG_VERSION = "1.2"
-LAYER_NAMES = {"footprint": "footprints", "centre": "centres", "annotated": "annotated_centres",
-               "trajectory": "trajectories", "uncertainty": "uncertainty",
-               "ground_truth_center": "ground_truth_centres"}
+LAYER_NAMES = {"footprint": "footprints", "centre": "centres", "truth": "truth_centres",
+               "trajectory": "trajectories", "uncertainty": "uncertainty"}
 _GEOMETRY_TYPES = {"Polygon": "MultiPolygon", "MultiPolygon": "MultiPolygon", "Point": "Point",
                    "LineString": "LineString", "MultiLineString": "MultiLineString", "MultiPoint": "MultiPoint"}
 

@@ -34,8 +34,8 @@ EARLIEST = {"astronaut": dt.datetime(1998, 11, 20, tzinfo=dt.timezone.utc),
 #: Per pipeline: its record log and the record field naming the item.
 PIPELINES = {"astronaut": ("queries.jsonl", "query_id"), "uav": ("frames.jsonl", "key")}
 #: Record fields published as ``geoloc:<field>`` (absent fields are left out).
-PROPERTIES = ("status", "reason", "aligner", "decided_by", "inliers", "inlier_ratio", "pair_confidence",
-              "uncertainty_m", "center_error_km", "centre_error_m", "region", "flight", "rank")
+PROPERTIES = ("status", "reason_code", "reason", "aligner", "decided_by", "inliers", "inlier_ratio",
+              "pair_confidence", "uncertainty_m", "centre_error_m", "region", "flight", "rank")
 ASSETS = {"geotiff": ("data", pystac.MediaType.COG, ["data"], "photo placed on the map (Cloud-Optimized GeoTIFF)"),
           "vrt": ("gcps", pystac.MediaType.XML, ["metadata"], "original photo with its GCPs (GDAL VRT)"),
           "points": ("qgis-points", pystac.MediaType.TEXT, ["metadata"], "GCPs for the QGIS georeferencer")}

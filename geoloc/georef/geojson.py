@@ -46,9 +46,9 @@ def feature(geometry, properties: dict | None = None, precision: int = PRECISION
 
 
 def footprint_feature(footprint, properties: dict | None = None, precision: int = PRECISION) -> dict:
-    """A Feature for a :class:`~geoloc.georef.footprint.Footprint`, with ``center_lon``, ``center_lat``
+    """A Feature for a :class:`~geoloc.georef.footprint.Footprint`, with ``centre_lon``, ``centre_lat``
     and ``area_km2`` added to ``properties`` (see data_specs/footprints.md)."""
-    props = {"center_lon": footprint.center[0], "center_lat": footprint.center[1],
+    props = {"centre_lon": footprint.center[0], "centre_lat": footprint.center[1],
              "area_km2": footprint.area_km2, **(properties or {})}
     return feature(footprint.geometry, props, precision)
 

@@ -5,15 +5,14 @@
   var D = JSON.parse(document.getElementById("geoloc-data").textContent);
   var R = window.geolocReport = {ready: false, drawn: {}, geojsonDrawn: 0, entries: [], groups: {}, map: null};
 
-  var STATUS_COLOURS = {localized: "#1a9850", valid: "#1a9850", weak: "#f98e09", not_localized: "#d73027",
-                        failed: "#d73027"};
+  var STATUS_COLOURS = {localized: "#1a9850", weak: "#f98e09", not_localized: "#d73027"};
   var OTHER_STATUS = "#7b3294";
   var LAYERS = [["references", "Reference tiles"], ["photos", "Placed photos"], ["footprints", "Footprints"],
                 ["uncertainty", "Uncertainty ellipses"], ["centres", "View centres"],
                 ["truth", "Ground-truth centres"], ["gps", "GPS prior track"], ["track", "Localized track"],
                 ["cand_ok", "Candidates accepted"], ["cand_rej", "Candidates rejected"]];
   var KIND_LAYER = {footprint: "footprints", uncertainty: "uncertainty", centre: "centres",
-                    ground_truth_center: "truth", annotated: "truth", trajectory: "gps",
+                    truth: "truth", trajectory: "gps",
                     localized_track: "track", candidate_accepted: "cand_ok", candidate_rejected: "cand_rej"};
 
   function esc(v) {
@@ -93,7 +92,7 @@
       case "localized_track": return {color: "#08519c", weight: 2};
       case "candidate_accepted": return {color: "#2166ac", weight: 2, fillOpacity: 0.04};
       case "candidate_rejected": return {color: "#969696", weight: 1, dashArray: "3 4", fillOpacity: 0.02};
-      case "ground_truth_center": case "annotated":
+      case "truth":
         return {radius: 5, color: "#000", weight: 2, fillColor: "#fff", fillOpacity: 1};
       default: return {radius: 4, color: colour, weight: 1, fillColor: colour, fillOpacity: 0.9};
     }

@@ -83,16 +83,11 @@ def _sample(n: int, k: int) -> list[int]:
 
 
 def _item(pipeline: str, r: dict) -> dict:
-    if pipeline == "astronaut":
-        error = r.get("center_error_km")
-        return {"id": r["query_id"], "status": r["status"], "reason": r.get("reason") or "",
-                "aligner": r.get("aligner"), "inliers": r.get("inliers"), "pair_confidence": None,
-                "uncertainty_m": r.get("uncertainty_m"), "error_m": None if error is None else 1000.0 * error,
-                "center": r.get("center")}
-    return {"id": r["key"], "status": r["status"], "reason": r.get("reason") or "",
-            "aligner": r.get("decided_by") or r.get("aligner"), "inliers": r.get("inliers"),
-            "pair_confidence": r.get("pair_confidence"), "uncertainty_m": r.get("uncertainty_m"),
-            "error_m": r.get("centre_error_m"), "center": r.get("centre")}
+    astronaut = pipeline == "astronaut"
+    return {"id": r["query_id" if astronaut else "key"], "status": r["status"], "reason": r.get("reason") or "",
+            "aligner": r.get("aligner") if astronaut else r.get("decided_by") or r.get("aligner"),
+            "inliers": r.get("inliers"), "pair_confidence": None if astronaut else r.get("pair_confidence"),
+            "uncertainty_m": r.get("uncertainty_m"), "error_m": r.get("centre_error_m"), "center": r.get("centre")}
 
 
 def _load_json(path: Path) -> dict:
@@ -171,8 +166,8 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
 def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bool) -> None:
     index = {r["query_id"]: i for i, r in enumerate(records)}
     for i, r in enumerate(records):
-        if r.get("center"):
-            c.feature("centre", i, shapely.Point(r["center"]), False, extra=True)
+        if r.get("centre"):
+            c.feature("centre", i, shapely.Point(r["centre"]), False, extra=True)
     candidates = {(x["query_id"], x["rank"]): x for x in iter_records(c.out_dir / "candidates.jsonl")} \
         if (c.out_dir / "candidates.jsonl").is_file() else {}
     settings = _load_json(c.out_dir / RUN_FILE)
@@ -193,9 +188,9 @@ def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bo
                   pair_confidence=rec.get("pair_confidence"))
         drawn.add((qid, spec.rank))
     for (qid, rank), rec in candidates.items():  # no extent known: the candidate's projected centre
-        if (qid, rank) not in drawn and rec.get("center") and qid in index:
+        if (qid, rank) not in drawn and rec.get("centre") and qid in index:
             kind = "candidate_accepted" if rec["status"] == "accepted" else "candidate_rejected"
-            c.feature(kind, index[qid], shapely.Point(rec["center"]), False, extra=True, rank=rank,
+            c.feature(kind, index[qid], shapely.Point(rec["centre"]), False, extra=True, rank=rank,
                       status=rec["status"], reason=rec.get("reason") or "", inliers=rec.get("inliers"),
                       pair_confidence=rec.get("pair_confidence"))
     if references is None:

@@ -1,8 +1,8 @@
 """Per-region metrics from per-frame records (the JSONL log rows).
 
-- valid-alignment rate: frames whose alignment met the thresholds / frames attempted (frames that
-  never reached alignment — no GPS, outside tiles, corrupt — are counted separately and also in
-  the denominator of ``valid_rate_all``);
+- valid-alignment rate: frames localized (the alignment met the thresholds) / frames attempted (frames
+  that never reached alignment — skipped for no GPS or outside the tiles, a corrupt frame — are counted
+  separately and also in the denominator of ``valid_rate_all``);
 - centre error (m) against the annotated centre, and accuracy within each threshold as UAVLoc-M3
   reports it: share of the frames that have an annotated centre (a frame without a prediction
   counts as a miss);
@@ -19,7 +19,7 @@ from typing import Iterable
 import numpy as np
 
 DEFAULT_THRESHOLDS_M = (100.0, 200.0, 300.0)
-ATTEMPTED = ("valid", "weak", "failed")
+ATTEMPTED = ("localized", "weak", "not_localized")
 
 
 def _stats(errors) -> dict:
@@ -58,7 +58,7 @@ class _Tally:
     def add(self, r: dict) -> None:
         self.frames += 1
         self.status[r.get("status", "error")] += 1
-        if r.get("status") == "valid":
+        if r.get("status") == "localized":
             self.valid_by_aligner[r.get("decided_by") or r.get("aligner")] += 1
         if r.get("truth") is not None:
             self.with_truth += 1
@@ -98,7 +98,7 @@ class Summary:
         if r.get("truth") is not None:
             if r.get("centre_error_m") is not None:
                 col["centre"].add(code, r["centre_error_m"])
-                if r.get("status") == "valid":
+                if r.get("status") == "localized":
                     col["centre_valid"].add(code, r["centre_error_m"])
             if r.get("gps_error_m") is not None:
                 col["gps"].add(code, r["gps_error_m"])
@@ -116,10 +116,10 @@ class Summary:
             "frames": t.frames,
             "status": dict(sorted(t.status.items())),
             "attempted": attempted,
-            "valid": t.status["valid"],
-            "valid_rate": 100.0 * t.status["valid"] / attempted if attempted else None,
-            "valid_rate_all": 100.0 * t.status["valid"] / t.frames if t.frames else None,
-            "localized": t.status["valid"] + t.status["weak"],
+            "valid": t.status["localized"],
+            "valid_rate": 100.0 * t.status["localized"] / attempted if attempted else None,
+            "valid_rate_all": 100.0 * t.status["localized"] / t.frames if t.frames else None,
+            "placed": t.status["localized"] + t.status["weak"],
             "valid_by_aligner": dict(t.valid_by_aligner),
             "with_truth": t.with_truth,
             "centre_error": _stats(self._columns["centre"].get(code)),

@@ -2,7 +2,7 @@
 
 Per frame: a footprint Polygon, a predicted-centre Point and the centre's 95 % uncertainty ellipse; per
 frame with an annotated centre: a Point; per flight: one trajectory LineString through the GPS positions (in
-id order). Every feature carries ``kind`` (footprint, centre, uncertainty, annotated, trajectory) and ``region``.
+id order). Every feature carries ``kind`` (footprint, centre, uncertainty, truth, trajectory) and ``region``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
 from geoloc.runloop import Records
 
-FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "decided_by", "status", "reason",
+FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "decided_by", "status", "reason_code", "reason",
                     "correspondences", "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m",
                     "uncertainty_m", "uncertainty_corners_m")
 
@@ -40,7 +40,7 @@ def _frame_features(r: dict) -> Iterator[dict]:
                       {"kind": "uncertainty", **props, **e})
     if r.get("truth"):
         yield feature(shapely.Point(r["truth"]),
-                      {"kind": "annotated", "key": r.get("key"), "id": r.get("id"), "region": r.get("region")})
+                      {"kind": "truth", "key": r.get("key"), "id": r.get("id"), "region": r.get("region")})
 
 
 class _Track:

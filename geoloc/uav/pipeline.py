@@ -21,8 +21,7 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter, ExportSettings
-from geoloc.georef.footprint import distance_km
-from geoloc.georef.uncertainty import uncertainty_fields
+from geoloc.localization.record import SCHEMA_VERSION, distance_m, placed_fields, status_fields
 from geoloc.parallel import AlignerSpec, SerialExecutor
 from geoloc.runlock import hold_folder
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
@@ -70,10 +69,9 @@ class RunSettings:
                    tuple(float(t) for t in protocol.evaluation.thresholds_m), protocol.export.replace(**exports))
 
 
-def _distance_m(a, b) -> float | None:
-    if a is None or b is None:
-        return None
-    return float(distance_km(a[0], a[1], b[0], b[1])) * 1000.0
+#: The localization's status → the record's status and reason code.
+_OUTCOMES = {"valid": ("localized", None), "weak": ("weak", "below_threshold"),
+             "failed": ("not_localized", "no_homography")}
 
 
 def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
@@ -91,19 +89,19 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
     t0 = time.perf_counter()
     rec = _base_record(region, frame, aligner_name)
 
-    def done(status: str, reason: str = "") -> dict:
-        rec.update(status=status, reason=reason, seconds=time.perf_counter() - t0)
+    def done(status: str, code: str | None, reason: str = "") -> dict:
+        rec.update(status_fields(status, code, reason), seconds=time.perf_counter() - t0)
         return rec
 
     if not frame.has_gps:
-        return done("no-gps", frame.problem or "no GPS")
+        return done("skipped", "no_gps", frame.problem or "no GPS")
     if frame.problem:  # the reader refused the frame (e.g. its path leaves the flight folder)
-        return done("error", frame.problem)
+        return done("error", "bad_input", frame.problem)
     try:
         tile = region.tiles.select(frame.id, frame.lon, frame.lat)
         gps_pixel(tile, frame.lon, frame.lat)
     except GeolocError as exc:
-        return done("outside-tiles", exc.message)
+        return done("skipped", "outside_tiles", exc.message)
     rec["tile"] = tile.name
     truth = None
     if frame.truth_problem:
@@ -119,11 +117,11 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
         rec["truth"] = [float(truth[0]), float(truth[1])]
         u, v = tile.raster.lonlat_to_pixel(truth[0], truth[1])
         rec["truth_px"] = [float(u), float(v)]
-    rec["gps_error_m"] = _distance_m(rec["gps"], rec.get("truth"))
+    rec["gps_error_m"] = distance_m(rec["gps"], rec.get("truth"))
     try:
         image = read_frame(frame.path)
     except RasterReadError as exc:
-        return done("corrupt-frame", exc.one_line())
+        return done("error", "corrupt_frame", exc.one_line())
     rec["frame_size"] = [image.shape[1], image.shape[0]]
     if cfg.yaw_prior and frame.yaw is None:  # no attitude for this frame: search the rotation instead
         cfg = cfg.replace(yaw_prior=False, rotations=NO_YAW_ROTATIONS)
@@ -131,9 +129,9 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
     try:
         loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, yaw=frame.yaw, alt=frame.alt)
     except GeolocError as exc:
-        return done("error", exc.one_line())
+        return done("error", "aligner_error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
-        return done("error", f"{type(exc).__name__}: {exc}")
+        return done("error", "aligner_error", f"{type(exc).__name__}: {exc}")
     rec.update(gps_px=list(loc.gps_px), crop=list(loc.crop), correspondences=loc.correspondences,
                inliers=loc.inliers, inlier_ratio=loc.inlier_ratio, pair_confidence=loc.pair_confidence,
                valid=loc.valid, timing=loc.timing, decided_by=loc.aligner, rotation_deg=loc.rotation_deg,
@@ -143,17 +141,14 @@ def process_frame(region: Region, frame: Frame, aligner, aligner_name: str, cfg:
     if loc.H_crop is not None:
         rec["H_crop"] = [float(x) for x in loc.H_crop.ravel()]
     if loc.localized:
-        rec.update(centre=list(loc.centre_lonlat), centre_px=list(loc.centre_px),
-                   footprint=loc.footprint_lonlat, footprint_px=loc.footprint_px.tolist())
-        rec["centre_error_m"] = _distance_m(rec["centre"], rec.get("truth"))
         crop_transform = tile.raster.transform @ Affine.translation(loc.crop[0], loc.crop[1])
-        rec.update(uncertainty_fields(loc.H_crop, loc.inliers_query, loc.inliers_ref, rec["frame_size"],
-                                      crop_transform, tile.raster.crs))
-        if exporter is not None:
-            rec["export"] = exporter.export(frame.key, image, loc.H_crop, crop_transform, tile.raster.crs,
-                                            loc.inliers_query, loc.inliers_ref, photo_path=frame.path,
-                                            tags={"region": region.name})
-    return done(loc.status, loc.reason)
+        rec.update(placed_fields(loc.H_crop, loc.inliers_query, loc.inliers_ref, rec["frame_size"], crop_transform,
+                                 tile.raster.crs, centre=loc.centre_lonlat, truth=rec.get("truth"),
+                                 exporter=exporter, key=frame.key, photo=image, photo_path=frame.path,
+                                 tags={"region": region.name}),
+                   centre_px=list(loc.centre_px), footprint=loc.footprint_lonlat,
+                   footprint_px=loc.footprint_px.tolist())
+    return done(*_OUTCOMES[loc.status], loc.reason)
 
 
 def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], aligner_name: str,
@@ -164,7 +159,7 @@ def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], al
 
 def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) -> dict:
     """The record of a frame whose task crashed (an aligner bug, a dead worker)."""
-    return {**_base_record(region, frame, aligner_name), "status": "error", "reason": error}
+    return {**_base_record(region, frame, aligner_name), **status_fields("error", "task_failed", error)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,7 +214,7 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
         summary = summarize(records.records(), settings.thresholds_m)
         write_outputs(out_dir / GEOJSON_NAME, out_dir / GPKG_NAME, records, run_info)
         atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(jsonable(
-            {"aligner": settings.aligner, "localize": settings.localize.to_dict(), "regions": summary,
+            {"schema_version": SCHEMA_VERSION, "aligner": settings.aligner, "localize": settings.localize.to_dict(), "regions": summary,
              "warnings": warnings}), indent=2))
         return summary
 
@@ -227,7 +222,7 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, settings: RunSettin
               task=_frame_task, failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1],
                                                                                settings.aligner, err)),
               finish=finish, shared=(by_name, settings.aligner, settings.localize, exporter))
-    run_info = {"aligner": settings.aligner, "aligner_config": settings.aligner_config,
+    run_info = {"schema_version": SCHEMA_VERSION, "aligner": settings.aligner, "aligner_config": settings.aligner_config,
                 "localize": settings.localize.to_dict(), "thresholds_m": list(settings.thresholds_m),
                 "export": settings.export.to_dict(),
                 "data": str(opened.root.resolve()), "regions": [r.name for r in loaded],

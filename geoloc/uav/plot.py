@@ -69,7 +69,7 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
         cv2.polylines(img, [np.array(track, np.int32)], False, _BLUE, thick, cv2.LINE_AA)
     for r in records:
         if r.get("footprint_px"):
-            colour = _GREEN if r.get("status") == "valid" else _ORANGE
+            colour = _GREEN if r.get("status") == "localized" else _ORANGE
             cv2.polylines(img, [np.array([px(p) for p in r["footprint_px"]], np.int32)], True, colour, thick,
                           cv2.LINE_AA)
     for p in track:

@@ -2,7 +2,6 @@ import json
 import shutil
 from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
 from shapely.geometry import shape
@@ -12,14 +11,10 @@ from geoloc.astronaut.dataset import CAMERA_FILE
 from geoloc.astronaut.protocol import load_protocol
 from geoloc.astronaut import layout
 from geoloc.demo.astronaut import ensure_demo
+from geoloc.errors import InputError
 from geoloc.astronaut.pipeline import run_astronaut
 
-SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 TIMING = {"seconds", "aligner_s"}
-
-
-def _schema(name):
-    return json.loads((SPECS / f"astronaut-{name}.schema.json").read_text())
 
 
 def _lines(path):
@@ -36,32 +31,33 @@ def full_run(small_demo, small_protocol, sift, tmp_path_factory):
     return run_astronaut(small_demo, out_dir=out, protocol=small_protocol, aligner=sift, plot_dir=out / "plots")
 
 
-def test_end_to_end_on_generated_set(full_run, small_demo):
+def test_end_to_end_on_generated_set(full_run, small_demo, validate_spec):
     out = full_run.out_dir
     truth = json.loads((small_demo / "demo.json").read_text())["queries"]
     recs = _lines(out / "queries.jsonl")
     assert [r["query_id"] for r in recs] == [t["query_id"] for t in truth]
     for r in recs:
-        jsonschema.validate(r, _schema("query-record"))
+        validate_spec(r, "astronaut-query-record")
         assert r["status"] == "localized" and r["success"], r
-        assert r["iou"] > 0.9 and r["center_error_km"] < 0.2
+        assert r["iou"] > 0.9 and r["centre_error_m"] < 200
         assert set(r["tags"]) >= {"all"} and len(r["tags"]) == 4
     cands = _lines(out / "candidates.jsonl")
     assert len(cands) == sum(len(t["candidates"]) for t in truth)
     for c in cands:
-        jsonschema.validate(c, _schema("candidate-record"))
+        validate_spec(c, "astronaut-candidate-record")
         assert c["status"] != "rejected" or c["reason"]
     summary = json.loads((out / "summary.json").read_text())
-    jsonschema.validate(summary, _schema("summary"))
+    validate_spec(summary, "astronaut-summary")
+    assert summary["schema_version"] == json.loads((out / "run.json").read_text())["schema_version"] == 2
     assert summary["subsets"][0]["all"] == {"success": 3, "n": 3, "pct": 100.0}
     fc = json.loads((out / "footprints.geojson").read_text())
     kinds = [f["properties"]["kind"] for f in fc["features"]]
-    assert kinds.count("footprint") == 3 and kinds.count("ground_truth_center") == 3
+    assert kinds.count("footprint") == 3 and kinds.count("truth") == 3
     for f in fc["features"]:
         if f["properties"]["kind"] == "footprint":
             assert shape(f["geometry"]).is_valid
             assert {"mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success", "tags",
-                    "center"} <= set(f["properties"])
+                    "centre"} <= set(f["properties"])
     assert sorted(p.name for p in (out / "plots").iterdir()) == [f"{t['query_id']}.png" for t in truth]
 
 
@@ -80,14 +76,14 @@ def test_resume_after_interruption_gives_the_same_results(full_run, small_demo, 
     b = json.loads((full_run.out_dir / "footprints.geojson").read_text())
     assert a["features"] == b["features"]
     assert res.summary["subsets"] == full_run.summary["subsets"]
-    with pytest.raises(Exception, match="different aligner"):
+    with pytest.raises(InputError, match="different aligner"):
         from geoloc.astronaut.pipeline import make_aligner
 
         run_astronaut(small_demo, out_dir=out, protocol=small_protocol, resume=True,
                       aligner=make_aligner("sift-nn", small_protocol, "cpu"))
 
 
-def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protocol, sift, tmp_path):
+def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protocol, sift, tmp_path, validate_spec):
     root = tmp_path / "bad"
     good = root / "good"
     shutil.copytree(small_demo / "demo-00", good)
@@ -119,6 +115,8 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     assert "no candidates" in by_id["no-candidates"]["reason"]
     assert by_id["bad-name"]["status"] == "error" and "malformed query file name" in by_id["bad-name"]["reason"]
     assert by_id["unreadable"]["status"] == "error" and by_id["unreadable"]["reason"].startswith("query photo")
+    assert {k: r["reason_code"] for k, r in by_id.items()} == {"good": None, "no-candidates": "bad_input",
+                                                               "bad-name": "bad_input", "unreadable": "bad_input"}
     assert "truncated JPEG file" in by_id["unreadable"]["reason"]
     cands = {(c["query_id"], c["rank"]): c for c in _lines(tmp_path / "out" / "candidates.jsonl")}
     assert cands[("good", 7)]["status"] == "error" and "disagree with tile" in cands[("good", 7)]["reason"]
@@ -128,7 +126,7 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     assert cands[("good", 5)]["status"] == "error" and "malformed candidate" in cands[("good", 5)]["reason"]
     assert cands[("unreadable", 0)]["status"] == "error"
     assert res.summary["query_status"] == {"localized": 1, "error": 3}
-    jsonschema.validate(res.summary, _schema("summary"))
+    validate_spec(res.summary, "astronaut-summary")
 
 
 def test_cli_exit_codes_and_json(small_demo, tmp_path):
@@ -150,7 +148,7 @@ def test_cli_exit_codes_and_json(small_demo, tmp_path):
     assert unknown.exit_code == 1 and "unknown aligner" in unknown.output
 
 
-def test_demo_generation_is_idempotent(tmp_path):
+def test_demo_generation_is_idempotent(tmp_path, validate_spec):
     d = ensure_demo(tmp_path / "demo", n_queries=1, query_size=128, surround_size=192, n_candidates=2)
     stamp = {p: p.stat().st_mtime_ns for p in d.rglob("*")}
     again = ensure_demo(tmp_path / "demo", n_queries=1, query_size=128, surround_size=192, n_candidates=2)
@@ -165,4 +163,4 @@ def test_demo_generation_is_idempotent(tmp_path):
         else:
             assert p.name == "footprint.geojson"
             names["footprint_geojson"] = json.loads(p.read_text())
-    jsonschema.validate(names, _schema("earthmatch-names"))
+    validate_spec(names, "astronaut-earthmatch-names")

@@ -3,9 +3,7 @@
 import dataclasses
 import json
 import math
-from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -47,7 +45,7 @@ def test_the_true_centre_is_in_the_top_ten_windows(searched, search_demo):
         assert rec["status"] == "searched", rec
         assert rec["truth_rank"] is not None and rec["truth_rank"] < 10, (mrf, rec["truth_rank"])
         best = rec["candidates"][rec["truth_rank"]]
-        assert best["contains_center"] is True
+        assert best["contains_centre"] is True
         # The window that holds the centre also knows the photo's turn (where the view is clear and not oblique).
         if spec.tilt_deg < 40 and spec.cloud_pct < 40:
             assert abs((best["angle_deg"] - truth[mrf]["angle_deg"] + 180) % 360 - 180) <= 15.0, (mrf, best)
@@ -71,7 +69,7 @@ def test_kept_windows_do_not_cover_the_same_ground_twice(searched):
         cands = rec["candidates"]
         for i, a in enumerate(cands):
             for b in cands[:i]:
-                d = float(distance_km(*a["center"], *b["center"]))
+                d = float(distance_km(*a["centre"], *b["centre"]))
                 assert d >= 0.5 * max(a["side_km"], b["side_km"]) * 0.99
 
 
@@ -113,7 +111,7 @@ def test_rank_windows_suppresses_neighbours_and_ranks_the_truth():
     assert kept == [0, 2, 3, 4] and rank is None
 
 
-def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, small_protocol):
+def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, small_protocol, validate_spec):
     photos = load_photos(search_demo / "photos")
     two = dataclasses.replace(photos, queries=photos.queries[:2])
     settings = SearchSettings(top_k=3)
@@ -126,10 +124,8 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
     assert sorted({c["rank"] for c in cands}) == [0, 1, 2]
     search_log = [json.loads(line) for line in (tmp_path / "search" / "search.jsonl").read_text().splitlines()]
     assert [r["query_id"] for r in search_log] == [q.query_id for q in two.queries]
-    schema = json.loads((Path(__file__).resolve().parents[2] / "data_specs" /
-                         "astronaut-search-record.schema.json").read_text())
     for r in search_log:
-        jsonschema.validate(r, schema)
+        validate_spec(r, "astronaut-search-record")
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["search"]["recall_at"]["3"] == 1.0 and summary["search"]["photos"] == 2
     assert json.loads((tmp_path / "search" / "summary.json").read_text())["with_truth"] == 2

@@ -71,7 +71,7 @@ def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     T = s2_pair["reference_raster"].transform
     lon, lat = Transformer.from_crs(32618, 4326, always_xy=True).transform(*(T @ (cu + 0.5, cv + 0.5)))
     props = feat["properties"]
-    assert props["center_lon"] == pytest.approx(lon, abs=2e-5) and props["center_lat"] == pytest.approx(lat, abs=2e-5)
+    assert props["centre_lon"] == pytest.approx(lon, abs=2e-5) and props["centre_lat"] == pytest.approx(lat, abs=2e-5)
     # 400 px × 12.5 m (10 m / 0.8) per side ≈ 25 km².
     assert props["area_km2"] == pytest.approx(25.0, rel=0.01)
     assert props["n_inliers"] == json_result["n_inliers"]

@@ -26,7 +26,7 @@ def run_features():
         feature(split, {"kind": "footprint", "key": "f2", "inliers": None, "inlier_ratio": 1, "valid": False,
                         "uncertainty_m": None, "uncertainty_corners_m": None}),
         feature(shapely.Point(10.05, 40.05), {"kind": "centre", "key": "f1"}),
-        feature(shapely.Point(10.06, 40.05), {"kind": "annotated", "key": "f1"}),
+        feature(shapely.Point(10.06, 40.05), {"kind": "truth", "key": "f1"}),
         feature(shapely.LineString([(10, 40), (10.1, 40.1)]), {"kind": "trajectory", "flight": "01", "frames": 2}),
         feature(shapely.Point(10.05, 40.05).buffer(0.001), {"kind": "uncertainty", "key": "f1", "uncertainty_m": 3.5}),
     ]
@@ -37,7 +37,7 @@ def test_one_layer_per_kind_typed_fields_and_metadata(tmp_path, run_features):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(path)))
-        assert layers == {"footprints": "MultiPolygon", "centres": "Point", "annotated_centres": "Point",
+        assert layers == {"footprints": "MultiPolygon", "centres": "Point", "truth_centres": "Point",
                           "trajectories": "LineString", "uncertainty": "MultiPolygon"}
         info = pyogrio.read_info(path, layer="footprints")
         types = dict(zip(info["fields"], info["dtypes"]))

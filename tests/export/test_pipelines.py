@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from pathlib import Path
 
-import jsonschema
 
 import numpy as np
 import pyogrio
@@ -17,11 +15,6 @@ from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.export.item import ExportSettings
 from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, RunSettings, run_uav
 
-SPECS = Path(__file__).resolve().parents[2] / "data_specs"
-
-
-def _schema(name: str) -> dict:
-    return json.loads((SPECS / f"{name}.schema.json").read_text())
 
 
 def test_align_exports_the_query_and_reports_its_uncertainty(s2_pair, tmp_path):
@@ -67,7 +60,7 @@ def flight(tmp_path_factory):
     return ensure_demo(cfg, root=tmp_path_factory.mktemp("demo"), mp=load_map(source))
 
 
-def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
+def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_spec):
     settings = RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff")
     assert settings.export == ExportSettings(formats=("geotiff",))
     out = tmp_path / "out"
@@ -76,7 +69,7 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
     localized = [r for r in records if r.get("centre")]
     assert localized
     for r in records:
-        jsonschema.validate(r, _schema("uav-frame"))
+        validate_spec(r, "uav-frame")
     for r in localized:
         assert r["uncertainty_m"] > 0 and len(r["uncertainty_corners_m"]) == 4
         assert set(r["export"]) == {"geotiff", "vrt", "points"}
@@ -86,7 +79,7 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(out / GPKG_NAME)))
         info = pyogrio.read_info(out / GPKG_NAME, layer="uncertainty")
-    assert {"footprints", "centres", "uncertainty", "annotated_centres"} <= set(layers)
+    assert {"footprints", "centres", "uncertainty", "truth_centres"} <= set(layers)
     assert info["features"] == len(localized) and "semi_major_m" in info["fields"]
     assert json.loads(info["dataset_metadata"]["export"])["formats"] == ["geotiff"]
     geo = json.loads((out / "uav.geojson").read_text())
@@ -130,15 +123,15 @@ def astro_run(tmp_path_factory):
     return demo, out
 
 
-def test_astronaut_exports_photos_in_their_own_pixels(astro_run):
+def test_astronaut_exports_photos_in_their_own_pixels(astro_run, validate_spec):
     from geoloc.georef.raster import GeoRaster
 
     _, out = astro_run
     records = [json.loads(line) for line in (out / "queries.jsonl").read_text().splitlines()]
     assert records and all(r["status"] == "localized" for r in records)
     for r in records:
-        jsonschema.validate(r, _schema("astronaut-query-record"))
-        assert r["center_error_km"] * 1000 <= r["uncertainty_m"] < 200  # the truth within the 95 % radius
+        validate_spec(r, "astronaut-query-record")
+        assert r["centre_error_m"] <= r["uncertainty_m"] < 200  # the truth within the 95 % radius
         tif = out / r["export"]["geotiff"]
         assert tif.name == f"{r['query_id']}.tif"
         with rasterio.open(tif) as ds:
@@ -155,4 +148,4 @@ def test_astronaut_exports_photos_in_their_own_pixels(astro_run):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(out / "footprints.gpkg")))
-    assert {"footprints", "uncertainty", "ground_truth_centres"} <= set(layers)
+    assert {"footprints", "uncertainty", "truth_centres"} <= set(layers)

@@ -129,5 +129,5 @@ def test_dates_in_file_names():
 
 def test_a_run_without_exports_writes_no_catalogue(tmp_path):
     (tmp_path / "stac").mkdir()
-    assert write_run_stac(tmp_path, [{"key": "a", "status": "failed", "export": None}], "uav") is None
+    assert write_run_stac(tmp_path, [{"key": "a", "status": "not_localized", "export": None}], "uav") is None
     assert not (tmp_path / "stac").exists()

@@ -13,6 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fuzzing import FUZZ, clean_call, snapshot, written
+from geoloc.localization.record import STATUSES
 from geoloc.errors import GeolocError
 from geoloc.atomicio import jsonable
 from geoloc.uav import exif
@@ -21,7 +22,6 @@ from geoloc.uav.pipeline import process_frame
 from geoloc.uav.release import POSE_COLUMNS, read_region, read_xlsx
 from geoloc.uav.tiles import TABLE_FORMAT
 
-STATUSES = {"valid", "weak", "failed", "no-gps", "outside-tiles", "corrupt-frame", "error"}
 #: The miniature region's tile corners (lat/lon) and a GPS position inside it.
 TL_LAT, TL_LON, BR_LAT, BR_LON = 36.15, 113.80, 36.14, 113.81
 INSIDE = (113.805, 36.145)
@@ -101,10 +101,10 @@ def _check_records(region, aligner) -> list[dict]:
         assert all(v is None or isinstance(v, float) for v in (f.lon, f.lat, f.alt, f.yaw)), f
         rec = clean_call(process_frame, region, f, aligner, "sift", CFG)
         assert isinstance(rec, dict), rec  # a frame's problem is its record's status, never an exception
-        assert rec["status"] in STATUSES and (rec["status"] == "valid" or rec["reason"]), rec
+        assert rec["status"] in STATUSES and (rec["status"] == "localized" or rec["reason"]), rec
         gps = rec.get("gps")
         if gps is not None and not (all(math.isfinite(v) for v in gps) and abs(gps[1]) <= 90 and abs(gps[0]) <= 180):
-            assert rec["status"] not in ("valid", "weak", "failed"), rec  # a bad GPS value never reaches the aligner
+            assert rec["status"] not in ("localized", "weak", "not_localized"), rec  # a bad GPS value never reaches the aligner
         json.dumps(jsonable(rec), allow_nan=False)  # the record is valid JSON as the run log writes it
         recs.append(rec)
     return recs
@@ -275,4 +275,4 @@ def test_rejects_visloc_filename_escapes_the_flight(tmp_path, base, sift, name):
     assert not isinstance(region, GeolocError)
     (f,) = region.frames
     rec = process_frame(region, f, sift, "sift", CFG)
-    assert f.path.resolve().is_relative_to(flight.resolve()) or rec["status"] in ("error", "corrupt-frame")
+    assert f.path.resolve().is_relative_to(flight.resolve()) or rec["status"] == "error"

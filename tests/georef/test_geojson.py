@@ -57,7 +57,7 @@ def test_feature_is_rfc7946(s2_footprint):
     for x in _all_numbers([f["bbox"], f["geometry"]["coordinates"]]):
         assert round(x, 7) == x
     assert f["properties"]["n_inliers"] == 42 and type(f["properties"]["n_inliers"]) is int
-    assert f["properties"]["center_lon"] == pytest.approx(s2_footprint.center[0], abs=1e-12)
+    assert f["properties"]["centre_lon"] == pytest.approx(s2_footprint.center[0], abs=1e-12)
     assert f["properties"]["area_km2"] == pytest.approx(s2_footprint.area_km2, rel=1e-12)
 
 
@@ -116,7 +116,7 @@ def test_written_collection_validates_and_reads_back_with_gdal(tmp_path, s2_foot
         assert shapely.equals_exact(shapely.normalize(g), shapely.normalize(orig), tolerance=1e-6)
     names = list(meta["fields"])
     assert fields[names.index("n_inliers")][0] == 12
-    assert fields[names.index("center_lat")][1] == pytest.approx(feats[1]["properties"]["center_lat"], abs=1e-12)
+    assert fields[names.index("centre_lat")][1] == pytest.approx(feats[1]["properties"]["centre_lat"], abs=1e-12)
 
 
 @pytest.mark.parametrize("bad", [

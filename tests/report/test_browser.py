@@ -115,7 +115,7 @@ def test_a_footprint_is_drawn_on_its_outline(opened):
     shot = _screenshot(browser)
     view = browser.evaluate("geolocReport.view()")
     green = (0x1a, 0x98, 0x50)  # the page's STATUS_COLOURS
-    colour = np.array({"localized": green, "valid": green, "weak": (0xf9, 0x8e, 0x09)}.get(record["status"],
+    colour = np.array({"localized": green, "weak": (0xf9, 0x8e, 0x09)}.get(record["status"],
                                                                                          (0xd7, 0x30, 0x27)))
     ring = np.array(record["footprint"]["coordinates"][0] if pipeline == "astronaut" else record["footprint"])
     hits = 0

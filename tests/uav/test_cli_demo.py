@@ -72,7 +72,7 @@ def test_cli_json_and_unknown_region(tmp_path, s2_rgb):
     assert s["frames"] == 1 and out["aligner"] == "sift" and "Broken" not in out["regions"]
     assert any(w.startswith("Broken: region skipped") and "not valid JSON" in w for w in out["warnings"])
     rec = json.loads((tmp_path / "out" / "frames.jsonl").read_text().splitlines()[0])
-    assert rec["crop"][2:] == [256, 256] and rec["status"] in ("valid", "weak", "failed")
+    assert rec["crop"][2:] == [256, 256] and rec["status"] in ("localized", "weak", "not_localized")
     res = runner.invoke(app, ["uav", "--data", str(tmp_path / "data"), "--region", "CuiJiaQiao"])
     assert res.exit_code == 1 and "unknown region 'CuiJiaQiao'" in res.output and "Broken, MiniRegion" in res.output
 

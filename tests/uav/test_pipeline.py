@@ -39,7 +39,7 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     root, cfg = flight
     res = run_uav(root, tmp_path / "out", settings, device="cpu", plot_dir=tmp_path / "out" / "plots")
     recs = res.records
-    assert [r["status"] for r in recs if r["status"] not in ("valid", "weak")] == []
+    assert [r["status"] for r in recs if r["status"] not in ("localized", "weak")] == []
     for r in recs:
         # footprint width from the simulated camera, not from the pipeline
         alt = r["alt"] - 30.0  # GROUND_ELEVATION_M of the demo
@@ -53,7 +53,7 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     assert summary["frames"] == 3 and summary["accuracy_pct"]["100"] == 100.0
     fc = json.loads((tmp_path / "out" / GEOJSON_NAME).read_text())
     kinds = sorted(f["properties"]["kind"] for f in fc["features"])
-    assert kinds == ["annotated"] * 3 + ["centre"] * 3 + ["footprint"] * 3 + ["trajectory"] + ["uncertainty"] * 3
+    assert kinds == ["centre"] * 3 + ["footprint"] * 3 + ["trajectory"] + ["truth"] * 3 + ["uncertainty"] * 3
     (png,) = res.plots
     import cv2
 
@@ -94,13 +94,14 @@ def test_bad_input_is_counted_and_resume_skips_finished_frames(flight, fast, tmp
     out = tmp_path / "out"
     res = run_uav(data, out, settings, device="cpu")
     by_id = {r["id"]: r for r in res.records}
-    assert by_id[9001]["status"] == "corrupt-frame" and "truncated JPEG file" in by_id[9001]["reason"]
-    assert by_id[9002]["status"] == "no-gps" and "no row for id 9002" in by_id[9002]["reason"]
-    assert by_id[9003]["status"] == "outside-tiles" and "outside every tile" in by_id[9003]["reason"]
+    outcome = {i: (by_id[i]["status"], by_id[i]["reason_code"]) for i in (9001, 9002, 9003)}
+    assert outcome == {9001: ("error", "corrupt_frame"), 9002: ("skipped", "no_gps"), 9003: ("skipped", "outside_tiles")}
+    assert "truncated JPEG file" in by_id[9001]["reason"] and "no row for id 9002" in by_id[9002]["reason"]
+    assert "outside every tile" in by_id[9003]["reason"]
     good = [r for r in res.records if r["id"] < 9000]
-    assert len(good) == 1 and good[0]["status"] in ("valid", "weak")
+    assert len(good) == 1 and good[0]["status"] in ("localized", "weak")
     s = res.summary[cfg.region]
-    assert s["status"]["corrupt-frame"] == 1 and s["status"]["no-gps"] == 1 and s["status"]["outside-tiles"] == 1
+    assert s["status"]["error"] == 1 and s["status"]["skipped"] == 2
     assert s["frames"] == 4 and s["attempted"] == 1
     lines = (out / LOG_NAME).read_text().splitlines()
     assert len(lines) == 4
@@ -227,5 +228,5 @@ def test_frames_without_yaw_get_a_rotation_search_under_the_yaw_prior(flight, fa
     settings = dataclasses.replace(fast, localize=fast.localize.replace(yaw_prior=True))
     res = run_uav(data, tmp_path / "out", settings, device="cpu", limit=2)
     first, second = res.records
-    assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("valid", "weak")
-    assert second["yaw"] is not None and "rotation_search" not in second and second["status"] in ("valid", "weak")
+    assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("localized", "weak")
+    assert second["yaw"] is not None and "rotation_search" not in second and second["status"] in ("localized", "weak")

@@ -72,7 +72,7 @@ def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s
     assert "latitude 200.0 is not in [-90, 90]" in f2.problem and "longitude 400.0 is not in [-180, 180]" in f3.problem
     result = run_uav(tmp_path, tmp_path / "out", RunSettings.from_protocol("uavloc-m3", crop_size=256), device="cpu")
     by_key = {r["key"]: r for r in result.records}
-    assert [by_key[k]["status"] for k in ("01/01_0002", "01/01_0003")] == ["no-gps", "no-gps"]
+    assert [by_key[k]["status"] for k in ("01/01_0002", "01/01_0003")] == ["skipped", "skipped"]
     assert "latitude 200.0" in by_key["01/01_0002"]["reason"] and by_key["01/01_0002"]["gps"] is None
 
     def coords(obj):

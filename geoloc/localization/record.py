@@ -1,0 +1,67 @@
+"""What every item record shares (an astronaut query, a UAV frame, a ``geoloc align`` result), and the one path
+from a localized item to its record fields: uncertainty → export → centre and its error (:func:`placed_fields`).
+
+Common fields (data_specs/record-common.schema.json): ``status`` from :data:`STATUSES`, ``reason_code`` from
+:data:`REASON_CODES` (None when localized) and ``reason`` in words; ``centre`` and ``truth`` as [lon, lat] (WGS84);
+distances in metres (``centre_error_m``, ``uncertainty_m``). :data:`SCHEMA_VERSION` is written to run.json and
+summary.json, so a reader (and ``--resume``) can tell the records of another version.
+"""
+
+from __future__ import annotations
+
+from geoloc.georef.footprint import distance_km
+from geoloc.georef.uncertainty import uncertainty_fields
+
+#: Version of the record fields; 1 was the spelling before (``center``, ``center_error_km``, ``no-gps``...).
+SCHEMA_VERSION = 2
+
+#: Item statuses: placed and accepted; placed but below the acceptance thresholds; tried, not placed; not tried
+#: (the input says it cannot be, e.g. no GPS); an input that cannot be read, or a crash.
+STATUSES = ("localized", "weak", "not_localized", "skipped", "error")
+
+#: Reason code → the status it goes with.
+REASON_CODES = {
+    "below_threshold": "weak",
+    "no_candidate_accepted": "not_localized",
+    "no_homography": "not_localized",
+    "no_gps": "skipped",
+    "outside_tiles": "skipped",
+    "corrupt_frame": "error",
+    "bad_input": "error",
+    "aligner_error": "error",
+    "task_failed": "error",
+}
+
+
+def status_fields(status: str, reason_code: str | None = None, reason: str = "") -> dict:
+    """The status fields of a record: ``status``, ``reason_code`` (None exactly when ``localized``), ``reason``."""
+    expected = None if reason_code is None else REASON_CODES.get(reason_code)
+    if status not in STATUSES or (status == "localized") != (reason_code is None) or (
+            reason_code is not None and expected != status):
+        raise ValueError(f"status {status!r} with reason code {reason_code!r} is not in the record vocabulary")
+    return {"status": status, "reason_code": reason_code, "reason": reason}
+
+
+def distance_m(a, b) -> float | None:
+    """Geodesic distance in metres between two (lon, lat), None when either is missing."""
+    if a is None or b is None:
+        return None
+    return float(distance_km(a[0], a[1], b[0], b[1])) * 1000.0
+
+
+def placed_fields(H, kpts_query, kpts_ref, photo_size: tuple[int, int], ref_transform, ref_crs, *, centre,
+                  truth=None, exporter=None, key: str | None = None, photo=None, photo_path=None,
+                  tags: dict | None = None) -> dict:
+    """The record fields of a localized item: ``centre`` and ``centre_error_m`` (against ``truth``, when known),
+    the 95 % uncertainty (:func:`~geoloc.georef.uncertainty.uncertainty_fields`) and, with ``exporter``
+    (:class:`~geoloc.export.item.Exporter`), the ``export`` of its GIS files under ``key``.
+
+    ``H``: photo pixels (``photo_size``) → reference pixels (``ref_transform``/``ref_crs``); ``kpts_*``: the
+    inlier correspondences; ``photo``: the pixels ``H`` was fitted on, or their file (default ``photo_path``).
+    """
+    fields = {"centre": [float(centre[0]), float(centre[1])], "centre_error_m": distance_m(centre, truth)}
+    fields.update(uncertainty_fields(H, kpts_query, kpts_ref, photo_size, ref_transform, ref_crs))
+    if exporter is not None:
+        fields["export"] = exporter.export(key, photo if photo is not None else photo_path, H, ref_transform,
+                                           ref_crs, kpts_query, kpts_ref, photo_path=photo_path, tags=tags)
+    return fields
