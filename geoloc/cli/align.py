@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from geoloc.cli.common import CascadeOpt, ExportCrsOpt, ExportOpt, OutputFormat, handle_errors, print_json
+from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, OutOpt,
+                               OutputFormat, PlotOpt, check_device, handle_errors, plot_dir, print_json)
 from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
 from geoloc.export.item import ExportSettings, Exporter
 from geoloc.geometry.verify import image_corners, project_points
@@ -25,10 +26,12 @@ from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, build_chain, localize
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields, status_fields
 from geoloc.plotting import draw_matches, write_png
+from geoloc.safepath import safe_stem
 
 #: Fewer RANSAC/MAGSAC inliers than this is reported as "no homography": a handful of inliers is what a
 #: robust fit finds among random matches of unrelated images.
 DEFAULT_MIN_INLIERS = 10
+DEFAULT_ALIGNER = "sift"
 
 
 class Method(str, enum.Enum):
@@ -187,10 +190,9 @@ def _print_table(result: dict) -> None:
 def align_command(
     query: Path = typer.Argument(..., help="Query image (any GDAL raster: PNG, JPG, GeoTIFF, JP2...)."),
     reference: Path = typer.Argument(..., help="Reference image; georeferenced → the query footprint is computed."),
-    aligner: str = typer.Option("sift", "--aligner", "-a",
-                                help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat."),
-    output_format: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table (default) or json."),
-    plot: Path | None = typer.Option(None, "--plot", help="Write a PNG of the matches and projected outline."),
+    aligner: AlignerOpt = None,
+    output_format: FormatOpt = OutputFormat.table,
+    plot: PlotOpt = False,
     geojson: Path | None = typer.Option(None, "--geojson",
                                         help="Write the query footprint as a GeoJSON FeatureCollection."),
     rotations: bool = typer.Option(False, "--rotations",
@@ -208,17 +210,21 @@ def align_command(
     threshold: float = typer.Option(3.0, "--threshold", min=0.01, help="Inlier threshold in reference pixels."),
     min_inliers: int = typer.Option(DEFAULT_MIN_INLIERS, "--min-inliers", min=4,
                                     help="Fewer inliers than this means no homography."),
-    device: str = typer.Option("auto", "--device", help="auto, cpu, cuda, cuda:1..."),
+    device: DeviceOpt = "auto",
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
-    out: Path = typer.Option(Path("out/align"), "--out", help="Folder of --export's exports/."),
+    out: OutOpt = Path("out/align"),
 ):
-    """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint."""
+    """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint; with
+    --plot, OUT/plots/<query>.png shows the matches and the projected outline."""
+    check_device(device)
+    plots = plot_dir(out, plot)
 
     exports = ExportSettings(formats=export or (), crs=export_crs)
-    result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
+    result = align_files(query, reference, aligner=aligner or DEFAULT_ALIGNER, method=method.value, threshold=threshold,
                          rotations=rotations, device=device, min_inliers=min_inliers,
-                         need_footprint=geojson is not None or exports.enabled, plot=plot,
+                         need_footprint=geojson is not None or exports.enabled,
+                         plot=None if plots is None else plots / f"{safe_stem(query.stem, 'query')}.png",
                          cascade=cascade.value if cascade else "first",
                          rotation_search=rotation_search.value, footprint_px=footprint_px,
                          photometric=photometric.value, export=exports, out=out)

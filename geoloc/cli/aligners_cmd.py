@@ -7,7 +7,7 @@ from rich.console import Console
 from rich.table import Table
 
 from geoloc.aligners.registry import available, get_aligner_class, list_aligners
-from geoloc.cli.common import OutputFormat, handle_errors, print_json
+from geoloc.cli.common import FormatOpt, OutputFormat, handle_errors, print_json
 
 
 def aligner_rows() -> list[dict]:
@@ -35,7 +35,7 @@ def aligner_rows() -> list[dict]:
 
 @handle_errors
 def aligners_command(
-    output_format: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table (default) or json."),
+    output_format: FormatOpt = OutputFormat.table,
 ):
     """List the aligners: name, kind (sparse / semi-dense / dense), available here, and why not."""
     rows = aligner_rows()

@@ -22,9 +22,9 @@ from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import load_protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
+                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device, NoReportOpt, plot_dir,
                                err_console, handle_errors, print_json, print_warning, run_progress)
-from geoloc.cli.report import NoReportOpt, finish_run
+from geoloc.cli.report import finish_run
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
 from geoloc.runlock import hold_folder
@@ -78,7 +78,7 @@ def astronaut_command(
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
         common = dict(out_dir=out, protocol=preset, aligner_name=aligner, device=device, resume=resume,
-                      plot_dir=out / "plots" if plot else None, calibrate_on=calibrate_on, limit=limit,
+                      plot_dir=plot_dir(out, plot), calibrate_on=calibrate_on, limit=limit,
                       export=exports)
         with open_executor(workers, scheduler) as executor, \
                 run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:

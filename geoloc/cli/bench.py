@@ -10,8 +10,9 @@ import typer
 
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text
-from geoloc.cli.common import OutputFormat, err_console, handle_errors, print_json, progress_bar
-from geoloc.cli.report import NoReportOpt, finish_run
+from geoloc.cli.common import (DeviceOpt, FormatOpt, NoReportOpt, OutOpt, OutputFormat, PlotOpt, check_device,
+                               err_console, handle_errors, plot_dir, print_json, progress_bar)
+from geoloc.cli.report import finish_run
 from geoloc.errors import InputError, UnknownNameError
 from geoloc.evaluation import report
 from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
@@ -26,22 +27,24 @@ def bench_command(
     split: str = typer.Option("test", "--split", help="Split to score."),
     aligners: str = typer.Option("sift,sift-nn,orb,akaze", "--aligners", help="Comma-separated aligner names."),
     limit: Optional[int] = typer.Option(None, "--limit", min=1, help="Score only the first N pairs."),
-    fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table or json (stdout)."),
-    plot: Optional[Path] = typer.Option(None, "--plot", help="Write the PCK-curve PNG here."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Folder for results.json, pairs.jsonl, table.md, "
-                                       "pck.png, report.html."),
+    fmt: FormatOpt = OutputFormat.table,
+    plot: PlotOpt = False,
+    out: OutOpt = None,
     model: str = typer.Option("homography", "--model", help="Robust model before the TPS: homography|affine."),
     method: str = typer.Option("ransac", "--method", help="ransac | magsac | lmeds."),
     threshold: float = typer.Option(5.0, "--threshold", help="Inlier threshold (px)."),
     min_inliers: int = typer.Option(8, "--min-inliers", help="Fewer inliers: the pair is failed."),
-    device: str = typer.Option("auto", "--device", help="Device for learned aligners."),
+    device: DeviceOpt = "auto",
     options: Optional[List[str]] = typer.Option(None, "--aligner-option", help="NAME:KEY=VALUE, an aligner "
                                                 "config field (repeatable), e.g. loretta:weights=best.pt."),
     n_default: int = typer.Option(24, "--n-default", help="Size of the generated default test split."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_report: NoReportOpt = False,
 ):
-    """PCK@1/2/3/5/10, AUC and matcher time per aligner, with a robustness breakdown."""
+    """PCK@1/2/3/5/10, AUC and matcher time per aligner, with a robustness breakdown; with --out: results.json,
+    pairs.jsonl, table.md and report.html there (and plots/pck.png with --plot)."""
+    check_device(device)
+    plots = plot_dir(out, plot)
     aligner_configs: dict = {}
     for spec in options or []:
         name, sep1, rest = spec.partition(":")
@@ -78,10 +81,9 @@ def bench_command(
         atomic_write_text(out / "pairs.jsonl", "".join(json.dumps(r.to_dict(), default=float) + "\n"
                                                        for r in results))
         atomic_write_text(out / "table.md", report.markdown_table(summary))
-        report.plot_pck(summary, out / "pck.png")
+        if plots is not None:
+            report.plot_pck(summary, plots / "pck.png")
         finish_run(out, no_report, stac=False)
-    if plot is not None:
-        report.plot_pck(summary, plot)
     if fmt == OutputFormat.json:
         print_json(summary)
     else:

@@ -194,15 +194,28 @@ def check_device(device: str) -> str:
     return device
 
 
-# ------------------------------------------------------------------- options shared by the pipeline commands
-AlignerOpt = Annotated[Optional[str], typer.Option("--aligner", "-a", help="Aligner name (default: the protocol's).")]
+def plot_dir(out: Path | None, plot: bool) -> Path | None:
+    """``OUT/plots`` with ``--plot`` (None without); ``--plot`` without an output folder is a usage error."""
+    if not plot:
+        return None
+    if out is None:
+        raise typer.BadParameter("--plot writes into OUT/plots: give --out too", param_hint="--plot")
+    return Path(out) / "plots"
+
+
+# ------------------------------------------------------------------- options shared by the commands
+AlignerOpt = Annotated[Optional[str], typer.Option(
+    "--aligner", "-a", help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat "
+                            "(default: the protocol's; align: sift).")]
 ProtocolOpt = Annotated[str, typer.Option("--protocol", help="Protocol preset name or .toml path.")]
-OutOpt = Annotated[Path, typer.Option("--out", help="Output folder.")]
+OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Output folder.")]
 ResumeOpt = Annotated[bool, typer.Option(
     "--resume", help="Skip items already finished in --out (refused when the earlier run used other settings).")]
 PlotOpt = Annotated[bool, typer.Option("--plot", help="Write PNG plots into OUT/plots.")]
-FormatOpt = Annotated[OutputFormat, typer.Option("--format", help="Summary as a table (rich) or JSON (stdout).")]
+FormatOpt = Annotated[OutputFormat, typer.Option("--format", help="Output as a table (rich) or JSON (stdout).")]
 DeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")]
+NoReportOpt = Annotated[bool, typer.Option(
+    "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run.")]
 LimitOpt = Annotated[Optional[int], typer.Option(
     "--limit", min=0, help="Only the first N items of the input (items finished earlier included).")]
 WorkersOpt = Annotated[Optional[int], typer.Option(

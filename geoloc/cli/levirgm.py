@@ -7,7 +7,7 @@ from typing import List, Optional
 
 import typer
 
-from geoloc.cli.common import OutputFormat, err_console, handle_errors, print_json, progress_bar
+from geoloc.cli.common import FormatOpt, OutOpt, OutputFormat, err_console, handle_errors, print_json, progress_bar
 from geoloc.errors import InputError
 from geoloc.levirgm import sources as S
 from geoloc.levirgm.appearance import AppearanceConfig
@@ -21,7 +21,7 @@ levirgm_app = typer.Typer(no_args_is_help=True, help="LEVIR-GM protocol: augment
 
 @handle_errors
 def make_command(
-    out: Path = typer.Option(..., "--out", help="Output folder (train/, val/, test/, dataset.json)."),
+    out: OutOpt = ...,
     n_train: int = typer.Option(1000, "--n-train", min=0, help="Training pairs."),
     n_val: int = typer.Option(100, "--n-val", min=0, help="Validation pairs."),
     n_test: int = typer.Option(100, "--n-test", min=0, help="Test pairs."),
@@ -38,7 +38,7 @@ def make_command(
                                    "photo: season, haze, clouds, sensor colour, blur, JPEG, oblique views."),
     cache: Optional[Path] = typer.Option(None, "--cache", help="Pseudo-matchability cache folder "
                                          "(default $GEOLOC_CACHE or ~/.cache/geoloc/levirgm)."),
-    fmt: OutputFormat = typer.Option(OutputFormat.table, "--format", help="Summary as table or json."),
+    fmt: FormatOpt = OutputFormat.table,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Generate train/val/test pairs (spatially disjoint by region) with warp, matchability and affine targets."""

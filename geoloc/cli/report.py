@@ -16,8 +16,6 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.report.page import write_report
 from geoloc.runlog import iter_records
 
-NoReportOpt = Annotated[bool, typer.Option(
-    "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run.")]
 BasemapOpt = Annotated[Optional[str], typer.Option(
     "--basemap", help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
                       "then loads tiles from it; without it the page fetches nothing).")]

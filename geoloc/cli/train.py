@@ -10,7 +10,7 @@ import typer
 
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text
-from geoloc.cli.common import err_console, handle_errors, print_json, progress_bar
+from geoloc.cli.common import DeviceOpt, OutOpt, check_device, err_console, handle_errors, print_json, progress_bar
 from geoloc.errors import InputError
 from geoloc.levirgm.dataset import torch_dataset
 from geoloc.training.config import train_preset
@@ -32,7 +32,7 @@ def _parse_sets(items: list[str]) -> dict:
 @handle_errors
 def train_command(
     data: Path = typer.Option(..., "--data", help="LEVIR-GM dataset folder (train/ and val/ splits)."),
-    out: Path = typer.Option(..., "--out", help="Output folder: last.pt (state), best.pt, log.jsonl."),
+    out: OutOpt = ...,
     preset_name: str = typer.Option("loretta-s-cpu", "--preset", help="Training preset: loretta-s-cpu | "
                                     "loretta-l-gpu."),
     stage: str = typer.Option("both", "--stage", help="1 (localization), 2 (registration) or both."),
@@ -44,13 +44,15 @@ def train_command(
                                                     "(loretta-l)."),
     sets: Optional[List[str]] = typer.Option(None, "--set", help="Override a TrainConfig field, KEY=VALUE "
                                              "(repeatable), e.g. --set lr_1=5e-4."),
-    device: str = typer.Option("auto", "--device", help="cpu, cuda, mps or auto."),
+    device: DeviceOpt = "auto",
     feature_cache: bool = typer.Option(True, "--feature-cache/--no-feature-cache", help="Compute a frozen "
                                        "backbone's features of the training pairs once (<data>/train/features) "
                                        "instead of at every step (whole-pair presets only)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
-    """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC."""
+    """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC.
+    OUT holds last.pt (the training state), best.pt and log.jsonl."""
+    check_device(device)
     from geoloc.models.loretta import preset
     from geoloc.training.trainer import Trainer
 

@@ -15,9 +15,9 @@ from rich.console import Console
 from rich.table import Table
 
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device,
+                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, SchedulerOpt, WorkersOpt, check_device, NoReportOpt, plot_dir,
                                err_console, handle_errors, print_json, print_warning, run_progress)
-from geoloc.cli.report import NoReportOpt, finish_run
+from geoloc.cli.report import finish_run
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
@@ -114,7 +114,7 @@ def uav_command(
     with hold_folder(out, print_warning), open_executor(workers, scheduler) as executor, \
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress:
         result = run_uav(opened, out, settings, device=device, resume=resume, limit=limit,
-                         plot_dir=out / "plots" if plot else None, progress=progress, executor=executor)
+                         plot_dir=plot_dir(out, plot), progress=progress, executor=executor)
     finish_run(out, no_report, stac=settings.export.enabled,
                references=[t.raster for r in opened.regions for t in r.tiles.tiles])
     for w in result.warnings:

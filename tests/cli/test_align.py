@@ -96,8 +96,8 @@ def test_table_output_and_geojson_file(run_cli, s2_pair, tmp_path):
 
 
 def test_plot_shows_inliers_and_outline(run_cli, s2_pair, tmp_path):
-    out = tmp_path / "plots" / "matches.png"
-    res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--plot", out, "--format", "json"])
+    res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--plot", "--out", tmp_path, "--format", "json"])
+    out = tmp_path / "plots" / f"{Path(s2_pair['query']).stem}.png"
     assert res.exit_code == 0, res.stderr
     json.loads(res.stdout)
     img = cv2.imread(str(out))[..., ::-1]

@@ -151,8 +151,8 @@ def test_partly_nan_float_raster_still_aligns(run_cli, s2_pair, write_geotiff):
 def test_flat_query_has_no_homography(run_cli, ref_path, tmp_path):
     flat = tmp_path / "flat.png"
     cv2.imwrite(str(flat), np.full((300, 300), 128, np.uint8))
-    plot = tmp_path / "failed.png"
-    doc = assert_json_failure(run_cli(["align", flat, ref_path, "--plot", plot, "--format", "json"]),
+    plot = tmp_path / "plots" / "flat.png"
+    doc = assert_json_failure(run_cli(["align", flat, ref_path, "--plot", "--out", tmp_path, "--format", "json"]),
                               "DegenerateGeometryError", str(flat), "no homography")
     assert "overlap" in doc["error"]["hint"]
     assert cv2.imread(str(plot)).shape == (700, 1000, 3)  # the failed match is still plotted

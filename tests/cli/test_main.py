@@ -59,3 +59,31 @@ def test_cascade_option_rejects_an_unknown_mode(run_cli, command):
     result = run_cli(args)
     assert result.exit_code == 2
     assert "worst" in result.stderr
+
+
+def test_shared_options_have_one_declaration_and_one_meaning():
+    """--aligner, --format, --plot, --device, --out and --no-report: one help text (one declaration) across the
+    commands that take them, and --plot a flag everywhere."""
+    import typer.main
+
+    from geoloc.cli.main import app
+
+    group = typer.main.get_command(app)
+    commands = {name: cmd for name, cmd in group.commands.items() if hasattr(cmd, "params")}
+    commands.update({f"levirgm {n}": c for n, c in getattr(group.commands.get("levirgm"), "commands", {}).items()})
+    helps: dict[str, set[str]] = {}
+    for cmd in commands.values():
+        for p in cmd.params:
+            for opt in p.opts:
+                if opt in ("--aligner", "--format", "--plot", "--device", "--out", "--no-report"):
+                    helps.setdefault(opt, set()).add(p.help)
+                    if opt in ("--plot", "--no-report"):
+                        assert p.is_flag, (cmd.name, opt)
+    assert set(helps) == {"--aligner", "--format", "--plot", "--device", "--out", "--no-report"}
+    assert all(len(h) == 1 for h in helps.values()), helps
+
+
+@pytest.mark.parametrize("command", [["align", "a.png", "b.png"], ["bench"], ["train", "--data", "d", "--out", "o"]])
+def test_device_is_checked_by_every_command(run_cli, command):
+    res = run_cli([*command, "--device", "gpu0"])
+    assert res.exit_code == 1 and "--device must be auto, cpu, cuda or cuda:N" in res.stderr

@@ -68,15 +68,17 @@ def test_sift_benchmark_summary_and_cli(dataset, tmp_path):
 
     out = tmp_path / "bench"
     res = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--limit", "2",
-                                   "--format", "json", "--out", str(out), "--quiet"])
+                                   "--format", "json", "--out", str(out), "--quiet", "--plot"])
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
     assert data["n_pairs"] == 2 and "orb" in data["methods"]
-    assert (out / "pck.png").stat().st_size > 1000 and (out / "table.md").is_file()
+    assert (out / "plots" / "pck.png").stat().st_size > 1000 and (out / "table.md").is_file()
     assert len((out / "pairs.jsonl").read_text().splitlines()) == 2
 
     bad = CliRunner().invoke(app, ["bench", "--data", str(tmp_path / "missing"), "--aligners", "orb", "--quiet"])
     assert bad.exit_code == 1
+    no_out = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--plot", "--quiet"])
+    assert no_out.exit_code == 2 and "--out" in no_out.output
 
 
 def test_bench_cli_passes_aligner_options(dataset, tmp_path):
