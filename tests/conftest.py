@@ -88,36 +88,50 @@ def run_cli():
 
 
 @pytest.fixture(scope="session")
-def uav_export_run(tmp_path_factory):
-    """A generated 4-frame UAV flight over real imagery, localized by SIFT with --export geotiff:
-    (run folder, the flight's regions as opened)."""
+def uav_demo(tmp_path_factory):
+    """The UAV demo flight of the tests, generated once: 4 frames of 480 px over real imagery (aerial-finland
+    when present, else Sentinel-2; ``geoloc.demo.uav``): (data root, its ``DemoConfig``)."""
     from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
-    from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
 
     source = demo_source()
-    cfg = demo_config(source, region="ReportFlight").replace(n_frames=4, seed=5)
-    data = ensure_demo(cfg, root=tmp_path_factory.mktemp("flight"), mp=load_map(source))
+    cfg = demo_config(source, region="TestFlight").replace(n_frames=4, seed=5)
+    return ensure_demo(cfg, root=tmp_path_factory.mktemp("uav-demo"), mp=load_map(source)), cfg
+
+
+@pytest.fixture(scope="session")
+def astronaut_demo(tmp_path_factory):
+    """The astronaut demo set of the tests, generated once: 3 queries × 3 candidates at 256 px, and the
+    ``earthmatch-aims`` protocol at that size: (data folder, protocol)."""
+    import dataclasses
+
+    from geoloc.astronaut.protocol import load_protocol
+    from geoloc.demo.astronaut import generate_demo
+
+    demo = generate_demo(tmp_path_factory.mktemp("astro-data") / "eval", seed=0, n_queries=3, query_size=256,
+                         surround_size=384, n_candidates=3)
+    p = load_protocol("earthmatch-aims")
+    return demo, dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+
+
+@pytest.fixture(scope="session")
+def uav_export_run(uav_demo, tmp_path_factory):
+    """:func:`uav_demo` localized by SIFT with --export geotiff: (run folder, the flight's regions as opened)."""
+    from geoloc.uav.pipeline import RunSettings, open_regions, run_uav
+
     out = tmp_path_factory.mktemp("uav-run")
-    opened = open_regions(data)
+    opened = open_regions(uav_demo[0])
     run_uav(opened, out, RunSettings.from_protocol("uavloc-m3", crop_size=640, export="geotiff"), device="cpu")
     return out, opened
 
 
 @pytest.fixture(scope="session")
-def astronaut_export_run(tmp_path_factory):
-    """Three generated astronaut queries (3 candidates each, 256 px), localized by SIFT with --export geotiff
-    in the candidates' own CRS (EPSG:3857): the run folder."""
-    import dataclasses
-
+def astronaut_export_run(astronaut_demo, tmp_path_factory):
+    """:func:`astronaut_demo` localized by SIFT with --export geotiff in the candidates' own CRS (EPSG:3857):
+    the run folder."""
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
-    from geoloc.astronaut.protocol import load_protocol
-    from geoloc.demo.astronaut import generate_demo
     from geoloc.export.item import ExportSettings
 
-    demo = generate_demo(tmp_path_factory.mktemp("astro-data") / "eval", seed=0, n_queries=3, query_size=256,
-                         surround_size=384, n_candidates=3)
-    p = load_protocol("earthmatch-aims")
-    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+    demo, protocol = astronaut_demo
     out = tmp_path_factory.mktemp("astro-run")
     run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"),
                   export=ExportSettings(formats=("geotiff",)))

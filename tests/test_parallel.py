@@ -36,20 +36,15 @@ def cluster():
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    """A 4-frame demo flight over real imagery, small frames (240 px) for speed."""
-    from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
-
-    source = demo_source()
-    cfg = demo_config(source, region="ParFlight").replace(n_frames=4, frame_size=240, seed=3)
-    return ensure_demo(cfg, root=tmp_path_factory.mktemp("flight"), mp=load_map(source))
+def flight(uav_demo):
+    return uav_demo[0]
 
 
 @pytest.fixture(scope="module")
 def settings():
     from geoloc.uav.pipeline import RunSettings
 
-    return RunSettings.from_protocol("uavloc-m3", crop_size=320)
+    return RunSettings.from_protocol("uavloc-m3", crop_size=640)
 
 
 def _whoami(aligner, item, tag):
@@ -151,24 +146,10 @@ def test_open_executor_arguments():
         open_executor(scheduler="tcp://127.0.0.1:9", timeout_s=3)
 
 
-@pytest.fixture(scope="module")
-def astro_demo(tmp_path_factory):
-    """3 generated astronaut queries × 3 candidates at 256 px, and the protocol at that size."""
-    import dataclasses
-
-    from geoloc.demo.astronaut import generate_demo
-    from geoloc.astronaut.protocol import load_protocol
-
-    data = generate_demo(tmp_path_factory.mktemp("astro") / "data", seed=4, n_queries=3, query_size=256,
-                         surround_size=384, n_candidates=3)
-    p = load_protocol("earthmatch-aims")
-    return data, dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
-
-
-def test_astronaut_on_two_workers_matches_serial(cluster, astro_demo, tmp_path):
+def test_astronaut_on_two_workers_matches_serial(cluster, astronaut_demo, tmp_path):
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
 
-    data, protocol = astro_demo
+    data, protocol = astronaut_demo
     sift = make_aligner("sift", protocol, "cpu")  # on Dask, rebuilt on each worker from its name and config
     runs = {name: run_astronaut(data, out_dir=tmp_path / name, protocol=protocol, aligner=sift,
                                 plot_dir=tmp_path / name / "plots", executor=ex)

@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from geoloc.errors import InputError
-from geoloc.geometry.polygon import is_convex, signed_area
+from geoloc.geometry.polygon import signed_area
 
 MIN_MATCHES_H = 5  # EarthMatch: fewer than 5 matches give no homography
 MIN_MATCHES_A = 3
@@ -133,8 +133,9 @@ def check_homography(H: np.ndarray | None, width: float, height: float, *, refer
                      max_condition: float = 1e10, allow_reflection: bool = False) -> str | None:
     """Return why ``H`` (query width×height → reference) is degenerate, or None when it is usable.
 
-    Checks: finite and non-singular (condition number), the projected query quadrilateral convex,
-    not mirrored (a photo of the ground can't be a reflection of the map, unless ``allow_reflection``),
+    Checks: finite and non-singular (condition number), the projected query quadrilateral on one side of the
+    horizon (then it is convex: a projective map keeps a convex quad convex unless its line at infinity crosses
+    it), not mirrored (a photo of the ground can't be a reflection of the map, unless ``allow_reflection``),
     and its area within [min_area_ratio, max_area_ratio] × ``reference_area`` (default: the query
     area itself).
     """
@@ -152,8 +153,6 @@ def check_homography(H: np.ndarray | None, width: float, height: float, *, refer
     w = np.hstack([image_corners(width, height), np.ones((4, 1))]) @ H[2]
     if not ((w > 0).all() or (w < 0).all()):
         return "projected quadrilateral folds through the horizon"
-    if not is_convex(quad):
-        return "projected quadrilateral is not convex"
     signed = signed_area(quad)
     if signed < 0 and not allow_reflection:  # the corners run clockwise → orientation reversed
         return "homography mirrors the image"

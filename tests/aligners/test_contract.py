@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from geoloc.aligners import Correspondences, DetectorAligner, Features, available, create_aligner, list_aligners
+from geoloc.aligners.base import Aligner
 from geoloc.aligners.registry import get_aligner_class
 from geoloc.errors import AlignerUnavailableError, ConfigError
 from geoloc.synthetic import PairCase, make_pair
@@ -28,8 +29,15 @@ def _pair():
     return make_pair(PairCase("c", rotation_deg=20, scale=0.9), size=256)
 
 
-def test_classical_aligners_are_registered():
+def test_every_listed_aligner_resolves_to_a_class_of_that_name():
+    """The registry's name table against the classes it imports: a name bound to the wrong class fails here."""
     assert set(CLASSICAL) <= set(list_aligners())
+    for name in list_aligners():
+        try:
+            cls = get_aligner_class(name)
+        except ImportError:  # an optional dependency is missing: `geoloc aligners` says why
+            continue
+        assert issubclass(cls, Aligner) and cls.name == name, (name, cls)
 
 
 @pytest.mark.parametrize("name", CLASSICAL)

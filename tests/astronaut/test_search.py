@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from geoloc.astronaut.camera import ground_distance_km
 from geoloc.astronaut.search import SearchSettings, load_photos, rank_windows, run_search, search_photo
 from geoloc.cli.main import app
-from geoloc.errors import ConfigError
+from geoloc.errors import ConfigError, InputError
 from geoloc.georef.basemap import open_basemap
 from geoloc.georef.footprint import distance_km
 
@@ -135,7 +135,7 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
                        progress=lambda k, s: seen.append(s))
     assert seen == ["finished earlier"] * 2 and again.records == res.records
     assert len((tmp_path / "search" / "search.jsonl").read_text().splitlines()) == 2
-    with pytest.raises(Exception, match="cannot resume"):
+    with pytest.raises(InputError, match="cannot resume"):
         run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=SearchSettings(top_k=4),
                    protocol=small_protocol, aligner_name="sift", device="cpu", resume=True)
 
@@ -224,5 +224,5 @@ def test_photos_from_a_manifest_without_candidates(search_demo, tmp_path):
     # Without --basemap the same manifest still needs candidates.
     from geoloc.astronaut.dataset import load_dataset
 
-    with pytest.raises(Exception, match="candidates.csv"):
+    with pytest.raises(InputError, match="candidates.csv"):
         load_dataset(tmp_path)

@@ -11,7 +11,6 @@ import pyogrio
 import pytest
 import rasterio
 
-from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.export.item import ExportSettings
 from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, RunSettings, run_uav
 
@@ -54,10 +53,8 @@ def test_align_export_needs_a_georeferenced_reference(s2_pair, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    source = demo_source()
-    cfg = demo_config(source, region="ExportFlight").replace(n_frames=2, seed=3)
-    return ensure_demo(cfg, root=tmp_path_factory.mktemp("demo"), mp=load_map(source))
+def flight(uav_demo):
+    return uav_demo[0]
 
 
 def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_spec):
@@ -105,18 +102,11 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_sp
 
 
 @pytest.fixture(scope="module")
-def astro_run(tmp_path_factory):
-    """Two generated astronaut queries (3 candidates each, 256 px), localized by SIFT with --export geotiff."""
-    import dataclasses
-
+def astro_run(astronaut_demo, tmp_path_factory):
+    """:func:`astronaut_demo` localized by SIFT with --export geotiff in EPSG:4326."""
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
-    from geoloc.astronaut.protocol import load_protocol
-    from geoloc.demo.astronaut import generate_demo
 
-    demo = generate_demo(tmp_path_factory.mktemp("demo") / "eval", seed=0, n_queries=2, query_size=256,
-                         surround_size=384, n_candidates=3)
-    p = load_protocol("earthmatch-aims")
-    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
+    demo, protocol = astronaut_demo
     out = tmp_path_factory.mktemp("astro")
     run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"),
                   export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))

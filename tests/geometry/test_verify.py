@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from geoloc.errors import InputError
+from geoloc.geometry.polygon import is_convex
 from geoloc.geometry import check_homography, estimate_affine, estimate_homography, image_corners, project_points
 from geoloc.synthetic import homography_about_center
 
@@ -113,17 +116,25 @@ def test_check_homography_accepts_a_reasonable_warp():
     assert check_homography(np.eye(3), *SIZE) is None
 
 
-def test_check_homography_catches_non_convex_quad():
-    # Move the projected bottom-right corner inside the quad: fit H to those four corners.
+def test_a_dart_shaped_quad_is_caught_as_a_horizon_fold():
+    # Move the projected bottom-right corner inside the quad: fit H to those four corners. A homography keeps a
+    # convex quad convex unless its horizon crosses it, so the dart is a fold through the horizon.
     import cv2
 
     corners = image_corners(*SIZE).astype(np.float32)
     dst = corners.copy()
     dst[2] = [150.0, 120.0]  # bottom-right pulled deep inside → a dart-shaped quad
     H = cv2.getPerspectiveTransform(corners, dst)
-    # A homography keeps a convex quad convex unless the horizon crosses it, so either reason is right.
-    reason = check_homography(H, *SIZE)
-    assert reason is not None and ("convex" in reason or "horizon" in reason)
+    assert not is_convex(project_points(H, corners))
+    assert check_homography(H, *SIZE) == "projected quadrilateral folds through the horizon"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-2.0, 2.0), min_size=8, max_size=8))
+def test_every_homography_that_passes_maps_the_image_to_a_convex_quad(entries):
+    H = np.append(np.array(entries) * [1, 1, 100, 1, 1, 100, 0.003, 0.003], 1.0).reshape(3, 3)
+    if check_homography(H, *SIZE, min_area_ratio=0.0, max_area_ratio=np.inf, allow_reflection=True) is None:
+        assert is_convex(project_points(H, image_corners(*SIZE)))
 
 
 def test_check_homography_catches_area_blow_up_and_collapse():

@@ -33,7 +33,7 @@ def test_uav_content_carries_every_geojson_feature_and_exported_photo(uav_export
     assert len(tracks) == 1 and len(tracks[0]["g"]["coordinates"]) == sum(bool(r.get("centre")) for r in records)
     assert len(content["photos"]) == sum(bool((r.get("export") or {}).get("geotiff")) for r in records)
     assert len(content["references"]) == 1 and content["references"][0]["url"].startswith("data:image/")
-    assert content["tables"][0]["columns"] == ["metric", "ReportFlight"]
+    assert content["tables"][0]["columns"] == ["metric", "TestFlight"]
     assert ["aligner", "sift"] in content["settings"]
 
 

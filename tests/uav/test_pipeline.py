@@ -9,19 +9,14 @@ import numpy as np
 import pytest
 import shapely
 
-from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.errors import InputError
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, RunSettings, run_uav
 from geoloc.uav.release import write_xlsx
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    """A 3-frame demo flight over real imagery (aerial-finland when present, else Sentinel-2)."""
-    source = demo_source()
-    cfg = demo_config(source, region="TestFlight").replace(n_frames=3, seed=7)
-    root = ensure_demo(cfg, root=tmp_path_factory.mktemp("demo"), mp=load_map(source))
-    return root, cfg
+def flight(uav_demo):
+    return uav_demo
 
 
 @pytest.fixture(scope="module")
@@ -49,11 +44,12 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
         assert shapely.Polygon(r["footprint"]).covers(shapely.Point(r["truth"]))
         assert r["inlier_ratio"] >= 0.8 and r["correspondences"] >= settings.localize.min_inliers
         assert r["valid"] == (r["correspondences"] >= 1000)
-    summary = json.loads((tmp_path / "out" / SUMMARY_NAME).read_text())["regions"]["TestFlight"]
-    assert summary["frames"] == 3 and summary["accuracy_pct"]["100"] == 100.0
+    summary = json.loads((tmp_path / "out" / SUMMARY_NAME).read_text())["regions"][cfg.region]
+    assert summary["frames"] == cfg.n_frames and summary["accuracy_pct"]["100"] == 100.0
     fc = json.loads((tmp_path / "out" / GEOJSON_NAME).read_text())
     kinds = sorted(f["properties"]["kind"] for f in fc["features"])
-    assert kinds == ["centre"] * 3 + ["footprint"] * 3 + ["trajectory"] + ["truth"] * 3 + ["uncertainty"] * 3
+    n = cfg.n_frames
+    assert kinds == ["centre"] * n + ["footprint"] * n + ["trajectory"] + ["truth"] * n + ["uncertainty"] * n
     (png,) = res.plots
     import cv2
 

@@ -96,10 +96,20 @@ def test_bad_inputs_raise():
         model(torch.rand(1, 1, 64, 64), torch.rand(1, 1, 64, 64))
 
 
-def test_sizes_of_the_presets():
-    small = LorettaModel(preset("loretta-s"))
-    n = sum(p.numel() for p in small.parameters())
-    assert n * 4 < 10e6                                     # a checkpoint well under 30 MB
+def test_the_shipped_weights_hold_the_model_and_nothing_else():
+    from pathlib import Path
+
+    import geoloc
+    from geoloc.models.loretta.checkpoint import load_checkpoint, read_checkpoint
+
+    path = Path(geoloc.__file__).parent / "data" / "loretta-s.pt"
+    tensors = read_checkpoint(path)["state_dict"]
+    tensor_bytes = sum(v.numel() * v.element_size() for v in tensors.values())
+    size = path.stat().st_size
+    assert tensor_bytes <= size < 1.05 * tensor_bytes + 64 * 1024  # no optimizer state, no second copy
+    assert size < 2e6  # the wheel ships it: a trained model of the small preset stays under 2 MB
+    model = load_checkpoint(path)
+    assert sum(p.numel() for p in model.state_dict().values()) == sum(v.numel() for v in tensors.values())
 
 
 @pytest.mark.parametrize("stage", ["localization", "registration"])

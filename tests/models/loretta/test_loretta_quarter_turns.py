@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from geoloc.errors import InputError
 from geoloc.models.loretta.quarter_turns import (cancel_turns, cancelling_turns, turn_affine, turn_image,
                                                  turn_points)
 from geoloc.models.loretta.warp import pixel_centers, sample
@@ -147,7 +148,7 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
     assert int((full["turn_confidence"][0] > 0).sum()) == 8 and int((pruned["turn_confidence"][0] > 0).sum()) == 4
     assert int(full["quarter_turns"][0]) == int(pruned["quarter_turns"][0]) == 3
     assert torch.equal(pruned["affine"], full["affine"]) and torch.equal(stopped["affine"], full["affine"])
-    with pytest.raises(Exception, match="search_turns"):
+    with pytest.raises(InputError, match="search_turns"):
         model.predict(ref, sensed, search_turns=0)
 
 
