@@ -87,7 +87,7 @@ def _item(pipeline: str, r: dict) -> dict:
     return {"id": r["query_id" if astronaut else "key"], "status": r["status"], "reason": r.get("reason") or "",
             "aligner": r.get("aligner") if astronaut else r.get("decided_by") or r.get("aligner"),
             "inliers": r.get("inliers"), "pair_confidence": None if astronaut else r.get("pair_confidence"),
-            "uncertainty_m": r.get("uncertainty_m"), "error_m": r.get("centre_error_m"), "center": r.get("centre")}
+            "uncertainty_m": r.get("uncertainty_m"), "error_m": r.get("centre_error_m"), "centre": r.get("centre")}
 
 
 def _load_json(path: Path) -> dict:

@@ -58,6 +58,12 @@ def test_json_result_recovers_the_known_homography(json_result, s2_pair):
     assert r["timing"]["total"] >= r["timing"]["align"] > 0
 
 
+def test_json_result_has_the_common_record_fields(json_result, validate_spec):
+    validate_spec(json_result, "record-common")
+    assert json_result["status"] == "localized" and json_result["reason_code"] is None
+    assert json_result["schema_version"] == 2 and json_result["uncertainty_m"] > 0
+
+
 def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     from geoloc.georef.footprint import iou
 
@@ -72,6 +78,7 @@ def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     lon, lat = Transformer.from_crs(32618, 4326, always_xy=True).transform(*(T @ (cu + 0.5, cv + 0.5)))
     props = feat["properties"]
     assert props["centre_lon"] == pytest.approx(lon, abs=2e-5) and props["centre_lat"] == pytest.approx(lat, abs=2e-5)
+    assert json_result["centre"] == [props["centre_lon"], props["centre_lat"]]
     # 400 px × 12.5 m (10 m / 0.8) per side ≈ 25 km².
     assert props["area_km2"] == pytest.approx(25.0, rel=0.01)
     assert props["n_inliers"] == json_result["n_inliers"]

@@ -108,8 +108,8 @@ def test_the_shipped_weights_hold_the_model_and_nothing_else():
     size = path.stat().st_size
     assert tensor_bytes <= size < 1.05 * tensor_bytes + 64 * 1024  # no optimizer state, no second copy
     assert size < 2e6  # the wheel ships it: a trained model of the small preset stays under 2 MB
-    model = load_checkpoint(path)
-    assert sum(p.numel() for p in model.state_dict().values()) == sum(v.numel() for v in tensors.values())
+    state = load_checkpoint(path).state_dict()  # the backbone's own weights come from its package, not this file
+    assert all(state[k].shape == v.shape for k, v in tensors.items())
 
 
 @pytest.mark.parametrize("stage", ["localization", "registration"])
