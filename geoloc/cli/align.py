@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from geoloc.cli.common import (CascadeOpt, ExportCrsOpt, ExportOpt, OutputFormat, RotationSearchOpt, handle_errors,
+from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, OutOpt,
+                               OutputFormat, PlotOpt, RotationSearchOpt, check_device, handle_errors, plot_dir,
                                print_json)
 from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
 from geoloc.export.item import ExportSettings, Exporter
@@ -22,14 +23,16 @@ from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.footprint import densify_ring
 from geoloc.georef.geojson import footprint_feature, write_geojson
 from geoloc.georef.raster import GeoRaster
-from geoloc.georef.uncertainty import uncertainty_fields
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, build_chain, localize
+from geoloc.localization.record import SCHEMA_VERSION, placed_fields, status_fields
 from geoloc.plotting import draw_matches, write_png
+from geoloc.safepath import safe_stem
 
 #: Fewer RANSAC/MAGSAC inliers than this is reported as "no homography": a handful of inliers is what a
 #: robust fit finds among random matches of unrelated images.
 DEFAULT_MIN_INLIERS = 10
+DEFAULT_ALIGNER = "sift"
 
 
 class Method(str, enum.Enum):
@@ -104,6 +107,8 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     decided = next(e.aligner for e in chain.entries if e.name == loc.aligner)
     result = {
         "ok": True,
+        "schema_version": SCHEMA_VERSION,
+        **status_fields("localized"),
         "query": str(query_path),
         "reference": str(reference_path),
         "aligner": loc.aligner,
@@ -128,17 +133,16 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         "footprint": None,
     }
     if loc.footprint is not None:
-        result.update(uncertainty_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
-                                         reference.crs))
+        exporter = Exporter.for_run(out, export)
+        if exporter is not None:
+            exporter.prepare()
+        result.update(placed_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
+                                    reference.crs, centre=loc.footprint.center, exporter=exporter,
+                                    key=Path(query_path).stem, photo=q, photo_path=query_path))
         props = {k: result[k] for k in ("query", "reference", "aligner", "cascade", "rotation_deg", "scale", "method",
                                         "threshold", "n_correspondences", "n_inliers", "inlier_ratio", "homography",
                                         "uncertainty_m", "uncertainty_corners_m") if k in result}
         result["footprint"] = footprint_feature(loc.footprint, props)
-        exporter = Exporter.for_run(out, export)
-        if exporter is not None:
-            exporter.prepare()
-            result["export"] = exporter.export(Path(query_path).stem, q, loc.H, reference.transform, reference.crs,
-                                               loc.inliers_query, loc.inliers_ref, photo_path=query_path)
     return result
 
 
@@ -165,7 +169,7 @@ def _print_table(result: dict) -> None:
     feat = result["footprint"]
     if feat is not None:
         p = feat["properties"]
-        rows += [("footprint centre", f"lon {p['center_lon']:.6f}, lat {p['center_lat']:.6f}"),
+        rows += [("footprint centre", f"lon {p['centre_lon']:.6f}, lat {p['centre_lat']:.6f}"),
                  ("footprint area", f"{p['area_km2']:.4g} km²")]
         if result.get("uncertainty_m") is not None:
             rows.append(("centre uncertainty", f"{result['uncertainty_m']:.3g} m (95 %)"))
@@ -184,10 +188,9 @@ def _print_table(result: dict) -> None:
 def align_command(
     query: Path = typer.Argument(..., help="Query image (any GDAL raster: PNG, JPG, GeoTIFF, JP2...)."),
     reference: Path = typer.Argument(..., help="Reference image; georeferenced → the query footprint is computed."),
-    aligner: str = typer.Option("sift", "--aligner", "-a",
-                                help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat."),
-    output_format: OutputFormat = typer.Option(OutputFormat.table, "--format", help="table (default) or json."),
-    plot: Path | None = typer.Option(None, "--plot", help="Write a PNG of the matches and projected outline."),
+    aligner: AlignerOpt = None,
+    output_format: FormatOpt = OutputFormat.table,
+    plot: PlotOpt = False,
     geojson: Path | None = typer.Option(None, "--geojson",
                                         help="Write the query footprint as a GeoJSON FeatureCollection."),
     rotation_search: RotationSearchOpt = "hint",
@@ -201,17 +204,21 @@ def align_command(
     threshold: float = typer.Option(3.0, "--threshold", min=0.01, help="Inlier threshold in reference pixels."),
     min_inliers: int = typer.Option(DEFAULT_MIN_INLIERS, "--min-inliers", min=4,
                                     help="Fewer inliers than this means no homography."),
-    device: str = typer.Option("auto", "--device", help="auto, cpu, cuda, cuda:1..."),
+    device: DeviceOpt = "auto",
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
-    out: Path = typer.Option(Path("out/align"), "--out", help="Folder of --export's exports/."),
+    out: OutOpt = Path("out/align"),
 ):
-    """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint."""
+    """Align QUERY to REFERENCE: correspondences, inliers, homography, timing, and the query footprint; with
+    --plot, OUT/plots/<query>.png shows the matches and the projected outline."""
+    check_device(device)
+    plots = plot_dir(out, plot)
 
     exports = ExportSettings(formats=export or (), crs=export_crs)
-    result = align_files(query, reference, aligner=aligner, method=method.value, threshold=threshold,
-                         rotation_search=rotation_search, device=device, min_inliers=min_inliers,
-                         need_footprint=geojson is not None or exports.enabled, plot=plot,
+    result = align_files(query, reference, aligner=aligner or DEFAULT_ALIGNER, method=method.value,
+                         threshold=threshold, rotation_search=rotation_search, device=device, min_inliers=min_inliers,
+                         need_footprint=geojson is not None or exports.enabled,
+                         plot=None if plots is None else plots / f"{safe_stem(query.stem, 'query')}.png",
                          cascade=cascade.value if cascade else "first",
                          footprint_px=footprint_px,
                          photometric=photometric.value, export=exports, out=out)

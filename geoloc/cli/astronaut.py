@@ -22,10 +22,10 @@ from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search
 from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, RotationSearchOpt, SchedulerOpt,
-                               WorkersOpt, check_device,
+                               NoReportOpt, OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, RotationSearchOpt,
+                               SchedulerOpt, WorkersOpt, check_device, plot_dir,
                                err_console, handle_errors, print_json, print_warning, run_progress)
-from geoloc.cli.report import NoReportOpt, finish_run
+from geoloc.cli.report import finish_run
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
 from geoloc.protocol import resolve_protocol
@@ -78,7 +78,7 @@ def astronaut_command(
             "match.rotation_search": rotation_search, "export.formats": export, "export.crs": export_crs})
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
-        common = dict(out_dir=out, device=device, resume=resume, plot_dir=out / "plots" if plot else None,
+        common = dict(out_dir=out, device=device, resume=resume, plot_dir=plot_dir(out, plot),
                       calibrate_on=calibrate_on, limit=limit)
         with open_executor(workers, scheduler) as executor, \
                 run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
@@ -113,7 +113,7 @@ def _print_table(summary: dict, out: Path) -> None:
     console.print(f"{summary['queries']} queries: {status}; {summary['localizable']} localizable")
     if summary.get("iou"):
         console.print(f"IoU mean {summary['iou']['mean']:.3f} (n={summary['iou']['n']}); centre error median "
-                      f"{summary['center_error_km']['median']:.3f} km")
+                      f"{summary['centre_error_m']['median']:.0f} m")
     if summary["queries"]:
         console.print(f"{summary['seconds_per_query']:.2f} s/query, {summary['aligner_seconds_per_query']:.2f} "
                       f"aligner-s/query")

@@ -58,6 +58,12 @@ def test_json_result_recovers_the_known_homography(json_result, s2_pair):
     assert r["timing"]["total"] >= r["timing"]["align"] > 0
 
 
+def test_json_result_has_the_common_record_fields(json_result, validate_spec):
+    validate_spec(json_result, "record-common")
+    assert json_result["status"] == "localized" and json_result["reason_code"] is None
+    assert json_result["schema_version"] == 2 and json_result["uncertainty_m"] > 0
+
+
 def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     from geoloc.georef.footprint import iou
 
@@ -71,7 +77,8 @@ def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     T = s2_pair["reference_raster"].transform
     lon, lat = Transformer.from_crs(32618, 4326, always_xy=True).transform(*(T @ (cu + 0.5, cv + 0.5)))
     props = feat["properties"]
-    assert props["center_lon"] == pytest.approx(lon, abs=2e-5) and props["center_lat"] == pytest.approx(lat, abs=2e-5)
+    assert props["centre_lon"] == pytest.approx(lon, abs=2e-5) and props["centre_lat"] == pytest.approx(lat, abs=2e-5)
+    assert json_result["centre"] == [props["centre_lon"], props["centre_lat"]]
     # 400 px × 12.5 m (10 m / 0.8) per side ≈ 25 km².
     assert props["area_km2"] == pytest.approx(25.0, rel=0.01)
     assert props["n_inliers"] == json_result["n_inliers"]
@@ -96,8 +103,8 @@ def test_table_output_and_geojson_file(run_cli, s2_pair, tmp_path):
 
 
 def test_plot_shows_inliers_and_outline(run_cli, s2_pair, tmp_path):
-    out = tmp_path / "plots" / "matches.png"
-    res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--plot", out, "--format", "json"])
+    res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--plot", "--out", tmp_path, "--format", "json"])
+    out = tmp_path / "plots" / f"{Path(s2_pair['query']).stem}.png"
     assert res.exit_code == 0, res.stderr
     json.loads(res.stdout)
     img = cv2.imread(str(out))[..., ::-1]

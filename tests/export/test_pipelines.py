@@ -4,26 +4,18 @@ from __future__ import annotations
 
 import json
 import warnings
-from pathlib import Path
 
-import jsonschema
 
 import numpy as np
 import pyogrio
 import pytest
 import rasterio
 
-from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.export.item import ExportSettings
 from geoloc.protocol import resolve_protocol
 from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 
-SPECS = Path(__file__).resolve().parents[2] / "data_specs"
-
-
-def _schema(name: str) -> dict:
-    return json.loads((SPECS / f"{name}.schema.json").read_text())
 
 
 def test_align_exports_the_query_and_reports_its_uncertainty(s2_pair, tmp_path):
@@ -63,13 +55,11 @@ def test_align_export_needs_a_georeferenced_reference(s2_pair, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    source = demo_source()
-    cfg = demo_config(source, region="ExportFlight").replace(n_frames=2, seed=3)
-    return ensure_demo(cfg, root=tmp_path_factory.mktemp("demo"), mp=load_map(source))
+def flight(uav_demo):
+    return uav_demo[0]
 
 
-def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
+def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_spec):
     settings = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640, "export.formats": "geotiff"})
     assert settings.export == ExportSettings(formats=("geotiff",))
     out = tmp_path / "out"
@@ -78,7 +68,7 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
     localized = [r for r in records if r.get("centre")]
     assert localized
     for r in records:
-        jsonschema.validate(r, _schema("uav-frame"))
+        validate_spec(r, "uav-frame")
     for r in localized:
         assert r["uncertainty_m"] > 0 and len(r["uncertainty_corners_m"]) == 4
         assert set(r["export"]) == {"geotiff", "vrt", "points"}
@@ -88,7 +78,7 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(out / GPKG_NAME)))
         info = pyogrio.read_info(out / GPKG_NAME, layer="uncertainty")
-    assert {"footprints", "centres", "uncertainty", "annotated_centres"} <= set(layers)
+    assert {"footprints", "centres", "uncertainty", "truth_centres"} <= set(layers)
     assert info["features"] == len(localized) and "semi_major_m" in info["fields"]
     assert json.loads(info["dataset_metadata"]["export"])["formats"] == ["geotiff"]
     geo = json.loads((out / "uav.geojson").read_text())
@@ -114,33 +104,26 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path):
 
 
 @pytest.fixture(scope="module")
-def astro_run(tmp_path_factory):
-    """Two generated astronaut queries (3 candidates each, 256 px), localized by SIFT with --export geotiff."""
-    import dataclasses
-
+def astro_run(astronaut_demo, tmp_path_factory):
+    """:func:`astronaut_demo` localized by SIFT with --export geotiff in EPSG:4326."""
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
-    from geoloc.astronaut.protocol import load_protocol
-    from geoloc.demo.astronaut import generate_demo
 
-    demo = generate_demo(tmp_path_factory.mktemp("demo") / "eval", seed=0, n_queries=2, query_size=256,
-                         surround_size=384, n_candidates=3)
-    p = load_protocol("earthmatch-aims")
-    protocol = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256),
-                                   export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))
+    demo, protocol = astronaut_demo
     out = tmp_path_factory.mktemp("astro")
-    run_astronaut(demo, out_dir=out, protocol=protocol, aligner=make_aligner("sift", protocol, "cpu"))
+    protocol = protocol.replace(export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))
+    run_astronaut(demo, protocol, out_dir=out, aligner=make_aligner("sift", protocol, "cpu"))
     return demo, out
 
 
-def test_astronaut_exports_photos_in_their_own_pixels(astro_run):
+def test_astronaut_exports_photos_in_their_own_pixels(astro_run, validate_spec):
     from geoloc.georef.raster import GeoRaster
 
     _, out = astro_run
     records = [json.loads(line) for line in (out / "queries.jsonl").read_text().splitlines()]
     assert records and all(r["status"] == "localized" for r in records)
     for r in records:
-        jsonschema.validate(r, _schema("astronaut-query-record"))
-        assert r["center_error_km"] * 1000 <= r["uncertainty_m"] < 200  # the truth within the 95 % radius
+        validate_spec(r, "astronaut-query-record")
+        assert r["centre_error_m"] <= r["uncertainty_m"] < 200  # the truth within the 95 % radius
         tif = out / r["export"]["geotiff"]
         assert tif.name == f"{r['query_id']}.tif"
         with rasterio.open(tif) as ds:
@@ -157,4 +140,4 @@ def test_astronaut_exports_photos_in_their_own_pixels(astro_run):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(out / "footprints.gpkg")))
-    assert {"footprints", "uncertainty", "ground_truth_centres"} <= set(layers)
+    assert {"footprints", "uncertainty", "truth_centres"} <= set(layers)

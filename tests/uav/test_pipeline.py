@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import shapely
 
-from geoloc.demo.uav import demo_config, demo_source, ensure_demo, load_map
 from geoloc.errors import InputError
 from geoloc.protocol import resolve_protocol
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, run_uav
@@ -17,12 +16,8 @@ from geoloc.uav.release import write_xlsx
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    """A 3-frame demo flight over real imagery (aerial-finland when present, else Sentinel-2)."""
-    source = demo_source()
-    cfg = demo_config(source, region="TestFlight").replace(n_frames=3, seed=7)
-    root = ensure_demo(cfg, root=tmp_path_factory.mktemp("demo"), mp=load_map(source))
-    return root, cfg
+def flight(uav_demo):
+    return uav_demo
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +35,7 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     root, cfg = flight
     res = run_uav(root, tmp_path / "out", settings, device="cpu", plot_dir=tmp_path / "out" / "plots")
     recs = res.records
-    assert [r["status"] for r in recs if r["status"] not in ("valid", "weak")] == []
+    assert [r["status"] for r in recs if r["status"] not in ("localized", "weak")] == []
     for r in recs:
         # footprint width from the simulated camera, not from the pipeline
         alt = r["alt"] - 30.0  # GROUND_ELEVATION_M of the demo
@@ -50,11 +45,12 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
         assert shapely.Polygon(r["footprint"]).covers(shapely.Point(r["truth"]))
         assert r["inlier_ratio"] >= 0.8 and r["correspondences"] >= settings.match.min_inliers
         assert r["valid"] == (r["correspondences"] >= 1000)
-    summary = json.loads((tmp_path / "out" / SUMMARY_NAME).read_text())["regions"]["TestFlight"]
-    assert summary["frames"] == 3 and summary["accuracy_pct"]["100"] == 100.0
+    summary = json.loads((tmp_path / "out" / SUMMARY_NAME).read_text())["regions"][cfg.region]
+    assert summary["frames"] == cfg.n_frames and summary["accuracy_pct"]["100"] == 100.0
     fc = json.loads((tmp_path / "out" / GEOJSON_NAME).read_text())
     kinds = sorted(f["properties"]["kind"] for f in fc["features"])
-    assert kinds == ["annotated"] * 3 + ["centre"] * 3 + ["footprint"] * 3 + ["trajectory"] + ["uncertainty"] * 3
+    n = cfg.n_frames
+    assert kinds == ["centre"] * n + ["footprint"] * n + ["trajectory"] + ["truth"] * n + ["uncertainty"] * n
     (png,) = res.plots
     import cv2
 
@@ -95,13 +91,14 @@ def test_bad_input_is_counted_and_resume_skips_finished_frames(flight, fast, tmp
     out = tmp_path / "out"
     res = run_uav(data, out, settings, device="cpu")
     by_id = {r["id"]: r for r in res.records}
-    assert by_id[9001]["status"] == "corrupt-frame" and "truncated JPEG file" in by_id[9001]["reason"]
-    assert by_id[9002]["status"] == "no-gps" and "no row for id 9002" in by_id[9002]["reason"]
-    assert by_id[9003]["status"] == "outside-tiles" and "outside every tile" in by_id[9003]["reason"]
+    outcome = {i: (by_id[i]["status"], by_id[i]["reason_code"]) for i in (9001, 9002, 9003)}
+    assert outcome == {9001: ("error", "corrupt_frame"), 9002: ("skipped", "no_gps"), 9003: ("skipped", "outside_tiles")}
+    assert "truncated JPEG file" in by_id[9001]["reason"] and "no row for id 9002" in by_id[9002]["reason"]
+    assert "outside every tile" in by_id[9003]["reason"]
     good = [r for r in res.records if r["id"] < 9000]
-    assert len(good) == 1 and good[0]["status"] in ("valid", "weak")
+    assert len(good) == 1 and good[0]["status"] in ("localized", "weak")
     s = res.summary[cfg.region]
-    assert s["status"]["corrupt-frame"] == 1 and s["status"]["no-gps"] == 1 and s["status"]["outside-tiles"] == 1
+    assert s["status"]["error"] == 1 and s["status"]["skipped"] == 2
     assert s["frames"] == 4 and s["attempted"] == 1
     lines = (out / LOG_NAME).read_text().splitlines()
     assert len(lines) == 4
@@ -235,5 +232,5 @@ def test_frames_without_yaw_get_a_rotation_search_under_the_yaw_prior(flight, fa
     settings = resolve_protocol(UavProtocol, fast, {"localize.yaw_prior": True})
     res = run_uav(data, tmp_path / "out", settings, device="cpu", limit=2)
     first, second = res.records
-    assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("valid", "weak")
-    assert second["yaw"] is not None and "rotation_search" not in second and second["status"] in ("valid", "weak")
+    assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("localized", "weak")
+    assert second["yaw"] is not None and "rotation_search" not in second and second["status"] in ("localized", "weak")
