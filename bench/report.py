@@ -98,8 +98,7 @@ def main() -> None:
                 result["open_s"] = round(time.perf_counter() - t0, 2)
                 result["ready_ms_in_page"] = round(browser.evaluate("geolocReport.readyMs"))
                 result["drawn_geojson_features"] = browser.evaluate("geolocReport.geojsonDrawn")
-                result["on_map_at_open"] = browser.evaluate(
-                    "geolocReport.entries.filter(e => geolocReport.map.hasLayer(e.layer)).length")
+                result["on_map_at_open"] = browser.evaluate("geolocReport.onMap()")
                 result["console_errors"] = browser.console_errors
         print(json.dumps(result, indent=2))
 

@@ -3,7 +3,7 @@
 (function () {
   "use strict";
   var D = JSON.parse(document.getElementById("geoloc-data").textContent);
-  var R = window.geolocReport = {ready: false, drawn: {}, geojsonDrawn: 0, entries: [], groups: {}, map: null};
+  var R = window.geolocReport = {ready: false, drawn: {}, geojsonDrawn: 0, groups: {}, map: null};
 
   var STATUS_COLOURS = {localized: "#1a9850", valid: "#1a9850", weak: "#f98e09", not_localized: "#d73027",
                         failed: "#d73027"};
@@ -61,20 +61,22 @@
     return;
   }
 
-  // ---------------------------------------------------------------------------- map and layers
+  // ---------------------------------------------------------------------------- items and features
+  var N = D.items.id.length;
+  function item(i) {  // one item's values by column name
+    var it = {};
+    Object.keys(D.items).forEach(function (c) { it[c] = D.items[c][i]; });
+    return it;
+  }
   var map = R.map = L.map("map", {preferCanvas: true, zoomSnap: 0.25});
   if (D.basemap) L.tileLayer(D.basemap, {maxZoom: 22}).addTo(map);
-  LAYERS.forEach(function (l) { R.groups[l[0]] = L.layerGroup(); });
 
-  function latlngs(coords, depth) {
-    return depth === 0 ? [coords[1], coords[0]] : coords.map(function (c) { return latlngs(c, depth - 1); });
-  }
   function itemPopup(i, extra) {
-    var it = D.items[i], rows = [["id", it.id], ["status", it.status], ["reason", it.reason || "–"],
-                                 ["aligner", it.aligner || "–"], ["inliers", it.inliers === null ? "–" : it.inliers],
-                                 ["pair confidence", num(it.pair_confidence, 3)],
-                                 ["uncertainty (m, 95 %)", num(it.uncertainty_m, 1)],
-                                 ["centre error (m)", num(it.error_m, 1)]];
+    var it = item(i), rows = [["id", it.id], ["status", it.status], ["reason", it.reason || "–"],
+                              ["aligner", it.aligner || "–"], ["inliers", it.inliers === null ? "–" : it.inliers],
+                              ["pair confidence", num(it.pair_confidence, 3)],
+                              ["uncertainty (m, 95 %)", num(it.uncertainty_m, 1)],
+                              ["centre error (m)", num(it.error_m, 1)]];
     if (extra && extra.rank !== undefined) {
       rows.push(["candidate rank", extra.rank], ["candidate status", extra.status],
                 ["candidate reason", extra.reason || "–"], ["candidate inliers", extra.inliers],
@@ -84,61 +86,298 @@
       return "<tr><th>" + esc(r[0]) + "</th><td>" + esc(r[1]) + "</td></tr>";
     }).join("") + "</table>";
   }
-  function style(f, item) {
-    var colour = item ? statusColour(item.status) : "#2c7fb8";
-    switch (f.k) {
-      case "footprint": return {color: colour, weight: 2, fillOpacity: 0.08};
-      case "uncertainty": return {color: colour, weight: 1, dashArray: "4 3", fillOpacity: 0.15};
-      case "trajectory": return {color: "#555", weight: 2, dashArray: "6 4"};
+  function style(kind, i) {
+    var colour = i >= 0 ? statusColour(D.items.status[i]) : "#2c7fb8";
+    switch (kind) {
+      case "footprint": return {color: colour, weight: 2, fill: true, fillOpacity: 0.08};
+      case "uncertainty": return {color: colour, weight: 1, dashArray: [4, 3], fill: true, fillOpacity: 0.15};
+      case "trajectory": return {color: "#555", weight: 2, dashArray: [6, 4]};
       case "localized_track": return {color: "#08519c", weight: 2};
-      case "candidate_accepted": return {color: "#2166ac", weight: 2, fillOpacity: 0.04};
-      case "candidate_rejected": return {color: "#969696", weight: 1, dashArray: "3 4", fillOpacity: 0.02};
+      case "candidate_accepted": return {color: "#2166ac", weight: 2, fill: true, fillOpacity: 0.04};
+      case "candidate_rejected":
+        return {color: "#969696", weight: 1, dashArray: [3, 4], fill: true, fillOpacity: 0.02};
       case "ground_truth_center": case "annotated":
-        return {radius: 5, color: "#000", weight: 2, fillColor: "#fff", fillOpacity: 1};
-      default: return {radius: 4, color: colour, weight: 1, fillColor: colour, fillOpacity: 0.9};
+        return {radius: 5, color: "#000", weight: 2, fill: true, fillColor: "#fff", fillOpacity: 1};
+      default: return {radius: 4, color: colour, weight: 1, fill: true, fillColor: colour, fillOpacity: 0.9};
     }
   }
-  function shapeOf(f, st) {
-    var g = f.g, t = g.type;
-    if (t === "Point") return L.circleMarker(latlngs(g.coordinates, 0), st);
-    if (t === "LineString") return L.polyline(latlngs(g.coordinates, 1), st);
-    if (t === "MultiLineString") return L.polyline(latlngs(g.coordinates, 2), st);
-    if (t === "Polygon") return L.polygon(latlngs(g.coordinates, 2), st);
-    if (t === "MultiPolygon") return L.polygon(latlngs(g.coordinates, 3), st);
-    throw new Error("unsupported geometry " + t);
+
+  // Web Mercator at zoom 0 (0–256 px), as Leaflet's EPSG:3857 projects: a feature is projected once, and drawn
+  // at any zoom by a scale and the map's pixel origin.
+  var MAX_LAT = 85.0511287798;
+  function worldX(lon) { return (lon / 360 + 0.5) * 256; }
+  function worldY(lat) {
+    var s = Math.sin(Math.max(-MAX_LAT, Math.min(MAX_LAT, lat)) * Math.PI / 180);
+    return (0.5 - Math.log((1 + s) / (1 - s)) / (4 * Math.PI)) * 256;
   }
-  function zoomTo(layer) {
-    if (layer.getBounds) map.fitBounds(layer.getBounds(), {maxZoom: 19, padding: [40, 40]});
-    else map.setView(layer.getLatLng(), Math.max(map.getZoom(), 15));
+  // A flat delta-coded line or ring (integer millionths of a degree) as world coordinates [x0, y0, x1, y1, …].
+  function decodeLine(flat) {
+    var out = new Float64Array(flat.length), lon = 0, lat = 0;
+    for (var j = 0; j < flat.length; j += 2) {
+      lon += flat[j];
+      lat += flat[j + 1];
+      out[j] = worldX(lon * 1e-6);
+      out[j + 1] = worldY(lat * 1e-6);
+    }
+    return out;
   }
-  function bindItem(layer, i, extra) {
-    if (i < 0) return;
-    layer.bindPopup(function () { return itemPopup(i, extra); });
-    layer.on("click", function () { zoomTo(layer); layer.openPopup(); });
+  // Per geometry type: rings or lines as polygons (lists of rings) or lines, and how deep the parts nest.
+  function decode(type, coords) {
+    switch (type) {
+      case "Point": case "LineString": return [[decodeLine(coords)]];
+      case "MultiLineString": return coords.map(function (c) { return [decodeLine(c)]; });
+      case "Polygon": return [coords.map(decodeLine)];
+      case "MultiPolygon": return coords.map(function (p) { return p.map(decodeLine); });
+      default: throw new Error("unsupported geometry " + type);
+    }
+  }
+  function segmentDist2(px, py, x0, y0, x1, y1) {
+    var dx = x1 - x0, dy = y1 - y0, t = dx || dy ? ((px - x0) * dx + (py - y0) * dy) / (dx * dx + dy * dy) : 0;
+    t = Math.max(0, Math.min(1, t));
+    dx = x0 + t * dx - px;
+    dy = y0 + t * dy - py;
+    return dx * dx + dy * dy;
   }
 
-  D.features.forEach(function (f) {
-    var item = f.i >= 0 ? D.items[f.i] : null, layer = shapeOf(f, style(f, item));
-    if (f.i >= 0) bindItem(layer, f.i, f.p);
-    else if (f.p) layer.bindPopup("<b>" + esc(f.k.replace("_", " ")) + "</b> " + esc(f.p.region || "") + " " +
-                                  esc(f.p.flight || "") + " (" + esc(f.p.frames) + " frames)");
-    R.entries.push({layer: layer, group: KIND_LAYER[f.k] || "centres", item: item, kind: f.k, geojson: !f.x});
+  // Features per canvas path: the software rasterizer fills and strokes a few hundred shapes at a time much
+  // faster than thousands in one path, or one at a time.
+  var PATH_FEATURES = 200;
+  var on = {status: {}, aligner: {}}, itemOn = new Uint8Array(N), only = null;
+  function visible(kind, i) {
+    if (only) return kind === only.kind && i === only.item;
+    return i < 0 || itemOn[i] === 1;
+  }
+
+  // One map layer for all the features of a group, drawn by the map's canvas renderer and hit-tested on its
+  // clicks: no layer, element, popup or handler per feature. Features: {kind, item, bounds (world), …}.
+  var Drawn = L.Path.extend({
+    _decode: function () {
+      if (this._features) return;
+      this._features = this._build();
+      var w = this._world = L.bounds([]);
+      this._features.forEach(function (f) { w.extend(f.bounds.min).extend(f.bounds.max); });
+    },
+    getBounds: function () {
+      this._decode();
+      return this._features.length ? L.latLngBounds(map.unproject(this._world.min, 0),
+                                                    map.unproject(this._world.max, 0)) : L.latLngBounds([]);
+    },
+    featureBounds: function (f) { return L.latLngBounds(map.unproject(f.bounds.min, 0), map.unproject(f.bounds.max, 0)); },
+    featuresOf: function (kind, i) {
+      this._decode();
+      return this._features.filter(function (f) { return f.kind === kind && f.item === i; });
+    },
+    _project: function () {
+      this._decode();
+      this._scale = map.options.crs.scale(map.getZoom()) / 256;
+      this._origin = map.getPixelOrigin();
+      var w = this._world, s = this._scale, o = this._origin, pad = 8;
+      this._pxBounds = this._features.length ? L.bounds([w.min.x * s - o.x - pad, w.min.y * s - o.y - pad],
+                                                        [w.max.x * s - o.x + pad, w.max.y * s - o.y + pad]) : null;
+    },
+    _update: function () {},
+    // Whether world bounds b, padded by pad px, meet the canvas.
+    _inView: function (b, pad) {
+      var view = this._renderer._bounds, s = this._scale, ox = this._origin.x, oy = this._origin.y;
+      return b.max.x * s - ox >= view.min.x - pad && b.min.x * s - ox <= view.max.x + pad &&
+             b.max.y * s - oy >= view.min.y - pad && b.min.y * s - oy <= view.max.y + pad;
+    }
   });
-  D.photos.forEach(function (p) {
-    var layer = L.imageOverlay(p.url, p.bounds, {opacity: 0.95, interactive: true});
-    bindItem(layer, p.i);
-    R.entries.push({layer: layer, group: "photos", item: D.items[p.i], kind: "photo", geojson: false});
+
+  // The vector features (D.features) of a group, painted in a few paths per style.
+  var Vectors = Drawn.extend({
+    initialize: function () { this._sources = []; },
+    add: function (src) { this._sources.push(src); },
+    each: function (fn) {  // fn(kind, item, from the GeoJSON) per feature, without decoding them
+      this._sources.forEach(function (src) { src.items.forEach(function (i) { fn(src.kind, i, src.geojson); }); });
+    },
+    _build: function () {
+      var buckets = {}, list = this._buckets = [], features = [];
+      this._sources.forEach(function (src) {
+        src.items.forEach(function (i, j) {
+          var parts = decode(src.type, src.coords[j]), x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+          parts.forEach(function (p) {
+            p.forEach(function (line) {
+              for (var k = 0; k < line.length; k += 2) {
+                x0 = Math.min(x0, line[k]);
+                x1 = Math.max(x1, line[k]);
+                y0 = Math.min(y0, line[k + 1]);
+                y1 = Math.max(y1, line[k + 1]);
+              }
+            });
+          });
+          var st = style(src.kind, i), key = src.kind + st.color, f = {
+            kind: src.kind, item: i, props: src.props ? src.props[j] : null, parts: parts,
+            bounds: L.bounds([x0, y0], [x1, y1]), style: st, point: src.type === "Point",
+            closed: src.type === "Polygon" || src.type === "MultiPolygon"};
+          if (!buckets[key]) list.push(buckets[key] = {style: st, features: []});
+          buckets[key].features.push(f);
+          features.push(f);
+        });
+      });
+      return features;
+    },
+    _updatePath: function () {
+      var r = this._renderer;
+      if (!r._drawing || !this._features.length) return;
+      var ctx = r._ctx, s = this._scale, ox = this._origin.x, oy = this._origin.y, self = this;
+      this._buckets.forEach(function (bucket) {
+        var st = bucket.style, pad = (st.radius || 0) + st.weight, n = 0;
+        function paint() {  // polygons come with one winding, so overlapping ones fill once
+          if (st.fill) {
+            ctx.globalAlpha = st.fillOpacity;
+            ctx.fillStyle = st.fillColor || st.color;
+            ctx.fill("nonzero");
+          }
+          ctx.setLineDash(st.dashArray || []);
+          ctx.globalAlpha = 1;
+          ctx.lineWidth = st.weight;
+          ctx.strokeStyle = st.color;
+          ctx.lineCap = ctx.lineJoin = "round";
+          ctx.stroke();
+          ctx.beginPath();
+          n = 0;
+        }
+        ctx.beginPath();
+        bucket.features.forEach(function (f) {
+          if (!visible(f.kind, f.item) || !self._inView(f.bounds, pad)) return;
+          f.parts.forEach(function (rings) {
+            rings.forEach(function (line) {
+              var x = line[0] * s - ox, y = line[1] * s - oy;
+              if (f.point) {
+                ctx.moveTo(x + st.radius, y);
+                ctx.arc(x, y, st.radius, 0, 2 * Math.PI);
+                return;
+              }
+              ctx.moveTo(x, y);
+              for (var k = 2; k < line.length; k += 2) ctx.lineTo(line[k] * s - ox, line[k + 1] * s - oy);
+              if (f.closed) ctx.closePath();
+            });
+          });
+          if (++n === PATH_FEATURES) paint();
+        });
+        if (n) paint();
+      });
+    },
+    // The topmost shown feature with something to show under a layer point (kept as this.hit).
+    _containsPoint: function (p) {
+      var s = this._scale, x = (p.x + this._origin.x) / s, y = (p.y + this._origin.y) / s, buckets = this._buckets;
+      for (var bi = buckets.length - 1; bi >= 0; bi--) {
+        var st = buckets[bi].style, fs = buckets[bi].features, tol = ((st.radius || 0) + st.weight / 2 + 1) / s;
+        for (var fi = fs.length - 1; fi >= 0; fi--) {
+          var f = fs[fi], b = f.bounds;
+          if ((f.item < 0 && !f.props) || x < b.min.x - tol || x > b.max.x + tol || y < b.min.y - tol ||
+              y > b.max.y + tol || !visible(f.kind, f.item)) continue;
+          if (f.point || this._hits(f, x, y, tol)) {
+            this.hit = f;
+            return true;
+          }
+        }
+      }
+      return false;
+    },
+    _hits: function (f, x, y, tol) {
+      for (var pi = 0; pi < f.parts.length; pi++) {
+        var inside = false, rings = f.parts[pi];
+        for (var ri = 0; ri < rings.length; ri++) {
+          var line = rings[ri], n = line.length;
+          for (var k = 0; k + 2 < n + (f.closed ? 2 : 0); k += 2) {
+            var x0 = line[k], y0 = line[k + 1], x1 = line[(k + 2) % n], y1 = line[(k + 3) % n];
+            if (segmentDist2(x, y, x0, y0, x1, y1) <= tol * tol) return true;
+            if (f.closed && (y0 > y) !== (y1 > y) && x < (x1 - x0) * (y - y0) / (y1 - y0) + x0) inside = !inside;
+          }
+        }
+        if (inside) return true;
+      }
+      return false;
+    }
   });
-  D.references.forEach(function (r) {
-    var layer = L.imageOverlay(r.url, r.bounds, {opacity: 1, interactive: false});
-    R.entries.push({layer: layer, group: "references", item: null, kind: "reference", geojson: false});
+
+  // Quicklooks (D.photos, D.references) drawn on the same canvas, below the vectors as their layers come first.
+  var Pictures = Drawn.extend({
+    initialize: function (kind, list, opacity, interactive) {
+      L.setOptions(this, {interactive: interactive});
+      this._kind = kind;
+      this._list = list;
+      this._opacity = opacity;
+      this._images = list.map(function (p) {
+        var img = new Image();
+        img.src = p.url;
+        return img;
+      });
+      this.loaded = Promise.all(this._images.map(function (img) {
+        return img.decode().catch(function () { console.error("a " + kind + " quicklook cannot be decoded"); });
+      }));
+      this.loaded.then(this.redraw.bind(this));
+    },
+    each: function (fn) { this._list.forEach(function (p) { fn(this._kind, p.i === undefined ? -1 : p.i, false); }, this); },
+    _build: function () {
+      return this._list.map(function (p, j) {  // bounds: [[south, west], [north, east]]
+        return {kind: this._kind, item: p.i === undefined ? -1 : p.i, image: this._images[j], props: null,
+                bounds: L.bounds([worldX(p.bounds[0][1]), worldY(p.bounds[1][0])],
+                                 [worldX(p.bounds[1][1]), worldY(p.bounds[0][0])])};
+      }, this);
+    },
+    _updatePath: function () {
+      var r = this._renderer, s = this._scale, ox = this._origin.x, oy = this._origin.y;
+      if (!r._drawing) return;
+      r._ctx.globalAlpha = this._opacity;
+      this._features.forEach(function (f) {
+        var b = f.bounds;
+        if (!visible(f.kind, f.item) || !this._inView(b, 0) || !f.image.complete) return;
+        r._ctx.drawImage(f.image, b.min.x * s - ox, b.min.y * s - oy, (b.max.x - b.min.x) * s, (b.max.y - b.min.y) * s);
+      }, this);
+      r._ctx.globalAlpha = 1;
+    },
+    _containsPoint: function (p) {
+      var s = this._scale, x = (p.x + this._origin.x) / s, y = (p.y + this._origin.y) / s;
+      for (var j = this._features.length - 1; j >= 0; j--) {
+        var f = this._features[j], b = f.bounds;
+        if (f.item >= 0 && visible(f.kind, f.item) && x >= b.min.x && x <= b.max.x && y >= b.min.y && y <= b.max.y) {
+          this.hit = f;
+          return true;
+        }
+      }
+      return false;
+    }
   });
+
+  LAYERS.forEach(function (l) { R.groups[l[0]] = new Vectors(); });
+  D.features.forEach(function (src) { R.groups[KIND_LAYER[src.kind] || "centres"].add(src); });
+  R.groups.photos = new Pictures("photo", D.photos, 0.95, true);
+  R.groups.references = new Pictures("reference", D.references, 1, false);
+  var popup = L.popup({maxWidth: 360});
+  function zoomTo(bounds) {
+    if (bounds.getNorthEast().equals(bounds.getSouthWest())) {
+      map.setView(bounds.getCenter(), Math.max(map.getZoom(), 15));
+    } else {
+      map.fitBounds(bounds, {maxZoom: 19, padding: [40, 40]});
+    }
+  }
+  Object.keys(R.groups).forEach(function (g) {
+    var group = R.groups[g];
+    group.on("click", function (e) {
+      var f = group.hit, bounds = group.featureBounds(f);
+      if (f.item >= 0) {
+        zoomTo(bounds);
+        popup.setLatLng(bounds.getCenter()).setContent(itemPopup(f.item, f.props)).openOn(map);
+      } else {
+        popup.setLatLng(e.latlng).setContent("<b>" + esc(f.kind.replace("_", " ")) + "</b> " + esc(f.props.region || "") +
+                                             " " + esc(f.props.flight || "") + " (" + esc(f.props.frames) + " frames)")
+          .openOn(map);
+      }
+    });
+  });
+  function size(g) {
+    var n = 0;
+    R.groups[g].each(function () { n++; });
+    return n;
+  }
 
   // ---------------------------------------------------------------------------- filters
-  var on = {status: {}, aligner: {}};
   function values(field) {
     var seen = {};
-    D.items.forEach(function (it) { seen[it[field] || "–"] = (seen[it[field] || "–"] || 0) + 1; });
+    D.items[field].forEach(function (v) { seen[v || "–"] = (seen[v || "–"] || 0) + 1; });
     return seen;
   }
   function filterBox(field, title) {
@@ -159,18 +398,20 @@
       box.appendChild(label);
     });
   }
-  function visible(e) {
-    return !e.item || (on.status[e.item.status || "–"] && on.aligner[e.item.aligner || "–"]);
-  }
+  // Which items pass the filters (or the isolated one); the counts drawn per kind; the layers redrawn.
   function apply() {
-    Object.keys(R.groups).forEach(function (g) { R.groups[g].clearLayers(); });
+    for (var i = 0; i < N; i++) {
+      itemOn[i] = on.status[D.items.status[i] || "–"] && on.aligner[D.items.aligner[i] || "–"] ? 1 : 0;
+    }
     R.drawn = {};
     R.geojsonDrawn = 0;
-    R.entries.forEach(function (e) {
-      if (!visible(e)) return;
-      R.groups[e.group].addLayer(e.layer);
-      R.drawn[e.kind] = (R.drawn[e.kind] || 0) + 1;
-      if (e.geojson) R.geojsonDrawn += 1;
+    Object.keys(R.groups).forEach(function (g) {
+      R.groups[g].each(function (kind, i, geojson) {
+        if (!visible(kind, i)) return;
+        R.drawn[kind] = (R.drawn[kind] || 0) + 1;
+        if (geojson) R.geojsonDrawn += 1;
+      });
+      R.groups[g].redraw();
     });
   }
   filterBox("status", "Status");
@@ -179,50 +420,60 @@
 
   var overlays = {};
   LAYERS.forEach(function (l) {
-    var g = R.groups[l[0]];
-    if (!R.entries.some(function (e) { return e.group === l[0]; })) return;
-    overlays[l[1]] = g;
-    if (D.hidden.indexOf(l[0]) < 0) g.addTo(map);
+    if (!size(l[0])) return;
+    overlays[l[1]] = R.groups[l[0]];
+    if (D.hidden.indexOf(l[0]) < 0) R.groups[l[0]].addTo(map);
   });
   L.control.layers(null, overlays, {collapsed: false}).addTo(map);
   L.control.scale({imperial: false}).addTo(map);
   // The view: the placed items (footprints, photos, tracks) when there are any, else everything.
   function extent(groups) {
     var b = L.latLngBounds([]);
-    R.entries.forEach(function (e) {
-      if (!groups || groups.indexOf(e.group) >= 0) b.extend(e.layer.getBounds ? e.layer.getBounds() : e.layer.getLatLng());
-    });
+    groups.forEach(function (g) { if (size(g)) b.extend(R.groups[g].getBounds()); });
     return b;
   }
   var bounds = extent(["footprints", "photos", "gps", "track"]);
-  map.fitBounds(bounds.isValid() ? bounds : extent(null), {padding: [20, 20]});
+  map.fitBounds(bounds.isValid() ? bounds : extent(Object.keys(R.groups)), {padding: [20, 20]});
 
-  // For checks: show only the named layer groups.
+  // For checks: show only the named layer groups (filters as set in the panel).
   R.show = function (names) {
+    only = null;
+    apply();
     Object.keys(R.groups).forEach(function (g) {
       if (names.indexOf(g) >= 0) R.groups[g].addTo(map); else map.removeLayer(R.groups[g]);
     });
   };
-  // For checks: only the entries of one kind for one item, the view fitted to them.
-  R.isolate = function (kind, item) {
+  // For checks: only the features of one kind ("photo" for a placed photo) for one item, the view fitted to them.
+  R.isolate = function (kind, i) {
     var b = L.latLngBounds([]);
-    Object.keys(R.groups).forEach(function (g) { R.groups[g].clearLayers(); R.groups[g].addTo(map); });
-    R.entries.forEach(function (e) {
-      if (e.kind !== kind || e.item !== D.items[item]) return;
-      R.groups[e.group].addLayer(e.layer);
-      b.extend(e.layer.getBounds ? e.layer.getBounds() : e.layer.getLatLng());
+    only = {kind: kind, item: i};
+    apply();
+    Object.keys(R.groups).forEach(function (g) {
+      var group = R.groups[g].addTo(map);
+      group.featuresOf(kind, i).forEach(function (f) { b.extend(group.featureBounds(f)); });
     });
     map.fitBounds(b, {padding: [80, 80], animate: false});
+  };
+  // For checks: how many features and quicklooks the map shows now (their layer on, filters applied).
+  R.onMap = function () {
+    var n = 0;
+    Object.keys(R.groups).forEach(function (g) {
+      if (map.hasLayer(R.groups[g])) R.groups[g].each(function (kind, i) { n += visible(kind, i) ? 1 : 0; });
+    });
+    return n;
   };
   R.view = function () {
     var c = map.getCenter(), s = map.getSize(), r = document.getElementById("map").getBoundingClientRect();
     return {lat: c.lat, lon: c.lng, zoom: map.getZoom(), width: s.x, height: s.y, left: r.left, top: r.top};
   };
-  finish();
+  finish(Promise.all([R.groups.photos.loaded, R.groups.references.loaded]));
 
-  function finish() {
-    requestAnimationFrame(function () {
-      requestAnimationFrame(function () { R.readyMs = performance.now(); R.ready = true; });
+  // Ready once the quicklooks are decoded and drawn, two frames later (painted).
+  function finish(loaded) {
+    (loaded || Promise.resolve()).then(function () {
+      requestAnimationFrame(function () {
+        requestAnimationFrame(function () { R.readyMs = performance.now(); R.ready = true; });
+      });
     });
   }
 })();

@@ -5,6 +5,9 @@ The pipeline is told by the files the run wrote: ``queries.jsonl`` (astronaut), 
 many as the file holds), plus what the GeoJSON does not carry: the astronaut view centres and candidates and
 the UAV localized tracks. Large runs are thinned to stay small and fast; every thinning is listed in
 ``notes`` and shown on the page.
+
+The content is compact, for large runs to load fast: items as columns, features grouped by kind (a *layer* of
+the page) with their coordinates in integer millionths of a degree, each line or ring flat and delta-coded.
 """
 
 from __future__ import annotations
@@ -28,10 +31,44 @@ from geoloc.runlog import iter_records
 from geoloc.runloop import RUN_FILE
 from geoloc.uav.pipeline import open_regions
 
-#: Per pipeline: record log, record key field, GeoJSON file, the GeoJSON property holding the key.
-LOGS = {"astronaut": ("queries.jsonl", "query_id", "footprints.geojson", "query_id"),
-        "uav": ("frames.jsonl", "key", "uav.geojson", "key")}
+
+
+@dataclasses.dataclass(frozen=True)
+class Fields:
+    """Where the report reads a pipeline's run: its record log and GeoJSON, and the names of the record fields
+    it shows (the only place the report names them)."""
+
+    log: str
+    geojson: str
+    key: str  # the item's id, also the GeoJSON property that names the item
+    aligner: tuple[str, ...]  # the deciding aligner: the first of these that is set
+    centre: str
+    error: str  # the centre error where the truth is known …
+    error_to_m: float  # … and the factor to metres
+    pair_confidence: str | None
+    status: str = "status"
+    reason: str = "reason"
+    inliers: str = "inliers"
+    uncertainty: str = "uncertainty_m"
+    export: str = "export"  # {"geotiff": path relative to the run}
+    region: str = "region"
+    flight: str = "flight"
+    order: str = "id"  # a frame's place in its flight
+    candidates: str = "candidates.jsonl"  # astronaut: one record per (query, rank), with these fields:
+    rank: str = "rank"
+    candidate_centre: str = "center"
+    candidate_pair_confidence: str = "pair_confidence"
+    accepted: str = "accepted"  # a candidate's status when it was accepted
+
+
+FIELDS = {"astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id", ("aligner",), "center",
+                              "center_error_km", 1000.0, None),
+          "uav": Fields("frames.jsonl", "uav.geojson", "key", ("decided_by", "aligner"), "centre", "centre_error_m",
+                        1.0, "pair_confidence")}
+#: The item columns the page carries, in this order.
+ITEM_COLUMNS = ("id", "status", "reason", "aligner", "inliers", "pair_confidence", "uncertainty_m", "error_m")
 COORD_DECIMALS = 6  # ~0.1 m
+GEOMETRY_TYPES = ("Point", "LineString", "MultiLineString", "Polygon", "MultiPolygon")
 #: Above this many items geometries are simplified (tolerance: this fraction of each one's size).
 SIMPLIFY_ABOVE, SIMPLIFY_FRACTION = 1000, 0.01
 #: Above this many items these layers start switched off (the layer switcher turns them on), to open fast.
@@ -52,8 +89,8 @@ class Limits:
 
 
 def detect_pipeline(out_dir: Path) -> str:
-    for pipeline, (log, *_rest) in LOGS.items():
-        if (out_dir / log).is_file():
+    for pipeline, fields in FIELDS.items():
+        if (out_dir / fields.log).is_file():
             return pipeline
     if (out_dir / "results.json").is_file():
         return "bench"
@@ -61,20 +98,33 @@ def detect_pipeline(out_dir: Path) -> str:
                      hint="give the --out folder of a geoloc astronaut, uav or bench run")
 
 
-def _round(obj):
-    if isinstance(obj, float):
-        return round(obj, COORD_DECIMALS)
-    if isinstance(obj, (list, tuple)):
-        return [_round(o) for o in obj]
-    return obj
+def _flat(points) -> list[int]:
+    """A line or ring as ``[x0, y0, dx1, dy1, …]`` in integer millionths of a degree."""
+    xy = np.rint(np.asarray(points, float)[:, :2] * 10 ** COORD_DECIMALS).astype(np.int64)
+    xy[1:] = np.diff(xy, axis=0)
+    return xy.ravel().tolist()
 
 
-def _geometry(geom, simplify: bool) -> dict:
+def _encode(coords, depth: int):
+    """GeoJSON ``coordinates`` nested ``depth`` deep above its point lists, each point list :func:`_flat`."""
+    return _flat(coords) if depth == 0 else [_encode(c, depth - 1) for c in coords]
+
+
+#: Per geometry type: how deep its coordinates nest above the point lists (a Point is a list of one).
+_DEPTH = {"Point": 0, "LineString": 0, "MultiLineString": 1, "Polygon": 1, "MultiPolygon": 2}
+
+
+def _geometry(geom, simplify: bool) -> tuple[str, list]:
     if simplify and not isinstance(geom, (shapely.Point, shapely.MultiPoint)):
         w, s, e, n = geom.bounds
         geom = geom.simplify(SIMPLIFY_FRACTION * max(e - w, n - s), preserve_topology=True)
+    if isinstance(geom, (shapely.Polygon, shapely.MultiPolygon)):
+        geom = shapely.orient_polygons(geom)  # one winding for all: the page fills many in one path
     g = mapping(geom)
-    return {"type": g["type"], "coordinates": _round(g["coordinates"])}
+    if g["type"] not in _DEPTH:
+        raise InputError(f"unsupported geometry {g['type']} in the run's GeoJSON")
+    coords = [g["coordinates"]] if g["type"] == "Point" else g["coordinates"]
+    return g["type"], _encode(coords, _DEPTH[g["type"]])
 
 
 def _sample(n: int, k: int) -> list[int]:
@@ -82,17 +132,12 @@ def _sample(n: int, k: int) -> list[int]:
     return list(range(n)) if n <= k else sorted(set(np.linspace(0, n - 1, k).round().astype(int).tolist()))
 
 
-def _item(pipeline: str, r: dict) -> dict:
-    if pipeline == "astronaut":
-        error = r.get("center_error_km")
-        return {"id": r["query_id"], "status": r["status"], "reason": r.get("reason") or "",
-                "aligner": r.get("aligner"), "inliers": r.get("inliers"), "pair_confidence": None,
-                "uncertainty_m": r.get("uncertainty_m"), "error_m": None if error is None else 1000.0 * error,
-                "center": r.get("center")}
-    return {"id": r["key"], "status": r["status"], "reason": r.get("reason") or "",
-            "aligner": r.get("decided_by") or r.get("aligner"), "inliers": r.get("inliers"),
-            "pair_confidence": r.get("pair_confidence"), "uncertainty_m": r.get("uncertainty_m"),
-            "error_m": r.get("centre_error_m"), "center": r.get("centre")}
+def _item(f: Fields, r: dict) -> tuple:
+    """A record's values for :data:`ITEM_COLUMNS`."""
+    error = r.get(f.error)
+    return (r[f.key], r[f.status], r.get(f.reason) or "", next((r[a] for a in f.aligner if r.get(a)), None),
+            r.get(f.inliers), r.get(f.pair_confidence) if f.pair_confidence else None, r.get(f.uncertainty),
+            None if error is None else f.error_to_m * error)
 
 
 def _load_json(path: Path) -> dict:
@@ -116,8 +161,9 @@ def _fmt(v, spec: str = ".1f") -> str:
 class _Content:
     def __init__(self, out_dir: Path, pipeline: str, limits: Limits):
         self.out_dir, self.pipeline, self.limits = out_dir, pipeline, limits
-        self.items: list[dict] = []
-        self.features: list[dict] = []
+        self.fields = FIELDS.get(pipeline)
+        self.items: list[tuple] = []
+        self.layers: dict[tuple, dict] = {}  # (kind, geometry type, from the GeoJSON) → its features
         self.photos: list[dict] = []
         self.references: list[dict] = []
         self.tables: list[dict] = []
@@ -126,25 +172,29 @@ class _Content:
         self.hidden: list[str] = []
 
     def feature(self, kind: str, item: int, geom, simplify: bool, extra: bool = False, **props) -> None:
-        f = {"k": kind, "i": item, "g": _geometry(geom, simplify)}
-        if extra:
-            f["x"] = 1
+        gtype, coords = _geometry(geom, simplify)
+        layer = self.layers.setdefault((kind, gtype, not extra), {"kind": kind, "type": gtype, "geojson": not extra,
+                                                                 "items": [], "coords": []})
         if props:
-            f["p"] = props
-        self.features.append(f)
+            layer.setdefault("props", [None] * len(layer["items"]))
+        if "props" in layer:
+            layer["props"].append(props or None)
+        layer["items"].append(item)
+        layer["coords"].append(coords)
 
     def result(self, settings: dict, title: str) -> dict:
-        return {"pipeline": self.pipeline, "title": title, "items": self.items, "features": self.features,
+        items = {name: [it[j] for it in self.items] for j, name in enumerate(ITEM_COLUMNS)}
+        return {"pipeline": self.pipeline, "title": title, "items": items, "features": list(self.layers.values()),
                 "geojson_features": self.geojson_features, "photos": self.photos, "references": self.references,
                 "tables": self.tables, "settings": _flatten(settings), "notes": self.notes,
                 "hidden": self.hidden}
 
 
 def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
-    log, key_field, geojson, geojson_key = LOGS[c.pipeline]
-    records = list(iter_records(c.out_dir / log))
-    index = {str(r[key_field]): i for i, r in enumerate(records)}
-    c.items = [_item(c.pipeline, r) for r in records]
+    f = c.fields
+    records = list(iter_records(c.out_dir / f.log))
+    index = {str(r[f.key]): i for i, r in enumerate(records)}
+    c.items = [_item(f, r) for r in records]
     simplify = len(records) > SIMPLIFY_ABOVE
     if simplify:
         c.notes.append(f"{len(records)} items: polygons simplified to 1 % of their size; coordinates rounded "
@@ -153,14 +203,15 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
         c.hidden = list(HIDDEN_LAYERS)
         c.notes.append(f"{len(records)} items: {' and '.join(HIDDEN_LAYERS.values())} start switched off (turn "
                        f"them on in the layer switcher)")
-    path = c.out_dir / geojson
+    path = c.out_dir / f.geojson
     features = json.loads(path.read_text())["features"] if path.is_file() else []
     c.geojson_features = len(features)
-    for f in features:
-        props = f["properties"]
-        item = index.get(str(props.get(geojson_key)), -1)
-        extra = {k: props[k] for k in ("region", "flight", "frames") if k in props and props["kind"] == "trajectory"}
-        c.feature(props["kind"], item, shape(f["geometry"]), simplify, **extra)
+    for feat in features:
+        props = feat["properties"]
+        item = index.get(str(props.get(f.key)), -1)
+        extra = {name: props[k] for name, k in (("region", f.region), ("flight", f.flight), ("frames", "frames"))
+                 if k in props and props["kind"] == "trajectory"}
+        c.feature(props["kind"], item, shape(feat["geometry"]), simplify, **extra)
     if c.pipeline == "astronaut":
         _astronaut_extras(c, records, references, simplify)
     else:
@@ -169,12 +220,13 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
 
 
 def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bool) -> None:
-    index = {r["query_id"]: i for i, r in enumerate(records)}
+    f = c.fields
+    index = {r[f.key]: i for i, r in enumerate(records)}
     for i, r in enumerate(records):
-        if r.get("center"):
-            c.feature("centre", i, shapely.Point(r["center"]), False, extra=True)
-    candidates = {(x["query_id"], x["rank"]): x for x in iter_records(c.out_dir / "candidates.jsonl")} \
-        if (c.out_dir / "candidates.jsonl").is_file() else {}
+        if r.get(f.centre):
+            c.feature("centre", i, shapely.Point(r[f.centre]), False, extra=True)
+    log = c.out_dir / f.candidates
+    candidates = {(x[f.key], x[f.rank]): x for x in iter_records(log)} if log.is_file() else {}
     settings = _load_json(c.out_dir / RUN_FILE)
     specs = []
     try:
@@ -182,22 +234,23 @@ def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bo
                  for s in q.candidates]
     except (KeyError, GeolocError, OSError) as exc:
         c.notes.append(f"candidate extents and reference quicklooks left out: the dataset cannot be read ({exc})")
+
+    def candidate(qid, rank: int, rec: dict, geom, simplify_it: bool) -> None:
+        kind = "candidate_accepted" if rec[f.status] == f.accepted else "candidate_rejected"
+        c.feature(kind, index[qid], geom, simplify_it, extra=True, rank=rank, status=rec[f.status],
+                  reason=rec.get(f.reason) or "", inliers=rec.get(f.inliers),
+                  pair_confidence=rec.get(f.candidate_pair_confidence))
+
     drawn = set()
     for qid, spec in specs:
         rec = candidates.get((qid, spec.rank))
         if rec is None or spec.footprint is None:
             continue
-        kind = "candidate_accepted" if rec["status"] == "accepted" else "candidate_rejected"
-        c.feature(kind, index[qid], spec.footprint, simplify, extra=True, rank=spec.rank, status=rec["status"],
-                  reason=rec.get("reason") or "", inliers=rec.get("inliers"),
-                  pair_confidence=rec.get("pair_confidence"))
+        candidate(qid, spec.rank, rec, spec.footprint, simplify)
         drawn.add((qid, spec.rank))
     for (qid, rank), rec in candidates.items():  # no extent known: the candidate's projected centre
-        if (qid, rank) not in drawn and rec.get("center") and qid in index:
-            kind = "candidate_accepted" if rec["status"] == "accepted" else "candidate_rejected"
-            c.feature(kind, index[qid], shapely.Point(rec["center"]), False, extra=True, rank=rank,
-                      status=rec["status"], reason=rec.get("reason") or "", inliers=rec.get("inliers"),
-                      pair_confidence=rec.get("pair_confidence"))
+        if (qid, rank) not in drawn and rec.get(f.candidate_centre) and qid in index:
+            candidate(qid, rank, rec, shapely.Point(rec[f.candidate_centre]), False)
     if references is None:
         references = _candidate_rasters(c, [s for _, s in specs])
     _references(c, references)
@@ -217,24 +270,28 @@ def _candidate_rasters(c: _Content, specs) -> Iterable[GeoRaster]:
 
 def _uav_tracks(c: _Content, records: list[dict]) -> None:
     """Per flight, the localized centres in the GPS track's order (id, then key)."""
+    f = c.fields
     flights = defaultdict(list)
     for i, r in enumerate(records):
-        if r.get("centre"):
-            flights[(r.get("region", ""), r.get("flight", ""))].append(i)
+        if r.get(f.centre):
+            flights[(r.get(f.region, ""), r.get(f.flight, ""))].append(i)
     for (region, flight), members in sorted(flights.items()):
-        members.sort(key=lambda i: (records[i].get("id") is None, records[i].get("id") or 0, records[i]["key"]))
+        members.sort(key=lambda i: (records[i].get(f.order) is None, records[i].get(f.order) or 0, records[i][f.key]))
         if len(members) >= 2:
-            c.feature("localized_track", -1, shapely.LineString([records[i]["centre"] for i in members]), False,
+            c.feature("localized_track", -1, shapely.LineString([records[i][f.centre] for i in members]), False,
                       extra=True, region=region, flight=flight, frames=len(members))
 
 
 def _photos(c: _Content, records: list[dict]) -> None:
-    exported = [i for i, r in enumerate(records) if (r.get("export") or {}).get("geotiff")]
+    def cog(r: dict) -> str | None:
+        return (r.get(c.fields.export) or {}).get("geotiff")
+
+    exported = [i for i, r in enumerate(records) if cog(r)]
     lim = c.limits
     px = lim.photo_px if len(exported) <= lim.small_photos_above else lim.small_photo_px
     chosen = [exported[j] for j in _sample(len(exported), lim.max_photos)]
     for i in chosen:
-        q = cog_quicklook(c.out_dir / records[i]["export"]["geotiff"], px)
+        q = cog_quicklook(c.out_dir / cog(records[i]), px)
         if q is not None:
             c.photos.append({"i": i, "url": q["url"], "bounds": q["bounds"]})
     if len(chosen) < len(exported):

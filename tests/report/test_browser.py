@@ -25,6 +25,7 @@ if find_chromium() is None:
                 allow_module_level=True)
 
 GEOJSON = {"astronaut": "footprints.geojson", "uav": "uav.geojson"}
+GEOJSON_KEY = {"astronaut": "query_id", "uav": "key"}
 READY = "window.geolocReport && geolocReport.ready"
 FRAME = "new Promise(r => requestAnimationFrame(() => requestAnimationFrame(() => r(true))))"
 
@@ -84,9 +85,9 @@ def test_status_filter_hides_that_status(opened):
     pipeline, out, browser = opened
     features = json.loads((out / GEOJSON[pipeline]).read_text())["features"]
     items = browser.evaluate("JSON.parse(document.getElementById('geoloc-data').textContent).items")
-    status = items[0]["status"]
-    hidden = {it["id"] for it in items if it["status"] == status}
-    key = "query_id" if pipeline == "astronaut" else "key"
+    status = items["status"][0]
+    hidden = {key for key, s in zip(items["id"], items["status"]) if s == status}
+    key = GEOJSON_KEY[pipeline]
     footprints = [f for f in features if f["properties"]["kind"] == "footprint"]
     toggle = f"document.querySelector('input[data-field=status][data-value=\"{status}\"]').click()"
     browser.evaluate(toggle)
@@ -152,6 +153,32 @@ def test_a_photo_quicklook_is_drawn_where_the_cog_lies(opened):
     x0, y0 = _page_pixel(view, *to_lonlat.transform(*cog.xy(-cog.height, -cog.width)))  # far off the photo
     assert (shot[round(y0), round(x0)] > 240).all()
     browser.evaluate("geolocReport.show(Object.keys(geolocReport.groups))")
+
+
+@pytest.mark.parametrize("kind", ["footprint", "photo"])
+def test_a_click_on_an_item_zooms_to_it_and_opens_its_popup(opened, kind):
+    pipeline, out, browser = opened
+    index, record = _first_exported(out, pipeline)
+    browser.evaluate(f"geolocReport.isolate('{kind}', {index})")
+    fitted = browser.evaluate("geolocReport.view()")
+    browser.evaluate(f"void geolocReport.map.setZoom({fitted['zoom'] - 2}, {{animate: false}})")
+    browser.evaluate(FRAME)
+    view = browser.evaluate("geolocReport.view()")
+    ring = np.array(record["footprint"]["coordinates"][0] if pipeline == "astronaut" else record["footprint"])
+    x, y = _page_pixel(view, *ring[:-1].mean(axis=0))
+    try:
+        for event in ("mousePressed", "mouseReleased"):
+            browser.call("Input.dispatchMouseEvent", type=event, x=x, y=y, button="left", clickCount=1)
+        text = browser.wait_for("(document.querySelector('.leaflet-popup-content') || {}).textContent")
+        assert f"id{record[GEOJSON_KEY[pipeline]]}" in text and f"status{record['status']}" in text
+        zoomed = browser.wait_for(f"geolocReport.map.getZoom() > {view['zoom']} && !geolocReport.map._animatingZoom "
+                                  f"&& geolocReport.view()")
+        assert zoomed["zoom"] >= fitted["zoom"] - 0.5  # fitted to the item again (tighter padding than isolate's)
+        cx, cy = _page_pixel(zoomed, *ring[:-1].mean(axis=0))
+        assert abs(cx - (zoomed["left"] + zoomed["width"] / 2)) < 0.2 * zoomed["width"]
+        assert abs(cy - (zoomed["top"] + zoomed["height"] / 2)) < 0.2 * zoomed["height"]
+    finally:
+        browser.evaluate("void geolocReport.map.closePopup(); geolocReport.show(Object.keys(geolocReport.groups))")
 
 
 @pytest.fixture(scope="module")

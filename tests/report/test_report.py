@@ -26,11 +26,17 @@ def test_uav_content_carries_every_geojson_feature_and_exported_photo(uav_export
     geo = json.loads((out / "uav.geojson").read_text())["features"]
     records = list(iter_records(out / "frames.jsonl"))
     assert content["geojson_features"] == len(geo)
-    drawn = Counter(f["k"] for f in content["features"] if not f.get("x"))
-    assert drawn == Counter(f["properties"]["kind"] for f in geo)
-    assert [it["id"] for it in content["items"]] == [r["key"] for r in records]
-    tracks = [f for f in content["features"] if f["k"] == "localized_track"]
-    assert len(tracks) == 1 and len(tracks[0]["g"]["coordinates"]) == sum(bool(r.get("centre")) for r in records)
+    carried = Counter()
+    for layer in content["features"]:
+        assert len(layer["items"]) == len(layer["coords"])
+        if layer["geojson"]:
+            carried[layer["kind"]] += len(layer["items"])
+    assert carried == Counter(f["properties"]["kind"] for f in geo)
+    assert content["items"]["id"] == [r["key"] for r in records]
+    assert content["items"]["status"] == [r["status"] for r in records]
+    tracks = [layer for layer in content["features"] if layer["kind"] == "localized_track"]
+    assert len(tracks) == 1 and len(tracks[0]["items"]) == 1
+    assert len(tracks[0]["coords"][0]) == 2 * sum(bool(r.get("centre")) for r in records)  # x, y per centre
     assert len(content["photos"]) == sum(bool((r.get("export") or {}).get("geotiff")) for r in records)
     assert len(content["references"]) == 1 and content["references"][0]["url"].startswith("data:image/")
     assert content["tables"][0]["columns"] == ["metric", "ReportFlight"]
@@ -42,7 +48,9 @@ def test_astronaut_content_has_candidates_centres_and_the_subset_table(astronaut
     content = collect(out)
     summary = json.loads((out / "summary.json").read_text())
     candidates = list(iter_records(out / "candidates.jsonl"))
-    kinds = Counter(f["k"] for f in content["features"])
+    kinds = Counter()
+    for layer in content["features"]:
+        kinds[layer["kind"]] += len(layer["items"])
     assert kinds["candidate_accepted"] == sum(c["status"] == "accepted" for c in candidates)
     assert kinds["candidate_accepted"] + kinds["candidate_rejected"] == len(candidates)
     assert kinds["centre"] == summary["localized"]
