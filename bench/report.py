@@ -1,9 +1,9 @@
 """The report at scale: a generated UAV run of 10,000 frames (records, GeoJSON, exported COGs) → report.html,
 its size, the time to write it and the time it takes to open in headless Chromium. Goals: < 30 MB, < 3 s.
 
-    python bench/report.py [--frames 10000] [--keep DIR]
+    python bench/report.py [--frames 10000] [--repeats 5] [--keep DIR]
 
-Prints one JSON document. Frames lie on a lawn-mower flight over a 10 km square, each with a rotated 100 m
+Prints one JSON document; the open time is the median of ``--repeats`` opens, each in a fresh browser. Frames lie on a lawn-mower flight over a 10 km square, each with a rotated 100 m
 footprint, its centre, a 95 % ellipse and an annotated centre; statuses and aligners vary. Every frame is
 exported; the exports cycle through 20 generated COGs (the report samples its quicklooks from them).
 """
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -75,6 +76,7 @@ def make_run(out: Path, n: int, seed: int = 0) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=5, help="Open the report this many times (median reported).")
     ap.add_argument("--keep", type=Path, help="Write the run here (kept) instead of a temporary folder.")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -91,15 +93,20 @@ def main() -> None:
             result["open_s"] = None
             result["note"] = "no Chromium found: open time not measured"
         else:
-            with Browser(1200, 900) as browser:
-                t0 = time.perf_counter()
-                browser.open(path)
-                browser.wait_for("window.geolocReport && geolocReport.ready")
-                result["open_s"] = round(time.perf_counter() - t0, 2)
-                result["ready_ms_in_page"] = round(browser.evaluate("geolocReport.readyMs"))
-                result["drawn_geojson_features"] = browser.evaluate("geolocReport.geojsonDrawn")
-                result["on_map_at_open"] = browser.evaluate("geolocReport.onMap()")
-                result["console_errors"] = browser.console_errors
+            opens, ready = [], []
+            for _ in range(args.repeats):
+                with Browser(1200, 900) as browser:
+                    t0 = time.perf_counter()
+                    browser.open(path)
+                    browser.wait_for("window.geolocReport && geolocReport.ready")
+                    opens.append(time.perf_counter() - t0)
+                    ready.append(browser.evaluate("geolocReport.readyMs"))
+                    result["drawn_geojson_features"] = browser.evaluate("geolocReport.geojsonDrawn")
+                    result["on_map_at_open"] = browser.evaluate("geolocReport.onMap()")
+                    result["console_errors"] = browser.console_errors
+            result["open_s"] = round(statistics.median(opens), 2)
+            result["open_s_each"] = [round(t, 2) for t in opens]
+            result["ready_ms_in_page"] = round(statistics.median(ready))
         print(json.dumps(result, indent=2))
 
 

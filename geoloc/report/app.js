@@ -308,7 +308,7 @@
       this.loaded = Promise.all(this._images.map(function (img) {
         return img.decode().catch(function () { console.error("a " + kind + " quicklook cannot be decoded"); });
       }));
-      this.loaded.then(this.redraw.bind(this));
+      this.loaded.then(function () { if (this._incomplete) this.redraw(); }.bind(this));
     },
     each: function (fn) { this._list.forEach(function (p) { fn(this._kind, p.i === undefined ? -1 : p.i, false); }, this); },
     _build: function () {
@@ -324,7 +324,11 @@
       r._ctx.globalAlpha = this._opacity;
       this._features.forEach(function (f) {
         var b = f.bounds;
-        if (!visible(f.kind, f.item) || !this._inView(b, 0) || !f.image.complete) return;
+        if (!visible(f.kind, f.item) || !this._inView(b, 0)) return;
+        if (!f.image.complete) {  // drawn again once decoded
+          this._incomplete = true;
+          return;
+        }
         r._ctx.drawImage(f.image, b.min.x * s - ox, b.min.y * s - oy, (b.max.x - b.min.x) * s, (b.max.y - b.min.y) * s);
       }, this);
       r._ctx.globalAlpha = 1;
@@ -418,6 +422,15 @@
   filterBox("aligner", "Deciding aligner");
   apply();
 
+  // The view: the placed items (footprints, photos, tracks) when there are any, else everything. Set before the
+  // layers come, so that the canvas is drawn once, on the next frame.
+  function extent(groups) {
+    var b = L.latLngBounds([]);
+    groups.forEach(function (g) { if (size(g)) b.extend(R.groups[g].getBounds()); });
+    return b;
+  }
+  var bounds = extent(["footprints", "photos", "gps", "track"]);
+  map.fitBounds(bounds.isValid() ? bounds : extent(Object.keys(R.groups)), {padding: [20, 20]});
   var overlays = {};
   LAYERS.forEach(function (l) {
     if (!size(l[0])) return;
@@ -426,14 +439,6 @@
   });
   L.control.layers(null, overlays, {collapsed: false}).addTo(map);
   L.control.scale({imperial: false}).addTo(map);
-  // The view: the placed items (footprints, photos, tracks) when there are any, else everything.
-  function extent(groups) {
-    var b = L.latLngBounds([]);
-    groups.forEach(function (g) { if (size(g)) b.extend(R.groups[g].getBounds()); });
-    return b;
-  }
-  var bounds = extent(["footprints", "photos", "gps", "track"]);
-  map.fitBounds(bounds.isValid() ? bounds : extent(Object.keys(R.groups)), {padding: [20, 20]});
 
   // For checks: show only the named layer groups (filters as set in the panel).
   R.show = function (names) {

@@ -6,13 +6,18 @@ from __future__ import annotations
 import json
 import re
 from collections import Counter
+from pathlib import Path
 
+import jsonschema
+import numpy as np
 import pytest
 
 from geoloc.report.chart import HEIGHT, LEFT, TOP, pck_svg
 from geoloc.report.collect import Limits, collect
 from geoloc.report.page import REPORT_FILE, leaflet_version, render, write_report
 from geoloc.runlog import iter_records
+
+SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
 
 def _embedded(html: str) -> dict:
@@ -76,6 +81,29 @@ def test_the_page_is_self_contained(uav_export_run):
     assert _embedded(html)["basemap"] is None
     with_basemap = render(collect(out, references=[]), basemap="https://tiles.example/{z}/{x}/{y}.png")
     assert _embedded(with_basemap)["basemap"] == "https://tiles.example/{z}/{x}/{y}.png"
+
+
+def _decoded(flat: list[int]) -> np.ndarray:
+    return np.cumsum(np.array(flat, float).reshape(-1, 2), axis=0) * 1e-6
+
+
+def test_embedded_content_follows_its_schema_and_decodes_to_the_records(uav_export_run, astronaut_export_run):
+    schema = json.loads((SPECS / "report-content.schema.json").read_text())
+    out, opened = uav_export_run
+    uav = _embedded(write_report(out, [t.raster for r in opened.regions for t in r.tiles.tiles]).read_text())
+    astronaut = _embedded(render(collect(astronaut_export_run)))
+    for content in (uav, astronaut):
+        jsonschema.validate(content, schema)
+        assert len({len(column) for column in content["items"].values()}) == 1
+    records = list(iter_records(out / "frames.jsonl"))
+    footprints = next(layer for layer in uav["features"] if layer["kind"] == "footprint")
+    for i, coords in zip(footprints["items"], footprints["coords"]):
+        ring = _decoded(coords[0])
+        assert np.abs(ring - np.array(records[i]["footprint"])).max() < 1e-6  # rounded to 1e-6°, no drift
+        x, y = ring[:, 0], ring[:, 1]
+        assert (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() > 0  # counter-clockwise, as every polygon
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**uav, "features": [{**footprints, "type": "Circle"}]}, schema)
 
 
 def test_pck_chart_draws_each_curve_at_its_values():
