@@ -142,6 +142,9 @@
   // Features per canvas path: the software rasterizer fills and strokes a few hundred shapes at a time much
   // faster than thousands in one path, or one at a time.
   var PATH_FEATURES = 200;
+  // Outlines of shapes this small on screen (px) are drawn 1 px wide: the rasterizer's hairlines, several times
+  // faster than wider strokes, and what a run's overview needs.
+  var THIN_BELOW_PX = 12;
   var on = {status: {}, aligner: {}}, itemOn = new Uint8Array(N), only = null;
   function visible(kind, i) {
     if (only) return kind === only.kind && i === only.item;
@@ -215,6 +218,12 @@
           features.push(f);
         });
       });
+      list.forEach(function (bucket) {  // the typical size of its features (world units; 0 for points)
+        var sizes = bucket.features.map(function (f) {
+          return Math.max(f.bounds.max.x - f.bounds.min.x, f.bounds.max.y - f.bounds.min.y);
+        }).sort(function (a, b) { return a - b; });
+        bucket.size = sizes[sizes.length >> 1];
+      });
       return features;
     },
     _updatePath: function () {
@@ -222,7 +231,8 @@
       if (!r._drawing || !this._features.length) return;
       var ctx = r._ctx, s = this._scale, ox = this._origin.x, oy = this._origin.y, self = this;
       this._buckets.forEach(function (bucket) {
-        var st = bucket.style, pad = (st.radius || 0) + st.weight, n = 0;
+        var st = bucket.style, pad = (st.radius || 0) + st.weight, n = 0,
+            width = st.radius || bucket.size * s >= THIN_BELOW_PX ? st.weight : Math.min(1, st.weight);
         function paint() {  // polygons come with one winding, so overlapping ones fill once
           if (st.fill) {
             ctx.globalAlpha = st.fillOpacity;
@@ -231,7 +241,7 @@
           }
           ctx.setLineDash(st.dashArray || []);
           ctx.globalAlpha = 1;
-          ctx.lineWidth = st.weight;
+          ctx.lineWidth = width;
           ctx.strokeStyle = st.color;
           ctx.lineCap = ctx.lineJoin = "round";
           ctx.stroke();
