@@ -1,4 +1,4 @@
-"""Quicklooks (PNG, or JPEG when opaque) of georeferenced rasters for the report's image overlays.
+"""Quicklooks (WebP) of georeferenced rasters for the report's image overlays.
 
 Leaflet stretches an image overlay linearly between two corners in Web Mercator, so each quicklook is
 resampled onto a north-up EPSG:3857 grid (rasterio's warp) and returned with its lat/lon bounds: drawn that
@@ -23,19 +23,19 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import prepare_image
 
 MERCATOR = "EPSG:3857"
+WEBP_QUALITY = 80
 _TO_LONLAT = Transformer.from_crs(MERCATOR, "EPSG:4326", always_xy=True)
 
 
 def _image_uri(rgba: np.ndarray) -> str:
-    """PNG data URI; JPEG (a tenth of the bytes) when no pixel is transparent."""
+    """WebP data URI: lossy colour, exact alpha (a sixth of a PNG's bytes for a photo with transparent corners,
+    four fifths of a JPEG's for an opaque one)."""
     buf = io.BytesIO()
     if rgba[..., 3].min() == 255:
-        Image.fromarray(rgba[..., :3], "RGB").save(buf, "JPEG", quality=85)
-        media = "jpeg"
+        Image.fromarray(rgba[..., :3], "RGB").save(buf, "WEBP", quality=WEBP_QUALITY)
     else:
-        Image.fromarray(rgba, "RGBA").save(buf, "PNG", optimize=True)
-        media = "png"
-    return f"data:image/{media};base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+        Image.fromarray(rgba, "RGBA").save(buf, "WEBP", quality=WEBP_QUALITY, alpha_quality=100)
+    return "data:image/webp;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 def _to_mercator(bands: np.ndarray, alpha: np.ndarray, transform, crs, max_px: int) -> dict | None:
