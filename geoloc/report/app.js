@@ -121,7 +121,7 @@
     }
     return out;
   }
-  // Per geometry type: rings or lines as polygons (lists of rings) or lines, and how deep the parts nest.
+  // A geometry as parts, each a list of lines: a polygon's rings, one line of a (multi)line, a point's position.
   function decode(type, coords) {
     switch (type) {
       case "Point": case "LineString": return [[decodeLine(coords)]];
@@ -209,11 +209,11 @@
               }
             });
           });
-          var st = style(src.kind, i), key = src.kind + st.color, f = {
+          var key = src.kind + (i >= 0 ? statusColour(D.items.status[i]) : ""), f = {
             kind: src.kind, item: i, props: src.props ? src.props[j] : null, parts: parts,
-            bounds: L.bounds([x0, y0], [x1, y1]), style: st, point: src.type === "Point",
+            bounds: L.bounds([x0, y0], [x1, y1]), point: src.type === "Point",
             closed: src.type === "Polygon" || src.type === "MultiPolygon"};
-          if (!buckets[key]) list.push(buckets[key] = {style: st, features: []});
+          if (!buckets[key]) list.push(buckets[key] = {style: style(src.kind, i), features: []});
           buckets[key].features.push(f);
           features.push(f);
         });
