@@ -32,7 +32,6 @@ from geoloc.runloop import RUN_FILE
 from geoloc.uav.pipeline import open_regions
 
 
-
 @dataclasses.dataclass(frozen=True)
 class Fields:
     """Where the report reads a pipeline's run: its record log and GeoJSON, and the names of the record fields
@@ -68,7 +67,6 @@ FIELDS = {"astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id",
 #: The item columns the page carries, in this order.
 ITEM_COLUMNS = ("id", "status", "reason", "aligner", "inliers", "pair_confidence", "uncertainty_m", "error_m")
 COORD_DECIMALS = 6  # ~0.1 m
-GEOMETRY_TYPES = ("Point", "LineString", "MultiLineString", "Polygon", "MultiPolygon")
 #: Above this many items geometries are simplified (tolerance: this fraction of each one's size).
 SIMPLIFY_ABOVE, SIMPLIFY_FRACTION = 1000, 0.01
 #: Above this many items these layers start switched off (the layer switcher turns them on), to open fast.
