@@ -77,8 +77,11 @@ def _worker(name: str, repeats: int, n_pairs: int, device: str, size: int) -> di
         c = run(p)
         m = estimate_homography(c.kpts_query, c.kpts_ref, method="magsac", threshold=3.0)
         err = float(corner_error(m.matrix, p.H, p.query_size).max())
-        moderate[p.case.name] = {"matches": len(c), "inliers": m.n_inliers,
-                                 "corner_error_px": round(err, 3) if err != float("inf") else None}
+        moderate[p.case.name] = {
+            "matches": len(c),
+            "inliers": m.n_inliers,
+            "corner_error_px": round(err, 3) if err != float("inf") else None,
+        }
     passed = sum(1 for v in moderate.values() if v["corner_error_px"] is not None and v["corner_error_px"] < 2.0)
     ms = lambda xs: round(1000 * statistics.median(xs), 1)  # noqa: E731
     return {
@@ -93,11 +96,12 @@ def _worker(name: str, repeats: int, n_pairs: int, device: str, size: int) -> di
         "matches_median": int(statistics.median(matches)),
         "runs": len(totals),
         "load_average_1min_at_start": load,
-        "peak_python_mb": round(peak / 2 ** 20, 1),
+        "peak_python_mb": round(peak / 2**20, 1),
         "maxrss_delta_mb": round(_maxrss_mb() - rss0, 1),
         "moderate_passed": f"{passed}/{len(moderate)}",
         "moderate_median_corner_error_px": statistics.median(
-            v["corner_error_px"] if v["corner_error_px"] is not None else float("inf") for v in moderate.values()),
+            v["corner_error_px"] if v["corner_error_px"] is not None else float("inf") for v in moderate.values()
+        ),
         "moderate": moderate,
     }
 
@@ -125,8 +129,20 @@ def main(argv=None) -> int:
         if not status:
             results[name] = {"available": False, "reason": status.reason}
             continue
-        cmd = [sys.executable, os.path.abspath(__file__), "--worker", name, "--repeats", str(args.repeats),
-               "--pairs", str(args.pairs), "--device", args.device, "--size", str(args.size)]
+        cmd = [
+            sys.executable,
+            os.path.abspath(__file__),
+            "--worker",
+            name,
+            "--repeats",
+            str(args.repeats),
+            "--pairs",
+            str(args.pairs),
+            "--device",
+            args.device,
+            "--size",
+            str(args.size),
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
@@ -143,11 +159,16 @@ def main(argv=None) -> int:
         "size": args.size,
         "repeats": args.repeats,
         "pairs": args.pairs,
-        "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpu_count": os.cpu_count(), "load_average": [round(x, 2) for x in os.getloadavg()],
-                    "opencv": cv2.__version__, "numpy": numpy.__version__},
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpu_count": os.cpu_count(),
+            "load_average": [round(x, 2) for x in os.getloadavg()],
+            "opencv": cv2.__version__,
+            "numpy": numpy.__version__,
+        },
         "memory_note": "peak_python_mb = tracemalloc peak (Python/NumPy allocations only); maxrss_delta_mb = "
-                       "growth of ru_maxrss after the pairs were loaded (native memory too)",
+        "growth of ru_maxrss after the pairs were loaded (native memory too)",
         "aligners": results,
     }
     print(json.dumps(summary, indent=2))

@@ -26,14 +26,19 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
 
-    from geoloc.demo.astronaut import ensure_demo
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
+    from geoloc.demo.astronaut import ensure_demo
 
     out = Path(args.out)
     data = ensure_demo(out / "demo-data", n_queries=args.queries)
-    report = {"aligner": args.aligner, "queries": args.queries, "machine": platform.processor() or platform.machine(),
-              "cpus": os.cpu_count(), "protocols": {}}
+    report = {
+        "aligner": args.aligner,
+        "queries": args.queries,
+        "machine": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "protocols": {},
+    }
     for name in ("earthmatch-aims", "earthmatch-exact"):
         protocol = load_protocol(name)
         aligner = make_aligner(args.aligner, protocol, args.device)
@@ -44,14 +49,19 @@ def main() -> None:
         wall = time.perf_counter() - t0
         s = res.summary
         report["protocols"][name] = {
-            "seconds_per_query": s["seconds_per_query"], "aligner_seconds_per_query": s["aligner_seconds_per_query"],
-            "wall_seconds": wall, "success_all": s["subsets"][0]["all"], "success_localizable": s["subsets"][0]["localizable"],
+            "seconds_per_query": s["seconds_per_query"],
+            "aligner_seconds_per_query": s["aligner_seconds_per_query"],
+            "wall_seconds": wall,
+            "success_all": s["subsets"][0]["all"],
+            "success_localizable": s["subsets"][0]["localizable"],
             "iterations_per_matched_candidate": s["iterations_per_matched_candidate"],
-            "candidate_status": s["candidate_status"]}
+            "candidate_status": s["candidate_status"],
+        }
     ours, exact = report["protocols"]["earthmatch-aims"], report["protocols"]["earthmatch-exact"]
     report["aligner_seconds_ratio"] = ours["aligner_seconds_per_query"] / exact["aligner_seconds_per_query"]
-    report["goal_met"] = bool(report["aligner_seconds_ratio"] <= 0.5
-                              and ours["success_all"]["success"] >= exact["success_all"]["success"])
+    report["goal_met"] = bool(
+        report["aligner_seconds_ratio"] <= 0.5 and ours["success_all"]["success"] >= exact["success_all"]["success"]
+    )
     print(json.dumps(report, indent=2))
 
 

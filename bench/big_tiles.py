@@ -76,19 +76,31 @@ def make_real_geotiff(path: Path, size: int) -> Path:
 
     scene = prepare_image(GeoRaster.open(sentinel2_band("B04"))).image  # (1947, 1933) uint8
     rng = np.random.default_rng(size)
-    profile = dict(driver="GTiff", width=size, height=size, count=3, dtype="uint8", crs="EPSG:3857",
-                   transform=from_origin(1.2e7, 4.0e6, 0.5, 0.5), tiled=True, blockxsize=256, blockysize=256,
-                   compress="JPEG", photometric="YCBCR", BIGTIFF="IF_SAFER")
+    profile = dict(
+        driver="GTiff",
+        width=size,
+        height=size,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:3857",
+        transform=from_origin(1.2e7, 4.0e6, 0.5, 0.5),
+        tiled=True,
+        blockxsize=256,
+        blockysize=256,
+        compress="JPEG",
+        photometric="YCBCR",
+        BIGTIFF="IF_SAFER",
+    )
     with rasterio.open(path, "w", **profile) as ds:
         for row in range(0, size, BLOCK):
             h = min(BLOCK, size - row)
             strip = np.empty((h, size), np.uint8)
             for col in range(0, size, BLOCK):
                 r0, c0 = rng.integers(0, scene.shape[0] - BLOCK), rng.integers(0, scene.shape[1] - BLOCK)
-                block = np.rot90(scene[r0:r0 + BLOCK, c0:c0 + BLOCK], int(rng.integers(4)))
+                block = np.rot90(scene[r0 : r0 + BLOCK, c0 : c0 + BLOCK], int(rng.integers(4)))
                 block = block[:, ::-1] if rng.integers(2) else block
                 w = min(BLOCK, size - col)
-                strip[:, col:col + w] = block[:h, :w]
+                strip[:, col : col + w] = block[:h, :w]
             ds.write(np.repeat(strip[None], 3, axis=0), window=Window(0, row, size, h))
     return path
 
@@ -115,9 +127,12 @@ def make_region(root: Path, size: int, n_frames: int) -> Path:
         lon, lat = tile.pixel_to_lonlat(u + 20.0, v - 15.0)  # GPS a few metres off the view centre
         c_lon, c_lat = tile.pixel_to_lonlat(round(u + 0.5 - 192) + 191.5, round(v + 0.5 - 192) + 191.5)
         rows.append(([k + 1, float(lon), float(lat), 120.0, 0.0, 0.0, 0.0], [k + 1, float(c_lon), float(c_lat), 120.0]))
-    write_xlsx(folder / f"{folder.name}.xlsx", ["id", "lon", "lat", "GPS_Alt", "roll", "pitch", "yaw"], [r[0] for r in rows])
-    write_xlsx(folder / "location_with_dem.xlsx", ["id", "target_lon", "target_lat", "relative_altitude"],
-          [r[1] for r in rows])
+    write_xlsx(
+        folder / f"{folder.name}.xlsx", ["id", "lon", "lat", "GPS_Alt", "roll", "pitch", "yaw"], [r[0] for r in rows]
+    )
+    write_xlsx(
+        folder / "location_with_dem.xlsx", ["id", "target_lon", "target_lat", "relative_altitude"], [r[1] for r in rows]
+    )
     return folder
 
 
@@ -128,12 +143,23 @@ def pipeline_memory(big: int, small: int, n_frames: int) -> dict:
             t0 = time.perf_counter()
             folder = make_region(Path(tmp) / f"data{size}", size, n_frames)
             made = time.perf_counter() - t0
-            res = subprocess.run([sys.executable, "-c", _bench_uav().RSS_HELPERS + PIPELINE_CHILD, str(folder), str(Path(tmp) / f"out{size}")],
-                                 capture_output=True, text=True, check=True)
+            res = subprocess.run(
+                [
+                    sys.executable,
+                    "-c",
+                    _bench_uav().RSS_HELPERS + PIPELINE_CHILD,
+                    str(folder),
+                    str(Path(tmp) / f"out{size}"),
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             stats = json.loads(res.stdout)
             tif = folder / "satellite" / "tile.tif"
-            stats.update(size=size, tile_file_mb=tif.stat().st_size / 1e6,
-                         tile_decoded_mb=size * size * 3 / 2**20, make_s=made)
+            stats.update(
+                size=size, tile_file_mb=tif.stat().st_size / 1e6, tile_decoded_mb=size * size * 3 / 2**20, make_s=made
+            )
             out[str(size)] = stats
     out["peak_ratio_big_vs_small"] = out[str(big)]["peak_mb"] / out[str(small)]["peak_mb"]
     out["rise_ratio_big_vs_small"] = out[str(big)]["rise_mb"] / max(out[str(small)]["rise_mb"], 1e-3)

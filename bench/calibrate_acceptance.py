@@ -69,8 +69,17 @@ def main() -> None:
     out = Path(args.out)
     protocol = load_protocol("earthmatch-aims")
     protocol = protocol.replace(acceptance=protocol.acceptance.replace(rules=""))
-    splits = [ensure_demo(out / "data" / f"cal{k}", n_queries=args.queries, n_candidates=args.candidates,
-                          seed=1000 + k, prefix=f"cal{k}", station=True) for k in range(args.sets)]
+    splits = [
+        ensure_demo(
+            out / "data" / f"cal{k}",
+            n_queries=args.queries,
+            n_candidates=args.candidates,
+            seed=1000 + k,
+            prefix=f"cal{k}",
+            station=True,
+        )
+        for k in range(args.sets)
+    ]
     queries = tuple(q for s in splits for q in load_dataset(s).queries)
     generated = Dataset(out / "data", "earthmatch", queries)
     shared = shared_data_dir()
@@ -95,8 +104,9 @@ def main() -> None:
             real_records += _records(out / f"real-{root.name}-{tag}")
     order = list(dict.fromkeys(label for labels in orders for label in labels))
     fallback = protocol.acceptance.fixed_rule()
-    policy = calibrate_candidates(gen_records, fallback, "calibrated on photo-like generated pairs "
-                                                         "(bench/calibrate_acceptance.py)")
+    policy = calibrate_candidates(
+        gen_records, fallback, "calibrated on photo-like generated pairs (bench/calibrate_acceptance.py)"
+    )
     if args.write:
         Path(args.write).write_text(json.dumps(policy.to_dict(), indent=2) + "\n")
 
@@ -110,21 +120,35 @@ def main() -> None:
         others = [c for q, cs in by_query.items() if q != qid for c in cs]
         loo = calibrate_candidates(gen_records + others, fallback, "leave-one-out")
         loo_status, loo_correct = _judge_query(cands, loo, order)
-        rows[qid] = {"has_correct_candidate": truth, "generated_rule": [status, correct],
-                     "leave_one_out": [loo_status, loo_correct]}
+        rows[qid] = {
+            "has_correct_candidate": truth,
+            "generated_rule": [status, correct],
+            "leave_one_out": [loo_status, loo_correct],
+        }
 
     def tally(key):
         loc = [r[key] for r in rows.values()]
-        return {"localized_correct": sum(s == "localized" and c for s, c in loc),
-                "wrong_accepted": sum(s == "localized" and not c for s, c in loc),
-                "not_localized": sum(s != "localized" for s, _ in loc)}
+        return {
+            "localized_correct": sum(s == "localized" and c for s, c in loc),
+            "wrong_accepted": sum(s == "localized" and not c for s, c in loc),
+            "not_localized": sum(s != "localized" for s, _ in loc),
+        }
 
     ops = {k: r.operating_point for k, r in policy.rules.items()}
-    print(json.dumps({"cascades": args.cascades.split(","), "order": order,
-                      "generated": {"queries": len(queries), "candidates": len(gen_records)},
-                      "operating_points": ops, "real_photos": rows,
-                      "generated_rule": tally("generated_rule"), "leave_one_out": tally("leave_one_out")},
-                     indent=1))
+    print(
+        json.dumps(
+            {
+                "cascades": args.cascades.split(","),
+                "order": order,
+                "generated": {"queries": len(queries), "candidates": len(gen_records)},
+                "operating_points": ops,
+                "real_photos": rows,
+                "generated_rule": tally("generated_rule"),
+                "leave_one_out": tally("leave_one_out"),
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

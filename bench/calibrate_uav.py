@@ -46,9 +46,16 @@ def _records(data: Path, aligner: str) -> list[dict]:
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
-    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": aligner, "acceptance.min_pair_confidence": 0.0,
-                                                           "acceptance.min_matches": 0,
-                                                           "acceptance.min_inlier_ratio": 0.0})
+    settings = resolve_protocol(
+        UavProtocol,
+        "uavloc-m3",
+        {
+            "aligner": aligner,
+            "acceptance.min_pair_confidence": 0.0,
+            "acceptance.min_matches": 0,
+            "acceptance.min_inlier_ratio": 0.0,
+        },
+    )
     with tempfile.TemporaryDirectory() as tmp:
         return run_uav(data, tmp, settings, device="cpu").records
 
@@ -83,24 +90,36 @@ def main() -> None:
     if not correct or not wrong:
         raise SystemExit(f"calibration needs correct and wrong pairs (got {len(correct)} and {len(wrong)})")
     threshold = math.nextafter(max(wrong), 1.0)
-    report = {"aligner": args.aligner, "flights": args.flights, "correct_pairs": len(correct),
-              "wrong_pairs": len(wrong), "wrong_max": round(max(wrong), 4),
-              "correct_min": round(min(correct), 4), "correct_median": round(sorted(correct)[len(correct) // 2], 4),
-              "min_pair_confidence": round(threshold + 5e-5, 4),
-              "correct_kept": sum(c >= threshold for c in correct)}
+    report = {
+        "aligner": args.aligner,
+        "flights": args.flights,
+        "correct_pairs": len(correct),
+        "wrong_pairs": len(wrong),
+        "wrong_max": round(max(wrong), 4),
+        "correct_min": round(min(correct), 4),
+        "correct_median": round(sorted(correct)[len(correct) // 2], 4),
+        "min_pair_confidence": round(threshold + 5e-5, 4),
+        "correct_kept": sum(c >= threshold for c in correct),
+    }
     if args.evaluate:
         from geoloc.protocol import resolve_protocol
         from geoloc.uav.pipeline import run_uav
         from geoloc.uav.protocol import UavProtocol
 
-        settings = resolve_protocol(UavProtocol, "uavloc-m3", {
-            "aligner": args.aligner, "acceptance.min_pair_confidence": report["min_pair_confidence"]})
+        settings = resolve_protocol(
+            UavProtocol,
+            "uavloc-m3",
+            {"aligner": args.aligner, "acceptance.min_pair_confidence": report["min_pair_confidence"]},
+        )
         with tempfile.TemporaryDirectory() as tmp:
             recs = run_uav(ensure_demo(), tmp, settings, device="cpu").records
         valid = [r for r in recs if r.get("valid")]
-        report["demo"] = {"frames": len(recs), "valid": len(valid),
-                          "valid_max_error_m": max((r.get("centre_error_m") or 0.0) for r in valid) if valid else None,
-                          "within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs)}
+        report["demo"] = {
+            "frames": len(recs),
+            "valid": len(valid),
+            "valid_max_error_m": max((r.get("centre_error_m") or 0.0) for r in valid) if valid else None,
+            "within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs),
+        }
     print(json.dumps(report, indent=1))
 
 

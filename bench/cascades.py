@@ -10,7 +10,8 @@
 
 Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (astronaut:
 EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
-corner error < 3 px; UAV also ``localized_within_100m``, valid or weak), ``wrong`` acceptances, ``s_per_item``, and for cascades ``decided_by`` and
+corner error < 3 px; UAV also ``localized_within_100m``, valid or weak), ``wrong`` acceptances, ``s_per_item``, and
+for cascades ``decided_by`` and
 ``first_share_cost``: the cascade's seconds on the items its first aligner decided over that aligner's own
 seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
 printed as one JSON document at the end.
@@ -38,16 +39,22 @@ def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | N
     from geoloc.astronaut.protocol import Protocol
     from geoloc.protocol import resolve_protocol
 
-    p = resolve_protocol(Protocol, "earthmatch-aims", {"aligner": spec, "match.photometric": photometric,
-                                                       "match.rotation_search": rotation_search})
+    p = resolve_protocol(
+        Protocol,
+        "earthmatch-aims",
+        {"aligner": spec, "match.photometric": photometric, "match.rotation_search": rotation_search},
+    )
     with tempfile.TemporaryDirectory() as tmp:
         res = run_astronaut(root, p, out_dir=tmp, device="cpu")
         recs = res.records
-    return {"items": len(recs), "localizable": sum(bool(r.get("localizable")) for r in recs),
-            "success": sum(bool(r.get("success")) for r in recs),
-            "wrong": sum(r["status"] == "localized" and not r.get("success") for r in recs),
-            "s_per_item": float(np.mean([r["seconds"] for r in recs])),
-            "per_item": {r["query_id"]: (r["seconds"], r["aligner"], r["status"]) for r in recs}}
+    return {
+        "items": len(recs),
+        "localizable": sum(bool(r.get("localizable")) for r in recs),
+        "success": sum(bool(r.get("success")) for r in recs),
+        "wrong": sum(r["status"] == "localized" and not r.get("success") for r in recs),
+        "s_per_item": float(np.mean([r["seconds"] for r in recs])),
+        "per_item": {r["query_id"]: (r["seconds"], r["aligner"], r["status"]) for r in recs},
+    }
 
 
 def _uav(spec: str, photometric: str, frames: int) -> dict:
@@ -61,13 +68,17 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
         res = run_uav(ensure_demo(), tmp, settings, device="cpu", limit=frames)
         recs = res.records
     valid = [r for r in recs if r.get("status") == "localized"]
-    return {"items": len(recs), "frames": len(recs), "success": sum((r.get("centre_error_m") or 1e9) <= 100
-                                                                        for r in valid),
-            "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),
-            "localized_within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs),
-            "s_per_item": float(np.mean([r.get("seconds", 0.0) for r in recs])),
-            "per_item": {r["key"]: (r.get("seconds", 0.0), r.get("decided_by") or r.get("aligner"), r["status"])
-                         for r in recs}}
+    return {
+        "items": len(recs),
+        "frames": len(recs),
+        "success": sum((r.get("centre_error_m") or 1e9) <= 100 for r in valid),
+        "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),
+        "localized_within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs),
+        "s_per_item": float(np.mean([r.get("seconds", 0.0) for r in recs])),
+        "per_item": {
+            r["key"]: (r.get("seconds", 0.0), r.get("decided_by") or r.get("aligner"), r["status"]) for r in recs
+        },
+    }
 
 
 def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
@@ -83,8 +94,9 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
     for case in cases:
         pair = make_pair(case, size)
         t0 = time.perf_counter()
-        loc = localize(aligner, pair.query, pair.reference, settings=settings, policy=policy,
-                       query_mask=pair.query_mask)
+        loc = localize(
+            aligner, pair.query, pair.reference, settings=settings, policy=policy, query_mask=pair.query_mask
+        )
         dt = time.perf_counter() - t0
         err = corner_error(loc.H, pair.H, pair.query_size).max() if loc.accepted else np.inf
         ok += int(err < 3.0)
@@ -96,14 +108,26 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
         neg = localize(aligner, pair.query, other, settings=settings, policy=policy, query_mask=pair.query_mask)
         per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
         wrong += int(neg.accepted)
-    return {"items": 2 * len(cases), "matching_pairs": len(cases), "success": ok, "wrong": wrong,
-            "s_per_item": float(np.mean([v[0] for v in per.values()])), "per_item": per}
+    return {
+        "items": 2 * len(cases),
+        "matching_pairs": len(cases),
+        "success": ok,
+        "wrong": wrong,
+        "s_per_item": float(np.mean([v[0] for v in per.values()])),
+        "per_item": per,
+    }
 
 
 def _first_share_cost(row: dict, rows: list[dict]) -> float | None:
     first = re.split(r"[+>]", row["aligner"])[0]
-    base = next((r for r in rows if r["set"] == row["set"] and r["aligner"] == first
-                 and r["photometric"] == row["photometric"]), None)
+    base = next(
+        (
+            r
+            for r in rows
+            if r["set"] == row["set"] and r["aligner"] == first and r["photometric"] == row["photometric"]
+        ),
+        None,
+    )
     if base is None:
         return None
     keys = [k for k, v in row["per_item"].items() if v[1] == first and k in base["per_item"]]
@@ -118,13 +142,18 @@ def main() -> None:
     ap.add_argument("--aligners", default="sift,sift-nn,orb,xfeat,aliked-lg,loretta,sift+xfeat,sift+loretta")
     ap.add_argument("--photometric", default="none")
     ap.add_argument("--rotation-search", default=None, help="astronaut sets: override the preset's rotation_search")
-    ap.add_argument("--aims", default=None, help="an aims-real folder: its parent holds aims-real* (default: the "
-                                                 "shared data's)")
+    ap.add_argument(
+        "--aims", default=None, help="an aims-real folder: its parent holds aims-real* (default: the shared data's)"
+    )
     ap.add_argument("--demo-queries", type=int, default=6)
     ap.add_argument("--uav-frames", type=int, default=12)
     ap.add_argument("--pair-size", type=int, default=384)
-    ap.add_argument("--pair-min-inliers", type=int, default=30,
-                    help="pairs: the fixed acceptance threshold (the astronaut preset's; geoloc align uses 10)")
+    ap.add_argument(
+        "--pair-min-inliers",
+        type=int,
+        default=30,
+        help="pairs: the fixed acceptance threshold (the astronaut preset's; geoloc align uses 10)",
+    )
     ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
     args = ap.parse_args()
 
@@ -136,8 +165,13 @@ def main() -> None:
     if "astronaut-demo" in sets:
         from geoloc.demo.astronaut import ensure_demo
 
-        demo_dir = ensure_demo(Path(tempfile.gettempdir()) / "geoloc-bench-astronaut-demo",
-                               n_queries=args.demo_queries, query_size=384, surround_size=576, n_candidates=3)
+        demo_dir = ensure_demo(
+            Path(tempfile.gettempdir()) / "geoloc-bench-astronaut-demo",
+            n_queries=args.demo_queries,
+            query_size=384,
+            surround_size=576,
+            n_candidates=3,
+        )
     shared = Path(args.aims).parent if args.aims else (shared_data_dir() or Path("/nonexistent"))
     for s in sets:
         for spec in args.aligners.split(","):

@@ -79,15 +79,25 @@ def big_photo(repeat: int, crs: str | None) -> dict:
         make_photo(photo)
         runs = []
         for i in range(repeat):
-            out = subprocess.run([sys.executable, "-c", CHILD, str(photo), f"{tmp}/run{i}", crs or ""],
-                                 capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-c", CHILD, str(photo), f"{tmp}/run{i}", crs or ""],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
     best = min(runs, key=lambda r: r["seconds"])
-    return {"photo_px": [6000, 4000], "crs": crs or "reference (EPSG:32618)", "cpu_count": os.cpu_count(),
-            "load_average_1min": os.getloadavg()[0], "runs": runs,
-            "best_seconds": best["seconds"], "max_peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
-            "goal": "< 10 s and < 1024 MB", "met": best["seconds"] < 10 and
-            max(r["peak_rss_mb"] for r in runs) < 1024}
+    return {
+        "photo_px": [6000, 4000],
+        "crs": crs or "reference (EPSG:32618)",
+        "cpu_count": os.cpu_count(),
+        "load_average_1min": os.getloadavg()[0],
+        "runs": runs,
+        "best_seconds": best["seconds"],
+        "max_peak_rss_mb": max(r["peak_rss_mb"] for r in runs),
+        "goal": "< 10 s and < 1024 MB",
+        "met": best["seconds"] < 10 and max(r["peak_rss_mb"] for r in runs) < 1024,
+    }
 
 
 def check_geotiff(path: Path, footprint_lonlat) -> dict:
@@ -98,8 +108,11 @@ def check_geotiff(path: Path, footprint_lonlat) -> dict:
 
     from geoloc.georef.crs import from_wgs84
 
-    ring = np.asarray(shapely.geometry.shape(footprint_lonlat).exterior.coords)[:-1] \
-        if isinstance(footprint_lonlat, dict) else np.asarray(footprint_lonlat)[:-1]
+    ring = (
+        np.asarray(shapely.geometry.shape(footprint_lonlat).exterior.coords)[:-1]
+        if isinstance(footprint_lonlat, dict)
+        else np.asarray(footprint_lonlat)[:-1]
+    )
     with rasterio.open(path) as ds:
         x, y = from_wgs84(ds.crs, ring[:, 0], ring[:, 1])
         res = abs(ds.transform.a)
@@ -115,8 +128,7 @@ def check_geotiff(path: Path, footprint_lonlat) -> dict:
         step = 2.0 * (centre - c) / np.linalg.norm(centre - c)
         ci, ri = np.floor(c + step).astype(int)
         opaque.append(bool(0 <= ri < alpha.shape[0] and 0 <= ci < alpha.shape[1] and alpha[ri, ci] == 255))
-    return {"bounds_error_px": float(bounds_px), "corners_opaque": opaque,
-            "ok": bounds_px <= 1.0 and all(opaque)}
+    return {"bounds_error_px": float(bounds_px), "corners_opaque": opaque, "ok": bounds_px <= 1.0 and all(opaque)}
 
 
 def _corner_indices(points):
@@ -133,17 +145,35 @@ def demos() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for cmd, log, key in (("astronaut", "queries.jsonl", "query_id"), ("uav", "frames.jsonl", "key")):
             out = Path(tmp) / cmd
-            subprocess.run([sys.executable, "-c", "from geoloc.cli.main import main; main()", cmd, "--out", str(out),
-                            "--export", "geotiff", "--format", "json"], capture_output=True, text=True, check=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-c",
+                    "from geoloc.cli.main import main; main()",
+                    cmd,
+                    "--out",
+                    str(out),
+                    "--export",
+                    "geotiff",
+                    "--format",
+                    "json",
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             checks = []
             for line in (out / log).read_text().splitlines():
                 rec = json.loads(line)
                 tif = (rec.get("export") or {}).get("geotiff")
                 if tif and rec.get("footprint"):
                     checks.append({"item": rec[key], **check_geotiff(out / tif, rec["footprint"])})
-            results[cmd] = {"geotiffs": len(checks), "passed": sum(c["ok"] for c in checks),
-                            "worst_bounds_error_px": max((c["bounds_error_px"] for c in checks), default=None),
-                            "failed": [c for c in checks if not c["ok"]]}
+            results[cmd] = {
+                "geotiffs": len(checks),
+                "passed": sum(c["ok"] for c in checks),
+                "worst_bounds_error_px": max((c["bounds_error_px"] for c in checks), default=None),
+                "failed": [c for c in checks if not c["ok"]],
+            }
     return results
 
 

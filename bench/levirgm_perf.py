@@ -35,15 +35,23 @@ def main() -> None:
     block = src.region_blocks()[0]
     rng = np.random.default_rng(0)
     pairs, wp, cp = timed(lambda: [generate_pair(src, pm, block, rng) for _ in range(args.pairs)])
-    print(json.dumps({
-        "matchability_1024_one_stage_s": round(w1, 2), "matchability_1024_one_stage_cpu_s": round(c1, 2),
-        "matchability_1024_three_stage_s": round(w3, 2), "matchability_1024_three_stage_cpu_s": round(c3, 2),
-        "verified_ratio_1024_b04_b08": round(pm1024.verified_ratio, 3),
-        "matchability_full_scene_s": round(wf, 2), "full_scene_shape": list(src.shape),
-        "pairs": args.pairs, "pair_generation_s_per_pair": round(wp / args.pairs, 3),
-        "pair_generation_cpu_s_per_pair": round(cp / args.pairs, 3),
-        "pairs_failed": sum(p is None for p in pairs),
-    }))
+    print(
+        json.dumps(
+            {
+                "matchability_1024_one_stage_s": round(w1, 2),
+                "matchability_1024_one_stage_cpu_s": round(c1, 2),
+                "matchability_1024_three_stage_s": round(w3, 2),
+                "matchability_1024_three_stage_cpu_s": round(c3, 2),
+                "verified_ratio_1024_b04_b08": round(pm1024.verified_ratio, 3),
+                "matchability_full_scene_s": round(wf, 2),
+                "full_scene_shape": list(src.shape),
+                "pairs": args.pairs,
+                "pair_generation_s_per_pair": round(wp / args.pairs, 3),
+                "pair_generation_cpu_s_per_pair": round(cp / args.pairs, 3),
+                "pairs_failed": sum(p is None for p in pairs),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -33,11 +33,11 @@ def _pair(size: int):
 
     img = prepare_image(GeoRaster.open(sentinel2_band("B04"))).image
     y0, x0 = 300, 300
-    q = np.ascontiguousarray(img[y0:y0 + size, x0:x0 + size])
-    big = img[y0 + 40 - size // 4:y0 + 40 + size + size // 4, x0 + 40 - size // 4:x0 + 40 + size + size // 4]
+    q = np.ascontiguousarray(img[y0 : y0 + size, x0 : x0 + size])
+    big = img[y0 + 40 - size // 4 : y0 + 40 + size + size // 4, x0 + 40 - size // 4 : x0 + 40 + size + size // 4]
     c = big.shape[1] / 2 - 0.5, big.shape[0] / 2 - 0.5
     rot = cv2.warpAffine(big, cv2.getRotationMatrix2D(c, 5.0, 1.0), big.shape[::-1])
-    r = np.ascontiguousarray(rot[size // 4:size // 4 + size, size // 4:size // 4 + size])
+    r = np.ascontiguousarray(rot[size // 4 : size // 4 + size, size // 4 : size // 4 + size])
     return q, r
 
 
@@ -72,8 +72,12 @@ def worker(args) -> dict:
     sync = torch.cuda.synchronize if device.startswith("cuda") else None
     if device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
-    info: dict = {"what": args.worker, "device": device, "threads": torch.get_num_threads(),
-                  "cv2_threads": cv2.getNumThreads()}
+    info: dict = {
+        "what": args.worker,
+        "device": device,
+        "threads": torch.get_num_threads(),
+        "cv2_threads": cv2.getNumThreads(),
+    }
     if args.worker == "sift":
         from geoloc.aligners.registry import create_aligner
 
@@ -152,17 +156,35 @@ def main():
         results = []
         for job in jobs:
             device = "cpu" if job == "sift" else args.device
-            cmd = [sys.executable, __file__, "--worker", job, "--size", str(args.size), "--repeats",
-                   str(args.repeats if job != "loretta-l-model" else 1), "--weights", weights, "--device", device,
-                   "--threads", str(args.threads)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--worker",
+                job,
+                "--size",
+                str(args.size),
+                "--repeats",
+                str(args.repeats if job != "loretta-l-model" else 1),
+                "--weights",
+                weights,
+                "--device",
+                device,
+                "--threads",
+                str(args.threads),
+            ]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode:
                 results.append({"what": job, "error": proc.stderr.strip().splitlines()[-1:]})
             else:
                 results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     by = {r["what"]: r for r in results}
-    summary = {"size": args.size, "cpu_count": os.cpu_count(), "weights": args.weights or "random loretta-s",
-               "load_avg_1m": round(os.getloadavg()[0], 2), "results": results}
+    summary = {
+        "size": args.size,
+        "cpu_count": os.cpu_count(),
+        "weights": args.weights or "random loretta-s",
+        "load_avg_1m": round(os.getloadavg()[0], 2),
+        "results": results,
+    }
     if "ms_median" in by.get("sift", {}) and "ms_median" in by.get("loretta-aligner", {}):
         summary["loretta_over_sift"] = round(by["loretta-aligner"]["ms_median"] / by["sift"]["ms_median"], 2)
     print(json.dumps(summary, indent=2))

@@ -66,8 +66,13 @@ def main():
     torch.set_num_threads(args.threads)
     val = torch_dataset(args.data, "val")
     samples = [val[i] for i in range(min(args.pairs, len(val)))]
-    out = {"data": os.path.abspath(args.data), "pairs": len(samples), "threads": torch.get_num_threads(),
-           "load_avg_1m_start": round(os.getloadavg()[0], 2), "backbones": {}}
+    out = {
+        "data": os.path.abspath(args.data),
+        "pairs": len(samples),
+        "threads": torch.get_num_threads(),
+        "load_avg_1m_start": round(os.getloadavg()[0], 2),
+        "backbones": {},
+    }
     for name in args.backbones.split(","):
         torch.manual_seed(0)
         model = LorettaModel(preset("loretta-s", backbone=name)).eval()
@@ -93,8 +98,9 @@ def main():
             res[f"token_top1_2tok{suffix}"] = round(float((r[:, 1] * w).sum()), 4)
         if name in args.model_auc.split(","):
             t0 = time.perf_counter()
-            res["untrained_model_val"] = {k: round(v, 4) if isinstance(v, float) else v
-                                          for k, v in evaluate_dense(model, samples).items()}
+            res["untrained_model_val"] = {
+                k: round(v, 4) if isinstance(v, float) else v for k, v in evaluate_dense(model, samples).items()
+            }
             res["untrained_model_seconds"] = round(time.perf_counter() - t0, 1)
         out["backbones"][name] = res
         print(json.dumps({name: res}), flush=True)

@@ -62,9 +62,17 @@ def main():
 
     train = Subset()
     val = torch_dataset(args.data, "val")
-    result = {"data": os.path.abspath(args.data), "split": args.split, "preset": args.preset, "stage": args.stage, "pairs": n,
-              "steps": args.steps, "batch": cfg.batch(args.stage), "threads": torch.get_num_threads(),
-              "load_avg_1m_start": round(os.getloadavg()[0], 2)}
+    result = {
+        "data": os.path.abspath(args.data),
+        "split": args.split,
+        "preset": args.preset,
+        "stage": args.stage,
+        "pairs": n,
+        "steps": args.steps,
+        "batch": cfg.batch(args.stage),
+        "threads": torch.get_num_threads(),
+        "load_avg_1m_start": round(os.getloadavg()[0], 2),
+    }
     with tempfile.TemporaryDirectory() as tmp:
         plain = Trainer(cfg, train, val, os.path.join(tmp, "plain"))
         s_plain = _time_steps(plain, args.stage, args.steps)
@@ -79,7 +87,8 @@ def main():
         steps_per_s_cached=round(1 / statistics.median(s_cached), 3),
         speedup=round(statistics.median(s_plain) / statistics.median(s_cached), 2),
         cache_build_s_per_pair=round(build / n, 3),
-        load_avg_1m_end=round(os.getloadavg()[0], 2))
+        load_avg_1m_end=round(os.getloadavg()[0], 2),
+    )
     print(json.dumps(result, indent=2))
 
 

@@ -50,21 +50,53 @@ def _query(aligner, i: int):
 
     lon, lat = -170.0 + (i * 0.37) % 340, -60.0 + (i * 0.11) % 120
     localized = i % 5 != 0
-    r = {"query_id": _query_key(i), "mrf": f"ISS0{i:07d}", "image": f"@{lat}@{lon}@{i}.jpg", "aligner": "sift",
-         "status": "localized" if localized else "not_localized",
-         "reason_code": None if localized else "no_candidate_accepted", "reason": "", "rank": i % 10, "inliers": 20 + i % 400,
-         "inlier_ratio": 0.9, "iterations": 2, "success": localized and i % 7 != 0, "localizable": i % 11 != 0,
-         "tags": ["all", ("focal<=200", "focal200-400", "focal400-800", "focal>800")[i % 4], "tilt<40", "cloud<40"],
-         "focal_mm": 150.0, "tilt_deg": 10.0, "cloud_pct": 10.0, "truth": [lon + 1e-3, lat + 1e-3],
-         "seconds": 5.0 + (i % 13) / 10, "aligner_s": 4.0 + (i % 17) / 10}
+    r = {
+        "query_id": _query_key(i),
+        "mrf": f"ISS0{i:07d}",
+        "image": f"@{lat}@{lon}@{i}.jpg",
+        "aligner": "sift",
+        "status": "localized" if localized else "not_localized",
+        "reason_code": None if localized else "no_candidate_accepted",
+        "reason": "",
+        "rank": i % 10,
+        "inliers": 20 + i % 400,
+        "inlier_ratio": 0.9,
+        "iterations": 2,
+        "success": localized and i % 7 != 0,
+        "localizable": i % 11 != 0,
+        "tags": ["all", ("focal<=200", "focal200-400", "focal400-800", "focal>800")[i % 4], "tilt<40", "cloud<40"],
+        "focal_mm": 150.0,
+        "tilt_deg": 10.0,
+        "cloud_pct": 10.0,
+        "truth": [lon + 1e-3, lat + 1e-3],
+        "seconds": 5.0 + (i % 13) / 10,
+        "aligner_s": 4.0 + (i % 17) / 10,
+    }
     if localized:
-        r.update(centre=[lon, lat], area_km2=37.7, footprint={"type": "Polygon", "coordinates": [_ring(lon, lat, .03, 12)]},
-                 iou=0.9 + (i % 10) / 100, centre_error_m=(i % 100) * 20.0, uncertainty_m=40.0 + i % 30,
-                 uncertainty_corners_m=[50.0, 51.0, 52.0, 53.0],
-                 uncertainty_ellipse={"semi_major_m": 40.0 + i % 30, "semi_minor_m": 20.0, "azimuth_deg": float(i % 180)})
-    cands = [{"query_id": r["query_id"], "rank": k, "status": "accepted" if k == r["rank"] and localized else "rejected",
-              "reason": "" if k == r["rank"] else "iteration 0: too few inliers (4 < 5)", "inliers": 4, "matches": 18,
-              "iterations": 1 + k % 4, "aligner": "sift", "seconds": 0.6} for k in range(10)]
+        r.update(
+            centre=[lon, lat],
+            area_km2=37.7,
+            footprint={"type": "Polygon", "coordinates": [_ring(lon, lat, 0.03, 12)]},
+            iou=0.9 + (i % 10) / 100,
+            centre_error_m=(i % 100) * 20.0,
+            uncertainty_m=40.0 + i % 30,
+            uncertainty_corners_m=[50.0, 51.0, 52.0, 53.0],
+            uncertainty_ellipse={"semi_major_m": 40.0 + i % 30, "semi_minor_m": 20.0, "azimuth_deg": float(i % 180)},
+        )
+    cands = [
+        {
+            "query_id": r["query_id"],
+            "rank": k,
+            "status": "accepted" if k == r["rank"] and localized else "rejected",
+            "reason": "" if k == r["rank"] else "iteration 0: too few inliers (4 < 5)",
+            "inliers": 4,
+            "matches": 18,
+            "iterations": 1 + k % 4,
+            "aligner": "sift",
+            "seconds": 0.6,
+        }
+        for k in range(10)
+    ]
     return Output(r, (cands,))
 
 
@@ -73,18 +105,47 @@ def _frame(aligner, i: int):
 
     region, flight = ("R1", "R2")[i % 2], ("f1", "f2")[(i // 2) % 2]
     lon, lat = 22.0 + (i % 5000) * 1e-4, 60.0 + (i // 5000) * 1e-3
-    status, code = (("localized", None), ("localized", None), ("weak", "below_threshold"),
-                    ("not_localized", "no_homography"))[i % 4]
-    r = {"key": _frame_key(i), "region": region, "id": i, "flight": flight,
-         "image": f"/data/{region}/drone/DSC{i:07d}.jpg", "aligner": "sift", "gps_source": "table",
-         "gps": [lon + 1e-4, lat + 1e-4], "alt": 144.5, "roll": 1.9, "pitch": -0.4, "yaw": 0.6,
-         "valid": status == "localized", "correspondences": 500 + i % 700, "tile": f"{region}.jpg", "truth": [lon, lat],
-         "gps_error_m": 7.4 + i % 9, "inliers": 450 + i % 300, "inlier_ratio": 0.9 + (i % 10) / 100,
-         "decided_by": "sift", "status": status, "reason_code": code, "reason": "", "seconds": 5.0 + (i % 13) / 10}
+    status, code = (
+        ("localized", None),
+        ("localized", None),
+        ("weak", "below_threshold"),
+        ("not_localized", "no_homography"),
+    )[i % 4]
+    r = {
+        "key": _frame_key(i),
+        "region": region,
+        "id": i,
+        "flight": flight,
+        "image": f"/data/{region}/drone/DSC{i:07d}.jpg",
+        "aligner": "sift",
+        "gps_source": "table",
+        "gps": [lon + 1e-4, lat + 1e-4],
+        "alt": 144.5,
+        "roll": 1.9,
+        "pitch": -0.4,
+        "yaw": 0.6,
+        "valid": status == "localized",
+        "correspondences": 500 + i % 700,
+        "tile": f"{region}.jpg",
+        "truth": [lon, lat],
+        "gps_error_m": 7.4 + i % 9,
+        "inliers": 450 + i % 300,
+        "inlier_ratio": 0.9 + (i % 10) / 100,
+        "decided_by": "sift",
+        "status": status,
+        "reason_code": code,
+        "reason": "",
+        "seconds": 5.0 + (i % 13) / 10,
+    }
     if status != "not_localized":
-        r.update(centre=[lon, lat], centre_error_m=float(i % 250), uncertainty_m=12.0, uncertainty_corners_m=[13.0] * 4,
-                 uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0, "azimuth_deg": float(i % 180)},
-                 footprint=_ring(lon, lat, 1e-3, 1))
+        r.update(
+            centre=[lon, lat],
+            centre_error_m=float(i % 250),
+            uncertainty_m=12.0,
+            uncertainty_corners_m=[13.0] * 4,
+            uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0, "azimuth_deg": float(i % 180)},
+            footprint=_ring(lon, lat, 1e-3, 1),
+        )
     return Output(r)
 
 
@@ -111,6 +172,7 @@ def _finish(pipeline: str, out: Path):
         write_outputs(out / "uav.geojson", out / "uav.gpkg", records, {"bench": True})
         atomic_write_text(out / "summary.json", json.dumps(jsonable({"regions": summary}), indent=2))
         return summary
+
     return finish
 
 
@@ -121,17 +183,34 @@ def run_case(pipeline: str, n: int, out: Path, phase: str) -> dict:
     task = _query if pipeline == "astronaut" else _frame
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     finish = _noop_finish if phase == "make" else _finish(pipeline, out)
-    job = Job(items=range(n), key=_query_key if pipeline == "astronaut" else _frame_key, task=task, failed=_failed,
-              finish=finish)
+    job = Job(
+        items=range(n),
+        key=_query_key if pipeline == "astronaut" else _frame_key,
+        task=task,
+        failed=_failed,
+        finish=finish,
+    )
     started = time.perf_counter()
-    summary, records = run_job(job, out_dir=out, logs=LOGS[pipeline], key_field=KEYS[pipeline],
-                               settings={"bench": n, "pipeline": pipeline}, resume=phase == "finish")
+    summary, records = run_job(
+        job,
+        out_dir=out,
+        logs=LOGS[pipeline],
+        key_field=KEYS[pipeline],
+        settings={"bench": n, "pipeline": pipeline},
+        resume=phase == "finish",
+    )
     wall = time.perf_counter() - started
     assert len(records) == n
     sizes = {p.name: round(p.stat().st_size / 2**20, 2) for p in sorted(out.iterdir()) if p.is_file()}
-    return {"pipeline": pipeline, "items": n, "phase": phase, "seconds": round(wall, 2),
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "rss_before_mb": round(rss0 / 1024, 1), "files_mb": sizes}
+    return {
+        "pipeline": pipeline,
+        "items": n,
+        "phase": phase,
+        "seconds": round(wall, 2),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "rss_before_mb": round(rss0 / 1024, 1),
+        "files_mb": sizes,
+    }
 
 
 def main() -> None:
@@ -141,8 +220,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--case", default=None, help=argparse.SUPPRESS)  # "<pipeline>:<items>:<phase>", in a child
     args = ap.parse_args()
-    out = args.out or Path(tempfile.mkdtemp(prefix="bench-outputs-", dir=Path("out").resolve()
-                                            if Path("out").is_dir() else None))
+    out = args.out or Path(
+        tempfile.mkdtemp(prefix="bench-outputs-", dir=Path("out").resolve() if Path("out").is_dir() else None)
+    )
     if args.case:
         pipeline, n, phase = args.case.split(":")
         print(json.dumps(run_case(pipeline, int(n), out / f"{pipeline}-{n}", phase)))
@@ -151,9 +231,13 @@ def main() -> None:
     for pipeline in args.pipelines.split(","):
         for n in (int(x) for x in args.items.split(",")):
             for phase in ("make", "finish"):
-                proc = subprocess.run([sys.executable, __file__, "--case", f"{pipeline}:{n}:{phase}", "--out", str(out)],
-                                      capture_output=True, text=True, check=True,
-                                      env={**os.environ, "OMP_NUM_THREADS": "1"})
+                proc = subprocess.run(
+                    [sys.executable, __file__, "--case", f"{pipeline}:{n}:{phase}", "--out", str(out)],
+                    capture_output=True,
+                    text=True,
+                    check=True,
+                    env={**os.environ, "OMP_NUM_THREADS": "1"},
+                )
                 result = json.loads(proc.stdout.strip().splitlines()[-1])
                 if phase == "finish":
                     cases.append(result)
@@ -163,9 +247,19 @@ def main() -> None:
         rss = {c["items"]: c["peak_rss_mb"] for c in cases if c["pipeline"] == pipeline}
         if len(rss) > 1:
             ratios[pipeline] = round(rss[max(rss)] / rss[min(rss)], 3)
-    print(json.dumps({"finish": cases, "peak_rss_ratio_largest_vs_smallest": ratios, "goal_ratio": 1.5,
-                      "goal_met": all(r <= 1.5 for r in ratios.values()), "load_avg_1min": os.getloadavg()[0],
-                      "out": str(out)}, indent=2))
+    print(
+        json.dumps(
+            {
+                "finish": cases,
+                "peak_rss_ratio_largest_vs_smallest": ratios,
+                "goal_ratio": 1.5,
+                "goal_met": all(r <= 1.5 for r in ratios.values()),
+                "load_avg_1min": os.getloadavg()[0],
+                "out": str(out),
+            },
+            indent=2,
+        )
+    )
     shutil.rmtree(out, ignore_errors=True)
 
 

@@ -31,10 +31,15 @@ def main() -> None:
     ds = torch_dataset(args.data, args.split)
     n = len(ds)
 
-    def score(a, b) -> float:   # the search the pipelines run: the aligner's turns and precision
+    def score(a, b) -> float:  # the search the pipelines run: the aligner's turns and precision
         with torch.no_grad():
-            out = aligner.model.predict(a["ref"][None], b["sensed"][None], localization_only=True,
-                                        search_turns=aligner.config.search_turns, bfloat16=aligner.bfloat16)
+            out = aligner.model.predict(
+                a["ref"][None],
+                b["sensed"][None],
+                localization_only=True,
+                search_turns=aligner.config.search_turns,
+                bfloat16=aligner.bfloat16,
+            )
         return float(out["consensus"][0])
 
     true, wrong = [], []
@@ -43,10 +48,22 @@ def main() -> None:
         true.append(score(a, a))
         wrong.append(score(a, ds[(i + args.offset) % n]))
     q = lambda v, p: round(float(np.quantile(v, p)), 4)  # noqa: E731
-    print(json.dumps({"split": args.split, "pairs": n, "offset": args.offset,
-                      "true": {"median": q(true, 0.5), "p05": q(true, 0.05), "sorted": sorted(np.round(true, 3).tolist())},
-                      "mismatched": {"median": q(wrong, 0.5), "p95": q(wrong, 0.95), "max": q(wrong, 1.0),
-                                     "sorted": sorted(np.round(wrong, 3).tolist())}}))
+    print(
+        json.dumps(
+            {
+                "split": args.split,
+                "pairs": n,
+                "offset": args.offset,
+                "true": {"median": q(true, 0.5), "p05": q(true, 0.05), "sorted": sorted(np.round(true, 3).tolist())},
+                "mismatched": {
+                    "median": q(wrong, 0.5),
+                    "p95": q(wrong, 0.95),
+                    "max": q(wrong, 1.0),
+                    "sorted": sorted(np.round(wrong, 3).tolist()),
+                },
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -49,10 +49,19 @@ def _case(run, n_workers: int) -> dict:
         wall = time.perf_counter() - t1
         cpu = _cpu(ex) - cpu0
     # cores_obtained: CPU the work got per second of wall time; on shared cores it caps any speed-up.
-    return {"workers": n_workers, "executor": "serial" if not n_workers else "dask", "items": items,
-            "run_s": round(wall, 2), "cluster_start_s": round(started, 2), "items_per_s": round(items / wall, 4),
-            "cpu_s": round(cpu, 2), "cores_obtained": round(cpu / wall, 2), "items_per_cpu_s": round(items / cpu, 4),
-            "load_avg_1min_before": round(load_before, 2), "load_avg_1min_after": round(os.getloadavg()[0], 2)}
+    return {
+        "workers": n_workers,
+        "executor": "serial" if not n_workers else "dask",
+        "items": items,
+        "run_s": round(wall, 2),
+        "cluster_start_s": round(started, 2),
+        "items_per_s": round(items / wall, 4),
+        "cpu_s": round(cpu, 2),
+        "cores_obtained": round(cpu / wall, 2),
+        "items_per_cpu_s": round(items / cpu, 4),
+        "load_avg_1min_before": round(load_before, 2),
+        "load_avg_1min_after": round(os.getloadavg()[0], 2),
+    }
 
 
 def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
@@ -67,8 +76,14 @@ def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
     for n in workers:
         folder = out / f"uav-{n}"
         shutil.rmtree(folder, ignore_errors=True)
-        cases.append(_case(lambda ex: len(run_uav(data, folder, settings, device="cpu", limit=frames,
-                                                  executor=ex).records), n))
+        cases.append(
+            _case(
+                lambda ex, folder=folder: len(
+                    run_uav(data, folder, settings, device="cpu", limit=frames, executor=ex).records
+                ),
+                n,
+            )
+        )
     return {"data": str(data), "aligner": settings.aligner, "cases": cases}
 
 
@@ -83,8 +98,14 @@ def bench_astronaut(workers: list[int], queries: int, out: Path) -> dict:
     for n in workers:
         folder = out / f"astronaut-{n}"
         shutil.rmtree(folder, ignore_errors=True)
-        cases.append(_case(lambda ex: len(run_astronaut(data, protocol, out_dir=folder, device="cpu", limit=queries,
-                                                        executor=ex).records), n))
+        cases.append(
+            _case(
+                lambda ex, folder=folder: len(
+                    run_astronaut(data, protocol, out_dir=folder, device="cpu", limit=queries, executor=ex).records
+                ),
+                n,
+            )
+        )
     return {"data": str(data), "cases": cases}
 
 
@@ -111,11 +132,15 @@ def bench_probe(workers: list[int], n: int = 8) -> dict:
 
     out = {}
     for kind in ("cpu", "memory"):
-        cases = [_case(lambda ex: sum(1 for _ in ex.map(_probe_task, [kind] * n, AlignerSpec.of("orb"))), w)
-                 for w in workers]
+        cases = [
+            _case(lambda ex, kind=kind: sum(1 for _ in ex.map(_probe_task, [kind] * n, AlignerSpec.of("orb"))), w)
+            for w in workers
+        ]
         by = {c["workers"]: c["items_per_s"] for c in cases}
-        out[kind] = {"cases": cases, **({"speedup_2_vs_1_workers": round(by[2] / by[1], 3)}
-                                         if 1 in by and 2 in by else {})}
+        out[kind] = {
+            "cases": cases,
+            **({"speedup_2_vs_1_workers": round(by[2] / by[1], 3)} if 1 in by and 2 in by else {}),
+        }
     return out
 
 
@@ -135,8 +160,10 @@ def main() -> None:
         if name == "probe":
             result[name] = bench_probe(workers)
             continue
-        res = {"uav": lambda: bench_uav(workers, a.frames, out),
-               "astronaut": lambda: bench_astronaut(workers, a.queries, out)}[name]()
+        res = {
+            "uav": lambda: bench_uav(workers, a.frames, out),
+            "astronaut": lambda: bench_astronaut(workers, a.queries, out),
+        }[name]()
         by = {c["workers"]: c["items_per_s"] for c in res["cases"]}
         if 1 in by and 2 in by:
             res["speedup_2_vs_1_workers"] = round(by[2] / by[1], 3)

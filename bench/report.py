@@ -3,7 +3,8 @@ its size, the time to write it and the time it takes to open in headless Chromiu
 
     python bench/report.py [--frames 10000] [--repeats 5] [--keep DIR]
 
-Prints one JSON document; the open time is the median of ``--repeats`` opens, each in a fresh browser. Frames lie on a lawn-mower flight over a 10 km square, each with a rotated 100 m
+Prints one JSON document; the open time is the median of ``--repeats`` opens, each in a fresh browser. Frames lie on a
+lawn-mower flight over a 10 km square, each with a rotated 100 m
 footprint, its centre, a 95 % ellipse and an annotated centre; statuses and aligners vary. Every frame is
 exported; the exports cycle through 20 generated COGs (the report samples its quicklooks from them).
 """
@@ -34,8 +35,17 @@ def _cog(path: Path, lon: float, lat: float, rng) -> None:
     (x,), (y,) = from_wgs84("EPSG:3857", [lon], [lat])
     rgb = rng.integers(0, 255, (3, 64, 64), dtype=np.uint8).repeat(4, axis=1).repeat(4, axis=2)
     alpha = np.full((1, 256, 256), 255, np.uint8)
-    with rasterio.open(path, "w", driver="COG", width=256, height=256, count=4, dtype="uint8", crs="EPSG:3857",
-                       transform=from_origin(x - 100, y + 100, 200 / 256, 200 / 256)) as ds:
+    with rasterio.open(
+        path,
+        "w",
+        driver="COG",
+        width=256,
+        height=256,
+        count=4,
+        dtype="uint8",
+        crs="EPSG:3857",
+        transform=from_origin(x - 100, y + 100, 200 / 256, 200 / 256),
+    ) as ds:
         ds.write(np.concatenate([rgb, alpha]))
 
 
@@ -50,20 +60,39 @@ def make_run(out: Path, n: int, seed: int = 0) -> None:
         col = col if row % 2 == 0 else side - 1 - col
         lon, lat = LON0 + SIDE_DEG * col / side, LAT0 + SIDE_DEG / 2 * row / side
         status = statuses[int(rng.integers(0, 3))]
-        r = {"key": f"R/DSC{i:05d}", "region": "Bench", "flight": "", "id": i, "status": status,
-             "reason_code": {"localized": None, "weak": "below_threshold", "not_localized": "no_homography"}[status],
-             "reason": "",
-             "aligner": "sift", "decided_by": aligners[i % 3], "gps": [lon + 1e-4, lat + 1e-4], "inliers": 500,
-             "correspondences": 700, "inlier_ratio": 0.7, "pair_confidence": None, "seconds": 1.0}
+        r = {
+            "key": f"R/DSC{i:05d}",
+            "region": "Bench",
+            "flight": "",
+            "id": i,
+            "status": status,
+            "reason_code": {"localized": None, "weak": "below_threshold", "not_localized": "no_homography"}[status],
+            "reason": "",
+            "aligner": "sift",
+            "decided_by": aligners[i % 3],
+            "gps": [lon + 1e-4, lat + 1e-4],
+            "inliers": 500,
+            "correspondences": 700,
+            "inlier_ratio": 0.7,
+            "pair_confidence": None,
+            "seconds": 1.0,
+        }
         if status != "not_localized":
             a = rng.uniform(0, math.pi)
             dx, dy = 0.0009, 0.00045
-            corners = [[lon + dx * math.cos(a + t) , lat + dy * math.sin(a + t)]
-                       for t in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4)]
-            r.update(centre=[lon, lat], footprint=corners + [corners[0]], truth=[lon + 2e-5, lat], centre_error_m=1.1,
-                     uncertainty_m=3.0, uncertainty_ellipse={"semi_major_m": 3.0, "semi_minor_m": 1.5,
-                                                             "azimuth_deg": 30.0},
-                     export={"geotiff": f"exports/c{i % N_COGS}.tif"})
+            corners = [
+                [lon + dx * math.cos(a + t), lat + dy * math.sin(a + t)]
+                for t in (math.pi / 4, 3 * math.pi / 4, 5 * math.pi / 4, 7 * math.pi / 4)
+            ]
+            r.update(
+                centre=[lon, lat],
+                footprint=corners + [corners[0]],
+                truth=[lon + 2e-5, lat],
+                centre_error_m=1.1,
+                uncertainty_m=3.0,
+                uncertainty_ellipse={"semi_major_m": 3.0, "semi_minor_m": 1.5, "azimuth_deg": 30.0},
+                export={"geotiff": f"exports/c{i % N_COGS}.tif"},
+            )
         records.append(r)
     for k in range(N_COGS):
         r = records[k]
@@ -87,10 +116,14 @@ def main() -> None:
         t0 = time.perf_counter()
         path = write_report(out)
         write_s = time.perf_counter() - t0
-        result = {"frames": args.frames, "geojson_features": len(json.loads((out / "uav.geojson").read_text())
-                                                                 ["features"]),
-                  "report_mb": round(path.stat().st_size / 1e6, 2), "write_s": round(write_s, 2),
-                  "goal_mb": 30, "goal_open_s": 3}
+        result = {
+            "frames": args.frames,
+            "geojson_features": len(json.loads((out / "uav.geojson").read_text())["features"]),
+            "report_mb": round(path.stat().st_size / 1e6, 2),
+            "write_s": round(write_s, 2),
+            "goal_mb": 30,
+            "goal_open_s": 3,
+        }
         if find_chromium() is None:
             result["open_s"] = None
             result["note"] = "no Chromium found: open time not measured"

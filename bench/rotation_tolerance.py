@@ -47,7 +47,11 @@ def main() -> None:
                 inl.append(m.n_inliers)
             rows.append({"angle": a, "solved": ok, "of": args.ranks, "inliers": inl})
         tolerated = max([r["angle"] for r in rows if r["solved"] == r["of"]] + [0.0])
-        out["aligners"][name] = {"rows": rows, "tolerated_deg": tolerated, "rotation_period_deg": al.rotation_period_deg}
+        out["aligners"][name] = {
+            "rows": rows,
+            "tolerated_deg": tolerated,
+            "rotation_period_deg": al.rotation_period_deg,
+        }
     print(json.dumps(out, indent=1))
 
 

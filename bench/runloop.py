@@ -56,14 +56,27 @@ def run_case(n: int, executor: str, workers: int, out: Path) -> dict:
     job = Job(items=range(n), key=str, task=_noop, failed=_failed, finish=_finish)
     with open_executor(workers if executor == "dask" else None) as ex:
         started = time.perf_counter()
-        summary, _ = run_job(job, out_dir=out, logs=("items.jsonl",), key_field="key", settings={"bench": n},
-                             aligner=AlignerSpec.of("orb"), executor=ex)
+        summary, _ = run_job(
+            job,
+            out_dir=out,
+            logs=("items.jsonl",),
+            key_field="key",
+            settings={"bench": n},
+            aligner=AlignerSpec.of("orb"),
+            executor=ex,
+        )
         wall = time.perf_counter() - started
     assert summary == {"records": n, "ok": n}, summary
-    return {"items": n, "executor": executor, "workers": workers if executor == "dask" else 0,
-            "run_s": round(wall, 3), "overhead_ms_per_item": round(1000 * wall / n, 4),
-            "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
-            "rss_before_run_mb": round(rss0 / 1024, 1), "log_mb": round((out / "items.jsonl").stat().st_size / 2**20, 2)}
+    return {
+        "items": n,
+        "executor": executor,
+        "workers": workers if executor == "dask" else 0,
+        "run_s": round(wall, 3),
+        "overhead_ms_per_item": round(1000 * wall / n, 4),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "rss_before_run_mb": round(rss0 / 1024, 1),
+        "log_mb": round((out / "items.jsonl").stat().st_size / 2**20, 2),
+    }
 
 
 def main() -> None:
@@ -74,8 +87,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--case", default=None, help=argparse.SUPPRESS)  # "<items>:<executor>", run in a child
     args = ap.parse_args()
-    out = args.out or Path(tempfile.mkdtemp(prefix="bench-runloop-", dir=Path("out").resolve()
-                                            if Path("out").is_dir() else None))
+    out = args.out or Path(
+        tempfile.mkdtemp(prefix="bench-runloop-", dir=Path("out").resolve() if Path("out").is_dir() else None)
+    )
     if args.case:
         n, executor = args.case.split(":")
         print(json.dumps(run_case(int(n), executor, args.workers, out / f"{executor}-{n}")))
@@ -83,9 +97,22 @@ def main() -> None:
     cases = []
     for executor in args.executors.split(","):
         for n in (int(x) for x in args.items.split(",")):
-            proc = subprocess.run([sys.executable, __file__, "--case", f"{n}:{executor}", "--workers",
-                                   str(args.workers), "--out", str(out)], capture_output=True, text=True, check=True,
-                                  env={**os.environ, "OMP_NUM_THREADS": "1"})
+            proc = subprocess.run(
+                [
+                    sys.executable,
+                    __file__,
+                    "--case",
+                    f"{n}:{executor}",
+                    "--workers",
+                    str(args.workers),
+                    "--out",
+                    str(out),
+                ],
+                capture_output=True,
+                text=True,
+                check=True,
+                env={**os.environ, "OMP_NUM_THREADS": "1"},
+            )
             cases.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     ratios = {}
     for executor in args.executors.split(","):
@@ -93,9 +120,19 @@ def main() -> None:
         if len(rss) > 1:
             lo, hi = min(rss), max(rss)
             ratios[executor] = round(rss[hi] / rss[lo], 3)
-    print(json.dumps({"cases": cases, "peak_rss_ratio_largest_vs_smallest": ratios, "goal_ratio": 1.5,
-                      "goal_met": all(r <= 1.5 for r in ratios.values()), "load_avg_1min": os.getloadavg()[0],
-                      "out": str(out)}, indent=2))
+    print(
+        json.dumps(
+            {
+                "cases": cases,
+                "peak_rss_ratio_largest_vs_smallest": ratios,
+                "goal_ratio": 1.5,
+                "goal_met": all(r <= 1.5 for r in ratios.values()),
+                "load_avg_1min": os.getloadavg()[0],
+                "out": str(out),
+            },
+            indent=2,
+        )
+    )
     shutil.rmtree(out, ignore_errors=True)
 
 

@@ -70,9 +70,21 @@ def make_basemap(path: Path, km2: float, scene, overviews: bool) -> Path:
     rgb = (np.clip(scene.bands[:3], 0, 1) * 254 + 1).round().astype(np.uint8)  # (3, h, w), as the test basemap
     h, w = rgb.shape[1:]
     size = int(round(math.sqrt(km2) * 1000 / PIXEL_M))
-    profile = dict(driver="GTiff", width=size, height=size, count=3, dtype="uint8", crs=scene.crs,
-                   transform=scene.transform, tiled=True, blockxsize=256, blockysize=256, compress="JPEG",
-                   photometric="YCBCR", BIGTIFF="IF_SAFER")
+    profile = dict(
+        driver="GTiff",
+        width=size,
+        height=size,
+        count=3,
+        dtype="uint8",
+        crs=scene.crs,
+        transform=scene.transform,
+        tiled=True,
+        blockxsize=256,
+        blockysize=256,
+        compress="JPEG",
+        photometric="YCBCR",
+        BIGTIFF="IF_SAFER",
+    )
     with rasterio.open(path, "w", **profile) as ds:
         for row in range(0, size, BLOCK_ROWS):
             n = min(BLOCK_ROWS, size - row)
@@ -84,7 +96,7 @@ def make_basemap(path: Path, km2: float, scene, overviews: bool) -> Path:
                     if (i, j) != (0, 0):
                         src = src[:, ::-1] if (i + j) % 2 else rgb[:, h - 1 - r % h]
                     m = min(w, size - col)
-                    strip[:, r - row, col:col + m] = src[:, :m]
+                    strip[:, r - row, col : col + m] = src[:, :m]
             ds.write(strip, window=Window(0, row, size, n))
     if overviews:
         with rasterio.open(path, "r+") as ds:
@@ -112,14 +124,23 @@ def run(km2_sizes, overviews: bool) -> dict:
             t0 = time.perf_counter()
             basemap = make_basemap(tmp / f"basemap{km2:g}.tif", km2, scene, overviews)
             made = time.perf_counter() - t0
-            res = subprocess.run([sys.executable, "-c", _rss_helpers() + CHILD, str(photos), str(basemap),
-                                  str(tmp / f"out{km2:g}")], capture_output=True, text=True)
+            res = subprocess.run(
+                [sys.executable, "-c", _rss_helpers() + CHILD, str(photos), str(basemap), str(tmp / f"out{km2:g}")],
+                capture_output=True,
+                text=True,
+            )
             if res.returncode:
                 raise SystemExit(res.stderr)
             stats = json.loads(res.stdout.strip().splitlines()[-1])
             side = int(round(math.sqrt(km2) * 1000 / PIXEL_M))
-            stats.update(km2=km2, pixels=side * side, file_mb=basemap.stat().st_size / 1e6,
-                         decoded_mb=side * side * 3 / 2**20, overviews=overviews, make_s=made)
+            stats.update(
+                km2=km2,
+                pixels=side * side,
+                file_mb=basemap.stat().st_size / 1e6,
+                decoded_mb=side * side * 3 / 2**20,
+                overviews=overviews,
+                make_s=made,
+            )
             out[f"{km2:g}"] = stats
             basemap.unlink()
     big, small = (out[f"{k:g}"] for k in km2_sizes)

@@ -35,13 +35,16 @@ def reset_peak_rss():  # the peak-RSS mark (VmHWM) back to the current RSS
         fh.write("5")
 """
 
-CROP_CHILD = r"""
+CROP_CHILD = (
+    r"""
 import json, sys, time
 import numpy as np
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.uav.localize import crop_window
-""" + RSS_HELPERS + r"""
+"""
+    + RSS_HELPERS
+    + r"""
 r = GeoRaster.open(sys.argv[1])
 before = status_kb("VmRSS")
 reset_peak_rss()
@@ -60,8 +63,10 @@ for _ in range(n):
     prepare_image(c)
 crop_s = (time.perf_counter() - t0) / n
 peak = status_kb("VmHWM")
-print(json.dumps({"crop_s": crop_s, "tiled_copy_s": convert_s, "rss_before_crops_mb": before / 1024, "peak_mb": peak / 1024, "rise_mb": (peak - before) / 1024}))
+print(json.dumps({"crop_s": crop_s, "tiled_copy_s": convert_s, "rss_before_crops_mb": before / 1024,
+                  "peak_mb": peak / 1024, "rise_mb": (peak - before) / 1024}))
 """
+)
 
 
 def make_geotiff(path: Path, size: int) -> Path:
@@ -73,9 +78,21 @@ def make_geotiff(path: Path, size: int) -> Path:
 
     rng = np.random.default_rng(size)
     texture = rng.integers(0, 255, (512, 512, 3), dtype=np.uint8)
-    profile = dict(driver="GTiff", width=size, height=size, count=3, dtype="uint8", crs="EPSG:3857",
-                   transform=from_origin(1.2e7, 4.0e6, 0.5, 0.5), tiled=True, blockxsize=256, blockysize=256,
-                   compress="JPEG", photometric="YCBCR", BIGTIFF="IF_SAFER")
+    profile = dict(
+        driver="GTiff",
+        width=size,
+        height=size,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:3857",
+        transform=from_origin(1.2e7, 4.0e6, 0.5, 0.5),
+        tiled=True,
+        blockxsize=256,
+        blockysize=256,
+        compress="JPEG",
+        photometric="YCBCR",
+        BIGTIFF="IF_SAFER",
+    )
     with rasterio.open(path, "w", **profile) as ds:
         for row in range(0, size, 512):
             h = min(512, size - row)
@@ -99,8 +116,10 @@ def make_jpeg(path: Path, width: int, height: int) -> Path:
 def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None = None) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
-        cases = [(str(small), lambda: make_geotiff(Path(tmp) / f"tile_{small}.tif", small)),
-                 (str(big), lambda: make_geotiff(Path(tmp) / f"tile_{big}.tif", big))]
+        cases = [
+            (str(small), lambda: make_geotiff(Path(tmp) / f"tile_{small}.tif", small)),
+            (str(big), lambda: make_geotiff(Path(tmp) / f"tile_{big}.tif", big)),
+        ]
         if jpeg:
             cases.append((f"jpeg_{jpeg[0]}x{jpeg[1]}", lambda: make_jpeg(Path(tmp) / "tile.jpg", *jpeg)))
         for size, make in cases:
@@ -108,8 +127,12 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
             p = make()
             made = time.perf_counter() - t0
             extra = [str(Path(tmp) / "cache")] if p.suffix == ".jpg" else []
-            res = subprocess.run([sys.executable, "-c", CROP_CHILD, str(p), str(n_crops), *extra],
-                                 capture_output=True, text=True, check=True)
+            res = subprocess.run(
+                [sys.executable, "-c", CROP_CHILD, str(p), str(n_crops), *extra],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             stats = json.loads(res.stdout)
             stats.update(size=size, file_mb=p.stat().st_size / 1e6, write_s=made)
             out[str(size)] = stats
@@ -141,9 +164,14 @@ def fps(aligners: list[str], frames: int) -> dict:
             res = run_uav(data, tmp, settings, device="cpu", limit=frames)
             wall = time.perf_counter() - t0
         (region,) = [v for k, v in res.summary.items() if k != "all"]
-        out[name] = {"frames": region["frames"], "fps_frames": region["fps"], "wall_s": wall,
-                     "valid_rate": region["valid_rate"], "median_correspondences": region["median_correspondences"],
-                     "median_centre_error_m": region["centre_error"]["median_m"]}
+        out[name] = {
+            "frames": region["frames"],
+            "fps_frames": region["fps"],
+            "wall_s": wall,
+            "valid_rate": region["valid_rate"],
+            "median_correspondences": region["median_correspondences"],
+            "median_centre_error_m": region["centre_error"]["median_m"],
+        }
     return out
 
 

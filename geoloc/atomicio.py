@@ -130,8 +130,14 @@ def remove_stale_tmp(folder: str | os.PathLike, recursive: bool = False) -> list
     if not folder.is_dir():
         return []
     find = folder.rglob if recursive else folder.glob
-    stale = sorted({p for pattern in (f".*{TMP_SUFFIX}", f".*{TMP_SUFFIX}.*") for p in find(pattern)
-                    if p.is_file() or (p.is_dir() and p.name.endswith(TMP_SUFFIX))})
+    stale = sorted(
+        {
+            p
+            for pattern in (f".*{TMP_SUFFIX}", f".*{TMP_SUFFIX}.*")
+            for p in find(pattern)
+            if p.is_file() or (p.is_dir() and p.name.endswith(TMP_SUFFIX))
+        }
+    )
     for p in stale:
         if p.is_dir():
             shutil.rmtree(p, ignore_errors=True)

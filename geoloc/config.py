@@ -36,8 +36,12 @@ class Range:
     finite: bool = True
 
     def problem(self, v: float) -> str | None:
-        for bound, ok, word in ((self.ge, lambda b: v >= b, "≥"), (self.gt, lambda b: v > b, ">"),
-                                (self.le, lambda b: v <= b, "≤"), (self.lt, lambda b: v < b, "<")):
+        for bound, ok, word in (
+            (self.ge, lambda b: v >= b, "≥"),
+            (self.gt, lambda b: v > b, ">"),
+            (self.le, lambda b: v <= b, "≤"),
+            (self.lt, lambda b: v < b, "<"),
+        ):
             if bound is not None and not ok(bound):
                 return f"must be {word} {bound:g}, got {v!r}"
         return None
@@ -122,8 +126,7 @@ def check_value(name: str, kind, value, rng: Range | None = None):
         return _coerce(kind, value, rng)
     except _Mismatch:
         finite = " (finite)" if isinstance(value, float) and not math.isfinite(value) else ""
-        raise ConfigError(f"{name} must be {_describe(kind)}{finite}, got {value!r} ({type(value).__name__})") \
-            from None
+        raise ConfigError(f"{name} must be {_describe(kind)}{finite}, got {value!r} ({type(value).__name__})") from None
     except ValueError as exc:
         raise ConfigError(f"{name} {exc}") from None
 

@@ -29,8 +29,8 @@ import time
 from typing import Any, Callable, Iterable, Iterator
 
 from geoloc.aligners.registry import get_aligner_class, resolve_device
-from geoloc.localization.cascade import create_aligners, parse_aligner_spec
 from geoloc.errors import ConfigError
+from geoloc.localization.cascade import create_aligners, parse_aligner_spec
 
 #: Dask tasks in flight per worker thread: enough to keep workers busy while results travel back.
 IN_FLIGHT_PER_THREAD = 2
@@ -158,8 +158,13 @@ class DaskExecutor:
 
     distributed = True
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None, window: int | None = None,
-                 timeout_s: float = 60.0):
+    def __init__(
+        self,
+        workers: int | None = None,
+        scheduler: str | None = None,
+        window: int | None = None,
+        timeout_s: float = 60.0,
+    ):
         from distributed import Client, LocalCluster
 
         self.cluster = None
@@ -167,15 +172,22 @@ class DaskExecutor:
             if scheduler:
                 self.client = Client(scheduler, timeout=timeout_s)
             else:
-                self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, silence_logs=logging.ERROR)
+                self.cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
                 self.client = Client(self.cluster, timeout=timeout_s)
             if scheduler:
                 self.client.wait_for_workers(1, timeout=timeout_s)
         except OSError as exc:  # TimeoutError included: no scheduler at that address
             self.close()
-            raise ConfigError(f"cannot reach the Dask scheduler {scheduler or '(local)'}: {_one_line(exc)}",
-                              hint="check --scheduler (e.g. tcp://host:8786) and that it has workers") from exc
+            raise ConfigError(
+                f"cannot reach the Dask scheduler {scheduler or '(local)'}: {_one_line(exc)}",
+                hint="check --scheduler (e.g. tcp://host:8786) and that it has workers",
+            ) from exc
         except BaseException:
             self.close()
             raise
@@ -194,8 +206,9 @@ class DaskExecutor:
         for name in parse_aligner_spec(spec.name):  # names, configs: checked here (a cascade's each)
             get_aligner_class(name).Config.from_dict(cfg["aligners"].get(name) if "+" in spec.name else cfg)
         addresses = list(self.client.scheduler_info()["workers"])
-        futures = [self.client.submit(_warm, spec, workers=[a], allow_other_workers=False, pure=False)
-                   for a in addresses]
+        futures = [
+            self.client.submit(_warm, spec, workers=[a], allow_other_workers=False, pure=False) for a in addresses
+        ]
         try:
             self.client.gather(futures)
         finally:
@@ -265,8 +278,10 @@ def open_executor(workers: int | None = None, scheduler: str | None = None, **kw
     Use as a context manager, so the cluster and its worker processes are always shut down.
     """
     if workers is not None and scheduler:
-        raise ConfigError("give --workers or --scheduler, not both",
-                          hint="--workers N starts a local cluster; --scheduler ADDRESS joins an existing one")
+        raise ConfigError(
+            "give --workers or --scheduler, not both",
+            hint="--workers N starts a local cluster; --scheduler ADDRESS joins an existing one",
+        )
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be ≥ 1, got {workers}")
     if workers is None and not scheduler:

@@ -39,8 +39,16 @@ def _resized(image: np.ndarray, scale: float) -> np.ndarray:
     return cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
 
 
-def draw_matches(query: np.ndarray, reference: np.ndarray, kpts_query, kpts_ref, inliers=None,
-                 outline=None, max_height: int = 900, max_lines: int = 400) -> np.ndarray:
+def draw_matches(
+    query: np.ndarray,
+    reference: np.ndarray,
+    kpts_query,
+    kpts_ref,
+    inliers=None,
+    outline=None,
+    max_height: int = 900,
+    max_lines: int = 400,
+) -> np.ndarray:
     """An (H, Wq + Wr, 3) uint8 RGB canvas.
 
     ``query``/``reference``: (H, W) or (H, W, 3) uint8; ``kpts_*``: (N, 2) pixel-centre (x, y);
@@ -56,7 +64,7 @@ def draw_matches(query: np.ndarray, reference: np.ndarray, kpts_query, kpts_ref,
     height = max(q.shape[0], r.shape[0])
     canvas = np.zeros((height, q.shape[1] + r.shape[1], 3), np.uint8)
     canvas[: q.shape[0], : q.shape[1]] = q
-    canvas[: r.shape[0], q.shape[1]:] = r
+    canvas[: r.shape[0], q.shape[1] :] = r
     offset = np.array([q.shape[1], 0.0])
 
     def to_canvas(pts) -> np.ndarray:  # pixel-centre coordinates → canvas pixel positions
@@ -78,8 +86,7 @@ def draw_matches(query: np.ndarray, reference: np.ndarray, kpts_query, kpts_ref,
     if outline is not None:
         ring = to_canvas(outline) + offset
         if np.isfinite(ring).all():
-            cv2.polylines(canvas, [np.round(ring).astype(np.int32).reshape(-1, 1, 2)], True, OUTLINE, 2,
-                          cv2.LINE_AA)
+            cv2.polylines(canvas, [np.round(ring).astype(np.int32).reshape(-1, 1, 2)], True, OUTLINE, 2, cv2.LINE_AA)
     return canvas
 
 

@@ -43,14 +43,19 @@ def read_preset(name_or_path: str | os.PathLike) -> tuple[dict, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or len(path.parts) > 1:
         if not path.is_file():
-            raise ConfigError("preset file not found" if not path.exists() else "preset is not a file", path=path,
-                              hint=f"give a .toml file, or a shipped protocol: {', '.join(list_presets())}")
+            raise ConfigError(
+                "preset file not found" if not path.exists() else "preset is not a file",
+                path=path,
+                hint=f"give a .toml file, or a shipped protocol: {', '.join(list_presets())}",
+            )
         data, where = path.read_bytes(), str(path)
     else:
         res = _preset_dir() / f"{name_or_path}.toml"
         if not res.is_file():
-            raise UnknownNameError(f"unknown protocol {str(name_or_path)!r}",
-                                   hint=f"shipped protocols: {', '.join(list_presets())}, or give a .toml path")
+            raise UnknownNameError(
+                f"unknown protocol {str(name_or_path)!r}",
+                hint=f"shipped protocols: {', '.join(list_presets())}, or give a .toml path",
+            )
         data, where = res.read_bytes(), f"pipelines/{name_or_path}.toml"
     try:
         values = tomllib.loads(data.decode("utf-8"))
@@ -59,8 +64,11 @@ def read_preset(name_or_path: str | os.PathLike) -> tuple[dict, str]:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"not UTF-8 text: {exc}", path=where) from exc
     if not values:
-        raise ConfigError("empty preset: it sets nothing", path=where,
-                          hint="start from a shipped protocol (pipelines/*.toml) and change what differs")
+        raise ConfigError(
+            "empty preset: it sets nothing",
+            path=where,
+            hint="start from a shipped protocol (pipelines/*.toml) and change what differs",
+        )
     return values, where
 
 
@@ -75,8 +83,9 @@ def parse_preset(schema: type[P], values: dict, where: str) -> P:
     fields = {f.name: f for f in dataclasses.fields(schema)}
     unknown = sorted(set(values) - set(fields))
     if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(unknown)}", path=where,
-                          hint=f"known keys: {', '.join(sorted(fields))}")
+        raise ConfigError(
+            f"unknown key(s) {', '.join(unknown)}", path=where, hint=f"known keys: {', '.join(sorted(fields))}"
+        )
     kwargs: dict[str, Any] = {}
     for name, value in values.items():
         kind = hints[name]

@@ -24,15 +24,22 @@ P = TypeVar("P", bound="PipelineProtocol")
 
 #: Keys of earlier presets ("section.key") → their name now; a preset that still uses one is refused.
 RENAMED_KEYS = {
-    "coregistration.method": "match.method", "coregistration.threshold_px": "match.threshold",
-    "coregistration.min_inliers": "match.min_inliers", "coregistration.max_area_ratio": "match.max_area_ratio",
+    "coregistration.method": "match.method",
+    "coregistration.threshold_px": "match.threshold",
+    "coregistration.min_inliers": "match.min_inliers",
+    "coregistration.max_area_ratio": "match.max_area_ratio",
     "coregistration.rotation_search": "match.rotation_search",
-    "coregistration.rotation_step_deg": "match.rotation_step_deg", "coregistration.max_iters": "match.max_iters",
-    "coregistration.confidence": "match.confidence", "coregistration.guided_radius_px": "match.guided_radius",
+    "coregistration.rotation_step_deg": "match.rotation_step_deg",
+    "coregistration.max_iters": "match.max_iters",
+    "coregistration.confidence": "match.confidence",
+    "coregistration.guided_radius_px": "match.guided_radius",
     "coregistration.photometric": "match.photometric",
-    "localize.method": "match.method", "localize.threshold": "match.threshold",
-    "localize.min_inliers": "match.min_inliers", "localize.max_area_ratio": "match.max_area_ratio",
-    "localize.rotations": "match.rotation_search", "localize.photometric": "match.photometric",
+    "localize.method": "match.method",
+    "localize.threshold": "match.threshold",
+    "localize.min_inliers": "match.min_inliers",
+    "localize.max_area_ratio": "match.max_area_ratio",
+    "localize.rotations": "match.rotation_search",
+    "localize.photometric": "match.photometric",
     "localize.min_correspondences": "acceptance.min_matches",
     "localize.min_inlier_ratio": "acceptance.min_inlier_ratio",
     "localize.min_pair_confidence": "acceptance.min_pair_confidence",
@@ -71,8 +78,11 @@ def parse_protocol(schema: type[P], values: dict, where: str, name_or_path: str 
         section, key = old.split(".")
         if isinstance(values.get(section), dict) and key in values[section]:
             to_section, to_key = new.split(".")
-            raise ConfigError(f"[{section}] {key} is now [{to_section}] {to_key}", path=where,
-                              hint="rename it in the preset (shipped presets: pipelines/*.toml)")
+            raise ConfigError(
+                f"[{section}] {key} is now [{to_section}] {to_key}",
+                path=where,
+                hint="rename it in the preset (shipped presets: pipelines/*.toml)",
+            )
     protocol = parse_preset(schema, values, where)
     for name, table in protocol.aligners.items():
         if name in list_aligners():
@@ -88,8 +98,9 @@ def load_protocol(schema: type[P], name_or_path: str | os.PathLike) -> P:
     return parse_protocol(schema, *read_preset(name_or_path), name_or_path)
 
 
-def resolve_protocol(schema: type[P], protocol: str | os.PathLike | P | None = None,
-                     overrides: Mapping[str, Any] | None = None) -> P:
+def resolve_protocol(
+    schema: type[P], protocol: str | os.PathLike | P | None = None, overrides: Mapping[str, Any] | None = None
+) -> P:
     """The one settings object a run takes: ``protocol`` (a preset name or path, default the schema's
     ``default_preset``, or a protocol already read) with ``overrides`` merged in.
 

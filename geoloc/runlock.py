@@ -56,8 +56,11 @@ def _acquire(path: Path, warn: Callable[[str], None]) -> tuple[int, dict]:
         except BlockingIOError:
             holder = _read(fd)
             os.close(fd)
-            raise FolderInUseError(f"another geoloc run is writing this folder ({describe(holder)})",
-                                   path=path.parent, hint="wait for it to end, or give another --out folder") from None
+            raise FolderInUseError(
+                f"another geoloc run is writing this folder ({describe(holder)})",
+                path=path.parent,
+                hint="wait for it to end, or give another --out folder",
+            ) from None
         except OSError as exc:  # a file system without locks (some FUSE mounts): run, unprotected, and say so
             warn(f"{path.parent}: cannot lock the folder ({exc.strerror}): a second run into it would not be refused")
             return fd, {}
@@ -91,9 +94,12 @@ def hold_folder(folder: str | os.PathLike, warn: Callable[[str], None] | None = 
     try:
         if before:
             warn(f"{folder}: taking over the lock of a run that did not end ({describe(before)})")
-        me = {"pid": os.getpid(), "host": socket.gethostname(),
-              "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "command": " ".join(sys.argv[:8])[:500]}
+        me = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "command": " ".join(sys.argv[:8])[:500],
+        }
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, json.dumps(me).encode("utf-8"), 0)

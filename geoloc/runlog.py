@@ -80,7 +80,7 @@ class RunLog:
         data = memoryview((json.dumps(jsonable(record), ensure_ascii=False) + "\n").encode("utf-8"))
         try:
             while data:
-                data = data[self._fh.write(data):]
+                data = data[self._fh.write(data) :]
             if time.monotonic() - self._synced >= FSYNC_INTERVAL_S:
                 self.sync()
         except OSError as exc:

@@ -107,9 +107,12 @@ class _Index:
 
     def ordered(self) -> tuple[np.ndarray, list[np.ndarray]]:
         order = np.argsort(np.array(self.position, np.int64), kind="stable")
-        spans = [np.stack([np.array(self.spans[2 * j], np.int64)[order],
-                           np.array(self.spans[2 * j + 1], np.int64)[order]], axis=1).reshape(-1, 2)
-                 for j in range(len(self.spans) // 2)]
+        spans = [
+            np.stack(
+                [np.array(self.spans[2 * j], np.int64)[order], np.array(self.spans[2 * j + 1], np.int64)[order]], axis=1
+            ).reshape(-1, 2)
+            for j in range(len(self.spans) // 2)
+        ]
         return np.array(self.offset, np.int64)[order], spans
 
 
@@ -141,25 +144,45 @@ def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterabl
         try:
             old = json.loads(path.read_text(encoding="utf-8"))
         except ValueError as exc:
-            raise InputError(f"cannot resume: unreadable {RUN_FILE} ({exc})", path=path,
-                             hint="use a new --out folder or drop --resume") from None
+            raise InputError(
+                f"cannot resume: unreadable {RUN_FILE} ({exc})",
+                path=path,
+                hint="use a new --out folder or drop --resume",
+            ) from None
         if "schema_version" in settings and old.get("schema_version", 1) != settings["schema_version"]:
-            raise InputError(f"cannot resume: the records in this folder are of schema version "
-                             f"{old.get('schema_version', 1)}, this version writes {settings['schema_version']}",
-                             path=out_dir, hint="use a new --out folder or drop --resume")
+            raise InputError(
+                f"cannot resume: the records in this folder are of schema version "
+                f"{old.get('schema_version', 1)}, this version writes {settings['schema_version']}",
+                path=out_dir,
+                hint="use a new --out folder or drop --resume",
+            )
         keys = list(compare) if compare is not None else sorted(set(old) | set(settings))
         new = json.loads(json.dumps(settings, default=str))  # compare as the file would store it
         diff = [k for k in keys if old.get(k) != new.get(k)]
         if diff:
-            raise InputError(f"cannot resume: the run in this folder used a different {', '.join(diff)}",
-                             path=out_dir, hint="use a new --out folder or drop --resume")
+            raise InputError(
+                f"cannot resume: the run in this folder used a different {', '.join(diff)}",
+                path=out_dir,
+                hint="use a new --out folder or drop --resume",
+            )
     atomic_write_text(path, json.dumps(settings, indent=2, ensure_ascii=False, default=str))
 
 
-def run_job(job: Job, *, out_dir: str | Path, logs: tuple[str, ...], key_field: str, settings: dict,
-            resume: bool = False, compare: Iterable[str] | None = None, aligner=None, executor=None,
-            limit: int | None = None, progress: Callable[[str, str], None] | None = None,
-            warn: Callable[[str], None] | None = None) -> tuple[dict, Records]:
+def run_job(
+    job: Job,
+    *,
+    out_dir: str | Path,
+    logs: tuple[str, ...],
+    key_field: str,
+    settings: dict,
+    resume: bool = False,
+    compare: Iterable[str] | None = None,
+    aligner=None,
+    executor=None,
+    limit: int | None = None,
+    progress: Callable[[str, str], None] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> tuple[dict, Records]:
     """Run ``job``; returns (summary, records in item order). See the module docstring.
 
     ``logs``: file names under ``out_dir``, the main log first, then one per related list of :class:`Output`.
@@ -173,12 +196,25 @@ def run_job(job: Job, *, out_dir: str | Path, logs: tuple[str, ...], key_field: 
     out_dir = Path(out_dir)
     warn = warn or (lambda line: None)
     with hold_folder(out_dir, warn):
-        return _run_held(job, out_dir, logs, key_field, settings, resume, compare, aligner, executor, limit,
-                         progress, warn)
+        return _run_held(
+            job, out_dir, logs, key_field, settings, resume, compare, aligner, executor, limit, progress, warn
+        )
 
 
-def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, settings: dict, resume: bool,
-              compare, aligner, executor, limit, progress, warn: Callable[[str], None]) -> tuple[dict, Records]:
+def _run_held(
+    job: Job,
+    out_dir: Path,
+    logs: tuple[str, ...],
+    key_field: str,
+    settings: dict,
+    resume: bool,
+    compare,
+    aligner,
+    executor,
+    limit,
+    progress,
+    warn: Callable[[str], None],
+) -> tuple[dict, Records]:
     check_settings(out_dir, settings, resume, compare)
     if resume:
         remove_stale_tmp(out_dir, recursive=True)
@@ -197,8 +233,10 @@ def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, se
             spans = [log.keep_only(done) for log in related]
             if torn:
                 where = ", ".join(f"{v} in {k}" for k, v in torn.items())
-                warn(f"resume: {sum(torn.values())} unreadable log line(s) skipped ({where}): treated as torn, "
-                     f"items without a record run again")
+                warn(
+                    f"resume: {sum(torn.values())} unreadable log line(s) skipped ({where}): treated as torn, "
+                    f"items without a record run again"
+                )
         empty = (0, 0)
         seen: set[str] = set()
         duplicates, named, unnamed = 0, {}, False
@@ -225,8 +263,10 @@ def _run_held(job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, se
                     yield position, item
             if duplicates:
                 more = ", …" if unnamed else ""
-                warn(f"{duplicates} duplicate key(s) in the input, those items skipped (the first is kept): "
-                     f"{', '.join(named)}{more}")
+                warn(
+                    f"{duplicates} duplicate key(s) in the input, those items skipped (the first is kept): "
+                    f"{', '.join(named)}{more}"
+                )
 
         in_flight: dict[int, tuple[int, Any]] = {}
 

@@ -20,8 +20,11 @@ def resolve_inside(root: Path, relative: str) -> Path:
     except (OSError, RuntimeError, ValueError) as exc:  # symlink loops, over-long names
         raise PathEscapeError(f"path {relative!r} cannot be resolved ({exc})", path=root) from exc
     if target != root and root not in target.parents:
-        raise PathEscapeError(f"path {relative!r} escapes the dataset folder", path=root,
-                              hint="keep images and rasters inside the dataset's folder")
+        raise PathEscapeError(
+            f"path {relative!r} escapes the dataset folder",
+            path=root,
+            hint="keep images and rasters inside the dataset's folder",
+        )
     return target
 
 

@@ -20,8 +20,9 @@ def read_csv(path: Path, required: tuple[str, ...], optional: tuple[str, ...] | 
     try:
         return _read(path, required, optional)
     except (UnicodeDecodeError, csv.Error) as exc:
-        raise InputError(f"not a readable UTF-8 CSV table ({exc})", path=path,
-                         hint="save the table as UTF-8 CSV") from exc
+        raise InputError(
+            f"not a readable UTF-8 CSV table ({exc})", path=path, hint="save the table as UTF-8 CSV"
+        ) from exc
 
 
 def _read(path: Path, required: tuple[str, ...], optional: tuple[str, ...] | None) -> list[dict]:
@@ -31,12 +32,22 @@ def _read(path: Path, required: tuple[str, ...], optional: tuple[str, ...] | Non
         missing = [c for c in required if c not in header]
         if missing:
             extra = f"; optional: {', '.join(optional)}" if optional else ""
-            raise InputError(f"missing column(s) {', '.join(missing)}", path=path,
-                             hint=f"required: {', '.join(required)}{extra}")
+            raise InputError(
+                f"missing column(s) {', '.join(missing)}", path=path, hint=f"required: {', '.join(required)}{extra}"
+            )
         if optional is not None:
             unknown = [c for c in header if c not in required + optional]
             if unknown:
-                raise InputError(f"unknown column(s) {', '.join(unknown)}", path=path,
-                                 hint=f"optional columns: {', '.join(optional)}")
-        return [{(k or "").strip(): (v or "").strip() if isinstance(v, str) or v is None else v
-                 for k, v in row.items() if k} for row in reader]
+                raise InputError(
+                    f"unknown column(s) {', '.join(unknown)}",
+                    path=path,
+                    hint=f"optional columns: {', '.join(optional)}",
+                )
+        return [
+            {
+                (k or "").strip(): (v or "").strip() if isinstance(v, str) or v is None else v
+                for k, v in row.items()
+                if k
+            }
+            for row in reader
+        ]

@@ -1,6 +1,6 @@
 """The README's report screenshot: the UAV demo's report.html (``make demo``) opened in headless Chromium.
 
-    python scripts/readme_screenshot.py [--run out/uav] [--png docs/report.png]
+python scripts/readme_screenshot.py [--run out/uav] [--png docs/report.png]
 """
 
 from __future__ import annotations

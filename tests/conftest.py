@@ -32,8 +32,18 @@ def write_geotiff(tmp_path):
         if arr.ndim == 2:
             arr = arr[None]
         path = tmp_path / name
-        with rasterio.open(path, "w", driver="GTiff", width=arr.shape[2], height=arr.shape[1], count=arr.shape[0],
-                           dtype=arr.dtype, crs=crs, transform=transform, **profile) as ds:
+        with rasterio.open(
+            path,
+            "w",
+            driver="GTiff",
+            width=arr.shape[2],
+            height=arr.shape[1],
+            count=arr.shape[0],
+            dtype=arr.dtype,
+            crs=crs,
+            transform=transform,
+            **profile,
+        ) as ds:
             ds.write(arr)
         return path
 
@@ -58,8 +68,17 @@ def s2_pair(tmp_path_factory, s2_path):
     folder = tmp_path_factory.mktemp("s2_pair")
     ref = GeoRaster.open(s2_path).crop(600, 500, 700, 700)
     ref_path = folder / "reference.tif"
-    with rasterio.open(ref_path, "w", driver="GTiff", width=700, height=700, count=1, dtype="uint16",
-                       crs=ref.crs, transform=ref.transform) as ds:
+    with rasterio.open(
+        ref_path,
+        "w",
+        driver="GTiff",
+        width=700,
+        height=700,
+        count=1,
+        dtype="uint16",
+        crs=ref.crs,
+        transform=ref.transform,
+    ) as ds:
         ds.write(ref.array)
     angle, scale = np.deg2rad(10.0), 0.8
     R = scale * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
@@ -67,8 +86,12 @@ def s2_pair(tmp_path_factory, s2_path):
     query = cv2.warpAffine(prepare_image(ref).image, A, (400, 400), flags=cv2.INTER_LINEAR)
     query_path = folder / "query.png"
     cv2.imwrite(str(query_path), query)
-    return {"reference": ref_path, "query": query_path, "H": np.linalg.inv(np.vstack([A, [0.0, 0.0, 1.0]])),
-            "reference_raster": ref}
+    return {
+        "reference": ref_path,
+        "query": query_path,
+        "H": np.linalg.inv(np.vstack([A, [0.0, 0.0, 1.0]])),
+        "reference_raster": ref,
+    }
 
 
 @pytest.fixture
@@ -107,8 +130,14 @@ def astronaut_demo(tmp_path_factory):
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.demo.astronaut import generate_demo
 
-    demo = generate_demo(tmp_path_factory.mktemp("astro-data") / "eval", seed=0, n_queries=3, query_size=256,
-                         surround_size=384, n_candidates=3)
+    demo = generate_demo(
+        tmp_path_factory.mktemp("astro-data") / "eval",
+        seed=0,
+        n_queries=3,
+        query_size=256,
+        surround_size=384,
+        n_candidates=3,
+    )
     p = load_protocol("earthmatch-aims")
     return demo, dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=256))
 

@@ -18,7 +18,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from run_checks import assert_same_uav_run, lines
 
 GEOLOC = f"{shlex.quote(sys.executable)} -c 'from geoloc.cli.main import main; main()'"
@@ -31,8 +30,9 @@ def _can_mount(tmp_path: Path) -> bool:
         return False
     probe = tmp_path / "probe"
     probe.mkdir()
-    res = subprocess.run(["unshare", "-rm", "sh", "-c", f"mount -t tmpfs -o size=64k none {probe}"],
-                         capture_output=True)
+    res = subprocess.run(
+        ["unshare", "-rm", "sh", "-c", f"mount -t tmpfs -o size=64k none {probe}"], capture_output=True
+    )
     return res.returncode == 0
 
 
@@ -49,8 +49,7 @@ def in_tmpfs(tmp_path):
     def run(script: str) -> Path:
         full = f"set -u\nmount -t tmpfs -o size={TMPFS_KB}k none \"$MNT\"\n{script}"
         env = {**os.environ, "MNT": str(mnt), "KEEP": str(keep), "OMP_NUM_THREADS": "1"}
-        res = subprocess.run(["unshare", "-rm", "sh", "-c", full], env=env, capture_output=True, text=True,
-                             timeout=600)
+        res = subprocess.run(["unshare", "-rm", "sh", "-c", full], env=env, capture_output=True, text=True, timeout=600)
         assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
         return keep
 
@@ -58,8 +57,10 @@ def in_tmpfs(tmp_path):
 
 
 def _uav(flight, *extra) -> str:
-    return f"{GEOLOC} uav --data {shlex.quote(str(flight))} --out \"$MNT/out\" --crop-size 320 --device cpu " \
-           f"--format json {' '.join(extra)}"
+    return (
+        f"{GEOLOC} uav --data {shlex.quote(str(flight))} --out \"$MNT/out\" --crop-size 320 --device cpu "
+        f"--format json {' '.join(extra)}"
+    )
 
 
 def _one_line_failure(keep: Path, name: str, cause: str) -> str:
@@ -83,12 +84,16 @@ def _run(name: str, command: str) -> str:
 
 @pytest.mark.parametrize("free_kb", [120, 400], ids=["geopackage-first", "later-write"])
 def test_a_full_disk_is_one_line_and_resume_after_freeing_space_completes_the_run(
-        in_tmpfs, uav_flight, uav_reference, free_kb):
+    in_tmpfs, uav_flight, uav_reference, free_kb
+):
     keep = in_tmpfs(
         f"head -c {(TMPFS_KB - free_kb) * 1024} /dev/zero > \"$MNT/filler\"\n"
-        + _run("full", _uav(uav_flight)) + _copy("at-failure")
+        + _run("full", _uav(uav_flight))
+        + _copy("at-failure")
         + "rm \"$MNT/filler\"\n"
-        + _run("resumed", _uav(uav_flight, "--resume")) + _copy("final"))
+        + _run("resumed", _uav(uav_flight, "--resume"))
+        + _copy("final")
+    )
     line = _one_line_failure(keep, "full", "No space left on device")
     assert "free space on that disk, then rerun with --resume" in (keep / "full.err").read_text()
     records = lines(keep / "at-failure" / "frames.jsonl")  # whole up to its last record
@@ -109,9 +114,12 @@ def test_a_read_only_disk_is_one_line_and_resume_completes_once_writable(in_tmpf
     keep = in_tmpfs(
         _run("first", _uav(uav_flight, "--limit", "3"))
         + "mount -o remount,ro \"$MNT\"\n"
-        + _run("readonly", _uav(uav_flight, "--resume")) + _copy("at-failure")
+        + _run("readonly", _uav(uav_flight, "--resume"))
+        + _copy("at-failure")
         + "mount -o remount,rw \"$MNT\"\n"
-        + _run("resumed", _uav(uav_flight, "--resume")) + _copy("final"))
+        + _run("resumed", _uav(uav_flight, "--resume"))
+        + _copy("final")
+    )
     assert (keep / "first.rc").read_text().strip() == "0"
     _one_line_failure(keep, "readonly", "Read-only file system")
     assert "read-only" in (keep / "readonly.err").read_text().splitlines()[1]
@@ -128,8 +136,23 @@ def test_a_folder_without_write_permission_is_one_line(uav_flight, uav_reference
             pytest.skip("running as root without setpriv: cannot drop the permission override")
         prefix = ["setpriv", "--bounding-set=-dac_override,-dac_read_search", "--"]
     out = tmp_path / "out"
-    args = [*prefix, sys.executable, "-c", "from geoloc.cli.main import main; main()", "uav", "--data",
-            str(uav_flight), "--out", str(out), "--crop-size", "320", "--device", "cpu", "--format", "json"]
+    args = [
+        *prefix,
+        sys.executable,
+        "-c",
+        "from geoloc.cli.main import main; main()",
+        "uav",
+        "--data",
+        str(uav_flight),
+        "--out",
+        str(out),
+        "--crop-size",
+        "320",
+        "--device",
+        "cpu",
+        "--format",
+        "json",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     assert subprocess.run([*args, "--limit", "3"], capture_output=True, env=env, timeout=300).returncode == 0
     out.chmod(0o555)

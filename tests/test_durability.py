@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from run_checks import assert_same_uav_run, lines, strip
 
 GEOLOC = [sys.executable, "-c", "from geoloc.cli.main import main; main()"]
@@ -36,8 +35,9 @@ def _kill_after(args: list, log: Path, k: int, timeout_s: float = 240.0, before_
     included — to be gone, killing what is left of the group at the end.
     """
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([*GEOLOC, *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            env=env, start_new_session=True)
+    proc = subprocess.Popen(
+        [*GEOLOC, *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, start_new_session=True
+    )
     try:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline and proc.poll() is None:
@@ -66,8 +66,13 @@ def _kill_after(args: list, log: Path, k: int, timeout_s: float = 240.0, before_
 
 
 def _finish(args: list) -> subprocess.CompletedProcess:
-    res = subprocess.run([*GEOLOC, *map(str, args), "--resume"], capture_output=True, text=True, timeout=600,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    res = subprocess.run(
+        [*GEOLOC, *map(str, args), "--resume"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     return res
 
@@ -83,8 +88,13 @@ def _outputs_parse(folder: Path, names) -> None:
 # ------------------------------------------------------------------------------------------------- UAV
 def _refused(args: list, holder: int) -> None:
     """A second run into the folder of the live run ``holder``: one line naming it, exit 1, JSON on stdout."""
-    res = subprocess.run([*GEOLOC, *map(str, args)], capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    res = subprocess.run(
+        [*GEOLOC, *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert res.returncode == 1, res.stderr[-2000:]
     err = res.stderr.strip().splitlines()
     assert len(err) == 2 and err[0].startswith("error: ") and err[1].startswith("hint: "), res.stderr
@@ -128,9 +138,9 @@ def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_ref
 @pytest.fixture(scope="module")
 def astro(tmp_path_factory):
     """6 generated queries × 3 candidates at 256 px, a protocol file at that size, and an uninterrupted run."""
-    from geoloc.demo.astronaut import generate_demo
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
+    from geoloc.demo.astronaut import generate_demo
 
     root = tmp_path_factory.mktemp("astro")
     data = generate_demo(root / "data", seed=2, n_queries=6, query_size=256, surround_size=384, n_candidates=3)
@@ -148,8 +158,21 @@ def astro(tmp_path_factory):
 def test_astronaut_sigkill_then_resume_equals_an_uninterrupted_run(astro, tmp_path, workers):
     data, proto_file, ref = astro
     out = tmp_path / "out"
-    args = ["astronaut", "--queries", data, "--protocol", proto_file, "--aligner", "sift", "--out", out,
-            "--device", "cpu", "--format", "json"]
+    args = [
+        "astronaut",
+        "--queries",
+        data,
+        "--protocol",
+        proto_file,
+        "--aligner",
+        "sift",
+        "--out",
+        out,
+        "--device",
+        "cpu",
+        "--format",
+        "json",
+    ]
     if workers:
         args += ["--workers", workers]
     at_kill = _kill_after(args, out / "queries.jsonl", k=1)
@@ -161,7 +184,7 @@ def test_astronaut_sigkill_then_resume_equals_an_uninterrupted_run(astro, tmp_pa
         records, expected = lines(out / name), lines(ref / name)
         keys = [tuple(r[k] for k in key) for r in records]
         assert len(keys) == len(set(keys)) == len(expected), name
-        as_dict = lambda rs: {tuple(r[k] for k in key): strip(r) for r in rs}  # noqa: E731
+        as_dict = lambda rs, key=key: {tuple(r[k] for k in key): strip(r) for r in rs}  # noqa: E731
         assert as_dict(records) == as_dict(expected), name
     fc, fc_ref = (json.loads((d / "footprints.geojson").read_text()) for d in (out, ref))
     assert fc == fc_ref

@@ -15,15 +15,39 @@ ROOT = Path(geoloc.__file__).parent
 LAYERS: dict[str, int] = {
     "cli": 6,
     # pipelines and what runs them
-    "astronaut": 5, "uav": 5, "demo": 5, "evaluation": 5, "training": 5, "levirgm": 5, "synthetic": 5,
-    "runloop": 5, "parallel": 5, "runlog": 5, "protocol": 5, "report": 5,
+    "astronaut": 5,
+    "uav": 5,
+    "demo": 5,
+    "evaluation": 5,
+    "training": 5,
+    "levirgm": 5,
+    "synthetic": 5,
+    "runloop": 5,
+    "parallel": 5,
+    "runlog": 5,
+    "protocol": 5,
+    "report": 5,
     # aligners, models, and the localization core and exports built on them
-    "aligners": 4, "models": 4, "localization": 4, "export": 4,
+    "aligners": 4,
+    "models": 4,
+    "localization": 4,
+    "export": 4,
     # geometry and georeferencing
-    "geometry": 3, "georef": 3, "imaging": 3, "plotting": 3,
+    "geometry": 3,
+    "georef": 3,
+    "imaging": 3,
+    "plotting": 3,
     # base utilities
-    "": 2, "config": 2, "presets": 2, "atomicio": 2, "tables": 2, "safepath": 2, "sampledata": 2, "weights": 2,
-    "imagefile": 2, "runlock": 2,
+    "": 2,
+    "config": 2,
+    "presets": 2,
+    "atomicio": 2,
+    "tables": 2,
+    "safepath": 2,
+    "sampledata": 2,
+    "weights": 2,
+    "imagefile": 2,
+    "runlock": 2,
     "errors": 1,
 }
 
@@ -78,8 +102,12 @@ def test_every_module_has_a_layer():
 
 
 def test_no_import_points_upward():
-    upward = sorted(f"{a} (layer {_layer(a)}) imports {b} (layer {_layer(b)})"
-                    for a, bs in _graph().items() for b in bs if _layer(b) > _layer(a))
+    upward = sorted(
+        f"{a} (layer {_layer(a)}) imports {b} (layer {_layer(b)})"
+        for a, bs in _graph().items()
+        for b in bs
+        if _layer(b) > _layer(a)
+    )
     assert not upward, "\n".join(upward)
 
 
@@ -135,7 +163,13 @@ def test_the_checks_see_a_cycle_and_an_upward_import():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
     graph = _graph()
-    assert "geoloc.uav.frames" in graph["geoloc.uav.release"]                  # from geoloc.uav.frames import ...
-    assert "geoloc.uav.release" in graph["geoloc.uav.region"]                  # from geoloc.uav import release
-    assert _layer("geoloc.cli.main") > _layer("geoloc.uav.pipeline") > _layer("geoloc.aligners.base") \
-        > _layer("geoloc.georef.raster") > _layer("geoloc.config") > _layer("geoloc.errors")
+    assert "geoloc.uav.frames" in graph["geoloc.uav.release"]  # from geoloc.uav.frames import ...
+    assert "geoloc.uav.release" in graph["geoloc.uav.region"]  # from geoloc.uav import release
+    assert (
+        _layer("geoloc.cli.main")
+        > _layer("geoloc.uav.pipeline")
+        > _layer("geoloc.aligners.base")
+        > _layer("geoloc.georef.raster")
+        > _layer("geoloc.config")
+        > _layer("geoloc.errors")
+    )

@@ -117,8 +117,25 @@ def test_joining_an_existing_cluster_by_address(cluster):
 
 
 def test_cli_scheduler_option(cluster, flight, tmp_path, run_cli):
-    res = run_cli(["uav", "--data", flight, "--scheduler", cluster.cluster.scheduler_address, "--out", tmp_path,
-                   "--crop-size", "320", "--device", "cpu", "--format", "json", "--limit", "2"])
+    res = run_cli(
+        [
+            "uav",
+            "--data",
+            flight,
+            "--scheduler",
+            cluster.cluster.scheduler_address,
+            "--out",
+            tmp_path,
+            "--crop-size",
+            "320",
+            "--device",
+            "cpu",
+            "--format",
+            "json",
+            "--limit",
+            "2",
+        ]
+    )
     assert res.exit_code == 0, res.output
     (region,) = json.loads(res.stdout)["regions"].values()
     assert region["frames"] == 2
@@ -132,8 +149,9 @@ def test_unknown_aligner_fails_before_any_frame(cluster, flight, settings, tmp_p
     from geoloc.uav.pipeline import LOG_NAME, run_uav
 
     with pytest.raises(UnknownNameError, match="no-such-aligner"):
-        run_uav(flight, tmp_path, dataclasses.replace(settings, aligner="no-such-aligner"), device="cpu",
-                executor=cluster)
+        run_uav(
+            flight, tmp_path, dataclasses.replace(settings, aligner="no-such-aligner"), device="cpu", executor=cluster
+        )
     assert (tmp_path / LOG_NAME).read_text() == ""
 
 
@@ -152,9 +170,17 @@ def test_astronaut_on_two_workers_matches_serial(cluster, astronaut_demo, tmp_pa
 
     data, protocol = astronaut_demo
     sift = make_aligner("sift", protocol, "cpu")  # on Dask, rebuilt on each worker from its name and config
-    runs = {name: run_astronaut(data, out_dir=tmp_path / name, protocol=protocol, aligner=sift,
-                                plot_dir=tmp_path / name / "plots", executor=ex)
-            for name, ex in (("serial", None), ("dask", cluster))}
+    runs = {
+        name: run_astronaut(
+            data,
+            out_dir=tmp_path / name,
+            protocol=protocol,
+            aligner=sift,
+            plot_dir=tmp_path / name / "plots",
+            executor=ex,
+        )
+        for name, ex in (("serial", None), ("dask", cluster))
+    }
     serial, dask = runs["serial"], runs["dask"]
     assert [r["status"] for r in serial.records].count("localized") >= 2
     strip = lambda rs: [{k: v for k, v in r.items() if k not in ("seconds", "aligner_s")} for r in rs]  # noqa: E731
@@ -165,8 +191,9 @@ def test_astronaut_on_two_workers_matches_serial(cluster, astronaut_demo, tmp_pa
     for s in (sa, sb):
         s.pop("seconds_per_query"), s.pop("aligner_seconds_per_query")
     assert sa == sb
-    assert sorted(p.name for p in (tmp_path / "dask" / "plots").iterdir()) == \
-        sorted(p.name for p in (tmp_path / "serial" / "plots").iterdir())
+    assert sorted(p.name for p in (tmp_path / "dask" / "plots").iterdir()) == sorted(
+        p.name for p in (tmp_path / "serial" / "plots").iterdir()
+    )
 
 
 def _dies_on_one(aligner, item):

@@ -88,15 +88,22 @@ def _toml(doc: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-@pytest.mark.parametrize("name, load, edit, key", [
-    ("uavloc-m3", load_uav_protocol, lambda d: d.__setitem__("localise", d.pop("localize")), "localise"),
-    ("uavloc-m3", load_uav_protocol, lambda d: d["localize"].__setitem__("crop_sise", 512), "crop_sise"),
-    ("uavloc-m3", load_uav_protocol, lambda d: d["localize"].__setitem__("min_inlier_ratio", 0.5),
-     "min_inlier_ratio"),
-    ("earthmatch-aims", load_protocol, lambda d: d.__setitem__("aligner_name", "orb"), "aligner_name"),
-    ("earthmatch-aims", load_protocol, lambda d: d["coregistration"].__setitem__("iteration", 2), "iteration"),
-    ("earthmatch-aims", load_protocol, lambda d: d["acceptance"].__setitem__("threshold", 3), "threshold"),
-])
+@pytest.mark.parametrize(
+    "name, load, edit, key",
+    [
+        ("uavloc-m3", load_uav_protocol, lambda d: d.__setitem__("localise", d.pop("localize")), "localise"),
+        ("uavloc-m3", load_uav_protocol, lambda d: d["localize"].__setitem__("crop_sise", 512), "crop_sise"),
+        (
+            "uavloc-m3",
+            load_uav_protocol,
+            lambda d: d["localize"].__setitem__("min_inlier_ratio", 0.5),
+            "min_inlier_ratio",
+        ),
+        ("earthmatch-aims", load_protocol, lambda d: d.__setitem__("aligner_name", "orb"), "aligner_name"),
+        ("earthmatch-aims", load_protocol, lambda d: d["coregistration"].__setitem__("iteration", 2), "iteration"),
+        ("earthmatch-aims", load_protocol, lambda d: d["acceptance"].__setitem__("threshold", 3), "threshold"),
+    ],
+)
 def test_unknown_or_misplaced_keys_name_the_key_and_the_file(tmp_path, name, load, edit, key):
     path = _variant(tmp_path, name, edit)
     with pytest.raises(ConfigError) as info:
@@ -109,11 +116,14 @@ def test_round_trip_of_the_test_writer_is_exact(tmp_path):
         assert tomllib.loads(_toml(load_preset(name))) == load_preset(name)
 
 
-@pytest.mark.parametrize("edit, what", [
-    (lambda d: d.__setitem__("aligner", 3), "aligner"),
-    (lambda d: d.__setitem__("localize", 3), "localize"),
-    (lambda d: d["localize"].__setitem__("crop_size", 4), "crop_size"),
-])
+@pytest.mark.parametrize(
+    "edit, what",
+    [
+        (lambda d: d.__setitem__("aligner", 3), "aligner"),
+        (lambda d: d.__setitem__("localize", 3), "localize"),
+        (lambda d: d["localize"].__setitem__("crop_size", 4), "crop_size"),
+    ],
+)
 def test_bad_values_are_config_errors_naming_the_file(tmp_path, edit, what):
     path = _variant(tmp_path, "uavloc-m3", edit)
     with pytest.raises(ConfigError) as info:
@@ -140,21 +150,28 @@ UAV_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "uavloc-m3.tom
 ASTRO_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "earthmatch-aims.toml").read_text()
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ("crop_size = 1024 ", 'crop_size = "1024" ', ["[localize] crop_size must be an integer, got '1024' (str)"]),
-    ("crop_size = 1024 ", "crop_size = 1024.7 ", ["[localize] crop_size must be an integer, got 1024.7"]),
-    ("min_inliers = 10 ", 'min_inliers = "ten" ', ["[match] min_inliers must be an integer, got 'ten'"]),
-    ("threshold = 3.0 ", "threshold = -30.0 ", ["[match] threshold must be > 0, got -30.0"]),
-    ("threshold = 3.0 ", "threshold = nan ", ["[match] threshold must be a number (finite), got nan"]),
-    ('rotation_search = "auto"', 'rotation_search = "north"', ["rotation_search must be none, hint, quarter, auto"]),
-    ('rotation_search = "auto"', 'rotation_search = "0,45"', ["45 is not a multiple of 90°"]),
-    ("yaw_prior = false", "yaw_prior = 0", ["[localize] yaw_prior must be true or false, got 0"]),
-    ("min_inlier_ratio = 0.8", "min_inlier_ratio = 8", ["[acceptance] min_inlier_ratio must be ≤ 1, got 8.0"]),
-    ("thresholds_m = [100, 200, 300]", 'thresholds_m = [100, "x"]', ["thresholds_m must be a list of numbers"]),
-    ("thresholds_m = [100, 200, 300]", "thresholds_m = [100, -1]", ["thresholds_m must be > 0, got -1.0"]),
-    ('aligner = "sift"', "aligner = 3", ["aligner must be a string, got 3"]),
-    ("max_keypoints = 8192", 'max_keypoints = "8192"', ["[aligners.sift] max_keypoints must be an integer"]),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("crop_size = 1024 ", 'crop_size = "1024" ', ["[localize] crop_size must be an integer, got '1024' (str)"]),
+        ("crop_size = 1024 ", "crop_size = 1024.7 ", ["[localize] crop_size must be an integer, got 1024.7"]),
+        ("min_inliers = 10 ", 'min_inliers = "ten" ', ["[match] min_inliers must be an integer, got 'ten'"]),
+        ("threshold = 3.0 ", "threshold = -30.0 ", ["[match] threshold must be > 0, got -30.0"]),
+        ("threshold = 3.0 ", "threshold = nan ", ["[match] threshold must be a number (finite), got nan"]),
+        (
+            'rotation_search = "auto"',
+            'rotation_search = "north"',
+            ["rotation_search must be none, hint, quarter, auto"],
+        ),
+        ('rotation_search = "auto"', 'rotation_search = "0,45"', ["45 is not a multiple of 90°"]),
+        ("yaw_prior = false", "yaw_prior = 0", ["[localize] yaw_prior must be true or false, got 0"]),
+        ("min_inlier_ratio = 0.8", "min_inlier_ratio = 8", ["[acceptance] min_inlier_ratio must be ≤ 1, got 8.0"]),
+        ("thresholds_m = [100, 200, 300]", 'thresholds_m = [100, "x"]', ["thresholds_m must be a list of numbers"]),
+        ("thresholds_m = [100, 200, 300]", "thresholds_m = [100, -1]", ["thresholds_m must be > 0, got -1.0"]),
+        ('aligner = "sift"', "aligner = 3", ["aligner must be a string, got 3"]),
+        ("max_keypoints = 8192", 'max_keypoints = "8192"', ["[aligners.sift] max_keypoints must be an integer"]),
+    ],
+)
 def test_a_wrong_type_or_range_names_the_key_the_expected_type_and_the_file(tmp_path, old, new, words):
     assert old in UAV_PRESET
     path = tmp_path / "mine.toml"

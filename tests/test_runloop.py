@@ -17,8 +17,10 @@ def _task(aligner, item: int, calls: list) -> Output:
     calls.append(item)
     if item == 3:
         raise RuntimeError("boom")
-    return Output({"key": f"k{item}", "value": item * item, "status": "ok"},
-                  ([{"key": f"k{item}", "part": j} for j in range(item % 3)],))
+    return Output(
+        {"key": f"k{item}", "value": item * item, "status": "ok"},
+        ([{"key": f"k{item}", "part": j} for j in range(item % 3)],),
+    )
 
 
 def _job(items, calls, seen=None):
@@ -26,12 +28,20 @@ def _job(items, calls, seen=None):
         rows = list(records)
         if seen is not None:
             seen.append([o.record["key"] for o in rows])
-        return {"n": len(rows), "keys": [o.record["key"] for o in rows],
-                "parts": [(p["key"], p["part"]) for o in rows for p in o.related[0]]}
+        return {
+            "n": len(rows),
+            "keys": [o.record["key"] for o in rows],
+            "parts": [(p["key"], p["part"]) for o in rows for p in o.related[0]],
+        }
 
-    return Job(items=items, key=lambda i: f"k{i}", task=_task,
-               failed=lambda i, err: Output({"key": f"k{i}", "status": "error", "reason": err}, ([],)),
-               finish=finish, shared=(calls,))
+    return Job(
+        items=items,
+        key=lambda i: f"k{i}",
+        task=_task,
+        failed=lambda i, err: Output({"key": f"k{i}", "status": "error", "reason": err}, ([],)),
+        finish=finish,
+        shared=(calls,),
+    )
 
 
 def _run(tmp_path, items, calls, **kw):
@@ -87,12 +97,24 @@ def test_resume_runs_only_what_is_missing_and_gives_the_uninterrupted_result(tmp
 def test_resume_with_other_settings_is_refused(tmp_path):
     _run(tmp_path, range(2), [], settings={"aligner": "sift", "threshold": 1, "note": "a"})
     with pytest.raises(InputError) as info:
-        _run(tmp_path, range(2), [], resume=True, settings={"aligner": "orb", "threshold": 1, "note": "b"},
-             compare=("aligner", "threshold"))
+        _run(
+            tmp_path,
+            range(2),
+            [],
+            resume=True,
+            settings={"aligner": "orb", "threshold": 1, "note": "b"},
+            compare=("aligner", "threshold"),
+        )
     assert "aligner" in info.value.message and "note" not in info.value.message
     calls = []
-    _run(tmp_path, range(3), calls, resume=True, settings={"aligner": "sift", "threshold": 1, "note": "b"},
-         compare=("aligner", "threshold"))
+    _run(
+        tmp_path,
+        range(3),
+        calls,
+        resume=True,
+        settings={"aligner": "sift", "threshold": 1, "note": "b"},
+        compare=("aligner", "threshold"),
+    )
     assert calls == [2]
     assert json.loads((tmp_path / RUN_FILE).read_text())["note"] == "b"
 
@@ -153,8 +175,9 @@ def test_resume_treats_a_line_that_is_not_a_record_as_torn_and_says_so(tmp_path,
     calls, warnings = [], []
     resumed, _ = _run(tmp_path / "cut", range(5), calls, resume=True, warn=warnings.append)
     assert resumed == full and calls == [2]
-    assert warnings == ["resume: 1 unreadable log line(s) skipped (1 in items.jsonl): treated as torn, items "
-                        "without a record run again"]
+    assert warnings == [
+        "resume: 1 unreadable log line(s) skipped (1 in items.jsonl): treated as torn, items without a record run again"
+    ]
     assert all(isinstance(json.loads(line), dict) for line in log.read_text().splitlines())
 
 

@@ -68,9 +68,13 @@ def _layers(path):
     for name, _ in pyogrio.list_layers(path):
         info = pyogrio.read_info(path, layer=name)
         meta, _, geoms, values = read(path, layer=name)
-        out[name] = (list(info["fields"]), list(info["dtypes"]), info["geometry_type"], list(geoms),
-                     [[None if v is None or (isinstance(v, float) and np.isnan(v)) else v for v in col]
-                      for col in values])
+        out[name] = (
+            list(info["fields"]),
+            list(info["dtypes"]),
+            info["geometry_type"],
+            list(geoms),
+            [[None if v is None or (isinstance(v, float) and np.isnan(v)) else v for v in col] for col in values],
+        )
     return out
 
 
@@ -78,8 +82,12 @@ def test_geopackage_in_chunks_equals_one_write(tmp_path, monkeypatch):
     feats = []
     for i in range(23):
         # "n": ints in the first features, a float later (→ float64 everywhere); "t": missing first, text later
-        props = {"kind": "footprint" if i % 3 else "centre", "n": i if i < 15 else i + 0.5,
-                 "t": None if i < 10 else f"x{i}", "flag": i % 2 == 0}
+        props = {
+            "kind": "footprint" if i % 3 else "centre",
+            "n": i if i < 15 else i + 0.5,
+            "t": None if i < 10 else f"x{i}",
+            "flag": i % 2 == 0,
+        }
         geom = box(i, 0, i + 1, 1) if i % 3 else box(i, 0, i + 1, 1).centroid
         feats.append(gj.feature(geom, props))
     one = gpkg.write_geopackage(tmp_path / "one.gpkg", feats, {"aligner": "sift"})
@@ -98,22 +106,55 @@ def _query(i: int) -> Output:
     """A generated query record with its candidates: every few queries errs, misses or has no ground truth."""
     lon, lat = -170.0 + (i % 340), -60.0 + (i % 120)
     status = "error" if i % 7 == 0 else "not_localized" if i % 5 == 0 else "localized"
-    r = {"query_id": f"q{i:05d}", "mrf": f"M{i}", "status": status, "reason": f"bad input {i % 2}" if status ==
-         "error" else "", "aligner": "sift" if i % 2 else "orb", "rank": 0, "inliers": 10 + i, "inlier_ratio": 0.5,
-         "iterations": 2, "localizable": i % 4 != 0, "success": None if i % 9 == 0 else i % 3 != 0,
-         "tags": ["all", "focal<=200" if i % 2 else "focal>800", "tilt<40"], "seconds": 1.0 + i / 7,
-         "aligner_s": 0.5 + i / 11}
+    r = {
+        "query_id": f"q{i:05d}",
+        "mrf": f"M{i}",
+        "status": status,
+        "reason": f"bad input {i % 2}" if status == "error" else "",
+        "aligner": "sift" if i % 2 else "orb",
+        "rank": 0,
+        "inliers": 10 + i,
+        "inlier_ratio": 0.5,
+        "iterations": 2,
+        "localizable": i % 4 != 0,
+        "success": None if i % 9 == 0 else i % 3 != 0,
+        "tags": ["all", "focal<=200" if i % 2 else "focal>800", "tilt<40"],
+        "seconds": 1.0 + i / 7,
+        "aligner_s": 0.5 + i / 11,
+    }
     if i % 9:
         r["truth"] = [lon + 0.01, lat + 0.01]
     if status == "localized":
-        r.update(centre=[lon, lat], area_km2=4.0, iou=(i % 10) / 10, centre_error_m=i * 333.0, uncertainty_m=30.0 + i,
-                 uncertainty_ellipse={"semi_major_m": 40.0 + i, "semi_minor_m": 20.0, "azimuth_deg": float(i % 180)},
-                 footprint={"type": "Polygon", "coordinates": [[[lon - .05, lat - .05], [lon + .05, lat - .05],
-                                                                 [lon + .05, lat + .05], [lon - .05, lat + .05],
-                                                                 [lon - .05, lat - .05]]]})
-    cands = [{"query_id": r["query_id"], "rank": k, "status": ("accepted", "rejected", "below_threshold")[(i + k) % 3],
-              "reason": f"iteration {k}: too few inliers" if (i + k) % 3 == 1 else "", "iterations": 1 + (i + k) % 4}
-             for k in range(3)]
+        r.update(
+            centre=[lon, lat],
+            area_km2=4.0,
+            iou=(i % 10) / 10,
+            centre_error_m=i * 333.0,
+            uncertainty_m=30.0 + i,
+            uncertainty_ellipse={"semi_major_m": 40.0 + i, "semi_minor_m": 20.0, "azimuth_deg": float(i % 180)},
+            footprint={
+                "type": "Polygon",
+                "coordinates": [
+                    [
+                        [lon - 0.05, lat - 0.05],
+                        [lon + 0.05, lat - 0.05],
+                        [lon + 0.05, lat + 0.05],
+                        [lon - 0.05, lat + 0.05],
+                        [lon - 0.05, lat - 0.05],
+                    ]
+                ],
+            },
+        )
+    cands = [
+        {
+            "query_id": r["query_id"],
+            "rank": k,
+            "status": ("accepted", "rejected", "below_threshold")[(i + k) % 3],
+            "reason": f"iteration {k}: too few inliers" if (i + k) % 3 == 1 else "",
+            "iterations": 1 + (i + k) % 4,
+        }
+        for k in range(3)
+    ]
     return Output(r, (cands,))
 
 
@@ -128,13 +169,20 @@ def _astronaut_task(aligner, i):
 
 def test_astronaut_outputs_streamed_from_the_logs(tmp_path):
     n = 60
-    summary, records = _run(tmp_path, n, _astronaut_task, lambda recs: write_outputs(tmp_path, recs, {"run": 1}),
-                            ("queries.jsonl", "candidates.jsonl"), "query_id")
+    summary, records = _run(
+        tmp_path,
+        n,
+        _astronaut_task,
+        lambda recs: write_outputs(tmp_path, recs, {"run": 1}),
+        ("queries.jsonl", "candidates.jsonl"),
+        "query_id",
+    )
     outs = [_query(i) for i in range(n)]
     recs, cands = [o.record for o in outs], [c for o in outs for c in o.related[0]]
     feats = footprint_features(json.loads(json.dumps(recs)))
-    assert (tmp_path / "footprints.geojson").read_bytes() == json.dumps(gj.feature_collection(feats),
-                                                                        ensure_ascii=False).encode("utf-8")
+    assert (tmp_path / "footprints.geojson").read_bytes() == json.dumps(
+        gj.feature_collection(feats), ensure_ascii=False
+    ).encode("utf-8")
     assert json.loads((tmp_path / "summary.json").read_text()) == summary
     # known answers, computed here over the list
     assert summary["queries"] == n and summary["candidates"] == 3 * n
@@ -160,9 +208,18 @@ def _frame(i: int) -> dict:
     region, flight = ("A", "B")[i % 2], ("f1", "f2")[(i // 2) % 2]
     status = ("localized", "weak", "not_localized", "skipped")[(i // 3) % 4]
     fid = None if i % 11 == 0 else (i * 7) % 5  # few distinct ids: many ties, broken by key
-    r = {"key": f"{region}/{flight}/k{(i * 13) % 29:02d}-{i}", "region": region, "flight": flight, "id": fid,
-         "aligner": "sift", "decided_by": "orb" if i % 3 else None, "status": status, "correspondences": 100 + i,
-         "inlier_ratio": (i % 10) / 10, "seconds": 0.25 + i / 100}
+    r = {
+        "key": f"{region}/{flight}/k{(i * 13) % 29:02d}-{i}",
+        "region": region,
+        "flight": flight,
+        "id": fid,
+        "aligner": "sift",
+        "decided_by": "orb" if i % 3 else None,
+        "status": status,
+        "correspondences": 100 + i,
+        "inlier_ratio": (i % 10) / 10,
+        "seconds": 0.25 + i / 100,
+    }
     if status != "skipped":
         r["gps"] = [24.0 + i * 1e-3, 60.0 + i * 5e-4]
         r["gps_error_m"] = float(i % 17)
@@ -172,10 +229,18 @@ def _frame(i: int) -> dict:
             r["centre_error_m"] = float((i * 37) % 400)
     if status in ("localized", "weak"):
         c = [24.0 + i * 1e-3, 60.0 + i * 5e-4]
-        r.update(centre=c, uncertainty_m=12.0, uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0,
-                                                                    "azimuth_deg": 30.0},
-                 footprint=[[c[0] - 1e-3, c[1] - 1e-3], [c[0] + 1e-3, c[1] - 1e-3], [c[0] + 1e-3, c[1] + 1e-3],
-                            [c[0] - 1e-3, c[1] + 1e-3], [c[0] - 1e-3, c[1] - 1e-3]])
+        r.update(
+            centre=c,
+            uncertainty_m=12.0,
+            uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0, "azimuth_deg": 30.0},
+            footprint=[
+                [c[0] - 1e-3, c[1] - 1e-3],
+                [c[0] + 1e-3, c[1] - 1e-3],
+                [c[0] + 1e-3, c[1] + 1e-3],
+                [c[0] - 1e-3, c[1] + 1e-3],
+                [c[0] - 1e-3, c[1] - 1e-3],
+            ],
+        )
     return r
 
 
@@ -187,6 +252,7 @@ def _uav_finish(tmp_path):
     def finish(recs):
         uav_write_outputs(tmp_path / "uav.geojson", tmp_path / "uav.gpkg", recs, {"run": 1})
         return uav_summarize(recs.records())
+
     return finish
 
 
@@ -195,16 +261,26 @@ def test_uav_outputs_streamed_from_the_logs(tmp_path):
     summary, _ = _run(tmp_path, n, _uav_task, _uav_finish(tmp_path), ("frames.jsonl",), "key")
     recs = [_frame(i) for i in range(n)]
     feats = uav_features(recs)
-    assert (tmp_path / "uav.geojson").read_bytes() == json.dumps(gj.feature_collection(feats),
-                                                                 ensure_ascii=False).encode("utf-8")
+    assert (tmp_path / "uav.geojson").read_bytes() == json.dumps(
+        gj.feature_collection(feats), ensure_ascii=False
+    ).encode("utf-8")
     # trajectories: GPS positions ordered by (no id, id, key), whatever the order the frames came in
     trajectories = [f for f in feats if f["properties"]["kind"] == "trajectory"]
     assert [(f["properties"]["region"], f["properties"]["flight"]) for f in trajectories] == [
-        ("A", "f1"), ("A", "f2"), ("B", "f1"), ("B", "f2")]
+        ("A", "f1"),
+        ("A", "f2"),
+        ("B", "f1"),
+        ("B", "f2"),
+    ]
     for f in trajectories:
-        rs = sorted((r for r in recs if "gps" in r and (r["region"], r["flight"]) ==
-                     (f["properties"]["region"], f["properties"]["flight"])),
-                    key=lambda r: (r["id"] is None, r["id"] or 0, r["key"]))
+        rs = sorted(
+            (
+                r
+                for r in recs
+                if "gps" in r and (r["region"], r["flight"]) == (f["properties"]["region"], f["properties"]["flight"])
+            ),
+            key=lambda r: (r["id"] is None, r["id"] or 0, r["key"]),
+        )
         assert f["geometry"]["coordinates"] == [[round(x, 7) for x in r["gps"]] for r in rs]
         assert f["properties"]["frames"] == len(rs)
     # per-region and overall numbers against the list
@@ -214,10 +290,12 @@ def test_uav_outputs_streamed_from_the_logs(tmp_path):
         errors = [r["centre_error_m"] for r in rs if "truth" in r and "centre_error_m" in r]
         assert s["centre_error"]["median_m"] == np.median(errors) and s["centre_error"]["mean_m"] == np.mean(errors)
         truth = [r for r in rs if "truth" in r]
-        assert s["accuracy_pct"]["100"] == pytest.approx(100 * sum(r.get("centre_error_m", 1e9) <= 100
-                                                                   for r in truth) / len(truth))
+        assert s["accuracy_pct"]["100"] == pytest.approx(
+            100 * sum(r.get("centre_error_m", 1e9) <= 100 for r in truth) / len(truth)
+        )
         attempted = [r for r in rs if r["status"] != "skipped"]
         assert s["median_correspondences"] == np.median([r["correspondences"] for r in attempted])
         assert s["fps"] == len(attempted) / sum(r["seconds"] for r in attempted)
-        assert s["valid_by_aligner"] == dict(Counter(r["decided_by"] or r["aligner"] for r in rs
-                                                     if r["status"] == "localized"))
+        assert s["valid_by_aligner"] == dict(
+            Counter(r["decided_by"] or r["aligner"] for r in rs if r["status"] == "localized")
+        )

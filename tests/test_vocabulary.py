@@ -39,7 +39,7 @@ def _preset_with(tmp_path, name: str, section: str, line: str) -> Path:
 @pytest.mark.parametrize("old, new", sorted(RENAMED_KEYS.items()))
 def test_a_key_of_an_earlier_version_is_refused_with_its_new_name(tmp_path, old, new):
     section, key = old.split(".")
-    for name in ([PRESET_OF[section]] if section in PRESET_OF else ["earthmatch-aims", "uavloc-m3"]):
+    for name in [PRESET_OF[section]] if section in PRESET_OF else ["earthmatch-aims", "uavloc-m3"]:
         path = _preset_with(tmp_path, name, section, f"{key} = 1")
         with pytest.raises(ConfigError) as info:
             load_uav_protocol(path) if name == "uavloc-m3" else load_protocol(path)
@@ -51,13 +51,17 @@ def test_a_key_of_an_earlier_version_is_refused_with_its_new_name(tmp_path, old,
 def test_the_new_names_are_the_keys_the_presets_read():
     for new in RENAMED_KEYS.values():
         section, key = new.split(".")
-        assert key in {f.name for f in dataclasses.fields({"match": MatchSettings,
-                                                            "acceptance": AcceptanceSettings}[section])}
+        assert key in {
+            f.name for f in dataclasses.fields({"match": MatchSettings, "acceptance": AcceptanceSettings}[section])
+        }
 
 
 def test_an_earlier_rotation_mode_is_refused_with_its_new_name(tmp_path):
-    text = (ROOT / "pipelines" / "uavloc-m3.toml").read_text().replace('rotation_search = "auto"',
-                                                                       'rotation_search = "all"')
+    text = (
+        (ROOT / "pipelines" / "uavloc-m3.toml")
+        .read_text()
+        .replace('rotation_search = "auto"', 'rotation_search = "all"')
+    )
     path = tmp_path / "old.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as info:
@@ -113,17 +117,28 @@ def test_resolve_protocol_merges_the_command_line_into_the_preset():
     base = load_uav_protocol("uavloc-m3")
     assert resolve_protocol(UavProtocol, "uavloc-m3") == base
     assert resolve_protocol(UavProtocol, None, {"aligner": None, "match.rotation_search": None}) == base
-    run = resolve_protocol(UavProtocol, base, {"aligner": "orb", "cascade": "best", "localize.crop_size": 640,
-                                               "match.rotation_search": "quarter", "export.formats": "geotiff"})
+    run = resolve_protocol(
+        UavProtocol,
+        base,
+        {
+            "aligner": "orb",
+            "cascade": "best",
+            "localize.crop_size": 640,
+            "match.rotation_search": "quarter",
+            "export.formats": "geotiff",
+        },
+    )
     assert (run.aligner, run.cascade, run.localize.crop_size) == ("orb", "best", 640)
     assert run.match == base.match.replace(rotation_search="quarter")
     assert run.export.enabled and run.acceptance == base.acceptance and run.aligners == base.aligners
-    for overrides, words in (({"match.rotation_search": "all"}, "rotation_search 'all' is now 'quarter'"),
-                             ({"localize.crop_size": 4}, "[localize] crop_size must be ≥ 16"),
-                             ({"localize.crop_sise": 512}, "unknown LocalizeConfig key(s): crop_sise"),
-                             ({"match.rotations": "all"}, "unknown MatchSettings key(s): rotations"),
-                             ({"localise.crop_size": 512}, "unknown setting 'localise.crop_size'"),
-                             ({"aligner": 3}, "aligner must be a string")):
+    for overrides, words in (
+        ({"match.rotation_search": "all"}, "rotation_search 'all' is now 'quarter'"),
+        ({"localize.crop_size": 4}, "[localize] crop_size must be ≥ 16"),
+        ({"localize.crop_sise": 512}, "unknown LocalizeConfig key(s): crop_sise"),
+        ({"match.rotations": "all"}, "unknown MatchSettings key(s): rotations"),
+        ({"localise.crop_size": 512}, "unknown setting 'localise.crop_size'"),
+        ({"aligner": 3}, "aligner must be a string"),
+    ):
         with pytest.raises(ConfigError) as info:
             resolve_protocol(UavProtocol, base, overrides)
         assert words in info.value.message, info.value.message

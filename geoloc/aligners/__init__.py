@@ -4,6 +4,13 @@ from geoloc.aligners.base import Aligner, Availability, Correspondences, Detecto
 from geoloc.aligners.registry import available, create_aligner, list_aligners, register
 
 __all__ = [
-    "Aligner", "Availability", "Correspondences", "DetectorAligner", "Features",
-    "available", "create_aligner", "list_aligners", "register",
+    "Aligner",
+    "Availability",
+    "Correspondences",
+    "DetectorAligner",
+    "Features",
+    "available",
+    "create_aligner",
+    "list_aligners",
+    "register",
 ]

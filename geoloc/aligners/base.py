@@ -88,13 +88,15 @@ class Correspondences:
 
     def subset(self, index) -> "Correspondences":
         """Keep a boolean mask or integer index of the matches (dense fields are kept)."""
-        return dataclasses.replace(self, kpts_query=self.kpts_query[index], kpts_ref=self.kpts_ref[index],
-                                   confidence=self.confidence[index])
+        return dataclasses.replace(
+            self, kpts_query=self.kpts_query[index], kpts_ref=self.kpts_ref[index], confidence=self.confidence[index]
+        )
 
     def swapped(self) -> "Correspondences":
         """The same matches with query and reference exchanged (dense fields dropped)."""
-        return Correspondences(self.kpts_ref, self.kpts_query, self.confidence, self.ref_size, self.query_size,
-                               timing=dict(self.timing))
+        return Correspondences(
+            self.kpts_ref, self.kpts_query, self.confidence, self.ref_size, self.query_size, timing=dict(self.timing)
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,8 +161,9 @@ class Aligner(abc.ABC):
         return dataclasses.replace(result, query_size=q.size, ref_size=r.size, timing=timing)
 
     @abc.abstractmethod
-    def _align(self, query: np.ndarray, reference: np.ndarray, query_mask: np.ndarray,
-               reference_mask: np.ndarray) -> Correspondences:
+    def _align(
+        self, query: np.ndarray, reference: np.ndarray, query_mask: np.ndarray, reference_mask: np.ndarray
+    ) -> Correspondences:
         """Images are uint8 (H, W) or (H, W, 3); masks (H, W) bool."""
 
 

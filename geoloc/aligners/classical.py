@@ -132,16 +132,16 @@ def _match_float(dq: np.ndarray, dr: np.ndarray, mutual: bool, chunk: int = 2048
     s2 = np.full(n, -np.inf, np.float32)
     col_best = np.full(m, -np.inf, np.float32)
     for start in range(0, n, chunk):
-        sim = dq[start:start + chunk] @ dr.T
+        sim = dq[start : start + chunk] @ dr.T
         rows = np.arange(len(sim))
         idx = np.argmax(sim, axis=1)
-        best[start:start + len(sim)] = idx
-        s1[start:start + len(sim)] = sim[rows, idx]
+        best[start : start + len(sim)] = idx
+        s1[start : start + len(sim)] = sim[rows, idx]
         if mutual:  # a column maximum is cheaper than a column argmax; equality identifies the pair
             np.maximum(col_best, sim.max(axis=0), out=col_best)
         if m > 1:
             sim[rows, idx] = -np.inf
-            s2[start:start + len(sim)] = sim.max(axis=1)
+            s2[start : start + len(sim)] = sim.max(axis=1)
     q = np.arange(n)
     keep = s1 >= col_best[best] if mutual else np.ones(n, bool)
     d1 = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * s1))
@@ -194,8 +194,9 @@ class _OpenCVAligner(DetectorAligner):
 
     def _empty_features(self, size) -> Features:
         dtype = np.uint8 if self._binary else np.float32
-        return Features(np.zeros((0, 2), np.float32), np.zeros((0, self._descriptor_dim), dtype),
-                        np.zeros(0, np.float32), size)
+        return Features(
+            np.zeros((0, 2), np.float32), np.zeros((0, self._descriptor_dim), dtype), np.zeros(0, np.float32), size
+        )
 
     def _extract(self, image: np.ndarray, mask: np.ndarray) -> Features:
         import cv2
@@ -210,8 +211,7 @@ class _OpenCVAligner(DetectorAligner):
             det_mask = mask.astype(np.uint8)
             if self.config.mask_border:
                 k = 2 * self.config.mask_border + 1
-                det_mask = cv2.erode(det_mask, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT,
-                                     borderValue=1)
+                det_mask = cv2.erode(det_mask, np.ones((k, k), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=1)
         detector = self._detector(masked=not full)
         if full and self._one_pass():
             # Nothing to drop: the detector's own budget applies and the pyramid is built once.
@@ -224,16 +224,20 @@ class _OpenCVAligner(DetectorAligner):
             if not full and kps:
                 dist = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
                 h, w = gray.shape
-                kps = [k for k in kps
-                       if dist[min(h - 1, int(round(k.pt[1]))), min(w - 1, int(round(k.pt[0])))] >= k.size / 2]
+                kps = [
+                    k
+                    for k in kps
+                    if dist[min(h - 1, int(round(k.pt[1]))), min(w - 1, int(round(k.pt[0])))] >= k.size / 2
+                ]
             kps, _ = self._strongest(self._adjust(kps), None)
             if not kps:
                 return self._empty_features(size)
             kps, desc = detector.compute(gray, kps)
             if desc is None or not kps:
                 return self._empty_features(size)
-        return Features(self._keypoint_xy(kps, size), self._descriptors(desc),
-                        np.array([k.response for k in kps], np.float32), size)
+        return Features(
+            self._keypoint_xy(kps, size), self._descriptors(desc), np.array([k.response for k in kps], np.float32), size
+        )
 
     def _one_pass(self) -> bool:
         """Whether detect-and-describe in one call is equivalent (no keypoint adjustment needed)."""
@@ -265,8 +269,9 @@ class _OpenCVAligner(DetectorAligner):
         else:
             conf = 1.0 - d1 / d_max
         conf = np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0).astype(np.float32)
-        return Correspondences(query.keypoints[iq], reference.keypoints[ir], conf, query.image_size,
-                               reference.image_size)
+        return Correspondences(
+            query.keypoints[iq], reference.keypoints[ir], conf, query.image_size, reference.image_size
+        )
 
 
 class SiftAligner(_OpenCVAligner):
@@ -286,8 +291,9 @@ class SiftAligner(_OpenCVAligner):
         # With a mask (or upright), nfeatures=0: the budget is applied after masking / deduplication
         # (OpenCV would cut before its own mask filter).
         budget = 0 if masked or c.upright else c.max_keypoints
-        return cv2.SIFT_create(budget, c.n_octave_layers, c.contrast_threshold, c.edge_threshold, c.sigma,
-                               enable_precise_upscale=True)
+        return cv2.SIFT_create(
+            budget, c.n_octave_layers, c.contrast_threshold, c.edge_threshold, c.sigma, enable_precise_upscale=True
+        )
 
     def _one_pass(self) -> bool:
         return not self.config.upright
@@ -348,15 +354,20 @@ class OrbAligner(_OpenCVAligner):
 
         c = self.config
         # With a mask, detect more than the budget: masking drops some before the strongest are kept.
-        return cv2.ORB_create(nfeatures=(2 if masked else 1) * c.max_keypoints, scaleFactor=c.scale_factor,
-                              nlevels=c.n_levels, edgeThreshold=c.edge_threshold, patchSize=c.edge_threshold,
-                              fastThreshold=c.fast_threshold)
+        return cv2.ORB_create(
+            nfeatures=(2 if masked else 1) * c.max_keypoints,
+            scaleFactor=c.scale_factor,
+            nlevels=c.n_levels,
+            edgeThreshold=c.edge_threshold,
+            patchSize=c.edge_threshold,
+            fastThreshold=c.fast_threshold,
+        )
 
     def _keypoint_xy(self, keypoints, image_size) -> np.ndarray:
         w, h = image_size
         out = np.empty((len(keypoints), 2), np.float64)
         for i, k in enumerate(keypoints):
-            s = self.config.scale_factor ** k.octave
+            s = self.config.scale_factor**k.octave
             wl, hl = round(w / s), round(h / s)
             out[i] = ((k.pt[0] / s + 0.5) * w / wl - 0.5, (k.pt[1] / s + 0.5) * h / hl - 0.5)
         return out.astype(np.float32)
@@ -381,13 +392,18 @@ class AkazeAligner(_OpenCVAligner):
         import cv2
 
         if not hasattr(cv2, "AKAZE_create"):
-            return Availability(False, f"OpenCV {cv2.__version__} has no AKAZE (OpenCV 5 moved it to the "
-                                       "contrib modules)")
+            return Availability(
+                False, f"OpenCV {cv2.__version__} has no AKAZE (OpenCV 5 moved it to the contrib modules)"
+            )
         return Availability(True)
 
     def _detector(self, masked: bool):
         import cv2
 
         c = self.config
-        return cv2.AKAZE_create(descriptor_type=cv2.AKAZE_DESCRIPTOR_MLDB, threshold=c.threshold,
-                                nOctaves=c.n_octaves, nOctaveLayers=c.n_octave_layers)
+        return cv2.AKAZE_create(
+            descriptor_type=cv2.AKAZE_DESCRIPTOR_MLDB,
+            threshold=c.threshold,
+            nOctaves=c.n_octaves,
+            nOctaveLayers=c.n_octave_layers,
+        )

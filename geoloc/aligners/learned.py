@@ -25,10 +25,18 @@ from typing import ClassVar
 import numpy as np
 
 from geoloc.aligners.base import Availability, Correspondences, DetectorAligner, Features
-from geoloc.config import FrozenConfig
-from geoloc.weights import (EXTRA_HINT, LIGHTGLUE_WEIGHTS_HINT, PIP_NAMES, WEIGHTS, find_package, load_into, load_state,
-                            weights_path)
 from geoloc.aligners.registry import resolve_device
+from geoloc.config import FrozenConfig
+from geoloc.weights import (
+    EXTRA_HINT,
+    LIGHTGLUE_WEIGHTS_HINT,
+    PIP_NAMES,
+    WEIGHTS,
+    find_package,
+    load_into,
+    load_state,
+    weights_path,
+)
 
 MIN_KORNIA = (0, 9)
 
@@ -90,8 +98,12 @@ def _lightglue_state(key: str) -> dict:
 def _build_lightglue(key: str, config, device: str):
     from kornia.feature import LightGlue
 
-    arch = dict(_LIGHTGLUE_ARCH[key], filter_threshold=config.filter_threshold,
-                depth_confidence=config.depth_confidence, width_confidence=config.width_confidence)
+    arch = dict(
+        _LIGHTGLUE_ARCH[key],
+        filter_threshold=config.filter_threshold,
+        depth_confidence=config.depth_confidence,
+        width_confidence=config.width_confidence,
+    )
     return load_into(LightGlue(None, **arch), _lightglue_state(key), key).to(device)
 
 
@@ -120,8 +132,7 @@ def _features(keypoints, descriptors, scores, image: np.ndarray, mask: np.ndarra
     col = np.clip(np.rint(kp[:, 0]).astype(int), 0, w - 1)
     row = np.clip(np.rint(kp[:, 1]).astype(int), 0, h - 1)
     keep = finite & np.asarray(mask, bool)[row, col]
-    return Features(kp[keep].astype(np.float32), desc[keep].astype(np.float32), sc[keep].astype(np.float32),
-                    (w, h))
+    return Features(kp[keep].astype(np.float32), desc[keep].astype(np.float32), sc[keep].astype(np.float32), (w, h))
 
 
 def _empty(fq: Features, fr: Features) -> Correspondences:
@@ -131,8 +142,9 @@ def _empty(fq: Features, fr: Features) -> Correspondences:
 def _pairs(fq: Features, fr: Features, idx_q, idx_r, confidence) -> Correspondences:
     iq = np.asarray(idx_q, dtype=np.int64).reshape(-1)
     ir = np.asarray(idx_r, dtype=np.int64).reshape(-1)
-    return Correspondences(fq.keypoints[iq], fr.keypoints[ir], np.asarray(confidence, np.float32).reshape(-1),
-                           fq.image_size, fr.image_size)
+    return Correspondences(
+        fq.keypoints[iq], fr.keypoints[ir], np.asarray(confidence, np.float32).reshape(-1), fq.image_size, fr.image_size
+    )
 
 
 # ------------------------------------------------------------------------------------ configs
@@ -255,9 +267,11 @@ class _LearnedAligner(DetectorAligner):
             return _empty(fq, fr)
 
         def side(f: Features) -> dict:
-            return {"keypoints": torch.from_numpy(f.keypoints)[None].to(self.device),
-                    "descriptors": torch.from_numpy(f.descriptors)[None].to(self.device),
-                    "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=self.device)}
+            return {
+                "keypoints": torch.from_numpy(f.keypoints)[None].to(self.device),
+                "descriptors": torch.from_numpy(f.descriptors)[None].to(self.device),
+                "image_size": torch.tensor([f.image_size], dtype=torch.float32, device=self.device),
+            }
 
         with torch.inference_mode():
             out = matcher({"image0": side(fq), "image1": side(fr)})
@@ -281,8 +295,12 @@ class AlikedLightGlueAligner(_LearnedAligner):
         from kornia.feature import ALIKED
 
         c = self.config
-        net = ALIKED(c.model, max_num_keypoints=c.max_keypoints, detection_threshold=c.detection_threshold,
-                     nms_radius=c.nms_radius)
+        net = ALIKED(
+            c.model,
+            max_num_keypoints=c.max_keypoints,
+            detection_threshold=c.detection_threshold,
+            nms_radius=c.nms_radius,
+        )
         net = load_into(net, load_state(c.model), c.model).to(self.device)
         return net, _build_lightglue("aliked-lightglue", c, self.device)
 
@@ -318,8 +336,13 @@ class DiskLightGlueAligner(_LearnedAligner):
         net, _ = self.models
         c = self.config
         with torch.inference_mode():
-            f = net(_image_tensor(image, 3, self.device), n=c.max_keypoints, window_size=c.nms_window,
-                    score_threshold=c.detection_threshold, pad_if_not_divisible=True)[0]
+            f = net(
+                _image_tensor(image, 3, self.device),
+                n=c.max_keypoints,
+                window_size=c.nms_window,
+                score_threshold=c.detection_threshold,
+                pad_if_not_divisible=True,
+            )[0]
         return _features(f.keypoints, f.descriptors, f.detection_scores, image, mask)
 
     def match(self, query: Features, reference: Features) -> Correspondences:

@@ -167,7 +167,7 @@ def _amx_cpu(device: str) -> bool:
     matrix products)."""
     import torch
 
-    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)   # private in torch 2.x: absent means unknown
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private in torch 2.x: absent means unknown
     return device == "cpu" and probe is not None and bool(probe())
 
 
@@ -236,16 +236,21 @@ class LorettaAligner(Aligner):
         registration = self.config.registration
         try:
             with torch.inference_mode():
-                out = self.model.predict(q, r, localization_only=registration == "fine",
-                                         search_factor=self.config.search_factor,
-                                         search_turns=self.config.search_turns, bfloat16=self.bfloat16)
+                out = self.model.predict(
+                    q,
+                    r,
+                    localization_only=registration == "fine",
+                    search_factor=self.config.search_factor,
+                    search_turns=self.config.search_turns,
+                    bfloat16=self.bfloat16,
+                )
             A = out["affine"][0].double().cpu().numpy()
             if registration == "fine":
                 warp_n = _affine_warp(A, size)
                 match = _coarse_matchability(out, warp_n)
             else:
-                warp_n = out["warp"][0].float().cpu().numpy()            # (h, w, 2) normalized reference coords
-                match = out["matchability"][0].float().cpu().numpy()     # (h, w)
+                warp_n = out["warp"][0].float().cpu().numpy()  # (h, w, 2) normalized reference coords
+                match = out["matchability"][0].float().cpu().numpy()  # (h, w)
             t2 = time.perf_counter()
             fine_ok = None
             if registration != "learned":
@@ -256,17 +261,31 @@ class LorettaAligner(Aligner):
         kq, kr, conf = self._sample(warp_n, match, (wq, hq), (wr, hr), query_mask, reference_mask)
         dense_warp, dense_match = self._dense(warp_n, match, (wq, hq), (wr, hr), query_mask)
         t4 = time.perf_counter()
-        timing = {"prepare": t1 - t0, "model": t2 - t1, "fine": t3 - t2, "sample": t4 - t3,
-                  "affine_status": int(out["affine_status"][0])}
+        timing = {
+            "prepare": t1 - t0,
+            "model": t2 - t1,
+            "fine": t3 - t2,
+            "sample": t4 - t3,
+            "affine_status": int(out["affine_status"][0]),
+        }
         if fine_ok is not None:
             timing["fine_ok"] = fine_ok
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
         from geoloc.models.loretta.quarter_turns import confidence
 
-        return Correspondences(kq, kr, conf, (wq, hq), (wr, hr), warp=dense_warp, matchability=dense_match,
-                               affine_prior=affine_to_pixels(A, (wq, hq), (wr, hr)), timing=timing,
-                               pair_confidence=float(confidence(out)[0]))
+        return Correspondences(
+            kq,
+            kr,
+            conf,
+            (wq, hq),
+            (wr, hr),
+            warp=dense_warp,
+            matchability=dense_match,
+            affine_prior=affine_to_pixels(A, (wq, hq), (wr, hr)),
+            timing=timing,
+            pair_confidence=float(confidence(out)[0]),
+        )
 
     def _sample(self, warp_n, match, qsize, rsize, qmask, rmask):
         """Draw up to ``num_samples`` model-grid pixels without replacement → points in each image's frame.
@@ -282,7 +301,7 @@ class LorettaAligner(Aligner):
             weights = np.ones_like(m)
         idx = np.flatnonzero(weights > 0)
         rng = np.random.default_rng(self.config.seed)
-        cost = np.log(rng.random(idx.size)) / -weights[idx]     # ascending cost = descending key
+        cost = np.log(rng.random(idx.size)) / -weights[idx]  # ascending cost = descending key
         n, chunk = self.config.num_samples, 2 * self.config.num_samples
         picked_q, picked_r, picked_c = [], [], []
         order = None
@@ -293,7 +312,7 @@ class LorettaAligner(Aligner):
             else:
                 if order is None:
                     order = idx[np.argsort(cost)]
-                cand = order[start:start + chunk]
+                cand = order[start : start + chunk]
             q_norm = np.stack([(2 * (cand % w) + 1) / w - 1, (2 * (cand // w) + 1) / h - 1], axis=-1)
             kq = _norm_to_px(q_norm, *qsize)
             kr = _norm_to_px(warp_n.reshape(-1, 2)[cand].astype(np.float64), *rsize)

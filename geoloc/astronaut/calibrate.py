@@ -39,18 +39,29 @@ def calibrate_candidates(candidates: list[dict], fallback: FixedRule, source: st
             continue
         rules[name] = fit_rule(ev, y)
     if not rules:
-        raise InputError("calibration needs both correct and wrong matched candidates for some aligner ("
-                         + ("; ".join(skipped) or "no matched candidate") + ")", hint="use a larger calibration split")
+        raise InputError(
+            "calibration needs both correct and wrong matched candidates for some aligner ("
+            + ("; ".join(skipped) or "no matched candidate")
+            + ")",
+            hint="use a larger calibration split",
+        )
     return AcceptancePolicy(fallback, rules, source)
 
 
-def check_disjoint(calibration_root: Path, calibration_ids: set[str], evaluated_root: Path,
-                   evaluated_ids: set[str]) -> None:
+def check_disjoint(
+    calibration_root: Path, calibration_ids: set[str], evaluated_root: Path, evaluated_ids: set[str]
+) -> None:
     """Refuse a calibration split that is (or overlaps) the evaluated split."""
     if Path(calibration_root).resolve() == Path(evaluated_root).resolve():
-        raise InputError("the calibration split is the evaluated split", path=calibration_root,
-                         hint="calibrate on a separate set of queries")
+        raise InputError(
+            "the calibration split is the evaluated split",
+            path=calibration_root,
+            hint="calibrate on a separate set of queries",
+        )
     common = sorted(calibration_ids & evaluated_ids)
     if common:
-        raise InputError(f"calibration and evaluated splits share {len(common)} query id(s), e.g. {common[0]!r}",
-                         path=calibration_root, hint="calibrate on a separate set of queries")
+        raise InputError(
+            f"calibration and evaluated splits share {len(common)} query id(s), e.g. {common[0]!r}",
+            path=calibration_root,
+            hint="calibrate on a separate set of queries",
+        )

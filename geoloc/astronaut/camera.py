@@ -59,8 +59,13 @@ def look_angle_deg(distance_km: float, altitude_km: float = DEFAULT_ALTITUDE_KM)
     return math.degrees(math.atan2(EARTH_RADIUS_KM * math.sin(g), rh - EARTH_RADIUS_KM * math.cos(g)))
 
 
-def footprint_quad_km(look_deg: float, focal_mm: float, altitude_km: float = DEFAULT_ALTITUDE_KM,
-                      sensor_mm=FULL_FRAME_MM, long_side_across: bool = True) -> np.ndarray | None:
+def footprint_quad_km(
+    look_deg: float,
+    focal_mm: float,
+    altitude_km: float = DEFAULT_ALTITUDE_KM,
+    sensor_mm=FULL_FRAME_MM,
+    long_side_across: bool = True,
+) -> np.ndarray | None:
     """The four ground corners (4, 3) in km (Earth-centred, nadir on +z) of a frame camera looking ``look_deg``
     off nadir, or None when a corner ray misses the Earth (the view holds the horizon)."""
     t = math.radians(look_deg)
@@ -74,22 +79,28 @@ def footprint_quad_km(look_deg: float, focal_mm: float, altitude_km: float = DEF
         v = forward * focal_mm + along * a + across * b
         v = v / np.linalg.norm(v)
         pv = float(P @ v)
-        disc = pv * pv - (float(P @ P) - EARTH_RADIUS_KM ** 2)
+        disc = pv * pv - (float(P @ P) - EARTH_RADIUS_KM**2)
         if disc < 0 or pv > 0:
             return None
         corners.append(P + (-pv - math.sqrt(disc)) * v)
     return np.array(corners)
 
 
-def footprint_area_km2(look_deg: float, focal_mm: float, altitude_km: float = DEFAULT_ALTITUDE_KM,
-                       sensor_mm=FULL_FRAME_MM, long_side_across: bool = True) -> float:
+def footprint_area_km2(
+    look_deg: float,
+    focal_mm: float,
+    altitude_km: float = DEFAULT_ALTITUDE_KM,
+    sensor_mm=FULL_FRAME_MM,
+    long_side_across: bool = True,
+) -> float:
     """Ground area of the footprint of :func:`footprint_quad_km` (inf when it holds the horizon)."""
     q = footprint_quad_km(look_deg, focal_mm, altitude_km, sensor_mm, long_side_across)
     if q is None:
         return math.inf
     # Two triangles of the (nearly flat) quadrilateral; curvature adds < 0.1 % at 1,000 km.
-    return float(0.5 * (np.linalg.norm(np.cross(q[1] - q[0], q[2] - q[0]))
-                        + np.linalg.norm(np.cross(q[2] - q[0], q[3] - q[0]))))
+    return float(
+        0.5 * (np.linalg.norm(np.cross(q[1] - q[0], q[2] - q[0])) + np.linalg.norm(np.cross(q[2] - q[0], q[3] - q[0])))
+    )
 
 
 def altitude_for(mrf: str | None = None, date: _dt.date | None = None) -> float:
@@ -172,9 +183,14 @@ class PhotoPrior:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}
 
 
-def photo_prior(focal_mm: float | None, tilt_deg: float | None, nadir: tuple[float, float] | None,
-                settings: PriorSettings = PriorSettings(), mrf: str | None = None,
-                date: _dt.date | None = None) -> PhotoPrior | None:
+def photo_prior(
+    focal_mm: float | None,
+    tilt_deg: float | None,
+    nadir: tuple[float, float] | None,
+    settings: PriorSettings = PriorSettings(),
+    mrf: str | None = None,
+    date: _dt.date | None = None,
+) -> PhotoPrior | None:
     """The priors of one photo, or None without a focal length (nothing bounds its footprint then)."""
     if not settings.enabled or not focal_mm or focal_mm <= 0:
         return None
@@ -188,10 +204,17 @@ def photo_prior(focal_mm: float | None, tilt_deg: float | None, nadir: tuple[flo
         lo, hi, t_mid = max(0.0, t - settings.tilt_tolerance_deg), min(t_max, t + settings.tilt_tolerance_deg), t
     sensor = (settings.sensor_width_mm, settings.sensor_height_mm)
     areas = [footprint_area_km2(t, focal_mm, H, sensor, across) for t in (lo, hi) for across in (True, False)]
-    expected = math.sqrt(footprint_area_km2(t_mid, focal_mm, H, sensor, True)
-                         * footprint_area_km2(t_mid, focal_mm, H, sensor, False))
+    expected = math.sqrt(
+        footprint_area_km2(t_mid, focal_mm, H, sensor, True) * footprint_area_km2(t_mid, focal_mm, H, sensor, False)
+    )
     f = settings.area_factor
     slack = settings.distance_slack_km
-    return PhotoPrior(area_min_km2=min(areas) / f, area_max_km2=max(areas) * f, expected_area_km2=expected,
-                      nadir=nadir, distance_min_km=max(0.0, ground_distance_km(lo, H) - slack),
-                      distance_max_km=ground_distance_km(hi, H) + slack, altitude_km=H)
+    return PhotoPrior(
+        area_min_km2=min(areas) / f,
+        area_max_km2=max(areas) * f,
+        expected_area_km2=expected,
+        nadir=nadir,
+        distance_min_km=max(0.0, ground_distance_km(lo, H) - slack),
+        distance_max_km=ground_distance_km(hi, H) + slack,
+        altitude_km=H,
+    )

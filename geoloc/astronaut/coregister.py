@@ -40,18 +40,18 @@ class CoregConfig(FrozenConfig):
     """``[coregistration]`` of the astronaut presets: the iterations around the ``[match]`` step
     (:class:`~geoloc.localization.core.MatchSettings`, whose pixels are those of an ``image_size`` crop)."""
 
-    image_size: int = 512            # query and crop side in pixels (EarthMatch default 1024)
-    iterations: int = 4              # EarthMatch: 4
-    early_stop: bool = True          # stop when the footprint no longer moves
-    converge_frac: float = 0.004     # … by less than this fraction of its width
-    rotation_hint_sign: int = 1      # +1: the hint turns the query counter-clockwise; -1: clockwise
-    rotation_stop_inliers: int = 0   # end the angle search at a sparse fit with this many inliers (0: try all)
+    image_size: int = 512  # query and crop side in pixels (EarthMatch default 1024)
+    iterations: int = 4  # EarthMatch: 4
+    early_stop: bool = True  # stop when the footprint no longer moves
+    converge_frac: float = 0.004  # … by less than this fraction of its width
+    rotation_hint_sign: int = 1  # +1: the hint turns the query counter-clockwise; -1: clockwise
+    rotation_stop_inliers: int = 0  # end the angle search at a sparse fit with this many inliers (0: try all)
     reuse_query_features: bool = True
-    early_reject_below: int = 0      # reject after iteration 0 below this many inliers (0: never; sparse aligners)
+    early_reject_below: int = 0  # reject after iteration 0 below this many inliers (0: never; sparse aligners)
     early_reject_pair_confidence: float = 0.0  # … below this pair confidence (aligners that report one)
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
     max_surround_factor: float = 2.0  # surrounds are downsampled so the footprint is ≤ this × image_size
-    first_crop_size: int = 0         # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
+    first_crop_size: int = 0  # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
 
     def __post_init__(self):
         if self.rotation_hint_sign not in (1, -1):
@@ -75,14 +75,18 @@ def load_query(path, image_size: int, photometric: str = "none") -> PreparedQuer
     return prepare_query(prep.image, prep.mask, image_size, photometric)
 
 
-def prepare_query(image: np.ndarray, mask: np.ndarray | None, image_size: int, photometric: str = "none"
-                  ) -> PreparedQuery:
+def prepare_query(
+    image: np.ndarray, mask: np.ndarray | None, image_size: int, photometric: str = "none"
+) -> PreparedQuery:
     import cv2
 
     n = image_size
     img = cv2.resize(image, (n, n), interpolation=cv2.INTER_AREA)
-    m = np.ones(img.shape[:2], bool) if mask is None else \
-        cv2.resize(mask.astype(np.uint8), (n, n), interpolation=cv2.INTER_NEAREST) > 0
+    m = (
+        np.ones(img.shape[:2], bool)
+        if mask is None
+        else cv2.resize(mask.astype(np.uint8), (n, n), interpolation=cv2.INTER_NEAREST) > 0
+    )
     return PreparedQuery(img, m, photometric)
 
 
@@ -157,11 +161,11 @@ class CoregResult:
     converged: bool = False
     aligner_s: float = 0.0
     note: str = ""
-    pair_confidence: float | None = None       # the aligner's own evidence at the last iteration (dense aligners)
-    inlier_query: np.ndarray | None = None     # (N, 2) query pixels of the last iteration's inliers
+    pair_confidence: float | None = None  # the aligner's own evidence at the last iteration (dense aligners)
+    inlier_query: np.ndarray | None = None  # (N, 2) query pixels of the last iteration's inliers
     inlier_surround: np.ndarray | None = None  # (N, 2) the same in surround pixels
     evidence: dict = dataclasses.field(default_factory=dict)  # the core's evidence at the last iteration
-    guided: bool = False                       # started from another aligner's placement (guided matching)
+    guided: bool = False  # started from another aligner's placement (guided matching)
 
     @property
     def iterations_used(self) -> int:
@@ -188,10 +192,20 @@ def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarr
     W = cv2.getPerspectiveTransform(image_corners(size, size).astype(np.float32), quad.astype(np.float32))
     W = W.astype(np.float64)
     flags = cv2.WARP_INVERSE_MAP
-    crop = cv2.warpPerspective(surround.image, W, (size, size), flags=cv2.INTER_LINEAR | flags,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    mask = cv2.warpPerspective(surround.mask.astype(np.uint8), W, (size, size), flags=cv2.INTER_NEAREST | flags,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    crop = cv2.warpPerspective(
+        surround.image, W, (size, size), flags=cv2.INTER_LINEAR | flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
+    mask = (
+        cv2.warpPerspective(
+            surround.mask.astype(np.uint8),
+            W,
+            (size, size),
+            flags=cv2.INTER_NEAREST | flags,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+        > 0
+    )
     return crop, mask, W
 
 
@@ -203,9 +217,19 @@ def initial_quad(surround: Surround, scale: float = 1.0) -> np.ndarray:
     return c + (q - c) * float(scale)
 
 
-def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, match: MatchSettings,
-               cfg: CoregConfig, rotation_deg: int = 0, *, first_scale: float = 1.0,
-               expected_area_px: float | None = None, tilt_deg: float | None = None, placement: np.ndarray | None = None) -> CoregResult:
+def coregister(
+    aligner: Aligner,
+    query: PreparedQuery,
+    surround: Surround,
+    match: MatchSettings,
+    cfg: CoregConfig,
+    rotation_deg: int = 0,
+    *,
+    first_scale: float = 1.0,
+    expected_area_px: float | None = None,
+    tilt_deg: float | None = None,
+    placement: np.ndarray | None = None,
+) -> CoregResult:
     """Iteratively register ``query`` onto ``surround``; never raises for a bad candidate (status + reason).
 
     Each iteration is one call of the localization core (:func:`geoloc.localization.core.register`) with the
@@ -224,8 +248,13 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, match
     # The coarse level of the angle search is the first crop (first_crop_size), not a downsampled reference.
     settings = match.replace(coarse_size=0)
     guided = placement is not None
-    angles = [0.0] if guided else search_angles(aligner, match.rotation_search, cfg.rotation_hint_sign * rotation_deg,
-                                                match.rotation_step_deg)
+    angles = (
+        [0.0]
+        if guided
+        else search_angles(
+            aligner, match.rotation_search, cfg.rotation_hint_sign * rotation_deg, match.rotation_step_deg
+        )
+    )
     result = CoregResult("rejected", guided=guided)
     quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
     H_prev = placement
@@ -240,10 +269,21 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, match
         search = it == 0 and not guided
         scale = side / n if search and match.rotation_search == "auto" and len(angles) > 1 else 1.0
         guide = Guide(np.linalg.inv(W) @ H_prev, match.guided_radius * side / n) if guided else None
-        loc = register(aligner, query, crop_ref, settings.replace(threshold=match.threshold * side / n),
-                       angles=angles if search else [0.0], scale=scale, frame=W, frame_area=ref_area,
-                       expected_area=expected_area_px, tilt_deg=tilt_deg, reuse=cfg.reuse_query_features,
-                       guide=guide, stop_inliers=cfg.rotation_stop_inliers)
+        loc = register(
+            aligner,
+            query,
+            crop_ref,
+            settings.replace(threshold=match.threshold * side / n),
+            angles=angles if search else [0.0],
+            scale=scale,
+            frame=W,
+            frame_area=ref_area,
+            expected_area=expected_area_px,
+            tilt_deg=tilt_deg,
+            reuse=cfg.reuse_query_features,
+            guide=guide,
+            stop_inliers=cfg.rotation_stop_inliers,
+        )
         result.aligner_s += loc.timing.get("align", 0.0)
         if loc.status == "failed":
             result.inliers, result.matches = loc.n_inliers, loc.n_matches
@@ -251,11 +291,20 @@ def coregister(aligner: Aligner, query: PreparedQuery, surround: Surround, match
         new_quad = project_points(loc.H, q_corners)
         move = None if it == 0 else float(np.max(np.linalg.norm(new_quad - quad, axis=1)) / width)
         result = dataclasses.replace(
-            result, status="matched", reason="", H=loc.H, inliers=loc.n_inliers, matches=loc.n_matches,
-            inlier_ratio=loc.inlier_ratio, rotation_deg=loc.rotation_deg if search else result.rotation_deg,
-            pair_confidence=loc.pair_confidence, evidence=loc.evidence,
+            result,
+            status="matched",
+            reason="",
+            H=loc.H,
+            inliers=loc.n_inliers,
+            matches=loc.n_matches,
+            inlier_ratio=loc.inlier_ratio,
+            rotation_deg=loc.rotation_deg if search else result.rotation_deg,
+            pair_confidence=loc.pair_confidence,
+            evidence=loc.evidence,
             iterations=result.iterations + [IterationRecord(loc.n_inliers, loc.n_matches, move)],
-            inlier_query=loc.inliers_query, inlier_surround=loc.inliers_ref)
+            inlier_query=loc.inliers_query,
+            inlier_surround=loc.inliers_ref,
+        )
         if search:
             why = screen(loc, cfg.early_reject_below, cfg.early_reject_pair_confidence)
             if why:

@@ -54,8 +54,11 @@ def read_earthmatch(root: str | Path, need_candidates: bool = True) -> Dataset:
     else:
         folders = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
     if not folders:
-        raise InputError("no query folders found", path=root,
-                         hint="expected one folder per query holding @…@.jpg and pred_*.jpg files")
+        raise InputError(
+            "no query folders found",
+            path=root,
+            hint="expected one folder per query holding @…@.jpg and pred_*.jpg files",
+        )
     return _with_camera(Dataset(root, "earthmatch", tuple(read_query_folder(f, need_candidates) for f in folders)))
 
 
@@ -72,8 +75,9 @@ def _physical_priors(path: Path) -> bool:
     try:
         value = json.loads(path.read_text()).get("physical_priors", True)
     except (json.JSONDecodeError, AttributeError, OSError) as exc:
-        raise InputError(f"unreadable camera file ({exc})", path=path,
-                         hint='expected {"physical_priors": true|false}') from None
+        raise InputError(
+            f"unreadable camera file ({exc})", path=path, hint='expected {"physical_priors": true|false}'
+        ) from None
     if not isinstance(value, bool):
         raise InputError("physical_priors must be true or false", path=path)
     return value
@@ -87,23 +91,36 @@ def read_query_folder(folder: Path, need_candidates: bool = True, photo: Path | 
     candidates = tuple(sorted(candidates, key=lambda c: c.rank))
     qid = folder.name
     if len(photos) != 1:
-        why = "no query photo (@lat@lon@…@MRF@.jpg) in the folder" if not photos else \
-            f"{len(photos)} query photos in one folder"
+        why = (
+            "no query photo (@lat@lon@…@MRF@.jpg) in the folder"
+            if not photos
+            else f"{len(photos)} query photos in one folder"
+        )
         return QuerySpec(qid, None, candidates, error=why)
     try:
         meta = layout.parse_query_name(photos[0].name)
     except InputError as exc:
         return QuerySpec(qid, photos[0], candidates, error=exc.message)
     error = truncated(photos[0], "query photo") or (
-        None if candidates or not need_candidates else "no candidates (pred_*.jpg) in the folder")
+        None if candidates or not need_candidates else "no candidates (pred_*.jpg) in the folder"
+    )
     try:
         truth = _truth_footprint(folder / TRUTH_FILE)
     except InputError as exc:
         truth, error = None, exc.one_line()
-    return QuerySpec(qid, photos[0], candidates, center=(meta.lon, meta.lat), footprint=truth,
-                     focal_mm=meta.focal_mm,
-                     tilt_deg=meta.tilt_deg, cloud_pct=meta.cloud_pct, mrf=meta.mrf, error=error,
-                     nadir=(meta.nadir_lon, meta.nadir_lat))
+    return QuerySpec(
+        qid,
+        photos[0],
+        candidates,
+        center=(meta.lon, meta.lat),
+        footprint=truth,
+        focal_mm=meta.focal_mm,
+        tilt_deg=meta.tilt_deg,
+        cloud_pct=meta.cloud_pct,
+        mrf=meta.mrf,
+        error=error,
+        nadir=(meta.nadir_lon, meta.nadir_lat),
+    )
 
 
 def _truth_footprint(path: Path) -> Polygon | None:
@@ -127,14 +144,19 @@ def _read_candidate(path: Path) -> CandidateSpec:
     try:
         name = layout.parse_candidate_name(path.name)
         name.check_corners(path)
-        return CandidateSpec(name.rank, path, name.rotation_deg, name, footprint=bounds_polygon(
-            name.footprint_bounds_3857(), "EPSG:3857"))
+        return CandidateSpec(
+            name.rank,
+            path,
+            name.rotation_deg,
+            name,
+            footprint=bounds_polygon(name.footprint_bounds_3857(), "EPSG:3857"),
+        )
     except GeolocError as exc:
         return CandidateSpec(rank, path, error=exc.message)
 
 
 def _rank_from_name(name: str) -> int:
-    digits = name[len("pred_"):].split("_", 1)[0]
+    digits = name[len("pred_") :].split("_", 1)[0]
     return int(digits) if digits.isdigit() else 10**6
 
 

@@ -30,8 +30,15 @@ def subset_tags(focal_mm: float | None, tilt_deg: float | None, cloud_pct: float
     """The AIMS subsets a query belongs to (missing metadata: no tag for that axis)."""
     tags = ["all"]
     if focal_mm is not None:
-        tags.append("focal<=200" if focal_mm <= 200 else "focal200-400" if focal_mm <= 400
-                    else "focal400-800" if focal_mm <= 800 else "focal>800")
+        tags.append(
+            "focal<=200"
+            if focal_mm <= 200
+            else "focal200-400"
+            if focal_mm <= 400
+            else "focal400-800"
+            if focal_mm <= 800
+            else "focal>800"
+        )
     if tilt_deg is not None:
         tags.append("tilt<40" if tilt_deg < 40 else "tilt>=40")
     if cloud_pct is not None:
@@ -61,10 +68,12 @@ class SubsetRow:
         return self._pct(self.success_all, self.n_all)
 
     def to_dict(self) -> dict:
-        return {"subset": self.label, "tag": self.tag,
-                "localizable": {"success": self.success_localizable, "n": self.n_localizable,
-                                "pct": self.pct_localizable},
-                "all": {"success": self.success_all, "n": self.n_all, "pct": self.pct_all}}
+        return {
+            "subset": self.label,
+            "tag": self.tag,
+            "localizable": {"success": self.success_localizable, "n": self.n_localizable, "pct": self.pct_localizable},
+            "all": {"success": self.success_all, "n": self.n_all, "pct": self.pct_all},
+        }
 
 
 class SubsetCounts:

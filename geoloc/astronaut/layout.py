@@ -35,11 +35,13 @@ CORNER_TOLERANCE_DEG = 1e-3
 _NUM = r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?"
 _QUERY_RE = re.compile(
     rf"^@(?P<lat>{_NUM})@(?P<lon>{_NUM})@(?P<nadir_lat>{_NUM})@(?P<nadir_lon>{_NUM})@(?P<tilt>{_NUM})"
-    rf"@(?P<focal>{_NUM})@(?P<cloud>{_NUM})@(?P<mrf>[^@/\\]+)@(?P<ext>\.[A-Za-z]+)$")
+    rf"@(?P<focal>{_NUM})@(?P<cloud>{_NUM})@(?P<mrf>[^@/\\]+)@(?P<ext>\.[A-Za-z]+)$"
+)
 _CAND_RE = re.compile(
     rf"^pred_(?P<rank>\d+)__big_img__rot(?P<rot>-?\d+)__"
     rf"@(?P<corners>(?:{_NUM}@){{8}})(?P<z>\d+)_(?P<row>\d+)_(?P<col>\d+)@(?P<year>\d+)"
-    rf"@(?P<clat>{_NUM})@(?P<clon>{_NUM})@(?P<area>{_NUM})@(?P<tail>[^@]*)@(?P<ext>\.[A-Za-z]+)$")
+    rf"@(?P<clat>{_NUM})@(?P<clon>{_NUM})@(?P<area>{_NUM})@(?P<tail>[^@]*)@(?P<ext>\.[A-Za-z]+)$"
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,8 +62,10 @@ class QueryName:
         def f(x: float) -> str:
             return _fmt(x, decimals)
 
-        return (f"@{f(self.lat)}@{f(self.lon)}@{f(self.nadir_lat)}@{f(self.nadir_lon)}@{_fmt(self.tilt_deg)}"
-                f"@{_fmt(self.focal_mm)}@{_fmt(self.cloud_pct)}@{self.mrf}@{self.ext}")
+        return (
+            f"@{f(self.lat)}@{f(self.lon)}@{f(self.nadir_lat)}@{f(self.nadir_lon)}@{_fmt(self.tilt_deg)}"
+            f"@{_fmt(self.focal_mm)}@{_fmt(self.cloud_pct)}@{self.mrf}@{self.ext}"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,9 +103,11 @@ class CandidateName:
 
     def filename(self) -> str:
         corners = "".join(f"{lat:.5f}@{lon:.5f}@" for lat, lon in self.corners)
-        return (f"pred_{self.rank}__big_img__rot{self.rotation_deg}__@{corners}"
-                f"{self.z}_{self.row:04d}_{self.col:04d}@{self.year}@{self.center_lat:.5f}@{self.center_lon:.5f}"
-                f"@{_fmt(round(self.area_km2))}@{self.tail}@{self.ext}")
+        return (
+            f"pred_{self.rank}__big_img__rot{self.rotation_deg}__@{corners}"
+            f"{self.z}_{self.row:04d}_{self.col:04d}@{self.year}@{self.center_lat:.5f}@{self.center_lon:.5f}"
+            f"@{_fmt(round(self.area_km2))}@{self.tail}@{self.ext}"
+        )
 
     @classmethod
     def from_tile(cls, rank: int, rotation_deg: int, z: int, row: int, col: int, year: int = 2018) -> "CandidateName":
@@ -119,8 +125,10 @@ class CandidateName:
         worst = max(abs(a - b) for got, exp in zip(self.corners, expected) for a, b in zip(got, exp))
         if worst > CORNER_TOLERANCE_DEG:
             raise GeoreferenceError(
-                f"footprint corners in the name disagree with tile {self.z}_{self.row}_{self.col} "
-                f"by {worst:.4f}°", path=path, hint="the file name was edited or the tile id is wrong")
+                f"footprint corners in the name disagree with tile {self.z}_{self.row}_{self.col} by {worst:.4f}°",
+                path=path,
+                hint="the file name was edited or the tile id is wrong",
+            )
 
 
 def _footprint_corner_latlon(z: int, row: int, col: int):
@@ -147,32 +155,61 @@ def is_candidate_name(name: str) -> bool:
 def parse_query_name(name: str) -> QueryName:
     m = _QUERY_RE.match(Path(name).name)
     if not m:
-        raise InputError("malformed query file name", path=name,
-                         hint="expected @lat@lon@nadir_lat@nadir_lon@tilt@focal_mm@cloud_pct@MRF@.jpg")
+        raise InputError(
+            "malformed query file name",
+            path=name,
+            hint="expected @lat@lon@nadir_lat@nadir_lon@tilt@focal_mm@cloud_pct@MRF@.jpg",
+        )
     g = m.groupdict()
-    q = QueryName(float(g["lat"]), float(g["lon"]), float(g["nadir_lat"]), float(g["nadir_lon"]),
-                  float(g["tilt"]), float(g["focal"]), float(g["cloud"]), g["mrf"], g["ext"])
+    q = QueryName(
+        float(g["lat"]),
+        float(g["lon"]),
+        float(g["nadir_lat"]),
+        float(g["nadir_lon"]),
+        float(g["tilt"]),
+        float(g["focal"]),
+        float(g["cloud"]),
+        g["mrf"],
+        g["ext"],
+    )
     if abs(q.lat) > 90 or abs(q.lon) > 180:
         raise InputError(f"query centre out of range: lat={q.lat}, lon={q.lon}", path=name)
     if not (abs(q.nadir_lat) <= 90 and abs(q.nadir_lon) <= 180):
         raise InputError(f"nadir point out of range: lat={q.nadir_lat}, lon={q.nadir_lon}", path=name)
     if not (0 <= q.tilt_deg <= 90 and 0 < q.focal_mm < 1e5 and 0 <= q.cloud_pct <= 100):
-        raise InputError(f"tilt/focal/cloud out of range: tilt={q.tilt_deg}°, focal={q.focal_mm} mm, "
-                         f"cloud={q.cloud_pct} %", path=name)
+        raise InputError(
+            f"tilt/focal/cloud out of range: tilt={q.tilt_deg}°, focal={q.focal_mm} mm, cloud={q.cloud_pct} %",
+            path=name,
+        )
     return q
 
 
 def parse_candidate_name(name: str) -> CandidateName:
     m = _CAND_RE.match(Path(name).name)
     if not m:
-        raise InputError("malformed candidate file name", path=name,
-                         hint="expected pred_<k>__big_img__rot<θ>__@<8 corner values>@<z>_<row>_<col>@<year>"
-                              "@<c lat>@<c lon>@<km²>@0@.jpg")
+        raise InputError(
+            "malformed candidate file name",
+            path=name,
+            hint="expected pred_<k>__big_img__rot<θ>__@<8 corner values>@<z>_<row>_<col>@<year>"
+            "@<c lat>@<c lon>@<km²>@0@.jpg",
+        )
     g = m.groupdict()
     vals = [float(v) for v in g["corners"].strip("@").split("@")]
     corners = tuple((vals[i], vals[i + 1]) for i in range(0, 8, 2))
     rot = int(g["rot"])
     if rot % 90:
         raise InputError(f"rotation hint {rot}° is not a multiple of 90°", path=name)
-    return CandidateName(int(g["rank"]), rot, corners, int(g["z"]), int(g["row"]), int(g["col"]), int(g["year"]),
-                         float(g["clat"]), float(g["clon"]), float(g["area"]), g["tail"], g["ext"])
+    return CandidateName(
+        int(g["rank"]),
+        rot,
+        corners,
+        int(g["z"]),
+        int(g["row"]),
+        int(g["col"]),
+        int(g["year"]),
+        float(g["clat"]),
+        float(g["clon"]),
+        float(g["area"]),
+        g["tail"],
+        g["ext"],
+    )

@@ -25,8 +25,17 @@ from geoloc.tables import read_csv
 
 QUERY_COLUMNS = ("query_id", "image")
 CANDIDATE_COLUMNS = ("query_id", "rank", "raster")
-OPTIONAL_QUERY_COLUMNS = ("center_lat", "center_lon", "footprint", "focal_mm", "tilt_deg", "cloud_pct", "nadir_lat",
-                          "nadir_lon", "date")
+OPTIONAL_QUERY_COLUMNS = (
+    "center_lat",
+    "center_lon",
+    "footprint",
+    "focal_mm",
+    "tilt_deg",
+    "cloud_pct",
+    "nadir_lat",
+    "nadir_lon",
+    "date",
+)
 OPTIONAL_CANDIDATE_COLUMNS = ("footprint", "rotation_deg")
 
 
@@ -82,8 +91,11 @@ def read_manifest(queries_csv: str | Path, need_candidates: bool = True) -> Data
     queries_csv = Path(queries_csv)
     root = queries_csv.parent
     qrows = read_csv(queries_csv, QUERY_COLUMNS, OPTIONAL_QUERY_COLUMNS)
-    crows = [] if not need_candidates and not (root / "candidates.csv").exists() else \
-        read_csv(root / "candidates.csv", CANDIDATE_COLUMNS, OPTIONAL_CANDIDATE_COLUMNS)
+    crows = (
+        []
+        if not need_candidates and not (root / "candidates.csv").exists()
+        else read_csv(root / "candidates.csv", CANDIDATE_COLUMNS, OPTIONAL_CANDIDATE_COLUMNS)
+    )
     by_query: dict[str, list[CandidateSpec]] = {}
     for i, row in enumerate(crows, start=2):
         by_query.setdefault(row["query_id"], []).append(_candidate(root, row, i))
@@ -114,10 +126,22 @@ def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...], need_candida
         fp = _polygon(row.get("footprint", ""), "footprint")
         center = given if given is not None else ((fp.centroid.x, fp.centroid.y) if fp is not None else None)
         error = truncated(image, "query photo") or (
-            None if cands or not need_candidates else "no candidates in candidates.csv")
-        return QuerySpec(qid, image, cands, center, fp, _float(row.get("focal_mm", ""), "focal_mm"),
-                         _float(row.get("tilt_deg", ""), "tilt_deg"), _float(row.get("cloud_pct", ""), "cloud_pct"),
-                         mrf=qid, error=error, nadir=_lonlat(row, "nadir"), date=_date(row.get("date", "")))
+            None if cands or not need_candidates else "no candidates in candidates.csv"
+        )
+        return QuerySpec(
+            qid,
+            image,
+            cands,
+            center,
+            fp,
+            _float(row.get("focal_mm", ""), "focal_mm"),
+            _float(row.get("tilt_deg", ""), "tilt_deg"),
+            _float(row.get("cloud_pct", ""), "cloud_pct"),
+            mrf=qid,
+            error=error,
+            nadir=_lonlat(row, "nadir"),
+            date=_date(row.get("date", "")),
+        )
     except (InputError, PathEscapeError) as exc:
         return QuerySpec(qid, None, cands, error=exc.message)
 
@@ -126,7 +150,9 @@ def _candidate(root: Path, row: dict, line: int) -> CandidateSpec:
     try:
         rank = int(row["rank"])
     except ValueError:
-        raise InputError(f"line {line}: rank is not an integer: {row['rank']!r}", path=root / "candidates.csv") from None
+        raise InputError(
+            f"line {line}: rank is not an integer: {row['rank']!r}", path=root / "candidates.csv"
+        ) from None
     try:
         path = resolve_inside(root, row["raster"]) if row["raster"] else None
         if path is None:

@@ -26,9 +26,24 @@ from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
 from geoloc.runloop import Records
 
-FOOTPRINT_PROPS = ("query_id", "mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success",
-                   "localizable", "tags", "centre", "area_km2", "iou", "centre_error_m", "uncertainty_m",
-                   "uncertainty_corners_m")
+FOOTPRINT_PROPS = (
+    "query_id",
+    "mrf",
+    "rank",
+    "aligner",
+    "inliers",
+    "inlier_ratio",
+    "iterations",
+    "success",
+    "localizable",
+    "tags",
+    "centre",
+    "area_km2",
+    "iou",
+    "centre_error_m",
+    "uncertainty_m",
+    "uncertainty_corners_m",
+)
 
 
 class FootprintFeatures:
@@ -46,13 +61,15 @@ class FootprintFeatures:
                 yield feature(shape(r["footprint"]), props)
             if r.get("centre") and r.get("uncertainty_m"):
                 e = r["uncertainty_ellipse"]
-                yield feature(ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
-                              {"kind": "uncertainty", "query_id": r["query_id"], "uncertainty_m": r["uncertainty_m"],
-                               **e})
+                yield feature(
+                    ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+                    {"kind": "uncertainty", "query_id": r["query_id"], "uncertainty_m": r["uncertainty_m"], **e},
+                )
         for r in self._records():
             if r.get("truth"):
-                yield feature(shapely.Point(*r["truth"]),
-                              {"kind": "truth", "query_id": r["query_id"], "mrf": r.get("mrf")})
+                yield feature(
+                    shapely.Point(*r["truth"]), {"kind": "truth", "query_id": r["query_id"], "mrf": r.get("mrf")}
+                )
 
 
 def footprint_features(records: list[dict]) -> list[dict]:
@@ -108,26 +125,28 @@ class Summary:
 
     def result(self, run: dict) -> dict:
         n = self.queries
-        return jsonable({
-            **run,
-            "queries": n,
-            "query_status": dict(self.query_status),
-            "query_errors": dict(self.query_errors),
-            "candidates": self.candidates,
-            "candidate_status": dict(self.candidate_status),
-            "candidate_reasons": dict(self.candidate_reasons),
-            "localized": self.localized,
-            "localized_by_aligner": dict(self.localized_by_aligner),
-            "localizable": self.localizable,
-            "evaluated": self.evaluated,
-            "success": self.success,
-            "subsets": [row.to_dict() for row in self.subsets.rows()],
-            "iou": _stats(self.iou),
-            "centre_error_m": _stats(self.centre_error_m),
-            "seconds_per_query": float(np.mean(self.seconds)) if n else None,
-            "aligner_seconds_per_query": float(np.mean(self.aligner_s)) if n else None,
-            "iterations_per_matched_candidate": _stats(self.iterations),
-        })
+        return jsonable(
+            {
+                **run,
+                "queries": n,
+                "query_status": dict(self.query_status),
+                "query_errors": dict(self.query_errors),
+                "candidates": self.candidates,
+                "candidate_status": dict(self.candidate_status),
+                "candidate_reasons": dict(self.candidate_reasons),
+                "localized": self.localized,
+                "localized_by_aligner": dict(self.localized_by_aligner),
+                "localizable": self.localizable,
+                "evaluated": self.evaluated,
+                "success": self.success,
+                "subsets": [row.to_dict() for row in self.subsets.rows()],
+                "iou": _stats(self.iou),
+                "centre_error_m": _stats(self.centre_error_m),
+                "seconds_per_query": float(np.mean(self.seconds)) if n else None,
+                "aligner_seconds_per_query": float(np.mean(self.aligner_s)) if n else None,
+                "iterations_per_matched_candidate": _stats(self.iterations),
+            }
+        )
 
 
 def summarize(records: Iterable[dict], candidates: Iterable[dict], run: dict) -> dict:

@@ -16,6 +16,7 @@ from typing import Callable
 
 import numpy as np
 
+from geoloc.aligners.registry import resolve_device
 from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import Dataset, QuerySpec, load_dataset
 from geoloc.astronaut.outputs import write_outputs
@@ -23,18 +24,17 @@ from geoloc.astronaut.plot import plot_query
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
 from geoloc.atomicio import atomic_write_text
-from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError
 from geoloc.export.item import Exporter
-from geoloc.georef.raster import GeoRaster
 from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
+from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import create_aligners
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
 from geoloc.parallel import AlignerSpec
-from geoloc.safepath import safe_stem
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
+from geoloc.safepath import safe_stem
 
 LOGS = ("queries.jsonl", "candidates.jsonl")
 #: run.json keys that must match for ``--resume``.
@@ -62,13 +62,30 @@ def placed_photo(spec: QuerySpec, outcome: QueryOutcome, exporter: Exporter | No
     H = res.H @ squash
     inliers = project_points(np.linalg.inv(squash), res.inlier_query)
     sur = best.surround
-    return placed_fields(H, inliers, res.inlier_surround, size, sur.transform, sur.crs,
-                         centre=outcome.record["centre"], truth=spec.center, exporter=exporter, key=spec.query_id,
-                         photo=spec.image, tags={"candidate_rank": best.rank})
+    return placed_fields(
+        H,
+        inliers,
+        res.inlier_surround,
+        size,
+        sur.transform,
+        sur.crs,
+        centre=outcome.record["centre"],
+        truth=spec.center,
+        exporter=exporter,
+        key=spec.query_id,
+        photo=spec.image,
+        tags={"candidate_rank": best.rank},
+    )
 
 
-def _query_task(aligner, spec: QuerySpec, protocol: Protocol, threshold: float, plot_dir: Path | None,
-                exporter: Exporter | None = None) -> Output:
+def _query_task(
+    aligner,
+    spec: QuerySpec,
+    protocol: Protocol,
+    threshold: float,
+    plot_dir: Path | None,
+    exporter: Exporter | None = None,
+) -> Output:
     """:func:`verify_query` (its uncertainty, exports and plot) as a run-loop task."""
     outcome = verify_query(spec, aligner, protocol, threshold)
     if outcome.record.get("status") == "localized":
@@ -92,33 +109,73 @@ class _Named:
     name: str
 
 
-def _run_queries(dataset: Dataset, aligner, protocol: Protocol, threshold: float, out_dir: Path, resume: bool,
-                 limit: int | None, run_info: dict, plot_dir: Path | None,
-                 progress: Callable[[str, str], None] | None, executor=None,
-                 exporter: Exporter | None = None, warn: Callable[[str], None] | None = None) -> tuple[dict, Records]:
+def _run_queries(
+    dataset: Dataset,
+    aligner,
+    protocol: Protocol,
+    threshold: float,
+    out_dir: Path,
+    resume: bool,
+    limit: int | None,
+    run_info: dict,
+    plot_dir: Path | None,
+    progress: Callable[[str, str], None] | None,
+    executor=None,
+    exporter: Exporter | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> tuple[dict, Records]:
     def finish(records: Records) -> dict:
         return write_outputs(out_dir, records, run_info)
 
-    job = Job(items=dataset.queries, key=lambda q: q.query_id, task=_query_task,
-              failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold), finish=finish,
-              shared=(protocol, threshold, plot_dir, exporter))
-    return run_job(job, out_dir=out_dir, logs=LOGS, key_field="query_id", settings=run_info, resume=resume,
-                   compare=RESUME_KEYS, aligner=aligner, executor=executor, limit=limit, progress=progress,
-                   warn=warn)
+    job = Job(
+        items=dataset.queries,
+        key=lambda q: q.query_id,
+        task=_query_task,
+        failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold),
+        finish=finish,
+        shared=(protocol, threshold, plot_dir, exporter),
+    )
+    return run_job(
+        job,
+        out_dir=out_dir,
+        logs=LOGS,
+        key_field="query_id",
+        settings=run_info,
+        resume=resume,
+        compare=RESUME_KEYS,
+        aligner=aligner,
+        executor=executor,
+        limit=limit,
+        progress=progress,
+        warn=warn,
+    )
 
 
-def run_calibration(dataset: Dataset, aligner, protocol: Protocol, out_dir: Path, resume: bool = False,
-                    progress: Callable[[str, str], None] | None = None, executor=None,
-                    warn: Callable[[str], None] | None = None) -> AcceptancePolicy:
+def run_calibration(
+    dataset: Dataset,
+    aligner,
+    protocol: Protocol,
+    out_dir: Path,
+    resume: bool = False,
+    progress: Callable[[str, str], None] | None = None,
+    executor=None,
+    warn: Callable[[str], None] | None = None,
+) -> AcceptancePolicy:
     """Run the verification on a calibration split (every aligner of a cascade on every candidate: nothing is
     accepted there) and fit each aligner's acceptance rule on its candidates (``calibration.json``)."""
-    info = {"schema_version": SCHEMA_VERSION, "protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": None,
-            "dataset": str(dataset.root.resolve()), "split": "calibration"}
-    _, records = _run_queries(dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None,
-                              progress, executor, warn=warn)
+    info = {
+        "schema_version": SCHEMA_VERSION,
+        "protocol": protocol.to_dict(),
+        "aligner": aligner.name,
+        "threshold": None,
+        "dataset": str(dataset.root.resolve()),
+        "split": "calibration",
+    }
+    _, records = _run_queries(
+        dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None, progress, executor, warn=warn
+    )
     fallback = protocol.acceptance.fixed_rule()
-    policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback,
-                                  f"calibrated on {dataset.root}")
+    policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback, f"calibrated on {dataset.root}")
     atomic_write_text(out_dir / "calibration.json", json.dumps(policy.to_dict(), indent=2))
     return policy
 
@@ -134,11 +191,21 @@ def job_aligner(protocol: Protocol, aligner=None, device: str = "auto", executor
     return make_aligner(name, protocol, device)
 
 
-def run_astronaut(queries: str | Path | Dataset, protocol: Protocol, *, out_dir: str | Path, aligner=None,
-                  device: str = "auto", resume: bool = False, plot_dir: str | Path | None = None,
-                  calibrate_on: str | Path | Dataset | None = None, limit: int | None = None,
-                  progress: Callable[[str, str], None] | None = None, executor=None,
-                  run_extra: dict | None = None) -> RunResult:
+def run_astronaut(
+    queries: str | Path | Dataset,
+    protocol: Protocol,
+    *,
+    out_dir: str | Path,
+    aligner=None,
+    device: str = "auto",
+    resume: bool = False,
+    plot_dir: str | Path | None = None,
+    calibrate_on: str | Path | Dataset | None = None,
+    limit: int | None = None,
+    progress: Callable[[str, str], None] | None = None,
+    executor=None,
+    run_extra: dict | None = None,
+) -> RunResult:
     """Localize every query of a dataset (the first ``limit`` at most) with ``protocol`` (its aligner and every
     setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line); see the module
     docstring for the files written to ``out_dir``. ``progress(query_id, status)`` is called as each query
@@ -160,17 +227,38 @@ def run_astronaut(queries: str | Path | Dataset, protocol: Protocol, *, out_dir:
     if calibrate_on is not None:
         cal_ds = calibrate_on if isinstance(calibrate_on, Dataset) else load_dataset(calibrate_on)
         check_disjoint(cal_ds.root, cal_ds.ids(), dataset.root, dataset.ids())
-        acceptance = extra["calibration"] = run_calibration(cal_ds, aligner, protocol, out_dir / "calibration",
-                                                            resume, executor=executor, warn=warnings.append)
+        acceptance = extra["calibration"] = run_calibration(
+            cal_ds, aligner, protocol, out_dir / "calibration", resume, executor=executor, warn=warnings.append
+        )
         source = acceptance.source
-    run_info = {"schema_version": SCHEMA_VERSION, "protocol": protocol.to_dict(), "aligner": aligner.name, "threshold": threshold,
-                "threshold_source": source, "dataset": str(dataset.root.resolve()), "split": "evaluation",
-                "acceptance": acceptance_policy(acceptance, protocol).to_dict(), **(run_extra or {})}
+    run_info = {
+        "schema_version": SCHEMA_VERSION,
+        "protocol": protocol.to_dict(),
+        "aligner": aligner.name,
+        "threshold": threshold,
+        "threshold_source": source,
+        "dataset": str(dataset.root.resolve()),
+        "split": "evaluation",
+        "acceptance": acceptance_policy(acceptance, protocol).to_dict(),
+        **(run_extra or {}),
+    }
     run_info["export"] = protocol.export.to_dict()
     exporter = Exporter.for_run(out_dir, protocol.export, resume)
     if exporter is not None:
         exporter.prepare()
-    summary, records = _run_queries(dataset, aligner, protocol, acceptance, out_dir, resume, limit, run_info,
-                                    Path(plot_dir) if plot_dir else None, progress, executor, exporter,
-                                    warnings.append)
+    summary, records = _run_queries(
+        dataset,
+        aligner,
+        protocol,
+        acceptance,
+        out_dir,
+        resume,
+        limit,
+        run_info,
+        Path(plot_dir) if plot_dir else None,
+        progress,
+        executor,
+        exporter,
+        warnings.append,
+    )
     return RunResult(summary, out_dir, records, warnings, extra=extra)

@@ -38,10 +38,10 @@ def plot_query(path: Path, outcome) -> Path:
         sh, sw = s.image.shape[:2]
         k = PANEL / max(sh, sw)
         right[: int(round(sh * k)), : int(round(sw * k))] = cv2.resize(
-            _rgb(s.image), (int(round(sw * k)), int(round(sh * k))), interpolation=cv2.INTER_AREA)
+            _rgb(s.image), (int(round(sw * k)), int(round(sh * k))), interpolation=cv2.INTER_AREA
+        )
         to_right = np.array([[k, 0, 0.5 * k - 0.5], [0, k, 0.5 * k - 0.5], [0, 0, 1]])  # pixel centres
-        cv2.polylines(right, [_pts(project_points(to_right, s.footprint_quad))], True, (255, 255, 255), 1,
-                      cv2.LINE_AA)
+        cv2.polylines(right, [_pts(project_points(to_right, s.footprint_quad))], True, (255, 255, 255), 1, cv2.LINE_AA)
         res = best.result
         if res.H is not None and outcome.query is not None:
             draw_photo(right, outcome.query.image, to_right @ res.H, opacity=0.6)
@@ -56,8 +56,9 @@ def plot_query(path: Path, outcome) -> Path:
         b = project_points(to_right, best.result.inlier_surround) + [PANEL, 0]
         step = max(1, len(a) // MAX_LINES)
         for p, q in zip(a[::step], b[::step]):
-            cv2.line(canvas, tuple(int(round(v)) for v in p), tuple(int(round(v)) for v in q), (0, 200, 255), 1,
-                     cv2.LINE_AA)
+            cv2.line(
+                canvas, tuple(int(round(v)) for v in p), tuple(int(round(v)) for v in q), (0, 200, 255), 1, cv2.LINE_AA
+            )
     label = f"{rec['query_id']}: {rec['status']}"
     if rec.get("rank") is not None:
         label += f" | cand {rec['rank']} | {rec['inliers']} inliers | success {rec['success']}"

@@ -11,7 +11,8 @@ from geoloc.config import FrozenConfig, setting
 from geoloc.export.item import ExportSettings
 from geoloc.localization.acceptance import AcceptanceSettings
 from geoloc.localization.core import MatchSettings
-from geoloc.protocol import PipelineProtocol, load_protocol as load_schema
+from geoloc.protocol import PipelineProtocol
+from geoloc.protocol import load_protocol as load_schema
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,11 +36,18 @@ class Protocol(PipelineProtocol):
     default_preset = "earthmatch-aims"
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "description": self.description, "aligner": self.aligner, "cascade": self.cascade,
-                "aligners": self.aligners, "match": self.match.to_dict(),
-                "coregistration": self.coregistration.to_dict(),
-                "acceptance": self.acceptance.to_dict(), "evaluation": self.evaluation.to_dict(),
-                "priors": self.priors.to_dict()}
+        return {
+            "name": self.name,
+            "description": self.description,
+            "aligner": self.aligner,
+            "cascade": self.cascade,
+            "aligners": self.aligners,
+            "match": self.match.to_dict(),
+            "coregistration": self.coregistration.to_dict(),
+            "acceptance": self.acceptance.to_dict(),
+            "evaluation": self.evaluation.to_dict(),
+            "priors": self.priors.to_dict(),
+        }
 
 
 def load_protocol(name_or_path: str | os.PathLike) -> Protocol:

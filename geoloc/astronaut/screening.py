@@ -71,8 +71,9 @@ def cloud_mask(image: np.ndarray) -> np.ndarray:
     return cv2.dilate(white, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
 
 
-def photo_templates(image: np.ndarray, mask: np.ndarray, size: int, angle_step_deg: float, tilt_deg: float = 0.0,
-                    look_deg: float = 0.0) -> Templates:
+def photo_templates(
+    image: np.ndarray, mask: np.ndarray, size: int, angle_step_deg: float, tilt_deg: float = 0.0, look_deg: float = 0.0
+) -> Templates:
     """A photo (H, W[, 3]) uint8 with its valid ``mask`` → its turned, disk-masked templates, one every
     ``angle_step_deg`` degrees; clouds (:func:`cloud_mask`) are left out of the masks.
 
@@ -100,8 +101,12 @@ def photo_templates(image: np.ndarray, mask: np.ndarray, size: int, angle_step_d
         M = stretch @ cv2.getRotationMatrix2D(tuple(c), float(a), 1.0)[:, :2]
         A = np.column_stack([M, c - M @ c])
         t = cv2.warpAffine(feat, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-        m = (cv2.warpAffine(ok.astype(np.float32), A, (size, size), flags=cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_CONSTANT) > 0.99) & (disk > 0)
+        m = (
+            cv2.warpAffine(
+                ok.astype(np.float32), A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+            )
+            > 0.99
+        ) & (disk > 0)
         if m.sum() < 8:
             continue
         masks[i] = m
@@ -109,8 +114,9 @@ def photo_templates(image: np.ndarray, mask: np.ndarray, size: int, angle_step_d
     return Templates(out, masks, angles)
 
 
-def ncc_map(image: np.ndarray, valid: np.ndarray, templates: Templates, min_valid: float
-            ) -> tuple[np.ndarray, np.ndarray]:
+def ncc_map(
+    image: np.ndarray, valid: np.ndarray, templates: Templates, min_valid: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Best NCC over the turns at every template position of ``image`` (H, W) gray float32 with ``valid`` (H, W)
     bool: (score (H − size + 1, W − size + 1) float32, −inf where the disk is under ``min_valid`` valid; index of
     the best angle, same shape)."""
@@ -130,7 +136,7 @@ def ncc_map(image: np.ndarray, valid: np.ndarray, templates: Templates, min_vali
             continue
         s1 = cv2.matchTemplate(img, m, cv2.TM_CCORR)
         s2 = cv2.matchTemplate(img2, m, cv2.TM_CCORR)
-        std_sum = np.sqrt(np.maximum(s2 - s1 * s1 / n, n * MIN_STD ** 2))
+        std_sum = np.sqrt(np.maximum(s2 - s1 * s1 / n, n * MIN_STD**2))
         score = cv2.matchTemplate(img, t, cv2.TM_CCORR) / (std_sum * norm)
         better = score > best
         best[better] = score[better]

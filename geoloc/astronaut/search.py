@@ -126,8 +126,9 @@ class _Windows:
 def reachable_bounds(basemap: Basemap, nadir: tuple[float, float], distance_max_km: float):
     """CRS bounds of the basemap part within ``distance_max_km`` of ``nadir`` (lon, lat), or None."""
     az = np.arange(0.0, 360.0, 5.0)
-    lon, lat, _ = _GEOD.fwd(np.full(az.shape, nadir[0]), np.full(az.shape, nadir[1]), az,
-                            np.full(az.shape, distance_max_km * 1000.0))
+    lon, lat, _ = _GEOD.fwd(
+        np.full(az.shape, nadir[0]), np.full(az.shape, nadir[1]), az, np.full(az.shape, distance_max_km * 1000.0)
+    )
     x, y = from_wgs84(basemap.crs, np.append(lon, nadir[0]), np.append(lat, nadir[1]))
     bl, bb, br, bt = basemap.bounds
     if np.isfinite(x).all() and np.isfinite(y).all() and np.ptp(lon) < 180:
@@ -147,13 +148,18 @@ def _scale_grid(region, side_m: float, settings: SearchSettings, k: tuple[float,
     return px, py, rows, cols, n
 
 
-def screen_windows(basemap: Basemap, photo: PreparedImage, prior, settings: SearchSettings, tilt_deg: float = 0.0
-                   ) -> tuple[_Windows, dict, tuple[float, float]]:
+def screen_windows(
+    basemap: Basemap, photo: PreparedImage, prior, settings: SearchSettings, tilt_deg: float = 0.0
+) -> tuple[_Windows, dict, tuple[float, float]]:
     """Every window of the photo's reachable region, screened and sorted best first (see the module docstring);
     the counts; the ground metres per CRS unit (x, y) at the region's centre."""
     region = reachable_bounds(basemap, prior.nadir, prior.distance_max_km)
-    info = {"region": None if region is None else [round(v, 3) for v in region], "n_windows": 0,
-            "windows_per_scale": [], "side_km": []}
+    info = {
+        "region": None if region is None else [round(v, 3) for v in region],
+        "n_windows": 0,
+        "windows_per_scale": [],
+        "side_km": [],
+    }
     empty = _Windows(*(np.zeros(0) for _ in range(6)))
     if region is None:
         return empty, info, (1.0, 1.0)
@@ -165,19 +171,21 @@ def screen_windows(basemap: Basemap, photo: PreparedImage, prior, settings: Sear
     info["side_km"] = [round(s * side0 / 1000.0, 3) for s in settings.scales]
     total = sum(g[4] for g in grids)
     if total > settings.max_windows:
-        raise InputError(f"the reachable region needs {total:,} windows > max_windows {settings.max_windows:,}",
-                         hint="clip the basemap to the photo's region, or raise the window bound")
+        raise InputError(
+            f"the reachable region needs {total:,} windows > max_windows {settings.max_windows:,}",
+            hint="clip the basemap to the photo's region, or raise the window bound",
+        )
     clon, clat = to_wgs84(basemap.crs, cx, cy)
     look = 90.0 - float(_GEOD.inv(float(clon), float(clat), prior.nadir[0], prior.nadir[1])[0])
-    templates = photo_templates(photo.image, photo.mask, settings.template_px, settings.angle_step_deg,
-                                tilt_deg, look)
+    templates = photo_templates(photo.image, photo.mask, settings.template_px, settings.angle_step_deg, tilt_deg, look)
     t, parts = settings.template_px, []
     # One read at the finest scale; the coarser scales are averaged down from it.
     fine = int(np.argmin(settings.scales))
     px, py, rows, cols, _ = grids[fine]
     level = basemap.level_for(settings.scales[fine] * side0 / t, cx, cy)
-    image0, valid0 = basemap.read_region(level, (cx - cols * px / 2, cy - rows * py / 2, cx + cols * px / 2,
-                                                 cy + rows * py / 2), (rows, cols))
+    image0, valid0 = basemap.read_region(
+        level, (cx - cols * px / 2, cy - rows * py / 2, cx + cols * px / 2, cy + rows * py / 2), (rows, cols)
+    )
     for scale, (px, py, rows, cols, _) in zip(settings.scales, grids):
         side = scale * side0
         left, top = cx - cols * px / 2, cy + rows * py / 2
@@ -198,15 +206,18 @@ def screen_windows(basemap: Basemap, photo: PreparedImage, prior, settings: Sear
     return _Windows(*(a[order] for a in dataclasses.astuple(w))), info, k
 
 
-def rank_windows(w: _Windows, k: tuple[float, float], top_k: int, nms_frac: float,
-                 truth: tuple[float, float] | None = None) -> tuple[list[int], int | None]:
+def rank_windows(
+    w: _Windows, k: tuple[float, float], top_k: int, nms_frac: float, truth: tuple[float, float] | None = None
+) -> tuple[list[int], int | None]:
     """Greedy suppression over the score-sorted windows: the indices of the first ``top_k`` kept, and the rank
     (0-based, among kept windows) of the first kept one that contains ``truth`` (CRS x, y), None if none does."""
+
     def holds(i) -> bool:
         return abs(w.x[i] - truth[0]) * k[0] <= w.side_m[i] / 2 and abs(w.y[i] - truth[1]) * k[1] <= w.side_m[i] / 2
 
-    any_holds = truth is not None and bool(np.any((np.abs(w.x - truth[0]) * k[0] <= w.side_m / 2)
-                                                  & (np.abs(w.y - truth[1]) * k[1] <= w.side_m / 2)))
+    any_holds = truth is not None and bool(
+        np.any((np.abs(w.x - truth[0]) * k[0] <= w.side_m / 2) & (np.abs(w.y - truth[1]) * k[1] <= w.side_m / 2))
+    )
     kept: list[int] = []
     truth_rank = None
     for i in range(len(w.score)):
@@ -227,9 +238,20 @@ def rank_windows(w: _Windows, k: tuple[float, float], top_k: int, nms_frac: floa
 def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, image_size: int) -> dict:
     """The search record of one photo (see data_specs/astronaut-search.md); never raises for bad input."""
     t0 = time.perf_counter()
-    rec = {"query_id": spec.query_id, "mrf": spec.mrf, "status": "error", "reason": "", "n_windows": 0,
-           "windows_per_scale": [], "side_km": [], "region": None, "prior": None,
-           "truth": list(spec.center) if spec.center else None, "truth_rank": None, "candidates": []}
+    rec = {
+        "query_id": spec.query_id,
+        "mrf": spec.mrf,
+        "status": "error",
+        "reason": "",
+        "n_windows": 0,
+        "windows_per_scale": [],
+        "side_km": [],
+        "region": None,
+        "prior": None,
+        "truth": list(spec.center) if spec.center else None,
+        "truth_rank": None,
+        "candidates": [],
+    }
     try:
         if spec.error:
             raise InputError(spec.error)
@@ -258,15 +280,25 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
         lon, lat = to_wgs84(basemap.crs, x, y)
         level = basemap.level_for(2 * half / image_size, x, y)
         angle = float(windows.angle_deg[i])
-        rec["candidates"].append({
-            "rank": rank, "score": round(float(windows.score[i]), 4), "scale": float(windows.scale[i]),
-            "side_km": round(2 * half / 1000.0, 3), "centre": [round(float(lon), 6), round(float(lat), 6)],
-            "bounds": [round(v, 3) for v in bounds], "raster": level.path, "angle_deg": angle,
-            "rotation_deg": int(round(angle / 90.0)) % 4 * 90,
-            "contains_centre": None if truth is None else bool(
-                abs(x - truth[0]) * k[0] <= half and abs(y - truth[1]) * k[1] <= half)})
-    rec.update(status="searched" if kept else "no_windows",
-               reason="" if kept else "no basemap window within the photo's reach")
+        rec["candidates"].append(
+            {
+                "rank": rank,
+                "score": round(float(windows.score[i]), 4),
+                "scale": float(windows.scale[i]),
+                "side_km": round(2 * half / 1000.0, 3),
+                "centre": [round(float(lon), 6), round(float(lat), 6)],
+                "bounds": [round(v, 3) for v in bounds],
+                "raster": level.path,
+                "angle_deg": angle,
+                "rotation_deg": int(round(angle / 90.0)) % 4 * 90,
+                "contains_centre": None
+                if truth is None
+                else bool(abs(x - truth[0]) * k[0] <= half and abs(y - truth[1]) * k[1] <= half),
+            }
+        )
+    rec.update(
+        status="searched" if kept else "no_windows", reason="" if kept else "no basemap window within the photo's reach"
+    )
     rec["seconds"] = round(time.perf_counter() - t0, 4)
     return rec
 
@@ -277,8 +309,18 @@ def _search_task(aligner, spec: QuerySpec, basemap: Basemap, settings: SearchSet
 
 
 def _search_failed(spec: QuerySpec, error: str) -> Output:
-    return Output({"query_id": spec.query_id, "mrf": spec.mrf, "status": "error", "reason": error, "n_windows": 0,
-                   "truth": list(spec.center) if spec.center else None, "truth_rank": None, "candidates": []})
+    return Output(
+        {
+            "query_id": spec.query_id,
+            "mrf": spec.mrf,
+            "status": "error",
+            "reason": error,
+            "n_windows": 0,
+            "truth": list(spec.center) if spec.center else None,
+            "truth_rank": None,
+            "candidates": [],
+        }
+    )
 
 
 def search_summary(records, run: dict) -> dict:
@@ -293,12 +335,22 @@ def search_summary(records, run: dict) -> dict:
             with_truth += 1
             ranks.append(r["truth_rank"])
     top_k = run["search"]["top_k"]
-    recall = {str(K): (sum(1 for x in ranks if x is not None and x < K) / with_truth if with_truth else None)
-              for K in sorted(set(RECALL_AT) | {top_k})}
-    return {**run, "photos": n, "status": status, "with_truth": with_truth, "recall_at": recall,
-            "windows": {"median": float(np.median(windows)) if windows else None,
-                        "max": int(max(windows)) if windows else None},
-            "seconds_per_photo": float(np.mean(seconds)) if seconds else None}
+    recall = {
+        str(K): (sum(1 for x in ranks if x is not None and x < K) / with_truth if with_truth else None)
+        for K in sorted(set(RECALL_AT) | {top_k})
+    }
+    return {
+        **run,
+        "photos": n,
+        "status": status,
+        "with_truth": with_truth,
+        "recall_at": recall,
+        "windows": {
+            "median": float(np.median(windows)) if windows else None,
+            "max": int(max(windows)) if windows else None,
+        },
+        "seconds_per_photo": float(np.mean(seconds)) if seconds else None,
+    }
 
 
 def _write_summary(out_dir: Path, records: Records, run: dict) -> dict:
@@ -311,17 +363,30 @@ def with_candidates(spec: QuerySpec, record: dict, crs) -> QuerySpec:
     """The photo with its screened windows as candidates for the verification (or the search's error)."""
     if record["status"] != "searched":
         return dataclasses.replace(spec, candidates=(), error=record["reason"] or record["status"])
-    cands = tuple(CandidateSpec(c["rank"], Path(c["raster"]), c["rotation_deg"],
-                                footprint=bounds_polygon(c["bounds"], crs)) for c in record["candidates"])
+    cands = tuple(
+        CandidateSpec(c["rank"], Path(c["raster"]), c["rotation_deg"], footprint=bounds_polygon(c["bounds"], crs))
+        for c in record["candidates"]
+    )
     return dataclasses.replace(spec, candidates=cands, error=None)
 
 
 # ---------------------------------------------------------------------------------------------- run
-def run_search(queries: str | Path | Dataset, basemap: str | Path | Basemap, protocol: Protocol, *,
-               out_dir: str | Path, settings: SearchSettings = SearchSettings(), aligner=None, device: str = "auto",
-               resume: bool = False, plot_dir: str | Path | None = None,
-               calibrate_on: str | Path | Dataset | None = None, limit: int | None = None,
-               progress: Callable[[str, str], None] | None = None, executor=None) -> RunResult:
+def run_search(
+    queries: str | Path | Dataset,
+    basemap: str | Path | Basemap,
+    protocol: Protocol,
+    *,
+    out_dir: str | Path,
+    settings: SearchSettings = SearchSettings(),
+    aligner=None,
+    device: str = "auto",
+    resume: bool = False,
+    plot_dir: str | Path | None = None,
+    calibrate_on: str | Path | Dataset | None = None,
+    limit: int | None = None,
+    progress: Callable[[str, str], None] | None = None,
+    executor=None,
+) -> RunResult:
     """Search every photo's windows on ``basemap`` (``out_dir/search``), then verify its top ``settings.top_k``
     with :func:`run_astronaut` into ``out_dir``. The result's ``summary["search"]`` (and ``extra["search"]``)
     is the search summary. ``progress`` follows the verification."""
@@ -331,19 +396,51 @@ def run_search(queries: str | Path | Dataset, basemap: str | Path | Basemap, pro
     bm = basemap if isinstance(basemap, Basemap) else open_basemap(basemap, search_dir / "basemap")
     aligner = job_aligner(protocol, aligner, device, executor)
     image_size = protocol.coregistration.image_size
-    info = {"basemap": bm.source, "levels": [lv.path for lv in bm.levels], "search": settings.to_dict(),
-            "dataset": str(photos.root.resolve()), "image_size": image_size}
-    job = Job(items=photos.queries, key=lambda q: q.query_id, task=_search_task, failed=_search_failed,
-              finish=lambda records: _write_summary(search_dir, records, info), shared=(bm, settings, image_size))
-    summary, records = run_job(job, out_dir=search_dir, logs=(SEARCH_LOG,), key_field="query_id", settings=info,
-                               resume=resume, aligner=aligner, executor=executor, limit=limit)
+    info = {
+        "basemap": bm.source,
+        "levels": [lv.path for lv in bm.levels],
+        "search": settings.to_dict(),
+        "dataset": str(photos.root.resolve()),
+        "image_size": image_size,
+    }
+    job = Job(
+        items=photos.queries,
+        key=lambda q: q.query_id,
+        task=_search_task,
+        failed=_search_failed,
+        finish=lambda records: _write_summary(search_dir, records, info),
+        shared=(bm, settings, image_size),
+    )
+    summary, records = run_job(
+        job,
+        out_dir=search_dir,
+        logs=(SEARCH_LOG,),
+        key_field="query_id",
+        settings=info,
+        resume=resume,
+        aligner=aligner,
+        executor=executor,
+        limit=limit,
+    )
     by_id = {r["query_id"]: r for r in records.records()}
     chosen = photos.queries if limit is None else photos.queries[:limit]
     dataset = Dataset(photos.root, "search", tuple(with_candidates(q, by_id[q.query_id], bm.crs) for q in chosen))
-    search_info = {k: summary[k] for k in ("basemap", "search", "photos", "status", "with_truth", "recall_at",
-                                           "windows", "seconds_per_photo")}
-    result = run_astronaut(dataset, protocol, out_dir=out_dir, aligner=aligner, device=device, resume=resume,
-                           plot_dir=plot_dir, calibrate_on=calibrate_on, progress=progress, executor=executor,
-                           run_extra={"search": search_info})
+    search_info = {
+        k: summary[k]
+        for k in ("basemap", "search", "photos", "status", "with_truth", "recall_at", "windows", "seconds_per_photo")
+    }
+    result = run_astronaut(
+        dataset,
+        protocol,
+        out_dir=out_dir,
+        aligner=aligner,
+        device=device,
+        resume=resume,
+        plot_dir=plot_dir,
+        calibrate_on=calibrate_on,
+        progress=progress,
+        executor=executor,
+        run_extra={"search": search_info},
+    )
     result.extra["search"] = search_info
     return result

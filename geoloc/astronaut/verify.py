@@ -16,7 +16,16 @@ import time
 import numpy as np
 from shapely.geometry import mapping
 
-from geoloc.astronaut.coregister import MAX_FIRST_SCALE, CoregResult, PreparedQuery, Surround, coregister, load_query, load_surround
+from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior
+from geoloc.astronaut.coregister import (
+    MAX_FIRST_SCALE,
+    CoregResult,
+    PreparedQuery,
+    Surround,
+    coregister,
+    load_query,
+    load_surround,
+)
 from geoloc.astronaut.dataset import QuerySpec, footprint_contains, nominal_footprint, open_candidate
 from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
@@ -25,7 +34,7 @@ from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain, run_chain
 from geoloc.localization.record import distance_m, status_fields
-from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior
+
 
 @dataclasses.dataclass
 class BestMatch:
@@ -84,9 +93,18 @@ def reach_check(prior: PhotoPrior | None, nominal) -> str:
     return ""
 
 
-def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict, nominal: list,
-                 protocol: Protocol, policy: AcceptancePolicy, prior: PhotoPrior | None,
-                 placements: dict | None = None, label: str | None = None) -> _Run:
+def _verify_with(
+    aligner,
+    spec: QuerySpec,
+    query: PreparedQuery,
+    surrounds: dict,
+    nominal: list,
+    protocol: Protocol,
+    policy: AcceptancePolicy,
+    prior: PhotoPrior | None,
+    placements: dict | None = None,
+    label: str | None = None,
+) -> _Run:
     """Every candidate of ``spec`` with one aligner; with ``placements`` (rank → H query → surround, another
     aligner's), only the placed candidates, registered from their placement with guided matching. ``label``
     (default the aligner's name; ``loretta>sift`` when guided) names the records and picks the rule."""
@@ -105,8 +123,9 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
         if cand.rank not in surrounds:
             try:
                 opened = open_candidate(cand)
-                surrounds[cand.rank] = load_surround(opened.raster, opened.footprint_bounds, cfg.image_size,
-                                                     cfg.max_surround_factor)
+                surrounds[cand.rank] = load_surround(
+                    opened.raster, opened.footprint_bounds, cfg.image_size, cfg.max_surround_factor
+                )
             except GeolocError as exc:
                 surrounds[cand.rank] = exc.one_line()
         surround = surrounds[cand.rank]
@@ -115,20 +134,36 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
             continue
         expected_px, first_scale = _expected(prior, nom, surround, protocol.priors)
         try:
-            res = coregister(aligner, query, surround, protocol.match, cfg, cand.rotation_deg,
-                             first_scale=first_scale, expected_area_px=expected_px, tilt_deg=spec.tilt_deg,
-                             placement=None if placements is None else placements[cand.rank])
+            res = coregister(
+                aligner,
+                query,
+                surround,
+                protocol.match,
+                cfg,
+                cand.rotation_deg,
+                first_scale=first_scale,
+                expected_area_px=expected_px,
+                tilt_deg=spec.tilt_deg,
+                placement=None if placements is None else placements[cand.rank],
+            )
         except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
-            run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}",
-                                                    label))
+            run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}", label))
             continue
         rec = _candidate_record(spec, cand.rank, res.status, res.reason, label)
-        rec.update(inliers=res.inliers, matches=res.matches, inlier_ratio=round(res.inlier_ratio, 4),
-                   iterations=res.iterations_used, converged=res.converged, rotation_k=res.rotation_k,
-                   rotation_deg=round(res.rotation_deg, 3), inliers_per_iteration=[i.inliers for i in res.iterations],
-                   note=res.note, aligner_s=round(res.aligner_s, 4),
-                   pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
-                   nominal_contains_centre=footprint_contains(nom, spec.center) if spec.center else None)
+        rec.update(
+            inliers=res.inliers,
+            matches=res.matches,
+            inlier_ratio=round(res.inlier_ratio, 4),
+            iterations=res.iterations_used,
+            converged=res.converged,
+            rotation_k=res.rotation_k,
+            rotation_deg=round(res.rotation_deg, 3),
+            inliers_per_iteration=[i.inliers for i in res.iterations],
+            note=res.note,
+            aligner_s=round(res.aligner_s, 4),
+            pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
+            nominal_contains_centre=footprint_contains(nom, spec.center) if spec.center else None,
+        )
         fp, score = None, None
         if res.status == "matched":
             try:
@@ -159,8 +194,9 @@ def _verify_with(aligner, spec: QuerySpec, query: PreparedQuery, surrounds: dict
     return run
 
 
-def _expected(prior: PhotoPrior | None, nominal, surround: Surround, settings: PriorSettings
-              ) -> tuple[float | None, float]:
+def _expected(
+    prior: PhotoPrior | None, nominal, surround: Surround, settings: PriorSettings
+) -> tuple[float | None, float]:
     """The photo's predicted footprint area in surround pixels², and the first crop's scale (≥ 1: the crop
     grows to the predicted footprint, never shrinks below the candidate's)."""
     if prior is None or nominal is None:
@@ -192,14 +228,31 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     policy = acceptance_policy(threshold, protocol)
     nominal = [nominal_footprint(c) for c in spec.candidates]
     localizable = any(footprint_contains(p, spec.center) for p in nominal) if spec.center else None
-    record = {"query_id": spec.query_id, "mrf": spec.mrf, "image": spec.image.name if spec.image else None,
-              "aligner": chain.name, **status_fields("error", "bad_input"), "rank": None, "inliers": 0,
-              "inlier_ratio": 0.0, "iterations": 0, "success": False if spec.center else None,
-              "localizable": localizable, "tags": subset_tags(spec.focal_mm, spec.tilt_deg, spec.cloud_pct),
-              "focal_mm": spec.focal_mm, "tilt_deg": spec.tilt_deg, "cloud_pct": spec.cloud_pct,
-              "truth": list(spec.center) if spec.center else None, "centre": None, "area_km2": None,
-              "footprint": None, "iou": None, "centre_error_m": None, "n_candidates": len(spec.candidates),
-              "threshold": threshold if not isinstance(threshold, AcceptancePolicy) else policy.source}
+    record = {
+        "query_id": spec.query_id,
+        "mrf": spec.mrf,
+        "image": spec.image.name if spec.image else None,
+        "aligner": chain.name,
+        **status_fields("error", "bad_input"),
+        "rank": None,
+        "inliers": 0,
+        "inlier_ratio": 0.0,
+        "iterations": 0,
+        "success": False if spec.center else None,
+        "localizable": localizable,
+        "tags": subset_tags(spec.focal_mm, spec.tilt_deg, spec.cloud_pct),
+        "focal_mm": spec.focal_mm,
+        "tilt_deg": spec.tilt_deg,
+        "cloud_pct": spec.cloud_pct,
+        "truth": list(spec.center) if spec.center else None,
+        "centre": None,
+        "area_km2": None,
+        "footprint": None,
+        "iou": None,
+        "centre_error_m": None,
+        "n_candidates": len(spec.candidates),
+        "threshold": threshold if not isinstance(threshold, AcceptancePolicy) else policy.source,
+    }
     if cascade:
         record.update(cascade=chain.name, cascade_mode=chain.mode)
     outcome = QueryOutcome(record, [])
@@ -211,15 +264,20 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         except GeolocError as exc:
             record["reason"] = f"query photo: {exc.one_line()}"
     if outcome.query is None:
-        outcome.candidates = [_candidate_record(spec, c.rank, "error", "query not processed: " + record["reason"])
-                              for c in spec.candidates]
+        outcome.candidates = [
+            _candidate_record(spec, c.rank, "error", "query not processed: " + record["reason"])
+            for c in spec.candidates
+        ]
         return _finish(outcome, t0)
 
     surrounds: dict = {}  # rank → Surround, or why it could not be read (read once for every aligner)
     runs: list[_Run] = []
 
-    prior = photo_prior(spec.focal_mm, spec.tilt_deg, spec.nadir, protocol.priors, spec.mrf, spec.date) \
-        if spec.physical_priors else None
+    prior = (
+        photo_prior(spec.focal_mm, spec.tilt_deg, spec.nadir, protocol.priors, spec.mrf, spec.date)
+        if spec.physical_priors
+        else None
+    )
     if prior is not None:
         record["prior"] = prior.to_dict()
 
@@ -230,8 +288,11 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
             if not placements:
                 raise GeolocError("no placement to start from")
             label = f"{runs[-1].label}>{entry.name}"
-        runs.append(_verify_with(entry.aligner, spec, outcome.query, surrounds, nominal, protocol, policy, prior,
-                                 placements, label))
+        runs.append(
+            _verify_with(
+                entry.aligner, spec, outcome.query, surrounds, nominal, protocol, policy, prior, placements, label
+            )
+        )
         return runs[-1]
 
     decided, name, attempts = run_chain(chain, attempt, _judged)
@@ -242,9 +303,17 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     outcome.best = decided.best if decided is not None else None
     if decided is not None and decided.key[0]:
         best, fp = decided.best, decided.best.footprint
-        record.update(status_fields("localized"), aligner=decided.label, rank=best.rank, inliers=best.result.inliers,
-                      inlier_ratio=round(best.result.inlier_ratio, 4), iterations=best.result.iterations_used,
-                      centre=list(fp.center), area_km2=round(fp.area_km2, 3), footprint=mapping(fp.geometry))
+        record.update(
+            status_fields("localized"),
+            aligner=decided.label,
+            rank=best.rank,
+            inliers=best.result.inliers,
+            inlier_ratio=round(best.result.inlier_ratio, 4),
+            iterations=best.result.iterations_used,
+            centre=list(fp.center),
+            area_km2=round(fp.area_km2, 3),
+            footprint=mapping(fp.geometry),
+        )
         if spec.center:
             record["success"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
             record["centre_error_m"] = distance_m(fp.center, spec.center)
@@ -256,14 +325,27 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         for c in outcome.candidates:
             counts[c["status"]] = counts.get(c["status"], 0) + 1
         failed = [a.reason for a in attempts if a.status in ("failed", "unavailable")]
-        record["reason"] = "no candidate accepted (" + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())) \
-            + ")" + "".join(f"; {r}" for r in failed)
+        record["reason"] = (
+            "no candidate accepted ("
+            + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+            + ")"
+            + "".join(f"; {r}" for r in failed)
+        )
     return _finish(outcome, t0)
 
 
 def _candidate_record(spec: QuerySpec, rank: int, status: str, reason: str, aligner: str | None = None) -> dict:
-    rec = {"query_id": spec.query_id, "rank": rank, "status": status, "reason": reason, "inliers": 0,
-           "matches": 0, "inlier_ratio": 0.0, "iterations": 0, "aligner_s": 0.0}
+    rec = {
+        "query_id": spec.query_id,
+        "rank": rank,
+        "status": status,
+        "reason": reason,
+        "inliers": 0,
+        "matches": 0,
+        "inlier_ratio": 0.0,
+        "iterations": 0,
+        "aligner_s": 0.0,
+    }
     if aligner is not None:
         rec["aligner"] = aligner
     return rec

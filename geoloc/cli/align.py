@@ -14,11 +14,24 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, OutOpt,
-                               OutputFormat, PlotOpt, RotationSearchOpt, check_device, handle_errors, plot_dir,
-                               print_json)
+from geoloc.cli.common import (
+    AlignerOpt,
+    CascadeOpt,
+    DeviceOpt,
+    ExportCrsOpt,
+    ExportOpt,
+    FormatOpt,
+    OutOpt,
+    OutputFormat,
+    PlotOpt,
+    RotationSearchOpt,
+    check_device,
+    handle_errors,
+    plot_dir,
+    print_json,
+)
 from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
-from geoloc.export.item import ExportSettings, Exporter
+from geoloc.export.item import Exporter, ExportSettings
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.footprint import densify_ring
 from geoloc.georef.geojson import footprint_feature, write_geojson
@@ -47,12 +60,24 @@ class Photometric(str, enum.Enum):
     gradient = "gradient"
 
 
-def align_files(query_path, reference_path, *, aligner: str = "sift", method: str = "magsac",
-                threshold: float = 3.0, rotation_search: str = "hint", device: str = "auto",
-                min_inliers: int = DEFAULT_MIN_INLIERS, need_footprint: bool = False,
-                plot: str | Path | None = None, cascade: str = "first",
-                footprint_px: float | None = None, photometric: str = "none", export=None,
-                out: str | Path = "out/align") -> dict:
+def align_files(
+    query_path,
+    reference_path,
+    *,
+    aligner: str = "sift",
+    method: str = "magsac",
+    threshold: float = 3.0,
+    rotation_search: str = "hint",
+    device: str = "auto",
+    min_inliers: int = DEFAULT_MIN_INLIERS,
+    need_footprint: bool = False,
+    plot: str | Path | None = None,
+    cascade: str = "first",
+    footprint_px: float | None = None,
+    photometric: str = "none",
+    export=None,
+    out: str | Path = "out/align",
+) -> dict:
     """Align ``query_path`` to ``reference_path`` through the localization core; returns the result dict the
     command prints. ``aligner`` may be a cascade (``sift+loretta``, tried in order; ``cascade`` = first | best);
     ``rotation_search``: a mode of :mod:`geoloc.localization.rotation` (the hint is 0°).
@@ -71,8 +96,9 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     try:  # the device is resolved by aligners that use one: "auto" must not import torch for SIFT
         chain = build_chain(aligner, lambda name: None, device, cascade)
     except ImportError as exc:
-        raise AlignerUnavailableError(f"aligner {aligner!r} cannot be imported: {exc}",
-                                      hint="run `geoloc aligners` to see what is available") from exc
+        raise AlignerUnavailableError(
+            f"aligner {aligner!r} cannot be imported: {exc}", hint="run `geoloc aligners` to see what is available"
+        ) from exc
     except AlignerUnavailableError as exc:
         exc.hint = exc.hint or "run `geoloc aligners` to see what is available here and why"
         raise
@@ -80,11 +106,23 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
     q, r = prepare_image(query), prepare_image(reference)
     t_read = time.perf_counter()
 
-    settings = MatchSettings(method=method, threshold=threshold, min_inliers=min_inliers,
-                             rotation_search=rotation_search, photometric=photometric)
-    loc = localize(chain, q, r, settings=settings, policy=AcceptancePolicy(FixedRule(min_inliers=min_inliers)),
-                   footprint_side_px=footprint_px, reference_transform=reference.transform if reference.georeferenced
-                   else None, reference_crs=reference.crs if reference.georeferenced else None)
+    settings = MatchSettings(
+        method=method,
+        threshold=threshold,
+        min_inliers=min_inliers,
+        rotation_search=rotation_search,
+        photometric=photometric,
+    )
+    loc = localize(
+        chain,
+        q,
+        r,
+        settings=settings,
+        policy=AcceptancePolicy(FixedRule(min_inliers=min_inliers)),
+        footprint_side_px=footprint_px,
+        reference_transform=reference.transform if reference.georeferenced else None,
+        reference_crs=reference.crs if reference.georeferenced else None,
+    )
     t_done = time.perf_counter()
     (wq, hq), (wr, hr) = q.size, r.size
     outline = project_points(loc.H, densify_ring(image_corners(wq, hq))) if loc.usable else None
@@ -96,13 +134,16 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         degenerate = loc.H is not None and loc.n_inliers >= min_inliers
         if degenerate:
             raise DegenerateGeometryError(
-                f"degenerate homography: {loc.reason} ({loc.n_inliers} inliers of {loc.n_matches})", path=query_path,
+                f"degenerate homography: {loc.reason} ({loc.n_inliers} inliers of {loc.n_matches})",
+                path=query_path,
                 hint="the match is probably wrong; try --rotation-search quarter, another --aligner or a cascade "
-                     "such as sift+xfeat")
+                "such as sift+xfeat",
+            )
         raise DegenerateGeometryError(
-            f"no homography: {loc.reason} from {loc.n_matches} correspondences", path=query_path,
-            hint="the images may not overlap; try --rotation-search quarter, another --aligner or a larger "
-                 "--threshold")
+            f"no homography: {loc.reason} from {loc.n_matches} correspondences",
+            path=query_path,
+            hint="the images may not overlap; try --rotation-search quarter, another --aligner or a larger --threshold",
+        )
 
     decided = next(e.aligner for e in chain.entries if e.name == loc.aligner)
     result = {
@@ -127,21 +168,55 @@ def align_files(query_path, reference_path, *, aligner: str = "sift", method: st
         "inlier_ratio": loc.inlier_ratio,
         "homography": loc.H.tolist(),
         "evidence": loc.evidence,
-        "timing": {"setup": t_setup, "read": t_read - t_start - t_setup, "align": loc.timing.get("align", 0.0),
-                   "homography": max(0.0, t_done - t_read - loc.timing.get("align", 0.0)),
-                   "aligner": {a.aligner: a.seconds for a in loc.attempts}, "total": time.perf_counter() - t_start},
+        "timing": {
+            "setup": t_setup,
+            "read": t_read - t_start - t_setup,
+            "align": loc.timing.get("align", 0.0),
+            "homography": max(0.0, t_done - t_read - loc.timing.get("align", 0.0)),
+            "aligner": {a.aligner: a.seconds for a in loc.attempts},
+            "total": time.perf_counter() - t_start,
+        },
         "footprint": None,
     }
     if loc.footprint is not None:
         exporter = Exporter.for_run(out, export)
         if exporter is not None:
             exporter.prepare()
-        result.update(placed_fields(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.transform,
-                                    reference.crs, centre=loc.footprint.center, exporter=exporter,
-                                    key=Path(query_path).stem, photo=q, photo_path=query_path))
-        props = {k: result[k] for k in ("query", "reference", "aligner", "cascade", "rotation_deg", "scale", "method",
-                                        "threshold", "n_correspondences", "n_inliers", "inlier_ratio", "homography",
-                                        "uncertainty_m", "uncertainty_corners_m") if k in result}
+        result.update(
+            placed_fields(
+                loc.H,
+                loc.inliers_query,
+                loc.inliers_ref,
+                q.size,
+                reference.transform,
+                reference.crs,
+                centre=loc.footprint.center,
+                exporter=exporter,
+                key=Path(query_path).stem,
+                photo=q,
+                photo_path=query_path,
+            )
+        )
+        props = {
+            k: result[k]
+            for k in (
+                "query",
+                "reference",
+                "aligner",
+                "cascade",
+                "rotation_deg",
+                "scale",
+                "method",
+                "threshold",
+                "n_correspondences",
+                "n_inliers",
+                "inlier_ratio",
+                "homography",
+                "uncertainty_m",
+                "uncertainty_corners_m",
+            )
+            if k in result
+        }
         result["footprint"] = footprint_feature(loc.footprint, props)
     return result
 
@@ -163,19 +238,28 @@ def _print_table(result: dict) -> None:
         ("inliers", f"{result['n_inliers']} ({result['method']}, {result['threshold']:g} px)"),
         ("inlier ratio", f"{result['inlier_ratio']:.3f}"),
         ("homography", "\n".join("  ".join(f"{v: .6g}" for v in row) for row in result["homography"])),
-        ("time", f"read {t['read']:.2f} s, align {t['align']:.2f} s, homography {t['homography']:.3f} s, "
-                 f"total {t['total']:.2f} s"),
+        (
+            "time",
+            f"read {t['read']:.2f} s, align {t['align']:.2f} s, homography {t['homography']:.3f} s, "
+            f"total {t['total']:.2f} s",
+        ),
     ]
     feat = result["footprint"]
     if feat is not None:
         p = feat["properties"]
-        rows += [("footprint centre", f"lon {p['centre_lon']:.6f}, lat {p['centre_lat']:.6f}"),
-                 ("footprint area", f"{p['area_km2']:.4g} km²")]
+        rows += [
+            ("footprint centre", f"lon {p['centre_lon']:.6f}, lat {p['centre_lat']:.6f}"),
+            ("footprint area", f"{p['area_km2']:.4g} km²"),
+        ]
         if result.get("uncertainty_m") is not None:
             rows.append(("centre uncertainty", f"{result['uncertainty_m']:.3g} m (95 %)"))
     if result.get("export"):
-        rows.append(("export", result["export"].get("error") or ", ".join(
-            v for k, v in result["export"].items() if k != "skipped")))
+        rows.append(
+            (
+                "export",
+                result["export"].get("error") or ", ".join(v for k, v in result["export"].items() if k != "skipped"),
+            )
+        )
     for k, v in rows:
         table.add_row(k, v)
     console = Console(soft_wrap=True)
@@ -191,19 +275,25 @@ def align_command(
     aligner: AlignerOpt = None,
     output_format: FormatOpt = OutputFormat.table,
     plot: PlotOpt = False,
-    geojson: Path | None = typer.Option(None, "--geojson",
-                                        help="Write the query footprint as a GeoJSON FeatureCollection."),
+    geojson: Path | None = typer.Option(
+        None, "--geojson", help="Write the query footprint as a GeoJSON FeatureCollection."
+    ),
     rotation_search: RotationSearchOpt = "hint",
     cascade: CascadeOpt = None,
     footprint_px: float | None = typer.Option(
-        None, "--footprint-px", min=1.0,
-        help="Expected side of the query's footprint in reference pixels: resample the query to that scale."),
-    photometric: Photometric = typer.Option(Photometric.none, "--photometric",
-                                            help="Photometric normalization of both images."),
+        None,
+        "--footprint-px",
+        min=1.0,
+        help="Expected side of the query's footprint in reference pixels: resample the query to that scale.",
+    ),
+    photometric: Photometric = typer.Option(
+        Photometric.none, "--photometric", help="Photometric normalization of both images."
+    ),
     method: Method = typer.Option(Method.magsac, "--method", help="Robust homography estimator."),
     threshold: float = typer.Option(3.0, "--threshold", min=0.01, help="Inlier threshold in reference pixels."),
-    min_inliers: int = typer.Option(DEFAULT_MIN_INLIERS, "--min-inliers", min=4,
-                                    help="Fewer inliers than this means no homography."),
+    min_inliers: int = typer.Option(
+        DEFAULT_MIN_INLIERS, "--min-inliers", min=4, help="Fewer inliers than this means no homography."
+    ),
     device: DeviceOpt = "auto",
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
@@ -215,13 +305,23 @@ def align_command(
     plots = plot_dir(out, plot)
 
     exports = ExportSettings(formats=export or (), crs=export_crs)
-    result = align_files(query, reference, aligner=aligner or DEFAULT_ALIGNER, method=method.value,
-                         threshold=threshold, rotation_search=rotation_search, device=device, min_inliers=min_inliers,
-                         need_footprint=geojson is not None or exports.enabled,
-                         plot=None if plots is None else plots / f"{safe_stem(query.stem, 'query')}.png",
-                         cascade=cascade.value if cascade else "first",
-                         footprint_px=footprint_px,
-                         photometric=photometric.value, export=exports, out=out)
+    result = align_files(
+        query,
+        reference,
+        aligner=aligner or DEFAULT_ALIGNER,
+        method=method.value,
+        threshold=threshold,
+        rotation_search=rotation_search,
+        device=device,
+        min_inliers=min_inliers,
+        need_footprint=geojson is not None or exports.enabled,
+        plot=None if plots is None else plots / f"{safe_stem(query.stem, 'query')}.png",
+        cascade=cascade.value if cascade else "first",
+        footprint_px=footprint_px,
+        photometric=photometric.value,
+        export=exports,
+        out=out,
+    )
     if geojson is not None:
         write_geojson(geojson, [result["footprint"]])
     if output_format is OutputFormat.json:

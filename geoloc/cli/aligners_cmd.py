@@ -21,8 +21,14 @@ def aligner_rows() -> list[dict]:
         try:
             kind = get_aligner_class(name).kind
         except Exception as exc:  # an import error of a plug-in must not hide the others
-            rows.append({"name": name, "kind": None, "available": False,
-                         "reason": f"cannot import: {type(exc).__name__}: {exc}"})
+            rows.append(
+                {
+                    "name": name,
+                    "kind": None,
+                    "available": False,
+                    "reason": f"cannot import: {type(exc).__name__}: {exc}",
+                }
+            )
             continue
         try:
             status = available(name)
@@ -46,8 +52,9 @@ def aligners_command(
     for col in ("name", "kind", "available", "reason"):
         table.add_column(col)
     for r in rows:
-        table.add_row(r["name"], r["kind"] or "?", "[green]yes[/green]" if r["available"] else "[red]no[/red]",
-                      r["reason"] or "")
+        table.add_row(
+            r["name"], r["kind"] or "?", "[green]yes[/green]" if r["available"] else "[red]no[/red]", r["reason"] or ""
+        )
     Console(soft_wrap=True).print(table)
 
 

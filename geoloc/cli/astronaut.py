@@ -21,10 +21,31 @@ from geoloc.astronaut.evaluate import format_cell
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search
-from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               NoReportOpt, OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, RotationSearchOpt,
-                               SchedulerOpt, WorkersOpt, check_device, plot_dir,
-                               err_console, handle_errors, print_json, print_warning, run_progress)
+from geoloc.cli.common import (
+    AlignerOpt,
+    CascadeOpt,
+    DeviceOpt,
+    ExportCrsOpt,
+    ExportOpt,
+    FormatOpt,
+    LimitOpt,
+    NoReportOpt,
+    OutOpt,
+    OutputFormat,
+    PlotOpt,
+    ProtocolOpt,
+    ResumeOpt,
+    RotationSearchOpt,
+    SchedulerOpt,
+    WorkersOpt,
+    check_device,
+    err_console,
+    handle_errors,
+    plot_dir,
+    print_json,
+    print_warning,
+    run_progress,
+)
 from geoloc.cli.report import finish_run
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.parallel import open_executor
@@ -34,9 +55,14 @@ from geoloc.runlock import hold_folder
 
 @handle_errors
 def astronaut_command(
-    queries: Annotated[Optional[Path], typer.Option(
-        "--queries", help="EarthMatch folder (one folder per query), a queries.csv manifest, or a folder holding "
-                          "one. Default: the demo set.")] = None,
+    queries: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--queries",
+            help="EarthMatch folder (one folder per query), a queries.csv manifest, or a folder holding "
+            "one. Default: the demo set.",
+        ),
+    ] = None,
     aligner: AlignerOpt = None,
     cascade: CascadeOpt = None,
     rotation_search: RotationSearchOpt = None,
@@ -46,8 +72,11 @@ def astronaut_command(
     plot: PlotOpt = False,
     fmt: FormatOpt = OutputFormat.table,
     device: DeviceOpt = "auto",
-    calibrate_on: Annotated[Optional[Path], typer.Option(
-        "--calibrate-on", help="Calibration split (never the evaluated one): fit the acceptance threshold on it.")
+    calibrate_on: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--calibrate-on", help="Calibration split (never the evaluated one): fit the acceptance threshold on it."
+        ),
     ] = None,
     limit: LimitOpt = None,
     workers: WorkersOpt = None,
@@ -55,13 +84,19 @@ def astronaut_command(
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
     no_report: NoReportOpt = False,
-    basemap: Annotated[Optional[Path], typer.Option(
-        "--basemap", help="Search mode: find each photo's candidates on this basemap (a GDAL raster: GeoTIFF, COG, "
-                          "VRT; or an XYZ tile folder z/x/y.jpg) from its nadir point and lens, no retrieval.")
+    basemap: Annotated[
+        Optional[Path],
+        typer.Option(
+            "--basemap",
+            help="Search mode: find each photo's candidates on this basemap (a GDAL raster: GeoTIFF, COG, "
+            "VRT; or an XYZ tile folder z/x/y.jpg) from its nadir point and lens, no retrieval.",
+        ),
     ] = None,
     top_k: Annotated[int, typer.Option("--top-k", min=1, help="Search mode: windows verified per photo.")] = 10,
-    max_tilt: Annotated[float, typer.Option(
-        "--max-tilt", min=1.0, max=89.0, help="Search mode: largest look angle from nadir (degrees).")] = 50.0,
+    max_tilt: Annotated[
+        float,
+        typer.Option("--max-tilt", min=1.0, max=89.0, help="Search mode: largest look angle from nadir (degrees)."),
+    ] = 50.0,
 ):
     """Verify retrieved candidates (or, with --basemap, search them), localize each photo's footprint, report
     AIMS-subset success rates."""
@@ -73,21 +108,38 @@ def astronaut_command(
             demo_dir = out / "demo-data"
             err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
             queries = ensure_demo(demo_dir)
-        preset = resolve_protocol(Protocol, protocol, {
-            "aligner": aligner, "cascade": cascade.value if cascade else None,
-            "match.rotation_search": rotation_search, "export.formats": export, "export.crs": export_crs})
+        preset = resolve_protocol(
+            Protocol,
+            protocol,
+            {
+                "aligner": aligner,
+                "cascade": cascade.value if cascade else None,
+                "match.rotation_search": rotation_search,
+                "export.formats": export,
+                "export.crs": export_crs,
+            },
+        )
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
-        common = dict(out_dir=out, device=device, resume=resume, plot_dir=plot_dir(out, plot),
-                      calibrate_on=calibrate_on, limit=limit)
-        with open_executor(workers, scheduler) as executor, \
-                run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress:
+        common = dict(
+            out_dir=out,
+            device=device,
+            resume=resume,
+            plot_dir=plot_dir(out, plot),
+            calibrate_on=calibrate_on,
+            limit=limit,
+        )
+        with (
+            open_executor(workers, scheduler) as executor,
+            run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress,
+        ):
             if basemap is None:
                 result = run_astronaut(dataset, preset, progress=progress, executor=executor, **common)
             else:
                 settings = SearchSettings(top_k=top_k, max_tilt_deg=max_tilt)
-                result = run_search(dataset, basemap, preset, settings=settings, progress=progress,
-                                    executor=executor, **common)
+                result = run_search(
+                    dataset, basemap, preset, settings=settings, progress=progress, executor=executor, **common
+                )
         for w in result.warnings:
             print_warning(w)
         finish_run(out, no_report, stac=preset.export.enabled)
@@ -99,8 +151,11 @@ def astronaut_command(
 
 def _print_table(summary: dict, out: Path) -> None:
     console = Console()
-    rule = (f"threshold {summary['threshold']:.4g} inliers" if summary["threshold_source"] == "protocol"
-            else "calibrated acceptance") + f" ({summary['threshold_source']})"
+    rule = (
+        f"threshold {summary['threshold']:.4g} inliers"
+        if summary["threshold_source"] == "protocol"
+        else "calibrated acceptance"
+    ) + f" ({summary['threshold_source']})"
     table = Table(title=f"Success rate — {summary['aligner']}, protocol {summary['protocol']['name']}, {rule}")
     table.add_column("subset")
     table.add_column("over localizable", justify="right")
@@ -112,24 +167,29 @@ def _print_table(summary: dict, out: Path) -> None:
     status = ", ".join(f"{v} {k}" for k, v in sorted(summary["query_status"].items()))
     console.print(f"{summary['queries']} queries: {status}; {summary['localizable']} localizable")
     if summary.get("iou"):
-        console.print(f"IoU mean {summary['iou']['mean']:.3f} (n={summary['iou']['n']}); centre error median "
-                      f"{summary['centre_error_m']['median']:.0f} m")
+        console.print(
+            f"IoU mean {summary['iou']['mean']:.3f} (n={summary['iou']['n']}); centre error median "
+            f"{summary['centre_error_m']['median']:.0f} m"
+        )
     if summary["queries"]:
-        console.print(f"{summary['seconds_per_query']:.2f} s/query, {summary['aligner_seconds_per_query']:.2f} "
-                      f"aligner-s/query")
+        console.print(
+            f"{summary['seconds_per_query']:.2f} s/query, {summary['aligner_seconds_per_query']:.2f} aligner-s/query"
+        )
     if summary.get("search"):
         s = summary["search"]
         recall = ", ".join(f"@{k} {v:.0%}" for k, v in s["recall_at"].items() if v is not None)
-        console.print(f"search: {s['photos']} photos, median {s['windows']['median']:g} windows each, "
-                      f"{s['seconds_per_photo']:.2f} s/photo" + (f"; recall {recall} (n={s['with_truth']})"
-                                                                  if recall else ""))
+        console.print(
+            f"search: {s['photos']} photos, median {s['windows']['median']:g} windows each, "
+            f"{s['seconds_per_photo']:.2f} s/photo" + (f"; recall {recall} (n={s['with_truth']})" if recall else "")
+        )
     for reason, k in sorted(summary["query_errors"].items()):
         console.print(f"[yellow]{k} × error:[/yellow] {reason}", highlight=False)
     exports = ", exports/" if summary.get("export", {}).get("formats") else ""
     names = ("footprints.geojson", "footprints.gpkg", "queries.jsonl", "candidates.jsonl", "summary.json")
     searched = ", search/" if summary.get("search") else ""
-    console.print(f"[dim]results in {out}: {', '.join(n for n in names if (out / n).exists())}{exports}"
-                  f"{searched}[/dim]")
+    console.print(
+        f"[dim]results in {out}: {', '.join(n for n in names if (out / n).exists())}{exports}{searched}[/dim]"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -10,8 +10,20 @@ import typer
 
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text
-from geoloc.cli.common import (DeviceOpt, FormatOpt, NoReportOpt, OutOpt, OutputFormat, PlotOpt, check_device,
-                               err_console, handle_errors, plot_dir, print_json, progress_bar)
+from geoloc.cli.common import (
+    DeviceOpt,
+    FormatOpt,
+    NoReportOpt,
+    OutOpt,
+    OutputFormat,
+    PlotOpt,
+    check_device,
+    err_console,
+    handle_errors,
+    plot_dir,
+    print_json,
+    progress_bar,
+)
 from geoloc.cli.report import finish_run
 from geoloc.errors import InputError, UnknownNameError
 from geoloc.evaluation import report
@@ -22,8 +34,9 @@ from geoloc.levirgm.make import default_cache_dir, make_dataset
 
 @handle_errors
 def bench_command(
-    data: Optional[Path] = typer.Option(None, "--data", help="LEVIR-GM dataset folder (default: a small test "
-                                        "split generated once into the cache)."),
+    data: Optional[Path] = typer.Option(
+        None, "--data", help="LEVIR-GM dataset folder (default: a small test split generated once into the cache)."
+    ),
     split: str = typer.Option("test", "--split", help="Split to score."),
     aligners: str = typer.Option("sift,sift-nn,orb,akaze", "--aligners", help="Comma-separated aligner names."),
     limit: Optional[int] = typer.Option(None, "--limit", min=1, help="Score only the first N pairs."),
@@ -35,8 +48,11 @@ def bench_command(
     threshold: float = typer.Option(5.0, "--threshold", help="Inlier threshold (px)."),
     min_inliers: int = typer.Option(8, "--min-inliers", help="Fewer inliers: the pair is failed."),
     device: DeviceOpt = "auto",
-    options: Optional[List[str]] = typer.Option(None, "--aligner-option", help="NAME:KEY=VALUE, an aligner "
-                                                "config field (repeatable), e.g. loretta:weights=best.pt."),
+    options: Optional[List[str]] = typer.Option(
+        None,
+        "--aligner-option",
+        help="NAME:KEY=VALUE, an aligner config field (repeatable), e.g. loretta:weights=best.pt.",
+    ),
     n_default: int = typer.Option(24, "--n-default", help="Size of the generated default test split."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_report: NoReportOpt = False,
@@ -58,8 +74,7 @@ def bench_command(
     names = [a.strip() for a in aligners.split(",") if a.strip()]
     if not names:
         raise UnknownNameError("no aligner given", hint="e.g. --aligners sift,orb")
-    cfg = BenchConfig.from_dict({"model": model, "method": method, "threshold": threshold,
-                                 "min_inliers": min_inliers})
+    cfg = BenchConfig.from_dict({"model": model, "method": method, "threshold": threshold, "min_inliers": min_inliers})
     if data is None:
         data = default_cache_dir() / f"bench-default-n{n_default}"
         split = "test"
@@ -70,16 +85,17 @@ def bench_command(
     ds = LevirGMDataset(data, split)
     pairs = [ds[i] for i in range(len(ds) if limit is None else min(limit, len(ds)))]
     with progress_bar("bench", len(pairs) * len(names), enabled=not quiet) as advance:
-        results = run_benchmark(pairs, names, cfg, device=resolve_device(device), aligner_configs=aligner_configs,
-                                progress=advance)
+        results = run_benchmark(
+            pairs, names, cfg, device=resolve_device(device), aligner_configs=aligner_configs, progress=advance
+        )
     summary = summarize(results)
-    summary.update(data=str(data), split=split, n_pairs=len(pairs), config=cfg.to_dict(),
-                   aligner_options=aligner_configs)
+    summary.update(
+        data=str(data), split=split, n_pairs=len(pairs), config=cfg.to_dict(), aligner_options=aligner_configs
+    )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "results.json", json.dumps(summary, indent=2, default=float))
-        atomic_write_text(out / "pairs.jsonl", "".join(json.dumps(r.to_dict(), default=float) + "\n"
-                                                       for r in results))
+        atomic_write_text(out / "pairs.jsonl", "".join(json.dumps(r.to_dict(), default=float) + "\n" for r in results))
         atomic_write_text(out / "table.md", report.markdown_table(summary))
         if plots is not None:
             report.plot_pck(summary, plots / "pck.png")

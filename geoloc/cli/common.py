@@ -50,9 +50,13 @@ _USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "Usag
 _FULL = "free space on that disk, then rerun with --resume: the finished items are kept"
 _NOT_WRITABLE = "give an --out folder you can write to"
 #: What to do about the OS errors an output write meets.
-_OS_HINTS = {errno.ENOSPC: _FULL, errno.EDQUOT: _FULL, errno.EROFS: f"the file system is read-only: {_NOT_WRITABLE}",
-             errno.EACCES: f"no permission to write there: {_NOT_WRITABLE}",
-             errno.EPERM: f"no permission to write there: {_NOT_WRITABLE}"}
+_OS_HINTS = {
+    errno.ENOSPC: _FULL,
+    errno.EDQUOT: _FULL,
+    errno.EROFS: f"the file system is read-only: {_NOT_WRITABLE}",
+    errno.EACCES: f"no permission to write there: {_NOT_WRITABLE}",
+    errno.EPERM: f"no permission to write there: {_NOT_WRITABLE}",
+}
 
 
 def fail(message: str, hint: str | None = None, code: int = 1, json_error: dict | None = None):
@@ -105,13 +109,18 @@ def handle_errors(fn: Callable) -> Callable:
         except OSError as exc:
             if debug_enabled():
                 raise
-            report(exc, str(exc.strerror or exc), getattr(exc, "filename", None),
-                   _OS_HINTS.get(exc.errno, "check the path and permissions"))
+            report(
+                exc,
+                str(exc.strerror or exc),
+                getattr(exc, "filename", None),
+                _OS_HINTS.get(exc.errno, "check the path and permissions"),
+            )
         except Exception as exc:  # last resort: still one line, traceback on demand
             if debug_enabled():
                 raise
-            report(exc, f"internal error: {type(exc).__name__}: {exc}", None,
-                   "rerun with GEOLOC_DEBUG=1 for the traceback")
+            report(
+                exc, f"internal error: {type(exc).__name__}: {exc}", None, "rerun with GEOLOC_DEBUG=1 for the traceback"
+            )
 
     return wrapper
 
@@ -145,8 +154,17 @@ class JsonUsageErrors(TyperGroup):
     def _report(exc, args) -> None:
         if _json_requested(args):
             sub = exc.ctx.command_path.split()[1:] if exc.ctx is not None else []
-            print_json({"ok": False, "error": {"type": type(exc).__name__, "message": exc.format_message(),
-                                               "path": None, "hint": f"see {' '.join(['geoloc', *sub])} --help"}})
+            print_json(
+                {
+                    "ok": False,
+                    "error": {
+                        "type": type(exc).__name__,
+                        "message": exc.format_message(),
+                        "path": None,
+                        "hint": f"see {' '.join(['geoloc', *sub])} --help",
+                    },
+                }
+            )
 
 
 def print_json(obj) -> None:
@@ -161,9 +179,15 @@ def progress_bar(description: str, total: int | None, enabled: bool = True) -> I
     if not enabled:
         yield lambda n=1, status="": None
         return
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), TextColumn("{task.fields[status]}"), console=err_console,
-                  transient=False) as prog:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[status]}"),
+        console=err_console,
+        transient=False,
+    ) as prog:
         task = prog.add_task(description, total=total, status="")
 
         def advance(n: int = 1, status: str = "") -> None:
@@ -205,11 +229,16 @@ def _rotation_search(value: str | None) -> str | None:
 
 
 #: The rotation search (geoloc.localization.rotation), for every command that matches.
-RotationSearchOpt = Annotated[Optional[str], typer.Option(
-    "--rotation-search", callback=_rotation_search,
-    help="In-plane turns of the query tried: none, hint, quarter (four 90° turns from the hint), auto (the "
-         "angles the aligner needs), or quarter turns from the hint like 0,180. Default: the protocol's "
-         "(align: hint).")]
+RotationSearchOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--rotation-search",
+        callback=_rotation_search,
+        help="In-plane turns of the query tried: none, hint, quarter (four 90° turns from the hint), auto (the "
+        "angles the aligner needs), or quarter turns from the hint like 0,180. Default: the protocol's "
+        "(align: hint).",
+    ),
+]
 
 
 def plot_dir(out: Path | None, plot: bool) -> Path | None:
@@ -222,28 +251,59 @@ def plot_dir(out: Path | None, plot: bool) -> Path | None:
 
 
 # ------------------------------------------------------------------- options shared by the commands
-AlignerOpt = Annotated[Optional[str], typer.Option(
-    "--aligner", "-a", help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat "
-                            "(default: the protocol's; align: sift).")]
+AlignerOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--aligner",
+        "-a",
+        help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat "
+        "(default: the protocol's; align: sift).",
+    ),
+]
 ProtocolOpt = Annotated[str, typer.Option("--protocol", help="Protocol preset name or .toml path.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Output folder.")]
-ResumeOpt = Annotated[bool, typer.Option(
-    "--resume", help="Skip items already finished in --out (refused when the earlier run used other settings).")]
+ResumeOpt = Annotated[
+    bool,
+    typer.Option(
+        "--resume", help="Skip items already finished in --out (refused when the earlier run used other settings)."
+    ),
+]
 PlotOpt = Annotated[bool, typer.Option("--plot", help="Write PNG plots into OUT/plots.")]
 FormatOpt = Annotated[OutputFormat, typer.Option("--format", help="Output as a table (rich) or JSON (stdout).")]
 DeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")]
-NoReportOpt = Annotated[bool, typer.Option(
-    "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run.")]
-LimitOpt = Annotated[Optional[int], typer.Option(
-    "--limit", min=0, help="Only the first N items of the input (items finished earlier included).")]
-WorkersOpt = Annotated[Optional[int], typer.Option(
-    "--workers", min=1, help="Run items on a local Dask cluster of N worker processes.")]
-SchedulerOpt = Annotated[Optional[str], typer.Option(
-    "--scheduler", help="Run items on the Dask cluster at ADDRESS (tcp://host:8786).")]
-CascadeOpt = Annotated[Optional[Cascade], typer.Option(
-    "--cascade", help="With --aligner a+b: first accepted (cheap first) or best score (default: the preset's).")]
-ExportOpt = Annotated[Optional[str], typer.Option(
-    "--export", help="GIS files per localized item in OUT/exports: geotiff (COG + GCP VRT + QGIS .points), "
-                     "or none (default: the preset's [export]).")]
-ExportCrsOpt = Annotated[Optional[str], typer.Option(
-    "--export-crs", help="CRS of the exported GeoTIFFs, e.g. EPSG:32633 or EPSG:3857 (default: the reference's).")]
+NoReportOpt = Annotated[
+    bool,
+    typer.Option(
+        "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run."
+    ),
+]
+LimitOpt = Annotated[
+    Optional[int],
+    typer.Option("--limit", min=0, help="Only the first N items of the input (items finished earlier included)."),
+]
+WorkersOpt = Annotated[
+    Optional[int], typer.Option("--workers", min=1, help="Run items on a local Dask cluster of N worker processes.")
+]
+SchedulerOpt = Annotated[
+    Optional[str], typer.Option("--scheduler", help="Run items on the Dask cluster at ADDRESS (tcp://host:8786).")
+]
+CascadeOpt = Annotated[
+    Optional[Cascade],
+    typer.Option(
+        "--cascade", help="With --aligner a+b: first accepted (cheap first) or best score (default: the preset's)."
+    ),
+]
+ExportOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--export",
+        help="GIS files per localized item in OUT/exports: geotiff (COG + GCP VRT + QGIS .points), "
+        "or none (default: the preset's [export]).",
+    ),
+]
+ExportCrsOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--export-crs", help="CRS of the exported GeoTIFFs, e.g. EPSG:32633 or EPSG:3857 (default: the reference's)."
+    ),
+]

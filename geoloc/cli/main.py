@@ -7,8 +7,9 @@ import typer
 from geoloc import __version__
 from geoloc.cli.common import JsonUsageErrors
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, cls=JsonUsageErrors,
-                  help="Geolocalize astronaut photos and UAV frames.")
+app = typer.Typer(
+    add_completion=False, no_args_is_help=True, cls=JsonUsageErrors, help="Geolocalize astronaut photos and UAV frames."
+)
 
 
 def _version(value: bool):
@@ -18,12 +19,24 @@ def _version(value: bool):
 
 
 @app.callback()
-def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                       help="Print the version and exit.")):
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+):
     """Geolocalize astronaut photos and UAV frames against georeferenced imagery."""
 
 
-_COMMANDS: list[str] = ["aligners_cmd", "align", "uav", "levirgm", "bench", "astronaut", "train", "report"]  # command modules under geoloc.cli, each with register(app)
+_COMMANDS: list[str] = [
+    "aligners_cmd",
+    "align",
+    "uav",
+    "levirgm",
+    "bench",
+    "astronaut",
+    "train",
+    "report",
+]  # command modules under geoloc.cli, each with register(app)
 
 for _name in _COMMANDS:
     __import__(f"geoloc.cli.{_name}", fromlist=["register"]).register(app)

@@ -16,9 +16,14 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.report.page import write_report
 from geoloc.runlog import iter_records
 
-BasemapOpt = Annotated[Optional[str], typer.Option(
-    "--basemap", help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
-                      "then loads tiles from it; without it the page fetches nothing).")]
+BasemapOpt = Annotated[
+    Optional[str],
+    typer.Option(
+        "--basemap",
+        help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
+        "then loads tiles from it; without it the page fetches nothing).",
+    ),
+]
 
 
 def write_stac_for_run(out: Path) -> Path | None:
@@ -30,12 +35,12 @@ def write_stac_for_run(out: Path) -> Path | None:
     return None
 
 
-def finish_run(out: Path, no_report: bool, stac: bool = True, references: Iterable[GeoRaster] | None = None
-               ) -> None:
+def finish_run(out: Path, no_report: bool, stac: bool = True, references: Iterable[GeoRaster] | None = None) -> None:
     """After a run: its STAC metadata (when ``stac`` and it exported photos) and, unless ``no_report``, its
     report. Neither failing fails the finished run: a warning says why."""
-    steps = ([("STAC metadata", lambda: write_stac_for_run(out))] if stac else []) \
-        + ([] if no_report else [("report", lambda: write_report(out, references))])
+    steps = ([("STAC metadata", lambda: write_stac_for_run(out))] if stac else []) + (
+        [] if no_report else [("report", lambda: write_report(out, references))]
+    )
     for what, step in steps:
         try:
             path = step()
@@ -48,8 +53,10 @@ def finish_run(out: Path, no_report: bool, stac: bool = True, references: Iterab
 
 @handle_errors
 def report_command(
-    out: Annotated[Path, typer.Argument(help="The --out folder of a geoloc astronaut, uav or bench run.",
-                                        exists=True, file_okay=False)],
+    out: Annotated[
+        Path,
+        typer.Argument(help="The --out folder of a geoloc astronaut, uav or bench run.", exists=True, file_okay=False),
+    ],
     basemap: BasemapOpt = None,
     fmt: FormatOpt = OutputFormat.table,
 ):

@@ -33,24 +33,36 @@ def _parse_sets(items: list[str]) -> dict:
 def train_command(
     data: Path = typer.Option(..., "--data", help="LEVIR-GM dataset folder (train/ and val/ splits)."),
     out: OutOpt = ...,
-    preset_name: str = typer.Option("loretta-s-cpu", "--preset", help="Training preset: loretta-s-cpu | "
-                                    "loretta-l-gpu."),
+    preset_name: str = typer.Option(
+        "loretta-s-cpu", "--preset", help="Training preset: loretta-s-cpu | loretta-l-gpu."
+    ),
     stage: str = typer.Option("both", "--stage", help="1 (localization), 2 (registration) or both."),
     resume: bool = typer.Option(False, "--resume", help="Continue from <out>/last.pt."),
-    resume_from: Optional[Path] = typer.Option(None, "--resume-from", help="Continue from this training state "
-                                               "(an earlier run's last.pt; its best models come along), "
-                                               "writing into --out."),
+    resume_from: Optional[Path] = typer.Option(
+        None,
+        "--resume-from",
+        help="Continue from this training state "
+        "(an earlier run's last.pt; its best models come along), "
+        "writing into --out.",
+    ),
     steps: Optional[int] = typer.Option(None, "--steps", min=0, help="Override the steps of each selected stage."),
-    init: Optional[Path] = typer.Option(None, "--init", help="Start from this LoRetta checkpoint (default for "
-                                        "--stage 2: <out>/best_stage1.pt)."),
-    backbone_weights: Optional[Path] = typer.Option(None, "--backbone-weights", help="DINOv3 ViT-L/16 weights "
-                                                    "(loretta-l)."),
-    sets: Optional[List[str]] = typer.Option(None, "--set", help="Override a TrainConfig field, KEY=VALUE "
-                                             "(repeatable), e.g. --set lr_1=5e-4."),
+    init: Optional[Path] = typer.Option(
+        None, "--init", help="Start from this LoRetta checkpoint (default for --stage 2: <out>/best_stage1.pt)."
+    ),
+    backbone_weights: Optional[Path] = typer.Option(
+        None, "--backbone-weights", help="DINOv3 ViT-L/16 weights (loretta-l)."
+    ),
+    sets: Optional[List[str]] = typer.Option(
+        None, "--set", help="Override a TrainConfig field, KEY=VALUE (repeatable), e.g. --set lr_1=5e-4."
+    ),
     device: DeviceOpt = "auto",
-    feature_cache: bool = typer.Option(True, "--feature-cache/--no-feature-cache", help="Compute a frozen "
-                                       "backbone's features of the training pairs once (<data>/train/features) "
-                                       "instead of at every step (whole-pair presets only)."),
+    feature_cache: bool = typer.Option(
+        True,
+        "--feature-cache/--no-feature-cache",
+        help="Compute a frozen "
+        "backbone's features of the training pairs once (<data>/train/features) "
+        "instead of at every step (whole-pair presets only).",
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC.
@@ -71,19 +83,26 @@ def train_command(
     if init is None and stages == (2,) and not resume and resume_from is None:
         init = out / "best_stage1.pt"
         if not init.is_file():
-            raise InputError("--stage 2 needs a trained localization branch", path=init,
-                             hint="run --stage 1 first or pass --init CHECKPOINT")
+            raise InputError(
+                "--stage 2 needs a trained localization branch",
+                path=init,
+                hint="run --stage 1 first or pass --init CHECKPOINT",
+            )
     train_set, val_set = torch_dataset(data, "train"), torch_dataset(data, "val")
     dev = resolve_device(device)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "train_config.json", json.dumps(cfg.to_dict(), indent=2))
     n_val = min(cfg.val_pairs, len(val_set))
-    err_console.print(f"train: {len(train_set)} pairs, val: {len(val_set)} pairs (scoring {n_val}), device {dev}, "
-                      f"preset {preset_name}", highlight=False)
+    err_console.print(
+        f"train: {len(train_set)} pairs, val: {len(val_set)} pairs (scoring {n_val}), device {dev}, "
+        f"preset {preset_name}",
+        highlight=False,
+    )
     total = sum(cfg.steps(s) for s in stages)
     offset = {1: 0, 2: cfg.steps(1) if 1 in stages else 0}
     seen = [0]
     with progress_bar("train", total, enabled=not quiet) as advance:
+
         def on_step(st, step, n, parts):
             keys = ("total", "reg_c", "cls", "aff") if st == 1 else ("total", "reg_16", "reg_4", "reg_1", "mat_1")
             done = offset[st] + step  # a resumed run jumps to its saved position
@@ -91,18 +110,29 @@ def train_command(
             seen[0] = done
 
         def on_event(rec):
-            err_console.print(f"val stage {rec['stage']} step {rec['step']}: AUC {100 * rec['auc']:.2f} "
-                              f"PCK@1 {100 * rec['pck@1']:.2f} PCK@5 {100 * rec['pck@5']:.2f}"
-                              + (" (best)" if rec["best"] else ""), highlight=False)
+            err_console.print(
+                f"val stage {rec['stage']} step {rec['step']}: AUC {100 * rec['auc']:.2f} "
+                f"PCK@1 {100 * rec['pck@1']:.2f} PCK@5 {100 * rec['pck@5']:.2f}" + (" (best)" if rec["best"] else ""),
+                highlight=False,
+            )
 
         def on_cache(done, n):
             if done == 1 or done % 500 == 0 or done == n:
                 err_console.print(f"feature cache: {done}/{n} pairs", highlight=False)
 
         use_cache = feature_cache and cfg.crop is None and preset(cfg.model_preset).backbone_frozen
-        trainer = Trainer(cfg, train_set, val_set, out, device=dev, init=str(init) if init else None,
-                          on_step=on_step, on_event=on_event,
-                          feature_cache=data / "train" / "features" if use_cache else None, on_cache=on_cache)
+        trainer = Trainer(
+            cfg,
+            train_set,
+            val_set,
+            out,
+            device=dev,
+            init=str(init) if init else None,
+            on_step=on_step,
+            on_event=on_event,
+            feature_cache=data / "train" / "features" if use_cache else None,
+            on_cache=on_cache,
+        )
         summary = trainer.run(stages, resume=resume_from if resume_from is not None else resume)
     print_json(summary)
 

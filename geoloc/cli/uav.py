@@ -14,16 +14,37 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from geoloc.cli.common import (AlignerOpt, CascadeOpt, DeviceOpt, ExportCrsOpt, ExportOpt, FormatOpt, LimitOpt, OutOpt,
-                               NoReportOpt, OutputFormat, PlotOpt, ProtocolOpt, ResumeOpt, RotationSearchOpt,
-                               SchedulerOpt, WorkersOpt, check_device, plot_dir,
-                               err_console, handle_errors, print_json, print_warning, run_progress)
+from geoloc.cli.common import (
+    AlignerOpt,
+    CascadeOpt,
+    DeviceOpt,
+    ExportCrsOpt,
+    ExportOpt,
+    FormatOpt,
+    LimitOpt,
+    NoReportOpt,
+    OutOpt,
+    OutputFormat,
+    PlotOpt,
+    ProtocolOpt,
+    ResumeOpt,
+    RotationSearchOpt,
+    SchedulerOpt,
+    WorkersOpt,
+    check_device,
+    err_console,
+    handle_errors,
+    plot_dir,
+    print_json,
+    print_warning,
+    run_progress,
+)
 from geoloc.cli.report import finish_run
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
 from geoloc.parallel import open_executor
-from geoloc.runlock import hold_folder
 from geoloc.protocol import resolve_protocol
+from geoloc.runlock import hold_folder
 from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, open_regions, run_uav
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.tiles import shipped_table
@@ -39,19 +60,19 @@ def _table(summary: dict, thresholds) -> None:
     t.add_column("metric")
     for name in summary:
         t.add_column(name, justify="right")
-    rows = [("frames", lambda s: str(s["frames"])),
-            ("attempted (reached alignment)", lambda s: str(s["attempted"])),
-            ("valid alignments", lambda s: f"{s['valid']} ({_fmt(s['valid_rate'])} %)"),
-            ("median correspondences", lambda s: _fmt(s["median_correspondences"], ".0f")),
-            ("median inlier ratio", lambda s: _fmt(s["median_inlier_ratio"], ".3f")),
-            ("median centre error (m)", lambda s: _fmt(s["centre_error"]["median_m"], ".2f")),
-            *[(f"centre within {x:g} m (%)", lambda s, x=x: _fmt(s["accuracy_pct"].get(f"{x:g}")))
-              for x in thresholds],
-            ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
-            *[(f"GPS within {x:g} m (%)", lambda s, x=x: _fmt(s["gps_accuracy_pct"].get(f"{x:g}")))
-              for x in thresholds],
-            ("frames / s", lambda s: _fmt(s["fps"], ".2f")),
-            ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items()))]
+    rows = [
+        ("frames", lambda s: str(s["frames"])),
+        ("attempted (reached alignment)", lambda s: str(s["attempted"])),
+        ("valid alignments", lambda s: f"{s['valid']} ({_fmt(s['valid_rate'])} %)"),
+        ("median correspondences", lambda s: _fmt(s["median_correspondences"], ".0f")),
+        ("median inlier ratio", lambda s: _fmt(s["median_inlier_ratio"], ".3f")),
+        ("median centre error (m)", lambda s: _fmt(s["centre_error"]["median_m"], ".2f")),
+        *[(f"centre within {x:g} m (%)", lambda s, x=x: _fmt(s["accuracy_pct"].get(f"{x:g}"))) for x in thresholds],
+        ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
+        *[(f"GPS within {x:g} m (%)", lambda s, x=x: _fmt(s["gps_accuracy_pct"].get(f"{x:g}"))) for x in thresholds],
+        ("frames / s", lambda s: _fmt(s["fps"], ".2f")),
+        ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items())),
+    ]
     for label, fn in rows:
         t.add_row(label, *[fn(s) for s in summary.values()])
     Console().print(t)
@@ -64,19 +85,25 @@ def _demo_region(regions: list[str]) -> str | None:
     demo = demo_config().region
     real = {name.lower(): name for name in shipped_table()}
     if regions and regions[0].lower() in real:
-        raise InputError(f"{real[regions[0].lower()]} is a UAVLoc-M3 region and needs its data",
-                         hint=f"pass --data <the folder holding {real[regions[0].lower()]}>; without --data "
-                              f"the demo region {demo} runs (omit --region)")
+        raise InputError(
+            f"{real[regions[0].lower()]} is a UAVLoc-M3 region and needs its data",
+            hint=f"pass --data <the folder holding {real[regions[0].lower()]}>; without --data "
+            f"the demo region {demo} runs (omit --region)",
+        )
     return regions[0] if regions else None
 
 
 @handle_errors
 def uav_command(
-    region: Annotated[Optional[List[str]], typer.Option(
-        "--region", "-r", help="Region name(s) under --data (default: all); names the demo region without --data.")
+    region: Annotated[
+        Optional[List[str]],
+        typer.Option(
+            "--region", "-r", help="Region name(s) under --data (default: all); names the demo region without --data."
+        ),
     ] = None,
-    data: Annotated[Optional[Path], typer.Option(
-        "--data", help="Dataset root (or one region folder). Default: the demo region.")] = None,
+    data: Annotated[
+        Optional[Path], typer.Option("--data", help="Dataset root (or one region folder). Default: the demo region.")
+    ] = None,
     aligner: AlignerOpt = None,
     cascade: CascadeOpt = None,
     protocol: ProtocolOpt = "uavloc-m3",
@@ -85,15 +112,21 @@ def uav_command(
     plot: PlotOpt = False,
     fmt: FormatOpt = OutputFormat.table,
     device: DeviceOpt = "auto",
-    crop_size: Annotated[Optional[int], typer.Option(
-        "--crop-size", help="Crop side in tile pixels (default: the protocol's).")] = None,
-    yaw_prior: Annotated[Optional[bool], typer.Option(
-        "--yaw-prior/--no-yaw-prior", help="Rotate frames north-up by their yaw before matching (frames without "
-                                           "yaw get a rotation search).")] = None,
+    crop_size: Annotated[
+        Optional[int], typer.Option("--crop-size", help="Crop side in tile pixels (default: the protocol's).")
+    ] = None,
+    yaw_prior: Annotated[
+        Optional[bool],
+        typer.Option(
+            "--yaw-prior/--no-yaw-prior",
+            help="Rotate frames north-up by their yaw before matching (frames without yaw get a rotation search).",
+        ),
+    ] = None,
     rotation_search: RotationSearchOpt = None,
     limit: LimitOpt = None,
-    tile_table: Annotated[Optional[Path], typer.Option(
-        "--tile-table", help="Extra tile corner table (JSON, data_specs/uav.md).")] = None,
+    tile_table: Annotated[
+        Optional[Path], typer.Option("--tile-table", help="Extra tile corner table (JSON, data_specs/uav.md).")
+    ] = None,
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     export: ExportOpt = None,
@@ -102,10 +135,19 @@ def uav_command(
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
-    settings = resolve_protocol(UavProtocol, protocol, {
-        "aligner": aligner, "cascade": cascade.value if cascade else None, "localize.crop_size": crop_size,
-        "localize.yaw_prior": yaw_prior, "match.rotation_search": rotation_search, "export.formats": export,
-        "export.crs": export_crs})
+    settings = resolve_protocol(
+        UavProtocol,
+        protocol,
+        {
+            "aligner": aligner,
+            "cascade": cascade.value if cascade else None,
+            "localize.crop_size": crop_size,
+            "localize.yaw_prior": yaw_prior,
+            "match.rotation_search": rotation_search,
+            "export.formats": export,
+            "export.crs": export_crs,
+        },
+    )
     regions = list(region or [])
     if data is None:
         cfg = demo_config(region=_demo_region(regions))
@@ -114,24 +156,51 @@ def uav_command(
         regions = [cfg.region]
     opened = open_regions(data, regions, tile_table)
     total = opened.frames if limit is None else min(opened.frames, limit)
-    with hold_folder(out, print_warning), open_executor(workers, scheduler) as executor, \
-            run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress:
-        result = run_uav(opened, out, settings, device=device, resume=resume, limit=limit,
-                         plot_dir=plot_dir(out, plot), progress=progress, executor=executor)
-    finish_run(out, no_report, stac=settings.export.enabled,
-               references=[t.raster for r in opened.regions for t in r.tiles.tiles])
+    with (
+        hold_folder(out, print_warning),
+        open_executor(workers, scheduler) as executor,
+        run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
+    ):
+        result = run_uav(
+            opened,
+            out,
+            settings,
+            device=device,
+            resume=resume,
+            limit=limit,
+            plot_dir=plot_dir(out, plot),
+            progress=progress,
+            executor=executor,
+        )
+    finish_run(
+        out,
+        no_report,
+        stac=settings.export.enabled,
+        references=[t.raster for r in opened.regions for t in r.tiles.tiles],
+    )
     for w in result.warnings:
         print_warning(w)
     if fmt == OutputFormat.json:
-        print_json({"aligner": settings.aligner, "data": str(data), "out": str(result.out_dir),
-                    "regions": result.summary, "warnings": result.warnings, "plots": [str(p) for p in result.plots]})
+        print_json(
+            {
+                "aligner": settings.aligner,
+                "data": str(data),
+                "out": str(result.out_dir),
+                "regions": result.summary,
+                "warnings": result.warnings,
+                "plots": [str(p) for p in result.plots],
+            }
+        )
     else:
         _table(result.summary, settings.evaluation.thresholds_m)
         written = [n for n in (LOG_NAME, GEOJSON_NAME, GPKG_NAME, SUMMARY_NAME) if (result.out_dir / n).exists()]
-        err_console.print(f"[dim]results: {result.out_dir}/{', '.join(written)}"
-                          + (", exports/" if settings.export.enabled else "")
-                          + (f"; plots: {', '.join(p.name for p in result.plots)}" if result.plots else "")
-                          + "[/dim]", highlight=False)
+        err_console.print(
+            f"[dim]results: {result.out_dir}/{', '.join(written)}"
+            + (", exports/" if settings.export.enabled else "")
+            + (f"; plots: {', '.join(p.name for p in result.plots)}" if result.plots else "")
+            + "[/dim]",
+            highlight=False,
+        )
 
 
 def register(app: typer.Typer) -> None:

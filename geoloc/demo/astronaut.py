@@ -58,15 +58,31 @@ N_CANDIDATES = 10
 
 #: (focal mm, tilt °, cloud %) per query: every AIMS subset gets at least two queries.
 DEMO_SPECS: tuple[tuple[float, float, float], ...] = (
-    (150, 10, 10), (180, 45, 25), (300, 20, 10), (350, 50, 50), (600, 5, 25),
-    (700, 42, 75), (1000, 15, 10), (1200, 48, 50), (250, 30, 75), (900, 35, 25),
+    (150, 10, 10),
+    (180, 45, 25),
+    (300, 20, 10),
+    (350, 50, 50),
+    (600, 5, 25),
+    (700, 42, 75),
+    (1000, 15, 10),
+    (1200, 48, 50),
+    (250, 30, 75),
+    (900, 35, 25),
 )
 NOT_LOCALIZABLE = {9}
 #: Photo-like queries from the station's altitude: lenses of 1,100 mm and more, the only ones whose footprint
 #: (up to about 16 km) fits the 19 km scene at up to 40° of tilt.
 STATION_SPECS: tuple[tuple[float, float, float], ...] = (
-    (1150, 0, 10), (1200, 10, 25), (1300, 20, 50), (1400, 30, 25), (1600, 35, 75),
-    (1600, 40, 10), (1500, 25, 25), (1250, 5, 50), (1600, 15, 25), (1400, 28, 10),
+    (1150, 0, 10),
+    (1200, 10, 25),
+    (1300, 20, 50),
+    (1400, 30, 25),
+    (1600, 35, 75),
+    (1600, 40, 10),
+    (1500, 25, 25),
+    (1250, 5, 50),
+    (1600, 15, 25),
+    (1400, 28, 10),
 )
 
 
@@ -112,8 +128,15 @@ def virtual_altitude_m(focal_mm: float) -> float:
     return BASE_ALTITUDE_M * math.sqrt(focal_mm / BASE_FOCAL_MM)
 
 
-def camera_homography(focal_mm: float, tilt_deg: float, azimuth_deg: float, roll_deg: float, size: int,
-                      altitude_m: float, sensor_height_mm: float = SENSOR_WIDTH_MM) -> np.ndarray:
+def camera_homography(
+    focal_mm: float,
+    tilt_deg: float,
+    azimuth_deg: float,
+    roll_deg: float,
+    size: int,
+    altitude_m: float,
+    sensor_height_mm: float = SENSOR_WIDTH_MM,
+) -> np.ndarray:
     """3×3 map from ground metres (east, north) relative to the aim point → photo pixels (pixel centres).
 
     The optical axis hits the aim point; the camera is ``altitude_m`` above ground, ``tilt_deg``
@@ -147,12 +170,12 @@ def _cloud_layer(l8, bqa: np.ndarray, cloud_pct: float, size: int, rng) -> np.nd
     best, best_score = None, None
     for _ in range(24):  # the cloudiest window: its brightness pattern is cloud, not bright ground
         r, c = int(rng.integers(0, h - win)), int(rng.integers(0, w - win))
-        frac = conf[r:r + win, c:c + win].mean()
+        frac = conf[r : r + win, c : c + win].mean()
         if best_score is None or frac > best_score:
             best, best_score = (r, c), frac
     r, c = best
     # Mirrored and turned, so that the Landsat-8 distractor candidates do not show the same clouds.
-    patch = np.rot90(blue[r:r + win, c:c + win][:, ::-1], int(rng.integers(0, 4)))
+    patch = np.rot90(blue[r : r + win, c : c + win][:, ::-1], int(rng.integers(0, 4)))
     b = cv2.resize(np.ascontiguousarray(patch), (size, size), interpolation=cv2.INTER_CUBIC)
     b = cv2.GaussianBlur(b, (0, 0), 2.0)
     t = np.quantile(b, 1.0 - cloud_pct / 100.0)
@@ -207,22 +230,34 @@ def _render_surround(scene, z: int, row: int, col: int, size: int, basemap_gamma
     fine = np.mgrid[0:size, 0:size].astype(np.float32) * (32.0 / (size - 1))  # (2, size, size) grid index
     mu = map_coordinates(su, fine, order=1).astype(np.float32)
     mv = map_coordinates(sv, fine, order=1).astype(np.float32)
-    bands = [cv2.remap(scene.bands[i], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-             for i in range(3)]
-    valid = cv2.remap(scene.valid.astype(np.uint8), mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                      borderValue=0) > 0
+    bands = [
+        cv2.remap(scene.bands[i], mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        for i in range(3)
+    ]
+    valid = (
+        cv2.remap(
+            scene.valid.astype(np.uint8), mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        > 0
+    )
     out = np.clip(np.stack(bands, axis=-1), 0, 1) ** basemap_gamma * valid[..., None]
     return (out * 255).round().astype(np.uint8)
 
 
 def _scene_lonlat_box(scene) -> tuple[float, float, float, float]:
-    l, b, r, t = scene.bounds()
-    lon, lat = to_wgs84(scene.crs, [l, r, l, r], [b, b, t, t])
-    return float(max(lon[0], lon[2])), float(max(lat[0], lat[1])), float(min(lon[1], lon[3])), float(min(lat[2], lat[3]))
+    w, s, e, n = scene.bounds()
+    lon, lat = to_wgs84(scene.crs, [w, e, w, e], [s, s, n, n])
+    return (
+        float(max(lon[0], lon[2])),
+        float(max(lat[0], lat[1])),
+        float(min(lon[1], lon[3])),
+        float(min(lat[2], lat[3])),
+    )
 
 
-def _random_block(scene, z: int, rng, avoid: list[tuple[float, float]], min_dist_tiles: float,
-                  cloud: np.ndarray | None = None):
+def _random_block(
+    scene, z: int, rng, avoid: list[tuple[float, float]], min_dist_tiles: float, cloud: np.ndarray | None = None
+):
     """A 4×4 block (row, col) whose footprint centre lies inside ``scene``, away from ``avoid`` tile
     points; with ``cloud`` (a bool map on the scene grid) the least cloudy of 12 such blocks."""
     lon0, lat0, lon1, lat1 = _scene_lonlat_box(scene)
@@ -238,7 +273,7 @@ def _random_block(scene, z: int, rng, avoid: list[tuple[float, float]], min_dist
             e, n = from_wgs84(scene.crs, lon, lat)
             T = scene.transform
             r0, c0 = int((n - T.f) / T.e), int((e - T.c) / T.a)
-            win = cloud[max(0, r0 - 20):r0 + 20, max(0, c0 - 20):c0 + 20]
+            win = cloud[max(0, r0 - 20) : r0 + 20, max(0, c0 - 20) : c0 + 20]
             found.append((float(win.mean()) if win.size else 1.0, row, col))
             if len(found) == 12:
                 break
@@ -295,14 +330,15 @@ def simulate_photo(spec, s2, l8, bqa, rng, n: int, station: bool = False) -> Sim
         rows = (ground[:, 1] - T.f) / T.e
         if cols.min() < 5 or rows.min() < 5 or cols.max() > s2.shape[1] - 5 or rows.max() > s2.shape[0] - 5:
             continue
-        sub = land[int(rows.min()):int(rows.max()) + 1, int(cols.min()):int(cols.max()) + 1]
+        sub = land[int(rows.min()) : int(rows.max()) + 1, int(cols.min()) : int(cols.max()) + 1]
         if sub.mean() > 0.7:
             break
     # photo pixels → source pixel centres
     S = np.array([[1 / T.a, 0, (e0 - T.c) / T.a - 0.5], [0, 1 / T.e, (n0 - T.f) / T.e - 0.5], [0, 0, 1]])
     M = S @ np.linalg.inv(Hg)
-    warped = np.stack([cv2.warpPerspective(b, M, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
-                       for b in s2.bands], axis=-1)
+    warped = np.stack(
+        [cv2.warpPerspective(b, M, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP) for b in s2.bands], axis=-1
+    )
     photo = _photo_effects(warped[..., :3], warped[..., 3], _cloud_layer(l8, bqa, cloud, n, rng), rng)
 
     ring = _ground_points(Hg, densify_ring(image_corners(n, n), 16)) + [e0, n0]
@@ -311,12 +347,25 @@ def simulate_photo(spec, s2, l8, bqa, rng, n: int, station: bool = False) -> Sim
     # True in-plane angle: where the photo's x axis points on the map (counter-clockwise from east).
     g = _ground_points(Hg, [[(n - 1) / 2, (n - 1) / 2], [(n - 1) / 2 + 10, (n - 1) / 2]])
     angle = math.degrees(math.atan2(g[1, 1] - g[0, 1], g[1, 0] - g[0, 0])) % 360
-    return SimulatedPhoto(photo, ring, np.column_stack([lon, lat]), (clon, clat), float(e0), float(n0), angle,
-                          float(az))
+    return SimulatedPhoto(
+        photo, ring, np.column_stack([lon, lat]), (clon, clat), float(e0), float(n0), angle, float(az)
+    )
 
 
-def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: int, folder: Path,
-                n_candidates: int, prefix: str, station: bool = False) -> dict:
+def _make_query(
+    i: int,
+    spec,
+    s2,
+    l8,
+    bqa,
+    rng,
+    query_size: int,
+    surround_size: int,
+    folder: Path,
+    n_candidates: int,
+    prefix: str,
+    station: bool = False,
+) -> dict:
     focal, tilt, cloud = spec
     n = query_size
     sim = simulate_photo(spec, s2, l8, bqa, rng, n, station)
@@ -374,21 +423,52 @@ def _make_query(i: int, spec, s2, l8, bqa, rng, query_size: int, surround_size: 
         name = CandidateName.from_tile(rank, hint, z, r_, c_)
         _write_jpeg(qdir / name.filename(), _render_surround(scene, z, r_, c_, surround_size, gamma))
         cands.append({"rank": rank, "kind": kind, "tile": [z, r_, c_], "rotation_deg": hint})
-    return {"query_id": qdir.name, "mrf": mrf, "focal_mm": focal, "tilt_deg": tilt, "cloud_pct": cloud,
-            "center": [clon, clat], "true_angle_deg": angle, "zoom": z, "footprint_area_m2": poly_area_m2,
-            "localizable": i not in NOT_LOCALIZABLE, "candidates": cands}
+    return {
+        "query_id": qdir.name,
+        "mrf": mrf,
+        "focal_mm": focal,
+        "tilt_deg": tilt,
+        "cloud_pct": cloud,
+        "center": [clon, clat],
+        "true_angle_deg": angle,
+        "zoom": z,
+        "footprint_area_m2": poly_area_m2,
+        "localizable": i not in NOT_LOCALIZABLE,
+        "candidates": cands,
+    }
 
 
-def demo_params(n_queries: int, query_size: int, surround_size: int, seed: int, n_candidates: int,
-                prefix: str, station: bool = False) -> dict:
-    return {"version": GENERATOR_VERSION, "n_queries": n_queries, "query_size": query_size,
-            "surround_size": surround_size, "seed": seed, "n_candidates": n_candidates, "prefix": prefix,
-            "station": station}
+def demo_params(
+    n_queries: int,
+    query_size: int,
+    surround_size: int,
+    seed: int,
+    n_candidates: int,
+    prefix: str,
+    station: bool = False,
+) -> dict:
+    return {
+        "version": GENERATOR_VERSION,
+        "n_queries": n_queries,
+        "query_size": query_size,
+        "surround_size": surround_size,
+        "seed": seed,
+        "n_candidates": n_candidates,
+        "prefix": prefix,
+        "station": station,
+    }
 
 
-def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_size: int = 512,
-                  surround_size: int = 768, seed: int = 0, n_candidates: int = N_CANDIDATES,
-                  prefix: str = "demo", station: bool = False) -> Path:
+def generate_demo(
+    folder: str | Path,
+    n_queries: int = len(DEMO_SPECS),
+    query_size: int = 512,
+    surround_size: int = 768,
+    seed: int = 0,
+    n_candidates: int = N_CANDIDATES,
+    prefix: str = "demo",
+    station: bool = False,
+) -> Path:
     """Write the demo set to ``folder`` (replaced atomically). Deterministic for given arguments.
 
     Query folders are ``<prefix>-NN`` (give calibration splits another prefix); ``n_candidates``
@@ -408,20 +488,33 @@ def generate_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_si
     with atomic_folder(folder) as tmp:
         for i in range(n_queries):
             rng = np.random.default_rng([seed, i])
-            truth.append(_make_query(i, specs[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates,
-                                     prefix, station))
-        meta = {**demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station),
-                "queries": truth}
+            truth.append(
+                _make_query(
+                    i, specs[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates, prefix, station
+                )
+            )
+        meta = {
+            **demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station),
+            "queries": truth,
+        }
         (tmp / "demo.json").write_text(json.dumps(meta, indent=1))
         if not station:  # a camera at a virtual altitude (see virtual_altitude_m): the station's physics do not apply
-            (tmp / CAMERA_FILE).write_text(json.dumps(
-                {"physical_priors": False, "reason": "generated photos from a camera at a virtual altitude"}))
+            (tmp / CAMERA_FILE).write_text(
+                json.dumps({"physical_priors": False, "reason": "generated photos from a camera at a virtual altitude"})
+            )
     return folder
 
 
-def ensure_demo(folder: str | Path, n_queries: int = len(DEMO_SPECS), query_size: int = 512,
-                surround_size: int = 768, seed: int = 0, n_candidates: int = N_CANDIDATES,
-                prefix: str = "demo", station: bool = False) -> Path:
+def ensure_demo(
+    folder: str | Path,
+    n_queries: int = len(DEMO_SPECS),
+    query_size: int = 512,
+    surround_size: int = 768,
+    seed: int = 0,
+    n_candidates: int = N_CANDIDATES,
+    prefix: str = "demo",
+    station: bool = False,
+) -> Path:
     """The demo set in ``folder``, generated only when missing or made with other parameters."""
     folder = Path(folder)
     meta = folder / "demo.json"

@@ -38,16 +38,28 @@ FRAME_AREA_RATIO = (FULL_FRAME_MM[1] / FULL_FRAME_MM[0]) ** 0.5
 def write_basemap(path: Path, scene) -> Path:
     """The scene's RGB as an 8-bit GeoTIFF (0 = nodata), tiled."""
     rgb = (np.clip(scene.bands[:3], 0, 1) * 254 + 1).round().astype(np.uint8) * scene.valid[None]
-    profile = {"driver": "GTiff", "width": rgb.shape[2], "height": rgb.shape[1], "count": 3, "dtype": "uint8",
-               "crs": scene.crs, "transform": scene.transform, "nodata": 0, "tiled": True, "blockxsize": 256,
-               "blockysize": 256, "compress": "deflate"}
+    profile = {
+        "driver": "GTiff",
+        "width": rgb.shape[2],
+        "height": rgb.shape[1],
+        "count": 3,
+        "dtype": "uint8",
+        "crs": scene.crs,
+        "transform": scene.transform,
+        "nodata": 0,
+        "tiled": True,
+        "blockxsize": 256,
+        "blockysize": 256,
+        "compress": "deflate",
+    }
     with rasterio.open(path, "w", **profile) as ds:
         ds.write(rgb)
     return path
 
 
-def generate_search_demo(folder: str | Path, n_photos: int = len(DEMO_SPECS), photo_size: int = 512,
-                         seed: int = 0) -> Path:
+def generate_search_demo(
+    folder: str | Path, n_photos: int = len(DEMO_SPECS), photo_size: int = 512, seed: int = 0
+) -> Path:
     """Write the basemap, photos and truth to ``folder`` (replaced). Deterministic for given arguments."""
     folder = Path(folder)
     shutil.rmtree(folder, ignore_errors=True)
@@ -61,14 +73,24 @@ def generate_search_demo(folder: str | Path, n_photos: int = len(DEMO_SPECS), ph
         sim = simulate_photo(DEMO_SPECS[i], s2, l8, bqa, np.random.default_rng([seed, 100 + i]), photo_size)
         station_focal = round(focal * DEFAULT_ALTITUDE_KM * 1000.0 / virtual_altitude_m(focal) * FRAME_AREA_RATIO, 1)
         # Toward the camera: azimuth_deg is counter-clockwise from east, pyproj's clockwise from north.
-        nlon, nlat, _ = geod.fwd(sim.center[0], sim.center[1], 90.0 - sim.azimuth_deg,
-                                 ground_distance_km(tilt) * 1000.0)
+        nlon, nlat, _ = geod.fwd(
+            sim.center[0], sim.center[1], 90.0 - sim.azimuth_deg, ground_distance_km(tilt) * 1000.0
+        )
         mrf = f"SEARCH-{i:02d}"
         name = QueryName(sim.center[1], sim.center[0], float(nlat), float(nlon), tilt, station_focal, cloud, mrf)
         _write_jpeg(folder / "photos" / name.filename(decimals=5), sim.image)
-        truth.append({"mrf": mrf, "center": list(sim.center), "focal_mm": station_focal, "demo_focal_mm": focal,
-                      "tilt_deg": tilt, "cloud_pct": cloud, "angle_deg": sim.angle_deg,
-                      "footprint": sim.ring_lonlat.tolist()})
+        truth.append(
+            {
+                "mrf": mrf,
+                "center": list(sim.center),
+                "focal_mm": station_focal,
+                "demo_focal_mm": focal,
+                "tilt_deg": tilt,
+                "cloud_pct": cloud,
+                "angle_deg": sim.angle_deg,
+                "footprint": sim.ring_lonlat.tolist(),
+            }
+        )
     meta = {"version": VERSION, "n_photos": n_photos, "photo_size": photo_size, "seed": seed, "photos": truth}
     (folder / "truth.json").write_text(json.dumps(meta, indent=1))
     return folder

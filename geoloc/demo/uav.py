@@ -25,8 +25,8 @@ import rasterio
 from PIL import Image
 from rasterio.warp import Resampling, calculate_default_transform, reproject
 
-from geoloc.config import FrozenConfig
 from geoloc.atomicio import atomic_folder
+from geoloc.config import FrozenConfig
 from geoloc.errors import RasterReadError
 from geoloc.geometry.rotation import rot_x, rot_y, rot_z
 from geoloc.georef.crs import WEB_MERCATOR, from_wgs84, to_wgs84
@@ -102,7 +102,7 @@ def aerial_mosaic(folder: Path) -> MapImage:
         c0, r0 = int(round((x0 - left) / px)), int(round((top - y1) / py))
         w, h = int(round((x1 - x0) / px)), int(round((y1 - y0) / py))
         w, h = min(w, W - c0), min(h, H - r0)
-        mosaic[r0:r0 + h, c0:c0 + w] = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        mosaic[r0 : r0 + h, c0 : c0 + w] = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
     return MapImage(mosaic, (left, top - H * py, left + W * px, top), "aerial-finland")
 
 
@@ -112,13 +112,20 @@ def sentinel2_map(max_side: int = 1900) -> MapImage:
     for b in ("B04", "B03", "B02"):
         with rasterio.open(sentinel2_band(b)) as ds:
             if dst_transform is None:
-                dst_transform, w, h = calculate_default_transform(ds.crs, "EPSG:3857", ds.width, ds.height,
-                                                                  *ds.bounds)
+                dst_transform, w, h = calculate_default_transform(ds.crs, "EPSG:3857", ds.width, ds.height, *ds.bounds)
                 shape = (h, w)
             out = np.zeros(shape, np.float32)
-            reproject(ds.read(1).astype(np.float32), out, src_transform=ds.transform, src_crs=ds.crs,
-                      dst_transform=dst_transform, dst_crs="EPSG:3857", resampling=Resampling.bilinear,
-                      src_nodata=0, dst_nodata=0)
+            reproject(
+                ds.read(1).astype(np.float32),
+                out,
+                src_transform=ds.transform,
+                src_crs=ds.crs,
+                dst_transform=dst_transform,
+                dst_crs="EPSG:3857",
+                resampling=Resampling.bilinear,
+                src_nodata=0,
+                dst_nodata=0,
+            )
             bands.append(out)
     valid = np.all([b > 0 for b in bands], axis=0)
     rgb = np.stack([stretch_to_uint8(b, valid) for b in bands], axis=-1)
@@ -150,8 +157,11 @@ def load_map(source: str) -> MapImage:
 def demo_config(source: str | None = None, region: str | None = None) -> DemoConfig:
     """Default settings per map source: the 10 m Sentinel-2 fallback keeps its resolution for the tile."""
     source = source or demo_source()
-    cfg = DemoConfig() if source == "aerial-finland" else DemoConfig(region="Sentinel2Demo", frame_gsd_factor=1.5,
-                                                                     tile_downsample=1)
+    cfg = (
+        DemoConfig()
+        if source == "aerial-finland"
+        else DemoConfig(region="Sentinel2Demo", frame_gsd_factor=1.5, tile_downsample=1)
+    )
     return cfg.replace(region=region) if region else cfg
 
 
@@ -163,8 +173,7 @@ def camera_rotation(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.nda
     convention of the release's view-centre formula (``dx = h·tan(pitch)`` forward, ``dy = h·tan(roll)``).
     """
     nadir = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
-    return (rot_z(-math.radians(yaw_deg)) @ nadir @ rot_x(math.radians(pitch_deg))
-            @ rot_y(-math.radians(roll_deg)))
+    return rot_z(-math.radians(yaw_deg)) @ nadir @ rot_x(math.radians(pitch_deg)) @ rot_y(-math.radians(roll_deg))
 
 
 def ground_to_image(K: np.ndarray, R_wc: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -222,8 +231,18 @@ def simulate_flight(mp: MapImage, cfg: DemoConfig) -> tuple[list[SimFrame], dict
         C = np.array([e, n, altitude])
         R = camera_rotation(yaw, pitch, roll)
         H_img = ground_to_image(K, R, C)
-        frames.append(SimFrame(cfg.first_id + i, (e, n), altitude, float(yaw), float(pitch), float(roll),
-                               tuple(view_centre(R, C)), A @ np.linalg.inv(H_img)))
+        frames.append(
+            SimFrame(
+                cfg.first_id + i,
+                (e, n),
+                altitude,
+                float(yaw),
+                float(pitch),
+                float(roll),
+                tuple(view_centre(R, C)),
+                A @ np.linalg.inv(H_img),
+            )
+        )
     geo = {"k": k, "centre_merc": (cx, cy), "focal_px": f, "altitude": altitude}
     return frames, geo
 
@@ -232,8 +251,9 @@ def render_frame(src: np.ndarray, H_src_from_img: np.ndarray, size: int, rng) ->
     """Pinhole rendering (size×size RGB) with a photometric change: gamma, gain, vignetting, noise."""
     import cv2
 
-    img = cv2.warpPerspective(src, H_src_from_img, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REFLECT)
+    img = cv2.warpPerspective(
+        src, H_src_from_img, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REFLECT
+    )
     x = img.astype(np.float32) / 255.0
     x = x ** rng.uniform(0.8, 1.25) * rng.uniform(0.85, 1.1)
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
@@ -246,6 +266,7 @@ def render_frame(src: np.ndarray, H_src_from_img: np.ndarray, size: int, rng) ->
 def write_region(folder: Path, mp: MapImage, cfg: DemoConfig) -> None:
     """Write the demo region (UAVLoc-M3 layout + ``tiles.json``) into ``folder``."""
     import cv2
+
     rng = np.random.default_rng(cfg.seed + 1)
     frames, geo = simulate_flight(mp, cfg)
     (folder / "drone").mkdir(parents=True)
@@ -259,11 +280,13 @@ def write_region(folder: Path, mp: MapImage, cfg: DemoConfig) -> None:
     tile = cv2.resize(mp.rgb[:H0, :W0], (W0 // d, H0 // d), interpolation=cv2.INTER_AREA)
     Image.fromarray(tile).save(folder / "satellite" / f"{cfg.region}.jpg", quality=92)
     (tl_lon, br_lon), (tl_lat, br_lat) = to_wgs84(WEB_MERCATOR, [left, t_right], [top, t_bottom])
-    spec = TileSpec(cfg.region, "stem", float(tl_lat), float(tl_lon), float(br_lat), float(br_lon),
-                    W0 // d, H0 // d)
-    table = {"format": TABLE_FORMAT, "description": f"demo region from {mp.source}", "mode": "mercator",
-             "regions": {cfg.region: {"tiles": [{k: v for k, v in dataclasses.asdict(spec).items()
-                                                 if k != "mode"}]}}}
+    spec = TileSpec(cfg.region, "stem", float(tl_lat), float(tl_lon), float(br_lat), float(br_lon), W0 // d, H0 // d)
+    table = {
+        "format": TABLE_FORMAT,
+        "description": f"demo region from {mp.source}",
+        "mode": "mercator",
+        "regions": {cfg.region: {"tiles": [{k: v for k, v in dataclasses.asdict(spec).items() if k != "mode"}]}},
+    }
     (folder / "tiles.json").write_text(json.dumps(table, indent=1))
 
     src = cv2.GaussianBlur(mp.rgb, (0, 0), 0.5 * cfg.frame_gsd_factor)
@@ -280,8 +303,9 @@ def write_region(folder: Path, mp: MapImage, cfg: DemoConfig) -> None:
         glon, glat = lonlat((fr.position_en[0] + noise[0], fr.position_en[1] + noise[1]))
         alt = fr.altitude + GROUND_ELEVATION_M
         img = render_frame(src, fr.H_src_from_img, cfg.frame_size, rng)
-        Image.fromarray(img).save(folder / "drone" / f"DSC{fr.id:05d}.jpg", quality=90,
-                                  exif=exif_bytes(glon, glat, alt))
+        Image.fromarray(img).save(
+            folder / "drone" / f"DSC{fr.id:05d}.jpg", quality=90, exif=exif_bytes(glon, glat, alt)
+        )
         tlon, tlat = lonlat(fr.centre_en)
         x, y = spec.linear_pixel(tlon, tlat)
         pose.append([fr.id, glon, glat, round(alt, 2), round(fr.roll, 3), round(fr.pitch, 3), round(fr.yaw, 3)])

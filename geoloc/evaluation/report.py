@@ -7,8 +7,18 @@ from pathlib import Path
 import numpy as np
 
 #: Method colours (RGB), shared with the HTML report's chart.
-COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-          (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # RGB
+COLORS = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+]  # RGB
 
 
 def _f(v: float, digits: int = 1) -> str:
@@ -26,8 +36,7 @@ def main_table(summary: dict, title: str = "LEVIR-GM dense registration"):
     t.add_column("ms", justify="right")
     t.add_column("failed", justify="right")
     for name, m in summary["methods"].items():
-        t.add_row(name, *[_f(v) for v in m["pck"].values()], _f(m["auc"]), _f(m["ms"]),
-                  f"{m['failed']}/{m['pairs']}")
+        t.add_row(name, *[_f(v) for v in m["pck"].values()], _f(m["auc"]), _f(m["ms"]), f"{m['failed']}/{m['pairs']}")
     return t
 
 
@@ -36,7 +45,7 @@ def breakdown_tables(summary: dict) -> list:
 
     tables = []
     methods = list(summary["methods"])
-    for key, b in summary["breakdown"].items():
+    for b in summary["breakdown"].values():
         t = Table(title=f"AUC / PCK@3 by {b['label']}")
         t.add_column("bin")
         t.add_column("n", justify="right")
@@ -44,8 +53,11 @@ def breakdown_tables(summary: dict) -> list:
             t.add_column(m, justify="right")
         for entry in b["bins"]:
             n = max((v["n"] for v in entry["methods"].values()), default=0)
-            t.add_row(entry["label"], str(n),
-                      *[f"{_f(entry['methods'][m]['auc'])} / {_f(entry['methods'][m]['pck3'])}" for m in methods])
+            t.add_row(
+                entry["label"],
+                str(n),
+                *[f"{_f(entry['methods'][m]['auc'])} / {_f(entry['methods'][m]['pck3'])}" for m in methods],
+            )
         tables.append(t)
     if summary.get("by_source"):
         t = Table(title="AUC / PCK@3 by source")
@@ -65,8 +77,11 @@ def markdown_table(summary: dict) -> str:
     head = "| Method | " + " | ".join(f"PCK@{t:g}" for t in th) + " | AUC | ms | failed |"
     rows = [head, "|" + "---|" * (len(th) + 4)]
     for name, m in summary["methods"].items():
-        rows.append(f"| {name} | " + " | ".join(_f(v) for v in m["pck"].values())
-                    + f" | {_f(m['auc'])} | {_f(m['ms'])} | {m['failed']}/{m['pairs']} |")
+        rows.append(
+            f"| {name} | "
+            + " | ".join(_f(v) for v in m["pck"].values())
+            + f" | {_f(m['auc'])} | {_f(m['ms'])} | {m['failed']}/{m['pairs']} |"
+        )
     return "\n".join(rows) + "\n"
 
 
@@ -101,8 +116,7 @@ def plot_pck(summary: dict, path, width: int = 900, height: int = 560) -> Path:
         cv2.polylines(img, [pts], False, (b, g, r), 2, cv2.LINE_AA)
         ly = top + 20 + 24 * i
         cv2.line(img, (left + pw + 15, ly), (left + pw + 40, ly), (b, g, r), 2, cv2.LINE_AA)
-        cv2.putText(img, f"{name} ({_f(m['auc'])})", (left + pw + 46, ly + 5), font, 0.45, (0, 0, 0), 1,
-                    cv2.LINE_AA)
+        cv2.putText(img, f"{name} ({_f(m['auc'])})", (left + pw + 46, ly + 5), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), img):

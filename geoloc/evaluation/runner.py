@@ -25,13 +25,13 @@ from geoloc.levirgm.tps import ThinPlateSpline
 
 @dataclasses.dataclass(frozen=True)
 class BenchConfig(FrozenConfig):
-    model: str = "homography"     # robust model before the TPS: homography | affine
-    method: str = "ransac"        # ransac | magsac | lmeds (geoloc.geometry.verify)
-    threshold: float = 5.0        # inlier threshold in sensed pixels (512² pairs)
+    model: str = "homography"  # robust model before the TPS: homography | affine
+    method: str = "ransac"  # ransac | magsac | lmeds (geoloc.geometry.verify)
+    threshold: float = 5.0  # inlier threshold in sensed pixels (512² pairs)
     min_inliers: int = 8
     tps_max_points: int = 500
     tps_smoothing: float = 1e-3
-    tps_step: int = 4             # TPS evaluated every tps_step px, bilinear in between
+    tps_step: int = 4  # TPS evaluated every tps_step px, bilinear in between
 
     def __post_init__(self):
         if self.model not in ("homography", "affine"):
@@ -44,14 +44,14 @@ class BenchConfig(FrozenConfig):
 class PairResult:
     pair_id: str
     method: str
-    pck: list            # at metrics.PCK_THRESHOLDS
+    pck: list  # at metrics.PCK_THRESHOLDS
     auc: float
-    curve: list          # PCK at metrics.CURVE_THRESHOLDS
+    curve: list  # PCK at metrics.CURVE_THRESHOLDS
     ms: float
     n_matches: int
     n_inliers: int
-    n_eval: int          # pixels with M̄ = 1
-    failed: str = ""     # reason, empty when the pair was registered
+    n_eval: int  # pixels with M̄ = 1
+    failed: str = ""  # reason, empty when the pair was registered
     meta: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -101,9 +101,14 @@ def evaluate_pair(aligner, pair, method: str, cfg: BenchConfig = BenchConfig()) 
     return PairResult(pair.id, method, p, a, c, ms, len(corr), n_in, n, reason, meta)
 
 
-def run_benchmark(dataset, methods: Sequence[str], cfg: BenchConfig = BenchConfig(), device: str = "cpu",
-                  aligner_configs: dict | None = None,
-                  progress: Callable[..., None] | None = None) -> list[PairResult]:
+def run_benchmark(
+    dataset,
+    methods: Sequence[str],
+    cfg: BenchConfig = BenchConfig(),
+    device: str = "cpu",
+    aligner_configs: dict | None = None,
+    progress: Callable[..., None] | None = None,
+) -> list[PairResult]:
     """Every method on every pair of ``dataset`` (a LevirGMDataset or a list of LevirPair)."""
     pairs = list(dataset)
     results = []
@@ -139,8 +144,13 @@ def summarize(results: Sequence[PairResult]) -> dict:
     """Per method: mean PCK@{1,2,3,5,10} and AUC over pairs (×100), mean ms, failures; plus the
     robustness breakdown (AUC and PCK@3 per bin) and the mean PCK curve."""
     methods = list(dict.fromkeys(r.method for r in results))
-    out = {"thresholds": list(M.PCK_THRESHOLDS), "auc_thresholds": list(M.AUC_THRESHOLDS),
-           "curve_thresholds": list(M.CURVE_THRESHOLDS), "methods": {}, "breakdown": {}}
+    out = {
+        "thresholds": list(M.PCK_THRESHOLDS),
+        "auc_thresholds": list(M.AUC_THRESHOLDS),
+        "curve_thresholds": list(M.CURVE_THRESHOLDS),
+        "methods": {},
+        "breakdown": {},
+    }
     for m in methods:
         rows = [r for r in results if r.method == m and r.n_eval > 0]
         times = [r.ms for r in rows if np.isfinite(r.ms)]
@@ -149,7 +159,8 @@ def summarize(results: Sequence[PairResult]) -> dict:
             "auc": 100 * _mean(rows, "auc"),
             "ms": float(np.mean(times)) if times else float("nan"),
             "ms_median": float(np.median(times)) if times else float("nan"),
-            "pairs": len(rows), "failed": sum(1 for r in rows if r.failed),
+            "pairs": len(rows),
+            "failed": sum(1 for r in rows if r.failed),
             "skipped_no_positive": sum(1 for r in results if r.method == m and r.n_eval == 0),
             "curve": (100 * np.mean([r.curve for r in rows], axis=0)).tolist() if rows else [],
         }
@@ -166,15 +177,24 @@ def summarize(results: Sequence[PairResult]) -> dict:
                     v = abs(v) if absolute else v
                     if lo <= v < hi:
                         rows.append(r)
-                entry["methods"][m] = {"n": len(rows), "auc": 100 * _mean(rows, "auc"),
-                                       "pck3": 100 * _mean(rows, "pck", M.PCK_THRESHOLDS.index(3.0))}
+                entry["methods"][m] = {
+                    "n": len(rows),
+                    "auc": 100 * _mean(rows, "auc"),
+                    "pck3": 100 * _mean(rows, "pck", M.PCK_THRESHOLDS.index(3.0)),
+                }
             bins.append(entry)
         out["breakdown"][key] = {"label": label, "bins": bins}
     sources = sorted({str(r.meta.get("source")) for r in results if r.n_eval > 0})
     out["by_source"] = {
-        src: {m: {"n": len(rows), "auc": 100 * _mean(rows, "auc"),
-                  "pck3": 100 * _mean(rows, "pck", M.PCK_THRESHOLDS.index(3.0))}
-              for m in methods
-              for rows in [[r for r in results if r.method == m and r.n_eval > 0 and str(r.meta.get("source")) == src]]}
-        for src in sources}
+        src: {
+            m: {
+                "n": len(rows),
+                "auc": 100 * _mean(rows, "auc"),
+                "pck3": 100 * _mean(rows, "pck", M.PCK_THRESHOLDS.index(3.0)),
+            }
+            for m in methods
+            for rows in [[r for r in results if r.method == m and r.n_eval > 0 and str(r.meta.get("source")) == src]]
+        }
+        for src in sources
+    }
     return out

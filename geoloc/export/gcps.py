@@ -23,9 +23,9 @@ import numpy as np
 
 from geoloc.atomicio import atomic_path, atomic_write_text
 from geoloc.errors import InputError
+from geoloc.geometry.verify import project_points
 from geoloc.georef.crs import WGS84, to_wgs84
 from geoloc.georef.transform import pixel_to_crs
-from geoloc.geometry.verify import project_points
 
 MAX_GCPS = 300
 
@@ -65,8 +65,9 @@ def balanced_subset(points, size: tuple[int, int], max_points: int = MAX_GCPS, r
     return np.sort(picked)
 
 
-def gcps_from_inliers(H, kpts_query, kpts_ref, photo_size: tuple[int, int], ref_transform, ref_crs,
-                      max_points: int = MAX_GCPS) -> GCPs:
+def gcps_from_inliers(
+    H, kpts_query, kpts_ref, photo_size: tuple[int, int], ref_transform, ref_crs, max_points: int = MAX_GCPS
+) -> GCPs:
     """The grid-balanced GCP subset of inlier correspondences, ground positions in lon/lat."""
     q = np.asarray(kpts_query, dtype=np.float64).reshape(-1, 2)
     r = np.asarray(kpts_ref, dtype=np.float64).reshape(-1, 2)
@@ -91,8 +92,10 @@ def write_vrt(photo_path: str | os.PathLike, gcps: GCPs, path: str | os.PathLike
         raise InputError(f"a VRT needs at least 3 GCPs, got {len(gcps)}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    points = [GroundControlPoint(row=float(v) + 0.5, col=float(u) + 0.5, x=float(lon), y=float(lat), id=str(i))
-              for i, ((u, v), (lon, lat)) in enumerate(zip(gcps.photo_px, gcps.lonlat))]
+    points = [
+        GroundControlPoint(row=float(v) + 0.5, col=float(u) + 0.5, x=float(lon), y=float(lat), id=str(i))
+        for i, ((u, v), (lon, lat)) in enumerate(zip(gcps.photo_px, gcps.lonlat))
+    ]
     with atomic_path(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore", NotGeoreferencedWarning)
         rasterio.shutil.copy(os.path.abspath(photo_path), tmp, driver="VRT")
@@ -102,7 +105,8 @@ def write_vrt(photo_path: str | os.PathLike, gcps: GCPs, path: str | os.PathLike
 
 
 def write_qgis_points(gcps: GCPs, path: str | os.PathLike) -> Path:
-    """A QGIS georeferencer ``.points`` file (``#CRS:`` line, then ``mapX,mapY,sourceX,sourceY,enable,dX,dY,residual``)."""
+    """A QGIS georeferencer ``.points`` file (``#CRS:`` line, then
+    ``mapX,mapY,sourceX,sourceY,enable,dX,dY,residual``)."""
     lines = [f"#CRS: {WGS84.to_wkt()}", "mapX,mapY,sourceX,sourceY,enable,dX,dY,residual"]
     for (u, v), (lon, lat) in zip(gcps.photo_px, gcps.lonlat):
         lines.append(f"{lon:.9f},{lat:.9f},{u + 0.5:.4f},{-(v + 0.5):.4f},1,0,0,0")

@@ -13,7 +13,8 @@ overviews are alpha-weighted averages: each warped block is halved (``cv2.INTER_
 and written to that level's temporary GeoTIFF as it is made (GDAL's own alpha-aware averaging over the whole
 image costs several times more). A VRT declares the levels as the full-resolution temporary's overviews and
 GDAL's COG driver copies it, compressed, overviews included. Memory stays bounded: one block at a time, blocks
-outside the footprint skipped, GDAL's block cache capped. The result replaces ``path`` only when complete, so a killed run leaves a hidden ``.*.tmp`` (see :func:`geoloc.atomicio.remove_stale_tmp`), never
+outside the footprint skipped, GDAL's block cache capped. The result replaces ``path`` only when complete, so a killed
+run leaves a hidden ``.*.tmp`` (see :func:`geoloc.atomicio.remove_stale_tmp`), never
 a half-written GeoTIFF.
 """
 
@@ -65,8 +66,8 @@ def _photo_maps(placement: Placement, col0: int, row0: int, bw: int, bh: int) ->
     """float32 (bh, bw) photo x / y sampled by each output pixel centre of a block (target CRS ≠ reference's)."""
     cols = np.unique(np.r_[np.arange(0, bw, LATTICE), bw - 1])
     rows = np.unique(np.r_[np.arange(0, bh, LATTICE), bh - 1])
-    I, J = np.meshgrid(col0 + cols, row0 + rows)
-    x, y = pixel_to_crs(placement.transform, I.ravel(), J.ravel())
+    grid_u, grid_v = np.meshgrid(col0 + cols, row0 + rows)
+    x, y = pixel_to_crs(placement.transform, grid_u.ravel(), grid_v.ravel())
     u, v = placement.crs_to_ref_px(x, y)
     Wr, Wc = _bilinear_weights(rows, bh), _bilinear_weights(cols, bw)
     U = Wr @ u.reshape(len(rows), len(cols)) @ Wc.T
@@ -116,8 +117,9 @@ def _halve(block: np.ndarray) -> np.ndarray:
     h, w = block.shape[:2]
     if h % 2 or w % 2:
         block = np.pad(block, ((0, h % 2), (0, w % 2), (0, 0)))
-    return cv2.resize(block, (block.shape[1] // 2, block.shape[0] // 2),
-                      interpolation=cv2.INTER_AREA).reshape(block.shape[0] // 2, block.shape[1] // 2, -1)
+    return cv2.resize(block, (block.shape[1] // 2, block.shape[0] // 2), interpolation=cv2.INTER_AREA).reshape(
+        block.shape[0] // 2, block.shape[1] // 2, -1
+    )
 
 
 def _windows(placement: Placement, block: int):
@@ -139,14 +141,20 @@ def _vrt(raw: Path, levels: list[Path], placement: Placement, interp: list[str],
     meta = "".join(f"<MDI key={quoteattr(k)}>{escape(v)}</MDI>" for k, v in tags.items())
     bands = []
     for b, name in enumerate(interp, start=1):
-        overviews = "".join(f"<Overview><SourceFilename>{escape(str(p))}</SourceFilename><SourceBand>{b}</SourceBand>"
-                            f"</Overview>" for p in levels)
-        bands.append(f'<VRTRasterBand dataType="Byte" band="{b}"><ColorInterp>{name}</ColorInterp><SimpleSource>'
-                     f"<SourceFilename>{escape(str(raw))}</SourceFilename><SourceBand>{b}</SourceBand></SimpleSource>"
-                     f"{overviews}</VRTRasterBand>")
-    return (f'<VRTDataset rasterXSize="{placement.width}" rasterYSize="{placement.height}">'
-            f"<SRS>{escape(placement.crs.to_wkt())}</SRS><GeoTransform>{T.c!r},{T.a!r},{T.b!r},{T.f!r},{T.d!r},{T.e!r}"
-            f"</GeoTransform><Metadata>{meta}</Metadata>{''.join(bands)}</VRTDataset>")
+        overviews = "".join(
+            f"<Overview><SourceFilename>{escape(str(p))}</SourceFilename><SourceBand>{b}</SourceBand></Overview>"
+            for p in levels
+        )
+        bands.append(
+            f'<VRTRasterBand dataType="Byte" band="{b}"><ColorInterp>{name}</ColorInterp><SimpleSource>'
+            f"<SourceFilename>{escape(str(raw))}</SourceFilename><SourceBand>{b}</SourceBand></SimpleSource>"
+            f"{overviews}</VRTRasterBand>"
+        )
+    return (
+        f'<VRTDataset rasterXSize="{placement.width}" rasterYSize="{placement.height}">'
+        f"<SRS>{escape(placement.crs.to_wkt())}</SRS><GeoTransform>{T.c!r},{T.a!r},{T.b!r},{T.f!r},{T.d!r},{T.e!r}"
+        f"</GeoTransform><Metadata>{meta}</Metadata>{''.join(bands)}</VRTDataset>"
+    )
 
 
 def overview_factors(width: int, height: int, smallest: int = 512) -> list[int]:
@@ -158,8 +166,16 @@ def overview_factors(width: int, height: int, smallest: int = 512) -> list[int]:
     return factors
 
 
-def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block: int = BLOCK,
-                  compress: str = "ZSTD", level: int = 1, tags: dict | None = None) -> Path:
+def write_geotiff(
+    photo,
+    placement: Placement,
+    path: str | os.PathLike,
+    *,
+    block: int = BLOCK,
+    compress: str = "ZSTD",
+    level: int = 1,
+    tags: dict | None = None,
+) -> Path:
     """Warp ``photo`` onto ``placement``'s grid and write a COG (uint8 RGB or gray + alpha) at ``path``.
 
     ``compress`` / ``level``: the COG driver's (ZSTD 1 with the horizontal predictor compresses as well as DEFLATE 6
@@ -174,8 +190,10 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
 
     prep = load_photo(photo)
     if prep.size != placement.photo_size:
-        raise InputError(f"photo is {prep.size[0]}×{prep.size[1]} px but was placed as "
-                         f"{placement.photo_size[0]}×{placement.photo_size[1]}")
+        raise InputError(
+            f"photo is {prep.size[0]}×{prep.size[1]} px but was placed as "
+            f"{placement.photo_size[0]}×{placement.photo_size[1]}"
+        )
     bands = 1 if prep.image.ndim == 2 else 3
     image = np.dstack([prep.image, np.where(prep.mask, 255, 0).astype(np.uint8)])  # photo + alpha
     interp = (["Gray"] if bands == 1 else ["Red", "Green", "Blue"]) + ["Alpha"]
@@ -186,29 +204,59 @@ def write_geotiff(photo, placement: Placement, path: str | os.PathLike, *, block
     path.parent.mkdir(parents=True, exist_ok=True)
     raw, vrt = temporary_beside(path), temporary_beside(path)
     levels = [temporary_beside(path) for _ in factors]
-    meta = {"GEOLOC_H": json.dumps(np.asarray(placement.H).round(12).tolist()),
-            **{k: v if isinstance(v, str) else json.dumps(v) for k, v in (tags or {}).items()}}
+    meta = {
+        "GEOLOC_H": json.dumps(np.asarray(placement.H).round(12).tolist()),
+        **{k: v if isinstance(v, str) else json.dumps(v) for k, v in (tags or {}).items()},
+    }
     crs = placement.crs.to_wkt()
-    profile = dict(driver="GTiff", count=bands + 1, dtype="uint8", tiled=True, blockxsize=COG_BLOCK,
-                   blockysize=COG_BLOCK, sparse_ok=True, bigtiff="IF_SAFER")
+    profile = dict(
+        driver="GTiff",
+        count=bands + 1,
+        dtype="uint8",
+        tiled=True,
+        blockxsize=COG_BLOCK,
+        blockysize=COG_BLOCK,
+        sparse_ok=True,
+        bigtiff="IF_SAFER",
+    )
     try:
         with rasterio.Env(GDAL_CACHEMAX=GDAL_CACHE_MB):
             with contextlib.ExitStack() as stack:
-                outs = [stack.enter_context(rasterio.open(p, "w", width=-(-placement.width // f),
-                                                          height=-(-placement.height // f), crs=crs,
-                                                          transform=placement.transform @ Affine.scale(f), **profile))
-                        for p, f in zip([raw, *levels], [1, *factors])]
+                outs = [
+                    stack.enter_context(
+                        rasterio.open(
+                            p,
+                            "w",
+                            width=-(-placement.width // f),
+                            height=-(-placement.height // f),
+                            crs=crs,
+                            transform=placement.transform @ Affine.scale(f),
+                            **profile,
+                        )
+                    )
+                    for p, f in zip([raw, *levels], [1, *factors])
+                ]
                 for col0, row0, bw, bh in _windows(placement, block):
                     pixels = _warp_block(image, placement, (col0, row0, bw, bh))
                     for ds, f in zip(outs, [1, *factors]):
                         if f > 1:
                             pixels = _halve(pixels)
-                        ds.write(_straight(pixels), window=Window(col0 // f, row0 // f, pixels.shape[1],
-                                                                  pixels.shape[0]))
+                        ds.write(
+                            _straight(pixels), window=Window(col0 // f, row0 // f, pixels.shape[1], pixels.shape[0])
+                        )
             vrt.write_text(_vrt(raw, levels, placement, interp, meta), encoding="utf-8")
             with atomic_path(path) as cog:
-                rasterio.shutil.copy(vrt, cog, driver="COG", compress=compress, predictor="YES", level=level,
-                                     blocksize=COG_BLOCK, num_threads="ALL_CPUS", bigtiff="IF_SAFER")
+                rasterio.shutil.copy(
+                    vrt,
+                    cog,
+                    driver="COG",
+                    compress=compress,
+                    predictor="YES",
+                    level=level,
+                    blocksize=COG_BLOCK,
+                    num_threads="ALL_CPUS",
+                    bigtiff="IF_SAFER",
+                )
     finally:
         for p in (raw, vrt, *levels):
             p.unlink(missing_ok=True)

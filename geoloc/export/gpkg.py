@@ -25,10 +25,21 @@ from geoloc.errors import InputError
 #: GeoPackage 1.2, not the newest 1.4 that pyogrio's GDAL writes by default: GDAL before 3.7 (QGIS builds
 #: among them) warns on 1.4 files.
 GPKG_VERSION = "1.2"
-LAYER_NAMES = {"footprint": "footprints", "centre": "centres", "truth": "truth_centres",
-               "trajectory": "trajectories", "uncertainty": "uncertainty"}
-_GEOMETRY_TYPES = {"Polygon": "MultiPolygon", "MultiPolygon": "MultiPolygon", "Point": "Point",
-                   "LineString": "LineString", "MultiLineString": "MultiLineString", "MultiPoint": "MultiPoint"}
+LAYER_NAMES = {
+    "footprint": "footprints",
+    "centre": "centres",
+    "truth": "truth_centres",
+    "trajectory": "trajectories",
+    "uncertainty": "uncertainty",
+}
+_GEOMETRY_TYPES = {
+    "Polygon": "MultiPolygon",
+    "MultiPolygon": "MultiPolygon",
+    "Point": "Point",
+    "LineString": "LineString",
+    "MultiLineString": "MultiLineString",
+    "MultiPoint": "MultiPoint",
+}
 
 
 #: Features per write of one layer: what the writer holds at a time, whatever the run's size.
@@ -60,8 +71,10 @@ class _FieldType:
             return np.array([v if v is not None else 0 for v in values], dtype=np.int64), mask
         if self.present and self.number:
             return np.array([float(v) if v is not None else np.nan for v in values], dtype=np.float64), mask
-        text = [v if isinstance(v, str) or v is None else json.dumps(v, separators=(",", ":"), ensure_ascii=False)
-                for v in values]
+        text = [
+            v if isinstance(v, str) or v is None else json.dumps(v, separators=(",", ":"), ensure_ascii=False)
+            for v in values
+        ]
         return np.array(text, dtype=object), mask
 
 
@@ -115,15 +128,25 @@ def write_geopackage(path: str | os.PathLike, features, metadata: dict | None = 
         layers.setdefault(_layer_name(f), _Layer()).add(f)
     if not layers:
         raise InputError("no features to write to a GeoPackage", path=path)
-    meta = {str(k): v if isinstance(v, str) else json.dumps(v, ensure_ascii=False)
-            for k, v in (metadata or {}).items()}
+    meta = {str(k): v if isinstance(v, str) else json.dumps(v, ensure_ascii=False) for k, v in (metadata or {}).items()}
+
     def put(name: str, feats: list[dict], create: bool = False) -> None:
         new_file = create and name == names[0]
         geoms, values, masks = layers[name].arrays(feats)
-        write(tmp, geoms, values, list(layers[name].fields), field_mask=masks, layer=name, driver="GPKG",
-              geometry_type=layers[name].gtype, crs="EPSG:4326", append=not new_file,
-              dataset_metadata=meta if new_file and meta else None,
-              dataset_options={"VERSION": GPKG_VERSION} if new_file else None)
+        write(
+            tmp,
+            geoms,
+            values,
+            list(layers[name].fields),
+            field_mask=masks,
+            layer=name,
+            driver="GPKG",
+            geometry_type=layers[name].gtype,
+            crs="EPSG:4326",
+            append=not new_file,
+            dataset_metadata=meta if new_file and meta else None,
+            dataset_options={"VERSION": GPKG_VERSION} if new_file else None,
+        )
 
     names = sorted(layers)
     with atomic_path(path, ".gpkg") as tmp:

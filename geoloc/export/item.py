@@ -17,8 +17,7 @@ from pathlib import Path
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.export.gcps import MAX_GCPS, gcps_from_inliers, write_qgis_points, write_vrt
-from geoloc.export.geotiff import write_geotiff
-from geoloc.export.geotiff import load_photo
+from geoloc.export.geotiff import load_photo, write_geotiff
 from geoloc.export.placement import Placement
 from geoloc.georef.crs import as_crs
 from geoloc.safepath import safe_stem
@@ -56,8 +55,10 @@ class ExportSettings(FrozenConfig):
             try:
                 as_crs(self.crs)
             except Exception as exc:  # pyproj raises CRSError for anything it cannot parse
-                raise ConfigError(f"export crs {self.crs!r} is not a CRS: {exc}",
-                                  hint="give an EPSG code such as EPSG:32633 or EPSG:3857") from None
+                raise ConfigError(
+                    f"export crs {self.crs!r} is not a CRS: {exc}",
+                    hint="give an EPSG code such as EPSG:32633 or EPSG:3857",
+                ) from None
         if self.resolution is not None and not self.resolution > 0:
             raise ConfigError(f"export resolution must be positive, got {self.resolution}")
         if self.max_gcps < 3:
@@ -89,11 +90,25 @@ class Exporter:
 
     def paths(self, key: str) -> dict[str, Path]:
         stem = safe_stem(key)
-        return {"geotiff": self.folder / f"{stem}.tif", "vrt": self.folder / f"{stem}.vrt",
-                "points": self.folder / f"{stem}.points"}
+        return {
+            "geotiff": self.folder / f"{stem}.tif",
+            "vrt": self.folder / f"{stem}.vrt",
+            "points": self.folder / f"{stem}.points",
+        }
 
-    def export(self, key: str, photo, H, ref_transform, ref_crs, inliers_query, inliers_ref, *,
-               photo_path: str | os.PathLike | None = None, tags: dict | None = None) -> dict:
+    def export(
+        self,
+        key: str,
+        photo,
+        H,
+        ref_transform,
+        ref_crs,
+        inliers_query,
+        inliers_ref,
+        *,
+        photo_path: str | os.PathLike | None = None,
+        tags: dict | None = None,
+    ) -> dict:
         """Export one item; returns the record's ``export`` field: ``{"geotiff": path, "vrt": …, "points": …}``
         (paths relative to the run folder), with ``"skipped": true`` when resumed files were kept, or
         ``{"error": reason}`` when no raster can be made.
@@ -111,12 +126,14 @@ class Exporter:
             return {**done, "skipped": True}
         try:
             prep = load_photo(photo)
-            placement = Placement.create(H, prep.size, ref_transform, ref_crs, self.settings.crs,
-                                         self.settings.resolution)
+            placement = Placement.create(
+                H, prep.size, ref_transform, ref_crs, self.settings.crs, self.settings.resolution
+            )
             write_geotiff(prep, placement, paths["geotiff"], tags={"item": str(key), **(tags or {})})
             if photo_path is not None:
-                gcps = gcps_from_inliers(placement.H, inliers_query, inliers_ref, prep.size, ref_transform, ref_crs,
-                                         self.settings.max_gcps)
+                gcps = gcps_from_inliers(
+                    placement.H, inliers_query, inliers_ref, prep.size, ref_transform, ref_crs, self.settings.max_gcps
+                )
                 write_vrt(photo_path, gcps, paths["vrt"])
                 write_qgis_points(gcps, paths["points"])
         except GeolocError as exc:

@@ -17,10 +17,10 @@ from affine import Affine
 from pyproj import CRS
 
 from geoloc.errors import DegenerateGeometryError, InputError
+from geoloc.geometry.verify import check_homography, image_corners, project_points
 from geoloc.georef.crs import as_crs, transform_xy
 from geoloc.georef.footprint import Footprint, densify_ring, footprint_from_homography
 from geoloc.georef.transform import crs_to_pixel, pixel_to_crs
-from geoloc.geometry.verify import check_homography, image_corners, project_points
 
 #: Largest ratio of the projective depth between two photo corners: beyond it the horizon is so close that
 #: one end of the photo spans hundreds of times the ground of the other, and no raster is meaningful.
@@ -49,8 +49,9 @@ class Placement:
     footprint: Footprint
 
     @classmethod
-    def create(cls, H, photo_size: tuple[int, int], ref_transform: Affine, ref_crs, crs=None,
-               resolution: float | None = None) -> "Placement":
+    def create(
+        cls, H, photo_size: tuple[int, int], ref_transform: Affine, ref_crs, crs=None, resolution: float | None = None
+    ) -> "Placement":
         """``crs``: target CRS (default the reference's); ``resolution``: output pixel size in its units."""
         H = np.asarray(H, dtype=np.float64)
         w, h = int(photo_size[0]), int(photo_size[1])
@@ -61,8 +62,10 @@ class Placement:
             raise DegenerateGeometryError(f"no raster: {reason}")
         depth = np.hstack([image_corners(w, h), np.ones((4, 1))]) @ H[2]
         if np.abs(depth).max() > MAX_DEPTH_RATIO * np.abs(depth).min():
-            raise DegenerateGeometryError(f"no raster: the photo reaches near the horizon (projective depth "
-                                          f"varies {np.abs(depth).max() / np.abs(depth).min():.0f}× over it)")
+            raise DegenerateGeometryError(
+                f"no raster: the photo reaches near the horizon (projective depth "
+                f"varies {np.abs(depth).max() / np.abs(depth).min():.0f}× over it)"
+            )
         ref_crs = as_crs(ref_crs)
         fp = footprint_from_homography(H, (w, h), ref_transform, ref_crs)
         if isinstance(fp.geometry, shapely.MultiPolygon):

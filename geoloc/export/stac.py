@@ -29,16 +29,33 @@ from geoloc.georef.geojson import BBoxUnion
 FOLDER = "stac"
 #: Lower bound of a capture time nothing tells: astronaut photos were taken aboard the ISS (first module
 #: launched 1998-11-20), other photos after the Unix epoch.
-EARLIEST = {"astronaut": dt.datetime(1998, 11, 20, tzinfo=dt.timezone.utc),
-            "uav": dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc)}
+EARLIEST = {
+    "astronaut": dt.datetime(1998, 11, 20, tzinfo=dt.timezone.utc),
+    "uav": dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc),
+}
 #: Per pipeline: its record log and the record field naming the item.
 PIPELINES = {"astronaut": ("queries.jsonl", "query_id"), "uav": ("frames.jsonl", "key")}
 #: Record fields published as ``geoloc:<field>`` (absent fields are left out).
-PROPERTIES = ("status", "reason_code", "reason", "aligner", "decided_by", "inliers", "inlier_ratio",
-              "pair_confidence", "uncertainty_m", "centre_error_m", "region", "flight", "rank")
-ASSETS = {"geotiff": ("data", pystac.MediaType.COG, ["data"], "photo placed on the map (Cloud-Optimized GeoTIFF)"),
-          "vrt": ("gcps", pystac.MediaType.XML, ["metadata"], "original photo with its GCPs (GDAL VRT)"),
-          "points": ("qgis-points", pystac.MediaType.TEXT, ["metadata"], "GCPs for the QGIS georeferencer")}
+PROPERTIES = (
+    "status",
+    "reason_code",
+    "reason",
+    "aligner",
+    "decided_by",
+    "inliers",
+    "inlier_ratio",
+    "pair_confidence",
+    "uncertainty_m",
+    "centre_error_m",
+    "region",
+    "flight",
+    "rank",
+)
+ASSETS = {
+    "geotiff": ("data", pystac.MediaType.COG, ["data"], "photo placed on the map (Cloud-Optimized GeoTIFF)"),
+    "vrt": ("gcps", pystac.MediaType.XML, ["metadata"], "original photo with its GCPs (GDAL VRT)"),
+    "points": ("qgis-points", pystac.MediaType.TEXT, ["metadata"], "GCPs for the QGIS georeferencer"),
+}
 
 _NAME_TIME = re.compile(r"(?<!\d)((?:19|20)\d{2})-?(\d{2})-?(\d{2})(?:[T_ -]?(\d{2})[-:_]?(\d{2})[-:_]?(\d{2}))?(?!\d)")
 
@@ -51,8 +68,10 @@ def exif_datetime(path: str | os.PathLike) -> dt.datetime | None:
     except Exception:  # not a JPEG/TIFF, no EXIF block, or a damaged one
         return None
     sub, zeroth = exif.get("Exif", {}), exif.get("0th", {})
-    for raw, offset in ((sub.get(piexif.ExifIFD.DateTimeOriginal), sub.get(piexif.ExifIFD.OffsetTimeOriginal)),
-                        (zeroth.get(piexif.ImageIFD.DateTime), sub.get(piexif.ExifIFD.OffsetTime))):
+    for raw, offset in (
+        (sub.get(piexif.ExifIFD.DateTimeOriginal), sub.get(piexif.ExifIFD.OffsetTimeOriginal)),
+        (zeroth.get(piexif.ImageIFD.DateTime), sub.get(piexif.ExifIFD.OffsetTime)),
+    ):
         if not raw:
             continue
         text = raw.decode("ascii", "replace").strip("\x00 ")
@@ -121,27 +140,41 @@ def stac_item(record: dict, out_dir: Path, item_dir: Path, key_field: str, earli
     times = capture_time(photo, earliest, record.get("time"))
     properties = {f"geoloc:{k}": record[k] for k in PROPERTIES if record.get(k) is not None}
     properties["geoloc:item"] = str(record[key_field])
-    item = pystac.Item(id=files["geotiff"].stem, geometry=mapping(geometry), bbox=list(geometry.bounds),
-                       datetime=times["datetime"], start_datetime=times["start_datetime"],
-                       end_datetime=times["end_datetime"], properties=properties)
+    item = pystac.Item(
+        id=files["geotiff"].stem,
+        geometry=mapping(geometry),
+        bbox=list(geometry.bounds),
+        datetime=times["datetime"],
+        start_datetime=times["start_datetime"],
+        end_datetime=times["end_datetime"],
+        properties=properties,
+    )
     item.set_self_href(str(item_dir / f"{item.id}.json"))
     with rasterio.open(files["geotiff"]) as cog:
         epsg = cog.crs.to_epsg()
         proj = ProjectionExtension.ext(item, add_if_missing=True)
-        proj.apply(code=f"EPSG:{epsg}" if epsg else None, wkt2=None if epsg else cog.crs.to_wkt(),
-                   shape=[cog.height, cog.width], transform=list(cog.transform)[:6], bbox=list(cog.bounds))
+        proj.apply(
+            code=f"EPSG:{epsg}" if epsg else None,
+            wkt2=None if epsg else cog.crs.to_wkt(),
+            shape=[cog.height, cog.width],
+            transform=list(cog.transform)[:6],
+            bbox=list(cog.bounds),
+        )
     for kind, path in files.items():
         key, media, roles, title = ASSETS[kind]
         item.add_asset(key, pystac.Asset(_rel(path, item_dir), title=title, media_type=media, roles=roles))
     if photo is not None and photo.exists():
         media = pystac.MediaType.JPEG if photo.suffix.lower() in (".jpg", ".jpeg") else None
-        item.add_asset("original", pystac.Asset(_rel(photo, item_dir), title="the photo as it was given",
-                                                media_type=media, roles=["source"]))
+        item.add_asset(
+            "original",
+            pystac.Asset(_rel(photo, item_dir), title="the photo as it was given", media_type=media, roles=["source"]),
+        )
     return item
 
 
-def write_run_stac(out_dir: str | os.PathLike, records: Iterable[dict], pipeline: str, title: str | None = None
-                   ) -> Path | None:
+def write_run_stac(
+    out_dir: str | os.PathLike, records: Iterable[dict], pipeline: str, title: str | None = None
+) -> Path | None:
     """Write ``out_dir/stac/`` for the exported records of a run of ``pipeline`` (``astronaut`` or ``uav``);
     returns the Collection's path, or None (and no folder) when nothing was exported."""
     out_dir = Path(out_dir)
@@ -156,8 +189,9 @@ def write_run_stac(out_dir: str | os.PathLike, records: Iterable[dict], pipeline
     return final / "collection.json"
 
 
-def _write_collection(staging: Path, records: list[dict], out_dir: Path, pipeline: str, key_field: str,
-                      title: str | None) -> None:
+def _write_collection(
+    staging: Path, records: list[dict], out_dir: Path, pipeline: str, key_field: str, title: str | None
+) -> None:
     items = [stac_item(r, out_dir, staging / "items", key_field, EARLIEST[pipeline]) for r in records]
     box = BBoxUnion()
     for item in items:
@@ -165,10 +199,12 @@ def _write_collection(staging: Path, records: list[dict], out_dir: Path, pipelin
     starts = [i.datetime or i.common_metadata.start_datetime for i in items]
     ends = [i.datetime or i.common_metadata.end_datetime for i in items]
     collection = pystac.Collection(
-        id=f"geoloc-{pipeline}-{out_dir.resolve().name}", title=title or f"geoloc {pipeline} run {out_dir.name}",
+        id=f"geoloc-{pipeline}-{out_dir.resolve().name}",
+        title=title or f"geoloc {pipeline} run {out_dir.name}",
         description=f"Photos placed on the map by geoloc {pipeline}: one Item per exported COG.",
         extent=pystac.Extent(pystac.SpatialExtent([box.result()]), pystac.TemporalExtent([[min(starts), max(ends)]])),
-        license="other")
+        license="other",
+    )
     for item in items:
         collection.add_item(item)
     collection.set_self_href(str(staging / "collection.json"))

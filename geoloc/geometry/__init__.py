@@ -9,5 +9,11 @@ from geoloc.geometry.verify import (
     project_points,
 )
 
-__all__ = ["GeometricModel", "check_homography", "estimate_affine", "estimate_homography", "image_corners",
-           "project_points"]
+__all__ = [
+    "GeometricModel",
+    "check_homography",
+    "estimate_affine",
+    "estimate_homography",
+    "image_corners",
+    "project_points",
+]

@@ -60,9 +60,9 @@ def rotation_homography(size, angle_deg: float) -> tuple[np.ndarray, tuple[int, 
     out_w = int(math.ceil(abs(w * c) + abs(h * s) - 1e-9))
     out_h = int(math.ceil(abs(w * s) + abs(h * c) - 1e-9))
     # y points down, so counter-clockwise on screen is [[c, s], [-s, c]].
-    R = np.array([[c, s, (out_w - 1) / 2 - c * cx - s * cy],
-                  [-s, c, (out_h - 1) / 2 + s * cx - c * cy],
-                  [0.0, 0.0, 1.0]])
+    R = np.array(
+        [[c, s, (out_w - 1) / 2 - c * cx - s * cy], [-s, c, (out_h - 1) / 2 + s * cx - c * cy], [0.0, 0.0, 1.0]]
+    )
     return R, (out_w, out_h)
 
 

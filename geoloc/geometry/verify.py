@@ -86,8 +86,9 @@ def _method_flag(method: str) -> int:
     return flags[method]
 
 
-def estimate_homography(src, dst, method: str = "magsac", threshold: float = 3.0, confidence: float = 0.999,
-                        max_iters: int = 10000) -> GeometricModel:
+def estimate_homography(
+    src, dst, method: str = "magsac", threshold: float = 3.0, confidence: float = 0.999, max_iters: int = 10000
+) -> GeometricModel:
     """Robust homography ``dst ~ H @ src``."""
     import cv2
 
@@ -106,8 +107,9 @@ def estimate_homography(src, dst, method: str = "magsac", threshold: float = 3.0
     return GeometricModel(H / H[2, 2], "homography", mask.ravel().astype(bool), errors)
 
 
-def estimate_affine(src, dst, method: str = "magsac", threshold: float = 3.0, confidence: float = 0.999,
-                    max_iters: int = 10000) -> GeometricModel:
+def estimate_affine(
+    src, dst, method: str = "magsac", threshold: float = 3.0, confidence: float = 0.999, max_iters: int = 10000
+) -> GeometricModel:
     """Robust 6-dof affine ``dst ~ A @ src``, returned as a 3×3 matrix."""
     import cv2
 
@@ -117,8 +119,9 @@ def estimate_affine(src, dst, method: str = "magsac", threshold: float = 3.0, co
     if n < MIN_MATCHES_A:
         return GeometricModel.failed(n, "affine", f"too few matches ({n} < {MIN_MATCHES_A})")
     try:
-        A, mask = cv2.estimateAffine2D(src, dst, method=flag, ransacReprojThreshold=threshold,
-                                       maxIters=max_iters, confidence=confidence)
+        A, mask = cv2.estimateAffine2D(
+            src, dst, method=flag, ransacReprojThreshold=threshold, maxIters=max_iters, confidence=confidence
+        )
     except cv2.error as exc:
         return GeometricModel.failed(n, "affine", f"estimation failed: {str(exc).strip()[:120]}")
     if A is None or not np.isfinite(A).all():
@@ -128,9 +131,17 @@ def estimate_affine(src, dst, method: str = "magsac", threshold: float = 3.0, co
     return GeometricModel(M, "affine", mask.ravel().astype(bool), errors)
 
 
-def check_homography(H: np.ndarray | None, width: float, height: float, *, reference_area: float | None = None,
-                     max_area_ratio: float = 9.0, min_area_ratio: float = 1e-4,
-                     max_condition: float = 1e10, allow_reflection: bool = False) -> str | None:
+def check_homography(
+    H: np.ndarray | None,
+    width: float,
+    height: float,
+    *,
+    reference_area: float | None = None,
+    max_area_ratio: float = 9.0,
+    min_area_ratio: float = 1e-4,
+    max_condition: float = 1e10,
+    allow_reflection: bool = False,
+) -> str | None:
     """Return why ``H`` (query width×height → reference) is degenerate, or None when it is usable.
 
     Checks: finite and non-singular (condition number), the projected query quadrilateral on one side of the

@@ -183,7 +183,9 @@ def open_basemap(path: str | Path, vrt_dir: str | Path | None = None) -> Basemap
     (default: the folder itself)."""
     path = Path(path)
     if not path.exists():
-        raise InputError("basemap not found", path=path, hint="give a GeoTIFF/VRT or an XYZ tile folder <z>/<x>/<y>.jpg")
+        raise InputError(
+            "basemap not found", path=path, hint="give a GeoTIFF/VRT or an XYZ tile folder <z>/<x>/<y>.jpg"
+        )
     if not path.is_dir():
         return Basemap(str(path), (GeoRaster.open(path).require_georeference(),))
     zooms = sorted((int(p.name) for p in path.iterdir() if p.is_dir() and _INT.match(p.name)), reverse=True)
@@ -191,8 +193,9 @@ def open_basemap(path: str | Path, vrt_dir: str | Path | None = None) -> Basemap
     out.mkdir(parents=True, exist_ok=True)
     levels = [lv for z in zooms if (lv := _xyz_level(path / str(z), z, out / f"basemap-z{z}.vrt")) is not None]
     if not levels:
-        raise InputError("no XYZ tiles in the folder", path=path,
-                         hint="expected <z>/<x>/<y>.jpg|png, e.g. 14/4823/6160.jpg")
+        raise InputError(
+            "no XYZ tiles in the folder", path=path, hint="expected <z>/<x>/<y>.jpg|png, e.g. 14/4823/6160.jpg"
+        )
     return Basemap(str(path), tuple(levels))
 
 
@@ -224,9 +227,11 @@ def xyz_vrt(tiles: dict[tuple[int, int], Path], z: int, size: int, bands: int) -
     left, bottom, right, top = xyz_tile_bounds(z, y0, x0, ny, nx)
     res = (right - left) / (nx * size)
     out_bands = 3 if bands >= 3 else 1
-    parts = [f'<VRTDataset rasterXSize="{nx * size}" rasterYSize="{ny * size}">',
-             f"<SRS>{escape(WEB_MERCATOR.to_wkt())}</SRS>",
-             f"<GeoTransform>{left!r}, {res!r}, 0, {top!r}, 0, {-res!r}</GeoTransform>"]
+    parts = [
+        f'<VRTDataset rasterXSize="{nx * size}" rasterYSize="{ny * size}">',
+        f"<SRS>{escape(WEB_MERCATOR.to_wkt())}</SRS>",
+        f"<GeoTransform>{left!r}, {res!r}, 0, {top!r}, 0, {-res!r}</GeoTransform>",
+    ]
     for b in range(1, out_bands + 1):
         parts.append(f'<VRTRasterBand dataType="Byte" band="{b}"><NoDataValue>0</NoDataValue>')
         for (x, y), p in sorted(tiles.items()):
@@ -237,7 +242,8 @@ def xyz_vrt(tiles: dict[tuple[int, int], Path], z: int, size: int, bands: int) -
                 f'BlockXSize="{size}" BlockYSize="1"/>'
                 f'<SrcRect xOff="0" yOff="0" xSize="{size}" ySize="{size}"/>'
                 f'<DstRect xOff="{(x - x0) * size}" yOff="{(y - y0) * size}" xSize="{size}" ySize="{size}"/>'
-                "</SimpleSource>")
+                "</SimpleSource>"
+            )
         parts.append("</VRTRasterBand>")
     parts.append("</VRTDataset>")
     return "\n".join(parts) + "\n"

@@ -77,8 +77,9 @@ def split_antimeridian(lon: np.ndarray, lat: np.ndarray) -> Polygon | MultiPolyg
     return parts[0] if len(parts) == 1 else MultiPolygon(parts)
 
 
-def footprint_from_homography(H: np.ndarray, query_size: tuple[int, int], transform, crs,
-                              points_per_edge: int = 16) -> Footprint:
+def footprint_from_homography(
+    H: np.ndarray, query_size: tuple[int, int], transform, crs, points_per_edge: int = 16
+) -> Footprint:
     """Footprint of a query image (``query_size`` = (width, height)) mapped by ``H`` into a raster.
 
     ``H`` maps query keypoints to raster keypoints (pixel-centre convention); ``transform``/``crs``
@@ -141,6 +142,7 @@ def distance_km(lon1, lat1, lon2, lat2) -> np.ndarray:
     """Great-circle (WGS84 ellipsoid geodesic) distance in km."""
     from pyproj import Geod
 
-    _, _, d = Geod(ellps="WGS84").inv(np.asarray(lon1, float), np.asarray(lat1, float),
-                                       np.asarray(lon2, float), np.asarray(lat2, float))
+    _, _, d = Geod(ellps="WGS84").inv(
+        np.asarray(lon1, float), np.asarray(lat1, float), np.asarray(lon2, float), np.asarray(lat2, float)
+    )
     return np.asarray(d) / 1000.0

@@ -41,15 +41,23 @@ def feature(geometry, properties: dict | None = None, precision: int = PRECISION
     g = {"type": g["type"], "coordinates": _round(g["coordinates"], precision)}
     parts = list(getattr(geom, "geoms", [geom]))
     boxes = [p.bounds for p in parts if not p.is_empty] or [geom.bounds]
-    return {"type": "Feature", "bbox": _round(_union_bbox(boxes), precision), "geometry": g,
-            "properties": jsonable(dict(properties or {}))}
+    return {
+        "type": "Feature",
+        "bbox": _round(_union_bbox(boxes), precision),
+        "geometry": g,
+        "properties": jsonable(dict(properties or {})),
+    }
 
 
 def footprint_feature(footprint, properties: dict | None = None, precision: int = PRECISION) -> dict:
     """A Feature for a :class:`~geoloc.georef.footprint.Footprint`, with ``centre_lon``, ``centre_lat``
     and ``area_km2`` added to ``properties`` (see data_specs/footprints.md)."""
-    props = {"centre_lon": footprint.center[0], "centre_lat": footprint.center[1],
-             "area_km2": footprint.area_km2, **(properties or {})}
+    props = {
+        "centre_lon": footprint.center[0],
+        "centre_lat": footprint.center[1],
+        "area_km2": footprint.area_km2,
+        **(properties or {}),
+    }
     return feature(footprint.geometry, props, precision)
 
 

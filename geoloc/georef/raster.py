@@ -79,32 +79,53 @@ class GeoRaster:
                     width, height, count = ds.width, ds.height, ds.count
                     dtype, nodata = ds.dtypes[0], ds.nodata
         except RasterioIOError as exc:
-            raise RasterReadError(f"not a readable raster ({_short(exc, path)})", path=path,
-                                  hint="the file may be truncated or not an image") from exc
+            raise RasterReadError(
+                f"not a readable raster ({_short(exc, path)})",
+                path=path,
+                hint="the file may be truncated or not an image",
+            ) from exc
         if crs is not None:
             crs_ = as_crs(crs)
         elif ds_crs is not None:
             crs_ = as_crs(ds_crs)
         else:
             crs_ = _sidecar_crs(path)
-        return cls(width=width, height=height, count=count, dtype=dtype, transform=transform,
-                   crs=crs_, nodata=nodata, path=str(path))
+        return cls(
+            width=width,
+            height=height,
+            count=count,
+            dtype=dtype,
+            transform=transform,
+            crs=crs_,
+            nodata=nodata,
+            path=str(path),
+        )
 
     @classmethod
-    def from_array(cls, array: np.ndarray, transform: Affine = Affine.identity(), crs=None,
-                   nodata: float | None = None) -> "GeoRaster":
+    def from_array(
+        cls, array: np.ndarray, transform: Affine = Affine.identity(), crs=None, nodata: float | None = None
+    ) -> "GeoRaster":
         """Wrap an array (rows, cols) or (bands, rows, cols)."""
         arr = np.asarray(array)
         if arr.ndim == 2:
             arr = arr[None]
         if arr.ndim != 3 or arr.shape[1] == 0 or arr.shape[2] == 0:
             raise InputError(f"expected a (bands, rows, cols) array, got shape {np.shape(array)}")
-        return cls(width=arr.shape[2], height=arr.shape[1], count=arr.shape[0], dtype=str(arr.dtype),
-                   transform=transform, crs=as_crs(crs) if crs is not None else None, nodata=nodata, array=arr)
+        return cls(
+            width=arr.shape[2],
+            height=arr.shape[1],
+            count=arr.shape[0],
+            dtype=str(arr.dtype),
+            transform=transform,
+            crs=as_crs(crs) if crs is not None else None,
+            nodata=nodata,
+            array=arr,
+        )
 
     @classmethod
-    def from_corner_latlon(cls, source, tl_lat: float, tl_lon: float, br_lat: float, br_lon: float,
-                           mode: str = "mercator") -> "GeoRaster":
+    def from_corner_latlon(
+        cls, source, tl_lat: float, tl_lon: float, br_lat: float, br_lon: float, mode: str = "mercator"
+    ) -> "GeoRaster":
         """A plain image (path or array) whose outer corners are known in lat/lon.
 
         ``mode="mercator"`` for web-map exports (affine built in EPSG:3857), ``"linear"`` for
@@ -141,7 +162,8 @@ class GeoRaster:
     def require_georeference(self) -> "GeoRaster":
         if not self.georeferenced:
             raise GeoreferenceError(
-                "raster has no georeferencing (no CRS or no geotransform)", path=self.path,
+                "raster has no georeferencing (no CRS or no geotransform)",
+                path=self.path,
                 hint="use a GeoTIFF, add a world file (.jgw/.pgw/.wld) with a .prj, or give corner coordinates",
             )
         return self
@@ -149,8 +171,9 @@ class GeoRaster:
     @property
     def bounds(self) -> tuple[float, float, float, float]:
         """(left, bottom, right, top) in the raster CRS (north-up and rotated rasters alike)."""
-        xs, ys = tf.pixel_to_crs(self.transform, [0, self.width, 0, self.width],
-                                 [0, 0, self.height, self.height], offset="corner")
+        xs, ys = tf.pixel_to_crs(
+            self.transform, [0, self.width, 0, self.width], [0, 0, self.height, self.height], offset="corner"
+        )
         return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
 
     # ------------------------------------------------------------------ coordinates
@@ -175,8 +198,13 @@ class GeoRaster:
         return (u >= -0.5) & (v >= -0.5) & (u < self.width - 0.5) & (v < self.height - 0.5)
 
     # ------------------------------------------------------------------ pixels
-    def read(self, window: tuple[int, int, int, int] | None = None, bands: list[int] | None = None,
-             out_shape: tuple[int, int] | None = None, resampling: str = "bilinear") -> np.ndarray:
+    def read(
+        self,
+        window: tuple[int, int, int, int] | None = None,
+        bands: list[int] | None = None,
+        out_shape: tuple[int, int] | None = None,
+        resampling: str = "bilinear",
+    ) -> np.ndarray:
         """Pixels (bands, rows, cols) of ``window = (col_off, row_off, width, height)`` (whole raster if None).
 
         ``bands`` are 1-based as in rasterio. ``out_shape = (rows, cols)`` resamples while reading: ``"bilinear"``
@@ -191,7 +219,7 @@ class GeoRaster:
         if any(b < 1 or b > self.count for b in idx):
             raise InputError(f"band index out of range 1..{self.count}: {idx}", path=self.path)
         if self.array is not None:
-            arr = self.array[[b - 1 for b in idx], row_off:row_off + h, col_off:col_off + w]
+            arr = self.array[[b - 1 for b in idx], row_off : row_off + h, col_off : col_off + w]
             if out_shape is not None and tuple(out_shape) != (h, w):
                 import cv2
 
@@ -215,11 +243,15 @@ class GeoRaster:
                 with rasterio.open(self.path) as ds:
                     return ds.read(idx, window=Window(*window), **kwargs)
         except RasterioError as exc:
-            raise RasterReadError(f"pixels cannot be read ({_short(exc, self.path)})", path=self.path,
-                                  hint="the file may be truncated or corrupt") from exc
+            raise RasterReadError(
+                f"pixels cannot be read ({_short(exc, self.path)})",
+                path=self.path,
+                hint="the file may be truncated or corrupt",
+            ) from exc
 
-    def crop(self, col_off: int, row_off: int, width: int, height: int, clamp: bool = True,
-             bands: list[int] | None = None) -> "GeoRaster":
+    def crop(
+        self, col_off: int, row_off: int, width: int, height: int, clamp: bool = True, bands: list[int] | None = None
+    ) -> "GeoRaster":
         """An in-memory GeoRaster of a window, its transform shifted to the window origin.
 
         With ``clamp`` the window is shifted (not shrunk, where the raster is large enough) to lie inside.
@@ -230,8 +262,17 @@ class GeoRaster:
             row_off = int(min(max(row_off, 0), self.height - height))
         arr = self.read((col_off, row_off, width, height), bands=bands)
         T = self.transform @ Affine.translation(col_off, row_off)
-        return GeoRaster(width=width, height=height, count=arr.shape[0], dtype=str(arr.dtype), transform=T,
-                         crs=self.crs, nodata=self.nodata, path=self.path, array=arr)
+        return GeoRaster(
+            width=width,
+            height=height,
+            count=arr.shape[0],
+            dtype=str(arr.dtype),
+            transform=T,
+            crs=self.crs,
+            nodata=self.nodata,
+            path=self.path,
+            array=arr,
+        )
 
     def crop_centered(self, u: float, v: float, size: int | tuple[int, int], clamp: bool = True) -> "GeoRaster":
         """Crop of ``size`` (or (width, height)) centred on keypoint (u, v), clamped at the borders."""
@@ -261,5 +302,5 @@ def _short(exc: BaseException, path=None) -> str:
     text = re.sub(r"^.*?, band \d+: ", "", text)
     text = re.sub(r"\s*\(this error can be .*?\)$", "", text)
     if path is not None and text.startswith(f"{path}: "):
-        text = text[len(f"{path}: "):]
+        text = text[len(f"{path}: ") :]
     return text[:200]

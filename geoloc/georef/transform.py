@@ -13,8 +13,7 @@ import numpy as np
 from affine import Affine
 
 from geoloc.errors import GeoreferenceError, InputError
-from geoloc.georef.crs import WEB_MERCATOR, from_wgs84
-from geoloc.georef.crs import as_crs
+from geoloc.georef.crs import WEB_MERCATOR, as_crs, from_wgs84
 
 #: Half the Web-Mercator world width in metres (EPSG:3857 spans ±this in x and y).
 MERCATOR_HALF_WORLD = 20037508.342789244

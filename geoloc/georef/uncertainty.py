@@ -22,9 +22,9 @@ import shapely
 from pyproj import Geod
 
 from geoloc.errors import DegenerateGeometryError, GeolocError, InputError
+from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
-from geoloc.geometry.verify import image_corners, project_points
 
 GRID_CELLS = 4
 _WGS84_A = 6378137.0
@@ -49,8 +49,11 @@ class Uncertainty:
     def properties(self) -> dict:
         """The fields records and GeoJSON properties carry (see data_specs/footprints.md)."""
         major, minor, azimuth = self.ellipse
-        return {"uncertainty_m": self.centre_m, "uncertainty_corners_m": list(self.corners_m),
-                "uncertainty_ellipse": {"semi_major_m": major, "semi_minor_m": minor, "azimuth_deg": azimuth}}
+        return {
+            "uncertainty_m": self.centre_m,
+            "uncertainty_corners_m": list(self.corners_m),
+            "uncertainty_ellipse": {"semi_major_m": major, "semi_minor_m": minor, "azimuth_deg": azimuth},
+        }
 
 
 def _normalizer(pts: np.ndarray) -> np.ndarray:
@@ -91,7 +94,7 @@ def _metres_per_pixel(transform, crs, u: float, v: float) -> np.ndarray:
         raise DegenerateGeometryError("footprint point falls outside the valid area of the CRS")
     phi = math.radians(float(lat[0]))
     k = 1 - _WGS84_E2 * math.sin(phi) ** 2
-    north = _WGS84_A * (1 - _WGS84_E2) / k ** 1.5  # meridional radius of curvature
+    north = _WGS84_A * (1 - _WGS84_E2) / k**1.5  # meridional radius of curvature
     east = _WGS84_A / math.sqrt(k) * math.cos(phi)  # parallel radius
     dlon = (lon[1:] - lon[0] + 180.0) % 360.0 - 180.0
     dlat = lat[1:] - lat[0]
@@ -102,8 +105,9 @@ def _radius(cov: np.ndarray, k: float) -> float:
     return math.sqrt(k * max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
 
 
-def homography_uncertainty(H, kpts_query, kpts_ref, query_size: tuple[int, int], transform, crs,
-                           confidence: float = 0.95) -> Uncertainty:
+def homography_uncertainty(
+    H, kpts_query, kpts_ref, query_size: tuple[int, int], transform, crs, confidence: float = 0.95
+) -> Uncertainty:
     """Uncertainty of the footprint of a ``query_size`` = (width, height) photo placed by ``H``.
 
     ``kpts_query`` / ``kpts_ref`` (N, 2): the inlier correspondences of the fit (pixel-centre
@@ -125,7 +129,7 @@ def homography_uncertainty(H, kpts_query, kpts_ref, query_size: tuple[int, int],
     residual = dst - project_points(H, src)
     if not np.isfinite(residual).all():
         raise DegenerateGeometryError("homography maps an inlier to infinity")
-    sigma2 = float((residual ** 2).sum()) / (2 * n - 8)
+    sigma2 = float((residual**2).sum()) / (2 * n - 8)
 
     Ns, Nd = _normalizer(src), _normalizer(dst)
     Hn = Nd @ H @ np.linalg.inv(Ns)
@@ -135,7 +139,7 @@ def homography_uncertainty(H, kpts_query, kpts_ref, query_size: tuple[int, int],
     scale = Nd[0, 0]  # normalized units per reference px
     n_eff = occupied_cells(src, query_size)
     try:
-        C = np.linalg.inv(J.T @ J) * sigma2 * scale ** 2 * (n / n_eff)
+        C = np.linalg.inv(J.T @ J) * sigma2 * scale**2 * (n / n_eff)
     except np.linalg.LinAlgError as exc:
         raise DegenerateGeometryError("inliers do not constrain the homography (singular fit)") from exc
     if not np.isfinite(C).all():
@@ -154,8 +158,9 @@ def homography_uncertainty(H, kpts_query, kpts_ref, query_size: tuple[int, int],
     east, north = vec[:, 1]
     azimuth = math.degrees(math.atan2(east, north)) % 180.0
     ellipse = (math.sqrt(k * max(lam[1], 0.0)), math.sqrt(k * max(lam[0], 0.0)), azimuth)
-    return Uncertainty(_radius(covs[0], k), tuple(_radius(c, k) for c in covs[1:]), ellipse,
-                       math.sqrt(sigma2), n, n_eff, confidence)
+    return Uncertainty(
+        _radius(covs[0], k), tuple(_radius(c, k) for c in covs[1:]), ellipse, math.sqrt(sigma2), n, n_eff, confidence
+    )
 
 
 def uncertainty_fields(H, kpts_query, kpts_ref, query_size: tuple[int, int], transform, crs) -> dict:
@@ -167,8 +172,9 @@ def uncertainty_fields(H, kpts_query, kpts_ref, query_size: tuple[int, int], tra
         return {"uncertainty_m": None, "uncertainty_reason": exc.message}
 
 
-def ellipse_polygon(centre_lonlat: tuple[float, float], ellipse: tuple[float, float, float],
-                    vertices: int = 64) -> shapely.Polygon:
+def ellipse_polygon(
+    centre_lonlat: tuple[float, float], ellipse: tuple[float, float, float], vertices: int = 64
+) -> shapely.Polygon:
     """The 95 % ellipse (semi-major m, semi-minor m, azimuth °) about a (lon, lat) centre, as a WGS84 polygon."""
     major, minor, azimuth = ellipse
     t = np.linspace(0.0, 2 * np.pi, vertices, endpoint=False)
@@ -179,6 +185,7 @@ def ellipse_polygon(centre_lonlat: tuple[float, float], ellipse: tuple[float, fl
     north = along * math.cos(a) - across * math.sin(a)
     dist = np.hypot(east, north)
     az = np.degrees(np.arctan2(east, north))
-    lon, lat, _ = Geod(ellps="WGS84").fwd(np.full(vertices, centre_lonlat[0]), np.full(vertices, centre_lonlat[1]),
-                                           az, dist)
+    lon, lat, _ = Geod(ellps="WGS84").fwd(
+        np.full(vertices, centre_lonlat[0]), np.full(vertices, centre_lonlat[1]), az, dist
+    )
     return shapely.Polygon(np.column_stack([lon, lat]))

@@ -27,8 +27,9 @@ def clahe(image: np.ndarray, mask: np.ndarray, clip: float = 2.0, tiles: int = 8
     import cv2
 
     op = cv2.createCLAHE(clipLimit=clip, tileGridSize=(tiles, tiles))
-    return _stack([np.where(mask, op.apply(np.ascontiguousarray(c)), 0).astype(np.uint8) for c in _channels(image)],
-                  image)
+    return _stack(
+        [np.where(mask, op.apply(np.ascontiguousarray(c)), 0).astype(np.uint8) for c in _channels(image)], image
+    )
 
 
 def standardize(image: np.ndarray, mask: np.ndarray, spread: float = 2.5) -> np.ndarray:

@@ -55,8 +55,9 @@ def stretch_to_uint8(band: np.ndarray, valid: np.ndarray, percentiles=PERCENTILE
     return np.where(valid, out, 0).round().astype(np.uint8)
 
 
-def prepare_image(pixels, nodata: float | None = None, bands: tuple[int, ...] | None = None,
-                  name: str | None = None) -> PreparedImage:
+def prepare_image(
+    pixels, nodata: float | None = None, bands: tuple[int, ...] | None = None, name: str | None = None
+) -> PreparedImage:
     """Pixels as (H, W), (H, W, C) uint8 image or (bands, H, W) raster array, or a GeoRaster → PreparedImage.
 
     Raises :class:`InputError` when no pixel is valid (all nodata / NaN).
@@ -87,8 +88,11 @@ def prepare_image(pixels, nodata: float | None = None, bands: tuple[int, ...] | 
     if nodata is not None and np.isfinite(nodata):
         valid &= ~(arr == nodata).all(axis=0)
     if not valid.any():
-        raise InputError("no valid pixels (all nodata or NaN)", path=name,
-                         hint="check the band and the nodata value; the raster may be empty there")
+        raise InputError(
+            "no valid pixels (all nodata or NaN)",
+            path=name,
+            hint="check the band and the nodata value; the raster may be empty there",
+        )
     out = np.stack([stretch_to_uint8(b, valid) for b in arr], axis=-1)
     image = out[..., 0] if out.shape[-1] == 1 else out
     return PreparedImage(np.ascontiguousarray(image), valid)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from geoloc.geometry.rotation import rot90_matrix, rotate90, rotation_homography, quarter_turns, scale_homography
+from geoloc.geometry.rotation import quarter_turns, rot90_matrix, rotate90, rotation_homography, scale_homography
 
 
 def _mask(image: np.ndarray, mask) -> np.ndarray:
@@ -27,10 +27,20 @@ def rotate_image(image: np.ndarray, angle_deg: float, mask=None) -> tuple[np.nda
     if k is not None:
         return rotate90(image, k), rotate90(mask, k), rot90_matrix(k, (image.shape[1], image.shape[0]))
     R, (w, h) = rotation_homography((image.shape[1], image.shape[0]), angle_deg)
-    out = cv2.warpAffine(np.ascontiguousarray(image), R[:2], (w, h), flags=cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    m = cv2.warpAffine(mask.astype(np.uint8), R[:2], (w, h), flags=cv2.INTER_NEAREST,
-                       borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    out = cv2.warpAffine(
+        np.ascontiguousarray(image),
+        R[:2],
+        (w, h),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
+    m = (
+        cv2.warpAffine(
+            mask.astype(np.uint8), R[:2], (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        > 0
+    )
     return out, m, R
 
 
@@ -62,6 +72,8 @@ def densify(values: np.ndarray, xs: np.ndarray, ys: np.ndarray, width: int, heig
     ``width`` × ``height`` image, bilinear (the grid's last step may be shorter than the others)."""
     import cv2
 
-    fx, fy = np.meshgrid(np.interp(np.arange(width), xs, np.arange(len(xs))).astype(np.float32),
-                         np.interp(np.arange(height), ys, np.arange(len(ys))).astype(np.float32))
+    fx, fy = np.meshgrid(
+        np.interp(np.arange(width), xs, np.arange(len(xs))).astype(np.float32),
+        np.interp(np.arange(height), ys, np.arange(len(ys))).astype(np.float32),
+    )
     return cv2.remap(values, fx, fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -24,8 +24,8 @@ class AppearanceConfig(FrozenConfig):
     p_sensor: float = 0.5
     p_haze: float = 0.35
     p_clouds: float = 0.3
-    cloud_cover: tuple = (0.03, 0.35)    # fraction of the sensed image under opaque cloud
-    shadow_offset: float = 0.08          # |cloud → shadow shift| ≤ this × side
+    cloud_cover: tuple = (0.03, 0.35)  # fraction of the sensed image under opaque cloud
+    shadow_offset: float = 0.08  # |cloud → shadow shift| ≤ this × side
     p_blur: float = 0.35
     p_resolution: float = 0.3
     resolution_factor: tuple = (1.5, 3.0)
@@ -33,8 +33,9 @@ class AppearanceConfig(FrozenConfig):
     jpeg_quality: tuple = (30, 90)
 
 
-def smooth_noise(shape: tuple[int, int], rng: np.random.Generator, octaves: int = 5, base: int = 4,
-                 persistence: float = 0.55) -> np.ndarray:
+def smooth_noise(
+    shape: tuple[int, int], rng: np.random.Generator, octaves: int = 5, base: int = 4, persistence: float = 0.55
+) -> np.ndarray:
     """Fractal value noise (H, W) float32 scaled to [0, 1]: octaves of bilinearly upsampled random grids."""
     import cv2
 
@@ -42,7 +43,7 @@ def smooth_noise(shape: tuple[int, int], rng: np.random.Generator, octaves: int 
     total = np.zeros((h, w), np.float32)
     amp = 1.0
     for o in range(octaves):
-        n = base * 2 ** o
+        n = base * 2**o
         grid = rng.random((n + 1, n + 1)).astype(np.float32)
         total += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
         amp *= persistence
@@ -66,7 +67,7 @@ def season(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     if x.ndim == 3:
         hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)  # float input: H in degrees [0, 360), S, V in [0, 1]
         hue, sat = hsv[..., 0], hsv[..., 1]
-        veg = np.clip((sat - 0.08) / 0.15, 0, 1) * np.exp(-((hue - 105.0) / 45.0) ** 2)
+        veg = np.clip((sat - 0.08) / 0.15, 0, 1) * np.exp(-(((hue - 105.0) / 45.0) ** 2))
         target = float(rng.uniform(25.0, 50.0))
         amount = float(rng.uniform(0.4, 1.0))
         hsv[..., 0] = np.mod(hue + veg * amount * (target - hue), 360.0)
@@ -94,7 +95,7 @@ def haze(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     d = 0.6 * smooth_noise((h, w), rng, octaves=3, base=2) + 0.4
     ang = rng.uniform(0, 2 * np.pi)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    ramp = (np.cos(ang) * xx / w + np.sin(ang) * yy / h)
+    ramp = np.cos(ang) * xx / w + np.sin(ang) * yy / h
     d = d * (1 + float(rng.uniform(0, 1.0)) * (ramp - ramp.min()))
     t = np.exp(-float(rng.uniform(0.2, 1.0)) * d / d.mean()).astype(np.float32)
     a = float(rng.uniform(0.65, 0.95))
@@ -104,8 +105,9 @@ def haze(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return x * t + a * (1 - t)
 
 
-def clouds(x: np.ndarray, rng: np.random.Generator, cover: tuple, shadow_offset: float
-           ) -> tuple[np.ndarray, np.ndarray]:
+def clouds(
+    x: np.ndarray, rng: np.random.Generator, cover: tuple, shadow_offset: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Clouds of fractal shape covering a random fraction in ``cover``, and their shadows (the cloud mask
     shifted, darkening the ground below but leaving its texture). Returns the image and the hidden mask (H, W)
     bool: cloud opacity ≥ 0.5."""
@@ -118,8 +120,14 @@ def clouds(x: np.ndarray, rng: np.random.Generator, cover: tuple, shadow_offset:
     soft = float(rng.uniform(0.03, 0.1))
     alpha = np.clip((field - thr) / soft + 0.5, 0, 1).astype(np.float32)
     shift = rng.uniform(-shadow_offset, shadow_offset, 2) * (w, h)
-    shadow = cv2.warpAffine(alpha, np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]), (w, h),
-                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    shadow = cv2.warpAffine(
+        alpha,
+        np.float32([[1, 0, shift[0]], [0, 1, shift[1]]]),
+        (w, h),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )
     shadow = cv2.GaussianBlur(shadow, (0, 0), 3.0)
     dark = 1 - float(rng.uniform(0.3, 0.6)) * shadow
     brightness = (0.88 + 0.12 * smooth_noise((h, w), rng, octaves=4, base=8)).astype(np.float32)
@@ -165,26 +173,33 @@ def jpeg(img: np.ndarray, rng: np.random.Generator, quality: tuple) -> np.ndarra
     return out if img.ndim == 2 else cv2.cvtColor(out, cv2.COLOR_BGR2RGB)
 
 
-def photo_appearance(img: np.ndarray, rng: np.random.Generator, cfg: AppearanceConfig = AppearanceConfig()
-                     ) -> tuple[np.ndarray, np.ndarray, dict]:
+def photo_appearance(
+    img: np.ndarray, rng: np.random.Generator, cfg: AppearanceConfig = AppearanceConfig()
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """One random draw of the appearance gap on ``img`` → (image uint8, hidden (H, W) bool, applied: dict)."""
     x = img.astype(np.float32) / 255.0
     hidden = np.zeros(img.shape[:2], bool)
     applied: dict = {}
     if rng.random() < cfg.p_season:
-        x = season(x, rng); applied["season"] = True
+        x = season(x, rng)
+        applied["season"] = True
     if rng.random() < cfg.p_sensor:
-        x = sensor_response(x, rng); applied["sensor"] = True
+        x = sensor_response(x, rng)
+        applied["sensor"] = True
     if rng.random() < cfg.p_haze:
-        x = haze(x, rng); applied["haze"] = True
+        x = haze(x, rng)
+        applied["haze"] = True
     if rng.random() < cfg.p_clouds:
         x, hidden = clouds(x, rng, cfg.cloud_cover, cfg.shadow_offset)
         applied["clouds"] = float(hidden.mean())
     if rng.random() < cfg.p_blur:
-        x = blur(x, rng); applied["blur"] = True
+        x = blur(x, rng)
+        applied["blur"] = True
     if rng.random() < cfg.p_resolution:
-        x = resolution_loss(x, rng, cfg.resolution_factor); applied["resolution_loss"] = True
+        x = resolution_loss(x, rng, cfg.resolution_factor)
+        applied["resolution_loss"] = True
     out = np.clip(np.rint(x * 255), 0, 255).astype(np.uint8)
     if rng.random() < cfg.p_jpeg:
-        out = jpeg(out, rng, cfg.jpeg_quality); applied["jpeg"] = True
+        out = jpeg(out, rng, cfg.jpeg_quality)
+        applied["jpeg"] = True
     return out, hidden, applied

@@ -51,16 +51,16 @@ class AugmentConfig(FrozenConfig):
     size: int = 512
     max_crop: int = 1024
     min_crop: int = 256
-    crop_fit: float = 1.8        # crop ≤ block side / crop_fit (room for rotation and translation)
+    crop_fit: float = 1.8  # crop ≤ block side / crop_fit (room for rotation and translation)
     rotation: float = math.pi
     shear: float = math.pi / 6
-    translation: float = 0.25    # |t| ≤ translation·crop per axis, before clipping into the block
-    scale_fine: tuple = (1.0, 4.0)      # sources ≤ 4 m
-    scale_coarse: tuple = (0.8, 1.5)    # sources ≥ 128 m
+    translation: float = 0.25  # |t| ≤ translation·crop per axis, before clipping into the block
+    scale_fine: tuple = (1.0, 4.0)  # sources ≤ 4 m
+    scale_coarse: tuple = (0.8, 1.5)  # sources ≥ 128 m
     perturb: bool = True
-    min_positive: float = 0.02   # minimum fraction of M̄ = 1 pixels
+    min_positive: float = 0.02  # minimum fraction of M̄ = 1 pixels
     max_tries: int = 100
-    p_tilt: float = 0.0          # probability of an oblique sensed view
+    p_tilt: float = 0.0  # probability of an oblique sensed view
     max_tilt: float = math.radians(60)
 
 
@@ -97,7 +97,7 @@ def displacement_field(size: int, levels, rng: np.random.Generator, step: int = 
         mag = rng.uniform(0, amp, n_centres)
         vec = np.stack([np.cos(ang), np.sin(ang)], 1) * mag[:, None]
         sigma = 0.6 * size / math.sqrt(n_centres)
-        w = np.exp(-((gx[..., None] - centres[:, 0]) ** 2 + (gy[..., None] - centres[:, 1]) ** 2) / (2 * sigma ** 2))
+        w = np.exp(-((gx[..., None] - centres[:, 0]) ** 2 + (gy[..., None] - centres[:, 1]) ** 2) / (2 * sigma**2))
         field = w @ vec
         peak = np.linalg.norm(field, axis=-1).max()
         if peak > amp > 0:
@@ -105,8 +105,10 @@ def displacement_field(size: int, levels, rng: np.random.Generator, step: int = 
         total += field
     # Fold-free: the Jacobian of p + d(p) keeps a positive determinant well away from 0.
     for _ in range(8):
-        dxx = np.gradient(total[..., 0], step, axis=1); dxy = np.gradient(total[..., 0], step, axis=0)
-        dyx = np.gradient(total[..., 1], step, axis=1); dyy = np.gradient(total[..., 1], step, axis=0)
+        dxx = np.gradient(total[..., 0], step, axis=1)
+        dxy = np.gradient(total[..., 0], step, axis=0)
+        dyx = np.gradient(total[..., 1], step, axis=1)
+        dyy = np.gradient(total[..., 1], step, axis=0)
         if ((1 + dxx) * (1 + dyy) - dxy * dyx).min() > 0.5:
             break
         total *= 0.5
@@ -129,8 +131,13 @@ def tilt_homography(size: int, tilt: float, azimuth: float, half_fov: float) -> 
     G = K @ Rz @ Rx @ Rz.T @ np.linalg.inv(K)
     centre = _project(G, np.array([c, c]))
     eps = 0.5
-    jac = np.stack([(_project(G, np.array([c + eps, c])) - _project(G, np.array([c - eps, c]))) / (2 * eps),
-                    (_project(G, np.array([c, c + eps])) - _project(G, np.array([c, c - eps]))) / (2 * eps)], 1)
+    jac = np.stack(
+        [
+            (_project(G, np.array([c + eps, c])) - _project(G, np.array([c - eps, c]))) / (2 * eps),
+            (_project(G, np.array([c, c + eps])) - _project(G, np.array([c, c - eps]))) / (2 * eps),
+        ],
+        1,
+    )
     s = 1.0 / math.sqrt(abs(np.linalg.det(jac)))
     S = np.array([[s, 0, c - s * centre[0]], [0, s, c - s * centre[1]], [0, 0, 1.0]])
     G = S @ G
@@ -144,14 +151,20 @@ def _project(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def _inside(q: np.ndarray, block: Block, margin: float = 1.0) -> bool:
-    return bool(q[..., 0].min() >= block.x0 + margin and q[..., 0].max() <= block.x1 - 1 - margin
-                and q[..., 1].min() >= block.y0 + margin and q[..., 1].max() <= block.y1 - 1 - margin)
+    return bool(
+        q[..., 0].min() >= block.x0 + margin
+        and q[..., 0].max() <= block.x1 - 1 - margin
+        and q[..., 1].min() >= block.y0 + margin
+        and q[..., 1].max() <= block.y1 - 1 - margin
+    )
 
 
 def _all_valid(q: np.ndarray, valid: np.ndarray) -> bool:
-    x = np.rint(q[..., 0]).astype(np.int64); y = np.rint(q[..., 1]).astype(np.int64)
+    x = np.rint(q[..., 0]).astype(np.int64)
+    y = np.rint(q[..., 1]).astype(np.int64)
     # Bilinear sampling touches the 2×2 neighbourhood: check floor and ceil.
-    xf = np.floor(q[..., 0]).astype(np.int64); yf = np.floor(q[..., 1]).astype(np.int64)
+    xf = np.floor(q[..., 0]).astype(np.int64)
+    yf = np.floor(q[..., 1]).astype(np.int64)
     return bool(valid[y, x].all() and valid[yf, xf].all() and valid[yf + 1, xf + 1].all())
 
 
@@ -161,13 +174,20 @@ def _render(img: np.ndarray, q: np.ndarray, step_src: float) -> np.ndarray:
     import cv2
 
     pad = 8
-    x0 = max(int(np.floor(q[..., 0].min())) - pad, 0); x1 = min(int(np.ceil(q[..., 0].max())) + pad + 1, img.shape[1])
-    y0 = max(int(np.floor(q[..., 1].min())) - pad, 0); y1 = min(int(np.ceil(q[..., 1].max())) + pad + 1, img.shape[0])
+    x0 = max(int(np.floor(q[..., 0].min())) - pad, 0)
+    x1 = min(int(np.ceil(q[..., 0].max())) + pad + 1, img.shape[1])
+    y0 = max(int(np.floor(q[..., 1].min())) - pad, 0)
+    y1 = min(int(np.ceil(q[..., 1].max())) + pad + 1, img.shape[0])
     region = img[y0:y1, x0:x1].astype(np.float32)
     if step_src > 1.05:
-        region = cv2.GaussianBlur(region, (0, 0), 0.5 * math.sqrt(step_src ** 2 - 1))
-    out = cv2.remap(region, (q[..., 0] - x0).astype(np.float32), (q[..., 1] - y0).astype(np.float32),
-                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        region = cv2.GaussianBlur(region, (0, 0), 0.5 * math.sqrt(step_src**2 - 1))
+    out = cv2.remap(
+        region,
+        (q[..., 0] - x0).astype(np.float32),
+        (q[..., 1] - y0).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
@@ -177,15 +197,19 @@ def radiometric_change(img: np.ndarray, rng: np.random.Generator) -> tuple[np.nd
 
     x = img.astype(np.float32) / 255.0
     gamma = float(np.exp(rng.uniform(np.log(0.5), np.log(2.0))))
-    contrast = float(rng.uniform(0.6, 1.4)); bright = float(rng.uniform(-0.15, 0.15))
-    x = np.clip((x ** gamma - 0.5) * contrast + 0.5 + bright, 0, 1)
+    contrast = float(rng.uniform(0.6, 1.4))
+    bright = float(rng.uniform(-0.15, 0.15))
+    x = np.clip((x**gamma - 0.5) * contrast + 0.5 + bright, 0, 1)
     info = {"gamma": gamma, "contrast": contrast, "brightness": bright}
     if x.ndim == 3:
         u = rng.random()
         if u < 0.3:
-            x = cv2.cvtColor(x, cv2.COLOR_RGB2GRAY); info["gray"] = True
+            x = cv2.cvtColor(x, cv2.COLOR_RGB2GRAY)
+            info["gray"] = True
         elif u < 0.5:
-            perm = rng.permutation(3); x = x[..., perm]; info["channels"] = perm.tolist()
+            perm = rng.permutation(3)
+            x = x[..., perm]
+            info["channels"] = perm.tolist()
     blur = float(rng.uniform(0, 1.5))
     if blur > 0.3:
         x = cv2.GaussianBlur(x, (0, 0), blur)
@@ -216,9 +240,14 @@ def _fit_affine(grid: np.ndarray, warp_px: np.ndarray, use: np.ndarray, n: int) 
     return np.linalg.lstsq(X, dst, rcond=None)[0].T.astype(np.float32)
 
 
-def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, rng: np.random.Generator,
-                  cfg: AugmentConfig = AugmentConfig(), appearance: AppearanceConfig | None = None
-                  ) -> LevirPair | None:
+def generate_pair(
+    source: AlignedSource,
+    pm: PseudoMatchability,
+    block: Block,
+    rng: np.random.Generator,
+    cfg: AugmentConfig = AugmentConfig(),
+    appearance: AppearanceConfig | None = None,
+) -> LevirPair | None:
     """One random pair inside ``block`` of ``source`` (``pm``: its pseudo-matchability), or None when
     ``cfg.max_tries`` draws all fail the validity checks. ``appearance``: the photo appearance gap on the
     sensed image (None: none)."""
@@ -226,8 +255,9 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
     c = (n - 1) / 2.0
     crop = crop_size(block, cfg)
     if min(block.width, block.height) < crop + 4:
-        raise InputError(f"block {block.index} of {source.name} ({block.width}×{block.height}) is smaller than a "
-                         f"{crop}-px crop")
+        raise InputError(
+            f"block {block.index} of {source.name} ({block.width}×{block.height}) is smaller than a {crop}-px crop"
+        )
     k = crop / n
     lo, hi = scale_range(source.gsd_m, cfg)
     levels = perturb_levels(source.gsd_m) if cfg.perturb else ()
@@ -239,8 +269,9 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
     radius = int(math.ceil(3 * sigma)) + 1
     valid = source.valid
     if not valid.all():
-        valid = cv2.erode(valid.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8),
-                          borderValue=0).astype(bool)
+        valid = cv2.erode(
+            valid.astype(np.uint8), np.ones((2 * radius + 1, 2 * radius + 1), np.uint8), borderValue=0
+        ).astype(bool)
     pix = np.arange(n, dtype=np.float64)
     gx, gy = np.meshgrid(pix, pix)
     grid = np.stack([gx, gy], -1)
@@ -255,16 +286,19 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
         G, tilt = None, None
         if cfg.p_tilt > 0 and rng.random() < cfg.p_tilt:
             tilt = float(rng.uniform(0, cfg.max_tilt))
-            half_fov = float(rng.uniform(math.radians(10), max(math.radians(12), min(math.radians(30),
-                                                                                   math.radians(75) - tilt))))
+            half_fov = float(
+                rng.uniform(math.radians(10), max(math.radians(12), min(math.radians(30), math.radians(75) - tilt)))
+            )
             G = tilt_homography(n, tilt, float(rng.uniform(0, 2 * math.pi)), half_fov)
         nadir = grid if G is None else _project(G, grid)
         # Sensed footprint half extents in source pixels.
         ext = k * np.abs((nadir - c) @ L.T).reshape(-1, 2).max(0)
-        room_x = (block.width - 4) / 2 - ext[0]; room_y = (block.height - 4) / 2 - ext[1]
+        room_x = (block.width - 4) / 2 - ext[0]
+        room_y = (block.height - 4) / 2 - ext[1]
         if room_x < 0 or room_y < 0:
             continue
-        cx_b = (block.x0 + block.x1 - 1) / 2; cy_b = (block.y0 + block.y1 - 1) / 2
+        cx_b = (block.x0 + block.x1 - 1) / 2
+        cy_b = (block.y0 + block.y1 - 1) / 2
         c_s = np.array([cx_b + rng.uniform(-room_x, room_x), cy_b + rng.uniform(-room_y, room_y)])
         q_s = c_s + k * (nadir - c) @ L.T
         if not (_inside(q_s, block) and _all_valid(q_s[edge], valid)):  # cheap rejection first
@@ -312,12 +346,22 @@ def generate_pair(source: AlignedSource, pm: PseudoMatchability, block: Block, r
         else:
             affine = _fit_affine(grid, warp_px, m.astype(bool) if m.any() else inside, n)
         meta = {
-            "source": source.name, "scene": source.scene, "block": block.index, "gsd_m": source.gsd_m,
-            "crop": crop, "rotation": theta, "rotation_deg": math.degrees(theta), "shear": shear,
-            "shear_deg": math.degrees(shear), "scale": scale,
-            "translation": ((c_r - c_s) / k).tolist(), "perturb_max_px": float(np.linalg.norm(disp, axis=-1).max()),
-            "positive_ratio": positive, "attempts": attempt + 1,
-            "ref_center_src": c_r.tolist(), "sen_center_src": c_s.tolist(),
+            "source": source.name,
+            "scene": source.scene,
+            "block": block.index,
+            "gsd_m": source.gsd_m,
+            "crop": crop,
+            "rotation": theta,
+            "rotation_deg": math.degrees(theta),
+            "shear": shear,
+            "shear_deg": math.degrees(shear),
+            "scale": scale,
+            "translation": ((c_r - c_s) / k).tolist(),
+            "perturb_max_px": float(np.linalg.norm(disp, axis=-1).max()),
+            "positive_ratio": positive,
+            "attempts": attempt + 1,
+            "ref_center_src": c_r.tolist(),
+            "sen_center_src": c_s.tolist(),
         }
         if tilt is not None:
             meta["tilt_deg"] = math.degrees(tilt)

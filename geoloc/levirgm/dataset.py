@@ -43,8 +43,11 @@ class LevirGMDataset:
         self.split = split
         index = self.folder / "pairs.jsonl"
         if not index.is_file():
-            raise RasterReadError(f"no LEVIR-GM split {split!r} here (missing pairs.jsonl)", path=self.folder,
-                                  hint="create one with: geoloc levirgm make --out DIR")
+            raise RasterReadError(
+                f"no LEVIR-GM split {split!r} here (missing pairs.jsonl)",
+                path=self.folder,
+                hint="create one with: geoloc levirgm make --out DIR",
+            )
         self.records = []
         for n, line in enumerate(index.read_text().splitlines(), 1):
             if not line.strip():
@@ -75,8 +78,9 @@ class LevirGMDataset:
                 warp, m, a = d["warp"], d["matchability"], d["affine"]
         except (OSError, ValueError, KeyError) as exc:
             raise RasterReadError(f"unreadable targets ({exc})", path=tp) from exc
-        return LevirPair(img(rec["ref"]), img(rec["sen"]), warp.astype(np.float32), m.astype(np.uint8),
-                         a.astype(np.float32), rec)
+        return LevirPair(
+            img(rec["ref"]), img(rec["sen"]), warp.astype(np.float32), m.astype(np.uint8), a.astype(np.float32), rec
+        )
 
     def __iter__(self):
         for i in range(len(self)):
@@ -104,9 +108,14 @@ def torch_dataset(root, split: str = "train"):
 
         def __getitem__(self, i):
             p = base[i]
-            return {"ref": _to_chw(p.ref), "sensed": _to_chw(p.sen), "warp": torch.from_numpy(p.warp),
-                    "matchability": torch.from_numpy(p.matchability.astype(np.float32)),
-                    "affine": torch.from_numpy(p.affine), "index": i}
+            return {
+                "ref": _to_chw(p.ref),
+                "sensed": _to_chw(p.sen),
+                "warp": torch.from_numpy(p.warp),
+                "matchability": torch.from_numpy(p.matchability.astype(np.float32)),
+                "affine": torch.from_numpy(p.affine),
+                "index": i,
+            }
 
     ds = _TorchLevirGM()
     ds.records = base.records

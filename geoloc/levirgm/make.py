@@ -34,8 +34,9 @@ def default_cache_dir() -> Path:
     return base / "levirgm"
 
 
-def source_matchability(source: AlignedSource, cfg: MatchabilityConfig = MatchabilityConfig(),
-                        cache_dir: Path | None = None) -> PseudoMatchability:
+def source_matchability(
+    source: AlignedSource, cfg: MatchabilityConfig = MatchabilityConfig(), cache_dir: Path | None = None
+) -> PseudoMatchability:
     """M_init of a source (cached). Same-image sources are compared with a fixed radiometric variant
     of themselves, so flat and saturated areas still come out unverified."""
     key = hashlib.sha1(f"{source.fingerprint()}:{json.dumps(cfg.to_dict(), sort_keys=True)}".encode()).hexdigest()[:16]
@@ -82,18 +83,33 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
     png(f"{pair_id}_ref.png", pair.ref)
     png(f"{pair_id}_sen.png", pair.sen)
     # Uncompressed: deflate saves only ~20 % on float warps and costs ~0.5 s per pair.
-    np.savez(folder / f"{pair_id}.npz", warp=pair.warp, matchability=pair.matchability,
-                        affine=pair.affine)
-    return {"id": pair_id, "ref": f"{pair_id}_ref.png", "sen": f"{pair_id}_sen.png", "targets": f"{pair_id}.npz",
-            "ref_channels": 1 if pair.ref.ndim == 2 else 3, "sen_channels": 1 if pair.sen.ndim == 2 else 3,
-            **pair.meta}
+    np.savez(folder / f"{pair_id}.npz", warp=pair.warp, matchability=pair.matchability, affine=pair.affine)
+    return {
+        "id": pair_id,
+        "ref": f"{pair_id}_ref.png",
+        "sen": f"{pair_id}_sen.png",
+        "targets": f"{pair_id}.npz",
+        "ref_channels": 1 if pair.ref.ndim == 2 else 3,
+        "sen_channels": 1 if pair.sen.ndim == 2 else 3,
+        **pair.meta,
+    }
 
 
-def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, seed: int = 0,
-                 sources: Sequence[AlignedSource] | None = None, augment: AugmentConfig = AugmentConfig(),
-                 appearance: AppearanceConfig | None = None, matchability: MatchabilityConfig = MatchabilityConfig(), cache_dir: Path | None = None,
-                 progress: Callable[..., None] | None = None, on_source: Callable[[str], None] | None = None,
-                 train_start: int = 0) -> dict:
+def make_dataset(
+    out,
+    n_train: int = 1000,
+    n_val: int = 100,
+    n_test: int = 100,
+    seed: int = 0,
+    sources: Sequence[AlignedSource] | None = None,
+    augment: AugmentConfig = AugmentConfig(),
+    appearance: AppearanceConfig | None = None,
+    matchability: MatchabilityConfig = MatchabilityConfig(),
+    cache_dir: Path | None = None,
+    progress: Callable[..., None] | None = None,
+    on_source: Callable[[str], None] | None = None,
+    train_start: int = 0,
+) -> dict:
     """Generate the splits into ``out``/{train,val,test}; returns a summary dict (also ``out``/dataset.json).
 
     ``appearance``: the photo appearance gap on every sensed image (None: none). ``train_start``: the train split
@@ -117,14 +133,26 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
     skipped = {s.name: "no verified pseudo-matchability cell" for s, pm in zip(sources, pms) if not pm.verified.any()}
     cands = split_candidates(sources, seed)
     counts = {"train": n_train, "val": n_val, "test": n_test}
-    summary = {"format_version": FORMAT_VERSION, "seed": seed, "splits": {}, "failed": {},
-               "sources": {s.name: {"scene": s.scene, "gsd_m": s.gsd_m, "shape": list(s.shape),
-                                    "verified_ratio": pm.verified_ratio,
-                                    "blocks": {str(b.index): sp for sp, lst in cands.items()
-                                               for i, b in lst if sources[i] is s}}
-                           for s, pm in zip(sources, pms)},
-               "skipped_sources": skipped, "augment": augment.to_dict(),
-               "appearance": None if appearance is None else appearance.to_dict(), "matchability": matchability.to_dict()}
+    summary = {
+        "format_version": FORMAT_VERSION,
+        "seed": seed,
+        "splits": {},
+        "failed": {},
+        "sources": {
+            s.name: {
+                "scene": s.scene,
+                "gsd_m": s.gsd_m,
+                "shape": list(s.shape),
+                "verified_ratio": pm.verified_ratio,
+                "blocks": {str(b.index): sp for sp, lst in cands.items() for i, b in lst if sources[i] is s},
+            }
+            for s, pm in zip(sources, pms)
+        },
+        "skipped_sources": skipped,
+        "augment": augment.to_dict(),
+        "appearance": None if appearance is None else appearance.to_dict(),
+        "matchability": matchability.to_dict(),
+    }
     t1, c1 = time.perf_counter(), time.process_time()
     # Small splits first, and every index line appended as its pair is written: a long run stopped early leaves
     # complete val/test splits and a usable prefix of train.
@@ -136,11 +164,12 @@ def make_dataset(out, n_train: int = 1000, n_val: int = 100, n_test: int = 100, 
         by_source: dict[int, list] = {}
         for i, b in cands[split]:
             # a block mostly outside a source's footprint would cost hundreds of rejected draws per pair
-            if sources[i].name not in skipped and sources[i].valid[b.y0:b.y1, b.x0:b.x1].mean() >= MIN_BLOCK_VALID:
+            if sources[i].name not in skipped and sources[i].valid[b.y0 : b.y1, b.x0 : b.x1].mean() >= MIN_BLOCK_VALID:
                 by_source.setdefault(i, []).append(b)
         if n and not by_source:
-            raise InputError(f"no region block of any source is assigned to split {split!r}",
-                             hint="use more or larger sources")
+            raise InputError(
+                f"no region block of any source is assigned to split {split!r}", hint="use more or larger sources"
+            )
         keys = sorted(by_source)
         written, failed = 0, 0
         index = open(folder / "pairs.jsonl", "w")

@@ -32,8 +32,7 @@ import dataclasses
 import numpy as np
 
 from geoloc.config import FrozenConfig
-from geoloc.errors import InputError
-from geoloc.errors import GeolocError
+from geoloc.errors import GeolocError, InputError
 from geoloc.levirgm.tps import ThinPlateSpline
 
 
@@ -41,13 +40,13 @@ from geoloc.levirgm.tps import ThinPlateSpline
 class MatchabilityConfig(FrozenConfig):
     template: int = 64
     search: int = 80
-    stride: int = 32           # template must be a multiple of stride (block-wise NMI)
+    stride: int = 32  # template must be a multiple of stride (block-wise NMI)
     bins: int = 16
-    threshold: float = 0.05    # S_u ≥ threshold
+    threshold: float = 0.05  # S_u ≥ threshold
     max_peak_gap: float = 2.0  # ‖δ_NMI − δ_NCC‖ ≤ this
     stages: int = 3
-    flat_std: float = 2.0      # gray-level std below which a template counts as flat
-    min_tps_points: int = 8    # fewer verified cells: keep the previous warp
+    flat_std: float = 2.0  # gray-level std below which a template counts as flat
+    min_tps_points: int = 8  # fewer verified cells: keep the previous warp
     tps_smoothing: float = 1e-2
     tps_max_centres: int = 400
 
@@ -103,7 +102,8 @@ class PseudoMatchability:
         """Nearest cell value (default ``verified``) at pixel-centre coordinates ``x``, ``y`` (any shape);
         coordinates outside the image give 0."""
         values = self.verified if values is None else values
-        x = np.asarray(x, np.float64); y = np.asarray(y, np.float64)
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
         gh, gw = values.shape
         j = np.clip(np.floor((x + 0.5 - self.origin) / self.stride), 0, gw - 1).astype(np.int64)
         i = np.clip(np.floor((y + 0.5 - self.origin) / self.stride), 0, gh - 1).astype(np.int64)
@@ -113,15 +113,29 @@ class PseudoMatchability:
         return np.where(inside, out, np.zeros((), out.dtype))
 
     def to_npz_dict(self) -> dict:
-        return {"verified": self.verified, "score": self.score, "m_init": self.m_init, "shift": self.shift,
-                "stride": self.stride, "origin": self.origin, "image_size": np.array(self.image_size),
-                "stage_verified": np.array(self.stage_verified)}
+        return {
+            "verified": self.verified,
+            "score": self.score,
+            "m_init": self.m_init,
+            "shift": self.shift,
+            "stride": self.stride,
+            "origin": self.origin,
+            "image_size": np.array(self.image_size),
+            "stage_verified": np.array(self.stage_verified),
+        }
 
     @classmethod
     def from_npz_dict(cls, d) -> "PseudoMatchability":
-        return cls(d["verified"].astype(bool), d["score"], d["m_init"], d["shift"], int(d["stride"]),
-                   int(d["origin"]), tuple(int(v) for v in d["image_size"]),
-                   tuple(int(v) for v in d["stage_verified"]))
+        return cls(
+            d["verified"].astype(bool),
+            d["score"],
+            d["m_init"],
+            d["shift"],
+            int(d["stride"]),
+            int(d["origin"]),
+            tuple(int(v) for v in d["image_size"]),
+            tuple(int(v) for v in d["stage_verified"]),
+        )
 
 
 def _quantize(img: np.ndarray, bins: int) -> np.ndarray:
@@ -152,7 +166,8 @@ def response_maps(ref: np.ndarray, sen: np.ndarray, cfg: MatchabilityConfig = Ma
     """NMI and NCC maps of every grid cell of two same-size gray images (H, W) (uint8 or float)."""
     import cv2
 
-    ref = np.asarray(ref, np.float32); sen = np.asarray(sen, np.float32)
+    ref = np.asarray(ref, np.float32)
+    sen = np.asarray(sen, np.float32)
     if ref.shape != sen.shape or ref.ndim != 2:
         raise InputError(f"pseudo-matchability needs two gray images of one shape, got {ref.shape} and {sen.shape}")
     h, w = ref.shape
@@ -170,8 +185,8 @@ def response_maps(ref: np.ndarray, sen: np.ndarray, cfg: MatchabilityConfig = Ma
         y0 = r + i * s
         for j in range(gw):
             x0 = r + j * s
-            tpl = ref[y0:y0 + t, x0:x0 + t]
-            win = sen[y0 - r:y0 + t + r, x0 - r:x0 + t + r]
+            tpl = ref[y0 : y0 + t, x0 : x0 + t]
+            win = sen[y0 - r : y0 + t + r, x0 - r : x0 + t + r]
             if tpl.std() < cfg.flat_std or win.std() < cfg.flat_std:
                 flat[i, j] = True
                 continue
@@ -182,8 +197,9 @@ def response_maps(ref: np.ndarray, sen: np.ndarray, cfg: MatchabilityConfig = Ma
     # --- NMI: joint histograms of stride×stride blocks per shift, summed m×m into templates.
     m = t // s
     nbh, nbw = gh + m - 1, gw + m - 1
-    qa = _quantize(ref, B); qb = _quantize(sen, B)
-    a = qa[r:r + nbh * s, r:r + nbw * s].astype(np.int64) * B
+    qa = _quantize(ref, B)
+    qb = _quantize(sen, B)
+    a = qa[r : r + nbh * s, r : r + nbw * s].astype(np.int64) * B
     block = (np.arange(nbh * s)[:, None] // s * nbw + np.arange(nbw * s)[None, :] // s) * (B * B)
     base = (block + a).ravel()
     n = t * t
@@ -191,7 +207,7 @@ def response_maps(ref: np.ndarray, sen: np.ndarray, cfg: MatchabilityConfig = Ma
     nmi = np.zeros((gh, gw, K, K), np.float32)
     for dy in range(-r, r + 1):
         for dx in range(-r, r + 1):
-            b = qb[r + dy:r + dy + nbh * s, r + dx:r + dx + nbw * s].ravel()
+            b = qb[r + dy : r + dy + nbh * s, r + dx : r + dx + nbw * s].ravel()
             hist = np.bincount(base + b, minlength=nbh * nbw * B * B).reshape(nbh, nbw, B, B)
             if m > 1:  # sum the m×m blocks of every template (sliding sum over block rows/cols)
                 c = np.cumsum(np.cumsum(hist, 0), 1)
@@ -240,12 +256,14 @@ def _resize(img: np.ndarray, factor: int) -> np.ndarray:
     return cv2.resize(img, (max(1, w // factor), max(1, h // factor)), interpolation=cv2.INTER_AREA)
 
 
-def pseudo_matchability(ref: np.ndarray, sen: np.ndarray,
-                        cfg: MatchabilityConfig = MatchabilityConfig()) -> PseudoMatchability:
+def pseudo_matchability(
+    ref: np.ndarray, sen: np.ndarray, cfg: MatchabilityConfig = MatchabilityConfig()
+) -> PseudoMatchability:
     """Three-stage (``cfg.stages``) coarse-to-fine pseudo-matchability of two co-registered gray images."""
     import cv2
 
-    ref = np.asarray(ref, np.float32); sen = np.asarray(sen, np.float32)
+    ref = np.asarray(ref, np.float32)
+    sen = np.asarray(sen, np.float32)
     if ref.shape != sen.shape or ref.ndim != 2:
         raise InputError(f"pseudo-matchability needs two gray images of one shape, got {ref.shape} and {sen.shape}")
     h, w = ref.shape
@@ -253,8 +271,11 @@ def pseudo_matchability(ref: np.ndarray, sen: np.ndarray,
     counts = []
     for k in range(cfg.stages):
         f = 2 ** (cfg.stages - 1 - k)
-        warped = sen if warp is None else cv2.remap(sen, warp[..., 0], warp[..., 1], cv2.INTER_LINEAR,
-                                                     borderMode=cv2.BORDER_REFLECT)
+        warped = (
+            sen
+            if warp is None
+            else cv2.remap(sen, warp[..., 0], warp[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        )
         maps = response_maps(_resize(ref, f), _resize(warped, f), cfg)
         ok, score, shift = verify(maps, cfg)
         counts.append(int(ok.sum()))
@@ -266,9 +287,19 @@ def pseudo_matchability(ref: np.ndarray, sen: np.ndarray,
         p_ref = np.stack([(cx[ok] + 0.5) * f - 0.5, (cy[ok] + 0.5) * f - 0.5], 1)
         p_tgt = p_ref + shift[ok] * f
         if warp is not None:  # a match in the warped image sits at warp(p) in the sensed image
-            p_tgt = np.stack([cv2.remap(warp[..., c], p_tgt[:, 0:1].astype(np.float32),
-                                        p_tgt[:, 1:2].astype(np.float32), cv2.INTER_LINEAR,
-                                        borderMode=cv2.BORDER_REPLICATE).ravel() for c in (0, 1)], 1)
+            p_tgt = np.stack(
+                [
+                    cv2.remap(
+                        warp[..., c],
+                        p_tgt[:, 0:1].astype(np.float32),
+                        p_tgt[:, 1:2].astype(np.float32),
+                        cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE,
+                    ).ravel()
+                    for c in (0, 1)
+                ],
+                1,
+            )
         try:
             tps = ThinPlateSpline(p_ref, p_tgt, smoothing=cfg.tps_smoothing, max_centres=cfg.tps_max_centres)
         except GeolocError:

@@ -23,7 +23,8 @@ def _dedup(src: np.ndarray, dst: np.ndarray, tol: float) -> tuple[np.ndarray, np
     _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     n = len(counts)
-    s = np.zeros((n, 2)); d = np.zeros((n, 2))
+    s = np.zeros((n, 2))
+    d = np.zeros((n, 2))
     np.add.at(s, inv, src)
     np.add.at(d, inv, dst)
     return s / counts[:, None], d / counts[:, None]
@@ -55,8 +56,17 @@ class ThinPlateSpline:
     :class:`DegenerateGeometryError` when they are collinear.
     """
 
-    def __init__(self, src, dst, *, smoothing: float = 1e-3, max_centres: int = 500, dedup_tol: float = 0.5,
-                 seed: int = 0, chunk: int = 32768):
+    def __init__(
+        self,
+        src,
+        dst,
+        *,
+        smoothing: float = 1e-3,
+        max_centres: int = 500,
+        dedup_tol: float = 0.5,
+        seed: int = 0,
+        chunk: int = 32768,
+    ):
         from scipy.interpolate import RBFInterpolator
 
         src = np.asarray(src, np.float64).reshape(-1, 2)
@@ -74,11 +84,13 @@ class ThinPlateSpline:
         self.n_centres = len(src)
         self.chunk = chunk
         try:
-            self._rbf = RBFInterpolator(self._norm(src), (dst - src) / self._scale, kernel="thin_plate_spline",
-                                        smoothing=smoothing, degree=1)
+            self._rbf = RBFInterpolator(
+                self._norm(src), (dst - src) / self._scale, kernel="thin_plate_spline", smoothing=smoothing, degree=1
+            )
         except np.linalg.LinAlgError as exc:
-            raise DegenerateGeometryError(f"thin-plate spline fit failed: {exc}",
-                                          hint="points are collinear or degenerate") from exc
+            raise DegenerateGeometryError(
+                f"thin-plate spline fit failed: {exc}", hint="points are collinear or degenerate"
+            ) from exc
 
     def _norm(self, pts: np.ndarray) -> np.ndarray:
         return (pts - self._mean) / self._scale
@@ -88,8 +100,8 @@ class ThinPlateSpline:
         pts = np.asarray(pts, np.float64).reshape(-1, 2)
         out = np.empty_like(pts)
         for i in range(0, len(pts), self.chunk):
-            p = pts[i:i + self.chunk]
-            out[i:i + self.chunk] = p + self._rbf(self._norm(p)) * self._scale
+            p = pts[i : i + self.chunk]
+            out[i : i + self.chunk] = p + self._rbf(self._norm(p)) * self._scale
         return out
 
     def dense(self, width: int, height: int, step: int = 4) -> np.ndarray:
@@ -99,4 +111,3 @@ class ThinPlateSpline:
         gx, gy = np.meshgrid(xs, ys)
         coarse = self(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(len(ys), len(xs), 2).astype(np.float32)
         return coarse if step == 1 else densify(coarse, xs, ys, width, height)
-

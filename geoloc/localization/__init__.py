@@ -6,5 +6,16 @@ from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, Fix
 from geoloc.localization.cascade import AlignerChain, Attempt, build_chain, parse_aligner_spec
 from geoloc.localization.core import Localization, MatchSettings, localize
 
-__all__ = ["AcceptancePolicy", "AlignerChain", "Attempt", "CalibratedRule", "FixedRule", "Localization",
-           "MatchSettings", "build_chain", "fit_rule", "localize", "parse_aligner_spec"]
+__all__ = [
+    "AcceptancePolicy",
+    "AlignerChain",
+    "Attempt",
+    "CalibratedRule",
+    "FixedRule",
+    "Localization",
+    "MatchSettings",
+    "build_chain",
+    "fit_rule",
+    "localize",
+    "parse_aligner_spec",
+]

@@ -31,8 +31,15 @@ from geoloc.config import FrozenConfig, setting
 from geoloc.errors import InputError
 
 #: Evidence the calibrated classifier uses, with the transform that makes each roughly linear in the log-odds.
-CLASSIFIER_FEATURES = ("log_inliers", "inlier_ratio", "spread", "pair_confidence", "log_stability",
-                       "abs_area_log_ratio", "abs_anisotropy_excess")
+CLASSIFIER_FEATURES = (
+    "log_inliers",
+    "inlier_ratio",
+    "spread",
+    "pair_confidence",
+    "log_stability",
+    "abs_area_log_ratio",
+    "abs_anisotropy_excess",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,8 +55,11 @@ class FixedRule(FrozenConfig):
             score = ev["matches"] / self.min_matches
             return False, f"{ev['matches']:.0f} correspondences < {self.min_matches:g}", score
         if ev["inlier_ratio"] < self.min_inlier_ratio:
-            return False, f"inlier ratio {ev['inlier_ratio']:.3f} < {self.min_inlier_ratio:g}", \
-                ev["inlier_ratio"] / self.min_inlier_ratio
+            return (
+                False,
+                f"inlier ratio {ev['inlier_ratio']:.3f} < {self.min_inlier_ratio:g}",
+                ev["inlier_ratio"] / self.min_inlier_ratio,
+            )
         if conf is not None:
             score = conf / self.min_pair_confidence if self.min_pair_confidence > 0 else 1.0 + conf
             if conf < self.min_pair_confidence:
@@ -63,14 +73,21 @@ class FixedRule(FrozenConfig):
 
 def classifier_inputs(ev: dict) -> list[float | None]:
     """The evidence dict → the classifier's raw inputs (None where not measured)."""
+
     def f(k):
         return ev.get(k)
 
     stab = f("stability")
     area, aniso = f("area_log_ratio"), f("anisotropy_excess")
-    return [math.log1p(f("inliers") or 0.0), f("inlier_ratio"), f("spread"), f("pair_confidence"),
-            None if stab is None else math.log(max(stab, 1e-4)), None if area is None else abs(area),
-            None if aniso is None else abs(aniso)]
+    return [
+        math.log1p(f("inliers") or 0.0),
+        f("inlier_ratio"),
+        f("spread"),
+        f("pair_confidence"),
+        None if stab is None else math.log(max(stab, 1e-4)),
+        None if area is None else abs(area),
+        None if aniso is None else abs(aniso),
+    ]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,8 +105,11 @@ class CalibratedRule:
 
     def probability(self, ev: dict) -> float:
         x = classifier_inputs(ev)
-        z = sum(w * ((v - m) / s) for v, m, s, w in zip(x, self.mean, self.std, self.weights)
-                if v is not None and s > 0 and w != 0)
+        z = sum(
+            w * ((v - m) / s)
+            for v, m, s, w in zip(x, self.mean, self.std, self.weights)
+            if v is not None and s > 0 and w != 0
+        )
         return float(1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z + self.bias)))))
 
     def judge(self, ev: dict) -> tuple[bool, str, float]:
@@ -105,8 +125,15 @@ class CalibratedRule:
 
     @classmethod
     def from_dict(cls, d: dict) -> "CalibratedRule":
-        return cls(tuple(d["mean"]), tuple(d["std"]), tuple(d["weights"]), float(d["bias"]), float(d["threshold"]),
-                   dict(d["operating_point"]), tuple(d.get("features", CLASSIFIER_FEATURES)))
+        return cls(
+            tuple(d["mean"]),
+            tuple(d["std"]),
+            tuple(d["weights"]),
+            float(d["bias"]),
+            float(d["threshold"]),
+            dict(d["operating_point"]),
+            tuple(d.get("features", CLASSIFIER_FEATURES)),
+        )
 
 
 def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int = 100) -> tuple[np.ndarray, float]:
@@ -135,8 +162,10 @@ def fit_rule(evidence: list[dict], correct: list[bool], min_probability: float =
     if len(evidence) != len(y) or len(y) == 0:
         raise InputError("calibration needs evidence and labels of equal, non-zero length")
     if y.all() or not y.any():
-        raise InputError(f"calibration needs both correct and wrong candidates (got {int(y.sum())} correct "
-                         f"of {len(y)})", hint="use a larger calibration split")
+        raise InputError(
+            f"calibration needs both correct and wrong candidates (got {int(y.sum())} correct of {len(y)})",
+            hint="use a larger calibration split",
+        )
     raw = np.array([[np.nan if v is None else v for v in classifier_inputs(ev)] for ev in evidence], float)
     measured = ~np.isnan(raw)
     mean = np.array([raw[measured[:, j], j].mean() if measured[:, j].any() else 0.0 for j in range(raw.shape[1])])
@@ -151,9 +180,15 @@ def fit_rule(evidence: list[dict], correct: list[bool], min_probability: float =
     worst_wrong = float(p[~y].max())
     threshold = max(min_probability, math.nextafter(worst_wrong, 1.0))
     acc = p >= threshold
-    op = {"threshold": threshold, "true_accepted": int((acc & y).sum()), "true_rejected": int((~acc & y).sum()),
-          "false_accepted": int((acc & ~y).sum()), "false_rejected": int((~acc & ~y).sum()),
-          "n_true": int(y.sum()), "n_false": int((~y).sum())}
+    op = {
+        "threshold": threshold,
+        "true_accepted": int((acc & y).sum()),
+        "true_rejected": int((~acc & y).sum()),
+        "false_accepted": int((acc & ~y).sum()),
+        "false_rejected": int((~acc & ~y).sum()),
+        "n_true": int(y.sum()),
+        "n_false": int((~y).sum()),
+    }
     return dataclasses.replace(probe, threshold=threshold, operating_point=op)
 
 
@@ -169,8 +204,11 @@ class AcceptancePolicy:
         return self.rules.get(aligner, self.default)
 
     def to_dict(self) -> dict:
-        return {"source": self.source, "default": {"kind": "fixed", **self.default.to_dict()},
-                "aligners": {k: v.to_dict() for k, v in self.rules.items()}}
+        return {
+            "source": self.source,
+            "default": {"kind": "fixed", **self.default.to_dict()},
+            "aligners": {k: v.to_dict() for k, v in self.rules.items()},
+        }
 
     def with_rules(self, other: "AcceptancePolicy") -> "AcceptancePolicy":
         """This policy's default with ``other``'s per-aligner rules added (``other`` wins for an aligner in both)."""
@@ -205,8 +243,11 @@ def load_policy(path: str | os.PathLike) -> AcceptancePolicy:
         rules = {k: CalibratedRule.from_dict(v) for k, v in d.get("aligners", {}).items()}
         default = FixedRule.from_dict({k: v for k, v in d["default"].items() if k != "kind"})
     except FileNotFoundError:
-        raise InputError("acceptance rules not found", path=path,
-                         hint="give a calibration.json written by --calibrate-on or bench/calibrate_acceptance.py") from None
+        raise InputError(
+            "acceptance rules not found",
+            path=path,
+            hint="give a calibration.json written by --calibrate-on or bench/calibrate_acceptance.py",
+        ) from None
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise InputError(f"unreadable acceptance rules ({type(exc).__name__}: {exc})", path=p) from None
     return AcceptancePolicy(default, rules, d.get("source", str(path)))

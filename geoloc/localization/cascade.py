@@ -37,8 +37,10 @@ def parse_chain(spec) -> list[tuple[str, bool]]:
         entries = [(str(s).strip(), False) for s in spec if str(s).strip()]
     entries = list(dict.fromkeys(entries))
     if not entries:
-        raise ConfigError(f"no aligner named in {spec!r}",
-                          hint="e.g. --aligner sift, --aligner sift+loretta or --aligner loretta>sift")
+        raise ConfigError(
+            f"no aligner named in {spec!r}",
+            hint="e.g. --aligner sift, --aligner sift+loretta or --aligner loretta>sift",
+        )
     return entries
 
 
@@ -86,8 +88,10 @@ class AlignerChain:
     @property
     def config(self) -> dict:
         """The :func:`cascade_config` this chain is rebuilt from (a Dask worker builds its own)."""
-        return {"cascade": self.mode, "aligners": {e.name: e.aligner.config.to_dict() for e in self.entries
-                                                   if e.aligner is not None}}
+        return {
+            "cascade": self.mode,
+            "aligners": {e.name: e.aligner.config.to_dict() for e in self.entries if e.aligner is not None},
+        }
 
     @classmethod
     def of(cls, aligner, mode: str = "first") -> "AlignerChain":
@@ -97,8 +101,9 @@ class AlignerChain:
         return cls([ChainEntry(aligner.name, aligner)], mode)
 
 
-def build_chain(spec, config_for: Callable[[str], dict | None], device: str = "cpu", mode: str = "first"
-                ) -> AlignerChain:
+def build_chain(
+    spec, config_for: Callable[[str], dict | None], device: str = "cpu", mode: str = "first"
+) -> AlignerChain:
     """Create the aligners of ``spec``; ``config_for(name)`` gives each one's settings.
 
     A single aligner that is unavailable raises (nothing could run); inside a cascade it becomes an entry with
@@ -116,8 +121,10 @@ def build_chain(spec, config_for: Callable[[str], dict | None], device: str = "c
                 raise
             made[name] = ChainEntry(name, None, str(getattr(exc, "message", exc)))
     if not any(e.aligner for e in made.values()):
-        raise AlignerUnavailableError(f"no aligner of {chain_name(parsed)} is available: "
-                                      + "; ".join(f"{e.name}: {e.unavailable}" for e in made.values()))
+        raise AlignerUnavailableError(
+            f"no aligner of {chain_name(parsed)} is available: "
+            + "; ".join(f"{e.name}: {e.unavailable}" for e in made.values())
+        )
     entries = [dataclasses.replace(made[name], guided=guided) for name, guided in parsed]
     return AlignerChain(entries, mode)
 
@@ -152,14 +159,22 @@ class Attempt:
     seconds: float = 0.0
 
     def to_dict(self) -> dict:
-        return {"aligner": self.aligner, "status": self.status, "reason": self.reason,
-                "score": None if self.score is None else round(float(self.score), 4),
-                "seconds": round(self.seconds, 4)}
+        return {
+            "aligner": self.aligner,
+            "status": self.status,
+            "reason": self.reason,
+            "score": None if self.score is None else round(float(self.score), 4),
+            "seconds": round(self.seconds, 4),
+        }
 
 
-def run_chain(chain: AlignerChain, attempt: Callable[[ChainEntry], object],
-              outcome: Callable[[object], tuple[str, str, float | None]]) -> tuple[object | None, str, list[Attempt]]:
-    """Run ``attempt(entry)`` along the chain (a guided entry's attempt starts from the previous results); ``outcome(result)`` → (status, reason, score) with status
+def run_chain(
+    chain: AlignerChain,
+    attempt: Callable[[ChainEntry], object],
+    outcome: Callable[[object], tuple[str, str, float | None]],
+) -> tuple[object | None, str, list[Attempt]]:
+    """Run ``attempt(entry)`` along the chain (a guided entry's attempt starts from the previous results);
+    ``outcome(result)`` → (status, reason, score) with status
     accepted | rejected | failed.
 
     Returns (deciding result or None, deciding aligner name or "", attempts). The deciding result is the first
@@ -177,14 +192,18 @@ def run_chain(chain: AlignerChain, attempt: Callable[[ChainEntry], object],
         try:
             result = attempt(entry)
         except GeolocError as exc:
-            attempts.append(Attempt(entry.name, "failed", f"{entry.name}: {exc.one_line()}",
-                                    seconds=time.perf_counter() - t0))
+            attempts.append(
+                Attempt(entry.name, "failed", f"{entry.name}: {exc.one_line()}", seconds=time.perf_counter() - t0)
+            )
             continue
         except Exception as exc:  # inside a cascade an aligner's crash is its failure, the next one still runs
             if len(chain.entries) == 1:
                 raise
-            attempts.append(Attempt(entry.name, "failed", f"{entry.name}: {type(exc).__name__}: {exc}",
-                                    seconds=time.perf_counter() - t0))
+            attempts.append(
+                Attempt(
+                    entry.name, "failed", f"{entry.name}: {type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0
+                )
+            )
             continue
         status, reason, score = outcome(result)
         attempts.append(Attempt(entry.name, status, reason, score, time.perf_counter() - t0))

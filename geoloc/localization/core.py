@@ -32,17 +32,17 @@ class MatchSettings(FrozenConfig):
     """``[match]`` of every protocol, and ``geoloc align``'s options: how a query is matched and verified against
     a reference. Pixels are reference pixels (the astronaut coregistration: pixels of an ``image_size`` crop)."""
 
-    method: str = "magsac"            # robust estimator: magsac | ransac
+    method: str = "magsac"  # robust estimator: magsac | ransac
     threshold: float = setting(3.0, gt=0)  # inlier threshold, pixels
-    min_inliers: int = setting(10, ge=1)   # fewer: no usable homography (a fit among random matches)
+    min_inliers: int = setting(10, ge=1)  # fewer: no usable homography (a fit among random matches)
     max_area_ratio: float = setting(9.0, gt=0)  # projected query area ≤ this × reference area
-    rotation_search: str = "hint"     # none | hint | quarter | auto | degrees "0,180" (geoloc.localization.rotation)
+    rotation_search: str = "hint"  # none | hint | quarter | auto | degrees "0,180" (geoloc.localization.rotation)
     rotation_step_deg: float = setting(0.0, ge=0)  # "auto": search step (0: the aligner's declared step)
     coarse_size: int = setting(256, ge=0)  # several angles: searched at this side, the best one at full size (0: off)
     max_iters: int = setting(10000, ge=1)  # robust estimator iterations
     confidence: float = setting(0.999, gt=0, lt=1)  # … and confidence
     guided_radius: float = setting(24.0, gt=0)  # after ``a>b``: b matches within this radius of a's placement
-    photometric: str = "none"         # none | clahe | standardize | gradient, on both images
+    photometric: str = "none"  # none | clahe | standardize | gradient, on both images
 
     def __post_init__(self):
         parse_rotation_search(self.rotation_search)
@@ -99,10 +99,23 @@ class Localization:
         return self.H is not None and self.status != "failed"
 
 
-def register(aligner, views: QueryViews, ref: Reference, settings: MatchSettings, *, angles,
-             scale: float = 1.0, policy: AcceptancePolicy | None = None, frame: np.ndarray | None = None,
-             frame_area: float | None = None, expected_area: float | None = None, tilt_deg: float | None = None,
-             reuse: bool = True, guide: Guide | None = None, stop_inliers: int = 0) -> Localization:
+def register(
+    aligner,
+    views: QueryViews,
+    ref: Reference,
+    settings: MatchSettings,
+    *,
+    angles,
+    scale: float = 1.0,
+    policy: AcceptancePolicy | None = None,
+    frame: np.ndarray | None = None,
+    frame_area: float | None = None,
+    expected_area: float | None = None,
+    tilt_deg: float | None = None,
+    reuse: bool = True,
+    guide: Guide | None = None,
+    stop_inliers: int = 0,
+) -> Localization:
     """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
     aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
     geometric gates, the evidence and, with a ``policy``, the acceptance.
@@ -114,22 +127,43 @@ def register(aligner, views: QueryViews, ref: Reference, settings: MatchSettings
     :func:`~geoloc.localization.views.best_view`.
     """
     t0 = time.perf_counter()
-    m, tried = best_view(aligner, views, ref, angles, scale, coarse_size=settings.coarse_size,
-                         method=settings.method, threshold=settings.threshold, reuse=reuse,
-                         max_iters=settings.max_iters, confidence=settings.confidence, guide=guide,
-                         stop_inliers=stop_inliers)
+    m, tried = best_view(
+        aligner,
+        views,
+        ref,
+        angles,
+        scale,
+        coarse_size=settings.coarse_size,
+        method=settings.method,
+        threshold=settings.threshold,
+        reuse=reuse,
+        max_iters=settings.max_iters,
+        confidence=settings.confidence,
+        guide=guide,
+        stop_inliers=stop_inliers,
+    )
     model = m.model
-    base = dict(aligner=aligner.name, query_size=views.size, reference_size=ref.size, n_matches=model.n_matches,
-                n_inliers=model.n_inliers, inlier_ratio=model.inlier_ratio, pair_confidence=m.pair_confidence,
-                rotation_deg=m.angle_deg, scale=m.scale, inliers_by_rotation={f"{a:g}": n for a, n in tried.items()},
-                timing={"align": m.seconds, "total": time.perf_counter() - t0})
+    base = dict(
+        aligner=aligner.name,
+        query_size=views.size,
+        reference_size=ref.size,
+        n_matches=model.n_matches,
+        n_inliers=model.n_inliers,
+        inlier_ratio=model.inlier_ratio,
+        pair_confidence=m.pair_confidence,
+        rotation_deg=m.angle_deg,
+        scale=m.scale,
+        inliers_by_rotation={f"{a:g}": n for a, n in tried.items()},
+        timing={"align": m.seconds, "total": time.perf_counter() - t0},
+    )
     if not model.ok:
         return Localization("failed", model.reason, **base)
     F = np.eye(3) if frame is None else np.asarray(frame, float)
     H = F @ model.matrix
     H = H / H[2, 2]
-    base.update(H=H, inliers_query=m.kpts_query[model.inliers],
-                inliers_ref=project_points(F, m.kpts_ref[model.inliers]))
+    base.update(
+        H=H, inliers_query=m.kpts_query[model.inliers], inliers_ref=project_points(F, m.kpts_ref[model.inliers])
+    )
     if model.n_inliers < settings.min_inliers:
         return Localization("failed", f"only {model.n_inliers} inliers (< {settings.min_inliers})", **base)
     (wq, hq), (wr, hr) = views.size, ref.size
@@ -137,8 +171,15 @@ def register(aligner, views: QueryViews, ref: Reference, settings: MatchSettings
     bad = check_homography(H, wq, hq, reference_area=area, max_area_ratio=settings.max_area_ratio)
     if bad:
         return Localization("failed", bad, **base)
-    ev = measure(model, m.kpts_query, views.size, pair_confidence=m.pair_confidence, expected_area=expected_area,
-                 tilt_deg=tilt_deg, H=H)
+    ev = measure(
+        model,
+        m.kpts_query,
+        views.size,
+        pair_confidence=m.pair_confidence,
+        expected_area=expected_area,
+        tilt_deg=tilt_deg,
+        H=H,
+    )
     if policy is None:
         return Localization("matched", "", evidence=ev, **base)
     ok, why, score = policy.rule(aligner.name).judge(ev)
@@ -158,11 +199,24 @@ def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: flo
     return ""
 
 
-def localize(aligner, query, reference, *, settings: MatchSettings | None = None,
-             policy: AcceptancePolicy | None = None, hint_deg: float = 0.0, angles=None,
-             footprint_side_px: float | None = None, expected_area_px: float | None = None,
-             tilt_deg: float | None = None, reference_transform=None, reference_crs=None, query_mask=None,
-             reference_mask=None, points_per_edge: int = 16) -> Localization:
+def localize(
+    aligner,
+    query,
+    reference,
+    *,
+    settings: MatchSettings | None = None,
+    policy: AcceptancePolicy | None = None,
+    hint_deg: float = 0.0,
+    angles=None,
+    footprint_side_px: float | None = None,
+    expected_area_px: float | None = None,
+    tilt_deg: float | None = None,
+    reference_transform=None,
+    reference_crs=None,
+    query_mask=None,
+    reference_mask=None,
+    points_per_edge: int = 16,
+) -> Localization:
     """Localize ``query`` in ``reference`` with ``aligner`` (an :class:`Aligner` or an :class:`AlignerChain`).
 
     Images: anything :func:`geoloc.imaging.prepare_image` takes. ``hint_deg`` orders the rotation search
@@ -192,10 +246,27 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
             if placed is None:
                 raise GeolocError("no placement to start from")
             guide = Guide(placed.H, settings.guided_radius)
-        al_angles = [0.0] if guide is not None else angles if angles is not None else \
-            search_angles(al, settings.rotation_search, hint_deg, settings.rotation_step_deg)
-        tried.append(register(al, views, ref, settings, angles=al_angles, scale=scale, policy=policy,
-                              expected_area=expected_area_px, tilt_deg=tilt_deg, guide=guide))
+        al_angles = (
+            [0.0]
+            if guide is not None
+            else angles
+            if angles is not None
+            else search_angles(al, settings.rotation_search, hint_deg, settings.rotation_step_deg)
+        )
+        tried.append(
+            register(
+                al,
+                views,
+                ref,
+                settings,
+                angles=al_angles,
+                scale=scale,
+                policy=policy,
+                expected_area=expected_area_px,
+                tilt_deg=tilt_deg,
+                guide=guide,
+            )
+        )
         return tried[-1]
 
     result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))
@@ -209,10 +280,10 @@ def localize(aligner, query, reference, *, settings: MatchSettings | None = None
     result.reference_transform, result.reference_crs = reference_transform, reference_crs
     if result.usable and reference_transform is not None and reference_crs is not None:
         try:
-            result.footprint = footprint_from_homography(result.H, q.size, reference_transform, reference_crs,
-                                                         points_per_edge=points_per_edge)
+            result.footprint = footprint_from_homography(
+                result.H, q.size, reference_transform, reference_crs, points_per_edge=points_per_edge
+            )
         except GeolocError as exc:
             result.status, result.reason = "failed", f"footprint: {exc.message}"
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
     return result
-

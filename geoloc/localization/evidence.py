@@ -23,8 +23,16 @@ import numpy as np
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.verify import GeometricModel, image_corners, project_points
 
-FEATURES = ("inliers", "matches", "inlier_ratio", "spread", "pair_confidence", "stability", "area_log_ratio",
-            "anisotropy_excess")
+FEATURES = (
+    "inliers",
+    "matches",
+    "inlier_ratio",
+    "spread",
+    "pair_confidence",
+    "stability",
+    "area_log_ratio",
+    "anisotropy_excess",
+)
 
 
 def inlier_spread(points: np.ndarray, size) -> float:
@@ -49,9 +57,17 @@ def local_anisotropy(H: np.ndarray, size) -> float:
     return float(math.log(s[0] / s[1])) if s[1] > 0 and np.isfinite(s).all() else float("inf")
 
 
-def measure(model: GeometricModel, kpts_query: np.ndarray, query_size, *, pair_confidence: float | None = None,
-            stability: float | None = None, expected_area: float | None = None, H: np.ndarray | None = None,
-            tilt_deg: float | None = None) -> dict:
+def measure(
+    model: GeometricModel,
+    kpts_query: np.ndarray,
+    query_size,
+    *,
+    pair_confidence: float | None = None,
+    stability: float | None = None,
+    expected_area: float | None = None,
+    H: np.ndarray | None = None,
+    tilt_deg: float | None = None,
+) -> dict:
     """The evidence dict for ``model`` fitted on ``kpts_query`` (N, 2) query pixels.
 
     ``H`` is the homography whose footprint is judged (default ``model.matrix``), in the frame where
@@ -59,9 +75,13 @@ def measure(model: GeometricModel, kpts_query: np.ndarray, query_size, *, pair_c
     """
     H = model.matrix if H is None else H
     ev = {k: None for k in FEATURES}
-    ev.update(inliers=float(model.n_inliers), matches=float(model.n_matches), inlier_ratio=float(model.inlier_ratio),
-              pair_confidence=None if pair_confidence is None else float(pair_confidence),
-              stability=None if stability is None else float(stability))
+    ev.update(
+        inliers=float(model.n_inliers),
+        matches=float(model.n_matches),
+        inlier_ratio=float(model.inlier_ratio),
+        pair_confidence=None if pair_confidence is None else float(pair_confidence),
+        stability=None if stability is None else float(stability),
+    )
     if model.n_matches:
         ev["spread"] = inlier_spread(np.asarray(kpts_query)[model.inliers], query_size)
     if H is not None:

@@ -27,8 +27,9 @@ def _distances(dq: np.ndarray, dr: np.ndarray) -> np.ndarray:
     return np.linalg.norm(dq.astype(np.float32) - dr.astype(np.float32), axis=1)
 
 
-def guided_match(query: Features, reference: Features, H: np.ndarray, radius: float,
-                 ratio: float = DEFAULT_RATIO) -> Correspondences:
+def guided_match(
+    query: Features, reference: Features, H: np.ndarray, radius: float, ratio: float = DEFAULT_RATIO
+) -> Correspondences:
     """Match ``query`` to ``reference`` features inside windows around ``H`` (3×3, query pixels → reference
     pixels) applied to each query keypoint.
 
@@ -70,5 +71,4 @@ def guided_match(query: Features, reference: Features, H: np.ndarray, radius: fl
     uniq[1:] = br[1:] != br[:-1]
     bq, br, bratio = bq[uniq], br[uniq], bratio[uniq]
     conf = np.clip(1.0 - np.nan_to_num(bratio, nan=1.0), 0.0, 1.0).astype(np.float32)
-    return Correspondences(query.keypoints[bq], reference.keypoints[br], conf, query.image_size,
-                           reference.image_size)
+    return Correspondences(query.keypoints[bq], reference.keypoints[br], conf, query.image_size, reference.image_size)

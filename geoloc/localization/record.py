@@ -36,8 +36,11 @@ REASON_CODES = {
 def status_fields(status: str, reason_code: str | None = None, reason: str = "") -> dict:
     """The status fields of a record: ``status``, ``reason_code`` (None exactly when ``localized``), ``reason``."""
     expected = None if reason_code is None else REASON_CODES.get(reason_code)
-    if status not in STATUSES or (status == "localized") != (reason_code is None) or (
-            reason_code is not None and expected != status):
+    if (
+        status not in STATUSES
+        or (status == "localized") != (reason_code is None)
+        or (reason_code is not None and expected != status)
+    ):
         raise ValueError(f"status {status!r} with reason code {reason_code!r} is not in the record vocabulary")
     return {"status": status, "reason_code": reason_code, "reason": reason}
 
@@ -49,9 +52,22 @@ def distance_m(a, b) -> float | None:
     return float(distance_km(a[0], a[1], b[0], b[1])) * 1000.0
 
 
-def placed_fields(H, kpts_query, kpts_ref, photo_size: tuple[int, int], ref_transform, ref_crs, *, centre,
-                  truth=None, exporter=None, key: str | None = None, photo=None, photo_path=None,
-                  tags: dict | None = None) -> dict:
+def placed_fields(
+    H,
+    kpts_query,
+    kpts_ref,
+    photo_size: tuple[int, int],
+    ref_transform,
+    ref_crs,
+    *,
+    centre,
+    truth=None,
+    exporter=None,
+    key: str | None = None,
+    photo=None,
+    photo_path=None,
+    tags: dict | None = None,
+) -> dict:
     """The record fields of a localized item: ``centre`` and ``centre_error_m`` (against ``truth``, when known),
     the 95 % uncertainty (:func:`~geoloc.georef.uncertainty.uncertainty_fields`) and, with ``exporter``
     (:class:`~geoloc.export.item.Exporter`), the ``export`` of its GIS files under ``key``.
@@ -62,6 +78,15 @@ def placed_fields(H, kpts_query, kpts_ref, photo_size: tuple[int, int], ref_tran
     fields = {"centre": [float(centre[0]), float(centre[1])], "centre_error_m": distance_m(centre, truth)}
     fields.update(uncertainty_fields(H, kpts_query, kpts_ref, photo_size, ref_transform, ref_crs))
     if exporter is not None:
-        fields["export"] = exporter.export(key, photo if photo is not None else photo_path, H, ref_transform,
-                                           ref_crs, kpts_query, kpts_ref, photo_path=photo_path, tags=tags)
+        fields["export"] = exporter.export(
+            key,
+            photo if photo is not None else photo_path,
+            H,
+            ref_transform,
+            ref_crs,
+            kpts_query,
+            kpts_ref,
+            photo_path=photo_path,
+            tags=tags,
+        )
     return fields

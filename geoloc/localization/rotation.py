@@ -34,18 +34,23 @@ def parse_rotation_search(spec: str) -> str | tuple[float, ...]:
     if s in MODES:
         return s
     if s in RENAMED_MODES:
-        raise ConfigError(f"rotation_search {spec!r} is now {RENAMED_MODES[s]!r}",
-                          hint=f"rotation_search: {', '.join(MODES)} or degrees like \"0,180\"")
+        raise ConfigError(
+            f"rotation_search {spec!r} is now {RENAMED_MODES[s]!r}",
+            hint=f"rotation_search: {', '.join(MODES)} or degrees like \"0,180\"",
+        )
     turns = []
     for part in (p for p in s.replace(" ", "").split(",") if p):
         try:
             deg = float(part)
         except ValueError:
-            raise ConfigError(f"rotation_search must be {', '.join(MODES)} or degrees like \"0,180\", not {spec!r}"
-                              ) from None
+            raise ConfigError(
+                f"rotation_search must be {', '.join(MODES)} or degrees like \"0,180\", not {spec!r}"
+            ) from None
         if not math.isfinite(deg) or deg % 90:
-            raise ConfigError(f"rotation_search {spec!r}: {part} is not a multiple of 90°",
-                              hint="give quarter turns such as \"0,180\", or the mode quarter or auto")
+            raise ConfigError(
+                f"rotation_search {spec!r}: {part} is not a multiple of 90°",
+                hint="give quarter turns such as \"0,180\", or the mode quarter or auto",
+            )
         turns.append(deg % 360.0)
     if not turns:
         raise ConfigError(f"rotation_search must be {', '.join(MODES)} or degrees like \"0,180\", not {spec!r}")

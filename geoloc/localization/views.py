@@ -132,9 +132,20 @@ class Guide:
     radius: float
 
 
-def match_view(aligner: Aligner, query: QueryViews, reference: Reference, angle_deg: float = 0.0,
-               scale: float = 1.0, *, method: str = "magsac", threshold: float = 3.0, reuse: bool = True,
-               max_iters: int = 10000, confidence: float = 0.999, guide: Guide | None = None) -> ViewMatch:
+def match_view(
+    aligner: Aligner,
+    query: QueryViews,
+    reference: Reference,
+    angle_deg: float = 0.0,
+    scale: float = 1.0,
+    *,
+    method: str = "magsac",
+    threshold: float = 3.0,
+    reuse: bool = True,
+    max_iters: int = 10000,
+    confidence: float = 0.999,
+    guide: Guide | None = None,
+) -> ViewMatch:
     """Match one view of ``query`` against ``reference`` and fit the homography original query → reference
     (:func:`~geoloc.geometry.verify.estimate_homography` with ``method``, ``threshold``, ``max_iters``,
     ``confidence``). With a ``guide``, a detector aligner matches inside its windows only (other aligners
@@ -144,9 +155,13 @@ def match_view(aligner: Aligner, query: QueryViews, reference: Reference, angle_
     if guide is not None and isinstance(aligner, DetectorAligner):
         from geoloc.localization.guided import DEFAULT_RATIO, guided_match
 
-        corr = guided_match(query.features(aligner, angle_deg, scale), reference.features(aligner),
-                            guide.H @ np.linalg.inv(v.M), guide.radius,
-                            getattr(aligner.config, "ratio", DEFAULT_RATIO))
+        corr = guided_match(
+            query.features(aligner, angle_deg, scale),
+            reference.features(aligner),
+            guide.H @ np.linalg.inv(v.M),
+            guide.radius,
+            getattr(aligner.config, "ratio", DEFAULT_RATIO),
+        )
     elif reuse and isinstance(aligner, DetectorAligner):
         corr = aligner.match(query.features(aligner, angle_deg, scale), reference.features(aligner))
     else:
@@ -164,10 +179,22 @@ def _view_key(m: ViewMatch) -> tuple:
     return conf, m.model.n_inliers
 
 
-def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles, scale: float = 1.0, *,
-              coarse_size: int = 0, method: str = "magsac", threshold: float = 3.0, reuse: bool = True,
-              max_iters: int = 10000, confidence: float = 0.999, guide: Guide | None = None,
-              stop_inliers: int = 0) -> tuple[ViewMatch, dict[float, int]]:
+def best_view(
+    aligner: Aligner,
+    query: QueryViews,
+    reference: Reference,
+    angles,
+    scale: float = 1.0,
+    *,
+    coarse_size: int = 0,
+    method: str = "magsac",
+    threshold: float = 3.0,
+    reuse: bool = True,
+    max_iters: int = 10000,
+    confidence: float = 0.999,
+    guide: Guide | None = None,
+    stop_inliers: int = 0,
+) -> tuple[ViewMatch, dict[float, int]]:
     """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
     and the inliers of every angle tried.
 
@@ -185,8 +212,9 @@ def best_view(aligner: Aligner, query: QueryViews, reference: Reference, angles,
         return m, {angles[0]: m.model.n_inliers}
     smaller = min(max(query.size) * scale, max(reference.size))
     f_wanted = min(1.0, coarse_size / smaller) if coarse_size > 0 else 1.0
-    coarse, S = reference.downsampled(round(max(reference.size) * f_wanted)) if f_wanted < 1.0 \
-        else (reference, np.eye(3))
+    coarse, S = (
+        reference.downsampled(round(max(reference.size) * f_wanted)) if f_wanted < 1.0 else (reference, np.eye(3))
+    )
     f = float(S[0, 0])
     tried: dict[float, int] = {}
     best, seconds = None, 0.0

@@ -20,9 +20,11 @@ def pck_svg(pck: dict) -> str:
     def px(x: float, y: float) -> str:
         return f"{LEFT + x / xmax * pw:.1f},{TOP + (1 - y / 100.0) * ph:.1f}"
 
-    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" class="pck-chart" viewBox="0 0 {WIDTH} {HEIGHT}" '
-             f'width="{WIDTH}" height="{HEIGHT}" role="img" aria-label="PCK curves">',
-             '<g stroke="#ddd" stroke-width="1">']
+    parts = [
+        f'<svg xmlns="http://www.w3.org/2000/svg" class="pck-chart" viewBox="0 0 {WIDTH} {HEIGHT}" '
+        f'width="{WIDTH}" height="{HEIGHT}" role="img" aria-label="PCK curves">',
+        '<g stroke="#ddd" stroke-width="1">',
+    ]
     for gx in range(0, int(xmax) + 1):
         parts.append(f'<polyline points="{px(gx, 0)} {px(gx, 100)}"/>')
     for gy in range(0, 101, 20):
@@ -34,20 +36,26 @@ def pck_svg(pck: dict) -> str:
     for gy in range(0, 101, 20):
         x, y = px(0, gy).split(",")
         parts.append(f'<text x="{float(x) - 6:.1f}" y="{float(y) + 4:.1f}" text-anchor="end">{gy}</text>')
-    parts.append(f'<text x="{LEFT + pw / 2:.1f}" y="{HEIGHT - 8}" text-anchor="middle">threshold (px)</text>'
-                 f'<text x="8" y="{TOP - 6}">PCK (%)</text></g>'
-                 f'<rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}" fill="none" stroke="#000"/>')
+    parts.append(
+        f'<text x="{LEFT + pw / 2:.1f}" y="{HEIGHT - 8}" text-anchor="middle">threshold (px)</text>'
+        f'<text x="8" y="{TOP - 6}">PCK (%)</text></g>'
+        f'<rect x="{LEFT}" y="{TOP}" width="{pw}" height="{ph}" fill="none" stroke="#000"/>'
+    )
     for i, (name, m) in enumerate(pck["methods"].items()):
         r, g, b = COLORS[i % len(COLORS)]
         colour = f"rgb({r},{g},{b})"
         label = escape(f"{name} ({'–' if m['auc'] is None else format(m['auc'], '.1f')})")
         if m["curve"]:
             points = " ".join(px(x, y) for x, y in zip(xs, m["curve"]))
-            parts.append(f'<polyline class="pck-curve" data-method="{escape(name)}" points="{points}" fill="none" '
-                         f'stroke="{colour}" stroke-width="2"/>')
+            parts.append(
+                f'<polyline class="pck-curve" data-method="{escape(name)}" points="{points}" fill="none" '
+                f'stroke="{colour}" stroke-width="2"/>'
+            )
         ly = TOP + 14 + 20 * i
-        parts.append(f'<polyline points="{LEFT + pw + 12},{ly} {LEFT + pw + 36},{ly}" stroke="{colour}" '
-                     f'stroke-width="2"/><text x="{LEFT + pw + 42}" y="{ly + 4}" font-size="12" '
-                     f'font-family="sans-serif">{label}</text>')
+        parts.append(
+            f'<polyline points="{LEFT + pw + 12},{ly} {LEFT + pw + 36},{ly}" stroke="{colour}" '
+            f'stroke-width="2"/><text x="{LEFT + pw + 42}" y="{ly + 4}" font-size="12" '
+            f'font-family="sans-serif">{label}</text>'
+        )
     parts.append("</svg>")
     return "".join(parts)

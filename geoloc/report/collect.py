@@ -59,8 +59,10 @@ class Fields:
     accepted: str = "accepted"  # a candidate's status when it was accepted
 
 
-FIELDS = {"astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id", ("aligner",), None),
-          "uav": Fields("frames.jsonl", "uav.geojson", "key", ("decided_by", "aligner"), "pair_confidence")}
+FIELDS = {
+    "astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id", ("aligner",), None),
+    "uav": Fields("frames.jsonl", "uav.geojson", "key", ("decided_by", "aligner"), "pair_confidence"),
+}
 #: The item columns the page carries, in this order.
 ITEM_COLUMNS = ("id", "status", "reason", "aligner", "inliers", "pair_confidence", "uncertainty_m", "error_m")
 COORD_DECIMALS = 6  # ~0.1 m
@@ -89,13 +91,16 @@ def detect_pipeline(out_dir: Path) -> str:
             return pipeline
     if (out_dir / "results.json").is_file():
         return "bench"
-    raise InputError("not a geoloc run folder (no queries.jsonl, frames.jsonl or results.json)", path=out_dir,
-                     hint="give the --out folder of a geoloc astronaut, uav or bench run")
+    raise InputError(
+        "not a geoloc run folder (no queries.jsonl, frames.jsonl or results.json)",
+        path=out_dir,
+        hint="give the --out folder of a geoloc astronaut, uav or bench run",
+    )
 
 
 def _flat(points) -> list[int]:
     """A line or ring as ``[x0, y0, dx1, dy1, …]`` in integer millionths of a degree."""
-    xy = np.rint(np.asarray(points, float)[:, :2] * 10 ** COORD_DECIMALS).astype(np.int64)
+    xy = np.rint(np.asarray(points, float)[:, :2] * 10**COORD_DECIMALS).astype(np.int64)
     xy[1:] = np.diff(xy, axis=0)
     return xy.ravel().tolist()
 
@@ -129,9 +134,16 @@ def _sample(n: int, k: int) -> list[int]:
 
 def _item(f: Fields, r: dict) -> tuple:
     """A record's values for :data:`ITEM_COLUMNS`."""
-    return (r[f.key], r[f.status], r.get(f.reason) or "", next((r[a] for a in f.aligner if r.get(a)), None),
-            r.get(f.inliers), r.get(f.pair_confidence) if f.pair_confidence else None, r.get(f.uncertainty),
-            r.get(f.error))
+    return (
+        r[f.key],
+        r[f.status],
+        r.get(f.reason) or "",
+        next((r[a] for a in f.aligner if r.get(a)), None),
+        r.get(f.inliers),
+        r.get(f.pair_confidence) if f.pair_confidence else None,
+        r.get(f.uncertainty),
+        r.get(f.error),
+    )
 
 
 def _load_json(path: Path) -> dict:
@@ -167,8 +179,9 @@ class _Content:
 
     def feature(self, kind: str, item: int, geom, simplify: bool, extra: bool = False, **props) -> None:
         gtype, coords = _geometry(geom, simplify)
-        layer = self.layers.setdefault((kind, gtype, not extra), {"kind": kind, "type": gtype, "geojson": not extra,
-                                                                 "items": [], "coords": []})
+        layer = self.layers.setdefault(
+            (kind, gtype, not extra), {"kind": kind, "type": gtype, "geojson": not extra, "items": [], "coords": []}
+        )
         if props:
             layer.setdefault("props", [None] * len(layer["items"]))
         if "props" in layer:
@@ -178,10 +191,19 @@ class _Content:
 
     def result(self, settings: dict, title: str) -> dict:
         items = {name: [it[j] for it in self.items] for j, name in enumerate(ITEM_COLUMNS)}
-        return {"pipeline": self.pipeline, "title": title, "items": items, "features": list(self.layers.values()),
-                "geojson_features": self.geojson_features, "photos": self.photos, "references": self.references,
-                "tables": self.tables, "settings": _flatten(settings), "notes": self.notes,
-                "hidden": self.hidden}
+        return {
+            "pipeline": self.pipeline,
+            "title": title,
+            "items": items,
+            "features": list(self.layers.values()),
+            "geojson_features": self.geojson_features,
+            "photos": self.photos,
+            "references": self.references,
+            "tables": self.tables,
+            "settings": _flatten(settings),
+            "notes": self.notes,
+            "hidden": self.hidden,
+        }
 
 
 def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
@@ -191,20 +213,27 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
     c.items = [_item(f, r) for r in records]
     simplify = len(records) > SIMPLIFY_ABOVE
     if simplify:
-        c.notes.append(f"{len(records)} items: polygons simplified to 1 % of their size; coordinates rounded "
-                       f"to 1e-{COORD_DECIMALS}°")
+        c.notes.append(
+            f"{len(records)} items: polygons simplified to 1 % of their size; coordinates rounded "
+            f"to 1e-{COORD_DECIMALS}°"
+        )
     if len(records) > HIDE_ABOVE:
         c.hidden = list(HIDDEN_LAYERS)
-        c.notes.append(f"{len(records)} items: {' and '.join(HIDDEN_LAYERS.values())} start switched off (turn "
-                       f"them on in the layer switcher)")
+        c.notes.append(
+            f"{len(records)} items: {' and '.join(HIDDEN_LAYERS.values())} start switched off (turn "
+            f"them on in the layer switcher)"
+        )
     path = c.out_dir / f.geojson
     features = json.loads(path.read_text())["features"] if path.is_file() else []
     c.geojson_features = len(features)
     for feat in features:
         props = feat["properties"]
         item = index.get(str(props.get(f.key)), -1)
-        extra = {name: props[k] for name, k in (("region", f.region), ("flight", f.flight), ("frames", "frames"))
-                 if k in props and props["kind"] == "trajectory"}
+        extra = {
+            name: props[k]
+            for name, k in (("region", f.region), ("flight", f.flight), ("frames", "frames"))
+            if k in props and props["kind"] == "trajectory"
+        }
         c.feature(props["kind"], item, shape(feat["geometry"]), simplify, **extra)
     if c.pipeline == "astronaut":
         _astronaut_extras(c, records, references, simplify)
@@ -224,16 +253,29 @@ def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bo
     settings = _load_json(c.out_dir / RUN_FILE)
     specs = []
     try:
-        specs = [(q.query_id, s) for q in load_dataset(settings["dataset"]).queries if q.query_id in index
-                 for s in q.candidates]
+        specs = [
+            (q.query_id, s)
+            for q in load_dataset(settings["dataset"]).queries
+            if q.query_id in index
+            for s in q.candidates
+        ]
     except (KeyError, GeolocError, OSError) as exc:
         c.notes.append(f"candidate extents and reference quicklooks left out: the dataset cannot be read ({exc})")
 
     def candidate(qid, rank: int, rec: dict, geom, simplify_it: bool) -> None:
         kind = "candidate_accepted" if rec[f.status] == f.accepted else "candidate_rejected"
-        c.feature(kind, index[qid], geom, simplify_it, extra=True, rank=rank, status=rec[f.status],
-                  reason=rec.get(f.reason) or "", inliers=rec.get(f.inliers),
-                  pair_confidence=rec.get(f.candidate_pair_confidence))
+        c.feature(
+            kind,
+            index[qid],
+            geom,
+            simplify_it,
+            extra=True,
+            rank=rank,
+            status=rec[f.status],
+            reason=rec.get(f.reason) or "",
+            inliers=rec.get(f.inliers),
+            pair_confidence=rec.get(f.candidate_pair_confidence),
+        )
 
     drawn = set()
     for qid, spec in specs:
@@ -272,8 +314,16 @@ def _uav_tracks(c: _Content, records: list[dict]) -> None:
     for (region, flight), members in sorted(flights.items()):
         members.sort(key=lambda i: (records[i].get(f.order) is None, records[i].get(f.order) or 0, records[i][f.key]))
         if len(members) >= 2:
-            c.feature("localized_track", -1, shapely.LineString([records[i][f.centre] for i in members]), False,
-                      extra=True, region=region, flight=flight, frames=len(members))
+            c.feature(
+                "localized_track",
+                -1,
+                shapely.LineString([records[i][f.centre] for i in members]),
+                False,
+                extra=True,
+                region=region,
+                flight=flight,
+                frames=len(members),
+            )
 
 
 def _photos(c: _Content, records: list[dict]) -> None:
@@ -316,36 +366,71 @@ def _uav_rasters(settings: dict) -> list[GeoRaster]:
 
 def _astronaut_tables(c: _Content, summary: dict) -> None:
     if summary.get("subsets"):
-        c.tables.append({"title": "Success rate by AIMS subset", "columns": ["subset", "over localizable", "over all"],
-                         "rows": [[row["subset"], format_cell(row["localizable"]["success"], row["localizable"]["n"]),
-                                   format_cell(row["all"]["success"], row["all"]["n"])] for row in summary["subsets"]]})
+        c.tables.append(
+            {
+                "title": "Success rate by AIMS subset",
+                "columns": ["subset", "over localizable", "over all"],
+                "rows": [
+                    [
+                        row["subset"],
+                        format_cell(row["localizable"]["success"], row["localizable"]["n"]),
+                        format_cell(row["all"]["success"], row["all"]["n"]),
+                    ]
+                    for row in summary["subsets"]
+                ],
+            }
+        )
     if summary.get("query_status"):
-        c.tables.append({"title": "Queries by status", "columns": ["status", "queries"],
-                         "rows": [[k, str(v)] for k, v in sorted(summary["query_status"].items())]})
+        c.tables.append(
+            {
+                "title": "Queries by status",
+                "columns": ["status", "queries"],
+                "rows": [[k, str(v)] for k, v in sorted(summary["query_status"].items())],
+            }
+        )
 
 
 def _uav_tables(c: _Content, summary: dict) -> None:
     regions = summary.get("regions") or {}
     if not regions:
         return
-    rows = [("frames", lambda s: str(s["frames"])),
-            ("valid alignments", lambda s: f"{s['valid']} ({_fmt(s['valid_rate'])} % of attempted)"),
-            ("median centre error (m)", lambda s: _fmt(s["centre_error"]["median_m"], ".2f")),
-            ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
-            ("median correspondences", lambda s: _fmt(s["median_correspondences"], ".0f")),
-            ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items()))]
+    rows = [
+        ("frames", lambda s: str(s["frames"])),
+        ("valid alignments", lambda s: f"{s['valid']} ({_fmt(s['valid_rate'])} % of attempted)"),
+        ("median centre error (m)", lambda s: _fmt(s["centre_error"]["median_m"], ".2f")),
+        ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
+        ("median correspondences", lambda s: _fmt(s["median_correspondences"], ".0f")),
+        ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items())),
+    ]
     thresholds = sorted({k for s in regions.values() for k in s.get("accuracy_pct", {})}, key=float)
     rows[3:3] = [(f"centre within {t} m (%)", lambda s, t=t: _fmt(s["accuracy_pct"].get(t))) for t in thresholds]
-    c.tables.append({"title": "Valid-alignment rate and centre error", "columns": ["metric", *regions],
-                     "rows": [[label, *[fn(s) for s in regions.values()]] for label, fn in rows]})
+    c.tables.append(
+        {
+            "title": "Valid-alignment rate and centre error",
+            "columns": ["metric", *regions],
+            "rows": [[label, *[fn(s) for s in regions.values()]] for label, fn in rows],
+        }
+    )
 
 
 def _bench_tables(c: _Content, summary: dict) -> None:
     th = summary.get("thresholds", [])
-    c.tables.append({"title": "Dense registration (PCK %, AUC, matcher ms)",
-                     "columns": ["method", *[f"PCK@{t:g}" for t in th], "AUC", "ms", "failed"],
-                     "rows": [[name, *[_fmt(v) for v in m["pck"].values()], _fmt(m["auc"]), _fmt(m["ms"]),
-                               f"{m['failed']}/{m['pairs']}"] for name, m in summary["methods"].items()]})
+    c.tables.append(
+        {
+            "title": "Dense registration (PCK %, AUC, matcher ms)",
+            "columns": ["method", *[f"PCK@{t:g}" for t in th], "AUC", "ms", "failed"],
+            "rows": [
+                [
+                    name,
+                    *[_fmt(v) for v in m["pck"].values()],
+                    _fmt(m["auc"]),
+                    _fmt(m["ms"]),
+                    f"{m['failed']}/{m['pairs']}",
+                ]
+                for name, m in summary["methods"].items()
+            ],
+        }
+    )
 
 
 def collect(out_dir: str | Path, references: Iterable[GeoRaster] | None = None, limits: Limits = Limits()) -> dict:
@@ -359,8 +444,10 @@ def collect(out_dir: str | Path, references: Iterable[GeoRaster] | None = None, 
         _bench_tables(c, summary)
         settings = {k: summary.get(k) for k in ("data", "split", "n_pairs", "config", "aligner_options")}
         result = c.result(settings, f"geoloc bench — {summary.get('split', '')} split, {summary.get('n_pairs')} pairs")
-        result["pck"] = {"thresholds": summary.get("curve_thresholds", []),
-                         "methods": {k: {"curve": m["curve"], "auc": m["auc"]} for k, m in summary["methods"].items()}}
+        result["pck"] = {
+            "thresholds": summary.get("curve_thresholds", []),
+            "methods": {k: {"curve": m["curve"], "auc": m["auc"]} for k, m in summary["methods"].items()},
+        }
         return result
     settings = _load_json(out_dir / RUN_FILE)
     summary = _load_json(out_dir / "summary.json")

@@ -65,8 +65,12 @@ def render(content: dict, basemap: str | None = None) -> str:
 """
 
 
-def write_report(out_dir: str | Path, references: Iterable[GeoRaster] | None = None, basemap: str | None = None,
-                 limits: Limits = Limits()) -> Path:
+def write_report(
+    out_dir: str | Path,
+    references: Iterable[GeoRaster] | None = None,
+    basemap: str | None = None,
+    limits: Limits = Limits(),
+) -> Path:
     """Write ``out_dir/report.html`` for the run there (atomically); its path."""
     out_dir = Path(out_dir)
     path = out_dir / REPORT_FILE

@@ -48,12 +48,24 @@ def _to_mercator(bands: np.ndarray, alpha: np.ndarray, transform, crs, max_px: i
     out_w, out_h = max(1, round((right - left) * scale)), max(1, round((top - bottom) * scale))
     dst_transform = from_bounds(left, bottom, right, top, out_w, out_h)
     out = np.zeros((4, out_h, out_w), np.uint8)
-    reproject(np.concatenate([bands, alpha[None]]), out, src_transform=transform, src_crs=crs,
-              dst_transform=dst_transform, dst_crs=MERCATOR, resampling=Resampling.bilinear, src_nodata=None,
-              dst_nodata=0)
+    reproject(
+        np.concatenate([bands, alpha[None]]),
+        out,
+        src_transform=transform,
+        src_crs=crs,
+        dst_transform=dst_transform,
+        dst_crs=MERCATOR,
+        resampling=Resampling.bilinear,
+        src_nodata=None,
+        dst_nodata=0,
+    )
     (west, east), (south, north) = _TO_LONLAT.transform([left, right], [bottom, top])
-    return {"url": _image_uri(np.moveaxis(out, 0, -1)), "bounds": [[south, west], [north, east]],
-            "width": out_w, "height": out_h}
+    return {
+        "url": _image_uri(np.moveaxis(out, 0, -1)),
+        "bounds": [[south, west], [north, east]],
+        "width": out_w,
+        "height": out_h,
+    }
 
 
 def cog_quicklook(path, max_px: int = 256) -> dict | None:

@@ -13,5 +13,15 @@ from geoloc.synthetic.pairs import (
     warp_pair,
 )
 
-__all__ = ["HARD_CASES", "MODERATE_CASES", "REAL_CROPS", "PairCase", "SyntheticPair", "corner_error",
-           "homography_about_center", "load_real_crop", "make_pair", "warp_pair"]
+__all__ = [
+    "HARD_CASES",
+    "MODERATE_CASES",
+    "REAL_CROPS",
+    "PairCase",
+    "SyntheticPair",
+    "corner_error",
+    "homography_about_center",
+    "load_real_crop",
+    "make_pair",
+    "warp_pair",
+]

@@ -56,8 +56,14 @@ def _translation(tx: float, ty: float) -> np.ndarray:
     return np.array([[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]])
 
 
-def homography_about_center(size, rotation_deg: float = 0.0, scale: float = 1.0, shear: float = 0.0,
-                            perspective=(0.0, 0.0), translation=(0.0, 0.0)) -> np.ndarray:
+def homography_about_center(
+    size,
+    rotation_deg: float = 0.0,
+    scale: float = 1.0,
+    shear: float = 0.0,
+    perspective=(0.0, 0.0),
+    translation=(0.0, 0.0),
+) -> np.ndarray:
     """3×3 homography acting about the centre of a ``size`` = (width, height) image.
 
     In coordinates centred on the image centre ``((w-1)/2, (h-1)/2)`` it applies, in order, an
@@ -75,8 +81,11 @@ def homography_about_center(size, rotation_deg: float = 0.0, scale: float = 1.0,
     t = np.deg2rad(rotation_deg)
     c, s = np.cos(t), np.sin(t)
     # y points down, so a counter-clockwise rotation on screen is [[c, s], [-s, c]].
-    linear = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([scale, scale, 1.0]) \
+    linear = (
+        np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        @ np.diag([scale, scale, 1.0])
         @ np.array([[1.0, shear, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    )
     half = max(w, h) / 2
     proj = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [perspective[0] / half, perspective[1] / half, 1.0]])
     H = _translation(cx + translation[0], cy + translation[1]) @ proj @ linear @ _translation(-cx, -cy)
@@ -90,8 +99,9 @@ def _local_scale(H: np.ndarray, x: float, y: float) -> float:
     return float(np.sqrt(abs(np.linalg.det(J))))
 
 
-def warp_pair(image: np.ndarray, H: np.ndarray, out_size, mask: np.ndarray | None = None,
-              antialias: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def warp_pair(
+    image: np.ndarray, H: np.ndarray, out_size, mask: np.ndarray | None = None, antialias: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Warp ``image`` (H, W) or (H, W, 3) uint8 by ``H`` (image pixel → output pixel) to ``out_size``.
 
     ``out(p) = image(H⁻¹ p)`` (``cv2.warpPerspective`` convention, bilinear). Returns the
@@ -112,10 +122,11 @@ def warp_pair(image: np.ndarray, H: np.ndarray, out_size, mask: np.ndarray | Non
     if antialias:
         f = 1.0 / _local_scale(Hinv, (ow - 1) / 2, (oh - 1) / 2)
         if f < 1.0:
-            sigma = 0.5 * np.sqrt(1.0 / f ** 2 - 1.0)
+            sigma = 0.5 * np.sqrt(1.0 / f**2 - 1.0)
             src = cv2.GaussianBlur(image, (0, 0), sigma)
-    warped = cv2.warpPerspective(src, H, (ow, oh), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                 borderValue=0)
+    warped = cv2.warpPerspective(
+        src, H, (ow, oh), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
     ys, xs = np.mgrid[0:oh, 0:ow]
     pts = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], axis=0).astype(np.float64)
     q = Hinv @ pts
@@ -126,8 +137,14 @@ def warp_pair(image: np.ndarray, H: np.ndarray, out_size, mask: np.ndarray | Non
     valid = (q[2] > 0) & (sx >= -eps) & (sx <= w - 1 + eps) & (sy >= -eps) & (sy <= h - 1 + eps)
     valid = valid.reshape(oh, ow)
     if mask is not None:
-        m = cv2.warpPerspective(np.asarray(mask, np.uint8), H, (ow, oh), flags=cv2.INTER_NEAREST,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        m = cv2.warpPerspective(
+            np.asarray(mask, np.uint8),
+            H,
+            (ow, oh),
+            flags=cv2.INTER_NEAREST,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
         valid &= m > 0
     warped[~valid] = 0
     return warped, valid
@@ -151,8 +168,11 @@ def _grid_band(sensor: str):
     """(pixels uint16 (rows, cols) read-only, transform, crs) of the sensor's grid band."""
     import rasterio
 
-    path = sampledata.sentinel2_band(_GRID_BAND[sensor]) if sensor == "sentinel2" \
+    path = (
+        sampledata.sentinel2_band(_GRID_BAND[sensor])
+        if sensor == "sentinel2"
         else sampledata.landsat8_band(_GRID_BAND[sensor])
+    )
     with rasterio.open(path) as ds:
         arr = ds.read(1)
         transform, crs = ds.transform, ds.crs
@@ -176,8 +196,15 @@ def _band_on_grid(sensor: str, band: str) -> np.ndarray:
             out = src
         else:
             out = np.zeros(grid.shape, np.float32)
-            reproject(src.astype(np.float32), out, src_transform=ds.transform, src_crs=ds.crs,
-                      dst_transform=transform, dst_crs=crs, resampling=Resampling.bilinear)
+            reproject(
+                src.astype(np.float32),
+                out,
+                src_transform=ds.transform,
+                src_crs=ds.crs,
+                dst_transform=transform,
+                dst_crs=crs,
+                resampling=Resampling.bilinear,
+            )
     out.setflags(write=False)
     return out
 
@@ -233,7 +260,7 @@ def load_real_crop(name: str, size: int = 512, *, rank: int = 0, margin: int = 0
     if not 0 <= margin <= limit:
         raise InputError(f"margin {margin} out of range 0..{limit} for {size}-px {sensor} crops")
     r, c = windows[rank]
-    pixels = _band_on_grid(sensor, band)[r - margin:r + size + margin, c - margin:c + size + margin]
+    pixels = _band_on_grid(sensor, band)[r - margin : r + size + margin, c - margin : c + size + margin]
     return stretch_to_uint8(pixels, np.ones(pixels.shape, bool))
 
 
@@ -257,8 +284,9 @@ class PairCase:
 
     def homography(self, size) -> np.ndarray:
         """Reference pixel → query pixel for a ``size`` = (width, height) pair."""
-        return homography_about_center(size, self.rotation_deg, self.scale, self.shear, self.perspective,
-                                       self.translation)
+        return homography_about_center(
+            size, self.rotation_deg, self.scale, self.shear, self.perspective, self.translation
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -285,11 +313,13 @@ def make_pair(case: PairCase, size: int = 512, rank: int = 0) -> SyntheticPair:
     """
     sensor = REAL_CROPS[case.reference][0] if case.reference in REAL_CROPS else None
     if sensor is None or REAL_CROPS.get(case.query, ("",))[0] != sensor:
-        raise InputError(f"case {case.name!r}: reference and query must be crops of one sensor",
-                         hint=f"choose from {', '.join(REAL_CROPS)}")
+        raise InputError(
+            f"case {case.name!r}: reference and query must be crops of one sensor",
+            hint=f"choose from {', '.join(REAL_CROPS)}",
+        )
     m = _max_margin(_grid_band(sensor)[0].shape, size)
     ref_src = load_real_crop(case.reference, size, rank=rank, margin=m)
-    reference = np.ascontiguousarray(ref_src[m:m + size, m:m + size])
+    reference = np.ascontiguousarray(ref_src[m : m + size, m : m + size])
     q_src = ref_src if case.query == case.reference else load_real_crop(case.query, size, rank=rank, margin=m)
     G = case.homography((size, size))  # reference → query
     query, query_mask = warp_pair(q_src, G @ _translation(-m, -m), (size, size))

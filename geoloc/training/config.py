@@ -88,22 +88,60 @@ PRESETS: dict[str, dict] = {
     # pays, and P got worse on whole pairs. The classification weight is raised from the paper's 1e-4 (the
     # summed CE was ~5 % of the stage-1 loss and P did not move). Stage 2 learns only within the refiners'
     # capture range of the frozen affine (the 1/16 refiner sees ±5 tokens = ±80 px).
-    "loretta-s-cpu": {"model_preset": "loretta-s", "crop": None, "steps_1": 1200, "steps_2": 800, "batch_1": 2,
-                      "batch_2": 2, "lr_1": 3e-4, "lr_2": 5e-4, "lambda_cls": 3e-3, "capture_px": 48.0,
-                      "warmup_steps": 50,
-                      "checkpoint_every": 100, "val_every": 300, "val_pairs": 24, "threads": 2},
+    "loretta-s-cpu": {
+        "model_preset": "loretta-s",
+        "crop": None,
+        "steps_1": 1200,
+        "steps_2": 800,
+        "batch_1": 2,
+        "batch_2": 2,
+        "lr_1": 3e-4,
+        "lr_2": 5e-4,
+        "lambda_cls": 3e-3,
+        "capture_px": 48.0,
+        "warmup_steps": 50,
+        "checkpoint_every": 100,
+        "val_every": 300,
+        "val_pairs": 24,
+        "threads": 2,
+    },
     # The long CPU run on the feature cache (geoloc train --feature-cache, the default): stage 1 only reads cached
     # XFeat features, so a step costs the transformer, correlation and heads. Checkpoints every ~3 minutes; a later
     # run continues it with --resume (same data, same schedule).
-    "loretta-s-cpu-long": {"model_preset": "loretta-s", "crop": None, "steps_1": 20_000, "steps_2": 2000,
-                           "batch_1": 4, "batch_2": 2, "lr_1": 3e-4, "lr_2": 5e-4, "lambda_cls": 3e-3,
-                           "capture_px": 48.0, "warmup_steps": 100, "checkpoint_every": 200, "val_every": 500,
-                           "val_pairs": 24, "threads": 1},
+    "loretta-s-cpu-long": {
+        "model_preset": "loretta-s",
+        "crop": None,
+        "steps_1": 20_000,
+        "steps_2": 2000,
+        "batch_1": 4,
+        "batch_2": 2,
+        "lr_1": 3e-4,
+        "lr_2": 5e-4,
+        "lambda_cls": 3e-3,
+        "capture_px": 48.0,
+        "warmup_steps": 100,
+        "checkpoint_every": 200,
+        "val_every": 500,
+        "val_pairs": 24,
+        "threads": 1,
+    },
     # One 80 GB GPU, full 512² pairs, frozen DINOv3 ViT-L/16 (pass backbone_weights=PATH). Not run here.
-    "loretta-l-gpu": {"model_preset": "loretta-l", "crop": None, "steps_1": 100_000, "steps_2": 100_000,
-                      "batch_1": 8, "batch_2": 8, "lr_1": 1e-4, "lr_2": 2e-4, "warmup_steps": 1000,
-                      "checkpoint_every": 1000, "val_every": 5000, "val_pairs": 200, "threads": None,
-                      "num_workers": 8},
+    "loretta-l-gpu": {
+        "model_preset": "loretta-l",
+        "crop": None,
+        "steps_1": 100_000,
+        "steps_2": 100_000,
+        "batch_1": 8,
+        "batch_2": 8,
+        "lr_1": 1e-4,
+        "lr_2": 2e-4,
+        "warmup_steps": 1000,
+        "checkpoint_every": 1000,
+        "val_every": 5000,
+        "val_pairs": 200,
+        "threads": None,
+        "num_workers": 8,
+    },
 }
 
 

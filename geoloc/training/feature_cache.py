@@ -29,9 +29,17 @@ def backbone_key(model) -> str:
     cfg = model.config
     weights = cfg.backbone_weights
     stat = os.stat(weights) if weights and os.path.isfile(weights) else None
-    return hashlib.sha1(json.dumps({"backbone": cfg.backbone, "normalization": cfg.normalization,
-                                    "weights": [weights, stat.st_size if stat else None],
-                                    "turns": cfg.quarter_turns}, sort_keys=True).encode()).hexdigest()[:16]
+    return hashlib.sha1(
+        json.dumps(
+            {
+                "backbone": cfg.backbone,
+                "normalization": cfg.normalization,
+                "weights": [weights, stat.st_size if stat else None],
+                "turns": cfg.quarter_turns,
+            },
+            sort_keys=True,
+        ).encode()
+    ).hexdigest()[:16]
 
 
 def _prepare(model, sample: dict) -> dict:

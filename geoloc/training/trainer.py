@@ -47,8 +47,9 @@ def _norm_map(crop: int, full: int, origin: int) -> tuple[float, float]:
     return crop / full, crop / full - 1 + 2 * origin / full
 
 
-def random_crop(sample: dict, size: int, rng: np.random.Generator, min_matchable: float = 0.05,
-                tries: int = 10) -> dict:
+def random_crop(
+    sample: dict, size: int, rng: np.random.Generator, min_matchable: float = 0.05, tries: int = 10
+) -> dict:
     """Cut corresponding ``size``² crops from the reference and the sensed image at full resolution.
 
     A matchable reference pixel p is drawn, the reference crop is placed around p and the sensed crop around W̄(p)
@@ -78,9 +79,9 @@ def random_crop(sample: dict, size: int, rng: np.random.Generator, min_matchable
         ory = int(np.clip(round(p[1] - size / 2 + j[1]), 0, H - size))
         osx = int(np.clip(round(q[0] - size / 2 + j[2]), 0, Ws - size))
         osy = int(np.clip(round(q[1] - size / 2 + j[3]), 0, Hs - size))
-        w = wpx[ory:ory + size, orx:orx + size] - wpx.new_tensor([osx, osy])
+        w = wpx[ory : ory + size, orx : orx + size] - wpx.new_tensor([osx, osy])
         wn = (w + 0.5) * (2 / size) - 1
-        m = match[ory:ory + size, orx:orx + size] * ((wn.abs() <= 1).all(-1))
+        m = match[ory : ory + size, orx : orx + size] * ((wn.abs() <= 1).all(-1))
         score = float(m.mean())
         if best is None or score > best[0]:
             best = (score, orx, ory, osx, osy, wn, m)
@@ -95,10 +96,13 @@ def random_crop(sample: dict, size: int, rng: np.random.Generator, min_matchable
     S_inv = torch.tensor([[1 / sx, 0, -tx / sx], [0, 1 / sy, -ty / sy], [0, 0, 1]], dtype=torch.float64)
     A = torch.cat([sample["affine"].double(), torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)])
     out = dict(sample)
-    out.update(ref=ref[:, ory:ory + size, orx:orx + size].contiguous(),
-               sensed=sen[:, osy:osy + size, osx:osx + size].contiguous(),
-               warp=wn.float().contiguous(), matchability=m.float().contiguous(),
-               affine=(S_inv @ A @ R)[:2].float())
+    out.update(
+        ref=ref[:, ory : ory + size, orx : orx + size].contiguous(),
+        sensed=sen[:, osy : osy + size, osx : osx + size].contiguous(),
+        warp=wn.float().contiguous(),
+        matchability=m.float().contiguous(),
+        affine=(S_inv @ A @ R)[:2].float(),
+    )
     return out
 
 
@@ -147,8 +151,11 @@ def evaluate_dense(model: LorettaModel, samples: Sequence[dict], device: str = "
     if not aucs:
         raise InputError("no validation pair has a matchable pixel")
     p = np.mean(pcks, axis=0)
-    return {"auc": float(np.mean(aucs)), **{f"pck@{t:g}": float(v) for t, v in zip(PCK_THRESHOLDS, p)},
-            "n_pairs": len(aucs)}
+    return {
+        "auc": float(np.mean(aucs)),
+        **{f"pck@{t:g}": float(v) for t, v in zip(PCK_THRESHOLDS, p)},
+        "n_pairs": len(aucs),
+    }
 
 
 # ---------------------------------------------------------------------------------------------- trainer
@@ -174,9 +181,19 @@ class Trainer:
     ``log_every`` steps, validations).
     """
 
-    def __init__(self, cfg: TrainConfig, train_set, val_set, out_dir, device: str = "cpu", init: str | None = None,
-                 on_step: Callable | None = None, on_event: Callable | None = None,
-                 feature_cache: str | Path | None = None, on_cache: Callable[[int, int], None] | None = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        train_set,
+        val_set,
+        out_dir,
+        device: str = "cpu",
+        init: str | None = None,
+        on_step: Callable | None = None,
+        on_event: Callable | None = None,
+        feature_cache: str | Path | None = None,
+        on_cache: Callable[[int, int], None] | None = None,
+    ):
         if len(train_set) == 0:
             raise InputError("the training set is empty")
         self.cfg = cfg
@@ -211,8 +228,12 @@ class Trainer:
     def _make_optimizer(self):
         self.model.set_stage(self.stage_name)
         self.model.train()
-        return torch.optim.AdamW(self.model.trainable_parameters(), lr=self.cfg.lr(self.stage),
-                                 weight_decay=self.cfg.weight_decay, betas=tuple(self.cfg.betas))
+        return torch.optim.AdamW(
+            self.model.trainable_parameters(),
+            lr=self.cfg.lr(self.stage),
+            weight_decay=self.cfg.weight_decay,
+            betas=tuple(self.cfg.betas),
+        )
 
     def batch_for(self, stage: int, step: int) -> dict:
         """The training batch of ``step`` in ``stage``: random pairs and random corresponding crops drawn from an
@@ -230,16 +251,18 @@ class Trainer:
         desc = (batch["f_ref"], batch["f_sen"]) if "f_ref" in batch else None
         out = self.model(batch["ref"], batch["sensed"], localization_only=self.stage == 1, descriptors=desc)
         if self.stage == 2 and self.cfg.capture_px:
-            batch = dict(batch, matchability=batch["matchability"] * within_capture(out["affine"], batch,
-                                                                                    self.cfg.capture_px))
+            batch = dict(
+                batch, matchability=batch["matchability"] * within_capture(out["affine"], batch, self.cfg.capture_px)
+            )
         return self.model.loss(out, batch, self.stage_name, self.cfg.lambda_cls)
 
     def train_step(self, batch: dict) -> dict:
         """One optimizer step on ``batch``; returns the loss parts (before the step) and the learning rate."""
         if self.optimizer is None:
             self.optimizer = self._make_optimizer()
-        lr = self.cfg.lr(self.stage) * lr_factor(self.step, self.cfg.steps(self.stage), self.cfg.warmup_steps,
-                                                 self.cfg.min_lr_ratio)
+        lr = self.cfg.lr(self.stage) * lr_factor(
+            self.step, self.cfg.steps(self.stage), self.cfg.warmup_steps, self.cfg.min_lr_ratio
+        )
         for g in self.optimizer.param_groups:
             g["lr"] = lr
         total, parts = self.batch_loss(batch)
@@ -248,8 +271,9 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         if self.cfg.grad_clip:
-            parts["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(self.model.trainable_parameters(),
-                                                                      self.cfg.grad_clip))
+            parts["grad_norm"] = float(
+                torch.nn.utils.clip_grad_norm_(self.model.trainable_parameters(), self.cfg.grad_clip)
+            )
         self.optimizer.step()
         self.step += 1
         return parts | {"lr": lr}
@@ -270,11 +294,17 @@ class Trainer:
             f.flush()
 
     def save_state(self) -> None:
-        state = {"format": STATE_FORMAT, "train_config": self.cfg.to_dict(), "stage": self.stage, "step": self.step,
-                 "best_auc": self.best_auc, "model": trained_state(self.model),
-                 "model_config": self.model.config.to_dict(),
-                 "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
-                 "rng": {"torch": torch.get_rng_state(), "python": random.getstate()}}
+        state = {
+            "format": STATE_FORMAT,
+            "train_config": self.cfg.to_dict(),
+            "stage": self.stage,
+            "step": self.step,
+            "best_auc": self.best_auc,
+            "model": trained_state(self.model),
+            "model_config": self.model.config.to_dict(),
+            "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
+            "rng": {"torch": torch.get_rng_state(), "python": random.getstate()},
+        }
         atomic_torch_save(state, self.out / "last.pt")
 
     def load_state(self, path: str | Path | None = None) -> None:
@@ -283,12 +313,18 @@ class Trainer:
         if path is None:
             path = self.out / "last.pt"
             if not path.is_file():
-                raise InputError("nothing to resume: no last.pt in the output folder", path=self.out,
-                                 hint="start without --resume, or give a state with --resume-from")
+                raise InputError(
+                    "nothing to resume: no last.pt in the output folder",
+                    path=self.out,
+                    hint="start without --resume, or give a state with --resume-from",
+                )
         path = Path(path)
         if not path.is_file():
-            raise InputError("nothing to resume: no such training state", path=path,
-                             hint="give the last.pt of an earlier run's output folder")
+            raise InputError(
+                "nothing to resume: no such training state",
+                path=path,
+                hint="give the last.pt of an earlier run's output folder",
+            )
         state = torch.load(path, map_location="cpu", weights_only=False)
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise InputError("not a geoloc training state", path=path)
@@ -321,8 +357,14 @@ class Trainer:
         if improved:
             self.best_auc = metrics["auc"]
             self._save_best(best_name, metrics)
-        rec = {"event": "val", "stage": self.stage, "step": self.step, **metrics, "best": improved,
-               "seconds": round(time.perf_counter() - t0, 2)}
+        rec = {
+            "event": "val",
+            "stage": self.stage,
+            "step": self.step,
+            **metrics,
+            "best": improved,
+            "seconds": round(time.perf_counter() - t0, 2),
+        }
         self._log(rec)
         self.on_event(rec)
         return metrics
@@ -368,17 +410,22 @@ class Trainer:
                     if self.step % self.cfg.checkpoint_every == 0 or self.step == total:
                         self.save_state()
                     self.on_step(stage, self.step, total, parts)
-            summary["stages"][stage] = {"steps": total, "best_val_auc": self.best_auc,
-                                        "seconds_this_run": round(time.perf_counter() - t0, 1)}
+            summary["stages"][stage] = {
+                "steps": total,
+                "best_val_auc": self.best_auc,
+                "seconds_this_run": round(time.perf_counter() - t0, 1),
+            }
             if stage == 1 and 2 in stages:
                 self._begin_stage(2)
         if stages[-1] == 1 and (self.out / "best_stage1.pt").is_file():
             # stage 1 alone: its best model is also the overall result
             best = load_checkpoint(self.out / "best_stage1.pt", "cpu", self.cfg.backbone_weights)
-            save_checkpoint(best, self.out / "best.pt", meta=torch.load(self.out / "best_stage1.pt",
-                                                                       weights_only=True)["meta"])
-        summary.update(best=str(self.out / "best.pt"), best_val_auc=self.best_auc,
-                       seconds=round(time.perf_counter() - t_start, 1))
+            save_checkpoint(
+                best, self.out / "best.pt", meta=torch.load(self.out / "best_stage1.pt", weights_only=True)["meta"]
+            )
+        summary.update(
+            best=str(self.out / "best.pt"), best_val_auc=self.best_auc, seconds=round(time.perf_counter() - t_start, 1)
+        )
         return summary
 
     def _begin_stage(self, stage: int) -> None:

@@ -41,8 +41,12 @@ class Frame:
     def __post_init__(self):
         if self.has_gps and (why := position_problem(self.lon, self.lat)) is not None:
             source = self.gps_source or "reader"
-            for name, value in (("lon", None), ("lat", None), ("gps_source", None),
-                                ("problem", self.problem or f"no GPS: {why} (from the {source})")):
+            for name, value in (
+                ("lon", None),
+                ("lat", None),
+                ("gps_source", None),
+                ("problem", self.problem or f"no GPS: {why} (from the {source})"),
+            ):
                 object.__setattr__(self, name, value)
         if self.truth_lonlat is not None and (why := position_problem(*self.truth_lonlat)) is not None:
             object.__setattr__(self, "truth_lonlat", None)

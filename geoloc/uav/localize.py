@@ -172,9 +172,18 @@ def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float,
     return side_m / gsd * math.sqrt(h / w)  # the side of the footprint's area-equivalent square
 
 
-def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligner, cfg: LocalizeConfig,
-                   match: MatchSettings, policy: AcceptancePolicy, yaw: float | None = None,
-                   alt: float | None = None) -> FrameLocalization:
+def localize_frame(
+    frame: np.ndarray,
+    tile: Tile,
+    lon: float,
+    lat: float,
+    aligner,
+    cfg: LocalizeConfig,
+    match: MatchSettings,
+    policy: AcceptancePolicy,
+    yaw: float | None = None,
+    alt: float | None = None,
+) -> FrameLocalization:
     """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
     or a cascade), ``match`` settings and acceptance ``policy``; ``yaw`` for the yaw prior, ``alt`` (with
     ``cfg.fov_deg``) for scale normalization."""
@@ -185,17 +194,31 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     ref = prepare_image(crop)
     t1 = time.perf_counter()
     if cfg.yaw_prior and yaw is None:
-        raise InputError("yaw_prior is on but the frame has no yaw",
-                         hint="use rotation_search = \"auto\" for such frames")
+        raise InputError(
+            "yaw_prior is on but the frame has no yaw", hint="use rotation_search = \"auto\" for such frames"
+        )
     hint = -float(yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
     qh, qw = frame.shape[:2]
     side = footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh))
-    loc = localize(aligner, frame, ref, settings=match, policy=policy, hint_deg=hint, footprint_side_px=side,
-                   expected_area_px=side * side if side else None, reference_transform=crop.transform,
-                   reference_crs=crop.crs, points_per_edge=1)
+    loc = localize(
+        aligner,
+        frame,
+        ref,
+        settings=match,
+        policy=policy,
+        hint_deg=hint,
+        footprint_side_px=side,
+        expected_area_px=side * side if side else None,
+        reference_transform=crop.transform,
+        reference_crs=crop.crs,
+        points_per_edge=1,
+    )
     t2 = time.perf_counter()
-    timing = {"crop": t1 - t0, "align": loc.timing.get("align", t2 - t1),
-              "verify": max(0.0, (t2 - t1) - loc.timing.get("align", 0.0))}
+    timing = {
+        "crop": t1 - t0,
+        "align": loc.timing.get("align", t2 - t1),
+        "verify": max(0.0, (t2 - t1) - loc.timing.get("align", 0.0)),
+    }
     base = dict(tile=tile.name, gps_px=(u, v), crop=window, timing=timing)
     if not loc.usable:
         return FrameLocalization(loc, **base)
@@ -206,5 +229,11 @@ def localize_frame(frame: np.ndarray, tile: Tile, lon: float, lat: float, aligne
     ring = [list(c) for c in geom.exterior.coords] if hasattr(geom, "exterior") else None
     x, y = pixel_to_crs(tile.raster.transform, centre[0], centre[1])
     clon, clat = to_wgs84(tile.raster.crs, x, y)
-    return FrameLocalization(loc, centre_px=(float(centre[0]), float(centre[1])), footprint_px=corners,
-                             centre_lonlat=(float(clon), float(clat)), footprint_lonlat=ring, **base)
+    return FrameLocalization(
+        loc,
+        centre_px=(float(centre[0]), float(centre[1])),
+        footprint_px=corners,
+        centre_lonlat=(float(clon), float(clat)),
+        footprint_lonlat=ring,
+        **base,
+    )

@@ -26,8 +26,12 @@ def _stats(errors) -> dict:
     e = np.asarray(errors, float)
     if not e.size:
         return {"n": 0, "median_m": None, "mean_m": None, "rmse_m": None}
-    return {"n": int(e.size), "median_m": float(np.median(e)), "mean_m": float(e.mean()),
-            "rmse_m": float(math.sqrt(float((e ** 2).mean())))}
+    return {
+        "n": int(e.size),
+        "median_m": float(np.median(e)),
+        "mean_m": float(e.mean()),
+        "rmse_m": float(math.sqrt(float((e**2).mean()))),
+    }
 
 
 class _Column:
@@ -70,8 +74,9 @@ class _Tally:
             self.seconds_n += 1
 
     def accuracy(self, hits: list[int]) -> dict:
-        return {f"{t:g}": 100.0 * k / self.with_truth if self.with_truth else None
-                for t, k in zip(self.thresholds, hits)}
+        return {
+            f"{t:g}": 100.0 * k / self.with_truth if self.with_truth else None for t, k in zip(self.thresholds, hits)
+        }
 
 
 class Summary:

@@ -19,9 +19,26 @@ from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
 from geoloc.runloop import Records
 
-FRAME_PROPERTIES = ("key", "id", "region", "flight", "tile", "aligner", "decided_by", "status", "reason_code", "reason",
-                    "correspondences", "inliers", "inlier_ratio", "valid", "centre_error_m", "gps_error_m",
-                    "uncertainty_m", "uncertainty_corners_m")
+FRAME_PROPERTIES = (
+    "key",
+    "id",
+    "region",
+    "flight",
+    "tile",
+    "aligner",
+    "decided_by",
+    "status",
+    "reason_code",
+    "reason",
+    "correspondences",
+    "inliers",
+    "inlier_ratio",
+    "valid",
+    "centre_error_m",
+    "gps_error_m",
+    "uncertainty_m",
+    "uncertainty_corners_m",
+)
 
 
 def frame_properties(r: dict) -> dict:
@@ -36,11 +53,15 @@ def _frame_features(r: dict) -> Iterator[dict]:
         yield feature(shapely.Point(r["centre"]), {"kind": "centre", **props})
     if r.get("centre") and r.get("uncertainty_m"):
         e = r["uncertainty_ellipse"]
-        yield feature(ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
-                      {"kind": "uncertainty", **props, **e})
+        yield feature(
+            ellipse_polygon(r["centre"], (e["semi_major_m"], e["semi_minor_m"], e["azimuth_deg"])),
+            {"kind": "uncertainty", **props, **e},
+        )
     if r.get("truth"):
-        yield feature(shapely.Point(r["truth"]),
-                      {"kind": "truth", "key": r.get("key"), "id": r.get("id"), "region": r.get("region")})
+        yield feature(
+            shapely.Point(r["truth"]),
+            {"kind": "truth", "key": r.get("key"), "id": r.get("id"), "region": r.get("region")},
+        )
 
 
 class _Track:
@@ -80,8 +101,7 @@ class RunFeatures:
             if r.get("gps"):
                 tracks.setdefault((r.get("region", ""), r.get("flight", "")), _Track()).add(n, r)
         orders = {name: t.order() for name, t in tracks.items()}
-        tied = {tracks[name].position[i] for name, (order, runs) in orders.items() for run in runs
-                for i in order[run]}
+        tied = {tracks[name].position[i] for name, (order, runs) in orders.items() for run in runs for i in order[run]}
         keys = {n: r.get("key", "") for n, r in enumerate(self._records()) if n in tied} if tied else {}
         for name, track in sorted(tracks.items()):
             order, runs = orders[name]
@@ -89,8 +109,10 @@ class RunFeatures:
                 order[run] = sorted(order[run], key=lambda i: keys[track.position[i]])
             if order.size >= 2:
                 xy = np.array(track.xy).reshape(-1, 2)[order]
-                yield feature(shapely.LineString(xy), {"kind": "trajectory", "region": name[0], "flight": name[1],
-                                                       "frames": int(order.size)})
+                yield feature(
+                    shapely.LineString(xy),
+                    {"kind": "trajectory", "region": name[0], "flight": name[1], "frames": int(order.size)},
+                )
 
 
 def features(records: Iterable[dict]) -> list[dict]:

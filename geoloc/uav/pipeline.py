@@ -44,20 +44,36 @@ NO_YAW_ROTATIONS = "auto"
 
 
 #: The localization's status → the record's status and reason code.
-_OUTCOMES = {"valid": ("localized", None), "weak": ("weak", "below_threshold"),
-             "failed": ("not_localized", "no_homography")}
+_OUTCOMES = {
+    "valid": ("localized", None),
+    "weak": ("weak", "below_threshold"),
+    "failed": ("not_localized", "no_homography"),
+}
 
 
 def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
-    return {"key": frame.key, "region": region.name, "id": frame.id, "flight": frame.flight,
-            "image": str(frame.path), "aligner": aligner_name, "gps_source": frame.gps_source,
-            "gps": [frame.lon, frame.lat] if frame.has_gps else None, "alt": frame.alt, "roll": frame.roll,
-            "pitch": frame.pitch, "yaw": frame.yaw, "valid": False, "correspondences": 0,
-            **({"time": frame.time} if frame.time else {})}
+    return {
+        "key": frame.key,
+        "region": region.name,
+        "id": frame.id,
+        "flight": frame.flight,
+        "image": str(frame.path),
+        "aligner": aligner_name,
+        "gps_source": frame.gps_source,
+        "gps": [frame.lon, frame.lat] if frame.has_gps else None,
+        "alt": frame.alt,
+        "roll": frame.roll,
+        "pitch": frame.pitch,
+        "yaw": frame.yaw,
+        "valid": False,
+        "correspondences": 0,
+        **({"time": frame.time} if frame.time else {}),
+    }
 
 
-def process_frame(region: Region, frame: Frame, aligner, protocol: UavProtocol,
-                  exporter: Exporter | None = None) -> dict:
+def process_frame(
+    region: Region, frame: Frame, aligner, protocol: UavProtocol, exporter: Exporter | None = None
+) -> dict:
     """One frame → its record (never raises for bad input: the status says what happened) with ``aligner`` and
     the ``protocol``'s settings; ``exporter`` writes the localized frame's GIS files."""
     t0 = time.perf_counter()
@@ -102,33 +118,71 @@ def process_frame(region: Region, frame: Frame, aligner, protocol: UavProtocol,
         cfg, match = cfg.replace(yaw_prior=False), match.replace(rotation_search=NO_YAW_ROTATIONS)
         rec["rotation_search"] = NO_YAW_ROTATIONS
     try:
-        loc = localize_frame(image, tile, frame.lon, frame.lat, aligner, cfg, match, protocol.acceptance.policy(),
-                             yaw=frame.yaw, alt=frame.alt)
+        loc = localize_frame(
+            image,
+            tile,
+            frame.lon,
+            frame.lat,
+            aligner,
+            cfg,
+            match,
+            protocol.acceptance.policy(),
+            yaw=frame.yaw,
+            alt=frame.alt,
+        )
     except GeolocError as exc:
         return done("error", "aligner_error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
         return done("error", "aligner_error", f"{type(exc).__name__}: {exc}")
-    rec.update(gps_px=list(loc.gps_px), crop=list(loc.crop), correspondences=loc.correspondences,
-               inliers=loc.inliers, inlier_ratio=loc.inlier_ratio, pair_confidence=loc.pair_confidence,
-               valid=loc.valid, timing=loc.timing, decided_by=loc.aligner, rotation_deg=loc.rotation_deg,
-               scale=loc.scale)
+    rec.update(
+        gps_px=list(loc.gps_px),
+        crop=list(loc.crop),
+        correspondences=loc.correspondences,
+        inliers=loc.inliers,
+        inlier_ratio=loc.inlier_ratio,
+        pair_confidence=loc.pair_confidence,
+        valid=loc.valid,
+        timing=loc.timing,
+        decided_by=loc.aligner,
+        rotation_deg=loc.rotation_deg,
+        scale=loc.scale,
+    )
     if loc.attempts:
         rec["attempts"] = loc.attempts
     if loc.H_crop is not None:
         rec["H_crop"] = [float(x) for x in loc.H_crop.ravel()]
     if loc.localized:
         crop_transform = tile.raster.transform @ Affine.translation(loc.crop[0], loc.crop[1])
-        rec.update(placed_fields(loc.H_crop, loc.inliers_query, loc.inliers_ref, rec["frame_size"], crop_transform,
-                                 tile.raster.crs, centre=loc.centre_lonlat, truth=rec.get("truth"),
-                                 exporter=exporter, key=frame.key, photo=image, photo_path=frame.path,
-                                 tags={"region": region.name}),
-                   centre_px=list(loc.centre_px), footprint=loc.footprint_lonlat,
-                   footprint_px=loc.footprint_px.tolist())
+        rec.update(
+            placed_fields(
+                loc.H_crop,
+                loc.inliers_query,
+                loc.inliers_ref,
+                rec["frame_size"],
+                crop_transform,
+                tile.raster.crs,
+                centre=loc.centre_lonlat,
+                truth=rec.get("truth"),
+                exporter=exporter,
+                key=frame.key,
+                photo=image,
+                photo_path=frame.path,
+                tags={"region": region.name},
+            ),
+            centre_px=list(loc.centre_px),
+            footprint=loc.footprint_lonlat,
+            footprint_px=loc.footprint_px.tolist(),
+        )
     return done(*_OUTCOMES[loc.status], loc.reason)
 
 
-def _frame_task(aligner, item: tuple[str, Frame], regions: dict[str, Region], protocol: UavProtocol,
-                exporter: Exporter | None = None) -> Output:
+def _frame_task(
+    aligner,
+    item: tuple[str, Frame],
+    regions: dict[str, Region],
+    protocol: UavProtocol,
+    exporter: Exporter | None = None,
+) -> Output:
     """:func:`process_frame` as a run-loop task (runs on a worker)."""
     return Output(process_frame(regions[item[0]], item[1], aligner, protocol, exporter))
 
@@ -152,8 +206,9 @@ class Regions:
         return sum(len(r.frames) for r in self.regions)
 
 
-def open_regions(data_root: str | Path, names: list[str] | None = None,
-                 tile_table: str | Path | None = None) -> Regions:
+def open_regions(
+    data_root: str | Path, names: list[str] | None = None, tile_table: str | Path | None = None
+) -> Regions:
     """Read the named regions under ``data_root`` (all without names); an unreadable region becomes a warning."""
     loaded, warnings = [], []
     for n in resolve_region_names(data_root, names):
@@ -165,10 +220,19 @@ def open_regions(data_root: str | Path, names: list[str] | None = None,
     return Regions(Path(data_root), tuple(loaded), tuple(warnings), Path(tile_table) if tile_table else None)
 
 
-def run_uav(data: str | Path | Regions, out_dir: str | Path, protocol: UavProtocol, regions: list[str] | None = None,
-            device: str = "auto", resume: bool = False, limit: int | None = None, plot_dir: str | Path | None = None,
-            tile_table: str | Path | None = None, progress: Callable[[str, str], None] | None = None,
-            executor=None) -> RunResult:
+def run_uav(
+    data: str | Path | Regions,
+    out_dir: str | Path,
+    protocol: UavProtocol,
+    regions: list[str] | None = None,
+    device: str = "auto",
+    resume: bool = False,
+    limit: int | None = None,
+    plot_dir: str | Path | None = None,
+    tile_table: str | Path | None = None,
+    progress: Callable[[str, str], None] | None = None,
+    executor=None,
+) -> RunResult:
     """Run every frame of the chosen regions (the first ``limit`` frames of the run at most) with ``protocol`` (its
     aligner and every setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line);
     ``data`` is a dataset folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
@@ -188,31 +252,68 @@ def run_uav(data: str | Path | Regions, out_dir: str | Path, protocol: UavProtoc
         aligner = executor.aligner(AlignerSpec.of(protocol.aligner, aligner_config, resolve_device(device)))
     by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
     exporter = Exporter.for_run(out_dir, protocol.export, resume)
-    settings = {"match": protocol.match.to_dict(), "localize": protocol.localize.to_dict(),
-                "acceptance": protocol.acceptance.to_dict()}
+    settings = {
+        "match": protocol.match.to_dict(),
+        "localize": protocol.localize.to_dict(),
+        "acceptance": protocol.acceptance.to_dict(),
+    }
 
     def finish(records: Records) -> dict:
         summary = summarize(records.records(), thresholds_m)
         write_outputs(out_dir / GEOJSON_NAME, out_dir / GPKG_NAME, records, run_info)
-        atomic_write_text(out_dir / SUMMARY_NAME, json.dumps(jsonable(
-            {"schema_version": SCHEMA_VERSION, "aligner": protocol.aligner, **settings, "regions": summary,
-             "warnings": warnings}), indent=2))
+        atomic_write_text(
+            out_dir / SUMMARY_NAME,
+            json.dumps(
+                jsonable(
+                    {
+                        "schema_version": SCHEMA_VERSION,
+                        "aligner": protocol.aligner,
+                        **settings,
+                        "regions": summary,
+                        "warnings": warnings,
+                    }
+                ),
+                indent=2,
+            ),
+        )
         return summary
 
-    job = Job(items=((r.name, f) for r in loaded for f in r.frames), key=lambda item: item[1].key,
-              task=_frame_task, failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1],
-                                                                               protocol.aligner, err)),
-              finish=finish, shared=(by_name, protocol, exporter))
-    run_info = {"schema_version": SCHEMA_VERSION, "aligner": protocol.aligner, "aligner_config": aligner_config,
-                **settings, "thresholds_m": list(thresholds_m), "export": protocol.export.to_dict(),
-                "data": str(opened.root.resolve()), "regions": [r.name for r in loaded],
-                "tile_table": str(opened.tile_table.resolve()) if opened.tile_table else None}
+    job = Job(
+        items=((r.name, f) for r in loaded for f in r.frames),
+        key=lambda item: item[1].key,
+        task=_frame_task,
+        failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1], protocol.aligner, err)),
+        finish=finish,
+        shared=(by_name, protocol, exporter),
+    )
+    run_info = {
+        "schema_version": SCHEMA_VERSION,
+        "aligner": protocol.aligner,
+        "aligner_config": aligner_config,
+        **settings,
+        "thresholds_m": list(thresholds_m),
+        "export": protocol.export.to_dict(),
+        "data": str(opened.root.resolve()),
+        "regions": [r.name for r in loaded],
+        "tile_table": str(opened.tile_table.resolve()) if opened.tile_table else None,
+    }
     with hold_folder(out_dir, warnings.append):  # the plots too: nothing else writes the folder until the end
         if exporter is not None:
             exporter.prepare()
-        summary, records = run_job(job, out_dir=out_dir, logs=(LOG_NAME,), key_field="key", settings=run_info,
-                                   resume=resume, compare=RESUME_KEYS, aligner=aligner, executor=executor,
-                                   limit=limit, progress=progress, warn=warnings.append)
+        summary, records = run_job(
+            job,
+            out_dir=out_dir,
+            logs=(LOG_NAME,),
+            key_field="key",
+            settings=run_info,
+            resume=resume,
+            compare=RESUME_KEYS,
+            aligner=aligner,
+            executor=executor,
+            limit=limit,
+            progress=progress,
+            warn=warnings.append,
+        )
         plots = []
         if plot_dir is not None:
             rows = list(records.records())

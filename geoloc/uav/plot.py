@@ -21,8 +21,14 @@ from geoloc.uav.localize import read_frame
 
 MAX_SIDE = 1600
 MAX_PHOTOS = 64
-_BLUE, _GREEN, _ORANGE, _RED, _YELLOW, _WHITE = ((60, 120, 255), (40, 220, 60), (255, 150, 0), (255, 40, 40),
-                                                 (255, 230, 0), (255, 255, 255))
+_BLUE, _GREEN, _ORANGE, _RED, _YELLOW, _WHITE = (
+    (60, 120, 255),
+    (40, 220, 60),
+    (255, 150, 0),
+    (255, 40, 40),
+    (255, 230, 0),
+    (255, 255, 255),
+)
 
 
 def _extent(records: list[dict], width: int, height: int, margin: float = 0.15) -> tuple[int, int, int, int]:
@@ -70,8 +76,9 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
     for r in records:
         if r.get("footprint_px"):
             colour = _GREEN if r.get("status") == "localized" else _ORANGE
-            cv2.polylines(img, [np.array([px(p) for p in r["footprint_px"]], np.int32)], True, colour, thick,
-                          cv2.LINE_AA)
+            cv2.polylines(
+                img, [np.array([px(p) for p in r["footprint_px"]], np.int32)], True, colour, thick, cv2.LINE_AA
+            )
     for p in track:
         cv2.circle(img, p, 3 * thick, _BLUE, -1, cv2.LINE_AA)
     for r in records:
@@ -82,12 +89,26 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
                 cv2.arrowedLine(img, t, px(r["centre_px"]), _WHITE, thick, cv2.LINE_AA, tipLength=0.3)
         if r.get("centre_px"):
             cv2.circle(img, px(r["centre_px"]), 3 * thick, _RED, -1, cv2.LINE_AA)
-    legend = [("GPS track", _BLUE), ("footprint valid", _GREEN), ("footprint weak", _ORANGE),
-              ("predicted centre", _RED), ("annotated centre", _YELLOW), ("annotated -> predicted", _WHITE)]
+    legend = [
+        ("GPS track", _BLUE),
+        ("footprint valid", _GREEN),
+        ("footprint weak", _ORANGE),
+        ("predicted centre", _RED),
+        ("annotated centre", _YELLOW),
+        ("annotated -> predicted", _WHITE),
+    ]
     scale = 0.45 * thick
     cv2.rectangle(img, (4, 4), (int(220 * thick), int((18 * len(legend) + 30) * thick)), (0, 0, 0), -1)
-    cv2.putText(img, f"{region.name} / {tile_name}", (10, int(20 * thick)), cv2.FONT_HERSHEY_SIMPLEX, scale,
-                _WHITE, 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        f"{region.name} / {tile_name}",
+        (10, int(20 * thick)),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        scale,
+        _WHITE,
+        1,
+        cv2.LINE_AA,
+    )
     for i, (label, colour) in enumerate(legend):
         y = int((38 + 18 * i) * thick)
         cv2.circle(img, (int(16 * thick), y - 4 * thick), 4 * thick, colour, -1)
@@ -98,7 +119,7 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
 def _draw_frames(img: np.ndarray, records: list[dict], to_thumb: np.ndarray) -> None:
     """The localized frames warped onto the thumbnail (``to_thumb``: tile pixel centres → thumbnail's)."""
     placed = [r for r in records if r.get("H_crop") and r.get("crop") and r.get("centre_px")]
-    for r in placed[::max(1, -(-len(placed) // MAX_PHOTOS))]:
+    for r in placed[:: max(1, -(-len(placed) // MAX_PHOTOS))]:
         try:
             frame = read_frame(r["image"])
         except GeolocError:  # moved or deleted since the run: the outline alone is drawn

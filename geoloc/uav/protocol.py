@@ -26,8 +26,7 @@ class UavEvaluation(FrozenConfig):
 @dataclasses.dataclass(frozen=True)
 class UavProtocol(PipelineProtocol):
     #: UAVLoc-M3: a valid alignment has ≥ 1000 correspondences and an inlier ratio ≥ 0.8.
-    acceptance: AcceptanceSettings = AcceptanceSettings(min_inliers=10.0, min_matches=1000.0,
-                                                          min_inlier_ratio=0.8)
+    acceptance: AcceptanceSettings = AcceptanceSettings(min_inliers=10.0, min_matches=1000.0, min_inlier_ratio=0.8)
     localize: LocalizeConfig = LocalizeConfig()
     evaluation: UavEvaluation = UavEvaluation()
     export: ExportSettings = ExportSettings()

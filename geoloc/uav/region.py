@@ -35,9 +35,12 @@ def resolve_region_names(root: str | Path, names: list[str] | None) -> list[str]
     """Requested names (case-insensitive) → the names found under ``root``; all of them when ``names`` is empty."""
     found = find_regions(root)
     if not found:
-        raise InputError("no UAV region found", path=root,
-                         hint="a region folder holds drone/ and satellite/ (UAVLoc-M3 layout), or give a "
-                              "UAV-VisLoc root with satellite_coordinates_range.csv")
+        raise InputError(
+            "no UAV region found",
+            path=root,
+            hint="a region folder holds drone/ and satellite/ (UAVLoc-M3 layout), or give a "
+            "UAV-VisLoc root with satellite_coordinates_range.csv",
+        )
     if not names:
         return list(found)
     lower = {k.lower(): k for k in found}

@@ -59,8 +59,11 @@ def read_xlsx(path: str | Path, required: tuple[str, ...]) -> list[dict]:
         lower = {n.lower(): i for i, n in enumerate(names)}
         missing = [c for c in required if c.lower() not in lower]
         if missing:
-            raise InputError(f"missing column(s) {', '.join(missing)}", path=path,
-                             hint=f"expected columns {' '.join(required)}; found {' '.join(n for n in names if n)}")
+            raise InputError(
+                f"missing column(s) {', '.join(missing)}",
+                path=path,
+                hint=f"expected columns {' '.join(required)}; found {' '.join(n for n in names if n)}",
+            )
         out = []
         for row in rows:
             if row is None or all(v is None for v in row):
@@ -100,8 +103,10 @@ def _optional_table(path: Path, required, warnings: list[str], what: str) -> dic
 
 def list_frames(folder: Path) -> list[Path]:
     drone = folder / "drone"
-    return sorted((p for p in drone.rglob("*") if p.is_file() and p.suffix.lower() in FRAME_SUFFIXES),
-                  key=lambda p: (frame_id(p.stem) or 0, str(p)))
+    return sorted(
+        (p for p in drone.rglob("*") if p.is_file() and p.suffix.lower() in FRAME_SUFFIXES),
+        key=lambda p: (frame_id(p.stem) or 0, str(p)),
+    )
 
 
 def tile_specs(folder: Path, tile_table: str | Path | None = None):
@@ -146,8 +151,9 @@ def read_region(folder: str | Path, tile_table: str | Path | None = None) -> Reg
         lon = lat = None
         if row is not None:
             lon, lat = _float(row["lon"]), _float(row["lat"])
-            fields.update(alt=_float(row["GPS_Alt"]), roll=_float(row["roll"]), pitch=_float(row["pitch"]),
-                          yaw=_float(row["yaw"]))
+            fields.update(
+                alt=_float(row["GPS_Alt"]), roll=_float(row["roll"]), pitch=_float(row["pitch"]), yaw=_float(row["yaw"])
+            )
         if lon is not None and lat is not None:
             fields.update(lon=lon, lat=lat, gps_source="table")
         else:
@@ -155,8 +161,11 @@ def read_region(folder: str | Path, tile_table: str | Path | None = None) -> Reg
             if gps is not None:
                 fields.update(lon=gps[0], lat=gps[1], alt=fields.get("alt") or gps[2], gps_source="exif")
             else:
-                table_why = pose_problem or (f"no row for id {fid} in {pose_path.name}" if row is None
-                                             else f"empty lon/lat for id {fid} in {pose_path.name}")
+                table_why = pose_problem or (
+                    f"no row for id {fid} in {pose_path.name}"
+                    if row is None
+                    else f"empty lon/lat for id {fid} in {pose_path.name}"
+                )
                 fields["problem"] = f"no GPS: {table_why}; no EXIF GPS"
         if fid in pxgt:
             x, y = _float(pxgt[fid]["pixel_x"]), _float(pxgt[fid]["pixel_y"])

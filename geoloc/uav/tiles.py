@@ -106,13 +106,23 @@ def _read_table_file(text: str, where: str) -> dict[str, list[TileSpec]]:
         specs = []
         for t in entry.get("tiles", []):
             try:
-                specs.append(TileSpec(key=str(t["key"]), match=t.get("match", "stem"), tl_lat=float(t["tl_lat"]),
-                                      tl_lon=float(t["tl_lon"]), br_lat=float(t["br_lat"]),
-                                      br_lon=float(t["br_lon"]), width=int(t["width"]), height=int(t["height"]),
-                                      mode=t.get("mode", mode)))
+                specs.append(
+                    TileSpec(
+                        key=str(t["key"]),
+                        match=t.get("match", "stem"),
+                        tl_lat=float(t["tl_lat"]),
+                        tl_lon=float(t["tl_lon"]),
+                        br_lat=float(t["br_lat"]),
+                        br_lon=float(t["br_lon"]),
+                        width=int(t["width"]),
+                        height=int(t["height"]),
+                        mode=t.get("mode", mode),
+                    )
+                )
             except (KeyError, TypeError, ValueError) as exc:
-                raise ConfigError(f"tile table entry {t!r} of region {region!r} is incomplete: {exc}",
-                                  path=where) from exc
+                raise ConfigError(
+                    f"tile table entry {t!r} of region {region!r} is incomplete: {exc}", path=where
+                ) from exc
         out[region] = specs
     return out
 
@@ -156,10 +166,19 @@ def tiled_copy(raster: GeoRaster, cache_dir: Path | None = None) -> GeoRaster:
     target = folder / f"{src.stem}-{key}.tif"
     if not target.is_file():
         rgb = raster.count == 3 and raster.dtype == "uint8"
-        profile = dict(driver="GTiff", width=raster.width, height=raster.height, count=raster.count,
-                       dtype=raster.dtype, tiled=True, blockxsize=512, blockysize=512, BIGTIFF="IF_SAFER",
-                       compress="JPEG" if rgb else "DEFLATE", **({"photometric": "YCBCR", "jpeg_quality": 95}
-                                                                 if rgb else {}))
+        profile = dict(
+            driver="GTiff",
+            width=raster.width,
+            height=raster.height,
+            count=raster.count,
+            dtype=raster.dtype,
+            tiled=True,
+            blockxsize=512,
+            blockysize=512,
+            BIGTIFF="IF_SAFER",
+            compress="JPEG" if rgb else "DEFLATE",
+            **({"photometric": "YCBCR", "jpeg_quality": 95} if rgb else {}),
+        )
         if raster.crs is not None:
             profile.update(crs=raster.crs.to_wkt(), transform=raster.transform)
         # A small block cache: GDAL would otherwise keep every decoded row (the whole tile) cached.
@@ -190,8 +209,7 @@ class Tile:
         """The raster to read windows from (same transform/CRS as :attr:`raster`)."""
         if "r" not in self._reader:
             r = self.raster
-            if r.path is not None and r.array is None and r.width * r.height >= TILED_COPY_MIN_PIXELS \
-                    and _untiled(r):
+            if r.path is not None and r.array is None and r.width * r.height >= TILED_COPY_MIN_PIXELS and _untiled(r):
                 r = tiled_copy(r)
             self._reader["r"] = r
         return self._reader["r"]
@@ -226,8 +244,10 @@ def open_tile(path: Path, specs: list[TileSpec]) -> Tile:
         return Tile(path.name, raster, ranges, None)
     if spec is None:
         raise GeoreferenceError(
-            "tile has no georeferencing and no entry in the tile table", path=path,
-            hint=f"add a world file (+ .prj) beside it, or a '{LOCAL_TABLE_NAME}' entry in the region folder")
+            "tile has no georeferencing and no entry in the tile table",
+            path=path,
+            hint=f"add a world file (+ .prj) beside it, or a '{LOCAL_TABLE_NAME}' entry in the region folder",
+        )
     # Corners refer to the outer edges, so a rescaled copy of a tile stays correct (pxGT is rescaled on read).
     geo = GeoRaster.from_corner_latlon(raster, spec.tl_lat, spec.tl_lon, spec.br_lat, spec.br_lon, mode=spec.mode)
     return Tile(path.name, geo, ranges, spec)
@@ -243,8 +263,11 @@ class TileSet:
     @classmethod
     def from_folder(cls, folder: Path, specs: list[TileSpec]) -> "TileSet":
         tiles, problems = [], {}
-        files = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in TILE_SUFFIXES) \
-            if Path(folder).is_dir() else []
+        files = (
+            sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in TILE_SUFFIXES)
+            if Path(folder).is_dir()
+            else []
+        )
         for p in files:
             try:
                 tiles.append(open_tile(p, specs))

@@ -52,9 +52,19 @@ def map_specs(root: Path) -> list[TileSpec]:
     specs = []
     for row in read_csv(path, MAP_COLUMNS):
         try:
-            specs.append(TileSpec(key=Path(row["mapname"]).stem, match="stem", tl_lat=float(row["LT_lat_map"]),
-                                  tl_lon=float(row["LT_lon_map"]), br_lat=float(row["RB_lat_map"]),
-                                  br_lon=float(row["RB_lon_map"]), width=0, height=0, mode=CORNER_MODE))
+            specs.append(
+                TileSpec(
+                    key=Path(row["mapname"]).stem,
+                    match="stem",
+                    tl_lat=float(row["LT_lat_map"]),
+                    tl_lon=float(row["LT_lon_map"]),
+                    br_lat=float(row["RB_lat_map"]),
+                    br_lon=float(row["RB_lon_map"]),
+                    width=0,
+                    height=0,
+                    mode=CORNER_MODE,
+                )
+            )
         except ValueError as exc:
             raise InputError(f"bad corner values for {row['mapname']!r}: {exc}", path=path) from exc
     return specs
@@ -98,16 +108,18 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
     specs = map_specs(root)
     warnings: list[str] = []
     tiles, problems = [], {}
-    for p in sorted(q for base in (folder, root) for q in base.iterdir()
-                    if q.is_file() and q.suffix.lower() in TILE_SUFFIXES):
+    for p in sorted(
+        q for base in (folder, root) for q in base.iterdir() if q.is_file() and q.suffix.lower() in TILE_SUFFIXES
+    ):
         spec = next((s for s in specs if s.key.lower() == p.stem.lower()), None)
         if spec is None:
             continue
         try:
             raster = GeoRaster.open(p)
             if not raster.georeferenced:
-                raster = GeoRaster.from_corner_latlon(raster, spec.tl_lat, spec.tl_lon, spec.br_lat, spec.br_lon,
-                                                      mode=spec.mode)
+                raster = GeoRaster.from_corner_latlon(
+                    raster, spec.tl_lat, spec.tl_lon, spec.br_lat, spec.br_lon, mode=spec.mode
+                )
             tiles.append(Tile(p.name, raster))
         except (OSError, ValueError) as exc:
             problems[p.name] = str(exc)
@@ -125,12 +137,23 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
             path, problem = folder, exc.message
         phi = _num(row.get("Phi1"))
         num = _num(row["num"])
-        frames.append(Frame(
-            key=f"{name}/{Path(fname).stem}", id=int(num) if num is not None and num.is_integer() else None,
-            path=path, flight=name,
-            lon=lon, lat=lat, alt=_num(row.get("height")), roll=_num(row.get("Kappa")), pitch=_num(row.get("Omega")),
-            yaw=None if phi is None else (90.0 - phi) % 360.0, gps_source="table" if lon is not None else None,
-            problem=problem, time=logged_time(row.get("date", ""))))
+        frames.append(
+            Frame(
+                key=f"{name}/{Path(fname).stem}",
+                id=int(num) if num is not None and num.is_integer() else None,
+                path=path,
+                flight=name,
+                lon=lon,
+                lat=lat,
+                alt=_num(row.get("height")),
+                roll=_num(row.get("Kappa")),
+                pitch=_num(row.get("Omega")),
+                yaw=None if phi is None else (90.0 - phi) % 360.0,
+                gps_source="table" if lon is not None else None,
+                problem=problem,
+                time=logged_time(row.get("date", "")),
+            )
+        )
     if not frames:
         warnings.append(f"no frames: {name}.csv has no rows")
     return Region(name, folder, "visloc", frames, TileSet(tiles, problems), warnings)

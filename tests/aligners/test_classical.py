@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 
 from geoloc.aligners import available, create_aligner
-from geoloc.geometry.rotation import rotate90
 from geoloc.geometry import estimate_homography
+from geoloc.geometry.rotation import rotate90
 from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 
 CASES = {c.name: c for c in MODERATE_CASES + HARD_CASES}

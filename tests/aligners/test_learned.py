@@ -11,8 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from geoloc.aligners import Correspondences, available, create_aligner
-from geoloc.aligners import learned
+from geoloc.aligners import Correspondences, available, create_aligner, learned
 from geoloc.errors import AlignerUnavailableError, ConfigError
 from geoloc.geometry import estimate_homography
 from geoloc.synthetic import MODERATE_CASES, corner_error, make_pair
@@ -30,18 +29,23 @@ SETUP = {
 DESCRIPTOR_DIM = {"aliked-lg": 128, "disk-lg": 128, "xfeat": 64, "xfeat-lg": 64}
 TOLERANCE_PX = 2.0
 
-needs_extra = {name: pytest.mark.skipif(not available(name), reason=f"{name}: {available(name).reason}")
-               for name in NAMES}
+needs_extra = {
+    name: pytest.mark.skipif(not available(name), reason=f"{name}: {available(name).reason}") for name in NAMES
+}
 
 
 def known_failure(name: str, case) -> str | None:
     """Why ``name`` is known to miss the 2 px tolerance on ``case`` (measured), or None."""
     if abs(case.rotation_deg) >= 45:
-        return ("not rotation invariant: upright-trained detectors/descriptors and LightGlue's positional "
-                "encoding; 45 degrees is borderline (passes at 512 px / 2048 keypoints), beyond fails")
+        return (
+            "not rotation invariant: upright-trained detectors/descriptors and LightGlue's positional "
+            "encoding; 45 degrees is borderline (passes at 512 px / 2048 keypoints), beyond fails"
+        )
     if case.scale <= 0.5:
-        return ("query covers 4x the reference ground: the matches sit in its central quarter and the "
-                "keypoint localisation error is extrapolated to its corners (3-4 px measured)")
+        return (
+            "query covers 4x the reference ground: the matches sit in its central quarter and the "
+            "keypoint localisation error is extrapolated to its corners (3-4 px measured)"
+        )
     if name == "xfeat" and case.scale >= 2:
         return "mutual nearest neighbours on XFeat's coarse descriptors keep too few correct matches at 2x zoom"
     return None

@@ -36,10 +36,20 @@ def test_unavailable_without_weights(tmp_path):
     assert "geoloc train" in status.reason
     with pytest.raises(AlignerUnavailableError):
         create_aligner("loretta", {"weights": str(tmp_path / "none.pt")})
-    for bad in ({"input_size": 500}, {"threads": 0}, {"sampling": "kde"}, {"num_samples": 0},
-                {"backbone": "compact"}, {"backbone": "resnet"},    # compact: no shipped checkpoint
-                {"registration": "tps"}, {"search_factor": 0}, {"search_factor": 1.5},
-                {"search_turns": 0}, {"search_turns": 5}, {"precision": "float16"}):
+    for bad in (
+        {"input_size": 500},
+        {"threads": 0},
+        {"sampling": "kde"},
+        {"num_samples": 0},
+        {"backbone": "compact"},
+        {"backbone": "resnet"},  # compact: no shipped checkpoint
+        {"registration": "tps"},
+        {"search_factor": 0},
+        {"search_factor": 1.5},
+        {"search_turns": 0},
+        {"search_turns": 5},
+        {"precision": "float16"},
+    ):
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
 
@@ -56,8 +66,11 @@ def test_precision_picks_bfloat16_only_where_asked_or_on_an_amx_cpu(weights, mon
 
 def test_align_contract_and_frames(weights):
     # the model's own dense warp (its refiners, full-resolution search): the fine stage is tested below
-    al = create_aligner("loretta", {"weights": weights, "input_size": 64, "num_samples": 300,
-                                    "registration": "learned", "search_factor": 1.0}, device="cpu")
+    al = create_aligner(
+        "loretta",
+        {"weights": weights, "input_size": 64, "num_samples": 300, "registration": "learned", "search_factor": 1.0},
+        device="cpu",
+    )
     assert al.kind == "dense" and available("loretta", {"weights": weights})
     q, r = _images()
     res = al.align(q, r)
@@ -74,8 +87,9 @@ def test_align_contract_and_frames(weights):
     from geoloc.aligners.loretta import _to_tensor
 
     with torch.inference_mode():
-        out = al.model.predict(_to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)), search_turns=al.config.search_turns,
-                               bfloat16=al.bfloat16)
+        out = al.model.predict(
+            _to_tensor(q, (64, 64)), _to_tensor(r, (64, 64)), search_turns=al.config.search_turns, bfloat16=al.bfloat16
+        )
     wn = out["warp"][0].numpy()
     gx = np.rint((res.kpts_query[:, 0] + 0.5) * 64 / 120 - 0.5).astype(int)
     gy = np.rint((res.kpts_query[:, 1] + 0.5) * 64 / 90 - 0.5).astype(int)
@@ -95,21 +109,22 @@ def test_masks_and_uniform_sampling(weights):
     q, r = _images()
     qmask = np.ones(q.shape[:2], bool)
     qmask[:, :60] = False
-    al = create_aligner("loretta", {"weights": weights, "input_size": (64, 48), "num_samples": 200,
-                                    "sampling": "uniform", "threads": 1})
+    al = create_aligner(
+        "loretta", {"weights": weights, "input_size": (64, 48), "num_samples": 200, "sampling": "uniform", "threads": 1}
+    )
     before = torch.get_num_threads()
     res = al.align(q, r, query_mask=qmask)
     assert 0 < len(res) <= 200 and (np.rint(res.kpts_query[:, 0]) >= 60).all()
     assert np.isnan(res.warp[:, :60]).all() and (res.matchability[:, :60] == 0).all()
     again = al.align(q, r, query_mask=qmask)
-    assert np.array_equal(res.kpts_query, again.kpts_query)          # seeded sampling
-    assert torch.get_num_threads() == before                         # the thread setting is restored
+    assert np.array_equal(res.kpts_query, again.kpts_query)  # seeded sampling
+    assert torch.get_num_threads() == before  # the thread setting is restored
 
 
 def test_affine_to_pixels_identity_between_equal_frames():
     A = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     assert np.allclose(affine_to_pixels(A, (40, 30), (40, 30)), A)
-    half = affine_to_pixels(A, (40, 30), (20, 15))                   # same footprint, half the pixels
+    half = affine_to_pixels(A, (40, 30), (20, 15))  # same footprint, half the pixels
     assert np.allclose(np.array([39.5, 29.5, 1.0]) @ half.T, [19.5, 14.5])  # outer corner to outer corner
 
 
@@ -118,11 +133,14 @@ def test_backbone_mismatch_is_rejected(weights):
         create_aligner("loretta", {"weights": weights, "backbone": "dinov3-vitl16"})
 
 
-@pytest.mark.parametrize("sampling, threshold, expected_left", [("matchability", 0.1, 0.9 / 1.05),
-                                                                ("matchability", 0.2, 1.0), ("uniform", 0.1, 0.5)])
+@pytest.mark.parametrize(
+    "sampling, threshold, expected_left",
+    [("matchability", 0.1, 0.9 / 1.05), ("matchability", 0.2, 1.0), ("uniform", 0.1, 0.5)],
+)
 def test_sampling_follows_matchability(weights, sampling, threshold, expected_left):
-    al = create_aligner("loretta", {"weights": weights, "num_samples": 2000, "sampling": sampling,
-                                    "min_matchability": threshold})
+    al = create_aligner(
+        "loretta", {"weights": weights, "num_samples": 2000, "sampling": sampling, "min_matchability": threshold}
+    )
     h, w = 128, 128
     match = np.full((h, w), 0.15, np.float32)
     match[:, : w // 2] = 0.9
@@ -130,8 +148,8 @@ def test_sampling_follows_matchability(weights, sampling, threshold, expected_le
     warp = np.stack([(2 * xs + 1) / w - 1, (2 * ys + 1) / h - 1], axis=-1).astype(np.float32)  # identity
     ones = np.ones((h, w), bool)
     kq, kr, conf = al._sample(warp, match, (w, h), (w, h), ones, ones)
-    assert len(kq) == 2000 and len(np.unique(kq, axis=0)) == 2000          # without replacement
-    assert np.allclose(kq, kr, atol=1e-4)                                  # identity warp, same frame sizes
+    assert len(kq) == 2000 and len(np.unique(kq, axis=0)) == 2000  # without replacement
+    assert np.allclose(kq, kr, atol=1e-4)  # identity warp, same frame sizes
     left = np.mean(kq[:, 0] < w / 2)
     assert abs(left - expected_left) < 0.04
 
@@ -160,7 +178,7 @@ def test_shipped_checkpoint_recovers_a_real_pair(s2_pair, s2_path):
     from geoloc.models.loretta.checkpoint import read_checkpoint
 
     meta = read_checkpoint(DEFAULT_WEIGHTS["xfeat"])["meta"]
-    assert meta["stage"] in (1, 2) and meta["step"] > 0 and "val" in meta     # written by the trainer
+    assert meta["stage"] in (1, 2) and meta["step"] > 0 and "val" in meta  # written by the trainer
     al = create_aligner("loretta")
     assert al.model.config.backbone == "xfeat" and al.model.config.quarter_turns
     query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
@@ -168,7 +186,7 @@ def test_shipped_checkpoint_recovers_a_real_pair(s2_pair, s2_path):
     res = al.align(query, ref)
     assert res.timing["fine_ok"] and len(res) == 5000
     quadrants = np.bincount(2 * (res.kpts_query[:, 1] > 200) + (res.kpts_query[:, 0] > 200), minlength=4)
-    assert quadrants.min() > 500                                                # spread over the query
+    assert quadrants.min() > 500  # spread over the query
     model = estimate_homography(res.kpts_query, res.kpts_ref, threshold=3.0)
     assert model.ok
     corners = image_corners(400, 400)

@@ -5,8 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from geoloc.aligners import Correspondences, create_aligner, list_aligners
-from geoloc.aligners import registry
+from geoloc.aligners import Correspondences, create_aligner, list_aligners, registry
 from geoloc.aligners.base import Aligner
 from geoloc.config import FrozenConfig
 from geoloc.errors import AlignerUnavailableError, UnknownNameError

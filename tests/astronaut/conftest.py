@@ -2,8 +2,8 @@ import dataclasses
 
 import pytest
 
-from geoloc.demo.astronaut import generate_demo
 from geoloc.astronaut.protocol import load_protocol
+from geoloc.demo.astronaut import generate_demo
 
 SMALL = dict(n_queries=3, query_size=256, surround_size=384, n_candidates=3)
 

@@ -6,9 +6,18 @@ import math
 
 import pytest
 
-from geoloc.astronaut.camera import (DEFAULT_ALTITUDE_KM, EARTH_RADIUS_KM, LOW_ORBIT_ALTITUDE_KM, PriorSettings,
-                                     altitude_for, footprint_area_km2, ground_distance_km, horizon_look_deg,
-                                     look_angle_deg, photo_prior)
+from geoloc.astronaut.camera import (
+    DEFAULT_ALTITUDE_KM,
+    EARTH_RADIUS_KM,
+    LOW_ORBIT_ALTITUDE_KM,
+    PriorSettings,
+    altitude_for,
+    footprint_area_km2,
+    ground_distance_km,
+    horizon_look_deg,
+    look_angle_deg,
+    photo_prior,
+)
 from geoloc.errors import ConfigError
 from geoloc.georef.footprint import distance_km
 from geoloc.sampledata import shared_data_dir
@@ -104,8 +113,16 @@ def test_photo_like_generator_obeys_the_station_physics(tmp_path):
     from geoloc.demo.astronaut import generate_demo
     from geoloc.georef.footprint import area_km2
 
-    root = generate_demo(tmp_path / "photo-like", n_queries=4, query_size=128, surround_size=192, n_candidates=2,
-                         seed=3, prefix="pl", station=True)
+    root = generate_demo(
+        tmp_path / "photo-like",
+        n_queries=4,
+        query_size=128,
+        surround_size=192,
+        n_candidates=2,
+        seed=3,
+        prefix="pl",
+        station=True,
+    )
     assert not (root / CAMERA_FILE).exists()
     for q in load_dataset(root).queries:
         assert q.physical_priors and q.nadir is not None

@@ -6,11 +6,10 @@ import pytest
 from affine import Affine
 
 from geoloc.aligners.classical import SiftAligner
-from geoloc.astronaut.coregister import (CoregConfig, coregister, initial_quad, load_surround, prepare_query,
-                                         warp_crop)
+from geoloc.astronaut.coregister import CoregConfig, coregister, initial_quad, load_surround, prepare_query, warp_crop
 from geoloc.astronaut.protocol import Protocol
-from geoloc.georef.raster import GeoRaster
 from geoloc.geometry.verify import image_corners, project_points
+from geoloc.georef.raster import GeoRaster
 from geoloc.sampledata import sentinel2_band
 
 #: The astronaut protocol's [match] defaults.
@@ -37,9 +36,9 @@ def s2_rgb():
 def _surround(s2_rgb):
     img, T, crs = s2_rgb
     raster = GeoRaster.from_array(img.transpose(2, 0, 1), T, crs)
-    l, b, r, t = raster.bounds
-    w, h = r - l, t - b
-    return load_surround(raster, (l + w / 3, b + h / 3, r - w / 3, t - h / 3), 512)
+    left, b, r, t = raster.bounds
+    w, h = r - left, t - b
+    return load_surround(raster, (left + w / 3, b + h / 3, r - w / 3, t - h / 3), 512)
 
 
 def _make_query(surround, angle_deg, size=384, seed=0):
@@ -125,8 +124,9 @@ def test_query_features_are_computed_once_and_reused(s2_rgb):
     coregister(exact, query, s, MATCH, cfg.replace(reuse_query_features=False))
     assert exact.aligns == 4  # features recomputed at every iteration
     search = CountingSift({"max_keypoints": 1024})
-    r = coregister(search, query, s, MATCH.replace(rotation_search="quarter"), cfg.replace(iterations=1),
-                   rotation_deg=90)
+    r = coregister(
+        search, query, s, MATCH.replace(rotation_search="quarter"), cfg.replace(iterations=1), rotation_deg=90
+    )
     assert search.extracts == 4 + 1  # the query in four 90° turns, all matched against one crop extraction
     assert r.status == "matched" and r.rotation_k in range(4)
 
@@ -135,8 +135,13 @@ def test_unrelated_candidate_is_rejected_with_a_reason(s2_rgb):
     s = _surround(s2_rgb)
     rng = np.random.default_rng(3)
     noise = cv2.GaussianBlur(rng.integers(0, 255, (384, 384, 3)).astype(np.uint8), (0, 0), 1.5)
-    res = coregister(SiftAligner({"max_keypoints": 1024}), prepare_query(noise, None, 512), s,
-                     MATCH.replace(min_inliers=5), CoregConfig(image_size=512, early_reject_below=15))
+    res = coregister(
+        SiftAligner({"max_keypoints": 1024}),
+        prepare_query(noise, None, 512),
+        s,
+        MATCH.replace(min_inliers=5),
+        CoregConfig(image_size=512, early_reject_below=15),
+    )
     assert res.status == "rejected" and res.reason.startswith("iteration 0:")
     assert res.H is None
 
@@ -145,8 +150,8 @@ def test_projected_area_blow_up_is_rejected_as_degenerate(s2_rgb):
     """The query shows 3.5× the footprint's width (12 footprint areas): over EarthMatch's 9× limit."""
     img, T, crs = s2_rgb
     raster = GeoRaster.from_array(img.transpose(2, 0, 1), T, crs)
-    l, b, r, t = raster.bounds
-    cx, cy, half = (l + r) / 2, (b + t) / 2, (r - l) / 10
+    left, b, r, t = raster.bounds
+    cx, cy, half = (left + r) / 2, (b + t) / 2, (r - left) / 10
     s = load_surround(raster, (cx - half, cy - half, cx + half, cy + half), 512)
     c = s.footprint_quad.mean(axis=0)
     w = 3.5 * math.sqrt(s.footprint_area_px) / 2
@@ -156,8 +161,9 @@ def test_projected_area_blow_up_is_rejected_as_degenerate(s2_rgb):
     cfg = CoregConfig(image_size=512)
     res = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s, MATCH, cfg)
     assert res.status == "rejected" and "exceeds 9×" in res.reason, res.reason
-    ok = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s,
-                    MATCH.replace(max_area_ratio=16.0), cfg)
+    ok = coregister(
+        SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s, MATCH.replace(max_area_ratio=16.0), cfg
+    )
     assert ok.status == "matched"
 
 
@@ -176,15 +182,21 @@ def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
 
         def _align(self, query, reference, query_mask, reference_mask):
             self.calls += 1
-            return dataclasses.replace(self.sift.align(query, reference, query_mask=query_mask,
-                                                       reference_mask=reference_mask),
-                                       pair_confidence=0.1 * self.calls)
+            return dataclasses.replace(
+                self.sift.align(query, reference, query_mask=query_mask, reference_mask=reference_mask),
+                pair_confidence=0.1 * self.calls,
+            )
 
     s = _surround(s2_rgb)
     q_img, _ = _make_query(s, 10.0)
-    res = coregister(DenseLike(), prepare_query(q_img, None, 512), s, MATCH,
-                     CoregConfig(image_size=512, iterations=2, early_stop=False))
-    assert res.status == "matched" and res.pair_confidence == pytest.approx(0.2)   # the last iteration's
+    res = coregister(
+        DenseLike(),
+        prepare_query(q_img, None, 512),
+        s,
+        MATCH,
+        CoregConfig(image_size=512, iterations=2, early_stop=False),
+    )
+    assert res.status == "matched" and res.pair_confidence == pytest.approx(0.2)  # the last iteration's
     ev = {"inliers": 100.0, "matches": 120.0, "inlier_ratio": 0.9, "pair_confidence": 0.2}
     assert FixedRule(min_inliers=30, min_pair_confidence=0.1).judge(ev)[:2] == (True, "")
     assert FixedRule(min_inliers=30, min_pair_confidence=0.3).judge(ev)[:2] == (False, "pair confidence 0.200 < 0.3")
@@ -212,15 +224,17 @@ def test_dense_aligners_are_rejected_at_iteration_0_on_pair_confidence(s2_rgb):
 
         def _align(self, query, reference, query_mask, reference_mask):
             self.calls += 1
-            return dataclasses.replace(self.sift.align(query, reference, query_mask=query_mask,
-                                                       reference_mask=reference_mask),
-                                       pair_confidence=self.confidence)
+            return dataclasses.replace(
+                self.sift.align(query, reference, query_mask=query_mask, reference_mask=reference_mask),
+                pair_confidence=self.confidence,
+            )
 
     s = _surround(s2_rgb)
     q_img, _ = _make_query(s, 10.0)
     query = prepare_query(q_img, None, 512)
-    cfg = CoregConfig(image_size=512, iterations=4, early_stop=False, early_reject_below=10_000,
-                      early_reject_pair_confidence=0.05)
+    cfg = CoregConfig(
+        image_size=512, iterations=4, early_stop=False, early_reject_below=10_000, early_reject_pair_confidence=0.05
+    )
     low = LowConfidence(0.02)
     res = coregister(low, query, s, MATCH, cfg)
     assert res.status == "rejected" and "pair confidence 0.020 < 0.05" in res.reason and low.calls == 1

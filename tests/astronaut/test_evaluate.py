@@ -23,9 +23,9 @@ def test_subset_table_on_hand_built_results():
         _rec(True, True, 150, 10, 10),
         _rec(False, True, 150, 50, 75),
         _rec(True, True, 300, 20, 25),
-        _rec(True, False, 1000, 45, 50),   # success although not localizable (3× criterion)
+        _rec(True, False, 1000, 45, 50),  # success although not localizable (3× criterion)
         _rec(False, False, 600, 5, 10),
-        _rec(None, None, 150, 10, 10),     # no ground truth: not evaluated
+        _rec(None, None, 150, 10, 10),  # no ground truth: not evaluated
     ]
     rows = {r.tag: r for r in subset_table(records)}
     assert [r.tag for r in subset_table(records)] == [t for _, t in SUBSETS]
@@ -46,7 +46,7 @@ def test_subset_table_on_hand_built_results():
 def test_success_criterion_scales_the_footprint_three_times():
     fp = box(10.0, 20.0, 10.2, 20.2)  # centroid (10.1, 20.1), half-width 0.1
     assert footprint_contains(fp, (10.15, 20.15))
-    assert not footprint_contains(fp, (10.35, 20.1))              # outside the footprint …
-    assert footprint_contains(fp, (10.35, 20.1), scale=3.0)       # … but inside 3× (half-width 0.3)
+    assert not footprint_contains(fp, (10.35, 20.1))  # outside the footprint …
+    assert footprint_contains(fp, (10.35, 20.1), scale=3.0)  # … but inside 3× (half-width 0.3)
     assert not footprint_contains(fp, (10.45, 20.1), scale=3.0)
     assert not footprint_contains(None, (10.1, 20.1)) and not footprint_contains(fp, None)

@@ -48,11 +48,14 @@ def test_names_round_trip_on_generated_candidates():
     assert back.mrf == q.mrf and back.lat == pytest.approx(45.12345) and back.focal_mm == 1150
 
 
-@pytest.mark.parametrize("name", [
-    "@45.0@-93.3@44.4@0@1150@10@ISS051@.jpg",               # a field missing
-    "@45.0@-93.3@44.4@-93.1@0@abc@10@ISS051@.jpg",          # not a number
-    "@95.0@-93.3@44.4@-93.1@0@1150@10@ISS051@.jpg",         # latitude out of range
-])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "@45.0@-93.3@44.4@0@1150@10@ISS051@.jpg",  # a field missing
+        "@45.0@-93.3@44.4@-93.1@0@abc@10@ISS051@.jpg",  # not a number
+        "@95.0@-93.3@44.4@-93.1@0@1150@10@ISS051@.jpg",  # latitude out of range
+    ],
+)
 def test_malformed_query_names_are_refused(name):
     with pytest.raises(InputError):
         layout.parse_query_name(name)

@@ -36,20 +36,55 @@ def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, small_prot
         opened = open_candidate(c)
         arr = opened.raster.read()
         out = root / "rasters" / f"cand{c.rank}.tif"
-        with rasterio.open(out, "w", driver="GTiff", width=arr.shape[2], height=arr.shape[1], count=arr.shape[0],
-                           dtype=arr.dtype, crs="EPSG:3857", transform=opened.raster.transform) as ds:
+        with rasterio.open(
+            out,
+            "w",
+            driver="GTiff",
+            width=arr.shape[2],
+            height=arr.shape[1],
+            count=arr.shape[0],
+            dtype=arr.dtype,
+            crs="EPSG:3857",
+            transform=opened.raster.transform,
+        ) as ds:
             ds.write(arr)
-        crows.append({"query_id": "q1", "rank": c.rank, "raster": f"rasters/cand{c.rank}.tif",
-                      "footprint": c.footprint.wkt, "rotation_deg": c.rotation_deg})
+        crows.append(
+            {
+                "query_id": "q1",
+                "rank": c.rank,
+                "raster": f"rasters/cand{c.rank}.tif",
+                "footprint": c.footprint.wkt,
+                "rotation_deg": c.rotation_deg,
+            }
+        )
     crows.append({"query_id": "q1", "rank": 9, "raster": "../outside.tif", "footprint": "", "rotation_deg": ""})
     lon, lat = src.center
     shutil.copy(small_demo / CAMERA_FILE, root / CAMERA_FILE)  # the demo's camera is not the station's
-    _write_csv(root / "queries.csv", [{"query_id": "q1", "image": "photo.jpg", "center_lat": lat, "center_lon": lon,
-                                       "footprint": src.footprint.wkt, "focal_mm": src.focal_mm,
-                                       "tilt_deg": src.tilt_deg, "cloud_pct": src.cloud_pct},
-                                      {"query_id": "q2", "image": "../../etc/x.jpg", "center_lat": "",
-                                       "center_lon": "", "footprint": "", "focal_mm": "", "tilt_deg": "",
-                                       "cloud_pct": ""}])
+    _write_csv(
+        root / "queries.csv",
+        [
+            {
+                "query_id": "q1",
+                "image": "photo.jpg",
+                "center_lat": lat,
+                "center_lon": lon,
+                "footprint": src.footprint.wkt,
+                "focal_mm": src.focal_mm,
+                "tilt_deg": src.tilt_deg,
+                "cloud_pct": src.cloud_pct,
+            },
+            {
+                "query_id": "q2",
+                "image": "../../etc/x.jpg",
+                "center_lat": "",
+                "center_lon": "",
+                "footprint": "",
+                "focal_mm": "",
+                "tilt_deg": "",
+                "cloud_pct": "",
+            },
+        ],
+    )
     _write_csv(root / "candidates.csv", crows)
     ds = load_dataset(root)
     assert ds.kind == "manifest" and [q.query_id for q in ds.queries] == ["q1", "q2"]

@@ -7,18 +7,18 @@ import pytest
 from shapely.geometry import shape
 from typer.testing import CliRunner
 
-from geoloc.astronaut.dataset import CAMERA_FILE
-from geoloc.astronaut.protocol import load_protocol
 from geoloc.astronaut import layout
+from geoloc.astronaut.dataset import CAMERA_FILE
+from geoloc.astronaut.pipeline import run_astronaut
+from geoloc.astronaut.protocol import load_protocol
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.errors import InputError
-from geoloc.astronaut.pipeline import run_astronaut
 
 TIMING = {"seconds", "aligner_s"}
 
 
 def _lines(path):
-    return [json.loads(l) for l in Path(path).read_text().splitlines() if l.strip()]
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
 def _strip(recs):
@@ -56,8 +56,17 @@ def test_end_to_end_on_generated_set(full_run, small_demo, validate_spec):
     for f in fc["features"]:
         if f["properties"]["kind"] == "footprint":
             assert shape(f["geometry"]).is_valid
-            assert {"mrf", "rank", "aligner", "inliers", "inlier_ratio", "iterations", "success", "tags",
-                    "centre"} <= set(f["properties"])
+            assert {
+                "mrf",
+                "rank",
+                "aligner",
+                "inliers",
+                "inlier_ratio",
+                "iterations",
+                "success",
+                "tags",
+                "centre",
+            } <= set(f["properties"])
     assert sorted(p.name for p in (out / "plots").iterdir()) == [f"{t['query_id']}.png" for t in truth]
 
 
@@ -79,8 +88,13 @@ def test_resume_after_interruption_gives_the_same_results(full_run, small_demo, 
     with pytest.raises(InputError, match="different aligner"):
         from geoloc.astronaut.pipeline import make_aligner
 
-        run_astronaut(small_demo, out_dir=out, protocol=small_protocol, resume=True,
-                      aligner=make_aligner("sift-nn", small_protocol, "cpu"))
+        run_astronaut(
+            small_demo,
+            out_dir=out,
+            protocol=small_protocol,
+            resume=True,
+            aligner=make_aligner("sift-nn", small_protocol, "cpu"),
+        )
 
 
 def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protocol, sift, tmp_path, validate_spec):
@@ -92,7 +106,9 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     # a candidate that cannot be georeferenced (name corners disagree with its tile id) …
     c0 = next(p for p in good.iterdir() if p.name.startswith("pred_0_"))
     n = layout.parse_candidate_name(c0.name)
-    shutil.copy(c0, good / c0.name.replace("pred_0_", "pred_7_").replace(f"{n.z}_{n.row:04d}_", f"{n.z}_{n.row + 9:04d}_"))
+    shutil.copy(
+        c0, good / c0.name.replace("pred_0_", "pred_7_").replace(f"{n.z}_{n.row:04d}_", f"{n.z}_{n.row + 9:04d}_")
+    )
     # … an unreadable one, a featureless one and a malformed name
     (good / c0.name.replace("pred_0_", "pred_8_")).write_bytes(b"not a jpeg")
     (good / c0.name.replace("pred_0_", "pred_6_")).write_bytes(c0.read_bytes()[: c0.stat().st_size // 2])
@@ -115,8 +131,12 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     assert "no candidates" in by_id["no-candidates"]["reason"]
     assert by_id["bad-name"]["status"] == "error" and "malformed query file name" in by_id["bad-name"]["reason"]
     assert by_id["unreadable"]["status"] == "error" and by_id["unreadable"]["reason"].startswith("query photo")
-    assert {k: r["reason_code"] for k, r in by_id.items()} == {"good": None, "no-candidates": "bad_input",
-                                                               "bad-name": "bad_input", "unreadable": "bad_input"}
+    assert {k: r["reason_code"] for k, r in by_id.items()} == {
+        "good": None,
+        "no-candidates": "bad_input",
+        "bad-name": "bad_input",
+        "unreadable": "bad_input",
+    }
     assert "truncated JPEG file" in by_id["unreadable"]["reason"]
     cands = {(c["query_id"], c["rank"]): c for c in _lines(tmp_path / "out" / "candidates.jsonl")}
     assert cands[("good", 7)]["status"] == "error" and "disagree with tile" in cands[("good", 7)]["reason"]
@@ -136,15 +156,32 @@ def test_cli_exit_codes_and_json(small_demo, tmp_path):
     proto = tmp_path / "small.toml"
     proto.write_text(preset.replace("image_size = 512", "image_size = 256"))
     runner = CliRunner()
-    ok = runner.invoke(app, ["astronaut", "--queries", str(small_demo), "--out", str(tmp_path / "o"),
-                             "--protocol", str(proto), "--format", "json", "--limit", "1", "--device", "cpu"])
+    ok = runner.invoke(
+        app,
+        [
+            "astronaut",
+            "--queries",
+            str(small_demo),
+            "--out",
+            str(tmp_path / "o"),
+            "--protocol",
+            str(proto),
+            "--format",
+            "json",
+            "--limit",
+            "1",
+            "--device",
+            "cpu",
+        ],
+    )
     assert ok.exit_code == 0, ok.output
-    summary = json.loads(ok.stdout[ok.stdout.index("{"):])
+    summary = json.loads(ok.stdout[ok.stdout.index("{") :])
     assert summary["queries"] == 1 and summary["aligner"] == load_protocol(proto).aligner == "sift+xfeat"
     missing = runner.invoke(app, ["astronaut", "--queries", str(tmp_path / "nowhere"), "--out", str(tmp_path / "m")])
     assert missing.exit_code == 1
-    unknown = runner.invoke(app, ["astronaut", "--queries", str(small_demo), "--aligner", "no-such-aligner",
-                                  "--out", str(tmp_path / "u")])
+    unknown = runner.invoke(
+        app, ["astronaut", "--queries", str(small_demo), "--aligner", "no-such-aligner", "--out", str(tmp_path / "u")]
+    )
     assert unknown.exit_code == 1 and "unknown aligner" in unknown.output
 
 

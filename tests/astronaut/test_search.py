@@ -24,7 +24,9 @@ def _truth(search_demo):
 def searched(search_demo):
     """Every generated photo searched with the default settings: {mrf: (spec, record)}."""
     bm = open_basemap(search_demo / "basemap.tif")
-    return {q.query_id: (q, search_photo(q, bm, SearchSettings(), 512)) for q in load_photos(search_demo / "photos").queries}
+    return {
+        q.query_id: (q, search_photo(q, bm, SearchSettings(), 512)) for q in load_photos(search_demo / "photos").queries
+    }
 
 
 def test_photo_names_carry_physics_consistent_with_the_truth(search_demo):
@@ -56,10 +58,11 @@ def test_the_true_centre_is_in_the_top_ten_windows(searched, search_demo):
 
 
 def test_window_sizes_follow_the_lens(searched):
-    for spec, rec in searched.values():
+    for _spec, rec in searched.values():
         sides = rec["side_km"]
-        assert sides == sorted(sides) and sides[1] == pytest.approx(math.sqrt(rec["prior"]["expected_area_km2"]),
-                                                                      rel=1e-3)
+        assert sides == sorted(sides) and sides[1] == pytest.approx(
+            math.sqrt(rec["prior"]["expected_area_km2"]), rel=1e-3
+        )
         for c in rec["candidates"]:
             assert c["side_km"] in sides
 
@@ -81,8 +84,9 @@ def test_ground_out_of_reach_gives_no_windows(search_demo):
     rec = search_photo(far, bm, SearchSettings(), 512)
     assert rec["status"] == "no_windows" and rec["candidates"] == [] and "reach" in rec["reason"]
     # The same photo with a 70° maximum look angle, told it looked straight down: still out of reach.
-    rec = search_photo(dataclasses.replace(far, tilt_deg=0.0), bm, SearchSettings(max_tilt_deg=70.0,
-                                                                                 tilt_tolerance_deg=5.0), 512)
+    rec = search_photo(
+        dataclasses.replace(far, tilt_deg=0.0), bm, SearchSettings(max_tilt_deg=70.0, tilt_tolerance_deg=5.0), 512
+    )
     assert rec["status"] == "no_windows"
 
 
@@ -103,8 +107,14 @@ def test_rank_windows_suppresses_neighbours_and_ranks_the_truth():
     from geoloc.astronaut.search import _Windows
 
     x = np.array([0.0, 100.0, 1000.0, 2000.0, 3000.0])
-    w = _Windows(x=x, y=np.zeros(5), side_m=np.full(5, 1000.0), score=np.array([0.9, 0.8, 0.7, 0.6, 0.5]),
-                 angle_deg=np.zeros(5), scale=np.ones(5))
+    w = _Windows(
+        x=x,
+        y=np.zeros(5),
+        side_m=np.full(5, 1000.0),
+        score=np.array([0.9, 0.8, 0.7, 0.6, 0.5]),
+        angle_deg=np.zeros(5),
+        scale=np.ones(5),
+    )
     kept, rank = rank_windows(w, (1.0, 1.0), 2, 0.5, truth=(3100.0, 0.0))
     assert kept == [0, 2] and rank == 3  # window 1 lies within half a side of window 0
     kept, rank = rank_windows(w, (1.0, 1.0), 10, 0.5, truth=(9000.0, 0.0))
@@ -115,8 +125,14 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
     photos = load_photos(search_demo / "photos")
     two = dataclasses.replace(photos, queries=photos.queries[:2])
     settings = SearchSettings(top_k=3)
-    res = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=settings,
-                     protocol=small_protocol.replace(aligner="sift"), device="cpu")
+    res = run_search(
+        two,
+        search_demo / "basemap.tif",
+        out_dir=tmp_path,
+        settings=settings,
+        protocol=small_protocol.replace(aligner="sift"),
+        device="cpu",
+    )
     for rec in res.records:
         assert rec["status"] == "localized" and rec["success"] is True, rec
         assert rec["n_candidates"] == 3 and rec["localizable"] is True
@@ -130,14 +146,28 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
     assert summary["search"]["recall_at"]["3"] == 1.0 and summary["search"]["photos"] == 2
     assert json.loads((tmp_path / "search" / "summary.json").read_text())["with_truth"] == 2
     seen = []
-    again = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=settings,
-                       protocol=small_protocol.replace(aligner="sift"), device="cpu", resume=True,
-                       progress=lambda k, s: seen.append(s))
+    again = run_search(
+        two,
+        search_demo / "basemap.tif",
+        out_dir=tmp_path,
+        settings=settings,
+        protocol=small_protocol.replace(aligner="sift"),
+        device="cpu",
+        resume=True,
+        progress=lambda k, s: seen.append(s),
+    )
     assert seen == ["finished earlier"] * 2 and again.records == res.records
     assert len((tmp_path / "search" / "search.jsonl").read_text().splitlines()) == 2
     with pytest.raises(InputError, match="cannot resume"):
-        run_search(two, search_demo / "basemap.tif", out_dir=tmp_path, settings=SearchSettings(top_k=4),
-                   protocol=small_protocol.replace(aligner="sift"), device="cpu", resume=True)
+        run_search(
+            two,
+            search_demo / "basemap.tif",
+            out_dir=tmp_path,
+            settings=SearchSettings(top_k=4),
+            protocol=small_protocol.replace(aligner="sift"),
+            device="cpu",
+            resume=True,
+        )
 
 
 def test_search_on_an_xyz_tile_folder(search_demo, tmp_path):
@@ -152,19 +182,29 @@ def test_search_on_an_xyz_tile_folder(search_demo, tmp_path):
     z = 14
     with rasterio.open(search_demo / "basemap.tif") as src:
         lon, lat = to_wgs84(src.crs, [src.bounds.left, src.bounds.right], [src.bounds.top, src.bounds.bottom])
-        n = 2 ** z
+        n = 2**z
         x0, x1 = (int((v + 180) / 360 * n) for v in lon)
         y0, y1 = (int((1 - math.asinh(math.tan(math.radians(v))) / math.pi) / 2 * n) for v in lat)
         for x in range(x0, x1 + 1):
             for y in range(y0, y1 + 1):
                 tile = np.zeros((3, 256, 256), np.uint8)
-                reproject(src.read(), tile, src_transform=src.transform, src_crs=src.crs, src_nodata=0,
-                          dst_transform=xyz_tile_affine(z, y, x, 1, 1, 256, 256), dst_crs="EPSG:3857",
-                          dst_nodata=0, resampling=Resampling.bilinear)
+                reproject(
+                    src.read(),
+                    tile,
+                    src_transform=src.transform,
+                    src_crs=src.crs,
+                    src_nodata=0,
+                    dst_transform=xyz_tile_affine(z, y, x, 1, 1, 256, 256),
+                    dst_crs="EPSG:3857",
+                    dst_nodata=0,
+                    resampling=Resampling.bilinear,
+                )
                 if tile.any():
                     (tmp_path / "tiles" / str(z) / str(x)).mkdir(parents=True, exist_ok=True)
-                    cv2.imwrite(str(tmp_path / "tiles" / str(z) / str(x) / f"{y}.jpg"),
-                                cv2.cvtColor(tile.transpose(1, 2, 0), cv2.COLOR_RGB2BGR))
+                    cv2.imwrite(
+                        str(tmp_path / "tiles" / str(z) / str(x) / f"{y}.jpg"),
+                        cv2.cvtColor(tile.transpose(1, 2, 0), cv2.COLOR_RGB2BGR),
+                    )
     bm = open_basemap(tmp_path / "tiles", tmp_path / "vrt")
     for spec in load_photos(search_demo / "photos").queries[:2]:
         rec = search_photo(spec, bm, SearchSettings(), 512)
@@ -175,9 +215,26 @@ def test_search_on_an_xyz_tile_folder(search_demo, tmp_path):
 def test_cli_search_mode(search_demo, tmp_path):
     runner = CliRunner()
     out = tmp_path / "run"
-    res = runner.invoke(app, ["astronaut", "--queries", str(search_demo / "photos"), "--basemap",
-                              str(search_demo / "basemap.tif"), "--top-k", "1", "--limit", "1", "--aligner", "orb",
-                              "--out", str(out), "--format", "json"])
+    res = runner.invoke(
+        app,
+        [
+            "astronaut",
+            "--queries",
+            str(search_demo / "photos"),
+            "--basemap",
+            str(search_demo / "basemap.tif"),
+            "--top-k",
+            "1",
+            "--limit",
+            "1",
+            "--aligner",
+            "orb",
+            "--out",
+            str(out),
+            "--format",
+            "json",
+        ],
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads(res.stdout)
     assert summary["queries"] == 1 and summary["search"]["search"]["top_k"] == 1
@@ -215,7 +272,8 @@ def test_photos_from_a_manifest_without_candidates(search_demo, tmp_path):
     (tmp_path / "queries.csv").write_text(
         "query_id,image,center_lat,center_lon,focal_mm,tilt_deg,nadir_lat,nadir_lon,date\n"
         f"q1,p.jpg,{spec.center[1]},{spec.center[0]},{spec.focal_mm},{spec.tilt_deg},{spec.nadir[1]},{spec.nadir[0]},"
-        "2020-10-21\n")
+        "2020-10-21\n"
+    )
     photos = load_photos(tmp_path)
     (q,) = photos.queries
     assert q.error is None and q.candidates == () and q.nadir == pytest.approx(spec.nadir) and q.date.year == 2020

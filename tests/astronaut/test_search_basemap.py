@@ -27,8 +27,19 @@ def _s2_rgb(rows: int, cols: int) -> np.ndarray:
 
 
 def _write_tif(path, rgb, transform, crs="EPSG:3857", overviews=()):
-    with rasterio.open(path, "w", driver="GTiff", width=rgb.shape[1], height=rgb.shape[0], count=3, dtype="uint8",
-                       crs=crs, transform=transform, nodata=0, tiled=True) as ds:
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=rgb.shape[1],
+        height=rgb.shape[0],
+        count=3,
+        dtype="uint8",
+        crs=crs,
+        transform=transform,
+        nodata=0,
+        tiled=True,
+    ) as ds:
         ds.write(rgb.transpose(2, 0, 1))
         if overviews:
             ds.build_overviews(list(overviews), rasterio.enums.Resampling.average)
@@ -47,13 +58,15 @@ def xyz(tmp_path_factory):
             if (i, j) == (2, 3):
                 continue  # a missing tile reads as nodata
             (tiles / str(Z) / str(COL + j)).mkdir(parents=True, exist_ok=True)
-            tile = rgb[i * 256:(i + 1) * 256, j * 256:(j + 1) * 256]
+            tile = rgb[i * 256 : (i + 1) * 256, j * 256 : (j + 1) * 256]
             cv2.imwrite(str(tiles / str(Z) / str(COL + j) / f"{ROW + i}.png"), cv2.cvtColor(tile, cv2.COLOR_RGB2BGR))
     half = cv2.resize(rgb, (N_COLS * 128, N_ROWS * 128), interpolation=cv2.INTER_AREA)
     for j in range(N_COLS // 2):  # zoom 11 (ROW, COL even): tile (ROW/2, COL/2 + j) = zoom-12 rows 0–1, cols 2j, 2j+1
         (tiles / str(Z - 1) / str(COL // 2 + j)).mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(tiles / str(Z - 1) / str(COL // 2 + j) / f"{ROW // 2}.png"),
-                    cv2.cvtColor(half[:256, j * 256:(j + 1) * 256], cv2.COLOR_RGB2BGR))
+        cv2.imwrite(
+            str(tiles / str(Z - 1) / str(COL // 2 + j) / f"{ROW // 2}.png"),
+            cv2.cvtColor(half[:256, j * 256 : (j + 1) * 256], cv2.COLOR_RGB2BGR),
+        )
     return root, rgb, tif, tiles
 
 
@@ -67,20 +80,20 @@ def test_an_xyz_folder_reads_as_the_raster_its_tiles_were_cut_from(xyz, tmp_path
     assert fine.crs.to_epsg() == 3857
     np.testing.assert_allclose(fine.bounds, xyz_tile_bounds(Z, ROW, COL, N_ROWS, N_COLS))
     # A region straddling tile borders, read at native resolution and at a quarter of it.
-    l, b, r, t = xyz_tile_bounds(Z, ROW, COL, 2, 3)
+    w, s, e, n = xyz_tile_bounds(Z, ROW, COL, 2, 3)
     for shape in ((512, 768), (128, 192)):
-        g_folder, ok_folder = folder.read_region(fine, (l, b, r, t), shape)
-        g_tif, ok_tif = raster.read_region(raster.levels[0], (l, b, r, t), shape)
+        g_folder, ok_folder = folder.read_region(fine, (w, s, e, n), shape)
+        g_tif, ok_tif = raster.read_region(raster.levels[0], (w, s, e, n), shape)
         assert ok_folder.all() and ok_tif.all()
         np.testing.assert_allclose(g_folder, g_tif, atol=1e-3)
     expected = 0.299 * rgb[:512, :768, 0] + 0.587 * rgb[:512, :768, 1] + 0.114 * rgb[:512, :768, 2]
-    np.testing.assert_allclose(folder.read_region(fine, (l, b, r, t), (512, 768))[0], expected, atol=1e-3)
+    np.testing.assert_allclose(folder.read_region(fine, (w, s, e, n), (512, 768))[0], expected, atol=1e-3)
     # The missing tile (last row, last column) is nodata; so is what lies beyond the mosaic.
     _, ok = folder.read_region(fine, fine.bounds, (N_ROWS * 64, N_COLS * 64))
     assert not ok[128:, 192:].any() and ok[:128].all() and ok[128:, :192].all()
-    wide = (fine.bounds[0] - (r - l), fine.bounds[1], fine.bounds[2], fine.bounds[3])
+    wide = (fine.bounds[0] - (e - w), fine.bounds[1], fine.bounds[2], fine.bounds[3])
     _, ok = folder.read_region(fine, wide, (N_ROWS * 64, (N_COLS + 3) * 64))
-    assert not ok[:, :3 * 64 - 1].any() and ok[:128, 3 * 64 + 1:].all()
+    assert not ok[:, : 3 * 64 - 1].any() and ok[:128, 3 * 64 + 1 :].all()
 
 
 def test_the_level_read_is_the_coarsest_fine_enough(xyz, tmp_path):
@@ -89,7 +102,7 @@ def test_the_level_read_is_the_coarsest_fine_enough(xyz, tmp_path):
     x, y = (bm.bounds[0] + bm.bounds[2]) / 2, (bm.bounds[1] + bm.bounds[3]) / 2
     fine_m = bm.pixel_m(bm.levels[0], x, y)
     lat = math.degrees(math.atan(math.sinh(y / 6378137.0)))
-    assert fine_m == pytest.approx(2 * math.pi * 6378137.0 / 2 ** Z / 256 * math.cos(math.radians(lat)), rel=2e-3)
+    assert fine_m == pytest.approx(2 * math.pi * 6378137.0 / 2**Z / 256 * math.cos(math.radians(lat)), rel=2e-3)
     assert bm.level_for(fine_m * 1.5, x, y) is bm.levels[0]
     assert bm.level_for(fine_m * 2.5, x, y) is bm.levels[1]
     assert bm.level_for(fine_m / 3, x, y) is bm.levels[0]  # nothing finer: the finest

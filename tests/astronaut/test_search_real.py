@@ -33,8 +33,17 @@ def surrounds(tmp_path_factory):
         d = out / folder.name
         (d / "photos").mkdir(parents=True)
         T = affine_from_bounds(*meta["surround_bounds_epsg3857"], rgb.shape[1], rgb.shape[0])
-        with rasterio.open(d / "basemap.tif", "w", driver="GTiff", width=rgb.shape[1], height=rgb.shape[0], count=3,
-                           dtype="uint8", crs="EPSG:3857", transform=T) as ds:
+        with rasterio.open(
+            d / "basemap.tif",
+            "w",
+            driver="GTiff",
+            width=rgb.shape[1],
+            height=rgb.shape[0],
+            count=3,
+            dtype="uint8",
+            crs="EPSG:3857",
+            transform=T,
+        ) as ds:
             ds.write(rgb.transpose(2, 0, 1))
         photo = next(p for p in folder.iterdir() if p.name.startswith("@"))
         shutil.copy(photo, d / "photos" / photo.name)
@@ -69,9 +78,8 @@ def test_real_photos_on_their_surrounds_are_localized_as_often_as_with_the_given
         res = run_astronaut(shared_data_dir() / name, sift, out_dir=tmp_path / "given" / name, device="cpu")
         given.update({r["mrf"]: r for r in res.records})
     searched = {}
-    for folder, d, meta in surrounds:
-        res = run_search(d / "photos", d / "basemap.tif", sift, out_dir=tmp_path / "search" / folder.name,
-                         device="cpu")
+    for folder, d, _meta in surrounds:
+        res = run_search(d / "photos", d / "basemap.tif", sift, out_dir=tmp_path / "search" / folder.name, device="cpu")
         searched[folder.name] = res.records[0]
     ok_given = {m for m, r in given.items() if r["status"] == "localized" and r["success"]}
     ok_search = {m for m, r in searched.items() if r["status"] == "localized" and r["success"]}

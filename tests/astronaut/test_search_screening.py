@@ -55,7 +55,7 @@ def test_the_photo_scores_best_where_and_as_turned_as_it_was_taken(scene, angle)
     assert abs((turn - angle + 180) % 360 - 180) <= 10.0
     # Elsewhere the photo does not correlate so well.
     far = np.ones(score.shape, bool)
-    far[max(0, r - 8):r + 9, max(0, c - 8):c + 9] = False
+    far[max(0, r - 8) : r + 9, max(0, c - 8) : c + 9] = False
     assert score[far].max() < score[r, c] - 0.2
 
 
@@ -65,7 +65,7 @@ def test_clouds_are_left_out_of_the_template(scene):
     photo = _photo(rgb, cx, cy, side, 75.0)
     cloudy = photo.copy()
     yy, xx = np.mgrid[0:256, 0:256]
-    blob = ((xx - 90) ** 2 / 70 ** 2 + (yy - 150) ** 2 / 50 ** 2) <= 1  # about a sixth of the frame
+    blob = ((xx - 90) ** 2 / 70**2 + (yy - 150) ** 2 / 50**2) <= 1  # about a sixth of the frame
     cloudy[blob] = (245, 245, 248)
     mask = cloud_mask(cloudy)
     assert mask[blob].all() and mask.mean() < 2 * blob.mean()
@@ -89,7 +89,7 @@ def test_nodata_positions_score_nothing(scene):
     valid[:, : image.shape[1] // 2] = False
     score, _ = ncc_map(image, valid, tm, 0.5)
     assert np.isneginf(score[:, : image.shape[1] // 2 - T // 2 - 1]).all()
-    assert np.isfinite(score[:, image.shape[1] // 2 + 1:]).all()
+    assert np.isfinite(score[:, image.shape[1] // 2 + 1 :]).all()
 
 
 def test_oblique_templates_are_stretched_along_the_look_direction(scene):
@@ -100,14 +100,14 @@ def test_oblique_templates_are_stretched_along_the_look_direction(scene):
     oblique = photo_templates(photo, np.ones(photo.shape[:2], bool), n, 90.0, tilt_deg=60.0, look_deg=0.0)
     # At 60° the ground is twice as long along the look (east) as across, at the same area: x × √2, y ÷ √2.
     c = (n - 1) / 2
-    S = np.array([[2 ** 0.5, 0, c - 2 ** 0.5 * c], [0, 2 ** -0.5, c - 2 ** -0.5 * c]])
+    S = np.array([[2**0.5, 0, c - 2**0.5 * c], [0, 2**-0.5, c - 2**-0.5 * c]])
     expected = cv2.warpAffine(flat.stack[0], S, (n, n), flags=cv2.INTER_LINEAR)
     yy, xx = np.mgrid[0:n, 0:n]
-    centre = (xx - c) ** 2 + (yy - c) ** 2 < 20 ** 2
+    centre = (xx - c) ** 2 + (yy - c) ** 2 < 20**2
     a, b = oblique.stack[0][centre], expected[centre]
     a, b = a - a.mean(), b - b.mean()
     assert float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum())) > 0.9
-    across = np.array([[2 ** -0.5, 0, c - 2 ** -0.5 * c], [0, 2 ** 0.5, c - 2 ** 0.5 * c]])  # the other way
+    across = np.array([[2**-0.5, 0, c - 2**-0.5 * c], [0, 2**0.5, c - 2**0.5 * c]])  # the other way
     wrong = cv2.warpAffine(flat.stack[0], across, (n, n), flags=cv2.INTER_LINEAR)[centre]
     wrong = wrong - wrong.mean()
     assert float((a * wrong).sum() / np.sqrt((a * a).sum() * (wrong * wrong).sum())) < 0.7

@@ -40,8 +40,9 @@ def json_result(s2_pair):
 
     from geoloc.cli.main import app
 
-    res = CliRunner().invoke(app, ["align", str(s2_pair["query"]), str(s2_pair["reference"]), "--format", "json"],
-                             env={"GEOLOC_DEBUG": None})
+    res = CliRunner().invoke(
+        app, ["align", str(s2_pair["query"]), str(s2_pair["reference"]), "--format", "json"], env={"GEOLOC_DEBUG": None}
+    )
     assert res.exit_code == 0, res.stderr
     return json.loads(res.stdout)
 
@@ -98,8 +99,11 @@ def test_table_output_and_geojson_file(run_cli, s2_pair, tmp_path):
     assert doc["type"] == "FeatureCollection" and len(doc["features"]) == 1
     meta, _, geoms, _ = pyogrio.raw.read(out)
     assert meta["crs"] == "EPSG:4326"
-    assert shapely.equals_exact(shapely.normalize(shapely.from_wkb(geoms[0])),
-                                shapely.normalize(shapely.geometry.shape(doc["features"][0]["geometry"])), 1e-6)
+    assert shapely.equals_exact(
+        shapely.normalize(shapely.from_wkb(geoms[0])),
+        shapely.normalize(shapely.geometry.shape(doc["features"][0]["geometry"])),
+        1e-6,
+    )
 
 
 def test_plot_shows_inliers_and_outline(run_cli, s2_pair, tmp_path):
@@ -141,8 +145,17 @@ def test_multiband_16bit_inputs(run_cli, s2_path, tmp_path):
     bands = [GeoRaster.open(sentinel2_band(b)).crop(900, 900, 500, 500) for b in ("B04", "B03", "B02")]
     stack = np.concatenate([b.array for b in bands])
     ref = tmp_path / "rgb16.tif"
-    with rasterio.open(ref, "w", driver="GTiff", width=500, height=500, count=3, dtype="uint16",
-                       crs=bands[0].crs, transform=bands[0].transform) as ds:
+    with rasterio.open(
+        ref,
+        "w",
+        driver="GTiff",
+        width=500,
+        height=500,
+        count=3,
+        dtype="uint16",
+        crs=bands[0].crs,
+        transform=bands[0].transform,
+    ) as ds:
         ds.write(stack)
     query = tmp_path / "q16.tif"  # a 16-bit, 3-band, non-georeferenced crop: offset (100, 150) in the reference
     with warnings.catch_warnings():

@@ -65,8 +65,12 @@ def test_json_lists_every_aligner(run_cli):
 
 def test_unavailable_and_failing_aligners_are_reported(run_cli, extra_aligners):
     rows = {r["name"]: r for r in json.loads(run_cli(["aligners", "--format", "json"]).stdout)}
-    assert rows["test-needs-weights"] == {"name": "test-needs-weights", "kind": "dense", "available": False,
-                                          "reason": "weights not found: /nonexistent/weights.pt"}
+    assert rows["test-needs-weights"] == {
+        "name": "test-needs-weights",
+        "kind": "dense",
+        "available": False,
+        "reason": "weights not found: /nonexistent/weights.pt",
+    }
     broken = rows["test-broken-check"]
     assert broken["available"] is False and "driver exploded" in broken["reason"]
 

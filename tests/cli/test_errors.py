@@ -60,8 +60,9 @@ def _truncate(src, dst, fraction=0.5):
 # ---------------------------------------------------------------------- unreadable files
 def test_missing_file(run_cli, ref_path, tmp_path):
     missing = tmp_path / "nope.png"
-    assert_json_failure(run_cli(["align", missing, ref_path, "--format", "json"]), "RasterReadError",
-                        str(missing), "file not found")
+    assert_json_failure(
+        run_cli(["align", missing, ref_path, "--format", "json"]), "RasterReadError", str(missing), "file not found"
+    )
     with pytest.raises(OSError):  # RasterReadError is an OSError
         GeoRaster.open(missing)
 
@@ -75,8 +76,9 @@ def test_empty_file(run_cli, ref_path, tmp_path):
 def test_corrupt_bytes(run_cli, ref_path, tmp_path):
     bad = tmp_path / "noise.tif"
     bad.write_bytes(b"II*\x00" + np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
-    assert_json_failure(run_cli(["align", bad, ref_path, "--format", "json"]), "RasterReadError",
-                        str(bad), "not a readable raster")
+    assert_json_failure(
+        run_cli(["align", bad, ref_path, "--format", "json"]), "RasterReadError", str(bad), "not a readable raster"
+    )
 
 
 def test_not_an_image_at_all(run_cli, ref_path, tmp_path):
@@ -98,16 +100,18 @@ def test_truncated_jpeg(run_cli, query_path, ref_path, tmp_path):
     jpg = tmp_path / "q.jpg"
     cv2.imwrite(str(jpg), cv2.imread(str(query_path)))
     cut = _truncate(jpg, tmp_path / "cut.jpg", 0.6)
-    assert_json_failure(run_cli(["align", cut, ref_path, "--format", "json"]), "RasterReadError",
-                        str(cut), "truncated JPEG file")
+    assert_json_failure(
+        run_cli(["align", cut, ref_path, "--format", "json"]), "RasterReadError", str(cut), "truncated JPEG file"
+    )
 
 
 @pytest.mark.parametrize("role", ["query", "reference"])
 def test_a_truncated_png_is_named_truncated_as_query_and_as_reference(run_cli, query_path, tmp_path, role):
     cut = _truncate(query_path, tmp_path / "cut.png", 0.5)
     args = [cut, query_path] if role == "query" else [query_path, cut]
-    assert_json_failure(run_cli(["align", *args, "--format", "json"]), "RasterReadError",
-                        str(cut), "truncated PNG file")
+    assert_json_failure(
+        run_cli(["align", *args, "--format", "json"]), "RasterReadError", str(cut), "truncated PNG file"
+    )
 
 
 def test_folder_instead_of_file(run_cli, ref_path, tmp_path):
@@ -119,8 +123,12 @@ def test_footprint_needs_a_georeferenced_reference(run_cli, query_path, s2_pair,
     plain = tmp_path / "plain.png"
     cv2.imwrite(str(plain), prepare_image(s2_pair["reference_raster"]).image)
     out = tmp_path / "fp.geojson"
-    doc = assert_json_failure(run_cli(["align", query_path, plain, "--geojson", out, "--format", "json"]),
-                              "GeoreferenceError", str(plain), "no georeferencing")
+    doc = assert_json_failure(
+        run_cli(["align", query_path, plain, "--geojson", out, "--format", "json"]),
+        "GeoreferenceError",
+        str(plain),
+        "no georeferencing",
+    )
     assert "world file" in doc["error"]["hint"]
     assert not out.exists()
 
@@ -134,8 +142,9 @@ def test_all_nodata_raster(run_cli, query_path, write_geotiff):
 
 def test_nan_float_raster(run_cli, query_path, write_geotiff):
     nan = write_geotiff(np.full((1, 200, 200), np.nan, np.float32), T, "EPSG:32618", name="nan.tif")
-    assert_json_failure(run_cli(["align", nan, query_path, "--format", "json"]), "InputError",
-                        str(nan), "no valid pixels")
+    assert_json_failure(
+        run_cli(["align", nan, query_path, "--format", "json"]), "InputError", str(nan), "no valid pixels"
+    )
 
 
 def test_partly_nan_float_raster_still_aligns(run_cli, s2_pair, write_geotiff):
@@ -152,8 +161,12 @@ def test_flat_query_has_no_homography(run_cli, ref_path, tmp_path):
     flat = tmp_path / "flat.png"
     cv2.imwrite(str(flat), np.full((300, 300), 128, np.uint8))
     plot = tmp_path / "plots" / "flat.png"
-    doc = assert_json_failure(run_cli(["align", flat, ref_path, "--plot", "--out", tmp_path, "--format", "json"]),
-                              "DegenerateGeometryError", str(flat), "no homography")
+    doc = assert_json_failure(
+        run_cli(["align", flat, ref_path, "--plot", "--out", tmp_path, "--format", "json"]),
+        "DegenerateGeometryError",
+        str(flat),
+        "no homography",
+    )
     assert "overlap" in doc["error"]["hint"]
     assert cv2.imread(str(plot)).shape == (700, 1000, 3)  # the failed match is still plotted
 
@@ -179,8 +192,11 @@ def test_degenerate_homography(run_cli, ref_path, l8_path, tmp_path):
 
 # ---------------------------------------------------------------------- aligners
 def test_unknown_aligner(run_cli, query_path, ref_path):
-    doc = assert_json_failure(run_cli(["align", query_path, ref_path, "--aligner", "magic", "--format", "json"]),
-                              "UnknownNameError", "unknown aligner 'magic'")
+    doc = assert_json_failure(
+        run_cli(["align", query_path, ref_path, "--aligner", "magic", "--format", "json"]),
+        "UnknownNameError",
+        "unknown aligner 'magic'",
+    )
     assert "sift" in doc["error"]["hint"]
 
 
@@ -206,31 +222,37 @@ def test_unavailable_aligner(run_cli, query_path, ref_path):
 
 
 # ---------------------------------------------------------------------- usage errors, debug, output paths
-@pytest.mark.parametrize("args", [
-    ["align"],
-    ["align", "only-one.png"],
-    ["align", "a.png", "b.png", "--method", "lmeds-typo"],
-    ["align", "a.png", "b.png", "--threshold", "abc"],
-    ["align", "a.png", "b.png", "--threshold", "0"],
-    ["align", "a.png", "b.png", "--format", "xml"],
-    ["align", "a.png", "b.png", "--no-such-option"],
-    ["no-such-command"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["align"],
+        ["align", "only-one.png"],
+        ["align", "a.png", "b.png", "--method", "lmeds-typo"],
+        ["align", "a.png", "b.png", "--threshold", "abc"],
+        ["align", "a.png", "b.png", "--threshold", "0"],
+        ["align", "a.png", "b.png", "--format", "xml"],
+        ["align", "a.png", "b.png", "--no-such-option"],
+        ["no-such-command"],
+    ],
+)
 def test_usage_errors_exit_2(run_cli, args):
     res = run_cli(args)
     assert res.exit_code == 2, res.output
     assert res.stdout == "" and "Traceback" not in res.output
 
 
-@pytest.mark.parametrize("args", [
-    ["align", "--format", "json"],
-    ["align", "only-one.png", "--format", "json"],
-    ["align", "a.png", "b.png", "--method", "lmeds-typo", "--format", "json"],
-    ["align", "a.png", "b.png", "--format=json", "--threshold", "abc"],
-    ["align", "a.png", "b.png", "--format", "json", "--no-such-option"],
-    ["uav", "--format", "json", "--region", "a", "--region", "b"],  # a usage error raised inside the command
-    ["no-such-command", "--format", "json"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["align", "--format", "json"],
+        ["align", "only-one.png", "--format", "json"],
+        ["align", "a.png", "b.png", "--method", "lmeds-typo", "--format", "json"],
+        ["align", "a.png", "b.png", "--format=json", "--threshold", "abc"],
+        ["align", "a.png", "b.png", "--format", "json", "--no-such-option"],
+        ["uav", "--format", "json", "--region", "a", "--region", "b"],  # a usage error raised inside the command
+        ["no-such-command", "--format", "json"],
+    ],
+)
 def test_usage_errors_under_format_json_print_the_json_error_too(run_cli, args):
     res = run_cli(args)
     assert res.exit_code == 2, res.output

@@ -29,8 +29,10 @@ def test_version(run_cli):
 
 
 def test_importing_the_cli_does_not_import_heavy_libraries():
-    code = ("import sys, geoloc.cli.main; "
-            "print(','.join(m for m in ('torch', 'cv2', 'rasterio', 'scipy') if m in sys.modules))")
+    code = (
+        "import sys, geoloc.cli.main; "
+        "print(','.join(m for m in ('torch', 'cv2', 'rasterio', 'scipy') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert "torch" not in out.stdout.split(","), out.stdout
 

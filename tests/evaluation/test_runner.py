@@ -67,8 +67,24 @@ def test_sift_benchmark_summary_and_cli(dataset, tmp_path):
     assert set(s["breakdown"]) == {"rotation_deg", "shear_deg", "scale", "positive_ratio"}
 
     out = tmp_path / "bench"
-    res = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--limit", "2",
-                                   "--format", "json", "--out", str(out), "--quiet", "--plot"])
+    res = CliRunner().invoke(
+        app,
+        [
+            "bench",
+            "--data",
+            str(root),
+            "--aligners",
+            "orb",
+            "--limit",
+            "2",
+            "--format",
+            "json",
+            "--out",
+            str(out),
+            "--quiet",
+            "--plot",
+        ],
+    )
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
     assert data["n_pairs"] == 2 and "orb" in data["methods"]
@@ -89,13 +105,30 @@ def test_bench_cli_passes_aligner_options(dataset, tmp_path):
     root, _ = dataset
     runs = {}
     for n in (60, 3000):
-        res = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--limit", "1",
-                                       "--aligner-option", f"orb:max_keypoints={n}", "--format", "json",
-                                       "--out", str(tmp_path / str(n)), "--quiet"])
+        res = CliRunner().invoke(
+            app,
+            [
+                "bench",
+                "--data",
+                str(root),
+                "--aligners",
+                "orb",
+                "--limit",
+                "1",
+                "--aligner-option",
+                f"orb:max_keypoints={n}",
+                "--format",
+                "json",
+                "--out",
+                str(tmp_path / str(n)),
+                "--quiet",
+            ],
+        )
         assert res.exit_code == 0, res.output
         assert json.loads(res.stdout)["aligner_options"] == {"orb": {"max_keypoints": n}}
         runs[n] = json.loads((tmp_path / str(n) / "pairs.jsonl").read_text().splitlines()[0])["n_inliers"]
     assert runs[60] < runs[3000]
-    bad = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--aligner-option",
-                                   "orb-max", "--quiet"])
+    bad = CliRunner().invoke(
+        app, ["bench", "--data", str(root), "--aligners", "orb", "--aligner-option", "orb-max", "--quiet"]
+    )
     assert bad.exit_code == 1 and "NAME:KEY=VALUE" in bad.output

@@ -22,6 +22,7 @@ def dots():
     pts = np.column_stack([us.ravel(), vs.ravel()])
     photo = np.zeros((h, w, 3), np.uint8)
     photo[pts[:, 1], pts[:, 0]] = (255, 200, 150)
-    H = homography_about_center(PHOTO_SIZE, rotation_deg=30, scale=0.8, perspective=(0.08, -0.05),
-                                translation=(300, 200))
+    H = homography_about_center(
+        PHOTO_SIZE, rotation_deg=30, scale=0.8, perspective=(0.08, -0.05), translation=(300, 200)
+    )
     return photo, pts.astype(float), H

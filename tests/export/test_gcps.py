@@ -10,9 +10,9 @@ from rasterio.warp import Resampling, reproject
 from geoloc.export.gcps import balanced_subset, gcps_from_inliers, write_qgis_points, write_vrt
 from geoloc.export.geotiff import write_geotiff
 from geoloc.export.placement import Placement
+from geoloc.geometry.verify import project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
-from geoloc.geometry.verify import project_points
 from tests.export.conftest import PHOTO_SIZE, REF_CRS, REF_TRANSFORM
 
 
@@ -75,8 +75,14 @@ def test_vrt_carries_the_gcps_and_gdal_tps_rewarps_it_like_the_export(tmp_path, 
         assert np.array_equal(ds.read(), np.moveaxis(smooth, 2, 0))  # the photo's own pixels
         placement = Placement.create(H, PHOTO_SIZE, REF_TRANSFORM, REF_CRS, crs="EPSG:4326")
         tps = np.zeros((placement.height, placement.width), np.float32)
-        reproject(rasterio.band(ds, 1), tps, dst_transform=placement.transform, dst_crs="EPSG:4326",
-                  resampling=Resampling.bilinear, SRC_METHOD="GCP_TPS")
+        reproject(
+            rasterio.band(ds, 1),
+            tps,
+            dst_transform=placement.transform,
+            dst_crs="EPSG:4326",
+            resampling=Resampling.bilinear,
+            SRC_METHOD="GCP_TPS",
+        )
     with rasterio.open(write_geotiff(smooth, placement, tmp_path / "photo.tif")) as ds:
         ours, alpha = ds.read(1).astype(np.float32), ds.read(4)
     inner = cv2.erode((alpha == 255).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0

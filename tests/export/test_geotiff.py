@@ -14,15 +14,15 @@ from geoloc.errors import DegenerateGeometryError
 from geoloc.export import geotiff
 from geoloc.export.geotiff import overview_factors, write_geotiff
 from geoloc.export.placement import Placement
-from geoloc.georef.transform import crs_to_pixel
 from geoloc.geometry.verify import image_corners
+from geoloc.georef.transform import crs_to_pixel
 from tests.export.conftest import PHOTO_SIZE, REF_CRS, REF_TRANSFORM
 
 
 def _dot_centroid(band: np.ndarray, col: float, row: float, r: int = 6) -> tuple[float, float]:
     c0, r0 = int(round(col)) - r, int(round(row)) - r
-    win = band[r0:r0 + 2 * r + 1, c0:c0 + 2 * r + 1].astype(float)
-    rr, cc = np.mgrid[r0:r0 + 2 * r + 1, c0:c0 + 2 * r + 1]
+    win = band[r0 : r0 + 2 * r + 1, c0 : c0 + 2 * r + 1].astype(float)
+    rr, cc = np.mgrid[r0 : r0 + 2 * r + 1, c0 : c0 + 2 * r + 1]
     return float((win * cc).sum() / win.sum()), float((win * rr).sum() / win.sum())
 
 
@@ -33,8 +33,7 @@ def test_photo_pixels_land_where_h_and_the_affine_say(tmp_path, dots, crs):
     photo, pts, H = dots
     base = Placement.create(H, PHOTO_SIZE, REF_TRANSFORM, REF_CRS, crs=crs)
     # Output pixels a quarter of the photo's, so each dot's bilinear tent covers several of them.
-    placement = Placement.create(H, PHOTO_SIZE, REF_TRANSFORM, REF_CRS, crs=crs,
-                                 resolution=abs(base.transform.a) / 4)
+    placement = Placement.create(H, PHOTO_SIZE, REF_TRANSFORM, REF_CRS, crs=crs, resolution=abs(base.transform.a) / 4)
     path = write_geotiff(photo, placement, tmp_path / "dots.tif")
     with rasterio.open(path) as ds:
         band, transform = ds.read(1), ds.transform
@@ -91,10 +90,10 @@ def test_cog_layout_alpha_compression_overviews(tmp_path, dots):
     blocks = full[:, :h, :w].reshape(4, h // 2, 2, w // 2, 2)
     alpha = blocks[3].sum(axis=(1, 3))
     colour = (blocks[:3] * blocks[3][None]).sum(axis=(2, 4)) / np.maximum(alpha, 1)
-    opaque = level[3, :h // 2, :w // 2] == 255
+    opaque = level[3, : h // 2, : w // 2] == 255
     assert opaque.mean() > 0.1
-    assert np.abs(level[:3, :h // 2, :w // 2][:, opaque] - colour[:, opaque]).max() <= 1.0
-    assert np.abs(level[3, :h // 2, :w // 2] - alpha / 4).max() <= 1.0
+    assert np.abs(level[:3, : h // 2, : w // 2][:, opaque] - colour[:, opaque]).max() <= 1.0
+    assert np.abs(level[3, : h // 2, : w // 2] - alpha / 4).max() <= 1.0
 
 
 def test_resolution_is_the_photos_own_ground_sampling():
@@ -121,12 +120,15 @@ def test_photo_nodata_is_transparent(tmp_path):
     assert (alpha[:, :50] == 0).all() and (alpha[:, 50:] == 255).all()
 
 
-@pytest.mark.parametrize("H, reason", [
-    (np.array([[1.0, 2.0, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 1.0]]), "singular"),
-    (np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.006, 0.0, 1.0]]), "horizon"),
-    (np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.0039, 0.0, 1.0]]), "horizon"),
-    (np.diag([-1.0, 1.0, 1.0]), "mirror"),
-])
+@pytest.mark.parametrize(
+    "H, reason",
+    [
+        (np.array([[1.0, 2.0, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 1.0]]), "singular"),
+        (np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.006, 0.0, 1.0]]), "horizon"),
+        (np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.0039, 0.0, 1.0]]), "horizon"),
+        (np.diag([-1.0, 1.0, 1.0]), "mirror"),
+    ],
+)
 def test_degenerate_homographies_give_no_raster(H, reason):
     with pytest.raises(DegenerateGeometryError, match=reason):
         Placement.create(H, (240, 160), REF_TRANSFORM, REF_CRS)

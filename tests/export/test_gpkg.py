@@ -21,10 +21,30 @@ def run_features():
     square = shapely.Polygon([(10, 40), (10.1, 40), (10.1, 40.1), (10, 40.1)])
     split = shapely.MultiPolygon([shapely.box(179.9, 0, 180, 0.1), shapely.box(-180, 0, -179.9, 0.1)])
     return [
-        feature(square, {"kind": "footprint", "key": "f1", "inliers": 120, "inlier_ratio": 0.9, "valid": True,
-                         "uncertainty_m": 3.5, "uncertainty_corners_m": [4.0, 5.0, 6.0, 7.0]}),
-        feature(split, {"kind": "footprint", "key": "f2", "inliers": None, "inlier_ratio": 1, "valid": False,
-                        "uncertainty_m": None, "uncertainty_corners_m": None}),
+        feature(
+            square,
+            {
+                "kind": "footprint",
+                "key": "f1",
+                "inliers": 120,
+                "inlier_ratio": 0.9,
+                "valid": True,
+                "uncertainty_m": 3.5,
+                "uncertainty_corners_m": [4.0, 5.0, 6.0, 7.0],
+            },
+        ),
+        feature(
+            split,
+            {
+                "kind": "footprint",
+                "key": "f2",
+                "inliers": None,
+                "inlier_ratio": 1,
+                "valid": False,
+                "uncertainty_m": None,
+                "uncertainty_corners_m": None,
+            },
+        ),
         feature(shapely.Point(10.05, 40.05), {"kind": "centre", "key": "f1"}),
         feature(shapely.Point(10.06, 40.05), {"kind": "truth", "key": "f1"}),
         feature(shapely.LineString([(10, 40), (10.1, 40.1)]), {"kind": "trajectory", "flight": "01", "frames": 2}),
@@ -37,12 +57,23 @@ def test_one_layer_per_kind_typed_fields_and_metadata(tmp_path, run_features):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(path)))
-        assert layers == {"footprints": "MultiPolygon", "centres": "Point", "truth_centres": "Point",
-                          "trajectories": "LineString", "uncertainty": "MultiPolygon"}
+        assert layers == {
+            "footprints": "MultiPolygon",
+            "centres": "Point",
+            "truth_centres": "Point",
+            "trajectories": "LineString",
+            "uncertainty": "MultiPolygon",
+        }
         info = pyogrio.read_info(path, layer="footprints")
         types = dict(zip(info["fields"], info["dtypes"]))
-        assert types == {"key": "object", "inliers": "int64", "inlier_ratio": "float64", "valid": "bool",
-                         "uncertainty_m": "float64", "uncertainty_corners_m": "object"}
+        assert types == {
+            "key": "object",
+            "inliers": "int64",
+            "inlier_ratio": "float64",
+            "valid": "bool",
+            "uncertainty_m": "float64",
+            "uncertainty_corners_m": "object",
+        }
         assert info["crs"] == "EPSG:4326" and info["features"] == 2
         assert info["dataset_metadata"] == {"aligner": "sift", "preset": '{"crop_size": 1024}'}
         _, _, geometry, fields = pyogrio.raw.read(path, layer="footprints")

@@ -9,7 +9,7 @@ import rasterio
 
 from geoloc.atomicio import remove_stale_tmp
 from geoloc.errors import ConfigError
-from geoloc.export.item import ExportSettings, Exporter, parse_formats
+from geoloc.export.item import Exporter, ExportSettings, parse_formats
 from geoloc.geometry.verify import project_points
 from tests.export.conftest import PHOTO_SIZE, REF_CRS, REF_TRANSFORM
 

@@ -14,7 +14,9 @@ from geoloc.synthetic.pairs import homography_about_center
 def test_photo_lands_where_h_puts_it(scale):
     photo = np.zeros((600, 800), np.uint8)
     photo[280:320, 380:420] = 255  # a 40 px block around keypoint (399.5, 299.5)
-    H = homography_about_center((800, 600), rotation_deg=30, scale=scale, translation=(100, 150))  # centre → canvas centre
+    H = homography_about_center(
+        (800, 600), rotation_deg=30, scale=scale, translation=(100, 150)
+    )  # centre → canvas centre
     canvas = np.full((900, 1000, 3), 50, np.uint8)
     draw_photo(canvas, photo, H, opacity=1.0)
     bright = np.argwhere(canvas[..., 0] > 150)
@@ -22,7 +24,7 @@ def test_photo_lands_where_h_puts_it(scale):
     expected = project_points(H, [[399.5, 299.5]])[0]
     assert np.linalg.norm(centre - expected) < max(1.0, 40 * scale * 0.05)
     covered = (canvas[..., 0] != 50).sum()
-    assert covered == pytest.approx(800 * 600 * scale ** 2, rel=0.05)  # the photo's area, nothing more
+    assert covered == pytest.approx(800 * 600 * scale**2, rel=0.05)  # the photo's area, nothing more
 
 
 def test_opacity_blends_with_the_map():

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import warnings
 
-
 import numpy as np
 import pyogrio
 import pytest
@@ -17,20 +16,36 @@ from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 
 
-
 def test_align_exports_the_query_and_reports_its_uncertainty(s2_pair, tmp_path):
     from typer.testing import CliRunner
 
     from geoloc.cli.main import app
 
-    res = CliRunner().invoke(app, ["align", str(s2_pair["query"]), str(s2_pair["reference"]), "--format", "json",
-                                   "--export", "geotiff", "--export-crs", "EPSG:3857", "--out", str(tmp_path)],
-                             env={"GEOLOC_DEBUG": None})
+    res = CliRunner().invoke(
+        app,
+        [
+            "align",
+            str(s2_pair["query"]),
+            str(s2_pair["reference"]),
+            "--format",
+            "json",
+            "--export",
+            "geotiff",
+            "--export-crs",
+            "EPSG:3857",
+            "--out",
+            str(tmp_path),
+        ],
+        env={"GEOLOC_DEBUG": None},
+    )
     assert res.exit_code == 0, res.stderr
     r = json.loads(res.stdout)
     stem = s2_pair["query"].stem
-    assert r["export"] == {"geotiff": f"exports/{stem}.tif", "vrt": f"exports/{stem}.vrt",
-                           "points": f"exports/{stem}.points"}
+    assert r["export"] == {
+        "geotiff": f"exports/{stem}.tif",
+        "vrt": f"exports/{stem}.vrt",
+        "points": f"exports/{stem}.points",
+    }
     with rasterio.open(tmp_path / r["export"]["geotiff"]) as ds:
         assert ds.crs.to_epsg() == 3857 and ds.count == 2  # gray + alpha
     with rasterio.open(tmp_path / r["export"]["vrt"]) as ds:
@@ -49,8 +64,11 @@ def test_align_export_needs_a_georeferenced_reference(s2_pair, tmp_path):
 
     from geoloc.cli.main import app
 
-    res = CliRunner().invoke(app, ["align", str(s2_pair["query"]), str(s2_pair["query"]), "--export", "geotiff",
-                                   "--out", str(tmp_path)], env={"GEOLOC_DEBUG": None})
+    res = CliRunner().invoke(
+        app,
+        ["align", str(s2_pair["query"]), str(s2_pair["query"]), "--export", "geotiff", "--out", str(tmp_path)],
+        env={"GEOLOC_DEBUG": None},
+    )
     assert res.exit_code == 1 and "georeferenc" in res.stderr
 
 
@@ -136,7 +154,10 @@ def test_astronaut_exports_photos_in_their_own_pixels(astro_run, validate_spec):
             assert abs(east - lon.max()) < 2 * res and abs(south - lat.min()) < 2 * res
         with rasterio.open(out / r["export"]["vrt"]) as ds:  # GCPs over the photo as it is on disk
             photo = GeoRaster.open(ds.files[-1])
-            assert ds.files[-1] != str(out / r["export"]["vrt"]) and (ds.width, ds.height) == (photo.width, photo.height)
+            assert ds.files[-1] != str(out / r["export"]["vrt"]) and (ds.width, ds.height) == (
+                photo.width,
+                photo.height,
+            )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(out / "footprints.gpkg")))

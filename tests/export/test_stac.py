@@ -41,8 +41,11 @@ def test_every_exported_photo_has_an_item_that_reads_back(stac_run):
         assert item.properties["geoloc:status"] == r["status"]
         assert item.properties["geoloc:inliers"] == r["inliers"]
         assert item.properties["geoloc:uncertainty_m"] == pytest.approx(r["uncertainty_m"])
-        fp = shape(r["footprint"]) if pipeline == "astronaut" else shape({"type": "Polygon",
-                                                                          "coordinates": [r["footprint"]]})
+        fp = (
+            shape(r["footprint"])
+            if pipeline == "astronaut"
+            else shape({"type": "Polygon", "coordinates": [r["footprint"]]})
+        )
         assert shape(item.geometry).equals_exact(fp, 1e-9)
         assert item.bbox == pytest.approx(list(fp.bounds))
         box = collection.extent.spatial.bboxes[0]
@@ -95,8 +98,17 @@ def test_undated_photos_get_a_range_ending_at_the_file_time(stac_run):
 def test_exif_time_with_and_without_offset(tmp_path):
     path = tmp_path / "photo.jpg"
     Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(path)
-    piexif.insert(piexif.dump({"Exif": {piexif.ExifIFD.DateTimeOriginal: b"2023:05:14 10:15:02",
-                                        piexif.ExifIFD.OffsetTimeOriginal: b"+03:00"}}), str(path))
+    piexif.insert(
+        piexif.dump(
+            {
+                "Exif": {
+                    piexif.ExifIFD.DateTimeOriginal: b"2023:05:14 10:15:02",
+                    piexif.ExifIFD.OffsetTimeOriginal: b"+03:00",
+                }
+            }
+        ),
+        str(path),
+    )
     assert exif_datetime(path) == dt.datetime(2023, 5, 14, 7, 15, 2, tzinfo=dt.timezone.utc)
     piexif.insert(piexif.dump({"0th": {piexif.ImageIFD.DateTime: b"2020:01:02 03:04:05"}}), str(path))
     assert exif_datetime(path) == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)

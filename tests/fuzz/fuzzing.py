@@ -12,8 +12,13 @@ from hypothesis import HealthCheck, settings
 from geoloc.errors import GeolocError
 
 #: Examples per property: the whole fuzz suite stays well under a minute on 2 loaded cores.
-FUZZ = settings(max_examples=80, deadline=5000, database=None, derandomize=True,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=80,
+    deadline=5000,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 #: A hung call fails the example after this long (a deadline only measures calls that return).
 HANG_S = 20.0
 

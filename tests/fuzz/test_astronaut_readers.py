@@ -8,20 +8,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzzing import FUZZ, clean_call, snapshot, written
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FUZZ, clean_call, snapshot, written
 from geoloc.astronaut import layout
 from geoloc.astronaut.dataset import load_dataset, read_query_folder
 from geoloc.errors import GeolocError
 
 # Number-like fields: valid, signed, exponent, overflow, and not numbers at all.
-NUMBER = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr),
-                   st.integers(-10**6, 10**6).map(str),
-                   st.sampled_from(["", "nan", "inf", "-inf", "1e999", "-1e999", "1e-999", "91", "-181", "0x10",
-                                    "1.5.2", "+", "١٢", " 12", "12 "]),
-                   st.text(max_size=6))
+NUMBER = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-(10**6), 10**6).map(str),
+    st.sampled_from(
+        ["", "nan", "inf", "-inf", "1e999", "-1e999", "1e-999", "91", "-181", "0x10", "1.5.2", "+", "١٢", " 12", "12 "]
+    ),
+    st.text(max_size=6),
+)
 #: File-name text: what a file system allows in one name (no "/" and no NUL), short enough for any.
 NAME_TEXT = st.text(st.characters(blacklist_characters="/\x00", blacklist_categories=("Cs",)), max_size=12)
 
@@ -35,10 +38,18 @@ FIELD = st.one_of(st.floats(-90, 90).map(repr), st.integers(-180, 180).map(str),
 
 
 @FUZZ
-@given(st.one_of(st.text(max_size=80),
-                 st.builds(_query_name, st.lists(FIELD, min_size=5, max_size=9), NAME_TEXT,
-                           st.sampled_from([".jpg", ".JPG", ".png", ".tif", "", ".jpg.exe"])),
-                 st.builds(_query_name, st.lists(FIELD, min_size=7, max_size=7), NAME_TEXT, st.just(".jpg"))))
+@given(
+    st.one_of(
+        st.text(max_size=80),
+        st.builds(
+            _query_name,
+            st.lists(FIELD, min_size=5, max_size=9),
+            NAME_TEXT,
+            st.sampled_from([".jpg", ".JPG", ".png", ".tif", "", ".jpg.exe"]),
+        ),
+        st.builds(_query_name, st.lists(FIELD, min_size=7, max_size=7), NAME_TEXT, st.just(".jpg")),
+    )
+)
 def test_query_name_parser(name):
     q = clean_call(layout.parse_query_name, name)
     if isinstance(q, GeolocError):
@@ -48,22 +59,40 @@ def test_query_name_parser(name):
     assert all(isinstance(v, float) and not math.isnan(v) for v in values), q
 
 
-@pytest.mark.parametrize("name", ["@1@2@3@4@1e999@50@6@x@.jpg", "@1@2@3@4@10@1e999@6@x@.jpg",
-                                  "@1@2@3@400@10@50@6@x@.jpg", "@1@2@-95@4@10@50@6@x@.jpg"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "@1@2@3@4@1e999@50@6@x@.jpg",
+        "@1@2@3@4@10@1e999@6@x@.jpg",
+        "@1@2@3@400@10@50@6@x@.jpg",
+        "@1@2@-95@4@10@50@6@x@.jpg",
+    ],
+)
 def test_rejects_query_name_out_of_range_values(name):
     q = clean_call(layout.parse_query_name, name)
     assert isinstance(q, GeolocError)
 
 
 def _candidate_name(rank, rot, corners, z, row, col, year, tail, ext):
-    return (f"pred_{rank}__big_img__rot{rot}__@" + "".join(f"{c}@" for c in corners)
-            + f"{z}_{row}_{col}@{year}@{corners[0]}@{corners[1]}@{corners[2]}@{tail}@{ext}")
+    return (
+        f"pred_{rank}__big_img__rot{rot}__@"
+        + "".join(f"{c}@" for c in corners)
+        + f"{z}_{row}_{col}@{year}@{corners[0]}@{corners[1]}@{corners[2]}@{tail}@{ext}"
+    )
 
 
 CANDIDATE_NAME = st.builds(
-    _candidate_name, st.integers(0, 10**4), st.sampled_from([0, 90, -90, 180, 270, 45, 360, 99999]),
-    st.lists(NUMBER, min_size=8, max_size=8), st.integers(0, 5000), st.integers(0, 10**12), st.integers(0, 10**12),
-    st.integers(0, 99999), st.sampled_from(["0", "", "x"]), st.sampled_from([".jpg", ".png", ".tif"]))
+    _candidate_name,
+    st.integers(0, 10**4),
+    st.sampled_from([0, 90, -90, 180, 270, 45, 360, 99999]),
+    st.lists(NUMBER, min_size=8, max_size=8),
+    st.integers(0, 5000),
+    st.integers(0, 10**12),
+    st.integers(0, 10**12),
+    st.integers(0, 99999),
+    st.sampled_from(["0", "", "x"]),
+    st.sampled_from([".jpg", ".png", ".tif"]),
+)
 
 
 @FUZZ
@@ -81,9 +110,14 @@ def test_candidate_name_parser_and_georeference(name):
 
 
 @FUZZ
-@given(names=st.lists(st.one_of(CANDIDATE_NAME, NAME_TEXT.map(lambda t: f"@{t}@.jpg"),
-                                NAME_TEXT.map(lambda t: f"pred_{t}.jpg")), max_size=4, unique=True),
-       content=st.binary(max_size=64))
+@given(
+    names=st.lists(
+        st.one_of(CANDIDATE_NAME, NAME_TEXT.map(lambda t: f"@{t}@.jpg"), NAME_TEXT.map(lambda t: f"pred_{t}.jpg")),
+        max_size=4,
+        unique=True,
+    ),
+    content=st.binary(max_size=64),
+)
 def test_query_folder_reader_never_raises(tmp_path_factory, names, content):
     folder = tmp_path_factory.mktemp("q")
     for n in names:
@@ -101,20 +135,53 @@ def test_query_folder_reader_never_raises(tmp_path_factory, names, content):
 # ------------------------------------------------------------------------------------------------ manifest
 #: Paths a manifest may hold: fine, missing, escaping with "..", absolute (inside and outside the root).
 def _paths(root_marker: str):
-    return st.one_of(st.sampled_from(["photo.jpg", "sub/photo.jpg", "cand.tif", "missing.jpg", "", ".", "sub",
-                                      "../outside.jpg",
-                                      "sub/../../outside.jpg", "../../etc/passwd", "/etc/passwd", "a\x00b.jpg",
-                                      f"{root_marker}/photo.jpg", f"{root_marker}/../outside.jpg", "~/x.jpg",
-                                      "photo.jpg/..", "C:\\x.jpg", "\\\\server\\share\\x.jpg"]),
-                     NAME_TEXT)
+    return st.one_of(
+        st.sampled_from(
+            [
+                "photo.jpg",
+                "sub/photo.jpg",
+                "cand.tif",
+                "missing.jpg",
+                "",
+                ".",
+                "sub",
+                "../outside.jpg",
+                "sub/../../outside.jpg",
+                "../../etc/passwd",
+                "/etc/passwd",
+                "a\x00b.jpg",
+                f"{root_marker}/photo.jpg",
+                f"{root_marker}/../outside.jpg",
+                "~/x.jpg",
+                "photo.jpg/..",
+                "C:\\x.jpg",
+                "\\\\server\\share\\x.jpg",
+            ]
+        ),
+        NAME_TEXT,
+    )
 
 
 ROOT = "<ROOT>"  # replaced by the manifest folder (absolute paths that stay inside, or leave through "..")
-QUERY_IDS = st.one_of(st.sampled_from(["q1", "../../../evil", f"{ROOT}/../evil", "..", ".", "/", "sub/q", "a\\b",
-                                       ""]), NAME_TEXT)
-CELL = st.one_of(NUMBER, st.sampled_from(["POLYGON((0 0, 1 0, 1 1, 0 1, 0 0))", "POLYGON((0 0, 1 1, 1 0, 0 1, 0 0))",
-                                          "POINT(0 0)", "POLYGON((0 0, 500 0, 500 1, 0 0))", "POLYGON EMPTY",
-                                          "POLYGON((", "\"", "a,b", "x\ny"]))
+QUERY_IDS = st.one_of(
+    st.sampled_from(["q1", "../../../evil", f"{ROOT}/../evil", "..", ".", "/", "sub/q", "a\\b", ""]), NAME_TEXT
+)
+CELL = st.one_of(
+    NUMBER,
+    st.sampled_from(
+        [
+            "POLYGON((0 0, 1 0, 1 1, 0 1, 0 0))",
+            "POLYGON((0 0, 1 1, 1 0, 0 1, 0 0))",
+            "POINT(0 0)",
+            "POLYGON((0 0, 500 0, 500 1, 0 0))",
+            "POLYGON EMPTY",
+            "POLYGON((",
+            "\"",
+            "a,b",
+            "x\ny",
+        ]
+    ),
+)
 
 
 def _query_row(qid, image, lat, lon, fp, focal):
@@ -122,8 +189,12 @@ def _query_row(qid, image, lat, lon, fp, focal):
 
 
 QUERY_ROWS = st.lists(st.builds(_query_row, QUERY_IDS, _paths(ROOT), CELL, CELL, CELL, CELL), min_size=1, max_size=4)
-CAND_ROWS = st.lists(st.fixed_dictionaries({"query_id": QUERY_IDS, "rank": NUMBER, "raster": _paths(ROOT),
-                                            "footprint": CELL, "rotation_deg": NUMBER}), max_size=4)
+CAND_ROWS = st.lists(
+    st.fixed_dictionaries(
+        {"query_id": QUERY_IDS, "rank": NUMBER, "raster": _paths(ROOT), "footprint": CELL, "rotation_deg": NUMBER}
+    ),
+    max_size=4,
+)
 
 
 def _write_rows(path: Path, rows: list[dict], root: Path, fields) -> None:
@@ -146,11 +217,21 @@ def _manifest(base: Path, qrows, crows) -> Path:
     import rasterio
     from rasterio.transform import from_origin
 
-    with rasterio.open(root / "cand.tif", "w", driver="GTiff", width=64, height=64, count=3, dtype="uint8",
-                       crs="EPSG:3857", transform=from_origin(1.2e7, 4.0e6, 100.0, 100.0)) as ds:
+    with rasterio.open(
+        root / "cand.tif",
+        "w",
+        driver="GTiff",
+        width=64,
+        height=64,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:3857",
+        transform=from_origin(1.2e7, 4.0e6, 100.0, 100.0),
+    ) as ds:
         ds.write(np.moveaxis(img, 2, 0))
-    _write_rows(root / "queries.csv", qrows, root, ["query_id", "image", "center_lat", "center_lon", "footprint",
-                                                    "focal_mm"])
+    _write_rows(
+        root / "queries.csv", qrows, root, ["query_id", "image", "center_lat", "center_lon", "footprint", "focal_mm"]
+    )
     _write_rows(root / "candidates.csv", crows, root, ["query_id", "rank", "raster", "footprint", "rotation_deg"])
     return root
 
@@ -200,11 +281,17 @@ def test_manifest_text(tmp_path_factory, text, header, which):
 @pytest.mark.parametrize("column", ["image", "raster"])
 def test_rejects_nul_in_manifest_path(tmp_path, column):
     qrows = [_query_row("q1", "a\x00b.jpg" if column == "image" else "photo.jpg", "", "", "", "")]
-    crows = [{"query_id": "q1", "rank": 0, "raster": "a\x00b.tif" if column == "raster" else "photo.jpg",
-              "footprint": "", "rotation_deg": ""}]
+    crows = [
+        {
+            "query_id": "q1",
+            "rank": 0,
+            "raster": "a\x00b.tif" if column == "raster" else "photo.jpg",
+            "footprint": "",
+            "rotation_deg": "",
+        }
+    ]
     ds = clean_call(load_dataset, _manifest(tmp_path, qrows, crows) / "queries.csv")
     assert not isinstance(ds, GeolocError) and (ds.queries[0].error or ds.queries[0].candidates[0].error)
-
 
 
 # --------------------------------------------------------------------------------------------- whole runs
@@ -224,13 +311,29 @@ def sift_small():
 def readable_manifests(draw):
     """Manifests the reader accepts as a whole (unique ids, integer ranks, no orphan candidates): the fuzz
     goes into the items, so the run itself is exercised."""
-    qrows = draw(st.lists(st.builds(_query_row, QUERY_IDS.filter(bool), _paths(ROOT), CELL, CELL, CELL, CELL),
-                          min_size=1, max_size=3, unique_by=lambda r: r["query_id"]))
+    qrows = draw(
+        st.lists(
+            st.builds(_query_row, QUERY_IDS.filter(bool), _paths(ROOT), CELL, CELL, CELL, CELL),
+            min_size=1,
+            max_size=3,
+            unique_by=lambda r: r["query_id"],
+        )
+    )
     ids = [r["query_id"] for r in qrows]
-    crows = draw(st.lists(st.fixed_dictionaries({
-        "query_id": st.sampled_from(ids), "rank": st.integers(0, 9).map(str),
-        "raster": st.one_of(st.just("cand.tif"), _paths(ROOT)), "footprint": CELL,
-        "rotation_deg": st.one_of(st.sampled_from(["", "0", "90", "180"]), NUMBER)}), max_size=4))
+    crows = draw(
+        st.lists(
+            st.fixed_dictionaries(
+                {
+                    "query_id": st.sampled_from(ids),
+                    "rank": st.integers(0, 9).map(str),
+                    "raster": st.one_of(st.just("cand.tif"), _paths(ROOT)),
+                    "footprint": CELL,
+                    "rotation_deg": st.one_of(st.sampled_from(["", "0", "90", "180"]), NUMBER),
+                }
+            ),
+            max_size=4,
+        )
+    )
     return qrows, crows
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fuzzing import FUZZ, clean_call, snapshot, written
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FUZZ, clean_call, snapshot, written
 from geoloc.errors import GeolocError
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
@@ -29,14 +29,21 @@ def encoded(tmp_path_factory, s2_path):
     gray = prepare_image(win).image
     rgb = np.stack([gray, np.roll(gray, 3, 0), np.roll(gray, 5, 1)])
     out = {}
-    for name, kw, arr in (("deflate.tif", dict(compress="DEFLATE", tiled=True, blockxsize=32, blockysize=32),
-                           win.array),
-                          ("jpeg.tif", dict(compress="JPEG", photometric="YCBCR", tiled=True, blockxsize=32,
-                                            blockysize=32), rgb),
-                          ("plain.jp2", dict(driver="JP2OpenJPEG"), rgb)):
+    for name, kw, arr in (
+        ("deflate.tif", dict(compress="DEFLATE", tiled=True, blockxsize=32, blockysize=32), win.array),
+        ("jpeg.tif", dict(compress="JPEG", photometric="YCBCR", tiled=True, blockxsize=32, blockysize=32), rgb),
+        ("plain.jp2", dict(driver="JP2OpenJPEG"), rgb),
+    ):
         p = folder / name
-        profile = dict(driver="GTiff", width=arr.shape[2], height=arr.shape[1], count=arr.shape[0], dtype=arr.dtype,
-                       crs=win.crs, transform=win.transform)
+        profile = dict(
+            driver="GTiff",
+            width=arr.shape[2],
+            height=arr.shape[1],
+            count=arr.shape[0],
+            dtype=arr.dtype,
+            crs=win.crs,
+            transform=win.transform,
+        )
         profile.update(kw)
         with rasterio.open(p, "w", **profile) as ds:
             ds.write(arr)
@@ -77,8 +84,11 @@ def test_random_bytes(tmp_path_factory, data, suffix):
 
 
 @FUZZ
-@given(name=st.sampled_from(["deflate.tif", "jpeg.tif", "plain.jp2", "image.png", "image.jpg"]),
-       cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(0, 255)), max_size=6))
+@given(
+    name=st.sampled_from(["deflate.tif", "jpeg.tif", "plain.jp2", "image.png", "image.jpg"]),
+    cut=st.floats(0.0, 1.0),
+    flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(0, 255)), max_size=6),
+)
 def test_truncated_or_corrupted_real_files(tmp_path_factory, encoded, name, cut, flips):
     data = bytearray(encoded[name][: max(1, int(len(encoded[name]) * cut))])
     for where, value in flips:
@@ -91,10 +101,13 @@ def test_truncated_or_corrupted_real_files(tmp_path_factory, encoded, name, cut,
     assert written(before, snapshot(folder)) == []
 
 
-WORLD_LINE = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.sampled_from(["0", "1", "-1", ""]),
-                       st.text(max_size=8))
-PRJ = st.one_of(st.sampled_from(["EPSG:3857", "EPSG:4326", "EPSG:32618", "EPSG:999999", "", "GEOGCS[", "+proj=merc"]),
-                st.text(max_size=40))
+WORLD_LINE = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr), st.sampled_from(["0", "1", "-1", ""]), st.text(max_size=8)
+)
+PRJ = st.one_of(
+    st.sampled_from(["EPSG:3857", "EPSG:4326", "EPSG:32618", "EPSG:999999", "", "GEOGCS[", "+proj=merc"]),
+    st.text(max_size=40),
+)
 
 
 @FUZZ

@@ -4,23 +4,53 @@ quotes, separators, line breaks, NUL, BOM, duplicate or missing columns — rows
 from pathlib import Path
 
 import pytest
+from fuzzing import FUZZ, clean_call
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fuzzing import FUZZ, clean_call
 from geoloc.errors import GeolocError
 from geoloc.tables import read_csv
 
 COLUMNS = ("query_id", "image")
-PIECES = st.sampled_from(["query_id", "image", "rank", ",", ";", "\t", '"', '""', "\n", "\r\n", "\r", "\x00",
-                          "\ufeff", " ", "é", "../x", "/abs"])
+PIECES = st.sampled_from(
+    [
+        "query_id",
+        "image",
+        "rank",
+        ",",
+        ";",
+        "\t",
+        '"',
+        '""',
+        "\n",
+        "\r\n",
+        "\r",
+        "\x00",
+        "\ufeff",
+        " ",
+        "é",
+        "../x",
+        "/abs",
+    ]
+)
 TEXT = st.one_of(st.text(max_size=200), st.lists(st.one_of(PIECES, st.text(max_size=5)), max_size=40).map("".join))
 
 
 @FUZZ
-@given(text=TEXT, header=st.sampled_from(["", "query_id,image\n", "query_id,image,extra\n", "image\n",
-                                          "\ufeffquery_id, image \n", "query_id,query_id,image\n"]),
-       optional=st.one_of(st.none(), st.just(("extra",))))
+@given(
+    text=TEXT,
+    header=st.sampled_from(
+        [
+            "",
+            "query_id,image\n",
+            "query_id,image,extra\n",
+            "image\n",
+            "\ufeffquery_id, image \n",
+            "query_id,query_id,image\n",
+        ]
+    ),
+    optional=st.one_of(st.none(), st.just(("extra",))),
+)
 def test_read_csv(tmp_path_factory, text, header, optional):
     p = tmp_path_factory.mktemp("csv") / "t.csv"
     p.write_text(header + text, encoding="utf-8", errors="surrogatepass")
@@ -44,9 +74,11 @@ def _readers(tmp_path: Path, data: bytes):
     flight = tmp_path / "v" / "01"
     flight.mkdir(parents=True)
     (tmp_path / "v" / "satellite_coordinates_range.csv").write_text(
-        "mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map\n")
-    (flight / "01.csv").write_bytes(data.replace(b"query_id,image", b"num,filename,date,lat,lon,height,Omega,Kappa,"
-                                                                   b"Phi1,Phi2"))
+        "mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map\n"
+    )
+    (flight / "01.csv").write_bytes(
+        data.replace(b"query_id,image", b"num,filename,date,lat,lon,height,Omega,Kappa,Phi1,Phi2")
+    )
     return {"manifest": lambda: load_dataset(tmp_path / "m"), "visloc": lambda: load_region(tmp_path / "v", "01")}
 
 

@@ -8,8 +8,16 @@ import numpy as np
 import pytest
 
 from geoloc.geometry.polygon import is_convex, polygon_area, signed_area
-from geoloc.geometry.rotation import (quarter_turns, rot90_matrix, rot_x, rot_y, rot_z, rotate90,
-                                      rotation_homography, scale_homography)
+from geoloc.geometry.rotation import (
+    quarter_turns,
+    rot90_matrix,
+    rot_x,
+    rot_y,
+    rot_z,
+    rotate90,
+    rotation_homography,
+    scale_homography,
+)
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.imaging.warp import resize_image, rotate_image
 

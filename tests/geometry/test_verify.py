@@ -8,13 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geoloc.errors import InputError
-from geoloc.geometry.polygon import is_convex
 from geoloc.geometry import check_homography, estimate_affine, estimate_homography, image_corners, project_points
+from geoloc.geometry.polygon import is_convex
 from geoloc.synthetic import homography_about_center
 
 SIZE = (640, 480)
-H_TRUE = homography_about_center(SIZE, rotation_deg=35, scale=0.8, shear=0.1, perspective=(0.1, -0.05),
-                                 translation=(12, -7))
+H_TRUE = homography_about_center(
+    SIZE, rotation_deg=35, scale=0.8, shear=0.1, perspective=(0.1, -0.05), translation=(12, -7)
+)
 
 
 def _points(n, rng):

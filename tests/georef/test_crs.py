@@ -10,8 +10,10 @@ from pyproj import CRS, Transformer
 from geoloc.georef import crs as gc
 
 
-@pytest.mark.parametrize("value", [32618, "EPSG:32618", CRS.from_epsg(32618), rasterio.crs.CRS.from_epsg(32618),
-                                   CRS.from_epsg(32618).to_wkt()])
+@pytest.mark.parametrize(
+    "value",
+    [32618, "EPSG:32618", CRS.from_epsg(32618), rasterio.crs.CRS.from_epsg(32618), CRS.from_epsg(32618).to_wkt()],
+)
 def test_as_crs_accepts_every_form(value):
     assert gc.as_crs(value).equals(CRS.from_epsg(32618))
 

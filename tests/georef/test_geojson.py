@@ -70,8 +70,10 @@ def test_clockwise_input_is_reoriented_and_holes_are_clockwise():
 
 
 def test_non_finite_and_numpy_properties_are_json_safe():
-    f = gj.feature(box(0, 0, 1, 1), {"score": float("nan"), "arr": np.arange(3), "x": np.float32(1.5),
-                                     "nested": {"inf": float("inf")}})
+    f = gj.feature(
+        box(0, 0, 1, 1),
+        {"score": float("nan"), "arr": np.arange(3), "x": np.float32(1.5), "nested": {"inf": float("inf")}},
+    )
     assert f["properties"] == {"score": None, "arr": [0, 1, 2], "x": 1.5, "nested": {"inf": None}}
     json.dumps(f, allow_nan=False)
 
@@ -99,10 +101,20 @@ def test_collection_bbox_and_empty_collection():
 
 
 def test_written_collection_validates_and_reads_back_with_gdal(tmp_path, s2_footprint):
-    feats = [gj.footprint_feature(s2_footprint, {"aligner": "sift", "n_inliers": 12, "n_correspondences": 40,
-                                                 "inlier_ratio": 0.3, "homography": np.eye(3),
-                                                 "pipeline_specific": {"anything": [1, 2]}}),
-             gj.footprint_feature(footprint_from_bounds(S2_T, "EPSG:32618", 1933, 1947))]
+    feats = [
+        gj.footprint_feature(
+            s2_footprint,
+            {
+                "aligner": "sift",
+                "n_inliers": 12,
+                "n_correspondences": 40,
+                "inlier_ratio": 0.3,
+                "homography": np.eye(3),
+                "pipeline_specific": {"anything": [1, 2]},
+            },
+        ),
+        gj.footprint_feature(footprint_from_bounds(S2_T, "EPSG:32618", 1933, 1947)),
+    ]
     path = gj.write_geojson(tmp_path / "sub" / "fp.geojson", feats)
     doc = json.loads(path.read_text(encoding="utf-8"))
     _validate(doc)
@@ -119,19 +131,41 @@ def test_written_collection_validates_and_reads_back_with_gdal(tmp_path, s2_foot
     assert fields[names.index("centre_lat")][1] == pytest.approx(feats[1]["properties"]["centre_lat"], abs=1e-12)
 
 
-@pytest.mark.parametrize("bad", [
-    {"type": "FeatureCollection"},
-    {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}}]},
-    {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {},
-                                                 "geometry": {"type": "Point", "coordinates": [0, 0]}}]},
-    {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": {
-        "type": "Polygon", "coordinates": [[[0, 0], [1, 0], [0, 0]]]}}]},
-    {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}, "geometry": {
-        "type": "Polygon", "coordinates": [[[0, 95], [1, 95], [1, 96], [0, 95]]]}}]},
-    {"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": None,
-                                                 "properties": {"inlier_ratio": 1.5}}]},
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"type": "FeatureCollection"},
+        {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {}}]},
+        {
+            "type": "FeatureCollection",
+            "features": [{"type": "Feature", "properties": {}, "geometry": {"type": "Point", "coordinates": [0, 0]}}],
+        },
+        {
+            "type": "FeatureCollection",
+            "features": [
+                {
+                    "type": "Feature",
+                    "properties": {},
+                    "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [0, 0]]]},
+                }
+            ],
+        },
+        {
+            "type": "FeatureCollection",
+            "features": [
+                {
+                    "type": "Feature",
+                    "properties": {},
+                    "geometry": {"type": "Polygon", "coordinates": [[[0, 95], [1, 95], [1, 96], [0, 95]]]},
+                }
+            ],
+        },
+        {
+            "type": "FeatureCollection",
+            "features": [{"type": "Feature", "geometry": None, "properties": {"inlier_ratio": 1.5}}],
+        },
+    ],
+)
 def test_schema_rejects_malformed_collections(bad):
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.Draft202012Validator(SCHEMA).validate(bad)
-

@@ -26,8 +26,13 @@ def test_open_real_rasters_match_rasterio(request, which):
     with rasterio.open(path) as ds:
         assert r.transform == ds.transform
         assert CRS.from_user_input(r.crs).equals(CRS.from_wkt(ds.crs.to_wkt()))
-        assert (r.width, r.height, r.count, r.dtype, r.nodata) == (ds.width, ds.height, ds.count, ds.dtypes[0],
-                                                                    ds.nodata)
+        assert (r.width, r.height, r.count, r.dtype, r.nodata) == (
+            ds.width,
+            ds.height,
+            ds.count,
+            ds.dtypes[0],
+            ds.nodata,
+        )
         assert r.bounds == pytest.approx(tuple(ds.bounds), abs=1e-9)
         window = (100, 200, 64, 48)
         np.testing.assert_array_equal(r.read(window), ds.read(window=Window(*window)))
@@ -68,9 +73,23 @@ def test_crop_of_huge_geotiff_reads_only_the_window(tmp_path):
     size, T = 40000, Affine(0.5, 0.0, 600000.0, 0.0, -0.5, 4000000.0)
     patch = np.random.default_rng(3).integers(1, 60000, (1, 1024, 1024), dtype=np.uint16)
     path = tmp_path / "huge.tif"
-    with rasterio.open(path, "w", driver="GTiff", width=size, height=size, count=1, dtype="uint16",
-                       crs="EPSG:32618", transform=T, tiled=True, blockxsize=512, blockysize=512,
-                       compress="deflate", sparse_ok=True, BIGTIFF="YES") as ds:
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=size,
+        height=size,
+        count=1,
+        dtype="uint16",
+        crs="EPSG:32618",
+        transform=T,
+        tiled=True,
+        blockxsize=512,
+        blockysize=512,
+        compress="deflate",
+        sparse_ok=True,
+        BIGTIFF="YES",
+    ) as ds:
         ds.write(patch, window=Window(30000, 20480, 1024, 1024))
     assert path.stat().st_size < 20e6
     r = GeoRaster.open(path)
@@ -91,8 +110,9 @@ def test_read_out_shape_matches_rasterio_resampling(s2_path):
     r = GeoRaster.open(s2_path)
     out = r.read((0, 0, 400, 400), out_shape=(100, 100))
     with rasterio.open(s2_path) as ds:
-        exp = ds.read(window=Window(0, 0, 400, 400), out_shape=(1, 100, 100),
-                      resampling=rasterio.enums.Resampling.bilinear)
+        exp = ds.read(
+            window=Window(0, 0, 400, 400), out_shape=(1, 100, 100), resampling=rasterio.enums.Resampling.bilinear
+        )
     np.testing.assert_array_equal(out, exp)
 
 
@@ -126,7 +146,7 @@ def test_crop_centered_centre_pixel(size):
     col_off, row_off = int(c.transform.c), int(c.transform.f)  # identity transform: offsets in pixels
     # The crop's centre keypoint ((size-1)/2, (size-1)/2) lies within half a pixel of (40, 60).
     assert abs(col_off + (size - 1) / 2 - 40) <= 0.5 and abs(row_off + (size - 1) / 2 - 60) <= 0.5
-    np.testing.assert_array_equal(c.array[0], arr[row_off:row_off + size, col_off:col_off + size])
+    np.testing.assert_array_equal(c.array[0], arr[row_off : row_off + size, col_off : col_off + size])
 
 
 def test_from_array_shapes():
@@ -162,8 +182,9 @@ def _write_image(path, shape=(60, 80)):
     return img
 
 
-@pytest.mark.parametrize("image_ext,world_ext", [(".jpg", ".jgw"), (".png", ".pgw"), (".png", ".wld"),
-                                                 (".jpg", ".wld")])
+@pytest.mark.parametrize(
+    "image_ext,world_ext", [(".jpg", ".jgw"), (".png", ".pgw"), (".png", ".wld"), (".jpg", ".wld")]
+)
 def test_world_file_with_prj(tmp_path, image_ext, world_ext):
     img = tmp_path / f"tile{image_ext}"
     _write_image(img)
@@ -246,8 +267,9 @@ def test_from_corner_latlon_mercator_and_linear_differ_in_the_middle():
     _, lat_merc = merc.pixel_to_lonlat(499.5, 499.5)
     to_m = Transformer.from_crs(4326, 3857, always_xy=True)
     y_mid = (to_m.transform(24.0, 60.5)[1] + to_m.transform(24.0, 59.5)[1]) / 2
-    assert float(lat_merc) == pytest.approx(Transformer.from_crs(3857, 4326, always_xy=True).transform(0, y_mid)[1],
-                                            abs=1e-9)
+    assert float(lat_merc) == pytest.approx(
+        Transformer.from_crs(3857, 4326, always_xy=True).transform(0, y_mid)[1], abs=1e-9
+    )
     assert float(lat_merc) > 60.0 + 1e-3  # Mercator stretches north: the middle row is north of the mean
 
 

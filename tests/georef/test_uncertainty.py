@@ -7,8 +7,8 @@ import pytest
 from affine import Affine
 
 from geoloc.errors import DegenerateGeometryError
-from geoloc.georef.uncertainty import ellipse_polygon, homography_uncertainty
 from geoloc.geometry.verify import project_points
+from geoloc.georef.uncertainty import ellipse_polygon, homography_uncertainty
 from geoloc.synthetic.pairs import homography_about_center
 
 SIZE = (400, 300)
@@ -92,8 +92,9 @@ def test_true_centre_within_the_95_percent_radius_on_generated_pairs():
         c = aligner.align(pair.query, pair.reference, query_mask=pair.query_mask)
         fit = estimate_homography(c.kpts_query, c.kpts_ref)
         assert fit.ok and fit.n_inliers >= 50, case.name
-        u = homography_uncertainty(fit.matrix, c.kpts_query[fit.inliers], c.kpts_ref[fit.inliers], pair.query_size,
-                                   UTM, "EPSG:32618")
+        u = homography_uncertainty(
+            fit.matrix, c.kpts_query[fit.inliers], c.kpts_ref[fit.inliers], pair.query_size, UTM, "EPSG:32618"
+        )
         centre = [[(pair.query_size[0] - 1) / 2, (pair.query_size[1] - 1) / 2]]
         error_m = 10.0 * np.linalg.norm(project_points(fit.matrix, centre) - project_points(pair.H, centre))
         inside.append(error_m <= u.centre_m)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from geoloc.levirgm import appearance as ap
-from geoloc.levirgm.augment import AugmentConfig, generate_pair, tilt_homography, _project
+from geoloc.levirgm.augment import AugmentConfig, _project, generate_pair, tilt_homography
 from geoloc.levirgm.matchability import PseudoMatchability
 from geoloc.levirgm.sources import AlignedSource
 from tests.levirgm.conftest import textured
@@ -23,8 +23,15 @@ GEOMETRY_KEEPING = {
 
 def all_verified(shape, stride=32) -> PseudoMatchability:
     g = (shape[0] // stride, shape[1] // stride)
-    return PseudoMatchability(np.ones(g, bool), np.ones(g, np.float32), np.ones(g, np.float32),
-                              np.zeros(g + (2,), np.float32), stride, 0, (shape[1], shape[0]))
+    return PseudoMatchability(
+        np.ones(g, bool),
+        np.ones(g, np.float32),
+        np.ones(g, np.float32),
+        np.zeros(g + (2,), np.float32),
+        stride,
+        0,
+        (shape[1], shape[0]),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -74,16 +81,18 @@ def test_tilt_homography_fixes_the_centre_and_grows_the_far_side():
 
 
 def _sample(img, w):
-    return cv2.remap(img.astype(np.float32), w[..., 0].astype(np.float32), w[..., 1].astype(np.float32),
-                     cv2.INTER_LINEAR)
+    return cv2.remap(
+        img.astype(np.float32), w[..., 0].astype(np.float32), w[..., 1].astype(np.float32), cv2.INTER_LINEAR
+    )
 
 
 def test_oblique_pairs_keep_the_warp_exact(smooth_source):
     src = smooth_source
     tilts = []
     for seed in range(5):
-        pair = generate_pair(src, all_verified(src.shape), src.region_blocks()[0], np.random.default_rng(seed),
-                             AugmentConfig(p_tilt=1.0))
+        pair = generate_pair(
+            src, all_verified(src.shape), src.region_blocks()[0], np.random.default_rng(seed), AugmentConfig(p_tilt=1.0)
+        )
         assert pair is not None
         tilts.append(pair.meta["tilt_deg"])
         w = 256 * (pair.warp + 1) - 0.5
@@ -103,14 +112,16 @@ def test_oblique_pairs_keep_the_warp_exact(smooth_source):
 
 def test_matchability_is_zero_under_clouds_and_nothing_else_moves(smooth_source):
     src = smooth_source
-    clouds_only = ap.AppearanceConfig(p_season=0, p_sensor=0, p_haze=0, p_clouds=1.0, p_blur=0,
-                                      p_resolution=0, p_jpeg=0)
+    clouds_only = ap.AppearanceConfig(
+        p_season=0, p_sensor=0, p_haze=0, p_clouds=1.0, p_blur=0, p_resolution=0, p_jpeg=0
+    )
     lost_total = 0
     for seed in range(3):
         block = src.region_blocks()[0]
         clear = generate_pair(src, all_verified(src.shape), block, np.random.default_rng(seed))
-        cloudy = generate_pair(src, all_verified(src.shape), block, np.random.default_rng(seed), AugmentConfig(),
-                               clouds_only)
+        cloudy = generate_pair(
+            src, all_verified(src.shape), block, np.random.default_rng(seed), AugmentConfig(), clouds_only
+        )
         assert np.array_equal(clear.warp, cloudy.warp) and np.array_equal(clear.ref, cloudy.ref)
         assert not (cloudy.matchability > clear.matchability).any()
         lost = (clear.matchability == 1) & (cloudy.matchability == 0)

@@ -4,8 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from geoloc.levirgm.augment import (AugmentConfig, displacement_field, generate_pair, perturb_levels,
-                                    scale_range)
+from geoloc.levirgm.augment import AugmentConfig, displacement_field, generate_pair, perturb_levels, scale_range
 from geoloc.levirgm.matchability import PseudoMatchability
 from geoloc.levirgm.sources import AlignedSource
 from tests.levirgm.conftest import textured
@@ -14,8 +13,15 @@ from tests.levirgm.conftest import textured
 def all_verified(shape, stride=32) -> PseudoMatchability:
     h, w = shape
     g = (h // stride, w // stride)
-    return PseudoMatchability(np.ones(g, bool), np.ones(g, np.float32), np.ones(g, np.float32),
-                              np.zeros(g + (2,), np.float32), stride, 0, (w, h))
+    return PseudoMatchability(
+        np.ones(g, bool),
+        np.ones(g, np.float32),
+        np.ones(g, np.float32),
+        np.zeros(g + (2,), np.float32),
+        stride,
+        0,
+        (w, h),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +32,9 @@ def smooth_source(s2_red):
 
 
 def sample(img, warp_px):
-    return cv2.remap(img.astype(np.float32), warp_px[..., 0].astype(np.float32),
-                     warp_px[..., 1].astype(np.float32), cv2.INTER_LINEAR)
+    return cv2.remap(
+        img.astype(np.float32), warp_px[..., 0].astype(np.float32), warp_px[..., 1].astype(np.float32), cv2.INTER_LINEAR
+    )
 
 
 def to_px(warp, n=512):
@@ -53,8 +60,9 @@ def test_warp_target_maps_reference_pixels_onto_the_sensed_image(smooth_source):
 
 def test_affine_target_equals_the_warp_without_perturbation(smooth_source):
     src = smooth_source
-    pair = generate_pair(src, all_verified(src.shape), src.region_blocks()[0], np.random.default_rng(7),
-                         AugmentConfig(perturb=False))
+    pair = generate_pair(
+        src, all_verified(src.shape), src.region_blocks()[0], np.random.default_rng(7), AugmentConfig(perturb=False)
+    )
     n = 512
     xs = (np.arange(n) + 0.5) * 2 / n - 1
     gx, gy = np.meshgrid(xs, xs)
@@ -78,15 +86,14 @@ def test_matchability_is_zero_where_the_warp_leaves_the_sensed_crop(smooth_sourc
 def test_no_artificial_black_border_even_next_to_nodata():
     tex = (100 + textured(1300, 1300, seed=3, sigma=2.0).astype(np.float32) * (155 / 255)).astype(np.uint8)
     valid = np.ones(tex.shape, bool)
-    valid[:, :200] = False   # a nodata strip and a nodata corner, zero-filled as in real rasters
+    valid[:, :200] = False  # a nodata strip and a nodata corner, zero-filled as in real rasters
     valid[1150:, 1150:] = False
     tex[~valid] = 0
     src = AlignedSource("holes", "holes", tex, tex, valid, 1.0, (1, 1))
     pm = all_verified(src.shape)
     made = 0
     for seed in range(8):
-        pair = generate_pair(src, pm, src.region_blocks()[0], np.random.default_rng(seed),
-                             AugmentConfig(max_tries=100))
+        pair = generate_pair(src, pm, src.region_blocks()[0], np.random.default_rng(seed), AugmentConfig(max_tries=100))
         if pair is None:
             continue
         made += 1
@@ -108,7 +115,8 @@ def test_displacement_field_is_bounded_and_fold_free():
     d = displacement_field(512, perturb_levels(0.3), np.random.default_rng(0))
     assert d.shape == (512, 512, 2)
     assert np.linalg.norm(d, axis=-1).max() <= (32 + 24 + 16 + 8) / 2 + 1e-3
-    jx = np.gradient(d[..., 0]); jy = np.gradient(d[..., 1])
+    jx = np.gradient(d[..., 0])
+    jy = np.gradient(d[..., 1])
     det = (1 + jx[1]) * (1 + jy[0]) - jx[0] * jy[1]
     assert det.min() > 0.3
 
@@ -119,10 +127,12 @@ def test_dataset_is_spatially_split_reproducible_and_readable(tmp_path):
 
     a = textured(1000, 1000, seed=11, sigma=2.5)
     b = (255 * (a / 255.0) ** 2.2).astype(np.uint8)  # a second "band": another tone curve, same place
-    c = textured(1000, 1000, seed=12, sigma=2.5)      # an unrelated image: nothing verifies, source skipped
-    srcs = [AlignedSource("t_same", "t", a, a, np.ones(a.shape, bool), 10.0, (2, 2)),
-            AlignedSource("t_gamma", "t", a, b, np.ones(a.shape, bool), 10.0, (2, 2)),
-            AlignedSource("t_unrelated", "t", a, c, np.ones(a.shape, bool), 10.0, (2, 2))]
+    c = textured(1000, 1000, seed=12, sigma=2.5)  # an unrelated image: nothing verifies, source skipped
+    srcs = [
+        AlignedSource("t_same", "t", a, a, np.ones(a.shape, bool), 10.0, (2, 2)),
+        AlignedSource("t_gamma", "t", a, b, np.ones(a.shape, bool), 10.0, (2, 2)),
+        AlignedSource("t_unrelated", "t", a, c, np.ones(a.shape, bool), 10.0, (2, 2)),
+    ]
     s1 = make_dataset(tmp_path / "d1", 4, 2, 2, seed=3, sources=srcs, cache_dir=tmp_path / "c")
     make_dataset(tmp_path / "d2", 4, 2, 2, seed=3, sources=srcs, cache_dir=tmp_path / "c")
     assert s1["splits"] == {"train": 4, "val": 2, "test": 2}
@@ -149,8 +159,9 @@ def test_dataset_is_spatially_split_reproducible_and_readable(tmp_path):
             assert p.matchability.dtype == np.uint8 and p.affine.shape == (2, 3)
 
     lines = (tmp_path / "d1" / "train" / "pairs.jsonl").read_text().splitlines()
-    schema = json.loads((__import__("pathlib").Path(__file__).parents[2] / "data_specs" /
-                         "levirgm_pair.schema.json").read_text())
+    schema = json.loads(
+        (__import__("pathlib").Path(__file__).parents[2] / "data_specs" / "levirgm_pair.schema.json").read_text()
+    )
     import jsonschema
 
     for line in lines:

@@ -16,8 +16,9 @@ def test_a_train_shard_reproduces_the_full_run_and_the_index_is_written_as_it_go
     a = textured(1000, 1000, seed=11, sigma=2.5)
     b = (255 * (a / 255.0) ** 2.2).astype(np.uint8)
     srcs = [AlignedSource("t_gamma", "t", a, b, np.ones(a.shape, bool), 10.0, (2, 2))]
-    kw = dict(seed=4, sources=srcs, cache_dir=tmp_path / "c", augment=AugmentConfig(p_tilt=0.5),
-              appearance=AppearanceConfig())
+    kw = dict(
+        seed=4, sources=srcs, cache_dir=tmp_path / "c", augment=AugmentConfig(p_tilt=0.5), appearance=AppearanceConfig()
+    )
     full = make_dataset(tmp_path / "full", 3, 1, 1, **kw)
     shard = make_dataset(tmp_path / "shard", 1, 0, 0, train_start=2, **kw)
     assert full["splits"]["train"] == 3 and shard["splits"] == {"train": 1, "val": 0, "test": 0}
@@ -41,8 +42,8 @@ def test_blocks_mostly_outside_the_footprint_are_not_drawn_from(tmp_path):
     train_blocks = [b for _, b in split_candidates([src], 5)["train"]]
     assert len(train_blocks) == 2
     empty = train_blocks[0]
-    valid[empty.y0:empty.y1, empty.x0:empty.x1] = False
-    valid[empty.y0:empty.y0 + 40, empty.x0:empty.x0 + 40] = True  # a sliver of imagery: 0.6 % of the block
+    valid[empty.y0 : empty.y1, empty.x0 : empty.x1] = False
+    valid[empty.y0 : empty.y0 + 40, empty.x0 : empty.x0 + 40] = True  # a sliver of imagery: 0.6 % of the block
     src = AlignedSource("t", "t", a, a, valid, 10.0, (2, 2))
     make_dataset(tmp_path / "d", 6, 0, 0, seed=5, sources=[src], cache_dir=tmp_path / "c")
     blocks = {r["block"] for r in LevirGMDataset(tmp_path / "d", "train").records}

@@ -70,12 +70,20 @@ def test_cascade_stops_at_the_first_aligner_that_accepts():
 
 def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on():
     pair = _pair(20.0)
-    chain = AlignerChain([ChainEntry("missing", None, "weights not found"), ChainEntry("broken", Broken()),
-                          ChainEntry("sift", create_aligner("sift"))])
+    chain = AlignerChain(
+        [
+            ChainEntry("missing", None, "weights not found"),
+            ChainEntry("broken", Broken()),
+            ChainEntry("sift", create_aligner("sift")),
+        ]
+    )
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
     assert loc.status == "accepted" and loc.aligner == "sift"
-    assert [(a.aligner, a.status) for a in loc.attempts] == [("missing", "unavailable"), ("broken", "failed"),
-                                                             ("sift", "accepted")]
+    assert [(a.aligner, a.status) for a in loc.attempts] == [
+        ("missing", "unavailable"),
+        ("broken", "failed"),
+        ("sift", "accepted"),
+    ]
     assert "not for me" in loc.attempts[1].reason and loc.attempts[0].reason == "weights not found"
 
 
@@ -121,8 +129,14 @@ def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
 
 def test_the_homography_after_normalization_maps_the_original_query_pixels():
     pair = _pair(-100.0, scale=2.0)
-    loc = localize(create_aligner("sift", {"upright": True}), pair.query, pair.reference, settings=AUTO,
-                   footprint_side_px=384 / 2, query_mask=pair.query_mask)
+    loc = localize(
+        create_aligner("sift", {"upright": True}),
+        pair.query,
+        pair.reference,
+        settings=AUTO,
+        footprint_side_px=384 / 2,
+        query_mask=pair.query_mask,
+    )
     assert loc.status == "accepted" and loc.scale == pytest.approx(0.5) and loc.rotation_deg != 0.0
     ys, xs = np.nonzero(pair.query_mask)
     pts = np.column_stack([xs, ys])[:: max(1, len(xs) // 500)].astype(float)
@@ -137,8 +151,12 @@ def test_parse_rotation_search():
         assert parse_rotation_search(mode.upper()) == mode
     assert parse_rotation_search("0, 180") == (0.0, 180.0)
     assert parse_rotation_search("270,-90,90") == (270.0, 90.0)
-    for bad, words in (("45", "not a multiple of 90"), ("north", "must be none, hint, quarter, auto"),
-                       ("", "must be none"), ("all", "is now 'quarter'")):
+    for bad, words in (
+        ("45", "not a multiple of 90"),
+        ("north", "must be none, hint, quarter, auto"),
+        ("", "must be none"),
+        ("all", "is now 'quarter'"),
+    ):
         with pytest.raises(ConfigError) as info:
             parse_rotation_search(bad)
         assert words in info.value.message

@@ -72,10 +72,20 @@ def test_localize_then_register_cascade_in_the_core():
     pair = _pair(rotation_deg=40.0, scale=0.8)
     chain = build_chain("orb>sift", lambda n: None)
     assert chain.name == "orb>sift" and [e.guided for e in chain.entries] == [False, True]
-    placed = localize(chain.entries[0].aligner, pair.query, pair.reference, query_mask=pair.query_mask,
-                      settings=MatchSettings(min_inliers=4))
-    res = localize(build_chain("orb>sift", lambda n: None, mode="best"), pair.query, pair.reference,
-                   query_mask=pair.query_mask, settings=MatchSettings(min_inliers=4))
+    placed = localize(
+        chain.entries[0].aligner,
+        pair.query,
+        pair.reference,
+        query_mask=pair.query_mask,
+        settings=MatchSettings(min_inliers=4),
+    )
+    res = localize(
+        build_chain("orb>sift", lambda n: None, mode="best"),
+        pair.query,
+        pair.reference,
+        query_mask=pair.query_mask,
+        settings=MatchSettings(min_inliers=4),
+    )
     assert [a.aligner for a in res.attempts] == ["orb", "sift"]
     size = pair.query.shape[::-1]
     assert res.usable and corner_error(res.H, pair.H, size).max() < 1.0

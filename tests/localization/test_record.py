@@ -23,8 +23,13 @@ def test_the_common_schema_holds_the_one_status_vocabulary():
 def test_status_fields_refuse_a_code_of_another_status():
     assert status_fields("localized") == {"status": "localized", "reason_code": None, "reason": ""}
     assert status_fields("skipped", "no_gps", "no GPS")["reason"] == "no GPS"
-    for status, code in (("localized", "no_gps"), ("skipped", "corrupt_frame"), ("error", None), ("valid", None),
-                         ("skipped", "no-gps")):
+    for status, code in (
+        ("localized", "no_gps"),
+        ("skipped", "corrupt_frame"),
+        ("error", None),
+        ("valid", None),
+        ("skipped", "no-gps"),
+    ):
         with pytest.raises(ValueError, match="record vocabulary"):
             status_fields(status, code)
 
@@ -32,8 +37,9 @@ def test_status_fields_refuse_a_code_of_another_status():
 def test_placed_fields_measure_the_centre_error_in_metres(s2_pair):
     ref = s2_pair["reference_raster"]
     pts = np.array([[10.0, 10.0], [200.0, 20.0], [30.0, 180.0], [220.0, 210.0], [120.0, 90.0]])
-    out = placed_fields(np.eye(3), pts, pts + 0.3, (256, 256), ref.transform, ref.crs, centre=(10.0, 50.0),
-                        truth=(10.001, 50.0))
+    out = placed_fields(
+        np.eye(3), pts, pts + 0.3, (256, 256), ref.transform, ref.crs, centre=(10.0, 50.0), truth=(10.001, 50.0)
+    )
     assert out["centre"] == [10.0, 50.0]
     assert out["centre_error_m"] == pytest.approx(distance_m((10.0, 50.0), (10.001, 50.0)))
     assert 71.0 < out["centre_error_m"] < 72.0  # 0.001° of longitude at 50° N

@@ -22,12 +22,12 @@ def _off_by_several_pixels(warp):
     return ((warp - c) @ L.T + c + np.array([6.0, -4.0])).astype(np.float32)
 
 
-@pytest.mark.parametrize("query_band", ["s2-b04", "s2-b03"])   # same band; green query against the red reference
+@pytest.mark.parametrize("query_band", ["s2-b04", "s2-b03"])  # same band; green query against the red reference
 def test_fine_stage_takes_a_several_pixel_coarse_error_below_a_pixel(query_band):
     pair = make_pair(PairCase("fine", rotation_deg=25, scale=0.9, perspective=(0.08, -0.04), query=query_band))
     truth = _true_warp(pair)
     coarse = _off_by_several_pixels(truth)
-    valid = pair.query_mask & (truth >= 0).all(-1) & (truth <= 511).all(-1)   # query pixels the reference shows
+    valid = pair.query_mask & (truth >= 0).all(-1) & (truth <= 511).all(-1)  # query pixels the reference shows
     before = np.linalg.norm(coarse - truth, axis=-1)[valid]
     assert np.median(before) > 5 and np.percentile(before, 5) > 3 and before.max() < 14
     res = refine_warp(pair.query, pair.reference, coarse, pair.query_mask)
@@ -105,21 +105,23 @@ def test_patch_correlation_is_opencvs_normalized_cross_correlation(radius, patch
     half, side = patch // 2, patch + 2 * radius
     checked = 0
     for iy, ix in np.ndindex(peak.shape):
-        x, y = (centres[iy, ix] + 0.5).astype(int)                    # patch top-left = (x, y) - half
-        t, o = np.s_[y - half:y + half, x - half:x + half], np.s_[y - half - radius:y - half - radius + side,
-                                                                     x - half - radius:x - half - radius + side]
+        x, y = (centres[iy, ix] + 0.5).astype(int)  # patch top-left = (x, y) - half
+        t, o = (
+            np.s_[y - half : y + half, x - half : x + half],
+            np.s_[y - half - radius : y - half - radius + side, x - half - radius : x - half - radius + side],
+        )
         ncc = cv2.matchTemplate(warped_s[o], ref_s[t], cv2.TM_CCOEFF_NORMED)
         by, bx = np.unravel_index(ncc.argmax(), ncc.shape)
         if not (valid[t].all() and covered[o].all()):
-            assert np.isnan(peak[iy, ix])                             # unusable patches give no match
+            assert np.isnan(peak[iy, ix])  # unusable patches give no match
             continue
-        if not (0 < by < 2 * radius and 0 < bx < 2 * radius):         # peak on the window's rim: no sub-pixel fit
+        if not (0 < by < 2 * radius and 0 < bx < 2 * radius):  # peak on the window's rim: no sub-pixel fit
             continue
         assert abs(peak[iy, ix] - ncc.max()) < 1e-4
         assert np.abs(shift[iy, ix] - (bx - radius, by - radius)).max() <= 0.5
         checked += 1
     assert checked > 0.5 * peak.size
-    assert np.isnan(peak[0, 0])                                       # its template overlaps the invalid corner
+    assert np.isnan(peak[0, 0])  # its template overlaps the invalid corner
 
 
 def test_patch_grid_needs_whole_cells():

@@ -21,8 +21,9 @@ from geoloc.report.page import write_report
 if find_chromium() is None:
     if os.environ.get("CI"):
         raise RuntimeError("CI needs Chromium for the report's browser tests (.ci/run installs it)")
-    pytest.skip("no Chromium found (apt-get install chromium): the report's browser tests need it",
-                allow_module_level=True)
+    pytest.skip(
+        "no Chromium found (apt-get install chromium): the report's browser tests need it", allow_module_level=True
+    )
 
 GEOJSON = {"astronaut": "footprints.geojson", "uav": "uav.geojson"}
 GEOJSON_KEY = {"astronaut": "query_id", "uav": "key"}
@@ -76,8 +77,11 @@ def test_drawn_features_equal_the_geojson(opened):
     for kind, n in Counter(f["properties"]["kind"] for f in features).items():
         expected = n + (drawn.get("centre", 0) - n if pipeline == "astronaut" and kind == "centre" else 0)
         assert drawn[kind] == expected, kind
-    exported = sum(1 for line in (out / ("queries.jsonl" if pipeline == "astronaut" else "frames.jsonl")).open()
-                   if json.loads(line).get("export", {}).get("geotiff"))
+    exported = sum(
+        1
+        for line in (out / ("queries.jsonl" if pipeline == "astronaut" else "frames.jsonl")).open()
+        if json.loads(line).get("export", {}).get("geotiff")
+    )
     assert drawn["photo"] == exported
 
 
@@ -115,14 +119,13 @@ def test_a_footprint_is_drawn_on_its_outline(opened):
     browser.evaluate(f"geolocReport.isolate('footprint', {index})")
     shot = _screenshot(browser)
     view = browser.evaluate("geolocReport.view()")
-    green = (0x1a, 0x98, 0x50)  # the page's STATUS_COLOURS
-    colour = np.array({"localized": green, "weak": (0xf9, 0x8e, 0x09)}.get(record["status"],
-                                                                                         (0xd7, 0x30, 0x27)))
+    green = (0x1A, 0x98, 0x50)  # the page's STATUS_COLOURS
+    colour = np.array({"localized": green, "weak": (0xF9, 0x8E, 0x09)}.get(record["status"], (0xD7, 0x30, 0x27)))
     ring = np.array(record["footprint"]["coordinates"][0] if pipeline == "astronaut" else record["footprint"])
     hits = 0
     for a, b in zip(ring[:-1], ring[1:]):  # each edge's midpoint: within 2 px, a pixel of the outline's colour
         x, y = _page_pixel(view, *((a + b) / 2))  # (antialiased: nearer to it than to the white map)
-        patch = shot[round(y) - 2:round(y) + 3, round(x) - 2:round(x) + 3].reshape(-1, 3)
+        patch = shot[round(y) - 2 : round(y) + 3, round(x) - 2 : round(x) + 3].reshape(-1, 3)
         hits += bool((np.abs(patch - colour).sum(axis=1) < np.abs(patch - 255).sum(axis=1) / 2).any())
     assert hits == len(ring) - 1
     cx, cy = _page_pixel(view, *ring[:-1].mean(axis=0))  # inside: the faint fill over the white map
@@ -142,11 +145,11 @@ def test_a_photo_quicklook_is_drawn_where_the_cog_lies(opened):
         checked = 0
         for fr, fc in [(0.5, 0.5), (0.35, 0.4), (0.6, 0.65)]:
             row, col = int(cog.height * fr), int(cog.width * fc)
-            if pixels[-1, row - 3:row + 4, col - 3:col + 4].min() < 255:
+            if pixels[-1, row - 3 : row + 4, col - 3 : col + 4].min() < 255:
                 continue  # outside the photo
-            expected = pixels[:-1, row - 3:row + 4, col - 3:col + 4].reshape(pixels.shape[0] - 1, -1).mean(axis=1)
+            expected = pixels[:-1, row - 3 : row + 4, col - 3 : col + 4].reshape(pixels.shape[0] - 1, -1).mean(axis=1)
             x, y = _page_pixel(view, *to_lonlat.transform(*cog.xy(row, col)))
-            seen = shot[round(y) - 1:round(y) + 2, round(x) - 1:round(x) + 2].reshape(-1, 3).mean(axis=0)
+            seen = shot[round(y) - 1 : round(y) + 2, round(x) - 1 : round(x) + 2].reshape(-1, 3).mean(axis=0)
             assert np.abs(seen - np.broadcast_to(expected, 3)).max() < 40, (seen, expected)
             checked += 1
     assert checked >= 2
@@ -171,8 +174,9 @@ def test_a_click_on_an_item_zooms_to_it_and_opens_its_popup(opened, kind):
             browser.call("Input.dispatchMouseEvent", type=event, x=x, y=y, button="left", clickCount=1)
         text = browser.wait_for("(document.querySelector('.leaflet-popup-content') || {}).textContent")
         assert f"id{record[GEOJSON_KEY[pipeline]]}" in text and f"status{record['status']}" in text
-        zoomed = browser.wait_for(f"geolocReport.map.getZoom() > {view['zoom']} && !geolocReport.map._animatingZoom "
-                                  f"&& geolocReport.view()")
+        zoomed = browser.wait_for(
+            f"geolocReport.map.getZoom() > {view['zoom']} && !geolocReport.map._animatingZoom && geolocReport.view()"
+        )
         assert zoomed["zoom"] >= fitted["zoom"] - 0.5  # fitted to the item again (tighter padding than isolate's)
         cx, cy = _page_pixel(zoomed, *ring[:-1].mean(axis=0))
         assert abs(cx - (zoomed["left"] + zoomed["width"] / 2)) < 0.2 * zoomed["width"]
@@ -197,8 +201,11 @@ def bench_report(tmp_path_factory):
     root = tmp_path_factory.mktemp("bench-data")
     make_dataset(root, 0, 0, 2, seed=1, sources=[src], cache_dir=root / "cache")
     out = tmp_path_factory.mktemp("bench-run")
-    res = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb,sift", "--out", str(out), "-q"],
-                             env={"GEOLOC_DEBUG": None})
+    res = CliRunner().invoke(
+        app,
+        ["bench", "--data", str(root), "--aligners", "orb,sift", "--out", str(out), "-q"],
+        env={"GEOLOC_DEBUG": None},
+    )
     assert res.exit_code == 0, res.stderr
     return out
 

@@ -21,8 +21,9 @@ SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
 
 def _embedded(html: str) -> dict:
-    return json.loads(re.search(r'<script type="application/json" id="geoloc-data">(.*?)</script>', html,
-                                re.S).group(1))
+    return json.loads(
+        re.search(r'<script type="application/json" id="geoloc-data">(.*?)</script>', html, re.S).group(1)
+    )
 
 
 def test_uav_content_carries_every_geojson_feature_and_exported_photo(uav_export_run):
@@ -107,8 +108,13 @@ def test_embedded_content_follows_its_schema_and_decodes_to_the_records(uav_expo
 
 
 def test_pck_chart_draws_each_curve_at_its_values():
-    pck = {"thresholds": [0, 5, 10], "methods": {"sift": {"curve": [0.0, 50.0, 100.0], "auc": 48.2},
-                                                "orb": {"curve": [0.0, 20.0, 40.0], "auc": None}}}
+    pck = {
+        "thresholds": [0, 5, 10],
+        "methods": {
+            "sift": {"curve": [0.0, 50.0, 100.0], "auc": 48.2},
+            "orb": {"curve": [0.0, 20.0, 40.0], "auc": None},
+        },
+    }
     svg = pck_svg(pck)
     curves = dict(re.findall(r'data-method="(\w+)" points="([^"]+)"', svg))
     pts = [tuple(map(float, p.split(","))) for p in curves["sift"].split()]

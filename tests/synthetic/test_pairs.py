@@ -84,8 +84,9 @@ def test_real_crops_are_deterministic_co_registered_and_textured():
     assert pan.shape == red.shape == (256, 256)
 
 
-@pytest.mark.parametrize("kwargs", [dict(name="s2-b99"), dict(name="s2-b04", rank=10**6),
-                                    dict(name="s2-b04", margin=10**4)])
+@pytest.mark.parametrize(
+    "kwargs", [dict(name="s2-b99"), dict(name="s2-b04", rank=10**6), dict(name="s2-b04", margin=10**4)]
+)
 def test_load_real_crop_rejects_bad_arguments(kwargs):
     with pytest.raises(InputError):
         load_real_crop(size=256, **kwargs)
@@ -100,8 +101,10 @@ def test_catalogue_ranges():
     assert any(c.query != c.reference for c in MODERATE_CASES)  # radiometric change is covered
 
 
-@pytest.mark.parametrize("case", [PairCase("t", rotation_deg=30, perspective=(0.1, 0.05), scale=1.3),
-                                  PairCase("t2", rotation_deg=-160, shear=0.15)])
+@pytest.mark.parametrize(
+    "case",
+    [PairCase("t", rotation_deg=30, perspective=(0.1, 0.05), scale=1.3), PairCase("t2", rotation_deg=-160, shear=0.15)],
+)
 def test_ground_truth_homography_resamples_the_reference_into_the_query(case):
     """reference(H q) must equal query(q) wherever the query's ground lies inside the reference."""
     import cv2

@@ -40,8 +40,14 @@ def test_cached_features_equal_the_backbone_on_the_fly(tmp_path, data):
     assert float(a) == pytest.approx(float(b), rel=1e-5)
     # a second trainer computes nothing; a changed pair gets its own entry
     built = []
-    Trainer(_cfg(), data, data[:1], tmp_path / "run2", feature_cache=tmp_path / "cache",
-            on_cache=lambda done, n: built.append(done))
+    Trainer(
+        _cfg(),
+        data,
+        data[:1],
+        tmp_path / "run2",
+        feature_cache=tmp_path / "cache",
+        on_cache=lambda done, n: built.append(done),
+    )
     assert built == []
 
     class Indexed(list):
@@ -49,8 +55,14 @@ def test_cached_features_equal_the_backbone_on_the_fly(tmp_path, data):
 
     Trainer(_cfg(), Indexed(data), data[:1], tmp_path / "run3", feature_cache=tmp_path / "cache")
     Indexed.records = [{"id": "p0", "v": 2}] + Indexed.records[1:]
-    Trainer(_cfg(), Indexed(data), data[:1], tmp_path / "run4", feature_cache=tmp_path / "cache",
-            on_cache=lambda done, n: built.append(n))
+    Trainer(
+        _cfg(),
+        Indexed(data),
+        data[:1],
+        tmp_path / "run4",
+        feature_cache=tmp_path / "cache",
+        on_cache=lambda done, n: built.append(n),
+    )
     assert built == [1] and len(list((tmp_path / "cache").glob("*/*.npy"))) == 7
 
 

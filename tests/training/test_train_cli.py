@@ -25,8 +25,12 @@ def _write_split(root, split: str, n: int, size: int = 128) -> None:
         for key, name in (("ref", "ref"), ("sensed", "sen")):
             img = (s[key][0].numpy() * 255).round().astype(np.uint8)
             cv2.imwrite(str(folder / f"{sid}_{name}.png"), img)
-        np.savez(folder / f"{sid}.npz", warp=s["warp"].numpy(), matchability=s["matchability"].numpy().astype(np.uint8),
-                 affine=s["affine"].numpy())
+        np.savez(
+            folder / f"{sid}.npz",
+            warp=s["warp"].numpy(),
+            matchability=s["matchability"].numpy().astype(np.uint8),
+            affine=s["affine"].numpy(),
+        )
         lines.append(json.dumps({"id": sid, "ref": f"{sid}_ref.png", "sen": f"{sid}_sen.png", "targets": f"{sid}.npz"}))
     (folder / "pairs.jsonl").write_text("\n".join(lines) + "\n")
 
@@ -40,9 +44,29 @@ def tiny_data(tmp_path_factory):
 
 
 def _args(data, out, *extra):
-    return ["train", "--data", str(data), "--out", str(out), "--steps", "2", "--set", "crop=64", "--set", "batch_1=2",
-            "--set", "batch_2=1", "--set", "val_pairs=1", "--set", "threads=null", "--set", "warmup_steps=0", "-q",
-            *extra]
+    return [
+        "train",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--steps",
+        "2",
+        "--set",
+        "crop=64",
+        "--set",
+        "batch_1=2",
+        "--set",
+        "batch_2=1",
+        "--set",
+        "val_pairs=1",
+        "--set",
+        "threads=null",
+        "--set",
+        "warmup_steps=0",
+        "-q",
+        *extra,
+    ]
 
 
 def test_train_cli_runs_both_stages_and_resumes(tiny_data, tmp_path):
@@ -52,7 +76,7 @@ def test_train_cli_runs_both_stages_and_resumes(tiny_data, tmp_path):
     summary = json.loads(res.stdout)
     assert set(summary["stages"]) == {"1", "2"} and summary["stages"]["1"]["steps"] == 2
     model = load_checkpoint(out / "best.pt")
-    assert model.config.backbone == "xfeat" and model.config.quarter_turns   # the loretta-s preset
+    assert model.config.backbone == "xfeat" and model.config.quarter_turns  # the loretta-s preset
     cfg = json.loads((out / "train_config.json").read_text())
     assert cfg["steps_1"] == cfg["steps_2"] == 2 and cfg["crop"] == 64 and cfg["weight_decay"] == 0.1
     # resuming a finished run trains nothing more and keeps the result

@@ -18,8 +18,9 @@ def _texture(size: int, seed: int) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     x = torch.rand(1, 1, size // 8, size // 8, generator=g)
     x = F.interpolate(x, size=(size, size), mode="bicubic", align_corners=False)
-    x = x + 0.3 * F.interpolate(torch.rand(1, 1, size // 2, size // 2, generator=g), size=(size, size),
-                                mode="bilinear", align_corners=False)
+    x = x + 0.3 * F.interpolate(
+        torch.rand(1, 1, size // 2, size // 2, generator=g), size=(size, size), mode="bilinear", align_corners=False
+    )
     x = (x - x.min()) / (x.max() - x.min())
     return x[0].repeat(3, 1, 1)
 
@@ -31,7 +32,7 @@ def _pair(size: int, seed: int, angle: float = 0.15, scale: float = 1.2, shift=(
     A = torch.tensor([[c / scale, -s / scale, shift[0]], [s / scale, c / scale, shift[1]]], dtype=torch.float32)
     A3 = torch.cat([A, torch.tensor([[0.0, 0, 1]])])
     inv = torch.linalg.inv(A3)[:2]
-    grid = F.affine_grid(inv[None], (1, 3, size, size), align_corners=False)   # sensed pixel → ref location
+    grid = F.affine_grid(inv[None], (1, 3, size, size), align_corners=False)  # sensed pixel → ref location
     sensed = F.grid_sample(ref[None], grid, align_corners=False, padding_mode="reflection")[0]
     base = F.affine_grid(torch.eye(2, 3)[None], (1, 3, size, size), align_corners=False)[0]
     warp = base @ A[:, :2].T + A[:, 2]
@@ -40,8 +41,21 @@ def _pair(size: int, seed: int, angle: float = 0.15, scale: float = 1.2, shift=(
 
 
 def _cfg(**kw) -> TrainConfig:
-    base = dict(crop=None, steps_1=4, steps_2=2, batch_1=2, batch_2=1, lr_1=1e-3, lr_2=1e-3, warmup_steps=0,
-                checkpoint_every=2, val_every=2, val_pairs=2, log_every=1, threads=None)
+    base = dict(
+        crop=None,
+        steps_1=4,
+        steps_2=2,
+        batch_1=2,
+        batch_2=1,
+        lr_1=1e-3,
+        lr_2=1e-3,
+        warmup_steps=0,
+        checkpoint_every=2,
+        val_every=2,
+        val_pairs=2,
+        log_every=1,
+        threads=None,
+    )
     return TrainConfig.from_dict({**base, **kw})
 
 
@@ -178,7 +192,7 @@ def test_a_state_saved_before_a_config_field_existed_resumes_but_another_model_d
     t.train_step(t.batch_for(1, 0))
     t.save_state()
     state = torch.load(tmp_path / "last.pt", weights_only=False)
-    del state["model_config"]["non_mutual_weight"]                     # as written before the field existed
+    del state["model_config"]["non_mutual_weight"]  # as written before the field existed
     torch.save(state, tmp_path / "last.pt")
     again = Trainer(_cfg(), data, data[:1], tmp_path)
     again.load_state()
@@ -200,7 +214,7 @@ def test_batches_cancel_quarter_turns_for_models_trained_that_way(tmp_path):
     |rotation| ≤ 45°, targets re-expressed; a scratch model sees the pairs as they are."""
     from geoloc.models.loretta.quarter_turns import cancelling_turns, turn_image
 
-    data = [_pair(128, 0, angle=2.2), _pair(128, 1, angle=-1.7)]            # 126° and −97°
+    data = [_pair(128, 0, angle=2.2), _pair(128, 1, angle=-1.7)]  # 126° and −97°
     turned = Trainer(_cfg(batch_1=2), data, data, tmp_path / "s").batch_for(1, 0)
     plain = Trainer(_cfg(batch_1=2, model_preset="loretta-s-scratch"), data, data, tmp_path / "c").batch_for(1, 0)
     for i in range(2):
@@ -222,7 +236,7 @@ def test_stage_2_supervises_only_within_the_capture_range(tmp_path):
     batch = collate(data)
     A_true = batch["affine"]
     shifted = A_true.clone()
-    shifted[:, 0, 2] += 20 / 64                                    # 20 sensed pixels off (128 px image)
+    shifted[:, 0, 2] += 20 / 64  # 20 sensed pixels off (128 px image)
     assert within_capture(A_true, batch, 1.0)[batch["matchability"] > 0].all()
     assert not within_capture(shifted, batch, 15.0).any() and within_capture(shifted, batch, 25.0).all()
     tr = Trainer(_cfg(capture_px=0.5), data, data, tmp_path)
@@ -232,7 +246,7 @@ def test_stage_2_supervises_only_within_the_capture_range(tmp_path):
     original = tr.model.loss
     tr.model.loss = lambda out, b, *a: seen.setdefault("m", b["matchability"]) is not None and original(out, b, *a)
     tr.batch_loss(batch)
-    assert seen["m"].sum() < batch["matchability"].sum()           # an untrained affine is far off: fewer targets
+    assert seen["m"].sum() < batch["matchability"].sum()  # an untrained affine is far off: fewer targets
 
 
 def test_training_state_leaves_out_the_pretrained_backbone(tmp_path):

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 from typer.testing import CliRunner
+from uav_builders import build_release
 
 from geoloc.cli.main import app
 from geoloc.demo.uav import DemoConfig, MapImage, camera_rotation, demo_config, ensure_demo, view_centre
 from geoloc.uav.region import load_region
-from uav_builders import build_release
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +64,22 @@ def test_cli_json_and_unknown_region(tmp_path, s2_rgb):
     broken = build_release(tmp_path / "data", s2_rgb, region="Broken", n_frames=1)
     (broken / "tiles.json").write_text("{not json")
     runner = CliRunner()
-    res = runner.invoke(app, ["uav", "--data", str(tmp_path / "data"), "--format", "json", "--out",
-                              str(tmp_path / "out"), "--crop-size", "256", "--device", "cpu"])
+    res = runner.invoke(
+        app,
+        [
+            "uav",
+            "--data",
+            str(tmp_path / "data"),
+            "--format",
+            "json",
+            "--out",
+            str(tmp_path / "out"),
+            "--crop-size",
+            "256",
+            "--device",
+            "cpu",
+        ],
+    )
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     s = out["regions"]["MiniRegion"]

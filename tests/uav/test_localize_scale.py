@@ -40,8 +40,9 @@ def test_a_frame_at_three_times_the_tile_resolution_localizes_once_resampled():
     cfg = LocalizeConfig(crop_size=480, fov_deg=90.0)
     policy = AcceptancePolicy(FixedRule(min_inliers=10, min_matches=50, min_inlier_ratio=0.3))
     # 80 m up with a 90° field of view: 160 m of ground, a third of the 480 m crop.
-    loc = localize_frame(np.ascontiguousarray(pair.query), tile, lon, lat, create_aligner("sift"), cfg,
-                         MatchSettings(), policy, alt=80.0)
+    loc = localize_frame(
+        np.ascontiguousarray(pair.query), tile, lon, lat, create_aligner("sift"), cfg, MatchSettings(), policy, alt=80.0
+    )
     assert loc.scale == pytest.approx(1 / 3, rel=1e-6)
     assert loc.status == "valid", loc.reason
     assert corner_error(loc.H_crop, pair.H, pair.query_size).max() < 3.0

@@ -10,15 +10,34 @@ from geoloc.uav.outputs import features, write_run_geojson
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
 
-def _rec(key, status, region="R", err=None, gps_err=None, corr=0, ratio=0.0, truth=True, flight="", fid=None,
-         seconds=0.5):
-    code = {"localized": None, "weak": "below_threshold", "not_localized": "no_homography", "skipped": "no_gps",
-            "error": "corrupt_frame"}.get(status, status)
-    r = {"key": key, "region": region, "id": fid, "flight": flight, "image": f"/x/{key}.jpg", "aligner": "sift",
-         "status": status, "reason_code": code, "reason": "" if status == "localized" else "why",
-         "valid": status == "localized",
-         "correspondences": corr, "inlier_ratio": ratio, "seconds": seconds, "gps": [10.0 + (fid or 0) * 1e-3, 50.0],
-         "gps_error_m": gps_err, "centre_error_m": err}
+def _rec(
+    key, status, region="R", err=None, gps_err=None, corr=0, ratio=0.0, truth=True, flight="", fid=None, seconds=0.5
+):
+    code = {
+        "localized": None,
+        "weak": "below_threshold",
+        "not_localized": "no_homography",
+        "skipped": "no_gps",
+        "error": "corrupt_frame",
+    }.get(status, status)
+    r = {
+        "key": key,
+        "region": region,
+        "id": fid,
+        "flight": flight,
+        "image": f"/x/{key}.jpg",
+        "aligner": "sift",
+        "status": status,
+        "reason_code": code,
+        "reason": "" if status == "localized" else "why",
+        "valid": status == "localized",
+        "correspondences": corr,
+        "inlier_ratio": ratio,
+        "seconds": seconds,
+        "gps": [10.0 + (fid or 0) * 1e-3, 50.0],
+        "gps_error_m": gps_err,
+        "centre_error_m": err,
+    }
     if truth:
         r["truth"] = [10.0005, 50.0005]
     if status in ("localized", "weak"):
@@ -43,10 +62,9 @@ def test_region_summary_on_hand_built_records():
     # accuracy over the 5 frames with an annotated centre; a frame without a prediction is a miss
     assert s["with_truth"] == 5
     assert s["accuracy_pct"] == {"100": pytest.approx(20.0), "200": pytest.approx(40.0), "300": pytest.approx(60.0)}
-    assert s["gps_accuracy_pct"] == {"100": pytest.approx(20.0), "200": pytest.approx(60.0),
-                                     "300": pytest.approx(80.0)}
+    assert s["gps_accuracy_pct"] == {"100": pytest.approx(20.0), "200": pytest.approx(60.0), "300": pytest.approx(80.0)}
     assert s["centre_error"]["median_m"] == pytest.approx(150.0)
-    assert s["centre_error"]["rmse_m"] == pytest.approx(((50 ** 2 + 150 ** 2 + 250 ** 2) / 3) ** 0.5)
+    assert s["centre_error"]["rmse_m"] == pytest.approx(((50**2 + 150**2 + 250**2) / 3) ** 0.5)
     assert s["centre_error_valid"]["n"] == 2 and s["centre_error_valid"]["mean_m"] == pytest.approx(100.0)
     assert s["median_correspondences"] == pytest.approx(800.0)
     assert s["fps"] == pytest.approx(2.0)
@@ -60,8 +78,12 @@ def test_empty_summary_has_no_rates():
 
 
 def test_geojson_from_hand_built_records(tmp_path):
-    recs = [_rec("a", "localized", err=5.0, fid=1, flight="f1"), _rec("b", "weak", err=7.0, fid=2, flight="f1"),
-            _rec("c", "not_localized", fid=3, flight="f1"), _rec("d", "skipped", truth=False, fid=4, flight="f2")]
+    recs = [
+        _rec("a", "localized", err=5.0, fid=1, flight="f1"),
+        _rec("b", "weak", err=7.0, fid=2, flight="f1"),
+        _rec("c", "not_localized", fid=3, flight="f1"),
+        _rec("d", "skipped", truth=False, fid=4, flight="f2"),
+    ]
     recs[3]["gps"] = None
     feats = features(recs)
     kinds = [f["properties"]["kind"] for f in feats]
@@ -86,7 +108,12 @@ def test_schemas_accept_shipped_table_and_reject_bad_records(validate_spec):
     table = json.loads((files("geoloc") / "data" / "uavloc_m3_tiles.json").read_text())
     jsonschema.validate(table, tiles_schema)
     validate_spec(_rec("a", "localized", err=5.0, fid=1), "uav-frame")
-    for bad in ({"status": "great"}, {"status": "valid"}, {"reason_code": "no-gps"},  # the old spellings
-                {"status": "weak", "reason_code": "no_gps"}, {"reason_code": None, "status": "skipped"}):
+    for bad in (
+        {"status": "great"},
+        {"status": "valid"},
+        {"reason_code": "no-gps"},  # the old spellings
+        {"status": "weak", "reason_code": "no_gps"},
+        {"reason_code": None, "status": "skipped"},
+    ):
         with pytest.raises(jsonschema.ValidationError):
             validate_spec({**_rec("a", "localized"), **bad}, "uav-frame")

@@ -92,7 +92,11 @@ def test_bad_input_is_counted_and_resume_skips_finished_frames(flight, fast, tmp
     res = run_uav(data, out, settings, device="cpu")
     by_id = {r["id"]: r for r in res.records}
     outcome = {i: (by_id[i]["status"], by_id[i]["reason_code"]) for i in (9001, 9002, 9003)}
-    assert outcome == {9001: ("error", "corrupt_frame"), 9002: ("skipped", "no_gps"), 9003: ("skipped", "outside_tiles")}
+    assert outcome == {
+        9001: ("error", "corrupt_frame"),
+        9002: ("skipped", "no_gps"),
+        9003: ("skipped", "outside_tiles"),
+    }
     assert "truncated JPEG file" in by_id[9001]["reason"] and "no row for id 9002" in by_id[9002]["reason"]
     assert "outside every tile" in by_id[9003]["reason"]
     good = [r for r in res.records if r["id"] < 9000]
@@ -142,8 +146,9 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     assert centre[1] == pytest.approx((rotated.shape[0] - 1) / 2, abs=0.51)
     aligner = _aligner(fast)
     policy = fast.acceptance.policy()
-    loc = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy,
-                         yaw=f.yaw)
+    loc = localize_frame(
+        image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy, yaw=f.yaw
+    )
     assert loc.localized
     H_north = loc.H_crop @ np.linalg.inv(R)
     assert abs(math.degrees(math.atan2(H_north[1, 0], H_north[0, 0]))) < 8.0
@@ -193,7 +198,7 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     assert sure.status == "valid" and sure.pair_confidence == 0.5
     unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), *args)
     assert unsure.status == "weak" and unsure.reason == "pair confidence 0.050 < 0.2"
-    assert unsure.centre_lonlat == sure.centre_lonlat                   # the same homography, only the verdict differs
+    assert unsure.centre_lonlat == sure.centre_lonlat  # the same homography, only the verdict differs
     sparse = localize_frame(image, tile, f.lon, f.lat, inner, *args)  # no pair confidence: the rule does not apply
     assert sparse.status == "valid" and sparse.pair_confidence is None
 
@@ -207,12 +212,19 @@ def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
         run_uav(root, out, orb, device="cpu", resume=True, limit=0)
     assert "aligner" in info.value.message
     with pytest.raises(InputError) as info:
-        run_uav(root, out, resolve_protocol(UavProtocol, fast, {"localize.crop_size": 512}), device="cpu",
-                resume=True, limit=0)
+        run_uav(
+            root,
+            out,
+            resolve_protocol(UavProtocol, fast, {"localize.crop_size": 512}),
+            device="cpu",
+            resume=True,
+            limit=0,
+        )
     assert "localize" in info.value.message
     with pytest.raises(InputError) as info:
-        run_uav(root, out, resolve_protocol(UavProtocol, fast, {"match.threshold": 2.0}), device="cpu",
-                resume=True, limit=0)
+        run_uav(
+            root, out, resolve_protocol(UavProtocol, fast, {"match.threshold": 2.0}), device="cpu", resume=True, limit=0
+        )
     assert "match" in info.value.message
     run_uav(root, out, fast, device="cpu", resume=True, limit=0)  # same settings: accepted
 

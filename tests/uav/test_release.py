@@ -1,10 +1,10 @@
 import pytest
+from uav_builders import build_release, save_jpg, write_xlsx
 
 from geoloc.errors import InputError, UnknownNameError
 from geoloc.uav import exif
 from geoloc.uav.region import find_regions, load_region, resolve_region_names
 from geoloc.uav.release import frame_id, read_xlsx
-from uav_builders import build_release, save_jpg, write_xlsx
 
 
 def test_frame_id():

@@ -5,11 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pyproj import Transformer
+from uav_builders import CM_TILES, build_release, save_jpg
 
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
 from geoloc.uav.tiles import TileSet, TileSpec, load_table, open_tile, parse_id_ranges, shipped_table
-
-from uav_builders import CM_TILES, build_release, save_jpg
 
 
 def test_parse_id_ranges():
@@ -35,8 +34,9 @@ def test_shipped_table_is_web_mercator_native():
             merc = Transformer.from_crs(4326, 3857, always_xy=True)
             _, y0 = merc.transform(s.tl_lon, s.tl_lat)
             _, y1 = merc.transform(s.br_lon, s.br_lat)
-            assert (y0 - y1) / s.height == pytest.approx(2 * 20037508.342789244 / (256 * 2 ** zooms[region]),
-                                                         rel=5e-3), (region, s.key)
+            assert (y0 - y1) / s.height == pytest.approx(
+                2 * 20037508.342789244 / (256 * 2 ** zooms[region]), rel=5e-3
+            ), (region, s.key)
 
 
 def test_gps_to_pixel_matches_independent_pyproj_math(tmp_path, s2_rgb):

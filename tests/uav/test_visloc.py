@@ -1,14 +1,15 @@
 import pytest
+from uav_builders import save_jpg
 
 from geoloc.errors import InputError
 from geoloc.uav.region import find_regions, load_region
-from uav_builders import save_jpg
 
 
 def _visloc(root, rgb):
     (root / "satellite_ coordinates_range.csv").write_text(  # the spelling with a space, as some copies have
         "mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map,region\n"
-        "satellite01.tif,30.01,120.00,30.00,120.01,Taizhou\n")
+        "satellite01.tif,30.01,120.00,30.00,120.01,Taizhou\n"
+    )
     flight = root / "01"
     save_jpg(flight / "satellite01.tif", rgb[:300, :300])  # a plain image named .tif: corners from the CSV
     save_jpg(flight / "drone" / "01_0001.JPG", rgb[:320, :320])
@@ -16,7 +17,8 @@ def _visloc(root, rgb):
     (flight / "01.csv").write_text(
         "num,filename,date,lat,lon,height,Omega,Kappa,Phi1,Phi2\n"
         "1,01_0001.JPG,2022-01-01,30.005,120.004,400,1.5,-0.5,90.0,89.0\n"
-        "2,01_0002.JPG,2022-01-01,,120.004,400,1.5,-0.5,0.0,1.0\n")
+        "2,01_0002.JPG,2022-01-01,,120.004,400,1.5,-0.5,0.0,1.0\n"
+    )
 
 
 def test_visloc_reader(tmp_path, s2_rgb):
@@ -40,7 +42,8 @@ def test_flight_csv_without_attitude_is_read_and_frames_have_no_yaw(tmp_path, s2
     (tmp_path / "01" / "01.csv").write_text(  # the README's "filename latitude longitude height"
         "num,filename,date,lat,lon,height\n"
         "1,01_0001.JPG,2022-01-01,30.005,120.004,400\n"
-        "2,01_0002.JPG,2022-01-01,30.005,120.005,\n")
+        "2,01_0002.JPG,2022-01-01,30.005,120.005,\n"
+    )
     f1, f2 = load_region(tmp_path, "01").frames
     assert (f1.lon, f1.lat, f1.alt, f1.yaw, f1.pitch, f1.roll) == (120.004, 30.005, 400.0, None, None, None)
     assert f2.has_gps and f2.alt is None and f2.problem is None
@@ -65,10 +68,8 @@ def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s
     _visloc(tmp_path, s2_rgb)
     save_jpg(tmp_path / "01" / "drone" / "01_0003.JPG", s2_rgb[20:340, :320])
     (tmp_path / "01" / "01.csv").write_text(
-        "num,filename,lat,lon\n"
-        "1,01_0001.JPG,30.005,120.004\n"
-        "2,01_0002.JPG,200,120.004\n"
-        "3,01_0003.JPG,30.005,400\n")
+        "num,filename,lat,lon\n1,01_0001.JPG,30.005,120.004\n2,01_0002.JPG,200,120.004\n3,01_0003.JPG,30.005,400\n"
+    )
     f1, f2, f3 = load_region(tmp_path, "01").frames
     assert f1.has_gps and not f2.has_gps and not f3.has_gps
     assert "latitude 200.0 is not in [-90, 90]" in f2.problem and "longitude 400.0 is not in [-180, 180]" in f3.problem
@@ -114,7 +115,7 @@ def test_the_cli_warns_no_frames_and_lists_only_the_files_it_wrote(tmp_path, s2_
     assert res.exit_code == 0, res.output
     stderr = "".join(res.stderr.splitlines())  # rich wraps long lines at the terminal's width
     assert "warning: 01: no frames: 01.csv has no rows" in stderr
-    results = stderr[stderr.index("results:"):]
+    results = stderr[stderr.index("results:") :]
     assert "uav.geojson" in results and "uav.gpkg" not in results and not (out / "uav.gpkg").exists()
 
 
@@ -134,5 +135,7 @@ def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
 
     protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 256})
     result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
-    assert {r["key"]: r.get("time") for r in result.records} == {"01/01_0001": "2022-01-01T00:00:00+00:00",
-                                                                 "01/01_0002": "2022-01-01T00:00:00+00:00"}
+    assert {r["key"]: r.get("time") for r in result.records} == {
+        "01/01_0001": "2022-01-01T00:00:00+00:00",
+        "01/01_0002": "2022-01-01T00:00:00+00:00",
+    }

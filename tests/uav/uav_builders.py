@@ -1,4 +1,5 @@
-"""Builders of miniature UAV datasets (imported by the tests of tests/uav): the UAVLoc-M3 release layout (xlsx included) on real imagery."""
+"""Builders of miniature UAV datasets (imported by the tests of tests/uav): the UAVLoc-M3 release layout (xlsx included)
+on real imagery."""
 
 from __future__ import annotations
 
@@ -29,8 +30,9 @@ CM_TILES = {
 }
 
 
-def build_release(root: Path, rgb: np.ndarray, region: str = "MiniRegion", n_frames: int = 3,
-                  chongming: bool = False) -> Path:
+def build_release(
+    root: Path, rgb: np.ndarray, region: str = "MiniRegion", n_frames: int = 3, chongming: bool = False
+) -> Path:
     """A miniature region in the UAVLoc-M3 layout: satellite/, drone/, <Region>.xlsx, location_with_dem.xlsx,
     pxGT_dem.xlsx and a local tiles.json with the tiles' corners. Returns the region folder."""
     folder = root / region
@@ -38,7 +40,7 @@ def build_release(root: Path, rgb: np.ndarray, region: str = "MiniRegion", n_fra
     if chongming:
         for i, (name, corners) in enumerate(CM_TILES.items()):
             tiles[name] = corners
-            save_jpg(folder / "satellite" / name, rgb[:400, 300 * i: 300 * i + 400])
+            save_jpg(folder / "satellite" / name, rgb[:400, 300 * i : 300 * i + 400])
         ids = [1500, 1517, 1600]
         sub = "1497~1516,3459~3508"
     else:
@@ -49,11 +51,21 @@ def build_release(root: Path, rgb: np.ndarray, region: str = "MiniRegion", n_fra
     entries = []
     for name, (tl_lat, tl_lon, br_lat, br_lon) in tiles.items():
         ranges = Path(name).stem.split(",")[0].split("~")
-        entries.append({"key": ranges[0] if chongming else Path(name).stem,
-                        "match": "first-id" if chongming else "stem", "tl_lat": tl_lat, "tl_lon": tl_lon,
-                        "br_lat": br_lat, "br_lon": br_lon, "width": 400, "height": 400})
-    (folder / "tiles.json").write_text(json.dumps({"format": TABLE_FORMAT, "mode": "mercator",
-                                                   "regions": {region: {"tiles": entries}}}))
+        entries.append(
+            {
+                "key": ranges[0] if chongming else Path(name).stem,
+                "match": "first-id" if chongming else "stem",
+                "tl_lat": tl_lat,
+                "tl_lon": tl_lon,
+                "br_lat": br_lat,
+                "br_lon": br_lon,
+                "width": 400,
+                "height": 400,
+            }
+        )
+    (folder / "tiles.json").write_text(
+        json.dumps({"format": TABLE_FORMAT, "mode": "mercator", "regions": {region: {"tiles": entries}}})
+    )
     pose, target, pxgt = [], [], []
     first = next(iter(tiles.values()))
     for k, fid in enumerate(ids):

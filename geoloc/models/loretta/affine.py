@@ -16,8 +16,8 @@ def weighted_affine_lsq(p: torch.Tensor, q: torch.Tensor, w: torch.Tensor) -> tu
     """
     X = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)
     Xw = X * w[..., None]
-    M = Xw.transpose(1, 2) @ X                      # (B, 3, 3)
-    rhs = Xw.transpose(1, 2) @ q                    # (B, 3, 2)
+    M = Xw.transpose(1, 2) @ X  # (B, 3, 3)
+    rhs = Xw.transpose(1, 2) @ q  # (B, 3, 2)
     total = w.sum(dim=1).clamp_min(1e-12)
     ok = torch.linalg.det(M / total[:, None, None]).abs() > 1e-6
     eye = torch.eye(3, device=p.device, dtype=p.dtype).expand_as(M)
@@ -29,8 +29,9 @@ def weighted_affine_lsq(p: torch.Tensor, q: torch.Tensor, w: torch.Tensor) -> tu
     return torch.where(good[:, None, None], A, identity), good
 
 
-def locate_affine(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, tau: float = 0.3, tau_fallback: float = 0.05,
-                  min_points: int = 8) -> tuple[torch.Tensor, torch.Tensor]:
+def locate_affine(
+    p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, tau: float = 0.3, tau_fallback: float = 0.05, min_points: int = 8
+) -> tuple[torch.Tensor, torch.Tensor]:
     """A* from token centres p (B, N, 2) to their coarse warps q (B, N, 2), matchability m (B, N) in [0, 1].
 
     Tokens with m > tau count, weighted by m. With fewer than ``min_points`` of them (or a degenerate layout) the
@@ -60,7 +61,7 @@ def plausible(L: torch.Tensor) -> torch.Tensor:
     determinant > 0, singular-value ratio ≤ :data:`MAX_ANISOTROPY`, area ratio within 1/:data:`MAX_AREA_RATIO` …
     :data:`MAX_AREA_RATIO`."""
     det = L[..., 0, 0] * L[..., 1, 1] - L[..., 0, 1] * L[..., 1, 0]
-    fro2 = (L ** 2).sum(dim=(-2, -1))
+    fro2 = (L**2).sum(dim=(-2, -1))
     # σ1/σ2 = r with r + 1/r = ‖L‖²_F / det: compare without square roots
     bound = MAX_ANISOTROPY + 1.0 / MAX_ANISOTROPY
     return (det > 0) & (fro2 <= bound * det) & (det <= MAX_AREA_RATIO) & (det >= 1.0 / MAX_AREA_RATIO)
@@ -92,14 +93,21 @@ def _hypothesis_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: t
     inside = ((px.abs() <= 1) & (py.abs() <= 1)).sum(-1)
     px.sub_(q[:, None, :, 0]).square_()
     py.sub_(q[:, None, :, 1]).square_()
-    within = px.add_(py).lt_(inlier ** 2).to(m.dtype)                            # (B, K, N) 0/1
+    within = px.add_(py).lt_(inlier**2).to(m.dtype)  # (B, K, N) 0/1
     return within_footprint_score((within @ m[..., None])[..., 0], inside, X.shape[1])
 
 
 @torch.no_grad()
-def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, hypotheses: int = 2048,
-                      iterations: int = 3, seed: int = 0, sample_weight: torch.Tensor | None = None
-                      ) -> tuple[torch.Tensor, torch.Tensor]:
+def consensus_weights(
+    p: torch.Tensor,
+    q: torch.Tensor,
+    m: torch.Tensor,
+    inlier: float,
+    hypotheses: int = 2048,
+    iterations: int = 3,
+    seed: int = 0,
+    sample_weight: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Outlier-robust weights for the affine locator (no gradient): (w (B, N) in [0, 1], score (B,)).
 
     ``hypotheses`` affines from random minimal triples of tokens (drawn ∝ m·``sample_weight`` with a generator
@@ -112,27 +120,34 @@ def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier:
     sensed image covers agrees with one affine — high for the right pair orientation, low for a wrong one.
     """
     b, n, _ = p.shape
-    X = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)                     # (B, N, 3)
+    X = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)  # (B, N, 3)
     probs = m if sample_weight is None else m * sample_weight
     generator = torch.Generator(device=p.device).manual_seed(seed)
     # with replacement (one draw of 3K indices per pair, much cheaper than K draws without): a triple that repeats
     # a token is degenerate and discarded below
-    idx = torch.multinomial(probs.clamp_min(1e-6), 3 * hypotheses, replacement=True,
-                            generator=generator).view(b, hypotheses, 3)
+    idx = torch.multinomial(probs.clamp_min(1e-6), 3 * hypotheses, replacement=True, generator=generator).view(
+        b, hypotheses, 3
+    )
     Xs = torch.gather(X[:, None].expand(b, hypotheses, n, 3), 2, idx[..., None].expand(-1, -1, -1, 3))
     qs = torch.gather(q[:, None].expand(b, hypotheses, n, 2), 2, idx[..., None].expand(-1, -1, -1, 2))
     ok = torch.linalg.det(Xs).abs() > 1e-6
     eye = torch.eye(3, device=p.device, dtype=p.dtype)
     sol = torch.linalg.solve(torch.where(ok[..., None, None], Xs, eye), torch.where(ok[..., None, None], qs, 0 * qs))
-    ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))                    # sol = Aᵀ (3, 2)
+    ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))  # sol = Aᵀ (3, 2)
     # only the plausible hypotheses are scored (about a third of them on LEVIR-GM val pairs); the others score 0
     score = torch.zeros(b, hypotheses, dtype=p.dtype, device=p.device)
     for i in range(b):
         keep = ok[i].nonzero()[:, 0]
         if keep.numel():
-            score[i, keep] = torch.cat([_hypothesis_scores(sol[i:i + 1, keep[k:k + SCORE_CHUNK]], X[i:i + 1], q[i:i + 1],
-                                                           m[i:i + 1], inlier)
-                                        for k in range(0, keep.numel(), SCORE_CHUNK)], dim=1)[0]
+            score[i, keep] = torch.cat(
+                [
+                    _hypothesis_scores(
+                        sol[i : i + 1, keep[k : k + SCORE_CHUNK]], X[i : i + 1], q[i : i + 1], m[i : i + 1], inlier
+                    )
+                    for k in range(0, keep.numel(), SCORE_CHUNK)
+                ],
+                dim=1,
+            )[0]
     best = score.argmax(dim=1)
     r = (X @ sol[torch.arange(b), best] - q).norm(dim=-1)
     A = sol[torch.arange(b), best].transpose(1, 2)
@@ -145,12 +160,26 @@ def consensus_weights(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier:
     return 1.0 / (1.0 + (r / inlier) ** 2), final * plausible(A[:, :, :2]) * ok[torch.arange(b), best]
 
 
-def locate_affine_robust(p: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float, tau: float = 0.3,
-                         tau_fallback: float = 0.05, min_points: int = 8, hypotheses: int = 2048,
-                         sample_weight: torch.Tensor | None = None):
+def locate_affine_robust(
+    p: torch.Tensor,
+    q: torch.Tensor,
+    m: torch.Tensor,
+    inlier: float,
+    tau: float = 0.3,
+    tau_fallback: float = 0.05,
+    min_points: int = 8,
+    hypotheses: int = 2048,
+    sample_weight: torch.Tensor | None = None,
+):
     """:func:`locate_affine` with the matchability multiplied by :func:`consensus_weights` (so wrong coarse
     matches no longer pull the fit). Returns (A (B, 2, 3), status (B,), consensus score (B,))."""
-    w, score = consensus_weights(p.detach(), q.detach(), m.detach(), inlier, hypotheses,
-                                 sample_weight=None if sample_weight is None else sample_weight.detach())
+    w, score = consensus_weights(
+        p.detach(),
+        q.detach(),
+        m.detach(),
+        inlier,
+        hypotheses,
+        sample_weight=None if sample_weight is None else sample_weight.detach(),
+    )
     A, status = locate_affine(p, q, m * w, tau, tau_fallback, min_points)
     return A, status, score

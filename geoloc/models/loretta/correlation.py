@@ -34,14 +34,21 @@ class GlobalCorrelation(nn.Module):
             nn.init.zeros_(self.proj_sen.bias)
             self.log_prior_scale = nn.Parameter(torch.tensor(math.log(20.0)))
 
-    def forward(self, t_ref: torch.Tensor, t_sen: torch.Tensor, f_ref: torch.Tensor | None = None,
-                f_sen: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        t_ref: torch.Tensor,
+        t_sen: torch.Tensor,
+        f_ref: torch.Tensor | None = None,
+        f_sen: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """``f_ref``/``f_sen`` (B, N, C): the backbone descriptors, required with ``descriptor_prior``."""
         a = self.proj_ref(t_ref)
         b = self.proj_sen(t_sen)
         scale = self.log_scale.exp() / math.sqrt(self.d_corr)
         sim = a @ b.transpose(1, 2) * scale
         if self.descriptor_prior:
-            sim = sim + self.log_prior_scale.exp() * (F.normalize(f_ref, dim=-1) @ F.normalize(f_sen, dim=-1).transpose(1, 2))
+            sim = sim + self.log_prior_scale.exp() * (
+                F.normalize(f_ref, dim=-1) @ F.normalize(f_sen, dim=-1).transpose(1, 2)
+            )
         nm = (a @ self.no_match)[..., None] * scale + self.no_match_bias
         return torch.cat([sim, nm], dim=-1)

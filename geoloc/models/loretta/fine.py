@@ -30,13 +30,13 @@ SENSED_LEVEL_MIN, SENSED_LEVEL_MAX, SENSED_LEVEL_RADIUS = 1.25, 3.0, 2
 # level pixels; the residual field lives on the STRIDE grid, so it follows non-rigid detail down to ~2 strides
 # (on the LEVIR-GM val pairs the localization finds, PCK@1 of the refined warp: 32/16 px 16 %, 24/8 px 34 %)
 PATCH, STRIDE = 24, 8
-MIN_PATCHES = 12              # consistent patches a level needs to move the warp
-MIN_PEAK = 0.3                # lowest normalized correlation a patch match counts with
-MIN_AGREEMENT = 0.25          # share of the matched patches that must agree with the correction
-HOMOGRAPHY_PX = 3.0           # inlier threshold of the global homography (at most radius/2), level pixels
-FIELD_SIGMA = 1.0             # residual-field smoothing, in grid cells
-CAUCHY_PX = (1.0, 0.5)        # scales of the residual field's robust reweighting rounds, level pixels
-SHRINK = 0.05                 # prior weight of a zero residual in the field (where patches are sparse)
+MIN_PATCHES = 12  # consistent patches a level needs to move the warp
+MIN_PEAK = 0.3  # lowest normalized correlation a patch match counts with
+MIN_AGREEMENT = 0.25  # share of the matched patches that must agree with the correction
+HOMOGRAPHY_PX = 3.0  # inlier threshold of the global homography (at most radius/2), level pixels
+FIELD_SIGMA = 1.0  # residual-field smoothing, in grid cells
+CAUCHY_PX = (1.0, 0.5)  # scales of the residual field's robust reweighting rounds, level pixels
+SHRINK = 0.05  # prior weight of a zero residual in the field (where patches are sparse)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,8 +54,14 @@ class FineResult:
     residual_px: float
 
 
-def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask: np.ndarray | None = None,
-                sensed_mask: np.ndarray | None = None, levels=LEVELS) -> FineResult:
+def refine_warp(
+    ref: np.ndarray,
+    sensed: np.ndarray,
+    warp: np.ndarray,
+    ref_mask: np.ndarray | None = None,
+    sensed_mask: np.ndarray | None = None,
+    levels=LEVELS,
+) -> FineResult:
     """Refine ``warp`` (h, w, 2), reference → sensed pixel coordinates, of images ``ref`` (h, w) and ``sensed``
     (hs, ws) (gray or RGB, any dtype) with optional valid masks (True = valid). See the module docstring."""
     ref, sensed = _gray(ref), _gray(sensed)
@@ -75,8 +81,9 @@ def refine_warp(ref: np.ndarray, sensed: np.ndarray, warp: np.ndarray, ref_mask:
         # stride, so that the patch, PATCH / STRIDE strides, is even too)
         f = min(magnification, SENSED_LEVEL_MAX)
         stride = 2 * round(STRIDE * f / 2)
-        finer = _level(ref, sensed, warp.warp, ref_mask, sensed_mask, f, SENSED_LEVEL_RADIUS,
-                       PATCH // STRIDE * stride, stride)
+        finer = _level(
+            ref, sensed, warp.warp, ref_mask, sensed_mask, f, SENSED_LEVEL_RADIUS, PATCH // STRIDE * stride, stride
+        )
         if finer is not None:
             warp.compose(finer[0])
             result = finer
@@ -132,25 +139,37 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
     fx, fy = size[0] / w, size[1] / h
     up = size[0] > w
     ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_CUBIC if up else cv2.INTER_AREA) if size != (w, h) else ref
-    valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999 \
-        if size != (w, h) else ref_mask
+    valid_l = (
+        cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
+        if size != (w, h)
+        else ref_mask
+    )
     warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
     # equalize the resolution of the two images before comparing them; an upsampled reference has no more
     # detail than the reference itself
     spacing = max(_scale(warp_l), _scale(warp)) if up else _scale(warp_l)
     src = sensed
     if spacing > 1.05:
-        src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing ** 2 - 1))
+        src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing**2 - 1))
     elif spacing < 1 / 1.05:
-        ref_l = cv2.GaussianBlur(ref_l, (0, 0), 0.5 * np.sqrt(1 / spacing ** 2 - 1))
+        ref_l = cv2.GaussianBlur(ref_l, (0, 0), 0.5 * np.sqrt(1 / spacing**2 - 1))
     warp_l = np.ascontiguousarray(warp_l, np.float32)
     warped = cv2.remap(src, warp_l, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     hs, ws = sensed.shape
     mx, my = warp_l[..., 0], warp_l[..., 1]
     covered = (mx >= 0) & (mx <= ws - 1) & (my >= 0) & (my <= hs - 1)
     if not sensed_mask.all():
-        covered &= cv2.remap(sensed_mask.astype(np.float32), warp_l, None, cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
+        covered &= (
+            cv2.remap(
+                sensed_mask.astype(np.float32),
+                warp_l,
+                None,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
+            > 0.999
+        )
     centres, shift, peak = _match_grid(_structure(ref_l), _structure(warped), valid_l, covered, radius, patch, stride)
     good = np.isfinite(shift).all(axis=-1) & (peak >= MIN_PEAK)
     if good.sum() < MIN_PATCHES:
@@ -174,18 +193,24 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
     agree = good & (np.linalg.norm(centres + np.where(good[..., None], shift, 0) - predicted, axis=-1) < 1.0)
     if agree.sum() < max(MIN_PATCHES, MIN_AGREEMENT * good.sum()):
         return None
-    match_grid = cv2.GaussianBlur(np.where(agree, peak, 0).astype(np.float32), (0, 0), 1.0,
-                                  borderType=cv2.BORDER_REPLICATE)
+    match_grid = cv2.GaussianBlur(
+        np.where(agree, peak, 0).astype(np.float32), (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE
+    )
     # dense correction on the level grid, then at full resolution: level pixel u is full-resolution pixel
     # (u + ½)/f − ½ (cv2.resize's convention), displacements scale by 1/f
     xs, ys = np.arange(size[0], dtype=np.float32), np.arange(size[1], dtype=np.float32)[:, None]
     H = H.astype(np.float32)
     den = H[2, 0] * xs + (H[2, 1] * ys + H[2, 2])
     to_grid = np.array([[1 / stride, 0, -centres[0, 0, 0] / stride], [0, 1 / stride, -centres[0, 0, 1] / stride]])
-    spread = cv2.warpAffine(np.dstack([field, match_grid]).astype(np.float32), to_grid, size,
-                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    spread = cv2.warpAffine(
+        np.dstack([field, match_grid]).astype(np.float32),
+        to_grid,
+        size,
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     disp = np.empty((size[1], size[0], 2), np.float32)
-    for i in range(2):   # broadcast (1, w) and (h, 1) coordinates: no coordinate grids
+    for i in range(2):  # broadcast (1, w) and (h, 1) coordinates: no coordinate grids
         disp[..., i] = (H[i, 0] * xs + (H[i, 1] * ys + H[i, 2])) / den - (xs, ys)[i] + spread[..., i]
     match = spread[..., 2]
     if size != (w, h):
@@ -222,15 +247,15 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     warped_c = np.asarray(warped_s - warped_s.mean(), np.float32)
     # cell (i, j) has its top-left corner at radius + stride·(i, j), and its window of shifts starts stride·(i, j)
     cy, cx = len(ys) - 1 + m, len(xs) - 1 + m
-    cells = ref_c[radius:radius + cy * stride, radius:radius + cx * stride]
+    cells = ref_c[radius : radius + cy * stride, radius : radius + cx * stride]
     cells = cells.reshape(cy, stride, cx, stride).transpose(0, 2, 1, 3).reshape(-1, stride, stride)
     cell_side = stride + 2 * radius
     win = sliding_window_view(warped_c, (cell_side, cell_side))[::stride, ::stride][:cy, :cx]
     win = torch.from_numpy(np.ascontiguousarray(win).reshape(1, -1, cell_side, cell_side))
     corr = F.conv2d(win, torch.from_numpy(np.ascontiguousarray(cells))[:, None], groups=len(cells))[0]
     corr = corr.numpy().reshape(cy, cx, n, n).astype(np.float64)
-    rows = sum(corr[i:i + len(ys)] for i in range(m))                  # each patch's m × m cells, separably
-    num = sum(rows[:, j:j + len(xs)] for j in range(m)).reshape(-1, n, n)
+    rows = sum(corr[i : i + len(ys)] for i in range(m))  # each patch's m × m cells, separably
+    num = sum(rows[:, j : j + len(xs)] for j in range(m)).reshape(-1, n, n)
 
     def box(ii, oy, ox, size=patch):  # size² window sums at top-left corners (oy, ox), from an integral image
         return ii[oy + size, ox + size] - ii[oy, ox + size] - ii[oy + size, ox] + ii[oy, ox]
@@ -246,14 +271,14 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     # template sums and energies Σt² − (Σt)²/P², window sums and energies at every shift (float64)
     r_total, r_sq = cv2.integral2(ref_c.astype(np.float64))
     t_sum = box(r_total, ty, tx).reshape(-1, 1, 1)
-    t_norm = box(r_sq, ty, tx).reshape(-1) - t_sum.reshape(-1) ** 2 / patch ** 2
+    t_norm = box(r_sq, ty, tx).reshape(-1) - t_sum.reshape(-1) ** 2 / patch**2
     total, total_sq = cv2.integral2(warped_c.astype(np.float64))
     s_sum = shifted(total)
-    num -= t_sum / patch ** 2 * s_sum
-    energy = np.maximum(shifted(total_sq) - s_sum ** 2 / patch ** 2, 1e-6)
+    num -= t_sum / patch**2 * s_sum
+    energy = np.maximum(shifted(total_sq) - s_sum**2 / patch**2, 1e-6)
     with np.errstate(invalid="ignore", divide="ignore"):
         ncc = (num / (np.sqrt(np.maximum(t_norm, 0))[:, None, None] * np.sqrt(energy))).reshape(*gy.shape, n, n)
-    usable &= t_norm.reshape(gy.shape) > 1e-6 * patch ** 2   # flat template: no meaningful correlation
+    usable &= t_norm.reshape(gy.shape) > 1e-6 * patch**2  # flat template: no meaningful correlation
     flat = np.where(usable[..., None, None] & np.isfinite(ncc), ncc, -2.0).reshape(*gy.shape, -1)
     centres = np.stack([gx - 0.5, gy - 0.5], axis=-1).astype(np.float64)
     best = flat.argmax(axis=-1)
@@ -266,8 +291,10 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
         return np.take_along_axis(flat, ((by_c + dy) * n + bx_c + dx)[..., None], axis=-1)[..., 0]
 
     c0 = at(0, 0)
-    shift = np.stack([bx_c - radius + _parabola(at(0, -1), c0, at(0, 1)),
-                      by_c - radius + _parabola(at(-1, 0), c0, at(1, 0))], axis=-1)
+    shift = np.stack(
+        [bx_c - radius + _parabola(at(0, -1), c0, at(0, 1)), by_c - radius + _parabola(at(-1, 0), c0, at(1, 0))],
+        axis=-1,
+    )
     shift[~interior] = np.nan
     return centres, shift, np.where(interior, peak, np.nan)
 
@@ -288,7 +315,7 @@ def _smooth_field(res: np.ndarray, weight: np.ndarray) -> np.ndarray:
     k = dict(ksize=(0, 0), sigmaX=FIELD_SIGMA, borderType=cv2.BORDER_CONSTANT)
     den = cv2.GaussianBlur(weight.astype(np.float32), **k)
     num = [cv2.GaussianBlur((res[..., i] * weight).astype(np.float32), **k) for i in range(2)]
-    full = cv2.GaussianBlur(np.ones_like(den), **k)   # the kernel mass each cell sees
+    full = cv2.GaussianBlur(np.ones_like(den), **k)  # the kernel mass each cell sees
     return np.stack([n / (den + SHRINK * full) for n in num], axis=-1).astype(np.float64)
 
 
@@ -305,11 +332,11 @@ class _AffinePlusResidual:
         target = warp[::8, ::8].reshape(-1, 2).astype(np.float64)
         fin = np.isfinite(target).all(axis=1)
         X = np.concatenate([sub, np.ones((len(sub), 1))], axis=1)[fin]
-        self.A = np.linalg.lstsq(X, target[fin], rcond=None)[0].T.astype(np.float32)        # (2, 3)
+        self.A = np.linalg.lstsq(X, target[fin], rcond=None)[0].T.astype(np.float32)  # (2, 3)
         self.base = self._affine(self.grid)
         self.warp = warp
         rest = warp - self.base
-        self.rest = None if np.abs(rest).max() < 1e-3 else rest   # None: the warp is affine
+        self.rest = None if np.abs(rest).max() < 1e-3 else rest  # None: the warp is affine
 
     def _affine(self, pts: np.ndarray) -> np.ndarray:
         """A p̃ for points (h, w, 2) float32."""

@@ -25,14 +25,16 @@ class MatchEmbedding(nn.Module):
 
     def forward(self, P: torch.Tensor, sensed_hw: tuple[int, int]) -> torch.Tensor:
         hs, ws = sensed_hw
-        pi = self.pos(fourier_features(pixel_centers(hs, ws, P.device, P.dtype).reshape(hs * ws, 2),
-                                       self.pos_frequencies))
+        pi = self.pos(
+            fourier_features(pixel_centers(hs, ws, P.device, P.dtype).reshape(hs * ws, 2), self.pos_frequencies)
+        )
         return P[..., :-1] @ pi + P[..., -1:] * self.no_match
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(),
-                         nn.Linear(hidden, d_out))
+    return nn.Sequential(
+        nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out)
+    )
 
 
 class WarpHead(nn.Module):
@@ -67,12 +69,12 @@ def local_softargmax(P: torch.Tensor, sensed_hw: tuple[int, int], radius: int = 
     Unlike the full expectation it is not pulled to the image centre by a multi-modal P."""
     hs, ws = sensed_hw
     Pm = P[..., :-1]
-    top = Pm.max(dim=-1).indices                                                 # (B, N_r)
+    top = Pm.max(dim=-1).indices  # (B, N_r)
     off = torch.arange(-radius, radius + 1, device=P.device)
-    ny = (top // ws)[..., None, None] + off[:, None]                             # (B, N_r, k, 1)
-    nx = (top % ws)[..., None, None] + off[None, :]                              # (B, N_r, 1, k)
-    valid = ((ny >= 0) & (ny < hs) & (nx >= 0) & (nx < ws)).flatten(-2)          # (B, N_r, k²)
+    ny = (top // ws)[..., None, None] + off[:, None]  # (B, N_r, k, 1)
+    nx = (top % ws)[..., None, None] + off[None, :]  # (B, N_r, 1, k)
+    valid = ((ny >= 0) & (ny < hs) & (nx >= 0) & (nx < ws)).flatten(-2)  # (B, N_r, k²)
     idx = (ny.clamp(0, hs - 1) * ws + nx.clamp(0, ws - 1)).flatten(-2)
-    w = torch.gather(Pm, -1, idx) * valid                                        # only the k² neighbours
+    w = torch.gather(Pm, -1, idx) * valid  # only the k² neighbours
     centres = pixel_centers(hs, ws, P.device, P.dtype).reshape(hs * ws, 2)[idx]  # (B, N_r, k², 2)
     return (w[..., None] * centres).sum(-2) / w.sum(-1, keepdim=True).clamp_min(1e-12)

@@ -28,7 +28,7 @@ def cauchy_regression(pred: torch.Tensor, target: torch.Tensor, omega: torch.Ten
     """pred, target (B, h, w, 2) normalized; omega (B, h, w) bool → mean ρ over Ω (0 when Ω is empty)."""
     h, w = pred.shape[1:3]
     err = (pred - torch.nan_to_num(target)) * pred.new_tensor([w / 2, h / 2])
-    rho = torch.log1p(0.5 * (err ** 2).sum(-1) / c ** 2)
+    rho = torch.log1p(0.5 * (err**2).sum(-1) / c**2)
     n = omega.sum()
     return (rho * omega).sum() / n.clamp_min(1)
 
@@ -55,8 +55,9 @@ def affine_loss(A: torch.Tensor, A_gt: torch.Tensor):
     return ((A - A_gt) ** 2).sum(dim=(1, 2)).mean() / 6
 
 
-def loretta_loss(out: dict, targets: dict, stage: str = "joint", lambda_cls: float = LAMBDA_CLS
-                 ) -> tuple[torch.Tensor, dict]:
+def loretta_loss(
+    out: dict, targets: dict, stage: str = "joint", lambda_cls: float = LAMBDA_CLS
+) -> tuple[torch.Tensor, dict]:
     """Total loss for a training stage and every part (detached floats); ``lambda_cls`` overrides the paper's
     classification weight.
 

@@ -47,9 +47,15 @@ class LorettaModel(nn.Module):
         cfg = config or LorettaConfig()
         self.config = cfg
         self.backbone = build_backbone(cfg, allow_random_backbone)
-        self.transformer = MultiViewTransformer(self.backbone.out_channels, cfg.d_model, cfg.n_heads,
-                                                cfg.n_context_layers, cfg.n_global_layers, cfg.mlp_ratio,
-                                                cfg.pos_frequencies)
+        self.transformer = MultiViewTransformer(
+            self.backbone.out_channels,
+            cfg.d_model,
+            cfg.n_heads,
+            cfg.n_context_layers,
+            cfg.n_global_layers,
+            cfg.mlp_ratio,
+            cfg.pos_frequencies,
+        )
         self.correlation = GlobalCorrelation(cfg.d_model, cfg.d_corr, cfg.descriptor_prior)
         self.match_embedding = MatchEmbedding(cfg.d_pos, cfg.pos_frequencies)
         self.warp_head = WarpHead(cfg.d_pos, cfg.head_hidden, residual=cfg.coarse_softargmax)
@@ -57,7 +63,8 @@ class LorettaModel(nn.Module):
         self.vgg = VGG19Pyramid(cfg.vgg_width, REFINE_SCALES, cfg.normalization)
         self.refiners = nn.ModuleList(
             Refiner(self.vgg.channels[s], r, hid, nb, cfg.refiner_kernel)
-            for s, r, hid, nb in zip(REFINE_SCALES, cfg.corr_radii, cfg.refiner_hidden, cfg.refiner_blocks))
+            for s, r, hid, nb in zip(REFINE_SCALES, cfg.corr_radii, cfg.refiner_hidden, cfg.refiner_blocks)
+        )
         self.stage = "joint"
         self.set_stage("joint")
 
@@ -103,8 +110,9 @@ class LorettaModel(nn.Module):
         return [p for p in self.parameters() if p.requires_grad]
 
     # ---------------------------------------------------------------- forward
-    def descriptors(self, ref: torch.Tensor, sensed: torch.Tensor, bfloat16: bool = False
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def descriptors(
+        self, ref: torch.Tensor, sensed: torch.Tensor, bfloat16: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Backbone descriptors (B, C, H/16, W/16) of both images (one batch when their shapes agree; see
         :meth:`_features_batched`)."""
         frozen = self.config.backbone_frozen
@@ -120,8 +128,14 @@ class LorettaModel(nn.Module):
         if ref.shape[0] != sensed.shape[0]:
             raise InputError(f"batch sizes differ: {ref.shape[0]} vs {sensed.shape[0]}")
 
-    def forward(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
-                descriptors: tuple[torch.Tensor, torch.Tensor] | None = None, bfloat16: bool = False) -> dict:
+    def forward(
+        self,
+        ref: torch.Tensor,
+        sensed: torch.Tensor,
+        localization_only: bool = False,
+        descriptors: tuple[torch.Tensor, torch.Tensor] | None = None,
+        bfloat16: bool = False,
+    ) -> dict:
         """``descriptors``: the frozen backbone's output for (ref, sensed), precomputed (a feature cache);
         ``bfloat16``: the backbone (unless ``descriptors`` are given) and the Transformer run under bfloat16
         autocast (see :meth:`predict`)."""
@@ -175,19 +189,29 @@ class LorettaModel(nn.Module):
         p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
         args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
         limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
-        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c,
-               "sensed_tokens_hw": (hs, ws)}
+        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c, "sensed_tokens_hw": (hs, ws)}
         if cfg.robust_affine:  # inliers within 1.5 reference-token widths: the same bar at every search scale
             out["affine"], out["affine_status"], out["consensus"] = locate_affine_robust(
-                *args, 3.0 / max(hr, wr), *limits, hypotheses=cfg.consensus_hypotheses,
-                sample_weight=mutual_weight(logits, cfg.non_mutual_weight))
+                *args,
+                3.0 / max(hr, wr),
+                *limits,
+                hypotheses=cfg.consensus_hypotheses,
+                sample_weight=mutual_weight(logits, cfg.non_mutual_weight),
+            )
         else:
             out["affine"], out["affine_status"] = locate_affine(*args, *limits)
         return out
 
     @torch.no_grad()
-    def predict(self, ref: torch.Tensor, sensed: torch.Tensor, localization_only: bool = False,
-                search_factor: float = 1.0, search_turns: int = 4, bfloat16: bool = False) -> dict:
+    def predict(
+        self,
+        ref: torch.Tensor,
+        sensed: torch.Tensor,
+        localization_only: bool = False,
+        search_factor: float = 1.0,
+        search_turns: int = 4,
+        bfloat16: bool = False,
+    ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
 
@@ -208,7 +232,8 @@ class LorettaModel(nn.Module):
         branch at each scale (the backbone still sees every turn).
 
         ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor, all four turns
-        of each scale in one batch (see :meth:`_search`; ``search_turns`` does not apply), and only the kept hypothesis runs again at full resolution; every output but
+        of each scale in one batch (see :meth:`_search`; ``search_turns`` does not apply), and only the kept
+        hypothesis runs again at full resolution; every output but
         ``turn_confidence`` (the search's) is that full-resolution run's, so its confidence is on the same scale
         as with ``search_factor`` 1.
 
@@ -229,30 +254,43 @@ class LorettaModel(nn.Module):
             conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16)
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
-            conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor,
-                                bfloat16)
+            conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor, bfloat16)
             best = conf.argmax(dim=1)
-            runs = {h: self._localize(f_r, self._features(_rescale(turn_image(sensed, h % 4), scales[h // 4]),
-                                                          bfloat16), bfloat16)
-                    for h in set(best.tolist())}
+            runs = {
+                h: self._localize(
+                    f_r, self._features(_rescale(turn_image(sensed, h % 4), scales[h // 4]), bfloat16), bfloat16
+                )
+                for h in set(best.tolist())
+            }
         items = []
         for i, h in enumerate(best.tolist()):
             k = h % 4
-            o = {key: (v[i:i + 1] if torch.is_tensor(v) else v) for key, v in runs[h].items()}
+            o = {key: (v[i : i + 1] if torch.is_tensor(v) else v) for key, v in runs[h].items()}
             if not localization_only:
-                o.update(self._register(ref[i:i + 1], turn_image(sensed[i:i + 1], k), o["affine"], o["match_coarse"]))
+                o.update(
+                    self._register(ref[i : i + 1], turn_image(sensed[i : i + 1], k), o["affine"], o["match_coarse"])
+                )
             items.append(_unturn(o, k))
-        out = {key: (torch.cat([it[key] for it in items]) if torch.is_tensor(items[0][key]) else items[0][key])
-               for key in items[0] if key != "scales"}
+        out = {
+            key: (torch.cat([it[key] for it in items]) if torch.is_tensor(items[0][key]) else items[0][key])
+            for key in items[0]
+            if key != "scales"
+        }
         if not localization_only:
-            out["scales"] = {s: {key: torch.cat([it["scales"][s][key] for it in items]) for key in items[0]["scales"][s]}
-                             for s in items[0]["scales"]}
-        out.update(quarter_turns=best % 4, search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
-                   turn_confidence=conf)
+            out["scales"] = {
+                s: {key: torch.cat([it["scales"][s][key] for it in items]) for key in items[0]["scales"][s]}
+                for s in items[0]["scales"]
+            }
+        out.update(
+            quarter_turns=best % 4,
+            search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
+            turn_confidence=conf,
+        )
         return out
 
-    def _search_full(self, ref: torch.Tensor, f_r: torch.Tensor, sensed: torch.Tensor, turns: int,
-                     bfloat16: bool = False) -> tuple[torch.Tensor, dict, torch.Tensor]:
+    def _search_full(
+        self, ref: torch.Tensor, f_r: torch.Tensor, sensed: torch.Tensor, turns: int, bfloat16: bool = False
+    ) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool).
 
@@ -289,8 +327,9 @@ class LorettaModel(nn.Module):
 
         small = scales[0] * GUESS_FACTOR
         images[small] = _rescale(sensed, small)
-        g_r, *turned = self._features_batched([_rescale(ref, GUESS_FACTOR)]
-                                              + [turn_image(images[small], k) for k in range(4)], bfloat16)
+        g_r, *turned = self._features_batched(
+            [_rescale(ref, GUESS_FACTOR)] + [turn_image(images[small], k) for k in range(4)], bfloat16
+        )
         feats.update(((small, k), g) for k, g in enumerate(turned))
         guess = torch.stack([mutual_rate(g_r, g) for g in turned], dim=1).argmax(1)
         for k in sorted(set(guess.tolist())):
@@ -298,7 +337,7 @@ class LorettaModel(nn.Module):
         if stopped():
             return conf, runs, ran
         for i, f in enumerate(scales):
-            rate = torch.stack([mutual_rate(f_r, feat(f, k)) for k in range(4)], dim=1)      # (B, 4)
+            rate = torch.stack([mutual_rate(f_r, feat(f, k)) for k in range(4)], dim=1)  # (B, 4)
             order = torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :turns]
             for rank in range(turns):
                 for k in sorted(set(order[:, rank].tolist())):
@@ -307,8 +346,7 @@ class LorettaModel(nn.Module):
                     return conf, runs, ran
         return conf, runs, ran
 
-    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False
-                ) -> torch.Tensor:
+    def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False) -> torch.Tensor:
         """Confidences (B, 4·len(search_scales)) of every (search scale, quarter turn) hypothesis against the
         reference descriptors ``f_ref`` of the reference downsampled by ``factor``: each scale's sensed image is
         resized once, then turned; turns of one shape share a batch. Once every pair has a hypothesis at
@@ -319,10 +357,13 @@ class LorettaModel(nn.Module):
             small = _rescale(sensed, f * factor)
             turned = [turn_image(small, k) for k in range(4)]
             for ks in ((0, 1, 2, 3),) if turned[0].shape == turned[1].shape else ((0, 2), (1, 3)):
-                out = self._localize(f_ref.repeat(len(ks), 1, 1, 1),
-                                     self._features(torch.cat([turned[k] for k in ks]), bfloat16), bfloat16)
+                out = self._localize(
+                    f_ref.repeat(len(ks), 1, 1, 1),
+                    self._features(torch.cat([turned[k] for k in ks]), bfloat16),
+                    bfloat16,
+                )
                 for j, k in enumerate(ks):
-                    conf[:, 4 * i + k] = confidence(out)[j * b:(j + 1) * b]
+                    conf[:, 4 * i + k] = confidence(out)[j * b : (j + 1) * b]
             if bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all()):
                 break
         return conf
@@ -348,8 +389,12 @@ class LorettaModel(nn.Module):
         Hr, Wr = ref.shape[-2:]
         for s, (d, mm) in aligned.items():
             scales[s] = self._compose(A, d, mm, (Hr // s, Wr // s))
-        return {"scales": scales, "warp": scales[1]["warp"], "matchability": scales[1]["match"].sigmoid(),
-                "ref_aligned": ref_aligned}
+        return {
+            "scales": scales,
+            "warp": scales[1]["warp"],
+            "matchability": scales[1]["match"].sigmoid(),
+            "ref_aligned": ref_aligned,
+        }
 
     @staticmethod
     def _compose(A, delta, m, ref_hw) -> dict:
@@ -362,8 +407,9 @@ class LorettaModel(nn.Module):
         return {"warp": pA + d, "match": mm, "delta": delta.permute(0, 2, 3, 1), "match_aligned": m[:, 0]}
 
     # ---------------------------------------------------------------- loss
-    def loss(self, outputs: dict, targets: dict, stage: str | None = None, lambda_cls: float = LAMBDA_CLS
-             ) -> tuple[torch.Tensor, dict]:
+    def loss(
+        self, outputs: dict, targets: dict, stage: str | None = None, lambda_cls: float = LAMBDA_CLS
+    ) -> tuple[torch.Tensor, dict]:
         """(total, parts) for ``stage`` (default: the current :meth:`set_stage`)."""
         return loretta_loss(outputs, targets, stage or self.stage, lambda_cls)
 
@@ -383,8 +429,8 @@ def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
     mutual. A sensed image turned the wrong way has far fewer of them: on the 48 LEVIR-GM val pairs, the two
     turns with the highest rate at each search scale held the full search's winner in 44, and in all 37 that the
     full search oriented correctly."""
-    a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)                  # (B, C, N_r)
-    b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)                  # (B, C, N_s)
+    a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)  # (B, C, N_r)
+    b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)  # (B, C, N_s)
     # both directions as row maxima of their own products: a column maximum of a (1024, 1024) matrix, or its
     # transpose, costs several times more on the CPU (power-of-two strides)
     best_s = (a.transpose(1, 2) @ b).max(dim=-1).indices

@@ -61,9 +61,12 @@ def cancel_turns(sample: dict) -> dict:
     k = cancelling_turns(sample["affine"])
     if k == 0:
         return sample
-    return dict(sample, sensed=turn_image(sample["sensed"], k).contiguous(),
-                warp=turn_points(sample["warp"].double(), k).to(sample["warp"].dtype),
-                affine=turn_affine(sample["affine"].double(), k).to(sample["affine"].dtype))
+    return dict(
+        sample,
+        sensed=turn_image(sample["sensed"], k).contiguous(),
+        warp=turn_points(sample["warp"].double(), k).to(sample["warp"].dtype),
+        affine=turn_affine(sample["affine"].double(), k).to(sample["affine"].dtype),
+    )
 
 
 def confidence(out: dict) -> torch.Tensor:

@@ -14,8 +14,9 @@ class _DWBlock(nn.Module):
 
     def __init__(self, c: int, k: int):
         super().__init__()
-        self.body = nn.Sequential(nn.Conv2d(c, c, k, padding=k // 2, groups=c), nn.BatchNorm2d(c),
-                                  nn.ReLU(inplace=True), nn.Conv2d(c, c, 1))
+        self.body = nn.Sequential(
+            nn.Conv2d(c, c, k, padding=k // 2, groups=c), nn.BatchNorm2d(c), nn.ReLU(inplace=True), nn.Conv2d(c, c, 1)
+        )
 
     def forward(self, x):
         return x + self.body(x)
@@ -35,8 +36,9 @@ class Refiner(nn.Module):
         super().__init__()
         self.radius = radius
         k = (2 * radius + 1) ** 2
-        self.stem = nn.Sequential(nn.Conv2d(2 * feat_channels + k + 3, hidden, 1), nn.BatchNorm2d(hidden),
-                                  nn.ReLU(inplace=True))
+        self.stem = nn.Sequential(
+            nn.Conv2d(2 * feat_channels + k + 3, hidden, 1), nn.BatchNorm2d(hidden), nn.ReLU(inplace=True)
+        )
         self.blocks = nn.Sequential(*(_DWBlock(hidden, kernel) for _ in range(n_blocks)))
         self.out = nn.Conv2d(hidden, 3, 1)
         nn.init.zeros_(self.out.weight)

@@ -66,8 +66,9 @@ def build_targets(targets: dict, scales=(16, 8, 4, 2, 1), sensed_tokens_hw: tupl
     """{scale: (W̄, soft M̄, Ω)} plus ``cls`` = classification targets at 1/16 and ``affine``."""
     warp, match = targets["warp"], targets["matchability"]
     if warp.ndim != 4 or warp.shape[-1] != 2 or match.shape != warp.shape[:3]:
-        raise InputError(f"targets need warp (B, H, W, 2) and matchability (B, H, W); got {tuple(warp.shape)}, "
-                         f"{tuple(match.shape)}")
+        raise InputError(
+            f"targets need warp (B, H, W, 2) and matchability (B, H, W); got {tuple(warp.shape)}, {tuple(match.shape)}"
+        )
     out = {s: scale_targets(warp, match, s) for s in scales}
     if 16 not in out:
         out[16] = scale_targets(warp, match, 16)

@@ -37,8 +37,16 @@ class MultiViewTransformer(nn.Module):
     (shared weights); global layers attend over the concatenation of both views, told apart by a view embedding.
     """
 
-    def __init__(self, in_channels: int, d_model: int, n_heads: int, n_context: int, n_global: int,
-                 mlp_ratio: float, pos_frequencies: int):
+    def __init__(
+        self,
+        in_channels: int,
+        d_model: int,
+        n_heads: int,
+        n_context: int,
+        n_global: int,
+        mlp_ratio: float,
+        pos_frequencies: int,
+    ):
         super().__init__()
         self.pos_frequencies = pos_frequencies
         self.input = nn.Sequential(nn.Linear(in_channels, d_model), nn.LayerNorm(d_model))

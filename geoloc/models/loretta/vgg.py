@@ -14,7 +14,7 @@ VGG19_BLOCKS = ((2, 64), (2, 128), (4, 256), (4, 512), (4, 512))
 
 def vgg_channels(width: float) -> dict[int, int]:
     """Feature channels per scale (1, 2, 4, 8, 16) for a width multiplier."""
-    return {2 ** b: max(4, int(round(c * width))) for b, (_, c) in enumerate(VGG19_BLOCKS)}
+    return {2**b: max(4, int(round(c * width))) for b, (_, c) in enumerate(VGG19_BLOCKS)}
 
 
 class VGG19Pyramid(nn.Module):
@@ -33,10 +33,10 @@ class VGG19Pyramid(nn.Module):
         self.blocks = nn.ModuleList()
         cin = 3
         for b, (n, _) in enumerate(VGG19_BLOCKS):
-            if 2 ** b > max(self.scales):
+            if 2**b > max(self.scales):
                 break
             layers: list[nn.Module] = [nn.MaxPool2d(2)] if b else []
-            cout = chans[2 ** b]
+            cout = chans[2**b]
             for _ in range(n):
                 layers += [nn.Conv2d(cin, cout, 3, padding=1), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
                 cin = cout
@@ -47,6 +47,6 @@ class VGG19Pyramid(nn.Module):
         out = {}
         for b, blk in enumerate(self.blocks):
             x = blk(x)
-            if 2 ** b in self.scales:
-                out[2 ** b] = x
+            if 2**b in self.scales:
+                out[2**b] = x
         return out

@@ -64,8 +64,9 @@ def inside(grid: torch.Tensor) -> torch.Tensor:
     return (grid.abs() <= 1).all(dim=-1)
 
 
-def affine_backward_warp(img: torch.Tensor, A: torch.Tensor, out_hw: tuple[int, int], mode: str = "bilinear",
-                         padding: str = "zeros") -> torch.Tensor:
+def affine_backward_warp(
+    img: torch.Tensor, A: torch.Tensor, out_hw: tuple[int, int], mode: str = "bilinear", padding: str = "zeros"
+) -> torch.Tensor:
     """Resample ``img`` (B, C, H, W) of the reference frame into the frame that A (reference → target) maps it to.
 
     Output pixel x (normalized, ``out_hw`` grid) takes the value of ``img`` at A⁻¹x → (B, C, *out_hw).

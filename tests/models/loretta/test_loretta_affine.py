@@ -18,9 +18,9 @@ def test_weighted_lsq_recovers_affine_despite_heavy_outliers():
     p = _grid_points()
     q = apply_affine(A, p) + 0.002 * torch.randn(p.shape, generator=g, dtype=torch.float64)
     n = p.shape[1]
-    outliers = torch.rand(n, generator=g) < 0.4                       # 40 % gross outliers
+    outliers = torch.rand(n, generator=g) < 0.4  # 40 % gross outliers
     q[0, outliers] = torch.rand((int(outliers.sum()), 2), generator=g, dtype=torch.float64) * 2 - 1
-    m = torch.where(outliers, 0.2, 0.95).to(torch.float64)[None]     # low matchability on the outliers
+    m = torch.where(outliers, 0.2, 0.95).to(torch.float64)[None]  # low matchability on the outliers
     est, status = locate_affine(p, q, m, tau=0.3)
     assert status.item() == AFFINE_OK
     assert torch.allclose(est, A, atol=2e-3)
@@ -42,21 +42,21 @@ def test_fallbacks_are_flagged():
     p = _grid_points(8)
     A = torch.tensor([[[1.0, 0.0, 0.2], [0.0, 1.0, -0.1]]], dtype=torch.float64)
     q = apply_affine(A, p)
-    low = torch.full((1, p.shape[1]), 0.1, dtype=torch.float64)      # nothing above τ = 0.3
+    low = torch.full((1, p.shape[1]), 0.1, dtype=torch.float64)  # nothing above τ = 0.3
     est, status = locate_affine(p, q, low, tau=0.3, tau_fallback=0.05)
     assert status.item() == AFFINE_LOWERED and torch.allclose(est, A, atol=1e-9)
     none = torch.zeros_like(low)
     est, status = locate_affine(p, q, none)
     assert status.item() == AFFINE_IDENTITY and torch.equal(est, torch.eye(2, 3, dtype=torch.float64)[None])
     collinear = low.clone()
-    collinear[0, :8] = 0.9                                            # only the first row of points: degenerate
+    collinear[0, :8] = 0.9  # only the first row of points: degenerate
     est, status = locate_affine(p, q, collinear, tau=0.3, tau_fallback=0.5)
     assert status.item() == AFFINE_IDENTITY
 
 
 def test_zero_residual_gives_exactly_the_affine_warp():
     torch.manual_seed(0)
-    model = LorettaModel(preset("loretta-s")).eval()   # refiners start with a zero output layer: ΔW = 0
+    model = LorettaModel(preset("loretta-s")).eval()  # refiners start with a zero output layer: ΔW = 0
     ref, sen = torch.rand(1, 3, 64, 96), torch.rand(1, 3, 64, 96)
     with torch.no_grad():
         out = model(ref, sen)
@@ -77,9 +77,9 @@ def test_selection_threshold_excludes_points(tau):
     p = _grid_points(8)
     A = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]], dtype=torch.float64)
     q = apply_affine(A, p)
-    q[0, :10] += 0.5                                                 # corrupted points
+    q[0, :10] += 0.5  # corrupted points
     m = torch.full((1, p.shape[1]), 0.9, dtype=torch.float64)
-    m[0, :10] = (tau + 0.3) / 2 if tau > 0.3 else 0.29               # just under the threshold
+    m[0, :10] = (tau + 0.3) / 2 if tau > 0.3 else 0.29  # just under the threshold
     est, status = locate_affine(p, q, m, tau=tau)
     assert status.item() == AFFINE_OK and torch.allclose(est, A, atol=1e-9)
 
@@ -115,11 +115,11 @@ def test_local_softargmax_keeps_the_strongest_mode():
 
     hs, ws = 4, 6
     P = torch.zeros(1, 2, hs * ws + 1)
-    P[0, 0, 1 * ws + 2] = 1.0                                  # one sharp match
-    P[0, 1, 0] = 0.35                                          # two modes: corner token (0, 0) ...
-    P[0, 1, 3 * ws + 5] = 0.25                                 # ... and the opposite corner
-    P[0, 1, 1] = 0.15                                          # a neighbour of the strongest mode
-    P[0, 1, -1] = 0.25                                         # no-match mass is ignored
+    P[0, 0, 1 * ws + 2] = 1.0  # one sharp match
+    P[0, 1, 0] = 0.35  # two modes: corner token (0, 0) ...
+    P[0, 1, 3 * ws + 5] = 0.25  # ... and the opposite corner
+    P[0, 1, 1] = 0.15  # a neighbour of the strongest mode
+    P[0, 1, -1] = 0.25  # no-match mass is ignored
     centres = pixel_centers(hs, ws).reshape(-1, 2)
     out = local_softargmax(P, (hs, ws))
     assert torch.allclose(out[0, 0], centres[1 * ws + 2])
@@ -148,7 +148,7 @@ def test_consensus_finds_a_sensed_image_that_covers_a_small_part_of_the_referenc
 
     A, p, q, m, inside, right = _zoomed_in_sensed()
     assert 0.08 < inside.double().mean() < 0.15 and right.double().mean() < 0.05
-    mutual_like = torch.where(right, 1.0, 0.1).to(torch.float64)[None]   # a filter with one false pass in 3
+    mutual_like = torch.where(right, 1.0, 0.1).to(torch.float64)[None]  # a filter with one false pass in 3
     est, status, score = locate_affine_robust(p, q, m, inlier=3.0 / 32, sample_weight=mutual_like)
     assert status.item() == AFFINE_OK and torch.allclose(est, A, atol=1e-6)
     _, few = consensus_weights(p, q, m, 3.0 / 32, hypotheses=128)
@@ -163,11 +163,11 @@ def test_a_mirror_image_or_a_collapsed_affine_is_no_hypothesis():
 
     mirror = torch.tensor([[1.0, 0.0], [0.0, -1.0]], dtype=torch.float64)
     needle = torch.tensor([[5.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
-    tilted = torch.tensor([[1.0, 0.58], [0.0, 0.5]], dtype=torch.float64)     # shear 30°, then a 60° tilt
+    tilted = torch.tensor([[1.0, 0.58], [0.0, 0.5]], dtype=torch.float64)  # shear 30°, then a 60° tilt
     tiny = torch.eye(2, dtype=torch.float64) * 0.05
     assert plausible(torch.stack([mirror, needle, tilted, tiny])).tolist() == [False, False, True, False]
     p = _grid_points()
-    q = p * torch.tensor([1.0, -1.0], dtype=torch.float64)                    # every token agrees on a mirror
+    q = p * torch.tensor([1.0, -1.0], dtype=torch.float64)  # every token agrees on a mirror
     m = torch.full(p.shape[:2], 0.9, dtype=torch.float64)
     _, score = consensus_weights(p, q, m, 0.05)
     assert score.item() == 0.0
@@ -176,7 +176,13 @@ def test_a_mirror_image_or_a_collapsed_affine_is_no_hypothesis():
 def test_mutual_weight_keeps_pairs_that_choose_each_other():
     from geoloc.models.loretta.model import mutual_weight
 
-    logits = torch.tensor([[[5.0, 1.0, 0.0, 9.0],     # ref 0 → sensed 0, and sensed 0's best is ref 0
-                            [4.0, 0.0, 2.0, 9.0],     # ref 1 → sensed 0, but sensed 0 prefers ref 0
-                            [0.0, 1.0, 3.0, -9.0]]])  # ref 2 → sensed 2 (the no-match column is ignored)
+    logits = torch.tensor(
+        [
+            [
+                [5.0, 1.0, 0.0, 9.0],  # ref 0 → sensed 0, and sensed 0's best is ref 0
+                [4.0, 0.0, 2.0, 9.0],  # ref 1 → sensed 0, but sensed 0 prefers ref 0
+                [0.0, 1.0, 3.0, -9.0],
+            ]
+        ]
+    )  # ref 2 → sensed 2 (the no-match column is ignored)
     assert torch.allclose(mutual_weight(logits, 0.1), torch.tensor([[1.0, 0.1, 1.0]]))

@@ -24,10 +24,10 @@ def test_dense_backbones_give_unit_descriptors_at_a_sixteenth(kind):
 def test_a_rotated_image_keeps_the_rot_variant_descriptors_closer():
     """aliked-n16rot was trained for rotation: its pooled descriptors of a quarter-turned image stay more similar
     to the unturned ones than aliked-n16's (token by token, after turning the map back)."""
-    from geoloc.models.loretta.backbones import DenseDescriptorBackbone
-    from geoloc.sampledata import sentinel2_band
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
+    from geoloc.models.loretta.backbones import DenseDescriptorBackbone
+    from geoloc.sampledata import sentinel2_band
 
     img = prepare_image(GeoRaster.open(sentinel2_band("B04"))).image[400:528, 400:528]
     x = torch.from_numpy(img).float().div(255)[None, None].repeat(1, 3, 1, 1)

@@ -28,8 +28,9 @@ def test_local_correlation_matches_brute_force():
     b, c, h, w, hs, ws, r = 1, 5, 4, 6, 7, 9, 2
     f_ref = torch.randn(b, c, h, w, generator=g, dtype=torch.float64)
     f_sen = torch.randn(b, c, hs, ws, generator=g, dtype=torch.float64)
-    grid = pixel_centers(h, w, dtype=torch.float64)[None] + 0.3 * torch.randn(b, h, w, 2, generator=g,
-                                                                              dtype=torch.float64)
+    grid = pixel_centers(h, w, dtype=torch.float64)[None] + 0.3 * torch.randn(
+        b, h, w, 2, generator=g, dtype=torch.float64
+    )
     got = local_correlation(f_ref, f_sen, grid, r).numpy()
     assert got.shape == (b, (2 * r + 1) ** 2, h, w)
     fs, fr, gr = f_sen[0].numpy(), f_ref[0].numpy(), grid[0].numpy()

@@ -54,7 +54,7 @@ def test_frozen_backbone_gets_no_gradient_the_rest_does():
     # so its gradient comes from the coarse terms of the localization loss
     (total + model.loss(out, targets, "localization")[0]).backward()
     assert all(g is None for g in _grads(model.backbone))
-    assert not model.backbone.training                      # frozen parts stay in eval mode
+    assert not model.backbone.training  # frozen parts stay in eval mode
     for name in ("transformer", "correlation", "warp_head", "match_head", "vgg", "refiners"):
         grads = _grads(getattr(model, name))
         assert all(g is not None for g in grads), name
@@ -65,7 +65,7 @@ def test_frozen_backbone_gets_no_gradient_the_rest_does():
 def test_stages_freeze_the_other_branch():
     torch.manual_seed(0)
     model = LorettaModel(preset("loretta-s-scratch"))
-    assert not model.config.backbone_frozen                 # the compact backbone trains
+    assert not model.config.backbone_frozen  # the compact backbone trains
     model.set_stage("localization").train()
     loc_ids = {id(p) for m in model.localization_modules() for p in m.parameters()}
     assert {id(p) for p in model.trainable_parameters()} == loc_ids and id(next(model.backbone.parameters())) in loc_ids

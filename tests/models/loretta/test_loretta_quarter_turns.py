@@ -7,8 +7,7 @@ import pytest
 import torch
 
 from geoloc.errors import InputError
-from geoloc.models.loretta.quarter_turns import (cancel_turns, cancelling_turns, turn_affine, turn_image,
-                                                 turn_points)
+from geoloc.models.loretta.quarter_turns import cancel_turns, cancelling_turns, turn_affine, turn_image, turn_points
 from geoloc.models.loretta.warp import pixel_centers, sample
 
 
@@ -17,7 +16,7 @@ def test_turn_points_follows_rot90_on_a_non_square_image(k):
     img = torch.zeros(1, 1, 6, 10)
     img[0, 0, 2, 7] = 1.0
     turned = turn_image(img, k)
-    (row, col), = torch.nonzero(turned[0, 0]).tolist()
+    ((row, col),) = torch.nonzero(turned[0, 0]).tolist()
     h, w = turned.shape[-2:]
     expected = [(2 * col + 1) / w - 1, (2 * row + 1) / h - 1]
     got = turn_points(torch.tensor([(2 * 7 + 1) / 10 - 1, (2 * 2 + 1) / 6 - 1], dtype=torch.float64), k)
@@ -71,9 +70,9 @@ def test_predict_finds_the_turn_and_maps_the_warp_back(s2_path, k):
     model = LorettaModel(preset("loretta-s")).eval()
     out = model.predict(ref, sensed)
     assert int(out["quarter_turns"][0]) == (-k) % 4
-    assert out["turn_confidence"].shape == (1, 8)                         # 2 search scales × 4 turns
+    assert out["turn_confidence"].shape == (1, 8)  # 2 search scales × 4 turns
     assert out["turn_confidence"][0].argmax() == (-k) % 4 and float(out["search_scale"][0]) == 1.0
-    truth = turn_points(pixel_centers(256, 256, dtype=torch.float64), k)      # ref pixel → sensed (normalized)
+    truth = turn_points(pixel_centers(256, 256, dtype=torch.float64), k)  # ref pixel → sensed (normalized)
     err_px = (out["warp"][0].double() - truth).norm(dim=-1) * 128
     assert err_px.median() < 2.0
     A_px_err = (turn_affine(out["affine"][0].double(), (-k) % 4) - torch.eye(2, 3, dtype=torch.float64)).abs().max()
@@ -90,8 +89,9 @@ def test_predict_searches_scale_for_a_magnified_sensed_image(s2_path):
 
     img = prepare_image(GeoRaster.open(s2_path).crop(700, 600, 512, 512)).image
     ref = torch.from_numpy(np.repeat(img[None], 3, 0)).float()[None] / 255
-    sensed = torch.nn.functional.interpolate(ref[..., 128:384, 128:384], (512, 512), mode="bilinear",
-                                             align_corners=False)
+    sensed = torch.nn.functional.interpolate(
+        ref[..., 128:384, 128:384], (512, 512), mode="bilinear", align_corners=False
+    )
     torch.manual_seed(0)
     out = LorettaModel(preset("loretta-s")).eval().predict(ref, sensed, localization_only=True)
     assert float(out["search_scale"][0]) == 0.5 and int(out["quarter_turns"][0]) == 0
@@ -138,7 +138,7 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
         stopped = model.predict(ref, sensed, localization_only=True)
         stop = model_module.SEARCH_STOP_CONFIDENCE
         monkeypatch.undo()
-        monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)    # no confidence reaches it
+        monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)  # no confidence reaches it
         full = model.predict(ref, sensed, localization_only=True)
         pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
     assert int(np.argmax(rates)) == 3

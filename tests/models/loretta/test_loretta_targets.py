@@ -8,9 +8,9 @@ from geoloc.models.loretta.warp import apply_affine, pixel_centers
 
 def test_scale_targets_sample_the_warp_and_min_pool_the_mask():
     A = torch.tensor([[[0.9, 0.1, 0.05], [-0.05, 1.1, 0.02]]])
-    warp = apply_affine(A, pixel_centers(32, 48)[None])               # an affine warp: exact under resampling
+    warp = apply_affine(A, pixel_centers(32, 48)[None])  # an affine warp: exact under resampling
     match = torch.ones(1, 32, 48)
-    match[0, 3, 5] = 0                                                # one bad pixel in the 1/16 block (0, 0)
+    match[0, 3, 5] = 0  # one bad pixel in the 1/16 block (0, 0)
     w16, soft16, omega16 = scale_targets(warp, match, 16)
     assert w16.shape == (1, 2, 3, 2)
     assert torch.allclose(w16, apply_affine(A, pixel_centers(2, 3)[None]), atol=1e-6)
