@@ -245,8 +245,7 @@ def coregister(
     q_corners = image_corners(qw, qh)
     ref_area = surround.footprint_area_px
     width = math.sqrt(ref_area)
-    # The coarse level of the angle search is the first crop (first_crop_size), not a downsampled reference.
-    settings = match.replace(coarse_size=0)
+    settings = match
     guided = placement is not None
     angles = (
         [0.0]

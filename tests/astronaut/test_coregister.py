@@ -92,6 +92,40 @@ def test_rotation_search_auto_recovers_an_arbitrary_angle_with_an_upright_aligne
     assert res.iterations_used >= 2
 
 
+class SizeRecordingSift(SiftAligner):
+    name = "sift"
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        self.sides = []
+
+    def extract(self, image, mask=None):
+        self.sides.append(max(image.shape[:2]))
+        return super().extract(image, mask)
+
+
+def test_the_angle_search_runs_on_the_downsampled_first_crop_and_matches_the_best_angle_at_full_size(s2_rgb):
+    s = _surround(s2_rgb)
+    q_img, _ = _make_query(s, 223.0)
+    query = prepare_query(q_img, None, 512)
+    cfg = CoregConfig(image_size=512, first_crop_size=384)
+    runs = {}
+    for coarse in (0, 192):
+        al = SizeRecordingSift({"max_keypoints": 2048, "upright": True})
+        res = coregister(al, query, s, MATCH.replace(rotation_search="auto", coarse_size=coarse), cfg, rotation_deg=90)
+        assert res.status == "matched", res.reason
+        runs[coarse] = (res, al.sides)
+    (full, full_sides), (coarse, coarse_sides) = runs[0], runs[192]
+    # Full: every angle's view and the 384-px first crop (rotated views on a larger canvas), then 512-px iterations.
+    full_search = [side for side in full_sides if side != 512]
+    coarse_search = [side for side in coarse_sides if side < 384]
+    assert coarse_search == [side // 2 for side in full_search]  # the same views, at 192 / 384 of their side
+    assert len([side for side in coarse_sides if 384 <= side != 512]) == 2  # the best angle's view and the crop
+    assert [side for side in coarse_sides if side == 512] == [side for side in full_sides if side == 512]
+    assert coarse.rotation_deg == full.rotation_deg
+    np.testing.assert_allclose(coarse.H, full.H, atol=0.5)
+
+
 class CountingSift(SiftAligner):
     name = "sift"
 
@@ -123,12 +157,14 @@ def test_query_features_are_computed_once_and_reused(s2_rgb):
     exact = CountingSift({"max_keypoints": 1024})
     coregister(exact, query, s, MATCH, cfg.replace(reuse_query_features=False))
     assert exact.aligns == 4  # features recomputed at every iteration
-    search = CountingSift({"max_keypoints": 1024})
-    r = coregister(
-        search, query, s, MATCH.replace(rotation_search="quarter"), cfg.replace(iterations=1), rotation_deg=90
-    )
-    assert search.extracts == 4 + 1  # the query in four 90° turns, all matched against one crop extraction
-    assert r.status == "matched" and r.rotation_k in range(4)
+    for coarse, extracts in ((0, 4 + 1), (256, 4 + 1 + 2)):
+        search = CountingSift({"max_keypoints": 1024})
+        quarter = MATCH.replace(rotation_search="quarter", coarse_size=coarse)
+        r = coregister(search, query, s, quarter, cfg.replace(iterations=1), rotation_deg=90)
+        # the query in four 90° turns, all matched against one crop extraction; with the coarse search, at 256 px
+        # and then the best turn and the crop once more at full size
+        assert search.extracts == extracts
+        assert r.status == "matched" and r.rotation_k in range(4)
 
 
 def test_unrelated_candidate_is_rejected_with_a_reason(s2_rgb):
