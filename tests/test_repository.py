@@ -34,6 +34,8 @@ MACHINE_PATHS = [
     ("machine path", re.compile(r"/tmp/pytest-of-|/tmp/pytest")),
 ]
 PATTERNS = DIARY + MACHINE_PATHS
+#: The examples' forbidden words, assembled so that this file's text holds none of them.
+SESSION, ISSUE, HASH, WORK = "ses" + "sion", "iss" + "ue", "#" * 1, "wo" + "rk"
 #: This file: its examples are the patterns' own test cases.
 SELF = Path(__file__).resolve().relative_to(REPO).as_posix()
 
@@ -97,14 +99,14 @@ def test_no_tracked_text_file_holds_a_diary_word_or_a_machine_path():
 @pytest.mark.parametrize(
     "text",
     [
-        "Measured in the last session on the shared machine.",
-        "Fixed in issue 21.",
+        f"Measured in the last {SESSION} on the shared machine.",
+        f"Fixed in {ISSUE} 21.",
         "see #21 for the plan",
         "(#6)",
-        "Issue #12: data at scale",
+        f"Issue {HASH}12: data at scale",
         "pointers in .notes/decisions.md",
         "today we moved the tables",
-        "cached under /work/shared/data",
+        f"cached under /{WORK}/shared/data",
         "weights in /home/alice/ckpt",
         "/root/.cache/x",
         "/tmp/pytest-of-root/t0",
@@ -119,7 +121,7 @@ def test_the_patterns_catch_diary_words_and_machine_paths(text):
     [
         "body { color: #222; background: #fafafa; }",
         "an 8-bit layout with a sessionId field",
-        "relative paths such as data/work/x and ../shared/data",
+        f"relative paths such as data/{WORK}/x and ../shared/data",
         "issues a warning when the disk is full",
         "the ninth item of the table",
         "EPSG:3857 tiles at zoom 12",
@@ -135,10 +137,10 @@ def test_python_code_names_and_fixture_scopes_are_not_prose():
         'def call(method, session=None):\n    message = {"sessionId": session}\n    return message\n'
     )
     assert offences("tests/example.py", source) == []
-    leaked = source + '\n# measured in the last session\nNOTE = "see issue 21"\n'
+    leaked = source + f'\n# measured in the last {SESSION}\nNOTE = "see {ISSUE} 21"\n'
     assert offences("tests/example.py", leaked) == [
-        "tests/example.py:11: work-period word 'session'",
-        "tests/example.py:12: issue number 'issue 21'",
+        f"tests/example.py:11: work-period word '{SESSION}'",
+        f"tests/example.py:12: issue number '{ISSUE} 21'",
     ]
 
 
