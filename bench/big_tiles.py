@@ -67,7 +67,6 @@ def make_real_geotiff(path: Path, size: int) -> Path:
     written one block row at a time (memory: one row, never the tile)."""
     import numpy as np
     import rasterio
-    from rasterio.transform import from_origin
     from rasterio.windows import Window
 
     from geoloc.georef.raster import GeoRaster
@@ -76,21 +75,7 @@ def make_real_geotiff(path: Path, size: int) -> Path:
 
     scene = prepare_image(GeoRaster.open(sentinel2_band("B04"))).image  # (1947, 1933) uint8
     rng = np.random.default_rng(size)
-    profile = dict(
-        driver="GTiff",
-        width=size,
-        height=size,
-        count=3,
-        dtype="uint8",
-        crs="EPSG:3857",
-        transform=from_origin(1.2e7, 4.0e6, 0.5, 0.5),
-        tiled=True,
-        blockxsize=256,
-        blockysize=256,
-        compress="JPEG",
-        photometric="YCBCR",
-        BIGTIFF="IF_SAFER",
-    )
+    profile = _bench_uav().tile_profile(size)
     with rasterio.open(path, "w", **profile) as ds:
         for row in range(0, size, BLOCK):
             h = min(BLOCK, size - row)

@@ -69,16 +69,11 @@ print(json.dumps({"crop_s": crop_s, "tiled_copy_s": convert_s, "rss_before_crops
 )
 
 
-def make_geotiff(path: Path, size: int) -> Path:
-    """A tiled, JPEG-compressed RGB GeoTIFF of ``size``² px (EPSG:3857), written strip by strip."""
-    import numpy as np
-    import rasterio
+def tile_profile(size: int) -> dict:
+    """The rasterio profile of a big UAV tile: ``size``² px RGB, EPSG:3857 at 0.5 m, tiled, JPEG-compressed."""
     from rasterio.transform import from_origin
-    from rasterio.windows import Window
 
-    rng = np.random.default_rng(size)
-    texture = rng.integers(0, 255, (512, 512, 3), dtype=np.uint8)
-    profile = dict(
+    return dict(
         driver="GTiff",
         width=size,
         height=size,
@@ -93,6 +88,17 @@ def make_geotiff(path: Path, size: int) -> Path:
         photometric="YCBCR",
         BIGTIFF="IF_SAFER",
     )
+
+
+def make_geotiff(path: Path, size: int) -> Path:
+    """A tiled, JPEG-compressed RGB GeoTIFF of ``size``² px (EPSG:3857), written strip by strip."""
+    import numpy as np
+    import rasterio
+    from rasterio.windows import Window
+
+    rng = np.random.default_rng(size)
+    texture = rng.integers(0, 255, (512, 512, 3), dtype=np.uint8)
+    profile = tile_profile(size)
     with rasterio.open(path, "w", **profile) as ds:
         for row in range(0, size, 512):
             h = min(512, size - row)
