@@ -132,13 +132,15 @@ def test_checkpoint_reloads_and_predicts_the_same(tmp_path):
     assert any('"reg_16"' in line for line in log) and any('"cls"' in line for line in log)
 
 
-def test_resume_continues_from_the_saved_step_bit_for_bit(tmp_path):
+class Killed(Exception):
+    pass
+
+
+def _full_and_cut(tmp_path):
+    """(data, an uninterrupted run in ``full``); the same run killed after step 2 leaves its state in ``cut``."""
     data = [_pair(128, i) for i in range(4)]
     full = Trainer(_cfg(), data, data[:1], tmp_path / "full")
     full.run((1,))
-
-    class Killed(Exception):
-        pass
 
     def kill_at_2(stage, step, total, parts):
         if step == 2:
@@ -146,6 +148,11 @@ def test_resume_continues_from_the_saved_step_bit_for_bit(tmp_path):
 
     with pytest.raises(Killed):
         Trainer(_cfg(), data, data[:1], tmp_path / "cut", on_step=kill_at_2).run((1,))
+    return data, full
+
+
+def test_resume_continues_from_the_saved_step_bit_for_bit(tmp_path):
+    data, full = _full_and_cut(tmp_path)
     resumed = Trainer(_cfg(), data, data[:1], tmp_path / "cut")
     resumed.load_state()
     assert resumed.step == 2
@@ -157,19 +164,7 @@ def test_resume_continues_from_the_saved_step_bit_for_bit(tmp_path):
 
 
 def test_resume_from_a_state_elsewhere_continues_into_a_new_folder_with_its_best_model(tmp_path):
-    data = [_pair(128, i) for i in range(4)]
-    full = Trainer(_cfg(), data, data[:1], tmp_path / "full")
-    full.run((1,))
-
-    class Killed(Exception):
-        pass
-
-    def kill_at_2(stage, step, total, parts):
-        if step == 2:
-            raise Killed
-
-    with pytest.raises(Killed):
-        Trainer(_cfg(), data, data[:1], tmp_path / "cut", on_step=kill_at_2).run((1,))
+    data, full = _full_and_cut(tmp_path)
     state = tmp_path / "kept" / "last.pt"
     state.parent.mkdir()
     (tmp_path / "cut" / "last.pt").rename(state)
