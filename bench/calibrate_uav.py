@@ -1,17 +1,21 @@
 """UAV dense acceptance calibrated on generated flights, not on the evaluated demo.
 
 A dense aligner's correspondences agree with one homography even where the crop shows another place, so its
-valid-alignment rule is its pair confidence. This script:
+valid-alignment rule rests on two other pieces of evidence: its pair confidence, and the structure agreement of
+the frame warped into the crop (:mod:`geoloc.localization.structure`). This script:
 
 1. generates ``--flights`` calibration flights over the demo map with other seeds than the demo's (the same
    simulated camera: attitude noise, GPS noise, altitude);
-2. localizes every frame twice with ``--aligner`` and every threshold off: at its GPS (labelled correct when
-   the centre lands within ``--max-error-m`` of the truth) and with its GPS moved ``--shift-m`` away (the
-   crop shows other ground: any placement there is wrong);
-3. picks the operating point: the lowest pair confidence above every wrong pair's (and above every
-   correct-labelled pair that lies farther than ``--max-error-m``), and reports how many correct pairs it keeps;
-4. with ``--evaluate``, runs the UAV demo with that threshold and reports the valid frames and the largest
-   centre error among them.
+2. localizes every frame with ``--aligner`` and every threshold off: at its GPS (correct when the centre lands
+   within ``--max-error-m`` of the truth, wrong otherwise) and with its GPS moved ``--shift-m`` east, west,
+   north and south (the crop shows other ground: any placement there is wrong; frames moved off the map are
+   left out);
+3. picks the operating point: ``min_structure`` in the middle of the gap between the wrong pairs' highest
+   structure agreement and the correct pairs' lowest (rounded down to 0.05), ``min_pair_confidence`` the
+   correct pairs' lowest pair confidence (rounded down to 0.01: a floor that keeps every correct calibration
+   pair), and counts what that rule accepts among correct and wrong pairs;
+4. with ``--evaluate``, runs the UAV demo with that rule and reports the valid frames and the largest centre
+   error among them.
 
     python bench/calibrate_uav.py --aligner loretta --evaluate
 """
@@ -25,39 +29,72 @@ import shutil
 import tempfile
 from pathlib import Path
 
+#: Unit directions (east, north) the GPS is moved in for the wrong pairs.
+DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
-def _shift_gps(region_dir: Path, shift_m: float) -> None:
-    """Move every frame's GPS ``shift_m`` metres east in the region's pose table."""
-    from geoloc.uav.release import read_xlsx, write_xlsx
 
-    pose = next(p for p in region_dir.glob("*.xlsx") if p.name not in ("location_with_dem.xlsx", "pxGT_dem.xlsx"))
-    rows = read_xlsx(pose, ("id", "lon", "lat"))
-    header = list(rows[0].keys())
+def _shift_gps(region_dir: Path, east_m: float, north_m: float) -> None:
+    """Move every frame's GPS by (``east_m``, ``north_m``) metres in the region's pose table (every column kept:
+    a table missing one is unusable, and the frames would fall back to their unshifted EXIF GPS)."""
+    from geoloc.uav.release import POSE_COLUMNS, read_region, read_xlsx, write_xlsx
+
+    pose = region_dir / f"{region_dir.name}.xlsx"
     out = []
-    for r in rows:
-        r = dict(r)
-        r["lon"] = float(r["lon"]) + shift_m / (111_320.0 * math.cos(math.radians(float(r["lat"]))))
-        out.append([r[h] for h in header])
-    write_xlsx(pose, header, out)
+    for r in read_xlsx(pose, POSE_COLUMNS):
+        lat = float(r["lat"])
+        r = {
+            **r,
+            "lon": float(r["lon"]) + east_m / (111_320.0 * math.cos(math.radians(lat))),
+            "lat": lat + north_m / 110_574.0,
+        }
+        out.append([r[h] for h in POSE_COLUMNS])
+    write_xlsx(pose, list(POSE_COLUMNS), out)
+    if any(f.gps_source != "table" for f in read_region(region_dir).frames):
+        raise SystemExit(f"the shifted pose table of {region_dir} is not read back: the wrong pairs would be correct")
 
 
-def _records(data: Path, aligner: str) -> list[dict]:
+def _records(data: Path, aligner: str, acceptance: dict | None = None) -> list[dict]:
     from geoloc.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
-    settings = resolve_protocol(
-        UavProtocol,
-        "uavloc-m3",
-        {
-            "aligner": aligner,
-            "acceptance.min_pair_confidence": 0.0,
-            "acceptance.min_matches": 0,
-            "acceptance.min_inlier_ratio": 0.0,
-        },
-    )
+    off = {"min_pair_confidence": 0.0, "min_structure": 0.0, "min_matches": 0, "min_inlier_ratio": 0.0}
+    overrides = {f"acceptance.{k}": v for k, v in (acceptance or off).items()}
+    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": aligner, **overrides})
     with tempfile.TemporaryDirectory() as tmp:
         return run_uav(data, tmp, settings, device="cpu").records
+
+
+def _evidence(r: dict) -> tuple[float, float] | None:
+    if r.get("pair_confidence") is None or r.get("structure") is None:
+        return None
+    return float(r["pair_confidence"]), float(r["structure"])
+
+
+def operating_point(correct: list[tuple[float, float]], wrong: list[tuple[float, float]]) -> dict:
+    """The rule (see the module's step 3) from (pair confidence, structure) of correct and wrong pairs."""
+    hi_wrong = max(s for _, s in wrong)
+    lo_correct = min(s for _, s in correct)
+    if lo_correct <= hi_wrong:
+        raise SystemExit(
+            f"structure agreement does not separate: correct down to {lo_correct:.3f}, wrong up to {hi_wrong:.3f}"
+        )
+    min_structure = math.floor((hi_wrong + lo_correct) / 2 / 0.05) * 0.05
+    min_pc = math.floor(min(c for c, _ in correct) / 0.01) * 0.01
+
+    def accepted(pairs):
+        return sum(c >= min_pc and s >= min_structure for c, s in pairs)
+
+    return {
+        "min_pair_confidence": round(min_pc, 2),
+        "min_structure": round(min_structure, 2),
+        "correct_kept": accepted(correct),
+        "wrong_accepted": accepted(wrong),
+        "structure_wrong_max": round(hi_wrong, 4),
+        "structure_correct_min": round(lo_correct, 4),
+        "pair_confidence_wrong_max": round(max(c for c, _ in wrong), 4),
+        "pair_confidence_correct_min": round(min(c for c, _ in correct), 4),
+    }
 
 
 def main() -> None:
@@ -68,7 +105,7 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=2)
     ap.add_argument("--shift-m", type=float, default=400.0)
     ap.add_argument("--max-error-m", type=float, default=5.0)
-    ap.add_argument("--evaluate", action="store_true", help="run the demo with the fitted threshold")
+    ap.add_argument("--evaluate", action="store_true", help="run the demo with the fitted rule")
     args = ap.parse_args()
 
     base = demo_config(demo_source())
@@ -77,47 +114,32 @@ def main() -> None:
         cfg = DemoConfig(**{**base.to_dict(), "seed": 100 + k})
         data = ensure_demo(cfg)
         for r in _records(data, args.aligner):
-            if r.get("pair_confidence") is None or r.get("centre_error_m") is None:
-                continue
-            (correct if r["centre_error_m"] <= args.max_error_m else wrong).append(r["pair_confidence"])
-        with tempfile.TemporaryDirectory() as tmp:
-            moved = Path(tmp) / data.name
-            shutil.copytree(data, moved)
-            _shift_gps(moved / cfg.region, args.shift_m)
-            for r in _records(moved, args.aligner):
-                if r.get("pair_confidence") is not None and r.get("reason_code") != "no_gps":
-                    wrong.append(r["pair_confidence"])
+            if (ev := _evidence(r)) is not None and r.get("centre_error_m") is not None:
+                (correct if r["centre_error_m"] <= args.max_error_m else wrong).append(ev)
+        for east, north in DIRECTIONS:
+            with tempfile.TemporaryDirectory() as tmp:
+                moved = Path(tmp) / data.name
+                shutil.copytree(data, moved)
+                _shift_gps(moved / cfg.region, east * args.shift_m, north * args.shift_m)
+                wrong += [ev for r in _records(moved, args.aligner) if (ev := _evidence(r)) is not None]
     if not correct or not wrong:
         raise SystemExit(f"calibration needs correct and wrong pairs (got {len(correct)} and {len(wrong)})")
-    threshold = math.nextafter(max(wrong), 1.0)
     report = {
         "aligner": args.aligner,
         "flights": args.flights,
         "correct_pairs": len(correct),
         "wrong_pairs": len(wrong),
-        "wrong_max": round(max(wrong), 4),
-        "correct_min": round(min(correct), 4),
-        "correct_median": round(sorted(correct)[len(correct) // 2], 4),
-        "min_pair_confidence": round(threshold + 5e-5, 4),
-        "correct_kept": sum(c >= threshold for c in correct),
+        **operating_point(correct, wrong),
     }
     if args.evaluate:
-        from geoloc.protocol import resolve_protocol
-        from geoloc.uav.pipeline import run_uav
-        from geoloc.uav.protocol import UavProtocol
-
-        settings = resolve_protocol(
-            UavProtocol,
-            "uavloc-m3",
-            {"aligner": args.aligner, "acceptance.min_pair_confidence": report["min_pair_confidence"]},
-        )
-        with tempfile.TemporaryDirectory() as tmp:
-            recs = run_uav(ensure_demo(), tmp, settings, device="cpu").records
+        rule = {"min_pair_confidence": report["min_pair_confidence"], "min_structure": report["min_structure"]}
+        recs = _records(ensure_demo(), args.aligner, rule)
         valid = [r for r in recs if r.get("valid")]
         report["demo"] = {
             "frames": len(recs),
             "valid": len(valid),
             "valid_max_error_m": max((r.get("centre_error_m") or 0.0) for r in valid) if valid else None,
+            "within_5m": sum((r.get("centre_error_m") or 1e9) <= 5 for r in recs),
             "within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs),
         }
     print(json.dumps(report, indent=1))

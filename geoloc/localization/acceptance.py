@@ -5,8 +5,9 @@ Two rules, both judging an evidence dict (:mod:`geoloc.localization.evidence`) a
 
 - :class:`FixedRule`, the fallback: sparse aligners need ``min_inliers`` inliers; dense aligners (the ones that
   report a pair confidence: their sampled correspondences agree with one homography even when the pair is
-  wrong) need ``min_pair_confidence`` instead; both need ``min_matches`` and ``min_inlier_ratio``. The score is
-  the margin over the deciding threshold (≥ 1 when accepted).
+  wrong) need ``min_pair_confidence`` and ``min_structure`` (the warped query's edges on the reference's)
+  instead; both need ``min_matches`` and ``min_inlier_ratio``. The score is the margin over the deciding
+  threshold (≥ 1 when accepted).
 - :class:`CalibratedRule`: a logistic classifier over all the evidence, fitted on a labelled calibration split
   (never the evaluated one) by :func:`fit_rule`; the score is its probability. Its operating point is the
   lowest probability ≥ ``min_probability`` that accepts no wrong candidate of the calibration split, and the
@@ -39,6 +40,7 @@ CLASSIFIER_FEATURES = (
     "log_stability",
     "abs_area_log_ratio",
     "abs_anisotropy_excess",
+    "structure",
 )
 
 
@@ -48,6 +50,7 @@ class FixedRule(FrozenConfig):
     min_matches: float = setting(0.0, ge=0)
     min_inlier_ratio: float = setting(0.0, ge=0, le=1)
     min_pair_confidence: float = setting(0.0, ge=0, le=1)
+    min_structure: float = setting(0.0, ge=0, le=1)  # dense aligners (0: not required)
 
     def judge(self, ev: dict) -> tuple[bool, str, float]:
         conf = ev.get("pair_confidence")
@@ -64,6 +67,14 @@ class FixedRule(FrozenConfig):
             score = conf / self.min_pair_confidence if self.min_pair_confidence > 0 else 1.0 + conf
             if conf < self.min_pair_confidence:
                 return False, f"pair confidence {conf:.3f} < {self.min_pair_confidence:g}", score
+            structure = ev.get("structure")
+            if self.min_structure > 0 and (structure is None or structure < self.min_structure):
+                told = "not measured" if structure is None else f"{structure:.3f}"
+                return (
+                    False,
+                    f"structure agreement {told} < {self.min_structure:g}",
+                    (structure or 0.0) / self.min_structure,
+                )
             return True, "", score
         score = ev["inliers"] / self.min_inliers if self.min_inliers > 0 else 1.0 + ev["inliers"]
         if ev["inliers"] < self.min_inliers:
@@ -87,6 +98,7 @@ def classifier_inputs(ev: dict) -> list[float | None]:
         None if stab is None else math.log(max(stab, 1e-4)),
         None if area is None else abs(area),
         None if aniso is None else abs(aniso),
+        f("structure"),
     ]
 
 

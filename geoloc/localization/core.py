@@ -24,6 +24,7 @@ from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
 from geoloc.localization.rotation import parse_rotation_search, search_angles
+from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
 
 
@@ -179,6 +180,7 @@ def register(
         expected_area=expected_area,
         tilt_deg=tilt_deg,
         H=H,
+        structure=structure_agreement(views.image, views.mask, ref.image, ref.mask, model.matrix),
     )
     if policy is None:
         return Localization("matched", "", evidence=ev, **base)

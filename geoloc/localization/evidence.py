@@ -11,7 +11,9 @@ Every feature is a float, or None when it cannot be measured for this fit (the a
   coregistration; a true candidate converges, a wrong one wanders);
 - ``area_log_ratio``: log of the projected footprint area over the area the camera geometry predicts;
 - ``anisotropy_excess``: log of the homography's local stretch (σmax/σmin of its Jacobian at the query centre)
-  minus the log stretch the view's tilt predicts (1/cos tilt).
+  minus the log stretch the view's tilt predicts (1/cos tilt);
+- ``structure``: how well the warped query's gradients agree with the reference's, in [−1, 1]
+  (:mod:`geoloc.localization.structure`; about 0 for unrelated ground, whatever the aligner says).
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ FEATURES = (
     "stability",
     "area_log_ratio",
     "anisotropy_excess",
+    "structure",
 )
 
 
@@ -67,6 +70,7 @@ def measure(
     expected_area: float | None = None,
     H: np.ndarray | None = None,
     tilt_deg: float | None = None,
+    structure: float | None = None,
 ) -> dict:
     """The evidence dict for ``model`` fitted on ``kpts_query`` (N, 2) query pixels.
 
@@ -81,6 +85,7 @@ def measure(
         inlier_ratio=float(model.inlier_ratio),
         pair_confidence=None if pair_confidence is None else float(pair_confidence),
         stability=None if stability is None else float(stability),
+        structure=None if structure is None else float(structure),
     )
     if model.n_matches:
         ev["spread"] = inlier_spread(np.asarray(kpts_query)[model.inliers], query_size)

@@ -95,6 +95,12 @@ class FrameLocalization:
         return self.loc.pair_confidence if self.loc.H is not None else None
 
     @property
+    def structure(self) -> float | None:
+        """How well the frame's edges, warped into the crop, agree with the crop's (in [0, 1]; none without a
+        homography): :mod:`geoloc.localization.structure`."""
+        return self.loc.evidence.get("structure") if self.loc.H is not None else None
+
+    @property
     def inliers_query(self) -> np.ndarray | None:
         return self.loc.inliers_query
 

@@ -141,6 +141,7 @@ def process_frame(
         inliers=loc.inliers,
         inlier_ratio=loc.inlier_ratio,
         pair_confidence=loc.pair_confidence,
+        structure=loc.structure,
         valid=loc.valid,
         timing=loc.timing,
         decided_by=loc.aligner,

@@ -203,6 +203,46 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     assert sparse.status == "valid" and sparse.pair_confidence is None
 
 
+class _SelfConsistent:
+    """A dense aligner that always agrees with itself: thousands of correspondences of one fixed homography
+    (the frame shrunk into the crop's centre) and a high pair confidence, whatever the pixels show."""
+
+    kind = "dense"
+    name = "self-consistent"
+    rotation_period_deg = 0.0
+
+    def align(self, query, reference, *, query_mask=None, reference_mask=None):
+        from geoloc.aligners.base import Correspondences
+
+        (hq, wq), (hr, wr) = query.shape[:2], reference.shape[:2]
+        rng = np.random.default_rng(0)
+        kq = rng.uniform([0, 0], [wq - 1, hq - 1], (3000, 2)).astype(np.float32)
+        kr = (kq * 0.5 + [wr / 4, hr / 4]).astype(np.float32)
+        conf = np.ones(len(kq), np.float32)
+        return Correspondences(kq, kr, conf, (wq, hq), (wr, hr), pair_confidence=0.5)
+
+
+def test_a_dense_placement_whose_edges_do_not_agree_is_weak(flight, fast):
+    """The structure agreement asks the pixels: a self-consistent dense aligner cannot make a wrong placement
+    valid, while the same rule keeps a true placement."""
+    from geoloc.uav.localize import localize_frame, read_frame
+    from geoloc.uav.region import load_region
+
+    root, cfg = flight
+    region = load_region(root, cfg.region)
+    f = region.frames[0]
+    tile = region.tiles.select(f.id, f.lon, f.lat)
+    image = read_frame(f.path)
+    rule = fast.acceptance.policy(min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2, min_structure=0.5)
+    args = (fast.localize, fast.match, rule)
+    wrong = localize_frame(image, tile, f.lon, f.lat, _SelfConsistent(), *args)
+    assert wrong.correspondences == 3000 and wrong.inlier_ratio == 1.0 and wrong.pair_confidence == 0.5
+    assert wrong.status == "weak" and wrong.structure < 0.2
+    assert wrong.reason.startswith("structure agreement") and wrong.reason.endswith("< 0.5")
+    true = localize_frame(image, tile, f.lon, f.lat, _DenseLike(_aligner(fast), 0.5), *args)
+    assert true.status == "valid" and true.structure > 0.8
+
+
 def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
     root, _ = flight
     out = tmp_path / "out"
