@@ -10,10 +10,9 @@
 
 Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items``, ``success`` (astronaut:
 EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
-corner error < 3 px; UAV also ``localized_within_100m``, valid or weak), ``wrong`` acceptances, ``s_per_item``, and
-for cascades ``decided_by`` and
-``first_share_cost``: the cascade's seconds on the items its first aligner decided over that aligner's own
-seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
+corner error < 3 px; UAV also ``valid_beyond_5m`` and ``localized_within_100m``, valid or weak), ``wrong``
+acceptances, ``s_per_item``, and for cascades ``decided_by`` and ``first_share_cost``: the cascade's seconds
+on the items its first aligner decided over that aligner's own seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
 printed as one JSON document at the end.
 
     python bench/cascades.py --sets aims-real,pairs --aligners sift,xfeat,sift+xfeat --out runs/cascades.jsonl
@@ -73,6 +72,7 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
         "frames": len(recs),
         "success": sum((r.get("centre_error_m") or 1e9) <= 100 for r in valid),
         "wrong": sum((r.get("centre_error_m") or 0.0) > 100 for r in valid),
+        "valid_beyond_5m": sum((r.get("centre_error_m") or 0.0) > 5 for r in valid),
         "localized_within_100m": sum((r.get("centre_error_m") or 1e9) <= 100 for r in recs),
         "s_per_item": float(np.mean([r.get("seconds", 0.0) for r in recs])),
         "per_item": {

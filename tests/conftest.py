@@ -151,7 +151,9 @@ def uav_export_run(uav_demo, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("uav-run")
     opened = open_regions(uav_demo[0])
-    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640, "export.formats": "geotiff"})
+    protocol = resolve_protocol(
+        UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff"}
+    )
     run_uav(opened, out, protocol, device="cpu")
     return out, opened
 
@@ -188,7 +190,12 @@ def uav_reference(uav_flight, tmp_path_factory):
     from geoloc.uav.protocol import UavProtocol
 
     out = tmp_path_factory.mktemp("uav-ref")
-    run_uav(uav_flight, out, resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 320}), device="cpu")
+    run_uav(
+        uav_flight,
+        out,
+        resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 320}),
+        device="cpu",
+    )
     return out
 
 

@@ -142,6 +142,8 @@ def test_a_folder_without_write_permission_is_one_line(uav_flight, uav_reference
         "-c",
         "from geoloc.cli.main import main; main()",
         "uav",
+        "--aligner",
+        "sift",
         "--data",
         str(uav_flight),
         "--out",

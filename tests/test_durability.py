@@ -108,7 +108,8 @@ def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_ref
     from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME
 
     out = tmp_path / "out"
-    args = ["uav", "--data", uav_flight, "--out", out, "--crop-size", "320", "--device", "cpu", "--format", "json"]
+    args = ["uav", "--aligner", "sift", "--data", uav_flight, "--out", out, "--crop-size", "320", "--device", "cpu"]
+    args += ["--format", "json"]
     if workers:
         args += ["--workers", workers]
     log_at_refusal = []

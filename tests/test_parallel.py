@@ -45,7 +45,7 @@ def settings():
     from geoloc.protocol import resolve_protocol
     from geoloc.uav.protocol import UavProtocol
 
-    return resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640})
+    return resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640})
 
 
 def _whoami(aligner, item, tag):
@@ -120,6 +120,8 @@ def test_cli_scheduler_option(cluster, flight, tmp_path, run_cli):
     res = run_cli(
         [
             "uav",
+            "--aligner",
+            "sift",
             "--data",
             flight,
             "--scheduler",

@@ -43,7 +43,8 @@ def test_shipped_values_reach_the_settings():
     assert exact.match.method == "ransac" and exact.coregistration.early_stop is False
     uav = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 320})
     raw = load_preset("uavloc-m3")
-    assert uav.aligner == raw["aligner"] and uav.aligner_config() == raw["aligners"]["sift"]
+    config = uav.aligner_config()
+    assert uav.aligner == raw["aligner"] and config["aligners"]["sift"] == raw["aligners"]["sift"]
     assert uav.acceptance.min_matches == raw["acceptance"]["min_matches"] == 1000
     assert uav.localize.crop_size == 320 and uav.match.method == raw["match"]["method"]
     assert uav.evaluation.thresholds_m == tuple(float(t) for t in raw["evaluation"]["thresholds_m"])
@@ -168,7 +169,7 @@ ASTRO_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "earthmatch-
         ("min_inlier_ratio = 0.8", "min_inlier_ratio = 8", ["[acceptance] min_inlier_ratio must be ≤ 1, got 8.0"]),
         ("thresholds_m = [100, 200, 300]", 'thresholds_m = [100, "x"]', ["thresholds_m must be a list of numbers"]),
         ("thresholds_m = [100, 200, 300]", "thresholds_m = [100, -1]", ["thresholds_m must be > 0, got -1.0"]),
-        ('aligner = "sift"', "aligner = 3", ["aligner must be a string, got 3"]),
+        ('aligner = "sift+loretta"', "aligner = 3", ["aligner must be a string, got 3"]),
         ("max_keypoints = 8192", 'max_keypoints = "8192"', ["[aligners.sift] max_keypoints must be an integer"]),
     ],
 )

@@ -282,6 +282,8 @@ def coregister(
             reuse=cfg.reuse_query_features,
             guide=guide,
             stop_inliers=cfg.rotation_stop_inliers,
+            # A best coarse angle that would be screened out at full resolution gets the next ones checked.
+            recheck_below=cfg.early_reject_below if search else 0,
         )
         result.aligner_s += loc.timing.get("align", 0.0)
         if loc.status == "failed":

@@ -116,6 +116,7 @@ def register(
     reuse: bool = True,
     guide: Guide | None = None,
     stop_inliers: int = 0,
+    recheck_below: int = 0,
 ) -> Localization:
     """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
     aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
@@ -124,7 +125,7 @@ def register(
     ``frame`` (3×3, default identity) maps reference pixels into the frame the result speaks of (the
     coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
     ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame. Without a
-    policy a usable fit has status ``matched`` (not judged yet). ``stop_inliers``: see
+    policy a usable fit has status ``matched`` (not judged yet). ``stop_inliers``, ``recheck_below``: see
     :func:`~geoloc.localization.views.best_view`.
     """
     t0 = time.perf_counter()
@@ -142,6 +143,7 @@ def register(
         confidence=settings.confidence,
         guide=guide,
         stop_inliers=stop_inliers,
+        recheck_below=recheck_below,
     )
     model = m.model
     base = dict(

@@ -22,6 +22,9 @@ from geoloc.imaging.warp import resize_image, rotate_image
 
 #: Scale factors outside this range are clamped: below, too few pixels are left; above, upsampling adds nothing.
 SCALE_RANGE = (1 / 16, 2.0)
+#: Coarse-ranked angles after the best one that :func:`best_view` matches at full resolution when the best
+#: one's full fit is weak (``recheck_below``).
+RECHECKS = 2
 
 
 def footprint_scale(query_size, footprint_side_px: float | None) -> float:
@@ -194,6 +197,7 @@ def best_view(
     confidence: float = 0.999,
     guide: Guide | None = None,
     stop_inliers: int = 0,
+    recheck_below: int = 0,
 ) -> tuple[ViewMatch, dict[float, int]]:
     """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
     and the inliers of every angle tried.
@@ -204,6 +208,11 @@ def best_view(
     highest pair confidence (dense aligners), then most inliers. A ``guide`` fixes the angle: only the first is
     matched. ``stop_inliers`` > 0 ends the search at the first angle of a sparse aligner (no pair confidence)
     with that many inliers: the angles come nearest the hint first, and such a fit leaves no doubt.
+
+    A coarse ranking of weak fits is close to noise (a handful of inliers each), so with ``recheck_below`` > 0
+    a sparse aligner's best angle that keeps fewer inliers than that at full resolution is followed by the next
+    :data:`RECHECKS` angles of the ranking, each matched at full resolution, and the best full match is
+    returned. A strong first fit costs nothing more.
     """
     angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
     est = dict(method=method, reuse=reuse, max_iters=max_iters, confidence=confidence)
@@ -217,16 +226,23 @@ def best_view(
     )
     f = float(S[0, 0])
     tried: dict[float, int] = {}
-    best, seconds = None, 0.0
+    coarse_matches, seconds = [], 0.0
     for a in angles:
         m = match_view(aligner, query, coarse, a, scale * f, threshold=threshold * f, **est)
         tried[a] = m.model.n_inliers
         seconds += m.seconds
-        if best is None or _view_key(m) > _view_key(best):
-            best = m
+        coarse_matches.append(m)
         if stop_inliers and m.pair_confidence is None and m.model.n_inliers >= stop_inliers:
             break
+    ranked = sorted(coarse_matches, key=_view_key, reverse=True)  # stable: ties keep the search order
     if coarse is reference:
-        return dataclasses.replace(best, seconds=seconds), tried
-    full = match_view(aligner, query, reference, best.angle_deg, scale, threshold=threshold, **est)
-    return dataclasses.replace(full, seconds=full.seconds + seconds), tried
+        return dataclasses.replace(ranked[0], seconds=seconds), tried
+    best = None
+    for m in ranked[: 1 + (RECHECKS if recheck_below > 0 else 0)]:
+        full = match_view(aligner, query, reference, m.angle_deg, scale, threshold=threshold, **est)
+        seconds += full.seconds
+        if best is None or _view_key(full) > _view_key(best):
+            best = full
+        if recheck_below <= 0 or full.pair_confidence is not None or full.model.n_inliers >= recheck_below:
+            break
+    return dataclasses.replace(best, seconds=seconds), tried

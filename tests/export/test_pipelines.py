@@ -78,7 +78,9 @@ def flight(uav_demo):
 
 
 def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_spec):
-    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640, "export.formats": "geotiff"})
+    settings = resolve_protocol(
+        UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff"}
+    )
     assert settings.export == ExportSettings(formats=("geotiff",))
     out = tmp_path / "out"
     run_uav(flight, out, settings, device="cpu")

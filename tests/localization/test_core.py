@@ -176,3 +176,37 @@ def test_rotation_search_stops_at_a_strong_sparse_fit():
     assert stopped.angle_deg == full.angle_deg == 0.0 and stopped.model.n_inliers >= 30
     # A bar no fit reaches searches every angle.
     assert list(best_view(upright, views, ref, angles, stop_inliers=10**6)[1]) == angles
+
+
+def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_resolution(monkeypatch):
+    """The coarse ranking of weak fits is near noise: 90° ranks first on the coarse crop (9 inliers against 8) but
+    keeps 4 at full size, where 0° has 60. Rechecking the next-ranked angle finds it; a strong first fit stops."""
+    from geoloc.geometry.verify import GeometricModel
+    from geoloc.localization import views
+
+    coarse_inliers = {0.0: 8, 90.0: 9, 180.0: 3, 270.0: 2}
+    full_inliers = {0.0: 60, 90.0: 4, 180.0: 2, 270.0: 1}
+    full_calls = []
+
+    def fake_match_view(aligner, query, reference, angle_deg=0.0, scale=1.0, **kw):
+        full = max(reference.size) == 512
+        n = (full_inliers if full else coarse_inliers)[angle_deg]
+        if full:
+            full_calls.append(angle_deg)
+        model = GeometricModel(np.eye(3), "homography", np.arange(80) < n, np.zeros(80))
+        return views.ViewMatch(angle_deg, scale, np.zeros((80, 2)), np.zeros((80, 2)), model, None, 0.01)
+
+    monkeypatch.setattr(views, "match_view", fake_match_view)
+    image = np.zeros((512, 512), np.uint8)
+    q, ref = views.QueryViews(image), views.Reference(image)
+    sift = create_aligner("sift")
+    plain, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], coarse_size=128)
+    assert plain.angle_deg == 90.0 and full_calls == [90.0]  # without rechecks: the coarse winner only
+    full_calls.clear()
+    m, tried = views.best_view(sift, q, ref, [0, 90, 180, 270], coarse_size=128, recheck_below=12)
+    assert m.angle_deg == 0.0 and m.model.n_inliers == 60 and full_calls == [90.0, 0.0]
+    assert tried == coarse_inliers
+    full_calls.clear()
+    full_inliers[90.0] = 40  # a first full fit above the bar: nothing more is matched
+    m, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], coarse_size=128, recheck_below=12)
+    assert m.angle_deg == 90.0 and full_calls == [90.0]

@@ -68,6 +68,8 @@ def test_cli_json_and_unknown_region(tmp_path, s2_rgb):
         app,
         [
             "uav",
+            "--aligner",
+            "sift",
             "--data",
             str(tmp_path / "data"),
             "--format",

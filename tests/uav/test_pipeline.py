@@ -22,13 +22,13 @@ def flight(uav_demo):
 
 @pytest.fixture(scope="module")
 def settings():
-    return resolve_protocol(UavProtocol, "uavloc-m3")
+    return resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift"})
 
 
 @pytest.fixture(scope="module")
 def fast():
     """The protocol with a 640 px crop (the demo frame covers ~480 tile px): 2.5× less SIFT work."""
-    return resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 640})
+    return resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640})
 
 
 def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):

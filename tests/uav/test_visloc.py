@@ -73,7 +73,7 @@ def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s
     f1, f2, f3 = load_region(tmp_path, "01").frames
     assert f1.has_gps and not f2.has_gps and not f3.has_gps
     assert "latitude 200.0 is not in [-90, 90]" in f2.problem and "longitude 400.0 is not in [-180, 180]" in f3.problem
-    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 256})
+    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 256})
     result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
     by_key = {r["key"]: r for r in result.records}
     assert [by_key[k]["status"] for k in ("01/01_0002", "01/01_0003")] == ["skipped", "skipped"]
@@ -111,7 +111,7 @@ def test_the_cli_warns_no_frames_and_lists_only_the_files_it_wrote(tmp_path, s2_
     _visloc(tmp_path, s2_rgb)
     (tmp_path / "01" / "01.csv").write_text("num,filename,lat,lon\n")
     out = tmp_path / "out"
-    res = run_cli(["uav", "--data", tmp_path, "--out", out, "--device", "cpu"])
+    res = run_cli(["uav", "--aligner", "sift", "--data", tmp_path, "--out", out, "--device", "cpu"])
     assert res.exit_code == 0, res.output
     stderr = "".join(res.stderr.splitlines())  # rich wraps long lines at the terminal's width
     assert "warning: 01: no frames: 01.csv has no rows" in stderr
@@ -133,7 +133,7 @@ def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
-    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"localize.crop_size": 256})
+    protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 256})
     result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
     assert {r["key"]: r.get("time") for r in result.records} == {
         "01/01_0001": "2022-01-01T00:00:00+00:00",
