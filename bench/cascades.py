@@ -12,8 +12,8 @@ Each row: ``set``, ``aligner`` (a cascade is ``a+b``), ``photometric``, ``items`
 EarthMatch's 3× criterion, over all queries, beside ``localizable``; UAV: valid frames within 100 m; pairs:
 corner error < 3 px; UAV also ``valid_beyond_5m`` and ``localized_within_100m``, valid or weak), ``wrong``
 acceptances, ``s_per_item``, and for cascades ``decided_by`` and ``first_share_cost``: the cascade's seconds
-on the items its first aligner decided over that aligner's own seconds on them (goal ≤ 1.2). Rows are appended to ``--out`` (JSON lines) as they finish; the table is
-printed as one JSON document at the end.
+on the items its first aligner decided over that aligner's own seconds on them (goal ≤ 1.2). Rows are appended
+to ``--out`` (JSON lines) as they finish; the table is printed as one JSON document at the end.
 
     python bench/cascades.py --sets aims-real,pairs --aligners sift,xfeat,sift+xfeat --out runs/cascades.jsonl
     python bench/cascades.py --sets aims-real --aligners sift,xfeat --photometric none,clahe,standardize,gradient
