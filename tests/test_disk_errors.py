@@ -58,8 +58,8 @@ def in_tmpfs(tmp_path):
 
 def _uav(flight, *extra) -> str:
     return (
-        f"{GEOLOC} uav --data {shlex.quote(str(flight))} --out \"$MNT/out\" --crop-size 320 --device cpu "
-        f"--format json {' '.join(extra)}"
+        f"{GEOLOC} uav --aligner sift --data {shlex.quote(str(flight))} --out \"$MNT/out\" --crop-size 320 "
+        f"--device cpu --format json {' '.join(extra)}"
     )
 
 
