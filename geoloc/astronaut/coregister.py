@@ -32,6 +32,7 @@ from geoloc.georef.transform import crs_to_pixel
 from geoloc.imaging.stretch import prepare_image
 from geoloc.localization.core import MatchSettings, register, screen
 from geoloc.localization.rotation import search_angles
+from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference
 
 
@@ -257,11 +258,12 @@ def coregister(
     result = CoregResult("rejected", guided=guided)
     quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
     H_prev = placement
+    kept = None  # (crop, W) of the last iteration that matched
     for it in range(cfg.iterations):
         side = min(n, cfg.first_crop_size) if it == 0 and cfg.first_crop_size > 0 and not guided else n
         crop, crop_mask, W = warp_crop(surround, quad, side)
         if crop_mask.mean() < 0.05:
-            return _fail(result, it, "the crop has almost no valid candidate pixels", cfg)
+            return _with_structure(_fail(result, it, "the crop has almost no valid candidate pixels", cfg), query, kept)
         crop_ref = Reference(crop, crop_mask, query.photometric)
         # Iteration 0 searches the angles ("auto": on a query downsampled to the crop's side); later crops are
         # warped into the unturned query's frame, so they match the query as it is, in full.
@@ -284,11 +286,13 @@ def coregister(
             stop_inliers=cfg.rotation_stop_inliers,
             # A best coarse angle that would be screened out at full resolution gets the next ones checked.
             recheck_below=cfg.early_reject_below if search else 0,
+            structure=False,  # measured once, on the iteration kept (below)
         )
         result.aligner_s += loc.timing.get("align", 0.0)
         if loc.status == "failed":
             result.inliers, result.matches = loc.n_inliers, loc.n_matches
-            return _fail(result, it, loc.reason, cfg)
+            return _with_structure(_fail(result, it, loc.reason, cfg), query, kept)
+        kept = (crop_ref, W)
         new_quad = project_points(loc.H, q_corners)
         move = None if it == 0 else float(np.max(np.linalg.norm(new_quad - quad, axis=1)) / width)
         result = dataclasses.replace(
@@ -315,7 +319,17 @@ def coregister(
         if cfg.early_stop and move is not None and move < cfg.converge_frac:
             result.converged = True
             break
-    return result
+    return _with_structure(result, query, kept)
+
+
+def _with_structure(result: CoregResult, query: PreparedQuery, kept) -> CoregResult:
+    """``result`` with the structure agreement of the query on the crop of the iteration it keeps (``kept`` =
+    (crop, W), ``W`` its pixels → surround pixels) in its evidence; as it is without a homography."""
+    if result.H is None or kept is None:
+        return result
+    crop, W = kept
+    s = structure_agreement(query.image, query.mask, crop.image, crop.mask, np.linalg.inv(W) @ result.H)
+    return dataclasses.replace(result, evidence={**result.evidence, "structure": s})
 
 
 def _fail(result: CoregResult, it: int, why: str, cfg: CoregConfig) -> CoregResult:

@@ -5,6 +5,7 @@ from geoloc.geometry.verify import (
     check_homography,
     estimate_affine,
     estimate_homography,
+    homography_jacobian,
     image_corners,
     project_points,
 )
@@ -14,6 +15,7 @@ __all__ = [
     "check_homography",
     "estimate_affine",
     "estimate_homography",
+    "homography_jacobian",
     "image_corners",
     "project_points",
 ]

@@ -64,6 +64,13 @@ def project_points(H: np.ndarray, pts) -> np.ndarray:
     return out
 
 
+def homography_jacobian(H: np.ndarray, x: float, y: float) -> np.ndarray:
+    """The 2×2 Jacobian of the homography ``H`` at point (x, y) (its local linear map)."""
+    H = np.asarray(H, dtype=np.float64)
+    p = H @ np.array([x, y, 1.0])
+    return (H[:2, :2] * p[2] - np.outer(p[:2], H[2, :2])) / p[2] ** 2
+
+
 def image_corners(width: float, height: float) -> np.ndarray:
     """(4, 2) outer corners TL, TR, BR, BL of a width×height image in pixel-centre coordinates."""
     return np.array([[-0.5, -0.5], [width - 0.5, -0.5], [width - 0.5, height - 0.5], [-0.5, height - 0.5]])

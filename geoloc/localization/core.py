@@ -117,6 +117,7 @@ def register(
     guide: Guide | None = None,
     stop_inliers: int = 0,
     recheck_below: int = 0,
+    structure: bool = True,
 ) -> Localization:
     """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
     aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
@@ -126,7 +127,8 @@ def register(
     coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
     ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame. Without a
     policy a usable fit has status ``matched`` (not judged yet). ``stop_inliers``, ``recheck_below``: see
-    :func:`~geoloc.localization.views.best_view`.
+    :func:`~geoloc.localization.views.best_view`. ``structure=False`` leaves the evidence's structure agreement
+    (one warp of the query) unmeasured, for a caller that measures it only on the result it keeps.
     """
     t0 = time.perf_counter()
     m, tried = best_view(
@@ -182,7 +184,9 @@ def register(
         expected_area=expected_area,
         tilt_deg=tilt_deg,
         H=H,
-        structure=structure_agreement(views.image, views.mask, ref.image, ref.mask, model.matrix),
+        structure=structure_agreement(views.image, views.mask, ref.image, ref.mask, model.matrix)
+        if structure
+        else None,
     )
     if policy is None:
         return Localization("matched", "", evidence=ev, **base)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from geoloc.geometry.polygon import polygon_area
-from geoloc.geometry.verify import GeometricModel, image_corners, project_points
+from geoloc.geometry.verify import GeometricModel, homography_jacobian, image_corners, project_points
 
 FEATURES = (
     "inliers",
@@ -51,11 +51,10 @@ def inlier_spread(points: np.ndarray, size) -> float:
 
 def local_anisotropy(H: np.ndarray, size) -> float:
     """log(σmax / σmin) of the Jacobian of ``H`` at the centre of a ``size`` image (0 for a similarity)."""
-    w, h = float(size[0]), float(size[1])
-    c = np.array([(w - 1) / 2, (h - 1) / 2])
-    eps = 0.5 * max(w, h) / 100
-    p = project_points(H, [c, c + [eps, 0], c + [0, eps]])
-    J = np.column_stack([(p[1] - p[0]) / eps, (p[2] - p[0]) / eps])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        J = homography_jacobian(H, (float(size[0]) - 1) / 2, (float(size[1]) - 1) / 2)
+    if not np.isfinite(J).all():  # the centre maps to infinity
+        return float("inf")
     s = np.linalg.svd(J, compute_uv=False)
     return float(math.log(s[0] / s[1])) if s[1] > 0 and np.isfinite(s).all() else float("inf")
 

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from geoloc.geometry.verify import project_points
+from geoloc.geometry.verify import homography_jacobian
 
 #: Side (px) of the working grid: the comparison runs at this size or below.
 WORK_SIDE = 512
@@ -35,16 +35,6 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
     g = image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
     return g.astype(np.float32)
-
-
-def _local_scale(H: np.ndarray, size) -> float:
-    """Reference pixels per query pixel at the query's centre (square root of the Jacobian's determinant)."""
-    w, h = float(size[0]), float(size[1])
-    c = np.array([(w - 1) / 2, (h - 1) / 2])
-    eps = max(1.0, max(w, h) / 100)
-    p = project_points(H, [c, c + [eps, 0], c + [0, eps]])
-    det = abs(np.linalg.det(np.column_stack([(p[1] - p[0]) / eps, (p[2] - p[0]) / eps])))
-    return math.sqrt(det) if np.isfinite(det) and det > 0 else 0.0
 
 
 def structure_agreement(
@@ -62,7 +52,10 @@ def structure_agreement(
     from geoloc.imaging.warp import resize_image
 
     H = np.asarray(H, float)
-    s = _local_scale(H, (query.shape[1], query.shape[0]))
+    # Reference pixels per query pixel at the query's centre.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        det = abs(np.linalg.det(homography_jacobian(H, (query.shape[1] - 1) / 2, (query.shape[0] - 1) / 2)))
+    s = math.sqrt(det) if np.isfinite(det) else 0.0
     if not 1e-3 < s < 1e3:
         return None
     r, rm, S = reference, reference_mask, np.eye(3)

@@ -35,7 +35,7 @@ import numpy as np
 
 from geoloc import sampledata
 from geoloc.errors import InputError
-from geoloc.geometry import image_corners, project_points
+from geoloc.geometry import homography_jacobian, image_corners, project_points
 from geoloc.imaging import stretch_to_uint8
 
 # name -> (sensor, band)
@@ -94,9 +94,7 @@ def homography_about_center(
 
 def _local_scale(H: np.ndarray, x: float, y: float) -> float:
     """Linear magnification of H around (x, y) (square root of the Jacobian determinant)."""
-    p = H @ np.array([x, y, 1.0])
-    J = (H[:2, :2] * p[2] - np.outer(p[:2], H[2, :2])) / p[2] ** 2
-    return float(np.sqrt(abs(np.linalg.det(J))))
+    return float(np.sqrt(abs(np.linalg.det(homography_jacobian(H, x, y)))))
 
 
 def warp_pair(

@@ -74,6 +74,7 @@ def test_iterative_coregistration_recovers_known_footprint(s2_rgb):
     width = math.sqrt(s.footprint_area_px)
     assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * width
     assert res.iterations_used >= 2
+    assert res.evidence["structure"] > 0.8  # measured once, on the kept iteration's crop
 
 
 def test_rotation_search_auto_recovers_an_arbitrary_angle_with_an_upright_aligner(s2_rgb):
