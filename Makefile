@@ -37,10 +37,11 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m ruff format --check .
 
+# --overwrite: a second `make demo` replaces the first one's results in out/.
 demo: $(STAMP)
 	mkdir -p out
-	$(GEOLOC) astronaut --export geotiff
-	$(GEOLOC) uav --export geotiff
+	$(GEOLOC) astronaut --export geotiff --overwrite
+	$(GEOLOC) uav --export geotiff --overwrite
 
 bench: $(STAMP)
 	@set -e; for f in bench/*.py; do [ -e "$$f" ] || continue; echo "== $$f" >&2; $(PY) "$$f"; done

@@ -12,6 +12,7 @@ process's umask, not the private ones of ``mkstemp``/``mkdtemp``.
 
 from __future__ import annotations
 
+import errno
 import math
 import os
 import shutil
@@ -22,6 +23,8 @@ from pathlib import Path
 from typing import Any, BinaryIO, Iterator
 
 import numpy as np
+
+from geoloc.errors import InputError
 
 TMP_SUFFIX = ".tmp"
 _UMASK_LOCK = threading.Lock()
@@ -51,6 +54,27 @@ def temporary_beside(path: str | os.PathLike, ext: str = "") -> Path:
     except OSError as exc:
         raise OSError(exc.errno, exc.strerror, str(path)) from exc
     return Path(tmp)
+
+
+def refuse_link(path: str | os.PathLike) -> None:
+    """:class:`InputError` when ``path`` is a symbolic link: a run writes the files of its folder in place, never
+    through a link to somewhere else."""
+    if os.path.islink(path):
+        raise InputError(
+            "is a symbolic link: a run folder's files are written in place, never through a link",
+            path=path,
+            hint="remove the link (or give another --out folder)",
+        )
+
+
+def open_nofollow(path: str | os.PathLike, flags: int, mode: int = 0o666) -> int:
+    """``os.open`` that does not follow a symbolic link at ``path`` (:func:`refuse_link`'s error instead)."""
+    try:
+        return os.open(path, flags | os.O_NOFOLLOW, mode)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP and os.path.islink(path):
+            refuse_link(path)
+        raise
 
 
 def _fsync(path: Path) -> None:

@@ -62,3 +62,7 @@ class FolderInUseError(GeolocError, BlockingIOError):
 
 class PathEscapeError(GeolocError, PermissionError):
     """A path in a manifest that points outside its dataset folder."""
+
+
+class ExportFailedError(GeolocError, OSError):
+    """Exports that could not be written (a full disk): their items are not finished, ``--resume`` redoes them."""

@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
+from geoloc.atomicio import open_nofollow
 from geoloc.errors import FolderInUseError
 
 LOCK_NAME = ".geoloc.lock"
@@ -48,7 +49,7 @@ def _acquire(path: Path, warn: Callable[[str], None]) -> tuple[int, dict]:
     """Lock ``path`` (created when missing); returns (fd, what the file held before: a killed run's holder or {})."""
     while True:
         try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = open_nofollow(path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
             raise OSError(exc.errno, exc.strerror, str(path)) from exc
         try:

@@ -10,9 +10,12 @@ summary. :func:`run_job` owns the rest, identically for every pipeline:
 - ``run.json`` holds the run's settings; ``resume`` refuses a folder whose earlier run used other settings;
 - every record is appended and flushed to its log as its item finishes (fsynced within 0.1 s, see
   :mod:`geoloc.runlog`); related rows (the astronaut candidates) go to further logs, contiguously per item;
+- ``run.json`` records the pipeline: a folder another pipeline wrote is refused;
 - ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops the lines that
-  are not records (and says how many), drops related rows of items that did not finish and removes the hidden
-  temporaries a killed writer left anywhere under the folder;
+  are not records (and says how many), checks every record against its schema (an invalid one is an error
+  naming its line, or skipped with ``skip_bad``), keeps the last record of a key written twice (with a warning),
+  redoes items whose exports could not be written and drops related rows of items that did not finish;
+- every run first removes the hidden temporaries a killed writer left anywhere under the folder;
 - keys are unique: an item whose key an earlier item of the input had is skipped, with one warning line;
 - items run through a :mod:`geoloc.parallel` executor (serial, or Dask); a crashed task still gives its item
   a record; ``limit`` keeps the first N items of the input, finished ones included;
@@ -35,10 +38,12 @@ from typing import Any, Callable, Iterable, Iterator
 import numpy as np
 
 from geoloc.atomicio import atomic_write_text, remove_stale_tmp
-from geoloc.errors import InputError
+from geoloc.errors import ExportFailedError, InputError
+from geoloc.export.item import export_failed
 from geoloc.parallel import SerialExecutor
 from geoloc.runlock import hold_folder
 from geoloc.runlog import RunLog, read_line, read_range
+from geoloc.schemas import LOG_SCHEMAS
 
 RUN_FILE = "run.json"
 #: Duplicate keys named in the warning (its count covers all).
@@ -136,19 +141,46 @@ class RunResult:
         return [row for o in self.rows for row in o.related[which]]
 
 
-def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterable[str] | None = None) -> None:
-    """Write ``run.json``; with ``resume``, first refuse when the earlier run's settings differ (``compare``:
-    the keys that must match, default all)."""
+def finished_records(out_dir: str | Path) -> dict[str, int]:
+    """Records in the run logs (data_specs names: ``frames.jsonl``, ``queries.jsonl``…) of ``out_dir`` and its
+    sub-folders, by relative path; empty for a folder without an earlier run."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return {}
+    found = {}
+    for path in sorted(p for p in out_dir.rglob("*.jsonl") if p.name in LOG_SCHEMAS and not p.is_symlink()):
+        with open(path, "rb") as fh:
+            if n := sum(1 for line in fh if line.strip()):
+                found[str(path.relative_to(out_dir))] = n
+    return found
+
+
+def check_settings(
+    out_dir: Path, settings: dict, resume: bool, compare: Iterable[str] | None = None, pipeline: str | None = None
+) -> None:
+    """Write ``run.json`` (``settings`` and the ``pipeline`` that writes the folder); first refuse a folder that
+    another pipeline wrote, and, with ``resume``, one whose earlier run's settings differ (``compare``: the keys
+    that must match, default all)."""
     path = out_dir / RUN_FILE
-    if resume and path.exists():
+    old = None
+    if path.exists():
         try:
             old = json.loads(path.read_text(encoding="utf-8"))
         except ValueError as exc:
-            raise InputError(
-                f"cannot resume: unreadable {RUN_FILE} ({exc})",
-                path=path,
-                hint="use a new --out folder or drop --resume",
-            ) from None
+            if resume:
+                raise InputError(
+                    f"cannot resume: unreadable {RUN_FILE} ({exc})",
+                    path=path,
+                    hint="use a new --out folder or drop --resume",
+                ) from None
+        old = old if isinstance(old, dict) else None
+    if old is not None and pipeline is not None and old.get("pipeline", pipeline) != pipeline:
+        raise InputError(
+            f"this folder holds another pipeline's run ({old['pipeline']}, not {pipeline})",
+            path=out_dir,
+            hint="give another --out folder (or delete this one)",
+        )
+    if resume and old is not None:
         if "schema_version" in settings and old.get("schema_version", 1) != settings["schema_version"]:
             raise InputError(
                 f"cannot resume: the records in this folder are of schema version "
@@ -156,7 +188,7 @@ def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterabl
                 path=out_dir,
                 hint="use a new --out folder or drop --resume",
             )
-        keys = list(compare) if compare is not None else sorted(set(old) | set(settings))
+        keys = list(compare) if compare is not None else sorted((set(old) | set(settings)) - {"pipeline"})
         new = json.loads(json.dumps(settings, default=str))  # compare as the file would store it
         diff = [k for k in keys if old.get(k) != new.get(k)]
         if diff:
@@ -165,7 +197,8 @@ def check_settings(out_dir: Path, settings: dict, resume: bool, compare: Iterabl
                 path=out_dir,
                 hint="use a new --out folder or drop --resume",
             )
-    atomic_write_text(path, json.dumps(settings, indent=2, ensure_ascii=False, default=str))
+    stored = {**settings, "pipeline": pipeline} if pipeline is not None else settings
+    atomic_write_text(path, json.dumps(stored, indent=2, ensure_ascii=False, default=str))
 
 
 def run_job(
@@ -182,6 +215,8 @@ def run_job(
     limit: int | None = None,
     progress: Callable[[str, str], None] | None = None,
     warn: Callable[[str], None] | None = None,
+    skip_bad: bool = False,
+    pipeline: str | None = None,
 ) -> tuple[dict, Records]:
     """Run ``job``; returns (summary, records in item order). See the module docstring.
 
@@ -190,6 +225,11 @@ def run_job(
     ``progress(key, status)`` is called once per item of the input, finished-earlier ones included.
     ``warn(line)`` gets what the run reports about its input and folder (duplicate keys, unreadable log lines,
     a killed run's lock taken over), by the time ``finish`` runs.
+    ``skip_bad``: a resumed log's records that do not match their schema are skipped (their items run again)
+    instead of refused. ``pipeline``: the name recorded in run.json (default: the main log's); a folder that
+    another pipeline wrote is refused.
+    Items whose exports failed to write get their record, and the run ends, once ``finish`` has run, with
+    :class:`ExportFailedError` (a resumed run redoes them).
     """
     if limit is not None and limit < 0:
         raise InputError(f"limit must be ≥ 0, got {limit}")
@@ -197,7 +237,20 @@ def run_job(
     warn = warn or (lambda line: None)
     with hold_folder(out_dir, warn):
         return _run_held(
-            job, out_dir, logs, key_field, settings, resume, compare, aligner, executor, limit, progress, warn
+            job,
+            out_dir,
+            logs,
+            key_field,
+            settings,
+            resume,
+            compare,
+            aligner,
+            executor,
+            limit,
+            progress,
+            warn,
+            skip_bad,
+            pipeline or Path(logs[0]).stem,
         )
 
 
@@ -214,10 +267,11 @@ def _run_held(
     limit,
     progress,
     warn: Callable[[str], None],
+    skip_bad: bool,
+    pipeline: str,
 ) -> tuple[dict, Records]:
-    check_settings(out_dir, settings, resume, compare)
-    if resume:
-        remove_stale_tmp(out_dir, recursive=True)
+    check_settings(out_dir, settings, resume, compare, pipeline)
+    remove_stale_tmp(out_dir, recursive=True)  # a killed run's temporaries: the folder is held, none is in use
     paths = [out_dir / name for name in logs]
     index = _Index(len(logs) - 1)
     with ExitStack() as stack:
@@ -226,17 +280,7 @@ def _run_held(
         done: dict[str, int] = {}
         spans: list[dict[str, tuple[int, int]]] = []
         if resume:
-            torn = {log.path.name: n for log in (main, *related) if (n := log.unreadable())}
-            if torn.get(main.path.name):
-                main.keep_only()
-            done = {str(r[key_field]): off for off, r in main.scan()}
-            spans = [log.keep_only(done) for log in related]
-            if torn:
-                where = ", ".join(f"{v} in {k}" for k, v in torn.items())
-                warn(
-                    f"resume: {sum(torn.values())} unreadable log line(s) skipped ({where}): treated as torn, "
-                    f"items without a record run again"
-                )
+            done, spans = _read_back(main, related, skip_bad, warn)
         empty = (0, 0)
         seen: set[str] = set()
         duplicates, named, unnamed = 0, {}, False
@@ -277,11 +321,14 @@ def _run_held(
 
         executor = executor or SerialExecutor()
         next_write = 0.0
+        failed_exports: list[str] = []
         for result in executor.map(job.task, submitted(), aligner, *job.shared):
             position, item = in_flight.pop(result.index)
             out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
             item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
             index.add(position, main.append(out.record), item_spans)
+            if export_failed(out.record):
+                failed_exports.append(f"{job.key(item)}: {out.record['export'].get('error', '')}")
             if progress is not None:
                 progress(job.key(item), str(out.record.get("status", "")))
             if time.monotonic() >= next_write:
@@ -292,4 +339,45 @@ def _run_held(
         for n, (k, off) in enumerate(sorted(done.items(), key=lambda kv: kv[1])):
             index.add(_LEFTOVER + n, off, [s.get(k, empty) for s in spans])
     records = Records(paths, index)
-    return job.finish(records), records
+    summary = job.finish(records)
+    if failed_exports:
+        raise ExportFailedError(
+            f"the exports of {len(failed_exports)} item(s) could not be written (first: {failed_exports[0]})",
+            path=out_dir,
+            hint="free space or fix the cause, then rerun with --resume: those items are redone",
+        )
+    return summary, records
+
+
+def _read_back(main: RunLog, related: list[RunLog], skip_bad: bool, warn) -> tuple[dict, list[dict]]:
+    """The finished items of a resumed run (key → offset of its record) and their related rows' byte ranges, the
+    logs checked whole (see :meth:`RunLog.read_back`) and cleaned; one warning line per kind of line dropped."""
+    torn = {log.path.name: n for log in (main, *related) if (n := log.unreadable())}
+    redo = sum(1 for _, r in main.scan() if export_failed(r))
+    done, duplicates = main.read_back(lambda r: not export_failed(r), skip_bad)
+    spans = [log.keep_only(done, skip_bad) for log in related]
+    bad = set().union(*(log.bad_keys for log in related))
+    done = {k: off for k, off in done.items() if k not in bad}  # an item with an invalid related row runs again
+    if torn:
+        where = ", ".join(f"{v} in {k}" for k, v in torn.items())
+        warn(
+            f"resume: {sum(torn.values())} unreadable log line(s) skipped ({where}): treated as torn, "
+            f"items without a record run again"
+        )
+    skipped = [f"{log.path.name} line {n}" for log in (main, *related) for n in log.skipped]
+    if skipped:
+        more = ", …" if len(skipped) > _NAMED_DUPLICATES else ""
+        warn(
+            f"resume: {len(skipped)} invalid record(s) skipped ({', '.join(skipped[:_NAMED_DUPLICATES])}{more}): "
+            f"their items run again"
+        )
+    if duplicates:
+        named = list(dict.fromkeys(duplicates))
+        more = ", …" if len(named) > _NAMED_DUPLICATES else ""
+        warn(
+            f"resume: {len(duplicates)} duplicate record(s) in {main.path.name} "
+            f"({', '.join(named[:_NAMED_DUPLICATES])}{more}): the last of each key is kept"
+        )
+    if redo:
+        warn(f"resume: {redo} item(s) whose exports could not be written run again")
+    return done, spans

@@ -1,5 +1,6 @@
 import cv2
 import numpy as np
+import pytest
 
 from geoloc.imagefile import truncated, truncation
 
@@ -31,3 +32,33 @@ def test_padding_after_the_jpeg_end_other_formats_and_missing_files_pass(tmp_pat
     other.write_bytes(b"II*\x00" + b"\x01" * 50)
     assert truncation(other) is None
     assert truncation(tmp_path / "missing.jpg") is None
+
+
+def test_an_image_over_the_pixel_limit_is_refused_from_its_header(tmp_path, monkeypatch):
+    from geoloc.errors import ConfigError, RasterReadError
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imagefile import MAX_IMAGE_PIXELS, PIXELS_ENV, image_size, max_image_pixels
+
+    path = tmp_path / "big.png"
+    path.write_bytes(_encoded(".png"))  # 80×64 = 5120 px
+    assert image_size(path) == (80, 64) and max_image_pixels() == MAX_IMAGE_PIXELS >= 6000 * 4000
+    raster = GeoRaster.open(path)
+    monkeypatch.setenv(PIXELS_ENV, "5119")
+    with pytest.raises(RasterReadError, match="image of 80×64 px is over the limit of 5,119 pixels") as info:
+        raster.read()
+    assert info.value.path == str(path) and PIXELS_ENV in info.value.hint
+    assert raster.read((0, 0, 40, 64)).shape == (3, 64, 40)  # a window under the limit is read
+    monkeypatch.setenv(PIXELS_ENV, "5120")
+    assert raster.read().shape == (3, 64, 80)
+    monkeypatch.setenv(PIXELS_ENV, "lots")
+    with pytest.raises(ConfigError, match=PIXELS_ENV):
+        max_image_pixels()
+
+
+def test_align_refuses_an_image_over_the_limit_in_one_line(run_cli, tmp_path):
+    path = tmp_path / "big.png"
+    path.write_bytes(_encoded(".png"))
+    res = run_cli(["align", path, path, "--aligner", "sift"], env={"GEOLOC_MAX_IMAGE_PIXELS": "1000"})
+    assert res.exit_code == 1
+    err = res.stderr.strip().splitlines()
+    assert err[0].startswith(f"error: {path}: image of 80×64 px is over the limit of 1,000 pixels"), err

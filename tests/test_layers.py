@@ -44,6 +44,7 @@ LAYERS: dict[str, int] = {
     "atomicio": 2,
     "tables": 2,
     "safepath": 2,
+    "schemas": 2,
     "sampledata": 2,
     "weights": 2,
     "imagefile": 2,

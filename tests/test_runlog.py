@@ -4,7 +4,8 @@ import os
 
 import pytest
 
-from geoloc.runlog import RunLog, read_line, read_range
+from geoloc.errors import InputError
+from geoloc.runlog import RunLog, iter_records, read_line, read_range
 
 
 def test_append_is_durable_and_resume_cuts_a_torn_line(tmp_path):
@@ -100,3 +101,40 @@ def test_a_write_on_a_full_disk_names_the_log_and_leaves_it_whole_up_to_the_last
         assert [r["id"] for _, r in log.scan()] == ["a"]
         log.append({"id": "b", "n": 2})
     assert [json.loads(line)["id"] for line in path.read_text().splitlines()] == ["a", "b"]
+
+
+RECORD = {"key": "a", "status": "localized", "reason_code": None, "reason": "", "aligner": "sift", "centre": [8, 47]}
+
+
+def _log(path, *records):
+    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    return path
+
+
+@pytest.mark.parametrize(
+    "bad, why",
+    [
+        ({"key": "b"}, "'status' is a required property"),
+        ({**RECORD, "key": "b", "centre": [999, 999]}, "centre/.: 999 is greater than the maximum"),
+    ],
+)
+def test_a_record_that_breaks_its_schema_is_refused_by_line_before_the_log_changes(tmp_path, bad, why):
+    path = _log(tmp_path / "log.jsonl", RECORD, bad, {**RECORD, "key": "c"})
+    before = path.read_bytes()
+    with RunLog(path, key="key", resume=True, schema="record-common") as log:
+        with pytest.raises(InputError, match=rf"line 2 is not a valid record \(.*{why}") as info:
+            log.read_back()
+        assert info.value.path == str(path)
+    assert path.read_bytes() == before
+    with RunLog(path, key="key", resume=True, schema="record-common") as log:
+        done, duplicates = log.read_back(skip_bad=True)
+        assert sorted(done) == ["a", "c"] and log.skipped == [2] and duplicates == []
+    assert [json.loads(line)["key"] for line in path.read_text().splitlines()] == ["a", "c"]
+
+
+def test_a_log_is_read_against_the_schema_its_name_gives(tmp_path):
+    path = _log(tmp_path / "frames.jsonl", {"key": "r/x"})
+    with pytest.raises(InputError, match="line 1 is not a valid record") as info:
+        list(iter_records(path))
+    assert info.value.path == str(path)
+    assert list(iter_records(_log(tmp_path / "log.jsonl", {"key": "r/x"}))) == [{"key": "r/x"}]  # no schema

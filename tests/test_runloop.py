@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
-from geoloc.errors import InputError
+from geoloc.errors import ExportFailedError, InputError
 from geoloc.parallel import SerialExecutor
-from geoloc.runloop import RUN_FILE, Job, Output, run_job
+from geoloc.runloop import RUN_FILE, Job, Output, finished_records, run_job
 
 LOGS = ("items.jsonl", "parts.jsonl")
 
@@ -206,3 +207,86 @@ def test_resume_refuses_records_of_another_schema_version(tmp_path):
     assert "\n" not in exc.value.message
     check_settings(tmp_path, {"schema_version": 2, "aligner": "sift"}, resume=False)  # a new run may start
     check_settings(tmp_path, {"schema_version": 2, "aligner": "sift"}, resume=True, compare=("aligner",))
+
+
+def _export_task(aligner, item: int, failing: set) -> Output:
+    export = (
+        {"error": "RasterioIOError: Write failed", "failed": True} if item in failing else {"geotiff": f"{item}.tif"}
+    )
+    return Output({"key": f"k{item}", "status": "ok", "export": export}, ([],))
+
+
+def _export_run(tmp_path, failing: set, **kw):
+    job = dataclasses.replace(_job(range(4), []), task=_export_task, shared=(failing,))
+    return run_job(job, out_dir=tmp_path, logs=LOGS, key_field="key", settings={"aligner": "none"}, **kw)
+
+
+def test_an_item_whose_export_failed_ends_the_run_with_an_error_and_resume_redoes_it(tmp_path):
+    with pytest.raises(ExportFailedError, match=r"exports of 1 item\(s\) could not be written \(first: k2: Rasterio"):
+        _export_run(tmp_path, {2})
+    assert json.loads((tmp_path / LOGS[0]).read_text().splitlines()[2])["export"]["failed"] is True
+    warnings = []
+    summary, records = _export_run(tmp_path, set(), resume=True, warn=warnings.append)
+    assert summary["keys"] == ["k0", "k1", "k2", "k3"]
+    assert [o.record["export"] for o in records][2] == {"geotiff": "2.tif"}
+    assert [json.loads(line)["key"] for line in (tmp_path / LOGS[0]).read_text().splitlines()] == [
+        "k0",
+        "k1",
+        "k3",
+        "k2",
+    ]  # the failed record is gone, the redone one appended
+    assert warnings == ["resume: 1 item(s) whose exports could not be written run again"]
+
+
+def test_resume_keeps_the_last_of_duplicated_records_and_says_so(tmp_path):
+    _run(tmp_path, range(3), [])
+    log = tmp_path / LOGS[0]
+    lines = log.read_text().splitlines(keepends=True)
+    log.write_text("".join(lines) + lines[1].replace('"value": 1', '"value": 7'))
+    warnings = []
+    _, records = _run(tmp_path, range(3), [], resume=True, warn=warnings.append)
+    assert [o.record["value"] for o in records] == [0, 7, 4]
+    assert warnings == ["resume: 1 duplicate record(s) in items.jsonl (k1): the last of each key is kept"]
+    assert len(log.read_text().splitlines()) == 3
+
+
+def test_a_folder_written_by_another_pipeline_is_refused_before_anything_changes(tmp_path):
+    _run(tmp_path, range(2), [], pipeline="astronaut")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    for resume in (False, True):
+        with pytest.raises(InputError, match=r"this folder holds another pipeline's run \(astronaut, not uav\)"):
+            _run(tmp_path, range(2), [], pipeline="uav", resume=resume)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+    assert json.loads((tmp_path / RUN_FILE).read_text())["pipeline"] == "astronaut"
+    _run(tmp_path, range(2), [], pipeline="astronaut", resume=True)  # its own pipeline resumes
+
+
+@pytest.mark.parametrize("name", [LOGS[0], ".geoloc.lock"])
+def test_a_symbolic_link_inside_the_run_folder_is_refused_not_written_through(tmp_path, name):
+    outside = tmp_path / "outside.txt"
+    outside.write_text("keep me\n")
+    out = tmp_path / "out"
+    _run(out, range(2), [])
+    (out / name).unlink(missing_ok=True)
+    (out / name).symlink_to(outside)
+    for resume in (False, True):
+        with pytest.raises(InputError, match="is a symbolic link"):
+            _run(out, range(2), [], resume=resume)
+    assert outside.read_text() == "keep me\n"
+
+
+def test_every_run_removes_a_killed_runs_temporaries_first(tmp_path):
+    from geoloc.atomicio import temporary_beside
+
+    stale = [temporary_beside(tmp_path / "uav.gpkg", ".gpkg"), temporary_beside(tmp_path / "x" / "features")]
+    _run(tmp_path, range(2), [])  # not a resume
+    assert not any(p.exists() for p in stale)
+
+
+def test_finished_records_counts_the_run_logs_of_a_folder(tmp_path):
+    assert finished_records(tmp_path / "none") == {}
+    (tmp_path / "calibration").mkdir()
+    (tmp_path / "frames.jsonl").write_text('{"key": "a"}\n\n{"key": "b"}\n')
+    (tmp_path / "calibration" / "queries.jsonl").write_text('{"query_id": "q"}\n')
+    (tmp_path / "other.jsonl").write_text('{"x": 1}\n')
+    assert finished_records(tmp_path) == {"calibration/queries.jsonl": 1, "frames.jsonl": 2}

@@ -421,6 +421,7 @@ def run_search(
         aligner=aligner,
         executor=executor,
         limit=limit,
+        pipeline="astronaut-search",
     )
     by_id = {r["query_id"]: r for r in records.records()}
     chosen = photos.queries if limit is None else photos.queries[:limit]

@@ -32,6 +32,7 @@ from geoloc.cli.common import (
     NoReportOpt,
     OutOpt,
     OutputFormat,
+    OverwriteOpt,
     PlotOpt,
     ProtocolOpt,
     ResumeOpt,
@@ -39,6 +40,7 @@ from geoloc.cli.common import (
     SchedulerOpt,
     WorkersOpt,
     check_device,
+    check_rerun,
     err_console,
     handle_errors,
     plot_dir,
@@ -69,6 +71,7 @@ def astronaut_command(
     protocol: ProtocolOpt = "earthmatch-aims",
     out: OutOpt = Path("out/astronaut"),
     resume: ResumeOpt = False,
+    overwrite: OverwriteOpt = False,
     plot: PlotOpt = False,
     fmt: FormatOpt = OutputFormat.table,
     device: DeviceOpt = "auto",
@@ -103,22 +106,23 @@ def astronaut_command(
     check_device(device)
     if basemap is not None and queries is None:
         raise typer.BadParameter("the search mode (--basemap) needs the photos", param_hint="--queries")
+    preset = resolve_protocol(  # a wrong preset is refused before anything is written
+        Protocol,
+        protocol,
+        {
+            "aligner": aligner,
+            "cascade": cascade.value if cascade else None,
+            "match.rotation_search": rotation_search,
+            "export.formats": export,
+            "export.crs": export_crs,
+        },
+    )
     with hold_folder(out, print_warning):  # before the demo set, the cluster and the run: one run per folder
+        check_rerun(out, resume, overwrite)
         if queries is None:
             demo_dir = out / "demo-data"
             err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")
             queries = ensure_demo(demo_dir)
-        preset = resolve_protocol(
-            Protocol,
-            protocol,
-            {
-                "aligner": aligner,
-                "cascade": cascade.value if cascade else None,
-                "match.rotation_search": rotation_search,
-                "export.formats": export,
-                "export.crs": export_crs,
-            },
-        )
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
         common = dict(

@@ -26,8 +26,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from typer.core import TyperGroup
 
 from geoloc.atomicio import jsonable
-from geoloc.errors import ConfigError, GeolocError
+from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.localization.rotation import parse_rotation_search
+from geoloc.runloop import finished_records
 
 err_console = Console(stderr=True)
 
@@ -261,13 +262,59 @@ AlignerOpt = Annotated[
     ),
 ]
 ProtocolOpt = Annotated[str, typer.Option("--protocol", help="Protocol preset name or .toml path.")]
-OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Output folder.")]
+
+
+def _out_folder(value: Path | None) -> Path | None:
+    if value is not None and str(value) in ("", "."):
+        raise typer.BadParameter("give the output folder a name (not empty, not the current directory)")
+    return value
+
+
+OutOpt = Annotated[Optional[Path], typer.Option("--out", callback=_out_folder, help="Output folder.")]
 ResumeOpt = Annotated[
     bool,
     typer.Option(
         "--resume", help="Skip items already finished in --out (refused when the earlier run used other settings)."
     ),
 ]
+OverwriteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite",
+        help="Discard the finished results of an earlier run in --out and start again (without it, or --resume, "
+        "a folder holding finished results is refused).",
+    ),
+]
+SkipBadRecordsOpt = Annotated[
+    bool,
+    typer.Option(
+        "--skip-bad-records",
+        help="With --resume: skip log lines that are not valid records (counted in a warning); their items run again.",
+    ),
+]
+
+
+def check_rerun(out: Path, resume: bool, overwrite: bool) -> None:
+    """Refuse to start a run over an earlier run's finished results in ``out`` without ``--resume`` or
+    ``--overwrite``; with ``--overwrite`` say what is discarded."""
+    if resume and overwrite:
+        raise typer.BadParameter("--resume continues the earlier run, --overwrite discards it: give one")
+    if resume:
+        return
+    found = finished_records(out)
+    if not found:
+        return
+    n, where = sum(found.values()), ", ".join(f"{v} in {k}" for k, v in found.items())
+    if overwrite:
+        print_warning(f"--overwrite: {n} finished record(s) of the earlier run in {out} discarded ({where})")
+        return
+    raise InputError(
+        f"this folder holds {n} finished result(s) of an earlier run ({where})",
+        path=out,
+        hint="--resume continues that run, --overwrite discards its results",
+    )
+
+
 PlotOpt = Annotated[bool, typer.Option("--plot", help="Write PNG plots into OUT/plots.")]
 FormatOpt = Annotated[OutputFormat, typer.Option("--format", help="Output as a table (rich) or JSON (stdout).")]
 DeviceOpt = Annotated[str, typer.Option("--device", help="auto, cpu, cuda or cuda:N.")]

@@ -25,13 +25,16 @@ from geoloc.cli.common import (
     NoReportOpt,
     OutOpt,
     OutputFormat,
+    OverwriteOpt,
     PlotOpt,
     ProtocolOpt,
     ResumeOpt,
     RotationSearchOpt,
     SchedulerOpt,
+    SkipBadRecordsOpt,
     WorkersOpt,
     check_device,
+    check_rerun,
     err_console,
     handle_errors,
     plot_dir,
@@ -109,6 +112,8 @@ def uav_command(
     protocol: ProtocolOpt = "uavloc-m3",
     out: OutOpt = Path("out/uav"),
     resume: ResumeOpt = False,
+    overwrite: OverwriteOpt = False,
+    skip_bad_records: SkipBadRecordsOpt = False,
     plot: PlotOpt = False,
     fmt: FormatOpt = OutputFormat.table,
     device: DeviceOpt = "auto",
@@ -156,22 +161,24 @@ def uav_command(
         regions = [cfg.region]
     opened = open_regions(data, regions, tile_table)
     total = opened.frames if limit is None else min(opened.frames, limit)
-    with (
-        hold_folder(out, print_warning),
-        open_executor(workers, scheduler) as executor,
-        run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
-    ):
-        result = run_uav(
-            opened,
-            out,
-            settings,
-            device=device,
-            resume=resume,
-            limit=limit,
-            plot_dir=plot_dir(out, plot),
-            progress=progress,
-            executor=executor,
-        )
+    with hold_folder(out, print_warning):
+        check_rerun(out, resume, overwrite)
+        with (
+            open_executor(workers, scheduler) as executor,
+            run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
+        ):
+            result = run_uav(
+                opened,
+                out,
+                settings,
+                device=device,
+                resume=resume,
+                limit=limit,
+                plot_dir=plot_dir(out, plot),
+                progress=progress,
+                executor=executor,
+                skip_bad=skip_bad_records,
+            )
     finish_run(
         out,
         no_report,

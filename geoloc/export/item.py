@@ -2,7 +2,8 @@
 
 ``--export geotiff`` writes, per localized photo or frame, ``<key>.tif`` (the COG), and where the photo is a
 file, ``<key>.vrt`` (the original photo with its GCPs) and ``<key>.points`` (QGIS). Each file is complete or
-absent (atomic renames): with ``resume`` an item whose files all exist is not exported again, and a run
+absent (atomic renames): with ``resume`` an item whose files all exist is not exported again, an item whose
+export could not be written (a full disk) is not finished, so the resumed run redoes it, and a run
 killed mid-export leaves only hidden temporaries, which the resumed run clears (:mod:`geoloc.runloop`). A placement that
 cannot give a raster (degenerate homography, horizon, antimeridian) yields no files and one reason; it never
 stops the run.
@@ -24,6 +25,12 @@ from geoloc.safepath import safe_stem
 
 FORMATS = ("geotiff",)
 FOLDER = "exports"
+
+
+def export_failed(record: dict) -> bool:
+    """Whether ``record``'s exports could not be written: its item is not finished, a resumed run redoes it."""
+    export = record.get("export")
+    return isinstance(export, dict) and export.get("failed") is True
 
 
 def parse_formats(spec) -> tuple[str, ...]:
@@ -110,8 +117,9 @@ class Exporter:
         tags: dict | None = None,
     ) -> dict:
         """Export one item; returns the record's ``export`` field: ``{"geotiff": path, "vrt": …, "points": …}``
-        (paths relative to the run folder), with ``"skipped": true`` when resumed files were kept, or
-        ``{"error": reason}`` when no raster can be made.
+        (paths relative to the run folder), with ``"skipped": true`` when resumed files were kept,
+        ``{"error": reason}`` when no raster can be made, or ``{"error": reason, "failed": true}`` when writing
+        failed (a full disk, a GDAL error): then the item is not finished (:func:`export_failed`).
 
         ``photo``: the pixels ``H`` was estimated on (array or path), ``H``: their keypoints → reference
         keypoints; ``inliers_*`` (N, 2): the fit's inlier correspondences; ``photo_path``: the photo's file, for
@@ -138,6 +146,6 @@ class Exporter:
                 write_qgis_points(gcps, paths["points"])
         except GeolocError as exc:
             return {"error": exc.message}
-        except Exception as exc:  # a GDAL or disk failure on one item must not end the run
-            return {"error": f"{type(exc).__name__}: {exc}"}
+        except Exception as exc:  # a GDAL or disk failure on one item must not end the run; resume redoes it
+            return {"error": f"{type(exc).__name__}: {exc}", "failed": True}
         return done

@@ -20,7 +20,7 @@ from pyproj import CRS
 from geoloc.errors import GeoreferenceError, InputError, RasterReadError
 from geoloc.georef import transform as tf
 from geoloc.georef.crs import as_crs, from_wgs84, to_wgs84
-from geoloc.imagefile import require_complete
+from geoloc.imagefile import require_complete, require_pixels
 
 
 def _sidecar_crs(path: Path) -> CRS | None:
@@ -234,6 +234,7 @@ class GeoRaster:
         from rasterio.errors import NotGeoreferencedWarning, RasterioError
         from rasterio.windows import Window
 
+        require_pixels(self.path, *(window[2:] if out_shape is None else out_shape[::-1]))
         kwargs = {}
         if out_shape is not None:
             kwargs = {"out_shape": (len(idx), *out_shape), "resampling": Resampling[resampling]}

@@ -18,7 +18,7 @@ from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
-from geoloc.imagefile import require_complete
+from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, Localization, MatchSettings, localize
 from geoloc.uav.tiles import Tile
@@ -126,17 +126,31 @@ class FrameLocalization:
         return self.loc.scale
 
 
+#: The smallest frame side that can be matched.
+MIN_FRAME_PX = 8
+
+
 def read_frame(path: str | Path) -> np.ndarray:
     """A frame image as (H, W, 3) RGB uint8; RasterReadError for a missing, empty, truncated or corrupt file."""
     import cv2
 
     path = Path(path)
+    if path.is_dir():
+        raise RasterReadError("is a folder, not a frame image", path=path)
     if not path.is_file():
         raise RasterReadError("frame file not found", path=path)
     require_complete(path)
+    size = image_size(path)
+    if size is not None:
+        require_pixels(path, *size)
+        if min(size) < MIN_FRAME_PX:
+            raise RasterReadError(
+                f"frame of {size[0]}×{size[1]} px is too small to match (at least {MIN_FRAME_PX}×{MIN_FRAME_PX} px)",
+                path=path,
+            )
     data = np.fromfile(path, dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None or img.shape[0] < 8 or img.shape[1] < 8:
+    if img is None or img.shape[0] < MIN_FRAME_PX or img.shape[1] < MIN_FRAME_PX:
         raise RasterReadError("corrupt or unreadable frame image", path=path)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 

@@ -233,6 +233,7 @@ def run_uav(
     tile_table: str | Path | None = None,
     progress: Callable[[str, str], None] | None = None,
     executor=None,
+    skip_bad: bool = False,
 ) -> RunResult:
     """Run every frame of the chosen regions (the first ``limit`` frames of the run at most) with ``protocol`` (its
     aligner and every setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line);
@@ -240,7 +241,7 @@ def run_uav(
 
     ``progress(key, status)`` is called as each frame finishes; ``executor``: a
     :func:`geoloc.parallel.open_executor` result (default: serial, in this process); ``plot_dir``: one overview
-    PNG per region there.
+    PNG per region there; ``skip_bad``: see :func:`geoloc.runloop.run_job`.
     """
     out_dir = Path(out_dir)
     opened = data if isinstance(data, Regions) else open_regions(data, regions, tile_table)
@@ -314,6 +315,8 @@ def run_uav(
             limit=limit,
             progress=progress,
             warn=warnings.append,
+            skip_bad=skip_bad,
+            pipeline="uav",
         )
         plots = []
         if plot_dir is not None:
