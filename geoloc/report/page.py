@@ -34,9 +34,14 @@ def _leaflet_css() -> str:
     return re.sub(r"url\(images/([\w.-]+\.png)\)", inline, (_LEAFLET / "leaflet.css").read_text())
 
 
+_SCRIPT_ESCAPES = {ord(c): f"\\u{ord(c):04x}" for c in "<>&\u2028\u2029"}
+
+
 def _script_json(data: dict) -> str:
-    """JSON safe inside a ``<script>`` element (no ``</`` to end it early)."""
-    return json.dumps(data, ensure_ascii=False, separators=(",", ":")).replace("</", "<\\/")
+    """JSON safe inside a ``<script>`` element: ``<``, ``>``, ``&`` and U+2028/2029 as ``\\uXXXX`` escapes, so no
+    ``</script>`` or ``<!--`` ends or comments it out early; the parsed content is unchanged."""
+    text = json.dumps(data, ensure_ascii=False, separators=(",", ":"))
+    return text.translate(_SCRIPT_ESCAPES)
 
 
 def render(content: dict, basemap: str | None = None) -> str:
