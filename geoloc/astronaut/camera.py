@@ -32,6 +32,9 @@ DEFAULT_ALTITUDE_KM = 420.0
 LOW_ORBIT_ALTITUDE_KM = 350.0
 #: Crew Earth-observation cameras are full-frame DSLRs (Nikon D4/D5/D850: about 35.9 × 23.9 mm).
 FULL_FRAME_MM = (36.0, 24.0)
+#: The highest the station has flown (FACTS: 400–430 km since the reboost): the horizon seen from there bounds
+#: where any of its cameras can look.
+MAX_ALTITUDE_KM = 430.0
 #: First expedition flown after the 2011 reboost (NASA photo ids ``ISS<expedition>-E-<frame>``).
 FIRST_HIGH_ORBIT_EXPEDITION = 28
 _MRF = re.compile(r"^ISS0*(\d+)-", re.IGNORECASE)
@@ -40,6 +43,17 @@ _MRF = re.compile(r"^ISS0*(\d+)-", re.IGNORECASE)
 def horizon_look_deg(altitude_km: float = DEFAULT_ALTITUDE_KM) -> float:
     """Look angle from nadir at which the ray grazes the horizon: asin(R / (R + H))."""
     return math.degrees(math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + altitude_km)))
+
+
+def recorded_tilt(tilt_deg: float | None) -> float | None:
+    """NASA's tilt as evidence: 0 means "not recorded" (photos filed at 0° look up to ~60° off nadir), so it is
+    None like a missing one."""
+    return None if tilt_deg is None or tilt_deg == 0 else float(tilt_deg)
+
+
+def horizon_distance_km(altitude_km: float = MAX_ALTITUDE_KM) -> float:
+    """Great-circle distance from the nadir point to the horizon: R · acos(R / (R + H))."""
+    return EARTH_RADIUS_KM * math.acos(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + altitude_km))
 
 
 def ground_distance_km(look_deg: float, altitude_km: float = DEFAULT_ALTITUDE_KM) -> float:
@@ -120,8 +134,9 @@ class PriorSettings(FrozenConfig):
 
     ``altitude_km`` 0 takes it from the photo (:func:`altitude_for`); ``tilt_tolerance_deg`` widens a known
     tilt (NASA's estimates are coarse), an unknown one spans 0 … ``max_tilt_deg``; ``area_factor`` is the
-    accepted ratio between a measured and a predicted area beyond the geometric range (lens and sensor
-    variants, zoom lenses); ``distance_slack_km`` covers the 0.1° rounding of the nadir point.
+    ratio between a measured and a predicted area beyond the geometric range (lens and sensor variants, zoom
+    lenses) within which the area is called plausible; ``distance_slack_km`` covers the 0.1° rounding of the nadir
+    point. Only the horizon rejects (:attr:`PhotoPrior.horizon_km`); the rest is evidence for ``p_correct``.
     """
 
     enabled: bool = True
@@ -147,8 +162,10 @@ class PriorSettings(FrozenConfig):
 
 @dataclasses.dataclass(frozen=True)
 class PhotoPrior:
-    """What the physics allow for one photo: its footprint area in ``[area_min_km2, area_max_km2]`` and its
-    centre ``[distance_min_km, distance_max_km]`` from ``nadir`` (lon, lat; None when unknown)."""
+    """What the physics make plausible for one photo: its footprint area in ``[area_min_km2, area_max_km2]`` and
+    its centre ``[distance_min_km, distance_max_km]`` from ``nadir`` (lon, lat; None when unknown), for its
+    recorded ``tilt_deg`` (None: not recorded). Only ``horizon_km`` is a hard bound: no camera on the station,
+    at any of its altitudes, sees ground farther from the nadir point."""
 
     area_min_km2: float
     area_max_km2: float
@@ -157,27 +174,40 @@ class PhotoPrior:
     distance_min_km: float
     distance_max_km: float
     altitude_km: float
+    horizon_km: float = math.inf
+    tilt_deg: float | None = None
 
     @property
     def expected_side_km(self) -> float:
         return math.sqrt(self.expected_area_km2)
 
-    def check(self, area_km2: float | None, center: tuple[float, float] | None) -> str:
-        """Why a footprint of ``area_km2`` centred on ``center`` (lon, lat) is impossible ("" when possible)."""
+    def beyond_horizon(self, distance_km: float) -> str:
+        """Why ground ``distance_km`` from the nadir point cannot be in the photo ("" when it can)."""
+        if distance_km > self.horizon_km:
+            return f"beyond the horizon: {distance_km:,.0f} km from the nadir point > {self.horizon_km:,.0f} km"
+        return ""
+
+    def plausibility(self, area_km2: float | None, center: tuple[float, float] | None) -> dict:
+        """Evidence of a footprint of ``area_km2`` centred on ``center`` (lon, lat), None where not measurable:
+
+        - ``area_excess``: log of how far the area lies outside ``[area_min_km2, area_max_km2]`` (0 inside);
+        - ``look_tilt_gap_deg``: |look angle that sees ``center`` − the recorded tilt| (None without a recorded
+          tilt or a nadir point);
+        - ``distance_km``: the centre's distance from the nadir point.
+        """
         from geoloc.georef.footprint import distance_km
 
+        out = {"area_excess": None, "look_tilt_gap_deg": None, "distance_km": None}
         if area_km2 is not None and area_km2 > 0:
-            if area_km2 > self.area_max_km2:
-                return f"area {area_km2:,.0f} km² > {self.area_max_km2:,.0f} km² the lens can see"
-            if area_km2 < self.area_min_km2:
-                return f"area {area_km2:,.0f} km² < {self.area_min_km2:,.0f} km² the lens can see"
+            lo, hi = math.log(self.area_min_km2), math.log(self.area_max_km2)
+            a = math.log(area_km2)
+            out["area_excess"] = max(0.0, a - hi, lo - a)
         if center is not None and self.nadir is not None:
             d = float(distance_km(*center, *self.nadir))
-            if d > self.distance_max_km:
-                return f"centre {d:,.0f} km from the nadir point > {self.distance_max_km:,.0f} km reachable"
-            if d < self.distance_min_km:
-                return f"centre {d:,.0f} km from the nadir point < {self.distance_min_km:,.0f} km for its tilt"
-        return ""
+            out["distance_km"] = d
+            if self.tilt_deg is not None:
+                out["look_tilt_gap_deg"] = abs(look_angle_deg(d, self.altitude_km) - self.tilt_deg)
+        return out
 
     def to_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}
@@ -197,6 +227,7 @@ def photo_prior(
     H = settings.altitude_km or altitude_for(mrf, date)
     horizon = horizon_look_deg(H) - 1.0
     t_max = min(settings.max_tilt_deg, horizon)
+    tilt_deg = recorded_tilt(tilt_deg)
     if tilt_deg is None:
         lo, hi, t_mid = 0.0, t_max, 0.0
     else:
@@ -217,4 +248,6 @@ def photo_prior(
         distance_min_km=max(0.0, ground_distance_km(lo, H) - slack),
         distance_max_km=ground_distance_km(hi, H) + slack,
         altitude_km=H,
+        horizon_km=horizon_distance_km(max(H, MAX_ALTITUDE_KM)) + slack,
+        tilt_deg=tilt_deg,
     )

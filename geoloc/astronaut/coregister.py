@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from geoloc.aligners.base import Aligner
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
@@ -49,10 +49,12 @@ class CoregConfig(FrozenConfig):
     rotation_stop_inliers: int = 0  # end the angle search at a sparse fit with this many inliers (0: try all)
     reuse_query_features: bool = True
     early_reject_below: int = 0  # reject after iteration 0 below this many inliers (0: never; sparse aligners)
+    recheck_below: int = setting(0, ge=0)  # a best coarse angle weaker than this at full size: the next ones tried
     early_reject_pair_confidence: float = 0.0  # … below this pair confidence (aligners that report one)
     keep_previous_on_failure: bool = True  # a later iteration that fails keeps the previous one instead of rejecting
     max_surround_factor: float = 2.0  # surrounds are downsampled so the footprint is ≤ this × image_size
     first_crop_size: int = 0  # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
+    photo_budget_s: float = setting(0.0, ge=0)  # per photo and aligner: later candidates are skipped (0: no limit)
 
     def __post_init__(self):
         if self.rotation_hint_sign not in (1, -1):
@@ -285,12 +287,14 @@ def coregister(
             guide=guide,
             stop_inliers=cfg.rotation_stop_inliers,
             # A best coarse angle that would be screened out at full resolution gets the next ones checked.
-            recheck_below=cfg.early_reject_below if search else 0,
+            recheck_below=cfg.recheck_below if search else 0,
             structure=False,  # measured once, on the iteration kept (below)
+            affine_fallback=search,
         )
         result.aligner_s += loc.timing.get("align", 0.0)
         if loc.status == "failed":
-            result.inliers, result.matches = loc.n_inliers, loc.n_matches
+            if result.status != "matched":  # a kept earlier iteration keeps its own counts
+                result.inliers, result.matches = loc.n_inliers, loc.n_matches
             return _with_structure(_fail(result, it, loc.reason, cfg), query, kept)
         kept = (crop_ref, W)
         new_quad = project_points(loc.H, q_corners)

@@ -29,7 +29,7 @@ from geoloc.export.item import Exporter
 from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
-from geoloc.localization.acceptance import AcceptancePolicy
+from geoloc.localization.acceptance import AcceptancePolicy, never_accept
 from geoloc.localization.cascade import create_aligners
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
 from geoloc.parallel import AlignerSpec
@@ -172,7 +172,7 @@ def run_calibration(
         "split": "calibration",
     }
     _, records = _run_queries(
-        dataset, aligner, protocol, float("inf"), out_dir, resume, None, info, None, progress, executor, warn=warn
+        dataset, aligner, protocol, never_accept(), out_dir, resume, None, info, None, progress, executor, warn=warn
     )
     fallback = protocol.acceptance.fixed_rule()
     policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback, f"calibrated on {dataset.root}")

@@ -16,7 +16,7 @@ import time
 import numpy as np
 from shapely.geometry import mapping
 
-from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior
+from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior, recorded_tilt
 from geoloc.astronaut.coregister import (
     MAX_FIRST_SCALE,
     CoregResult,
@@ -31,9 +31,10 @@ from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
 from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
-from geoloc.localization.acceptance import AcceptancePolicy
+from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule
 from geoloc.localization.cascade import AlignerChain, run_chain
 from geoloc.localization.record import distance_m, status_fields
+from geoloc.localization.rotation import search_angles
 
 
 @dataclasses.dataclass
@@ -44,6 +45,7 @@ class BestMatch:
     surround: Surround
     result: CoregResult
     footprint: Footprint | None
+    p_correct: float | None = None
 
 
 @dataclasses.dataclass
@@ -79,18 +81,34 @@ def _round(ev: dict) -> dict:
 
 
 def reach_check(prior: PhotoPrior | None, nominal) -> str:
-    """Why a candidate cannot hold the photo whatever its pixels show ("" when it can): its nominal footprint
-    lies farther from the nadir point than the camera can see (the surround reaches one footprint width
-    beyond the footprint)."""
+    """Why a candidate cannot hold the photo whatever its pixels show ("" when it can): even the surround's
+    nearest part lies beyond the horizon of the station's highest orbit (the surround reaches one footprint
+    width beyond the footprint)."""
     if prior is None or prior.nadir is None or nominal is None:
         return ""
     c = nominal.centroid
     minx, miny, maxx, maxy = nominal.bounds
     reach = 1.5 * float(distance_km(minx, miny, maxx, maxy))  # centre to the surround's far corner
-    d = float(distance_km(c.x, c.y, *prior.nadir))
-    if d - reach > prior.distance_max_km:
-        return f"out of the camera's reach: {d:,.0f} km from the nadir point > {prior.distance_max_km:,.0f} km"
-    return ""
+    why = prior.beyond_horizon(max(0.0, float(distance_km(c.x, c.y, *prior.nadir)) - reach))
+    return f"out of the camera's reach: {why}" if why else ""
+
+
+def tile_key(cand) -> tuple | None:
+    """What makes two candidates the same ground: the EarthMatch tile id, else the file (None: unknown)."""
+    if cand.name is not None:
+        return ("tile", *cand.name.surround_tile)
+    return ("file", str(cand.path.resolve())) if cand.path is not None else None
+
+
+def _shared_search(aligner, match, a_deg: float, b_deg: float, sign: int) -> bool:
+    """Whether the coregistration of one tile under rotation hint ``a_deg`` and under ``b_deg`` tries the same
+    turns (a rotation-invariant aligner, or a search over the aligner's whole period): then one result serves
+    both."""
+    a = search_angles(aligner, match.rotation_search, sign * a_deg, match.rotation_step_deg)
+    b = search_angles(aligner, match.rotation_search, sign * b_deg, match.rotation_step_deg)
+    if len(a) == 1 and len(b) == 1:
+        return float(aligner.rotation_period_deg) <= 0
+    return {round(x, 6) for x in a} == {round(x, 6) for x in b}
 
 
 def _verify_with(
@@ -112,6 +130,8 @@ def _verify_with(
     label = label or aligner.name
     rule = policy.rule(label)
     run = _Run([], label)
+    done: dict = {}  # tile → (rank, rotation hint, CoregResult) already registered by this aligner
+    t_start = time.perf_counter()
     for cand, nom in zip(spec.candidates, nominal):
         if placements is not None and cand.rank not in placements:
             continue
@@ -119,6 +139,10 @@ def _verify_with(
         far = reach_check(prior, nom)
         if far:
             run.candidates.append(_candidate_record(spec, cand.rank, "rejected", far, label))
+            continue
+        if cfg.photo_budget_s > 0 and c0 - t_start > cfg.photo_budget_s:
+            why = f"the photo's budget of {cfg.photo_budget_s:g} s is spent"
+            run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label))
             continue
         if cand.rank not in surrounds:
             try:
@@ -132,24 +156,36 @@ def _verify_with(
         if isinstance(surround, str):
             run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label))
             continue
-        expected_px, first_scale = _expected(prior, nom, surround, protocol.priors)
-        try:
-            res = coregister(
-                aligner,
-                query,
-                surround,
-                protocol.match,
-                cfg,
-                cand.rotation_deg,
-                first_scale=first_scale,
-                expected_area_px=expected_px,
-                tilt_deg=spec.tilt_deg,
-                placement=None if placements is None else placements[cand.rank],
-            )
-        except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
-            run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}", label))
-            continue
+        tile = tile_key(cand) if placements is None else None
+        twin = done.get(tile) if tile is not None else None
+        if twin is not None and not _shared_search(
+            aligner, protocol.match, twin[1], cand.rotation_deg, cfg.rotation_hint_sign
+        ):
+            twin = None
+        if twin is not None:
+            res = dataclasses.replace(twin[2], aligner_s=0.0, note=f"the same tile as candidate {twin[0]}")
+        else:
+            expected_px, first_scale = _expected(prior, nom, surround, protocol.priors)
+            try:
+                res = coregister(
+                    aligner,
+                    query,
+                    surround,
+                    protocol.match,
+                    cfg,
+                    cand.rotation_deg,
+                    first_scale=first_scale,
+                    expected_area_px=expected_px,
+                    tilt_deg=recorded_tilt(spec.tilt_deg),
+                    placement=None if placements is None else placements[cand.rank],
+                )
+            except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
+                run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}", label))
+                continue
+            if tile is not None:
+                done[tile] = (cand.rank, cand.rotation_deg, res)
         rec = _candidate_record(spec, cand.rank, res.status, res.reason, label)
+        per_iteration = [i.inliers for i in res.iterations]
         rec.update(
             inliers=res.inliers,
             matches=res.matches,
@@ -158,11 +194,12 @@ def _verify_with(
             converged=res.converged,
             rotation_k=res.rotation_k,
             rotation_deg=round(res.rotation_deg, 3),
-            inliers_per_iteration=[i.inliers for i in res.iterations],
+            inliers_per_iteration=per_iteration,
             note=res.note,
             aligner_s=round(res.aligner_s, 4),
             pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
             nominal_contains_centre=footprint_contains(nom, spec.center) if spec.center else None,
+            p_correct=None,
         )
         fp, score = None, None
         if res.status == "matched":
@@ -170,28 +207,50 @@ def _verify_with(
                 fp = footprint_from_homography(res.H, query.size, surround.transform, surround.crs)
             except GeolocError as exc:
                 rec.update(status="rejected", reason=f"footprint: {exc.message}")
+        impossible = ""
         if fp is not None:
             rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3))
             if spec.center:
                 rec["correct"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
-            rec["evidence"] = _round({**res.evidence, "stability": res.stability})
-            impossible = prior.check(fp.area_km2, fp.center) if prior is not None else ""
+            plausible = prior.plausibility(fp.area_km2, fp.center) if prior is not None else {}
+            rec["evidence"] = _round(
+                {
+                    **res.evidence,
+                    "stability": res.stability,
+                    "inlier_growth": _growth(per_iteration),
+                    "area_excess": plausible.get("area_excess"),
+                    "look_tilt_gap_deg": plausible.get("look_tilt_gap_deg"),
+                }
+            )
+            if plausible.get("distance_km") is not None:
+                impossible = prior.beyond_horizon(plausible["distance_km"])
             ok, why, score = rule.judge(rec["evidence"])
             rec["score"] = round(float(score), 4)
+            if isinstance(rule, CalibratedRule):
+                rec["p_correct"] = round(float(score), 4)
             if impossible:
                 ok, why = False, f"physically impossible: {impossible}"
+                rec["p_correct"] = 0.0 if rec["p_correct"] is not None else None
             rec.update(status="accepted", reason="") if ok else rec.update(status="below_threshold", reason=why)
         rec["seconds"] = round(time.perf_counter() - c0, 4)
         run.candidates.append(rec)
         # Best = accepted first, then the rule's score (calibrated probability, or the margin over the fixed
         # threshold: pair confidence for dense aligners, inliers for sparse ones), then most inliers, lower rank.
         # A physically impossible placement never places a later aligner.
-        key = (rec["status"] == "accepted", -1.0 if score is None else score, res.inliers, -cand.rank)
+        key = (rec["status"] == "accepted", -1.0 if score is None or impossible else score, res.inliers, -cand.rank)
         if fp is not None and not impossible:
             run.placements[cand.rank] = res.H
         if run.key is None or key > run.key:
-            run.key, run.best = key, BestMatch(cand.rank, surround, res, fp)
+            run.key, run.best = key, BestMatch(cand.rank, surround, res, fp, rec["p_correct"])
     return run
+
+
+def _growth(per_iteration: list[int]) -> float | None:
+    """log((last + 1) / (first + 1)) of the inliers per iteration: a true candidate gains inliers as the crop
+    closes in on the photo (None after one iteration)."""
+    if len(per_iteration) < 2:
+        return None
+    return math.log((per_iteration[-1] + 1) / (per_iteration[0] + 1))
 
 
 def _expected(
@@ -251,6 +310,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         "iou": None,
         "centre_error_m": None,
         "n_candidates": len(spec.candidates),
+        "p_correct": None,
         "threshold": threshold if not isinstance(threshold, AcceptancePolicy) else policy.source,
     }
     if cascade:
@@ -310,6 +370,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
             inliers=best.result.inliers,
             inlier_ratio=round(best.result.inlier_ratio, 4),
             iterations=best.result.iterations_used,
+            p_correct=best.p_correct,
             centre=list(fp.center),
             area_km2=round(fp.area_km2, 3),
             footprint=mapping(fp.geometry),
@@ -321,6 +382,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
             record["iou"] = round(iou(fp.geometry, spec.footprint), 4)
     else:
         record.update(status_fields("not_localized", "no_candidate_accepted"))
+        record["p_correct"] = outcome.best.p_correct if outcome.best is not None else None
         counts: dict[str, int] = {}
         for c in outcome.candidates:
             counts[c["status"]] = counts.get(c["status"], 0) + 1

@@ -31,17 +31,38 @@ import numpy as np
 from geoloc.config import FrozenConfig, setting
 from geoloc.errors import InputError
 
-#: Evidence the calibrated classifier uses, with the transform that makes each roughly linear in the log-odds.
-CLASSIFIER_FEATURES = (
-    "log_inliers",
-    "inlier_ratio",
-    "spread",
-    "pair_confidence",
-    "log_stability",
-    "abs_area_log_ratio",
-    "abs_anisotropy_excess",
-    "structure",
-)
+
+def _log_stability(ev: dict) -> float | None:
+    stab = ev.get("stability")
+    return None if stab is None else math.log(max(stab, 1e-4))
+
+
+def _abs(key: str):
+    def f(ev: dict) -> float | None:
+        v = ev.get(key)
+        return None if v is None else abs(v)
+
+    return f
+
+
+#: Evidence the calibrated classifier can use (name → the transform that makes it roughly linear in the
+#: log-odds; None where not measured): the fit's support, how it settled over the iterations, and how plausible
+#: the footprint is for the camera (area against the lens, centre against a recorded tilt).
+CLASSIFIER_INPUTS = {
+    "log_inliers": lambda ev: math.log1p(ev.get("inliers") or 0.0),
+    "inlier_ratio": lambda ev: ev.get("inlier_ratio"),
+    "spread": lambda ev: ev.get("spread"),
+    "pair_confidence": lambda ev: ev.get("pair_confidence"),
+    "log_stability": _log_stability,
+    "abs_area_log_ratio": _abs("area_log_ratio"),
+    "abs_anisotropy_excess": _abs("anisotropy_excess"),
+    "structure": lambda ev: ev.get("structure"),
+    "inlier_growth": lambda ev: ev.get("inlier_growth"),
+    "area_excess": lambda ev: ev.get("area_excess"),
+    "look_tilt_gap_deg": lambda ev: ev.get("look_tilt_gap_deg"),
+}
+#: The inputs of a rule fitted without naming its own (and of every rule written before the others existed).
+CLASSIFIER_FEATURES = tuple(list(CLASSIFIER_INPUTS)[:8])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,24 +103,13 @@ class FixedRule(FrozenConfig):
         return True, "", score
 
 
-def classifier_inputs(ev: dict) -> list[float | None]:
-    """The evidence dict → the classifier's raw inputs (None where not measured)."""
-
-    def f(k):
-        return ev.get(k)
-
-    stab = f("stability")
-    area, aniso = f("area_log_ratio"), f("anisotropy_excess")
-    return [
-        math.log1p(f("inliers") or 0.0),
-        f("inlier_ratio"),
-        f("spread"),
-        f("pair_confidence"),
-        None if stab is None else math.log(max(stab, 1e-4)),
-        None if area is None else abs(area),
-        None if aniso is None else abs(aniso),
-        f("structure"),
-    ]
+def classifier_inputs(ev: dict, features=CLASSIFIER_FEATURES) -> list[float | None]:
+    """The evidence dict → the classifier's raw inputs ``features`` (names of :data:`CLASSIFIER_INPUTS`; None
+    where not measured)."""
+    unknown = [f for f in features if f not in CLASSIFIER_INPUTS]
+    if unknown:
+        raise InputError(f"unknown classifier input {unknown[0]!r}", hint=f"one of {', '.join(CLASSIFIER_INPUTS)}")
+    return [CLASSIFIER_INPUTS[f](ev) for f in features]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +126,7 @@ class CalibratedRule:
     features: tuple[str, ...] = CLASSIFIER_FEATURES
 
     def probability(self, ev: dict) -> float:
-        x = classifier_inputs(ev)
+        x = classifier_inputs(ev, self.features)
         z = sum(
             w * ((v - m) / s)
             for v, m, s, w in zip(x, self.mean, self.std, self.weights)
@@ -168,8 +178,17 @@ def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1.0, iterations: int 
     return theta[:d], float(theta[d])
 
 
-def fit_rule(evidence: list[dict], correct: list[bool], min_probability: float = 0.5) -> CalibratedRule:
-    """Fit the calibrated rule on a calibration split's candidates (their evidence and whether each is correct)."""
+def fit_rule(
+    evidence: list[dict],
+    correct: list[bool],
+    min_probability: float = 0.5,
+    *,
+    features=CLASSIFIER_FEATURES,
+    threshold: float | None = None,
+) -> CalibratedRule:
+    """Fit the calibrated rule on a calibration split's candidates (their evidence and whether each is correct)
+    over ``features`` (names of :data:`CLASSIFIER_INPUTS`). Its operating point: ``threshold`` when given (a
+    stated precision), else the lowest probability ≥ ``min_probability`` that accepts no wrong candidate."""
     y = np.asarray(correct, bool)
     if len(evidence) != len(y) or len(y) == 0:
         raise InputError("calibration needs evidence and labels of equal, non-zero length")
@@ -178,7 +197,8 @@ def fit_rule(evidence: list[dict], correct: list[bool], min_probability: float =
             f"calibration needs both correct and wrong candidates (got {int(y.sum())} correct of {len(y)})",
             hint="use a larger calibration split",
         )
-    raw = np.array([[np.nan if v is None else v for v in classifier_inputs(ev)] for ev in evidence], float)
+    features = tuple(features)
+    raw = np.array([[np.nan if v is None else v for v in classifier_inputs(ev, features)] for ev in evidence], float)
     measured = ~np.isnan(raw)
     mean = np.array([raw[measured[:, j], j].mean() if measured[:, j].any() else 0.0 for j in range(raw.shape[1])])
     std = np.array([raw[measured[:, j], j].std() if measured[:, j].any() else 0.0 for j in range(raw.shape[1])])
@@ -187,10 +207,10 @@ def fit_rule(evidence: list[dict], correct: list[bool], min_probability: float =
     w_used, b = fit_logistic(Z, y.astype(float))
     weights = np.zeros(raw.shape[1])
     weights[use] = w_used
-    probe = CalibratedRule(tuple(mean), tuple(np.where(use, std, 0.0)), tuple(weights), b, 0.0, {})
+    probe = CalibratedRule(tuple(mean), tuple(np.where(use, std, 0.0)), tuple(weights), b, 0.0, {}, features)
     p = np.array([probe.probability(ev) for ev in evidence])
-    worst_wrong = float(p[~y].max())
-    threshold = max(min_probability, math.nextafter(worst_wrong, 1.0))
+    if threshold is None:
+        threshold = max(min_probability, math.nextafter(float(p[~y].max()), 1.0))
     acc = p >= threshold
     op = {
         "threshold": threshold,
@@ -246,10 +266,23 @@ class AcceptanceSettings(FixedRule):
         return fixed.with_rules(load_policy(self.rules)) if self.rules else fixed
 
 
+#: Where the shipped acceptance rules live: a ``rules`` value that is a bare file name found here names one.
+SHIPPED_RULES = Path(__file__).resolve().parent.parent / "data"
+
+
+def never_accept() -> AcceptancePolicy:
+    """The policy of a calibration run: every candidate is judged and none is accepted (no rule of any kind,
+    dense or sparse, meets an infinite number of correspondences), so every aligner of a cascade runs."""
+    return AcceptancePolicy(FixedRule(min_inliers=math.inf, min_matches=math.inf), source="calibration")
+
+
 @functools.lru_cache(maxsize=16)
 def load_policy(path: str | os.PathLike) -> AcceptancePolicy:
-    """A policy written by :meth:`AcceptancePolicy.to_dict` (a ``calibration.json``)."""
+    """A policy written by :meth:`AcceptancePolicy.to_dict` (a ``calibration.json``): a path, or the bare name of
+    one shipped with the package (:data:`SHIPPED_RULES`)."""
     p = Path(path)
+    if not p.exists() and p.name == str(path) and (SHIPPED_RULES / p.name).is_file():
+        p = SHIPPED_RULES / p.name
     try:
         d = json.loads(p.read_text())
         rules = {k: CalibratedRule.from_dict(v) for k, v in d.get("aligners", {}).items()}

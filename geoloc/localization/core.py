@@ -16,7 +16,7 @@ import numpy as np
 
 from geoloc.config import FrozenConfig, setting
 from geoloc.errors import ConfigError, GeolocError
-from geoloc.geometry.verify import check_homography, project_points
+from geoloc.geometry.verify import MIN_MATCHES_H, check_homography, estimate_affine, project_points
 from geoloc.georef.footprint import footprint_from_homography
 from geoloc.imaging import prepare_image
 from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
@@ -118,6 +118,7 @@ def register(
     stop_inliers: int = 0,
     recheck_below: int = 0,
     structure: bool = True,
+    affine_fallback: bool = False,
 ) -> Localization:
     """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
     aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
@@ -129,6 +130,8 @@ def register(
     policy a usable fit has status ``matched`` (not judged yet). ``stop_inliers``, ``recheck_below``: see
     :func:`~geoloc.localization.views.best_view`. ``structure=False`` leaves the evidence's structure agreement
     (one warp of the query) unmeasured, for a caller that measures it only on the result it keeps.
+    ``affine_fallback``: when the homography is unusable (too few inliers, folded, mirrored, too large), an
+    affine fitted on the same matches is used if it is usable (a first, coarse placement).
     """
     t0 = time.perf_counter()
     m, tried = best_view(
@@ -148,6 +151,31 @@ def register(
         recheck_below=recheck_below,
     )
     model = m.model
+    F = np.eye(3) if frame is None else np.asarray(frame, float)
+    (wq, hq), (wr, hr) = views.size, ref.size
+    area = float(wr * hr) if frame_area is None else float(frame_area)
+
+    def why_unusable(fit) -> str:
+        if not fit.ok:
+            return fit.reason
+        if fit.n_inliers < settings.min_inliers:
+            return f"only {fit.n_inliers} inliers (< {settings.min_inliers})"
+        return check_homography(F @ fit.matrix, wq, hq, reference_area=area, max_area_ratio=settings.max_area_ratio)
+
+    bad = why_unusable(model)
+    if bad and affine_fallback and len(m.kpts_query) >= 3:
+        # A handful of inliers cannot pin a homography's perspective terms (such fits fold or mirror); an affine
+        # cannot fold, and is enough to place the next, closer crop.
+        alt = estimate_affine(
+            m.kpts_query,
+            m.kpts_ref,
+            method=settings.method,
+            threshold=settings.threshold,
+            max_iters=settings.max_iters,
+            confidence=settings.confidence,
+        )
+        if alt.ok and alt.n_inliers >= MIN_MATCHES_H and not why_unusable(alt):  # no weaker than a homography
+            model, bad = alt, ""
     base = dict(
         aligner=aligner.name,
         query_size=views.size,
@@ -163,17 +191,11 @@ def register(
     )
     if not model.ok:
         return Localization("failed", model.reason, **base)
-    F = np.eye(3) if frame is None else np.asarray(frame, float)
     H = F @ model.matrix
     H = H / H[2, 2]
     base.update(
         H=H, inliers_query=m.kpts_query[model.inliers], inliers_ref=project_points(F, m.kpts_ref[model.inliers])
     )
-    if model.n_inliers < settings.min_inliers:
-        return Localization("failed", f"only {model.n_inliers} inliers (< {settings.min_inliers})", **base)
-    (wq, hq), (wr, hr) = views.size, ref.size
-    area = float(wr * hr) if frame_area is None else float(frame_area)
-    bad = check_homography(H, wq, hq, reference_area=area, max_area_ratio=settings.max_area_ratio)
     if bad:
         return Localization("failed", bad, **base)
     ev = measure(

@@ -10,13 +10,16 @@ from geoloc.astronaut.camera import (
     DEFAULT_ALTITUDE_KM,
     EARTH_RADIUS_KM,
     LOW_ORBIT_ALTITUDE_KM,
+    MAX_ALTITUDE_KM,
     PriorSettings,
     altitude_for,
     footprint_area_km2,
     ground_distance_km,
+    horizon_distance_km,
     horizon_look_deg,
     look_angle_deg,
     photo_prior,
+    recorded_tilt,
 )
 from geoloc.errors import ConfigError
 from geoloc.georef.footprint import distance_km
@@ -67,18 +70,35 @@ def test_altitude_from_date_or_expedition():
     assert altitude_for("ISS020-E-1234", datetime.date(2020, 1, 1)) == DEFAULT_ALTITUDE_KM
 
 
-def test_prior_bounds_and_checks():
-    p = photo_prior(50.0, 0.0, (10.0, 20.0))
+def test_prior_plausibility_is_evidence_and_only_the_horizon_rejects():
+    p = photo_prior(50.0, 10.0, (10.0, 20.0))
     nadir_area = footprint_area_km2(0.0, 50.0, p.altitude_km)
     assert p.area_min_km2 < nadir_area < p.area_max_km2
-    # A footprint of almost half a million km² is not what a 50 mm lens sees near nadir.
-    assert "the lens can see" in p.check(473_780.0, None)
-    assert p.check(nadir_area, (10.0, 20.0)) == ""
-    far = (10.0, 35.0)  # 1,650 km north of the nadir point
-    assert "reachable" in p.check(nadir_area, far)
-    # A tilted photo cannot be centred on its own nadir point.
-    tilted = photo_prior(400.0, 50.0, (10.0, 20.0))
-    assert "for its tilt" in tilted.check(None, (10.0, 20.0))
+    # A footprint of almost half a million km² is not what a 50 mm lens sees near nadir: evidence, no verdict.
+    ev = p.plausibility(473_780.0, None)
+    assert ev["area_excess"] == pytest.approx(math.log(473_780.0 / p.area_max_km2))
+    assert p.plausibility(nadir_area, (10.0, 20.0))["area_excess"] == 0.0
+    # The look angle that sees a point 1,650 km north is far from the recorded 10°.
+    far = p.plausibility(nadir_area, (10.0, 35.0))
+    assert far["distance_km"] == pytest.approx(1668, abs=10)
+    assert far["look_tilt_gap_deg"] == pytest.approx(look_angle_deg(far["distance_km"], p.altitude_km) - 10.0)
+    assert p.beyond_horizon(far["distance_km"]) == ""
+    # The horizon of the station's highest orbit, R·acos(R / (R + H)), is the one hard bound.
+    assert p.horizon_km == pytest.approx(horizon_distance_km(MAX_ALTITUDE_KM) + 30.0)
+    assert 2250 < horizon_distance_km(MAX_ALTITUDE_KM) < 2330
+    assert "beyond the horizon" in p.beyond_horizon(p.horizon_km + 1.0)
+
+
+def test_tilt_zero_means_not_recorded():
+    """NASA files photos whose tilt was not recorded at 0°: no tilt evidence then, and the centre may lie
+    anywhere the camera can look."""
+    assert recorded_tilt(0.0) is None and recorded_tilt(None) is None and recorded_tilt(12.0) == 12.0
+    unknown = photo_prior(1150.0, 0.0, (-89.7, 45.9))
+    assert unknown.tilt_deg is None
+    # ISS055-E-115078, filed at 0°, is centred 352 km from its nadir point (a look angle near 39°).
+    d = float(distance_km(-87.9, 43.0, -89.7, 45.9))
+    assert unknown.distance_min_km == 0.0 and d < unknown.distance_max_km
+    assert unknown.plausibility(None, (-87.9, 43.0))["look_tilt_gap_deg"] is None
     assert photo_prior(None, 10.0, (10.0, 20.0)) is None
     assert photo_prior(50.0, 0.0, None, PriorSettings(enabled=False)) is None
     with pytest.raises(ConfigError):
@@ -88,18 +108,18 @@ def test_prior_bounds_and_checks():
 
 
 def test_priors_hold_for_the_shared_real_photos():
-    """NASA's centre point of every shared real photo lies within the reach its nadir point, lens and tilt allow,
-    and every correct candidate footprint has an area the lens can see."""
+    """NASA's centre point of every shared real photo lies within the plausible reach of its nadir point, lens and
+    tilt (0: not recorded), and every correct candidate footprint has an area the lens can see."""
     root = shared_data_dir()
     if root is None or not (root / "aims-real").is_dir():
         pytest.skip("shared data (../shared/data/aims-real*) not available")
-    metas = [json.loads(m.read_text()) for m in sorted(root.glob("aims-real*/*/meta.json"))]
+    metas = [json.loads(m.read_text()) for m in sorted(root.glob("aims-*/*/meta.json"))]
     assert len(metas) >= 5
     for m in metas:
         p = photo_prior(m["focal_mm"], m["tilt_deg"], (m["nadir_lon"], m["nadir_lat"]), mrf=m["mrf"])
         d = float(distance_km(m["center_lon"], m["center_lat"], m["nadir_lon"], m["nadir_lat"]))
         assert p.distance_min_km <= d <= p.distance_max_km, (m["mrf"], d, p)
-        if m["pred0_contains_center"]:
+        if m.get("pred0_contains_center"):
             area = float(m["surround_image"].split("@")[-3])  # the candidate footprint's km² in its name
             assert p.area_min_km2 <= area <= p.area_max_km2, (m["mrf"], area, p)
 
@@ -128,7 +148,7 @@ def test_photo_like_generator_obeys_the_station_physics(tmp_path):
         assert q.physical_priors and q.nadir is not None
         truth = shape(json.loads((q.image.parent / "footprint.geojson").read_text())["features"][0]["geometry"])
         p = photo_prior(q.focal_mm, q.tilt_deg, q.nadir, mrf=q.mrf)
-        assert p.check(area_km2(truth), q.center) == ""
+        assert p.plausibility(area_km2(truth), q.center)["area_excess"] == 0.0
         assert area_km2(truth) == pytest.approx(p.expected_area_km2, rel=0.25)
         d = float(distance_km(*q.center, *q.nadir))
         assert d == pytest.approx(ground_distance_km(q.tilt_deg, p.altitude_km), abs=2.0)

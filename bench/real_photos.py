@@ -1,0 +1,117 @@
+"""The real-photo benchmark: every real AIMS set of the project's shared data, the astronaut default against the
+EarthMatch protocol as published (``earthmatch-exact``: SIFT, 512 px, 4 iterations), side by side.
+
+    python bench/real_photos.py [--data DIR] [--out out/bench-real] [--protocols earthmatch-aims,earthmatch-exact]
+
+Every folder of ``--data`` that holds EarthMatch query folders is one set (``aims-real``: one candidate each,
+``aims-candidates``: EarthMatch's full protocol of 10). Prints one JSON document: per protocol, per photo its
+outcome (``correct``: localized inside the success criterion; ``wrong``: localized elsewhere; ``missed``: a
+correct candidate existed and none was accepted; ``nothing_to_find``: no correct candidate and none accepted),
+the totals, success per AIMS subset over the localizable photos, seconds per photo and the wall time ratio of
+each protocol to the last one named. Each run is resumed from its folder when its settings are unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+
+def real_sets(data: Path) -> list[Path]:
+    """The folders of ``data`` laid out as EarthMatch datasets (one folder per query holding a photo)."""
+    from geoloc.astronaut import layout
+
+    found = []
+    for d in sorted(p for p in data.iterdir() if p.is_dir()):
+        queries = [q for q in d.iterdir() if q.is_dir()]
+        if queries and any(layout.is_query_name(f.name) for f in queries[0].iterdir()):
+            found.append(d)
+    return found
+
+
+def outcome(record: dict) -> str:
+    """One photo's outcome (see the module docstring)."""
+    if record["status"] == "localized":
+        return "correct" if record.get("success") else "wrong"
+    if record["status"] == "error":
+        return "error"
+    return "missed" if record.get("localizable") else "nothing_to_find"
+
+
+def summarize(records: list[dict], seconds: float) -> dict:
+    outcomes = {r["query_id"]: outcome(r) for r in records}
+    counts = {k: sum(1 for v in outcomes.values() if v == k) for k in ("correct", "wrong", "missed", "nothing_to_find")}
+    localizable = [r for r in records if r.get("localizable")]
+    subsets: dict[str, list[int]] = {}
+    for r in localizable:
+        for tag in r.get("tags", ["all"]):
+            hit = subsets.setdefault(tag, [0, 0])
+            hit[0] += outcome(r) == "correct"
+            hit[1] += 1
+    return {
+        "photos": len(records),
+        **counts,
+        "localizable": len(localizable),
+        "success_localizable": round(counts["correct"] / max(1, len(localizable)), 4),
+        "subsets": {k: {"correct": v[0], "of": v[1]} for k, v in sorted(subsets.items())},
+        "wall_s": round(seconds, 2),
+        "s_per_photo": round(seconds / max(1, len(records)), 3),
+        "per_photo": {
+            r["query_id"]: {
+                "outcome": outcomes[r["query_id"]],
+                "aligner": r.get("aligner"),
+                "rank": r.get("rank"),
+                "inliers": r.get("inliers"),
+                "p_correct": r.get("p_correct"),
+            }
+            for r in records
+        },
+    }
+
+
+def run_protocol(name: str, sets: list[Path], out: Path) -> dict:
+    """Every set with protocol ``name``; seconds are those of this call (a resumed run counts only its rest)."""
+    from geoloc.astronaut.pipeline import run_astronaut
+    from geoloc.astronaut.protocol import load_protocol
+
+    protocol = load_protocol(name)
+    records, seconds = [], 0.0
+    for s in sets:
+        t0 = time.perf_counter()
+        folder = out / name / s.name
+        res = run_astronaut(s, protocol, out_dir=folder, resume=(folder / "run.json").is_file())
+        seconds += time.perf_counter() - t0
+        records.extend(res.records)
+    return summarize(records, seconds)
+
+
+def main() -> None:
+    from geoloc.sampledata import shared_data_dir
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=None, help="default: the project's shared data folder")
+    ap.add_argument("--out", type=Path, default=Path("out/bench-real"))
+    ap.add_argument("--protocols", default="earthmatch-aims,earthmatch-exact")
+    args = ap.parse_args()
+    data = args.data or shared_data_dir()
+    if data is None or not Path(data).is_dir():
+        raise SystemExit("error: no real data folder (give --data, or place the shared data beside the project)")
+    sets = real_sets(Path(data))
+    names = [n for n in args.protocols.split(",") if n]
+    report = {
+        "sets": [s.name for s in sets],
+        "threads": os.environ.get("OMP_NUM_THREADS", "all"),
+        "cpus": os.cpu_count(),
+        "protocols": {n: run_protocol(n, sets, args.out) for n in names},
+    }
+    ref = report["protocols"][names[-1]]["wall_s"]
+    for n in names:
+        report["protocols"][n]["wall_ratio"] = round(report["protocols"][n]["wall_s"] / ref, 3) if ref else None
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""Candidate verification: the one hard physical bound, shared work for repeated tiles, and ``p_correct``."""
+
+import dataclasses
+import shutil
+
+import pytest
+from shapely.geometry import box
+
+from geoloc.astronaut.camera import photo_prior
+from geoloc.astronaut.dataset import load_dataset
+from geoloc.astronaut.layout import parse_candidate_name
+from geoloc.astronaut.verify import reach_check, verify_query
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_rule
+
+
+def test_only_ground_beyond_the_horizon_is_out_of_reach():
+    prior = photo_prior(1150.0, 0.0, (-89.7, 45.9))  # tilt not recorded
+    near = box(-88.0, 42.9, -87.8, 43.1)  # 352 km from the nadir point, as ISS055-E-115078
+    assert reach_check(prior, near) == ""
+    mid = box(-75.1, 45.9, -74.9, 46.1)  # ~1,140 km: oblique, yet visible
+    assert reach_check(prior, mid) == ""
+    far = box(-50.1, 45.9, -49.9, 46.1)  # ~3,000 km: past the horizon of the highest orbit
+    assert "beyond the horizon" in reach_check(prior, far)
+
+
+@pytest.fixture
+def one_query_with_a_repeated_tile(small_demo, tmp_path):
+    """The first demo query, its correct candidate given again under another rotation hint (as retrievals do)."""
+    src = sorted(p for p in small_demo.iterdir() if p.is_dir())[0]
+    dst = tmp_path / "set" / src.name
+    shutil.copytree(src, dst)
+    first = sorted(dst.glob("pred_0__*"))[0]
+    name = parse_candidate_name(first.name)
+    twin = dataclasses.replace(name, rank=9, rotation_deg=(name.rotation_deg + 90) % 360)
+    shutil.copy(first, dst / twin.filename())
+    return load_dataset(tmp_path / "set").queries[0]
+
+
+def test_a_repeated_tile_is_registered_once(one_query_with_a_repeated_tile, small_protocol, sift):
+    out = verify_query(one_query_with_a_repeated_tile, sift, small_protocol, 30.0)
+    by_rank = {c["rank"]: c for c in out.candidates}
+    first, twin = by_rank[0], by_rank[9]
+    assert twin["note"] == "the same tile as candidate 0"
+    assert twin["aligner_s"] == 0.0 and first["aligner_s"] > 0
+    for k in ("status", "inliers", "inliers_per_iteration", "centre"):
+        assert twin[k] == first[k]
+
+
+def test_p_correct_is_recorded_per_candidate_and_for_the_localized_query(small_demo, small_protocol, sift):
+    spec = load_dataset(small_demo).queries[0]
+    # A calibrated rule fitted on made-up evidence where inliers decide: strong fits correct, weak ones not.
+    ev = [{"inliers": n, "matches": 2 * n, "inlier_ratio": 0.5} for n in (5, 6, 8, 9, 60, 80, 120, 200)]
+    rule = fit_rule(ev, [False] * 4 + [True] * 4, features=("log_inliers",), threshold=0.8)
+    policy = AcceptancePolicy(FixedRule(), {"sift": rule}, "test")
+    out = verify_query(spec, sift, small_protocol, policy)
+    judged = [c for c in out.candidates if c.get("evidence") is not None]
+    assert judged
+    for c in judged:
+        assert 0.0 <= c["p_correct"] <= 1.0
+        assert c["p_correct"] == pytest.approx(rule.probability(c["evidence"]), abs=1e-4)
+        assert (c["status"] == "accepted") == (c["p_correct"] >= 0.8)
+    assert out.record["status"] == "localized"
+    assert out.record["p_correct"] == max(c["p_correct"] for c in judged)
