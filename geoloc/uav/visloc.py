@@ -103,6 +103,15 @@ def logged_time(value) -> str | None:
     return (when if when.tzinfo else when.replace(tzinfo=dt.timezone.utc)).isoformat()
 
 
+def frame_name(fname: str) -> str:
+    """The key part of a flight CSV's ``filename``: its path as written, with its extension and without a leading
+    ``drone/`` (``a/x.jpg``, ``b/x.jpg`` and ``x.png`` are three frames)."""
+    parts = [p for p in str(fname).replace("\\", "/").split("/") if p not in ("", ".")]
+    if len(parts) > 1 and parts[0] == "drone":
+        parts = parts[1:]
+    return "/".join(parts)
+
+
 def read_flight(root: Path, name: str, folder: Path) -> Region:
     """One UAV-VisLoc flight as a Region (no annotated centres: the release has none)."""
     specs = map_specs(root)
@@ -139,7 +148,7 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
         num = _num(row["num"])
         frames.append(
             Frame(
-                key=f"{name}/{Path(fname).stem}",
+                key=f"{name}/{frame_name(fname)}",
                 id=int(num) if num is not None and num.is_integer() else None,
                 path=path,
                 flight=name,

@@ -76,8 +76,8 @@ def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s
     protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 256})
     result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
     by_key = {r["key"]: r for r in result.records}
-    assert [by_key[k]["status"] for k in ("01/01_0002", "01/01_0003")] == ["skipped", "skipped"]
-    assert "latitude 200.0" in by_key["01/01_0002"]["reason"] and by_key["01/01_0002"]["gps"] is None
+    assert [by_key[k]["status"] for k in ("01/01_0002.JPG", "01/01_0003.JPG")] == ["skipped", "skipped"]
+    assert "latitude 200.0" in by_key["01/01_0002.JPG"]["reason"] and by_key["01/01_0002.JPG"]["gps"] is None
 
     def coords(obj):
         if isinstance(obj, (list, tuple)) and len(obj) == 2 and all(isinstance(v, (int, float)) for v in obj):
@@ -136,6 +136,20 @@ def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
     protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 256})
     result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
     assert {r["key"]: r.get("time") for r in result.records} == {
-        "01/01_0001": "2022-01-01T00:00:00+00:00",
-        "01/01_0002": "2022-01-01T00:00:00+00:00",
+        "01/01_0001.JPG": "2022-01-01T00:00:00+00:00",
+        "01/01_0002.JPG": "2022-01-01T00:00:00+00:00",
     }
+
+
+def test_frames_in_sub_folders_or_with_another_extension_keep_their_own_keys(tmp_path, s2_rgb):
+    _visloc(tmp_path, s2_rgb)
+    for rel in ("a/x.jpg", "b/x.jpg", "x.png"):
+        (tmp_path / "01" / "drone" / rel).parent.mkdir(parents=True, exist_ok=True)
+        save_jpg(tmp_path / "01" / "drone" / rel, s2_rgb[:320, :320])
+    (tmp_path / "01" / "01.csv").write_text(
+        "num,filename,lat,lon\n1,a/x.jpg,30.005,120.004\n2,b/x.jpg,30.005,120.004\n3,x.png,30.005,120.004\n"
+        "4,drone/x.png,30.005,120.004\n"
+    )
+    region = load_region(tmp_path, "01")
+    assert [f.key for f in region.frames] == ["01/a/x.jpg", "01/b/x.jpg", "01/x.png", "01/x.png"]
+    assert len({f.path for f in region.frames[:3]}) == 3
