@@ -17,11 +17,13 @@ in EPSG:3857 from the tile id (the corner lat/lon in the name are only checked a
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from pathlib import Path
 
 from shapely.geometry import box
 
+from geoloc.config import Range
 from geoloc.errors import GeoreferenceError, InputError
 from geoloc.georef.footprint import area_km2
 from geoloc.georef.transform import tile_corner_latlon, xyz_tile_bounds
@@ -176,12 +178,28 @@ def parse_query_name(name: str) -> QueryName:
         raise InputError(f"query centre out of range: lat={q.lat}, lon={q.lon}", path=name)
     if not (abs(q.nadir_lat) <= 90 and abs(q.nadir_lon) <= 180):
         raise InputError(f"nadir point out of range: lat={q.nadir_lat}, lon={q.nadir_lon}", path=name)
-    if not (0 <= q.tilt_deg <= 90 and 0 < q.focal_mm < 1e5 and 0 <= q.cloud_pct <= 100):
-        raise InputError(
-            f"tilt/focal/cloud out of range: tilt={q.tilt_deg}°, focal={q.focal_mm} mm, cloud={q.cloud_pct} %",
-            path=name,
-        )
+    why = prior_problems({"tilt_deg": q.tilt_deg, "focal_mm": q.focal_mm, "cloud_pct": q.cloud_pct})
+    if why:
+        raise InputError(f"out of range: {why}", path=name)
     return q
+
+
+#: The photo priors' ranges, the same for the EarthMatch names and the manifests (degrees, mm, percent).
+PRIOR_RANGES = {
+    "tilt_deg": Range(ge=0, le=90),
+    "focal_mm": Range(gt=0, lt=1e5),
+    "cloud_pct": Range(ge=0, le=100),
+}
+
+
+def prior_problems(values: dict[str, float | None]) -> str | None:
+    """``"tilt_deg must be ≤ 90, got 200.0; …"`` for the priors (None: unknown) outside :data:`PRIOR_RANGES`."""
+    problems = [
+        f"{k} {why}"
+        for k, v in values.items()
+        if v is not None and (why := PRIOR_RANGES[k].problem(v) if math.isfinite(v) else f"is not finite: {v}")
+    ]
+    return "; ".join(problems) or None
 
 
 def parse_candidate_name(name: str) -> CandidateName:

@@ -17,6 +17,7 @@ from pathlib import Path
 import shapely
 from shapely.geometry import Polygon
 
+from geoloc.astronaut.layout import prior_problems
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
 from geoloc.errors import InputError, PathEscapeError
 from geoloc.imagefile import truncated
@@ -109,6 +110,13 @@ def read_manifest(queries_csv: str | Path, need_candidates: bool = True) -> Data
             raise InputError(f"line {i}: duplicate query_id {qid!r}", path=queries_csv)
         seen.add(qid)
         cands = tuple(sorted(by_query.get(qid, []), key=lambda c: c.rank))
+        ranks = [c.rank for c in cands]
+        if len(set(ranks)) < len(ranks):
+            twice = sorted({r for r in ranks if ranks.count(r) > 1})
+            raise InputError(
+                f"query {qid!r}: candidate rank {', '.join(map(str, twice))} given more than once",
+                path=root / "candidates.csv",
+            )
         queries.append(_query(root, row, cands, need_candidates))
     orphans = sorted(set(by_query) - seen)
     if orphans:
@@ -128,15 +136,18 @@ def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...], need_candida
         error = truncated(image, "query photo") or (
             None if cands or not need_candidates else "no candidates in candidates.csv"
         )
+        priors = {k: _float(row.get(k, ""), k) for k in ("focal_mm", "tilt_deg", "cloud_pct")}
+        if why := prior_problems(priors):
+            raise InputError(f"out of range: {why}")
         return QuerySpec(
             qid,
             image,
             cands,
             center,
             fp,
-            _float(row.get("focal_mm", ""), "focal_mm"),
-            _float(row.get("tilt_deg", ""), "tilt_deg"),
-            _float(row.get("cloud_pct", ""), "cloud_pct"),
+            priors["focal_mm"],
+            priors["tilt_deg"],
+            priors["cloud_pct"],
             mrf=qid,
             error=error,
             nadir=_lonlat(row, "nadir"),
@@ -153,6 +164,10 @@ def _candidate(root: Path, row: dict, line: int) -> CandidateSpec:
         raise InputError(
             f"line {line}: rank is not an integer: {row['rank']!r}", path=root / "candidates.csv"
         ) from None
+    if rank < 0:
+        raise InputError(
+            f"line {line}: rank must be ≥ 0 (0 = best retrieved), got {rank}", path=root / "candidates.csv"
+        )
     try:
         path = resolve_inside(root, row["raster"]) if row["raster"] else None
         if path is None:

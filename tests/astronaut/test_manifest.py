@@ -105,3 +105,35 @@ def test_manifest_structure_errors_are_fatal(tmp_path):
     _write_csv(tmp_path / "queries.csv", [{"query_id": "a", "image": "x.jpg"}, {"query_id": "a", "image": "y.jpg"}])
     with pytest.raises(InputError, match="duplicate query_id"):
         read_manifest(tmp_path / "queries.csv")
+
+
+@pytest.mark.parametrize(
+    "prior, value, why",
+    [
+        ("focal_mm", "-5", "focal_mm must be > 0, got -5.0"),
+        ("tilt_deg", "200", "tilt_deg must be ≤ 90, got 200.0"),
+        ("cloud_pct", "1e308", "cloud_pct must be ≤ 100, got 1e+308"),
+    ],
+)
+def test_manifest_priors_out_of_range_are_the_querys_error_as_in_an_earthmatch_name(tmp_path, prior, value, why):
+    from geoloc.astronaut.layout import parse_query_name
+
+    _write_csv(tmp_path / "queries.csv", [{"query_id": "a", "image": "x.jpg", prior: value}])
+    _write_csv(tmp_path / "candidates.csv", [{"query_id": "a", "rank": 0, "raster": "r.tif"}])
+    (query,) = read_manifest(tmp_path / "queries.csv").queries
+    assert query.error == f"out of range: {why}" and query.image is None
+    fields = {"tilt_deg": "0", "focal_mm": "1150", "cloud_pct": "10", prior: value}
+    name = f"@44.4@-93.3@44.4@-93.1@{fields['tilt_deg']}@{fields['focal_mm']}@{fields['cloud_pct']}@ISS051@.jpg"
+    with pytest.raises(InputError, match=why.replace("+", r"\+")):
+        parse_query_name(name)
+
+
+def test_a_negative_or_repeated_candidate_rank_is_refused(tmp_path):
+    _write_csv(tmp_path / "queries.csv", [{"query_id": "a", "image": "x.jpg"}])
+    rows = [{"query_id": "a", "rank": -3, "raster": "r.tif"}, {"query_id": "a", "rank": -3, "raster": "s.tif"}]
+    _write_csv(tmp_path / "candidates.csv", rows)
+    with pytest.raises(InputError, match="line 2: rank must be ≥ 0"):
+        read_manifest(tmp_path / "queries.csv")
+    _write_csv(tmp_path / "candidates.csv", [{**r, "rank": 1} for r in rows])
+    with pytest.raises(InputError, match="query 'a': candidate rank 1 given more than once"):
+        read_manifest(tmp_path / "queries.csv")
