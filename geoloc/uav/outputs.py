@@ -1,8 +1,10 @@
 """GeoJSON and GeoPackage of a UAV run, streamed from the per-frame records (no record held).
 
 Per frame: a footprint Polygon, a predicted-centre Point and the centre's 95 % uncertainty ellipse; per
-frame with an annotated centre: a Point; per flight: one trajectory LineString through the GPS positions (in
-id order). Every feature carries ``kind`` (footprint, centre, uncertainty, truth, trajectory) and ``region``.
+frame with an annotated centre: a Point; per frame the sequence step placed (:mod:`geoloc.uav.sequence`): its
+smoothed centre, a Point with ``radius_95_m`` and ``placed_by``; per flight: one trajectory LineString through
+the GPS positions (in id order). Every feature carries ``kind`` (footprint, centre, uncertainty, truth,
+smoothed, trajectory) and ``region``.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 import shapely
 
+from geoloc.atomicio import atomic_path
 from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
+from geoloc.runlog import RunLog
 from geoloc.runloop import Records
 
 FRAME_PROPERTIES = (
@@ -45,7 +49,7 @@ def frame_properties(r: dict) -> dict:
     return {k: r.get(k) for k in FRAME_PROPERTIES}
 
 
-def _frame_features(r: dict) -> Iterator[dict]:
+def _frame_features(r: dict, smoothed: dict | None) -> Iterator[dict]:
     props = frame_properties(r)
     if r.get("footprint"):
         yield feature(shapely.Polygon(r["footprint"]), {"kind": "footprint", **props})
@@ -61,6 +65,16 @@ def _frame_features(r: dict) -> Iterator[dict]:
         yield feature(
             shapely.Point(r["truth"]),
             {"kind": "truth", "key": r.get("key"), "id": r.get("id"), "region": r.get("region")},
+        )
+    if smoothed:
+        yield feature(
+            shapely.Point(smoothed["centre"]),
+            {
+                "kind": "smoothed",
+                **{k: r.get(k) for k in ("key", "id", "region", "flight", "status")},
+                "radius_95_m": smoothed["radius_95_m"],
+                "placed_by": smoothed["placed_by"],
+            },
         )
 
 
@@ -89,15 +103,17 @@ class RunFeatures:
     """The run's features, rebuilt on every iteration from ``records()`` (a fresh iterator of frame records each
     call, e.g. :meth:`geoloc.runloop.Records.records`): each frame's features as its record comes, then one
     trajectory per flight through its GPS positions in id order (ties by key, read in one more pass over the
-    records when a flight repeats an id). Of each frame only its :class:`_Track` entry is held."""
+    records when a flight repeats an id). Of each frame only its :class:`_Track` entry is held; ``smoothed``: the
+    sequence step's fields by key (:func:`geoloc.uav.sequence.smoothed_fields`)."""
 
-    def __init__(self, records: Callable[[], Iterable[dict]]):
+    def __init__(self, records: Callable[[], Iterable[dict]], smoothed: dict[str, dict] | None = None):
         self._records = records
+        self._smoothed = smoothed or {}
 
     def __iter__(self) -> Iterator[dict]:
         tracks: dict[tuple[str, str], _Track] = {}
         for n, r in enumerate(self._records()):
-            yield from _frame_features(r)
+            yield from _frame_features(r, self._smoothed.get(r.get("key")))
             if r.get("gps"):
                 tracks.setdefault((r.get("region", ""), r.get("flight", "")), _Track()).add(n, r)
         orders = {name: t.order() for name, t in tracks.items()}
@@ -126,12 +142,39 @@ def write_run_geojson(path: str | Path, records: Iterable[dict]) -> Path:
     return write_geojson(path, RunFeatures(lambda: records))
 
 
-def write_outputs(geojson: Path, gpkg: Path, records: Records, metadata: dict) -> None:
+def write_outputs(
+    geojson: Path, gpkg: Path, records: Records, metadata: dict, smoothed: dict[str, dict] | None = None
+) -> None:
     """The run's GeoJSON and, when it has features, GeoPackage (``metadata``: the run's settings), streamed
-    from ``records`` (a fixed number of passes over the log, memory flat in the number of frames)."""
+    from ``records`` (a fixed number of passes over the log, memory flat in the number of frames) with the
+    sequence step's ``smoothed`` fields by key."""
     with FeatureSpool(geojson.parent) as spool:
-        write_geojson(geojson, spool.tee(RunFeatures(records.records)))
+        write_geojson(geojson, spool.tee(RunFeatures(records.records, smoothed)))
         if spool.count:
             write_geopackage(gpkg, spool, metadata=metadata)
         else:  # an earlier run's file would describe other results
             gpkg.unlink(missing_ok=True)
+
+
+class _InOrder:
+    """The index of a log written in item order, for :class:`~geoloc.runloop.Records`: its records' offsets."""
+
+    def __init__(self, offsets: list[int]):
+        self._offsets = np.array(offsets, np.int64)
+
+    def ordered(self) -> tuple[np.ndarray, list]:
+        return self._offsets, []
+
+
+def write_smoothed(log: Path, records: Records, smoothed: dict[str, dict]) -> Records:
+    """Rewrite the frame log (atomically, in item order) with each record's ``smoothed`` field from ``smoothed``
+    (by key; none: the field is dropped); the records read back from it."""
+    offsets = []
+    with atomic_path(log) as tmp:
+        with RunLog(tmp, "key", schema=None) as out:
+            for r in records.records():
+                r.pop("smoothed", None)
+                if r.get("key") in smoothed:
+                    r["smoothed"] = smoothed[r["key"]]
+                offsets.append(out.append(r))
+    return Records([log], _InOrder(offsets))

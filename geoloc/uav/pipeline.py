@@ -1,6 +1,7 @@
 """The UAV run: regions → frames → tile → crop → aligner → homography → records, metrics, GeoJSON, plots.
 
-Outputs in ``out_dir``: ``frames.jsonl`` (one record per frame, written as each finishes), ``uav.geojson``
+Outputs in ``out_dir``: ``frames.jsonl`` (one record per frame, written as each finishes; at the end rewritten
+with each frame's ``smoothed`` position from the sequence step, :mod:`geoloc.uav.sequence`), ``uav.geojson``
 and ``summary.json`` (rebuilt from the log in frame order), ``<region>_overview.png`` with ``plot``. The run
 goes through :func:`geoloc.runloop.run_job`: with ``resume`` the frames already in ``frames.jsonl`` are
 skipped, and a folder whose earlier run used another aligner, aligner config, localization settings,
@@ -28,10 +29,11 @@ from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import summarize
-from geoloc.uav.outputs import write_outputs
+from geoloc.uav.outputs import write_outputs, write_smoothed
 from geoloc.uav.plot import plot_region
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.region import load_region, resolve_region_names
+from geoloc.uav.sequence import smoothed_fields
 
 LOG_NAME = "frames.jsonl"
 GEOJSON_NAME = "uav.geojson"
@@ -258,11 +260,17 @@ def run_uav(
         "match": protocol.match.to_dict(),
         "localize": protocol.localize.to_dict(),
         "acceptance": protocol.acceptance.to_dict(),
+        "sequence": protocol.sequence.to_dict(),
     }
 
+    smoothed: dict[str, dict] = {}
+
     def finish(records: Records) -> dict:
+        if protocol.sequence.enabled:
+            smoothed.clear()
+            smoothed.update(smoothed_fields(records.records(), protocol.sequence))
         summary = summarize(records.records(), thresholds_m)
-        write_outputs(out_dir / GEOJSON_NAME, out_dir / GPKG_NAME, records, run_info)
+        write_outputs(out_dir / GEOJSON_NAME, out_dir / GPKG_NAME, records, run_info, smoothed)
         atomic_write_text(
             out_dir / SUMMARY_NAME,
             json.dumps(
@@ -318,6 +326,8 @@ def run_uav(
             skip_bad=skip_bad,
             pipeline="uav",
         )
+        if protocol.sequence.enabled:
+            records = write_smoothed(out_dir / LOG_NAME, records, smoothed)
         plots = []
         if plot_dir is not None:
             rows = list(records.records())

@@ -1,7 +1,7 @@
 """The UAV protocol preset (``pipelines/uavloc-m3.toml``), in the vocabulary every protocol shares
 (:mod:`geoloc.protocol`): ``aligner``, ``[aligners.<name>]``, ``[match]`` (homography), ``[acceptance]`` (when a
-frame is a valid alignment), and its own ``[localize]`` (the crop around the GPS position) and
-``[evaluation]`` (accuracy thresholds)."""
+frame is a valid alignment), and its own ``[localize]`` (the crop around the GPS position),
+``[sequence]`` (each flight smoothed into a trajectory) and ``[evaluation]`` (accuracy thresholds)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from geoloc.localization.acceptance import AcceptanceSettings
 from geoloc.protocol import PipelineProtocol, load_protocol
 from geoloc.uav.localize import LocalizeConfig
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M
+from geoloc.uav.sequence import SequenceConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +31,7 @@ class UavProtocol(PipelineProtocol):
     localize: LocalizeConfig = LocalizeConfig()
     evaluation: UavEvaluation = UavEvaluation()
     export: ExportSettings = ExportSettings()
+    sequence: SequenceConfig = SequenceConfig()
 
     default_preset = "uavloc-m3"
 

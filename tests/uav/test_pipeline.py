@@ -50,7 +50,9 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     fc = json.loads((tmp_path / "out" / GEOJSON_NAME).read_text())
     kinds = sorted(f["properties"]["kind"] for f in fc["features"])
     n = cfg.n_frames
-    assert kinds == ["centre"] * n + ["footprint"] * n + ["trajectory"] + ["truth"] * n + ["uncertainty"] * n
+    assert kinds == (
+        ["centre"] * n + ["footprint"] * n + ["smoothed"] * n + ["trajectory"] + ["truth"] * n + ["uncertainty"] * n
+    )
     (png,) = res.plots
     import cv2
 
@@ -122,7 +124,8 @@ def test_resume_after_an_interrupted_run(flight, fast, tmp_path):
         fh.write('{"key": "torn')  # a crash mid-write
     res = run_uav(root, out, settings, device="cpu", resume=True, limit=2)
     lines = (out / LOG_NAME).read_text().splitlines()
-    assert lines[0] == first[0] and len(lines) == 2
+    single = [{k: v for k, v in json.loads(line).items() if k != "smoothed"} for line in (first[0], lines[0])]
+    assert single[0] == single[1] and len(lines) == 2  # not redone (its smoothed position has a neighbour now)
     assert [r["key"] for r in res.records] == [f"{cfg.region}/DSC01001", f"{cfg.region}/DSC01002"]
     assert np.isfinite(res.records[1]["centre_error_m"])
 
