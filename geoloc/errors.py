@@ -64,5 +64,16 @@ class PathEscapeError(GeolocError, PermissionError):
     """A path in a manifest that points outside its dataset folder."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM (or SIGINT) during a run: raised where the process is, so every ``finally`` runs (the logs are
+    flushed, the outputs written from what finished, the folder's lock released)."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
 class ExportFailedError(GeolocError, OSError):
     """Exports that could not be written (a full disk): their items are not finished, ``--resume`` redoes them."""

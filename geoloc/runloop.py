@@ -322,22 +322,25 @@ def _run_held(
         executor = executor or SerialExecutor()
         next_write = 0.0
         failed_exports: list[str] = []
-        for result in executor.map(job.task, submitted(), aligner, *job.shared):
-            position, item = in_flight.pop(result.index)
-            out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
-            item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
-            index.add(position, main.append(out.record), item_spans)
-            if export_failed(out.record):
-                failed_exports.append(f"{job.key(item)}: {out.record['export'].get('error', '')}")
-            if progress is not None:
-                progress(job.key(item), str(out.record.get("status", "")))
-            if time.monotonic() >= next_write:
-                t0 = time.monotonic()
-                job.finish(Records(paths, index))
-                next_write = time.monotonic() + 10 * (time.monotonic() - t0)
-        # Records of an earlier run whose items are not in this input (another --limit) stay in the outputs, last.
-        for n, (k, off) in enumerate(sorted(done.items(), key=lambda kv: kv[1])):
-            index.add(_LEFTOVER + n, off, [s.get(k, empty) for s in spans])
+        try:
+            for result in executor.map(job.task, submitted(), aligner, *job.shared):
+                position, item = in_flight.pop(result.index)
+                out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
+                item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
+                index.add(position, main.append(out.record), item_spans)
+                if export_failed(out.record):
+                    failed_exports.append(f"{job.key(item)}: {out.record['export'].get('error', '')}")
+                if progress is not None:
+                    progress(job.key(item), str(out.record.get("status", "")))
+                if time.monotonic() >= next_write:
+                    t0 = time.monotonic()
+                    job.finish(Records(paths, index))
+                    next_write = time.monotonic() + 10 * (time.monotonic() - t0)
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM (geoloc.errors.Interrupted): the outputs of what finished
+            _add_leftovers(index, done, spans)
+            job.finish(Records(paths, index))
+            raise
+        _add_leftovers(index, done, spans)
     records = Records(paths, index)
     summary = job.finish(records)
     if failed_exports:
@@ -347,6 +350,13 @@ def _run_held(
             hint="free space or fix the cause, then rerun with --resume: those items are redone",
         )
     return summary, records
+
+
+def _add_leftovers(index: _Index, done: dict[str, int], spans: list[dict]) -> None:
+    """Records of an earlier run whose items were not reached in this input (another --limit, an interrupted
+    run) stay in the outputs, last, in log order."""
+    for n, (k, off) in enumerate(sorted(done.items(), key=lambda kv: kv[1])):
+        index.add(_LEFTOVER + n, off, [s.get(k, (0, 0)) for s in spans])
 
 
 def _read_back(main: RunLog, related: list[RunLog], skip_bad: bool, warn) -> tuple[dict, list[dict]]:

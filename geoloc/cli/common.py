@@ -15,6 +15,7 @@ import errno
 import functools
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated, Callable, Iterator, Optional
@@ -101,7 +102,16 @@ def handle_errors(fn: Callable) -> Callable:
 
         try:
             return fn(*args, **kwargs)
-        except (typer.Exit, typer.Abort, KeyboardInterrupt, _CLICK_EXCEPTION):
+        except KeyboardInterrupt as exc:
+            signum = getattr(exc, "signum", signal.SIGINT)
+            name = signal.Signals(signum).name
+            fail(
+                f"interrupted ({name}): the items that finished are kept, the outputs written from them",
+                "rerun with --resume to continue",
+                code=128 + signum,
+                json_error={"type": "Interrupted", "message": name, "path": None, "hint": None} if as_json else None,
+            )
+        except (typer.Exit, typer.Abort, _CLICK_EXCEPTION):
             raise
         except GeolocError as exc:
             if debug_enabled():

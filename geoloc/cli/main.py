@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import signal
+
 import typer
 
 from geoloc import __version__
 from geoloc.cli.common import JsonUsageErrors
+from geoloc.errors import Interrupted
 
 app = typer.Typer(
     add_completion=False, no_args_is_help=True, cls=JsonUsageErrors, help="Geolocalize astronaut photos and UAV frames."
@@ -42,5 +45,10 @@ for _name in _COMMANDS:
     __import__(f"geoloc.cli.{_name}", fromlist=["register"]).register(app)
 
 
+def _interrupt(signum, frame):
+    raise Interrupted(signum)
+
+
 def main() -> None:
+    signal.signal(signal.SIGTERM, _interrupt)  # a kill unwinds like Ctrl-C: outputs written, lock released
     app()
