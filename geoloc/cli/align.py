@@ -26,6 +26,7 @@ from geoloc.cli.common import (
     PlotOpt,
     RotationSearchOpt,
     check_device,
+    finite,
     handle_errors,
     plot_dir,
     print_json,
@@ -284,13 +285,16 @@ def align_command(
         None,
         "--footprint-px",
         min=1.0,
+        callback=finite,
         help="Expected side of the query's footprint in reference pixels: resample the query to that scale.",
     ),
     photometric: Photometric = typer.Option(
         Photometric.none, "--photometric", help="Photometric normalization of both images."
     ),
     method: Method = typer.Option(Method.magsac, "--method", help="Robust homography estimator."),
-    threshold: float = typer.Option(3.0, "--threshold", min=0.01, help="Inlier threshold in reference pixels."),
+    threshold: float = typer.Option(
+        3.0, "--threshold", min=0.01, callback=finite, help="Inlier threshold in reference pixels."
+    ),
     min_inliers: int = typer.Option(
         DEFAULT_MIN_INLIERS, "--min-inliers", min=4, help="Fewer inliers than this means no homography."
     ),

@@ -19,6 +19,7 @@ from geoloc.cli.common import (
     PlotOpt,
     check_device,
     err_console,
+    finite,
     handle_errors,
     plot_dir,
     print_json,
@@ -45,15 +46,15 @@ def bench_command(
     out: OutOpt = None,
     model: str = typer.Option("homography", "--model", help="Robust model before the TPS: homography|affine."),
     method: str = typer.Option("ransac", "--method", help="ransac | magsac | lmeds."),
-    threshold: float = typer.Option(5.0, "--threshold", help="Inlier threshold (px)."),
-    min_inliers: int = typer.Option(8, "--min-inliers", help="Fewer inliers: the pair is failed."),
+    threshold: float = typer.Option(5.0, "--threshold", min=0.01, callback=finite, help="Inlier threshold (px)."),
+    min_inliers: int = typer.Option(8, "--min-inliers", min=3, help="Fewer inliers: the pair is failed."),
     device: DeviceOpt = "auto",
     options: Optional[List[str]] = typer.Option(
         None,
         "--aligner-option",
         help="NAME:KEY=VALUE, an aligner config field (repeatable), e.g. loretta:weights=best.pt.",
     ),
-    n_default: int = typer.Option(24, "--n-default", help="Size of the generated default test split."),
+    n_default: int = typer.Option(24, "--n-default", min=1, help="Size of the generated default test split."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     no_report: NoReportOpt = False,
 ):
@@ -76,8 +77,9 @@ def bench_command(
         raise UnknownNameError("no aligner given", hint="e.g. --aligners sift,orb")
     cfg = BenchConfig.from_dict({"model": model, "method": method, "threshold": threshold, "min_inliers": min_inliers})
     if data is None:
+        if split != "test":
+            raise typer.BadParameter(f"the generated default data has only the test split, not {split!r}: give --data")
         data = default_cache_dir() / f"bench-default-n{n_default}"
-        split = "test"
         if not (data / "test" / "pairs.jsonl").is_file():
             err_console.print(f"no --data: generating {n_default} test pairs into {data}", highlight=False)
             with progress_bar("pairs", n_default, enabled=not quiet) as advance:

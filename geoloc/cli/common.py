@@ -14,6 +14,7 @@ import enum
 import errno
 import functools
 import json
+import math
 import os
 import signal
 import sys
@@ -28,6 +29,7 @@ from typer.core import TyperGroup
 
 from geoloc.atomicio import jsonable
 from geoloc.errors import ConfigError, GeolocError, InputError
+from geoloc.localization.cascade import parse_chain
 from geoloc.localization.rotation import parse_rotation_search
 from geoloc.runloop import finished_records
 
@@ -227,6 +229,13 @@ def check_device(device: str) -> str:
     base, _, index = device.partition(":")
     if base not in DEVICES or (index and (base != "cuda" or not index.isdigit())):
         raise ConfigError(f"--device must be auto, cpu, cuda or cuda:N, not {device!r}")
+    if base == "cuda":
+        import torch
+
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if int(index or 0) >= n:
+            seen = f"{n} CUDA device(s)" if n else f"no CUDA device (torch {torch.__version__})"
+            raise ConfigError(f"--device {device}: this machine's torch sees {seen}", hint="use --device cpu or auto")
     return device
 
 
@@ -262,16 +271,33 @@ def plot_dir(out: Path | None, plot: bool) -> Path | None:
 
 
 # ------------------------------------------------------------------- options shared by the commands
+def _aligner_spec(value: str | None) -> str | None:
+    if value is not None:
+        try:
+            parse_chain(value)
+        except ConfigError as exc:
+            raise typer.BadParameter(exc.message) from None
+    return value
+
+
 AlignerOpt = Annotated[
     Optional[str],
     typer.Option(
         "--aligner",
         "-a",
+        callback=_aligner_spec,
         help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat "
         "(default: the protocol's; align: sift).",
     ),
 ]
 ProtocolOpt = Annotated[str, typer.Option("--protocol", help="Protocol preset name or .toml path.")]
+
+
+def finite(value: float | None) -> float | None:
+    """Option callback: a number option must be finite (click's ranges let ``inf`` and ``nan`` through)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"must be a finite number, got {value}")
+    return value
 
 
 def _out_folder(value: Path | None) -> Path | None:

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from geoloc.aligners.registry import create_aligner
-from geoloc.config import FrozenConfig
+from geoloc.config import FrozenConfig, setting
 from geoloc.errors import GeolocError
 from geoloc.evaluation import metrics as M
 from geoloc.geometry.verify import estimate_affine, estimate_homography
@@ -27,7 +27,7 @@ from geoloc.levirgm.tps import ThinPlateSpline
 class BenchConfig(FrozenConfig):
     model: str = "homography"  # robust model before the TPS: homography | affine
     method: str = "ransac"  # ransac | magsac | lmeds (geoloc.geometry.verify)
-    threshold: float = 5.0  # inlier threshold in sensed pixels (512² pairs)
+    threshold: float = setting(5.0, gt=0)  # inlier threshold in sensed pixels (512² pairs)
     min_inliers: int = 8
     tps_max_points: int = 500
     tps_smoothing: float = 1e-3

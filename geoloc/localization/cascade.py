@@ -28,7 +28,13 @@ def parse_chain(spec) -> list[tuple[str, bool]]:
     guided meaning "starts from the previous aligner's placements" (no repeated entries)."""
     if isinstance(spec, str):
         entries, guided = [], False
-        for token in re.split(r"([+>])", spec):
+        tokens = re.split(r"([+>])", spec)
+        if len(tokens) > 1 and any(not t.strip() for t in tokens[::2]):
+            raise ConfigError(
+                f"aligner cascade {spec!r} has an empty name beside a '+' or '>'",
+                hint="e.g. --aligner sift+loretta or --aligner loretta>sift",
+            )
+        for token in tokens:
             if token in ("+", ">"):
                 guided = token == ">"
             elif token.strip():

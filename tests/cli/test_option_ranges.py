@@ -1,0 +1,66 @@
+"""Command-line numbers and names checked where they enter: a usage error (exit 2) or one line (exit 1), before
+any work."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+
+def _said(stderr: str) -> str:
+    """Typer's usage-error box as one line of words."""
+    return " ".join(re.sub(r"[│╭╮╰╯─]", " ", stderr).split())
+
+
+@pytest.fixture
+def two_images(tmp_path):
+    import cv2
+    import numpy as np
+
+    path = tmp_path / "img.png"
+    cv2.imwrite(str(path), np.full((32, 32, 3), 128, np.uint8))
+    return path, path
+
+
+@pytest.mark.parametrize(
+    "extra, why",
+    [
+        (["--threshold", "inf"], "must be a finite number"),
+        (["--threshold", "nan"], "--threshold"),
+        (["--aligner", "sift+"], "has an empty name beside a '+' or '>'"),
+        (["--aligner", ">sift"], "has an empty name"),
+        (["--out", ""], "give the output folder a name"),
+    ],
+)
+def test_align_refuses_bad_options_as_usage_errors(run_cli, two_images, extra, why):
+    res = run_cli(["align", *two_images, *extra])
+    assert res.exit_code == 2 and why in _said(res.stderr), res.stderr
+
+
+@pytest.mark.parametrize(
+    "extra, why",
+    [
+        (["--split", "nosuch"], "only the test split, not 'nosuch': give --data"),
+        (["--threshold", "-1"], "--threshold"),
+        (["--threshold", "inf"], "must be a finite number"),
+        (["--n-default", "-3"], "--n-default"),
+        (["--min-inliers", "2"], "--min-inliers"),
+    ],
+)
+def test_bench_refuses_bad_options_before_generating_anything(run_cli, extra, why):
+    res = run_cli(["bench", "--aligners", "sift", *extra])
+    assert res.exit_code == 2 and why in _said(res.stderr), res.stderr
+
+
+def test_device_cuda_without_a_gpu_is_one_line(run_cli, two_images):
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    res = run_cli(["align", *two_images, "--device", "cuda"])
+    assert res.exit_code == 1
+    err = res.stderr.strip().splitlines()
+    assert err == [
+        f"error: --device cuda: this machine's torch sees no CUDA device (torch {torch.__version__})",
+        "hint: use --device cpu or auto",
+    ]
