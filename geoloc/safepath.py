@@ -28,12 +28,17 @@ def resolve_inside(root: Path, relative: str) -> Path:
     return target
 
 
+#: Longest stem kept as is: a file name (stem, hash, extension) stays far below the usual 255-byte limit.
+MAX_STEM = 100
+
+
 def safe_stem(key: str, fallback: str = "item") -> str:
     """A file-name stem for an item key: the key itself when it is a plain name (``[A-Za-z0-9._-]``, no leading or
-    trailing dot or ``_``); otherwise the unsafe characters → ``_`` plus a short hash of the key, so a file never
-    lands outside its folder and two keys never share one."""
+    trailing dot or ``_``, at most :data:`MAX_STEM` characters); otherwise the unsafe characters → ``_``, cut to
+    :data:`MAX_STEM`, plus a short hash of the key, so a file never lands outside its folder, its name is never
+    too long, and two keys never share one."""
     key = str(key)
     safe = re.sub(r"[^A-Za-z0-9._-]+", "_", key).strip("._") or fallback
-    if safe != key:
-        safe = f"{safe[:100]}-{hashlib.sha1(key.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
+    if safe != key or len(safe) > MAX_STEM:
+        safe = f"{safe[:MAX_STEM]}-{hashlib.sha1(key.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
     return safe
