@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Annotated, Iterable, Optional
+from urllib.parse import urlsplit
 
 import typer
 
@@ -16,10 +17,27 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.report.page import write_report
 from geoloc.runlog import iter_records
 
+
+def _tile_template(value: str | None) -> str | None:
+    """An http(s) URL template holding ``{z}``, ``{x}`` and ``{y}``."""
+    if value is None:
+        return None
+    scheme = urlsplit(value).scheme.lower()
+    if scheme not in ("http", "https"):
+        raise typer.BadParameter(f"the basemap must be an http(s) URL, not {scheme or 'a'}: URL")
+    missing = [p for p in ("{z}", "{x}", "{y}") if p not in value]
+    if missing:
+        raise typer.BadParameter(
+            f"the tile URL template lacks {', '.join(missing)} (e.g. https://host/{{z}}/{{x}}/{{y}}.png)"
+        )
+    return value
+
+
 BasemapOpt = Annotated[
     Optional[str],
     typer.Option(
         "--basemap",
+        callback=_tile_template,
         help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
         "then loads tiles from it; without it the page fetches nothing).",
     ),

@@ -64,3 +64,16 @@ def test_device_cuda_without_a_gpu_is_one_line(run_cli, two_images):
         f"error: --device cuda: this machine's torch sees no CUDA device (torch {torch.__version__})",
         "hint: use --device cpu or auto",
     ]
+
+
+@pytest.mark.parametrize(
+    "basemap, why",
+    [
+        ("javascript:alert(1)//{z}/{x}/{y}", "must be an http(s) URL, not javascript: URL"),
+        ("https://tiles.example/{z}/{x}.png", "lacks {y}"),
+    ],
+)
+def test_report_refuses_a_basemap_that_is_not_an_http_tile_template(run_cli, tmp_path, basemap, why):
+    res = run_cli(["report", tmp_path, "--basemap", basemap])
+    assert res.exit_code == 2 and why in _said(res.stderr), res.stderr
+    assert not (tmp_path / "report.html").exists()
