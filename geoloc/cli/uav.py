@@ -50,7 +50,7 @@ from geoloc.protocol import resolve_protocol
 from geoloc.runlock import hold_folder
 from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, open_regions, run_uav
 from geoloc.uav.protocol import UavProtocol
-from geoloc.uav.tiles import shipped_table
+from geoloc.uav.tiles import load_table, shipped_table
 
 
 def _fmt(v, spec: str = ".1f", unit: str = "") -> str:
@@ -153,6 +153,8 @@ def uav_command(
             "export.crs": export_crs,
         },
     )
+    if tile_table is not None:
+        load_table(tile_table)  # a missing or bad table is an error, not a region skipped
     regions = list(region or [])
     if data is None:
         cfg = demo_config(region=_demo_region(regions))

@@ -77,3 +77,29 @@ def test_report_refuses_a_basemap_that_is_not_an_http_tile_template(run_cli, tmp
     res = run_cli(["report", tmp_path, "--basemap", basemap])
     assert res.exit_code == 2 and why in _said(res.stderr), res.stderr
     assert not (tmp_path / "report.html").exists()
+
+
+@pytest.mark.parametrize(
+    "table, why",
+    [
+        (None, "No such file or directory"),
+        ("{not json", "tile table is not valid JSON"),
+        (
+            '{"format": "geoloc-uav-tiles/1", "regions": {"R": {"tiles": [{"key": "t", "tl_lat": 200, "tl_lon": 1, '
+            '"br_lat": 0, "br_lon": 2, "width": 10, "height": 10}]}}}',
+            "latitude 200.0 is not in [-90, 90]",
+        ),
+        (
+            '{"format": "geoloc-uav-tiles/1", "regions": {"R": {"tiles": [{"key": "t", "tl_lat": 1, "tl_lon": 1, '
+            '"br_lat": 0, "br_lon": 2, "width": -5, "height": 10}]}}}',
+            "width and height must be ≥ 1 px, got -5×10",
+        ),
+    ],
+)
+def test_a_bad_tile_table_is_an_error_not_a_skipped_region(run_cli, tmp_path, table, why):
+    path = tmp_path / "tiles.json"
+    if table is not None:
+        path.write_text(table)
+    res = run_cli(["uav", "--data", tmp_path, "--tile-table", path, "--out", tmp_path / "out"])
+    assert res.exit_code == 1 and why in res.stderr and str(path) in res.stderr, res.stderr
+    assert not (tmp_path / "out").exists()
