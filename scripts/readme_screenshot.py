@@ -1,4 +1,5 @@
-"""The README's report screenshot: the UAV demo's report.html (``make demo``) opened in headless Chromium.
+"""The README's report screenshot: a UAV demo run's report.html, with its photos draped on the map, opened in
+headless Chromium. Without the run folder the demo flight is generated and run first (SIFT, on the CPU).
 
 python scripts/readme_screenshot.py [--run out/uav] [--png docs/report.png]
 """
@@ -8,8 +9,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from geoloc.atomicio import atomic_write_bytes
 from geoloc.report.browser import Browser
-from geoloc.report.page import REPORT_FILE
+from geoloc.report.page import write_report
+
+
+def _run_demo(out: Path) -> None:
+    from geoloc.demo.uav import ensure_demo
+    from geoloc.protocol import resolve_protocol
+    from geoloc.uav.pipeline import run_uav
+    from geoloc.uav.protocol import UavProtocol
+
+    run_uav(ensure_demo(), out, resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift"}), device="cpu")
 
 
 def main() -> None:
@@ -17,12 +28,15 @@ def main() -> None:
     ap.add_argument("--run", type=Path, default=Path("out/uav"))
     ap.add_argument("--png", type=Path, default=Path("docs/report.png"))
     args = ap.parse_args()
+    if not (args.run / "frames.jsonl").is_file():
+        _run_demo(args.run)
+    report = write_report(args.run)  # this version's page, whatever wrote the run
     with Browser(1100, 700) as browser:
-        browser.open(args.run / REPORT_FILE)
+        browser.open(report)
         browser.wait_for("window.geolocReport && geolocReport.ready")
         browser.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(() => r(true))))")
         args.png.parent.mkdir(parents=True, exist_ok=True)
-        args.png.write_bytes(browser.screenshot())
+        atomic_write_bytes(args.png, browser.screenshot())
     print(args.png)
 
 

@@ -10,10 +10,12 @@
   var LAYERS = [["references", "Reference tiles"], ["photos", "Placed photos"], ["footprints", "Footprints"],
                 ["uncertainty", "Uncertainty ellipses"], ["centres", "View centres"],
                 ["truth", "Ground-truth centres"], ["gps", "GPS prior track"], ["track", "Localized track"],
+                ["smoothed_track", "Smoothed track"], ["smoothed", "Smoothed centres"],
                 ["cand_ok", "Candidates accepted"], ["cand_rej", "Candidates rejected"]];
   var KIND_LAYER = {footprint: "footprints", uncertainty: "uncertainty", centre: "centres",
                     truth: "truth", trajectory: "gps",
-                    localized_track: "track", candidate_accepted: "cand_ok", candidate_rejected: "cand_rej"};
+                    localized_track: "track", candidate_accepted: "cand_ok", candidate_rejected: "cand_rej",
+                    smoothed: "smoothed", smoothed_track: "smoothed_track"};
 
   function esc(v) {
     return String(v).replace(/[&<>"']/g, function (c) {
@@ -53,7 +55,8 @@
   table({title: "Settings (run.json)", columns: ["setting", "value"], rows: D.settings},
         document.getElementById("settings"));
 
-  var hasMap = D.features.length || D.photos.length || D.references.length;
+  var drapes = D.drapes || [];
+  var hasMap = D.features.length || D.photos.length || D.references.length || drapes.length;
   if (!hasMap) {
     document.getElementById("map-area").style.display = "none";
     finish();
@@ -76,6 +79,10 @@
                               ["pair confidence", num(it.pair_confidence, 3)],
                               ["uncertainty (m, 95 %)", num(it.uncertainty_m, 1)],
                               ["centre error (m)", num(it.error_m, 1)]];
+    if (it.p_correct !== null && it.p_correct !== undefined) rows.push(["p_correct", num(it.p_correct, 3)]);
+    if (it.placed_by) {
+      rows.push(["smoothed (m, 95 %)", num(it.smoothed_radius_m, 1)], ["placed by", it.placed_by]);
+    }
     if (extra && extra.rank !== undefined) {
       rows.push(["candidate rank", extra.rank], ["candidate status", extra.status],
                 ["candidate reason", extra.reason || "–"], ["candidate inliers", extra.inliers],
@@ -92,6 +99,9 @@
       case "uncertainty": return {color: colour, weight: 1, dashArray: [4, 3], fill: true, fillOpacity: 0.15};
       case "trajectory": return {color: "#555", weight: 2, dashArray: [6, 4]};
       case "localized_track": return {color: "#08519c", weight: 2};
+      case "smoothed_track": return {color: "#e7298a", weight: 3};
+      case "smoothed":
+        return {radius: 3, color: "#e7298a", weight: 1, fill: true, fillColor: "#e7298a", fillOpacity: 0.9};
       case "candidate_accepted": return {color: "#2166ac", weight: 2, fill: true, fillOpacity: 0.04};
       case "candidate_rejected":
         return {color: "#969696", weight: 1, dashArray: [3, 4], fill: true, fillOpacity: 0.02};
@@ -446,6 +456,43 @@
     overlays[l[1]] = R.groups[l[0]];
     if (D.hidden.indexOf(l[0]) < 0) R.groups[l[0]].addTo(map);
   });
+  // Draped photos: one Leaflet image overlay per placed photo (below the vectors), an opacity slider, a toggle.
+  map.createPane("drapes").style.zIndex = 350;
+  var opacity = 0.85;
+  R.drapes = L.layerGroup(drapes.map(function (d) {
+    var layer = L.imageOverlay(d.url, [[d.bounds[0][0], d.bounds[0][1]], [d.bounds[1][0], d.bounds[1][1]]],
+                               {className: "photo-overlay", opacity: opacity, pane: "drapes", interactive: false});
+    layer.item = d.i;
+    return layer;
+  }));
+  R.drapesLoaded = Promise.all(R.drapes.getLayers().map(function (layer) {
+    return new Promise(function (resolve) {
+      layer.once("load", resolve);
+      layer.once("error", function () { console.error("a draped photo cannot be decoded"); resolve(); });
+    });
+  }));
+  if (drapes.length) {
+    var box = el("div", {id: "drape-controls"}), toggle = el("input", {type: "checkbox", id: "drape-toggle"}),
+        slider = el("input", {type: "range", id: "drape-opacity", min: "0", max: "100", value: String(opacity * 100)}),
+        label = el("label");
+    toggle.checked = true;
+    box.appendChild(el("h3", {}, "Draped photos (" + drapes.length + ")"));
+    label.appendChild(toggle);
+    label.appendChild(document.createTextNode(" show"));
+    box.appendChild(label);
+    box.appendChild(el("label", {"for": "drape-opacity"}, "opacity"));
+    box.appendChild(slider);
+    document.getElementById("panel").insertBefore(box, document.getElementById("panel").firstChild);
+    toggle.addEventListener("change", function () {
+      if (toggle.checked) R.drapes.addTo(map); else map.removeLayer(R.drapes);
+    });
+    slider.addEventListener("input", function () {
+      opacity = slider.value / 100;
+      R.drapes.eachLayer(function (layer) { layer.setOpacity(opacity); });
+    });
+    R.drapes.addTo(map);
+    overlays["Draped photos"] = R.drapes;
+  }
   L.control.layers(null, overlays, {collapsed: false}).addTo(map);
   L.control.scale({imperial: false}).addTo(map);
 
@@ -456,12 +503,15 @@
     Object.keys(R.groups).forEach(function (g) {
       if (names.indexOf(g) >= 0) R.groups[g].addTo(map); else map.removeLayer(R.groups[g]);
     });
+    if (names.indexOf("drapes") >= 0 || names.length === Object.keys(R.groups).length) R.drapes.addTo(map);
+    else map.removeLayer(R.drapes);
   };
   // For checks: only the features of one kind ("photo" for a placed photo) for one item, the view fitted to them.
   R.isolate = function (kind, i) {
     var b = L.latLngBounds([]);
     only = {kind: kind, item: i};
     apply();
+    map.removeLayer(R.drapes);
     Object.keys(R.groups).forEach(function (g) {
       var group = R.groups[g].addTo(map);
       group.featuresOf(kind, i).forEach(function (f) { b.extend(group.featureBounds(f)); });
@@ -480,7 +530,7 @@
     var c = map.getCenter(), s = map.getSize(), r = document.getElementById("map").getBoundingClientRect();
     return {lat: c.lat, lon: c.lng, zoom: map.getZoom(), width: s.x, height: s.y, left: r.left, top: r.top};
   };
-  finish(Promise.all([R.groups.photos.loaded, R.groups.references.loaded]));
+  finish(Promise.all([R.groups.photos.loaded, R.groups.references.loaded, R.drapesLoaded]));
 
   // Ready once the quicklooks are decoded and drawn, two frames later (painted).
   function finish(loaded) {

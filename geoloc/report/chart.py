@@ -59,3 +59,29 @@ def pck_svg(pck: dict) -> str:
         )
     parts.append("</svg>")
     return "".join(parts)
+
+
+def risk_coverage_svg(rc: dict, width: int = 360, height: int = 260) -> str:
+    """``rc``: ``{"coverage": [fraction accepted…], "risk": [error rate among them…], "n": items}`` (items by
+    decreasing ``p_correct``) as a step line, both axes 0–1."""
+    left, right, top, bottom = 48, 12, 24, 40
+    pw, ph = width - left - right, height - top - bottom
+
+    def px(x: float, y: float) -> str:
+        return f"{left + x * pw:.1f},{top + (1 - y) * ph:.1f}"
+
+    points = " ".join(px(x, y) for x, y in zip(rc["coverage"], rc["risk"]))
+    ticks = "".join(
+        f'<text x="{left + t * pw:.1f}" y="{top + ph + 14}" text-anchor="middle">{t:g}</text>'
+        f'<text x="{left - 6}" y="{top + (1 - t) * ph + 4:.1f}" text-anchor="end">{t:g}</text>'
+        for t in (0, 0.5, 1)
+    )
+    return (
+        f'<svg xmlns="http://www.w3.org/2000/svg" class="risk-coverage" viewBox="0 0 {width} {height}" '
+        f'width="{width}" height="{height}" role="img" aria-label="risk-coverage curve">'
+        f'<g font-size="11" font-family="sans-serif">{ticks}'
+        f'<text x="{left + pw / 2:.1f}" y="{height - 6}" text-anchor="middle">accepted fraction (by p_correct)</text>'
+        f'<text x="8" y="{top - 8}">error rate among accepted ({rc["n"]} items with known truth)</text></g>'
+        f'<rect x="{left}" y="{top}" width="{pw}" height="{ph}" fill="none" stroke="#000"/>'
+        f'<polyline class="risk-curve" points="{points}" fill="none" stroke="#d73027" stroke-width="2"/></svg>'
+    )

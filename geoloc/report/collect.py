@@ -26,7 +26,7 @@ from geoloc.astronaut.dataset import load_dataset, open_candidate
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.errors import GeolocError, InputError
 from geoloc.georef.raster import GeoRaster
-from geoloc.report.quicklook import cog_quicklook, raster_quicklook
+from geoloc.report.quicklook import cog_quicklook, photo_drape, raster_quicklook
 from geoloc.runlog import iter_records
 from geoloc.runloop import RUN_FILE
 from geoloc.uav.pipeline import open_regions
@@ -57,14 +57,31 @@ class Fields:
     candidate_centre: str = "centre"
     candidate_pair_confidence: str = "pair_confidence"
     accepted: str = "accepted"  # a candidate's status when it was accepted
+    footprint: str = "footprint"  # the placed photo's exterior ring (uav) or GeoJSON polygon (astronaut)
+    photo: str = "image"  # the photo's file (uav; the astronaut dataset names its photos)
+    smoothed: str = "smoothed"  # uav: the sequence step's {centre, radius_95_m, placed_by}
+    p_correct: str = "p_correct"  # the probability the placement is right (newer astronaut runs)
+    correct: str | None = None  # whether it was, where the truth is known
 
 
 FIELDS = {
-    "astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id", ("aligner",), None),
+    "astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id", ("aligner",), None, correct="success"),
     "uav": Fields("frames.jsonl", "uav.geojson", "key", ("decided_by", "aligner"), "pair_confidence"),
 }
 #: The item columns the page carries, in this order.
-ITEM_COLUMNS = ("id", "status", "reason", "aligner", "inliers", "pair_confidence", "uncertainty_m", "error_m")
+ITEM_COLUMNS = (
+    "id",
+    "status",
+    "reason",
+    "aligner",
+    "inliers",
+    "pair_confidence",
+    "uncertainty_m",
+    "error_m",
+    "p_correct",
+    "smoothed_radius_m",
+    "placed_by",
+)
 COORD_DECIMALS = 6  # ~0.1 m
 #: Above this many items geometries are simplified (tolerance: this fraction of each one's size).
 SIMPLIFY_ABOVE, SIMPLIFY_FRACTION = 1000, 0.01
@@ -83,6 +100,7 @@ class Limits:
     small_photo_px: int = 128
     max_references: int = 60
     reference_px: int = 384
+    drape_px: int = 512
 
 
 def detect_pipeline(out_dir: Path) -> str:
@@ -143,6 +161,9 @@ def _item(f: Fields, r: dict) -> tuple:
         r.get(f.pair_confidence) if f.pair_confidence else None,
         r.get(f.uncertainty),
         r.get(f.error),
+        r.get(f.p_correct),
+        (r.get(f.smoothed) or {}).get("radius_95_m"),
+        (r.get(f.smoothed) or {}).get("placed_by"),
     )
 
 
@@ -171,11 +192,14 @@ class _Content:
         self.items: list[tuple] = []
         self.layers: dict[tuple, dict] = {}  # (kind, geometry type, from the GeoJSON) → its features
         self.photos: list[dict] = []
+        self.drapes: list[dict] = []
+        self.photo_paths: dict[int, Path] = {}
         self.references: list[dict] = []
         self.tables: list[dict] = []
         self.notes: list[str] = []
         self.geojson_features = 0
         self.hidden: list[str] = []
+        self.risk_coverage: dict | None = None
 
     def feature(self, kind: str, item: int, geom, simplify: bool, extra: bool = False, **props) -> None:
         gtype, coords = _geometry(geom, simplify)
@@ -198,11 +222,13 @@ class _Content:
             "features": list(self.layers.values()),
             "geojson_features": self.geojson_features,
             "photos": self.photos,
+            "drapes": self.drapes,
             "references": self.references,
             "tables": self.tables,
             "settings": _flatten(settings),
             "notes": self.notes,
             "hidden": self.hidden,
+            **({"risk_coverage": self.risk_coverage} if self.risk_coverage else {}),
         }
 
 
@@ -239,7 +265,10 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
         _astronaut_extras(c, records, references, simplify)
     else:
         _uav_tracks(c, records)
+        c.photo_paths = {i: Path(r[f.photo]) for i, r in enumerate(records) if r.get(f.photo)}
     _photos(c, records)
+    _drapes(c, records)
+    _risk_coverage(c, records)
 
 
 def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bool) -> None:
@@ -253,12 +282,9 @@ def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bo
     settings = _load_json(c.out_dir / RUN_FILE)
     specs = []
     try:
-        specs = [
-            (q.query_id, s)
-            for q in load_dataset(settings["dataset"]).queries
-            if q.query_id in index
-            for s in q.candidates
-        ]
+        queries = [q for q in load_dataset(settings["dataset"]).queries if q.query_id in index]
+        specs = [(q.query_id, s) for q in queries for s in q.candidates]
+        c.photo_paths = {index[q.query_id]: Path(q.image) for q in queries if q.image}
     except (KeyError, GeolocError, OSError) as exc:
         c.notes.append(f"candidate extents and reference quicklooks left out: the dataset cannot be read ({exc})")
 
@@ -305,25 +331,77 @@ def _candidate_rasters(c: _Content, specs) -> Iterable[GeoRaster]:
 
 
 def _uav_tracks(c: _Content, records: list[dict]) -> None:
-    """Per flight, the localized centres in the GPS track's order (id, then key)."""
+    """Per flight, the localized centres in the GPS track's order (id, then key), and the smoothed ones."""
     f = c.fields
-    flights = defaultdict(list)
-    for i, r in enumerate(records):
-        if r.get(f.centre):
-            flights[(r.get(f.region, ""), r.get(f.flight, ""))].append(i)
-    for (region, flight), members in sorted(flights.items()):
-        members.sort(key=lambda i: (records[i].get(f.order) is None, records[i].get(f.order) or 0, records[i][f.key]))
-        if len(members) >= 2:
-            c.feature(
-                "localized_track",
-                -1,
-                shapely.LineString([records[i][f.centre] for i in members]),
-                False,
-                extra=True,
-                region=region,
-                flight=flight,
-                frames=len(members),
+    for kind, point in (
+        ("localized_track", lambda r: r.get(f.centre)),
+        ("smoothed_track", lambda r: (r.get(f.smoothed) or {}).get("centre")),
+    ):
+        flights = defaultdict(list)
+        for i, r in enumerate(records):
+            if point(r):
+                flights[(r.get(f.region, ""), r.get(f.flight, ""))].append(i)
+        for (region, flight), members in sorted(flights.items()):
+            members.sort(
+                key=lambda i: (records[i].get(f.order) is None, records[i].get(f.order) or 0, records[i][f.key])
             )
+            if len(members) >= 2:
+                c.feature(
+                    kind,
+                    -1,
+                    shapely.LineString([point(records[i]) for i in members]),
+                    False,
+                    extra=True,
+                    region=region,
+                    flight=flight,
+                    frames=len(members),
+                )
+
+
+def _ring(footprint) -> list | None:
+    """A record's footprint as one exterior ring (a GeoJSON polygon's, or the ring itself); None for a
+    MultiPolygon (split at the antimeridian)."""
+    if isinstance(footprint, dict):
+        return footprint["coordinates"][0] if footprint.get("type") == "Polygon" else None
+    return footprint or None
+
+
+def _drapes(c: _Content, records: list[dict]) -> None:
+    """Each placed photo warped onto the map along its footprint (a Leaflet image overlay), from its own file:
+    with or without exports."""
+    placed = [i for i, r in enumerate(records) if _ring(r.get(c.fields.footprint)) and i in c.photo_paths]
+    lim = c.limits
+    px = lim.drape_px if len(placed) <= lim.small_photos_above else lim.photo_px
+    chosen = [placed[j] for j in _sample(len(placed), lim.max_photos)]
+    for i in chosen:
+        try:
+            q = photo_drape(c.photo_paths[i], _ring(records[i][c.fields.footprint]), px)
+        except (GeolocError, OSError) as exc:
+            c.notes.append(f"{records[i][c.fields.key]}: photo not draped ({exc})")
+            continue
+        if q is not None:
+            c.drapes.append({"i": i, "url": q["url"], "bounds": q["bounds"]})
+    if len(chosen) < len(placed):
+        c.notes.append(f"draped photos: {len(chosen)} of {len(placed)} placed photos, evenly sampled")
+
+
+def _risk_coverage(c: _Content, records: list[dict]) -> None:
+    """Where records carry ``p_correct`` and the truth is known: accepting items by decreasing ``p_correct``,
+    the error rate among those accepted against the fraction accepted."""
+    f = c.fields
+    if f.correct is None:
+        return
+    known = [
+        (r[f.p_correct], bool(r[f.correct]))
+        for r in records
+        if r.get(f.p_correct) is not None and r.get(f.correct) is not None
+    ]
+    if not known:
+        return
+    known.sort(key=lambda pk: -pk[0])
+    wrong = np.cumsum([not ok for _, ok in known])
+    n = np.arange(1, len(known) + 1)
+    c.risk_coverage = {"coverage": (n / len(known)).tolist(), "risk": (wrong / n).tolist(), "n": len(known)}
 
 
 def _photos(c: _Content, records: list[dict]) -> None:

@@ -14,7 +14,7 @@ from typing import Iterable
 
 from geoloc.atomicio import atomic_write_text
 from geoloc.georef.raster import GeoRaster
-from geoloc.report.chart import pck_svg
+from geoloc.report.chart import pck_svg, risk_coverage_svg
 from geoloc.report.collect import Limits, collect
 
 REPORT_FILE = "report.html"
@@ -47,6 +47,8 @@ def _script_json(data: dict) -> str:
 def render(content: dict, basemap: str | None = None) -> str:
     """The page's HTML for :func:`geoloc.report.collect.collect`'s ``content``."""
     chart = pck_svg(content["pck"]) if content.get("pck") else ""
+    if content.get("risk_coverage"):
+        chart += risk_coverage_svg(content["risk_coverage"])
     licence = (_LEAFLET / "LICENSE").read_text().replace("--", "- -")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">

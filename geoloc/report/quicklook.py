@@ -91,3 +91,58 @@ def raster_quicklook(raster: GeoRaster, max_px: int = 512) -> dict | None:
     image = prep.image if prep.image.ndim == 3 else np.repeat(prep.image[..., None], 3, axis=2)
     transform = raster.transform @ raster.transform.scale(raster.width / shape[1], raster.height / shape[0])
     return _to_mercator(np.moveaxis(image, -1, 0), prep.mask.astype(np.uint8) * 255, transform, raster.crs, max_px)
+
+
+def _ring_corners(ring) -> np.ndarray:
+    """The photo's outer corners TL, TR, BR, BL from its footprint ring (lon/lat, closed, densified alike on
+    every edge from the top-left corner; stored counter-clockwise, which reverses the photo's own clockwise
+    order): (4, 2)."""
+    pts = np.asarray(ring, float)[:-1, :2]
+    n = len(pts)
+    if n < 4 or n % 4:
+        return None
+    corners = pts[[0, n // 4, n // 2, 3 * n // 4]]
+    x, y = pts[:, 0], pts[:, 1]
+    ccw = (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() > 0
+    return corners[[0, 3, 2, 1]] if ccw else corners
+
+
+def photo_drape(photo, ring, max_px: int = 512) -> dict | None:
+    """A placed photo warped onto a north-up Mercator grid of at most ``max_px`` a side, transparent outside the
+    photo: ``{"url": WebP data URI, "bounds": [[south, west], [north, east]], ...}``. ``photo``: its file or
+    pixels; ``ring``: its footprint's exterior ring (lon/lat). None when the ring has no photo corners or no
+    Mercator equivalent."""
+    import cv2
+
+    from geoloc.export.geotiff import load_photo
+
+    corners = _ring_corners(ring)
+    if corners is None or not (np.abs(corners[:, 1]) < 85).all():
+        return None
+    x, y = _TO_LONLAT.transform(corners[:, 0], corners[:, 1], direction="INVERSE")
+    left, right, bottom, top = min(x), max(x), min(y), max(y)
+    if not all(map(math.isfinite, (left, right, bottom, top))) or right <= left or top <= bottom:
+        return None
+    scale = max_px / max(right - left, top - bottom)
+    out_w, out_h = max(1, round((right - left) * scale)), max(1, round((top - bottom) * scale))
+    prep = load_photo(photo)
+    img = prep.image if prep.image.ndim == 3 else np.repeat(prep.image[..., None], 3, axis=2)
+    h, w = img.shape[:2]
+    shrink = min(1.0, 2 * max(out_w, out_h) / max(w, h))  # average first: no aliasing on the way down
+    if shrink < 1.0:
+        img = cv2.resize(img, (max(1, round(w * shrink)), max(1, round(h * shrink))), interpolation=cv2.INTER_AREA)
+    alpha = cv2.resize(prep.mask.astype(np.uint8) * 255, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
+    sh, sw = img.shape[:2]
+    src = np.array([[0, 0], [sw, 0], [sw, sh], [0, sh]], np.float32) - 0.5  # outer corners, pixel-centre coords
+    dst = np.column_stack([(np.array(x) - left) * scale, (top - np.array(y)) * scale]).astype(np.float32) - 0.5
+    H = cv2.getPerspectiveTransform(src, dst)
+    size = (out_w, out_h)
+    rgb = cv2.warpPerspective(np.ascontiguousarray(img[..., :3]), H, size, flags=cv2.INTER_LINEAR)
+    a = cv2.warpPerspective(alpha, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    (west, east), (south, north) = _TO_LONLAT.transform([left, right], [bottom, top])
+    return {
+        "url": _image_uri(np.dstack([rgb, a])),
+        "bounds": [[south, west], [north, east]],
+        "width": out_w,
+        "height": out_h,
+    }

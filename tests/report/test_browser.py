@@ -221,3 +221,22 @@ def test_bench_report_draws_the_pck_curves(bench_report):
         assert browser.evaluate("getComputedStyle(document.getElementById('map-area')).display") == "none"
         rows = browser.evaluate("Array.from(document.querySelectorAll('#tables tr'), r => r.cells[0].textContent)")
         assert rows[1:] == list(summary["methods"])
+
+
+def test_draped_photos_load_one_per_placed_item_and_follow_the_slider_and_toggle(opened):
+    pipeline, out, browser = opened
+    browser.evaluate("geolocReport.show(Object.keys(geolocReport.groups))")
+    log = out / ("queries.jsonl" if pipeline == "astronaut" else "frames.jsonl")
+    placed = sum(1 for line in log.open() if json.loads(line).get("footprint"))
+    images = "Array.from(document.querySelectorAll('.leaflet-pane img.photo-overlay'))"
+    assert placed and browser.evaluate(f"{images}.length") == placed
+    assert browser.evaluate(f"{images}.every(i => i.complete && i.naturalWidth > 0)")
+    slide = "(s => {{ s.value = {}; s.dispatchEvent(new Event('input')); }})(document.getElementById('drape-opacity'))"
+    browser.evaluate(slide.format(30))
+    assert set(browser.evaluate(f"{images}.map(i => getComputedStyle(i).opacity)")) == {"0.3"}
+    browser.evaluate(slide.format(85))
+    toggle = "document.getElementById('drape-toggle').click()"
+    browser.evaluate(toggle)
+    assert browser.evaluate(f"{images}.length") == 0
+    browser.evaluate(toggle)
+    assert browser.evaluate(f"{images}.length") == placed

@@ -3,6 +3,8 @@ the bench chart, the command."""
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import re
 from collections import Counter
@@ -131,3 +133,55 @@ def test_report_command(uav_export_run, run_cli, tmp_path):
     assert doc["report"] == str(out / REPORT_FILE) and doc["bytes"] == (out / REPORT_FILE).stat().st_size
     res = run_cli(["report", tmp_path])
     assert res.exit_code == 1 and "not a geoloc run folder" in res.stderr and "hint:" in res.stderr
+
+
+def test_every_placed_photo_is_draped_along_its_footprint_without_exports(uav_export_run, tmp_path):
+    """The drape comes from the photo's own file and its footprint: the same with or without --export."""
+    import shutil
+
+    from PIL import Image
+
+    out, _ = uav_export_run
+    bare = tmp_path / "run"
+    shutil.copytree(out, bare, ignore=shutil.ignore_patterns("exports"))
+    records = [{k: v for k, v in r.items() if k != "export"} for r in iter_records(bare / "frames.jsonl")]
+    (bare / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    content = collect(bare, references=[])
+    assert content["photos"] == []  # no COG to show
+    assert [d["i"] for d in content["drapes"]] == [i for i, r in enumerate(records) if r.get("footprint")]
+    for d in content["drapes"]:
+        ring = np.array(records[d["i"]]["footprint"])
+        (south, west), (north, east) = d["bounds"]
+        assert west == pytest.approx(ring[:, 0].min(), abs=1e-9) and north == pytest.approx(ring[:, 1].max(), abs=1e-9)
+        img = Image.open(io.BytesIO(base64.b64decode(d["url"].split(",", 1)[1])))
+        assert img.mode == "RGBA" and max(img.size) <= 512
+        alpha = np.asarray(img)[..., 3]
+        assert alpha[0, 0] == 0 and alpha[alpha.shape[0] // 2, alpha.shape[1] // 2] == 255  # a rotated photo
+
+
+def test_smoothed_track_and_p_correct_reach_the_page(uav_export_run, tmp_path):
+    out, _ = uav_export_run
+    content = collect(out, references=[])
+    records = list(iter_records(out / "frames.jsonl"))
+    assert content["items"]["placed_by"] == [r["smoothed"]["placed_by"] for r in records]
+    (track,) = [layer for layer in content["features"] if layer["kind"] == "smoothed_track"]
+    assert len(track["coords"][0]) == 2 * len(records)
+    assert "risk_coverage" not in content and content["items"]["p_correct"] == [None] * len(records)
+
+
+def test_risk_coverage_sorts_by_p_correct(astronaut_export_run, tmp_path):
+    """Records with p_correct: accepting by decreasing p_correct, the error rate among the accepted."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(astronaut_export_run, run)
+    lines = (run / "queries.jsonl").read_text().splitlines()
+    recs = [json.loads(line) for line in lines]
+    for r, (p, ok) in zip(recs, [(0.9, True), (0.2, False), (0.6, False)]):
+        r.update(p_correct=p, success=ok)
+    (run / "queries.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    content = collect(run)
+    assert content["risk_coverage"] == {"coverage": [1 / 3, 2 / 3, 1.0], "risk": [0.0, 0.5, 2 / 3], "n": 3}
+    assert content["items"]["p_correct"] == [0.9, 0.2, 0.6]
+    html = render(content)
+    assert 'class="risk-curve"' in html
