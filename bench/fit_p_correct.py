@@ -8,10 +8,14 @@
    its photo's nadir point is dropped for it: its geographic evidence would be trivially damning, and the pair is
    there to teach the pixels. Every aligner of the preset's cascade registers every pair (a calibration run:
    nothing is accepted), so the evidence is the pipeline's own. The runs resume from ``--out``.
-2. **Model.** Per aligner, a logistic regression (L2, standardized inputs) of "this placement is correct" on the
-   evidence named by ``--features`` (:data:`geoloc.localization.acceptance.CLASSIFIER_INPUTS`). A placement is
-   accepted when its probability reaches ``--precision``; each photo keeps its most probable accepted placement,
-   the first aligner of the cascade with one deciding.
+2. **Model.** One logistic regression (L2, standardized inputs) of "this placement is correct" on the evidence
+   named by ``--features`` (:data:`geoloc.localization.acceptance.CLASSIFIER_INPUTS`), over the placements of
+   every aligner of the cascade (they are all sparse: a wrong placement of one is as rare as of another, and a
+   rule per aligner would have almost no wrong placement of sift to learn from). Identical evidence of one photo
+   (a tile retrieved twice) counts once. The cross pairs outnumber the photos' own wrong candidates, so the
+   intercept is corrected to the base rate of correct placements among the photos' own candidates (the prior
+   correction of a case–control sample). A placement is accepted when its probability reaches ``--precision``;
+   each photo keeps its most probable accepted placement, the first aligner of the cascade with one deciding.
 3. **Leave one photo out.** For each photo the model is refitted without any pair that involves it (neither its
    own candidates nor its candidates paired with other photos) and judges the held-out photo's own candidates.
    The JSON printed has per photo the outcome, the probabilities' calibration (Brier score, reliability bins)
@@ -87,8 +91,9 @@ def calibration_records(dataset, protocol, out: Path) -> list[dict]:
 
 
 def samples(records: list[dict], origin: dict) -> list[dict]:
-    """Judged candidates: their photo, the photo their candidate belongs to, aligner, evidence and label."""
-    out = []
+    """Judged candidates: their photo, the photo their candidate belongs to, aligner, evidence and label; one per
+    photo, aligner and evidence."""
+    out, seen = [], set()
     for c in records:
         if c.get("evidence") is None or c.get("correct") is None:
             continue
@@ -97,16 +102,27 @@ def samples(records: list[dict], origin: dict) -> list[dict]:
         photo = c["query_id"].removesuffix(CROSS_SUFFIX)
         owner = origin.get((c["query_id"], c["rank"]), photo)
         own = not c["query_id"].endswith(CROSS_SUFFIX)
+        key = (c["query_id"], c["aligner"], json.dumps(c["evidence"], sort_keys=True))
+        if key in seen:
+            continue
+        seen.add(key)
         out.append({**c, "photo": photo, "owner": owner, "own": own})
     return out
 
 
-def fit(pool: list[dict], features, precision: float):
+def fit(pool: list[dict], features, precision: float, order: list[str]) -> dict:
+    """The one rule fitted on ``pool``, for every aligner label of ``order``."""
     from geoloc.localization.acceptance import fit_rule
 
-    if not any(s["correct"] for s in pool) or all(s["correct"] for s in pool):
-        return None
-    return fit_rule([s["evidence"] for s in pool], [s["correct"] for s in pool], features=features, threshold=precision)
+    own = [s["correct"] for s in pool if s["own"]]
+    rule = fit_rule(
+        [s["evidence"] for s in pool],
+        [s["correct"] for s in pool],
+        features=features,
+        threshold=precision,
+        base_rate=sum(own) / len(own),
+    )
+    return {label: rule for label in order}
 
 
 def decide(cands: list[dict], rules: dict, order: list[str]) -> tuple[str, float | None, dict | None]:
@@ -177,7 +193,7 @@ def main() -> None:
     per_photo, held_p, held_y = {}, [], []
     for photo in photos:
         train = [s for s in pool if s["photo"] != photo and s["owner"] != photo]
-        rules = {a: fit([s for s in train if s["aligner"] == a], features, args.precision) for a in order}
+        rules = fit(train, features, args.precision, order)
         mine = [s for s in pool if s["photo"] == photo and s["own"]]
         for s in mine:
             rule = rules.get(s["aligner"])
@@ -203,7 +219,7 @@ def main() -> None:
         if 0 < k <= len(order_p):
             top = order_p[:k]
             curve.append({"coverage": round(k / len(order_p), 4), "p_min": round(top[-1][0], 4), "error": _err(top)})
-    full = {a: fit([s for s in pool if s["aligner"] == a], features, args.precision) for a in order}
+    full = fit(pool, features, args.precision, order)
     report = {
         "pairs": {
             "own": sum(s["own"] for s in pool),
@@ -215,12 +231,13 @@ def main() -> None:
         "precision": args.precision,
         "leave_one_photo_out": {**counts, "photos": len(per_photo), "per_photo": per_photo},
         "held_out_candidates": {"n": len(held_p), **reliability(held_p, held_y), "risk_coverage": curve},
-        "weights": {a: dict(zip(features, [round(w, 3) for w in r.weights])) for a, r in full.items() if r},
+        "weights": dict(zip(features, [round(float(w), 3) for w in full[order[0]].weights])),
+        "bias": round(float(full[order[0]].bias), 3),
     }
     if args.write is not None:
         policy = AcceptancePolicy(
             protocol.acceptance.fixed_rule(),
-            {a: r for a, r in full.items() if r is not None},
+            full,
             f"p_correct fitted by bench/fit_p_correct.py on {len(photos)} real photos",
         )
         args.write.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")

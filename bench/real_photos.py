@@ -1,14 +1,15 @@
 """The real-photo benchmark: every real AIMS set of the project's shared data, the astronaut default against the
-EarthMatch protocol as published (``earthmatch-exact``: SIFT, 512 px, 4 iterations), side by side.
+EarthMatch protocol as published (``earthmatch-exact`` with SIFT-NN: 512 px, 4 iterations), side by side.
 
-    python bench/real_photos.py [--data DIR] [--out out/bench-real] [--protocols earthmatch-aims,earthmatch-exact]
+    python bench/real_photos.py [--data DIR] [--out DIR] [--protocols earthmatch-aims,earthmatch-exact:sift-nn]
 
 Every folder of ``--data`` that holds EarthMatch query folders is one set (``aims-real``: one candidate each,
 ``aims-candidates``: EarthMatch's full protocol of 10). Prints one JSON document: per protocol, per photo its
 outcome (``correct``: localized inside the success criterion; ``wrong``: localized elsewhere; ``missed``: a
 correct candidate existed and none was accepted; ``nothing_to_find``: no correct candidate and none accepted),
 the totals, success per AIMS subset over the localizable photos, seconds per photo and the wall time ratio of
-each protocol to the last one named. Each run is resumed from its folder when its settings are unchanged.
+each protocol to the last one named. ``NAME:ALIGNER`` runs preset NAME with another aligner. Each run is resumed
+from its folder when its settings are unchanged (its seconds are then those of the rest only: time fresh runs).
 """
 
 from __future__ import annotations
@@ -44,7 +45,9 @@ def outcome(record: dict) -> str:
 def summarize(records: list[dict], seconds: float) -> dict:
     outcomes = {r["query_id"]: outcome(r) for r in records}
     counts = {k: sum(1 for v in outcomes.values() if v == k) for k in ("correct", "wrong", "missed", "nothing_to_find")}
-    localizable = [r for r in records if r.get("localizable")]
+    # Localizable: a correct candidate exists (one that localized counts, though its unenlarged footprint may miss
+    # the rounded centre).
+    localizable = [r for r in records if outcomes[r["query_id"]] in ("correct", "missed") or r.get("localizable")]
     subsets: dict[str, list[int]] = {}
     for r in localizable:
         for tag in r.get("tags", ["all"]):
@@ -72,17 +75,19 @@ def summarize(records: list[dict], seconds: float) -> dict:
     }
 
 
-def run_protocol(name: str, sets: list[Path], out: Path) -> dict:
-    """Every set with protocol ``name``; seconds are those of this call (a resumed run counts only its rest)."""
-    from geoloc.astronaut.pipeline import run_astronaut
+def run_protocol(spec: str, sets: list[Path], out: Path) -> dict:
+    """Every set with protocol ``spec`` (``NAME`` or ``NAME:ALIGNER``); seconds are those of this call."""
+    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
 
+    name, _, aligner_name = spec.partition(":")
     protocol = load_protocol(name)
+    aligner = make_aligner(aligner_name, protocol) if aligner_name else None
     records, seconds = [], 0.0
     for s in sets:
         t0 = time.perf_counter()
-        folder = out / name / s.name
-        res = run_astronaut(s, protocol, out_dir=folder, resume=(folder / "run.json").is_file())
+        folder = out / spec.replace(":", "-") / s.name
+        res = run_astronaut(s, protocol, out_dir=folder, aligner=aligner, resume=(folder / "run.json").is_file())
         seconds += time.perf_counter() - t0
         records.extend(res.records)
     return summarize(records, seconds)
@@ -94,7 +99,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=None, help="default: the project's shared data folder")
     ap.add_argument("--out", type=Path, default=Path("out/bench-real"))
-    ap.add_argument("--protocols", default="earthmatch-aims,earthmatch-exact")
+    ap.add_argument("--protocols", default="earthmatch-aims,earthmatch-exact:sift-nn")
     args = ap.parse_args()
     data = args.data or shared_data_dir()
     if data is None or not Path(data).is_dir():

@@ -186,7 +186,9 @@ class RunLog:
         with open(self.path, "rb") as src:  # checked whole before anything is rewritten
             for line_no, line in enumerate(src, 1):
                 rec = parse_record(line, self.key)
-                if rec is not None and not self._check(rec, line_no, skip_bad):
+                if rec is None or (keys is not None and str(rec[self.key]) not in keys):
+                    continue  # unreadable, or the row of an unfinished item: dropped, whatever it holds
+                if not self._check(rec, line_no, skip_bad):
                     bad.add(str(rec[self.key]))
         self._fh.close()
         try:

@@ -10,6 +10,7 @@ attempts.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 
@@ -93,11 +94,11 @@ def reach_check(prior: PhotoPrior | None, nominal) -> str:
     return f"out of the camera's reach: {why}" if why else ""
 
 
-def tile_key(cand) -> tuple | None:
-    """What makes two candidates the same ground: the EarthMatch tile id, else the file (None: unknown)."""
-    if cand.name is not None:
-        return ("tile", *cand.name.surround_tile)
-    return ("file", str(cand.path.resolve())) if cand.path is not None else None
+def same_ground_key(cand, surround: Surround) -> tuple:
+    """What makes two candidates one: the same ground (the EarthMatch tile id, else the file) with the same
+    pixels (a digest of the surround read)."""
+    ground = ("tile", *cand.name.surround_tile) if cand.name is not None else ("file", str(cand.path))
+    return (*ground, hashlib.blake2b(surround.image.tobytes(), digest_size=16).hexdigest())
 
 
 def _shared_search(aligner, match, a_deg: float, b_deg: float, sign: int) -> bool:
@@ -130,7 +131,7 @@ def _verify_with(
     label = label or aligner.name
     rule = policy.rule(label)
     run = _Run([], label)
-    done: dict = {}  # tile → (rank, rotation hint, CoregResult) already registered by this aligner
+    done: dict = {}  # same ground and pixels → (rank, rotation hint, CoregResult) already registered
     t_start = time.perf_counter()
     for cand, nom in zip(spec.candidates, nominal):
         if placements is not None and cand.rank not in placements:
@@ -156,7 +157,7 @@ def _verify_with(
         if isinstance(surround, str):
             run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label))
             continue
-        tile = tile_key(cand) if placements is None else None
+        tile = same_ground_key(cand, surround) if placements is None else None
         twin = done.get(tile) if tile is not None else None
         if twin is not None and not _shared_search(
             aligner, protocol.match, twin[1], cand.rotation_deg, cfg.rotation_hint_sign

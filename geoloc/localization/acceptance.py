@@ -185,10 +185,15 @@ def fit_rule(
     *,
     features=CLASSIFIER_FEATURES,
     threshold: float | None = None,
+    base_rate: float | None = None,
 ) -> CalibratedRule:
     """Fit the calibrated rule on a calibration split's candidates (their evidence and whether each is correct)
     over ``features`` (names of :data:`CLASSIFIER_INPUTS`). Its operating point: ``threshold`` when given (a
-    stated precision), else the lowest probability ≥ ``min_probability`` that accepts no wrong candidate."""
+    stated precision), else the lowest probability ≥ ``min_probability`` that accepts no wrong candidate.
+
+    ``base_rate``: the fraction of correct candidates where the rule will be used, when the split's own fraction
+    is another (negatives added to teach the evidence): the intercept is moved by the difference of their
+    log-odds, the prior correction of a case–control sample, so that probabilities speak of the real mix."""
     y = np.asarray(correct, bool)
     if len(evidence) != len(y) or len(y) == 0:
         raise InputError("calibration needs evidence and labels of equal, non-zero length")
@@ -205,6 +210,11 @@ def fit_rule(
     use = std > 1e-9
     Z = np.where(measured, (raw - mean) / np.where(use, std, 1.0), 0.0)[:, use]
     w_used, b = fit_logistic(Z, y.astype(float))
+    if base_rate is not None:
+        if not 0 < base_rate < 1:
+            raise InputError(f"base_rate must lie in (0, 1), not {base_rate}")
+        split = float(y.mean())
+        b += math.log(base_rate / (1 - base_rate)) - math.log(split / (1 - split))
     weights = np.zeros(raw.shape[1])
     weights[use] = w_used
     probe = CalibratedRule(tuple(mean), tuple(np.where(use, std, 0.0)), tuple(weights), b, 0.0, {}, features)
