@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
+from geoloc.config import Range
 from geoloc.georef.crs import position_problem
 from geoloc.uav.tiles import TileSet
 
@@ -37,6 +39,7 @@ class Frame:
     problem: str | None = None
     truth_problem: str | None = None
     time: str | None = None  # capture time from the flight log, ISO 8601 (UTC when the log gives no zone)
+    alt_problem: str | None = None  # why the reader's altitude was dropped (out of ALT_RANGE_M)
 
     def __post_init__(self):
         if self.has_gps and (why := position_problem(self.lon, self.lat)) is not None:
@@ -48,6 +51,9 @@ class Frame:
                 ("problem", self.problem or f"no GPS: {why} (from the {source})"),
             ):
                 object.__setattr__(self, name, value)
+        if self.alt is not None and (why := _alt_problem(self.alt)) is not None:
+            object.__setattr__(self, "alt", None)
+            object.__setattr__(self, "alt_problem", f"altitude dropped (unknown): {why}")
         if self.truth_lonlat is not None and (why := position_problem(*self.truth_lonlat)) is not None:
             object.__setattr__(self, "truth_lonlat", None)
             object.__setattr__(self, "truth_problem", f"annotated centre dropped: {why}")
@@ -55,6 +61,22 @@ class Frame:
     @property
     def has_gps(self) -> bool:
         return self.lon is not None and self.lat is not None
+
+
+#: Altitudes a frame may have, metres (the lowest shore to far above any UAV).
+ALT_RANGE_M = Range(ge=-500, le=20_000)
+
+
+def _alt_problem(alt: float) -> str | None:
+    if isinstance(alt, bool) or not isinstance(alt, (int, float)) or not math.isfinite(alt):
+        return f"altitude {alt!r} is not a finite number"
+    why = ALT_RANGE_M.problem(alt)
+    return None if why is None else f"altitude {why} m"
+
+
+def frame_warnings(frames) -> list[str]:
+    """One line per frame whose reader gave a value that was dropped (an altitude out of range)."""
+    return [f"{f.key}: {f.alt_problem}" for f in frames if f.alt_problem]
 
 
 @dataclasses.dataclass

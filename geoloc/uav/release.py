@@ -21,7 +21,7 @@ import openpyxl
 
 from geoloc.errors import InputError, RasterReadError
 from geoloc.uav import exif
-from geoloc.uav.frames import Frame, Region
+from geoloc.uav.frames import Frame, Region, frame_warnings
 from geoloc.uav.tiles import LOCAL_TABLE_NAME, TileSet, load_table, shipped_table
 
 POSE_COLUMNS = ("id", "lon", "lat", "GPS_Alt", "roll", "pitch", "yaw")
@@ -149,8 +149,14 @@ def read_region(folder: str | Path, tile_table: str | Path | None = None) -> Reg
         row = pose.get(fid) if fid is not None else None
         fields: dict = {"key": key, "id": fid, "path": path, "flight": flight}
         lon = lat = None
+        bad_cells = None
         if row is not None:
             lon, lat = _float(row["lon"]), _float(row["lat"])
+            bad = [
+                f"{c} {row[c]!r}" for c, v in (("lon", lon), ("lat", lat)) if v is None and str(row[c] or "").strip()
+            ]
+            if bad:
+                bad_cells = f"{', '.join(bad)} for id {fid} in {pose_path.name} is not a number"
             fields.update(
                 alt=_float(row["GPS_Alt"]), roll=_float(row["roll"]), pitch=_float(row["pitch"]), yaw=_float(row["yaw"])
             )
@@ -160,11 +166,17 @@ def read_region(folder: str | Path, tile_table: str | Path | None = None) -> Reg
             gps = exif.read_gps(path)
             if gps is not None:
                 fields.update(lon=gps[0], lat=gps[1], alt=fields.get("alt") or gps[2], gps_source="exif")
+                if bad_cells:
+                    warnings.append(f"{key}: {bad_cells}: its EXIF GPS is used")
             else:
-                table_why = pose_problem or (
-                    f"no row for id {fid} in {pose_path.name}"
-                    if row is None
-                    else f"empty lon/lat for id {fid} in {pose_path.name}"
+                table_why = (
+                    pose_problem
+                    or bad_cells
+                    or (
+                        f"no row for id {fid} in {pose_path.name}"
+                        if row is None
+                        else f"empty lon/lat for id {fid} in {pose_path.name}"
+                    )
                 )
                 fields["problem"] = f"no GPS: {table_why}; no EXIF GPS"
         if fid in pxgt:
@@ -178,7 +190,7 @@ def read_region(folder: str | Path, tile_table: str | Path | None = None) -> Reg
         frames.append(Frame(**fields))
     if not frames:
         warnings.append("no frames under drone/")
-    return Region(folder.name, folder, "uavloc-m3", frames, tiles, warnings)
+    return Region(folder.name, folder, "uavloc-m3", frames, tiles, warnings + frame_warnings(frames))
 
 
 def write_xlsx(path: Path, header: list[str], rows: list[list]) -> Path:

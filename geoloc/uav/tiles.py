@@ -71,8 +71,8 @@ class TileSpec:
         for lon, lat in ((self.tl_lon, self.tl_lat), (self.br_lon, self.br_lat)):
             if (why := position_problem(lon, lat)) is not None:
                 raise InputError(f"tile {self.key!r}: corner {why}")
-        if self.width < 1 or self.height < 1:
-            raise InputError(f"tile {self.key!r}: width and height must be ≥ 1 px, got {self.width}×{self.height}")
+        if self.width < 0 or self.height < 0:  # 0: not given (the raster's own size)
+            raise InputError(f"tile {self.key!r}: width and height must be ≥ 0 px, got {self.width}×{self.height}")
 
     def matches(self, path: Path) -> bool:
         if self.match == "stem":

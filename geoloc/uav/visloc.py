@@ -22,7 +22,7 @@ from geoloc.errors import InputError, PathEscapeError
 from geoloc.georef.raster import GeoRaster
 from geoloc.safepath import resolve_inside
 from geoloc.tables import read_csv
-from geoloc.uav.frames import Frame, Region
+from geoloc.uav.frames import Frame, Region, frame_warnings
 from geoloc.uav.tiles import TILE_SUFFIXES, Tile, TileSet, TileSpec
 
 COORDINATE_CSV_NAMES = ("satellite_coordinates_range.csv", "satellite_ coordinates_range.csv")
@@ -165,4 +165,4 @@ def read_flight(root: Path, name: str, folder: Path) -> Region:
         )
     if not frames:
         warnings.append(f"no frames: {name}.csv has no rows")
-    return Region(name, folder, "visloc", frames, TileSet(tiles, problems), warnings)
+    return Region(name, folder, "visloc", frames, TileSet(tiles, problems), warnings + frame_warnings(frames))

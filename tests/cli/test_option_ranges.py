@@ -92,7 +92,7 @@ def test_report_refuses_a_basemap_that_is_not_an_http_tile_template(run_cli, tmp
         (
             '{"format": "geoloc-uav-tiles/1", "regions": {"R": {"tiles": [{"key": "t", "tl_lat": 1, "tl_lon": 1, '
             '"br_lat": 0, "br_lon": 2, "width": -5, "height": 10}]}}}',
-            "width and height must be ≥ 1 px, got -5×10",
+            "width and height must be ≥ 0 px, got -5×10",
         ),
     ],
 )

@@ -88,3 +88,34 @@ def test_exif_round_trip(tmp_path, s2_rgb):
     assert exif.read_gps(tmp_path / "junk.jpg") is None
     with pytest.raises(InputError):
         exif.gps_ifd(200.0, 10.0)
+
+
+def test_a_gps_cell_that_is_not_a_number_is_named_for_its_frame(tmp_path, s2_rgb):
+    folder = build_release(tmp_path, s2_rgb, region="MiniRegion", n_frames=2)
+    header = ["id", "lon", "lat", "GPS_Alt", "roll", "pitch", "yaw"]
+    write_xlsx(
+        folder / "MiniRegion.xlsx", header, [[7012, "sixty", 36.146, 480, 0, 0, 0], [7013, 113.8, "x", 480, 0, 0, 0]]
+    )
+    save_jpg(folder / "drone" / "DSC07012.jpg", s2_rgb[:320, :320], gps=(113.8041, 36.1462, 480.0))
+    region = load_region(tmp_path, "MiniRegion")
+    f0, f1 = region.frames
+    assert f0.gps_source == "exif"
+    assert region.warnings == [
+        "MiniRegion/DSC07012: lon 'sixty' for id 7012 in MiniRegion.xlsx is not a number: its EXIF GPS is used"
+    ]
+    assert not f1.has_gps and "lat 'x' for id 7013 in MiniRegion.xlsx is not a number; no EXIF GPS" in f1.problem
+
+
+@pytest.mark.parametrize("alt", [1e300, -1e9])
+def test_an_altitude_out_of_range_is_dropped_with_one_line(tmp_path, s2_rgb, alt):
+    folder = build_release(tmp_path, s2_rgb, region="MiniRegion", n_frames=1)
+    write_xlsx(
+        folder / "MiniRegion.xlsx",
+        ["id", "lon", "lat", "GPS_Alt", "roll", "pitch", "yaw"],
+        [[7012, 113.803, 36.146, alt, 0, 0, 0]],
+    )
+    region = load_region(tmp_path, "MiniRegion")
+    (f,) = region.frames
+    assert f.alt is None and f.has_gps
+    assert [w.split(": altitude")[0] for w in region.warnings] == ["MiniRegion/DSC07012"]
+    assert "altitude dropped (unknown)" in region.warnings[0]
