@@ -314,8 +314,8 @@
 
   // Quicklooks (D.photos, D.references) drawn on the same canvas, below the vectors as their layers come first.
   var Pictures = Drawn.extend({
-    initialize: function (kind, list, opacity, interactive) {
-      L.setOptions(this, {interactive: interactive});
+    initialize: function (kind, list, opacity, interactive, renderer) {
+      L.setOptions(this, {interactive: interactive, renderer: renderer});
       this._kind = kind;
       this._list = list;
       this._opacity = opacity;
@@ -368,7 +368,10 @@
   LAYERS.forEach(function (l) { R.groups[l[0]] = new Vectors(); });
   D.features.forEach(function (src) { R.groups[KIND_LAYER[src.kind] || "centres"].add(src); });
   R.groups.photos = new Pictures("photo", D.photos, 0.95, true);
-  R.groups.references = new Pictures("reference", D.references, 1, false);
+  // Panes, bottom up: reference tiles (their own canvas), draped photos, then the vectors and quicklooks.
+  map.createPane("tiles").style.zIndex = 300;
+  map.createPane("drapes").style.zIndex = 350;
+  R.groups.references = new Pictures("reference", D.references, 1, false, L.canvas({pane: "tiles"}));
   var popup = L.popup({maxWidth: 360});
   function zoomTo(bounds) {
     if (bounds.getNorthEast().equals(bounds.getSouthWest())) {
@@ -457,7 +460,6 @@
     if (D.hidden.indexOf(l[0]) < 0) R.groups[l[0]].addTo(map);
   });
   // Draped photos: one Leaflet image overlay per placed photo (below the vectors), an opacity slider, a toggle.
-  map.createPane("drapes").style.zIndex = 350;
   var opacity = 0.85;
   R.drapes = L.layerGroup(drapes.map(function (d) {
     var layer = L.imageOverlay(d.url, [[d.bounds[0][0], d.bounds[0][1]], [d.bounds[1][0], d.bounds[1][1]]],
