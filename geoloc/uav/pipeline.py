@@ -166,7 +166,7 @@ def process_frame(
                 tile.raster.crs,
                 centre=loc.centre_lonlat,
                 truth=rec.get("truth"),
-                exporter=exporter,
+                exporter=exporter if loc.valid else None,  # a weak frame is placed, not delivered
                 key=frame.key,
                 photo=image,
                 photo_path=frame.path,

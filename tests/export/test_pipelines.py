@@ -91,6 +91,9 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_sp
         validate_spec(r, "uav-frame")
     for r in localized:
         assert r["uncertainty_m"] > 0 and len(r["uncertainty_corners_m"]) == 4
+        if r["status"] != "localized":  # weak: placed, not accepted, so not delivered
+            assert "export" not in r
+            continue
         assert set(r["export"]) == {"geotiff", "vrt", "points"}
         with rasterio.open(out / r["export"]["geotiff"]) as ds:
             assert ds.tags(ns="IMAGE_STRUCTURE")["LAYOUT"] == "COG" and ds.tags()["item"] == r["key"]
@@ -164,3 +167,17 @@ def test_astronaut_exports_photos_in_their_own_pixels(astro_run, validate_spec):
         warnings.simplefilter("error")
         layers = dict(map(tuple, pyogrio.list_layers(out / "footprints.gpkg")))
     assert {"footprints", "uncertainty", "truth_centres"} <= set(layers)
+
+
+def test_uav_weak_frames_are_placed_but_not_exported(flight, tmp_path):
+    settings = resolve_protocol(
+        UavProtocol,
+        "uavloc-m3",
+        {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff", "acceptance.min_matches": 10**9},
+    )
+    out = tmp_path / "out"
+    run_uav(flight, out, settings, device="cpu")
+    records = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
+    weak = [r for r in records if r["status"] == "weak"]
+    assert weak and all(r.get("centre") and "export" not in r for r in weak)
+    assert not list((out / "exports").glob("*.tif"))
