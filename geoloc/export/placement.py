@@ -31,6 +31,26 @@ MAX_PIXEL_RATIO = 16.0
 MAX_PIXELS = 2e9
 
 
+#: Degrees a footprint may reach beyond its target CRS's area of use (a UTM zone's neighbour strips are usable).
+AREA_OF_USE_MARGIN_DEG = 3.0
+
+
+def _outside_area_of_use(footprint_lonlat, crs) -> str | None:
+    """Why a WGS84 footprint lies outside ``crs``'s area of use (with :data:`AREA_OF_USE_MARGIN_DEG`); None inside
+    it or when the CRS declares none."""
+    area = crs.area_of_use
+    if area is None:
+        return None
+    m = AREA_OF_USE_MARGIN_DEG
+    west, south, east, north = footprint_lonlat.bounds
+    if west >= area.west - m and east <= area.east + m and south >= area.south - m and north <= area.north + m:
+        return None
+    return (
+        f"(lon {west:.2f}…{east:.2f}, lat {south:.2f}…{north:.2f}) leaves the valid area of {crs.name} "
+        f"(lon {area.west:g}…{area.east:g}, lat {area.south:g}…{area.north:g})"
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class Placement:
     """A checked placement of a ``photo_size`` = (width, height) photo; build it with :meth:`create`.
@@ -71,6 +91,8 @@ class Placement:
         if isinstance(fp.geometry, shapely.MultiPolygon):
             raise DegenerateGeometryError("no raster: the footprint crosses the antimeridian")
         crs = ref_crs if crs is None else as_crs(crs)
+        if (why := _outside_area_of_use(fp.geometry, crs)) is not None:
+            raise DegenerateGeometryError(f"no raster: the footprint {why}")
         x, y = _outline(H, (w, h), ref_transform, ref_crs, crs)
         if not (np.isfinite(x).all() and np.isfinite(y).all()):
             raise DegenerateGeometryError(f"no raster: the footprint falls outside the valid area of {crs.name}")
