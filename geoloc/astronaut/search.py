@@ -94,12 +94,15 @@ class SearchSettings(FrozenConfig):
 
 # ---------------------------------------------------------------------------------------------- photos
 def load_photos(path: str | Path) -> Dataset:
-    """Photos for the search: a folder of ``@…@.jpg`` photos (EarthMatch names), EarthMatch query folders (their
-    candidates are ignored) or a ``queries.csv`` manifest (no ``candidates.csv`` needed)."""
+    """Photos for the search: a folder of ``@…@.jpg`` photos (EarthMatch names; each photo's id is its MRF,
+    however many there are), EarthMatch query folders (their candidates are ignored) or a ``queries.csv`` manifest
+    (no ``candidates.csv`` needed)."""
     path = Path(path)
     if path.is_dir() and not (path / "queries.csv").is_file():
-        photos = sorted(p for p in path.iterdir() if p.is_file() and layout.is_query_name(p.name))
-        if len(photos) > 1:
+        files = [p for p in path.iterdir() if p.is_file()]
+        photos = sorted(p for p in files if layout.is_query_name(p.name))
+        query_folder = len(photos) == 1 and any(layout.is_candidate_name(p.name) for p in files)
+        if photos and not query_folder:
             return Dataset(path, "earthmatch", tuple(_flat_photo(p) for p in photos))
     return load_dataset(path, need_candidates=False)
 

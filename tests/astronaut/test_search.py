@@ -284,3 +284,15 @@ def test_photos_from_a_manifest_without_candidates(search_demo, tmp_path):
 
     with pytest.raises(InputError, match="candidates.csv"):
         load_dataset(tmp_path)
+
+
+def test_a_photos_id_does_not_depend_on_how_many_photos_the_folder_holds(search_demo, tmp_path):
+    import shutil
+
+    photos = sorted((search_demo / "photos").iterdir())
+    many = {q.image.name: q.query_id for q in load_photos(search_demo / "photos").queries}
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(photos[0], alone / photos[0].name)
+    (query,) = load_photos(alone).queries
+    assert query.query_id == many[photos[0].name] and query.error is None
