@@ -78,3 +78,24 @@ def test_preset_export_section(tmp_path):
     preset.write_text('[export]\nformat = "geotiff"\n')
     with pytest.raises(ConfigError, match="format"):
         load_uav_protocol(preset)
+
+
+def test_a_write_that_fails_marks_the_item_unfinished_and_a_placement_that_cannot_does_not(tmp_path, dots, monkeypatch):
+    from rasterio.errors import RasterioIOError
+
+    from geoloc.export import item
+
+    photo, _, H = dots
+    exporter = Exporter.for_run(tmp_path / "run", ExportSettings(formats=("geotiff",)))
+    exporter.prepare()
+
+    def full_disk(*args, **kwargs):
+        raise RasterioIOError("Write failed: No space left on device")
+
+    monkeypatch.setattr(item, "write_geotiff", full_disk)
+    rec = exporter.export("q", photo, H, REF_TRANSFORM, REF_CRS, *_inliers(H))
+    assert rec == {"error": "RasterioIOError: Write failed: No space left on device", "failed": True}
+    assert item.export_failed({"export": rec})
+    singular = np.zeros((3, 3))
+    rec = exporter.export("q", photo, singular, REF_TRANSFORM, REF_CRS, *_inliers(np.eye(3)))
+    assert "error" in rec and "failed" not in rec and not item.export_failed({"export": rec})
