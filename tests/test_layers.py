@@ -13,6 +13,9 @@ ROOT = Path(geoloc.__file__).parent
 
 #: Layer of each top-level part of the package, highest first; a module may import its own layer or lower ones.
 LAYERS: dict[str, int] = {
+    # the package root re-exports the public API, which runs the pipelines
+    "": 6,
+    "api": 6,
     "cli": 6,
     # pipelines and what runs them
     "astronaut": 5,
@@ -38,7 +41,6 @@ LAYERS: dict[str, int] = {
     "imaging": 3,
     "plotting": 3,
     # base utilities
-    "": 2,
     "config": 2,
     "presets": 2,
     "atomicio": 2,

@@ -1,0 +1,155 @@
+"""The public Python API, re-exported at the package's top: ``geoloc.align``, ``geoloc.localize_photo`` and
+``geoloc.localize_frame``. Each runs what the matching command runs on one item, with the same presets, and
+returns its result object; nothing is written to disk.
+
+Images are paths (anything GDAL reads) or arrays ``(H, W)`` / ``(H, W, 3)``; references and candidates must be
+georeferenced (a GeoTIFF, a JPEG/PNG with a world file, or an EarthMatch surround named by its tile id).
+Coordinates are (lon, lat) in degrees (WGS84), distances in metres.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from geoloc.aligners.registry import resolve_device
+from geoloc.astronaut.dataset import read_query_folder
+from geoloc.astronaut.layout import is_candidate_name
+from geoloc.astronaut.pipeline import make_aligner
+from geoloc.astronaut.protocol import Protocol
+from geoloc.astronaut.specs import CandidateSpec, QuerySpec
+from geoloc.astronaut.verify import QueryOutcome, verify_query
+from geoloc.errors import InputError
+from geoloc.georef.raster import GeoRaster
+from geoloc.imaging import prepare_image
+from geoloc.localization.cascade import create_aligners
+from geoloc.localization.core import Localization, MatchSettings, localize
+from geoloc.protocol import resolve_protocol
+from geoloc.uav.localize import FrameLocalization, read_frame
+from geoloc.uav.localize import localize_frame as _localize_frame
+from geoloc.uav.protocol import UavProtocol
+from geoloc.uav.tiles import Tile
+
+
+def align(
+    query,
+    reference,
+    *,
+    aligner: str = "sift",
+    settings: MatchSettings | None = None,
+    device: str = "cpu",
+) -> Localization:
+    """Localize ``query`` in ``reference`` with ``aligner`` (a name or a cascade such as ``"sift+loretta"``), as
+    ``geoloc align`` does. With a georeferenced reference (a path GDAL reads with a transform, or a
+    :class:`~geoloc.georef.raster.GeoRaster`) the result's ``footprint`` is the query's footprint on the map.
+
+    Returns a :class:`~geoloc.localization.core.Localization`: ``status`` ``accepted`` / ``rejected`` /
+    ``failed``, ``H`` (3×3, query pixels → reference pixels), inlier correspondences, evidence.
+    """
+    ref = GeoRaster.open(reference) if isinstance(reference, (str, Path)) else reference
+    qry = GeoRaster.open(query) if isinstance(query, (str, Path)) else query
+    georef = isinstance(ref, GeoRaster) and ref.transform is not None and ref.crs is not None
+    return localize(
+        create_aligners(aligner, None, resolve_device(device)),
+        qry,
+        ref,
+        settings=settings or MatchSettings(),
+        reference_transform=ref.transform if georef else None,
+        reference_crs=ref.crs if georef else None,
+    )
+
+
+def localize_photo(
+    photo,
+    candidates=None,
+    *,
+    protocol: str | Protocol = "earthmatch-aims",
+    aligner: str | None = None,
+    focal_mm: float | None = None,
+    tilt_deg: float | None = None,
+    cloud_pct: float | None = None,
+    nadir: tuple[float, float] | None = None,
+    rotation_hints: list[int] | None = None,
+    device: str = "cpu",
+) -> QueryOutcome:
+    """Localize an astronaut photo among its retrieved ``candidates`` as ``geoloc astronaut`` does (iterative
+    coregistration, physical priors, ``p_correct``), with ``protocol`` (a preset name, path or object) and its
+    aligner, or ``aligner``.
+
+    ``photo``: an EarthMatch query folder (the photo and its ``pred_*`` candidates, metadata from the names), or
+    the photo's file with ``candidates`` (georeferenced rasters, best first) and its metadata: ``focal_mm``,
+    ``tilt_deg`` (0 or None: not recorded), ``cloud_pct``, ``nadir`` (the station's sub-satellite point, lon,
+    lat) and per candidate its 90°-step ``rotation_hints``.
+
+    Returns a :class:`~geoloc.astronaut.verify.QueryOutcome`: ``record`` is the query record
+    (data_specs/astronaut-query-record.schema.json: ``status``, ``footprint`` GeoJSON, ``centre``,
+    ``p_correct``…), ``candidates`` one record per candidate and aligner.
+    """
+    proto = resolve_protocol(Protocol, protocol, {"aligner": aligner} if aligner else None)
+    photo = Path(photo)
+    if photo.is_dir():
+        if candidates is not None:
+            raise InputError("give a query folder, or a photo with its candidates, not both", path=photo)
+        spec = read_query_folder(photo)
+    else:
+        if not candidates:
+            raise InputError("a photo needs its candidates", path=photo, hint="give candidates=[raster, …]")
+        paths = [Path(c) for c in candidates]
+        hints = list(rotation_hints or [0] * len(paths))
+        if len(hints) != len(paths):
+            raise InputError(f"{len(hints)} rotation hints for {len(paths)} candidates")
+        if any(is_candidate_name(p.name) for p in paths):
+            raise InputError("EarthMatch candidates go in their query folder", hint="give the folder as photo")
+        spec = QuerySpec(
+            photo.stem,
+            photo,
+            tuple(CandidateSpec(i, p, int(h)) for i, (p, h) in enumerate(zip(paths, hints))),
+            focal_mm=focal_mm,
+            tilt_deg=tilt_deg,
+            cloud_pct=cloud_pct,
+            nadir=nadir,
+        )
+    al = make_aligner(proto.aligner, proto, device)
+    return verify_query(spec, al, proto, proto.acceptance.policy())
+
+
+def localize_frame(
+    frame,
+    tile,
+    lon: float,
+    lat: float,
+    *,
+    yaw_deg: float | None = None,
+    altitude_m: float | None = None,
+    protocol: str | UavProtocol = "uavloc-m3",
+    aligner: str | None = None,
+    device: str = "cpu",
+) -> FrameLocalization:
+    """Localize one UAV frame on a georeferenced ``tile`` (a path or a GeoRaster) around its GPS ``lon``, ``lat``,
+    as ``geoloc uav`` does: crop around the GPS pixel, align, homography footprint and view centre, with
+    ``protocol``'s settings and acceptance (``yaw_deg``: heading of the image top, clockwise from north;
+    ``altitude_m`` above ground, for the preset's scale normalization).
+
+    Returns a :class:`~geoloc.uav.localize.FrameLocalization`: ``status`` ``valid`` / ``weak`` / ``failed``,
+    ``centre_lonlat``, ``footprint_lonlat``, the match's numbers.
+    """
+    proto = resolve_protocol(UavProtocol, protocol, {"aligner": aligner} if aligner else None)
+    # (H, W) or (H, W, 3) uint8, whatever the input's layout (band-first arrays included).
+    pixels = read_frame(frame) if isinstance(frame, (str, Path)) else prepare_image(frame).image
+    raster = GeoRaster.open(tile).require_georeference() if isinstance(tile, (str, Path)) else tile
+    name = Path(raster.path).stem if getattr(raster, "path", None) else "tile"
+    al = create_aligners(proto.aligner, proto.aligner_config(proto.aligner), resolve_device(device))
+    return _localize_frame(
+        pixels,
+        Tile(name, raster),
+        float(lon),
+        float(lat),
+        al,
+        proto.localize,
+        proto.match,
+        proto.acceptance.policy(),
+        yaw=yaw_deg,
+        alt=altitude_m,
+    )
+
+
+__all__ = ["align", "localize_photo", "localize_frame", "Localization", "FrameLocalization", "QueryOutcome"]
