@@ -45,6 +45,7 @@ DEFAULT_FEATURES = (
     "inlier_growth",
     "area_excess",
     "look_tilt_gap_deg",
+    "log_agreement",
 )
 CROSS_SUFFIX = "~cross"
 

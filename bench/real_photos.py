@@ -75,22 +75,27 @@ def summarize(records: list[dict], seconds: float) -> dict:
     }
 
 
-def run_protocol(spec: str, sets: list[Path], out: Path) -> dict:
-    """Every set with protocol ``spec`` (``NAME`` or ``NAME:ALIGNER``); seconds are those of this call."""
+def run_protocols(specs: list[str], sets: list[Path], out: Path) -> dict:
+    """Every set with every protocol (``NAME`` or ``NAME:ALIGNER``), the protocols taking turns set by set, their
+    order reversed from one set to the next, so that a machine whose load drifts weighs on all alike; seconds
+    are those of this call."""
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
 
-    name, _, aligner_name = spec.partition(":")
-    protocol = load_protocol(name)
-    aligner = make_aligner(aligner_name, protocol) if aligner_name else None
-    records, seconds = [], 0.0
-    for s in sets:
-        t0 = time.perf_counter()
-        folder = out / spec.replace(":", "-") / s.name
-        res = run_astronaut(s, protocol, out_dir=folder, aligner=aligner, resume=(folder / "run.json").is_file())
-        seconds += time.perf_counter() - t0
-        records.extend(res.records)
-    return summarize(records, seconds)
+    runs = {}
+    for spec in specs:
+        name, _, aligner_name = spec.partition(":")
+        protocol = load_protocol(name)
+        runs[spec] = (protocol, make_aligner(aligner_name, protocol) if aligner_name else None, [], [0.0])
+    for i, s in enumerate(sets):
+        for spec in specs if i % 2 == 0 else specs[::-1]:
+            protocol, aligner, records, seconds = runs[spec]
+            folder = out / spec.replace(":", "-") / s.name
+            t0 = time.perf_counter()
+            res = run_astronaut(s, protocol, out_dir=folder, aligner=aligner, resume=(folder / "run.json").is_file())
+            seconds[0] += time.perf_counter() - t0
+            records.extend(res.records)
+    return {spec: summarize(records, seconds[0]) for spec, (_, _, records, seconds) in runs.items()}
 
 
 def main() -> None:
@@ -110,7 +115,7 @@ def main() -> None:
         "sets": [s.name for s in sets],
         "threads": os.environ.get("OMP_NUM_THREADS", "all"),
         "cpus": os.cpu_count(),
-        "protocols": {n: run_protocol(n, sets, args.out) for n in names},
+        "protocols": run_protocols(names, sets, args.out),
     }
     ref = report["protocols"][names[-1]]["wall_s"]
     for n in names:

@@ -55,6 +55,7 @@ class CoregConfig(FrozenConfig):
     max_surround_factor: float = 2.0  # surrounds are downsampled so the footprint is ≤ this × image_size
     first_crop_size: int = 0  # iteration 0 (screening) crop side, ≤ image_size; 0: image_size
     photo_budget_s: float = setting(0.0, ge=0)  # per photo and aligner: later candidates are skipped (0: no limit)
+    stop_p_correct: float = setting(0.0, ge=0, le=1)  # a placement this probable ends the photo's candidates (0: never)
 
     def __post_init__(self):
         if self.rotation_hint_sign not in (1, -1):

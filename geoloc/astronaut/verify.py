@@ -132,6 +132,7 @@ def _verify_with(
     rule = policy.rule(label)
     run = _Run([], label)
     done: dict = {}  # same ground and pixels → (rank, rotation hint, CoregResult) already registered
+    placed: list[_Placed] = []
     t_start = time.perf_counter()
     for cand, nom in zip(spec.candidates, nominal):
         if placements is not None and cand.rank not in placements:
@@ -141,8 +142,8 @@ def _verify_with(
         if far:
             run.candidates.append(_candidate_record(spec, cand.rank, "rejected", far, label))
             continue
-        if cfg.photo_budget_s > 0 and c0 - t_start > cfg.photo_budget_s:
-            why = f"the photo's budget of {cfg.photo_budget_s:g} s is spent"
+        why = _skip_reason(run, cfg, c0 - t_start)
+        if why:
             run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label))
             continue
         if cand.rank not in surrounds:
@@ -225,25 +226,84 @@ def _verify_with(
             )
             if plausible.get("distance_km") is not None:
                 impossible = prior.beyond_horizon(plausible["distance_km"])
-            ok, why, score = rule.judge(rec["evidence"])
-            rec["score"] = round(float(score), 4)
-            if isinstance(rule, CalibratedRule):
-                rec["p_correct"] = round(float(score), 4)
-            if impossible:
-                ok, why = False, f"physically impossible: {impossible}"
-                rec["p_correct"] = 0.0 if rec["p_correct"] is not None else None
-            rec.update(status="accepted", reason="") if ok else rec.update(status="below_threshold", reason=why)
+            rec["evidence"]["agreement"] = 0
+            score = _judge(rec, rule, impossible)
+            placed.append(_Placed(rec, BestMatch(cand.rank, surround, res, fp), _ground(cand), impossible))
         rec["seconds"] = round(time.perf_counter() - c0, 4)
         run.candidates.append(rec)
-        # Best = accepted first, then the rule's score (calibrated probability, or the margin over the fixed
-        # threshold: pair confidence for dense aligners, inliers for sparse ones), then most inliers, lower rank.
-        # A physically impossible placement never places a later aligner.
-        key = (rec["status"] == "accepted", -1.0 if score is None or impossible else score, res.inliers, -cand.rank)
         if fp is not None and not impossible:
             run.placements[cand.rank] = res.H
-        if run.key is None or key > run.key:
-            run.key, run.best = key, BestMatch(cand.rank, surround, res, fp, rec["p_correct"])
+        _keep_best(run, rec, BestMatch(cand.rank, surround, res, fp, rec["p_correct"]), score, bool(impossible))
+    if len({p.ground for p in placed}) > 1:
+        # Placements on other ground (another tile) that land inside this one's footprint: independent retrievals
+        # agreeing, which wrong placements (scattered at random) rarely do. Judged again with it, once all are in.
+        for p in placed:
+            fp = p.best.footprint
+            p.rec["evidence"]["agreement"] = sum(
+                1 for o in placed if o.ground != p.ground and not o.impossible and fp.contains(*o.best.footprint.center)
+            )
+        run.key = run.best = None
+        for rec in run.candidates:
+            p = next((p for p in placed if p.rec is rec), None)
+            if p is None:
+                _keep_best(run, rec, None, None, False)
+                continue
+            score = _judge(rec, rule, p.impossible)
+            _keep_best(run, rec, dataclasses.replace(p.best, p_correct=rec["p_correct"]), score, bool(p.impossible))
     return run
+
+
+@dataclasses.dataclass
+class _Placed:
+    """A candidate with a footprint: its record, match, ground (tile) and why it is impossible ("" if not)."""
+
+    rec: dict
+    best: BestMatch
+    ground: tuple
+    impossible: str
+
+
+def _ground(cand) -> tuple:
+    return ("tile", *cand.name.surround_tile) if cand.name is not None else ("file", str(cand.path), cand.rank)
+
+
+def _judge(rec: dict, rule, impossible: str) -> float:
+    """Judge a placed candidate's evidence with ``rule``: its status, reason, score and ``p_correct`` set."""
+    ok, why, score = rule.judge(rec["evidence"])
+    rec["score"] = round(float(score), 4)
+    rec["p_correct"] = round(float(score), 4) if isinstance(rule, CalibratedRule) else None
+    if impossible:
+        ok, why = False, f"physically impossible: {impossible}"
+        rec["p_correct"] = 0.0 if rec["p_correct"] is not None else None
+    rec.update(status="accepted", reason="") if ok else rec.update(status="below_threshold", reason=why)
+    return score
+
+
+def _keep_best(run: _Run, rec: dict, match: BestMatch | None, score, impossible: bool) -> None:
+    """Best = accepted first, then the rule's score (calibrated probability, or the margin over the fixed
+    threshold: pair confidence for dense aligners, inliers for sparse ones), then most inliers, lower rank."""
+    if match is None:
+        return
+    key = (rec["status"] == "accepted", -1.0 if score is None or impossible else score, rec["inliers"], -rec["rank"])
+    if run.key is None or key > run.key:
+        run.key, run.best = key, match
+
+
+def _skip_reason(run: _Run, cfg, elapsed_s: float) -> str:
+    """Why the photo's next candidate is not verified ("" when it is): its time budget is spent, or an accepted
+    placement is already near-certain (the rest cannot make the photo's answer more right)."""
+    if cfg.photo_budget_s > 0 and elapsed_s > cfg.photo_budget_s:
+        return f"the photo's budget of {cfg.photo_budget_s:g} s is spent"
+    best = run.best
+    if (
+        cfg.stop_p_correct > 0
+        and run.key is not None
+        and run.key[0]
+        and best.p_correct is not None
+        and best.p_correct >= cfg.stop_p_correct
+    ):
+        return f"candidate {best.rank} was accepted with p_correct {best.p_correct:.4f} ≥ {cfg.stop_p_correct:g}"
+    return ""
 
 
 def _growth(per_iteration: list[int]) -> float | None:

@@ -46,8 +46,9 @@ def _abs(key: str):
 
 
 #: Evidence the calibrated classifier can use (name → the transform that makes it roughly linear in the
-#: log-odds; None where not measured): the fit's support, how it settled over the iterations, and how plausible
-#: the footprint is for the camera (area against the lens, centre against a recorded tilt).
+#: log-odds; None where not measured): the fit's support, how it settled over the iterations, how plausible the
+#: footprint is for the camera (area against the lens, centre against a recorded tilt), and how many placements
+#: on other candidate tiles land inside it.
 CLASSIFIER_INPUTS = {
     "log_inliers": lambda ev: math.log1p(ev.get("inliers") or 0.0),
     "inlier_ratio": lambda ev: ev.get("inlier_ratio"),
@@ -60,6 +61,7 @@ CLASSIFIER_INPUTS = {
     "inlier_growth": lambda ev: ev.get("inlier_growth"),
     "area_excess": lambda ev: ev.get("area_excess"),
     "look_tilt_gap_deg": lambda ev: ev.get("look_tilt_gap_deg"),
+    "log_agreement": lambda ev: None if ev.get("agreement") is None else math.log1p(ev["agreement"]),
 }
 #: The inputs of a rule fitted without naming its own (and of every rule written before the others existed).
 CLASSIFIER_FEATURES = tuple(list(CLASSIFIER_INPUTS)[:8])
