@@ -144,7 +144,9 @@ def astronaut_demo(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def uav_export_run(uav_demo, tmp_path_factory):
-    """:func:`uav_demo` localized by SIFT with --export geotiff: (run folder, the flight's regions as opened)."""
+    """:func:`uav_demo` localized by SIFT with --export geotiff: (run folder, the flight's regions as opened). SIFT
+    finds fewer than the preset's 1000 correspondences on these small frames; with that floor off they are
+    localized, so they are exported (a weak frame is not)."""
     from geoloc.protocol import resolve_protocol
     from geoloc.uav.pipeline import open_regions, run_uav
     from geoloc.uav.protocol import UavProtocol
@@ -152,7 +154,9 @@ def uav_export_run(uav_demo, tmp_path_factory):
     out = tmp_path_factory.mktemp("uav-run")
     opened = open_regions(uav_demo[0])
     protocol = resolve_protocol(
-        UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff"}
+        UavProtocol,
+        "uavloc-m3",
+        {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff", "acceptance.min_matches": 0},
     )
     run_uav(opened, out, protocol, device="cpu")
     return out, opened

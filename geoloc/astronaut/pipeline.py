@@ -26,6 +26,7 @@ from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_quer
 from geoloc.atomicio import atomic_write_text
 from geoloc.errors import GeolocError
 from geoloc.export.item import Exporter
+from geoloc.export.matches import write_inliers
 from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
@@ -46,9 +47,12 @@ def make_aligner(name: str, protocol: Protocol, device: str = "auto"):
     return create_aligners(name, protocol.aligner_config(name), resolve_device(device))
 
 
-def placed_photo(spec: QuerySpec, outcome: QueryOutcome, exporter: Exporter | None) -> dict:
+def placed_photo(
+    spec: QuerySpec, outcome: QueryOutcome, exporter: Exporter | None, matches: Path | None = None
+) -> dict:
     """Record fields of a localized query in its original photo's pixels (the match ran on the photo squashed
-    to ``image_size²``): the footprint's uncertainty and, with ``exporter``, its GIS files."""
+    to ``image_size²``): the footprint's uncertainty and, with ``exporter``, its GIS files; ``matches``: the run
+    folder that keeps its inlier sample (:mod:`geoloc.export.matches`)."""
     best = outcome.best
     res = best.result if best is not None else None
     if res is None or res.H is None or res.inlier_query is None or outcome.query is None:
@@ -62,6 +66,8 @@ def placed_photo(spec: QuerySpec, outcome: QueryOutcome, exporter: Exporter | No
     H = res.H @ squash
     inliers = project_points(np.linalg.inv(squash), res.inlier_query)
     sur = best.surround
+    if matches is not None:
+        write_inliers(matches, spec.query_id, inliers, res.inlier_surround, sur.transform, sur.crs)
     return placed_fields(
         H,
         inliers,
@@ -85,11 +91,12 @@ def _query_task(
     threshold: float,
     plot_dir: Path | None,
     exporter: Exporter | None = None,
+    matches: Path | None = None,
 ) -> Output:
-    """:func:`verify_query` (its uncertainty, exports and plot) as a run-loop task."""
+    """:func:`verify_query` (its uncertainty, exports, inlier sample and plot) as a run-loop task."""
     outcome = verify_query(spec, aligner, protocol, threshold)
     if outcome.record.get("status") == "localized":
-        outcome.record.update(placed_photo(spec, outcome, exporter))
+        outcome.record.update(placed_photo(spec, outcome, exporter, matches))
     if plot_dir is not None:
         plot_query(plot_dir / f"{safe_stem(outcome.record['query_id'], 'query')}.png", outcome)
     return Output(outcome.record, (outcome.candidates,))
@@ -133,7 +140,7 @@ def _run_queries(
         task=_query_task,
         failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold),
         finish=finish,
-        shared=(protocol, threshold, plot_dir, exporter),
+        shared=(protocol, threshold, plot_dir, exporter, out_dir),
     )
     return run_job(
         job,

@@ -55,7 +55,8 @@
   table({title: "Settings (run.json)", columns: ["setting", "value"], rows: D.settings},
         document.getElementById("settings"));
 
-  var drapes = D.drapes || [];
+  var drapes = D.drapes || [], MATCHES = {};
+  (D.matches || []).forEach(function (m) { MATCHES[m.i] = m; });
   var hasMap = D.features.length || D.photos.length || D.references.length || drapes.length;
   if (!hasMap) {
     document.getElementById("map-area").style.display = "none";
@@ -88,10 +89,13 @@
                 ["candidate reason", extra.reason || "–"], ["candidate inliers", extra.inliers],
                 ["candidate pair confidence", num(extra.pair_confidence, 3)]);
     }
+    var view = MATCHES[i], link = view ? "<a class='match-link' href='" + esc(view.href) + "' target='_blank'>" +
+      "match view (" + esc(view.inliers) + " inliers)</a>" : "";
     return "<table class='popup'>" + rows.map(function (r) {
       return "<tr><th>" + esc(r[0]) + "</th><td>" + esc(r[1]) + "</td></tr>";
-    }).join("") + "</table>";
+    }).join("") + "</table>" + link;
   }
+  R.itemPopup = itemPopup;
   function style(kind, i) {
     var colour = i >= 0 ? statusColour(D.items.status[i]) : "#2c7fb8";
     switch (kind) {

@@ -25,7 +25,10 @@ from shapely.geometry import mapping, shape
 from geoloc.astronaut.dataset import load_dataset, open_candidate
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.errors import GeolocError, InputError
+from geoloc.export.geotiff import load_photo
+from geoloc.export.matches import read_inliers, view_path, write_match_view
 from geoloc.georef.raster import GeoRaster
+from geoloc.imaging.stretch import prepare_image
 from geoloc.report.quicklook import cog_quicklook, photo_drape, raster_quicklook
 from geoloc.runlog import iter_records
 from geoloc.runloop import RUN_FILE
@@ -86,6 +89,8 @@ COORD_DECIMALS = 6  # ~0.1 m
 #: Above this many items geometries are simplified (tolerance: this fraction of each one's size).
 SIMPLIFY_ABOVE, SIMPLIFY_FRACTION = 1000, 0.01
 #: Above this many items these layers start switched off (the layer switcher turns them on), to open fast.
+#: A match view's reference side is read at most this many px a side.
+MATCH_REFERENCE_PX = 768
 HIDE_ABOVE, HIDDEN_LAYERS = 2000, {"uncertainty": "uncertainty ellipses", "truth": "ground-truth centres"}
 
 
@@ -194,6 +199,10 @@ class _Content:
         self.photos: list[dict] = []
         self.drapes: list[dict] = []
         self.photo_paths: dict[int, Path] = {}
+        self.matches: list[dict] = []
+        self.settings: dict = {}
+        self.candidate_specs: dict[tuple, object] = {}  # astronaut: (query id, rank) → its candidate
+        self.tiles: dict[str, GeoRaster] | None = None  # uav: the run's tiles by name, opened when first needed
         self.references: list[dict] = []
         self.tables: list[dict] = []
         self.notes: list[str] = []
@@ -223,6 +232,7 @@ class _Content:
             "geojson_features": self.geojson_features,
             "photos": self.photos,
             "drapes": self.drapes,
+            "matches": self.matches,
             "references": self.references,
             "tables": self.tables,
             "settings": _flatten(settings),
@@ -268,6 +278,7 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
         c.photo_paths = {i: Path(r[f.photo]) for i, r in enumerate(records) if r.get(f.photo)}
     _photos(c, records)
     _drapes(c, records)
+    _match_views(c, records)
     _risk_coverage(c, records)
 
 
@@ -284,6 +295,7 @@ def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bo
     try:
         queries = [q for q in load_dataset(settings["dataset"]).queries if q.query_id in index]
         specs = [(q.query_id, s) for q in queries for s in q.candidates]
+        c.candidate_specs = {(qid, s.rank): s for qid, s in specs}
         c.photo_paths = {index[q.query_id]: Path(q.image) for q in queries if q.image}
     except (KeyError, GeolocError, OSError) as exc:
         c.notes.append(f"candidate extents and reference quicklooks left out: the dataset cannot be read ({exc})")
@@ -383,6 +395,57 @@ def _drapes(c: _Content, records: list[dict]) -> None:
             c.drapes.append({"i": i, "url": q["url"], "bounds": q["bounds"]})
     if len(chosen) < len(placed):
         c.notes.append(f"draped photos: {len(chosen)} of {len(placed)} placed photos, evenly sampled")
+
+
+def _reference_raster(c: _Content, r: dict) -> GeoRaster | None:
+    """The reference an item was placed on: a UAV frame's tile, an astronaut query's deciding candidate."""
+    if c.pipeline == "astronaut":
+        spec = c.candidate_specs.get((r[c.fields.key], r.get(c.fields.rank)))
+        return open_candidate(spec).raster if spec is not None else None
+    if c.tiles is None:
+        s = c.settings
+        opened = open_regions(s["data"], s.get("regions"), s.get("tile_table")) if s.get("data") else None
+        c.tiles = {t.name: t.raster for region in opened.regions for t in region.tiles.tiles} if opened else {}
+    return c.tiles.get(r.get("tile"))
+
+
+def _match_view(c: _Content, i: int, r: dict) -> dict | None:
+    """Draw item ``i``'s match view from its inlier sample: ``{"i", "href" (relative to the run), "inliers"}``
+    (None: no sample)."""
+    doc = read_inliers(c.out_dir, r[c.fields.key])
+    raster = _reference_raster(c, r) if doc else None
+    if raster is None or not doc["query_px"]:
+        return None
+    ring = np.asarray(_ring(r[c.fields.footprint]), float)
+    lonlat = np.vstack([np.asarray(doc["reference_lonlat"], float), ring[:, :2]])
+    u, v = raster.lonlat_to_pixel(lonlat[:, 0], lonlat[:, 1])
+    pad = 0.1 * max(np.ptp(u), np.ptp(v))
+    col, row = max(0, int(np.floor(u.min() - pad))), max(0, int(np.floor(v.min() - pad)))
+    w = min(raster.width, int(np.ceil(u.max() + pad)) + 1) - col
+    h = min(raster.height, int(np.ceil(v.max() + pad)) + 1) - row
+    if w < 2 or h < 2:
+        return None
+    scale = min(1.0, MATCH_REFERENCE_PX / max(w, h))
+    shape = (max(1, round(h * scale)), max(1, round(w * scale)))
+    ref = prepare_image(raster.read((col, row, w, h), out_shape=shape, resampling="average"), nodata=raster.nodata)
+    n = len(doc["query_px"])
+    ref_px = np.column_stack([(u[:n] + 0.5 - col) * shape[1] / w - 0.5, (v[:n] + 0.5 - row) * shape[0] / h - 0.5])
+    path = view_path(c.out_dir, r[c.fields.key])
+    write_match_view(path, load_photo(c.photo_paths[i]).image, ref.image, doc["query_px"], ref_px)
+    return {"i": i, "href": path.relative_to(c.out_dir).as_posix(), "inliers": doc["inliers"]}
+
+
+def _match_views(c: _Content, records: list[dict]) -> None:
+    """The match view of every draped item that kept its inliers (``OUT/matches``), linked from its popup."""
+    for d in c.drapes:
+        r = records[d["i"]]
+        try:
+            view = _match_view(c, d["i"], r)
+        except (GeolocError, OSError) as exc:
+            c.notes.append(f"{r[c.fields.key]}: no match view ({exc})")
+            continue
+        if view is not None:
+            c.matches.append(view)
 
 
 def _risk_coverage(c: _Content, records: list[dict]) -> None:
@@ -537,6 +600,7 @@ def collect(out_dir: str | Path, references: Iterable[GeoRaster] | None = None, 
             references = []
         if not settings.get("data"):
             c.notes.append("reference quicklooks left out: the run's settings name no dataset")
+    c.settings = settings
     _map_run(c, references)
     if pipeline == "uav":
         _references(c, references)

@@ -1,7 +1,8 @@
 """The UAV run: regions → frames → tile → crop → aligner → homography → records, metrics, GeoJSON, plots.
 
 Outputs in ``out_dir``: ``frames.jsonl`` (one record per frame, written as each finishes; at the end rewritten
-with each frame's ``smoothed`` position from the sequence step, :mod:`geoloc.uav.sequence`), ``uav.geojson``
+with each frame's ``smoothed`` position from the sequence step, :mod:`geoloc.uav.sequence`), ``matches/`` (each
+placed frame's inlier sample, :mod:`geoloc.export.matches`), ``uav.geojson``
 and ``summary.json`` (rebuilt from the log in frame order), ``<region>_overview.png`` with ``plot``. The run
 goes through :func:`geoloc.runloop.run_job`: with ``resume`` the frames already in ``frames.jsonl`` are
 skipped, and a folder whose earlier run used another aligner, aligner config, localization settings,
@@ -22,6 +23,7 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter
+from geoloc.export.matches import write_inliers
 from geoloc.localization.record import SCHEMA_VERSION, distance_m, placed_fields, status_fields
 from geoloc.parallel import AlignerSpec, SerialExecutor
 from geoloc.runlock import hold_folder
@@ -74,10 +76,16 @@ def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
 
 
 def process_frame(
-    region: Region, frame: Frame, aligner, protocol: UavProtocol, exporter: Exporter | None = None
+    region: Region,
+    frame: Frame,
+    aligner,
+    protocol: UavProtocol,
+    exporter: Exporter | None = None,
+    matches: Path | None = None,
 ) -> dict:
     """One frame → its record (never raises for bad input: the status says what happened) with ``aligner`` and
-    the ``protocol``'s settings; ``exporter`` writes the localized frame's GIS files."""
+    the ``protocol``'s settings; ``exporter`` writes the localized frame's GIS files; ``matches``: the run folder
+    that keeps a placed frame's inlier sample (:mod:`geoloc.export.matches`)."""
     t0 = time.perf_counter()
     rec = _base_record(region, frame, protocol.aligner)
     cfg, match = protocol.localize, protocol.match
@@ -176,6 +184,8 @@ def process_frame(
             footprint=loc.footprint_lonlat,
             footprint_px=loc.footprint_px.tolist(),
         )
+        if matches is not None and loc.inliers_query is not None:
+            write_inliers(matches, frame.key, loc.inliers_query, loc.inliers_ref, crop_transform, tile.raster.crs)
     return done(*_OUTCOMES[loc.status], loc.reason)
 
 
@@ -185,9 +195,10 @@ def _frame_task(
     regions: dict[str, Region],
     protocol: UavProtocol,
     exporter: Exporter | None = None,
+    matches: Path | None = None,
 ) -> Output:
     """:func:`process_frame` as a run-loop task (runs on a worker)."""
-    return Output(process_frame(regions[item[0]], item[1], aligner, protocol, exporter))
+    return Output(process_frame(regions[item[0]], item[1], aligner, protocol, exporter, matches))
 
 
 def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) -> dict:
@@ -294,7 +305,7 @@ def run_uav(
         task=_frame_task,
         failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1], protocol.aligner, err)),
         finish=finish,
-        shared=(by_name, protocol, exporter),
+        shared=(by_name, protocol, exporter, out_dir),
     )
     run_info = {
         "schema_version": SCHEMA_VERSION,

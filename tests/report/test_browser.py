@@ -7,6 +7,7 @@ import io
 import json
 import math
 import os
+import re
 from collections import Counter
 
 import numpy as np
@@ -240,3 +241,18 @@ def test_draped_photos_load_one_per_placed_item_and_follow_the_slider_and_toggle
     assert browser.evaluate(f"{images}.length") == 0
     browser.evaluate(toggle)
     assert browser.evaluate(f"{images}.length") == placed
+
+
+def test_the_item_popup_links_its_match_view_and_it_opens(opened):
+    pipeline, out, browser = opened
+    matches = browser.evaluate("JSON.parse(document.getElementById('geoloc-data').textContent).matches")
+    assert matches
+    for m in matches:
+        html = browser.evaluate(f"geolocReport.itemPopup({m['i']})")
+        href = re.search(r"class='match-link' href='([^']+)'", html).group(1)
+        assert "match" in href and (out / href).is_file()
+        width = browser.evaluate(
+            f"new Promise(r => {{ const im = new Image(); im.onload = () => r(im.naturalWidth); "
+            f"im.onerror = () => r(0); im.src = {json.dumps(href)}; }})"
+        )
+        assert 0 < width <= 1024

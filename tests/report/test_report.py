@@ -13,6 +13,7 @@ from pathlib import Path
 import jsonschema
 import numpy as np
 import pytest
+import shapely
 
 from geoloc.report.chart import HEIGHT, LEFT, TOP, pck_svg
 from geoloc.report.collect import Limits, collect
@@ -185,3 +186,30 @@ def test_risk_coverage_sorts_by_p_correct(astronaut_export_run, tmp_path):
     assert content["items"]["p_correct"] == [0.9, 0.2, 0.6]
     html = render(content)
     assert 'class="risk-curve"' in html
+
+
+@pytest.mark.parametrize("pipeline", ["uav", "astronaut"])
+def test_match_views_of_the_shown_items_from_their_kept_inliers(pipeline, uav_export_run, astronaut_export_run):
+    """Each placed item kept a sample of its inliers at run time, their reference points on its footprint; the
+    report draws a small JPEG per shown item from it."""
+    from PIL import Image
+
+    from geoloc.export.matches import MAX_PAIRS, read_inliers
+
+    out = uav_export_run[0] if pipeline == "uav" else astronaut_export_run
+    log, key = ("frames.jsonl", "key") if pipeline == "uav" else ("queries.jsonl", "query_id")
+    records = list(iter_records(out / log))
+    content = collect(out, references=[] if pipeline == "uav" else None)
+    placed = [i for i, r in enumerate(records) if r.get("footprint")]
+    assert placed and sorted(m["i"] for m in content["matches"]) == placed
+    for m in content["matches"]:
+        r = records[m["i"]]
+        doc = read_inliers(out, r[key])
+        assert doc["inliers"] == m["inliers"] == r["inliers"] and len(doc["query_px"]) == min(MAX_PAIRS, r["inliers"])
+        ring = r["footprint"] if pipeline == "uav" else r["footprint"]["coordinates"][0]
+        footprint = shapely.Polygon(ring).buffer(1e-5)
+        assert all(footprint.covers(shapely.Point(p)) for p in doc["reference_lonlat"])
+        path = out / m["href"]
+        assert "match" in path.name and path.stat().st_size <= 200_000
+        with Image.open(path) as img:
+            assert img.format == "JPEG" and img.width <= 1024
