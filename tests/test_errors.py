@@ -16,6 +16,7 @@ BUILTINS = [
     (E.UnknownNameError, KeyError),
     (E.PathEscapeError, PermissionError),
     (E.FolderInUseError, BlockingIOError),
+    (E.ExportFailedError, OSError),
 ]
 
 
