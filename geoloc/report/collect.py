@@ -173,7 +173,15 @@ def _item(f: Fields, r: dict) -> tuple:
 
 
 def _load_json(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.is_file() else {}
+    """A run's JSON file ({} when absent); an :class:`InputError` naming it when it does not parse."""
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except ValueError as exc:
+        raise InputError(
+            f"not valid JSON ({exc})", path=path, hint="the run that wrote it was cut short: rerun it"
+        ) from None
 
 
 def _flatten(d, prefix: str = "") -> list[list[str]]:
