@@ -65,3 +65,9 @@ def test_a_folder_of_another_pipeline_is_refused(run_cli, uav_flight, first_run)
 
 def test_an_empty_out_is_a_usage_error(run_cli, uav_flight):
     assert _uav(run_cli, uav_flight, "").exit_code == 2
+
+
+def test_a_wrong_protocol_is_refused_before_the_demo_data_is_written(run_cli, tmp_path):
+    res = run_cli(["astronaut", "--protocol", "uavloc-m3", "--out", tmp_path / "out"])
+    assert res.exit_code == 1, res.stderr
+    assert not (tmp_path / "out" / "demo-data").exists()
