@@ -272,6 +272,7 @@ class LorettaAligner(Aligner):
             timing["fine_ok"] = fine_ok
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
+            timing["localizations"] = out["localizations"]
         from geoloc.models.loretta.quarter_turns import confidence
 
         return Correspondences(

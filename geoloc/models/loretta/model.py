@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.profiler import record_function
 
 from geoloc.errors import InputError
 from geoloc.models.loretta.affine import locate_affine, locate_affine_robust
@@ -19,6 +20,14 @@ from geoloc.models.loretta.transformer import MultiViewTransformer
 from geoloc.models.loretta.vgg import VGG19Pyramid
 from geoloc.models.loretta.warp import affine_backward_warp, apply_affine, inside, pixel_centers, resize, sample
 
+# stage labels for torch.profiler (bench/speed.py sums them); free when no profiler runs
+STAGE_BACKBONE, STAGE_TRANSFORMER, STAGE_HEADS, STAGE_AFFINE, STAGE_RATE = (
+    "loretta.backbone",
+    "loretta.transformer",
+    "loretta.heads",
+    "loretta.affine",
+    "loretta.search.mutual_rate",
+)
 REFINE_SCALES = (16, 8, 4)
 UPSAMPLED_SCALES = (2, 1)
 NO_MATCH_LOGIT = -10.0  # matchability logit outside the sensed image
@@ -151,7 +160,7 @@ class LorettaModel(nn.Module):
     def _features(self, img: torch.Tensor, bfloat16: bool = False) -> torch.Tensor:
         """Backbone descriptors (B, C, H/16, W/16) float32 of ``img``; ``bfloat16``: computed under bfloat16
         autocast."""
-        with torch.autocast(img.device.type, dtype=torch.bfloat16, enabled=bfloat16):
+        with record_function(STAGE_BACKBONE), torch.autocast(img.device.type, dtype=torch.bfloat16, enabled=bfloat16):
             return self.backbone(img).float()
 
     def _features_batched(self, images: list[torch.Tensor], bfloat16: bool = False) -> list[torch.Tensor]:
@@ -172,9 +181,33 @@ class LorettaModel(nn.Module):
         b = f_r.shape[0]
         hr, wr = f_r.shape[-2:]
         hs, ws = f_s.shape[-2:]
-        with torch.autocast(f_r.device.type, dtype=torch.bfloat16, enabled=bfloat16):
+        autocast = torch.autocast(f_r.device.type, dtype=torch.bfloat16, enabled=bfloat16)
+        with record_function(STAGE_TRANSFORMER), autocast:
             t_r, t_s = self.transformer(f_r, f_s)
         t_r, t_s = t_r.float(), t_s.float()
+        with record_function(STAGE_HEADS):
+            logits, P, warp_c, match_c = self._heads(t_r, t_s, f_r, f_s)
+        p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
+        args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
+        limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
+        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c, "sensed_tokens_hw": (hs, ws)}
+        with record_function(STAGE_AFFINE):
+            if cfg.robust_affine:  # inliers within 1.5 reference-token widths: the same bar at every search scale
+                out["affine"], out["affine_status"], out["consensus"] = locate_affine_robust(
+                    *args,
+                    3.0 / max(hr, wr),
+                    *limits,
+                    hypotheses=cfg.consensus_hypotheses,
+                    sample_weight=mutual_weight(logits, cfg.non_mutual_weight),
+                )
+            else:
+                out["affine"], out["affine_status"] = locate_affine(*args, *limits)
+        return out
+
+    def _heads(self, t_r, t_s, f_r, f_s):
+        """Transformer tokens → (correlation logits, P, coarse warp (B, hr, wr, 2), matchability logits (B, hr, wr))."""
+        cfg = self.config
+        b, (hr, wr), (hs, ws) = f_r.shape[0], f_r.shape[-2:], f_s.shape[-2:]
         if cfg.descriptor_prior:
             logits = self.correlation(t_r, t_s, f_r.flatten(2).transpose(1, 2), f_s.flatten(2).transpose(1, 2))
         else:
@@ -186,21 +219,7 @@ class LorettaModel(nn.Module):
             warp_c = warp_c + local_softargmax(P, (hs, ws))
         warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
-        p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
-        args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
-        limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
-        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c, "sensed_tokens_hw": (hs, ws)}
-        if cfg.robust_affine:  # inliers within 1.5 reference-token widths: the same bar at every search scale
-            out["affine"], out["affine_status"], out["consensus"] = locate_affine_robust(
-                *args,
-                3.0 / max(hr, wr),
-                *limits,
-                hypotheses=cfg.consensus_hypotheses,
-                sample_weight=mutual_weight(logits, cfg.non_mutual_weight),
-            )
-        else:
-            out["affine"], out["affine_status"] = locate_affine(*args, *limits)
-        return out
+        return logits, P, warp_c, match_c
 
     @torch.no_grad()
     def predict(
@@ -221,7 +240,8 @@ class LorettaModel(nn.Module):
         :func:`~geoloc.models.loretta.quarter_turns.confidence` is kept and registered against the full-resolution
         turned image, and ``warp``, ``warp_coarse``, every scale's ``warp`` and ``affine`` are mapped back to the
         unturned sensed frame. Extra outputs: ``quarter_turns`` (B,) long, ``search_scale`` (B,),
-        ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run.
+        ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run,
+        ``localizations`` (int) the localization branch's full-resolution passes (a batch counts once).
         ``logits``/``P`` stay on the kept hypothesis' token grid.
 
         With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
@@ -285,6 +305,7 @@ class LorettaModel(nn.Module):
             quarter_turns=best % 4,
             search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
             turn_confidence=conf,
+            localizations=len(runs),
         )
         return out
 
@@ -429,13 +450,14 @@ def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
     mutual. A sensed image turned the wrong way has far fewer of them: on the 48 LEVIR-GM val pairs, the two
     turns with the highest rate at each search scale held the full search's winner in 44, and in all 37 that the
     full search oriented correctly."""
-    a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)  # (B, C, N_r)
-    b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)  # (B, C, N_s)
-    # both directions as row maxima of their own products: a column maximum of a (1024, 1024) matrix, or its
-    # transpose, costs several times more on the CPU (power-of-two strides)
-    best_s = (a.transpose(1, 2) @ b).max(dim=-1).indices
-    best_r = (b.transpose(1, 2) @ a).max(dim=-1).indices
-    return _mutual(best_s, best_r).float().mean(dim=1)
+    with record_function(STAGE_RATE):
+        a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)  # (B, C, N_r)
+        b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)  # (B, C, N_s)
+        # both directions as row maxima of their own products: a column maximum of a (1024, 1024) matrix, or its
+        # transpose, costs several times more on the CPU (power-of-two strides)
+        best_s = (a.transpose(1, 2) @ b).max(dim=-1).indices
+        best_r = (b.transpose(1, 2) @ a).max(dim=-1).indices
+        return _mutual(best_s, best_r).float().mean(dim=1)
 
 
 def _mutual(best_s: torch.Tensor, best_r: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,185 @@
+"""Where a pair's time goes: per-stage milliseconds of loretta and sift on the same LEVIR-GM-protocol pairs.
+
+    .venv/bin/python bench/speed.py [--data DIR] [--pairs 20] [--split test] [--threads 1]
+                                    [--variant NAME=ALIGNER[:KEY=VALUE[,KEY=VALUE…]]] …
+
+Without ``--data``, ``--pairs`` test pairs are generated with the project's own LEVIR-GM generator
+(``geoloc.levirgm.make.make_dataset``, seed 0) into a temporary folder. The variants (default: ``loretta`` and
+``sift`` with their default configs; ``--variant fast=loretta:search_turns=1`` adds one) run interleaved, pair by
+pair, so every variant meets the same machine load. Per variant:
+
+- ``ms_per_pair``: median (and mean) wall time of ``align`` (what ``geoloc bench`` times), after one warm-up;
+- ``stages_ms``: medians of ``decode`` (reading the pair's two PNGs), the aligner's own stage timings
+  (``Correspondences.timing``: loretta's ``prepare`` (resize), ``model``, ``fine``, ``sample``; sift's
+  ``extract``, ``match``) and ``estimator`` (the benchmark's RANSAC homography + thin-plate spline);
+- ``profile_ms`` (loretta): a second pass under ``torch.profiler``, the model's stage labels
+  (``loretta.backbone``, ``loretta.transformer``, ``loretta.heads``, ``loretta.affine``,
+  ``loretta.search.mutual_rate``) summed per pair (the profiler's own overhead included), and
+  ``localizations`` the localization passes the quarter-turn and scale search ran per pair;
+- ``auc`` / ``pck1`` / ``failed``: the benchmark's scoring (``geoloc.evaluation.runner``) of the same calls.
+
+Prints one JSON summary with the threads used (torch, OpenCV, ``OMP_NUM_THREADS``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+MODEL_STAGES = (
+    "loretta.backbone",
+    "loretta.transformer",
+    "loretta.heads",
+    "loretta.affine",
+    "loretta.search.mutual_rate",
+)
+
+
+def parse_variant(spec: str) -> tuple[str, str, dict]:
+    """``NAME=ALIGNER[:KEY=VALUE,…]`` (or a bare aligner name) → (name, aligner, config); values as JSON when
+    they parse."""
+    name, _, rest = spec.partition("=") if "=" in spec.split(":")[0] else (spec.split(":")[0], "", spec)
+    aligner, _, opts = rest.partition(":")
+    config = {}
+    for item in filter(None, opts.split(",")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--variant option {item!r} is not KEY=VALUE")
+        try:
+            config[key] = json.loads(value)
+        except json.JSONDecodeError:
+            config[key] = value
+    return name, aligner, config
+
+
+def dataset(args, tmp: str):
+    from geoloc.levirgm.dataset import LevirGMDataset
+    from geoloc.levirgm.make import make_dataset
+
+    root = args.data
+    if root is None:
+        root = Path(tmp) / "levirgm"
+        make_dataset(root, n_train=0, n_val=0, n_test=args.pairs, seed=0)
+    ds = LevirGMDataset(root, args.split)
+    return ds, min(args.pairs, len(ds))
+
+
+def decode(ds, i: int) -> float:
+    """Seconds to read pair ``i``'s two images as the dataset does."""
+    import cv2
+
+    t = time.perf_counter()
+    for key in ("ref", "sen"):
+        cv2.imread(str(ds.folder / ds.records[i][key]), cv2.IMREAD_UNCHANGED)
+    return time.perf_counter() - t
+
+
+def profile(aligner, pairs) -> dict:
+    """ms per pair of each model stage label over one pass of ``aligner`` on ``pairs`` under torch.profiler."""
+    from torch.profiler import ProfilerActivity
+    from torch.profiler import profile as torch_profile
+
+    with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
+        for p in pairs:
+            aligner.align(p.ref, p.sen)
+    totals = {e.key: e.cpu_time_total for e in prof.key_averages() if e.key in MODEL_STAGES}
+    return {k: round(totals.get(k, 0.0) / 1000 / len(pairs), 1) for k in MODEL_STAGES}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=None, help="a LEVIR-GM folder (default: generate --pairs pairs)")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--pairs", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")
+    ap.add_argument("--variant", action="append", default=[], help="NAME=ALIGNER[:KEY=VALUE,...] (repeatable)")
+    ap.add_argument("--no-profile", action="store_true", help="skip the torch.profiler pass")
+    args = ap.parse_args(argv)
+
+    import cv2
+    import numpy as np
+    import torch
+
+    from geoloc.aligners.registry import create_aligner
+    from geoloc.evaluation.runner import PairResult, dense_warp, score_warp, summarize
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        cv2.setNumThreads(args.threads)
+    variants = [parse_variant(v) for v in args.variant or ["loretta", "sift"]]
+    with tempfile.TemporaryDirectory() as tmp:
+        ds, n = dataset(args, tmp)
+        pairs = [ds[i] for i in range(n)]
+        decode_ms = [1000 * decode(ds, i) for i in range(n)]
+    aligners = {name: create_aligner(al, cfg) for name, al, cfg in variants}
+    for a in aligners.values():
+        a.align(pairs[0].ref, pairs[0].sen)  # warm-up: lazy imports, weights, kernels
+    rows = {name: [] for name in aligners}
+    for i, p in enumerate(pairs):
+        gt, mask = p.warp_pixels(), p.matchability.astype(bool)
+        meta = {k: p.meta.get(k) for k in ("source", "rotation_deg", "shear_deg", "scale", "positive_ratio")}
+        for name, a in aligners.items():
+            t = time.perf_counter()
+            c = a.align(p.ref, p.sen)
+            total = time.perf_counter() - t
+            t = time.perf_counter()
+            warp, n_in, reason = dense_warp(c.kpts_query, c.kpts_ref, p.ref.shape[1::-1])
+            estimator = time.perf_counter() - t
+            scores = score_warp(warp, gt, mask)
+            result = PairResult(p.id, name, *scores[:3], 1000 * total, len(c), n_in, scores[3], reason, meta)
+            stages = {k: 1000 * v for k, v in c.timing.items() if isinstance(v, float) and k != "total"}
+            rows[name].append((result, stages, 1000 * estimator, c.timing.get("localizations")))
+        print(f"pair {i + 1}/{n}", file=sys.stderr)
+    summary = summarize([r for name in rows for r, *_ in rows[name]])["methods"]
+    out = {}
+    for (name, al, cfg), a in zip(variants, aligners.values()):
+        res = rows[name]
+        ms = [r.ms for r, *_ in res]
+        keys = dict.fromkeys(k for _, s, *_ in res for k in s)
+        stages = {"decode": round(statistics.median(decode_ms), 1)}
+        stages.update({k: round(statistics.median(s.get(k, 0.0) for _, s, *_ in res), 1) for k in keys})
+        stages["estimator"] = round(statistics.median(e for *_, e, _ in res), 1)
+        entry = {
+            "aligner": al,
+            "config": cfg,
+            "ms_per_pair": round(statistics.median(ms), 1),
+            "ms_per_pair_mean": round(statistics.mean(ms), 1),
+            "stages_ms": stages,
+            "auc": round(summary[name]["auc"], 2),
+            "pck1": round(summary[name]["pck"]["1"], 2),
+            "failed": summary[name]["failed"],
+            "matches_median": int(statistics.median(r.n_matches for r, *_ in res)),
+        }
+        locs = [x for *_, x in res if x is not None]
+        if locs:
+            entry["localizations"] = round(float(np.mean(locs)), 2)
+        if al == "loretta" and not args.no_profile:
+            entry["profile_ms"] = profile(a, pairs)
+        out[name] = entry
+    report = {
+        "benchmark": "speed",
+        "pairs": n,
+        "data": str(args.data) if args.data else f"generated: {n} LEVIR-GM test pairs, seed 0",
+        "threads": {
+            "torch": torch.get_num_threads(),
+            "opencv": cv2.getNumThreads(),
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+            "cpu_count": os.cpu_count(),
+        },
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "variants": out,
+    }
+    if "loretta" in out and "sift" in out:
+        report["loretta_over_sift"] = round(out["loretta"]["ms_per_pair"] / out["sift"]["ms_per_pair"], 2)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
