@@ -389,10 +389,11 @@ def run_search(
     limit: int | None = None,
     progress: Callable[[str, str], None] | None = None,
     executor=None,
+    skip_bad: bool = False,
 ) -> RunResult:
     """Search every photo's windows on ``basemap`` (``out_dir/search``), then verify its top ``settings.top_k``
     with :func:`run_astronaut` into ``out_dir``. The result's ``summary["search"]`` (and ``extra["search"]``)
-    is the search summary. ``progress`` follows the verification."""
+    is the search summary. ``progress`` follows the verification; ``skip_bad``: see :func:`run_astronaut`."""
     photos = queries if isinstance(queries, Dataset) else load_photos(queries)
     out_dir = Path(out_dir)
     search_dir = out_dir / SEARCH_DIR
@@ -445,6 +446,7 @@ def run_search(
         progress=progress,
         executor=executor,
         run_extra={"search": search_info},
+        skip_bad=skip_bad,
     )
     result.extra["search"] = search_info
     return result

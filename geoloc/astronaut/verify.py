@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import re
 import time
 
 import numpy as np
@@ -331,7 +332,7 @@ def _expected(
 
 def _judged(run: _Run) -> tuple[str, str, float | None]:
     if run.key is None:
-        return "failed", "no candidate could be processed", None
+        return "failed", f"{run.label}: no candidate placed ({_why_none(run.candidates)})", None
     accepted = run.key[0]
     return ("accepted" if accepted else "rejected"), "" if accepted else "no candidate accepted", run.key[1]
 
@@ -447,7 +448,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         counts: dict[str, int] = {}
         for c in outcome.candidates:
             counts[c["status"]] = counts.get(c["status"], 0) + 1
-        failed = [a.reason for a in attempts if a.status in ("failed", "unavailable")]
+        failed = list(dict.fromkeys(a.reason for a in attempts if a.status in ("failed", "unavailable")))
         record["reason"] = (
             "no candidate accepted ("
             + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
@@ -455,6 +456,16 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
             + "".join(f"; {r}" for r in failed)
         )
     return _finish(outcome, t0)
+
+
+def _why_none(candidates: list[dict]) -> str:
+    """The candidates' reasons, counted by their first clause ("out of the camera's reach", "iteration 0: too few
+    matches"…), most common first."""
+    kinds: dict[str, int] = {}
+    for c in candidates:
+        kind = re.sub(r"\s*\(.*$", "", ": ".join(str(c.get("reason", "")).split(": ")[:2])) or c["status"]
+        kinds[kind] = kinds.get(kind, 0) + 1
+    return ", ".join(f"{n}× {k}" for k, n in sorted(kinds.items(), key=lambda kv: -kv[1])) or "no candidates"
 
 
 def _candidate_record(spec: QuerySpec, rank: int, status: str, reason: str, aligner: str | None = None) -> dict:

@@ -38,6 +38,7 @@ from geoloc.cli.common import (
     ResumeOpt,
     RotationSearchOpt,
     SchedulerOpt,
+    SkipBadRecordsOpt,
     WorkersOpt,
     check_device,
     check_rerun,
@@ -72,6 +73,7 @@ def astronaut_command(
     out: OutOpt = Path("out/astronaut"),
     resume: ResumeOpt = False,
     overwrite: OverwriteOpt = False,
+    skip_bad_records: SkipBadRecordsOpt = False,
     plot: PlotOpt = False,
     fmt: FormatOpt = OutputFormat.table,
     device: DeviceOpt = "auto",
@@ -132,6 +134,7 @@ def astronaut_command(
             plot_dir=plot_dir(out, plot),
             calibrate_on=calibrate_on,
             limit=limit,
+            skip_bad=skip_bad_records,
         )
         with (
             open_executor(workers, scheduler) as executor,

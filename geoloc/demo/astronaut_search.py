@@ -27,6 +27,7 @@ from pyproj import Geod
 
 from geoloc.astronaut.camera import DEFAULT_ALTITUDE_KM, FULL_FRAME_MM, ground_distance_km
 from geoloc.astronaut.layout import QueryName
+from geoloc.atomicio import atomic_path, atomic_write_text
 from geoloc.demo.astronaut import DEMO_SPECS, _sources, _write_jpeg, simulate_photo, virtual_altitude_m
 
 VERSION = 1
@@ -52,7 +53,7 @@ def write_basemap(path: Path, scene) -> Path:
         "blockysize": 256,
         "compress": "deflate",
     }
-    with rasterio.open(path, "w", **profile) as ds:
+    with atomic_path(path, ".tif") as tmp, rasterio.open(tmp, "w", **profile) as ds:
         ds.write(rgb)
     return path
 
@@ -92,5 +93,5 @@ def generate_search_demo(
             }
         )
     meta = {"version": VERSION, "n_photos": n_photos, "photo_size": photo_size, "seed": seed, "photos": truth}
-    (folder / "truth.json").write_text(json.dumps(meta, indent=1))
+    atomic_write_text(folder / "truth.json", json.dumps(meta, indent=1))
     return folder

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.atomicio import atomic_path
+
 #: Method colours (RGB), shared with the HTML report's chart.
 COLORS = [
     (31, 119, 180),
@@ -119,6 +121,7 @@ def plot_pck(summary: dict, path, width: int = 900, height: int = 560) -> Path:
         cv2.putText(img, f"{name} ({_f(m['auc'])})", (left + pw + 46, ly + 5), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"cannot write {path}")
+    with atomic_path(path, path.suffix) as tmp:
+        if not cv2.imwrite(str(tmp), img):
+            raise OSError(f"cannot write {path}")
     return path

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from geoloc.atomicio import atomic_path, atomic_write_text
+from geoloc.atomicio import atomic_path, atomic_write_text, atomic_writer
 from geoloc.errors import InputError
 from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig, generate_pair, radiometric_change
@@ -77,8 +77,9 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
 
     def png(name, img):
         arr = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
-        if not cv2.imwrite(str(folder / name), arr, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-            raise OSError(f"cannot write {folder / name}")
+        with atomic_path(folder / name, ".png") as tmp:
+            if not cv2.imwrite(str(tmp), arr, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+                raise OSError(f"cannot write {folder / name}")
 
     png(f"{pair_id}_ref.png", pair.ref)
     png(f"{pair_id}_sen.png", pair.sen)
@@ -172,28 +173,26 @@ def make_dataset(
             )
         keys = sorted(by_source)
         written, failed = 0, 0
-        index = open(folder / "pairs.jsonl", "w")
         first = train_start if split == "train" else 0
-        for i in range(first, first + n):
-            rng = np.random.default_rng([seed, k, i])
-            pair = None
-            for _ in range(5):
-                si = keys[int(rng.integers(len(keys)))]
-                blocks = by_source[si]
-                block = blocks[int(rng.integers(len(blocks)))]
-                pair = generate_pair(sources[si], pms[si], block, rng, augment, appearance)
-                if pair is not None:
-                    break
-            if pair is None:
-                failed += 1
-            else:
-                pair.meta.update(split=split, seed=[seed, k, i])
-                index.write(json.dumps(write_pair(folder, f"{split}_{i:05d}", pair)) + "\n")
-                index.flush()
-                written += 1
-            if progress:
-                progress(1, split)
-        index.close()
+        with atomic_writer(folder / "pairs.jsonl") as index:  # the split's index appears whole, or not at all
+            for i in range(first, first + n):
+                rng = np.random.default_rng([seed, k, i])
+                pair = None
+                for _ in range(5):
+                    si = keys[int(rng.integers(len(keys)))]
+                    blocks = by_source[si]
+                    block = blocks[int(rng.integers(len(blocks)))]
+                    pair = generate_pair(sources[si], pms[si], block, rng, augment, appearance)
+                    if pair is not None:
+                        break
+                if pair is None:
+                    failed += 1
+                else:
+                    pair.meta.update(split=split, seed=[seed, k, i])
+                    index.write((json.dumps(write_pair(folder, f"{split}_{i:05d}", pair)) + "\n").encode())
+                    written += 1
+                if progress:
+                    progress(1, split)
         summary["splits"][split] = written
         summary["failed"][split] = failed
     summary["seconds"] = {"matchability": t_pm, "pairs": time.perf_counter() - t1}

@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import math
 import random
-import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import InputError
 from geoloc.evaluation.metrics import AUC_THRESHOLDS, PCK_THRESHOLDS, endpoint_errors, normalized_to_pixels, pck
 from geoloc.evaluation.metrics import auc as auc_of
@@ -344,7 +344,7 @@ class Trainer:
         if path.resolve().parent != self.out.resolve():
             for name in ("best_stage1.pt", "best.pt"):
                 if (path.parent / name).is_file() and not (self.out / name).exists():
-                    shutil.copy2(path.parent / name, self.out / name)
+                    atomic_write_bytes(self.out / name, (path.parent / name).read_bytes())
 
     def _save_best(self, name: str, metrics: dict) -> None:
         meta = {"stage": self.stage, "step": self.step, "val": metrics, "train_config": self.cfg.to_dict()}

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import openpyxl
 
+from geoloc.atomicio import atomic_path
 from geoloc.errors import InputError, RasterReadError
 from geoloc.uav import exif
 from geoloc.uav.frames import Frame, Region, frame_warnings
@@ -200,5 +201,6 @@ def write_xlsx(path: Path, header: list[str], rows: list[list]) -> Path:
     ws.append(header)
     for r in rows:
         ws.append(r)
-    wb.save(path)
+    with atomic_path(path, ".xlsx") as tmp:
+        wb.save(tmp)
     return path

@@ -61,3 +61,18 @@ def test_p_correct_is_recorded_per_candidate_and_for_the_localized_query(small_d
         assert (c["status"] == "accepted") == (c["p_correct"] >= 0.8)
     assert out.record["status"] == "localized"
     assert out.record["p_correct"] == max(c["p_correct"] for c in judged)
+
+
+def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(small_demo, small_protocol):
+    from geoloc.astronaut.pipeline import make_aligner
+
+    spec = load_dataset(small_demo).queries[0]
+    lon, lat = spec.center
+    far = dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat))
+    out = verify_query(far, make_aligner("orb+sift", small_protocol, "cpu"), small_protocol, 30.0)
+    reason = out.record["reason"]
+    assert out.record["status"] == "not_localized"
+    n = len(spec.candidates)
+    for name in ("orb", "sift"):
+        assert f"{name}: no candidate placed ({n}× out of the camera's reach: beyond the horizon)" in reason
+    assert reason.count("no candidate placed") == 2 and "could be processed" not in reason
