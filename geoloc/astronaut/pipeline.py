@@ -67,7 +67,7 @@ def placed_photo(
     inliers = project_points(np.linalg.inv(squash), res.inlier_query)
     sur = best.surround
     if matches is not None:
-        write_inliers(matches, spec.query_id, inliers, res.inlier_surround, sur.transform, sur.crs)
+        write_inliers(matches, spec.query_id, H, size, inliers, res.inlier_surround, sur.transform, sur.crs)
     return placed_fields(
         H,
         inliers,

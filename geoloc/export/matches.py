@@ -3,9 +3,10 @@ the match view drawn from it (the photo and its reference side by side, the inli
 
 ``OUT/matches/<key>.json`` (written at run time, atomically, for every placed item): ``query_px`` the photo's
 keypoints (pixel centres of the photo file), ``reference_lonlat`` the matched reference points (WGS84, so any
-view of the reference can draw them), ``inliers`` how many the fit had. At most :data:`MAX_PAIRS`, spread over
-the photo (the GCP selection of :mod:`geoloc.export.gcps`). ``OUT/matches/<key>-match.jpg`` is drawn from it by
-the report, for the items it shows.
+view of the reference can draw them), ``inliers`` how many the fit had, ``corners_lonlat`` the photo's outer
+corners TL, TR, BR, BL through its homography (what the report drapes the photo along). At most
+:data:`MAX_PAIRS` pairs, spread over the photo (:func:`geoloc.export.gcps.balanced_subset`).
+``OUT/matches/<key>-match.jpg`` is drawn from it by the report, for the items it shows.
 """
 
 from __future__ import annotations
@@ -17,13 +18,15 @@ from pathlib import Path
 import numpy as np
 
 from geoloc.atomicio import atomic_write_bytes, atomic_write_text
+from geoloc.export.gcps import balanced_subset
+from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.safepath import safe_stem
 
 FOLDER = "matches"
 MAX_PAIRS = 200
-#: Lines a match view draws at most (the sample's first, spread over the photo).
+#: Lines a match view draws at most (spread over the photo).
 MAX_DRAWN = 80
 #: A match view's width (px) and size (bytes) at most; its JPEG quality is lowered until it fits.
 VIEW_WIDTH, VIEW_BYTES = 1024, 200_000
@@ -37,36 +40,25 @@ def view_path(out_dir: str | Path, key: str) -> Path:
     return Path(out_dir) / FOLDER / f"{safe_stem(key)}-match.jpg"
 
 
-def _spread(query_px: np.ndarray, k: int) -> np.ndarray:
-    """Indices of ``k`` points spread over the photo: the first point of each cell of a grid of about ``k``
-    cells, then the second of each..., in a fixed order."""
-    n = len(query_px)
-    if n <= k:
-        return np.arange(n)
-    side = max(1, int(np.sqrt(k)))
-    lo, hi = query_px.min(axis=0), query_px.max(axis=0)
-    cell = np.floor((query_px - lo) / np.maximum(hi - lo, 1e-9) * (side - 1e-9)).astype(int)
-    ids = cell[:, 1] * side + cell[:, 0]
-    order = np.lexsort((np.arange(n), ids))
-    rank = np.empty(n, int)
-    starts = np.r_[0, np.flatnonzero(np.diff(ids[order])) + 1]
-    for a, b in zip(starts, np.r_[starts[1:], n]):
-        rank[order[a:b]] = np.arange(b - a)
-    return np.lexsort((ids, rank))[:k]
+def _lonlat(px: np.ndarray, transform, crs) -> list:
+    x, y = pixel_to_crs(transform, px[:, 0], px[:, 1])
+    lon, lat = to_wgs84(crs, x, y)
+    return np.column_stack([lon, lat]).round(8).tolist()
 
 
-def write_inliers(out_dir: str | Path, key: str, query_px, ref_px, ref_transform, ref_crs) -> Path:
-    """Keep a sample of one placement's inliers: ``query_px`` (N, 2) photo keypoints, ``ref_px`` (N, 2) their
-    matches in the reference pixels of ``ref_transform``/``ref_crs``. Returns the file."""
+def write_inliers(out_dir: str | Path, key: str, H, photo_size, query_px, ref_px, ref_transform, ref_crs) -> Path:
+    """Keep one placement's evidence: ``H`` (photo pixels → reference pixels of ``ref_transform``/``ref_crs``)
+    as the photo's corners (``photo_size`` = (width, height)), and a sample of its inliers: ``query_px`` (N, 2)
+    photo keypoints, ``ref_px`` (N, 2) their matches in reference pixels. Returns the file."""
     q, r = np.asarray(query_px, float).reshape(-1, 2), np.asarray(ref_px, float).reshape(-1, 2)
-    keep = _spread(q, MAX_PAIRS)
-    x, y = pixel_to_crs(ref_transform, r[keep, 0], r[keep, 1])
-    lon, lat = to_wgs84(ref_crs, x, y)
+    keep = balanced_subset(q, photo_size, MAX_PAIRS)
+    corners = project_points(np.asarray(H, float), image_corners(*photo_size))
     doc = {
         "key": str(key),
         "inliers": len(q),
+        "corners_lonlat": _lonlat(corners, ref_transform, ref_crs),
         "query_px": np.round(q[keep], 2).tolist(),
-        "reference_lonlat": np.column_stack([lon, lat]).round(8).tolist(),
+        "reference_lonlat": _lonlat(r[keep], ref_transform, ref_crs),
     }
     path = inliers_path(out_dir, key)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -84,9 +76,8 @@ def _rgb(img: np.ndarray) -> np.ndarray:
 
 def match_view(photo: np.ndarray, reference: np.ndarray, query_px, reference_px) -> bytes:
     """The JPEG of ``photo`` and ``reference`` (uint8 images) side by side at one height, each inlier pair joined
-    by a line (the first :data:`MAX_DRAWN` of ``query_px`` in the photo's pixels, ``reference_px`` in the
-    reference's), at most
-    :data:`VIEW_WIDTH` px wide and :data:`VIEW_BYTES` large."""
+    by a line (at most :data:`MAX_DRAWN`, spread over the photo; ``query_px`` in the photo's pixels,
+    ``reference_px`` in the reference's), at most :data:`VIEW_WIDTH` px wide and :data:`VIEW_BYTES` large."""
     import cv2
     from PIL import Image
 
@@ -105,7 +96,9 @@ def match_view(photo: np.ndarray, reference: np.ndarray, query_px, reference_px)
         axis=1,
     )
     rng = np.random.default_rng(0)
-    for (u, v), (x, y) in zip(np.asarray(query_px, float)[:MAX_DRAWN], np.asarray(reference_px, float)):
+    query_px, reference_px = np.asarray(query_px, float).reshape(-1, 2), np.asarray(reference_px, float)
+    drawn = balanced_subset(query_px, (a.shape[1], a.shape[0]), MAX_DRAWN)
+    for (u, v), (x, y) in zip(query_px[drawn], reference_px[drawn]):
         colour = tuple(int(c) for c in rng.integers(64, 256, 3))
         p, q = (round((u + 0.5) * sa), round((v + 0.5) * sa)), (wa + round((x + 0.5) * sb), round((y + 0.5) * sb))
         cv2.line(canvas, p, q, colour, 1, cv2.LINE_AA)

@@ -27,6 +27,7 @@ from geoloc.astronaut.evaluate import format_cell
 from geoloc.errors import GeolocError, InputError
 from geoloc.export.geotiff import load_photo
 from geoloc.export.matches import read_inliers, view_path, write_match_view
+from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import prepare_image
 from geoloc.report.quicklook import cog_quicklook, photo_drape, raster_quicklook
@@ -378,24 +379,30 @@ def _uav_tracks(c: _Content, records: list[dict]) -> None:
                 )
 
 
-def _ring(footprint) -> list | None:
-    """A record's footprint as one exterior ring (a GeoJSON polygon's, or the ring itself); None for a
-    MultiPolygon (split at the antimeridian)."""
-    if isinstance(footprint, dict):
-        return footprint["coordinates"][0] if footprint.get("type") == "Polygon" else None
-    return footprint or None
+def _corners(c: _Content, r: dict) -> list | None:
+    """Where a placed photo's outer corners TL, TR, BR, BL lie (lon/lat): from its kept evidence
+    (``OUT/matches``), else, for a UAV frame, from its record's homography on its tile."""
+    doc = read_inliers(c.out_dir, r[c.fields.key])
+    if doc and doc.get("corners_lonlat"):
+        return doc["corners_lonlat"]
+    tile = _reference_raster(c, r) if c.pipeline == "uav" and r.get("H_crop") and r.get("frame_size") else None
+    if tile is None:
+        return None
+    px = project_points(np.reshape(r["H_crop"], (3, 3)), image_corners(*r["frame_size"])) + r["crop"][:2]
+    return np.column_stack(tile.pixel_to_lonlat(px[:, 0], px[:, 1])).tolist()
 
 
 def _drapes(c: _Content, records: list[dict]) -> None:
-    """Each placed photo warped onto the map along its footprint (a Leaflet image overlay), from its own file:
+    """Each placed photo warped onto the map along its homography (a Leaflet image overlay), from its own file:
     with or without exports."""
-    placed = [i for i, r in enumerate(records) if _ring(r.get(c.fields.footprint)) and i in c.photo_paths]
+    placed = [i for i, r in enumerate(records) if r.get(c.fields.footprint) and i in c.photo_paths]
     lim = c.limits
     px = lim.drape_px if len(placed) <= lim.small_photos_above else lim.photo_px
     chosen = [placed[j] for j in _sample(len(placed), lim.max_photos)]
     for i in chosen:
         try:
-            q = photo_drape(c.photo_paths[i], _ring(records[i][c.fields.footprint]), px)
+            corners = _corners(c, records[i])
+            q = photo_drape(c.photo_paths[i], corners, px) if corners else None
         except (GeolocError, OSError) as exc:
             c.notes.append(f"{records[i][c.fields.key]}: photo not draped ({exc})")
             continue
@@ -424,8 +431,7 @@ def _match_view(c: _Content, i: int, r: dict) -> dict | None:
     raster = _reference_raster(c, r) if doc else None
     if raster is None or not doc["query_px"]:
         return None
-    ring = np.asarray(_ring(r[c.fields.footprint]), float)
-    lonlat = np.vstack([np.asarray(doc["reference_lonlat"], float), ring[:, :2]])
+    lonlat = np.vstack([np.asarray(doc["reference_lonlat"], float), np.asarray(doc["corners_lonlat"], float)])
     u, v = raster.lonlat_to_pixel(lonlat[:, 0], lonlat[:, 1])
     pad = 0.1 * max(np.ptp(u), np.ptp(v))
     col, row = max(0, int(np.floor(u.min() - pad))), max(0, int(np.floor(v.min() - pad)))

@@ -93,31 +93,18 @@ def raster_quicklook(raster: GeoRaster, max_px: int = 512) -> dict | None:
     return _to_mercator(np.moveaxis(image, -1, 0), prep.mask.astype(np.uint8) * 255, transform, raster.crs, max_px)
 
 
-def _ring_corners(ring) -> np.ndarray:
-    """The photo's outer corners TL, TR, BR, BL from its footprint ring (lon/lat, closed, densified alike on
-    every edge from the top-left corner; stored counter-clockwise, which reverses the photo's own clockwise
-    order): (4, 2)."""
-    pts = np.asarray(ring, float)[:-1, :2]
-    n = len(pts)
-    if n < 4 or n % 4:
-        return None
-    corners = pts[[0, n // 4, n // 2, 3 * n // 4]]
-    x, y = pts[:, 0], pts[:, 1]
-    ccw = (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() > 0
-    return corners[[0, 3, 2, 1]] if ccw else corners
-
-
-def photo_drape(photo, ring, max_px: int = 512) -> dict | None:
+def photo_drape(photo, corners, max_px: int = 512) -> dict | None:
     """A placed photo warped onto a north-up Mercator grid of at most ``max_px`` a side, transparent outside the
     photo: ``{"url": WebP data URI, "bounds": [[south, west], [north, east]], ...}``. ``photo``: its file or
-    pixels; ``ring``: its footprint's exterior ring (lon/lat). None when the ring has no photo corners or no
-    Mercator equivalent."""
+    pixels; ``corners``: where its outer corners TL, TR, BR, BL lie (lon/lat; the projective map between them
+    is its homography's, to the curvature of the map projection across the photo). None without a Mercator
+    equivalent."""
     import cv2
 
     from geoloc.export.geotiff import load_photo
 
-    corners = _ring_corners(ring)
-    if corners is None or not (np.abs(corners[:, 1]) < 85).all():
+    corners = np.asarray(corners, float)
+    if not (np.abs(corners[:, 1]) < 85).all():
         return None
     x, y = _TO_LONLAT.transform(corners[:, 0], corners[:, 1], direction="INVERSE")
     left, right, bottom, top = min(x), max(x), min(y), max(y)

@@ -185,7 +185,16 @@ def process_frame(
             footprint_px=loc.footprint_px.tolist(),
         )
         if matches is not None and loc.inliers_query is not None:
-            write_inliers(matches, frame.key, loc.inliers_query, loc.inliers_ref, crop_transform, tile.raster.crs)
+            write_inliers(
+                matches,
+                frame.key,
+                loc.H_crop,
+                rec["frame_size"],
+                loc.inliers_query,
+                loc.inliers_ref,
+                crop_transform,
+                tile.raster.crs,
+            )
     return done(*_OUTCOMES[loc.status], loc.reason)
 
 

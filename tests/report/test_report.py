@@ -153,11 +153,16 @@ def test_every_placed_photo_is_draped_along_its_footprint_without_exports(uav_ex
     for d in content["drapes"]:
         ring = np.array(records[d["i"]]["footprint"])
         (south, west), (north, east) = d["bounds"]
-        assert west == pytest.approx(ring[:, 0].min(), abs=1e-9) and north == pytest.approx(ring[:, 1].max(), abs=1e-9)
+        assert west == pytest.approx(ring[:, 0].min(), abs=1e-7) and north == pytest.approx(ring[:, 1].max(), abs=1e-7)
         img = Image.open(io.BytesIO(base64.b64decode(d["url"].split(",", 1)[1])))
         assert img.mode == "RGBA" and max(img.size) <= 512
         alpha = np.asarray(img)[..., 3]
         assert alpha[0, 0] == 0 and alpha[alpha.shape[0] // 2, alpha.shape[1] // 2] == 255  # a rotated photo
+    shutil.rmtree(bare / "matches")  # a run that kept no evidence: the records' homographies on their tiles
+    again = collect(bare, references=[])
+    assert [d["i"] for d in again["drapes"]] == [d["i"] for d in content["drapes"]] and again["matches"] == []
+    for d, e in zip(content["drapes"], again["drapes"]):
+        assert np.allclose(d["bounds"], e["bounds"], atol=1e-7)
 
 
 def test_smoothed_track_and_p_correct_reach_the_page(uav_export_run, tmp_path):
@@ -213,3 +218,41 @@ def test_match_views_of_the_shown_items_from_their_kept_inliers(pipeline, uav_ex
         assert "match" in path.name and path.stat().st_size <= 200_000
         with Image.open(path) as img:
             assert img.format == "JPEG" and img.width <= 1024
+
+
+@pytest.mark.parametrize("pipeline", ["uav", "astronaut"])
+def test_a_drape_shows_the_photo_where_its_cog_does(pipeline, uav_export_run, astronaut_export_run):
+    """Off-centre points of the exported COG (the placement written by the homography itself) have the same
+    colour in the drape, which is warped from the photo's own file along its footprint."""
+    import rasterio
+    from PIL import Image
+    from pyproj import Transformer
+
+    out = uav_export_run[0] if pipeline == "uav" else astronaut_export_run
+    records = list(iter_records(out / ("frames.jsonl" if pipeline == "uav" else "queries.jsonl")))
+    content = collect(out, references=[] if pipeline == "uav" else None)
+    to_merc = Transformer.from_crs("EPSG:4326", "EPSG:3857", always_xy=True)
+    checked = 0
+    for d in content["drapes"]:
+        cog = (records[d["i"]].get("export") or {}).get("geotiff")
+        if not cog:
+            continue
+        img = np.asarray(Image.open(io.BytesIO(base64.b64decode(d["url"].split(",", 1)[1]))).convert("RGBA"), float)
+        (south, west), (north, east) = d["bounds"]
+        (x0, x1), (y0, y1) = to_merc.transform([west, east], [south, north])
+        with rasterio.open(out / cog) as src:
+            pixels = src.read()
+            to_lonlat = Transformer.from_crs(src.crs, "EPSG:4326", always_xy=True)
+            for fr, fc in [(0.3, 0.3), (0.35, 0.7), (0.7, 0.4), (0.65, 0.65)]:
+                row, col = int(src.height * fr), int(src.width * fc)
+                r0, c0 = max(row - 4, 0), max(col - 4, 0)
+                if pixels[-1, r0 : row + 5, c0 : col + 5].min() < 255:
+                    continue  # outside the photo
+                expected = pixels[:-1, r0 : row + 5, c0 : col + 5].reshape(pixels.shape[0] - 1, -1).mean(axis=1)
+                mx, my = to_merc.transform(*to_lonlat.transform(*src.xy(row, col)))
+                u, v = round((mx - x0) / (x1 - x0) * img.shape[1]), round((y1 - my) / (y1 - y0) * img.shape[0])
+                seen = img[v - 4 : v + 5, u - 4 : u + 5]  # the same ground as the COG's window (same pixel size)
+                assert seen[..., 3].min() == 255
+                assert np.abs(seen[..., :3].mean(axis=(0, 1)) - np.broadcast_to(expected, 3)).max() < 25
+                checked += 1
+    assert checked >= 4
