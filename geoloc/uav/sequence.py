@@ -198,6 +198,20 @@ def _worst(d2: np.ndarray, gate: float) -> list[tuple[int, int]]:
     return [(int(k), int(np.nanargmax(d2[k]))) for k in np.flatnonzero(peak)]
 
 
+def _fused(y, S, Q, z, R_fit) -> tuple[np.ndarray, np.ndarray]:
+    """A kept frame's view centre: its smoothed prediction ``y``, ``S`` with its own centre ``z`` removed (leave
+    one out), the attitude error ``Q`` added, then fused with ``z`` (covariance ``R_fit``)."""
+    R = R_fit + Q
+    try:
+        S_loo = np.linalg.inv(np.linalg.inv(S) - np.linalg.inv(R))
+    except np.linalg.LinAlgError:  # nothing but the frame itself placed it
+        return z, R_fit
+    y = S_loo @ (np.linalg.solve(S, y) - np.linalg.solve(R, z))
+    A_inv, R_inv = np.linalg.inv(S_loo + Q), np.linalg.inv(R_fit)
+    cov = np.linalg.inv(A_inv + R_inv)
+    return cov @ (A_inv @ y + R_inv @ z), cov
+
+
 def smooth_flight(f: Flight, cfg: SequenceConfig) -> Track:
     """The smoothed track of one flight (see the module docstring)."""
     use = np.stack([np.isfinite(f.centre[:, 0]), np.isfinite(f.gps[:, 0])], axis=1)
@@ -217,13 +231,8 @@ def smooth_flight(f: Flight, cfg: SequenceConfig) -> Track:
         H[:, 4] = f.offset[k]
         y, S = H @ xs[k], H @ Ps[k] @ H.T
         Q = f.offset_var[k] * np.eye(2)
-        if use[k, 0]:  # remove the frame's centre (leave one out), add the attitude error, fuse the centre
-            R = f.centre_cov[k] + Q
-            S_loo = np.linalg.inv(np.linalg.inv(S) - np.linalg.inv(R))
-            y = S_loo @ (np.linalg.solve(S, y) - np.linalg.solve(R, f.centre[k]))
-            A_inv, R_inv = np.linalg.inv(S_loo + Q), np.linalg.inv(f.centre_cov[k])
-            cov[k] = np.linalg.inv(A_inv + R_inv)
-            centre[k] = cov[k] @ (A_inv @ y + R_inv @ f.centre[k])
+        if use[k, 0]:
+            centre[k], cov[k] = _fused(y, S, Q, f.centre[k], f.centre_cov[k])
         else:
             centre[k], cov[k] = y, S + Q
     return Track(centre, cov, use[:, 0].copy(), q, float(xs[:, 4].mean()))
@@ -244,10 +253,14 @@ def _area(xy: np.ndarray) -> float:
     return abs(float((x * np.roll(y, -1) - np.roll(x, -1) * y).sum())) / 2
 
 
-def _order_key(records: list[dict]):
+def _order_key(records: list[dict]) -> list[float] | None:
+    """Each frame's time: seconds when every frame has a comparable capture time, else its id, else None."""
     if all(r.get("time") for r in records):
-        t0 = datetime.fromisoformat(records[0]["time"])
-        return [(datetime.fromisoformat(r["time"]) - t0).total_seconds() for r in records]
+        try:
+            t0 = datetime.fromisoformat(records[0]["time"])
+            return [(datetime.fromisoformat(r["time"]) - t0).total_seconds() for r in records]
+        except (TypeError, ValueError):  # unparseable, or local times mixed with zoned ones
+            pass
     if all(r.get("id") is not None for r in records):
         return [float(r["id"]) for r in records]
     return None

@@ -125,3 +125,19 @@ def test_records_in_and_out():
     _, _, dist = geod.inv(lon[6], lat[6], *out["R/6"]["centre"])
     assert dist < 0.5 and out["R/6"]["radius_95_m"] > out["R/5"]["radius_95_m"]
     assert smoothed_fields([{"key": "x", "region": "R"}], CFG) == {}  # no position at all: none
+
+
+def test_a_lone_frame_and_mixed_capture_times():
+    """A flight of one frame keeps its own centre; capture times that cannot be compared order by id."""
+    e = {"semi_major_m": 0.5, "semi_minor_m": 0.5, "azimuth_deg": 0.0}
+    lone = {"key": "R/1", "region": "R", "id": 1, "centre": [24.0, 60.0], "uncertainty_ellipse": e}
+    (s,) = smoothed_fields([lone], CFG).values()
+    assert s["placed_by"] == "frame" and s["centre"] == pytest.approx([24.0, 60.0], abs=1e-9)
+    assert s["radius_95_m"] == pytest.approx(0.5, rel=1e-3)
+    times = ["2024-05-01T10:00:02", "2024-05-01T10:00:00+00:00", "2024-05-01T10:00:01"]
+    records = [
+        {"key": f"R/{i}", "region": "R", "id": i, "time": t, "gps": [24.0 + 1e-4 * i, 60.0]}
+        for i, t in enumerate(times)
+    ]
+    out = smoothed_fields(records, CFG)
+    assert [out[f"R/{i}"]["placed_by"] for i in range(3)] == ["sequence"] * 3
