@@ -21,10 +21,13 @@ from geoloc.cli.common import (
     ExportCrsOpt,
     ExportOpt,
     FormatOpt,
+    Method,
+    MethodOpt,
     OutOpt,
     OutputFormat,
     PlotOpt,
     RotationSearchOpt,
+    ThresholdOpt,
     check_device,
     finite,
     handle_errors,
@@ -47,11 +50,6 @@ from geoloc.safepath import safe_stem
 #: robust fit finds among random matches of unrelated images.
 DEFAULT_MIN_INLIERS = 10
 DEFAULT_ALIGNER = "sift"
-
-
-class Method(str, enum.Enum):
-    magsac = "magsac"
-    ransac = "ransac"
 
 
 class Photometric(str, enum.Enum):
@@ -291,10 +289,8 @@ def align_command(
     photometric: Photometric = typer.Option(
         Photometric.none, "--photometric", help="Photometric normalization of both images."
     ),
-    method: Method = typer.Option(Method.magsac, "--method", help="Robust homography estimator."),
-    threshold: float = typer.Option(
-        3.0, "--threshold", min=0.01, callback=finite, help="Inlier threshold in reference pixels."
-    ),
+    method: MethodOpt = Method.magsac,
+    threshold: ThresholdOpt = 3.0,
     min_inliers: int = typer.Option(
         DEFAULT_MIN_INLIERS, "--min-inliers", min=4, help="Fewer inliers than this means no homography."
     ),

@@ -13,13 +13,17 @@ from geoloc.atomicio import atomic_write_text
 from geoloc.cli.common import (
     DeviceOpt,
     FormatOpt,
+    LimitOpt,
+    Method,
+    MethodOpt,
     NoReportOpt,
     OutOpt,
     OutputFormat,
     PlotOpt,
+    QuietOpt,
+    ThresholdOpt,
     check_device,
     err_console,
-    finite,
     handle_errors,
     plot_dir,
     print_json,
@@ -40,13 +44,13 @@ def bench_command(
     ),
     split: str = typer.Option("test", "--split", help="Split to score."),
     aligners: str = typer.Option("sift,sift-nn,orb,akaze", "--aligners", help="Comma-separated aligner names."),
-    limit: Optional[int] = typer.Option(None, "--limit", min=1, help="Score only the first N pairs."),
+    limit: LimitOpt = None,
     fmt: FormatOpt = OutputFormat.table,
     plot: PlotOpt = False,
     out: OutOpt = None,
     model: str = typer.Option("homography", "--model", help="Robust model before the TPS: homography|affine."),
-    method: str = typer.Option("ransac", "--method", help="ransac | magsac | lmeds."),
-    threshold: float = typer.Option(5.0, "--threshold", min=0.01, callback=finite, help="Inlier threshold (px)."),
+    method: MethodOpt = Method.ransac,
+    threshold: ThresholdOpt = 5.0,
     min_inliers: int = typer.Option(8, "--min-inliers", min=3, help="Fewer inliers: the pair is failed."),
     device: DeviceOpt = "auto",
     options: Optional[List[str]] = typer.Option(
@@ -55,7 +59,7 @@ def bench_command(
         help="NAME:KEY=VALUE, an aligner config field (repeatable), e.g. loretta:weights=best.pt.",
     ),
     n_default: int = typer.Option(24, "--n-default", min=1, help="Size of the generated default test split."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: QuietOpt = False,
     no_report: NoReportOpt = False,
 ):
     """PCK@1/2/3/5/10, AUC and matcher time per aligner, with a robustness breakdown; with --out: results.json,
@@ -75,7 +79,9 @@ def bench_command(
     names = [a.strip() for a in aligners.split(",") if a.strip()]
     if not names:
         raise UnknownNameError("no aligner given", hint="e.g. --aligners sift,orb")
-    cfg = BenchConfig.from_dict({"model": model, "method": method, "threshold": threshold, "min_inliers": min_inliers})
+    cfg = BenchConfig.from_dict(
+        {"model": model, "method": method.value, "threshold": threshold, "min_inliers": min_inliers}
+    )
     if data is None:
         if split != "test":
             raise typer.BadParameter(f"the generated default data has only the test split, not {split!r}: give --data")

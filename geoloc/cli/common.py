@@ -321,6 +321,21 @@ OverwriteOpt = Annotated[
         "a folder holding finished results is refused).",
     ),
 ]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+
+
+class Method(str, enum.Enum):
+    """Robust estimators (:func:`geoloc.geometry.verify.estimate_homography`)."""
+
+    magsac = "magsac"
+    ransac = "ransac"
+    lmeds = "lmeds"
+
+
+MethodOpt = Annotated[Method, typer.Option("--method", help="Robust estimator of the geometric model.")]
+ThresholdOpt = Annotated[
+    float, typer.Option("--threshold", min=0.01, callback=finite, help="Inlier threshold, in reference pixels.")
+]
 SkipBadRecordsOpt = Annotated[
     bool,
     typer.Option(

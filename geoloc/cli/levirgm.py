@@ -7,7 +7,16 @@ from typing import List, Optional
 
 import typer
 
-from geoloc.cli.common import FormatOpt, OutOpt, OutputFormat, err_console, handle_errors, print_json, progress_bar
+from geoloc.cli.common import (
+    FormatOpt,
+    OutOpt,
+    OutputFormat,
+    QuietOpt,
+    err_console,
+    handle_errors,
+    print_json,
+    progress_bar,
+)
 from geoloc.errors import InputError
 from geoloc.levirgm import sources as S
 from geoloc.levirgm.appearance import AppearanceConfig
@@ -53,7 +62,7 @@ def make_command(
         None, "--cache", help="Pseudo-matchability cache folder (default $GEOLOC_CACHE or ~/.cache/geoloc/levirgm)."
     ),
     fmt: FormatOpt = OutputFormat.table,
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: QuietOpt = False,
 ):
     """Generate train/val/test pairs (spatially disjoint by region) with warp, matchability and affine targets."""
     srcs = []

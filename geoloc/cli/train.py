@@ -10,7 +10,17 @@ import typer
 
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text
-from geoloc.cli.common import DeviceOpt, OutOpt, check_device, err_console, handle_errors, print_json, progress_bar
+from geoloc.cli.common import (
+    DeviceOpt,
+    OutOpt,
+    QuietOpt,
+    ResumeOpt,
+    check_device,
+    err_console,
+    handle_errors,
+    print_json,
+    progress_bar,
+)
 from geoloc.errors import InputError
 from geoloc.levirgm.dataset import torch_dataset
 from geoloc.training.config import train_preset
@@ -37,7 +47,7 @@ def train_command(
         "loretta-s-cpu", "--preset", help="Training preset: loretta-s-cpu | loretta-l-gpu."
     ),
     stage: str = typer.Option("both", "--stage", help="1 (localization), 2 (registration) or both."),
-    resume: bool = typer.Option(False, "--resume", help="Continue from <out>/last.pt."),
+    resume: ResumeOpt = False,
     resume_from: Optional[Path] = typer.Option(
         None,
         "--resume-from",
@@ -63,7 +73,7 @@ def train_command(
         "backbone's features of the training pairs once (<data>/train/features) "
         "instead of at every step (whole-pair presets only).",
     ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: QuietOpt = False,
 ):
     """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC.
     OUT holds last.pt (the training state), best.pt and log.jsonl."""

@@ -33,7 +33,7 @@ class MatchSettings(FrozenConfig):
     """``[match]`` of every protocol, and ``geoloc align``'s options: how a query is matched and verified against
     a reference. Pixels are reference pixels (the astronaut coregistration: pixels of an ``image_size`` crop)."""
 
-    method: str = "magsac"  # robust estimator: magsac | ransac
+    method: str = "magsac"  # robust estimator: magsac | ransac | lmeds
     threshold: float = setting(3.0, gt=0)  # inlier threshold, pixels
     min_inliers: int = setting(10, ge=1)  # fewer: no usable homography (a fit among random matches)
     max_area_ratio: float = setting(9.0, gt=0)  # projected query area ≤ this × reference area
@@ -47,8 +47,8 @@ class MatchSettings(FrozenConfig):
 
     def __post_init__(self):
         parse_rotation_search(self.rotation_search)
-        if self.method not in ("magsac", "ransac"):
-            raise ConfigError(f"method must be magsac or ransac, not {self.method!r}")
+        if self.method not in ("magsac", "ransac", "lmeds"):
+            raise ConfigError(f"method must be magsac, ransac or lmeds, not {self.method!r}")
         if self.photometric not in PHOTOMETRIC_MODES:
             raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
         if self.min_inliers < 1 or self.threshold <= 0 or self.coarse_size < 0 or self.rotation_step_deg < 0:
