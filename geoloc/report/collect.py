@@ -399,15 +399,18 @@ def _drapes(c: _Content, records: list[dict]) -> None:
     lim = c.limits
     px = lim.drape_px if len(placed) <= lim.small_photos_above else lim.photo_px
     chosen = [placed[j] for j in _sample(len(placed), lim.max_photos)]
+    failed = []
     for i in chosen:
         try:
             corners = _corners(c, records[i])
             q = photo_drape(c.photo_paths[i], corners, px) if corners else None
         except (GeolocError, OSError) as exc:
-            c.notes.append(f"{records[i][c.fields.key]}: photo not draped ({exc})")
+            failed.append(f"{records[i][c.fields.key]}: {exc}")
             continue
         if q is not None:
             c.drapes.append({"i": i, "url": q["url"], "bounds": q["bounds"]})
+    if failed:
+        c.notes.append(f"{len(failed)} photo(s) not draped (first: {failed[0]})")
     if len(chosen) < len(placed):
         c.notes.append(f"draped photos: {len(chosen)} of {len(placed)} placed photos, evenly sampled")
 
@@ -451,15 +454,18 @@ def _match_view(c: _Content, i: int, r: dict) -> dict | None:
 
 def _match_views(c: _Content, records: list[dict]) -> None:
     """The match view of every draped item that kept its inliers (``OUT/matches``), linked from its popup."""
+    failed = []
     for d in c.drapes:
         r = records[d["i"]]
         try:
             view = _match_view(c, d["i"], r)
         except (GeolocError, OSError) as exc:
-            c.notes.append(f"{r[c.fields.key]}: no match view ({exc})")
+            failed.append(f"{r[c.fields.key]}: {exc}")
             continue
         if view is not None:
             c.matches.append(view)
+    if failed:
+        c.notes.append(f"{len(failed)} match view(s) not drawn (first: {failed[0]})")
 
 
 def _risk_coverage(c: _Content, records: list[dict]) -> None:
