@@ -146,6 +146,7 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
     assert int(stopped["quarter_turns"][0]) == 3 and int((conf > 0).sum()) == 1 and float(conf[3]) >= stop
     assert sorted(passes) == [(1, 3, 256, 256), (1, 3, 256, 256), (5, 3, 128, 128)]
     assert int((full["turn_confidence"][0] > 0).sum()) == 8 and int((pruned["turn_confidence"][0] > 0).sum()) == 4
+    assert (stopped["localizations"], pruned["localizations"], full["localizations"]) == (1, 4, 8)
     assert int(full["quarter_turns"][0]) == int(pruned["quarter_turns"][0]) == 3
     assert torch.equal(pruned["affine"], full["affine"]) and torch.equal(stopped["affine"], full["affine"])
     with pytest.raises(InputError, match="search_turns"):
