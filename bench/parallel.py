@@ -128,7 +128,7 @@ def _probe_task(aligner, kind: str) -> str:
 def bench_probe(workers: list[int], n: int = 8) -> dict:
     """The executor alone (streaming, per-worker aligner, transfers) on synthetic tasks: how it scales when the
     work is compute-bound vs memory-bound."""
-    from geoloc.parallel import AlignerSpec
+    from geoloc.localization.cascade import AlignerSpec
 
     out = {}
     for kind in ("cpu", "memory"):

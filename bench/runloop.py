@@ -48,7 +48,8 @@ def _finish(records) -> dict:
 
 def run_case(n: int, executor: str, workers: int, out: Path) -> dict:
     """One case, in this process: the run loop over ``n`` no-op items."""
-    from geoloc.parallel import AlignerSpec, open_executor
+    from geoloc.localization.cascade import AlignerSpec
+    from geoloc.parallel import open_executor
     from geoloc.runloop import Job, run_job
 
     shutil.rmtree(out, ignore_errors=True)

@@ -6,8 +6,8 @@
   and output paths; start them with one thread each (``dask worker ADDRESS --nthreads 1``), since
   a worker process runs one geoloc task at a time (aligners are not assumed thread-safe).
 
-A task is ``fn(aligner, item, *shared)``. Each worker process builds the aligner once, from an
-:class:`AlignerSpec` (name, config, device), and runs with one torch / OpenCV thread. Results are
+A task is ``fn(aligner, item, *shared)``. Each worker process builds the aligner once, from a
+:class:`Recipe` (the pipelines': name, config, device), and runs with one torch / OpenCV thread. Results are
 yielded as they finish (``as_completed``) with at most ``window`` Dask tasks in flight, so the caller can
 log each one as it arrives and a million-item run never sits in the scheduler at once. Items that take
 less than ``BATCH_SECONDS`` travel in batches (one Dask task runs several), sized from the measured time
@@ -21,16 +21,13 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import logging
 import sys
 import threading
 import time
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any, Callable, Iterable, Iterator, Protocol, runtime_checkable
 
-from geoloc.aligners.registry import get_aligner_class, resolve_device
 from geoloc.errors import ConfigError
-from geoloc.localization.cascade import create_aligners, parse_aligner_spec
 
 #: Dask tasks in flight per worker thread: enough to keep workers busy while results travel back.
 IN_FLIGHT_PER_THREAD = 2
@@ -39,26 +36,15 @@ BATCH_SECONDS = 0.25
 MAX_BATCH = 1000
 
 
-@dataclasses.dataclass(frozen=True)
-class AlignerSpec:
-    """What a worker needs to build an aligner: registry name, config (canonical JSON) and device."""
+@runtime_checkable
+class Recipe(Protocol):
+    """What a worker needs to build a task's aligner (hashable, picklable): ``create()`` builds it there,
+    ``check()`` raises at once for a recipe that cannot work (an unknown name, a bad config).
+    :class:`geoloc.localization.cascade.AlignerSpec` is the pipelines' one."""
 
-    name: str
-    config_json: str = "{}"
-    device: str = "cpu"
+    def create(self): ...
 
-    @classmethod
-    def of(cls, name: str, config=None, device: str = "cpu") -> "AlignerSpec":
-        cfg = config.to_dict() if hasattr(config, "to_dict") else dict(config or {})
-        return cls(name, json.dumps(cfg, sort_keys=True, default=list), device)
-
-    @classmethod
-    def from_aligner(cls, aligner) -> "AlignerSpec":
-        return cls.of(aligner.name, aligner.config, aligner.device)
-
-    def create(self):
-        """The aligner, on this machine's device (``"auto"`` resolves where it runs)."""
-        return create_aligners(self.name, json.loads(self.config_json), device=resolve_device(self.device))
+    def check(self) -> None: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +62,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 # ------------------------------------------------------------------------------------------- worker side
-_CACHE: dict[AlignerSpec, Any] = {}
+_CACHE: dict[Recipe, Any] = {}
 _CACHE_LOCK = threading.Lock()  # held while a task runs: one task at a time per worker process
 
 
@@ -89,7 +75,7 @@ def _limit_threads() -> None:
         sys.modules["torch"].set_num_threads(1)
 
 
-def worker_aligner(spec: AlignerSpec):
+def worker_aligner(spec: Recipe):
     """The aligner of ``spec`` in this process, built on first use (call with ``_CACHE_LOCK`` held)."""
     if spec not in _CACHE:
         _limit_threads()
@@ -98,12 +84,12 @@ def worker_aligner(spec: AlignerSpec):
     return _CACHE[spec]
 
 
-def _warm(spec: AlignerSpec) -> str:
+def _warm(spec: Recipe) -> str:
     with _CACHE_LOCK:
         return worker_aligner(spec).name
 
 
-def _batch(fn: Callable, spec: AlignerSpec, items: list, shared: tuple) -> tuple[list[tuple[bool, Any]], float]:
+def _batch(fn: Callable, spec: Recipe, items: list, shared: tuple) -> tuple[list[tuple[bool, Any]], float]:
     """``fn`` over a batch of items on a worker: ([(ok, value or one-line error)], seconds)."""
     with _CACHE_LOCK:
         aligner = worker_aligner(spec)
@@ -125,16 +111,16 @@ class SerialExecutor:
     workers = 1
 
     def __init__(self):
-        self._aligners: dict[AlignerSpec, Any] = {}
+        self._aligners: dict[Recipe, Any] = {}
 
-    def aligner(self, spec: AlignerSpec):
+    def aligner(self, spec: Recipe):
         if spec not in self._aligners:
             self._aligners[spec] = spec.create()
         return self._aligners[spec]
 
     def map(self, fn: Callable, items: Iterable, aligner, *shared) -> Iterator[Done]:
-        """``fn(aligner, item, *shared)`` per item, in order; ``aligner`` is an Aligner or an AlignerSpec."""
-        al = self.aligner(aligner) if isinstance(aligner, AlignerSpec) else aligner
+        """``fn(aligner, item, *shared)`` per item, in order; ``aligner`` is an aligner or a :class:`Recipe`."""
+        al = self.aligner(aligner) if isinstance(aligner, Recipe) else aligner
         for i, item in enumerate(items):
             try:
                 value = fn(al, item, *shared)
@@ -200,11 +186,9 @@ class DaskExecutor:
     def _threads(self) -> int:
         return max(1, sum(self.client.nthreads().values()))
 
-    def warm(self, spec: AlignerSpec) -> None:
+    def warm(self, spec: Recipe) -> None:
         """Build the aligner on every worker now, so an unavailable aligner fails the run at once."""
-        cfg = json.loads(spec.config_json)
-        for name in parse_aligner_spec(spec.name):  # names, configs: checked here (a cascade's each)
-            get_aligner_class(name).Config.from_dict(cfg["aligners"].get(name) if "+" in spec.name else cfg)
+        spec.check()
         addresses = list(self.client.scheduler_info()["workers"])
         futures = [
             self.client.submit(_warm, spec, workers=[a], allow_other_workers=False, pure=False) for a in addresses
@@ -223,7 +207,12 @@ class DaskExecutor:
         if first is None:
             return
         todo = itertools.chain([first], todo)
-        spec = aligner if isinstance(aligner, AlignerSpec) else AlignerSpec.from_aligner(aligner)
+        if not isinstance(aligner, Recipe):
+            raise ConfigError(
+                "a distributed run builds its aligner on the workers: give its recipe, not a built aligner",
+                hint="geoloc.localization.cascade.AlignerSpec.from_aligner(aligner)",
+            )
+        spec = aligner
         self.warm(spec)
         (shared_f,) = self.client.scatter([tuple(shared)], broadcast=True, hash=False)
         window = self._window or IN_FLIGHT_PER_THREAD * self._threads()

@@ -14,7 +14,8 @@ summary. :func:`run_job` owns the rest, identically for every pipeline:
 - ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops the lines that
   are not records (and says how many), checks every record against its schema (an invalid one is an error
   naming its line, or skipped with ``skip_bad``), keeps the last record of a key written twice (with a warning),
-  redoes items whose exports could not be written and drops related rows of items that did not finish;
+  redoes items whose record ``Job.unfinished`` calls unfinished (exports that could not be written) and drops
+  related rows of items that did not finish;
 - every run first removes the hidden temporaries a killed writer left anywhere under the folder;
 - keys are unique: an item whose key an earlier item of the input had is skipped, with one warning line;
 - items run through a :mod:`geoloc.parallel` executor (serial, or Dask); a crashed task still gives its item
@@ -39,7 +40,6 @@ import numpy as np
 
 from geoloc.atomicio import atomic_write_text, remove_stale_tmp
 from geoloc.errors import ExportFailedError, InputError
-from geoloc.export.item import export_failed
 from geoloc.parallel import SerialExecutor
 from geoloc.runlock import hold_folder
 from geoloc.runlog import RunLog, read_line, read_range
@@ -70,6 +70,9 @@ class Job:
     failed: Callable[[Any, str], Output]
     finish: Callable[["Records"], dict]
     shared: tuple = ()
+    #: Why a logged record is not a finished item ("" when it is): the run ends in an error naming it, and a
+    #: resumed run redoes it (e.g. its exports could not be written).
+    unfinished: Callable[[dict], str] = lambda record: ""
 
 
 class Records:
@@ -221,15 +224,15 @@ def run_job(
     """Run ``job``; returns (summary, records in item order). See the module docstring.
 
     ``logs``: file names under ``out_dir``, the main log first, then one per related list of :class:`Output`.
-    ``aligner``: an aligner or a :class:`geoloc.parallel.AlignerSpec`, passed to every task.
+    ``aligner``: an aligner or a :class:`geoloc.parallel.Recipe` (built on the workers), passed to every task.
     ``progress(key, status)`` is called once per item of the input, finished-earlier ones included.
     ``warn(line)`` gets what the run reports about its input and folder (duplicate keys, unreadable log lines,
     a killed run's lock taken over), by the time ``finish`` runs.
     ``skip_bad``: a resumed log's records that do not match their schema are skipped (their items run again)
     instead of refused. ``pipeline``: the name recorded in run.json (default: the main log's); a folder that
     another pipeline wrote is refused.
-    Items whose exports failed to write get their record, and the run ends, once ``finish`` has run, with
-    :class:`ExportFailedError` (a resumed run redoes them).
+    Items whose record ``job.unfinished`` calls unfinished (exports that failed to write) get their record, and
+    the run ends, once ``finish`` has run, with :class:`ExportFailedError` (a resumed run redoes them).
     """
     if limit is not None and limit < 0:
         raise InputError(f"limit must be ≥ 0, got {limit}")
@@ -280,7 +283,7 @@ def _run_held(
         done: dict[str, int] = {}
         spans: list[dict[str, tuple[int, int]]] = []
         if resume:
-            done, spans = _read_back(main, related, skip_bad, warn)
+            done, spans = _read_back(main, related, skip_bad, warn, job.unfinished)
         empty = (0, 0)
         seen: set[str] = set()
         duplicates, named, unnamed = 0, {}, False
@@ -328,8 +331,8 @@ def _run_held(
                 out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
                 item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
                 index.add(position, main.append(out.record), item_spans)
-                if export_failed(out.record):
-                    failed_exports.append(f"{job.key(item)}: {out.record['export'].get('error', '')}")
+                if why := job.unfinished(out.record):
+                    failed_exports.append(f"{job.key(item)}: {why}")
                 if progress is not None:
                     progress(job.key(item), str(out.record.get("status", "")))
                 if time.monotonic() >= next_write:
@@ -345,7 +348,7 @@ def _run_held(
     summary = job.finish(records)
     if failed_exports:
         raise ExportFailedError(
-            f"the exports of {len(failed_exports)} item(s) could not be written (first: {failed_exports[0]})",
+            f"{len(failed_exports)} item(s) could not be finished (first: {failed_exports[0]})",
             path=out_dir,
             hint="free space or fix the cause, then rerun with --resume: those items are redone",
         )
@@ -359,12 +362,14 @@ def _add_leftovers(index: _Index, done: dict[str, int], spans: list[dict]) -> No
         index.add(_LEFTOVER + n, off, [s.get(k, (0, 0)) for s in spans])
 
 
-def _read_back(main: RunLog, related: list[RunLog], skip_bad: bool, warn) -> tuple[dict, list[dict]]:
+def _read_back(
+    main: RunLog, related: list[RunLog], skip_bad: bool, warn, unfinished: Callable[[dict], str]
+) -> tuple[dict, list[dict]]:
     """The finished items of a resumed run (key → offset of its record) and their related rows' byte ranges, the
     logs checked whole (see :meth:`RunLog.read_back`) and cleaned; one warning line per kind of line dropped."""
     torn = {log.path.name: n for log in (main, *related) if (n := log.unreadable())}
-    redo = sum(1 for _, r in main.scan() if export_failed(r))
-    done, duplicates = main.read_back(lambda r: not export_failed(r), skip_bad)
+    redo = sum(1 for _, r in main.scan() if unfinished(r))
+    done, duplicates = main.read_back(lambda r: not unfinished(r), skip_bad)
     spans = [log.keep_only(done, skip_bad) for log in related]
     bad = set().union(*(log.bad_keys for log in related))
     done = {k: off for k, off in done.items() if k not in bad}  # an item with an invalid related row runs again
@@ -389,5 +394,5 @@ def _read_back(main: RunLog, related: list[RunLog], skip_bad: bool, warn) -> tup
             f"({', '.join(named[:_NAMED_DUPLICATES])}{more}): the last of each key is kept"
         )
     if redo:
-        warn(f"resume: {redo} item(s) whose exports could not be written run again")
+        warn(f"resume: {redo} unfinished item(s) (exports not written) run again")
     return done, spans

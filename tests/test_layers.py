@@ -176,3 +176,70 @@ def test_the_checks_see_a_cycle_and_an_upward_import():
         > _layer("geoloc.config")
         > _layer("geoloc.errors")
     )
+
+
+#: The run machinery: it runs any pipeline's items and knows none of them.
+INFRASTRUCTURE = {"runloop", "parallel", "runlog", "runlock", "atomicio", "safepath", "tables", "schemas", "errors"}
+#: What the machinery must not know: the aligners, models, geometry, and every pipeline.
+DOMAIN = {
+    "aligners",
+    "models",
+    "localization",
+    "export",
+    "geometry",
+    "georef",
+    "imaging",
+    "plotting",
+    "astronaut",
+    "uav",
+    "levirgm",
+    "evaluation",
+    "training",
+    "synthetic",
+    "demo",
+    "report",
+}
+#: Pipelines, each a family of packages that may use each other but no other family (the demo generators, the
+#: report and the CLI sit above them all and may use any).
+PIPELINES = ({"astronaut"}, {"uav"}, {"levirgm", "evaluation", "training"})
+
+
+def _part(mod: str) -> str:
+    return mod.split(".")[1] if "." in mod else ""
+
+
+def _infrastructure_to_domain(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(
+        f"{a} imports {b}" for a, bs in graph.items() for b in bs if _part(a) in INFRASTRUCTURE and _part(b) in DOMAIN
+    )
+
+
+def _pipeline_to_pipeline(graph: dict[str, set[str]]) -> list[str]:
+    family = {p: i for i, fam in enumerate(PIPELINES) for p in fam}
+    return sorted(
+        f"{a} imports {b}"
+        for a, bs in graph.items()
+        for b in bs
+        if _part(a) in family and _part(b) in family and family[_part(a)] != family[_part(b)]
+    )
+
+
+def test_infrastructure_imports_no_domain():
+    found = _infrastructure_to_domain(_graph())
+    assert not found, "\n".join(found)
+
+
+def test_no_pipeline_imports_another():
+    found = _pipeline_to_pipeline(_graph())
+    assert not found, "\n".join(found)
+
+
+def test_the_domain_checks_catch_what_they_guard_against():
+    graph = {
+        "geoloc.parallel": {"geoloc.localization.cascade"},
+        "geoloc.uav.pipeline": {"geoloc.astronaut.dataset", "geoloc.localization.core"},
+        "geoloc.training.trainer": {"geoloc.evaluation.metrics"},
+        "geoloc.report.collect": {"geoloc.uav.pipeline"},
+    }
+    assert _infrastructure_to_domain(graph) == ["geoloc.parallel imports geoloc.localization.cascade"]
+    assert _pipeline_to_pipeline(graph) == ["geoloc.uav.pipeline imports geoloc.astronaut.dataset"]

@@ -11,7 +11,8 @@ import sys
 import pytest
 
 from geoloc.errors import ConfigError, InputError, UnknownNameError
-from geoloc.parallel import AlignerSpec, DaskExecutor, SerialExecutor, open_executor
+from geoloc.localization.cascade import AlignerSpec
+from geoloc.parallel import DaskExecutor, SerialExecutor, open_executor
 
 TIMING = ("seconds", "timing")
 
@@ -141,7 +142,7 @@ def test_cli_scheduler_option(cluster, flight, tmp_path, run_cli):
     assert res.exit_code == 0, res.output
     (region,) = json.loads(res.stdout)["regions"].values()
     assert region["frames"] == 2
-    bad = run_cli(["uav", "--data", flight, "--scheduler", "tcp://x:1", "--workers", "2", "--out", tmp_path])
+    bad = run_cli(["uav", "--data", flight, "--scheduler", "tcp://x:1", "--workers", "2", "--out", tmp_path / "b"])
     assert bad.exit_code == 1 and "not both" in bad.output
 
 

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from geoloc.errors import ExportFailedError, InputError
+from geoloc.export.item import export_failed
 from geoloc.parallel import SerialExecutor
 from geoloc.runloop import RUN_FILE, Job, Output, finished_records, run_job
 
@@ -217,12 +218,14 @@ def _export_task(aligner, item: int, failing: set) -> Output:
 
 
 def _export_run(tmp_path, failing: set, **kw):
-    job = dataclasses.replace(_job(range(4), []), task=_export_task, shared=(failing,))
+    job = dataclasses.replace(_job(range(4), []), task=_export_task, shared=(failing,), unfinished=export_failed)
     return run_job(job, out_dir=tmp_path, logs=LOGS, key_field="key", settings={"aligner": "none"}, **kw)
 
 
 def test_an_item_whose_export_failed_ends_the_run_with_an_error_and_resume_redoes_it(tmp_path):
-    with pytest.raises(ExportFailedError, match=r"exports of 1 item\(s\) could not be written \(first: k2: Rasterio"):
+    with pytest.raises(
+        ExportFailedError, match=r"1 item\(s\) could not be finished \(first: k2: exports not written: Ras"
+    ):
         _export_run(tmp_path, {2})
     assert json.loads((tmp_path / LOGS[0]).read_text().splitlines()[2])["export"]["failed"] is True
     warnings = []
@@ -235,7 +238,7 @@ def test_an_item_whose_export_failed_ends_the_run_with_an_error_and_resume_redoe
         "k3",
         "k2",
     ]  # the failed record is gone, the redone one appended
-    assert warnings == ["resume: 1 item(s) whose exports could not be written run again"]
+    assert warnings == ["resume: 1 unfinished item(s) (exports not written) run again"]
 
 
 def test_resume_keeps_the_last_of_duplicated_records_and_says_so(tmp_path):

@@ -25,15 +25,14 @@ from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
 from geoloc.atomicio import atomic_write_text
 from geoloc.errors import GeolocError
-from geoloc.export.item import Exporter
+from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
 from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy, never_accept
-from geoloc.localization.cascade import create_aligners
+from geoloc.localization.cascade import AlignerSpec, create_aligners
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
-from geoloc.parallel import AlignerSpec
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.safepath import safe_stem
 
@@ -130,6 +129,7 @@ def _run_queries(
     executor=None,
     exporter: Exporter | None = None,
     warn: Callable[[str], None] | None = None,
+    skip_bad: bool = False,
 ) -> tuple[dict, Records]:
     def finish(records: Records) -> dict:
         return write_outputs(out_dir, records, run_info)
@@ -141,6 +141,7 @@ def _run_queries(
         failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold),
         finish=finish,
         shared=(protocol, threshold, plot_dir, exporter, out_dir),
+        unfinished=export_failed,
     )
     return run_job(
         job,
@@ -155,6 +156,8 @@ def _run_queries(
         limit=limit,
         progress=progress,
         warn=warn,
+        skip_bad=skip_bad,
+        pipeline="astronaut",
     )
 
 
@@ -189,11 +192,12 @@ def run_calibration(
 
 def job_aligner(protocol: Protocol, aligner=None, device: str = "auto", executor=None):
     """``aligner`` as given, else the protocol's: built here, or on a distributed ``executor`` only described
-    (:class:`AlignerSpec`), its workers build it."""
+    (:class:`AlignerSpec`), its workers build it (a given aligner too, from its name, config and device)."""
+    distributed = executor is not None and executor.distributed
     if aligner is not None:
-        return aligner
+        return AlignerSpec.from_aligner(aligner) if distributed else aligner
     name = protocol.aligner
-    if executor is not None and executor.distributed:
+    if distributed:
         return AlignerSpec.of(name, protocol.aligner_config(name), device)
     return make_aligner(name, protocol, device)
 
@@ -212,6 +216,7 @@ def run_astronaut(
     progress: Callable[[str, str], None] | None = None,
     executor=None,
     run_extra: dict | None = None,
+    skip_bad: bool = False,
 ) -> RunResult:
     """Localize every query of a dataset (the first ``limit`` at most) with ``protocol`` (its aligner and every
     setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line); see the module
@@ -224,6 +229,7 @@ def run_astronaut(
     ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
     The protocol's ``[export]``: GIS files per localized photo in ``out_dir``/exports.
     ``run_extra``: further run facts for run.json and the summary (the search mode's ``search``).
+    ``skip_bad``: see :func:`geoloc.runloop.run_job`.
     """
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
     aligner = job_aligner(protocol, aligner, device, executor)
@@ -267,5 +273,6 @@ def run_astronaut(
         executor,
         exporter,
         warnings.append,
+        skip_bad,
     )
     return RunResult(summary, out_dir, records, warnings, extra=extra)

@@ -27,10 +27,13 @@ FORMATS = ("geotiff",)
 FOLDER = "exports"
 
 
-def export_failed(record: dict) -> bool:
-    """Whether ``record``'s exports could not be written: its item is not finished, a resumed run redoes it."""
+def export_failed(record: dict) -> str:
+    """Why ``record``'s exports could not be written ("" when they were): its item is not finished, a resumed run
+    redoes it (a run loop's ``Job.unfinished``)."""
     export = record.get("export")
-    return isinstance(export, dict) and export.get("failed") is True
+    if isinstance(export, dict) and export.get("failed") is True:
+        return f"exports not written: {export.get('error', '')}".rstrip(": ")
+    return ""
 
 
 def parse_formats(spec) -> tuple[str, ...]:

@@ -12,12 +12,13 @@ an input, is one logged reason in the attempts, and the cascade goes on to the n
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import time
 from typing import Callable, Iterable
 
 from geoloc.aligners.base import Aligner
-from geoloc.aligners.registry import create_aligner, get_aligner_class
+from geoloc.aligners.registry import create_aligner, get_aligner_class, resolve_device
 from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
 
 MODES = ("first", "best")
@@ -228,3 +229,32 @@ def run_chain(
 def summarize_attempts(attempts: Iterable[Attempt]) -> str:
     """One line: ``sift: rejected (12 inliers < threshold 30); loretta: accepted``."""
     return "; ".join(f"{a.aligner}: {a.status}" + (f" ({a.reason})" if a.reason else "") for a in attempts)
+
+
+@dataclasses.dataclass(frozen=True)
+class AlignerSpec:
+    """What a worker needs to build an aligner (a :class:`geoloc.parallel.Recipe`): registry name (or cascade),
+    config (canonical JSON) and device."""
+
+    name: str
+    config_json: str = "{}"
+    device: str = "cpu"
+
+    @classmethod
+    def of(cls, name: str, config=None, device: str = "cpu") -> "AlignerSpec":
+        cfg = config.to_dict() if hasattr(config, "to_dict") else dict(config or {})
+        return cls(name, json.dumps(cfg, sort_keys=True, default=list), device)
+
+    @classmethod
+    def from_aligner(cls, aligner) -> "AlignerSpec":
+        return cls.of(aligner.name, aligner.config, aligner.device)
+
+    def create(self):
+        """The aligner, on this machine's device (``"auto"`` resolves where it runs)."""
+        return create_aligners(self.name, json.loads(self.config_json), device=resolve_device(self.device))
+
+    def check(self) -> None:
+        """Every name known and every config valid (a cascade's each), before any worker builds one."""
+        cfg = json.loads(self.config_json)
+        for name in parse_aligner_spec(self.name):
+            get_aligner_class(name).Config.from_dict(cfg["aligners"].get(name) if "+" in self.name else cfg)

@@ -22,10 +22,11 @@ from affine import Affine
 from geoloc.aligners.registry import resolve_device
 from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
-from geoloc.export.item import Exporter
+from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
+from geoloc.localization.cascade import AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, distance_m, placed_fields, status_fields
-from geoloc.parallel import AlignerSpec, SerialExecutor
+from geoloc.parallel import SerialExecutor
 from geoloc.runlock import hold_folder
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.uav.frames import Frame, Region
@@ -315,6 +316,7 @@ def run_uav(
         failed=lambda item, err: Output(_failed_record(by_name[item[0]], item[1], protocol.aligner, err)),
         finish=finish,
         shared=(by_name, protocol, exporter, out_dir),
+        unfinished=export_failed,
     )
     run_info = {
         "schema_version": SCHEMA_VERSION,
