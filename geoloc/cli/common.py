@@ -239,13 +239,18 @@ def check_device(device: str) -> str:
     return device
 
 
-def _rotation_search(value: str | None) -> str | None:
-    if value is not None:
-        try:
-            parse_rotation_search(value)
-        except ConfigError as exc:
-            raise typer.BadParameter(exc.message) from None
-    return value
+def _parsed_by(parse: Callable[[str], object]) -> Callable[[str | None], str | None]:
+    """A typer callback that keeps a value ``parse`` accepts and makes its ConfigError a usage error."""
+
+    def check(value: str | None) -> str | None:
+        if value is not None:
+            try:
+                parse(value)
+            except ConfigError as exc:
+                raise typer.BadParameter(exc.message) from None
+        return value
+
+    return check
 
 
 #: The rotation search (geoloc.localization.rotation), for every command that matches.
@@ -253,7 +258,7 @@ RotationSearchOpt = Annotated[
     Optional[str],
     typer.Option(
         "--rotation-search",
-        callback=_rotation_search,
+        callback=_parsed_by(parse_rotation_search),
         help="In-plane turns of the query tried: none, hint, quarter (four 90° turns from the hint), auto (the "
         "angles the aligner needs), or quarter turns from the hint like 0,180. Default: the protocol's "
         "(align: hint).",
@@ -271,21 +276,12 @@ def plot_dir(out: Path | None, plot: bool) -> Path | None:
 
 
 # ------------------------------------------------------------------- options shared by the commands
-def _aligner_spec(value: str | None) -> str | None:
-    if value is not None:
-        try:
-            parse_chain(value)
-        except ConfigError as exc:
-            raise typer.BadParameter(exc.message) from None
-    return value
-
-
 AlignerOpt = Annotated[
     Optional[str],
     typer.Option(
         "--aligner",
         "-a",
-        callback=_aligner_spec,
+        callback=_parsed_by(parse_chain),
         help="Aligner name (see `geoloc aligners`) or a cascade such as sift+xfeat "
         "(default: the protocol's; align: sift).",
     ),
