@@ -8,6 +8,7 @@ One place for the learned aligners (:mod:`geoloc.aligners.learned`) and the LoRe
 from __future__ import annotations
 
 import importlib.util
+import os
 from pathlib import Path
 
 from geoloc.errors import AlignerUnavailableError
@@ -76,3 +77,10 @@ def load_into(module, state: dict, key: str):
             path=weights_path(key),
         )
     return module.eval()
+
+
+def user_cache_dir() -> Path:
+    """Where files derived from weights are cached (exported graphs): ``$GEOLOC_CACHE``, else
+    ``$XDG_CACHE_HOME/geoloc`` or ``~/.cache/geoloc``; never inside the repository."""
+    env = os.environ.get("GEOLOC_CACHE")
+    return Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "geoloc"

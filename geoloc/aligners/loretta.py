@@ -26,6 +26,7 @@ DEFAULT_WEIGHTS = {"xfeat": DATA_DIR / "loretta-s.pt", "dinov3-vitl16": DATA_DIR
 SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
 PRECISIONS = ("auto", "float32", "bfloat16")
+RUNTIMES = ("torch", "onnx")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +48,9 @@ class LorettaAlignerConfig(FrozenConfig):
     descriptors have the most mutual nearest neighbours with the reference's (4: all; see
     ``LorettaModel.predict``); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
     autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
-    a CPU with AMX tiles, where it is faster, and float32 anywhere else."""
+    a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``torch``, or ``onnx``
+    (CPU only, the ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the
+    user cache (geoloc.models.loretta.onnx_runtime), in float32 whatever ``precision`` says."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -62,6 +65,7 @@ class LorettaAlignerConfig(FrozenConfig):
     search_factor: float = 1.0
     search_turns: int = 2
     precision: str = "auto"
+    runtime: str = "torch"
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -76,6 +80,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"search_factor must be in (0, 1], got {self.search_factor}")
         if self.precision not in PRECISIONS:
             raise ConfigError(f"unknown precision {self.precision!r}", hint=f"one of: {', '.join(PRECISIONS)}")
+        if self.runtime not in RUNTIMES:
+            raise ConfigError(f"unknown runtime {self.runtime!r}", hint=f"one of: {', '.join(RUNTIMES)}")
         if self.search_turns not in (1, 2, 3, 4):
             raise ConfigError(f"search_turns must be 1 to 4, got {self.search_turns}")
         if self.threads is not None and self.threads < 1:
@@ -200,6 +206,13 @@ class LorettaAligner(Aligner):
             backbone = read_checkpoint(path)["config"].get("backbone")
         except GeolocError as exc:
             return Availability(False, exc.message)
+        if cfg.runtime == "onnx":
+            from geoloc.models.loretta.onnx_runtime import require_onnxruntime
+
+            try:
+                require_onnxruntime()
+            except GeolocError as exc:
+                return Availability(False, f"{exc.message}: {exc.hint}")
         xfeat = weights_path("xfeat")
         if backbone == "xfeat" and (xfeat is None or not xfeat.is_file()):
             return Availability(False, f"this checkpoint runs on XFeat features: {EXTRA_HINT}")
@@ -216,6 +229,12 @@ class LorettaAligner(Aligner):
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
         precision = self.config.precision
         self.bfloat16 = precision == "bfloat16" or (precision == "auto" and _amx_cpu(self.device))
+        if self.config.runtime == "onnx":
+            if self.device != "cpu":
+                raise ConfigError(f'runtime = "onnx" runs on the CPU, not {self.device}', hint='use runtime = "torch"')
+            from geoloc.models.loretta.onnx_runtime import OrtBackbone
+
+            self.model.backbone = OrtBackbone(self.model.backbone, self.config.threads)
 
     @property
     def rotation_period_deg(self) -> float:

@@ -1,0 +1,100 @@
+"""The LoRetta backbone on ONNX Runtime: exported once per input size, cached outside the repository.
+
+Only the backbone runs here. The Transformer with the correlation and heads exports as well (outputs within 3e-5
+of torch's) but ONNX Runtime ran it no faster than torch on a CPU (126 against 127 ms for a 512² pair, one
+thread), and the affine locator's sampled consensus stays in torch. The exported graph has a fixed image size and
+a free batch axis; the file is keyed by a hash of the backbone's parameters and that size
+(``<cache>/onnx/loretta-backbone-<hash>-<H>x<W>.onnx``, the cache being ``$GEOLOC_CACHE`` or ``~/.cache/geoloc``),
+so changed weights never reuse an old export. bfloat16 autocast does not apply: the graph runs in float32.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from geoloc.atomicio import atomic_write_bytes
+from geoloc.errors import AlignerUnavailableError
+from geoloc.weights import user_cache_dir
+
+ONNX_HINT = "install the extra: pip install 'geoloc[onnx]'"
+OPSET = 17
+
+
+def require_onnxruntime():
+    """The ``onnxruntime`` module; AlignerUnavailableError naming the extra when it (or ``onnx``, which the export
+    needs) is missing."""
+    try:
+        import onnx  # noqa: F401
+        import onnxruntime
+    except ImportError as exc:
+        raise AlignerUnavailableError(
+            f'runtime = "onnx" needs onnxruntime and onnx ({exc.name} is missing)', hint=ONNX_HINT
+        ) from exc
+    return onnxruntime
+
+
+def parameters_hash(module: nn.Module) -> str:
+    """16 hex digits of SHA-256 over the module's parameters and buffers (names, shapes and values)."""
+    h = hashlib.sha256()
+    for name, t in list(module.state_dict().items()):
+        h.update(name.encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+class OrtBackbone(nn.Module):
+    """``backbone``'s forward on ONNX Runtime (one session per input size, exported on first use); the same
+    ``out_channels``. ``threads``: ONNX Runtime's intra-op threads (None: torch's current number)."""
+
+    def __init__(self, backbone: nn.Module, threads: int | None = None, cache_dir: Path | None = None):
+        super().__init__()
+        self.ort = require_onnxruntime()
+        self.torch_backbone = backbone.eval()
+        self.out_channels = backbone.out_channels
+        self.threads = threads
+        self.key = parameters_hash(backbone)
+        self.folder = Path(cache_dir) if cache_dir is not None else user_cache_dir() / "onnx"
+        self.sessions: dict[tuple[int, int], object] = {}
+
+    def path(self, hw: tuple[int, int]) -> Path:
+        return self.folder / f"loretta-backbone-{self.key}-{hw[0]}x{hw[1]}.onnx"
+
+    def _export(self, path: Path, hw: tuple[int, int]) -> None:
+        buf = io.BytesIO()
+        with torch.inference_mode(False), torch.no_grad():
+            torch.onnx.export(
+                self.torch_backbone,
+                (torch.zeros(1, 3, *hw),),
+                buf,
+                input_names=["image"],
+                output_names=["descriptors"],
+                dynamic_axes={"image": {0: "batch"}, "descriptors": {0: "batch"}},
+                opset_version=OPSET,
+                dynamo=False,
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, buf.getvalue())
+
+    def session(self, hw: tuple[int, int]):
+        if hw not in self.sessions:
+            path = self.path(hw)
+            if not path.is_file():
+                self._export(path, hw)
+            opts = self.ort.SessionOptions()
+            opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+            opts.intra_op_num_threads = self.threads or torch.get_num_threads()
+            opts.inter_op_num_threads = 1
+            self.sessions[hw] = self.ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        return self.sessions[hw]
+
+    def forward(self, img: torch.Tensor) -> torch.Tensor:
+        hw = (int(img.shape[-2]), int(img.shape[-1]))
+        x = img.detach().float().cpu().contiguous().numpy()
+        (out,) = self.session(hw).run(None, {"image": x})
+        return torch.from_numpy(out).to(img.device)

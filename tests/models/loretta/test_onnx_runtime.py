@@ -1,0 +1,89 @@
+"""The LoRetta backbone on ONNX Runtime: the same descriptors and matches as torch, the export cached by weights
+hash and size, and a one-line error where onnxruntime is missing."""
+
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from geoloc.errors import AlignerUnavailableError, ConfigError
+
+HAVE_ORT = all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime"))
+needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx and onnxruntime not installed (the geoloc[onnx] extra)")
+
+
+def test_missing_onnxruntime_is_one_line_error(monkeypatch):
+    from geoloc.aligners.registry import available
+    from geoloc.models.loretta.onnx_runtime import require_onnxruntime
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import fails as if not installed
+    with pytest.raises(AlignerUnavailableError) as err:
+        require_onnxruntime()
+    assert "onnxruntime is missing" in err.value.one_line() and "geoloc[onnx]" in err.value.hint
+    assert "\n" not in err.value.one_line()
+    status = available("loretta", {"runtime": "onnx"})
+    assert not status and "geoloc[onnx]" in status.reason
+
+
+def test_unknown_runtime_is_config_error():
+    from geoloc.aligners.loretta import LorettaAlignerConfig
+
+    with pytest.raises(ConfigError, match="runtime"):
+        LorettaAlignerConfig(runtime="tensorrt")
+
+
+@needs_ort
+def test_backbone_matches_torch_and_export_is_cached(tmp_path, monkeypatch):
+    pytest.importorskip("kornia")
+    from geoloc.models.loretta.backbones import XFeatBackbone
+    from geoloc.models.loretta.onnx_runtime import OrtBackbone
+
+    torch.manual_seed(0)
+    net = XFeatBackbone(allow_random=True).eval()
+    img = torch.rand(2, 3, 64, 96)
+    with torch.inference_mode():
+        expect = net(img)
+        got = OrtBackbone(net, threads=1, cache_dir=tmp_path)(img)
+    assert got.shape == expect.shape == (2, 64, 4, 6)
+    assert torch.allclose(got, expect, atol=1e-4)
+    key = OrtBackbone(net, cache_dir=tmp_path).key
+    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-64x96.onnx"]
+
+    def no_export(*a, **k):
+        raise AssertionError("exported again")
+
+    monkeypatch.setattr(torch.onnx, "export", no_export)
+    with torch.inference_mode():
+        again = OrtBackbone(net, threads=1, cache_dir=tmp_path)(img[:1])  # another batch size, the same file
+    assert torch.allclose(again, expect[:1], atol=1e-4)
+    with torch.no_grad():
+        next(net.parameters()).add_(0.01)
+    assert OrtBackbone(net, cache_dir=tmp_path).key != key  # changed weights: another file, never the old export
+
+
+@needs_ort
+def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(s2_pair, tmp_path, monkeypatch):
+    """The shipped loretta-s with runtime = "onnx" on the real Sentinel-2 pair (query turned 10°, scaled 0.8):
+    the same quarter turn and an affine prior within 0.05 px of torch's at the query corners."""
+    import cv2
+
+    from geoloc.aligners.registry import available, create_aligner
+    from geoloc.geometry.verify import image_corners, project_points
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+
+    if not available("loretta"):
+        pytest.skip(available("loretta").reason)
+    monkeypatch.setenv("GEOLOC_CACHE", str(tmp_path))
+    query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
+    ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
+    opts = {"input_size": 256, "num_samples": 500, "threads": 1}
+    res = {rt: create_aligner("loretta", {**opts, "runtime": rt}).align(query, ref) for rt in ("torch", "onnx")}
+    assert res["onnx"].timing["quarter_turns"] == res["torch"].timing["quarter_turns"]
+    corners = image_corners(400, 400)
+    a, b = (project_points(np.vstack([r.affine_prior, [0, 0, 1]]), corners) for r in res.values())
+    assert np.abs(a - b).max() < 0.05
+    assert abs(res["onnx"].pair_confidence - res["torch"].pair_confidence) < 0.01
+    assert list((tmp_path / "onnx").glob("loretta-backbone-*-256x256.onnx"))
