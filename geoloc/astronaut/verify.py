@@ -141,11 +141,11 @@ def _verify_with(
         c0 = time.perf_counter()
         far = reach_check(prior, nom)
         if far:
-            run.candidates.append(_candidate_record(spec, cand.rank, "rejected", far, label))
+            run.candidates.append(_candidate_record(spec, cand.rank, "rejected", far, label, "out_of_reach"))
             continue
-        why = _skip_reason(run, cfg, c0 - t_start)
+        why, code = _skip_reason(run, cfg, c0 - t_start)
         if why:
-            run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label))
+            run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label, code))
             continue
         if cand.rank not in surrounds:
             try:
@@ -157,7 +157,7 @@ def _verify_with(
                 surrounds[cand.rank] = exc.one_line()
         surround = surrounds[cand.rank]
         if isinstance(surround, str):
-            run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label))
+            run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label, "bad_input"))
             continue
         tile = same_ground_key(cand, surround) if placements is None else None
         twin = done.get(tile) if tile is not None else None
@@ -183,11 +183,14 @@ def _verify_with(
                     placement=None if placements is None else placements[cand.rank],
                 )
             except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
-                run.candidates.append(_candidate_record(spec, cand.rank, "error", f"aligner: {exc.one_line()}", label))
+                why = f"aligner: {exc.one_line()}"
+                run.candidates.append(_candidate_record(spec, cand.rank, "error", why, label, "aligner_error"))
                 continue
             if tile is not None:
                 done[tile] = (cand.rank, cand.rotation_deg, res)
-        rec = _candidate_record(spec, cand.rank, res.status, res.reason, label)
+        rec = _candidate_record(
+            spec, cand.rank, res.status, res.reason, label, None if res.status == "matched" else "no_homography"
+        )
         per_iteration = [i.inliers for i in res.iterations]
         rec.update(
             inliers=res.inliers,
@@ -209,7 +212,7 @@ def _verify_with(
             try:
                 fp = footprint_from_homography(res.H, query.size, surround.transform, surround.crs)
             except GeolocError as exc:
-                rec.update(status="rejected", reason=f"footprint: {exc.message}")
+                rec.update(status="rejected", reason=f"footprint: {exc.message}", reason_code="no_footprint")
         impossible = ""
         if fp is not None:
             rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3))
@@ -273,10 +276,14 @@ def _judge(rec: dict, rule, impossible: str) -> float:
     ok, why, score = rule.judge(rec["evidence"])
     rec["score"] = round(float(score), 4)
     rec["p_correct"] = round(float(score), 4) if isinstance(rule, CalibratedRule) else None
+    code = "below_threshold"
     if impossible:
-        ok, why = False, f"physically impossible: {impossible}"
+        ok, why, code = False, f"physically impossible: {impossible}", "beyond_horizon"
         rec["p_correct"] = 0.0 if rec["p_correct"] is not None else None
-    rec.update(status="accepted", reason="") if ok else rec.update(status="below_threshold", reason=why)
+    if ok:
+        rec.update(status="accepted", reason="", reason_code=None)
+    else:
+        rec.update(status="below_threshold", reason=why, reason_code=code)
     return score
 
 
@@ -290,11 +297,12 @@ def _keep_best(run: _Run, rec: dict, match: BestMatch | None, score, impossible:
         run.key, run.best = key, match
 
 
-def _skip_reason(run: _Run, cfg, elapsed_s: float) -> str:
-    """Why the photo's next candidate is not verified ("" when it is): its time budget is spent, or an accepted
-    placement is already near-certain (the rest cannot make the photo's answer more right)."""
+def _skip_reason(run: _Run, cfg, elapsed_s: float) -> tuple[str, str | None]:
+    """Why the photo's next candidate is not verified, and its reason code (("", None) when it is): its time
+    budget is spent, or an accepted placement is already near-certain (the rest cannot make the photo's answer
+    more right)."""
     if cfg.photo_budget_s > 0 and elapsed_s > cfg.photo_budget_s:
-        return f"the photo's budget of {cfg.photo_budget_s:g} s is spent"
+        return f"the photo's budget of {cfg.photo_budget_s:g} s is spent", "budget_spent"
     best = run.best
     if (
         cfg.stop_p_correct > 0
@@ -303,8 +311,9 @@ def _skip_reason(run: _Run, cfg, elapsed_s: float) -> str:
         and best.p_correct is not None
         and best.p_correct >= cfg.stop_p_correct
     ):
-        return f"candidate {best.rank} was accepted with p_correct {best.p_correct:.4f} ≥ {cfg.stop_p_correct:g}"
-    return ""
+        why = f"candidate {best.rank} was accepted with p_correct {best.p_correct:.4f} ≥ {cfg.stop_p_correct:g}"
+        return why, "placement_found"
+    return "", None
 
 
 def _growth(per_iteration: list[int]) -> float | None:
@@ -387,7 +396,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
             record["reason"] = f"query photo: {exc.one_line()}"
     if outcome.query is None:
         outcome.candidates = [
-            _candidate_record(spec, c.rank, "error", "query not processed: " + record["reason"])
+            _candidate_record(spec, c.rank, "error", "query not processed: " + record["reason"], code="bad_input")
             for c in spec.candidates
         ]
         return _finish(outcome, t0)
@@ -468,11 +477,31 @@ def _why_none(candidates: list[dict]) -> str:
     return ", ".join(f"{n}× {k}" for k, n in sorted(kinds.items(), key=lambda kv: -kv[1])) or "no candidates"
 
 
-def _candidate_record(spec: QuerySpec, rank: int, status: str, reason: str, aligner: str | None = None) -> dict:
+#: A candidate record's ``reason_code`` (null exactly when it is accepted) → the status it goes with.
+CANDIDATE_REASON_CODES = {
+    "below_threshold": "below_threshold",  # placed; its p_correct (or the fixed rule) does not accept it
+    "beyond_horizon": "below_threshold",  # placed where no camera on the station can see
+    "out_of_reach": "rejected",  # not tried: its ground lies beyond the horizon
+    "no_homography": "rejected",  # no usable homography (too few matches or inliers, folded, too large)
+    "no_footprint": "rejected",  # a homography whose footprint cannot be georeferenced
+    "budget_spent": "skipped",  # the photo's time budget was spent
+    "placement_found": "skipped",  # a near-certain placement ended the photo's candidates
+    "bad_input": "error",  # an unreadable candidate or photo
+    "aligner_error": "error",  # the aligner refused these pixels
+}
+
+
+def _candidate_record(
+    spec: QuerySpec, rank: int, status: str, reason: str, aligner: str | None = None, code: str | None = None
+) -> dict:
+    """A candidate's record with its status, ``reason_code`` (from :data:`CANDIDATE_REASON_CODES`) and reason."""
+    if code is not None and CANDIDATE_REASON_CODES[code] != status:
+        raise ValueError(f"reason code {code!r} does not go with status {status!r}")
     rec = {
         "query_id": spec.query_id,
         "rank": rank,
         "status": status,
+        "reason_code": code,
         "reason": reason,
         "inliers": 0,
         "matches": 0,

@@ -76,3 +76,23 @@ def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(s
     for name in ("orb", "sift"):
         assert f"{name}: no candidate placed ({n}× out of the camera's reach: beyond the horizon)" in reason
     assert reason.count("no candidate placed") == 2 and "could be processed" not in reason
+
+
+def test_every_candidate_record_has_the_reason_code_of_its_status(small_demo, small_protocol, sift):
+    from geoloc.astronaut.verify import CANDIDATE_REASON_CODES
+
+    spec = load_dataset(small_demo).queries[0]
+    lon, lat = spec.center
+    cases = [
+        spec,
+        dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat)),
+    ]
+    every = dataclasses.replace(small_protocol, coregistration=small_protocol.coregistration.replace(stop_p_correct=0))
+    seen = set()
+    for s, protocol in [(c, p) for c in cases for p in (small_protocol, every)]:
+        for c in verify_query(s, sift, protocol, protocol.acceptance.policy()).candidates:
+            code = c["reason_code"]
+            assert (code is None) == (c["status"] == "accepted"), c
+            assert code is None or CANDIDATE_REASON_CODES[code] == c["status"], c
+            seen.add(code)
+    assert {None, "out_of_reach", "no_homography", "placement_found"} <= seen
