@@ -33,6 +33,7 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy, never_accept
 from geoloc.localization.cascade import AlignerSpec, create_aligners
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
+from geoloc.parallel import Recipe
 from geoloc.runloop import Job, Output, Records, RunResult, run_job
 from geoloc.safepath import safe_stem
 
@@ -195,7 +196,7 @@ def job_aligner(protocol: Protocol, aligner=None, device: str = "auto", executor
     (:class:`AlignerSpec`), its workers build it (a given aligner too, from its name, config and device)."""
     distributed = executor is not None and executor.distributed
     if aligner is not None:
-        return AlignerSpec.from_aligner(aligner) if distributed else aligner
+        return AlignerSpec.from_aligner(aligner) if distributed and not isinstance(aligner, Recipe) else aligner
     name = protocol.aligner
     if distributed:
         return AlignerSpec.of(name, protocol.aligner_config(name), device)
