@@ -49,7 +49,7 @@ def parameters_hash(module: nn.Module) -> str:
 
 
 class OrtBackbone(nn.Module):
-    """``backbone``'s forward on ONNX Runtime (one session per input size, exported on first use); the same
+    """``backbone``'s forward on ONNX Runtime (one ``InferenceSession`` per input size, exported on first use); the same
     ``out_channels``. ``threads``: ONNX Runtime's intra-op threads (None: torch's current number)."""
 
     def __init__(self, backbone: nn.Module, threads: int | None = None, cache_dir: Path | None = None):
