@@ -1,5 +1,6 @@
 """The README's report screenshot: a UAV demo run's report.html, with its photos draped on the map, opened in
-headless Chromium. Without the run folder the demo flight is generated and run first (SIFT, on the CPU).
+headless Chromium. Without the run folder the demo flight is generated and run first, with the preset's default
+aligner on the CPU.
 
 python scripts/readme_screenshot.py [--run out/uav] [--png docs/report.png]
 """
@@ -20,7 +21,7 @@ def _run_demo(out: Path) -> None:
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
-    run_uav(ensure_demo(), out, resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift"}), device="cpu")
+    run_uav(ensure_demo(), out, resolve_protocol(UavProtocol, "uavloc-m3"), device="cpu")
 
 
 def main() -> None:
