@@ -131,7 +131,14 @@ def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_ref
     assert not (out / ".geoloc.lock").exists()
 
     records = lines(out / LOG_NAME)
-    assert [strip(r) for r in records[: len(done_before)]] == [strip(r) for r in done_before]  # kept as written
+
+    # Every record written before the kill is kept as written (`smoothed` is the flight's, rewritten once every
+    # frame is in, in frame order).
+    def own(r: dict) -> dict:
+        return {k: v for k, v in strip(r).items() if k != "smoothed"}
+
+    after = {r["key"]: own(r) for r in records}
+    assert {r["key"]: after[r["key"]] for r in done_before} == {r["key"]: own(r) for r in done_before}
     assert_same_uav_run(out, uav_reference, 10)
 
 

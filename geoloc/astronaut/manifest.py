@@ -10,6 +10,7 @@ resolves outside that folder is refused (the item gets an error, the run goes on
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import math
 from pathlib import Path
@@ -110,14 +111,14 @@ def read_manifest(queries_csv: str | Path, need_candidates: bool = True) -> Data
             raise InputError(f"line {i}: duplicate query_id {qid!r}", path=queries_csv)
         seen.add(qid)
         cands = tuple(sorted(by_query.get(qid, []), key=lambda c: c.rank))
+        query = _query(root, row, cands, need_candidates)
         ranks = [c.rank for c in cands]
-        if len(set(ranks)) < len(ranks):
+        if len(set(ranks)) < len(ranks) and not query.error:  # that query's error: the others still run
             twice = sorted({r for r in ranks if ranks.count(r) > 1})
-            raise InputError(
-                f"query {qid!r}: candidate rank {', '.join(map(str, twice))} given more than once",
-                path=root / "candidates.csv",
+            query = dataclasses.replace(
+                query, error=f"candidates.csv: candidate rank {', '.join(map(str, twice))} given more than once"
             )
-        queries.append(_query(root, row, cands, need_candidates))
+        queries.append(query)
     orphans = sorted(set(by_query) - seen)
     if orphans:
         raise InputError(f"candidates for unknown query_id(s): {', '.join(orphans[:5])}", path=root / "candidates.csv")

@@ -393,9 +393,14 @@ def _corners(c: _Content, r: dict) -> list | None:
 
 
 def _drapes(c: _Content, records: list[dict]) -> None:
-    """Each placed photo warped onto the map along its homography (a Leaflet image overlay), from its own file:
-    with or without exports."""
-    placed = [i for i, r in enumerate(records) if r.get(c.fields.footprint) and i in c.photo_paths]
+    """Each localized photo warped onto the map along its homography (a Leaflet image overlay), from its own file:
+    with or without exports. A weak placement is not draped: its footprint is drawn, but its pixels would look
+    as convincing as a right one's."""
+    placed = [
+        i
+        for i, r in enumerate(records)
+        if r.get("status") == "localized" and r.get(c.fields.footprint) and i in c.photo_paths
+    ]
     lim = c.limits
     px = lim.drape_px if len(placed) <= lim.small_photos_above else lim.photo_px
     chosen = [placed[j] for j in _sample(len(placed), lim.max_photos)]

@@ -26,6 +26,12 @@ def small_protocol():
 
 
 @pytest.fixture(scope="session")
+def every_candidate_protocol(small_protocol):
+    """``small_protocol`` verifying every candidate: no stop at a near-certain placement."""
+    return dataclasses.replace(small_protocol, coregistration=small_protocol.coregistration.replace(stop_p_correct=0))
+
+
+@pytest.fixture(scope="session")
 def sift(small_protocol):
     from geoloc.astronaut.pipeline import make_aligner
 

@@ -25,7 +25,7 @@ def test_resolve_inside_refuses_escapes(tmp_path):
             resolve_inside(tmp_path, bad)
 
 
-def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, small_protocol, sift, tmp_path):
+def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, every_candidate_protocol, sift, tmp_path):
     """A user's manifest: the demo's first query, its candidates converted to GeoTIFFs (EPSG:3857)."""
     src = load_dataset(small_demo).queries[0]
     root = tmp_path / "mine"
@@ -89,7 +89,7 @@ def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, small_prot
     ds = load_dataset(root)
     assert ds.kind == "manifest" and [q.query_id for q in ds.queries] == ["q1", "q2"]
     assert "escapes the dataset folder" in ds.queries[1].error
-    res = run_astronaut(root, out_dir=tmp_path / "out", protocol=small_protocol, aligner=sift)
+    res = run_astronaut(root, out_dir=tmp_path / "out", protocol=every_candidate_protocol, aligner=sift)
     q1 = next(r for r in res.records if r["query_id"] == "q1")
     assert q1["status"] == "localized" and q1["success"] and q1["iou"] > 0.9
     bad = next(c for c in res.related() if c["query_id"] == "q1" and c["rank"] == 9)
@@ -128,12 +128,16 @@ def test_manifest_priors_out_of_range_are_the_querys_error_as_in_an_earthmatch_n
         parse_query_name(name)
 
 
-def test_a_negative_or_repeated_candidate_rank_is_refused(tmp_path):
-    _write_csv(tmp_path / "queries.csv", [{"query_id": "a", "image": "x.jpg"}])
+def test_a_negative_rank_is_refused_and_a_repeated_one_is_its_querys_error(tmp_path):
+    _write_csv(tmp_path / "queries.csv", [{"query_id": "a", "image": "x.jpg"}, {"query_id": "b", "image": "y.jpg"}])
     rows = [{"query_id": "a", "rank": -3, "raster": "r.tif"}, {"query_id": "a", "rank": -3, "raster": "s.tif"}]
     _write_csv(tmp_path / "candidates.csv", rows)
     with pytest.raises(InputError, match="line 2: rank must be ≥ 0"):
         read_manifest(tmp_path / "queries.csv")
-    _write_csv(tmp_path / "candidates.csv", [{**r, "rank": 1} for r in rows])
-    with pytest.raises(InputError, match="query 'a': candidate rank 1 given more than once"):
-        read_manifest(tmp_path / "queries.csv")
+    _write_csv(
+        tmp_path / "candidates.csv",
+        [{**r, "rank": 1} for r in rows] + [{"query_id": "b", "rank": 0, "raster": "t.tif"}],
+    )
+    a, b = read_manifest(tmp_path / "queries.csv").queries
+    assert a.error == "candidates.csv: candidate rank 1 given more than once"
+    assert b.error is None and [c.rank for c in b.candidates] == [0]  # the other query still runs

@@ -1,4 +1,3 @@
-import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -98,7 +97,9 @@ def test_resume_after_interruption_gives_the_same_results(full_run, small_demo, 
         )
 
 
-def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protocol, sift, tmp_path, validate_spec):
+def test_bad_input_gets_a_status_and_the_run_continues(
+    small_demo, every_candidate_protocol, sift, tmp_path, validate_spec
+):
     root = tmp_path / "bad"
     good = root / "good"
     shutil.copytree(small_demo / "demo-00", good)
@@ -125,9 +126,7 @@ def test_bad_input_gets_a_status_and_the_run_continues(small_demo, small_protoco
     (root / "unreadable" / photo.name).write_bytes(b"\xff\xd8 truncated")
     shutil.copy(c0, root / "unreadable" / c0.name)
 
-    # Every candidate verified: no stop at a near-certain placement.
-    every = dataclasses.replace(small_protocol, coregistration=small_protocol.coregistration.replace(stop_p_correct=0))
-    res = run_astronaut(root, out_dir=tmp_path / "out", protocol=every, aligner=sift)
+    res = run_astronaut(root, out_dir=tmp_path / "out", protocol=every_candidate_protocol, aligner=sift)
     by_id = {r["query_id"]: r for r in _lines(tmp_path / "out" / "queries.jsonl")}
     assert set(by_id) == {"good", "no-candidates", "bad-name", "unreadable"}
     assert by_id["good"]["status"] == "localized" and by_id["good"]["success"]

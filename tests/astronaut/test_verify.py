@@ -78,7 +78,9 @@ def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(s
     assert reason.count("no candidate placed") == 2 and "could be processed" not in reason
 
 
-def test_every_candidate_record_has_the_reason_code_of_its_status(small_demo, small_protocol, sift):
+def test_every_candidate_record_has_the_reason_code_of_its_status(
+    small_demo, small_protocol, every_candidate_protocol, sift
+):
     from geoloc.astronaut.verify import CANDIDATE_REASON_CODES
 
     spec = load_dataset(small_demo).queries[0]
@@ -87,9 +89,8 @@ def test_every_candidate_record_has_the_reason_code_of_its_status(small_demo, sm
         spec,
         dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat)),
     ]
-    every = dataclasses.replace(small_protocol, coregistration=small_protocol.coregistration.replace(stop_p_correct=0))
     seen = set()
-    for s, protocol in [(c, p) for c in cases for p in (small_protocol, every)]:
+    for s, protocol in [(c, p) for c in cases for p in (small_protocol, every_candidate_protocol)]:
         for c in verify_query(s, sift, protocol, protocol.acceptance.policy()).candidates:
             code = c["reason_code"]
             assert (code is None) == (c["status"] == "accepted"), c

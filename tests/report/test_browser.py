@@ -224,11 +224,11 @@ def test_bench_report_draws_the_pck_curves(bench_report):
         assert rows[1:] == list(summary["methods"])
 
 
-def test_draped_photos_load_one_per_placed_item_and_follow_the_slider_and_toggle(opened):
+def test_draped_photos_load_one_per_localized_item_and_follow_the_slider_and_toggle(opened):
     pipeline, out, browser = opened
     browser.evaluate("geolocReport.show(Object.keys(geolocReport.groups))")
     log = out / ("queries.jsonl" if pipeline == "astronaut" else "frames.jsonl")
-    placed = sum(1 for line in log.open() if json.loads(line).get("footprint"))
+    placed = sum(1 for r in map(json.loads, log.open()) if r.get("footprint") and r["status"] == "localized")
     images = "Array.from(document.querySelectorAll('.leaflet-pane img.photo-overlay'))"
     assert placed and browser.evaluate(f"{images}.length") == placed
     assert browser.evaluate(f"{images}.every(i => i.complete && i.naturalWidth > 0)")

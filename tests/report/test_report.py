@@ -136,8 +136,9 @@ def test_report_command(uav_export_run, run_cli, tmp_path):
     assert res.exit_code == 1 and "not a geoloc run folder" in res.stderr and "hint:" in res.stderr
 
 
-def test_every_placed_photo_is_draped_along_its_footprint_without_exports(uav_export_run, tmp_path):
-    """The drape comes from the photo's own file and its footprint: the same with or without --export."""
+def test_every_localized_photo_is_draped_along_its_footprint_without_exports(uav_export_run, tmp_path):
+    """The drape comes from the photo's own file and its footprint: the same with or without --export; a weak
+    placement is not draped."""
     import shutil
 
     from PIL import Image
@@ -149,7 +150,8 @@ def test_every_placed_photo_is_draped_along_its_footprint_without_exports(uav_ex
     (bare / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
     content = collect(bare, references=[])
     assert content["photos"] == []  # no COG to show
-    assert [d["i"] for d in content["drapes"]] == [i for i, r in enumerate(records) if r.get("footprint")]
+    localized = [i for i, r in enumerate(records) if r.get("footprint") and r["status"] == "localized"]
+    assert localized and [d["i"] for d in content["drapes"]] == localized
     for d in content["drapes"]:
         ring = np.array(records[d["i"]]["footprint"])
         (south, west), (north, east) = d["bounds"]
