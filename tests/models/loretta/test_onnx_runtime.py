@@ -18,10 +18,12 @@ def test_missing_onnxruntime_is_one_line_error(monkeypatch):
     from geoloc.aligners.registry import available
     from geoloc.models.loretta.onnx_runtime import require_onnxruntime
 
-    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import fails as if not installed
+    for name in ("onnx", "onnxruntime"):
+        monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed
     with pytest.raises(AlignerUnavailableError) as err:
         require_onnxruntime()
-    assert "onnxruntime is missing" in err.value.one_line() and "geoloc[onnx]" in err.value.hint
+    assert "needs onnxruntime and onnx" in err.value.one_line() and "is missing" in err.value.one_line()
+    assert "geoloc[onnx]" in err.value.hint
     assert "\n" not in err.value.one_line()
     status = available("loretta", {"runtime": "onnx"})
     assert not status and "geoloc[onnx]" in status.reason
