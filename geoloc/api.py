@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from geoloc.aligners.registry import resolve_device
+from geoloc.alignment import AlignProtocol
 from geoloc.astronaut.dataset import read_query_folder
 from geoloc.astronaut.layout import is_candidate_name
 from geoloc.astronaut.pipeline import make_aligner
@@ -21,8 +22,8 @@ from geoloc.astronaut.verify import QueryOutcome, verify_query
 from geoloc.errors import InputError
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
-from geoloc.localization.cascade import create_aligners
-from geoloc.localization.core import Localization, MatchSettings, localize
+from geoloc.localization.cascade import build_chain, create_aligners
+from geoloc.localization.core import Localization, localize
 from geoloc.protocol import resolve_protocol
 from geoloc.uav.localize import FrameLocalization, read_frame
 from geoloc.uav.localize import localize_frame as _localize_frame
@@ -34,25 +35,28 @@ def align(
     query,
     reference,
     *,
-    aligner: str = "sift",
-    settings: MatchSettings | None = None,
+    protocol: str | AlignProtocol = "align",
+    aligner: str | None = None,
     device: str = "cpu",
 ) -> Localization:
-    """Localize ``query`` in ``reference`` with ``aligner`` (a name or a cascade such as ``"sift+loretta"``), as
-    ``geoloc align`` does. With a georeferenced reference (a path GDAL reads with a transform, or a
+    """Localize ``query`` in ``reference`` as ``geoloc align`` does, with ``protocol`` (the ``align`` preset by
+    default: its aligner, ``[match]`` and ``[acceptance]``) or ``aligner`` (a name or a cascade such as
+    ``"sift+loretta"``). With a georeferenced reference (a path GDAL reads with a transform, or a
     :class:`~geoloc.georef.raster.GeoRaster`) the result's ``footprint`` is the query's footprint on the map.
 
     Returns a :class:`~geoloc.localization.core.Localization`: ``status`` ``accepted`` / ``rejected`` /
     ``failed``, ``H`` (3×3, query pixels → reference pixels), inlier correspondences, evidence.
     """
+    proto = resolve_protocol(AlignProtocol, protocol, {"aligner": aligner} if aligner else None)
     ref = GeoRaster.open(reference) if isinstance(reference, (str, Path)) else reference
     qry = GeoRaster.open(query) if isinstance(query, (str, Path)) else query
     georef = isinstance(ref, GeoRaster) and ref.transform is not None and ref.crs is not None
     return localize(
-        create_aligners(aligner, None, resolve_device(device)),
+        build_chain(proto.aligner, proto.aligners.get, resolve_device(device), proto.cascade),
         qry,
         ref,
-        settings=settings or MatchSettings(),
+        settings=proto.match,
+        policy=proto.acceptance.policy(),
         reference_transform=ref.transform if georef else None,
         reference_crs=ref.crs if georef else None,
     )

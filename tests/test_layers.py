@@ -26,6 +26,7 @@ LAYERS: dict[str, int] = {
     "levirgm": 5,
     "synthetic": 5,
     "runloop": 5,
+    "alignment": 5,
     "parallel": 5,
     "runlog": 5,
     "protocol": 5,

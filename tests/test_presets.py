@@ -8,13 +8,19 @@ from pathlib import Path
 
 import pytest
 
+from geoloc.alignment import AlignProtocol
 from geoloc.astronaut.protocol import Protocol, load_protocol
 from geoloc.errors import ConfigError, UnknownNameError
 from geoloc.presets import list_presets, load_preset
-from geoloc.protocol import resolve_protocol
+from geoloc.protocol import PipelineProtocol, resolve_protocol
+from geoloc.protocol import load_protocol as load_protocol_as
 from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 
-LOADERS = {"astronaut": load_protocol, "uav": load_uav_protocol}
+LOADERS = {
+    "astronaut": load_protocol,
+    "uav": load_uav_protocol,
+    "align": lambda name: load_protocol_as(AlignProtocol, name),
+}
 
 
 def _accepted_by(name) -> list[str]:
@@ -28,11 +34,16 @@ def _accepted_by(name) -> list[str]:
     return ok
 
 
-def test_each_shipped_preset_is_valid_for_exactly_one_pipeline():
+def test_each_shipped_preset_is_valid_for_exactly_one_pipeline_or_holds_only_shared_sections():
     names = list_presets()
-    assert {"earthmatch-aims", "earthmatch-exact", "uavloc-m3"} <= set(names)
+    assert {"earthmatch-aims", "earthmatch-exact", "uavloc-m3", "align"} <= set(names)
+    shared = {f.name for f in dataclasses.fields(PipelineProtocol)}
     for name in names:
-        assert len(_accepted_by(name)) == 1, name
+        accepted = _accepted_by(name)
+        assert accepted, name
+        if len(accepted) > 1:  # only what every pipeline shares: any of them reads it
+            assert set(load_preset(name)) <= shared, (name, accepted)
+    assert _accepted_by("earthmatch-aims") == ["astronaut"] and _accepted_by("uavloc-m3") == ["uav"]
 
 
 def test_shipped_values_reach_the_settings():

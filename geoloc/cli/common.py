@@ -328,9 +328,10 @@ class Method(str, enum.Enum):
     lmeds = "lmeds"
 
 
-MethodOpt = Annotated[Method, typer.Option("--method", help="Robust estimator of the geometric model.")]
+MethodOpt = Annotated[Optional[Method], typer.Option("--method", help="Robust estimator of the geometric model.")]
 ThresholdOpt = Annotated[
-    float, typer.Option("--threshold", min=0.01, callback=finite, help="Inlier threshold, in reference pixels.")
+    Optional[float],
+    typer.Option("--threshold", min=0.01, callback=finite, help="Inlier threshold, in reference pixels."),
 ]
 SkipBadRecordsOpt = Annotated[
     bool,
