@@ -29,6 +29,7 @@ from geoloc.cli.common import (
     handle_errors,
     plot_dir,
     print_json,
+    shared_overrides,
 )
 from geoloc.georef.geojson import write_geojson
 from geoloc.protocol import resolve_protocol
@@ -127,22 +128,15 @@ def align_command(
     (pipelines/align.toml), the options given override it."""
     check_device(device)
     plots = plot_dir(out, plot)
-    preset = resolve_protocol(
-        AlignProtocol,
-        protocol,
-        {
-            "aligner": aligner,
-            "cascade": cascade.value if cascade else None,
-            "match.rotation_search": rotation_search,
-            "match.photometric": photometric.value if photometric else None,
-            "match.method": method.value if method else None,
-            "match.threshold": threshold,
-            "match.min_inliers": min_inliers,
-            "acceptance.min_inliers": None if min_inliers is None else float(min_inliers),
-            "export.formats": export,
-            "export.crs": export_crs,
-        },
-    )
+    own = {
+        "match.photometric": photometric.value if photometric else None,
+        "match.method": method.value if method else None,
+        "match.threshold": threshold,
+        "match.min_inliers": min_inliers,
+        "acceptance.min_inliers": None if min_inliers is None else float(min_inliers),
+    }
+    shared = shared_overrides(aligner, cascade, rotation_search, export, export_crs, **own)
+    preset = resolve_protocol(AlignProtocol, protocol, shared)
     result = align_pair(
         query,
         reference,

@@ -48,6 +48,7 @@ from geoloc.cli.common import (
     print_json,
     print_warning,
     run_progress,
+    shared_overrides,
 )
 from geoloc.cli.report import finish_run
 from geoloc.demo.astronaut import ensure_demo
@@ -111,13 +112,7 @@ def astronaut_command(
     preset = resolve_protocol(  # a wrong preset is refused before anything is written
         Protocol,
         protocol,
-        {
-            "aligner": aligner,
-            "cascade": cascade.value if cascade else None,
-            "match.rotation_search": rotation_search,
-            "export.formats": export,
-            "export.crs": export_crs,
-        },
+        shared_overrides(aligner, cascade, rotation_search, export, export_crs),
     )
     with hold_folder(out, print_warning):  # before the demo set, the cluster and the run: one run per folder
         check_rerun(out, resume, overwrite)

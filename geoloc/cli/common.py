@@ -266,6 +266,18 @@ RotationSearchOpt = Annotated[
 ]
 
 
+def shared_overrides(aligner, cascade, rotation_search, export, export_crs, **more) -> dict:
+    """The preset keys the options every pipeline command has override (None: the preset's), and ``more``."""
+    return {
+        "aligner": aligner,
+        "cascade": cascade.value if cascade else None,
+        "match.rotation_search": rotation_search,
+        "export.formats": export,
+        "export.crs": export_crs,
+        **more,
+    }
+
+
 def plot_dir(out: Path | None, plot: bool) -> Path | None:
     """``OUT/plots`` with ``--plot`` (None without); ``--plot`` without an output folder is a usage error."""
     if not plot:

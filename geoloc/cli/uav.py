@@ -41,6 +41,7 @@ from geoloc.cli.common import (
     print_json,
     print_warning,
     run_progress,
+    shared_overrides,
 )
 from geoloc.cli.report import finish_run
 from geoloc.demo.uav import demo_config, ensure_demo
@@ -140,19 +141,9 @@ def uav_command(
 ):
     """Localize UAV frames in satellite tiles: GPS crop → aligner → homography → centre, footprint, metrics."""
     check_device(device)
-    settings = resolve_protocol(
-        UavProtocol,
-        protocol,
-        {
-            "aligner": aligner,
-            "cascade": cascade.value if cascade else None,
-            "localize.crop_size": crop_size,
-            "localize.yaw_prior": yaw_prior,
-            "match.rotation_search": rotation_search,
-            "export.formats": export,
-            "export.crs": export_crs,
-        },
-    )
+    own = {"localize.crop_size": crop_size, "localize.yaw_prior": yaw_prior}
+    shared = shared_overrides(aligner, cascade, rotation_search, export, export_crs, **own)
+    settings = resolve_protocol(UavProtocol, protocol, shared)
     if tile_table is not None:
         load_table(tile_table)  # a missing or bad table is an error, not a region skipped
     regions = list(region or [])
