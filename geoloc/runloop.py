@@ -158,6 +158,24 @@ def finished_records(out_dir: str | Path) -> dict[str, int]:
     return found
 
 
+def check_pipeline(out_dir: str | Path, pipeline: str) -> None:
+    """Refuse a folder whose ``run.json`` names another pipeline (a folder without one, or unreadable, passes)."""
+    try:
+        old = json.loads((Path(out_dir) / RUN_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return
+    _refuse_other_pipeline(Path(out_dir), old if isinstance(old, dict) else None, pipeline)
+
+
+def _refuse_other_pipeline(out_dir: Path, old: dict | None, pipeline: str | None) -> None:
+    if old is not None and pipeline is not None and old.get("pipeline", pipeline) != pipeline:
+        raise InputError(
+            f"this folder holds another pipeline's run ({old['pipeline']}, not {pipeline})",
+            path=out_dir,
+            hint="give another --out folder (or delete this one)",
+        )
+
+
 def check_settings(
     out_dir: Path, settings: dict, resume: bool, compare: Iterable[str] | None = None, pipeline: str | None = None
 ) -> None:
@@ -177,12 +195,7 @@ def check_settings(
                     hint="use a new --out folder or drop --resume",
                 ) from None
         old = old if isinstance(old, dict) else None
-    if old is not None and pipeline is not None and old.get("pipeline", pipeline) != pipeline:
-        raise InputError(
-            f"this folder holds another pipeline's run ({old['pipeline']}, not {pipeline})",
-            path=out_dir,
-            hint="give another --out folder (or delete this one)",
-        )
+    _refuse_other_pipeline(out_dir, old, pipeline)
     if resume and old is not None:
         if "schema_version" in settings and old.get("schema_version", 1) != settings["schema_version"]:
             raise InputError(

@@ -115,7 +115,7 @@ def astronaut_command(
         shared_overrides(aligner, cascade, rotation_search, export, export_crs),
     )
     with hold_folder(out, print_warning):  # before the demo set, the cluster and the run: one run per folder
-        check_rerun(out, resume, overwrite)
+        check_rerun(out, resume, overwrite, "astronaut")
         if queries is None:
             demo_dir = out / "demo-data"
             err_console.print(f"[dim]no --queries: using the demo set in {demo_dir} (generated once)[/dim]")

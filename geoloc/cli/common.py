@@ -31,7 +31,7 @@ from geoloc.atomicio import jsonable
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.localization.cascade import parse_chain
 from geoloc.localization.rotation import parse_rotation_search
-from geoloc.runloop import finished_records
+from geoloc.runloop import check_pipeline, finished_records
 
 err_console = Console(stderr=True)
 
@@ -354,11 +354,12 @@ SkipBadRecordsOpt = Annotated[
 ]
 
 
-def check_rerun(out: Path, resume: bool, overwrite: bool) -> None:
-    """Refuse to start a run over an earlier run's finished results in ``out`` without ``--resume`` or
-    ``--overwrite``; with ``--overwrite`` say what is discarded."""
+def check_rerun(out: Path, resume: bool, overwrite: bool, pipeline: str) -> None:
+    """Refuse a folder of another pipeline, and a run over an earlier run's finished results in ``out`` without
+    ``--resume`` or ``--overwrite``; with ``--overwrite`` say what is discarded."""
     if resume and overwrite:
         raise typer.BadParameter("--resume continues the earlier run, --overwrite discards it: give one")
+    check_pipeline(out, pipeline)
     if resume:
         return
     found = finished_records(out)

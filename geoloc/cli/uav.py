@@ -155,7 +155,7 @@ def uav_command(
     opened = open_regions(data, regions, tile_table)
     total = opened.frames if limit is None else min(opened.frames, limit)
     with hold_folder(out, print_warning):
-        check_rerun(out, resume, overwrite)
+        check_rerun(out, resume, overwrite, "uav")
         with (
             open_executor(workers, scheduler) as executor,
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,

@@ -57,7 +57,7 @@ def test_an_invalid_log_line_is_named_and_nothing_is_rewritten_until_skipped(run
 def test_a_folder_of_another_pipeline_is_refused(run_cli, uav_flight, first_run):
     run = first_run / "run.json"
     run.write_text(json.dumps({**json.loads(run.read_text()), "pipeline": "queries"}))
-    for extra in (["--resume"], ["--overwrite"]):
+    for extra in ([], ["--resume"], ["--overwrite"]):
         res = _uav(run_cli, uav_flight, first_run, *extra)
         assert res.exit_code == 1 and "another pipeline's run (queries, not uav)" in res.stderr
     assert json.loads(run.read_text())["pipeline"] == "queries"
