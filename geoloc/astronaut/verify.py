@@ -14,6 +14,7 @@ import hashlib
 import math
 import re
 import time
+from pathlib import Path
 
 import numpy as np
 from shapely.geometry import mapping
@@ -95,11 +96,18 @@ def reach_check(prior: PhotoPrior | None, nominal) -> str:
     return f"out of the camera's reach: {why}" if why else ""
 
 
-def same_ground_key(cand, surround: Surround) -> tuple:
-    """What makes two candidates one: the same ground (the EarthMatch tile id, else the file) with the same
-    pixels (a digest of the surround read)."""
-    ground = ("tile", *cand.name.surround_tile) if cand.name is not None else ("file", str(cand.path))
-    return (*ground, hashlib.blake2b(surround.image.tobytes(), digest_size=16).hexdigest())
+def same_ground_key(cand) -> tuple | None:
+    """What makes two candidates one, known before their pixels are read (None: cannot tell): an EarthMatch tile
+    id with the same file content (a digest of its bytes), or the same raster file and footprint."""
+    if cand.error or cand.path is None:
+        return None
+    if cand.name is not None:
+        try:
+            digest = hashlib.blake2b(Path(cand.path).read_bytes(), digest_size=16).hexdigest()
+        except OSError:
+            return None
+        return ("tile", *cand.name.surround_tile, digest)
+    return ("file", str(cand.path), None if cand.footprint is None else cand.footprint.wkt)
 
 
 def _shared_search(aligner, match, a_deg: float, b_deg: float, sign: int) -> bool:
@@ -147,6 +155,14 @@ def _verify_with(
         if why:
             run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label, code))
             continue
+        tile = same_ground_key(cand) if placements is None else None
+        twin = done.get(tile) if tile is not None else None
+        if twin is not None and not _shared_search(
+            aligner, protocol.match, twin[1], cand.rotation_deg, cfg.rotation_hint_sign
+        ):
+            twin = None
+        if twin is not None:  # the twin's pixels, read once
+            surrounds.setdefault(cand.rank, surrounds[twin[0]])
         if cand.rank not in surrounds:
             try:
                 opened = open_candidate(cand)
@@ -159,12 +175,6 @@ def _verify_with(
         if isinstance(surround, str):
             run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label, "bad_input"))
             continue
-        tile = same_ground_key(cand, surround) if placements is None else None
-        twin = done.get(tile) if tile is not None else None
-        if twin is not None and not _shared_search(
-            aligner, protocol.match, twin[1], cand.rotation_deg, cfg.rotation_hint_sign
-        ):
-            twin = None
         if twin is not None:
             res = dataclasses.replace(twin[2], aligner_s=0.0, note=f"the same tile as candidate {twin[0]}")
         else:
