@@ -116,9 +116,9 @@ def _shared_search(aligner, match, a_deg: float, b_deg: float, sign: int) -> boo
     both."""
     a = search_angles(aligner, match.rotation_search, sign * a_deg, match.rotation_step_deg)
     b = search_angles(aligner, match.rotation_search, sign * b_deg, match.rotation_step_deg)
-    if len(a) == 1 and len(b) == 1:
-        return float(aligner.rotation_period_deg) <= 0
-    return {round(x, 6) for x in a} == {round(x, 6) for x in b}
+    if {round(x, 6) for x in a} == {round(x, 6) for x in b}:
+        return True
+    return len(a) == len(b) == 1 and float(aligner.rotation_period_deg) <= 0
 
 
 def _verify_with(
