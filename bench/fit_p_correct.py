@@ -3,11 +3,12 @@
     python bench/fit_p_correct.py [--data DIR] [--out out/p-correct] [--write geoloc/data/astronaut_p_correct.json]
 
 1. **Pairs.** Every real photo of every EarthMatch set in ``--data`` with its own candidates (positives: the
-   correct ones; negatives: the wrong retrievals), and each photo with up to ``--cross`` candidates of the
-   *other* photos (real negatives of every kind of ground). A cross pair's candidate lies anywhere on Earth, so
-   its photo's nadir point is dropped for it: its geographic evidence would be trivially damning, and the pair is
-   there to teach the pixels. Every aligner of the preset's cascade registers every pair (a calibration run:
-   nothing is accepted), so the evidence is the pipeline's own. The runs resume from ``--out``.
+   correct ones; negatives: the wrong retrievals), and each photo with every distinct tile of the *other*
+   photos, or ``--cross`` of them (real negatives of every kind of ground). A cross pair's candidate lies
+   anywhere on Earth, so its photo's nadir point is dropped for it: its geographic evidence would be trivially
+   damning, and the pair is there to teach the pixels. Every aligner of the preset's cascade registers every
+   pair (a calibration run: nothing is accepted), so the evidence is the pipeline's own. The runs resume from
+   ``--out``.
 2. **Model.** One logistic regression (L2, standardized inputs) of "this placement is correct" on the evidence
    named by ``--features`` (:data:`geoloc.localization.acceptance.CLASSIFIER_INPUTS`), over the placements of
    every aligner of the cascade (they are all sparse: a wrong placement of one is as rare as of another, and a
@@ -68,7 +69,7 @@ def build_pairs(sets: list[Path], n_cross: int, seed: int):
                 continue
             seen.add(key)
             picked.append((owner, c))
-            if len(picked) == n_cross:
+            if n_cross and len(picked) == n_cross:
                 break
         cands = tuple(dataclasses.replace(c, rank=i) for i, (_, c) in enumerate(picked))
         cid = q.query_id + CROSS_SUFFIX
@@ -172,7 +173,9 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=Path("out/p-correct"))
     ap.add_argument("--protocol", default="earthmatch-aims")
-    ap.add_argument("--cross", type=int, default=16, help="other photos' candidates paired with each photo")
+    ap.add_argument(
+        "--cross", type=int, default=0, help="other photos' distinct tiles paired with each photo (0: every one)"
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--precision", type=float, default=0.99, help="accept a placement at this p_correct")
     ap.add_argument("--features", default=",".join(DEFAULT_FEATURES))
