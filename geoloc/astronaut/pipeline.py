@@ -53,18 +53,13 @@ def placed_photo(
     """Record fields of a localized query in its original photo's pixels (the match ran on the photo squashed
     to ``image_size²``): the footprint's uncertainty and, with ``exporter``, its GIS files; ``matches``: the run
     folder that keeps its inlier sample (:mod:`geoloc.export.matches`)."""
-    best = outcome.best
-    res = best.result if best is not None else None
-    if res is None or res.H is None or res.inlier_query is None or outcome.query is None:
+    placed = _in_photo_pixels(spec, outcome)
+    if placed is None:
         return {}
-    try:
-        photo = GeoRaster.open(spec.image)
-    except GeolocError as exc:
-        return {"uncertainty_m": None, "uncertainty_reason": exc.message}
-    size = (photo.width, photo.height)
-    squash = scale_homography(outcome.query.size[0] / size[0], outcome.query.size[1] / size[1])
-    H = res.H @ squash
-    inliers = project_points(np.linalg.inv(squash), res.inlier_query)
+    if isinstance(placed, str):
+        return {"uncertainty_m": None, "uncertainty_reason": placed}
+    H, inliers, size = placed
+    best, res = outcome.best, outcome.best.result
     sur = best.surround
     if matches is not None:
         write_inliers(matches, spec.query_id, H, size, inliers, res.inlier_surround, sur.transform, sur.crs)
@@ -84,6 +79,37 @@ def placed_photo(
     )
 
 
+def _in_photo_pixels(spec: QuerySpec, outcome: QueryOutcome):
+    """The best placement's homography and inliers in the original photo's pixels (the match ran on the photo
+    squashed to ``image_size²``) and the photo's size; None without a placement, or why the photo is unreadable."""
+    best = outcome.best
+    res = best.result if best is not None else None
+    if res is None or res.H is None or res.inlier_query is None or outcome.query is None:
+        return None
+    try:
+        photo = GeoRaster.open(spec.image)
+    except GeolocError as exc:
+        return exc.message
+    size = (photo.width, photo.height)
+    squash = scale_homography(outcome.query.size[0] / size[0], outcome.query.size[1] / size[1])
+    return res.H @ squash, project_points(np.linalg.inv(squash), res.inlier_query), size
+
+
+def keep_best_attempt(spec: QuerySpec, outcome: QueryOutcome, matches: Path) -> None:
+    """A photo that was not localized keeps its best rejected attempt's inliers (``accepted: false``), so the
+    report can show what the closest candidate matched."""
+    placed = _in_photo_pixels(spec, outcome)
+    if placed is None or isinstance(placed, str):
+        return
+    H, inliers, size = placed
+    best = outcome.best
+    facts = {"accepted": False, "candidate_rank": best.rank}
+    sur = best.surround
+    write_inliers(
+        matches, spec.query_id, H, size, inliers, best.result.inlier_surround, sur.transform, sur.crs, **facts
+    )
+
+
 def _query_task(
     aligner,
     spec: QuerySpec,
@@ -97,6 +123,8 @@ def _query_task(
     outcome = verify_query(spec, aligner, protocol, threshold)
     if outcome.record.get("status") == "localized":
         outcome.record.update(placed_photo(spec, outcome, exporter, matches))
+    elif matches is not None:
+        keep_best_attempt(spec, outcome, matches)
     if plot_dir is not None:
         plot_query(plot_dir / f"{safe_stem(outcome.record['query_id'], 'query')}.png", outcome)
     return Output(outcome.record, (outcome.candidates,))

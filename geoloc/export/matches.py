@@ -4,7 +4,8 @@ the match view drawn from it (the photo and its reference side by side, the inli
 ``OUT/matches/<key>.json`` (written at run time, atomically, for every placed item): ``query_px`` the photo's
 keypoints (pixel centres of the photo file), ``reference_lonlat`` the matched reference points (WGS84, so any
 view of the reference can draw them), ``inliers`` how many the fit had, ``corners_lonlat`` the photo's outer
-corners TL, TR, BR, BL through its homography (what the report drapes the photo along). At most
+corners TL, TR, BR, BL through its homography (what the report drapes the photo along); for an astronaut photo
+that was not localized, its best rejected attempt, with ``accepted: false`` and its ``candidate_rank``. At most
 :data:`MAX_PAIRS` pairs, spread over the photo (:func:`geoloc.export.gcps.balanced_subset`).
 ``OUT/matches/<key>-match.jpg`` is drawn from it by the report, for the items it shows.
 """
@@ -46,10 +47,13 @@ def _lonlat(px: np.ndarray, transform, crs) -> list:
     return np.column_stack([lon, lat]).round(8).tolist()
 
 
-def write_inliers(out_dir: str | Path, key: str, H, photo_size, query_px, ref_px, ref_transform, ref_crs) -> Path:
+def write_inliers(
+    out_dir: str | Path, key: str, H, photo_size, query_px, ref_px, ref_transform, ref_crs, **facts
+) -> Path:
     """Keep one placement's evidence: ``H`` (photo pixels → reference pixels of ``ref_transform``/``ref_crs``)
     as the photo's corners (``photo_size`` = (width, height)), and a sample of its inliers: ``query_px`` (N, 2)
-    photo keypoints, ``ref_px`` (N, 2) their matches in reference pixels. Returns the file."""
+    photo keypoints, ``ref_px`` (N, 2) their matches in reference pixels; ``facts``: more fields of the file
+    (``accepted: false`` and the ``candidate_rank`` of a rejected item's best attempt). Returns the file."""
     q, r = np.asarray(query_px, float).reshape(-1, 2), np.asarray(ref_px, float).reshape(-1, 2)
     keep = balanced_subset(q, photo_size, MAX_PAIRS)
     corners = project_points(np.asarray(H, float), image_corners(*photo_size))
@@ -59,6 +63,7 @@ def write_inliers(out_dir: str | Path, key: str, H, photo_size, query_px, ref_px
         "corners_lonlat": _lonlat(corners, ref_transform, ref_crs),
         "query_px": np.round(q[keep], 2).tolist(),
         "reference_lonlat": _lonlat(r[keep], ref_transform, ref_crs),
+        **facts,
     }
     path = inliers_path(out_dir, key)
     path.parent.mkdir(parents=True, exist_ok=True)

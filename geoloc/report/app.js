@@ -90,7 +90,7 @@
                 ["candidate pair confidence", num(extra.pair_confidence, 3)]);
     }
     var view = MATCHES[i], link = view ? "<a class='match-link' href='" + esc(view.href) + "' target='_blank'>" +
-      "match view (" + esc(view.inliers) + " inliers)</a>" : "";
+      (view.rejected ? "best attempt, rejected (" : "match view (") + esc(view.inliers) + " inliers)</a>" : "";
     return "<table class='popup'>" + rows.map(function (r) {
       return "<tr><th>" + esc(r[0]) + "</th><td>" + esc(r[1]) + "</td></tr>";
     }).join("") + "</table>" + link;

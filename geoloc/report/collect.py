@@ -420,10 +420,11 @@ def _drapes(c: _Content, records: list[dict]) -> None:
         c.notes.append(f"draped photos: {len(chosen)} of {len(placed)} placed photos, evenly sampled")
 
 
-def _reference_raster(c: _Content, r: dict) -> GeoRaster | None:
-    """The reference an item was placed on: a UAV frame's tile, an astronaut query's deciding candidate."""
+def _reference_raster(c: _Content, r: dict, rank: int | None = None) -> GeoRaster | None:
+    """The reference an item was placed on: a UAV frame's tile, an astronaut query's deciding candidate (or
+    candidate ``rank``: a rejected query's best attempt)."""
     if c.pipeline == "astronaut":
-        spec = c.candidate_specs.get((r[c.fields.key], r.get(c.fields.rank)))
+        spec = c.candidate_specs.get((r[c.fields.key], r.get(c.fields.rank) if rank is None else rank))
         return open_candidate(spec).raster if spec is not None else None
     if c.tiles is None:
         s = c.settings
@@ -436,7 +437,7 @@ def _match_view(c: _Content, i: int, r: dict) -> dict | None:
     """Draw item ``i``'s match view from its inlier sample: ``{"i", "href" (relative to the run), "inliers"}``
     (None: no sample)."""
     doc = read_inliers(c.out_dir, r[c.fields.key])
-    raster = _reference_raster(c, r) if doc else None
+    raster = _reference_raster(c, r, doc.get("candidate_rank")) if doc else None
     if raster is None or not doc["query_px"]:
         return None
     lonlat = np.vstack([np.asarray(doc["reference_lonlat"], float), np.asarray(doc["corners_lonlat"], float)])
@@ -454,16 +455,20 @@ def _match_view(c: _Content, i: int, r: dict) -> dict | None:
     ref_px = np.column_stack([(u[:n] + 0.5 - col) * shape[1] / w - 0.5, (v[:n] + 0.5 - row) * shape[0] / h - 0.5])
     path = view_path(c.out_dir, r[c.fields.key])
     write_match_view(path, load_photo(c.photo_paths[i]).image, ref.image, doc["query_px"], ref_px)
-    return {"i": i, "href": path.relative_to(c.out_dir).as_posix(), "inliers": doc["inliers"]}
+    view = {"i": i, "href": path.relative_to(c.out_dir).as_posix(), "inliers": doc["inliers"]}
+    return view if r.get("status") == "localized" else {**view, "rejected": True}
 
 
 def _match_views(c: _Content, records: list[dict]) -> None:
-    """The match view of every draped item that kept its inliers (``OUT/matches``), linked from its popup."""
+    """The match view of every draped item that kept its inliers (``OUT/matches``), linked from its popup, and of
+    the items not localized, their best rejected attempt (as many as draped photos at most, evenly sampled)."""
     failed = []
-    for d in c.drapes:
-        r = records[d["i"]]
+    rejected = [i for i, r in enumerate(records) if r.get("status") != "localized" and i in c.photo_paths]
+    shown = [d["i"] for d in c.drapes] + [rejected[j] for j in _sample(len(rejected), c.limits.max_photos)]
+    for i in shown:
+        r = records[i]
         try:
-            view = _match_view(c, d["i"], r)
+            view = _match_view(c, i, r)
         except (GeolocError, OSError) as exc:
             failed.append(f"{r[c.fields.key]}: {exc}")
             continue

@@ -258,3 +258,31 @@ def test_a_drape_shows_the_photo_where_its_cog_does(pipeline, uav_export_run, as
                 assert np.abs(seen[..., :3].mean(axis=(0, 1)) - np.broadcast_to(expected, 3)).max() < 25
                 checked += 1
     assert checked >= 4
+
+
+def test_a_photo_not_localized_shows_its_best_rejected_attempt(astronaut_demo, tmp_path):
+    """Nothing is accepted (an unreachable inlier threshold, no p_correct rules): each photo keeps its best
+    attempt's inliers, marked not accepted, and the report draws that attempt's match view, marked rejected."""
+    import dataclasses
+
+    from PIL import Image
+
+    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.export.matches import read_inliers
+
+    demo, protocol = astronaut_demo
+    strict = dataclasses.replace(protocol, acceptance=protocol.acceptance.replace(rules="", min_inliers=1e6))
+    out = tmp_path / "run"
+    res = run_astronaut(demo, strict, out_dir=out, aligner=make_aligner("sift", strict, "cpu"))
+    records = res.records
+    assert records and all(r["status"] == "not_localized" for r in records)
+    content = collect(out, references=None)
+    views = {m["i"]: m for m in content["matches"]}
+    assert views and all(m.get("rejected") for m in views.values())
+    for i, m in views.items():
+        doc = read_inliers(out, records[i]["query_id"])
+        assert doc["accepted"] is False and doc["inliers"] == m["inliers"] > 0
+        assert isinstance(doc["candidate_rank"], int)
+        with Image.open(out / m["href"]) as img:
+            assert img.format == "JPEG" and img.width <= 1024
+    assert content["drapes"] == []  # a rejected placement is not draped
