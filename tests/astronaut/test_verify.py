@@ -36,8 +36,8 @@ def one_query_with_a_repeated_tile(small_demo, tmp_path):
     return load_dataset(tmp_path / "set").queries[0]
 
 
-def test_a_repeated_tile_is_registered_once(one_query_with_a_repeated_tile, small_protocol, sift):
-    out = verify_query(one_query_with_a_repeated_tile, sift, small_protocol, 30.0)
+def test_a_repeated_tile_is_registered_once(one_query_with_a_repeated_tile, every_candidate_protocol, sift):
+    out = verify_query(one_query_with_a_repeated_tile, sift, every_candidate_protocol, 30.0)
     by_rank = {c["rank"]: c for c in out.candidates}
     first, twin = by_rank[0], by_rank[9]
     assert twin["note"] == "the same tile as candidate 0"
