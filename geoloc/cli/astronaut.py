@@ -44,9 +44,9 @@ from geoloc.cli.common import (
     check_rerun,
     err_console,
     handle_errors,
-    plot_dir,
     print_json,
     print_warning,
+    run_options,
     run_progress,
     shared_overrides,
 )
@@ -123,13 +123,7 @@ def astronaut_command(
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
         common = dict(
-            out_dir=out,
-            device=device,
-            resume=resume,
-            plot_dir=plot_dir(out, plot),
-            calibrate_on=calibrate_on,
-            limit=limit,
-            skip_bad=skip_bad_records,
+            out_dir=out, calibrate_on=calibrate_on, **run_options(out, device, resume, limit, plot, skip_bad_records)
         )
         with (
             open_executor(workers, scheduler) as executor,

@@ -278,6 +278,11 @@ def shared_overrides(aligner, cascade, rotation_search, export, export_crs, **mo
     }
 
 
+def run_options(out: Path, device: str, resume: bool, limit: int | None, plot: bool, skip_bad: bool) -> dict:
+    """The keywords every pipeline's run function takes from the shared options."""
+    return dict(device=device, resume=resume, limit=limit, plot_dir=plot_dir(out, plot), skip_bad=skip_bad)
+
+
 def plot_dir(out: Path | None, plot: bool) -> Path | None:
     """``OUT/plots`` with ``--plot`` (None without); ``--plot`` without an output folder is a usage error."""
     if not plot:

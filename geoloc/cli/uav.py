@@ -37,9 +37,9 @@ from geoloc.cli.common import (
     check_rerun,
     err_console,
     handle_errors,
-    plot_dir,
     print_json,
     print_warning,
+    run_options,
     run_progress,
     shared_overrides,
 )
@@ -160,18 +160,8 @@ def uav_command(
             open_executor(workers, scheduler) as executor,
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
         ):
-            result = run_uav(
-                opened,
-                out,
-                settings,
-                device=device,
-                resume=resume,
-                limit=limit,
-                plot_dir=plot_dir(out, plot),
-                progress=progress,
-                executor=executor,
-                skip_bad=skip_bad_records,
-            )
+            options = run_options(out, device, resume, limit, plot, skip_bad_records)
+            result = run_uav(opened, out, settings, progress=progress, executor=executor, **options)
     finish_run(
         out,
         no_report,
