@@ -96,18 +96,28 @@ def reach_check(prior: PhotoPrior | None, nominal) -> str:
     return f"out of the camera's reach: {why}" if why else ""
 
 
-def same_ground_key(cand) -> tuple | None:
-    """What makes two candidates one, known before their pixels are read (None: cannot tell): an EarthMatch tile
-    id with the same file content (a digest of its bytes), or the same raster file and footprint."""
-    if cand.error or cand.path is None:
-        return None
+def candidate_ground(cand) -> tuple | None:
+    """The ground a candidate shows: its EarthMatch tile id, else its raster file and footprint (None: no file)."""
     if cand.name is not None:
-        try:
-            digest = hashlib.blake2b(Path(cand.path).read_bytes(), digest_size=16).hexdigest()
-        except OSError:
-            return None
-        return ("tile", *cand.name.surround_tile, digest)
+        return ("tile", *cand.name.surround_tile)
+    if cand.path is None:
+        return None
     return ("file", str(cand.path), None if cand.footprint is None else cand.footprint.wkt)
+
+
+def same_ground_key(cand, repeated: set) -> tuple | None:
+    """What makes two candidates one, known before their pixels are read (None: no other candidate can be the
+    same): the same ground, among the ``repeated`` grounds of the photo's candidates, and for an EarthMatch tile
+    the same file content (a digest of its bytes: a file named after a tile may hold other pixels)."""
+    ground = candidate_ground(cand)
+    if cand.error or ground is None or ground not in repeated:
+        return None
+    if cand.name is None:
+        return ground
+    try:
+        return (*ground, hashlib.blake2b(Path(cand.path).read_bytes(), digest_size=16).hexdigest())
+    except OSError:
+        return None
 
 
 def _shared_search(aligner, match, a_deg: float, b_deg: float, sign: int) -> bool:
@@ -141,7 +151,9 @@ def _verify_with(
     rule = policy.rule(label)
     run = _Run([], label)
     done: dict = {}  # same ground and pixels → (rank, rotation hint, CoregResult) already registered
-    placed: list[_Placed] = []
+    grounds = [candidate_ground(c) for c in spec.candidates]
+    repeated = {g for g in grounds if g is not None and grounds.count(g) > 1}
+    ranked: list[_Ranked] = []  # every candidate that competes for the run's best, in order
     t_start = time.perf_counter()
     for cand, nom in zip(spec.candidates, nominal):
         if placements is not None and cand.rank not in placements:
@@ -155,7 +167,7 @@ def _verify_with(
         if why:
             run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label, code))
             continue
-        tile = same_ground_key(cand) if placements is None else None
+        tile = same_ground_key(cand, repeated) if placements is None else None
         twin = done.get(tile) if tile is not None else None
         if twin is not None and not _shared_search(
             aligner, protocol.match, twin[1], cand.rotation_deg, cfg.rotation_hint_sign
@@ -242,43 +254,39 @@ def _verify_with(
                 impossible = prior.beyond_horizon(plausible["distance_km"])
             rec["evidence"]["agreement"] = 0
             score = _judge(rec, rule, impossible)
-            placed.append(_Placed(rec, BestMatch(cand.rank, surround, res, fp), _ground(cand), impossible))
         rec["seconds"] = round(time.perf_counter() - c0, 4)
         run.candidates.append(rec)
         if fp is not None and not impossible:
             run.placements[cand.rank] = res.H
-        _keep_best(run, rec, BestMatch(cand.rank, surround, res, fp, rec["p_correct"]), score, bool(impossible))
-    if len({p.ground for p in placed}) > 1:
+        ranked.append(_Ranked(rec, BestMatch(cand.rank, surround, res, fp), score, impossible, candidate_ground(cand)))
+        _keep_best(run, ranked[-1])
+    placed = [r for r in ranked if r.match.footprint is not None]
+    if len({r.ground for r in placed}) > 1:
         # Placements on other ground (another tile) that land inside this one's footprint: independent retrievals
         # agreeing, which wrong placements (scattered at random) rarely do. Judged again with it, once all are in.
-        for p in placed:
-            fp = p.best.footprint
-            p.rec["evidence"]["agreement"] = sum(
-                1 for o in placed if o.ground != p.ground and not o.impossible and fp.contains(*o.best.footprint.center)
+        for r in placed:
+            r.rec["evidence"]["agreement"] = sum(
+                1
+                for o in placed
+                if o.ground != r.ground and not o.impossible and r.match.footprint.contains(*o.match.footprint.center)
             )
+            r.score = _judge(r.rec, rule, r.impossible)
         run.key = run.best = None
-        for rec in run.candidates:
-            p = next((p for p in placed if p.rec is rec), None)
-            if p is None:
-                _keep_best(run, rec, None, None, False)
-                continue
-            score = _judge(rec, rule, p.impossible)
-            _keep_best(run, rec, dataclasses.replace(p.best, p_correct=rec["p_correct"]), score, bool(p.impossible))
+        for r in ranked:
+            _keep_best(run, r)
     return run
 
 
 @dataclasses.dataclass
-class _Placed:
-    """A candidate with a footprint: its record, match, ground (tile) and why it is impossible ("" if not)."""
+class _Ranked:
+    """A candidate that competes for the run's best: its record, match, the rule's score (None: not judged), why
+    its placement is impossible ("" if it is not) and its ground."""
 
     rec: dict
-    best: BestMatch
-    ground: tuple
+    match: BestMatch
+    score: float | None
     impossible: str
-
-
-def _ground(cand) -> tuple:
-    return ("tile", *cand.name.surround_tile) if cand.name is not None else ("file", str(cand.path), cand.rank)
+    ground: tuple | None
 
 
 def _judge(rec: dict, rule, impossible: str) -> float:
@@ -297,14 +305,14 @@ def _judge(rec: dict, rule, impossible: str) -> float:
     return score
 
 
-def _keep_best(run: _Run, rec: dict, match: BestMatch | None, score, impossible: bool) -> None:
+def _keep_best(run: _Run, r: _Ranked) -> None:
     """Best = accepted first, then the rule's score (calibrated probability, or the margin over the fixed
     threshold: pair confidence for dense aligners, inliers for sparse ones), then most inliers, lower rank."""
-    if match is None:
-        return
-    key = (rec["status"] == "accepted", -1.0 if score is None or impossible else score, rec["inliers"], -rec["rank"])
+    rec = r.rec
+    score = -1.0 if r.score is None or r.impossible else r.score
+    key = (rec["status"] == "accepted", score, rec["inliers"], -rec["rank"])
     if run.key is None or key > run.key:
-        run.key, run.best = key, match
+        run.key, run.best = key, dataclasses.replace(r.match, p_correct=rec["p_correct"])
 
 
 def _skip_reason(run: _Run, cfg, elapsed_s: float) -> tuple[str, str | None]:
