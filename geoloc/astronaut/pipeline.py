@@ -53,11 +53,12 @@ def placed_photo(
     """Record fields of a localized query in its original photo's pixels (the match ran on the photo squashed
     to ``image_size²``): the footprint's uncertainty and, with ``exporter``, its GIS files; ``matches``: the run
     folder that keeps its inlier sample (:mod:`geoloc.export.matches`)."""
-    placed = _in_photo_pixels(spec, outcome)
+    try:
+        placed = _in_photo_pixels(spec, outcome)
+    except GeolocError as exc:
+        return {"uncertainty_m": None, "uncertainty_reason": exc.message}
     if placed is None:
         return {}
-    if isinstance(placed, str):
-        return {"uncertainty_m": None, "uncertainty_reason": placed}
     H, inliers, size = placed
     best, res = outcome.best, outcome.best.result
     sur = best.surround
@@ -81,15 +82,13 @@ def placed_photo(
 
 def _in_photo_pixels(spec: QuerySpec, outcome: QueryOutcome):
     """The best placement's homography and inliers in the original photo's pixels (the match ran on the photo
-    squashed to ``image_size²``) and the photo's size; None without a placement, or why the photo is unreadable."""
+    squashed to ``image_size²``) and the photo's size; None without a placement. Raises the GeolocError of a
+    photo file that cannot be opened."""
     best = outcome.best
     res = best.result if best is not None else None
     if res is None or res.H is None or res.inlier_query is None or outcome.query is None:
         return None
-    try:
-        photo = GeoRaster.open(spec.image)
-    except GeolocError as exc:
-        return exc.message
+    photo = GeoRaster.open(spec.image)
     size = (photo.width, photo.height)
     squash = scale_homography(outcome.query.size[0] / size[0], outcome.query.size[1] / size[1])
     return res.H @ squash, project_points(np.linalg.inv(squash), res.inlier_query), size
@@ -98,8 +97,11 @@ def _in_photo_pixels(spec: QuerySpec, outcome: QueryOutcome):
 def keep_best_attempt(spec: QuerySpec, outcome: QueryOutcome, matches: Path) -> None:
     """A photo that was not localized keeps its best rejected attempt's inliers (``accepted: false``), so the
     report can show what the closest candidate matched."""
-    placed = _in_photo_pixels(spec, outcome)
-    if placed is None or isinstance(placed, str):
+    try:
+        placed = _in_photo_pixels(spec, outcome)
+    except GeolocError:  # a photo that cannot be reopened keeps no evidence
+        return
+    if placed is None:
         return
     H, inliers, size = placed
     best = outcome.best
