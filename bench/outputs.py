@@ -3,7 +3,7 @@
 Each case runs in fresh Python processes: the first writes N generated records (astronaut: a query record
 with a 48-vertex footprint, its uncertainty ellipse and ground-truth centre, plus 10 candidate rows; UAV: a
 frame record with footprint, centre, ellipse, annotated centre and GPS, 4 flights in 2 regions) through
-:func:`geoloc.runloop.run_job`; the second resumes that run, so the loop reads the logs back and calls the
+:func:`geoloc.run.loop.run_job`; the second resumes that run, so the loop reads the logs back and calls the
 pipeline's real ``finish`` once: its peak RSS is what is reported. Goal: the 100,000-record finish's peak
 RSS within 1.5× the 1,000-record one's (the outputs are streamed from the logs, no record is held).
 
@@ -46,7 +46,7 @@ def _frame_key(i: int) -> str:
 
 
 def _query(aligner, i: int):
-    from geoloc.runloop import Output
+    from geoloc.run.loop import Output
 
     lon, lat = -170.0 + (i * 0.37) % 340, -60.0 + (i * 0.11) % 120
     localized = i % 5 != 0
@@ -101,7 +101,7 @@ def _query(aligner, i: int):
 
 
 def _frame(aligner, i: int):
-    from geoloc.runloop import Output
+    from geoloc.run.loop import Output
 
     region, flight = ("R1", "R2")[i % 2], ("f1", "f2")[(i // 2) % 2]
     lon, lat = 22.0 + (i % 5000) * 1e-4, 60.0 + (i // 5000) * 1e-3
@@ -158,7 +158,7 @@ def _noop_finish(records) -> dict:
 
 
 def _finish(pipeline: str, out: Path):
-    from geoloc.atomicio import atomic_write_text, jsonable
+    from geoloc.run.atomicio import atomic_write_text, jsonable
 
     if pipeline == "astronaut":
         from geoloc.astronaut.outputs import write_outputs
@@ -178,7 +178,7 @@ def _finish(pipeline: str, out: Path):
 
 def run_case(pipeline: str, n: int, out: Path, phase: str) -> dict:
     """``make``: write ``n`` records through the run loop; ``finish``: resume it, so only the outputs are built."""
-    from geoloc.runloop import Job, run_job
+    from geoloc.run.loop import Job, run_job
 
     task = _query if pipeline == "astronaut" else _frame
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

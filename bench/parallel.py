@@ -38,7 +38,7 @@ def _cpu(ex) -> float:
 
 
 def _case(run, n_workers: int) -> dict:
-    from geoloc.parallel import open_executor
+    from geoloc.run.parallel import open_executor
 
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()

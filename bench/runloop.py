@@ -1,7 +1,7 @@
 """Cost of the run loop itself: peak RSS and overhead per item of a no-op task, serially and on Dask.
 
 Each case runs in a fresh Python process (its peak RSS is its own): ``N`` items through
-:func:`geoloc.runloop.run_job` — the fsynced log, the resume check, the in-order index, progress and the
+:func:`geoloc.run.loop.run_job` — the fsynced log, the resume check, the in-order index, progress and the
 periodic rewrite of the outputs included — with a task that returns a 3-field record and a ``finish`` that
 streams the records back (a counter, as a pipeline summary would). Goal: the 100,000-item run's peak RSS
 within 1.5× the 1,000-item run's (the loop holds no records).
@@ -27,13 +27,13 @@ from pathlib import Path
 
 
 def _noop(aligner, item: int):
-    from geoloc.runloop import Output
+    from geoloc.run.loop import Output
 
     return Output({"key": str(item), "status": "ok", "value": item})
 
 
 def _failed(item: int, error: str):
-    from geoloc.runloop import Output
+    from geoloc.run.loop import Output
 
     return Output({"key": str(item), "status": "error", "reason": error})
 
@@ -49,8 +49,8 @@ def _finish(records) -> dict:
 def run_case(n: int, executor: str, workers: int, out: Path) -> dict:
     """One case, in this process: the run loop over ``n`` no-op items."""
     from geoloc.localization.cascade import AlignerSpec
-    from geoloc.parallel import open_executor
-    from geoloc.runloop import Job, run_job
+    from geoloc.run.loop import Job, run_job
+    from geoloc.run.parallel import open_executor
 
     shutil.rmtree(out, ignore_errors=True)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

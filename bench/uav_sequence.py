@@ -88,7 +88,7 @@ def main() -> None:
 
     from geoloc.demo.uav import demo_source, load_map
     from geoloc.protocol import resolve_protocol
-    from geoloc.runlog import iter_records
+    from geoloc.run.log import iter_records
     from geoloc.uav.pipeline import LOG_NAME, run_uav
     from geoloc.uav.protocol import UavProtocol
     from geoloc.uav.sequence import smoothed_fields

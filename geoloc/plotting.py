@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import InputError
+from geoloc.run.atomicio import atomic_write_bytes
 
 INLIER = (0, 200, 0)
 OUTLIER = (220, 40, 40)

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from geoloc.atomicio import atomic_write_bytes
 from geoloc.report.browser import Browser
 from geoloc.report.page import write_report
+from geoloc.run.atomicio import atomic_write_bytes
 
 
 def _run_demo(out: Path) -> None:

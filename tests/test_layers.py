@@ -25,10 +25,7 @@ LAYERS: dict[str, int] = {
     "training": 5,
     "levirgm": 5,
     "synthetic": 5,
-    "runloop": 5,
     "alignment": 5,
-    "parallel": 5,
-    "runlog": 5,
     "protocol": 5,
     "report": 5,
     # aligners, models, and the localization core and exports built on them
@@ -44,14 +41,12 @@ LAYERS: dict[str, int] = {
     # base utilities
     "config": 2,
     "presets": 2,
-    "atomicio": 2,
     "tables": 2,
-    "safepath": 2,
-    "schemas": 2,
     "sampledata": 2,
     "weights": 2,
     "imagefile": 2,
-    "runlock": 2,
+    # the run infrastructure: loop, executors, logs, lock, atomic writes (imports only errors)
+    "run": 2,
     "errors": 1,
 }
 
@@ -180,7 +175,7 @@ def test_the_checks_see_a_cycle_and_an_upward_import():
 
 
 #: The run machinery: it runs any pipeline's items and knows none of them.
-INFRASTRUCTURE = {"runloop", "parallel", "runlog", "runlock", "atomicio", "safepath", "tables", "schemas", "errors"}
+INFRASTRUCTURE = {"run", "errors"}
 #: What the machinery must not know: the aligners, models, geometry, and every pipeline.
 DOMAIN = {
     "aligners",
@@ -237,10 +232,10 @@ def test_no_pipeline_imports_another():
 
 def test_the_domain_checks_catch_what_they_guard_against():
     graph = {
-        "geoloc.parallel": {"geoloc.localization.cascade"},
+        "geoloc.run.parallel": {"geoloc.localization.cascade"},
         "geoloc.uav.pipeline": {"geoloc.astronaut.dataset", "geoloc.localization.core"},
         "geoloc.training.trainer": {"geoloc.evaluation.metrics"},
         "geoloc.report.collect": {"geoloc.uav.pipeline"},
     }
-    assert _infrastructure_to_domain(graph) == ["geoloc.parallel imports geoloc.localization.cascade"]
+    assert _infrastructure_to_domain(graph) == ["geoloc.run.parallel imports geoloc.localization.cascade"]
     assert _pipeline_to_pipeline(graph) == ["geoloc.uav.pipeline imports geoloc.astronaut.dataset"]

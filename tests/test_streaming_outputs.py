@@ -12,7 +12,7 @@ from shapely.geometry import MultiPolygon, box
 import geoloc.export.gpkg as gpkg
 import geoloc.georef.geojson as gj
 from geoloc.astronaut.outputs import footprint_features, write_outputs
-from geoloc.runloop import Job, Output, run_job
+from geoloc.run.loop import Job, Output, run_job
 from geoloc.uav.metrics import summarize as uav_summarize
 from geoloc.uav.outputs import features as uav_features
 from geoloc.uav.outputs import write_outputs as uav_write_outputs

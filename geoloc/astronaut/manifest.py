@@ -22,7 +22,7 @@ from geoloc.astronaut.layout import prior_problems
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
 from geoloc.errors import InputError, PathEscapeError
 from geoloc.imagefile import truncated
-from geoloc.safepath import resolve_inside
+from geoloc.run.safepath import resolve_inside
 from geoloc.tables import read_csv
 
 QUERY_COLUMNS = ("query_id", "image")

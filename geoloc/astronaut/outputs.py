@@ -20,11 +20,11 @@ import shapely
 from shapely.geometry import shape
 
 from geoloc.astronaut.evaluate import SubsetCounts
-from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
-from geoloc.runloop import Records
+from geoloc.run.atomicio import atomic_write_text, jsonable
+from geoloc.run.loop import Records
 
 FOOTPRINT_PROPS = (
     "query_id",
@@ -48,7 +48,7 @@ FOOTPRINT_PROPS = (
 
 class FootprintFeatures:
     """The run's features, rebuilt on every iteration from ``records()`` (a fresh iterator of query records
-    each call, e.g. :meth:`geoloc.runloop.Records.records`): per query its footprint and uncertainty
+    each call, e.g. :meth:`geoloc.run.loop.Records.records`): per query its footprint and uncertainty
     ellipse, then every ground-truth centre (two passes over the records, none held)."""
 
     def __init__(self, records: Callable[[], Iterable[dict]]):

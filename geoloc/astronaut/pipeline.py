@@ -1,6 +1,6 @@
 """``geoloc astronaut``: verify retrieved candidates, localize each photo's footprint, evaluate.
 
-The run goes through :func:`geoloc.runloop.run_job`: ``queries.jsonl`` and ``candidates.jsonl`` get
+The run goes through :func:`geoloc.run.loop.run_job`: ``queries.jsonl`` and ``candidates.jsonl`` get
 each query as it finishes, ``footprints.geojson`` and ``summary.json`` are rewritten from them in
 dataset order; ``resume=True`` skips the queries already in ``queries.jsonl`` and is refused when
 the protocol, aligner, threshold or dataset differ from the earlier run's (``run.json``). The
@@ -23,7 +23,6 @@ from geoloc.astronaut.outputs import write_outputs
 from geoloc.astronaut.plot import plot_query
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
-from geoloc.atomicio import atomic_write_text
 from geoloc.errors import GeolocError
 from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
@@ -33,9 +32,10 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy, never_accept
 from geoloc.localization.cascade import AlignerSpec, create_aligners
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
-from geoloc.parallel import Recipe
-from geoloc.runloop import Job, Output, Records, RunResult, run_job
-from geoloc.safepath import safe_stem
+from geoloc.run.atomicio import atomic_write_text
+from geoloc.run.loop import Job, Output, Records, RunResult, run_job
+from geoloc.run.parallel import Recipe
+from geoloc.run.safepath import safe_stem
 
 LOGS = ("queries.jsonl", "candidates.jsonl")
 #: run.json keys that must match for ``--resume``.
@@ -254,13 +254,13 @@ def run_astronaut(
     docstring for the files written to ``out_dir``. ``progress(query_id, status)`` is called as each query
     finishes. ``aligner``: an aligner already built (default: the protocol's, built here).
 
-    ``executor``: a :func:`geoloc.parallel.open_executor` result (default: serial, in this process); on Dask
+    ``executor``: a :func:`geoloc.run.parallel.open_executor` result (default: serial, in this process); on Dask
     the workers build the aligner (an ``aligner`` given here is rebuilt there from its name, config, device).
     With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy`; the run's
     ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
     The protocol's ``[export]``: GIS files per localized photo in ``out_dir``/exports.
     ``run_extra``: further run facts for run.json and the summary (the search mode's ``search``).
-    ``skip_bad``: see :func:`geoloc.runloop.run_job`.
+    ``skip_bad``: see :func:`geoloc.run.loop.run_job`.
     """
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
     aligner = job_aligner(protocol, aligner, device, executor)

@@ -41,14 +41,14 @@ from geoloc.astronaut.pipeline import job_aligner, run_astronaut
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.screening import block_peaks, ncc_map, photo_templates
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
-from geoloc.atomicio import atomic_write_text
 from geoloc.config import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap, resize_valid
 from geoloc.georef.crs import from_wgs84, to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import PreparedImage, prepare_image
-from geoloc.runloop import Job, Output, Records, RunResult, run_job
+from geoloc.run.atomicio import atomic_write_text
+from geoloc.run.loop import Job, Output, Records, RunResult, run_job
 
 SEARCH_DIR = "search"
 SEARCH_LOG = "search.jsonl"

@@ -33,7 +33,7 @@ from geoloc.cli.common import (
 )
 from geoloc.georef.geojson import write_geojson
 from geoloc.protocol import resolve_protocol
-from geoloc.safepath import safe_stem
+from geoloc.run.safepath import safe_stem
 
 
 class Photometric(str, enum.Enum):

@@ -52,9 +52,9 @@ from geoloc.cli.common import (
 )
 from geoloc.cli.report import finish_run
 from geoloc.demo.astronaut import ensure_demo
-from geoloc.parallel import open_executor
 from geoloc.protocol import resolve_protocol
-from geoloc.runlock import hold_folder
+from geoloc.run.lock import hold_folder
+from geoloc.run.parallel import open_executor
 
 
 @handle_errors

@@ -9,7 +9,6 @@ from typing import List, Optional
 import typer
 
 from geoloc.aligners.registry import resolve_device
-from geoloc.atomicio import atomic_write_text
 from geoloc.cli.common import (
     DeviceOpt,
     FormatOpt,
@@ -35,6 +34,7 @@ from geoloc.evaluation import report
 from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
 from geoloc.levirgm.dataset import LevirGMDataset
 from geoloc.levirgm.make import default_cache_dir, make_dataset
+from geoloc.run.atomicio import atomic_write_text
 
 
 @handle_errors

@@ -27,11 +27,11 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
-from geoloc.atomicio import jsonable
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.localization.cascade import parse_chain
 from geoloc.localization.rotation import parse_rotation_search
-from geoloc.runloop import check_pipeline, finished_records
+from geoloc.run.atomicio import jsonable
+from geoloc.run.loop import check_pipeline, finished_records
 
 err_console = Console(stderr=True)
 

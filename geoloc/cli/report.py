@@ -15,7 +15,7 @@ from geoloc.errors import GeolocError
 from geoloc.export.stac import PIPELINES, write_run_stac
 from geoloc.georef.raster import GeoRaster
 from geoloc.report.page import write_report
-from geoloc.runlog import iter_records
+from geoloc.run.log import iter_records
 
 
 def _tile_template(value: str | None) -> str | None:

@@ -9,7 +9,6 @@ from typing import List, Optional
 import typer
 
 from geoloc.aligners.registry import resolve_device
-from geoloc.atomicio import atomic_write_text
 from geoloc.cli.common import (
     DeviceOpt,
     OutOpt,
@@ -23,6 +22,7 @@ from geoloc.cli.common import (
 )
 from geoloc.errors import InputError
 from geoloc.levirgm.dataset import torch_dataset
+from geoloc.run.atomicio import atomic_write_text
 from geoloc.training.config import train_preset
 
 

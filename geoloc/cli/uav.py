@@ -46,9 +46,9 @@ from geoloc.cli.common import (
 from geoloc.cli.report import finish_run
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
-from geoloc.parallel import open_executor
 from geoloc.protocol import resolve_protocol
-from geoloc.runlock import hold_folder
+from geoloc.run.lock import hold_folder
+from geoloc.run.parallel import open_executor
 from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, open_regions, run_uav
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.tiles import load_table, shipped_table

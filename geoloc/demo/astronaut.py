@@ -39,7 +39,6 @@ from shapely.geometry import Polygon
 from geoloc.astronaut.camera import DEFAULT_ALTITUDE_KM, FULL_FRAME_MM, ground_distance_km
 from geoloc.astronaut.dataset import CAMERA_FILE
 from geoloc.astronaut.layout import FOOTPRINT_TILES, SURROUND_TILES, CandidateName, QueryName
-from geoloc.atomicio import atomic_folder
 from geoloc.errors import InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import rot_x, rot_z
@@ -48,6 +47,7 @@ from geoloc.georef.crs import from_wgs84, to_wgs84, transform_xy
 from geoloc.georef.footprint import densify_ring
 from geoloc.georef.geojson import feature, feature_collection
 from geoloc.georef.transform import pixel_to_crs, xyz_tile_affine
+from geoloc.run.atomicio import atomic_folder
 from geoloc.sampledata import landsat8_band, sentinel2_band
 
 GENERATOR_VERSION = 3

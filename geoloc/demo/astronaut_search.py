@@ -27,8 +27,8 @@ from pyproj import Geod
 
 from geoloc.astronaut.camera import DEFAULT_ALTITUDE_KM, FULL_FRAME_MM, ground_distance_km
 from geoloc.astronaut.layout import QueryName
-from geoloc.atomicio import atomic_path, atomic_write_text
 from geoloc.demo.astronaut import DEMO_SPECS, _sources, _write_jpeg, simulate_photo, virtual_altitude_m
+from geoloc.run.atomicio import atomic_path, atomic_write_text
 
 VERSION = 1
 #: The demo's photos are square (36 × 36 mm at its focal length); a full-frame 36 × 24 mm camera covers the same

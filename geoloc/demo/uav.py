@@ -25,12 +25,12 @@ import rasterio
 from PIL import Image
 from rasterio.warp import Resampling, calculate_default_transform, reproject
 
-from geoloc.atomicio import atomic_folder
 from geoloc.config import FrozenConfig
 from geoloc.errors import RasterReadError
 from geoloc.geometry.rotation import rot_x, rot_y, rot_z
 from geoloc.georef.crs import WEB_MERCATOR, from_wgs84, to_wgs84
 from geoloc.imaging.stretch import stretch_to_uint8
+from geoloc.run.atomicio import atomic_folder
 from geoloc.sampledata import sentinel2_band, shared_data_dir
 from geoloc.uav.exif import exif_bytes
 from geoloc.uav.release import write_xlsx

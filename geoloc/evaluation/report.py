@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.atomicio import atomic_path
+from geoloc.run.atomicio import atomic_path
 
 #: Method colours (RGB), shared with the HTML report's chart.
 COLORS = [

@@ -21,11 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.atomicio import atomic_path, atomic_write_text
 from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
 from geoloc.georef.crs import WGS84, to_wgs84
 from geoloc.georef.transform import pixel_to_crs
+from geoloc.run.atomicio import atomic_path, atomic_write_text
 
 MAX_GCPS = 300
 

@@ -14,7 +14,7 @@ and written to that level's temporary GeoTIFF as it is made (GDAL's own alpha-aw
 image costs several times more). A VRT declares the levels as the full-resolution temporary's overviews and
 GDAL's COG driver copies it, compressed, overviews included. Memory stays bounded: one block at a time, blocks
 outside the footprint skipped, GDAL's block cache capped. The result replaces ``path`` only when complete, so a killed
-run leaves a hidden ``.*.tmp`` (see :func:`geoloc.atomicio.remove_stale_tmp`), never
+run leaves a hidden ``.*.tmp`` (see :func:`geoloc.run.atomicio.remove_stale_tmp`), never
 a half-written GeoTIFF.
 """
 
@@ -28,12 +28,12 @@ import numpy as np
 import shapely
 from affine import Affine
 
-from geoloc.atomicio import atomic_path, temporary_beside
 from geoloc.errors import InputError
 from geoloc.export.placement import Placement
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel, pixel_to_crs
 from geoloc.imaging import PreparedImage, prepare_image
+from geoloc.run.atomicio import atomic_path, temporary_beside
 
 BLOCK = 1024
 COG_BLOCK = 512

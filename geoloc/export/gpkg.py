@@ -19,8 +19,8 @@ import numpy as np
 import shapely
 from shapely.geometry import shape
 
-from geoloc.atomicio import atomic_path, temporary_beside
 from geoloc.errors import InputError
+from geoloc.run.atomicio import atomic_path, temporary_beside
 
 #: GeoPackage 1.2, not the newest 1.4 that pyogrio's GDAL writes by default: GDAL before 3.7 (QGIS builds
 #: among them) warns on 1.4 files.

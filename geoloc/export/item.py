@@ -4,9 +4,9 @@
 file, ``<key>.vrt`` (the original photo with its GCPs) and ``<key>.points`` (QGIS). Each file is complete or
 absent (atomic renames): with ``resume`` an item whose files all exist is not exported again, an item whose
 export could not be written (a full disk) is not finished, so the resumed run redoes it, and a run
-killed mid-export leaves only hidden temporaries, which the resumed run clears (:mod:`geoloc.runloop`). A placement that
-cannot give a raster (degenerate homography, horizon, antimeridian) yields no files and one reason; it never
-stops the run.
+killed mid-export leaves only hidden temporaries, which the resumed run clears (:mod:`geoloc.run.loop`). A
+placement that cannot give a raster (degenerate homography, horizon, antimeridian) yields no files and one
+reason; it never stops the run.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from geoloc.export.gcps import MAX_GCPS, gcps_from_inliers, write_qgis_points, w
 from geoloc.export.geotiff import load_photo, write_geotiff
 from geoloc.export.placement import Placement
 from geoloc.georef.crs import as_crs
-from geoloc.safepath import safe_stem
+from geoloc.run.safepath import safe_stem
 
 FORMATS = ("geotiff",)
 FOLDER = "exports"

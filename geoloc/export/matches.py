@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.atomicio import atomic_write_bytes, atomic_write_text
 from geoloc.export.gcps import balanced_subset
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
-from geoloc.safepath import safe_stem
+from geoloc.run.atomicio import atomic_write_bytes, atomic_write_text
+from geoloc.run.safepath import safe_stem
 
 FOLDER = "matches"
 MAX_PAIRS = 200

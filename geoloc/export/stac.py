@@ -23,8 +23,8 @@ import rasterio
 from pystac.extensions.projection import ProjectionExtension
 from shapely.geometry import mapping, shape
 
-from geoloc.atomicio import atomic_folder
 from geoloc.georef.geojson import BBoxUnion
+from geoloc.run.atomicio import atomic_folder
 
 FOLDER = "stac"
 #: Lower bound of a capture time nothing tells: astronaut photos were taken aboard the ISS (first module

@@ -20,11 +20,11 @@ from xml.sax.saxutils import escape
 import numpy as np
 from pyproj import Geod
 
-from geoloc.atomicio import atomic_write_text
 from geoloc.errors import InputError, RasterReadError
 from geoloc.georef.crs import WEB_MERCATOR, to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel, xyz_tile_bounds
+from geoloc.run.atomicio import atomic_write_text
 
 TILE_SUFFIXES = (".jpg", ".jpeg", ".png")
 CACHE_MB = 64

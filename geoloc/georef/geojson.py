@@ -13,7 +13,7 @@ import shapely
 from shapely.geometry import mapping
 from shapely.geometry.polygon import orient
 
-from geoloc.atomicio import TMP_SUFFIX, atomic_writer, jsonable
+from geoloc.run.atomicio import TMP_SUFFIX, atomic_writer, jsonable
 
 PRECISION = 7  # decimals: ~1 cm at the equator
 

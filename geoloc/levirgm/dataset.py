@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from geoloc.errors import InputError, RasterReadError
-from geoloc.safepath import resolve_inside
+from geoloc.run.safepath import resolve_inside
 
 
 @dataclasses.dataclass(frozen=True)

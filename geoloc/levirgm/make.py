@@ -16,13 +16,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from geoloc.atomicio import atomic_path, atomic_write_text, atomic_writer
 from geoloc.errors import InputError
 from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig, generate_pair, radiometric_change
 from geoloc.levirgm.dataset import LevirPair
 from geoloc.levirgm.matchability import MatchabilityConfig, PseudoMatchability, pseudo_matchability
 from geoloc.levirgm.sources import SPLITS, AlignedSource, assign_splits, default_sources
+from geoloc.run.atomicio import atomic_path, atomic_write_text, atomic_writer
 
 FORMAT_VERSION = 1
 MIN_BLOCK_VALID = 0.5  # a source's region block is drawn from only when this share of it is valid imagery

@@ -233,7 +233,7 @@ def summarize_attempts(attempts: Iterable[Attempt]) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class AlignerSpec:
-    """What a worker needs to build an aligner (a :class:`geoloc.parallel.Recipe`): registry name (or cascade),
+    """What a worker needs to build an aligner (a :class:`geoloc.run.parallel.Recipe`): registry name (or cascade),
     config (canonical JSON) and device."""
 
     name: str

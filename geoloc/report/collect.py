@@ -31,8 +31,8 @@ from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import prepare_image
 from geoloc.report.quicklook import cog_quicklook, photo_drape, raster_quicklook
-from geoloc.runlog import iter_records
-from geoloc.runloop import RUN_FILE
+from geoloc.run.log import iter_records
+from geoloc.run.loop import RUN_FILE
 from geoloc.uav.pipeline import open_regions
 
 

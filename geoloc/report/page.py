@@ -12,10 +12,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Iterable
 
-from geoloc.atomicio import atomic_write_text
 from geoloc.georef.raster import GeoRaster
 from geoloc.report.chart import pck_svg, risk_coverage_svg
 from geoloc.report.collect import Limits, collect
+from geoloc.run.atomicio import atomic_write_text
 
 REPORT_FILE = "report.html"
 _HERE = resources.files("geoloc.report")

@@ -19,9 +19,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from geoloc.atomicio import atomic_path
 from geoloc.errors import InputError
 from geoloc.models.loretta.quarter_turns import cancel_turns
+from geoloc.run.atomicio import atomic_path
 
 
 def backbone_key(model) -> str:

@@ -27,7 +27,6 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import InputError
 from geoloc.evaluation.metrics import AUC_THRESHOLDS, PCK_THRESHOLDS, endpoint_errors, normalized_to_pixels, pck
 from geoloc.evaluation.metrics import auc as auc_of
@@ -35,6 +34,7 @@ from geoloc.models.loretta import LorettaModel, preset
 from geoloc.models.loretta.checkpoint import atomic_torch_save, load_checkpoint, save_checkpoint, trained_state
 from geoloc.models.loretta.quarter_turns import cancel_turns
 from geoloc.models.loretta.warp import apply_affine, pixel_centers
+from geoloc.run.atomicio import atomic_write_bytes
 from geoloc.training.config import STAGE_NAMES, TrainConfig
 from geoloc.training.feature_cache import CachedFeatures
 

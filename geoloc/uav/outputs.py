@@ -16,12 +16,12 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 import shapely
 
-from geoloc.atomicio import atomic_path
 from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
-from geoloc.runlog import RunLog
-from geoloc.runloop import Records
+from geoloc.run.atomicio import atomic_path
+from geoloc.run.log import RunLog
+from geoloc.run.loop import Records
 
 FRAME_PROPERTIES = (
     "key",
@@ -101,7 +101,7 @@ class _Track:
 
 class RunFeatures:
     """The run's features, rebuilt on every iteration from ``records()`` (a fresh iterator of frame records each
-    call, e.g. :meth:`geoloc.runloop.Records.records`): each frame's features as its record comes, then one
+    call, e.g. :meth:`geoloc.run.loop.Records.records`): each frame's features as its record comes, then one
     trajectory per flight through its GPS positions in id order (ties by key, read in one more pass over the
     records when a flight repeats an id). Of each frame only its :class:`_Track` entry is held; ``smoothed``: the
     sequence step's fields by key (:func:`geoloc.uav.sequence.smoothed_fields`)."""
@@ -157,7 +157,7 @@ def write_outputs(
 
 
 class _InOrder:
-    """The index of a log written in item order, for :class:`~geoloc.runloop.Records`: its records' offsets."""
+    """The index of a log written in item order, for :class:`~geoloc.run.loop.Records`: its records' offsets."""
 
     def __init__(self, offsets: list[int]):
         self._offsets = np.array(offsets, np.int64)

@@ -4,7 +4,7 @@ Outputs in ``out_dir``: ``frames.jsonl`` (one record per frame, written as each 
 with each frame's ``smoothed`` position from the sequence step, :mod:`geoloc.uav.sequence`), ``matches/`` (each
 placed frame's inlier sample, :mod:`geoloc.export.matches`), ``uav.geojson``
 and ``summary.json`` (rebuilt from the log in frame order), ``<region>_overview.png`` with ``plot``. The run
-goes through :func:`geoloc.runloop.run_job`: with ``resume`` the frames already in ``frames.jsonl`` are
+goes through :func:`geoloc.run.loop.run_job`: with ``resume`` the frames already in ``frames.jsonl`` are
 skipped, and a folder whose earlier run used another aligner, aligner config, localization settings,
 dataset or tile table is refused.
 """
@@ -20,15 +20,15 @@ from typing import Callable
 from affine import Affine
 
 from geoloc.aligners.registry import resolve_device
-from geoloc.atomicio import atomic_write_text, jsonable
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
 from geoloc.localization.cascade import AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, distance_m, placed_fields, status_fields
-from geoloc.parallel import SerialExecutor
-from geoloc.runlock import hold_folder
-from geoloc.runloop import Job, Output, Records, RunResult, run_job
+from geoloc.run.atomicio import atomic_write_text, jsonable
+from geoloc.run.lock import hold_folder
+from geoloc.run.loop import Job, Output, Records, RunResult, run_job
+from geoloc.run.parallel import SerialExecutor
 from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import summarize
@@ -263,8 +263,8 @@ def run_uav(
     ``data`` is a dataset folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
 
     ``progress(key, status)`` is called as each frame finishes; ``executor``: a
-    :func:`geoloc.parallel.open_executor` result (default: serial, in this process); ``plot_dir``: one overview
-    PNG per region there; ``skip_bad``: see :func:`geoloc.runloop.run_job`.
+    :func:`geoloc.run.parallel.open_executor` result (default: serial, in this process); ``plot_dir``: one overview
+    PNG per region there; ``skip_bad``: see :func:`geoloc.run.loop.run_job`.
     """
     out_dir = Path(out_dir)
     opened = data if isinstance(data, Regions) else open_regions(data, regions, tile_table)

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import openpyxl
 
-from geoloc.atomicio import atomic_path
 from geoloc.errors import InputError, RasterReadError
+from geoloc.run.atomicio import atomic_path
 from geoloc.uav import exif
 from geoloc.uav.frames import Frame, Region, frame_warnings
 from geoloc.uav.tiles import LOCAL_TABLE_NAME, TileSet, load_table, shipped_table

@@ -24,10 +24,10 @@ import rasterio
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.windows import Window
 
-from geoloc.atomicio import atomic_path
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
 from geoloc.georef.crs import position_problem
 from geoloc.georef.raster import GeoRaster
+from geoloc.run.atomicio import atomic_path
 
 TABLE_FORMAT = "geoloc-uav-tiles/1"
 LOCAL_TABLE_NAME = "tiles.json"

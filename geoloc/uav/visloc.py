@@ -20,7 +20,7 @@ from pathlib import Path
 
 from geoloc.errors import InputError, PathEscapeError
 from geoloc.georef.raster import GeoRaster
-from geoloc.safepath import resolve_inside
+from geoloc.run.safepath import resolve_inside
 from geoloc.tables import read_csv
 from geoloc.uav.frames import Frame, Region, frame_warnings
 from geoloc.uav.tiles import TILE_SUFFIXES, Tile, TileSet, TileSpec

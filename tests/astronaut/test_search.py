@@ -244,7 +244,7 @@ def test_cli_search_mode(search_demo, tmp_path):
 
 
 def test_search_run_on_dask_gives_the_serial_run(search_demo, tmp_path, small_protocol):
-    from geoloc.parallel import open_executor
+    from geoloc.run.parallel import open_executor
 
     photos = load_photos(search_demo / "photos")
     two = dataclasses.replace(photos, queries=photos.queries[:2])

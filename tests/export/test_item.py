@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import rasterio
 
-from geoloc.atomicio import remove_stale_tmp
 from geoloc.errors import ConfigError
 from geoloc.export.item import Exporter, ExportSettings, parse_formats
 from geoloc.geometry.verify import project_points
+from geoloc.run.atomicio import remove_stale_tmp
 from tests.export.conftest import PHOTO_SIZE, REF_CRS, REF_TRANSFORM
 
 

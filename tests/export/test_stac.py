@@ -17,7 +17,7 @@ from shapely.geometry import shape
 
 from geoloc.cli.report import write_stac_for_run
 from geoloc.export.stac import EARLIEST, capture_time, exif_datetime, name_datetime, write_run_stac
-from geoloc.runlog import iter_records
+from geoloc.run.log import iter_records
 
 
 @pytest.fixture(scope="module", params=["astronaut", "uav"])

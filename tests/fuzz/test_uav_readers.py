@@ -13,9 +13,9 @@ from fuzzing import FUZZ, clean_call, snapshot, written
 from hypothesis import given
 from hypothesis import strategies as st
 
-from geoloc.atomicio import jsonable
 from geoloc.errors import GeolocError
 from geoloc.localization.record import STATUSES
+from geoloc.run.atomicio import jsonable
 from geoloc.uav import exif
 from geoloc.uav.localize import LocalizeConfig, read_frame
 from geoloc.uav.pipeline import process_frame

@@ -18,7 +18,7 @@ import shapely
 from geoloc.report.chart import HEIGHT, LEFT, TOP, pck_svg
 from geoloc.report.collect import Limits, collect
 from geoloc.report.page import REPORT_FILE, leaflet_version, render, write_report
-from geoloc.runlog import iter_records
+from geoloc.run.log import iter_records
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 

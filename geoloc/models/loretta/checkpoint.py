@@ -11,10 +11,10 @@ import os
 
 import torch
 
-from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import AlignerUnavailableError, ConfigError, InputError
 from geoloc.models.loretta.config import LorettaConfig
 from geoloc.models.loretta.model import LorettaModel
+from geoloc.run.atomicio import atomic_write_bytes
 
 FORMAT = "geoloc.loretta"
 VERSION = 1

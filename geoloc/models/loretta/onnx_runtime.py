@@ -17,8 +17,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from geoloc.atomicio import atomic_write_bytes
 from geoloc.errors import AlignerUnavailableError
+from geoloc.run.atomicio import atomic_write_bytes
 from geoloc.weights import user_cache_dir
 
 ONNX_HINT = "install the extra: pip install 'geoloc[onnx]'"

@@ -8,7 +8,7 @@ import functools
 import json
 from pathlib import Path
 
-SPECS = Path(__file__).resolve().parent / "specs"
+SPECS = Path(__file__).resolve().parents[1] / "specs"
 
 #: The schema of each run log, by file name (every pipeline names its logs so).
 LOG_SCHEMAS = {

@@ -1,4 +1,4 @@
-"""geoloc.parallel: serial and Dask executors give the same results; one aligner per worker; per-item errors.
+"""geoloc.run.parallel: serial and Dask executors give the same results; one aligner per worker; per-item errors.
 
 One 2-worker local cluster serves the whole module (this machine has 2 shared cores): the UAV
 pipeline on a generated 4-frame flight must give the same records, GeoJSON and metrics as serially.
@@ -12,7 +12,7 @@ import pytest
 
 from geoloc.errors import ConfigError, InputError, UnknownNameError
 from geoloc.localization.cascade import AlignerSpec
-from geoloc.parallel import DaskExecutor, SerialExecutor, open_executor
+from geoloc.run.parallel import DaskExecutor, SerialExecutor, open_executor
 
 TIMING = ("seconds", "timing")
 

@@ -5,7 +5,7 @@ import os
 import pytest
 
 from geoloc.errors import InputError
-from geoloc.runlog import RunLog, iter_records, read_line, read_range
+from geoloc.run.log import RunLog, iter_records, read_line, read_range
 
 
 def test_append_is_durable_and_resume_cuts_a_torn_line(tmp_path):

@@ -4,8 +4,8 @@ import os
 import numpy as np
 import pytest
 
-from geoloc.atomicio import atomic_folder, atomic_path, atomic_write_text, jsonable, remove_stale_tmp
-from geoloc.safepath import safe_stem
+from geoloc.run.atomicio import atomic_folder, atomic_path, atomic_write_text, jsonable, remove_stale_tmp
+from geoloc.run.safepath import safe_stem
 
 
 def test_atomic_write_replaces_existing_and_leaves_no_temporary(tmp_path):

@@ -19,9 +19,9 @@ import time
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
-from geoloc.atomicio import atomic_writer, jsonable, open_nofollow, refuse_link
 from geoloc.errors import InputError
-from geoloc.schemas import log_schema, problem
+from geoloc.run.atomicio import atomic_writer, jsonable, open_nofollow, refuse_link
+from geoloc.run.schemas import log_schema, problem
 
 FSYNC_INTERVAL_S = 0.1
 

@@ -5,11 +5,11 @@ item's key, the task that turns an item into its :class:`Output`, the output of 
 and ``finish``, which writes the outputs (GeoJSON, summary) from the records in item order and returns the
 summary. :func:`run_job` owns the rest, identically for every pipeline:
 
-- the output folder is held for the run (:mod:`geoloc.runlock`): a second run into it is refused, and a
+- the output folder is held for the run (:mod:`geoloc.run.lock`): a second run into it is refused, and a
   killed run's lock is taken over;
 - ``run.json`` holds the run's settings; ``resume`` refuses a folder whose earlier run used other settings;
 - every record is appended and flushed to its log as its item finishes (fsynced within 0.1 s, see
-  :mod:`geoloc.runlog`); related rows (the astronaut candidates) go to further logs, contiguously per item;
+  :mod:`geoloc.run.log`); related rows (the astronaut candidates) go to further logs, contiguously per item;
 - ``run.json`` records the pipeline: a folder another pipeline wrote is refused;
 - ``resume`` reads the main log once into the set of finished keys, cuts a torn last line, drops the lines that
   are not records (and says how many), checks every record against its schema (an invalid one is an error
@@ -18,7 +18,7 @@ summary. :func:`run_job` owns the rest, identically for every pipeline:
   related rows of items that did not finish;
 - every run first removes the hidden temporaries a killed writer left anywhere under the folder;
 - keys are unique: an item whose key an earlier item of the input had is skipped, with one warning line;
-- items run through a :mod:`geoloc.parallel` executor (serial, or Dask); a crashed task still gives its item
+- items run through a :mod:`geoloc.run.parallel` executor (serial, or Dask); a crashed task still gives its item
   a record; ``limit`` keeps the first N items of the input, finished ones included;
 - the outputs are built in item order whatever the executor, from an index of byte offsets into the logs,
   so the run holds no records: memory stays flat in the number of items;
@@ -38,12 +38,12 @@ from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
-from geoloc.atomicio import atomic_write_text, remove_stale_tmp
 from geoloc.errors import ExportFailedError, InputError
-from geoloc.parallel import SerialExecutor
-from geoloc.runlock import hold_folder
-from geoloc.runlog import RunLog, read_line, read_range
-from geoloc.schemas import LOG_SCHEMAS
+from geoloc.run.atomicio import atomic_write_text, remove_stale_tmp
+from geoloc.run.lock import hold_folder
+from geoloc.run.log import RunLog, read_line, read_range
+from geoloc.run.parallel import SerialExecutor
+from geoloc.run.schemas import LOG_SCHEMAS
 
 RUN_FILE = "run.json"
 #: Duplicate keys named in the warning (its count covers all).
@@ -237,7 +237,7 @@ def run_job(
     """Run ``job``; returns (summary, records in item order). See the module docstring.
 
     ``logs``: file names under ``out_dir``, the main log first, then one per related list of :class:`Output`.
-    ``aligner``: an aligner or a :class:`geoloc.parallel.Recipe` (built on the workers), passed to every task.
+    ``aligner``: an aligner or a :class:`geoloc.run.parallel.Recipe` (built on the workers), passed to every task.
     ``progress(key, status)`` is called once per item of the input, finished-earlier ones included.
     ``warn(line)`` gets what the run reports about its input and folder (duplicate keys, unreadable log lines,
     a killed run's lock taken over), by the time ``finish`` runs.

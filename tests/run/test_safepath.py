@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from geoloc.safepath import MAX_STEM, safe_stem
+from geoloc.run.safepath import MAX_STEM, safe_stem
 
 
 def test_a_very_long_key_gets_a_bounded_stem_that_can_be_written_and_stays_distinct(tmp_path):

@@ -9,8 +9,8 @@ import pytest
 
 from geoloc.errors import ExportFailedError, InputError
 from geoloc.export.item import export_failed
-from geoloc.parallel import SerialExecutor
-from geoloc.runloop import RUN_FILE, Job, Output, finished_records, run_job
+from geoloc.run.loop import RUN_FILE, Job, Output, finished_records, run_job
+from geoloc.run.parallel import SerialExecutor
 
 LOGS = ("items.jsonl", "parts.jsonl")
 
@@ -184,7 +184,7 @@ def test_resume_treats_a_line_that_is_not_a_record_as_torn_and_says_so(tmp_path,
 
 
 def test_resume_removes_every_writers_temporaries_anywhere_in_the_folder(tmp_path):
-    from geoloc.atomicio import temporary_beside
+    from geoloc.run.atomicio import temporary_beside
 
     _run(tmp_path, range(2), [])
     gpkg = temporary_beside(tmp_path / "uav.gpkg", ".gpkg")  # what GDAL writes into, named by the GeoPackage writer
@@ -200,7 +200,7 @@ def test_resume_removes_every_writers_temporaries_anywhere_in_the_folder(tmp_pat
 
 
 def test_resume_refuses_records_of_another_schema_version(tmp_path):
-    from geoloc.runloop import check_settings
+    from geoloc.run.loop import check_settings
 
     (tmp_path / "run.json").write_text(json.dumps({"aligner": "sift"}))  # written before schema versions
     with pytest.raises(InputError, match="schema version 1, this version writes 2") as exc:
@@ -279,7 +279,7 @@ def test_a_symbolic_link_inside_the_run_folder_is_refused_not_written_through(tm
 
 
 def test_every_run_removes_a_killed_runs_temporaries_first(tmp_path):
-    from geoloc.atomicio import temporary_beside
+    from geoloc.run.atomicio import temporary_beside
 
     stale = [temporary_beside(tmp_path / "uav.gpkg", ".gpkg"), temporary_beside(tmp_path / "x" / "features")]
     _run(tmp_path, range(2), [])  # not a resume

@@ -20,8 +20,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-from geoloc.atomicio import open_nofollow
 from geoloc.errors import FolderInUseError
+from geoloc.run.atomicio import open_nofollow
 
 LOCK_NAME = ".geoloc.lock"
 

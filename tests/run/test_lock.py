@@ -13,11 +13,11 @@ import sys
 import pytest
 
 from geoloc.errors import FolderInUseError
-from geoloc.runlock import LOCK_NAME, hold_folder
+from geoloc.run.lock import LOCK_NAME, hold_folder
 
 HOLD = """
 import sys, time
-from geoloc.runlock import hold_folder
+from geoloc.run.lock import hold_folder
 with hold_folder(sys.argv[1]):
     print("held", flush=True)
     time.sleep(60)
@@ -73,7 +73,7 @@ def test_a_waiting_run_never_shares_the_folder_with_the_next_holder(tmp_path):
     race = """
 import os, sys, time
 from geoloc.errors import FolderInUseError
-from geoloc.runlock import hold_folder
+from geoloc.run.lock import hold_folder
 folder, marks, end = sys.argv[1], sys.argv[2], time.monotonic() + 3
 while time.monotonic() < end:
     try:
