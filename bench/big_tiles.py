@@ -29,7 +29,7 @@ from pathlib import Path
 
 PIPELINE_CHILD = r"""
 import json, sys, time
-from geoloc.protocol import resolve_protocol
+from geoloc.config.protocol import resolve_protocol
 from geoloc.uav.pipeline import run_uav
 from geoloc.uav.protocol import UavProtocol
 import cv2, rasterio  # the run's imports, counted in the baseline of both sizes alike

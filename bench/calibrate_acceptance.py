@@ -52,9 +52,10 @@ def main() -> None:
     from geoloc.astronaut.pipeline import make_aligner, run_calibration
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.astronaut.specs import Dataset
+    from geoloc.config.cascade import parse_chain
     from geoloc.demo.astronaut import STATION_SPECS, ensure_demo
     from geoloc.errors import InputError
-    from geoloc.localization.cascade import parse_chain
+    from geoloc.localization.acceptance import FixedRule
     from geoloc.sampledata import shared_data_dir
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -103,7 +104,7 @@ def main() -> None:
                 pass
             real_records += _records(out / f"real-{root.name}-{tag}")
     order = list(dict.fromkeys(label for labels in orders for label in labels))
-    fallback = protocol.acceptance.fixed_rule()
+    fallback = FixedRule.from_settings(protocol.acceptance)
     policy = calibrate_candidates(
         gen_records, fallback, "calibrated on photo-like generated pairs (bench/calibrate_acceptance.py)"
     )

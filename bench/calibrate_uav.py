@@ -54,7 +54,7 @@ def _shift_gps(region_dir: Path, east_m: float, north_m: float) -> None:
 
 
 def _records(data: Path, aligner: str, acceptance: dict | None = None) -> list[dict]:
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 

@@ -36,7 +36,7 @@ SETS = ("aims-real", "aims-real-hard", "astronaut-demo", "uav-demo", "pairs")
 def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | None) -> dict:
     from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import Protocol
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
 
     p = resolve_protocol(
         Protocol,
@@ -57,8 +57,8 @@ def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | N
 
 
 def _uav(spec: str, photometric: str, frames: int) -> dict:
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
-    from geoloc.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -82,7 +82,8 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
 
 
 def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
-    from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings, localize
+    from geoloc.config.match import MatchSettings
+    from geoloc.localization import AcceptancePolicy, FixedRule, localize
     from geoloc.localization.cascade import create_aligners
     from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 

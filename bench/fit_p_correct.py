@@ -165,8 +165,8 @@ def reliability(ps: list[float], ys: list[bool], bins=(0.0, 0.1, 0.5, 0.9, 0.99,
 
 def main() -> None:
     from geoloc.astronaut.protocol import load_protocol
-    from geoloc.localization.acceptance import AcceptancePolicy
-    from geoloc.localization.cascade import parse_chain
+    from geoloc.config.cascade import parse_chain
+    from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
     from geoloc.sampledata import shared_data_dir
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -240,7 +240,7 @@ def main() -> None:
     }
     if args.write is not None:
         policy = AcceptancePolicy(
-            protocol.acceptance.fixed_rule(),
+            FixedRule.from_settings(protocol.acceptance),
             full,
             f"p_correct fitted by bench/fit_p_correct.py on {len(photos)} real photos",
         )

@@ -65,8 +65,8 @@ def _case(run, n_workers: int) -> dict:
 
 
 def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
-    from geoloc.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 

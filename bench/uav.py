@@ -152,8 +152,8 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
 
 def fps(aligners: list[str], frames: int) -> dict:
     from geoloc.aligners.registry import available
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
-    from geoloc.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 

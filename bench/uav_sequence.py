@@ -86,8 +86,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="keep the flights and runs in this folder")
     args = ap.parse_args()
 
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import demo_source, load_map
-    from geoloc.protocol import resolve_protocol
     from geoloc.run.log import iter_records
     from geoloc.uav.pipeline import LOG_NAME, run_uav
     from geoloc.uav.protocol import UavProtocol

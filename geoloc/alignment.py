@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from geoloc.aligners.registry import config_class
+from geoloc.config.protocol import PipelineProtocol
 from geoloc.errors import AlignerUnavailableError, DegenerateGeometryError
 from geoloc.export.item import Exporter, ExportSettings
 from geoloc.geometry.verify import image_corners, project_points
@@ -20,9 +22,9 @@ from geoloc.georef.geojson import footprint_feature
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.localization import build_chain, localize
+from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields, status_fields
 from geoloc.plotting import draw_matches, write_png
-from geoloc.protocol import PipelineProtocol
 
 #: The footprint's properties, from the result.
 FOOTPRINT_PROPERTIES = (
@@ -50,6 +52,7 @@ class AlignProtocol(PipelineProtocol):
     export: ExportSettings = ExportSettings()
 
     default_preset = "align"
+    aligner_config_class = staticmethod(config_class)
 
 
 def align_pair(
@@ -96,7 +99,7 @@ def align_pair(
         q,
         r,
         settings=match,
-        policy=protocol.acceptance.policy(),
+        policy=AcceptancePolicy.from_settings(protocol.acceptance),
         footprint_side_px=footprint_px,
         reference_transform=reference.transform if reference.georeferenced else None,
         reference_crs=reference.crs if reference.georeferenced else None,

@@ -19,12 +19,13 @@ from geoloc.astronaut.pipeline import make_aligner
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.specs import CandidateSpec, QuerySpec
 from geoloc.astronaut.verify import QueryOutcome, verify_query
+from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
+from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import build_chain, create_aligners
 from geoloc.localization.core import Localization, localize
-from geoloc.protocol import resolve_protocol
 from geoloc.uav.localize import FrameLocalization, read_frame
 from geoloc.uav.localize import localize_frame as _localize_frame
 from geoloc.uav.protocol import UavProtocol
@@ -56,7 +57,7 @@ def align(
         qry,
         ref,
         settings=proto.match,
-        policy=proto.acceptance.policy(),
+        policy=AcceptancePolicy.from_settings(proto.acceptance),
         reference_transform=ref.transform if georef else None,
         reference_crs=ref.crs if georef else None,
     )
@@ -113,7 +114,7 @@ def localize_photo(
             nadir=nadir,
         )
     al = make_aligner(proto.aligner, proto, device)
-    return verify_query(spec, al, proto, proto.acceptance.policy())
+    return verify_query(spec, al, proto, AcceptancePolicy.from_settings(proto.acceptance))
 
 
 def localize_frame(
@@ -150,7 +151,7 @@ def localize_frame(
         al,
         proto.localize,
         proto.match,
-        proto.acceptance.policy(),
+        AcceptancePolicy.from_settings(proto.acceptance),
         yaw=yaw_deg,
         alt=altitude_m,
     )

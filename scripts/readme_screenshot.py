@@ -16,8 +16,8 @@ from geoloc.run.atomicio import atomic_write_bytes
 
 
 def _run_demo(out: Path) -> None:
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
-    from geoloc.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 

@@ -147,7 +147,7 @@ def uav_export_run(uav_demo, tmp_path_factory):
     """:func:`uav_demo` localized by SIFT with --export geotiff: (run folder, the flight's regions as opened). SIFT
     finds fewer than the preset's 1000 correspondences on these small frames; with that floor off they are
     localized, so they are exported (a weak frame is not)."""
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.pipeline import open_regions, run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -189,7 +189,7 @@ def uav_flight(tmp_path_factory):
 @pytest.fixture(scope="session")
 def uav_reference(uav_flight, tmp_path_factory):
     """The uninterrupted run of :func:`uav_flight` (crop 320, cpu): what every interrupted run must end with."""
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 

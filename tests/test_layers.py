@@ -26,7 +26,6 @@ LAYERS: dict[str, int] = {
     "levirgm": 5,
     "synthetic": 5,
     "alignment": 5,
-    "protocol": 5,
     "report": 5,
     # aligners, models, and the localization core and exports built on them
     "aligners": 4,
@@ -38,9 +37,8 @@ LAYERS: dict[str, int] = {
     "georef": 3,
     "imaging": 3,
     "plotting": 3,
-    # base utilities
+    # base utilities; config: settings, presets and the protocol every preset shares (imports only errors)
     "config": 2,
-    "presets": 2,
     "tables": 2,
     "sampledata": 2,
     "weights": 2,
@@ -169,7 +167,7 @@ def test_the_checks_see_a_cycle_and_an_upward_import():
         > _layer("geoloc.uav.pipeline")
         > _layer("geoloc.aligners.base")
         > _layer("geoloc.georef.raster")
-        > _layer("geoloc.config")
+        > _layer("geoloc.config.protocol")
         > _layer("geoloc.errors")
     )
 
@@ -222,6 +220,17 @@ def _pipeline_to_pipeline(graph: dict[str, set[str]]) -> list[str]:
 
 def test_infrastructure_imports_no_domain():
     found = _infrastructure_to_domain(_graph())
+    assert not found, "\n".join(found)
+
+
+def test_config_imports_only_errors():
+    """Settings, presets and protocols are read without building anything: geoloc.config knows only the errors."""
+    found = sorted(
+        f"{a} imports {b}"
+        for a, bs in _graph().items()
+        for b in bs
+        if _part(a) == "config" and _part(b) not in {"config", "errors"}
+    )
     assert not found, "\n".join(found)
 
 

@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import AlignerUnavailableError, ConfigError, InputError
 from geoloc.imaging import prepare_image
 

@@ -28,7 +28,7 @@ import dataclasses
 import numpy as np
 
 from geoloc.aligners.base import Availability, Correspondences, DetectorAligner, Features
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import ConfigError
 
 _MIN_SIDE = 16  # smaller images give no keypoints (and some OpenCV detectors reject them)

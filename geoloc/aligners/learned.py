@@ -26,7 +26,7 @@ import numpy as np
 
 from geoloc.aligners.base import Availability, Correspondences, DetectorAligner, Features
 from geoloc.aligners.registry import resolve_device
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.weights import (
     EXTRA_HINT,
     LIGHTGLUE_WEIGHTS_HINT,

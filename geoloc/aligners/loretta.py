@@ -16,7 +16,7 @@ import numpy as np
 
 from geoloc.aligners.base import Aligner, Availability, Correspondences
 from geoloc.aligners.registry import resolve_device
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.weights import EXTRA_HINT, weights_path
 

@@ -6,6 +6,7 @@ import importlib
 import importlib.metadata
 
 from geoloc.aligners.base import Aligner, Availability
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import UnknownNameError
 
 # name -> "module:Class"; modules are imported only when the aligner is asked for.
@@ -55,6 +56,12 @@ def get_aligner_class(name: str) -> type[Aligner]:
         _REGISTERED.setdefault(name, cls)
         return cls
     raise UnknownNameError(f"unknown aligner {name!r}", hint=f"known aligners: {', '.join(list_aligners())}")
+
+
+def config_class(name: str) -> type[FrozenConfig] | None:
+    """The Config of aligner ``name``; None when no aligner of that name is registered (a plugin not installed
+    here): what a preset's ``[aligners.<name>]`` table is checked against."""
+    return get_aligner_class(name).Config if name in list_aligners() else None
 
 
 def available(name: str, config=None) -> Availability:

@@ -23,7 +23,7 @@ import re
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import ConfigError
 
 EARTH_RADIUS_KM = 6371.0

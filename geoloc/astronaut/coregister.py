@@ -22,7 +22,8 @@ import math
 import numpy as np
 
 from geoloc.aligners.base import Aligner
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.frozen import FrozenConfig, setting
+from geoloc.config.match import MatchSettings
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.rotation import quarter_turns
@@ -30,7 +31,7 @@ from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel
 from geoloc.imaging.stretch import prepare_image
-from geoloc.localization.core import MatchSettings, register, screen
+from geoloc.localization.core import register, screen
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference
@@ -39,7 +40,7 @@ from geoloc.localization.views import Guide, QueryViews, Reference
 @dataclasses.dataclass(frozen=True)
 class CoregConfig(FrozenConfig):
     """``[coregistration]`` of the astronaut presets: the iterations around the ``[match]`` step
-    (:class:`~geoloc.localization.core.MatchSettings`, whose pixels are those of an ``image_size`` crop)."""
+    (:class:`~geoloc.config.match.MatchSettings`, whose pixels are those of an ``image_size`` crop)."""
 
     image_size: int = 512  # query and crop side in pixels (EarthMatch default 1024)
     iterations: int = 4  # EarthMatch: 4

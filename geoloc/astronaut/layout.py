@@ -23,7 +23,7 @@ from pathlib import Path
 
 from shapely.geometry import box
 
-from geoloc.config import Range
+from geoloc.config.frozen import Range
 from geoloc.errors import GeoreferenceError, InputError
 from geoloc.georef.footprint import area_km2
 from geoloc.georef.transform import tile_corner_latlon, xyz_tile_bounds

@@ -29,7 +29,7 @@ from geoloc.export.matches import write_inliers
 from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
-from geoloc.localization.acceptance import AcceptancePolicy, never_accept
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, never_accept
 from geoloc.localization.cascade import AlignerSpec, create_aligners
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
 from geoloc.run.atomicio import atomic_write_text
@@ -215,7 +215,7 @@ def run_calibration(
     _, records = _run_queries(
         dataset, aligner, protocol, never_accept(), out_dir, resume, None, info, None, progress, executor, warn=warn
     )
-    fallback = protocol.acceptance.fixed_rule()
+    fallback = FixedRule.from_settings(protocol.acceptance)
     policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback, f"calibrated on {dataset.root}")
     atomic_write_text(out_dir / "calibration.json", json.dumps(policy.to_dict(), indent=2))
     return policy
@@ -250,7 +250,7 @@ def run_astronaut(
     skip_bad: bool = False,
 ) -> RunResult:
     """Localize every query of a dataset (the first ``limit`` at most) with ``protocol`` (its aligner and every
-    setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line); see the module
+    setting: :func:`geoloc.config.protocol.resolve_protocol` merges a preset and the command line); see the module
     docstring for the files written to ``out_dir``. ``progress(query_id, status)`` is called as each query
     finishes. ``aligner``: an aligner already built (default: the protocol's, built here).
 

@@ -5,14 +5,15 @@ from __future__ import annotations
 import dataclasses
 import os
 
+from geoloc.aligners.registry import config_class
 from geoloc.astronaut.camera import PriorSettings
 from geoloc.astronaut.coregister import CoregConfig
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.acceptance import AcceptanceSettings
+from geoloc.config.frozen import FrozenConfig, setting
+from geoloc.config.match import MatchSettings
+from geoloc.config.protocol import PipelineProtocol
+from geoloc.config.protocol import load_protocol as load_schema
 from geoloc.export.item import ExportSettings
-from geoloc.localization.acceptance import AcceptanceSettings
-from geoloc.localization.core import MatchSettings
-from geoloc.protocol import PipelineProtocol
-from geoloc.protocol import load_protocol as load_schema
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,7 +25,8 @@ class EvalConfig(FrozenConfig):
 
 @dataclasses.dataclass(frozen=True)
 class Protocol(PipelineProtocol):
-    """An astronaut protocol preset (``pipelines/earthmatch-*.toml``); read by :func:`geoloc.presets.parse_preset`."""
+    """An astronaut protocol preset (``pipelines/earthmatch-*.toml``); read by
+    :func:`geoloc.config.presets.parse_preset`."""
 
     match: MatchSettings = MatchSettings(min_inliers=1)  # EarthMatch: a candidate with no inliers is dropped
     coregistration: CoregConfig = CoregConfig()
@@ -34,6 +36,7 @@ class Protocol(PipelineProtocol):
     export: ExportSettings = ExportSettings()  # what --export writes (not a resume key: see run.json "export")
 
     default_preset = "earthmatch-aims"
+    aligner_config_class = staticmethod(config_class)
 
     def to_dict(self) -> dict:
         return {

@@ -41,7 +41,7 @@ from geoloc.astronaut.pipeline import job_aligner, run_astronaut
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.screening import block_peaks, ncc_map, photo_templates
 from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap, resize_valid
 from geoloc.georef.crs import from_wgs84, to_wgs84

@@ -76,7 +76,7 @@ def acceptance_policy(threshold, protocol: Protocol) -> AcceptancePolicy:
     the protocol's shipped calibrated rules (``[acceptance] rules``) for the aligners they name."""
     if isinstance(threshold, AcceptancePolicy):
         return threshold
-    return protocol.acceptance.policy(min_inliers=float(threshold))
+    return AcceptancePolicy.from_settings(protocol.acceptance, min_inliers=float(threshold))
 
 
 def _round(ev: dict) -> dict:

@@ -31,8 +31,8 @@ from geoloc.cli.common import (
     print_json,
     shared_overrides,
 )
+from geoloc.config.protocol import resolve_protocol
 from geoloc.georef.geojson import write_geojson
-from geoloc.protocol import resolve_protocol
 from geoloc.run.safepath import safe_stem
 
 

@@ -51,8 +51,8 @@ from geoloc.cli.common import (
     shared_overrides,
 )
 from geoloc.cli.report import finish_run
+from geoloc.config.protocol import resolve_protocol
 from geoloc.demo.astronaut import ensure_demo
-from geoloc.protocol import resolve_protocol
 from geoloc.run.lock import hold_folder
 from geoloc.run.parallel import open_executor
 

@@ -27,9 +27,9 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from typer.core import TyperGroup
 
+from geoloc.config.cascade import parse_chain
+from geoloc.config.match import parse_rotation_search
 from geoloc.errors import ConfigError, GeolocError, InputError
-from geoloc.localization.cascade import parse_chain
-from geoloc.localization.rotation import parse_rotation_search
 from geoloc.run.atomicio import jsonable
 from geoloc.run.loop import check_pipeline, finished_records
 

@@ -44,9 +44,9 @@ from geoloc.cli.common import (
     shared_overrides,
 )
 from geoloc.cli.report import finish_run
+from geoloc.config.protocol import resolve_protocol
 from geoloc.demo.uav import demo_config, ensure_demo
 from geoloc.errors import InputError
-from geoloc.protocol import resolve_protocol
 from geoloc.run.lock import hold_folder
 from geoloc.run.parallel import open_executor
 from geoloc.uav.pipeline import GEOJSON_NAME, GPKG_NAME, LOG_NAME, SUMMARY_NAME, open_regions, run_uav

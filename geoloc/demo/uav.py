@@ -25,7 +25,7 @@ import rasterio
 from PIL import Image
 from rasterio.warp import Resampling, calculate_default_transform, reproject
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import RasterReadError
 from geoloc.geometry.rotation import rot_x, rot_y, rot_z
 from geoloc.georef.crs import WEB_MERCATOR, from_wgs84, to_wgs84

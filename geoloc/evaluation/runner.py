@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from geoloc.aligners.registry import create_aligner
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.frozen import FrozenConfig, setting
 from geoloc.errors import GeolocError
 from geoloc.evaluation import metrics as M
 from geoloc.geometry.verify import estimate_affine, estimate_homography

@@ -15,7 +15,7 @@ import dataclasses
 import os
 from pathlib import Path
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import ConfigError, GeolocError
 from geoloc.export.gcps import MAX_GCPS, gcps_from_inliers, write_qgis_points, write_vrt
 from geoloc.export.geotiff import load_photo, write_geotiff

@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from geoloc.config.match import PHOTOMETRIC_MODES
 from geoloc.errors import ConfigError
-
-MODES = ("none", "clahe", "standardize", "gradient")
 
 
 def _channels(image: np.ndarray) -> list[np.ndarray]:
@@ -57,10 +56,12 @@ def gradient(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def normalize(image: np.ndarray, mask: np.ndarray, mode: str) -> np.ndarray:
-    """``image`` under photometric normalization ``mode`` (one of :data:`MODES`)."""
+    """``image`` under photometric normalization ``mode`` (one of :data:`~geoloc.config.match.PHOTOMETRIC_MODES`)."""
     if mode == "none":
         return image
     ops = {"clahe": clahe, "standardize": standardize, "gradient": gradient}
     if mode not in ops:
-        raise ConfigError(f"unknown photometric normalization {mode!r}", hint=f"choose one of {', '.join(MODES)}")
+        raise ConfigError(
+            f"unknown photometric normalization {mode!r}", hint=f"choose one of {', '.join(PHOTOMETRIC_MODES)}"
+        )
     return ops[mode](image, mask)

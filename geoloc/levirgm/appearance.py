@@ -15,7 +15,7 @@ import dataclasses
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import InputError
 from geoloc.levirgm.appearance import AppearanceConfig, photo_appearance
 from geoloc.levirgm.dataset import LevirPair

@@ -31,7 +31,7 @@ import dataclasses
 
 import numpy as np
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import GeolocError, InputError
 from geoloc.levirgm.tps import ThinPlateSpline
 

@@ -3,8 +3,8 @@ views (rotation, scale, photometric normalization) → match → homography → 
 → footprint, through one aligner or a cascade."""
 
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule, fit_rule
-from geoloc.localization.cascade import AlignerChain, Attempt, build_chain, parse_aligner_spec
-from geoloc.localization.core import Localization, MatchSettings, localize
+from geoloc.localization.cascade import AlignerChain, Attempt, build_chain
+from geoloc.localization.core import Localization, localize
 
 __all__ = [
     "AcceptancePolicy",
@@ -13,9 +13,7 @@ __all__ = [
     "CalibratedRule",
     "FixedRule",
     "Localization",
-    "MatchSettings",
     "build_chain",
     "fit_rule",
     "localize",
-    "parse_aligner_spec",
 ]

@@ -14,7 +14,8 @@ Two rules, both judging an evidence dict (:mod:`geoloc.localization.evidence`) a
   true/false acceptances there are kept in ``operating_point``.
 
 An :class:`AcceptancePolicy` holds one rule per aligner (the fixed rule for those without calibration);
-:class:`AcceptanceSettings`, a preset's ``[acceptance]``, is the fixed rule and the calibrated rules to add.
+:meth:`AcceptancePolicy.from_settings` makes it from a preset's ``[acceptance]``
+(:class:`geoloc.config.acceptance.AcceptanceSettings`: the fixed rule's thresholds and the calibrated rules to add).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.acceptance import AcceptanceSettings, AcceptanceThresholds
 from geoloc.errors import InputError
 
 
@@ -68,12 +69,13 @@ CLASSIFIER_FEATURES = tuple(list(CLASSIFIER_INPUTS)[:8])
 
 
 @dataclasses.dataclass(frozen=True)
-class FixedRule(FrozenConfig):
-    min_inliers: float = setting(30.0, ge=0)
-    min_matches: float = setting(0.0, ge=0)
-    min_inlier_ratio: float = setting(0.0, ge=0, le=1)
-    min_pair_confidence: float = setting(0.0, ge=0, le=1)
-    min_structure: float = setting(0.0, ge=0, le=1)  # dense aligners (0: not required)
+class FixedRule(AcceptanceThresholds):
+    @classmethod
+    def from_settings(cls, settings: AcceptanceThresholds, **changes) -> "FixedRule":
+        """The fixed rule of a preset's ``[acceptance]``, with ``changes`` (e.g. ``min_inliers=math.inf``: nothing
+        accepted)."""
+        values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(AcceptanceThresholds)}
+        return cls(**{**values, **changes})
 
     def judge(self, ev: dict) -> tuple[bool, str, float]:
         conf = ev.get("pair_confidence")
@@ -254,28 +256,16 @@ class AcceptancePolicy:
             "aligners": {k: v.to_dict() for k, v in self.rules.items()},
         }
 
+    @classmethod
+    def from_settings(cls, settings: AcceptanceSettings, **changes) -> "AcceptancePolicy":
+        """The policy of a preset's ``[acceptance]``: its fixed rule (with ``changes``) and the calibrated
+        ``rules``, when given."""
+        fixed = cls(FixedRule.from_settings(settings, **changes))
+        return fixed.with_rules(load_policy(settings.rules)) if settings.rules else fixed
+
     def with_rules(self, other: "AcceptancePolicy") -> "AcceptancePolicy":
         """This policy's default with ``other``'s per-aligner rules added (``other`` wins for an aligner in both)."""
         return AcceptancePolicy(self.default, {**self.rules, **other.rules}, other.source)
-
-
-@dataclasses.dataclass(frozen=True)
-class AcceptanceSettings(FixedRule):
-    """``[acceptance]`` of every protocol: the fixed rule (its thresholds are this section's keys) and ``rules``,
-    a calibration.json (``--calibrate-on``, bench/calibrate_acceptance.py) whose calibrated rules replace the
-    fixed one for the aligners it names."""
-
-    rules: str = ""
-
-    def fixed_rule(self, **changes) -> FixedRule:
-        """The fixed rule of this section, with ``changes`` (e.g. ``min_inliers=math.inf``: nothing accepted)."""
-        values = {f.name: getattr(self, f.name) for f in dataclasses.fields(FixedRule)}
-        return FixedRule(**{**values, **changes})
-
-    def policy(self, **changes) -> AcceptancePolicy:
-        """The acceptance policy: the fixed rule (with ``changes``) and the calibrated ``rules``, when given."""
-        fixed = AcceptancePolicy(self.fixed_rule(**changes))
-        return fixed.with_rules(load_policy(self.rules)) if self.rules else fixed
 
 
 #: Where the shipped acceptance rules live: a ``rules`` value that is a bare file name found here names one.

@@ -13,52 +13,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
 import time
 from typing import Callable, Iterable
 
 from geoloc.aligners.base import Aligner
 from geoloc.aligners.registry import create_aligner, get_aligner_class, resolve_device
+from geoloc.config.cascade import chain_name, parse_aligner_spec, parse_chain
 from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
 
 MODES = ("first", "best")
-
-
-def parse_chain(spec) -> list[tuple[str, bool]]:
-    """``"sift+loretta"``, ``"loretta>sift"``, ``["sift", "loretta"]`` or ``"sift"`` → (name, guided) in order,
-    guided meaning "starts from the previous aligner's placements" (no repeated entries)."""
-    if isinstance(spec, str):
-        entries, guided = [], False
-        tokens = re.split(r"([+>])", spec)
-        if len(tokens) > 1 and any(not t.strip() for t in tokens[::2]):
-            raise ConfigError(
-                f"aligner cascade {spec!r} has an empty name beside a '+' or '>'",
-                hint="e.g. --aligner sift+loretta or --aligner loretta>sift",
-            )
-        for token in tokens:
-            if token in ("+", ">"):
-                guided = token == ">"
-            elif token.strip():
-                entries.append((token.strip(), guided and bool(entries)))
-    else:
-        entries = [(str(s).strip(), False) for s in spec if str(s).strip()]
-    entries = list(dict.fromkeys(entries))
-    if not entries:
-        raise ConfigError(
-            f"no aligner named in {spec!r}",
-            hint="e.g. --aligner sift, --aligner sift+loretta or --aligner loretta>sift",
-        )
-    return entries
-
-
-def parse_aligner_spec(spec) -> list[str]:
-    """The aligner names of a spec (:func:`parse_chain`), in order, each once."""
-    return list(dict.fromkeys(name for name, _ in parse_chain(spec)))
-
-
-def chain_name(entries) -> str:
-    """(name, guided) pairs → the spec they spell: ``sift+loretta>sift``."""
-    return "".join(("" if i == 0 else ">" if guided else "+") + name for i, (name, guided) in enumerate(entries))
 
 
 @dataclasses.dataclass
@@ -94,7 +57,8 @@ class AlignerChain:
 
     @property
     def config(self) -> dict:
-        """The :func:`cascade_config` this chain is rebuilt from (a Dask worker builds its own)."""
+        """The :func:`~geoloc.config.cascade.cascade_config` this chain is rebuilt from (a Dask worker builds its
+        own)."""
         return {
             "cascade": self.mode,
             "aligners": {e.name: e.aligner.config.to_dict() for e in self.entries if e.aligner is not None},
@@ -136,18 +100,9 @@ def build_chain(
     return AlignerChain(entries, mode)
 
 
-def cascade_config(spec: str, configs: dict, mode: str = "first") -> dict:
-    """The config an aligner spec is built from: one aligner's settings from ``configs`` (name → settings), or
-    for a cascade ``{"cascade": mode, "aligners": {name: settings, ...}}`` (what :func:`create_aligners` and
-    a Dask worker take)."""
-    names = parse_aligner_spec(spec)
-    if len(parse_chain(spec)) == 1:
-        return dict(configs.get(names[0], {}))
-    return {"cascade": mode, "aligners": {n: dict(configs.get(n, {})) for n in names}}
-
-
 def create_aligners(spec: str, config: dict | None = None, device: str = "cpu"):
-    """An aligner, or for ``a+b`` an :class:`AlignerChain`, from :func:`cascade_config`'s config."""
+    """An aligner, or for ``a+b`` an :class:`AlignerChain`, from the config
+    :func:`~geoloc.config.cascade.cascade_config` gives."""
     parsed = parse_chain(spec)
     if len(parsed) == 1:
         return create_aligner(parsed[0][0], config, device)

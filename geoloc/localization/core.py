@@ -14,45 +14,17 @@ import time
 
 import numpy as np
 
-from geoloc.config import FrozenConfig, setting
-from geoloc.errors import ConfigError, GeolocError
+from geoloc.config.match import MatchSettings
+from geoloc.errors import GeolocError
 from geoloc.geometry.verify import MIN_MATCHES_H, check_homography, estimate_affine, project_points
 from geoloc.georef.footprint import footprint_from_homography
 from geoloc.imaging import prepare_image
-from geoloc.imaging.photometric import MODES as PHOTOMETRIC_MODES
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
-from geoloc.localization.rotation import parse_rotation_search, search_angles
+from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
-
-
-@dataclasses.dataclass(frozen=True)
-class MatchSettings(FrozenConfig):
-    """``[match]`` of every protocol, and ``geoloc align``'s options: how a query is matched and verified against
-    a reference. Pixels are reference pixels (the astronaut coregistration: pixels of an ``image_size`` crop)."""
-
-    method: str = "magsac"  # robust estimator: magsac | ransac | lmeds
-    threshold: float = setting(3.0, gt=0)  # inlier threshold, pixels
-    min_inliers: int = setting(10, ge=1)  # fewer: no usable homography (a fit among random matches)
-    max_area_ratio: float = setting(9.0, gt=0)  # projected query area ≤ this × reference area
-    rotation_search: str = "hint"  # none | hint | quarter | auto | degrees "0,180" (geoloc.localization.rotation)
-    rotation_step_deg: float = setting(0.0, ge=0)  # "auto": search step (0: the aligner's declared step)
-    coarse_size: int = setting(256, ge=0)  # several angles: searched at this side, the best one at full size (0: off)
-    max_iters: int = setting(10000, ge=1)  # robust estimator iterations
-    confidence: float = setting(0.999, gt=0, lt=1)  # … and confidence
-    guided_radius: float = setting(24.0, gt=0)  # after ``a>b``: b matches within this radius of a's placement
-    photometric: str = "none"  # none | clahe | standardize | gradient, on both images
-
-    def __post_init__(self):
-        parse_rotation_search(self.rotation_search)
-        if self.method not in ("magsac", "ransac", "lmeds"):
-            raise ConfigError(f"method must be magsac, ransac or lmeds, not {self.method!r}")
-        if self.photometric not in PHOTOMETRIC_MODES:
-            raise ConfigError(f"photometric must be one of {', '.join(PHOTOMETRIC_MODES)}, not {self.photometric!r}")
-        if self.min_inliers < 1 or self.threshold <= 0 or self.coarse_size < 0 or self.rotation_step_deg < 0:
-            raise ConfigError("need min_inliers ≥ 1, threshold > 0, coarse_size ≥ 0, rotation_step_deg ≥ 0")
 
 
 @dataclasses.dataclass

@@ -12,49 +12,15 @@ The search starts from a hint (the astronaut photo's rotation metadata, a UAV fr
   for a rotation-invariant aligner;
 - degrees, comma-separated (``"0,180"``): these quarter turns from the hint, in that order.
 
-The hint orders the search, it is not taken as the truth: the best-matching angle wins.
+The hint orders the search, it is not taken as the truth: the best-matching angle wins. A value is read by
+:func:`geoloc.config.match.parse_rotation_search`.
 """
 
 from __future__ import annotations
 
 import math
 
-from geoloc.errors import ConfigError
-
-#: The named modes (a list of degrees is the other spelling).
-MODES = ("none", "hint", "quarter", "auto")
-#: Spellings of earlier versions → the mode that replaced them.
-RENAMED_MODES = {"all": "quarter"}
-
-
-def parse_rotation_search(spec: str) -> str | tuple[float, ...]:
-    """A ``rotation_search`` value → one of :data:`MODES`, or the turns (degrees, multiples of 90) of a list;
-    :class:`ConfigError` naming the modes otherwise."""
-    s = str(spec).strip().lower()
-    if s in MODES:
-        return s
-    if s in RENAMED_MODES:
-        raise ConfigError(
-            f"rotation_search {spec!r} is now {RENAMED_MODES[s]!r}",
-            hint=f"rotation_search: {', '.join(MODES)} or degrees like \"0,180\"",
-        )
-    turns = []
-    for part in (p for p in s.replace(" ", "").split(",") if p):
-        try:
-            deg = float(part)
-        except ValueError:
-            raise ConfigError(
-                f"rotation_search must be {', '.join(MODES)} or degrees like \"0,180\", not {spec!r}"
-            ) from None
-        if not math.isfinite(deg) or deg % 90:
-            raise ConfigError(
-                f"rotation_search {spec!r}: {part} is not a multiple of 90°",
-                hint="give quarter turns such as \"0,180\", or the mode quarter or auto",
-            )
-        turns.append(deg % 360.0)
-    if not turns:
-        raise ConfigError(f"rotation_search must be {', '.join(MODES)} or degrees like \"0,180\", not {spec!r}")
-    return tuple(dict.fromkeys(turns))
+from geoloc.config.match import parse_rotation_search
 
 
 def search_angles(aligner, search: str = "auto", hint_deg: float = 0.0, step_deg: float = 0.0) -> list[float]:

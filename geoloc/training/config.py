@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
+from geoloc.config.presets import named_preset
 from geoloc.errors import ConfigError
-from geoloc.presets import named_preset
 
 STAGE_NAMES = {1: "localization", 2: "registration"}
 

@@ -6,7 +6,7 @@ import dataclasses
 import math
 from pathlib import Path
 
-from geoloc.config import Range
+from geoloc.config.frozen import Range
 from geoloc.georef.crs import position_problem
 from geoloc.uav.tiles import TileSet
 

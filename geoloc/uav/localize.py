@@ -13,14 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.frozen import FrozenConfig, setting
+from geoloc.config.match import MatchSettings
 from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
-from geoloc.localization import AcceptancePolicy, Localization, MatchSettings, localize
+from geoloc.localization import AcceptancePolicy, Localization, localize
 from geoloc.uav.tiles import Tile
 
 

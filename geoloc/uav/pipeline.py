@@ -23,6 +23,7 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
+from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, distance_m, placed_fields, status_fields
 from geoloc.run.atomicio import atomic_write_text, jsonable
@@ -137,7 +138,7 @@ def process_frame(
             aligner,
             cfg,
             match,
-            protocol.acceptance.policy(),
+            AcceptancePolicy.from_settings(protocol.acceptance),
             yaw=frame.yaw,
             alt=frame.alt,
         )
@@ -259,7 +260,7 @@ def run_uav(
     skip_bad: bool = False,
 ) -> RunResult:
     """Run every frame of the chosen regions (the first ``limit`` frames of the run at most) with ``protocol`` (its
-    aligner and every setting: :func:`geoloc.protocol.resolve_protocol` merges a preset and the command line);
+    aligner and every setting: :func:`geoloc.config.protocol.resolve_protocol` merges a preset and the command line);
     ``data`` is a dataset folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
 
     ``progress(key, status)`` is called as each frame finishes; ``executor``: a

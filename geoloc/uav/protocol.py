@@ -1,5 +1,5 @@
 """The UAV protocol preset (``pipelines/uavloc-m3.toml``), in the vocabulary every protocol shares
-(:mod:`geoloc.protocol`): ``aligner``, ``[aligners.<name>]``, ``[match]`` (homography), ``[acceptance]`` (when a
+(:mod:`geoloc.config.protocol`): ``aligner``, ``[aligners.<name>]``, ``[match]`` (homography), ``[acceptance]`` (when a
 frame is a valid alignment), and its own ``[localize]`` (the crop around the GPS position),
 ``[sequence]`` (each flight smoothed into a trajectory) and ``[evaluation]`` (accuracy thresholds)."""
 
@@ -8,10 +8,11 @@ from __future__ import annotations
 import dataclasses
 import os
 
-from geoloc.config import FrozenConfig, setting
+from geoloc.aligners.registry import config_class
+from geoloc.config.acceptance import AcceptanceSettings
+from geoloc.config.frozen import FrozenConfig, setting
+from geoloc.config.protocol import PipelineProtocol, load_protocol
 from geoloc.export.item import ExportSettings
-from geoloc.localization.acceptance import AcceptanceSettings
-from geoloc.protocol import PipelineProtocol, load_protocol
 from geoloc.uav.localize import LocalizeConfig
 from geoloc.uav.metrics import DEFAULT_THRESHOLDS_M
 from geoloc.uav.sequence import SequenceConfig
@@ -34,6 +35,7 @@ class UavProtocol(PipelineProtocol):
     sequence: SequenceConfig = SequenceConfig()
 
     default_preset = "uavloc-m3"
+    aligner_config_class = staticmethod(config_class)
 
 
 def load_uav_protocol(name_or_path: str | os.PathLike) -> UavProtocol:

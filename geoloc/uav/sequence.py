@@ -33,7 +33,7 @@ from typing import Iterable
 import numpy as np
 from pyproj import Transformer
 
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.frozen import FrozenConfig, setting
 
 CHI2_2_95 = -2.0 * math.log(0.05)  # χ² quantile, 2 degrees of freedom
 #: The process-noise densities the likelihood is evaluated at (m²/t³, t the time step's unit), 4 per decade.

@@ -7,7 +7,7 @@ import pytest
 
 from geoloc.aligners import Correspondences, create_aligner, list_aligners, registry
 from geoloc.aligners.base import Aligner
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import AlignerUnavailableError, UnknownNameError
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import Protocol
-from geoloc.protocol import resolve_protocol
+from geoloc.config.protocol import resolve_protocol
 from geoloc.sampledata import shared_data_dir
 
 WRONG = {"ISS062-E-140118", "ISS064-E-46242"}  # retrieval put the candidate in the wrong place

@@ -12,9 +12,9 @@ import rasterio
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search, search_photo
+from geoloc.config.protocol import resolve_protocol
 from geoloc.georef.basemap import open_basemap
 from geoloc.georef.transform import affine_from_bounds
-from geoloc.protocol import resolve_protocol
 from geoloc.sampledata import shared_data_dir
 
 

@@ -91,7 +91,7 @@ def test_every_candidate_record_has_the_reason_code_of_its_status(
     ]
     seen = set()
     for s, protocol in [(c, p) for c in cases for p in (small_protocol, every_candidate_protocol)]:
-        for c in verify_query(s, sift, protocol, protocol.acceptance.policy()).candidates:
+        for c in verify_query(s, sift, protocol, AcceptancePolicy.from_settings(protocol.acceptance)).candidates:
             code = c["reason_code"]
             assert (code is None) == (c["status"] == "accepted"), c
             assert code is None or CANDIDATE_REASON_CODES[code] == c["status"], c

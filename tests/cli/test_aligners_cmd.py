@@ -9,7 +9,7 @@ import pytest
 
 from geoloc.aligners import registry
 from geoloc.aligners.base import Aligner, Availability, Correspondences
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -46,7 +46,7 @@ def test_console_script_runs():
 
 
 def test_cascade_option_overrides_the_preset_mode():
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.protocol import UavProtocol
 
     default = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift+orb"})

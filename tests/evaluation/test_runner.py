@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from geoloc.aligners.base import Aligner, Correspondences
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
 from geoloc.evaluation.runner import BenchConfig, evaluate_pair, run_benchmark, summarize
 
 

@@ -10,8 +10,8 @@ import pyogrio
 import pytest
 import rasterio
 
+from geoloc.config.protocol import resolve_protocol
 from geoloc.export.item import ExportSettings
-from geoloc.protocol import resolve_protocol
 from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 

@@ -9,11 +9,12 @@ import pytest
 from geoloc.aligners import create_aligner
 from geoloc.aligners.base import Aligner
 from geoloc.aligners.registry import available
-from geoloc.errors import ConfigError, InputError
+from geoloc.config.match import MatchSettings
+from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
-from geoloc.localization import AlignerChain, MatchSettings, build_chain, localize
+from geoloc.localization import AlignerChain, build_chain, localize
 from geoloc.localization.cascade import ChainEntry
-from geoloc.localization.rotation import parse_rotation_search, search_angles
+from geoloc.localization.rotation import search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
 AUTO = MatchSettings(rotation_search="auto", coarse_size=192)
@@ -144,22 +145,6 @@ def test_the_homography_after_normalization_maps_the_original_query_pixels():
     assert err.max() < 2.0
     # The inliers are original-query / reference pairs of that homography.
     np.testing.assert_allclose(project_points(loc.H, loc.inliers_query), loc.inliers_ref, atol=3.5)
-
-
-def test_parse_rotation_search():
-    for mode in ("none", "hint", "quarter", "auto"):
-        assert parse_rotation_search(mode.upper()) == mode
-    assert parse_rotation_search("0, 180") == (0.0, 180.0)
-    assert parse_rotation_search("270,-90,90") == (270.0, 90.0)
-    for bad, words in (
-        ("45", "not a multiple of 90"),
-        ("north", "must be none, hint, quarter, auto"),
-        ("", "must be none"),
-        ("all", "is now 'quarter'"),
-    ):
-        with pytest.raises(ConfigError) as info:
-            parse_rotation_search(bad)
-        assert words in info.value.message
 
 
 def test_rotation_search_stops_at_a_strong_sparse_fit():

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from geoloc.aligners import create_aligner
+from geoloc.config.match import MatchSettings
 from geoloc.geometry.verify import estimate_homography, project_points
-from geoloc.localization import MatchSettings, build_chain, localize
+from geoloc.localization import build_chain, localize
 from geoloc.localization.guided import guided_match
 from geoloc.synthetic import PairCase, corner_error, make_pair
 

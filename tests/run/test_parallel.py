@@ -43,7 +43,7 @@ def flight(uav_demo):
 
 @pytest.fixture(scope="module")
 def settings():
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.protocol import UavProtocol
 
     return resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640})

@@ -8,10 +8,11 @@ import pytest
 from affine import Affine
 
 from geoloc.aligners import create_aligner
+from geoloc.config.match import MatchSettings
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import pixel_to_crs
-from geoloc.localization import AcceptancePolicy, FixedRule, MatchSettings
+from geoloc.localization import AcceptancePolicy, FixedRule
 from geoloc.synthetic import PairCase, corner_error, make_pair
 from geoloc.uav.localize import LocalizeConfig, footprint_side_px, localize_frame
 from geoloc.uav.tiles import Tile

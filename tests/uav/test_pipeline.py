@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import shapely
 
+from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
-from geoloc.protocol import resolve_protocol
+from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.release import write_xlsx
@@ -148,7 +149,7 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     assert centre[0] == pytest.approx((rotated.shape[1] - 1) / 2, abs=0.51)
     assert centre[1] == pytest.approx((rotated.shape[0] - 1) / 2, abs=0.51)
     aligner = _aligner(fast)
-    policy = fast.acceptance.policy()
+    policy = AcceptancePolicy.from_settings(fast.acceptance)
     loc = localize_frame(
         image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy, yaw=f.yaw
     )
@@ -194,7 +195,9 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     f = region.frames[0]
     tile = region.tiles.select(f.id, f.lon, f.lat)
     image = read_frame(f.path)
-    lenient = fast.acceptance.policy(min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2)
+    lenient = AcceptancePolicy.from_settings(
+        fast.acceptance, min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2
+    )
     inner = _aligner(fast)
     args = (fast.localize, fast.match, lenient)
     sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), *args)
@@ -236,7 +239,9 @@ def test_a_dense_placement_whose_edges_do_not_agree_is_weak(flight, fast):
     f = region.frames[0]
     tile = region.tiles.select(f.id, f.lon, f.lat)
     image = read_frame(f.path)
-    rule = fast.acceptance.policy(min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2, min_structure=0.5)
+    rule = AcceptancePolicy.from_settings(
+        fast.acceptance, min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2, min_structure=0.5
+    )
     args = (fast.localize, fast.match, rule)
     wrong = localize_frame(image, tile, f.lon, f.lat, _SelfConsistent(), *args)
     assert wrong.correspondences == 3000 and wrong.inlier_ratio == 1.0 and wrong.pair_confidence == 0.5

@@ -61,7 +61,7 @@ def test_flight_csv_without_gps_columns_is_refused_naming_them(tmp_path, s2_rgb)
 def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s2_rgb):
     import json
 
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -129,7 +129,7 @@ def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
     assert logged_time("2021/10/20 10:11:09") == "2021-10-20T10:11:09+00:00"
     assert logged_time("2021-10-20T10:11:09+02:00") == "2021-10-20T10:11:09+02:00"
     assert logged_time("") is None and logged_time("yesterday") is None
-    from geoloc.protocol import resolve_protocol
+    from geoloc.config.protocol import resolve_protocol
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from geoloc.config import FrozenConfig
+from geoloc.config.frozen import FrozenConfig
+from geoloc.config.presets import named_preset
 from geoloc.errors import ConfigError
-from geoloc.presets import named_preset
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)

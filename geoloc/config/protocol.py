@@ -1,6 +1,6 @@
 """What every pipeline preset shares (``pipelines/*.toml``): its name, the aligner or cascade it runs, the
 per-aligner settings, ``[match]`` (how a query is matched and verified) and ``[acceptance]`` (when a result
-counts); each pipeline's protocol adds its own sections (:mod:`geoloc.presets` validates them).
+counts); each pipeline's protocol adds its own sections (:mod:`geoloc.config.presets` validates them).
 
 A run takes one resolved protocol: :func:`resolve_protocol` merges a preset and the command line's overrides,
 the only place where the two meet.
@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, ClassVar, Mapping, TypeVar
+from typing import Any, Callable, ClassVar, Mapping, TypeVar
 
-from geoloc.aligners.registry import get_aligner_class, list_aligners
-from geoloc.config import FrozenConfig, check_value
+from geoloc.config.acceptance import AcceptanceSettings
+from geoloc.config.cascade import cascade_config
+from geoloc.config.frozen import FrozenConfig, check_value
+from geoloc.config.match import MatchSettings
+from geoloc.config.presets import parse_preset, read_preset
 from geoloc.errors import ConfigError
-from geoloc.localization.acceptance import AcceptanceSettings
-from geoloc.localization.cascade import cascade_config
-from geoloc.localization.core import MatchSettings
-from geoloc.presets import parse_preset, read_preset
 
 P = TypeVar("P", bound="PipelineProtocol")
 
@@ -60,20 +59,24 @@ class PipelineProtocol:
 
     #: The preset this protocol reads by default.
     default_preset: ClassVar[str] = ""
+    #: Aligner name → the Config its ``[aligners.<name>]`` table is checked against (None: a name not registered
+    #: here, its table kept as given). A pipeline's protocol sets the aligner registry's,
+    #: :func:`geoloc.aligners.registry.config_class`; None checks no table.
+    aligner_config_class: ClassVar[Callable[[str], type[FrozenConfig] | None] | None] = None
 
     def replace(self: P, **changes) -> P:
         return dataclasses.replace(self, **changes)
 
     def aligner_config(self, name: str | None = None, cascade: str | None = None) -> dict:
         """Settings of aligner ``name`` (default: the protocol's); for a cascade (``a+b``) the cascade's, in mode
-        ``cascade`` (default: the preset's) — see :func:`geoloc.localization.cascade.cascade_config`."""
+        ``cascade`` (default: the preset's) — see :func:`geoloc.config.cascade.cascade_config`."""
         return cascade_config(name or self.aligner, self.aligners, cascade or self.cascade)
 
 
 def parse_protocol(schema: type[P], values: dict, where: str, name_or_path: str | os.PathLike) -> P:
     """The preset ``values`` read from ``where`` as ``schema``, named after ``name_or_path`` when it has no name;
     a key of an earlier version is refused with its new name, and each ``[aligners.<name>]`` table of a
-    registered aligner is checked against that aligner's Config."""
+    registered aligner is checked against that aligner's Config (``schema.aligner_config_class``)."""
     for old, new in RENAMED_KEYS.items():
         section, key = old.split(".")
         if isinstance(values.get(section), dict) and key in values[section]:
@@ -84,10 +87,12 @@ def parse_protocol(schema: type[P], values: dict, where: str, name_or_path: str 
                 hint="rename it in the preset (shipped presets: pipelines/*.toml)",
             )
     protocol = parse_preset(schema, values, where)
+    config_class = schema.aligner_config_class
     for name, table in protocol.aligners.items():
-        if name in list_aligners():
+        config = config_class(name) if config_class is not None else None
+        if config is not None:
             try:
-                get_aligner_class(name).Config.from_dict(table)
+                config.from_dict(table)
             except ConfigError as exc:
                 raise ConfigError(f"[aligners.{name}] {exc.message}", path=where, hint=exc.hint) from None
     return protocol if protocol.name else dataclasses.replace(protocol, name=str(name_or_path))

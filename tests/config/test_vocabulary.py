@@ -15,14 +15,15 @@ import jsonschema
 import pytest
 
 from geoloc.astronaut.protocol import Protocol, load_protocol
+from geoloc.config.acceptance import AcceptanceSettings
+from geoloc.config.match import MatchSettings
+from geoloc.config.presets import list_presets, load_preset
+from geoloc.config.protocol import RENAMED_KEYS, resolve_protocol
 from geoloc.errors import ConfigError, UnknownNameError
-from geoloc.localization.acceptance import AcceptanceSettings, FixedRule
-from geoloc.localization.core import MatchSettings
-from geoloc.presets import list_presets, load_preset
-from geoloc.protocol import RENAMED_KEYS, resolve_protocol
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: The shipped preset each earlier section belongs to.
 PRESET_OF = {"coregistration": "earthmatch-aims", "localize": "uavloc-m3"}
 SCHEMAS = (Protocol, UavProtocol)
@@ -84,14 +85,14 @@ def test_every_protocol_reads_match_and_acceptance_with_the_one_class_and_no_oth
 
 def test_the_acceptance_section_is_the_rule_it_applies():
     uav = load_uav_protocol("uavloc-m3")
-    rule = uav.acceptance.policy().rule("sift")
+    rule = AcceptancePolicy.from_settings(uav.acceptance).rule("sift")
     assert type(rule) is FixedRule
     assert rule.to_dict() == {k: float(v) for k, v in load_preset("uavloc-m3")["acceptance"].items()}
     ev = {"matches": 1200.0, "inliers": 1000.0, "inlier_ratio": 0.83, "pair_confidence": None}
     assert rule.judge(ev)[:2] == (True, "")
     assert rule.judge({**ev, "matches": 900.0})[:2] == (False, "900 correspondences < 1000")
     # Changes make another rule and leave the section as it is (the calibration split accepts nothing).
-    assert uav.acceptance.fixed_rule(min_inliers=math.inf).min_inliers == math.inf
+    assert FixedRule.from_settings(uav.acceptance, min_inliers=math.inf).min_inliers == math.inf
     assert uav.acceptance.min_inliers == 10
 
 

@@ -10,10 +10,10 @@ import pytest
 
 from geoloc.alignment import AlignProtocol
 from geoloc.astronaut.protocol import Protocol, load_protocol
+from geoloc.config.presets import list_presets, load_preset
+from geoloc.config.protocol import PipelineProtocol, resolve_protocol
+from geoloc.config.protocol import load_protocol as load_protocol_as
 from geoloc.errors import ConfigError, UnknownNameError
-from geoloc.presets import list_presets, load_preset
-from geoloc.protocol import PipelineProtocol, resolve_protocol
-from geoloc.protocol import load_protocol as load_protocol_as
 from geoloc.uav.protocol import UavProtocol, load_uav_protocol
 
 LOADERS = {
@@ -123,6 +123,23 @@ def test_unknown_or_misplaced_keys_name_the_key_and_the_file(tmp_path, name, loa
     assert key in info.value.message and info.value.path == path
 
 
+@pytest.mark.parametrize("schema", [Protocol, UavProtocol, AlignProtocol], ids=["astronaut", "uav", "align"])
+def test_every_protocol_checks_its_aligner_tables_against_the_registry(tmp_path, schema):
+    """A ``[aligners.<name>]`` table is checked against that aligner's Config whichever protocol reads it; the
+    table of an aligner not registered here is kept as given."""
+    path = tmp_path / "mine.toml"
+    for table, words in (
+        ('max_keypoints = "many"', "[aligners.sift] max_keypoints must be an integer"),
+        ("max_keypoint = 10", "[aligners.sift] unknown SiftConfig key(s): max_keypoint"),
+    ):
+        path.write_text(f"[aligners.sift]\n{table}\n")
+        with pytest.raises(ConfigError) as info:
+            resolve_protocol(schema, path)
+        assert info.value.message.startswith(words) and info.value.path == str(path), info.value.message
+    path.write_text("[aligners.not-installed]\nanything = 1\n")
+    assert resolve_protocol(schema, path).aligners["not-installed"] == {"anything": 1}
+
+
 def test_round_trip_of_the_test_writer_is_exact(tmp_path):
     for name in list_presets():
         assert tomllib.loads(_toml(load_preset(name))) == load_preset(name)
@@ -158,8 +175,8 @@ def test_invalid_toml_is_a_config_error(tmp_path):
 
 
 # ------------------------------------------------------------------- values checked from the schema's annotations
-UAV_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "uavloc-m3.toml").read_text()
-ASTRO_PRESET = (Path(__file__).resolve().parents[1] / "pipelines" / "earthmatch-aims.toml").read_text()
+UAV_PRESET = (Path(__file__).resolve().parents[2] / "pipelines" / "uavloc-m3.toml").read_text()
+ASTRO_PRESET = (Path(__file__).resolve().parents[2] / "pipelines" / "earthmatch-aims.toml").read_text()
 
 
 @pytest.mark.parametrize(

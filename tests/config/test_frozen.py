@@ -3,7 +3,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from geoloc.config import FrozenConfig, setting
+from geoloc.config.frozen import FrozenConfig, setting
 from geoloc.errors import ConfigError
 
 

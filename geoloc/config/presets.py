@@ -1,7 +1,7 @@
 """Protocol presets: one TOML file per protocol in ``pipelines/``, selectable by name or path, read strictly.
 
 One schema for every protocol: a pipeline declares its preset as a frozen dataclass whose fields are the
-preset's keys. A field typed with a :class:`~geoloc.config.FrozenConfig` is a ``[section]`` validated against
+preset's keys. A field typed with a :class:`~geoloc.config.frozen.FrozenConfig` is a ``[section]`` validated against
 that class's fields; a ``dict`` field is a table of tables (``[aligners.<name>]``); any other field is a
 top-level value; a section's missing keys keep the schema's default for that section. An unknown key anywhere
 is an error naming the key and the file, so a typo never passes
@@ -22,7 +22,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from geoloc.config import FrozenConfig, check_value
+from geoloc.config.frozen import FrozenConfig, check_value
 from geoloc.errors import ConfigError, UnknownNameError
 
 P = TypeVar("P")
