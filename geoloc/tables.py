@@ -1,4 +1,5 @@
-"""CSV tables with named columns, read the same way by every dataset reader."""
+"""CSV tables with named columns, read the same way by every dataset reader, and the cells of the tables a run
+shows."""
 
 from __future__ import annotations
 
@@ -51,3 +52,8 @@ def _read(path: Path, required: tuple[str, ...], optional: tuple[str, ...] | Non
             }
             for row in reader
         ]
+
+
+def number_cell(v, spec: str = ".1f") -> str:
+    """A number in a table cell, ``–`` when unknown."""
+    return "–" if v is None else format(v, spec)

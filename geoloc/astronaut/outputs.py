@@ -20,6 +20,7 @@ import shapely
 from shapely.geometry import shape
 
 from geoloc.astronaut.evaluate import SubsetCounts
+from geoloc.astronaut.pipeline_spec import PIPELINE
 from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
@@ -163,14 +164,14 @@ def write_outputs(out_dir: Path, records: Records, run: dict) -> dict:
     """Rewrite ``footprints.geojson``, ``footprints.gpkg`` and ``summary.json`` from the run's records, streamed
     (a fixed number of passes over the logs, memory flat in the number of queries)."""
     with FeatureSpool(out_dir) as spool:
-        write_geojson(out_dir / "footprints.geojson", spool.tee(FootprintFeatures(records.records)))
+        write_geojson(out_dir / PIPELINE.geojson, spool.tee(FootprintFeatures(records.records)))
         if spool.count:
-            write_geopackage(out_dir / "footprints.gpkg", spool, metadata=run)
+            write_geopackage(out_dir / PIPELINE.gpkg, spool, metadata=run)
         else:  # an earlier run's file would describe other results
-            (out_dir / "footprints.gpkg").unlink(missing_ok=True)
+            (out_dir / PIPELINE.gpkg).unlink(missing_ok=True)
     summary = Summary()
     for o in records:
         summary.add(o.record, o.related[0])
     result = summary.result(run)
-    atomic_write_text(out_dir / "summary.json", json.dumps(result, indent=2, ensure_ascii=False))
+    atomic_write_text(out_dir / PIPELINE.summary, json.dumps(result, indent=2, ensure_ascii=False))
     return result

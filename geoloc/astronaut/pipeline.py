@@ -20,6 +20,7 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import Dataset, QuerySpec, load_dataset
 from geoloc.astronaut.outputs import write_outputs
+from geoloc.astronaut.pipeline_spec import PIPELINE
 from geoloc.astronaut.plot import plot_query
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
@@ -37,7 +38,6 @@ from geoloc.run.loop import Job, Output, Records, RunResult, run_job
 from geoloc.run.parallel import Recipe
 from geoloc.run.safepath import safe_stem
 
-LOGS = ("queries.jsonl", "candidates.jsonl")
 #: run.json keys that must match for ``--resume``.
 RESUME_KEYS = ("protocol", "aligner", "threshold", "dataset", "acceptance")
 
@@ -177,8 +177,8 @@ def _run_queries(
     return run_job(
         job,
         out_dir=out_dir,
-        logs=LOGS,
-        key_field="query_id",
+        logs=PIPELINE.logs,
+        key_field=PIPELINE.key,
         settings=run_info,
         resume=resume,
         compare=RESUME_KEYS,
@@ -188,7 +188,7 @@ def _run_queries(
         progress=progress,
         warn=warn,
         skip_bad=skip_bad,
-        pipeline="astronaut",
+        pipeline=PIPELINE.name,
     )
 
 

@@ -19,6 +19,7 @@ from rich.table import Table
 from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.astronaut.pipeline import run_astronaut
+from geoloc.astronaut.pipeline_spec import PIPELINE
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.search import SearchSettings, load_photos, run_search
 from geoloc.cli.common import (
@@ -181,7 +182,7 @@ def _print_table(summary: dict, out: Path) -> None:
     for reason, k in sorted(summary["query_errors"].items()):
         console.print(f"[yellow]{k} × error:[/yellow] {reason}", highlight=False)
     exports = ", exports/" if summary.get("export", {}).get("formats") else ""
-    names = ("footprints.geojson", "footprints.gpkg", "queries.jsonl", "candidates.jsonl", "summary.json")
+    names = (PIPELINE.geojson, PIPELINE.gpkg, *PIPELINE.logs, PIPELINE.summary)
     searched = ", search/" if summary.get("search") else ""
     console.print(
         f"[dim]results in {out}: {', '.join(n for n in names if (out / n).exists())}{exports}{searched}[/dim]"

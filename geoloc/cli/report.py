@@ -12,10 +12,11 @@ import typer
 
 from geoloc.cli.common import FormatOpt, OutputFormat, err_console, handle_errors, print_json
 from geoloc.errors import GeolocError
-from geoloc.export.stac import PIPELINES, write_run_stac
+from geoloc.export.stac import write_run_stac
 from geoloc.georef.raster import GeoRaster
 from geoloc.report.page import write_report
 from geoloc.run.log import iter_records
+from geoloc.run.pipelines import find_pipeline
 
 
 def _tile_template(value: str | None) -> str | None:
@@ -45,12 +46,10 @@ BasemapOpt = Annotated[
 
 
 def write_stac_for_run(out: Path) -> Path | None:
-    """The STAC metadata of a finished run folder (``OUT/stac/``), its pipeline told by the record log it holds;
-    the Collection's path, or None when it exported nothing."""
-    for pipeline, (log, _) in PIPELINES.items():
-        if (out / log).is_file():
-            return write_run_stac(out, iter_records(out / log), pipeline)
-    return None
+    """The STAC metadata of a finished run folder (``OUT/stac/``), its pipeline told by the record log it holds (the
+    report registers every pipeline); the Collection's path, or None when it exported nothing."""
+    spec = find_pipeline(out)
+    return write_run_stac(out, iter_records(out / spec.log), spec.name) if spec is not None else None
 
 
 def finish_run(out: Path, no_report: bool, stac: bool = True, references: Iterable[GeoRaster] | None = None) -> None:

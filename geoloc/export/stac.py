@@ -25,16 +25,9 @@ from shapely.geometry import mapping, shape
 
 from geoloc.georef.geojson import BBoxUnion
 from geoloc.run.atomicio import atomic_folder
+from geoloc.run.pipelines import PipelineSpec, pipeline_spec
 
 FOLDER = "stac"
-#: Lower bound of a capture time nothing tells: astronaut photos were taken aboard the ISS (first module
-#: launched 1998-11-20), other photos after the Unix epoch.
-EARLIEST = {
-    "astronaut": dt.datetime(1998, 11, 20, tzinfo=dt.timezone.utc),
-    "uav": dt.datetime(1970, 1, 1, tzinfo=dt.timezone.utc),
-}
-#: Per pipeline: its record log and the record field naming the item.
-PIPELINES = {"astronaut": ("queries.jsonl", "query_id"), "uav": ("frames.jsonl", "key")}
 #: Record fields published as ``geoloc:<field>`` (absent fields are left out).
 PROPERTIES = (
     "status",
@@ -175,24 +168,24 @@ def stac_item(record: dict, out_dir: Path, item_dir: Path, key_field: str, earli
 def write_run_stac(
     out_dir: str | os.PathLike, records: Iterable[dict], pipeline: str, title: str | None = None
 ) -> Path | None:
-    """Write ``out_dir/stac/`` for the exported records of a run of ``pipeline`` (``astronaut`` or ``uav``);
-    returns the Collection's path, or None (and no folder) when nothing was exported."""
+    """Write ``out_dir/stac/`` for the exported records of a run of ``pipeline`` (a registered pipeline's name,
+    :mod:`geoloc.run.pipelines`: the record field naming an item and the earliest capture time are its); returns
+    the Collection's path, or None (and no folder) when nothing was exported."""
     out_dir = Path(out_dir)
-    _, key_field = PIPELINES[pipeline]
+    spec = pipeline_spec(pipeline)
     final = out_dir / FOLDER
     records = [r for r in records if (r.get("export") or {}).get("geotiff") and r.get("footprint")]
     if not records:
         shutil.rmtree(final, ignore_errors=True)
         return None
     with atomic_folder(final) as staging:
-        _write_collection(staging, records, out_dir, pipeline, key_field, title)
+        _write_collection(staging, records, out_dir, spec, title)
     return final / "collection.json"
 
 
-def _write_collection(
-    staging: Path, records: list[dict], out_dir: Path, pipeline: str, key_field: str, title: str | None
-) -> None:
-    items = [stac_item(r, out_dir, staging / "items", key_field, EARLIEST[pipeline]) for r in records]
+def _write_collection(staging: Path, records: list[dict], out_dir: Path, spec: PipelineSpec, title: str | None) -> None:
+    pipeline = spec.name
+    items = [stac_item(r, out_dir, staging / "items", spec.key, spec.earliest) for r in records]
     box = BBoxUnion()
     for item in items:
         box.add(item.bbox)

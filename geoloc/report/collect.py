@@ -1,10 +1,10 @@
 """A run folder read into the report's content: items, map features, image overlays, tables and settings.
 
-The pipeline is told by the files the run wrote: ``queries.jsonl`` (astronaut), ``frames.jsonl`` (uav) or
-``results.json`` (bench). Map features are the run's own GeoJSON features, one each (so the page draws as
-many as the file holds), plus what the GeoJSON does not carry: the astronaut view centres and candidates and
-the UAV localized tracks. Large runs are thinned to stay small and fast; every thinning is listed in
-``notes`` and shown on the page.
+The pipeline is told by the record log the run wrote (each pipeline's :class:`~geoloc.run.pipelines.PipelineSpec`
+names it) or by ``results.json`` (bench). Map features are the run's own GeoJSON features, one each (so the page
+draws as many as the file holds), plus what the GeoJSON does not carry, from the pipeline's report view (the
+astronaut centres and candidates, the UAV tracks). Large runs are thinned to stay small and fast; every thinning
+is listed in ``notes`` and shown on the page.
 
 The content is compact, for large runs to load fast: items as columns, features grouped by kind (a *layer* of
 the page) with their coordinates in integer millionths of a degree, each line or ring flat and delta-coded.
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections import defaultdict
 from pathlib import Path
 from typing import Iterable
 
@@ -22,56 +21,19 @@ import numpy as np
 import shapely
 from shapely.geometry import mapping, shape
 
-from geoloc.astronaut.dataset import load_dataset, open_candidate
-from geoloc.astronaut.evaluate import format_cell
+import geoloc.astronaut.pipeline_spec  # noqa: F401  (registers the pipeline: the report shows its runs)
+import geoloc.uav.pipeline_spec  # noqa: F401
 from geoloc.errors import GeolocError, InputError
 from geoloc.export.geotiff import load_photo
 from geoloc.export.matches import read_inliers, view_path, write_match_view
-from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import prepare_image
 from geoloc.report.quicklook import cog_quicklook, photo_drape, raster_quicklook
 from geoloc.run.log import iter_records
 from geoloc.run.loop import RUN_FILE
-from geoloc.uav.pipeline import open_regions
+from geoloc.run.pipelines import PipelineSpec, ReportView, find_pipeline, pipeline_spec, registered
+from geoloc.tables import number_cell
 
-
-@dataclasses.dataclass(frozen=True)
-class Fields:
-    """Where the report reads a pipeline's run: its record log and GeoJSON, and the names of the record fields
-    it shows (the only place the report names them)."""
-
-    log: str
-    geojson: str
-    key: str  # the item's id, also the GeoJSON property that names the item
-    aligner: tuple[str, ...]  # the deciding aligner: the first of these that is set
-    pair_confidence: str | None
-    centre: str = "centre"
-    error: str = "centre_error_m"  # where the truth is known
-    status: str = "status"
-    reason: str = "reason"
-    inliers: str = "inliers"
-    uncertainty: str = "uncertainty_m"
-    export: str = "export"  # {"geotiff": path relative to the run}
-    region: str = "region"
-    flight: str = "flight"
-    order: str = "id"  # a frame's place in its flight
-    candidates: str = "candidates.jsonl"  # astronaut: one record per (query, rank), with these fields:
-    rank: str = "rank"
-    candidate_centre: str = "centre"
-    candidate_pair_confidence: str = "pair_confidence"
-    accepted: str = "accepted"  # a candidate's status when it was accepted
-    footprint: str = "footprint"  # the placed photo's exterior ring (uav) or GeoJSON polygon (astronaut)
-    photo: str = "image"  # the photo's file (uav; the astronaut dataset names its photos)
-    smoothed: str = "smoothed"  # uav: the sequence step's {centre, radius_95_m, placed_by}
-    p_correct: str = "p_correct"  # the probability the placement is right (newer astronaut runs)
-    correct: str | None = None  # whether it was, where the truth is known
-
-
-FIELDS = {
-    "astronaut": Fields("queries.jsonl", "footprints.geojson", "query_id", ("aligner",), None, correct="success"),
-    "uav": Fields("frames.jsonl", "uav.geojson", "key", ("decided_by", "aligner"), "pair_confidence"),
-}
 #: The item columns the page carries, in this order.
 ITEM_COLUMNS = (
     "id",
@@ -110,13 +72,14 @@ class Limits:
 
 
 def detect_pipeline(out_dir: Path) -> str:
-    for pipeline, fields in FIELDS.items():
-        if (out_dir / fields.log).is_file():
-            return pipeline
+    spec = find_pipeline(out_dir)
+    if spec is not None:
+        return spec.name
     if (out_dir / "results.json").is_file():
         return "bench"
+    logs = ", ".join(s.log for s in registered())
     raise InputError(
-        "not a geoloc run folder (no queries.jsonl, frames.jsonl or results.json)",
+        f"not a geoloc run folder (no {logs} or results.json)",
         path=out_dir,
         hint="give the --out folder of a geoloc astronaut, uav or bench run",
     )
@@ -156,20 +119,20 @@ def _sample(n: int, k: int) -> list[int]:
     return list(range(n)) if n <= k else sorted(set(np.linspace(0, n - 1, k).round().astype(int).tolist()))
 
 
-def _item(f: Fields, r: dict) -> tuple:
+def _item(spec: PipelineSpec, r: dict) -> tuple:
     """A record's values for :data:`ITEM_COLUMNS`."""
     return (
-        r[f.key],
-        r[f.status],
-        r.get(f.reason) or "",
-        next((r[a] for a in f.aligner if r.get(a)), None),
-        r.get(f.inliers),
-        r.get(f.pair_confidence) if f.pair_confidence else None,
-        r.get(f.uncertainty),
-        r.get(f.error),
-        r.get(f.p_correct),
-        (r.get(f.smoothed) or {}).get("radius_95_m"),
-        (r.get(f.smoothed) or {}).get("placed_by"),
+        r[spec.key],
+        r["status"],
+        r.get("reason") or "",
+        next((r[a] for a in spec.aligner if r.get(a)), None),
+        r.get("inliers"),
+        r.get(spec.pair_confidence) if spec.pair_confidence else None,
+        r.get("uncertainty_m"),
+        r.get("centre_error_m"),
+        r.get("p_correct"),
+        (r.get("smoothed") or {}).get("radius_95_m"),
+        (r.get("smoothed") or {}).get("placed_by"),
     )
 
 
@@ -195,23 +158,16 @@ def _flatten(d, prefix: str = "") -> list[list[str]]:
     return rows
 
 
-def _fmt(v, spec: str = ".1f") -> str:
-    return "–" if v is None else format(v, spec)
-
-
 class _Content:
     def __init__(self, out_dir: Path, pipeline: str, limits: Limits):
         self.out_dir, self.pipeline, self.limits = out_dir, pipeline, limits
-        self.fields = FIELDS.get(pipeline)
+        self.spec = pipeline_spec(pipeline) if pipeline != "bench" else None
+        self.view: ReportView | None = None  # the pipeline's reading of the run
         self.items: list[tuple] = []
         self.layers: dict[tuple, dict] = {}  # (kind, geometry type, from the GeoJSON) → its features
         self.photos: list[dict] = []
         self.drapes: list[dict] = []
-        self.photo_paths: dict[int, Path] = {}
         self.matches: list[dict] = []
-        self.settings: dict = {}
-        self.candidate_specs: dict[tuple, object] = {}  # astronaut: (query id, rank) → its candidate
-        self.tiles: dict[str, GeoRaster] | None = None  # uav: the run's tiles by name, opened when first needed
         self.references: list[dict] = []
         self.tables: list[dict] = []
         self.notes: list[str] = []
@@ -251,11 +207,10 @@ class _Content:
         }
 
 
-def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
-    f = c.fields
-    records = list(iter_records(c.out_dir / f.log))
-    index = {str(r[f.key]): i for i, r in enumerate(records)}
-    c.items = [_item(f, r) for r in records]
+def _map_run(c: _Content, records: list[dict]) -> None:
+    spec = c.spec
+    index = {str(r[spec.key]): i for i, r in enumerate(records)}
+    c.items = [_item(spec, r) for r in records]
     simplify = len(records) > SIMPLIFY_ABOVE
     if simplify:
         c.notes.append(
@@ -268,128 +223,29 @@ def _map_run(c: _Content, references: Iterable[GeoRaster] | None) -> None:
             f"{len(records)} items: {' and '.join(HIDDEN_LAYERS.values())} start switched off (turn "
             f"them on in the layer switcher)"
         )
-    path = c.out_dir / f.geojson
+    path = c.out_dir / spec.geojson
     features = json.loads(path.read_text())["features"] if path.is_file() else []
     c.geojson_features = len(features)
     for feat in features:
         props = feat["properties"]
-        item = index.get(str(props.get(f.key)), -1)
-        extra = {
-            name: props[k]
-            for name, k in (("region", f.region), ("flight", f.flight), ("frames", "frames"))
-            if k in props and props["kind"] == "trajectory"
-        }
+        item = index.get(str(props.get(spec.key)), -1)
+        extra = {k: props[k] for k in spec.feature_properties.get(props["kind"], ()) if k in props}
         c.feature(props["kind"], item, shape(feat["geometry"]), simplify, **extra)
-    if c.pipeline == "astronaut":
-        _astronaut_extras(c, records, references, simplify)
-    else:
-        _uav_tracks(c, records)
-        c.photo_paths = {i: Path(r[f.photo]) for i, r in enumerate(records) if r.get(f.photo)}
+    for kind, item, geom, simplify_it, props in c.view.features(simplify):
+        c.feature(kind, item, geom, simplify_it, extra=True, **props)
     _photos(c, records)
     _drapes(c, records)
     _match_views(c, records)
     _risk_coverage(c, records)
 
 
-def _astronaut_extras(c: _Content, records: list[dict], references, simplify: bool) -> None:
-    f = c.fields
-    index = {r[f.key]: i for i, r in enumerate(records)}
-    for i, r in enumerate(records):
-        if r.get(f.centre):
-            c.feature("centre", i, shapely.Point(r[f.centre]), False, extra=True)
-    log = c.out_dir / f.candidates
-    candidates = {(x[f.key], x[f.rank]): x for x in iter_records(log)} if log.is_file() else {}
-    settings = _load_json(c.out_dir / RUN_FILE)
-    specs = []
-    try:
-        queries = [q for q in load_dataset(settings["dataset"]).queries if q.query_id in index]
-        specs = [(q.query_id, s) for q in queries for s in q.candidates]
-        c.candidate_specs = {(qid, s.rank): s for qid, s in specs}
-        c.photo_paths = {index[q.query_id]: Path(q.image) for q in queries if q.image}
-    except (KeyError, GeolocError, OSError) as exc:
-        c.notes.append(f"candidate extents and reference quicklooks left out: the dataset cannot be read ({exc})")
-
-    def candidate(qid, rank: int, rec: dict, geom, simplify_it: bool) -> None:
-        kind = "candidate_accepted" if rec[f.status] == f.accepted else "candidate_rejected"
-        c.feature(
-            kind,
-            index[qid],
-            geom,
-            simplify_it,
-            extra=True,
-            rank=rank,
-            status=rec[f.status],
-            reason=rec.get(f.reason) or "",
-            inliers=rec.get(f.inliers),
-            pair_confidence=rec.get(f.candidate_pair_confidence),
-        )
-
-    drawn = set()
-    for qid, spec in specs:
-        rec = candidates.get((qid, spec.rank))
-        if rec is None or spec.footprint is None:
-            continue
-        candidate(qid, spec.rank, rec, spec.footprint, simplify)
-        drawn.add((qid, spec.rank))
-    for (qid, rank), rec in candidates.items():  # no extent known: the candidate's projected centre
-        if (qid, rank) not in drawn and rec.get(f.candidate_centre) and qid in index:
-            candidate(qid, rank, rec, shapely.Point(rec[f.candidate_centre]), False)
-    if references is None:
-        references = _candidate_rasters(c, [s for _, s in specs])
-    _references(c, references)
-
-
-def _candidate_rasters(c: _Content, specs) -> Iterable[GeoRaster]:
-    seen = set()
-    for spec in specs:
-        if spec.path is None or spec.path in seen:
-            continue
-        seen.add(spec.path)
-        try:
-            yield open_candidate(spec).raster
-        except GeolocError:
-            continue
-
-
-def _uav_tracks(c: _Content, records: list[dict]) -> None:
-    """Per flight, the localized centres in the GPS track's order (id, then key), and the smoothed ones."""
-    f = c.fields
-    for kind, point in (
-        ("localized_track", lambda r: r.get(f.centre)),
-        ("smoothed_track", lambda r: (r.get(f.smoothed) or {}).get("centre")),
-    ):
-        flights = defaultdict(list)
-        for i, r in enumerate(records):
-            if point(r):
-                flights[(r.get(f.region, ""), r.get(f.flight, ""))].append(i)
-        for (region, flight), members in sorted(flights.items()):
-            members.sort(
-                key=lambda i: (records[i].get(f.order) is None, records[i].get(f.order) or 0, records[i][f.key])
-            )
-            if len(members) >= 2:
-                c.feature(
-                    kind,
-                    -1,
-                    shapely.LineString([point(records[i]) for i in members]),
-                    False,
-                    extra=True,
-                    region=region,
-                    flight=flight,
-                    frames=len(members),
-                )
-
-
 def _corners(c: _Content, r: dict) -> list | None:
     """Where a placed photo's outer corners TL, TR, BR, BL lie (lon/lat): from its kept evidence
-    (``OUT/matches``), else, for a UAV frame, from its record's homography on its tile."""
-    doc = read_inliers(c.out_dir, r[c.fields.key])
+    (``OUT/matches``), else from its record, as its pipeline tells."""
+    doc = read_inliers(c.out_dir, r[c.spec.key])
     if doc and doc.get("corners_lonlat"):
         return doc["corners_lonlat"]
-    tile = _reference_raster(c, r) if c.pipeline == "uav" and r.get("H_crop") and r.get("frame_size") else None
-    if tile is None:
-        return None
-    px = project_points(np.reshape(r["H_crop"], (3, 3)), image_corners(*r["frame_size"])) + r["crop"][:2]
-    return np.column_stack(tile.pixel_to_lonlat(px[:, 0], px[:, 1])).tolist()
+    return c.view.corners(r)
 
 
 def _drapes(c: _Content, records: list[dict]) -> None:
@@ -397,9 +253,7 @@ def _drapes(c: _Content, records: list[dict]) -> None:
     with or without exports. A weak placement is not draped: its footprint is drawn, but its pixels would look
     as convincing as a right one's."""
     placed = [
-        i
-        for i, r in enumerate(records)
-        if r.get("status") == "localized" and r.get(c.fields.footprint) and i in c.photo_paths
+        i for i, r in enumerate(records) if r.get("status") == "localized" and r.get("footprint") and i in c.view.photos
     ]
     lim = c.limits
     px = lim.drape_px if len(placed) <= lim.small_photos_above else lim.photo_px
@@ -408,9 +262,9 @@ def _drapes(c: _Content, records: list[dict]) -> None:
     for i in chosen:
         try:
             corners = _corners(c, records[i])
-            q = photo_drape(c.photo_paths[i], corners, px) if corners else None
+            q = photo_drape(c.view.photos[i], corners, px) if corners else None
         except (GeolocError, OSError) as exc:
-            failed.append(f"{records[i][c.fields.key]}: {exc}")
+            failed.append(f"{records[i][c.spec.key]}: {exc}")
             continue
         if q is not None:
             c.drapes.append({"i": i, "url": q["url"], "bounds": q["bounds"]})
@@ -420,24 +274,11 @@ def _drapes(c: _Content, records: list[dict]) -> None:
         c.notes.append(f"draped photos: {len(chosen)} of {len(placed)} placed photos, evenly sampled")
 
 
-def _reference_raster(c: _Content, r: dict, rank: int | None = None) -> GeoRaster | None:
-    """The reference an item was placed on: a UAV frame's tile, an astronaut query's deciding candidate (or
-    candidate ``rank``: a rejected query's best attempt)."""
-    if c.pipeline == "astronaut":
-        spec = c.candidate_specs.get((r[c.fields.key], r.get(c.fields.rank) if rank is None else rank))
-        return open_candidate(spec).raster if spec is not None else None
-    if c.tiles is None:
-        s = c.settings
-        opened = open_regions(s["data"], s.get("regions"), s.get("tile_table")) if s.get("data") else None
-        c.tiles = {t.name: t.raster for region in opened.regions for t in region.tiles.tiles} if opened else {}
-    return c.tiles.get(r.get("tile"))
-
-
 def _match_view(c: _Content, i: int, r: dict) -> dict | None:
     """Draw item ``i``'s match view from its inlier sample: ``{"i", "href" (relative to the run), "inliers"}``
     (None: no sample)."""
-    doc = read_inliers(c.out_dir, r[c.fields.key])
-    raster = _reference_raster(c, r, doc.get("candidate_rank")) if doc else None
+    doc = read_inliers(c.out_dir, r[c.spec.key])
+    raster = c.view.reference(r, doc.get("candidate_rank")) if doc else None
     if raster is None or not doc["query_px"]:
         return None
     lonlat = np.vstack([np.asarray(doc["reference_lonlat"], float), np.asarray(doc["corners_lonlat"], float)])
@@ -453,8 +294,8 @@ def _match_view(c: _Content, i: int, r: dict) -> dict | None:
     ref = prepare_image(raster.read((col, row, w, h), out_shape=shape, resampling="average"), nodata=raster.nodata)
     n = len(doc["query_px"])
     ref_px = np.column_stack([(u[:n] + 0.5 - col) * shape[1] / w - 0.5, (v[:n] + 0.5 - row) * shape[0] / h - 0.5])
-    path = view_path(c.out_dir, r[c.fields.key])
-    write_match_view(path, load_photo(c.photo_paths[i]).image, ref.image, doc["query_px"], ref_px)
+    path = view_path(c.out_dir, r[c.spec.key])
+    write_match_view(path, load_photo(c.view.photos[i]).image, ref.image, doc["query_px"], ref_px)
     view = {"i": i, "href": path.relative_to(c.out_dir).as_posix(), "inliers": doc["inliers"]}
     return view if r.get("status") == "localized" else {**view, "rejected": True}
 
@@ -463,14 +304,14 @@ def _match_views(c: _Content, records: list[dict]) -> None:
     """The match view of every draped item that kept its inliers (``OUT/matches``), linked from its popup, and of
     the items not localized, their best rejected attempt (as many as draped photos at most, evenly sampled)."""
     failed = []
-    rejected = [i for i, r in enumerate(records) if r.get("status") != "localized" and i in c.photo_paths]
+    rejected = [i for i, r in enumerate(records) if r.get("status") != "localized" and i in c.view.photos]
     shown = [d["i"] for d in c.drapes] + [rejected[j] for j in _sample(len(rejected), c.limits.max_photos)]
     for i in shown:
         r = records[i]
         try:
             view = _match_view(c, i, r)
         except (GeolocError, OSError) as exc:
-            failed.append(f"{r[c.fields.key]}: {exc}")
+            failed.append(f"{r[c.spec.key]}: {exc}")
             continue
         if view is not None:
             c.matches.append(view)
@@ -481,13 +322,13 @@ def _match_views(c: _Content, records: list[dict]) -> None:
 def _risk_coverage(c: _Content, records: list[dict]) -> None:
     """Where records carry ``p_correct`` and the truth is known: accepting items by decreasing ``p_correct``,
     the error rate among those accepted against the fraction accepted."""
-    f = c.fields
-    if f.correct is None:
+    correct = c.spec.correct
+    if correct is None:
         return
     known = [
-        (r[f.p_correct], bool(r[f.correct]))
+        (r["p_correct"], bool(r[correct]))
         for r in records
-        if r.get(f.p_correct) is not None and r.get(f.correct) is not None
+        if r.get("p_correct") is not None and r.get(correct) is not None
     ]
     if not known:
         return
@@ -499,7 +340,7 @@ def _risk_coverage(c: _Content, records: list[dict]) -> None:
 
 def _photos(c: _Content, records: list[dict]) -> None:
     def cog(r: dict) -> str | None:
-        return (r.get(c.fields.export) or {}).get("geotiff")
+        return (r.get("export") or {}).get("geotiff")
 
     exported = [i for i, r in enumerate(records) if cog(r)]
     lim = c.limits
@@ -530,60 +371,6 @@ def _references(c: _Content, rasters: Iterable[GeoRaster]) -> None:
         c.notes.append(f"reference quicklooks: {len(chosen)} of {len(rasters)} tiles, evenly sampled")
 
 
-def _uav_rasters(settings: dict) -> list[GeoRaster]:
-    opened = open_regions(settings["data"], settings.get("regions"), settings.get("tile_table"))
-    return [t.raster for region in opened.regions for t in region.tiles.tiles]
-
-
-def _astronaut_tables(c: _Content, summary: dict) -> None:
-    if summary.get("subsets"):
-        c.tables.append(
-            {
-                "title": "Success rate by AIMS subset",
-                "columns": ["subset", "over localizable", "over all"],
-                "rows": [
-                    [
-                        row["subset"],
-                        format_cell(row["localizable"]["success"], row["localizable"]["n"]),
-                        format_cell(row["all"]["success"], row["all"]["n"]),
-                    ]
-                    for row in summary["subsets"]
-                ],
-            }
-        )
-    if summary.get("query_status"):
-        c.tables.append(
-            {
-                "title": "Queries by status",
-                "columns": ["status", "queries"],
-                "rows": [[k, str(v)] for k, v in sorted(summary["query_status"].items())],
-            }
-        )
-
-
-def _uav_tables(c: _Content, summary: dict) -> None:
-    regions = summary.get("regions") or {}
-    if not regions:
-        return
-    rows = [
-        ("frames", lambda s: str(s["frames"])),
-        ("valid alignments", lambda s: f"{s['valid']} ({_fmt(s['valid_rate'])} % of attempted)"),
-        ("median centre error (m)", lambda s: _fmt(s["centre_error"]["median_m"], ".2f")),
-        ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
-        ("median correspondences", lambda s: _fmt(s["median_correspondences"], ".0f")),
-        ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items())),
-    ]
-    thresholds = sorted({k for s in regions.values() for k in s.get("accuracy_pct", {})}, key=float)
-    rows[3:3] = [(f"centre within {t} m (%)", lambda s, t=t: _fmt(s["accuracy_pct"].get(t))) for t in thresholds]
-    c.tables.append(
-        {
-            "title": "Valid-alignment rate and centre error",
-            "columns": ["metric", *regions],
-            "rows": [[label, *[fn(s) for s in regions.values()]] for label, fn in rows],
-        }
-    )
-
-
 def _bench_tables(c: _Content, summary: dict) -> None:
     th = summary.get("thresholds", [])
     c.tables.append(
@@ -593,9 +380,9 @@ def _bench_tables(c: _Content, summary: dict) -> None:
             "rows": [
                 [
                     name,
-                    *[_fmt(v) for v in m["pck"].values()],
-                    _fmt(m["auc"]),
-                    _fmt(m["ms"]),
+                    *[number_cell(v) for v in m["pck"].values()],
+                    number_cell(m["auc"]),
+                    number_cell(m["ms"]),
                     f"{m['failed']}/{m['pairs']}",
                 ]
                 for name, m in summary["methods"].items()
@@ -620,22 +407,15 @@ def collect(out_dir: str | Path, references: Iterable[GeoRaster] | None = None, 
             "methods": {k: {"curve": m["curve"], "auc": m["auc"]} for k, m in summary["methods"].items()},
         }
         return result
+    spec = c.spec
     settings = _load_json(out_dir / RUN_FILE)
-    summary = _load_json(out_dir / "summary.json")
-    if pipeline == "uav" and references is None:
-        try:
-            references = _uav_rasters(settings) if settings.get("data") else []
-        except (GeolocError, OSError) as exc:
-            c.notes.append(f"reference quicklooks left out: the tiles cannot be read ({exc})")
-            references = []
-        if not settings.get("data"):
-            c.notes.append("reference quicklooks left out: the run's settings name no dataset")
-    c.settings = settings
-    _map_run(c, references)
-    if pipeline == "uav":
-        _references(c, references)
-        _uav_tables(c, summary)
-    else:
-        _astronaut_tables(c, summary)
+    summary = _load_json(out_dir / spec.summary)
+    records = list(iter_records(out_dir / spec.log))
+    c.view = spec.report_view(out_dir, settings, records, c.notes.append)
+    if references is None:
+        references = c.view.references()
+    _map_run(c, records)
+    _references(c, references)
+    c.tables += spec.summary_tables(summary)
     aligner = settings.get("aligner", "")
     return c.result(settings, f"geoloc {pipeline} — {out_dir.name} ({len(c.items)} items, {aligner})")

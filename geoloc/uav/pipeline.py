@@ -34,15 +34,13 @@ from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import summarize
 from geoloc.uav.outputs import write_outputs, write_smoothed
+from geoloc.uav.pipeline_spec import PIPELINE
 from geoloc.uav.plot import plot_region
 from geoloc.uav.protocol import UavProtocol
-from geoloc.uav.region import load_region, resolve_region_names
+from geoloc.uav.region import Regions, open_regions
 from geoloc.uav.sequence import smoothed_fields
 
-LOG_NAME = "frames.jsonl"
-GEOJSON_NAME = "uav.geojson"
-GPKG_NAME = "uav.gpkg"
-SUMMARY_NAME = "summary.json"
+LOG_NAME, GEOJSON_NAME, GPKG_NAME, SUMMARY_NAME = PIPELINE.log, PIPELINE.geojson, PIPELINE.gpkg, PIPELINE.summary
 #: run.json keys that must match for ``--resume``.
 RESUME_KEYS = ("aligner", "aligner_config", "match", "localize", "acceptance", "data", "tile_table")
 #: The rotation search a frame without yaw gets when the yaw prior is on: the angles the aligner needs.
@@ -217,34 +215,6 @@ def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) 
     return {**_base_record(region, frame, aligner_name), **status_fields("error", "task_failed", error)}
 
 
-@dataclasses.dataclass(frozen=True)
-class Regions:
-    """The regions of one run, read: ``root`` (the dataset folder), ``tile_table``, what could not be read."""
-
-    root: Path
-    regions: tuple[Region, ...]
-    warnings: tuple[str, ...]
-    tile_table: Path | None = None
-
-    @property
-    def frames(self) -> int:
-        return sum(len(r.frames) for r in self.regions)
-
-
-def open_regions(
-    data_root: str | Path, names: list[str] | None = None, tile_table: str | Path | None = None
-) -> Regions:
-    """Read the named regions under ``data_root`` (all without names); an unreadable region becomes a warning."""
-    loaded, warnings = [], []
-    for n in resolve_region_names(data_root, names):
-        try:
-            loaded.append(load_region(data_root, n, tile_table=tile_table))
-        except (GeolocError, OSError) as exc:  # one unreadable region must not stop the others
-            warnings.append(f"{n}: region skipped: {exc}")
-    warnings += [f"{r.name}: {w}" for r in loaded for w in r.warnings]
-    return Regions(Path(data_root), tuple(loaded), tuple(warnings), Path(tile_table) if tile_table else None)
-
-
 def run_uav(
     data: str | Path | Regions,
     out_dir: str | Path,
@@ -336,8 +306,8 @@ def run_uav(
         summary, records = run_job(
             job,
             out_dir=out_dir,
-            logs=(LOG_NAME,),
-            key_field="key",
+            logs=PIPELINE.logs,
+            key_field=PIPELINE.key,
             settings=run_info,
             resume=resume,
             compare=RESUME_KEYS,
@@ -347,7 +317,7 @@ def run_uav(
             progress=progress,
             warn=warnings.append,
             skip_bad=skip_bad,
-            pipeline="uav",
+            pipeline=PIPELINE.name,
         )
         if protocol.sequence.enabled:
             records = write_smoothed(out_dir / LOG_NAME, records, smoothed)

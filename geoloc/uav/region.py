@@ -8,9 +8,10 @@ Layouts read (detected per folder):
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
-from geoloc.errors import InputError, UnknownNameError
+from geoloc.errors import GeolocError, InputError, UnknownNameError
 from geoloc.uav import release, visloc
 from geoloc.uav.frames import Region
 
@@ -59,3 +60,31 @@ def load_region(root: str | Path, name: str, tile_table: str | Path | None = Non
     if layout == "visloc":
         return visloc.read_flight(Path(root), name, folder)
     return release.read_region(folder, tile_table=tile_table)
+
+
+@dataclasses.dataclass(frozen=True)
+class Regions:
+    """The regions of one run, read: ``root`` (the dataset folder), ``tile_table``, what could not be read."""
+
+    root: Path
+    regions: tuple[Region, ...]
+    warnings: tuple[str, ...]
+    tile_table: Path | None = None
+
+    @property
+    def frames(self) -> int:
+        return sum(len(r.frames) for r in self.regions)
+
+
+def open_regions(
+    data_root: str | Path, names: list[str] | None = None, tile_table: str | Path | None = None
+) -> Regions:
+    """Read the named regions under ``data_root`` (all without names); an unreadable region becomes a warning."""
+    loaded, warnings = [], []
+    for n in resolve_region_names(data_root, names):
+        try:
+            loaded.append(load_region(data_root, n, tile_table=tile_table))
+        except (GeolocError, OSError) as exc:  # one unreadable region must not stop the others
+            warnings.append(f"{n}: region skipped: {exc}")
+    warnings += [f"{r.name}: {w}" for r in loaded for w in r.warnings]
+    return Regions(Path(data_root), tuple(loaded), tuple(warnings), Path(tile_table) if tile_table else None)

@@ -16,8 +16,11 @@ from PIL import Image
 from shapely.geometry import shape
 
 from geoloc.cli.report import write_stac_for_run
-from geoloc.export.stac import EARLIEST, capture_time, exif_datetime, name_datetime, write_run_stac
+from geoloc.export.stac import capture_time, exif_datetime, name_datetime, write_run_stac
 from geoloc.run.log import iter_records
+from geoloc.run.pipelines import pipeline_spec
+
+EPOCH = pipeline_spec("uav").earliest
 
 
 @pytest.fixture(scope="module", params=["astronaut", "uav"])
@@ -89,7 +92,7 @@ def test_undated_photos_get_a_range_ending_at_the_file_time(stac_run):
         assert item.datetime is None  # the generated photos carry no EXIF time and no date in their names
         start, end = item.common_metadata.start_datetime, item.common_metadata.end_datetime
         photo = Path(item.assets["original"].get_absolute_href())
-        assert start == EARLIEST[pipeline]
+        assert start == pipeline_spec(pipeline).earliest
         assert end == dt.datetime.fromtimestamp(photo.stat().st_mtime, dt.timezone.utc)
         lo, hi = collection.extent.temporal.intervals[0]
         assert lo <= start and end <= hi
@@ -112,7 +115,7 @@ def test_exif_time_with_and_without_offset(tmp_path):
     assert exif_datetime(path) == dt.datetime(2023, 5, 14, 7, 15, 2, tzinfo=dt.timezone.utc)
     piexif.insert(piexif.dump({"0th": {piexif.ImageIFD.DateTime: b"2020:01:02 03:04:05"}}), str(path))
     assert exif_datetime(path) == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)
-    assert capture_time(path, EARLIEST["uav"])["datetime"] == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)
+    assert capture_time(path, EPOCH)["datetime"] == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=dt.timezone.utc)
     Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "plain.png")
     assert exif_datetime(tmp_path / "plain.png") is None
 
@@ -122,12 +125,12 @@ def test_flight_log_time_comes_after_exif_and_before_the_file_name(tmp_path):
     plain = tmp_path / "IMG_20230514_101502.png"
     Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(plain)
     logged = "2021-10-20T10:11:09+00:00"
-    assert capture_time(plain, EARLIEST["uav"], logged)["datetime"] == dt.datetime(2021, 10, 20, 10, 11, 9, tzinfo=utc)
-    assert capture_time(plain, EARLIEST["uav"])["datetime"] == dt.datetime(2023, 5, 14, 10, 15, 2, tzinfo=utc)
+    assert capture_time(plain, EPOCH, logged)["datetime"] == dt.datetime(2021, 10, 20, 10, 11, 9, tzinfo=utc)
+    assert capture_time(plain, EPOCH)["datetime"] == dt.datetime(2023, 5, 14, 10, 15, 2, tzinfo=utc)
     exif = tmp_path / "photo.jpg"
     Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(exif)
     piexif.insert(piexif.dump({"0th": {piexif.ImageIFD.DateTime: b"2020:01:02 03:04:05"}}), str(exif))
-    assert capture_time(exif, EARLIEST["uav"], logged)["datetime"] == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=utc)
+    assert capture_time(exif, EPOCH, logged)["datetime"] == dt.datetime(2020, 1, 2, 3, 4, 5, tzinfo=utc)
 
 
 def test_dates_in_file_names():
