@@ -1,15 +1,17 @@
 """The real-photo benchmark: every real AIMS set of the project's shared data, the astronaut default against the
 EarthMatch protocol as published (``earthmatch-exact`` with SIFT-NN: 512 px, 4 iterations), side by side.
 
-    python bench/real_photos.py [--data DIR] [--out DIR] [--protocols earthmatch-aims,earthmatch-exact:sift-nn]
+    python bench/real_photos.py [--data DIR] [--out DIR] [--protocols earthmatch-aims@2,earthmatch-exact:sift-nn]
 
 Every folder of ``--data`` that holds EarthMatch query folders is one set (``aims-real``: one candidate each,
 ``aims-candidates``: EarthMatch's full protocol of 10). Prints one JSON document: per protocol, per photo its
 outcome (``correct``: localized inside the success criterion; ``wrong``: localized elsewhere; ``missed``: a
 correct candidate existed and none was accepted; ``nothing_to_find``: no correct candidate and none accepted),
 the totals, success per AIMS subset over the localizable photos, seconds per photo and the wall time ratio of
-each protocol to the last one named. ``NAME:ALIGNER`` runs preset NAME with another aligner. Each run is resumed
-from its folder when its settings are unchanged (its seconds are then those of the rest only: time fresh runs).
+each protocol to the last one named. ``NAME:ALIGNER`` runs preset NAME with another aligner, ``NAME@N`` runs N
+photos at a time on threads (``geoloc astronaut --threads N``; default 1: one after the other, as EarthMatch's
+``main.py`` does). Each run is resumed from its folder when its settings are unchanged (its seconds are then those
+of the rest only: time fresh runs).
 """
 
 from __future__ import annotations
@@ -81,21 +83,35 @@ def run_protocols(specs: list[str], sets: list[Path], out: Path) -> dict:
     are those of this call."""
     from geoloc.astronaut.pipeline import make_aligner, run_astronaut
     from geoloc.astronaut.protocol import load_protocol
+    from geoloc.run.parallel import open_executor
 
     runs = {}
     for spec in specs:
-        name, _, aligner_name = spec.partition(":")
+        rest, _, threads = spec.partition("@")
+        name, _, aligner_name = rest.partition(":")
         protocol = load_protocol(name)
-        runs[spec] = (protocol, make_aligner(aligner_name, protocol) if aligner_name else None, [], [0.0])
+        aligner = make_aligner(aligner_name or protocol.aligner, protocol)
+        runs[spec] = (protocol, aligner, int(threads or 1), [], [0.0])
     for i, s in enumerate(sets):
         for spec in specs if i % 2 == 0 else specs[::-1]:
-            protocol, aligner, records, seconds = runs[spec]
-            folder = out / spec.replace(":", "-") / s.name
+            protocol, aligner, threads, records, seconds = runs[spec]
+            folder = out / spec.replace(":", "-").replace("@", "-threads-") / s.name
             t0 = time.perf_counter()
-            res = run_astronaut(s, protocol, out_dir=folder, aligner=aligner, resume=(folder / "run.json").is_file())
+            with open_executor(threads=threads) as executor:
+                res = run_astronaut(
+                    s,
+                    protocol,
+                    out_dir=folder,
+                    aligner=aligner,
+                    resume=(folder / "run.json").is_file(),
+                    executor=executor,
+                )
             seconds[0] += time.perf_counter() - t0
             records.extend(res.records)
-    return {spec: summarize(records, seconds[0]) for spec, (_, _, records, seconds) in runs.items()}
+    return {
+        spec: {"threads": threads, **summarize(records, seconds[0])}
+        for spec, (_, _, threads, records, seconds) in runs.items()
+    }
 
 
 def main() -> None:

@@ -86,17 +86,25 @@ def require_pixels(path: str | os.PathLike | None, width: int, height: int) -> N
         )
 
 
-def image_size(path: str | os.PathLike) -> tuple[int, int] | None:
-    """(width, height) from the file's header (nothing is decoded); None when GDAL cannot open it."""
+def quiet_not_georeferenced() -> None:
+    """Silence rasterio's ``NotGeoreferencedWarning`` in this process: geoloc opens plain photos on purpose and
+    says itself where a raster has no georeference. A process-wide filter (idempotent), not
+    ``warnings.catch_warnings``, which is not thread-safe: items may run on threads."""
     import warnings
 
-    import rasterio
-    from rasterio.errors import NotGeoreferencedWarning, RasterioError
+    from rasterio.errors import NotGeoreferencedWarning
 
+    warnings.filterwarnings("ignore", category=NotGeoreferencedWarning)
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """(width, height) from the file's header (nothing is decoded); None when GDAL cannot open it."""
+    import rasterio
+    from rasterio.errors import RasterioError
+
+    quiet_not_georeferenced()
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            with rasterio.open(path) as ds:
-                return ds.width, ds.height
+        with rasterio.open(path) as ds:
+            return ds.width, ds.height
     except RasterioError:
         return None

@@ -62,3 +62,28 @@ def test_align_refuses_an_image_over_the_limit_in_one_line(run_cli, tmp_path):
     assert res.exit_code == 1
     err = res.stderr.strip().splitlines()
     assert err[0].startswith(f"error: {path}: image of 80×64 px is over the limit of 1,000 pixels"), err
+
+
+def test_plain_photos_read_on_threads_raise_no_georeference_warning(tmp_path):
+    """Items may run on threads, where ``warnings.catch_warnings`` in one thread undoes another's: reading a plain
+    photo (no georeference, on purpose) must stay silent whatever the threads do."""
+    import concurrent.futures
+    import warnings
+
+    from rasterio.errors import NotGeoreferencedWarning
+
+    from geoloc.georef.raster import GeoRaster
+
+    photo = tmp_path / "photo.png"
+    photo.write_bytes(_encoded(".png"))
+
+    def read(_):
+        r = GeoRaster.open(photo)
+        return r.read((0, 0, 16, 16)).shape
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with concurrent.futures.ThreadPoolExecutor(2) as pool:
+            shapes = list(pool.map(read, range(40)))
+    assert shapes == [(3, 16, 16)] * 40
+    assert not [w for w in seen if issubclass(w.category, NotGeoreferencedWarning)]

@@ -222,13 +222,14 @@ def run_calibration(
 
 
 def job_aligner(protocol: Protocol, aligner=None, device: str = "auto", executor=None):
-    """``aligner`` as given, else the protocol's: built here, or on a distributed ``executor`` only described
-    (:class:`AlignerSpec`), its workers build it (a given aligner too, from its name, config and device)."""
-    distributed = executor is not None and executor.distributed
+    """``aligner`` as given, else the protocol's: built here, or, for an ``executor`` whose workers or threads
+    build their own, only described (:class:`AlignerSpec`; a given aligner too, from its name, config and
+    device)."""
+    per_worker = executor is not None and executor.needs_recipe
     if aligner is not None:
-        return AlignerSpec.from_aligner(aligner) if distributed and not isinstance(aligner, Recipe) else aligner
+        return AlignerSpec.from_aligner(aligner) if per_worker and not isinstance(aligner, Recipe) else aligner
     name = protocol.aligner
-    if distributed:
+    if per_worker:
         return AlignerSpec.of(name, protocol.aligner_config(name), device)
     return make_aligner(name, protocol, device)
 

@@ -40,6 +40,7 @@ from geoloc.cli.common import (
     RotationSearchOpt,
     SchedulerOpt,
     SkipBadRecordsOpt,
+    ThreadsOpt,
     WorkersOpt,
     check_device,
     check_rerun,
@@ -87,6 +88,7 @@ def astronaut_command(
     ] = None,
     limit: LimitOpt = None,
     workers: WorkersOpt = None,
+    threads: ThreadsOpt = None,
     scheduler: SchedulerOpt = None,
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
@@ -127,7 +129,7 @@ def astronaut_command(
             out_dir=out, calibrate_on=calibrate_on, **run_options(out, device, resume, limit, plot, skip_bad_records)
         )
         with (
-            open_executor(workers, scheduler) as executor,
+            open_executor(workers, scheduler, threads) as executor,
             run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress,
         ):
             if basemap is None:

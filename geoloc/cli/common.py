@@ -397,6 +397,14 @@ LimitOpt = Annotated[
 WorkersOpt = Annotated[
     Optional[int], typer.Option("--workers", min=1, help="Run items on a local Dask cluster of N worker processes.")
 ]
+ThreadsOpt = Annotated[
+    Optional[int],
+    typer.Option(
+        "--threads",
+        min=1,
+        help="Items run at a time on threads of this process (default: one per core, at most 8; 1: one by one).",
+    ),
+]
 SchedulerOpt = Annotated[
     Optional[str], typer.Option("--scheduler", help="Run items on the Dask cluster at ADDRESS (tcp://host:8786).")
 ]

@@ -32,6 +32,7 @@ from geoloc.cli.common import (
     RotationSearchOpt,
     SchedulerOpt,
     SkipBadRecordsOpt,
+    ThreadsOpt,
     WorkersOpt,
     check_device,
     check_rerun,
@@ -134,6 +135,7 @@ def uav_command(
         Optional[Path], typer.Option("--tile-table", help="Extra tile corner table (JSON, data_specs/uav.md).")
     ] = None,
     workers: WorkersOpt = None,
+    threads: ThreadsOpt = None,
     scheduler: SchedulerOpt = None,
     export: ExportOpt = None,
     export_crs: ExportCrsOpt = None,
@@ -157,7 +159,7 @@ def uav_command(
     with hold_folder(out, print_warning):
         check_rerun(out, resume, overwrite, "uav")
         with (
-            open_executor(workers, scheduler) as executor,
+            open_executor(workers, scheduler, threads) as executor,
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
         ):
             options = run_options(out, device, resume, limit, plot, skip_bad_records)

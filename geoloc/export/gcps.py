@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
 from geoloc.georef.crs import WGS84, to_wgs84
 from geoloc.georef.transform import pixel_to_crs
+from geoloc.imagefile import quiet_not_georeferenced
 from geoloc.run.atomicio import atomic_path, atomic_write_text
 
 MAX_GCPS = 300
@@ -86,7 +86,6 @@ def write_vrt(photo_path: str | os.PathLike, gcps: GCPs, path: str | os.PathLike
     import rasterio.shutil
     from rasterio.control import GroundControlPoint
     from rasterio.crs import CRS
-    from rasterio.errors import NotGeoreferencedWarning
 
     if len(gcps) < 3:
         raise InputError(f"a VRT needs at least 3 GCPs, got {len(gcps)}")
@@ -96,8 +95,8 @@ def write_vrt(photo_path: str | os.PathLike, gcps: GCPs, path: str | os.PathLike
         GroundControlPoint(row=float(v) + 0.5, col=float(u) + 0.5, x=float(lon), y=float(lat), id=str(i))
         for i, ((u, v), (lon, lat)) in enumerate(zip(gcps.photo_px, gcps.lonlat))
     ]
-    with atomic_path(path) as tmp, warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+    quiet_not_georeferenced()
+    with atomic_path(path) as tmp:
         rasterio.shutil.copy(os.path.abspath(photo_path), tmp, driver="VRT")
         with rasterio.open(tmp, "r+") as ds:
             ds.gcps = (points, CRS.from_epsg(4326))

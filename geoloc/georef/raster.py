@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from pyproj import CRS
 from geoloc.errors import GeoreferenceError, InputError, RasterReadError
 from geoloc.georef import transform as tf
 from geoloc.georef.crs import as_crs, from_wgs84, to_wgs84
-from geoloc.imagefile import require_complete, require_pixels
+from geoloc.imagefile import quiet_not_georeferenced, require_complete, require_pixels
 
 
 def _sidecar_crs(path: Path) -> CRS | None:
@@ -66,18 +65,17 @@ class GeoRaster:
         ``crs`` overrides or supplies the CRS (e.g. for a world file without ``.prj``).
         """
         import rasterio
-        from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+        from rasterio.errors import RasterioIOError
 
         path = Path(path)
         _check_readable(path)
         require_complete(path)
+        quiet_not_georeferenced()
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", NotGeoreferencedWarning)
-                with rasterio.open(path) as ds:
-                    transform, ds_crs = ds.transform, ds.crs
-                    width, height, count = ds.width, ds.height, ds.count
-                    dtype, nodata = ds.dtypes[0], ds.nodata
+            with rasterio.open(path) as ds:
+                transform, ds_crs = ds.transform, ds.crs
+                width, height, count = ds.width, ds.height, ds.count
+                dtype, nodata = ds.dtypes[0], ds.nodata
         except RasterioIOError as exc:
             raise RasterReadError(
                 f"not a readable raster ({_short(exc, path)})",
@@ -231,18 +229,17 @@ class GeoRaster:
     def _read_file(self, idx, window, out_shape, resampling: str = "bilinear") -> np.ndarray:
         import rasterio
         from rasterio.enums import Resampling
-        from rasterio.errors import NotGeoreferencedWarning, RasterioError
+        from rasterio.errors import RasterioError
         from rasterio.windows import Window
 
         require_pixels(self.path, *(window[2:] if out_shape is None else out_shape[::-1]))
         kwargs = {}
         if out_shape is not None:
             kwargs = {"out_shape": (len(idx), *out_shape), "resampling": Resampling[resampling]}
+        quiet_not_georeferenced()
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", NotGeoreferencedWarning)
-                with rasterio.open(self.path) as ds:
-                    return ds.read(idx, window=Window(*window), **kwargs)
+            with rasterio.open(self.path) as ds:
+                return ds.read(idx, window=Window(*window), **kwargs)
         except RasterioError as exc:
             raise RasterReadError(
                 f"pixels cannot be read ({_short(exc, self.path)})",

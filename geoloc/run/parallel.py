@@ -1,6 +1,10 @@
-"""Run a pipeline's per-item function serially or on a Dask distributed cluster, streaming results back.
+"""Run a pipeline's per-item function serially, on threads of this process or on a Dask distributed cluster,
+streaming results back.
 
 - serial (default): items run in this process, in order, with the aligner the caller built;
+- ``threads=N``: N items at a time on threads of this process, each thread with its own aligner built from the
+  recipe and one torch / OpenCV compute thread (their kernels release the GIL, so N threads keep N cores busy,
+  with no process to start and nothing to copy);
 - ``workers=N``: a local cluster of N single-threaded worker processes (``distributed.LocalCluster``);
 - ``scheduler=ADDRESS``: an existing Dask cluster. Its workers must import geoloc and see the data
   and output paths; start them with one thread each (``dask worker ADDRESS --nthreads 1``), since
@@ -19,9 +23,11 @@ of a value.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import itertools
 import logging
+import os
 import sys
 import threading
 import time
@@ -104,10 +110,19 @@ def _batch(fn: Callable, spec: Recipe, items: list, shared: tuple) -> tuple[list
 
 
 # ------------------------------------------------------------------------------------------- executors
+def usable_cores() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 class SerialExecutor:
     """Items one after the other in this process (the default)."""
 
     distributed = False
+    needs_recipe = False  # runs the aligner the caller built
     workers = 1
 
     def __init__(self):
@@ -139,10 +154,112 @@ class SerialExecutor:
         self.close()
 
 
+class ThreadExecutor:
+    """``threads`` items at a time on threads of this process, yielded as they finish (at most ``window`` in
+    flight). Every thread builds its own aligner from the recipe once and keeps it (aligners are not assumed
+    thread-safe; the first thread gets the one :meth:`aligner` built), and the process runs with one torch /
+    OpenCV compute thread while the executor is open, so the threads, not the kernels, share the cores."""
+
+    distributed = False
+    needs_recipe = True
+
+    def __init__(self, threads: int, window: int | None = None):
+        if threads < 1:
+            raise ConfigError(f"--threads must be ≥ 1, got {threads}")
+        self.workers = threads
+        self._window = window or IN_FLIGHT_PER_THREAD * threads
+        self._built: dict[Recipe, Any] = {}
+        self._handed: set[Recipe] = set()
+        self._lock = threading.Lock()
+        self._local = threading.local()
+        self._pool = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="geoloc-item")
+        self._restore = _single_compute_thread()
+
+    def aligner(self, spec: Recipe):
+        """The recipe's aligner, built now in this thread (so an unavailable one fails at once)."""
+        with self._lock:
+            if spec not in self._built:
+                self._built[spec] = spec.create()
+                _single_compute_thread()  # the aligner may have imported torch
+            return self._built[spec]
+
+    def _thread_aligner(self, spec: Recipe):
+        mine = self._local.__dict__.setdefault("aligners", {})
+        if spec not in mine:
+            with self._lock:
+                first = spec not in self._handed
+                self._handed.add(spec)
+            mine[spec] = self._built[spec] if first else spec.create()
+        return mine[spec]
+
+    def map(self, fn: Callable, items: Iterable, aligner, *shared) -> Iterator[Done]:
+        """``fn(aligner, item, *shared)`` per item on the threads, yielded as they finish; ``aligner`` is a
+        :class:`Recipe` (a built aligner cannot be shared between threads)."""
+        if not isinstance(aligner, Recipe):
+            raise ConfigError(
+                "a threaded run builds one aligner per thread: give its recipe, not a built aligner",
+                hint="geoloc.localization.cascade.AlignerSpec.from_aligner(aligner)",
+            )
+        spec = aligner
+        self.aligner(spec)
+
+        def run(i: int, item) -> Done:
+            try:
+                return Done(i, fn(self._thread_aligner(spec), item, *shared))
+            except Exception as exc:  # one item's crash must not end the run
+                return Done(i, error=_one_line(exc))
+
+        todo = enumerate(items)
+        running = {self._pool.submit(run, i, item) for i, item in itertools.islice(todo, self._window)}
+        try:
+            while running:
+                done, running = concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)
+                for fut in done:
+                    nxt = next(todo, None)
+                    if nxt is not None:
+                        running.add(self._pool.submit(run, *nxt))
+                    yield fut.result()
+        finally:
+            # An interrupted run: the items not started are dropped, those running finish (their records are not
+            # logged, so a resumed run redoes them).
+            for fut in running:
+                fut.cancel()
+            concurrent.futures.wait(running)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._built.clear()
+        self._restore()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _single_compute_thread() -> Callable[[], None]:
+    """One torch / OpenCV compute thread in this process; returns what restores the earlier counts."""
+    import cv2
+
+    before_cv = cv2.getNumThreads()
+    torch = sys.modules.get("torch")
+    before_torch = torch.get_num_threads() if torch is not None else None
+    _limit_threads()
+
+    def restore() -> None:
+        cv2.setNumThreads(before_cv)
+        if before_torch is not None:
+            sys.modules["torch"].set_num_threads(before_torch)
+
+    return restore
+
+
 class DaskExecutor:
     """Items on a Dask distributed cluster: a local one (``workers``) or an existing one (``scheduler``)."""
 
     distributed = True
+    needs_recipe = True
 
     def __init__(
         self,
@@ -261,10 +378,16 @@ class DaskExecutor:
         self.close()
 
 
-def open_executor(workers: int | None = None, scheduler: str | None = None, **kwargs):
-    """Serial without arguments; a local Dask cluster of ``workers`` processes; or the cluster at ``scheduler``.
+#: ``threads=None`` runs this many items at a time at most (one per usable core up to it).
+MAX_AUTO_THREADS = 8
 
-    Use as a context manager, so the cluster and its worker processes are always shut down.
+
+def open_executor(workers: int | None = None, scheduler: str | None = None, threads: int | None = 1, **kwargs):
+    """Serial by default (``threads`` 1); ``threads`` > 1: that many threads of this process (None: one per usable
+    core, at most :data:`MAX_AUTO_THREADS`); a local Dask cluster of ``workers`` processes; or the cluster at
+    ``scheduler`` (``threads`` None then means nothing; a number is refused).
+
+    Use as a context manager, so the threads, the cluster and its worker processes are always shut down.
     """
     if workers is not None and scheduler:
         raise ConfigError(
@@ -273,6 +396,14 @@ def open_executor(workers: int | None = None, scheduler: str | None = None, **kw
         )
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be ≥ 1, got {workers}")
+    if threads is not None and threads < 1:
+        raise ConfigError(f"--threads must be ≥ 1, got {threads}")
     if workers is None and not scheduler:
-        return SerialExecutor()
+        n = min(usable_cores(), MAX_AUTO_THREADS) if threads is None else threads
+        return ThreadExecutor(n, **kwargs) if n > 1 else SerialExecutor()
+    if threads not in (None, 1):
+        raise ConfigError(
+            "--threads runs items on this process: give it or --workers/--scheduler, not both",
+            hint="a Dask worker runs one item at a time; start more workers instead",
+        )
     return DaskExecutor(workers=workers, scheduler=scheduler, **kwargs)

@@ -17,16 +17,15 @@ import importlib.resources
 import json
 import os
 import re
-import warnings
 from pathlib import Path
 
 import rasterio
-from rasterio.errors import NotGeoreferencedWarning
 from rasterio.windows import Window
 
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
 from geoloc.georef.crs import position_problem
 from geoloc.georef.raster import GeoRaster
+from geoloc.imagefile import quiet_not_georeferenced
 from geoloc.run.atomicio import atomic_path
 
 TABLE_FORMAT = "geoloc-uav-tiles/1"
@@ -147,10 +146,9 @@ def cache_root() -> Path:
 
 
 def _untiled(raster: GeoRaster) -> bool:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        with rasterio.open(raster.path) as ds:
-            bh, bw = ds.block_shapes[0]
+    quiet_not_georeferenced()
+    with rasterio.open(raster.path) as ds:
+        bh, bw = ds.block_shapes[0]
     return bh < 16 or bw >= raster.width  # scanline / strip organised
 
 
@@ -184,8 +182,8 @@ def tiled_copy(raster: GeoRaster, cache_dir: Path | None = None) -> GeoRaster:
         if raster.crs is not None:
             profile.update(crs=raster.crs.to_wkt(), transform=raster.transform)
         # A small block cache: GDAL would otherwise keep every decoded row (the whole tile) cached.
-        with atomic_path(target, ".tif") as tmp, warnings.catch_warnings(), rasterio.Env(GDAL_CACHEMAX=_CACHE_MB):
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        quiet_not_georeferenced()
+        with atomic_path(target, ".tif") as tmp, rasterio.Env(GDAL_CACHEMAX=_CACHE_MB):
             with rasterio.open(src) as ds, rasterio.open(tmp, "w", **profile) as out:
                 for row in range(0, raster.height, _STRIP_ROWS):
                     win = Window(0, row, raster.width, min(_STRIP_ROWS, raster.height - row))
