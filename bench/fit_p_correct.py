@@ -130,6 +130,8 @@ def fit(pool: list[dict], features, precision: float, order: list[str]) -> dict:
 def decide(cands: list[dict], rules: dict, order: list[str]) -> tuple[str, float | None, dict | None]:
     """The pipeline's decision on one photo's own candidates: the first aligner of ``order`` with an accepted
     placement decides, with its most probable one."""
+    from geoloc.localization.record import Status
+
     best_any = None
     for label in order:
         rule = rules.get(label)
@@ -142,8 +144,8 @@ def decide(cands: list[dict], rules: dict, order: list[str]) -> tuple[str, float
         accepted = [(p, c) for p, c in scored if p >= rule.threshold]
         if accepted:
             p, c = max(accepted, key=lambda t: t[0])
-            return "localized", p, c
-    return "not_localized", (best_any[0] if best_any else None), (best_any[1] if best_any else None)
+            return Status.LOCALIZED, p, c
+    return Status.NOT_LOCALIZED, (best_any[0] if best_any else None), (best_any[1] if best_any else None)
 
 
 def reliability(ps: list[float], ys: list[bool], bins=(0.0, 0.1, 0.5, 0.9, 0.99, 1.0001)) -> dict:
@@ -167,6 +169,7 @@ def main() -> None:
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.config.cascade import parse_chain
     from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
+    from geoloc.localization.record import Status
     from geoloc.sampledata import shared_data_dir
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -209,7 +212,7 @@ def main() -> None:
         status, p, c = decide(mine, rules, order)
         result = (
             ("correct" if c["correct"] else "wrong")
-            if status == "localized"
+            if status == Status.LOCALIZED
             else ("missed" if localizable else "nothing_to_find")
         )
         per_photo[photo] = {"outcome": result, "p_correct": None if p is None else round(p, 4)}

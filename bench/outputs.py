@@ -46,6 +46,7 @@ def _frame_key(i: int) -> str:
 
 
 def _query(aligner, i: int):
+    from geoloc.localization.record import Status
     from geoloc.run.loop import Output
 
     lon, lat = -170.0 + (i * 0.37) % 340, -60.0 + (i * 0.11) % 120
@@ -55,7 +56,7 @@ def _query(aligner, i: int):
         "mrf": f"ISS0{i:07d}",
         "image": f"@{lat}@{lon}@{i}.jpg",
         "aligner": "sift",
-        "status": "localized" if localized else "not_localized",
+        "status": Status.LOCALIZED if localized else Status.NOT_LOCALIZED,
         "reason_code": None if localized else "no_candidate_accepted",
         "reason": "",
         "rank": i % 10,
@@ -87,8 +88,9 @@ def _query(aligner, i: int):
         {
             "query_id": r["query_id"],
             "rank": k,
-            "status": "accepted" if k == r["rank"] and localized else "rejected",
-            "reason": "" if k == r["rank"] else "iteration 0: too few inliers (4 < 5)",
+            "status": Status.LOCALIZED if k == r["rank"] and localized else Status.NOT_LOCALIZED,
+            "reason_code": None if k == r["rank"] and localized else "no_homography",
+            "reason": "" if k == r["rank"] and localized else "iteration 0: too few inliers (4 < 5)",
             "inliers": 4,
             "matches": 18,
             "iterations": 1 + k % 4,

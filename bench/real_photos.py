@@ -37,9 +37,11 @@ def real_sets(data: Path) -> list[Path]:
 
 def outcome(record: dict) -> str:
     """One photo's outcome (see the module docstring)."""
-    if record["status"] == "localized":
+    from geoloc.localization.record import Status
+
+    if record["status"] == Status.LOCALIZED:
         return "correct" if record.get("success") else "wrong"
-    if record["status"] == "error":
+    if record["status"] == Status.ERROR:
         return "error"
     return "missed" if record.get("localizable") else "nothing_to_find"
 

@@ -23,7 +23,7 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.localization import build_chain, localize
 from geoloc.localization.acceptance import AcceptancePolicy
-from geoloc.localization.record import SCHEMA_VERSION, placed_fields, status_fields
+from geoloc.localization.record import SCHEMA_VERSION, Status, placed_fields, status_fields
 from geoloc.plotting import draw_matches, write_png
 
 #: The footprint's properties, from the result.
@@ -130,7 +130,7 @@ def align_pair(
     result = {
         "ok": True,
         "schema_version": SCHEMA_VERSION,
-        **status_fields("localized"),
+        **status_fields(Status.LOCALIZED),
         "query": str(query_path),
         "reference": str(reference_path),
         "aligner": loc.aligner,

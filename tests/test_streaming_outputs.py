@@ -12,6 +12,7 @@ from shapely.geometry import MultiPolygon, box
 import geoloc.export.gpkg as gpkg
 import geoloc.georef.geojson as gj
 from geoloc.astronaut.outputs import footprint_features, write_outputs
+from geoloc.localization.record import Status
 from geoloc.run.loop import Job, Output, run_job
 from geoloc.uav.metrics import summarize as uav_summarize
 from geoloc.uav.outputs import features as uav_features
@@ -149,7 +150,7 @@ def _query(i: int) -> Output:
         {
             "query_id": r["query_id"],
             "rank": k,
-            "status": ("accepted", "rejected", "below_threshold")[(i + k) % 3],
+            "status": (Status.LOCALIZED, Status.NOT_LOCALIZED, Status.WEAK)[(i + k) % 3],
             "reason": f"iteration {k}: too few inliers" if (i + k) % 3 == 1 else "",
             "iterations": 1 + (i + k) % 4,
         }
@@ -192,7 +193,7 @@ def test_astronaut_outputs_streamed_from_the_logs(tmp_path):
     iou = [r["iou"] for r in recs if "iou" in r]
     assert summary["iou"] == {"n": len(iou), "mean": np.mean(iou), "median": np.median(iou), "max": max(iou)}
     assert summary["seconds_per_query"] == np.mean([r["seconds"] for r in recs])
-    it = [c["iterations"] for c in cands if c["status"] in ("accepted", "below_threshold")]
+    it = [c["iterations"] for c in cands if c["status"] in (Status.LOCALIZED, Status.WEAK)]
     assert summary["iterations_per_matched_candidate"]["median"] == np.median(it)
     focal = [r for r in recs if r["success"] is not None and "focal>800" in r["tags"]]
     row = next(s for s in summary["subsets"] if s["tag"] == "focal>800")

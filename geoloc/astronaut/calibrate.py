@@ -12,6 +12,7 @@ from pathlib import Path
 
 from geoloc.errors import InputError
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_rule
+from geoloc.localization.record import Status
 
 
 def calibrate_candidates(candidates: list[dict], fallback: FixedRule, source: str = "calibrated") -> AcceptancePolicy:
@@ -25,7 +26,7 @@ def calibrate_candidates(candidates: list[dict], fallback: FixedRule, source: st
     for c in candidates:
         if c.get("evidence") is not None and c.get("correct") is not None:
             sample = (c["evidence"], bool(c["correct"]))
-        elif c.get("status") == "rejected" and c.get("nominal_contains_centre") is not None:
+        elif c.get("status") == Status.NOT_LOCALIZED and c.get("nominal_contains_centre") is not None:
             sample = ({"inliers": c["inliers"], "matches": c["matches"], "inlier_ratio": c["inlier_ratio"]}, False)
         else:
             continue

@@ -24,6 +24,7 @@ from geoloc.astronaut.pipeline_spec import PIPELINE
 from geoloc.export.gpkg import write_geopackage
 from geoloc.georef.geojson import FeatureSpool, feature, write_geojson
 from geoloc.georef.uncertainty import ellipse_polygon
+from geoloc.localization.record import Status
 from geoloc.run.atomicio import atomic_write_text, jsonable
 from geoloc.run.loop import Records
 
@@ -100,9 +101,9 @@ class Summary:
     def add(self, r: dict, candidates: Iterable[dict] = ()) -> None:
         self.queries += 1
         self.query_status[r["status"]] += 1
-        if r["status"] == "error":
+        if r["status"] == Status.ERROR:
             self.query_errors[r["reason"]] += 1
-        if r["status"] == "localized":
+        if r["status"] == Status.LOCALIZED:
             self.localized += 1
             self.localized_by_aligner[r["aligner"]] += 1
         self.localizable += bool(r.get("localizable"))
@@ -120,8 +121,9 @@ class Summary:
     def add_candidate(self, c: dict) -> None:
         self.candidates += 1
         self.candidate_status[c["status"]] += 1
-        self.candidate_reasons[c["reason"].split(":")[0] if c["status"] in ("error", "rejected") else c["status"]] += 1
-        if c["status"] in ("accepted", "below_threshold") and c["iterations"] is not None:
+        failed = c["status"] in (Status.ERROR, Status.NOT_LOCALIZED)
+        self.candidate_reasons[c["reason"].split(":")[0] if failed else c["status"]] += 1
+        if c["status"] in (Status.LOCALIZED, Status.WEAK) and c["iterations"] is not None:
             self.iterations.append(c["iterations"])
 
     def result(self, run: dict) -> dict:

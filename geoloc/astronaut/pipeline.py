@@ -32,7 +32,7 @@ from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, never_accept
 from geoloc.localization.cascade import AlignerSpec, create_aligners
-from geoloc.localization.record import SCHEMA_VERSION, placed_fields
+from geoloc.localization.record import SCHEMA_VERSION, Status, placed_fields
 from geoloc.run.atomicio import atomic_write_text
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
 from geoloc.run.parallel import Recipe
@@ -123,7 +123,7 @@ def _query_task(
 ) -> Output:
     """:func:`verify_query` (its uncertainty, exports, inlier sample and plot) as a run-loop task."""
     outcome = verify_query(spec, aligner, protocol, threshold)
-    if outcome.record.get("status") == "localized":
+    if outcome.record.get("status") == Status.LOCALIZED:
         outcome.record.update(placed_photo(spec, outcome, exporter, matches))
     elif matches is not None:
         keep_best_attempt(spec, outcome, matches)

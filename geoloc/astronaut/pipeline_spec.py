@@ -14,6 +14,7 @@ from geoloc.astronaut.dataset import load_dataset, open_candidate
 from geoloc.astronaut.evaluate import format_cell
 from geoloc.errors import GeolocError
 from geoloc.georef.raster import GeoRaster
+from geoloc.localization.record import Status
 from geoloc.run.log import iter_records
 from geoloc.run.pipelines import PipelineSpec, register
 
@@ -52,7 +53,7 @@ class _ReportView:
                 yield self._candidate(qid, rank, rec, shapely.Point(rec["centre"]), False)
 
     def _candidate(self, qid: str, rank: int, rec: dict, geom, simplify: bool) -> tuple:
-        kind = "candidate_accepted" if rec["status"] == "accepted" else "candidate_rejected"
+        kind = "candidate_accepted" if rec["status"] == Status.LOCALIZED else "candidate_rejected"
         props = {
             "rank": rank,
             "status": rec["status"],

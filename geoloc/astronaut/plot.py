@@ -10,6 +10,7 @@ import numpy as np
 
 from geoloc.export.overlay import draw_photo
 from geoloc.geometry.verify import image_corners, project_points
+from geoloc.localization.record import Status
 from geoloc.plotting import write_png
 
 PANEL = 512
@@ -47,7 +48,7 @@ def plot_query(path: Path, outcome) -> Path:
             draw_photo(right, outcome.query.image, to_right @ res.H, opacity=0.6)
             qw, qh = outcome.query.size
             quad = project_points(to_right @ res.H, image_corners(qw, qh))
-            colour = (0, 220, 0) if rec["status"] == "localized" else (255, 150, 0)
+            colour = (0, 220, 0) if rec["status"] == Status.LOCALIZED else (255, 150, 0)
             cv2.polylines(right, [_pts(quad)], True, colour, 2, cv2.LINE_AA)
     canvas = np.concatenate([left, right], axis=1)
     if best is not None and best.result.inlier_query is not None and outcome.query is not None:

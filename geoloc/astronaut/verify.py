@@ -36,7 +36,7 @@ from geoloc.errors import GeolocError
 from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule
 from geoloc.localization.cascade import AlignerChain, run_chain
-from geoloc.localization.record import distance_m, status_fields
+from geoloc.localization.record import Status, distance_m, status_fields
 from geoloc.localization.rotation import search_angles
 
 
@@ -161,11 +161,11 @@ def _verify_with(
         c0 = time.perf_counter()
         far = reach_check(prior, nom)
         if far:
-            run.candidates.append(_candidate_record(spec, cand.rank, "rejected", far, label, "out_of_reach"))
+            run.candidates.append(_candidate_record(spec, cand.rank, Status.NOT_LOCALIZED, far, label, "out_of_reach"))
             continue
         why, code = _skip_reason(run, cfg, c0 - t_start)
         if why:
-            run.candidates.append(_candidate_record(spec, cand.rank, "skipped", why, label, code))
+            run.candidates.append(_candidate_record(spec, cand.rank, Status.SKIPPED, why, label, code))
             continue
         tile = same_ground_key(cand, repeated) if placements is None else None
         twin = done.get(tile) if tile is not None else None
@@ -185,7 +185,7 @@ def _verify_with(
                 surrounds[cand.rank] = exc.one_line()
         surround = surrounds[cand.rank]
         if isinstance(surround, str):
-            run.candidates.append(_candidate_record(spec, cand.rank, "error", surround, label, "bad_input"))
+            run.candidates.append(_candidate_record(spec, cand.rank, Status.ERROR, surround, label, "bad_input"))
             continue
         if twin is not None:
             res = dataclasses.replace(twin[2], aligner_s=0.0, note=f"the same tile as candidate {twin[0]}")
@@ -206,12 +206,18 @@ def _verify_with(
                 )
             except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
                 why = f"aligner: {exc.one_line()}"
-                run.candidates.append(_candidate_record(spec, cand.rank, "error", why, label, "aligner_error"))
+                run.candidates.append(_candidate_record(spec, cand.rank, Status.ERROR, why, label, "aligner_error"))
                 continue
             if tile is not None:
                 done[tile] = (cand.rank, cand.rotation_deg, res)
+        matched = res.status == "matched"  # then judged below, once its footprint is known
         rec = _candidate_record(
-            spec, cand.rank, res.status, res.reason, label, None if res.status == "matched" else "no_homography"
+            spec,
+            cand.rank,
+            Status.LOCALIZED if matched else Status.NOT_LOCALIZED,
+            res.reason,
+            label,
+            None if matched else "no_homography",
         )
         per_iteration = [i.inliers for i in res.iterations]
         rec.update(
@@ -230,11 +236,11 @@ def _verify_with(
             p_correct=None,
         )
         fp, score = None, None
-        if res.status == "matched":
+        if matched:
             try:
                 fp = footprint_from_homography(res.H, query.size, surround.transform, surround.crs)
             except GeolocError as exc:
-                rec.update(status="rejected", reason=f"footprint: {exc.message}", reason_code="no_footprint")
+                rec.update(status=Status.NOT_LOCALIZED, reason=f"footprint: {exc.message}", reason_code="no_footprint")
         impossible = ""
         if fp is not None:
             rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3))
@@ -299,9 +305,9 @@ def _judge(rec: dict, rule, impossible: str) -> float:
         ok, why, code = False, f"physically impossible: {impossible}", "beyond_horizon"
         rec["p_correct"] = 0.0 if rec["p_correct"] is not None else None
     if ok:
-        rec.update(status="accepted", reason="", reason_code=None)
+        rec.update(status=Status.LOCALIZED, reason="", reason_code=None)
     else:
-        rec.update(status="below_threshold", reason=why, reason_code=code)
+        rec.update(status=Status.WEAK, reason=why, reason_code=code)
     return score
 
 
@@ -310,7 +316,7 @@ def _keep_best(run: _Run, r: _Ranked) -> None:
     threshold: pair confidence for dense aligners, inliers for sparse ones), then most inliers, lower rank."""
     rec = r.rec
     score = -1.0 if r.score is None or r.impossible else r.score
-    key = (rec["status"] == "accepted", score, rec["inliers"], -rec["rank"])
+    key = (rec["status"] == Status.LOCALIZED, score, rec["inliers"], -rec["rank"])
     if run.key is None or key > run.key:
         run.key, run.best = key, dataclasses.replace(r.match, p_correct=rec["p_correct"])
 
@@ -381,7 +387,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         "mrf": spec.mrf,
         "image": spec.image.name if spec.image else None,
         "aligner": chain.name,
-        **status_fields("error", "bad_input"),
+        **status_fields(Status.ERROR, "bad_input"),
         "rank": None,
         "inliers": 0,
         "inlier_ratio": 0.0,
@@ -414,7 +420,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
             record["reason"] = f"query photo: {exc.one_line()}"
     if outcome.query is None:
         outcome.candidates = [
-            _candidate_record(spec, c.rank, "error", "query not processed: " + record["reason"], code="bad_input")
+            _candidate_record(spec, c.rank, Status.ERROR, "query not processed: " + record["reason"], code="bad_input")
             for c in spec.candidates
         ]
         return _finish(outcome, t0)
@@ -453,7 +459,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
     if decided is not None and decided.key[0]:
         best, fp = decided.best, decided.best.footprint
         record.update(
-            status_fields("localized"),
+            status_fields(Status.LOCALIZED),
             aligner=decided.label,
             rank=best.rank,
             inliers=best.result.inliers,
@@ -470,7 +476,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         if spec.footprint is not None:
             record["iou"] = round(iou(fp.geometry, spec.footprint), 4)
     else:
-        record.update(status_fields("not_localized", "no_candidate_accepted"))
+        record.update(status_fields(Status.NOT_LOCALIZED, "no_candidate_accepted"))
         record["p_correct"] = outcome.best.p_correct if outcome.best is not None else None
         counts: dict[str, int] = {}
         for c in outcome.candidates:
@@ -495,25 +501,25 @@ def _why_none(candidates: list[dict]) -> str:
     return ", ".join(f"{n}× {k}" for k, n in sorted(kinds.items(), key=lambda kv: -kv[1])) or "no candidates"
 
 
-#: A candidate record's ``reason_code`` (null exactly when it is accepted) → the status it goes with.
+#: A candidate record's ``reason_code`` (null exactly when it is localized) → the status it goes with.
 CANDIDATE_REASON_CODES = {
-    "below_threshold": "below_threshold",  # placed; its p_correct (or the fixed rule) does not accept it
-    "beyond_horizon": "below_threshold",  # placed where no camera on the station can see
-    "out_of_reach": "rejected",  # not tried: its ground lies beyond the horizon
-    "no_homography": "rejected",  # no usable homography (too few matches or inliers, folded, too large)
-    "no_footprint": "rejected",  # a homography whose footprint cannot be georeferenced
-    "budget_spent": "skipped",  # the photo's time budget was spent
-    "placement_found": "skipped",  # a near-certain placement ended the photo's candidates
-    "bad_input": "error",  # an unreadable candidate or photo
-    "aligner_error": "error",  # the aligner refused these pixels
+    "below_threshold": Status.WEAK,  # placed; its p_correct (or the fixed rule) does not accept it
+    "beyond_horizon": Status.WEAK,  # placed where no camera on the station can see
+    "out_of_reach": Status.NOT_LOCALIZED,  # not tried: its ground lies beyond the horizon
+    "no_homography": Status.NOT_LOCALIZED,  # no usable homography (too few matches or inliers, folded, too large)
+    "no_footprint": Status.NOT_LOCALIZED,  # a homography whose footprint cannot be georeferenced
+    "budget_spent": Status.SKIPPED,  # the photo's time budget was spent
+    "placement_found": Status.SKIPPED,  # a near-certain placement ended the photo's candidates
+    "bad_input": Status.ERROR,  # an unreadable candidate or photo
+    "aligner_error": Status.ERROR,  # the aligner refused these pixels
 }
 
 
 def _candidate_record(
-    spec: QuerySpec, rank: int, status: str, reason: str, aligner: str | None = None, code: str | None = None
+    spec: QuerySpec, rank: int, status: Status, reason: str, aligner: str | None = None, code: str | None = None
 ) -> dict:
     """A candidate's record with its status, ``reason_code`` (from :data:`CANDIDATE_REASON_CODES`) and reason."""
-    if code is not None and CANDIDATE_REASON_CODES[code] != status:
+    if (status == Status.LOCALIZED) != (code is None) or (code is not None and CANDIDATE_REASON_CODES[code] != status):
         raise ValueError(f"reason code {code!r} does not go with status {status!r}")
     rec = {
         "query_id": spec.query_id,

@@ -1,48 +1,61 @@
 """What every item record shares (an astronaut query, a UAV frame, a ``geoloc align`` result), and the one path
 from a localized item to its record fields: uncertainty → export → centre and its error (:func:`placed_fields`).
 
-Common fields (data_specs/record-common.schema.json): ``status`` from :data:`STATUSES`, ``reason_code`` from
-:data:`REASON_CODES` (None when localized) and ``reason`` in words; ``centre`` and ``truth`` as [lon, lat] (WGS84);
-distances in metres (``centre_error_m``, ``uncertainty_m``). :data:`SCHEMA_VERSION` is written to run.json and
-summary.json, so a reader (and ``--resume``) can tell the records of another version.
+Common fields (data_specs/record-common.schema.json): ``status``, a :class:`Status` (the one vocabulary of every
+record, astronaut candidates' too), ``reason_code`` from :data:`REASON_CODES` (None when localized) and ``reason`` in
+words; ``centre`` and ``truth`` as [lon, lat] (WGS84); distances in metres (``centre_error_m``, ``uncertainty_m``).
+:data:`SCHEMA_VERSION` is written to run.json and summary.json, so a reader (and ``--resume``) can tell the records
+of another version.
 """
 
 from __future__ import annotations
 
+import enum
+
 from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
 
-#: Version of the record fields; 1 was the spelling before (``center``, ``center_error_km``, ``no-gps``...).
-SCHEMA_VERSION = 2
+#: Version of the record fields: 1 spelled them ``center``, ``center_error_km``, ``no-gps``…; 2 gave astronaut
+#: candidates statuses of their own (``accepted``, ``below_threshold``, ``rejected``).
+SCHEMA_VERSION = 3
 
-#: Item statuses: placed and accepted; placed but below the acceptance thresholds; tried, not placed; not tried
-#: (the input says it cannot be, e.g. no GPS); an input that cannot be read, or a crash.
-STATUSES = ("localized", "weak", "not_localized", "skipped", "error")
 
-#: Reason code → the status it goes with.
+class Status(enum.StrEnum):
+    """The status of every record (an item, an astronaut candidate): placed and accepted; placed but below the
+    acceptance thresholds; tried, not placed; not tried (the input says it cannot be, e.g. no GPS, or the photo's
+    answer was found); an input that cannot be read, or a crash."""
+
+    LOCALIZED = "localized"
+    WEAK = "weak"
+    NOT_LOCALIZED = "not_localized"
+    SKIPPED = "skipped"
+    ERROR = "error"
+
+
+#: An item's reason code → the status it goes with (an astronaut candidate's:
+#: :data:`geoloc.astronaut.verify.CANDIDATE_REASON_CODES`).
 REASON_CODES = {
-    "below_threshold": "weak",
-    "no_candidate_accepted": "not_localized",
-    "no_homography": "not_localized",
-    "no_gps": "skipped",
-    "outside_tiles": "skipped",
-    "corrupt_frame": "error",
-    "bad_input": "error",
-    "aligner_error": "error",
-    "task_failed": "error",
+    "below_threshold": Status.WEAK,
+    "no_candidate_accepted": Status.NOT_LOCALIZED,
+    "no_homography": Status.NOT_LOCALIZED,
+    "no_gps": Status.SKIPPED,
+    "outside_tiles": Status.SKIPPED,
+    "corrupt_frame": Status.ERROR,
+    "bad_input": Status.ERROR,
+    "aligner_error": Status.ERROR,
+    "task_failed": Status.ERROR,
 }
 
 
-def status_fields(status: str, reason_code: str | None = None, reason: str = "") -> dict:
+def status_fields(status: Status, reason_code: str | None = None, reason: str = "") -> dict:
     """The status fields of a record: ``status``, ``reason_code`` (None exactly when ``localized``), ``reason``."""
-    expected = None if reason_code is None else REASON_CODES.get(reason_code)
     if (
-        status not in STATUSES
-        or (status == "localized") != (reason_code is None)
-        or (reason_code is not None and expected != status)
+        status not in tuple(Status)
+        or (status == Status.LOCALIZED) != (reason_code is None)
+        or (reason_code is not None and REASON_CODES.get(reason_code) != status)
     ):
         raise ValueError(f"status {status!r} with reason code {reason_code!r} is not in the record vocabulary")
-    return {"status": status, "reason_code": reason_code, "reason": reason}
+    return {"status": Status(status), "reason_code": reason_code, "reason": reason}
 
 
 def distance_m(a, b) -> float | None:

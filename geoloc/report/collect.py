@@ -28,6 +28,7 @@ from geoloc.export.geotiff import load_photo
 from geoloc.export.matches import read_inliers, view_path, write_match_view
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import prepare_image
+from geoloc.localization.record import Status
 from geoloc.report.quicklook import cog_quicklook, photo_drape, raster_quicklook
 from geoloc.run.log import iter_records
 from geoloc.run.loop import RUN_FILE
@@ -253,7 +254,9 @@ def _drapes(c: _Content, records: list[dict]) -> None:
     with or without exports. A weak placement is not draped: its footprint is drawn, but its pixels would look
     as convincing as a right one's."""
     placed = [
-        i for i, r in enumerate(records) if r.get("status") == "localized" and r.get("footprint") and i in c.view.photos
+        i
+        for i, r in enumerate(records)
+        if r.get("status") == Status.LOCALIZED and r.get("footprint") and i in c.view.photos
     ]
     lim = c.limits
     px = lim.drape_px if len(placed) <= lim.small_photos_above else lim.photo_px
@@ -297,14 +300,14 @@ def _match_view(c: _Content, i: int, r: dict) -> dict | None:
     path = view_path(c.out_dir, r[c.spec.key])
     write_match_view(path, load_photo(c.view.photos[i]).image, ref.image, doc["query_px"], ref_px)
     view = {"i": i, "href": path.relative_to(c.out_dir).as_posix(), "inliers": doc["inliers"]}
-    return view if r.get("status") == "localized" else {**view, "rejected": True}
+    return view if r.get("status") == Status.LOCALIZED else {**view, "rejected": True}
 
 
 def _match_views(c: _Content, records: list[dict]) -> None:
     """The match view of every draped item that kept its inliers (``OUT/matches``), linked from its popup, and of
     the items not localized, their best rejected attempt (as many as draped photos at most, evenly sampled)."""
     failed = []
-    rejected = [i for i, r in enumerate(records) if r.get("status") != "localized" and i in c.view.photos]
+    rejected = [i for i, r in enumerate(records) if r.get("status") != Status.LOCALIZED and i in c.view.photos]
     shown = [d["i"] for d in c.drapes] + [rejected[j] for j in _sample(len(rejected), c.limits.max_photos)]
     for i in shown:
         r = records[i]

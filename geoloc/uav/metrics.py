@@ -18,8 +18,10 @@ from typing import Iterable
 
 import numpy as np
 
+from geoloc.localization.record import Status
+
 DEFAULT_THRESHOLDS_M = (100.0, 200.0, 300.0)
-ATTEMPTED = ("localized", "weak", "not_localized")
+ATTEMPTED = (Status.LOCALIZED, Status.WEAK, Status.NOT_LOCALIZED)
 
 
 def _stats(errors) -> dict:
@@ -61,8 +63,8 @@ class _Tally:
 
     def add(self, r: dict) -> None:
         self.frames += 1
-        self.status[r.get("status", "error")] += 1
-        if r.get("status") == "localized":
+        self.status[r.get("status", Status.ERROR)] += 1
+        if r.get("status") == Status.LOCALIZED:
             self.valid_by_aligner[r.get("decided_by") or r.get("aligner")] += 1
         if r.get("truth") is not None:
             self.with_truth += 1
@@ -103,7 +105,7 @@ class Summary:
         if r.get("truth") is not None:
             if r.get("centre_error_m") is not None:
                 col["centre"].add(code, r["centre_error_m"])
-                if r.get("status") == "localized":
+                if r.get("status") == Status.LOCALIZED:
                     col["centre_valid"].add(code, r["centre_error_m"])
             if r.get("gps_error_m") is not None:
                 col["gps"].add(code, r["gps_error_m"])
@@ -121,10 +123,10 @@ class Summary:
             "frames": t.frames,
             "status": dict(sorted(t.status.items())),
             "attempted": attempted,
-            "valid": t.status["localized"],
-            "valid_rate": 100.0 * t.status["localized"] / attempted if attempted else None,
-            "valid_rate_all": 100.0 * t.status["localized"] / t.frames if t.frames else None,
-            "placed": t.status["localized"] + t.status["weak"],
+            "valid": t.status[Status.LOCALIZED],
+            "valid_rate": 100.0 * t.status[Status.LOCALIZED] / attempted if attempted else None,
+            "valid_rate_all": 100.0 * t.status[Status.LOCALIZED] / t.frames if t.frames else None,
+            "placed": t.status[Status.LOCALIZED] + t.status[Status.WEAK],
             "valid_by_aligner": dict(t.valid_by_aligner),
             "with_truth": t.with_truth,
             "centre_error": _stats(self._columns["centre"].get(code)),

@@ -25,7 +25,7 @@ from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerSpec
-from geoloc.localization.record import SCHEMA_VERSION, distance_m, placed_fields, status_fields
+from geoloc.localization.record import SCHEMA_VERSION, Status, distance_m, placed_fields, status_fields
 from geoloc.run.atomicio import atomic_write_text, jsonable
 from geoloc.run.lock import hold_folder
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
@@ -49,9 +49,9 @@ NO_YAW_ROTATIONS = "auto"
 
 #: The localization's status → the record's status and reason code.
 _OUTCOMES = {
-    "valid": ("localized", None),
-    "weak": ("weak", "below_threshold"),
-    "failed": ("not_localized", "no_homography"),
+    "valid": (Status.LOCALIZED, None),
+    "weak": (Status.WEAK, "below_threshold"),
+    "failed": (Status.NOT_LOCALIZED, "no_homography"),
 }
 
 
@@ -90,19 +90,19 @@ def process_frame(
     rec = _base_record(region, frame, protocol.aligner)
     cfg, match = protocol.localize, protocol.match
 
-    def done(status: str, code: str | None, reason: str = "") -> dict:
+    def done(status: Status, code: str | None, reason: str = "") -> dict:
         rec.update(status_fields(status, code, reason), seconds=time.perf_counter() - t0)
         return rec
 
     if not frame.has_gps:
-        return done("skipped", "no_gps", frame.problem or "no GPS")
+        return done(Status.SKIPPED, "no_gps", frame.problem or "no GPS")
     if frame.problem:  # the reader refused the frame (e.g. its path leaves the flight folder)
-        return done("error", "bad_input", frame.problem)
+        return done(Status.ERROR, "bad_input", frame.problem)
     try:
         tile = region.tiles.select(frame.id, frame.lon, frame.lat)
         gps_pixel(tile, frame.lon, frame.lat)
     except GeolocError as exc:
-        return done("skipped", "outside_tiles", exc.message)
+        return done(Status.SKIPPED, "outside_tiles", exc.message)
     rec["tile"] = tile.name
     truth = None
     if frame.truth_problem:
@@ -122,7 +122,7 @@ def process_frame(
     try:
         image = read_frame(frame.path)
     except RasterReadError as exc:
-        return done("error", "corrupt_frame", exc.one_line())
+        return done(Status.ERROR, "corrupt_frame", exc.one_line())
     rec["frame_size"] = [image.shape[1], image.shape[0]]
     if cfg.yaw_prior and frame.yaw is None:  # no attitude for this frame: search the rotation instead
         cfg, match = cfg.replace(yaw_prior=False), match.replace(rotation_search=NO_YAW_ROTATIONS)
@@ -141,9 +141,9 @@ def process_frame(
             alt=frame.alt,
         )
     except GeolocError as exc:
-        return done("error", "aligner_error", exc.one_line())
+        return done(Status.ERROR, "aligner_error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
-        return done("error", "aligner_error", f"{type(exc).__name__}: {exc}")
+        return done(Status.ERROR, "aligner_error", f"{type(exc).__name__}: {exc}")
     rec.update(
         gps_px=list(loc.gps_px),
         crop=list(loc.crop),
@@ -212,7 +212,7 @@ def _frame_task(
 
 def _failed_record(region: Region, frame: Frame, aligner_name: str, error: str) -> dict:
     """The record of a frame whose task crashed (an aligner bug, a dead worker)."""
-    return {**_base_record(region, frame, aligner_name), **status_fields("error", "task_failed", error)}
+    return {**_base_record(region, frame, aligner_name), **status_fields(Status.ERROR, "task_failed", error)}
 
 
 def run_uav(

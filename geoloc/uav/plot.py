@@ -15,6 +15,7 @@ import numpy as np
 from geoloc.errors import GeolocError
 from geoloc.export.overlay import draw_photo
 from geoloc.imaging import prepare_image
+from geoloc.localization.record import Status
 from geoloc.plotting import write_png
 from geoloc.uav.frames import Region
 from geoloc.uav.localize import read_frame
@@ -75,7 +76,7 @@ def render_overview(region: Region, tile_name: str, records: list[dict]) -> np.n
         cv2.polylines(img, [np.array(track, np.int32)], False, _BLUE, thick, cv2.LINE_AA)
     for r in records:
         if r.get("footprint_px"):
-            colour = _GREEN if r.get("status") == "localized" else _ORANGE
+            colour = _GREEN if r.get("status") == Status.LOCALIZED else _ORANGE
             cv2.polylines(
                 img, [np.array([px(p) for p in r["footprint_px"]], np.int32)], True, colour, thick, cv2.LINE_AA
             )

@@ -8,6 +8,7 @@ from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.errors import InputError
 from geoloc.localization.acceptance import FixedRule, fit_logistic, fit_rule
+from geoloc.localization.record import Status
 
 
 def test_logistic_fit_recovers_a_known_model():
@@ -67,7 +68,7 @@ def test_calibrate_candidates_fits_each_aligner_and_falls_back_for_the_rest():
         {"aligner": "sift", "evidence": _ev(float(n), 0.3, 2.0), "correct": False} for n in rng.integers(5, 30, 8)
     ]
     cands += [{"aligner": "orb", "evidence": _ev(40.0, 1e-3, 0.0), "correct": True}]  # one class: not calibrated
-    cands += [{"aligner": "sift", "status": "rejected"}]  # no footprint: not a calibration sample
+    cands += [{"aligner": "sift", "status": Status.NOT_LOCALIZED}]  # no footprint: not a calibration sample
     policy = calibrate_candidates(cands, FixedRule(min_inliers=30), "calibrated on x")
     assert set(policy.rules) == {"sift"} and policy.rule("orb") == FixedRule(min_inliers=30)
     assert policy.to_dict()["aligners"]["sift"]["operating_point"]["n_true"] == 8
@@ -100,15 +101,15 @@ def test_calibration_never_sees_the_evaluated_split(small_demo, small_calibratio
     cal_ids = load_dataset(small_calibration_demo).ids()
     assert {c["query_id"] for c in cal_log} == cal_ids and not cal_ids & ev.ids()
     policy = res.extra["calibration"]
-    assert any(c.get("evidence") for c in cal_log) and any(c["status"] == "rejected" for c in cal_log)
+    assert any(c.get("evidence") for c in cal_log) and any(c["status"] == Status.NOT_LOCALIZED for c in cal_log)
     again = calibrate_candidates(cal_log, policy.default)
     assert again.rules["sift"] == policy.rules["sift"]  # fitted on the calibration split's candidates only
     assert res.summary["threshold_source"].startswith("calibrated on")
     assert res.summary["acceptance"]["aligners"]["sift"]["operating_point"]["false_accepted"] == 0
     cands = [json.loads(line) for line in (tmp_path / "run" / "candidates.jsonl").read_text().splitlines()]
-    judged = [c for c in cands if c["status"] in ("accepted", "below_threshold")]
+    judged = [c for c in cands if c["status"] in (Status.LOCALIZED, Status.WEAK)]
     assert judged and all(0.0 <= c["score"] <= 1.0 for c in judged)  # calibrated probabilities
-    assert all((c["status"] == "accepted") == (c["score"] >= policy.rules["sift"].threshold) for c in judged)
+    assert all((c["status"] == Status.LOCALIZED) == (c["score"] >= policy.rules["sift"].threshold) for c in judged)
 
 
 def test_acceptance_rules_from_a_calibration_file(small_demo, small_calibration_demo, small_protocol, sift, tmp_path):
@@ -130,7 +131,7 @@ def test_acceptance_rules_from_a_calibration_file(small_demo, small_calibration_
         min_inliers=30.0, min_pair_confidence=protocol.acceptance.min_pair_confidence
     )
     res = run_astronaut(small_demo, out_dir=tmp_path / "run", protocol=protocol, aligner=sift)
-    judged = [c for c in res.related() if c["status"] in ("accepted", "below_threshold")]
+    judged = [c for c in res.related() if c["status"] in (Status.LOCALIZED, Status.WEAK)]
     assert judged and all(0.0 <= c["score"] <= 1.0 for c in judged)  # calibrated probabilities
     with pytest.raises(InputError, match="acceptance rules not found"):
         load_policy(str(tmp_path / "nowhere.json"))

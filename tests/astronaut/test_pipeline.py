@@ -13,6 +13,7 @@ from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import load_protocol
 from geoloc.demo.astronaut import ensure_demo
 from geoloc.errors import InputError
+from geoloc.localization.record import SCHEMA_VERSION, Status
 
 TIMING = {"seconds", "aligner_s"}
 
@@ -45,10 +46,10 @@ def test_end_to_end_on_generated_set(full_run, small_demo, validate_spec):
     assert len(cands) == sum(len(t["candidates"]) for t in truth)
     for c in cands:
         validate_spec(c, "astronaut-candidate-record")
-        assert c["status"] != "rejected" or c["reason"]
+        assert c["status"] == Status.LOCALIZED or c["reason"]
     summary = json.loads((out / "summary.json").read_text())
     validate_spec(summary, "astronaut-summary")
-    assert summary["schema_version"] == json.loads((out / "run.json").read_text())["schema_version"] == 2
+    assert summary["schema_version"] == json.loads((out / "run.json").read_text())["schema_version"] == SCHEMA_VERSION
     assert summary["subsets"][0]["all"] == {"success": 3, "n": 3, "pct": 100.0}
     fc = json.loads((out / "footprints.geojson").read_text())
     kinds = [f["properties"]["kind"] for f in fc["features"]]
@@ -144,7 +145,7 @@ def test_bad_input_gets_a_status_and_the_run_continues(
     assert cands[("good", 7)]["status"] == "error" and "disagree with tile" in cands[("good", 7)]["reason"]
     assert cands[("good", 8)]["status"] == "error" and "not a readable raster" in cands[("good", 8)]["reason"]
     assert cands[("good", 6)]["status"] == "error" and "truncated JPEG file" in cands[("good", 6)]["reason"]
-    assert cands[("good", 9)]["status"] == "rejected" and cands[("good", 9)]["reason"].startswith("iteration 0")
+    assert cands[("good", 9)]["status"] == Status.NOT_LOCALIZED and cands[("good", 9)]["reason_code"] == "no_homography"
     assert cands[("good", 5)]["status"] == "error" and "malformed candidate" in cands[("good", 5)]["reason"]
     assert cands[("unreadable", 0)]["status"] == "error"
     assert res.summary["query_status"] == {"localized": 1, "error": 3}

@@ -7,6 +7,7 @@ import pytest
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.astronaut.protocol import Protocol
 from geoloc.config.protocol import resolve_protocol
+from geoloc.localization.record import Status
 from geoloc.sampledata import shared_data_dir
 
 WRONG = {"ISS062-E-140118", "ISS064-E-46242"}  # retrieval put the candidate in the wrong place
@@ -94,6 +95,6 @@ def test_wrong_retrievals_are_out_of_the_cameras_reach(root, tmp_path):
     cands = {c["query_id"]: c for c in res.related()}
     for mrf in WRONG:
         c = cands[mrf]
-        assert c["status"] == "rejected" and c["reason"].startswith("out of the camera's reach"), c
+        assert c["status"] == Status.NOT_LOCALIZED and c["reason_code"] == "out_of_reach", c
         assert c["aligner_s"] == 0.0
     assert not any("reach" in cands[m]["reason"] for m in RIGHT)

@@ -1,6 +1,7 @@
 """Candidate verification: the one hard physical bound, shared work for repeated tiles, and ``p_correct``."""
 
 import dataclasses
+import json
 import shutil
 
 import pytest
@@ -9,8 +10,10 @@ from shapely.geometry import box
 from geoloc.astronaut.camera import photo_prior
 from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.layout import parse_candidate_name
-from geoloc.astronaut.verify import reach_check, verify_query
+from geoloc.astronaut.verify import CANDIDATE_REASON_CODES, reach_check, verify_query
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_rule
+from geoloc.localization.record import Status
+from geoloc.run.schemas import SPECS
 
 
 def test_only_ground_beyond_the_horizon_is_out_of_reach():
@@ -58,7 +61,7 @@ def test_p_correct_is_recorded_per_candidate_and_for_the_localized_query(small_d
     for c in judged:
         assert 0.0 <= c["p_correct"] <= 1.0
         assert c["p_correct"] == pytest.approx(rule.probability(c["evidence"]), abs=1e-4)
-        assert (c["status"] == "accepted") == (c["p_correct"] >= 0.8)
+        assert (c["status"] == Status.LOCALIZED) == (c["p_correct"] >= 0.8)
     assert out.record["status"] == "localized"
     assert out.record["p_correct"] == max(c["p_correct"] for c in judged)
 
@@ -78,11 +81,22 @@ def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(s
     assert reason.count("no candidate placed") == 2 and "could be processed" not in reason
 
 
+def test_the_candidate_schema_holds_the_status_vocabulary_and_its_reason_codes():
+    schema = json.loads((SPECS / "astronaut-candidate-record.schema.json").read_text())
+    assert schema["properties"]["reason_code"]["enum"] == [None, *CANDIDATE_REASON_CODES]
+    rules = {
+        r["if"]["properties"]["status"]["const"]: r["then"]["properties"]["reason_code"]["enum"]
+        for r in schema["allOf"]
+    }
+    assert list(rules) == list(Status)
+    for status, codes in rules.items():
+        expected = [c for c, s in CANDIDATE_REASON_CODES.items() if s == status]
+        assert codes == ([None] if status == Status.LOCALIZED else expected)
+
+
 def test_every_candidate_record_has_the_reason_code_of_its_status(
     small_demo, small_protocol, every_candidate_protocol, sift
 ):
-    from geoloc.astronaut.verify import CANDIDATE_REASON_CODES
-
     spec = load_dataset(small_demo).queries[0]
     lon, lat = spec.center
     cases = [
@@ -93,7 +107,7 @@ def test_every_candidate_record_has_the_reason_code_of_its_status(
     for s, protocol in [(c, p) for c in cases for p in (small_protocol, every_candidate_protocol)]:
         for c in verify_query(s, sift, protocol, AcceptancePolicy.from_settings(protocol.acceptance)).candidates:
             code = c["reason_code"]
-            assert (code is None) == (c["status"] == "accepted"), c
+            assert (code is None) == (c["status"] == Status.LOCALIZED), c
             assert code is None or CANDIDATE_REASON_CODES[code] == c["status"], c
             seen.add(code)
     assert {None, "out_of_reach", "no_homography", "placement_found"} <= seen

@@ -16,6 +16,7 @@ import shapely
 from pyproj import Transformer
 
 from geoloc.geometry.verify import image_corners, project_points
+from geoloc.localization.record import SCHEMA_VERSION
 
 SCHEMA = json.loads((Path(__file__).resolve().parents[2] / "data_specs" / "footprints.schema.json").read_text())
 
@@ -62,7 +63,7 @@ def test_json_result_recovers_the_known_homography(json_result, s2_pair):
 def test_json_result_has_the_common_record_fields(json_result, validate_spec):
     validate_spec(json_result, "record-common")
     assert json_result["status"] == "localized" and json_result["reason_code"] is None
-    assert json_result["schema_version"] == 2 and json_result["uncertainty_m"] > 0
+    assert json_result["schema_version"] == SCHEMA_VERSION and json_result["uncertainty_m"] > 0
 
 
 def test_json_footprint_matches_independent_projection(json_result, s2_pair):

@@ -7,6 +7,8 @@ import json
 
 import pytest
 
+from geoloc.localization.record import SCHEMA_VERSION
+
 
 def _uav(run_cli, flight, out, *extra):
     args = ["uav", "--aligner", "sift", "--data", flight, "--out", out, "--crop-size", "320", "--device", "cpu"]
@@ -61,6 +63,22 @@ def test_a_folder_of_another_pipeline_is_refused(run_cli, uav_flight, first_run)
         res = _uav(run_cli, uav_flight, first_run, *extra)
         assert res.exit_code == 1 and "another pipeline's run (queries, not uav)" in res.stderr
     assert json.loads(run.read_text())["pipeline"] == "queries"
+
+
+def test_resume_of_a_folder_of_schema_version_2_is_refused_in_one_line(run_cli, uav_flight, first_run):
+    """Version 2 gave astronaut candidates statuses of their own: a folder of it is not resumed as this version's."""
+    run = first_run / "run.json"
+    run.write_text(json.dumps({**json.loads(run.read_text()), "schema_version": 2}))
+    before = {p.name: p.read_bytes() for p in first_run.iterdir() if p.is_file()}
+    res = _uav(run_cli, uav_flight, first_run, "--resume")
+    assert res.exit_code == 1
+    err = [line for line in res.stderr.splitlines() if line.startswith(("error:", "hint:"))]
+    assert err[0] == (
+        f"error: {first_run}: cannot resume: the records in this folder are of schema version 2, this version "
+        f"writes {SCHEMA_VERSION}"
+    )
+    assert SCHEMA_VERSION == 3 and len(err) == 2 and err[1].startswith("hint:")
+    assert {p.name: p.read_bytes() for p in first_run.iterdir() if p.is_file()} == before
 
 
 def test_an_empty_out_is_a_usage_error(run_cli, uav_flight):

@@ -14,7 +14,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from geoloc.errors import GeolocError
-from geoloc.localization.record import STATUSES
+from geoloc.localization.record import Status
 from geoloc.run.atomicio import jsonable
 from geoloc.uav import exif
 from geoloc.uav.localize import LocalizeConfig, read_frame
@@ -130,7 +130,7 @@ def _check_records(region, aligner) -> list[dict]:
         assert all(v is None or isinstance(v, float) for v in (f.lon, f.lat, f.alt, f.yaw)), f
         rec = clean_call(process_frame, region, f, aligner, PROTOCOL)
         assert isinstance(rec, dict), rec  # a frame's problem is its record's status, never an exception
-        assert rec["status"] in STATUSES and (rec["status"] == "localized" or rec["reason"]), rec
+        assert rec["status"] in list(Status) and (rec["status"] == Status.LOCALIZED or rec["reason"]), rec
         gps = rec.get("gps")
         if gps is not None and not (all(math.isfinite(v) for v in gps) and abs(gps[1]) <= 90 and abs(gps[0]) <= 180):
             assert rec["status"] not in ("localized", "weak", "not_localized"), (

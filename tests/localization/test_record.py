@@ -4,25 +4,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geoloc.localization.record import REASON_CODES, STATUSES, distance_m, placed_fields, status_fields
+from geoloc.localization.record import REASON_CODES, Status, distance_m, placed_fields, status_fields
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
 
 def test_the_common_schema_holds_the_one_status_vocabulary():
     schema = json.loads((SPECS / "record-common.schema.json").read_text())
-    assert schema["properties"]["status"]["enum"] == list(STATUSES)
+    assert schema["properties"]["status"]["enum"] == list(Status)
     assert schema["properties"]["reason_code"]["enum"] == [None, *REASON_CODES]
     for rule in schema["allOf"]:
         status = rule["if"]["properties"]["status"]["const"]
         codes = rule["then"]["properties"]["reason_code"]["enum"]
         assert codes == ([None] if status == "localized" else [c for c, s in REASON_CODES.items() if s == status])
-    assert all(c == c.lower() and "-" not in c for c in [*STATUSES, *REASON_CODES])
+    assert all(c == c.lower() and "-" not in c for c in [*Status, *REASON_CODES])
 
 
 def test_status_fields_refuse_a_code_of_another_status():
-    assert status_fields("localized") == {"status": "localized", "reason_code": None, "reason": ""}
-    assert status_fields("skipped", "no_gps", "no GPS")["reason"] == "no GPS"
+    assert status_fields(Status.LOCALIZED) == {"status": "localized", "reason_code": None, "reason": ""}
+    assert status_fields(Status.SKIPPED, "no_gps", "no GPS")["reason"] == "no GPS"
+    assert status_fields("skipped", "no_gps")["status"] is Status.SKIPPED  # a record's string is one of them
     for status, code in (
         ("localized", "no_gps"),
         ("skipped", "corrupt_frame"),

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import shapely
 
+from geoloc.localization.record import Status
 from geoloc.report.chart import HEIGHT, LEFT, TOP, pck_svg
 from geoloc.report.collect import Limits, collect
 from geoloc.report.page import REPORT_FILE, leaflet_version, render, write_report
@@ -60,7 +61,7 @@ def test_astronaut_content_has_candidates_centres_and_the_subset_table(astronaut
     kinds = Counter()
     for layer in content["features"]:
         kinds[layer["kind"]] += len(layer["items"])
-    assert kinds["candidate_accepted"] == sum(c["status"] == "accepted" for c in candidates)
+    assert kinds["candidate_accepted"] == sum(c["status"] == Status.LOCALIZED for c in candidates)
     assert kinds["candidate_accepted"] + kinds["candidate_rejected"] == len(candidates)
     assert kinds["centre"] == summary["localized"]
     subsets = content["tables"][0]
