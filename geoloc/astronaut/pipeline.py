@@ -23,7 +23,7 @@ from geoloc.astronaut.outputs import write_outputs
 from geoloc.astronaut.pipeline_spec import PIPELINE
 from geoloc.astronaut.plot import plot_query
 from geoloc.astronaut.protocol import Protocol
-from geoloc.astronaut.verify import QueryOutcome, acceptance_policy, verify_query
+from geoloc.astronaut.verify import QueryOutcome, verify_query
 from geoloc.errors import GeolocError
 from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
@@ -116,13 +116,13 @@ def _query_task(
     aligner,
     spec: QuerySpec,
     protocol: Protocol,
-    threshold: float,
+    policy: AcceptancePolicy,
     plot_dir: Path | None,
     exporter: Exporter | None = None,
     matches: Path | None = None,
 ) -> Output:
     """:func:`verify_query` (its uncertainty, exports, inlier sample and plot) as a run-loop task."""
-    outcome = verify_query(spec, aligner, protocol, threshold)
+    outcome = verify_query(spec, aligner, protocol, policy)
     if outcome.record.get("status") == Status.LOCALIZED:
         outcome.record.update(placed_photo(spec, outcome, exporter, matches))
     elif matches is not None:
@@ -132,9 +132,9 @@ def _query_task(
     return Output(outcome.record, (outcome.candidates,))
 
 
-def _failed(spec: QuerySpec, error: str, aligner_name: str, protocol: Protocol, threshold: float) -> Output:
+def _failed(spec: QuerySpec, error: str, aligner_name: str, protocol: Protocol, policy: AcceptancePolicy) -> Output:
     """The query whose task crashed (an aligner bug, a dead worker) gets an error record."""
-    failed = verify_query(dataclasses.replace(spec, error=error), _Named(aligner_name), protocol, threshold)
+    failed = verify_query(dataclasses.replace(spec, error=error), _Named(aligner_name), protocol, policy)
     failed.record["reason_code"] = "task_failed"
     return Output(failed.record, (failed.candidates,))
 
@@ -150,7 +150,7 @@ def _run_queries(
     dataset: Dataset,
     aligner,
     protocol: Protocol,
-    threshold: float,
+    policy: AcceptancePolicy,
     out_dir: Path,
     resume: bool,
     limit: int | None,
@@ -169,9 +169,9 @@ def _run_queries(
         items=dataset.queries,
         key=lambda q: q.query_id,
         task=_query_task,
-        failed=lambda q, err: _failed(q, err, aligner.name, protocol, threshold),
+        failed=lambda q, err: _failed(q, err, aligner.name, protocol, policy),
         finish=finish,
-        shared=(protocol, threshold, plot_dir, exporter, out_dir),
+        shared=(protocol, policy, plot_dir, exporter, out_dir),
         unfinished=export_failed,
     )
     return run_job(
@@ -267,24 +267,23 @@ def run_astronaut(
     aligner = job_aligner(protocol, aligner, device, executor)
     out_dir = Path(out_dir)
     extra, warnings = {}, []
-    threshold = float(protocol.acceptance.min_inliers)
-    acceptance, source = threshold, "protocol"
+    policy, source = AcceptancePolicy.from_settings(protocol.acceptance), "protocol"
     if calibrate_on is not None:
         cal_ds = calibrate_on if isinstance(calibrate_on, Dataset) else load_dataset(calibrate_on)
         check_disjoint(cal_ds.root, cal_ds.ids(), dataset.root, dataset.ids())
-        acceptance = extra["calibration"] = run_calibration(
+        policy = extra["calibration"] = run_calibration(
             cal_ds, aligner, protocol, out_dir / "calibration", resume, executor=executor, warn=warnings.append
         )
-        source = acceptance.source
+        source = policy.source
     run_info = {
         "schema_version": SCHEMA_VERSION,
         "protocol": protocol.to_dict(),
         "aligner": aligner.name,
-        "threshold": threshold,
+        "threshold": float(protocol.acceptance.min_inliers),
         "threshold_source": source,
         "dataset": str(dataset.root.resolve()),
         "split": "evaluation",
-        "acceptance": acceptance_policy(acceptance, protocol).to_dict(),
+        "acceptance": policy.to_dict(),
         **(run_extra or {}),
     }
     run_info["export"] = protocol.export.to_dict()
@@ -295,7 +294,7 @@ def run_astronaut(
         dataset,
         aligner,
         protocol,
-        acceptance,
+        policy,
         out_dir,
         resume,
         limit,

@@ -34,7 +34,7 @@ from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
 from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
-from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule
+from geoloc.localization.acceptance import FIXED, AcceptancePolicy, CalibratedRule
 from geoloc.localization.cascade import AlignerChain, run_chain
 from geoloc.localization.record import Status, distance_m, status_fields
 from geoloc.localization.rotation import search_angles
@@ -69,14 +69,6 @@ class _Run:
     key: tuple | None = None
     best: BestMatch | None = None
     placements: dict = dataclasses.field(default_factory=dict)
-
-
-def acceptance_policy(threshold, protocol: Protocol) -> AcceptancePolicy:
-    """``threshold``: an :class:`AcceptancePolicy` (calibrated rules) as is, or the fixed inlier threshold, with
-    the protocol's shipped calibrated rules (``[acceptance] rules``) for the aligners they name."""
-    if isinstance(threshold, AcceptancePolicy):
-        return threshold
-    return AcceptancePolicy.from_settings(protocol.acceptance, min_inliers=float(threshold))
 
 
 def _round(ev: dict) -> dict:
@@ -370,16 +362,14 @@ def _judged(run: _Run) -> tuple[str, str, float | None]:
     return ("accepted" if accepted else "rejected"), "" if accepted else "no candidate accepted", run.key[1]
 
 
-def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> QueryOutcome:
-    """Verify every candidate of ``spec`` with ``aligner`` (an aligner or an :class:`AlignerChain`).
-
-    ``threshold``: the fixed inlier threshold, or an :class:`AcceptancePolicy` (calibrated rules per aligner).
-    """
+def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: AcceptancePolicy | None = None) -> QueryOutcome:
+    """Verify every candidate of ``spec`` with ``aligner`` (an aligner or an :class:`AlignerChain`), each judged
+    by ``policy`` (default: the protocol's ``[acceptance]``, its shipped rules included)."""
     t0 = time.perf_counter()
     cfg = protocol.coregistration
     chain = AlignerChain.of(aligner)
     cascade = len(chain.entries) > 1
-    policy = acceptance_policy(threshold, protocol)
+    policy = policy or AcceptancePolicy.from_settings(protocol.acceptance)
     nominal = [nominal_footprint(c) for c in spec.candidates]
     localizable = any(footprint_contains(p, spec.center) for p in nominal) if spec.center else None
     record = {
@@ -406,7 +396,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, threshold) -> Que
         "centre_error_m": None,
         "n_candidates": len(spec.candidates),
         "p_correct": None,
-        "threshold": threshold if not isinstance(threshold, AcceptancePolicy) else policy.source,
+        "threshold": policy.default.min_inliers if policy.source == FIXED else policy.source,
     }
     if cascade:
         record.update(cascade=chain.name, cascade_mode=chain.mode)

@@ -238,13 +238,18 @@ def fit_rule(
     return dataclasses.replace(probe, threshold=threshold, operating_point=op)
 
 
+#: The source of a policy that is its fixed rule alone.
+FIXED = "fixed"
+
+
 @dataclasses.dataclass
 class AcceptancePolicy:
-    """One acceptance rule per aligner name; ``default`` for every aligner without its own."""
+    """One acceptance rule per aligner name; ``default`` for every aligner without its own; ``source`` says where
+    the rules come from (:data:`FIXED`: the fixed rule alone)."""
 
     default: FixedRule
     rules: dict = dataclasses.field(default_factory=dict)
-    source: str = "fixed"
+    source: str = FIXED
 
     def rule(self, aligner: str):
         return self.rules.get(aligner, self.default)

@@ -7,7 +7,7 @@ from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.errors import InputError
-from geoloc.localization.acceptance import FixedRule, fit_logistic, fit_rule
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_logistic, fit_rule
 from geoloc.localization.record import Status
 
 
@@ -118,14 +118,13 @@ def test_acceptance_rules_from_a_calibration_file(small_demo, small_calibration_
     import json
 
     from geoloc.astronaut.pipeline import run_calibration
-    from geoloc.astronaut.verify import acceptance_policy
     from geoloc.localization.acceptance import load_policy
 
     fitted = run_calibration(load_dataset(small_calibration_demo), sift, small_protocol, tmp_path / "cal")
     path = tmp_path / "cal" / "calibration.json"
     assert json.loads(path.read_text())["aligners"]["sift"]["threshold"] == fitted.rules["sift"].threshold
     protocol = small_protocol.replace(acceptance=small_protocol.acceptance.replace(rules=str(path)))
-    policy = acceptance_policy(30.0, protocol)
+    policy = AcceptancePolicy.from_settings(protocol.acceptance)
     assert policy.rule("sift") == fitted.rules["sift"]
     assert policy.rule("orb") == FixedRule(
         min_inliers=30.0, min_pair_confidence=protocol.acceptance.min_pair_confidence

@@ -40,7 +40,7 @@ def one_query_with_a_repeated_tile(small_demo, tmp_path):
 
 
 def test_a_repeated_tile_is_registered_once(one_query_with_a_repeated_tile, every_candidate_protocol, sift):
-    out = verify_query(one_query_with_a_repeated_tile, sift, every_candidate_protocol, 30.0)
+    out = verify_query(one_query_with_a_repeated_tile, sift, every_candidate_protocol)
     by_rank = {c["rank"]: c for c in out.candidates}
     first, twin = by_rank[0], by_rank[9]
     assert twin["note"] == "the same tile as candidate 0"
@@ -72,7 +72,7 @@ def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(s
     spec = load_dataset(small_demo).queries[0]
     lon, lat = spec.center
     far = dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat))
-    out = verify_query(far, make_aligner("orb+sift", small_protocol, "cpu"), small_protocol, 30.0)
+    out = verify_query(far, make_aligner("orb+sift", small_protocol, "cpu"), small_protocol)
     reason = out.record["reason"]
     assert out.record["status"] == "not_localized"
     n = len(spec.candidates)
