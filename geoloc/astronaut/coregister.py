@@ -32,6 +32,7 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel
 from geoloc.imaging.stretch import prepare_image
 from geoloc.localization.core import register, screen
+from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference
@@ -294,7 +295,7 @@ def coregister(
             affine_fallback=search,
         )
         result.aligner_s += loc.timing.get("align", 0.0)
-        if loc.status == "failed":
+        if loc.status == Status.NOT_LOCALIZED:
             if result.status != "matched":  # a kept earlier iteration keeps its own counts
                 result.inliers, result.matches = loc.n_inliers, loc.n_matches
             return _with_structure(_fail(result, it, loc.reason, cfg), query, kept)

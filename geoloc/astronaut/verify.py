@@ -355,11 +355,11 @@ def _expected(
     return ratio * surround.footprint_area_px, first
 
 
-def _judged(run: _Run) -> tuple[str, str, float | None]:
+def _judged(run: _Run) -> tuple[Status, str, float | None]:
     if run.key is None:
-        return "failed", f"{run.label}: no candidate placed ({_why_none(run.candidates)})", None
+        return Status.NOT_LOCALIZED, f"{run.label}: no candidate placed ({_why_none(run.candidates)})", None
     accepted = run.key[0]
-    return ("accepted" if accepted else "rejected"), "" if accepted else "no candidate accepted", run.key[1]
+    return (Status.LOCALIZED if accepted else Status.WEAK), "" if accepted else "no candidate accepted", run.key[1]
 
 
 def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: AcceptancePolicy | None = None) -> QueryOutcome:
@@ -471,7 +471,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
         counts: dict[str, int] = {}
         for c in outcome.candidates:
             counts[c["status"]] = counts.get(c["status"], 0) + 1
-        failed = list(dict.fromkeys(a.reason for a in attempts if a.status in ("failed", "unavailable")))
+        failed = list(dict.fromkeys(a.reason for a in attempts if a.status not in (Status.LOCALIZED, Status.WEAK)))
         record["reason"] = (
             "no candidate accepted ("
             + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))

@@ -20,6 +20,7 @@ from geoloc.aligners.base import Aligner
 from geoloc.aligners.registry import create_aligner, get_aligner_class, resolve_device
 from geoloc.config.cascade import chain_name, parse_aligner_spec, parse_chain
 from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
+from geoloc.localization.record import Status
 
 MODES = ("first", "best")
 
@@ -112,10 +113,12 @@ def create_aligners(spec: str, config: dict | None = None, device: str = "cpu"):
 
 @dataclasses.dataclass
 class Attempt:
-    """One aligner's try inside a cascade: ``status`` accepted | rejected | failed | unavailable."""
+    """One aligner's try inside a cascade. ``status``: :attr:`Status.LOCALIZED` (its rule accepts),
+    :attr:`Status.WEAK` (placed, not accepted), :attr:`Status.NOT_LOCALIZED` (not placed), :attr:`Status.ERROR`
+    (the aligner raised) or :attr:`Status.SKIPPED` (the aligner is unavailable here)."""
 
     aligner: str
-    status: str
+    status: Status
     reason: str = ""
     score: float | None = None
     seconds: float = 0.0
@@ -133,29 +136,28 @@ class Attempt:
 def run_chain(
     chain: AlignerChain,
     attempt: Callable[[ChainEntry], object],
-    outcome: Callable[[object], tuple[str, str, float | None]],
+    outcome: Callable[[object], tuple[Status, str, float | None]],
 ) -> tuple[object | None, str, list[Attempt]]:
     """Run ``attempt(entry)`` along the chain (a guided entry's attempt starts from the previous results);
-    ``outcome(result)`` → (status, reason, score) with status
-    accepted | rejected | failed.
+    ``outcome(result)`` → (status, reason, score) with status LOCALIZED | WEAK | NOT_LOCALIZED.
 
     Returns (deciding result or None, deciding aligner name or "", attempts). The deciding result is the first
-    accepted (mode first) or the accepted one with the highest score (mode best; ties keep the earlier); when
-    none is accepted, the rejected one with the highest score, else None. A :class:`GeolocError` raised by
+    localized (mode first) or the localized one with the highest score (mode best; ties keep the earlier); when
+    none is localized, the weak one with the highest score, else None. A :class:`GeolocError` raised by
     ``attempt`` (in a cascade: any exception) is that aligner's failure reason.
     """
     attempts: list[Attempt] = []
     best = None  # (accepted, score, -index, result, name)
     for i, entry in enumerate(chain.entries):
         if entry.aligner is None:
-            attempts.append(Attempt(entry.name, "unavailable", entry.unavailable))
+            attempts.append(Attempt(entry.name, Status.SKIPPED, entry.unavailable))
             continue
         t0 = time.perf_counter()
         try:
             result = attempt(entry)
         except GeolocError as exc:
             attempts.append(
-                Attempt(entry.name, "failed", f"{entry.name}: {exc.one_line()}", seconds=time.perf_counter() - t0)
+                Attempt(entry.name, Status.ERROR, f"{entry.name}: {exc.one_line()}", seconds=time.perf_counter() - t0)
             )
             continue
         except Exception as exc:  # inside a cascade an aligner's crash is its failure, the next one still runs
@@ -163,18 +165,21 @@ def run_chain(
                 raise
             attempts.append(
                 Attempt(
-                    entry.name, "failed", f"{entry.name}: {type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0
+                    entry.name,
+                    Status.ERROR,
+                    f"{entry.name}: {type(exc).__name__}: {exc}",
+                    seconds=time.perf_counter() - t0,
                 )
             )
             continue
         status, reason, score = outcome(result)
         attempts.append(Attempt(entry.name, status, reason, score, time.perf_counter() - t0))
-        if status == "failed":
+        if status == Status.NOT_LOCALIZED:
             continue
-        key = (status == "accepted", -1e300 if score is None else float(score), -i)
+        key = (status == Status.LOCALIZED, -1e300 if score is None else float(score), -i)
         if best is None or key > best[0]:
             best = (key, result, entry.name)
-        if status == "accepted" and chain.mode == "first":
+        if status == Status.LOCALIZED and chain.mode == "first":
             break
     if best is None:
         return None, "", attempts
@@ -182,7 +187,7 @@ def run_chain(
 
 
 def summarize_attempts(attempts: Iterable[Attempt]) -> str:
-    """One line: ``sift: rejected (12 inliers < threshold 30); loretta: accepted``."""
+    """One line: ``sift: weak (12 inliers < threshold 30); loretta: localized``."""
     return "; ".join(f"{a.aligner}: {a.status}" + (f" ({a.reason})" if a.reason else "") for a in attempts)
 
 

@@ -22,6 +22,7 @@ from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
+from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
@@ -31,17 +32,19 @@ from geoloc.localization.views import Guide, QueryViews, Reference, best_view, f
 class Localization:
     """Outcome of :func:`localize`.
 
-    ``status``: ``accepted`` (the deciding aligner's rule accepts), ``rejected`` (a usable homography the rule
-    does not accept; ``reason`` says why), ``failed`` (no usable homography) or ``matched`` (a usable
-    homography not judged: :func:`register` without a policy). ``aligner`` names the deciding
-    aligner ("" when every one failed); ``attempts`` has one entry per aligner tried. ``H`` (3×3) maps original
-    query pixels → reference pixels; ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier
-    correspondences in those frames; ``reference_transform`` / ``reference_crs`` georeference the reference
-    (None when it has none) and ``footprint`` is then the query footprint.
+    ``status``: :attr:`Status.LOCALIZED` (the deciding aligner's rule accepts), :attr:`Status.WEAK` (a usable
+    homography the rule does not accept, ``reason`` says why; or, with ``judged`` False, not judged yet:
+    :func:`register` without a policy) or :attr:`Status.NOT_LOCALIZED` (no usable homography; ``H``, when set,
+    is the fit that was ruled out). ``aligner`` names the deciding aligner ("" when every one failed);
+    ``attempts`` has one entry per aligner tried. ``H`` (3×3) maps original query pixels → reference pixels;
+    ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier correspondences in those frames;
+    ``reference_transform`` / ``reference_crs`` georeference the reference (None when it has none) and
+    ``footprint`` is then the query footprint.
     """
 
-    status: str
+    status: Status
     reason: str
+    judged: bool = True
     aligner: str = ""
     H: np.ndarray | None = None
     query_size: tuple[int, int] = (0, 0)
@@ -64,12 +67,8 @@ class Localization:
     timing: dict = dataclasses.field(default_factory=dict)
 
     @property
-    def accepted(self) -> bool:
-        return self.status == "accepted"
-
-    @property
     def usable(self) -> bool:
-        return self.H is not None and self.status != "failed"
+        return self.H is not None and self.status != Status.NOT_LOCALIZED
 
 
 def register(
@@ -99,7 +98,7 @@ def register(
     ``frame`` (3×3, default identity) maps reference pixels into the frame the result speaks of (the
     coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
     ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame. Without a
-    policy a usable fit has status ``matched`` (not judged yet). ``stop_inliers``, ``recheck_below``: see
+    policy a usable fit is :attr:`Status.WEAK` with ``judged`` False. ``stop_inliers``, ``recheck_below``: see
     :func:`~geoloc.localization.views.best_view`. ``structure=False`` leaves the evidence's structure agreement
     (one warp of the query) unmeasured, for a caller that measures it only on the result it keeps.
     ``affine_fallback``: when the homography is unusable (too few inliers, folded, mirrored, too large), an
@@ -162,14 +161,14 @@ def register(
         timing={"align": m.seconds, "total": time.perf_counter() - t0},
     )
     if not model.ok:
-        return Localization("failed", model.reason, **base)
+        return Localization(Status.NOT_LOCALIZED, model.reason, **{**base, "pair_confidence": None})
     H = F @ model.matrix
     H = H / H[2, 2]
     base.update(
         H=H, inliers_query=m.kpts_query[model.inliers], inliers_ref=project_points(F, m.kpts_ref[model.inliers])
     )
     if bad:
-        return Localization("failed", bad, **base)
+        return Localization(Status.NOT_LOCALIZED, bad, **base)
     ev = measure(
         model,
         m.kpts_query,
@@ -183,9 +182,9 @@ def register(
         else None,
     )
     if policy is None:
-        return Localization("matched", "", evidence=ev, **base)
+        return Localization(Status.WEAK, "", judged=False, evidence=ev, **base)
     ok, why, score = policy.rule(aligner.name).judge(ev)
-    return Localization("accepted" if ok else "rejected", why, evidence=ev, score=score, **base)
+    return Localization(Status.LOCALIZED if ok else Status.WEAK, why, evidence=ev, score=score, **base)
 
 
 def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: float = 0.0) -> str:
@@ -273,10 +272,12 @@ def localize(
 
     result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))
     if result is None:  # every aligner failed or was unavailable: report the last failure
-        result = tried[-1] if tried else Localization("failed", "", query_size=q.size, reference_size=r.size)
+        result = (
+            tried[-1] if tried else Localization(Status.NOT_LOCALIZED, "", query_size=q.size, reference_size=r.size)
+        )
         if len(attempts) > 1 or not tried:
             result.reason = summarize_attempts(attempts)
-    elif len(attempts) > 1 and result.status != "accepted":
+    elif len(attempts) > 1 and result.status != Status.LOCALIZED:
         result.reason = summarize_attempts(attempts)
     result.attempts = attempts
     result.reference_transform, result.reference_crs = reference_transform, reference_crs
@@ -286,6 +287,6 @@ def localize(
                 result.H, q.size, reference_transform, reference_crs, points_per_edge=points_per_edge
             )
         except GeolocError as exc:
-            result.status, result.reason = "failed", f"footprint: {exc.message}"
+            result.status, result.reason = Status.NOT_LOCALIZED, f"footprint: {exc.message}"
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
     return result

@@ -22,6 +22,7 @@ from geoloc.georef.transform import pixel_to_crs
 from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, Localization, localize
+from geoloc.localization.record import Status
 from geoloc.uav.tiles import Tile
 
 
@@ -60,7 +61,7 @@ class FrameLocalization:
 
     @property
     def status(self) -> str:
-        return "valid" if self.loc.accepted else "weak" if self.loc.usable else "failed"
+        return "valid" if self.loc.status == Status.LOCALIZED else "weak" if self.loc.usable else "failed"
 
     @property
     def reason(self) -> str:

@@ -49,12 +49,12 @@ def test_real_aims_cascade_names_the_deciding_aligner(root, tmp_path):
     by_id = {r["mrf"]: r for r in res.records}
     for mrf in WRONG:
         assert by_id[mrf]["status"] == "not_localized"
-        assert [a["aligner"] for a in by_id[mrf]["attempts"]] == ["orb", "sift"]  # both tried, both rejected
+        assert [a["aligner"] for a in by_id[mrf]["attempts"]] == ["orb", "sift"]  # both tried, neither localized
     for mrf in RIGHT:
         r = by_id[mrf]
         assert r["status"] == "localized" and r["success"] and r["cascade"] == "orb+sift"
-        assert r["aligner"] == r["attempts"][-1]["aligner"] and r["attempts"][-1]["status"] == "accepted"
-        assert all(a["status"] != "accepted" for a in r["attempts"][:-1])
+        assert r["aligner"] == r["attempts"][-1]["aligner"] and r["attempts"][-1]["status"] == "localized"
+        assert all(a["status"] != "localized" for a in r["attempts"][:-1])
     decided = [r["aligner"] for r in res.records if r["status"] == "localized"]
     assert res.summary["localized_by_aligner"] == {a: decided.count(a) for a in set(decided)}
     feats = json.loads((tmp_path / "footprints.geojson").read_text())["features"]

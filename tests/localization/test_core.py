@@ -14,6 +14,7 @@ from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
 from geoloc.localization import AlignerChain, build_chain, localize
 from geoloc.localization.cascade import ChainEntry
+from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
@@ -51,9 +52,9 @@ def test_cascade_accepts_with_the_second_when_the_first_cannot_match():
     pair = _pair(135.0)
     chain = build_chain("sift+orb", lambda n: {"upright": True} if n == "sift" else None)  # upright: no rotation
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
-    assert loc.status == "accepted" and loc.aligner == "orb"
+    assert loc.status == Status.LOCALIZED and loc.aligner == "orb"
     assert [a.aligner for a in loc.attempts] == ["sift", "orb"]
-    assert loc.attempts[0].status != "accepted" and loc.attempts[1].status == "accepted"
+    assert loc.attempts[0].status != Status.LOCALIZED and loc.attempts[1].status == Status.LOCALIZED
     assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
 
 
@@ -62,10 +63,10 @@ def test_cascade_stops_at_the_first_aligner_that_accepts():
     second = Counting()
     chain = AlignerChain([ChainEntry("sift", create_aligner("sift")), ChainEntry(second.name, second)])
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
-    assert loc.status == "accepted" and loc.aligner == "sift"
+    assert loc.status == Status.LOCALIZED and loc.aligner == "sift"
     assert second.calls == 0 and len(loc.attempts) == 1
     best = localize(AlignerChain(chain.entries, mode="best"), pair.query, pair.reference, query_mask=pair.query_mask)
-    assert second.calls == 1 and len(best.attempts) == 2 and best.status == "accepted"
+    assert second.calls == 1 and len(best.attempts) == 2 and best.status == Status.LOCALIZED
     assert best.score == max(a.score for a in best.attempts)
 
 
@@ -79,11 +80,11 @@ def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on(
         ]
     )
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
-    assert loc.status == "accepted" and loc.aligner == "sift"
+    assert loc.status == Status.LOCALIZED and loc.aligner == "sift"
     assert [(a.aligner, a.status) for a in loc.attempts] == [
-        ("missing", "unavailable"),
-        ("broken", "failed"),
-        ("sift", "accepted"),
+        ("missing", Status.SKIPPED),
+        ("broken", Status.ERROR),
+        ("sift", Status.LOCALIZED),
     ]
     assert "not for me" in loc.attempts[1].reason and loc.attempts[0].reason == "weights not found"
 
@@ -93,9 +94,9 @@ def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotati
     upright = create_aligner("sift", {"upright": True})
     assert upright.rotation_period_deg == 360.0
     hint_only = localize(upright, pair.query, pair.reference, query_mask=pair.query_mask)
-    assert hint_only.status != "accepted"  # without the search the upright descriptors cannot match
+    assert hint_only.status != Status.LOCALIZED  # without the search the upright descriptors cannot match
     loc = localize(upright, pair.query, pair.reference, settings=AUTO, query_mask=pair.query_mask)
-    assert loc.status == "accepted", loc.reason
+    assert loc.status == Status.LOCALIZED, loc.reason
     assert loc.rotation_deg == pytest.approx(225.0)  # turning the query back by 135°
     assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
     assert len(loc.inliers_by_rotation) == 8  # the whole circle at 45°
@@ -124,7 +125,7 @@ def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
     xfeat = create_aligner("xfeat")
     loc = localize(xfeat, pair.query, pair.reference, footprint_side_px=480 / 3, query_mask=pair.query_mask)
     assert loc.scale == pytest.approx(1 / 3)
-    assert loc.status == "accepted", loc.reason
+    assert loc.status == Status.LOCALIZED, loc.reason
     assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
 
 
@@ -138,7 +139,7 @@ def test_the_homography_after_normalization_maps_the_original_query_pixels():
         footprint_side_px=384 / 2,
         query_mask=pair.query_mask,
     )
-    assert loc.status == "accepted" and loc.scale == pytest.approx(0.5) and loc.rotation_deg != 0.0
+    assert loc.status == Status.LOCALIZED and loc.scale == pytest.approx(0.5) and loc.rotation_deg != 0.0
     ys, xs = np.nonzero(pair.query_mask)
     pts = np.column_stack([xs, ys])[:: max(1, len(xs) // 500)].astype(float)
     err = np.linalg.norm(project_points(loc.H, pts) - project_points(pair.H, pts), axis=1)
