@@ -25,9 +25,9 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import build_chain, create_aligners
-from geoloc.localization.core import Localization, localize
-from geoloc.uav.localize import FrameLocalization, read_frame
+from geoloc.localization.core import Localization, Placement, localize
 from geoloc.uav.localize import localize_frame as _localize_frame
+from geoloc.uav.localize import read_frame
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.tiles import Tile
 
@@ -45,8 +45,9 @@ def align(
     ``"sift+loretta"``). With a georeferenced reference (a path GDAL reads with a transform, or a
     :class:`~geoloc.georef.raster.GeoRaster`) the result's ``footprint`` is the query's footprint on the map.
 
-    Returns a :class:`~geoloc.localization.core.Localization`: ``status`` ``accepted`` / ``rejected`` /
-    ``failed``, ``H`` (3×3, query pixels → reference pixels), inlier correspondences, evidence.
+    Returns a :class:`~geoloc.localization.core.Localization`: ``status`` (a
+    :class:`~geoloc.localization.record.Status`: ``localized`` / ``weak`` / ``not_localized``), ``H`` (3, 3): query
+    pixels → reference pixels, inlier correspondences, evidence; ``to_record()`` gives its record fields.
     """
     proto = resolve_protocol(AlignProtocol, protocol, {"aligner": aligner} if aligner else None)
     ref = GeoRaster.open(reference) if isinstance(reference, (str, Path)) else reference
@@ -128,14 +129,16 @@ def localize_frame(
     protocol: str | UavProtocol = "uavloc-m3",
     aligner: str | None = None,
     device: str = "cpu",
-) -> FrameLocalization:
+) -> Localization:
     """Localize one UAV frame on a georeferenced ``tile`` (a path or a GeoRaster) around its GPS ``lon``, ``lat``,
     as ``geoloc uav`` does: crop around the GPS pixel, align, homography footprint and view centre, with
     ``protocol``'s settings and acceptance (``yaw_deg``: heading of the image top, clockwise from north;
     ``altitude_m`` above ground, for the preset's scale normalization).
 
-    Returns a :class:`~geoloc.uav.localize.FrameLocalization`: ``status`` ``valid`` / ``weak`` / ``failed``,
-    ``centre_lonlat``, ``footprint_lonlat``, the match's numbers.
+    Returns a :class:`~geoloc.localization.core.Localization` of the frame in its crop (``H`` (3, 3): frame pixels
+    → crop pixels), ``status`` ``localized`` / ``weak`` / ``not_localized``, the match's numbers, and its
+    ``placement`` on the tile (:class:`~geoloc.localization.core.Placement`: the crop window, ``centre_lonlat``,
+    ``footprint_lonlat``, the same in tile pixels).
     """
     proto = resolve_protocol(UavProtocol, protocol, {"aligner": aligner} if aligner else None)
     # (H, W) or (H, W, 3) uint8, whatever the input's layout (band-first arrays included).
@@ -157,4 +160,4 @@ def localize_frame(
     )
 
 
-__all__ = ["align", "localize_photo", "localize_frame", "Localization", "FrameLocalization", "QueryOutcome"]
+__all__ = ["align", "localize_photo", "localize_frame", "Localization", "Placement", "QueryOutcome"]

@@ -31,7 +31,7 @@ def test_the_readme_example_runs_and_places_what_it_says(tmp_path, monkeypatch):
     band = ns["band"]
     truth = tuple(float(x) for x in band.pixel_to_lonlat(999.5, 899.5))  # the centre of the photo's window
     assert ns["loc"].status == "localized" and _metres(ns["loc"].footprint.center, truth) < 20
-    assert ns["frame"].status == "valid" and _metres(ns["frame"].centre_lonlat, truth) < 20
+    assert ns["frame"].status == "localized" and _metres(ns["frame"].placement.centre_lonlat, truth) < 20
     record = ns["out"].record
     assert record["status"] == "localized" and record["success"] and 0.99 <= record["p_correct"] <= 1
 

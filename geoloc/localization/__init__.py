@@ -4,7 +4,7 @@ views (rotation, scale, photometric normalization) → match → homography → 
 
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule, fit_rule
 from geoloc.localization.cascade import AlignerChain, Attempt, build_chain
-from geoloc.localization.core import Localization, localize
+from geoloc.localization.core import Localization, Placement, localize
 
 __all__ = [
     "AcceptancePolicy",
@@ -13,6 +13,7 @@ __all__ = [
     "CalibratedRule",
     "FixedRule",
     "Localization",
+    "Placement",
     "build_chain",
     "fit_rule",
     "localize",

@@ -28,6 +28,25 @@ from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
 
 
+@dataclasses.dataclass(frozen=True)
+class Placement:
+    """Where the query lies on a raster it was matched in a window of (a UAV frame on its tile).
+
+    ``raster`` names the raster; ``window`` (col_off, row_off, width, height) is the crop, in raster pixels, that the
+    localization's reference is: raster pixels = reference pixels + (col_off, row_off). With a usable homography:
+    ``centre_px`` (u, v) the query's centre and ``corners_px`` (4, 2) its outer corners TL, TR, BR, BL in raster
+    pixels; ``centre_lonlat`` (lon, lat) and ``footprint_lonlat`` (the footprint's exterior ring, [[lon, lat], …];
+    None for a footprint split at the antimeridian) in WGS84. None without one.
+    """
+
+    raster: str
+    window: tuple[int, int, int, int]
+    centre_px: tuple[float, float] | None = None
+    corners_px: np.ndarray | None = None
+    centre_lonlat: tuple[float, float] | None = None
+    footprint_lonlat: list | None = None
+
+
 @dataclasses.dataclass
 class Localization:
     """Outcome of :func:`localize`.
@@ -39,7 +58,8 @@ class Localization:
     ``attempts`` has one entry per aligner tried. ``H`` (3×3) maps original query pixels → reference pixels;
     ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier correspondences in those frames;
     ``reference_transform`` / ``reference_crs`` georeference the reference (None when it has none) and
-    ``footprint`` is then the query footprint.
+    ``footprint`` is then the query footprint; ``placement``: where the query lies on the raster the reference
+    was cropped from (:func:`geoloc.uav.localize.localize_frame`), None otherwise.
     """
 
     status: Status
@@ -65,6 +85,7 @@ class Localization:
     footprint: object = None
     attempts: list[Attempt] = dataclasses.field(default_factory=list)
     timing: dict = dataclasses.field(default_factory=dict)
+    placement: Placement | None = None
 
     @property
     def usable(self) -> bool:

@@ -21,8 +21,7 @@ from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
-from geoloc.localization import AcceptancePolicy, Localization, localize
-from geoloc.localization.record import Status
+from geoloc.localization import AcceptancePolicy, Localization, Placement, localize
 from geoloc.uav.tiles import Tile
 
 
@@ -38,94 +37,6 @@ class LocalizeConfig(FrozenConfig):
     #: Horizontal field of view of the camera (0: unknown). With the frame's altitude it gives the frame's
     #: footprint, and the frame is resampled to the tile's pixel size before matching.
     fov_deg: float = setting(0.0, ge=0, lt=180)
-
-
-@dataclasses.dataclass(frozen=True)
-class FrameLocalization:
-    """Result of :func:`localize_frame`: the core's :class:`~geoloc.localization.core.Localization` of the frame
-    in its crop (``H`` maps frame pixels → crop pixels) and where it lies on the tile.
-
-    ``status``: ``valid`` (the acceptance rule accepts), ``weak`` (a usable homography the rule does not accept)
-    or ``failed`` (no usable homography; ``reason`` says why). Points are tile pixels unless named ``*_lonlat``.
-    """
-
-    loc: Localization
-    tile: str
-    gps_px: tuple[float, float] = (0.0, 0.0)
-    crop: tuple[int, int, int, int] = (0, 0, 0, 0)
-    centre_px: tuple[float, float] | None = None
-    footprint_px: np.ndarray | None = None
-    centre_lonlat: tuple[float, float] | None = None
-    footprint_lonlat: list | None = None
-    timing: dict = dataclasses.field(default_factory=dict)
-
-    @property
-    def status(self) -> str:
-        return "valid" if self.loc.status == Status.LOCALIZED else "weak" if self.loc.usable else "failed"
-
-    @property
-    def reason(self) -> str:
-        return self.loc.reason
-
-    @property
-    def localized(self) -> bool:
-        return self.centre_lonlat is not None
-
-    @property
-    def valid(self) -> bool:
-        return self.status == "valid"
-
-    # The match's numbers, those of the homography's fit (none without a homography).
-    @property
-    def H_crop(self) -> np.ndarray | None:
-        return self.loc.H
-
-    @property
-    def correspondences(self) -> int:
-        return self.loc.n_matches
-
-    @property
-    def inliers(self) -> int:
-        return self.loc.n_inliers if self.loc.H is not None else 0
-
-    @property
-    def inlier_ratio(self) -> float:
-        return self.loc.inlier_ratio if self.loc.H is not None else 0.0
-
-    @property
-    def pair_confidence(self) -> float | None:
-        return self.loc.pair_confidence if self.loc.H is not None else None
-
-    @property
-    def structure(self) -> float | None:
-        """How well the frame's edges, warped into the crop, agree with the crop's (in [0, 1]; none without a
-        homography): :mod:`geoloc.localization.structure`."""
-        return self.loc.evidence.get("structure") if self.loc.H is not None else None
-
-    @property
-    def inliers_query(self) -> np.ndarray | None:
-        return self.loc.inliers_query
-
-    @property
-    def inliers_ref(self) -> np.ndarray | None:
-        return self.loc.inliers_ref
-
-    @property
-    def aligner(self) -> str:
-        return self.loc.aligner
-
-    @property
-    def attempts(self) -> list[dict]:
-        """One dict per aligner tried, for cascades (empty for one aligner)."""
-        return [a.to_dict() for a in self.loc.attempts] if len(self.loc.attempts) > 1 else []
-
-    @property
-    def rotation_deg(self) -> float:
-        return self.loc.rotation_deg
-
-    @property
-    def scale(self) -> float:
-        return self.loc.scale
 
 
 #: The smallest frame side that can be matched.
@@ -205,10 +116,14 @@ def localize_frame(
     policy: AcceptancePolicy,
     yaw: float | None = None,
     alt: float | None = None,
-) -> FrameLocalization:
+) -> Localization:
     """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
     or a cascade), ``match`` settings and acceptance ``policy``; ``yaw`` for the yaw prior, ``alt`` (with
-    ``cfg.fov_deg``) for scale normalization."""
+    ``cfg.fov_deg``) for scale normalization.
+
+    The core's :class:`~geoloc.localization.core.Localization` of the frame in its crop (``H`` (3, 3) maps frame
+    pixels → crop pixels), with its ``placement`` on the tile (the crop window; with a usable homography the
+    centre and corners in tile pixels and WGS84) and ``timing`` (seconds: crop, align, verify)."""
     t0 = time.perf_counter()
     u, v = gps_pixel(tile, lon, lat)
     window = crop_window(tile.raster.width, tile.raster.height, u, v, cfg.crop_size)
@@ -241,9 +156,8 @@ def localize_frame(
         "align": loc.timing.get("align", t2 - t1),
         "verify": max(0.0, (t2 - t1) - loc.timing.get("align", 0.0)),
     }
-    base = dict(tile=tile.name, gps_px=(u, v), crop=window, timing=timing)
     if not loc.usable:
-        return FrameLocalization(loc, **base)
+        return dataclasses.replace(loc, placement=Placement(tile.name, window), timing=timing)
     offset = np.array([window[0], window[1]], float)
     centre = project_points(loc.H, [[(qw - 1) / 2.0, (qh - 1) / 2.0]])[0] + offset
     corners = project_points(loc.H, image_corners(qw, qh)) + offset
@@ -251,11 +165,12 @@ def localize_frame(
     ring = [list(c) for c in geom.exterior.coords] if hasattr(geom, "exterior") else None
     x, y = pixel_to_crs(tile.raster.transform, centre[0], centre[1])
     clon, clat = to_wgs84(tile.raster.crs, x, y)
-    return FrameLocalization(
-        loc,
+    placement = Placement(
+        tile.name,
+        window,
         centre_px=(float(centre[0]), float(centre[1])),
-        footprint_px=corners,
+        corners_px=corners,
         centre_lonlat=(float(clon), float(clat)),
         footprint_lonlat=ring,
-        **base,
     )
+    return dataclasses.replace(loc, placement=placement, timing=timing)

@@ -47,12 +47,8 @@ RESUME_KEYS = ("aligner", "aligner_config", "match", "localize", "acceptance", "
 NO_YAW_ROTATIONS = "auto"
 
 
-#: The localization's status → the record's status and reason code.
-_OUTCOMES = {
-    "valid": (Status.LOCALIZED, None),
-    "weak": (Status.WEAK, "below_threshold"),
-    "failed": (Status.NOT_LOCALIZED, "no_homography"),
-}
+#: The localization's status → the record's reason code.
+_OUTCOMES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
 
 
 def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
@@ -100,7 +96,7 @@ def process_frame(
         return done(Status.ERROR, "bad_input", frame.problem)
     try:
         tile = region.tiles.select(frame.id, frame.lon, frame.lat)
-        gps_pixel(tile, frame.lon, frame.lat)
+        gps_px = gps_pixel(tile, frame.lon, frame.lat)
     except GeolocError as exc:
         return done(Status.SKIPPED, "outside_tiles", exc.message)
     rec["tile"] = tile.name
@@ -144,58 +140,59 @@ def process_frame(
         return done(Status.ERROR, "aligner_error", exc.one_line())
     except Exception as exc:  # an aligner crash on one frame must not end the run
         return done(Status.ERROR, "aligner_error", f"{type(exc).__name__}: {exc}")
+    place, valid = loc.placement, loc.status == Status.LOCALIZED
     rec.update(
-        gps_px=list(loc.gps_px),
-        crop=list(loc.crop),
-        correspondences=loc.correspondences,
-        inliers=loc.inliers,
+        gps_px=list(gps_px),
+        crop=list(place.window),
+        correspondences=loc.n_matches,
+        inliers=loc.n_inliers,
         inlier_ratio=loc.inlier_ratio,
         pair_confidence=loc.pair_confidence,
-        structure=loc.structure,
-        valid=loc.valid,
+        structure=loc.evidence.get("structure"),
+        valid=valid,
         timing=loc.timing,
         decided_by=loc.aligner,
         rotation_deg=loc.rotation_deg,
         scale=loc.scale,
     )
-    if loc.attempts:
-        rec["attempts"] = loc.attempts
-    if loc.H_crop is not None:
-        rec["H_crop"] = [float(x) for x in loc.H_crop.ravel()]
-    if loc.localized:
-        crop_transform = tile.raster.transform @ Affine.translation(loc.crop[0], loc.crop[1])
+    if len(loc.attempts) > 1:
+        rec["attempts"] = [a.to_dict() for a in loc.attempts]
+    if loc.H is not None:
+        rec["H_crop"] = [float(x) for x in loc.H.ravel()]
+    if place.centre_lonlat is not None:
+        crop_transform = tile.raster.transform @ Affine.translation(place.window[0], place.window[1])
         rec.update(
             placed_fields(
-                loc.H_crop,
+                loc.H,
                 loc.inliers_query,
                 loc.inliers_ref,
                 rec["frame_size"],
                 crop_transform,
                 tile.raster.crs,
-                centre=loc.centre_lonlat,
+                centre=place.centre_lonlat,
                 truth=rec.get("truth"),
-                exporter=exporter if loc.valid else None,  # a weak frame is placed, not delivered
+                exporter=exporter if valid else None,  # a weak frame is placed, not delivered
                 key=frame.key,
                 photo=image,
                 photo_path=frame.path,
                 tags={"region": region.name},
             ),
-            centre_px=list(loc.centre_px),
-            footprint=loc.footprint_lonlat,
-            footprint_px=loc.footprint_px.tolist(),
+            centre_px=list(place.centre_px),
+            footprint=place.footprint_lonlat,
+            footprint_px=place.corners_px.tolist(),
         )
         if matches is not None and loc.inliers_query is not None:
             write_inliers(
                 matches,
                 frame.key,
-                loc.H_crop,
+                loc.H,
                 rec["frame_size"],
                 loc.inliers_query,
                 loc.inliers_ref,
                 crop_transform,
                 tile.raster.crs,
             )
-    return done(*_OUTCOMES[loc.status], loc.reason)
+    return done(loc.status, _OUTCOMES[loc.status], loc.reason)
 
 
 def _frame_task(

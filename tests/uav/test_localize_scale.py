@@ -13,6 +13,7 @@ from geoloc.georef.crs import to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.localization import AcceptancePolicy, FixedRule
+from geoloc.localization.record import Status
 from geoloc.synthetic import PairCase, corner_error, make_pair
 from geoloc.uav.localize import LocalizeConfig, footprint_side_px, localize_frame
 from geoloc.uav.tiles import Tile
@@ -45,5 +46,5 @@ def test_a_frame_at_three_times_the_tile_resolution_localizes_once_resampled():
         np.ascontiguousarray(pair.query), tile, lon, lat, create_aligner("sift"), cfg, MatchSettings(), policy, alt=80.0
     )
     assert loc.scale == pytest.approx(1 / 3, rel=1e-6)
-    assert loc.status == "valid", loc.reason
-    assert corner_error(loc.H_crop, pair.H, pair.query_size).max() < 3.0
+    assert loc.status == Status.LOCALIZED, loc.reason
+    assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0

@@ -11,6 +11,7 @@ import shapely
 from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
 from geoloc.localization.acceptance import AcceptancePolicy
+from geoloc.localization.record import Status
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.release import write_xlsx
@@ -153,14 +154,14 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     loc = localize_frame(
         image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy, yaw=f.yaw
     )
-    assert loc.localized
-    H_north = loc.H_crop @ np.linalg.inv(R)
+    assert loc.placement.centre_lonlat is not None
+    H_north = loc.H @ np.linalg.inv(R)
     assert abs(math.degrees(math.atan2(H_north[1, 0], H_north[0, 0]))) < 8.0
     plain = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize, fast.match, policy)
-    assert abs(math.degrees(math.atan2(plain.H_crop[1, 0], plain.H_crop[0, 0]))) > 20.0  # the flight turns
+    assert abs(math.degrees(math.atan2(plain.H[1, 0], plain.H[0, 0]))) > 20.0  # the flight turns
     from geoloc.georef.footprint import distance_km
 
-    d = float(distance_km(*loc.centre_lonlat, *plain.centre_lonlat)) * 1000
+    d = float(distance_km(*loc.placement.centre_lonlat, *plain.placement.centre_lonlat)) * 1000
     assert d < 1.0
 
 
@@ -201,12 +202,12 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     inner = _aligner(fast)
     args = (fast.localize, fast.match, lenient)
     sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), *args)
-    assert sure.status == "valid" and sure.pair_confidence == 0.5
+    assert sure.status == Status.LOCALIZED and sure.pair_confidence == 0.5
     unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), *args)
-    assert unsure.status == "weak" and unsure.reason == "pair confidence 0.050 < 0.2"
-    assert unsure.centre_lonlat == sure.centre_lonlat  # the same homography, only the verdict differs
+    assert unsure.status == Status.WEAK and unsure.reason == "pair confidence 0.050 < 0.2"
+    assert unsure.placement.centre_lonlat == sure.placement.centre_lonlat  # one homography, two verdicts
     sparse = localize_frame(image, tile, f.lon, f.lat, inner, *args)  # no pair confidence: the rule does not apply
-    assert sparse.status == "valid" and sparse.pair_confidence is None
+    assert sparse.status == Status.LOCALIZED and sparse.pair_confidence is None
 
 
 class _SelfConsistent:
@@ -244,11 +245,11 @@ def test_a_dense_placement_whose_edges_do_not_agree_is_weak(flight, fast):
     )
     args = (fast.localize, fast.match, rule)
     wrong = localize_frame(image, tile, f.lon, f.lat, _SelfConsistent(), *args)
-    assert wrong.correspondences == 3000 and wrong.inlier_ratio == 1.0 and wrong.pair_confidence == 0.5
-    assert wrong.status == "weak" and wrong.structure < 0.2
+    assert wrong.n_matches == 3000 and wrong.inlier_ratio == 1.0 and wrong.pair_confidence == 0.5
+    assert wrong.status == Status.WEAK and wrong.evidence["structure"] < 0.2
     assert wrong.reason.startswith("structure agreement") and wrong.reason.endswith("< 0.5")
     true = localize_frame(image, tile, f.lon, f.lat, _DenseLike(_aligner(fast), 0.5), *args)
-    assert true.status == "valid" and true.structure > 0.8
+    assert true.status == Status.LOCALIZED and true.evidence["structure"] > 0.8
 
 
 def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
