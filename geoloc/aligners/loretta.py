@@ -8,7 +8,9 @@ image's own pixel frame (pixel-centre convention).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import math
 import time
 from pathlib import Path
 
@@ -147,9 +149,9 @@ def _coarse_matchability(out: dict, warp_n: np.ndarray) -> np.ndarray:
     return np.where(inside, match, 0).astype(np.float32)
 
 
-def _refine(q, r, warp_n, match, qmask, rmask):
-    """The fine stage on the model-grid images (tensors (1, 3, h, w) in [0, 1]) from the normalized warp →
-    (warp_n, matchability, ok); where it fails the inputs come back unchanged."""
+def _refine(q, r, warp_n, match, qmask, rmask, levels):
+    """The fine stage (its ``levels``) on the model-grid images (tensors (1, 3, h, w) in [0, 1]) from the
+    normalized warp → (warp_n, matchability, ok); where it fails the inputs come back unchanged."""
     import cv2
 
     from geoloc.models.loretta.fine import refine_warp
@@ -162,7 +164,9 @@ def _refine(q, r, warp_n, match, qmask, rmask):
         return m.astype(bool) if m.shape == (h_, w_) else cv2.resize(m, (w_, h_), interpolation=cv2.INTER_AREA) > 0.999
 
     gray = [(t[0].float().mean(0) * 255).cpu().numpy() for t in (q, r)]
-    res = refine_warp(gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs))
+    res = refine_warp(
+        gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs), levels
+    )
     if not res.ok:
         return warp_n, match, False
     return pixels_to_normalized(res.warp, ws, hs).astype(np.float32), res.matchability, True
@@ -193,6 +197,8 @@ class LorettaAligner(Aligner):
     name = "loretta"
     kind = "dense"
     Config = LorettaAlignerConfig
+    #: The orientation and scale a caller knows (:meth:`at_known_pose`): (degrees, search scales) or None.
+    known: tuple[float, tuple[float, ...] | None] | None = None
 
     @classmethod
     def availability(cls, config: LorettaAlignerConfig | None = None) -> Availability:
@@ -238,7 +244,28 @@ class LorettaAligner(Aligner):
 
     @property
     def rotation_period_deg(self) -> float:
+        if self.known is not None:
+            return 0.0  # the caller's hint is the angle: no view of the query to search
         return 90.0 if self.model.config.quarter_turns else 360.0  # it searches quarter turns itself
+
+    def at_known_pose(self, rotation_deg: float = 0.0, reference_over_query: float | None = None) -> "LorettaAligner":
+        """This aligner (the same model and settings) for a pair whose orientation is known: the reference turned
+        counter-clockwise by ``rotation_deg`` about its centre shows the query's ground the way the query does.
+        The model's sensed image is the reference so turned (same size: the corners that leave it are cut off)
+        and the localization runs at that one orientation instead of the quarter-turn search; its outputs are
+        mapped back to the reference. ``reference_over_query``: the ground the reference spans over the ground
+        the query spans (per side), when known: the localization then runs at the one search scale nearest it
+        (both images go to ``input_size``, so that ratio is the reference's ground sampling over the query's and
+        a search scale f divides it by f), else at each search scale in turn, until the search's stop. The fine
+        stage runs its first level twice. A model without ``quarter_turns`` has nothing to search and runs as
+        always, on the turned reference."""
+        known = copy.copy(self)
+        scales = None
+        if reference_over_query is not None and reference_over_query > 0:
+            every = self.model.config.search_scales
+            scales = (min(every, key=lambda f: abs(math.log(f) - math.log(reference_over_query))),)
+        known.known = (float(rotation_deg) % 360.0, scales)
+        return known
 
     def _align(self, query, reference, query_mask, reference_mask) -> Correspondences:
         import torch
@@ -253,16 +280,29 @@ class LorettaAligner(Aligner):
         if self.config.threads:
             torch.set_num_threads(self.config.threads)
         registration = self.config.registration
+        search = {"search_factor": self.config.search_factor}
+        turned, back = r, None  # the model's sensed image, and its normalized coordinates → the reference's
+        if self.known is not None:
+            from geoloc.models.loretta.quarter_turns import rotate_image, rotation_matrix
+
+            if self.known[0]:
+                turned, back = rotate_image(r, self.known[0]), rotation_matrix(-self.known[0], r.shape[-2:])
+            if self.model.config.quarter_turns:
+                search = {"turns": (0,), "scales": self.known[1], "search_factor": 1.0}
         try:
             with torch.inference_mode():
                 out = self.model.predict(
                     q,
-                    r,
+                    turned,
                     localization_only=registration == "fine",
-                    search_factor=self.config.search_factor,
                     search_turns=self.config.search_turns,
                     bfloat16=self.bfloat16,
+                    **search,
                 )
+            if back is not None:
+                out["affine"] = back.to(out["affine"]) @ out["affine"]
+                if "warp" in out:
+                    out["warp"] = out["warp"] @ back.T.to(out["warp"])
             A = out["affine"][0].double().cpu().numpy()
             if registration == "fine":
                 warp_n = _affine_warp(A, size)
@@ -273,7 +313,12 @@ class LorettaAligner(Aligner):
             t2 = time.perf_counter()
             fine_ok = None
             if registration != "learned":
-                warp_n, match, fine_ok = _refine(q, r, warp_n, match, query_mask, reference_mask)
+                from geoloc.models.loretta.fine import LEVELS
+
+                # at a known pose the one localization has no other hypothesis to lose to, and its affine can be
+                # a token (16 model px) off, the edge of the first level's ±16 px capture: that level runs twice
+                levels = LEVELS[:1] + LEVELS if self.known is not None else LEVELS
+                warp_n, match, fine_ok = _refine(q, r, warp_n, match, query_mask, reference_mask, levels)
         finally:
             torch.set_num_threads(previous)
         t3 = time.perf_counter()
@@ -291,6 +336,7 @@ class LorettaAligner(Aligner):
             timing["fine_ok"] = fine_ok
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
+            timing["search_scale"] = float(out["search_scale"][0])
             timing["localizations"] = out["localizations"]
         from geoloc.models.loretta.quarter_turns import confidence
 

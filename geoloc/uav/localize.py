@@ -21,7 +21,8 @@ from geoloc.georef.crs import to_wgs84
 from geoloc.georef.transform import pixel_to_crs
 from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
-from geoloc.localization import AcceptancePolicy, Localization, Placement, localize
+from geoloc.localization import AcceptancePolicy, AlignerChain, Localization, Placement, localize
+from geoloc.localization.record import Status
 from geoloc.uav.tiles import Tile
 
 
@@ -105,6 +106,41 @@ def footprint_side_px(tile: Tile, lat: float, alt: float | None, fov_deg: float,
     return side_m / gsd * math.sqrt(h / w)  # the side of the footprint's area-equivalent square
 
 
+#: What a cascade entry at the orientation its frame's yaw gives is called in the attempts (``loretta@yaw``).
+KNOWN_POSE_SUFFIX = "@yaw"
+
+
+def known_pose(aligner, yaw: float, reference_over_query: float | None = None) -> tuple[AlignerChain, float] | None:
+    """``aligner`` (an aligner or a cascade) for a frame of known ``yaw`` (degrees clockwise from north, the image
+    top's heading) → (the cascade with each aligner that searches quarter turns itself (``at_known_pose``:
+    loretta) at the one orientation the yaw gives, named ``<name>@yaw`` in the attempts; the rotation hint of the
+    frame), or None when no aligner of it can take it.
+
+    The frame shows the ground turned counter-clockwise by its yaw, and those aligners turn the north-up crop to
+    match instead of searching. When every other aligner of the cascade is rotation invariant the frame is left
+    as it is (hint 0): turning it onto a canvas that holds it would shrink it in loretta's input (by up to 1/√2)
+    and blacken its corners. Otherwise the hint is the yaw (north-up, as those aligners need) and the crop is not
+    turned. ``reference_over_query``: the crop's ground over the frame's, per side (from the altitude and the
+    field of view), when known."""
+    chain = AlignerChain.of(aligner)
+    aligners = [e.aligner for e in chain.entries if e.aligner is not None]
+    if not any(hasattr(a, "at_known_pose") for a in aligners):
+        return None
+    hint = 0.0 if all(hasattr(a, "at_known_pose") or float(a.rotation_period_deg) <= 0 for a in aligners) else -yaw
+    if reference_over_query is not None and hint:  # the canvas that holds the turned frame spans more ground
+        t = math.radians(yaw)
+        reference_over_query /= abs(math.cos(t)) + abs(math.sin(t))
+    entries = [
+        dataclasses.replace(
+            e, name=e.name + KNOWN_POSE_SUFFIX, aligner=e.aligner.at_known_pose(yaw + hint, reference_over_query)
+        )
+        if hasattr(e.aligner, "at_known_pose")
+        else e
+        for e in chain.entries
+    ]
+    return AlignerChain(entries, chain.mode), hint
+
+
 def localize_frame(
     frame: np.ndarray,
     tile: Tile,
@@ -119,7 +155,9 @@ def localize_frame(
 ) -> Localization:
     """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
     or a cascade), ``match`` settings and acceptance ``policy``; ``yaw`` for the yaw prior, ``alt`` (with
-    ``cfg.fov_deg``) for scale normalization.
+    ``cfg.fov_deg``) for scale normalization. With the yaw prior, the aligners that search quarter turns
+    themselves run at the yaw's orientation only (:func:`known_pose`), and where that placement is not accepted
+    the cascade runs again with their search; ``attempts`` then holds both runs.
 
     The core's :class:`~geoloc.localization.core.Localization` of the frame in its crop (``H`` (3, 3) maps frame
     pixels → crop pixels), with its ``placement`` on the tile (the crop window; with a usable homography the
@@ -137,19 +175,25 @@ def localize_frame(
     hint = -float(yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
     qh, qw = frame.shape[:2]
     side = footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh))
-    loc = localize(
-        aligner,
-        frame,
-        ref,
+    common = dict(
         settings=match,
         policy=policy,
-        hint_deg=hint,
         footprint_side_px=side,
         expected_area_px=side * side if side else None,
         reference_transform=crop.transform,
         reference_crs=crop.crs,
         points_per_edge=1,
     )
+    ratio = math.sqrt(window[2] * window[3]) / side if side else None  # the crop's ground over the frame's
+    known = known_pose(aligner, float(yaw), ratio) if cfg.yaw_prior else None
+    if known is None:
+        loc = localize(aligner, frame, ref, hint_deg=hint, **common)
+    else:
+        loc = localize(known[0], frame, ref, hint_deg=known[1], **common)
+        if any(a.aligner.endswith(KNOWN_POSE_SUFFIX) and a.status != Status.LOCALIZED for a in loc.attempts):
+            # not accepted at the yaw's orientation (a wrong yaw, say): the cascade again, with its search
+            searched = localize(aligner, frame, ref, hint_deg=known[1], **common)
+            loc = dataclasses.replace(searched, attempts=loc.attempts + searched.attempts)
     t2 = time.perf_counter()
     timing = {
         "crop": t1 - t0,

@@ -229,3 +229,25 @@ def test_fine_stage_falls_back_to_the_unrefined_warp_where_it_finds_nothing(weig
     assert both.timing["fine_ok"] is False and "fine_ok" not in learned.timing
     assert np.array_equal(both.kpts_query, learned.kpts_query) and np.array_equal(both.kpts_ref, learned.kpts_ref)
     assert np.array_equal(both.warp, learned.warp, equal_nan=True)
+
+
+def test_a_known_pose_localizes_at_that_orientation_only():
+    """The shipped model on a real S2 pair whose query is the reference turned 110° and scaled 0.8: told the
+    rotation (and that the reference spans 0.8 of the query's ground), it turns the reference itself and runs one
+    localization at one scale, within a tenth of a pixel at the corners; told a rotation 90° off, its pair
+    confidence drops below the UAV preset's floor (0.05), which is what sends a frame back to the search. The
+    aligner it came from keeps its search."""
+    from geoloc.geometry.verify import estimate_homography
+    from geoloc.synthetic import PairCase, corner_error, make_pair
+
+    al = create_aligner("loretta")
+    pair = make_pair(PairCase("turned", rotation_deg=110, scale=0.8))
+    known = al.at_known_pose(110, reference_over_query=0.8)
+    assert known.model is al.model and known.rotation_period_deg == 0.0 and al.rotation_period_deg == 90.0
+    res = known.align(pair.query, pair.reference, query_mask=pair.query_mask)
+    assert res.timing["localizations"] == 1 and res.timing["search_scale"] == 1.0
+    fit = estimate_homography(res.kpts_query, res.kpts_ref, threshold=3.0)
+    assert corner_error(fit.matrix, pair.H, pair.query_size).max() < 0.1
+    wrong = al.at_known_pose(200, reference_over_query=0.8).align(pair.query, pair.reference)
+    assert wrong.pair_confidence < 0.05 < res.pair_confidence
+    assert al.known is None and al.align(pair.query, pair.reference).timing["quarter_turns"] == 1

@@ -230,6 +230,8 @@ class LorettaModel(nn.Module):
         search_factor: float = 1.0,
         search_turns: int = 4,
         bfloat16: bool = False,
+        turns: tuple[int, ...] | None = None,
+        scales: tuple[float, ...] | None = None,
     ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
@@ -251,6 +253,10 @@ class LorettaModel(nn.Module):
         ``search_turns`` < 4 (faster): only the first ``search_turns`` turns of that order run the localization
         branch at each scale (the backbone still sees every turn).
 
+        ``turns`` / ``scales``: the search tries only these quarter turns of ``sensed`` / these of the
+        ``search_scales`` (a caller that knows the orientation or the scale: one turn at one scale is one
+        localization pass and two backbone passes, with no guess and no ranking); with ``search_factor`` 1 only.
+
         ``search_factor`` < 1 (faster): the search runs on both images downsampled by that factor, all four turns
         of each scale in one batch (see :meth:`_search`; ``search_turns`` does not apply), and only the kept
         hypothesis runs again at full resolution; every output but
@@ -268,10 +274,11 @@ class LorettaModel(nn.Module):
         if search_turns not in (1, 2, 3, 4):
             raise InputError(f"search_turns must be 1 to 4, got {search_turns}")
         self._check_inputs(ref, sensed)
+        allowed = self._hypotheses(turns, scales, search_factor)
         scales = self.config.search_scales
         f_r = self._features(ref, bfloat16)  # once for all hypotheses
         if search_factor == 1:
-            conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16)
+            conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16, *allowed)
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
             conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor, bfloat16)
@@ -309,8 +316,31 @@ class LorettaModel(nn.Module):
         )
         return out
 
+    def _hypotheses(
+        self, turns: tuple[int, ...] | None, scales: tuple[float, ...] | None, search_factor: float
+    ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """``predict``'s ``turns`` and ``scales`` → (the quarter turns, the indices of ``search_scales``) the search
+        may try; InputError for values it does not search."""
+        every = self.config.search_scales
+        if (turns is not None or scales is not None) and search_factor != 1:
+            raise InputError("turns and scales restrict the full-resolution search: search_factor must be 1")
+        if turns is not None and (not turns or any(int(k) != k or not 0 <= k < 4 for k in turns)):
+            raise InputError(f"turns must be quarter turns 0 to 3, got {turns!r}")
+        if scales is not None and (not scales or any(s not in every for s in scales)):
+            raise InputError(f"scales must be among the model's search scales {every}, got {scales!r}")
+        ks = tuple(dict.fromkeys(int(k) for k in turns)) if turns is not None else (0, 1, 2, 3)
+        levels = tuple(i for i, s in enumerate(every) if scales is None or s in scales)
+        return ks, levels
+
     def _search_full(
-        self, ref: torch.Tensor, f_r: torch.Tensor, sensed: torch.Tensor, turns: int, bfloat16: bool = False
+        self,
+        ref: torch.Tensor,
+        f_r: torch.Tensor,
+        sensed: torch.Tensor,
+        turns: int,
+        bfloat16: bool = False,
+        allowed: tuple[int, ...] = (0, 1, 2, 3),
+        levels: tuple[int, ...] | None = None,
     ) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool).
@@ -322,9 +352,12 @@ class LorettaModel(nn.Module):
         full-resolution :func:`mutual_rate` run in that order (hypotheses that already ran are reused), and the
         search stops as soon as every pair has a hypothesis at the stop. A turn that any pair of the batch needs
         runs for the whole batch, but counts only for the pairs that needed it. Backbone passes are computed when
-        first needed, once."""
+        first needed, once. ``allowed`` (quarter turns) and ``levels`` (indices of ``search_scales``, default all)
+        bound the search; with one allowed turn there is nothing to guess or rank: it runs at each level in
+        turn, until the stop."""
         b = sensed.shape[0]
         scales = self.config.search_scales
+        levels = tuple(range(len(scales))) if levels is None else levels
         conf = torch.zeros(b, 4 * len(scales), dtype=f_r.dtype, device=f_r.device)
         ran = torch.zeros(b, 4 * len(scales), dtype=torch.bool, device=f_r.device)
         runs, images, feats = {}, {}, {}
@@ -346,21 +379,33 @@ class LorettaModel(nn.Module):
         def stopped() -> bool:
             return bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all())
 
-        small = scales[0] * GUESS_FACTOR
+        every = torch.ones(b, dtype=torch.bool, device=f_r.device)
+        if len(allowed) == 1:
+            for i in levels:
+                run(i, allowed[0], every)
+                if stopped():
+                    break
+            return conf, runs, ran
+        small = scales[levels[0]] * GUESS_FACTOR
         images[small] = _rescale(sensed, small)
         g_r, *turned = self._features_batched(
-            [_rescale(ref, GUESS_FACTOR)] + [turn_image(images[small], k) for k in range(4)], bfloat16
+            [_rescale(ref, GUESS_FACTOR)] + [turn_image(images[small], k) for k in allowed], bfloat16
         )
-        feats.update(((small, k), g) for k, g in enumerate(turned))
-        guess = torch.stack([mutual_rate(g_r, g) for g in turned], dim=1).argmax(1)
+        feats.update(((small, k), g) for k, g in zip(allowed, turned))
+        guess = torch.tensor(allowed, device=f_r.device)[
+            torch.stack([mutual_rate(g_r, g) for g in turned], 1).argmax(1)
+        ]
         for k in sorted(set(guess.tolist())):
-            run(0, k, guess == k)
+            run(levels[0], k, guess == k)
         if stopped():
             return conf, runs, ran
-        for i, f in enumerate(scales):
-            rate = torch.stack([mutual_rate(f_r, feat(f, k)) for k in range(4)], dim=1)  # (B, 4)
-            order = torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :turns]
-            for rank in range(turns):
+        ranked = min(turns, len(allowed))
+        for i in levels:
+            rate = torch.stack([mutual_rate(f_r, feat(scales[i], k)) for k in allowed], dim=1)  # (B, turns allowed)
+            order = torch.tensor(allowed, device=f_r.device)[
+                torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :ranked]
+            ]
+            for rank in range(ranked):
                 for k in sorted(set(order[:, rank].tolist())):
                     run(i, k, order[:, rank] == k)
                 if stopped():

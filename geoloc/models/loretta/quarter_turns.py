@@ -28,6 +28,24 @@ def quarter_matrix(k: int, like: torch.Tensor | None = None) -> torch.Tensor:
     return m if like is None else m.to(like)
 
 
+def rotation_matrix(deg: float, hw: tuple[int, int]) -> torch.Tensor:
+    """(2, 2) float64: normalized coordinates of an (H, W) image before → after turning it counter-clockwise on
+    screen by ``deg`` about its centre on a canvas of the same shape (the corners that leave it are cut off;
+    :func:`rotate_image`). For a square image and a multiple of 90° it is :func:`quarter_matrix`."""
+    h, w = hw
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return torch.tensor([[c, s * h / w], [-s * w / h, c]], dtype=torch.float64)
+
+
+def rotate_image(img: torch.Tensor, deg: float) -> torch.Tensor:
+    """(B, C, H, W) image turned counter-clockwise by ``deg`` about its centre, same shape, bilinear, zero outside."""
+    from geoloc.models.loretta.warp import affine_backward_warp
+
+    M = rotation_matrix(deg, img.shape[-2:])
+    A = torch.cat([M, torch.zeros(2, 1, dtype=M.dtype)], dim=1).to(img)
+    return affine_backward_warp(img, A.expand(img.shape[0], 2, 3), img.shape[-2:])
+
+
 def turn_image(img: torch.Tensor, k: int) -> torch.Tensor:
     """(…, H, W) image turned by k quarter turns (counter-clockwise on screen)."""
     return torch.rot90(img, k % 4, dims=(-2, -1)) if k % 4 else img

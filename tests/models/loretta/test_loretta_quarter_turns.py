@@ -181,3 +181,56 @@ def test_batched_features_equal_single_passes_in_order():
         single = [model._features(img) for img in images]
     assert [tuple(f.shape) for f in batched] == [(1, 64, 4, 6), (1, 64, 6, 4), (1, 64, 4, 6), (1, 64, 4, 6)]
     assert all((a - b).abs().max() < 1e-5 for a, b in zip(batched, single))
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_rotation_matrix_and_rotate_image_are_the_quarter_turns_at_multiples_of_90(k):
+    from geoloc.models.loretta.quarter_turns import quarter_matrix, rotate_image, rotation_matrix
+
+    assert torch.allclose(rotation_matrix(90 * k, (8, 8)), quarter_matrix(k), atol=1e-12)
+    img = torch.rand(2, 3, 8, 8, generator=torch.Generator().manual_seed(k))
+    assert torch.allclose(rotate_image(img, 90 * k), turn_image(img, k), atol=1e-5)
+
+
+def test_rotate_image_moves_a_point_where_rotation_matrix_says_on_a_non_square_image():
+    """A blob at a known normalized position of a 48×80 image, turned 30° counter-clockwise: its centroid lands at
+    rotation_matrix's image of that position (within a tenth of a pixel)."""
+    from geoloc.models.loretta.quarter_turns import rotate_image, rotation_matrix
+
+    h, w = 48, 80
+    p = torch.tensor([0.35, -0.3], dtype=torch.float64)  # normalized (x, y)
+    u, v = (p[0] + 1) * w / 2 - 0.5, (p[1] + 1) * h / 2 - 0.5
+    yy, xx = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    blob = torch.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 2.0**2))[None, None].float()
+    out = rotate_image(blob, 30.0)[0, 0].double()
+    centroid = torch.stack([(out * xx).sum(), (out * yy).sum()]) / out.sum()
+    q = rotation_matrix(30.0, (h, w)) @ p
+    expected = torch.stack([(q[0] + 1) * w / 2 - 0.5, (q[1] + 1) * h / 2 - 0.5])
+    assert (centroid - expected).norm() < 0.1
+
+
+def test_a_known_turn_and_scale_run_one_localization(s2_path, monkeypatch):
+    """On the real pair cancelled by 3 quarter turns, the turn (and scale) given: one localization on the two
+    full-resolution backbone passes (no guess, no ranking), the hypothesis and affine of the exhaustive search;
+    the turn alone runs it at each search scale; turns, scales and search factors the search does not have are
+    refused."""
+    from geoloc.models.loretta import model as model_module
+
+    ref, sensed, model = _turned_s2_pair(s2_path)
+    passes = []
+    forward = model.backbone.forward
+    monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)  # no confidence reaches it
+    with torch.inference_mode():
+        full = model.predict(ref, sensed, localization_only=True)
+        monkeypatch.setattr(model.backbone, "forward", lambda x: passes.append(tuple(x.shape)) or forward(x))
+        one = model.predict(ref, sensed, localization_only=True, turns=(3,), scales=(1.0,))
+        monkeypatch.setattr(model.backbone, "forward", forward)
+        turn = model.predict(ref, sensed, localization_only=True, turns=(3,))
+    assert passes == [(1, 3, 256, 256), (1, 3, 256, 256)]
+    assert one["localizations"] == 1 and int(one["quarter_turns"][0]) == 3 and float(one["search_scale"][0]) == 1.0
+    assert torch.nonzero(one["turn_confidence"][0]).flatten().tolist() == [3]
+    assert torch.equal(one["affine"], full["affine"]) and int(full["quarter_turns"][0]) == 3
+    assert turn["localizations"] == 2 and torch.nonzero(turn["turn_confidence"][0]).flatten().tolist() == [3, 7]
+    for bad in ({"turns": (4,)}, {"turns": ()}, {"scales": (0.3,)}, {"turns": (1,), "search_factor": 0.5}):
+        with pytest.raises(InputError):
+            model.predict(ref, sensed, **bad)
