@@ -26,12 +26,11 @@ from geoloc.config.frozen import FrozenConfig, setting
 from geoloc.config.match import MatchSettings
 from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
-from geoloc.geometry.rotation import quarter_turns
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.georef.transform import crs_to_pixel
 from geoloc.imaging.stretch import prepare_image
-from geoloc.localization.core import register, screen
+from geoloc.localization.core import Iteration, Localization, register, screen
 from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
@@ -144,50 +143,6 @@ def load_surround(raster, footprint_bounds, image_size: int, max_factor: float =
     return Surround(prep.image, prep.mask, T, raster.crs, np.column_stack([qx, qy]))
 
 
-# ------------------------------------------------------------------------------------------ result
-@dataclasses.dataclass
-class IterationRecord:
-    inliers: int
-    matches: int
-    move_frac: float | None  # corner movement relative to the footprint width (None at iteration 0)
-
-
-@dataclasses.dataclass
-class CoregResult:
-    """Outcome for one candidate. ``H`` maps query pixels → surround pixels (None when rejected early)."""
-
-    status: str  # "matched" or "rejected"
-    reason: str = ""
-    H: np.ndarray | None = None
-    inliers: int = 0
-    matches: int = 0
-    inlier_ratio: float = 0.0
-    rotation_deg: float = 0.0  # the query's in-plane turn (counter-clockwise) that matched
-    iterations: list[IterationRecord] = dataclasses.field(default_factory=list)
-    converged: bool = False
-    aligner_s: float = 0.0
-    note: str = ""
-    pair_confidence: float | None = None  # the aligner's own evidence at the last iteration (dense aligners)
-    inlier_query: np.ndarray | None = None  # (N, 2) query pixels of the last iteration's inliers
-    inlier_surround: np.ndarray | None = None  # (N, 2) the same in surround pixels
-    evidence: dict = dataclasses.field(default_factory=dict)  # the core's evidence at the last iteration
-    guided: bool = False  # started from another aligner's placement (guided matching)
-
-    @property
-    def iterations_used(self) -> int:
-        return len(self.iterations)
-
-    @property
-    def rotation_k(self) -> int | None:
-        """``rotation_deg`` in quarter turns (None when it is not a multiple of 90°)."""
-        return quarter_turns(self.rotation_deg)
-
-    @property
-    def stability(self) -> float | None:
-        """The footprint's movement at the last iteration, as a fraction of its width (None after one)."""
-        return self.iterations[-1].move_frac if self.iterations else None
-
-
 def warp_crop(surround: Surround, quad: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Warp the surround so that ``quad`` (4, 2) becomes a ``size²`` square.
 
@@ -235,8 +190,15 @@ def coregister(
     expected_area_px: float | None = None,
     tilt_deg: float | None = None,
     placement: np.ndarray | None = None,
-) -> CoregResult:
+) -> Localization:
     """Iteratively register ``query`` onto ``surround``; never raises for a bad candidate (status + reason).
+
+    Returns a :class:`~geoloc.localization.core.Localization` of the query in the surround: ``H`` (3, 3) maps
+    query pixels → surround pixels; ``inliers_query`` / ``inliers_ref`` (N, 2) are the last iteration's inliers
+    in query and surround pixels. Its status is :attr:`Status.WEAK` with ``judged`` False when it matched (the
+    caller judges it once its footprint is known), else :attr:`Status.NOT_LOCALIZED` (``reason`` says why; an
+    early rejection keeps its ``H``). ``iterations``, ``converged``, ``note`` and ``timing["align"]`` (the
+    aligner's seconds) describe the iterations.
 
     Each iteration is one call of the localization core (:func:`geoloc.localization.core.register`) with the
     ``match`` settings on the crop, its result mapped into surround pixels; ``rotation_deg`` (times
@@ -260,7 +222,15 @@ def coregister(
             aligner, match.rotation_search, cfg.rotation_hint_sign * rotation_deg, match.rotation_step_deg
         )
     )
-    result = CoregResult("rejected", guided=guided)
+    result = Localization(
+        Status.NOT_LOCALIZED,
+        "",
+        aligner=aligner.name,
+        query_size=query.size,
+        reference_size=(surround.image.shape[1], surround.image.shape[0]),
+        timing={"align": 0.0},
+        guided=guided,
+    )
     quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
     H_prev = placement
     kept = None  # (crop, W) of the last iteration that matched
@@ -294,33 +264,34 @@ def coregister(
             structure=False,  # measured once, on the iteration kept (below)
             affine_fallback=search,
         )
-        result.aligner_s += loc.timing.get("align", 0.0)
+        result.timing["align"] += loc.timing.get("align", 0.0)
         if loc.status == Status.NOT_LOCALIZED:
-            if result.status != "matched":  # a kept earlier iteration keeps its own counts
-                result.inliers, result.matches = loc.n_inliers, loc.n_matches
+            if result.status != Status.WEAK:  # a kept earlier iteration keeps its own counts
+                result.n_inliers, result.n_matches = loc.n_inliers, loc.n_matches
             return _with_structure(_fail(result, it, loc.reason, cfg), query, kept)
         kept = (crop_ref, W)
         new_quad = project_points(loc.H, q_corners)
         move = None if it == 0 else float(np.max(np.linalg.norm(new_quad - quad, axis=1)) / width)
         result = dataclasses.replace(
             result,
-            status="matched",
+            status=Status.WEAK,
             reason="",
+            judged=False,
             H=loc.H,
-            inliers=loc.n_inliers,
-            matches=loc.n_matches,
+            n_inliers=loc.n_inliers,
+            n_matches=loc.n_matches,
             inlier_ratio=loc.inlier_ratio,
             rotation_deg=loc.rotation_deg if search else result.rotation_deg,
             pair_confidence=loc.pair_confidence,
             evidence=loc.evidence,
-            iterations=result.iterations + [IterationRecord(loc.n_inliers, loc.n_matches, move)],
-            inlier_query=loc.inliers_query,
-            inlier_surround=loc.inliers_ref,
+            iterations=result.iterations + [Iteration(loc.n_inliers, loc.n_matches, move)],
+            inliers_query=loc.inliers_query,
+            inliers_ref=loc.inliers_ref,
         )
         if search:
             why = screen(loc, cfg.early_reject_below, cfg.early_reject_pair_confidence)
             if why:
-                result.status, result.reason = "rejected", f"iteration 0: {why} (early rejection)"
+                result.status, result.reason = Status.NOT_LOCALIZED, f"iteration 0: {why} (early rejection)"
                 break
         quad, H_prev = new_quad, loc.H
         if cfg.early_stop and move is not None and move < cfg.converge_frac:
@@ -329,7 +300,7 @@ def coregister(
     return _with_structure(result, query, kept)
 
 
-def _with_structure(result: CoregResult, query: PreparedQuery, kept) -> CoregResult:
+def _with_structure(result: Localization, query: PreparedQuery, kept) -> Localization:
     """``result`` with the structure agreement of the query on the crop of the iteration it keeps (``kept`` =
     (crop, W), ``W`` its pixels → surround pixels) in its evidence; as it is without a homography."""
     if result.H is None or kept is None:
@@ -339,12 +310,12 @@ def _with_structure(result: CoregResult, query: PreparedQuery, kept) -> CoregRes
     return dataclasses.replace(result, evidence={**result.evidence, "structure": s})
 
 
-def _fail(result: CoregResult, it: int, why: str, cfg: CoregConfig) -> CoregResult:
+def _fail(result: Localization, it: int, why: str, cfg: CoregConfig) -> Localization:
     """Iteration ``it`` failed: reject, or keep the previous iteration when allowed."""
-    if it > 0 and cfg.keep_previous_on_failure and result.status == "matched":
+    if it > 0 and cfg.keep_previous_on_failure and result.status == Status.WEAK:
         result.note = f"iteration {it} failed ({why}); kept iteration {it - 1}"
         return result
-    result.status = "rejected"
+    result.status = Status.NOT_LOCALIZED
     result.H = None
     result.reason = f"iteration {it}: {why}"
     return result

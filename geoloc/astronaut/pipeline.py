@@ -63,11 +63,11 @@ def placed_photo(
     best, res = outcome.best, outcome.best.result
     sur = best.surround
     if matches is not None:
-        write_inliers(matches, spec.query_id, H, size, inliers, res.inlier_surround, sur.transform, sur.crs)
+        write_inliers(matches, spec.query_id, H, size, inliers, res.inliers_ref, sur.transform, sur.crs)
     return placed_fields(
         H,
         inliers,
-        res.inlier_surround,
+        res.inliers_ref,
         size,
         sur.transform,
         sur.crs,
@@ -86,12 +86,12 @@ def _in_photo_pixels(spec: QuerySpec, outcome: QueryOutcome):
     photo file that cannot be opened."""
     best = outcome.best
     res = best.result if best is not None else None
-    if res is None or res.H is None or res.inlier_query is None or outcome.query is None:
+    if res is None or res.H is None or res.inliers_query is None or outcome.query is None:
         return None
     photo = GeoRaster.open(spec.image)
     size = (photo.width, photo.height)
     squash = scale_homography(outcome.query.size[0] / size[0], outcome.query.size[1] / size[1])
-    return res.H @ squash, project_points(np.linalg.inv(squash), res.inlier_query), size
+    return res.H @ squash, project_points(np.linalg.inv(squash), res.inliers_query), size
 
 
 def keep_best_attempt(spec: QuerySpec, outcome: QueryOutcome, matches: Path) -> None:
@@ -107,9 +107,7 @@ def keep_best_attempt(spec: QuerySpec, outcome: QueryOutcome, matches: Path) -> 
     best = outcome.best
     facts = {"accepted": False, "candidate_rank": best.rank}
     sur = best.surround
-    write_inliers(
-        matches, spec.query_id, H, size, inliers, best.result.inlier_surround, sur.transform, sur.crs, **facts
-    )
+    write_inliers(matches, spec.query_id, H, size, inliers, best.result.inliers_ref, sur.transform, sur.crs, **facts)
 
 
 def _query_task(

@@ -51,10 +51,10 @@ def plot_query(path: Path, outcome) -> Path:
             colour = (0, 220, 0) if rec["status"] == Status.LOCALIZED else (255, 150, 0)
             cv2.polylines(right, [_pts(quad)], True, colour, 2, cv2.LINE_AA)
     canvas = np.concatenate([left, right], axis=1)
-    if best is not None and best.result.inlier_query is not None and outcome.query is not None:
+    if best is not None and best.result.inliers_query is not None and outcome.query is not None:
         qk = PANEL / outcome.query.size[0]
-        a = (best.result.inlier_query + 0.5) * qk - 0.5
-        b = project_points(to_right, best.result.inlier_surround) + [PANEL, 0]
+        a = (best.result.inliers_query + 0.5) * qk - 0.5
+        b = project_points(to_right, best.result.inliers_ref) + [PANEL, 0]
         step = max(1, len(a) // MAX_LINES)
         for p, q in zip(a[::step], b[::step]):
             cv2.line(

@@ -20,22 +20,16 @@ import numpy as np
 from shapely.geometry import mapping
 
 from geoloc.astronaut.camera import PhotoPrior, PriorSettings, photo_prior, recorded_tilt
-from geoloc.astronaut.coregister import (
-    MAX_FIRST_SCALE,
-    CoregResult,
-    PreparedQuery,
-    Surround,
-    coregister,
-    load_query,
-    load_surround,
-)
+from geoloc.astronaut.coregister import MAX_FIRST_SCALE, PreparedQuery, Surround, coregister, load_query, load_surround
 from geoloc.astronaut.dataset import QuerySpec, footprint_contains, nominal_footprint, open_candidate
 from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
+from geoloc.geometry.rotation import quarter_turns
 from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
 from geoloc.localization.acceptance import FIXED, AcceptancePolicy, CalibratedRule
 from geoloc.localization.cascade import AlignerChain, run_chain
+from geoloc.localization.core import Localization
 from geoloc.localization.record import Status, distance_m, status_fields
 from geoloc.localization.rotation import search_angles
 
@@ -46,7 +40,7 @@ class BestMatch:
 
     rank: int
     surround: Surround
-    result: CoregResult
+    result: Localization
     footprint: Footprint | None
     p_correct: float | None = None
 
@@ -142,7 +136,7 @@ def _verify_with(
     label = label or aligner.name
     rule = policy.rule(label)
     run = _Run([], label)
-    done: dict = {}  # same ground and pixels → (rank, rotation hint, CoregResult) already registered
+    done: dict = {}  # same ground and pixels → (rank, rotation hint, Localization) already registered
     grounds = [candidate_ground(c) for c in spec.candidates]
     repeated = {g for g in grounds if g is not None and grounds.count(g) > 1}
     ranked: list[_Ranked] = []  # every candidate that competes for the run's best, in order
@@ -180,7 +174,7 @@ def _verify_with(
             run.candidates.append(_candidate_record(spec, cand.rank, Status.ERROR, surround, label, "bad_input"))
             continue
         if twin is not None:
-            res = dataclasses.replace(twin[2], aligner_s=0.0, note=f"the same tile as candidate {twin[0]}")
+            res = dataclasses.replace(twin[2], timing={"align": 0.0}, note=f"the same tile as candidate {twin[0]}")
         else:
             expected_px, first_scale = _expected(prior, nom, surround, protocol.priors)
             try:
@@ -202,7 +196,7 @@ def _verify_with(
                 continue
             if tile is not None:
                 done[tile] = (cand.rank, cand.rotation_deg, res)
-        matched = res.status == "matched"  # then judged below, once its footprint is known
+        matched = res.usable  # then judged below, once its footprint is known
         rec = _candidate_record(
             spec,
             cand.rank,
@@ -213,16 +207,16 @@ def _verify_with(
         )
         per_iteration = [i.inliers for i in res.iterations]
         rec.update(
-            inliers=res.inliers,
-            matches=res.matches,
+            inliers=res.n_inliers,
+            matches=res.n_matches,
             inlier_ratio=round(res.inlier_ratio, 4),
-            iterations=res.iterations_used,
+            iterations=len(res.iterations),
             converged=res.converged,
-            rotation_k=res.rotation_k,
+            rotation_k=quarter_turns(res.rotation_deg),
             rotation_deg=round(res.rotation_deg, 3),
             inliers_per_iteration=per_iteration,
             note=res.note,
-            aligner_s=round(res.aligner_s, 4),
+            aligner_s=round(res.timing["align"], 4),
             pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
             nominal_contains_centre=footprint_contains(nom, spec.center) if spec.center else None,
             p_correct=None,
@@ -242,7 +236,7 @@ def _verify_with(
             rec["evidence"] = _round(
                 {
                     **res.evidence,
-                    "stability": res.stability,
+                    "stability": res.iterations[-1].move_frac if res.iterations else None,
                     "inlier_growth": _growth(per_iteration),
                     "area_excess": plausible.get("area_excess"),
                     "look_tilt_gap_deg": plausible.get("look_tilt_gap_deg"),
@@ -452,9 +446,9 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
             status_fields(Status.LOCALIZED),
             aligner=decided.label,
             rank=best.rank,
-            inliers=best.result.inliers,
+            inliers=best.result.n_inliers,
             inlier_ratio=round(best.result.inlier_ratio, 4),
-            iterations=best.result.iterations_used,
+            iterations=len(best.result.iterations),
             p_correct=best.p_correct,
             centre=list(fp.center),
             area_km2=round(fp.area_km2, 3),

@@ -47,6 +47,16 @@ class Placement:
     footprint_lonlat: list | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class Iteration:
+    """One step of an iterative refinement: its fit's ``inliers`` and ``matches``, and ``move_frac``, the largest
+    movement of the query's projected corners over the footprint's width (None at the first step)."""
+
+    inliers: int
+    matches: int
+    move_frac: float | None
+
+
 @dataclasses.dataclass
 class Localization:
     """Outcome of :func:`localize`.
@@ -55,11 +65,16 @@ class Localization:
     homography the rule does not accept, ``reason`` says why; or, with ``judged`` False, not judged yet:
     :func:`register` without a policy) or :attr:`Status.NOT_LOCALIZED` (no usable homography; ``H``, when set,
     is the fit that was ruled out). ``aligner`` names the deciding aligner ("" when every one failed);
-    ``attempts`` has one entry per aligner tried. ``H`` (3×3) maps original query pixels → reference pixels;
+    ``attempts`` has one entry per aligner tried. ``H`` (3, 3) maps original query pixels → reference pixels;
     ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier correspondences in those frames;
     ``reference_transform`` / ``reference_crs`` georeference the reference (None when it has none) and
     ``footprint`` is then the query footprint; ``placement``: where the query lies on the raster the reference
     was cropped from (:func:`geoloc.uav.localize.localize_frame`), None otherwise.
+
+    An iterative refinement (:func:`geoloc.astronaut.coregister.coregister`) adds its facts, empty for a one-shot
+    localization: ``iterations`` (one :class:`Iteration` per step kept), ``converged`` (the footprint stopped
+    moving), ``note`` (e.g. a later step failed and the previous one was kept); ``timing["align"]`` is then the
+    aligner's seconds over every step. ``guided``: matched only around another aligner's placement.
     """
 
     status: Status
@@ -86,6 +101,10 @@ class Localization:
     attempts: list[Attempt] = dataclasses.field(default_factory=list)
     timing: dict = dataclasses.field(default_factory=dict)
     placement: Placement | None = None
+    iterations: list[Iteration] = dataclasses.field(default_factory=list)
+    converged: bool = False
+    note: str = ""
+    guided: bool = False
 
     @property
     def usable(self) -> bool:
@@ -180,6 +199,7 @@ def register(
         scale=m.scale,
         inliers_by_rotation={f"{a:g}": n for a, n in tried.items()},
         timing={"align": m.seconds, "total": time.perf_counter() - t0},
+        guided=guide is not None,
     )
     if not model.ok:
         return Localization(Status.NOT_LOCALIZED, model.reason, **{**base, "pair_confidence": None})

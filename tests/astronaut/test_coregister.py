@@ -8,8 +8,10 @@ from affine import Affine
 from geoloc.aligners.classical import SiftAligner
 from geoloc.astronaut.coregister import CoregConfig, coregister, initial_quad, load_surround, prepare_query, warp_crop
 from geoloc.astronaut.protocol import Protocol
+from geoloc.geometry.rotation import quarter_turns
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
+from geoloc.localization.record import Status
 from geoloc.sampledata import sentinel2_band
 
 #: The astronaut protocol's [match] defaults.
@@ -69,11 +71,11 @@ def test_iterative_coregistration_recovers_known_footprint(s2_rgb):
     query = prepare_query(q_img, None, 512)
     cfg = CoregConfig(image_size=512)
     res = coregister(SiftAligner({"max_keypoints": 2048}), query, s, MATCH, cfg, rotation_deg=180)
-    assert res.status == "matched", res.reason
+    assert res.status == Status.WEAK, res.reason
     est = project_points(res.H, image_corners(*query.size))
     width = math.sqrt(s.footprint_area_px)
     assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * width
-    assert res.iterations_used >= 2
+    assert len(res.iterations) >= 2
     assert res.evidence["structure"] > 0.8  # measured once, on the kept iteration's crop
 
 
@@ -84,13 +86,14 @@ def test_rotation_search_auto_recovers_an_arbitrary_angle_with_an_upright_aligne
     query = prepare_query(q_img, None, 512)
     upright = SiftAligner({"max_keypoints": 2048, "upright": True})
     cfg = CoregConfig(image_size=512, first_crop_size=384)
-    assert coregister(upright, query, s, MATCH, cfg, rotation_deg=90).status == "rejected"  # the hint alone fails
+    hint_only = coregister(upright, query, s, MATCH, cfg, rotation_deg=90)
+    assert hint_only.status == Status.NOT_LOCALIZED  # the hint alone fails
     res = coregister(upright, query, s, MATCH.replace(rotation_search="auto"), cfg, rotation_deg=90)
-    assert res.status == "matched", res.reason
-    assert res.rotation_deg not in (0.0, 90.0, 180.0, 270.0) and res.rotation_k is None
+    assert res.status == Status.WEAK, res.reason
+    assert res.rotation_deg not in (0.0, 90.0, 180.0, 270.0) and quarter_turns(res.rotation_deg) is None
     est = project_points(res.H, image_corners(*query.size))
     assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)
-    assert res.iterations_used >= 2
+    assert len(res.iterations) >= 2
 
 
 class SizeRecordingSift(SiftAligner):
@@ -114,7 +117,7 @@ def test_the_angle_search_runs_on_the_downsampled_first_crop_and_matches_the_bes
     for coarse in (0, 192):
         al = SizeRecordingSift({"max_keypoints": 2048, "upright": True})
         res = coregister(al, query, s, MATCH.replace(rotation_search="auto", coarse_size=coarse), cfg, rotation_deg=90)
-        assert res.status == "matched", res.reason
+        assert res.status == Status.WEAK, res.reason
         runs[coarse] = (res, al.sides)
     (full, full_sides), (coarse, coarse_sides) = runs[0], runs[192]
     # Full: every angle's view and the 384-px first crop (rotated views on a larger canvas), then 512-px iterations.
@@ -152,8 +155,8 @@ def test_query_features_are_computed_once_and_reused(s2_rgb):
     cfg = CoregConfig(image_size=512, early_stop=False)
     r1 = coregister(al, query, s, MATCH, cfg)
     r2 = coregister(al, query, s, MATCH, cfg)
-    matches = r1.iterations_used + r2.iterations_used
-    assert r1.iterations_used == 4 and al.aligns == 0
+    matches = len(r1.iterations) + len(r2.iterations)
+    assert len(r1.iterations) == 4 and al.aligns == 0
     assert al.extracts == matches + 1  # one crop extraction per match + the query once
     exact = CountingSift({"max_keypoints": 1024})
     coregister(exact, query, s, MATCH, cfg.replace(reuse_query_features=False))
@@ -165,7 +168,7 @@ def test_query_features_are_computed_once_and_reused(s2_rgb):
         # the query in four 90° turns, all matched against one crop extraction; with the coarse search, at 256 px
         # and then the best turn and the crop once more at full size
         assert search.extracts == extracts
-        assert r.status == "matched" and r.rotation_k in range(4)
+        assert r.status == Status.WEAK and quarter_turns(r.rotation_deg) in range(4)
 
 
 def test_unrelated_candidate_is_rejected_with_a_reason(s2_rgb):
@@ -179,7 +182,7 @@ def test_unrelated_candidate_is_rejected_with_a_reason(s2_rgb):
         MATCH.replace(min_inliers=5),
         CoregConfig(image_size=512, early_reject_below=15),
     )
-    assert res.status == "rejected" and res.reason.startswith("iteration 0:")
+    assert res.status == Status.NOT_LOCALIZED and res.reason.startswith("iteration 0:")
     assert res.H is None
 
 
@@ -197,11 +200,11 @@ def test_projected_area_blow_up_is_rejected_as_degenerate(s2_rgb):
     q = cv2.warpPerspective(s.image, H, (512, 512), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     cfg = CoregConfig(image_size=512)
     res = coregister(SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s, MATCH, cfg)
-    assert res.status == "rejected" and "exceeds 9×" in res.reason, res.reason
+    assert res.status == Status.NOT_LOCALIZED and "exceeds 9×" in res.reason, res.reason
     ok = coregister(
         SiftAligner({"max_keypoints": 2048}), prepare_query(q, None, 512), s, MATCH.replace(max_area_ratio=16.0), cfg
     )
-    assert ok.status == "matched"
+    assert ok.status == Status.WEAK
 
 
 def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
@@ -233,7 +236,7 @@ def test_pair_confidence_travels_to_the_result_and_gates_acceptance(s2_rgb):
         MATCH,
         CoregConfig(image_size=512, iterations=2, early_stop=False),
     )
-    assert res.status == "matched" and res.pair_confidence == pytest.approx(0.2)  # the last iteration's
+    assert res.status == Status.WEAK and res.pair_confidence == pytest.approx(0.2)  # the last iteration's
     ev = {"inliers": 100.0, "matches": 120.0, "inlier_ratio": 0.9, "pair_confidence": 0.2}
     assert FixedRule(min_inliers=30, min_pair_confidence=0.1).judge(ev)[:2] == (True, "")
     assert FixedRule(min_inliers=30, min_pair_confidence=0.3).judge(ev)[:2] == (False, "pair confidence 0.200 < 0.3")
@@ -274,11 +277,11 @@ def test_dense_aligners_are_rejected_at_iteration_0_on_pair_confidence(s2_rgb):
     )
     low = LowConfidence(0.02)
     res = coregister(low, query, s, MATCH, cfg)
-    assert res.status == "rejected" and "pair confidence 0.020 < 0.05" in res.reason and low.calls == 1
+    assert res.status == Status.NOT_LOCALIZED and "pair confidence 0.020 < 0.05" in res.reason and low.calls == 1
     # Its inliers do not matter (10,000 would reject any sparse aligner), its pair confidence does.
     high = LowConfidence(0.2)
     res = coregister(high, query, s, MATCH, cfg)
-    assert res.status == "matched" and high.calls == 4
+    assert res.status == Status.WEAK and high.calls == 4
 
 
 def test_first_crop_scaled_to_the_predicted_footprint(s2_rgb):
@@ -295,7 +298,7 @@ def test_first_crop_scaled_to_the_predicted_footprint(s2_rgb):
     query = prepare_query(photo, None, 512)
     sift = SiftAligner({"max_keypoints": 2048})
     res = coregister(sift, query, s, MATCH, CoregConfig(image_size=512), first_scale=2.0)
-    assert res.status == "matched", res.reason
+    assert res.status == Status.WEAK, res.reason
     est = project_points(res.H, image_corners(*query.size))
     assert np.max(np.linalg.norm(est - big_quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)
 
@@ -310,8 +313,8 @@ def test_guided_coregistration_from_another_aligners_placement(s2_rgb):
     off = np.array([[1.0, 0, 14.0], [0, 1.0, -14.0], [0, 0, 1.0]]) @ true_H
     upright = SiftAligner({"max_keypoints": 2048, "upright": True})  # cannot match a 140° turn by itself
     cfg = CoregConfig(image_size=512)
-    assert coregister(upright, query, s, MATCH.replace(rotation_search="none"), cfg).status == "rejected"
+    assert coregister(upright, query, s, MATCH.replace(rotation_search="none"), cfg).status == Status.NOT_LOCALIZED
     res = coregister(upright, query, s, MATCH, cfg, placement=off)
-    assert res.status == "matched" and res.guided, res.reason
+    assert res.status == Status.WEAK and res.guided, res.reason
     est = project_points(res.H, image_corners(*query.size))
     assert np.max(np.linalg.norm(est - quad, axis=1)) < 0.01 * math.sqrt(s.footprint_area_px)
