@@ -110,6 +110,16 @@ def _batch(fn: Callable, spec: Recipe, items: list, shared: tuple) -> tuple[list
 
 
 # ------------------------------------------------------------------------------------------- executors
+def _recipe(aligner, why: str) -> Recipe:
+    """``aligner`` when it is a :class:`Recipe`; a :class:`ConfigError` saying ``why`` a built one cannot do."""
+    if not isinstance(aligner, Recipe):
+        raise ConfigError(
+            f"{why}: give its recipe, not a built aligner",
+            hint="geoloc.localization.cascade.AlignerSpec.from_aligner(aligner)",
+        )
+    return aligner
+
+
 def usable_cores() -> int:
     """The CPU cores this process may run on."""
     try:
@@ -195,12 +205,7 @@ class ThreadExecutor:
     def map(self, fn: Callable, items: Iterable, aligner, *shared) -> Iterator[Done]:
         """``fn(aligner, item, *shared)`` per item on the threads, yielded as they finish; ``aligner`` is a
         :class:`Recipe` (a built aligner cannot be shared between threads)."""
-        if not isinstance(aligner, Recipe):
-            raise ConfigError(
-                "a threaded run builds one aligner per thread: give its recipe, not a built aligner",
-                hint="geoloc.localization.cascade.AlignerSpec.from_aligner(aligner)",
-            )
-        spec = aligner
+        spec = _recipe(aligner, "a threaded run builds one aligner per thread")
         self.aligner(spec)
 
         def run(i: int, item) -> Done:
@@ -324,12 +329,7 @@ class DaskExecutor:
         if first is None:
             return
         todo = itertools.chain([first], todo)
-        if not isinstance(aligner, Recipe):
-            raise ConfigError(
-                "a distributed run builds its aligner on the workers: give its recipe, not a built aligner",
-                hint="geoloc.localization.cascade.AlignerSpec.from_aligner(aligner)",
-            )
-        spec = aligner
+        spec = _recipe(aligner, "a distributed run builds its aligner on the workers")
         self.warm(spec)
         (shared_f,) = self.client.scatter([tuple(shared)], broadcast=True, hash=False)
         window = self._window or IN_FLIGHT_PER_THREAD * self._threads()
