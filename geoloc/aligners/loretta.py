@@ -48,7 +48,9 @@ class LorettaAlignerConfig(FrozenConfig):
     resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost); ``search_turns``:
     quarter turns per search scale that run the localization in the full-resolution search, those whose
     descriptors have the most mutual nearest neighbours with the reference's (4: all; see
-    ``LorettaModel.predict``); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
+    ``LorettaModel.predict``); ``settle_confidence``: the pair confidence at which that search settles a pair's
+    turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
+    never); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
     autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
     a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``torch``, or ``onnx``
     (CPU only, the ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the
@@ -66,6 +68,7 @@ class LorettaAlignerConfig(FrozenConfig):
     registration: str = "fine"
     search_factor: float = 1.0
     search_turns: int = 2
+    settle_confidence: float | None = None
     precision: str = "auto"
     runtime: str = "torch"
 
@@ -86,6 +89,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"unknown runtime {self.runtime!r}", hint=f"one of: {', '.join(RUNTIMES)}")
         if self.search_turns not in (1, 2, 3, 4):
             raise ConfigError(f"search_turns must be 1 to 4, got {self.search_turns}")
+        if self.settle_confidence is not None and not 0 < self.settle_confidence <= 1:
+            raise ConfigError(f"settle_confidence must be in (0, 1], got {self.settle_confidence}")
         if self.threads is not None and self.threads < 1:
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
@@ -297,6 +302,7 @@ class LorettaAligner(Aligner):
                     localization_only=registration == "fine",
                     search_turns=self.config.search_turns,
                     bfloat16=self.bfloat16,
+                    settle_confidence=self.config.settle_confidence,
                     **search,
                 )
             if back is not None:
@@ -336,7 +342,6 @@ class LorettaAligner(Aligner):
             timing["fine_ok"] = fine_ok
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
-            timing["search_scale"] = float(out["search_scale"][0])
             timing["localizations"] = out["localizations"]
         from geoloc.models.loretta.quarter_turns import confidence
 

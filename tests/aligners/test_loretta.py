@@ -245,7 +245,7 @@ def test_a_known_pose_localizes_at_that_orientation_only():
     known = al.at_known_pose(110, reference_over_query=0.8)
     assert known.model is al.model and known.rotation_period_deg == 0.0 and al.rotation_period_deg == 90.0
     res = known.align(pair.query, pair.reference, query_mask=pair.query_mask)
-    assert res.timing["localizations"] == 1 and res.timing["search_scale"] == 1.0
+    assert known.known == (110.0, (1.0,)) and res.timing["localizations"] == 1
     fit = estimate_homography(res.kpts_query, res.kpts_ref, threshold=3.0)
     assert corner_error(fit.matrix, pair.H, pair.query_size).max() < 0.1
     wrong = al.at_known_pose(200, reference_over_query=0.8).align(pair.query, pair.reference)

@@ -35,6 +35,12 @@ NO_MATCH_LOGIT = -10.0  # matchability logit outside the sensed image
 # search's winner was the first hypothesis to reach it in each of the 4 pairs that did (no pair that a later scale
 # won had a scale-1 hypothesis above 0.15)
 SEARCH_STOP_CONFIDENCE = 0.3
+# the search settles a pair's orientation at a hypothesis this confident: that scale's other turns are not tried
+# and each later scale tries that turn only (the scale is still searched: a 2× magnified pair's scale-1 hypothesis
+# reaches 0.23 before the scale-½ winner's 0.27). bench/turn_stop.py: on 48 LEVIR-GM val pairs no hypothesis of the
+# exhaustive search whose affine lies beyond the fine stage's capture (16 px) of the true warp reached 0.131,
+# rounded up here
+SETTLE_CONFIDENCE = 0.14
 # resolution factor of the full-resolution search's orientation guess (see LorettaModel._search_full): on the 48
 # LEVIR-GM val pairs the guess at 0.5 was the finally kept turn as often as the first of the full-resolution
 # ranking (32 pairs, all 4 that reached the stop among them); at 0.25 in 28
@@ -232,6 +238,7 @@ class LorettaModel(nn.Module):
         bfloat16: bool = False,
         turns: tuple[int, ...] | None = None,
         scales: tuple[float, ...] | None = None,
+        settle_confidence: float | None = None,
     ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
@@ -249,7 +256,8 @@ class LorettaModel(nn.Module):
         With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
         :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
         neighbours their backbone descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn),
-        and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried.
+        and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried;
+        a hypothesis at ``settle_confidence`` (default :data:`SETTLE_CONFIDENCE`) settles the pair's turn.
         ``search_turns`` < 4 (faster): only the first ``search_turns`` turns of that order run the localization
         branch at each scale (the backbone still sees every turn).
 
@@ -278,7 +286,7 @@ class LorettaModel(nn.Module):
         scales = self.config.search_scales
         f_r = self._features(ref, bfloat16)  # once for all hypotheses
         if search_factor == 1:
-            conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16, *allowed)
+            conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence)
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
             conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor, bfloat16)
@@ -341,6 +349,7 @@ class LorettaModel(nn.Module):
         bfloat16: bool = False,
         allowed: tuple[int, ...] = (0, 1, 2, 3),
         levels: tuple[int, ...] | None = None,
+        settle: float | None = None,
     ) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool).
@@ -350,14 +359,16 @@ class LorettaModel(nn.Module):
         half-resolution images in one batch cost about one full-resolution pass). If it does not reach
         :data:`SEARCH_STOP_CONFIDENCE` for every pair, per scale each pair's ``turns`` turns with the highest
         full-resolution :func:`mutual_rate` run in that order (hypotheses that already ran are reused), and the
-        search stops as soon as every pair has a hypothesis at the stop. A turn that any pair of the batch needs
-        runs for the whole batch, but counts only for the pairs that needed it. Backbone passes are computed when
-        first needed, once. ``allowed`` (quarter turns) and ``levels`` (indices of ``search_scales``, default all)
-        bound the search; with one allowed turn there is nothing to guess or rank: it runs at each level in
-        turn, until the stop."""
+        search stops as soon as every pair has a hypothesis at the stop. A pair's hypothesis at ``settle``
+        (default :data:`SETTLE_CONFIDENCE`) settles its turn: no other turn runs for it, and each later scale runs
+        that turn only (no ranking). A turn that any pair of the batch needs runs for the whole batch, but counts
+        only for the pairs that needed it. Backbone passes are computed when first needed, once. ``allowed``
+        (quarter turns) and ``levels`` (indices of ``search_scales``, default all) bound the search; one allowed
+        turn is settled from the start: it runs at each level in turn, until the stop."""
         b = sensed.shape[0]
         scales = self.config.search_scales
         levels = tuple(range(len(scales))) if levels is None else levels
+        settle = SETTLE_CONFIDENCE if settle is None else settle
         conf = torch.zeros(b, 4 * len(scales), dtype=f_r.dtype, device=f_r.device)
         ran = torch.zeros(b, 4 * len(scales), dtype=torch.bool, device=f_r.device)
         runs, images, feats = {}, {}, {}
@@ -369,45 +380,48 @@ class LorettaModel(nn.Module):
                 feats[factor, k] = self._features(turn_image(images[factor], k), bfloat16)
             return feats[factor, k]
 
+        settled = torch.full((b,), allowed[0] if len(allowed) == 1 else -1, dtype=torch.long, device=f_r.device)
+
         def run(i: int, k: int, use: torch.Tensor) -> None:
             h = 4 * i + k
             if h not in runs:
                 runs[h] = self._localize(f_r, feat(scales[i], k), bfloat16)
             conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
             ran[:, h] |= use
+            settled[use & (settled < 0) & (conf[:, h] >= settle)] = k
 
         def stopped() -> bool:
             return bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all())
 
-        every = torch.ones(b, dtype=torch.bool, device=f_r.device)
-        if len(allowed) == 1:
-            for i in levels:
-                run(i, allowed[0], every)
-                if stopped():
-                    break
-            return conf, runs, ran
-        small = scales[levels[0]] * GUESS_FACTOR
-        images[small] = _rescale(sensed, small)
-        g_r, *turned = self._features_batched(
-            [_rescale(ref, GUESS_FACTOR)] + [turn_image(images[small], k) for k in allowed], bfloat16
-        )
-        feats.update(((small, k), g) for k, g in zip(allowed, turned))
-        guess = torch.tensor(allowed, device=f_r.device)[
-            torch.stack([mutual_rate(g_r, g) for g in turned], 1).argmax(1)
-        ]
-        for k in sorted(set(guess.tolist())):
-            run(levels[0], k, guess == k)
-        if stopped():
-            return conf, runs, ran
+        if (settled < 0).any():
+            small = scales[levels[0]] * GUESS_FACTOR
+            images[small] = _rescale(sensed, small)
+            g_r, *turned = self._features_batched(
+                [_rescale(ref, GUESS_FACTOR)] + [turn_image(images[small], k) for k in allowed], bfloat16
+            )
+            feats.update(((small, k), g) for k, g in zip(allowed, turned))
+            guess = torch.tensor(allowed, device=f_r.device)[
+                torch.stack([mutual_rate(g_r, g) for g in turned], 1).argmax(1)
+            ]
+            for k in sorted(set(guess.tolist())):
+                run(levels[0], k, guess == k)
+            if stopped():
+                return conf, runs, ran
         ranked = min(turns, len(allowed))
         for i in levels:
+            for k in sorted(set(settled[settled >= 0].tolist())):
+                run(i, k, settled == k)
+            if stopped():
+                return conf, runs, ran
+            if bool((settled >= 0).all()):
+                continue
             rate = torch.stack([mutual_rate(f_r, feat(scales[i], k)) for k in allowed], dim=1)  # (B, turns allowed)
             order = torch.tensor(allowed, device=f_r.device)[
                 torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :ranked]
             ]
             for rank in range(ranked):
-                for k in sorted(set(order[:, rank].tolist())):
-                    run(i, k, order[:, rank] == k)
+                for k in sorted(set(order[settled < 0, rank].tolist())):
+                    run(i, k, (order[:, rank] == k) & (settled < 0))
                 if stopped():
                     return conf, runs, ran
         return conf, runs, ran

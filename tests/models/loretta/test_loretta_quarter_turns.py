@@ -138,7 +138,8 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
         stopped = model.predict(ref, sensed, localization_only=True)
         stop = model_module.SEARCH_STOP_CONFIDENCE
         monkeypatch.undo()
-        monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)  # no confidence reaches it
+        for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+            monkeypatch.setattr(model_module, level, 2.0)  # no confidence reaches it
         full = model.predict(ref, sensed, localization_only=True)
         pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
     assert int(np.argmax(rates)) == 3
@@ -219,7 +220,8 @@ def test_a_known_turn_and_scale_run_one_localization(s2_path, monkeypatch):
     ref, sensed, model = _turned_s2_pair(s2_path)
     passes = []
     forward = model.backbone.forward
-    monkeypatch.setattr(model_module, "SEARCH_STOP_CONFIDENCE", 2.0)  # no confidence reaches it
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+        monkeypatch.setattr(model_module, level, 2.0)  # no confidence reaches it
     with torch.inference_mode():
         full = model.predict(ref, sensed, localization_only=True)
         monkeypatch.setattr(model.backbone, "forward", lambda x: passes.append(tuple(x.shape)) or forward(x))
@@ -234,3 +236,26 @@ def test_a_known_turn_and_scale_run_one_localization(s2_path, monkeypatch):
     for bad in ({"turns": (4,)}, {"turns": ()}, {"scales": (0.3,)}, {"turns": (1,), "search_factor": 0.5}):
         with pytest.raises(InputError):
             model.predict(ref, sensed, **bad)
+
+
+def test_a_confident_turn_settles_the_orientation_and_the_scale_is_still_searched(s2_path, monkeypatch):
+    """On the real pair cancelled by 3 quarter turns, with the stop out of reach and the orientation guess above
+    the settling level: no other turn runs (nor their full-resolution backbone passes, for the ranking), and the
+    half-resolution scale tries that turn only, on the guess's descriptors; the answer is the exhaustive
+    search's."""
+    from geoloc.models.loretta import model as model_module
+
+    ref, sensed, model = _turned_s2_pair(s2_path)
+    passes = []
+    forward = model.backbone.forward
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+        monkeypatch.setattr(model_module, level, 2.0)
+    with torch.inference_mode():
+        full = model.predict(ref, sensed, localization_only=True)
+        monkeypatch.setattr(model_module, "SETTLE_CONFIDENCE", 0.5 * float(full["turn_confidence"][0, 3]))
+        monkeypatch.setattr(model.backbone, "forward", lambda x: passes.append(tuple(x.shape)) or forward(x))
+        settled = model.predict(ref, sensed, localization_only=True)
+    assert sorted(passes) == [(1, 3, 256, 256), (1, 3, 256, 256), (5, 3, 128, 128)]
+    assert settled["localizations"] == 2 and torch.nonzero(settled["turn_confidence"][0]).flatten().tolist() == [3, 7]
+    assert int(full["quarter_turns"][0]) == int(settled["quarter_turns"][0]) == 3
+    assert torch.equal(settled["affine"], full["affine"])
