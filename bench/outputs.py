@@ -127,7 +127,7 @@ def _frame(aligner, i: int):
         "pitch": -0.4,
         "yaw": 0.6,
         "valid": status == "localized",
-        "correspondences": 500 + i % 700,
+        "matches": 500 + i % 700,
         "tile": f"{region}.jpg",
         "truth": [lon, lat],
         "gps_error_m": 7.4 + i % 9,

@@ -72,7 +72,7 @@ def make_run(out: Path, n: int, seed: int = 0) -> None:
             "decided_by": aligners[i % 3],
             "gps": [lon + 1e-4, lat + 1e-4],
             "inliers": 500,
-            "correspondences": 700,
+            "matches": 700,
             "inlier_ratio": 0.7,
             "pair_confidence": None,
             "seconds": 1.0,

@@ -23,7 +23,7 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.localization import build_chain, localize
 from geoloc.localization.acceptance import AcceptancePolicy
-from geoloc.localization.record import SCHEMA_VERSION, Status, placed_fields, status_fields
+from geoloc.localization.record import SCHEMA_VERSION, placed_fields
 from geoloc.plotting import draw_matches, write_png
 
 #: The footprint's properties, from the result.
@@ -36,8 +36,8 @@ FOOTPRINT_PROPERTIES = (
     "scale",
     "method",
     "threshold",
-    "n_correspondences",
-    "n_inliers",
+    "matches",
+    "inliers",
     "inlier_ratio",
     "homography",
     "uncertainty_m",
@@ -130,12 +130,11 @@ def align_pair(
     result = {
         "ok": True,
         "schema_version": SCHEMA_VERSION,
-        **status_fields(Status.LOCALIZED),
+        **loc.to_record(),
         "query": str(query_path),
         "reference": str(reference_path),
-        "aligner": loc.aligner,
         "cascade": chain.name if cascade else None,
-        "attempts": [a.to_dict() for a in loc.attempts] if cascade else None,
+        "attempts": [a.to_dict() for a in loc.attempts] if cascade else None,  # a cascade's, even of one
         "device": decided.device,
         "query_size": [wq, hq],
         "reference_size": [wr, hr],
@@ -144,9 +143,6 @@ def align_pair(
         "scale": loc.scale,
         "method": match.method,
         "threshold": match.threshold,
-        "n_correspondences": loc.n_matches,
-        "n_inliers": loc.n_inliers,
-        "inlier_ratio": loc.inlier_ratio,
         "homography": loc.H.tolist(),
         "evidence": loc.evidence,
         "timing": {

@@ -217,7 +217,7 @@ def _frame(i: int) -> dict:
         "aligner": "sift",
         "decided_by": "orb" if i % 3 else None,
         "status": status,
-        "correspondences": 100 + i,
+        "matches": 100 + i,
         "inlier_ratio": (i % 10) / 10,
         "seconds": 0.25 + i / 100,
     }
@@ -295,7 +295,7 @@ def test_uav_outputs_streamed_from_the_logs(tmp_path):
             100 * sum(r.get("centre_error_m", 1e9) <= 100 for r in truth) / len(truth)
         )
         attempted = [r for r in rs if r["status"] != "skipped"]
-        assert s["median_correspondences"] == np.median([r["correspondences"] for r in attempted])
+        assert s["median_correspondences"] == np.median([r["matches"] for r in attempted])
         assert s["fps"] == len(attempted) / sum(r["seconds"] for r in attempted)
         assert s["valid_by_aligner"] == dict(
             Counter(r["decided_by"] or r["aligner"] for r in rs if r["status"] == "localized")

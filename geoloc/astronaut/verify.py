@@ -196,33 +196,26 @@ def _verify_with(
                 continue
             if tile is not None:
                 done[tile] = (cand.rank, cand.rotation_deg, res)
-        matched = res.usable  # then judged below, once its footprint is known
-        rec = _candidate_record(
-            spec,
-            cand.rank,
-            Status.LOCALIZED if matched else Status.NOT_LOCALIZED,
-            res.reason,
-            label,
-            None if matched else "no_homography",
-        )
         per_iteration = [i.inliers for i in res.iterations]
-        rec.update(
-            inliers=res.n_inliers,
-            matches=res.n_matches,
-            inlier_ratio=round(res.inlier_ratio, 4),
-            iterations=len(res.iterations),
-            converged=res.converged,
-            rotation_k=quarter_turns(res.rotation_deg),
-            rotation_deg=round(res.rotation_deg, 3),
-            inliers_per_iteration=per_iteration,
-            note=res.note,
-            aligner_s=round(res.timing["align"], 4),
-            pair_confidence=None if res.pair_confidence is None else round(res.pair_confidence, 4),
-            nominal_contains_centre=footprint_contains(nom, spec.center) if spec.center else None,
-            p_correct=None,
-        )
+        rec = {
+            "query_id": spec.query_id,
+            "rank": cand.rank,
+            **res.to_record(),  # a placed candidate is weak until judged below, once its footprint is known
+            "aligner": label,
+            "inlier_ratio": round(res.inlier_ratio, 4),
+            "pair_confidence": None if res.pair_confidence is None else round(res.pair_confidence, 4),
+            "rotation_deg": round(res.rotation_deg, 3),
+            "rotation_k": quarter_turns(res.rotation_deg),
+            "iterations": len(res.iterations),
+            "converged": res.converged,
+            "inliers_per_iteration": per_iteration,
+            "note": res.note,
+            "aligner_s": round(res.timing["align"], 4),
+            "nominal_contains_centre": footprint_contains(nom, spec.center) if spec.center else None,
+            "p_correct": None,
+        }
         fp, score = None, None
-        if matched:
+        if res.usable:
             try:
                 fp = footprint_from_homography(res.H, query.size, surround.transform, surround.crs)
             except GeolocError as exc:

@@ -56,8 +56,8 @@ def _print_table(result: dict) -> None:
     rows = [
         ("aligner", f"{result['aligner']} ({result['device']})"),
         ("rotation", "-" if result["rotation_deg"] is None else f"{result['rotation_deg']:g}°"),
-        ("correspondences", str(result["n_correspondences"])),
-        ("inliers", f"{result['n_inliers']} ({result['method']}, {result['threshold']:g} px)"),
+        ("matches", str(result["matches"])),
+        ("inliers", f"{result['inliers']} ({result['method']}, {result['threshold']:g} px)"),
         ("inlier ratio", f"{result['inlier_ratio']:.3f}"),
         ("homography", "\n".join("  ".join(f"{v: .6g}" for v in row) for row in result["homography"])),
         (

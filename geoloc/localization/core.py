@@ -22,10 +22,13 @@ from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
-from geoloc.localization.record import Status
+from geoloc.localization.record import Status, status_fields
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
+
+#: A localization's status → its record's reason code.
+REASON_CODES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +112,24 @@ class Localization:
     @property
     def usable(self) -> bool:
         return self.H is not None and self.status != Status.NOT_LOCALIZED
+
+    def to_record(self) -> dict:
+        """The fields every record of a localization shares (data_specs/records.md): ``status``, ``reason_code``
+        (:data:`REASON_CODES`) and ``reason``; ``aligner`` (the deciding one), ``matches``, ``inliers``,
+        ``inlier_ratio``, ``pair_confidence``, ``rotation_deg`` and, for a cascade, ``attempts`` (one per aligner
+        tried). A pipeline adds its own fields, and settles the status of a result it judges itself."""
+        rec = {
+            **status_fields(self.status, REASON_CODES[self.status], self.reason),
+            "aligner": self.aligner,
+            "matches": self.n_matches,
+            "inliers": self.n_inliers,
+            "inlier_ratio": self.inlier_ratio,
+            "pair_confidence": self.pair_confidence,
+            "rotation_deg": self.rotation_deg,
+        }
+        if len(self.attempts) > 1:
+            rec["attempts"] = [a.to_dict() for a in self.attempts]
+        return rec
 
 
 def register(

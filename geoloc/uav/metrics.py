@@ -83,10 +83,10 @@ class _Tally:
 
 class Summary:
     """Per-region summaries built one frame record at a time. Besides counters it keeps the columns whose
-    medians and means it reports (centre errors, GPS errors, correspondences, inlier ratios), each value as
+    medians and means it reports (centre errors, GPS errors, matches, inlier ratios), each value as
     float64 with an int32 region code: at most 5 × 12 = 60 bytes per frame."""
 
-    _COLUMNS = ("centre", "centre_valid", "gps", "correspondences", "inlier_ratio")
+    _COLUMNS = ("centre", "centre_valid", "gps", "matches", "inlier_ratio")
 
     def __init__(self, thresholds=DEFAULT_THRESHOLDS_M):
         self.thresholds = tuple(thresholds)
@@ -110,14 +110,14 @@ class Summary:
             if r.get("gps_error_m") is not None:
                 col["gps"].add(code, r["gps_error_m"])
         if r.get("status") in ATTEMPTED:
-            col["correspondences"].add(code, r.get("correspondences", 0))
+            col["matches"].add(code, r.get("matches", 0))
             col["inlier_ratio"].add(code, r.get("inlier_ratio", 0.0))
 
     def group(self, region: str | None = None) -> dict:
         """The summary of one region, or of every record (``None``)."""
         code = None if region is None else self._codes[region]
         t = self._all if code is None else self._tallies[code]
-        corr, ratios = (self._columns[c].get(code) for c in ("correspondences", "inlier_ratio"))
+        corr, ratios = (self._columns[c].get(code) for c in ("matches", "inlier_ratio"))
         attempted = sum(t.status[s] for s in ATTEMPTED)
         return {
             "frames": t.frames,

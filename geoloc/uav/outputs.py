@@ -34,7 +34,7 @@ FRAME_PROPERTIES = (
     "status",
     "reason_code",
     "reason",
-    "correspondences",
+    "matches",
     "inliers",
     "inlier_ratio",
     "valid",

@@ -47,10 +47,6 @@ RESUME_KEYS = ("aligner", "aligner_config", "match", "localize", "acceptance", "
 NO_YAW_ROTATIONS = "auto"
 
 
-#: The localization's status → the record's reason code.
-_OUTCOMES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
-
-
 def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
     return {
         "key": frame.key,
@@ -66,7 +62,7 @@ def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
         "pitch": frame.pitch,
         "yaw": frame.yaw,
         "valid": False,
-        "correspondences": 0,
+        "matches": 0,
         **({"time": frame.time} if frame.time else {}),
     }
 
@@ -142,21 +138,16 @@ def process_frame(
         return done(Status.ERROR, "aligner_error", f"{type(exc).__name__}: {exc}")
     place, valid = loc.placement, loc.status == Status.LOCALIZED
     rec.update(
+        loc.to_record(),
+        aligner=rec["aligner"],  # the aligner (or cascade) that ran; decided_by: the one that decided
+        decided_by=loc.aligner,
         gps_px=list(gps_px),
         crop=list(place.window),
-        correspondences=loc.n_matches,
-        inliers=loc.n_inliers,
-        inlier_ratio=loc.inlier_ratio,
-        pair_confidence=loc.pair_confidence,
         structure=loc.evidence.get("structure"),
         valid=valid,
         timing=loc.timing,
-        decided_by=loc.aligner,
-        rotation_deg=loc.rotation_deg,
         scale=loc.scale,
     )
-    if len(loc.attempts) > 1:
-        rec["attempts"] = [a.to_dict() for a in loc.attempts]
     if loc.H is not None:
         rec["H_crop"] = [float(x) for x in loc.H.ravel()]
     if place.centre_lonlat is not None:
@@ -192,7 +183,8 @@ def process_frame(
                 crop_transform,
                 tile.raster.crs,
             )
-    return done(loc.status, _OUTCOMES[loc.status], loc.reason)
+    rec["seconds"] = time.perf_counter() - t0
+    return rec
 
 
 def _frame_task(

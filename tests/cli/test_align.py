@@ -52,8 +52,8 @@ def test_json_result_recovers_the_known_homography(json_result, s2_pair):
     r = json_result
     assert r["ok"] is True and r["aligner"] == "sift"
     assert r["query_size"] == [400, 400] and r["reference_size"] == [700, 700]
-    assert r["n_correspondences"] >= r["n_inliers"] >= 200
-    assert r["inlier_ratio"] == pytest.approx(r["n_inliers"] / r["n_correspondences"])
+    assert r["matches"] >= r["inliers"] >= 200
+    assert r["inlier_ratio"] == pytest.approx(r["inliers"] / r["matches"])
     assert r["inlier_ratio"] > 0.8
     assert _corner_error_px(np.array(r["homography"]), s2_pair["H"]) < 1.0
     assert set(r["timing"]) >= {"setup", "read", "align", "homography", "total", "aligner"}
@@ -83,7 +83,7 @@ def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     assert json_result["centre"] == [props["centre_lon"], props["centre_lat"]]
     # 400 px × 12.5 m (10 m / 0.8) per side ≈ 25 km².
     assert props["area_km2"] == pytest.approx(25.0, rel=0.01)
-    assert props["n_inliers"] == json_result["n_inliers"]
+    assert props["inliers"] == json_result["inliers"]
     jsonschema.Draft202012Validator(SCHEMA).validate({"type": "FeatureCollection", "features": [feat]})
 
 
@@ -91,7 +91,7 @@ def test_table_output_and_geojson_file(run_cli, s2_pair, tmp_path):
     out = tmp_path / "fp.geojson"
     res = run_cli(["align", s2_pair["query"], s2_pair["reference"], "--geojson", out])
     assert res.exit_code == 0, res.stderr
-    for word in ("correspondences", "inliers", "inlier ratio", "homography", "footprint centre", "time"):
+    for word in ("matches", "inliers", "inlier ratio", "homography", "footprint centre", "time"):
         assert word in res.stdout
     feature_line = [line for line in res.stdout.splitlines() if line.startswith('{"type": "Feature"')]
     assert len(feature_line) == 1 and json.loads(feature_line[0])["geometry"]["type"] == "Polygon"
@@ -183,7 +183,7 @@ def test_rotations_report_the_homography_in_the_given_query_frame(run_cli, s2_pa
     assert set(r["inliers_by_rotation"]) == {"0", "90", "180", "270"}
     # The search runs coarse (reference at 256 px); the turn with most inliers there is matched at full size.
     by_rot = r["inliers_by_rotation"]
-    assert by_rot[f"{r['rotation_deg']:g}"] == max(by_rot.values()) and r["n_inliers"] > max(by_rot.values())
+    assert by_rot[f"{r['rotation_deg']:g}"] == max(by_rot.values()) and r["inliers"] > max(by_rot.values())
     assert _corner_error_px(np.array(r["homography"]), s2_pair["H"] @ back) < 1.0
     assert r["footprint"]["properties"]["rotation_deg"] == r["rotation_deg"]
 

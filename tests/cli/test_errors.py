@@ -153,7 +153,7 @@ def test_partly_nan_float_raster_still_aligns(run_cli, s2_pair, write_geotiff):
     ref = write_geotiff(arr, s2_pair["reference_raster"].transform, "EPSG:32618", name="partnan.tif")
     res = run_cli(["align", s2_pair["query"], ref, "--format", "json"])
     assert res.exit_code == 0, res.stderr
-    assert json.loads(res.stdout)["n_inliers"] > 100
+    assert json.loads(res.stdout)["inliers"] > 100
 
 
 # ---------------------------------------------------------------------- no usable homography

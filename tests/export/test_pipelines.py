@@ -49,7 +49,7 @@ def test_align_exports_the_query_and_reports_its_uncertainty(s2_pair, tmp_path):
     with rasterio.open(tmp_path / r["export"]["geotiff"]) as ds:
         assert ds.crs.to_epsg() == 3857 and ds.count == 2  # gray + alpha
     with rasterio.open(tmp_path / r["export"]["vrt"]) as ds:
-        assert ds.gcps[1].to_epsg() == 4326 and len(ds.gcps[0]) == min(300, r["n_inliers"])
+        assert ds.gcps[1].to_epsg() == 4326 and len(ds.gcps[0]) == min(300, r["inliers"])
     # The true centre (the known homography) lies within the reported radius.
     from geoloc.geometry.verify import project_points
 

@@ -45,7 +45,7 @@ def s2_footprint():
 
 
 def test_feature_is_rfc7946(s2_footprint):
-    f = gj.footprint_feature(s2_footprint, {"aligner": "sift", "n_inliers": np.int64(42)})
+    f = gj.footprint_feature(s2_footprint, {"aligner": "sift", "inliers": np.int64(42)})
     assert f["type"] == "Feature" and f["geometry"]["type"] == "Polygon"
     ring = f["geometry"]["coordinates"][0]
     assert ring[0] == ring[-1]
@@ -56,7 +56,7 @@ def test_feature_is_rfc7946(s2_footprint):
     assert f["bbox"] == [min(lon), min(lat), max(lon), max(lat)]
     for x in _all_numbers([f["bbox"], f["geometry"]["coordinates"]]):
         assert round(x, 7) == x
-    assert f["properties"]["n_inliers"] == 42 and type(f["properties"]["n_inliers"]) is int
+    assert f["properties"]["inliers"] == 42 and type(f["properties"]["inliers"]) is int
     assert f["properties"]["centre_lon"] == pytest.approx(s2_footprint.center[0], abs=1e-12)
     assert f["properties"]["area_km2"] == pytest.approx(s2_footprint.area_km2, rel=1e-12)
 
@@ -106,8 +106,8 @@ def test_written_collection_validates_and_reads_back_with_gdal(tmp_path, s2_foot
             s2_footprint,
             {
                 "aligner": "sift",
-                "n_inliers": 12,
-                "n_correspondences": 40,
+                "inliers": 12,
+                "matches": 40,
                 "inlier_ratio": 0.3,
                 "homography": np.eye(3),
                 "pipeline_specific": {"anything": [1, 2]},
@@ -127,7 +127,7 @@ def test_written_collection_validates_and_reads_back_with_gdal(tmp_path, s2_foot
         orig = shapely.geometry.shape(f["geometry"])
         assert shapely.equals_exact(shapely.normalize(g), shapely.normalize(orig), tolerance=1e-6)
     names = list(meta["fields"])
-    assert fields[names.index("n_inliers")][0] == 12
+    assert fields[names.index("inliers")][0] == 12
     assert fields[names.index("centre_lat")][1] == pytest.approx(feats[1]["properties"]["centre_lat"], abs=1e-12)
 
 

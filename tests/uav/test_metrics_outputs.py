@@ -31,7 +31,7 @@ def _rec(
         "reason_code": code,
         "reason": "" if status == "localized" else "why",
         "valid": status == "localized",
-        "correspondences": corr,
+        "matches": corr,
         "inlier_ratio": ratio,
         "seconds": seconds,
         "gps": [10.0 + (fid or 0) * 1e-3, 50.0],
@@ -92,7 +92,7 @@ def test_geojson_from_hand_built_records(tmp_path):
     assert traj["geometry"]["type"] == "LineString" and len(traj["geometry"]["coordinates"]) == 3
     fp = next(f for f in feats if f["properties"]["kind"] == "footprint")
     assert fp["geometry"]["type"] == "Polygon"
-    for k in ("id", "region", "tile", "aligner", "correspondences", "inlier_ratio", "valid", "centre_error_m"):
+    for k in ("id", "region", "tile", "aligner", "matches", "inlier_ratio", "valid", "centre_error_m"):
         assert k in fp["properties"]
     assert fp["properties"]["valid"] is True and fp["properties"]["centre_error_m"] == 5.0
     path = write_run_geojson(tmp_path / "uav.geojson", recs)
