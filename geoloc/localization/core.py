@@ -286,7 +286,7 @@ def localize(
     (``angles``, a list of in-plane angles, replaces the search);
     ``footprint_side_px`` (the expected side of the query's footprint in reference pixels) resamples the query
     to the reference's scale; ``expected_area_px`` / ``tilt_deg`` feed the evidence. Never raises for a bad
-    pair: an aligner that raises a GeolocError is a failed attempt with its reason.
+    pair: an aligner that raises a GeolocError is an attempt with status ERROR and its reason.
     """
     settings = settings or MatchSettings()
     policy = policy or AcceptancePolicy(FixedRule(min_inliers=settings.min_inliers))
