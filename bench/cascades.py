@@ -85,6 +85,7 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
     from geoloc.config.match import MatchSettings
     from geoloc.localization import AcceptancePolicy, FixedRule, localize
     from geoloc.localization.cascade import create_aligners
+    from geoloc.localization.record import Status
     from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 
     aligner = create_aligners(spec, None if "+" not in spec else {"cascade": "first", "aligners": {}}, "cpu")
@@ -99,16 +100,17 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
             aligner, pair.query, pair.reference, settings=settings, policy=policy, query_mask=pair.query_mask
         )
         dt = time.perf_counter() - t0
-        err = corner_error(loc.H, pair.H, pair.query_size).max() if loc.accepted else np.inf
+        localized = loc.status == Status.LOCALIZED
+        err = corner_error(loc.H, pair.H, pair.query_size).max() if localized else np.inf
         ok += int(err < 3.0)
-        wrong += int(loc.accepted and err > 10.0)
+        wrong += int(localized and err > 10.0)
         per[case.name] = (dt, loc.aligner, loc.status)
         # The same query against real imagery of another place and sensor: nothing to find.
         other = load_real_crop("l8-b4" if case.reference.startswith("s2") else "s2-b04", size)
         t0 = time.perf_counter()
         neg = localize(aligner, pair.query, other, settings=settings, policy=policy, query_mask=pair.query_mask)
         per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
-        wrong += int(neg.accepted)
+        wrong += int(neg.status == Status.LOCALIZED)
     return {
         "items": 2 * len(cases),
         "matching_pairs": len(cases),
