@@ -210,7 +210,14 @@ class PhotoPrior:
         return out
 
     def to_dict(self) -> dict:
-        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}
+        """The record's form: lengths in metres (``distance_min_m``, ``distance_max_m``, ``altitude_m``,
+        ``horizon_m``; null for an unbounded horizon), areas in km², the nadir point (lon, lat) and the tilt."""
+        out = {}
+        for k, v in dataclasses.asdict(self).items():
+            if k.endswith("_km"):
+                k, v = k.removesuffix("_km") + "_m", round(v * 1000.0, 1) if math.isfinite(v) else None
+            out[k] = round(v, 3) if isinstance(v, float) else v
+        return out
 
 
 def photo_prior(

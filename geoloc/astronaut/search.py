@@ -161,7 +161,7 @@ def screen_windows(
         "region": None if region is None else [round(v, 3) for v in region],
         "n_windows": 0,
         "windows_per_scale": [],
-        "side_km": [],
+        "side_m": [],
     }
     empty = _Windows(*(np.zeros(0) for _ in range(6)))
     if region is None:
@@ -171,7 +171,7 @@ def screen_windows(
     side0 = prior.expected_side_km * 1000.0
     grids = [_scale_grid(region, s * side0, settings, k) for s in settings.scales]
     info["windows_per_scale"] = [g[4] for g in grids]
-    info["side_km"] = [round(s * side0 / 1000.0, 3) for s in settings.scales]
+    info["side_m"] = [round(s * side0, 1) for s in settings.scales]
     total = sum(g[4] for g in grids)
     if total > settings.max_windows:
         raise InputError(
@@ -248,7 +248,7 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
         "reason": "",
         "n_windows": 0,
         "windows_per_scale": [],
-        "side_km": [],
+        "side_m": [],
         "region": None,
         "prior": None,
         "truth": list(spec.center) if spec.center else None,
@@ -288,7 +288,7 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
                 "rank": rank,
                 "score": round(float(windows.score[i]), 4),
                 "scale": float(windows.scale[i]),
-                "side_km": round(2 * half / 1000.0, 3),
+                "side_m": round(2 * half, 1),
                 "centre": [round(float(lon), 6), round(float(lat), 6)],
                 "bounds": [round(v, 3) for v in bounds],
                 "raster": level.path,

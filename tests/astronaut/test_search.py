@@ -59,12 +59,12 @@ def test_the_true_centre_is_in_the_top_ten_windows(searched, search_demo):
 
 def test_window_sizes_follow_the_lens(searched):
     for _spec, rec in searched.values():
-        sides = rec["side_km"]
+        sides = rec["side_m"]
         assert sides == sorted(sides) and sides[1] == pytest.approx(
-            math.sqrt(rec["prior"]["expected_area_km2"]), rel=1e-3
+            1000.0 * math.sqrt(rec["prior"]["expected_area_km2"]), rel=1e-3
         )
         for c in rec["candidates"]:
-            assert c["side_km"] in sides
+            assert c["side_m"] in sides
 
 
 def test_kept_windows_do_not_cover_the_same_ground_twice(searched):
@@ -72,8 +72,8 @@ def test_kept_windows_do_not_cover_the_same_ground_twice(searched):
         cands = rec["candidates"]
         for i, a in enumerate(cands):
             for b in cands[:i]:
-                d = float(distance_km(*a["centre"], *b["centre"]))
-                assert d >= 0.5 * max(a["side_km"], b["side_km"]) * 0.99
+                d = 1000.0 * float(distance_km(*a["centre"], *b["centre"]))
+                assert d >= 0.5 * max(a["side_m"], b["side_m"]) * 0.99
 
 
 def test_ground_out_of_reach_gives_no_windows(search_demo):
