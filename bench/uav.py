@@ -1,6 +1,9 @@
 """UAV pipeline benchmarks; prints one JSON summary on stdout.
 
-1. Frames per second per aligner on the demo region (``--aligners``, ``--frames`` per aligner).
+1. Frames per second per aligner on the demo region (``--aligners``, ``--frames`` per aligner), with each
+   ``--yaw-prior`` setting of the preset in turn (``off,on``: both, one after the other for each aligner): the
+   valid frames, and how many frames a cascade's loretta placed at the yaw's orientation and how many it
+   searched after (from the records' attempts, which a single aligner's records do not list).
 2. Peak memory of crop extraction (1024×1024 windows at random GPS pixels) from a generated
    20000×20000 RGB GeoTIFF vs a 2000×2000 one, each in a fresh subprocess: the process peak RSS
    (imports included) and its rise during the crops (peak mark reset through /proc/self/clear_refs
@@ -9,7 +12,8 @@
    the pipeline's path: a one-time tiled GeoTIFF copy read in strips (``geoloc.uav.tiles.tiled_copy``;
    a direct 1024² window of such a JPEG takes ≈ 15 s), then windowed crops from the copy.
 
-    python bench/uav.py [--aligners sift,orb] [--frames 6] [--big 20000] [--small 2000] [--skip-fps] [--jpeg WxH]
+    python bench/uav.py [--aligners sift,orb] [--frames 6] [--yaw-prior off,on] [--big 20000] [--small 2000]
+                        [--skip-fps] [--jpeg WxH]
 """
 
 from __future__ import annotations
@@ -150,34 +154,51 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
     return out
 
 
-def fps(aligners: list[str], frames: int) -> dict:
+def fps(aligners: list[str], frames: int, yaw_priors: list[bool] | None = None) -> dict:
     from geoloc.aligners.registry import available
     from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
+    from geoloc.localization.cascade import parse_aligner_spec
+    from geoloc.uav.localize import KNOWN_POSE_SUFFIX
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
     data = ensure_demo()
     out = {}
     for name in aligners:
-        ok = available(name)
-        if not ok:
-            out[name] = {"available": False, "reason": ok.reason}
+        missing = [
+            f"{n}: {ok.reason}" for n in parse_aligner_spec(name) if not (ok := available(n))
+        ]  # a cascade's each
+        if missing:
+            out[name] = {"available": False, "reason": "; ".join(missing)}
             continue
-        settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": name})
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            res = run_uav(data, tmp, settings, device="cpu", limit=frames)
-            wall = time.perf_counter() - t0
-        (region,) = [v for k, v in res.summary.items() if k != "all"]
-        out[name] = {
-            "frames": region["frames"],
-            "fps_frames": region["fps"],
-            "wall_s": wall,
-            "valid_rate": region["valid_rate"],
-            "median_correspondences": region["median_correspondences"],
-            "median_centre_error_m": region["centre_error"]["median_m"],
-        }
+        for yaw in yaw_priors or [None]:
+            overrides = {"aligner": name} | ({} if yaw is None else {"localize.yaw_prior": yaw})
+            settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                res = run_uav(data, tmp, settings, device="cpu", limit=frames)
+                wall = time.perf_counter() - t0
+                records = list(res.records)  # read from the run's log, before the folder goes
+            (region,) = [v for k, v in res.summary.items() if k != "all"]
+            tried = [[a["aligner"] for a in r.get("attempts", [])] for r in records]
+            valid = [r for r in records if r.get("valid")]
+            out[name if yaw is None else f"{name} yaw_prior={'on' if yaw else 'off'}"] = {
+                "frames": region["frames"],
+                "valid": len(valid),
+                "fps_frames": region["fps"],
+                "wall_s": wall,
+                "valid_rate": region["valid_rate"],
+                "median_correspondences": region["median_correspondences"],
+                "median_centre_error_m": region["centre_error"]["median_m"],
+                "max_valid_centre_error_m": max(
+                    (r["centre_error_m"] for r in valid if "centre_error_m" in r), default=None
+                ),
+                "at_yaw": sum(any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) for t in tried),
+                "searched_after_yaw": sum(
+                    any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) and "loretta" in t for t in tried
+                ),
+            }
     return out
 
 
@@ -188,12 +209,14 @@ def main() -> None:
     ap.add_argument("--big", type=int, default=20000)
     ap.add_argument("--small", type=int, default=2000)
     ap.add_argument("--crops", type=int, default=8)
+    ap.add_argument("--yaw-prior", default="", help="off, on or off,on (default: the preset's)")
     ap.add_argument("--skip-fps", action="store_true")
     ap.add_argument("--jpeg", default="", help="also a baseline JPEG tile of WxH, e.g. 16128x8192 (CuiJiaQiao)")
     a = ap.parse_args()
     result = {"cpu_count": os.cpu_count(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
     if not a.skip_fps:
-        result["fps"] = fps([s for s in a.aligners.split(",") if s], a.frames)
+        yaw = [{"on": True, "off": False}[v] for v in a.yaw_prior.split(",") if v]
+        result["fps"] = fps([s for s in a.aligners.split(",") if s], a.frames, yaw)
     jpeg = tuple(int(x) for x in a.jpeg.lower().split("x")) if a.jpeg else None
     result["crop_memory"] = crop_memory(a.big, a.small, a.crops, jpeg)
     print(json.dumps(result, indent=2))

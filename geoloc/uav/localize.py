@@ -31,9 +31,9 @@ class LocalizeConfig(FrozenConfig):
     """``[localize]``: the crop around the GPS position and what the frame's metadata adds to the match."""
 
     crop_size: int = setting(1024, ge=16)  # px
-    #: Rotate each frame north-up by its yaw before matching (for aligners that are not rotation
-    #: invariant): the yaw is the rotation search's hint; needs yaw = heading of the image top, clockwise
-    #: from north.
+    #: The frame's yaw orients it (yaw = heading of the image top, clockwise from north): an aligner that
+    #: searches quarter turns itself (loretta) runs at that orientation (:func:`known_pose`); for the others the
+    #: frame is turned north-up, the yaw being the rotation search's hint.
     yaw_prior: bool = False
     #: Horizontal field of view of the camera (0: unknown). With the frame's altitude it gives the frame's
     #: footprint, and the frame is resampled to the tile's pixel size before matching.

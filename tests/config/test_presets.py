@@ -193,7 +193,7 @@ ASTRO_PRESET = (Path(__file__).resolve().parents[2] / "pipelines" / "earthmatch-
             ["rotation_search must be none, hint, quarter, auto"],
         ),
         ('rotation_search = "auto"', 'rotation_search = "0,45"', ["45 is not a multiple of 90°"]),
-        ("yaw_prior = false", "yaw_prior = 0", ["[localize] yaw_prior must be true or false, got 0"]),
+        ("yaw_prior = true", "yaw_prior = 1", ["[localize] yaw_prior must be true or false, got 1"]),
         ("min_inlier_ratio = 0.8", "min_inlier_ratio = 8", ["[acceptance] min_inlier_ratio must be ≤ 1, got 8.0"]),
         ("thresholds_m = [100, 200, 300]", 'thresholds_m = [100, "x"]', ["thresholds_m must be a list of numbers"]),
         ("thresholds_m = [100, 200, 300]", "thresholds_m = [100, -1]", ["thresholds_m must be > 0, got -1.0"]),

@@ -29,8 +29,10 @@ def settings():
 
 @pytest.fixture(scope="module")
 def fast():
-    """The protocol with a 640 px crop (the demo frame covers ~480 tile px): 2.5× less SIFT work."""
-    return resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640})
+    """The protocol with a 640 px crop (the demo frame covers ~480 tile px): 2.5× less SIFT work; the frames as
+    they are, without the yaw prior (the tests that use it say so)."""
+    overrides = {"aligner": "sift", "localize.crop_size": 640, "localize.yaw_prior": False}
+    return resolve_protocol(UavProtocol, "uavloc-m3", overrides)
 
 
 def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
