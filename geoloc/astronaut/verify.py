@@ -26,10 +26,10 @@ from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
 from geoloc.geometry.rotation import quarter_turns
-from geoloc.georef.footprint import Footprint, area_km2, distance_km, footprint_from_homography, iou
-from geoloc.localization.acceptance import FIXED, AcceptancePolicy, CalibratedRule
+from geoloc.georef.footprint import Footprint, area_km2, distance_km, iou
+from geoloc.localization.acceptance import FIXED, AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain, run_chain
-from geoloc.localization.core import Localization
+from geoloc.localization.core import Localization, finish, judge
 from geoloc.localization.record import Status, distance_m, status_fields
 from geoloc.localization.rotation import search_angles
 
@@ -197,10 +197,14 @@ def _verify_with(
             if tile is not None:
                 done[tile] = (cand.rank, cand.rotation_deg, res)
         per_iteration = [i.inliers for i in res.iterations]
+        on = _OnFootprint(prior, res)
+        finish(
+            res, rule, transform=surround.transform, crs=surround.crs, evidence=on.evidence, impossible=on.impossible
+        )
         rec = {
             "query_id": spec.query_id,
             "rank": cand.rank,
-            **res.to_record(),  # a placed candidate is weak until judged below, once its footprint is known
+            **res.to_record(),
             "aligner": label,
             "inlier_ratio": round(res.inlier_ratio, 4),
             "pair_confidence": None if res.pair_confidence is None else round(res.pair_confidence, 4),
@@ -214,31 +218,14 @@ def _verify_with(
             "nominal_contains_centre": footprint_contains(nom, spec.center) if spec.center else None,
             "p_correct": None,
         }
-        fp, score = None, None
-        if res.usable:
-            try:
-                fp = footprint_from_homography(res.H, query.size, surround.transform, surround.crs)
-            except GeolocError as exc:
-                rec.update(status=Status.NOT_LOCALIZED, reason=f"footprint: {exc.message}", reason_code="no_footprint")
-        impossible = ""
+        fp = res.footprint if res.usable else None
+        impossible = on.impossible(fp) if fp is not None else ""
+        score = None
         if fp is not None:
-            rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3))
+            rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3), evidence=res.evidence)
             if spec.center:
                 rec["correct"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
-            plausible = prior.plausibility(fp.area_km2, fp.center) if prior is not None else {}
-            rec["evidence"] = _round(
-                {
-                    **res.evidence,
-                    "stability": res.iterations[-1].move_frac if res.iterations else None,
-                    "inlier_growth": _growth(per_iteration),
-                    "area_excess": plausible.get("area_excess"),
-                    "look_tilt_gap_deg": plausible.get("look_tilt_gap_deg"),
-                }
-            )
-            if plausible.get("distance_km") is not None:
-                impossible = prior.beyond_horizon(plausible["distance_km"])
-            rec["evidence"]["agreement"] = 0
-            score = _judge(rec, rule, impossible)
+            score = _record_judgement(rec, res)
         rec["seconds"] = round(time.perf_counter() - c0, 4)
         run.candidates.append(rec)
         if fp is not None and not impossible:
@@ -250,16 +237,42 @@ def _verify_with(
         # Placements on other ground (another tile) that land inside this one's footprint: independent retrievals
         # agreeing, which wrong placements (scattered at random) rarely do. Judged again with it, once all are in.
         for r in placed:
-            r.rec["evidence"]["agreement"] = sum(
+            r.match.result.evidence["agreement"] = sum(
                 1
                 for o in placed
                 if o.ground != r.ground and not o.impossible and r.match.footprint.contains(*o.match.footprint.center)
             )
-            r.score = _judge(r.rec, rule, r.impossible)
+            r.score = _record_judgement(r.rec, judge(r.match.result, rule, r.impossible))
         run.key = run.best = None
         for r in ranked:
             _keep_best(run, r)
     return run
+
+
+@dataclasses.dataclass
+class _OnFootprint:
+    """The photo's priors on a placement's footprint, for :func:`~geoloc.localization.core.finish`: the evidence
+    to judge (the fit's, the refinement's, the priors'; rounded as recorded) and why no camera on the station
+    could have taken it."""
+
+    prior: PhotoPrior | None
+    loc: Localization
+    plausible: dict = dataclasses.field(default_factory=dict)
+
+    def evidence(self, fp: Footprint, fit_evidence: dict) -> dict:
+        its = self.loc.iterations
+        self.plausible = self.prior.plausibility(fp.area_km2, fp.center) if self.prior is not None else {}
+        extra = {
+            "stability": its[-1].move_frac if its else None,
+            "inlier_growth": _growth([i.inliers for i in its]),
+            "area_excess": self.plausible.get("area_excess"),
+            "look_tilt_gap_deg": self.plausible.get("look_tilt_gap_deg"),
+        }
+        return _round({**fit_evidence, **extra}) | {"agreement": 0}
+
+    def impossible(self, fp: Footprint) -> str:
+        d = self.plausible.get("distance_km")
+        return self.prior.beyond_horizon(d) if d is not None else ""
 
 
 @dataclasses.dataclass
@@ -274,20 +287,14 @@ class _Ranked:
     ground: tuple | None
 
 
-def _judge(rec: dict, rule, impossible: str) -> float:
-    """Judge a placed candidate's evidence with ``rule``: its status, reason, score and ``p_correct`` set."""
-    ok, why, score = rule.judge(rec["evidence"])
-    rec["score"] = round(float(score), 4)
-    rec["p_correct"] = round(float(score), 4) if isinstance(rule, CalibratedRule) else None
-    code = "below_threshold"
-    if impossible:
-        ok, why, code = False, f"physically impossible: {impossible}", "beyond_horizon"
-        rec["p_correct"] = 0.0 if rec["p_correct"] is not None else None
-    if ok:
-        rec.update(status=Status.LOCALIZED, reason="", reason_code=None)
-    else:
-        rec.update(status=Status.WEAK, reason=why, reason_code=code)
-    return score
+def _record_judgement(rec: dict, loc: Localization) -> float:
+    """A judged candidate's record: its status, reason, score and ``p_correct`` from ``loc``; its score."""
+    rec.update(
+        status_fields(loc.status, loc.reason_code, loc.reason),
+        score=round(loc.score, 4),
+        p_correct=None if loc.p_correct is None else round(loc.p_correct, 4),
+    )
+    return loc.score
 
 
 def _keep_best(run: _Run, r: _Ranked) -> None:

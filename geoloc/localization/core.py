@@ -1,7 +1,8 @@
-"""The localization core: match → geometric verification → acceptance → footprint, for one query and one
-reference, through an aligner or a cascade. ``geoloc align`` and the UAV frames call :func:`localize`; the
-astronaut coregistration runs the same steps iteratively (``geoloc.astronaut.coregister``) with the same
-views, evidence, rules and cascade.
+"""The localization core: match → geometric verification (:func:`register`) → georeferencing, evidence and
+acceptance (:func:`finish`), for one query and one reference, through an aligner or a cascade. ``geoloc align``
+and the UAV frames call :func:`localize`; the astronaut coregistration runs the registration iteratively
+(``geoloc.astronaut.coregister``) with the same views, evidence, rules and cascade, and ends, as the search
+does, with the same :func:`finish`.
 
 Frames: ``H`` maps *original* query pixels (pixel centres) to reference pixels, whatever rotation, scale or
 photometric normalization the matching used; the reference's affine maps its pixel corners to ``crs``.
@@ -11,15 +12,16 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Callable
 
 import numpy as np
 
 from geoloc.config.match import MatchSettings
 from geoloc.errors import GeolocError
 from geoloc.geometry.verify import MIN_MATCHES_H, check_homography, estimate_affine, project_points
-from geoloc.georef.footprint import footprint_from_homography
+from geoloc.georef.footprint import Footprint, footprint_from_homography
 from geoloc.imaging import prepare_image
-from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
+from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
 from geoloc.localization.record import Status, status_fields
@@ -27,7 +29,7 @@ from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
 
-#: A localization's status → its record's reason code.
+#: A localization's status → its record's reason code (unless :attr:`Localization.reason_code` says otherwise).
 REASON_CODES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
 
 
@@ -108,6 +110,12 @@ class Localization:
     converged: bool = False
     note: str = ""
     guided: bool = False
+    p_correct: float | None = None  # a calibrated rule's probability that the placement is correct
+    code: str | None = None  # the reason code when not the status's usual one (REASON_CODES)
+
+    @property
+    def reason_code(self) -> str | None:
+        return None if self.status == Status.LOCALIZED else self.code or REASON_CODES[self.status]
 
     @property
     def usable(self) -> bool:
@@ -119,7 +127,7 @@ class Localization:
         ``inlier_ratio``, ``pair_confidence``, ``rotation_deg`` and, for a cascade, ``attempts`` (one per aligner
         tried). A pipeline adds its own fields, and settles the status of a result it judges itself."""
         rec = {
-            **status_fields(self.status, REASON_CODES[self.status], self.reason),
+            **status_fields(self.status, self.reason_code, self.reason),
             "aligner": self.aligner,
             "matches": self.n_matches,
             "inliers": self.n_inliers,
@@ -140,7 +148,6 @@ def register(
     *,
     angles,
     scale: float = 1.0,
-    policy: AcceptancePolicy | None = None,
     frame: np.ndarray | None = None,
     frame_area: float | None = None,
     expected_area: float | None = None,
@@ -154,12 +161,13 @@ def register(
 ) -> Localization:
     """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
     aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
-    geometric gates, the evidence and, with a ``policy``, the acceptance.
+    geometric gates and the evidence; a usable fit is :attr:`Status.WEAK` with ``judged`` False until
+    :func:`finish` judges it.
 
     ``frame`` (3×3, default identity) maps reference pixels into the frame the result speaks of (the
     coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
-    ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame. Without a
-    policy a usable fit is :attr:`Status.WEAK` with ``judged`` False. ``stop_inliers``, ``recheck_below``: see
+    ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame.
+    ``stop_inliers``, ``recheck_below``: see
     :func:`~geoloc.localization.views.best_view`. ``structure=False`` leaves the evidence's structure agreement
     (one warp of the query) unmeasured, for a caller that measures it only on the result it keeps.
     ``affine_fallback``: when the homography is unusable (too few inliers, folded, mirrored, too large), an
@@ -243,10 +251,61 @@ def register(
         if structure
         else None,
     )
-    if policy is None:
-        return Localization(Status.WEAK, "", judged=False, evidence=ev, **base)
-    ok, why, score = policy.rule(aligner.name).judge(ev)
-    return Localization(Status.LOCALIZED if ok else Status.WEAK, why, evidence=ev, score=score, **base)
+    return Localization(Status.WEAK, "", judged=False, evidence=ev, **base)
+
+
+def judge(loc: Localization, rule, impossible: str = "") -> Localization:
+    """The acceptance: ``loc``'s evidence judged by ``rule`` (a :class:`FixedRule` or :class:`CalibratedRule`),
+    in place: :attr:`Status.LOCALIZED`, or :attr:`Status.WEAK` with the reason; ``score`` and, for a calibrated
+    rule, ``p_correct`` set. ``impossible`` (why no camera could have taken this placement, "" when one could)
+    makes it WEAK (``beyond_horizon``, ``p_correct`` 0) whatever the evidence."""
+    ok, why, score = rule.judge(loc.evidence)
+    loc.score, loc.judged, loc.code = float(score), True, None
+    loc.p_correct = float(score) if isinstance(rule, CalibratedRule) else None
+    if impossible:
+        ok, why, loc.code = False, f"physically impossible: {impossible}", "beyond_horizon"
+        loc.p_correct = 0.0 if loc.p_correct is not None else None
+    loc.status, loc.reason = (Status.LOCALIZED, "") if ok else (Status.WEAK, why)
+    return loc
+
+
+def finish(
+    loc: Localization,
+    rule,
+    *,
+    transform=None,
+    crs=None,
+    points_per_edge: int = 16,
+    evidence: Callable[[Footprint, dict], dict] | None = None,
+    impossible: Callable[[Footprint], str] | None = None,
+) -> Localization:
+    """The one end of every localization (:func:`localize`, the astronaut coregistration and search), in place:
+
+    1. georeferencing: with a ``transform`` / ``crs`` (the reference's pixel corners → CRS), the footprint of a
+       usable fit (:func:`~geoloc.georef.footprint.footprint_from_homography`; one that cannot be made leaves
+       the result :attr:`Status.NOT_LOCALIZED`, ``no_footprint``);
+    2. the evidence: ``evidence(footprint, fit evidence)`` → the evidence to judge (a pipeline's priors on the
+       footprint join the fit's);
+    3. the acceptance, :func:`judge` by ``rule``, with ``impossible(footprint)`` (why no camera could have
+       taken it, "" when one could).
+
+    A result without a usable fit is returned as it is; without a georeference the steps on the footprint are
+    skipped and the fit's evidence is judged."""
+    if not loc.usable:
+        return loc
+    loc.reference_transform, loc.reference_crs = transform, crs
+    if transform is not None and crs is not None:
+        try:
+            loc.footprint = footprint_from_homography(
+                loc.H, loc.query_size, transform, crs, points_per_edge=points_per_edge
+            )
+        except GeolocError as exc:
+            loc.status, loc.reason, loc.code = Status.NOT_LOCALIZED, f"footprint: {exc.message}", "no_footprint"
+            return loc
+    fp = loc.footprint
+    if fp is not None and evidence is not None:
+        loc.evidence = evidence(fp, loc.evidence)
+    return judge(loc, rule, impossible(fp) if fp is not None and impossible is not None else "")
 
 
 def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: float = 0.0) -> str:
@@ -316,18 +375,24 @@ def localize(
             if angles is not None
             else search_angles(al, settings.rotation_search, hint_deg, settings.rotation_step_deg)
         )
+        loc = register(
+            al,
+            views,
+            ref,
+            settings,
+            angles=al_angles,
+            scale=scale,
+            expected_area=expected_area_px,
+            tilt_deg=tilt_deg,
+            guide=guide,
+        )
         tried.append(
-            register(
-                al,
-                views,
-                ref,
-                settings,
-                angles=al_angles,
-                scale=scale,
-                policy=policy,
-                expected_area=expected_area_px,
-                tilt_deg=tilt_deg,
-                guide=guide,
+            finish(
+                loc,
+                policy.rule(al.name),
+                transform=reference_transform,
+                crs=reference_crs,
+                points_per_edge=points_per_edge,
             )
         )
         return tried[-1]
@@ -343,12 +408,5 @@ def localize(
         result.reason = summarize_attempts(attempts)
     result.attempts = attempts
     result.reference_transform, result.reference_crs = reference_transform, reference_crs
-    if result.usable and reference_transform is not None and reference_crs is not None:
-        try:
-            result.footprint = footprint_from_homography(
-                result.H, q.size, reference_transform, reference_crs, points_per_edge=points_per_edge
-            )
-        except GeolocError as exc:
-            result.status, result.reason = Status.NOT_LOCALIZED, f"footprint: {exc.message}"
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
     return result
