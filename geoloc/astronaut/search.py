@@ -47,10 +47,13 @@ from geoloc.georef.basemap import Basemap, metres_per_unit, open_basemap, resize
 from geoloc.georef.crs import from_wgs84, to_wgs84
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import PreparedImage, prepare_image
+from geoloc.localization.record import Status, status_fields
 from geoloc.run.atomicio import atomic_write_text
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
 
 SEARCH_DIR = "search"
+#: A search record's reason code → its status (data_specs/records.md).
+SEARCH_REASON_CODES = {"out_of_reach": Status.NOT_LOCALIZED, "bad_input": Status.ERROR, "task_failed": Status.ERROR}
 SEARCH_LOG = "search.jsonl"
 RECALL_AT = (1, 5, 10)
 _GEOD = Geod(ellps="WGS84")
@@ -244,8 +247,7 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
     rec = {
         "query_id": spec.query_id,
         "mrf": spec.mrf,
-        "status": "error",
-        "reason": "",
+        **status_fields(Status.ERROR, "bad_input", codes=SEARCH_REASON_CODES),
         "n_windows": 0,
         "windows_per_scale": [],
         "side_m": [],
@@ -267,8 +269,10 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
         photo = prepare_image(GeoRaster.open(spec.image))
         windows, info, k = screen_windows(basemap, photo, prior, settings, spec.tilt_deg or 0.0)
     except GeolocError as exc:
-        rec["reason"] = exc.one_line()
-        rec["seconds"] = round(time.perf_counter() - t0, 4)
+        rec.update(
+            status_fields(Status.ERROR, "bad_input", exc.one_line(), SEARCH_REASON_CODES),
+            seconds=round(time.perf_counter() - t0, 4),
+        )
         return rec
     rec.update(info)
     truth = None
@@ -300,7 +304,11 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
             }
         )
     rec.update(
-        status="searched" if kept else "no_windows", reason="" if kept else "no basemap window within the photo's reach"
+        status_fields(Status.LOCALIZED)
+        if kept
+        else status_fields(
+            Status.NOT_LOCALIZED, "out_of_reach", "no basemap window within the photo's reach", SEARCH_REASON_CODES
+        )
     )
     rec["seconds"] = round(time.perf_counter() - t0, 4)
     return rec
@@ -316,8 +324,7 @@ def _search_failed(spec: QuerySpec, error: str) -> Output:
         {
             "query_id": spec.query_id,
             "mrf": spec.mrf,
-            "status": "error",
-            "reason": error,
+            **status_fields(Status.ERROR, "task_failed", error, SEARCH_REASON_CODES),
             "n_windows": 0,
             "truth": list(spec.center) if spec.center else None,
             "truth_rank": None,
@@ -364,7 +371,7 @@ def _write_summary(out_dir: Path, records: Records, run: dict) -> dict:
 
 def with_candidates(spec: QuerySpec, record: dict, crs) -> QuerySpec:
     """The photo with its screened windows as candidates for the verification (or the search's error)."""
-    if record["status"] != "searched":
+    if record["status"] != Status.LOCALIZED:
         return dataclasses.replace(spec, candidates=(), error=record["reason"] or record["status"])
     cands = tuple(
         CandidateSpec(c["rank"], Path(c["raster"]), c["rotation_deg"], footprint=bounds_polygon(c["bounds"], crs))

@@ -204,7 +204,7 @@ def _verify_with(
         rec = {
             "query_id": spec.query_id,
             "rank": cand.rank,
-            **res.to_record(),
+            **res.to_record(CANDIDATE_REASON_CODES),
             "aligner": label,
             "inlier_ratio": round(res.inlier_ratio, 4),
             "pair_confidence": None if res.pair_confidence is None else round(res.pair_confidence, 4),
@@ -290,7 +290,7 @@ class _Ranked:
 def _record_judgement(rec: dict, loc: Localization) -> float:
     """A judged candidate's record: its status, reason, score and ``p_correct`` from ``loc``; its score."""
     rec.update(
-        status_fields(loc.status, loc.reason_code, loc.reason),
+        status_fields(loc.status, loc.reason_code, loc.reason, CANDIDATE_REASON_CODES),
         score=round(loc.score, 4),
         p_correct=None if loc.p_correct is None else round(loc.p_correct, 4),
     )
@@ -503,14 +503,10 @@ def _candidate_record(
     spec: QuerySpec, rank: int, status: Status, reason: str, aligner: str | None = None, code: str | None = None
 ) -> dict:
     """A candidate's record with its status, ``reason_code`` (from :data:`CANDIDATE_REASON_CODES`) and reason."""
-    if (status == Status.LOCALIZED) != (code is None) or (code is not None and CANDIDATE_REASON_CODES[code] != status):
-        raise ValueError(f"reason code {code!r} does not go with status {status!r}")
     rec = {
         "query_id": spec.query_id,
         "rank": rank,
-        "status": status,
-        "reason_code": code,
-        "reason": reason,
+        **status_fields(status, code, reason, CANDIDATE_REASON_CODES),
         "inliers": 0,
         "matches": 0,
         "inlier_ratio": 0.0,

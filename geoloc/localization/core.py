@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
+from geoloc.localization.record import REASON_CODES as ITEM_REASON_CODES
 from geoloc.localization.record import Status, status_fields
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
@@ -121,13 +122,14 @@ class Localization:
     def usable(self) -> bool:
         return self.H is not None and self.status != Status.NOT_LOCALIZED
 
-    def to_record(self) -> dict:
+    def to_record(self, codes: Mapping[str, Status] = ITEM_REASON_CODES) -> dict:
         """The fields every record of a localization shares (data_specs/records.md): ``status``, ``reason_code``
         (:data:`REASON_CODES`) and ``reason``; ``aligner`` (the deciding one), ``matches``, ``inliers``,
         ``inlier_ratio``, ``pair_confidence``, ``rotation_deg`` and, for a cascade, ``attempts`` (one per aligner
-        tried). A pipeline adds its own fields, and settles the status of a result it judges itself."""
+        tried). ``codes``: the reason codes of the record's kind (an item's by default; an astronaut candidate's are
+        its pipeline's). A pipeline adds its own fields."""
         rec = {
-            **status_fields(self.status, self.reason_code, self.reason),
+            **status_fields(self.status, self.reason_code, self.reason, codes),
             "aligner": self.aligner,
             "matches": self.n_matches,
             "inliers": self.n_inliers,

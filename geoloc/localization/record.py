@@ -11,6 +11,7 @@ of another version.
 from __future__ import annotations
 
 import enum
+from typing import Mapping
 
 from geoloc.georef.footprint import distance_km
 from geoloc.georef.uncertainty import uncertainty_fields
@@ -47,12 +48,15 @@ REASON_CODES = {
 }
 
 
-def status_fields(status: Status, reason_code: str | None = None, reason: str = "") -> dict:
-    """The status fields of a record: ``status``, ``reason_code`` (None exactly when ``localized``), ``reason``."""
+def status_fields(
+    status: Status, reason_code: str | None = None, reason: str = "", codes: Mapping[str, Status] = REASON_CODES
+) -> dict:
+    """The status fields of a record: ``status``, ``reason_code`` (None exactly when ``localized``; one of
+    ``codes``, the record kind's reason code → its status: an item's by default), ``reason``."""
     if (
         status not in tuple(Status)
         or (status == Status.LOCALIZED) != (reason_code is None)
-        or (reason_code is not None and REASON_CODES.get(reason_code) != status)
+        or (reason_code is not None and codes.get(reason_code) != status)
     ):
         raise ValueError(f"status {status!r} with reason code {reason_code!r} is not in the record vocabulary")
     return {"status": Status(status), "reason_code": reason_code, "reason": reason}

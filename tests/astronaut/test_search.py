@@ -44,7 +44,7 @@ def test_photo_names_carry_physics_consistent_with_the_truth(search_demo):
 def test_the_true_centre_is_in_the_top_ten_windows(searched, search_demo):
     truth = _truth(search_demo)
     for mrf, (spec, rec) in searched.items():
-        assert rec["status"] == "searched", rec
+        assert rec["status"] == "localized", rec
         assert rec["truth_rank"] is not None and rec["truth_rank"] < 10, (mrf, rec["truth_rank"])
         best = rec["candidates"][rec["truth_rank"]]
         assert best["contains_centre"] is True
@@ -82,12 +82,12 @@ def test_ground_out_of_reach_gives_no_windows(search_demo):
     # A nadir point 2,000 km away: beyond what a 50° look angle reaches.
     far = dataclasses.replace(spec, nadir=(spec.center[0] + 25.0, spec.center[1]))
     rec = search_photo(far, bm, SearchSettings(), 512)
-    assert rec["status"] == "no_windows" and rec["candidates"] == [] and "reach" in rec["reason"]
+    assert rec["status"] == "not_localized" and rec["candidates"] == [] and "reach" in rec["reason"]
     # The same photo with a 70° maximum look angle, told it looked straight down: still out of reach.
     rec = search_photo(
         dataclasses.replace(far, tilt_deg=0.0), bm, SearchSettings(max_tilt_deg=70.0, tilt_tolerance_deg=5.0), 512
     )
-    assert rec["status"] == "no_windows"
+    assert rec["status"] == "not_localized"
 
 
 def test_missing_metadata_and_the_window_bound_are_reported(search_demo):
@@ -278,7 +278,7 @@ def test_photos_from_a_manifest_without_candidates(search_demo, tmp_path):
     (q,) = photos.queries
     assert q.error is None and q.candidates == () and q.nadir == pytest.approx(spec.nadir) and q.date.year == 2020
     rec = search_photo(q, open_basemap(search_demo / "basemap.tif"), SearchSettings(), 512)
-    assert rec["status"] == "searched" and rec["truth_rank"] is not None and rec["truth_rank"] < 10
+    assert rec["status"] == "localized" and rec["truth_rank"] is not None and rec["truth_rank"] < 10
     # Without --basemap the same manifest still needs candidates.
     from geoloc.astronaut.dataset import load_dataset
 

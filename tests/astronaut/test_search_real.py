@@ -63,10 +63,10 @@ def test_the_search_reaches_only_where_the_photo_can_be_and_ranks_its_centre(sur
         rec = search_photo(spec, open_basemap(d / "basemap.tif"), SearchSettings(), 512)
         if _retrieval_right(folder, meta):
             right += 1
-            assert rec["status"] == "searched" and rec["n_windows"] > 0, rec
+            assert rec["status"] == "localized" and rec["n_windows"] > 0, rec
             in_top10 += rec["truth_rank"] is not None and rec["truth_rank"] < 10
         else:  # the retrieval's surround lies thousands of km from the station's nadir point: out of reach
-            assert rec["status"] == "no_windows" and rec["region"] is None, rec
+            assert rec["status"] == "not_localized" and rec["region"] is None, rec
     assert right == 7 and in_top10 >= 6
 
 
