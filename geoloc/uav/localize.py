@@ -42,6 +42,8 @@ class LocalizeConfig(FrozenConfig):
 
 #: The smallest frame side that can be matched.
 MIN_FRAME_PX = 8
+#: The rotation search a frame without yaw gets when the yaw prior is on: the angles the aligner needs.
+NO_YAW_ROTATIONS = "auto"
 
 
 def read_frame(path: str | Path) -> np.ndarray:
@@ -168,10 +170,8 @@ def localize_frame(
     crop = tile.reader().crop(*window, clamp=False)  # windowed read: only these pixels leave the file
     ref = prepare_image(crop)
     t1 = time.perf_counter()
-    if cfg.yaw_prior and yaw is None:
-        raise InputError(
-            "yaw_prior is on but the frame has no yaw", hint="use rotation_search = \"auto\" for such frames"
-        )
+    if cfg.yaw_prior and yaw is None:  # no attitude for this frame: its rotation is searched instead
+        cfg, match = cfg.replace(yaw_prior=False), match.replace(rotation_search=NO_YAW_ROTATIONS)
     hint = -float(yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
     qh, qw = frame.shape[:2]
     side = footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh))

@@ -31,7 +31,7 @@ from geoloc.run.lock import hold_folder
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
 from geoloc.run.parallel import SerialExecutor
 from geoloc.uav.frames import Frame, Region
-from geoloc.uav.localize import gps_pixel, localize_frame, read_frame
+from geoloc.uav.localize import NO_YAW_ROTATIONS, gps_pixel, localize_frame, read_frame
 from geoloc.uav.metrics import summarize
 from geoloc.uav.outputs import write_outputs, write_smoothed
 from geoloc.uav.pipeline_spec import PIPELINE
@@ -43,8 +43,6 @@ from geoloc.uav.sequence import smoothed_fields
 LOG_NAME, GEOJSON_NAME, GPKG_NAME, SUMMARY_NAME = PIPELINE.log, PIPELINE.geojson, PIPELINE.gpkg, PIPELINE.summary
 #: run.json keys that must match for ``--resume``.
 RESUME_KEYS = ("aligner", "aligner_config", "match", "localize", "acceptance", "data", "tile_table")
-#: The rotation search a frame without yaw gets when the yaw prior is on: the angles the aligner needs.
-NO_YAW_ROTATIONS = "auto"
 
 
 def _base_record(region: Region, frame: Frame, aligner_name: str) -> dict:
@@ -116,8 +114,7 @@ def process_frame(
     except RasterReadError as exc:
         return done(Status.ERROR, "corrupt_frame", exc.one_line())
     rec["frame_size"] = [image.shape[1], image.shape[0]]
-    if cfg.yaw_prior and frame.yaw is None:  # no attitude for this frame: search the rotation instead
-        cfg, match = cfg.replace(yaw_prior=False), match.replace(rotation_search=NO_YAW_ROTATIONS)
+    if cfg.yaw_prior and frame.yaw is None:  # no attitude for this frame: localize_frame searches the rotation
         rec["rotation_search"] = NO_YAW_ROTATIONS
     try:
         loc = localize_frame(
