@@ -118,27 +118,8 @@ def test_joining_an_existing_cluster_by_address(cluster):
 
 
 def test_cli_scheduler_option(cluster, flight, tmp_path, run_cli):
-    res = run_cli(
-        [
-            "uav",
-            "--aligner",
-            "sift",
-            "--data",
-            flight,
-            "--scheduler",
-            cluster.cluster.scheduler_address,
-            "--out",
-            tmp_path,
-            "--crop-size",
-            "320",
-            "--device",
-            "cpu",
-            "--format",
-            "json",
-            "--limit",
-            "2",
-        ]
-    )
+    args = ["uav", "--aligner", "sift", "--data", flight, "--crop-size", "320", "--device", "cpu", "--limit", "2"]
+    res = run_cli([*args, "--scheduler", cluster.cluster.scheduler_address, "--out", tmp_path, "--format", "json"])
     assert res.exit_code == 0, res.output
     (region,) = json.loads(res.stdout)["regions"].values()
     assert region["frames"] == 2
