@@ -22,8 +22,7 @@ summary. :func:`run_job` owns the rest, identically for every pipeline:
   a record; ``limit`` keeps the first N items of the input, finished ones included;
 - the outputs are built in item order whatever the executor, from an index of byte offsets into the logs,
   so the run holds no records: memory stays flat in the number of items;
-- ``finish`` runs at the end and, on long runs, in between: at most every :data:`INTERIM_EVERY_S` seconds and
-  once 10× its last duration has passed (the logs are the record; the outputs in between are a view of them).
+- ``finish`` runs at the end and, on long runs, in between once 10× its last duration has passed.
 """
 
 from __future__ import annotations
@@ -51,8 +50,6 @@ RUN_FILE = "run.json"
 _NAMED_DUPLICATES = 5
 #: Resumed items are registered after every item of the input (in log order): ``index`` offset for them.
 _LEFTOVER = 1 << 62
-#: The outputs are written from the logs during a run at most this often (seconds), and at its end.
-INTERIM_EVERY_S = 10.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -339,7 +336,7 @@ def _run_held(
                 yield item
 
         executor = executor or SerialExecutor()
-        next_write = time.monotonic() + INTERIM_EVERY_S
+        next_write = 0.0
         failed_exports: list[str] = []
         try:
             for result in executor.map(job.task, submitted(), aligner, *job.shared):
@@ -354,7 +351,7 @@ def _run_held(
                 if time.monotonic() >= next_write:
                     t0 = time.monotonic()
                     job.finish(Records(paths, index))
-                    next_write = time.monotonic() + max(INTERIM_EVERY_S, 10 * (time.monotonic() - t0))
+                    next_write = time.monotonic() + 10 * (time.monotonic() - t0)
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM (geoloc.errors.Interrupted): the outputs of what finished
             _add_leftovers(index, done, spans)
             job.finish(Records(paths, index))
