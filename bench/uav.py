@@ -3,7 +3,8 @@
 1. Frames per second per aligner on the demo region (``--aligners``, ``--frames`` per aligner), with each
    ``--yaw-prior`` setting of the preset in turn (``off,on``: both, one after the other for each aligner): the
    valid frames, and how many frames a cascade's loretta placed at the yaw's orientation and how many it
-   searched after (from the records' attempts, which a single aligner's records do not list).
+   searched after (from the records' attempts, which a single aligner's records do not list). ``--seeds``:
+   generated flights of those seeds instead of the demo; ``--yaw-error``: every recorded yaw moved by that much.
 2. Peak memory of crop extraction (1024×1024 windows at random GPS pixels) from a generated
    20000×20000 RGB GeoTIFF vs a 2000×2000 one, each in a fresh subprocess: the process peak RSS
    (imports included) and its rise during the crops (peak mark reset through /proc/self/clear_refs
@@ -12,8 +13,8 @@
    the pipeline's path: a one-time tiled GeoTIFF copy read in strips (``geoloc.uav.tiles.tiled_copy``;
    a direct 1024² window of such a JPEG takes ≈ 15 s), then windowed crops from the copy.
 
-    python bench/uav.py [--aligners sift,orb] [--frames 6] [--yaw-prior off,on] [--big 20000] [--small 2000]
-                        [--skip-fps] [--jpeg WxH]
+    python bench/uav.py [--aligners sift,orb] [--frames 6] [--yaw-prior off,on] [--seeds 100,101]
+                        [--yaw-error DEG] [--big 20000] [--small 2000] [--skip-fps] [--skip-memory] [--jpeg WxH]
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -154,51 +156,81 @@ def crop_memory(big: int, small: int, n_crops: int, jpeg: tuple[int, int] | None
     return out
 
 
-def fps(aligners: list[str], frames: int, yaw_priors: list[bool] | None = None) -> dict:
+def flight(seed: int | None, yaw_error: float, tmp: Path) -> Path:
+    """The demo's data root (``seed`` None) or a generated flight of another seed over the same map and camera
+    (bench/calibrate_uav.py's: 100, 101), with every recorded yaw moved by ``yaw_error`` degrees (a copy in
+    ``tmp``; a yaw convention other than the pipeline's)."""
+    from geoloc.demo.uav import demo_config, demo_source, ensure_demo
+    from geoloc.uav.release import POSE_COLUMNS, read_xlsx, write_xlsx
+
+    cfg = demo_config(demo_source())
+    data = ensure_demo(cfg if seed is None else cfg.replace(seed=seed))
+    if not yaw_error:
+        return data
+    moved = tmp / data.name
+    shutil.copytree(data, moved)
+    pose = moved / cfg.region / f"{cfg.region}.xlsx"
+    rows = [
+        [(float(r[c]) + yaw_error) % 360.0 if c == "yaw" and r[c] is not None else r[c] for c in POSE_COLUMNS]
+        for r in read_xlsx(pose, POSE_COLUMNS)
+    ]
+    write_xlsx(pose, list(POSE_COLUMNS), rows)
+    return moved
+
+
+def fps(
+    aligners: list[str],
+    frames: int,
+    yaw_priors: list[bool] | None = None,
+    seeds: list[int] | None = None,
+    yaw_error: float = 0.0,
+) -> dict:
     from geoloc.aligners.registry import available
     from geoloc.config.protocol import resolve_protocol
-    from geoloc.demo.uav import ensure_demo
     from geoloc.localization.cascade import parse_aligner_spec
     from geoloc.uav.localize import KNOWN_POSE_SUFFIX
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
-    data = ensure_demo()
     out = {}
-    for name in aligners:
-        missing = [
-            f"{n}: {ok.reason}" for n in parse_aligner_spec(name) if not (ok := available(n))
-        ]  # a cascade's each
-        if missing:
-            out[name] = {"available": False, "reason": "; ".join(missing)}
-            continue
-        for yaw in yaw_priors or [None]:
-            overrides = {"aligner": name} | ({} if yaw is None else {"localize.yaw_prior": yaw})
-            settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
-            with tempfile.TemporaryDirectory() as tmp:
-                t0 = time.perf_counter()
-                res = run_uav(data, tmp, settings, device="cpu", limit=frames)
-                wall = time.perf_counter() - t0
-                records = list(res.records)  # read from the run's log, before the folder goes
-            (region,) = [v for k, v in res.summary.items() if k != "all"]
-            tried = [[a["aligner"] for a in r.get("attempts", [])] for r in records]
-            valid = [r for r in records if r.get("valid")]
-            out[name if yaw is None else f"{name} yaw_prior={'on' if yaw else 'off'}"] = {
-                "frames": region["frames"],
-                "valid": len(valid),
-                "fps_frames": region["fps"],
-                "wall_s": wall,
-                "valid_rate": region["valid_rate"],
-                "median_correspondences": region["median_correspondences"],
-                "median_centre_error_m": region["centre_error"]["median_m"],
-                "max_valid_centre_error_m": max(
-                    (r["centre_error_m"] for r in valid if "centre_error_m" in r), default=None
-                ),
-                "at_yaw": sum(any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) for t in tried),
-                "searched_after_yaw": sum(
-                    any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) and "loretta" in t for t in tried
-                ),
-            }
+    for seed in seeds or [None]:
+        with tempfile.TemporaryDirectory() as moved:
+            data = flight(seed, yaw_error, Path(moved))
+            for name in aligners:
+                missing = [f"{n}: {ok.reason}" for n in parse_aligner_spec(name) if not (ok := available(n))]
+                if missing:  # any aligner of a cascade
+                    out[name] = {"available": False, "reason": "; ".join(missing)}
+                    continue
+                for yaw in yaw_priors or [None]:
+                    overrides = {"aligner": name} | ({} if yaw is None else {"localize.yaw_prior": yaw})
+                    settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
+                    with tempfile.TemporaryDirectory() as tmp:
+                        t0 = time.perf_counter()
+                        res = run_uav(data, tmp, settings, device="cpu", limit=frames)
+                        wall = time.perf_counter() - t0
+                        records = list(res.records)  # read from the run's log, before the folder goes
+                    (region,) = [v for k, v in res.summary.items() if k != "all"]
+                    tried = [[a["aligner"] for a in r.get("attempts", [])] for r in records]
+                    valid = [r for r in records if r.get("valid")]
+                    key = " ".join(
+                        [name]
+                        + ([] if seed is None else [f"seed={seed}"])
+                        + ([] if yaw is None else [f"yaw_prior={'on' if yaw else 'off'}"])
+                    )
+                    out[key] = {
+                        "frames": region["frames"],
+                        "valid": len(valid),
+                        "fps_frames": region["fps"],
+                        "wall_s": wall,
+                        "valid_rate": region["valid_rate"],
+                        "median_correspondences": region["median_correspondences"],
+                        "median_centre_error_m": region["centre_error"]["median_m"],
+                        "max_valid_centre_error_m": max((r["centre_error_m"] for r in valid), default=None),
+                        "at_yaw": sum(any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) for t in tried),
+                        "searched_after_yaw": sum(
+                            any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) and "loretta" in t for t in tried
+                        ),
+                    }
     return out
 
 
@@ -210,15 +242,20 @@ def main() -> None:
     ap.add_argument("--small", type=int, default=2000)
     ap.add_argument("--crops", type=int, default=8)
     ap.add_argument("--yaw-prior", default="", help="off, on or off,on (default: the preset's)")
+    ap.add_argument("--seeds", default="", help="generated flights of these seeds instead of the demo, e.g. 100,101")
+    ap.add_argument("--yaw-error", type=float, default=0.0, help="degrees added to every recorded yaw")
     ap.add_argument("--skip-fps", action="store_true")
+    ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--jpeg", default="", help="also a baseline JPEG tile of WxH, e.g. 16128x8192 (CuiJiaQiao)")
     a = ap.parse_args()
     result = {"cpu_count": os.cpu_count(), "omp_num_threads": os.environ.get("OMP_NUM_THREADS")}
     if not a.skip_fps:
         yaw = [{"on": True, "off": False}[v] for v in a.yaw_prior.split(",") if v]
-        result["fps"] = fps([s for s in a.aligners.split(",") if s], a.frames, yaw)
-    jpeg = tuple(int(x) for x in a.jpeg.lower().split("x")) if a.jpeg else None
-    result["crop_memory"] = crop_memory(a.big, a.small, a.crops, jpeg)
+        seeds = [int(v) for v in a.seeds.split(",") if v]
+        result["fps"] = fps([s for s in a.aligners.split(",") if s], a.frames, yaw, seeds, a.yaw_error)
+    if not a.skip_memory:
+        jpeg = tuple(int(x) for x in a.jpeg.lower().split("x")) if a.jpeg else None
+        result["crop_memory"] = crop_memory(a.big, a.small, a.crops, jpeg)
     print(json.dumps(result, indent=2))
 
 
