@@ -101,18 +101,14 @@ def big_photo(repeat: int, crs: str | None) -> dict:
 
 
 def check_geotiff(path: Path, footprint_lonlat) -> dict:
-    """Bounds and corner pixels of one exported GeoTIFF against the footprint polygon (lon/lat ring)."""
+    """Bounds and corner pixels of one exported GeoTIFF against the footprint polygon (GeoJSON, lon/lat)."""
     import numpy as np
     import rasterio
     import shapely
 
     from geoloc.georef.crs import from_wgs84
 
-    ring = (
-        np.asarray(shapely.geometry.shape(footprint_lonlat).exterior.coords)[:-1]
-        if isinstance(footprint_lonlat, dict)
-        else np.asarray(footprint_lonlat)[:-1]
-    )
+    ring = np.asarray(shapely.geometry.shape(footprint_lonlat).exterior.coords)[:-1]
     with rasterio.open(path) as ds:
         x, y = from_wgs84(ds.crs, ring[:, 0], ring[:, 1])
         res = abs(ds.transform.a)

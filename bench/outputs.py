@@ -146,7 +146,7 @@ def _frame(aligner, i: int):
             uncertainty_m=12.0,
             uncertainty_corners_m=[13.0] * 4,
             uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0, "azimuth_deg": float(i % 180)},
-            footprint=_ring(lon, lat, 1e-3, 1),
+            footprint={"type": "Polygon", "coordinates": [_ring(lon, lat, 1e-3, 1)]},
         )
     return Output(r)
 

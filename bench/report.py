@@ -86,7 +86,7 @@ def make_run(out: Path, n: int, seed: int = 0) -> None:
             ]
             r.update(
                 centre=[lon, lat],
-                footprint=corners + [corners[0]],
+                footprint={"type": "Polygon", "coordinates": [corners + [corners[0]]]},
                 truth=[lon + 2e-5, lat],
                 centre_error_m=1.1,
                 uncertainty_m=3.0,

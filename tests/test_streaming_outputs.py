@@ -234,13 +234,18 @@ def _frame(i: int) -> dict:
             centre=c,
             uncertainty_m=12.0,
             uncertainty_ellipse={"semi_major_m": 15.0, "semi_minor_m": 9.0, "azimuth_deg": 30.0},
-            footprint=[
-                [c[0] - 1e-3, c[1] - 1e-3],
-                [c[0] + 1e-3, c[1] - 1e-3],
-                [c[0] + 1e-3, c[1] + 1e-3],
-                [c[0] - 1e-3, c[1] + 1e-3],
-                [c[0] - 1e-3, c[1] - 1e-3],
-            ],
+            footprint={
+                "type": "Polygon",
+                "coordinates": [
+                    [
+                        [c[0] - 1e-3, c[1] - 1e-3],
+                        [c[0] + 1e-3, c[1] - 1e-3],
+                        [c[0] + 1e-3, c[1] + 1e-3],
+                        [c[0] - 1e-3, c[1] + 1e-3],
+                        [c[0] - 1e-3, c[1] - 1e-3],
+                    ]
+                ],
+            },
         )
     return r
 

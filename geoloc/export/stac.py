@@ -116,8 +116,7 @@ def vrt_source(vrt: Path) -> Path | None:
 
 
 def _footprint(record: dict):
-    fp = record["footprint"]
-    return shape(fp) if isinstance(fp, dict) else shape({"type": "Polygon", "coordinates": [fp]})
+    return shape(record["footprint"])
 
 
 def _rel(target: Path, start: Path) -> str:

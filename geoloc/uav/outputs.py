@@ -52,7 +52,7 @@ def frame_properties(r: dict) -> dict:
 def _frame_features(r: dict, smoothed: dict | None) -> Iterator[dict]:
     props = frame_properties(r)
     if r.get("footprint"):
-        yield feature(shapely.Polygon(r["footprint"]), {"kind": "footprint", **props})
+        yield feature(shapely.geometry.shape(r["footprint"]), {"kind": "footprint", **props})
     if r.get("centre"):
         yield feature(shapely.Point(r["centre"]), {"kind": "centre", **props})
     if r.get("centre") and r.get("uncertainty_m"):

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from affine import Affine
+from shapely.geometry import mapping
 
 from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError, RasterReadError
@@ -166,7 +167,7 @@ def process_frame(
                 tags={"region": region.name},
             ),
             centre_px=list(place.centre_px),
-            footprint=place.footprint_lonlat,
+            footprint=mapping(loc.footprint.geometry),  # GeoJSON, as every record's footprint
             footprint_px=place.corners_px.tolist(),
         )
         if matches is not None and loc.inliers_query is not None:

@@ -297,10 +297,12 @@ def flight_observations(records: list[dict], cfg: SequenceConfig) -> tuple[Fligh
 
 
 def _ground_pixel_m(r: dict, plane: Transformer) -> float:
-    """A tile pixel's ground size (m) at the frame, from its footprint in lon/lat and in tile pixels."""
-    ring, px = r.get("footprint"), r.get("footprint_px")
-    if not ring or not px:
+    """A tile pixel's ground size (m) at the frame, from its footprint in lon/lat (GeoJSON; 0 for one split at the
+    antimeridian) and in tile pixels."""
+    fp, px = r.get("footprint"), r.get("footprint_px")
+    if not fp or not px or fp.get("type") != "Polygon":
         return 0.0
+    ring = fp["coordinates"][0]
     xy = np.column_stack(plane.transform(*np.asarray(ring, float)[:, :2].T))
     area_px = _area(np.asarray(px, float))
     return math.sqrt(_area(xy) / area_px) if area_px > 0 else 0.0

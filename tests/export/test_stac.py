@@ -44,11 +44,7 @@ def test_every_exported_photo_has_an_item_that_reads_back(stac_run):
         assert item.properties["geoloc:status"] == r["status"]
         assert item.properties["geoloc:inliers"] == r["inliers"]
         assert item.properties["geoloc:uncertainty_m"] == pytest.approx(r["uncertainty_m"])
-        fp = (
-            shape(r["footprint"])
-            if pipeline == "astronaut"
-            else shape({"type": "Polygon", "coordinates": [r["footprint"]]})
-        )
+        fp = shape(r["footprint"])
         assert shape(item.geometry).equals_exact(fp, 1e-9)
         assert item.bbox == pytest.approx(list(fp.bounds))
         box = collection.extent.spatial.bboxes[0]

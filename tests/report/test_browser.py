@@ -122,7 +122,7 @@ def test_a_footprint_is_drawn_on_its_outline(opened):
     view = browser.evaluate("geolocReport.view()")
     green = (0x1A, 0x98, 0x50)  # the page's STATUS_COLOURS
     colour = np.array({"localized": green, "weak": (0xF9, 0x8E, 0x09)}.get(record["status"], (0xD7, 0x30, 0x27)))
-    ring = np.array(record["footprint"]["coordinates"][0] if pipeline == "astronaut" else record["footprint"])
+    ring = np.array(record["footprint"]["coordinates"][0])
     hits = 0
     for a, b in zip(ring[:-1], ring[1:]):  # each edge's midpoint: within 2 px, a pixel of the outline's colour
         x, y = _page_pixel(view, *((a + b) / 2))  # (antialiased: nearer to it than to the white map)
@@ -168,7 +168,7 @@ def test_a_click_on_an_item_zooms_to_it_and_opens_its_popup(opened, kind):
     browser.evaluate(f"void geolocReport.map.setZoom({fitted['zoom'] - 2}, {{animate: false}})")
     browser.evaluate(FRAME)
     view = browser.evaluate("geolocReport.view()")
-    ring = np.array(record["footprint"]["coordinates"][0] if pipeline == "astronaut" else record["footprint"])
+    ring = np.array(record["footprint"]["coordinates"][0])
     x, y = _page_pixel(view, *ring[:-1].mean(axis=0))
     try:
         for event in ("mousePressed", "mouseReleased"):

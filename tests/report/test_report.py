@@ -104,7 +104,7 @@ def test_embedded_content_follows_its_schema_and_decodes_to_the_records(uav_expo
     footprints = next(layer for layer in uav["features"] if layer["kind"] == "footprint")
     for i, coords in zip(footprints["items"], footprints["coords"]):
         ring = _decoded(coords[0])
-        assert np.abs(ring - np.array(records[i]["footprint"])).max() < 1e-6  # rounded to 1e-6°, no drift
+        assert np.abs(ring - np.array(records[i]["footprint"]["coordinates"][0])).max() < 1e-6  # 1e-6°, no drift
         x, y = ring[:, 0], ring[:, 1]
         assert (x * np.roll(y, -1) - np.roll(x, -1) * y).sum() > 0  # counter-clockwise, as every polygon
     with pytest.raises(jsonschema.ValidationError):
@@ -154,7 +154,7 @@ def test_every_localized_photo_is_draped_along_its_footprint_without_exports(uav
     localized = [i for i, r in enumerate(records) if r.get("footprint") and r["status"] == "localized"]
     assert localized and [d["i"] for d in content["drapes"]] == localized
     for d in content["drapes"]:
-        ring = np.array(records[d["i"]]["footprint"])
+        ring = np.array(records[d["i"]]["footprint"]["coordinates"][0])
         (south, west), (north, east) = d["bounds"]
         assert west == pytest.approx(ring[:, 0].min(), abs=1e-7) and north == pytest.approx(ring[:, 1].max(), abs=1e-7)
         img = Image.open(io.BytesIO(base64.b64decode(d["url"].split(",", 1)[1])))
@@ -214,8 +214,7 @@ def test_match_views_of_the_shown_items_from_their_kept_inliers(pipeline, uav_ex
         r = records[m["i"]]
         doc = read_inliers(out, r[key])
         assert doc["inliers"] == m["inliers"] == r["inliers"] and len(doc["query_px"]) == min(MAX_PAIRS, r["inliers"])
-        ring = r["footprint"] if pipeline == "uav" else r["footprint"]["coordinates"][0]
-        footprint = shapely.Polygon(ring).buffer(1e-5)
+        footprint = shapely.geometry.shape(r["footprint"]).buffer(1e-5)
         assert all(footprint.covers(shapely.Point(p)) for p in doc["reference_lonlat"])
         path = out / m["href"]
         assert "match" in path.name and path.stat().st_size <= 200_000

@@ -46,7 +46,7 @@ def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
         width_m = 2 * alt * math.tan(math.radians(cfg.fov_deg / 2))
         assert r["centre_error_m"] < 0.02 * width_m, r
         assert r["centre_error_m"] < r["gps_error_m"]  # matching refines GPS
-        assert shapely.Polygon(r["footprint"]).covers(shapely.Point(r["truth"]))
+        assert shapely.geometry.shape(r["footprint"]).covers(shapely.Point(r["truth"]))
         assert r["inlier_ratio"] >= 0.8 and r["matches"] >= settings.match.min_inliers
         assert r["valid"] == (r["matches"] >= 1000)
     summary = json.loads((tmp_path / "out" / SUMMARY_NAME).read_text())["regions"][cfg.region]
