@@ -22,6 +22,9 @@ def test_a_stopped_run_says_so_writes_what_finished_and_releases_the_folder(uav_
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env={**os.environ, "OMP_NUM_THREADS": "1"},
+        # A shell without job control starts background commands with SIGINT ignored, and Python then keeps
+        # ignoring it: the run under test gets the default disposition whatever started this test.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     log = out / "frames.jsonl"
     deadline = time.monotonic() + 240
