@@ -16,12 +16,15 @@ import time
 import numpy as np
 
 from geoloc.aligners.base import Aligner, DetectorAligner
+from geoloc.config.match import MatchSettings
 from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
 from geoloc.imaging.photometric import normalize
 from geoloc.imaging.warp import resize_image, rotate_image
 
 #: Scale factors outside this range are clamped: below, too few pixels are left; above, upsampling adds nothing.
 SCALE_RANGE = (1 / 16, 2.0)
+#: The ``[match]`` settings of a call that gives none.
+DEFAULT_MATCH = MatchSettings()
 #: Coarse-ranked angles after the best one that :func:`best_view` matches at full resolution when the best
 #: one's full fit is weak (``recheck_below``).
 RECHECKS = 2
@@ -142,17 +145,14 @@ def match_view(
     angle_deg: float = 0.0,
     scale: float = 1.0,
     *,
-    method: str = "magsac",
-    threshold: float = 3.0,
+    settings: MatchSettings = DEFAULT_MATCH,
     reuse: bool = True,
-    max_iters: int = 10000,
-    confidence: float = 0.999,
     guide: Guide | None = None,
 ) -> ViewMatch:
     """Match one view of ``query`` against ``reference`` and fit the homography original query → reference
-    (:func:`~geoloc.geometry.verify.estimate_homography` with ``method``, ``threshold``, ``max_iters``,
-    ``confidence``). With a ``guide``, a detector aligner matches inside its windows only (other aligners
-    ignore it: the reference they get is already warped by the placement)."""
+    (:func:`~geoloc.geometry.verify.estimate_homography` with the ``[match]`` ``settings``' ``method``,
+    ``threshold``, ``max_iters``, ``confidence``). With a ``guide``, a detector aligner matches inside its windows
+    only (other aligners ignore it: the reference they get is already warped by the placement)."""
     t0 = time.perf_counter()
     v = query.view(angle_deg, scale)
     if guide is not None and isinstance(aligner, DetectorAligner):
@@ -173,7 +173,14 @@ def match_view(
     if len(kq) and not np.array_equal(v.M, np.eye(3)):
         kq = project_points(np.linalg.inv(v.M), kq)
     kr = corr.kpts_ref.astype(np.float64)
-    model = estimate_homography(kq, kr, method=method, threshold=threshold, max_iters=max_iters, confidence=confidence)
+    model = estimate_homography(
+        kq,
+        kr,
+        method=settings.method,
+        threshold=settings.threshold,
+        max_iters=settings.max_iters,
+        confidence=settings.confidence,
+    )
     return ViewMatch(float(angle_deg), float(scale), kq, kr, model, corr.pair_confidence, time.perf_counter() - t0)
 
 
@@ -189,20 +196,16 @@ def best_view(
     angles,
     scale: float = 1.0,
     *,
-    coarse_size: int = 0,
-    method: str = "magsac",
-    threshold: float = 3.0,
+    settings: MatchSettings = DEFAULT_MATCH,
     reuse: bool = True,
-    max_iters: int = 10000,
-    confidence: float = 0.999,
     guide: Guide | None = None,
     stop_inliers: int = 0,
     recheck_below: int = 0,
 ) -> tuple[ViewMatch, dict[float, int]]:
     """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
-    and the inliers of every angle tried.
+    and the inliers of every angle tried, each fitted with the ``[match]`` ``settings``.
 
-    With ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled alike, so
+    With its ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled alike, so
     that the smaller of the two (the query as resampled by ``scale``, the reference) has ``coarse_size`` as its
     longest side (the threshold scaled alike), and only the best angle is matched at full resolution. Best:
     highest pair confidence (dense aligners), then most inliers. A ``guide`` fixes the angle: only the first is
@@ -215,20 +218,21 @@ def best_view(
     returned. A strong first fit costs nothing more.
     """
     angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
-    est = dict(method=method, reuse=reuse, max_iters=max_iters, confidence=confidence)
     if len(angles) == 1 or guide is not None:
-        m = match_view(aligner, query, reference, angles[0], scale, threshold=threshold, guide=guide, **est)
+        m = match_view(aligner, query, reference, angles[0], scale, settings=settings, reuse=reuse, guide=guide)
         return m, {angles[0]: m.model.n_inliers}
+    coarse_size = settings.coarse_size
     smaller = min(max(query.size) * scale, max(reference.size))
     f_wanted = min(1.0, coarse_size / smaller) if coarse_size > 0 else 1.0
     coarse, S = (
         reference.downsampled(round(max(reference.size) * f_wanted)) if f_wanted < 1.0 else (reference, np.eye(3))
     )
     f = float(S[0, 0])
+    coarse_settings = settings.replace(threshold=settings.threshold * f)
     tried: dict[float, int] = {}
     coarse_matches, seconds = [], 0.0
     for a in angles:
-        m = match_view(aligner, query, coarse, a, scale * f, threshold=threshold * f, **est)
+        m = match_view(aligner, query, coarse, a, scale * f, settings=coarse_settings, reuse=reuse)
         tried[a] = m.model.n_inliers
         seconds += m.seconds
         coarse_matches.append(m)
@@ -239,7 +243,7 @@ def best_view(
         return dataclasses.replace(ranked[0], seconds=seconds), tried
     best = None
     for m in ranked[: 1 + (RECHECKS if recheck_below > 0 else 0)]:
-        full = match_view(aligner, query, reference, m.angle_deg, scale, threshold=threshold, **est)
+        full = match_view(aligner, query, reference, m.angle_deg, scale, settings=settings, reuse=reuse)
         seconds += full.seconds
         if best is None or _view_key(full) > _view_key(best):
             best = full

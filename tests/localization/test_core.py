@@ -19,6 +19,8 @@ from geoloc.localization.rotation import search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
 AUTO = MatchSettings(rotation_search="auto", coarse_size=192)
+FULL_SIZE = MatchSettings(coarse_size=0)  # every angle matched at full size
+COARSE_128 = MatchSettings(coarse_size=128)
 
 
 def _pair(rotation_deg=0.0, scale=1.0, size=384):
@@ -156,12 +158,12 @@ def test_rotation_search_stops_at_a_strong_sparse_fit():
     upright = create_aligner("sift", {"upright": True})
     views, ref = QueryViews(pair.query, pair.query_mask), Reference(pair.reference)
     angles = [0.0, 45.0, 90.0, 135.0]
-    full, tried_all = best_view(upright, views, ref, angles)
-    stopped, tried = best_view(upright, views, ref, angles, stop_inliers=30)
+    full, tried_all = best_view(upright, views, ref, angles, settings=FULL_SIZE)
+    stopped, tried = best_view(upright, views, ref, angles, settings=FULL_SIZE, stop_inliers=30)
     assert list(tried_all) == angles and list(tried) == [0.0]
     assert stopped.angle_deg == full.angle_deg == 0.0 and stopped.model.n_inliers >= 30
     # A bar no fit reaches searches every angle.
-    assert list(best_view(upright, views, ref, angles, stop_inliers=10**6)[1]) == angles
+    assert list(best_view(upright, views, ref, angles, settings=FULL_SIZE, stop_inliers=10**6)[1]) == angles
 
 
 def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_resolution(monkeypatch):
@@ -186,13 +188,13 @@ def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_re
     image = np.zeros((512, 512), np.uint8)
     q, ref = views.QueryViews(image), views.Reference(image)
     sift = create_aligner("sift")
-    plain, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], coarse_size=128)
+    plain, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128)
     assert plain.angle_deg == 90.0 and full_calls == [90.0]  # without rechecks: the coarse winner only
     full_calls.clear()
-    m, tried = views.best_view(sift, q, ref, [0, 90, 180, 270], coarse_size=128, recheck_below=12)
+    m, tried = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128, recheck_below=12)
     assert m.angle_deg == 0.0 and m.model.n_inliers == 60 and full_calls == [90.0, 0.0]
     assert tried == coarse_inliers
     full_calls.clear()
     full_inliers[90.0] = 40  # a first full fit above the bar: nothing more is matched
-    m, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], coarse_size=128, recheck_below=12)
+    m, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128, recheck_below=12)
     assert m.angle_deg == 90.0 and full_calls == [90.0]
