@@ -138,7 +138,7 @@ def localize_frame(
     Returns a :class:`~geoloc.localization.core.Localization` of the frame in its crop (``H`` (3, 3): frame pixels
     → crop pixels), ``status`` ``localized`` / ``weak`` / ``not_localized``, the match's numbers, and its
     ``placement`` on the tile (:class:`~geoloc.localization.core.Placement`: the crop window, ``centre_lonlat``,
-    ``footprint_lonlat``, the same in tile pixels).
+    the centre and corners in tile pixels); its ``footprint`` in WGS84.
     """
     proto = resolve_protocol(UavProtocol, protocol, {"aligner": aligner} if aligner else None)
     # (H, W) or (H, W, 3) uint8, whatever the input's layout (band-first arrays included).

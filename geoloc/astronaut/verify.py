@@ -41,8 +41,12 @@ class BestMatch:
     rank: int
     surround: Surround
     result: Localization
-    footprint: Footprint | None
     p_correct: float | None = None
+
+    @property
+    def footprint(self) -> Footprint | None:
+        """The placement's footprint (None without a usable one)."""
+        return self.result.footprint if self.result.usable else None
 
 
 @dataclasses.dataclass
@@ -230,7 +234,7 @@ def _verify_with(
         run.candidates.append(rec)
         if fp is not None and not impossible:
             run.placements[cand.rank] = res.H
-        ranked.append(_Ranked(rec, BestMatch(cand.rank, surround, res, fp), score, impossible, candidate_ground(cand)))
+        ranked.append(_Ranked(rec, BestMatch(cand.rank, surround, res), score, impossible, candidate_ground(cand)))
         _keep_best(run, ranked[-1])
     placed = [r for r in ranked if r.match.footprint is not None]
     if len({r.ground for r in placed}) > 1:

@@ -41,8 +41,8 @@ class Placement:
     ``raster`` names the raster; ``window`` (col_off, row_off, width, height) is the crop, in raster pixels, that the
     localization's reference is: raster pixels = reference pixels + (col_off, row_off). With a usable homography:
     ``centre_px`` (u, v) the query's centre and ``corners_px`` (4, 2) its outer corners TL, TR, BR, BL in raster
-    pixels; ``centre_lonlat`` (lon, lat) and ``footprint_lonlat`` (the footprint's exterior ring, [[lon, lat], …];
-    None for a footprint split at the antimeridian) in WGS84. None without one.
+    pixels; ``centre_lonlat`` (lon, lat) in WGS84 (the footprint there is the localization's ``footprint``). None
+    without one.
     """
 
     raster: str
@@ -50,7 +50,6 @@ class Placement:
     centre_px: tuple[float, float] | None = None
     corners_px: np.ndarray | None = None
     centre_lonlat: tuple[float, float] | None = None
-    footprint_lonlat: list | None = None
 
 
 @dataclasses.dataclass(frozen=True)

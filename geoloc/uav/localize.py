@@ -205,8 +205,6 @@ def localize_frame(
     offset = np.array([window[0], window[1]], float)
     centre = project_points(loc.H, [[(qw - 1) / 2.0, (qh - 1) / 2.0]])[0] + offset
     corners = project_points(loc.H, image_corners(qw, qh)) + offset
-    geom = loc.footprint.geometry
-    ring = [list(c) for c in geom.exterior.coords] if hasattr(geom, "exterior") else None
     x, y = pixel_to_crs(tile.raster.transform, centre[0], centre[1])
     clon, clat = to_wgs84(tile.raster.crs, x, y)
     placement = Placement(
@@ -215,6 +213,5 @@ def localize_frame(
         centre_px=(float(centre[0]), float(centre[1])),
         corners_px=corners,
         centre_lonlat=(float(clon), float(clat)),
-        footprint_lonlat=ring,
     )
     return dataclasses.replace(loc, placement=placement, timing=timing)
