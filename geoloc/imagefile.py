@@ -88,13 +88,15 @@ def require_pixels(path: str | os.PathLike | None, width: int, height: int) -> N
 
 def quiet_not_georeferenced() -> None:
     """Silence rasterio's ``NotGeoreferencedWarning`` in this process: geoloc opens plain photos on purpose and
-    says itself where a raster has no georeference. A process-wide filter (idempotent), not
+    says itself where a raster has no georeference. A process-wide filter, put first when it is not, not
     ``warnings.catch_warnings``, which is not thread-safe: items may run on threads."""
     import warnings
 
     from rasterio.errors import NotGeoreferencedWarning
 
-    warnings.filterwarnings("ignore", category=NotGeoreferencedWarning)
+    first = warnings.filters[0] if warnings.filters else None
+    if first is None or first[0] != "ignore" or first[2] is not NotGeoreferencedWarning:
+        warnings.filterwarnings("ignore", category=NotGeoreferencedWarning)  # only then: a change resets caches
 
 
 def image_size(path: str | os.PathLike) -> tuple[int, int] | None:
