@@ -24,14 +24,13 @@ from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
-from geoloc.localization.record import REASON_CODES as ITEM_REASON_CODES
-from geoloc.localization.record import Status, status_fields
+from geoloc.localization.record import REASON_CODES, Status, status_fields
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
 from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
 
-#: A localization's status → its record's reason code (unless :attr:`Localization.reason_code` says otherwise).
-REASON_CODES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
+#: A localization's status → its usual reason code (unless :attr:`Localization.code` says otherwise).
+USUAL_CODES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,19 +110,19 @@ class Localization:
     note: str = ""
     guided: bool = False
     p_correct: float | None = None  # a calibrated rule's probability that the placement is correct
-    code: str | None = None  # the reason code when not the status's usual one (REASON_CODES)
+    code: str | None = None  # the reason code when not the status's usual one (USUAL_CODES)
 
     @property
     def reason_code(self) -> str | None:
-        return None if self.status == Status.LOCALIZED else self.code or REASON_CODES[self.status]
+        return None if self.status == Status.LOCALIZED else self.code or USUAL_CODES[self.status]
 
     @property
     def usable(self) -> bool:
         return self.H is not None and self.status != Status.NOT_LOCALIZED
 
-    def to_record(self, codes: Mapping[str, Status] = ITEM_REASON_CODES) -> dict:
+    def to_record(self, codes: Mapping[str, Status] = REASON_CODES) -> dict:
         """The fields every record of a localization shares (data_specs/records.md): ``status``, ``reason_code``
-        (:data:`REASON_CODES`) and ``reason``; ``aligner`` (the deciding one), ``matches``, ``inliers``,
+        (:attr:`reason_code`) and ``reason``; ``aligner`` (the deciding one), ``matches``, ``inliers``,
         ``inlier_ratio``, ``pair_confidence``, ``rotation_deg`` and, for a cascade, ``attempts`` (one per aligner
         tried). ``codes``: the reason codes of the record's kind (an item's by default; an astronaut candidate's are
         its pipeline's). A pipeline adds its own fields."""
