@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -19,8 +20,29 @@ from geoloc import weights
 from geoloc.errors import AlignerUnavailableError, InputError
 from geoloc.models.loretta.config import DENSE_PRETRAINED, NORMALIZATIONS, LorettaConfig
 
-VITL16 = dict(embed_dim=1024, depth=24, num_heads=16, mlp_ratio=4.0, n_registers=4, layers=(11, 17))
-VIT_TINY = dict(embed_dim=64, depth=4, num_heads=4, mlp_ratio=2.0, n_registers=4, layers=(1, 2))
+
+@dataclass(frozen=True)
+class ViTArch:
+    """A DINOv3 ViT/16's architecture: width, depth, heads, MLP ratio, register tokens, the 0-based blocks whose
+    outputs are returned, RoPE base period, layer-scale init and LayerNorm epsilon."""
+
+    embed_dim: int
+    depth: int
+    num_heads: int
+    mlp_ratio: float
+    n_registers: int
+    layers: tuple[int, ...]
+    rope_base: float = 100.0
+    layerscale: float = 1e-5
+    eps: float = 1e-5
+
+    def __post_init__(self):
+        if max(self.layers) >= self.depth:
+            raise InputError(f"layer {max(self.layers)} requested from a {self.depth}-block ViT")
+
+
+VITL16 = ViTArch(embed_dim=1024, depth=24, num_heads=16, mlp_ratio=4.0, n_registers=4, layers=(11, 17))
+VIT_TINY = ViTArch(embed_dim=64, depth=4, num_heads=4, mlp_ratio=2.0, n_registers=4, layers=(1, 2))
 
 
 class Normalize(nn.Module):
@@ -113,30 +135,18 @@ class DinoV3ViT(nn.Module):
     """DINOv3 ViT/16 (pre-norm blocks, 2-D RoPE, CLS + register tokens, layer scale), parameter names as in the
     official state dict. Only the blocks up to the deepest requested layer are built and run.
 
-    forward: (B, 3, H, W) in [0, 1] → (B, len(layers)·embed_dim, H/16, W/16): each requested block's output
+    forward: (B, 3, H, W) in [0, 1] → (B, len(arch.layers)·embed_dim, H/16, W/16): each requested block's output
     (0-based index), final norm applied, CLS and registers dropped, concatenated along channels.
     """
 
     patch_size = 16
 
-    def __init__(
-        self,
-        normalization: str,
-        embed_dim: int,
-        depth: int,
-        num_heads: int,
-        mlp_ratio: float,
-        n_registers: int,
-        layers: tuple,
-        rope_base: float = 100.0,
-        layerscale: float = 1e-5,
-        eps: float = 1e-5,
-    ):
+    def __init__(self, normalization: str, arch: ViTArch):
         super().__init__()
-        if max(layers) >= depth:
-            raise InputError(f"layer {max(layers)} requested from a {depth}-block ViT")
+        embed_dim, n_registers = arch.embed_dim, arch.n_registers
         self.normalize = Normalize(normalization)
-        self.embed_dim, self.num_heads, self.layers, self.rope_base = embed_dim, num_heads, tuple(layers), rope_base
+        self.embed_dim, self.num_heads, self.rope_base = embed_dim, arch.num_heads, arch.rope_base
+        self.layers = tuple(arch.layers)
         self.n_prefix = 1 + n_registers
         self.cls_token = nn.Parameter(torch.zeros(1, 1, embed_dim))
         self.storage_tokens = nn.Parameter(torch.zeros(1, n_registers, embed_dim))
@@ -144,12 +154,13 @@ class DinoV3ViT(nn.Module):
         self.patch_embed = nn.Module()
         self.patch_embed.proj = nn.Conv2d(3, embed_dim, self.patch_size, self.patch_size)
         self.blocks = nn.ModuleList(
-            _ViTBlock(embed_dim, num_heads, mlp_ratio, layerscale, eps) for _ in range(max(layers) + 1)
+            _ViTBlock(embed_dim, arch.num_heads, arch.mlp_ratio, arch.layerscale, arch.eps)
+            for _ in range(max(arch.layers) + 1)
         )
-        self.norm = nn.LayerNorm(embed_dim, eps=eps)
+        self.norm = nn.LayerNorm(embed_dim, eps=arch.eps)
         nn.init.trunc_normal_(self.cls_token, std=0.02)
         nn.init.trunc_normal_(self.storage_tokens, std=0.02)
-        self.out_channels = embed_dim * len(layers)
+        self.out_channels = embed_dim * len(arch.layers)
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         b, _, H, W = img.shape
@@ -439,7 +450,7 @@ def build_backbone(cfg: LorettaConfig, allow_random: bool = False) -> nn.Module:
         return ConcatBackbone([_dense_pretrained(k, allow_random) for k in cfg.backbone.split("+")])
     if cfg.backbone in DENSE_PRETRAINED:
         return _dense_pretrained(cfg.backbone, allow_random)
-    vit = DinoV3ViT(cfg.normalization, **(VITL16 if cfg.backbone == "dinov3-vitl16" else VIT_TINY))
+    vit = DinoV3ViT(cfg.normalization, VITL16 if cfg.backbone == "dinov3-vitl16" else VIT_TINY)
     if cfg.backbone_weights is not None:
         load_dinov3_weights(vit, cfg.backbone_weights)
     elif cfg.backbone == "dinov3-vitl16" and not allow_random:

@@ -1,16 +1,18 @@
 """DINOv3 ViT: official and Hugging Face state dicts give the same network; clear errors otherwise. XFeat: the
 backbone's descriptors equal the shipped network's."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from geoloc.errors import AlignerUnavailableError, InputError
-from geoloc.models.loretta.backbones import VIT_TINY, DinoV3ViT, load_dinov3_weights, rope_cos_sin
+from geoloc.models.loretta.backbones import VIT_TINY, DinoV3ViT, ViTArch, load_dinov3_weights, rope_cos_sin
 
 
 def _vit():
-    return DinoV3ViT("sat493m", **VIT_TINY).eval()
+    return DinoV3ViT("sat493m", VIT_TINY).eval()
 
 
 def _official_state(vit):
@@ -91,10 +93,17 @@ def test_missing_and_incompatible_weights_are_clear(tmp_path):
     (tmp_path / "garbage.pth").write_bytes(b"not a torch file")
     with pytest.raises(InputError, match="cannot read"):
         load_dinov3_weights(_vit(), tmp_path / "garbage.pth")
-    big = DinoV3ViT("imagenet", embed_dim=96, depth=4, num_heads=4, mlp_ratio=2.0, n_registers=4, layers=(1, 2))
+    big = DinoV3ViT("imagenet", dataclasses.replace(VIT_TINY, embed_dim=96))
     torch.save(big.state_dict(), tmp_path / "other.pth")
     with pytest.raises(InputError, match="shape"):
         load_dinov3_weights(_vit(), tmp_path / "other.pth")
+
+
+def test_vit_arch_refuses_a_layer_past_its_depth():
+    with pytest.raises(InputError, match="layer 4 requested from a 4-block ViT"):
+        ViTArch(embed_dim=64, depth=4, num_heads=4, mlp_ratio=2.0, n_registers=4, layers=(1, 4))
+    vit = DinoV3ViT("sat493m", dataclasses.replace(VIT_TINY, layers=(0,)))
+    assert len(vit.blocks) == 1 and vit.out_channels == 64
 
 
 def test_rope_angles():
