@@ -79,7 +79,7 @@ def train_command(
     OUT holds last.pt (the training state), best.pt and log.jsonl."""
     check_device(device)
     from geoloc.models.loretta import preset
-    from geoloc.training.trainer import Trainer
+    from geoloc.training.trainer import Trainer, TrainProgress
 
     stages = {"1": (1,), "2": (2,), "both": (1, 2)}.get(stage)
     if stages is None:
@@ -138,10 +138,8 @@ def train_command(
             out,
             device=dev,
             init=str(init) if init else None,
-            on_step=on_step,
-            on_event=on_event,
+            progress=TrainProgress(on_step, on_event, on_cache),
             feature_cache=data / "train" / "features" if use_cache else None,
-            on_cache=on_cache,
         )
         summary = trainer.run(stages, resume=resume_from if resume_from is not None else resume)
     print_json(summary)

@@ -21,6 +21,7 @@ import math
 import random
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -168,15 +169,29 @@ def lr_factor(step: int, total: int, warmup: int, min_ratio: float) -> float:
     return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * t))
 
 
+def _ignore(*_) -> None:
+    pass
+
+
+@dataclass(frozen=True)
+class TrainProgress:
+    """What a :class:`Trainer` reports as it runs: ``on_step(stage, step, total, parts)`` after every optimizer
+    step (the CLI's progress bar), ``on_event(record)`` with each validation record, ``on_cache(done, total)``
+    while the feature cache is built."""
+
+    on_step: Callable[[int, int, int, dict], None] = _ignore
+    on_event: Callable[[dict], None] = _ignore
+    on_cache: Callable[[int, int], None] | None = None
+
+
 class Trainer:
     """``Trainer(cfg, train_set, val_set, out_dir).run(stages=(1, 2), resume=False)``.
 
     ``train_set``/``val_set``: indexable sequences of sample dicts (``torch_dataset``); ``init``: a LoRetta
-    checkpoint to start from (e.g. a stage-1 result for ``stages=(2,)``). ``on_step(stage, step, total, parts)``
-    is called after every optimizer step (the CLI's progress bar); ``on_event(record)`` for validation and
-    checkpoint records. ``feature_cache``: a folder for the frozen backbone's features of the training pairs
-    (:mod:`geoloc.training.feature_cache`; built on first use, ``on_cache(done, total)``), which every step then
-    reads instead of running the backbone. Files in ``out_dir``: ``last.pt`` (training state),
+    checkpoint to start from (e.g. a stage-1 result for ``stages=(2,)``); ``progress``: the callbacks it reports
+    to. ``feature_cache``: a folder for the frozen backbone's features of the training pairs
+    (:mod:`geoloc.training.feature_cache`; built on first use), which every step then reads instead of running
+    the backbone. Files in ``out_dir``: ``last.pt`` (training state),
     ``best_stage1.pt``/``best.pt`` (LoRetta checkpoints, best val AUC), ``log.jsonl`` (loss parts every
     ``log_every`` steps, validations).
     """
@@ -189,10 +204,8 @@ class Trainer:
         out_dir,
         device: str = "cpu",
         init: str | None = None,
-        on_step: Callable | None = None,
-        on_event: Callable | None = None,
+        progress: TrainProgress = TrainProgress(),
         feature_cache: str | Path | None = None,
-        on_cache: Callable[[int, int], None] | None = None,
     ):
         if len(train_set) == 0:
             raise InputError("the training set is empty")
@@ -201,8 +214,7 @@ class Trainer:
         self.out = Path(out_dir)
         self.out.mkdir(parents=True, exist_ok=True)
         self.device = device
-        self.on_step = on_step or (lambda *a: None)
-        self.on_event = on_event or (lambda r: None)
+        self.progress = progress
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
@@ -218,7 +230,7 @@ class Trainer:
         if feature_cache is not None:  # the frozen backbone runs once per training pair, not once per step
             if cfg.crop:
                 raise InputError("the feature cache holds whole pairs: train with crop=None (--set crop=null)")
-            self.train_set = CachedFeatures(self.model, train_set, feature_cache, on_cache)
+            self.train_set = CachedFeatures(self.model, train_set, feature_cache, progress.on_cache)
 
     # -- pieces
     @property
@@ -366,7 +378,7 @@ class Trainer:
             "seconds": round(time.perf_counter() - t0, 2),
         }
         self._log(rec)
-        self.on_event(rec)
+        self.progress.on_event(rec)
         return metrics
 
     # -- main loop
@@ -409,7 +421,7 @@ class Trainer:
                         self._validate_and_select(best_name)
                     if self.step % self.cfg.checkpoint_every == 0 or self.step == total:
                         self.save_state()
-                    self.on_step(stage, self.step, total, parts)
+                    self.progress.on_step(stage, self.step, total, parts)
             summary["stages"][stage] = {
                 "steps": total,
                 "best_val_auc": self.best_auc,

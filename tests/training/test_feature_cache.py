@@ -8,7 +8,7 @@ import torch
 from geoloc.models.loretta.checkpoint import load_checkpoint, save_checkpoint
 from geoloc.models.loretta.quarter_turns import cancel_turns, cancelling_turns
 from geoloc.training.feature_cache import CachedFeatures
-from geoloc.training.trainer import Trainer, collate
+from geoloc.training.trainer import Trainer, TrainProgress, collate
 from tests.training.test_trainer import _cfg, _pair
 
 
@@ -45,8 +45,8 @@ def test_cached_features_equal_the_backbone_on_the_fly(tmp_path, data):
         data,
         data[:1],
         tmp_path / "run2",
+        progress=TrainProgress(on_cache=lambda done, n: built.append(done)),
         feature_cache=tmp_path / "cache",
-        on_cache=lambda done, n: built.append(done),
     )
     assert built == []
 
@@ -60,8 +60,8 @@ def test_cached_features_equal_the_backbone_on_the_fly(tmp_path, data):
         Indexed(data),
         data[:1],
         tmp_path / "run4",
+        progress=TrainProgress(on_cache=lambda done, n: built.append(n)),
         feature_cache=tmp_path / "cache",
-        on_cache=lambda done, n: built.append(n),
     )
     assert built == [1] and len(list((tmp_path / "cache").glob("*/*.npy"))) == 7
 

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 from geoloc.errors import ConfigError, InputError
 from geoloc.models.loretta.checkpoint import load_checkpoint
 from geoloc.training.config import TrainConfig, train_preset
-from geoloc.training.trainer import Trainer, evaluate_dense, lr_factor, random_crop
+from geoloc.training.trainer import Trainer, TrainProgress, evaluate_dense, lr_factor, random_crop
 
 
 def _texture(size: int, seed: int) -> torch.Tensor:
@@ -116,7 +116,11 @@ def test_one_training_step_lowers_the_loss_on_a_fixed_batch(tmp_path, stage):
 
 def test_checkpoint_reloads_and_predicts_the_same(tmp_path):
     data = [_pair(128, i) for i in range(3)]
-    summary = Trainer(_cfg(steps_1=2, steps_2=2), data, data[:2], tmp_path).run((1, 2))
+    steps, events = [], []
+    progress = TrainProgress(on_step=lambda *a: steps.append(a[:3]), on_event=events.append)
+    summary = Trainer(_cfg(steps_1=2, steps_2=2), data, data[:2], tmp_path, progress=progress).run((1, 2))
+    assert steps == [(1, 1, 2), (1, 2, 2), (2, 1, 2), (2, 2, 2)]
+    assert {e["event"] for e in events} == {"val"} and {e["stage"] for e in events} == {1, 2}
     assert (tmp_path / "best.pt").is_file() and (tmp_path / "best_stage1.pt").is_file()
     model = load_checkpoint(tmp_path / "best.pt")
     again = load_checkpoint(tmp_path / "best.pt")
@@ -147,7 +151,7 @@ def _full_and_cut(tmp_path):
             raise Killed
 
     with pytest.raises(Killed):
-        Trainer(_cfg(), data, data[:1], tmp_path / "cut", on_step=kill_at_2).run((1,))
+        Trainer(_cfg(), data, data[:1], tmp_path / "cut", progress=TrainProgress(kill_at_2)).run((1,))
     return data, full
 
 
