@@ -352,22 +352,38 @@ def simulate_photo(spec, s2, l8, bqa, rng, n: int, station: bool = False) -> Sim
     )
 
 
-def _make_query(
-    i: int,
-    spec,
-    s2,
-    l8,
-    bqa,
-    rng,
-    query_size: int,
-    surround_size: int,
-    folder: Path,
-    n_candidates: int,
-    prefix: str,
-    station: bool = False,
-) -> dict:
+@dataclasses.dataclass(frozen=True)
+class DemoParams:
+    """What a demo set is made with (recorded in its ``demo.json``; see :func:`generate_demo`): query count,
+    photo and surround sizes (px), seed, candidates per query, query folder prefix, station camera or not."""
+
+    n_queries: int = len(DEMO_SPECS)
+    query_size: int = 512
+    surround_size: int = 768
+    seed: int = 0
+    n_candidates: int = N_CANDIDATES
+    prefix: str = "demo"
+    station: bool = False
+
+    def __post_init__(self):
+        if not 1 <= self.n_queries <= len(self.specs):
+            raise InputError(f"the demo has 1–{len(self.specs)} queries, not {self.n_queries}")
+        if not 2 <= self.n_candidates <= N_CANDIDATES:
+            raise InputError(f"the demo has 2–{N_CANDIDATES} candidates per query, not {self.n_candidates}")
+
+    @property
+    def specs(self) -> tuple[tuple[float, float, float], ...]:
+        """(focal mm, tilt °, cloud %) of each query."""
+        return STATION_SPECS if self.station else DEMO_SPECS
+
+    def to_dict(self) -> dict:
+        return {"version": GENERATOR_VERSION, **dataclasses.asdict(self)}
+
+
+def _make_query(i: int, params: DemoParams, s2, l8, bqa, rng, folder: Path) -> dict:
+    spec, station, n_candidates, prefix = params.specs[i], params.station, params.n_candidates, params.prefix
     focal, tilt, cloud = spec
-    n = query_size
+    n = params.query_size
     sim = simulate_photo(spec, s2, l8, bqa, rng, n, station)
     photo, ring, angle, e0, n0 = sim.image, sim.ring, sim.angle_deg, sim.e0, sim.n0
     lon, lat = sim.ring_lonlat.T
@@ -421,7 +437,7 @@ def _make_query(
         kind, scene, r_, c_ = blocks[idx]
         hint = hint_true if kind in ("correct", "adjacent") else int(rng.integers(0, 4)) * 90
         name = CandidateName.from_tile(rank, hint, z, r_, c_)
-        _write_jpeg(qdir / name.filename(), _render_surround(scene, z, r_, c_, surround_size, gamma))
+        _write_jpeg(qdir / name.filename(), _render_surround(scene, z, r_, c_, params.surround_size, gamma))
         cands.append({"rank": rank, "kind": kind, "tile": [z, r_, c_], "rotation_deg": hint})
     return {
         "query_id": qdir.name,
@@ -435,27 +451,6 @@ def _make_query(
         "footprint_area_m2": poly_area_m2,
         "localizable": i not in NOT_LOCALIZABLE,
         "candidates": cands,
-    }
-
-
-def demo_params(
-    n_queries: int,
-    query_size: int,
-    surround_size: int,
-    seed: int,
-    n_candidates: int,
-    prefix: str,
-    station: bool = False,
-) -> dict:
-    return {
-        "version": GENERATOR_VERSION,
-        "n_queries": n_queries,
-        "query_size": query_size,
-        "surround_size": surround_size,
-        "seed": seed,
-        "n_candidates": n_candidates,
-        "prefix": prefix,
-        "station": station,
     }
 
 
@@ -477,26 +472,14 @@ def generate_demo(
     another zoom than the photo's, ±1 level), which the physical priors can judge; otherwise the demo's
     virtual-altitude camera (``DEMO_SPECS``).
     """
-    specs = STATION_SPECS if station else DEMO_SPECS
-    if not 1 <= n_queries <= len(specs):
-        raise InputError(f"the demo has 1–{len(specs)} queries, not {n_queries}")
-    if not 2 <= n_candidates <= N_CANDIDATES:
-        raise InputError(f"the demo has 2–{N_CANDIDATES} candidates per query, not {n_candidates}")
+    params = DemoParams(n_queries, query_size, surround_size, seed, n_candidates, prefix, station)
     folder = Path(folder)
     s2, l8, bqa = _sources()
     truth = []
     with atomic_folder(folder) as tmp:
         for i in range(n_queries):
-            rng = np.random.default_rng([seed, i])
-            truth.append(
-                _make_query(
-                    i, specs[i], s2, l8, bqa, rng, query_size, surround_size, tmp, n_candidates, prefix, station
-                )
-            )
-        meta = {
-            **demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station),
-            "queries": truth,
-        }
+            truth.append(_make_query(i, params, s2, l8, bqa, np.random.default_rng([seed, i]), tmp))
+        meta = {**params.to_dict(), "queries": truth}
         (tmp / "demo.json").write_text(json.dumps(meta, indent=1))
         if not station:  # a camera at a virtual altitude (see virtual_altitude_m): the station's physics do not apply
             (tmp / CAMERA_FILE).write_text(
@@ -523,7 +506,7 @@ def ensure_demo(
             old = json.loads(meta.read_text())
         except json.JSONDecodeError:
             old = {}
-        want = demo_params(n_queries, query_size, surround_size, seed, n_candidates, prefix, station)
+        want = DemoParams(n_queries, query_size, surround_size, seed, n_candidates, prefix, station).to_dict()
         if all(old.get(k) == v for k, v in want.items()):
             return folder
     return generate_demo(folder, n_queries, query_size, surround_size, seed, n_candidates, prefix, station)
