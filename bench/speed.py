@@ -60,12 +60,12 @@ def parse_variant(spec: str) -> tuple[str, str, dict]:
 
 def dataset(args, tmp: str):
     from geoloc.levirgm.dataset import LevirGMDataset
-    from geoloc.levirgm.make import make_dataset
+    from geoloc.levirgm.make import SplitPlan, make_dataset
 
     root = args.data
     if root is None:
         root = Path(tmp) / "levirgm"
-        make_dataset(root, n_train=0, n_val=0, n_test=args.pairs, seed=0)
+        make_dataset(root, SplitPlan(n_train=0, n_val=0, n_test=args.pairs))
     ds = LevirGMDataset(root, args.split)
     return ds, min(args.pairs, len(ds))
 

@@ -33,7 +33,7 @@ from geoloc.errors import InputError, UnknownNameError
 from geoloc.evaluation import report
 from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
 from geoloc.levirgm.dataset import LevirGMDataset
-from geoloc.levirgm.make import default_cache_dir, make_dataset
+from geoloc.levirgm.make import SplitPlan, default_cache_dir, make_dataset
 from geoloc.run.atomicio import atomic_write_text
 
 
@@ -89,7 +89,7 @@ def bench_command(
         if not (data / "test" / "pairs.jsonl").is_file():
             err_console.print(f"no --data: generating {n_default} test pairs into {data}", highlight=False)
             with progress_bar("pairs", n_default, enabled=not quiet) as advance:
-                make_dataset(data, 0, 0, n_default, seed=0, progress=advance)
+                make_dataset(data, SplitPlan(0, 0, n_default), progress=advance)
     ds = LevirGMDataset(data, split)
     pairs = [ds[i] for i in range(len(ds) if limit is None else min(limit, len(ds)))]
     with progress_bar("bench", len(pairs) * len(names), enabled=not quiet) as advance:

@@ -21,7 +21,7 @@ from geoloc.errors import InputError
 from geoloc.levirgm import sources as S
 from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig
-from geoloc.levirgm.make import make_dataset
+from geoloc.levirgm.make import SplitPlan, make_dataset
 
 PHOTO_TILT_PROB = 0.3  # share of oblique sensed views with --photo-gap
 
@@ -88,16 +88,12 @@ def make_command(
     with progress_bar("pairs", total, enabled=not quiet) as advance:
         summary = make_dataset(
             out,
-            n_train,
-            n_val,
-            n_test,
-            seed,
+            SplitPlan(n_train, n_val, n_test, seed, train_start),
             srcs,
             AugmentConfig(p_tilt=PHOTO_TILT_PROB if photo_gap else 0.0),
             AppearanceConfig() if photo_gap else None,
             cache_dir=cache,
             progress=advance,
-            train_start=train_start,
             on_source=None
             if quiet
             else (lambda name: err_console.print(f"pseudo-matchability: {name}", highlight=False)),

@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -26,6 +27,29 @@ from geoloc.run.atomicio import atomic_path, atomic_write_text, atomic_writer
 
 FORMAT_VERSION = 1
 MIN_BLOCK_VALID = 0.5  # a source's region block is drawn from only when this share of it is valid imagery
+
+
+@dataclass(frozen=True)
+class SplitPlan:
+    """Which pairs a dataset holds: ``n_train``/``n_val``/``n_test`` per split, drawn with ``seed`` (also the seed
+    of the region blocks' split assignment); the train split holds pairs ``train_start`` …
+    ``train_start + n_train − 1`` (shards of one dataset made in parallel: same seed, disjoint ranges)."""
+
+    n_train: int = 1000
+    n_val: int = 100
+    n_test: int = 100
+    seed: int = 0
+    train_start: int = 0
+
+    def __post_init__(self):
+        if min(self.n_train, self.n_val, self.n_test, self.train_start) < 0:
+            raise InputError(f"pair counts and the train start must be ≥ 0, got {self}")
+
+    def indices(self, split: str) -> range:
+        """The pair indices of ``split``."""
+        n = {"train": self.n_train, "val": self.n_val, "test": self.n_test}[split]
+        first = self.train_start if split == "train" else 0
+        return range(first, first + n)
 
 
 def default_cache_dir() -> Path:
@@ -98,10 +122,7 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
 
 def make_dataset(
     out,
-    n_train: int = 1000,
-    n_val: int = 100,
-    n_test: int = 100,
-    seed: int = 0,
+    plan: SplitPlan = SplitPlan(),
     sources: Sequence[AlignedSource] | None = None,
     augment: AugmentConfig = AugmentConfig(),
     appearance: AppearanceConfig | None = None,
@@ -109,14 +130,12 @@ def make_dataset(
     cache_dir: Path | None = None,
     progress: Callable[..., None] | None = None,
     on_source: Callable[[str], None] | None = None,
-    train_start: int = 0,
 ) -> dict:
     """Generate the splits into ``out``/{train,val,test}; returns a summary dict (also ``out``/dataset.json).
 
-    ``appearance``: the photo appearance gap on every sensed image (None: none). ``train_start``: the train split
-    holds pairs ``train_start`` … ``train_start + n_train − 1`` (shards of one dataset made in parallel).
-    Pair ``i`` of split ``k`` draws from ``np.random.default_rng([seed, k, i])``: the same seed gives
-    the same dataset whatever the other split sizes.
+    ``plan``: the pairs of each split. ``appearance``: the photo appearance gap on every sensed image (None:
+    none). Pair ``i`` of split ``k`` draws from ``np.random.default_rng([plan.seed, k, i])``: the same seed
+    gives the same dataset whatever the other split sizes.
     """
     out = Path(out)
     sources = list(default_sources() if sources is None else sources)
@@ -132,8 +151,8 @@ def make_dataset(
     t_pm, c_pm = time.perf_counter() - t0, time.process_time() - c0
     # A source without one verified cell cannot give a pair with M̄ = 1 anywhere.
     skipped = {s.name: "no verified pseudo-matchability cell" for s, pm in zip(sources, pms) if not pm.verified.any()}
+    seed = plan.seed
     cands = split_candidates(sources, seed)
-    counts = {"train": n_train, "val": n_val, "test": n_test}
     summary = {
         "format_version": FORMAT_VERSION,
         "seed": seed,
@@ -159,7 +178,7 @@ def make_dataset(
     # complete val/test splits and a usable prefix of train.
     for split in sorted(SPLITS, key=lambda sp: sp == "train"):
         k = SPLITS.index(split)
-        n = counts[split]
+        indices = plan.indices(split)
         folder = out / split
         folder.mkdir(parents=True, exist_ok=True)
         by_source: dict[int, list] = {}
@@ -167,15 +186,14 @@ def make_dataset(
             # a block mostly outside a source's footprint would cost hundreds of rejected draws per pair
             if sources[i].name not in skipped and sources[i].valid[b.y0 : b.y1, b.x0 : b.x1].mean() >= MIN_BLOCK_VALID:
                 by_source.setdefault(i, []).append(b)
-        if n and not by_source:
+        if indices and not by_source:
             raise InputError(
                 f"no region block of any source is assigned to split {split!r}", hint="use more or larger sources"
             )
         keys = sorted(by_source)
         written, failed = 0, 0
-        first = train_start if split == "train" else 0
         with atomic_writer(folder / "pairs.jsonl") as index:  # the split's index appears whole, or not at all
-            for i in range(first, first + n):
+            for i in indices:
                 rng = np.random.default_rng([seed, k, i])
                 pair = None
                 for _ in range(5):

@@ -15,14 +15,14 @@ def dataset(tmp_path_factory):
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
     from geoloc.levirgm.dataset import LevirGMDataset
-    from geoloc.levirgm.make import make_dataset
+    from geoloc.levirgm.make import SplitPlan, make_dataset
     from geoloc.levirgm.sources import AlignedSource
     from geoloc.sampledata import sentinel2_band
 
     img = prepare_image(GeoRaster.open(sentinel2_band("B04"))).image[:1000, :1000]
     src = AlignedSource("s2_red_self", "s2", img, img, np.ones(img.shape, bool), 10.0, (2, 2))
     root = tmp_path_factory.mktemp("lv")
-    make_dataset(root, 0, 0, 3, seed=1, sources=[src], cache_dir=root / "cache")
+    make_dataset(root, SplitPlan(0, 0, 3, seed=1), sources=[src], cache_dir=root / "cache")
     return root, list(LevirGMDataset(root, "test"))
 
 

@@ -123,7 +123,7 @@ def test_displacement_field_is_bounded_and_fold_free():
 
 def test_dataset_is_spatially_split_reproducible_and_readable(tmp_path):
     from geoloc.levirgm.dataset import LevirGMDataset, torch_dataset
-    from geoloc.levirgm.make import make_dataset, split_candidates
+    from geoloc.levirgm.make import SplitPlan, make_dataset, split_candidates
 
     a = textured(1000, 1000, seed=11, sigma=2.5)
     b = (255 * (a / 255.0) ** 2.2).astype(np.uint8)  # a second "band": another tone curve, same place
@@ -133,8 +133,8 @@ def test_dataset_is_spatially_split_reproducible_and_readable(tmp_path):
         AlignedSource("t_gamma", "t", a, b, np.ones(a.shape, bool), 10.0, (2, 2)),
         AlignedSource("t_unrelated", "t", a, c, np.ones(a.shape, bool), 10.0, (2, 2)),
     ]
-    s1 = make_dataset(tmp_path / "d1", 4, 2, 2, seed=3, sources=srcs, cache_dir=tmp_path / "c")
-    make_dataset(tmp_path / "d2", 4, 2, 2, seed=3, sources=srcs, cache_dir=tmp_path / "c")
+    s1 = make_dataset(tmp_path / "d1", SplitPlan(4, 2, 2, seed=3), sources=srcs, cache_dir=tmp_path / "c")
+    make_dataset(tmp_path / "d2", SplitPlan(4, 2, 2, seed=3), sources=srcs, cache_dir=tmp_path / "c")
     assert s1["splits"] == {"train": 4, "val": 2, "test": 2}
     assert "t_unrelated" in s1["skipped_sources"]
 

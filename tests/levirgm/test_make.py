@@ -7,7 +7,7 @@ import numpy as np
 from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig
 from geoloc.levirgm.dataset import LevirGMDataset
-from geoloc.levirgm.make import make_dataset
+from geoloc.levirgm.make import SplitPlan, make_dataset
 from geoloc.levirgm.sources import AlignedSource
 from tests.levirgm.conftest import textured
 
@@ -16,11 +16,9 @@ def test_a_train_shard_reproduces_the_full_run_and_the_index_is_written_as_it_go
     a = textured(1000, 1000, seed=11, sigma=2.5)
     b = (255 * (a / 255.0) ** 2.2).astype(np.uint8)
     srcs = [AlignedSource("t_gamma", "t", a, b, np.ones(a.shape, bool), 10.0, (2, 2))]
-    kw = dict(
-        seed=4, sources=srcs, cache_dir=tmp_path / "c", augment=AugmentConfig(p_tilt=0.5), appearance=AppearanceConfig()
-    )
-    full = make_dataset(tmp_path / "full", 3, 1, 1, **kw)
-    shard = make_dataset(tmp_path / "shard", 1, 0, 0, train_start=2, **kw)
+    kw = dict(sources=srcs, cache_dir=tmp_path / "c", augment=AugmentConfig(p_tilt=0.5), appearance=AppearanceConfig())
+    full = make_dataset(tmp_path / "full", SplitPlan(3, 1, 1, seed=4), **kw)
+    shard = make_dataset(tmp_path / "shard", SplitPlan(1, 0, 0, seed=4, train_start=2), **kw)
     assert full["splits"]["train"] == 3 and shard["splits"] == {"train": 1, "val": 0, "test": 0}
     f, s = LevirGMDataset(tmp_path / "full", "train"), LevirGMDataset(tmp_path / "shard", "train")
     assert [r["id"] for r in f.records] == ["train_00000", "train_00001", "train_00002"]
@@ -45,6 +43,17 @@ def test_blocks_mostly_outside_the_footprint_are_not_drawn_from(tmp_path):
     valid[empty.y0 : empty.y1, empty.x0 : empty.x1] = False
     valid[empty.y0 : empty.y0 + 40, empty.x0 : empty.x0 + 40] = True  # a sliver of imagery: 0.6 % of the block
     src = AlignedSource("t", "t", a, a, valid, 10.0, (2, 2))
-    make_dataset(tmp_path / "d", 6, 0, 0, seed=5, sources=[src], cache_dir=tmp_path / "c")
+    make_dataset(tmp_path / "d", SplitPlan(6, 0, 0, seed=5), sources=[src], cache_dir=tmp_path / "c")
     blocks = {r["block"] for r in LevirGMDataset(tmp_path / "d", "train").records}
     assert blocks == {train_blocks[1].index}
+
+
+def test_a_split_plan_gives_each_split_its_indices_and_refuses_negative_counts():
+    import pytest
+
+    from geoloc.errors import InputError
+
+    plan = SplitPlan(3, 1, 2, seed=7, train_start=10)
+    assert [list(plan.indices(s)) for s in ("train", "val", "test")] == [[10, 11, 12], [0], [0, 1]]
+    with pytest.raises(InputError, match="≥ 0"):
+        SplitPlan(n_val=-1)
