@@ -18,7 +18,6 @@ priors of a photo here are those of a real photo from the station: the search ge
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +27,7 @@ from pyproj import Geod
 from geoloc.astronaut.camera import DEFAULT_ALTITUDE_KM, FULL_FRAME_MM, ground_distance_km
 from geoloc.astronaut.layout import QueryName
 from geoloc.demo.astronaut import DEMO_SPECS, _sources, _write_jpeg, simulate_photo, virtual_altitude_m
-from geoloc.run.atomicio import atomic_path, atomic_write_text
+from geoloc.run.atomicio import atomic_folder, atomic_path, atomic_write_text
 
 VERSION = 1
 #: The demo's photos are square (36 × 36 mm at its focal length); a full-frame 36 × 24 mm camera covers the same
@@ -61,11 +60,16 @@ def write_basemap(path: Path, scene) -> Path:
 def generate_search_demo(
     folder: str | Path, n_photos: int = len(DEMO_SPECS), photo_size: int = 512, seed: int = 0
 ) -> Path:
-    """Write the basemap, photos and truth to ``folder`` (replaced). Deterministic for given arguments."""
+    """Write the basemap, photos and truth to ``folder`` (replaced atomically). Deterministic for given arguments."""
     folder = Path(folder)
-    shutil.rmtree(folder, ignore_errors=True)
-    (folder / "photos").mkdir(parents=True)
     s2, l8, bqa = _sources()
+    with atomic_folder(folder) as tmp:
+        _write_search_demo(tmp, s2, l8, bqa, n_photos, photo_size, seed)
+    return folder
+
+
+def _write_search_demo(folder: Path, s2, l8, bqa, n_photos: int, photo_size: int, seed: int) -> None:
+    (folder / "photos").mkdir()
     write_basemap(folder / "basemap.tif", s2)
     geod = Geod(ellps="WGS84")
     truth = []
@@ -94,4 +98,3 @@ def generate_search_demo(
         )
     meta = {"version": VERSION, "n_photos": n_photos, "photo_size": photo_size, "seed": seed, "photos": truth}
     atomic_write_text(folder / "truth.json", json.dumps(meta, indent=1))
-    return folder

@@ -108,7 +108,8 @@ def write_pair(folder: Path, pair_id: str, pair: LevirPair) -> dict:
     png(f"{pair_id}_ref.png", pair.ref)
     png(f"{pair_id}_sen.png", pair.sen)
     # Uncompressed: deflate saves only ~20 % on float warps and costs ~0.5 s per pair.
-    np.savez(folder / f"{pair_id}.npz", warp=pair.warp, matchability=pair.matchability, affine=pair.affine)
+    with atomic_path(folder / f"{pair_id}.npz", ".npz") as tmp:
+        np.savez(tmp, warp=pair.warp, matchability=pair.matchability, affine=pair.affine)
     return {
         "id": pair_id,
         "ref": f"{pair_id}_ref.png",

@@ -296,3 +296,15 @@ def test_a_photos_id_does_not_depend_on_how_many_photos_the_folder_holds(search_
     shutil.copy(photos[0], alone / photos[0].name)
     (query,) = load_photos(alone).queries
     assert query.query_id == many[photos[0].name] and query.error is None
+
+
+def test_the_search_demo_replaces_its_folder_whole(tmp_path):
+    from geoloc.demo.astronaut_search import generate_search_demo
+
+    folder = tmp_path / "demo"
+    folder.mkdir()
+    (folder / "stray.txt").write_text("from an older set")
+    generate_search_demo(folder, n_photos=1, photo_size=128)
+    assert sorted(p.name for p in folder.iterdir()) == ["basemap.tif", "photos", "truth.json"]
+    assert [p.name for p in tmp_path.iterdir()] == ["demo"]  # built in a staging folder renamed into place
+    assert len(list((folder / "photos").iterdir())) == 1

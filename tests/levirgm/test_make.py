@@ -1,9 +1,12 @@
 """Dataset folders: a shard made with --train-start holds exactly the full run's pairs at those indices."""
 
 import json
+from pathlib import Path
 
 import numpy as np
+import pytest
 
+from geoloc.errors import InputError
 from geoloc.levirgm.appearance import AppearanceConfig
 from geoloc.levirgm.augment import AugmentConfig
 from geoloc.levirgm.dataset import LevirGMDataset
@@ -49,11 +52,40 @@ def test_blocks_mostly_outside_the_footprint_are_not_drawn_from(tmp_path):
 
 
 def test_a_split_plan_gives_each_split_its_indices_and_refuses_negative_counts():
-    import pytest
-
-    from geoloc.errors import InputError
-
     plan = SplitPlan(3, 1, 2, seed=7, train_start=10)
     assert [list(plan.indices(s)) for s in ("train", "val", "test")] == [[10, 11, 12], [0], [0, 1]]
     with pytest.raises(InputError, match="≥ 0"):
         SplitPlan(n_val=-1)
+
+
+def test_a_pair_is_written_atomically_and_reads_back(tmp_path, monkeypatch):
+    from geoloc.levirgm.dataset import LevirPair
+    from geoloc.levirgm.make import write_pair
+
+    rng = np.random.default_rng(0)
+    pair = LevirPair(
+        ref=rng.integers(0, 255, (32, 32), dtype=np.uint8),
+        sen=rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+        warp=rng.uniform(-1, 1, (32, 32, 2)).astype(np.float32),
+        matchability=np.ones((32, 32), np.uint8),
+        affine=np.eye(2, 3, dtype=np.float32),
+        meta={},
+    )
+    (tmp_path / "p.npz").write_bytes(b"an older, torn file")
+    record = write_pair(tmp_path, "p", pair)
+    # each file replaced whole through a temporary beside it: no temporary left, no doubled ".npz" suffix
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["p.npz", "p_ref.png", "p_sen.png"]
+    with np.load(tmp_path / record["targets"]) as d:
+        assert np.array_equal(d["warp"], pair.warp) and np.array_equal(d["affine"], pair.affine)
+
+    # a writer killed halfway leaves the previous targets whole
+    def torn(path, **arrays):
+        Path(path).write_bytes(b"half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", torn)
+    before = (tmp_path / "p.npz").read_bytes()
+    with pytest.raises(OSError):
+        write_pair(tmp_path, "p", pair)
+    assert (tmp_path / "p.npz").read_bytes() == before
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["p.npz", "p_ref.png", "p_sen.png"]
