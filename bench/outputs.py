@@ -76,7 +76,7 @@ def _query(aligner, i: int):
     if localized:
         r.update(
             centre=[lon, lat],
-            area_km2=37.7,
+            area_m2=37.7e6,
             footprint={"type": "Polygon", "coordinates": [_ring(lon, lat, 0.03, 12)]},
             iou=0.9 + (i % 10) / 100,
             centre_error_m=(i % 100) * 20.0,

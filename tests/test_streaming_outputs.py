@@ -128,7 +128,7 @@ def _query(i: int) -> Output:
     if status == "localized":
         r.update(
             centre=[lon, lat],
-            area_km2=4.0,
+            area_m2=4.0e6,
             iou=(i % 10) / 10,
             centre_error_m=i * 333.0,
             uncertainty_m=30.0 + i,

@@ -11,7 +11,8 @@ Geometry (a spherical Earth of radius ``EARTH_RADIUS_KM``; the formulas are writ
 - the footprint is largest with the sensor's long side across the look direction or along it, depending on
   the tilt: both are evaluated, since the camera's roll is unknown.
 
-Angles are degrees, distances kilometres, areas km².
+Angles are degrees, distances kilometres, areas km² (a prior's record form, :meth:`PhotoPrior.to_dict`, speaks
+metres and m²).
 """
 
 from __future__ import annotations
@@ -187,8 +188,8 @@ class PhotoPrior:
             return f"beyond the horizon: {distance_km:,.0f} km from the nadir point > {self.horizon_km:,.0f} km"
         return ""
 
-    def plausibility(self, area_km2: float | None, center: tuple[float, float] | None) -> dict:
-        """Evidence of a footprint of ``area_km2`` centred on ``center`` (lon, lat), None where not measurable:
+    def plausibility(self, area_m2: float | None, center: tuple[float, float] | None) -> dict:
+        """Evidence of a footprint of ``area_m2`` (m²) centred on ``center`` (lon, lat), None where not measurable:
 
         - ``area_excess``: log of how far the area lies outside ``[area_min_km2, area_max_km2]`` (0 inside);
         - ``look_tilt_gap_deg``: |look angle that sees ``center`` − the recorded tilt| (None without a recorded
@@ -198,9 +199,9 @@ class PhotoPrior:
         from geoloc.georef.footprint import distance_km
 
         out = {"area_excess": None, "look_tilt_gap_deg": None, "distance_km": None}
-        if area_km2 is not None and area_km2 > 0:
+        if area_m2 is not None and area_m2 > 0:
             lo, hi = math.log(self.area_min_km2), math.log(self.area_max_km2)
-            a = math.log(area_km2)
+            a = math.log(area_m2 / 1e6)
             out["area_excess"] = max(0.0, a - hi, lo - a)
         if center is not None and self.nadir is not None:
             d = float(distance_km(*center, *self.nadir))
@@ -211,11 +212,14 @@ class PhotoPrior:
 
     def to_dict(self) -> dict:
         """The record's form: lengths in metres (``distance_min_m``, ``distance_max_m``, ``altitude_m``,
-        ``horizon_m``; null for an unbounded horizon), areas in km², the nadir point (lon, lat) and the tilt."""
+        ``horizon_m``; null for an unbounded horizon), areas in m² (``area_min_m2``, ``area_max_m2``,
+        ``expected_area_m2``), the nadir point (lon, lat) and the tilt."""
         out = {}
         for k, v in dataclasses.asdict(self).items():
             if k.endswith("_km"):
                 k, v = k.removesuffix("_km") + "_m", round(v * 1000.0, 1) if math.isfinite(v) else None
+            elif k.endswith("_km2"):
+                k, v = k.removesuffix("_km2") + "_m2", round(v * 1e6, 1) if math.isfinite(v) else None
             out[k] = round(v, 3) if isinstance(v, float) else v
         return out
 

@@ -25,7 +25,7 @@ from shapely.geometry import box
 
 from geoloc.config.frozen import Range
 from geoloc.errors import GeoreferenceError, InputError
-from geoloc.georef.footprint import area_km2
+from geoloc.georef.footprint import area_m2
 from geoloc.georef.transform import tile_corner_latlon, xyz_tile_bounds
 
 FOOTPRINT_TILES = 4  # the footprint is 4×4 tiles
@@ -87,7 +87,7 @@ class CandidateName:
     year: int
     center_lat: float
     center_lon: float
-    area_km2: float
+    area_km2: float  # the name's area field: EarthMatch writes km²
     tail: str = "0"
     ext: str = ".jpg"
 
@@ -117,7 +117,7 @@ class CandidateName:
         (tl_lat, tl_lon), (br_lat, br_lon) = _footprint_corner_latlon(z, row, col)
         corners = ((br_lat, tl_lon), (tl_lat, tl_lon), (tl_lat, br_lon), (br_lat, br_lon))
         c_lat, c_lon = (tl_lat + br_lat) / 2, (tl_lon + br_lon) / 2
-        area = area_km2(box(tl_lon, br_lat, br_lon, tl_lat))
+        area = area_m2(box(tl_lon, br_lat, br_lon, tl_lat)) / 1e6
         return cls(rank, rotation_deg, corners, z, row, col, year, c_lat, c_lon, area)
 
     def check_corners(self, path=None) -> None:

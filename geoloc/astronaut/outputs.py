@@ -40,7 +40,7 @@ FOOTPRINT_PROPS = (
     "localizable",
     "tags",
     "centre",
-    "area_km2",
+    "area_m2",
     "iou",
     "centre_error_m",
     "uncertainty_m",

@@ -26,7 +26,7 @@ from geoloc.astronaut.evaluate import subset_tags
 from geoloc.astronaut.protocol import Protocol
 from geoloc.errors import GeolocError
 from geoloc.geometry.rotation import quarter_turns
-from geoloc.georef.footprint import Footprint, area_km2, distance_km, iou
+from geoloc.georef.footprint import Footprint, area_m2, distance_km, iou
 from geoloc.localization.acceptance import FIXED, AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain, run_chain
 from geoloc.localization.core import Localization, finish, judge
@@ -226,7 +226,7 @@ def _verify_with(
         impossible = on.impossible(fp) if fp is not None else ""
         score = None
         if fp is not None:
-            rec.update(centre=list(fp.center), area_km2=round(fp.area_km2, 3), evidence=res.evidence)
+            rec.update(centre=list(fp.center), area_m2=round(fp.area_m2, 1), evidence=res.evidence)
             if spec.center:
                 rec["correct"] = fp.contains(*spec.center, scale=protocol.evaluation.success_scale)
             score = _record_judgement(rec, res)
@@ -265,7 +265,7 @@ class _OnFootprint:
 
     def evidence(self, fp: Footprint, fit_evidence: dict) -> dict:
         its = self.loc.iterations
-        self.plausible = self.prior.plausibility(fp.area_km2, fp.center) if self.prior is not None else {}
+        self.plausible = self.prior.plausibility(fp.area_m2, fp.center) if self.prior is not None else {}
         extra = {
             "stability": its[-1].move_frac if its else None,
             "inlier_growth": _growth([i.inliers for i in its]),
@@ -345,7 +345,7 @@ def _expected(
     grows to the predicted footprint, never shrinks below the candidate's)."""
     if prior is None or nominal is None:
         return None, 1.0
-    nominal_km2 = area_km2(nominal)
+    nominal_km2 = area_m2(nominal) / 1e6
     if nominal_km2 <= 0:
         return None, 1.0
     ratio = prior.expected_area_km2 / nominal_km2
@@ -388,7 +388,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
         "cloud_pct": spec.cloud_pct,
         "truth": list(spec.center) if spec.center else None,
         "centre": None,
-        "area_km2": None,
+        "area_m2": None,
         "footprint": None,
         "iou": None,
         "centre_error_m": None,
@@ -455,7 +455,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
             iterations=len(best.result.iterations),
             p_correct=best.p_correct,
             centre=list(fp.center),
-            area_km2=round(fp.area_km2, 3),
+            area_m2=round(fp.area_m2, 1),
             footprint=mapping(fp.geometry),
         )
         if spec.center:

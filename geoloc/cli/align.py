@@ -71,7 +71,7 @@ def _print_table(result: dict) -> None:
         p = feat["properties"]
         rows += [
             ("footprint centre", f"lon {p['centre_lon']:.6f}, lat {p['centre_lat']:.6f}"),
-            ("footprint area", f"{p['area_km2']:.4g} km²"),
+            ("footprint area", f"{p['area_m2'] / 1e6:.4g} km²"),
         ]
         if result.get("uncertainty_m") is not None:
             rows.append(("centre uncertainty", f"{result['uncertainty_m']:.3g} m (95 %)"))

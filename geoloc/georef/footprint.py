@@ -27,8 +27,9 @@ class Footprint:
     center: tuple[float, float]
 
     @property
-    def area_km2(self) -> float:
-        return area_km2(self.geometry)
+    def area_m2(self) -> float:
+        """Ground area in m² (:func:`area_m2`)."""
+        return area_m2(self.geometry)
 
     def scaled(self, factor: float) -> Polygon | MultiPolygon:
         """The footprint scaled linearly about its centroid (EarthMatch's 3× success test)."""
@@ -119,9 +120,9 @@ def _to_equal_area(geom):
     return shapely.transform(geom, fn)
 
 
-def area_km2(geom) -> float:
-    """Area of a WGS84 (Multi)Polygon in km², on an equal-area projection."""
-    return float(_to_equal_area(geom).area) / 1e6
+def area_m2(geom) -> float:
+    """Area of a WGS84 (Multi)Polygon in m², on an equal-area projection."""
+    return float(_to_equal_area(geom).area)
 
 
 def iou(a, b) -> float:

@@ -75,11 +75,11 @@ def test_prior_plausibility_is_evidence_and_only_the_horizon_rejects():
     nadir_area = footprint_area_km2(0.0, 50.0, p.altitude_km)
     assert p.area_min_km2 < nadir_area < p.area_max_km2
     # A footprint of almost half a million km² is not what a 50 mm lens sees near nadir: evidence, no verdict.
-    ev = p.plausibility(473_780.0, None)
+    ev = p.plausibility(473_780.0e6, None)  # m²
     assert ev["area_excess"] == pytest.approx(math.log(473_780.0 / p.area_max_km2))
-    assert p.plausibility(nadir_area, (10.0, 20.0))["area_excess"] == 0.0
+    assert p.plausibility(nadir_area * 1e6, (10.0, 20.0))["area_excess"] == 0.0
     # The look angle that sees a point 1,650 km north is far from the recorded 10°.
-    far = p.plausibility(nadir_area, (10.0, 35.0))
+    far = p.plausibility(nadir_area * 1e6, (10.0, 35.0))
     assert far["distance_km"] == pytest.approx(1668, abs=10)
     assert far["look_tilt_gap_deg"] == pytest.approx(look_angle_deg(far["distance_km"], p.altitude_km) - 10.0)
     assert p.beyond_horizon(far["distance_km"]) == ""
@@ -87,6 +87,12 @@ def test_prior_plausibility_is_evidence_and_only_the_horizon_rejects():
     assert p.horizon_km == pytest.approx(horizon_distance_km(MAX_ALTITUDE_KM) + 30.0)
     assert 2250 < horizon_distance_km(MAX_ALTITUDE_KM) < 2330
     assert "beyond the horizon" in p.beyond_horizon(p.horizon_km + 1.0)
+    # The record's form speaks metres and m².
+    rec = p.to_dict()
+    assert rec["expected_area_m2"] == pytest.approx(p.expected_area_km2 * 1e6, abs=0.05)
+    assert rec["area_min_m2"] < nadir_area * 1e6 < rec["area_max_m2"]
+    assert rec["horizon_m"] == pytest.approx(p.horizon_km * 1000.0, abs=0.05)
+    assert not any(k.endswith(("_km", "_km2")) for k in rec)
 
 
 def test_tilt_zero_means_not_recorded():
@@ -131,7 +137,7 @@ def test_photo_like_generator_obeys_the_station_physics(tmp_path):
 
     from geoloc.astronaut.dataset import CAMERA_FILE, load_dataset
     from geoloc.demo.astronaut import generate_demo
-    from geoloc.georef.footprint import area_km2
+    from geoloc.georef.footprint import area_m2
 
     root = generate_demo(
         tmp_path / "photo-like",
@@ -148,7 +154,7 @@ def test_photo_like_generator_obeys_the_station_physics(tmp_path):
         assert q.physical_priors and q.nadir is not None
         truth = shape(json.loads((q.image.parent / "footprint.geojson").read_text())["features"][0]["geometry"])
         p = photo_prior(q.focal_mm, q.tilt_deg, q.nadir, mrf=q.mrf)
-        assert p.plausibility(area_km2(truth), q.center)["area_excess"] == 0.0
-        assert area_km2(truth) == pytest.approx(p.expected_area_km2, rel=0.25)
+        assert p.plausibility(area_m2(truth), q.center)["area_excess"] == 0.0
+        assert area_m2(truth) / 1e6 == pytest.approx(p.expected_area_km2, rel=0.25)
         d = float(distance_km(*q.center, *q.nadir))
         assert d == pytest.approx(ground_distance_km(q.tilt_deg, p.altitude_km), abs=2.0)

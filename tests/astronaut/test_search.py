@@ -61,7 +61,7 @@ def test_window_sizes_follow_the_lens(searched):
     for _spec, rec in searched.values():
         sides = rec["side_m"]
         assert sides == sorted(sides) and sides[1] == pytest.approx(
-            1000.0 * math.sqrt(rec["prior"]["expected_area_km2"]), rel=1e-3
+            math.sqrt(rec["prior"]["expected_area_m2"]), rel=1e-3
         )
         for c in rec["candidates"]:
             assert c["side_m"] in sides

@@ -82,7 +82,7 @@ def test_json_footprint_matches_independent_projection(json_result, s2_pair):
     assert props["centre_lon"] == pytest.approx(lon, abs=2e-5) and props["centre_lat"] == pytest.approx(lat, abs=2e-5)
     assert json_result["centre"] == [props["centre_lon"], props["centre_lat"]]
     # 400 px × 12.5 m (10 m / 0.8) per side ≈ 25 km².
-    assert props["area_km2"] == pytest.approx(25.0, rel=0.01)
+    assert props["area_m2"] == pytest.approx(25.0e6, rel=0.01)
     assert props["inliers"] == json_result["inliers"]
     jsonschema.Draft202012Validator(SCHEMA).validate({"type": "FeatureCollection", "features": [feat]})
 
@@ -168,7 +168,7 @@ def test_multiband_16bit_inputs(run_cli, s2_path, tmp_path):
     r = json.loads(res.stdout)
     H_true = np.array([[1.0, 0, 100], [0, 1.0, 150], [0, 0, 1]])
     assert _corner_error_px(np.array(r["homography"]), H_true, size=(300, 250)) < 1.0
-    assert r["footprint"]["properties"]["area_km2"] == pytest.approx(3.0 * 2.5, rel=0.01)
+    assert r["footprint"]["properties"]["area_m2"] == pytest.approx(3.0e6 * 2.5, rel=0.01)
 
 
 def test_rotations_report_the_homography_in_the_given_query_frame(run_cli, s2_pair, tmp_path):

@@ -58,7 +58,7 @@ def test_feature_is_rfc7946(s2_footprint):
         assert round(x, 7) == x
     assert f["properties"]["inliers"] == 42 and type(f["properties"]["inliers"]) is int
     assert f["properties"]["centre_lon"] == pytest.approx(s2_footprint.center[0], abs=1e-12)
-    assert f["properties"]["area_km2"] == pytest.approx(s2_footprint.area_km2, rel=1e-12)
+    assert f["properties"]["area_m2"] == pytest.approx(s2_footprint.area_m2, rel=1e-12)
 
 
 def test_clockwise_input_is_reoriented_and_holes_are_clockwise():

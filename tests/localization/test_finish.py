@@ -23,7 +23,7 @@ def test_a_placement_is_georeferenced_then_judged():
     loc = finish(_placed(), FixedRule(min_inliers=30), transform=T, crs=UTM)
     assert loc.status == Status.LOCALIZED and loc.judged and loc.reason == ""
     # the query's 200×100 px at half scale: 100×50 reference pixels of 10 m, 1000 m × 500 m
-    assert loc.footprint.area_km2 == pytest.approx(0.5, rel=1e-3)
+    assert loc.footprint.area_m2 == pytest.approx(500_000, rel=1e-3)
     assert loc.to_record()["reason_code"] is None
     weak = finish(_placed(12), FixedRule(min_inliers=30), transform=T, crs=UTM)
     assert weak.status == Status.WEAK and weak.reason_code == "below_threshold" and "12 inliers" in weak.reason
@@ -39,12 +39,12 @@ def test_the_pipeline_s_evidence_joins_and_an_impossible_placement_is_never_acce
     seen = []
 
     def evidence(fp, ev):
-        seen.append(fp.area_km2)
+        seen.append(fp.area_m2)
         return {**ev, "extra": 1.0}
 
     loc = finish(_placed(150), rule, transform=T, crs=UTM, evidence=evidence, impossible=lambda fp: "")
     assert loc.status == Status.LOCALIZED and loc.evidence["extra"] == 1.0 and 0.8 <= loc.p_correct <= 1.0
-    assert seen == [pytest.approx(0.5, rel=1e-3)]  # 1000 m × 500 m
+    assert seen == [pytest.approx(500_000, rel=1e-3)]  # 1000 m × 500 m
     far = finish(_placed(150), rule, transform=T, crs=UTM, impossible=lambda fp: "beyond the horizon")
     assert far.status == Status.WEAK and far.reason_code == "beyond_horizon" and far.p_correct == 0.0
     assert far.reason == "physically impossible: beyond the horizon"
