@@ -39,15 +39,15 @@ def _maxrss_mb() -> float:
 
 
 def _worker(name: str, repeats: int, n_pairs: int, device: str, size: int) -> dict:
-    from geoloc.aligners import create_aligner
     from geoloc.aligners.registry import resolve_device
     from geoloc.geometry import estimate_homography
+    from geoloc.localization.cascade import AlignerChain
     from geoloc.synthetic import MODERATE_CASES, corner_error, make_pair
 
     cases = {c.name: c for c in MODERATE_CASES}
     timing_pairs = [make_pair(cases[TIMING_CASES[i % len(TIMING_CASES)]], size=size, rank=i) for i in range(n_pairs)]
     moderate_pairs = [make_pair(c, size=size) for c in MODERATE_CASES]
-    aligner = create_aligner(name, device=resolve_device(device))
+    aligner = AlignerChain.from_spec(name, device=resolve_device(device)).aligner
     rss0 = _maxrss_mb()
     load = round(os.getloadavg()[0], 2)  # each aligner runs at its own time: the load it met
 

@@ -26,9 +26,10 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
 
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.demo.astronaut import ensure_demo
+    from geoloc.localization.cascade import AlignerChain
 
     out = Path(args.out)
     data = ensure_demo(out / "demo-data", n_queries=args.queries)
@@ -41,7 +42,7 @@ def main() -> None:
     }
     for name in ("earthmatch-aims", "earthmatch-exact"):
         protocol = load_protocol(name)
-        aligner = make_aligner(args.aligner, protocol, args.device)
+        aligner = AlignerChain.from_spec(args.aligner, protocol.aligners, args.device, protocol.cascade)
         run_dir = out / name
         shutil.rmtree(run_dir, ignore_errors=True)
         t0 = time.perf_counter()

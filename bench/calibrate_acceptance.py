@@ -49,13 +49,14 @@ def _judge_query(cands: list[dict], policy, order: list[str]) -> tuple[str, bool
 def main() -> None:
     from geoloc.astronaut.calibrate import calibrate_candidates
     from geoloc.astronaut.dataset import load_dataset
-    from geoloc.astronaut.pipeline import make_aligner, run_calibration
+    from geoloc.astronaut.pipeline import run_calibration
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.astronaut.specs import Dataset
     from geoloc.config.cascade import parse_chain
     from geoloc.demo.astronaut import STATION_SPECS, ensure_demo
     from geoloc.errors import InputError
     from geoloc.localization.acceptance import FixedRule
+    from geoloc.localization.cascade import AlignerChain
     from geoloc.sampledata import shared_data_dir
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -88,7 +89,7 @@ def main() -> None:
 
     gen_records, real_records, orders = [], [], []
     for spec in args.cascades.split(","):
-        aligner = make_aligner(spec, protocol, "cpu")
+        aligner = AlignerChain.from_spec(spec, protocol.aligners, mode=protocol.cascade)
         tag = spec.replace(">", "G").replace("+", "P")
         run_calibration(generated, aligner, protocol, out / f"generated-{tag}", resume=True)
         gen_records += _records(out / f"generated-{tag}")

@@ -84,11 +84,11 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
 def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
     from geoloc.config.match import MatchSettings
     from geoloc.localization import AcceptancePolicy, FixedRule, localize
-    from geoloc.localization.cascade import create_aligners
+    from geoloc.localization.cascade import AlignerChain
     from geoloc.localization.record import Status
     from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
 
-    aligner = create_aligners(spec, None if "+" not in spec else {"cascade": "first", "aligners": {}}, "cpu")
+    aligner = AlignerChain.from_spec(spec)
     settings = MatchSettings(rotation_search="auto", photometric=photometric)
     policy = AcceptancePolicy(FixedRule(min_inliers=min_inliers))
     cases = MODERATE_CASES + HARD_CASES

@@ -80,10 +80,11 @@ def build_pairs(sets: list[Path], n_cross: int, seed: int):
 
 
 def calibration_records(dataset, protocol, out: Path) -> list[dict]:
-    from geoloc.astronaut.pipeline import make_aligner, run_calibration
+    from geoloc.astronaut.pipeline import run_calibration
     from geoloc.errors import InputError
+    from geoloc.localization.cascade import AlignerChain
 
-    aligner = make_aligner(protocol.aligner, protocol)
+    aligner = AlignerChain.from_spec(protocol.aligner, protocol.aligners, "auto", protocol.cascade)
     try:
         run_calibration(dataset, aligner, protocol, out, resume=(out / "run.json").is_file())
     except InputError as exc:  # the per-aligner fit of the calibration run itself is not needed here

@@ -79,17 +79,18 @@ def worker(args) -> dict:
         "cv2_threads": cv2.getNumThreads(),
     }
     if args.worker == "sift":
-        from geoloc.aligners.registry import create_aligner
+        from geoloc.aligners.classical import SiftAligner
 
-        al = create_aligner("sift")
+        al = SiftAligner()
         res = al.align(q, r)
         info["matches"] = len(res)
         ms = _time(lambda: al.align(q, r), args.repeats)
     elif args.worker == "loretta-aligner":
-        from geoloc.aligners.registry import create_aligner
+        from geoloc.aligners.classical import SiftAligner
+        from geoloc.aligners.loretta import LorettaAligner
 
-        al = create_aligner("loretta", {"weights": args.weights, "input_size": args.size}, device=device)
-        sift = create_aligner("sift")
+        al = LorettaAligner({"weights": args.weights, "input_size": args.size}, device=device)
+        sift = SiftAligner()
         res = al.align(q, r)
         info["matches"] = len(res)
         info["checkpoint_mb"] = round(os.path.getsize(args.weights) / 1e6, 2)

@@ -24,10 +24,10 @@ def main() -> None:
 
     import torch
 
-    from geoloc.aligners import create_aligner
+    from geoloc.aligners.loretta import LorettaAligner
     from geoloc.levirgm.dataset import torch_dataset
 
-    aligner = create_aligner("loretta", {"weights": args.weights} if args.weights else None)
+    aligner = LorettaAligner({"weights": args.weights} if args.weights else None)
     ds = torch_dataset(args.data, args.split)
     n = len(ds)
 

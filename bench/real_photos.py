@@ -83,8 +83,9 @@ def run_protocols(specs: list[str], sets: list[Path], out: Path) -> dict:
     """Every set with every protocol (``NAME`` or ``NAME:ALIGNER``), the protocols taking turns set by set, their
     order reversed from one set to the next, so that a machine whose load drifts weighs on all alike; seconds
     are those of this call."""
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import load_protocol
+    from geoloc.localization.cascade import AlignerChain
     from geoloc.run.parallel import open_executor
 
     runs = {}
@@ -92,7 +93,7 @@ def run_protocols(specs: list[str], sets: list[Path], out: Path) -> dict:
         rest, _, threads = spec.partition("@")
         name, _, aligner_name = rest.partition(":")
         protocol = load_protocol(name)
-        aligner = make_aligner(aligner_name or protocol.aligner, protocol)
+        aligner = AlignerChain.from_spec(aligner_name or protocol.aligner, protocol.aligners, "auto", protocol.cascade)
         runs[spec] = (protocol, aligner, int(threads or 1), [], [0.0])
     for i, s in enumerate(sets):
         for spec in specs if i % 2 == 0 else specs[::-1]:

@@ -15,9 +15,9 @@ import json
 
 import numpy as np
 
-from geoloc.aligners import create_aligner
 from geoloc.aligners.registry import available
 from geoloc.geometry.verify import estimate_homography
+from geoloc.localization.cascade import AlignerChain
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
 
@@ -34,7 +34,7 @@ def main() -> None:
         if not available(name):
             out["aligners"][name] = {"unavailable": available(name).reason}
             continue
-        al = create_aligner(name)
+        al = AlignerChain.from_spec(name).aligner
         rows = []
         for a in angles:
             ok, inl = 0, []

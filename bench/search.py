@@ -29,11 +29,11 @@ from pathlib import Path
 CHILD = r"""
 import json, sys, time
 from geoloc.astronaut.search import SearchSettings, run_search
-from geoloc.astronaut.pipeline import make_aligner
 from geoloc.astronaut.protocol import load_protocol
+from geoloc.localization.cascade import AlignerChain
 import cv2, rasterio
 protocol = load_protocol("earthmatch-aims")
-aligner = make_aligner("sift", protocol, "cpu")
+aligner = AlignerChain.from_spec("sift", protocol.aligners)
 before = status_kb("VmRSS")
 reset_peak_rss()
 t0 = time.perf_counter()

@@ -106,8 +106,8 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from geoloc.aligners.registry import create_aligner
     from geoloc.evaluation.runner import PairResult, dense_warp, score_warp, summarize
+    from geoloc.localization.cascade import AlignerChain
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -117,7 +117,7 @@ def main(argv=None) -> int:
         ds, n = dataset(args, tmp)
         pairs = [ds[i] for i in range(n)]
         decode_ms = [1000 * decode(ds, i) for i in range(n)]
-    aligners = {name: create_aligner(al, cfg) for name, al, cfg in variants}
+    aligners = {name: AlignerChain.from_spec(al, {al: cfg}).aligner for name, al, cfg in variants}
     for a in aligners.values():
         a.align(pairs[0].ref, pairs[0].sen)  # warm-up: lazy imports, weights, kernels
     rows = {name: [] for name in aligners}

@@ -27,15 +27,14 @@ def main() -> None:
     import numpy as np
     import torch
 
-    from geoloc.aligners import create_aligner
-    from geoloc.aligners.loretta import _to_tensor
+    from geoloc.aligners.loretta import LorettaAligner, _to_tensor
     from geoloc.levirgm.dataset import LevirGMDataset
     from geoloc.models.loretta import model as model_module
     from geoloc.models.loretta.quarter_turns import confidence, turn_affine
 
     model_module.SEARCH_STOP_CONFIDENCE = 2.0  # the exhaustive search: no confidence stops it
     ds = LevirGMDataset(args.data, args.split)
-    al = create_aligner("loretta")
+    al = LorettaAligner()
     model, size = al.model, al.config.input_size
     wrong, right, guesses = [], [], []
     for i in range(len(ds)):

@@ -21,7 +21,7 @@ from geoloc.georef.footprint import densify_ring
 from geoloc.georef.geojson import footprint_feature
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
-from geoloc.localization import build_chain, localize
+from geoloc.localization import AlignerChain, localize
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.record import SCHEMA_VERSION, placed_fields
 from geoloc.plotting import draw_matches, write_png
@@ -81,7 +81,7 @@ def align_pair(
         reference.require_georeference()
     t_setup = time.perf_counter()
     try:  # the device is resolved by aligners that use one: "auto" must not import torch for SIFT
-        chain = build_chain(protocol.aligner, protocol.aligners.get, device, protocol.cascade)
+        chain = AlignerChain.from_spec(protocol.aligner, protocol.aligners, device, protocol.cascade)
     except ImportError as exc:
         raise AlignerUnavailableError(
             f"aligner {protocol.aligner!r} cannot be imported: {exc}",

@@ -11,11 +11,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from geoloc.aligners.registry import resolve_device
 from geoloc.alignment import AlignProtocol
 from geoloc.astronaut.dataset import read_query_folder
 from geoloc.astronaut.layout import is_candidate_name
-from geoloc.astronaut.pipeline import make_aligner
 from geoloc.astronaut.protocol import Protocol
 from geoloc.astronaut.specs import CandidateSpec, QuerySpec
 from geoloc.astronaut.verify import QueryOutcome, verify_query
@@ -24,7 +22,7 @@ from geoloc.errors import InputError
 from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy
-from geoloc.localization.cascade import build_chain, create_aligners
+from geoloc.localization.cascade import AlignerChain
 from geoloc.localization.core import Localization, Placement, localize
 from geoloc.uav.localize import localize_frame as _localize_frame
 from geoloc.uav.localize import read_frame
@@ -54,7 +52,7 @@ def align(
     qry = GeoRaster.open(query) if isinstance(query, (str, Path)) else query
     georef = isinstance(ref, GeoRaster) and ref.transform is not None and ref.crs is not None
     return localize(
-        build_chain(proto.aligner, proto.aligners.get, resolve_device(device), proto.cascade),
+        AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade),
         qry,
         ref,
         settings=proto.match,
@@ -114,7 +112,7 @@ def localize_photo(
             cloud_pct=cloud_pct,
             nadir=nadir,
         )
-    al = make_aligner(proto.aligner, proto, device)
+    al = AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade)
     return verify_query(spec, al, proto, AcceptancePolicy.from_settings(proto.acceptance))
 
 
@@ -145,7 +143,7 @@ def localize_frame(
     pixels = read_frame(frame) if isinstance(frame, (str, Path)) else prepare_image(frame).image
     raster = GeoRaster.open(tile).require_georeference() if isinstance(tile, (str, Path)) else tile
     name = Path(raster.path).stem if getattr(raster, "path", None) else "tile"
-    al = create_aligners(proto.aligner, proto.aligner_config(proto.aligner), resolve_device(device))
+    al = AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade)
     return _localize_frame(
         pixels,
         Tile(name, raster),

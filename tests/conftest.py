@@ -166,13 +166,14 @@ def uav_export_run(uav_demo, tmp_path_factory):
 def astronaut_export_run(astronaut_demo, tmp_path_factory):
     """:func:`astronaut_demo` localized by SIFT with --export geotiff in the candidates' own CRS (EPSG:3857):
     the run folder."""
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.export.item import ExportSettings
+    from geoloc.localization.cascade import AlignerChain
 
     demo, protocol = astronaut_demo
     out = tmp_path_factory.mktemp("astro-run")
     protocol = protocol.replace(export=ExportSettings(formats=("geotiff",)))
-    run_astronaut(demo, protocol, out_dir=out, aligner=make_aligner("sift", protocol, "cpu"))
+    run_astronaut(demo, protocol, out_dir=out, aligner=AlignerChain.from_spec("sift", protocol.aligners))
     return out
 
 

@@ -146,9 +146,10 @@ def test_uav_sigkill_then_resume_equals_an_uninterrupted_run(uav_flight, uav_ref
 @pytest.fixture(scope="module")
 def astro(tmp_path_factory):
     """6 generated queries × 3 candidates at 256 px, a protocol file at that size, and an uninterrupted run."""
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.demo.astronaut import generate_demo
+    from geoloc.localization.cascade import AlignerChain
 
     root = tmp_path_factory.mktemp("astro")
     data = generate_demo(root / "data", seed=2, n_queries=6, query_size=256, surround_size=384, n_candidates=3)
@@ -158,7 +159,7 @@ def astro(tmp_path_factory):
     proto_file.write_text(preset.replace("image_size = 512", "image_size = 256"))
     proto = load_protocol(proto_file).replace(aligner="sift")  # as `--aligner sift` resolves it
     ref = root / "ref"
-    run_astronaut(data, out_dir=ref, protocol=proto, aligner=make_aligner("sift", proto, "cpu"))
+    run_astronaut(data, out_dir=ref, protocol=proto, aligner=AlignerChain.from_spec("sift", proto.aligners))
     return data, proto_file, ref
 
 

@@ -1,7 +1,7 @@
 """Pluggable aligners behind one contract: ``align(query, reference) -> Correspondences``."""
 
 from geoloc.aligners.base import Aligner, Availability, Correspondences, DetectorAligner, Features
-from geoloc.aligners.registry import available, create_aligner, list_aligners, register
+from geoloc.aligners.registry import available, list_aligners, register
 
 __all__ = [
     "Aligner",
@@ -10,7 +10,6 @@ __all__ = [
     "DetectorAligner",
     "Features",
     "available",
-    "create_aligner",
     "list_aligners",
     "register",
 ]

@@ -74,11 +74,6 @@ def available(name: str, config=None) -> Availability:
     return cls.availability(cfg)
 
 
-def create_aligner(name: str, config=None, device: str = "cpu") -> Aligner:
-    """Instantiate aligner ``name`` with ``config`` (dict or its Config) on ``device``."""
-    return get_aligner_class(name)(config, device=device)
-
-
 def resolve_device(device: str | None) -> str:
     """``"auto"``/None → ``"cuda"`` when torch sees a GPU, else ``"cpu"``; anything else is returned as is."""
     if device not in (None, "auto"):

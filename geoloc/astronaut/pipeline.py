@@ -16,7 +16,6 @@ from typing import Callable
 
 import numpy as np
 
-from geoloc.aligners.registry import resolve_device
 from geoloc.astronaut.calibrate import calibrate_candidates, check_disjoint
 from geoloc.astronaut.dataset import Dataset, QuerySpec, load_dataset
 from geoloc.astronaut.outputs import write_outputs
@@ -31,7 +30,7 @@ from geoloc.geometry.rotation import scale_homography
 from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, never_accept
-from geoloc.localization.cascade import AlignerSpec, create_aligners
+from geoloc.localization.cascade import AlignerChain, AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, Status, placed_fields
 from geoloc.run.atomicio import atomic_write_text
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
@@ -40,11 +39,6 @@ from geoloc.run.safepath import safe_stem
 
 #: run.json keys that must match for ``--resume``.
 RESUME_KEYS = ("protocol", "aligner", "threshold", "dataset", "acceptance")
-
-
-def make_aligner(name: str, protocol: Protocol, device: str = "auto"):
-    """Aligner ``name``, or for ``a+b`` the cascade (geoloc.localization.cascade), with the protocol's settings."""
-    return create_aligners(name, protocol.aligner_config(name), resolve_device(device))
 
 
 def placed_photo(
@@ -226,10 +220,9 @@ def job_aligner(protocol: Protocol, aligner=None, device: str = "auto", executor
     per_worker = executor is not None and executor.needs_recipe
     if aligner is not None:
         return AlignerSpec.from_aligner(aligner) if per_worker and not isinstance(aligner, Recipe) else aligner
-    name = protocol.aligner
     if per_worker:
-        return AlignerSpec.of(name, protocol.aligner_config(name), device)
-    return make_aligner(name, protocol, device)
+        return AlignerSpec.of(protocol.aligner, protocol.aligners, device, protocol.cascade)
+    return AlignerChain.from_spec(protocol.aligner, protocol.aligners, device, protocol.cascade)
 
 
 def run_astronaut(

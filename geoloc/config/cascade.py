@@ -1,6 +1,6 @@
 """How an aligner spec is spelled, in a preset's ``aligner`` and on the command line (``--aligner``): one name,
 ``sift+loretta`` (a cascade: tried in order) or ``loretta>sift`` (the one after ``>`` starts from the placements
-of the one before it); and the settings a spec is built from (:mod:`geoloc.localization.cascade` runs it)."""
+of the one before it); :mod:`geoloc.localization.cascade` builds and runs it."""
 
 from __future__ import annotations
 
@@ -44,13 +44,3 @@ def parse_aligner_spec(spec) -> list[str]:
 def chain_name(entries) -> str:
     """(name, guided) pairs → the spec they spell: ``sift+loretta>sift``."""
     return "".join(("" if i == 0 else ">" if guided else "+") + name for i, (name, guided) in enumerate(entries))
-
-
-def cascade_config(spec: str, configs: dict, mode: str = "first") -> dict:
-    """The config an aligner spec is built from: one aligner's settings from ``configs`` (name → settings), or
-    for a cascade ``{"cascade": mode, "aligners": {name: settings, ...}}`` (what
-    :func:`geoloc.localization.cascade.create_aligners` and a Dask worker take)."""
-    names = parse_aligner_spec(spec)
-    if len(parse_chain(spec)) == 1:
-        return dict(configs.get(names[0], {}))
-    return {"cascade": mode, "aligners": {n: dict(configs.get(n, {})) for n in names}}

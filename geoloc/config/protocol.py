@@ -13,7 +13,7 @@ import os
 from typing import Any, Callable, ClassVar, Mapping, TypeVar
 
 from geoloc.config.acceptance import AcceptanceSettings
-from geoloc.config.cascade import cascade_config
+from geoloc.config.cascade import parse_aligner_spec, parse_chain
 from geoloc.config.frozen import FrozenConfig, check_value
 from geoloc.config.match import MatchSettings
 from geoloc.config.presets import parse_preset, read_preset
@@ -67,10 +67,13 @@ class PipelineProtocol:
     def replace(self: P, **changes) -> P:
         return dataclasses.replace(self, **changes)
 
-    def aligner_config(self, name: str | None = None, cascade: str | None = None) -> dict:
-        """Settings of aligner ``name`` (default: the protocol's); for a cascade (``a+b``) the cascade's, in mode
-        ``cascade`` (default: the preset's) — see :func:`geoloc.config.cascade.cascade_config`."""
-        return cascade_config(name or self.aligner, self.aligners, cascade or self.cascade)
+    def aligner_config(self) -> dict:
+        """What a run file records of the aligner's settings (a UAV ``run.json``'s ``aligner_config``, compared on
+        resume): one aligner's table, or for a cascade ``{"cascade": mode, "aligners": {name: table, ...}}``."""
+        names = parse_aligner_spec(self.aligner)
+        if len(parse_chain(self.aligner)) == 1:
+            return dict(self.aligners.get(names[0], {}))
+        return {"cascade": self.cascade, "aligners": {n: dict(self.aligners.get(n, {})) for n in names}}
 
 
 def parse_protocol(schema: type[P], values: dict, where: str, name_or_path: str | os.PathLike) -> P:

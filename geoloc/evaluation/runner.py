@@ -15,12 +15,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from geoloc.aligners.registry import create_aligner
 from geoloc.config.frozen import FrozenConfig, setting
 from geoloc.errors import GeolocError
 from geoloc.evaluation import metrics as M
 from geoloc.geometry.verify import estimate_affine, estimate_homography
 from geoloc.levirgm.tps import ThinPlateSpline
+from geoloc.localization.cascade import AlignerChain
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,7 +113,7 @@ def run_benchmark(
     pairs = list(dataset)
     results = []
     for name in methods:
-        aligner = create_aligner(name, (aligner_configs or {}).get(name), device=device)
+        aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
         if pairs:  # warm-up (lazy weights, JIT, caches), untimed
             try:
                 aligner.align(pairs[0].ref, pairs[0].sen)

@@ -3,7 +3,7 @@ views (rotation, scale, photometric normalization) → match → homography → 
 → footprint, through one aligner or a cascade."""
 
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule, fit_rule
-from geoloc.localization.cascade import AlignerChain, Attempt, build_chain
+from geoloc.localization.cascade import AlignerChain, Attempt
 from geoloc.localization.core import Localization, Placement, localize
 
 __all__ = [
@@ -14,7 +14,6 @@ __all__ = [
     "FixedRule",
     "Localization",
     "Placement",
-    "build_chain",
     "fit_rule",
     "localize",
 ]

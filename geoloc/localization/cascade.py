@@ -14,15 +14,22 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from typing import Callable, Iterable
+from typing import Callable, Iterable, Mapping
 
 from geoloc.aligners.base import Aligner
-from geoloc.aligners.registry import create_aligner, get_aligner_class, resolve_device
+from geoloc.aligners.registry import get_aligner_class
 from geoloc.config.cascade import chain_name, parse_aligner_spec, parse_chain
+from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import AlignerUnavailableError, ConfigError, GeolocError
 from geoloc.localization.record import Status
 
 MODES = ("first", "best")
+
+
+def check_mode(mode: str) -> None:
+    """A :class:`ConfigError` for a cascade mode that is not one of :data:`MODES`."""
+    if mode not in MODES:
+        raise ConfigError(f"cascade mode must be one of {', '.join(MODES)}, not {mode!r}")
 
 
 @dataclasses.dataclass
@@ -41,8 +48,7 @@ class AlignerChain:
     mode: str = "first"
 
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise ConfigError(f"cascade mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+        check_mode(self.mode)
 
     @property
     def name(self) -> str:
@@ -57,13 +63,17 @@ class AlignerChain:
         return next((a.device for a in self.aligners), "cpu")
 
     @property
-    def config(self) -> dict:
-        """The :func:`~geoloc.config.cascade.cascade_config` this chain is rebuilt from (a Dask worker builds its
-        own)."""
-        return {
-            "cascade": self.mode,
-            "aligners": {e.name: e.aligner.config.to_dict() for e in self.entries if e.aligner is not None},
-        }
+    def aligner(self) -> Aligner:
+        """The one aligner of a one-entry chain (what code that calls ``align`` itself needs)."""
+        if len(self.entries) != 1:
+            raise ConfigError(
+                f"{self.name} is a cascade of {len(self.entries)} aligners, not one aligner",
+                hint="give one aligner name, or run the chain through geoloc.localization.localize",
+            )
+        entry = self.entries[0]
+        if entry.aligner is None:
+            raise AlignerUnavailableError(f"aligner {entry.name!r} is unavailable: {entry.unavailable}")
+        return entry.aligner
 
     @classmethod
     def of(cls, aligner, mode: str = "first") -> "AlignerChain":
@@ -72,43 +82,41 @@ class AlignerChain:
             return aligner
         return cls([ChainEntry(aligner.name, aligner)], mode)
 
+    @classmethod
+    def from_spec(
+        cls,
+        spec: str,
+        configs: Mapping[str, dict | FrozenConfig] | None = None,
+        device: str | None = "cpu",
+        mode: str = "first",
+    ) -> "AlignerChain":
+        """The aligners of ``spec`` (``sift``, ``sift+loretta``, ``loretta>sift``), each with its settings from
+        ``configs`` (name → dict or Config, a protocol's ``aligners`` table; a name absent: its defaults), on
+        ``device`` (``"auto"``/None: each aligner that uses a device resolves it, so a SIFT chain never imports
+        torch), tried in ``mode`` (``first`` or ``best``).
 
-def build_chain(
-    spec, config_for: Callable[[str], dict | None], device: str = "cpu", mode: str = "first"
-) -> AlignerChain:
-    """Create the aligners of ``spec``; ``config_for(name)`` gives each one's settings.
-
-    A single aligner that is unavailable raises (nothing could run); inside a cascade it becomes an entry with
-    its reason. Unknown names always raise.
-    """
-    parsed = parse_chain(spec)
-    names = parse_aligner_spec(spec)
-    made: dict[str, ChainEntry] = {}
-    for name in names:
-        get_aligner_class(name)  # UnknownNameError for a typo, in any position
-        try:
-            made[name] = ChainEntry(name, create_aligner(name, config_for(name), device))
-        except (AlignerUnavailableError, ImportError) as exc:
-            if len(parsed) == 1:
-                raise
-            made[name] = ChainEntry(name, None, str(getattr(exc, "message", exc)))
-    if not any(e.aligner for e in made.values()):
-        raise AlignerUnavailableError(
-            f"no aligner of {chain_name(parsed)} is available: "
-            + "; ".join(f"{e.name}: {e.unavailable}" for e in made.values())
-        )
-    entries = [dataclasses.replace(made[name], guided=guided) for name, guided in parsed]
-    return AlignerChain(entries, mode)
-
-
-def create_aligners(spec: str, config: dict | None = None, device: str = "cpu"):
-    """An aligner, or for ``a+b`` an :class:`AlignerChain`, from the config
-    :func:`~geoloc.config.cascade.cascade_config` gives."""
-    parsed = parse_chain(spec)
-    if len(parsed) == 1:
-        return create_aligner(parsed[0][0], config, device)
-    config = config or {}
-    return build_chain(spec, lambda n: config.get("aligners", {}).get(n), device, config.get("cascade", "first"))
+        Unknown names raise in any position. A single aligner that is unavailable raises (nothing could run);
+        inside a cascade it becomes an entry with its reason, and a cascade with none available raises.
+        """
+        parsed = parse_chain(spec)
+        configs = configs or {}
+        device = "auto" if device is None else device
+        made: dict[str, ChainEntry] = {}
+        for name in parse_aligner_spec(spec):
+            aligner_class = get_aligner_class(name)  # UnknownNameError for a typo, in any position
+            try:
+                made[name] = ChainEntry(name, aligner_class(configs.get(name), device=device))
+            except (AlignerUnavailableError, ImportError) as exc:
+                if len(parsed) == 1:
+                    raise
+                made[name] = ChainEntry(name, None, str(getattr(exc, "message", exc)))
+        if not any(e.aligner for e in made.values()):
+            raise AlignerUnavailableError(
+                f"no aligner of {chain_name(parsed)} is available: "
+                + "; ".join(f"{e.name}: {e.unavailable}" for e in made.values())
+            )
+        entries = [dataclasses.replace(made[name], guided=guided) for name, guided in parsed]
+        return cls(entries, mode)
 
 
 @dataclasses.dataclass
@@ -193,28 +201,50 @@ def summarize_attempts(attempts: Iterable[Attempt]) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class AlignerSpec:
-    """What a worker needs to build an aligner (a :class:`geoloc.run.parallel.Recipe`): registry name (or cascade),
-    config (canonical JSON) and device."""
+    """What a worker or thread builds its own :class:`AlignerChain` from (a :class:`geoloc.run.parallel.Recipe`):
+    the aligner spec, each of its aligners' settings (name → settings, canonical JSON), the device and the
+    cascade mode — the arguments of :meth:`AlignerChain.from_spec`."""
 
-    name: str
-    config_json: str = "{}"
+    spec: str
+    configs_json: str = "{}"
     device: str = "cpu"
+    mode: str = "first"
 
     @classmethod
-    def of(cls, name: str, config=None, device: str = "cpu") -> "AlignerSpec":
-        cfg = config.to_dict() if hasattr(config, "to_dict") else dict(config or {})
-        return cls(name, json.dumps(cfg, sort_keys=True, default=list), device)
+    def of(
+        cls,
+        spec: str,
+        configs: Mapping[str, dict | FrozenConfig] | None = None,
+        device: str = "cpu",
+        mode: str = "first",
+    ) -> "AlignerSpec":
+        """The recipe of ``AlignerChain.from_spec(spec, configs, device, mode)``, canonical (recipes of the same
+        chain are equal): the spec as the chain names it, and only the settings of its own aligners (a name
+        without settings: its defaults)."""
+        configs = configs or {}
+        kept = {n: configs[n] for n in parse_aligner_spec(spec) if configs.get(n)}
+        canonical = {n: c.to_dict() if isinstance(c, FrozenConfig) else dict(c) for n, c in kept.items()}
+        return cls(chain_name(parse_chain(spec)), json.dumps(canonical, sort_keys=True, default=list), device, mode)
 
     @classmethod
     def from_aligner(cls, aligner) -> "AlignerSpec":
-        return cls.of(aligner.name, aligner.config, aligner.device)
+        """The recipe of a built :class:`AlignerChain` or a bare aligner (its name, config and device)."""
+        chain = AlignerChain.of(aligner)
+        configs = {e.name: e.aligner.config for e in chain.entries if e.aligner is not None}
+        return cls.of(chain.name, configs, chain.device, chain.mode)
 
-    def create(self):
-        """The aligner, on this machine's device (``"auto"`` resolves where it runs)."""
-        return create_aligners(self.name, json.loads(self.config_json), device=resolve_device(self.device))
+    @property
+    def name(self) -> str:
+        """The chain's name (what records and run files show)."""
+        return chain_name(parse_chain(self.spec))
+
+    def create(self) -> AlignerChain:
+        """The chain, on this machine's device (``"auto"`` resolves where it runs)."""
+        return AlignerChain.from_spec(self.spec, json.loads(self.configs_json), self.device, self.mode)
 
     def check(self) -> None:
-        """Every name known and every config valid (a cascade's each), before any worker builds one."""
-        cfg = json.loads(self.config_json)
-        for name in parse_aligner_spec(self.name):
-            get_aligner_class(name).Config.from_dict(cfg["aligners"].get(name) if "+" in self.name else cfg)
+        """Every name known, every config valid and the mode known, before any worker builds one."""
+        check_mode(self.mode)
+        configs = json.loads(self.configs_json)
+        for name in parse_aligner_spec(self.spec):
+            get_aligner_class(name).Config.from_dict(configs.get(name))

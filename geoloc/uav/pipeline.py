@@ -230,9 +230,9 @@ def run_uav(
     executor = executor or SerialExecutor()
     aligner_config = protocol.aligner_config()
     thresholds_m = tuple(float(t) for t in protocol.evaluation.thresholds_m)
-    aligner = AlignerSpec.of(protocol.aligner, aligner_config, device)
+    aligner = AlignerSpec.of(protocol.aligner, protocol.aligners, device, protocol.cascade)
     if not executor.distributed:  # built here, so an unavailable aligner fails before any frame
-        aligner = AlignerSpec.of(protocol.aligner, aligner_config, resolve_device(device))
+        aligner = AlignerSpec.of(protocol.aligner, protocol.aligners, resolve_device(device), protocol.cascade)
         executor.aligner(aligner)  # the executor keeps it for the first items
     by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
     exporter = Exporter.for_run(out_dir, protocol.export, resume)

@@ -24,7 +24,9 @@ import functools
 import numpy as np
 import pytest
 
-from geoloc.aligners import available, create_aligner
+from geoloc.aligners import available
+from geoloc.aligners.classical import SiftAligner, SiftNNAligner
+from geoloc.aligners.registry import get_aligner_class
 from geoloc.geometry import estimate_homography
 from geoloc.geometry.rotation import rotate90
 from geoloc.synthetic import HARD_CASES, MODERATE_CASES, corner_error, load_real_crop, make_pair
@@ -40,7 +42,7 @@ def _pair(name):
 
 @functools.lru_cache(maxsize=None)
 def _aligner(name):
-    return create_aligner(name)
+    return get_aligner_class(name)()
 
 
 @functools.lru_cache(maxsize=None)
@@ -135,7 +137,7 @@ def test_akaze_reports_why_it_is_unavailable():
 def test_sift_nn_is_ratio_075_without_mutual_check_and_sift_is_mutual_080():
     c_nn, _, _, n_query = _solve("sift-nn", "rot90")
     pair = _pair("rot90")
-    plain = create_aligner("sift-nn", {"ratio": 1.0})  # no ratio test: one match per query keypoint
+    plain = SiftNNAligner({"ratio": 1.0})  # no ratio test: one match per query keypoint
     c_all = plain.match(plain.extract(pair.query, pair.query_mask), plain.extract(pair.reference))
     assert len(c_all) == n_query and len(c_nn) < n_query
     assert (c_nn.confidence > 1 - 0.75 - 1e-6).all()  # confidence = 1 - d1/d2 with d1/d2 < 0.75
@@ -204,24 +206,24 @@ def test_featureless_inputs_give_empty_typed_results(name, kind):
 
 def test_low_texture_needs_a_lower_contrast_threshold():
     flat = (load_real_crop("s2-b04", 256).astype(np.float32) * 0.08 + 100).astype(np.uint8)
-    default = create_aligner("sift").extract(flat)
-    sensitive = create_aligner("sift", {"contrast_threshold": 0.005}).extract(flat)
+    default = SiftAligner().extract(flat)
+    sensitive = SiftAligner({"contrast_threshold": 0.005}).extract(flat)
     assert len(sensitive) > 3 * max(len(default), 1)
 
 
 @pytest.mark.parametrize("name", ["sift", "orb"])
 def test_keypoint_budget(name):
     img = load_real_crop("s2-b04", 512)
-    feats = create_aligner(name, {"max_keypoints": 300}).extract(img)
+    feats = get_aligner_class(name)({"max_keypoints": 300}).extract(img)
     assert 0 < len(feats) <= 300
     if name == "sift":  # SIFT keeps the strongest responses (ORB spreads its budget over pyramid levels)
-        full = create_aligner(name).extract(img)
+        full = get_aligner_class(name)().extract(img)
         assert feats.scores.min() >= np.quantile(full.scores, 0.5)
 
 
 def test_upright_sift_is_not_rotation_invariant():
     img = load_real_crop("s2-b04", 256)
-    upright = create_aligner("sift", {"upright": True})
+    upright = SiftAligner({"upright": True})
     fr = upright.extract(img)
     same = upright.match(upright.extract(img), fr)
     turned = upright.match(upright.extract(rotate90(img, 1)), fr)

@@ -8,8 +8,9 @@ import functools
 import numpy as np
 import pytest
 
-from geoloc.aligners import Correspondences, DetectorAligner, Features, available, create_aligner, list_aligners
+from geoloc.aligners import Correspondences, DetectorAligner, Features, available, list_aligners
 from geoloc.aligners.base import Aligner
+from geoloc.aligners.classical import AkazeAligner
 from geoloc.aligners.registry import get_aligner_class
 from geoloc.errors import AlignerUnavailableError, ConfigError
 from geoloc.synthetic import PairCase, make_pair
@@ -52,7 +53,7 @@ def test_class_metadata(name):
 def test_align_returns_the_contract_types(name):
     _require(name)
     pair = _pair()
-    al = create_aligner(name, device="cpu")
+    al = get_aligner_class(name)(device="cpu")
     c = al.align(pair.query, pair.reference, query_mask=pair.query_mask)
     assert isinstance(c, Correspondences) and len(c) > 20
     n = len(c)
@@ -70,7 +71,7 @@ def test_align_returns_the_contract_types(name):
 def test_extract_and_match_equal_align(name):
     _require(name)
     pair = _pair()
-    al = create_aligner(name)
+    al = get_aligner_class(name)()
     fq, fr = al.extract(pair.query, pair.query_mask), al.extract(pair.reference)
     assert isinstance(fq, Features) and fq.image_size == (256, 256)
     dim, dtype = DESCRIPTOR[name]
@@ -88,7 +89,7 @@ def test_extract_and_match_equal_align(name):
 def test_rgb_and_uint16_inputs_are_accepted(name):
     _require(name)
     pair = _pair()
-    al = create_aligner(name)
+    al = get_aligner_class(name)()
     rgb = np.repeat(pair.reference[..., None], 3, axis=2)
     c = al.align(rgb, pair.reference.astype(np.uint16) * 40)
     assert len(c) > 50 and c.query_size == (256, 256)
@@ -104,7 +105,7 @@ def test_config_rejects_unknown_keys_and_bad_values(name):
     with pytest.raises(ConfigError):
         cls.Config.from_dict({"ratio": 1.5})
     with pytest.raises(ConfigError):
-        create_aligner(name, {"no_such_key": 1})
+        cls({"no_such_key": 1})
 
 
 @pytest.mark.parametrize("name", CLASSICAL)
@@ -132,4 +133,4 @@ def test_unavailable_aligner_raises_with_reason(monkeypatch):
     status = available("akaze")
     assert not status and "AKAZE" in status.reason
     with pytest.raises(AlignerUnavailableError, match="AKAZE"):
-        create_aligner("akaze")
+        AkazeAligner()

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from geoloc.aligners.loretta import LorettaAligner, affine_to_pixels
-from geoloc.aligners.registry import available, create_aligner
+from geoloc.aligners.registry import available
 from geoloc.errors import AlignerUnavailableError, ConfigError
 
 
@@ -35,7 +35,7 @@ def test_unavailable_without_weights(tmp_path):
     assert not status and f"weights not found at {tmp_path / 'none.pt'}" in status.reason
     assert "geoloc train" in status.reason
     with pytest.raises(AlignerUnavailableError):
-        create_aligner("loretta", {"weights": str(tmp_path / "none.pt")})
+        LorettaAligner({"weights": str(tmp_path / "none.pt")})
     for bad in (
         {"input_size": 500},
         {"threads": 0},
@@ -57,17 +57,16 @@ def test_unavailable_without_weights(tmp_path):
 def test_precision_picks_bfloat16_only_where_asked_or_on_an_amx_cpu(weights, monkeypatch):
     from geoloc.aligners import loretta as module
 
-    assert not create_aligner("loretta", {"weights": weights, "precision": "float32"}).bfloat16
-    assert create_aligner("loretta", {"weights": weights, "precision": "bfloat16"}).bfloat16
+    assert not LorettaAligner({"weights": weights, "precision": "float32"}).bfloat16
+    assert LorettaAligner({"weights": weights, "precision": "bfloat16"}).bfloat16
     for amx in (True, False):
         monkeypatch.setattr(module, "_amx_cpu", lambda device, amx=amx: amx)
-        assert create_aligner("loretta", {"weights": weights}).bfloat16 is amx
+        assert LorettaAligner({"weights": weights}).bfloat16 is amx
 
 
 def test_align_contract_and_frames(weights):
     # the model's own dense warp (its refiners, full-resolution search): the fine stage is tested below
-    al = create_aligner(
-        "loretta",
+    al = LorettaAligner(
         {"weights": weights, "input_size": 64, "num_samples": 300, "registration": "learned", "search_factor": 1.0},
         device="cpu",
     )
@@ -109,8 +108,8 @@ def test_masks_and_uniform_sampling(weights):
     q, r = _images()
     qmask = np.ones(q.shape[:2], bool)
     qmask[:, :60] = False
-    al = create_aligner(
-        "loretta", {"weights": weights, "input_size": (64, 48), "num_samples": 200, "sampling": "uniform", "threads": 1}
+    al = LorettaAligner(
+        {"weights": weights, "input_size": (64, 48), "num_samples": 200, "sampling": "uniform", "threads": 1}
     )
     before = torch.get_num_threads()
     res = al.align(q, r, query_mask=qmask)
@@ -130,7 +129,7 @@ def test_affine_to_pixels_identity_between_equal_frames():
 
 def test_backbone_mismatch_is_rejected(weights):
     with pytest.raises(ConfigError, match="holds a xfeat"):
-        create_aligner("loretta", {"weights": weights, "backbone": "dinov3-vitl16"})
+        LorettaAligner({"weights": weights, "backbone": "dinov3-vitl16"})
 
 
 @pytest.mark.parametrize(
@@ -138,9 +137,7 @@ def test_backbone_mismatch_is_rejected(weights):
     [("matchability", 0.1, 0.9 / 1.05), ("matchability", 0.2, 1.0), ("uniform", 0.1, 0.5)],
 )
 def test_sampling_follows_matchability(weights, sampling, threshold, expected_left):
-    al = create_aligner(
-        "loretta", {"weights": weights, "num_samples": 2000, "sampling": sampling, "min_matchability": threshold}
-    )
+    al = LorettaAligner({"weights": weights, "num_samples": 2000, "sampling": sampling, "min_matchability": threshold})
     h, w = 128, 128
     match = np.full((h, w), 0.15, np.float32)
     match[:, : w // 2] = 0.9
@@ -179,7 +176,7 @@ def test_shipped_checkpoint_recovers_a_real_pair(s2_pair, s2_path):
 
     meta = read_checkpoint(DEFAULT_WEIGHTS["xfeat"])["meta"]
     assert meta["stage"] in (1, 2) and meta["step"] > 0 and "val" in meta  # written by the trainer
-    al = create_aligner("loretta")
+    al = LorettaAligner()
     assert al.model.config.backbone == "xfeat" and al.model.config.quarter_turns
     query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
     ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
@@ -206,7 +203,7 @@ def test_low_resolution_search_keeps_the_full_resolution_outputs(rotation, turn)
     from geoloc.models.loretta.quarter_turns import confidence
     from geoloc.synthetic import PairCase, make_pair
 
-    al = create_aligner("loretta")
+    al = LorettaAligner()
     pair = make_pair(PairCase("turned", rotation_deg=rotation, scale=0.8))
     q, r = _to_tensor(pair.query, (512, 512)), _to_tensor(pair.reference, (512, 512))
     with torch.inference_mode():
@@ -224,8 +221,8 @@ def test_fine_stage_falls_back_to_the_unrefined_warp_where_it_finds_nothing(weig
     correspondences and says the fine stage failed."""
     q, r = _images()
     base = {"weights": weights, "input_size": 64, "num_samples": 300, "search_factor": 1.0}
-    learned = create_aligner("loretta", {**base, "registration": "learned"}).align(q, r)
-    both = create_aligner("loretta", {**base, "registration": "learned+fine"}).align(q, r)
+    learned = LorettaAligner({**base, "registration": "learned"}).align(q, r)
+    both = LorettaAligner({**base, "registration": "learned+fine"}).align(q, r)
     assert both.timing["fine_ok"] is False and "fine_ok" not in learned.timing
     assert np.array_equal(both.kpts_query, learned.kpts_query) and np.array_equal(both.kpts_ref, learned.kpts_ref)
     assert np.array_equal(both.warp, learned.warp, equal_nan=True)
@@ -240,7 +237,7 @@ def test_a_known_pose_localizes_at_that_orientation_only():
     from geoloc.geometry.verify import estimate_homography
     from geoloc.synthetic import PairCase, corner_error, make_pair
 
-    al = create_aligner("loretta")
+    al = LorettaAligner()
     pair = make_pair(PairCase("turned", rotation_deg=110, scale=0.8))
     known = al.at_known_pose(110, reference_over_query=0.8)
     assert known.model is al.model and known.rotation_period_deg == 0.0 and al.rotation_period_deg == 90.0

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from geoloc.aligners import Correspondences, create_aligner, list_aligners, registry
+from geoloc.aligners import Correspondences, list_aligners, registry
 from geoloc.aligners.base import Aligner
 from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import AlignerUnavailableError, UnknownNameError
@@ -34,7 +34,7 @@ class _NeedsWeights(Aligner):
 
 def test_unknown_name_lists_known_ones():
     with pytest.raises(UnknownNameError) as info:
-        create_aligner("no-such-aligner")
+        registry.get_aligner_class("no-such-aligner")
     assert "sift" in info.value.hint
     assert isinstance(info.value, KeyError)
 
@@ -44,7 +44,8 @@ def test_entry_point_aligners_are_found(monkeypatch):
     monkeypatch.setattr(registry, "_entry_points", lambda: {"echo-test": ep})
     monkeypatch.setattr(registry, "_REGISTERED", {})
     assert "echo-test" in list_aligners()
-    result = create_aligner("echo-test").align(np.zeros((8, 8), np.uint8) + 7, np.zeros((8, 8), np.uint8) + 7)
+    image = np.zeros((8, 8), np.uint8) + 7
+    result = registry.get_aligner_class("echo-test")().align(image, image)
     assert len(result) == 4 and result.query_size == (8, 8) and "total" in result.timing
 
 
@@ -53,7 +54,7 @@ def test_unavailable_aligner_reports_reason(monkeypatch):
     status = registry.available("needs")
     assert not status and "weights not found" in status.reason
     with pytest.raises(AlignerUnavailableError, match="weights not found"):
-        create_aligner("needs")
+        registry.get_aligner_class("needs")()
 
 
 def test_config_type_is_checked():

@@ -33,9 +33,9 @@ def every_candidate_protocol(small_protocol):
 
 @pytest.fixture(scope="session")
 def sift(small_protocol):
-    from geoloc.astronaut.pipeline import make_aligner
+    from geoloc.localization.cascade import AlignerChain
 
-    return make_aligner("sift", small_protocol, "cpu")
+    return AlignerChain.from_spec("sift", small_protocol.aligners)
 
 
 @pytest.fixture(scope="session")

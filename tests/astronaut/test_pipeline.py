@@ -87,14 +87,14 @@ def test_resume_after_interruption_gives_the_same_results(full_run, small_demo, 
     assert a["features"] == b["features"]
     assert res.summary["subsets"] == full_run.summary["subsets"]
     with pytest.raises(InputError, match="different aligner"):
-        from geoloc.astronaut.pipeline import make_aligner
+        from geoloc.localization.cascade import AlignerChain
 
         run_astronaut(
             small_demo,
             out_dir=out,
             protocol=small_protocol,
             resume=True,
-            aligner=make_aligner("sift-nn", small_protocol, "cpu"),
+            aligner=AlignerChain.from_spec("sift-nn", small_protocol.aligners),
         )
 
 

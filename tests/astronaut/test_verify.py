@@ -67,12 +67,13 @@ def test_p_correct_is_recorded_per_candidate_and_for_the_localized_query(small_d
 
 
 def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(small_demo, small_protocol):
-    from geoloc.astronaut.pipeline import make_aligner
+    from geoloc.localization.cascade import AlignerChain
 
     spec = load_dataset(small_demo).queries[0]
     lon, lat = spec.center
     far = dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat))
-    out = verify_query(far, make_aligner("orb+sift", small_protocol, "cpu"), small_protocol)
+    chain = AlignerChain.from_spec("orb+sift", small_protocol.aligners, mode=small_protocol.cascade)
+    out = verify_query(far, chain, small_protocol)
     reason = out.record["reason"]
     assert out.record["status"] == "not_localized"
     n = len(spec.candidates)

@@ -129,12 +129,13 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_sp
 @pytest.fixture(scope="module")
 def astro_run(astronaut_demo, tmp_path_factory):
     """:func:`astronaut_demo` localized by SIFT with --export geotiff in EPSG:4326."""
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
+    from geoloc.localization.cascade import AlignerChain
 
     demo, protocol = astronaut_demo
     out = tmp_path_factory.mktemp("astro")
     protocol = protocol.replace(export=ExportSettings(formats=("geotiff",), crs="EPSG:4326"))
-    run_astronaut(demo, protocol, out_dir=out, aligner=make_aligner("sift", protocol, "cpu"))
+    run_astronaut(demo, protocol, out_dir=out, aligner=AlignerChain.from_spec("sift", protocol.aligners))
     return demo, out
 
 

@@ -299,12 +299,12 @@ def test_rejects_nul_in_manifest_path(tmp_path, column):
 def sift_small():
     import dataclasses
 
-    from geoloc.astronaut.pipeline import make_aligner
     from geoloc.astronaut.protocol import load_protocol
+    from geoloc.localization.cascade import AlignerChain
 
     p = load_protocol("earthmatch-aims")
     p = dataclasses.replace(p, coregistration=p.coregistration.replace(image_size=128))
-    return p, make_aligner("sift", p, "cpu")
+    return p, AlignerChain.from_spec("sift", p.aligners)
 
 
 @st.composite

@@ -63,9 +63,9 @@ class Pixels(dict):
 
 @pytest.fixture(scope="module")
 def sift():
-    from geoloc.aligners import create_aligner
+    from geoloc.aligners.classical import SiftAligner
 
-    return create_aligner("sift", {}, device="cpu")
+    return SiftAligner()
 
 
 def _jpg(path: Path, rgb, gps=None) -> Path:

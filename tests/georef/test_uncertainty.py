@@ -81,11 +81,11 @@ def test_ellipse_polygon_has_the_radii_in_metres():
 def test_true_centre_within_the_95_percent_radius_on_generated_pairs():
     """Real Sentinel-2 crops warped by known homographies (other bands included), matched by SIFT: the true
     centre lies inside the reported radius for ≥ 90 % of the pairs, and the radius stays informative."""
-    from geoloc.aligners.registry import create_aligner
+    from geoloc.aligners.classical import SiftAligner
     from geoloc.geometry.verify import estimate_homography
     from geoloc.synthetic.pairs import MODERATE_CASES, make_pair
 
-    aligner = create_aligner("sift")
+    aligner = SiftAligner()
     inside, radii = [], []
     for case in MODERATE_CASES:
         pair = make_pair(case, size=320)

@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geoloc.aligners import create_aligner
 from geoloc.aligners.base import Aligner
+from geoloc.aligners.classical import OrbAligner, SiftAligner
+from geoloc.aligners.learned import XFeatAligner
 from geoloc.aligners.registry import available
 from geoloc.config.match import MatchSettings
 from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
-from geoloc.localization import AlignerChain, build_chain, localize
+from geoloc.localization import AlignerChain, localize
 from geoloc.localization.cascade import ChainEntry
 from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
@@ -35,7 +36,7 @@ class Counting(Aligner):
 
     def __init__(self):
         super().__init__()
-        self.inner = create_aligner("orb")
+        self.inner = OrbAligner()
         self.calls = 0
 
     def _align(self, query, reference, query_mask, reference_mask):
@@ -52,7 +53,7 @@ class Broken(Aligner):
 
 def test_cascade_accepts_with_the_second_when_the_first_cannot_match():
     pair = _pair(135.0)
-    chain = build_chain("sift+orb", lambda n: {"upright": True} if n == "sift" else None)  # upright: no rotation
+    chain = AlignerChain.from_spec("sift+orb", {"sift": {"upright": True}})  # upright: no rotation
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
     assert loc.status == Status.LOCALIZED and loc.aligner == "orb"
     assert [a.aligner for a in loc.attempts] == ["sift", "orb"]
@@ -63,7 +64,7 @@ def test_cascade_accepts_with_the_second_when_the_first_cannot_match():
 def test_cascade_stops_at_the_first_aligner_that_accepts():
     pair = _pair(20.0)
     second = Counting()
-    chain = AlignerChain([ChainEntry("sift", create_aligner("sift")), ChainEntry(second.name, second)])
+    chain = AlignerChain([ChainEntry("sift", SiftAligner()), ChainEntry(second.name, second)])
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
     assert loc.status == Status.LOCALIZED and loc.aligner == "sift"
     assert second.calls == 0 and len(loc.attempts) == 1
@@ -78,7 +79,7 @@ def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on(
         [
             ChainEntry("missing", None, "weights not found"),
             ChainEntry("broken", Broken()),
-            ChainEntry("sift", create_aligner("sift")),
+            ChainEntry("sift", SiftAligner()),
         ]
     )
     loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
@@ -93,7 +94,7 @@ def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on(
 
 def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotation_invariant():
     pair = _pair(135.0)
-    upright = create_aligner("sift", {"upright": True})
+    upright = SiftAligner({"upright": True})
     assert upright.rotation_period_deg == 360.0
     hint_only = localize(upright, pair.query, pair.reference, query_mask=pair.query_mask)
     assert hint_only.status != Status.LOCALIZED  # without the search the upright descriptors cannot match
@@ -105,14 +106,14 @@ def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotati
 
 
 def test_search_angles_follow_the_hint_and_the_aligners_period():
-    upright = create_aligner("sift", {"upright": True})
+    upright = SiftAligner({"upright": True})
     assert search_angles(upright, "auto", 90.0, 45.0)[:3] == [90.0, 135.0, 45.0]
     assert len(search_angles(upright, "auto", 0.0, 30.0)) == 12
-    assert search_angles(create_aligner("sift"), "auto", 270.0) == [270.0]  # rotation invariant: the hint only
+    assert search_angles(SiftAligner(), "auto", 270.0) == [270.0]  # rotation invariant: the hint only
 
 
 def test_each_rotation_mode_turns_the_query_as_documented():
-    sift = create_aligner("sift")
+    sift = SiftAligner()
     assert search_angles(sift, "none", 90.0) == [0.0]
     assert search_angles(sift, "hint", 90.0) == [90.0]
     assert search_angles(sift, "quarter", 90.0) == [90.0, 180.0, 270.0, 0.0]  # the hint first, then on from it
@@ -124,7 +125,7 @@ def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
     if not available("xfeat"):
         pytest.skip(f"xfeat unavailable: {available('xfeat').reason}")
     pair = _pair(10.0, scale=3.0, size=480)  # the query shows a third of the reference's width at 3× resolution
-    xfeat = create_aligner("xfeat")
+    xfeat = XFeatAligner()
     loc = localize(xfeat, pair.query, pair.reference, footprint_side_px=480 / 3, query_mask=pair.query_mask)
     assert loc.scale == pytest.approx(1 / 3)
     assert loc.status == Status.LOCALIZED, loc.reason
@@ -134,7 +135,7 @@ def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
 def test_the_homography_after_normalization_maps_the_original_query_pixels():
     pair = _pair(-100.0, scale=2.0)
     loc = localize(
-        create_aligner("sift", {"upright": True}),
+        SiftAligner({"upright": True}),
         pair.query,
         pair.reference,
         settings=AUTO,
@@ -155,7 +156,7 @@ def test_rotation_search_stops_at_a_strong_sparse_fit():
     from geoloc.localization.views import QueryViews, Reference, best_view
 
     pair = _pair(0.0)
-    upright = create_aligner("sift", {"upright": True})
+    upright = SiftAligner({"upright": True})
     views, ref = QueryViews(pair.query, pair.query_mask), Reference(pair.reference)
     angles = [0.0, 45.0, 90.0, 135.0]
     full, tried_all = best_view(upright, views, ref, angles, settings=FULL_SIZE)
@@ -187,7 +188,7 @@ def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_re
     monkeypatch.setattr(views, "match_view", fake_match_view)
     image = np.zeros((512, 512), np.uint8)
     q, ref = views.QueryViews(image), views.Reference(image)
-    sift = create_aligner("sift")
+    sift = SiftAligner()
     plain, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128)
     assert plain.angle_deg == 90.0 and full_calls == [90.0]  # without rechecks: the coarse winner only
     full_calls.clear()

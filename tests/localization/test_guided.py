@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from geoloc.aligners import create_aligner
+from geoloc.aligners.classical import SiftAligner
+from geoloc.aligners.registry import get_aligner_class
 from geoloc.config.match import MatchSettings
 from geoloc.geometry.verify import estimate_homography, project_points
-from geoloc.localization import build_chain, localize
+from geoloc.localization import AlignerChain, localize
 from geoloc.localization.guided import guided_match
 from geoloc.synthetic import PairCase, corner_error, make_pair
 
@@ -26,7 +27,7 @@ def _shifted(H, dx, dy):
 @pytest.mark.parametrize("aligner", ["sift", "orb"])
 def test_guided_matches_lie_in_their_windows_and_agree_with_the_truth(aligner):
     pair = _pair(rotation_deg=20.0, scale=0.9)
-    al = create_aligner(aligner)
+    al = get_aligner_class(aligner)()
     fq, fr = al.extract(pair.query, pair.query_mask), al.extract(pair.reference)
     guess = _shifted(pair.H, 6.0, -5.0)  # a first placement 8 px off
     corr = guided_match(fq, fr, guess, radius=24.0, ratio=0.8)
@@ -41,7 +42,7 @@ def test_guided_matching_finds_more_true_matches_than_the_global_ratio_test():
     # Near-infrared query, red reference: descriptors differ, so the global ratio test among all keypoints
     # loses matches that the windows keep.
     pair = make_pair(PairCase("nir-red", rotation_deg=-35.0, scale=0.8, reference="s2-b04", query="s2-b08"), 384)
-    al = create_aligner("sift")
+    al = SiftAligner()
     fq, fr = al.extract(pair.query, pair.query_mask), al.extract(pair.reference)
 
     def true_matches(corr):
@@ -53,7 +54,7 @@ def test_guided_matching_finds_more_true_matches_than_the_global_ratio_test():
 
 def test_a_wrong_placement_confirms_nothing():
     pair = _pair(rotation_deg=10.0)
-    al = create_aligner("sift")
+    al = SiftAligner()
     fq, fr = al.extract(pair.query, pair.query_mask), al.extract(pair.reference)
     corr = guided_match(fq, fr, _shifted(pair.H, 90.0, 70.0), radius=24.0)
     model = estimate_homography(corr.kpts_query, corr.kpts_ref)
@@ -61,7 +62,7 @@ def test_a_wrong_placement_confirms_nothing():
 
 
 def test_empty_features_give_an_empty_result():
-    al = create_aligner("sift")
+    al = SiftAligner()
     flat = np.full((128, 128), 90, np.uint8)
     f = al.extract(flat)
     assert len(guided_match(f, f, np.eye(3), 10.0)) == 0
@@ -71,7 +72,7 @@ def test_localize_then_register_cascade_in_the_core():
     """``orb>sift``: ORB places the query, SIFT confirms inside windows around the placement; the result is
     SIFT's, at least as accurate as the placement."""
     pair = _pair(rotation_deg=40.0, scale=0.8)
-    chain = build_chain("orb>sift", lambda n: None)
+    chain = AlignerChain.from_spec("orb>sift")
     assert chain.name == "orb>sift" and [e.guided for e in chain.entries] == [False, True]
     placed = localize(
         chain.entries[0].aligner,
@@ -81,7 +82,7 @@ def test_localize_then_register_cascade_in_the_core():
         settings=MatchSettings(min_inliers=4),
     )
     res = localize(
-        build_chain("orb>sift", lambda n: None, mode="best"),
+        AlignerChain.from_spec("orb>sift", mode="best"),
         pair.query,
         pair.reference,
         query_mask=pair.query_mask,

@@ -267,13 +267,14 @@ def test_a_photo_not_localized_shows_its_best_rejected_attempt(astronaut_demo, t
 
     from PIL import Image
 
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.export.matches import read_inliers
+    from geoloc.localization.cascade import AlignerChain
 
     demo, protocol = astronaut_demo
     strict = dataclasses.replace(protocol, acceptance=protocol.acceptance.replace(rules="", min_inliers=1e6))
     out = tmp_path / "run"
-    res = run_astronaut(demo, strict, out_dir=out, aligner=make_aligner("sift", strict, "cpu"))
+    res = run_astronaut(demo, strict, out_dir=out, aligner=AlignerChain.from_spec("sift", strict.aligners))
     records = res.records
     assert records and all(r["status"] == "not_localized" for r in records)
     content = collect(out, references=None)

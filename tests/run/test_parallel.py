@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from geoloc.errors import ConfigError, InputError, UnknownNameError
-from geoloc.localization.cascade import AlignerSpec
+from geoloc.localization.cascade import AlignerChain, AlignerSpec
 from geoloc.run.parallel import DaskExecutor, SerialExecutor, open_executor
 
 TIMING = ("seconds", "timing")
@@ -150,10 +150,10 @@ def test_open_executor_arguments():
 
 
 def test_astronaut_on_two_workers_matches_serial(cluster, astronaut_demo, tmp_path):
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
 
     data, protocol = astronaut_demo
-    sift = make_aligner("sift", protocol, "cpu")  # on Dask, rebuilt on each worker from its name and config
+    sift = AlignerChain.from_spec("sift", protocol.aligners)  # on Dask, rebuilt on each worker from its name and config
     runs = {
         name: run_astronaut(
             data,

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from geoloc.errors import ConfigError, InputError
-from geoloc.localization.cascade import AlignerSpec
+from geoloc.localization.cascade import AlignerChain, AlignerSpec
 from geoloc.run.parallel import MAX_AUTO_THREADS, SerialExecutor, ThreadExecutor, open_executor, usable_cores
 
 TIMING = ("seconds", "aligner_s", "timing")
@@ -53,10 +53,8 @@ def test_a_failing_item_yields_its_error_and_the_others_go_on():
 
 
 def test_a_built_aligner_is_refused_with_the_way_to_describe_it():
-    from geoloc.aligners.registry import create_aligner
-
     with ThreadExecutor(2) as ex, pytest.raises(ConfigError, match="recipe") as err:
-        list(ex.map(_fails_on_odd, range(2), create_aligner("orb")))
+        list(ex.map(_fails_on_odd, range(2), AlignerChain.from_spec("orb")))
     assert "AlignerSpec.from_aligner" in err.value.hint
 
 
@@ -130,10 +128,10 @@ def test_uav_on_two_threads_matches_serial(uav_demo, tmp_path):
 
 
 def test_astronaut_on_two_threads_matches_serial(astronaut_demo, tmp_path):
-    from geoloc.astronaut.pipeline import make_aligner, run_astronaut
+    from geoloc.astronaut.pipeline import run_astronaut
 
     data, protocol = astronaut_demo
-    sift = make_aligner("sift", protocol, "cpu")  # rebuilt per thread from its name and config
+    sift = AlignerChain.from_spec("sift", protocol.aligners)  # rebuilt per thread from its name and config
     serial = run_astronaut(data, protocol, out_dir=tmp_path / "serial", aligner=sift)
     with ThreadExecutor(2) as ex:
         threaded = run_astronaut(data, protocol, out_dir=tmp_path / "threads", aligner=sift, executor=ex)

@@ -59,7 +59,7 @@ def test_a_frame_with_its_yaw_is_placed_at_that_orientation_and_a_wrong_yaw_is_s
     """The real loretta on a generated frame: at its recorded yaw, one orientation and a valid placement as close
     to the annotated centre as the sift test asks (2 % of the footprint width); with the yaw 90° off, that
     placement is not accepted and the search places the frame all the same."""
-    from geoloc.aligners import create_aligner
+    from geoloc.aligners.loretta import LorettaAligner
     from geoloc.localization import AcceptancePolicy
     from geoloc.uav.localize import localize_frame
     from geoloc.uav.protocol import load_uav_protocol
@@ -72,7 +72,7 @@ def test_a_frame_with_its_yaw_is_placed_at_that_orientation_and_a_wrong_yaw_is_s
         tile,
         f.lon,
         f.lat,
-        create_aligner("loretta"),
+        LorettaAligner(),
         localize,
         p.match,
         AcceptancePolicy.from_settings(p.acceptance),

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from affine import Affine
 
-from geoloc.aligners import create_aligner
+from geoloc.aligners.classical import SiftAligner
 from geoloc.config.match import MatchSettings
 from geoloc.georef.crs import to_wgs84
 from geoloc.georef.raster import GeoRaster
@@ -43,7 +43,7 @@ def test_a_frame_at_three_times_the_tile_resolution_localizes_once_resampled():
     policy = AcceptancePolicy(FixedRule(min_inliers=10, min_matches=50, min_inlier_ratio=0.3))
     # 80 m up with a 90° field of view: 160 m of ground, a third of the 480 m crop.
     loc = localize_frame(
-        np.ascontiguousarray(pair.query), tile, lon, lat, create_aligner("sift"), cfg, MatchSettings(), policy, alt=80.0
+        np.ascontiguousarray(pair.query), tile, lon, lat, SiftAligner(), cfg, MatchSettings(), policy, alt=80.0
     )
     assert loc.scale == pytest.approx(1 / 3, rel=1e-6)
     assert loc.status == Status.LOCALIZED, loc.reason

@@ -168,9 +168,9 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
 
 
 def _aligner(settings):
-    from geoloc.aligners import create_aligner
+    from geoloc.localization.cascade import AlignerChain
 
-    return create_aligner(settings.aligner, settings.aligner_config(), device="cpu")
+    return AlignerChain.from_spec(settings.aligner, settings.aligners).aligner
 
 
 class _DenseLike:

@@ -71,7 +71,8 @@ def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(s2_pair, tmp_path, 
     the same quarter turn and an affine prior within 0.05 px of torch's at the query corners."""
     import cv2
 
-    from geoloc.aligners.registry import available, create_aligner
+    from geoloc.aligners.loretta import LorettaAligner
+    from geoloc.aligners.registry import available
     from geoloc.geometry.verify import image_corners, project_points
     from geoloc.georef.raster import GeoRaster
     from geoloc.imaging import prepare_image
@@ -82,7 +83,7 @@ def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(s2_pair, tmp_path, 
     query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
     ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
     opts = {"input_size": 256, "num_samples": 500, "threads": 1}
-    res = {rt: create_aligner("loretta", {**opts, "runtime": rt}).align(query, ref) for rt in ("torch", "onnx")}
+    res = {rt: LorettaAligner({**opts, "runtime": rt}).align(query, ref) for rt in ("torch", "onnx")}
     assert res["onnx"].timing["quarter_turns"] == res["torch"].timing["quarter_turns"]
     corners = image_corners(400, 400)
     a, b = (project_points(np.vstack([r.affine_prior, [0, 0, 1]]), corners) for r in res.values())
