@@ -83,6 +83,7 @@ def _uav(spec: str, photometric: str, frames: int) -> dict:
 
 def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
     from geoloc.config.match import MatchSettings
+    from geoloc.imaging import PreparedImage
     from geoloc.localization import AcceptancePolicy, FixedRule, localize
     from geoloc.localization.cascade import AlignerChain
     from geoloc.localization.record import Status
@@ -95,10 +96,9 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
     per, ok, wrong = {}, 0, 0
     for case in cases:
         pair = make_pair(case, size)
+        query = PreparedImage(pair.query, pair.query_mask)
         t0 = time.perf_counter()
-        loc = localize(
-            aligner, pair.query, pair.reference, settings=settings, policy=policy, query_mask=pair.query_mask
-        )
+        loc = localize(aligner, query, pair.reference, settings=settings, policy=policy)
         dt = time.perf_counter() - t0
         localized = loc.status == Status.LOCALIZED
         err = corner_error(loc.H, pair.H, pair.query_size).max() if localized else np.inf
@@ -108,7 +108,7 @@ def _pairs(spec: str, photometric: str, size: int, min_inliers: int) -> dict:
         # The same query against real imagery of another place and sensor: nothing to find.
         other = load_real_crop("l8-b4" if case.reference.startswith("s2") else "s2-b04", size)
         t0 = time.perf_counter()
-        neg = localize(aligner, pair.query, other, settings=settings, policy=policy, query_mask=pair.query_mask)
+        neg = localize(aligner, query, other, settings=settings, policy=policy)
         per[case.name + "/unrelated"] = (time.perf_counter() - t0, neg.aligner, neg.status)
         wrong += int(neg.status == Status.LOCALIZED)
     return {

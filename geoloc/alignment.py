@@ -23,7 +23,8 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.imaging import prepare_image
 from geoloc.localization import AlignerChain, localize
 from geoloc.localization.acceptance import AcceptancePolicy
-from geoloc.localization.record import SCHEMA_VERSION, placed_fields
+from geoloc.localization.core import Expectation
+from geoloc.localization.record import SCHEMA_VERSION, PlacedFit, placed_fields
 from geoloc.plotting import draw_matches, write_png
 
 #: The footprint's properties, from the result.
@@ -100,9 +101,8 @@ def align_pair(
         r,
         settings=match,
         policy=AcceptancePolicy.from_settings(protocol.acceptance),
-        footprint_side_px=footprint_px,
-        reference_transform=reference.transform if reference.georeferenced else None,
-        reference_crs=reference.crs if reference.georeferenced else None,
+        expected=Expectation(side_px=footprint_px),
+        georef=reference.georeference,
     )
     t_done = time.perf_counter()
     (wq, hq), (wr, hr) = q.size, r.size
@@ -161,12 +161,7 @@ def align_pair(
             exporter.prepare()
         result.update(
             placed_fields(
-                loc.H,
-                loc.inliers_query,
-                loc.inliers_ref,
-                q.size,
-                reference.transform,
-                reference.crs,
+                PlacedFit(loc.H, loc.inliers_query, loc.inliers_ref, q.size, reference.georeference),
                 centre=loc.footprint.center,
                 exporter=exporter,
                 key=Path(query_path).stem,

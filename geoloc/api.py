@@ -20,10 +20,12 @@ from geoloc.astronaut.verify import QueryOutcome, verify_query
 from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
 from geoloc.georef.raster import GeoRaster
+from geoloc.georef.transform import Georeference
 from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain
 from geoloc.localization.core import Localization, Placement, localize
+from geoloc.uav.frames import Pose
 from geoloc.uav.localize import localize_frame as _localize_frame
 from geoloc.uav.localize import read_frame
 from geoloc.uav.protocol import UavProtocol
@@ -50,15 +52,14 @@ def align(
     proto = resolve_protocol(AlignProtocol, protocol, {"aligner": aligner} if aligner else None)
     ref = GeoRaster.open(reference) if isinstance(reference, (str, Path)) else reference
     qry = GeoRaster.open(query) if isinstance(query, (str, Path)) else query
-    georef = isinstance(ref, GeoRaster) and ref.transform is not None and ref.crs is not None
+    georeferenced = isinstance(ref, GeoRaster) and ref.transform is not None and ref.crs is not None
     return localize(
         AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade),
         qry,
         ref,
         settings=proto.match,
         policy=AcceptancePolicy.from_settings(proto.acceptance),
-        reference_transform=ref.transform if georef else None,
-        reference_crs=ref.crs if georef else None,
+        georef=Georeference(ref.transform, ref.crs) if georeferenced else None,
     )
 
 
@@ -147,14 +148,11 @@ def localize_frame(
     return _localize_frame(
         pixels,
         Tile(name, raster),
-        float(lon),
-        float(lat),
+        Pose(float(lon), float(lat), yaw_deg, altitude_m),
         al,
         proto.localize,
         proto.match,
         AcceptancePolicy.from_settings(proto.acceptance),
-        yaw=yaw_deg,
-        alt=altitude_m,
     )
 
 

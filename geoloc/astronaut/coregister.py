@@ -28,13 +28,13 @@ from geoloc.errors import ConfigError, InputError
 from geoloc.geometry.polygon import polygon_area
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
-from geoloc.georef.transform import crs_to_pixel
+from geoloc.georef.transform import Georeference, crs_to_pixel
 from geoloc.imaging.stretch import prepare_image
-from geoloc.localization.core import Iteration, Localization, register, screen
+from geoloc.localization.core import CropFrame, Expectation, Iteration, Localization, register, screen
 from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
-from geoloc.localization.views import Guide, QueryViews, Reference
+from geoloc.localization.views import Guide, QueryViews, Reference, ViewSearch
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +110,10 @@ class Surround:
     def footprint_area_px(self) -> float:
         return polygon_area(self.footprint_quad)
 
+    @property
+    def georef(self) -> Georeference:
+        return Georeference(self.transform, self.crs)
+
 
 def load_surround(raster, footprint_bounds, image_size: int, max_factor: float = 2.0) -> Surround:
     """Read the footprint and up to one footprint width around it (what the raster has) from ``raster``.
@@ -184,11 +188,9 @@ def coregister(
     surround: Surround,
     match: MatchSettings,
     cfg: CoregConfig,
-    rotation_deg: int = 0,
     *,
+    expected: Expectation = Expectation(),
     first_scale: float = 1.0,
-    expected_area_px: float | None = None,
-    tilt_deg: float | None = None,
     placement: np.ndarray | None = None,
 ) -> Localization:
     """Iteratively register ``query`` onto ``surround``; never raises for a bad candidate (status + reason).
@@ -201,10 +203,10 @@ def coregister(
     aligner's seconds) describe the iterations.
 
     Each iteration is one call of the localization core (:func:`geoloc.localization.core.register`) with the
-    ``match`` settings on the crop, its result mapped into surround pixels; ``rotation_deg`` (times
-    ``cfg.rotation_hint_sign``) is the rotation search's hint. ``first_scale`` enlarges the first crop about the
-    footprint's centre (scale normalization); ``expected_area_px`` (surround pixels²) and ``tilt_deg`` feed
-    the evidence. ``placement`` (3×3, query → surround pixels, from another aligner) skips the search: the
+    ``match`` settings on the crop, its result mapped into surround pixels. ``expected``: the candidate's
+    rotation hint (times ``cfg.rotation_hint_sign``) orders the rotation search, the footprint area (surround
+    pixels²) and tilt feed the evidence. ``first_scale`` enlarges the first crop about the footprint's centre
+    (scale normalization). ``placement`` (3×3, query → surround pixels, from another aligner) skips the search: the
     first crop is the placed photo and ``aligner`` matches inside windows of ``match.guided_radius`` around
     the placement (localize, then register).
     """
@@ -219,7 +221,7 @@ def coregister(
         [0.0]
         if guided
         else search_angles(
-            aligner, match.rotation_search, cfg.rotation_hint_sign * rotation_deg, match.rotation_step_deg
+            aligner, match.rotation_search, cfg.rotation_hint_sign * expected.rotation_deg, match.rotation_step_deg
         )
     )
     result = Localization(
@@ -245,22 +247,23 @@ def coregister(
         search = it == 0 and not guided
         scale = side / n if search and match.rotation_search == "auto" and len(angles) > 1 else 1.0
         guide = Guide(np.linalg.inv(W) @ H_prev, match.guided_radius * side / n) if guided else None
-        loc = register(
-            aligner,
-            query,
-            crop_ref,
-            settings.replace(threshold=match.threshold * side / n),
-            angles=angles if search else [0.0],
-            scale=scale,
-            frame=W,
-            frame_area=ref_area,
-            expected_area=expected_area_px,
-            tilt_deg=tilt_deg,
+        view_search = ViewSearch(
+            angles if search else [0.0],
+            scale,
             reuse=cfg.reuse_query_features,
             guide=guide,
             stop_inliers=cfg.rotation_stop_inliers,
             # A best coarse angle that would be screened out at full resolution gets the next ones checked.
             recheck_below=cfg.recheck_below if search else 0,
+        )
+        loc = register(
+            aligner,
+            query,
+            crop_ref,
+            settings.replace(threshold=match.threshold * side / n),
+            view_search,
+            expected=expected,
+            frame=CropFrame(W, ref_area),
             structure=False,  # measured once, on the iteration kept (below)
             affine_fallback=search,
         )

@@ -31,7 +31,7 @@ from geoloc.geometry.verify import project_points
 from geoloc.georef.raster import GeoRaster
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, never_accept
 from geoloc.localization.cascade import AlignerChain, AlignerSpec
-from geoloc.localization.record import SCHEMA_VERSION, Status, placed_fields
+from geoloc.localization.record import SCHEMA_VERSION, PlacedFit, Status, placed_fields
 from geoloc.run.atomicio import atomic_write_text
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
 from geoloc.run.parallel import Recipe
@@ -59,12 +59,7 @@ def placed_photo(
     if matches is not None:
         write_inliers(matches, spec.query_id, H, size, inliers, res.inliers_ref, sur.transform, sur.crs)
     return placed_fields(
-        H,
-        inliers,
-        res.inliers_ref,
-        size,
-        sur.transform,
-        sur.crs,
+        PlacedFit(H, inliers, res.inliers_ref, size, sur.georef),
         centre=outcome.record["centre"],
         truth=spec.center,
         exporter=exporter,

@@ -29,7 +29,7 @@ from geoloc.geometry.rotation import quarter_turns
 from geoloc.georef.footprint import Footprint, area_m2, distance_km, iou
 from geoloc.localization.acceptance import FIXED, AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain, run_chain
-from geoloc.localization.core import Localization, finish, judge
+from geoloc.localization.core import Expectation, Localization, finish, judge
 from geoloc.localization.record import Status, distance_m, status_fields
 from geoloc.localization.rotation import search_angles
 
@@ -121,21 +121,32 @@ def _shared_search(aligner, match, a_deg: float, b_deg: float, sign: int) -> boo
     return len(a) == len(b) == 1 and float(aligner.rotation_period_deg) <= 0
 
 
+@dataclasses.dataclass(frozen=True)
+class _Photo:
+    """The photo every aligner of a cascade verifies: its ``spec``, its prepared ``query``, its candidates'
+    ``nominal`` footprints (WGS84 or None, in the spec's order), its physical ``prior`` (None: the priors do not
+    apply) and the ``surrounds`` read so far (rank → :class:`Surround`, or why it could not be read; each read
+    once for every aligner)."""
+
+    spec: QuerySpec
+    query: PreparedQuery
+    nominal: list
+    prior: PhotoPrior | None
+    surrounds: dict = dataclasses.field(default_factory=dict)
+
+
 def _verify_with(
     aligner,
-    spec: QuerySpec,
-    query: PreparedQuery,
-    surrounds: dict,
-    nominal: list,
+    photo: _Photo,
     protocol: Protocol,
     policy: AcceptancePolicy,
-    prior: PhotoPrior | None,
     placements: dict | None = None,
     label: str | None = None,
 ) -> _Run:
-    """Every candidate of ``spec`` with one aligner; with ``placements`` (rank → H query → surround, another
+    """Every candidate of ``photo`` with one aligner; with ``placements`` (rank → H query → surround, another
     aligner's), only the placed candidates, registered from their placement with guided matching. ``label``
     (default the aligner's name; ``loretta>sift`` when guided) names the records and picks the rule."""
+    spec, prior, surrounds = photo.spec, photo.prior, photo.surrounds
     cfg = protocol.coregistration
     label = label or aligner.name
     rule = policy.rule(label)
@@ -145,7 +156,7 @@ def _verify_with(
     repeated = {g for g in grounds if g is not None and grounds.count(g) > 1}
     ranked: list[_Ranked] = []  # every candidate that competes for the run's best, in order
     t_start = time.perf_counter()
-    for cand, nom in zip(spec.candidates, nominal):
+    for cand, nom in zip(spec.candidates, photo.nominal):
         if placements is not None and cand.rank not in placements:
             continue
         c0 = time.perf_counter()
@@ -184,14 +195,14 @@ def _verify_with(
             try:
                 res = coregister(
                     aligner,
-                    query,
+                    photo.query,
                     surround,
                     protocol.match,
                     cfg,
-                    cand.rotation_deg,
+                    expected=Expectation(
+                        rotation_deg=cand.rotation_deg, area_px=expected_px, tilt_deg=recorded_tilt(spec.tilt_deg)
+                    ),
                     first_scale=first_scale,
-                    expected_area_px=expected_px,
-                    tilt_deg=recorded_tilt(spec.tilt_deg),
                     placement=None if placements is None else placements[cand.rank],
                 )
             except GeolocError as exc:  # e.g. an aligner refusing these pixels; anything else is a bug → fatal
@@ -202,9 +213,7 @@ def _verify_with(
                 done[tile] = (cand.rank, cand.rotation_deg, res)
         per_iteration = [i.inliers for i in res.iterations]
         on = _OnFootprint(prior, res)
-        finish(
-            res, rule, transform=surround.transform, crs=surround.crs, evidence=on.evidence, impossible=on.impossible
-        )
+        finish(res, rule, georef=surround.georef, evidence=on.evidence, impossible=on.impossible)
         rec = {
             "query_id": spec.query_id,
             "rank": cand.rank,
@@ -413,7 +422,6 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
         ]
         return _finish(outcome, t0)
 
-    surrounds: dict = {}  # rank → Surround, or why it could not be read (read once for every aligner)
     runs: list[_Run] = []
 
     prior = (
@@ -423,6 +431,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
     )
     if prior is not None:
         record["prior"] = prior.to_dict()
+    photo = _Photo(spec, outcome.query, nominal, prior)
 
     def attempt(entry) -> _Run:
         placements, label = None, entry.name
@@ -431,11 +440,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
             if not placements:
                 raise GeolocError("no placement to start from")
             label = f"{runs[-1].label}>{entry.name}"
-        runs.append(
-            _verify_with(
-                entry.aligner, spec, outcome.query, surrounds, nominal, protocol, policy, prior, placements, label
-            )
-        )
+        runs.append(_verify_with(entry.aligner, photo, protocol, policy, placements, label))
         return runs[-1]
 
     decided, name, attempts = run_chain(chain, attempt, _judged)

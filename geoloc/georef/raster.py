@@ -154,6 +154,11 @@ class GeoRaster:
         return self.crs is not None and self.transform != Affine.identity()
 
     @property
+    def georeference(self) -> tf.Georeference | None:
+        """Its transform and CRS; None when it is not :attr:`georeferenced`."""
+        return tf.Georeference(self.transform, self.crs) if self.georeferenced else None
+
+    @property
     def name(self) -> str:
         return self.path or "<array>"
 

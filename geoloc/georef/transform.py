@@ -1,4 +1,5 @@
-"""Pure georeferencing functions on rasterio ``Affine`` transforms.
+"""Pure georeferencing functions on rasterio ``Affine`` transforms, and :class:`Georeference`, an image's affine
+and CRS together.
 
 Convention (as rasterio/GDAL): an Affine maps pixel *corners*. Pixel (col=u, row=v) covers
 [u, u+1) × [v, v+1); a keypoint at the centre of pixel (u, v) — the convention of every aligner
@@ -7,6 +8,7 @@ here, whose keypoint (0, 0) is the centre of the first pixel — maps to ``T @ (
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +19,19 @@ from geoloc.georef.crs import WEB_MERCATOR, as_crs, from_wgs84
 
 #: Half the Web-Mercator world width in metres (EPSG:3857 spans ±this in x and y).
 MERCATOR_HALF_WORLD = 20037508.342789244
+
+
+@dataclasses.dataclass(frozen=True)
+class Georeference:
+    """Where an image's pixels lie: ``transform`` (an :class:`~affine.Affine` on pixel corners) maps them to
+    ``crs`` (anything :func:`~geoloc.georef.crs.as_crs` takes)."""
+
+    transform: Affine
+    crs: object
+
+    def __post_init__(self):
+        if self.transform is None or self.crs is None:
+            raise ValueError("a georeference needs both a transform and a CRS")
 
 
 def _apply(T: Affine, x, y) -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ from geoloc.config.match import MatchSettings
 from geoloc.errors import GeolocError
 from geoloc.geometry.verify import MIN_MATCHES_H, check_homography, estimate_affine, project_points
 from geoloc.georef.footprint import Footprint, footprint_from_homography
+from geoloc.georef.transform import Georeference
 from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule
 from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
@@ -27,7 +28,7 @@ from geoloc.localization.evidence import measure
 from geoloc.localization.record import REASON_CODES, Status, status_fields
 from geoloc.localization.rotation import search_angles
 from geoloc.localization.structure import structure_agreement
-from geoloc.localization.views import Guide, QueryViews, Reference, best_view, footprint_scale
+from geoloc.localization.views import Guide, QueryViews, Reference, ViewSearch, best_view, footprint_scale
 
 #: A localization's status → its usual reason code (unless :attr:`Localization.code` says otherwise).
 USUAL_CODES = {Status.LOCALIZED: None, Status.WEAK: "below_threshold", Status.NOT_LOCALIZED: "no_homography"}
@@ -59,6 +60,36 @@ class Iteration:
     inliers: int
     matches: int
     move_frac: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Expectation:
+    """What the caller expects of a placement before matching (None: unknown).
+
+    ``rotation_deg``: the turn (degrees, counter-clockwise) that brings the query to the reference's orientation,
+    the rotation search's hint; ``side_px``: the side of the query's footprint in reference pixels (:func:`localize`
+    resamples the query to the reference's scale); ``area_px``: the footprint's area, in pixels² of the frame the
+    result is expressed in, and ``tilt_deg``: the view's tilt off nadir, which the evidence weighs
+    (``area_log_ratio``, ``anisotropy_excess``)."""
+
+    rotation_deg: float = 0.0
+    side_px: float | None = None
+    area_px: float | None = None
+    tilt_deg: float | None = None
+
+    def __post_init__(self):
+        if any(v is not None and v < 0 for v in (self.side_px, self.area_px)):
+            raise ValueError("an expected footprint side or area cannot be negative")
+
+
+@dataclasses.dataclass(frozen=True)
+class CropFrame:
+    """The frame a registration's result is expressed in when its reference is a crop of a larger image (the
+    coregistration's surround): ``W`` (3, 3) maps reference (crop) pixels → that image's pixels, and ``area``
+    (its pixels²) is what the area gate bounds the footprint by (``[match] max_area_ratio`` times it)."""
+
+    W: np.ndarray
+    area: float
 
 
 @dataclasses.dataclass
@@ -145,51 +176,32 @@ def register(
     views: QueryViews,
     ref: Reference,
     settings: MatchSettings,
+    search: ViewSearch,
     *,
-    angles,
-    scale: float = 1.0,
-    frame: np.ndarray | None = None,
-    frame_area: float | None = None,
-    expected_area: float | None = None,
-    tilt_deg: float | None = None,
-    reuse: bool = True,
-    guide: Guide | None = None,
-    stop_inliers: int = 0,
-    recheck_below: int = 0,
+    expected: Expectation = Expectation(),
+    frame: CropFrame | None = None,
     structure: bool = True,
     affine_fallback: bool = False,
 ) -> Localization:
-    """One registration of ``views`` on ``ref`` with one aligner: the best of ``angles`` (ranked by the
-    aligner's own evidence: pair confidence for dense aligners, inliers for sparse ones), the robust fit, the
-    geometric gates and the evidence; a usable fit is :attr:`Status.WEAK` with ``judged`` False until
-    :func:`finish` judges it.
+    """One registration of ``views`` on ``ref`` with one aligner: the best view of ``search``
+    (:func:`~geoloc.localization.views.best_view`, ranked by the aligner's own evidence: pair confidence for
+    dense aligners, inliers for sparse ones), the robust fit, the geometric gates and the evidence, which weighs
+    ``expected``'s footprint area and tilt (its rotation and side are the caller's, in ``search``); a usable fit
+    is :attr:`Status.WEAK` with ``judged`` False until :func:`finish` judges it.
 
-    ``frame`` (3×3, default identity) maps reference pixels into the frame the result speaks of (the
-    coregistration's surround, when ``ref`` is a crop of it): ``H``, ``inliers_ref``, the area gate (against
-    ``frame_area``, default the reference's area) and ``expected_area`` are all in that frame.
-    ``stop_inliers``, ``recheck_below``: see
-    :func:`~geoloc.localization.views.best_view`. ``structure=False`` leaves the evidence's structure agreement
-    (one warp of the query) unmeasured, for a caller that measures it only on the result it keeps.
-    ``affine_fallback``: when the homography is unusable (too few inliers, folded, mirrored, too large), an
-    affine fitted on the same matches is used if it is usable (a first, coarse placement).
+    With a ``frame`` (``ref`` a crop of a larger image) the result speaks of that image: ``H``, ``inliers_ref``,
+    the area gate and the expected area are all in its pixels (else in the reference's). ``structure=False``
+    leaves the evidence's structure agreement (one warp of the query) unmeasured, for a caller that measures it
+    only on the result it keeps. ``affine_fallback``: when the homography is unusable (too few inliers, folded,
+    mirrored, too large), an affine fitted on the same matches is used if it is usable (a first, coarse
+    placement).
     """
     t0 = time.perf_counter()
-    m, tried = best_view(
-        aligner,
-        views,
-        ref,
-        angles,
-        scale,
-        settings=settings,
-        reuse=reuse,
-        guide=guide,
-        stop_inliers=stop_inliers,
-        recheck_below=recheck_below,
-    )
+    m, tried = best_view(aligner, views, ref, search, settings=settings)
     model = m.model
-    F = np.eye(3) if frame is None else np.asarray(frame, float)
+    F = np.eye(3) if frame is None else np.asarray(frame.W, float)
     (wq, hq), (wr, hr) = views.size, ref.size
-    area = float(wr * hr) if frame_area is None else float(frame_area)
+    area = float(wr * hr) if frame is None else float(frame.area)
 
     def why_unusable(fit) -> str:
         if not fit.ok:
@@ -224,7 +236,7 @@ def register(
         scale=m.scale,
         inliers_by_rotation={f"{a:g}": n for a, n in tried.items()},
         timing={"align": m.seconds, "total": time.perf_counter() - t0},
-        guided=guide is not None,
+        guided=search.guide is not None,
     )
     if not model.ok:
         return Localization(Status.NOT_LOCALIZED, model.reason, **{**base, "pair_confidence": None})
@@ -240,8 +252,8 @@ def register(
         m.kpts_query,
         views.size,
         pair_confidence=m.pair_confidence,
-        expected_area=expected_area,
-        tilt_deg=tilt_deg,
+        expected_area=expected.area_px,
+        tilt_deg=expected.tilt_deg,
         H=H,
         structure=structure_agreement(views.image, views.mask, ref.image, ref.mask, model.matrix)
         if structure
@@ -269,17 +281,16 @@ def finish(
     loc: Localization,
     rule,
     *,
-    transform=None,
-    crs=None,
+    georef: Georeference | None = None,
     points_per_edge: int = 16,
     evidence: Callable[[Footprint, dict], dict] | None = None,
     impossible: Callable[[Footprint], str] | None = None,
 ) -> Localization:
     """The one end of every localization (:func:`localize`, the astronaut coregistration and search), in place:
 
-    1. georeferencing: with a ``transform`` / ``crs`` (the reference's pixel corners → CRS), the footprint of a
-       usable fit (:func:`~geoloc.georef.footprint.footprint_from_homography`; one that cannot be made leaves
-       the result :attr:`Status.NOT_LOCALIZED`, ``no_footprint``);
+    1. georeferencing: with the reference's ``georef``, the footprint of a usable fit
+       (:func:`~geoloc.georef.footprint.footprint_from_homography`; one that cannot be made leaves the result
+       :attr:`Status.NOT_LOCALIZED`, ``no_footprint``);
     2. the evidence: ``evidence(footprint, fit evidence)`` → the evidence to judge (a pipeline's priors on the
        footprint join the fit's);
     3. the acceptance, :func:`judge` by ``rule``, with ``impossible(footprint)`` (why no camera could have
@@ -289,11 +300,11 @@ def finish(
     skipped and the fit's evidence is judged."""
     if not loc.usable:
         return loc
-    loc.reference_transform, loc.reference_crs = transform, crs
-    if transform is not None and crs is not None:
+    _set_georef(loc, georef)
+    if georef is not None:
         try:
             loc.footprint = footprint_from_homography(
-                loc.H, loc.query_size, transform, crs, points_per_edge=points_per_edge
+                loc.H, loc.query_size, georef.transform, georef.crs, points_per_edge=points_per_edge
             )
         except GeolocError as exc:
             loc.status, loc.reason, loc.code = Status.NOT_LOCALIZED, f"footprint: {exc.message}", "no_footprint"
@@ -302,6 +313,10 @@ def finish(
     if fp is not None and evidence is not None:
         loc.evidence = evidence(fp, loc.evidence)
     return judge(loc, rule, impossible(fp) if fp is not None and impossible is not None else "")
+
+
+def _set_georef(loc: Localization, georef: Georeference | None) -> None:
+    loc.reference_transform, loc.reference_crs = (georef.transform, georef.crs) if georef is not None else (None, None)
 
 
 def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: float = 0.0) -> str:
@@ -324,35 +339,27 @@ def localize(
     *,
     settings: MatchSettings | None = None,
     policy: AcceptancePolicy | None = None,
-    hint_deg: float = 0.0,
-    angles=None,
-    footprint_side_px: float | None = None,
-    expected_area_px: float | None = None,
-    tilt_deg: float | None = None,
-    reference_transform=None,
-    reference_crs=None,
-    query_mask=None,
-    reference_mask=None,
+    expected: Expectation = Expectation(),
+    georef: Georeference | None = None,
     points_per_edge: int = 16,
 ) -> Localization:
     """Localize ``query`` in ``reference`` with ``aligner`` (an :class:`Aligner` or an :class:`AlignerChain`).
 
-    Images: anything :func:`geoloc.imaging.prepare_image` takes. ``hint_deg`` orders the rotation search
-    (``angles``, a list of in-plane angles, replaces the search);
-    ``footprint_side_px`` (the expected side of the query's footprint in reference pixels) resamples the query
-    to the reference's scale; ``expected_area_px`` / ``tilt_deg`` feed the evidence. Never raises for a bad
-    pair: an aligner that raises a GeolocError is an attempt with status ERROR and its reason.
+    Images: anything :func:`geoloc.imaging.prepare_image` takes; a :class:`~geoloc.imaging.PreparedImage`
+    brings its own valid ``mask``. ``expected`` (:class:`Expectation`): its rotation orders the rotation search,
+    its footprint side resamples the query to the reference's scale, its footprint area and tilt feed the
+    evidence. With the reference's ``georef`` the result's ``footprint`` is the query's (a ring of
+    ``points_per_edge`` points per edge). Never raises for a bad pair: an aligner that raises a GeolocError is
+    an attempt with status ERROR and its reason.
     """
     settings = settings or MatchSettings()
     policy = policy or AcceptancePolicy(FixedRule(min_inliers=settings.min_inliers))
     chain = AlignerChain.of(aligner)
     t0 = time.perf_counter()
     q, r = prepare_image(query), prepare_image(reference)
-    qmask = q.mask if query_mask is None else q.mask & np.asarray(query_mask, bool)
-    rmask = r.mask if reference_mask is None else r.mask & np.asarray(reference_mask, bool)
-    views = QueryViews(q.image, qmask, settings.photometric)
-    ref = Reference(r.image, rmask, settings.photometric)
-    scale = footprint_scale(q.size, footprint_side_px)
+    views = QueryViews(q.image, q.mask, settings.photometric)
+    ref = Reference(r.image, r.mask, settings.photometric)
+    scale = footprint_scale(q.size, expected.side_px)
 
     tried: list[Localization] = []
 
@@ -364,33 +371,13 @@ def localize(
             if placed is None:
                 raise GeolocError("no placement to start from")
             guide = Guide(placed.H, settings.guided_radius)
-        al_angles = (
+        angles = (
             [0.0]
             if guide is not None
-            else angles
-            if angles is not None
-            else search_angles(al, settings.rotation_search, hint_deg, settings.rotation_step_deg)
+            else search_angles(al, settings.rotation_search, expected.rotation_deg, settings.rotation_step_deg)
         )
-        loc = register(
-            al,
-            views,
-            ref,
-            settings,
-            angles=al_angles,
-            scale=scale,
-            expected_area=expected_area_px,
-            tilt_deg=tilt_deg,
-            guide=guide,
-        )
-        tried.append(
-            finish(
-                loc,
-                policy.rule(al.name),
-                transform=reference_transform,
-                crs=reference_crs,
-                points_per_edge=points_per_edge,
-            )
-        )
+        loc = register(al, views, ref, settings, ViewSearch(angles, scale, guide=guide), expected=expected)
+        tried.append(finish(loc, policy.rule(al.name), georef=georef, points_per_edge=points_per_edge))
         return tried[-1]
 
     result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))
@@ -403,6 +390,6 @@ def localize(
     elif len(attempts) > 1 and result.status != Status.LOCALIZED:
         result.reason = summarize_attempts(attempts)
     result.attempts = attempts
-    result.reference_transform, result.reference_crs = reference_transform, reference_crs
+    _set_georef(result, georef)
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
     return result

@@ -10,10 +10,14 @@ of another version.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from typing import Mapping
 
+import numpy as np
+
 from geoloc.georef.footprint import distance_km
+from geoloc.georef.transform import Georeference
 from geoloc.georef.uncertainty import uncertainty_fields
 
 #: Version of the record fields: 1 spelled them ``center``, ``center_error_km``, ``no-gps``…; 2 gave astronaut
@@ -69,13 +73,21 @@ def distance_m(a, b) -> float | None:
     return float(distance_km(a[0], a[1], b[0], b[1])) * 1000.0
 
 
+@dataclasses.dataclass(frozen=True)
+class PlacedFit:
+    """The fit a localized item's record fields are built from: ``H`` (3, 3) maps photo pixels (a ``photo_size``
+    = (width, height) photo) → reference pixels, ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier
+    correspondences in those frames and ``georef`` the reference's."""
+
+    H: np.ndarray
+    inliers_query: np.ndarray
+    inliers_ref: np.ndarray
+    photo_size: tuple[int, int]
+    georef: Georeference
+
+
 def placed_fields(
-    H,
-    kpts_query,
-    kpts_ref,
-    photo_size: tuple[int, int],
-    ref_transform,
-    ref_crs,
+    fit: PlacedFit,
     *,
     centre,
     truth=None,
@@ -86,23 +98,23 @@ def placed_fields(
     tags: dict | None = None,
 ) -> dict:
     """The record fields of a localized item: ``centre`` and ``centre_error_m`` (against ``truth``, when known),
-    the 95 % uncertainty (:func:`~geoloc.georef.uncertainty.uncertainty_fields`) and, with ``exporter``
-    (:class:`~geoloc.export.item.Exporter`), the ``export`` of its GIS files under ``key``.
+    the 95 % uncertainty of ``fit`` (:func:`~geoloc.georef.uncertainty.uncertainty_fields`) and, with
+    ``exporter`` (:class:`~geoloc.export.item.Exporter`), the ``export`` of its GIS files under ``key``.
 
-    ``H``: photo pixels (``photo_size``) → reference pixels (``ref_transform``/``ref_crs``); ``kpts_*``: the
-    inlier correspondences; ``photo``: the pixels ``H`` was fitted on, or their file (default ``photo_path``).
+    ``photo``: the pixels ``fit.H`` was fitted on, or their file (default ``photo_path``).
     """
+    T, crs = fit.georef.transform, fit.georef.crs
     fields = {"centre": [float(centre[0]), float(centre[1])], "centre_error_m": distance_m(centre, truth)}
-    fields.update(uncertainty_fields(H, kpts_query, kpts_ref, photo_size, ref_transform, ref_crs))
+    fields.update(uncertainty_fields(fit.H, fit.inliers_query, fit.inliers_ref, fit.photo_size, T, crs))
     if exporter is not None:
         fields["export"] = exporter.export(
             key,
             photo if photo is not None else photo_path,
-            H,
-            ref_transform,
-            ref_crs,
-            kpts_query,
-            kpts_ref,
+            fit.H,
+            T,
+            crs,
+            fit.inliers_query,
+            fit.inliers_ref,
             photo_path=photo_path,
             tags=tags,
         )

@@ -138,6 +138,31 @@ class Guide:
     radius: float
 
 
+@dataclasses.dataclass(frozen=True)
+class ViewSearch:
+    """How :func:`best_view` searches the query's views: the in-plane ``angles`` (degrees, tried in this order;
+    kept in [0, 360) without repeats) of the query resampled by ``scale``; ``reuse``: a detector aligner matches
+    each view's features, computed once (else every view is aligned anew); ``guide``: a first placement, which
+    fixes the angle; ``stop_inliers`` and ``recheck_below`` (0: off): see :func:`best_view`."""
+
+    angles: tuple[float, ...]
+    scale: float = 1.0
+    reuse: bool = True
+    guide: Guide | None = None
+    stop_inliers: int = 0
+    recheck_below: int = 0
+
+    def __post_init__(self):
+        angles = tuple(dict.fromkeys(float(a) % 360.0 for a in self.angles))
+        if not angles:
+            raise ValueError("a view search needs at least one angle")
+        if not self.scale > 0:
+            raise ValueError(f"a view search's scale must be > 0, not {self.scale!r}")
+        if self.stop_inliers < 0 or self.recheck_below < 0:
+            raise ValueError("a view search's stop_inliers and recheck_below must be ≥ 0")
+        object.__setattr__(self, "angles", angles)
+
+
 def match_view(
     aligner: Aligner,
     query: QueryViews,
@@ -193,33 +218,30 @@ def best_view(
     aligner: Aligner,
     query: QueryViews,
     reference: Reference,
-    angles,
-    scale: float = 1.0,
+    search: ViewSearch,
     *,
     settings: MatchSettings = DEFAULT_MATCH,
-    reuse: bool = True,
-    guide: Guide | None = None,
-    stop_inliers: int = 0,
-    recheck_below: int = 0,
 ) -> tuple[ViewMatch, dict[float, int]]:
-    """Search ``angles`` (ordered; ties keep the first) and return the full-resolution match of the best one
+    """Search ``search``'s angles (ties keep the first) and return the full-resolution match of the best one
     and the inliers of every angle tried, each fitted with the ``[match]`` ``settings``.
 
     With its ``coarse_size`` > 0 and several angles the search runs on query and reference downsampled alike, so
-    that the smaller of the two (the query as resampled by ``scale``, the reference) has ``coarse_size`` as its
-    longest side (the threshold scaled alike), and only the best angle is matched at full resolution. Best:
-    highest pair confidence (dense aligners), then most inliers. A ``guide`` fixes the angle: only the first is
-    matched. ``stop_inliers`` > 0 ends the search at the first angle of a sparse aligner (no pair confidence)
-    with that many inliers: the angles come nearest the hint first, and such a fit leaves no doubt.
+    that the smaller of the two (the query as resampled by the search's ``scale``, the reference) has
+    ``coarse_size`` as its longest side (the threshold scaled alike), and only the best angle is matched at full
+    resolution. Best: highest pair confidence (dense aligners), then most inliers. A ``guide`` fixes the angle:
+    only the first is matched. ``stop_inliers`` > 0 ends the search at the first angle of a sparse aligner (no
+    pair confidence) with that many inliers: the angles come nearest the hint first, and such a fit leaves no
+    doubt.
 
     A coarse ranking of weak fits is close to noise (a handful of inliers each), so with ``recheck_below`` > 0
     a sparse aligner's best angle that keeps fewer inliers than that at full resolution is followed by the next
     :data:`RECHECKS` angles of the ranking, each matched at full resolution, and the best full match is
     returned. A strong first fit costs nothing more.
     """
-    angles = list(dict.fromkeys(float(a) % 360.0 for a in angles))
-    if len(angles) == 1 or guide is not None:
-        m = match_view(aligner, query, reference, angles[0], scale, settings=settings, reuse=reuse, guide=guide)
+    angles, scale, reuse = search.angles, search.scale, search.reuse
+    stop_inliers, recheck_below = search.stop_inliers, search.recheck_below
+    if len(angles) == 1 or search.guide is not None:
+        m = match_view(aligner, query, reference, angles[0], scale, settings=settings, reuse=reuse, guide=search.guide)
         return m, {angles[0]: m.model.n_inliers}
     coarse_size = settings.coarse_size
     smaller = min(max(query.size) * scale, max(reference.size))

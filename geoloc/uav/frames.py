@@ -12,6 +12,17 @@ from geoloc.uav.tiles import TileSet
 
 
 @dataclasses.dataclass(frozen=True)
+class Pose:
+    """Where a frame was taken, as its telemetry says: the GPS ``lon``, ``lat`` (WGS84 degrees), the ``yaw``
+    (heading of the image top, degrees clockwise from north) and the ``alt`` (metres); None: not recorded."""
+
+    lon: float
+    lat: float
+    yaw: float | None = None
+    alt: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
 class Frame:
     """One UAV frame. ``lon``/``lat`` are None when no GPS was found, ``problem`` then says why.
 
@@ -61,6 +72,11 @@ class Frame:
     @property
     def has_gps(self) -> bool:
         return self.lon is not None and self.lat is not None
+
+    @property
+    def pose(self) -> Pose:
+        """The frame's GPS position, yaw and altitude (a frame with GPS, :attr:`has_gps`)."""
+        return Pose(self.lon, self.lat, self.yaw, self.alt)
 
 
 #: Altitudes a frame may have, metres (the lowest shore to far above any UAV).

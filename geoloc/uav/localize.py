@@ -18,11 +18,13 @@ from geoloc.config.match import MatchSettings
 from geoloc.errors import InputError, RasterReadError
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.crs import to_wgs84
-from geoloc.georef.transform import pixel_to_crs
+from geoloc.georef.transform import Georeference, pixel_to_crs
 from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, AlignerChain, Localization, Placement, localize
+from geoloc.localization.core import Expectation
 from geoloc.localization.record import Status
+from geoloc.uav.frames import Pose
 from geoloc.uav.tiles import Tile
 
 
@@ -146,53 +148,50 @@ def known_pose(aligner, yaw: float, reference_over_query: float | None = None) -
 def localize_frame(
     frame: np.ndarray,
     tile: Tile,
-    lon: float,
-    lat: float,
+    pose: Pose,
     aligner,
     cfg: LocalizeConfig,
     match: MatchSettings,
     policy: AcceptancePolicy,
-    yaw: float | None = None,
-    alt: float | None = None,
 ) -> Localization:
-    """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around GPS (lon, lat) with ``aligner`` (an aligner
-    or a cascade), ``match`` settings and acceptance ``policy``; ``yaw`` for the yaw prior, ``alt`` (with
-    ``cfg.fov_deg``) for scale normalization. With the yaw prior, the aligners that search quarter turns
-    themselves run at the yaw's orientation only (:func:`known_pose`), and where that placement is not accepted
-    the cascade runs again with their search; ``attempts`` then holds both runs.
+    """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around its ``pose``'s GPS position with ``aligner``
+    (an aligner or a cascade), ``match`` settings and acceptance ``policy``; the pose's yaw for the yaw prior, its
+    altitude (with ``cfg.fov_deg``) for scale normalization. With the yaw prior, the aligners that search quarter
+    turns themselves run at the yaw's orientation only (:func:`known_pose`), and where that placement is not
+    accepted the cascade runs again with their search; ``attempts`` then holds both runs.
 
     The core's :class:`~geoloc.localization.core.Localization` of the frame in its crop (``H`` (3, 3) maps frame
     pixels → crop pixels), with its ``placement`` on the tile (the crop window; with a usable homography the
     centre and corners in tile pixels and WGS84) and ``timing`` (seconds: crop, align, verify)."""
     t0 = time.perf_counter()
-    u, v = gps_pixel(tile, lon, lat)
+    u, v = gps_pixel(tile, pose.lon, pose.lat)
     window = crop_window(tile.raster.width, tile.raster.height, u, v, cfg.crop_size)
     crop = tile.reader().crop(*window, clamp=False)  # windowed read: only these pixels leave the file
     ref = prepare_image(crop)
     t1 = time.perf_counter()
-    if cfg.yaw_prior and yaw is None:  # no attitude for this frame: its rotation is searched instead
+    if cfg.yaw_prior and pose.yaw is None:  # no attitude for this frame: its rotation is searched instead
         cfg, match = cfg.replace(yaw_prior=False), match.replace(rotation_search=NO_YAW_ROTATIONS)
-    hint = -float(yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
+    hint = -float(pose.yaw) if cfg.yaw_prior else 0.0  # north-up: turn the frame clockwise by its yaw
     qh, qw = frame.shape[:2]
-    side = footprint_side_px(tile, lat, alt, cfg.fov_deg, (qw, qh))
+    side = footprint_side_px(tile, pose.lat, pose.alt, cfg.fov_deg, (qw, qh))
+    ratio = math.sqrt(window[2] * window[3]) / side if side else None  # the crop's ground over the frame's
+    known = known_pose(aligner, float(pose.yaw), ratio) if cfg.yaw_prior else None
     common = dict(
         settings=match,
         policy=policy,
-        footprint_side_px=side,
-        expected_area_px=side * side if side else None,
-        reference_transform=crop.transform,
-        reference_crs=crop.crs,
+        expected=Expectation(
+            rotation_deg=hint if known is None else known[1], side_px=side, area_px=side * side if side else None
+        ),
+        georef=Georeference(crop.transform, crop.crs),
         points_per_edge=1,
     )
-    ratio = math.sqrt(window[2] * window[3]) / side if side else None  # the crop's ground over the frame's
-    known = known_pose(aligner, float(yaw), ratio) if cfg.yaw_prior else None
     if known is None:
-        loc = localize(aligner, frame, ref, hint_deg=hint, **common)
+        loc = localize(aligner, frame, ref, **common)
     else:
-        loc = localize(known[0], frame, ref, hint_deg=known[1], **common)
+        loc = localize(known[0], frame, ref, **common)
         if any(a.aligner.endswith(KNOWN_POSE_SUFFIX) and a.status != Status.LOCALIZED for a in loc.attempts):
             # not accepted at the yaw's orientation (a wrong yaw, say): the cascade again, with its search
-            searched = localize(aligner, frame, ref, hint_deg=known[1], **common)
+            searched = localize(aligner, frame, ref, **common)
             loc = dataclasses.replace(searched, attempts=loc.attempts + searched.attempts)
     t2 = time.perf_counter()
     timing = {

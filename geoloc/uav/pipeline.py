@@ -24,9 +24,10 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
+from geoloc.georef.transform import Georeference
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerSpec
-from geoloc.localization.record import SCHEMA_VERSION, Status, distance_m, placed_fields, status_fields
+from geoloc.localization.record import SCHEMA_VERSION, PlacedFit, Status, distance_m, placed_fields, status_fields
 from geoloc.run.atomicio import atomic_write_text, jsonable
 from geoloc.run.lock import hold_folder
 from geoloc.run.loop import Job, Output, Records, RunResult, run_job
@@ -119,16 +120,7 @@ def process_frame(
         rec["rotation_search"] = NO_YAW_ROTATIONS
     try:
         loc = localize_frame(
-            image,
-            tile,
-            frame.lon,
-            frame.lat,
-            aligner,
-            cfg,
-            match,
-            AcceptancePolicy.from_settings(protocol.acceptance),
-            yaw=frame.yaw,
-            alt=frame.alt,
+            image, tile, frame.pose, aligner, cfg, match, AcceptancePolicy.from_settings(protocol.acceptance)
         )
     except GeolocError as exc:
         return done(Status.ERROR, "aligner_error", exc.one_line())
@@ -152,12 +144,13 @@ def process_frame(
         crop_transform = tile.raster.transform @ Affine.translation(place.window[0], place.window[1])
         rec.update(
             placed_fields(
-                loc.H,
-                loc.inliers_query,
-                loc.inliers_ref,
-                rec["frame_size"],
-                crop_transform,
-                tile.raster.crs,
+                PlacedFit(
+                    loc.H,
+                    loc.inliers_query,
+                    loc.inliers_ref,
+                    rec["frame_size"],
+                    Georeference(crop_transform, tile.raster.crs),
+                ),
                 centre=place.centre_lonlat,
                 truth=rec.get("truth"),
                 exporter=exporter if valid else None,  # a weak frame is placed, not delivered

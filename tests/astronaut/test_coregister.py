@@ -11,6 +11,7 @@ from geoloc.astronaut.protocol import Protocol
 from geoloc.geometry.rotation import quarter_turns
 from geoloc.geometry.verify import image_corners, project_points
 from geoloc.georef.raster import GeoRaster
+from geoloc.localization.core import Expectation
 from geoloc.localization.record import Status
 from geoloc.sampledata import sentinel2_band
 
@@ -70,7 +71,7 @@ def test_iterative_coregistration_recovers_known_footprint(s2_rgb):
     q_img, quad = _make_query(s, 217.0)  # arbitrary in-plane angle + perspective
     query = prepare_query(q_img, None, 512)
     cfg = CoregConfig(image_size=512)
-    res = coregister(SiftAligner({"max_keypoints": 2048}), query, s, MATCH, cfg, rotation_deg=180)
+    res = coregister(SiftAligner({"max_keypoints": 2048}), query, s, MATCH, cfg, expected=Expectation(rotation_deg=180))
     assert res.status == Status.WEAK, res.reason
     est = project_points(res.H, image_corners(*query.size))
     width = math.sqrt(s.footprint_area_px)
@@ -86,9 +87,11 @@ def test_rotation_search_auto_recovers_an_arbitrary_angle_with_an_upright_aligne
     query = prepare_query(q_img, None, 512)
     upright = SiftAligner({"max_keypoints": 2048, "upright": True})
     cfg = CoregConfig(image_size=512, first_crop_size=384)
-    hint_only = coregister(upright, query, s, MATCH, cfg, rotation_deg=90)
+    hint_only = coregister(upright, query, s, MATCH, cfg, expected=Expectation(rotation_deg=90))
     assert hint_only.status == Status.NOT_LOCALIZED  # the hint alone fails
-    res = coregister(upright, query, s, MATCH.replace(rotation_search="auto"), cfg, rotation_deg=90)
+    res = coregister(
+        upright, query, s, MATCH.replace(rotation_search="auto"), cfg, expected=Expectation(rotation_deg=90)
+    )
     assert res.status == Status.WEAK, res.reason
     assert res.rotation_deg not in (0.0, 90.0, 180.0, 270.0) and quarter_turns(res.rotation_deg) is None
     est = project_points(res.H, image_corners(*query.size))
@@ -116,7 +119,14 @@ def test_the_angle_search_runs_on_the_downsampled_first_crop_and_matches_the_bes
     runs = {}
     for coarse in (0, 192):
         al = SizeRecordingSift({"max_keypoints": 2048, "upright": True})
-        res = coregister(al, query, s, MATCH.replace(rotation_search="auto", coarse_size=coarse), cfg, rotation_deg=90)
+        res = coregister(
+            al,
+            query,
+            s,
+            MATCH.replace(rotation_search="auto", coarse_size=coarse),
+            cfg,
+            expected=Expectation(rotation_deg=90),
+        )
         assert res.status == Status.WEAK, res.reason
         runs[coarse] = (res, al.sides)
     (full, full_sides), (coarse, coarse_sides) = runs[0], runs[192]
@@ -164,7 +174,7 @@ def test_query_features_are_computed_once_and_reused(s2_rgb):
     for coarse, extracts in ((0, 4 + 1), (256, 4 + 1 + 2)):
         search = CountingSift({"max_keypoints": 1024})
         quarter = MATCH.replace(rotation_search="quarter", coarse_size=coarse)
-        r = coregister(search, query, s, quarter, cfg.replace(iterations=1), rotation_deg=90)
+        r = coregister(search, query, s, quarter, cfg.replace(iterations=1), expected=Expectation(rotation_deg=90))
         # the query in four 90° turns, all matched against one crop extraction; with the coarse search, at 256 px
         # and then the best turn and the crop once more at full size
         assert search.extracts == extracts

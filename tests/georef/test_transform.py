@@ -159,3 +159,14 @@ def test_ground_resolution():
     assert tf.ground_resolution_m(T, "EPSG:3857", lat=36.0) == pytest.approx(expected, rel=1e-12)
     T = Affine(1e-4, 0, 10, 0, -1e-4, 50)
     assert tf.ground_resolution_m(T, "EPSG:4326", lat=0.0) == pytest.approx(11.132, rel=1e-3)
+
+
+def test_a_georeference_holds_a_transform_and_a_crs_and_a_georeferenced_raster_has_one():
+    from geoloc.georef.raster import GeoRaster
+
+    with pytest.raises(ValueError, match="both a transform and a CRS"):
+        tf.Georeference(NORTH_UP, None)
+    pixels = np.zeros((1, 4, 4), np.uint8)
+    georef = GeoRaster.from_array(pixels, NORTH_UP, "EPSG:32633").georeference
+    assert georef.transform == NORTH_UP and georef.crs.to_epsg() == 32633
+    assert GeoRaster.from_array(pixels).georeference is None  # a plain image

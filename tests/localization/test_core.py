@@ -13,8 +13,10 @@ from geoloc.aligners.registry import available
 from geoloc.config.match import MatchSettings
 from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
+from geoloc.imaging import PreparedImage
 from geoloc.localization import AlignerChain, localize
 from geoloc.localization.cascade import ChainEntry
+from geoloc.localization.core import Expectation
 from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
@@ -26,6 +28,11 @@ COARSE_128 = MatchSettings(coarse_size=128)
 
 def _pair(rotation_deg=0.0, scale=1.0, size=384):
     return make_pair(PairCase(f"r{rotation_deg:g}-s{scale:g}", rotation_deg=rotation_deg, scale=scale), size)
+
+
+def _query(pair) -> PreparedImage:
+    """The pair's query with its valid mask (the turned crop's corners are not ground)."""
+    return PreparedImage(pair.query, pair.query_mask)
 
 
 class Counting(Aligner):
@@ -54,7 +61,7 @@ class Broken(Aligner):
 def test_cascade_accepts_with_the_second_when_the_first_cannot_match():
     pair = _pair(135.0)
     chain = AlignerChain.from_spec("sift+orb", {"sift": {"upright": True}})  # upright: no rotation
-    loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
+    loc = localize(chain, _query(pair), pair.reference)
     assert loc.status == Status.LOCALIZED and loc.aligner == "orb"
     assert [a.aligner for a in loc.attempts] == ["sift", "orb"]
     assert loc.attempts[0].status != Status.LOCALIZED and loc.attempts[1].status == Status.LOCALIZED
@@ -65,10 +72,10 @@ def test_cascade_stops_at_the_first_aligner_that_accepts():
     pair = _pair(20.0)
     second = Counting()
     chain = AlignerChain([ChainEntry("sift", SiftAligner()), ChainEntry(second.name, second)])
-    loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
+    loc = localize(chain, _query(pair), pair.reference)
     assert loc.status == Status.LOCALIZED and loc.aligner == "sift"
     assert second.calls == 0 and len(loc.attempts) == 1
-    best = localize(AlignerChain(chain.entries, mode="best"), pair.query, pair.reference, query_mask=pair.query_mask)
+    best = localize(AlignerChain(chain.entries, mode="best"), _query(pair), pair.reference)
     assert second.calls == 1 and len(best.attempts) == 2 and best.status == Status.LOCALIZED
     assert best.score == max(a.score for a in best.attempts)
 
@@ -82,7 +89,7 @@ def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on(
             ChainEntry("sift", SiftAligner()),
         ]
     )
-    loc = localize(chain, pair.query, pair.reference, query_mask=pair.query_mask)
+    loc = localize(chain, _query(pair), pair.reference)
     assert loc.status == Status.LOCALIZED and loc.aligner == "sift"
     assert [(a.aligner, a.status) for a in loc.attempts] == [
         ("missing", Status.SKIPPED),
@@ -96,9 +103,9 @@ def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotati
     pair = _pair(135.0)
     upright = SiftAligner({"upright": True})
     assert upright.rotation_period_deg == 360.0
-    hint_only = localize(upright, pair.query, pair.reference, query_mask=pair.query_mask)
+    hint_only = localize(upright, _query(pair), pair.reference)
     assert hint_only.status != Status.LOCALIZED  # without the search the upright descriptors cannot match
-    loc = localize(upright, pair.query, pair.reference, settings=AUTO, query_mask=pair.query_mask)
+    loc = localize(upright, _query(pair), pair.reference, settings=AUTO)
     assert loc.status == Status.LOCALIZED, loc.reason
     assert loc.rotation_deg == pytest.approx(225.0)  # turning the query back by 135°
     assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
@@ -126,7 +133,7 @@ def test_scale_normalization_recovers_a_3x_scale_gap_with_xfeat():
         pytest.skip(f"xfeat unavailable: {available('xfeat').reason}")
     pair = _pair(10.0, scale=3.0, size=480)  # the query shows a third of the reference's width at 3× resolution
     xfeat = XFeatAligner()
-    loc = localize(xfeat, pair.query, pair.reference, footprint_side_px=480 / 3, query_mask=pair.query_mask)
+    loc = localize(xfeat, _query(pair), pair.reference, expected=Expectation(side_px=480 / 3))
     assert loc.scale == pytest.approx(1 / 3)
     assert loc.status == Status.LOCALIZED, loc.reason
     assert corner_error(loc.H, pair.H, pair.query_size).max() < 3.0
@@ -136,11 +143,10 @@ def test_the_homography_after_normalization_maps_the_original_query_pixels():
     pair = _pair(-100.0, scale=2.0)
     loc = localize(
         SiftAligner({"upright": True}),
-        pair.query,
+        _query(pair),
         pair.reference,
         settings=AUTO,
-        footprint_side_px=384 / 2,
-        query_mask=pair.query_mask,
+        expected=Expectation(side_px=384 / 2),
     )
     assert loc.status == Status.LOCALIZED and loc.scale == pytest.approx(0.5) and loc.rotation_deg != 0.0
     ys, xs = np.nonzero(pair.query_mask)
@@ -153,18 +159,19 @@ def test_the_homography_after_normalization_maps_the_original_query_pixels():
 
 def test_rotation_search_stops_at_a_strong_sparse_fit():
     """Angles come nearest the hint first: a fit with ``stop_inliers`` inliers ends the search there."""
-    from geoloc.localization.views import QueryViews, Reference, best_view
+    from geoloc.localization.views import QueryViews, Reference, ViewSearch, best_view
 
     pair = _pair(0.0)
     upright = SiftAligner({"upright": True})
     views, ref = QueryViews(pair.query, pair.query_mask), Reference(pair.reference)
     angles = [0.0, 45.0, 90.0, 135.0]
-    full, tried_all = best_view(upright, views, ref, angles, settings=FULL_SIZE)
-    stopped, tried = best_view(upright, views, ref, angles, settings=FULL_SIZE, stop_inliers=30)
+    full, tried_all = best_view(upright, views, ref, ViewSearch(angles), settings=FULL_SIZE)
+    stopped, tried = best_view(upright, views, ref, ViewSearch(angles, stop_inliers=30), settings=FULL_SIZE)
     assert list(tried_all) == angles and list(tried) == [0.0]
     assert stopped.angle_deg == full.angle_deg == 0.0 and stopped.model.n_inliers >= 30
     # A bar no fit reaches searches every angle.
-    assert list(best_view(upright, views, ref, angles, settings=FULL_SIZE, stop_inliers=10**6)[1]) == angles
+    never = ViewSearch(angles, stop_inliers=10**6)
+    assert list(best_view(upright, views, ref, never, settings=FULL_SIZE)[1]) == angles
 
 
 def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_resolution(monkeypatch):
@@ -189,13 +196,15 @@ def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_re
     image = np.zeros((512, 512), np.uint8)
     q, ref = views.QueryViews(image), views.Reference(image)
     sift = SiftAligner()
-    plain, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128)
+    quarter = views.ViewSearch([0, 90, 180, 270])
+    plain, _ = views.best_view(sift, q, ref, quarter, settings=COARSE_128)
     assert plain.angle_deg == 90.0 and full_calls == [90.0]  # without rechecks: the coarse winner only
     full_calls.clear()
-    m, tried = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128, recheck_below=12)
+    rechecked = views.ViewSearch(quarter.angles, recheck_below=12)
+    m, tried = views.best_view(sift, q, ref, rechecked, settings=COARSE_128)
     assert m.angle_deg == 0.0 and m.model.n_inliers == 60 and full_calls == [90.0, 0.0]
     assert tried == coarse_inliers
     full_calls.clear()
     full_inliers[90.0] = 40  # a first full fit above the bar: nothing more is matched
-    m, _ = views.best_view(sift, q, ref, [0, 90, 180, 270], settings=COARSE_128, recheck_below=12)
+    m, _ = views.best_view(sift, q, ref, rechecked, settings=COARSE_128)
     assert m.angle_deg == 90.0 and full_calls == [90.0]

@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 from affine import Affine
 
+from geoloc.georef.transform import Georeference
 from geoloc.localization.acceptance import FixedRule, fit_rule
 from geoloc.localization.core import Localization, finish, judge
 from geoloc.localization.record import Status
 
-UTM = "EPSG:32633"
-T = Affine(10.0, 0.0, 500000.0, 0.0, -10.0, 5000000.0)  # 10 m pixels
+GEOREF = Georeference(Affine(10.0, 0.0, 500000.0, 0.0, -10.0, 5000000.0), "EPSG:32633")  # 10 m pixels
 
 
 def _placed(inliers: int = 40, H=None) -> Localization:
@@ -20,12 +20,13 @@ def _placed(inliers: int = 40, H=None) -> Localization:
 
 
 def test_a_placement_is_georeferenced_then_judged():
-    loc = finish(_placed(), FixedRule(min_inliers=30), transform=T, crs=UTM)
+    loc = finish(_placed(), FixedRule(min_inliers=30), georef=GEOREF)
     assert loc.status == Status.LOCALIZED and loc.judged and loc.reason == ""
+    assert (loc.reference_transform, loc.reference_crs) == (GEOREF.transform, GEOREF.crs)
     # the query's 200×100 px at half scale: 100×50 reference pixels of 10 m, 1000 m × 500 m
     assert loc.footprint.area_m2 == pytest.approx(500_000, rel=1e-3)
     assert loc.to_record()["reason_code"] is None
-    weak = finish(_placed(12), FixedRule(min_inliers=30), transform=T, crs=UTM)
+    weak = finish(_placed(12), FixedRule(min_inliers=30), georef=GEOREF)
     assert weak.status == Status.WEAK and weak.reason_code == "below_threshold" and "12 inliers" in weak.reason
 
 
@@ -42,10 +43,10 @@ def test_the_pipeline_s_evidence_joins_and_an_impossible_placement_is_never_acce
         seen.append(fp.area_m2)
         return {**ev, "extra": 1.0}
 
-    loc = finish(_placed(150), rule, transform=T, crs=UTM, evidence=evidence, impossible=lambda fp: "")
+    loc = finish(_placed(150), rule, georef=GEOREF, evidence=evidence, impossible=lambda fp: "")
     assert loc.status == Status.LOCALIZED and loc.evidence["extra"] == 1.0 and 0.8 <= loc.p_correct <= 1.0
     assert seen == [pytest.approx(500_000, rel=1e-3)]  # 1000 m × 500 m
-    far = finish(_placed(150), rule, transform=T, crs=UTM, impossible=lambda fp: "beyond the horizon")
+    far = finish(_placed(150), rule, georef=GEOREF, impossible=lambda fp: "beyond the horizon")
     assert far.status == Status.WEAK and far.reason_code == "beyond_horizon" and far.p_correct == 0.0
     assert far.reason == "physically impossible: beyond the horizon"
     again = judge(far, rule)  # judged anew (new evidence, nothing impossible): accepted
@@ -54,11 +55,11 @@ def test_the_pipeline_s_evidence_joins_and_an_impossible_placement_is_never_acce
 
 def test_a_footprint_that_cannot_be_made_is_not_localized_and_an_unusable_fit_is_left_alone():
     behind = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -0.02, 1.0]])  # the horizon crosses the photo
-    loc = finish(_placed(H=behind), FixedRule(min_inliers=30), transform=T, crs=UTM)
+    loc = finish(_placed(H=behind), FixedRule(min_inliers=30), georef=GEOREF)
     assert (
         loc.status == Status.NOT_LOCALIZED and loc.reason_code == "no_footprint" and loc.reason.startswith("footprint")
     )
     with pytest.raises(ValueError, match="vocabulary"):
         loc.to_record()  # no_footprint is a candidate's code, not an item's
     failed = Localization(Status.NOT_LOCALIZED, "only 3 inliers")
-    assert finish(failed, FixedRule(), transform=T, crs=UTM) is failed and failed.footprint is None
+    assert finish(failed, FixedRule(), georef=GEOREF) is failed and failed.footprint is None

@@ -10,6 +10,7 @@ from geoloc.aligners.classical import SiftAligner
 from geoloc.aligners.registry import get_aligner_class
 from geoloc.config.match import MatchSettings
 from geoloc.geometry.verify import estimate_homography, project_points
+from geoloc.imaging import PreparedImage
 from geoloc.localization import AlignerChain, localize
 from geoloc.localization.guided import guided_match
 from geoloc.synthetic import PairCase, corner_error, make_pair
@@ -76,16 +77,14 @@ def test_localize_then_register_cascade_in_the_core():
     assert chain.name == "orb>sift" and [e.guided for e in chain.entries] == [False, True]
     placed = localize(
         chain.entries[0].aligner,
-        pair.query,
+        PreparedImage(pair.query, pair.query_mask),
         pair.reference,
-        query_mask=pair.query_mask,
         settings=MatchSettings(min_inliers=4),
     )
     res = localize(
         AlignerChain.from_spec("orb>sift", mode="best"),
-        pair.query,
+        PreparedImage(pair.query, pair.query_mask),
         pair.reference,
-        query_mask=pair.query_mask,
         settings=MatchSettings(min_inliers=4),
     )
     assert [a.aligner for a in res.attempts] == ["orb", "sift"]

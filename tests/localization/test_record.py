@@ -4,7 +4,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from geoloc.localization.record import REASON_CODES, Status, distance_m, placed_fields, status_fields
+from geoloc.georef.transform import Georeference
+from geoloc.localization.record import REASON_CODES, PlacedFit, Status, distance_m, placed_fields, status_fields
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
 
@@ -38,9 +39,8 @@ def test_status_fields_refuse_a_code_of_another_status():
 def test_placed_fields_measure_the_centre_error_in_metres(s2_pair):
     ref = s2_pair["reference_raster"]
     pts = np.array([[10.0, 10.0], [200.0, 20.0], [30.0, 180.0], [220.0, 210.0], [120.0, 90.0]])
-    out = placed_fields(
-        np.eye(3), pts, pts + 0.3, (256, 256), ref.transform, ref.crs, centre=(10.0, 50.0), truth=(10.001, 50.0)
-    )
+    fit = PlacedFit(np.eye(3), pts, pts + 0.3, (256, 256), Georeference(ref.transform, ref.crs))
+    out = placed_fields(fit, centre=(10.0, 50.0), truth=(10.001, 50.0))
     assert out["centre"] == [10.0, 50.0]
     assert out["centre_error_m"] == pytest.approx(distance_m((10.0, 50.0), (10.001, 50.0)))
     assert 71.0 < out["centre_error_m"] < 72.0  # 0.001° of longitude at 50° N

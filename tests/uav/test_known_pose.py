@@ -61,6 +61,7 @@ def test_a_frame_with_its_yaw_is_placed_at_that_orientation_and_a_wrong_yaw_is_s
     placement is not accepted and the search places the frame all the same."""
     from geoloc.aligners.loretta import LorettaAligner
     from geoloc.localization import AcceptancePolicy
+    from geoloc.uav.frames import Pose
     from geoloc.uav.localize import localize_frame
     from geoloc.uav.protocol import load_uav_protocol
 
@@ -68,20 +69,12 @@ def test_a_frame_with_its_yaw_is_placed_at_that_orientation_and_a_wrong_yaw_is_s
     p = load_uav_protocol("uavloc-m3")
     width_m = 2 * (f.alt - 30.0) * math.tan(math.radians(cfg.fov_deg / 2))  # 30 m: the demo's ground elevation
     localize = p.localize.replace(yaw_prior=True)
-    args = (
-        tile,
-        f.lon,
-        f.lat,
-        LorettaAligner(),
-        localize,
-        p.match,
-        AcceptancePolicy.from_settings(p.acceptance),
-    )
-    at_yaw = localize_frame(image, *args, yaw=f.yaw)
+    args = (LorettaAligner(), localize, p.match, AcceptancePolicy.from_settings(p.acceptance))
+    at_yaw = localize_frame(image, tile, Pose(f.lon, f.lat, yaw=f.yaw), *args)
     assert [(a.aligner, a.status) for a in at_yaw.attempts] == [("loretta@yaw", Status.LOCALIZED)], at_yaw.reason
     assert at_yaw.status == Status.LOCALIZED and at_yaw.aligner == "loretta"
     assert distance_m(at_yaw.placement.centre_lonlat, f.truth_lonlat) < 0.02 * width_m
-    off = localize_frame(image, *args, yaw=(f.yaw + 90.0) % 360.0)
+    off = localize_frame(image, tile, Pose(f.lon, f.lat, yaw=(f.yaw + 90.0) % 360.0), *args)
     assert [a.aligner for a in off.attempts] == ["loretta@yaw", "loretta"] and off.attempts[
         0
     ].status != Status.LOCALIZED

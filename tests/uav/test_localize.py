@@ -25,3 +25,11 @@ def test_a_folder_a_tiny_image_and_an_oversized_one_are_named_as_such(tmp_path, 
     monkeypatch.setenv("GEOLOC_MAX_IMAGE_PIXELS", "1999")
     with pytest.raises(RasterReadError, match="image of 50×40 px is over the limit of 1,999 pixels"):
         read_frame(big)
+
+
+def test_a_frame_s_pose_is_its_gps_yaw_and_altitude(tmp_path):
+    from geoloc.uav.frames import Frame, Pose
+
+    f = Frame("f1", 1, tmp_path / "f1.jpg", lon=8.5, lat=47.4, alt=120.0, yaw=30.0, pitch=-5.0)
+    assert f.pose == Pose(8.5, 47.4, yaw=30.0, alt=120.0)
+    assert Pose(8.5, 47.4).yaw is None and Pose(8.5, 47.4).alt is None  # not recorded

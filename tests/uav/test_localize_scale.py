@@ -15,6 +15,7 @@ from geoloc.georef.transform import pixel_to_crs
 from geoloc.localization import AcceptancePolicy, FixedRule
 from geoloc.localization.record import Status
 from geoloc.synthetic import PairCase, corner_error, make_pair
+from geoloc.uav.frames import Pose
 from geoloc.uav.localize import LocalizeConfig, footprint_side_px, localize_frame
 from geoloc.uav.tiles import Tile
 
@@ -43,7 +44,7 @@ def test_a_frame_at_three_times_the_tile_resolution_localizes_once_resampled():
     policy = AcceptancePolicy(FixedRule(min_inliers=10, min_matches=50, min_inlier_ratio=0.3))
     # 80 m up with a 90° field of view: 160 m of ground, a third of the 480 m crop.
     loc = localize_frame(
-        np.ascontiguousarray(pair.query), tile, lon, lat, SiftAligner(), cfg, MatchSettings(), policy, alt=80.0
+        np.ascontiguousarray(pair.query), tile, Pose(lon, lat, alt=80.0), SiftAligner(), cfg, MatchSettings(), policy
     )
     assert loc.scale == pytest.approx(1 / 3, rel=1e-6)
     assert loc.status == Status.LOCALIZED, loc.reason

@@ -138,6 +138,7 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     """With the yaw prior the aligner sees a north-up frame: the homography from the rotated frame to the
     crop has (almost) no rotation left, and the localization is as good as without it."""
     from geoloc.imaging.warp import rotate_image
+    from geoloc.uav.frames import Pose
     from geoloc.uav.localize import localize_frame, read_frame
     from geoloc.uav.region import load_region
 
@@ -153,13 +154,12 @@ def test_yaw_prior_matches_a_north_up_frame(flight, fast):
     assert centre[1] == pytest.approx((rotated.shape[0] - 1) / 2, abs=0.51)
     aligner = _aligner(fast)
     policy = AcceptancePolicy.from_settings(fast.acceptance)
-    loc = localize_frame(
-        image, tile, f.lon, f.lat, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy, yaw=f.yaw
-    )
+    yawed = Pose(f.lon, f.lat, yaw=f.yaw)
+    loc = localize_frame(image, tile, yawed, aligner, fast.localize.replace(yaw_prior=True), fast.match, policy)
     assert loc.placement.centre_lonlat is not None
     H_north = loc.H @ np.linalg.inv(R)
     assert abs(math.degrees(math.atan2(H_north[1, 0], H_north[0, 0]))) < 8.0
-    plain = localize_frame(image, tile, f.lon, f.lat, aligner, fast.localize, fast.match, policy)
+    plain = localize_frame(image, tile, Pose(f.lon, f.lat), aligner, fast.localize, fast.match, policy)
     assert abs(math.degrees(math.atan2(plain.H[1, 0], plain.H[0, 0]))) > 20.0  # the flight turns
     from geoloc.georef.footprint import distance_km
 
@@ -190,6 +190,7 @@ class _DenseLike:
 
 def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     """Inlier counts prove nothing for dense aligners: their own pair confidence gates a valid result."""
+    from geoloc.uav.frames import Pose
     from geoloc.uav.localize import localize_frame, read_frame
     from geoloc.uav.region import load_region
 
@@ -203,12 +204,13 @@ def test_a_low_pair_confidence_makes_a_localization_weak(flight, fast):
     )
     inner = _aligner(fast)
     args = (fast.localize, fast.match, lenient)
-    sure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.5), *args)
+    gps = Pose(f.lon, f.lat)  # no yaw, no altitude
+    sure = localize_frame(image, tile, gps, _DenseLike(inner, 0.5), *args)
     assert sure.status == Status.LOCALIZED and sure.pair_confidence == 0.5
-    unsure = localize_frame(image, tile, f.lon, f.lat, _DenseLike(inner, 0.05), *args)
+    unsure = localize_frame(image, tile, gps, _DenseLike(inner, 0.05), *args)
     assert unsure.status == Status.WEAK and unsure.reason == "pair confidence 0.050 < 0.2"
     assert unsure.placement.centre_lonlat == sure.placement.centre_lonlat  # one homography, two verdicts
-    sparse = localize_frame(image, tile, f.lon, f.lat, inner, *args)  # no pair confidence: the rule does not apply
+    sparse = localize_frame(image, tile, gps, inner, *args)  # no pair confidence: the rule does not apply
     assert sparse.status == Status.LOCALIZED and sparse.pair_confidence is None
 
 
@@ -234,6 +236,7 @@ class _SelfConsistent:
 def test_a_dense_placement_whose_edges_do_not_agree_is_weak(flight, fast):
     """The structure agreement asks the pixels: a self-consistent dense aligner cannot make a wrong placement
     valid, while the same rule keeps a true placement."""
+    from geoloc.uav.frames import Pose
     from geoloc.uav.localize import localize_frame, read_frame
     from geoloc.uav.region import load_region
 
@@ -246,11 +249,12 @@ def test_a_dense_placement_whose_edges_do_not_agree_is_weak(flight, fast):
         fast.acceptance, min_matches=10, min_inlier_ratio=0.0, min_pair_confidence=0.2, min_structure=0.5
     )
     args = (fast.localize, fast.match, rule)
-    wrong = localize_frame(image, tile, f.lon, f.lat, _SelfConsistent(), *args)
+    gps = Pose(f.lon, f.lat)
+    wrong = localize_frame(image, tile, gps, _SelfConsistent(), *args)
     assert wrong.n_matches == 3000 and wrong.inlier_ratio == 1.0 and wrong.pair_confidence == 0.5
     assert wrong.status == Status.WEAK and wrong.evidence["structure"] < 0.2
     assert wrong.reason.startswith("structure agreement") and wrong.reason.endswith("< 0.5")
-    true = localize_frame(image, tile, f.lon, f.lat, _DenseLike(_aligner(fast), 0.5), *args)
+    true = localize_frame(image, tile, gps, _DenseLike(_aligner(fast), 0.5), *args)
     assert true.status == Status.LOCALIZED and true.evidence["structure"] > 0.8
 
 
