@@ -1,12 +1,12 @@
 """geoloc: geolocalization of astronaut photos and UAV frames against georeferenced imagery.
 
-The public API (:mod:`geoloc.api`): :func:`align`, :func:`localize_photo`, :func:`localize_frame`. They are
-imported on first use, so ``import geoloc`` stays light.
+The public API (:mod:`geoloc.api`): :func:`align`, :func:`localize_photo` (with a photo's :class:`PhotoMetadata`),
+:func:`localize_frame`. They are imported on first use, so ``import geoloc`` stays light.
 """
 
 __version__ = "0.1.0"
 
-_API = ("align", "localize_photo", "localize_frame")
+_API = ("align", "localize_photo", "localize_frame", "PhotoMetadata")
 __all__ = ["__version__", *_API]
 
 

@@ -1,6 +1,6 @@
-"""The public Python API, re-exported at the package's top: ``geoloc.align``, ``geoloc.localize_photo`` and
-``geoloc.localize_frame``. Each runs what the matching command runs on one item, with the same presets, and
-returns its result object; nothing is written to disk.
+"""The public Python API, re-exported at the package's top: ``geoloc.align``, ``geoloc.localize_photo`` (with
+its ``geoloc.PhotoMetadata``) and ``geoloc.localize_frame``. Each runs what the matching command runs on one item,
+with the same presets, and returns its result object; nothing is written to disk.
 
 Images are paths (anything GDAL reads) or arrays ``(H, W)`` / ``(H, W, 3)``; references and candidates must be
 georeferenced (a GeoTIFF, a JPEG/PNG with a world file, or an EarthMatch surround named by its tile id).
@@ -15,7 +15,7 @@ from geoloc.alignment import AlignProtocol
 from geoloc.astronaut.dataset import read_query_folder
 from geoloc.astronaut.layout import is_candidate_name
 from geoloc.astronaut.protocol import Protocol
-from geoloc.astronaut.specs import CandidateSpec, QuerySpec
+from geoloc.astronaut.specs import CandidateSpec, PhotoMetadata, QuerySpec
 from geoloc.astronaut.verify import QueryOutcome, verify_query
 from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
@@ -67,13 +67,10 @@ def localize_photo(
     photo,
     candidates=None,
     *,
+    metadata: PhotoMetadata = PhotoMetadata(),
+    rotation_hints: list[int] | None = None,
     protocol: str | Protocol = "earthmatch-aims",
     aligner: str | None = None,
-    focal_mm: float | None = None,
-    tilt_deg: float | None = None,
-    cloud_pct: float | None = None,
-    nadir: tuple[float, float] | None = None,
-    rotation_hints: list[int] | None = None,
     device: str = "cpu",
 ) -> QueryOutcome:
     """Localize an astronaut photo among its retrieved ``candidates`` as ``geoloc astronaut`` does (iterative
@@ -81,9 +78,9 @@ def localize_photo(
     aligner, or ``aligner``.
 
     ``photo``: an EarthMatch query folder (the photo and its ``pred_*`` candidates, metadata from the names), or
-    the photo's file with ``candidates`` (georeferenced rasters, best first) and its metadata: ``focal_mm``,
-    ``tilt_deg`` (0 or None: not recorded), ``cloud_pct``, ``nadir`` (the station's sub-satellite point, lon,
-    lat) and per candidate its 90°-step ``rotation_hints``.
+    the photo's file with ``candidates`` (georeferenced rasters, best first), its ``metadata``
+    (:class:`~geoloc.astronaut.specs.PhotoMetadata`: ``focal_mm``, ``tilt_deg``, ``cloud_pct``, ``nadir``) and per
+    candidate its 90°-step ``rotation_hints``.
 
     Returns a :class:`~geoloc.astronaut.verify.QueryOutcome`: ``record`` is the query record
     (data_specs/astronaut-query-record.schema.json: ``status``, ``footprint`` GeoJSON, ``centre``,
@@ -108,10 +105,10 @@ def localize_photo(
             photo.stem,
             photo,
             tuple(CandidateSpec(i, p, int(h)) for i, (p, h) in enumerate(zip(paths, hints))),
-            focal_mm=focal_mm,
-            tilt_deg=tilt_deg,
-            cloud_pct=cloud_pct,
-            nadir=nadir,
+            focal_mm=metadata.focal_mm,
+            tilt_deg=metadata.tilt_deg,
+            cloud_pct=metadata.cloud_pct,
+            nadir=metadata.nadir,
         )
     al = AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade)
     return verify_query(spec, al, proto, AcceptancePolicy.from_settings(proto.acceptance))
@@ -156,4 +153,4 @@ def localize_frame(
     )
 
 
-__all__ = ["align", "localize_photo", "localize_frame", "Localization", "Placement", "QueryOutcome"]
+__all__ = ["align", "localize_photo", "localize_frame", "Localization", "PhotoMetadata", "Placement", "QueryOutcome"]

@@ -50,3 +50,17 @@ def test_localize_photo_refuses_a_photo_without_candidates(tmp_path):
     photo.write_bytes(b"")
     with pytest.raises(InputError, match="needs its candidates"):
         geoloc.localize_photo(photo)
+
+
+def test_a_photo_s_metadata_reaches_its_query(tmp_path, monkeypatch):
+    from geoloc import api
+
+    seen = []
+    monkeypatch.setattr(api, "verify_query", lambda spec, *a: seen.append(spec))
+    photo, candidates = tmp_path / "photo.jpg", [tmp_path / "a.tif", tmp_path / "b.tif"]
+    meta = geoloc.PhotoMetadata(focal_mm=400.0, tilt_deg=20.0, cloud_pct=10.0, nadir=(8.0, 47.0))
+    geoloc.localize_photo(photo, candidates, metadata=meta, rotation_hints=[0, 90], aligner="sift")
+    (spec,) = seen
+    assert (spec.focal_mm, spec.tilt_deg, spec.cloud_pct, spec.nadir) == (400.0, 20.0, 10.0, (8.0, 47.0))
+    assert [(c.path, c.rotation_deg) for c in spec.candidates] == [(candidates[0], 0), (candidates[1], 90)]
+    assert geoloc.PhotoMetadata() == geoloc.PhotoMetadata(None, None, None, None)  # nothing recorded

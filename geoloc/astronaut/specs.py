@@ -26,6 +26,18 @@ class CandidateSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class PhotoMetadata:
+    """What an astronaut photo's catalogue entry records (None: not recorded): the lens's ``focal_mm``, the view's
+    ``tilt_deg`` off nadir (0 is not recorded either, as the catalogue files it), the ``cloud_pct`` cover and
+    ``nadir``, the station's sub-satellite point (lon, lat) at exposure."""
+
+    focal_mm: float | None = None
+    tilt_deg: float | None = None
+    cloud_pct: float | None = None
+    nadir: tuple[float, float] | None = None
+
+
+@dataclasses.dataclass(frozen=True)
 class QuerySpec:
     """One astronaut photo. ``center`` = ground-truth (lon, lat); ``footprint`` = ground-truth polygon (WGS84);
     ``nadir`` = the station's sub-satellite point (lon, lat) at exposure and ``date`` the exposure date, when

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import List, Optional
 
 import typer
@@ -12,6 +11,7 @@ from geoloc.aligners.registry import resolve_device
 from geoloc.cli.common import (
     DeviceOpt,
     FormatOpt,
+    LevirGMDataOpt,
     LimitOpt,
     Method,
     MethodOpt,
@@ -39,9 +39,7 @@ from geoloc.run.atomicio import atomic_write_text
 
 @handle_errors
 def bench_command(
-    data: Optional[Path] = typer.Option(
-        None, "--data", help="LEVIR-GM dataset folder (default: a small test split generated once into the cache)."
-    ),
+    data: LevirGMDataOpt = None,
     split: str = typer.Option("test", "--split", help="Split to score."),
     aligners: str = typer.Option("sift,sift-nn,orb,akaze", "--aligners", help="Comma-separated aligner names."),
     limit: LimitOpt = None,
@@ -63,7 +61,8 @@ def bench_command(
     no_report: NoReportOpt = False,
 ):
     """PCK@1/2/3/5/10, AUC and matcher time per aligner, with a robustness breakdown; with --out: results.json,
-    pairs.jsonl, table.md and report.html there (and plots/pck.png with --plot)."""
+    pairs.jsonl, table.md and report.html there (and plots/pck.png with --plot). Without --data: a small test
+    split (--n-default pairs) generated once into the cache."""
     check_device(device)
     plots = plot_dir(out, plot)
     aligner_configs: dict = {}

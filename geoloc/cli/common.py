@@ -390,6 +390,10 @@ NoReportOpt = Annotated[
         "--no-report", help="Do not write OUT/report.html (the interactive map report) at the end of the run."
     ),
 ]
+#: A LEVIR-GM dataset (``geoloc bench``, ``geoloc train``); ``geoloc uav --data`` is a UAV dataset, its own option.
+LevirGMDataOpt = Annotated[
+    Optional[Path], typer.Option("--data", help="LEVIR-GM dataset folder (data_specs/levirgm_pair.md).")
+]
 LimitOpt = Annotated[
     Optional[int],
     typer.Option("--limit", min=0, help="Only the first N items of the input (items finished earlier included)."),

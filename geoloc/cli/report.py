@@ -25,7 +25,7 @@ def _tile_template(value: str | None) -> str | None:
         return None
     scheme = urlsplit(value).scheme.lower()
     if scheme not in ("http", "https"):
-        raise typer.BadParameter(f"the basemap must be an http(s) URL, not {scheme or 'a'}: URL")
+        raise typer.BadParameter(f"the tile URL template must be an http(s) URL, not {scheme or 'a'}: URL")
     missing = [p for p in ("{z}", "{x}", "{y}") if p not in value]
     if missing:
         raise typer.BadParameter(
@@ -34,12 +34,12 @@ def _tile_template(value: str | None) -> str | None:
     return value
 
 
-BasemapOpt = Annotated[
+TilesOpt = Annotated[
     Optional[str],
     typer.Option(
-        "--basemap",
+        "--tiles",
         callback=_tile_template,
-        help="Tile URL template for a basemap, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
+        help="Tile URL template drawn under the map, e.g. https://tile.example.org/{z}/{x}/{y}.png (the page "
         "then loads tiles from it; without it the page fetches nothing).",
     ),
 ]
@@ -74,12 +74,12 @@ def report_command(
         Path,
         typer.Argument(help="The --out folder of a geoloc astronaut, uav or bench run.", exists=True, file_okay=False),
     ],
-    basemap: BasemapOpt = None,
+    tiles: TilesOpt = None,
     fmt: FormatOpt = OutputFormat.table,
 ):
     """Write OUT/report.html: footprints, centres, tracks, candidates and placed photos on a map, with the run's
     tables; one offline HTML file."""
-    path = write_report(out, basemap=basemap)
+    path = write_report(out, tiles=tiles)
     if fmt is OutputFormat.json:
         print_json({"report": str(path), "bytes": path.stat().st_size})
     else:

@@ -11,6 +11,7 @@ import typer
 from geoloc.aligners.registry import resolve_device
 from geoloc.cli.common import (
     DeviceOpt,
+    LevirGMDataOpt,
     OutOpt,
     QuietOpt,
     ResumeOpt,
@@ -41,7 +42,7 @@ def _parse_sets(items: list[str]) -> dict:
 
 @handle_errors
 def train_command(
-    data: Path = typer.Option(..., "--data", help="LEVIR-GM dataset folder (train/ and val/ splits)."),
+    data: LevirGMDataOpt = ...,
     out: OutOpt = ...,
     preset_name: str = typer.Option(
         "loretta-s-cpu", "--preset", help="Training preset: loretta-s-cpu | loretta-l-gpu."
@@ -75,8 +76,8 @@ def train_command(
     ),
     quiet: QuietOpt = False,
 ):
-    """Train LoRetta: stage 1 localization, stage 2 registration (localization frozen); best model by val AUC.
-    OUT holds last.pt (the training state), best.pt and log.jsonl."""
+    """Train LoRetta on the --data folder's train/ and val/ splits: stage 1 localization, stage 2 registration
+    (localization frozen); best model by val AUC. OUT holds last.pt (the training state), best.pt and log.jsonl."""
     check_device(device)
     from geoloc.models.loretta import preset
     from geoloc.training.trainer import Trainer, TrainProgress

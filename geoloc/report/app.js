@@ -72,7 +72,7 @@
     return it;
   }
   var map = R.map = L.map("map", {preferCanvas: true, zoomSnap: 0.25});
-  if (D.basemap) L.tileLayer(D.basemap, {maxZoom: 22}).addTo(map);
+  if (D.tiles) L.tileLayer(D.tiles, {maxZoom: 22}).addTo(map);
 
   function itemPopup(i, extra) {
     var it = item(i), rows = [["id", it.id], ["status", it.status], ["reason", it.reason || "–"],

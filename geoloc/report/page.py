@@ -1,6 +1,6 @@
 """``OUT/report.html``: one self-contained page — Leaflet's JS and CSS (its images as data URIs), the report's
 own script and style, and the run's content as embedded JSON. It opens offline from ``file://`` and fetches
-nothing unless a basemap tile URL is given."""
+nothing unless a tile URL template is given."""
 
 from __future__ import annotations
 
@@ -44,8 +44,9 @@ def _script_json(data: dict) -> str:
     return text.translate(_SCRIPT_ESCAPES)
 
 
-def render(content: dict, basemap: str | None = None) -> str:
-    """The page's HTML for :func:`geoloc.report.collect.collect`'s ``content``."""
+def render(content: dict, tiles: str | None = None) -> str:
+    """The page's HTML for :func:`geoloc.report.collect.collect`'s ``content``; ``tiles``: a tile URL template
+    (``{z}/{x}/{y}``) drawn under the map (None: the page fetches nothing)."""
     chart = pck_svg(content["pck"]) if content.get("pck") else ""
     if content.get("risk_coverage"):
         chart += risk_coverage_svg(content["risk_coverage"])
@@ -65,7 +66,7 @@ def render(content: dict, basemap: str | None = None) -> str:
 <h3>Simplified</h3><ul id="notes"></ul></div><div id="map"></div></div>
 <main><div id="tables"></div><div id="chart">{chart}</div>
 <details id="settings"><summary>Settings</summary></details></main>
-<script type="application/json" id="geoloc-data">{_script_json({**content, "basemap": basemap})}</script>
+<script type="application/json" id="geoloc-data">{_script_json({**content, "tiles": tiles})}</script>
 <script>{(_LEAFLET / "leaflet.js").read_text()}</script>
 <script>{(_HERE / "app.js").read_text()}</script>
 </body></html>
@@ -75,11 +76,11 @@ def render(content: dict, basemap: str | None = None) -> str:
 def write_report(
     out_dir: str | Path,
     references: Iterable[GeoRaster] | None = None,
-    basemap: str | None = None,
+    tiles: str | None = None,
     limits: Limits = Limits(),
 ) -> Path:
     """Write ``out_dir/report.html`` for the run there (atomically); its path."""
     out_dir = Path(out_dir)
     path = out_dir / REPORT_FILE
-    atomic_write_text(path, render(collect(out_dir, references, limits), basemap))
+    atomic_write_text(path, render(collect(out_dir, references, limits), tiles))
     return path

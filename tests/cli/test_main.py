@@ -86,6 +86,24 @@ def test_shared_options_have_one_declaration_and_one_meaning():
     assert all(len(h) == 1 for h in helps.values()), helps
 
 
+def test_an_option_name_keeps_one_meaning_across_commands():
+    """--data is one LEVIR-GM folder option for bench and train; the report's tile URL template is --tiles, so
+    --basemap is only the astronaut search mode's raster."""
+    import typer.main
+
+    from geoloc.cli.main import app
+
+    commands = typer.main.get_command(app).commands
+
+    def option(command, name):
+        return next((p for p in commands[command].params if name in p.opts), None)
+
+    assert option("bench", "--data").help == option("train", "--data").help
+    assert "LEVIR-GM" in option("bench", "--data").help
+    assert option("report", "--basemap") is None and "tile url template" in option("report", "--tiles").help.lower()
+    assert "raster" in option("astronaut", "--basemap").help
+
+
 @pytest.mark.parametrize("command", [["align", "a.png", "b.png"], ["bench"], ["train", "--data", "d", "--out", "o"]])
 def test_device_is_checked_by_every_command(run_cli, command):
     res = run_cli([*command, "--device", "gpu0"])

@@ -67,14 +67,14 @@ def test_device_cuda_without_a_gpu_is_one_line(run_cli, two_images):
 
 
 @pytest.mark.parametrize(
-    "basemap, why",
+    "tiles, why",
     [
         ("javascript:alert(1)//{z}/{x}/{y}", "must be an http(s) URL, not javascript: URL"),
         ("https://tiles.example/{z}/{x}.png", "lacks {y}"),
     ],
 )
-def test_report_refuses_a_basemap_that_is_not_an_http_tile_template(run_cli, tmp_path, basemap, why):
-    res = run_cli(["report", tmp_path, "--basemap", basemap])
+def test_report_refuses_tiles_that_are_not_an_http_tile_template(run_cli, tmp_path, tiles, why):
+    res = run_cli(["report", tmp_path, "--tiles", tiles])
     assert res.exit_code == 2 and why in _said(res.stderr), res.stderr
     assert not (tmp_path / "report.html").exists()
 

@@ -83,9 +83,9 @@ def test_the_page_is_self_contained(uav_export_run):
     assert f"Leaflet {leaflet_version()}" in html and leaflet_version() == "1.9.4"
     # Nothing that loads: no remote src, no remote CSS url(), no <link>, no @import (links to click are fine).
     assert not re.search(r"""src\s*=\s*["']?https?:|url\(\s*["']?https?:|<link\b|@import""", html, re.I)
-    assert _embedded(html)["basemap"] is None
-    with_basemap = render(collect(out, references=[]), basemap="https://tiles.example/{z}/{x}/{y}.png")
-    assert _embedded(with_basemap)["basemap"] == "https://tiles.example/{z}/{x}/{y}.png"
+    assert _embedded(html)["tiles"] is None
+    with_tiles = render(collect(out, references=[]), tiles="https://tiles.example/{z}/{x}/{y}.png")
+    assert _embedded(with_tiles)["tiles"] == "https://tiles.example/{z}/{x}/{y}.png"
 
 
 def _decoded(flat: list[int]) -> np.ndarray:
