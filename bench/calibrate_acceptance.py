@@ -57,6 +57,7 @@ def main() -> None:
     from geoloc.errors import InputError
     from geoloc.localization.acceptance import FixedRule
     from geoloc.localization.cascade import AlignerChain
+    from geoloc.run.loop import RunOptions
     from geoloc.sampledata import shared_data_dir
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -91,7 +92,7 @@ def main() -> None:
     for spec in args.cascades.split(","):
         aligner = AlignerChain.from_spec(spec, protocol.aligners, mode=protocol.cascade)
         tag = spec.replace(">", "G").replace("+", "P")
-        run_calibration(generated, aligner, protocol, out / f"generated-{tag}", resume=True)
+        run_calibration(generated, aligner, protocol, out / f"generated-{tag}", options=RunOptions(resume=True))
         gen_records += _records(out / f"generated-{tag}")
         labels, prev = [], None
         for name, guided in parse_chain(spec):
@@ -100,7 +101,13 @@ def main() -> None:
         orders.append(labels)
         for root in real_sets:  # the real photos' evidence, for the judging below (never fitted on together)
             try:
-                run_calibration(load_dataset(root), aligner, protocol, out / f"real-{root.name}-{tag}", resume=True)
+                run_calibration(
+                    load_dataset(root),
+                    aligner,
+                    protocol,
+                    out / f"real-{root.name}-{tag}",
+                    options=RunOptions(resume=True),
+                )
             except InputError:  # a set alone may not hold both correct and wrong placements: only its logs count
                 pass
             real_records += _records(out / f"real-{root.name}-{tag}")

@@ -55,6 +55,7 @@ def _shift_gps(region_dir: Path, east_m: float, north_m: float) -> None:
 
 def _records(data: Path, aligner: str, acceptance: dict | None = None) -> list[dict]:
     from geoloc.config.protocol import resolve_protocol
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -62,7 +63,7 @@ def _records(data: Path, aligner: str, acceptance: dict | None = None) -> list[d
     overrides = {f"acceptance.{k}": v for k, v in (acceptance or off).items()}
     settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": aligner, **overrides})
     with tempfile.TemporaryDirectory() as tmp:
-        return run_uav(data, tmp, settings, device="cpu").records
+        return run_uav(data, tmp, settings, options=RunOptions(device="cpu")).records
 
 
 def _evidence(r: dict) -> tuple[float, float] | None:

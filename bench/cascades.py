@@ -37,6 +37,7 @@ def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | N
     from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import Protocol
     from geoloc.config.protocol import resolve_protocol
+    from geoloc.run.loop import RunOptions
 
     p = resolve_protocol(
         Protocol,
@@ -44,7 +45,7 @@ def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | N
         {"aligner": spec, "match.photometric": photometric, "match.rotation_search": rotation_search},
     )
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_astronaut(root, p, out_dir=tmp, device="cpu")
+        res = run_astronaut(root, p, out_dir=tmp, options=RunOptions(device="cpu"))
         recs = res.records
     return {
         "items": len(recs),
@@ -59,12 +60,13 @@ def _astronaut(root: Path, spec: str, photometric: str, rotation_search: str | N
 def _uav(spec: str, photometric: str, frames: int) -> dict:
     from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
     settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": spec, "match.photometric": photometric})
     with tempfile.TemporaryDirectory() as tmp:
-        res = run_uav(ensure_demo(), tmp, settings, device="cpu", limit=frames)
+        res = run_uav(ensure_demo(), tmp, settings, options=RunOptions(limit=frames, device="cpu"))
         recs = res.records
     valid = [r for r in recs if r.get("status") == "localized"]
     return {

@@ -83,10 +83,11 @@ def calibration_records(dataset, protocol, out: Path) -> list[dict]:
     from geoloc.astronaut.pipeline import run_calibration
     from geoloc.errors import InputError
     from geoloc.localization.cascade import AlignerChain
+    from geoloc.run.loop import RunOptions
 
     aligner = AlignerChain.from_spec(protocol.aligner, protocol.aligners, "auto", protocol.cascade)
     try:
-        run_calibration(dataset, aligner, protocol, out, resume=(out / "run.json").is_file())
+        run_calibration(dataset, aligner, protocol, out, options=RunOptions(resume=(out / "run.json").is_file()))
     except InputError as exc:  # the per-aligner fit of the calibration run itself is not needed here
         print(f"note: {exc.one_line()}", file=sys.stderr)
     path = out / "candidates.jsonl"

@@ -180,7 +180,7 @@ def _finish(pipeline: str, out: Path):
 
 def run_case(pipeline: str, n: int, out: Path, phase: str) -> dict:
     """``make``: write ``n`` records through the run loop; ``finish``: resume it, so only the outputs are built."""
-    from geoloc.run.loop import Job, run_job
+    from geoloc.run.loop import Job, RunOptions, run_job
 
     task = _query if pipeline == "astronaut" else _frame
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -199,7 +199,7 @@ def run_case(pipeline: str, n: int, out: Path, phase: str) -> dict:
         logs=LOGS[pipeline],
         key_field=KEYS[pipeline],
         settings={"bench": n, "pipeline": pipeline},
-        resume=phase == "finish",
+        options=RunOptions(resume=phase == "finish"),
     )
     wall = time.perf_counter() - started
     assert len(records) == n

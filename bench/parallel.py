@@ -67,6 +67,7 @@ def _case(run, n_workers: int) -> dict:
 def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
     from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import ensure_demo
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -79,7 +80,7 @@ def bench_uav(workers: list[int], frames: int, out: Path) -> dict:
         cases.append(
             _case(
                 lambda ex, folder=folder: len(
-                    run_uav(data, folder, settings, device="cpu", limit=frames, executor=ex).records
+                    run_uav(data, folder, settings, options=RunOptions(limit=frames, device="cpu", executor=ex)).records
                 ),
                 n,
             )
@@ -91,6 +92,7 @@ def bench_astronaut(workers: list[int], queries: int, out: Path) -> dict:
     from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.demo.astronaut import ensure_demo
+    from geoloc.run.loop import RunOptions
 
     data = ensure_demo(out / "astronaut-demo")
     protocol = load_protocol("earthmatch-aims")
@@ -101,7 +103,9 @@ def bench_astronaut(workers: list[int], queries: int, out: Path) -> dict:
         cases.append(
             _case(
                 lambda ex, folder=folder: len(
-                    run_astronaut(data, protocol, out_dir=folder, device="cpu", limit=queries, executor=ex).records
+                    run_astronaut(
+                        data, protocol, out_dir=folder, options=RunOptions(limit=queries, device="cpu", executor=ex)
+                    ).records
                 ),
                 n,
             )

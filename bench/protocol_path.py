@@ -121,18 +121,20 @@ def main() -> None:
         from geoloc.astronaut.pipeline import run_astronaut
         from geoloc.astronaut.protocol import load_protocol
         from geoloc.demo.astronaut import ensure_demo
+        from geoloc.run.loop import RunOptions
 
         data = ensure_demo(out / "demo-data")
         protocol = load_protocol("earthmatch-aims")
-        steps, start = trace(lambda p: run_astronaut(data, p, out_dir=out / "run", limit=1))
+        steps, start = trace(lambda p: run_astronaut(data, p, out_dir=out / "run", options=RunOptions(limit=1)))
     else:
         from geoloc.demo.uav import demo_config, ensure_demo
+        from geoloc.run.loop import RunOptions
         from geoloc.uav.pipeline import run_uav
         from geoloc.uav.protocol import load_uav_protocol
 
         data = ensure_demo(demo_config())
         protocol = load_uav_protocol("uavloc-m3")
-        steps, start = trace(lambda p: run_uav(data, out / "run", p, limit=1))
+        steps, start = trace(lambda p: run_uav(data, out / "run", p, options=RunOptions(limit=1)))
     start(protocol)
     print(json.dumps({"pipeline": args.pipeline, **_summary(stays(steps))}, indent=2, ensure_ascii=False))
 

@@ -86,6 +86,7 @@ def run_protocols(specs: list[str], sets: list[Path], out: Path) -> dict:
     from geoloc.astronaut.pipeline import run_astronaut
     from geoloc.astronaut.protocol import load_protocol
     from geoloc.localization.cascade import AlignerChain
+    from geoloc.run.loop import RunOptions
     from geoloc.run.parallel import open_executor
 
     runs = {}
@@ -106,8 +107,7 @@ def run_protocols(specs: list[str], sets: list[Path], out: Path) -> dict:
                     protocol,
                     out_dir=folder,
                     aligner=aligner,
-                    resume=(folder / "run.json").is_file(),
-                    executor=executor,
+                    options=RunOptions(resume=(folder / "run.json").is_file(), executor=executor),
                 )
             seconds[0] += time.perf_counter() - t0
             records.extend(res.records)

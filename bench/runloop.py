@@ -49,12 +49,12 @@ def _finish(records) -> dict:
 def run_case(n: int, executor: str, workers: int, out: Path) -> dict:
     """One case, in this process: the run loop over ``n`` no-op items."""
     from geoloc.localization.cascade import AlignerSpec
-    from geoloc.run.loop import Job, run_job
+    from geoloc.run.loop import Job, RunOptions, run_job
     from geoloc.run.parallel import open_executor
 
     shutil.rmtree(out, ignore_errors=True)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    job = Job(items=range(n), key=str, task=_noop, failed=_failed, finish=_finish)
+    job = Job(items=range(n), key=str, task=_noop, failed=_failed, finish=_finish, aligner=AlignerSpec.of("orb"))
     with open_executor(workers if executor == "dask" else None) as ex:
         started = time.perf_counter()
         summary, _ = run_job(
@@ -63,8 +63,7 @@ def run_case(n: int, executor: str, workers: int, out: Path) -> dict:
             logs=("items.jsonl",),
             key_field="key",
             settings={"bench": n},
-            aligner=AlignerSpec.of("orb"),
-            executor=ex,
+            options=RunOptions(executor=ex),
         )
         wall = time.perf_counter() - started
     assert summary == {"records": n, "ok": n}, summary

@@ -188,6 +188,7 @@ def fps(
     from geoloc.aligners.registry import available
     from geoloc.config.protocol import resolve_protocol
     from geoloc.localization.cascade import parse_aligner_spec
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.localize import KNOWN_POSE_SUFFIX
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
@@ -206,7 +207,7 @@ def fps(
                     settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
                     with tempfile.TemporaryDirectory() as tmp:
                         t0 = time.perf_counter()
-                        res = run_uav(data, tmp, settings, device="cpu", limit=frames)
+                        res = run_uav(data, tmp, settings, options=RunOptions(limit=frames, device="cpu"))
                         wall = time.perf_counter() - t0
                         records = list(res.records)  # read from the run's log, before the folder goes
                     (region,) = [v for k, v in res.summary.items() if k != "all"]

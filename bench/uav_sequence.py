@@ -89,6 +89,7 @@ def main() -> None:
     from geoloc.config.protocol import resolve_protocol
     from geoloc.demo.uav import demo_source, load_map
     from geoloc.run.log import iter_records
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import LOG_NAME, run_uav
     from geoloc.uav.protocol import UavProtocol
     from geoloc.uav.sequence import smoothed_fields
@@ -101,7 +102,7 @@ def main() -> None:
         data, bad = flight(root, name, frames, seed, degraded, mp)
         out = root / f"{name}-run"
         t0 = time.perf_counter()
-        run_uav(data, out, protocol, device="cpu")
+        run_uav(data, out, protocol, options=RunOptions(device="cpu"))
         run_s = time.perf_counter() - t0
         records = list(iter_records(out / LOG_NAME))
         t0 = time.perf_counter()

@@ -148,6 +148,7 @@ def uav_export_run(uav_demo, tmp_path_factory):
     finds fewer than the preset's 1000 correspondences on these small frames; with that floor off they are
     localized, so they are exported (a weak frame is not)."""
     from geoloc.config.protocol import resolve_protocol
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import open_regions, run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -158,7 +159,7 @@ def uav_export_run(uav_demo, tmp_path_factory):
         "uavloc-m3",
         {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff", "acceptance.min_matches": 0},
     )
-    run_uav(opened, out, protocol, device="cpu")
+    run_uav(opened, out, protocol, options=RunOptions(device="cpu"))
     return out, opened
 
 
@@ -191,6 +192,7 @@ def uav_flight(tmp_path_factory):
 def uav_reference(uav_flight, tmp_path_factory):
     """The uninterrupted run of :func:`uav_flight` (crop 320, cpu): what every interrupted run must end with."""
     from geoloc.config.protocol import resolve_protocol
+    from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
@@ -199,7 +201,7 @@ def uav_reference(uav_flight, tmp_path_factory):
         uav_flight,
         out,
         resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 320}),
-        device="cpu",
+        options=RunOptions(device="cpu"),
     )
     return out
 

@@ -33,7 +33,7 @@ from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, never_ac
 from geoloc.localization.cascade import AlignerChain, AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, PlacedFit, Status, placed_fields
 from geoloc.run.atomicio import atomic_write_text
-from geoloc.run.loop import Job, Output, Records, RunResult, run_job
+from geoloc.run.loop import Job, Output, Records, RunOptions, RunResult, run_job
 from geoloc.run.parallel import Recipe
 from geoloc.run.safepath import safe_stem
 
@@ -139,15 +139,10 @@ def _run_queries(
     protocol: Protocol,
     policy: AcceptancePolicy,
     out_dir: Path,
-    resume: bool,
-    limit: int | None,
     run_info: dict,
-    plot_dir: Path | None,
-    progress: Callable[[str, str], None] | None,
-    executor=None,
+    options: RunOptions,
     exporter: Exporter | None = None,
     warn: Callable[[str], None] | None = None,
-    skip_bad: bool = False,
 ) -> tuple[dict, Records]:
     def finish(records: Records) -> dict:
         return write_outputs(out_dir, records, run_info)
@@ -158,8 +153,9 @@ def _run_queries(
         task=_query_task,
         failed=lambda q, err: _failed(q, err, aligner.name, protocol, policy),
         finish=finish,
-        shared=(protocol, policy, plot_dir, exporter, out_dir),
+        shared=(protocol, policy, options.plot_dir, exporter, out_dir),
         unfinished=export_failed,
+        aligner=aligner,
     )
     return run_job(
         job,
@@ -167,14 +163,9 @@ def _run_queries(
         logs=PIPELINE.logs,
         key_field=PIPELINE.key,
         settings=run_info,
-        resume=resume,
         compare=RESUME_KEYS,
-        aligner=aligner,
-        executor=executor,
-        limit=limit,
-        progress=progress,
+        options=options,
         warn=warn,
-        skip_bad=skip_bad,
         pipeline=PIPELINE.name,
     )
 
@@ -184,13 +175,12 @@ def run_calibration(
     aligner,
     protocol: Protocol,
     out_dir: Path,
-    resume: bool = False,
-    progress: Callable[[str, str], None] | None = None,
-    executor=None,
+    options: RunOptions = RunOptions(),
     warn: Callable[[str], None] | None = None,
 ) -> AcceptancePolicy:
     """Run the verification on a calibration split (every aligner of a cascade on every candidate: nothing is
-    accepted there) and fit each aligner's acceptance rule on its candidates (``calibration.json``)."""
+    accepted there) as ``options`` say, and fit each aligner's acceptance rule on its candidates
+    (``calibration.json``)."""
     info = {
         "schema_version": SCHEMA_VERSION,
         "protocol": protocol.to_dict(),
@@ -199,9 +189,7 @@ def run_calibration(
         "dataset": str(dataset.root.resolve()),
         "split": "calibration",
     }
-    _, records = _run_queries(
-        dataset, aligner, protocol, never_accept(), out_dir, resume, None, info, None, progress, executor, warn=warn
-    )
+    _, records = _run_queries(dataset, aligner, protocol, never_accept(), out_dir, info, options, warn=warn)
     fallback = FixedRule.from_settings(protocol.acceptance)
     policy = calibrate_candidates([c for o in records for c in o.related[0]], fallback, f"calibrated on {dataset.root}")
     atomic_write_text(out_dir / "calibration.json", json.dumps(policy.to_dict(), indent=2))
@@ -226,39 +214,34 @@ def run_astronaut(
     *,
     out_dir: str | Path,
     aligner=None,
-    device: str = "auto",
-    resume: bool = False,
-    plot_dir: str | Path | None = None,
     calibrate_on: str | Path | Dataset | None = None,
-    limit: int | None = None,
-    progress: Callable[[str, str], None] | None = None,
-    executor=None,
     run_extra: dict | None = None,
-    skip_bad: bool = False,
+    options: RunOptions = RunOptions(),
 ) -> RunResult:
-    """Localize every query of a dataset (the first ``limit`` at most) with ``protocol`` (its aligner and every
-    setting: :func:`geoloc.config.protocol.resolve_protocol` merges a preset and the command line); see the module
-    docstring for the files written to ``out_dir``. ``progress(query_id, status)`` is called as each query
-    finishes. ``aligner``: an aligner already built (default: the protocol's, built here).
+    """Localize every query of a dataset with ``protocol`` (its aligner and every setting:
+    :func:`geoloc.config.protocol.resolve_protocol` merges a preset and the command line), as ``options`` say
+    (:class:`geoloc.run.loop.RunOptions`: resume, the first ``limit`` queries, ``progress(query_id, status)`` as
+    each query finishes, one PNG per query in ``plot_dir``, the device, the executor); see the module docstring
+    for the files written to ``out_dir``. ``aligner``: an aligner already built (default: the protocol's, built
+    here on ``options.device``); on Dask the workers build it (an ``aligner`` given here is rebuilt there from its
+    name, config, device).
 
-    ``executor``: a :func:`geoloc.run.parallel.open_executor` result (default: serial, in this process); on Dask
-    the workers build the aligner (an ``aligner`` given here is rebuilt there from its name, config, device).
-    With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy`; the run's
-    ``acceptance`` (run.json, summary) holds every aligner's rule and its operating point on that split.
-    The protocol's ``[export]``: GIS files per localized photo in ``out_dir``/exports.
-    ``run_extra``: further run facts for run.json and the summary (the search mode's ``search``).
-    ``skip_bad``: see :func:`geoloc.run.loop.run_job`.
+    With ``calibrate_on`` the result's ``extra["calibration"]`` is the fitted :class:`AcceptancePolicy` (its run
+    resumes with this one, on its executor); the run's ``acceptance`` (run.json, summary) holds every aligner's rule
+    and its operating point on that split. The protocol's ``[export]``: GIS files per localized photo in
+    ``out_dir``/exports. ``run_extra``: further run facts for run.json and the summary (the search mode's ``search``).
     """
     dataset = queries if isinstance(queries, Dataset) else load_dataset(queries)
-    aligner = job_aligner(protocol, aligner, device, executor)
+    aligner = job_aligner(protocol, aligner, options.device, options.executor)
     out_dir = Path(out_dir)
     extra, warnings = {}, []
     policy, source = AcceptancePolicy.from_settings(protocol.acceptance), "protocol"
     if calibrate_on is not None:
         cal_ds = calibrate_on if isinstance(calibrate_on, Dataset) else load_dataset(calibrate_on)
         check_disjoint(cal_ds.root, cal_ds.ids(), dataset.root, dataset.ids())
+        cal_options = RunOptions(resume=options.resume, executor=options.executor)
         policy = extra["calibration"] = run_calibration(
-            cal_ds, aligner, protocol, out_dir / "calibration", resume, executor=executor, warn=warnings.append
+            cal_ds, aligner, protocol, out_dir / "calibration", cal_options, warn=warnings.append
         )
         source = policy.source
     run_info = {
@@ -273,23 +256,10 @@ def run_astronaut(
         **(run_extra or {}),
     }
     run_info["export"] = protocol.export.to_dict()
-    exporter = Exporter.for_run(out_dir, protocol.export, resume)
+    exporter = Exporter.for_run(out_dir, protocol.export, options.resume)
     if exporter is not None:
         exporter.prepare()
     summary, records = _run_queries(
-        dataset,
-        aligner,
-        protocol,
-        policy,
-        out_dir,
-        resume,
-        limit,
-        run_info,
-        Path(plot_dir) if plot_dir else None,
-        progress,
-        executor,
-        exporter,
-        warnings.append,
-        skip_bad,
+        dataset, aligner, protocol, policy, out_dir, run_info, options, exporter, warnings.append
     )
     return RunResult(summary, out_dir, records, warnings, extra=extra)

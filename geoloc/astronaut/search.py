@@ -29,7 +29,6 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from pyproj import Geod
@@ -49,7 +48,7 @@ from geoloc.georef.raster import GeoRaster
 from geoloc.imaging.stretch import PreparedImage, prepare_image
 from geoloc.localization.record import Status, status_fields
 from geoloc.run.atomicio import atomic_write_text
-from geoloc.run.loop import Job, Output, Records, RunResult, run_job
+from geoloc.run.loop import Job, Output, Records, RunOptions, RunResult, run_job
 
 SEARCH_DIR = "search"
 #: A search record's reason code → its status (data_specs/records.md).
@@ -389,23 +388,18 @@ def run_search(
     out_dir: str | Path,
     settings: SearchSettings = SearchSettings(),
     aligner=None,
-    device: str = "auto",
-    resume: bool = False,
-    plot_dir: str | Path | None = None,
     calibrate_on: str | Path | Dataset | None = None,
-    limit: int | None = None,
-    progress: Callable[[str, str], None] | None = None,
-    executor=None,
-    skip_bad: bool = False,
+    options: RunOptions = RunOptions(),
 ) -> RunResult:
     """Search every photo's windows on ``basemap`` (``out_dir/search``), then verify its top ``settings.top_k``
-    with :func:`run_astronaut` into ``out_dir``. The result's ``summary["search"]`` (and ``extra["search"]``)
-    is the search summary. ``progress`` follows the verification; ``skip_bad``: see :func:`run_astronaut`."""
+    with :func:`run_astronaut` into ``out_dir``, both as ``options`` say (the first ``options.limit`` photos).
+    The result's ``summary["search"]`` (and ``extra["search"]``) is the search summary. ``options.progress``
+    follows the verification, and ``options.skip_bad`` applies to it (the search log is read back strictly)."""
     photos = queries if isinstance(queries, Dataset) else load_photos(queries)
     out_dir = Path(out_dir)
     search_dir = out_dir / SEARCH_DIR
     bm = basemap if isinstance(basemap, Basemap) else open_basemap(basemap, search_dir / "basemap")
-    aligner = job_aligner(protocol, aligner, device, executor)
+    aligner = job_aligner(protocol, aligner, options.device, options.executor)
     image_size = protocol.coregistration.image_size
     info = {
         "basemap": bm.source,
@@ -421,6 +415,7 @@ def run_search(
         failed=_search_failed,
         finish=lambda records: _write_summary(search_dir, records, info),
         shared=(bm, settings, image_size),
+        aligner=aligner,
     )
     summary, records = run_job(
         job,
@@ -428,14 +423,11 @@ def run_search(
         logs=(SEARCH_LOG,),
         key_field="query_id",
         settings=info,
-        resume=resume,
-        aligner=aligner,
-        executor=executor,
-        limit=limit,
+        options=RunOptions(resume=options.resume, limit=options.limit, executor=options.executor),
         pipeline="astronaut-search",
     )
     by_id = {r["query_id"]: r for r in records.records()}
-    chosen = photos.queries if limit is None else photos.queries[:limit]
+    chosen = photos.queries if options.limit is None else photos.queries[: options.limit]
     dataset = Dataset(photos.root, "search", tuple(with_candidates(q, by_id[q.query_id], bm.crs) for q in chosen))
     search_info = {
         k: summary[k]
@@ -446,14 +438,9 @@ def run_search(
         protocol,
         out_dir=out_dir,
         aligner=aligner,
-        device=device,
-        resume=resume,
-        plot_dir=plot_dir,
         calibrate_on=calibrate_on,
-        progress=progress,
-        executor=executor,
         run_extra={"search": search_info},
-        skip_bad=skip_bad,
+        options=dataclasses.replace(options, limit=None),  # the dataset holds the chosen photos only
     )
     result.extra["search"] = search_info
     return result

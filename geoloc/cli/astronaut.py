@@ -125,19 +125,19 @@ def astronaut_command(
             queries = ensure_demo(demo_dir)
         dataset = load_dataset(queries) if basemap is None else load_photos(queries)
         n = len(dataset.queries) if limit is None else min(limit, len(dataset.queries))
-        common = dict(
-            out_dir=out, calibrate_on=calibrate_on, **run_options(out, device, resume, limit, plot, skip_bad_records)
-        )
         with (
             open_executor(workers, scheduler, threads) as executor,
             run_progress("astronaut", n, enabled=fmt is OutputFormat.table) as progress,
         ):
+            options = run_options(
+                out, device, resume, limit, plot, skip_bad_records, executor=executor, progress=progress
+            )
             if basemap is None:
-                result = run_astronaut(dataset, preset, progress=progress, executor=executor, **common)
+                result = run_astronaut(dataset, preset, out_dir=out, calibrate_on=calibrate_on, options=options)
             else:
                 settings = SearchSettings(top_k=top_k, max_tilt_deg=max_tilt)
                 result = run_search(
-                    dataset, basemap, preset, settings=settings, progress=progress, executor=executor, **common
+                    dataset, basemap, preset, out_dir=out, settings=settings, calibrate_on=calibrate_on, options=options
                 )
         for w in result.warnings:
             print_warning(w)

@@ -31,7 +31,7 @@ from geoloc.config.cascade import parse_chain
 from geoloc.config.match import parse_rotation_search
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.run.atomicio import jsonable
-from geoloc.run.loop import check_pipeline, finished_records
+from geoloc.run.loop import RunOptions, check_pipeline, finished_records
 
 err_console = Console(stderr=True)
 
@@ -278,9 +278,27 @@ def shared_overrides(aligner, cascade, rotation_search, export, export_crs, **mo
     }
 
 
-def run_options(out: Path, device: str, resume: bool, limit: int | None, plot: bool, skip_bad: bool) -> dict:
-    """The keywords every pipeline's run function takes from the shared options."""
-    return dict(device=device, resume=resume, limit=limit, plot_dir=plot_dir(out, plot), skip_bad=skip_bad)
+def run_options(
+    out: Path,
+    device: str,
+    resume: bool,
+    limit: int | None,
+    plot: bool,
+    skip_bad: bool,
+    *,
+    executor=None,
+    progress: Callable[[str, str], None] | None = None,
+) -> RunOptions:
+    """The run's options, from the shared options and the ``executor`` and ``progress`` bar the command opened."""
+    return RunOptions(
+        resume=resume,
+        limit=limit,
+        skip_bad=skip_bad,
+        device=device,
+        plot_dir=plot_dir(out, plot),
+        progress=progress,
+        executor=executor,
+    )
 
 
 def plot_dir(out: Path | None, plot: bool) -> Path | None:

@@ -162,8 +162,10 @@ def uav_command(
             open_executor(workers, scheduler, threads) as executor,
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
         ):
-            options = run_options(out, device, resume, limit, plot, skip_bad_records)
-            result = run_uav(opened, out, settings, progress=progress, executor=executor, **options)
+            options = run_options(
+                out, device, resume, limit, plot, skip_bad_records, executor=executor, progress=progress
+            )
+            result = run_uav(opened, out, settings, options=options)
     finish_run(
         out,
         no_report,

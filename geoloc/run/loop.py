@@ -3,7 +3,8 @@
 A pipeline describes its run as a :class:`Job` — the items (any iterable, consumed once, lazily), each
 item's key, the task that turns an item into its :class:`Output`, the output of an item whose task crashed,
 and ``finish``, which writes the outputs (GeoJSON, summary) from the records in item order and returns the
-summary. :func:`run_job` owns the rest, identically for every pipeline:
+summary. :func:`run_job` owns the rest, identically for every pipeline, as the run's :class:`RunOptions` say
+(resume, limit, skip_bad, progress, executor):
 
 - the output folder is held for the run (:mod:`geoloc.run.lock`): a second run into it is refused, and a
   killed run's lock is taken over;
@@ -42,7 +43,7 @@ from geoloc.errors import ExportFailedError, InputError
 from geoloc.run.atomicio import atomic_write_text, remove_stale_tmp
 from geoloc.run.lock import hold_folder
 from geoloc.run.log import RunLog, read_line, read_range
-from geoloc.run.parallel import SerialExecutor
+from geoloc.run.parallel import DaskExecutor, SerialExecutor, ThreadExecutor
 from geoloc.run.schemas import LOG_SCHEMAS
 
 RUN_FILE = "run.json"
@@ -73,6 +74,40 @@ class Job:
     #: Why a logged record is not a finished item ("" when it is): the run ends in an error naming it, and a
     #: resumed run redoes it (e.g. its exports could not be written).
     unfinished: Callable[[dict], str] = lambda record: ""
+    #: Passed to every task: an aligner, or a :class:`geoloc.run.parallel.Recipe` the executor builds on its workers.
+    aligner: Any = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """How a run goes, whatever its pipeline: what the command line's shared options set (``--resume``, ``--limit``,
+    ``--skip-bad-records``, ``--device``, ``--plot``, the executor of ``--threads``/``--workers``/``--scheduler``
+    and the progress bar); the default is a fresh serial run of every item on the ``auto`` device.
+
+    ``resume``: skip the items a log of ``out_dir`` already holds (refused when the earlier run used other settings).
+    ``limit``: the first N items of the input only (finished ones included), ≥ 0.
+    ``skip_bad``: a resumed log's records that do not match their schema are skipped (their items run again)
+    instead of refused.
+    ``device``: where a pipeline builds its aligner (``auto``, ``cpu``, ``cuda``, ``cuda:N``).
+    ``plot_dir``: the folder a pipeline writes its PNG plots into (None: no plots).
+    ``progress(key, status)``: called once per item of the input, finished-earlier ones included.
+    ``executor``: a :func:`geoloc.run.parallel.open_executor` result, opened by the caller (None: serial, in this
+    process).
+    """
+
+    resume: bool = False
+    limit: int | None = None
+    skip_bad: bool = False
+    device: str = "auto"
+    plot_dir: Path | None = None
+    progress: Callable[[str, str], None] | None = None
+    executor: SerialExecutor | ThreadExecutor | DaskExecutor | None = None
+
+    def __post_init__(self):
+        if self.limit is not None and self.limit < 0:
+            raise InputError(f"limit must be ≥ 0, got {self.limit}")
+        if self.plot_dir is not None:
+            object.__setattr__(self, "plot_dir", Path(self.plot_dir))
 
 
 class Records:
@@ -224,69 +259,32 @@ def run_job(
     logs: tuple[str, ...],
     key_field: str,
     settings: dict,
-    resume: bool = False,
     compare: Iterable[str] | None = None,
-    aligner=None,
-    executor=None,
-    limit: int | None = None,
-    progress: Callable[[str, str], None] | None = None,
+    options: RunOptions = RunOptions(),
     warn: Callable[[str], None] | None = None,
-    skip_bad: bool = False,
     pipeline: str | None = None,
 ) -> tuple[dict, Records]:
-    """Run ``job``; returns (summary, records in item order). See the module docstring.
+    """Run ``job`` as ``options`` say; returns (summary, records in item order). See the module docstring.
 
     ``logs``: file names under ``out_dir``, the main log first, then one per related list of :class:`Output`.
-    ``aligner``: an aligner or a :class:`geoloc.run.parallel.Recipe` (built on the workers), passed to every task.
-    ``progress(key, status)`` is called once per item of the input, finished-earlier ones included.
+    ``settings``: what ``run.json`` records; ``compare``: the keys of it a resumed run must match (default all).
     ``warn(line)`` gets what the run reports about its input and folder (duplicate keys, unreadable log lines,
-    a killed run's lock taken over), by the time ``finish`` runs.
-    ``skip_bad``: a resumed log's records that do not match their schema are skipped (their items run again)
-    instead of refused. ``pipeline``: the name recorded in run.json (default: the main log's); a folder that
-    another pipeline wrote is refused.
+    a killed run's lock taken over), by the time ``finish`` runs. ``pipeline``: the name recorded in run.json
+    (default: the main log's); a folder that another pipeline wrote is refused.
     Items whose record ``job.unfinished`` calls unfinished (exports that failed to write) get their record, and
     the run ends, once ``finish`` has run, with :class:`ExportFailedError` (a resumed run redoes them).
     """
-    if limit is not None and limit < 0:
-        raise InputError(f"limit must be ≥ 0, got {limit}")
     out_dir = Path(out_dir)
     warn = warn or (lambda line: None)
     with hold_folder(out_dir, warn):
-        return _run_held(
-            job,
-            out_dir,
-            logs,
-            key_field,
-            settings,
-            resume,
-            compare,
-            aligner,
-            executor,
-            limit,
-            progress,
-            warn,
-            skip_bad,
-            pipeline or Path(logs[0]).stem,
-        )
+        check_settings(out_dir, settings, options.resume, compare, pipeline or Path(logs[0]).stem)
+        return _run_held(job, out_dir, logs, key_field, options, warn)
 
 
 def _run_held(
-    job: Job,
-    out_dir: Path,
-    logs: tuple[str, ...],
-    key_field: str,
-    settings: dict,
-    resume: bool,
-    compare,
-    aligner,
-    executor,
-    limit,
-    progress,
-    warn: Callable[[str], None],
-    skip_bad: bool,
-    pipeline: str,
+    job: Job, out_dir: Path, logs: tuple[str, ...], key_field: str, options: RunOptions, warn: Callable[[str], None]
 ) -> tuple[dict, Records]:
-    check_settings(out_dir, settings, resume, compare, pipeline)
+    resume, limit, progress = options.resume, options.limit, options.progress
     remove_stale_tmp(out_dir, recursive=True)  # a killed run's temporaries: the folder is held, none is in use
     paths = [out_dir / name for name in logs]
     index = _Index(len(logs) - 1)
@@ -296,7 +294,7 @@ def _run_held(
         done: dict[str, int] = {}
         spans: list[dict[str, tuple[int, int]]] = []
         if resume:
-            done, spans = _read_back(main, related, skip_bad, warn, job.unfinished)
+            done, spans = _read_back(main, related, options.skip_bad, warn, job.unfinished)
         empty = (0, 0)
         seen: set[str] = set()
         duplicates, named, unnamed = 0, {}, False
@@ -335,11 +333,11 @@ def _run_held(
                 in_flight[n] = (position, item)
                 yield item
 
-        executor = executor or SerialExecutor()
+        executor = options.executor or SerialExecutor()
         next_write = 0.0
         failed_exports: list[str] = []
         try:
-            for result in executor.map(job.task, submitted(), aligner, *job.shared):
+            for result in executor.map(job.task, submitted(), job.aligner, *job.shared):
                 position, item = in_flight.pop(result.index)
                 out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
                 item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]

@@ -15,7 +15,6 @@ import dataclasses
 import json
 import time
 from pathlib import Path
-from typing import Callable
 
 from affine import Affine
 from shapely.geometry import mapping
@@ -30,7 +29,7 @@ from geoloc.localization.cascade import AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, PlacedFit, Status, distance_m, placed_fields, status_fields
 from geoloc.run.atomicio import atomic_write_text, jsonable
 from geoloc.run.lock import hold_folder
-from geoloc.run.loop import Job, Output, Records, RunResult, run_job
+from geoloc.run.loop import Job, Output, Records, RunOptions, RunResult, run_job
 from geoloc.run.parallel import SerialExecutor
 from geoloc.uav.frames import Frame, Region
 from geoloc.uav.localize import NO_YAW_ROTATIONS, gps_pixel, localize_frame, read_frame
@@ -200,35 +199,28 @@ def run_uav(
     out_dir: str | Path,
     protocol: UavProtocol,
     regions: list[str] | None = None,
-    device: str = "auto",
-    resume: bool = False,
-    limit: int | None = None,
-    plot_dir: str | Path | None = None,
     tile_table: str | Path | None = None,
-    progress: Callable[[str, str], None] | None = None,
-    executor=None,
-    skip_bad: bool = False,
+    *,
+    options: RunOptions = RunOptions(),
 ) -> RunResult:
-    """Run every frame of the chosen regions (the first ``limit`` frames of the run at most) with ``protocol`` (its
-    aligner and every setting: :func:`geoloc.config.protocol.resolve_protocol` merges a preset and the command line);
+    """Run every frame of the chosen regions with ``protocol`` (its aligner and every setting:
+    :func:`geoloc.config.protocol.resolve_protocol` merges a preset and the command line), as ``options`` say
+    (:class:`geoloc.run.loop.RunOptions`: resume, the first ``limit`` frames of the run, ``progress(key, status)``
+    as each frame finishes, one overview PNG per region in ``plot_dir``, the aligner's device, the executor);
     ``data`` is a dataset folder (read with ``regions`` and ``tile_table``) or :func:`open_regions`' result.
-
-    ``progress(key, status)`` is called as each frame finishes; ``executor``: a
-    :func:`geoloc.run.parallel.open_executor` result (default: serial, in this process); ``plot_dir``: one overview
-    PNG per region there; ``skip_bad``: see :func:`geoloc.run.loop.run_job`.
     """
     out_dir = Path(out_dir)
     opened = data if isinstance(data, Regions) else open_regions(data, regions, tile_table)
     loaded, warnings = list(opened.regions), list(opened.warnings)
-    executor = executor or SerialExecutor()
+    executor = options.executor or SerialExecutor()
     aligner_config = protocol.aligner_config()
     thresholds_m = tuple(float(t) for t in protocol.evaluation.thresholds_m)
-    aligner = AlignerSpec.of(protocol.aligner, protocol.aligners, device, protocol.cascade)
+    aligner = AlignerSpec.of(protocol.aligner, protocol.aligners, options.device, protocol.cascade)
     if not executor.distributed:  # built here, so an unavailable aligner fails before any frame
-        aligner = AlignerSpec.of(protocol.aligner, protocol.aligners, resolve_device(device), protocol.cascade)
+        aligner = AlignerSpec.of(protocol.aligner, protocol.aligners, resolve_device(options.device), protocol.cascade)
         executor.aligner(aligner)  # the executor keeps it for the first items
     by_name = {r.name: dataclasses.replace(r, frames=[]) for r in loaded}  # sent to the workers once
-    exporter = Exporter.for_run(out_dir, protocol.export, resume)
+    exporter = Exporter.for_run(out_dir, protocol.export, options.resume)
     settings = {
         "match": protocol.match.to_dict(),
         "localize": protocol.localize.to_dict(),
@@ -269,6 +261,7 @@ def run_uav(
         finish=finish,
         shared=(by_name, protocol, exporter, out_dir),
         unfinished=export_failed,
+        aligner=aligner,
     )
     run_info = {
         "schema_version": SCHEMA_VERSION,
@@ -290,23 +283,18 @@ def run_uav(
             logs=PIPELINE.logs,
             key_field=PIPELINE.key,
             settings=run_info,
-            resume=resume,
             compare=RESUME_KEYS,
-            aligner=aligner,
-            executor=executor,
-            limit=limit,
-            progress=progress,
+            options=dataclasses.replace(options, executor=executor),  # the executor holding the aligner built here
             warn=warnings.append,
-            skip_bad=skip_bad,
             pipeline=PIPELINE.name,
         )
         if protocol.sequence.enabled:
             records = write_smoothed(out_dir / LOG_NAME, records, smoothed)
         plots = []
-        if plot_dir is not None:
+        if options.plot_dir is not None:
             rows = list(records.records())
             for region in loaded:
                 rs = [r for r in rows if r.get("region") == region.name]
                 if rs:
-                    plots += plot_region(region, rs, Path(plot_dir) / f"{region.name}_overview.png")
+                    plots += plot_region(region, rs, options.plot_dir / f"{region.name}_overview.png")
     return RunResult(summary, out_dir, records, warnings, plots)

@@ -9,6 +9,7 @@ from geoloc.astronaut.pipeline import run_astronaut
 from geoloc.errors import InputError
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_logistic, fit_rule
 from geoloc.localization.record import Status
+from geoloc.run.loop import RunOptions
 
 
 def test_logistic_fit_recovers_a_known_model():
@@ -89,7 +90,7 @@ def test_calibration_never_sees_the_evaluated_split(small_demo, small_calibratio
             protocol=small_protocol,
             aligner=sift,
             calibrate_on=small_demo,
-            limit=0,
+            options=RunOptions(limit=0),
         )
 
     res = run_astronaut(

@@ -14,6 +14,7 @@ from geoloc.astronaut.protocol import load_protocol
 from geoloc.demo.astronaut import GENERATOR_VERSION, DemoParams, ensure_demo
 from geoloc.errors import InputError
 from geoloc.localization.record import SCHEMA_VERSION, Status
+from geoloc.run.loop import RunOptions
 
 TIMING = {"seconds", "aligner_s"}
 
@@ -29,7 +30,9 @@ def _strip(recs):
 @pytest.fixture(scope="module")
 def full_run(small_demo, small_protocol, sift, tmp_path_factory):
     out = tmp_path_factory.mktemp("full")
-    return run_astronaut(small_demo, out_dir=out, protocol=small_protocol, aligner=sift, plot_dir=out / "plots")
+    return run_astronaut(
+        small_demo, out_dir=out, protocol=small_protocol, aligner=sift, options=RunOptions(plot_dir=out / "plots")
+    )
 
 
 def test_end_to_end_on_generated_set(full_run, small_demo, validate_spec):
@@ -73,13 +76,15 @@ def test_end_to_end_on_generated_set(full_run, small_demo, validate_spec):
 
 def test_resume_after_interruption_gives_the_same_results(full_run, small_demo, small_protocol, sift, tmp_path):
     out = tmp_path / "resumed"
-    run_astronaut(small_demo, out_dir=out, protocol=small_protocol, aligner=sift, limit=1)  # "killed" after 1
+    run_astronaut(
+        small_demo, out_dir=out, protocol=small_protocol, aligner=sift, options=RunOptions(limit=1)
+    )  # "killed" after 1
     # A crash while writing the next query: its candidate lines made it, the query line is torn.
     with open(out / "candidates.jsonl", "a") as fh:
         fh.write(json.dumps({"query_id": "demo-01", "rank": 0, "status": "error", "reason": "stale"}) + "\n")
     with open(out / "queries.jsonl", "a") as fh:
         fh.write('{"query_id": "demo-01", "stat')
-    res = run_astronaut(small_demo, out_dir=out, protocol=small_protocol, aligner=sift, resume=True)
+    res = run_astronaut(small_demo, out_dir=out, protocol=small_protocol, aligner=sift, options=RunOptions(resume=True))
     assert _strip(_lines(out / "queries.jsonl")) == _strip(_lines(full_run.out_dir / "queries.jsonl"))
     assert _strip(_lines(out / "candidates.jsonl")) == _strip(_lines(full_run.out_dir / "candidates.jsonl"))
     a = json.loads((out / "footprints.geojson").read_text())
@@ -93,8 +98,8 @@ def test_resume_after_interruption_gives_the_same_results(full_run, small_demo, 
             small_demo,
             out_dir=out,
             protocol=small_protocol,
-            resume=True,
             aligner=AlignerChain.from_spec("sift-nn", small_protocol.aligners),
+            options=RunOptions(resume=True),
         )
 
 

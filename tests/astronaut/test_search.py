@@ -14,6 +14,7 @@ from geoloc.cli.main import app
 from geoloc.errors import ConfigError, InputError
 from geoloc.georef.basemap import open_basemap
 from geoloc.georef.footprint import distance_km
+from geoloc.run.loop import RunOptions
 
 
 def _truth(search_demo):
@@ -131,7 +132,7 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
         out_dir=tmp_path,
         settings=settings,
         protocol=small_protocol.replace(aligner="sift"),
-        device="cpu",
+        options=RunOptions(device="cpu"),
     )
     for rec in res.records:
         assert rec["status"] == "localized" and rec["success"] is True, rec
@@ -152,9 +153,7 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
         out_dir=tmp_path,
         settings=settings,
         protocol=small_protocol.replace(aligner="sift"),
-        device="cpu",
-        resume=True,
-        progress=lambda k, s: seen.append(s),
+        options=RunOptions(resume=True, device="cpu", progress=lambda k, s: seen.append(s)),
     )
     assert seen == ["finished earlier"] * 2 and again.records == res.records
     assert len((tmp_path / "search" / "search.jsonl").read_text().splitlines()) == 2
@@ -165,8 +164,7 @@ def test_search_run_verifies_the_top_windows_and_resumes(search_demo, tmp_path, 
             out_dir=tmp_path,
             settings=SearchSettings(top_k=4),
             protocol=small_protocol.replace(aligner="sift"),
-            device="cpu",
-            resume=True,
+            options=RunOptions(resume=True, device="cpu"),
         )
 
 
@@ -248,10 +246,13 @@ def test_search_run_on_dask_gives_the_serial_run(search_demo, tmp_path, small_pr
 
     photos = load_photos(search_demo / "photos")
     two = dataclasses.replace(photos, queries=photos.queries[:2])
-    kw = dict(settings=SearchSettings(top_k=2), protocol=small_protocol.replace(aligner="orb"), device="cpu")
-    serial = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "serial", **kw)
+    kw = dict(settings=SearchSettings(top_k=2), protocol=small_protocol.replace(aligner="orb"))
+    serial = run_search(
+        two, search_demo / "basemap.tif", out_dir=tmp_path / "serial", options=RunOptions(device="cpu"), **kw
+    )
     with open_executor(workers=2, timeout_s=120) as ex:
-        dask = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "dask", executor=ex, **kw)
+        options = RunOptions(device="cpu", executor=ex)
+        dask = run_search(two, search_demo / "basemap.tif", out_dir=tmp_path / "dask", options=options, **kw)
 
     def strip(rows):
         return [{k: v for k, v in r.items() if k not in ("seconds", "aligner_s")} for r in rows]

@@ -15,6 +15,7 @@ from geoloc.astronaut.search import SearchSettings, load_photos, run_search, sea
 from geoloc.config.protocol import resolve_protocol
 from geoloc.georef.basemap import open_basemap
 from geoloc.georef.transform import affine_from_bounds
+from geoloc.run.loop import RunOptions
 from geoloc.sampledata import shared_data_dir
 
 
@@ -75,11 +76,19 @@ def test_real_photos_on_their_surrounds_are_localized_as_often_as_with_the_given
     given = {}
     sift = resolve_protocol(Protocol, "earthmatch-aims", {"aligner": "sift"})
     for name in sorted({f.parent.name for f, _, _ in surrounds}):
-        res = run_astronaut(shared_data_dir() / name, sift, out_dir=tmp_path / "given" / name, device="cpu")
+        res = run_astronaut(
+            shared_data_dir() / name, sift, out_dir=tmp_path / "given" / name, options=RunOptions(device="cpu")
+        )
         given.update({r["mrf"]: r for r in res.records})
     searched = {}
     for folder, d, _meta in surrounds:
-        res = run_search(d / "photos", d / "basemap.tif", sift, out_dir=tmp_path / "search" / folder.name, device="cpu")
+        res = run_search(
+            d / "photos",
+            d / "basemap.tif",
+            sift,
+            out_dir=tmp_path / "search" / folder.name,
+            options=RunOptions(device="cpu"),
+        )
         searched[folder.name] = res.records[0]
     ok_given = {m for m, r in given.items() if r["status"] == "localized" and r["success"]}
     ok_search = {m for m, r in searched.items() if r["status"] == "localized" and r["success"]}

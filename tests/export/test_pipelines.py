@@ -12,6 +12,7 @@ import rasterio
 
 from geoloc.config.protocol import resolve_protocol
 from geoloc.export.item import ExportSettings
+from geoloc.run.loop import RunOptions
 from geoloc.uav.pipeline import GPKG_NAME, LOG_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 
@@ -83,7 +84,7 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_sp
     )
     assert settings.export == ExportSettings(formats=("geotiff",))
     out = tmp_path / "out"
-    run_uav(flight, out, settings, device="cpu")
+    run_uav(flight, out, settings, options=RunOptions(device="cpu"))
     records = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
     localized = [r for r in records if r.get("centre")]
     assert localized
@@ -116,7 +117,7 @@ def test_uav_run_exports_frames_layers_and_resumes(flight, tmp_path, validate_sp
     (out / "exports" / ".stale.tif.x.tmp").write_bytes(b"half")
     first_tif = out / records[0]["export"]["geotiff"] if records[0].get("export") else None
     mtime = first_tif.stat().st_mtime_ns if first_tif else None
-    run_uav(flight, out, settings, device="cpu", resume=True)
+    run_uav(flight, out, settings, options=RunOptions(resume=True, device="cpu"))
     again = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
     assert [r["key"] for r in again] == [r["key"] for r in records]
     assert not list((out / "exports").glob(".*.tmp"))
@@ -177,7 +178,7 @@ def test_uav_weak_frames_are_placed_but_not_exported(flight, tmp_path):
         {"aligner": "sift", "localize.crop_size": 640, "export.formats": "geotiff", "acceptance.min_matches": 10**9},
     )
     out = tmp_path / "out"
-    run_uav(flight, out, settings, device="cpu")
+    run_uav(flight, out, settings, options=RunOptions(device="cpu"))
     records = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
     weak = [r for r in records if r["status"] == "weak"]
     assert weak and all(r.get("centre") and "export" not in r for r in weak)

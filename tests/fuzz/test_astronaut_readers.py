@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from geoloc.astronaut import layout
 from geoloc.astronaut.dataset import load_dataset, read_query_folder
 from geoloc.errors import GeolocError
+from geoloc.run.loop import RunOptions
 
 # Number-like fields: valid, signed, exponent, overflow, and not numbers at all.
 NUMBER = st.one_of(
@@ -352,7 +353,9 @@ def test_runs_on_fuzzed_manifests_write_only_inside_out(tmp_path_factory, sift_s
         return
     out = base / "runs" / "out"
     before = snapshot(base)
-    res = clean_call(run_astronaut, ds, out_dir=out, protocol=protocol, aligner=aligner, plot_dir=out / "plots")
+    res = clean_call(
+        run_astronaut, ds, out_dir=out, protocol=protocol, aligner=aligner, options=RunOptions(plot_dir=out / "plots")
+    )
     assert not isinstance(res, GeolocError), res
     assert sorted(r["query_id"] for r in res.records) == sorted(q.query_id for q in ds.queries)
     for r in res.records:

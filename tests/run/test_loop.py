@@ -9,7 +9,7 @@ import pytest
 
 from geoloc.errors import ExportFailedError, InputError
 from geoloc.export.item import export_failed
-from geoloc.run.loop import RUN_FILE, Job, Output, finished_records, run_job
+from geoloc.run.loop import RUN_FILE, Job, Output, RunOptions, finished_records, run_job
 from geoloc.run.parallel import SerialExecutor
 
 LOGS = ("items.jsonl", "parts.jsonl")
@@ -46,9 +46,19 @@ def _job(items, calls, seen=None):
     )
 
 
-def _run(tmp_path, items, calls, **kw):
-    kw.setdefault("settings", {"aligner": "none", "threshold": 1})
-    return run_job(_job(items, calls), out_dir=tmp_path, logs=LOGS, key_field="key", **kw)
+def _run(tmp_path, items, calls, settings=None, compare=None, warn=None, pipeline=None, **options):
+    """``run_job`` over ``items``; ``options``: the :class:`RunOptions` fields."""
+    return run_job(
+        _job(items, calls),
+        out_dir=tmp_path,
+        logs=LOGS,
+        key_field="key",
+        settings=settings or {"aligner": "none", "threshold": 1},
+        compare=compare,
+        options=RunOptions(**options),
+        warn=warn,
+        pipeline=pipeline,
+    )
 
 
 class Reversed(SerialExecutor):
@@ -132,6 +142,49 @@ def test_limit_keeps_the_first_items_of_the_input_finished_ones_included(tmp_pat
     assert summary["keys"] == [f"k{i}" for i in range(6)]
     with pytest.raises(InputError):
         _run(tmp_path / "neg", range(3), [], limit=-1)
+    assert not (tmp_path / "neg").exists()  # refused before the folder is made
+
+
+# ---------------------------------------------------------------------- the run's options
+def test_run_options_default_to_a_fresh_serial_run_of_every_item():
+    options = RunOptions()
+    assert (options.resume, options.limit, options.skip_bad, options.device) == (False, None, False, "auto")
+    assert options.plot_dir is None and options.progress is None and options.executor is None
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        options.limit = 3
+
+
+def test_run_options_check_the_limit_and_make_the_plot_folder_a_path(tmp_path):
+    with pytest.raises(InputError, match="limit must be ≥ 0, got -1"):
+        RunOptions(limit=-1)
+    assert RunOptions(limit=0).limit == 0
+    assert RunOptions(plot_dir=str(tmp_path / "plots")).plot_dir == tmp_path / "plots"
+
+
+def test_the_run_options_reach_the_loop(tmp_path):
+    seen, calls = [], []
+    summary, _ = run_job(
+        _job(range(5), calls),
+        out_dir=tmp_path,
+        logs=LOGS,
+        key_field="key",
+        settings={"aligner": "none"},
+        options=RunOptions(limit=2, progress=lambda key, status: seen.append((key, status)), executor=Reversed()),
+    )
+    assert calls == [0, 1] and summary["keys"] == ["k0", "k1"]
+    assert seen == [("k1", "ok"), ("k0", "ok")]  # as the executor finished them
+    calls.clear()
+    seen.clear()
+    options = RunOptions(resume=True, progress=lambda key, status: seen.append((key, status)))
+    run_job(
+        _job(range(3), calls),
+        out_dir=tmp_path,
+        logs=LOGS,
+        key_field="key",
+        settings={"aligner": "none"},
+        options=options,
+    )
+    assert calls == [2] and seen == [("k0", "finished earlier"), ("k1", "finished earlier"), ("k2", "ok")]
 
 
 def test_items_are_consumed_lazily(tmp_path):
@@ -217,9 +270,12 @@ def _export_task(aligner, item: int, failing: set) -> Output:
     return Output({"key": f"k{item}", "status": "ok", "export": export}, ([],))
 
 
-def _export_run(tmp_path, failing: set, **kw):
+def _export_run(tmp_path, failing: set, resume=False, warn=None):
     job = dataclasses.replace(_job(range(4), []), task=_export_task, shared=(failing,), unfinished=export_failed)
-    return run_job(job, out_dir=tmp_path, logs=LOGS, key_field="key", settings={"aligner": "none"}, **kw)
+    options = RunOptions(resume=resume)
+    return run_job(
+        job, out_dir=tmp_path, logs=LOGS, key_field="key", settings={"aligner": "none"}, options=options, warn=warn
+    )
 
 
 def test_an_item_whose_export_failed_ends_the_run_with_an_error_and_resume_redoes_it(tmp_path):

@@ -12,6 +12,7 @@ import pytest
 
 from geoloc.errors import ConfigError, InputError, UnknownNameError
 from geoloc.localization.cascade import AlignerChain, AlignerSpec
+from geoloc.run.loop import RunOptions
 from geoloc.run.parallel import DaskExecutor, SerialExecutor, open_executor
 
 TIMING = ("seconds", "timing")
@@ -62,8 +63,8 @@ def _fails_on_odd(aligner, item):
 def test_uav_on_two_workers_matches_serial(cluster, flight, settings, tmp_path):
     from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, run_uav
 
-    serial = run_uav(flight, tmp_path / "serial", settings, device="cpu")
-    dask = run_uav(flight, tmp_path / "dask", settings, device="cpu", executor=cluster)
+    serial = run_uav(flight, tmp_path / "serial", settings, options=RunOptions(device="cpu"))
+    dask = run_uav(flight, tmp_path / "dask", settings, options=RunOptions(device="cpu", executor=cluster))
     assert len(serial.records) == 4 and {r["status"] for r in serial.records} <= {"localized", "weak"}
     assert _strip(dask.records) == _strip(serial.records)
     a, b = (json.loads((tmp_path / d / GEOJSON_NAME).read_text()) for d in ("serial", "dask"))
@@ -134,7 +135,10 @@ def test_unknown_aligner_fails_before_any_frame(cluster, flight, settings, tmp_p
 
     with pytest.raises(UnknownNameError, match="no-such-aligner"):
         run_uav(
-            flight, tmp_path, dataclasses.replace(settings, aligner="no-such-aligner"), device="cpu", executor=cluster
+            flight,
+            tmp_path,
+            dataclasses.replace(settings, aligner="no-such-aligner"),
+            options=RunOptions(device="cpu", executor=cluster),
         )
     assert (tmp_path / LOG_NAME).read_text() == ""
 
@@ -160,8 +164,7 @@ def test_astronaut_on_two_workers_matches_serial(cluster, astronaut_demo, tmp_pa
             out_dir=tmp_path / name,
             protocol=protocol,
             aligner=sift,
-            plot_dir=tmp_path / name / "plots",
-            executor=ex,
+            options=RunOptions(plot_dir=tmp_path / name / "plots", executor=ex),
         )
         for name, ex in (("serial", None), ("dask", cluster))
     }

@@ -9,6 +9,7 @@ import pytest
 
 from geoloc.errors import ConfigError, InputError
 from geoloc.localization.cascade import AlignerChain, AlignerSpec
+from geoloc.run.loop import RunOptions
 from geoloc.run.parallel import MAX_AUTO_THREADS, SerialExecutor, ThreadExecutor, open_executor, usable_cores
 
 TIMING = ("seconds", "aligner_s", "timing")
@@ -113,9 +114,9 @@ def test_uav_on_two_threads_matches_serial(uav_demo, tmp_path):
 
     settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 640})
     flight = uav_demo[0]
-    serial = run_uav(flight, tmp_path / "serial", settings, device="cpu")
+    serial = run_uav(flight, tmp_path / "serial", settings, options=RunOptions(device="cpu"))
     with ThreadExecutor(2) as ex:
-        threaded = run_uav(flight, tmp_path / "threads", settings, device="cpu", executor=ex)
+        threaded = run_uav(flight, tmp_path / "threads", settings, options=RunOptions(device="cpu", executor=ex))
     assert len(serial.records) == 4 and {r["status"] for r in serial.records} <= {"localized", "weak"}
     assert _strip(threaded.records) == _strip(serial.records)
     a, b = (json.loads((tmp_path / d / GEOJSON_NAME).read_text()) for d in ("serial", "threads"))
@@ -134,7 +135,9 @@ def test_astronaut_on_two_threads_matches_serial(astronaut_demo, tmp_path):
     sift = AlignerChain.from_spec("sift", protocol.aligners)  # rebuilt per thread from its name and config
     serial = run_astronaut(data, protocol, out_dir=tmp_path / "serial", aligner=sift)
     with ThreadExecutor(2) as ex:
-        threaded = run_astronaut(data, protocol, out_dir=tmp_path / "threads", aligner=sift, executor=ex)
+        threaded = run_astronaut(
+            data, protocol, out_dir=tmp_path / "threads", aligner=sift, options=RunOptions(executor=ex)
+        )
     assert [r["status"] for r in serial.records].count("localized") >= 2
     assert _strip(threaded.records) == _strip(serial.records)
     assert _strip(threaded.related()) == _strip(serial.related())

@@ -12,6 +12,7 @@ from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.record import Status
+from geoloc.run.loop import RunOptions
 from geoloc.uav.pipeline import GEOJSON_NAME, LOG_NAME, SUMMARY_NAME, run_uav
 from geoloc.uav.protocol import UavProtocol
 from geoloc.uav.release import write_xlsx
@@ -37,7 +38,9 @@ def fast():
 
 def test_sift_centre_within_2pct_of_footprint_width(flight, settings, tmp_path):
     root, cfg = flight
-    res = run_uav(root, tmp_path / "out", settings, device="cpu", plot_dir=tmp_path / "out" / "plots")
+    res = run_uav(
+        root, tmp_path / "out", settings, options=RunOptions(device="cpu", plot_dir=tmp_path / "out" / "plots")
+    )
     recs = res.records
     assert [r["status"] for r in recs if r["status"] not in ("localized", "weak")] == []
     for r in recs:
@@ -95,7 +98,7 @@ def test_bad_input_is_counted_and_resume_skips_finished_frames(flight, fast, tmp
     root, cfg = flight
     data = _bad_copy(root, tmp_path, cfg.region)
     out = tmp_path / "out"
-    res = run_uav(data, out, settings, device="cpu")
+    res = run_uav(data, out, settings, options=RunOptions(device="cpu"))
     by_id = {r["id"]: r for r in res.records}
     outcome = {i: (by_id[i]["status"], by_id[i]["reason_code"]) for i in (9001, 9002, 9003)}
     assert outcome == {
@@ -113,7 +116,7 @@ def test_bad_input_is_counted_and_resume_skips_finished_frames(flight, fast, tmp
     lines = (out / LOG_NAME).read_text().splitlines()
     assert len(lines) == 4
     # resume: nothing is redone, the log is not rewritten
-    res2 = run_uav(data, out, settings, device="cpu", resume=True)
+    res2 = run_uav(data, out, settings, options=RunOptions(resume=True, device="cpu"))
     assert (out / LOG_NAME).read_text().splitlines() == lines
     assert res2.summary == res.summary
 
@@ -122,11 +125,11 @@ def test_resume_after_an_interrupted_run(flight, fast, tmp_path):
     settings = fast
     root, cfg = flight
     out = tmp_path / "out"
-    run_uav(root, out, settings, device="cpu", limit=1)
+    run_uav(root, out, settings, options=RunOptions(limit=1, device="cpu"))
     first = (out / LOG_NAME).read_text().splitlines()
     with open(out / LOG_NAME, "a") as fh:
         fh.write('{"key": "torn')  # a crash mid-write
-    res = run_uav(root, out, settings, device="cpu", resume=True, limit=2)
+    res = run_uav(root, out, settings, options=RunOptions(resume=True, limit=2, device="cpu"))
     lines = (out / LOG_NAME).read_text().splitlines()
     single = [{k: v for k, v in json.loads(line).items() if k != "smoothed"} for line in (first[0], lines[0])]
     assert single[0] == single[1] and len(lines) == 2  # not redone (its smoothed position has a neighbour now)
@@ -261,27 +264,28 @@ def test_a_dense_placement_whose_edges_do_not_agree_is_weak(flight, fast):
 def test_resume_with_other_settings_is_refused(flight, fast, tmp_path):
     root, _ = flight
     out = tmp_path / "out"
-    run_uav(root, out, fast, device="cpu", limit=0)
+    run_uav(root, out, fast, options=RunOptions(limit=0, device="cpu"))
     orb = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "orb", "localize.crop_size": 640})
     with pytest.raises(InputError) as info:
-        run_uav(root, out, orb, device="cpu", resume=True, limit=0)
+        run_uav(root, out, orb, options=RunOptions(resume=True, limit=0, device="cpu"))
     assert "aligner" in info.value.message
     with pytest.raises(InputError) as info:
         run_uav(
             root,
             out,
             resolve_protocol(UavProtocol, fast, {"localize.crop_size": 512}),
-            device="cpu",
-            resume=True,
-            limit=0,
+            options=RunOptions(resume=True, limit=0, device="cpu"),
         )
     assert "localize" in info.value.message
     with pytest.raises(InputError) as info:
         run_uav(
-            root, out, resolve_protocol(UavProtocol, fast, {"match.threshold": 2.0}), device="cpu", resume=True, limit=0
+            root,
+            out,
+            resolve_protocol(UavProtocol, fast, {"match.threshold": 2.0}),
+            options=RunOptions(resume=True, limit=0, device="cpu"),
         )
     assert "match" in info.value.message
-    run_uav(root, out, fast, device="cpu", resume=True, limit=0)  # same settings: accepted
+    run_uav(root, out, fast, options=RunOptions(resume=True, limit=0, device="cpu"))  # same settings: accepted
 
 
 def test_frames_without_yaw_get_a_rotation_search_under_the_yaw_prior(flight, fast, tmp_path):
@@ -297,7 +301,7 @@ def test_frames_without_yaw_get_a_rotation_search_under_the_yaw_prior(flight, fa
         r[col] = None  # the first frame has no attitude
     write_xlsx(table, list(rows[0]), rows[1:])
     settings = resolve_protocol(UavProtocol, fast, {"localize.yaw_prior": True})
-    res = run_uav(data, tmp_path / "out", settings, device="cpu", limit=2)
+    res = run_uav(data, tmp_path / "out", settings, options=RunOptions(limit=2, device="cpu"))
     first, second = res.records
     assert first["yaw"] is None and first["rotation_search"] == "auto" and first["status"] in ("localized", "weak")
     assert second["yaw"] is not None and "rotation_search" not in second and second["status"] in ("localized", "weak")

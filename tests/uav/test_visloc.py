@@ -2,6 +2,7 @@ import pytest
 from uav_builders import save_jpg
 
 from geoloc.errors import InputError
+from geoloc.run.loop import RunOptions
 from geoloc.uav.region import find_regions, load_region
 
 
@@ -74,7 +75,7 @@ def test_positions_outside_wgs84_are_no_gps_and_no_output_holds_them(tmp_path, s
     assert f1.has_gps and not f2.has_gps and not f3.has_gps
     assert "latitude 200.0 is not in [-90, 90]" in f2.problem and "longitude 400.0 is not in [-180, 180]" in f3.problem
     protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 256})
-    result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
+    result = run_uav(tmp_path, tmp_path / "out", protocol, options=RunOptions(device="cpu"))
     by_key = {r["key"]: r for r in result.records}
     assert [by_key[k]["status"] for k in ("01/01_0002.JPG", "01/01_0003.JPG")] == ["skipped", "skipped"]
     assert "latitude 200.0" in by_key["01/01_0002.JPG"]["reason"] and by_key["01/01_0002.JPG"]["gps"] is None
@@ -134,7 +135,7 @@ def test_flight_log_dates_become_capture_times(tmp_path, s2_rgb):
     from geoloc.uav.protocol import UavProtocol
 
     protocol = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": "sift", "localize.crop_size": 256})
-    result = run_uav(tmp_path, tmp_path / "out", protocol, device="cpu")
+    result = run_uav(tmp_path, tmp_path / "out", protocol, options=RunOptions(device="cpu"))
     assert {r["key"]: r.get("time") for r in result.records} == {
         "01/01_0001.JPG": "2022-01-01T00:00:00+00:00",
         "01/01_0002.JPG": "2022-01-01T00:00:00+00:00",
