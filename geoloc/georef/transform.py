@@ -31,7 +31,7 @@ class Georeference:
 
     def __post_init__(self):
         if self.transform is None or self.crs is None:
-            raise ValueError("a georeference needs both a transform and a CRS")
+            raise InputError("a georeference needs both a transform and a CRS")
 
 
 def _apply(T: Affine, x, y) -> tuple[np.ndarray, np.ndarray]:

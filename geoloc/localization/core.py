@@ -17,7 +17,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from geoloc.config.match import MatchSettings
-from geoloc.errors import GeolocError
+from geoloc.errors import GeolocError, InputError
 from geoloc.geometry.verify import MIN_MATCHES_H, check_homography, estimate_affine, project_points
 from geoloc.georef.footprint import Footprint, footprint_from_homography
 from geoloc.georef.transform import Georeference
@@ -79,7 +79,7 @@ class Expectation:
 
     def __post_init__(self):
         if any(v is not None and v < 0 for v in (self.side_px, self.area_px)):
-            raise ValueError("an expected footprint side or area cannot be negative")
+            raise InputError("an expected footprint side or area cannot be negative")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +102,7 @@ class Localization:
     is the fit that was ruled out). ``aligner`` names the deciding aligner ("" when every one failed);
     ``attempts`` has one entry per aligner tried. ``H`` (3, 3) maps original query pixels → reference pixels;
     ``inliers_query`` / ``inliers_ref`` (N, 2) are its inlier correspondences in those frames;
-    ``reference_transform`` / ``reference_crs`` georeference the reference (None when it has none) and
+    ``georef`` is the reference's :class:`~geoloc.georef.transform.Georeference` (None when it has none) and
     ``footprint`` is then the query footprint; ``placement``: where the query lies on the raster the reference
     was cropped from (:func:`geoloc.uav.localize.localize_frame`), None otherwise.
 
@@ -130,8 +130,7 @@ class Localization:
     rotation_deg: float = 0.0
     scale: float = 1.0
     inliers_by_rotation: dict = dataclasses.field(default_factory=dict)
-    reference_transform: object = None
-    reference_crs: object = None
+    georef: Georeference | None = None
     footprint: object = None
     attempts: list[Attempt] = dataclasses.field(default_factory=list)
     timing: dict = dataclasses.field(default_factory=dict)
@@ -300,7 +299,7 @@ def finish(
     skipped and the fit's evidence is judged."""
     if not loc.usable:
         return loc
-    _set_georef(loc, georef)
+    loc.georef = georef
     if georef is not None:
         try:
             loc.footprint = footprint_from_homography(
@@ -313,10 +312,6 @@ def finish(
     if fp is not None and evidence is not None:
         loc.evidence = evidence(fp, loc.evidence)
     return judge(loc, rule, impossible(fp) if fp is not None and impossible is not None else "")
-
-
-def _set_georef(loc: Localization, georef: Georeference | None) -> None:
-    loc.reference_transform, loc.reference_crs = (georef.transform, georef.crs) if georef is not None else (None, None)
 
 
 def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: float = 0.0) -> str:
@@ -390,6 +385,6 @@ def localize(
     elif len(attempts) > 1 and result.status != Status.LOCALIZED:
         result.reason = summarize_attempts(attempts)
     result.attempts = attempts
-    _set_georef(result, georef)
+    result.georef = georef
     result.timing = {**result.timing, "total": time.perf_counter() - t0}
     return result

@@ -17,6 +17,7 @@ import numpy as np
 
 from geoloc.aligners.base import Aligner, DetectorAligner
 from geoloc.config.match import MatchSettings
+from geoloc.errors import InputError
 from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
 from geoloc.imaging.photometric import normalize
 from geoloc.imaging.warp import resize_image, rotate_image
@@ -155,11 +156,11 @@ class ViewSearch:
     def __post_init__(self):
         angles = tuple(dict.fromkeys(float(a) % 360.0 for a in self.angles))
         if not angles:
-            raise ValueError("a view search needs at least one angle")
+            raise InputError("a view search needs at least one angle")
         if not self.scale > 0:
-            raise ValueError(f"a view search's scale must be > 0, not {self.scale!r}")
+            raise InputError(f"a view search's scale must be > 0, not {self.scale!r}")
         if self.stop_inliers < 0 or self.recheck_below < 0:
-            raise ValueError("a view search's stop_inliers and recheck_below must be ≥ 0")
+            raise InputError("a view search's stop_inliers and recheck_below must be ≥ 0")
         object.__setattr__(self, "angles", angles)
 
 

@@ -164,7 +164,7 @@ def test_ground_resolution():
 def test_a_georeference_holds_a_transform_and_a_crs_and_a_georeferenced_raster_has_one():
     from geoloc.georef.raster import GeoRaster
 
-    with pytest.raises(ValueError, match="both a transform and a CRS"):
+    with pytest.raises(InputError, match="both a transform and a CRS"):
         tf.Georeference(NORTH_UP, None)
     pixels = np.zeros((1, 4, 4), np.uint8)
     georef = GeoRaster.from_array(pixels, NORTH_UP, "EPSG:32633").georeference

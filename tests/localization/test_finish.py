@@ -22,7 +22,7 @@ def _placed(inliers: int = 40, H=None) -> Localization:
 def test_a_placement_is_georeferenced_then_judged():
     loc = finish(_placed(), FixedRule(min_inliers=30), georef=GEOREF)
     assert loc.status == Status.LOCALIZED and loc.judged and loc.reason == ""
-    assert (loc.reference_transform, loc.reference_crs) == (GEOREF.transform, GEOREF.crs)
+    assert loc.georef == GEOREF
     # the query's 200×100 px at half scale: 100×50 reference pixels of 10 m, 1000 m × 500 m
     assert loc.footprint.area_m2 == pytest.approx(500_000, rel=1e-3)
     assert loc.to_record()["reason_code"] is None

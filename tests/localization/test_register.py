@@ -10,6 +10,7 @@ import pytest
 
 from geoloc.aligners.classical import SiftAligner
 from geoloc.config.match import MatchSettings
+from geoloc.errors import InputError
 from geoloc.geometry.verify import GeometricModel
 from geoloc.imaging import PreparedImage
 from geoloc.localization import localize, views
@@ -25,11 +26,11 @@ def pair():
 
 def test_a_view_search_keeps_its_angles_in_the_circle_once_and_refuses_what_cannot_be_searched():
     assert ViewSearch([0, 360, -90, 270.0, 45]).angles == (0.0, 270.0, 45.0)
-    with pytest.raises(ValueError, match="at least one angle"):
+    with pytest.raises(InputError, match="at least one angle"):
         ViewSearch([])
-    with pytest.raises(ValueError, match="scale must be > 0"):
+    with pytest.raises(InputError, match="scale must be > 0"):
         ViewSearch([0.0], scale=0.0)
-    with pytest.raises(ValueError, match="≥ 0"):
+    with pytest.raises(InputError, match="≥ 0"):
         ViewSearch([0.0], stop_inliers=-1)
 
 
@@ -50,9 +51,9 @@ def test_a_guide_fixes_the_angle_of_the_search(monkeypatch):
 
 def test_an_expectation_refuses_a_negative_footprint():
     assert Expectation() == Expectation(0.0, None, None, None)
-    with pytest.raises(ValueError, match="cannot be negative"):
+    with pytest.raises(InputError, match="cannot be negative"):
         Expectation(side_px=-1.0)
-    with pytest.raises(ValueError, match="cannot be negative"):
+    with pytest.raises(InputError, match="cannot be negative"):
         Expectation(area_px=-1.0)
 
 
