@@ -41,6 +41,7 @@ import numpy as np
 
 from geoloc.errors import ExportFailedError, InputError
 from geoloc.run.atomicio import atomic_write_text, remove_stale_tmp
+from geoloc.run.interrupts import interrupts_held
 from geoloc.run.lock import hold_folder
 from geoloc.run.log import RunLog, read_line, read_range
 from geoloc.run.parallel import DaskExecutor, SerialExecutor, ThreadExecutor
@@ -314,7 +315,8 @@ def _run_held(
                     continue
                 seen.add(k)
                 if k in done:
-                    index.add(position, done.pop(k), [s.get(k, empty) for s in spans])
+                    with interrupts_held():
+                        index.add(position, done.pop(k), [s.get(k, empty) for s in spans])
                     if progress is not None:
                         progress(k, "finished earlier")
                 else:
@@ -340,8 +342,9 @@ def _run_held(
             for result in executor.map(job.task, submitted(), job.aligner, *job.shared):
                 position, item = in_flight.pop(result.index)
                 out = result.value if result.error is None else job.failed(item, f"task failed: {result.error}")
-                item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
-                index.add(position, main.append(out.record), item_spans)
+                with interrupts_held():  # a record on disk is a record in the outputs written on the way out
+                    item_spans = [log.append_many(rows) for log, rows in zip(related, out.related)]
+                    index.add(position, main.append(out.record), item_spans)
                 if why := job.unfinished(out.record):
                     failed_exports.append(f"{job.key(item)}: {why}")
                 if progress is not None:
