@@ -18,6 +18,7 @@ import math
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Annotated, Callable, Iterator, Optional
 
@@ -31,7 +32,7 @@ from geoloc.config.cascade import parse_chain
 from geoloc.config.match import parse_rotation_search
 from geoloc.errors import ConfigError, GeolocError, InputError
 from geoloc.run.atomicio import jsonable
-from geoloc.run.loop import RunOptions, check_pipeline, finished_records
+from geoloc.run.loop import DUPLICATE_SKIPPED, FINISHED_EARLIER, RunOptions, check_pipeline, finished_records
 
 err_console = Console(stderr=True)
 
@@ -214,6 +215,50 @@ def run_progress(description: str, total: int | None, enabled: bool = True) -> I
     """A progress bar for a pipeline run; yields the run loop's ``progress(key, status)`` callback."""
     with progress_bar(description, total, enabled) as advance:
         yield lambda key, status: advance(1, f"{key}: {status}")
+
+
+class Throughput:
+    """The items a command ran (not those finished earlier, nor duplicates skipped) over the run's wall time: what
+    several items at a time (``--threads``, ``--workers``) buy, which the records' per-item seconds do not show.
+    Starts when made; :meth:`counting` wraps the run's ``progress(key, status)``."""
+
+    def __init__(self, executor):
+        self.at_a_time = getattr(executor, "workers", None)
+        self.items, self.seconds = 0, 0.0
+        self._t0 = time.perf_counter()
+
+    def counting(self, progress: Callable[[str, str], None]) -> Callable[[str, str], None]:
+        def counted(key: str, status: str) -> None:
+            if status not in (FINISHED_EARLIER, DUPLICATE_SKIPPED):
+                self.items += 1
+            progress(key, status)
+
+        return counted
+
+    def stop(self) -> "Throughput":
+        self.seconds = time.perf_counter() - self._t0
+        return self
+
+    @property
+    def per_second(self) -> float | None:
+        return self.items / self.seconds if self.items and self.seconds > 0 else None
+
+    def to_dict(self) -> dict:
+        rate = self.per_second
+        return {
+            "items": self.items,
+            "seconds": round(self.seconds, 3),
+            "items_per_s": None if rate is None else round(rate, 4),
+            "at_a_time": self.at_a_time,
+        }
+
+    def line(self, noun: str) -> str:
+        """``this run: 18 frames in 13.2 s, 1.37 frames / s, 2 at a time``."""
+        rate = self.per_second
+        at = f", {self.at_a_time} at a time" if self.at_a_time else ""
+        return f"this run: {self.items} {noun} in {self.seconds:.1f} s" + (
+            f", {rate:.2f} {noun} / s{at}" if rate is not None else ""
+        )
 
 
 class Cascade(str, enum.Enum):

@@ -33,6 +33,7 @@ from geoloc.cli.common import (
     SchedulerOpt,
     SkipBadRecordsOpt,
     ThreadsOpt,
+    Throughput,
     WorkersOpt,
     check_device,
     check_rerun,
@@ -59,8 +60,9 @@ def _fmt(v, spec: str = ".1f", unit: str = "") -> str:
     return "–" if v is None else f"{v:{spec}}{unit}"
 
 
-def _table(summary: dict, thresholds) -> None:
-    """Metrics as rows, regions as columns (fits a terminal whatever the number of thresholds)."""
+def _table(summary: dict, thresholds, throughput: str) -> None:
+    """Metrics as rows, regions as columns (fits a terminal whatever the number of thresholds), then the run's own
+    ``throughput`` line."""
     t = Table(title="UAV localization (UAVLoc-M3 protocol)", title_justify="left")
     t.add_column("metric")
     for name in summary:
@@ -75,12 +77,13 @@ def _table(summary: dict, thresholds) -> None:
         *[(f"centre within {x:g} m (%)", lambda s, x=x: _fmt(s["accuracy_pct"].get(f"{x:g}"))) for x in thresholds],
         ("median GPS error (m)", lambda s: _fmt(s["gps_error"]["median_m"], ".2f")),
         *[(f"GPS within {x:g} m (%)", lambda s, x=x: _fmt(s["gps_accuracy_pct"].get(f"{x:g}"))) for x in thresholds],
-        ("frames / s", lambda s: _fmt(s["fps"], ".2f")),
+        ("frames / s, one at a time", lambda s: _fmt(s["fps"], ".2f")),
         ("by status", lambda s: ", ".join(f"{k} {v}" for k, v in s["status"].items())),
     ]
     for label, fn in rows:
         t.add_row(label, *[fn(s) for s in summary.values()])
     Console().print(t)
+    Console().print(throughput, highlight=False)
 
 
 def _demo_region(regions: list[str]) -> str | None:
@@ -162,10 +165,12 @@ def uav_command(
             open_executor(workers, scheduler, threads) as executor,
             run_progress("frames", total, enabled=fmt is OutputFormat.table) as progress,
         ):
+            clock = Throughput(executor)
             options = run_options(
-                out, device, resume, limit, plot, skip_bad_records, executor=executor, progress=progress
+                out, device, resume, limit, plot, skip_bad_records, executor=executor, progress=clock.counting(progress)
             )
             result = run_uav(opened, out, settings, options=options)
+            clock.stop()
     finish_run(
         out,
         no_report,
@@ -183,10 +188,11 @@ def uav_command(
                 "regions": result.summary,
                 "warnings": result.warnings,
                 "plots": [str(p) for p in result.plots],
+                "run": clock.to_dict(),
             }
         )
     else:
-        _table(result.summary, settings.evaluation.thresholds_m)
+        _table(result.summary, settings.evaluation.thresholds_m, clock.line("frames"))
         written = [n for n in (LOG_NAME, GEOJSON_NAME, GPKG_NAME, SUMMARY_NAME) if (result.out_dir / n).exists()]
         err_console.print(
             f"[dim]results: {result.out_dir}/{', '.join(written)}"

@@ -79,6 +79,11 @@ class Job:
     aligner: Any = None
 
 
+# What ``progress(key, status)`` says of an item this run does not run.
+FINISHED_EARLIER = "finished earlier"
+DUPLICATE_SKIPPED = "duplicate key: skipped"
+
+
 @dataclasses.dataclass(frozen=True)
 class RunOptions:
     """How a run goes, whatever its pipeline: what the command line's shared options set (``--resume``, ``--limit``,
@@ -311,14 +316,14 @@ def _run_held(
                         named[k] = None
                     unnamed = unnamed or k not in named
                     if progress is not None:
-                        progress(k, "duplicate key: skipped")
+                        progress(k, DUPLICATE_SKIPPED)
                     continue
                 seen.add(k)
                 if k in done:
                     with interrupts_held():
                         index.add(position, done.pop(k), [s.get(k, empty) for s in spans])
                     if progress is not None:
-                        progress(k, "finished earlier")
+                        progress(k, FINISHED_EARLIER)
                 else:
                     yield position, item
             if duplicates:
