@@ -18,6 +18,10 @@ pair, so every variant meets the same machine load. Per variant:
   ``localizations`` the localization passes the quarter-turn and scale search ran per pair;
 - ``auc`` / ``pck1`` / ``failed``: the benchmark's scoring (``geoloc.evaluation.runner``) of the same calls.
 
+``--known-pose``: every loretta variant is told each pair's true orientation and scale (from the pair's dense
+ground truth: the least-squares affine of the warp), ``LorettaAligner.at_known_pose``, so it runs one localization
+at one turn and one search scale: the time a pair costs when nothing is searched.
+
 Prints one JSON summary with the threads used (torch, OpenCV, ``OMP_NUM_THREADS``).
 """
 
@@ -80,14 +84,32 @@ def decode(ds, i: int) -> float:
     return time.perf_counter() - t
 
 
-def profile(aligner, pairs) -> dict:
+def true_pose(pair) -> tuple[float, float]:
+    """(rotation_deg, reference_over_query) of a pair from its ground truth, as ``at_known_pose`` takes them: the
+    turn (counter-clockwise) that brings the reference (``sen``) to the query's (``ref``) orientation, and the
+    ground the reference spans per side over the query's (both images have the same size)."""
+    import numpy as np
+
+    gt, mask = pair.warp_pixels(), pair.matchability.astype(bool)
+    v, u = np.nonzero(mask)
+    X = np.stack([u, v, np.ones_like(u)], axis=1).astype(float)
+    A = np.linalg.lstsq(X, gt[v, u].astype(float), rcond=None)[0].T[:, :2]  # query px → reference px
+    return float(np.degrees(np.arctan2(A[1, 0], A[0, 0]))), float(1.0 / np.sqrt(abs(np.linalg.det(A))))
+
+
+def posed(aligner, pair, known: bool):
+    """``aligner`` as it runs on ``pair``: at the pair's true pose with ``known`` (loretta only)."""
+    return aligner.at_known_pose(*true_pose(pair)) if known and aligner.name == "loretta" else aligner
+
+
+def profile(aligner, pairs, known: bool = False) -> dict:
     """ms per pair of each model stage label over one pass of ``aligner`` on ``pairs`` under torch.profiler."""
     from torch.profiler import ProfilerActivity
     from torch.profiler import profile as torch_profile
 
     with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
         for p in pairs:
-            aligner.align(p.ref, p.sen)
+            posed(aligner, p, known).align(p.ref, p.sen)
     totals = {e.key: e.cpu_time_total for e in prof.key_averages() if e.key in MODEL_STAGES}
     return {k: round(totals.get(k, 0.0) / 1000 / len(pairs), 1) for k in MODEL_STAGES}
 
@@ -100,6 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")
     ap.add_argument("--variant", action="append", default=[], help="NAME=ALIGNER[:KEY=VALUE,...] (repeatable)")
     ap.add_argument("--no-profile", action="store_true", help="skip the torch.profiler pass")
+    ap.add_argument("--known-pose", action="store_true", help="loretta told each pair's true turn and scale")
     args = ap.parse_args(argv)
 
     import cv2
@@ -125,8 +148,9 @@ def main(argv=None) -> int:
         gt, mask = p.warp_pixels(), p.matchability.astype(bool)
         meta = {k: p.meta.get(k) for k in ("source", "rotation_deg", "shear_deg", "scale", "positive_ratio")}
         for name, a in aligners.items():
+            run = posed(a, p, args.known_pose)
             t = time.perf_counter()
-            c = a.align(p.ref, p.sen)
+            c = run.align(p.ref, p.sen)
             total = time.perf_counter() - t
             t = time.perf_counter()
             warp, n_in, reason = dense_warp(c.kpts_query, c.kpts_ref, p.ref.shape[1::-1])
@@ -160,7 +184,7 @@ def main(argv=None) -> int:
         if locs:
             entry["localizations"] = round(float(np.mean(locs)), 2)
         if al == "loretta" and not args.no_profile:
-            entry["profile_ms"] = profile(a, pairs)
+            entry["profile_ms"] = profile(a, pairs, args.known_pose)
         out[name] = entry
     report = {
         "benchmark": "speed",
@@ -173,6 +197,7 @@ def main(argv=None) -> int:
             "cpu_count": os.cpu_count(),
         },
         "load_average_1min": round(os.getloadavg()[0], 2),
+        "known_pose": args.known_pose,
         "variants": out,
     }
     if "loretta" in out and "sift" in out:
