@@ -11,7 +11,7 @@ from shapely.geometry import MultiPolygon, box
 
 import geoloc.export.gpkg as gpkg
 import geoloc.georef.geojson as gj
-from geoloc.astronaut.outputs import footprint_features, write_outputs
+from geoloc.astronaut.outputs import FootprintFeatures, write_outputs
 from geoloc.localization.record import Status
 from geoloc.run.loop import Job, Output, run_job
 from geoloc.uav.metrics import summarize as uav_summarize
@@ -180,7 +180,7 @@ def test_astronaut_outputs_streamed_from_the_logs(tmp_path):
     )
     outs = [_query(i) for i in range(n)]
     recs, cands = [o.record for o in outs], [c for o in outs for c in o.related[0]]
-    feats = footprint_features(json.loads(json.dumps(recs)))
+    feats = list(FootprintFeatures(lambda: json.loads(json.dumps(recs))))
     assert (tmp_path / "footprints.geojson").read_bytes() == json.dumps(
         gj.feature_collection(feats), ensure_ascii=False
     ).encode("utf-8")

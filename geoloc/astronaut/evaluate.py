@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterable
 
 #: (row label, tag) in table order; a query's tags come from :func:`subset_tags`.
 SUBSETS: tuple[tuple[str, str], ...] = (
@@ -100,14 +99,6 @@ class SubsetCounts:
 
     def rows(self) -> list[SubsetRow]:
         return [SubsetRow(label, tag, *self._counts[tag]) for label, tag in SUBSETS]
-
-
-def subset_table(records: Iterable[dict]) -> list[SubsetRow]:
-    """Rows of the subset table from per-query records (see :class:`SubsetCounts`)."""
-    counts = SubsetCounts()
-    for r in records:
-        counts.add(r)
-    return counts.rows()
 
 
 def format_cell(k: int, n: int) -> str:

@@ -74,10 +74,6 @@ class FootprintFeatures:
                 )
 
 
-def footprint_features(records: list[dict]) -> list[dict]:
-    return list(FootprintFeatures(lambda: records))
-
-
 def _stats(values) -> dict | None:
     v = np.asarray(values, float)
     if not v.size:

@@ -147,14 +147,6 @@ class Summary:
         return out
 
 
-def region_summary(records: Iterable[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict:
-    """Summary of records taken as one group (each with ``status``, ``centre_error_m``, ``gps_error_m``...)."""
-    summary = Summary(thresholds)
-    for r in records:
-        summary.add(r)
-    return summary.group(None)
-
-
 def summarize(records: Iterable[dict], thresholds=DEFAULT_THRESHOLDS_M) -> dict:
     """Region name → summary, plus ``"all"`` over every record (one pass, see :class:`Summary`)."""
     summary = Summary(thresholds)

@@ -2,7 +2,7 @@ import pytest
 from shapely.geometry import box
 
 from geoloc.astronaut.dataset import footprint_contains
-from geoloc.astronaut.evaluate import SUBSETS, format_cell, subset_table, subset_tags
+from geoloc.astronaut.evaluate import SUBSETS, SubsetCounts, format_cell, subset_tags
 
 
 def _rec(success, localizable, focal, tilt, cloud):
@@ -27,8 +27,11 @@ def test_subset_table_on_hand_built_results():
         _rec(False, False, 600, 5, 10),
         _rec(None, None, 150, 10, 10),  # no ground truth: not evaluated
     ]
-    rows = {r.tag: r for r in subset_table(records)}
-    assert [r.tag for r in subset_table(records)] == [t for _, t in SUBSETS]
+    counts = SubsetCounts()
+    for r in records:
+        counts.add(r)
+    rows = {r.tag: r for r in counts.rows()}
+    assert [r.tag for r in counts.rows()] == [t for _, t in SUBSETS]
     a = rows["all"]
     assert (a.success_localizable, a.n_localizable, a.success_all, a.n_all) == (2, 3, 3, 5)
     assert a.pct_localizable == pytest.approx(200 / 3) and a.pct_all == pytest.approx(60.0)

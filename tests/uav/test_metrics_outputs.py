@@ -4,7 +4,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from geoloc.uav.metrics import region_summary, summarize
+from geoloc.uav.metrics import Summary, summarize
 from geoloc.uav.outputs import features, write_run_geojson
 
 SPECS = Path(__file__).resolve().parents[2] / "data_specs"
@@ -47,7 +47,14 @@ def _rec(
     return r
 
 
-def test_region_summary_on_hand_built_records():
+def _one_group(records) -> dict:
+    summary = Summary()
+    for r in records:
+        summary.add(r)
+    return summary.group(None)
+
+
+def test_a_group_summary_on_hand_built_records():
     recs = [
         _rec("a", "localized", err=50.0, gps_err=150.0, corr=1500, ratio=0.9, fid=1),
         _rec("b", "localized", err=150.0, gps_err=250.0, corr=1200, ratio=0.85, fid=2),
@@ -56,7 +63,7 @@ def test_region_summary_on_hand_built_records():
         _rec("e", "skipped", truth=False, seconds=0.0),
         _rec("f", "error", gps_err=120.0, seconds=0.0),
     ]
-    s = region_summary(recs)
+    s = _one_group(recs)
     assert s["frames"] == 6 and s["attempted"] == 4 and s["valid"] == 2 and s["placed"] == 3
     assert s["valid_rate"] == pytest.approx(50.0) and s["valid_rate_all"] == pytest.approx(100 * 2 / 6)
     assert s["status"] == {"error": 1, "localized": 2, "not_localized": 1, "skipped": 1, "weak": 1}
@@ -74,7 +81,7 @@ def test_region_summary_on_hand_built_records():
 
 
 def test_empty_summary_has_no_rates():
-    s = region_summary([])
+    s = _one_group([])
     assert s["valid_rate"] is None and s["accuracy_pct"]["100"] is None and s["fps"] is None
 
 
