@@ -74,7 +74,9 @@ def build_pairs(sets: list[Path], n_cross: int, seed: int):
         cands = tuple(dataclasses.replace(c, rank=i) for i, (_, c) in enumerate(picked))
         cid = q.query_id + CROSS_SUFFIX
         origin.update({(cid, i): owner for i, (owner, _) in enumerate(picked)})
-        cross.append(dataclasses.replace(q, query_id=cid, candidates=cands, nadir=None))
+        cross.append(
+            dataclasses.replace(q, query_id=cid, candidates=cands, metadata=dataclasses.replace(q.metadata, nadir=None))
+        )
     root = sets[0].parent
     return Dataset(root, "earthmatch", tuple(queries)), Dataset(root / "cross", "earthmatch", tuple(cross)), origin
 

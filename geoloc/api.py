@@ -20,7 +20,6 @@ from geoloc.astronaut.verify import QueryOutcome, verify_query
 from geoloc.config.protocol import resolve_protocol
 from geoloc.errors import InputError
 from geoloc.georef.raster import GeoRaster
-from geoloc.georef.transform import Georeference
 from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerChain
@@ -52,14 +51,13 @@ def align(
     proto = resolve_protocol(AlignProtocol, protocol, {"aligner": aligner} if aligner else None)
     ref = GeoRaster.open(reference) if isinstance(reference, (str, Path)) else reference
     qry = GeoRaster.open(query) if isinstance(query, (str, Path)) else query
-    georeferenced = isinstance(ref, GeoRaster) and ref.transform is not None and ref.crs is not None
     return localize(
         AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade),
         qry,
         ref,
         settings=proto.match,
         policy=AcceptancePolicy.from_settings(proto.acceptance),
-        georef=Georeference(ref.transform, ref.crs) if georeferenced else None,
+        georef=ref.georeference if isinstance(ref, GeoRaster) else None,
     )
 
 
@@ -105,10 +103,7 @@ def localize_photo(
             photo.stem,
             photo,
             tuple(CandidateSpec(i, p, int(h)) for i, (p, h) in enumerate(zip(paths, hints))),
-            focal_mm=metadata.focal_mm,
-            tilt_deg=metadata.tilt_deg,
-            cloud_pct=metadata.cloud_pct,
-            nadir=metadata.nadir,
+            metadata=metadata,
         )
     al = AlignerChain.from_spec(proto.aligner, proto.aligners, device, proto.cascade)
     return verify_query(spec, al, proto, AcceptancePolicy.from_settings(proto.acceptance))

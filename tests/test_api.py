@@ -61,6 +61,6 @@ def test_a_photo_s_metadata_reaches_its_query(tmp_path, monkeypatch):
     meta = geoloc.PhotoMetadata(focal_mm=400.0, tilt_deg=20.0, cloud_pct=10.0, nadir=(8.0, 47.0))
     geoloc.localize_photo(photo, candidates, metadata=meta, rotation_hints=[0, 90], aligner="sift")
     (spec,) = seen
-    assert (spec.focal_mm, spec.tilt_deg, spec.cloud_pct, spec.nadir) == (400.0, 20.0, 10.0, (8.0, 47.0))
+    assert spec.metadata == meta
     assert [(c.path, c.rotation_deg) for c in spec.candidates] == [(candidates[0], 0), (candidates[1], 90)]
     assert geoloc.PhotoMetadata() == geoloc.PhotoMetadata(None, None, None, None)  # nothing recorded

@@ -16,7 +16,7 @@ from shapely.geometry import Polygon, shape
 
 from geoloc.astronaut import layout
 from geoloc.astronaut.manifest import read_manifest
-from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
+from geoloc.astronaut.specs import CandidateSpec, Dataset, PhotoMetadata, QuerySpec
 from geoloc.errors import GeolocError, GeoreferenceError, InputError, RasterReadError
 from geoloc.georef.crs import from_wgs84
 from geoloc.georef.footprint import Footprint, footprint_from_bounds
@@ -114,12 +114,9 @@ def read_query_folder(folder: Path, need_candidates: bool = True, photo: Path | 
         candidates,
         center=(meta.lon, meta.lat),
         footprint=truth,
-        focal_mm=meta.focal_mm,
-        tilt_deg=meta.tilt_deg,
-        cloud_pct=meta.cloud_pct,
+        metadata=PhotoMetadata(meta.focal_mm, meta.tilt_deg, meta.cloud_pct, (meta.nadir_lon, meta.nadir_lat)),
         mrf=meta.mrf,
         error=error,
-        nadir=(meta.nadir_lon, meta.nadir_lat),
     )
 
 

@@ -19,7 +19,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from geoloc.astronaut.layout import prior_problems
-from geoloc.astronaut.specs import CandidateSpec, Dataset, QuerySpec
+from geoloc.astronaut.specs import CandidateSpec, Dataset, PhotoMetadata, QuerySpec
 from geoloc.errors import InputError, PathEscapeError
 from geoloc.imagefile import truncated
 from geoloc.run.safepath import resolve_inside
@@ -146,12 +146,9 @@ def _query(root: Path, row: dict, cands: tuple[CandidateSpec, ...], need_candida
             cands,
             center,
             fp,
-            priors["focal_mm"],
-            priors["tilt_deg"],
-            priors["cloud_pct"],
+            PhotoMetadata(**priors, nadir=_lonlat(row, "nadir")),
             mrf=qid,
             error=error,
-            nadir=_lonlat(row, "nadir"),
             date=_date(row.get("date", "")),
         )
     except (InputError, PathEscapeError) as exc:

@@ -259,14 +259,15 @@ def search_photo(spec: QuerySpec, basemap: Basemap, settings: SearchSettings, im
     try:
         if spec.error:
             raise InputError(spec.error)
-        if spec.nadir is None:
+        meta = spec.metadata
+        if meta.nadir is None:
             raise InputError("no nadir point: the search needs it (EarthMatch name, or nadir_lat/nadir_lon)")
-        prior = photo_prior(spec.focal_mm, spec.tilt_deg, spec.nadir, settings.priors(), spec.mrf, spec.date)
+        prior = photo_prior(meta.focal_mm, meta.tilt_deg, meta.nadir, settings.priors(), spec.mrf, spec.date)
         if prior is None:
             raise InputError("no focal length: the search needs the lens to size its windows")
         rec["prior"] = prior.to_dict()
         photo = prepare_image(GeoRaster.open(spec.image))
-        windows, info, k = screen_windows(basemap, photo, prior, settings, spec.tilt_deg or 0.0)
+        windows, info, k = screen_windows(basemap, photo, prior, settings, meta.tilt_deg or 0.0)
     except GeolocError as exc:
         rec.update(
             status_fields(Status.ERROR, "bad_input", exc.one_line(), SEARCH_REASON_CODES),

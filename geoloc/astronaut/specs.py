@@ -40,20 +40,17 @@ class PhotoMetadata:
 @dataclasses.dataclass(frozen=True)
 class QuerySpec:
     """One astronaut photo. ``center`` = ground-truth (lon, lat); ``footprint`` = ground-truth polygon (WGS84);
-    ``nadir`` = the station's sub-satellite point (lon, lat) at exposure and ``date`` the exposure date, when
-    known (they feed the physical priors, :mod:`geoloc.astronaut.camera`)."""
+    ``metadata`` what its catalogue entry records and ``date`` the exposure date, when known (they feed the
+    physical priors, :mod:`geoloc.astronaut.camera`)."""
 
     query_id: str
     image: Path | None
     candidates: tuple[CandidateSpec, ...] = ()
     center: tuple[float, float] | None = None
     footprint: Polygon | None = None
-    focal_mm: float | None = None
-    tilt_deg: float | None = None
-    cloud_pct: float | None = None
+    metadata: PhotoMetadata = PhotoMetadata()
     mrf: str | None = None
     error: str | None = None
-    nadir: tuple[float, float] | None = None
     date: datetime.date | None = None
     physical_priors: bool = True  # False: not taken from the station (generated), the priors do not apply
 

@@ -200,7 +200,9 @@ def _verify_with(
                     protocol.match,
                     cfg,
                     expected=Expectation(
-                        rotation_deg=cand.rotation_deg, area_px=expected_px, tilt_deg=recorded_tilt(spec.tilt_deg)
+                        rotation_deg=cand.rotation_deg,
+                        area_px=expected_px,
+                        tilt_deg=recorded_tilt(spec.metadata.tilt_deg),
                     ),
                     first_scale=first_scale,
                     placement=None if placements is None else placements[cand.rank],
@@ -373,7 +375,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
     """Verify every candidate of ``spec`` with ``aligner`` (an aligner or an :class:`AlignerChain`), each judged
     by ``policy`` (default: the protocol's ``[acceptance]``, its shipped rules included)."""
     t0 = time.perf_counter()
-    cfg = protocol.coregistration
+    cfg, meta = protocol.coregistration, spec.metadata
     chain = AlignerChain.of(aligner)
     cascade = len(chain.entries) > 1
     policy = policy or AcceptancePolicy.from_settings(protocol.acceptance)
@@ -391,10 +393,10 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
         "iterations": 0,
         "success": False if spec.center else None,
         "localizable": localizable,
-        "tags": subset_tags(spec.focal_mm, spec.tilt_deg, spec.cloud_pct),
-        "focal_mm": spec.focal_mm,
-        "tilt_deg": spec.tilt_deg,
-        "cloud_pct": spec.cloud_pct,
+        "tags": subset_tags(meta.focal_mm, meta.tilt_deg, meta.cloud_pct),
+        "focal_mm": meta.focal_mm,
+        "tilt_deg": meta.tilt_deg,
+        "cloud_pct": meta.cloud_pct,
         "truth": list(spec.center) if spec.center else None,
         "centre": None,
         "area_m2": None,
@@ -425,7 +427,7 @@ def verify_query(spec: QuerySpec, aligner, protocol: Protocol, policy: Acceptanc
     runs: list[_Run] = []
 
     prior = (
-        photo_prior(spec.focal_mm, spec.tilt_deg, spec.nadir, protocol.priors, spec.mrf, spec.date)
+        photo_prior(meta.focal_mm, meta.tilt_deg, meta.nadir, protocol.priors, spec.mrf, spec.date)
         if spec.physical_priors
         else None
     )

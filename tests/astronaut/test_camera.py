@@ -151,10 +151,11 @@ def test_photo_like_generator_obeys_the_station_physics(tmp_path):
     )
     assert not (root / CAMERA_FILE).exists()
     for q in load_dataset(root).queries:
-        assert q.physical_priors and q.nadir is not None
+        meta = q.metadata
+        assert q.physical_priors and meta.nadir is not None
         truth = shape(json.loads((q.image.parent / "footprint.geojson").read_text())["features"][0]["geometry"])
-        p = photo_prior(q.focal_mm, q.tilt_deg, q.nadir, mrf=q.mrf)
+        p = photo_prior(meta.focal_mm, meta.tilt_deg, meta.nadir, mrf=q.mrf)
         assert p.plausibility(area_m2(truth), q.center)["area_excess"] == 0.0
         assert area_m2(truth) / 1e6 == pytest.approx(p.expected_area_km2, rel=0.25)
-        d = float(distance_km(*q.center, *q.nadir))
-        assert d == pytest.approx(ground_distance_km(q.tilt_deg, p.altitude_km), abs=2.0)
+        d = float(distance_km(*q.center, *meta.nadir))
+        assert d == pytest.approx(ground_distance_km(meta.tilt_deg, p.altitude_km), abs=2.0)

@@ -27,7 +27,11 @@ def test_reader_on_real_shared_examples():
         e = index[q.mrf]
         assert q.error is None
         assert q.center == (e["center_lon"], e["center_lat"])
-        assert (q.focal_mm, q.tilt_deg, q.cloud_pct) == (e["focal_mm"], e["tilt_deg"], e["cloud_pct"])
+        assert (q.metadata.focal_mm, q.metadata.tilt_deg, q.metadata.cloud_pct) == (
+            e["focal_mm"],
+            e["tilt_deg"],
+            e["cloud_pct"],
+        )
         (c,) = q.candidates
         assert c.error is None and c.rank == 0
         assert c.rotation_deg == e["retrieval_rotation_hint_deg"]

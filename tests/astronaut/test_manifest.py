@@ -69,9 +69,9 @@ def test_manifest_with_geotiff_candidates_runs_end_to_end(small_demo, every_cand
                 "center_lat": lat,
                 "center_lon": lon,
                 "footprint": src.footprint.wkt,
-                "focal_mm": src.focal_mm,
-                "tilt_deg": src.tilt_deg,
-                "cloud_pct": src.cloud_pct,
+                "focal_mm": src.metadata.focal_mm,
+                "tilt_deg": src.metadata.tilt_deg,
+                "cloud_pct": src.metadata.cloud_pct,
             },
             {
                 "query_id": "q2",

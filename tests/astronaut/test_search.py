@@ -38,8 +38,8 @@ def test_photo_names_carry_physics_consistent_with_the_truth(search_demo):
         t = truth[q.query_id]
         assert q.center == pytest.approx(tuple(t["center"]), abs=1e-5) and q.candidates == () and q.error is None
         # The nadir point lies where the station's look angle of the photo's tilt puts it.
-        d = float(distance_km(*q.center, *q.nadir))
-        assert d == pytest.approx(ground_distance_km(q.tilt_deg), rel=1e-3, abs=0.05)
+        d = float(distance_km(*q.center, *q.metadata.nadir))
+        assert d == pytest.approx(ground_distance_km(q.metadata.tilt_deg), rel=1e-3, abs=0.05)
 
 
 def test_the_true_centre_is_in_the_top_ten_windows(searched, search_demo):
@@ -50,7 +50,7 @@ def test_the_true_centre_is_in_the_top_ten_windows(searched, search_demo):
         best = rec["candidates"][rec["truth_rank"]]
         assert best["contains_centre"] is True
         # The window that holds the centre also knows the photo's turn (where the view is clear and not oblique).
-        if spec.tilt_deg < 40 and spec.cloud_pct < 40:
+        if spec.metadata.tilt_deg < 40 and spec.metadata.cloud_pct < 40:
             assert abs((best["angle_deg"] - truth[mrf]["angle_deg"] + 180) % 360 - 180) <= 15.0, (mrf, best)
         assert best["rotation_deg"] in (0, 90, 180, 270)
         assert len(rec["candidates"]) <= 10 <= rec["n_windows"] <= sum(rec["windows_per_scale"])
@@ -81,12 +81,17 @@ def test_ground_out_of_reach_gives_no_windows(search_demo):
     bm = open_basemap(search_demo / "basemap.tif")
     spec = load_photos(search_demo / "photos").queries[0]
     # A nadir point 2,000 km away: beyond what a 50° look angle reaches.
-    far = dataclasses.replace(spec, nadir=(spec.center[0] + 25.0, spec.center[1]))
+    far = dataclasses.replace(
+        spec, metadata=dataclasses.replace(spec.metadata, nadir=(spec.center[0] + 25.0, spec.center[1]))
+    )
     rec = search_photo(far, bm, SearchSettings(), 512)
     assert rec["status"] == "not_localized" and rec["candidates"] == [] and "reach" in rec["reason"]
     # The same photo with a 70° maximum look angle, told it looked straight down: still out of reach.
     rec = search_photo(
-        dataclasses.replace(far, tilt_deg=0.0), bm, SearchSettings(max_tilt_deg=70.0, tilt_tolerance_deg=5.0), 512
+        dataclasses.replace(far, metadata=dataclasses.replace(far.metadata, tilt_deg=0.0)),
+        bm,
+        SearchSettings(max_tilt_deg=70.0, tilt_tolerance_deg=5.0),
+        512,
     )
     assert rec["status"] == "not_localized"
 
@@ -94,9 +99,13 @@ def test_ground_out_of_reach_gives_no_windows(search_demo):
 def test_missing_metadata_and_the_window_bound_are_reported(search_demo):
     bm = open_basemap(search_demo / "basemap.tif")
     spec = load_photos(search_demo / "photos").queries[0]
-    rec = search_photo(dataclasses.replace(spec, nadir=None), bm, SearchSettings(), 512)
+    rec = search_photo(
+        dataclasses.replace(spec, metadata=dataclasses.replace(spec.metadata, nadir=None)), bm, SearchSettings(), 512
+    )
     assert rec["status"] == "error" and "nadir" in rec["reason"]
-    rec = search_photo(dataclasses.replace(spec, focal_mm=None), bm, SearchSettings(), 512)
+    rec = search_photo(
+        dataclasses.replace(spec, metadata=dataclasses.replace(spec.metadata, focal_mm=None)), bm, SearchSettings(), 512
+    )
     assert rec["status"] == "error" and "focal" in rec["reason"]
     rec = search_photo(spec, bm, SearchSettings(max_windows=5), 512)
     assert rec["status"] == "error" and "max_windows 5" in rec["reason"] and sum(rec["windows_per_scale"]) == 0
@@ -269,15 +278,18 @@ def test_photos_from_a_manifest_without_candidates(search_demo, tmp_path):
     import shutil
 
     spec = load_photos(search_demo / "photos").queries[0]
+    meta = spec.metadata
     shutil.copy(spec.image, tmp_path / "p.jpg")
     (tmp_path / "queries.csv").write_text(
         "query_id,image,center_lat,center_lon,focal_mm,tilt_deg,nadir_lat,nadir_lon,date\n"
-        f"q1,p.jpg,{spec.center[1]},{spec.center[0]},{spec.focal_mm},{spec.tilt_deg},{spec.nadir[1]},{spec.nadir[0]},"
+        f"q1,p.jpg,{spec.center[1]},{spec.center[0]},{meta.focal_mm},{meta.tilt_deg},{meta.nadir[1]},{meta.nadir[0]},"
         "2020-10-21\n"
     )
     photos = load_photos(tmp_path)
     (q,) = photos.queries
-    assert q.error is None and q.candidates == () and q.nadir == pytest.approx(spec.nadir) and q.date.year == 2020
+    assert (
+        q.error is None and q.candidates == () and q.metadata.nadir == pytest.approx(meta.nadir) and q.date.year == 2020
+    )
     rec = search_photo(q, open_basemap(search_demo / "basemap.tif"), SearchSettings(), 512)
     assert rec["status"] == "localized" and rec["truth_rank"] is not None and rec["truth_rank"] < 10
     # Without --basemap the same manifest still needs candidates.

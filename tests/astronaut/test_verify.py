@@ -10,6 +10,7 @@ from shapely.geometry import box
 from geoloc.astronaut.camera import photo_prior
 from geoloc.astronaut.dataset import load_dataset
 from geoloc.astronaut.layout import parse_candidate_name
+from geoloc.astronaut.specs import PhotoMetadata
 from geoloc.astronaut.verify import CANDIDATE_REASON_CODES, reach_check, verify_query
 from geoloc.localization.acceptance import AcceptancePolicy, FixedRule, fit_rule
 from geoloc.localization.record import Status
@@ -71,7 +72,9 @@ def test_a_photo_whose_candidates_are_all_out_of_reach_says_why_once_per_cause(s
 
     spec = load_dataset(small_demo).queries[0]
     lon, lat = spec.center
-    far = dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat))
+    far = dataclasses.replace(
+        spec, physical_priors=True, metadata=PhotoMetadata(400.0, 10.0, spec.metadata.cloud_pct, (lon + 60.0, lat))
+    )
     chain = AlignerChain.from_spec("orb+sift", small_protocol.aligners, mode=small_protocol.cascade)
     out = verify_query(far, chain, small_protocol)
     reason = out.record["reason"]
@@ -102,7 +105,9 @@ def test_every_candidate_record_has_the_reason_code_of_its_status(
     lon, lat = spec.center
     cases = [
         spec,
-        dataclasses.replace(spec, physical_priors=True, focal_mm=400.0, tilt_deg=10.0, nadir=(lon + 60.0, lat)),
+        dataclasses.replace(
+            spec, physical_priors=True, metadata=PhotoMetadata(400.0, 10.0, spec.metadata.cloud_pct, (lon + 60.0, lat))
+        ),
     ]
     seen = set()
     for s, protocol in [(c, p) for c in cases for p in (small_protocol, every_candidate_protocol)]:
