@@ -16,14 +16,12 @@ import json
 import time
 from pathlib import Path
 
-from affine import Affine
 from shapely.geometry import mapping
 
 from geoloc.aligners.registry import resolve_device
 from geoloc.errors import GeolocError, RasterReadError
 from geoloc.export.item import Exporter, export_failed
 from geoloc.export.matches import write_inliers
-from geoloc.georef.transform import Georeference
 from geoloc.localization.acceptance import AcceptancePolicy
 from geoloc.localization.cascade import AlignerSpec
 from geoloc.localization.record import SCHEMA_VERSION, PlacedFit, Status, distance_m, placed_fields, status_fields
@@ -140,16 +138,9 @@ def process_frame(
     if loc.H is not None:
         rec["H_crop"] = [float(x) for x in loc.H.ravel()]
     if place.centre_lonlat is not None:
-        crop_transform = tile.raster.transform @ Affine.translation(place.window[0], place.window[1])
         rec.update(
             placed_fields(
-                PlacedFit(
-                    loc.H,
-                    loc.inliers_query,
-                    loc.inliers_ref,
-                    rec["frame_size"],
-                    Georeference(crop_transform, tile.raster.crs),
-                ),
+                PlacedFit(loc.H, loc.inliers_query, loc.inliers_ref, rec["frame_size"], loc.georef),  # the crop's
                 centre=place.centre_lonlat,
                 truth=rec.get("truth"),
                 exporter=exporter if valid else None,  # a weak frame is placed, not delivered
@@ -170,8 +161,8 @@ def process_frame(
                 rec["frame_size"],
                 loc.inliers_query,
                 loc.inliers_ref,
-                crop_transform,
-                tile.raster.crs,
+                loc.georef.transform,
+                loc.georef.crs,
             )
     rec["seconds"] = time.perf_counter() - t0
     return rec
