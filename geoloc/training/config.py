@@ -2,6 +2,7 @@
 
 - ``loretta-s-cpu``: the first CPU run (800 pairs, see MODEL_CARD.md);
 - ``loretta-s-cpu-long``: the long, resumable CPU run on the feature cache (see MODEL_CARD.md);
+- ``loretta-xs-cpu``: the run behind the shipped ``loretta-xs`` weights (see MODEL_CARD.md);
 - ``loretta-l-gpu``: documented settings for the full model (DINOv3 ViT-L/16 backbone) on one GPU — not run here.
 """
 
@@ -104,6 +105,25 @@ PRESETS: dict[str, dict] = {
         "val_every": 300,
         "val_pairs": 24,
         "threads": 2,
+    },
+    # loretta-xs (no attention layers) on the feature cache: the loretta-s-cpu schedule, stage 1 only (the fine
+    # stage registers), selected on 48 val pairs with the photo gap (the pairs it is trained on have it too)
+    "loretta-xs-cpu": {
+        "model_preset": "loretta-xs",
+        "crop": None,
+        "steps_1": 1200,
+        "steps_2": 0,
+        "batch_1": 2,
+        "batch_2": 2,
+        "lr_1": 3e-4,
+        "lr_2": 5e-4,
+        "lambda_cls": 3e-3,
+        "capture_px": 48.0,
+        "warmup_steps": 50,
+        "checkpoint_every": 100,
+        "val_every": 150,
+        "val_pairs": 48,
+        "threads": 1,
     },
     # The long CPU run on the feature cache (geoloc train --feature-cache, the default): stage 1 only reads cached
     # XFeat features, so a step costs the transformer, correlation and heads. Checkpoints every ~3 minutes; a later

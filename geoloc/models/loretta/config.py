@@ -1,5 +1,6 @@
-"""LoRetta model configurations and the named presets ``loretta-s`` (frozen XFeat features, CPU),
-``loretta-s-scratch`` (compact CNN trained from scratch) and ``loretta-l`` (DINOv3 ViT-L/16)."""
+"""LoRetta model configurations and the named presets ``loretta-s`` (frozen XFeat features, CPU), ``loretta-xs``
+(the same without attention layers), ``loretta-s-scratch`` (compact CNN trained from scratch) and ``loretta-l``
+(DINOv3 ViT-L/16)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ NORMALIZATIONS = {"imagenet": (IMAGENET_MEAN, IMAGENET_STD), "sat493m": (SAT493M
 DENSE_PRETRAINED = ("xfeat", "aliked-n16", "aliked-n16rot", "disk")  # frozen CNNs, weights from the wheels
 BACKBONES = ("compact", "dinov3-vitl16", "dinov3-tiny") + DENSE_PRETRAINED
 SCALES = (16, 8, 4, 2, 1)
+SEARCHES = ("mutual", "coarse")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +49,7 @@ class LorettaConfig(FrozenConfig):
     descriptor_prior: bool = False
     coarse_softargmax: bool = False
     robust_affine: bool = False
+    search: str = "mutual"
     # compact backbone
     compact_channels: tuple = (32, 64, 128)
     compact_depths: tuple = (1, 1, 3)
@@ -92,6 +95,8 @@ class LorettaConfig(FrozenConfig):
                 "consensus_hypotheses must be ≥ 1 and non_mutual_weight in (0, 1], got "
                 f"{self.consensus_hypotheses} and {self.non_mutual_weight}"
             )
+        if self.search not in SEARCHES:
+            raise ConfigError(f"unknown LoRetta search {self.search!r}", hint=f"one of: {', '.join(SEARCHES)}")
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model {self.d_model} is not a multiple of n_heads {self.n_heads}")
 
@@ -109,6 +114,20 @@ PRESETS: dict[str, dict] = {
         "descriptor_prior": True,
         "coarse_softargmax": True,
         "robust_affine": True,
+    },
+    # loretta-s without attention layers: the tokens are the projected descriptors (no positions), the correlation
+    # learns its correction to the descriptor prior from them, and a localization pass costs the heads and the
+    # affine instead of 2,048 tokens of global attention: the coarse search suits it
+    "loretta-xs": {
+        "backbone": "xfeat",
+        "quarter_turns": True,
+        "search_scales": (1.0, 0.5),
+        "descriptor_prior": True,
+        "coarse_softargmax": True,
+        "robust_affine": True,
+        "n_context_layers": 0,
+        "n_global_layers": 0,
+        "search": "coarse",
     },
     "loretta-s-scratch": {},
     "loretta-l": {

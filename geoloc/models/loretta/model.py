@@ -253,7 +253,9 @@ class LorettaModel(nn.Module):
         ``localizations`` (int) the localization branch's full-resolution passes (a batch counts once).
         ``logits``/``P`` stay on the kept hypothesis' token grid.
 
-        With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
+        With ``search_factor`` 1 and the model's ``search`` ``coarse``, see :meth:`_search_coarse` (``search_turns``:
+        the hypotheses per pair that run exactly after the coarse scoring; ``settle_confidence`` does not apply).
+        With ``search`` ``mutual``, an orientation guess from half-resolution descriptors runs first (see
         :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
         neighbours their backbone descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn),
         and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried;
@@ -285,7 +287,10 @@ class LorettaModel(nn.Module):
         allowed = self._hypotheses(turns, scales, search_factor)
         scales = self.config.search_scales
         f_r = self._features(ref, bfloat16)  # once for all hypotheses
-        if search_factor == 1:
+        if search_factor == 1 and self.config.search == "coarse":
+            conf, runs, ran = self._search_coarse(ref, f_r, sensed, search_turns, bfloat16, *allowed)
+            best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
+        elif search_factor == 1:
             conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence)
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
@@ -424,6 +429,76 @@ class LorettaModel(nn.Module):
                     run(i, k, (order[:, rank] == k) & (settled < 0))
                 if stopped():
                     return conf, runs, ran
+        return conf, runs, ran
+
+    def _search_coarse(
+        self,
+        ref: torch.Tensor,
+        f_r: torch.Tensor,
+        sensed: torch.Tensor,
+        turns: int,
+        bfloat16: bool = False,
+        allowed: tuple[int, ...] = (0, 1, 2, 3),
+        levels: tuple[int, ...] | None = None,
+    ) -> tuple[torch.Tensor, dict, torch.Tensor]:
+        """The ``coarse`` search, for models whose localization pass costs little next to a backbone pass →
+        (confidences (B, 4·S), {hypothesis: localization outputs}, which hypotheses ran for each pair (B, 4·S)).
+
+        Every hypothesis is first scored without a full-resolution backbone pass of its own: one whose sensed
+        image is already at hand (a search scale that is :data:`GUESS_FACTOR` of another: that one's coarse
+        image) runs exactly, any other at :data:`GUESS_FACTOR` of both images (an estimate of its confidence).
+        Then each pair's ``turns`` best-scored hypotheses run exactly, best first, until every pair has a
+        hypothesis at :data:`SEARCH_STOP_CONFIDENCE`; only exact runs count. Where no more hypotheses are allowed
+        than ``turns`` (a known orientation), each simply runs exactly, scale by scale, until the stop.
+        ``allowed`` and ``levels`` bound the search as in :meth:`_search_full`."""
+        b = sensed.shape[0]
+        scales = self.config.search_scales
+        levels = tuple(range(len(scales))) if levels is None else levels
+        conf = torch.zeros(b, 4 * len(scales), dtype=f_r.dtype, device=f_r.device)
+        ran = torch.zeros(b, 4 * len(scales), dtype=torch.bool, device=f_r.device)
+        runs, feats = {}, {}
+
+        def run(h: int, use: torch.Tensor) -> None:
+            i, k = divmod(h, 4)
+            if h not in runs:
+                if (scales[i], k) not in feats:
+                    feats[scales[i], k] = self._features(turn_image(_rescale(sensed, scales[i]), k), bfloat16)
+                runs[h] = self._localize(f_r, feats[scales[i], k], bfloat16)
+            conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
+            ran[:, h] |= use
+
+        def stopped() -> bool:
+            return bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all())
+
+        every = torch.ones(b, dtype=torch.bool, device=f_r.device)
+        hypotheses = [4 * i + k for i in levels for k in allowed]
+        if len(hypotheses) <= turns:
+            for h in hypotheses:
+                run(h, every)
+                if stopped():
+                    break
+            return conf, runs, ran
+        coarse = {scales[i] * GUESS_FACTOR for i in levels}
+        factors = sorted({scales[i] * GUESS_FACTOR for i in levels if scales[i] not in coarse})
+        g_r, *small = self._features_batched(
+            [_rescale(ref, GUESS_FACTOR)] + [turn_image(_rescale(sensed, f), k) for f in factors for k in allowed],
+            bfloat16,
+        )
+        feats.update(zip(((f, k) for f in factors for k in allowed), small))
+        score = torch.full_like(conf, -1.0)  # -1: not a hypothesis of this search
+        for h in hypotheses:
+            i, k = divmod(h, 4)
+            if (scales[i], k) in feats:
+                run(h, every)
+                score[:, h] = conf[:, h]
+            else:
+                score[:, h] = confidence(self._localize(g_r, feats[scales[i] * GUESS_FACTOR, k], bfloat16))
+        order = torch.sort(score, dim=1, descending=True, stable=True).indices
+        for rank in range(turns):
+            if stopped():
+                break
+            for h in sorted(set(order[:, rank].tolist())):
+                run(h, order[:, rank] == h)
         return conf, runs, ran
 
     def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False) -> torch.Tensor:

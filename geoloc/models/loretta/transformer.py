@@ -35,6 +35,8 @@ class MultiViewTransformer(nn.Module):
 
     Tokens get a learned projection of Fourier positional features; context layers attend within each view
     (shared weights); global layers attend over the concatenation of both views, told apart by a view embedding.
+    Without layers the tokens are the projected descriptors alone: positions serve the attention, and in a
+    correlation of the tokens themselves they would be a same-position shortcut.
     """
 
     def __init__(
@@ -50,7 +52,7 @@ class MultiViewTransformer(nn.Module):
         super().__init__()
         self.pos_frequencies = pos_frequencies
         self.input = nn.Sequential(nn.Linear(in_channels, d_model), nn.LayerNorm(d_model))
-        self.pos = nn.Linear(fourier_dim(pos_frequencies), d_model)
+        self.pos = nn.Linear(fourier_dim(pos_frequencies), d_model) if n_context + n_global else None
         self.view = nn.Parameter(torch.zeros(2, d_model))
         nn.init.normal_(self.view, std=0.02)
         self.context = nn.ModuleList(TransformerBlock(d_model, n_heads, mlp_ratio) for _ in range(n_context))
@@ -59,8 +61,11 @@ class MultiViewTransformer(nn.Module):
 
     def _tokens(self, f: torch.Tensor) -> torch.Tensor:
         b, c, h, w = f.shape
+        tokens = self.input(f.flatten(2).transpose(1, 2))
+        if self.pos is None:
+            return tokens
         pos = fourier_features(pixel_centers(h, w, f.device, f.dtype).reshape(1, h * w, 2), self.pos_frequencies)
-        return self.input(f.flatten(2).transpose(1, 2)) + self.pos(pos)
+        return tokens + self.pos(pos)
 
     def forward(self, f_ref: torch.Tensor, f_sen: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         t_r, t_s = self._tokens(f_ref), self._tokens(f_sen)

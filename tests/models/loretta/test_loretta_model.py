@@ -96,6 +96,29 @@ def test_bad_inputs_raise():
         model(torch.rand(1, 1, 64, 64), torch.rand(1, 1, 64, 64))
 
 
+def test_without_attention_layers_tokens_carry_no_position():
+    """loretta-xs has no attention layers: its tokens are the projected descriptors alone, so moving descriptors
+    on the grid moves their tokens with them (with attention, positions are added and the same move changes
+    them). Its checkpoint config asks for the coarse search."""
+    from geoloc.models.loretta.transformer import MultiViewTransformer
+
+    torch.manual_seed(0)
+    f_r, f_s = torch.randn(1, 64, 4, 5), torch.randn(1, 64, 3, 3)
+    flipped = (f_r.flip(-1), f_s.flip(-2))
+    order_r = torch.arange(20).view(4, 5).flip(-1).flatten()
+    order_s = torch.arange(9).view(3, 3).flip(-2).flatten()
+    bare = MultiViewTransformer(64, 32, 2, 0, 0, 2.0, 4)
+    (t_r, t_s), (u_r, u_s) = bare(f_r, f_s), bare(*flipped)
+    assert bare.pos is None and torch.allclose(u_r, t_r[:, order_r], atol=1e-6)
+    assert torch.allclose(u_s, t_s[:, order_s], atol=1e-6)
+    placed = MultiViewTransformer(64, 32, 2, 0, 1, 2.0, 4)
+    assert not torch.allclose(placed(*flipped)[0], placed(f_r, f_s)[0][:, order_r], atol=1e-3)
+    cfg = preset("loretta-xs")
+    assert (cfg.n_context_layers, cfg.n_global_layers, cfg.search) == (0, 0, "coarse")
+    with pytest.raises(Exception, match="search"):
+        preset("loretta-xs", search="grid")
+
+
 def test_the_shipped_weights_hold_the_model_and_nothing_else():
     from pathlib import Path
 
