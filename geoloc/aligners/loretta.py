@@ -23,8 +23,10 @@ from geoloc.errors import ConfigError, GeolocError
 from geoloc.weights import EXTRA_HINT, weights_path
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
-# the shipped loretta-s runs on XFeat features; a loretta-l checkpoint (DINOv3) is looked for beside it
-DEFAULT_WEIGHTS = {"xfeat": DATA_DIR / "loretta-s.pt", "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
+# the shipped models, by name (``weights = "loretta-s"``); both run on XFeat features
+SHIPPED = {name: DATA_DIR / f"{name}.pt" for name in ("loretta-xs", "loretta-s")}
+# per backbone: the default is loretta-xs; a loretta-l checkpoint (DINOv3) is looked for beside it
+DEFAULT_WEIGHTS = {"xfeat": SHIPPED["loretta-xs"], "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
 SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
 PRECISIONS = ("auto", "float32", "bfloat16")
@@ -33,7 +35,8 @@ RUNTIMES = ("torch", "onnx")
 
 @dataclasses.dataclass(frozen=True)
 class LorettaAlignerConfig(FrozenConfig):
-    """``weights``: checkpoint path (default: geoloc/data/loretta-s.pt, or loretta-l.pt for the DINOv3 backbone);
+    """``weights``: checkpoint path, or the name of a shipped model (``loretta-xs``, the default, or
+    ``loretta-s``: geoloc/data/NAME.pt; loretta-l.pt there for the DINOv3 backbone);
     ``backbone``: the backbone the checkpoint must use (None: whatever it holds; ``compact`` has no default
     checkpoint, so it needs ``weights``); ``backbone_weights``: DINOv3
     weights file for loretta-l checkpoints; ``input_size``: (width, height) or one side, multiples of 16;
@@ -50,7 +53,8 @@ class LorettaAlignerConfig(FrozenConfig):
     descriptors have the most mutual nearest neighbours with the reference's (4: all; see
     ``LorettaModel.predict``); ``settle_confidence``: the pair confidence at which that search settles a pair's
     turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
-    never); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
+    never); ``search``: ``mutual`` or ``coarse`` (see ``LorettaConfig.search``; None, the default: the
+    checkpoint's own); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
     autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
     a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``torch``, or ``onnx``
     (CPU only, the ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the
@@ -69,6 +73,7 @@ class LorettaAlignerConfig(FrozenConfig):
     search_factor: float = 1.0
     search_turns: int = 2
     settle_confidence: float | None = None
+    search: str | None = None
     precision: str = "auto"
     runtime: str = "torch"
 
@@ -95,7 +100,10 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
             raise ConfigError(f"num_samples must be positive, got {self.num_samples}")
-        from geoloc.models.loretta.config import BACKBONES
+        from geoloc.models.loretta.config import BACKBONES, SEARCHES
+
+        if self.search is not None and self.search not in SEARCHES:
+            raise ConfigError(f"unknown search {self.search!r}", hint=f"one of: {', '.join(SEARCHES)}")
 
         if self.backbone is not None and self.backbone not in BACKBONES:
             raise ConfigError(f"unknown LoRetta backbone {self.backbone!r}", hint=f"one of: {', '.join(BACKBONES)}")
@@ -104,6 +112,8 @@ class LorettaAlignerConfig(FrozenConfig):
 
     @property
     def weights_path(self) -> Path:
+        if self.weights in SHIPPED:
+            return SHIPPED[self.weights]
         if self.weights:
             return Path(self.weights).expanduser()
         return DEFAULT_WEIGHTS[self.backbone or "xfeat"]
@@ -168,7 +178,13 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
         m = mask.astype(np.float32)
         return m.astype(bool) if m.shape == (h_, w_) else cv2.resize(m, (w_, h_), interpolation=cv2.INTER_AREA) > 0.999
 
-    gray = [(t[0].float().mean(0) * 255).cpu().numpy() for t in (q, r)]
+    def gray(t):  # the channel mean × 255 as torch's mean computes it (the channels summed in order, then ÷ 3)
+        g = t[0].float().cpu().numpy().sum(axis=0)
+        g /= t.shape[1]
+        g *= 255
+        return g
+
+    gray = [gray(t) for t in (q, r)]
     res = refine_warp(
         gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs), levels
     )
@@ -235,6 +251,8 @@ class LorettaAligner(Aligner):
 
         self.device = resolve_device(device)
         self.model = load_checkpoint(self.config.weights_path, self.device, self.config.backbone_weights)
+        if self.config.search is not None:
+            self.model.config = self.model.config.replace(search=self.config.search)
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")

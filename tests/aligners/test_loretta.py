@@ -49,9 +49,21 @@ def test_unavailable_without_weights(tmp_path):
         {"search_turns": 0},
         {"search_turns": 5},
         {"precision": "float16"},
+        {"search": "grid"},
     ):
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
+
+
+def test_weights_name_a_shipped_model_or_a_path_and_search_overrides_the_checkpoints(weights):
+    from geoloc.aligners.loretta import DEFAULT_WEIGHTS, SHIPPED
+
+    cfg = LorettaAligner.Config
+    assert cfg().weights_path == DEFAULT_WEIGHTS["xfeat"] == SHIPPED["loretta-xs"]
+    assert cfg(weights="loretta-s").weights_path == SHIPPED["loretta-s"] and SHIPPED["loretta-s"].is_file()
+    assert str(cfg(weights=weights).weights_path) == weights
+    assert LorettaAligner({"weights": weights}).model.config.search == "mutual"  # the checkpoint's
+    assert LorettaAligner({"weights": weights, "search": "coarse"}).model.config.search == "coarse"
 
 
 def test_precision_picks_bfloat16_only_where_asked_or_on_an_amx_cpu(weights, monkeypatch):
@@ -231,7 +243,7 @@ def test_fine_stage_falls_back_to_the_unrefined_warp_where_it_finds_nothing(weig
 def test_a_known_pose_localizes_at_that_orientation_only():
     """The shipped model on a real S2 pair whose query is the reference turned 110° and scaled 0.8: told the
     rotation (and that the reference spans 0.8 of the query's ground), it turns the reference itself and runs one
-    localization at one scale, within a tenth of a pixel at the corners; told a rotation 90° off, its pair
+    localization at one scale, within 0.15 px at the corners; told a rotation 90° off, its pair
     confidence drops below the UAV preset's floor (0.05), which is what sends a frame back to the search. The
     aligner it came from keeps its search."""
     from geoloc.geometry.verify import estimate_homography
@@ -244,7 +256,7 @@ def test_a_known_pose_localizes_at_that_orientation_only():
     res = known.align(pair.query, pair.reference, query_mask=pair.query_mask)
     assert known.known == (110.0, (1.0,)) and res.timing["localizations"] == 1
     fit = estimate_homography(res.kpts_query, res.kpts_ref, threshold=3.0)
-    assert corner_error(fit.matrix, pair.H, pair.query_size).max() < 0.1
+    assert corner_error(fit.matrix, pair.H, pair.query_size).max() < 0.15
     wrong = al.at_known_pose(200, reference_over_query=0.8).align(pair.query, pair.reference)
     assert wrong.pair_confidence < 0.05 < res.pair_confidence
     assert al.known is None and al.align(pair.query, pair.reference).timing["quarter_turns"] == 1

@@ -37,7 +37,12 @@ class LorettaConfig(FrozenConfig):
     an offset to the local soft-argmax of P (``heads.py``). ``robust_affine``: the affine locator discounts coarse
     matches that disagree with the best consensus affine (``affine.py``), from ``consensus_hypotheses`` minimal
     samples drawn ∝ matchability × (1 for mutual nearest neighbours of the correlation, ``non_mutual_weight`` for
-    the rest). ``vgg_width`` scales the VGG19 channel widths (1.0 = 64/128/256/512/512).
+    the rest). ``vgg_width`` scales the VGG19 channel widths (1.0 = 64/128/256/512/512). ``search``: how inference
+    searches the turns and scales (``LorettaModel.predict``): ``mutual`` ranks every scale's turns by the mutual
+    nearest neighbours of their full-resolution descriptors, for models whose localization pass costs several
+    backbone passes; ``coarse`` runs every turn at the half scale, whose images the ranking computes anyway,
+    and ranks the full scale's turns on half-resolution descriptors, for models whose localization pass costs
+    little.
     """
 
     backbone: str = "compact"

@@ -254,7 +254,7 @@ class LorettaModel(nn.Module):
         ``logits``/``P`` stay on the kept hypothesis' token grid.
 
         With ``search_factor`` 1 and the model's ``search`` ``coarse``, see :meth:`_search_coarse` (``search_turns``:
-        the hypotheses per pair that run exactly after the coarse scoring; ``settle_confidence`` does not apply).
+        the ranked turns per pair that run; ``settle_confidence`` does not apply).
         With ``search`` ``mutual``, an orientation guess from half-resolution descriptors runs first (see
         :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
         neighbours their backbone descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn),
@@ -444,12 +444,13 @@ class LorettaModel(nn.Module):
         """The ``coarse`` search, for models whose localization pass costs little next to a backbone pass →
         (confidences (B, 4·S), {hypothesis: localization outputs}, which hypotheses ran for each pair (B, 4·S)).
 
-        Every hypothesis is first scored without a full-resolution backbone pass of its own: one whose sensed
-        image is already at hand (a search scale that is :data:`GUESS_FACTOR` of another: that one's coarse
-        image) runs exactly, any other at :data:`GUESS_FACTOR` of both images (an estimate of its confidence).
-        Then each pair's ``turns`` best-scored hypotheses run exactly, best first, until every pair has a
-        hypothesis at :data:`SEARCH_STOP_CONFIDENCE`; only exact runs count. Where no more hypotheses are allowed
-        than ``turns`` (a known orientation), each simply runs exactly, scale by scale, until the stop.
+        One batch computes the reference and every turn of the sensed image at :data:`GUESS_FACTOR` of a search
+        scale. A hypothesis whose sensed image that already is (a search scale that is :data:`GUESS_FACTOR` of
+        another) runs at once; the turns of every other scale are ranked by the :func:`mutual_rate` of those
+        coarse descriptors with the reference's, and each pair's ``turns`` best then run (their own
+        full-resolution backbone pass each), best first, until every pair has a hypothesis at
+        :data:`SEARCH_STOP_CONFIDENCE`. Where no more hypotheses are allowed than ``turns`` (a known orientation),
+        each runs, scale by scale, until the stop.
         ``allowed`` and ``levels`` bound the search as in :meth:`_search_full`."""
         b = sensed.shape[0]
         scales = self.config.search_scales
@@ -485,20 +486,21 @@ class LorettaModel(nn.Module):
             bfloat16,
         )
         feats.update(zip(((f, k) for f in factors for k in allowed), small))
-        score = torch.full_like(conf, -1.0)  # -1: not a hypothesis of this search
+        estimate, rate = torch.full_like(conf, -1.0), torch.full_like(conf, -1.0)  # -1: not ranked
         for h in hypotheses:
             i, k = divmod(h, 4)
             if (scales[i], k) in feats:
                 run(h, every)
-                score[:, h] = conf[:, h]
             else:
-                score[:, h] = confidence(self._localize(g_r, feats[scales[i] * GUESS_FACTOR, k], bfloat16))
-        order = torch.sort(score, dim=1, descending=True, stable=True).indices
-        for rank in range(turns):
-            if stopped():
+                f = feats[scales[i] * GUESS_FACTOR, k]
+                estimate[:, h] = confidence(self._localize(g_r, f, bfloat16)).to(conf.dtype)
+                rate[:, h] = mutual_rate(g_r, f).to(conf.dtype)
+        ranked = int((rate[0] >= 0).sum())
+        for i, picks in enumerate(_interleave(estimate, rate, ranked)):
+            if i == turns or stopped():
                 break
-            for h in sorted(set(order[:, rank].tolist())):
-                run(h, order[:, rank] == h)
+            for h in sorted(set(picks.tolist())):
+                run(h, picks == h)
         return conf, runs, ran
 
     def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False) -> torch.Tensor:
@@ -598,6 +600,18 @@ def _mutual(best_s: torch.Tensor, best_r: torch.Tensor) -> torch.Tensor:
     """(B, N_r) bool: reference token i's best sensed token ``best_s`` (B, N_r) has i as its best reference token
     (``best_r`` (B, N_s))."""
     return torch.gather(best_r, 1, best_s) == torch.arange(best_s.shape[1], device=best_s.device)
+
+
+def _interleave(first: torch.Tensor, second: torch.Tensor, n: int) -> list[torch.Tensor]:
+    """Two rankings of the same ``n`` hypotheses (scores (B, H), higher first; the others below every ranked
+    one) merged: each pair's first of ``first``, first of ``second``, second of ``first``… with repeats left
+    out → up to ``n`` tensors (B,) of hypothesis indices, in that order."""
+    orders = [torch.sort(x, dim=1, descending=True, stable=True).indices[:, :n] for x in (first, second)]
+    merged = torch.stack(orders, dim=2).flatten(1)  # (B, 2n)
+    out = []
+    for row in merged.tolist():
+        out.append(list(dict.fromkeys(row)))
+    return [torch.tensor([row[i] for row in out], device=first.device) for i in range(n)]
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:

@@ -119,14 +119,17 @@ def test_without_attention_layers_tokens_carry_no_position():
         preset("loretta-xs", search="grid")
 
 
-def test_the_shipped_weights_hold_the_model_and_nothing_else():
+@pytest.mark.parametrize("name", ["loretta-xs", "loretta-s"])
+def test_the_shipped_weights_hold_the_model_and_nothing_else(name):
     from pathlib import Path
 
     import geoloc
     from geoloc.models.loretta.checkpoint import load_checkpoint, read_checkpoint
 
-    path = Path(geoloc.__file__).parent / "data" / "loretta-s.pt"
-    tensors = read_checkpoint(path)["state_dict"]
+    path = Path(geoloc.__file__).parent / "data" / f"{name}.pt"
+    held = read_checkpoint(path)
+    assert held["meta"]["train_config"]["model_preset"] == name  # written by the trainer, from that preset
+    tensors = held["state_dict"]
     tensor_bytes = sum(v.numel() * v.element_size() for v in tensors.values())
     size = path.stat().st_size
     assert tensor_bytes <= size < 1.05 * tensor_bytes + 64 * 1024  # no optimizer state, no second copy

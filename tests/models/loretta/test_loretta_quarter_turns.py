@@ -264,8 +264,8 @@ def test_a_confident_turn_settles_the_orientation_and_the_scale_is_still_searche
 def test_coarse_search_scores_every_hypothesis_cheaply_then_runs_the_best_exactly(s2_path, monkeypatch):
     """The ``coarse`` search on the real pair cancelled by 3 quarter turns, with the stop out of reach: one batch
     holds the reference and the four turns at half resolution, whose descriptors serve the scale-½ hypotheses
-    exactly and the scale-1 ones as estimates; the two best-scored hypotheses then run exactly (a scale-1 one
-    needs its own full-resolution pass), and the answer is the exhaustive search's turn and affine. A known
+    exactly and the scale-1 ones as estimates; the two best estimates then run exactly (each with its own
+    full-resolution pass), and the answer is the exhaustive search's turn and affine. A known
     turn has no more hypotheses than exact runs: they run exactly, with no half-resolution reference."""
     from geoloc.models.loretta import model as model_module
 
@@ -285,8 +285,8 @@ def test_coarse_search_scores_every_hypothesis_cheaply_then_runs_the_best_exactl
     assert int(out["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
     assert torch.allclose(out["affine"], full["affine"], atol=1e-5)
     assert set(range(4, 8)) <= set(ran) and 3 in ran  # every scale-½ turn, and the winner at scale 1
-    assert out["localizations"] == len(ran) <= 6
     scale_1 = [k for k in ran if k < 4]
+    assert out["localizations"] == len(ran) == 6 and len(scale_1) == 2
     assert sorted(searched) == [(1, 3, 256, 256)] * (1 + len(scale_1)) + [(5, 3, 128, 128)]
     assert sorted(passes) == [(1, 3, 128, 128), (1, 3, 256, 256), (1, 3, 256, 256)]
     assert known["localizations"] == 2 and int(known["quarter_turns"][0]) == 3
