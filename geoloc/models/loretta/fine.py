@@ -90,7 +90,7 @@ def refine_warp(
     dense = warp.warp
     _, match, patches, residual = result
     inside = _inside(dense, sensed_mask) & ref_mask
-    return FineResult(dense, np.where(inside, match, 0).astype(np.float32), True, patches, residual)
+    return FineResult(dense, np.where(inside, match(), 0).astype(np.float32), True, patches, residual)
 
 
 def _gray(img: np.ndarray) -> np.ndarray:
@@ -103,7 +103,7 @@ def _structure(img: np.ndarray) -> np.ndarray:
     import cv2
 
     g = cv2.GaussianBlur(img, (0, 0), 1.0)
-    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3))
+    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3), g)
 
 
 def _inside(warp: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -130,8 +130,8 @@ def _scale(warp: np.ndarray, step: int = 8) -> float:
 
 def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH, stride=STRIDE):
     """One refinement at ``factor`` × the reference resolution with ``patch``² patches every ``stride`` level
-    pixels → (displacement D (h, w, 2) such that the refined
-    warp is W(p + D(p)), matchability (h, w), patches, residual) or None when too few patches agree."""
+    pixels → (displacement D (h, w, 2) such that the refined warp is W(p + D(p)), a function giving the
+    matchability (h, w) (only the kept level's is needed), patches, residual) or None when too few patches agree."""
     import cv2
 
     h, w = ref.shape
@@ -139,11 +139,12 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
     fx, fy = size[0] / w, size[1] / h
     up = size[0] > w
     ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_CUBIC if up else cv2.INTER_AREA) if size != (w, h) else ref
-    valid_l = (
-        cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
-        if size != (w, h)
-        else ref_mask
-    )
+    if size == (w, h):
+        valid_l = ref_mask
+    elif ref_mask.all():  # what the resized mask would be: its weights sum to 1
+        valid_l = np.ones(size[::-1], bool)
+    else:
+        valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
     warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
     # equalize the resolution of the two images before comparing them; an upsampled reference has no more
     # detail than the reference itself
@@ -156,8 +157,7 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
     warp_l = np.ascontiguousarray(warp_l, np.float32)
     warped = cv2.remap(src, warp_l, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     hs, ws = sensed.shape
-    mx, my = warp_l[..., 0], warp_l[..., 1]
-    covered = (mx >= 0) & (mx <= ws - 1) & (my >= 0) & (my <= hs - 1)
+    covered = cv2.inRange(warp_l, (0, 0), (ws - 1, hs - 1)) > 0  # both coordinates inside (NaN: not)
     if not sensed_mask.all():
         covered &= (
             cv2.remap(
@@ -198,26 +198,51 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
     )
     # dense correction on the level grid, then at full resolution: level pixel u is full-resolution pixel
     # (u + ½)/f − ½ (cv2.resize's convention), displacements scale by 1/f
-    xs, ys = np.arange(size[0], dtype=np.float32), np.arange(size[1], dtype=np.float32)[:, None]
-    H = H.astype(np.float32)
-    den = H[2, 0] * xs + (H[2, 1] * ys + H[2, 2])
     to_grid = np.array([[1 / stride, 0, -centres[0, 0, 0] / stride], [0, 1 / stride, -centres[0, 0, 1] / stride]])
-    spread = cv2.warpAffine(
-        np.dstack([field, match_grid]).astype(np.float32),
-        to_grid,
-        size,
-        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    disp = np.empty((size[1], size[0], 2), np.float32)
-    for i in range(2):  # broadcast (1, w) and (h, 1) coordinates: no coordinate grids
-        disp[..., i] = (H[i, 0] * xs + (H[i, 1] * ys + H[i, 2])) / den - (xs, ys)[i] + spread[..., i]
-    match = spread[..., 2]
+    spread = dict(dsize=size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    disp = _add_homography(cv2.warpAffine(field.astype(np.float32), to_grid, **spread), H.astype(np.float32))
     if size != (w, h):
-        disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR) / np.array([fx, fy], np.float32)
-        match = cv2.resize(match, (w, h), interpolation=cv2.INTER_LINEAR)
+        disp = cv2.resize(disp, (w, h), interpolation=cv2.INTER_LINEAR)
+        disp[..., 0] /= np.float32(fx)  # per channel: a broadcast (2,) divisor loops two elements at a time
+        disp[..., 1] /= np.float32(fy)
     residual = float(np.median(np.linalg.norm(shift[agree], axis=-1) / factor)) if agree.any() else float("nan")
-    return disp, np.clip(match, 0, 1), int(agree.sum()), residual
+    return disp, lambda: np.clip(_spread(match_grid, to_grid, size, (w, h)), 0, 1), int(agree.sum()), residual
+
+
+def _add_homography(disp: np.ndarray, H: np.ndarray, rows: int = 64) -> np.ndarray:
+    """``disp`` (h, w, 2) += H(u) − u at every pixel u (float32 ``H``), in place, ``rows`` rows at a time so that
+    the temporaries stay in cache → ``disp``."""
+    h, w = disp.shape[:2]
+    xs = np.arange(w, dtype=np.float32)
+    for top in range(0, h, rows):
+        ys = np.arange(top, min(top + rows, h), dtype=np.float32)[:, None]
+        den = H[2, 0] * xs + (H[2, 1] * ys + H[2, 2])
+        for i in range(2):  # broadcast (1, w) and (rows, 1) coordinates: no coordinate grids
+            t = H[i, 0] * xs + (H[i, 1] * ys + H[i, 2])
+            t /= den
+            t -= (xs, ys)[i]
+            disp[top : top + rows, :, i] += t
+    return disp
+
+
+def _spread(grid: np.ndarray, to_grid: np.ndarray, size, out_size) -> np.ndarray:
+    """A grid field (gy, gx) float32 as cv2.warpAffine (linear, replicated border) spreads it over the level grid
+    ``size`` (w, h) by the axis-aligned ``to_grid`` (level pixel → grid cell) and cv2.resize (linear) then takes it
+    to ``out_size``, without the level grid: both are separable, so each axis's weights are those same calls on an
+    identity, and the field is their product (up to float32 rounding) → (h, w) float32."""
+    import cv2
+
+    (lw, lh), (w, h) = size, out_size
+    gy, gx = grid.shape
+    flags = dict(flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    along_x = np.array([[to_grid[0, 0], 0, to_grid[0, 2]], [0, 1, 0]])  # the other axis maps onto itself
+    along_y = np.array([[1, 0, 0], [0, to_grid[1, 1], to_grid[1, 2]]])
+    wx = cv2.warpAffine(np.eye(gx, dtype=np.float32), along_x, (lw, gx), **flags)  # (gx, lw)
+    wy = cv2.warpAffine(np.eye(gy, dtype=np.float32), along_y, (gy, lh), **flags)  # (lh, gy)
+    if size != out_size:
+        wx = cv2.resize(wx, (w, gx), interpolation=cv2.INTER_LINEAR)
+        wy = cv2.resize(wy, (gy, h), interpolation=cv2.INTER_LINEAR)
+    return wy @ (grid @ wx)
 
 
 def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride=STRIDE):
@@ -253,32 +278,44 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     win = sliding_window_view(warped_c, (cell_side, cell_side))[::stride, ::stride][:cy, :cx]
     win = torch.from_numpy(np.ascontiguousarray(win).reshape(1, -1, cell_side, cell_side))
     corr = F.conv2d(win, torch.from_numpy(np.ascontiguousarray(cells))[:, None], groups=len(cells))[0]
-    corr = corr.numpy().reshape(cy, cx, n, n).astype(np.float64)
-    rows = sum(corr[i : i + len(ys)] for i in range(m))  # each patch's m × m cells, separably
-    num = sum(rows[:, j : j + len(xs)] for j in range(m)).reshape(-1, n, n)
+    corr = corr.numpy().reshape(cy, cx, n, n)
+    rows = _cell_sums(corr, m, len(ys), 0)  # each patch's m × m cells, separably, in float64
+    num = _cell_sums(rows, m, len(xs), 1)  # (gy, gx, n, n)
 
     def box(ii, oy, ox, size=patch):  # size² window sums at top-left corners (oy, ox), from an integral image
         return ii[oy + size, ox + size] - ii[oy, ox + size] - ii[oy + size, ox] + ii[oy, ox]
 
-    def shifted(ii):  # patch² window sums (patches, n, n) at every shift: all sums, then one outer gather
-        sums = ii[patch:, patch:] - ii[:-patch, patch:] - ii[patch:, :-patch] + ii[:-patch, :-patch]
-        r, c = (np.add.outer(v - half - radius, np.arange(n)).ravel() for v in (ys, xs))
-        return sums[np.ix_(r, c)].reshape(len(ys), n, len(xs), n).transpose(0, 2, 1, 3).reshape(-1, n, n)
+    def shifted(ii):  # patch² window sums at every shift (gy, gx, n, n), a read-only view (windows overlap)
+        # window top-left corners at every shift are (stride·i + dy, stride·j + dx): only the rows that some window
+        # starts on (views), box sums over every column, then the columns as a view
+        lo, hi = (
+            sliding_window_view(a, n, axis=0)[::stride][: len(ys)].transpose(0, 2, 1) for a in (ii[:-patch], ii[patch:])
+        )
+        sums = hi[..., patch:] - lo[..., patch:] - hi[..., :-patch] + lo[..., :-patch]  # (gy, n, columns)
+        return sliding_window_view(sums, n, axis=2)[:, :, ::stride][:, :, : len(xs)].transpose(0, 2, 1, 3)
 
     ty, tx, wy, wx = gy - half, gx - half, gy - half - radius, gx - half - radius
-    usable = box(cv2.integral((~ref_valid).astype(np.uint8)), ty, tx) == 0
-    usable &= box(cv2.integral(covered.astype(np.uint8)), wy, wx, side) == side * side
-    # template sums and energies Σt² − (Σt)²/P², window sums and energies at every shift (float64)
-    r_total, r_sq = cv2.integral2(ref_c.astype(np.float64))
-    t_sum = box(r_total, ty, tx).reshape(-1, 1, 1)
-    t_norm = box(r_sq, ty, tx).reshape(-1) - t_sum.reshape(-1) ** 2 / patch**2
-    total, total_sq = cv2.integral2(warped_c.astype(np.float64))
+    usable = np.ones(gy.shape, bool)
+    if not ref_valid.all():
+        usable &= box(cv2.integral((~ref_valid).view(np.uint8)), ty, tx) == 0
+    usable &= box(cv2.integral(np.ascontiguousarray(covered).view(np.uint8)), wy, wx, side) == side * side
+    # template sums and energies Σt² − (Σt)²/P², window sums and energies at every shift (float64 integral images;
+    # the warped image's reuse the template's buffers)
+    total, total_sq = cv2.integral2(ref_c, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
+    t_sum = box(total, ty, tx)
+    t_norm = box(total_sq, ty, tx) - t_sum**2 / patch**2
+    cv2.integral2(warped_c, sum=total, sqsum=total_sq, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
     s_sum = shifted(total)
-    num -= t_sum / patch**2 * s_sum
-    energy = np.maximum(shifted(total_sq) - s_sum**2 / patch**2, 1e-6)
+    num -= t_sum[..., None, None] / patch**2 * s_sum
+    s_sq = s_sum * s_sum
+    s_sq /= patch**2
+    energy = shifted(total_sq) - s_sq
+    np.maximum(energy, 1e-6, out=energy)
+    np.sqrt(energy, out=energy)
+    energy *= np.sqrt(np.maximum(t_norm, 0))[..., None, None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        ncc = (num / (np.sqrt(np.maximum(t_norm, 0))[:, None, None] * np.sqrt(energy))).reshape(*gy.shape, n, n)
-    usable &= t_norm.reshape(gy.shape) > 1e-6 * patch**2  # flat template: no meaningful correlation
+        ncc = np.divide(num, energy, out=num)
+    usable &= t_norm > 1e-6 * patch**2  # flat template: no meaningful correlation
     flat = np.where(usable[..., None, None] & np.isfinite(ncc), ncc, -2.0).reshape(*gy.shape, -1)
     centres = np.stack([gx - 0.5, gy - 0.5], axis=-1).astype(np.float64)
     best = flat.argmax(axis=-1)
@@ -297,6 +334,15 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     )
     shift[~interior] = np.nan
     return centres, shift, np.where(interior, peak, np.nan)
+
+
+def _cell_sums(a: np.ndarray, m: int, k: int, axis: int) -> np.ndarray:
+    """Σ over i < ``m`` of ``a``'s slices i : i + ``k`` along ``axis`` (0 or 1), summed in order in float64."""
+    part = [a[i : i + k] if axis == 0 else a[:, i : i + k] for i in range(m)]
+    out = part[0].astype(np.float64) if m == 1 else np.add(part[0], part[1], dtype=np.float64)
+    for p in part[2:]:
+        out += p
+    return out
 
 
 def _parabola(left, centre, right):
