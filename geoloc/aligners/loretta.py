@@ -53,8 +53,7 @@ class LorettaAlignerConfig(FrozenConfig):
     descriptors have the most mutual nearest neighbours with the reference's (4: all; see
     ``LorettaModel.predict``); ``settle_confidence``: the pair confidence at which that search settles a pair's
     turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
-    never); ``search``: ``mutual`` or ``coarse`` (see ``LorettaConfig.search``; None, the default: the
-    checkpoint's own); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
+    never); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
     autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
     a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``torch``, or ``onnx``
     (CPU only, the ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the
@@ -73,7 +72,6 @@ class LorettaAlignerConfig(FrozenConfig):
     search_factor: float = 1.0
     search_turns: int = 2
     settle_confidence: float | None = None
-    search: str | None = None
     precision: str = "auto"
     runtime: str = "torch"
 
@@ -100,10 +98,7 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
             raise ConfigError(f"num_samples must be positive, got {self.num_samples}")
-        from geoloc.models.loretta.config import BACKBONES, SEARCHES
-
-        if self.search is not None and self.search not in SEARCHES:
-            raise ConfigError(f"unknown search {self.search!r}", hint=f"one of: {', '.join(SEARCHES)}")
+        from geoloc.models.loretta.config import BACKBONES
 
         if self.backbone is not None and self.backbone not in BACKBONES:
             raise ConfigError(f"unknown LoRetta backbone {self.backbone!r}", hint=f"one of: {', '.join(BACKBONES)}")
@@ -251,8 +246,6 @@ class LorettaAligner(Aligner):
 
         self.device = resolve_device(device)
         self.model = load_checkpoint(self.config.weights_path, self.device, self.config.backbone_weights)
-        if self.config.search is not None:
-            self.model.config = self.model.config.replace(search=self.config.search)
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")

@@ -49,21 +49,20 @@ def test_unavailable_without_weights(tmp_path):
         {"search_turns": 0},
         {"search_turns": 5},
         {"precision": "float16"},
-        {"search": "grid"},
     ):
         with pytest.raises(ConfigError):
             LorettaAligner.Config.from_dict(bad)
 
 
-def test_weights_name_a_shipped_model_or_a_path_and_search_overrides_the_checkpoints(weights):
+def test_weights_name_a_shipped_model_or_a_path(weights):
     from geoloc.aligners.loretta import DEFAULT_WEIGHTS, SHIPPED
 
     cfg = LorettaAligner.Config
     assert cfg().weights_path == DEFAULT_WEIGHTS["xfeat"] == SHIPPED["loretta-xs"]
     assert cfg(weights="loretta-s").weights_path == SHIPPED["loretta-s"] and SHIPPED["loretta-s"].is_file()
     assert str(cfg(weights=weights).weights_path) == weights
-    assert LorettaAligner({"weights": weights}).model.config.search == "mutual"  # the checkpoint's
-    assert LorettaAligner({"weights": weights, "search": "coarse"}).model.config.search == "coarse"
+    assert LorettaAligner({"weights": "loretta-s"}).model.config.n_global_layers == 2
+    assert LorettaAligner().model.config.n_global_layers == 0
 
 
 def test_precision_picks_bfloat16_only_where_asked_or_on_an_amx_cpu(weights, monkeypatch):

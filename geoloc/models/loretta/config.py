@@ -18,7 +18,6 @@ NORMALIZATIONS = {"imagenet": (IMAGENET_MEAN, IMAGENET_STD), "sat493m": (SAT493M
 DENSE_PRETRAINED = ("xfeat", "aliked-n16", "aliked-n16rot", "disk")  # frozen CNNs, weights from the wheels
 BACKBONES = ("compact", "dinov3-vitl16", "dinov3-tiny") + DENSE_PRETRAINED
 SCALES = (16, 8, 4, 2, 1)
-SEARCHES = ("mutual", "coarse")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,12 +36,7 @@ class LorettaConfig(FrozenConfig):
     an offset to the local soft-argmax of P (``heads.py``). ``robust_affine``: the affine locator discounts coarse
     matches that disagree with the best consensus affine (``affine.py``), from ``consensus_hypotheses`` minimal
     samples drawn ∝ matchability × (1 for mutual nearest neighbours of the correlation, ``non_mutual_weight`` for
-    the rest). ``vgg_width`` scales the VGG19 channel widths (1.0 = 64/128/256/512/512). ``search``: how inference
-    searches the turns and scales (``LorettaModel.predict``): ``mutual`` ranks every scale's turns by the mutual
-    nearest neighbours of their full-resolution descriptors, for models whose localization pass costs several
-    backbone passes; ``coarse`` runs every turn at the half scale, whose images the ranking computes anyway,
-    and ranks the full scale's turns on half-resolution descriptors, for models whose localization pass costs
-    little.
+    the rest). ``vgg_width`` scales the VGG19 channel widths (1.0 = 64/128/256/512/512).
     """
 
     backbone: str = "compact"
@@ -54,7 +48,6 @@ class LorettaConfig(FrozenConfig):
     descriptor_prior: bool = False
     coarse_softargmax: bool = False
     robust_affine: bool = False
-    search: str = "mutual"
     # compact backbone
     compact_channels: tuple = (32, 64, 128)
     compact_depths: tuple = (1, 1, 3)
@@ -100,8 +93,6 @@ class LorettaConfig(FrozenConfig):
                 "consensus_hypotheses must be ≥ 1 and non_mutual_weight in (0, 1], got "
                 f"{self.consensus_hypotheses} and {self.non_mutual_weight}"
             )
-        if self.search not in SEARCHES:
-            raise ConfigError(f"unknown LoRetta search {self.search!r}", hint=f"one of: {', '.join(SEARCHES)}")
         if self.d_model % self.n_heads:
             raise ConfigError(f"d_model {self.d_model} is not a multiple of n_heads {self.n_heads}")
 
@@ -122,7 +113,7 @@ PRESETS: dict[str, dict] = {
     },
     # loretta-s without attention layers: the tokens are the projected descriptors (no positions), the correlation
     # learns its correction to the descriptor prior from them, and a localization pass costs the heads and the
-    # affine instead of 2,048 tokens of global attention: the coarse search suits it
+    # affine instead of 2,048 tokens of global attention
     "loretta-xs": {
         "backbone": "xfeat",
         "quarter_turns": True,
@@ -132,7 +123,6 @@ PRESETS: dict[str, dict] = {
         "robust_affine": True,
         "n_context_layers": 0,
         "n_global_layers": 0,
-        "search": "coarse",
     },
     "loretta-s-scratch": {},
     "loretta-l": {

@@ -253,9 +253,7 @@ class LorettaModel(nn.Module):
         ``localizations`` (int) the localization branch's full-resolution passes (a batch counts once).
         ``logits``/``P`` stay on the kept hypothesis' token grid.
 
-        With ``search_factor`` 1 and the model's ``search`` ``coarse``, see :meth:`_search_coarse` (``search_turns``:
-        the ranked turns per pair that run; ``settle_confidence`` does not apply).
-        With ``search`` ``mutual``, an orientation guess from half-resolution descriptors runs first (see
+        With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
         :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
         neighbours their backbone descriptors have with the reference's (:func:`mutual_rate`, a few ms per turn),
         and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried;
@@ -287,10 +285,7 @@ class LorettaModel(nn.Module):
         allowed = self._hypotheses(turns, scales, search_factor)
         scales = self.config.search_scales
         f_r = self._features(ref, bfloat16)  # once for all hypotheses
-        if search_factor == 1 and self.config.search == "coarse":
-            conf, runs, ran = self._search_coarse(ref, f_r, sensed, search_turns, bfloat16, *allowed)
-            best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
-        elif search_factor == 1:
+        if search_factor == 1:
             conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence)
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
@@ -431,78 +426,6 @@ class LorettaModel(nn.Module):
                     return conf, runs, ran
         return conf, runs, ran
 
-    def _search_coarse(
-        self,
-        ref: torch.Tensor,
-        f_r: torch.Tensor,
-        sensed: torch.Tensor,
-        turns: int,
-        bfloat16: bool = False,
-        allowed: tuple[int, ...] = (0, 1, 2, 3),
-        levels: tuple[int, ...] | None = None,
-    ) -> tuple[torch.Tensor, dict, torch.Tensor]:
-        """The ``coarse`` search, for models whose localization pass costs little next to a backbone pass →
-        (confidences (B, 4·S), {hypothesis: localization outputs}, which hypotheses ran for each pair (B, 4·S)).
-
-        One batch computes the reference and every turn of the sensed image at :data:`GUESS_FACTOR` of a search
-        scale. A hypothesis whose sensed image that already is (a search scale that is :data:`GUESS_FACTOR` of
-        another) runs at once; the turns of every other scale are ranked by the :func:`mutual_rate` of those
-        coarse descriptors with the reference's, and each pair's ``turns`` best then run (their own
-        full-resolution backbone pass each), best first, until every pair has a hypothesis at
-        :data:`SEARCH_STOP_CONFIDENCE`. Where no more hypotheses are allowed than ``turns`` (a known orientation),
-        each runs, scale by scale, until the stop.
-        ``allowed`` and ``levels`` bound the search as in :meth:`_search_full`."""
-        b = sensed.shape[0]
-        scales = self.config.search_scales
-        levels = tuple(range(len(scales))) if levels is None else levels
-        conf = torch.zeros(b, 4 * len(scales), dtype=f_r.dtype, device=f_r.device)
-        ran = torch.zeros(b, 4 * len(scales), dtype=torch.bool, device=f_r.device)
-        runs, feats = {}, {}
-
-        def run(h: int, use: torch.Tensor) -> None:
-            i, k = divmod(h, 4)
-            if h not in runs:
-                if (scales[i], k) not in feats:
-                    feats[scales[i], k] = self._features(turn_image(_rescale(sensed, scales[i]), k), bfloat16)
-                runs[h] = self._localize(f_r, feats[scales[i], k], bfloat16)
-            conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
-            ran[:, h] |= use
-
-        def stopped() -> bool:
-            return bool((conf.max(dim=1).values >= SEARCH_STOP_CONFIDENCE).all())
-
-        every = torch.ones(b, dtype=torch.bool, device=f_r.device)
-        hypotheses = [4 * i + k for i in levels for k in allowed]
-        if len(hypotheses) <= turns:
-            for h in hypotheses:
-                run(h, every)
-                if stopped():
-                    break
-            return conf, runs, ran
-        coarse = {scales[i] * GUESS_FACTOR for i in levels}
-        factors = sorted({scales[i] * GUESS_FACTOR for i in levels if scales[i] not in coarse})
-        g_r, *small = self._features_batched(
-            [_rescale(ref, GUESS_FACTOR)] + [turn_image(_rescale(sensed, f), k) for f in factors for k in allowed],
-            bfloat16,
-        )
-        feats.update(zip(((f, k) for f in factors for k in allowed), small))
-        estimate, rate = torch.full_like(conf, -1.0), torch.full_like(conf, -1.0)  # -1: not ranked
-        for h in hypotheses:
-            i, k = divmod(h, 4)
-            if (scales[i], k) in feats:
-                run(h, every)
-            else:
-                f = feats[scales[i] * GUESS_FACTOR, k]
-                estimate[:, h] = confidence(self._localize(g_r, f, bfloat16)).to(conf.dtype)
-                rate[:, h] = mutual_rate(g_r, f).to(conf.dtype)
-        ranked = int((rate[0] >= 0).sum())
-        for i, picks in enumerate(_interleave(estimate, rate, ranked)):
-            if i == turns or stopped():
-                break
-            for h in sorted(set(picks.tolist())):
-                run(h, picks == h)
-        return conf, runs, ran
-
     def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False) -> torch.Tensor:
         """Confidences (B, 4·len(search_scales)) of every (search scale, quarter turn) hypothesis against the
         reference descriptors ``f_ref`` of the reference downsampled by ``factor``: each scale's sensed image is
@@ -600,18 +523,6 @@ def _mutual(best_s: torch.Tensor, best_r: torch.Tensor) -> torch.Tensor:
     """(B, N_r) bool: reference token i's best sensed token ``best_s`` (B, N_r) has i as its best reference token
     (``best_r`` (B, N_s))."""
     return torch.gather(best_r, 1, best_s) == torch.arange(best_s.shape[1], device=best_s.device)
-
-
-def _interleave(first: torch.Tensor, second: torch.Tensor, n: int) -> list[torch.Tensor]:
-    """Two rankings of the same ``n`` hypotheses (scores (B, H), higher first; the others below every ranked
-    one) merged: each pair's first of ``first``, first of ``second``, second of ``first``… with repeats left
-    out → up to ``n`` tensors (B,) of hypothesis indices, in that order."""
-    orders = [torch.sort(x, dim=1, descending=True, stable=True).indices[:, :n] for x in (first, second)]
-    merged = torch.stack(orders, dim=2).flatten(1)  # (B, 2n)
-    out = []
-    for row in merged.tolist():
-        out.append(list(dict.fromkeys(row)))
-    return [torch.tensor([row[i] for row in out], device=first.device) for i in range(n)]
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:

@@ -99,7 +99,7 @@ def test_bad_inputs_raise():
 def test_without_attention_layers_tokens_carry_no_position():
     """loretta-xs has no attention layers: its tokens are the projected descriptors alone, so moving descriptors
     on the grid moves their tokens with them (with attention, positions are added and the same move changes
-    them). Its checkpoint config asks for the coarse search."""
+    them)."""
     from geoloc.models.loretta.transformer import MultiViewTransformer
 
     torch.manual_seed(0)
@@ -114,9 +114,7 @@ def test_without_attention_layers_tokens_carry_no_position():
     placed = MultiViewTransformer(64, 32, 2, 0, 1, 2.0, 4)
     assert not torch.allclose(placed(*flipped)[0], placed(f_r, f_s)[0][:, order_r], atol=1e-3)
     cfg = preset("loretta-xs")
-    assert (cfg.n_context_layers, cfg.n_global_layers, cfg.search) == (0, 0, "coarse")
-    with pytest.raises(Exception, match="search"):
-        preset("loretta-xs", search="grid")
+    assert (cfg.n_context_layers, cfg.n_global_layers) == (0, 0)
 
 
 @pytest.mark.parametrize("name", ["loretta-xs", "loretta-s"])
