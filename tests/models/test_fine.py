@@ -96,7 +96,7 @@ def test_patch_correlation_is_opencvs_normalized_cross_correlation(radius, patch
     img = load_real_crop("s2-b04", 160).astype(np.float32)
     rng = np.random.default_rng(0)
     warped = np.roll(img, (1, -1), axis=(0, 1)) + rng.normal(0, 2, img.shape).astype(np.float32)
-    ref_s, warped_s = _structure(img), _structure(warped)
+    ref_s, warped_s = (s - s.mean() for s in (_structure(img), _structure(warped)))  # centred, as it takes them
     valid = np.ones(img.shape, bool)
     valid[:30, :20] = False
     covered = np.ones(img.shape, bool)

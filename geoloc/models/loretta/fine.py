@@ -137,40 +137,10 @@ def _level(ref, sensed, warp, ref_mask, sensed_mask, factor, radius, patch=PATCH
     h, w = ref.shape
     size = (max(patch + 2 * radius + 1, round(w * factor)), max(patch + 2 * radius + 1, round(h * factor)))
     fx, fy = size[0] / w, size[1] / h
-    up = size[0] > w
-    ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_CUBIC if up else cv2.INTER_AREA) if size != (w, h) else ref
-    if size == (w, h):
-        valid_l = ref_mask
-    elif ref_mask.all():  # what the resized mask would be: its weights sum to 1
-        valid_l = np.ones(size[::-1], bool)
-    else:
-        valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
-    warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
-    # equalize the resolution of the two images before comparing them; an upsampled reference has no more
-    # detail than the reference itself
-    spacing = max(_scale(warp_l), _scale(warp)) if up else _scale(warp_l)
-    src = sensed
-    if spacing > 1.05:
-        src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing**2 - 1))
-    elif spacing < 1 / 1.05:
-        ref_l = cv2.GaussianBlur(ref_l, (0, 0), 0.5 * np.sqrt(1 / spacing**2 - 1))
-    warp_l = np.ascontiguousarray(warp_l, np.float32)
-    warped = cv2.remap(src, warp_l, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    hs, ws = sensed.shape
-    covered = cv2.inRange(warp_l, (0, 0), (ws - 1, hs - 1)) > 0  # both coordinates inside (NaN: not)
-    if not sensed_mask.all():
-        covered &= (
-            cv2.remap(
-                sensed_mask.astype(np.float32),
-                warp_l,
-                None,
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=0,
-            )
-            > 0.999
-        )
-    centres, shift, peak = _match_grid(_structure(ref_l), _structure(warped), valid_l, covered, radius, patch, stride)
+    # the level's images are temporaries: freed as soon as the patches are matched
+    centres, shift, peak = _match_grid(
+        *_level_images(ref, sensed, warp, ref_mask, sensed_mask, size), radius, patch, stride
+    )
     good = np.isfinite(shift).all(axis=-1) & (peak >= MIN_PEAK)
     if good.sum() < MIN_PATCHES:
         return None
@@ -245,7 +215,54 @@ def _spread(grid: np.ndarray, to_grid: np.ndarray, size, out_size) -> np.ndarray
     return wy @ (grid @ wx)
 
 
-def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride=STRIDE):
+def _level_images(ref, sensed, warp, ref_mask, sensed_mask, size):
+    """The images a level matches on its grid ``size`` (w, h): the reference and the sensed image resampled through
+    ``warp`` as gradient magnitudes centred on their means (what :func:`_match_grid` takes), the valid reference
+    pixels and the warped pixels that land on valid sensed ones → ((h, w) float32, (h, w) float32, (h, w) bool,
+    (h, w) bool)."""
+    import cv2
+
+    h, w = ref.shape
+    up = size[0] > w
+    ref_l = cv2.resize(ref, size, interpolation=cv2.INTER_CUBIC if up else cv2.INTER_AREA) if size != (w, h) else ref
+    if size == (w, h):
+        valid_l = ref_mask
+    elif ref_mask.all():  # what the resized mask would be: its weights sum to 1
+        valid_l = np.ones(size[::-1], bool)
+    else:
+        valid_l = cv2.resize(ref_mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) > 0.999
+    warp_l = cv2.resize(warp, size, interpolation=cv2.INTER_LINEAR) if size != (w, h) else warp
+    # equalize the resolution of the two images before comparing them; an upsampled reference has no more
+    # detail than the reference itself
+    spacing = max(_scale(warp_l), _scale(warp)) if up else _scale(warp_l)
+    src = sensed
+    if spacing > 1.05:
+        src = cv2.GaussianBlur(sensed, (0, 0), 0.5 * np.sqrt(spacing**2 - 1))
+    elif spacing < 1 / 1.05:
+        ref_l = cv2.GaussianBlur(ref_l, (0, 0), 0.5 * np.sqrt(1 / spacing**2 - 1))
+    warp_l = np.ascontiguousarray(warp_l, np.float32)
+    warped = cv2.remap(src, warp_l, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    hs, ws = sensed.shape
+    covered = cv2.inRange(warp_l, (0, 0), (ws - 1, hs - 1)) > 0  # both coordinates inside (NaN: not)
+    if not sensed_mask.all():
+        covered &= (
+            cv2.remap(
+                sensed_mask.astype(np.float32),
+                warp_l,
+                None,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0,
+            )
+            > 0.999
+        )
+    images = _structure(ref_l), _structure(warped)
+    for img in images:  # in place: its own array
+        img -= img.mean()
+    return *images, valid_l, covered
+
+
+def _match_grid(ref_c, warped_c, ref_valid, covered, radius, patch=PATCH, stride=STRIDE):
     """NCC of ``patch``² reference patches on a ``stride`` grid against the warped image within ±``radius`` →
     centres (gy, gx, 2), sub-pixel shifts (gy, gx, 2) (NaN: no usable peak), peak correlation (gy, gx).
 
@@ -253,32 +270,20 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     (``patch``/``stride``)² cells of ``stride``² pixels, so the raw numerators Σts are per-cell correlations (one
     grouped convolution that sees every pixel once, not (``patch``/``stride``)² times) summed over each patch's
     cells; every mean and energy comes from integral images (Σ(t − t̄)s = Σts − t̄Σs), so no per-window array is
-    centred; both images are centred by their global mean first, which keeps the float32 convolution
-    accurate."""
+    centred; both images ``ref_c`` and ``warped_c`` must be centred by their global mean (:func:`_level_images`),
+    which keeps the float32 convolution accurate."""
     import cv2
-    import torch
-    import torch.nn.functional as F
     from numpy.lib.stride_tricks import sliding_window_view
 
     if patch % stride or patch % 2:
         raise ValueError(f"patch {patch} must be even and a multiple of stride {stride}")
-    h, w = ref_s.shape
+    h, w = ref_c.shape
     half, n, m = patch // 2, 2 * radius + 1, patch // stride
     side = patch + 2 * radius
     ys = np.arange(half + radius, h - half - radius + 1, stride)
     xs = np.arange(half + radius, w - half - radius + 1, stride)
     gy, gx = np.meshgrid(ys, xs, indexing="ij")
-    ref_c = np.asarray(ref_s - ref_s.mean(), np.float32)
-    warped_c = np.asarray(warped_s - warped_s.mean(), np.float32)
-    # cell (i, j) has its top-left corner at radius + stride·(i, j), and its window of shifts starts stride·(i, j)
-    cy, cx = len(ys) - 1 + m, len(xs) - 1 + m
-    cells = ref_c[radius : radius + cy * stride, radius : radius + cx * stride]
-    cells = cells.reshape(cy, stride, cx, stride).transpose(0, 2, 1, 3).reshape(-1, stride, stride)
-    cell_side = stride + 2 * radius
-    win = sliding_window_view(warped_c, (cell_side, cell_side))[::stride, ::stride][:cy, :cx]
-    win = torch.from_numpy(np.ascontiguousarray(win).reshape(1, -1, cell_side, cell_side))
-    corr = F.conv2d(win, torch.from_numpy(np.ascontiguousarray(cells))[:, None], groups=len(cells))[0]
-    corr = corr.numpy().reshape(cy, cx, n, n)
+    corr = _cell_correlations(ref_c, warped_c, len(ys) - 1 + m, len(xs) - 1 + m, radius, stride)
     rows = _cell_sums(corr, m, len(ys), 0)  # each patch's m × m cells, separably, in float64
     num = _cell_sums(rows, m, len(xs), 1)  # (gy, gx, n, n)
 
@@ -334,6 +339,23 @@ def _match_grid(ref_s, warped_s, ref_valid, covered, radius, patch=PATCH, stride
     )
     shift[~interior] = np.nan
     return centres, shift, np.where(interior, peak, np.nan)
+
+
+def _cell_correlations(ref_c, warped_c, cy, cx, radius, stride):
+    """Raw correlations Σts of the cy × cx reference cells of ``stride``² pixels (cell (i, j) has its top-left
+    corner at radius + stride·(i, j)) with the warped image at every shift within ±``radius`` (its window starts at
+    stride·(i, j)) → (cy, cx, n, n) float32, n = 2·radius + 1: one grouped convolution."""
+    import torch
+    import torch.nn.functional as F
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    n, side = 2 * radius + 1, stride + 2 * radius
+    cells = ref_c[radius : radius + cy * stride, radius : radius + cx * stride]
+    cells = cells.reshape(cy, stride, cx, stride).transpose(0, 2, 1, 3).reshape(-1, 1, stride, stride)
+    win = sliding_window_view(warped_c, (side, side))[::stride, ::stride][:cy, :cx]
+    win = torch.from_numpy(np.ascontiguousarray(win).reshape(1, -1, side, side))
+    corr = F.conv2d(win, torch.from_numpy(np.ascontiguousarray(cells)), groups=len(cells))[0]
+    return corr.numpy().reshape(cy, cx, n, n)
 
 
 def _cell_sums(a: np.ndarray, m: int, k: int, axis: int) -> np.ndarray:
