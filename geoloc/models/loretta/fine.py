@@ -98,19 +98,24 @@ def _gray(img: np.ndarray) -> np.ndarray:
     return img.mean(axis=2) if img.ndim == 3 else img
 
 
-def _structure(img: np.ndarray) -> np.ndarray:
-    """Gradient magnitude after a light blur: what NCC compares."""
+def _structure(img: np.ndarray, derivatives: np.ndarray | None = None) -> np.ndarray:
+    """Gradient magnitude after a light blur: what NCC compares. ``derivatives``: (2, h, w) float32 to hold the
+    Sobel derivatives in (so that calls on images of one size need not allocate them anew)."""
     import cv2
 
     g = cv2.GaussianBlur(img, (0, 0), 1.0)
-    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3), g)
+    dx, dy = (None, None) if derivatives is None else derivatives
+    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, dx, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, dy, ksize=3), g)
 
 
 def _inside(warp: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(h, w) bool: the warp lands on a valid pixel of ``mask`` (nearest pixel)."""
+    import cv2
+
     hs, ws = mask.shape
-    if mask.all():
-        return (warp[..., 0] > -0.5) & (warp[..., 0] < ws - 0.5) & (warp[..., 1] > -0.5) & (warp[..., 1] < hs - 0.5)
+    if mask.all():  # −½ < x < ws − ½ and the same for y, as inclusive float32 bounds (NaN: outside)
+        lo, hi = np.nextafter(np.float32(-0.5), np.float32(1)), np.nextafter(np.float32([ws, hs]) - 0.5, 0)
+        return cv2.inRange(np.asarray(warp, np.float32), (float(lo), float(lo)), tuple(map(float, hi))) > 0
     c = np.rint(np.nan_to_num(warp, nan=-1.0)).astype(np.int64)
     ok = (c[..., 0] >= 0) & (c[..., 0] < ws) & (c[..., 1] >= 0) & (c[..., 1] < hs)
     out = np.zeros(warp.shape[:2], bool)
@@ -256,7 +261,8 @@ def _level_images(ref, sensed, warp, ref_mask, sensed_mask, size):
             )
             > 0.999
         )
-    images = _structure(ref_l), _structure(warped)
+    derivatives = np.empty((2, *warped.shape), np.float32)
+    images = _structure(ref_l, derivatives), _structure(warped, derivatives)
     for img in images:  # in place: its own array
         img -= img.mean()
     return *images, valid_l, covered
@@ -290,14 +296,20 @@ def _match_grid(ref_c, warped_c, ref_valid, covered, radius, patch=PATCH, stride
     def box(ii, oy, ox, size=patch):  # size² window sums at top-left corners (oy, ox), from an integral image
         return ii[oy + size, ox + size] - ii[oy, ox + size] - ii[oy + size, ox] + ii[oy, ox]
 
+    def rows(a):  # (rows, c) → (gy, n, c): the rows where windows start at every shift, stride·i + dy (a view)
+        return sliding_window_view(a, n, axis=0)[::stride][: len(ys)].transpose(0, 2, 1)
+
+    def cols(a):  # (gy, n, c) → (gy, n, gx, n): likewise the columns stride·j + dx
+        return sliding_window_view(a, n, axis=2)[:, :, ::stride][:, :, : len(xs)]
+
     def shifted(ii):  # patch² window sums at every shift (gy, gx, n, n), a read-only view (windows overlap)
-        # window top-left corners at every shift are (stride·i + dy, stride·j + dx): only the rows that some window
-        # starts on (views), box sums over every column, then the columns as a view
-        lo, hi = (
-            sliding_window_view(a, n, axis=0)[::stride][: len(ys)].transpose(0, 2, 1) for a in (ii[:-patch], ii[patch:])
-        )
-        sums = hi[..., patch:] - lo[..., patch:] - hi[..., :-patch] + lo[..., :-patch]  # (gy, n, columns)
-        return sliding_window_view(sums, n, axis=2)[:, :, ::stride][:, :, : len(xs)].transpose(0, 2, 1, 3)
+        # box sums only on the rows where some window starts, and on such columns only where they are few
+        lo, hi = rows(ii[:-patch]), rows(ii[patch:])
+        if 2 * len(xs) * n > w - patch + 1:
+            sums = cols(hi[..., patch:] - lo[..., patch:] - hi[..., :-patch] + lo[..., :-patch])
+        else:
+            sums = cols(hi[..., patch:]) - cols(lo[..., patch:]) - cols(hi) + cols(lo)
+        return sums.transpose(0, 2, 1, 3)
 
     ty, tx, wy, wx = gy - half, gx - half, gy - half - radius, gx - half - radius
     usable = np.ones(gy.shape, bool)
@@ -404,7 +416,7 @@ class _AffinePlusResidual:
         self.base = self._affine(self.grid)
         self.warp = warp
         rest = warp - self.base
-        self.rest = None if np.abs(rest).max() < 1e-3 else rest  # None: the warp is affine
+        self.rest = None if max(rest.max(), -rest.min()) < 1e-3 else rest  # None: the warp is affine
 
     def _affine(self, pts: np.ndarray) -> np.ndarray:
         """A p̃ for points (h, w, 2) float32."""
@@ -413,10 +425,10 @@ class _AffinePlusResidual:
         return cv2.transform(pts, self.A)
 
     def compose(self, disp: np.ndarray) -> None:
-        """W ← W(p + D(p)) for a displacement field D (h, w, 2)."""
+        """W ← W(p + D(p)) for a displacement field D (h, w, 2) float32 (overwritten)."""
         import cv2
 
-        q = self.grid + disp
+        q = np.add(disp, self.grid, out=disp)  # consumed: no new array
         self.warp = self._affine(q)
         if self.rest is not None:
             self.warp += cv2.remap(self.rest, q, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
