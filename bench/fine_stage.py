@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     import cv2
     import numpy as np
     import torch
+    from speed import threads_used  # this folder's bench/speed.py
 
     from geoloc.aligners.loretta import _affine_warp, _refine, _to_tensor
     from geoloc.levirgm.dataset import LevirGMDataset
@@ -84,12 +85,7 @@ def main(argv=None) -> int:
             }
             for pid, q, r, warp_n in pairs
         ],
-        "threads": {
-            "torch": torch.get_num_threads(),
-            "opencv": cv2.getNumThreads(),
-            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
-            "cpu_count": os.cpu_count(),
-        },
+        "threads": threads_used(),
         "load_average_1min": round(os.getloadavg()[0], 2),
     }
     print(json.dumps(report, indent=2))

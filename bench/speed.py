@@ -45,6 +45,19 @@ MODEL_STAGES = (
 )
 
 
+def threads_used() -> dict:
+    """The compute threads a benchmark ran with (torch, OpenCV, ``OMP_NUM_THREADS``, cores)."""
+    import cv2
+    import torch
+
+    return {
+        "torch": torch.get_num_threads(),
+        "opencv": cv2.getNumThreads(),
+        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+        "cpu_count": os.cpu_count(),
+    }
+
+
 def parse_variant(spec: str) -> tuple[str, str, dict]:
     """``NAME=ALIGNER[:KEY=VALUE,…]`` (or a bare aligner name) → (name, aligner, config); values as JSON when
     they parse."""
@@ -190,12 +203,7 @@ def main(argv=None) -> int:
         "benchmark": "speed",
         "pairs": n,
         "data": str(args.data) if args.data else f"generated: {n} LEVIR-GM test pairs, seed 0",
-        "threads": {
-            "torch": torch.get_num_threads(),
-            "opencv": cv2.getNumThreads(),
-            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
-            "cpu_count": os.cpu_count(),
-        },
+        "threads": threads_used(),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "known_pose": args.known_pose,
         "variants": out,

@@ -106,25 +106,6 @@ PRESETS: dict[str, dict] = {
         "val_pairs": 24,
         "threads": 2,
     },
-    # loretta-xs (no attention layers) on the feature cache: the loretta-s-cpu schedule, stage 1 only (the fine
-    # stage registers), selected on 48 val pairs with the photo gap (the pairs it is trained on have it too)
-    "loretta-xs-cpu": {
-        "model_preset": "loretta-xs",
-        "crop": None,
-        "steps_1": 1200,
-        "steps_2": 0,
-        "batch_1": 2,
-        "batch_2": 2,
-        "lr_1": 3e-4,
-        "lr_2": 5e-4,
-        "lambda_cls": 3e-3,
-        "capture_px": 48.0,
-        "warmup_steps": 50,
-        "checkpoint_every": 100,
-        "val_every": 150,
-        "val_pairs": 48,
-        "threads": 1,
-    },
     # The long CPU run on the feature cache (geoloc train --feature-cache, the default): stage 1 only reads cached
     # XFeat features, so a step costs the transformer, correlation and heads. Checkpoints every ~3 minutes; a later
     # run continues it with --resume (same data, same schedule).
@@ -162,6 +143,17 @@ PRESETS: dict[str, dict] = {
         "threads": None,
         "num_workers": 8,
     },
+}
+
+# loretta-xs (no attention layers) on the feature cache: the loretta-s-cpu schedule, stage 1 only (the fine stage
+# registers), selected on 48 val pairs with the photo gap (the pairs it is trained on have it too)
+PRESETS["loretta-xs-cpu"] = {
+    **PRESETS["loretta-s-cpu"],
+    "model_preset": "loretta-xs",
+    "steps_2": 0,
+    "val_every": 150,
+    "val_pairs": 48,
+    "threads": 1,
 }
 
 

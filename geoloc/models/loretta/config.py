@@ -102,28 +102,21 @@ class LorettaConfig(FrozenConfig):
         return self.backbone != "compact" or self.freeze_backbone
 
 
+_LORETTA_S = {
+    "backbone": "xfeat",
+    "quarter_turns": True,
+    "search_scales": (1.0, 0.5),
+    "descriptor_prior": True,
+    "coarse_softargmax": True,
+    "robust_affine": True,
+}
+
 PRESETS: dict[str, dict] = {
-    "loretta-s": {
-        "backbone": "xfeat",
-        "quarter_turns": True,
-        "search_scales": (1.0, 0.5),
-        "descriptor_prior": True,
-        "coarse_softargmax": True,
-        "robust_affine": True,
-    },
+    "loretta-s": _LORETTA_S,
     # loretta-s without attention layers: the tokens are the projected descriptors (no positions), the correlation
     # learns its correction to the descriptor prior from them, and a localization pass costs the heads and the
     # affine instead of 2,048 tokens of global attention
-    "loretta-xs": {
-        "backbone": "xfeat",
-        "quarter_turns": True,
-        "search_scales": (1.0, 0.5),
-        "descriptor_prior": True,
-        "coarse_softargmax": True,
-        "robust_affine": True,
-        "n_context_layers": 0,
-        "n_global_layers": 0,
-    },
+    "loretta-xs": {**_LORETTA_S, "n_context_layers": 0, "n_global_layers": 0},
     "loretta-s-scratch": {},
     "loretta-l": {
         "backbone": "dinov3-vitl16",

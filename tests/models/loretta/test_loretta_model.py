@@ -136,6 +136,19 @@ def test_the_shipped_weights_hold_the_model_and_nothing_else(name):
     assert all(state[k].shape == v.shape for k, v in tensors.items())
 
 
+def test_the_default_weights_come_from_their_presets():
+    """loretta-xs.pt holds exactly what ``geoloc train --preset loretta-xs-cpu`` writes: the loretta-xs model
+    configuration and that training configuration, at the best validation step of stage 1."""
+    from geoloc.aligners.loretta import SHIPPED
+    from geoloc.models.loretta.checkpoint import read_checkpoint
+    from geoloc.training.config import train_preset
+
+    held = read_checkpoint(SHIPPED["loretta-xs"])
+    assert held["config"] == preset("loretta-xs").to_dict()
+    assert held["meta"]["train_config"] == train_preset("loretta-xs-cpu").to_dict()
+    assert held["meta"]["stage"] == 1 and 0 < held["meta"]["step"] <= train_preset("loretta-xs-cpu").steps_1
+
+
 @pytest.mark.parametrize("stage", ["localization", "registration"])
 def test_a_few_steps_reduce_the_loss_on_one_batch(stage):
     torch.manual_seed(0)
