@@ -257,7 +257,7 @@ def coregister(
             recheck_below=cfg.recheck_below if search else 0,
         )
         loc = register(
-            aligner,
+            aligner if search else _upright(aligner),
             query,
             crop_ref,
             settings.replace(threshold=match.threshold * side / n),
@@ -301,6 +301,13 @@ def coregister(
             result.converged = True
             break
     return _with_structure(result, query, kept)
+
+
+def _upright(aligner: Aligner) -> Aligner:
+    """The aligner for a crop warped into the query's own frame (every iteration after the search, and a guided
+    one): the ground shows upright at the query's scale, so an aligner that searches turns and scales itself
+    (``at_known_pose``: loretta) localizes once, at that pose."""
+    return aligner.at_known_pose(0.0, 1.0) if hasattr(aligner, "at_known_pose") else aligner
 
 
 def _with_structure(result: Localization, query: PreparedQuery, kept) -> Localization:
