@@ -173,13 +173,8 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
         m = mask.astype(np.float32)
         return m.astype(bool) if m.shape == (h_, w_) else cv2.resize(m, (w_, h_), interpolation=cv2.INTER_AREA) > 0.999
 
-    def gray(t):  # the channel mean × 255 as torch's mean computes it (the channels summed in order, then ÷ 3)
-        g = t[0].float().cpu().numpy().sum(axis=0)
-        g /= t.shape[1]
-        g *= 255
-        return g
-
-    gray = [gray(t) for t in (q, r)]
+    # the channel mean × 255 as torch's mean computes it (the channels summed in order, then ÷ 3)
+    gray = [t[0].float().cpu().numpy().sum(axis=0) / t.shape[1] * 255 for t in (q, r)]
     res = refine_warp(
         gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs), levels
     )

@@ -235,6 +235,7 @@ def coregister(
     )
     quad = project_points(placement, q_corners) if guided else initial_quad(surround, first_scale)
     H_prev = placement
+    upright = _upright(aligner)
     kept = None  # (crop, W) of the last iteration that matched
     for it in range(cfg.iterations):
         side = min(n, cfg.first_crop_size) if it == 0 and cfg.first_crop_size > 0 and not guided else n
@@ -257,7 +258,7 @@ def coregister(
             recheck_below=cfg.recheck_below if search else 0,
         )
         loc = register(
-            aligner if search else _upright(aligner),
+            aligner if search else upright,
             query,
             crop_ref,
             settings.replace(threshold=match.threshold * side / n),
