@@ -41,14 +41,17 @@ class GlobalCorrelation(nn.Module):
         f_ref: torch.Tensor | None = None,
         f_sen: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``f_ref``/``f_sen`` (B, N, C): the backbone descriptors, required with ``descriptor_prior``."""
-        a = self.proj_ref(t_ref)
-        b = self.proj_sen(t_sen)
+        """``f_ref``/``f_sen`` (B, N, C): the backbone descriptors, required with ``descriptor_prior``.
+
+        One matrix product gives every logit: the scaled projections and the weighted descriptors side by side,
+        against the sensed tokens with the no-match vector appended as one more (its descriptor part zero)."""
         scale = self.log_scale.exp() / math.sqrt(self.d_corr)
-        sim = a @ b.transpose(1, 2) * scale
+        left, right, no_match = self.proj_ref(t_ref) * scale, self.proj_sen(t_sen), self.no_match
         if self.descriptor_prior:
-            sim = sim + self.log_prior_scale.exp() * (
-                F.normalize(f_ref, dim=-1) @ F.normalize(f_sen, dim=-1).transpose(1, 2)
-            )
-        nm = (a @ self.no_match)[..., None] * scale + self.no_match_bias
-        return torch.cat([sim, nm], dim=-1)
+            left = torch.cat([left, self.log_prior_scale.exp() * F.normalize(f_ref, dim=-1)], dim=-1)
+            right = torch.cat([right, F.normalize(f_sen, dim=-1)], dim=-1)
+            no_match = torch.cat([no_match, no_match.new_zeros(f_sen.shape[-1])])
+        right = torch.cat([right, no_match.expand(right.shape[0], 1, -1)], dim=1)
+        logits = left @ right.transpose(1, 2)
+        logits[..., -1] += self.no_match_bias
+        return logits

@@ -63,13 +63,17 @@ class MatchabilityHead(nn.Module):
         return self.mlp(E)[..., 0]
 
 
-def local_softargmax(P: torch.Tensor, sensed_hw: tuple[int, int], radius: int = 1) -> torch.Tensor:
+def local_softargmax(
+    P: torch.Tensor, sensed_hw: tuple[int, int], radius: int = 1, top: torch.Tensor | None = None
+) -> torch.Tensor:
     """P (B, N_r, N_s + 1) → (B, N_r, 2) normalized sensed positions: the P-weighted mean of the sensed token
-    centres within ``radius`` tokens (Chebyshev) of each row's most probable sensed token (no-match excluded).
-    Unlike the full expectation it is not pulled to the image centre by a multi-modal P."""
+    centres within ``radius`` tokens (Chebyshev) of each row's most probable sensed token (no-match excluded;
+    ``top`` (B, N_r): those tokens, when known). Unlike the full expectation it is not pulled to the image centre
+    by a multi-modal P."""
     hs, ws = sensed_hw
     Pm = P[..., :-1]
-    top = Pm.max(dim=-1).indices  # (B, N_r)
+    if top is None:
+        top = Pm.max(dim=-1).indices  # (B, N_r)
     off = torch.arange(-radius, radius + 1, device=P.device)
     ny = (top // ws)[..., None, None] + off[:, None]  # (B, N_r, k, 1)
     nx = (top % ws)[..., None, None] + off[None, :]  # (B, N_r, 1, k)

@@ -192,7 +192,7 @@ class LorettaModel(nn.Module):
             t_r, t_s = self.transformer(f_r, f_s)
         t_r, t_s = t_r.float(), t_s.float()
         with record_function(STAGE_HEADS):
-            logits, P, warp_c, match_c = self._heads(t_r, t_s, f_r, f_s)
+            logits, P, warp_c, match_c, best_s = self._heads(t_r, t_s, f_r, f_s)
         p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
         args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
         limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
@@ -204,14 +204,15 @@ class LorettaModel(nn.Module):
                     3.0 / max(hr, wr),
                     *limits,
                     hypotheses=cfg.consensus_hypotheses,
-                    sample_weight=mutual_weight(logits, cfg.non_mutual_weight),
+                    sample_weight=mutual_weight(logits, cfg.non_mutual_weight, best_s),
                 )
             else:
                 out["affine"], out["affine_status"] = locate_affine(*args, *limits)
         return out
 
     def _heads(self, t_r, t_s, f_r, f_s):
-        """Transformer tokens → (correlation logits, P, coarse warp (B, hr, wr, 2), matchability logits (B, hr, wr))."""
+        """Transformer tokens → (correlation logits, P, coarse warp (B, hr, wr, 2), matchability logits (B, hr, wr),
+        each reference token's best sensed token (B, hr·wr))."""
         cfg = self.config
         b, (hr, wr), (hs, ws) = f_r.shape[0], f_r.shape[-2:], f_s.shape[-2:]
         if cfg.descriptor_prior:
@@ -219,13 +220,14 @@ class LorettaModel(nn.Module):
         else:
             logits = self.correlation(t_r, t_s)
         P = logits.softmax(dim=-1)
+        best_s = logits[..., :-1].argmax(dim=-1)  # P's row maxima are the logits'
         E = self.match_embedding(P, (hs, ws))
         warp_c = self.warp_head(E)
         if cfg.coarse_softargmax:
-            warp_c = warp_c + local_softargmax(P, (hs, ws))
+            warp_c = warp_c + local_softargmax(P, (hs, ws), top=best_s)
         warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
-        return logits, P, warp_c, match_c
+        return logits, P, warp_c, match_c, best_s
 
     @torch.no_grad()
     def predict(
@@ -494,14 +496,17 @@ class LorettaModel(nn.Module):
         return loretta_loss(outputs, targets, stage or self.stage, lambda_cls)
 
 
-def mutual_weight(logits: torch.Tensor, non_mutual: float) -> torch.Tensor:
+def mutual_weight(logits: torch.Tensor, non_mutual: float, best_s: torch.Tensor | None = None) -> torch.Tensor:
     """(B, N_r) 1 where reference token i and its best sensed token j are each other's best match in the
-    correlation ``logits`` (B, N_r, N_s + 1) (no-match column left out), ``non_mutual`` elsewhere.
+    correlation ``logits`` (B, N_r, N_s + 1) (no-match column left out; ``best_s`` (B, N_r): each row's best,
+    when known), ``non_mutual`` elsewhere.
 
     A sensed image that covers a small part of the reference (large scale change) leaves most reference tokens
     without a true match; their row-wise best matches are noise, and the mutual check removes most of them."""
-    sim = logits[..., :-1]
-    return torch.where(_mutual(sim.max(dim=-1).indices, sim.max(dim=1).indices), 1.0, non_mutual).to(logits.dtype)
+    if best_s is None:
+        best_s = logits[..., :-1].argmax(dim=-1)
+    best_r = logits.argmax(dim=1)[:, :-1]  # over whole rows: faster than the no-match column's strided slice
+    return torch.where(_mutual(best_s, best_r), 1.0, non_mutual).to(logits.dtype)
 
 
 def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:

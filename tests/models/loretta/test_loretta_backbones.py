@@ -169,3 +169,28 @@ def test_descriptor_prior_starts_from_the_descriptor_similarity():
     cos = torch.nn.functional.normalize(f_r, dim=-1) @ torch.nn.functional.normalize(f_s, dim=-1).transpose(1, 2)
     rows = logits[..., :-1] - 20 * cos  # the learned term starts constant along each row
     assert torch.allclose(rows, rows[..., :1].expand_as(rows), atol=1e-5)
+
+
+@pytest.mark.parametrize("prior", [False, True])
+def test_correlation_logits_are_the_documented_sums(prior):
+    """The single product the correlation computes gives, for trained (random) parameters, s·⟨a_i, b_j⟩/√d plus
+    s_p·cos(f_i, g_j) with the prior, and the no-match column s·⟨a_i, z⟩/√d + β."""
+    import math
+
+    from geoloc.models.loretta.correlation import GlobalCorrelation
+
+    torch.manual_seed(1)
+    corr = GlobalCorrelation(16, 8, descriptor_prior=prior)
+    for p in corr.parameters():
+        torch.nn.init.normal_(p, std=0.5)
+    t_r, t_s, f_r, f_s = torch.randn(2, 5, 16), torch.randn(2, 7, 16), torch.randn(2, 5, 4), torch.randn(2, 7, 4)
+    logits = corr(t_r, t_s, f_r, f_s)
+    a, b = corr.proj_ref(t_r), corr.proj_sen(t_s)
+    scale = corr.log_scale.exp() / math.sqrt(8)
+    sim = a @ b.transpose(1, 2) * scale
+    if prior:
+        n = torch.nn.functional.normalize
+        sim = sim + corr.log_prior_scale.exp() * (n(f_r, dim=-1) @ n(f_s, dim=-1).transpose(1, 2))
+    nm = (a @ corr.no_match)[..., None] * scale + corr.no_match_bias
+    assert logits.shape == (2, 5, 8)
+    assert torch.allclose(logits, torch.cat([sim, nm], dim=-1), atol=1e-5)
