@@ -27,6 +27,8 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 SHIPPED = {name: DATA_DIR / f"{name}.pt" for name in ("loretta-xs", "loretta-s")}
 # per backbone: the default is loretta-xs; a loretta-l checkpoint (DINOv3) is looked for beside it
 DEFAULT_WEIGHTS = {"xfeat": SHIPPED["loretta-xs"], "dinov3-vitl16": DATA_DIR / "loretta-l.pt"}
+# quarter-turn steerers by backbone (geoloc.models.loretta.steerer; written by `geoloc fit-steerer`)
+STEERERS = {"xfeat": DATA_DIR / "xfeat-steerer.pt"}
 SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
 PRECISIONS = ("auto", "float32", "bfloat16")
@@ -51,7 +53,11 @@ class LorettaAlignerConfig(FrozenConfig):
     resolution: at 0.5 a sensed image zoomed in 2× leaves 8×8 tokens and such pairs are lost); ``search_turns``:
     quarter turns per search scale that run the localization in the full-resolution search, those whose
     descriptors have the most mutual nearest neighbours with the reference's (4: all; see
-    ``LorettaModel.predict``); ``settle_confidence``: the pair confidence at which that search settles a pair's
+    ``LorettaModel.predict``); ``steer_turns``: that order comes from one backbone pass per search scale, the
+    other turns' descriptors predicted by the backbone's quarter-turn steerer (``STEERERS``; the backbone then
+    runs only on the turns that are localized, and ``search_turns`` counts the turns beyond those already
+    localized at that scale); false, or a backbone without a steerer: the backbone runs on every turn;
+    ``settle_confidence``: the pair confidence at which that search settles a pair's
     turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
     never); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
     autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
@@ -71,6 +77,7 @@ class LorettaAlignerConfig(FrozenConfig):
     registration: str = "fine"
     search_factor: float = 1.0
     search_turns: int = 2
+    steer_turns: bool = True
     settle_confidence: float | None = None
     precision: str = "auto"
     runtime: str = "torch"
@@ -233,6 +240,8 @@ class LorettaAligner(Aligner):
         xfeat = weights_path("xfeat")
         if backbone == "xfeat" and (xfeat is None or not xfeat.is_file()):
             return Availability(False, f"this checkpoint runs on XFeat features: {EXTRA_HINT}")
+        if cfg.steer_turns and backbone in STEERERS and not STEERERS[backbone].is_file():
+            return Availability(False, f"steerer not found at {STEERERS[backbone]}; set steer_turns = false")
         return Availability(True)
 
     def __init__(self, config=None, device: str = "cpu"):
@@ -244,6 +253,11 @@ class LorettaAligner(Aligner):
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
+        self.steerer = None
+        if self.config.steer_turns and self.model.config.quarter_turns and held in STEERERS:
+            from geoloc.models.loretta.steerer import load_steerer
+
+            self.steerer = load_steerer(STEERERS[held]).to(self.device)
         precision = self.config.precision
         self.bfloat16 = precision == "bfloat16" or (precision == "auto" and _amx_cpu(self.device))
         if self.config.runtime == "onnx":
@@ -309,6 +323,7 @@ class LorettaAligner(Aligner):
                     search_turns=self.config.search_turns,
                     bfloat16=self.bfloat16,
                     settle_confidence=self.config.settle_confidence,
+                    steerer=self.steerer,
                     **search,
                 )
             if back is not None:

@@ -38,6 +38,7 @@ _COMMANDS: list[str] = [
     "bench",
     "astronaut",
     "train",
+    "steerer",
     "report",
 ]  # command modules under geoloc.cli, each with register(app)
 

@@ -259,3 +259,16 @@ def test_a_known_pose_localizes_at_that_orientation_only():
     wrong = al.at_known_pose(200, reference_over_query=0.8).align(pair.query, pair.reference)
     assert wrong.pair_confidence < 0.05 < res.pair_confidence
     assert al.known is None and al.align(pair.query, pair.reference).timing["quarter_turns"] == 1
+
+
+def test_the_search_ranks_turns_with_the_shipped_steerer_unless_told_not_to(monkeypatch, tmp_path):
+    """The default aligner loads the XFeat steerer; ``steer_turns = false`` does not; a missing steerer file makes
+    the aligner unavailable, with the way out in the reason."""
+    from geoloc.aligners import loretta as module
+
+    assert LorettaAligner().steerer.channels == 64
+    assert LorettaAligner({"steer_turns": False}).steerer is None
+    monkeypatch.setitem(module.STEERERS, "xfeat", tmp_path / "missing.pt")
+    availability = LorettaAligner.availability()
+    assert not availability and "steerer not found" in availability.reason and "steer_turns" in availability.reason
+    assert LorettaAligner.availability(module.LorettaAlignerConfig(steer_turns=False))

@@ -16,6 +16,7 @@ from geoloc.models.loretta.heads import MatchabilityHead, MatchEmbedding, WarpHe
 from geoloc.models.loretta.losses import LAMBDA_CLS, STAGES, loretta_loss
 from geoloc.models.loretta.quarter_turns import confidence, turn_affine, turn_image, turn_points
 from geoloc.models.loretta.refiner import Refiner
+from geoloc.models.loretta.steerer import QuarterTurnSteerer
 from geoloc.models.loretta.transformer import MultiViewTransformer
 from geoloc.models.loretta.vgg import VGG19Pyramid
 from geoloc.models.loretta.warp import affine_backward_warp, apply_affine, inside, pixel_centers, resize, sample
@@ -241,6 +242,7 @@ class LorettaModel(nn.Module):
         turns: tuple[int, ...] | None = None,
         scales: tuple[float, ...] | None = None,
         settle_confidence: float | None = None,
+        steerer: QuarterTurnSteerer | None = None,
     ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
@@ -261,7 +263,9 @@ class LorettaModel(nn.Module):
         and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried;
         a hypothesis at ``settle_confidence`` (default :data:`SETTLE_CONFIDENCE`) settles the pair's turn.
         ``search_turns`` < 4 (faster): only the first ``search_turns`` turns of that order run the localization
-        branch at each scale (the backbone still sees every turn).
+        branch at each scale. ``steerer`` (the backbone's, geoloc.models.loretta.steerer): the turns are ranked
+        by descriptors steered from one backbone pass per scale, and the backbone runs only on the turns that are
+        localized; without it the backbone sees every turn.
 
         ``turns`` / ``scales``: the search tries only these quarter turns of ``sensed`` / these of the
         ``search_scales`` (a caller that knows the orientation or the scale: one turn at one scale is one
@@ -288,7 +292,9 @@ class LorettaModel(nn.Module):
         scales = self.config.search_scales
         f_r = self._features(ref, bfloat16)  # once for all hypotheses
         if search_factor == 1:
-            conf, runs, ran = self._search_full(ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence)
+            conf, runs, ran = self._search_full(
+                ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence, steerer
+            )
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
             conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor, bfloat16)
@@ -352,6 +358,7 @@ class LorettaModel(nn.Module):
         allowed: tuple[int, ...] = (0, 1, 2, 3),
         levels: tuple[int, ...] | None = None,
         settle: float | None = None,
+        steerer: QuarterTurnSteerer | None = None,
     ) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool).
@@ -364,7 +371,11 @@ class LorettaModel(nn.Module):
         search stops as soon as every pair has a hypothesis at the stop. A pair's hypothesis at ``settle``
         (default :data:`SETTLE_CONFIDENCE`) settles its turn: no other turn runs for it, and each later scale runs
         that turn only (no ranking). A turn that any pair of the batch needs runs for the whole batch, but counts
-        only for the pairs that needed it. Backbone passes are computed when first needed, once. ``allowed``
+        only for the pairs that needed it. Backbone passes are computed when first needed, once. With a
+        ``steerer`` a scale's ranking costs no backbone pass: the turns the backbone has not run on at that scale are
+        ranked by descriptors steered from the first one it ran on, and since a turn it ran on would outrank
+        steered ones by their error alone, the turns already localized at that scale are not ranked: ``turns`` of
+        the others run after them. ``allowed``
         (quarter turns) and ``levels`` (indices of ``search_scales``, default all) bound the search; one allowed
         turn is settled from the start: it runs at each level in turn, until the stop."""
         b = sensed.shape[0]
@@ -373,7 +384,7 @@ class LorettaModel(nn.Module):
         settle = SETTLE_CONFIDENCE if settle is None else settle
         conf = torch.zeros(b, 4 * len(scales), dtype=f_r.dtype, device=f_r.device)
         ran = torch.zeros(b, 4 * len(scales), dtype=torch.bool, device=f_r.device)
-        runs, images, feats = {}, {}, {}
+        runs, images, feats, steered = {}, {}, {}, {}
 
         def feat(factor: float, k: int) -> torch.Tensor:
             if (factor, k) not in feats:
@@ -381,6 +392,16 @@ class LorettaModel(nn.Module):
                     images[factor] = _rescale(sensed, factor)
                 feats[factor, k] = self._features(turn_image(images[factor], k), bfloat16)
             return feats[factor, k]
+
+        def ranked_feat(factor: float, k: int) -> torch.Tensor:
+            """Descriptors to rank turn k by: the backbone's where it ran on that turn (or no ``steerer``), else
+            steered from a turn it ran on at this factor (the first it ran on: the orientation guess)."""
+            if steerer is None or (factor, k) in feats:
+                return feat(factor, k)
+            if (factor, k) not in steered:
+                j = next((j for f, j in feats if f == factor), k)
+                steered[factor, k] = steerer(feat(factor, j), k - j)
+            return steered[factor, k]
 
         settled = torch.full((b,), allowed[0] if len(allowed) == 1 else -1, dtype=torch.long, device=f_r.device)
 
@@ -417,11 +438,18 @@ class LorettaModel(nn.Module):
                 return conf, runs, ran
             if bool((settled >= 0).all()):
                 continue
-            rate = torch.stack([mutual_rate(f_r, feat(scales[i], k)) for k in allowed], dim=1)  # (B, turns allowed)
+            rate = torch.stack([mutual_rate(f_r, ranked_feat(scales[i], k)) for k in allowed], dim=1)  # (B, turns)
+            ranked_here = ranked
+            if steerer is not None:
+                # a turn already localized here was ranked on the backbone's own descriptors, which outrank steered
+                # ones by the steering error alone: it keeps its place, and `turns` of the others are ranked
+                done = ran[:, [4 * i + k for k in allowed]]
+                rate = rate.masked_fill(done, float("inf"))
+                ranked_here = min(ranked + int(done.sum(dim=1).max()), len(allowed))
             order = torch.tensor(allowed, device=f_r.device)[
-                torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :ranked]
+                torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :ranked_here]
             ]
-            for rank in range(ranked):
+            for rank in range(ranked_here):
                 for k in sorted(set(order[settled < 0, rank].tolist())):
                     run(i, k, (order[:, rank] == k) & (settled < 0))
                 if stopped():

@@ -259,3 +259,36 @@ def test_a_confident_turn_settles_the_orientation_and_the_scale_is_still_searche
     assert settled["localizations"] == 2 and torch.nonzero(settled["turn_confidence"][0]).flatten().tolist() == [3, 7]
     assert int(full["quarter_turns"][0]) == int(settled["quarter_turns"][0]) == 3
     assert torch.equal(settled["affine"], full["affine"])
+
+
+def test_a_steerer_ranks_the_turns_without_a_backbone_pass_per_turn(s2_path, monkeypatch):
+    """On the real pair cancelled by 3 quarter turns, with the stop and the settling out of reach and
+    ``search_turns=2``: with the shipped XFeat steerer the full-resolution ranking runs the backbone on no turn
+    that is not localized (the reference, the half-resolution guess batch, the guess and the two best of the
+    other turns, which rank among themselves), where without it the backbone runs on all four turns and the
+    guess is one of the two it localizes; both keep the exhaustive search's turn and affine."""
+    from geoloc.aligners.loretta import STEERERS
+    from geoloc.models.loretta import model as model_module
+    from geoloc.models.loretta.steerer import load_steerer
+
+    ref, sensed, model = _turned_s2_pair(s2_path)
+    steerer = load_steerer(STEERERS["xfeat"])
+    forward = model.backbone.forward
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+        monkeypatch.setattr(model_module, level, 2.0)
+    out, passes = {}, {}
+    with torch.inference_mode():
+        full = model.predict(ref, sensed, localization_only=True)
+        for name, st in (("plain", None), ("steered", steerer)):
+            seen = passes[name] = []
+            monkeypatch.setattr(
+                model.backbone, "forward", lambda x, seen=seen: seen.append(tuple(x.shape)) or forward(x)
+            )
+            out[name] = model.predict(ref, sensed, localization_only=True, search_turns=2, steerer=st)
+            monkeypatch.setattr(model.backbone, "forward", forward)
+    assert sorted(passes["plain"]) == [(1, 3, 256, 256)] * 5 + [(5, 3, 128, 128)]
+    assert sorted(passes["steered"]) == [(1, 3, 256, 256)] * 4 + [(5, 3, 128, 128)]
+    assert (out["plain"]["localizations"], out["steered"]["localizations"]) == (4, 5)
+    for o in out.values():
+        assert int(o["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
+        assert torch.equal(o["affine"], full["affine"])
