@@ -18,16 +18,13 @@ SIDES = (512, 256)  # the model grid and the search's scale ½
 
 
 def _images(ds: LevirGMDataset, indices):
-    import torch.nn.functional as F
-
     from geoloc.aligners.loretta import _to_tensor
+    from geoloc.models.loretta.model import _rescale
 
     for i in indices:
         pair = ds[i]
         for img in (pair.ref, pair.sen):
-            t = _to_tensor(img, (SIDES[0], SIDES[0]))
-            side = SIDES[i % len(SIDES)]
-            yield t if side == SIDES[0] else F.interpolate(t, (side, side), mode="bilinear", antialias=True)
+            yield _rescale(_to_tensor(img, (SIDES[0], SIDES[0])), SIDES[i % len(SIDES)] / SIDES[0])
 
 
 def _data_meta(ds: LevirGMDataset) -> dict:

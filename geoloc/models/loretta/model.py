@@ -438,14 +438,19 @@ class LorettaModel(nn.Module):
                 return conf, runs, ran
             if bool((settled >= 0).all()):
                 continue
-            rate = torch.stack([mutual_rate(f_r, ranked_feat(scales[i], k)) for k in allowed], dim=1)  # (B, turns)
-            ranked_here = ranked
-            if steerer is not None:
-                # a turn already localized here was ranked on the backbone's own descriptors, which outrank steered
-                # ones by the steering error alone: it keeps its place, and `turns` of the others are ranked
-                done = ran[:, [4 * i + k for k in allowed]]
-                rate = rate.masked_fill(done, float("inf"))
-                ranked_here = min(ranked + int(done.sum(dim=1).max()), len(allowed))
+            # with a steerer, a turn already localized here was ranked on the backbone's own descriptors, which
+            # outrank steered ones by the steering error alone: it keeps its place (no rate needed), and `turns` of
+            # the others are ranked
+            done = ran[:, [4 * i + k for k in allowed]] & (steerer is not None)
+            inf = torch.full((b,), float("inf"), dtype=f_r.dtype, device=f_r.device)
+            rate = torch.stack(
+                [
+                    inf if bool(done[:, j].all()) else mutual_rate(f_r, ranked_feat(scales[i], k)).to(inf.dtype)
+                    for j, k in enumerate(allowed)
+                ],
+                dim=1,
+            ).masked_fill(done, float("inf"))  # (B, turns)
+            ranked_here = min(ranked + int(done.sum(dim=1).max()), len(allowed))
             order = torch.tensor(allowed, device=f_r.device)[
                 torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :ranked_here]
             ]
