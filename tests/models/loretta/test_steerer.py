@@ -104,3 +104,5 @@ def test_fit_steerer_command_writes_a_steerer_and_reports_held_out_cosines(tmp_p
     res = run_cli(["fit-steerer", "--data", str(tmp_path / "d"), "--out", str(out), "--pairs", "5"])
     assert res.exit_code == 1 and "need more" in res.stderr and "hint: lower --pairs" in res.stderr
     assert "Traceback" not in res.stderr
+    res = run_cli(["fit-steerer", "--data", str(tmp_path / "d"), "--out", str(out), "--backbone", "dinov3-vitl16"])
+    assert res.exit_code == 1 and "frozen CNN backbones" in res.stderr and "hint: one of: xfeat" in res.stderr
