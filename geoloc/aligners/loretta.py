@@ -32,7 +32,7 @@ STEERERS = {"xfeat": DATA_DIR / "xfeat-steerer.pt"}
 SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
 PRECISIONS = ("auto", "float32", "bfloat16")
-RUNTIMES = ("torch", "onnx")
+RUNTIMES = ("auto", "torch", "onnx")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,9 +61,11 @@ class LorettaAlignerConfig(FrozenConfig):
     turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
     never); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
     autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
-    a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``torch``, or ``onnx``
-    (CPU only, the ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the
-    user cache (geoloc.models.loretta.onnx_runtime), in float32 whatever ``precision`` says."""
+    a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``onnx`` (CPU only, the
+    ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the user cache
+    (geoloc.models.loretta.onnx_runtime), in float32 whatever ``precision`` says; ``torch``: on torch; ``auto``
+    (default): ONNX Runtime where it is installed and the backbone runs in float32 on the CPU (there it is 1.3×
+    faster than torch), torch anywhere else."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -80,7 +82,7 @@ class LorettaAlignerConfig(FrozenConfig):
     steer_turns: bool = True
     settle_confidence: float | None = None
     precision: str = "auto"
-    runtime: str = "torch"
+    runtime: str = "auto"
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -260,12 +262,21 @@ class LorettaAligner(Aligner):
             self.steerer = load_steerer(STEERERS[held]).to(self.device)
         precision = self.config.precision
         self.bfloat16 = precision == "bfloat16" or (precision == "auto" and _amx_cpu(self.device))
-        if self.config.runtime == "onnx":
-            if self.device != "cpu":
-                raise ConfigError(f'runtime = "onnx" runs on the CPU, not {self.device}', hint='use runtime = "torch"')
+        if self.config.runtime == "onnx" and self.device != "cpu":
+            raise ConfigError(f'runtime = "onnx" runs on the CPU, not {self.device}', hint='use runtime = "torch"')
+        self.runtime = self._runtime()
+        if self.runtime == "onnx":
             from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
             self.model.backbone = OrtBackbone(self.model.backbone, self.config.threads)
+
+    def _runtime(self) -> str:
+        """The runtime the backbone runs on: ``runtime``, with ``auto`` resolved (see the config)."""
+        if self.config.runtime != "auto":
+            return self.config.runtime
+        from geoloc.models.loretta.onnx_runtime import onnxruntime_installed
+
+        return "onnx" if self.device == "cpu" and not self.bfloat16 and onnxruntime_installed() else "torch"
 
     @property
     def rotation_period_deg(self) -> float:

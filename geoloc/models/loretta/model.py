@@ -193,7 +193,7 @@ class LorettaModel(nn.Module):
             t_r, t_s = self.transformer(f_r, f_s)
         t_r, t_s = t_r.float(), t_s.float()
         with record_function(STAGE_HEADS):
-            logits, P, warp_c, match_c, best_s = self._heads(t_r, t_s, f_r, f_s)
+            logits, P, warp_c, match_c, best = self._heads(t_r, t_s, f_r, f_s)
         p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
         args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
         limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
@@ -205,7 +205,7 @@ class LorettaModel(nn.Module):
                     3.0 / max(hr, wr),
                     *limits,
                     hypotheses=cfg.consensus_hypotheses,
-                    sample_weight=mutual_weight(logits, cfg.non_mutual_weight, best_s),
+                    sample_weight=mutual_weight(logits, cfg.non_mutual_weight, best),
                 )
             else:
                 out["affine"], out["affine_status"] = locate_affine(*args, *limits)
@@ -213,7 +213,7 @@ class LorettaModel(nn.Module):
 
     def _heads(self, t_r, t_s, f_r, f_s):
         """Transformer tokens → (correlation logits, P, coarse warp (B, hr, wr, 2), matchability logits (B, hr, wr),
-        each reference token's best sensed token (B, hr·wr))."""
+        each reference token's best sensed logit and token (values, indices) (B, hr·wr))."""
         cfg = self.config
         b, (hr, wr), (hs, ws) = f_r.shape[0], f_r.shape[-2:], f_s.shape[-2:]
         if cfg.descriptor_prior:
@@ -221,14 +221,14 @@ class LorettaModel(nn.Module):
         else:
             logits = self.correlation(t_r, t_s)
         P = logits.softmax(dim=-1)
-        best_s = logits[..., :-1].argmax(dim=-1)  # P's row maxima are the logits'
+        best = logits[..., :-1].max(dim=-1)  # P's row maxima are the logits'
         E = self.match_embedding(P, (hs, ws))
         warp_c = self.warp_head(E)
         if cfg.coarse_softargmax:
-            warp_c = warp_c + local_softargmax(P, (hs, ws), top=best_s)
+            warp_c = warp_c + local_softargmax(P, (hs, ws), top=best.indices)
         warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
-        return logits, P, warp_c, match_c, best_s
+        return logits, P, warp_c, match_c, best
 
     @torch.no_grad()
     def predict(
@@ -529,17 +529,17 @@ class LorettaModel(nn.Module):
         return loretta_loss(outputs, targets, stage or self.stage, lambda_cls)
 
 
-def mutual_weight(logits: torch.Tensor, non_mutual: float, best_s: torch.Tensor | None = None) -> torch.Tensor:
+def mutual_weight(
+    logits: torch.Tensor, non_mutual: float, best: tuple[torch.Tensor, torch.Tensor] | None = None
+) -> torch.Tensor:
     """(B, N_r) 1 where reference token i and its best sensed token j are each other's best match in the
-    correlation ``logits`` (B, N_r, N_s + 1) (no-match column left out; ``best_s`` (B, N_r): each row's best,
-    when known), ``non_mutual`` elsewhere.
+    correlation ``logits`` (B, N_r, N_s + 1) (no-match column left out; ``best``: each row's best logit and its
+    column (B, N_r), when known), ``non_mutual`` elsewhere.
 
     A sensed image that covers a small part of the reference (large scale change) leaves most reference tokens
     without a true match; their row-wise best matches are noise, and the mutual check removes most of them."""
-    if best_s is None:
-        best_s = logits[..., :-1].argmax(dim=-1)
-    best_r = logits.argmax(dim=1)[:, :-1]  # over whole rows: faster than the no-match column's strided slice
-    return torch.where(_mutual(best_s, best_r), 1.0, non_mutual).to(logits.dtype)
+    values, best_s = logits[..., :-1].max(dim=-1) if best is None else best
+    return torch.where(_mutual(values, best_s, logits.amax(dim=1)), 1.0, non_mutual).to(logits.dtype)
 
 
 def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
@@ -550,17 +550,22 @@ def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
     with record_function(STAGE_RATE):
         a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)  # (B, C, N_r)
         b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)  # (B, C, N_s)
-        # both directions as row maxima of their own products: a column maximum of a (1024, 1024) matrix, or its
-        # transpose, costs several times more on the CPU (power-of-two strides)
-        best_s = (a.transpose(1, 2) @ b).max(dim=-1).indices
-        best_r = (b.transpose(1, 2) @ a).max(dim=-1).indices
-        return _mutual(best_s, best_r).float().mean(dim=1)
+        cos = a.transpose(1, 2) @ b
+        return _mutual(*cos.max(dim=-1), cos.amax(dim=1)).float().mean(dim=1)
 
 
-def _mutual(best_s: torch.Tensor, best_r: torch.Tensor) -> torch.Tensor:
-    """(B, N_r) bool: reference token i's best sensed token ``best_s`` (B, N_r) has i as its best reference token
-    (``best_r`` (B, N_s))."""
-    return torch.gather(best_r, 1, best_s) == torch.arange(best_s.shape[1], device=best_s.device)
+def _mutual(values: torch.Tensor, best_s: torch.Tensor, column_max: torch.Tensor) -> torch.Tensor:
+    """(B, N_r) bool: reference token i's best score ``values`` (B, N_r), at sensed token ``best_s`` (B, N_r), is
+    also that token's best over all reference tokens (``column_max`` (B, ≥ N_s): each sensed token's highest
+    score); of several tokens that tie for a sensed token's best (flat or nodata areas), only the first is
+    mutual, as a column argmax would have it. Comparing values needs no column argmax, which costs ten times a
+    column maximum on the CPU."""
+    rows = torch.arange(best_s.shape[1], device=best_s.device).expand_as(best_s)
+    candidate = values >= torch.gather(column_max, 1, best_s)
+    first = torch.full_like(column_max, best_s.shape[1], dtype=torch.long).scatter_reduce(
+        1, best_s, torch.where(candidate, rows, best_s.shape[1]), reduce="amin"
+    )
+    return candidate & (torch.gather(first, 1, best_s) == rows)
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:

@@ -11,7 +11,10 @@ so changed weights never reuse an old export. bfloat16 autocast does not apply: 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import io
+import logging
+import warnings
 from pathlib import Path
 
 import torch
@@ -21,8 +24,14 @@ from geoloc.errors import AlignerUnavailableError
 from geoloc.run.atomicio import atomic_write_bytes
 from geoloc.weights import user_cache_dir
 
+log = logging.getLogger(__name__)
 ONNX_HINT = "install the extra: pip install 'geoloc[onnx]'"
 OPSET = 17
+
+
+def onnxruntime_installed() -> bool:
+    """ONNX Runtime and ``onnx`` (which the export needs) can be imported."""
+    return all(importlib.util.find_spec(name) is not None for name in ("onnx", "onnxruntime"))
 
 
 def require_onnxruntime():
@@ -65,9 +74,12 @@ class OrtBackbone(nn.Module):
     def path(self, hw: tuple[int, int]) -> Path:
         return self.folder / f"loretta-backbone-{self.key}-{hw[0]}x{hw[1]}.onnx"
 
-    def _export(self, path: Path, hw: tuple[int, int]) -> None:
+    def _export(self, hw: tuple[int, int]) -> bytes:
+        """The backbone's graph at image size ``hw``, batch axis free. The tracer's warnings are about the traced
+        shape branches and the input instance norm, both right for a graph of one fixed size."""
         buf = io.BytesIO()
-        with torch.inference_mode(False), torch.no_grad():
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
             torch.onnx.export(
                 self.torch_backbone,
                 (torch.zeros(1, 3, *hw),),
@@ -78,19 +90,31 @@ class OrtBackbone(nn.Module):
                 opset_version=OPSET,
                 dynamo=False,
             )
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(path, buf.getvalue())
+        return buf.getvalue()
+
+    def _graph(self, hw: tuple[int, int]) -> bytes | str:
+        """The cached export's path, exporting it first where it is missing; the graph itself where the cache
+        cannot be written (it is then exported again by the next process)."""
+        path = self.path(hw)
+        if path.is_file():
+            return str(path)
+        graph = self._export(hw)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(path, graph)
+        except OSError as exc:
+            log.warning("ONNX export not cached (%s): set GEOLOC_CACHE to a writable folder", exc)
+            return graph
+        return str(path)
 
     def session(self, hw: tuple[int, int]):
         if hw not in self.sessions:
-            path = self.path(hw)
-            if not path.is_file():
-                self._export(path, hw)
+            graph = self._graph(hw)
             opts = self.ort.SessionOptions()
             opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
             opts.intra_op_num_threads = self.threads or torch.get_num_threads()
             opts.inter_op_num_threads = 1
-            self.sessions[hw] = self.ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+            self.sessions[hw] = self.ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
         return self.sessions[hw]
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:

@@ -186,3 +186,22 @@ def test_mutual_weight_keeps_pairs_that_choose_each_other():
         ]
     )  # ref 2 → sensed 2 (the no-match column is ignored)
     assert torch.allclose(mutual_weight(logits, 0.1), torch.tensor([[1.0, 0.1, 1.0]]))
+
+
+def test_mutual_checks_agree_with_argmaxes_both_ways_ties_included():
+    """The mutual checks compare values instead of taking column argmaxes: on random scores with flat areas (exact
+    ties, as nodata gives) they mark exactly the tokens that a row and a column argmax pair up."""
+    from geoloc.models.loretta.model import mutual_rate, mutual_weight
+
+    g = torch.Generator().manual_seed(0)
+    f_r, f_s = torch.rand(2, 8, 12, 10, generator=g), torch.rand(2, 8, 9, 11, generator=g)
+    f_r[:, :, :4], f_s[:, :, 5:] = 1.0, 1.0  # flat areas: many identical descriptors
+    a = torch.nn.functional.normalize(f_r.flatten(2), dim=1).transpose(1, 2)
+    b = torch.nn.functional.normalize(f_s.flatten(2), dim=1)
+    cos = a @ b
+    best_s, best_r = cos.argmax(dim=2), cos.argmax(dim=1)
+    expect = torch.gather(best_r, 1, best_s) == torch.arange(cos.shape[1])
+    assert 0 < int(expect.sum()) < expect.numel()
+    assert torch.equal(mutual_rate(f_r, f_s), expect.float().mean(dim=1))
+    logits = torch.cat([cos, torch.full_like(cos[..., :1], 5.0)], dim=2)  # a no-match column above every match
+    assert torch.equal(mutual_weight(logits, 0.1), torch.where(expect, 1.0, 0.1))

@@ -27,6 +27,30 @@ def test_missing_onnxruntime_is_one_line_error(monkeypatch):
     assert "\n" not in err.value.one_line()
     status = available("loretta", {"runtime": "onnx"})
     assert not status and "geoloc[onnx]" in status.reason
+    assert available("loretta", {"runtime": "auto"}) == available("loretta", {"runtime": "torch"})
+
+
+def test_auto_runtime_takes_onnx_only_where_installed_and_float32_on_the_cpu(monkeypatch):
+    from geoloc.aligners import loretta as module
+    from geoloc.aligners.registry import available
+    from geoloc.models.loretta import onnx_runtime
+
+    if not available("loretta"):
+        pytest.skip(available("loretta").reason)
+    assert module.LorettaAlignerConfig().runtime == "auto"
+    al = module.LorettaAligner({"runtime": "torch"})
+    for installed, bfloat16, device, expect in (
+        (True, False, "cpu", "onnx"),
+        (False, False, "cpu", "torch"),
+        (True, True, "cpu", "torch"),  # AMX: torch's bfloat16 backbone, which ONNX Runtime would run in float32
+        (True, False, "cuda", "torch"),
+    ):
+        monkeypatch.setattr(onnx_runtime, "onnxruntime_installed", lambda: installed)
+        al.bfloat16, al.device = bfloat16, device
+        assert module.LorettaAligner._runtime(al) == "torch"  # an explicit runtime is kept
+        al.config = module.LorettaAlignerConfig(runtime="auto")
+        assert al._runtime() == expect
+        al.config = module.LorettaAlignerConfig(runtime="torch")
 
 
 def test_unknown_runtime_is_config_error():
@@ -63,6 +87,24 @@ def test_backbone_matches_torch_and_export_is_cached(tmp_path, monkeypatch):
     with torch.no_grad():
         next(net.parameters()).add_(0.01)
     assert OrtBackbone(net, cache_dir=tmp_path).key != key  # changed weights: another file, never the old export
+
+
+@needs_ort
+def test_an_unwritable_cache_runs_the_graph_from_memory(tmp_path, caplog):
+    pytest.importorskip("kornia")
+    from geoloc.models.loretta.backbones import XFeatBackbone
+    from geoloc.models.loretta.onnx_runtime import OrtBackbone
+
+    torch.manual_seed(0)
+    net = XFeatBackbone(allow_random=True).eval()
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    img = torch.rand(1, 3, 64, 64)
+    with torch.inference_mode():
+        got = OrtBackbone(net, threads=1, cache_dir=blocker / "onnx")(img)
+        expect = net(img)
+    assert torch.allclose(got, expect, atol=1e-4)
+    assert "not cached" in caplog.text and "GEOLOC_CACHE" in caplog.text
 
 
 @needs_ort
