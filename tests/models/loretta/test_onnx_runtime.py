@@ -45,7 +45,7 @@ def test_auto_runtime_takes_onnx_only_where_installed_and_float32_on_the_cpu(mon
         (True, True, "cpu", "torch"),  # AMX: torch's bfloat16 backbone, which ONNX Runtime would run in float32
         (True, False, "cuda", "torch"),
     ):
-        monkeypatch.setattr(onnx_runtime, "onnxruntime_installed", lambda: installed)
+        monkeypatch.setattr(onnx_runtime, "onnxruntime_installed", lambda installed=installed: installed)
         al.bfloat16, al.device = bfloat16, device
         assert module.LorettaAligner._runtime(al) == "torch"  # an explicit runtime is kept
         al.config = module.LorettaAlignerConfig(runtime="auto")
