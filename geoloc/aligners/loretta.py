@@ -182,8 +182,9 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
         m = mask.astype(np.float32)
         return m.astype(bool) if m.shape == (h_, w_) else cv2.resize(m, (w_, h_), interpolation=cv2.INTER_AREA) > 0.999
 
-    # the channel mean × 255 as torch's mean computes it (the channels summed in order, then ÷ 3)
-    gray = [t[0].float().cpu().numpy().sum(axis=0) / t.shape[1] * 255 for t in (q, r)]
+    # the channel mean × 255 as torch's mean computes it (the channels summed in order, then ÷ 3), summed in torch:
+    # numpy's sum over the channels of these channels-last views is fifteen times slower
+    gray = [(sum(t[0, 1:].float(), t[0, 0].float()) / t.shape[1] * 255).cpu().numpy() for t in (q, r)]
     res = refine_warp(
         gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs), levels
     )

@@ -333,6 +333,7 @@ class XFeatBackbone(nn.Module):
     """
 
     out_channels = 64
+    channel_mean_input = True  # the output depends on the channel mean only (a one-channel image: that channel)
 
     def __init__(self, allow_random: bool = False):
         super().__init__()

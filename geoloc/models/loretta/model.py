@@ -315,13 +315,13 @@ class LorettaModel(nn.Module):
                 )
             items.append(_unturn(o, k))
         out = {
-            key: (torch.cat([it[key] for it in items]) if torch.is_tensor(items[0][key]) else items[0][key])
+            key: (_cat([it[key] for it in items]) if torch.is_tensor(items[0][key]) else items[0][key])
             for key in items[0]
             if key != "scales"
         }
         if not localization_only:
             out["scales"] = {
-                s: {key: torch.cat([it["scales"][s][key] for it in items]) for key in items[0]["scales"][s]}
+                s: {key: _cat([it["scales"][s][key] for it in items]) for key in items[0]["scales"][s]}
                 for s in items[0]["scales"]
             }
         out.update(
@@ -566,6 +566,11 @@ def _mutual(values: torch.Tensor, best_s: torch.Tensor, column_max: torch.Tensor
         1, best_s, torch.where(candidate, rows, best_s.shape[1]), reduce="amin"
     )
     return candidate & (torch.gather(first, 1, best_s) == rows)
+
+
+def _cat(parts: list[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat(parts)``, without the copy for one part (a pair's correlation is megabytes)."""
+    return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
 def _rescale(img: torch.Tensor, factor: float) -> torch.Tensor:

@@ -3,9 +3,10 @@
 Only the backbone runs here. The Transformer with the correlation and heads exports as well (outputs within 3e-5
 of torch's) but ONNX Runtime ran it no faster than torch on a CPU (126 against 127 ms for a 512² pair, one
 thread), and the affine locator's sampled consensus stays in torch. The exported graph has a fixed image size and
-a free batch axis; the file is keyed by a hash of the backbone's parameters and that size
-(``<cache>/onnx/loretta-backbone-<hash>-<H>x<W>.onnx``, the cache being ``$GEOLOC_CACHE`` or ``~/.cache/geoloc``),
-so changed weights never reuse an old export. bfloat16 autocast does not apply: the graph runs in float32.
+a free batch axis; the file is keyed by a hash of the backbone's parameters, its input channels and that size
+(``<cache>/onnx/loretta-backbone-<hash>-<C>x<H>x<W>.onnx``, the cache being ``$GEOLOC_CACHE`` or
+``~/.cache/geoloc``), so changed weights never reuse an old export. bfloat16 autocast does not apply: the graph
+runs in float32.
 """
 
 from __future__ import annotations
@@ -59,7 +60,9 @@ def parameters_hash(module: nn.Module) -> str:
 
 class OrtBackbone(nn.Module):
     """``backbone``'s forward on ONNX Runtime (one ``InferenceSession`` per input size, exported on first use); the same
-    ``out_channels``. ``threads``: ONNX Runtime's intra-op threads (None: torch's current number)."""
+    ``out_channels``. ``threads``: ONNX Runtime's intra-op threads (None: torch's current number). A backbone that
+    sees only the channel mean of its image (``channel_mean_input``, XFeat) gets that one channel: the graph then
+    starts after the mean, and no copy of the three channels reaches ONNX Runtime."""
 
     def __init__(self, backbone: nn.Module, threads: int | None = None, cache_dir: Path | None = None):
         super().__init__()
@@ -68,11 +71,12 @@ class OrtBackbone(nn.Module):
         self.out_channels = backbone.out_channels
         self.threads = threads
         self.key = parameters_hash(backbone)
+        self.channels = 1 if getattr(backbone, "channel_mean_input", False) else 3
         self.folder = Path(cache_dir) if cache_dir is not None else user_cache_dir() / "onnx"
         self.sessions: dict[tuple[int, int], object] = {}
 
     def path(self, hw: tuple[int, int]) -> Path:
-        return self.folder / f"loretta-backbone-{self.key}-{hw[0]}x{hw[1]}.onnx"
+        return self.folder / f"loretta-backbone-{self.key}-{self.channels}x{hw[0]}x{hw[1]}.onnx"
 
     def _export(self, hw: tuple[int, int]) -> bytes:
         """The backbone's graph at image size ``hw``, batch axis free. The tracer's warnings are about the traced
@@ -82,7 +86,7 @@ class OrtBackbone(nn.Module):
             warnings.simplefilter("ignore")
             torch.onnx.export(
                 self.torch_backbone,
-                (torch.zeros(1, 3, *hw),),
+                (torch.zeros(1, self.channels, *hw),),
                 buf,
                 input_names=["image"],
                 output_names=["descriptors"],
@@ -119,6 +123,13 @@ class OrtBackbone(nn.Module):
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         hw = (int(img.shape[-2]), int(img.shape[-1]))
-        x = img.detach().float().cpu().contiguous().numpy()
+        x = img.detach().float().cpu()
+        x = (_channel_mean(x) if self.channels == 1 else x).contiguous().numpy()
         (out,) = self.session(hw).run(None, {"image": x})
         return torch.from_numpy(out).to(img.device)
+
+
+def _channel_mean(x: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) → (B, 1, H, W), the mean of the channels summed slice by slice: on the channels-last views
+    that the aligner's images are, six times faster than ``mean`` over the channel axis."""
+    return sum((x[:, c : c + 1] for c in range(1, x.shape[1])), x[:, :1]) / x.shape[1]

@@ -75,7 +75,7 @@ def test_backbone_matches_torch_and_export_is_cached(tmp_path, monkeypatch):
     assert got.shape == expect.shape == (2, 64, 4, 6)
     assert torch.allclose(got, expect, atol=1e-4)
     key = OrtBackbone(net, cache_dir=tmp_path).key
-    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-64x96.onnx"]
+    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-1x64x96.onnx"]
 
     def no_export(*a, **k):
         raise AssertionError("exported again")
@@ -131,4 +131,4 @@ def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(s2_pair, tmp_path, 
     a, b = (project_points(np.vstack([r.affine_prior, [0, 0, 1]]), corners) for r in res.values())
     assert np.abs(a - b).max() < 0.05
     assert abs(res["onnx"].pair_confidence - res["torch"].pair_confidence) < 0.01
-    assert list((tmp_path / "onnx").glob("loretta-backbone-*-256x256.onnx"))
+    assert list((tmp_path / "onnx").glob("loretta-backbone-*-1x256x256.onnx"))
