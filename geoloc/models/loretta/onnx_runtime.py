@@ -12,7 +12,6 @@ runs in float32.
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import io
 import logging
 import warnings
@@ -31,8 +30,12 @@ OPSET = 17
 
 
 def onnxruntime_installed() -> bool:
-    """ONNX Runtime and ``onnx`` (which the export needs) can be imported."""
-    return all(importlib.util.find_spec(name) is not None for name in ("onnx", "onnxruntime"))
+    """ONNX Runtime and ``onnx`` (which the export needs) import (an installed but broken build does not count)."""
+    try:
+        require_onnxruntime()
+    except AlignerUnavailableError:
+        return False
+    return True
 
 
 def require_onnxruntime():

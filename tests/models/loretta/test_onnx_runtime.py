@@ -16,10 +16,11 @@ needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx and onnxruntime not in
 
 def test_missing_onnxruntime_is_one_line_error(monkeypatch):
     from geoloc.aligners.registry import available
-    from geoloc.models.loretta.onnx_runtime import require_onnxruntime
+    from geoloc.models.loretta.onnx_runtime import onnxruntime_installed, require_onnxruntime
 
     for name in ("onnx", "onnxruntime"):
         monkeypatch.setitem(sys.modules, name, None)  # import fails as if not installed
+    assert not onnxruntime_installed()  # runtime = "auto" then takes torch
     with pytest.raises(AlignerUnavailableError) as err:
         require_onnxruntime()
     assert "needs onnxruntime and onnx" in err.value.one_line() and "is missing" in err.value.one_line()
