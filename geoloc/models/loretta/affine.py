@@ -87,14 +87,15 @@ SCORE_CHUNK = 256  # hypotheses scored at once: (B, chunk, N) temporaries stay i
 
 def _hypothesis_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float):
     """:func:`footprint_score` (B, K) of the affines ``sol`` (B, K, 3, 2) = Aᵀ on tokens X (B, N, 3) → q (B, N, 2).
-    Predictions per coordinate as (B, K, N) products, in place: much faster than a (B, K, N, 2) layout."""
+    Predictions per coordinate as (B, K, N) products, in place: much faster than a (B, K, N, 2) layout; both counts
+    as products with a vector, which is faster than a sum over booleans."""
     px = sol[..., 0] @ X.transpose(1, 2)
     py = sol[..., 1] @ X.transpose(1, 2)
-    inside = ((px.abs() <= 1) & (py.abs() <= 1)).sum(-1)
+    inside = torch.maximum(px.abs(), py.abs()).le_(1) @ torch.ones_like(m)[..., None]  # (B, K, 1) token counts
     px.sub_(q[:, None, :, 0]).square_()
     py.sub_(q[:, None, :, 1]).square_()
-    within = px.add_(py).lt_(inlier**2).to(m.dtype)  # (B, K, N) 0/1
-    return within_footprint_score((within @ m[..., None])[..., 0], inside, X.shape[1])
+    within = px.add_(py).lt_(inlier**2)  # (B, K, N) 0/1
+    return within_footprint_score((within @ m[..., None])[..., 0], inside[..., 0], X.shape[1])
 
 
 @torch.no_grad()
