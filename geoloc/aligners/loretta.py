@@ -173,6 +173,7 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
     normalized warp → (warp_n, matchability, ok); where it fails the inputs come back unchanged."""
     import cv2
 
+    from geoloc.models.loretta.backbones import channel_mean
     from geoloc.models.loretta.fine import refine_warp
     from geoloc.models.loretta.warp import normalized_to_pixels, pixels_to_normalized
 
@@ -182,9 +183,9 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
         m = mask.astype(np.float32)
         return m.astype(bool) if m.shape == (h_, w_) else cv2.resize(m, (w_, h_), interpolation=cv2.INTER_AREA) > 0.999
 
-    # the channel mean × 255 as torch's mean computes it (the channels summed in order, then ÷ 3), summed in torch:
-    # numpy's sum over the channels of these channels-last views is fifteen times slower
-    gray = [(sum(t[0, 1:].float(), t[0, 0].float()) / t.shape[1] * 255).cpu().numpy() for t in (q, r)]
+    # the channel mean × 255, summed in torch: numpy's sum over the channels of these channels-last views is fifteen
+    # times slower
+    gray = [(channel_mean(t.float())[0, 0] * 255).cpu().numpy() for t in (q, r)]
     res = refine_warp(
         gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs), levels
     )
@@ -265,8 +266,7 @@ class LorettaAligner(Aligner):
         self.bfloat16 = precision == "bfloat16" or (precision == "auto" and _amx_cpu(self.device))
         if self.config.runtime == "onnx" and self.device != "cpu":
             raise ConfigError(f'runtime = "onnx" runs on the CPU, not {self.device}', hint='use runtime = "torch"')
-        self.runtime = self._runtime()
-        if self.runtime == "onnx":
+        if self._runtime() == "onnx":
             from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
             self.model.backbone = OrtBackbone(self.model.backbone, self.config.threads)

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from geoloc.errors import AlignerUnavailableError
+from geoloc.models.loretta.backbones import channel_mean
 from geoloc.run.atomicio import atomic_write_bytes
 from geoloc.weights import user_cache_dir
 
@@ -127,12 +128,6 @@ class OrtBackbone(nn.Module):
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         hw = (int(img.shape[-2]), int(img.shape[-1]))
         x = img.detach().float().cpu()
-        x = (_channel_mean(x) if self.channels == 1 else x).contiguous().numpy()
+        x = (channel_mean(x) if self.channels == 1 else x).contiguous().numpy()
         (out,) = self.session(hw).run(None, {"image": x})
         return torch.from_numpy(out).to(img.device)
-
-
-def _channel_mean(x: torch.Tensor) -> torch.Tensor:
-    """(B, C, H, W) → (B, 1, H, W), the mean of the channels summed slice by slice: on the channels-last views
-    that the aligner's images are, six times faster than ``mean`` over the channel axis."""
-    return sum((x[:, c : c + 1] for c in range(1, x.shape[1])), x[:, :1]) / x.shape[1]
