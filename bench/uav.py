@@ -3,8 +3,10 @@
 1. Frames per second per aligner on the demo region (``--aligners``, ``--frames`` per aligner), with each
    ``--yaw-prior`` setting of the preset in turn (``off,on``: both, one after the other for each aligner): the
    valid frames, and how many frames a cascade's loretta placed at the yaw's orientation and how many it
-   searched after (from the records' attempts, which a single aligner's records do not list). ``--seeds``:
-   generated flights of those seeds instead of the demo; ``--yaw-error``: every recorded yaw moved by that much.
+   searched after (from the records' attempts, which a single aligner's records do not list), and on how many
+   the cascade's loretta at the pose of sift's placement (``loretta@sift``) was accepted; ``--placement-pose
+   off,on``: the preset's ``[match] placement_pose`` each way in turn. ``--seeds``: generated flights of those
+   seeds instead of the demo; ``--yaw-error``: every recorded yaw moved by that much.
 2. Peak memory of crop extraction (1024×1024 windows at random GPS pixels) from a generated
    20000×20000 RGB GeoTIFF vs a 2000×2000 one, each in a fresh subprocess: the process peak RSS
    (imports included) and its rise during the crops (peak mark reset through /proc/self/clear_refs
@@ -13,13 +15,15 @@
    the pipeline's path: a one-time tiled GeoTIFF copy read in strips (``geoloc.uav.tiles.tiled_copy``;
    a direct 1024² window of such a JPEG takes ≈ 15 s), then windowed crops from the copy.
 
-    python bench/uav.py [--aligners sift,orb] [--frames 6] [--yaw-prior off,on] [--seeds 100,101]
-                        [--yaw-error DEG] [--big 20000] [--small 2000] [--skip-fps] [--skip-memory] [--jpeg WxH]
+    python bench/uav.py [--aligners sift,orb] [--frames 6] [--yaw-prior off,on] [--placement-pose off,on]
+                        [--seeds 100,101] [--yaw-error DEG] [--big 20000] [--small 2000] [--skip-fps]
+                        [--skip-memory] [--jpeg WxH]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import shutil
@@ -184,6 +188,7 @@ def fps(
     yaw_priors: list[bool] | None = None,
     seeds: list[int] | None = None,
     yaw_error: float = 0.0,
+    placement_poses: list[bool] | None = None,
 ) -> dict:
     from geoloc.aligners.registry import available
     from geoloc.config.protocol import resolve_protocol
@@ -202,8 +207,9 @@ def fps(
                 if missing:  # any aligner of a cascade
                     out[name] = {"available": False, "reason": "; ".join(missing)}
                     continue
-                for yaw in yaw_priors or [None]:
+                for yaw, posed in itertools.product(yaw_priors or [None], placement_poses or [None]):
                     overrides = {"aligner": name} | ({} if yaw is None else {"localize.yaw_prior": yaw})
+                    overrides |= {} if posed is None else {"match.placement_pose": posed}
                     settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
                     with tempfile.TemporaryDirectory() as tmp:
                         t0 = time.perf_counter()
@@ -212,11 +218,21 @@ def fps(
                         records = list(res.records)  # read from the run's log, before the folder goes
                     (region,) = [v for k, v in res.summary.items() if k != "all"]
                     tried = [[a["aligner"] for a in r.get("attempts", [])] for r in records]
+                    at_placement = sum(
+                        any(
+                            "@" in a["aligner"]
+                            and not a["aligner"].endswith(KNOWN_POSE_SUFFIX)
+                            and a["status"] == "localized"
+                            for a in r.get("attempts", [])
+                        )
+                        for r in records
+                    )
                     valid = [r for r in records if r.get("valid")]
                     key = " ".join(
                         [name]
                         + ([] if seed is None else [f"seed={seed}"])
                         + ([] if yaw is None else [f"yaw_prior={'on' if yaw else 'off'}"])
+                        + ([] if posed is None else [f"placement_pose={'on' if posed else 'off'}"])
                     )
                     out[key] = {
                         "frames": region["frames"],
@@ -231,6 +247,7 @@ def fps(
                         "searched_after_yaw": sum(
                             any(a.endswith(KNOWN_POSE_SUFFIX) for a in t) and "loretta" in t for t in tried
                         ),
+                        "at_placement": at_placement,
                     }
     return out
 
@@ -243,6 +260,7 @@ def main() -> None:
     ap.add_argument("--small", type=int, default=2000)
     ap.add_argument("--crops", type=int, default=8)
     ap.add_argument("--yaw-prior", default="", help="off, on or off,on (default: the preset's)")
+    ap.add_argument("--placement-pose", default="", help="off, on or off,on (default: the preset's)")
     ap.add_argument("--seeds", default="", help="generated flights of these seeds instead of the demo, e.g. 100,101")
     ap.add_argument("--yaw-error", type=float, default=0.0, help="degrees added to every recorded yaw")
     ap.add_argument("--skip-fps", action="store_true")
@@ -253,7 +271,8 @@ def main() -> None:
     if not a.skip_fps:
         yaw = [{"on": True, "off": False}[v] for v in a.yaw_prior.split(",") if v]
         seeds = [int(v) for v in a.seeds.split(",") if v]
-        result["fps"] = fps([s for s in a.aligners.split(",") if s], a.frames, yaw, seeds, a.yaw_error)
+        posed = [{"on": True, "off": False}[v] for v in a.placement_pose.split(",") if v]
+        result["fps"] = fps([s for s in a.aligners.split(",") if s], a.frames, yaw, seeds, a.yaw_error, posed)
     if not a.skip_memory:
         jpeg = tuple(int(x) for x in a.jpeg.lower().split("x")) if a.jpeg else None
         result["crop_memory"] = crop_memory(a.big, a.small, a.crops, jpeg)

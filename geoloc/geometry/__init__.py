@@ -7,6 +7,7 @@ from geoloc.geometry.verify import (
     estimate_homography,
     homography_jacobian,
     image_corners,
+    local_turn_and_scale,
     project_points,
 )
 
@@ -17,5 +18,6 @@ __all__ = [
     "estimate_homography",
     "homography_jacobian",
     "image_corners",
+    "local_turn_and_scale",
     "project_points",
 ]

@@ -8,6 +8,7 @@ pinned default). ``threshold`` is the inlier reprojection threshold in reference
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -69,6 +70,16 @@ def homography_jacobian(H: np.ndarray, x: float, y: float) -> np.ndarray:
     H = np.asarray(H, dtype=np.float64)
     p = H @ np.array([x, y, 1.0])
     return (H[:2, :2] * p[2] - np.outer(p[:2], H[2, :2])) / p[2] ** 2
+
+
+def local_turn_and_scale(H: np.ndarray, x: float, y: float) -> tuple[float, float]:
+    """The homography ``H`` (image A → image B pixels) near point (x, y) of A as a turn and a scale:
+    (degrees in [0, 360) that A shows B's content turned counter-clockwise on screen (y down), B pixels per A
+    pixel: the square root of the Jacobian's absolute determinant). The turn is that of the scaled rotation
+    nearest the Jacobian (least squares), so unequal scales along the image axes do not move it."""
+    J = homography_jacobian(H, x, y)
+    turn = math.degrees(math.atan2(J[1, 0] - J[0, 1], J[0, 0] + J[1, 1])) % 360.0
+    return turn, math.sqrt(abs(float(np.linalg.det(J))))
 
 
 def image_corners(width: float, height: float) -> np.ndarray:

@@ -7,6 +7,11 @@ Mode ``first`` stops at the first aligner whose own acceptance rule accepts (so 
 the others run only when it fails); mode ``best`` runs them all and keeps the result with the highest score
 (calibrated probability, or the fixed rule's margin). An aligner that is unavailable here, or that fails on
 an input, is one logged reason in the attempts, and the cascade goes on to the next.
+
+An aligner that searches the orientation and scale itself (``at_known_pose``: loretta) after another one in a
+``+`` cascade first runs at the pose of that aligner's placement, when it has one (:meth:`AlignerChain.posed`,
+``loretta@sift`` in the attempts): what the cheap aligner found is not searched again, and the search runs only
+where that is not accepted.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ class ChainEntry:
     aligner: Aligner | None
     unavailable: str = ""
     guided: bool = False  # starts from the previous entry's placements (localize, then register)
+    pose_from: str = ""  # runs at the pose of this entry's placement (the one before it; :meth:`AlignerChain.posed`)
 
 
 @dataclasses.dataclass
@@ -74,6 +80,22 @@ class AlignerChain:
         if entry.aligner is None:
             raise AlignerUnavailableError(f"aligner {entry.name!r} is unavailable: {entry.unavailable}")
         return entry.aligner
+
+    def posed(self) -> "AlignerChain":
+        """This chain with, before each aligner that searches its pose itself (``at_known_pose``, not already at a
+        known pose) and follows, with ``+``, an aligner that does not, that aligner at the pose of the placement of
+        the last such aligner before it (named ``<name>@<that one>``; run by the caller, who knows the
+        placement)."""
+        entries: list[ChainEntry] = []
+        placer = None  # the last entry so far whose aligner does not take a pose
+        for e in self.entries:
+            takes_pose = hasattr(e.aligner, "at_known_pose")
+            if takes_pose and getattr(e.aligner, "known", None) is None and placer is not None and not e.guided:
+                entries.append(dataclasses.replace(e, name=f"{e.name}@{placer.name}", pose_from=placer.name))
+            entries.append(e)
+            if not takes_pose:
+                placer = e
+        return AlignerChain(entries, self.mode)
 
     @classmethod
     def of(cls, aligner, mode: str = "first") -> "AlignerChain":
@@ -119,6 +141,11 @@ class AlignerChain:
         return cls(entries, mode)
 
 
+class SkipAttempt(Exception):
+    """Raised by a cascade's attempt that has nothing to do (a posed entry whose previous aligner placed
+    nothing): the attempt is :attr:`Status.SKIPPED` with the message as its reason."""
+
+
 @dataclasses.dataclass
 class Attempt:
     """One aligner's try inside a cascade. ``status``: :attr:`Status.LOCALIZED` (its rule accepts),
@@ -146,8 +173,9 @@ def run_chain(
     attempt: Callable[[ChainEntry], object],
     outcome: Callable[[object], tuple[Status, str, float | None]],
 ) -> tuple[object | None, str, list[Attempt]]:
-    """Run ``attempt(entry)`` along the chain (a guided entry's attempt starts from the previous results);
-    ``outcome(result)`` → (status, reason, score) with status LOCALIZED | WEAK | NOT_LOCALIZED.
+    """Run ``attempt(entry)`` along the chain (a guided entry's attempt starts from the previous results; one
+    that raises :class:`SkipAttempt` is skipped); ``outcome(result)`` → (status, reason, score) with status
+    LOCALIZED | WEAK | NOT_LOCALIZED.
 
     Returns (deciding result or None, deciding aligner name or "", attempts). The deciding result is the first
     localized (mode first) or the localized one with the highest score (mode best; ties keep the earlier); when
@@ -163,6 +191,9 @@ def run_chain(
         t0 = time.perf_counter()
         try:
             result = attempt(entry)
+        except SkipAttempt as exc:
+            attempts.append(Attempt(entry.name, Status.SKIPPED, str(exc)))
+            continue
         except GeolocError as exc:
             attempts.append(
                 Attempt(entry.name, Status.ERROR, f"{entry.name}: {exc.one_line()}", seconds=time.perf_counter() - t0)

@@ -18,12 +18,18 @@ import numpy as np
 
 from geoloc.config.match import MatchSettings
 from geoloc.errors import GeolocError, InputError
-from geoloc.geometry.verify import MIN_MATCHES_H, check_homography, estimate_affine, project_points
+from geoloc.geometry.verify import (
+    MIN_MATCHES_H,
+    check_homography,
+    estimate_affine,
+    local_turn_and_scale,
+    project_points,
+)
 from geoloc.georef.footprint import Footprint, footprint_from_homography
 from geoloc.georef.transform import Georeference
 from geoloc.imaging import prepare_image
 from geoloc.localization.acceptance import AcceptancePolicy, CalibratedRule, FixedRule
-from geoloc.localization.cascade import AlignerChain, Attempt, run_chain, summarize_attempts
+from geoloc.localization.cascade import AlignerChain, Attempt, SkipAttempt, run_chain, summarize_attempts
 from geoloc.localization.evidence import measure
 from geoloc.localization.record import REASON_CODES, Status, status_fields
 from geoloc.localization.rotation import search_angles
@@ -327,6 +333,15 @@ def screen(loc: Localization, min_inliers: float = 0.0, min_pair_confidence: flo
     return ""
 
 
+def placement_pose(H: np.ndarray, query_size, reference_size) -> tuple[float, float]:
+    """A placement's pose as ``at_known_pose`` takes it: (how far the query shows the reference's ground turned
+    counter-clockwise, in degrees; the ground the reference spans over the ground the query spans, per side),
+    from ``H`` (original query pixels → reference pixels) at the query's centre."""
+    (wq, hq), (wr, hr) = query_size, reference_size
+    turn, scale = local_turn_and_scale(H, (wq - 1) / 2.0, (hq - 1) / 2.0)
+    return turn, float(np.sqrt(wr * hr / (wq * hq))) / max(scale, 1e-12)
+
+
 def localize(
     aligner,
     query,
@@ -345,11 +360,15 @@ def localize(
     its footprint side resamples the query to the reference's scale, its footprint area and tilt feed the
     evidence. With the reference's ``georef`` the result's ``footprint`` is the query's (a ring of
     ``points_per_edge`` points per edge). Never raises for a bad pair: an aligner that raises a GeolocError is
-    an attempt with status ERROR and its reason.
+    an attempt with status ERROR and its reason. In a cascade, with ``settings.placement_pose``, an aligner that
+    searches its pose itself first runs at the pose of the previous aligner's placement
+    (:meth:`AlignerChain.posed`, :func:`placement_pose`).
     """
     settings = settings or MatchSettings()
     policy = policy or AcceptancePolicy(FixedRule(min_inliers=settings.min_inliers))
     chain = AlignerChain.of(aligner)
+    if settings.placement_pose:
+        chain = chain.posed()
     t0 = time.perf_counter()
     q, r = prepare_image(query), prepare_image(reference)
     views = QueryViews(q.image, q.mask, settings.photometric)
@@ -357,10 +376,16 @@ def localize(
     scale = footprint_scale(q.size, expected.side_px)
 
     tried: list[Localization] = []
+    placed_by: dict[str, Localization] = {}
 
     def attempt(entry):
         al = entry.aligner
         guide = None
+        if entry.pose_from:
+            placed = placed_by.get(entry.pose_from)
+            if placed is None or not placed.usable:
+                raise SkipAttempt(f"{entry.pose_from} placed nothing to start from")
+            al = al.at_known_pose(*placement_pose(placed.H, q.size, r.size))
         if entry.guided:
             placed = next((t for t in reversed(tried) if t.usable), None)
             if placed is None:
@@ -368,11 +393,12 @@ def localize(
             guide = Guide(placed.H, settings.guided_radius)
         angles = (
             [0.0]
-            if guide is not None
+            if guide is not None or entry.pose_from
             else search_angles(al, settings.rotation_search, expected.rotation_deg, settings.rotation_step_deg)
         )
         loc = register(al, views, ref, settings, ViewSearch(angles, scale, guide=guide), expected=expected)
         tried.append(finish(loc, policy.rule(al.name), georef=georef, points_per_edge=points_per_edge))
+        placed_by[entry.name] = tried[-1]
         return tried[-1]
 
     result, _, attempts = run_chain(chain, attempt, lambda loc: (loc.status, loc.reason, loc.score))

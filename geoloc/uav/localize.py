@@ -23,7 +23,6 @@ from geoloc.imagefile import image_size, require_complete, require_pixels
 from geoloc.imaging import prepare_image
 from geoloc.localization import AcceptancePolicy, AlignerChain, Localization, Placement, localize
 from geoloc.localization.core import Expectation
-from geoloc.localization.record import Status
 from geoloc.uav.frames import Pose
 from geoloc.uav.tiles import Tile
 
@@ -117,8 +116,9 @@ KNOWN_POSE_SUFFIX = "@yaw"
 def known_pose(aligner, yaw: float, reference_over_query: float | None = None) -> tuple[AlignerChain, float] | None:
     """``aligner`` (an aligner or a cascade) for a frame of known ``yaw`` (degrees clockwise from north, the image
     top's heading) → (the cascade with each aligner that searches quarter turns itself (``at_known_pose``:
-    loretta) at the one orientation the yaw gives, named ``<name>@yaw`` in the attempts; the rotation hint of the
-    frame), or None when no aligner of it can take it.
+    loretta) at the one orientation the yaw gives, named ``<name>@yaw`` in the attempts, and after them those
+    aligners with their own search, for a frame whose yaw is wrong; the rotation hint of the frame), or None when
+    no aligner of it can take it.
 
     The frame shows the ground turned counter-clockwise by its yaw, and those aligners turn the north-up crop to
     match instead of searching. When every other aligner of the cascade is rotation invariant the frame is left
@@ -142,7 +142,8 @@ def known_pose(aligner, yaw: float, reference_over_query: float | None = None) -
         else e
         for e in chain.entries
     ]
-    return AlignerChain(entries, chain.mode), hint
+    searching = [e for e in chain.entries if hasattr(e.aligner, "at_known_pose")]
+    return AlignerChain(entries + searching, chain.mode), hint
 
 
 def localize_frame(
@@ -157,8 +158,8 @@ def localize_frame(
     """Localize one frame (H, W, 3 or H, W uint8) in ``tile`` around its ``pose``'s GPS position with ``aligner``
     (an aligner or a cascade), ``match`` settings and acceptance ``policy``; the pose's yaw for the yaw prior, its
     altitude (with ``cfg.fov_deg``) for scale normalization. With the yaw prior, the aligners that search quarter
-    turns themselves run at the yaw's orientation only (:func:`known_pose`), and where that placement is not
-    accepted the cascade runs again with their search; ``attempts`` then holds both runs.
+    turns themselves run at the yaw's orientation first (:func:`known_pose`), and search only where that
+    placement is not accepted (after the pose of an earlier aligner's placement, ``[match] placement_pose``).
 
     The core's :class:`~geoloc.localization.core.Localization` of the frame in its crop (``H`` (3, 3) maps frame
     pixels → crop pixels), with its ``placement`` on the tile (the crop window; with a usable homography the
@@ -185,14 +186,7 @@ def localize_frame(
         georef=Georeference(crop.transform, crop.crs),
         points_per_edge=1,
     )
-    if known is None:
-        loc = localize(aligner, frame, ref, **common)
-    else:
-        loc = localize(known[0], frame, ref, **common)
-        if any(a.aligner.endswith(KNOWN_POSE_SUFFIX) and a.status != Status.LOCALIZED for a in loc.attempts):
-            # not accepted at the yaw's orientation (a wrong yaw, say): the cascade again, with its search
-            searched = localize(aligner, frame, ref, **common)
-            loc = dataclasses.replace(searched, attempts=loc.attempts + searched.attempts)
+    loc = localize(aligner if known is None else known[0], frame, ref, **common)
     t2 = time.perf_counter()
     timing = {
         "crop": t1 - t0,

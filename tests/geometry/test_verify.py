@@ -8,7 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geoloc.errors import InputError
-from geoloc.geometry import check_homography, estimate_affine, estimate_homography, image_corners, project_points
+from geoloc.geometry import (
+    check_homography,
+    estimate_affine,
+    estimate_homography,
+    image_corners,
+    local_turn_and_scale,
+    project_points,
+)
 from geoloc.geometry.polygon import is_convex
 from geoloc.synthetic import homography_about_center
 
@@ -165,3 +172,31 @@ def test_check_homography_rejects_mirror_images_unless_allowed():
     assert check_homography(mirror, 512, 512) == "homography mirrors the image"
     assert check_homography(mirror, 512, 512, allow_reflection=True) is None
     assert check_homography(np.eye(3), 512, 512) is None
+
+
+@pytest.mark.parametrize("rotation_deg", [0.0, 37.0, 90.0, 200.0, -100.0])
+@pytest.mark.parametrize("scale", [0.6, 1.0, 1.6])
+def test_local_turn_and_scale_reads_a_similarity(rotation_deg, scale):
+    """B = A turned counter-clockwise by θ and scaled by s: A shows B's content turned by −θ, at s B px per A px."""
+    G = homography_about_center((300, 200), rotation_deg=rotation_deg, scale=scale, translation=(12.0, -7.0))
+    turn, s = local_turn_and_scale(G, 40.0, 150.0)
+    assert turn == pytest.approx(-rotation_deg % 360.0, abs=1e-9) and 0 <= turn < 360
+    assert s == pytest.approx(scale, rel=1e-12)
+
+
+def test_local_turn_and_scale_of_a_homography_is_its_local_linear_map():
+    G = homography_about_center((300, 300), rotation_deg=25.0, scale=1.3, perspective=(0.2, -0.1))
+    x, y, e = 60.0, 220.0, 1e-4
+    J = np.stack(
+        [
+            (project_points(G, [[x + e, y]]) - project_points(G, [[x - e, y]]))[0] / (2 * e),
+            (project_points(G, [[x, y + e]]) - project_points(G, [[x, y - e]]))[0] / (2 * e),
+        ],
+        axis=1,
+    )
+    turn, s = local_turn_and_scale(G, x, y)
+    assert s == pytest.approx(np.sqrt(abs(np.linalg.det(J))), rel=1e-6)
+    assert turn == pytest.approx(np.degrees(np.arctan2(J[1, 0] - J[0, 1], J[0, 0] + J[1, 1])) % 360, abs=1e-5)
+    # unequal scales along the axes keep the turn
+    stretch = np.diag([2.0, 0.5, 1.0])
+    assert local_turn_and_scale(stretch, 3.0, 4.0) == pytest.approx((0.0, 1.0))

@@ -13,7 +13,7 @@ from geoloc.aligners import registry
 from geoloc.aligners.base import Aligner, Availability
 from geoloc.aligners.classical import OrbAligner, SiftAligner
 from geoloc.errors import AlignerUnavailableError, ConfigError, UnknownNameError
-from geoloc.localization.cascade import AlignerChain, AlignerSpec
+from geoloc.localization.cascade import AlignerChain, AlignerSpec, ChainEntry
 
 
 class _NeedsWeights(Aligner):
@@ -116,3 +116,45 @@ def test_device_auto_is_left_to_the_aligners_that_use_one():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.split() == ["auto", "False"]
+
+
+class _SearchesItsPose(OrbAligner):
+    """Like loretta: searches its orientation and scale itself, and can be put at a known pose."""
+
+    name = "searching"
+    known = None
+
+    def at_known_pose(self, rotation_deg=0.0, reference_over_query=None):
+        posed = _SearchesItsPose()
+        posed.known = (rotation_deg, reference_over_query)
+        return posed
+
+
+def test_posed_puts_an_aligner_that_searches_its_pose_first_at_the_previous_aligners_placement():
+    sift, orb, searching = SiftAligner(), OrbAligner(), _SearchesItsPose()
+    entries = [ChainEntry("sift", sift), ChainEntry("orb", orb), ChainEntry("searching", searching)]
+    posed = AlignerChain(entries, mode="best").posed()
+    assert [(e.name, e.pose_from, e.aligner) for e in posed.entries] == [
+        ("sift", "", sift),
+        ("orb", "", orb),
+        ("searching@orb", "orb", searching),
+        ("searching", "", searching),
+    ]
+    assert posed.mode == "best"
+    # the pose comes from the last aligner before it that does not take one (after a yaw's orientation, say)
+    yawed = AlignerChain(
+        [ChainEntry("sift", sift), ChainEntry("searching@yaw", searching.at_known_pose(30.0)), entries[2]]
+    ).posed()
+    assert [(e.name, e.pose_from) for e in yawed.entries] == [
+        ("sift", ""),
+        ("searching@yaw", ""),
+        ("searching@sift", "sift"),
+        ("searching", ""),
+    ]
+    # first in the chain, guided (it starts from the placement already) or at a known pose: nothing to add
+    for chain in (
+        AlignerChain([ChainEntry("searching", searching), ChainEntry("sift", sift)]),
+        AlignerChain([ChainEntry("sift", sift), ChainEntry("searching", searching, guided=True)]),
+        AlignerChain([ChainEntry("sift", sift), ChainEntry("searching@yaw", searching.at_known_pose(30.0))]),
+    ):
+        assert chain.posed().entries == chain.entries

@@ -15,8 +15,9 @@ from geoloc.errors import InputError
 from geoloc.geometry.verify import project_points
 from geoloc.imaging import PreparedImage
 from geoloc.localization import AlignerChain, localize
+from geoloc.localization.acceptance import AcceptancePolicy, FixedRule
 from geoloc.localization.cascade import ChainEntry
-from geoloc.localization.core import Expectation
+from geoloc.localization.core import Expectation, placement_pose
 from geoloc.localization.record import Status
 from geoloc.localization.rotation import search_angles
 from geoloc.synthetic import PairCase, corner_error, make_pair
@@ -97,6 +98,65 @@ def test_a_failing_or_unavailable_aligner_is_one_reason_and_the_cascade_goes_on(
         ("sift", Status.LOCALIZED),
     ]
     assert "not for me" in loc.attempts[1].reason and loc.attempts[0].reason == "weights not found"
+
+
+class Posing(Counting):
+    """ORB behind a counter that, like loretta, searches its pose itself and can be given one (recorded)."""
+
+    name = "posing-orb"
+    known = None
+
+    def at_known_pose(self, rotation_deg=0.0, reference_over_query=None):
+        self.given = (rotation_deg, reference_over_query)
+        return self
+
+
+def test_an_aligner_that_searches_its_pose_starts_at_the_previous_placement_or_is_skipped_without_one():
+    pair = _pair(200.0, 0.6)
+    sift, posing = SiftAligner(), Posing()
+    chain = AlignerChain([ChainEntry("sift", sift), ChainEntry(posing.name, posing)])
+    never = AcceptancePolicy(FixedRule(min_inliers=10**9))  # sift places the query but is not accepted
+    loc = localize(chain, _query(pair), pair.reference, policy=never)
+    assert [(a.aligner, a.status) for a in loc.attempts] == [
+        ("sift", Status.WEAK),
+        ("posing-orb@sift", Status.WEAK),
+        ("posing-orb", Status.WEAK),
+    ]
+    # the query shows the reference's ground turned by 200° and shrunk to 0.6: the reference spans 0.6 of its ground
+    assert placement_pose(pair.H, pair.query_size, pair.query_size) == pytest.approx((200.0, 0.6))
+    assert posing.given == pytest.approx((200.0, 0.6), rel=0.01)
+    assert posing.calls == 2
+    # accepted at that pose: the search does not run
+    posing.calls = 0
+    rules = AcceptancePolicy(FixedRule(min_inliers=10), {"sift": FixedRule(min_inliers=10**9)})
+    loc = localize(chain, _query(pair), pair.reference, policy=rules)
+    assert [a.aligner for a in loc.attempts] == ["sift", "posing-orb@sift"] and posing.calls == 1
+    assert loc.status == Status.LOCALIZED and loc.aligner == "posing-orb"
+    # nothing placed before it: skipped, with the reason; the setting off: no such attempt
+    broken = AlignerChain([ChainEntry("broken", Broken()), ChainEntry(posing.name, posing)])
+    loc = localize(broken, _query(pair), pair.reference, policy=rules)
+    assert [(a.aligner, a.status) for a in loc.attempts][1:] == [
+        ("posing-orb@broken", Status.SKIPPED),
+        ("posing-orb", Status.LOCALIZED),
+    ]
+    assert loc.attempts[1].reason == "broken placed nothing to start from"
+    off = localize(chain, _query(pair), pair.reference, settings=MatchSettings(placement_pose=False), policy=never)
+    assert [a.aligner for a in off.attempts] == ["sift", "posing-orb"]
+
+
+def test_loretta_after_sift_runs_at_the_pose_of_sifts_placement():
+    """The real loretta on a real crop turned by 200° and scaled by 0.6: at sift's pose it is accepted, and its
+    homography is as close to the truth as the search's."""
+    if not available("loretta"):
+        pytest.skip(available("loretta").reason)
+    pair = _pair(200.0, 0.6, size=512)
+    chain = AlignerChain.from_spec("sift+loretta")
+    rules = AcceptancePolicy(
+        FixedRule(min_inliers=10, min_pair_confidence=0.05), {"sift": FixedRule(min_inliers=10**9)}
+    )
+    loc = localize(chain, _query(pair), pair.reference, policy=rules)
+    assert [(a.aligner, a.status) for a in loc.attempts] == [("sift", Status.WEAK), ("loretta@sift", Status.LOCALIZED)]
+    assert loc.aligner == "loretta" and corner_error(loc.H, pair.H, pair.query_size).max() < 1.0
 
 
 def test_rotation_search_recovers_135_degrees_with_an_aligner_that_is_not_rotation_invariant():

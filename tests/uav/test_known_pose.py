@@ -35,7 +35,8 @@ def _chain(*aligners):
 def test_the_frame_stays_as_it_is_beside_rotation_invariant_aligners_and_turns_north_up_otherwise():
     chain, hint = known_pose(_chain(_Sparse("sift", 0.0), _Turning()), 250.0, 2.0)
     assert hint == 0.0 and chain.entries[1].aligner.given == (250.0, 2.0)
-    assert [e.name for e in chain.entries] == ["sift", "turning@yaw"]
+    assert [e.name for e in chain.entries] == ["sift", "turning@yaw", "turning"]  # then its own search
+    assert chain.entries[2].aligner.given is None
     # an aligner that needs the frame upright: north-up for all, and the frame's canvas spans more ground
     chain, hint = known_pose(_chain(_Sparse("xfeat", 360.0), _Turning()), 30.0, 2.0)
     assert hint == -30.0 and chain.entries[1].aligner.given[0] == 0.0
@@ -80,3 +81,28 @@ def test_a_frame_with_its_yaw_is_placed_at_that_orientation_and_a_wrong_yaw_is_s
     ].status != Status.LOCALIZED
     assert off.status == Status.LOCALIZED, off.reason
     assert distance_m(off.placement.centre_lonlat, f.truth_lonlat) < 0.02 * width_m
+
+
+def test_a_frame_without_yaw_gets_loretta_at_the_pose_of_sifts_placement_before_any_search(frame):
+    """The default cascade on a frame whose yaw is unknown: sift places it (made not to be accepted here, as on
+    the aerial tiles' farmland), loretta runs at the turn and scale of that placement, is accepted there and does
+    not search."""
+    from geoloc.localization import AcceptancePolicy
+    from geoloc.localization.acceptance import FixedRule
+    from geoloc.uav.frames import Pose
+    from geoloc.uav.localize import localize_frame
+    from geoloc.uav.protocol import load_uav_protocol
+
+    f, tile, image, cfg = frame
+    p = load_uav_protocol("uavloc-m3")
+    width_m = 2 * (f.alt - 30.0) * math.tan(math.radians(cfg.fov_deg / 2))
+    policy = AcceptancePolicy.from_settings(p.acceptance)
+    policy = AcceptancePolicy(policy.default, {**policy.rules, "sift": FixedRule(min_inliers=10**9)})
+    chain = AlignerChain.from_spec(p.aligner, p.aligners)
+    assert p.aligner == "sift+loretta"
+    loc = localize_frame(image, tile, Pose(f.lon, f.lat, yaw=None), chain, p.localize, p.match, policy)
+    assert [(a.aligner, a.status) for a in loc.attempts] == [
+        ("sift", Status.WEAK),
+        ("loretta@sift", Status.LOCALIZED),
+    ], loc.reason
+    assert loc.aligner == "loretta" and distance_m(loc.placement.centre_lonlat, f.truth_lonlat) < 0.02 * width_m
