@@ -17,7 +17,11 @@ the frame warped into the crop (:mod:`geoloc.localization.structure`). This scri
 4. with ``--evaluate``, runs the UAV demo with that rule and reports the valid frames and the largest centre
    error among them.
 
+``--shipped`` instead checks the preset as shipped (its cascade, ``[match]`` and acceptance rule), with the yaw
+prior on and off, on the same correct and wrong pairs: how many of each it accepts (valid frames).
+
     python bench/calibrate_uav.py --aligner loretta --evaluate
+    python bench/calibrate_uav.py --shipped
 """
 
 from __future__ import annotations
@@ -53,17 +57,56 @@ def _shift_gps(region_dir: Path, east_m: float, north_m: float) -> None:
         raise SystemExit(f"the shifted pose table of {region_dir} is not read back: the wrong pairs would be correct")
 
 
-def _records(data: Path, aligner: str, acceptance: dict | None = None) -> list[dict]:
+def _records(data: Path, aligner: str | None, acceptance: dict | None = None, yaw_prior: bool | None = None) -> list:
+    """The preset's records on ``data`` with ``aligner`` (None: the preset's), the ``acceptance`` thresholds
+    (None: every one off; {}: the preset's) and ``yaw_prior`` (None: the preset's)."""
     from geoloc.config.protocol import resolve_protocol
     from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import run_uav
     from geoloc.uav.protocol import UavProtocol
 
     off = {"min_pair_confidence": 0.0, "min_structure": 0.0, "min_matches": 0, "min_inlier_ratio": 0.0}
-    overrides = {f"acceptance.{k}": v for k, v in (acceptance or off).items()}
-    settings = resolve_protocol(UavProtocol, "uavloc-m3", {"aligner": aligner, **overrides})
+    overrides = {f"acceptance.{k}": v for k, v in (off if acceptance is None else acceptance).items()}
+    overrides |= {} if aligner is None else {"aligner": aligner}
+    overrides |= {} if yaw_prior is None else {"localize.yaw_prior": yaw_prior}
+    settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
     with tempfile.TemporaryDirectory() as tmp:
         return run_uav(data, tmp, settings, options=RunOptions(device="cpu")).records
+
+
+def _flights(n: int, shift_m: float):
+    """(kind, dataset folder) of each calibration flight: ``correct`` (the frames at their GPS), then ``wrong``
+    for each direction its GPS is moved ``shift_m`` in (a temporary copy, valid until the next item)."""
+    from geoloc.demo.uav import DemoConfig, demo_config, demo_source, ensure_demo
+
+    base = demo_config(demo_source())
+    for k in range(n):
+        cfg = DemoConfig(**{**base.to_dict(), "seed": 100 + k})
+        data = ensure_demo(cfg)
+        yield "correct", data
+        for east, north in DIRECTIONS:
+            with tempfile.TemporaryDirectory() as tmp:
+                moved = Path(tmp) / data.name
+                shutil.copytree(data, moved)
+                _shift_gps(moved / cfg.region, east * shift_m, north * shift_m)
+                yield "wrong", moved
+
+
+def shipped(flights: int, shift_m: float, max_error_m: float) -> dict:
+    """The shipped preset's valid frames among the correct pairs (placed within ``max_error_m``) and the wrong
+    ones, with the yaw prior on and off."""
+    out = {}
+    for yaw in (True, False):
+        counts = {"correct_pairs": 0, "correct_valid": 0, "wrong_pairs": 0, "wrong_valid": 0}
+        for kind, data in _flights(flights, shift_m):
+            for r in _records(data, None, {}, yaw):
+                if kind == "wrong" and r.get("status") == "skipped":  # moved off the map: no pair
+                    continue
+                counts[f"{kind}_pairs"] += 1
+                right = kind == "correct" and (r.get("centre_error_m") or math.inf) <= max_error_m
+                counts[f"{kind}_valid"] += bool(r.get("valid")) and (kind == "wrong" or right)
+        out[f"yaw_prior={'on' if yaw else 'off'}"] = counts
+    return out
 
 
 def _evidence(r: dict) -> tuple[float, float] | None:
@@ -99,7 +142,7 @@ def operating_point(correct: list[tuple[float, float]], wrong: list[tuple[float,
 
 
 def main() -> None:
-    from geoloc.demo.uav import DemoConfig, demo_config, demo_source, ensure_demo
+    from geoloc.demo.uav import ensure_demo
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--aligner", default="loretta")
@@ -107,22 +150,21 @@ def main() -> None:
     ap.add_argument("--shift-m", type=float, default=400.0)
     ap.add_argument("--max-error-m", type=float, default=5.0)
     ap.add_argument("--evaluate", action="store_true", help="run the demo with the fitted rule")
+    ap.add_argument("--shipped", action="store_true", help="check the preset as shipped instead of fitting")
     args = ap.parse_args()
+    if args.shipped:
+        print(json.dumps(shipped(args.flights, args.shift_m, args.max_error_m), indent=1))
+        return
 
-    base = demo_config(demo_source())
     correct, wrong = [], []
-    for k in range(args.flights):
-        cfg = DemoConfig(**{**base.to_dict(), "seed": 100 + k})
-        data = ensure_demo(cfg)
+    for kind, data in _flights(args.flights, args.shift_m):
         for r in _records(data, args.aligner):
-            if (ev := _evidence(r)) is not None and r.get("centre_error_m") is not None:
+            if (ev := _evidence(r)) is None:
+                continue
+            if kind == "wrong":
+                wrong.append(ev)
+            elif r.get("centre_error_m") is not None:
                 (correct if r["centre_error_m"] <= args.max_error_m else wrong).append(ev)
-        for east, north in DIRECTIONS:
-            with tempfile.TemporaryDirectory() as tmp:
-                moved = Path(tmp) / data.name
-                shutil.copytree(data, moved)
-                _shift_gps(moved / cfg.region, east * args.shift_m, north * args.shift_m)
-                wrong += [ev for r in _records(moved, args.aligner) if (ev := _evidence(r)) is not None]
     if not correct or not wrong:
         raise SystemExit(f"calibration needs correct and wrong pairs (got {len(correct)} and {len(wrong)})")
     report = {

@@ -2,8 +2,9 @@
 repository) and no absolute paths of a development machine, in any text file git tracks.
 
 Python files are read token by token: comments and strings are prose and are checked; names are code (a CDP
-``session`` argument is a protocol term, not a diary word), and so is the string of a pytest fixture's
-``scope="session"``. Every other text file is checked line by line."""
+``session`` argument is a protocol term, not a diary word), and so are the string of a pytest fixture's
+``scope="session"`` and ONNX Runtime's configuration keys (``"session.intra_op.…"``). Every other text file is
+checked line by line."""
 
 from __future__ import annotations
 
@@ -40,6 +41,10 @@ SESSION, ISSUE, HASH, WORK = "ses" + "sion", "iss" + "ue", "#" * 1, "wo" + "rk"
 SELF = Path(__file__).resolve().relative_to(REPO).as_posix()
 
 
+# a string that is one of ONNX Runtime's configuration keys, e.g. "session.intra_op.allow_spinning"
+ORT_CONFIG_KEY = re.compile(r"""(["'])session(\.\w+)+\1""")
+
+
 def find(text: str) -> list[tuple[str, str]]:
     """(kind, matched text) of every forbidden word or path in one piece of prose."""
     return [(kind, m.group(0)) for kind, rx in PATTERNS for m in rx.finditer(text)]
@@ -52,7 +57,11 @@ def python_prose(source: str) -> list[tuple[int, str]]:
         for tok in tokenize.generate_tokens(io.StringIO(source).readline):
             if tok.type == tokenize.COMMENT:
                 out.append((tok.start[0], tok.string))
-            elif tok.type == tokenize.STRING and [t.string for t in previous[-2:]] != ["scope", "="]:
+            elif (
+                tok.type == tokenize.STRING
+                and [t.string for t in previous[-2:]] != ["scope", "="]
+                and not ORT_CONFIG_KEY.fullmatch(tok.string)
+            ):
                 out.append((tok.start[0], tok.string))
             elif tok.type == getattr(tokenize, "FSTRING_MIDDLE", -1):
                 out.append((tok.start[0], tok.string))
@@ -135,12 +144,14 @@ def test_python_code_names_and_fixture_scopes_are_not_prose():
     source = (
         'import pytest\n\n@pytest.fixture(scope="session")\ndef demo():\n    return 1\n\n'
         'def call(method, session=None):\n    message = {"sessionId": session}\n    return message\n'
+        'opts.add_session_config_entry("session.intra_op.allow_spinning", "0")\n'
     )
     assert offences("tests/example.py", source) == []
-    leaked = source + f'\n# measured in the last {SESSION}\nNOTE = "see {ISSUE} 21"\n'
+    leaked = source + f'\n# measured in the last {SESSION}\nNOTE = "see {ISSUE} 21"\nKEY = "{SESSION}.spent today"\n'
     assert offences("tests/example.py", leaked) == [
-        f"tests/example.py:11: work-period word '{SESSION}'",
-        f"tests/example.py:12: issue number '{ISSUE} 21'",
+        f"tests/example.py:12: work-period word '{SESSION}'",
+        f"tests/example.py:13: issue number '{ISSUE} 21'",
+        f"tests/example.py:14: work-period word '{SESSION}'",  # prose, not a configuration key
     ]
 
 

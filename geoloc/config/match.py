@@ -66,6 +66,7 @@ class MatchSettings(FrozenConfig):
     confidence: float = setting(0.999, gt=0, lt=1)  # … and confidence
     guided_radius: float = setting(24.0, gt=0)  # after ``a>b``: b matches within this radius of a's placement
     # after ``a+b``: b, when it searches its pose itself (loretta), first runs at the pose of a's placement
+    # (geoloc.localization.localize: align and uav)
     placement_pose: bool = True
     photometric: str = "none"  # none | clahe | standardize | gradient, on both images
 

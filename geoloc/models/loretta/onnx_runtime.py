@@ -122,6 +122,8 @@ class OrtBackbone(nn.Module):
             opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
             opts.intra_op_num_threads = self.threads or torch.get_num_threads()
             opts.inter_op_num_threads = 1
+            # its workers otherwise spin between runs, on the cores the model's torch operations need next
+            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
             self.sessions[hw] = self.ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
         return self.sessions[hw]
 
