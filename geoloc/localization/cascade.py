@@ -43,7 +43,7 @@ class ChainEntry:
     aligner: Aligner | None
     unavailable: str = ""
     guided: bool = False  # starts from the previous entry's placements (localize, then register)
-    pose_from: str = ""  # runs at the pose of this entry's placement (the one before it; :meth:`AlignerChain.posed`)
+    pose_from: str = ""  # runs at the pose of the placement of the earlier entry of this name (AlignerChain.posed)
 
 
 @dataclasses.dataclass
@@ -142,7 +142,7 @@ class AlignerChain:
 
 
 class SkipAttempt(Exception):
-    """Raised by a cascade's attempt that has nothing to do (a posed entry whose previous aligner placed
+    """Raised by a cascade's attempt that has nothing to do (a posed entry whose placing aligner placed
     nothing): the attempt is :attr:`Status.SKIPPED` with the message as its reason."""
 
 

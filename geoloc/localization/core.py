@@ -361,7 +361,7 @@ def localize(
     evidence. With the reference's ``georef`` the result's ``footprint`` is the query's (a ring of
     ``points_per_edge`` points per edge). Never raises for a bad pair: an aligner that raises a GeolocError is
     an attempt with status ERROR and its reason. In a cascade, with ``settings.placement_pose``, an aligner that
-    searches its pose itself first runs at the pose of the previous aligner's placement
+    searches its pose itself first runs at the pose of the placement of the last aligner before it that does not
     (:meth:`AlignerChain.posed`, :func:`placement_pose`).
     """
     settings = settings or MatchSettings()

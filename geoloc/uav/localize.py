@@ -117,8 +117,8 @@ def known_pose(aligner, yaw: float, reference_over_query: float | None = None) -
     """``aligner`` (an aligner or a cascade) for a frame of known ``yaw`` (degrees clockwise from north, the image
     top's heading) → (the cascade with each aligner that searches quarter turns itself (``at_known_pose``:
     loretta) at the one orientation the yaw gives, named ``<name>@yaw`` in the attempts, and after them those
-    aligners with their own search, for a frame whose yaw is wrong; the rotation hint of the frame), or None when
-    no aligner of it can take it.
+    aligners with their own search, for a frame whose yaw is wrong (a cascade of mode ``best`` runs them all);
+    the rotation hint of the frame), or None when no aligner of it can take it.
 
     The frame shows the ground turned counter-clockwise by its yaw, and those aligners turn the north-up crop to
     match instead of searching. When every other aligner of the cascade is rotation invariant the frame is left
@@ -177,7 +177,10 @@ def localize_frame(
     side = footprint_side_px(tile, pose.lat, pose.alt, cfg.fov_deg, (qw, qh))
     ratio = math.sqrt(window[2] * window[3]) / side if side else None  # the crop's ground over the frame's
     known = known_pose(aligner, float(pose.yaw), ratio) if cfg.yaw_prior else None
-    common = dict(
+    loc = localize(
+        aligner if known is None else known[0],
+        frame,
+        ref,
         settings=match,
         policy=policy,
         expected=Expectation(
@@ -186,7 +189,6 @@ def localize_frame(
         georef=Georeference(crop.transform, crop.crs),
         points_per_edge=1,
     )
-    loc = localize(aligner if known is None else known[0], frame, ref, **common)
     t2 = time.perf_counter()
     timing = {
         "crop": t1 - t0,
