@@ -18,10 +18,11 @@ the frame warped into the crop (:mod:`geoloc.localization.structure`). This scri
    error among them.
 
 ``--shipped`` instead checks the preset as shipped (its cascade, ``[match]`` and acceptance rule), with the yaw
-prior on and off, on the same correct and wrong pairs: how many of each it accepts (valid frames).
+prior on and off, on the same correct and wrong pairs: how many of each it accepts (valid frames);
+``--placement-pose off`` the same with ``[match] placement_pose = false``.
 
     python bench/calibrate_uav.py --aligner loretta --evaluate
-    python bench/calibrate_uav.py --shipped
+    python bench/calibrate_uav.py --shipped [--placement-pose off]
 """
 
 from __future__ import annotations
@@ -57,9 +58,9 @@ def _shift_gps(region_dir: Path, east_m: float, north_m: float) -> None:
         raise SystemExit(f"the shifted pose table of {region_dir} is not read back: the wrong pairs would be correct")
 
 
-def _records(data: Path, aligner: str | None, acceptance: dict | None = None, yaw_prior: bool | None = None) -> list:
+def _records(data: Path, aligner: str | None, acceptance: dict | None = None, **match_localize) -> list:
     """The preset's records on ``data`` with ``aligner`` (None: the preset's), the ``acceptance`` thresholds
-    (None: every one off; {}: the preset's) and ``yaw_prior`` (None: the preset's)."""
+    (None: every one off; {}: the preset's) and overrides such as ``{"localize.yaw_prior": False}``."""
     from geoloc.config.protocol import resolve_protocol
     from geoloc.run.loop import RunOptions
     from geoloc.uav.pipeline import run_uav
@@ -68,7 +69,7 @@ def _records(data: Path, aligner: str | None, acceptance: dict | None = None, ya
     off = {"min_pair_confidence": 0.0, "min_structure": 0.0, "min_matches": 0, "min_inlier_ratio": 0.0}
     overrides = {f"acceptance.{k}": v for k, v in (off if acceptance is None else acceptance).items()}
     overrides |= {} if aligner is None else {"aligner": aligner}
-    overrides |= {} if yaw_prior is None else {"localize.yaw_prior": yaw_prior}
+    overrides |= match_localize
     settings = resolve_protocol(UavProtocol, "uavloc-m3", overrides)
     with tempfile.TemporaryDirectory() as tmp:
         return run_uav(data, tmp, settings, options=RunOptions(device="cpu")).records
@@ -92,14 +93,15 @@ def _flights(n: int, shift_m: float):
                 yield "wrong", moved
 
 
-def shipped(flights: int, shift_m: float, max_error_m: float) -> dict:
+def shipped(flights: int, shift_m: float, max_error_m: float, placement_pose: bool = True) -> dict:
     """The shipped preset's valid frames among the correct pairs (placed within ``max_error_m``) and the wrong
-    ones, with the yaw prior on and off."""
+    ones, with the yaw prior on and off (and ``placement_pose``)."""
     out = {}
     for yaw in (True, False):
         counts = {"correct_pairs": 0, "correct_valid": 0, "wrong_pairs": 0, "wrong_valid": 0}
+        settings = {"localize.yaw_prior": yaw, "match.placement_pose": placement_pose}
         for kind, data in _flights(flights, shift_m):
-            for r in _records(data, None, {}, yaw):
+            for r in _records(data, None, {}, **settings):
                 if kind == "wrong" and r.get("status") == "skipped":  # moved off the map: no pair
                     continue
                 counts[f"{kind}_pairs"] += 1
@@ -151,9 +153,11 @@ def main() -> None:
     ap.add_argument("--max-error-m", type=float, default=5.0)
     ap.add_argument("--evaluate", action="store_true", help="run the demo with the fitted rule")
     ap.add_argument("--shipped", action="store_true", help="check the preset as shipped instead of fitting")
+    ap.add_argument("--placement-pose", choices=("on", "off"), default="on", help="with --shipped")
     args = ap.parse_args()
     if args.shipped:
-        print(json.dumps(shipped(args.flights, args.shift_m, args.max_error_m), indent=1))
+        posed = args.placement_pose == "on"
+        print(json.dumps(shipped(args.flights, args.shift_m, args.max_error_m, posed), indent=1))
         return
 
     correct, wrong = [], []
