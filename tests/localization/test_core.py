@@ -145,8 +145,8 @@ def test_an_aligner_that_searches_its_pose_starts_at_the_previous_placement_or_i
 
 
 def test_loretta_after_sift_runs_at_the_pose_of_sifts_placement():
-    """The real loretta on a real crop turned by 200° and scaled by 0.6: at sift's pose it is accepted, and its
-    homography is as close to the truth as the search's."""
+    """The real loretta on a real crop turned by 200° and scaled by 0.6: at sift's pose it is accepted, with no
+    search, and its homography is within a pixel of the truth."""
     if not available("loretta"):
         pytest.skip(available("loretta").reason)
     pair = _pair(200.0, 0.6, size=512)
