@@ -35,6 +35,7 @@ from geoloc.evaluation.runner import BenchConfig, run_benchmark, summarize
 from geoloc.levirgm.dataset import LevirGMDataset
 from geoloc.levirgm.make import SplitPlan, default_cache_dir, make_dataset
 from geoloc.run.atomicio import atomic_write_text
+from geoloc.run.compute_threads import compute_threads
 
 
 @handle_errors
@@ -57,6 +58,13 @@ def bench_command(
         help="NAME:KEY=VALUE, an aligner config field (repeatable), e.g. loretta:weights=best.pt.",
     ),
     n_default: int = typer.Option(24, "--n-default", min=1, help="Size of the generated default test split."),
+    n_threads: Optional[int] = typer.Option(
+        None,
+        "--compute-threads",
+        min=1,
+        help="OpenCV and torch compute threads of every aligner, so that their times compare (default: as "
+        "installed; OpenCV then takes every core whatever OMP_NUM_THREADS says).",
+    ),
     quiet: QuietOpt = False,
     no_report: NoReportOpt = False,
 ):
@@ -93,11 +101,22 @@ def bench_command(
     pairs = [ds[i] for i in range(len(ds) if limit is None else min(limit, len(ds)))]
     with progress_bar("bench", len(pairs) * len(names), enabled=not quiet) as advance:
         results = run_benchmark(
-            pairs, names, cfg, device=resolve_device(device), aligner_configs=aligner_configs, progress=advance
+            pairs,
+            names,
+            cfg,
+            device=resolve_device(device),
+            aligner_configs=aligner_configs,
+            progress=advance,
+            threads=n_threads,
         )
     summary = summarize(results)
     summary.update(
-        data=str(data), split=split, n_pairs=len(pairs), config=cfg.to_dict(), aligner_options=aligner_configs
+        data=str(data),
+        split=split,
+        n_pairs=len(pairs),
+        config=cfg.to_dict(),
+        aligner_options=aligner_configs,
+        compute_threads=threads_used(n_threads),
     )
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -116,6 +135,12 @@ def bench_command(
         console.print(report.main_table(summary, f"LEVIR-GM {split} ({len(pairs)} pairs, {data})"))
         for t in report.breakdown_tables(summary):
             console.print(t)
+
+
+def threads_used(requested: int | None) -> dict:
+    """The compute threads the aligners ran with: the requested count, else OpenCV's and torch's as they are
+    (torch None when no aligner imported it)."""
+    return {"opencv": requested, "torch": requested} if requested else compute_threads()
 
 
 def register(app: typer.Typer) -> None:

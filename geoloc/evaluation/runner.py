@@ -21,6 +21,7 @@ from geoloc.evaluation import metrics as M
 from geoloc.geometry.verify import estimate_affine, estimate_homography
 from geoloc.levirgm.tps import ThinPlateSpline
 from geoloc.localization.cascade import AlignerChain
+from geoloc.run.compute_threads import set_compute_threads
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,21 +109,36 @@ def run_benchmark(
     device: str = "cpu",
     aligner_configs: dict | None = None,
     progress: Callable[..., None] | None = None,
+    threads: int | None = None,
 ) -> list[PairResult]:
-    """Every method on every pair of ``dataset`` (a LevirGMDataset or a list of LevirPair)."""
+    """Every method on every pair of ``dataset`` (a LevirGMDataset or a list of LevirPair); ``threads``: every
+    aligner runs with that many OpenCV and torch compute threads (None: as they are)."""
     pairs = list(dataset)
     results = []
-    for name in methods:
-        aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
-        if pairs:  # warm-up (lazy weights, JIT, caches), untimed
-            try:
-                aligner.align(pairs[0].ref, pairs[0].sen)
-            except GeolocError:
-                pass
-        for pair in pairs:
-            results.append(evaluate_pair(aligner, pair, name, cfg))
-            if progress:
-                progress(1, name)
+    restore = set_compute_threads(threads) if threads else None
+    try:
+        for name in methods:
+            results += _run_method(name, pairs, cfg, device, aligner_configs, progress, threads)
+    finally:
+        if restore is not None:
+            restore()
+    return results
+
+
+def _run_method(name, pairs, cfg, device, aligner_configs, progress, threads) -> list[PairResult]:
+    results = []
+    aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
+    if threads:
+        set_compute_threads(threads)  # the aligner may have imported torch
+    if pairs:  # warm-up (lazy weights, JIT, caches), untimed
+        try:
+            aligner.align(pairs[0].ref, pairs[0].sen)
+        except GeolocError:
+            pass
+    for pair in pairs:
+        results.append(evaluate_pair(aligner, pair, name, cfg))
+        if progress:
+            progress(1, name)
     return results
 
 

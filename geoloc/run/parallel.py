@@ -28,12 +28,12 @@ import dataclasses
 import itertools
 import logging
 import os
-import sys
 import threading
 import time
 from typing import Any, Callable, Iterable, Iterator, Protocol, runtime_checkable
 
 from geoloc.errors import ConfigError
+from geoloc.run.compute_threads import set_compute_threads
 
 #: Dask tasks in flight per worker thread: enough to keep workers busy while results travel back.
 IN_FLIGHT_PER_THREAD = 2
@@ -72,21 +72,13 @@ _CACHE: dict[Recipe, Any] = {}
 _CACHE_LOCK = threading.Lock()  # held while a task runs: one task at a time per worker process
 
 
-def _limit_threads() -> None:
-    """One compute thread per worker process (several workers share the cores)."""
-    import cv2
-
-    cv2.setNumThreads(1)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
-
-
 def worker_aligner(spec: Recipe):
-    """The aligner of ``spec`` in this process, built on first use (call with ``_CACHE_LOCK`` held)."""
+    """The aligner of ``spec`` in this process, built on first use (call with ``_CACHE_LOCK`` held); one compute
+    thread per worker process (several workers share the cores)."""
     if spec not in _CACHE:
-        _limit_threads()
+        set_compute_threads(1)
         _CACHE[spec] = spec.create()
-        _limit_threads()  # the aligner may have imported torch
+        set_compute_threads(1)  # the aligner may have imported torch
     return _CACHE[spec]
 
 
@@ -183,14 +175,14 @@ class ThreadExecutor:
         self._lock = threading.Lock()
         self._local = threading.local()
         self._pool = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="geoloc-item")
-        self._restore = _single_compute_thread()
+        self._restore = set_compute_threads(1)
 
     def aligner(self, spec: Recipe):
         """The recipe's aligner, built now in this thread (so an unavailable one fails at once)."""
         with self._lock:
             if spec not in self._built:
                 self._built[spec] = spec.create()
-                _single_compute_thread()  # the aligner may have imported torch
+                set_compute_threads(1)  # the aligner may have imported torch
             return self._built[spec]
 
     def _thread_aligner(self, spec: Recipe):
@@ -241,23 +233,6 @@ class ThreadExecutor:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _single_compute_thread() -> Callable[[], None]:
-    """One torch / OpenCV compute thread in this process; returns what restores the earlier counts."""
-    import cv2
-
-    before_cv = cv2.getNumThreads()
-    torch = sys.modules.get("torch")
-    before_torch = torch.get_num_threads() if torch is not None else None
-    _limit_threads()
-
-    def restore() -> None:
-        cv2.setNumThreads(before_cv)
-        if before_torch is not None:
-            sys.modules["torch"].set_num_threads(before_torch)
-
-    return restore
 
 
 class DaskExecutor:

@@ -2,6 +2,7 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -88,6 +89,7 @@ def test_sift_benchmark_summary_and_cli(dataset, tmp_path):
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
     assert data["n_pairs"] == 2 and "orb" in data["methods"]
+    assert data["compute_threads"]["opencv"] == cv2.getNumThreads()  # as they are
     assert (out / "plots" / "pck.png").stat().st_size > 1000 and (out / "table.md").is_file()
     assert len((out / "pairs.jsonl").read_text().splitlines()) == 2
 
@@ -95,6 +97,33 @@ def test_sift_benchmark_summary_and_cli(dataset, tmp_path):
     assert bad.exit_code == 1
     no_out = CliRunner().invoke(app, ["bench", "--data", str(root), "--aligners", "orb", "--plot", "--quiet"])
     assert no_out.exit_code == 2 and "--out" in no_out.output
+
+
+def test_bench_runs_every_aligner_at_the_compute_threads_asked_and_restores_them(dataset, monkeypatch):
+    from typer.testing import CliRunner
+
+    import geoloc.evaluation.runner as runner
+    from geoloc.cli.main import app
+
+    root, _ = dataset
+    seen, real = [], runner.evaluate_pair
+
+    def spy(aligner, pair, name, cfg):
+        seen.append((name, cv2.getNumThreads()))
+        return real(aligner, pair, name, cfg)
+
+    monkeypatch.setattr(runner, "evaluate_pair", spy)
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        args = ["bench", "--data", str(root), "--aligners", "orb,sift", "--limit", "1", "--format", "json"]
+        res = CliRunner().invoke(app, [*args, "--compute-threads", "1", "--quiet", "--no-report"])
+        assert res.exit_code == 0, res.output
+        assert seen == [("orb", 1), ("sift", 1)]
+        assert json.loads(res.stdout)["compute_threads"] == {"opencv": 1, "torch": 1}
+        assert cv2.getNumThreads() == 2  # restored
+    finally:
+        cv2.setNumThreads(before)
 
 
 def test_bench_cli_passes_aligner_options(dataset, tmp_path):
