@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import io
 import logging
+import threading
 import warnings
 from pathlib import Path
 
@@ -28,6 +29,9 @@ from geoloc.weights import user_cache_dir
 log = logging.getLogger(__name__)
 ONNX_HINT = "install the extra: pip install 'geoloc[onnx]'"
 OPSET = 17
+# torch's ONNX exporter keeps process-wide state and refuses a second export while one runs: aligners on several
+# item threads (each with its own backbone) export, and look up the cache, one at a time
+_EXPORTING = threading.Lock()
 
 
 def onnxruntime_installed() -> bool:
@@ -117,7 +121,8 @@ class OrtBackbone(nn.Module):
 
     def session(self, hw: tuple[int, int]):
         if hw not in self.sessions:
-            graph = self._graph(hw)
+            with _EXPORTING:
+                graph = self._graph(hw)
             opts = self.ort.SessionOptions()
             opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
             opts.intra_op_num_threads = self.threads or torch.get_num_threads()

@@ -91,6 +91,32 @@ def test_backbone_matches_torch_and_export_is_cached(tmp_path, monkeypatch):
 
 
 @needs_ort
+def test_backbones_on_several_threads_export_one_at_a_time(tmp_path):
+    """Items on threads each build their own aligner: on an empty cache their first passes all export, and
+    torch's exporter refuses an export while another one runs."""
+    pytest.importorskip("kornia")
+    from concurrent.futures import ThreadPoolExecutor
+
+    from geoloc.models.loretta.backbones import XFeatBackbone
+    from geoloc.models.loretta.onnx_runtime import OrtBackbone
+
+    torch.manual_seed(0)
+    net = XFeatBackbone(allow_random=True).eval()
+    img = torch.rand(1, 3, 64, 64)
+    with torch.inference_mode():
+        expect = net(img)
+
+    def first_pass(_):
+        with torch.inference_mode():
+            return OrtBackbone(net, threads=1, cache_dir=tmp_path)(img)
+
+    with ThreadPoolExecutor(4) as pool:
+        outs = list(pool.map(first_pass, range(4)))
+    assert all(torch.allclose(o, expect, atol=1e-4) for o in outs)
+    assert len(list(tmp_path.iterdir())) == 1  # one export, the others read it
+
+
+@needs_ort
 def test_an_unwritable_cache_runs_the_graph_from_memory(tmp_path, caplog):
     pytest.importorskip("kornia")
     from geoloc.models.loretta.backbones import XFeatBackbone
