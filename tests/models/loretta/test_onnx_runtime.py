@@ -14,6 +14,16 @@ HAVE_ORT = all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxru
 needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx and onnxruntime not installed (the geoloc[onnx] extra)")
 
 
+@pytest.fixture
+def xfeat():
+    """XFeat's backbone with seeded random weights (no wheel needed), frozen."""
+    pytest.importorskip("kornia")
+    from geoloc.models.loretta.backbones import XFeatBackbone
+
+    torch.manual_seed(0)
+    return XFeatBackbone(allow_random=True).eval()
+
+
 def test_missing_onnxruntime_is_one_line_error(monkeypatch):
     from geoloc.aligners.registry import available
     from geoloc.models.loretta.onnx_runtime import onnxruntime_installed, require_onnxruntime
@@ -62,13 +72,10 @@ def test_unknown_runtime_is_config_error():
 
 
 @needs_ort
-def test_backbone_matches_torch_and_export_is_cached(tmp_path, monkeypatch):
-    pytest.importorskip("kornia")
-    from geoloc.models.loretta.backbones import XFeatBackbone
+def test_backbone_matches_torch_and_export_is_cached(xfeat, tmp_path, monkeypatch):
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
-    torch.manual_seed(0)
-    net = XFeatBackbone(allow_random=True).eval()
+    net = xfeat
     img = torch.rand(2, 3, 64, 96)
     with torch.inference_mode():
         expect = net(img)
@@ -91,17 +98,14 @@ def test_backbone_matches_torch_and_export_is_cached(tmp_path, monkeypatch):
 
 
 @needs_ort
-def test_backbones_on_several_threads_export_one_at_a_time(tmp_path):
+def test_backbones_on_several_threads_export_one_at_a_time(xfeat, tmp_path):
     """Items on threads each build their own aligner: on an empty cache their first passes all export, and
     torch's exporter refuses an export while another one runs."""
-    pytest.importorskip("kornia")
     from concurrent.futures import ThreadPoolExecutor
 
-    from geoloc.models.loretta.backbones import XFeatBackbone
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
-    torch.manual_seed(0)
-    net = XFeatBackbone(allow_random=True).eval()
+    net = xfeat
     img = torch.rand(1, 3, 64, 64)
     with torch.inference_mode():
         expect = net(img)
@@ -117,13 +121,10 @@ def test_backbones_on_several_threads_export_one_at_a_time(tmp_path):
 
 
 @needs_ort
-def test_an_unwritable_cache_runs_the_graph_from_memory(tmp_path, caplog):
-    pytest.importorskip("kornia")
-    from geoloc.models.loretta.backbones import XFeatBackbone
+def test_an_unwritable_cache_runs_the_graph_from_memory(xfeat, tmp_path, caplog):
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
-    torch.manual_seed(0)
-    net = XFeatBackbone(allow_random=True).eval()
+    net = xfeat
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     img = torch.rand(1, 3, 64, 64)
