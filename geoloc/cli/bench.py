@@ -138,9 +138,10 @@ def bench_command(
 
 
 def threads_used(requested: int | None) -> dict:
-    """The compute threads the aligners ran with: the requested count, else OpenCV's and torch's as they are
-    (torch None when no aligner imported it)."""
-    return {"opencv": requested, "torch": requested} if requested else compute_threads()
+    """The compute threads the aligners ran with: OpenCV's and torch's (None when no aligner imported torch),
+    the requested count for each where one was asked for."""
+    used = compute_threads()
+    return {k: None if v is None else requested or v for k, v in used.items()}
 
 
 def register(app: typer.Typer) -> None:

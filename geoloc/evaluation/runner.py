@@ -115,30 +115,23 @@ def run_benchmark(
     aligner runs with that many OpenCV and torch compute threads (None: as they are)."""
     pairs = list(dataset)
     results = []
-    restore = set_compute_threads(threads) if threads else None
+    restore = set_compute_threads(threads) if threads else lambda: None
     try:
         for name in methods:
-            results += _run_method(name, pairs, cfg, device, aligner_configs, progress, threads)
+            aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
+            if threads:
+                set_compute_threads(threads)  # the aligner may have imported torch
+            if pairs:  # warm-up (lazy weights, JIT, caches), untimed
+                try:
+                    aligner.align(pairs[0].ref, pairs[0].sen)
+                except GeolocError:
+                    pass
+            for pair in pairs:
+                results.append(evaluate_pair(aligner, pair, name, cfg))
+                if progress:
+                    progress(1, name)
     finally:
-        if restore is not None:
-            restore()
-    return results
-
-
-def _run_method(name, pairs, cfg, device, aligner_configs, progress, threads) -> list[PairResult]:
-    results = []
-    aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
-    if threads:
-        set_compute_threads(threads)  # the aligner may have imported torch
-    if pairs:  # warm-up (lazy weights, JIT, caches), untimed
-        try:
-            aligner.align(pairs[0].ref, pairs[0].sen)
-        except GeolocError:
-            pass
-    for pair in pairs:
-        results.append(evaluate_pair(aligner, pair, name, cfg))
-        if progress:
-            progress(1, name)
+        restore()
     return results
 
 
