@@ -136,6 +136,17 @@ def test_an_unwritable_cache_runs_the_graph_from_memory(xfeat, tmp_path, caplog)
 
 
 @needs_ort
+def test_the_threads_do_not_spin_between_runs(xfeat, tmp_path):
+    """Spinning workers would hold the cores that the model's torch operations need between two backbone runs."""
+    from geoloc.models.loretta.onnx_runtime import OrtBackbone
+
+    backbone = OrtBackbone(xfeat, threads=2, cache_dir=tmp_path)
+    opts = backbone.session((64, 64)).get_session_options()
+    assert opts.intra_op_num_threads == 2
+    assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+
+
+@needs_ort
 def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(s2_pair, tmp_path, monkeypatch):
     """The shipped loretta-s with runtime = "onnx" on the real Sentinel-2 pair (query turned 10°, scaled 0.8):
     the same quarter turn and an affine prior within 0.05 px of torch's at the query corners."""
