@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import threading
 import time
 from pathlib import Path
 
@@ -33,6 +34,9 @@ SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
 PRECISIONS = ("auto", "float32", "bfloat16")
 RUNTIMES = ("auto", "torch", "onnx")
+# query images whose backbone descriptors an aligner keeps: a photo's views against each of its candidates, a frame
+# through the loretta entries of a cascade
+KEPT_QUERIES = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,8 +168,9 @@ def _coarse_matchability(out: dict, warp_n: np.ndarray) -> np.ndarray:
 
     mc = out["match_coarse"][0].sigmoid().float().cpu().numpy()
     match = cv2.resize(mc, warp_n.shape[1::-1], interpolation=cv2.INTER_LINEAR)
-    inside = (np.abs(warp_n) <= 1).all(axis=-1)
-    return np.where(inside, match, 0).astype(np.float32)
+    # both coordinates in [−1, 1] (NaN: outside); a per-pixel reduction over the last axis is ten times slower
+    match[cv2.inRange(np.asarray(warp_n, np.float32), (-1.0, -1.0), (1.0, 1.0)) == 0] = 0
+    return match
 
 
 def _refine(q, r, warp_n, match, qmask, rmask, levels):
@@ -192,6 +197,27 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
     if not res.ok:
         return warp_n, match, False
     return pixels_to_normalized(res.warp, ws, hs).astype(np.float32), res.matchability, True
+
+
+class _KeptDescriptors:
+    """The model's descriptors of the last :data:`KEPT_QUERIES` query images (``LorettaModel.predict``'s
+    ``ref_features``), found again by the image's content; shared by an aligner and the copies that
+    ``at_known_pose`` makes of it."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._entries: list[tuple[np.ndarray, dict]] = []  # the most recent first
+
+    def get(self, image: np.ndarray) -> dict:
+        """The descriptors kept for ``image`` (empty for an image not seen lately: the model fills it)."""
+        with self._lock:
+            for i, (seen, kept) in enumerate(self._entries):
+                if seen.shape == image.shape and seen.dtype == image.dtype and np.array_equal(seen, image):
+                    self._entries.insert(0, self._entries.pop(i))
+                    return kept
+            kept = {}
+            self._entries = [(image.copy(), kept)] + self._entries[: KEPT_QUERIES - 1]
+            return kept
 
 
 def _amx_cpu(device: str) -> bool:
@@ -257,6 +283,7 @@ class LorettaAligner(Aligner):
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
+        self.kept = _KeptDescriptors()
         self.steerer = None
         if self.config.steer_turns and self.model.config.quarter_turns and held in STEERERS:
             from geoloc.models.loretta.steerer import load_steerer
@@ -336,6 +363,7 @@ class LorettaAligner(Aligner):
                     bfloat16=self.bfloat16,
                     settle_confidence=self.config.settle_confidence,
                     steerer=self.steerer,
+                    ref_features=self.kept.get(query),
                     **search,
                 )
             if back is not None:

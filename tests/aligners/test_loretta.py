@@ -272,3 +272,55 @@ def test_the_search_ranks_turns_with_the_shipped_steerer_unless_told_not_to(monk
     availability = LorettaAligner.availability()
     assert not availability and "steerer not found" in availability.reason and "steer_turns" in availability.reason
     assert LorettaAligner.availability(module.LorettaAlignerConfig(steer_turns=False))
+
+
+def test_a_query_that_comes_again_reuses_its_descriptors():
+    """One query against two references (a photo against its candidates): the second call runs the backbone on
+    the reference's images only (the query's full- and half-resolution passes are kept) and returns exactly what
+    an aligner that never saw the query returns; the copy for a known pose shares what was kept, and a changed
+    query is not mistaken for the kept one."""
+    from geoloc.synthetic import PairCase, make_pair
+
+    pair = make_pair(PairCase("turned", rotation_deg=100, scale=0.8))
+    other = make_pair(PairCase("turned", rotation_deg=-30, scale=1.0))
+
+    def run(aligner, query, reference):
+        seen = []
+        hook = aligner.model.backbone.register_forward_hook(lambda m, i, o: seen.append(tuple(i[0].shape)))
+        try:
+            return aligner.align(query, reference), seen
+        finally:
+            hook.remove()
+
+    expected, fresh_passes = run(LorettaAligner(), pair.query, pair.reference)
+    al = LorettaAligner()
+    al.align(pair.query, other.reference)
+    res, passes = run(al, pair.query, pair.reference)
+    assert np.array_equal(res.kpts_query, expected.kpts_query) and np.array_equal(res.kpts_ref, expected.kpts_ref)
+    assert np.array_equal(res.warp, expected.warp, equal_nan=True)
+    assert res.pair_confidence == expected.pair_confidence
+    assert fresh_passes[:2] == [(1, 3, 512, 512), (5, 3, 256, 256)]  # the query, then the guess batch
+    assert passes[0] == (4, 3, 256, 256) and len(passes) == len(fresh_passes) - 1  # the reference's turns only
+    known = al.at_known_pose(100, reference_over_query=0.8)
+    assert known.kept is al.kept
+    assert run(known, pair.query, pair.reference)[1] == [(1, 3, 512, 512)]  # the turned reference alone
+    changed = pair.query.copy()
+    changed[0, 0] ^= 1
+    assert run(known, changed, pair.reference)[1] == [(1, 3, 512, 512)] * 2
+
+
+def test_coarse_matchability_is_zero_where_the_warp_leaves_the_reference():
+    """The localization's matchability on the model grid keeps its value where both warped coordinates lie in
+    [−1, 1] (the border included) and is 0 elsewhere, NaN included."""
+    from geoloc.aligners.loretta import _coarse_matchability
+
+    out = {"match_coarse": torch.zeros(1, 2, 2)}  # sigmoid 0.5 everywhere
+    warp = np.zeros((4, 4, 2), np.float32)
+    warp[0, 0] = (1.0, -1.0)
+    warp[0, 1] = (1.0001, 0.0)
+    warp[1, 0] = (0.0, -1.5)
+    warp[1, 1] = (np.nan, 0.0)
+    match = _coarse_matchability(out, warp)
+    assert match.dtype == np.float32 and match.shape == (4, 4)
+    assert match[0, 0] == 0.5 and match[0, 1] == match[1, 0] == match[1, 1] == 0
+    assert (match[2:] == 0.5).all()

@@ -243,6 +243,7 @@ class LorettaModel(nn.Module):
         scales: tuple[float, ...] | None = None,
         settle_confidence: float | None = None,
         steerer: QuarterTurnSteerer | None = None,
+        ref_features: dict | None = None,
     ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
@@ -280,6 +281,10 @@ class LorettaModel(nn.Module):
         ``bfloat16``: the backbone and the Transformer run under bfloat16 autocast, everything after them in
         float32 (on a CPU with AMX, XFeat 1.3× and the Transformer 1.7× faster; the backbone's descriptors keep a
         cosine above 0.999 with float32's).
+
+        ``ref_features``: a dict that keeps ``ref``'s backbone descriptors (by resolution and precision), filled on
+        first use: a caller that passes the same dict with the same ``ref`` again (one image against several
+        others) gets the same outputs without running the backbone on ``ref`` again.
         """
         if not self.config.quarter_turns:
             return self.forward(ref, sensed, localization_only, bfloat16=bfloat16)
@@ -290,14 +295,16 @@ class LorettaModel(nn.Module):
         self._check_inputs(ref, sensed)
         allowed = self._hypotheses(turns, scales, search_factor)
         scales = self.config.search_scales
-        f_r = self._features(ref, bfloat16)  # once for all hypotheses
+        f_r = self._ref_features(ref, 1.0, bfloat16, ref_features)  # once for all hypotheses
         if search_factor == 1:
             conf, runs, ran = self._search_full(
-                ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence, steerer
+                ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence, steerer, ref_features
             )
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
-            conf = self._search(self._features(_rescale(ref, search_factor), bfloat16), sensed, search_factor, bfloat16)
+            conf = self._search(
+                self._ref_features(ref, search_factor, bfloat16, ref_features), sensed, search_factor, bfloat16
+            )
             best = conf.argmax(dim=1)
             runs = {
                 h: self._localize(
@@ -332,6 +339,17 @@ class LorettaModel(nn.Module):
         )
         return out
 
+    def _ref_features(self, ref: torch.Tensor, factor: float, bfloat16: bool, kept: dict | None) -> torch.Tensor:
+        """:meth:`_features` of ``ref`` resized by ``factor`` (:func:`_rescale`), from ``kept`` (``predict``'s
+        ``ref_features``) where it holds them, stored there otherwise."""
+        key = (factor, bfloat16)
+        if kept is not None and key in kept:
+            return kept[key]
+        f = self._features(_rescale(ref, factor), bfloat16)
+        if kept is not None:
+            kept[key] = f
+        return f
+
     def _hypotheses(
         self, turns: tuple[int, ...] | None, scales: tuple[float, ...] | None, search_factor: float
     ) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -359,6 +377,7 @@ class LorettaModel(nn.Module):
         levels: tuple[int, ...] | None = None,
         settle: float | None = None,
         steerer: QuarterTurnSteerer | None = None,
+        ref_features: dict | None = None,
     ) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool).
@@ -377,7 +396,8 @@ class LorettaModel(nn.Module):
         steered ones by their error alone, the turns already localized at that scale are not ranked: ``turns`` of
         the others run after them. ``allowed``
         (quarter turns) and ``levels`` (indices of ``search_scales``, default all) bound the search; one allowed
-        turn is settled from the start: it runs at each level in turn, until the stop."""
+        turn is settled from the start: it runs at each level in turn, until the stop. ``ref_features``: as
+        in :meth:`predict` (the guess batch then holds only the sensed turns where it has the reference's)."""
         b = sensed.shape[0]
         scales = self.config.search_scales
         levels = tuple(range(len(scales))) if levels is None else levels
@@ -419,9 +439,14 @@ class LorettaModel(nn.Module):
         if (settled < 0).any():
             small = scales[levels[0]] * GUESS_FACTOR
             images[small] = _rescale(sensed, small)
-            g_r, *turned = self._features_batched(
-                [_rescale(ref, GUESS_FACTOR)] + [turn_image(images[small], k) for k in allowed], bfloat16
-            )
+            key = (GUESS_FACTOR, bfloat16)
+            turns_small = [turn_image(images[small], k) for k in allowed]
+            if ref_features is not None and key in ref_features:
+                g_r, turned = ref_features[key], self._features_batched(turns_small, bfloat16)
+            else:
+                g_r, *turned = self._features_batched([_rescale(ref, GUESS_FACTOR)] + turns_small, bfloat16)
+                if ref_features is not None:
+                    ref_features[key] = g_r
             feats.update(((small, k), g) for k, g in zip(allowed, turned))
             guess = torch.tensor(allowed, device=f_r.device)[
                 torch.stack([mutual_rate(g_r, g) for g in turned], 1).argmax(1)
