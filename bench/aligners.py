@@ -47,7 +47,8 @@ def _worker(name: str, repeats: int, n_pairs: int, device: str, size: int) -> di
     cases = {c.name: c for c in MODERATE_CASES}
     timing_pairs = [make_pair(cases[TIMING_CASES[i % len(TIMING_CASES)]], size=size, rank=i) for i in range(n_pairs)]
     moderate_pairs = [make_pair(c, size=size) for c in MODERATE_CASES]
-    aligner = AlignerChain.from_spec(name, device=resolve_device(device)).aligner
+    # the same pairs in every repeat: loretta keeps no query's descriptors, so each call costs a first sight's time
+    aligner = AlignerChain.from_spec(name, {"loretta": {"kept_queries": 0}}, device=resolve_device(device)).aligner
     rss0 = _maxrss_mb()
     load = round(os.getloadavg()[0], 2)  # each aligner runs at its own time: the load it met
 

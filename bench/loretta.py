@@ -89,7 +89,8 @@ def worker(args) -> dict:
         from geoloc.aligners.classical import SiftAligner
         from geoloc.aligners.loretta import LorettaAligner
 
-        al = LorettaAligner({"weights": args.weights, "input_size": args.size}, device=device)
+        # the same pair again and again: nothing kept, so that each call costs what a pair seen once costs
+        al = LorettaAligner({"weights": args.weights, "input_size": args.size, "kept_queries": 0}, device=device)
         sift = SiftAligner()
         res = al.align(q, r)
         info["matches"] = len(res)

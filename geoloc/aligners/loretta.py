@@ -34,9 +34,6 @@ SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
 PRECISIONS = ("auto", "float32", "bfloat16")
 RUNTIMES = ("auto", "torch", "onnx")
-# query images whose backbone descriptors an aligner keeps: a photo's views against each of its candidates, a frame
-# through the loretta entries of a cascade
-KEPT_QUERIES = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +66,10 @@ class LorettaAlignerConfig(FrozenConfig):
     ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the user cache
     (geoloc.models.loretta.onnx_runtime), in float32 whatever ``precision`` says; ``torch``: on torch; ``auto``
     (default): ONNX Runtime where it is installed and the backbone runs in float32 on the CPU (there it is 1.3×
-    faster than torch), torch anywhere else."""
+    faster than torch), torch anywhere else; ``kept_queries``: the query images whose backbone descriptors the
+    aligner keeps, so that one that comes again (a photo against each of its candidates, a frame through the
+    loretta entries of a cascade) skips the backbone's passes on it, with the same outputs (0: none kept, every call
+    costs what a query seen once costs)."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -87,6 +87,7 @@ class LorettaAlignerConfig(FrozenConfig):
     settle_confidence: float | None = None
     precision: str = "auto"
     runtime: str = "auto"
+    kept_queries: int = 4
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -111,6 +112,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
             raise ConfigError(f"num_samples must be positive, got {self.num_samples}")
+        if self.kept_queries < 0:
+            raise ConfigError(f"kept_queries must be 0 or more, got {self.kept_queries}")
         from geoloc.models.loretta.config import BACKBONES
 
         if self.backbone is not None and self.backbone not in BACKBONES:
@@ -200,23 +203,26 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
 
 
 class _KeptDescriptors:
-    """The model's descriptors of the last :data:`KEPT_QUERIES` query images (``LorettaModel.predict``'s
-    ``ref_features``), found again by the image's content; shared by an aligner and the copies that
-    ``at_known_pose`` makes of it."""
+    """The model's descriptors of the last ``size`` query images (``LorettaModel.predict``'s ``ref_features``),
+    found again by the image's content; shared by an aligner and the copies that ``at_known_pose`` makes of it."""
 
-    def __init__(self):
+    def __init__(self, size: int):
+        self.size = size
         self._lock = threading.Lock()
         self._entries: list[tuple[np.ndarray, dict]] = []  # the most recent first
 
-    def get(self, image: np.ndarray) -> dict:
-        """The descriptors kept for ``image`` (empty for an image not seen lately: the model fills it)."""
+    def get(self, image: np.ndarray) -> dict | None:
+        """The descriptors kept for ``image`` (empty for an image not seen lately: the model fills it; None when
+        nothing is kept)."""
+        if not self.size:
+            return None
         with self._lock:
             for i, (seen, kept) in enumerate(self._entries):
                 if seen.shape == image.shape and seen.dtype == image.dtype and np.array_equal(seen, image):
                     self._entries.insert(0, self._entries.pop(i))
                     return kept
             kept = {}
-            self._entries = [(image.copy(), kept)] + self._entries[: KEPT_QUERIES - 1]
+            self._entries = [(image.copy(), kept)] + self._entries[: self.size - 1]
             return kept
 
 
@@ -283,7 +289,7 @@ class LorettaAligner(Aligner):
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
-        self.kept = _KeptDescriptors()
+        self.kept = _KeptDescriptors(self.config.kept_queries)
         self.steerer = None
         if self.config.steer_turns and self.model.config.quarter_turns and held in STEERERS:
             from geoloc.models.loretta.steerer import load_steerer

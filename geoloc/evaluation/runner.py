@@ -5,7 +5,8 @@ R-pixels → S-pixels. Matches → robust model fit (RANSAC, homography by defau
 spline fitted from the inliers (deduplicated, capped, smoothed) → dense warp on the R grid → EPE
 on pixels with M̄ = 1. Fewer than ``min_inliers`` inliers (or a failing fit) scores the pair as
 failed: every pixel wrong. Time is the aligner's own ``align`` time (``timing["total"]``); one
-untimed warm-up call precedes the timed ones.
+untimed warm-up call precedes the timed ones, on pair 0's query upside down: no timed call reuses what an aligner
+keeps of an image it saw.
 """
 
 from __future__ import annotations
@@ -121,9 +122,9 @@ def run_benchmark(
             aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
             if threads:
                 set_compute_threads(threads)  # the aligner may have imported torch
-            if pairs:  # warm-up (lazy weights, JIT, caches), untimed
+            if pairs:  # warm-up (lazy weights, JIT), untimed, on an image that no timed call sees
                 try:
-                    aligner.align(pairs[0].ref, pairs[0].sen)
+                    aligner.align(np.ascontiguousarray(pairs[0].ref[::-1]), pairs[0].sen)
                 except GeolocError:
                     pass
             for pair in pairs:

@@ -307,6 +307,11 @@ def test_a_query_that_comes_again_reuses_its_descriptors():
     changed = pair.query.copy()
     changed[0, 0] ^= 1
     assert run(known, changed, pair.reference)[1] == [(1, 3, 512, 512)] * 2
+    none_kept = LorettaAligner({"kept_queries": 0}).at_known_pose(100, reference_over_query=0.8)
+    none_kept.align(pair.query, pair.reference)
+    assert run(none_kept, pair.query, pair.reference)[1] == [(1, 3, 512, 512)] * 2
+    with pytest.raises(ConfigError, match="kept_queries"):
+        LorettaAligner({"kept_queries": -1})
 
 
 def test_coarse_matchability_is_zero_where_the_warp_leaves_the_reference():

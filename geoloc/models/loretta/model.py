@@ -282,9 +282,10 @@ class LorettaModel(nn.Module):
         float32 (on a CPU with AMX, XFeat 1.3× and the Transformer 1.7× faster; the backbone's descriptors keep a
         cosine above 0.999 with float32's).
 
-        ``ref_features``: a dict that keeps ``ref``'s backbone descriptors (by resolution and precision), filled on
-        first use: a caller that passes the same dict with the same ``ref`` again (one image against several
-        others) gets the same outputs without running the backbone on ``ref`` again.
+        ``ref_features`` (models with ``quarter_turns``): a dict that keeps ``ref``'s backbone descriptors (by
+        resolution and precision), filled on first use: a caller that passes the same dict with the same ``ref``
+        again (one image against several others) gets the same outputs without running the backbone on ``ref``
+        again.
         """
         if not self.config.quarter_turns:
             return self.forward(ref, sensed, localization_only, bfloat16=bfloat16)
