@@ -161,3 +161,21 @@ def test_bench_cli_passes_aligner_options(dataset, tmp_path):
         app, ["bench", "--data", str(root), "--aligners", "orb", "--aligner-option", "orb-max", "--quiet"]
     )
     assert bad.exit_code == 1 and "NAME:KEY=VALUE" in bad.output
+
+
+def test_no_timed_call_reuses_what_the_warm_up_left(dataset, monkeypatch):
+    """The warm-up runs on pair 0's query upside down, so loretta's timed call on pair 0 finds nothing kept of its
+    query: the pair is timed as one seen once."""
+    from geoloc.aligners import loretta
+
+    found, real = [], loretta._KeptDescriptors.get
+
+    def spy(self, image):
+        kept = real(self, image)
+        found.append(len(kept))
+        return kept
+
+    monkeypatch.setattr(loretta._KeptDescriptors, "get", spy)
+    _, pairs = dataset
+    run_benchmark(pairs[:1], ["loretta"])
+    assert found == [0, 0]
