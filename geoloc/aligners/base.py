@@ -183,6 +183,12 @@ class DetectorAligner(Aligner):
     def _extract(self, image: np.ndarray, mask: np.ndarray) -> Features:
         """Image uint8 (H, W) or (H, W, 3), mask (H, W) bool → Features."""
 
+    def block_detector(self) -> "DetectorAligner | None":
+        """This detector without a keypoint budget, where its keypoints and descriptors depend only on a
+        neighbourhood of each keypoint, so that a large image can be extracted block by block
+        (:mod:`geoloc.aligners.blocks`); None (the default) where they depend on the whole image."""
+        return None
+
     @abc.abstractmethod
     def match(self, query: Features, reference: Features) -> Correspondences:
         """Match two feature sets; returns points in each image's pixel frame."""

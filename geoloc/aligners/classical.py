@@ -32,6 +32,7 @@ from geoloc.config.frozen import FrozenConfig
 from geoloc.errors import ConfigError
 
 _MIN_SIDE = 16  # smaller images give no keypoints (and some OpenCV detectors reject them)
+UNBOUNDED_KEYPOINTS = 2**31 - 1  # a budget no image reaches (OpenCV takes an int)
 
 
 def _check(cond: bool, message: str) -> None:
@@ -236,7 +237,11 @@ class _OpenCVAligner(DetectorAligner):
             if desc is None or not kps:
                 return self._empty_features(size)
         return Features(
-            self._keypoint_xy(kps, size), self._descriptors(desc), np.array([k.response for k in kps], np.float32), size
+            self._keypoint_xy(kps, size),
+            self._descriptors(desc),
+            np.array([k.response for k in kps], np.float32),
+            size,
+            extra={"diameter": np.array([k.size for k in kps], np.float32)},
         )
 
     def _one_pass(self) -> bool:
@@ -298,6 +303,10 @@ class SiftAligner(_OpenCVAligner):
     def _one_pass(self) -> bool:
         return not self.config.upright
 
+    def block_detector(self) -> "SiftAligner":
+        # difference-of-Gaussian extrema and their descriptors see a neighbourhood of the keypoint only
+        return type(self)(dataclasses.replace(self.config, max_keypoints=UNBOUNDED_KEYPOINTS))
+
     def _adjust(self, keypoints: list) -> list:
         if not self.config.upright:
             return keypoints
@@ -329,6 +338,9 @@ class SiftNNAligner(SiftAligner):
 
     name = "sift-nn"
     Config = SiftNNConfig
+
+    def block_detector(self) -> "SiftNNAligner | None":
+        return None if self.config.minmax_gray else super().block_detector()  # a stretch over the whole image
 
     def _gray(self, gray: np.ndarray, mask: np.ndarray) -> np.ndarray:
         if not self.config.minmax_gray or not mask.any():

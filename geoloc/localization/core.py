@@ -16,6 +16,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from geoloc.aligners.base import DetectorAligner, Features
 from geoloc.config.match import MatchSettings
 from geoloc.errors import GeolocError, InputError
 from geoloc.geometry.verify import (
@@ -352,6 +353,7 @@ def localize(
     expected: Expectation = Expectation(),
     georef: Georeference | None = None,
     points_per_edge: int = 16,
+    reference_features: Callable[[DetectorAligner], Features | None] | None = None,
 ) -> Localization:
     """Localize ``query`` in ``reference`` with ``aligner`` (an :class:`Aligner` or an :class:`AlignerChain`).
 
@@ -362,7 +364,8 @@ def localize(
     ``points_per_edge`` points per edge). Never raises for a bad pair: an aligner that raises a GeolocError is
     an attempt with status ERROR and its reason. In a cascade, with ``settings.placement_pose``, an aligner that
     searches its pose itself first runs at the pose of the placement of the last aligner before it that does not
-    (:meth:`AlignerChain.posed`, :func:`placement_pose`).
+    (:meth:`AlignerChain.posed`, :func:`placement_pose`). ``reference_features``: a detector aligner's features of
+    ``reference`` where the caller has them (:class:`~geoloc.localization.views.Reference`'s ``provider``).
     """
     settings = settings or MatchSettings()
     policy = policy or AcceptancePolicy(FixedRule(min_inliers=settings.min_inliers))
@@ -372,7 +375,7 @@ def localize(
     t0 = time.perf_counter()
     q, r = prepare_image(query), prepare_image(reference)
     views = QueryViews(q.image, q.mask, settings.photometric)
-    ref = Reference(r.image, r.mask, settings.photometric)
+    ref = Reference(r.image, r.mask, settings.photometric, reference_features)
     scale = footprint_scale(q.size, expected.side_px)
 
     tried: list[Localization] = []

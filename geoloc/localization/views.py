@@ -12,10 +12,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Callable
 
 import numpy as np
 
-from geoloc.aligners.base import Aligner, DetectorAligner
+from geoloc.aligners.base import Aligner, DetectorAligner, Features
 from geoloc.config.match import MatchSettings
 from geoloc.errors import InputError
 from geoloc.geometry.verify import GeometricModel, estimate_homography, project_points
@@ -99,12 +100,22 @@ class ViewMatch:
 
 
 class Reference:
-    """A reference image (photometrically normalized like the query) with its features per aligner, cached."""
+    """A reference image (photometrically normalized like the query) with its features per aligner, cached.
+    ``provider``: a function that gives a detector aligner's features of this image where it has them (None: it
+    does not; the aligner then extracts them from the image), e.g. cut out of a larger image's
+    (:class:`~geoloc.aligners.blocks.BlockFeatures`)."""
 
-    def __init__(self, image: np.ndarray, mask: np.ndarray | None = None, photometric: str = "none"):
+    def __init__(
+        self,
+        image: np.ndarray,
+        mask: np.ndarray | None = None,
+        photometric: str = "none",
+        provider: Callable[[DetectorAligner], Features | None] | None = None,
+    ):
         mask = np.ones(image.shape[:2], bool) if mask is None else np.asarray(mask, bool)
         self.image = normalize(image, mask, photometric)
         self.mask = mask
+        self.provider = provider
         self._features: dict[int, object] = {}
 
     @property
@@ -113,7 +124,8 @@ class Reference:
 
     def features(self, aligner: DetectorAligner):
         if id(aligner) not in self._features:
-            self._features[id(aligner)] = aligner.extract(self.image, self.mask)
+            given = self.provider(aligner) if self.provider is not None else None
+            self._features[id(aligner)] = aligner.extract(self.image, self.mask) if given is None else given
         return self._features[id(aligner)]
 
     def downsampled(self, longest: int) -> tuple["Reference", np.ndarray]:
@@ -125,7 +137,7 @@ class Reference:
             return self, np.eye(3)
         img, mask, S = resize_image(self.image, (max(8, round(w * f)), max(8, round(h * f))), self.mask)
         ref = Reference.__new__(Reference)
-        ref.image, ref.mask, ref._features = img, mask, {}
+        ref.image, ref.mask, ref.provider, ref._features = img, mask, None, {}
         return ref, S
 
 

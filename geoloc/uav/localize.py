@@ -188,6 +188,11 @@ def localize_frame(
         ),
         georef=Georeference(crop.transform, crop.crs),
         points_per_edge=1,
+        # a detector's features of the crop come from blocks of the tile, each extracted once per run (the frames
+        # of a flight crop overlapping windows); a photometric normalization is the crop's own, so it needs the crop
+        reference_features=(
+            (lambda al: tile.window_features(al, window, ref.mask)) if match.photometric == "none" else None
+        ),
     )
     t2 = time.perf_counter()
     timing = {

@@ -22,10 +22,13 @@ from pathlib import Path
 import rasterio
 from rasterio.windows import Window
 
+from geoloc.aligners.base import DetectorAligner, Features
+from geoloc.aligners.blocks import BlockFeatures
 from geoloc.errors import ConfigError, GeoreferenceError, InputError
 from geoloc.georef.crs import position_problem
 from geoloc.georef.raster import GeoRaster
 from geoloc.imagefile import quiet_not_georeferenced
+from geoloc.imaging import prepare_image
 from geoloc.run.atomicio import atomic_path
 
 TABLE_FORMAT = "geoloc-uav-tiles/1"
@@ -204,6 +207,10 @@ class Tile:
     ranges: tuple[tuple[int, int], ...] = ()
     spec: TileSpec | None = None
     _reader: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+    _features: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_features": {}}  # a worker extracts its own blocks
 
     def reader(self) -> GeoRaster:
         """The raster to read windows from (same transform/CRS as :attr:`raster`)."""
@@ -213,6 +220,26 @@ class Tile:
                 r = tiled_copy(r)
             self._reader["r"] = r
         return self._reader["r"]
+
+    def window_features(self, aligner: DetectorAligner, window: tuple[int, int, int, int], mask) -> Features | None:
+        """``aligner``'s features of the tile's ``window`` (col, row, width, height) as its crop gives them
+        (``mask``: the crop's valid pixels), cut out of blocks of the tile that each run extracts once
+        (:class:`~geoloc.aligners.blocks.BlockFeatures`); None where they cannot come from blocks: an aligner
+        whose features depend on the whole image, or a tile of more than 8 bits (each crop is stretched on its
+        own)."""
+        if self.raster.dtype != "uint8":
+            return None
+        key = (type(aligner).__name__, repr(aligner.config))
+        if key not in self._features:  # two threads may both build one: the first stays, nothing is extracted yet
+            size = (self.raster.width, self.raster.height)
+            local = aligner.block_detector() is not None
+            self._features.setdefault(key, BlockFeatures(aligner, self._prepared, size) if local else None)
+        blocks = self._features[key]
+        return None if blocks is None else blocks.window(*window, mask)
+
+    def _prepared(self, col: int, row: int, width: int, height: int):
+        crop = prepare_image(self.reader().crop(col, row, width, height, clamp=False))
+        return crop.image, crop.mask
 
     def serves_id(self, frame_id: int) -> bool:
         return any(a <= frame_id <= b for a, b in self.ranges)

@@ -268,3 +268,27 @@ def test_a_weak_best_coarse_angle_gets_the_next_ranked_angles_checked_at_full_re
     full_inliers[90.0] = 40  # a first full fit above the bar: nothing more is matched
     m, _ = views.best_view(sift, q, ref, rechecked, settings=COARSE_128)
     assert m.angle_deg == 90.0 and full_calls == [90.0]
+
+
+def test_reference_features_given_by_the_caller_replace_the_extraction():
+    """``reference_features`` gives sift its features of the reference (here those of the reference itself, from
+    another extraction): the same localization without extracting them again; a provider that has none (None)
+    leaves the extraction to the aligner."""
+    pair = make_pair(PairCase("turned", rotation_deg=30, scale=0.9))
+    sift = SiftAligner()
+    given = sift.extract(pair.reference)
+    asked = []
+
+    def provider(aligner):
+        asked.append(aligner)
+        return given
+
+    calls = []
+    extract = sift.extract
+    sift.extract = lambda image, mask=None: calls.append(image.shape) or extract(image, mask)
+    loc = localize(sift, pair.query, pair.reference, reference_features=provider)
+    assert asked == [sift] and calls == [pair.query.shape]  # the query's view only
+    assert loc.status == Status.LOCALIZED and corner_error(loc.H, pair.H, pair.query_size).max() < 1.0
+    calls.clear()
+    localize(sift, pair.query, pair.reference, reference_features=lambda aligner: None)
+    assert sorted(calls) == sorted([pair.query.shape, pair.reference.shape])
