@@ -142,7 +142,7 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
 
-    from geoloc.evaluation.runner import PairResult, dense_warp, score_warp, summarize
+    from geoloc.evaluation.runner import PairResult, dense_warp, score_warp, summarize, warm_up
     from geoloc.localization.cascade import AlignerChain
 
     if args.threads:
@@ -155,8 +155,7 @@ def main(argv=None) -> int:
         decode_ms = [1000 * decode(ds, i) for i in range(n)]
     aligners = {name: AlignerChain.from_spec(al, {al: cfg}).aligner for name, al, cfg in variants}
     for a in aligners.values():
-        a.align(pairs[0].ref[::-1].copy(), pairs[0].sen)  # warm-up (lazy imports, weights, kernels) on an image
-        # that no timed call sees, so none of them reuses anything the aligner kept of it
+        warm_up(a, pairs[0])
     rows = {name: [] for name in aligners}
     for i, p in enumerate(pairs):
         gt, mask = p.warp_pixels(), p.matchability.astype(bool)

@@ -103,6 +103,15 @@ def evaluate_pair(aligner, pair, method: str, cfg: BenchConfig = BenchConfig()) 
     return PairResult(pair.id, method, p, a, c, ms, len(corr), n_in, n, reason, meta)
 
 
+def warm_up(aligner, pair) -> None:
+    """One untimed call (lazy imports, weights, kernels) on ``pair``'s query upside down: an image no timed call
+    sees, so none of them reuses what the aligner keeps of an image it saw. A GeolocError is ignored."""
+    try:
+        aligner.align(np.ascontiguousarray(pair.ref[::-1]), pair.sen)
+    except GeolocError:
+        pass
+
+
 def run_benchmark(
     dataset,
     methods: Sequence[str],
@@ -122,11 +131,8 @@ def run_benchmark(
             aligner = AlignerChain.from_spec(name, aligner_configs, device).aligner
             if threads:
                 set_compute_threads(threads)  # the aligner may have imported torch
-            if pairs:  # warm-up (lazy weights, JIT), untimed, on an image that no timed call sees
-                try:
-                    aligner.align(np.ascontiguousarray(pairs[0].ref[::-1]), pairs[0].sen)
-                except GeolocError:
-                    pass
+            if pairs:
+                warm_up(aligner, pairs[0])
             for pair in pairs:
                 results.append(evaluate_pair(aligner, pair, name, cfg))
                 if progress:

@@ -231,9 +231,11 @@ class Tile:
             return None
         key = (type(aligner).__name__, repr(aligner.config))
         if key not in self._features:  # two threads may both build one: the first stays, nothing is extracted yet
-            size = (self.raster.width, self.raster.height)
-            local = aligner.block_detector() is not None
-            self._features.setdefault(key, BlockFeatures(aligner, self._prepared, size) if local else None)
+            try:
+                blocks = BlockFeatures(aligner, self._prepared, (self.raster.width, self.raster.height))
+            except ValueError:  # features that depend on the whole image
+                blocks = None
+            self._features.setdefault(key, blocks)
         blocks = self._features[key]
         return None if blocks is None else blocks.window(*window, mask)
 
