@@ -60,16 +60,18 @@ class LorettaAlignerConfig(FrozenConfig):
     localized at that scale); false, or a backbone without a steerer: the backbone runs on every turn;
     ``settle_confidence``: the pair confidence at which that search settles a pair's
     turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
-    never); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
-    autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on
-    a CPU with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``onnx`` (CPU only, the
-    ``onnx`` extra): the backbone runs on ONNX Runtime, exported once per input size into the user cache
+    never); ``search_more_below``: at each search scale a pair localizes the first of its ranked turns not localized
+    yet, and the next ones only while its best confidence is below this (None: the model's ``MORE_BELOW``, from
+    bench/turn_stop.py; 1: always); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
+    autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on a CPU
+    with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``onnx`` (CPU only, the ``onnx``
+    extra): the backbone runs on ONNX Runtime, exported once per input size into the user cache
     (geoloc.models.loretta.onnx_runtime), in float32 whatever ``precision`` says; ``torch``: on torch; ``auto``
     (default): ONNX Runtime where it is installed and the backbone runs in float32 on the CPU (there it is 1.3×
     faster than torch), torch anywhere else; ``kept_queries``: the query images whose backbone descriptors the
-    aligner keeps, so that one that comes again (a photo against each of its candidates, a frame through the
-    loretta entries of a cascade) skips the backbone's passes on it, with the same outputs (0: none kept, every call
-    costs what a query seen once costs)."""
+    aligner keeps, so that one that comes again (a photo against each of its candidates, a frame through the loretta
+    entries of a cascade) skips the backbone's passes on it, with the same outputs (0: none kept, every call costs
+    what a query seen once costs)."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -85,6 +87,7 @@ class LorettaAlignerConfig(FrozenConfig):
     search_turns: int = 2
     steer_turns: bool = True
     settle_confidence: float | None = None
+    search_more_below: float | None = None
     precision: str = "auto"
     runtime: str = "auto"
     kept_queries: int = 4
@@ -108,6 +111,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"search_turns must be 1 to 4, got {self.search_turns}")
         if self.settle_confidence is not None and not 0 < self.settle_confidence <= 1:
             raise ConfigError(f"settle_confidence must be in (0, 1], got {self.settle_confidence}")
+        if self.search_more_below is not None and not 0 < self.search_more_below <= 1:
+            raise ConfigError(f"search_more_below must be in (0, 1], got {self.search_more_below}")
         if self.threads is not None and self.threads < 1:
             raise ConfigError(f"threads must be positive, got {self.threads}")
         if self.num_samples < 1:
@@ -368,6 +373,7 @@ class LorettaAligner(Aligner):
                     search_turns=self.config.search_turns,
                     bfloat16=self.bfloat16,
                     settle_confidence=self.config.settle_confidence,
+                    more_below=self.config.search_more_below,
                     steerer=self.steerer,
                     ref_features=self.kept.get(query),
                     **search,

@@ -48,6 +48,8 @@ def test_unavailable_without_weights(tmp_path):
         {"search_factor": 1.5},
         {"search_turns": 0},
         {"search_turns": 5},
+        {"search_more_below": 0},
+        {"search_more_below": 1.5},
         {"precision": "float16"},
     ):
         with pytest.raises(ConfigError):

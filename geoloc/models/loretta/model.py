@@ -3,6 +3,8 @@ match embedding → coarse warp/matchability → affine locator → affine warp 
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 from torch.profiler import record_function
@@ -42,6 +44,11 @@ SEARCH_STOP_CONFIDENCE = 0.3
 # exhaustive search whose affine lies beyond the fine stage's capture (16 px) of the true warp reached 0.131,
 # rounded up here
 SETTLE_CONFIDENCE = 0.14
+# at each search scale a pair runs the first of its ranked turns not localized yet, and the next ones only while
+# its best hypothesis is below this: the lower-ranked turns rarely win over one that already found the ground.
+# bench/turn_stop.py: on the 48 LEVIR-GM val pairs no pair's kept hypothesis changes at 0.06 or above (three at
+# 0.05); 0.08 leaves a margin
+MORE_BELOW = 0.08
 # resolution factor of the full-resolution search's orientation guess (see LorettaModel._search_full): on the 48
 # LEVIR-GM val pairs the guess at 0.5 was the finally kept turn as often as the first of the full-resolution
 # ranking (32 pairs, all 4 that reached the stop among them); at 0.25 in 28
@@ -244,6 +251,7 @@ class LorettaModel(nn.Module):
         settle_confidence: float | None = None,
         steerer: QuarterTurnSteerer | None = None,
         ref_features: dict | None = None,
+        more_below: float | None = None,
     ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
@@ -264,9 +272,11 @@ class LorettaModel(nn.Module):
         and once every pair has a hypothesis at :data:`SEARCH_STOP_CONFIDENCE` no further hypothesis is tried;
         a hypothesis at ``settle_confidence`` (default :data:`SETTLE_CONFIDENCE`) settles the pair's turn.
         ``search_turns`` < 4 (faster): only the first ``search_turns`` turns of that order run the localization
-        branch at each scale. ``steerer`` (the backbone's, geoloc.models.loretta.steerer): the turns are ranked
-        by descriptors steered from one backbone pass per scale, and the backbone runs only on the turns that are
-        localized; without it the backbone sees every turn.
+        branch at each scale; of those not localized yet, the second and later run only while the pair's best
+        confidence is below ``more_below`` (default :data:`MORE_BELOW`; 1 or more: always). ``steerer`` (the
+        backbone's, geoloc.models.loretta.steerer): the turns are ranked by descriptors steered from one backbone
+        pass per scale, and the backbone runs only on the turns that are localized; without it the backbone sees
+        every turn.
 
         ``turns`` / ``scales``: the search tries only these quarter turns of ``sensed`` / these of the
         ``search_scales`` (a caller that knows the orientation or the scale: one turn at one scale is one
@@ -298,8 +308,9 @@ class LorettaModel(nn.Module):
         scales = self.config.search_scales
         f_r = self._ref_features(ref, 1.0, bfloat16, ref_features)  # once for all hypotheses
         if search_factor == 1:
+            more = MORE_BELOW if more_below is None else more_below
             conf, runs, ran = self._search_full(
-                ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence, steerer, ref_features
+                ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence, steerer, ref_features, more
             )
             best = conf.masked_fill(~ran, -1.0).argmax(dim=1)
         else:
@@ -379,6 +390,7 @@ class LorettaModel(nn.Module):
         settle: float | None = None,
         steerer: QuarterTurnSteerer | None = None,
         ref_features: dict | None = None,
+        more_below: float = math.inf,
     ) -> tuple[torch.Tensor, dict, torch.Tensor]:
         """The search at full resolution → (confidences (B, 4·S), {hypothesis: localization outputs}, which
         hypotheses ran for each pair (B, 4·S) bool).
@@ -395,8 +407,9 @@ class LorettaModel(nn.Module):
         ``steerer`` a scale's ranking costs no backbone pass: the turns the backbone has not run on at that scale are
         ranked by descriptors steered from the first one it ran on, and since a turn it ran on would outrank
         steered ones by their error alone, the turns already localized at that scale are not ranked: ``turns`` of
-        the others run after them. ``allowed``
-        (quarter turns) and ``levels`` (indices of ``search_scales``, default all) bound the search; one allowed
+        the others run after them. At each scale a pair runs its second and later ranked turns not localized yet
+        only while its best confidence is below ``more_below`` (default: always). ``allowed`` (quarter turns) and
+        ``levels`` (indices of ``search_scales``, default all) bound the search; one allowed
         turn is settled from the start: it runs at each level in turn, until the stop. ``ref_features``: as
         in :meth:`predict` (the guess batch then holds only the sensed turns where it has the reference's)."""
         b = sensed.shape[0]
@@ -480,9 +493,13 @@ class LorettaModel(nn.Module):
             order = torch.tensor(allowed, device=f_r.device)[
                 torch.sort(rate, dim=1, descending=True, stable=True).indices[:, :ranked_here]
             ]
+            fresh = torch.zeros(b, dtype=torch.bool, device=f_r.device)  # a pair has localized a new turn here
             for rank in range(ranked_here):
-                for k in sorted(set(order[settled < 0, rank].tolist())):
-                    run(i, k, (order[:, rank] == k) & (settled < 0))
+                need = (settled < 0) & (~fresh | (conf.max(dim=1).values < more_below) | (more_below >= 1))
+                new = need & ~ran.gather(1, 4 * i + order[:, rank : rank + 1])[:, 0]
+                for k in sorted(set(order[need, rank].tolist())):
+                    run(i, k, (order[:, rank] == k) & need)
+                fresh |= new
                 if stopped():
                     return conf, runs, ran
         return conf, runs, ran

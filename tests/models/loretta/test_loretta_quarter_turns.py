@@ -138,7 +138,7 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
         stopped = model.predict(ref, sensed, localization_only=True)
         stop = model_module.SEARCH_STOP_CONFIDENCE
         monkeypatch.undo()
-        for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+        for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE", "MORE_BELOW"):
             monkeypatch.setattr(model_module, level, 2.0)  # no confidence reaches it
         full = model.predict(ref, sensed, localization_only=True)
         pruned = model.predict(ref, sensed, localization_only=True, search_turns=2)
@@ -220,7 +220,7 @@ def test_a_known_turn_and_scale_run_one_localization(s2_path, monkeypatch):
     ref, sensed, model = _turned_s2_pair(s2_path)
     passes = []
     forward = model.backbone.forward
-    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE", "MORE_BELOW"):
         monkeypatch.setattr(model_module, level, 2.0)  # no confidence reaches it
     with torch.inference_mode():
         full = model.predict(ref, sensed, localization_only=True)
@@ -248,7 +248,7 @@ def test_a_confident_turn_settles_the_orientation_and_the_scale_is_still_searche
     ref, sensed, model = _turned_s2_pair(s2_path)
     passes = []
     forward = model.backbone.forward
-    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE", "MORE_BELOW"):
         monkeypatch.setattr(model_module, level, 2.0)
     with torch.inference_mode():
         full = model.predict(ref, sensed, localization_only=True)
@@ -274,7 +274,7 @@ def test_a_steerer_ranks_the_turns_without_a_backbone_pass_per_turn(s2_path, mon
     ref, sensed, model = _turned_s2_pair(s2_path)
     steerer = load_steerer(STEERERS["xfeat"])
     forward = model.backbone.forward
-    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE", "MORE_BELOW"):
         monkeypatch.setattr(model_module, level, 2.0)
     out, passes = {}, {}
     with torch.inference_mode():
@@ -289,6 +289,42 @@ def test_a_steerer_ranks_the_turns_without_a_backbone_pass_per_turn(s2_path, mon
     assert sorted(passes["plain"]) == [(1, 3, 256, 256)] * 5 + [(5, 3, 128, 128)]
     assert sorted(passes["steered"]) == [(1, 3, 256, 256)] * 4 + [(5, 3, 128, 128)]
     assert (out["plain"]["localizations"], out["steered"]["localizations"]) == (4, 5)
+    for o in out.values():
+        assert int(o["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
+        assert torch.equal(o["affine"], full["affine"])
+
+
+def test_a_found_hypothesis_spares_the_lower_ranked_turns(s2_path, monkeypatch):
+    """On the real pair cancelled by 3 quarter turns, with the stop and the settling out of reach, ``search_turns=2``
+    and the shipped steerer: with ``more_below`` under the orientation guess's confidence each scale localizes only
+    the first of its ranked turns not localized yet (three localizations and one full-resolution backbone pass
+    fewer than the five of the unrestricted search), and both keep the exhaustive search's turn and affine; above
+    every confidence (or at 1) every ranked turn runs."""
+    from geoloc.aligners.loretta import STEERERS
+    from geoloc.models.loretta import model as model_module
+    from geoloc.models.loretta.steerer import load_steerer
+
+    ref, sensed, model = _turned_s2_pair(s2_path)
+    steerer = load_steerer(STEERERS["xfeat"])
+    forward = model.backbone.forward
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+        monkeypatch.setattr(model_module, level, 2.0)
+    with torch.inference_mode():
+        full = model.predict(ref, sensed, localization_only=True, more_below=1.0)
+        guess = float(full["turn_confidence"][0, 3])
+        out, passes = {}, {}
+        for name, level in (("spared", 0.5 * guess), ("every", 1.0)):
+            seen = passes[name] = []
+            monkeypatch.setattr(
+                model.backbone, "forward", lambda x, seen=seen: seen.append(tuple(x.shape)) or forward(x)
+            )
+            out[name] = model.predict(
+                ref, sensed, localization_only=True, search_turns=2, steerer=steerer, more_below=level
+            )
+            monkeypatch.setattr(model.backbone, "forward", forward)
+    assert (out["spared"]["localizations"], out["every"]["localizations"]) == (3, 5)
+    assert sorted(passes["spared"]) == [(1, 3, 256, 256)] * 3 + [(5, 3, 128, 128)]
+    assert sorted(passes["every"]) == [(1, 3, 256, 256)] * 4 + [(5, 3, 128, 128)]
     for o in out.values():
         assert int(o["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
         assert torch.equal(o["affine"], full["affine"])
