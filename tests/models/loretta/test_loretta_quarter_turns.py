@@ -328,3 +328,32 @@ def test_a_found_hypothesis_spares_the_lower_ranked_turns(s2_path, monkeypatch):
     for o in out.values():
         assert int(o["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
         assert torch.equal(o["affine"], full["affine"])
+
+
+def test_a_batch_spares_turns_per_pair_as_each_pair_alone(s2_path, monkeypatch):
+    """Two real pairs in one batch (the ground turned 110° and by one quarter turn), the stop and the settling out
+    of reach, ``more_below`` between their best confidences: each pair runs the hypotheses it runs alone (three for
+    the more confident, all eight for the other) and keeps the same turn and affine."""
+    from geoloc.aligners.loretta import STEERERS
+    from geoloc.models.loretta import model as model_module
+    from geoloc.models.loretta.steerer import load_steerer
+
+    ref, sensed, model = _turned_s2_pair(s2_path)
+    steerer = load_steerer(STEERERS["xfeat"])
+    for level in ("SEARCH_STOP_CONFIDENCE", "SETTLE_CONFIDENCE"):
+        monkeypatch.setattr(model_module, level, 2.0)
+    pairs = (sensed, turn_image(ref, 1))
+    with torch.inference_mode():
+        best = [
+            float(model.predict(ref, s, localization_only=True, more_below=1.0)["turn_confidence"].max()) for s in pairs
+        ]
+        level = sum(best) / 2
+        alone = [model.predict(ref, s, localization_only=True, steerer=steerer, more_below=level) for s in pairs]
+        both = model.predict(
+            torch.cat([ref, ref]), torch.cat(pairs), localization_only=True, steerer=steerer, more_below=level
+        )
+    assert sorted(o["localizations"] for o in alone) == [3, 8]
+    for i, o in enumerate(alone):
+        assert int(both["quarter_turns"][i]) == int(o["quarter_turns"][0]) == 3
+        assert torch.equal(both["turn_confidence"][i] > 0, o["turn_confidence"][0] > 0)
+        assert torch.allclose(both["affine"][i], o["affine"][0], atol=1e-5)
