@@ -278,8 +278,10 @@ class LorettaAligner(Aligner):
                 require_onnxruntime()
             except GeolocError as exc:
                 return Availability(False, f"{exc.message}: {exc.hint}")
+        from geoloc.models.loretta.config import XFEAT_BACKBONES
+
         xfeat = weights_path("xfeat")
-        if backbone == "xfeat" and (xfeat is None or not xfeat.is_file()):
+        if backbone in XFEAT_BACKBONES and (xfeat is None or not xfeat.is_file()):
             return Availability(False, f"this checkpoint runs on XFeat features: {EXTRA_HINT}")
         if cfg.steer_turns and backbone in STEERERS and not STEERERS[backbone].is_file():
             return Availability(False, f"steerer not found at {STEERERS[backbone]}; set steer_turns = false")

@@ -3,10 +3,10 @@
 Only the backbone runs here. The Transformer with the correlation and heads exports as well (outputs within 3e-5
 of torch's) but ONNX Runtime ran it no faster than torch on a CPU (126 against 127 ms for a 512² pair, one
 thread), and the affine locator's sampled consensus stays in torch. The exported graph has a fixed image size and
-a free batch axis; the file is keyed by a hash of the backbone's parameters, its input channels and that size
-(``<cache>/onnx/loretta-backbone-<hash>-<C>x<H>x<W>.onnx``, the cache being ``$GEOLOC_CACHE`` or
-``~/.cache/geoloc``), so changed weights never reuse an old export. bfloat16 autocast does not apply: the graph
-runs in float32.
+a free batch axis; the file is keyed by a hash of the backbone's parameters (and its ``graph_variant``, where
+it has one), its input channels and that size (``<cache>/onnx/loretta-backbone-<hash>-<C>x<H>x<W>.onnx``, the
+cache being ``$GEOLOC_CACHE`` or ``~/.cache/geoloc``), so changed weights never reuse an old export. bfloat16
+autocast does not apply: the graph runs in float32.
 """
 
 from __future__ import annotations
@@ -78,7 +78,9 @@ class OrtBackbone(nn.Module):
         self.torch_backbone = backbone.eval()
         self.out_channels = backbone.out_channels
         self.threads = threads
-        self.key = parameters_hash(backbone)
+        # backbones that share parameters but not their graph (``xfeat`` and ``xfeat-grid16``) differ by variant
+        variant = getattr(backbone, "graph_variant", "")
+        self.key = parameters_hash(backbone) + (f"-{variant}" if variant else "")
         self.channels = 1 if getattr(backbone, "channel_mean_input", False) else 3
         self.folder = Path(cache_dir) if cache_dir is not None else user_cache_dir() / "onnx"
         self.sessions: dict[tuple[int, int], object] = {}

@@ -194,3 +194,36 @@ def test_correlation_logits_are_the_documented_sums(prior):
     nm = (a @ corr.no_match)[..., None] * scale + corr.no_match_bias
     assert logits.shape == (2, 5, 8)
     assert torch.allclose(logits, torch.cat([sim, nm], dim=-1), atol=1e-5)
+
+
+def test_xfeat_grid16_fuses_at_the_token_grid_on_a_real_image(s2_path):
+    """``xfeat-grid16``: XFeat's fusion block on the 1/8 features pooled 2×2 plus the 1/16 ones plus the 1/32 ones
+    upsampled once, normalized: unit descriptors on the same H/16 × W/16 grid as ``xfeat``'s, computed as documented
+    from the network's own blocks, and not ``xfeat``'s descriptors (a model trained on one needs training for the
+    other)."""
+    pytest.importorskip("kornia")
+    import torch.nn.functional as F
+
+    from geoloc.georef.raster import GeoRaster
+    from geoloc.imaging import prepare_image
+    from geoloc.models.loretta import preset
+    from geoloc.models.loretta.backbones import build_backbone
+
+    img = prepare_image(GeoRaster.open(s2_path).crop(600, 500, 256, 256)).image
+    x = torch.from_numpy(np.repeat(img[None], 3, 0)).float()[None] / 255
+    plain = build_backbone(preset("loretta-xs")).eval()
+    grid = build_backbone(preset("loretta-xs-grid16")).eval()
+    assert preset("loretta-xs-grid16").to_dict() == preset("loretta-xs", backbone="xfeat-grid16").to_dict()
+    assert grid.graph_variant == "grid16" and plain.graph_variant == ""
+    with torch.no_grad():
+        got, other = grid(x), plain(x)
+        net = grid.net
+        g = net.norm(x.mean(dim=1, keepdim=True))
+        x3 = net.block3(net.block2(net.block1(g) + net.skip1(g)))
+        x4 = net.block4(x3)
+        up = F.interpolate(net.block5(x4), x4.shape[-2:], mode="bilinear", align_corners=False)
+        expect = F.normalize(net.block_fusion(F.avg_pool2d(x3, 2) + x4 + up), dim=1)
+    assert got.shape == other.shape == (1, 64, 16, 16)
+    assert torch.allclose(got.norm(dim=1), torch.ones(1, 16, 16), atol=1e-5)
+    assert (got - expect).abs().max() < 1e-5
+    assert (got * other).sum(dim=1).mean() < 0.99

@@ -98,6 +98,25 @@ def test_backbone_matches_torch_and_export_is_cached(xfeat, tmp_path, monkeypatc
 
 
 @needs_ort
+def test_the_grid16_graph_is_its_own_export(xfeat, tmp_path):
+    """``xfeat-grid16`` has XFeat's parameters but another graph: its export has its own file and ONNX Runtime
+    gives its descriptors, not those of a cached ``xfeat`` export."""
+    from geoloc.models.loretta.backbones import XFeatBackbone
+    from geoloc.models.loretta.onnx_runtime import OrtBackbone
+
+    grid = XFeatBackbone(allow_random=True, grid16=True).eval()
+    grid.load_state_dict(xfeat.state_dict())
+    img = torch.rand(1, 3, 64, 96)
+    with torch.inference_mode():
+        plain = OrtBackbone(xfeat, threads=1, cache_dir=tmp_path)(img)
+        got = OrtBackbone(grid, threads=1, cache_dir=tmp_path)(img)
+        expect = grid(img)
+    keys = OrtBackbone(xfeat, cache_dir=tmp_path).key, OrtBackbone(grid, cache_dir=tmp_path).key
+    assert keys[1] == f"{keys[0]}-grid16" and len(list(tmp_path.iterdir())) == 2
+    assert torch.allclose(got, expect, atol=1e-4) and not torch.allclose(got, plain, atol=1e-2)
+
+
+@needs_ort
 def test_backbones_on_several_threads_export_one_at_a_time(xfeat, tmp_path):
     """Items on threads each build their own aligner: on an empty cache their first passes all export, and
     torch's exporter refuses an export while another one runs."""
