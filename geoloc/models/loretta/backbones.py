@@ -339,8 +339,9 @@ class XFeatBackbone(nn.Module):
 
     ``grid16`` (the ``xfeat-grid16`` backbone): XFeat's fusion block runs at the token grid instead, on the 1/8
     features pooled 2×2 plus the 1/16 ones plus the 1/32 ones upsampled once, and its output is normalized: a third
-    less time on a CPU, and descriptors whose nearest neighbours find the true token more often (docs/benchmarks.md,
-    "LoRetta training: backbones and the feature cache"). Models trained on ``xfeat`` need training again for it.
+    less time on a CPU and nearest neighbours that find the true token more often, but a model trained on it loses
+    across spectral bands (docs/benchmarks.md, "LoRetta training: backbones and the feature cache"). Models trained
+    on ``xfeat`` need training again for it.
     """
 
     out_channels = 64

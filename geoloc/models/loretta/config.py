@@ -119,8 +119,9 @@ PRESETS: dict[str, dict] = {
     # learns its correction to the descriptor prior from them, and a localization pass costs the heads and the
     # affine instead of 2,048 tokens of global attention
     "loretta-xs": {**_LORETTA_S, "n_context_layers": 0, "n_global_layers": 0},
-    # loretta-xs on the xfeat-grid16 backbone (XFeat's fusion block at the token grid: a third less backbone time);
-    # trained with `geoloc train --preset loretta-xs-cpu --set model_preset=loretta-xs-grid16`
+    # loretta-xs on the xfeat-grid16 backbone (XFeat's fusion block at the token grid: a third less backbone time,
+    # less accurate across spectral bands); trained with `geoloc train --preset loretta-xs-cpu --set
+    # model_preset=loretta-xs-grid16`
     "loretta-xs-grid16": {**_LORETTA_S, "n_context_layers": 0, "n_global_layers": 0, "backbone": "xfeat-grid16"},
     "loretta-s-scratch": {},
     "loretta-l": {
