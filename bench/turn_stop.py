@@ -49,18 +49,16 @@ def main() -> None:
         q, r = _to_tensor(p.ref, size), _to_tensor(p.sen, size)
         with torch.inference_mode():
             kept = {}
-            for level in [2.0, *levels]:  # 2.0: no confidence reaches it, every ranked turn runs
+            for level in [1.0, *levels]:  # 1: every ranked turn runs
                 out = model.predict(
                     q, r, True, search_turns=al.config.search_turns, steerer=al.steerer, more_below=level
                 )
                 kept[level] = (int(out["quarter_turns"][0]), float(out["search_scale"][0]))
             for level in levels:
-                changed[level] += kept[level] != kept[2.0]
+                changed[level] += kept[level] != kept[1.0]
             stop, model_module.SEARCH_STOP_CONFIDENCE = model_module.SEARCH_STOP_CONFIDENCE, 2.0
             try:  # the exhaustive search: every hypothesis, nothing stops or settles
-                _, runs, _ = model._search_full(
-                    q, model._features(q, al.bfloat16), r, 4, al.bfloat16, settle=2.0, more_below=2.0
-                )
+                _, runs, _ = model._search_full(q, model._features(q, al.bfloat16), r, 4, al.bfloat16, settle=2.0)
             finally:
                 model_module.SEARCH_STOP_CONFIDENCE = stop
         h, w = p.ref.shape[:2]

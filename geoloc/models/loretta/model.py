@@ -309,6 +309,7 @@ class LorettaModel(nn.Module):
         f_r = self._ref_features(ref, 1.0, bfloat16, ref_features)  # once for all hypotheses
         if search_factor == 1:
             more = MORE_BELOW if more_below is None else more_below
+            more = math.inf if more >= 1 else more  # 1 or more: every ranked turn (a confidence is not bounded by 1)
             conf, runs, ran = self._search_full(
                 ref, f_r, sensed, search_turns, bfloat16, *allowed, settle_confidence, steerer, ref_features, more
             )
@@ -495,7 +496,7 @@ class LorettaModel(nn.Module):
             ]
             fresh = torch.zeros(b, dtype=torch.bool, device=f_r.device)  # a pair has localized a new turn here
             for rank in range(ranked_here):
-                need = (settled < 0) & (~fresh | (conf.max(dim=1).values < more_below) | (more_below >= 1))
+                need = (settled < 0) & (~fresh | (conf.max(dim=1).values < more_below))
                 new = need & ~ran.gather(1, 4 * i + order[:, rank : rank + 1])[:, 0]
                 for k in sorted(set(order[need, rank].tolist())):
                     run(i, k, (order[:, rank] == k) & need)
