@@ -16,7 +16,9 @@ pair, so every variant meets the same machine load. Per variant:
   (``loretta.backbone``, ``loretta.transformer``, ``loretta.heads``, ``loretta.affine``,
   ``loretta.search.mutual_rate``) summed per pair (the profiler's own overhead included), and
   ``localizations`` the localization passes the quarter-turn and scale search ran per pair;
-- ``auc`` / ``pck1`` / ``failed``: the benchmark's scoring (``geoloc.evaluation.runner``) of the same calls.
+- ``auc`` / ``pck1`` / ``failed``: the benchmark's scoring (``geoloc.evaluation.runner``) of the same calls, and
+  ``auc_by_source`` the AUC over each source's pairs (the generator's sensor and band pairs: a change that holds
+  the mean can still lose one modality, such as the NIR pairs).
 
 ``--known-pose``: every loretta variant is told each pair's true orientation and scale (from the pair's dense
 ground truth: the least-squares affine of the warp), ``LorettaAligner.at_known_pose``, so it runs one localization
@@ -115,6 +117,19 @@ def posed(aligner, pair, known: bool):
     return aligner.at_known_pose(*true_pose(pair)) if known and aligner.name == "loretta" else aligner
 
 
+def auc_by_source(results) -> dict:
+    """{source: AUC} over the ``PairResult`` s of one method, by the pairs' ``source`` (sorted)."""
+    from geoloc.evaluation.runner import summarize
+
+    groups: dict = {}
+    for r in results:
+        groups.setdefault(r.meta.get("source"), []).append(r)
+    return {
+        str(src): round(next(iter(summarize(rows)["methods"].values()))["auc"], 2)
+        for src, rows in sorted(groups.items(), key=lambda kv: str(kv[0]))
+    }
+
+
 def profile(aligner, pairs, known: bool = False) -> dict:
     """ms per pair of each model stage label over one pass of ``aligner`` on ``pairs`` under torch.profiler."""
     from torch.profiler import ProfilerActivity
@@ -189,6 +204,7 @@ def main(argv=None) -> int:
             "ms_per_pair_mean": round(statistics.mean(ms), 1),
             "stages_ms": stages,
             "auc": round(summary[name]["auc"], 2),
+            "auc_by_source": auc_by_source([r for r, *_ in res]),
             "pck1": round(summary[name]["pck"]["1"], 2),
             "failed": summary[name]["failed"],
             "matches_median": int(statistics.median(r.n_matches for r, *_ in res)),
