@@ -22,12 +22,15 @@ install: $(STAMP)
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 
-# pip byte-compiles the installed files one at a time; compileall does it on every core, in a third less time.
-# Files that do not compile on this Python (a package's tests for newer versions) are skipped, as pip skips them.
+# Nothing is byte-compiled at install (pip --no-compile): Python writes the bytecode of each module as it first
+# imports it, even where the environment says not to, since a run imports about a fifth of what is installed and
+# compiling all of it up front costs half a minute; without written bytecode every run would compile its imports
+# anew. The bytecode goes into .venv and the source tree's __pycache__ folders (ignored by git).
+unexport PYTHONDONTWRITEBYTECODE
+
 $(STAMP): | $(PY)
 	$(PY) -m pip install --disable-pip-version-check -q --no-compile -c constraints.txt -e '.[$(EXTRAS)]'
 	$(if $(NODEPS),$(PY) -m pip install --disable-pip-version-check -q --no-compile -c constraints.txt --no-deps $(NODEPS))
-	$(PY) -m compileall -qq -j 0 "$$($(PY) -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" || true
 	rm -f $(VENV)/.geoloc-install-*
 	touch $@
 
