@@ -117,19 +117,6 @@ def posed(aligner, pair, known: bool):
     return aligner.at_known_pose(*true_pose(pair)) if known and aligner.name == "loretta" else aligner
 
 
-def auc_by_source(results) -> dict:
-    """{source: AUC} over the ``PairResult`` s of one method, by the pairs' ``source`` (sorted)."""
-    from geoloc.evaluation.runner import summarize
-
-    groups: dict = {}
-    for r in results:
-        groups.setdefault(r.meta.get("source"), []).append(r)
-    return {
-        str(src): round(next(iter(summarize(rows)["methods"].values()))["auc"], 2)
-        for src, rows in sorted(groups.items(), key=lambda kv: str(kv[0]))
-    }
-
-
 def profile(aligner, pairs, known: bool = False) -> dict:
     """ms per pair of each model stage label over one pass of ``aligner`` on ``pairs`` under torch.profiler."""
     from torch.profiler import ProfilerActivity
@@ -188,7 +175,8 @@ def main(argv=None) -> int:
             stages = {k: 1000 * v for k, v in c.timing.items() if isinstance(v, float) and k != "total"}
             rows[name].append((result, stages, 1000 * estimator, c.timing.get("localizations")))
         print(f"pair {i + 1}/{n}", file=sys.stderr)
-    summary = summarize([r for name in rows for r, *_ in rows[name]])["methods"]
+    scored = summarize([r for name in rows for r, *_ in rows[name]])
+    summary = scored["methods"]
     out = {}
     for (name, al, cfg), a in zip(variants, aligners.values()):
         res = rows[name]
@@ -204,7 +192,7 @@ def main(argv=None) -> int:
             "ms_per_pair_mean": round(statistics.mean(ms), 1),
             "stages_ms": stages,
             "auc": round(summary[name]["auc"], 2),
-            "auc_by_source": auc_by_source([r for r, *_ in res]),
+            "auc_by_source": {src: round(per[name]["auc"], 2) for src, per in scored["by_source"].items()},
             "pck1": round(summary[name]["pck"]["1"], 2),
             "failed": summary[name]["failed"],
             "matches_median": int(statistics.median(r.n_matches for r, *_ in res)),

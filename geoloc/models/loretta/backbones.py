@@ -350,7 +350,6 @@ class XFeatBackbone(nn.Module):
     def __init__(self, allow_random: bool = False, grid16: bool = False):
         super().__init__()
         self.grid16 = grid16
-        self.graph_variant = "grid16" if grid16 else ""  # the same parameters, another graph (onnx_runtime)
         try:
             from kornia.feature.xfeat import XFeatModel
         except ImportError as exc:
@@ -366,6 +365,11 @@ class XFeatBackbone(nn.Module):
                 hint=weights.EXTRA_HINT,
             )
         _fuse_batch_norms(self.net.eval())
+
+    @property
+    def graph_variant(self) -> str:
+        """``grid16`` or empty: the same parameters, another graph (onnx_runtime keys its exports by it)."""
+        return "grid16" if self.grid16 else ""
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         H, W = img.shape[-2:]
