@@ -1,9 +1,10 @@
 """Where a pair's time goes: per-stage milliseconds of loretta and sift on the same LEVIR-GM-protocol pairs.
 
-    .venv/bin/python bench/speed.py [--data DIR] [--pairs 20] [--split test] [--threads 1]
+    .venv/bin/python bench/speed.py [--data DIR] [--pairs N] [--split test] [--threads 1]
                                     [--variant NAME=ALIGNER[:KEY=VALUE[,KEY=VALUE…]]] …
 
-Without ``--data``, ``--pairs`` test pairs are generated with the project's own LEVIR-GM generator
+``--pairs``: the first N pairs of ``--data``'s split (default: all of them). Without ``--data``, ``--pairs``
+(default 20) test pairs are generated with the project's own LEVIR-GM generator
 (``geoloc.levirgm.make.make_dataset``, seed 0) into a temporary folder. The variants (default: ``loretta`` and
 ``sift`` with their default configs; ``--variant fast=loretta:search_turns=1`` adds one) run interleaved, pair by
 pair, so every variant meets the same machine load. Per variant:
@@ -38,6 +39,7 @@ import tempfile
 import time
 from pathlib import Path
 
+GENERATED_PAIRS = 20  # test pairs made without --data
 MODEL_STAGES = (
     "loretta.backbone",
     "loretta.transformer",
@@ -84,9 +86,9 @@ def dataset(args, tmp: str):
     root = args.data
     if root is None:
         root = Path(tmp) / "levirgm"
-        make_dataset(root, SplitPlan(n_train=0, n_val=0, n_test=args.pairs))
+        make_dataset(root, SplitPlan(n_train=0, n_val=0, n_test=args.pairs or GENERATED_PAIRS))
     ds = LevirGMDataset(root, args.split)
-    return ds, min(args.pairs, len(ds))
+    return ds, len(ds) if args.pairs is None else min(args.pairs, len(ds))
 
 
 def decode(ds, i: int) -> float:
@@ -133,7 +135,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=None, help="a LEVIR-GM folder (default: generate --pairs pairs)")
     ap.add_argument("--split", default="test")
-    ap.add_argument("--pairs", type=int, default=20)
+    ap.add_argument(
+        "--pairs",
+        type=int,
+        default=None,
+        help=f"the first N pairs (default: all of --data's split; {GENERATED_PAIRS} generated without it)",
+    )
     ap.add_argument("--threads", type=int, default=0, help="torch and OpenCV threads (0: their defaults)")
     ap.add_argument("--variant", action="append", default=[], help="NAME=ALIGNER[:KEY=VALUE,...] (repeatable)")
     ap.add_argument("--no-profile", action="store_true", help="skip the torch.profiler pass")
