@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/int8.py --calibration CAL [bench/speed.py's options]
 
-Each backbone graph the aligner exports (one per image size) is quantized statically before its session opens:
+Each backbone graph the aligner exports (one per image size) is quantized statically before ONNX Runtime loads it:
 QDQ format, int8 weights per output channel, uint8 activations, ranges from the min and max over the first 32
 PNGs of ``CAL`` (a LEVIR-GM folder that does not hold the scored pairs, e.g. ``geoloc levirgm make --out CAL
 --n-train 0 --n-val 16 --n-test 0 --seed 7``), each resized to that size and reduced to its channel mean, as the

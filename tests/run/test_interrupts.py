@@ -15,6 +15,15 @@ from geoloc.run.loop import RunOptions, run_job
 from tests.run.test_loop import LOGS, _job
 
 
+@pytest.fixture(autouse=True)
+def python_sigint_handler():
+    """Python's own SIGINT handler for each test: a process started with SIGINT ignored (a shell's background
+    job, nohup) keeps it ignored, and these tests are about the handler a terminal's Ctrl-C meets."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 def test_a_signal_inside_the_block_is_raised_when_the_block_ends():
     done = []
     with pytest.raises(KeyboardInterrupt):
