@@ -25,15 +25,18 @@ CALIBRATION_IMAGES = 32
 
 
 def calibration_inputs(folder: Path, hw: tuple[int, int]) -> list[dict]:
-    """The backbone's inputs from ``folder``'s first PNGs at size ``hw``: (1, 1, H, W) float32 channel means, [0, 1]."""
+    """The backbone's inputs from ``folder``'s first PNGs at size ``hw``, resized as the aligner resizes its images:
+    (1, 1, H, W) float32 channel means in [0, 1]."""
+    from geoloc.aligners.loretta import _to_tensor
+    from geoloc.models.loretta.backbones import channel_mean
+
     files = sorted(folder.rglob("*.png"))[:CALIBRATION_IMAGES]
     if not files:
         raise SystemExit(f"no PNG images under {folder}")
-    inputs = []
-    for f in files:
-        rgb = np.asarray(Image.open(f).convert("RGB").resize((hw[1], hw[0]), Image.BILINEAR), dtype=np.float32)
-        inputs.append({"image": (rgb.mean(-1) / 255.0)[None, None].astype(np.float32)})
-    return inputs
+    return [
+        {"image": channel_mean(_to_tensor(np.asarray(Image.open(f).convert("RGB")), (hw[1], hw[0]))).numpy()}
+        for f in files
+    ]
 
 
 def quantize_exports(calibration: Path, out: Path) -> None:
