@@ -32,8 +32,8 @@ DEFAULT_WEIGHTS = {"xfeat": SHIPPED["loretta-xs"], "dinov3-vitl16": DATA_DIR / "
 STEERERS = {"xfeat": DATA_DIR / "xfeat-steerer.pt"}
 SAMPLINGS = ("matchability", "uniform")
 REGISTRATIONS = ("fine", "learned", "learned+fine")
-PRECISIONS = ("auto", "float32", "bfloat16")
-RUNTIMES = ("auto", "torch", "onnx")
+PRECISIONS = ("float32", "bfloat16")
+RUNTIMES = ("auto", "torch", "onnx", "openvino")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,13 +62,17 @@ class LorettaAlignerConfig(FrozenConfig):
     turn (the other turns are not tried; None: the model's ``SETTLE_CONFIDENCE``, from bench/turn_stop.py; 1:
     never); ``search_more_below``: at each search scale a pair localizes the first of its ranked turns not localized
     yet, and the next ones only while its best confidence is below this (None: the model's ``MORE_BELOW``, from
-    bench/turn_stop.py; 1: always); ``precision``: ``bfloat16`` runs the backbone and the Transformer under bfloat16
-    autocast (everything after them stays float32), ``float32`` does not, ``auto`` (default) takes bfloat16 on a CPU
-    with AMX tiles, where it is faster, and float32 anywhere else; ``runtime``: ``onnx`` (CPU only, the ``onnx``
-    extra): the backbone runs on ONNX Runtime, exported once per input size into the user cache
-    (geoloc.models.loretta.onnx_runtime), in float32 whatever ``precision`` says; ``torch``: on torch; ``auto``
-    (default): ONNX Runtime where it is installed and the backbone runs in float32 on the CPU (there it is 1.3×
-    faster than torch), torch anywhere else; ``kept_queries``: the query images whose backbone descriptors the
+    bench/turn_stop.py; 1: always); ``precision``: ``float32`` (default) or ``bfloat16``: the backbone in
+    bfloat16 (on OpenVINO its CPU plugin's inference precision, on torch autocast) and the Transformer under bfloat16
+    autocast,
+    everything after them in float32; faster where the CPU computes bfloat16 (AVX-512 BF16 or AMX: XFeat 2.4×
+    on OpenVINO), but the search's decisions move with the descriptors, and the cross-band pairs lose the most
+    (docs/benchmarks.md); ``runtime``: where the backbone runs: ``onnx`` (CPU only, the ``onnx`` extra) on ONNX
+    Runtime, in float32 whatever ``precision`` says, ``openvino`` (CPU only, the ``openvino`` extra) on
+    OpenVINO, both on the backbone's ONNX export, made once per input size in the user cache
+    (geoloc.models.loretta.onnx_runtime), ``torch`` on torch; ``auto`` (default): on the CPU in float32 ONNX
+    Runtime where it is installed (1.3× faster than torch there), in bfloat16 OpenVINO where it is installed,
+    torch anywhere else; ``kept_queries``: the query images whose backbone descriptors the
     aligner keeps, so that one that comes again (a photo against each of its candidates, a frame through the loretta
     entries of a cascade) skips the backbone's passes on it, with the same outputs (0: none kept, every call costs
     what a query seen once costs)."""
@@ -88,7 +92,7 @@ class LorettaAlignerConfig(FrozenConfig):
     steer_turns: bool = True
     settle_confidence: float | None = None
     search_more_below: float | None = None
-    precision: str = "auto"
+    precision: str = "float32"
     runtime: str = "auto"
     kept_queries: int = 4
 
@@ -231,15 +235,6 @@ class _KeptDescriptors:
             return kept
 
 
-def _amx_cpu(device: str) -> bool:
-    """``device`` is the CPU and it has AMX tiles (bfloat16 matrix units that oneDNN uses for convolutions and
-    matrix products)."""
-    import torch
-
-    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private in torch 2.x: absent means unknown
-    return device == "cpu" and probe is not None and bool(probe())
-
-
 def _lookup(mask: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """mask (H, W) bool at points (N, 2); False outside the image."""
     h, w = mask.shape
@@ -271,11 +266,12 @@ class LorettaAligner(Aligner):
             backbone = read_checkpoint(path)["config"].get("backbone")
         except GeolocError as exc:
             return Availability(False, exc.message)
-        if cfg.runtime == "onnx":
+        if cfg.runtime in ("onnx", "openvino"):
             from geoloc.models.loretta.onnx_runtime import require_onnxruntime
+            from geoloc.models.loretta.openvino_runtime import require_openvino
 
             try:
-                require_onnxruntime()
+                (require_onnxruntime if cfg.runtime == "onnx" else require_openvino)()
             except GeolocError as exc:
                 return Availability(False, f"{exc.message}: {exc.hint}")
         from geoloc.models.loretta.config import XFEAT_BACKBONES
@@ -302,22 +298,33 @@ class LorettaAligner(Aligner):
             from geoloc.models.loretta.steerer import load_steerer
 
             self.steerer = load_steerer(STEERERS[held]).to(self.device)
-        precision = self.config.precision
-        self.bfloat16 = precision == "bfloat16" or (precision == "auto" and _amx_cpu(self.device))
-        if self.config.runtime == "onnx" and self.device != "cpu":
-            raise ConfigError(f'runtime = "onnx" runs on the CPU, not {self.device}', hint='use runtime = "torch"')
-        if self._runtime() == "onnx":
+        if self.config.runtime in ("onnx", "openvino") and self.device != "cpu":
+            raise ConfigError(
+                f"runtime = {self.config.runtime!r} runs on the CPU, not {self.device}", hint='use runtime = "torch"'
+            )
+        runtime = self._runtime()
+        self.bfloat16 = self.config.precision == "bfloat16"
+        if runtime == "onnx":
             from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
             self.model.backbone = OrtBackbone(self.model.backbone, self.config.threads)
+        elif runtime == "openvino":
+            from geoloc.models.loretta.openvino_runtime import OvBackbone
+
+            self.model.backbone = OvBackbone(self.model.backbone, self.config.threads, bfloat16=self.bfloat16)
 
     def _runtime(self) -> str:
         """The runtime the backbone runs on: ``runtime``, with ``auto`` resolved (see the config)."""
         if self.config.runtime != "auto":
             return self.config.runtime
+        if self.device != "cpu":
+            return "torch"
         from geoloc.models.loretta.onnx_runtime import onnxruntime_installed
+        from geoloc.models.loretta.openvino_runtime import openvino_installed
 
-        return "onnx" if self.device == "cpu" and not self.bfloat16 and onnxruntime_installed() else "torch"
+        if self.config.precision == "bfloat16":
+            return "openvino" if openvino_installed() else "torch"
+        return "onnx" if onnxruntime_installed() else "torch"
 
     @property
     def rotation_period_deg(self) -> float:

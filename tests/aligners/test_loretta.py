@@ -67,14 +67,12 @@ def test_weights_name_a_shipped_model_or_a_path(weights):
     assert LorettaAligner().model.config.n_global_layers == 0
 
 
-def test_precision_picks_bfloat16_only_where_asked_or_on_an_amx_cpu(weights, monkeypatch):
-    from geoloc.aligners import loretta as module
-
-    assert not LorettaAligner({"weights": weights, "precision": "float32"}).bfloat16
+def test_precision_is_float32_unless_bfloat16_is_asked(weights):
+    assert LorettaAligner.Config().precision == "float32"
+    assert not LorettaAligner({"weights": weights}).bfloat16
     assert LorettaAligner({"weights": weights, "precision": "bfloat16"}).bfloat16
-    for amx in (True, False):
-        monkeypatch.setattr(module, "_amx_cpu", lambda device, amx=amx: amx)
-        assert LorettaAligner({"weights": weights}).bfloat16 is amx
+    with pytest.raises(ConfigError, match="precision"):
+        LorettaAligner.Config.from_dict({"precision": "auto"})
 
 
 def test_align_contract_and_frames(weights):

@@ -290,7 +290,8 @@ class LorettaModel(nn.Module):
 
         ``bfloat16``: the backbone and the Transformer run under bfloat16 autocast, everything after them in
         float32 (on a CPU with AMX, XFeat 1.3× and the Transformer 1.7× faster; the backbone's descriptors keep a
-        cosine above 0.999 with float32's).
+        cosine above 0.999 with float32's, but some searches decide otherwise, the cross-band pairs most:
+        docs/benchmarks.md).
 
         ``ref_features`` (models with ``quarter_turns``): a dict that keeps ``ref``'s backbone descriptors (by
         resolution and precision), filled on first use: a caller that passes the same dict with the same ``ref``

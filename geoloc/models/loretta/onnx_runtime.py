@@ -1,12 +1,13 @@
-"""The LoRetta backbone on ONNX Runtime: exported once per input size, cached outside the repository.
+"""The LoRetta backbone exported to ONNX, once per input size and cached outside the repository, and run on ONNX
+Runtime (here) or OpenVINO (geoloc.models.loretta.openvino_runtime).
 
-Only the backbone runs here. The Transformer with the correlation and heads exports as well (outputs within 3e-5
+Only the backbone runs there. The Transformer with the correlation and heads exports as well (outputs within 3e-5
 of torch's) but ONNX Runtime ran it no faster than torch on a CPU (126 against 127 ms for a 512² pair, one
 thread), and the affine locator's sampled consensus stays in torch. The exported graph has a fixed image size and
 a free batch axis; the file is keyed by a hash of the backbone's parameters (and its ``graph_variant``, where
 it has one), its input channels and that size (``<cache>/onnx/loretta-backbone-<hash>-<C>x<H>x<W>.onnx``, the
-cache being ``$GEOLOC_CACHE`` or ``~/.cache/geoloc``), so changed weights never reuse an old export. bfloat16
-autocast does not apply: the graph runs in float32.
+cache being ``$GEOLOC_CACHE`` or ``~/.cache/geoloc``), so changed weights never reuse an old export. ONNX Runtime
+runs the graph in float32 (bfloat16 autocast does not apply).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import threading
 import warnings
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -66,15 +68,15 @@ def parameters_hash(module: nn.Module) -> str:
     return h.hexdigest()[:16]
 
 
-class OrtBackbone(nn.Module):
-    """``backbone``'s forward on ONNX Runtime (one ``InferenceSession`` per input size, exported on first use); the same
-    ``out_channels``. ``threads``: ONNX Runtime's intra-op threads (None: torch's current number). A backbone that
-    sees only the channel mean of its image (``channel_mean_input``, XFeat) gets that one channel: the graph then
-    starts after the mean, and no copy of the three channels reaches ONNX Runtime."""
+class ExportedBackbone(nn.Module):
+    """``backbone``'s forward on a runtime that runs its ONNX export (one graph per input size, exported and opened on
+    first use); the same ``out_channels``. ``threads``: the runtime's intra-op threads (None: torch's current number).
+    A backbone that sees only the channel mean of its image (``channel_mean_input``, XFeat) gets that one channel: the
+    graph then starts after the mean, and no copy of the three channels reaches the runtime. Subclasses open a graph
+    (:meth:`_open`) and run what they opened on an image batch (:meth:`_run`)."""
 
     def __init__(self, backbone: nn.Module, threads: int | None = None, cache_dir: Path | None = None):
         super().__init__()
-        self.ort = require_onnxruntime()
         self.torch_backbone = backbone.eval()
         self.out_channels = backbone.out_channels
         self.threads = threads
@@ -122,21 +124,42 @@ class OrtBackbone(nn.Module):
         return str(path)
 
     def session(self, hw: tuple[int, int]):
+        """The runtime's opened graph for images of size ``hw``, exported and opened on first use."""
         if hw not in self.sessions:
             with _EXPORTING:
                 graph = self._graph(hw)
-            opts = self.ort.SessionOptions()
-            opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-            opts.intra_op_num_threads = self.threads or torch.get_num_threads()
-            opts.inter_op_num_threads = 1
-            # its workers otherwise spin between runs, on the cores the model's torch operations need next
-            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-            self.sessions[hw] = self.ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
+            self.sessions[hw] = self._open(graph)
         return self.sessions[hw]
+
+    def _open(self, graph: bytes | str):
+        raise NotImplementedError
+
+    def _run(self, session, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
 
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         hw = (int(img.shape[-2]), int(img.shape[-1]))
         x = img.detach().float().cpu()
         x = (channel_mean(x) if self.channels == 1 else x).contiguous().numpy()
-        (out,) = self.session(hw).run(None, {"image": x})
-        return torch.from_numpy(out).to(img.device)
+        return torch.from_numpy(self._run(self.session(hw), x)).to(img.device)
+
+
+class OrtBackbone(ExportedBackbone):
+    """The backbone on ONNX Runtime (CPU), in float32."""
+
+    def __init__(self, backbone: nn.Module, threads: int | None = None, cache_dir: Path | None = None):
+        self.ort = require_onnxruntime()
+        super().__init__(backbone, threads, cache_dir)
+
+    def _open(self, graph: bytes | str):
+        opts = self.ort.SessionOptions()
+        opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.intra_op_num_threads = self.threads or torch.get_num_threads()
+        opts.inter_op_num_threads = 1
+        # its workers otherwise spin between runs, on the cores the model's torch operations need next
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        return self.ort.InferenceSession(graph, opts, providers=["CPUExecutionProvider"])
+
+    def _run(self, session, x: np.ndarray) -> np.ndarray:
+        (out,) = session.run(None, {"image": x})
+        return out

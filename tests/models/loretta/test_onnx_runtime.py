@@ -44,24 +44,25 @@ def test_missing_onnxruntime_is_one_line_error(monkeypatch):
 def test_auto_runtime_takes_onnx_only_where_installed_and_float32_on_the_cpu(monkeypatch):
     from geoloc.aligners import loretta as module
     from geoloc.aligners.registry import available
-    from geoloc.models.loretta import onnx_runtime
+    from geoloc.models.loretta import onnx_runtime, openvino_runtime
 
     if not available("loretta"):
         pytest.skip(available("loretta").reason)
     assert module.LorettaAlignerConfig().runtime == "auto"
     al = module.LorettaAligner({"runtime": "torch"})
-    for installed, bfloat16, device, expect in (
-        (True, False, "cpu", "onnx"),
-        (False, False, "cpu", "torch"),
-        (True, True, "cpu", "torch"),  # AMX: torch's bfloat16 backbone, which ONNX Runtime would run in float32
-        (True, False, "cuda", "torch"),
+    monkeypatch.setattr(openvino_runtime, "openvino_installed", lambda: False)
+    for installed, precision, device, expect in (
+        (True, "float32", "cpu", "onnx"),
+        (False, "float32", "cpu", "torch"),
+        (True, "bfloat16", "cpu", "torch"),  # ONNX Runtime would run it in float32
+        (True, "float32", "cuda", "torch"),
     ):
         monkeypatch.setattr(onnx_runtime, "onnxruntime_installed", lambda installed=installed: installed)
-        al.bfloat16, al.device = bfloat16, device
-        assert module.LorettaAligner._runtime(al) == "torch"  # an explicit runtime is kept
-        al.config = module.LorettaAlignerConfig(runtime="auto")
+        al.device = device
+        al.config = module.LorettaAlignerConfig(runtime="torch", precision=precision)
+        assert al._runtime() == "torch"  # an explicit runtime is kept
+        al.config = module.LorettaAlignerConfig(runtime="auto", precision=precision)
         assert al._runtime() == expect
-        al.config = module.LorettaAlignerConfig(runtime="torch")
 
 
 def test_unknown_runtime_is_config_error():

@@ -1,0 +1,79 @@
+"""The LoRetta backbone on OpenVINO (CPU): the ONNX export of geoloc.models.loretta.onnx_runtime (the same cached
+file), compiled by OpenVINO's CPU plugin, in bfloat16 or float32.
+
+Where the CPU computes bfloat16 dot products itself (AVX-512 BF16 or AMX: OpenVINO then lists ``BF16`` among the
+CPU's optimization capabilities) the plugin's bfloat16 convolutions run XFeat at 512² in 10.6 ms against 25.9 on
+ONNX Runtime in float32 at one thread; in float32 OpenVINO takes 21.0 ms there. bfloat16 moves the descriptors
+enough to change some searches' decisions (docs/benchmarks.md), so it runs only where asked.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from geoloc.errors import AlignerUnavailableError
+from geoloc.models.loretta.onnx_runtime import ExportedBackbone
+
+OPENVINO_HINT = "install the extra: pip install 'geoloc[openvino]'"
+
+
+def require_openvino():
+    """The ``openvino`` module; AlignerUnavailableError naming the extra when it (or ``onnx``, which the export
+    needs) is missing."""
+    try:
+        import onnx  # noqa: F401
+        import openvino
+    except ImportError as exc:
+        raise AlignerUnavailableError(
+            f'runtime = "openvino" needs openvino and onnx ({exc.name} is missing)', hint=OPENVINO_HINT
+        ) from exc
+    return openvino
+
+
+def openvino_installed() -> bool:
+    """OpenVINO and ``onnx`` import (an installed but broken build does not count)."""
+    try:
+        require_openvino()
+    except AlignerUnavailableError:
+        return False
+    return True
+
+
+@functools.cache
+def _core():
+    return require_openvino().Core()
+
+
+class OvBackbone(ExportedBackbone):
+    """The backbone on OpenVINO's CPU plugin; ``bfloat16``: its inference precision is bfloat16 (else float32,
+    which OpenVINO would otherwise lower to bfloat16 on a CPU that computes it)."""
+
+    def __init__(
+        self,
+        backbone: nn.Module,
+        threads: int | None = None,
+        cache_dir: Path | None = None,
+        bfloat16: bool = False,
+    ):
+        require_openvino()
+        super().__init__(backbone, threads, cache_dir)
+        self.bfloat16 = bfloat16
+
+    def _open(self, graph: bytes | str):
+        config = {
+            "INFERENCE_NUM_THREADS": self.threads or torch.get_num_threads(),
+            "INFERENCE_PRECISION_HINT": "bf16" if self.bfloat16 else "f32",
+            "PERFORMANCE_HINT": "LATENCY",
+            # pinned workers would keep the cores that the model's torch operations need next
+            "ENABLE_CPU_PINNING": False,
+        }
+        return _core().compile_model(_core().read_model(graph), "CPU", config)
+
+    def _run(self, session, x: np.ndarray) -> np.ndarray:
+        # a request per run: items on several threads may share nothing but the compiled model
+        return session.create_infer_request().infer({0: x})[0].copy()
