@@ -64,18 +64,16 @@ class LorettaAlignerConfig(FrozenConfig):
     yet, and the next ones only while its best confidence is below this (None: the model's ``MORE_BELOW``, from
     bench/turn_stop.py; 1: always); ``precision``: ``float32`` (default) or ``bfloat16``: the backbone in
     bfloat16 (on OpenVINO its CPU plugin's inference precision, on torch autocast) and the Transformer under bfloat16
-    autocast,
-    everything after them in float32; faster where the CPU computes bfloat16 (AVX-512 BF16 or AMX: XFeat 2.4×
-    on OpenVINO), but the search's decisions move with the descriptors, and the cross-band pairs lose the most
+    autocast, everything after them in float32; faster where the CPU computes bfloat16 (AVX-512 BF16 or AMX: XFeat
+    2.4× on OpenVINO), but the search's decisions move with the descriptors, and the cross-band pairs lose the most
     (docs/benchmarks.md); ``runtime``: where the backbone runs: ``onnx`` (CPU only, the ``onnx`` extra) on ONNX
-    Runtime, in float32 whatever ``precision`` says, ``openvino`` (CPU only, the ``openvino`` extra) on
-    OpenVINO, both on the backbone's ONNX export, made once per input size in the user cache
-    (geoloc.models.loretta.onnx_runtime), ``torch`` on torch; ``auto`` (default): on the CPU in float32 ONNX
-    Runtime where it is installed (1.3× faster than torch there), in bfloat16 OpenVINO where it is installed,
-    torch anywhere else; ``kept_queries``: the query images whose backbone descriptors the
-    aligner keeps, so that one that comes again (a photo against each of its candidates, a frame through the loretta
-    entries of a cascade) skips the backbone's passes on it, with the same outputs (0: none kept, every call costs
-    what a query seen once costs)."""
+    Runtime, in float32 whatever ``precision`` says, ``openvino`` (CPU only, the ``openvino`` extra) on OpenVINO,
+    both on the backbone's ONNX export, made once per input size in the user cache
+    (geoloc.models.loretta.onnx_runtime), ``torch`` on torch; ``auto`` (default): on the CPU in float32 ONNX Runtime
+    where it is installed (1.3× faster than torch there), in bfloat16 OpenVINO where it is installed, torch anywhere
+    else; ``kept_queries``: the query images whose backbone descriptors the aligner keeps, so that one that comes
+    again (a photo against each of its candidates, a frame through the loretta entries of a cascade) skips the
+    backbone's passes on it, with the same outputs (0: none kept, every call costs what a query seen once costs)."""
 
     weights: str | None = None
     backbone: str | None = None
