@@ -13,6 +13,7 @@ runs the graph in float32 (bfloat16 autocast does not apply).
 from __future__ import annotations
 
 import hashlib
+import importlib
 import io
 import logging
 import threading
@@ -36,26 +37,35 @@ OPSET = 17
 _EXPORTING = threading.Lock()
 
 
-def onnxruntime_installed() -> bool:
-    """ONNX Runtime and ``onnx`` (which the export needs) import (an installed but broken build does not count)."""
+def require_runtime(runtime: str, module: str, hint: str):
+    """The runtime's ``module``, imported with ``onnx`` (which the export needs); AlignerUnavailableError naming
+    ``hint``'s extra when either is missing."""
     try:
-        require_onnxruntime()
+        importlib.import_module("onnx")
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise AlignerUnavailableError(
+            f'runtime = "{runtime}" needs {module} and onnx ({exc.name} is missing)', hint=hint
+        ) from exc
+
+
+def runtime_installed(require) -> bool:
+    """``require()`` succeeds: its modules import (an installed but broken build does not count)."""
+    try:
+        require()
     except AlignerUnavailableError:
         return False
     return True
 
 
+def onnxruntime_installed() -> bool:
+    """ONNX Runtime and ``onnx`` import."""
+    return runtime_installed(require_onnxruntime)
+
+
 def require_onnxruntime():
-    """The ``onnxruntime`` module; AlignerUnavailableError naming the extra when it (or ``onnx``, which the export
-    needs) is missing."""
-    try:
-        import onnx  # noqa: F401
-        import onnxruntime
-    except ImportError as exc:
-        raise AlignerUnavailableError(
-            f'runtime = "onnx" needs onnxruntime and onnx ({exc.name} is missing)', hint=ONNX_HINT
-        ) from exc
-    return onnxruntime
+    """The ``onnxruntime`` module; AlignerUnavailableError naming the extra when it (or ``onnx``) is missing."""
+    return require_runtime("onnx", "onnxruntime", ONNX_HINT)
 
 
 def parameters_hash(module: nn.Module) -> str:

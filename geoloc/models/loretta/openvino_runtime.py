@@ -16,32 +16,19 @@ import numpy as np
 import torch
 from torch import nn
 
-from geoloc.errors import AlignerUnavailableError
-from geoloc.models.loretta.onnx_runtime import ExportedBackbone
+from geoloc.models.loretta.onnx_runtime import ExportedBackbone, require_runtime, runtime_installed
 
 OPENVINO_HINT = "install the extra: pip install 'geoloc[openvino]'"
 
 
 def require_openvino():
-    """The ``openvino`` module; AlignerUnavailableError naming the extra when it (or ``onnx``, which the export
-    needs) is missing."""
-    try:
-        import onnx  # noqa: F401
-        import openvino
-    except ImportError as exc:
-        raise AlignerUnavailableError(
-            f'runtime = "openvino" needs openvino and onnx ({exc.name} is missing)', hint=OPENVINO_HINT
-        ) from exc
-    return openvino
+    """The ``openvino`` module; AlignerUnavailableError naming the extra when it (or ``onnx``) is missing."""
+    return require_runtime("openvino", "openvino", OPENVINO_HINT)
 
 
 def openvino_installed() -> bool:
-    """OpenVINO and ``onnx`` import (an installed but broken build does not count)."""
-    try:
-        require_openvino()
-    except AlignerUnavailableError:
-        return False
-    return True
+    """OpenVINO and ``onnx`` import."""
+    return runtime_installed(require_openvino)
 
 
 @functools.cache

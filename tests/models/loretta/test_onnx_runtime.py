@@ -14,16 +14,6 @@ HAVE_ORT = all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxru
 needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx and onnxruntime not installed (the geoloc[onnx] extra)")
 
 
-@pytest.fixture
-def xfeat():
-    """XFeat's backbone with seeded random weights (no wheel needed), frozen."""
-    pytest.importorskip("kornia")
-    from geoloc.models.loretta.backbones import XFeatBackbone
-
-    torch.manual_seed(0)
-    return XFeatBackbone(allow_random=True).eval()
-
-
 def test_missing_onnxruntime_is_one_line_error(monkeypatch):
     from geoloc.aligners.registry import available
     from geoloc.models.loretta.onnx_runtime import onnxruntime_installed, require_onnxruntime
@@ -73,10 +63,10 @@ def test_unknown_runtime_is_config_error():
 
 
 @needs_ort
-def test_backbone_matches_torch_and_export_is_cached(xfeat, tmp_path, monkeypatch):
+def test_backbone_matches_torch_and_export_is_cached(random_xfeat, tmp_path, monkeypatch):
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
-    net = xfeat
+    net = random_xfeat
     img = torch.rand(2, 3, 64, 96)
     with torch.inference_mode():
         expect = net(img)
@@ -99,33 +89,33 @@ def test_backbone_matches_torch_and_export_is_cached(xfeat, tmp_path, monkeypatc
 
 
 @needs_ort
-def test_the_grid16_graph_is_its_own_export(xfeat, tmp_path):
+def test_the_grid16_graph_is_its_own_export(random_xfeat, tmp_path):
     """``xfeat-grid16`` has XFeat's parameters but another graph: its export has its own file and ONNX Runtime
     gives its descriptors, not those of a cached ``xfeat`` export."""
     from geoloc.models.loretta.backbones import XFeatBackbone
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
     grid = XFeatBackbone(allow_random=True, grid16=True).eval()
-    grid.load_state_dict(xfeat.state_dict())
+    grid.load_state_dict(random_xfeat.state_dict())
     img = torch.rand(1, 3, 64, 96)
     with torch.inference_mode():
-        plain = OrtBackbone(xfeat, threads=1, cache_dir=tmp_path)(img)
+        plain = OrtBackbone(random_xfeat, threads=1, cache_dir=tmp_path)(img)
         got = OrtBackbone(grid, threads=1, cache_dir=tmp_path)(img)
         expect = grid(img)
-    keys = OrtBackbone(xfeat, cache_dir=tmp_path).key, OrtBackbone(grid, cache_dir=tmp_path).key
+    keys = OrtBackbone(random_xfeat, cache_dir=tmp_path).key, OrtBackbone(grid, cache_dir=tmp_path).key
     assert keys[1] == f"{keys[0]}-grid16" and len(list(tmp_path.iterdir())) == 2
     assert torch.allclose(got, expect, atol=1e-4) and not torch.allclose(got, plain, atol=1e-2)
 
 
 @needs_ort
-def test_backbones_on_several_threads_export_one_at_a_time(xfeat, tmp_path):
+def test_backbones_on_several_threads_export_one_at_a_time(random_xfeat, tmp_path):
     """Items on threads each build their own aligner: on an empty cache their first passes all export, and
     torch's exporter refuses an export while another one runs."""
     from concurrent.futures import ThreadPoolExecutor
 
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
-    net = xfeat
+    net = random_xfeat
     img = torch.rand(1, 3, 64, 64)
     with torch.inference_mode():
         expect = net(img)
@@ -140,54 +130,43 @@ def test_backbones_on_several_threads_export_one_at_a_time(xfeat, tmp_path):
     assert len(list(tmp_path.iterdir())) == 1  # one export, the others read it
 
 
-@needs_ort
-def test_an_unwritable_cache_runs_the_graph_from_memory(xfeat, tmp_path, caplog):
+@pytest.mark.parametrize("runtime", ["onnx", "openvino"])
+def test_an_unwritable_cache_runs_the_graph_from_memory(runtime, random_xfeat, tmp_path, caplog):
+    """Either runtime opens the export from memory where the cache cannot be written, and says so."""
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
+    from geoloc.models.loretta.openvino_runtime import OvBackbone
 
-    net = xfeat
+    needs = ("onnx", "onnxruntime") if runtime == "onnx" else ("onnx", "openvino")
+    if not all(importlib.util.find_spec(m) for m in needs):
+        pytest.skip(f"{' and '.join(needs)} not installed (the geoloc[{runtime}] extra)")
+    net = random_xfeat
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     img = torch.rand(1, 3, 64, 64)
     with torch.inference_mode():
-        got = OrtBackbone(net, threads=1, cache_dir=blocker / "onnx")(img)
+        got = (OrtBackbone if runtime == "onnx" else OvBackbone)(net, threads=1, cache_dir=blocker / "onnx")(img)
         expect = net(img)
     assert torch.allclose(got, expect, atol=1e-4)
     assert "not cached" in caplog.text and "GEOLOC_CACHE" in caplog.text
 
 
 @needs_ort
-def test_the_threads_do_not_spin_between_runs(xfeat, tmp_path):
+def test_the_threads_do_not_spin_between_runs(random_xfeat, tmp_path):
     """Spinning workers would hold the cores that the model's torch operations need between two backbone runs."""
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
 
-    backbone = OrtBackbone(xfeat, threads=2, cache_dir=tmp_path)
+    backbone = OrtBackbone(random_xfeat, threads=2, cache_dir=tmp_path)
     opts = backbone.session((64, 64)).get_session_options()
     assert opts.intra_op_num_threads == 2
     assert opts.get_session_config_entry("session.intra_op.allow_spinning") == "0"
 
 
 @needs_ort
-def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(s2_pair, tmp_path, monkeypatch):
-    """The shipped loretta-s with runtime = "onnx" on the real Sentinel-2 pair (query turned 10°, scaled 0.8):
-    the same quarter turn and an affine prior within 0.05 px of torch's at the query corners."""
-    import cv2
-
-    from geoloc.aligners.loretta import LorettaAligner
-    from geoloc.aligners.registry import available
-    from geoloc.geometry.verify import image_corners, project_points
-    from geoloc.georef.raster import GeoRaster
-    from geoloc.imaging import prepare_image
-
-    if not available("loretta"):
-        pytest.skip(available("loretta").reason)
-    monkeypatch.setenv("GEOLOC_CACHE", str(tmp_path))
-    query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
-    ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
-    opts = {"input_size": 256, "num_samples": 500, "threads": 1}
-    res = {rt: LorettaAligner({**opts, "runtime": rt}).align(query, ref) for rt in ("torch", "onnx")}
+def test_aligner_onnx_gives_the_torch_matches_on_a_real_pair(align_s2_pair, tmp_path):
+    """The shipped model with runtime = "onnx" on the real Sentinel-2 pair: the same quarter turn and an affine prior
+    within 0.05 px of torch's at the query corners."""
+    res, at = align_s2_pair({"torch": {"runtime": "torch"}, "onnx": {"runtime": "onnx"}})
     assert res["onnx"].timing["quarter_turns"] == res["torch"].timing["quarter_turns"]
-    corners = image_corners(400, 400)
-    a, b = (project_points(np.vstack([r.affine_prior, [0, 0, 1]]), corners) for r in res.values())
-    assert np.abs(a - b).max() < 0.05
+    assert np.abs(at["onnx"] - at["torch"]).max() < 0.05
     assert abs(res["onnx"].pair_confidence - res["torch"].pair_confidence) < 0.01
     assert list((tmp_path / "onnx").glob("loretta-backbone-*-1x256x256.onnx"))

@@ -15,16 +15,6 @@ HAVE_OV = all(importlib.util.find_spec(m) is not None for m in ("onnx", "openvin
 needs_ov = pytest.mark.skipif(not HAVE_OV, reason="onnx and openvino not installed (the geoloc[openvino] extra)")
 
 
-@pytest.fixture
-def xfeat():
-    """XFeat's backbone with seeded random weights (no wheel needed), frozen."""
-    pytest.importorskip("kornia")
-    from geoloc.models.loretta.backbones import XFeatBackbone
-
-    torch.manual_seed(0)
-    return XFeatBackbone(allow_random=True).eval()
-
-
 def test_missing_openvino_is_one_line_error(monkeypatch):
     from geoloc.aligners.registry import available
     from geoloc.models.loretta.openvino_runtime import openvino_installed, require_openvino
@@ -62,31 +52,31 @@ def test_auto_runtime_takes_openvino_for_bfloat16_where_installed(monkeypatch):
 
 
 @needs_ov
-def test_float32_matches_torch_and_shares_the_onnx_export(xfeat, tmp_path):
+def test_float32_matches_torch_and_shares_the_onnx_export(random_xfeat, tmp_path):
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
     from geoloc.models.loretta.openvino_runtime import OvBackbone
 
     img = torch.rand(2, 3, 64, 96)
     with torch.inference_mode():
-        expect = xfeat(img)
-        got = OvBackbone(xfeat, threads=1, cache_dir=tmp_path)(img)
+        expect = random_xfeat(img)
+        got = OvBackbone(random_xfeat, threads=1, cache_dir=tmp_path)(img)
     assert got.shape == expect.shape == (2, 64, 4, 6) and got.dtype == torch.float32
     assert torch.allclose(got, expect, atol=1e-4)
-    key = OrtBackbone(xfeat, cache_dir=tmp_path).key
+    key = OrtBackbone(random_xfeat, cache_dir=tmp_path).key
     assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-1x64x96.onnx"]
 
 
 @needs_ov
-def test_bfloat16_stays_close_to_float32(xfeat, tmp_path):
+def test_bfloat16_stays_close_to_float32(random_xfeat, tmp_path):
     """Where the CPU computes bfloat16 the descriptors move a little (cosine above 0.999); float32 stays float32
     there (OpenVINO would lower it to bfloat16 unless told)."""
     from geoloc.models.loretta.openvino_runtime import OvBackbone
 
     img = torch.rand(1, 3, 128, 128)
-    half = OvBackbone(xfeat, threads=1, cache_dir=tmp_path, bfloat16=True)
+    half = OvBackbone(random_xfeat, threads=1, cache_dir=tmp_path, bfloat16=True)
     with torch.inference_mode():
-        expect = xfeat(img)
-        exact = OvBackbone(xfeat, threads=1, cache_dir=tmp_path)(img)
+        expect = random_xfeat(img)
+        exact = OvBackbone(random_xfeat, threads=1, cache_dir=tmp_path)(img)
         got = half(img)
     assert torch.allclose(exact, expect, atol=1e-4)
     cos = torch.nn.functional.cosine_similarity(got, expect, dim=1)
@@ -96,58 +86,28 @@ def test_bfloat16_stays_close_to_float32(xfeat, tmp_path):
 
 
 @needs_ov
-def test_compiled_for_the_threads_asked_and_unpinned(xfeat, tmp_path):
+def test_compiled_for_the_threads_asked_and_unpinned(random_xfeat, tmp_path):
     from geoloc.models.loretta.openvino_runtime import OvBackbone
 
-    compiled = OvBackbone(xfeat, threads=2, cache_dir=tmp_path).session((64, 64))
+    compiled = OvBackbone(random_xfeat, threads=2, cache_dir=tmp_path).session((64, 64))
     assert compiled.get_property("INFERENCE_NUM_THREADS") == 2
     assert compiled.get_property("ENABLE_CPU_PINNING") is False
     assert "float32" in str(compiled.get_property("INFERENCE_PRECISION_HINT"))
 
 
 @needs_ov
-def test_an_unwritable_cache_compiles_the_graph_from_memory(xfeat, tmp_path, caplog):
-    from geoloc.models.loretta.openvino_runtime import OvBackbone
-
-    blocker = tmp_path / "file"
-    blocker.write_text("not a folder")
-    img = torch.rand(1, 3, 64, 64)
-    with torch.inference_mode():
-        got = OvBackbone(xfeat, threads=1, cache_dir=blocker / "onnx")(img)
-        expect = xfeat(img)
-    assert torch.allclose(got, expect, atol=1e-4)
-    assert "not cached" in caplog.text
-
-
-@needs_ov
-def test_aligner_openvino_gives_the_onnx_matches_on_a_real_pair(s2_pair, tmp_path, monkeypatch):
-    """The shipped loretta-xs on OpenVINO in float32 on the real Sentinel-2 pair (query turned 10°, scaled 0.8):
-    the quarter turn and the affine prior of ONNX Runtime's, within 0.05 px at the query corners; in bfloat16 the
-    same turn, within 4 px (a tenth of a model token of the reference here)."""
-    import cv2
-
-    from geoloc.aligners.loretta import LorettaAligner
-    from geoloc.aligners.registry import available
-    from geoloc.geometry.verify import image_corners, project_points
-    from geoloc.georef.raster import GeoRaster
-    from geoloc.imaging import prepare_image
-
-    if not available("loretta"):
-        pytest.skip(available("loretta").reason)
-    monkeypatch.setenv("GEOLOC_CACHE", str(tmp_path))
-    query = cv2.imread(str(s2_pair["query"]), cv2.IMREAD_GRAYSCALE)
-    ref = prepare_image(GeoRaster.open(s2_pair["reference"])).image
-    opts = {"input_size": 256, "num_samples": 500, "threads": 1}
-    variants = {
-        "onnx": {"runtime": "onnx"},
-        "f32": {"runtime": "openvino", "precision": "float32"},
-        "bf16": {"runtime": "openvino", "precision": "bfloat16"},
-    }
-    res = {name: LorettaAligner({**opts, **v}).align(query, ref) for name, v in variants.items()}
-    corners = image_corners(400, 400)
-    at = {name: project_points(np.vstack([r.affine_prior, [0, 0, 1]]), corners) for name, r in res.items()}
-    assert (
-        res["f32"].timing["quarter_turns"] == res["bf16"].timing["quarter_turns"] == res["onnx"].timing["quarter_turns"]
+def test_aligner_openvino_gives_the_onnx_matches_on_a_real_pair(align_s2_pair):
+    """The shipped model on OpenVINO in float32 on the real Sentinel-2 pair: the quarter turn and the affine prior of
+    ONNX Runtime's, within 0.05 px at the query corners; in bfloat16 the same turn, within 4 px (a tenth of a model
+    token of the reference here)."""
+    res, at = align_s2_pair(
+        {
+            "onnx": {"runtime": "onnx"},
+            "f32": {"runtime": "openvino", "precision": "float32"},
+            "bf16": {"runtime": "openvino", "precision": "bfloat16"},
+        }
     )
+    turns = {name: r.timing["quarter_turns"] for name, r in res.items()}
+    assert turns["f32"] == turns["bf16"] == turns["onnx"]
     assert np.abs(at["f32"] - at["onnx"]).max() < 0.05
     assert np.abs(at["bf16"] - at["onnx"]).max() < 4.0
