@@ -44,7 +44,10 @@ class LorettaAlignerConfig(FrozenConfig):
     checkpoint, so it needs ``weights``); ``backbone_weights``: DINOv3
     weights file for loretta-l checkpoints; ``input_size``: (width, height) or one side, multiples of 16;
     ``num_samples``: correspondences drawn; ``sampling``: ``matchability`` (probability ∝ matchability above
-    ``min_matchability``) or ``uniform`` (ablation: uniform over valid pixels); ``seed``: sampling seed;
+    ``min_matchability``) or ``uniform`` (ablation: uniform over valid pixels); ``seed``: the seed of the
+    aligner's random draws, the correspondences sampled and the consensus affine's triples (a benchmark that
+    compares settings should average over a few seeds: the seed alone moves the AUC of 60 LEVIR-GM pairs by 1.5,
+    docs/benchmarks.md);
     ``threads``: torch CPU threads during a call (restored after; None leaves torch's setting — on a busy machine
     1 is much faster than fighting other processes); ``registration``: what turns the localization affine into
     the dense warp: ``fine`` (the correlation fine stage, geoloc.models.loretta.fine; the model's refiners do not
@@ -73,7 +76,11 @@ class LorettaAlignerConfig(FrozenConfig):
     where it is installed (1.3× faster than torch there), in bfloat16 OpenVINO where it is installed, torch anywhere
     else; ``kept_queries``: the query images whose backbone descriptors the aligner keeps, so that one that comes
     again (a photo against each of its candidates, a frame through the loretta entries of a cascade) skips the
-    backbone's passes on it, with the same outputs (0: none kept, every call costs what a query seen once costs)."""
+    backbone's passes on it, with the same outputs (0: none kept, every call costs what a query seen once costs);
+    ``consensus_hypotheses``: the minimal triples the consensus affine draws per localization (in place of the
+    checkpoint's, which is what its training validated with): at a low inlier share few triples are all inliers,
+    and more draws find the right affine more reliably (4096 against the shipped models' 2048: docs/benchmarks.md,
+    "The consensus affine's draws")."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -93,6 +100,7 @@ class LorettaAlignerConfig(FrozenConfig):
     precision: str = "float32"
     runtime: str = "auto"
     kept_queries: int = 4
+    consensus_hypotheses: int = 4096
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -121,6 +129,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"num_samples must be positive, got {self.num_samples}")
         if self.kept_queries < 0:
             raise ConfigError(f"kept_queries must be 0 or more, got {self.kept_queries}")
+        if self.consensus_hypotheses < 1:
+            raise ConfigError(f"consensus_hypotheses must be positive, got {self.consensus_hypotheses}")
         from geoloc.models.loretta.config import BACKBONES
 
         if self.backbone is not None and self.backbone not in BACKBONES:
@@ -290,6 +300,10 @@ class LorettaAligner(Aligner):
         held = self.model.config.backbone
         if self.config.backbone is not None and held != self.config.backbone:
             raise ConfigError(f"checkpoint {self.config.weights_path} holds a {held} model, not {self.config.backbone}")
+        self.model.config = dataclasses.replace(
+            self.model.config, consensus_hypotheses=self.config.consensus_hypotheses
+        )
+        self.model.consensus_seed = self.config.seed
         self.kept = _KeptDescriptors(self.config.kept_queries)
         self.steerer = None
         if self.config.steer_turns and self.model.config.quarter_turns and held in STEERERS:

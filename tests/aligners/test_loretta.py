@@ -75,6 +75,23 @@ def test_precision_is_float32_unless_bfloat16_is_asked(weights):
         LorettaAligner.Config.from_dict({"precision": "auto"})
 
 
+def test_the_consensus_draws_the_configured_hypotheses_with_the_aligners_seed(weights, monkeypatch):
+    from geoloc.models.loretta import affine
+    from geoloc.models.loretta.checkpoint import read_checkpoint
+
+    assert read_checkpoint(weights)["config"]["consensus_hypotheses"] != LorettaAligner.Config().consensus_hypotheses
+    drawn = []
+    real = affine.consensus_weights
+    monkeypatch.setattr(affine, "consensus_weights", lambda *a, **k: drawn.append((a[4], k["seed"])) or real(*a, **k))
+    al = LorettaAligner({"weights": weights, "consensus_hypotheses": 300, "num_samples": 50, "seed": 7})
+    assert al.model.config.consensus_hypotheses == 300
+    img = (np.random.default_rng(0).random((64, 64)) * 255).astype(np.uint8)
+    al.align(img, img)
+    assert drawn and set(drawn) == {(300, 7)}  # the aligner's seed seeds the draws too
+    with pytest.raises(ConfigError, match="consensus_hypotheses"):
+        LorettaAligner.Config.from_dict({"consensus_hypotheses": 0})
+
+
 def test_align_contract_and_frames(weights):
     # the model's own dense warp (its refiners, full-resolution search): the fine stage is tested below
     al = LorettaAligner(

@@ -83,6 +83,10 @@ def within_footprint_score(mass: torch.Tensor, inside: torch.Tensor, n: int) -> 
 
 
 SCORE_CHUNK = 256  # hypotheses scored at once: (B, chunk, N) temporaries stay in the CPU cache
+# hypotheses are first screened on every SCREEN_STRIDE-th token (a stride prime to the grid's power-of-two sides
+# spreads them over every row and column); the SCREEN_KEEP best are scored on all tokens, and the POLISHED best of
+# those polished
+SCREEN_STRIDE, SCREEN_KEEP, POLISHED = 3, 64, 4
 
 
 def _hypothesis_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float):
@@ -98,13 +102,35 @@ def _hypothesis_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: t
     return within_footprint_score((within @ m[..., None])[..., 0], inside[..., 0], X.shape[1])
 
 
+def _chunked_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float):
+    """:func:`_hypothesis_scores` of one pair's affines ``sol`` (K, 3, 2) on its tokens X (N, 3), q (N, 2), m (N,),
+    :data:`SCORE_CHUNK` at a time → (K,)."""
+    chunks = [
+        _hypothesis_scores(sol[None, k : k + SCORE_CHUNK], X[None], q[None], m[None], inlier)[0]
+        for k in range(0, sol.shape[0], SCORE_CHUNK)
+    ]
+    return torch.cat(chunks)
+
+
+def _triple_affines(Xs: torch.Tensor, qs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The affines through point triples: rows Xs (…, 3, 3) = [x, y, 1] → targets qs (…, 3, 2), solved in closed
+    form (adjugate over determinant: a batched LU costs several times more for 3 × 3 systems) → (sol (…, 3, 2) =
+    Aᵀ, ok (…,) bool: the triple is not degenerate, |det| > 1e-6)."""
+    a, b, c = Xs.unbind(-2)  # the three rows (…, 3)
+    bc = torch.linalg.cross(b, c)
+    det = (a * bc).sum(-1)
+    ok = det.abs() > 1e-6
+    adjugate = torch.stack([bc, torch.linalg.cross(c, a), torch.linalg.cross(a, b)], dim=-1)  # columns: the crosses
+    return adjugate / torch.where(ok, det, torch.ones_like(det))[..., None, None] @ qs, ok
+
+
 @torch.no_grad()
 def consensus_weights(
     p: torch.Tensor,
     q: torch.Tensor,
     m: torch.Tensor,
     inlier: float,
-    hypotheses: int = 2048,
+    hypotheses: int = 4096,
     iterations: int = 3,
     seed: int = 0,
     sample_weight: torch.Tensor | None = None,
@@ -115,50 +141,56 @@ def consensus_weights(
     seeded by ``seed``, so the result is deterministic and leaves the global RNG alone; ``sample_weight`` (B, N),
     e.g. 1 for mutual nearest neighbours and less for the rest, concentrates the draws on likely inliers) are
     scored by :func:`footprint_score` of the matchability mass within ``inlier`` (normalized units) of their
-    prediction; implausible ones (:func:`plausible`) score 0. The best is polished by ``iterations`` rounds of
-    weighted least squares over its inliers. w_i = Cauchy weight 1 / (1 + (r_i / inlier)²) of the final residual;
-    score = the final affine's :func:`footprint_score` (0 if implausible): how much of the reference that the
-    sensed image covers agrees with one affine — high for the right pair orientation, low for a wrong one.
+    prediction; implausible ones (:func:`plausible`) score 0. The plausible ones are screened on every
+    :data:`SCREEN_STRIDE`-th token and the :data:`SCREEN_KEEP` best scored on all: at a low inlier share few
+    triples are all inliers, so many draws find the right affine far more reliably than a few, and the screen keeps
+    that cheap. The :data:`POLISHED` best are each polished by ``iterations`` rounds of weighted least squares over
+    their inliers, and the one with the highest final score is kept (ties: the best before polishing). w_i = Cauchy
+    weight 1 / (1 + (r_i / inlier)²) of its final residual; score = its :func:`footprint_score` (0 if implausible):
+    how much of the reference that the sensed image covers agrees with one affine — high for the right pair
+    orientation, low for a wrong one.
     """
     b, n, _ = p.shape
     X = torch.cat([p, torch.ones_like(p[..., :1])], dim=-1)  # (B, N, 3)
-    probs = m if sample_weight is None else m * sample_weight
+    probs = (m if sample_weight is None else m * sample_weight).clamp_min(1e-6)
     generator = torch.Generator(device=p.device).manual_seed(seed)
-    # with replacement (one draw of 3K indices per pair, much cheaper than K draws without): a triple that repeats
-    # a token is degenerate and discarded below
-    idx = torch.multinomial(probs.clamp_min(1e-6), 3 * hypotheses, replacement=True, generator=generator).view(
-        b, hypotheses, 3
-    )
-    Xs = torch.gather(X[:, None].expand(b, hypotheses, n, 3), 2, idx[..., None].expand(-1, -1, -1, 3))
-    qs = torch.gather(q[:, None].expand(b, hypotheses, n, 2), 2, idx[..., None].expand(-1, -1, -1, 2))
-    ok = torch.linalg.det(Xs).abs() > 1e-6
-    eye = torch.eye(3, device=p.device, dtype=p.dtype)
-    sol = torch.linalg.solve(torch.where(ok[..., None, None], Xs, eye), torch.where(ok[..., None, None], qs, 0 * qs))
+    # with replacement, by inverse transform sampling (a triple that repeats a token is degenerate and discarded
+    # below): the uniforms come sorted (normalized sums of exponentials), so that the lookups walk the CDF in order
+    # (several times faster than lookups in random order), and a random permutation restores independent draws
+    cdf = probs.cumsum(dim=1)
+    draws = torch.rand(b, 3 * hypotheses + 1, generator=generator, device=p.device, dtype=p.dtype)
+    draws = draws.neg_().log1p_().neg_().cumsum_(dim=1)  # −log(1 − u): exponential, finite for u in [0, 1)
+    u = draws[:, :-1] * (cdf[:, -1:] / draws[:, -1:])
+    order = torch.randperm(3 * hypotheses, generator=generator, device=p.device)
+    idx = torch.searchsorted(cdf, u).clamp_max_(n - 1)[:, order].view(b, hypotheses, 3)
+    rows = torch.arange(b, device=p.device)[:, None, None]
+    sol, ok = _triple_affines(X[rows, idx], q[rows, idx])
     ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))  # sol = Aᵀ (3, 2)
-    # only the plausible hypotheses are scored (about a third of them on LEVIR-GM val pairs); the others score 0
     score = torch.zeros(b, hypotheses, dtype=p.dtype, device=p.device)
+    screen = torch.arange(0, n, SCREEN_STRIDE, device=p.device)
     for i in range(b):
         keep = ok[i].nonzero()[:, 0]
+        if keep.numel() > SCREEN_KEEP:
+            pre = _chunked_scores(sol[i, keep], X[i, screen], q[i, screen], m[i, screen], inlier)
+            keep = keep[pre.topk(SCREEN_KEEP).indices.sort().values]
         if keep.numel():
-            score[i, keep] = torch.cat(
-                [
-                    _hypothesis_scores(
-                        sol[i : i + 1, keep[k : k + SCORE_CHUNK]], X[i : i + 1], q[i : i + 1], m[i : i + 1], inlier
-                    )
-                    for k in range(0, keep.numel(), SCORE_CHUNK)
-                ],
-                dim=1,
-            )[0]
-    best = score.argmax(dim=1)
-    r = (X @ sol[torch.arange(b), best] - q).norm(dim=-1)
-    A = sol[torch.arange(b), best].transpose(1, 2)
+            score[i, keep] = _chunked_scores(sol[i, keep], X[i], q[i], m[i], inlier)
+    k = min(POLISHED, hypotheses)
+    top = score.topk(k, dim=1).indices  # (B, k), the best first
+    Xk, qk, mk, pk = (t.repeat_interleave(k, dim=0) for t in (X, q, m, p))
+    S = sol[torch.arange(b, device=p.device)[:, None], top].flatten(0, 1)  # (B·k, 3, 2)
+    r = (Xk @ S - qk).norm(dim=-1)
+    A = S.transpose(1, 2)
     for _ in range(iterations):
-        A_new, good = weighted_affine_lsq(p, q, m * (r < inlier))
+        A_new, good = weighted_affine_lsq(pk, qk, mk * (r < inlier))
         good = good & plausible(A_new[:, :, :2])
         A = torch.where(good[:, None, None], A_new, A)
-        r = torch.where(good[:, None], (X @ A.transpose(1, 2) - q).norm(dim=-1), r)
-    final = footprint_score(((r < inlier) * m).sum(-1), X @ A.transpose(1, 2), n)
-    return 1.0 / (1.0 + (r / inlier) ** 2), final * plausible(A[:, :, :2]) * ok[torch.arange(b), best]
+        r = torch.where(good[:, None], (Xk @ A.transpose(1, 2) - qk).norm(dim=-1), r)
+    final = footprint_score(((r < inlier) * mk).sum(-1), Xk @ A.transpose(1, 2), n)
+    final = (final * plausible(A[:, :, :2]) * ok[torch.arange(b, device=p.device)[:, None], top].flatten()).view(b, k)
+    pick = final.argmax(dim=1)
+    r = r.view(b, k, n)[torch.arange(b, device=p.device), pick]
+    return 1.0 / (1.0 + (r / inlier) ** 2), final[torch.arange(b, device=p.device), pick]
 
 
 def locate_affine_robust(
@@ -169,17 +201,20 @@ def locate_affine_robust(
     tau: float = 0.3,
     tau_fallback: float = 0.05,
     min_points: int = 8,
-    hypotheses: int = 2048,
+    hypotheses: int = 4096,
     sample_weight: torch.Tensor | None = None,
+    seed: int = 0,
 ):
     """:func:`locate_affine` with the matchability multiplied by :func:`consensus_weights` (so wrong coarse
-    matches no longer pull the fit). Returns (A (B, 2, 3), status (B,), consensus score (B,))."""
+    matches no longer pull the fit; ``seed``: its draws'). Returns (A (B, 2, 3), status (B,), consensus score
+    (B,))."""
     w, score = consensus_weights(
         p.detach(),
         q.detach(),
         m.detach(),
         inlier,
         hypotheses,
+        seed=seed,
         sample_weight=None if sample_weight is None else sample_weight.detach(),
     )
     A, status = locate_affine(p, q, m * w, tau, tau_fallback, min_points)

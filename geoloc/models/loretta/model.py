@@ -88,6 +88,7 @@ class LorettaModel(nn.Module):
             Refiner(self.vgg.channels[s], r, hid, nb, cfg.refiner_kernel)
             for s, r, hid, nb in zip(REFINE_SCALES, cfg.corr_radii, cfg.refiner_hidden, cfg.refiner_blocks)
         )
+        self.consensus_seed = 0  # the seed of the consensus affine's draws: an inference setting, not stored
         self.stage = "joint"
         self.set_stage("joint")
 
@@ -212,6 +213,7 @@ class LorettaModel(nn.Module):
                     3.0 / max(hr, wr),
                     *limits,
                     hypotheses=cfg.consensus_hypotheses,
+                    seed=self.consensus_seed,
                     sample_weight=mutual_weight(logits, cfg.non_mutual_weight, best),
                 )
             else:

@@ -205,3 +205,46 @@ def test_mutual_checks_agree_with_argmaxes_both_ways_ties_included():
     assert torch.equal(mutual_rate(f_r, f_s), expect.float().mean(dim=1))
     logits = torch.cat([cos, torch.full_like(cos[..., :1], 5.0)], dim=2)  # a no-match column above every match
     assert torch.equal(mutual_weight(logits, 0.1), torch.where(expect, 1.0, 0.1))
+
+
+def test_triple_affines_solve_each_triple_and_flag_degenerate_ones():
+    from geoloc.models.loretta.affine import _triple_affines
+
+    g = torch.Generator().manual_seed(3)
+    Xs = torch.ones(50, 3, 3, dtype=torch.float64)
+    Xs[..., :2] = torch.rand(50, 3, 2, generator=g, dtype=torch.float64) * 2 - 1
+    qs = torch.rand(50, 3, 2, generator=g, dtype=torch.float64) * 2 - 1
+    Xs[0, 2] = Xs[0, 1]  # a token drawn twice
+    Xs[1, 2, :2] = (Xs[1, 0, :2] + Xs[1, 1, :2]) / 2  # three tokens on a line
+    sol, ok = _triple_affines(Xs, qs)
+    assert ok.tolist() == [False, False] + [True] * 48
+    assert torch.allclose(sol[2:], torch.linalg.solve(Xs[2:], qs[2:]), atol=1e-9)
+
+
+def test_many_draws_find_an_affine_that_few_inliers_support_whatever_the_seed():
+    """A sensed image zoomed in 2× on a reference corner, 8.5 % of the tokens right and no mutual filter: 1,024
+    draws miss the affine for some seeds, 4,096 (screened on a third of the tokens) find it for every one."""
+    from geoloc.models.loretta.affine import consensus_weights
+
+    A, p, q, m, inside, right = _zoomed_in_sensed(seed=2, scale=2.0, inlier_share=0.5)
+    assert 0.07 < right.double().mean() < 0.1
+
+    def found(hypotheses, seed):
+        w, _ = consensus_weights(p, q, m, 3.0 / 32, hypotheses, seed=seed)
+        return torch.allclose(locate_affine(p, q, m * w)[0], A, atol=1e-3)
+
+    assert all(found(4096, s) for s in range(10))
+    assert not all(found(1024, s) for s in range(10))
+
+
+def test_screening_keeps_the_hypothesis_that_scoring_all_of_them_on_every_token_keeps(monkeypatch):
+    from geoloc.models.loretta import affine
+
+    A, p, q, m, inside, right = _zoomed_in_sensed(seed=4, scale=2.0, inlier_share=0.5)
+    screened = affine.consensus_weights(p, q, m, 3.0 / 32, 4096)
+    monkeypatch.setattr(affine, "SCREEN_KEEP", 10**9)
+    everything = affine.consensus_weights(p, q, m, 3.0 / 32, 4096)
+    assert torch.equal(screened[1], everything[1]) and torch.equal(screened[0], everything[0])
+    # polishing the best few keeps a score at least that of polishing the best alone
+    monkeypatch.setattr(affine, "POLISHED", 1)
+    assert screened[1].item() >= affine.consensus_weights(p, q, m, 3.0 / 32, 4096)[1].item()
