@@ -21,6 +21,11 @@ pair, so every variant meets the same machine load. Per variant:
   ``auc_by_source`` the AUC over each source's pairs (the generator's sensor and band pairs: a change that holds
   the mean can still lose one modality, such as the NIR pairs).
 
+``--consensus-seeds N``: every loretta variant also runs with its consensus affine's draws seeded 1 … N − 1 (as
+variants ``NAME@seedS``; the correspondence sampling keeps its seed), and ``auc_seed_mean`` / ``pck1_seed_mean``
+average the variant's scores over the N seeds: one seed's AUC moves by up to 2 on 60 pairs (docs/benchmarks.md,
+"The consensus affine's draws"), so settings are compared on these means.
+
 ``--known-pose``: every loretta variant is told each pair's true orientation and scale (from the pair's dense
 ground truth: the least-squares affine of the warp), ``LorettaAligner.at_known_pose``, so it runs one localization
 at one turn and one search scale: the time a pair costs when nothing is searched.
@@ -145,6 +150,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", action="append", default=[], help="NAME=ALIGNER[:KEY=VALUE,...] (repeatable)")
     ap.add_argument("--no-profile", action="store_true", help="skip the torch.profiler pass")
     ap.add_argument("--known-pose", action="store_true", help="loretta told each pair's true turn and scale")
+    ap.add_argument("--consensus-seeds", type=int, default=1, help="loretta's consensus seeded 0 … N − 1 (default 1)")
     args = ap.parse_args(argv)
 
     import cv2
@@ -162,7 +168,16 @@ def main(argv=None) -> int:
         ds, n = dataset(args, tmp)
         pairs = [ds[i] for i in range(n)]
         decode_ms = [1000 * decode(ds, i) for i in range(n)]
+    seeded = {}  # variant name → (its base variant, consensus seed)
+    for name, al, cfg in list(variants):
+        if al == "loretta":
+            seeded[name] = (name, 0)
+            for seed in range(1, args.consensus_seeds):
+                variants.append((f"{name}@seed{seed}", al, cfg))
+                seeded[f"{name}@seed{seed}"] = (name, seed)
     aligners = {name: AlignerChain.from_spec(al, {al: cfg}).aligner for name, al, cfg in variants}
+    for name, (_, seed) in seeded.items():
+        aligners[name].model.consensus_seed = seed
     for a in aligners.values():
         warm_up(a, pairs[0])
     rows = {name: [] for name in aligners}
@@ -207,7 +222,7 @@ def main(argv=None) -> int:
         locs = [x for *_, x in res if x is not None]
         if locs:
             entry["localizations"] = round(float(np.mean(locs)), 2)
-        if al == "loretta" and not args.no_profile:
+        if al == "loretta" and not args.no_profile and seeded[name][1] == 0:
             entry["profile_ms"] = profile(a, pairs, args.known_pose)
         out[name] = entry
     report = {
@@ -219,6 +234,12 @@ def main(argv=None) -> int:
         "known_pose": args.known_pose,
         "variants": out,
     }
+    if args.consensus_seeds > 1:
+        for name, (base, _) in seeded.items():
+            if name == base:
+                runs = [out[n] for n, (b, _) in seeded.items() if b == base]
+                out[base]["auc_seed_mean"] = round(statistics.mean(r["auc"] for r in runs), 2)
+                out[base]["pck1_seed_mean"] = round(statistics.mean(r["pck1"] for r in runs), 2)
     if "loretta" in out and "sift" in out:
         report["loretta_over_sift"] = round(out["loretta"]["ms_per_pair"] / out["sift"]["ms_per_pair"], 2)
     print(json.dumps(report, indent=2))
