@@ -23,8 +23,8 @@ pair, so every variant meets the same machine load. Per variant:
 
 ``--consensus-seeds N``: every loretta variant also runs with its consensus affine's draws seeded 1 … N − 1 (as
 variants ``NAME@seedS``; the correspondence sampling keeps its seed), and ``auc_seed_mean`` / ``pck1_seed_mean``
-average the variant's scores over the N seeds: one seed's AUC moves by up to 2 on 60 pairs (docs/benchmarks.md,
-"The consensus affine's draws"), so settings are compared on these means.
+average the variant's scores over the N seeds: on 60 pairs one seed's AUC can lie 1 to 4 from another's
+(docs/benchmarks.md, "The consensus affine's draws"), so settings are compared on these means.
 
 ``--known-pose``: every loretta variant is told each pair's true orientation and scale (from the pair's dense
 ground truth: the least-squares affine of the warp), ``LorettaAligner.at_known_pose``, so it runs one localization

@@ -46,8 +46,8 @@ class LorettaAlignerConfig(FrozenConfig):
     ``num_samples``: correspondences drawn; ``sampling``: ``matchability`` (probability ∝ matchability above
     ``min_matchability``) or ``uniform`` (ablation: uniform over valid pixels); ``seed``: the seed of the
     aligner's random draws, the correspondences sampled and the consensus affine's triples (a benchmark that
-    compares settings should average over a few seeds: the seed alone moves the AUC of 60 LEVIR-GM pairs by 1.5,
-    docs/benchmarks.md);
+    compares settings should average over a few seeds: the seed alone moves the AUC of 60 LEVIR-GM pairs by about
+    1, and did by 4 with the former 2,048 consensus draws, docs/benchmarks.md);
     ``threads``: torch CPU threads during a call (restored after; None leaves torch's setting — on a busy machine
     1 is much faster than fighting other processes); ``registration``: what turns the localization affine into
     the dense warp: ``fine`` (the correlation fine stage, geoloc.models.loretta.fine; the model's refiners do not
