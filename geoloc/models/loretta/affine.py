@@ -163,8 +163,8 @@ def consensus_weights(
     u = draws[:, :-1] * (cdf[:, -1:] / draws[:, -1:])
     order = torch.randperm(3 * hypotheses, generator=generator, device=p.device)
     idx = torch.searchsorted(cdf, u).clamp_max_(n - 1)[:, order].view(b, hypotheses, 3)
-    rows = torch.arange(b, device=p.device)[:, None, None]
-    sol, ok = _triple_affines(X[rows, idx], q[rows, idx])
+    batch = torch.arange(b, device=p.device)
+    sol, ok = _triple_affines(X[batch[:, None, None], idx], q[batch[:, None, None], idx])
     ok = ok & plausible(sol[..., :2, :].transpose(-2, -1))  # sol = Aᵀ (3, 2)
     score = torch.zeros(b, hypotheses, dtype=p.dtype, device=p.device)
     screen = torch.arange(0, n, SCREEN_STRIDE, device=p.device)
@@ -178,7 +178,7 @@ def consensus_weights(
     k = min(POLISHED, hypotheses)
     top = score.topk(k, dim=1).indices  # (B, k), the best first
     Xk, qk, mk, pk = (t.repeat_interleave(k, dim=0) for t in (X, q, m, p))
-    S = sol[torch.arange(b, device=p.device)[:, None], top].flatten(0, 1)  # (B·k, 3, 2)
+    S = sol[batch[:, None], top].flatten(0, 1)  # (B·k, 3, 2)
     r = (Xk @ S - qk).norm(dim=-1)
     A = S.transpose(1, 2)
     for _ in range(iterations):
@@ -187,10 +187,10 @@ def consensus_weights(
         A = torch.where(good[:, None, None], A_new, A)
         r = torch.where(good[:, None], (Xk @ A.transpose(1, 2) - qk).norm(dim=-1), r)
     final = footprint_score(((r < inlier) * mk).sum(-1), Xk @ A.transpose(1, 2), n)
-    final = (final * plausible(A[:, :, :2]) * ok[torch.arange(b, device=p.device)[:, None], top].flatten()).view(b, k)
+    final = (final * plausible(A[:, :, :2]) * ok[batch[:, None], top].flatten()).view(b, k)
     pick = final.argmax(dim=1)
-    r = r.view(b, k, n)[torch.arange(b, device=p.device), pick]
-    return 1.0 / (1.0 + (r / inlier) ** 2), final[torch.arange(b, device=p.device), pick]
+    r = r.view(b, k, n)[batch, pick]
+    return 1.0 / (1.0 + (r / inlier) ** 2), final[batch, pick]
 
 
 def locate_affine_robust(
