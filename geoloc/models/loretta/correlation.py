@@ -8,6 +8,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from geoloc.models.loretta.onednn import Linear, matmul_nt
+
 
 class GlobalCorrelation(nn.Module):
     """Tokens (B, N_r, d), (B, N_s, d) → logits (B, N_r, N_s + 1); the last column is the no-match candidate.
@@ -22,8 +24,8 @@ class GlobalCorrelation(nn.Module):
 
     def __init__(self, d_model: int, d_corr: int, descriptor_prior: bool = False):
         super().__init__()
-        self.proj_ref = nn.Linear(d_model, d_corr)
-        self.proj_sen = nn.Linear(d_model, d_corr)
+        self.proj_ref = Linear(d_model, d_corr)
+        self.proj_sen = Linear(d_model, d_corr)
         self.no_match = nn.Parameter(torch.zeros(d_corr))
         self.no_match_bias = nn.Parameter(torch.zeros(()))
         self.log_scale = nn.Parameter(torch.tensor(math.log(10.0)))
@@ -52,6 +54,6 @@ class GlobalCorrelation(nn.Module):
             right = torch.cat([right, F.normalize(f_sen, dim=-1)], dim=-1)
             no_match = torch.cat([no_match, no_match.new_zeros(f_sen.shape[-1])])
         right = torch.cat([right, no_match.expand(right.shape[0], 1, -1)], dim=1)
-        logits = left @ right.transpose(1, 2)
+        logits = matmul_nt(left, right)
         logits[..., -1] += self.no_match_bias
         return logits

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from geoloc.models.loretta.onednn import Linear, linear
 from geoloc.models.loretta.positional import fourier_dim, fourier_features
 from geoloc.models.loretta.warp import pixel_centers
 
@@ -19,7 +20,7 @@ class MatchEmbedding(nn.Module):
     def __init__(self, d_pos: int, pos_frequencies: int):
         super().__init__()
         self.pos_frequencies = pos_frequencies
-        self.pos = nn.Linear(fourier_dim(pos_frequencies), d_pos)
+        self.pos = Linear(fourier_dim(pos_frequencies), d_pos)
         self.no_match = nn.Parameter(torch.zeros(d_pos))
         nn.init.normal_(self.no_match, std=0.02)
 
@@ -28,13 +29,12 @@ class MatchEmbedding(nn.Module):
         pi = self.pos(
             fourier_features(pixel_centers(hs, ws, P.device, P.dtype).reshape(hs * ws, 2), self.pos_frequencies)
         )
-        return P[..., :-1] @ pi + P[..., -1:] * self.no_match
+        # P's columns against [π; π_∅]: one product over P as it is, without copying its sensed columns apart
+        return linear(P, torch.cat([pi, self.no_match[None]]).T)
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Linear(d_in, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU(), nn.Linear(hidden, d_out)
-    )
+    return nn.Sequential(Linear(d_in, hidden), nn.GELU(), Linear(hidden, hidden), nn.GELU(), Linear(hidden, d_out))
 
 
 class WarpHead(nn.Module):
@@ -63,6 +63,18 @@ class MatchabilityHead(nn.Module):
         return self.mlp(E)[..., 0]
 
 
+def grid_max(x: torch.Tensor, grid_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``x.max(dim=-1)`` (values, indices; the first index of ties) of x (..., h·w) whose last axis is a row-major
+    (h, w) grid: each grid row's maximum, the best row, then the best column of that row. Two maxima without
+    indices and two small reductions cost less than half of one reduction that tracks indices, which torch runs
+    unvectorized on the CPU."""
+    h, w = grid_hw
+    grid = x.unflatten(-1, (h, w))
+    values, row = grid.amax(dim=-1).max(dim=-1)
+    col = torch.gather(grid, -2, row[..., None, None].expand(*row.shape, 1, w))[..., 0, :].argmax(dim=-1)
+    return values, row * w + col
+
+
 def local_softargmax(
     P: torch.Tensor, sensed_hw: tuple[int, int], radius: int = 1, top: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -73,7 +85,7 @@ def local_softargmax(
     hs, ws = sensed_hw
     Pm = P[..., :-1]
     if top is None:
-        top = Pm.max(dim=-1).indices  # (B, N_r)
+        top = grid_max(Pm, sensed_hw)[1]  # (B, N_r)
     off = torch.arange(-radius, radius + 1, device=P.device)
     ny = (top // ws)[..., None, None] + off[:, None]  # (B, N_r, k, 1)
     nx = (top % ws)[..., None, None] + off[None, :]  # (B, N_r, 1, k)

@@ -14,8 +14,9 @@ from geoloc.models.loretta.affine import locate_affine, locate_affine_robust
 from geoloc.models.loretta.backbones import build_backbone
 from geoloc.models.loretta.config import LorettaConfig
 from geoloc.models.loretta.correlation import GlobalCorrelation
-from geoloc.models.loretta.heads import MatchabilityHead, MatchEmbedding, WarpHead, local_softargmax
+from geoloc.models.loretta.heads import MatchabilityHead, MatchEmbedding, WarpHead, grid_max, local_softargmax
 from geoloc.models.loretta.losses import LAMBDA_CLS, STAGES, loretta_loss
+from geoloc.models.loretta.onednn import matmul_nt
 from geoloc.models.loretta.quarter_turns import confidence, turn_affine, turn_image, turn_points
 from geoloc.models.loretta.refiner import Refiner
 from geoloc.models.loretta.steerer import QuarterTurnSteerer
@@ -230,11 +231,11 @@ class LorettaModel(nn.Module):
         else:
             logits = self.correlation(t_r, t_s)
         P = logits.softmax(dim=-1)
-        best = logits[..., :-1].max(dim=-1)  # P's row maxima are the logits'
+        best = grid_max(logits[..., :-1], (hs, ws))  # P's row maxima are the logits'
         E = self.match_embedding(P, (hs, ws))
         warp_c = self.warp_head(E)
         if cfg.coarse_softargmax:
-            warp_c = warp_c + local_softargmax(P, (hs, ws), top=best.indices)
+            warp_c = warp_c + local_softargmax(P, (hs, ws), top=best[1])
         warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
         return logits, P, warp_c, match_c, best
@@ -597,8 +598,8 @@ def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
     with record_function(STAGE_RATE):
         a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)  # (B, C, N_r)
         b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)  # (B, C, N_s)
-        cos = a.transpose(1, 2) @ b
-        return _mutual(*cos.max(dim=-1), cos.amax(dim=1)).float().mean(dim=1)
+        cos = matmul_nt(a.transpose(1, 2), b.transpose(1, 2))
+        return _mutual(*grid_max(cos, f_sen.shape[-2:]), cos.amax(dim=1)).float().mean(dim=1)
 
 
 def _mutual(values: torch.Tensor, best_s: torch.Tensor, column_max: torch.Tensor) -> torch.Tensor:

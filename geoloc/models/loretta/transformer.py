@@ -6,6 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from geoloc.models.loretta.onednn import Linear
 from geoloc.models.loretta.positional import fourier_dim, fourier_features
 from geoloc.models.loretta.warp import pixel_centers
 
@@ -17,11 +18,11 @@ class TransformerBlock(nn.Module):
         super().__init__()
         self.n_heads = n_heads
         self.norm1 = nn.LayerNorm(d)
-        self.qkv = nn.Linear(d, 3 * d)
-        self.proj = nn.Linear(d, d)
+        self.qkv = Linear(d, 3 * d)
+        self.proj = Linear(d, d)
         self.norm2 = nn.LayerNorm(d)
         hidden = int(d * mlp_ratio)
-        self.mlp = nn.Sequential(nn.Linear(d, hidden), nn.GELU(), nn.Linear(hidden, d))
+        self.mlp = nn.Sequential(Linear(d, hidden), nn.GELU(), Linear(hidden, d))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b, n, d = x.shape
@@ -51,8 +52,8 @@ class MultiViewTransformer(nn.Module):
     ):
         super().__init__()
         self.pos_frequencies = pos_frequencies
-        self.input = nn.Sequential(nn.Linear(in_channels, d_model), nn.LayerNorm(d_model))
-        self.pos = nn.Linear(fourier_dim(pos_frequencies), d_model) if n_context + n_global else None
+        self.input = nn.Sequential(Linear(in_channels, d_model), nn.LayerNorm(d_model))
+        self.pos = Linear(fourier_dim(pos_frequencies), d_model) if n_context + n_global else None
         self.view = nn.Parameter(torch.zeros(2, d_model))
         nn.init.normal_(self.view, std=0.02)
         self.context = nn.ModuleList(TransformerBlock(d_model, n_heads, mlp_ratio) for _ in range(n_context))
