@@ -189,10 +189,11 @@ class LorettaModel(nn.Module):
                 out[i] = f
         return out
 
-    def _localize(self, f_r: torch.Tensor, f_s: torch.Tensor, bfloat16: bool = False) -> dict:
+    def _localize(self, f_r: torch.Tensor, f_s: torch.Tensor, bfloat16: bool = False, keep_logits: bool = True) -> dict:
         """The localization branch from backbone descriptors (B, C, hr, wr) and (B, C, hs, ws); ``bfloat16``:
         the Transformer under bfloat16 autocast (its tokens come back float32: correlation, heads and the affine
-        locator always run in float32)."""
+        locator always run in float32). ``keep_logits`` False (the search, without autograd): the outputs hold
+        ``P`` but not the correlation ``logits``, whose memory ``P`` then takes."""
         cfg = self.config
         b = f_r.shape[0]
         hr, wr = f_r.shape[-2:]
@@ -202,11 +203,13 @@ class LorettaModel(nn.Module):
             t_r, t_s = self.transformer(f_r, f_s)
         t_r, t_s = t_r.float(), t_s.float()
         with record_function(STAGE_HEADS):
-            logits, P, warp_c, match_c, best = self._heads(t_r, t_s, f_r, f_s)
+            logits, P, warp_c, match_c, best, column_max = self._heads(t_r, t_s, f_r, f_s, keep_logits)
         p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
         args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
         limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
-        out = {"logits": logits, "P": P, "warp_coarse": warp_c, "match_coarse": match_c, "sensed_tokens_hw": (hs, ws)}
+        out = {"P": P, "warp_coarse": warp_c, "match_coarse": match_c, "sensed_tokens_hw": (hs, ws)}
+        if logits is not None:
+            out["logits"] = logits
         with record_function(STAGE_AFFINE):
             if cfg.robust_affine:  # inliers within 1.5 reference-token widths: the same bar at every search scale
                 out["affine"], out["affine_status"], out["consensus"] = locate_affine_robust(
@@ -215,30 +218,35 @@ class LorettaModel(nn.Module):
                     *limits,
                     hypotheses=cfg.consensus_hypotheses,
                     seed=self.consensus_seed,
-                    sample_weight=mutual_weight(logits, cfg.non_mutual_weight, best),
+                    sample_weight=mutual_weight(*best, column_max, cfg.non_mutual_weight),
                 )
             else:
                 out["affine"], out["affine_status"] = locate_affine(*args, *limits)
         return out
 
-    def _heads(self, t_r, t_s, f_r, f_s):
-        """Transformer tokens → (correlation logits, P, coarse warp (B, hr, wr, 2), matchability logits (B, hr, wr),
-        each reference token's best sensed logit and token (values, indices) (B, hr·wr))."""
+    def _heads(self, t_r, t_s, f_r, f_s, keep_logits: bool = True):
+        """Transformer tokens → (correlation logits (None unless ``keep_logits`` or autograd records), P, coarse
+        warp (B, hr, wr, 2), matchability logits (B, hr, wr), each reference token's best sensed logit and token
+        (values, indices) (B, hr·wr), each column's highest logit (B, hs·ws + 1))."""
         cfg = self.config
         b, (hr, wr), (hs, ws) = f_r.shape[0], f_r.shape[-2:], f_s.shape[-2:]
         if cfg.descriptor_prior:
             logits = self.correlation(t_r, t_s, f_r.flatten(2).transpose(1, 2), f_s.flatten(2).transpose(1, 2))
         else:
             logits = self.correlation(t_r, t_s)
-        P = logits.softmax(dim=-1)
         best = grid_max(logits[..., :-1], (hs, ws))  # P's row maxima are the logits'
+        column_max = logits.amax(dim=1)
+        if keep_logits or torch.is_grad_enabled():
+            P = logits.softmax(dim=-1)
+        else:  # P in the logits' place: a localization's megabytes otherwise come as fresh pages from the system
+            P, logits = torch.ops.aten._softmax.out(logits, -1, False, out=logits), None
         E = self.match_embedding(P, (hs, ws))
         warp_c = self.warp_head(E)
         if cfg.coarse_softargmax:
             warp_c = warp_c + local_softargmax(P, (hs, ws), top=best[1])
         warp_c = warp_c.view(b, hr, wr, 2)
         match_c = self.match_head(E).view(b, hr, wr)
-        return logits, P, warp_c, match_c, best
+        return logits, P, warp_c, match_c, best, column_max
 
     @torch.no_grad()
     def predict(
@@ -267,7 +275,8 @@ class LorettaModel(nn.Module):
         unturned sensed frame. Extra outputs: ``quarter_turns`` (B,) long, ``search_scale`` (B,),
         ``turn_confidence`` (B, 4·len(search_scales)) in (scale, turn) order, 0 for hypotheses not run,
         ``localizations`` (int) the localization branch's full-resolution passes (a batch counts once).
-        ``logits``/``P`` stay on the kept hypothesis' token grid.
+        ``P`` stays on the kept hypothesis' token grid, and the search's outputs have no ``logits`` (``P`` takes their
+        memory).
 
         With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
         :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
@@ -325,7 +334,10 @@ class LorettaModel(nn.Module):
             best = conf.argmax(dim=1)
             runs = {
                 h: self._localize(
-                    f_r, self._features(_rescale(turn_image(sensed, h % 4), scales[h // 4]), bfloat16), bfloat16
+                    f_r,
+                    self._features(_rescale(turn_image(sensed, h % 4), scales[h // 4]), bfloat16),
+                    bfloat16,
+                    keep_logits=False,
                 )
                 for h in set(best.tolist())
             }
@@ -447,7 +459,7 @@ class LorettaModel(nn.Module):
         def run(i: int, k: int, use: torch.Tensor) -> None:
             h = 4 * i + k
             if h not in runs:
-                runs[h] = self._localize(f_r, feat(scales[i], k), bfloat16)
+                runs[h] = self._localize(f_r, feat(scales[i], k), bfloat16, keep_logits=False)
             conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
             ran[:, h] |= use
             settled[use & (settled < 0) & (conf[:, h] >= settle)] = k
@@ -524,6 +536,7 @@ class LorettaModel(nn.Module):
                     f_ref.repeat(len(ks), 1, 1, 1),
                     self._features(torch.cat([turned[k] for k in ks]), bfloat16),
                     bfloat16,
+                    keep_logits=False,
                 )
                 for j, k in enumerate(ks):
                     conf[:, 4 * i + k] = confidence(out)[j * b : (j + 1) * b]
@@ -578,16 +591,15 @@ class LorettaModel(nn.Module):
 
 
 def mutual_weight(
-    logits: torch.Tensor, non_mutual: float, best: tuple[torch.Tensor, torch.Tensor] | None = None
+    values: torch.Tensor, best_s: torch.Tensor, column_max: torch.Tensor, non_mutual: float
 ) -> torch.Tensor:
     """(B, N_r) 1 where reference token i and its best sensed token j are each other's best match in the
-    correlation ``logits`` (B, N_r, N_s + 1) (no-match column left out; ``best``: each row's best logit and its
-    column (B, N_r), when known), ``non_mutual`` elsewhere.
+    correlation logits (B, N_r, N_s + 1), ``non_mutual`` elsewhere: ``values``, ``best_s`` (B, N_r) each row's best
+    logit and its column (the no-match column left out), ``column_max`` (B, ≥ N_s) each column's highest logit.
 
     A sensed image that covers a small part of the reference (large scale change) leaves most reference tokens
     without a true match; their row-wise best matches are noise, and the mutual check removes most of them."""
-    values, best_s = logits[..., :-1].max(dim=-1) if best is None else best
-    return torch.where(_mutual(values, best_s, logits.amax(dim=1)), 1.0, non_mutual).to(logits.dtype)
+    return torch.where(_mutual(values, best_s, column_max), 1.0, non_mutual).to(values.dtype)
 
 
 def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:

@@ -185,7 +185,8 @@ def test_mutual_weight_keeps_pairs_that_choose_each_other():
             ]
         ]
     )  # ref 2 → sensed 2 (the no-match column is ignored)
-    assert torch.allclose(mutual_weight(logits, 0.1), torch.tensor([[1.0, 0.1, 1.0]]))
+    weight = mutual_weight(*logits[..., :-1].max(dim=-1), logits.amax(dim=1), 0.1)
+    assert torch.allclose(weight, torch.tensor([[1.0, 0.1, 1.0]]))
 
 
 def test_mutual_checks_agree_with_argmaxes_both_ways_ties_included():
@@ -204,7 +205,8 @@ def test_mutual_checks_agree_with_argmaxes_both_ways_ties_included():
     assert 0 < int(expect.sum()) < expect.numel()
     assert torch.equal(mutual_rate(f_r, f_s), expect.float().mean(dim=1))
     logits = torch.cat([cos, torch.full_like(cos[..., :1], 5.0)], dim=2)  # a no-match column above every match
-    assert torch.equal(mutual_weight(logits, 0.1), torch.where(expect, 1.0, 0.1))
+    weight = mutual_weight(*logits[..., :-1].max(dim=-1), logits.amax(dim=1), 0.1)
+    assert torch.equal(weight, torch.where(expect, 1.0, 0.1))
 
 
 def test_triple_affines_solve_each_triple_and_flag_degenerate_ones():

@@ -176,3 +176,18 @@ def test_reference_and_sensed_may_differ_in_size():
         out = model(torch.rand(1, 3, 64, 96), torch.rand(1, 3, 48, 80))
     assert out["logits"].shape == (1, 4 * 6, 3 * 5 + 1)
     assert out["warp"].shape == (1, 64, 96, 2) and out["scales"][4]["delta"].shape == (1, 12, 20, 2)
+
+
+def test_the_search_localization_gives_p_in_the_logits_place_with_the_same_outputs():
+    torch.manual_seed(4)
+    model = LorettaModel(preset("loretta-s")).eval()
+    with torch.no_grad():
+        f_r, f_s = torch.randn(1, model.backbone.out_channels, 8, 8), torch.randn(1, model.backbone.out_channels, 6, 7)
+        kept = model._localize(f_r, f_s)
+        search = model._localize(f_r, f_s, keep_logits=False)
+    assert "logits" in kept and "logits" not in search
+    assert torch.equal(search["P"], kept["logits"].softmax(dim=-1))
+    for key in ("P", "warp_coarse", "match_coarse", "affine", "consensus"):
+        assert torch.equal(search[key], kept[key]), key
+    with torch.enable_grad():  # an autograd graph keeps the logits whatever the caller asks
+        assert "logits" in model._localize(f_r, f_s, keep_logits=False)
