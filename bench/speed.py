@@ -1,7 +1,7 @@
 """Where a pair's time goes: per-stage milliseconds of loretta and sift on the same LEVIR-GM-protocol pairs.
 
     .venv/bin/python bench/speed.py [--data DIR] [--pairs N] [--split test] [--threads 1]
-                                    [--variant NAME=ALIGNER[:KEY=VALUE[,KEY=VALUE…]]] …
+                                    [--repeats R] [--variant NAME=ALIGNER[:KEY=VALUE[,KEY=VALUE…]]] …
 
 ``--pairs``: the first N pairs of ``--data``'s split (default: all of them). Without ``--data``, ``--pairs``
 (default 20) test pairs are generated with the project's own LEVIR-GM generator
@@ -26,6 +26,11 @@ variants ``NAME@seedS``; the correspondence sampling keeps its seed), and ``auc_
 average the variant's scores over the N seeds: on 60 pairs one seed's AUC can lie 1 to 4 from another's
 (docs/benchmarks.md, "The consensus affine's draws"), so settings are compared on these means.
 
+``--repeats R``: every variant runs each pair R times, the order of the variants turning from round to round, and
+a pair's time is the fastest of its R calls (the scores come from one of them): on a shared host a call's time
+mostly errs upwards, by a third or more, and the fastest call of a few is the pair's own cost. loretta variants then
+run with ``kept_queries = 0`` (a repeat would otherwise find the query's descriptors kept).
+
 ``--known-pose``: every loretta variant is told each pair's true orientation and scale (from the pair's dense
 ground truth: the least-squares affine of the warp), ``LorettaAligner.at_known_pose``, so it runs one localization
 at one turn and one search scale: the time a pair costs when nothing is searched.
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
@@ -151,6 +157,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-profile", action="store_true", help="skip the torch.profiler pass")
     ap.add_argument("--known-pose", action="store_true", help="loretta told each pair's true turn and scale")
     ap.add_argument("--consensus-seeds", type=int, default=1, help="loretta's consensus seeded 0 … N − 1 (default 1)")
+    ap.add_argument("--repeats", type=int, default=1, help="time each call R times, keep the fastest (default 1)")
     args = ap.parse_args(argv)
 
     import cv2
@@ -163,7 +170,11 @@ def main(argv=None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
         cv2.setNumThreads(args.threads)
+    if args.repeats < 1:
+        ap.error("--repeats must be 1 or more")
     variants = [parse_variant(v) for v in args.variant or ["loretta", "sift"]]
+    if args.repeats > 1:  # a repeat must not find the query's descriptors kept from the call before
+        variants = [(n, al, {"kept_queries": 0, **cfg} if al == "loretta" else cfg) for n, al, cfg in variants]
     with tempfile.TemporaryDirectory() as tmp:
         ds, n = dataset(args, tmp)
         pairs = [ds[i] for i in range(n)]
@@ -184,11 +195,18 @@ def main(argv=None) -> int:
     for i, p in enumerate(pairs):
         gt, mask = p.warp_pixels(), p.matchability.astype(bool)
         meta = {k: p.meta.get(k) for k in ("source", "rotation_deg", "shear_deg", "scale", "positive_ratio")}
+        fastest = {}
+        for rep in range(1, args.repeats):  # the order turns each round: every variant meets the same load
+            for name in list(aligners)[:: -1 if rep % 2 else 1]:
+                run = posed(aligners[name], p, args.known_pose)
+                t = time.perf_counter()
+                run.align(p.ref, p.sen)
+                fastest[name] = min(fastest.get(name, math.inf), time.perf_counter() - t)
         for name, a in aligners.items():
             run = posed(a, p, args.known_pose)
             t = time.perf_counter()
             c = run.align(p.ref, p.sen)
-            total = time.perf_counter() - t
+            total = min(time.perf_counter() - t, fastest.get(name, math.inf))
             t = time.perf_counter()
             warp, n_in, reason = dense_warp(c.kpts_query, c.kpts_ref, p.ref.shape[1::-1])
             estimator = time.perf_counter() - t
@@ -232,6 +250,7 @@ def main(argv=None) -> int:
         "threads": threads_used(),
         "load_average_1min": round(os.getloadavg()[0], 2),
         "known_pose": args.known_pose,
+        "repeats": args.repeats,
         "variants": out,
     }
     if args.consensus_seeds > 1:
