@@ -31,22 +31,22 @@ def _onednn_linear():
     return op
 
 
-def _onednn_applies(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """oneDNN takes the product: float32 CPU tensors, a non-empty inner dimension, no autocast, and no gradient
-    to record."""
+def _onednn_applies(x: torch.Tensor, *operands: torch.Tensor | None) -> bool:
+    """oneDNN takes the product of ``x`` and ``operands``: float32 CPU tensors, a non-empty inner dimension, no
+    autocast, and no gradient to record."""
+    tensors = [x, *(t for t in operands if t is not None)]
     return (
-        x.device.type == "cpu"
-        and x.dtype == weight.dtype == torch.float32
+        all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
         and x.shape[-1] > 0
         and not torch.is_autocast_enabled("cpu")
-        and not (torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad))
+        and not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors))
         and _onednn_linear() is not None
     )
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """``F.linear``: x (..., K), weight (N, K), bias (N,) or None → (..., N) = x·weightᵀ + bias."""
-    if _onednn_applies(x, weight) and (bias is None or bias.dtype == torch.float32):
+    if _onednn_applies(x, weight, bias):
         return _onednn_linear()(x, weight, bias, "none", [], "")
     return F.linear(x, weight, bias)
 
