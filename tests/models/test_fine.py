@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from geoloc.geometry import project_points
-from geoloc.models.loretta.fine import refine_warp
+from geoloc.models.loretta.fine import _structure, refine_warp
 from geoloc.synthetic import PairCase, load_real_crop, make_pair
 
 
@@ -130,3 +130,24 @@ def test_patch_grid_needs_whole_cells():
     img = np.zeros((64, 64), np.float32)
     with pytest.raises(ValueError, match="multiple of stride"):
         _match_grid(img, img, np.ones_like(img, bool), np.ones_like(img, bool), 2, 20, 8)
+
+
+def test_the_structure_image_does_not_depend_on_where_the_arrays_lie():
+    """The same image at every float32 offset within a cache line, with derivative buffers at other offsets, gives
+    the same gradient magnitudes to the bit (OpenCV's magnitude rounded its vector and scalar paths differently,
+    so results changed between processes)."""
+    img = load_real_crop("s2-b04", 200).astype(np.float32)
+
+    def placed(a: np.ndarray, offset: int) -> np.ndarray:
+        buf = np.empty(a.size + 16, np.float32)
+        view = buf[offset : offset + a.size].reshape(a.shape)
+        view[...] = a
+        return view
+
+    results = set()
+    for offset in range(16):
+        derivatives = placed(np.zeros((2, *img.shape), np.float32), (3 * offset) % 16)
+        results.add(_structure(placed(img, offset), derivatives).tobytes())
+    assert len(results) == 1
+    expected = np.hypot(*np.gradient(img))  # a gradient magnitude: large where the image changes
+    assert np.corrcoef(np.frombuffer(results.pop(), np.float32), expected.ravel())[0, 1] > 0.5

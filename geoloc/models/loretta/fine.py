@@ -105,7 +105,10 @@ def _structure(img: np.ndarray, derivatives: np.ndarray | None = None) -> np.nda
 
     g = cv2.GaussianBlur(img, (0, 0), 1.0)
     dx, dy = (None, None) if derivatives is None else derivatives
-    return cv2.magnitude(cv2.Sobel(g, cv2.CV_32F, 1, 0, dx, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, dy, ksize=3), g)
+    dx, dy = cv2.Sobel(g, cv2.CV_32F, 1, 0, dx, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, dy, ksize=3)
+    # not cv2.magnitude: its vector and scalar paths round differently, and which elements take which depends on
+    # the arrays' addresses, so the same images gave other results from one process to the next
+    return np.sqrt(np.add(np.multiply(dx, dx, out=dx), np.multiply(dy, dy, out=dy), out=dx), out=g)
 
 
 def _inside(warp: np.ndarray, mask: np.ndarray) -> np.ndarray:
