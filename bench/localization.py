@@ -87,11 +87,12 @@ def pairs_both_ways(data: Path, split: str, settings: dict) -> dict:
     searches, aucs = {name: [] for name in settings}, {name: [] for name in settings}
     for i in range(len(ds)):
         pair = ds[i]
+        truth, mask = pair.warp_pixels(), pair.matchability.astype(bool)
         for name, op in settings.items():
             onednn._onednn_linear = op
             c = aligner.align(pair.ref, pair.sen)
             warp, *_ = dense_warp(c.kpts_query, c.kpts_ref, pair.ref.shape[1::-1])
-            aucs[name].append(score_warp(warp, pair.warp_pixels(), pair.matchability.astype(bool))[1])
+            aucs[name].append(score_warp(warp, truth, mask)[1])
             searches[name].append((c.timing.get("localizations"), round(float(c.pair_confidence), 4)))
         print(f"pair {i + 1}/{len(ds)}", file=sys.stderr)
     first, second = settings

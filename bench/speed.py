@@ -195,18 +195,15 @@ def main(argv=None) -> int:
     for i, p in enumerate(pairs):
         gt, mask = p.warp_pixels(), p.matchability.astype(bool)
         meta = {k: p.meta.get(k) for k in ("source", "rotation_deg", "shear_deg", "scale", "positive_ratio")}
-        fastest = {}
-        for rep in range(1, args.repeats):  # the order turns each round: every variant meets the same load
-            for name in list(aligners)[:: -1 if rep % 2 else 1]:
+        fastest, calls = {}, {}
+        for left in reversed(range(args.repeats)):  # the order turns each round, the last in the variants' order
+            for name in list(aligners)[:: -1 if left % 2 else 1]:
                 run = posed(aligners[name], p, args.known_pose)
                 t = time.perf_counter()
-                run.align(p.ref, p.sen)
+                calls[name] = run.align(p.ref, p.sen)
                 fastest[name] = min(fastest.get(name, math.inf), time.perf_counter() - t)
-        for name, a in aligners.items():
-            run = posed(a, p, args.known_pose)
-            t = time.perf_counter()
-            c = run.align(p.ref, p.sen)
-            total = min(time.perf_counter() - t, fastest.get(name, math.inf))
+        for name, c in calls.items():
+            total = fastest[name]
             t = time.perf_counter()
             warp, n_in, reason = dense_warp(c.kpts_query, c.kpts_ref, p.ref.shape[1::-1])
             estimator = time.perf_counter() - t

@@ -55,9 +55,10 @@ def matmul_nt(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """a (B, M, K), b (B, N, K) → a·bᵀ (B, M, N), one batch item at a time through oneDNN where it applies."""
     if a.shape[0] != b.shape[0] or not _onednn_applies(a, b):
         return a @ b.transpose(-1, -2)
+    op = _onednn_linear()
     if a.shape[0] == 1:
-        return linear(a[0], b[0])[None]
-    return torch.stack([linear(x, y) for x, y in zip(a, b)])
+        return op(a[0], b[0], None, "none", [], "")[None]
+    return torch.stack([op(x, y, None, "none", [], "") for x, y in zip(a, b)])
 
 
 class Linear(nn.Linear):
