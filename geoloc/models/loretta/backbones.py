@@ -384,7 +384,7 @@ class XFeatBackbone(nn.Module):
         """XFeat's dense descriptor map (B, 64, H/8, W/8; with ``grid16`` H/16, W/16): its forward pass without the
         keypoint and reliability heads, which LoRetta does not use (a tenth of the pass)."""
         net = self.net
-        x = net.norm(x.mean(dim=1, keepdim=True))
+        x = net.norm(x if x.shape[1] == 1 else x.mean(dim=1, keepdim=True))  # a one-channel image is its own mean
         x2 = net.block2(net.block1(x) + net.skip1(x))
         x3 = net.block3(x2)
         x4 = net.block4(x3)

@@ -5,8 +5,9 @@ Only the backbone runs there. The Transformer with the correlation and heads exp
 of torch's) but ONNX Runtime ran it no faster than torch on a CPU (126 against 127 ms for a 512² pair, one
 thread), and the affine locator's sampled consensus stays in torch. The exported graph has a fixed image size and
 a free batch axis; the file is keyed by a hash of the backbone's parameters (and its ``graph_variant``, where
-it has one), its input channels and that size (``<cache>/onnx/loretta-backbone-<hash>-<C>x<H>x<W>.onnx``, the
-cache being ``$GEOLOC_CACHE`` or ``~/.cache/geoloc``), so changed weights never reuse an old export. ONNX Runtime
+it has one), the export code's :data:`GRAPH_REVISION`, its input channels and that size
+(``<cache>/onnx/loretta-backbone-<hash>-r<revision>-<C>x<H>x<W>.onnx``, the cache being ``$GEOLOC_CACHE`` or
+``~/.cache/geoloc``), so changed weights or a changed graph never reuse an old export. ONNX Runtime
 runs the graph in float32 (bfloat16 autocast does not apply).
 """
 
@@ -32,6 +33,9 @@ from geoloc.weights import user_cache_dir
 log = logging.getLogger(__name__)
 ONNX_HINT = "install the extra: pip install 'geoloc[onnx]'"
 OPSET = 17
+# part of every export's file name: raised whenever the graphs exported from the same parameters change, so that a
+# cache holding the former ones exports them anew
+GRAPH_REVISION = 2
 # torch's ONNX exporter keeps process-wide state and refuses a second export while one runs: aligners on several
 # item threads (each with its own backbone) export, and look up the cache, one at a time
 _EXPORTING = threading.Lock()
@@ -98,7 +102,7 @@ class ExportedBackbone(nn.Module):
         self.sessions: dict[tuple[int, int], object] = {}
 
     def path(self, hw: tuple[int, int]) -> Path:
-        return self.folder / f"loretta-backbone-{self.key}-{self.channels}x{hw[0]}x{hw[1]}.onnx"
+        return self.folder / f"loretta-backbone-{self.key}-r{GRAPH_REVISION}-{self.channels}x{hw[0]}x{hw[1]}.onnx"
 
     def _export(self, hw: tuple[int, int]) -> bytes:
         """The backbone's graph at image size ``hw``, batch axis free. The tracer's warnings are about the traced

@@ -158,6 +158,21 @@ def test_xfeat_backbone_equals_the_unfused_network_on_a_real_image(s2_path):
     assert (got - expect).abs().max() < 1e-5
 
 
+def test_xfeat_takes_a_one_channel_image_as_its_own_channel_mean():
+    """The channel mean is all XFeat sees, so a one-channel image (what the exported runtimes get) goes in as it is:
+    the descriptors of three channels with that mean, up to the rounding of their mean."""
+    pytest.importorskip("kornia")
+    from geoloc.models.loretta.backbones import XFeatBackbone
+
+    torch.manual_seed(0)
+    net = XFeatBackbone(allow_random=True).eval()
+    gray = torch.rand(1, 1, 64, 96)
+    three = gray.expand(-1, 3, -1, -1).contiguous()  # three equal channels: their mean is the image itself
+    with torch.no_grad():
+        assert (net(gray) - net(three)).abs().max() < 1e-6
+        assert (net(gray) - net(torch.rand_like(three))).abs().max() > 0.1
+
+
 def test_descriptor_prior_starts_from_the_descriptor_similarity():
     from geoloc.models.loretta.correlation import GlobalCorrelation
 

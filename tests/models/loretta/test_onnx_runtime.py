@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from geoloc.errors import AlignerUnavailableError, ConfigError
+from geoloc.models.loretta.onnx_runtime import GRAPH_REVISION
 
 HAVE_ORT = all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxruntime"))
 needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx and onnxruntime not installed (the geoloc[onnx] extra)")
@@ -74,7 +75,11 @@ def test_backbone_matches_torch_and_export_is_cached(random_xfeat, tmp_path, mon
     assert got.shape == expect.shape == (2, 64, 4, 6)
     assert torch.allclose(got, expect, atol=1e-4)
     key = OrtBackbone(net, cache_dir=tmp_path).key
-    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-1x64x96.onnx"]
+    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-r{GRAPH_REVISION}-1x64x96.onnx"]
+    import onnx
+
+    ops = {node.op_type for node in onnx.load(next(tmp_path.iterdir())).graph.node}
+    assert "Conv" in ops and "ReduceMean" not in ops  # the one channel it gets is its own mean: none is taken
 
     def no_export(*a, **k):
         raise AssertionError("exported again")

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from geoloc.errors import AlignerUnavailableError
+from geoloc.models.loretta.onnx_runtime import GRAPH_REVISION
 
 HAVE_OV = all(importlib.util.find_spec(m) is not None for m in ("onnx", "openvino"))
 needs_ov = pytest.mark.skipif(not HAVE_OV, reason="onnx and openvino not installed (the geoloc[openvino] extra)")
@@ -63,7 +64,7 @@ def test_float32_matches_torch_and_shares_the_onnx_export(random_xfeat, tmp_path
     assert got.shape == expect.shape == (2, 64, 4, 6) and got.dtype == torch.float32
     assert torch.allclose(got, expect, atol=1e-4)
     key = OrtBackbone(random_xfeat, cache_dir=tmp_path).key
-    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-1x64x96.onnx"]
+    assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-r{GRAPH_REVISION}-1x64x96.onnx"]
 
 
 @needs_ov
