@@ -374,17 +374,23 @@ class XFeatBackbone(nn.Module):
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         H, W = img.shape[-2:]
         ph, pw = -H % 32, -W % 32
-        x = F.pad(img, (0, pw, 0, ph), mode="replicate") if ph or pw else img
+        # XFeat's input is the channel mean, which a one-channel image is already; a padded image's ONNX export
+        # takes the mean after the pad all the same: the graph knows the channel count of a padded image from it
+        if ph or pw:
+            x = F.pad(img, (0, pw, 0, ph), mode="replicate").mean(dim=1, keepdim=True)
+        else:
+            x = img if img.shape[1] == 1 else img.mean(dim=1, keepdim=True)
         if self.grid16:
             return F.normalize(self._dense(x)[..., : H // 16, : W // 16], dim=1)
         f = F.normalize(self._dense(x), dim=1)
         return F.normalize(F.avg_pool2d(f, 2)[..., : H // 16, : W // 16], dim=1)
 
     def _dense(self, x: torch.Tensor) -> torch.Tensor:
-        """XFeat's dense descriptor map (B, 64, H/8, W/8; with ``grid16`` H/16, W/16): its forward pass without the
-        keypoint and reliability heads, which LoRetta does not use (a tenth of the pass)."""
+        """XFeat's dense descriptor map (B, 64, H/8, W/8; with ``grid16`` H/16, W/16) of a one-channel image x
+        (B, 1, H, W): its forward pass after the channel mean, without the keypoint and reliability heads, which
+        LoRetta does not use (a tenth of the pass)."""
         net = self.net
-        x = net.norm(x if x.shape[1] == 1 else x.mean(dim=1, keepdim=True))  # a one-channel image is its own mean
+        x = net.norm(x)
         x2 = net.block2(net.block1(x) + net.skip1(x))
         x3 = net.block3(x2)
         x4 = net.block4(x3)
