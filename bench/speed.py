@@ -17,6 +17,8 @@ pair, so every variant meets the same machine load. Per variant:
   (``loretta.backbone``, ``loretta.transformer``, ``loretta.heads``, ``loretta.affine``,
   ``loretta.search.mutual_rate``) summed per pair (the profiler's own overhead included), and
   ``localizations`` the localization passes the quarter-turn and scale search ran per pair;
+- ``fine_refined`` (loretta): the pairs whose warp the fine stage refined, ``fine_runner_up`` those of them where it
+  refined a hypothesis other than the search's most confident one (``fine_candidates`` above 1);
 - ``auc`` / ``pck1`` / ``failed``: the benchmark's scoring (``geoloc.evaluation.runner``) of the same calls, and
   ``auc_by_source`` the AUC over each source's pairs (the generator's sensor and band pairs: a change that holds
   the mean can still lose one modality, such as the NIR pairs).
@@ -210,7 +212,8 @@ def main(argv=None) -> int:
             scores = score_warp(warp, gt, mask)
             result = PairResult(p.id, name, *scores[:3], 1000 * total, len(c), n_in, scores[3], reason, meta)
             stages = {k: 1000 * v for k, v in c.timing.items() if isinstance(v, float) and k != "total"}
-            rows[name].append((result, stages, 1000 * estimator, c.timing.get("localizations")))
+            fine = (c.timing.get("fine_ok"), c.timing.get("fine_candidate", 0))
+            rows[name].append((result, stages, 1000 * estimator, fine, c.timing.get("localizations")))
         print(f"pair {i + 1}/{n}", file=sys.stderr)
     scored = summarize([r for name in rows for r, *_ in rows[name]])
     summary = scored["methods"]
@@ -221,7 +224,7 @@ def main(argv=None) -> int:
         keys = dict.fromkeys(k for _, s, *_ in res for k in s)
         stages = {"decode": round(statistics.median(decode_ms), 1)}
         stages.update({k: round(statistics.median(s.get(k, 0.0) for _, s, *_ in res), 1) for k in keys})
-        stages["estimator"] = round(statistics.median(e for *_, e, _ in res), 1)
+        stages["estimator"] = round(statistics.median(e for _, _, e, *_ in res), 1)
         entry = {
             "aligner": al,
             "config": cfg,
@@ -237,6 +240,10 @@ def main(argv=None) -> int:
         locs = [x for *_, x in res if x is not None]
         if locs:
             entry["localizations"] = round(float(np.mean(locs)), 2)
+        fine = [f for *_, f, _ in res if f[0] is not None]
+        if fine:
+            entry["fine_refined"] = sum(1 for ok, _ in fine if ok)
+            entry["fine_runner_up"] = sum(1 for ok, i in fine if ok and i > 0)
         if al == "loretta" and not args.no_profile and seeded[name][1] == 0:
             entry["profile_ms"] = profile(a, pairs, args.known_pose)
         out[name] = entry

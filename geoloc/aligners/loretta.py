@@ -80,7 +80,11 @@ class LorettaAlignerConfig(FrozenConfig):
     ``consensus_hypotheses``: the minimal triples the consensus affine draws per localization (in place of the
     checkpoint's, which is what its training validated with): at a low inlier share few triples are all inliers,
     and more draws find the right affine more reliably (4096 against the shipped models' 2048: docs/benchmarks.md,
-    "The consensus affine's draws")."""
+    "The consensus affine's draws"); ``fine_candidates`` (``registration = "fine"``, searched pairs): the search's
+    most confident hypotheses that the fine stage may refine, in order of confidence, until one refines (the fine
+    stage finds consistent patches on the right hypothesis and seldom on a wrong one: docs/benchmarks.md, "The fine
+    stage as the search's check"; ``timing["fine_candidate"]``: which one it refined, 0 the most confident); none
+    refines: the most confident, unrefined; 1: that one only."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -101,6 +105,7 @@ class LorettaAlignerConfig(FrozenConfig):
     runtime: str = "auto"
     kept_queries: int = 4
     consensus_hypotheses: int = 4096
+    fine_candidates: int = 2
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -131,6 +136,8 @@ class LorettaAlignerConfig(FrozenConfig):
             raise ConfigError(f"kept_queries must be 0 or more, got {self.kept_queries}")
         if self.consensus_hypotheses < 1:
             raise ConfigError(f"consensus_hypotheses must be positive, got {self.consensus_hypotheses}")
+        if self.fine_candidates < 1:
+            raise ConfigError(f"fine_candidates must be positive, got {self.fine_candidates}")
         from geoloc.models.loretta.config import BACKBONES
 
         if self.backbone is not None and self.backbone not in BACKBONES:
@@ -179,6 +186,12 @@ def _affine_warp(A: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     grid = np.empty((h, w, 2), np.float32)
     grid[..., 0], grid[..., 1] = (2 * np.arange(w) + 1) / w - 1, ((2 * np.arange(h) + 1) / h - 1)[:, None]
     return cv2.transform(grid, A)
+
+
+def _localized(out: dict, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The localization's affine warp on the model grid ``size`` (w, h) and its coarse matchability there."""
+    warp_n = _affine_warp(out["affine"][0].double().cpu().numpy(), size)
+    return warp_n, _coarse_matchability(out, warp_n)
 
 
 def _coarse_matchability(out: dict, warp_n: np.ndarray) -> np.ndarray:
@@ -377,6 +390,8 @@ class LorettaAligner(Aligner):
             torch.set_num_threads(self.config.threads)
         registration = self.config.registration
         search = {"search_factor": self.config.search_factor}
+        # the fine stage may fall back on the search's next hypotheses (none at a known pose: one is searched)
+        alternatives = self.config.fine_candidates - 1 if registration == "fine" and self.known is None else 0
         turned, back = r, None  # the model's sensed image, and its normalized coordinates → the reference's
         if self.known is not None:
             from geoloc.models.loretta.quarter_turns import rotate_image, rotation_matrix
@@ -397,28 +412,38 @@ class LorettaAligner(Aligner):
                     more_below=self.config.search_more_below,
                     steerer=self.steerer,
                     ref_features=self.kept.get(query),
+                    alternatives=alternatives,
                     **search,
                 )
             if back is not None:
                 out["affine"] = back.to(out["affine"]) @ out["affine"]
                 if "warp" in out:
                     out["warp"] = out["warp"] @ back.T.to(out["warp"])
-            A = out["affine"][0].double().cpu().numpy()
             if registration == "fine":
-                warp_n = _affine_warp(A, size)
-                match = _coarse_matchability(out, warp_n)
+                warp_n, match = _localized(out, size)
             else:
                 warp_n = out["warp"][0].float().cpu().numpy()  # (h, w, 2) normalized reference coords
                 match = out["matchability"][0].float().cpu().numpy()  # (h, w)
             t2 = time.perf_counter()
-            fine_ok = None
+            fine_ok, candidate = None, 0
             if registration != "learned":
                 from geoloc.models.loretta.fine import LEVELS
 
                 # at a known pose the one localization has no other hypothesis to lose to, and its affine can be
                 # a token (16 model px) off, the edge of the first level's ±16 px capture: that level runs twice
                 levels = LEVELS[:1] + LEVELS if self.known is not None else LEVELS
-                warp_n, match, fine_ok = _refine(q, r, warp_n, match, query_mask, reference_mask, levels)
+                refined = _refine(q, r, warp_n, match, query_mask, reference_mask, levels)
+                # where the fine stage finds no consistent patches, the kept hypothesis is most likely wrong
+                # (docs/benchmarks.md, "The fine stage as the search's check"): the next most confident ones
+                # are refined in turn, and the first that it refines is kept
+                for i, alternative in enumerate(out.pop("alternatives", []) if not refined[2] else [], 1):
+                    tried = _refine(q, r, *_localized(alternative, size), query_mask, reference_mask, levels)
+                    if tried[2]:
+                        out.update(alternative)
+                        refined, candidate = tried, i
+                        break
+                warp_n, match, fine_ok = refined
+            A = out["affine"][0].double().cpu().numpy()
         finally:
             torch.set_num_threads(previous)
         t3 = time.perf_counter()
@@ -433,7 +458,7 @@ class LorettaAligner(Aligner):
             "affine_status": int(out["affine_status"][0]),
         }
         if fine_ok is not None:
-            timing["fine_ok"] = fine_ok
+            timing["fine_ok"], timing["fine_candidate"] = fine_ok, candidate
         if "quarter_turns" in out:
             timing["quarter_turns"] = int(out["quarter_turns"][0])
             timing["localizations"] = out["localizations"]

@@ -346,3 +346,75 @@ def test_coarse_matchability_is_zero_where_the_warp_leaves_the_reference():
     assert match.dtype == np.float32 and match.shape == (4, 4)
     assert match[0, 0] == 0.5 and match[0, 1] == match[1, 0] == match[1, 1] == 0
     assert (match[2:] == 0.5).all()
+
+
+def test_the_search_hands_on_its_next_most_confident_hypotheses():
+    """``predict(alternatives=N)`` on a real S2 pair (near-infrared against red, turned 100°, scale 0.6: the search
+    localizes three hypotheses): the kept hypothesis' outputs stay as they were,
+    and the alternatives are other hypotheses that ran, in falling confidence, each with its own turn and scale
+    and the confidence the search recorded for it."""
+    from geoloc.aligners.loretta import _to_tensor
+    from geoloc.models.loretta.quarter_turns import confidence
+    from geoloc.synthetic import PairCase, make_pair
+
+    al = LorettaAligner()
+    pair = make_pair(PairCase("nir", rotation_deg=100, scale=0.6, query="s2-b08"))
+    q, r = _to_tensor(pair.query, (512, 512)), _to_tensor(pair.reference, (512, 512))
+    with torch.inference_mode():
+        plain = al.model.predict(q, r, localization_only=True, steerer=al.steerer)
+        out = al.model.predict(q, r, localization_only=True, steerer=al.steerer, alternatives=8)
+    assert "alternatives" not in plain and torch.equal(out["affine"], plain["affine"])
+    conf = out["turn_confidence"][0]
+    seen = [(int(out["search_scale"][0] == 0.5), int(out["quarter_turns"][0]))]
+    assert len(out["alternatives"]) == out["localizations"] - 1 == 2
+    for alt in out["alternatives"]:
+        level, turn = int(alt["search_scale"][0] == 0.5), int(alt["quarter_turns"][0])
+        assert (level, turn) not in seen and float(confidence(alt)[0]) == float(conf[4 * level + turn])
+        seen.append((level, turn))
+    ranked = [float(conf[4 * lv + k]) for lv, k in seen]
+    assert ranked == sorted(ranked, reverse=True)
+
+
+@pytest.mark.parametrize("candidates", [1, 2])
+def test_where_the_fine_stage_finds_nothing_the_next_hypothesis_is_refined(candidates, monkeypatch):
+    """With ``fine_candidates = 2``, a kept hypothesis that the fine stage cannot refine (made to fail here) gives
+    way to the search's next most confident one, which is refined and, where that works (made to here), kept with
+    its own turn and confidence; with 1 the unrefined warp of the kept one stays, and so it does where the next
+    one does not refine either (this pair's runner-up is a wrong turn, and the real fine stage refuses it). A
+    hypothesis the fine stage refines ends it (the pair of the test above)."""
+    from geoloc.aligners import loretta as module
+    from geoloc.models.loretta.quarter_turns import confidence
+    from geoloc.synthetic import PairCase, make_pair
+
+    pair = make_pair(PairCase("nir", rotation_deg=100, scale=0.6, query="s2-b08"))
+    al = LorettaAligner({"fine_candidates": candidates, "kept_queries": 0})
+    q, r = module._to_tensor(pair.query, (512, 512)), module._to_tensor(pair.reference, (512, 512))
+    with torch.inference_mode():
+        out = al.model.predict(q, r, localization_only=True, steerer=al.steerer, alternatives=1)
+    alt, refine, calls = out["alternatives"][0], module._refine, []
+
+    def first_fails(then_ok: bool):
+        def stub(*args):
+            calls.append(args[2])
+            if len(calls) == 1:
+                return args[2], args[3], False
+            return (args[2], args[3], True) if then_ok else refine(*args)
+
+        return stub
+
+    for then_ok in (True, False):
+        calls.clear()
+        monkeypatch.setattr(module, "_refine", first_fails(then_ok))
+        res = al.align(pair.query, pair.reference)
+        assert len(calls) == candidates
+        if candidates == 2:
+            assert not np.array_equal(calls[0], calls[1])  # the other hypothesis' warp
+        kept = alt if candidates == 2 and then_ok else out
+        assert res.timing["fine_ok"] is (candidates == 2 and then_ok)
+        assert res.timing["quarter_turns"] == int(kept["quarter_turns"][0])
+        assert res.pair_confidence == float(confidence(kept)[0])
+    assert float(confidence(alt)[0]) < float(confidence(out)[0])
+    calls.clear()
+    monkeypatch.setattr(module, "_refine", lambda *a: calls.append(a[2]) or refine(*a))
+    ok = al.align(pair.query, pair.reference)
+    assert ok.timing["fine_ok"] is True and len(calls) == 1  # refined at once: nothing else is tried

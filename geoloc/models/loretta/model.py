@@ -263,6 +263,7 @@ class LorettaModel(nn.Module):
         steerer: QuarterTurnSteerer | None = None,
         ref_features: dict | None = None,
         more_below: float | None = None,
+        alternatives: int = 0,
     ) -> dict:
         """Inference: :meth:`forward`, plus the orientation and scale search for models trained with
         ``quarter_turns``.
@@ -277,6 +278,11 @@ class LorettaModel(nn.Module):
         ``localizations`` (int) the localization branch's full-resolution passes (a batch counts once).
         ``P`` stays on the kept hypothesis' token grid, and the search's outputs have no ``logits`` (``P`` takes their
         memory).
+
+        ``alternatives`` (with ``localization_only`` and ``search_factor`` 1): ``alternatives`` lists the
+        localization outputs of up to that many more hypotheses, the next most confident that ran for every pair,
+        in that order, each with its own ``quarter_turns`` and ``search_scale`` (a caller that can check a
+        hypothesis, such as the fine stage, may fall back on them; they cost no pass).
 
         With ``search_factor`` 1, an orientation guess from half-resolution descriptors runs first (see
         :meth:`_search_full`); then at each search scale the turns run in the order of how many mutual nearest
@@ -341,8 +347,24 @@ class LorettaModel(nn.Module):
                 )
                 for h in set(best.tolist())
             }
+        out = self._kept(runs, best, ref, sensed, localization_only)
+        out.update(turn_confidence=conf, localizations=len(runs))
+        if alternatives and localization_only and search_factor == 1:
+            tried = conf.masked_fill(~ran, -1.0)
+            order = torch.sort(tried, dim=1, descending=True, stable=True).indices[:, 1 : 1 + alternatives]
+            out["alternatives"] = [
+                self._kept(runs, order[:, j], ref, sensed, True)
+                for j in range(order.shape[1])
+                if bool((tried.gather(1, order[:, j : j + 1]) >= 0).all())
+            ]
+        return out
+
+    def _kept(self, runs: dict, kept: torch.Tensor, ref, sensed, localization_only: bool) -> dict:
+        """The outputs of hypothesis ``kept`` (B,) of each pair (``runs``: {hypothesis: localization outputs}),
+        registered unless ``localization_only``, mapped back to the unturned sensed frame, with ``quarter_turns``
+        and ``search_scale``."""
         items = []
-        for i, h in enumerate(best.tolist()):
+        for i, h in enumerate(kept.tolist()):
             k = h % 4
             o = {key: (v[i : i + 1] if torch.is_tensor(v) else v) for key, v in runs[h].items()}
             if not localization_only:
@@ -360,12 +382,8 @@ class LorettaModel(nn.Module):
                 s: {key: _cat([it["scales"][s][key] for it in items]) for key in items[0]["scales"][s]}
                 for s in items[0]["scales"]
             }
-        out.update(
-            quarter_turns=best % 4,
-            search_scale=torch.tensor([scales[h // 4] for h in best.tolist()]),
-            turn_confidence=conf,
-            localizations=len(runs),
-        )
+        scales = self.config.search_scales
+        out.update(quarter_turns=kept % 4, search_scale=torch.tensor([scales[h // 4] for h in kept.tolist()]))
         return out
 
     def _ref_features(self, ref: torch.Tensor, factor: float, bfloat16: bool, kept: dict | None) -> torch.Tensor:
