@@ -1,4 +1,4 @@
-"""Milliseconds per pair of the loretta fine stage alone (``geoloc.aligners.loretta._refine``: the correlation
+"""Milliseconds per pair of the loretta fine stage alone (``geoloc.aligners.loretta._fine_stage``: the correlation
 refinement of geoloc.models.loretta.fine on the 512 × 512 model grid), from each LEVIR-GM pair's ground-truth global
 affine as the coarse warp, so no model runs and no weights are needed.
 
@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     import torch
     from speed import threads_used  # this folder's bench/speed.py
 
-    from geoloc.aligners.loretta import _affine_warp, _refine, _to_tensor
+    from geoloc.aligners.loretta import _affine_warp, _fine_stage, _to_tensor
     from geoloc.levirgm.dataset import LevirGMDataset
     from geoloc.levirgm.make import SplitPlan, make_dataset
     from geoloc.models.loretta.fine import LEVELS, _scale
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     for rep in range(args.repeats + 1):
         for pid, q, r, warp_n in pairs:
             t = time.perf_counter()
-            _, _, ok = _refine(q, r, warp_n, ones, valid, valid, LEVELS)
+            _, _, ok = _fine_stage(q, r, valid, valid, LEVELS)(warp_n, ones)
             if rep:
                 times[pid].append((time.perf_counter() - t) * 1e3)
             refined[pid] = ok

@@ -206,9 +206,10 @@ def _coarse_matchability(out: dict, warp_n: np.ndarray) -> np.ndarray:
     return match
 
 
-def _refine(q, r, warp_n, match, qmask, rmask, levels):
-    """The fine stage (its ``levels``) on the model-grid images (tensors (1, 3, h, w) in [0, 1]) from the
-    normalized warp → (warp_n, matchability, ok); where it fails the inputs come back unchanged."""
+def _fine_stage(q, r, qmask, rmask, levels):
+    """The fine stage (its ``levels``) on the model-grid images (tensors (1, 3, h, w) in [0, 1]) with the images'
+    masks → ``refine(warp_n, match)``: from a normalized warp and its matchability → (warp_n, matchability, ok),
+    the inputs unchanged where it fails; the gray images and masks are made once, for every warp refined."""
     import cv2
 
     from geoloc.models.loretta.backbones import channel_mean
@@ -224,12 +225,15 @@ def _refine(q, r, warp_n, match, qmask, rmask, levels):
     # the channel mean × 255, summed in torch: numpy's sum over the channels of these channels-last views is fifteen
     # times slower
     gray = [(channel_mean(t.float())[0, 0] * 255).cpu().numpy() for t in (q, r)]
-    res = refine_warp(
-        gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), grid(qmask, w, h), grid(rmask, ws, hs), levels
-    )
-    if not res.ok:
-        return warp_n, match, False
-    return pixels_to_normalized(res.warp, ws, hs).astype(np.float32), res.matchability, True
+    masks = grid(qmask, w, h), grid(rmask, ws, hs)
+
+    def refine(warp_n, match):
+        res = refine_warp(gray[0], gray[1], normalized_to_pixels(warp_n, ws, hs), *masks, levels)
+        if not res.ok:
+            return warp_n, match, False
+        return pixels_to_normalized(res.warp, ws, hs).astype(np.float32), res.matchability, True
+
+    return refine
 
 
 class _KeptDescriptors:
@@ -432,12 +436,13 @@ class LorettaAligner(Aligner):
                 # at a known pose the one localization has no other hypothesis to lose to, and its affine can be
                 # a token (16 model px) off, the edge of the first level's ±16 px capture: that level runs twice
                 levels = LEVELS[:1] + LEVELS if self.known is not None else LEVELS
-                refined = _refine(q, r, warp_n, match, query_mask, reference_mask, levels)
+                refine = _fine_stage(q, r, query_mask, reference_mask, levels)
+                refined = refine(warp_n, match)
                 # where the fine stage finds no consistent patches, the kept hypothesis is most likely wrong
                 # (docs/benchmarks.md, "The fine stage as the search's check"): the next most confident ones
                 # are refined in turn, and the first that it refines is kept
                 for i, alternative in enumerate(out.pop("alternatives", []) if not refined[2] else [], 1):
-                    tried = _refine(q, r, *_localized(alternative, size), query_mask, reference_mask, levels)
+                    tried = refine(*_localized(alternative, size))
                     if tried[2]:
                         out.update(alternative)
                         refined, candidate = tried, i

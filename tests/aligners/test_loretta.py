@@ -391,30 +391,41 @@ def test_where_the_fine_stage_finds_nothing_the_next_hypothesis_is_refined(candi
     q, r = module._to_tensor(pair.query, (512, 512)), module._to_tensor(pair.reference, (512, 512))
     with torch.inference_mode():
         out = al.model.predict(q, r, localization_only=True, steerer=al.steerer, alternatives=1)
-    alt, refine, calls = out["alternatives"][0], module._refine, []
+    alt, fine_stage, calls = out["alternatives"][0], module._fine_stage, []
 
     def first_fails(then_ok: bool):
-        def stub(*args):
-            calls.append(args[2])
-            if len(calls) == 1:
-                return args[2], args[3], False
-            return (args[2], args[3], True) if then_ok else refine(*args)
+        def stage(*args):
+            refine = fine_stage(*args)
 
-        return stub
+            def stub(warp_n, match):
+                calls.append(warp_n)
+                if len(calls) == 1:
+                    return warp_n, match, False
+                return (warp_n, match, True) if then_ok else refine(warp_n, match)
+
+            return stub
+
+        return stage
 
     for then_ok in (True, False):
         calls.clear()
-        monkeypatch.setattr(module, "_refine", first_fails(then_ok))
+        monkeypatch.setattr(module, "_fine_stage", first_fails(then_ok))
         res = al.align(pair.query, pair.reference)
         assert len(calls) == candidates
         if candidates == 2:
             assert not np.array_equal(calls[0], calls[1])  # the other hypothesis' warp
         kept = alt if candidates == 2 and then_ok else out
         assert res.timing["fine_ok"] is (candidates == 2 and then_ok)
+        assert res.timing["fine_candidate"] == int(candidates == 2 and then_ok)
         assert res.timing["quarter_turns"] == int(kept["quarter_turns"][0])
         assert res.pair_confidence == float(confidence(kept)[0])
     assert float(confidence(alt)[0]) < float(confidence(out)[0])
     calls.clear()
-    monkeypatch.setattr(module, "_refine", lambda *a: calls.append(a[2]) or refine(*a))
+
+    def counted(*args):
+        refine = fine_stage(*args)
+        return lambda warp_n, match: calls.append(warp_n) or refine(warp_n, match)
+
+    monkeypatch.setattr(module, "_fine_stage", counted)
     ok = al.align(pair.query, pair.reference)
     assert ok.timing["fine_ok"] is True and len(calls) == 1  # refined at once: nothing else is tried
