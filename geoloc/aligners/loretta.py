@@ -80,11 +80,13 @@ class LorettaAlignerConfig(FrozenConfig):
     ``consensus_hypotheses``: the minimal triples the consensus affine draws per localization (in place of the
     checkpoint's, which is what its training validated with): at a low inlier share few triples are all inliers,
     and more draws find the right affine more reliably (4096 against the shipped models' 2048: docs/benchmarks.md,
-    "The consensus affine's draws"); ``fine_candidates`` (``registration = "fine"``, searched pairs): the search's
-    most confident hypotheses that the fine stage may refine, in order of confidence, until one refines (the fine
-    stage finds consistent patches on the right hypothesis and seldom on a wrong one: docs/benchmarks.md, "The fine
-    stage as the search's check"; ``timing["fine_candidate"]``: which one it refined, 0 the most confident); none
-    refines: the most confident, unrefined; 1: that one only."""
+    "The consensus affine's draws"); ``fine_candidates`` (``registration = "fine"``, searched pairs): how many of
+    the search's most confident hypotheses the fine stage may refine, in order of confidence, until one refines
+    (``timing["fine_candidate"]``: which one it refined, 0 the most confident; none refines: the most confident,
+    unrefined); 1, the default, refines that one only. 2 or 3 are more accurate and slower: the fine stage refines
+    a warp only where enough patches agree with one homography, which the right hypothesis gives and a wrong one
+    seldom does, but each candidate it cannot refine costs a failed attempt (docs/benchmarks.md, "The fine stage
+    as the search's check")."""
 
     weights: str | None = None
     backbone: str | None = None
@@ -105,7 +107,7 @@ class LorettaAlignerConfig(FrozenConfig):
     runtime: str = "auto"
     kept_queries: int = 4
     consensus_hypotheses: int = 4096
-    fine_candidates: int = 2
+    fine_candidates: int = 1
 
     def __post_init__(self):
         size = (self.input_size,) * 2 if isinstance(self.input_size, int) else tuple(self.input_size)
@@ -438,9 +440,8 @@ class LorettaAligner(Aligner):
                 levels = LEVELS[:1] + LEVELS if self.known is not None else LEVELS
                 refine = _fine_stage(q, r, query_mask, reference_mask, levels)
                 refined = refine(warp_n, match)
-                # where the fine stage finds no consistent patches, the kept hypothesis is most likely wrong
-                # (docs/benchmarks.md, "The fine stage as the search's check"): the next most confident ones
-                # are refined in turn, and the first that it refines is kept
+                # where the fine stage finds no consistent patches, the kept hypothesis is likely wrong: the next
+                # most confident ones (fine_candidates) are refined in turn, and the first that it refines is kept
                 for i, alternative in enumerate(out.pop("alternatives", []) if not refined[2] else [], 1):
                     tried = refine(*_localized(alternative, size))
                     if tried[2]:
