@@ -429,3 +429,5 @@ def test_where_the_fine_stage_finds_nothing_the_next_hypothesis_is_refined(candi
     monkeypatch.setattr(module, "_fine_stage", counted)
     ok = al.align(pair.query, pair.reference)
     assert ok.timing["fine_ok"] is True and len(calls) == 1  # refined at once: nothing else is tried
+    with pytest.raises(ConfigError, match="fine_candidates"):
+        LorettaAligner.Config.from_dict({"fine_candidates": 0})
