@@ -439,16 +439,16 @@ class LorettaAligner(Aligner):
                 # a token (16 model px) off, the edge of the first level's ±16 px capture: that level runs twice
                 levels = LEVELS[:1] + LEVELS if self.known is not None else LEVELS
                 refine = _fine_stage(q, r, query_mask, reference_mask, levels)
-                refined = refine(warp_n, match)
+                warp_n, match, fine_ok = refine(warp_n, match)
                 # where the fine stage finds no consistent patches, the kept hypothesis is likely wrong: the next
                 # most confident ones (fine_candidates) are refined in turn, and the first that it refines is kept
-                for i, alternative in enumerate(out.pop("alternatives", []) if not refined[2] else [], 1):
+                for i, alternative in enumerate(out.pop("alternatives", []), 1):
+                    if fine_ok:
+                        break
                     tried = refine(*_localized(alternative, size))
                     if tried[2]:
                         out.update(alternative)
-                        refined, candidate = tried, i
-                        break
-                warp_n, match, fine_ok = refined
+                        (warp_n, match, fine_ok), candidate = tried, i
             A = out["affine"][0].double().cpu().numpy()
         finally:
             torch.set_num_threads(previous)
