@@ -1,12 +1,15 @@
-"""Milliseconds per pass of loretta's exported backbone on ONNX Runtime, at the sizes the quarter-turn search runs
-it (one 512² image; the orientation guess's batch of five 256² images), one thread.
+"""Milliseconds per pass of loretta's exported backbone on ONNX Runtime and on OpenVINO, at the sizes the
+quarter-turn search runs it (one 512² image; the orientation guess's batch of five 256² images), one thread.
 
     .venv/bin/python bench/backbone.py [--graph 512=PATH --graph 256=PATH …] [--reps 40]
 
 The default model's backbone is exported as the aligner exports it (into the user cache, once per size) and timed
-on random images. ``--graph SIZE=PATH`` times another ONNX file of that size beside it (an export kept in the cache
-from an earlier version of the export code, say), the two interleaved, and says whether its descriptors equal the
-current export's. Prints one JSON document: per size, the median milliseconds of each graph.
+on random images, interleaved: on ONNX Runtime (``onnx``), and where OpenVINO is installed on its CPU plugin in
+float32 with every axis of the input fixed, as the aligner compiles it (``openvino``), and with the batch axis
+free (``openvino-batch-free``). ``--graph SIZE=PATH`` times another ONNX file of that size on ONNX Runtime beside
+them (an export kept in the cache from an earlier version of the export code, say). Prints one JSON document: per
+size, the median milliseconds of each and its descriptors' largest difference from ONNX Runtime's on the current
+export (0: equal).
 """
 
 from __future__ import annotations
@@ -31,9 +34,12 @@ def main(argv=None) -> int:
 
     from geoloc.aligners.loretta import LorettaAligner
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
+    from geoloc.models.loretta.openvino_runtime import OvBackbone, openvino_installed
 
     torch.set_num_threads(1)
-    current = OrtBackbone(LorettaAligner({"runtime": "torch"}).model.backbone, threads=1)
+    backbone = LorettaAligner({"runtime": "torch"}).model.backbone
+    ort = OrtBackbone(backbone, threads=1)
+    ov = OvBackbone(backbone, threads=1) if openvino_installed() else None
     others = {}
     for spec in args.graph:
         size, _, path = spec.partition("=")
@@ -41,19 +47,26 @@ def main(argv=None) -> int:
     report = {"benchmark": "backbone", "threads": 1, "reps": args.reps, "sizes": {}}
     rng = np.random.default_rng(0)
     for size, batch in BATCHES.items():
-        sessions = {"current": current.session((size, size))}
-        sessions.update({path: current._open(path) for path in others.get(size, [])})
-        x = rng.random((batch, 1, size, size), dtype=np.float32)
-        outputs = {name: current._run(s, x) for name, s in sessions.items()}
-        times = {name: [] for name in sessions}
+        shape = (batch, 1, size, size)
+        runs = {"onnx": (ort, ort.session((size, size)))}
+        runs.update({path: (ort, ort._open(path, shape)) for path in others.get(size, [])})
+        if ov is not None:
+            runs["openvino"] = (ov, ov.session((size, size), batch))
+            runs["openvino-batch-free"] = (ov, ov._open(ov._graph((size, size)), (-1, 1, size, size)))
+        x = rng.random(shape, dtype=np.float32)
+        outputs = {name: runtime._run(s, x) for name, (runtime, s) in runs.items()}
+        times = {name: [] for name in runs}
         for _ in range(args.reps):
-            for name, s in sessions.items():
+            for name, (runtime, s) in runs.items():
                 t = time.perf_counter()
-                current._run(s, x)
+                runtime._run(s, x)
                 times[name].append(1000 * (time.perf_counter() - t))
-        same = {name: bool(np.array_equal(out, outputs["current"])) for name, out in outputs.items()}
         report["sizes"][f"{batch}x{size}"] = {
-            name: {"ms": round(statistics.median(ts), 2), "equal": same[name]} for name, ts in times.items()
+            name: {
+                "ms": round(statistics.median(ts), 2),
+                "max_difference": float(np.abs(outputs[name] - outputs["onnx"]).max()),
+            }
+            for name, ts in times.items()
         }
     print(json.dumps(report, indent=2))
     return 0

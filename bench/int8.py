@@ -7,8 +7,9 @@ QDQ format, int8 weights per output channel, uint8 activations, ranges from the 
 PNGs of ``CAL`` (a LEVIR-GM folder that does not hold the scored pairs, e.g. ``geoloc levirgm make --out CAL
 --n-train 0 --n-val 16 --n-test 0 --seed 7``), each resized to that size and reduced to its channel mean, as the
 backbone sees it. The quantized graphs live in a temporary folder for the run. Every loretta variant whose
-backbone runs on ONNX Runtime (the default in float32) is int8; OpenVINO, torch and sift are unchanged, and
-``bench/speed.py`` with the same options gives float32. Gains need int8 dot-product instructions (AVX-512 VNNI or
+backbone runs on ONNX Runtime (``--variant int8=loretta:runtime=onnx``; ``auto`` takes OpenVINO where it is
+installed) is int8; OpenVINO, torch and sift are unchanged, and ``bench/speed.py`` with the same options gives
+float32. Gains need int8 dot-product instructions (AVX-512 VNNI or
 AVX-VNNI on x86).
 """
 

@@ -72,11 +72,12 @@ class LorettaAlignerConfig(FrozenConfig):
     (docs/benchmarks.md); ``runtime``: where the backbone runs: ``onnx`` (CPU only, the ``onnx`` extra) on ONNX
     Runtime, in float32 whatever ``precision`` says, ``openvino`` (CPU only, the ``openvino`` extra) on OpenVINO,
     both on the backbone's ONNX export, made once per input size in the user cache
-    (geoloc.models.loretta.onnx_runtime), ``torch`` on torch; ``auto`` (default): on the CPU in float32 ONNX Runtime
-    where it is installed (1.3× faster than torch there), in bfloat16 OpenVINO where it is installed, torch anywhere
-    else; ``kept_queries``: the query images whose backbone descriptors the aligner keeps, so that one that comes
-    again (a photo against each of its candidates, a frame through the loretta entries of a cascade) skips the
-    backbone's passes on it, with the same outputs (0: none kept, every call costs what a query seen once costs);
+    (geoloc.models.loretta.onnx_runtime), ``torch`` on torch; ``auto`` (default): on the CPU OpenVINO where it is
+    installed (in float32 XFeat 1.2× faster than on ONNX Runtime, with the same descriptors within 1e-6), else in
+    float32 ONNX Runtime where it is installed (1.3× faster than torch), torch anywhere else; ``kept_queries``: the
+    query images whose backbone descriptors the aligner keeps, so that one that comes again (a photo against each
+    of its candidates, a frame through the loretta entries of a cascade) skips the backbone's passes on it, with
+    the same outputs (0: none kept, every call costs what a query seen once costs);
     ``consensus_hypotheses``: the minimal triples the consensus affine draws per localization (in place of the
     checkpoint's, which is what its training validated with): at a low inlier share few triples are all inliers,
     and more draws find the right affine more reliably (4096 against the shipped models' 2048: docs/benchmarks.md,
@@ -267,6 +268,8 @@ def _lookup(mask: np.ndarray, xy: np.ndarray) -> np.ndarray:
     h, w = mask.shape
     c = np.rint(xy).astype(np.int64)
     ok = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+    if mask.all():  # no lookups: scattered reads into a megapixel mask cost more than this check
+        return ok
     out = np.zeros(len(xy), bool)
     out[ok] = mask[c[ok, 1], c[ok, 0]]
     return out
@@ -353,8 +356,10 @@ class LorettaAligner(Aligner):
         from geoloc.models.loretta.onnx_runtime import onnxruntime_installed
         from geoloc.models.loretta.openvino_runtime import openvino_installed
 
+        if openvino_installed():
+            return "openvino"
         if self.config.precision == "bfloat16":
-            return "openvino" if openvino_installed() else "torch"
+            return "torch"  # ONNX Runtime would run it in float32
         return "onnx" if onnxruntime_installed() else "torch"
 
     @property

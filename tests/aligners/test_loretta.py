@@ -316,17 +316,17 @@ def test_a_query_that_comes_again_reuses_its_descriptors():
     assert np.array_equal(res.kpts_query, expected.kpts_query) and np.array_equal(res.kpts_ref, expected.kpts_ref)
     assert np.array_equal(res.warp, expected.warp, equal_nan=True)
     assert res.pair_confidence == expected.pair_confidence
-    assert fresh_passes[:2] == [(1, 3, 512, 512), (5, 3, 256, 256)]  # the query, then the guess batch
-    assert passes[0] == (4, 3, 256, 256) and len(passes) == len(fresh_passes) - 1  # the reference's turns only
+    assert fresh_passes[:2] == [(1, 3, 512, 512), (5, 1, 256, 256)]  # the query, then the guess batch (gray)
+    assert passes[0] == (4, 1, 256, 256) and len(passes) == len(fresh_passes) - 1  # the reference's turns only
     known = al.at_known_pose(100, reference_over_query=0.8)
     assert known.kept is al.kept
-    assert run(known, pair.query, pair.reference)[1] == [(1, 3, 512, 512)]  # the turned reference alone
+    assert run(known, pair.query, pair.reference)[1] == [(1, 1, 512, 512)]  # the turned reference alone
     changed = pair.query.copy()
     changed[0, 0] ^= 1
-    assert run(known, changed, pair.reference)[1] == [(1, 3, 512, 512)] * 2
+    assert run(known, changed, pair.reference)[1] == [(1, 3, 512, 512), (1, 1, 512, 512)]
     none_kept = LorettaAligner({"kept_queries": 0}).at_known_pose(100, reference_over_query=0.8)
     none_kept.align(pair.query, pair.reference)
-    assert run(none_kept, pair.query, pair.reference)[1] == [(1, 3, 512, 512)] * 2
+    assert run(none_kept, pair.query, pair.reference)[1] == [(1, 3, 512, 512), (1, 1, 512, 512)]
     with pytest.raises(ConfigError, match="kept_queries"):
         LorettaAligner({"kept_queries": -1})
 

@@ -36,21 +36,32 @@ class GlobalCorrelation(nn.Module):
             nn.init.zeros_(self.proj_sen.bias)
             self.log_prior_scale = nn.Parameter(torch.tensor(math.log(20.0)))
 
+    def reference_operand(self, t_ref: torch.Tensor, f_ref: torch.Tensor | None = None) -> torch.Tensor:
+        """The left operand (B, N_r, d_corr [+ C]) of the logits' product: the reference tokens' scaled projection,
+        beside the weighted descriptors ``f_ref`` (B, N_r, C) with ``descriptor_prior``; it depends on the reference
+        alone, so localizations against one reference can share it (:meth:`forward`'s ``left``)."""
+        left = self.proj_ref(t_ref) * (self.log_scale.exp() / math.sqrt(self.d_corr))
+        if self.descriptor_prior:
+            left = torch.cat([left, self.log_prior_scale.exp() * F.normalize(f_ref, dim=-1)], dim=-1)
+        return left
+
     def forward(
         self,
-        t_ref: torch.Tensor,
+        t_ref: torch.Tensor | None,
         t_sen: torch.Tensor,
         f_ref: torch.Tensor | None = None,
         f_sen: torch.Tensor | None = None,
+        left: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``f_ref``/``f_sen`` (B, N, C): the backbone descriptors, required with ``descriptor_prior``.
+        """``f_ref``/``f_sen`` (B, N, C): the backbone descriptors, required with ``descriptor_prior``; ``left``:
+        :meth:`reference_operand` of ``t_ref`` and ``f_ref``, computed before (neither is needed then).
 
         One matrix product gives every logit: the scaled projections and the weighted descriptors side by side,
         against the sensed tokens with the no-match vector appended as one more (its descriptor part zero)."""
-        scale = self.log_scale.exp() / math.sqrt(self.d_corr)
-        left, right, no_match = self.proj_ref(t_ref) * scale, self.proj_sen(t_sen), self.no_match
+        if left is None:
+            left = self.reference_operand(t_ref, f_ref)
+        right, no_match = self.proj_sen(t_sen), self.no_match
         if self.descriptor_prior:
-            left = torch.cat([left, self.log_prior_scale.exp() * F.normalize(f_ref, dim=-1)], dim=-1)
             right = torch.cat([right, F.normalize(f_sen, dim=-1)], dim=-1)
             no_match = torch.cat([no_match, no_match.new_zeros(f_sen.shape[-1])])
         right = torch.cat([right, no_match.expand(right.shape[0], 1, -1)], dim=1)

@@ -11,7 +11,7 @@ from torch.profiler import record_function
 
 from geoloc.errors import InputError
 from geoloc.models.loretta.affine import locate_affine, locate_affine_robust
-from geoloc.models.loretta.backbones import build_backbone
+from geoloc.models.loretta.backbones import build_backbone, channel_mean
 from geoloc.models.loretta.config import LorettaConfig
 from geoloc.models.loretta.correlation import GlobalCorrelation
 from geoloc.models.loretta.heads import MatchabilityHead, MatchEmbedding, WarpHead, grid_max, local_softargmax
@@ -189,21 +189,44 @@ class LorettaModel(nn.Module):
                 out[i] = f
         return out
 
-    def _localize(self, f_r: torch.Tensor, f_s: torch.Tensor, bfloat16: bool = False, keep_logits: bool = True) -> dict:
+    def _reference_side(self, f_r: torch.Tensor, bfloat16: bool = False) -> torch.Tensor | None:
+        """The correlation's left operand for reference descriptors ``f_r`` (B, C, hr, wr), which every localization
+        against them shares (``_localize``'s ``reference``), where the reference's tokens do not depend on the
+        sensed image's (a model without attention layers); None otherwise."""
+        if not self.transformer.views_independent:
+            return None
+        autocast = torch.autocast(f_r.device.type, dtype=torch.bfloat16, enabled=bfloat16)
+        with record_function(STAGE_TRANSFORMER), autocast:
+            t_r = self.transformer.view_tokens(f_r, 0)
+        with record_function(STAGE_HEADS):
+            return self.correlation.reference_operand(t_r.float(), f_r.flatten(2).transpose(1, 2))
+
+    def _localize(
+        self,
+        f_r: torch.Tensor,
+        f_s: torch.Tensor,
+        bfloat16: bool = False,
+        keep_logits: bool = True,
+        reference: torch.Tensor | None = None,
+    ) -> dict:
         """The localization branch from backbone descriptors (B, C, hr, wr) and (B, C, hs, ws); ``bfloat16``:
         the Transformer under bfloat16 autocast (its tokens come back float32: correlation, heads and the affine
         locator always run in float32). ``keep_logits`` False (the search, without autograd): the outputs hold
-        ``P`` but not the correlation ``logits``, whose memory ``P`` then takes."""
+        ``P`` but not the correlation ``logits``, whose memory ``P`` then takes. ``reference``: :meth:`_reference_side`
+        of ``f_r``, computed once for several localizations (the same outputs)."""
         cfg = self.config
         b = f_r.shape[0]
         hr, wr = f_r.shape[-2:]
         hs, ws = f_s.shape[-2:]
         autocast = torch.autocast(f_r.device.type, dtype=torch.bfloat16, enabled=bfloat16)
         with record_function(STAGE_TRANSFORMER), autocast:
-            t_r, t_s = self.transformer(f_r, f_s)
-        t_r, t_s = t_r.float(), t_s.float()
+            if reference is None:
+                t_r, t_s = self.transformer(f_r, f_s)
+            else:
+                t_r, t_s = None, self.transformer.view_tokens(f_s, 1)
+        t_r, t_s = None if t_r is None else t_r.float(), t_s.float()
         with record_function(STAGE_HEADS):
-            logits, P, warp_c, match_c, best, column_max = self._heads(t_r, t_s, f_r, f_s, keep_logits)
+            logits, P, warp_c, match_c, best, column_max = self._heads(t_r, t_s, f_r, f_s, keep_logits, reference)
         p = pixel_centers(hr, wr, f_r.device, f_r.dtype).reshape(1, hr * wr, 2).expand(b, -1, -1)
         args = (p, warp_c.reshape(b, -1, 2), match_c.sigmoid().reshape(b, -1))
         limits = (cfg.tau_affine, cfg.tau_affine_fallback, cfg.min_affine_points)
@@ -224,16 +247,19 @@ class LorettaModel(nn.Module):
                 out["affine"], out["affine_status"] = locate_affine(*args, *limits)
         return out
 
-    def _heads(self, t_r, t_s, f_r, f_s, keep_logits: bool = True):
-        """Transformer tokens → (correlation logits (None unless ``keep_logits`` or autograd records), P, coarse
-        warp (B, hr, wr, 2), matchability logits (B, hr, wr), each reference token's best sensed logit and token
-        (values, indices) (B, hr·wr), each column's highest logit (B, hs·ws + 1))."""
+    def _heads(self, t_r, t_s, f_r, f_s, keep_logits: bool = True, reference: torch.Tensor | None = None):
+        """Transformer tokens (``t_r`` None where ``reference``, the correlation's left operand, is given) →
+        (correlation logits (None unless ``keep_logits`` or autograd records), P, coarse warp (B, hr, wr, 2),
+        matchability logits (B, hr, wr), each reference token's best sensed logit and token (values, indices)
+        (B, hr·wr), each column's highest logit (B, hs·ws + 1))."""
         cfg = self.config
         b, (hr, wr), (hs, ws) = f_r.shape[0], f_r.shape[-2:], f_s.shape[-2:]
         if cfg.descriptor_prior:
-            logits = self.correlation(t_r, t_s, f_r.flatten(2).transpose(1, 2), f_s.flatten(2).transpose(1, 2))
+            logits = self.correlation(
+                t_r, t_s, f_r.flatten(2).transpose(1, 2), f_s.flatten(2).transpose(1, 2), left=reference
+            )
         else:
-            logits = self.correlation(t_r, t_s)
+            logits = self.correlation(t_r, t_s, left=reference)
         best = grid_max(logits[..., :-1], (hs, ws))  # P's row maxima are the logits'
         column_max = logits.amax(dim=1)
         if keep_logits or torch.is_grad_enabled():
@@ -458,7 +484,7 @@ class LorettaModel(nn.Module):
         def feat(factor: float, k: int) -> torch.Tensor:
             if (factor, k) not in feats:
                 if factor not in images:
-                    images[factor] = _rescale(sensed, factor)
+                    images[factor] = self._backbone_input(_rescale(sensed, factor))
                 feats[factor, k] = self._features(turn_image(images[factor], k), bfloat16)
             return feats[factor, k]
 
@@ -473,11 +499,13 @@ class LorettaModel(nn.Module):
             return steered[factor, k]
 
         settled = torch.full((b,), allowed[0] if len(allowed) == 1 else -1, dtype=torch.long, device=f_r.device)
+        reference = self._reference_side(f_r, bfloat16)  # the reference's part of every localization, once
+        unit_r = unit_descriptors(f_r)  # and of every full-resolution rate
 
         def run(i: int, k: int, use: torch.Tensor) -> None:
             h = 4 * i + k
             if h not in runs:
-                runs[h] = self._localize(f_r, feat(scales[i], k), bfloat16, keep_logits=False)
+                runs[h] = self._localize(f_r, feat(scales[i], k), bfloat16, keep_logits=False, reference=reference)
             conf[:, h] = torch.where(use, confidence(runs[h]).to(conf.dtype), conf[:, h])
             ran[:, h] |= use
             settled[use & (settled < 0) & (conf[:, h] >= settle)] = k
@@ -487,18 +515,20 @@ class LorettaModel(nn.Module):
 
         if (settled < 0).any():
             small = scales[levels[0]] * GUESS_FACTOR
-            images[small] = _rescale(sensed, small)
+            images[small] = self._backbone_input(_rescale(sensed, small))
             key = (GUESS_FACTOR, bfloat16)
             turns_small = [turn_image(images[small], k) for k in allowed]
             if ref_features is not None and key in ref_features:
                 g_r, turned = ref_features[key], self._features_batched(turns_small, bfloat16)
             else:
-                g_r, *turned = self._features_batched([_rescale(ref, GUESS_FACTOR)] + turns_small, bfloat16)
+                small_ref = self._backbone_input(_rescale(ref, GUESS_FACTOR))
+                g_r, *turned = self._features_batched([small_ref] + turns_small, bfloat16)
                 if ref_features is not None:
                     ref_features[key] = g_r
             feats.update(((small, k), g) for k, g in zip(allowed, turned))
+            unit_g = unit_descriptors(g_r)
             guess = torch.tensor(allowed, device=f_r.device)[
-                torch.stack([mutual_rate(g_r, g) for g in turned], 1).argmax(1)
+                torch.stack([mutual_rate(g_r, g, unit_g) for g in turned], 1).argmax(1)
             ]
             for k in sorted(set(guess.tolist())):
                 run(levels[0], k, guess == k)
@@ -519,7 +549,7 @@ class LorettaModel(nn.Module):
             inf = torch.full((b,), float("inf"), dtype=f_r.dtype, device=f_r.device)
             rate = torch.stack(
                 [
-                    inf if bool(done[:, j].all()) else mutual_rate(f_r, ranked_feat(scales[i], k)).to(inf.dtype)
+                    inf if bool(done[:, j].all()) else mutual_rate(f_r, ranked_feat(scales[i], k), unit_r).to(inf.dtype)
                     for j, k in enumerate(allowed)
                 ],
                 dim=1,
@@ -538,6 +568,11 @@ class LorettaModel(nn.Module):
                 if stopped():
                     return conf, runs, ran
         return conf, runs, ran
+
+    def _backbone_input(self, img: torch.Tensor) -> torch.Tensor:
+        """What the backbone needs of images (B, 3, H, W) that the search turns: their channel mean (B, 1, H, W)
+        where the backbone sees nothing else (XFeat), so that each turn moves a third of the pixels; else ``img``."""
+        return channel_mean(img) if getattr(self.backbone, "channel_mean_input", False) else img
 
     def _search(self, f_ref: torch.Tensor, sensed: torch.Tensor, factor: float, bfloat16: bool = False) -> torch.Tensor:
         """Confidences (B, 4·len(search_scales)) of every (search scale, quarter turn) hypothesis against the
@@ -620,14 +655,21 @@ def mutual_weight(
     return torch.where(_mutual(values, best_s, column_max), 1.0, non_mutual).to(values.dtype)
 
 
-def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor) -> torch.Tensor:
-    """(B,) share of the reference tokens whose best match by cosine of the backbone descriptors (B, C, h, w) is
-    mutual. A sensed image turned the wrong way has far fewer of them: on the 48 LEVIR-GM val pairs, the two
-    turns with the highest rate at each search scale held the full search's winner in 44, and in all 37 that the
-    full search oriented correctly."""
+def unit_descriptors(f: torch.Tensor) -> torch.Tensor:
+    """Descriptors (B, C, h, w) → (B, C, h·w), each token's descriptor of unit length."""
     with record_function(STAGE_RATE):
-        a = torch.nn.functional.normalize(f_ref.flatten(2), dim=1)  # (B, C, N_r)
-        b = torch.nn.functional.normalize(f_sen.flatten(2), dim=1)  # (B, C, N_s)
+        return torch.nn.functional.normalize(f.flatten(2), dim=1)
+
+
+def mutual_rate(f_ref: torch.Tensor, f_sen: torch.Tensor, unit_ref: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) share of the reference tokens whose best match by cosine of the backbone descriptors (B, C, h, w) is
+    mutual (``unit_ref``: :func:`unit_descriptors` of ``f_ref``, where a caller rates several images against it).
+    A sensed image turned the wrong way has far fewer of them: on the 48 LEVIR-GM val pairs, the two turns with the
+    highest rate at each search scale held the full search's winner in 44, and in all 37 that the full search
+    oriented correctly."""
+    with record_function(STAGE_RATE):
+        a = unit_descriptors(f_ref) if unit_ref is None else unit_ref  # (B, C, N_r)
+        b = unit_descriptors(f_sen)  # (B, C, N_s)
         cos = matmul_nt(a.transpose(1, 2), b.transpose(1, 2))
         return _mutual(*grid_max(cos, f_sen.shape[-2:]), cos.amax(dim=1)).float().mean(dim=1)
 

@@ -35,7 +35,7 @@ ONNX_HINT = "install the extra: pip install 'geoloc[onnx]'"
 OPSET = 17
 # part of every export's file name: raised whenever the graphs exported from the same parameters change, so that a
 # cache holding the former ones exports them anew
-GRAPH_REVISION = 2
+GRAPH_REVISION = 3
 # torch's ONNX exporter keeps process-wide state and refuses a second export while one runs: aligners on several
 # item threads (each with its own backbone) export, and look up the cache, one at a time
 _EXPORTING = threading.Lock()
@@ -82,12 +82,28 @@ def parameters_hash(module: nn.Module) -> str:
     return h.hexdigest()[:16]
 
 
+class _ChannelsLast(nn.Module):
+    """``backbone`` with its output (B, C, h, w) laid out as (B, h, w, C): OpenVINO computes the descriptors in that
+    layout, and its reorder to (B, C, h, w) costs several times torch's (0.8 ms a 512² pass)."""
+
+    def __init__(self, backbone: nn.Module):
+        super().__init__()
+        self.backbone = backbone
+
+    def forward(self, img: torch.Tensor) -> torch.Tensor:
+        return self.backbone(img).permute(0, 2, 3, 1)
+
+
 class ExportedBackbone(nn.Module):
     """``backbone``'s forward on a runtime that runs its ONNX export (one graph per input size, exported and opened on
     first use); the same ``out_channels``. ``threads``: the runtime's intra-op threads (None: torch's current number).
     A backbone that sees only the channel mean of its image (``channel_mean_input``, XFeat) gets that one channel: the
-    graph then starts after the mean, and no copy of the three channels reaches the runtime. Subclasses open a graph
-    (:meth:`_open`) and run what they opened on an image batch (:meth:`_run`)."""
+    graph then starts after the mean, and no copy of the three channels reaches the runtime (a one-channel image is
+    taken as its own mean). Subclasses open a graph
+    (:meth:`_open`) and run what they opened on an image batch (:meth:`_run`); one whose ``fixed_batch`` is true opens
+    it once per batch size too."""
+
+    fixed_batch = False
 
     def __init__(self, backbone: nn.Module, threads: int | None = None, cache_dir: Path | None = None):
         super().__init__()
@@ -97,9 +113,10 @@ class ExportedBackbone(nn.Module):
         # backbones that share parameters but not their graph (``xfeat`` and ``xfeat-grid16``) differ by variant
         variant = getattr(backbone, "graph_variant", "")
         self.key = parameters_hash(backbone) + (f"-{variant}" if variant else "")
-        self.channels = 1 if getattr(backbone, "channel_mean_input", False) else 3
+        self.channel_mean_input = getattr(backbone, "channel_mean_input", False)
+        self.channels = 1 if self.channel_mean_input else 3
         self.folder = Path(cache_dir) if cache_dir is not None else user_cache_dir() / "onnx"
-        self.sessions: dict[tuple[int, int], object] = {}
+        self.sessions: dict[tuple[int, ...], object] = {}
 
     def path(self, hw: tuple[int, int]) -> Path:
         return self.folder / f"loretta-backbone-{self.key}-r{GRAPH_REVISION}-{self.channels}x{hw[0]}x{hw[1]}.onnx"
@@ -111,7 +128,7 @@ class ExportedBackbone(nn.Module):
         with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                self.torch_backbone,
+                _ChannelsLast(self.torch_backbone),
                 (torch.zeros(1, self.channels, *hw),),
                 buf,
                 input_names=["image"],
@@ -137,15 +154,18 @@ class ExportedBackbone(nn.Module):
             return graph
         return str(path)
 
-    def session(self, hw: tuple[int, int]):
-        """The runtime's opened graph for images of size ``hw``, exported and opened on first use."""
-        if hw not in self.sessions:
+    def session(self, hw: tuple[int, int], batch: int = 1):
+        """The runtime's opened graph for images of size ``hw`` (and ``batch`` of them where ``fixed_batch``),
+        exported and opened on first use."""
+        key = (batch, *hw) if self.fixed_batch else hw
+        if key not in self.sessions:
             with _EXPORTING:
                 graph = self._graph(hw)
-            self.sessions[hw] = self._open(graph)
-        return self.sessions[hw]
+            self.sessions[key] = self._open(graph, (batch, self.channels, *hw))
+        return self.sessions[key]
 
-    def _open(self, graph: bytes | str):
+    def _open(self, graph: bytes | str, shape: tuple[int, int, int, int]):
+        """The runtime's session of ``graph`` for inputs of ``shape`` (its batch free unless ``fixed_batch``)."""
         raise NotImplementedError
 
     def _run(self, session, x: np.ndarray) -> np.ndarray:
@@ -154,8 +174,9 @@ class ExportedBackbone(nn.Module):
     def forward(self, img: torch.Tensor) -> torch.Tensor:
         hw = (int(img.shape[-2]), int(img.shape[-1]))
         x = img.detach().float().cpu()
-        x = (channel_mean(x) if self.channels == 1 else x).contiguous().numpy()
-        return torch.from_numpy(self._run(self.session(hw), x)).to(img.device)
+        x = (channel_mean(x) if self.channels == 1 and x.shape[1] != 1 else x).contiguous().numpy()
+        out = torch.from_numpy(self._run(self.session(hw, x.shape[0]), x))
+        return out.permute(0, 3, 1, 2).contiguous().to(img.device)
 
 
 class OrtBackbone(ExportedBackbone):
@@ -165,7 +186,7 @@ class OrtBackbone(ExportedBackbone):
         self.ort = require_onnxruntime()
         super().__init__(backbone, threads, cache_dir)
 
-    def _open(self, graph: bytes | str):
+    def _open(self, graph: bytes | str, shape: tuple[int, int, int, int]):
         opts = self.ort.SessionOptions()
         opts.graph_optimization_level = self.ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.intra_op_num_threads = self.threads or torch.get_num_threads()

@@ -4,7 +4,9 @@ file), compiled by OpenVINO's CPU plugin, in bfloat16 or float32.
 Where the CPU computes bfloat16 dot products itself (AVX-512 BF16 or AMX: OpenVINO then lists ``BF16`` among the
 CPU's optimization capabilities) the plugin's bfloat16 convolutions run XFeat at 512² in 10.6 ms against 25.9 on
 ONNX Runtime in float32 at one thread; in float32 OpenVINO takes 21.0 ms there. bfloat16 moves the descriptors
-enough to change some searches' decisions (docs/benchmarks.md), so it runs only where asked.
+enough to change some searches' decisions (docs/benchmarks.md), so it runs only where asked. In float32, compiled
+for fixed shapes, OpenVINO is the faster of the two runtimes with the same descriptors (within 1e-6), so
+``runtime = "auto"`` takes it where it is installed.
 """
 
 from __future__ import annotations
@@ -38,7 +40,11 @@ def _core():
 
 class OvBackbone(ExportedBackbone):
     """The backbone on OpenVINO's CPU plugin; ``bfloat16``: its inference precision is bfloat16 (else float32,
-    which OpenVINO would otherwise lower to bfloat16 on a CPU that computes it)."""
+    which OpenVINO would otherwise lower to bfloat16 on a CPU that computes it). Each batch size gets its own
+    compiled graph: with every axis fixed the plugin runs XFeat at 512² in 17.4 ms against 20.8 with the batch axis
+    free (one thread, float32)."""
+
+    fixed_batch = True
 
     def __init__(
         self,
@@ -51,7 +57,9 @@ class OvBackbone(ExportedBackbone):
         super().__init__(backbone, threads, cache_dir)
         self.bfloat16 = bfloat16
 
-    def _open(self, graph: bytes | str):
+    def _open(self, graph: bytes | str, shape: tuple[int, int, int, int]):
+        model = _core().read_model(graph)
+        model.reshape(list(shape))
         config = {
             "INFERENCE_NUM_THREADS": self.threads or torch.get_num_threads(),
             "INFERENCE_PRECISION_HINT": "bf16" if self.bfloat16 else "f32",
@@ -59,7 +67,7 @@ class OvBackbone(ExportedBackbone):
             # pinned workers would keep the cores that the model's torch operations need next
             "ENABLE_CPU_PINNING": False,
         }
-        return _core().compile_model(_core().read_model(graph), "CPU", config)
+        return _core().compile_model(model, "CPU", config)
 
     def _run(self, session, x: np.ndarray) -> np.ndarray:
         # a request per run: items on several threads may share nothing but the compiled model

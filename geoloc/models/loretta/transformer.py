@@ -68,7 +68,22 @@ class MultiViewTransformer(nn.Module):
         pos = fourier_features(pixel_centers(h, w, f.device, f.dtype).reshape(1, h * w, 2), self.pos_frequencies)
         return tokens + self.pos(pos)
 
+    @property
+    def views_independent(self) -> bool:
+        """No layer attends across tokens: each view's tokens depend on its own descriptors alone
+        (:meth:`view_tokens`)."""
+        return not self.context and not self.glob
+
+    def view_tokens(self, f: torch.Tensor, view: int) -> torch.Tensor:
+        """The tokens (B, h·w, d) of one view's descriptors f (B, C, h, w) (0: the reference, 1: the sensed image),
+        what :meth:`forward` gives for that view; only where :attr:`views_independent`."""
+        if not self.views_independent:
+            raise ValueError("a view's tokens depend on the other view's where layers attend")
+        return self.norm(self._tokens(f) + self.view[view])
+
     def forward(self, f_ref: torch.Tensor, f_sen: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.views_independent:
+            return self.view_tokens(f_ref, 0), self.view_tokens(f_sen, 1)
         t_r, t_s = self._tokens(f_ref), self._tokens(f_sen)
         n_r = t_r.shape[1]
         for blk in self.context:

@@ -170,6 +170,36 @@ def test_a_few_steps_reduce_the_loss_on_one_batch(stage):
     assert losses[-1] < 0.9 * losses[0]
 
 
+def test_a_search_shares_the_reference_side_with_the_same_localizations():
+    """Without attention layers the reference's tokens and its operand of the correlation depend on it alone: one
+    computed once gives every localization against it the outputs of a localization that computes its own; with
+    layers there is none to share."""
+    from geoloc.models.loretta.model import mutual_rate, unit_descriptors
+
+    torch.manual_seed(5)
+    model = LorettaModel(preset("loretta-xs")).eval()
+    c = model.backbone.out_channels
+    f_r = torch.nn.functional.normalize(torch.randn(1, c, 8, 8), dim=1)
+    with torch.no_grad():
+        reference = model._reference_side(f_r)
+        assert reference.shape == (1, 64, model.config.d_corr + c)
+        for hw in ((8, 8), (5, 7)):
+            f_s = torch.nn.functional.normalize(torch.randn(1, c, *hw), dim=1)
+            own = model._localize(f_r, f_s, keep_logits=False)
+            shared = model._localize(f_r, f_s, keep_logits=False, reference=reference)
+            for key in ("P", "warp_coarse", "match_coarse", "affine", "consensus"):
+                assert torch.equal(shared[key], own[key]), key
+            assert torch.equal(mutual_rate(f_r, f_s, unit_descriptors(f_r)), mutual_rate(f_r, f_s))
+        bare = model.transformer
+        t_r, t_s = bare(f_r, f_s)
+        joint = bare.norm(torch.cat([bare._tokens(f_r) + bare.view[0], bare._tokens(f_s) + bare.view[1]], dim=1))
+        assert torch.equal(torch.cat([t_r, t_s], dim=1), joint)  # per view: what one norm over both views gives
+    attending = LorettaModel(preset("loretta-s")).eval()
+    assert not attending.transformer.views_independent and attending._reference_side(f_r) is None
+    with pytest.raises(ValueError, match="depend on the other view"):
+        attending.transformer.view_tokens(f_r, 0)
+
+
 def test_reference_and_sensed_may_differ_in_size():
     model = LorettaModel(preset("loretta-s")).eval()
     with torch.no_grad():

@@ -145,7 +145,8 @@ def test_search_order_pruning_and_stop_keep_the_exhaustive_answer(s2_path, monke
     assert int(np.argmax(rates)) == 3
     conf = stopped["turn_confidence"][0]
     assert int(stopped["quarter_turns"][0]) == 3 and int((conf > 0).sum()) == 1 and float(conf[3]) >= stop
-    assert sorted(passes) == [(1, 3, 256, 256), (1, 3, 256, 256), (5, 3, 128, 128)]
+    # the turned images and the guess batch reach the backbone as their channel mean, which is all XFeat sees
+    assert sorted(passes) == [(1, 1, 256, 256), (1, 3, 256, 256), (5, 1, 128, 128)]
     assert int((full["turn_confidence"][0] > 0).sum()) == 8 and int((pruned["turn_confidence"][0] > 0).sum()) == 4
     assert (stopped["localizations"], pruned["localizations"], full["localizations"]) == (1, 4, 8)
     assert int(full["quarter_turns"][0]) == int(pruned["quarter_turns"][0]) == 3
@@ -228,7 +229,7 @@ def test_a_known_turn_and_scale_run_one_localization(s2_path, monkeypatch):
         one = model.predict(ref, sensed, localization_only=True, turns=(3,), scales=(1.0,))
         monkeypatch.setattr(model.backbone, "forward", forward)
         turn = model.predict(ref, sensed, localization_only=True, turns=(3,))
-    assert passes == [(1, 3, 256, 256), (1, 3, 256, 256)]
+    assert passes == [(1, 3, 256, 256), (1, 1, 256, 256)]  # the reference, then the turn's channel mean
     assert one["localizations"] == 1 and int(one["quarter_turns"][0]) == 3 and float(one["search_scale"][0]) == 1.0
     assert torch.nonzero(one["turn_confidence"][0]).flatten().tolist() == [3]
     assert torch.equal(one["affine"], full["affine"]) and int(full["quarter_turns"][0]) == 3
@@ -255,7 +256,8 @@ def test_a_confident_turn_settles_the_orientation_and_the_scale_is_still_searche
         monkeypatch.setattr(model_module, "SETTLE_CONFIDENCE", 0.5 * float(full["turn_confidence"][0, 3]))
         monkeypatch.setattr(model.backbone, "forward", lambda x: passes.append(tuple(x.shape)) or forward(x))
         settled = model.predict(ref, sensed, localization_only=True)
-    assert sorted(passes) == [(1, 3, 256, 256), (1, 3, 256, 256), (5, 3, 128, 128)]
+    # the turned images and the guess batch reach the backbone as their channel mean, which is all XFeat sees
+    assert sorted(passes) == [(1, 1, 256, 256), (1, 3, 256, 256), (5, 1, 128, 128)]
     assert settled["localizations"] == 2 and torch.nonzero(settled["turn_confidence"][0]).flatten().tolist() == [3, 7]
     assert int(full["quarter_turns"][0]) == int(settled["quarter_turns"][0]) == 3
     assert torch.equal(settled["affine"], full["affine"])
@@ -286,8 +288,8 @@ def test_a_steerer_ranks_the_turns_without_a_backbone_pass_per_turn(s2_path, mon
             )
             out[name] = model.predict(ref, sensed, localization_only=True, search_turns=2, steerer=st)
             monkeypatch.setattr(model.backbone, "forward", forward)
-    assert sorted(passes["plain"]) == [(1, 3, 256, 256)] * 5 + [(5, 3, 128, 128)]
-    assert sorted(passes["steered"]) == [(1, 3, 256, 256)] * 4 + [(5, 3, 128, 128)]
+    assert sorted(passes["plain"]) == [(1, 1, 256, 256)] * 4 + [(1, 3, 256, 256), (5, 1, 128, 128)]
+    assert sorted(passes["steered"]) == [(1, 1, 256, 256)] * 3 + [(1, 3, 256, 256), (5, 1, 128, 128)]
     assert (out["plain"]["localizations"], out["steered"]["localizations"]) == (4, 5)
     for o in out.values():
         assert int(o["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
@@ -323,8 +325,8 @@ def test_a_found_hypothesis_spares_the_lower_ranked_turns(s2_path, monkeypatch):
             )
             monkeypatch.setattr(model.backbone, "forward", forward)
     assert (out["spared"]["localizations"], out["every"]["localizations"]) == (3, 5)
-    assert sorted(passes["spared"]) == [(1, 3, 256, 256)] * 3 + [(5, 3, 128, 128)]
-    assert sorted(passes["every"]) == [(1, 3, 256, 256)] * 4 + [(5, 3, 128, 128)]
+    assert sorted(passes["spared"]) == [(1, 1, 256, 256)] * 2 + [(1, 3, 256, 256), (5, 1, 128, 128)]
+    assert sorted(passes["every"]) == [(1, 1, 256, 256)] * 3 + [(1, 3, 256, 256), (5, 1, 128, 128)]
     for o in out.values():
         assert int(o["quarter_turns"][0]) == int(full["quarter_turns"][0]) == 3
         assert torch.equal(o["affine"], full["affine"])

@@ -31,7 +31,7 @@ def test_missing_openvino_is_one_line_error(monkeypatch):
     assert not status and "geoloc[openvino]" in status.reason
 
 
-def test_auto_runtime_takes_openvino_for_bfloat16_where_installed(monkeypatch):
+def test_auto_runtime_takes_openvino_where_installed(monkeypatch):
     from geoloc.aligners import loretta as module
     from geoloc.aligners.registry import available
     from geoloc.models.loretta import onnx_runtime, openvino_runtime
@@ -43,8 +43,10 @@ def test_auto_runtime_takes_openvino_for_bfloat16_where_installed(monkeypatch):
     for ov, precision, device, expect in (
         (True, "bfloat16", "cpu", "openvino"),
         (False, "bfloat16", "cpu", "torch"),
-        (True, "float32", "cpu", "onnx"),  # float32 stays on ONNX Runtime, which the default install has
+        (True, "float32", "cpu", "openvino"),
+        (False, "float32", "cpu", "onnx"),
         (True, "bfloat16", "cuda", "torch"),
+        (True, "float32", "cuda", "torch"),
     ):
         monkeypatch.setattr(openvino_runtime, "openvino_installed", lambda ov=ov: ov)
         al.config = module.LorettaAlignerConfig(runtime="auto", precision=precision)
@@ -94,6 +96,25 @@ def test_compiled_for_the_threads_asked_and_unpinned(random_xfeat, tmp_path):
     assert compiled.get_property("INFERENCE_NUM_THREADS") == 2
     assert compiled.get_property("ENABLE_CPU_PINNING") is False
     assert "float32" in str(compiled.get_property("INFERENCE_PRECISION_HINT"))
+
+
+@needs_ov
+def test_one_compiled_graph_per_batch_size_with_every_axis_fixed(random_xfeat, tmp_path):
+    """A batch of three and its images one by one: the same descriptors, from two compiled graphs of the one export,
+    each with a fixed input shape."""
+    from geoloc.models.loretta.openvino_runtime import OvBackbone
+
+    backbone = OvBackbone(random_xfeat, threads=1, cache_dir=tmp_path)
+    imgs = torch.rand(3, 3, 64, 64)
+    with torch.inference_mode():
+        batch = backbone(imgs)
+        single = torch.cat([backbone(imgs[i : i + 1]) for i in range(3)])
+    assert torch.allclose(batch, single, atol=1e-6)
+    assert sorted(backbone.sessions) == [(1, 64, 64), (3, 64, 64)]
+    for (b, h, w), compiled in backbone.sessions.items():
+        shape = compiled.input(0).get_partial_shape()
+        assert shape.is_static and list(shape.to_shape()) == [b, 1, h, w]
+    assert len(list(tmp_path.iterdir())) == 1
 
 
 @needs_ov
