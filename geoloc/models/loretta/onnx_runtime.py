@@ -165,7 +165,7 @@ class ExportedBackbone(nn.Module):
         return self.sessions[key]
 
     def _open(self, graph: bytes | str, shape: tuple[int, int, int, int]):
-        """The runtime's session of ``graph`` for inputs of ``shape`` (its batch free unless ``fixed_batch``)."""
+        """The runtime's opened ``graph`` for inputs of ``shape`` (its batch free unless ``fixed_batch``)."""
         raise NotImplementedError
 
     def _run(self, session, x: np.ndarray) -> np.ndarray:
