@@ -99,9 +99,8 @@ class ExportedBackbone(nn.Module):
     first use); the same ``out_channels``. ``threads``: the runtime's intra-op threads (None: torch's current number).
     A backbone that sees only the channel mean of its image (``channel_mean_input``, XFeat) gets that one channel: the
     graph then starts after the mean, and no copy of the three channels reaches the runtime (a one-channel image is
-    taken as its own mean). Subclasses open a graph
-    (:meth:`_open`) and run what they opened on an image batch (:meth:`_run`); one whose ``fixed_batch`` is true opens
-    it once per batch size too."""
+    taken as its own mean). Subclasses open a graph (:meth:`_open`) and run what they opened on an image batch
+    (:meth:`_run`); one whose ``fixed_batch`` is true opens it once per batch size too."""
 
     fixed_batch = False
 

@@ -12,6 +12,7 @@ for fixed shapes, OpenVINO is the faster of the two runtimes with the same descr
 from __future__ import annotations
 
 import functools
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,11 @@ from torch import nn
 from geoloc.models.loretta.onnx_runtime import ExportedBackbone, require_runtime, runtime_installed
 
 OPENVINO_HINT = "install the extra: pip install 'geoloc[openvino]'"
+# OpenVINO's Python binding initializes process-wide state on a process's first inference while it holds the
+# interpreter lock, and two threads that first infer at once can deadlock there: graphs are compiled one at a time,
+# and the first of them runs once before any other thread gets one
+_OPENING = threading.Lock()
+_FIRST_RUN = threading.Event()
 
 
 def require_openvino():
@@ -58,8 +64,6 @@ class OvBackbone(ExportedBackbone):
         self.bfloat16 = bfloat16
 
     def _open(self, graph: bytes | str, shape: tuple[int, int, int, int]):
-        model = _core().read_model(graph)
-        model.reshape(list(shape))
         config = {
             "INFERENCE_NUM_THREADS": self.threads or torch.get_num_threads(),
             "INFERENCE_PRECISION_HINT": "bf16" if self.bfloat16 else "f32",
@@ -67,7 +71,14 @@ class OvBackbone(ExportedBackbone):
             # pinned workers would keep the cores that the model's torch operations need next
             "ENABLE_CPU_PINNING": False,
         }
-        return _core().compile_model(model, "CPU", config)
+        with _OPENING:
+            model = _core().read_model(graph)
+            model.reshape(list(shape))
+            compiled = _core().compile_model(model, "CPU", config)
+            if not _FIRST_RUN.is_set():
+                self._run(compiled, np.zeros(shape, np.float32))
+                _FIRST_RUN.set()
+        return compiled
 
     def _run(self, session, x: np.ndarray) -> np.ndarray:
         # a request per run: items on several threads may share nothing but the compiled model

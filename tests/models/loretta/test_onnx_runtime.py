@@ -78,8 +78,11 @@ def test_backbone_matches_torch_and_export_is_cached(random_xfeat, tmp_path, mon
     assert [p.name for p in tmp_path.iterdir()] == [f"loretta-backbone-{key}-r{GRAPH_REVISION}-1x64x96.onnx"]
     import onnx
 
-    ops = {node.op_type for node in onnx.load(next(tmp_path.iterdir())).graph.node}
+    graph = onnx.load(next(tmp_path.iterdir())).graph
+    ops = {node.op_type for node in graph.node}
     assert "Conv" in ops and "ReduceMean" not in ops  # the one channel it gets is its own mean: none is taken
+    assert graph.node[-1].op_type == "Transpose" and list(graph.node[-1].attribute[0].ints) == [0, 2, 3, 1]
+    assert got.is_contiguous()  # the graph's channels-last descriptors, handed to torch channels first
 
     def no_export(*a, **k):
         raise AssertionError("exported again")

@@ -4,6 +4,7 @@ for bfloat16 where it is installed."""
 
 import importlib.util
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -115,6 +116,71 @@ def test_one_compiled_graph_per_batch_size_with_every_axis_fixed(random_xfeat, t
         shape = compiled.input(0).get_partial_shape()
         assert shape.is_static and list(shape.to_shape()) == [b, 1, h, w]
     assert len(list(tmp_path.iterdir())) == 1
+
+
+RACE = """
+import sys, tempfile, threading
+import torch
+from geoloc.models.loretta.backbones import XFeatBackbone
+from geoloc.models.loretta.openvino_runtime import OvBackbone
+
+torch.manual_seed(0)
+net, cache = XFeatBackbone(allow_random=True).eval(), tempfile.mkdtemp()
+backbones = [OvBackbone(net, threads=1, cache_dir=cache) for _ in range(4)]
+for b in backbones:
+    b.session((64, 64))
+start = threading.Barrier(len(backbones))
+
+def first_inference(b):
+    start.wait()
+    with torch.inference_mode():
+        b(torch.rand(1, 3, 64, 64))
+
+threads = [threading.Thread(target=first_inference, args=(b,), daemon=True) for b in backbones]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join(60)
+print(sum(t.is_alive() for t in threads))
+"""
+
+
+@needs_ov
+def test_the_first_graph_compiled_runs_once_before_any_thread_gets_it(random_xfeat, tmp_path, monkeypatch):
+    """OpenVINO's Python binding sets up process-wide state on a process's first inference, where two threads that
+    first infer at once can deadlock: the first graph compiled runs once on zeros, under the lock that compiling
+    takes, before it is handed out; later graphs do not."""
+    from geoloc.models.loretta import openvino_runtime
+    from geoloc.models.loretta.openvino_runtime import OvBackbone
+
+    monkeypatch.setattr(openvino_runtime, "_FIRST_RUN", threading.Event())
+    runs = []
+    run = OvBackbone._run
+
+    def recorded(self, compiled, x):
+        runs.append((tuple(x.shape), float(np.abs(x).max()), openvino_runtime._OPENING.locked()))
+        return run(self, compiled, x)
+
+    monkeypatch.setattr(OvBackbone, "_run", recorded)
+    backbone = OvBackbone(random_xfeat, threads=1, cache_dir=tmp_path)
+    backbone.session((64, 64))
+    assert runs == [((1, 1, 64, 64), 0.0, True)]
+    backbone.session((64, 64), batch=2)
+    with torch.inference_mode():
+        backbone(torch.rand(2, 3, 64, 64))
+    assert runs[1:] == [((2, 1, 64, 64), runs[1][1], False)] and runs[1][1] > 0
+
+
+@needs_ov
+def test_threads_that_first_infer_at_once_all_finish():
+    """Four backbones compiled, then run for the first time at once on four threads of a fresh process (without the
+    first run above about one process in ten deadlocked so)."""
+    import subprocess
+    import sys
+
+    kept = subprocess.run([sys.executable, "-c", RACE], capture_output=True, text=True, timeout=240)
+    assert kept.returncode == 0, kept.stderr[-2000:]
+    assert kept.stdout.split()[-1] == "0"
 
 
 @needs_ov
