@@ -1,6 +1,6 @@
 """The LoRetta backbone on OpenVINO: torch's descriptors in float32, close to them in bfloat16, the ONNX export
-shared with ONNX Runtime's cache, a one-line error where openvino is missing, and ``runtime = "auto"`` taking it
-for bfloat16 where it is installed."""
+shared with ONNX Runtime's cache, one compiled graph per batch size, a one-line error where openvino is missing,
+``runtime = "auto"`` taking it where it is installed, and threads that first run it at once."""
 
 import importlib.util
 import sys
