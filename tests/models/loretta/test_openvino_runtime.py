@@ -174,7 +174,7 @@ def test_the_first_graph_compiled_runs_once_before_any_thread_gets_it(random_xfe
 @needs_ov
 def test_threads_that_first_infer_at_once_all_finish():
     """Four backbones compiled, then run for the first time at once on four threads of a fresh process (without the
-    first run above about one process in ten deadlocked so)."""
+    first run above 2 processes of 17 deadlocked so)."""
     import subprocess
     import sys
 
