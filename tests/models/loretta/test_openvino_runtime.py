@@ -5,6 +5,7 @@ shared with ONNX Runtime's cache, one compiled graph per batch size, a one-line 
 import importlib.util
 import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,33 +119,6 @@ def test_one_compiled_graph_per_batch_size_with_every_axis_fixed(random_xfeat, t
     assert len(list(tmp_path.iterdir())) == 1
 
 
-RACE = """
-import sys, tempfile, threading
-import torch
-from geoloc.models.loretta.backbones import XFeatBackbone
-from geoloc.models.loretta.openvino_runtime import OvBackbone
-
-torch.manual_seed(0)
-net, cache = XFeatBackbone(allow_random=True).eval(), tempfile.mkdtemp()
-backbones = [OvBackbone(net, threads=1, cache_dir=cache) for _ in range(4)]
-for b in backbones:
-    b.session((64, 64))
-start = threading.Barrier(len(backbones))
-
-def first_inference(b):
-    start.wait()
-    with torch.inference_mode():
-        b(torch.rand(1, 3, 64, 64))
-
-threads = [threading.Thread(target=first_inference, args=(b,), daemon=True) for b in backbones]
-for t in threads:
-    t.start()
-for t in threads:
-    t.join(60)
-print(sum(t.is_alive() for t in threads))
-"""
-
-
 @needs_ov
 def test_the_first_graph_compiled_runs_once_before_any_thread_gets_it(random_xfeat, tmp_path, monkeypatch):
     """OpenVINO's Python binding sets up process-wide state on a process's first inference, where two threads that
@@ -174,11 +148,11 @@ def test_the_first_graph_compiled_runs_once_before_any_thread_gets_it(random_xfe
 @needs_ov
 def test_threads_that_first_infer_at_once_all_finish():
     """Four backbones compiled, then run for the first time at once on four threads of a fresh process (without the
-    first run above 2 processes of 17 deadlocked so)."""
+    first run above 2 processes of 17 deadlocked so: openvino_first_inference.py)."""
     import subprocess
-    import sys
 
-    kept = subprocess.run([sys.executable, "-c", RACE], capture_output=True, text=True, timeout=240)
+    script = Path(__file__).with_name("openvino_first_inference.py")
+    kept = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=240)
     assert kept.returncode == 0, kept.stderr[-2000:]
     assert kept.stdout.split()[-1] == "0"
 
