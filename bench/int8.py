@@ -9,8 +9,7 @@ PNGs of ``CAL`` (a LEVIR-GM folder that does not hold the scored pairs, e.g. ``g
 backbone sees it. The quantized graphs live in a temporary folder for the run. Every loretta variant whose
 backbone runs on ONNX Runtime (``--variant int8=loretta:runtime=onnx``; ``auto`` takes OpenVINO where it is
 installed) is int8; OpenVINO, torch and sift are unchanged, and ``bench/speed.py`` with the same options gives
-float32. Gains need int8 dot-product instructions (AVX-512 VNNI or
-AVX-VNNI on x86).
+float32. Gains need int8 dot-product instructions (AVX-512 VNNI or AVX-VNNI on x86).
 """
 
 from __future__ import annotations

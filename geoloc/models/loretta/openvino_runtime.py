@@ -47,8 +47,8 @@ def _core():
 class OvBackbone(ExportedBackbone):
     """The backbone on OpenVINO's CPU plugin; ``bfloat16``: its inference precision is bfloat16 (else float32,
     which OpenVINO would otherwise lower to bfloat16 on a CPU that computes it). Each batch size gets its own
-    compiled graph: with every axis fixed the plugin runs XFeat at 512² in 17.4 ms against 20.8 with the batch axis
-    free (one thread, float32)."""
+    compiled graph: with every axis fixed the plugin runs XFeat at 512² in 19.9 ms against 24.6 with the batch axis
+    free (one thread, float32; bench/backbone.py)."""
 
     fixed_batch = True
 
