@@ -500,7 +500,6 @@ class LorettaModel(nn.Module):
 
         settled = torch.full((b,), allowed[0] if len(allowed) == 1 else -1, dtype=torch.long, device=f_r.device)
         reference = self._reference_side(f_r, bfloat16)  # the reference's part of every localization, once
-        unit_r = unit_descriptors(f_r)  # and of every full-resolution rate
 
         def run(i: int, k: int, use: torch.Tensor) -> None:
             h = 4 * i + k
@@ -535,6 +534,7 @@ class LorettaModel(nn.Module):
             if stopped():
                 return conf, runs, ran
         ranked = min(turns, len(allowed))
+        unit_r = unit_descriptors(f_r)  # the reference's part of every rate below, once (none past a stopped guess)
         for i in levels:
             for k in sorted(set(settled[settled >= 0].tolist())):
                 run(i, k, settled == k)
