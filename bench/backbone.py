@@ -9,7 +9,8 @@ float32 with every axis of the input fixed, as the aligner compiles it (``openvi
 free (``openvino-batch-free``). ``--graph SIZE=PATH`` times another ONNX file of that size on ONNX Runtime beside
 them (an export kept in the cache from an earlier version of the export code, say). Prints one JSON document: per
 size, the median milliseconds of each and its descriptors' largest difference from ONNX Runtime's on the current
-export (0: equal).
+export (0: equal), the pass's ``gflop`` (torch's count of its multiply-adds, two operations each) and each
+runtime's ``gflop_per_s``: how close a pass runs to the core's arithmetic limit.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ def main(argv=None) -> int:
 
     import numpy as np
     import torch
+    from torch.utils.flop_counter import FlopCounterMode
 
     from geoloc.aligners.loretta import LorettaAligner
     from geoloc.models.loretta.onnx_runtime import OrtBackbone
@@ -54,6 +56,9 @@ def main(argv=None) -> int:
             runs["openvino"] = (ov, ov.session((size, size), batch))
             runs["openvino-batch-free"] = (ov, ov._open(ov._graph((size, size)), (-1, 1, size, size)))
         x = rng.random(shape, dtype=np.float32)
+        with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+            backbone(torch.from_numpy(x))
+        gflop = counter.get_total_flops() / 1e9
         outputs = {name: runtime._run(s, x) for name, (runtime, s) in runs.items()}
         times = {name: [] for name in runs}
         for _ in range(args.reps):
@@ -62,11 +67,15 @@ def main(argv=None) -> int:
                 runtime._run(s, x)
                 times[name].append(1000 * (time.perf_counter() - t))
         report["sizes"][f"{batch}x{size}"] = {
-            name: {
-                "ms": round(statistics.median(ts), 2),
-                "max_difference": float(np.abs(outputs[name] - outputs["onnx"]).max()),
-            }
-            for name, ts in times.items()
+            "gflop": round(gflop, 3),
+            **{
+                name: {
+                    "ms": round(statistics.median(ts), 2),
+                    "gflop_per_s": round(gflop / statistics.median(ts) * 1000, 1),
+                    "max_difference": float(np.abs(outputs[name] - outputs["onnx"]).max()),
+                }
+                for name, ts in times.items()
+            },
         }
     print(json.dumps(report, indent=2))
     return 0

@@ -37,6 +37,10 @@ run with ``kept_queries = 0`` (a repeat would otherwise find the query's descrip
 ground truth: the least-squares affine of the warp), ``LorettaAligner.at_known_pose``, so it runs one localization
 at one turn and one search scale: the time a pair costs when nothing is searched.
 
+``--per-pair``: every variant's entry also lists each pair's ``ms``, ``auc``, ``source``, ``localizations`` and
+``fine_ok`` (loretta) in the split's order: the median of a set whose pairs fall in clusters (the pairs that end
+the search early and those that run all of it) moves by a cluster, and the list shows which one it lies in.
+
 Prints one JSON summary with the threads used (torch, OpenCV, ``OMP_NUM_THREADS``).
 """
 
@@ -160,6 +164,7 @@ def main(argv=None) -> int:
     ap.add_argument("--known-pose", action="store_true", help="loretta told each pair's true turn and scale")
     ap.add_argument("--consensus-seeds", type=int, default=1, help="loretta's consensus seeded 0 … N − 1 (default 1)")
     ap.add_argument("--repeats", type=int, default=1, help="time each call R times, keep the fastest (default 1)")
+    ap.add_argument("--per-pair", action="store_true", help="list each pair's time, localizations and fine outcome")
     args = ap.parse_args(argv)
 
     import cv2
@@ -244,6 +249,17 @@ def main(argv=None) -> int:
         if fine:
             entry["fine_refined"] = sum(1 for ok, _ in fine if ok)
             entry["fine_runner_up"] = sum(1 for ok, i in fine if ok and i > 0)
+        if args.per_pair:
+            entry["per_pair"] = [
+                {
+                    "pair": r.pair_id,
+                    "source": r.meta.get("source"),
+                    "ms": round(r.ms, 1),
+                    "auc": round(r.auc, 2),
+                    **({} if locs is None else {"localizations": locs, "fine_ok": ok}),
+                }
+                for r, _, _, (ok, _), locs in res
+            ]
         if al == "loretta" and not args.no_profile and seeded[name][1] == 0:
             entry["profile_ms"] = profile(a, pairs, args.known_pose)
         out[name] = entry
