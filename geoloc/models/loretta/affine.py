@@ -82,34 +82,38 @@ def within_footprint_score(mass: torch.Tensor, inside: torch.Tensor, n: int) -> 
     return mass / (inside.to(mass.dtype) + n / 8.0)
 
 
-SCORE_CHUNK = 256  # hypotheses scored at once: (B, chunk, N) temporaries stay in the CPU cache
+SCORE_CHUNK = 256  # hypotheses scored at once: the (chunk, N) temporaries stay in the CPU cache
 # hypotheses are first screened on every SCREEN_STRIDE-th token (a stride prime to the grid's power-of-two sides
 # spreads them over every row and column); the SCREEN_KEEP best are scored on all tokens, and the POLISHED best of
 # those polished
 SCREEN_STRIDE, SCREEN_KEEP, POLISHED = 3, 64, 4
 
 
-def _hypothesis_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float):
-    """:func:`footprint_score` (B, K) of the affines ``sol`` (B, K, 3, 2) = Aᵀ on tokens X (B, N, 3) → q (B, N, 2).
-    Predictions per coordinate as (B, K, N) products, in place: much faster than a (B, K, N, 2) layout; both counts
-    as products with a vector, which is faster than a sum over booleans."""
-    px = sol[..., 0] @ X.transpose(1, 2)
-    py = sol[..., 1] @ X.transpose(1, 2)
-    inside = torch.maximum(px.abs(), py.abs()).le_(1) @ torch.ones_like(m)[..., None]  # (B, K, 1) token counts
-    px.sub_(q[:, None, :, 0]).square_()
-    py.sub_(q[:, None, :, 1]).square_()
-    within = px.add_(py).lt_(inlier**2)  # (B, K, N) 0/1
-    return within_footprint_score((within @ m[..., None])[..., 0], inside[..., 0], X.shape[1])
-
-
 def _chunked_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torch.Tensor, inlier: float):
-    """:func:`_hypothesis_scores` of one pair's affines ``sol`` (K, 3, 2) on its tokens X (N, 3), q (N, 2), m (N,),
-    :data:`SCORE_CHUNK` at a time → (K,)."""
-    chunks = [
-        _hypothesis_scores(sol[None, k : k + SCORE_CHUNK], X[None], q[None], m[None], inlier)[0]
-        for k in range(0, sol.shape[0], SCORE_CHUNK)
-    ]
-    return torch.cat(chunks)
+    """:func:`footprint_score` (K,) of one pair's affines ``sol`` (K, 3, 2) = Aᵀ on its tokens X (N, 3) → q (N, 2)
+    with matchability m (N,), :data:`SCORE_CHUNK` hypotheses at a time.
+
+    Predictions per coordinate as (chunk, N) products, in place in buffers that every chunk reuses: much faster than
+    a (K, N, 2) layout or fresh temporaries (each a fresh block from the allocator); both counts as products with a
+    vector, which is faster than a sum over booleans."""
+    k, n = sol.shape[0], X.shape[0]
+    chunk = min(SCORE_CHUNK, k)
+    Xt, qx, qy = X.T.contiguous(), q[:, 0].contiguous(), q[:, 1].contiguous()
+    sx, sy = sol[..., 0].contiguous(), sol[..., 1].contiguous()  # (K, 3) each
+    px, py, big = (torch.empty(chunk, n, dtype=X.dtype, device=X.device) for _ in range(3))
+    inside, mass = (torch.empty(k, 1, dtype=m.dtype, device=m.device) for _ in range(2))
+    ones, weights = torch.ones(n, 1, dtype=m.dtype, device=m.device), m[:, None].contiguous()
+    for lo in range(0, k, chunk):
+        hi = min(lo + chunk, k)
+        x, y, a = px[: hi - lo], py[: hi - lo], big[: hi - lo]
+        torch.mm(sx[lo:hi], Xt, out=x)
+        torch.mm(sy[lo:hi], Xt, out=y)
+        torch.maximum(torch.abs(x, out=a), y.abs(), out=a)
+        torch.mm(a.le_(1), ones, out=inside[lo:hi])  # tokens the affine maps inside the sensed image
+        x.sub_(qx).square_()
+        y.sub_(qy).square_()
+        torch.mm(x.add_(y).lt_(inlier**2), weights, out=mass[lo:hi])  # matchability within ``inlier``
+    return within_footprint_score(mass[:, 0], inside[:, 0], n)
 
 
 def _triple_affines(Xs: torch.Tensor, qs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
