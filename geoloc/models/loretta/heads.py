@@ -23,14 +23,25 @@ class MatchEmbedding(nn.Module):
         self.pos = Linear(fourier_dim(pos_frequencies), d_pos)
         self.no_match = nn.Parameter(torch.zeros(d_pos))
         nn.init.normal_(self.no_match, std=0.02)
+        self._kept: tuple[tuple, torch.Tensor] | None = None
 
     def forward(self, P: torch.Tensor, sensed_hw: tuple[int, int]) -> torch.Tensor:
-        hs, ws = sensed_hw
-        pi = self.pos(
-            fourier_features(pixel_centers(hs, ws, P.device, P.dtype).reshape(hs * ws, 2), self.pos_frequencies)
-        )
         # P's columns against [π; π_∅]: one product over P as it is, without copying its sensed columns apart
-        return linear(P, torch.cat([pi, self.no_match[None]]).T)
+        return linear(P, self.embeddings(sensed_hw, P.device, P.dtype))
+
+    def embeddings(self, sensed_hw: tuple[int, int], device, dtype) -> torch.Tensor:
+        """[π; π_∅]ᵀ (d_pos, hs·ws + 1) of a (hs, ws) sensed grid. Without autograd it is kept for the next call on
+        the same grid until a parameter changes (their version counters are part of the key): the localizations of
+        a search at one scale share their sensed grid."""
+        hs, ws = sensed_hw
+        key = (hs, ws, device, dtype, *(p._version for p in (self.pos.weight, self.pos.bias, self.no_match)))
+        if self._kept is not None and self._kept[0] == key and not torch.is_grad_enabled():
+            return self._kept[1]
+        pi = self.pos(fourier_features(pixel_centers(hs, ws, device, dtype).reshape(hs * ws, 2), self.pos_frequencies))
+        out = torch.cat([pi, self.no_match[None]]).T
+        if not torch.is_grad_enabled():
+            self._kept = (key, out)
+        return out
 
 
 def _mlp(d_in: int, hidden: int, d_out: int) -> nn.Sequential:

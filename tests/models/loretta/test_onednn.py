@@ -109,3 +109,19 @@ def test_match_embedding_is_the_sum_over_sensed_tokens_plus_the_no_match_term():
         pi = emb.pos(fourier_features(centres, emb.pos_frequencies))
         expected = P[..., :-1] @ pi + P[..., -1:] * emb.no_match
     torch.testing.assert_close(out, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_match_embedding_keeps_its_embeddings_only_while_the_grid_and_parameters_stay():
+    torch.manual_seed(4)
+    emb = MatchEmbedding(16, 4)
+    P = torch.softmax(torch.randn(1, 20, 4 * 5 + 1), dim=-1)
+    with torch.no_grad():
+        first = emb(P, (4, 5))
+        assert emb.embeddings((4, 5), P.device, P.dtype) is emb.embeddings((4, 5), P.device, P.dtype)
+        assert emb.embeddings((5, 4), P.device, P.dtype).shape == (16, 21)
+        emb.no_match.add_(1.0)  # an optimizer step in place: the kept embeddings are stale
+        moved = emb(P, (4, 5))
+    torch.testing.assert_close(moved - first, P[..., -1:].expand(-1, -1, 16), rtol=1e-5, atol=1e-6)
+    out = emb(P, (4, 5))  # with autograd: computed afresh, and the gradient reaches the parameters
+    out.sum().backward()
+    assert emb.pos.weight.grad is not None and emb.no_match.grad is not None
