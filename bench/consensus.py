@@ -1,13 +1,17 @@
 """The consensus affine's time per call, replayed on the calls that loretta makes on real pairs.
 
     .venv/bin/python bench/consensus.py --data DIR [--split test] [--pairs 6] [--hypotheses 2048,4096] [--reps 5]
+                                        [--against PATH/affine.py]
 
 The default loretta aligner runs on the first ``--pairs`` pairs of a LEVIR-GM folder, and every call of
 ``geoloc.models.loretta.affine.consensus_weights`` is recorded with its inputs. Those calls are then replayed at
 each ``--hypotheses`` count, one thread. For each count the script prints the median over ``--reps`` replays of the
 milliseconds per call, in one JSON document. The replay calls ``consensus_weights(p, q, m, inlier, hypotheses,
 sample_weight=…)`` only, so the same script can time another checkout's consensus: run it with that checkout
-first on ``PYTHONPATH``.
+first on ``PYTHONPATH``, or name that checkout's ``geoloc/models/loretta/affine.py`` with ``--against``: its
+``consensus_weights`` is then replayed beside this one's, the two interleaved replay by replay (on a shared host
+the speed of separate processes differs by more than a change to the consensus does), and ``against`` gives its
+milliseconds per call and whether its weights and scores equal this one's on every call, to the bit.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import json
 import statistics
 import sys
 import time
+from pathlib import Path
 
 
 def main(argv=None) -> int:
@@ -26,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", type=int, default=6)
     ap.add_argument("--hypotheses", default="2048,4096", help="comma-separated draw counts")
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--against", type=Path, default=None, help="another checkout's affine.py, replayed interleaved")
     args = ap.parse_args(argv)
 
     import torch
@@ -51,14 +57,30 @@ def main(argv=None) -> int:
     finally:
         affine.consensus_weights = consensus
 
-    def per_call_ms(hypotheses: int) -> float:
-        times = []
+    other = None if args.against is None else _load(args.against).consensus_weights
+
+    def replay(fn, hypotheses: int) -> float:
+        t = time.perf_counter()
+        for p, q, m, inlier, weight in calls:
+            fn(p, q, m, inlier, hypotheses, sample_weight=weight)
+        return 1000 * (time.perf_counter() - t) / len(calls)
+
+    def per_call_ms(hypotheses: int) -> tuple[float, float | None]:
+        times, times_other = [], []
         for _ in range(args.reps):
-            t = time.perf_counter()
-            for p, q, m, inlier, weight in calls:
-                consensus(p, q, m, inlier, hypotheses, sample_weight=weight)
-            times.append(1000 * (time.perf_counter() - t) / len(calls))
-        return round(statistics.median(times), 2)
+            times.append(replay(consensus, hypotheses))
+            if other is not None:
+                times_other.append(replay(other, hypotheses))
+        mine = round(statistics.median(times), 2)
+        return mine, round(statistics.median(times_other), 2) if other is not None else None
+
+    def equal(hypotheses: int) -> bool:
+        for p, q, m, inlier, weight in calls:
+            mine = consensus(p, q, m, inlier, hypotheses, sample_weight=weight)
+            theirs = other(p, q, m, inlier, hypotheses, sample_weight=weight)
+            if not all(torch.equal(a, b) for a, b in zip(mine, theirs)):
+                return False
+        return True
 
     counts = [int(h) for h in args.hypotheses.split(",")]
     report = {
@@ -67,10 +89,27 @@ def main(argv=None) -> int:
         "pairs": min(args.pairs, len(ds)),
         "calls": len(calls),
         "module": affine.__file__,
-        "ms_per_call": {str(h): per_call_ms(h) for h in counts},
     }
+    timed = {h: per_call_ms(h) for h in counts}
+    report["ms_per_call"] = {str(h): mine for h, (mine, _) in timed.items()}
+    if other is not None:
+        report["against"] = {
+            "module": str(args.against),
+            "ms_per_call": {str(h): theirs for h, (_, theirs) in timed.items()},
+            "same_outputs": all(equal(h) for h in counts),
+        }
     print(json.dumps(report, indent=2))
     return 0
+
+
+def _load(path: Path):
+    """The module in ``path`` (another checkout's affine.py), under a name of its own."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("consensus_against", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 if __name__ == "__main__":
