@@ -10,7 +10,7 @@ free (``openvino-batch-free``). ``--graph SIZE=PATH`` times another ONNX file of
 them (an export kept in the cache from an earlier version of the export code, say). Prints one JSON document: per
 size, the median milliseconds of each and its descriptors' largest difference from ONNX Runtime's on the current
 export (0: equal), the pass's ``gflop`` (torch's count of its multiply-adds, two operations each) and each
-runtime's ``gflop_per_s``: how close a pass runs to the core's arithmetic limit.
+runtime's ``gflop_per_s``, the rate at which it computes them.
 """
 
 from __future__ import annotations

@@ -164,7 +164,7 @@ def main(argv=None) -> int:
     ap.add_argument("--known-pose", action="store_true", help="loretta told each pair's true turn and scale")
     ap.add_argument("--consensus-seeds", type=int, default=1, help="loretta's consensus seeded 0 … N − 1 (default 1)")
     ap.add_argument("--repeats", type=int, default=1, help="time each call R times, keep the fastest (default 1)")
-    ap.add_argument("--per-pair", action="store_true", help="list each pair's time, localizations and fine outcome")
+    ap.add_argument("--per-pair", action="store_true", help="list each pair's time, AUC, localizations, fine outcome")
     args = ap.parse_args(argv)
 
     import cv2

@@ -97,14 +97,14 @@ def _chunked_scores(sol: torch.Tensor, X: torch.Tensor, q: torch.Tensor, m: torc
     a (K, N, 2) layout or fresh temporaries (each a fresh block from the allocator); both counts as products with a
     vector, which is faster than a sum over booleans."""
     k, n = sol.shape[0], X.shape[0]
-    chunk = min(SCORE_CHUNK, k)
+    chunk = min(SCORE_CHUNK, k)  # the buffers' rows (none for no hypothesis)
     Xt, qx, qy = X.T.contiguous(), q[:, 0].contiguous(), q[:, 1].contiguous()
     sx, sy = sol[..., 0].contiguous(), sol[..., 1].contiguous()  # (K, 3) each
     px, py, big = (torch.empty(chunk, n, dtype=X.dtype, device=X.device) for _ in range(3))
     inside, mass = (torch.empty(k, 1, dtype=m.dtype, device=m.device) for _ in range(2))
     ones, weights = torch.ones(n, 1, dtype=m.dtype, device=m.device), m[:, None].contiguous()
-    for lo in range(0, k, chunk):
-        hi = min(lo + chunk, k)
+    for lo in range(0, k, SCORE_CHUNK):
+        hi = min(lo + SCORE_CHUNK, k)
         x, y, a = px[: hi - lo], py[: hi - lo], big[: hi - lo]
         torch.mm(sx[lo:hi], Xt, out=x)
         torch.mm(sy[lo:hi], Xt, out=y)
