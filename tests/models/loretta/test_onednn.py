@@ -99,10 +99,14 @@ def test_grid_max_is_torch_max_on_the_grid_with_first_index_ties():
     assert indices[0, 3] == 100 and indices[1, 7] == 0 and indices[1, 9] == 41
 
 
+def _embedding_and_probabilities(seed: int, batch: int) -> tuple[MatchEmbedding, torch.Tensor]:
+    """A 16-wide match embedding and P (batch, 20, 4·5 + 1) over a 4 × 5 sensed grid."""
+    torch.manual_seed(seed)
+    return MatchEmbedding(16, 4), torch.softmax(torch.randn(batch, 20, 4 * 5 + 1), dim=-1)
+
+
 def test_match_embedding_is_the_sum_over_sensed_tokens_plus_the_no_match_term():
-    torch.manual_seed(3)
-    emb = MatchEmbedding(16, 4)
-    P = torch.softmax(torch.randn(2, 20, 4 * 5 + 1), dim=-1)
+    emb, P = _embedding_and_probabilities(3, 2)
     with torch.no_grad():
         out = emb(P, (4, 5))
         centres = pixel_centers(4, 5, torch.device("cpu"), torch.float32).reshape(-1, 2)
@@ -112,9 +116,7 @@ def test_match_embedding_is_the_sum_over_sensed_tokens_plus_the_no_match_term():
 
 
 def test_match_embedding_keeps_its_embeddings_only_while_the_grid_and_parameters_stay():
-    torch.manual_seed(4)
-    emb = MatchEmbedding(16, 4)
-    P = torch.softmax(torch.randn(1, 20, 4 * 5 + 1), dim=-1)
+    emb, P = _embedding_and_probabilities(4, 1)
     with torch.no_grad():
         first = emb(P, (4, 5))
         assert emb.embeddings((4, 5), P.device, P.dtype) is emb.embeddings((4, 5), P.device, P.dtype)
