@@ -50,4 +50,6 @@ demo: $(STAMP)
 	$(GEOLOC) uav --export geotiff --overwrite
 
 bench: $(STAMP)
-	@set -e; for f in bench/*.py; do [ -e "$$f" ] || continue; echo "== $$f" >&2; $(PY) "$$f"; done
+	@for f in bench/*.py; do [ -e "$$f" ] || continue; echo "== $$f" >&2; $(PY) "$$f"; rc=$$?; \
+	  if [ $$rc -eq 2 ]; then echo "== $$f needs arguments (its --help says which): skipped" >&2; \
+	  elif [ $$rc -ne 0 ]; then exit $$rc; fi; done
