@@ -181,7 +181,10 @@ def replay(row: dict, policy: Policy, stop: float, settle: float, more_below: fl
         rates = _ranking(row, level, policy.rank)
         for k in range(4):
             if k not in done:
-                cost += _rate_ms(row, level, policy.rank, k, passes)
+                cost += _rate_ms(row, level, policy.rank, k)
+                if level == 0 and policy.rank == "full" and k not in passes:  # its rate needs the turn's own pass
+                    passes.add(k)
+                    cost += ms["pass"][k]
         order = done + sorted((k for k in range(4) if k not in done), key=lambda k: -rates[k])
         fresh = False
         for k in order[: min(policy.turns[level] + len(done), 4)]:
@@ -205,16 +208,17 @@ def _ranking(row: dict, level: int, rank: str) -> list[float]:
     return rates[rank]
 
 
-def _rate_ms(row: dict, level: int, rank: str, k: int, passes: set) -> float:
-    """What ranking turn k at ``level`` costs (a ``full`` rate pays for the turn's backbone pass)."""
+def _rate_ms(row: dict, level: int, rank: str, k: int) -> float:
+    """What rating turn k at ``level`` costs (a ``full`` rate's backbone pass aside: :func:`replay` adds it)."""
     ms = row["ms"]
     if level == 1:
         return ms["rate_half"][k]
-    if rank == "full":
-        extra = 0.0 if k in passes else ms["pass"][k]
-        passes.add(k)
-        return ms["rate_full"][k] + extra
-    parts = {"steered": ("rate_steered",), "half": ("rate_half",), "steered+half": ("rate_steered", "rate_half")}
+    parts = {
+        "steered": ("rate_steered",),
+        "half": ("rate_half",),
+        "steered+half": ("rate_steered", "rate_half"),
+        "full": ("rate_full",),
+    }
     return sum(ms[p][k] for p in parts[rank])
 
 
